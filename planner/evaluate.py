@@ -1,0 +1,155 @@
+"""Numeric evaluation of the severity model on scenarios: obstacle data, profiles, J1, heat-maps.
+
+The OCP (:mod:`planner.ocp`) and this module share :func:`obstacle_geometry` and
+:func:`obstacle_samples`, and both evaluate :func:`planner.severity.obstacle_severity`, so the
+planner and every report or heat-map see the same numbers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.scenario import Ego, Obstacle, Scenario
+from planner.severity import SHAPE_ELLIPSE, SHAPE_RECTANGLE, Footprint, obstacle_severity
+from planner.vehicle import simulate
+
+# exp(-(e/d)^4) < 1e-16 once e > d * (ln 1e16)^(1/4): beyond that an obstacle contributes nothing.
+NEGLIGIBLE_REACH = float(np.log(1e16) ** 0.25)
+
+
+def footprint_of(ego: Ego) -> Footprint:
+    """The footprint the ego's settings ask for (see :class:`planner.severity.Footprint`)."""
+    if ego.footprint == "point":
+        return Footprint.point()
+    return Footprint.discs(ego.length, ego.width, ego.wheelbase, ego.footprint_discs)
+
+
+def shape_code(obstacle: Obstacle) -> int:
+    return SHAPE_RECTANGLE if obstacle.shape == "rectangle" else SHAPE_ELLIPSE
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """Semi-axes grown by the footprint radius, and the fuzziness that keeps the band's width.
+
+    Growing (a, b) by r would widen the fuzzy band ``d * b`` too, since d is relative; we use
+    ``d_eff = d * min(a, b) / min(a + r, b + r)`` so that the band across the obstacle keeps its
+    width in metres, and the severity of a footprint disc matches the paper's point model.
+    """
+
+    a: float
+    b: float
+    d: float
+
+    @property
+    def reach(self) -> float:
+        """Distance from the centre [m] beyond which the shape value is below 1e-16."""
+        return max(self.a, self.b) * (1.0 + NEGLIGIBLE_REACH * self.d)
+
+
+def obstacle_geometry(obstacle: Obstacle, footprint: Footprint) -> Geometry:
+    a, b = obstacle.semi_axes
+    r = footprint.radius
+    d = obstacle.fuzziness * min(a, b) / min(a + r, b + r)
+    return Geometry(a + r, b + r, d)
+
+
+def obstacle_samples(obstacle: Obstacle, t: np.ndarray) -> np.ndarray:
+    """(..., 6) array of x, y, cos(heading), sin(heading), vx, vy at times ``t``."""
+    x, y, h, vx, vy = obstacle.states(t)
+    return np.stack([x, y, np.cos(h), np.sin(h), vx, vy], axis=-1)
+
+
+def relevant_obstacles(scenario: Scenario, footprint: Footprint) -> list[Obstacle]:
+    """Obstacles that can contribute to J1 within the horizon (the others add < 1e-16 each).
+
+    An obstacle is dropped when, at every quadrature time, its reach circle cannot meet the disc
+    the ego footprint can reach from its start with its largest speed, or when its C is 0.
+    """
+    ego = scenario.ego
+    T = scenario.horizon.duration
+    vmax = ego.speed + max(ego.accel_limits[1], 0.0) * T
+    ego_reach = vmax * T + max(abs(o) for o in footprint.offsets) + 1.0
+    t = np.linspace(0.0, T, 4 * scenario.horizon.steps + 1)
+    p0 = np.asarray(ego.position)
+    keep = []
+    for o in scenario.obstacles:
+        if scenario.severity_value(o) == 0.0:
+            continue
+        x, y, *_ = o.states(t)
+        dist = np.hypot(x - p0[0], y - p0[1])
+        if np.min(dist) <= ego_reach + obstacle_geometry(o, footprint).reach:
+            keep.append(o)
+    return keep
+
+
+def severity_along(
+    scenario: Scenario, t: np.ndarray, states: np.ndarray, obstacles: list[Obstacle] | None = None
+) -> dict[str, np.ndarray]:
+    """cs_i(t) of eq. (6) per obstacle id for ego ``states`` (len(t), >= 4) at times ``t``."""
+    fp = footprint_of(scenario.ego)
+    out = {}
+    for o in scenario.obstacles if obstacles is None else obstacles:
+        g = obstacle_geometry(o, fp)
+        s = obstacle_samples(o, t)
+        out[o.id] = obstacle_severity(
+            shape_code(o), states[:, 0], states[:, 1], states[:, 2], states[:, 3], fp.offsets,
+            s[:, 0], s[:, 1], s[:, 2], s[:, 3], s[:, 4], s[:, 5], g.a, g.b, g.d,
+            scenario.severity_value(o),
+        )
+    return out
+
+
+def fine_states(
+    scenario: Scenario, controls: np.ndarray, per_interval: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Times and states on a grid of ``per_interval`` points per control interval (RK4 re-simulation)."""
+    ego = scenario.ego
+    h = scenario.horizon.dt
+    n = controls.shape[0]
+    fine_u = np.repeat(controls, per_interval, axis=0)
+    x0 = np.array([*ego.position, ego.heading, ego.speed, ego.steering])
+    xs = simulate(x0, fine_u, h / per_interval, ego.wheelbase, ego.steering_lag, substeps=1)
+    t = np.linspace(0.0, n * h, n * per_interval + 1)
+    return t, xs
+
+
+def fine_j1(scenario: Scenario, controls: np.ndarray, per_interval: int = 10) -> float:
+    """J1 of eq. (12) by a fine quadrature: composite Simpson on ``2 * per_interval`` sub-points."""
+    t, xs = fine_states(scenario, controls, 2 * per_interval)
+    total = np.zeros_like(t)
+    for cs in severity_along(scenario, t, xs).values():
+        total += cs * cs
+    h = t[1] - t[0]
+    return float(h / 3 * (total[0] + total[-1] + 4 * total[1:-1:2].sum() + 2 * total[2:-1:2].sum()))
+
+
+def severity_field(
+    scenario: Scenario,
+    t: float,
+    xs: np.ndarray,
+    ys: np.ndarray,
+    ego_speed: float | None = None,
+    ego_heading: float | None = None,
+) -> np.ndarray:
+    """Total severity sum_i cs_i (eq. 6) of an ego reference point placed at each (x, y) at time t.
+
+    ``xs``, ``ys`` broadcastable arrays [m]; the ego moves with ``ego_speed`` along
+    ``ego_heading`` (default: its initial state) and carries its footprint.
+    """
+    ego = scenario.ego
+    v = ego.speed if ego_speed is None else ego_speed
+    h = ego.heading if ego_heading is None else ego_heading
+    fp = footprint_of(ego)
+    xs, ys = np.broadcast_arrays(np.asarray(xs, dtype=float), np.asarray(ys, dtype=float))
+    total = np.zeros(xs.shape)
+    for o in scenario.obstacles:
+        g = obstacle_geometry(o, fp)
+        s = obstacle_samples(o, np.asarray(t, dtype=float))
+        total += obstacle_severity(
+            shape_code(o), xs, ys, h, v, fp.offsets, s[0], s[1], s[2], s[3], s[4], s[5],
+            g.a, g.b, g.d, scenario.severity_value(o),
+        )
+    return total

@@ -1,0 +1,259 @@
+"""Transcription of the two-level optimal control problem, eqs. (12)–(16), compiled once.
+
+Direct multiple shooting with RK4 on N uniform intervals with piecewise-constant controls; every
+interval is split into M sub-steps, each a shooting node at which the severity integrand of
+eq. (12) is sampled, so the quadrature samples the path every ``v T / (N M)`` metres (no
+tunnelling through an obstacle thinner than one control interval).
+
+Everything that changes between re-plans is a *parameter* of one compiled NLP: the ego's initial
+state (as variable bounds), geometry and bounds, the step length, every obstacle's semi-axes,
+fuzziness, severity constant and sampled pose and velocity, the cost weights and scales, and the
+J1 bound of eq. (16).  Obstacles occupy fixed slots, separately for ellipses (circles included)
+and rectangles; an unused slot has C = 0 and contributes nothing.  Level 1 and level 2 are the same
+NLP with different weights and bounds:
+
+* level 1: minimise ``s1 * J1 + r * (s2 * J2 + s_a * J_a)``, J1 row unbounded;
+* level 2: minimise ``s2 * J2 + r * s_a * J_a`` subject to ``J1 / (J1* + eps) <= 1``
+
+with J2 of eq. (15), ``J_a`` the integral of a^2 and a tiny ``r`` that only picks one solution
+where the leading objective is flat (e.g. J1 = 0 on a whole family of paths).
+
+``s1 = 1 / (C_ref^2 V_ref^2 dt)`` (C_ref the largest severity constant present, V_ref the ego's
+speed, dt one control interval: one interval of full contact is worth 1) makes IPOPT's
+tolerances mean the same whatever the severity constants are, since J1 is proportional to C^2.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Any, Iterator
+
+import casadi as ca
+import numpy as np
+
+from planner.severity import SHAPE_ELLIPSE, SHAPE_RECTANGLE, obstacle_severity
+from planner.vehicle import NU, NX, lateral_acceleration, rk4_function
+
+N_GLOBAL = 10  # h, L, DeltaT, s1, s2, s_a, w_sev, w_steer, w_acc, g1 (J1-row scale)
+SLOT_STATIC = 4  # a, b, d, C
+SLOT_DYNAMIC = 6  # xc, yc, cos, sin, vx, vy
+
+
+@dataclass(frozen=True)
+class ProblemKey:
+    """What fixes the structure of a compiled problem (everything else is a parameter)."""
+
+    steps: int
+    substeps: int
+    n_ellipse: int
+    n_rect: int
+    n_points: int
+
+    @property
+    def n_slots(self) -> int:
+        return self.n_ellipse + self.n_rect
+
+    @property
+    def n_nodes(self) -> int:
+        return self.steps * self.substeps + 1
+
+
+@dataclass
+class SlotData:
+    """Numeric obstacle data for the slots of one problem.
+
+    ``static``: (n_slots, 4) rows a, b, d, C.  ``dynamic``: (NM + 1, n_slots, 6) sampled
+    xc, yc, cos(heading), sin(heading), vx, vy at the node times.
+    """
+
+    static: np.ndarray
+    dynamic: np.ndarray
+
+
+@dataclass
+class ProblemParams:
+    """All numbers a solve needs besides the initial guess."""
+
+    dt: float
+    wheelbase: float
+    steering_lag: float
+    j1_scale: float
+    j2_scale: float
+    accel_scale: float
+    offsets: np.ndarray  # (K,)
+    slots: SlotData
+
+
+def sample_cost_function(key: ProblemKey) -> ca.Function:
+    """``sum_i cs_i^2`` (integrand of eq. 12) at one sample: ``(x[5], offsets, static, dyn) -> c``.
+
+    ``dyn`` holds the 6 sampled pose/velocity values of every slot at this sample's time.
+    """
+    x = ca.SX.sym("x", NX)
+    offs = ca.SX.sym("offs", key.n_points)
+    static = ca.SX.sym("static", SLOT_STATIC * key.n_slots)
+    dyn = ca.SX.sym("dyn", SLOT_DYNAMIC * key.n_slots)
+    total = 0
+    for i in range(key.n_slots):
+        shape = SHAPE_ELLIPSE if i < key.n_ellipse else SHAPE_RECTANGLE
+        a, b, d, c_val = (static[SLOT_STATIC * i + j] for j in range(SLOT_STATIC))
+        xc, yc, ch, sh, vx, vy = (dyn[SLOT_DYNAMIC * i + j] for j in range(SLOT_DYNAMIC))
+        total = total + obstacle_severity(
+            shape, x[0], x[1], x[2], x[3], [offs[k] for k in range(key.n_points)],
+            xc, yc, ch, sh, vx, vy, a, b, d, c_val, squared=True,
+        )
+    return ca.Function("sample_cost", [x, offs, static, dyn], [total])
+
+
+IPOPT_DEFAULTS: dict[str, Any] = {
+    "print_level": 0,
+    "sb": "yes",
+    "tol": 1e-7,
+    "acceptable_tol": 1e-4,
+    "acceptable_iter": 5,
+    "max_iter": 200,
+    "mu_strategy": "adaptive",
+    "linear_solver": "mumps",
+}
+
+
+class CompiledProblem:
+    """The parametric NLP of both levels for one :class:`ProblemKey`, built once.
+
+    Shooting nodes sit at every quadrature sample: N intervals of M RK4 sub-steps each give
+    ``NM + 1`` nodes, the controls constant over the M nodes of an interval.  The severity of
+    eq. (12) is evaluated at the node states themselves (trapezoidal rule with uniform interior
+    weights, which the optimiser cannot exploit by hiding a peak between low-weight samples), so
+    its Hessian is block-diagonal and cheap.
+
+    Decision vector ``w = [vec(X) (5 x (NM+1), column-major); vec(U) (2 x N)]``.
+    Constraints ``g = [continuity (5NM); lateral acceleration at nodes 1..NM (NM); g1 * J1]``.
+    """
+
+    def __init__(self, key: ProblemKey, ipopt_options: dict[str, Any] | None = None, sym: Any = ca.SX) -> None:
+        self.key = key
+        n, m = key.steps, key.substeps
+        nm = n * m
+        self.n_nodes = nm + 1
+        self.n_w = NX * (nm + 1) + NU * n
+        self.n_g = NX * nm + nm + 1
+        X = sym.sym("X", NX, nm + 1)
+        U = sym.sym("U", NU, n)
+        glob = sym.sym("glob", N_GLOBAL)
+        offs = sym.sym("offs", key.n_points)
+        static = sym.sym("static", SLOT_STATIC * key.n_slots)
+        dyn = sym.sym("dyn", SLOT_DYNAMIC * key.n_slots, nm + 1)
+        h, wheelbase, lag = glob[0], glob[1], glob[2]
+        s1, s2, sa = glob[3], glob[4], glob[5]
+        w_sev, w_steer, w_acc, g1 = glob[6], glob[7], glob[8], glob[9]
+        hs = h / m
+        u_nodes = ca.repmat(U, m, 1).reshape((NU, nm))  # control of node j is U[:, j // m]
+        xn = rk4_function(1).map(nm)(X[:, :nm], u_nodes, ca.vertcat(wheelbase, lag), hs)
+        cost = sample_cost_function(key).map(nm + 1)(X, offs, static, dyn)
+        weights = np.ones(nm + 1)
+        weights[[0, -1]] = 0.5
+        j1 = hs * ca.dot(ca.DM(weights), cost.T)
+        j2 = h * ca.sumsqr(U[1, :])
+        ja = h * ca.sumsqr(U[0, :])
+        objective = w_sev * s1 * j1 + w_steer * s2 * j2 + w_acc * sa * ja
+        g = ca.vertcat(
+            ca.vec(xn - X[:, 1:]),
+            ca.vec(lateral_acceleration(X[3, 1:], X[4, 1:], wheelbase)),
+            g1 * j1,
+        )
+        w = ca.vertcat(ca.vec(X), ca.vec(U))
+        p = ca.vertcat(glob, offs, static, ca.vec(dyn))
+        self.n_p = p.numel()
+        self._nlp = {"x": w, "p": p, "f": objective, "g": g}
+        self._ipopt = {**IPOPT_DEFAULTS, **(ipopt_options or {})}
+        self._idle: list[_Instance] = []
+        self._lock = threading.Lock()
+        self._idle.append(self._new_instance())
+        self.j1_function = ca.Function("j1", [w, p], [j1, cost])
+
+    def _new_instance(self) -> "_Instance":
+        callback = _DeadlineCallback(self.n_w, self.n_g, self.n_p)
+        opts = {"print_time": False, "error_on_fail": False, "iteration_callback": callback,
+                "ipopt": self._ipopt}
+        return _Instance(ca.nlpsol("csplan", "ipopt", self._nlp, opts), callback)
+
+    @contextmanager
+    def checkout(self, wall_s: float) -> Iterator[ca.Function]:
+        """An IPOPT instance for this thread alone, stopping after ``wall_s`` seconds.
+
+        One CasADi ``nlpsol`` must not run in two threads at once (it crashes), so concurrent
+        solves each take their own instance; instances are created on demand and reused.
+        """
+        with self._lock:
+            inst = self._idle.pop() if self._idle else None
+        if inst is None:
+            inst = self._new_instance()
+        inst.callback.deadline = time.perf_counter() + wall_s
+        try:
+            yield inst.solver
+        finally:
+            inst.callback.deadline = None
+            with self._lock:
+                self._idle.append(inst)
+
+    # -- packing -------------------------------------------------------------------------------
+    def pack(self, params: ProblemParams, weights: tuple[float, float, float], j1_row_scale: float = 1.0) -> np.ndarray:
+        """The parameter vector in the order the NLP expects.
+
+        ``weights`` = (w_sev, w_steer, w_acc); ``j1_row_scale`` multiplies the J1 row of g, so
+        the bound of eq. (16) can be given as 1 and IPOPT's constraint tolerance is relative.
+        """
+        glob = [params.dt, params.wheelbase, params.steering_lag, params.j1_scale, params.j2_scale,
+                params.accel_scale, *weights, j1_row_scale]
+        static = params.slots.static.reshape(-1)  # slot-major: a, b, d, C per slot
+        dyn = params.slots.dynamic.reshape(self.n_nodes, -1)  # node-major: (slot, field) per node
+        return np.concatenate([glob, params.offsets, static, dyn.reshape(-1)])
+
+    def split(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Node states (NM+1, 5) and controls (N, 2) from a decision vector."""
+        xs = w[: NX * self.n_nodes].reshape(self.n_nodes, NX)
+        us = w[NX * self.n_nodes :].reshape(self.key.steps, NU)
+        return xs, us
+
+    @staticmethod
+    def join(states: np.ndarray, controls: np.ndarray) -> np.ndarray:
+        return np.concatenate([np.asarray(states).reshape(-1), np.asarray(controls).reshape(-1)])
+
+
+@dataclass
+class _Instance:
+    solver: ca.Function
+    callback: "_DeadlineCallback"
+
+
+class _DeadlineCallback(ca.Callback):  # type: ignore[misc]
+    """IPOPT iteration callback that asks the solver to stop once ``deadline`` has passed."""
+
+    def __init__(self, n_w: int, n_g: int, n_p: int) -> None:
+        ca.Callback.__init__(self)
+        self._sizes = {"x": n_w, "f": 1, "g": n_g, "lam_x": n_w, "lam_g": n_g, "lam_p": n_p}
+        self.deadline: float | None = None
+        self.construct("deadline", {})
+
+    def get_n_in(self) -> int:
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_name_in(self, i: int) -> str:
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i: int) -> str:
+        return "ret"
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        n = self._sizes[ca.nlpsol_out(i)]
+        return ca.Sparsity.dense(n, 1)
+
+    def eval(self, arg: list[Any]) -> list[Any]:
+        at = self.deadline
+        return [1 if at is not None and time.perf_counter() > at else 0]

@@ -1,0 +1,145 @@
+"""The plan result: plain numpy arrays and numbers, serialisable to JSON (``to_dict``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+Status = Literal["optimal", "acceptable", "best_effort", "failed"]
+STATUS_ORDER: dict[str, int] = {"optimal": 0, "acceptable": 1, "best_effort": 2, "failed": 3}
+
+
+def _list(a: np.ndarray) -> list[float]:
+    return [float(v) for v in np.asarray(a, dtype=float).reshape(-1)]
+
+
+@dataclass
+class Trajectory:
+    """States at the N + 1 nodes and the piecewise-constant controls of the N intervals.
+
+    ``t`` [s], ``x``, ``y`` [m] (rear-axle midpoint), ``heading`` [rad], ``speed`` [m/s],
+    ``steering`` [rad]; ``accel`` [m/s^2] and ``steering_cmd`` [rad] per interval.
+    """
+
+    t: np.ndarray
+    states: np.ndarray  # (N + 1, 5)
+    controls: np.ndarray  # (N, 2)
+
+    def to_dict(self) -> dict[str, list[float]]:
+        s, u = self.states, self.controls
+        return {
+            "t": _list(self.t),
+            "x": _list(s[:, 0]),
+            "y": _list(s[:, 1]),
+            "heading": _list(s[:, 2]),
+            "speed": _list(s[:, 3]),
+            "steering": _list(s[:, 4]),
+            "accel": _list(u[:, 0]),
+            "steering_cmd": _list(u[:, 1]),
+        }
+
+    @staticmethod
+    def from_dict(d: dict[str, Any]) -> "Trajectory":
+        states = np.column_stack([d[k] for k in ("x", "y", "heading", "speed", "steering")])
+        controls = np.column_stack([d[k] for k in ("accel", "steering_cmd")])
+        return Trajectory(np.asarray(d["t"], dtype=float), states.astype(float), controls.astype(float))
+
+
+@dataclass
+class Candidate:
+    """One start of the level-1 global search and where the local solver took it."""
+
+    seed: str
+    J1: float
+    status: Status
+    iterations: int
+    message: str
+    trajectory: Trajectory
+
+    def to_dict(self, with_trajectory: bool = True) -> dict[str, Any]:
+        d: dict[str, Any] = {
+            "seed": self.seed,
+            "J1": float(self.J1),
+            "status": self.status,
+            "iterations": int(self.iterations),
+            "message": self.message,
+        }
+        if with_trajectory:
+            d["trajectory"] = self.trajectory.to_dict()
+        return d
+
+
+@dataclass
+class SeverityProfile:
+    """cs_i(t) of eq. (6) along the final plan (not squared), per obstacle id, and their sum."""
+
+    t: np.ndarray
+    by_obstacle: dict[str, np.ndarray]
+
+    @property
+    def total(self) -> np.ndarray:
+        if not self.by_obstacle:
+            return np.zeros_like(self.t)
+        return np.sum(np.vstack(list(self.by_obstacle.values())), axis=0)
+
+    def peak(self) -> dict[str, float]:
+        return {k: float(np.max(v)) if v.size else 0.0 for k, v in self.by_obstacle.items()}
+
+    def integral_sq(self) -> dict[str, float]:
+        """Integral of cs_i^2 over time per obstacle (its share of J1, trapezoid on ``t``)."""
+        return {k: float(np.trapezoid(v * v, self.t)) for k, v in self.by_obstacle.items()}
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "t": _list(self.t),
+            "total": _list(self.total),
+            "by_obstacle": {k: _list(v) for k, v in self.by_obstacle.items()},
+        }
+
+
+@dataclass
+class PlanResult:
+    """What :func:`planner.plan` returns."""
+
+    status: Status
+    message: str
+    J1_level1: float
+    level1: Trajectory
+    J1_level2: float
+    J2_level2: float
+    level2: Trajectory
+    severity: SeverityProfile
+    candidates: list[Candidate]
+    timing: dict[str, float]
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def trajectory(self) -> Trajectory:
+        """The final plan (level 2)."""
+        return self.level2
+
+    def top_contributors(self, n: int = 5) -> list[tuple[str, float, float]]:
+        """(id, peak cs, share of J1) for the obstacles with the largest share, largest first."""
+        shares = self.severity.integral_sq()
+        total = sum(shares.values()) or 1.0
+        peaks = self.severity.peak()
+        ranked = sorted(shares, key=lambda k: shares[k], reverse=True)
+        return [(k, peaks[k], shares[k] / total) for k in ranked[:n] if shares[k] > 0]
+
+    def to_dict(self, with_candidate_trajectories: bool = True) -> dict[str, Any]:
+        return {
+            "status": self.status,
+            "message": self.message,
+            "level1": {"J1": float(self.J1_level1), "trajectory": self.level1.to_dict()},
+            "level2": {
+                "J1": float(self.J1_level2),
+                "J2": float(self.J2_level2),
+                "trajectory": self.level2.to_dict(),
+            },
+            "severity": self.severity.to_dict(),
+            "candidates": [c.to_dict(with_candidate_trajectories) for c in self.candidates],
+            "timing": {k: float(v) for k, v in self.timing.items()},
+            "info": self.info,
+        }

@@ -1,0 +1,336 @@
+"""The scenario model: the JSON file format, the REST body and the planner's input in one.
+
+SI units throughout (m, s, m/s, m/s^2), angles in rad, headings counter-clockwise from +x.
+Validation errors name the field path and the rule broken (:class:`planner.errors.ScenarioError`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Annotated, Any, Literal, Self
+
+import numpy as np
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
+
+from planner.errors import ScenarioError
+from planner.presets import SEVERITY_PRESETS, ObstacleKind
+
+SCHEMA_VERSION = 1
+
+Coord = Annotated[float, Field(ge=-1.0e5, le=1.0e5, description="[m]")]
+Angle = Annotated[float, Field(ge=-100.0, le=100.0, description="[rad]")]
+Size = Annotated[float, Field(gt=0.0, le=200.0, description="[m]")]
+Speed = Annotated[float, Field(ge=0.0, le=70.0, description="[m/s]")]
+Point = tuple[Coord, Coord]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, validate_default=True)
+
+
+class Horizon(_Model):
+    """Planning horizon: ``steps`` uniform intervals over ``duration``; controls are constant on each."""
+
+    duration: float = Field(3.0, gt=0.0, le=15.0, description="t_f - t_0 [s]")
+    steps: int = Field(30, ge=2, le=400, description="number of control intervals N")
+
+    @property
+    def dt(self) -> float:
+        return self.duration / self.steps
+
+
+class Ego(_Model):
+    """The automated vehicle: initial state (eq. 14), geometry and bounds (eq. 13)."""
+
+    position: Point = Field(description="rear-axle midpoint [m]")
+    heading: Angle = 0.0
+    speed: Speed = 10.0
+    steering: float = Field(0.0, ge=-1.2, le=1.2, description="initial front-wheel angle delta_0 [rad]")
+    length: Size = 4.5
+    width: Size = 1.8
+    wheelbase: Annotated[float, Field(gt=0.5, le=20.0, description="L [m]")] = 2.7
+    steering_lag: Annotated[float, Field(gt=0.0, le=2.0, description="Delta T of eq. (11) [s]")] = 0.2
+    accel_limits: tuple[float, float] = Field((-1.0, 1.0), description="[a_min, a_max] [m/s^2]")
+    steering_limits: tuple[float, float] = Field(
+        (-0.55, 0.55), description="[delta_min, delta_max] of the steering command [rad]"
+    )
+    lateral_accel_limit: float | None = Field(
+        8.0,
+        gt=0.0,
+        le=30.0,
+        description="tyre-friction bound on |v^2 tan(delta) / L| [m/s^2]; null = the paper's model without it",
+    )
+    footprint: Literal["point", "discs"] = Field(
+        "discs", description="'point': severity at the rear-axle point (the paper); 'discs': covering discs"
+    )
+    footprint_discs: int = Field(3, ge=1, le=8, description="number of covering discs K")
+
+    @field_validator("accel_limits")
+    @classmethod
+    def _accel(cls, v: tuple[float, float]) -> tuple[float, float]:
+        lo, hi = v
+        if not (-15.0 <= lo <= hi <= 15.0):
+            raise ValueError("must be [min, max] with -15 <= min <= max <= 15 m/s^2")
+        return v
+
+    @field_validator("steering_limits")
+    @classmethod
+    def _steer(cls, v: tuple[float, float]) -> tuple[float, float]:
+        lo, hi = v
+        if not (-1.2 <= lo < hi <= 1.2):
+            raise ValueError("must be [min, max] with -1.2 <= min < max <= 1.2 rad")
+        return v
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Self:
+        lo, hi = self.steering_limits
+        if not lo <= self.steering <= hi:
+            raise ValueError(f"steering {self.steering} lies outside steering_limits [{lo}, {hi}]")
+        if self.wheelbase > self.length:
+            raise ValueError(f"wheelbase {self.wheelbase} m exceeds the body length {self.length} m")
+        return self
+
+
+# Default shape and size per kind, for obstacles given without them.
+KIND_DEFAULTS: dict[ObstacleKind, tuple[str, float, float]] = {
+    ObstacleKind.PEDESTRIAN: ("circle", 0.6, 0.6),
+    ObstacleKind.BICYCLE: ("rectangle", 1.8, 0.6),
+    ObstacleKind.CAR: ("rectangle", 4.5, 1.8),
+    ObstacleKind.BUS: ("rectangle", 12.0, 2.5),
+    ObstacleKind.TRUCK: ("rectangle", 10.0, 2.5),
+    ObstacleKind.BUS_STATION: ("rectangle", 4.0, 1.5),
+    ObstacleKind.BUILDING: ("rectangle", 10.0, 10.0),
+    ObstacleKind.TREE: ("circle", 0.8, 0.8),
+    ObstacleKind.UNKNOWN: ("circle", 1.0, 1.0),
+}
+
+
+class Obstacle(_Model):
+    """An object the ego may hit, with its shape function (eqs. 1–4) and motion (eq. 5).
+
+    Motion: constant ``speed`` along ``heading`` from ``position`` (the paper), or a
+    ``trajectory`` of timed poses ``[t, x, y, heading]`` interpolated linearly; before its first
+    and after its last time the obstacle rests at the end pose.
+    """
+
+    id: str = Field(pattern=r"^[A-Za-z0-9_.\-]{1,64}$")
+    kind: ObstacleKind
+    shape: Literal["circle", "ellipse", "rectangle"]
+    position: Point
+    heading: Angle = 0.0
+    speed: Speed = 0.0
+    trajectory: list[tuple[float, Coord, Coord, Angle]] | None = Field(
+        None, min_length=2, max_length=2000, description="[[t, x, y, heading], ...] with t [s] increasing"
+    )
+    length: Size = Field(description="full extent along the heading [m]")
+    width: Size = Field(description="full extent across the heading [m]")
+    fuzziness: float = Field(0.5, gt=0.0, le=10.0, description="d of eq. (1), dimensionless")
+    severity: float | None = Field(
+        None, ge=0.0, le=10000.0, description="severity constant C overriding the table (e.g. a child at 200)"
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _defaults_from_kind(cls, data: Any) -> Any:
+        if isinstance(data, dict) and data.get("kind") in {k.value for k in ObstacleKind}:
+            shape, length, width = KIND_DEFAULTS[ObstacleKind(data["kind"])]
+            data = dict(data)
+            data.setdefault("shape", shape)
+            data.setdefault("length", length)
+            data.setdefault("width", width if data["shape"] != "circle" else data["length"])
+            traj = data.get("trajectory")
+            if traj and "position" not in data and isinstance(traj, list) and len(traj[0]) == 4:
+                data["position"] = traj[0][1:3]
+                data.setdefault("heading", traj[0][3])
+        return data
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Self:
+        if self.shape == "circle" and not math.isclose(self.length, self.width, rel_tol=1e-9):
+            raise ValueError(f"a circle needs length == width (its diameter); got {self.length} and {self.width}")
+        if self.trajectory is not None:
+            if self.speed != 0.0:
+                raise ValueError("give either speed or trajectory, not both (the speed comes from the trajectory)")
+            times = [p[0] for p in self.trajectory]
+            if any(not math.isfinite(t) for t in times) or any(b <= a for a, b in zip(times, times[1:])):
+                raise ValueError("trajectory times must be finite and strictly increasing")
+        return self
+
+    @property
+    def semi_axes(self) -> tuple[float, float]:
+        """(a, b) of eqs. (2)/(4): half the length and half the width [m]."""
+        return self.length / 2.0, self.width / 2.0
+
+    def states(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Pose and velocity at times ``t`` [s]: arrays ``x, y, heading, vx, vy`` of t's shape."""
+        t = np.asarray(t, dtype=float)
+        if self.trajectory is None:
+            c, s = math.cos(self.heading), math.sin(self.heading)
+            vx, vy = self.speed * c, self.speed * s
+            return (
+                self.position[0] + vx * t,
+                self.position[1] + vy * t,
+                np.full_like(t, self.heading),
+                np.full_like(t, vx),
+                np.full_like(t, vy),
+            )
+        tr = np.asarray(self.trajectory, dtype=float)
+        tt = tr[:, 0]
+        heading = np.unwrap(tr[:, 3])
+        x = np.interp(t, tt, tr[:, 1])
+        y = np.interp(t, tt, tr[:, 2])
+        h = np.interp(t, tt, heading)
+        seg = np.clip(np.searchsorted(tt, t, side="right") - 1, 0, len(tt) - 2)
+        dt = tt[seg + 1] - tt[seg]
+        inside = (t >= tt[0]) & (t < tt[-1])
+        vx = np.where(inside, (tr[seg + 1, 1] - tr[seg, 1]) / dt, 0.0)
+        vy = np.where(inside, (tr[seg + 1, 2] - tr[seg, 2]) / dt, 0.0)
+        return x, y, h, vx, vy
+
+
+class MapArea(_Model):
+    """A drawn ground area (road surface, sidewalk, crosswalk, grass) as a polygon."""
+
+    kind: Literal["road", "sidewalk", "crosswalk", "grass", "parking"]
+    polygon: list[Point] = Field(min_length=3, max_length=1000)
+
+
+class LaneMarking(_Model):
+    """A painted line along ``points``."""
+
+    points: list[Point] = Field(min_length=2, max_length=1000)
+    style: Literal["solid", "dashed"] = "dashed"
+
+
+class Lane(_Model):
+    """A lane by its centre line and width; ``direction`` +1 runs along the points, -1 against."""
+
+    id: str = Field(pattern=r"^[A-Za-z0-9_.\-]{1,64}$")
+    centerline: list[Point] = Field(min_length=2, max_length=1000)
+    width: Size = 3.5
+    direction: Literal[1, -1] = 1
+
+
+class RoadMap(_Model):
+    """Road layout used for drawing (the planner does not constrain the path to it)."""
+
+    areas: list[MapArea] = Field(default_factory=list, max_length=500)
+    lanes: list[Lane] = Field(default_factory=list, max_length=200)
+    markings: list[LaneMarking] = Field(default_factory=list, max_length=500)
+    road_edges: list[list[Point]] = Field(default_factory=list, max_length=200)
+
+
+class Scenario(_Model):
+    """A planning scenario (the file format, schema_version 1)."""
+
+    schema_version: Literal[1] = SCHEMA_VERSION
+    name: str = Field("untitled", max_length=200)
+    description: str = Field("", max_length=20000)
+    horizon: Horizon = Field(default_factory=Horizon)  # type: ignore[arg-type]
+    ego: Ego
+    severity_table: dict[ObstacleKind, Annotated[float, Field(ge=0.0, le=10000.0)]] = Field(
+        description="severity constant C per kind; a preset name, or {'preset': name, kind: C, ...}, fills it"
+    )
+    obstacles: list[Obstacle] = Field(default_factory=list, max_length=1000)
+    epsilon: float = Field(0.01, ge=0.0, le=10.0, description="epsilon of eq. (16), relative to J1*")
+    map: RoadMap = Field(default_factory=RoadMap)  # type: ignore[arg-type]
+
+    @field_validator("severity_table", mode="before")
+    @classmethod
+    def _expand_preset(cls, v: Any) -> Any:
+        if isinstance(v, str):
+            v = {"preset": v}
+        if isinstance(v, dict) and "preset" in v:
+            name = v["preset"]
+            if name not in SEVERITY_PRESETS:
+                raise ValueError(f"unknown preset {name!r}; known: {', '.join(SEVERITY_PRESETS)}")
+            v = {**SEVERITY_PRESETS[name], **{k: c for k, c in v.items() if k != "preset"}}
+        if isinstance(v, dict):
+            missing = [k.value for k in ObstacleKind if k.value not in v and k not in v]
+            if missing:
+                raise ValueError(
+                    f"missing kinds {', '.join(missing)}: give every kind or start from a preset ({{'preset': 'setting_1', ...}})"
+                )
+        return v
+
+    @model_validator(mode="after")
+    def _unique_ids(self) -> Self:
+        seen: set[str] = set()
+        for i, o in enumerate(self.obstacles):
+            if o.id in seen:
+                raise ValueError(f"obstacles.{i}.id: duplicate id {o.id!r}")
+            seen.add(o.id)
+        return self
+
+    def severity_value(self, obstacle: Obstacle) -> float:
+        """C of eq. (6) for ``obstacle``: its own override, else the table's value for its kind."""
+        return obstacle.severity if obstacle.severity is not None else self.severity_table[obstacle.kind]
+
+    def obstacle(self, obstacle_id: str) -> Obstacle:
+        for o in self.obstacles:
+            if o.id == obstacle_id:
+                return o
+        raise KeyError(obstacle_id)
+
+    def to_json_dict(self) -> dict[str, Any]:
+        """The JSON form, with the full severity mapping."""
+        return self.model_dump(mode="json")
+
+
+def _loc(loc: tuple[Any, ...]) -> str:
+    return ".".join(str(p) for p in loc if not (isinstance(p, str) and p.startswith(("function-", "tuple["))))
+
+
+def validation_problems(err: ValidationError) -> list[tuple[str, str]]:
+    """(field path, message) pairs of a pydantic error, paths like ``obstacles.2.length``."""
+    out = []
+    for e in err.errors(include_url=False):
+        msg = e["msg"].removeprefix("Value error, ")
+        path = _loc(tuple(e["loc"]))
+        if msg.startswith("obstacles.") and ":" in msg:  # a path raised from a model validator
+            sub, msg = msg.split(":", 1)
+            path, msg = sub, msg.strip()
+        out.append((path, msg))
+    return out
+
+
+def parse_scenario(data: Any, source: str | None = None) -> Scenario:
+    """Validate a decoded JSON object; raises :class:`ScenarioError` naming each bad field."""
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as err:
+        raise ScenarioError(validation_problems(err), source) from None
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario JSON file."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as err:
+        raise ScenarioError([("", f"cannot read file: {err.strerror or err}")], str(p)) from None
+    try:
+        data = json.loads(text, parse_constant=_reject_constant)
+    except json.JSONDecodeError as err:
+        raise ScenarioError([("", f"invalid JSON at line {err.lineno} column {err.colno}: {err.msg}")], str(p)) from None
+    except ValueError as err:
+        raise ScenarioError([("", str(err))], str(p)) from None
+    return parse_scenario(data, str(p))
+
+
+def _reject_constant(name: str) -> float:
+    raise ValueError(f"non-finite number {name} is not allowed")
+
+
+def save_scenario(scenario: Scenario, path: str | Path) -> None:
+    """Write ``scenario`` as indented JSON (full severity mapping, schema_version included)."""
+    Path(path).write_text(json.dumps(scenario.to_json_dict(), indent=2) + "\n", encoding="utf-8")

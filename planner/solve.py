@@ -1,0 +1,399 @@
+"""The two-level planner: global search over manoeuvre seeds for level 1, then level 2.
+
+``plan(scenario)`` never raises for numerical trouble: a local solver failure, or running out of
+the wall-time budget, still returns the best feasible trajectory found (status ``best_effort``),
+and ``failed`` only when nothing feasible exists.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field, replace
+from typing import Any, Callable
+
+import numpy as np
+
+from planner.evaluate import (
+    footprint_of,
+    obstacle_geometry,
+    obstacle_samples,
+    relevant_obstacles,
+    severity_along,
+    shape_code,
+)
+from planner.ocp import CompiledProblem, ProblemKey, ProblemParams, SlotData, SLOT_DYNAMIC, SLOT_STATIC
+from planner.result import STATUS_ORDER, Candidate, PlanResult, SeverityProfile, Status, Trajectory
+from planner.scenario import Obstacle, Scenario
+from planner.seeds import Seed, make_seeds
+from planner.severity import SHAPE_RECTANGLE
+from planner.vehicle import NX, simulate
+
+ProgressFn = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class PlannerOptions:
+    """Numerical settings of :func:`plan` (not part of the scenario)."""
+
+    time_budget_s: float = 10.0
+    """Wall time for one plan [s]; past it the best plan found so far is returned (best_effort)."""
+    workers: int = 2
+    """Threads for the level-1 multi-start (CasADi releases the GIL while IPOPT runs)."""
+    max_seeds: int = 12
+    sample_spacing: float = 0.35
+    """Largest ego travel [m] between two samples of the J1 quadrature (chooses M)."""
+    max_substeps: int = 6
+    epsilon_floor: float = 1e-6
+    """Absolute floor of epsilon in units of the J1 scale (C_ref^2 V_ref^2 dt)."""
+    regularisation: float = 1e-4
+    """Weight of the steering/acceleration terms that break ties where the leading cost is flat."""
+    ipopt: dict[str, Any] = field(default_factory=dict)
+
+
+# --------------------------------------------------------------------------- compiled problems
+
+_SLOT_BUCKETS = (0, 1, 2, 4, 8, 12, 16, 24, 32, 48, 64, 96, 128)
+
+
+def _bucket(n: int) -> int:
+    for b in _SLOT_BUCKETS:
+        if n <= b:
+            return b
+    raise ValueError(f"{n} obstacles of one shape exceed the largest compiled problem ({_SLOT_BUCKETS[-1]})")
+
+
+class ProblemCache:
+    """Compiled problems by structure; building one takes seconds, so build each once per process."""
+
+    def __init__(self) -> None:
+        self._problems: dict[tuple[ProblemKey, tuple[tuple[str, Any], ...]], CompiledProblem] = {}
+        self._lock = threading.Lock()
+
+    def get(self, key: ProblemKey, ipopt: dict[str, Any]) -> CompiledProblem:
+        ck = (key, tuple(sorted(ipopt.items())))
+        with self._lock:
+            prob = self._problems.get(ck)
+            if prob is None:
+                prob = CompiledProblem(key, ipopt)
+                self._problems[ck] = prob
+            return prob
+
+    def __len__(self) -> int:
+        return len(self._problems)
+
+
+DEFAULT_CACHE = ProblemCache()
+
+
+def node_times(scenario: Scenario, substeps: int) -> np.ndarray:
+    """Times [s] of the NM + 1 shooting nodes (quadrature samples)."""
+    nm = scenario.horizon.steps * substeps
+    return np.linspace(0.0, scenario.horizon.duration, nm + 1)
+
+
+def choose_substeps(scenario: Scenario, options: PlannerOptions) -> int:
+    """M such that the ego moves at most ``sample_spacing`` between quadrature samples."""
+    ego = scenario.ego
+    vmax = ego.speed + max(ego.accel_limits[1], 0.0) * scenario.horizon.duration
+    travel = vmax * scenario.horizon.dt
+    return int(min(options.max_substeps, max(1, math.ceil(travel / options.sample_spacing - 1e-9))))
+
+
+@dataclass
+class Transcription:
+    """A scenario mapped onto one compiled problem: slots, parameters, bounds."""
+
+    key: ProblemKey
+    obstacles: list[Obstacle]  # in slot order
+    params: ProblemParams
+    x0: np.ndarray
+    lbw: np.ndarray
+    ubw: np.ndarray
+    lbg: np.ndarray
+    ubg: np.ndarray
+    j1_ref: float  # J1 scale denominator C_ref^2 V_ref^2 dt
+
+
+def transcribe(scenario: Scenario, options: PlannerOptions) -> Transcription:
+    """Map ``scenario`` onto the parameters and bounds of its compiled problem."""
+    ego, hz = scenario.ego, scenario.horizon
+    fp = footprint_of(ego)
+    rel = relevant_obstacles(scenario, fp)
+    ell = [o for o in rel if shape_code(o) != SHAPE_RECTANGLE]
+    rect = [o for o in rel if shape_code(o) == SHAPE_RECTANGLE]
+    m = choose_substeps(scenario, options)
+    key = ProblemKey(hz.steps, m, _bucket(len(ell)), _bucket(len(rect)), len(fp.offsets))
+    n = hz.steps
+    t = node_times(scenario, m)
+    static = np.zeros((key.n_slots, SLOT_STATIC))
+    static[:, :3] = 1.0  # harmless a, b, d for empty slots (C = 0)
+    dynamic = np.zeros((key.n_nodes, key.n_slots, SLOT_DYNAMIC))
+    dynamic[..., 0] = 1e4  # empty slots far away
+    dynamic[..., 2] = 1.0
+    slots = list(range(len(ell))) + list(range(key.n_ellipse, key.n_ellipse + len(rect)))
+    ordered = ell + rect
+    for slot, o in zip(slots, ordered):
+        g = obstacle_geometry(o, fp)
+        static[slot] = (g.a, g.b, g.d, scenario.severity_value(o))
+        dynamic[:, slot, :] = obstacle_samples(o, t)
+    c_ref = max([scenario.severity_value(o) for o in ordered] + [1.0])
+    v_ref = max(ego.speed, 1.0)
+    j1_ref = c_ref**2 * v_ref**2 * hz.dt
+    steer_ref = max(abs(ego.steering_limits[0]), abs(ego.steering_limits[1]))
+    acc_ref = max(abs(ego.accel_limits[0]), abs(ego.accel_limits[1]), 1.0)
+    params = ProblemParams(
+        dt=hz.dt,
+        wheelbase=ego.wheelbase,
+        steering_lag=ego.steering_lag,
+        j1_scale=1.0 / j1_ref,
+        j2_scale=1.0 / (steer_ref**2 * hz.duration),
+        accel_scale=1.0 / (acc_ref**2 * hz.duration),
+        offsets=np.asarray(fp.offsets, dtype=float),
+        slots=SlotData(static, dynamic),
+    )
+    x0 = np.array([*ego.position, ego.heading, ego.speed, ego.steering], dtype=float)
+    lbx = np.full((key.n_nodes, NX), -np.inf)
+    ubx = np.full((key.n_nodes, NX), np.inf)
+    lbx[:, 3] = 0.0  # no reversing
+    lbx[0], ubx[0] = x0, x0
+    lbu = np.tile([ego.accel_limits[0], ego.steering_limits[0]], (n, 1))
+    ubu = np.tile([ego.accel_limits[1], ego.steering_limits[1]], (n, 1))
+    lat = math.inf if ego.lateral_accel_limit is None else ego.lateral_accel_limit
+    nm = key.n_nodes - 1
+    lbg = np.concatenate([np.zeros(NX * nm), np.full(nm, -lat), [-np.inf]])
+    ubg = np.concatenate([np.zeros(NX * nm), np.full(nm, lat), [np.inf]])
+    return Transcription(
+        key, ordered, params, x0,
+        CompiledProblem.join(lbx, lbu), CompiledProblem.join(ubx, ubu), lbg, ubg, j1_ref,
+    )
+
+
+# --------------------------------------------------------------------------- local solves
+
+_IPOPT_STATUS: dict[str, Status] = {
+    "Solve_Succeeded": "optimal",
+    "Solved_To_Acceptable_Level": "acceptable",
+}
+
+
+@dataclass
+class LocalSolution:
+    status: Status
+    message: str
+    w: np.ndarray
+    lam_g: np.ndarray
+    lam_x: np.ndarray
+    J1: float
+    iterations: int
+    seconds: float
+
+
+def _local_solve(
+    prob: CompiledProblem,
+    tr: Transcription,
+    p: np.ndarray,
+    w0: np.ndarray,
+    ubg: np.ndarray,
+    wall: float,
+    lam: tuple[np.ndarray, np.ndarray] | None = None,
+) -> LocalSolution:
+    """One IPOPT run; the result is always re-simulated so that its states follow its controls."""
+    start = time.perf_counter()
+    args: dict[str, Any] = {"x0": w0, "p": p, "lbx": tr.lbw, "ubx": tr.ubw, "lbg": tr.lbg, "ubg": ubg}
+    if lam is not None:
+        args["lam_g0"], args["lam_x0"] = lam
+    with prob.checkout(wall) as solver:
+        res = solver(**args)
+        stats = solver.stats()
+    ret = str(stats.get("return_status", "unknown"))
+    status = _IPOPT_STATUS.get(ret, "best_effort")
+    w = _resimulate(prob, tr, prob.split(np.asarray(res["x"]).reshape(-1))[1])
+    j1 = float(prob.j1_function(w, p)[0])
+    return LocalSolution(
+        status, ret.replace("_", " ").lower(), w, np.asarray(res["lam_g"]).reshape(-1),
+        np.asarray(res["lam_x"]).reshape(-1), j1, int(stats.get("iter_count", 0)),
+        time.perf_counter() - start,
+    )
+
+
+def _resimulate(prob: CompiledProblem, tr: Transcription, controls: np.ndarray) -> np.ndarray:
+    """Decision vector whose node states integrate ``controls`` (clipped to their bounds) exactly."""
+    nu = controls.size
+    us = np.clip(controls, tr.lbw[-nu:].reshape(controls.shape), tr.ubw[-nu:].reshape(controls.shape))
+    m = prob.key.substeps
+    p = tr.params
+    xs = simulate(tr.x0, np.repeat(us, m, axis=0), p.dt / m, p.wheelbase, p.steering_lag, 1)
+    return CompiledProblem.join(xs, us)
+
+
+def _lateral_ok(prob: CompiledProblem, tr: Transcription, w: np.ndarray, tol: float = 1e-3) -> bool:
+    xs, _ = prob.split(w)
+    lat = xs[1:, 3] ** 2 * np.tan(xs[1:, 4]) / tr.params.wheelbase
+    nm = prob.n_nodes - 1
+    return bool(np.all(np.abs(lat) <= tr.ubg[NX * nm : NX * nm + nm] + tol))
+
+
+# --------------------------------------------------------------------------- plan
+
+def _trajectory(prob: CompiledProblem, tr: Transcription, w: np.ndarray) -> Trajectory:
+    """The plan at the N + 1 control nodes."""
+    xs, us = prob.split(w)
+    t = np.arange(prob.key.steps + 1) * tr.params.dt
+    return Trajectory(t, xs[:: prob.key.substeps].copy(), us.copy())
+
+
+def _worse(a: Status, b: Status) -> Status:
+    return a if STATUS_ORDER[a] >= STATUS_ORDER[b] else b
+
+
+def plan(
+    scenario: Scenario,
+    previous: PlanResult | None = None,
+    options: PlannerOptions | None = None,
+    progress: ProgressFn | None = None,
+    cache: ProblemCache | None = None,
+) -> PlanResult:
+    """Plan the minimum-collision-severity path of ``scenario`` (both levels).
+
+    ``previous``: a plan of a nearby scenario (same horizon); its level-1 and level-2 solutions
+    warm-start the search, which then only adds the straight and braking seeds as a check.
+    """
+    options = options or PlannerOptions()
+    cache = cache or DEFAULT_CACHE
+    t_start = time.perf_counter()
+    deadline = t_start + options.time_budget_s
+    tr = transcribe(scenario, options)
+    t_build = time.perf_counter()
+    prob = cache.get(tr.key, options.ipopt)
+    build_s = time.perf_counter() - t_build
+    deadline += build_s  # building is a one-time cost, not the plan's
+    n = tr.key.steps
+
+    p1 = prob.pack(tr.params, (1.0, options.regularisation, options.regularisation))
+    seeds: list[Seed]
+    warm = previous is not None and len(previous.level1.controls) == n
+    if warm:
+        assert previous is not None
+        seeds = [
+            Seed("previous_level1", previous.level1.controls, previous.level1.states),
+            Seed("previous_level2", previous.level2.controls, previous.level2.states),
+        ]
+        seeds += [s for s in make_seeds(scenario, tr.obstacles, 12) if s.name in ("straight",)]
+    else:
+        seeds = make_seeds(scenario, tr.obstacles, options.max_seeds)
+
+    def run(seed: Seed) -> tuple[Seed, LocalSolution | None]:
+        remaining = deadline - time.perf_counter()
+        if remaining <= 0.01:
+            return seed, None
+        w0 = _resimulate(prob, tr, seed.controls)
+        return seed, _local_solve(prob, tr, p1, w0, tr.ubg, remaining)
+
+    t1 = time.perf_counter()
+    results: list[tuple[Seed, LocalSolution | None]] = []
+    done = 0
+    if options.workers > 1 and len(seeds) > 1:
+        with ThreadPoolExecutor(options.workers) as pool:
+            for item in pool.map(run, seeds):
+                results.append(item)
+                done += 1
+                if progress:
+                    progress(f"level 1: {done}/{len(seeds)} starts")
+    else:
+        for seed in seeds:
+            results.append(run(seed))
+            done += 1
+            if progress:
+                progress(f"level 1: {done}/{len(seeds)} starts")
+    level1_s = time.perf_counter() - t1
+
+    candidates: list[Candidate] = []
+    feasible: list[tuple[Candidate, LocalSolution]] = []
+    for seed, sol in results:
+        if sol is None:
+            w = _resimulate(prob, tr, seed.controls)
+            j1 = float(prob.j1_function(w, p1)[0])
+            cand = Candidate(seed.name, j1, "best_effort", 0, "not solved: time budget spent", _trajectory(prob, tr, w))
+            sol = LocalSolution("best_effort", cand.message, w, np.zeros(tr.lbg.size), np.zeros(tr.lbw.size), j1, 0, 0.0)
+        else:
+            cand = Candidate(seed.name, sol.J1, sol.status, sol.iterations, sol.message, _trajectory(prob, tr, sol.w))
+        candidates.append(cand)
+        if _lateral_ok(prob, tr, sol.w):
+            feasible.append((cand, sol))
+
+    t2 = time.perf_counter()
+    if not feasible:
+        best_c = min(candidates, key=lambda c: c.J1)
+        w = _resimulate(prob, tr, best_c.trajectory.controls)
+        return _finish(scenario, tr, prob, "failed",
+                       "no start satisfies the lateral-acceleration limit: the initial state already exceeds it",
+                       best_c.J1, w, best_c.J1, w, candidates, t_start, level1_s, 0.0, build_s)
+    # best J1; among near-equal ones prefer a converged solution
+    best_c, best = min(feasible, key=lambda cs: (cs[1].J1 * (1 + 1e-9), STATUS_ORDER[cs[1].status]))
+    j1_star = best.J1
+    eps = max(scenario.epsilon * j1_star, options.epsilon_floor * tr.j1_ref)
+    ubg2 = tr.ubg.copy()
+    ubg2[-1] = 1.0
+    p2 = prob.pack(tr.params, (0.0, 1.0, options.regularisation), 1.0 / (j1_star + eps))
+    status: Status = best.status
+    message = f"level 1 best of {len(candidates)} starts: {best_c.seed}"
+    remaining = deadline - time.perf_counter()
+    w2 = best.w
+    j1_2 = j1_star
+    if remaining > 0.01:
+        sol2 = _local_solve(prob, tr, p2, best.w, ubg2, remaining, (best.lam_g, best.lam_x))
+        ok = sol2.J1 <= j1_star + eps * (1 + 1e-6) and _lateral_ok(prob, tr, sol2.w)
+        if ok:
+            w2, j1_2 = sol2.w, sol2.J1
+            status = _worse(status, sol2.status)
+            if sol2.status == "best_effort":
+                message += f"; level 2 stopped early ({sol2.message}), its last feasible iterate is used"
+        else:
+            status = "best_effort"
+            message += f"; level 2 did not keep J1 <= J1* + eps ({sol2.message}), the level-1 path is used"
+    else:
+        status = "best_effort"
+        message += "; time budget spent before level 2, the level-1 path is used"
+    if any(sol is None for _, sol in results):
+        status = "best_effort"
+        message += "; some starts were skipped for the time budget"
+    level2_s = time.perf_counter() - t2
+    return _finish(scenario, tr, prob, status, message, j1_star, best.w, j1_2, w2, candidates,
+                   t_start, level1_s, level2_s, build_s)
+
+
+def _finish(
+    scenario: Scenario, tr: Transcription, prob: CompiledProblem, status: Status, message: str,
+    j1_1: float, w1: np.ndarray, j1_2: float, w2: np.ndarray, candidates: list[Candidate],
+    t_start: float, level1_s: float, level2_s: float, build_s: float,
+) -> PlanResult:
+    traj1 = _trajectory(prob, tr, w1)
+    traj2 = _trajectory(prob, tr, w2)
+    j2 = float(tr.params.dt * np.sum(traj2.controls[:, 1] ** 2))
+    # severity report on the quadrature sample grid, all obstacles (pruned ones included)
+    from planner.evaluate import fine_states
+
+    t, xs = fine_states(scenario, traj2.controls, 2 * prob.key.substeps)
+    by_obs = severity_along(scenario, t, xs)
+    total_s = time.perf_counter() - t_start - build_s
+    return PlanResult(
+        status=status,
+        message=message,
+        J1_level1=j1_1,
+        level1=traj1,
+        J1_level2=j1_2,
+        J2_level2=j2,
+        level2=traj2,
+        severity=SeverityProfile(t, by_obs),
+        candidates=candidates,
+        timing={"total_s": total_s, "level1_s": level1_s, "level2_s": level2_s, "build_s": build_s},
+        info={
+            "substeps": prob.key.substeps,
+            "slots": {"ellipse": prob.key.n_ellipse, "rectangle": prob.key.n_rect},
+            "planned_obstacles": [o.id for o in tr.obstacles],
+            "epsilon_abs": max(scenario.epsilon * j1_1, 0.0),
+        },
+    )
