@@ -112,6 +112,7 @@ IPOPT_DEFAULTS: dict[str, Any] = {
     "print_level": 0,
     "sb": "yes",
     "tol": 1e-7,
+    "constr_viol_tol": 1e-7,
     "acceptable_tol": 1e-4,
     "acceptable_iter": 5,
     "max_iter": 200,

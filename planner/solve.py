@@ -45,7 +45,9 @@ class PlannerOptions:
     max_seeds: int = 12
     sample_spacing: float = 0.35
     """Largest ego travel [m] between two samples of the J1 quadrature (chooses M)."""
-    max_substeps: int = 6
+    samples_per_feature: float = 8.0
+    """At least this many samples across the narrowest obstacle (no tunnelling)."""
+    max_substeps: int = 12
     epsilon_floor: float = 1e-6
     """Absolute floor of epsilon in units of the J1 scale (C_ref^2 V_ref^2 dt)."""
     regularisation: float = 1e-4
@@ -94,12 +96,23 @@ def node_times(scenario: Scenario, substeps: int) -> np.ndarray:
     return np.linspace(0.0, scenario.horizon.duration, nm + 1)
 
 
-def choose_substeps(scenario: Scenario, options: PlannerOptions) -> int:
-    """M such that the ego moves at most ``sample_spacing`` between quadrature samples."""
+def choose_substeps(scenario: Scenario, obstacles: list[Obstacle], options: PlannerOptions) -> int:
+    """M such that consecutive quadrature samples are at most ``spacing`` apart along the path.
+
+    ``spacing`` is ``sample_spacing``, or less where a thin obstacle needs it: the narrowest
+    relevant obstacle (core plus fuzzy band, grown by the footprint radius) is crossed by at
+    least ``samples_per_feature`` samples, so the quadrature cannot step over it.
+    """
     ego = scenario.ego
+    fp = footprint_of(ego)
+    spacing = options.sample_spacing
+    for o in obstacles:
+        g = obstacle_geometry(o, fp)
+        width = 2.0 * min(g.a, g.b) * (1.0 + g.d)
+        spacing = min(spacing, width / options.samples_per_feature)
     vmax = ego.speed + max(ego.accel_limits[1], 0.0) * scenario.horizon.duration
     travel = vmax * scenario.horizon.dt
-    return int(min(options.max_substeps, max(1, math.ceil(travel / options.sample_spacing - 1e-9))))
+    return int(min(options.max_substeps, max(1, math.ceil(travel / spacing - 1e-9))))
 
 
 @dataclass
@@ -124,7 +137,7 @@ def transcribe(scenario: Scenario, options: PlannerOptions) -> Transcription:
     rel = relevant_obstacles(scenario, fp)
     ell = [o for o in rel if shape_code(o) != SHAPE_RECTANGLE]
     rect = [o for o in rel if shape_code(o) == SHAPE_RECTANGLE]
-    m = choose_substeps(scenario, options)
+    m = choose_substeps(scenario, rel, options)
     key = ProblemKey(hz.steps, m, _bucket(len(ell)), _bucket(len(rect)), len(fp.offsets))
     n = hz.steps
     t = node_times(scenario, m)
@@ -345,7 +358,7 @@ def plan(
     j1_2 = j1_star
     if remaining > 0.01:
         sol2 = _local_solve(prob, tr, p2, best.w, ubg2, remaining, (best.lam_g, best.lam_x))
-        ok = sol2.J1 <= j1_star + eps * (1 + 1e-6) and _lateral_ok(prob, tr, sol2.w)
+        ok = sol2.J1 <= (j1_star + eps) * (1 + 1e-4) and _lateral_ok(prob, tr, sol2.w)
         if ok:
             w2, j1_2 = sol2.w, sol2.J1
             status = _worse(status, sol2.status)
@@ -353,7 +366,8 @@ def plan(
                 message += f"; level 2 stopped early ({sol2.message}), its last feasible iterate is used"
         else:
             status = "best_effort"
-            message += f"; level 2 did not keep J1 <= J1* + eps ({sol2.message}), the level-1 path is used"
+            message += (f"; level 2 did not keep J1 <= J1* + eps (J1 = {sol2.J1:.6g} > {j1_star + eps:.6g}, "
+                        f"{sol2.message}), the level-1 path is used")
     else:
         status = "best_effort"
         message += "; time budget spent before level 2, the level-1 path is used"

@@ -1,0 +1,130 @@
+"""The two-level planner: level-2 contract, re-simulation, quadrature, scaling, budget, warm start."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from planner import PlannerOptions, PlanResult, Scenario, plan
+from planner.evaluate import fine_j1
+from planner.solve import DEFAULT_CACHE, _resimulate, transcribe
+from planner.vehicle import simulate
+from tests.conftest import street
+
+PEDESTRIAN_AHEAD = [{"id": "ped", "kind": "pedestrian", "position": [14.0, 0.3], "fuzziness": 0.5}]
+CAR_AND_PEDESTRIAN = [
+    {"id": "car", "kind": "car", "position": [15.0, 0.0]},
+    {"id": "ped", "kind": "pedestrian", "position": [14.0, 2.6], "heading": -1.5708, "speed": 1.0},
+]
+
+
+def _j2(controls: np.ndarray, dt: float) -> float:
+    return float(dt * np.sum(controls[:, 1] ** 2))
+
+
+def test_level2_keeps_severity_bound_and_lowers_steering(scenario1: Scenario, plan1: PlanResult) -> None:
+    eps = max(scenario1.epsilon * plan1.J1_level1, 0.0)
+    assert plan1.status in ("optimal", "acceptable")
+    assert plan1.J1_level2 <= (plan1.J1_level1 + eps + plan1.info["epsilon_abs"]) * (1 + 1e-4)
+    assert plan1.J1_level2 <= plan1.J1_level1 + plan1.info["epsilon_abs"] * (1 + 1e-3)
+    dt = scenario1.horizon.dt
+    assert plan1.J2_level2 <= _j2(plan1.level1.controls, dt) * (1 + 1e-6)
+    assert plan1.J2_level2 == pytest.approx(_j2(plan1.level2.controls, dt), rel=1e-9)
+
+
+def test_best_candidate_is_level1(plan1: PlanResult) -> None:
+    assert len(plan1.candidates) >= 8
+    seeds = {c.seed for c in plan1.candidates}
+    assert {"straight", "brake"} <= seeds
+    assert any(s.startswith("swerve_left") for s in seeds) and any(s.startswith("swerve_right") for s in seeds)
+    assert min(c.J1 for c in plan1.candidates) == pytest.approx(plan1.J1_level1, rel=1e-9)
+
+
+@pytest.mark.parametrize("level", ["level1", "level2"])
+def test_states_are_integrated_controls(scenario1: Scenario, plan1: PlanResult, level: str) -> None:
+    traj = getattr(plan1, level)
+    ego = scenario1.ego
+    x0 = np.array([*ego.position, ego.heading, ego.speed, ego.steering])
+    fine = simulate(x0, traj.controls, scenario1.horizon.dt, ego.wheelbase, ego.steering_lag, substeps=40)
+    assert np.max(np.hypot(fine[:, 0] - traj.states[:, 0], fine[:, 1] - traj.states[:, 1])) < 0.01
+    lo, hi = ego.steering_limits
+    assert np.all(traj.controls[:, 1] >= lo - 1e-9) and np.all(traj.controls[:, 1] <= hi + 1e-9)
+    lat = traj.states[:, 3] ** 2 * np.tan(traj.states[:, 4]) / ego.wheelbase
+    assert np.all(np.abs(lat) <= ego.lateral_accel_limit + 1e-3)
+
+
+def test_reported_j1_matches_fine_quadrature(scenario1: Scenario, plan1: PlanResult) -> None:
+    for traj, j1 in ((plan1.level1, plan1.J1_level1), (plan1.level2, plan1.J1_level2)):
+        assert j1 == pytest.approx(fine_j1(scenario1, traj.controls, per_interval=10), rel=0.02)
+
+
+@pytest.mark.parametrize("x_ped", [14.0, 14.12, 14.25, 14.37])
+def test_no_tunnelling_through_a_thin_pedestrian_with_point_footprint(x_ped: float) -> None:
+    # 60 steps over 3 s at 10 m/s: 0.5 m per interval, wider than the 0.6 m pedestrian's core;
+    # driving straight through it at any phase between samples, the compiled J1 must see it.
+    sc = street([{**PEDESTRIAN_AHEAD[0], "position": [x_ped, 0.0]}], footprint="point")
+    sc = sc.model_copy(update={"horizon": sc.horizon.model_copy(update={"duration": 3.0, "steps": 60})})
+    opts = PlannerOptions()
+    tr = transcribe(sc, opts)
+    prob = DEFAULT_CACHE.get(tr.key, opts.ipopt)
+    controls = np.zeros((60, 2))
+    w = _resimulate(prob, tr, controls)
+    j1 = float(prob.j1_function(w, prob.pack(tr.params, (1.0, 0.0, 0.0)))[0])
+    fine = fine_j1(sc, controls, per_interval=10)
+    assert fine > 1000.0  # a real hit: C^2 V^2 over the crossing time
+    assert j1 == pytest.approx(fine, rel=0.02)
+
+
+def test_planned_candidates_agree_with_fine_quadrature() -> None:
+    sc = street(CAR_AND_PEDESTRIAN, footprint="point")
+    res = plan(sc)
+    floor = 1e-6 * 40.0**2 * 10.0**2 * sc.horizon.dt
+    for c in res.candidates:
+        assert c.J1 == pytest.approx(fine_j1(sc, c.trajectory.controls, per_interval=10), rel=0.02, abs=floor)
+
+
+def test_severity_scale_does_not_change_the_plan() -> None:
+    base = street(CAR_AND_PEDESTRIAN)
+    scaled = base.model_copy(update={"severity_table": {k: 10.0 * v for k, v in base.severity_table.items()}})
+    r1, r10 = plan(base), plan(scaled)
+    assert r10.J1_level1 == pytest.approx(100.0 * r1.J1_level1, rel=0.02)
+    assert np.max(np.abs(r1.level1.states[:, :2] - r10.level1.states[:, :2])) < 0.05
+
+
+def test_result_json_shape(scenario1: Scenario, plan1: PlanResult) -> None:
+    d = json.loads(json.dumps(plan1.to_dict()))
+    n = scenario1.horizon.steps
+    for level in ("level1", "level2"):
+        tr = d[level]["trajectory"]
+        assert all(len(tr[k]) == n + 1 for k in ("t", "x", "y", "heading", "speed", "steering"))
+        assert all(len(tr[k]) == n for k in ("accel", "steering_cmd"))
+    assert set(d["severity"]["by_obstacle"]) == {o.id for o in scenario1.obstacles}
+    total = np.sum([v for v in d["severity"]["by_obstacle"].values()], axis=0)
+    assert np.allclose(total, d["severity"]["total"])
+    assert {"seed", "J1", "status"} <= set(d["candidates"][0])
+    assert {"total_s", "level1_s", "level2_s"} <= set(d["timing"])
+    assert d["status"] in ("optimal", "acceptable", "best_effort", "failed")
+
+
+def test_budget_overrun_returns_best_effort_with_a_path() -> None:
+    sc = street(CAR_AND_PEDESTRIAN)
+    plan(sc)  # build the problem outside the budget
+    res = plan(sc, options=PlannerOptions(time_budget_s=0.02))
+    assert res.status == "best_effort"
+    assert "budget" in res.message
+    assert res.level2.states.shape == (sc.horizon.steps + 1, 5)
+    assert np.isfinite(res.J1_level2)
+
+
+def test_warm_replan_after_moving_an_obstacle() -> None:
+    sc = street(CAR_AND_PEDESTRIAN)
+    first = plan(sc)
+    moved = sc.model_copy(deep=True)
+    moved.obstacles[0].position = (16.0, 0.0)
+    warm = plan(moved, previous=first)
+    cold = plan(moved)
+    assert any(c.seed == "previous_level1" for c in warm.candidates)
+    assert warm.status in ("optimal", "acceptable")
+    assert warm.J1_level1 <= cold.J1_level1 * 1.05 + 1e-6
