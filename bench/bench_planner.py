@@ -1,0 +1,92 @@
+"""Planner benchmark: build, cold plan, warm re-plan and one local level-1 solve per paper scenario.
+
+Prints medians and spreads and writes them as JSON (``--out``).  Run ``make bench``; pin the run to
+one core with ``taskset -c 0`` to report against the one-core targets (cold <= 100 ms, warm <= 20 ms).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+from planner import PlannerOptions, load_scenario, plan
+from planner.ocp import CompiledProblem
+from planner.seeds import make_seeds
+from planner.solve import DEFAULT_CACHE, _local_solve, _resimulate, transcribe
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIOS = ["scenario1.json", "scenario2.json", "scenario2_child.json"]
+
+
+def _stats(samples: list[float]) -> dict[str, Any]:
+    return {
+        "median_ms": 1000 * statistics.median(samples),
+        "min_ms": 1000 * min(samples),
+        "max_ms": 1000 * max(samples),
+        "n": len(samples),
+    }
+
+
+def _time(fn: Callable[[], object], repeats: int) -> list[float]:
+    out = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t)
+    return out
+
+
+def bench_scenario(name: str, repeats: int, build_repeats: int, workers: int) -> dict[str, Any]:
+    sc = load_scenario(ROOT / "scenarios" / name)
+    opts = PlannerOptions(workers=workers)
+    tr = transcribe(sc, opts)
+    build = _time(lambda: CompiledProblem(tr.key, opts.ipopt), build_repeats)
+    prob = DEFAULT_CACHE.get(tr.key, opts.ipopt)
+    base = plan(sc, options=opts)  # warms the solver instances
+    cold = _time(lambda: plan(sc, options=opts), repeats)
+    moved = sc.model_copy(deep=True)
+    target = next(o for o in moved.obstacles if o.id in base.info["planned_obstacles"])
+    target.position = (target.position[0] + 1.0, target.position[1])
+    warm = _time(lambda: plan(moved, previous=base, options=opts), repeats)
+    seed = make_seeds(sc, tr.obstacles)[0]
+    p1 = prob.pack(tr.params, (1.0, opts.regularisation, opts.regularisation))
+    w0 = _resimulate(prob, tr, seed.controls)
+    local = _time(lambda: _local_solve(prob, tr, p1, w0, tr.ubg, 60.0), repeats)
+    return {
+        "scenario": name,
+        "key": tr.key.__dict__,
+        "starts": len(base.candidates),
+        "status": base.status,
+        "build": _stats(build),
+        "cold_plan": _stats(cold),
+        "warm_replan": _stats(warm),
+        "local_level1_solve": _stats(local),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--build-repeats", type=int, default=2)
+    ap.add_argument("--workers", type=int, default=PlannerOptions().workers)
+    ap.add_argument("--out", type=Path, default=None)
+    args = ap.parse_args()
+    rows = [bench_scenario(n, args.repeats, args.build_repeats, args.workers) for n in SCENARIOS]
+    print(f"{'scenario':<24}{'build':>22}{'cold plan':>22}{'warm re-plan':>22}{'local L1':>22}   (median [min-max] ms)")
+    for r in rows:
+        cells = [f"{r[k]['median_ms']:.0f} [{r[k]['min_ms']:.0f}-{r[k]['max_ms']:.0f}]"
+                 for k in ("build", "cold_plan", "warm_replan", "local_level1_solve")]
+        print(f"{r['scenario']:<24}" + "".join(f"{c:>22}" for c in cells))
+    if args.out:
+        meta = {"python": platform.python_version(), "machine": platform.machine(), "workers": args.workers,
+                "date": time.strftime("%Y-%m-%d %H:%M")}
+        args.out.write_text(json.dumps({"meta": meta, "results": rows}, indent=2) + "\n", encoding="utf-8")
+
+
+if __name__ == "__main__":
+    main()
