@@ -11,8 +11,9 @@ import json
 import platform
 import statistics
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from planner import PlannerOptions, load_scenario, plan
 from planner.ocp import CompiledProblem

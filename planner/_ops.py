@@ -8,8 +8,9 @@ Python's arithmetic operators already work on both; only named functions differ.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import casadi as ca
 import numpy as np

@@ -27,9 +27,10 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any, Iterator
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -175,7 +176,7 @@ class CompiledProblem:
         self._idle.append(self._new_instance())
         self.j1_function = ca.Function("j1", [w, p], [j1, cost])
 
-    def _new_instance(self) -> "_Instance":
+    def _new_instance(self) -> _Instance:
         callback = _DeadlineCallback(self.n_w, self.n_g, self.n_p)
         opts = {"print_time": False, "error_on_fail": False, "iteration_callback": callback,
                 "ipopt": self._ipopt}
@@ -227,7 +228,7 @@ class CompiledProblem:
 @dataclass
 class _Instance:
     solver: ca.Function
-    callback: "_DeadlineCallback"
+    callback: _DeadlineCallback
 
 
 class _DeadlineCallback(ca.Callback):  # type: ignore[misc]

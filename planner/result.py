@@ -41,7 +41,7 @@ class Trajectory:
         }
 
     @staticmethod
-    def from_dict(d: dict[str, Any]) -> "Trajectory":
+    def from_dict(d: dict[str, Any]) -> Trajectory:
         states = np.column_stack([d[k] for k in ("x", "y", "heading", "speed", "steering")])
         controls = np.column_stack([d[k] for k in ("accel", "steering_cmd")])
         return Trajectory(np.asarray(d["t"], dtype=float), states.astype(float), controls.astype(float))

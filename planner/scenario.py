@@ -141,14 +141,16 @@ class Obstacle(_Model):
     @model_validator(mode="before")
     @classmethod
     def _defaults_from_kind(cls, data: Any) -> Any:
-        if isinstance(data, dict) and data.get("kind") in {k.value for k in ObstacleKind}:
+        kind = data.get("kind") if isinstance(data, dict) else None
+        if isinstance(kind, str) and kind in {k.value for k in ObstacleKind}:
             shape, length, width = KIND_DEFAULTS[ObstacleKind(data["kind"])]
             data = dict(data)
             data.setdefault("shape", shape)
             data.setdefault("length", length)
             data.setdefault("width", width if data["shape"] != "circle" else data["length"])
             traj = data.get("trajectory")
-            if traj and "position" not in data and isinstance(traj, list) and len(traj[0]) == 4:
+            if (traj and "position" not in data and isinstance(traj, list)
+                    and isinstance(traj[0], (list, tuple)) and len(traj[0]) == 4):
                 data["position"] = traj[0][1:3]
                 data.setdefault("heading", traj[0][3])
         return data
@@ -251,7 +253,7 @@ class Scenario(_Model):
             v = {"preset": v}
         if isinstance(v, dict) and "preset" in v:
             name = v["preset"]
-            if name not in SEVERITY_PRESETS:
+            if not isinstance(name, str) or name not in SEVERITY_PRESETS:
                 raise ValueError(f"unknown preset {name!r}; known: {', '.join(SEVERITY_PRESETS)}")
             v = {**SEVERITY_PRESETS[name], **{k: c for k, c in v.items() if k != "preset"}}
         if isinstance(v, dict):
@@ -318,6 +320,8 @@ def load_scenario(path: str | Path) -> Scenario:
         text = p.read_text(encoding="utf-8")
     except OSError as err:
         raise ScenarioError([("", f"cannot read file: {err.strerror or err}")], str(p)) from None
+    except UnicodeDecodeError as err:
+        raise ScenarioError([("", f"not UTF-8 text (byte {err.start}): {err.reason}")], str(p)) from None
     try:
         data = json.loads(text, parse_constant=_reject_constant)
     except json.JSONDecodeError as err:

@@ -13,8 +13,9 @@ eq. (2)/(4), so the fuzzy band is about ``d * a`` wide along the heading and ``d
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any
 
 from planner._ops import Ops, ops_for
 
@@ -136,11 +137,11 @@ class Footprint:
     radius: float
 
     @staticmethod
-    def point() -> "Footprint":
+    def point() -> Footprint:
         return Footprint((0.0,), 0.0)
 
     @staticmethod
-    def discs(length: float, width: float, wheelbase: float, count: int = 3) -> "Footprint":
+    def discs(length: float, width: float, wheelbase: float, count: int = 3) -> Footprint:
         if count < 1:
             raise ValueError("footprint needs at least one disc")
         centre = wheelbase / 2.0

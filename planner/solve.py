@@ -10,9 +10,10 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field, replace
-from typing import Any, Callable
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -24,7 +25,7 @@ from planner.evaluate import (
     severity_along,
     shape_code,
 )
-from planner.ocp import CompiledProblem, ProblemKey, ProblemParams, SlotData, SLOT_DYNAMIC, SLOT_STATIC
+from planner.ocp import SLOT_DYNAMIC, SLOT_STATIC, CompiledProblem, ProblemKey, ProblemParams, SlotData
 from planner.result import STATUS_ORDER, Candidate, PlanResult, SeverityProfile, Status, Trajectory
 from planner.scenario import Obstacle, Scenario
 from planner.seeds import Seed, make_seeds
