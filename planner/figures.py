@@ -92,11 +92,13 @@ def plot_severity(scenario: Scenario, result: PlanResult, path: Path, top: int =
     fig, ax = plt.subplots(figsize=(8, 4))
     sev = result.severity
     ranked = sorted(sev.by_obstacle, key=lambda k: -float(sev.by_obstacle[k].max(initial=0.0)))
-    for k in ranked[:top]:
-        if sev.by_obstacle[k].max(initial=0.0) > 1e-6:
-            kind = scenario.obstacle(k).kind.value
-            ax.plot(sev.t, sev.by_obstacle[k], color=KIND_COLOURS[kind], lw=1.3, label=f"{k} ({kind})")
-    ax.plot(sev.t, sev.total, color="black", lw=2, label="total")
+    styles = ["-", "--", ":", "-."]
+    for i, k in enumerate(k for k in ranked[:top] if sev.by_obstacle[k].max(initial=0.0) > 1e-6):
+        o = scenario.obstacle(k)
+        # colour by kind (as in the path figure), line style tells obstacles of one kind apart
+        ax.plot(sev.t, sev.by_obstacle[k], color=KIND_COLOURS[o.kind.value], ls=styles[i % len(styles)], lw=1.5,
+                label=f"{k} ({o.kind.value}, C={scenario.severity_value(o):g})", zorder=2)
+    ax.plot(sev.t, sev.total, color="black", lw=2.5, alpha=0.45, label="total", zorder=1)
     ax.set_xlabel("t [s]")
     ax.set_ylabel("collision severity cs = C·V_r·f_d")
     ax.set_title("Collision severity along the planned path")
