@@ -430,30 +430,20 @@ def test_shape_functions_numpy_equals_casadi(name):
         assert float(caf(*args)) == pytest.approx(ref[i], rel=1e-12, abs=1e-15)
 
 
+def _severity_of(v, cos, sin, footprint, shape, squared):
+    """obstacle_severity with the arguments taken from the name -> value mapping ``v``."""
+    return obstacle_severity(
+        shape, v["x"], v["y"], v["h"], v["v"], footprint.offsets, v["xc"], v["yc"],
+        cos(v["oh"]), sin(v["oh"]), v["vx"], v["vy"], v["a"], v["b"], v["d"], v["C"],
+        squared=squared,
+    )
+
+
 @pytest.mark.parametrize("footprint", [Footprint.point(), DISCS])
 @pytest.mark.parametrize("shape", [SHAPE_ELLIPSE, SHAPE_RECTANGLE])
 @pytest.mark.parametrize("squared", [False, True])
 def test_obstacle_severity_numpy_equals_casadi(footprint, shape, squared):
-    s = _S
-    expr = obstacle_severity(
-        shape,
-        s["x"],
-        s["y"],
-        s["h"],
-        s["v"],
-        footprint.offsets,
-        s["xc"],
-        s["yc"],
-        ca.cos(s["oh"]),
-        ca.sin(s["oh"]),
-        s["vx"],
-        s["vy"],
-        s["a"],
-        s["b"],
-        s["d"],
-        s["C"],
-        squared=squared,
-    )
+    expr = _severity_of(_S, ca.cos, ca.sin, footprint, shape, squared)
     names = ["x", "y", "h", "v", "xc", "yc", "oh", "vx", "vy", "a", "b", "d", "C"]
     fun = _cafun(expr, names)
     rng = np.random.default_rng(2)
@@ -473,25 +463,7 @@ def test_obstacle_severity_numpy_equals_casadi(footprint, shape, squared):
         "d": rng.uniform(0.1, 1.5, n),
         "C": rng.uniform(0, 200, n),
     }
-    ref = obstacle_severity(
-        shape,
-        vals["x"],
-        vals["y"],
-        vals["h"],
-        vals["v"],
-        footprint.offsets,
-        vals["xc"],
-        vals["yc"],
-        np.cos(vals["oh"]),
-        np.sin(vals["oh"]),
-        vals["vx"],
-        vals["vy"],
-        vals["a"],
-        vals["b"],
-        vals["d"],
-        vals["C"],
-        squared=squared,
-    )
+    ref = _severity_of(vals, np.cos, np.sin, footprint, shape, squared)
     assert np.count_nonzero(ref > 1e-3) > n // 10
     for i in range(n):
         got = float(fun(*[vals[k][i] for k in names]))
