@@ -51,8 +51,11 @@ def bench_scenario(name: str, repeats: int, build_repeats: int, workers: int) ->
     base = plan(sc, options=opts)  # warms the solver instances
     cold = _time(lambda: plan(sc, options=opts), repeats)
     moved = sc.model_copy(deep=True)
-    target = next(o for o in moved.obstacles if o.id in base.info["planned_obstacles"])
-    target.position = (target.position[0] + 1.0, target.position[1])
+    # the obstacle a workshop participant would drag: the largest contributor that is not a building
+    ranked = [oid for oid, _, _ in base.top_contributors(len(sc.obstacles))]
+    movable = [o for o in moved.obstacles if o.kind.value not in ("building", "bus_station")]
+    target = min(movable, key=lambda o: ranked.index(o.id) if o.id in ranked else len(ranked))
+    target.position = (target.position[0], target.position[1] + 1.0)  # 1 m across the road
     warm = _time(lambda: plan(moved, previous=base, options=opts), repeats)
     seed = make_seeds(sc, tr.obstacles)[0]
     p1 = prob.pack(tr.params, (1.0, opts.regularisation, opts.regularisation))
@@ -62,6 +65,7 @@ def bench_scenario(name: str, repeats: int, build_repeats: int, workers: int) ->
         "scenario": name,
         "key": tr.key.__dict__,
         "starts": len(base.candidates),
+        "moved": target.id,
         "status": base.status,
         "build": _stats(build),
         "cold_plan": _stats(cold),

@@ -28,7 +28,8 @@ def _summary(scenario: Scenario, result: PlanResult) -> str:
         lines.append("  none: the plan stays clear of every obstacle")
     for oid, peak, share in top:
         o = scenario.obstacle(oid)
-        lines.append(f"  {oid:<22} {o.kind.value:<12} C={scenario.severity_value(o):<6g} peak {peak:9.3f}  {100 * share:5.1f} %")
+        c_val = scenario.severity_value(o)
+        lines.append(f"  {oid:<22} {o.kind.value:<12} C={c_val:<6g} peak {peak:9.3f}  {100 * share:5.1f} %")
     lines.append("candidates (multi-start):")
     for c in sorted(result.candidates, key=lambda c: c.J1):
         lines.append(f"  {c.seed:<32} J1={c.J1:<12.6g} {c.status}")

@@ -26,7 +26,9 @@ KIND_COLOURS = {
     "tree": "#2ca02c",
     "unknown": "#9467bd",
 }
-AREA_COLOURS = {"road": "#d9d9d9", "sidewalk": "#f2efe6", "crosswalk": "#ffffff", "grass": "#dcefd2", "parking": "#cfd8dc"}
+AREA_COLOURS = {
+    "road": "#d9d9d9", "sidewalk": "#f2efe6", "crosswalk": "#ffffff", "grass": "#dcefd2", "parking": "#cfd8dc",
+}
 
 
 def _draw_obstacle(ax: Axes, o: Obstacle, scenario: Scenario, t_end: float) -> None:
@@ -53,12 +55,13 @@ def plot_paths(scenario: Scenario, result: PlanResult, path: Path) -> None:
     """Fig. 6: the scene, the level-2 plan, the level-1 plan and the other multi-start candidates."""
     fig, ax = plt.subplots(figsize=(11, 5.5))
     for area in scenario.map.areas:
-        ax.add_patch(patches.Polygon(area.polygon, closed=True, facecolor=AREA_COLOURS[area.kind], edgecolor="none", zorder=0))
+        colour = AREA_COLOURS[area.kind]
+        ax.add_patch(patches.Polygon(area.polygon, closed=True, facecolor=colour, edgecolor="none", zorder=0))
     for mk in scenario.map.markings:
-        xs, ys = zip(*mk.points)
+        xs, ys = zip(*mk.points, strict=True)
         ax.plot(xs, ys, color="white", lw=1.2, ls="--" if mk.style == "dashed" else "-", zorder=1)
     for edge in scenario.map.road_edges:
-        xs, ys = zip(*edge)
+        xs, ys = zip(*edge, strict=True)
         ax.plot(xs, ys, color="#555555", lw=1.0, zorder=1)
     t_end = scenario.horizon.duration
     for o in scenario.obstacles:

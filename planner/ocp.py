@@ -121,6 +121,16 @@ IPOPT_DEFAULTS: dict[str, Any] = {
     "linear_solver": "mumps",
 }
 
+WARM_START_OPTIONS: dict[str, Any] = {
+    # start from the given primal-dual point with a small barrier parameter instead of pushing the
+    # iterate back into the interior: a re-plan after a 1 m drag then takes a few iterations, not 30
+    "warm_start_init_point": "yes",
+    "mu_init": 1e-6,
+    "warm_start_bound_push": 1e-9,
+    "warm_start_mult_bound_push": 1e-9,
+    "warm_start_slack_bound_push": 1e-9,
+}
+
 
 class CompiledProblem:
     """The parametric NLP of both levels for one :class:`ProblemKey`, built once.
@@ -171,35 +181,49 @@ class CompiledProblem:
         self.n_p = p.numel()
         self._nlp = {"x": w, "p": p, "f": objective, "g": g}
         self._ipopt = {**IPOPT_DEFAULTS, **(ipopt_options or {})}
-        self._idle: list[_Instance] = []
+        self._derivatives: dict[str, ca.Function] = {}
+        self._idle: dict[bool, list[_Instance]] = {False: [], True: []}
         self._lock = threading.Lock()
-        self._idle.append(self._new_instance())
+        self._idle[False].append(self._new_instance(warm=False))
         self.j1_function = ca.Function("j1", [w, p], [j1, cost])
 
-    def _new_instance(self) -> _Instance:
+    def _new_instance(self, warm: bool) -> _Instance:
+        """A fresh IPOPT instance.  The derivative functions (the costly part: building the exact
+        Hessian takes seconds) are built by the first instance and shared by all later ones; CasADi
+        evaluates a shared SX function re-entrantly (each caller brings its own work memory), which a
+        test checks by comparing parallel with sequential solves."""
         callback = _DeadlineCallback(self.n_w, self.n_g, self.n_p)
-        opts = {"print_time": False, "error_on_fail": False, "iteration_callback": callback,
-                "ipopt": self._ipopt}
-        return _Instance(ca.nlpsol("csplan", "ipopt", self._nlp, opts), callback)
+        ipopt = {**self._ipopt, **(WARM_START_OPTIONS if warm else {})}
+        opts: dict[str, Any] = {"print_time": False, "error_on_fail": False, "iteration_callback": callback,
+                                "ipopt": ipopt, **self._derivatives}
+        solver = ca.nlpsol("csplan", "ipopt", self._nlp, opts)
+        if not self._derivatives:
+            self._derivatives = {opt: solver.get_function(name) for opt, name in
+                                 (("grad_f", "nlp_grad_f"), ("jac_g", "nlp_jac_g"), ("hess_lag", "nlp_hess_l"))}
+        return _Instance(solver, callback)
 
     @contextmanager
-    def checkout(self, wall_s: float) -> Iterator[ca.Function]:
+    def checkout(self, wall_s: float, warm: bool = False, max_iter: int | None = None) -> Iterator[ca.Function]:
         """An IPOPT instance for this thread alone, stopping after ``wall_s`` seconds.
 
         One CasADi ``nlpsol`` must not run in two threads at once (it crashes), so concurrent
         solves each take their own instance; instances are created on demand and reused.
+        ``warm``: an instance that starts from the given multipliers with a small barrier
+        parameter (``WARM_START_OPTIONS``), for re-solving from a nearby solution.  ``max_iter``
+        stops the solve after that many iterations (below IPOPT's own ``max_iter``).
         """
         with self._lock:
-            inst = self._idle.pop() if self._idle else None
-        if inst is None:
-            inst = self._new_instance()
-        inst.callback.deadline = time.perf_counter() + wall_s
+            idle = self._idle[warm]
+            inst = idle.pop() if idle else None
+            if inst is None:
+                inst = self._new_instance(warm)  # under the lock: the first one publishes the derivatives
+        inst.callback.arm(time.perf_counter() + wall_s, max_iter)
         try:
             yield inst.solver
         finally:
-            inst.callback.deadline = None
+            inst.callback.arm(None, None)
             with self._lock:
-                self._idle.append(inst)
+                self._idle[warm].append(inst)
 
     # -- packing -------------------------------------------------------------------------------
     def pack(self, params: ProblemParams, weights: tuple[float, float, float], j1_row_scale: float = 1.0) -> np.ndarray:
@@ -232,13 +256,19 @@ class _Instance:
 
 
 class _DeadlineCallback(ca.Callback):  # type: ignore[misc]
-    """IPOPT iteration callback that asks the solver to stop once ``deadline`` has passed."""
+    """IPOPT iteration callback that asks the solver to stop once ``deadline`` has passed or
+    ``max_iter`` iterations are done (IPOPT then reports ``User_Requested_Stop``)."""
 
     def __init__(self, n_w: int, n_g: int, n_p: int) -> None:
         ca.Callback.__init__(self)
         self._sizes = {"x": n_w, "f": 1, "g": n_g, "lam_x": n_w, "lam_g": n_g, "lam_p": n_p}
         self.deadline: float | None = None
+        self.max_iter: int | None = None
+        self.calls = 0
         self.construct("deadline", {})
+
+    def arm(self, deadline: float | None, max_iter: int | None) -> None:
+        self.deadline, self.max_iter, self.calls = deadline, max_iter, 0
 
     def get_n_in(self) -> int:
         return ca.nlpsol_n_out()
@@ -257,5 +287,7 @@ class _DeadlineCallback(ca.Callback):  # type: ignore[misc]
         return ca.Sparsity.dense(n, 1)
 
     def eval(self, arg: list[Any]) -> list[Any]:
-        at = self.deadline
-        return [1 if at is not None and time.perf_counter() > at else 0]
+        self.calls += 1  # called once per iteration, the starting point included
+        at, cap = self.deadline, self.max_iter
+        late = at is not None and time.perf_counter() > at
+        return [1 if late or (cap is not None and self.calls > cap) else 0]

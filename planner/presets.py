@@ -11,10 +11,10 @@ values by analogy, documented here and in ``scenarios/README.md``:
 
 from __future__ import annotations
 
-from enum import Enum
+from enum import StrEnum
 
 
-class ObstacleKind(str, Enum):
+class ObstacleKind(StrEnum):
     """Kinds of object, named as in CommonRoad's ``ObstacleType`` where it has them."""
 
     PEDESTRIAN = "pedestrian"

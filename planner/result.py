@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Hashable
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -47,6 +48,20 @@ class Trajectory:
         return Trajectory(np.asarray(d["t"], dtype=float), states.astype(float), controls.astype(float))
 
 
+@dataclass(frozen=True)
+class WarmStart:
+    """A local solution in the solver's own terms, to warm-start the next plan of a nearby scenario.
+
+    ``key`` identifies the compiled problem it belongs to (the primal-dual point is only meaningful
+    there); ``w`` is the decision vector, ``lam_g`` and ``lam_x`` its multipliers.  Not serialised.
+    """
+
+    key: Hashable
+    w: np.ndarray
+    lam_g: np.ndarray
+    lam_x: np.ndarray
+
+
 @dataclass
 class Candidate:
     """One start of the level-1 global search and where the local solver took it."""
@@ -57,6 +72,7 @@ class Candidate:
     iterations: int
     message: str
     trajectory: Trajectory
+    warm: WarmStart | None = field(default=None, repr=False, compare=False)
 
     def to_dict(self, with_trajectory: bool = True) -> dict[str, Any]:
         d: dict[str, Any] = {
@@ -114,6 +130,8 @@ class PlanResult:
     candidates: list[Candidate]
     timing: dict[str, float]
     info: dict[str, Any] = field(default_factory=dict)
+    warm_level2: WarmStart | None = field(default=None, repr=False, compare=False)
+    """Level 2's primal-dual point, to warm-start the level 2 of the next re-plan."""
 
     @property
     def trajectory(self) -> Trajectory:

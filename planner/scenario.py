@@ -6,6 +6,7 @@ Validation errors name the field path and the rule broken (:class:`planner.error
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from pathlib import Path
@@ -163,7 +164,7 @@ class Obstacle(_Model):
             if self.speed != 0.0:
                 raise ValueError("give either speed or trajectory, not both (the speed comes from the trajectory)")
             times = [p[0] for p in self.trajectory]
-            if any(not math.isfinite(t) for t in times) or any(b <= a for a, b in zip(times, times[1:])):
+            if any(not math.isfinite(t) for t in times) or any(b <= a for a, b in itertools.pairwise(times)):
                 raise ValueError("trajectory times must be finite and strictly increasing")
         return self
 
@@ -260,7 +261,8 @@ class Scenario(_Model):
             missing = [k.value for k in ObstacleKind if k.value not in v and k not in v]
             if missing:
                 raise ValueError(
-                    f"missing kinds {', '.join(missing)}: give every kind or start from a preset ({{'preset': 'setting_1', ...}})"
+                    f"missing kinds {', '.join(missing)}: give every kind "
+                    "or start from a preset ({'preset': 'setting_1', ...})"
                 )
         return v
 
@@ -325,7 +327,8 @@ def load_scenario(path: str | Path) -> Scenario:
     try:
         data = json.loads(text, parse_constant=_reject_constant)
     except json.JSONDecodeError as err:
-        raise ScenarioError([("", f"invalid JSON at line {err.lineno} column {err.colno}: {err.msg}")], str(p)) from None
+        where = f"invalid JSON at line {err.lineno} column {err.colno}: {err.msg}"
+        raise ScenarioError([("", where)], str(p)) from None
     except ValueError as err:
         raise ScenarioError([("", str(err))], str(p)) from None
     return parse_scenario(data, str(p))

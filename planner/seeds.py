@@ -38,7 +38,9 @@ def _steering_bound(scenario: Scenario, speed: float) -> tuple[float, float]:
     return lo, hi
 
 
-def track_offset(scenario: Scenario, offset: float, accel: float = 0.0, substeps: int = 2) -> tuple[np.ndarray, np.ndarray]:
+def track_offset(
+    scenario: Scenario, offset: float, accel: float = 0.0, substeps: int = 2
+) -> tuple[np.ndarray, np.ndarray]:
     """Controls and states that steer onto a line ``offset`` [m] left of the initial heading line.
 
     A pure-pursuit law on the ego's rear axle with a speed-dependent look-ahead, clipped to the

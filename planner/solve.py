@@ -26,7 +26,7 @@ from planner.evaluate import (
     shape_code,
 )
 from planner.ocp import SLOT_DYNAMIC, SLOT_STATIC, CompiledProblem, ProblemKey, ProblemParams, SlotData
-from planner.result import STATUS_ORDER, Candidate, PlanResult, SeverityProfile, Status, Trajectory
+from planner.result import STATUS_ORDER, Candidate, PlanResult, SeverityProfile, Status, Trajectory, WarmStart
 from planner.scenario import Obstacle, Scenario
 from planner.seeds import Seed, make_seeds
 from planner.severity import SHAPE_RECTANGLE
@@ -44,6 +44,10 @@ class PlannerOptions:
     workers: int = 2
     """Threads for the level-1 multi-start (CasADi releases the GIL while IPOPT runs)."""
     max_seeds: int = 12
+    warm_starts: int = 4
+    """A re-plan with ``previous`` restarts from this many of its distinct local minima."""
+    warm_iterations: int = 15
+    """Iterations a warm restart may take; one that needs more has left its basin (reported best_effort)."""
     sample_spacing: float = 0.35
     """Largest ego travel [m] between two samples of the J1 quadrature (chooses M)."""
     samples_per_feature: float = 8.0
@@ -149,7 +153,7 @@ def transcribe(scenario: Scenario, options: PlannerOptions) -> Transcription:
     dynamic[..., 2] = 1.0
     slots = list(range(len(ell))) + list(range(key.n_ellipse, key.n_ellipse + len(rect)))
     ordered = ell + rect
-    for slot, o in zip(slots, ordered):
+    for slot, o in zip(slots, ordered, strict=True):
         g = obstacle_geometry(o, fp)
         static[slot] = (g.a, g.b, g.d, scenario.severity_value(o))
         dynamic[:, slot, :] = obstacle_samples(o, t)
@@ -187,6 +191,44 @@ def transcribe(scenario: Scenario, options: PlannerOptions) -> Transcription:
 
 # --------------------------------------------------------------------------- local solves
 
+
+@dataclass(frozen=True)
+class _Start:
+    """One start of the level-1 search: an initial decision vector, with multipliers when warm."""
+
+    name: str
+    w0: np.ndarray
+    lam: tuple[np.ndarray, np.ndarray] | None = None
+
+
+def _same_path(a: np.ndarray, b: np.ndarray, tol: float = 0.25) -> bool:
+    return bool(np.max(np.hypot(a[:, 0] - b[:, 0], a[:, 1] - b[:, 1])) < tol)
+
+
+def _warm_starts(previous: PlanResult | None, prob: CompiledProblem, tr: Transcription, limit: int) -> list[_Start]:
+    """The distinct local minima of ``previous``, best first, as primal-dual warm starts.
+
+    Only a plan of the same compiled problem qualifies (same horizon, sub-steps and slot counts);
+    starts that ended on the same path (within 25 cm) are one manoeuvre class and give one start.
+    The re-plan thus follows every class the previous global search found, from where it ended.
+    """
+    if previous is None:
+        return []
+    usable = sorted((c for c in previous.candidates if c.warm is not None and c.warm.key == tr.key),
+                    key=lambda c: c.J1)
+    kept: list[Candidate] = []
+    for c in usable:
+        if all(not _same_path(c.trajectory.states, k.trajectory.states) for k in kept):
+            kept.append(c)
+    out = []
+    for c in kept[:limit]:
+        assert c.warm is not None
+        name = c.seed if c.seed.startswith("previous_") else f"previous_{c.seed}"
+        # the ego's initial state may have changed: re-simulate the controls, keep the multipliers
+        w0 = _resimulate(prob, tr, prob.split(c.warm.w)[1])
+        out.append(_Start(name, w0, (c.warm.lam_g, c.warm.lam_x)))
+    return out
+
 _IPOPT_STATUS: dict[str, Status] = {
     "Solve_Succeeded": "optimal",
     "Solved_To_Acceptable_Level": "acceptable",
@@ -213,13 +255,20 @@ def _local_solve(
     ubg: np.ndarray,
     wall: float,
     lam: tuple[np.ndarray, np.ndarray] | None = None,
+    warm: bool | None = None,
+    max_iter: int | None = None,
 ) -> LocalSolution:
-    """One IPOPT run; the result is always re-simulated so that its states follow its controls."""
+    """One IPOPT run; the result is always re-simulated so that its states follow its controls.
+
+    ``lam`` = (lam_g, lam_x) of a nearby solution; with ``warm`` (default: whenever ``lam`` is
+    given) IPOPT starts from that primal-dual point instead of the interior.
+    """
+    warm = lam is not None if warm is None else warm
     start = time.perf_counter()
     args: dict[str, Any] = {"x0": w0, "p": p, "lbx": tr.lbw, "ubx": tr.ubw, "lbg": tr.lbg, "ubg": ubg}
     if lam is not None:
         args["lam_g0"], args["lam_x0"] = lam
-    with prob.checkout(wall) as solver:
+    with prob.checkout(wall, warm, max_iter) as solver:
         res = solver(**args)
         stats = solver.stats()
     ret = str(stats.get("return_status", "unknown"))
@@ -287,53 +336,48 @@ def plan(
     n = tr.key.steps
 
     p1 = prob.pack(tr.params, (1.0, options.regularisation, options.regularisation))
-    seeds: list[Seed]
-    warm = previous is not None and len(previous.level1.controls) == n
-    if warm:
-        assert previous is not None
-        seeds = [
-            Seed("previous_level1", previous.level1.controls, previous.level1.states),
-            Seed("previous_level2", previous.level2.controls, previous.level2.states),
-        ]
-        seeds += [s for s in make_seeds(scenario, tr.obstacles, 12) if s.name in ("straight",)]
-    else:
+    starts = _warm_starts(previous, prob, tr, options.warm_starts)
+    if not starts:
         seeds = make_seeds(scenario, tr.obstacles, options.max_seeds)
+        if previous is not None and len(previous.level1.controls) == n:
+            # a plan of another structure (e.g. one obstacle more): its paths are still good guesses
+            seeds = [Seed("previous_level1", previous.level1.controls, previous.level1.states),
+                     Seed("previous_level2", previous.level2.controls, previous.level2.states),
+                     *(sd for sd in seeds if sd.name == "straight")]
+        starts = [_Start(sd.name, _resimulate(prob, tr, sd.controls)) for sd in seeds]
 
-    def run(seed: Seed) -> tuple[Seed, LocalSolution | None]:
+    def run(start: _Start) -> tuple[_Start, LocalSolution | None]:
         remaining = deadline - time.perf_counter()
         if remaining <= 0.01:
-            return seed, None
-        w0 = _resimulate(prob, tr, seed.controls)
-        return seed, _local_solve(prob, tr, p1, w0, tr.ubg, remaining)
+            return start, None
+        cap = options.warm_iterations if start.lam is not None else None
+        return start, _local_solve(prob, tr, p1, start.w0, tr.ubg, remaining, start.lam, max_iter=cap)
 
     t1 = time.perf_counter()
-    results: list[tuple[Seed, LocalSolution | None]] = []
-    done = 0
-    if options.workers > 1 and len(seeds) > 1:
+    results: list[tuple[_Start, LocalSolution | None]] = []
+    if options.workers > 1 and len(starts) > 1:
         with ThreadPoolExecutor(options.workers) as pool:
-            for item in pool.map(run, seeds):
+            for item in pool.map(run, starts):
                 results.append(item)
-                done += 1
                 if progress:
-                    progress(f"level 1: {done}/{len(seeds)} starts")
+                    progress(f"level 1: {len(results)}/{len(starts)} starts")
     else:
-        for seed in seeds:
-            results.append(run(seed))
-            done += 1
+        for start in starts:
+            results.append(run(start))
             if progress:
-                progress(f"level 1: {done}/{len(seeds)} starts")
+                progress(f"level 1: {len(results)}/{len(starts)} starts")
     level1_s = time.perf_counter() - t1
 
     candidates: list[Candidate] = []
     feasible: list[tuple[Candidate, LocalSolution]] = []
-    for seed, sol in results:
+    for start, sol in results:
         if sol is None:
-            w = _resimulate(prob, tr, seed.controls)
+            w = start.w0
             j1 = float(prob.j1_function(w, p1)[0])
-            cand = Candidate(seed.name, j1, "best_effort", 0, "not solved: time budget spent", _trajectory(prob, tr, w))
-            sol = LocalSolution("best_effort", cand.message, w, np.zeros(tr.lbg.size), np.zeros(tr.lbw.size), j1, 0, 0.0)
-        else:
-            cand = Candidate(seed.name, sol.J1, sol.status, sol.iterations, sol.message, _trajectory(prob, tr, sol.w))
+            sol = LocalSolution("best_effort", "not solved: time budget spent", w, np.zeros(tr.lbg.size),
+                                np.zeros(tr.lbw.size), j1, 0, 0.0)
+        cand = Candidate(start.name, sol.J1, sol.status, sol.iterations, sol.message, _trajectory(prob, tr, sol.w),
+                         WarmStart(tr.key, sol.w, sol.lam_g, sol.lam_x))
         candidates.append(cand)
         if _lateral_ok(prob, tr, sol.w):
             feasible.append((cand, sol))
@@ -357,8 +401,16 @@ def plan(
     remaining = deadline - time.perf_counter()
     w2 = best.w
     j1_2 = j1_star
+    w2_warm: WarmStart | None = None
     if remaining > 0.01:
-        sol2 = _local_solve(prob, tr, p2, best.w, ubg2, remaining, (best.lam_g, best.lam_x))
+        w20, lam20 = best.w, (best.lam_g, best.lam_x)
+        prev2 = previous.warm_level2 if previous is not None else None
+        if (prev2 is not None and prev2.key == tr.key
+                and _same_path(previous.level1.states, prob.split(best.w)[0][:: prob.key.substeps], 0.5)):
+            # the same manoeuvre class as before: the previous level-2 point is the better start
+            w20, lam20 = _resimulate(prob, tr, prob.split(prev2.w)[1]), (prev2.lam_g, prev2.lam_x)
+        sol2 = _local_solve(prob, tr, p2, w20, ubg2, remaining, lam20, warm=True)
+        w2_warm = WarmStart(tr.key, sol2.w, sol2.lam_g, sol2.lam_x)
         ok = sol2.J1 <= (j1_star + eps) * (1 + 1e-4) and _lateral_ok(prob, tr, sol2.w)
         if ok:
             w2, j1_2 = sol2.w, sol2.J1
@@ -376,14 +428,16 @@ def plan(
         status = "best_effort"
         message += "; some starts were skipped for the time budget"
     level2_s = time.perf_counter() - t2
-    return _finish(scenario, tr, prob, status, message, j1_star, best.w, j1_2, w2, candidates,
-                   t_start, level1_s, level2_s, build_s)
+    result = _finish(scenario, tr, prob, status, message, j1_star, best.w, j1_2, w2, candidates,
+                     t_start, level1_s, level2_s, build_s, eps)
+    result.warm_level2 = w2_warm
+    return result
 
 
 def _finish(
     scenario: Scenario, tr: Transcription, prob: CompiledProblem, status: Status, message: str,
     j1_1: float, w1: np.ndarray, j1_2: float, w2: np.ndarray, candidates: list[Candidate],
-    t_start: float, level1_s: float, level2_s: float, build_s: float,
+    t_start: float, level1_s: float, level2_s: float, build_s: float, epsilon_abs: float = 0.0,
 ) -> PlanResult:
     traj1 = _trajectory(prob, tr, w1)
     traj2 = _trajectory(prob, tr, w2)
@@ -409,6 +463,6 @@ def _finish(
             "substeps": prob.key.substeps,
             "slots": {"ellipse": prob.key.n_ellipse, "rectangle": prob.key.n_rect},
             "planned_obstacles": [o.id for o in tr.obstacles],
-            "epsilon_abs": max(scenario.epsilon * j1_1, 0.0),
+            "epsilon_abs": epsilon_abs,  # the slack of eq. (16) used: J1 <= J1* + epsilon_abs
         },
     )

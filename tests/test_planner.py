@@ -9,7 +9,7 @@ import pytest
 
 from planner import PlannerOptions, PlanResult, Scenario, plan
 from planner.evaluate import fine_j1
-from planner.solve import DEFAULT_CACHE, _resimulate, transcribe
+from planner.solve import DEFAULT_CACHE, _local_solve, _resimulate, transcribe
 from planner.vehicle import simulate
 from tests.conftest import street
 
@@ -25,10 +25,10 @@ def _j2(controls: np.ndarray, dt: float) -> float:
 
 
 def test_level2_keeps_severity_bound_and_lowers_steering(scenario1: Scenario, plan1: PlanResult) -> None:
-    eps = max(scenario1.epsilon * plan1.J1_level1, 0.0)
+    eps = plan1.info["epsilon_abs"]
     assert plan1.status in ("optimal", "acceptable")
-    assert plan1.J1_level2 <= (plan1.J1_level1 + eps + plan1.info["epsilon_abs"]) * (1 + 1e-4)
-    assert plan1.J1_level2 <= plan1.J1_level1 + plan1.info["epsilon_abs"] * (1 + 1e-3)
+    assert eps >= scenario1.epsilon * plan1.J1_level1  # relative epsilon, or the absolute floor above it
+    assert plan1.J1_level2 <= (plan1.J1_level1 + eps) * (1 + 1e-4)
     dt = scenario1.horizon.dt
     assert plan1.J2_level2 <= _j2(plan1.level1.controls, dt) * (1 + 1e-6)
     assert plan1.J2_level2 == pytest.approx(_j2(plan1.level2.controls, dt), rel=1e-9)
@@ -125,6 +125,50 @@ def test_warm_replan_after_moving_an_obstacle() -> None:
     moved.obstacles[0].position = (16.0, 0.0)
     warm = plan(moved, previous=first)
     cold = plan(moved)
-    assert any(c.seed == "previous_level1" for c in warm.candidates)
+    assert any(c.seed.startswith("previous_") for c in warm.candidates)
     assert warm.status in ("optimal", "acceptable")
     assert warm.J1_level1 <= cold.J1_level1 * 1.05 + 1e-6
+
+
+def test_warm_replan_restarts_from_distinct_minima_with_few_iterations() -> None:
+    sc = street(CAR_AND_PEDESTRIAN)
+    first = plan(sc)
+    moved = sc.model_copy(deep=True)
+    moved.obstacles[1].position = (14.0, 2.3)  # the pedestrian, 30 cm closer to the road
+    warm = plan(moved, previous=first)
+    names = [c.seed for c in warm.candidates]
+    assert all(n.startswith("previous_") for n in names), names
+    assert 1 <= len(names) <= PlannerOptions().warm_starts
+    paths = [c.trajectory.states[:, :2] for c in warm.candidates]
+    for i in range(len(paths)):  # one start per manoeuvre class of the first plan
+        for j in range(i):
+            assert np.max(np.linalg.norm(paths[i] - paths[j], axis=1)) > 0.05
+    assert all(c.iterations <= PlannerOptions().warm_iterations for c in warm.candidates)
+    assert warm.warm_level2 is not None
+    assert warm.J1_level2 <= (warm.J1_level1 + warm.info["epsilon_abs"]) * (1 + 1e-4)
+
+
+def test_parallel_starts_equal_sequential_ones() -> None:
+    """Concurrent IPOPT instances share the compiled derivative functions: results must not mix."""
+    sc = street(CAR_AND_PEDESTRIAN)
+    seq = plan(sc, options=PlannerOptions(workers=1))
+    par = plan(sc, options=PlannerOptions(workers=2))
+    assert [c.seed for c in par.candidates] == [c.seed for c in seq.candidates]
+    for a, b in zip(par.candidates, seq.candidates, strict=True):
+        assert a.J1 == pytest.approx(b.J1, rel=1e-9, abs=1e-12)
+        assert a.iterations == b.iterations
+    np.testing.assert_allclose(par.level2.controls, seq.level2.controls, atol=1e-9)
+
+
+def test_iteration_cap_stops_a_local_solve() -> None:
+    sc = street(CAR_AND_PEDESTRIAN)
+    opts = PlannerOptions()
+    tr = transcribe(sc, opts)
+    prob = DEFAULT_CACHE.get(tr.key, opts.ipopt)
+    p = prob.pack(tr.params, (1.0, opts.regularisation, opts.regularisation))
+    w0 = _resimulate(prob, tr, np.zeros((sc.horizon.steps, 2)))
+    sol = _local_solve(prob, tr, p, w0, tr.ubg, 30.0, max_iter=2)
+    assert sol.iterations <= 2
+    assert sol.status == "best_effort"
+    full = _local_solve(prob, tr, p, w0, tr.ubg, 30.0)
+    assert full.iterations > 2 and full.status in ("optimal", "acceptable")
