@@ -153,3 +153,58 @@ def severity_field(
             g.a, g.b, g.d, scenario.severity_value(o),
         )
     return total
+
+
+def _outline(half_length: float, half_width: float, per_side: int = 12) -> np.ndarray:
+    """(4 * per_side, 2) points on the boundary of a centred, axis-aligned rectangle."""
+    s = np.linspace(-1.0, 1.0, per_side, endpoint=False)
+    edges = [
+        np.column_stack([s * half_length, np.full_like(s, -half_width)]),
+        np.column_stack([np.full_like(s, half_length), s * half_width]),
+        np.column_stack([-s * half_length, np.full_like(s, half_width)]),
+        np.column_stack([np.full_like(s, -half_length), -s * half_width]),
+    ]
+    return np.vstack(edges)
+
+
+def clearance(scenario: Scenario, t: np.ndarray, states: np.ndarray, obstacle: Obstacle) -> np.ndarray:
+    """Geometric gap [m] between the ego body and ``obstacle``'s outline at each time (<= 0: overlap).
+
+    Purely geometric (no fuzziness, no severity): the ego is its ``length x width`` rectangle
+    centred ``wheelbase / 2`` ahead of the rear axle, as in the disc footprint; the obstacle is
+    its circle, ellipse or rectangle at its pose at time t.  The gap is measured from points on
+    the ego's outline to the obstacle (exact for circles and rectangles up to the outline sampling,
+    about 2 % of the body length; ellipses are treated as their bounding rectangle's inscribed
+    ellipse by scaling, a lower bound on the true gap).  Positive values are exact to the sampling.
+    """
+    ego = scenario.ego
+    t = np.asarray(t, dtype=float)
+    states = np.asarray(states, dtype=float)
+    body = _outline(ego.length / 2.0, ego.width / 2.0) + np.array([ego.wheelbase / 2.0, 0.0])
+    ch, sh = np.cos(states[:, 2])[:, None], np.sin(states[:, 2])[:, None]
+    px = states[:, 0:1] + ch * body[None, :, 0] - sh * body[None, :, 1]
+    py = states[:, 1:2] + sh * body[None, :, 0] + ch * body[None, :, 1]
+    s = obstacle_samples(obstacle, t)
+    dx, dy = px - s[:, 0:1], py - s[:, 1:2]
+    u = dx * s[:, 2:3] + dy * s[:, 3:4]  # eq. (5): into the obstacle's frame
+    w = -dx * s[:, 3:4] + dy * s[:, 2:3]
+    a, b = obstacle.semi_axes
+    if obstacle.shape == "rectangle":
+        ex, ey = np.abs(u) - a, np.abs(w) - b
+        outside = np.hypot(np.maximum(ex, 0.0), np.maximum(ey, 0.0))
+        gap = np.where((ex <= 0) & (ey <= 0), np.maximum(ex, ey), outside)
+    else:
+        r = np.hypot(u / a, w / b)
+        gap = (r - 1.0) * min(a, b)
+    # the ego's outline can be inside a large obstacle while the obstacle is inside the ego's body
+    inside_body = _obstacle_centre_in_body(states, s, ego)
+    out = gap.min(axis=1)
+    return np.where(inside_body, np.minimum(out, 0.0), out)
+
+
+def _obstacle_centre_in_body(states: np.ndarray, s: np.ndarray, ego: Ego) -> np.ndarray:
+    dx, dy = s[:, 0] - states[:, 0], s[:, 1] - states[:, 1]
+    ch, sh = np.cos(states[:, 2]), np.sin(states[:, 2])
+    along = dx * ch + dy * sh - ego.wheelbase / 2.0
+    across = -dx * sh + dy * ch
+    return (np.abs(along) <= ego.length / 2.0) & (np.abs(across) <= ego.width / 2.0)
