@@ -35,6 +35,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from planner.kernel import N_POSE, Kernels, compiled_kernels
 from planner.severity import SHAPE_ELLIPSE, SHAPE_RECTANGLE, obstacle_severity
 from planner.vehicle import NU, NX, lateral_acceleration, rk4_function
 
@@ -145,47 +146,133 @@ class CompiledProblem:
     Constraints ``g = [continuity (5NM); lateral acceleration at nodes 1..NM (NM); g1 * J1]``.
     """
 
-    def __init__(self, key: ProblemKey, ipopt_options: dict[str, Any] | None = None, sym: Any = ca.SX) -> None:
+    def __init__(self, key: ProblemKey, ipopt_options: dict[str, Any] | None = None, kernel: str = "auto") -> None:
+        """``kernel``: "auto" evaluates the severity with compiled C kernels when a compiler is
+        available (:mod:`planner.kernel`), "sx" always with CasADi's SX functions."""
         self.key = key
-        n, m = key.steps, key.substeps
-        nm = n * m
+        nm = key.steps * key.substeps
         self.n_nodes = nm + 1
-        self.n_w = NX * (nm + 1) + NU * n
+        self.n_w = NX * (nm + 1) + NU * key.steps
         self.n_g = NX * nm + nm + 1
-        X = sym.sym("X", NX, nm + 1)
-        U = sym.sym("U", NU, n)
-        glob = sym.sym("glob", N_GLOBAL)
-        offs = sym.sym("offs", key.n_points)
-        static = sym.sym("static", SLOT_STATIC * key.n_slots)
-        dyn = sym.sym("dyn", SLOT_DYNAMIC * key.n_slots, nm + 1)
-        h, wheelbase, lag = glob[0], glob[1], glob[2]
-        s1, s2, sa = glob[3], glob[4], glob[5]
-        w_sev, w_steer, w_acc, g1 = glob[6], glob[7], glob[8], glob[9]
-        hs = h / m
-        u_nodes = ca.repmat(U, m, 1).reshape((NU, nm))  # control of node j is U[:, j // m]
-        xn = rk4_function(1).map(nm)(X[:, :nm], u_nodes, ca.vertcat(wheelbase, lag), hs)
-        cost = sample_cost_function(key).map(nm + 1)(X, offs, static, dyn)
+        self.n_p = N_GLOBAL + key.n_points + SLOT_STATIC * key.n_slots + SLOT_DYNAMIC * key.n_slots * (nm + 1)
         weights = np.ones(nm + 1)
         weights[[0, -1]] = 0.5
-        j1 = hs * ca.dot(ca.DM(weights), cost.T)
-        j2 = h * ca.sumsqr(U[1, :])
-        ja = h * ca.sumsqr(U[0, :])
-        objective = w_sev * s1 * j1 + w_steer * s2 * j2 + w_acc * sa * ja
-        g = ca.vertcat(
-            ca.vec(xn - X[:, 1:]),
-            ca.vec(lateral_acceleration(X[3, 1:], X[4, 1:], wheelbase)),
-            g1 * j1,
-        )
-        w = ca.vertcat(ca.vec(X), ca.vec(U))
-        p = ca.vertcat(glob, offs, static, ca.vec(dyn))
-        self.n_p = p.numel()
-        self._nlp = {"x": w, "p": p, "f": objective, "g": g}
-        self._ipopt = {**IPOPT_DEFAULTS, **(ipopt_options or {})}
+        self._weights = weights  # trapezoid weights of the J1 quadrature (times the sample step)
+        sample_cost = sample_cost_function(key)
+        kern = None if kernel == "sx" else compiled_kernels((key.n_ellipse, key.n_rect, key.n_points), sample_cost)
         self._derivatives: dict[str, ca.Function] = {}
+        if kern is None:
+            self._nlp, self.j1_function = self._assemble_sx(sample_cost)
+        else:
+            self._nlp, self.j1_function, self._derivatives = self._assemble_kernel(kern)
+        self.kernel = "sx" if kern is None else "c"
+        self._ipopt = {**IPOPT_DEFAULTS, **(ipopt_options or {})}
         self._idle: dict[bool, list[_Instance]] = {False: [], True: []}
         self._lock = threading.Lock()
         self._idle[False].append(self._new_instance(warm=False))
-        self.j1_function = ca.Function("j1", [w, p], [j1, cost])
+
+    def _dynamics(self, X: Any, U: Any, glob: Any) -> tuple[Any, Any, Any]:
+        """Continuity residuals, lateral accelerations and the control terms of the objective."""
+        m, nm = self.key.substeps, self.n_nodes - 1
+        h, wheelbase, lag = glob[0], glob[1], glob[2]
+        s2, sa, w_steer, w_acc = glob[4], glob[5], glob[7], glob[8]
+        u_nodes = ca.repmat(U, m, 1).reshape((NU, nm))  # control of node j is U[:, j // m]
+        xn = rk4_function(1).map(nm)(X[:, :nm], u_nodes, ca.vertcat(wheelbase, lag), h / m)
+        continuity = ca.vec(xn - X[:, 1:])
+        lateral = ca.vec(lateral_acceleration(X[3, 1:], X[4, 1:], wheelbase))
+        controls = w_steer * s2 * h * ca.sumsqr(U[1, :]) + w_acc * sa * h * ca.sumsqr(U[0, :])
+        return continuity, lateral, controls
+
+    def _split_p(self, p: Any) -> tuple[Any, Any, Any, Any]:
+        k = self.key
+        i1 = N_GLOBAL + k.n_points
+        i2 = i1 + SLOT_STATIC * k.n_slots
+        dyn = ca.reshape(p[i2:], SLOT_DYNAMIC * k.n_slots, self.n_nodes)
+        return p[:N_GLOBAL], p[N_GLOBAL:i1], p[i1:i2], dyn
+
+    def _assemble_sx(self, sample_cost: ca.Function) -> tuple[dict[str, Any], ca.Function]:
+        """The whole NLP as one expanded SX graph; IPOPT's interface derives the rest."""
+        X = ca.SX.sym("X", NX, self.n_nodes)
+        U = ca.SX.sym("U", NU, self.key.steps)
+        p = ca.SX.sym("p", self.n_p)
+        glob, offs, static, dyn = self._split_p(p)
+        hs = glob[0] / self.key.substeps
+        s1, w_sev, g1 = glob[3], glob[6], glob[9]
+        cost = sample_cost.map(self.n_nodes)(X, offs, static, dyn)
+        j1 = hs * ca.dot(ca.DM(self._weights), cost.T)
+        continuity, lateral, controls = self._dynamics(X, U, glob)
+        w = ca.vertcat(ca.vec(X), ca.vec(U))
+        nlp = {"x": w, "p": p, "f": w_sev * s1 * j1 + controls, "g": ca.vertcat(continuity, lateral, g1 * j1)}
+        return nlp, ca.Function("j1", [w, p], [j1, cost])
+
+    def _assemble_kernel(self, kern: Kernels) -> tuple[dict[str, Any], ca.Function, dict[str, ca.Function]]:
+        """The NLP over compiled severity kernels, with its derivatives written out.
+
+        The dynamics, the lateral-acceleration rows and the control terms are small SX graphs
+        differentiated by CasADi.  The severity part is ``J1 = hs * sum_j w_j c(x_j)``: its
+        gradient places ``hs w_j dc/dx_j`` at node j's pose, and its Hessian is block-diagonal,
+        ``kappa hs w_j d2c/dx_j2`` with ``kappa = lam_f w_sev s1 + lam_J1 g1`` (the objective's
+        weight plus the J1 row's multiplier), laid out directly as the nonzeros of a fixed
+        block-diagonal sparsity.  A test compares all of it with the SX assembly.
+        """
+        nn, n_u = self.n_nodes, NU * self.key.steps
+        # -- SX part: dynamics and controls
+        Xs = ca.SX.sym("X", NX, nn)
+        Us = ca.SX.sym("U", NU, self.key.steps)
+        gs = ca.SX.sym("glob", N_GLOBAL)
+        ws = ca.vertcat(ca.vec(Xs), ca.vec(Us))
+        continuity, lateral, controls = self._dynamics(Xs, Us, gs)
+        g_dyn = ca.vertcat(continuity, lateral)
+        lam_fs = ca.SX.sym("lam_f")
+        lam_ds = ca.SX.sym("lam_dyn", g_dyn.numel())
+        hess_dyn = ca.triu(ca.hessian(lam_fs * controls + ca.dot(lam_ds, g_dyn), ws)[0])
+        ctl0 = ca.Function("ctl0", [ws, gs], [controls])
+        dyn0 = ca.Function("dyn0", [ws, gs], [g_dyn])
+        dyn1 = ca.Function("dyn1", [ws, gs], [ca.gradient(controls, ws), ca.jacobian(g_dyn, ws)])
+        dyn2 = ca.Function("dyn2", [ws, gs, lam_fs, lam_ds], [hess_dyn])
+        # -- MX assembly around the mapped kernels
+        w = ca.MX.sym("x", self.n_w)
+        p = ca.MX.sym("p", self.n_p)
+        lam_f = ca.MX.sym("lam_f")
+        lam_g = ca.MX.sym("lam_g", self.n_g)
+        glob, offs, static, dyn = self._split_p(p)
+        hs = glob[0] / self.key.substeps
+        s1, w_sev, g1 = glob[3], glob[6], glob[9]
+        X = ca.reshape(w[: NX * nn], NX, nn)
+        args = (X, offs, static, dyn)
+        wts = ca.DM(self._weights)
+
+        def j1_of(c_row: ca.MX) -> ca.MX:
+            return hs * ca.mtimes(c_row, wts)
+
+        def dj1_dw(grad: ca.MX) -> ca.MX:  # (4, nn) pose gradients -> (n_w, 1)
+            scaled = grad * ca.repmat(hs * wts.T, N_POSE, 1)
+            return ca.vertcat(ca.vec(ca.vertcat(scaled, ca.MX(NX - N_POSE, nn))), ca.MX(n_u, 1))
+
+        c0 = kern.value.map(nn)(*args)
+        j1 = j1_of(c0)
+        nlp = {"x": w, "p": p, "f": w_sev * s1 * j1 + ctl0(w, glob), "g": ca.vertcat(dyn0(w, glob), g1 * j1)}
+
+        c1, grad1 = kern.gradient.map(nn)(*args)
+        gc1, jac_dyn1 = dyn1(w, glob)
+        controls1, g_dyn1 = ctl0(w, glob), dyn0(w, glob)
+        j1_1, d1 = j1_of(c1), dj1_dw(grad1)
+        grad_f = ca.Function("nlp_grad_f", [w, p], [w_sev * s1 * j1_1 + controls1, w_sev * s1 * d1 + gc1],
+                             ["x", "p"], ["f", "grad_f_x"])
+        jac_g = ca.Function("nlp_jac_g", [w, p], [ca.vertcat(g_dyn1, g1 * j1_1), ca.vertcat(jac_dyn1, g1 * d1.T)],
+                            ["x", "p"], ["g", "jac_g_x"])
+
+        _, _, hess2 = kern.hessian.map(nn)(*args)  # (4, 4 nn): block j in columns 4j..4j+3
+        kappa = (lam_f * w_sev * s1 + lam_g[-1] * g1) * hs
+        scale = ca.repmat(ca.DM(np.repeat(self._weights, N_POSE)).T, N_POSE, 1)
+        block = ca.diagcat(ca.Sparsity.dense(N_POSE, N_POSE), ca.Sparsity(NX - N_POSE, NX - N_POSE))
+        pattern = ca.diagcat(*([block] * nn), ca.Sparsity(n_u, n_u))
+        hess_sev = ca.MX(pattern, ca.vec(kappa * hess2 * scale))
+        hess = ca.triu(hess_sev) + dyn2(w, glob, lam_f, lam_g[:-1])
+        hess_lag = ca.Function("nlp_hess_l", [w, p, lam_f, lam_g], [hess],
+                               ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+        j1_function = ca.Function("j1", [w, p], [j1, c0])
+        return nlp, j1_function, {"grad_f": grad_f, "jac_g": jac_g, "hess_lag": hess_lag}
 
     def _new_instance(self, warm: bool) -> _Instance:
         """A fresh IPOPT instance.  The derivative functions (the costly part: building the exact
@@ -195,7 +282,7 @@ class CompiledProblem:
         callback = _DeadlineCallback(self.n_w, self.n_g, self.n_p)
         ipopt = {**self._ipopt, **(WARM_START_OPTIONS if warm else {})}
         opts: dict[str, Any] = {"print_time": False, "error_on_fail": False, "iteration_callback": callback,
-                                "ipopt": ipopt, **self._derivatives}
+                                "ipopt": ipopt, "calc_lam_p": False, "no_nlp_grad": True, **self._derivatives}
         solver = ca.nlpsol("csplan", "ipopt", self._nlp, opts)
         if not self._derivatives:
             self._derivatives = {opt: solver.get_function(name) for opt, name in
