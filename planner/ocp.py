@@ -122,14 +122,27 @@ IPOPT_DEFAULTS: dict[str, Any] = {
     "linear_solver": "mumps",
 }
 
-WARM_START_OPTIONS: dict[str, Any] = {
-    # start from the given primal-dual point with a small barrier parameter instead of pushing the
-    # iterate back into the interior: a re-plan after a 1 m drag then takes a few iterations, not 30
-    "warm_start_init_point": "yes",
-    "mu_init": 1e-6,
-    "warm_start_bound_push": 1e-9,
-    "warm_start_mult_bound_push": 1e-9,
-    "warm_start_slack_bound_push": 1e-9,
+START_MODES: dict[str, dict[str, Any]] = {
+    # from the interior, IPOPT's defaults: for seeds that are only rough guesses
+    "cold": {},
+    # from the given primal-dual point with a tiny barrier parameter instead of pushing the iterate
+    # back into the interior: a re-plan after a 1 m drag then takes a few iterations, not 30
+    "warm": {
+        "warm_start_init_point": "yes",
+        "mu_init": 1e-6,
+        "warm_start_bound_push": 1e-9,
+        "warm_start_mult_bound_push": 1e-9,
+        "warm_start_slack_bound_push": 1e-9,
+    },
+    # continuing a solve that was stopped early: its point is not yet near-optimal, so a moderate
+    # barrier parameter (a cold restart could leave the basin the first iterations found)
+    "resume": {
+        "warm_start_init_point": "yes",
+        "mu_init": 1e-3,
+        "warm_start_bound_push": 1e-6,
+        "warm_start_mult_bound_push": 1e-6,
+        "warm_start_slack_bound_push": 1e-6,
+    },
 }
 
 
@@ -167,9 +180,9 @@ class CompiledProblem:
             self._nlp, self.j1_function, self._derivatives = self._assemble_kernel(kern)
         self.kernel = "sx" if kern is None else "c"
         self._ipopt = {**IPOPT_DEFAULTS, **(ipopt_options or {})}
-        self._idle: dict[bool, list[_Instance]] = {False: [], True: []}
+        self._idle: dict[str, list[_Instance]] = {mode: [] for mode in START_MODES}
         self._lock = threading.Lock()
-        self._idle[False].append(self._new_instance(warm=False))
+        self._idle["cold"].append(self._new_instance("cold"))
 
     def _dynamics(self, X: Any, U: Any, glob: Any) -> tuple[Any, Any, Any]:
         """Continuity residuals, lateral accelerations and the control terms of the objective."""
@@ -274,13 +287,13 @@ class CompiledProblem:
         j1_function = ca.Function("j1", [w, p], [j1, c0])
         return nlp, j1_function, {"grad_f": grad_f, "jac_g": jac_g, "hess_lag": hess_lag}
 
-    def _new_instance(self, warm: bool) -> _Instance:
+    def _new_instance(self, mode: str) -> _Instance:
         """A fresh IPOPT instance.  The derivative functions (the costly part: building the exact
         Hessian takes seconds) are built by the first instance and shared by all later ones; CasADi
         evaluates a shared SX function re-entrantly (each caller brings its own work memory), which a
         test checks by comparing parallel with sequential solves."""
         callback = _DeadlineCallback(self.n_w, self.n_g, self.n_p)
-        ipopt = {**self._ipopt, **(WARM_START_OPTIONS if warm else {})}
+        ipopt = {**self._ipopt, **START_MODES[mode]}
         opts: dict[str, Any] = {"print_time": False, "error_on_fail": False, "iteration_callback": callback,
                                 "ipopt": ipopt, "calc_lam_p": False, "no_nlp_grad": True, **self._derivatives}
         solver = ca.nlpsol("csplan", "ipopt", self._nlp, opts)
@@ -290,27 +303,27 @@ class CompiledProblem:
         return _Instance(solver, callback)
 
     @contextmanager
-    def checkout(self, wall_s: float, warm: bool = False, max_iter: int | None = None) -> Iterator[ca.Function]:
+    def checkout(self, wall_s: float, mode: str = "cold", max_iter: int | None = None) -> Iterator[ca.Function]:
         """An IPOPT instance for this thread alone, stopping after ``wall_s`` seconds.
 
         One CasADi ``nlpsol`` must not run in two threads at once (it crashes), so concurrent
         solves each take their own instance; instances are created on demand and reused.
-        ``warm``: an instance that starts from the given multipliers with a small barrier
-        parameter (``WARM_START_OPTIONS``), for re-solving from a nearby solution.  ``max_iter``
+        ``mode``: how the instance starts (:data:`START_MODES`): "cold" from the interior, "warm"
+        and "resume" from the given multipliers with a small or moderate barrier parameter.  ``max_iter``
         stops the solve after that many iterations (below IPOPT's own ``max_iter``).
         """
         with self._lock:
-            idle = self._idle[warm]
+            idle = self._idle[mode]
             inst = idle.pop() if idle else None
             if inst is None:
-                inst = self._new_instance(warm)  # under the lock: the first one publishes the derivatives
+                inst = self._new_instance(mode)  # under the lock: the first one publishes the derivatives
         inst.callback.arm(time.perf_counter() + wall_s, max_iter)
         try:
             yield inst.solver
         finally:
             inst.callback.arm(None, None)
             with self._lock:
-                self._idle[warm].append(inst)
+                self._idle[mode].append(inst)
 
     # -- packing -------------------------------------------------------------------------------
     def pack(self, params: ProblemParams, weights: tuple[float, float, float], j1_row_scale: float = 1.0) -> np.ndarray:

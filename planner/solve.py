@@ -47,7 +47,11 @@ class PlannerOptions:
     warm_starts: int = 4
     """A re-plan with ``previous`` restarts from this many of its distinct local minima."""
     warm_iterations: int = 15
-    """Iterations a warm restart may take; one that needs more has left its basin (reported best_effort)."""
+    """Iterations a warm restart may take in the first phase of the search."""
+    screen_iterations: int = 10
+    """Iterations a cold start may take in the first phase of the search."""
+    refine_best: int = 2
+    """Second phase: this many of the best distinct unfinished starts are solved to convergence."""
     sample_spacing: float = 0.35
     """Largest ego travel [m] between two samples of the J1 quadrature (chooses M)."""
     samples_per_feature: float = 8.0
@@ -199,6 +203,37 @@ class _Start:
     name: str
     w0: np.ndarray
     lam: tuple[np.ndarray, np.ndarray] | None = None
+    mode: str = "cold"  # see planner.ocp.START_MODES
+
+
+def _map(fn: Callable[[Any], Any], items: list[Any], workers: int, progress: ProgressFn | None = None,
+         label: str = "") -> list[Any]:
+    """``[fn(x) for x in items]``, on ``workers`` threads (IPOPT runs without the GIL)."""
+    out: list[Any] = []
+    if workers > 1 and len(items) > 1:
+        with ThreadPoolExecutor(min(workers, len(items))) as pool:
+            for item in pool.map(fn, items):
+                out.append(item)
+                if progress:
+                    progress(label.format(len(out), len(items)))
+    else:
+        for x in items:
+            out.append(fn(x))
+            if progress:
+                progress(label.format(len(out), len(items)))
+    return out
+
+
+def _rank_distinct(prob: CompiledProblem, results: list[tuple[_Start, LocalSolution | None]]) -> list[int]:
+    """Indices of the solved results, lowest J1 first, one per path (the best of those within 25 cm)."""
+    solved = [(i, sol) for i, (_, sol) in enumerate(results) if sol is not None]
+    solved.sort(key=lambda item: item[1].J1)
+    kept: list[tuple[int, np.ndarray]] = []
+    for i, sol in solved:
+        states = prob.split(sol.w)[0]
+        if all(not _same_path(states, other) for _, other in kept):
+            kept.append((i, states))
+    return [i for i, _ in kept]
 
 
 def _same_path(a: np.ndarray, b: np.ndarray, tol: float = 0.25) -> bool:
@@ -226,7 +261,8 @@ def _warm_starts(previous: PlanResult | None, prob: CompiledProblem, tr: Transcr
         name = c.seed if c.seed.startswith("previous_") else f"previous_{c.seed}"
         # the ego's initial state may have changed: re-simulate the controls, keep the multipliers
         w0 = _resimulate(prob, tr, prob.split(c.warm.w)[1])
-        out.append(_Start(name, w0, (c.warm.lam_g, c.warm.lam_x)))
+        mode = "warm" if c.status in ("optimal", "acceptable") else "resume"  # a stopped start resumes
+        out.append(_Start(name, w0, (c.warm.lam_g, c.warm.lam_x), mode))
     return out
 
 _IPOPT_STATUS: dict[str, Status] = {
@@ -245,6 +281,8 @@ class LocalSolution:
     J1: float
     iterations: int
     seconds: float
+    capped: bool = False
+    """Stopped by the iteration cap, not converged: worth continuing if it is promising."""
 
 
 def _local_solve(
@@ -255,30 +293,33 @@ def _local_solve(
     ubg: np.ndarray,
     wall: float,
     lam: tuple[np.ndarray, np.ndarray] | None = None,
-    warm: bool | None = None,
+    mode: str | None = None,
     max_iter: int | None = None,
 ) -> LocalSolution:
     """One IPOPT run; the result is always re-simulated so that its states follow its controls.
 
-    ``lam`` = (lam_g, lam_x) of a nearby solution; with ``warm`` (default: whenever ``lam`` is
-    given) IPOPT starts from that primal-dual point instead of the interior.
+    ``lam`` = (lam_g, lam_x) of a nearby point; ``mode`` (see :data:`planner.ocp.START_MODES`)
+    defaults to "warm" when ``lam`` is given, else "cold".
     """
-    warm = lam is not None if warm is None else warm
+    mode = mode or ("warm" if lam is not None else "cold")
     start = time.perf_counter()
     args: dict[str, Any] = {"x0": w0, "p": p, "lbx": tr.lbw, "ubx": tr.ubw, "lbg": tr.lbg, "ubg": ubg}
     if lam is not None:
         args["lam_g0"], args["lam_x0"] = lam
-    with prob.checkout(wall, warm, max_iter) as solver:
+    with prob.checkout(wall, mode, max_iter) as solver:
         res = solver(**args)
         stats = solver.stats()
     ret = str(stats.get("return_status", "unknown"))
     status = _IPOPT_STATUS.get(ret, "best_effort")
     w = _resimulate(prob, tr, prob.split(np.asarray(res["x"]).reshape(-1))[1])
     j1 = float(prob.j1_function(w, p)[0])
+    iterations = int(stats.get("iter_count", 0))
+    capped = ret == "User_Requested_Stop" and max_iter is not None and iterations >= max_iter
+    message = f"stopped after {iterations} iterations (not among the best starts)" if capped else \
+        ret.replace("_", " ").lower()
     return LocalSolution(
-        status, ret.replace("_", " ").lower(), w, np.asarray(res["lam_g"]).reshape(-1),
-        np.asarray(res["lam_x"]).reshape(-1), j1, int(stats.get("iter_count", 0)),
-        time.perf_counter() - start,
+        status, message, w, np.asarray(res["lam_g"]).reshape(-1), np.asarray(res["lam_x"]).reshape(-1),
+        j1, iterations, time.perf_counter() - start, capped,
     )
 
 
@@ -346,26 +387,36 @@ def plan(
                      *(sd for sd in seeds if sd.name == "straight")]
         starts = [_Start(sd.name, _resimulate(prob, tr, sd.controls)) for sd in seeds]
 
-    def run(start: _Start) -> tuple[_Start, LocalSolution | None]:
+    def screen(start: _Start) -> tuple[_Start, LocalSolution | None]:
         remaining = deadline - time.perf_counter()
         if remaining <= 0.01:
             return start, None
-        cap = options.warm_iterations if start.lam is not None else None
-        return start, _local_solve(prob, tr, p1, start.w0, tr.ubg, remaining, start.lam, max_iter=cap)
+        cap = options.warm_iterations if start.lam is not None else options.screen_iterations
+        return start, _local_solve(prob, tr, p1, start.w0, tr.ubg, remaining, start.lam, start.mode, cap)
+
+    def refine(item: tuple[_Start, LocalSolution]) -> tuple[_Start, LocalSolution]:
+        start, sol = item
+        remaining = deadline - time.perf_counter()
+        if remaining <= 0.01:
+            return start, sol
+        more = _local_solve(prob, tr, p1, sol.w, tr.ubg, remaining, (sol.lam_g, sol.lam_x), mode="resume")
+        spent = sol.iterations + more.iterations
+        if more.status not in ("optimal", "acceptable") and deadline - time.perf_counter() > 0.01:
+            # resuming can fail where the stopped point is poor; a full solve from the start cannot do worse
+            again = _local_solve(prob, tr, p1, start.w0, tr.ubg, deadline - time.perf_counter(), start.lam, start.mode)
+            spent += again.iterations
+            if again.status in ("optimal", "acceptable") or again.J1 < more.J1:
+                more = again
+        more.iterations = spent
+        return start, more
 
     t1 = time.perf_counter()
-    results: list[tuple[_Start, LocalSolution | None]] = []
-    if options.workers > 1 and len(starts) > 1:
-        with ThreadPoolExecutor(options.workers) as pool:
-            for item in pool.map(run, starts):
-                results.append(item)
-                if progress:
-                    progress(f"level 1: {len(results)}/{len(starts)} starts")
-    else:
-        for start in starts:
-            results.append(run(start))
-            if progress:
-                progress(f"level 1: {len(results)}/{len(starts)} starts")
+    # phase 1: every start, a few iterations each; phase 2: the most promising distinct ones to the end
+    results = _map(screen, starts, options.workers, progress, "level 1: {}/{} starts")
+    best_distinct = _rank_distinct(prob, results)[: options.refine_best]
+    unfinished = [i for i in best_distinct if results[i][1].capped]  # type: ignore[union-attr]
+    for i, item in zip(unfinished, _map(refine, [results[i] for i in unfinished], options.workers), strict=True):
+        results[i] = item
     level1_s = time.perf_counter() - t1
 
     candidates: list[Candidate] = []
@@ -409,7 +460,7 @@ def plan(
                 and _same_path(previous.level1.states, prob.split(best.w)[0][:: prob.key.substeps], 0.5)):
             # the same manoeuvre class as before: the previous level-2 point is the better start
             w20, lam20 = _resimulate(prob, tr, prob.split(prev2.w)[1]), (prev2.lam_g, prev2.lam_x)
-        sol2 = _local_solve(prob, tr, p2, w20, ubg2, remaining, lam20, warm=True)
+        sol2 = _local_solve(prob, tr, p2, w20, ubg2, remaining, lam20, mode="warm")
         w2_warm = WarmStart(tr.key, sol2.w, sol2.lam_g, sol2.lam_x)
         ok = sol2.J1 <= (j1_star + eps) * (1 + 1e-4) and _lateral_ok(prob, tr, sol2.w)
         if ok:

@@ -139,10 +139,12 @@ def test_warm_replan_restarts_from_distinct_minima_with_few_iterations() -> None
     names = [c.seed for c in warm.candidates]
     assert all(n.startswith("previous_") for n in names), names
     assert 1 <= len(names) <= PlannerOptions().warm_starts
-    paths = [c.trajectory.states[:, :2] for c in warm.candidates]
-    for i in range(len(paths)):  # one start per manoeuvre class of the first plan
+    by_name = {c.seed: c for c in first.candidates}
+    origins = [by_name[n.removeprefix("previous_")] for n in names]  # each restarts a first-plan minimum
+    paths = [c.trajectory.states[:, :2] for c in origins]
+    for i in range(len(paths)):  # one start per manoeuvre class (paths 25 cm apart or more)
         for j in range(i):
-            assert np.max(np.linalg.norm(paths[i] - paths[j], axis=1)) > 0.05
+            assert np.max(np.linalg.norm(paths[i] - paths[j], axis=1)) >= 0.25
     assert all(c.iterations <= PlannerOptions().warm_iterations for c in warm.candidates)
     assert warm.warm_level2 is not None
     assert warm.J1_level2 <= (warm.J1_level1 + warm.info["epsilon_abs"]) * (1 + 1e-4)
