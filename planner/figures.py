@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
 from matplotlib import patches  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
 
@@ -43,7 +45,7 @@ def _draw_obstacle(ax: Axes, o: Obstacle, scenario: Scenario, t_end: float) -> N
         art = patches.Ellipse(o.position, o.length, o.width, angle=math.degrees(o.heading),
                               facecolor=colour, alpha=0.75, edgecolor="black", lw=0.6)
     ax.add_patch(art)
-    x, y, *_ = o.states([0.0, t_end])
+    x, y, *_ = o.states(np.array([0.0, t_end]))
     if abs(x[1] - x[0]) + abs(y[1] - y[0]) > 0.05:
         ax.annotate("", xy=(x[1], y[1]), xytext=(x[0], y[0]),
                     arrowprops={"arrowstyle": "->", "color": colour, "alpha": 0.7, "lw": 1.2})
@@ -76,10 +78,10 @@ def plot_paths(scenario: Scenario, result: PlanResult, path: Path) -> None:
     ego = scenario.ego
     ax.plot(*ego.position, marker="o", color="black")
     ax.text(ego.position[0], ego.position[1] - 1.2, "ego start", fontsize=7, ha="center")
-    xs = [p for o in scenario.obstacles for p in (o.position[0],)] + list(result.level2.states[:, 0])
-    ys = [p for o in scenario.obstacles for p in (o.position[1],)] + list(result.level2.states[:, 1])
-    ax.set_xlim(min(xs) - 8, max(xs) + 8)
-    ax.set_ylim(min(ys) - 6, max(ys) + 6)
+    ext_x = [o.position[0] for o in scenario.obstacles] + [float(v) for v in result.level2.states[:, 0]]
+    ext_y = [o.position[1] for o in scenario.obstacles] + [float(v) for v in result.level2.states[:, 1]]
+    ax.set_xlim(min(ext_x) - 8, max(ext_x) + 8)
+    ax.set_ylim(min(ext_y) - 6, max(ext_y) + 6)
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
@@ -112,7 +114,7 @@ def plot_severity(scenario: Scenario, result: PlanResult, path: Path, top: int =
     plt.close(fig)
 
 
-def _plot_series(path: Path, title: str, ylabel: str, series: list[tuple[object, object, str, bool]]) -> None:
+def _plot_series(path: Path, title: str, ylabel: str, series: list[tuple[Any, Any, str, bool]]) -> None:
     fig, ax = plt.subplots(figsize=(8, 3.5))
     for x, y, label, steps in series:
         if steps:

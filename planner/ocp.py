@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
@@ -386,7 +386,7 @@ class _DeadlineCallback(ca.Callback):  # type: ignore[misc]
         n = self._sizes[ca.nlpsol_out(i)]
         return ca.Sparsity.dense(n, 1)
 
-    def eval(self, arg: list[Any]) -> list[Any]:
+    def eval(self, arg: Sequence[ca.DM]) -> list[Any]:
         self.calls += 1  # called once per iteration, the starting point included
         at, cap = self.deadline, self.max_iter
         late = at is not None and time.perf_counter() > at

@@ -25,7 +25,7 @@ from pydantic import (
 from planner.errors import ScenarioError
 from planner.presets import SEVERITY_PRESETS, ObstacleKind
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION: Literal[1] = 1
 
 Coord = Annotated[float, Field(ge=-1.0e5, le=1.0e5, description="[m]")]
 Angle = Annotated[float, Field(ge=-100.0, le=100.0, description="[rad]")]
@@ -195,9 +195,9 @@ class Obstacle(_Model):
         seg = np.clip(np.searchsorted(tt, t, side="right") - 1, 0, len(tt) - 2)
         dt = tt[seg + 1] - tt[seg]
         inside = (t >= tt[0]) & (t < tt[-1])
-        vx = np.where(inside, (tr[seg + 1, 1] - tr[seg, 1]) / dt, 0.0)
-        vy = np.where(inside, (tr[seg + 1, 2] - tr[seg, 2]) / dt, 0.0)
-        return x, y, h, vx, vy
+        vxs = np.where(inside, (tr[seg + 1, 1] - tr[seg, 1]) / dt, 0.0)
+        vys = np.where(inside, (tr[seg + 1, 2] - tr[seg, 2]) / dt, 0.0)
+        return np.asarray(x), np.asarray(y), np.asarray(h), vxs, vys
 
 
 class MapArea(_Model):

@@ -251,6 +251,9 @@ def _warm_starts(previous: PlanResult | None, prob: CompiledProblem, tr: Transcr
         return []
     usable = sorted((c for c in previous.candidates if c.warm is not None and c.warm.key == tr.key),
                     key=lambda c: c.J1)
+    # the minima the previous search finished; the starts it stopped early were judged unpromising
+    finished = [c for c in usable if c.status in ("optimal", "acceptable")]
+    usable = finished or usable
     kept: list[Candidate] = []
     for c in usable:
         if all(not _same_path(c.trajectory.states, k.trajectory.states) for k in kept):
@@ -456,7 +459,7 @@ def plan(
     if remaining > 0.01:
         w20, lam20 = best.w, (best.lam_g, best.lam_x)
         prev2 = previous.warm_level2 if previous is not None else None
-        if (prev2 is not None and prev2.key == tr.key
+        if (previous is not None and prev2 is not None and prev2.key == tr.key
                 and _same_path(previous.level1.states, prob.split(best.w)[0][:: prob.key.substeps], 0.5)):
             # the same manoeuvre class as before: the previous level-2 point is the better start
             w20, lam20 = _resimulate(prob, tr, prob.split(prev2.w)[1]), (prev2.lam_g, prev2.lam_x)
@@ -512,6 +515,7 @@ def _finish(
         timing={"total_s": total_s, "level1_s": level1_s, "level2_s": level2_s, "build_s": build_s},
         info={
             "substeps": prob.key.substeps,
+            "kernel": prob.kernel,  # "c": compiled severity kernels; "sx": CasADi's SX machine
             "slots": {"ellipse": prob.key.n_ellipse, "rectangle": prob.key.n_rect},
             "planned_obstacles": [o.id for o in tr.obstacles],
             "epsilon_abs": epsilon_abs,  # the slack of eq. (16) used: J1 <= J1* + epsilon_abs
