@@ -32,7 +32,8 @@ def _summary(scenario: Scenario, result: PlanResult) -> str:
         lines.append(f"  {oid:<22} {o.kind.value:<12} C={c_val:<6g} peak {peak:9.3f}  {100 * share:5.1f} %")
     lines.append("candidates (multi-start):")
     for c in sorted(result.candidates, key=lambda c: c.J1):
-        lines.append(f"  {c.seed:<32} J1={c.J1:<12.6g} {c.status}")
+        note = f" ({c.message})" if c.status == "best_effort" else ""
+        lines.append(f"  {c.seed:<32} J1={c.J1:<12.6g} {c.status}{note}")
     lines.append(
         f"timing    total {t['total_s'] * 1000:.0f} ms (level 1 {t['level1_s'] * 1000:.0f} ms, "
         f"level 2 {t['level2_s'] * 1000:.0f} ms; one-time build {t['build_s'] * 1000:.0f} ms)"

@@ -33,7 +33,16 @@ AREA_COLOURS = {
 }
 
 
-def _draw_obstacle(ax: Axes, o: Obstacle, scenario: Scenario, t_end: float) -> None:
+def _label_position(x: float, y: float, step: float, placed: list[tuple[float, float]]) -> tuple[float, float]:
+    """Move a label by ``step`` until it clears the labels already placed (about 4 m wide, 1.6 m tall)."""
+    while any(abs(x - px) < 4.0 and abs(y - py) < 1.6 for px, py in placed):
+        y += step
+    placed.append((x, y))
+    return x, y
+
+
+def _draw_obstacle(ax: Axes, o: Obstacle, scenario: Scenario, t_end: float,
+                   placed: list[tuple[float, float]]) -> None:
     colour = KIND_COLOURS[o.kind.value]
     a, b = o.semi_axes
     if o.shape == "rectangle":
@@ -49,13 +58,25 @@ def _draw_obstacle(ax: Axes, o: Obstacle, scenario: Scenario, t_end: float) -> N
     if abs(x[1] - x[0]) + abs(y[1] - y[0]) > 0.05:
         ax.annotate("", xy=(x[1], y[1]), xytext=(x[0], y[0]),
                     arrowprops={"arrowstyle": "->", "color": colour, "alpha": 0.7, "lw": 1.2})
-    ax.text(o.position[0], o.position[1] + b + 0.4, f"{o.id}\nC={scenario.severity_value(o):g}",
-            fontsize=6, ha="center", va="bottom")
+    # labels go away from the ego's line: above the objects north of it, below those south of it
+    above = o.position[1] >= scenario.ego.position[1]
+    edge = o.position[1] + (b if above else -b)
+    lx, ly = _label_position(o.position[0], edge + (0.4 if above else -0.4), 1.6 if above else -1.6, placed)
+    if abs(ly - edge) > 0.5:  # moved away from its object: a thin leader line
+        ax.plot([o.position[0], lx], [edge, ly], color="#777777", lw=0.4, zorder=2)
+    ax.text(lx, ly, f"{o.id}\nC={scenario.severity_value(o):g}", fontsize=6, ha="center",
+            va="bottom" if above else "top",
+            bbox={"boxstyle": "round,pad=0.15", "facecolor": "white", "alpha": 0.7, "edgecolor": "none"})
 
 
 def plot_paths(scenario: Scenario, result: PlanResult, path: Path) -> None:
     """Fig. 6: the scene, the level-2 plan, the level-1 plan and the other multi-start candidates."""
-    fig, ax = plt.subplots(figsize=(11, 5.5))
+    ext_x = [o.position[0] for o in scenario.obstacles] + [float(v) for v in result.level2.states[:, 0]]
+    ext_y = [o.position[1] for o in scenario.obstacles] + [float(v) for v in result.level2.states[:, 1]]
+    xlim = (min(ext_x) - 8, max(ext_x) + 8)
+    ylim = (min(ext_y) - 6, max(ext_y) + 6)
+    height = min(max(11.0 * (ylim[1] - ylim[0]) / (xlim[1] - xlim[0]) + 0.8, 4.0), 10.0)
+    fig, ax = plt.subplots(figsize=(11, height))
     for area in scenario.map.areas:
         colour = AREA_COLOURS[area.kind]
         ax.add_patch(patches.Polygon(area.polygon, closed=True, facecolor=colour, edgecolor="none", zorder=0))
@@ -66,8 +87,9 @@ def plot_paths(scenario: Scenario, result: PlanResult, path: Path) -> None:
         xs, ys = zip(*edge, strict=True)
         ax.plot(xs, ys, color="#555555", lw=1.0, zorder=1)
     t_end = scenario.horizon.duration
-    for o in scenario.obstacles:
-        _draw_obstacle(ax, o, scenario, t_end)
+    placed: list[tuple[float, float]] = []
+    for o in sorted(scenario.obstacles, key=lambda o: abs(o.position[1] - scenario.ego.position[1])):
+        _draw_obstacle(ax, o, scenario, t_end, placed)
     for i, c in enumerate(result.candidates):
         ax.plot(c.trajectory.states[:, 0], c.trajectory.states[:, 1], color="#444444", lw=0.7, alpha=0.35,
                 label="other local optima (multi-start)" if i == 0 else None)
@@ -78,15 +100,13 @@ def plot_paths(scenario: Scenario, result: PlanResult, path: Path) -> None:
     ego = scenario.ego
     ax.plot(*ego.position, marker="o", color="black")
     ax.text(ego.position[0], ego.position[1] - 1.2, "ego start", fontsize=7, ha="center")
-    ext_x = [o.position[0] for o in scenario.obstacles] + [float(v) for v in result.level2.states[:, 0]]
-    ext_y = [o.position[1] for o in scenario.obstacles] + [float(v) for v in result.level2.states[:, 1]]
-    ax.set_xlim(min(ext_x) - 8, max(ext_x) + 8)
-    ax.set_ylim(min(ext_y) - 6, max(ext_y) + 6)
+    ax.set_xlim(*xlim)
+    ax.set_ylim(*ylim)
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_title(f"{scenario.name}: planned path ({result.status})")
-    ax.legend(loc="upper left", fontsize=7, framealpha=0.9)
+    ax.legend(loc="best", fontsize=7, framealpha=0.9)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)

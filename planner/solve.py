@@ -318,7 +318,7 @@ def _local_solve(
     j1 = float(prob.j1_function(w, p)[0])
     iterations = int(stats.get("iter_count", 0))
     capped = ret == "User_Requested_Stop" and max_iter is not None and iterations >= max_iter
-    message = f"stopped after {iterations} iterations (not among the best starts)" if capped else \
+    message = f"stopped after {iterations} iterations: not among the best starts" if capped else \
         ret.replace("_", " ").lower()
     return LocalSolution(
         status, message, w, np.asarray(res["lam_g"]).reshape(-1), np.asarray(res["lam_x"]).reshape(-1),
