@@ -365,8 +365,13 @@ def plan(
 ) -> PlanResult:
     """Plan the minimum-collision-severity path of ``scenario`` (both levels).
 
-    ``previous``: a plan of a nearby scenario (same horizon); its level-1 and level-2 solutions
-    warm-start the search, which then only adds the straight and braking seeds as a check.
+    Level 1 searches in two phases: every start (the manoeuvre seeds, or the warm starts) runs a
+    few IPOPT iterations; the best distinct ones that have not converged are then solved to the
+    end.  Level 2 starts from the best level-1 solution.
+
+    ``previous``: a plan of a nearby scenario.  When it was planned on the same compiled problem
+    (same horizon and obstacle slots), its distinct finished minima restart from their primal-dual
+    points (a few iterations each) instead of the seeds; otherwise its paths join the seeds.
     """
     options = options or PlannerOptions()
     cache = cache or DEFAULT_CACHE
