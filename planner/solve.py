@@ -391,8 +391,7 @@ def plan(
         if previous is not None and len(previous.level1.controls) == n:
             # a plan of another structure (e.g. one obstacle more): its paths are still good guesses
             seeds = [Seed("previous_level1", previous.level1.controls, previous.level1.states),
-                     Seed("previous_level2", previous.level2.controls, previous.level2.states),
-                     *(sd for sd in seeds if sd.name == "straight")]
+                     Seed("previous_level2", previous.level2.controls, previous.level2.states), *seeds]
         starts = [_Start(sd.name, _resimulate(prob, tr, sd.controls)) for sd in seeds]
 
     def screen(start: _Start) -> tuple[_Start, LocalSolution | None]:
