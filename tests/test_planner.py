@@ -174,3 +174,14 @@ def test_iteration_cap_stops_a_local_solve() -> None:
     assert sol.status == "best_effort"
     full = _local_solve(prob, tr, p, w0, tr.ubg, 30.0)
     assert full.iterations > 2 and full.status in ("optimal", "acceptable")
+
+
+def test_previous_plan_of_another_structure_joins_the_seeds() -> None:
+    sc = street(CAR_AND_PEDESTRIAN)
+    first = plan(sc)
+    more = street([*CAR_AND_PEDESTRIAN, {"id": "ped2", "kind": "pedestrian", "position": [18.0, -2.5]},
+                   {"id": "ped3", "kind": "pedestrian", "position": [19.0, -2.5]}])
+    res = plan(more, previous=first)
+    names = {c.seed for c in res.candidates}
+    assert {"previous_level1", "previous_level2", "straight", "brake"} <= names
+    assert res.status in ("optimal", "acceptable")
