@@ -1,0 +1,197 @@
+"""The bounded solve pool: plans run on worker threads, never on the event loop.
+
+Threads are enough: CasADi releases the GIL while IPOPT and the compiled functions run (a pure
+Python loop in another thread keeps ~97 % of its speed during a plan; ``tests/api/test_pool.py``
+checks it). At most ``workers`` plans run at once and ``queue_limit`` more wait; past that
+:meth:`SolvePool.submit` raises :class:`PoolFull` at once (the route answers 503 with
+``Retry-After``) instead of queueing without bound. Identical requests are coalesced while one
+is running and answered from a small time-limited cache afterwards.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import threading
+import time
+from collections import OrderedDict
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from planner import PlannerOptions, PlanResult, Scenario, plan
+
+PlanFn = Callable[[Scenario, PlanResult | None, PlannerOptions], PlanResult]
+
+
+class PoolFull(RuntimeError):
+    """Every worker is busy and the queue holds ``queue_limit`` plans; retry after ``retry_after_s``."""
+
+    def __init__(self, queued: int, retry_after_s: int) -> None:
+        self.queued = queued
+        self.retry_after_s = retry_after_s
+        super().__init__(f"the solve queue is full ({queued} plans waiting); retry in {retry_after_s} s")
+
+
+class PoolClosed(RuntimeError):
+    """The pool has been shut down (the service is stopping)."""
+
+
+@dataclass(frozen=True)
+class PoolStats:
+    workers: int
+    queue_limit: int
+    running: int
+    queued: int
+    cached: int
+    cache_hits: int
+    solved: int
+
+
+def _default_plan(scenario: Scenario, previous: PlanResult | None, options: PlannerOptions) -> PlanResult:
+    return plan(scenario, previous=previous, options=options)
+
+
+def request_key(scenario: Scenario, options: PlannerOptions, previous: PlanResult | None = None) -> str:
+    """sha256 of the canonical scenario JSON and the planner options: equal keys, equal plans."""
+    body = {
+        "scenario": scenario.to_json_dict(),
+        "options": asdict(options),
+        "previous": None if previous is None else previous.to_dict(with_candidate_trajectories=False)["level2"],
+    }
+    text = json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+class SolvePool:
+    """A thread pool of ``workers`` with a bounded queue and a small result cache.
+
+    Usable from plain Python (the designer submits here too)::
+
+        pool = SolvePool(workers=2, queue_limit=8, options=PlannerOptions(time_budget_s=5))
+        result = pool.submit(scenario).result()
+    """
+
+    def __init__(
+        self,
+        workers: int = 2,
+        queue_limit: int = 16,
+        options: PlannerOptions | None = None,
+        cache_ttl_s: float = 30.0,
+        cache_size: int = 64,
+        retry_after_s: int = 2,
+        plan_fn: PlanFn = _default_plan,
+    ) -> None:
+        if workers < 1 or queue_limit < 0:
+            raise ValueError("workers must be >= 1 and queue_limit >= 0")
+        self.workers = workers
+        self.queue_limit = queue_limit
+        self.options = options or PlannerOptions()
+        self.cache_ttl_s = cache_ttl_s
+        self.cache_size = cache_size
+        self.retry_after_s = retry_after_s
+        self._plan_fn = plan_fn
+        self._executor = ThreadPoolExecutor(workers, thread_name_prefix="csplan-solve")
+        self._lock = threading.Lock()
+        self._admitted = 0  # running + queued
+        self._running = 0
+        self._inflight: dict[str, Future[PlanResult]] = {}
+        self._cache: OrderedDict[str, tuple[float, PlanResult]] = OrderedDict()
+        self._hits = 0
+        self._solved = 0
+        self._closed = False
+
+    # ------------------------------------------------------------------ public
+
+    def submit(self, scenario: Scenario, previous: PlanResult | None = None) -> Future[PlanResult]:
+        """Plan ``scenario`` on a worker; the future's result is the planner's :class:`PlanResult`.
+
+        Raises :class:`PoolFull` when ``workers + queue_limit`` plans are already admitted.
+        A request identical to a running one shares its future; one identical to a plan finished
+        less than ``cache_ttl_s`` ago gets a done future at once.
+        """
+        key = request_key(scenario, self.options, previous)
+        with self._lock:
+            if self._closed:
+                raise PoolClosed("the solve pool is shut down")
+            hit = self._cache_get(key)
+            if hit is not None:
+                self._hits += 1
+                done: Future[PlanResult] = Future()
+                done.set_result(hit)
+                return done
+            shared = self._inflight.get(key)
+            if shared is not None:
+                self._hits += 1
+                return shared
+            if self._admitted >= self.workers + self.queue_limit:
+                raise PoolFull(self._admitted - self._running, self.retry_after_s)
+            self._admitted += 1
+            fut = self._executor.submit(self._run, key, scenario, previous)
+            self._inflight[key] = fut
+        return fut
+
+    def was_cached(self, scenario: Scenario, previous: PlanResult | None = None) -> bool:
+        """Whether an identical plan is in the cache now."""
+        key = request_key(scenario, self.options, previous)
+        with self._lock:
+            return self._cache_get(key) is not None
+
+    def stats(self) -> PoolStats:
+        with self._lock:
+            return PoolStats(self.workers, self.queue_limit, self._running, self._admitted - self._running,
+                             len(self._cache), self._hits, self._solved)
+
+    def shutdown(self, wait: bool = True) -> None:
+        """Refuse new plans, drop queued ones, and (``wait``) let running ones finish."""
+        with self._lock:
+            self._closed = True
+        self._executor.shutdown(wait=wait, cancel_futures=True)
+
+    # ------------------------------------------------------------------ internals
+
+    def _run(self, key: str, scenario: Scenario, previous: PlanResult | None) -> PlanResult:
+        with self._lock:
+            self._running += 1
+        try:
+            result = self._plan_fn(scenario, previous, self.options)
+            with self._lock:
+                self._solved += 1
+                if self.cache_ttl_s > 0 and self.cache_size > 0:
+                    self._cache[key] = (time.monotonic(), result)
+                    self._cache.move_to_end(key)
+                    while len(self._cache) > self.cache_size:
+                        self._cache.popitem(last=False)
+            return result
+        finally:
+            with self._lock:
+                self._running -= 1
+                self._admitted -= 1
+                self._inflight.pop(key, None)
+
+    def _cache_get(self, key: str) -> PlanResult | None:
+        item = self._cache.get(key)
+        if item is None:
+            return None
+        stamp, result = item
+        if time.monotonic() - stamp > self.cache_ttl_s:
+            del self._cache[key]
+            return None
+        return result
+
+    def __repr__(self) -> str:
+        s = self.stats()
+        return f"SolvePool(workers={s.workers}, queue_limit={s.queue_limit}, running={s.running}, queued={s.queued})"
+
+
+def pool_from_settings(settings: Any) -> SolvePool:
+    """The pool configured by :class:`app.settings.Settings`."""
+    return SolvePool(
+        workers=settings.workers,
+        queue_limit=settings.queue_limit,
+        options=PlannerOptions(time_budget_s=settings.plan_budget_s, workers=settings.planner_workers),
+        cache_ttl_s=settings.plan_cache_ttl_s,
+        cache_size=settings.plan_cache_size,
+        retry_after_s=settings.retry_after_s,
+    )
