@@ -12,7 +12,7 @@ $(BIN)/.installed: pyproject.toml
 	touch $@
 
 run: $(BIN)/.installed
-	$(BIN)/csplan plan scenarios/scenario1.json --out out/scenario1
+	$(BIN)/csplan serve
 
 test: $(BIN)/.installed
 	$(BIN)/python -m pytest -q
@@ -21,4 +21,4 @@ bench: $(BIN)/.installed
 	$(BIN)/python bench/bench_planner.py --out bench/results.json
 
 lint: $(BIN)/.installed
-	$(BIN)/ruff check planner tests bench
+	$(BIN)/ruff check planner app tests bench

@@ -66,9 +66,8 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     return 0 if result.status != "failed" else 1
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="csplan", description="Minimum-collision-severity path planner.")
-    sub = parser.add_subparsers(dest="command", required=True)
+def add_plan_command(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:  # type: ignore[type-arg]
+    """Add the ``plan`` subcommand to ``sub`` (the service's ``csplan`` adds ``serve`` beside it)."""
     p = sub.add_parser("plan", help="plan a scenario file and print a summary")
     p.add_argument("file", help="scenario JSON file")
     p.add_argument("--out", metavar="DIR", help="write result.json and PNG figures into DIR")
@@ -77,11 +76,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--budget", type=float, default=PlannerOptions().time_budget_s, help="wall-time budget [s]")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=_cmd_plan)
+    return p
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="csplan", description="Minimum-collision-severity path planner.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    add_plan_command(sub)
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def run(args: argparse.Namespace) -> int:
+    """Run a parsed command; planner errors become a message on stderr and exit code 2."""
     try:
         return int(args.func(args))
     except ScenarioError as err:
@@ -90,6 +96,10 @@ def main(argv: list[str] | None = None) -> int:
     except PlannerError as err:
         print(f"csplan: {err}", file=sys.stderr)
         return 2
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run(build_parser().parse_args(argv))
 
 
 if __name__ == "__main__":

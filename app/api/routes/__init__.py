@@ -1,0 +1,1 @@
+"""One router per area: planning, severity, scenario library, meta (health, version)."""

@@ -1,0 +1,62 @@
+"""``GET /api/health`` and ``GET /api/version``."""
+
+from __future__ import annotations
+
+import platform
+from dataclasses import asdict
+from importlib.metadata import PackageNotFoundError, version
+
+from fastapi import APIRouter
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import JSONResponse
+
+from app.api.deps import PoolDep, StoreDep
+from app.schemas import HealthOut, VersionOut
+from app.store.db import current_revision
+from planner.scenario import SCHEMA_VERSION
+
+router = APIRouter(tags=["meta"])
+API_VERSION = "1"
+
+
+def _version(dist: str) -> str:
+    try:
+        return version(dist)
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def solver_status() -> str:
+    """'ok' when CasADi loads and has its IPOPT plugin."""
+    try:
+        import casadi
+
+        return "ok" if casadi.has_nlpsol("ipopt") else "casadi without the ipopt plugin"
+    except Exception as err:  # noqa: BLE001 - health must report, not raise
+        return f"unavailable: {err}"
+
+
+@router.get("/health", summary="Liveness: database reachable, solver available", response_model=HealthOut,
+            responses={503: {"model": HealthOut, "description": "database or solver unavailable"}})
+async def health(store: StoreDep, pool: PoolDep) -> JSONResponse:
+    try:
+        await run_in_threadpool(store.ping)
+        db = "ok"
+    except Exception as err:  # noqa: BLE001
+        db = f"unreachable: {type(err).__name__}"
+    solver = solver_status()
+    ok = db == "ok" and solver == "ok"
+    stats = asdict(pool.stats())
+    body = HealthOut(status="ok" if ok else "degraded", database=db, solver=solver, pool=stats)
+    return JSONResponse(body.model_dump(), status_code=200 if ok else 503)
+
+
+@router.get("/version", summary="Versions of the service, API, schema and solver", response_model=VersionOut)
+def version_route(store: StoreDep) -> VersionOut:
+    import casadi
+
+    return VersionOut(
+        name="csplan", version=_version("csplan"), api_version=API_VERSION, scenario_schema_version=SCHEMA_VERSION,
+        database_schema=current_revision(store.engine), python=platform.python_version(),
+        casadi=str(casadi.__version__), fastapi=_version("fastapi"),
+    )

@@ -1,0 +1,52 @@
+"""``POST /api/severity-map`` and ``GET /api/severity-presets``."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from fastapi import APIRouter, Query
+from fastapi.responses import JSONResponse, Response
+
+from app.api.deps import SettingsDep
+from app.schemas import ErrorOut, PresetOut, SeverityMap, SeverityMapRequest, ValidationErrorOut
+from app.service import COLOUR_MAP, severity_grid, severity_png
+from planner.presets import PRESET_DESCRIPTIONS, SEVERITY_PRESETS
+
+router = APIRouter(tags=["severity"])
+
+
+@router.post(
+    "/severity-map",
+    summary="Total collision severity on a grid (eq. 6 summed over obstacles)",
+    response_model=SeverityMap,
+    responses={
+        200: {"content": {"image/png": {}}, "description": "JSON grid, or with ?format=png a colour image"},
+        413: {"model": ErrorOut},
+        422: {"model": ValidationErrorOut, "description": "invalid body or too many grid points"},
+    },
+)
+def severity_map_route(
+    req: SeverityMapRequest,
+    settings: SettingsDep,
+    format: Literal["json", "png"] = Query("json", description="json: numbers; png: a colour image"),
+    vmax: float | None = Query(None, gt=0.0, le=1e9, description="top of the PNG colour scale (default: the max)"),
+) -> Any:
+    """The ego's reference point is placed at each grid point at time ``t`` with ``ego_speed``
+    along ``ego_heading`` and its footprint, exactly as the planner samples it. PNG colour scale:
+    viridis from 0 (dark blue) to ``vmax`` (yellow), stated in the colour bar and in the
+    headers ``X-Colour-Scale``, ``X-Colour-Scale-Min`` and ``X-Colour-Scale-Max``."""
+    grid = severity_grid(req, settings.limits)
+    if format == "png":
+        png, top = severity_png(req, grid, vmax)
+        return Response(png, media_type="image/png", headers={
+            "X-Colour-Scale": COLOUR_MAP, "X-Colour-Scale-Min": "0", "X-Colour-Scale-Max": f"{top:g}"})
+    return JSONResponse(grid)
+
+
+@router.get("/severity-presets", summary="Table 1 of the paper: severity constants C, settings 1 and 2",
+            response_model=dict[str, PresetOut])
+def presets_route() -> dict[str, PresetOut]:
+    """Kinds missing from Table 1 (bicycle, truck, tree, unknown) are completed by analogy,
+    as documented in ``planner/presets.py``."""
+    return {name: PresetOut(description=PRESET_DESCRIPTIONS.get(name, name), table=dict(table))
+            for name, table in SEVERITY_PRESETS.items()}

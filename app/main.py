@@ -1,0 +1,161 @@
+"""``create_app(settings)``: the FastAPI application; its lifespan owns the store and the solve pool.
+
+The designer (``app.designer``, a later issue) joins in the same process: pass its lifespan in
+``extra_lifespans``; it finds the store and the pool on ``app.state``.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator, Callable, Sequence
+from contextlib import AbstractAsyncContextManager, AsyncExitStack, asynccontextmanager
+from pathlib import Path
+from typing import Any
+
+from fastapi import FastAPI
+from fastapi.concurrency import run_in_threadpool
+from fastapi.openapi.docs import get_swagger_ui_html
+from fastapi.responses import HTMLResponse, RedirectResponse
+from fastapi.staticfiles import StaticFiles
+
+from app.api.routes import meta, plan, scenarios, severity
+from app.errors import BodyLimit, install_error_handlers
+from app.pool import pool_from_settings
+from app.settings import Settings
+from app.store import ScenarioStore
+from planner import ScenarioError, load_scenario
+
+log = logging.getLogger(__name__)
+STATIC = Path(__file__).resolve().parent / "static"
+Lifespan = Callable[[FastAPI], AbstractAsyncContextManager[None]]
+
+DESCRIPTION = """
+Minimum-collision-severity path planning (Wang & Gerdts) over HTTP.
+
+* **planning**: `POST /api/plan` with a scenario (the file format of `scenarios/*.json`) or a
+  library reference; the answer is the planner's result JSON.
+* **severity**: the severity map (eq. 6 summed over obstacles) as numbers or PNG; Table 1 presets.
+* **scenarios**: a library with revisions (nothing is overwritten), optimistic locking (409) and
+  soft delete with undo; the paper's scenarios are read-only built-ins.
+
+Errors: 404 unknown id, 409 stale revision, 413 body too large, 422 invalid input (each item
+names the field `path` and the rule `msg`), 503 solve queue full (with `Retry-After`).
+"""
+
+
+def _examples(settings: Settings) -> dict[str, Any]:
+    """The paper scenarios (``scenarios/*.json``) as OpenAPI examples."""
+    out: dict[str, Any] = {}
+    for path in sorted(Path(settings.scenarios_dir).glob("*.json")):
+        try:
+            sc = load_scenario(path)
+        except ScenarioError:
+            continue
+        out[path.stem] = {"summary": sc.name, "value": sc.to_json_dict()}
+    return out
+
+
+def _add_examples(schema: dict[str, Any], examples: dict[str, Any]) -> None:
+    def body(path: str, method: str) -> dict[str, Any] | None:
+        op = schema.get("paths", {}).get(path, {}).get(method)
+        if not op or "requestBody" not in op:
+            return None
+        return op["requestBody"]["content"]["application/json"]  # type: ignore[no-any-return]
+
+    if not examples:
+        return
+    first = next(iter(examples))
+    if (b := body("/api/plan", "post")) is not None:
+        b["examples"] = {
+            **examples,
+            "library_reference": {
+                "summary": "a stored scenario with overrides (setting 2: pedestrians 200)",
+                "value": {"scenario_id": f"builtin-{first}", "severity_table": "setting_2", "epsilon": 0.01},
+            },
+        }
+    if (b := body("/api/scenarios", "post")) is not None:
+        b["examples"] = examples
+    if (b := body("/api/scenarios/{scenario_id}", "put")) is not None:
+        b["examples"] = {k: {"summary": v["summary"], "value": {"scenario": v["value"], "base_revision": 1}}
+                         for k, v in examples.items()}
+    if (b := body("/api/severity-map", "post")) is not None:
+        b["examples"] = {
+            k: {"summary": f"{v['summary']}, t = 0.5 s, 0.5 m grid",
+                "value": {"scenario": v["value"], "t": 0.5,
+                          "grid": {"x": [-10.0, 60.0], "y": [-12.0, 12.0], "resolution": 0.5}}}
+            for k, v in examples.items()
+        }
+
+
+def create_app(settings: Settings | None = None, extra_lifespans: Sequence[Lifespan] = ()) -> FastAPI:
+    """The service. Start-up migrates the database and starts the pool; shut-down stops both."""
+    settings = settings or Settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        store = await run_in_threadpool(ScenarioStore.open, settings.database_url, Path(settings.scenarios_dir))
+        pool = pool_from_settings(settings)
+        app.state.settings, app.state.store, app.state.pool = settings, store, pool
+        try:
+            async with AsyncExitStack() as stack:
+                for extra in extra_lifespans:
+                    await stack.enter_async_context(extra(app))
+                yield
+        finally:
+            pool.shutdown(wait=True)
+            store.close()
+
+    app = FastAPI(
+        title="csplan",
+        version=_app_version(),
+        summary="Minimum-collision-severity path planner (Wang & Gerdts)",
+        description=DESCRIPTION,
+        lifespan=lifespan,
+        docs_url=None,
+        redoc_url=None,
+        openapi_url="/api/openapi.json",
+    )
+    app.state.settings = settings
+    app.add_middleware(BodyLimit, max_bytes=settings.limits.max_body_bytes)
+    install_error_handlers(app)
+    for r in (plan.router, severity.router, scenarios.router, meta.router):
+        app.include_router(r, prefix="/api")
+
+    app.mount("/static", StaticFiles(directory=STATIC), name="static")
+
+    @app.get("/docs", include_in_schema=False)
+    def docs() -> HTMLResponse:
+        """Swagger UI from the vendored files: works offline."""
+        return get_swagger_ui_html(
+            openapi_url=app.openapi_url or "/api/openapi.json",
+            title="csplan API",
+            swagger_js_url="/static/swagger-ui/swagger-ui-bundle.js",
+            swagger_css_url="/static/swagger-ui/swagger-ui.css",
+            swagger_favicon_url="/static/swagger-ui/favicon-32x32.png",
+        )
+
+    @app.get("/", include_in_schema=False)
+    def root() -> RedirectResponse:
+        return RedirectResponse("/docs")
+
+    examples = _examples(settings)
+    base_openapi = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            schema = base_openapi()
+            _add_examples(schema, examples)
+            app.openapi_schema = schema
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
+    return app
+
+
+def _app_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("csplan")
+    except PackageNotFoundError:
+        return "0"

@@ -1,0 +1,243 @@
+"""Request and response bodies of the REST API (the scenario itself is :class:`planner.Scenario`)."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, model_validator
+
+from planner import Scenario
+
+# Tags of the tagged unions; written so that they can never be a field name in an error path.
+SCENARIO_TAG = "<scenario>"
+REF_TAG = "<scenario_ref>"
+WRAPPED_TAG = "<wrapped>"
+
+
+class _Body(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+class HorizonOverride(_Body):
+    """Replaces the stored horizon's fields that are given."""
+
+    duration: float | None = Field(None, description="t_f - t_0 [s]")
+    steps: int | None = Field(None, description="number of control intervals N")
+
+
+class ScenarioRef(_Body):
+    """A library scenario by id (and revision), with optional overrides of the planning settings."""
+
+    scenario_id: str = Field(max_length=80, description="id from /api/scenarios (built-ins: builtin-...)")
+    revision: int | None = Field(None, ge=1, description="default: the head revision")
+    severity_table: str | dict[str, Any] | None = Field(
+        None, description="a preset name ('setting_2'), a full mapping, or {'preset': name, kind: C, ...}")
+    epsilon: float | None = Field(None, description="epsilon of eq. (16), relative to J1*")
+    horizon: HorizonOverride | None = None
+
+
+def _plan_kind(v: Any) -> str:
+    if isinstance(v, dict) and "scenario_id" in v:
+        return REF_TAG
+    if isinstance(v, ScenarioRef):
+        return REF_TAG
+    return SCENARIO_TAG
+
+
+PlanBody = Annotated[
+    Annotated[Scenario, Tag(SCENARIO_TAG)] | Annotated[ScenarioRef, Tag(REF_TAG)],
+    Discriminator(_plan_kind),
+]
+"""``POST /api/plan``: a scenario, or a reference to a stored one."""
+
+
+class Grid(_Body):
+    """A rectangular grid of sample points, ``resolution`` apart, bounds included."""
+
+    x: tuple[float, float] = Field(description="[x_min, x_max] [m]")
+    y: tuple[float, float] = Field(description="[y_min, y_max] [m]")
+    resolution: float = Field(gt=0.0, le=1000.0, description="spacing of the points [m]")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Grid:
+        for name, (lo, hi) in (("x", self.x), ("y", self.y)):
+            if not (-1.0e5 <= lo < hi <= 1.0e5):
+                raise ValueError(f"grid.{name}: must be [min, max] with -1e5 <= min < max <= 1e5 m")
+        return self
+
+    def axes(self) -> tuple[int, int]:
+        """(nx, ny): points along x and y."""
+        nx = int((self.x[1] - self.x[0]) / self.resolution + 1e-9) + 1
+        ny = int((self.y[1] - self.y[0]) / self.resolution + 1e-9) + 1
+        return nx, ny
+
+
+class SeverityMapRequest(_Body):
+    """``POST /api/severity-map``."""
+
+    scenario: Scenario
+    t: float = Field(ge=0.0, le=60.0, description="time [s] at which the obstacles are placed")
+    grid: Grid
+    ego_speed: float | None = Field(None, ge=0.0, le=70.0, description="[m/s]; default: the ego's initial speed")
+    ego_heading: float | None = Field(None, ge=-100.0, le=100.0,
+                                      description="[rad]; default: the ego's initial heading")
+
+
+class SeverityMap(BaseModel):
+    """The total severity sum_i cs_i (eq. 6) at each grid point; ``severity[j][i]`` is at (x[i], y[j])."""
+
+    t: float
+    x: list[float]
+    y: list[float]
+    severity: list[list[float]]
+    max: float
+    ego_speed: float
+    ego_heading: float
+    units: str = "severity constant C times relative speed [m/s]"
+
+
+class WrappedScenario(_Body):
+    scenario: Scenario
+
+
+def _save_kind(v: Any) -> str:
+    if isinstance(v, dict) and "scenario" in v and "ego" not in v:
+        return WRAPPED_TAG
+    return WRAPPED_TAG if isinstance(v, WrappedScenario) else SCENARIO_TAG
+
+
+SaveBody = Annotated[
+    Annotated[Scenario, Tag(SCENARIO_TAG)] | Annotated[WrappedScenario, Tag(WRAPPED_TAG)],
+    Discriminator(_save_kind),
+]
+"""``POST /api/scenarios``: a scenario, or ``{"scenario": ...}``."""
+
+
+class PutBody(_Body):
+    """``PUT /api/scenarios/{id}``: the new content and the revision it was based on."""
+
+    scenario: Scenario
+    base_revision: int = Field(ge=1, description="the revision this edit started from; 409 if it is not the head")
+
+
+class ScenarioSummary(BaseModel):
+    id: str
+    name: str
+    revision: int = Field(description="head revision")
+    builtin: bool
+    created_at: datetime
+    updated_at: datetime
+    deleted: bool
+    deleted_at: datetime | None = None
+
+
+class ScenarioRecord(ScenarioSummary):
+    """One scenario at one revision; ``head_revision`` is the newest."""
+
+    head_revision: int
+    scenario: dict[str, Any] = Field(description="the scenario file format (schema_version 1)")
+
+
+class ScenarioList(BaseModel):
+    items: list[ScenarioSummary]
+    total: int
+    limit: int
+    offset: int
+
+
+class RevisionOut(BaseModel):
+    revision: int
+    created_at: datetime
+    name: str
+    sha256: str = Field(description="sha256 of the stored scenario JSON")
+
+
+class RevisionList(BaseModel):
+    id: str
+    items: list[RevisionOut] = Field(description="newest first")
+
+
+class PresetOut(BaseModel):
+    description: str
+    table: dict[str, float] = Field(description="severity constant C per kind")
+
+
+class HealthOut(BaseModel):
+    status: Literal["ok", "degraded"]
+    database: str
+    solver: str
+    pool: dict[str, int]
+
+
+class VersionOut(BaseModel):
+    name: str
+    version: str
+    api_version: str
+    scenario_schema_version: int
+    database_schema: str | None
+    python: str
+    casadi: str
+    fastapi: str
+
+
+class ErrorItem(BaseModel):
+    path: str = Field(description="dotted field path, e.g. obstacles.2.length ('' = the whole body)")
+    msg: str = Field(description="the rule that was broken")
+    type: str
+    loc: list[str | int]
+
+
+class ValidationErrorOut(BaseModel):
+    detail: list[ErrorItem]
+
+
+class ErrorOut(BaseModel):
+    detail: str
+
+
+class ConflictOut(BaseModel):
+    detail: str
+    head_revision: int
+    base_revision: int
+
+
+# ---------------------------------------------------------------- the planner result, for documentation
+
+
+class TrajectoryOut(BaseModel):
+    """States at the N + 1 nodes, controls per interval."""
+
+    model_config = ConfigDict(extra="allow")
+    t: list[float]
+    x: list[float]
+    y: list[float]
+    heading: list[float]
+    speed: list[float]
+    steering: list[float]
+    accel: list[float]
+    steering_cmd: list[float]
+
+
+class Level1Out(BaseModel):
+    model_config = ConfigDict(extra="allow")
+    J1: float
+    trajectory: TrajectoryOut
+
+
+class Level2Out(Level1Out):
+    J2: float
+
+
+class PlanResultOut(BaseModel):
+    """The planner's result JSON (``PlanResult.to_dict()``), returned unchanged."""
+
+    model_config = ConfigDict(extra="allow")
+    status: Literal["optimal", "acceptable", "best_effort", "failed"]
+    message: str
+    level1: Level1Out
+    level2: Level2Out
+    severity: dict[str, Any]
+    candidates: list[dict[str, Any]]
+    timing: dict[str, float]
+    info: dict[str, Any]
