@@ -132,6 +132,7 @@ def create_app(settings: Settings | None = None, extra_lifespans: Sequence[Lifes
             swagger_js_url="/static/swagger-ui/swagger-ui-bundle.js",
             swagger_css_url="/static/swagger-ui/swagger-ui.css",
             swagger_favicon_url="/static/swagger-ui/favicon-32x32.png",
+            swagger_ui_parameters={"validatorUrl": None},  # no call to the online validator
         )
 
     @app.get("/", include_in_schema=False)

@@ -1,0 +1,1 @@
+"""Tests of the REST service (app/): contract, store, pool, real server processes."""
