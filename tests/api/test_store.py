@@ -45,7 +45,8 @@ def test_every_save_is_a_new_revision_and_old_ones_stay(store: ScenarioStore) ->
     for k in range(1, 6):
         old = store.get(s.id, revision=k)
         assert old.name == f"v{k}" and old.head_revision == 5
-        assert old.scenario is not None and old.scenario.obstacles[0].position[1] == pytest.approx(0.1 * k if k > 1 else 0)
+        assert old.scenario is not None
+        assert old.scenario.obstacles[0].position[1] == pytest.approx(0.1 * k if k > 1 else 0.0)
     with pytest.raises(NotFound):
         store.get(s.id, revision=6)
 
