@@ -15,7 +15,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     from app.settings import Settings
 
     overrides = {k: v for k, v in (("host", args.host), ("port", args.port)) if v is not None}
-    settings = Settings(**overrides)  # type: ignore[arg-type]
+    settings = Settings(**overrides)
     app = create_app(settings)
     print(f"csplan: serving on http://{settings.host}:{settings.port} (docs at /docs), "
           f"database {settings.database_url}", file=sys.stderr, flush=True)

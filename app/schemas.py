@@ -22,18 +22,18 @@ class _Body(BaseModel):
 class HorizonOverride(_Body):
     """Replaces the stored horizon's fields that are given."""
 
-    duration: float | None = Field(None, description="t_f - t_0 [s]")
-    steps: int | None = Field(None, description="number of control intervals N")
+    duration: float | None = Field(default=None, description="t_f - t_0 [s]")
+    steps: int | None = Field(default=None, description="number of control intervals N")
 
 
 class ScenarioRef(_Body):
     """A library scenario by id (and revision), with optional overrides of the planning settings."""
 
     scenario_id: str = Field(max_length=80, description="id from /api/scenarios (built-ins: builtin-...)")
-    revision: int | None = Field(None, ge=1, description="default: the head revision")
+    revision: int | None = Field(default=None, ge=1, description="default: the head revision")
     severity_table: str | dict[str, Any] | None = Field(
-        None, description="a preset name ('setting_2'), a full mapping, or {'preset': name, kind: C, ...}")
-    epsilon: float | None = Field(None, description="epsilon of eq. (16), relative to J1*")
+        default=None, description="a preset name ('setting_2'), a full mapping, or {'preset': name, kind: C, ...}")
+    epsilon: float | None = Field(default=None, description="epsilon of eq. (16), relative to J1*")
     horizon: HorizonOverride | None = None
 
 
@@ -79,8 +79,8 @@ class SeverityMapRequest(_Body):
     scenario: Scenario
     t: float = Field(ge=0.0, le=60.0, description="time [s] at which the obstacles are placed")
     grid: Grid
-    ego_speed: float | None = Field(None, ge=0.0, le=70.0, description="[m/s]; default: the ego's initial speed")
-    ego_heading: float | None = Field(None, ge=-100.0, le=100.0,
+    ego_speed: float | None = Field(default=None, ge=0.0, le=70.0, description="[m/s]; default: initial speed")
+    ego_heading: float | None = Field(default=None, ge=-100.0, le=100.0,
                                       description="[rad]; default: the ego's initial heading")
 
 

@@ -101,17 +101,20 @@ def severity_png(req: SeverityMapRequest, grid: dict[str, Any], vmax: float | No
     top = float(vmax) if vmax is not None else (grid["max"] if grid["max"] > 0 else 1.0)
     xs, ys = grid["x"], grid["y"]
     res = req.grid.resolution
-    fig = Figure(figsize=(8, 6), dpi=100, layout="constrained")
+    span_x, span_y = xs[-1] - xs[0] + res, ys[-1] - ys[0] + res
+    width = 9.0
+    height = min(9.0, max(3.0, (width - 1.8) * span_y / span_x + 1.2))  # axes about the grid's aspect
+    fig = Figure(figsize=(width, height), dpi=100, layout="constrained")
     ax = fig.add_subplot()
     im = ax.imshow(field, origin="lower", cmap=COLOUR_MAP, vmin=0.0, vmax=top, interpolation="nearest",
                    extent=(xs[0] - res / 2, xs[-1] + res / 2, ys[0] - res / 2, ys[-1] + res / 2))
     bar = fig.colorbar(im, ax=ax)
-    bar.set_label("total severity Σ C·V_r·f (eq. 6)")
+    bar.set_label(r"total severity $\sum_i C_i\,V_{r,i}\,f_i$ (eq. 6)")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_aspect("equal")
-    ax.set_title(f"{req.scenario.name[:60]}: severity map at t = {req.t:g} s, "
-                 f"ego {grid['ego_speed']:g} m/s", fontsize=10)
+    ax.set_title(f"{req.scenario.name[:60]}: severity map at t = {req.t:g} s, ego {grid['ego_speed']:g} m/s\n"
+                 f"colour scale: viridis, 0 (dark) to {top:.4g} (yellow)", fontsize=10)
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     return buf.getvalue(), top

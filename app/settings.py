@@ -17,11 +17,11 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 class Limits(BaseModel):
     """Input limits checked before any solve (``CSPLAN_LIMITS__MAX_OBSTACLES=50`` etc.)."""
 
-    max_obstacles: int = Field(100, ge=1, le=128, description="obstacles per scenario")
-    max_steps: int = Field(400, ge=2, le=400, description="horizon.steps")
-    max_duration_s: float = Field(15.0, gt=0.0, le=15.0, description="horizon.duration [s]")
-    max_grid_cells: int = Field(250_000, ge=1, description="cells of one severity map")
-    max_body_bytes: int = Field(1_000_000, ge=1024, description="request body size [bytes]")
+    max_obstacles: int = Field(default=100, ge=1, le=128, description="obstacles per scenario")
+    max_steps: int = Field(default=400, ge=2, le=400, description="horizon.steps")
+    max_duration_s: float = Field(default=15.0, gt=0.0, le=15.0, description="horizon.duration [s]")
+    max_grid_cells: int = Field(default=250_000, ge=1, description="cells of one severity map")
+    max_body_bytes: int = Field(default=1_000_000, ge=1024, description="request body size [bytes]")
 
 
 class Settings(BaseSettings):
@@ -30,20 +30,20 @@ class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="CSPLAN_", env_nested_delimiter="__", env_file=".env",
                                       extra="ignore")
 
-    host: str = Field("127.0.0.1", description="address uvicorn binds to (0.0.0.0 inside a container)")
-    port: int = Field(8000, ge=0, le=65535, description="HTTP port (0: any free port)")
+    host: str = Field(default="127.0.0.1", description="address uvicorn binds to (0.0.0.0 inside a container)")
+    port: int = Field(default=8000, ge=0, le=65535, description="HTTP port (0: any free port)")
     database_url: str = Field(
-        "sqlite:///data/csplan.sqlite3",
+        default="sqlite:///data/csplan.sqlite3",
         description="SQLAlchemy URL: sqlite:///PATH (embedded, WAL) or postgresql+psycopg://user@host/db",
     )
-    scenarios_dir: Path = Field(REPO_ROOT / "scenarios", description="built-in, read-only scenario files")
-    workers: int = Field(2, ge=1, le=64, description="plans solved at the same time (solve pool threads)")
-    queue_limit: int = Field(16, ge=0, le=10_000, description="plans waiting for a worker; past it: 503")
-    planner_workers: int = Field(1, ge=1, le=16, description="threads of one plan's multi-start search")
-    plan_budget_s: float = Field(10.0, gt=0.0, le=600.0, description="wall-time budget of one plan [s]")
-    plan_cache_ttl_s: float = Field(30.0, ge=0.0, description="identical plans within this window are cached [s]")
-    plan_cache_size: int = Field(64, ge=0, description="results kept in the plan cache")
-    retry_after_s: int = Field(2, ge=1, description="Retry-After of a 503 when the queue is full [s]")
-    limits: Limits = Field(default_factory=Limits)  # type: ignore[arg-type]
-    viser_port: int | None = Field(None, description="port of the 3D designer (app.designer); None: not started")
+    scenarios_dir: Path = Field(default=REPO_ROOT / "scenarios", description="built-in, read-only scenario files")
+    workers: int = Field(default=2, ge=1, le=64, description="plans solved at the same time (solve pool threads)")
+    queue_limit: int = Field(default=16, ge=0, le=10_000, description="plans waiting for a worker; past it: 503")
+    planner_workers: int = Field(default=1, ge=1, le=16, description="threads of one plan's multi-start search")
+    plan_budget_s: float = Field(default=10.0, gt=0.0, le=600.0, description="wall-time budget of one plan [s]")
+    plan_cache_ttl_s: float = Field(default=30.0, ge=0.0, description="identical plans within it are cached [s]")
+    plan_cache_size: int = Field(default=64, ge=0, description="results kept in the plan cache")
+    retry_after_s: int = Field(default=2, ge=1, description="Retry-After of a 503 when the queue is full [s]")
+    limits: Limits = Field(default_factory=Limits)
+    viser_port: int | None = Field(default=None, description="3D designer port (app.designer); None: off")
     log_level: str = "info"

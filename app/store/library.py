@@ -9,6 +9,7 @@ only stamps ``deleted_at``; :meth:`ScenarioStore.undelete` clears it.
 
 from __future__ import annotations
 
+import builtins
 import hashlib
 import json
 import logging
@@ -181,9 +182,9 @@ class ScenarioStore:
 
     # ------------------------------------------------------------------ reads
 
-    def list(self, deleted: bool = False, limit: int = 1000, offset: int = 0) -> list[StoredScenario]:
+    def list(self, deleted: bool = False, limit: int = 1000, offset: int = 0) -> builtins.list[StoredScenario]:
         """Built-ins first, then saved scenarios newest first; ``deleted=True``: only deleted ones."""
-        out: list[StoredScenario] = []
+        out: builtins.list[StoredScenario] = []
         if not deleted:
             out = [self._builtin(sid, with_scenario=False) for sid in self._builtins]
         cond = scenarios.c.deleted_at.is_not(None) if deleted else scenarios.c.deleted_at.is_(None)
@@ -222,7 +223,7 @@ class ScenarioStore:
             _utc(r["created_at"]), _utc(row["deleted_at"]), sc,  # type: ignore[arg-type]
         )
 
-    def revisions(self, scenario_id: str) -> list[RevisionInfo]:
+    def revisions(self, scenario_id: str) -> builtins.list[RevisionInfo]:
         """Every revision, newest first."""
         if scenario_id in self._builtins:
             b = self._builtin(scenario_id)

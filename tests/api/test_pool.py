@@ -85,6 +85,9 @@ def test_queue_limit_answers_poolfull_at_once_then_recovers() -> None:
     pool = SolvePool(workers=2, queue_limit=3, options=OPTIONS, plan_fn=slow)
     try:
         futures = [pool.submit(sc(0.1 * i)) for i in range(5)]  # 2 running + 3 waiting
+        deadline = time.monotonic() + 10
+        while slow.calls < 2 and time.monotonic() < deadline:  # both workers have picked one up
+            time.sleep(0.005)
         t0 = time.perf_counter()
         with pytest.raises(PoolFull) as err:
             pool.submit(sc(9.0))

@@ -53,10 +53,8 @@ async def health(store: StoreDep, pool: PoolDep) -> JSONResponse:
 
 @router.get("/version", summary="Versions of the service, API, schema and solver", response_model=VersionOut)
 def version_route(store: StoreDep) -> VersionOut:
-    import casadi
-
     return VersionOut(
         name="csplan", version=_version("csplan"), api_version=API_VERSION, scenario_schema_version=SCHEMA_VERSION,
         database_schema=current_revision(store.engine), python=platform.python_version(),
-        casadi=str(casadi.__version__), fastapi=_version("fastapi"),
+        casadi=_version("casadi"), fastapi=_version("fastapi"),
     )

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import APIRouter, Body, Path, Query, Response, status
 
@@ -26,9 +26,10 @@ from app.store import StoredScenario
 router = APIRouter(prefix="/scenarios", tags=["scenarios"])
 
 IdPath = Path(description="scenario id (generated; built-ins are builtin-<file name>)", max_length=80)
-NOT_FOUND = {404: {"model": ErrorOut, "description": "unknown or deleted id"}}
-READ_ONLY = {403: {"model": ErrorOut, "description": "built-in scenarios are read-only"}}
-INVALID = {422: {"model": ValidationErrorOut}, 413: {"model": ErrorOut}}
+Responses = dict[int | str, dict[str, Any]]
+NOT_FOUND: Responses = {404: {"model": ErrorOut, "description": "unknown or deleted id"}}
+READ_ONLY: Responses = {403: {"model": ErrorOut, "description": "built-in scenarios are read-only"}}
+INVALID: Responses = {422: {"model": ValidationErrorOut}, 413: {"model": ErrorOut}}
 
 
 def _summary(s: StoredScenario) -> ScenarioSummary:

@@ -1,0 +1,41 @@
+# The csplan REST service. Not built on the project's machines (no Docker engine there); it uses
+# the same install (pip install .) and start (csplan serve) commands as `make run`.
+FROM python:3.11-slim AS base
+
+ENV PYTHONDONTWRITEBYTECODE=1 \
+    PYTHONUNBUFFERED=1 \
+    PIP_NO_CACHE_DIR=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1
+
+WORKDIR /app
+
+# 1. Dependencies in their own layer: rebuilt only when pyproject.toml changes.
+COPY pyproject.toml README.md ./
+RUN mkdir -p planner app \
+ && touch planner/__init__.py app/__init__.py \
+ && pip install . \
+ && pip uninstall -y csplan \
+ && rm -rf planner app build *.egg-info
+
+# 2. The code and the built-in scenarios.
+COPY planner ./planner
+COPY app ./app
+COPY scenarios ./scenarios
+RUN pip install --no-deps . && rm -rf build *.egg-info
+
+# 3. Run as an unprivileged user; the database lives on a volume.
+RUN useradd --system --uid 10001 --home-dir /app --shell /usr/sbin/nologin csplan \
+ && mkdir -p /data && chown csplan /data
+USER csplan
+VOLUME ["/data"]
+
+ENV CSPLAN_HOST=0.0.0.0 \
+    CSPLAN_PORT=8000 \
+    CSPLAN_DATABASE_URL=sqlite:////data/csplan.sqlite3 \
+    CSPLAN_SCENARIOS_DIR=/app/scenarios
+EXPOSE 8000
+
+HEALTHCHECK --interval=30s --timeout=5s --start-period=30s --retries=3 \
+  CMD python -c "import os, sys, urllib.request; u = 'http://127.0.0.1:%s/api/health' % os.environ.get('CSPLAN_PORT', '8000'); sys.exit(0 if urllib.request.urlopen(u, timeout=4).status == 200 else 1)"
+
+CMD ["csplan", "serve"]
