@@ -34,8 +34,14 @@ def _clean_loc(loc: tuple[Any, ...] | list[Any]) -> list[str | int]:
 
 def validation_items(errors: list[dict[str, Any]], where: str = "body") -> list[dict[str, Any]]:
     """pydantic errors -> ``[{path, msg, type, loc}]`` with paths like ``obstacles.2.length``."""
-    items = []
+    items: list[dict[str, Any]] = []
     for e in errors:
+        if e.get("type") == "json_invalid":  # loc is (body, character offset)
+            pos = e.get("loc", ("", 0))[-1]
+            error = (e.get("ctx") or {}).get("error", "")
+            items.append({"path": "", "msg": f"invalid JSON at character {pos}: {error}".rstrip(": "),
+                          "type": "json_invalid", "loc": []})
+            continue
         loc = _clean_loc(list(e.get("loc", ())))
         msg = str(e.get("msg", "")).removeprefix("Value error, ")
         head = msg.split(":", 1)[0]

@@ -1,8 +1,9 @@
 """The bounded solve pool: plans run on worker threads, never on the event loop.
 
-Threads are enough: CasADi releases the GIL while IPOPT and the compiled functions run (a pure
-Python loop in another thread keeps ~97 % of its speed during a plan; ``tests/api/test_pool.py``
-checks it). At most ``workers`` plans run at once and ``queue_limit`` more wait; past that
+Threads are enough: CasADi releases the GIL while IPOPT runs (during a 0.5 s IPOPT solve
+another Python thread is never stalled for more than a few ms; ``tests/api/test_pool.py`` checks
+it). The Python parts of a plan (seeds, transcription, re-simulation) hold it, so short plans
+overlap less than long ones. At most ``workers`` plans run at once and ``queue_limit`` more wait; past that
 :meth:`SolvePool.submit` raises :class:`PoolFull` at once (the route answers 503 with
 ``Retry-After``) instead of queueing without bound. Identical requests are coalesced while one
 is running and answered from a small time-limited cache afterwards.

@@ -179,7 +179,7 @@ async def test_plan_errors(client: httpx.AsyncClient) -> None:
     r = await client.post("/api/plan", json={"scenario_id": saved["id"], "unknown": 1})
     assert paths(r) == ["unknown"]
     r = await client.post("/api/plan", content=b"{not json", headers={"content-type": "application/json"})
-    assert r.status_code == 422
+    assert paths(r) == [""] and r.json()["detail"][0]["msg"].startswith("invalid JSON at character 1")
     # 413: body over the limit, refused before it is parsed
     huge = street()
     huge["description"] = "x" * 1_100_000
