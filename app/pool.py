@@ -92,7 +92,7 @@ class SolvePool:
         self.cache_ttl_s = cache_ttl_s
         self.cache_size = cache_size
         self.retry_after_s = retry_after_s
-        self._plan_fn = plan_fn
+        self.plan_fn = plan_fn  # replaceable, e.g. to gate solves in tests
         self._executor = ThreadPoolExecutor(workers, thread_name_prefix="csplan-solve")
         self._lock = threading.Lock()
         self._admitted = 0  # running + queued
@@ -156,7 +156,7 @@ class SolvePool:
         with self._lock:
             self._running += 1
         try:
-            result = self._plan_fn(scenario, previous, self.options)
+            result = self.plan_fn(scenario, previous, self.options)
             with self._lock:
                 self._solved += 1
                 if self.cache_ttl_s > 0 and self.cache_size > 0:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import json
 import re
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -14,6 +15,7 @@ import numpy as np
 import pytest
 from openapi_spec_validator import validate
 
+from app.pool import PoolFull
 from planner import PlannerOptions, parse_scenario, plan
 from planner.evaluate import severity_field
 from planner.presets import SEVERITY_PRESETS
@@ -195,24 +197,44 @@ async def test_plan_out_of_time_is_best_effort_not_500(tmp_path: Path) -> None:
 
 
 async def test_twenty_simultaneous_plans_answered_and_one_more_gets_503(tmp_path: Path) -> None:
-    """workers 2 + queue 18 = 20 admitted; the 21st is refused with Retry-After, not left hanging."""
+    """workers 2 + queue 18 = 20 admitted; the 21st is refused with Retry-After, not left hanging.
+
+    The solves wait until the refusal has happened (a gate around the real plan function), so
+    no plan can finish and free a place before the 21st request arrives.
+    """
     bodies = [street(y=5.0 + 0.05 * i) for i in range(21)]  # beside the path: quick plans
     want = [library_plan(b) for b in bodies]  # sequential, in this process
     async with Client(make_settings(tmp_path, workers=2, queue_limit=18, retry_after_s=3)) as c:
+        pool = c._transport.app.state.pool  # type: ignore[attr-defined]
+        refused = threading.Event()
+        real_submit, real_plan = pool.submit, pool.plan_fn
+
+        def submit(*args: Any, **kw: Any) -> Any:
+            try:
+                return real_submit(*args, **kw)
+            except PoolFull:
+                refused.set()
+                raise
+
+        def gated_plan(*args: Any) -> Any:
+            refused.wait(60)
+            return real_plan(*args)
+
+        pool.submit, pool.plan_fn = submit, gated_plan
         t0 = time.perf_counter()
         responses = await asyncio.gather(*(c.post("/api/plan", json=b) for b in bodies))
         elapsed = time.perf_counter() - t0
         codes = [r.status_code for r in responses]
         assert codes.count(503) == 1 and codes.count(200) == 20, codes
-        refused = responses[codes.index(503)]
-        assert refused.headers["retry-after"] == "3" and "queue is full" in refused.json()["detail"]
+        no = responses[codes.index(503)]
+        assert no.headers["retry-after"] == "3" and "queue is full" in no.json()["detail"]
         got = {i: without_timing(r.json()) for i, r in enumerate(responses) if r.status_code == 200}
         assert len(got) == 20
         for i, result in got.items():
             assert result == want[i], f"plan {i} differs from the sequential one"
         stats = (await c.get("/api/health")).json()["pool"]
         assert stats["running"] == 0 and stats["queued"] == 0 and stats["solved"] == 20
-    assert elapsed < 120
+    assert elapsed < 60
 
 
 async def test_planning_never_blocks_the_event_loop(tmp_path: Path) -> None:
@@ -366,3 +388,48 @@ async def test_library_errors(client: httpx.AsyncClient) -> None:
     many["obstacles"] = [{"id": f"p{i}", "kind": "tree", "position": [i, 9.0]} for i in range(101)]
     assert paths(await client.post("/api/scenarios", json=many)) == ["obstacles"]
     assert (await client.get(f"/api/scenarios/{sid}/revisions")).json()["items"][0]["revision"] == 1
+
+
+async def test_database_down_answers_503_not_500(client: httpx.AsyncClient, tmp_path: Path) -> None:
+    from sqlalchemy import create_engine
+
+    store = client._transport.app.state.store  # type: ignore[attr-defined]
+    good = store.engine
+    store.engine = create_engine(f"sqlite:///{tmp_path / 'missing' / 'dir' / 'x.sqlite3'}")  # cannot open
+    try:
+        r = await client.get("/api/scenarios")
+        assert r.status_code == 503 and r.headers["retry-after"] and "database" in r.json()["detail"]
+        r = await client.post("/api/scenarios", json=street())
+        assert r.status_code == 503
+    finally:
+        store.engine.dispose()
+        store.engine = good
+    assert (await client.get("/api/scenarios")).status_code == 200
+
+
+async def test_extra_lifespans_share_the_store_and_pool(tmp_path: Path) -> None:
+    """The seam for the designer: it runs inside the app's lifespan and finds store and pool there."""
+    from contextlib import asynccontextmanager
+
+    from fastapi import FastAPI
+
+    events: list[str] = []
+
+    @asynccontextmanager
+    async def designer(app: FastAPI) -> Any:
+        saved = app.state.store.save(parse_scenario(street(name="from the designer")))
+        result = await asyncio.wrap_future(app.state.pool.submit(parse_scenario(street(y=0.35))))
+        events.append(f"up {saved.id} {result.status}")
+        yield
+        events.append("down")
+
+    from app.main import create_app
+
+    app = create_app(make_settings(tmp_path), extra_lifespans=[designer])
+    async with app.router.lifespan_context(app):
+        async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://t") as c:
+            sid = events[0].split()[1]
+            assert (await c.get(f"/api/scenarios/{sid}")).json()["name"] == "from the designer"
+            r = await c.post("/api/plan", json=street(y=0.35))
+            assert r.headers["x-csplan-cache"] == "hit"  # the designer's solve, cached
+    assert events[0].endswith(("optimal", "acceptable")) and events[-1] == "down"

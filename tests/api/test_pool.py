@@ -123,11 +123,11 @@ def test_identical_requests_share_one_solve_and_are_cached() -> None:
 
 
 def test_cache_entries_expire() -> None:
-    pool = SolvePool(workers=1, queue_limit=2, options=OPTIONS, cache_ttl_s=0.2)
+    pool = SolvePool(workers=1, queue_limit=2, options=OPTIONS, cache_ttl_s=1.0)
     try:
         first = pool.submit(sc(0.4)).result(60)
         assert pool.was_cached(sc(0.4))
-        time.sleep(0.3)
+        time.sleep(1.1)
         assert not pool.was_cached(sc(0.4))
         again = pool.submit(sc(0.4)).result(60)
         assert again is not first and pool.stats().solved == 2
