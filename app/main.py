@@ -14,6 +14,8 @@ from typing import Any
 
 from fastapi import FastAPI
 from fastapi.concurrency import run_in_threadpool
+from fastapi.middleware.cors import CORSMiddleware
+from fastapi.middleware.gzip import GZipMiddleware
 from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import HTMLResponse, RedirectResponse
 from fastapi.staticfiles import StaticFiles
@@ -117,6 +119,11 @@ def create_app(settings: Settings | None = None, extra_lifespans: Sequence[Lifes
     )
     app.state.settings = settings
     app.add_middleware(BodyLimit, max_bytes=settings.limits.max_body_bytes)
+    app.add_middleware(GZipMiddleware, minimum_size=2048)  # plan results with candidates are large
+    if settings.cors_origins:
+        app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["*"],
+                           allow_headers=["*"], expose_headers=["Retry-After", "X-Csplan-Cache", "X-Colour-Scale",
+                                                                 "X-Colour-Scale-Min", "X-Colour-Scale-Max"])
     install_error_handlers(app)
     for r in (plan.router, severity.router, scenarios.router, meta.router):
         app.include_router(r, prefix="/api")

@@ -46,4 +46,6 @@ class Settings(BaseSettings):
     retry_after_s: int = Field(default=2, ge=1, description="Retry-After of a 503 when the queue is full [s]")
     limits: Limits = Field(default_factory=Limits)
     viser_port: int | None = Field(default=None, description="3D designer port (app.designer); None: off")
+    cors_origins: list[str] = Field(default_factory=list,
+                                    description='browser origins allowed to call the API, e.g. ["http://localhost:5173"]')
     log_level: str = "info"

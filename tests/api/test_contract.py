@@ -121,6 +121,7 @@ async def test_plan_a_scenario_body_equals_the_library_call(client: httpx.AsyncC
     assert r.status_code == 200, r.text
     assert r.headers["x-csplan-cache"] == "miss"
     got = r.json()
+    assert r.headers["content-encoding"] == "gzip"  # large results are compressed for clients that accept it
     assert set(got) == set(plan(parse_scenario(body), options=APP_OPTIONS).to_dict())
     assert without_timing(got) == library_plan(body)
     again = await client.post("/api/plan", json=body)
@@ -350,6 +351,8 @@ async def test_library_lifecycle(client: httpx.AsyncClient) -> None:
     r = await client.get(f"/api/scenarios/{sid}")
     assert r.status_code == 404 and "undelete" in r.json()["detail"]
     assert (await client.delete(f"/api/scenarios/{sid}")).status_code == 404
+    peek = await client.get(f"/api/scenarios/{sid}", params={"include_deleted": "true"})
+    assert peek.status_code == 200 and peek.json()["deleted"] and peek.json()["name"] == "v2"
     r = await client.post(f"/api/scenarios/{sid}/undelete")
     assert r.status_code == 200 and r.json()["deleted"] is False and r.json()["revision"] == 2
     assert (await client.post(f"/api/scenarios/{sid}/undelete")).status_code == 404

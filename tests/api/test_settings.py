@@ -51,3 +51,14 @@ async def test_limits_from_settings_apply(tmp_path: Path) -> None:
         big = street()
         big["description"] = "x" * 3000
         assert (await c.post("/api/scenarios", json=big)).status_code == 413
+
+
+@pytest.mark.anyio
+async def test_cors_only_when_configured(tmp_path: Path) -> None:
+    origin = {"origin": "http://localhost:5173"}
+    async with Client(make_settings(tmp_path)) as c:
+        r = await c.get("/api/health", headers=origin)
+        assert "access-control-allow-origin" not in r.headers
+    async with Client(make_settings(tmp_path, cors_origins=["http://localhost:5173"])) as c:
+        r = await c.get("/api/health", headers=origin)
+        assert r.headers["access-control-allow-origin"] == "http://localhost:5173"

@@ -75,9 +75,10 @@ def create_scenario(body: Annotated[SaveBody, Body()], response: Response, store
 @router.get("/{scenario_id}", summary="One scenario, at its head or a given revision",
             response_model=ScenarioRecord, responses={**NOT_FOUND})
 def get_scenario(store: StoreDep, scenario_id: str = IdPath,
-                 revision: int | None = Query(None, ge=1, description="default: the head revision")
+                 revision: int | None = Query(None, ge=1, description="default: the head revision"),
+                 include_deleted: bool = Query(False, description="true: a deleted one too (look before undo)"),
                  ) -> ScenarioRecord:
-    return _record(store.get(scenario_id, revision))
+    return _record(store.get(scenario_id, revision, include_deleted=include_deleted))
 
 
 @router.put("/{scenario_id}", summary="Save a new revision", response_model=ScenarioRecord,
