@@ -12,6 +12,7 @@ from contextlib import AbstractAsyncContextManager, AsyncExitStack, asynccontext
 from pathlib import Path
 from typing import Any
 
+import anyio
 from fastapi import FastAPI
 from fastapi.concurrency import run_in_threadpool
 from fastapi.middleware.cors import CORSMiddleware
@@ -98,6 +99,7 @@ def create_app(settings: Settings | None = None, extra_lifespans: Sequence[Lifes
         store = await run_in_threadpool(ScenarioStore.open, settings.database_url, Path(settings.scenarios_dir))
         pool = pool_from_settings(settings)
         app.state.settings, app.state.store, app.state.pool = settings, store, pool
+        app.state.map_limiter = anyio.CapacityLimiter(settings.workers)  # severity maps, beside the pool
         try:
             async with AsyncExitStack() as stack:
                 for extra in extra_lifespans:

@@ -172,8 +172,11 @@ class ScenarioStore:
 
     @contextmanager
     def _tx(self) -> Iterator[Connection]:
-        with self.engine.begin() as conn:
-            yield conn
+        """One write transaction (on SQLite: BEGIN IMMEDIATE, see :func:`app.store.db.make_engine`)."""
+        with self.engine.connect() as conn:
+            conn = conn.execution_options(sqlite_begin="IMMEDIATE")
+            with conn.begin():
+                yield conn
 
     def ping(self) -> None:
         """Raise unless the database answers."""
@@ -184,15 +187,19 @@ class ScenarioStore:
 
     def list(self, deleted: bool = False, limit: int = 1000, offset: int = 0) -> builtins.list[StoredScenario]:
         """Built-ins first, then saved scenarios newest first; ``deleted=True``: only deleted ones."""
-        out: builtins.list[StoredScenario] = []
+        first: builtins.list[StoredScenario] = []
         if not deleted:
-            out = [self._builtin(sid, with_scenario=False) for sid in self._builtins]
+            first = [self._builtin(sid, with_scenario=False) for sid in self._builtins]
+        out = first[offset: offset + limit]
+        rest = limit - len(out)
+        if rest <= 0:
+            return out
         cond = scenarios.c.deleted_at.is_not(None) if deleted else scenarios.c.deleted_at.is_(None)
-        q = select(scenarios).where(cond).order_by(scenarios.c.updated_at.desc(), scenarios.c.id)
+        q = (select(scenarios).where(cond).order_by(scenarios.c.updated_at.desc(), scenarios.c.id)
+             .offset(max(0, offset - len(first))).limit(rest))
         with self.engine.connect() as conn:
             rows = conn.execute(q).mappings().all()
-        out += [self._row(r) for r in rows]
-        return out[offset: offset + limit]
+        return out + [self._row(r) for r in rows]
 
     def count(self, deleted: bool = False) -> int:
         cond = scenarios.c.deleted_at.is_not(None) if deleted else scenarios.c.deleted_at.is_(None)

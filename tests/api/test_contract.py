@@ -436,3 +436,14 @@ async def test_extra_lifespans_share_the_store_and_pool(tmp_path: Path) -> None:
             r = await c.post("/api/plan", json=street(y=0.35))
             assert r.headers["x-csplan-cache"] == "hit"  # the designer's solve, cached
     assert events[0].endswith(("optimal", "acceptable")) and events[-1] == "down"
+
+
+async def test_severity_maps_are_bounded_too(tmp_path: Path) -> None:
+    # 801 x 241 = 193 041 points: a good fraction of a second on a worker thread
+    big = grid_body(grid={"x": [-200.0, 200.0], "y": [-60.0, 60.0], "resolution": 0.5})
+    async with Client(make_settings(tmp_path, workers=1, queue_limit=0, retry_after_s=4)) as c:
+        a, b = await asyncio.gather(c.post("/api/severity-map", json=big), c.post("/api/severity-map", json=big))
+        assert sorted([a.status_code, b.status_code]) == [200, 503]
+        refused = a if a.status_code == 503 else b
+        assert refused.headers["retry-after"] == "4"
+        assert (await c.post("/api/severity-map", json=big)).status_code == 200  # free again

@@ -168,3 +168,39 @@ def test_sqlite_runs_in_wal_mode(tmp_path: Path) -> None:
             assert conn.exec_driver_sql("PRAGMA synchronous").scalar() == 2  # FULL
     finally:
         s.close()
+
+
+def test_sqlite_writes_take_the_lock_at_begin_and_readers_never_wait(tmp_path: Path) -> None:
+    import sqlite3
+    import time
+
+    from sqlalchemy import event
+
+    db = tmp_path / "locks.sqlite3"
+    s = ScenarioStore.open(f"sqlite:///{db}")
+    begins: list[str] = []
+    event.listen(s.engine, "before_cursor_execute",
+                 lambda _c, _cur, stmt, *_: begins.append(stmt) if stmt.startswith("BEGIN") else None)
+    try:
+        saved = s.save(sc(name="v1"))
+        s.get(saved.id)
+        assert begins == ["BEGIN IMMEDIATE", "BEGIN DEFERRED"]
+        other = sqlite3.connect(db, isolation_level=None)
+        other.execute("BEGIN IMMEDIATE")  # another writer holds the write lock ...
+        other.execute("UPDATE scenarios SET name = 'uncommitted'")
+        t0 = time.perf_counter()
+        assert s.get(saved.id).name == "v1"  # ... a reader still sees the last commit, at once (WAL)
+        assert time.perf_counter() - t0 < 1.0
+        other.execute("ROLLBACK")
+        other.close()
+    finally:
+        s.close()
+
+
+def test_list_pages_across_builtins_and_saved(store: ScenarioStore) -> None:
+    ids = [store.save(sc(name=f"n{i}")).id for i in range(4)]
+    everything = [x.id for x in store.list()]
+    assert everything == store.builtin_ids() + ids[::-1]  # built-ins, then newest first
+    pages = [[x.id for x in store.list(limit=2, offset=o)] for o in range(0, len(everything), 2)]
+    assert sum(pages, []) == everything and all(len(p) <= 2 for p in pages)
+    assert [x.id for x in store.list(limit=3, offset=len(everything) - 1)] == everything[-1:]

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from fastapi import APIRouter, Query
+import anyio
+from fastapi import APIRouter, Query, Request
 from fastapi.responses import JSONResponse, Response
 
 from app.api.deps import SettingsDep
+from app.pool import PoolFull
 from app.schemas import ErrorOut, PresetOut, SeverityMap, SeverityMapRequest, ValidationErrorOut
 from app.service import COLOUR_MAP, severity_grid, severity_png
 from planner.presets import PRESET_DESCRIPTIONS, SEVERITY_PRESETS
@@ -23,10 +25,12 @@ router = APIRouter(tags=["severity"])
         200: {"content": {"image/png": {}}, "description": "JSON grid, or with ?format=png a colour image"},
         413: {"model": ErrorOut},
         422: {"model": ValidationErrorOut, "description": "invalid body or too many grid points"},
+        503: {"model": ErrorOut, "description": "too many maps being computed (see Retry-After)"},
     },
 )
-def severity_map_route(
+async def severity_map_route(
     req: SeverityMapRequest,
+    request: Request,
     settings: SettingsDep,
     format: Literal["json", "png"] = Query("json", description="json: numbers; png: a colour image"),
     vmax: float | None = Query(None, gt=0.0, le=1e9, description="top of the PNG colour scale (default: the max)"),
@@ -34,10 +38,17 @@ def severity_map_route(
     """The ego's reference point is placed at each grid point at time ``t`` with ``ego_speed``
     along ``ego_heading`` and its footprint, exactly as the planner samples it. PNG colour scale:
     viridis from 0 (dark blue) to ``vmax`` (yellow), stated in the colour bar and in the
-    headers ``X-Colour-Scale``, ``X-Colour-Scale-Min`` and ``X-Colour-Scale-Max``."""
-    grid = severity_grid(req, settings.limits)
+    headers ``X-Colour-Scale``, ``X-Colour-Scale-Min`` and ``X-Colour-Scale-Max``.
+
+    Maps are computed on worker threads, at most ``CSPLAN_WORKERS`` at once and
+    ``CSPLAN_QUEUE_LIMIT`` waiting; past that: 503 with ``Retry-After``."""
+    limiter: anyio.CapacityLimiter = request.app.state.map_limiter
+    waiting = limiter.statistics().tasks_waiting
+    if waiting >= settings.queue_limit and limiter.available_tokens == 0:
+        raise PoolFull(waiting, settings.retry_after_s)
+    grid = await anyio.to_thread.run_sync(severity_grid, req, settings.limits, limiter=limiter)
     if format == "png":
-        png, top = severity_png(req, grid, vmax)
+        png, top = await anyio.to_thread.run_sync(severity_png, req, grid, vmax, limiter=limiter)
         return Response(png, media_type="image/png", headers={
             "X-Colour-Scale": COLOUR_MAP, "X-Colour-Scale-Min": "0", "X-Colour-Scale-Max": f"{top:g}"})
     return JSONResponse(grid)
