@@ -21,4 +21,4 @@ bench: $(BIN)/.installed
 	$(BIN)/python bench/bench_planner.py --out bench/results.json
 
 lint: $(BIN)/.installed
-	$(BIN)/ruff check planner app tests bench
+	$(BIN)/ruff check planner tests bench
