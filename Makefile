@@ -12,7 +12,7 @@ $(BIN)/.installed: pyproject.toml
 	touch $@
 
 run: $(BIN)/.installed
-	$(BIN)/csplan plan scenarios/scenario1.json --out out/scenario1
+	$(BIN)/csplan serve
 
 test: $(BIN)/.installed
 	$(BIN)/python -m pytest -q
