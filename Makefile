@@ -21,5 +21,5 @@ bench: $(BIN)/.installed
 	$(BIN)/python bench/bench_planner.py --out bench/results.json
 
 lint: $(BIN)/.installed
-	$(BIN)/ruff check planner tests bench scenarios
-	$(BIN)/mypy planner
+	$(BIN)/ruff check planner app tests bench scenarios
+	$(BIN)/mypy planner app

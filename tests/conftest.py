@@ -7,7 +7,7 @@ from typing import Any
 
 import pytest
 
-from planner import PlanResult, Scenario, load_scenario, parse_scenario, plan
+from planner import PlannerOptions, PlanResult, Scenario, load_scenario, parse_scenario, plan
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "scenarios"
@@ -31,6 +31,11 @@ def scenario1() -> Scenario:
     return load_scenario(SCENARIOS / "scenario1.json")
 
 
+# tests assert what a converged plan must satisfy; on a loaded machine the product's 10 s budget
+# could cut a plan short, so the shared plans get a generous one (budget overruns have their own test)
+GENEROUS = PlannerOptions(time_budget_s=300.0)
+
+
 @pytest.fixture(scope="session")
 def plan1(scenario1: Scenario) -> PlanResult:
-    return plan(scenario1)
+    return plan(scenario1, options=GENEROUS)
