@@ -39,6 +39,13 @@ from planner.kernel import N_POSE, Kernels, compiled_kernels
 from planner.severity import SHAPE_ELLIPSE, SHAPE_RECTANGLE, obstacle_severity
 from planner.vehicle import NU, NX, lateral_acceleration, rk4_function
 
+# The deadline/iteration-cap callback runs in Python, so each call takes the GIL and, with another
+# busy Python thread in the process, can wait for the interpreter's switch interval; calling it
+# every few iterations bounds that (the deadline is then kept to within CALLBACK_STEP iterations).
+# The rest of a solve runs without the GIL when it is called from a thread other than the main one:
+# CasADi's Ctrl-C check (casadi::pythoncheckinterrupted, before every function evaluation) takes
+# the GIL on the main thread only.
+CALLBACK_STEP = 5
 N_GLOBAL = 10  # h, L, DeltaT, s1, s2, s_a, w_sev, w_steer, w_acc, g1 (J1-row scale)
 SLOT_STATIC = 4  # a, b, d, C
 SLOT_DYNAMIC = 6  # xc, yc, cos, sin, vx, vy
@@ -295,6 +302,7 @@ class CompiledProblem:
         callback = _DeadlineCallback(self.n_w, self.n_g, self.n_p)
         ipopt = {**self._ipopt, **START_MODES[mode]}
         opts: dict[str, Any] = {"print_time": False, "error_on_fail": False, "iteration_callback": callback,
+                                "iteration_callback_step": CALLBACK_STEP,
                                 "ipopt": ipopt, "calc_lam_p": False, "no_nlp_grad": True, **self._derivatives}
         solver = ca.nlpsol("csplan", "ipopt", self._nlp, opts)
         if not self._derivatives:
@@ -310,7 +318,7 @@ class CompiledProblem:
         solves each take their own instance; instances are created on demand and reused.
         ``mode``: how the instance starts (:data:`START_MODES`): "cold" from the interior, "warm"
         and "resume" from the given multipliers with a small or moderate barrier parameter.  ``max_iter``
-        stops the solve after that many iterations (below IPOPT's own ``max_iter``).
+        stops the solve after that many iterations (rounded up to a multiple of ``CALLBACK_STEP``).
         """
         with self._lock:
             idle = self._idle[mode]
@@ -387,7 +395,9 @@ class _DeadlineCallback(ca.Callback):  # type: ignore[misc]
         return ca.Sparsity.dense(n, 1)
 
     def eval(self, arg: Sequence[ca.DM]) -> list[Any]:
-        self.calls += 1  # called once per iteration, the starting point included
+        # called at iterations 0, k, 2k, ... (k = CALLBACK_STEP)
+        done = self.calls * CALLBACK_STEP
+        self.calls += 1
         at, cap = self.deadline, self.max_iter
         late = at is not None and time.perf_counter() > at
-        return [1 if late or (cap is not None and self.calls > cap) else 0]
+        return [1 if late or (cap is not None and done >= cap) else 0]

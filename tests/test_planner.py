@@ -9,6 +9,7 @@ import pytest
 
 from planner import PlannerOptions, PlanResult, Scenario, plan
 from planner.evaluate import fine_j1
+from planner.ocp import CALLBACK_STEP
 from planner.solve import DEFAULT_CACHE, _local_solve, _resimulate, transcribe
 from planner.vehicle import simulate
 from tests.conftest import street
@@ -169,11 +170,11 @@ def test_iteration_cap_stops_a_local_solve() -> None:
     prob = DEFAULT_CACHE.get(tr.key, opts.ipopt)
     p = prob.pack(tr.params, (1.0, opts.regularisation, opts.regularisation))
     w0 = _resimulate(prob, tr, np.zeros((sc.horizon.steps, 2)))
-    sol = _local_solve(prob, tr, p, w0, tr.ubg, 30.0, max_iter=2)
-    assert sol.iterations <= 2
-    assert sol.status == "best_effort"
     full = _local_solve(prob, tr, p, w0, tr.ubg, 30.0)
-    assert full.iterations > 2 and full.status in ("optimal", "acceptable")
+    assert full.iterations > CALLBACK_STEP and full.status in ("optimal", "acceptable")
+    sol = _local_solve(prob, tr, p, w0, tr.ubg, 30.0, max_iter=CALLBACK_STEP)
+    assert sol.iterations == CALLBACK_STEP  # caps are checked every CALLBACK_STEP iterations
+    assert sol.status == "best_effort" and sol.capped
 
 
 def test_previous_plan_of_another_structure_joins_the_seeds() -> None:
