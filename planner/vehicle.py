@@ -85,6 +85,12 @@ def rk4_function(substeps: int) -> ca.Function:
     return ca.Function("rk4", [x, u, p, h], [xn])
 
 
+@lru_cache(maxsize=64)
+def _rollout(substeps: int, n: int) -> ca.Function:
+    """``n`` chained intervals of :func:`rk4_function` (building one costs about a millisecond)."""
+    return rk4_function(substeps).mapaccum(n)
+
+
 def simulate(
     x0: np.ndarray,
     controls: np.ndarray,
@@ -100,10 +106,9 @@ def simulate(
     """
     controls = np.asarray(controls, dtype=float).reshape(-1, NU)
     n = controls.shape[0]
-    step = rk4_function(substeps)
     if n == 0:
         return np.asarray(x0, dtype=float).reshape(1, NX)
-    roll = step.mapaccum(n)
+    roll = _rollout(substeps, n)
     p = np.array([wheelbase, steering_lag])
     xs = np.asarray(roll(np.asarray(x0, dtype=float), controls.T, p, dt))
     return np.vstack([np.asarray(x0, dtype=float).reshape(1, NX), xs.T])
