@@ -10,13 +10,15 @@ import argparse
 import json
 import platform
 import statistics
+import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from planner import PlannerOptions, load_scenario, plan
-from planner.ocp import CompiledProblem
+from planner.kernel import _build, symbolic_kernels
+from planner.ocp import CompiledProblem, sample_cost_function
 from planner.seeds import make_seeds
 from planner.solve import DEFAULT_CACHE, _local_solve, _resimulate, transcribe
 
@@ -46,7 +48,11 @@ def bench_scenario(name: str, repeats: int, build_repeats: int, workers: int) ->
     sc = load_scenario(ROOT / "scenarios" / name)
     opts = PlannerOptions(workers=workers)
     tr = transcribe(sc, opts)
+    sym = symbolic_kernels(sample_cost_function(tr.key))
+    with tempfile.TemporaryDirectory() as tmp:  # what a fresh machine pays once per slot layout
+        kernel_compile = _time(lambda: _build(sym, Path(tmp)), 1)
     build = _time(lambda: CompiledProblem(tr.key, opts.ipopt), build_repeats)
+    build_sx = _time(lambda: CompiledProblem(tr.key, opts.ipopt, kernel="sx"), 1)
     prob = DEFAULT_CACHE.get(tr.key, opts.ipopt)
     base = plan(sc, options=opts)  # warms the solver instances
     cold = _time(lambda: plan(sc, options=opts), repeats)
@@ -61,16 +67,22 @@ def bench_scenario(name: str, repeats: int, build_repeats: int, workers: int) ->
     p1 = prob.pack(tr.params, (1.0, opts.regularisation, opts.regularisation))
     w0 = _resimulate(prob, tr, seed.controls)
     local = _time(lambda: _local_solve(prob, tr, p1, w0, tr.ubg, 60.0), repeats)
+    prob_sx = CompiledProblem(tr.key, opts.ipopt, kernel="sx")  # the same solve on CasADi's SX machine
+    local_sx = _time(lambda: _local_solve(prob_sx, tr, p1, w0, tr.ubg, 60.0), max(3, repeats // 2))
     return {
         "scenario": name,
         "key": tr.key.__dict__,
         "starts": len(base.candidates),
         "moved": target.id,
         "status": base.status,
+        "kernel_compile_once": _stats(kernel_compile),
         "build": _stats(build),
+        "build_sx": _stats(build_sx),
         "cold_plan": _stats(cold),
         "warm_replan": _stats(warm),
         "local_level1_solve": _stats(local),
+        "local_level1_solve_sx": _stats(local_sx),
+        "kernel_speedup": statistics.median(local_sx) / statistics.median(local),
     }
 
 
@@ -82,11 +94,12 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
     rows = [bench_scenario(n, args.repeats, args.build_repeats, args.workers) for n in SCENARIOS]
-    print(f"{'scenario':<24}{'build':>22}{'cold plan':>22}{'warm re-plan':>22}{'local L1':>22}   (median [min-max] ms)")
+    keys = ("kernel_compile_once", "build", "cold_plan", "warm_replan", "local_level1_solve", "local_level1_solve_sx")
+    heads = ("kernel compile", "build", "cold plan", "warm re-plan", "local L1", "local L1 (SX)")
+    print(f"{'scenario':<24}" + "".join(f"{h:>20}" for h in heads) + "   (median [min-max] ms)")
     for r in rows:
-        cells = [f"{r[k]['median_ms']:.0f} [{r[k]['min_ms']:.0f}-{r[k]['max_ms']:.0f}]"
-                 for k in ("build", "cold_plan", "warm_replan", "local_level1_solve")]
-        print(f"{r['scenario']:<24}" + "".join(f"{c:>22}" for c in cells))
+        cells = [f"{r[k]['median_ms']:.0f} [{r[k]['min_ms']:.0f}-{r[k]['max_ms']:.0f}]" for k in keys]
+        print(f"{r['scenario']:<24}" + "".join(f"{c:>20}" for c in cells))
     if args.out:
         meta = {"python": platform.python_version(), "machine": platform.machine(), "workers": args.workers,
                 "date": time.strftime("%Y-%m-%d %H:%M")}
