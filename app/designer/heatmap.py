@@ -1,0 +1,203 @@
+"""The severity heat-map layer: a grid of eq. (6) summed over obstacles, coloured, with adaptive cells.
+
+The values come from :func:`planner.evaluate.severity_field` (the planner's own numbers); this
+module only chooses the grid, keeps its update time under a budget and makes the colour image.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from matplotlib import colormaps
+
+from planner import Scenario
+from planner.evaluate import severity_field
+
+CELL_LEVELS = (0.2, 0.25, 0.35, 0.5, 0.7, 1.0, 1.4, 2.0, 2.8, 4.0, 5.6, 8.0)
+"""Cell sizes [m] the adaptation moves between (a few fixed levels, so it does not jitter)."""
+
+COLORMAP = "YlOrRd"
+UNITS = "C·m/s"
+"""cs_i = C_i · |v_rel| · f_i (eq. 6): a severity constant times a speed."""
+
+FieldFn = Callable[..., np.ndarray]
+
+
+@dataclass(frozen=True)
+class Bounds:
+    """Axis-aligned ground rectangle [m]."""
+
+    x0: float
+    x1: float
+    y0: float
+    y1: float
+
+    @property
+    def area(self) -> float:
+        return (self.x1 - self.x0) * (self.y1 - self.y0)
+
+    @property
+    def center(self) -> tuple[float, float]:
+        return (self.x0 + self.x1) / 2, (self.y0 + self.y1) / 2
+
+
+def scene_bounds(scenario: Scenario, margin: float = 5.0) -> Bounds:
+    """The ground the ego can reach within the horizon (plus ``margin``), clipped to the map if drawn."""
+    ego = scenario.ego
+    T = scenario.horizon.duration
+    reach = (ego.speed + max(ego.accel_limits[1], 0.0) * T) * T + ego.length + margin
+    ex, ey = ego.position
+    b = Bounds(ex - reach, ex + reach, ey - reach, ey + reach)
+    pts = [p for a in scenario.map.areas for p in a.polygon]
+    if pts:
+        xs, ys = zip(*pts, strict=True)
+        b = Bounds(max(b.x0, min(xs)), min(b.x1, max(xs)), max(b.y0, min(ys)), min(b.y1, max(ys)))
+        if b.x1 - b.x0 < 1 or b.y1 - b.y0 < 1:  # map elsewhere: fall back to the reach square
+            b = Bounds(ex - reach, ex + reach, ey - reach, ey + reach)
+    return b
+
+
+def color_scale_max(scenario: Scenario) -> float:
+    """Top of the colour scale [C·m/s]: the largest C present times the largest closing speed."""
+    cs = [scenario.severity_value(o) for o in scenario.obstacles] or [1.0]
+    ego = scenario.ego
+    v_ego = ego.speed + max(ego.accel_limits[1], 0.0) * scenario.horizon.duration
+    v_obs = max([o.speed for o in scenario.obstacles] or [0.0])
+    return max(max(cs) * max(v_ego + v_obs, 1.0), 1e-6)
+
+
+@dataclass
+class HeatmapFrame:
+    """One computed layer: ``values`` (ny, nx) [C·m/s] on cells of ``cell`` metres from ``bounds``' corner."""
+
+    bounds: Bounds
+    cell: float
+    values: np.ndarray
+    vmax: float
+    elapsed_s: float
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.values.shape  # type: ignore[return-value]
+
+
+class AdaptiveHeatmap:
+    """Computes heat-map frames and adapts the cell size so one update stays under ``budget_s``.
+
+    After each frame the measured time decides the next cell size: above the budget it coarsens
+    (to the level the measured cost per cell predicts), below ``refine_below`` times the budget it
+    refines one level.  ``field_fn`` and ``clock`` are injectable for tests.
+    """
+
+    def __init__(
+        self,
+        budget_s: float = 0.05,
+        min_cell: float = 0.25,
+        max_cell: float = 8.0,
+        max_cells: int = 250_000,
+        refine_below: float = 0.4,
+        field_fn: FieldFn = severity_field,
+        clock: Callable[[], float] = time.perf_counter,
+    ) -> None:
+        self.budget_s = budget_s
+        self.levels = [c for c in CELL_LEVELS if min_cell <= c <= max_cell] or [min_cell]
+        self.max_cells = max_cells
+        self.refine_below = refine_below
+        self._field = field_fn
+        self._clock = clock
+        self._level = self.levels.index(min(self.levels, key=lambda c: abs(c - 0.5)))
+
+    @property
+    def cell(self) -> float:
+        return self.levels[self._level]
+
+    def _grid(self, b: Bounds, cell: float) -> tuple[np.ndarray, np.ndarray]:
+        nx = max(2, math.ceil((b.x1 - b.x0) / cell))
+        ny = max(2, math.ceil((b.y1 - b.y0) / cell))
+        xs = b.x0 + (np.arange(nx) + 0.5) * cell
+        ys = b.y0 + (np.arange(ny) + 0.5) * cell
+        return xs, ys
+
+    def compute(
+        self,
+        scenario: Scenario,
+        t: float,
+        ego_speed: float | None = None,
+        ego_heading: float | None = None,
+        bounds: Bounds | None = None,
+    ) -> HeatmapFrame:
+        """Total severity at time ``t`` [s] for an ego at each cell centre moving with the given velocity."""
+        b = bounds or scene_bounds(scenario)
+        while self._level < len(self.levels) - 1 and b.area / self.cell**2 > self.max_cells:
+            self._level += 1
+        cell = self.cell
+        start = self._clock()
+        xs, ys = self._grid(b, cell)
+        values = np.asarray(
+            self._field(scenario, t, xs[None, :], ys[:, None], ego_speed=ego_speed, ego_heading=ego_heading),
+            dtype=float,
+        )
+        elapsed = self._clock() - start
+        self._adapt(elapsed, values.size)
+        bx = Bounds(b.x0, b.x0 + len(xs) * cell, b.y0, b.y0 + len(ys) * cell)
+        return HeatmapFrame(bx, cell, values, color_scale_max(scenario), elapsed)
+
+    def _adapt(self, elapsed: float, cells: int) -> None:
+        if elapsed > self.budget_s and self._level < len(self.levels) - 1:
+            per_cell = elapsed / max(cells, 1)
+            target_cells = 0.7 * self.budget_s / per_cell
+            want = self.cell * math.sqrt(cells / max(target_cells, 1.0))
+            i = self._level + 1
+            while i < len(self.levels) - 1 and self.levels[i] < want:
+                i += 1
+            self._level = i
+        elif elapsed < self.refine_below * self.budget_s and self._level > 0:
+            # one level finer costs about (c / c')^2 as much; refine only if that still fits
+            ratio = (self.cell / self.levels[self._level - 1]) ** 2
+            if elapsed * ratio < 0.8 * self.budget_s:
+                self._level -= 1
+
+
+def colorize(values: np.ndarray, vmax: float, floor: float = 1e-3) -> np.ndarray:
+    """RGBA uint8 image (ny, nx, 4) of ``values``: transparent below ``floor * vmax``, then
+    the colour map with opacity rising to 0.85 at ``vmax``; row 0 is the *highest* y (image order)."""
+    v = np.clip(np.asarray(values, dtype=float) / vmax, 0.0, 1.0)
+    rgba = colormaps[COLORMAP](v)
+    alpha = np.where(v > floor, 0.25 + 0.6 * np.sqrt(v), 0.0)
+    rgba[..., 3] = alpha
+    return (rgba[::-1] * 255).round().astype(np.uint8)
+
+
+def sharp_texture(rgba: np.ndarray, max_pixels: int = 1400) -> np.ndarray:
+    """Repeat each cell into a k x k block so the browser's texture smoothing cannot blur cells."""
+    ny, nx = rgba.shape[:2]
+    k = max(1, min(8, max_pixels // max(nx, ny)))
+    return np.repeat(np.repeat(rgba, k, axis=0), k, axis=1)
+
+
+def legend_html(vmax: float, cell: float, t: float) -> str:
+    """A colour bar with tick values and units, for the panel (plain HTML, no external resources)."""
+    cmap = colormaps[COLORMAP]
+    stops = ", ".join(
+        f"rgba({int(r * 255)},{int(g * 255)},{int(b * 255)},{0.25 + 0.6 * math.sqrt(s):.2f}) {s * 100:.0f}%"
+        for s in np.linspace(0.0, 1.0, 9)
+        for r, g, b, _ in [cmap(s)]
+    )
+    ticks = "".join(
+        f'<span style="position:absolute;left:{p * 100:.0f}%;transform:translateX(-{p * 100:.0f}%)">'
+        f"{vmax * p:.0f}</span>"
+        for p in (0.0, 0.25, 0.5, 0.75, 1.0)
+    )
+    return (
+        '<div style="font-size:0.8em;line-height:1.3">'
+        "<b>Heat-map:</b> total collision severity Σ cs<sub>i</sub> (eq. 6) an ego at that spot would suffer "
+        f"at t = {t:.1f} s, in {UNITS} (severity value × closing speed). Transparent = 0."
+        '<div style="height:12px;margin-top:4px;border:1px solid #888;'
+        f'background:linear-gradient(to right, {stops})"></div>'
+        f'<div style="position:relative;height:1.2em">{ticks}</div>'
+        f"<span style='color:#666'>cells {cell:g} m × {cell:g} m</span></div>"
+    )

@@ -1,0 +1,67 @@
+"""Fixtures of the designer tests: scenarios from the library and a controllable fake planner."""
+
+from __future__ import annotations
+
+import threading
+from concurrent.futures import Future
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner import PlanResult, Scenario, load_scenario
+from planner.result import SeverityProfile, Trajectory
+
+ROOT = Path(__file__).resolve().parents[2]
+SCENARIOS = ROOT / "scenarios"
+
+
+@pytest.fixture
+def scn1() -> Scenario:
+    return load_scenario(SCENARIOS / "scenario1.json")
+
+
+def straight_result(scenario: Scenario, status: str = "optimal", lateral: float = 0.0) -> PlanResult:
+    """A kinematically plain result (straight line at constant speed, shifted by ``lateral``) for fakes."""
+    n = scenario.horizon.steps
+    t = np.linspace(0.0, scenario.horizon.duration, n + 1)
+    e = scenario.ego
+    c, s = np.cos(e.heading), np.sin(e.heading)
+    x = e.position[0] + c * e.speed * t - s * lateral
+    y = e.position[1] + s * e.speed * t + c * lateral
+    states = np.column_stack([x, y, np.full_like(t, e.heading), np.full_like(t, e.speed), np.zeros_like(t)])
+    traj = Trajectory(t, states, np.zeros((n, 2)))
+    prof = SeverityProfile(t, {o.id: np.zeros_like(t) for o in scenario.obstacles})
+    return PlanResult(status, "fake", 1.0, traj, 1.0, 0.0, traj, prof, [], {"total": 0.0})  # type: ignore[arg-type]
+
+
+class FakePlanner:
+    """A PlanSubmitter whose solves finish only when the test releases them (or after ``delay``)."""
+
+    def __init__(self, auto: bool = False, fail_submits: int = 0) -> None:
+        self.auto = auto
+        self.fail_submits = fail_submits
+        self.submitted: list[tuple[Scenario, Future[PlanResult]]] = []
+        self.lock = threading.Lock()
+
+    def __call__(self, scenario: Scenario, previous: PlanResult | None = None) -> Future[PlanResult]:
+        with self.lock:
+            if self.fail_submits > 0:
+                self.fail_submits -= 1
+                raise RuntimeError("queue full")
+            fut: Future[PlanResult] = Future()
+            self.submitted.append((scenario, fut))
+        if self.auto:
+            fut.set_running_or_notify_cancel()
+            fut.set_result(straight_result(scenario))
+        return fut
+
+    def start(self, i: int) -> None:
+        """Mark solve i as running (it can no longer be cancelled)."""
+        self.submitted[i][1].set_running_or_notify_cancel()
+
+    def finish(self, i: int, status: str = "optimal") -> None:
+        scn, fut = self.submitted[i]
+        if not fut.running():
+            fut.set_running_or_notify_cancel()
+        fut.set_result(straight_result(scn, status, lateral=float(i)))
