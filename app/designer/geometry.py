@@ -1,0 +1,170 @@
+"""Pure-numpy geometry for the scene: polygons to triangles, ground ribbons, dashes, poses, colours.
+
+Frames: world z-up, metres; headings counter-clockwise from +x [rad].
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from planner import Obstacle, PlanResult
+from planner.presets import ObstacleKind
+
+KIND_COLORS: dict[str, tuple[int, int, int]] = {
+    ObstacleKind.PEDESTRIAN.value: (225, 30, 150),
+    ObstacleKind.BICYCLE.value: (255, 130, 0),
+    ObstacleKind.CAR.value: (60, 100, 210),
+    ObstacleKind.BUS.value: (245, 200, 0),
+    ObstacleKind.TRUCK.value: (140, 85, 40),
+    ObstacleKind.BUS_STATION.value: (0, 150, 150),
+    ObstacleKind.BUILDING.value: (150, 140, 160),
+    ObstacleKind.TREE.value: (40, 140, 40),
+    ObstacleKind.UNKNOWN.value: (120, 120, 120),
+}
+KIND_HEIGHTS: dict[str, float] = {
+    "pedestrian": 1.75, "bicycle": 1.5, "car": 1.5, "bus": 3.0, "truck": 3.2,
+    "bus_station": 2.5, "building": 4.0, "tree": 4.0, "unknown": 1.5,
+}
+AREA_COLORS: dict[str, tuple[int, int, int]] = {
+    "road": (85, 88, 95), "sidewalk": (190, 188, 180), "crosswalk": (225, 225, 225),
+    "grass": (120, 170, 100), "parking": (120, 122, 128),
+}
+EGO_COLOR = (30, 210, 90)
+LEVEL2_COLOR = (0, 200, 255)
+LEVEL1_COLOR = (40, 40, 200)
+CANDIDATE_COLOR = (60, 60, 60)
+
+
+def yaw_wxyz(heading: float) -> tuple[float, float, float, float]:
+    """Quaternion (w, x, y, z) of a rotation by ``heading`` about +z."""
+    return (math.cos(heading / 2), 0.0, 0.0, math.sin(heading / 2))
+
+
+def wxyz_yaw(wxyz: np.ndarray | tuple[float, ...]) -> float:
+    """The yaw [rad] of a quaternion (its rotation projected onto the ground plane)."""
+    w, x, y, z = (float(v) for v in wxyz)
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def triangulate(polygon: list[tuple[float, float]] | np.ndarray) -> np.ndarray:
+    """Ear-clipping triangulation of a simple polygon: (T, 3) vertex indices into ``polygon``."""
+    p = np.asarray(polygon, dtype=float)
+    n = len(p)
+    if n < 3:
+        return np.zeros((0, 3), dtype=np.int32)
+    area = 0.5 * np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1])
+    idx = list(range(n)) if area > 0 else list(range(n))[::-1]
+    tris: list[tuple[int, int, int]] = []
+
+    def cross(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> float:
+        return float((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]))
+
+    guard = 0
+    while len(idx) > 3 and guard < 10 * n:
+        guard += 1
+        for k in range(len(idx)):
+            i0, i1, i2 = idx[k - 1], idx[k], idx[(k + 1) % len(idx)]
+            a, b, c = p[i0], p[i1], p[i2]
+            if cross(a, b, c) <= 1e-12:
+                continue
+            inside = False
+            for j in idx:
+                if j in (i0, i1, i2):
+                    continue
+                q = p[j]
+                if cross(a, b, q) >= 0 and cross(b, c, q) >= 0 and cross(c, a, q) >= 0:
+                    inside = True
+                    break
+            if not inside:
+                tris.append((i0, i1, i2))
+                del idx[k]
+                break
+        else:  # degenerate remainder: fan it
+            break
+    for k in range(1, len(idx) - 1):
+        tris.append((idx[0], idx[k], idx[k + 1]))
+    return np.asarray(tris, dtype=np.int32)
+
+
+def ribbon(xs: np.ndarray, ys: np.ndarray, width: float, z: float) -> tuple[np.ndarray, np.ndarray]:
+    """A flat strip of ``width`` [m] along the polyline (xs, ys) at height z: (vertices (2N, 3), faces)."""
+    pts = np.column_stack([xs, ys]).astype(float)
+    d = np.gradient(pts, axis=0) if len(pts) > 1 else np.array([[1.0, 0.0]])
+    norm = np.linalg.norm(d, axis=1, keepdims=True)
+    d = d / np.where(norm > 1e-9, norm, 1.0)
+    nrm = np.column_stack([-d[:, 1], d[:, 0]]) * (width / 2)
+    left, right = pts + nrm, pts - nrm
+    verts = np.empty((2 * len(pts), 3))
+    verts[0::2, :2], verts[1::2, :2] = left, right
+    verts[:, 2] = z
+    faces = []
+    for i in range(len(pts) - 1):
+        a, b, c, e = 2 * i, 2 * i + 1, 2 * i + 2, 2 * i + 3
+        faces += [(a, b, c), (b, e, c)]
+    return verts.astype(np.float32), np.asarray(faces, dtype=np.int32).reshape(-1, 3)
+
+
+def dashes(points: list[tuple[float, float]] | np.ndarray, dash: float = 3.0, gap: float = 3.0) -> np.ndarray:
+    """Line segments (M, 2, 2) of a dashed line along ``points``."""
+    p = np.asarray(points, dtype=float)
+    out = []
+    for a, b in zip(p[:-1], p[1:], strict=True):
+        seg = b - a
+        length = float(np.hypot(*seg))
+        if length <= 0:
+            continue
+        u = seg / length
+        s = 0.0
+        while s < length:
+            e = min(s + dash, length)
+            out.append((a + u * s, a + u * e))
+            s += dash + gap
+    return np.asarray(out, dtype=float).reshape(-1, 2, 2)
+
+
+def polyline_segments(points: list[tuple[float, float]] | np.ndarray) -> np.ndarray:
+    p = np.asarray(points, dtype=float)
+    return np.stack([p[:-1], p[1:]], axis=1)
+
+
+def lift(segments2d: np.ndarray, z: float) -> np.ndarray:
+    """(M, 2, 2) ground segments to (M, 2, 3) at height z."""
+    out = np.zeros((*segments2d.shape[:2], 3), dtype=np.float32)
+    out[..., :2] = segments2d
+    out[..., 2] = z
+    return out
+
+
+def obstacle_pose(obstacle: Obstacle, t: float) -> tuple[float, float, float]:
+    """(x, y, heading) of the obstacle's centre at time t [s]."""
+    x, y, h, _, _ = obstacle.states(np.asarray(float(t)))
+    return float(x), float(y), float(h)
+
+
+def motion_points(obstacle: Obstacle, duration: float, n: int = 16) -> np.ndarray | None:
+    """(n, 2) centre positions over the horizon, or None for an obstacle that does not move."""
+    t = np.linspace(0.0, duration, n)
+    x, y, *_ = obstacle.states(t)
+    if float(np.hypot(x[-1] - x[0], y[-1] - y[0])) < 0.05:
+        return None
+    return np.column_stack([x, y])
+
+
+def plan_pose(result: PlanResult, t: float) -> tuple[float, float, float, float]:
+    """(x, y, heading, speed) of the ego's rear-axle reference on the final plan at time t [s]."""
+    tr = result.level2
+    tt = tr.t
+    s = tr.states
+    tc = min(max(float(t), float(tt[0])), float(tt[-1]))
+    heading = np.unwrap(s[:, 2])
+    return (
+        float(np.interp(tc, tt, s[:, 0])), float(np.interp(tc, tt, s[:, 1])),
+        float(np.interp(tc, tt, heading)), float(np.interp(tc, tt, s[:, 3])),
+    )
+
+
+def body_center(x: float, y: float, heading: float, wheelbase: float) -> tuple[float, float]:
+    """Centre of the ego body from its rear-axle reference (symmetric overhangs, as the footprint)."""
+    return x + wheelbase / 2 * math.cos(heading), y + wheelbase / 2 * math.sin(heading)
