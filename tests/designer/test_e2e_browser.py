@@ -1,0 +1,259 @@
+"""End to end in headless Chromium: the page, the scene, a drag, a severity edit, two isolated browsers.
+
+The drag is driven with the client's own transform-control messages (drag start, pose updates,
+drag end) sent from inside the viser client, exactly as its gizmo sends them; the severity edit
+types into the panel's number field.  The drag-end to new-path-on-screen latency is measured in
+the browser and written to ``out/designer_latency.json`` (a benchmark figure, not an assertion).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import statistics
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from app.designer import geometry as geo
+from app.designer.__main__ import serve_static
+from app.designer.seams import FileLibrary, LocalPlanner
+from app.designer.server import DesignerServer
+
+from .conftest import ROOT, SCENARIOS
+
+CHROMIUM = "/usr/bin/chromium"
+ARGS = [
+    "--no-sandbox", "--headless=new", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+    "--ignore-gpu-blocklist", "--disable-background-networking", "--disable-background-timer-throttling",
+    "--disable-renderer-backgrounding", "--disable-backgrounding-occluded-windows", "--no-first-run",
+]
+PLAN_TIMEOUT = 180.0
+
+
+def _browser_or_skip() -> Any:
+    missing = None
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError as err:
+        missing = f"playwright not installed: {err}"
+    if missing is None and not Path(CHROMIUM).exists():
+        missing = f"{CHROMIUM} not found (apt-get install chromium)"
+    if missing:
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(f"CI=true and the browser test cannot run: {missing}")
+        pytest.skip(missing)
+    return sync_playwright
+
+
+@pytest.fixture(scope="module")
+def designer():
+    planner = LocalPlanner(workers=1, queue_limit=16, time_budget_s=20.0)
+    server = DesignerServer(planner, FileLibrary(SCENARIOS), port=0, drag_replan_interval_s=0.5)
+    vport = server.start()
+    httpd = serve_static("127.0.0.1", 0)
+    page_port = httpd.server_address[1]
+    yield server, f"http://127.0.0.1:{page_port}/?viser_port={vport}", vport
+    httpd.shutdown()
+    server.stop()
+    planner.shutdown()
+
+
+FINGERPRINT_JS = """(name) => {
+  const n = window.__viserSceneTree.getState()[name];
+  if (!n) return null;
+  const v = n.message.props.vertices;
+  const f = new Float32Array(v.buffer.slice(v.byteOffset, v.byteOffset + v.byteLength));
+  return [f[f.length - 6], f[f.length - 5], f.length / 3];
+}"""
+
+WATCH_JS = """(name) => {
+  const fp = (""" + FINGERPRINT_JS + """);
+  const w = {t0: performance.now(), changes: [], last: JSON.stringify(fp(name))};
+  window.__csplanWatch = w;
+  w.timer = setInterval(() => {
+    const now = JSON.stringify(fp(name));
+    if (now !== w.last) { w.last = now; w.changes.push([performance.now() - w.t0, JSON.parse(now)]); }
+  }, 5);
+}"""
+
+
+def _designer_frame(page: Any, vport: int) -> Any:
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        for f in page.frames:
+            if f":{vport}" in f.url:
+                return f
+        time.sleep(0.1)
+    raise AssertionError("the page has no designer iframe")
+
+
+def _wait_scene(frame: Any, timeout: float = PLAN_TIMEOUT) -> None:
+    frame.wait_for_function(
+        "() => window.__viserSceneTree && window.__viserSceneTree.getState()['/plan/level2'] !== undefined",
+        timeout=timeout * 1000,
+    )
+    frame.wait_for_function("() => !document.body.innerText.includes('Connecting')", timeout=10_000)
+
+
+def _expected_end(client: Any) -> list[float]:
+    st = client.replanner.state
+    l2 = st.result.level2.states
+    v, _ = geo.ribbon(l2[:, 0], l2[:, 1], 0.7, 0.11)
+    return [float(v[-2, 0]), float(v[-2, 1])]
+
+
+def _send_drag(frame: Any, name: str, path: list[tuple[float, float, float]], yaw: float) -> None:
+    q = list(geo.yaw_wxyz(yaw))
+    frame.evaluate(
+        "(a) => window.__viserMutable.sendMessage({type: 'TransformControlsDragStartMessage', name: a.name, "
+        "owner: a.owner})", {"name": name, "owner": a_owner(frame, name)},
+    )
+    for p in path:
+        frame.evaluate(
+            "(a) => window.__viserMutable.sendMessage({type: 'TransformControlsUpdateMessage', name: a.name, "
+            "wxyz: a.wxyz, position: a.position, owner: a.owner})",
+            {"name": name, "wxyz": q, "position": list(p), "owner": a_owner(frame, name)},
+        )
+        time.sleep(0.06)
+
+
+def a_owner(frame: Any, name: str) -> str:
+    return frame.evaluate("(n) => window.__viserSceneTree.getState()[n].message.owner || ''", name)
+
+
+def _end_drag_and_time(frame: Any, server_client: Any, name: str) -> float:
+    """Send drag end, wait for the plan of the moved scenario, return ms until it was on screen."""
+    frame.evaluate(WATCH_JS, "/plan/level2")
+    frame.evaluate(
+        "(a) => window.__viserMutable.sendMessage({type: 'TransformControlsDragEndMessage', name: a.name, "
+        "owner: a.owner})", {"name": name, "owner": a_owner(frame, name)},
+    )
+    deadline = time.monotonic() + PLAN_TIMEOUT
+    while time.monotonic() < deadline:
+        st = server_client.replanner.state
+        if st.current and st.status != "busy" and server_client.dragging is None:
+            break
+        time.sleep(0.05)
+    else:
+        raise AssertionError("no plan for the moved obstacle")
+    want = _expected_end(server_client)
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline:
+        w = frame.evaluate("() => window.__csplanWatch.changes")
+        for t, fp in w:
+            if np.allclose(fp[:2], want, atol=1e-3):
+                frame.evaluate("() => clearInterval(window.__csplanWatch.timer)")
+                return float(t)
+        time.sleep(0.05)
+    raise AssertionError(f"the browser never drew the new path ending at {want}")
+
+
+def test_designer_in_browser(designer: Any, tmp_path: Path) -> None:
+    sync_playwright = _browser_or_skip()
+    server, url, vport = designer
+    out_dir = ROOT / "out"
+    out_dir.mkdir(exist_ok=True)
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        ctx_a = browser.new_context(viewport={"width": 1500, "height": 950})
+        page_a = ctx_a.new_page()
+        page_a.goto(url)
+        frame_a = _designer_frame(page_a, vport)
+        _wait_scene(frame_a)
+        assert len(server.clients) == 1
+        client_a = next(iter(server.clients.values()))
+        client_a.replanner.wait_current(PLAN_TIMEOUT)
+        frame_a.wait_for_function(
+            "(n) => window.__viserSceneTree.getState()[n] !== undefined", arg="/obs/static_car_3", timeout=10_000
+        )
+        before = frame_a.evaluate(FINGERPRINT_JS, "/plan/level2")
+        gen_before = client_a.replanner.generation
+
+        # ------------------------------------------------------------ drag static_car_3 out of the ego lane
+        name = "/obs/static_car_3"
+        x0, y0 = client_a.session.scenario.obstacle("static_car_3").position
+        latencies = []
+        steps = [(x0, y0 - 0.6 * k, 0.0) for k in range(1, 7)]  # to y0 - 3.6 m: the oncoming lane
+        _send_drag(frame_a, name, steps, np.pi)
+        latencies.append(_end_drag_and_time(frame_a, client_a, name))
+        moved = client_a.session.scenario.obstacle("static_car_3").position
+        assert moved == pytest.approx((x0, y0 - 3.6), abs=1e-6)
+        assert client_a.replanner.generation > gen_before  # the plan was recomputed ...
+        after = frame_a.evaluate(FINGERPRINT_JS, "/plan/level2")
+        assert not np.allclose(after[:2], before[:2], atol=1e-2), (before, after)  # ... and the drawn path moved
+
+        # two more drags, for a median latency figure
+        for dy in (0.8, -0.8):
+            y = client_a.session.scenario.obstacle("static_car_3").position[1]
+            _send_drag(frame_a, name, [(x0, y + dy / 2, 0.0), (x0, y + dy, 0.0)], np.pi)
+            latencies.append(_end_drag_and_time(frame_a, client_a, name))
+        assert client_a.session.can_undo
+
+        # ------------------------------------------------------------ severity edit in the panel
+        before_sev = frame_a.evaluate(FINGERPRINT_JS, "/plan/level2")
+        gen = client_a.replanner.generation
+        frame_a.get_by_role("tab", name="Severity").click()
+        field = frame_a.get_by_label("C car", exact=True)
+        field.fill("0")
+        field.press("Enter")
+        deadline = time.monotonic() + PLAN_TIMEOUT
+        while time.monotonic() < deadline:
+            st = client_a.replanner.state
+            if client_a.replanner.generation > gen and st.current:
+                break
+            time.sleep(0.05)
+        assert client_a.session.scenario.severity_table["car"] == 0.0
+        want = _expected_end(client_a)
+        frame_a.wait_for_function(
+            "(a) => { const f = (" + FINGERPRINT_JS + ")(a.n); return Math.abs(f[0] - a.w[0]) < 1e-3 && "
+            "Math.abs(f[1] - a.w[1]) < 1e-3; }", arg={"n": "/plan/level2", "w": want}, timeout=20_000,
+        )
+        after_sev = frame_a.evaluate(FINGERPRINT_JS, "/plan/level2")
+        assert not np.allclose(after_sev[:2], before_sev[:2], atol=1e-2), (before_sev, after_sev)
+        label = frame_a.evaluate("() => window.__viserSceneTree.getState()['/obs/static_car_1/label']"
+                                 ".message.props.text")
+        assert "C = 0" in label
+
+        frame_a.get_by_role("tab", name="Results").click()
+        time.sleep(1.0)
+        shot = tmp_path / "designer.png"
+        page_a.screenshot(path=str(shot))
+        shutil.copy(shot, out_dir / "designer_e2e.png")
+        assert shot.stat().st_size > 50_000  # a rendered scene, not a blank page
+
+        # ------------------------------------------------------------ a second browser sees its own copy
+        ctx_b = browser.new_context(viewport={"width": 1200, "height": 800})
+        page_b = ctx_b.new_page()
+        page_b.goto(url)
+        frame_b = _designer_frame(page_b, vport)
+        _wait_scene(frame_b)
+        assert len(server.clients) == 2
+        client_b = next(c for c in server.clients.values() if c is not client_a)
+        assert client_b.session.scenario.obstacle("static_car_3").position == pytest.approx((x0, y0))
+        assert client_b.session.scenario.severity_table["car"] == 20.0
+        frame_b.wait_for_function(
+            "() => { const n = window.__viserSceneTree.getState()['/obs/static_car_1/label']; "
+            "return n !== undefined; }", timeout=10_000)
+        label_b = frame_b.evaluate("() => window.__viserSceneTree.getState()['/obs/static_car_1/label']"
+                                   ".message.props.text")
+        assert "C = 20" in label_b
+        pos_b = frame_b.evaluate("() => window.__viserMutable.nodePoseData['/obs/static_car_3'].position")
+        assert pos_b[:2] == pytest.approx([x0, y0], abs=1e-6)
+        pos_a = frame_a.evaluate("() => window.__viserMutable.nodePoseData['/obs/static_car_3'].position")
+        assert pos_a[1] != pytest.approx(y0, abs=0.1)
+        page_b.screenshot(path=str(tmp_path / "designer_b.png"))
+        browser.close()
+
+    figures = {
+        "what": "drag end -> new level-2 path drawn in the browser [ms] (headless Chromium, SwiftShader, scenario 1)",
+        "latencies_ms": [round(x, 1) for x in latencies],
+        "median_ms": round(statistics.median(latencies), 1),
+        "server_side_s": [round(x, 3) for x in client_a.latencies],
+    }
+    (out_dir / "designer_latency.json").write_text(json.dumps(figures, indent=2) + "\n")
+    print("\ndesigner latency:", json.dumps(figures))
