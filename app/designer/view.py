@@ -223,9 +223,8 @@ class ClientDesigner:
         kind = o.kind.value
         h = geo.KIND_HEIGHTS[kind]
         color = geo.KIND_COLORS[kind]
-        static = kind in STATIC_KINDS
         gizmo = sc.add_transform_controls(
-            f"/obs/{o.id}", scale=max(2.2, min(0.45 * max(o.length, o.width), 5.0)),
+            f"/obs/{o.id}", scale=max(3.0, min(0.45 * max(o.length, o.width), 6.0)),
             active_axes=(True, True, False), disable_sliders=False, depth_test=False, line_width=3.0,
         )
         opacity = 0.85 if kind == "building" else None
@@ -404,9 +403,9 @@ class ClientDesigner:
             lines.append(f"**J1\\*** = {r.J1_level1:.4g} (level 1) · **J1** = {r.J1_level2:.4g}, "
                          f"**J2** = {r.J2_level2:.4g} (level 2, ε = {scenario.epsilon:g})")
             tm = r.timing
-            total = tm.get("total", sum(tm.values()))
-            lines.append(f"Solve {total:.2f} s" + (f", round trip {state.solve_wall_s:.2f} s"
-                                                    if state.solve_wall_s else ""))
+            parts = [f"{k.removesuffix('_s')} {v:.2f} s" for k, v in tm.items() if k != "total_s"]
+            lines.append(f"**Timing:** solve {tm.get('total_s', float('nan')):.2f} s ({', '.join(parts)})"
+                         + (f"; edit → result {state.solve_wall_s:.2f} s" if state.solve_wall_s else ""))
             top = r.top_contributors(5)
             if top:
                 lines.append("**Top severity contributors** (share of J1, peak cs):")
