@@ -45,7 +45,7 @@ class Bounds:
         return (self.x0 + self.x1) / 2, (self.y0 + self.y1) / 2
 
 
-def scene_bounds(scenario: Scenario, margin: float = 5.0) -> Bounds:
+def scene_bounds(scenario: Scenario, margin: float = 15.0) -> Bounds:
     """The ground the ego can reach within the horizon (plus ``margin``), clipped to the map if drawn."""
     ego = scenario.ego
     T = scenario.horizon.duration
@@ -164,12 +164,13 @@ class AdaptiveHeatmap:
 
 def colorize(values: np.ndarray, vmax: float, floor: float = 1e-3) -> np.ndarray:
     """RGBA uint8 image (ny, nx, 4) of ``values``: transparent below ``floor * vmax``, then
-    the colour map with opacity rising to 0.85 at ``vmax``; row 0 is the *highest* y (image order)."""
+    the colour map with opacity rising to 0.85 at ``vmax``.  Row 0 is the *lowest* y: viser lays an
+    image's first row along the -y edge of its plane (checked in the browser, top-down)."""
     v = np.clip(np.asarray(values, dtype=float) / vmax, 0.0, 1.0)
     rgba = colormaps[COLORMAP](v)
     alpha = np.where(v > floor, 0.25 + 0.6 * np.sqrt(v), 0.0)
     rgba[..., 3] = alpha
-    return (rgba[::-1] * 255).round().astype(np.uint8)
+    return (rgba * 255).round().astype(np.uint8)
 
 
 def sharp_texture(rgba: np.ndarray, max_pixels: int = 1400) -> np.ndarray:

@@ -66,15 +66,15 @@ def test_real_update_stays_near_budget_after_adapting(scn1: Scenario) -> None:
     assert f.elapsed_s < 0.15, (f.elapsed_s, f.cell)
 
 
-def test_colours_are_sharp_transparent_at_zero_and_row0_is_north() -> None:
+def test_colours_are_sharp_transparent_at_zero_and_rows_keep_grid_order() -> None:
     v = np.zeros((3, 4))
     v[2, 0] = 100.0  # highest y row, first column
     rgba = colorize(v, vmax=100.0)
     assert rgba.shape == (3, 4, 4) and rgba.dtype == np.uint8
-    assert rgba[0, 0, 3] > 200 and rgba[2, 0, 3] == 0  # flipped: image row 0 is the top (largest y)
+    assert rgba[2, 0, 3] > 200 and rgba[0, 0, 3] == 0  # viser puts image row 0 at the plane's -y edge
     tex = sharp_texture(rgba, max_pixels=24)
     assert tex.shape == (18, 24, 4)
-    assert (tex[:6, :6] == rgba[0, 0]).all() and (tex[6:12, :6] == rgba[1, 0]).all()
+    assert (tex[12:, :6] == rgba[2, 0]).all() and (tex[6:12, :6] == rgba[1, 0]).all()
 
 
 def test_legend_states_scale_and_units() -> None:
