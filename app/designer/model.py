@@ -122,6 +122,8 @@ class DesignSession:
                 scenario = parse_scenario(new)
             except ScenarioError as err:
                 return EditOutcome(False, readable_problems(err, new))
+            if scenario.to_json_dict() == self._data:  # a no-op (e.g. a widget re-sent its value)
+                return EditOutcome(True)
             if record:
                 self._undo.append((label, self._data, self.source))
                 del self._undo[:-HISTORY_LIMIT]

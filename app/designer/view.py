@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import queue
 import threading
 import time
 from collections.abc import Callable
@@ -87,12 +88,14 @@ class ClientDesigner:
         self.latencies: list[float] = []
         """Seconds from a drag's end to its new path drawn (sent to the browser)."""
         self._drag_start: dict[str, tuple[float, float, float]] = {}
+        self._inputs: queue.Queue[tuple[Any, ...]] = queue.Queue()
         self._drag_end_at: dict[int, float] = {}
         self._syncing = False
         self._closed = False
         self._dirty: set[str] = set()
         self._cv = threading.Condition()
         self._obstacle_nodes: dict[str, dict[str, Any]] = {}
+        self._motion_nodes: dict[str, Any] = {}
         self._plan_nodes: list[Any] = []
         self._heat_node: Any = None
         self._heat_key: tuple[float, ...] | None = None
@@ -106,6 +109,8 @@ class ClientDesigner:
         self._render_thread.start()
         self._play_thread = threading.Thread(target=self._play_loop, daemon=True)
         self._play_thread.start()
+        self._input_thread = threading.Thread(target=self._input_loop, daemon=True)
+        self._input_thread.start()
         self.replanner.request(self.session.scenario)
 
     # ================================================================== life cycle
@@ -200,12 +205,12 @@ class ClientDesigner:
 
     # ------------------------------------------------------------------ obstacles
     def _draw_obstacles(self, scenario: Scenario) -> None:
-        sc = self.client.scene
         present = {o.id for o in scenario.obstacles}
         for oid in list(self._obstacle_nodes):
             if oid not in present:
                 self._obstacle_nodes.pop(oid)["gizmo"].remove()
-                sc.add_box(f"/motion/{oid}", dimensions=(0.01, 0.01, 0.01), visible=False)
+                if oid in self._motion_nodes:
+                    self._motion_nodes.pop(oid).remove()
         for o in scenario.obstacles:
             look = (o.kind.value, o.shape, o.length, o.width, scenario.severity_value(o), o.severity is not None)
             nodes = self._obstacle_nodes.get(o.id)
@@ -250,20 +255,26 @@ class ClientDesigner:
             self.select(oid)
 
         @gizmo.on_update
-        def _(event: viser.TransformControlsEvent, oid: str = o.id) -> None:
-            self._on_gizmo(oid, event)
+        async def _(event: viser.TransformControlsEvent, oid: str = o.id) -> None:
+            # async: viser runs these in message order on its loop (plain callbacks may run out of
+            # order on its pool); the pose is read here and handled in order on the input thread
+            g = event.target
+            self._inputs.put((oid, g, event.phase, float(g.position[0]), float(g.position[1]), geo.wxyz_yaw(g.wxyz)))
 
         return {"gizmo": gizmo, "body": body, "nose": nose, "label": label}
 
     def _draw_motion(self, o: Obstacle, duration: float) -> None:
         pts = geo.motion_points(o, duration)
-        sc = self.client.scene
+        old = self._motion_nodes.pop(o.id, None)
         if pts is None:
-            sc.add_box(f"/motion/{o.id}", dimensions=(0.01, 0.01, 0.01), visible=False)
+            if old is not None:
+                old.remove()
             return
+        # where the obstacle goes over the horizon: an arrow from its start to its end position
         seg = np.array([[[*pts[0], 0.25], [*pts[-1], 0.25]]], dtype=np.float32)
-        sc.add_arrows(f"/motion/{o.id}", seg, geo.KIND_COLORS[o.kind.value], shaft_radius=0.08, head_radius=0.3,
-                      head_length=0.8)
+        self._motion_nodes[o.id] = self.client.scene.add_arrows(
+            f"/motion/{o.id}", seg, geo.KIND_COLORS[o.kind.value], shaft_radius=0.08, head_radius=0.3,
+            head_length=0.8)
 
     def _update_gizmo_visibility(self) -> None:
         move_static = bool(self.gui_move_static.value)
@@ -503,22 +514,29 @@ class ClientDesigner:
         self.gui_tabs_scene_hint.content = f"Selected **{oid}**"
         self._update_gizmo_visibility()
 
-    def _on_gizmo(self, oid: str, event: viser.TransformControlsEvent) -> None:
-        g = event.target
-        x, y = float(g.position[0]), float(g.position[1])
-        yaw = geo.wxyz_yaw(g.wxyz)
-        if event.phase == "start" or oid not in self._drag_start:
+    def _input_loop(self) -> None:
+        while not self._closed:
+            try:
+                item = self._inputs.get(timeout=0.5)
+            except queue.Empty:
+                continue
+            try:
+                self._on_gizmo(*item)
+            except Exception as err:
+                self._message(f"! drag failed: {type(err).__name__}: {err}")
+
+    def _on_gizmo(self, oid: str, g: Any, phase: str, x: float, y: float, yaw: float) -> None:
+        if phase == "start" or oid not in self._drag_start:
             self._drag_start[oid] = (x, y, yaw)
             self.dragging = oid
             self.drag_limiter.reset()
             self.drag_limiter.ready()
-            if event.phase == "start":
+            if phase == "start":
                 self.session.move_obstacle(oid, 0.0, 0.0, 0.0, "start")
                 return
         x0, y0, yaw0 = self._drag_start[oid]
         dyaw = math.atan2(math.sin(yaw - yaw0), math.cos(yaw - yaw0))
-        phase = event.phase
-        out = self.session.move_obstacle(oid, x - x0, y - y0, dyaw, phase)
+        out = self.session.move_obstacle(oid, x - x0, y - y0, dyaw, "end" if phase == "end" else "update")
         if phase == "end":
             self._drag_start.pop(oid, None)
             self.dragging = None

@@ -219,6 +219,25 @@ def test_designer_in_browser(designer: Any, tmp_path: Path) -> None:
                                  ".message.props.text")
         assert "C = 0" in label
 
+        # ------------------------------------------------------------ play animates the obstacles over time
+        frame_a.get_by_role("tab", name="Scene").click()
+        pose_js = "() => window.__viserMutable.nodePoseData['/obs/moving_car_1'].position"
+        y_start = frame_a.evaluate(pose_js)[1]
+        frame_a.get_by_role("button", name="Play / pause").click()
+        frame_a.wait_for_function(f"() => ({pose_js})()[1] < {y_start - 3.0}", timeout=10_000)  # drives south
+        frame_a.get_by_role("button", name="Play / pause").click()
+        deadline = time.monotonic() + 10
+        while client_a.playing and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not client_a.playing
+        time.sleep(1.0)
+        t_paused = client_a.t
+        car = client_a.session.scenario.obstacle("moving_car_1")
+        want_y = car.position[1] - car.speed * t_paused  # heading -pi/2: southbound
+        frame_a.wait_for_function(f"() => Math.abs(({pose_js})()[1] - {want_y}) < 1e-3", timeout=10_000)
+        time.sleep(0.5)
+        assert client_a.t == t_paused  # paused: time stands still
+
         frame_a.get_by_role("tab", name="Results").click()
         time.sleep(1.0)
         shot = tmp_path / "designer.png"

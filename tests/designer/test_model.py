@@ -248,3 +248,22 @@ def test_rate_limiter_bounds_drag_replans() -> None:
         fired += rl.ready()
         now[0] += 0.02
     assert fired == 4
+
+
+def test_static_page_needs_no_internet_and_embeds_the_viser_port() -> None:
+    import re
+
+    from .conftest import ROOT
+
+    html = (ROOT / "static" / "index.html").read_text(encoding="utf-8")
+    assert not re.search(r"""(src|href)\s*=\s*["']https?://""", html), "no CDN or external resource"
+    assert "?websocket=" in html and "viser_port" in html and 'href="/docs"' in html
+
+
+def test_no_op_edit_records_nothing(scn1: Scenario) -> None:
+    s = DesignSession(scn1)
+    seen = []
+    s.on_change(lambda _s, label: seen.append(label))
+    assert s.set_severity("car", 20.0)  # already 20
+    assert s.set_obstacle("bus", length=12.0)
+    assert not s.can_undo and seen == [] and s.version == 0
