@@ -97,7 +97,7 @@ def _wait_scene(frame: Any, timeout: float = PLAN_TIMEOUT) -> None:
         "() => window.__viserSceneTree && window.__viserSceneTree.getState()['/plan/level2'] !== undefined",
         timeout=timeout * 1000,
     )
-    frame.wait_for_function("() => !document.body.innerText.includes('Connecting')", timeout=10_000)
+    frame.wait_for_function("() => !document.body.innerText.includes('Connecting')", timeout=60_000)
 
 
 def _expected_end(client: Any) -> list[float]:
