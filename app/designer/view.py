@@ -100,6 +100,9 @@ class ClientDesigner:
         self._heat_node: Any = None
         self._heat_key: tuple[float, ...] | None = None
         self._drawn_plan_generation = -1
+        self._plan_style: tuple[bool, str, bool] | None = None
+        self._ego: Any = None
+        self._ego_dims: tuple[float, float] | None = None
         self._map_key: str | None = None
         self.session.on_change(lambda _s, _label: self._mark("scenario"))
         self._build_gui()
@@ -304,7 +307,7 @@ class ClientDesigner:
             x, y, h = e.position[0], e.position[1], e.heading
         cx, cy = geo.body_center(x, y, h, e.wheelbase)
         sc = self.client.scene
-        if getattr(self, "_ego_dims", None) != (e.length, e.width):
+        if self._ego is None or self._ego_dims != (e.length, e.width):
             self._ego_dims = (e.length, e.width)
             self._ego = sc.add_box("/ego", color=geo.EGO_COLOR, dimensions=(e.length, e.width, 1.5))
             sc.add_box("/ego/windscreen", color=(20, 40, 30), dimensions=(0.5, e.width * 0.9, 0.3),
@@ -317,10 +320,10 @@ class ClientDesigner:
     def _draw_plan(self, scenario: Scenario, state: PlanState) -> None:
         sc = self.client.scene
         result = state.result
-        if state.result_generation == self._drawn_plan_generation and "plan_style" in self.__dict__ \
-                and self.plan_style == (state.current, state.status, bool(self.gui_candidates.value)):
+        style = (state.current, state.status, bool(self.gui_candidates.value))
+        if state.result_generation == self._drawn_plan_generation and self._plan_style == style:
             return
-        self.plan_style = (state.current, state.status, bool(self.gui_candidates.value))
+        self._plan_style = style
         self._drawn_plan_generation = state.result_generation
         for n in self._plan_nodes:
             n.remove()
@@ -626,24 +629,26 @@ class ClientDesigner:
             self.gui_status = gui.add_markdown("waiting for the first plan…")
             self.gui_candidate_info = gui.add_markdown("Click a faint grey path to see its J1.")
             xs = {"x": viser.uplot.Scale(time=False, auto=True)}
+            lg: viser.uplot.Legend = {"show": True, "live": False}
             z = np.zeros(2)
             self.plot_sev = gui.add_uplot((np.array([0.0, 1.0]), z), ({"label": "t [s]"}, {"label": "total"}),
-                                          title="Severity cs_i(t) along the path [C·m/s]", scales=xs, aspect=1.4)
+                                          title="Severity cs_i(t) along the path [C·m/s]", scales=xs, legend=lg,
+                                          aspect=1.4)
             self.plot_steer = gui.add_uplot(
                 (np.array([0.0, 1.0]), z, z),
                 ({"label": "t [s]"}, {"label": "steering δ [°]", "stroke": "#1f77b4", "width": 2},
                  {"label": "command [°]", "stroke": "#ff7f0e", "width": 1}),
-                title="Steering angle [°]", scales=xs, aspect=1.6)
+                title="Steering angle [°]", scales=xs, legend=lg, aspect=1.6)
             self.plot_speed = gui.add_uplot(
                 (np.array([0.0, 1.0]), z, z),
                 ({"label": "t [s]"}, {"label": "level 2 [m/s]", "stroke": "#00a0d0", "width": 2},
                  {"label": "level 1 [m/s]", "stroke": "#2828c8", "width": 1}),
-                title="Velocity [m/s]", scales=xs, aspect=1.6)
+                title="Velocity [m/s]", scales=xs, legend=lg, aspect=1.6)
             self.plot_accel = gui.add_uplot(
                 (np.array([0.0, 1.0]), z, z),
                 ({"label": "t [s]"}, {"label": "level 2 [m/s²]", "stroke": "#00a0d0", "width": 2},
                  {"label": "level 1 [m/s²]", "stroke": "#2828c8", "width": 1}),
-                title="Acceleration [m/s²]", scales=xs, aspect=1.6)
+                title="Acceleration [m/s²]", scales=xs, legend=lg, aspect=1.6)
 
         # ---------------------------------------------------------- library tab
         with tabs.add_tab("Library"):

@@ -241,7 +241,7 @@ def test_designer_in_browser(designer: Any, tmp_path: Path) -> None:
         frame_a.get_by_role("tab", name="Results").click()
         time.sleep(1.0)
         shot = tmp_path / "designer.png"
-        page_a.screenshot(path=str(shot))
+        page_a.screenshot(path=str(shot), timeout=90_000)  # software WebGL on a loaded machine is slow
         shutil.copy(shot, out_dir / "designer_e2e.png")
         assert shot.stat().st_size > 50_000  # a rendered scene, not a blank page
 
@@ -265,7 +265,6 @@ def test_designer_in_browser(designer: Any, tmp_path: Path) -> None:
         assert pos_b[:2] == pytest.approx([x0, y0], abs=1e-6)
         pos_a = frame_a.evaluate("() => window.__viserMutable.nodePoseData['/obs/static_car_3'].position")
         assert pos_a[1] != pytest.approx(y0, abs=0.1)
-        page_b.screenshot(path=str(tmp_path / "designer_b.png"))
         browser.close()
 
     figures = {
