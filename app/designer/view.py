@@ -420,7 +420,7 @@ class ClientDesigner:
             parts = [f"{k.removesuffix('_s')} {v:.2f} s" for k, v in tm.items() if k != "total_s"]
             lines.append(f"**Timing:** solve {tm.get('total_s', float('nan')):.2f} s ({', '.join(parts)})"
                          + (f"; edit → result {state.solve_wall_s:.2f} s" if state.solve_wall_s else ""))
-            top = r.top_contributors(5)
+            top = [c for c in r.top_contributors(5) if c[2] >= 0.005]
             if top:
                 lines.append("**Top severity contributors** (share of J1, peak cs):")
                 lines += [f"- {oid}: {share * 100:.0f} %, peak {peak:.3g}" for oid, peak, share in top]
