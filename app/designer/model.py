@@ -407,7 +407,11 @@ class Replanner:
             self._timer.start()
             return
         self._inflight = (req, fut)
-        fut.add_done_callback(lambda f, r=req: self._finished(r, f))
+
+        def done(f: Future[PlanResult], r: _Request = req) -> None:
+            self._finished(r, f)
+
+        fut.add_done_callback(done)
 
     def _retry(self) -> None:
         with self._lock:
