@@ -238,6 +238,16 @@ def test_designer_in_browser(designer: Any, tmp_path: Path) -> None:
         time.sleep(0.5)
         assert client_a.t == t_paused  # paused: time stands still
 
+        # ------------------------------------------------------------ save twice: a new scenario, then revision 2
+        frame_a.get_by_role("tab", name="Library").click()
+        frame_a.get_by_role("button", name="Save as new revision").click()
+        frame_a.get_by_text("saved as user-1 revision 1").wait_for(timeout=10_000)
+        frame_a.get_by_role("button", name="Save as new revision").click()
+        frame_a.get_by_text("saved as user-1 revision 2").wait_for(timeout=10_000)
+        saved = server.library.get("user-1").scenario
+        assert saved.obstacle("static_car_3").position == client_a.session.scenario.obstacle("static_car_3").position
+        assert saved.severity_table["car"] == 0.0
+
         frame_a.get_by_role("tab", name="Results").click()
         time.sleep(1.0)
         shot = tmp_path / "designer.png"
@@ -266,6 +276,10 @@ def test_designer_in_browser(designer: Any, tmp_path: Path) -> None:
         pos_a = frame_a.evaluate("() => window.__viserMutable.nodePoseData['/obs/static_car_3'].position")
         assert pos_a[1] != pytest.approx(y0, abs=0.1)
         browser.close()
+    deadline = time.monotonic() + 20
+    while server.clients and time.monotonic() < deadline:  # both disconnects were handled
+        time.sleep(0.1)
+    assert not server.clients
 
     figures = {
         "what": "drag end -> new level-2 path drawn in the browser [ms] (headless Chromium, SwiftShader, scenario 1)",
