@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
 from matplotlib import patches  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
 
@@ -26,10 +28,21 @@ KIND_COLOURS = {
     "tree": "#2ca02c",
     "unknown": "#9467bd",
 }
-AREA_COLOURS = {"road": "#d9d9d9", "sidewalk": "#f2efe6", "crosswalk": "#ffffff", "grass": "#dcefd2", "parking": "#cfd8dc"}
+AREA_COLOURS = {
+    "road": "#d9d9d9", "sidewalk": "#f2efe6", "crosswalk": "#ffffff", "grass": "#dcefd2", "parking": "#cfd8dc",
+}
 
 
-def _draw_obstacle(ax: Axes, o: Obstacle, scenario: Scenario, t_end: float) -> None:
+def _label_position(x: float, y: float, step: float, placed: list[tuple[float, float]]) -> tuple[float, float]:
+    """Move a label by ``step`` until it clears the labels already placed (about 4 m wide, 1.6 m tall)."""
+    while any(abs(x - px) < 4.0 and abs(y - py) < 1.6 for px, py in placed):
+        y += step
+    placed.append((x, y))
+    return x, y
+
+
+def _draw_obstacle(ax: Axes, o: Obstacle, scenario: Scenario, t_end: float,
+                   placed: list[tuple[float, float]]) -> None:
     colour = KIND_COLOURS[o.kind.value]
     a, b = o.semi_axes
     if o.shape == "rectangle":
@@ -41,28 +54,42 @@ def _draw_obstacle(ax: Axes, o: Obstacle, scenario: Scenario, t_end: float) -> N
         art = patches.Ellipse(o.position, o.length, o.width, angle=math.degrees(o.heading),
                               facecolor=colour, alpha=0.75, edgecolor="black", lw=0.6)
     ax.add_patch(art)
-    x, y, *_ = o.states([0.0, t_end])
+    x, y, *_ = o.states(np.array([0.0, t_end]))
     if abs(x[1] - x[0]) + abs(y[1] - y[0]) > 0.05:
         ax.annotate("", xy=(x[1], y[1]), xytext=(x[0], y[0]),
                     arrowprops={"arrowstyle": "->", "color": colour, "alpha": 0.7, "lw": 1.2})
-    ax.text(o.position[0], o.position[1] + b + 0.4, f"{o.id}\nC={scenario.severity_value(o):g}",
-            fontsize=6, ha="center", va="bottom")
+    # labels go away from the ego's line: above the objects north of it, below those south of it
+    above = o.position[1] >= scenario.ego.position[1]
+    edge = o.position[1] + (b if above else -b)
+    lx, ly = _label_position(o.position[0], edge + (0.4 if above else -0.4), 1.6 if above else -1.6, placed)
+    if abs(ly - edge) > 0.5:  # moved away from its object: a thin leader line
+        ax.plot([o.position[0], lx], [edge, ly], color="#777777", lw=0.4, zorder=2)
+    ax.text(lx, ly, f"{o.id}\nC={scenario.severity_value(o):g}", fontsize=6, ha="center",
+            va="bottom" if above else "top",
+            bbox={"boxstyle": "round,pad=0.15", "facecolor": "white", "alpha": 0.7, "edgecolor": "none"})
 
 
 def plot_paths(scenario: Scenario, result: PlanResult, path: Path) -> None:
     """Fig. 6: the scene, the level-2 plan, the level-1 plan and the other multi-start candidates."""
-    fig, ax = plt.subplots(figsize=(11, 5.5))
+    ext_x = [o.position[0] for o in scenario.obstacles] + [float(v) for v in result.level2.states[:, 0]]
+    ext_y = [o.position[1] for o in scenario.obstacles] + [float(v) for v in result.level2.states[:, 1]]
+    xlim = (min(ext_x) - 8, max(ext_x) + 8)
+    ylim = (min(ext_y) - 6, max(ext_y) + 6)
+    height = min(max(11.0 * (ylim[1] - ylim[0]) / (xlim[1] - xlim[0]) + 0.8, 4.0), 10.0)
+    fig, ax = plt.subplots(figsize=(11, height))
     for area in scenario.map.areas:
-        ax.add_patch(patches.Polygon(area.polygon, closed=True, facecolor=AREA_COLOURS[area.kind], edgecolor="none", zorder=0))
+        colour = AREA_COLOURS[area.kind]
+        ax.add_patch(patches.Polygon(area.polygon, closed=True, facecolor=colour, edgecolor="none", zorder=0))
     for mk in scenario.map.markings:
-        xs, ys = zip(*mk.points)
+        xs, ys = zip(*mk.points, strict=True)
         ax.plot(xs, ys, color="white", lw=1.2, ls="--" if mk.style == "dashed" else "-", zorder=1)
     for edge in scenario.map.road_edges:
-        xs, ys = zip(*edge)
+        xs, ys = zip(*edge, strict=True)
         ax.plot(xs, ys, color="#555555", lw=1.0, zorder=1)
     t_end = scenario.horizon.duration
-    for o in scenario.obstacles:
-        _draw_obstacle(ax, o, scenario, t_end)
+    placed: list[tuple[float, float]] = []
+    for o in sorted(scenario.obstacles, key=lambda o: abs(o.position[1] - scenario.ego.position[1])):
+        _draw_obstacle(ax, o, scenario, t_end, placed)
     for i, c in enumerate(result.candidates):
         ax.plot(c.trajectory.states[:, 0], c.trajectory.states[:, 1], color="#444444", lw=0.7, alpha=0.35,
                 label="other local optima (multi-start)" if i == 0 else None)
@@ -73,15 +100,13 @@ def plot_paths(scenario: Scenario, result: PlanResult, path: Path) -> None:
     ego = scenario.ego
     ax.plot(*ego.position, marker="o", color="black")
     ax.text(ego.position[0], ego.position[1] - 1.2, "ego start", fontsize=7, ha="center")
-    xs = [p for o in scenario.obstacles for p in (o.position[0],)] + list(result.level2.states[:, 0])
-    ys = [p for o in scenario.obstacles for p in (o.position[1],)] + list(result.level2.states[:, 1])
-    ax.set_xlim(min(xs) - 8, max(xs) + 8)
-    ax.set_ylim(min(ys) - 6, max(ys) + 6)
+    ax.set_xlim(*xlim)
+    ax.set_ylim(*ylim)
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_title(f"{scenario.name}: planned path ({result.status})")
-    ax.legend(loc="upper left", fontsize=7, framealpha=0.9)
+    ax.legend(loc="best", fontsize=7, framealpha=0.9)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
@@ -109,7 +134,7 @@ def plot_severity(scenario: Scenario, result: PlanResult, path: Path, top: int =
     plt.close(fig)
 
 
-def _plot_series(path: Path, title: str, ylabel: str, series: list[tuple[object, object, str, bool]]) -> None:
+def _plot_series(path: Path, title: str, ylabel: str, series: list[tuple[Any, Any, str, bool]]) -> None:
     fig, ax = plt.subplots(figsize=(8, 3.5))
     for x, y, label, steps in series:
         if steps:

@@ -6,6 +6,7 @@ Validation errors name the field path and the rule broken (:class:`planner.error
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from pathlib import Path
@@ -24,7 +25,7 @@ from pydantic import (
 from planner.errors import ScenarioError
 from planner.presets import SEVERITY_PRESETS, ObstacleKind
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION: Literal[1] = 1
 
 Coord = Annotated[float, Field(ge=-1.0e5, le=1.0e5, description="[m]")]
 Angle = Annotated[float, Field(ge=-100.0, le=100.0, description="[rad]")]
@@ -163,7 +164,7 @@ class Obstacle(_Model):
             if self.speed != 0.0:
                 raise ValueError("give either speed or trajectory, not both (the speed comes from the trajectory)")
             times = [p[0] for p in self.trajectory]
-            if any(not math.isfinite(t) for t in times) or any(b <= a for a, b in zip(times, times[1:])):
+            if any(not math.isfinite(t) for t in times) or any(b <= a for a, b in itertools.pairwise(times)):
                 raise ValueError("trajectory times must be finite and strictly increasing")
         return self
 
@@ -194,9 +195,9 @@ class Obstacle(_Model):
         seg = np.clip(np.searchsorted(tt, t, side="right") - 1, 0, len(tt) - 2)
         dt = tt[seg + 1] - tt[seg]
         inside = (t >= tt[0]) & (t < tt[-1])
-        vx = np.where(inside, (tr[seg + 1, 1] - tr[seg, 1]) / dt, 0.0)
-        vy = np.where(inside, (tr[seg + 1, 2] - tr[seg, 2]) / dt, 0.0)
-        return x, y, h, vx, vy
+        vxs = np.where(inside, (tr[seg + 1, 1] - tr[seg, 1]) / dt, 0.0)
+        vys = np.where(inside, (tr[seg + 1, 2] - tr[seg, 2]) / dt, 0.0)
+        return np.asarray(x), np.asarray(y), np.asarray(h), vxs, vys
 
 
 class MapArea(_Model):
@@ -260,7 +261,8 @@ class Scenario(_Model):
             missing = [k.value for k in ObstacleKind if k.value not in v and k not in v]
             if missing:
                 raise ValueError(
-                    f"missing kinds {', '.join(missing)}: give every kind or start from a preset ({{'preset': 'setting_1', ...}})"
+                    f"missing kinds {', '.join(missing)}: give every kind "
+                    "or start from a preset ({'preset': 'setting_1', ...})"
                 )
         return v
 
@@ -325,7 +327,8 @@ def load_scenario(path: str | Path) -> Scenario:
     try:
         data = json.loads(text, parse_constant=_reject_constant)
     except json.JSONDecodeError as err:
-        raise ScenarioError([("", f"invalid JSON at line {err.lineno} column {err.colno}: {err.msg}")], str(p)) from None
+        where = f"invalid JSON at line {err.lineno} column {err.colno}: {err.msg}"
+        raise ScenarioError([("", where)], str(p)) from None
     except ValueError as err:
         raise ScenarioError([("", str(err))], str(p)) from None
     return parse_scenario(data, str(p))

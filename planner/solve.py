@@ -26,7 +26,7 @@ from planner.evaluate import (
     shape_code,
 )
 from planner.ocp import SLOT_DYNAMIC, SLOT_STATIC, CompiledProblem, ProblemKey, ProblemParams, SlotData
-from planner.result import STATUS_ORDER, Candidate, PlanResult, SeverityProfile, Status, Trajectory
+from planner.result import STATUS_ORDER, Candidate, PlanResult, SeverityProfile, Status, Trajectory, WarmStart
 from planner.scenario import Obstacle, Scenario
 from planner.seeds import Seed, make_seeds
 from planner.severity import SHAPE_RECTANGLE
@@ -44,6 +44,14 @@ class PlannerOptions:
     workers: int = 2
     """Threads for the level-1 multi-start (CasADi releases the GIL while IPOPT runs)."""
     max_seeds: int = 12
+    warm_starts: int = 4
+    """A re-plan with ``previous`` restarts from this many of its distinct local minima."""
+    warm_iterations: int = 15
+    """Iterations a warm restart may take in the first phase of the search."""
+    screen_iterations: int = 10
+    """Iterations a cold start may take in the first phase of the search."""
+    refine_best: int = 2
+    """Second phase: this many of the best distinct unfinished starts are solved to convergence."""
     sample_spacing: float = 0.35
     """Largest ego travel [m] between two samples of the J1 quadrature (chooses M)."""
     samples_per_feature: float = 8.0
@@ -149,7 +157,7 @@ def transcribe(scenario: Scenario, options: PlannerOptions) -> Transcription:
     dynamic[..., 2] = 1.0
     slots = list(range(len(ell))) + list(range(key.n_ellipse, key.n_ellipse + len(rect)))
     ordered = ell + rect
-    for slot, o in zip(slots, ordered):
+    for slot, o in zip(slots, ordered, strict=True):
         g = obstacle_geometry(o, fp)
         static[slot] = (g.a, g.b, g.d, scenario.severity_value(o))
         dynamic[:, slot, :] = obstacle_samples(o, t)
@@ -187,6 +195,79 @@ def transcribe(scenario: Scenario, options: PlannerOptions) -> Transcription:
 
 # --------------------------------------------------------------------------- local solves
 
+
+@dataclass(frozen=True)
+class _Start:
+    """One start of the level-1 search: an initial decision vector, with multipliers when warm."""
+
+    name: str
+    w0: np.ndarray
+    lam: tuple[np.ndarray, np.ndarray] | None = None
+    mode: str = "cold"  # see planner.ocp.START_MODES
+
+
+def _map(fn: Callable[[Any], Any], items: list[Any], workers: int, progress: ProgressFn | None = None,
+         label: str = "") -> list[Any]:
+    """``[fn(x) for x in items]``, on ``workers`` threads (IPOPT runs without the GIL)."""
+    out: list[Any] = []
+    if workers > 1 and len(items) > 1:
+        with ThreadPoolExecutor(min(workers, len(items))) as pool:
+            for item in pool.map(fn, items):
+                out.append(item)
+                if progress:
+                    progress(label.format(len(out), len(items)))
+    else:
+        for x in items:
+            out.append(fn(x))
+            if progress:
+                progress(label.format(len(out), len(items)))
+    return out
+
+
+def _rank_distinct(prob: CompiledProblem, results: list[tuple[_Start, LocalSolution | None]]) -> list[int]:
+    """Indices of the solved results, lowest J1 first, one per path (the best of those within 25 cm)."""
+    solved = [(i, sol) for i, (_, sol) in enumerate(results) if sol is not None]
+    solved.sort(key=lambda item: item[1].J1)
+    kept: list[tuple[int, np.ndarray]] = []
+    for i, sol in solved:
+        states = prob.split(sol.w)[0]
+        if all(not _same_path(states, other) for _, other in kept):
+            kept.append((i, states))
+    return [i for i, _ in kept]
+
+
+def _same_path(a: np.ndarray, b: np.ndarray, tol: float = 0.25) -> bool:
+    return bool(np.max(np.hypot(a[:, 0] - b[:, 0], a[:, 1] - b[:, 1])) < tol)
+
+
+def _warm_starts(previous: PlanResult | None, prob: CompiledProblem, tr: Transcription, limit: int) -> list[_Start]:
+    """The distinct local minima of ``previous``, best first, as primal-dual warm starts.
+
+    Only a plan of the same compiled problem qualifies (same horizon, sub-steps and slot counts);
+    starts that ended on the same path (within 25 cm) are one manoeuvre class and give one start.
+    The re-plan thus follows every class the previous global search found, from where it ended.
+    """
+    if previous is None:
+        return []
+    usable = sorted((c for c in previous.candidates if c.warm is not None and c.warm.key == tr.key),
+                    key=lambda c: c.J1)
+    # the minima the previous search finished; the starts it stopped early were judged unpromising
+    finished = [c for c in usable if c.status in ("optimal", "acceptable")]
+    usable = finished or usable
+    kept: list[Candidate] = []
+    for c in usable:
+        if all(not _same_path(c.trajectory.states, k.trajectory.states) for k in kept):
+            kept.append(c)
+    out = []
+    for c in kept[:limit]:
+        assert c.warm is not None
+        name = c.seed if c.seed.startswith("previous_") else f"previous_{c.seed}"
+        # the ego's initial state may have changed: re-simulate the controls, keep the multipliers
+        w0 = _resimulate(prob, tr, prob.split(c.warm.w)[1])
+        mode = "warm" if c.status in ("optimal", "acceptable") else "resume"  # a stopped start resumes
+        out.append(_Start(name, w0, (c.warm.lam_g, c.warm.lam_x), mode))
+    return out
+
 _IPOPT_STATUS: dict[str, Status] = {
     "Solve_Succeeded": "optimal",
     "Solved_To_Acceptable_Level": "acceptable",
@@ -203,6 +284,8 @@ class LocalSolution:
     J1: float
     iterations: int
     seconds: float
+    capped: bool = False
+    """Stopped by the iteration cap, not converged: worth continuing if it is promising."""
 
 
 def _local_solve(
@@ -213,23 +296,33 @@ def _local_solve(
     ubg: np.ndarray,
     wall: float,
     lam: tuple[np.ndarray, np.ndarray] | None = None,
+    mode: str | None = None,
+    max_iter: int | None = None,
 ) -> LocalSolution:
-    """One IPOPT run; the result is always re-simulated so that its states follow its controls."""
+    """One IPOPT run; the result is always re-simulated so that its states follow its controls.
+
+    ``lam`` = (lam_g, lam_x) of a nearby point; ``mode`` (see :data:`planner.ocp.START_MODES`)
+    defaults to "warm" when ``lam`` is given, else "cold".
+    """
+    mode = mode or ("warm" if lam is not None else "cold")
     start = time.perf_counter()
     args: dict[str, Any] = {"x0": w0, "p": p, "lbx": tr.lbw, "ubx": tr.ubw, "lbg": tr.lbg, "ubg": ubg}
     if lam is not None:
         args["lam_g0"], args["lam_x0"] = lam
-    with prob.checkout(wall) as solver:
+    with prob.checkout(wall, mode, max_iter) as solver:
         res = solver(**args)
         stats = solver.stats()
     ret = str(stats.get("return_status", "unknown"))
     status = _IPOPT_STATUS.get(ret, "best_effort")
     w = _resimulate(prob, tr, prob.split(np.asarray(res["x"]).reshape(-1))[1])
     j1 = float(prob.j1_function(w, p)[0])
+    iterations = int(stats.get("iter_count", 0))
+    capped = ret == "User_Requested_Stop" and max_iter is not None and iterations >= max_iter
+    message = f"stopped after {iterations} iterations: not among the best starts" if capped else \
+        ret.replace("_", " ").lower()
     return LocalSolution(
-        status, ret.replace("_", " ").lower(), w, np.asarray(res["lam_g"]).reshape(-1),
-        np.asarray(res["lam_x"]).reshape(-1), j1, int(stats.get("iter_count", 0)),
-        time.perf_counter() - start,
+        status, message, w, np.asarray(res["lam_g"]).reshape(-1), np.asarray(res["lam_x"]).reshape(-1),
+        j1, iterations, time.perf_counter() - start, capped,
     )
 
 
@@ -272,8 +365,13 @@ def plan(
 ) -> PlanResult:
     """Plan the minimum-collision-severity path of ``scenario`` (both levels).
 
-    ``previous``: a plan of a nearby scenario (same horizon); its level-1 and level-2 solutions
-    warm-start the search, which then only adds the straight and braking seeds as a check.
+    Level 1 searches in two phases: every start (the manoeuvre seeds, or the warm starts) runs a
+    few IPOPT iterations; the best distinct ones that have not converged are then solved to the
+    end.  Level 2 starts from the best level-1 solution.
+
+    ``previous``: a plan of a nearby scenario.  When it was planned on the same compiled problem
+    (same horizon and obstacle slots), its distinct finished minima restart from their primal-dual
+    points (a few iterations each) instead of the seeds; otherwise its paths join the seeds.
     """
     options = options or PlannerOptions()
     cache = cache or DEFAULT_CACHE
@@ -287,53 +385,57 @@ def plan(
     n = tr.key.steps
 
     p1 = prob.pack(tr.params, (1.0, options.regularisation, options.regularisation))
-    seeds: list[Seed]
-    warm = previous is not None and len(previous.level1.controls) == n
-    if warm:
-        assert previous is not None
-        seeds = [
-            Seed("previous_level1", previous.level1.controls, previous.level1.states),
-            Seed("previous_level2", previous.level2.controls, previous.level2.states),
-        ]
-        seeds += [s for s in make_seeds(scenario, tr.obstacles, 12) if s.name in ("straight",)]
-    else:
+    starts = _warm_starts(previous, prob, tr, options.warm_starts)
+    if not starts:
         seeds = make_seeds(scenario, tr.obstacles, options.max_seeds)
+        if previous is not None and len(previous.level1.controls) == n:
+            # a plan of another structure (e.g. one obstacle more): its paths are still good guesses
+            seeds = [Seed("previous_level1", previous.level1.controls, previous.level1.states),
+                     Seed("previous_level2", previous.level2.controls, previous.level2.states), *seeds]
+        starts = [_Start(sd.name, _resimulate(prob, tr, sd.controls)) for sd in seeds]
 
-    def run(seed: Seed) -> tuple[Seed, LocalSolution | None]:
+    def screen(start: _Start) -> tuple[_Start, LocalSolution | None]:
         remaining = deadline - time.perf_counter()
         if remaining <= 0.01:
-            return seed, None
-        w0 = _resimulate(prob, tr, seed.controls)
-        return seed, _local_solve(prob, tr, p1, w0, tr.ubg, remaining)
+            return start, None
+        cap = options.warm_iterations if start.lam is not None else options.screen_iterations
+        return start, _local_solve(prob, tr, p1, start.w0, tr.ubg, remaining, start.lam, start.mode, cap)
+
+    def refine(item: tuple[_Start, LocalSolution]) -> tuple[_Start, LocalSolution]:
+        start, sol = item
+        remaining = deadline - time.perf_counter()
+        if remaining <= 0.01:
+            return start, sol
+        more = _local_solve(prob, tr, p1, sol.w, tr.ubg, remaining, (sol.lam_g, sol.lam_x), mode="resume")
+        spent = sol.iterations + more.iterations
+        if more.status not in ("optimal", "acceptable") and deadline - time.perf_counter() > 0.01:
+            # resuming can fail where the stopped point is poor; a full solve from the start cannot do worse
+            again = _local_solve(prob, tr, p1, start.w0, tr.ubg, deadline - time.perf_counter(), start.lam, start.mode)
+            spent += again.iterations
+            if again.status in ("optimal", "acceptable") or again.J1 < more.J1:
+                more = again
+        more.iterations = spent
+        return start, more
 
     t1 = time.perf_counter()
-    results: list[tuple[Seed, LocalSolution | None]] = []
-    done = 0
-    if options.workers > 1 and len(seeds) > 1:
-        with ThreadPoolExecutor(options.workers) as pool:
-            for item in pool.map(run, seeds):
-                results.append(item)
-                done += 1
-                if progress:
-                    progress(f"level 1: {done}/{len(seeds)} starts")
-    else:
-        for seed in seeds:
-            results.append(run(seed))
-            done += 1
-            if progress:
-                progress(f"level 1: {done}/{len(seeds)} starts")
+    # phase 1: every start, a few iterations each; phase 2: the most promising distinct ones to the end
+    results = _map(screen, starts, options.workers, progress, "level 1: {}/{} starts")
+    best_distinct = _rank_distinct(prob, results)[: options.refine_best]
+    unfinished = [i for i in best_distinct if results[i][1].capped]  # type: ignore[union-attr]
+    for i, item in zip(unfinished, _map(refine, [results[i] for i in unfinished], options.workers), strict=True):
+        results[i] = item
     level1_s = time.perf_counter() - t1
 
     candidates: list[Candidate] = []
     feasible: list[tuple[Candidate, LocalSolution]] = []
-    for seed, sol in results:
+    for start, sol in results:
         if sol is None:
-            w = _resimulate(prob, tr, seed.controls)
+            w = start.w0
             j1 = float(prob.j1_function(w, p1)[0])
-            cand = Candidate(seed.name, j1, "best_effort", 0, "not solved: time budget spent", _trajectory(prob, tr, w))
-            sol = LocalSolution("best_effort", cand.message, w, np.zeros(tr.lbg.size), np.zeros(tr.lbw.size), j1, 0, 0.0)
-        else:
-            cand = Candidate(seed.name, sol.J1, sol.status, sol.iterations, sol.message, _trajectory(prob, tr, sol.w))
+            sol = LocalSolution("best_effort", "not solved: time budget spent", w, np.zeros(tr.lbg.size),
+                                np.zeros(tr.lbw.size), j1, 0, 0.0)
+        cand = Candidate(start.name, sol.J1, sol.status, sol.iterations, sol.message, _trajectory(prob, tr, sol.w),
+                         WarmStart(tr.key, sol.w, sol.lam_g, sol.lam_x))
         candidates.append(cand)
         if _lateral_ok(prob, tr, sol.w):
             feasible.append((cand, sol))
@@ -357,8 +459,16 @@ def plan(
     remaining = deadline - time.perf_counter()
     w2 = best.w
     j1_2 = j1_star
+    w2_warm: WarmStart | None = None
     if remaining > 0.01:
-        sol2 = _local_solve(prob, tr, p2, best.w, ubg2, remaining, (best.lam_g, best.lam_x))
+        w20, lam20 = best.w, (best.lam_g, best.lam_x)
+        prev2 = previous.warm_level2 if previous is not None else None
+        if (previous is not None and prev2 is not None and prev2.key == tr.key
+                and _same_path(previous.level1.states, prob.split(best.w)[0][:: prob.key.substeps], 0.5)):
+            # the same manoeuvre class as before: the previous level-2 point is the better start
+            w20, lam20 = _resimulate(prob, tr, prob.split(prev2.w)[1]), (prev2.lam_g, prev2.lam_x)
+        sol2 = _local_solve(prob, tr, p2, w20, ubg2, remaining, lam20, mode="warm")
+        w2_warm = WarmStart(tr.key, sol2.w, sol2.lam_g, sol2.lam_x)
         ok = sol2.J1 <= (j1_star + eps) * (1 + 1e-4) and _lateral_ok(prob, tr, sol2.w)
         if ok:
             w2, j1_2 = sol2.w, sol2.J1
@@ -376,14 +486,16 @@ def plan(
         status = "best_effort"
         message += "; some starts were skipped for the time budget"
     level2_s = time.perf_counter() - t2
-    return _finish(scenario, tr, prob, status, message, j1_star, best.w, j1_2, w2, candidates,
-                   t_start, level1_s, level2_s, build_s)
+    result = _finish(scenario, tr, prob, status, message, j1_star, best.w, j1_2, w2, candidates,
+                     t_start, level1_s, level2_s, build_s, eps)
+    result.warm_level2 = w2_warm
+    return result
 
 
 def _finish(
     scenario: Scenario, tr: Transcription, prob: CompiledProblem, status: Status, message: str,
     j1_1: float, w1: np.ndarray, j1_2: float, w2: np.ndarray, candidates: list[Candidate],
-    t_start: float, level1_s: float, level2_s: float, build_s: float,
+    t_start: float, level1_s: float, level2_s: float, build_s: float, epsilon_abs: float = 0.0,
 ) -> PlanResult:
     traj1 = _trajectory(prob, tr, w1)
     traj2 = _trajectory(prob, tr, w2)
@@ -407,8 +519,9 @@ def _finish(
         timing={"total_s": total_s, "level1_s": level1_s, "level2_s": level2_s, "build_s": build_s},
         info={
             "substeps": prob.key.substeps,
+            "kernel": prob.kernel,  # "c": compiled severity kernels; "sx": CasADi's SX machine
             "slots": {"ellipse": prob.key.n_ellipse, "rectangle": prob.key.n_rect},
             "planned_obstacles": [o.id for o in tr.obstacles],
-            "epsilon_abs": max(scenario.epsilon * j1_1, 0.0),
+            "epsilon_abs": epsilon_abs,  # the slack of eq. (16) used: J1 <= J1* + epsilon_abs
         },
     )
