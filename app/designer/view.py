@@ -542,14 +542,15 @@ class ClientDesigner:
         out = self.session.move_obstacle(oid, x - x0, y - y0, dyaw, "end" if phase == "end" else "update")
         if phase == "end":
             self._drag_start.pop(oid, None)
-            self.dragging = None
             g.wxyz = geo.yaw_wxyz(yaw)  # keep only the yaw of whatever the ring did
             if not out.ok:
+                self.dragging = None
                 self._message("! **Move refused** – " + "; ".join(out.errors))
                 self._mark("scenario", "time")
                 return
             gen = self.replanner.request(self.session.scenario)
             self._drag_end_at[gen] = time.perf_counter()
+            self.dragging = None
             self._message(f"✓ moved {oid}")
             self.select(oid)
         elif out.ok and self.drag_limiter.ready():

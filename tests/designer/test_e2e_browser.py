@@ -126,22 +126,28 @@ def a_owner(frame: Any, name: str) -> str:
     return frame.evaluate("(n) => window.__viserSceneTree.getState()[n].message.owner || ''", name)
 
 
-def _end_drag_and_time(frame: Any, server_client: Any, name: str) -> float:
-    """Send drag end, wait for the plan of the moved scenario, return ms until it was on screen."""
+def _end_drag_and_time(frame: Any, server_client: Any, name: str) -> float | None:
+    """Send drag end, wait for the plan of the moved scenario, return ms until it was on screen
+    (None when the new path happens to end where the old one did: nothing to see change)."""
+    gen0 = server_client.replanner.generation
     frame.evaluate(WATCH_JS, "/plan/level2")
+    start_fp = frame.evaluate(FINGERPRINT_JS, "/plan/level2")
     frame.evaluate(
         "(a) => window.__viserMutable.sendMessage({type: 'TransformControlsDragEndMessage', name: a.name, "
         "owner: a.owner})", {"name": name, "owner": a_owner(frame, name)},
     )
     deadline = time.monotonic() + PLAN_TIMEOUT
     while time.monotonic() < deadline:
-        st = server_client.replanner.state
-        if st.current and st.status != "busy" and server_client.dragging is None:
+        rp = server_client.replanner
+        st = rp.state
+        if rp.generation > gen0 and st.current and st.status != "busy":
             break
-        time.sleep(0.05)
+        time.sleep(0.02)
     else:
         raise AssertionError("no plan for the moved obstacle")
     want = _expected_end(server_client)
+    if np.allclose(start_fp[:2], want, atol=1e-6):
+        return None
     deadline = time.monotonic() + 20
     while time.monotonic() < deadline:
         w = frame.evaluate("() => window.__csplanWatch.changes")
@@ -177,7 +183,7 @@ def test_designer_in_browser(designer: Any, tmp_path: Path) -> None:
         # ------------------------------------------------------------ drag static_car_3 out of the ego lane
         name = "/obs/static_car_3"
         x0, y0 = client_a.session.scenario.obstacle("static_car_3").position
-        latencies = []
+        latencies: list[float | None] = []
         steps = [(x0, y0 - 0.6 * k, 0.0) for k in range(1, 7)]  # to y0 - 3.6 m: the oncoming lane
         _send_drag(frame_a, name, steps, np.pi)
         latencies.append(_end_drag_and_time(frame_a, client_a, name))
@@ -281,10 +287,11 @@ def test_designer_in_browser(designer: Any, tmp_path: Path) -> None:
         time.sleep(0.1)
     assert not server.clients
 
+    measured = [x for x in latencies if x is not None]
     figures = {
         "what": "drag end -> new level-2 path drawn in the browser [ms] (headless Chromium, SwiftShader, scenario 1)",
-        "latencies_ms": [round(x, 1) for x in latencies],
-        "median_ms": round(statistics.median(latencies), 1),
+        "latencies_ms": [round(x, 1) for x in measured],
+        "median_ms": round(statistics.median(measured), 1),
         "server_side_s": [round(x, 3) for x in client_a.latencies],
     }
     (out_dir / "designer_latency.json").write_text(json.dumps(figures, indent=2) + "\n")

@@ -1,0 +1,67 @@
+"""The designer's seams over the service's own parts: :class:`StoreLibrary` and :func:`designer_lifespan`.
+
+Kept apart from :mod:`app.designer.seams` so that the designer alone needs no database packages.
+"""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from typing import Any
+
+from app.designer.seams import LibraryConflictError, LibraryEntry, LibraryItem, LibraryReadOnlyError
+from app.store.library import BuiltinReadOnly, RevisionConflict, ScenarioStore, StoredScenario
+from planner import Scenario
+
+
+class StoreLibrary:
+    """A :class:`app.designer.seams.ScenarioLibrary` over the service's :class:`ScenarioStore`."""
+
+    def __init__(self, store: ScenarioStore) -> None:
+        self.store = store
+
+    def list_entries(self) -> list[LibraryEntry]:
+        return [LibraryEntry(s.id, s.head_revision, s.name, s.builtin) for s in self.store.list()]
+
+    def get(self, scenario_id: str, revision: int | None = None) -> LibraryItem:
+        return _item(self.store.get(scenario_id, revision))  # NotFound is a KeyError
+
+    def save_new(self, scenario: Scenario) -> LibraryItem:
+        return _item(self.store.save(scenario))
+
+    def put(self, scenario_id: str, scenario: Scenario, base_revision: int) -> LibraryItem:
+        try:
+            return _item(self.store.put(scenario_id, scenario, base_revision))
+        except RevisionConflict as err:
+            raise LibraryConflictError(str(err)) from err
+        except BuiltinReadOnly as err:
+            raise LibraryReadOnlyError(str(err)) from err
+
+
+def _item(s: StoredScenario) -> LibraryItem:
+    assert s.scenario is not None, "the store returns the scenario with get/save/put"
+    return LibraryItem(s.id, s.revision, s.scenario, s.builtin)
+
+
+def designer_lifespan(app: Any) -> Any:
+    """An ``extra_lifespans`` entry for :func:`app.main.create_app`: the designer on ``settings.viser_port``
+    (off when it is None), planning through ``app.state.pool`` over ``app.state.store``.
+    The bound port lands on ``app.state.designer_port``."""
+    from app.designer.server import DesignerServer
+
+    @asynccontextmanager
+    async def run() -> AsyncIterator[None]:
+        settings = app.state.settings
+        if getattr(settings, "viser_port", None) is None:
+            app.state.designer_port = None
+            yield
+            return
+        designer = DesignerServer(app.state.pool.submit, StoreLibrary(app.state.store), host=settings.host,
+                                  port=settings.viser_port, default_scenario="builtin-scenario1")
+        app.state.designer_port = designer.start()
+        try:
+            yield
+        finally:
+            designer.stop()
+
+    return run()
