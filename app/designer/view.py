@@ -36,6 +36,11 @@ STATIC_KINDS = {"building", "bus_station"}
 PLOT_COLORS = ["#d62728", "#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2"]
 
 
+def _set(handle: Any, value: Any) -> None:
+    """Assign a GUI handle's value (viser's typing marks the setter read-only on some handles)."""
+    handle.value = value
+
+
 def _rgb_html(c: tuple[int, int, int]) -> str:
     return f"rgb({c[0]},{c[1]},{c[2]})"
 
@@ -152,7 +157,7 @@ class ClientDesigner:
                 t = self.t + (now - last)
                 if t > T:
                     t = 0.0
-                self.gui_time.value = round(t, 2)  # fires the slider's on_update
+                _set(self.gui_time, round(t, 2))  # fires the slider's on_update
             last = now
 
     # ================================================================== rendering
@@ -236,6 +241,7 @@ class ClientDesigner:
             active_axes=(True, True, False), disable_sliders=False, depth_test=False, line_width=3.0,
         )
         opacity = 0.85 if kind == "building" else None
+        body: Any
         if o.shape == "rectangle":
             body = sc.add_box(f"/obs/{o.id}/body", color=color, dimensions=(o.length, o.width, h),
                               position=(0.0, 0.0, h / 2), opacity=opacity)
@@ -459,18 +465,18 @@ class ClientDesigner:
         self._syncing = True
         try:
             for kind, h in self.gui_sev.items():
-                h.value = float(scenario.severity_table[ObstacleKind(kind)])
-            self.gui_eps.value = scenario.epsilon
-            self.gui_duration.value = scenario.horizon.duration
-            self.gui_steps.value = scenario.horizon.steps
-            self.gui_footprint.value = scenario.ego.footprint
+                _set(h, float(scenario.severity_table[ObstacleKind(kind)]))
+            _set(self.gui_eps, scenario.epsilon)
+            _set(self.gui_duration, scenario.horizon.duration)
+            _set(self.gui_steps, scenario.horizon.steps)
+            _set(self.gui_footprint, scenario.ego.footprint)
             self.gui_time.max = scenario.horizon.duration
             ids = [o.id for o in scenario.obstacles]
             self.gui_select.options = tuple(ids) or ("(none)",)
             if self.selected not in ids:
                 self.selected = ids[0] if ids else None
             if self.selected is not None:
-                self.gui_select.value = self.selected
+                _set(self.gui_select, self.selected)
                 self._fill_editor(scenario.obstacle(self.selected))
             self.gui_undo.disabled = not self.session.can_undo
             self.gui_redo.disabled = not self.session.can_redo
@@ -483,34 +489,33 @@ class ClientDesigner:
             self._syncing = False
 
     def _fill_editor(self, o: Obstacle) -> None:
-        self.gui_kind.value = o.kind.value
-        self.gui_shape.value = o.shape
-        self.gui_length.value = o.length
-        self.gui_width.value = o.width
-        self.gui_speed.value = o.speed
-        self.gui_heading.value = round(math.degrees(o.heading), 1)
-        self.gui_fuzz.value = o.fuzziness
-        self.gui_own.value = o.severity is not None
+        _set(self.gui_kind, o.kind.value)
+        _set(self.gui_shape, o.shape)
+        _set(self.gui_length, o.length)
+        _set(self.gui_width, o.width)
+        _set(self.gui_speed, o.speed)
+        _set(self.gui_heading, round(math.degrees(o.heading), 1))
+        _set(self.gui_fuzz, o.fuzziness)
+        _set(self.gui_own, o.severity is not None)
         table = self.session.scenario.severity_table
-        self.gui_own_value.value = o.severity if o.severity is not None else table[o.kind]
+        _set(self.gui_own_value, o.severity if o.severity is not None else table[o.kind])
         self.gui_own_value.disabled = o.severity is None
         self.gui_speed.disabled = o.trajectory is not None
 
     # ================================================================== interaction
-    def _after_edit(self, out: EditOutcome, what: str) -> bool:
+    def _after_edit(self, out: EditOutcome, what: str) -> None:
         if not out.ok:
             self._message("! **Not applied** – " + "; ".join(out.errors))
             self._mark("scenario")  # restore the widgets to the working copy
-            return False
+            return
         self._message(f"✓ {what}")
         self.replanner.request(self.session.scenario)
-        return True
 
     def select(self, oid: str) -> None:
         self.selected = oid
         self._syncing = True
         try:
-            self.gui_select.value = oid
+            _set(self.gui_select, oid)
             self._fill_editor(self.session.scenario.obstacle(oid))
         finally:
             self._syncing = False
@@ -609,12 +614,11 @@ class ClientDesigner:
             gui.add_markdown("Severity value **C** per kind (Table 1). Higher = worse to hit.")
             for name in SEVERITY_PRESETS:
                 b = gui.add_button(f"Preset: {name.replace('_', ' ')}", hint=PRESET_DESCRIPTIONS.get(name))
-                b.on_click(lambda _e, n=name: self._after_edit(self.session.apply_preset(n), f"preset {n}"))
+                b.on_click(self._preset_cb(name))
             self.gui_sev: dict[str, Any] = {}
             for k in ObstacleKind:
                 h = gui.add_number(f"C {k.value}", 0.0, min=0.0, max=10000.0, step=1.0)
-                h.on_update(lambda _e, kind=k.value, h=h: None if self._syncing else
-                            self._after_edit(self.session.set_severity(kind, float(h.value)), f"C {kind}"))
+                h.on_update(self._severity_cb(k.value, h))
                 self.gui_sev[k.value] = h
             self.gui_eps = gui.add_number("ε (level-2 slack)", 0.01, min=0.0, max=10.0, step=0.005,
                                           hint="Level 2 may raise J1 by at most ε·J1* to steer less (eq. 16)")
@@ -664,6 +668,25 @@ class ClientDesigner:
 
         self._wire_gui()
 
+    def _preset_cb(self, name: str) -> Callable[[Any], None]:
+        def cb(_e: Any) -> None:
+            self._after_edit(self.session.apply_preset(name), f"preset {name}")
+
+        return cb
+
+    def _severity_cb(self, kind: str, h: Any) -> Callable[[Any], None]:
+        def cb(_e: Any) -> None:
+            if not self._syncing:
+                self._after_edit(self.session.set_severity(kind, float(h.value)), f"C {kind}")
+
+        return cb
+
+    def _field_cb(self, name: str, h: Any) -> Callable[[Any], None]:
+        def cb(_e: Any) -> None:
+            self._edit_selected(**{name: float(h.value)})
+
+        return cb
+
     def _library_options(self) -> tuple[str, ...]:
         entries = self.library.list_entries()
         return tuple(f"{e.id} · rev {e.revision} · {e.name}"[:80] for e in entries) or ("(empty)",)
@@ -687,7 +710,7 @@ class ClientDesigner:
         self.gui_shape.on_update(lambda _e: self._edit_shape())
         for h, name in ((self.gui_length, "length"), (self.gui_width, "width"), (self.gui_speed, "speed"),
                         (self.gui_fuzz, "fuzziness")):
-            h.on_update(lambda _e, h=h, name=name: self._edit_selected(**{name: float(h.value)}))
+            h.on_update(self._field_cb(name, h))
         self.gui_heading.on_update(lambda _e: self._edit_selected(heading=math.radians(float(self.gui_heading.value))))
 
         @self.gui_own.on_update
@@ -714,7 +737,8 @@ class ClientDesigner:
             d = max(10.0, e.speed * self.session.scenario.horizon.duration * 0.6)
             pos = (e.position[0] + d * math.cos(e.heading), e.position[1] + d * math.sin(e.heading))
             out, oid = self.session.add_obstacle(str(self.gui_add_kind.value), pos, e.heading + math.pi)
-            if self._after_edit(out, f"added {oid} {d:.0f} m ahead of the ego — drag it where you want it"):
+            self._after_edit(out, f"added {oid} {d:.0f} m ahead of the ego — drag it where you want it")
+            if out.ok:
                 self.selected = oid
 
         self.gui_move_static.on_update(lambda _e: self._update_gizmo_visibility())
@@ -770,7 +794,7 @@ class ClientDesigner:
         self.session.load(item.scenario, (item.id, item.revision, item.builtin))
         self.t = 0.0
         self._syncing = True
-        self.gui_time.value = 0.0
+        _set(self.gui_time, 0.0)
         self._syncing = False
         self._set_camera(item.scenario)
         self.gui_library_msg.content = f"✓ loaded {item.id} rev {item.revision}"
