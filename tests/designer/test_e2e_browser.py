@@ -194,7 +194,7 @@ def test_designer_in_browser(designer: Any, tmp_path: Path) -> None:
         assert not np.allclose(after[:2], before[:2], atol=1e-2), (before, after)  # ... and the drawn path moved
 
         # two more drags, for a median latency figure
-        for dy in (0.8, -0.8):
+        for dy in (0.8, -0.8, 0.6, -0.6, 1.0):
             y = client_a.session.scenario.obstacle("static_car_3").position[1]
             _send_drag(frame_a, name, [(x0, y + dy / 2, 0.0), (x0, y + dy, 0.0)], np.pi)
             latencies.append(_end_drag_and_time(frame_a, client_a, name))
@@ -253,6 +253,19 @@ def test_designer_in_browser(designer: Any, tmp_path: Path) -> None:
         saved = server.library.get("user-1").scenario
         assert saved.obstacle("static_car_3").position == client_a.session.scenario.obstacle("static_car_3").position
         assert saved.severity_table["car"] == 0.0
+
+        # ------------------------------------------------------------ load another library scenario (undoable)
+        frame_a.get_by_label("Scenario", exact=True).click()
+        frame_a.get_by_role("option", name="scenario2 · rev 1", exact=False).first.click()
+        frame_a.get_by_role("button", name="Load (replaces the working copy; undoable)").click()
+        frame_a.get_by_text("loaded scenario2 rev 1").wait_for(timeout=10_000)
+        scenario2 = server.library.get("scenario2").scenario
+        assert client_a.session.scenario.name == scenario2.name
+        client_a.replanner.wait_current(PLAN_TIMEOUT)
+        assert client_a.session.undo() is not None  # back to the edited scenario 1
+        assert client_a.session.scenario.severity_table["car"] == 0.0
+        client_a.replanner.request(client_a.session.scenario)
+        client_a.replanner.wait_current(PLAN_TIMEOUT)
 
         frame_a.get_by_role("tab", name="Results").click()
         time.sleep(1.0)
