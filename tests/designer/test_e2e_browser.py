@@ -68,7 +68,9 @@ FINGERPRINT_JS = """(name) => {
   if (!n) return null;
   const v = n.message.props.vertices;
   const f = new Float32Array(v.buffer.slice(v.byteOffset, v.byteOffset + v.byteLength));
-  return [f[f.length - 6], f[f.length - 5], f.length / 3];
+  let sx = 0, sy = 0;
+  for (let i = 0; i < f.length; i += 3) { sx += f[i]; sy += f[i + 1]; }
+  return [sx, sy, f.length / 3];  // sums of all ribbon vertices: any change of the path shows
 }"""
 
 WATCH_JS = """(name) => {
@@ -101,10 +103,11 @@ def _wait_scene(frame: Any, timeout: float = PLAN_TIMEOUT) -> None:
 
 
 def _expected_end(client: Any) -> list[float]:
+    """The browser fingerprint (vertex sums) of the level-2 ribbon the server drew for its current plan."""
     st = client.replanner.state
     l2 = st.result.level2.states
     v, _ = geo.ribbon(l2[:, 0], l2[:, 1], 0.7, 0.11)
-    return [float(v[-2, 0]), float(v[-2, 1])]
+    return [float(v[:, 0].astype(np.float64).sum()), float(v[:, 1].astype(np.float64).sum())]
 
 
 def _send_drag(frame: Any, name: str, path: list[tuple[float, float, float]], yaw: float) -> None:
@@ -146,13 +149,13 @@ def _end_drag_and_time(frame: Any, server_client: Any, name: str) -> float | Non
     else:
         raise AssertionError("no plan for the moved obstacle")
     want = _expected_end(server_client)
-    if np.allclose(start_fp[:2], want, atol=1e-6):
+    if np.allclose(start_fp[:2], want, atol=1e-4):
         return None
     deadline = time.monotonic() + 20
     while time.monotonic() < deadline:
         w = frame.evaluate("() => window.__csplanWatch.changes")
         for t, fp in w:
-            if np.allclose(fp[:2], want, atol=1e-3):
+            if np.allclose(fp[:2], want, atol=1e-2):
                 frame.evaluate("() => clearInterval(window.__csplanWatch.timer)")
                 return float(t)
         time.sleep(0.05)
@@ -193,10 +196,10 @@ def test_designer_in_browser(designer: Any, tmp_path: Path) -> None:
         after = frame_a.evaluate(FINGERPRINT_JS, "/plan/level2")
         assert not np.allclose(after[:2], before[:2], atol=1e-2), (before, after)  # ... and the drawn path moved
 
-        # two more drags, for a median latency figure
-        for dy in (0.8, -0.8, 0.6, -0.6, 1.0):
+        # more drags, for a median latency figure
+        for dy in (3.6, -3.6, 3.6, -3.6):  # back into the ego lane and out again: each changes the path
             y = client_a.session.scenario.obstacle("static_car_3").position[1]
-            _send_drag(frame_a, name, [(x0, y + dy / 2, 0.0), (x0, y + dy, 0.0)], np.pi)
+            _send_drag(frame_a, name, [(x0, y + dy * k / 4, 0.0) for k in range(1, 5)], np.pi)
             latencies.append(_end_drag_and_time(frame_a, client_a, name))
         assert client_a.session.can_undo
 
@@ -216,8 +219,8 @@ def test_designer_in_browser(designer: Any, tmp_path: Path) -> None:
         assert client_a.session.scenario.severity_table["car"] == 0.0
         want = _expected_end(client_a)
         frame_a.wait_for_function(
-            "(a) => { const f = (" + FINGERPRINT_JS + ")(a.n); return Math.abs(f[0] - a.w[0]) < 1e-3 && "
-            "Math.abs(f[1] - a.w[1]) < 1e-3; }", arg={"n": "/plan/level2", "w": want}, timeout=20_000,
+            "(a) => { const f = (" + FINGERPRINT_JS + ")(a.n); return Math.abs(f[0] - a.w[0]) < 1e-2 && "
+            "Math.abs(f[1] - a.w[1]) < 1e-2; }", arg={"n": "/plan/level2", "w": want}, timeout=20_000,
         )
         after_sev = frame_a.evaluate(FINGERPRINT_JS, "/plan/level2")
         assert not np.allclose(after_sev[:2], before_sev[:2], atol=1e-2), (before_sev, after_sev)
