@@ -11,13 +11,16 @@ from planner.cli import add_plan_command, run
 def _cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
+    from app.designer.store_adapter import designer_lifespan
     from app.main import create_app
-    from app.settings import Settings
+    from app.settings import Settings, designer_port
 
     overrides = {k: v for k, v in (("host", args.host), ("port", args.port)) if v is not None}
     settings = Settings(**overrides)
-    app = create_app(settings)
-    print(f"csplan: serving on http://{settings.host}:{settings.port} (docs at /docs), "
+    app = create_app(settings, extra_lifespans=[designer_lifespan])
+    port = designer_port(settings)
+    designer = "designer off" if port is None else f"3D designer at http://{settings.host}:{settings.port}/"
+    print(f"csplan: serving on http://{settings.host}:{settings.port} ({designer}; API docs at /docs), "
           f"database {settings.database_url}", file=sys.stderr, flush=True)
     uvicorn.run(app, host=settings.host, port=settings.port, log_level=settings.log_level)
     return 0
@@ -27,7 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="csplan", description="Minimum-collision-severity path planner.")
     sub = parser.add_subparsers(dest="command", required=True)
     add_plan_command(sub)
-    s = sub.add_parser("serve", help="start the REST service (settings from CSPLAN_* variables)")
+    s = sub.add_parser("serve", help="start the REST service and the 3D designer (settings from CSPLAN_* variables)")
     s.add_argument("--host", help="address to bind (default CSPLAN_HOST or 127.0.0.1)")
     s.add_argument("--port", type=int, help="port (default CSPLAN_PORT or 8000)")
     s.set_defaults(func=_cmd_serve)

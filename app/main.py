@@ -144,9 +144,17 @@ def create_app(settings: Settings | None = None, extra_lifespans: Sequence[Lifes
             swagger_ui_parameters={"validatorUrl": None},  # no call to the online validator
         )
 
-    @app.get("/", include_in_schema=False)
-    def root() -> RedirectResponse:
-        return RedirectResponse("/docs")
+    @app.get("/", include_in_schema=False, response_model=None)
+    def root() -> HTMLResponse | RedirectResponse:
+        """The designer page (``static/index.html``) pointed at the designer's bound port; the API
+        docs when the designer is off."""
+        port = getattr(app.state, "designer_port", None)
+        page = Path(settings.static_dir) / "index.html"
+        if port is None or not page.is_file():
+            return RedirectResponse("/docs")
+        html = page.read_text(encoding="utf-8").replace(
+            '<meta name="csplan-viser-port" content="">', f'<meta name="csplan-viser-port" content="{int(port)}">')
+        return HTMLResponse(html, headers={"Cache-Control": "no-store"})
 
     examples = _examples(settings)
     base_openapi = app.openapi

@@ -6,7 +6,8 @@ it). Inside a solve only two things take it back: the planner's deadline callbac
 ``planner.ocp.CALLBACK_STEP`` iterations) and CasADi's Ctrl-C check before every function
 evaluation, which it does on the main thread only (found with ``py-spy dump --native``), so solves
 on these worker threads do not convoy behind busy Python threads. The Python parts of a plan
-(seeds, transcription, re-simulation) hold it, so short plans overlap less than long ones. At most ``workers`` plans run at once and ``queue_limit`` more wait; past that
+(seeds, transcription, re-simulation) hold it, so short plans overlap less than long ones.
+At most ``workers`` plans run at once and ``queue_limit`` more wait; past that
 :meth:`SolvePool.submit` raises :class:`PoolFull` at once (the route answers 503 with
 ``Retry-After``) instead of queueing without bound. Identical requests are coalesced while one
 is running and answered from a small time-limited cache afterwards.

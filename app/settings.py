@@ -45,7 +45,19 @@ class Settings(BaseSettings):
     plan_cache_size: int = Field(default=64, ge=0, description="results kept in the plan cache")
     retry_after_s: int = Field(default=2, ge=1, description="Retry-After of a 503 when the queue is full [s]")
     limits: Limits = Field(default_factory=Limits)
-    viser_port: int | None = Field(default=None, description="3D designer port (app.designer); None: off")
+    designer: bool = Field(default=True, description="start the 3D designer (app.designer) beside the API")
+    viser_port: int | None = Field(default=None, ge=0, le=65535,
+                                   description="3D designer port; default: the API port + 1 (0: any free port)")
+    static_dir: Path = Field(default=REPO_ROOT / "static", description="the designer's page (index.html)")
     cors_origins: list[str] = Field(default_factory=list,
                                     description='browser origins allowed to call the API, e.g. ["http://localhost:5173"]')
     log_level: str = "info"
+
+
+def designer_port(settings: Settings) -> int | None:
+    """The port the designer should listen on, or None when it is switched off."""
+    if not settings.designer:
+        return None
+    if settings.viser_port is not None:
+        return settings.viser_port
+    return settings.port + 1 if settings.port else 0

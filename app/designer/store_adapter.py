@@ -44,20 +44,23 @@ def _item(s: StoredScenario) -> LibraryItem:
 
 
 def designer_lifespan(app: Any) -> Any:
-    """An ``extra_lifespans`` entry for :func:`app.main.create_app`: the designer on ``settings.viser_port``
-    (off when it is None), planning through ``app.state.pool`` over ``app.state.store``.
+    """An ``extra_lifespans`` entry for :func:`app.main.create_app`: the designer on
+    :func:`app.settings.designer_port` (off with ``CSPLAN_DESIGNER=false``), planning through
+    ``app.state.pool`` over ``app.state.store``.
     The bound port lands on ``app.state.designer_port``."""
     from app.designer.server import DesignerServer
+    from app.settings import designer_port
 
     @asynccontextmanager
     async def run() -> AsyncIterator[None]:
         settings = app.state.settings
-        if getattr(settings, "viser_port", None) is None:
+        port = designer_port(settings)
+        if port is None:
             app.state.designer_port = None
             yield
             return
         designer = DesignerServer(app.state.pool.submit, StoreLibrary(app.state.store), host=settings.host,
-                                  port=settings.viser_port, default_scenario="builtin-scenario1")
+                                  port=port, default_scenario="builtin-scenario1")
         app.state.designer_port = designer.start()
         try:
             yield

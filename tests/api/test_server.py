@@ -40,7 +40,7 @@ def serve(tmp_path: Path, db: Path, **env: str) -> Iterator[tuple[str, subproces
     port = free_port()
     cmd = [str(CSPLAN)] if CSPLAN.exists() else [sys.executable, "-m", "app.cli"]
     full_env = {**os.environ, "CSPLAN_DATABASE_URL": f"sqlite:///{db}", "CSPLAN_SCENARIOS_DIR": str(SCENARIOS),
-                "CSPLAN_LOG_LEVEL": "warning", **env}
+                "CSPLAN_LOG_LEVEL": "warning", "CSPLAN_DESIGNER": "false", **env}  # the designer's own test turns it on
     log = open(tmp_path / f"serve-{port}.log", "wb")  # noqa: SIM115
     proc = subprocess.Popen([*cmd, "serve", "--host", "127.0.0.1", "--port", str(port)], cwd=ROOT, env=full_env,
                             stdout=log, stderr=subprocess.STDOUT)
