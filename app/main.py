@@ -100,6 +100,7 @@ def create_app(settings: Settings | None = None, extra_lifespans: Sequence[Lifes
         pool = pool_from_settings(settings)
         app.state.settings, app.state.store, app.state.pool = settings, store, pool
         app.state.map_limiter = anyio.CapacityLimiter(settings.workers)  # severity maps, beside the pool
+        app.state.maps_admitted = 0  # maps running or waiting for the limiter
         try:
             async with AsyncExitStack() as stack:
                 for extra in extra_lifespans:

@@ -43,15 +43,21 @@ async def severity_map_route(
     Maps are computed on worker threads, at most ``CSPLAN_WORKERS`` at once and
     ``CSPLAN_QUEUE_LIMIT`` waiting; past that: 503 with ``Retry-After``."""
     limiter: anyio.CapacityLimiter = request.app.state.map_limiter
-    waiting = limiter.statistics().tasks_waiting
-    if waiting >= settings.queue_limit and limiter.available_tokens == 0:
-        raise PoolFull(waiting, settings.retry_after_s)
-    grid = await anyio.to_thread.run_sync(severity_grid, req, settings.limits, limiter=limiter)
-    if format == "png":
-        png, top = await anyio.to_thread.run_sync(severity_png, req, grid, vmax, limiter=limiter)
-        return Response(png, media_type="image/png", headers={
-            "X-Colour-Scale": COLOUR_MAP, "X-Colour-Scale-Min": "0", "X-Colour-Scale-Max": f"{top:g}"})
-    return JSONResponse(grid)
+    state = request.app.state
+    # admission is check-and-count with no await in between, so it is atomic on the event loop
+    # (a check of the limiter's statistics followed by acquiring it let two requests both pass)
+    if state.maps_admitted >= settings.workers + settings.queue_limit:
+        raise PoolFull(state.maps_admitted - settings.workers, settings.retry_after_s)
+    state.maps_admitted += 1
+    try:
+        grid = await anyio.to_thread.run_sync(severity_grid, req, settings.limits, limiter=limiter)
+        if format == "png":
+            png, top = await anyio.to_thread.run_sync(severity_png, req, grid, vmax, limiter=limiter)
+            return Response(png, media_type="image/png", headers={
+                "X-Colour-Scale": COLOUR_MAP, "X-Colour-Scale-Min": "0", "X-Colour-Scale-Max": f"{top:g}"})
+        return JSONResponse(grid)
+    finally:
+        state.maps_admitted -= 1
 
 
 @router.get("/severity-presets", summary="Table 1 of the paper: severity constants C, settings 1 and 2",
