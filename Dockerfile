@@ -1,5 +1,5 @@
-# The csplan REST service. Not built on the project's machines (no Docker engine there); it uses
-# the same install (pip install .) and start (csplan serve) commands as `make run`.
+# The csplan service: REST API and the 3D designer. Not built on the project's machines (no Docker
+# engine there); it uses the same install (pip install .) and start (csplan serve) commands as `make run`.
 FROM python:3.11-slim AS base
 
 ENV PYTHONDONTWRITEBYTECODE=1 \
@@ -8,6 +8,12 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1
 
 WORKDIR /app
+
+# A C compiler for the planner's severity kernels (planner/kernel.py compiles them once per slot
+# layout; without one the planner falls back to CasADi's SX machine, 4-5x slower).
+RUN apt-get update \
+ && apt-get install -y --no-install-recommends gcc libc6-dev \
+ && rm -rf /var/lib/apt/lists/*
 
 # 1. Dependencies in their own layer: rebuilt only when pyproject.toml changes.
 COPY pyproject.toml README.md ./
@@ -21,19 +27,24 @@ RUN mkdir -p planner app \
 COPY planner ./planner
 COPY app ./app
 COPY scenarios ./scenarios
+COPY static ./static
 RUN pip install --no-deps . && rm -rf build *.egg-info
 
 # 3. Run as an unprivileged user; the database lives on a volume.
 RUN useradd --system --uid 10001 --home-dir /app --shell /usr/sbin/nologin csplan \
- && mkdir -p /data && chown csplan /data
+ && mkdir -p /data/kernels && chown -R csplan /data
 USER csplan
 VOLUME ["/data"]
 
 ENV CSPLAN_HOST=0.0.0.0 \
     CSPLAN_PORT=8000 \
     CSPLAN_DATABASE_URL=sqlite:////data/csplan.sqlite3 \
-    CSPLAN_SCENARIOS_DIR=/app/scenarios
-EXPOSE 8000
+    CSPLAN_SCENARIOS_DIR=/app/scenarios \
+    CSPLAN_STATIC_DIR=/app/static \
+    CSPLAN_VISER_PORT=8001 \
+    CSPLAN_CACHE_DIR=/data
+# 8000: the API and the designer's page; 8001: the designer's websocket (viser)
+EXPOSE 8000 8001
 
 HEALTHCHECK --interval=30s --timeout=5s --start-period=30s --retries=3 \
   CMD python -c "import os, sys, urllib.request; u = 'http://127.0.0.1:%s/api/health' % os.environ.get('CSPLAN_PORT', '8000'); sys.exit(0 if urllib.request.urlopen(u, timeout=4).status == 200 else 1)"
