@@ -33,6 +33,9 @@ ARGS = [
     "--disable-renderer-backgrounding", "--disable-backgrounding-occluded-windows", "--no-first-run",
 ]
 PLAN_TIMEOUT = 180.0
+# waits for the page to show what the server sent: generous, because software WebGL on a loaded
+# 2-core machine (CI runs this beside the rest of the suite) can take many seconds per frame
+UI_TIMEOUT_MS = 90_000
 
 
 def _browser_or_skip() -> Any:
@@ -178,7 +181,7 @@ def test_designer_in_browser(designer: Any, tmp_path: Path) -> None:
         client_a = next(iter(server.clients.values()))
         client_a.replanner.wait_current(PLAN_TIMEOUT)
         frame_a.wait_for_function(
-            "(n) => window.__viserSceneTree.getState()[n] !== undefined", arg="/obs/static_car_3", timeout=10_000
+            "(n) => window.__viserSceneTree.getState()[n] !== undefined", arg="/obs/static_car_3", timeout=UI_TIMEOUT_MS
         )
         before = frame_a.evaluate(FINGERPRINT_JS, "/plan/level2")
         gen_before = client_a.replanner.generation
@@ -220,7 +223,7 @@ def test_designer_in_browser(designer: Any, tmp_path: Path) -> None:
         want = _expected_end(client_a)
         frame_a.wait_for_function(
             "(a) => { const f = (" + FINGERPRINT_JS + ")(a.n); return Math.abs(f[0] - a.w[0]) < 1e-2 && "
-            "Math.abs(f[1] - a.w[1]) < 1e-2; }", arg={"n": "/plan/level2", "w": want}, timeout=20_000,
+            "Math.abs(f[1] - a.w[1]) < 1e-2; }", arg={"n": "/plan/level2", "w": want}, timeout=UI_TIMEOUT_MS,
         )
         after_sev = frame_a.evaluate(FINGERPRINT_JS, "/plan/level2")
         assert not np.allclose(after_sev[:2], before_sev[:2], atol=1e-2), (before_sev, after_sev)
@@ -233,7 +236,7 @@ def test_designer_in_browser(designer: Any, tmp_path: Path) -> None:
         pose_js = "() => window.__viserMutable.nodePoseData['/obs/moving_car_1'].position"
         y_start = frame_a.evaluate(pose_js)[1]
         frame_a.get_by_role("button", name="Play / pause").click()
-        frame_a.wait_for_function(f"() => ({pose_js})()[1] < {y_start - 3.0}", timeout=10_000)  # drives south
+        frame_a.wait_for_function(f"() => ({pose_js})()[1] < {y_start - 3.0}", timeout=UI_TIMEOUT_MS)  # drives south
         frame_a.get_by_role("button", name="Play / pause").click()
         deadline = time.monotonic() + 10
         while client_a.playing and time.monotonic() < deadline:
@@ -243,16 +246,16 @@ def test_designer_in_browser(designer: Any, tmp_path: Path) -> None:
         t_paused = client_a.t
         car = client_a.session.scenario.obstacle("moving_car_1")
         want_y = car.position[1] - car.speed * t_paused  # heading -pi/2: southbound
-        frame_a.wait_for_function(f"() => Math.abs(({pose_js})()[1] - {want_y}) < 1e-3", timeout=10_000)
+        frame_a.wait_for_function(f"() => Math.abs(({pose_js})()[1] - {want_y}) < 1e-3", timeout=UI_TIMEOUT_MS)
         time.sleep(0.5)
         assert client_a.t == t_paused  # paused: time stands still
 
         # ------------------------------------------------------------ save twice: a new scenario, then revision 2
         frame_a.get_by_role("tab", name="Library").click()
         frame_a.get_by_role("button", name="Save as new revision").click()
-        frame_a.get_by_text("saved as user-1 revision 1").wait_for(timeout=10_000)
+        frame_a.get_by_text("saved as user-1 revision 1").wait_for(timeout=UI_TIMEOUT_MS)
         frame_a.get_by_role("button", name="Save as new revision").click()
-        frame_a.get_by_text("saved as user-1 revision 2").wait_for(timeout=10_000)
+        frame_a.get_by_text("saved as user-1 revision 2").wait_for(timeout=UI_TIMEOUT_MS)
         saved = server.library.get("user-1").scenario
         assert saved.obstacle("static_car_3").position == client_a.session.scenario.obstacle("static_car_3").position
         assert saved.severity_table["car"] == 0.0
@@ -261,7 +264,7 @@ def test_designer_in_browser(designer: Any, tmp_path: Path) -> None:
         frame_a.get_by_label("Scenario", exact=True).click()
         frame_a.get_by_role("option", name="scenario2 · rev 1", exact=False).first.click()
         frame_a.get_by_role("button", name="Load (replaces the working copy; undoable)").click()
-        frame_a.get_by_text("loaded scenario2 rev 1").wait_for(timeout=10_000)
+        frame_a.get_by_text("loaded scenario2 rev 1").wait_for(timeout=UI_TIMEOUT_MS)
         scenario2 = server.library.get("scenario2").scenario
         assert client_a.session.scenario.name == scenario2.name
         client_a.replanner.wait_current(PLAN_TIMEOUT)
@@ -289,7 +292,7 @@ def test_designer_in_browser(designer: Any, tmp_path: Path) -> None:
         assert client_b.session.scenario.severity_table["car"] == 20.0
         frame_b.wait_for_function(
             "() => { const n = window.__viserSceneTree.getState()['/obs/static_car_1/label']; "
-            "return n !== undefined; }", timeout=10_000)
+            "return n !== undefined; }", timeout=UI_TIMEOUT_MS)
         label_b = frame_b.evaluate("() => window.__viserSceneTree.getState()['/obs/static_car_1/label']"
                                    ".message.props.text")
         assert "C = 20" in label_b
