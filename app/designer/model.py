@@ -140,23 +140,21 @@ class DesignSession:
 
     def undo(self) -> str | None:
         """Undo the last recorded edit; returns its label (None if there was none)."""
-        with self._lock:
-            if not self._undo:
-                return None
-            label, data, source = self._undo.pop()
-            self._redo.append((label, self._data, self.source))
-            self.source = source
-            self._commit(parse_scenario(data), f"undo {label}")
-            return label
+        return self._step(self._undo, self._redo, "undo")
 
     def redo(self) -> str | None:
+        """Redo the last undone edit; returns its label (None if there was none)."""
+        return self._step(self._redo, self._undo, "redo")
+
+    def _step(self, take: list[Any], give: list[Any], verb: str) -> str | None:
+        """Move one history entry from ``take`` to ``give``, restoring the state it holds."""
         with self._lock:
-            if not self._redo:
+            if not take:
                 return None
-            label, data, source = self._redo.pop()
-            self._undo.append((label, self._data, self.source))
+            label, data, source = take.pop()
+            give.append((label, self._data, self.source))
             self.source = source
-            self._commit(parse_scenario(data), f"redo {label}")
+            self._commit(parse_scenario(data), f"{verb} {label}")
             return label
 
     def load(self, scenario: Scenario, source: tuple[str, int, bool] | None) -> None:

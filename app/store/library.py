@@ -287,30 +287,27 @@ class ScenarioStore:
 
     def delete(self, scenario_id: str) -> StoredScenario:
         """Soft delete: the scenario leaves the list (see ``list(deleted=True)``) but keeps every revision."""
-        self._writable(scenario_id)
-        now = _now()
-        with self._tx() as conn:
-            res = conn.execute(update(scenarios)
-                               .where(scenarios.c.id == scenario_id, scenarios.c.deleted_at.is_(None))
-                               .values(deleted_at=now))
-            if res.rowcount != 1:
-                row = conn.execute(select(scenarios).where(scenarios.c.id == scenario_id)).mappings().first()
-                raise NotFound(self._missing(scenario_id, row))
+        self._set_deleted(scenario_id, _now())
         return self.get(scenario_id, include_deleted=True)
 
     def undelete(self, scenario_id: str) -> StoredScenario:
         """Undo a delete."""
+        self._set_deleted(scenario_id, None)
+        return self.get(scenario_id)
+
+    def _set_deleted(self, scenario_id: str, when: datetime | None) -> None:
+        """Mark a live scenario deleted at ``when``, or (``None``) restore a deleted one: one transaction,
+        and the row must be in the opposite state, else :class:`NotFound` says which state it is in."""
         self._writable(scenario_id)
+        opposite = scenarios.c.deleted_at.is_(None) if when is not None else scenarios.c.deleted_at.is_not(None)
         with self._tx() as conn:
-            res = conn.execute(update(scenarios)
-                               .where(scenarios.c.id == scenario_id, scenarios.c.deleted_at.is_not(None))
-                               .values(deleted_at=None))
+            res = conn.execute(update(scenarios).where(scenarios.c.id == scenario_id, opposite)
+                               .values(deleted_at=when))
             if res.rowcount != 1:
                 row = conn.execute(select(scenarios).where(scenarios.c.id == scenario_id)).mappings().first()
-                if row is None:
-                    raise NotFound(f"no scenario {scenario_id}")
+                if when is not None or row is None:
+                    raise NotFound(self._missing(scenario_id, row))
                 raise NotFound(f"scenario {scenario_id} is not deleted")
-        return self.get(scenario_id)
 
     # ------------------------------------------------------------------ helpers
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import threading
 from concurrent.futures import Future
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -65,3 +66,27 @@ class FakePlanner:
         if not fut.running():
             fut.set_running_or_notify_cancel()
         fut.set_result(straight_result(scn, status, lateral=float(i)))
+
+
+def check_library_contract(lib: Any, builtin_id: str, scenario: Scenario) -> None:
+    """What every :class:`app.designer.seams.ScenarioLibrary` must do, whatever stores it.
+
+    ``builtin_id`` names a read-only built-in holding ``scenario``.
+    """
+    from app.designer.seams import LibraryConflictError, LibraryReadOnlyError, ScenarioLibrary
+
+    assert isinstance(lib, ScenarioLibrary)
+    entries = {e.id: e for e in lib.list_entries()}
+    assert entries[builtin_id].builtin and entries[builtin_id].revision == 1
+    assert lib.get(builtin_id).scenario.name == scenario.name
+    item = lib.save_new(scenario)
+    assert (item.revision, item.builtin) == (1, False)
+    item2 = lib.put(item.id, scenario.model_copy(update={"name": "edited"}), base_revision=1)
+    assert item2.revision == 2 and lib.get(item.id).scenario.name == "edited"
+    assert lib.get(item.id, 1).scenario.name == scenario.name  # nothing is overwritten
+    with pytest.raises(LibraryConflictError):
+        lib.put(item.id, scenario, base_revision=1)  # someone saved revision 2 in between
+    with pytest.raises(LibraryReadOnlyError):
+        lib.put(builtin_id, scenario, base_revision=1)
+    with pytest.raises(KeyError):
+        lib.get("no-such-id")

@@ -97,6 +97,16 @@ def _designer_frame(page: Any, vport: int) -> Any:
     raise AssertionError("the page has no designer iframe")
 
 
+def _open_designer(browser: Any, url: str, vport: int, size: tuple[int, int]) -> tuple[Any, Any]:
+    """A fresh browser context (its own participant) on the designer page, once its scene is there."""
+    ctx = browser.new_context(viewport={"width": size[0], "height": size[1]})
+    page = ctx.new_page()
+    page.goto(url)
+    frame = _designer_frame(page, vport)
+    _wait_scene(frame)
+    return page, frame
+
+
 def _wait_scene(frame: Any, timeout: float = PLAN_TIMEOUT) -> None:
     frame.wait_for_function(
         "() => window.__viserSceneTree && window.__viserSceneTree.getState()['/plan/level2'] !== undefined",
@@ -172,11 +182,7 @@ def test_designer_in_browser(designer: Any, tmp_path: Path) -> None:
     out_dir.mkdir(exist_ok=True)
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        ctx_a = browser.new_context(viewport={"width": 1500, "height": 950})
-        page_a = ctx_a.new_page()
-        page_a.goto(url)
-        frame_a = _designer_frame(page_a, vport)
-        _wait_scene(frame_a)
+        page_a, frame_a = _open_designer(browser, url, vport, (1500, 950))
         assert len(server.clients) == 1
         client_a = next(iter(server.clients.values()))
         client_a.replanner.wait_current(PLAN_TIMEOUT)
@@ -281,11 +287,7 @@ def test_designer_in_browser(designer: Any, tmp_path: Path) -> None:
         assert shot.stat().st_size > 50_000  # a rendered scene, not a blank page
 
         # ------------------------------------------------------------ a second browser sees its own copy
-        ctx_b = browser.new_context(viewport={"width": 1200, "height": 800})
-        page_b = ctx_b.new_page()
-        page_b.goto(url)
-        frame_b = _designer_frame(page_b, vport)
-        _wait_scene(frame_b)
+        _, frame_b = _open_designer(browser, url, vport, (1200, 800))  # a second browser context
         assert len(server.clients) == 2
         client_b = next(c for c in server.clients.values() if c is not client_a)
         assert client_b.session.scenario.obstacle("static_car_3").position == pytest.approx((x0, y0))

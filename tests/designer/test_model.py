@@ -10,7 +10,7 @@ from app.designer.model import DesignSession, RateLimiter, Replanner
 from app.designer.seams import FileLibrary
 from planner import Scenario
 
-from .conftest import SCENARIOS, FakePlanner
+from .conftest import SCENARIOS, FakePlanner, check_library_contract
 
 
 def _pos(s: Scenario, oid: str) -> tuple[float, float]:
@@ -135,20 +135,9 @@ def test_sessions_from_one_library_are_isolated() -> None:
 
 
 def test_library_saves_revisions_and_detects_conflicts(scn1: Scenario) -> None:
-    from app.designer.seams import LibraryConflictError, LibraryReadOnlyError
-
     lib = FileLibrary(SCENARIOS)
     assert {e.id for e in lib.list_entries()} >= {"scenario1", "scenario2", "scenario2_child"}
-    item = lib.save_new(scn1)
-    assert item.revision == 1 and not item.builtin
-    item2 = lib.put(item.id, scn1, base_revision=1)
-    assert item2.revision == 2
-    with pytest.raises(LibraryConflictError):
-        lib.put(item.id, scn1, base_revision=1)
-    with pytest.raises(LibraryReadOnlyError):
-        lib.put("scenario1", scn1, base_revision=1)
-    with pytest.raises(KeyError):
-        lib.get("nope")
+    check_library_contract(lib, "scenario1", scn1)
 
 
 # ------------------------------------------------------------------ latest-wins re-planning
