@@ -8,17 +8,34 @@ from typing import Any
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
-from sqlalchemy.exc import OperationalError
+from sqlalchemy.exc import DBAPIError, InterfaceError, OperationalError
+from sqlalchemy.exc import TimeoutError as PoolTimeout
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from app.pool import PoolClosed, PoolFull
-from app.schemas import REF_TAG, SCENARIO_TAG, WRAPPED_TAG
+from app.plans import UnknownPlan
+from app.pool import NonFiniteResult, PoolClosed, PoolFull
+from app.schemas import PLAN_TAG, REF_TAG, SCENARIO_TAG, WRAPPED_TAG
 from app.service import LimitExceeded
 from app.store import BuiltinReadOnly, NotFound, RevisionConflict, StoreCorrupt
 from planner import CapacityError, ScenarioError
 
 log = logging.getLogger(__name__)
-_TAGS = {SCENARIO_TAG, REF_TAG, WRAPPED_TAG}
+_TAGS = {SCENARIO_TAG, REF_TAG, WRAPPED_TAG, PLAN_TAG}
+DB_RETRY_AFTER_S = 5
+
+
+def db_error_text(err: BaseException) -> str:
+    """One line saying why the database did not answer (the driver's first line, no SQL)."""
+    orig = getattr(err, "orig", None) or err
+    first = str(orig).strip().splitlines()[0] if str(orig).strip() else ""
+    return f"{type(orig).__name__}: {first}"[:300]
+
+
+def _is_json(content_type: str | None) -> bool:
+    if not content_type:
+        return True  # FastAPI reads a body without a content type as JSON
+    media = content_type.split(";", 1)[0].strip().lower()
+    return media == "application/json" or (media.startswith("application/") and media.endswith("+json"))
 
 
 def _clean_loc(loc: tuple[Any, ...] | list[Any]) -> list[str | int]:
@@ -64,8 +81,22 @@ def _problems(problems: list[tuple[str, str]], kind: str) -> list[dict[str, Any]
 
 def install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(RequestValidationError)
-    async def _validation(_: Request, exc: RequestValidationError) -> JSONResponse:
+    async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
+        content_type = request.headers.get("content-type")
+        if (request.method in ("POST", "PUT", "PATCH") and not _is_json(content_type)
+                and any(tuple(e.get("loc", ()))[:1] == ("body",) for e in exc.errors())):
+            return JSONResponse({"detail": f"send the body as JSON with 'Content-Type: application/json' "
+                                           f"(this request said {content_type!r})"}, status_code=415)
         return JSONResponse({"detail": validation_items(list(exc.errors()))}, status_code=422)
+
+    @app.exception_handler(UnknownPlan)
+    async def _unknown_plan(_: Request, exc: UnknownPlan) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=404)
+
+    @app.exception_handler(NonFiniteResult)
+    async def _non_finite(_: Request, exc: NonFiniteResult) -> JSONResponse:
+        log.error("non-finite plan result at %s", exc.path)
+        return JSONResponse({"detail": _problems([("", str(exc))], "non_finite")}, status_code=422)
 
     @app.exception_handler(ScenarioError)
     async def _scenario(_: Request, exc: ScenarioError) -> JSONResponse:
@@ -100,16 +131,57 @@ def install_error_handlers(app: FastAPI) -> None:
     async def _closed(_: Request, exc: PoolClosed) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, status_code=503, headers={"Retry-After": "5"})
 
-    @app.exception_handler(OperationalError)
-    async def _db_down(_: Request, exc: OperationalError) -> JSONResponse:
-        log.error("database unavailable: %s", exc)
-        return JSONResponse({"detail": "the database is unavailable; try again shortly"}, status_code=503,
-                            headers={"Retry-After": "5"})
+    @app.exception_handler(DBAPIError)
+    async def _db_down(_: Request, exc: DBAPIError) -> JSONResponse:
+        if not (isinstance(exc, (OperationalError, InterfaceError)) or exc.connection_invalidated):
+            log.exception("database error", exc_info=exc)
+            return JSONResponse({"detail": f"database error ({type(exc.orig).__name__})"}, status_code=500)
+        log.error("database unavailable: %s", db_error_text(exc))
+        return JSONResponse({"detail": f"the scenario library's database is unavailable ({db_error_text(exc)}); "
+                                       f"plans of a scenario sent in the body still work; try again shortly"},
+                            status_code=503, headers={"Retry-After": str(DB_RETRY_AFTER_S)})
+
+    @app.exception_handler(PoolTimeout)
+    async def _db_busy(_: Request, exc: PoolTimeout) -> JSONResponse:
+        log.error("no database connection free: %s", exc)
+        return JSONResponse({"detail": "the scenario library's database did not answer in time; try again shortly"},
+                            status_code=503, headers={"Retry-After": str(DB_RETRY_AFTER_S)})
 
     @app.exception_handler(StoreCorrupt)
     async def _corrupt(_: Request, exc: StoreCorrupt) -> JSONResponse:
         log.error("corrupt revision: %s", exc)
         return JSONResponse({"detail": str(exc)}, status_code=500)
+
+
+class InternalErrors:
+    """ASGI middleware: an unexpected exception answers 500 with a JSON body and is logged, without
+    re-raising, so the server keeps the client's keep-alive connection (Starlette's own handler
+    re-raises, and the next request on that connection is reset)."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        started = False
+
+        async def tracking_send(message: Message) -> None:
+            nonlocal started
+            if message["type"] == "http.response.start":
+                started = True
+            await send(message)
+
+        try:
+            await self.app(scope, receive, tracking_send)
+        except Exception as err:
+            log.exception("unhandled error on %s %s", scope.get("method"), scope.get("path"))
+            if started:
+                raise
+            resp = JSONResponse({"detail": f"internal server error ({type(err).__name__}); it is logged"},
+                                status_code=500)
+            await resp(scope, receive, send)
 
 
 class BodyLimit:

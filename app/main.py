@@ -22,7 +22,8 @@ from fastapi.responses import HTMLResponse, RedirectResponse
 from fastapi.staticfiles import StaticFiles
 
 from app.api.routes import meta, plan, scenarios, severity
-from app.errors import BodyLimit, install_error_handlers
+from app.errors import BodyLimit, InternalErrors, install_error_handlers
+from app.plans import PlanRegistry
 from app.pool import pool_from_settings
 from app.settings import Settings
 from app.store import ScenarioStore
@@ -41,8 +42,10 @@ Minimum-collision-severity path planning (Wang & Gerdts) over HTTP.
 * **scenarios**: a library with revisions (nothing is overwritten), optimistic locking (409) and
   soft delete with undo; the paper's scenarios are read-only built-ins.
 
-Errors: 404 unknown id, 409 stale revision, 413 body too large, 422 invalid input (each item
-names the field `path` and the rule `msg`), 503 solve queue full (with `Retry-After`).
+Errors: 400 unreadable body, 401/403 library write without the right token (when the server sets
+`CSPLAN_API_TOKEN`), 404 unknown id, revision or plan id, 409 stale revision, 413 body too large,
+415 body not sent as `application/json`, 422 invalid input (each item names the field `path` and
+the rule `msg`), 503 solve queue full or database down (with `Retry-After`).
 """
 
 
@@ -90,15 +93,35 @@ def _add_examples(schema: dict[str, Any], examples: dict[str, Any]) -> None:
         }
 
 
+def _apply_limits(schema: dict[str, Any], settings: Settings) -> None:
+    """The service limits in the published schema: a client generated from it sends what is planned."""
+    lim = settings.limits
+    comps = schema.get("components", {}).get("schemas", {})
+    if (obstacles := comps.get("Scenario", {}).get("properties", {}).get("obstacles")) is not None:
+        obstacles["maxItems"] = min(obstacles.get("maxItems", lim.max_obstacles), lim.max_obstacles)
+        obstacles["description"] = f"at most {lim.max_obstacles} (service limit CSPLAN_LIMITS__MAX_OBSTACLES)"
+    for name in ("Horizon", "HorizonOverride"):
+        props = comps.get(name, {}).get("properties", {})
+        for field, top in (("steps", lim.max_steps), ("duration", lim.max_duration_s)):
+            if field not in props:
+                continue
+            target = props[field]
+            for alt in target.get("anyOf", [target]):
+                if alt.get("type") in ("integer", "number"):
+                    alt["maximum"] = min(alt.get("maximum", top), top)
+
+
 def create_app(settings: Settings | None = None, extra_lifespans: Sequence[Lifespan] = ()) -> FastAPI:
     """The service. Start-up migrates the database and starts the pool; shut-down stops both."""
     settings = settings or Settings()
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        store = await run_in_threadpool(ScenarioStore.open, settings.database_url, Path(settings.scenarios_dir))
+        store = await run_in_threadpool(ScenarioStore.open, settings.database_url, Path(settings.scenarios_dir),
+                                        True, settings.db_connect_timeout_s)
         pool = pool_from_settings(settings)
         app.state.settings, app.state.store, app.state.pool = settings, store, pool
+        app.state.plans = PlanRegistry(settings.plan_ids_size, settings.plan_ids_ttl_s)
         app.state.map_limiter = anyio.CapacityLimiter(settings.workers)  # severity maps, beside the pool
         app.state.maps_admitted = 0  # maps running or waiting for the limiter
         try:
@@ -119,8 +142,10 @@ def create_app(settings: Settings | None = None, extra_lifespans: Sequence[Lifes
         docs_url=None,
         redoc_url=None,
         openapi_url="/api/openapi.json",
+        generate_unique_id_function=lambda route: route.name,  # stable operation ids for generated clients
     )
     app.state.settings = settings
+    app.add_middleware(InternalErrors)
     app.add_middleware(BodyLimit, max_bytes=settings.limits.max_body_bytes)
     app.add_middleware(GZipMiddleware, minimum_size=2048)  # plan results with candidates are large
     if settings.cors_origins:
@@ -163,6 +188,7 @@ def create_app(settings: Settings | None = None, extra_lifespans: Sequence[Lifes
     def openapi() -> dict[str, Any]:
         if app.openapi_schema is None:
             schema = base_openapi()
+            _apply_limits(schema, settings)
             _add_examples(schema, examples)
             app.openapi_schema = schema
         return app.openapi_schema

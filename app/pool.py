@@ -11,21 +11,39 @@ At most ``workers`` plans run at once and ``queue_limit`` more wait; past that
 :meth:`SolvePool.submit` raises :class:`PoolFull` at once (the route answers 503 with
 ``Retry-After``) instead of queueing without bound. Identical requests are coalesced while one
 is running and answered from a small time-limited cache afterwards.
+
+Threads of a plan and workers of the pool share the same cores: unless ``planner_workers`` fixes
+it, a plan that starts while ``k`` plans run (itself included) gets ``max(1, cores // k)`` threads
+for its multi-start search, so an idle server gives one plan every core and a busy one runs one
+plan per core instead of oversubscribing them.
+
+A worker never dies of a plan: a solver that raises gives a ``failed`` result with the error as
+its message (input errors, :class:`planner.PlannerError`, still reach the caller), and a result
+with a non-finite number is refused (:class:`NonFiniteResult`) rather than handed out.
+Results are shared between callers (cache, coalescing), so nobody may change one.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import logging
+import math
+import os
 import threading
 import time
 from collections import OrderedDict
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
-from planner import PlannerOptions, PlanResult, Scenario, plan
+import numpy as np
+
+from planner import PlannerError, PlannerOptions, PlanResult, Scenario, SeverityProfile, Trajectory, plan
+from planner.evaluate import fine_j1, fine_states, severity_along
+
+log = logging.getLogger(__name__)
 
 PlanFn = Callable[[Scenario, PlanResult | None, PlannerOptions], PlanResult]
 
@@ -41,6 +59,54 @@ class PoolFull(RuntimeError):
 
 class PoolClosed(RuntimeError):
     """The pool has been shut down (the service is stopping)."""
+
+
+class NonFiniteResult(PlannerError):
+    """The planner produced a NaN or infinity for this scenario (``path`` names where)."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+        super().__init__(f"the plan has a non-finite number at {path}; the scenario is numerically out of range")
+
+
+def usable_cores() -> int:
+    """CPU cores this process may run on."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def first_non_finite(value: Any, path: str = "") -> str | None:
+    """The path of the first NaN or infinity in a JSON-like value, or None."""
+    if isinstance(value, float):
+        return None if math.isfinite(value) else path or "<root>"
+    if isinstance(value, dict):
+        for k, v in value.items():
+            found = first_non_finite(v, f"{path}.{k}" if path else str(k))
+            if found:
+                return found
+    elif isinstance(value, (list, tuple)):
+        for i, v in enumerate(value):
+            found = first_non_finite(v, f"{path}.{i}" if path else str(i))
+            if found:
+                return found
+    return None
+
+
+def failed_result(scenario: Scenario, message: str) -> PlanResult:
+    """A ``failed`` plan: the ego keeps its speed and steering command 0 (no solver involved), with
+    ``message``. What a caller gets when the solver itself raised."""
+    n = scenario.horizon.steps
+    controls = np.zeros((n, 2))
+    t_fine, x_fine = fine_states(scenario, controls, 1)
+    traj = Trajectory(t_fine, x_fine, controls)
+    j1 = fine_j1(scenario, controls)
+    t_sev, x_sev = fine_states(scenario, controls, 4)
+    profile = SeverityProfile(t_sev, severity_along(scenario, t_sev, x_sev))
+    return PlanResult(status="failed", message=message, J1_level1=j1, level1=traj, J1_level2=j1, J2_level2=0.0,
+                      level2=traj, severity=profile, candidates=[], timing={"total_s": 0.0},
+                      info={"solver_error": message})
 
 
 @dataclass(frozen=True)
@@ -87,10 +153,16 @@ class SolvePool:
         cache_size: int = 64,
         retry_after_s: int = 2,
         plan_fn: PlanFn = _default_plan,
+        planner_workers: int = 0,
+        cores: int | None = None,
     ) -> None:
-        if workers < 1 or queue_limit < 0:
-            raise ValueError("workers must be >= 1 and queue_limit >= 0")
+        """``planner_workers``: threads of one plan (0: ``cores`` shared among the running plans,
+        see the module docstring); ``cores``: default :func:`usable_cores`."""
+        if workers < 1 or queue_limit < 0 or planner_workers < 0:
+            raise ValueError("workers must be >= 1, queue_limit and planner_workers >= 0")
         self.workers = workers
+        self.planner_workers = planner_workers
+        self.cores = cores or usable_cores()
         self.queue_limit = queue_limit
         self.options = options or PlannerOptions()
         self.cache_ttl_s = cache_ttl_s
@@ -116,6 +188,11 @@ class SolvePool:
         A request identical to a running one shares its future; one identical to a plan finished
         less than ``cache_ttl_s`` ago gets a done future at once.
         """
+        return self.submit_with_info(scenario, previous)[0]
+
+    def submit_with_info(self, scenario: Scenario,
+                         previous: PlanResult | None = None) -> tuple[Future[PlanResult], bool]:
+        """:meth:`submit`, and whether the answer came from the cache."""
         key = request_key(scenario, self.options, previous)
         with self._lock:
             if self._closed:
@@ -125,17 +202,17 @@ class SolvePool:
                 self._hits += 1
                 done: Future[PlanResult] = Future()
                 done.set_result(hit)
-                return done
+                return done, True
             shared = self._inflight.get(key)
             if shared is not None:
                 self._hits += 1
-                return shared
+                return shared, False
             if self._admitted >= self.workers + self.queue_limit:
                 raise PoolFull(self._admitted - self._running, self.retry_after_s)
             self._admitted += 1
             fut = self._executor.submit(self._run, key, scenario, previous)
             self._inflight[key] = fut
-        return fut
+        return fut, False
 
     def was_cached(self, scenario: Scenario, previous: PlanResult | None = None) -> bool:
         """Whether an identical plan is in the cache now."""
@@ -156,11 +233,27 @@ class SolvePool:
 
     # ------------------------------------------------------------------ internals
 
+    def threads_for(self, running: int) -> int:
+        """Threads a plan gets when it starts with ``running`` plans running (itself included)."""
+        if self.planner_workers > 0:
+            return self.planner_workers
+        return max(1, self.cores // max(1, running))
+
     def _run(self, key: str, scenario: Scenario, previous: PlanResult | None) -> PlanResult:
         with self._lock:
             self._running += 1
+            options = replace(self.options, workers=self.threads_for(self._running))
         try:
-            result = self.plan_fn(scenario, previous, self.options)
+            try:
+                result = self.plan_fn(scenario, previous, options)
+            except PlannerError:
+                raise  # the input's fault (too large, invalid): the caller says which field
+            except Exception as err:  # noqa: BLE001 - a solver error must not kill the worker or the request
+                log.exception("the planner raised on %r", scenario.name)
+                result = failed_result(scenario, f"the solver raised {type(err).__name__}: {err}"[:2000])
+            bad = first_non_finite(result.to_dict(with_candidate_trajectories=True))
+            if bad is not None:
+                raise NonFiniteResult(bad)
             with self._lock:
                 self._solved += 1
                 if self.cache_ttl_s > 0 and self.cache_size > 0:
@@ -195,8 +288,9 @@ def pool_from_settings(settings: Any) -> SolvePool:
     return SolvePool(
         workers=settings.workers,
         queue_limit=settings.queue_limit,
-        options=PlannerOptions(time_budget_s=settings.plan_budget_s, workers=settings.planner_workers),
+        options=PlannerOptions(time_budget_s=settings.plan_budget_s),
         cache_ttl_s=settings.plan_cache_ttl_s,
         cache_size=settings.plan_cache_size,
         retry_after_s=settings.retry_after_s,
+        planner_workers=settings.planner_workers,
     )

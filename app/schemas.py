@@ -5,51 +5,89 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, model_validator
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, WithJsonSchema, field_validator, model_validator
 
 from planner import Scenario
+from planner.scenario import SEVERITY_TABLE_SCHEMA, Horizon, _bool_in
 
 # Tags of the tagged unions; written so that they can never be a field name in an error path.
 SCENARIO_TAG = "<scenario>"
 REF_TAG = "<scenario_ref>"
 WRAPPED_TAG = "<wrapped>"
+PLAN_TAG = "<plan_request>"
+
+MAX_DB_INT = 2**31 - 1
+"""Largest revision or offset: what an INTEGER column holds on SQLite and PostgreSQL alike."""
+PLAN_ID_PATTERN = r"^[0-9a-f]{32}$"
 
 
 class _Body(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_booleans(cls, v: Any) -> Any:
+        """No field of a request body is a boolean: ``true`` is never taken as the number 1."""
+        where = _bool_in(v)
+        if where is not None:
+            raise ValueError(f"must be a number, not a boolean{f' (item {where})' if where else ''}")
+        return v
+
+
+_H = Horizon.model_fields
+
 
 class HorizonOverride(_Body):
-    """Replaces the stored horizon's fields that are given."""
+    """Replaces the stored horizon's fields that are given (the same bounds as the scenario's horizon)."""
 
-    duration: float | None = Field(default=None, description="t_f - t_0 [s]")
-    steps: int | None = Field(default=None, description="number of control intervals N")
+    duration: float | None = Field(default=None, gt=0.0, le=15.0, description=_H["duration"].description)
+    steps: int | None = Field(default=None, ge=2, le=400, description=_H["steps"].description)
+
+
+PreviousPlanId = Field(
+    default=None, pattern=PLAN_ID_PATTERN,
+    description="plan_id of an earlier answer of POST /api/plan (kept CSPLAN_PLAN_IDS_TTL_S): warm-start from it; "
+                "404 if it is unknown or expired")
 
 
 class ScenarioRef(_Body):
     """A library scenario by id (and revision), with optional overrides of the planning settings."""
 
     scenario_id: str = Field(max_length=80, description="id from /api/scenarios (built-ins: builtin-...)")
-    revision: int | None = Field(default=None, ge=1, description="default: the head revision")
-    severity_table: str | dict[str, Any] | None = Field(
+    revision: int | None = Field(default=None, ge=1, le=MAX_DB_INT, description="default: the head revision")
+    severity_table: Annotated[str | dict[str, Any] | None,
+                              WithJsonSchema({"anyOf": [SEVERITY_TABLE_SCHEMA, {"type": "null"}]})] = Field(
         default=None, description="a preset name ('setting_2'), a full mapping, or {'preset': name, kind: C, ...}")
-    epsilon: float | None = Field(default=None, description="epsilon of eq. (16), relative to J1*")
+    epsilon: float | None = Field(default=None, ge=0.0, le=10.0, description="epsilon of eq. (16), relative to J1*")
     horizon: HorizonOverride | None = None
+    previous_plan_id: str | None = PreviousPlanId
+
+
+class PlanRequest(_Body):
+    """A scenario with planning options: ``{"scenario": ..., "previous_plan_id": ...}``."""
+
+    scenario: Scenario
+    previous_plan_id: str | None = PreviousPlanId
 
 
 def _plan_kind(v: Any) -> str:
-    if isinstance(v, dict) and "scenario_id" in v:
+    if isinstance(v, ScenarioRef) or (isinstance(v, dict) and "scenario_id" in v):
         return REF_TAG
-    if isinstance(v, ScenarioRef):
-        return REF_TAG
+    if isinstance(v, PlanRequest) or (isinstance(v, dict) and "scenario" in v and "ego" not in v):
+        return PLAN_TAG
     return SCENARIO_TAG
 
 
 PlanBody = Annotated[
-    Annotated[Scenario, Tag(SCENARIO_TAG)] | Annotated[ScenarioRef, Tag(REF_TAG)],
+    Annotated[Scenario, Tag(SCENARIO_TAG)] | Annotated[ScenarioRef, Tag(REF_TAG)]
+    | Annotated[PlanRequest, Tag(PLAN_TAG)],
     Discriminator(_plan_kind),
 ]
-"""``POST /api/plan``: a scenario, or a reference to a stored one."""
+"""``POST /api/plan``: a scenario, a reference to a stored one, or ``{"scenario", "previous_plan_id"}``."""
+
+
+MAX_GRID_AXIS = 1_000_000
+"""Points along one axis of a severity map, before the service's cell limit (``max_grid_cells``)."""
 
 
 class Grid(_Body):
@@ -64,6 +102,10 @@ class Grid(_Body):
         for name, (lo, hi) in (("x", self.x), ("y", self.y)):
             if not (-1.0e5 <= lo < hi <= 1.0e5):
                 raise ValueError(f"grid.{name}: must be [min, max] with -1e5 <= min < max <= 1e5 m")
+            per_axis = (hi - lo) / self.resolution  # finite: resolution > 0 and the span is at most 2e5
+            if not per_axis <= MAX_GRID_AXIS:
+                raise ValueError(f"grid.resolution: {self.resolution:g} m gives {per_axis:.3g} points along {name}; "
+                                 f"at most {MAX_GRID_AXIS} per axis: coarsen the resolution or shrink the bounds")
         return self
 
     def axes(self) -> tuple[int, int]:
@@ -94,7 +136,7 @@ class SeverityMap(BaseModel):
     max: float
     ego_speed: float
     ego_heading: float
-    units: str = "severity constant C times relative speed [m/s]"
+    units: str = Field(description="unit of ``severity`` and ``max``")
 
 
 class WrappedScenario(_Body):
@@ -118,7 +160,8 @@ class PutBody(_Body):
     """``PUT /api/scenarios/{id}``: the new content and the revision it was based on."""
 
     scenario: Scenario
-    base_revision: int = Field(ge=1, description="the revision this edit started from; 409 if it is not the head")
+    base_revision: int = Field(ge=1, le=MAX_DB_INT,
+                               description="the revision this edit started from; 409 if it is not the head")
 
 
 class ScenarioSummary(BaseModel):
@@ -165,8 +208,9 @@ class PresetOut(BaseModel):
 
 class HealthOut(BaseModel):
     status: Literal["ok", "degraded"]
-    database: str
-    solver: str
+    database: str = Field(description="'ok', or 'unreachable: ...' saying why")
+    solver: str = Field(description="'ok' when CasADi and its IPOPT plugin load")
+    kernel: str = Field(description="'c (...)': compiled severity kernels; 'sx (reason)': CasADi's SX fallback")
     pool: dict[str, int]
 
 
@@ -194,6 +238,25 @@ class ValidationErrorOut(BaseModel):
 
 class ErrorOut(BaseModel):
     detail: str
+
+
+Responses = dict[int | str, dict[str, Any]]
+
+BODY_ERRORS: Responses = {
+    400: {"model": ErrorOut, "description": "the body cannot be read (not UTF-8, compressed, truncated)"},
+    413: {"model": ErrorOut, "description": "body larger than the limit (CSPLAN_LIMITS__MAX_BODY_BYTES)"},
+    415: {"model": ErrorOut, "description": "the body is not sent as Content-Type: application/json"},
+    422: {"model": ValidationErrorOut, "description": "invalid input: each item names the field (path) and the rule"},
+}
+"""Every operation with a JSON body can answer these."""
+QUERY_ERRORS: Responses = {
+    422: {"model": ValidationErrorOut, "description": "invalid parameter: each item names it (path) and the rule"},
+}
+WRITE_ERRORS: Responses = {
+    401: {"model": ErrorOut, "description": "the server sets CSPLAN_API_TOKEN and no bearer token was sent"},
+    403: {"model": ErrorOut, "description": "wrong token, or a built-in scenario (read-only)"},
+}
+"""Every library write can answer these."""
 
 
 class ConflictOut(BaseModel):
@@ -241,3 +304,5 @@ class PlanResultOut(BaseModel):
     candidates: list[dict[str, Any]]
     timing: dict[str, float]
     info: dict[str, Any]
+    plan_id: str = Field(pattern=PLAN_ID_PATTERN,
+                         description="pass it as previous_plan_id to warm-start a re-plan of a nearby scenario")

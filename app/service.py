@@ -18,6 +18,7 @@ from planner import Scenario, ScenarioError, parse_scenario
 from planner.evaluate import severity_field
 
 COLOUR_MAP = "viridis"
+SEVERITY_UNITS = "C * m/s (severity constant times relative speed, eq. 6)"
 
 
 class LimitExceeded(ValueError):
@@ -90,6 +91,7 @@ def severity_grid(req: SeverityMapRequest, limits: Limits) -> dict[str, Any]:
         "max": float(field.max()) if field.size else 0.0,
         "ego_speed": ego.speed if req.ego_speed is None else req.ego_speed,
         "ego_heading": ego.heading if req.ego_heading is None else req.ego_heading,
+        "units": SEVERITY_UNITS,
     }
 
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -39,10 +39,20 @@ class Settings(BaseSettings):
     scenarios_dir: Path = Field(default=REPO_ROOT / "scenarios", description="built-in, read-only scenario files")
     workers: int = Field(default=2, ge=1, le=64, description="plans solved at the same time (solve pool threads)")
     queue_limit: int = Field(default=16, ge=0, le=10_000, description="plans waiting for a worker; past it: 503")
-    planner_workers: int = Field(default=1, ge=1, le=16, description="threads of one plan's multi-start search")
+    planner_workers: int = Field(
+        default=0, ge=0, le=64,
+        description="threads of one plan's multi-start search; 0 = share the cores among the running plans")
     plan_budget_s: float = Field(default=10.0, gt=0.0, le=600.0, description="wall-time budget of one plan [s]")
     plan_cache_ttl_s: float = Field(default=30.0, ge=0.0, description="identical plans within it are cached [s]")
     plan_cache_size: int = Field(default=64, ge=0, description="results kept in the plan cache")
+    plan_ids_size: int = Field(default=256, ge=1, le=100_000,
+                               description="plans kept for warm re-plans by plan_id (least recently used dropped)")
+    plan_ids_ttl_s: float = Field(default=600.0, gt=0.0,
+                                  description="a plan_id expires this long after its last use [s]")
+    api_token: SecretStr | None = Field(
+        default=None, description="when set, library writes need 'Authorization: Bearer <token>' (401/403)")
+    db_connect_timeout_s: int = Field(default=5, ge=1, le=120,
+                                      description="connecting to a database server gives up after it [s] (503)")
     retry_after_s: int = Field(default=2, ge=1, description="Retry-After of a 503 when the queue is full [s]")
     limits: Limits = Field(default_factory=Limits)
     designer: bool = Field(default=True, description="start the 3D designer (app.designer) beside the API")

@@ -13,6 +13,11 @@ on disk under ``$CSPLAN_CACHE_DIR`` (default ``~/.cache/csplan``), named by the 
 source, written atomically; a second process loads them in milliseconds.  Without a C compiler
 (``$CC``, ``cc`` or ``gcc``) or when compiling fails, :func:`compiled_kernels` returns ``None``
 and the planner uses the SX functions, which compute the same numbers.
+
+Faults never stop a plan: a cache folder that cannot be written (read-only, full) makes the kernel
+compile into a private temporary folder of this process, with a warning; a cached library that
+does not load (truncated, foreign) is rebuilt there; a compiler that fails gives the SX fallback.
+:func:`kernel_status` says which of these happened, for the service's health report.
 """
 
 from __future__ import annotations
@@ -36,6 +41,8 @@ log = logging.getLogger(__name__)
 N_POSE = 4  # the integrand depends on x, y, heading and speed, not on the steering angle
 _lock = threading.Lock()
 _loaded: dict[tuple[int, int, int], Kernels | None] = {}
+_private: Path | None = None  # this process's fallback folder when the cache cannot be written
+_events: dict[str, str] = {}  # what went wrong, by kind, for kernel_status()
 
 
 @dataclass(frozen=True)
@@ -74,11 +81,41 @@ def _compiler() -> str | None:
     return None
 
 
-def _build(kernels: Kernels, directory: Path) -> Path | None:
-    """C source of the three kernels, compiled to a shared library in ``directory`` (cached)."""
+def _note(kind: str, message: str) -> None:
+    if _events.get(kind) != message:
+        log.warning("%s", message)
+    _events[kind] = message
+
+
+def _private_dir() -> Path:
+    """A folder of this process for kernels when the cache folder cannot be written."""
+    global _private
+    if _private is None:
+        _private = Path(tempfile.mkdtemp(prefix="csplan-kernels-"))
+    return _private
+
+
+def kernel_status() -> str:
+    """How severity kernels are evaluated now: ``"c (...)"`` compiled, or ``"sx (reason)"``."""
+    if os.environ.get("CSPLAN_KERNEL", "").lower() == "sx":
+        return "sx (CSPLAN_KERNEL=sx)"
     cc = _compiler()
     if cc is None:
-        log.warning("no C compiler found: the planner evaluates the severity with CasADi's SX machine")
+        return "sx (no C compiler found: install gcc for compiled kernels, about 4x faster)"
+    if "compile" in _events:
+        return f"sx ({_events['compile']})"
+    where = f"{_private} (the cache folder {cache_dir()} is not writable)" if _private else str(cache_dir())
+    notes = "; ".join(v for k, v in _events.items() if k not in ("cache", "compile"))
+    return f"c (compiled with {cc}, cache {where}{'; ' + notes if notes else ''})"
+
+
+def _build(kernels: Kernels, directory: Path) -> Path | None:
+    """C source of the three kernels, compiled to a shared library in ``directory`` (cached).
+
+    A ``directory`` that cannot be written makes it compile into :func:`_private_dir` instead."""
+    cc = _compiler()
+    if cc is None:
+        _note("compiler", "no C compiler found: the planner evaluates the severity with CasADi's SX machine")
         return None
     with tempfile.TemporaryDirectory() as tmp:
         gen = ca.CodeGenerator("kernel.c", {"with_header": False})
@@ -87,25 +124,53 @@ def _build(kernels: Kernels, directory: Path) -> Path | None:
         gen.generate(tmp + os.sep)
         source = Path(tmp, "kernel.c").read_bytes()
         digest = hashlib.sha256(source + cc.encode()).hexdigest()[:24]
-        target = directory / f"csplan_kernel_{digest}.so"
-        if target.exists():
-            return target
-        directory.mkdir(parents=True, exist_ok=True)
+        name = f"csplan_kernel_{digest}.so"
+        for folder in (directory, _private):
+            if folder is not None and (folder / name).is_file():
+                return folder / name
         partial = Path(tmp, "kernel.so")
         cmd = [cc, "-O2", "-shared", "-fPIC", "-o", str(partial), str(Path(tmp, "kernel.c"))]
         try:
             subprocess.run(cmd, check=True, capture_output=True, timeout=600)
         except (OSError, subprocess.SubprocessError) as err:
             detail = getattr(err, "stderr", b"") or b""
-            log.warning("compiling the severity kernel failed (%s): using CasADi's SX machine. %s",
-                        err, detail.decode(errors="replace")[:500])
+            _note("compile", f"compiling the severity kernel with {cc} failed ({err}): using CasADi's SX machine. "
+                             + detail.decode(errors="replace")[:300])
             return None
-        # atomic publish: another process may be compiling the same kernel at the same time
-        fd, staging = tempfile.mkstemp(dir=directory, suffix=".so.part")
+        return _publish(partial, directory, name)
+
+
+def _publish(built: Path, directory: Path, name: str) -> Path:
+    """Copy ``built`` to ``directory / name`` atomically (another process may be compiling the same
+    kernel); to :func:`_private_dir` when ``directory`` cannot be written (read-only, full)."""
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        return _copy_atomic(built, directory / name)
+    except OSError as err:
+        private = _private_dir()
+        _note("cache", f"the kernel cache {directory} cannot be written ({err}); compiled kernels go to {private}")
+        return _copy_atomic(built, private / name)
+
+
+def _copy_atomic(src: Path, target: Path) -> Path:
+    fd, staging = tempfile.mkstemp(dir=target.parent, suffix=".so.part")
+    try:
         os.close(fd)
-        shutil.copyfile(partial, staging)
+        shutil.copyfile(src, staging)
         os.replace(staging, target)
-        return target
+    except BaseException:
+        Path(staging).unlink(missing_ok=True)
+        raise
+    return target
+
+
+def _load(path: Path) -> Kernels:
+    return Kernels(
+        ca.external("csplan_k0", str(path)),
+        ca.external("csplan_k1", str(path)),
+        ca.external("csplan_k2", str(path)),
+        compiled=True,
+    )
 
 
 def compiled_kernels(layout: tuple[int, int, int], sample_cost: ca.Function) -> Kernels | None:
@@ -119,14 +184,30 @@ def compiled_kernels(layout: tuple[int, int, int], sample_cost: ca.Function) -> 
         if layout in _loaded:
             return _loaded[layout]
         sym = symbolic_kernels(sample_cost)
-        path = _build(sym, cache_dir())
         result = None
+        try:
+            path = _build(sym, cache_dir())
+        except OSError as err:  # e.g. no space left even for the private folder
+            _note("compile", f"building the severity kernel failed ({err}): using CasADi's SX machine")
+            path = None
         if path is not None:
-            result = Kernels(
-                ca.external("csplan_k0", str(path)),
-                ca.external("csplan_k1", str(path)),
-                ca.external("csplan_k2", str(path)),
-                compiled=True,
-            )
+            try:
+                result = _load(path)
+            except Exception as err:  # noqa: BLE001 - a broken cached library must not stop the plan
+                _note("load", f"the cached kernel {path.name} did not load ({str(err)[:200]}); rebuilt")
+                result = _rebuild(sym, path)
         _loaded[layout] = result
         return result
+
+
+def _rebuild(sym: Kernels, broken: Path) -> Kernels | None:
+    """Compile again into the private folder after ``broken`` failed to load; None: use SX."""
+    try:
+        path = _build(sym, _private_dir() / "rebuilt")
+        if path is not None and path != broken:
+            return _load(path)
+    except Exception as err:  # noqa: BLE001
+        _note("compile", f"rebuilding the severity kernel failed ({str(err)[:200]}): using CasADi's SX machine")
+    else:
+        _note("compile", "the rebuilt severity kernel did not load: using CasADi's SX machine")
+    return None

@@ -18,6 +18,7 @@ from pydantic import (
     ConfigDict,
     Field,
     ValidationError,
+    WithJsonSchema,
     field_validator,
     model_validator,
 )
@@ -32,10 +33,42 @@ Angle = Annotated[float, Field(ge=-100.0, le=100.0, description="[rad]")]
 Size = Annotated[float, Field(gt=0.0, le=200.0, description="[m]")]
 Speed = Annotated[float, Field(ge=0.0, le=70.0, description="[m/s]")]
 Point = tuple[Coord, Coord]
+Time = Annotated[float, Field(ge=-1000.0, le=1000.0, description="[s]")]
+
+MIN_STEERING_LAG = 0.01
+"""Shortest steering lag Delta T of eq. (11) [s]: a real steering actuator is slower than 10 ms."""
+LAG_STEPS = 2.5
+"""A control interval may be at most this many steering lags long: RK4 on eq. (11) with one
+sub-step per interval is stable only for dt / Delta T < 2.78."""
+MIN_TRAJECTORY_DT = 1e-3
+"""Shortest time between two poses of an obstacle trajectory [s]."""
+MAX_TRAJECTORY_SPEED = 70.0
+"""Fastest motion a trajectory may imply between two poses [m/s] (the obstacle speed bound)."""
+
+
+def _bool_in(v: Any, path: str = "") -> str | None:
+    """The path of a boolean inside ``v`` (a number field given ``true``), or None."""
+    if isinstance(v, bool):
+        return path
+    if isinstance(v, (list, tuple)):
+        for i, item in enumerate(v):
+            found = _bool_in(item, f"{path}.{i}" if path else str(i))
+            if found is not None:
+                return found
+    return None
 
 
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, validate_default=True)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_booleans(cls, v: Any) -> Any:
+        """No field of the scenario is a boolean: ``true`` is never taken as the number 1."""
+        where = _bool_in(v)
+        if where is not None:
+            raise ValueError(f"must be a number, not a boolean{f' (item {where})' if where else ''}")
+        return v
 
 
 class Horizon(_Model):
@@ -59,7 +92,7 @@ class Ego(_Model):
     length: Size = 4.5
     width: Size = 1.8
     wheelbase: Annotated[float, Field(gt=0.5, le=20.0, description="L [m]")] = 2.7
-    steering_lag: Annotated[float, Field(gt=0.0, le=2.0, description="Delta T of eq. (11) [s]")] = 0.2
+    steering_lag: Annotated[float, Field(ge=MIN_STEERING_LAG, le=2.0, description="Delta T of eq. (11) [s]")] = 0.2
     accel_limits: tuple[float, float] = Field((-1.0, 1.0), description="[a_min, a_max] [m/s^2]")
     steering_limits: tuple[float, float] = Field(
         (-0.55, 0.55), description="[delta_min, delta_max] of the steering command [rad]"
@@ -129,8 +162,10 @@ class Obstacle(_Model):
     position: Point
     heading: Angle = 0.0
     speed: Speed = 0.0
-    trajectory: list[tuple[float, Coord, Coord, Angle]] | None = Field(
-        None, min_length=2, max_length=2000, description="[[t, x, y, heading], ...] with t [s] increasing"
+    trajectory: list[tuple[Time, Coord, Coord, Angle]] | None = Field(
+        None, min_length=2, max_length=2000,
+        description=(f"[[t, x, y, heading], ...] with t [s] increasing, at least {MIN_TRAJECTORY_DT:g} s apart, "
+                     f"at most {MAX_TRAJECTORY_SPEED:g} m/s between two poses"),
     )
     length: Size = Field(description="full extent along the heading [m]")
     width: Size = Field(description="full extent across the heading [m]")
@@ -166,6 +201,15 @@ class Obstacle(_Model):
             times = [p[0] for p in self.trajectory]
             if any(not math.isfinite(t) for t in times) or any(b <= a for a, b in itertools.pairwise(times)):
                 raise ValueError("trajectory times must be finite and strictly increasing")
+            for i, (p, q) in enumerate(itertools.pairwise(self.trajectory)):
+                dt = q[0] - p[0]
+                if dt < MIN_TRAJECTORY_DT:
+                    raise ValueError(f"trajectory times {i} and {i + 1} are {dt:.3g} s apart; "
+                                     f"at least {MIN_TRAJECTORY_DT:g} s")
+                speed = math.hypot(q[1] - p[1], q[2] - p[2]) / dt
+                if speed > MAX_TRAJECTORY_SPEED:
+                    raise ValueError(f"trajectory poses {i} and {i + 1} imply {speed:.3g} m/s; "
+                                     f"at most {MAX_TRAJECTORY_SPEED:g} m/s")
         return self
 
     @property
@@ -232,6 +276,25 @@ class RoadMap(_Model):
     road_edges: list[list[Point]] = Field(default_factory=list, max_length=200)
 
 
+_KIND_C = {"type": "number", "minimum": 0.0, "maximum": 10000.0}
+SEVERITY_TABLE_SCHEMA: dict[str, Any] = {
+    "description": "severity constant C per kind: a preset name, {'preset': name, kind: C, ...}, or every kind",
+    "anyOf": [
+        {"type": "string", "enum": list(SEVERITY_PRESETS), "title": "Preset name"},
+        {"type": "object", "title": "Preset with overrides",
+         "properties": {"preset": {"type": "string", "enum": list(SEVERITY_PRESETS)},
+                        **{k.value: _KIND_C for k in ObstacleKind}},
+         "required": ["preset"], "additionalProperties": False},
+        {"type": "object", "title": "Every kind",
+         "properties": {k.value: _KIND_C for k in ObstacleKind},
+         "required": [k.value for k in ObstacleKind], "additionalProperties": False},
+    ],
+}
+"""What ``severity_table`` accepts, for the published schema (the validator below decides)."""
+SeverityTable = Annotated[dict[ObstacleKind, Annotated[float, Field(ge=0.0, le=10000.0)]],
+                          WithJsonSchema(SEVERITY_TABLE_SCHEMA, mode="validation")]
+
+
 class Scenario(_Model):
     """A planning scenario (the file format, schema_version 1)."""
 
@@ -240,7 +303,7 @@ class Scenario(_Model):
     description: str = Field("", max_length=20000)
     horizon: Horizon = Field(default_factory=Horizon)  # type: ignore[arg-type]
     ego: Ego
-    severity_table: dict[ObstacleKind, Annotated[float, Field(ge=0.0, le=10000.0)]] = Field(
+    severity_table: SeverityTable = Field(
         description="severity constant C per kind; a preset name, or {'preset': name, kind: C, ...}, fills it"
     )
     obstacles: list[Obstacle] = Field(default_factory=list, max_length=1000)
@@ -258,6 +321,9 @@ class Scenario(_Model):
                 raise ValueError(f"unknown preset {name!r}; known: {', '.join(SEVERITY_PRESETS)}")
             v = {**SEVERITY_PRESETS[name], **{k: c for k, c in v.items() if k != "preset"}}
         if isinstance(v, dict):
+            for k, c in v.items():
+                if isinstance(c, bool):
+                    raise ValueError(f"{k}: must be a number, not a boolean")
             missing = [k.value for k in ObstacleKind if k.value not in v and k not in v]
             if missing:
                 raise ValueError(
@@ -265,6 +331,17 @@ class Scenario(_Model):
                     "or start from a preset ({'preset': 'setting_1', ...})"
                 )
         return v
+
+    @model_validator(mode="after")
+    def _lag_resolved(self) -> Self:
+        """Eq. (11) must be integrable on the control grid (see :data:`LAG_STEPS`)."""
+        dt = self.horizon.dt
+        if dt > LAG_STEPS * self.ego.steering_lag:
+            raise ValueError(
+                f"ego.steering_lag: {self.ego.steering_lag:g} s is too short for control intervals of {dt:g} s "
+                f"(horizon.duration / horizon.steps); at least dt / {LAG_STEPS:g} = {dt / LAG_STEPS:.3g} s, "
+                "or use more steps")
+        return self
 
     @model_validator(mode="after")
     def _unique_ids(self) -> Self:
@@ -300,9 +377,10 @@ def validation_problems(err: ValidationError) -> list[tuple[str, str]]:
     for e in err.errors(include_url=False):
         msg = e["msg"].removeprefix("Value error, ")
         path = _loc(tuple(e["loc"]))
-        if msg.startswith("obstacles.") and ":" in msg:  # a path raised from a model validator
+        head = msg.split(":", 1)[0]
+        if ":" in msg and " " not in head and "." in head:  # a path raised from a model validator
             sub, msg = msg.split(":", 1)
-            path, msg = sub, msg.strip()
+            path, msg = ".".join(p for p in (path, sub) if p), msg.strip()
         out.append((path, msg))
     return out
 

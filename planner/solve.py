@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from planner.errors import CapacityError
 from planner.evaluate import (
     footprint_of,
     obstacle_geometry,
@@ -73,7 +74,7 @@ def _bucket(n: int) -> int:
     for b in _SLOT_BUCKETS:
         if n <= b:
             return b
-    raise ValueError(f"{n} obstacles of one shape exceed the largest compiled problem ({_SLOT_BUCKETS[-1]})")
+    raise CapacityError(f"{n} obstacles of one shape exceed the largest compiled problem ({_SLOT_BUCKETS[-1]})")
 
 
 class ProblemCache:

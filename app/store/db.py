@@ -15,8 +15,12 @@ from sqlalchemy.engine import make_url
 MIGRATIONS = Path(__file__).resolve().parents[1] / "migrations"
 
 
-def make_engine(url: str) -> Engine:
+def make_engine(url: str, connect_timeout_s: int = 5) -> Engine:
     """An engine for ``url``; for SQLite the file's folder is created and WAL mode switched on.
+
+    A database server (PostgreSQL) that does not answer fails a request after ``connect_timeout_s``
+    (connecting, or waiting for a pooled connection) instead of hanging it; connections are checked
+    before use (``pool_pre_ping``), so the service recovers by itself once the server is back.
 
     SQLite connections run with ``journal_mode=WAL``, ``synchronous=FULL`` (a commit is on disk
     before it returns), foreign keys on and a busy timeout; every transaction starts with
@@ -24,7 +28,8 @@ def make_engine(url: str) -> Engine:
     """
     u = make_url(url)
     if u.get_backend_name() != "sqlite":
-        return create_engine(u, pool_pre_ping=True)
+        args: dict[str, Any] = {"connect_timeout": connect_timeout_s} if u.get_backend_name() == "postgresql" else {}
+        return create_engine(u, pool_pre_ping=True, pool_timeout=connect_timeout_s, connect_args=args)
     if u.database and u.database != ":memory:":
         Path(u.database).expanduser().parent.mkdir(parents=True, exist_ok=True)
     engine = create_engine(u, connect_args={"check_same_thread": False, "timeout": 30})

@@ -32,6 +32,8 @@ log = logging.getLogger(__name__)
 
 BUILTIN_PREFIX = "builtin-"
 _ID_RE = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
+MAX_INT = 2**31 - 1
+"""Largest revision number or offset an INTEGER column holds (SQLite and PostgreSQL alike)."""
 
 
 class StoreError(Exception):
@@ -138,9 +140,10 @@ class ScenarioStore:
             self._load_builtins(Path(builtins_dir))
 
     @classmethod
-    def open(cls, url: str, builtins_dir: Path | None = None, run_migrations: bool = True) -> ScenarioStore:
+    def open(cls, url: str, builtins_dir: Path | None = None, run_migrations: bool = True,
+             connect_timeout_s: int = 5) -> ScenarioStore:
         """Connect to ``url`` and (by default) create or migrate its schema."""
-        engine = make_engine(url)
+        engine = make_engine(url, connect_timeout_s)
         if run_migrations:
             migrate(engine)
         return cls(engine, builtins_dir)
@@ -187,6 +190,7 @@ class ScenarioStore:
 
     def list(self, deleted: bool = False, limit: int = 1000, offset: int = 0) -> builtins.list[StoredScenario]:
         """Built-ins first, then saved scenarios newest first; ``deleted=True``: only deleted ones."""
+        offset = min(max(0, offset), MAX_INT)
         first: builtins.list[StoredScenario] = []
         if not deleted:
             first = [self._builtin(sid, with_scenario=False) for sid in self._builtins]
@@ -218,6 +222,8 @@ class ScenarioStore:
             row = conn.execute(select(scenarios).where(scenarios.c.id == scenario_id)).mappings().first()
             if row is None or (row["deleted_at"] is not None and not include_deleted):
                 raise NotFound(self._missing(scenario_id, row))
+            if revision is not None and not 1 <= revision <= MAX_INT:
+                raise NotFound(f"scenario {scenario_id} has no revision {revision} (head is {row['head_revision']})")
             rev = row["head_revision"] if revision is None else revision
             r = conn.execute(
                 select(revisions).where(revisions.c.scenario_id == scenario_id, revisions.c.revision == rev)
@@ -267,6 +273,8 @@ class ScenarioStore:
         body, sha = _encode(scenario)
         now = _now()
         new = base_revision + 1
+        if not 1 <= base_revision < MAX_INT:
+            raise RevisionConflict(scenario_id, base_revision, self.get(scenario_id).head_revision)
         with self._tx() as conn:
             res = conn.execute(
                 update(scenarios)

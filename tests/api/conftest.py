@@ -41,9 +41,10 @@ def deep(d: dict[str, Any]) -> dict[str, Any]:
 
 
 def without_timing(result: dict[str, Any]) -> dict[str, Any]:
-    """A plan result without its wall-clock timings (the only part that may differ between runs)."""
+    """A plan result without its wall-clock timings and its plan_id (the only parts that differ between answers)."""
     out = deep(result)
     out.pop("timing", None)
+    out.pop("plan_id", None)
     return out
 
 

@@ -122,10 +122,11 @@ async def test_plan_a_scenario_body_equals_the_library_call(client: httpx.AsyncC
     assert r.headers["x-csplan-cache"] == "miss"
     got = r.json()
     assert r.headers["content-encoding"] == "gzip"  # large results are compressed for clients that accept it
-    assert set(got) == set(plan(parse_scenario(body), options=APP_OPTIONS).to_dict())
+    assert set(got) == set(plan(parse_scenario(body), options=APP_OPTIONS).to_dict()) | {"plan_id"}
     assert without_timing(got) == library_plan(body)
     again = await client.post("/api/plan", json=body)
-    assert again.headers["x-csplan-cache"] == "hit" and again.json() == got
+    assert again.headers["x-csplan-cache"] == "hit" and without_timing(again.json()) == without_timing(got)
+    assert again.json()["timing"] == got["timing"] and again.json()["plan_id"] != got["plan_id"]
 
 
 async def test_plan_a_library_reference_with_overrides(client: httpx.AsyncClient) -> None:
@@ -208,7 +209,7 @@ async def test_twenty_simultaneous_plans_answered_and_one_more_gets_503(tmp_path
     async with Client(make_settings(tmp_path, workers=2, queue_limit=18, retry_after_s=3)) as c:
         pool = c._transport.app.state.pool  # type: ignore[attr-defined]
         refused = threading.Event()
-        real_submit, real_plan = pool.submit, pool.plan_fn
+        real_submit, real_plan = pool.submit_with_info, pool.plan_fn
 
         def submit(*args: Any, **kw: Any) -> Any:
             try:
@@ -221,7 +222,7 @@ async def test_twenty_simultaneous_plans_answered_and_one_more_gets_503(tmp_path
             refused.wait(60)
             return real_plan(*args)
 
-        pool.submit, pool.plan_fn = submit, gated_plan
+        pool.submit_with_info, pool.plan_fn = submit, gated_plan
         t0 = time.perf_counter()
         responses = await asyncio.gather(*(c.post("/api/plan", json=b) for b in bodies))
         elapsed = time.perf_counter() - t0

@@ -11,8 +11,10 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
 
 from app.api.deps import PoolDep, StoreDep
-from app.schemas import HealthOut, VersionOut
+from app.errors import db_error_text
+from app.schemas import ErrorOut, HealthOut, VersionOut
 from app.store.db import current_revision
+from planner.kernel import kernel_status
 from planner.scenario import SCHEMA_VERSION
 
 router = APIRouter(tags=["meta"])
@@ -36,22 +38,28 @@ def solver_status() -> str:
         return f"unavailable: {err}"
 
 
-@router.get("/health", summary="Liveness: database reachable, solver available", response_model=HealthOut,
-            responses={503: {"model": HealthOut, "description": "database or solver unavailable"}})
+@router.get("/health", operation_id="health", summary="Liveness: which part is up and which is down",
+            response_model=HealthOut,
+            responses={503: {"model": HealthOut, "description": "the database or the solver is unavailable"}})
 async def health(store: StoreDep, pool: PoolDep) -> JSONResponse:
+    """``database``, ``solver``: ``ok`` or what is wrong (503 then); ``kernel``: how the severity is
+    evaluated (``c ...`` compiled kernels, or ``sx (reason)``: CasADi's SX fallback, slower but equal);
+    ``pool``: plans running, queued and cached."""
     try:
         await run_in_threadpool(store.ping)
         db = "ok"
-    except Exception as err:  # noqa: BLE001
-        db = f"unreachable: {type(err).__name__}"
+    except Exception as err:  # noqa: BLE001 - health must report, not raise
+        db = f"unreachable: {db_error_text(err)}"
     solver = solver_status()
     ok = db == "ok" and solver == "ok"
     stats = asdict(pool.stats())
-    body = HealthOut(status="ok" if ok else "degraded", database=db, solver=solver, pool=stats)
+    body = HealthOut(status="ok" if ok else "degraded", database=db, solver=solver, kernel=kernel_status(),
+                     pool=stats)
     return JSONResponse(body.model_dump(), status_code=200 if ok else 503)
 
 
-@router.get("/version", summary="Versions of the service, API, schema and solver", response_model=VersionOut)
+@router.get("/version", operation_id="version", summary="Versions of the service, API, schema and solver",
+            response_model=VersionOut, responses={503: {"model": ErrorOut, "description": "the database is down"}})
 def version_route(store: StoreDep) -> VersionOut:
     return VersionOut(
         name="csplan", version=_version("csplan"), api_version=API_VERSION, scenario_schema_version=SCHEMA_VERSION,

@@ -8,6 +8,10 @@ from fastapi import APIRouter, Body, Path, Query, Response, status
 
 from app.api.deps import SettingsDep, StoreDep
 from app.schemas import (
+    BODY_ERRORS,
+    MAX_DB_INT,
+    QUERY_ERRORS,
+    WRITE_ERRORS,
     ConflictOut,
     ErrorOut,
     PutBody,
@@ -17,9 +21,9 @@ from app.schemas import (
     ScenarioList,
     ScenarioRecord,
     ScenarioSummary,
-    ValidationErrorOut,
     WrappedScenario,
 )
+from app.security import WriteGuard
 from app.service import check_scenario
 from app.store import StoredScenario
 
@@ -28,8 +32,9 @@ router = APIRouter(prefix="/scenarios", tags=["scenarios"])
 IdPath = Path(description="scenario id (generated; built-ins are builtin-<file name>)", max_length=80)
 Responses = dict[int | str, dict[str, Any]]
 NOT_FOUND: Responses = {404: {"model": ErrorOut, "description": "unknown or deleted id"}}
-READ_ONLY: Responses = {403: {"model": ErrorOut, "description": "built-in scenarios are read-only"}}
-INVALID: Responses = {422: {"model": ValidationErrorOut}, 413: {"model": ErrorOut}}
+DB_DOWN: Responses = {503: {"model": ErrorOut, "description": "the database is unavailable (see Retry-After)"}}
+READS: Responses = {**QUERY_ERRORS, **DB_DOWN}
+WRITES: Responses = {**WRITE_ERRORS, **DB_DOWN}
 
 
 def _summary(s: StoredScenario) -> ScenarioSummary:
@@ -47,12 +52,13 @@ def _record(s: StoredScenario) -> ScenarioRecord:
     )
 
 
-@router.get("", summary="List the library", response_model=ScenarioList)
+@router.get("", operation_id="list_scenarios", summary="List the library", response_model=ScenarioList,
+            responses={**READS})
 def list_scenarios(
     store: StoreDep,
     deleted: bool = Query(False, description="true: list only the deleted scenarios (to undo a delete)"),
     limit: int = Query(100, ge=1, le=1000),
-    offset: int = Query(0, ge=0),
+    offset: int = Query(0, ge=0, le=MAX_DB_INT),
 ) -> ScenarioList:
     """Built-ins (read-only, from ``scenarios/``) first, then saved scenarios, newest first."""
     items = store.list(deleted=deleted, limit=limit, offset=offset)
@@ -60,8 +66,9 @@ def list_scenarios(
                         limit=limit, offset=offset)
 
 
-@router.post("", summary="Save a new scenario (revision 1)", status_code=status.HTTP_201_CREATED,
-             response_model=ScenarioRecord, responses={**INVALID})
+@router.post("", operation_id="create_scenario", summary="Save a new scenario (revision 1)",
+             status_code=status.HTTP_201_CREATED, response_model=ScenarioRecord, dependencies=[WriteGuard],
+             responses={**BODY_ERRORS, **WRITES})
 def create_scenario(body: Annotated[SaveBody, Body()], response: Response, store: StoreDep,
                     settings: SettingsDep) -> ScenarioRecord:
     """Body: a scenario, or ``{"scenario": ...}``. The id is generated (never taken from the name)."""
@@ -72,17 +79,18 @@ def create_scenario(body: Annotated[SaveBody, Body()], response: Response, store
     return _record(saved)
 
 
-@router.get("/{scenario_id}", summary="One scenario, at its head or a given revision",
-            response_model=ScenarioRecord, responses={**NOT_FOUND})
+@router.get("/{scenario_id}", operation_id="get_scenario", summary="One scenario, at its head or a given revision",
+            response_model=ScenarioRecord, responses={**NOT_FOUND, **READS})
 def get_scenario(store: StoreDep, scenario_id: str = IdPath,
-                 revision: int | None = Query(None, ge=1, description="default: the head revision"),
+                 revision: int | None = Query(None, ge=1, le=MAX_DB_INT, description="default: the head revision"),
                  include_deleted: bool = Query(False, description="true: a deleted one too (look before undo)"),
                  ) -> ScenarioRecord:
     return _record(store.get(scenario_id, revision, include_deleted=include_deleted))
 
 
-@router.put("/{scenario_id}", summary="Save a new revision", response_model=ScenarioRecord,
-            responses={**NOT_FOUND, **READ_ONLY, **INVALID,
+@router.put("/{scenario_id}", operation_id="update_scenario", summary="Save a new revision",
+            response_model=ScenarioRecord, dependencies=[WriteGuard],
+            responses={**NOT_FOUND, **BODY_ERRORS, **WRITES,
                        409: {"model": ConflictOut, "description": "base_revision is not the head any more"}})
 def put_scenario(body: PutBody, store: StoreDep, settings: SettingsDep,
                  scenario_id: str = IdPath) -> ScenarioRecord:
@@ -92,22 +100,24 @@ def put_scenario(body: PutBody, store: StoreDep, settings: SettingsDep,
     return _record(store.put(scenario_id, body.scenario, body.base_revision))
 
 
-@router.delete("/{scenario_id}", summary="Soft-delete (undo with POST .../undelete)", response_model=ScenarioRecord,
-               responses={**NOT_FOUND, **READ_ONLY})
+@router.delete("/{scenario_id}", operation_id="delete_scenario", summary="Soft-delete (undo with POST .../undelete)",
+               response_model=ScenarioRecord, dependencies=[WriteGuard],
+               responses={**NOT_FOUND, **QUERY_ERRORS, **WRITES})
 def delete_scenario(store: StoreDep, scenario_id: str = IdPath) -> ScenarioRecord:
     """The scenario leaves the list but keeps every revision; ``GET /api/scenarios?deleted=true``
     lists deleted ones."""
     return _record(store.delete(scenario_id))
 
 
-@router.post("/{scenario_id}/undelete", summary="Undo a delete", response_model=ScenarioRecord,
-             responses={**NOT_FOUND, **READ_ONLY})
+@router.post("/{scenario_id}/undelete", operation_id="undelete_scenario", summary="Undo a delete",
+             response_model=ScenarioRecord, dependencies=[WriteGuard],
+             responses={**NOT_FOUND, **QUERY_ERRORS, **WRITES})
 def undelete_scenario(store: StoreDep, scenario_id: str = IdPath) -> ScenarioRecord:
     return _record(store.undelete(scenario_id))
 
 
-@router.get("/{scenario_id}/revisions", summary="Every revision, newest first", response_model=RevisionList,
-            responses={**NOT_FOUND})
+@router.get("/{scenario_id}/revisions", operation_id="list_revisions", summary="Every revision, newest first",
+            response_model=RevisionList, responses={**NOT_FOUND, **READS})
 def list_revisions(store: StoreDep, scenario_id: str = IdPath) -> RevisionList:
     revs = store.revisions(scenario_id)
     return RevisionList(id=scenario_id, items=[RevisionOut(revision=r.revision, created_at=r.created_at,

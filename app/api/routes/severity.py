@@ -10,7 +10,7 @@ from fastapi.responses import JSONResponse, Response
 
 from app.api.deps import SettingsDep
 from app.pool import PoolFull
-from app.schemas import ErrorOut, PresetOut, SeverityMap, SeverityMapRequest, ValidationErrorOut
+from app.schemas import BODY_ERRORS, ErrorOut, PresetOut, SeverityMap, SeverityMapRequest
 from app.service import COLOUR_MAP, severity_grid, severity_png
 from planner.presets import PRESET_DESCRIPTIONS, SEVERITY_PRESETS
 
@@ -19,12 +19,13 @@ router = APIRouter(tags=["severity"])
 
 @router.post(
     "/severity-map",
+    operation_id="severity_map",
     summary="Total collision severity on a grid (eq. 6 summed over obstacles)",
     response_model=SeverityMap,
     responses={
-        200: {"content": {"image/png": {}}, "description": "JSON grid, or with ?format=png a colour image"},
-        413: {"model": ErrorOut},
-        422: {"model": ValidationErrorOut, "description": "invalid body or too many grid points"},
+        200: {"content": {"image/png": {"schema": {"type": "string", "format": "binary"}}},
+              "description": "JSON grid, or with ?format=png a colour image"},
+        **BODY_ERRORS,
         503: {"model": ErrorOut, "description": "too many maps being computed (see Retry-After)"},
     },
 )
@@ -60,7 +61,8 @@ async def severity_map_route(
         state.maps_admitted -= 1
 
 
-@router.get("/severity-presets", summary="Table 1 of the paper: severity constants C, settings 1 and 2",
+@router.get("/severity-presets", operation_id="severity_presets",
+            summary="Table 1 of the paper: severity constants C, settings 1 and 2",
             response_model=dict[str, PresetOut])
 def presets_route() -> dict[str, PresetOut]:
     """Kinds missing from Table 1 (bicycle, truck, tree, unknown) are completed by analogy,
