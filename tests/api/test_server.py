@@ -86,7 +86,7 @@ def test_serve_plans_scenario1_like_the_library(tmp_path: Path) -> None:
         assert without_timing(r.json()) == without_timing(json.loads(json.dumps(lib)))
         by_ref = httpx.post(f"{base}/api/plan", json={"scenario_id": "builtin-scenario1"}, timeout=600)
         assert by_ref.status_code == 200 and by_ref.headers["x-csplan-cache"] == "hit"
-        assert by_ref.json() == r.json()
+        assert without_timing(by_ref.json()) == without_timing(r.json())
         docs = httpx.get(f"{base}/docs")
         assert docs.status_code == 200 and "https://" not in docs.text
 

@@ -1,0 +1,72 @@
+"""Property-based tests of the live OpenAPI schema (schemathesis): every operation, generated
+requests (valid ones and, for the negative mode, invalid ones), and the checks that the server
+never answers 5xx, that every status it answers is documented, and that every answer conforms to
+the documented schema. Deterministic (derandomized, no example database), with bounded examples.
+
+The server runs with small service limits (the schema publishes them, so the generated scenarios
+respect them) and CasADi's SX severity functions on a private problem cache: plans stay cheap and
+no C kernel is compiled per generated obstacle layout.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from pathlib import Path
+from typing import Any
+
+import schemathesis
+from fastapi import FastAPI
+from hypothesis import HealthCheck
+from hypothesis import settings as hyp_settings
+from schemathesis.checks import not_a_server_error
+from schemathesis.specs.openapi.checks import (
+    content_type_conformance,
+    response_schema_conformance,
+    status_code_conformance,
+)
+
+from app.main import create_app
+from planner import PlannerOptions, PlanResult, Scenario, plan
+from planner.solve import ProblemCache
+from tests.api.conftest import make_settings
+
+CHECKS = [not_a_server_error, status_code_conformance, content_type_conformance, response_schema_conformance]
+FUZZ_LIMITS = {"max_obstacles": 4, "max_steps": 24, "max_duration_s": 4.0, "max_grid_cells": 4000}
+
+
+@asynccontextmanager
+async def _cheap_planner(app: FastAPI) -> AsyncIterator[None]:
+    """While the fuzzed app runs: SX severity functions and a problem cache of its own."""
+    cache = ProblemCache()
+
+    def plan_fn(scenario: Scenario, previous: PlanResult | None, options: PlannerOptions) -> PlanResult:
+        return plan(scenario, previous=previous, options=options, cache=cache)
+
+    app.state.pool.plan_fn = plan_fn
+    before = os.environ.get("CSPLAN_KERNEL")
+    os.environ["CSPLAN_KERNEL"] = "sx"
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop("CSPLAN_KERNEL", None)
+        else:
+            os.environ["CSPLAN_KERNEL"] = before
+
+
+# schemathesis' lazy fixture loader does not run on pytest 9, so the app is built at import (cheap:
+# no database or pool until the first request starts its lifespan, in a temporary folder)
+_TMP = Path(tempfile.mkdtemp(prefix="csplan-fuzz-"))
+APP = create_app(make_settings(_TMP, plan_budget_s=3.0, queue_limit=64, limits=FUZZ_LIMITS),
+                 extra_lifespans=[_cheap_planner])
+schema = schemathesis.openapi.from_asgi("/api/openapi.json", APP)
+
+
+@schema.parametrize()
+@hyp_settings(max_examples=20, derandomize=True, database=None, deadline=None,
+              suppress_health_check=list(HealthCheck))
+def test_every_operation_answers_as_documented(case: Any) -> None:
+    case.call_and_validate(checks=CHECKS)
