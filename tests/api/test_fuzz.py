@@ -29,11 +29,12 @@ from schemathesis.specs.openapi.checks import (
 )
 
 from app.main import create_app
-from planner import PlannerOptions, PlanResult, Scenario, plan
+from planner import PlannerOptions, PlanResult, Scenario, parse_scenario, plan
 from planner.solve import ProblemCache
-from tests.api.conftest import make_settings
+from tests.api.conftest import make_settings, street
 
 CHECKS = [not_a_server_error, status_code_conformance, content_type_conformance, response_schema_conformance]
+LIBRARY_IDS: list[str] = []  # a saved scenario and a built-in, filled when the app starts
 FUZZ_LIMITS = {"max_obstacles": 4, "max_steps": 24, "max_duration_s": 4.0, "max_grid_cells": 4000}
 
 
@@ -46,6 +47,8 @@ async def _cheap_planner(app: FastAPI) -> AsyncIterator[None]:
         return plan(scenario, previous=previous, options=options, cache=cache)
 
     app.state.pool.plan_fn = plan_fn
+    saved = app.state.store.save(parse_scenario(street(y=1.0, name="fuzz target")))
+    LIBRARY_IDS[:] = [saved.id, "builtin-scenario1"]
     before = os.environ.get("CSPLAN_KERNEL")
     os.environ["CSPLAN_KERNEL"] = "sx"
     try:
@@ -69,4 +72,18 @@ schema = schemathesis.openapi.from_asgi("/api/openapi.json", APP)
 @hyp_settings(max_examples=20, derandomize=True, database=None, deadline=None,
               suppress_health_check=list(HealthCheck))
 def test_every_operation_answers_as_documented(case: Any) -> None:
+    _aim_at_the_library(case)
     case.call_and_validate(checks=CHECKS)
+
+
+def _aim_at_the_library(case: Any) -> None:
+    """Random ids only reach the 404 branch: point generated scenario ids at real ones (a saved
+    scenario or a built-in, chosen by the generated id) so that revisions, offsets and edits of
+    existing scenarios are fuzzed too."""
+    if not LIBRARY_IDS:  # the first request starts the app
+        case.call()
+    params = case.path_parameters or {}
+    if "scenario_id" in params:
+        params["scenario_id"] = LIBRARY_IDS[len(str(params["scenario_id"])) % 2]
+    if isinstance(case.body, dict) and isinstance(case.body.get("scenario_id"), str):
+        case.body["scenario_id"] = LIBRARY_IDS[len(case.body["scenario_id"]) % 2]
