@@ -33,7 +33,7 @@ def db_error_text(err: BaseException) -> str:
 
 def _is_json(content_type: str | None) -> bool:
     if not content_type:
-        return True  # FastAPI reads a body without a content type as JSON
+        return False  # FastAPI (strict_content_type) does not read a body without a content type as JSON
     media = content_type.split(";", 1)[0].strip().lower()
     return media == "application/json" or (media.startswith("application/") and media.endswith("+json"))
 
@@ -86,7 +86,9 @@ def install_error_handlers(app: FastAPI) -> None:
         if (request.method in ("POST", "PUT", "PATCH") and not _is_json(content_type)
                 and any(tuple(e.get("loc", ()))[:1] == ("body",) for e in exc.errors())):
             return JSONResponse({"detail": f"send the body as JSON with 'Content-Type: application/json' "
-                                           f"(this request said {content_type!r})"}, status_code=415)
+                                           f"(this request said {content_type!r})" if content_type else
+                                           "send the body as JSON with 'Content-Type: application/json' "
+                                           "(this request had no Content-Type)"}, status_code=415)
         return JSONResponse({"detail": validation_items(list(exc.errors()))}, status_code=422)
 
     @app.exception_handler(UnknownPlan)

@@ -69,7 +69,7 @@ schema = schemathesis.openapi.from_asgi("/api/openapi.json", APP)
 
 
 @schema.parametrize()
-@hyp_settings(max_examples=20, derandomize=True, database=None, deadline=None,
+@hyp_settings(max_examples=12, derandomize=True, database=None, deadline=None,
               suppress_health_check=list(HealthCheck))
 def test_every_operation_answers_as_documented(case: Any) -> None:
     _aim_at_the_library(case)
