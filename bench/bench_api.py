@@ -1,0 +1,120 @@
+"""API throughput benchmark: a plan over HTTP against the same plan in-process, and eight
+different plans sent at once against eight plans' CPU time divided by the cores.
+
+Runs ``csplan serve`` twice: with the old sizing (``CSPLAN_PLANNER_WORKERS=1``: every plan one
+thread) and with the pool sharing the cores (``0``, the default). The result cache is off so every
+request is solved. Writes ``bench/api_results.json``::
+
+    .venv/bin/python bench/bench_api.py
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+from app.pool import usable_cores
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from bench._serve import ROOT, serve  # noqa: E402
+from planner import PlannerOptions, Scenario, load_scenario, plan
+
+SCENARIO = ROOT / "scenarios" / "scenario2.json"
+
+
+def variants(n: int) -> list[Scenario]:
+    """``n`` different scenarios: scenario 2 with its first moving obstacle shifted 0.2 m at a time."""
+    base = load_scenario(SCENARIO)
+    out = []
+    for i in range(n):
+        d = base.to_json_dict()
+        o = d["obstacles"][-1]
+        o["position"] = [o["position"][0], o["position"][1] + 0.2 * i]
+        out.append(Scenario.model_validate(d))
+    return out
+
+
+def in_process(scenarios: list[Scenario], repeats: int) -> dict[str, Any]:
+    opts = PlannerOptions(workers=usable_cores())
+    plan(scenarios[0], options=opts)  # build once
+    walls, cpus = [], []
+    for _ in range(repeats):
+        t, c = time.perf_counter(), time.process_time()
+        plan(scenarios[0], options=opts)
+        walls.append(time.perf_counter() - t)
+        cpus.append(time.process_time() - c)
+    cpu_each = []
+    for sc in scenarios:  # CPU of each of the concurrent batch's plans, one after another
+        c = time.process_time()
+        plan(sc, options=opts)
+        cpu_each.append(time.process_time() - c)
+    return {"plan_median_ms": 1000 * statistics.median(walls), "plan_cpu_median_ms": 1000 * statistics.median(cpus),
+            "batch_cpu_s": sum(cpu_each), "repeats": repeats}
+
+
+async def over_http(base: str, scenarios: list[Scenario], repeats: int) -> dict[str, Any]:
+    bodies = [sc.to_json_dict() for sc in scenarios]
+    async with httpx.AsyncClient(base_url=base, timeout=600) as c:
+        await c.post("/api/plan", json=bodies[0])  # build once
+        walls = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            r = await c.post("/api/plan", json=bodies[0])
+            walls.append(time.perf_counter() - t)
+            assert r.status_code == 200, r.text
+        t = time.perf_counter()
+        answers = await asyncio.gather(*(c.post("/api/plan", json=b) for b in bodies))
+        batch = time.perf_counter() - t
+        assert all(a.status_code == 200 for a in answers), [a.status_code for a in answers]
+        server_ms = [a.json()["timing"]["total_s"] * 1000 for a in answers]
+    return {"plan_median_ms": 1000 * statistics.median(walls), "batch_wall_s": batch,
+            "batch_server_plan_median_ms": statistics.median(server_ms)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--batch", type=int, default=8)
+    ap.add_argument("--out", type=Path, default=ROOT / "bench" / "api_results.json")
+    args = ap.parse_args()
+    cores = usable_cores()
+    scenarios = variants(args.batch)
+    local = in_process(scenarios, args.repeats)
+    print(f"in-process: plan {local['plan_median_ms']:.0f} ms (CPU {local['plan_cpu_median_ms']:.0f} ms); "
+          f"{args.batch} plans' CPU {local['batch_cpu_s']:.2f} s / {cores} cores "
+          f"= {local['batch_cpu_s'] / cores:.2f} s")
+    runs = {}
+    for label, planner_workers in (("one_thread_per_plan", "1"), ("shared_cores", "0")):
+        env = {"CSPLAN_WORKERS": str(cores), "CSPLAN_PLANNER_WORKERS": planner_workers, "CSPLAN_PLAN_CACHE_TTL_S": "0",
+               "CSPLAN_QUEUE_LIMIT": "64"}
+        with serve(**env) as base:
+            got = asyncio.run(over_http(base, scenarios, args.repeats))
+        got["http_overhead_ms"] = got["plan_median_ms"] - local["plan_median_ms"]
+        got["batch_vs_cpu_over_cores"] = got["batch_wall_s"] / (local["batch_cpu_s"] / cores)
+        runs[label] = got
+        print(f"{label}: plan over HTTP {got['plan_median_ms']:.0f} ms (+{got['http_overhead_ms']:.0f} ms); "
+              f"{args.batch} at once {got['batch_wall_s']:.2f} s = {got['batch_vs_cpu_over_cores']:.2f} x CPU/cores")
+    out = {"machine": {"cores": cores, "python": platform.python_version(), "load_avg_1m": _load()},
+           "scenario": SCENARIO.name, "in_process": local, "http": runs}
+    args.out.write_text(json.dumps(out, indent=2) + "\n")
+    print(f"wrote {args.out}")
+
+
+def _load() -> float | None:
+    try:
+        return float(Path("/proc/loadavg").read_text().split()[0])
+    except OSError:
+        return None
+
+
+if __name__ == "__main__":
+    main()
