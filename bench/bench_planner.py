@@ -20,7 +20,7 @@ from planner import PlannerOptions, load_scenario, plan
 from planner.kernel import _build, symbolic_kernels
 from planner.ocp import CompiledProblem, sample_cost_function
 from planner.seeds import make_seeds
-from planner.solve import DEFAULT_CACHE, _local_solve, _resimulate, transcribe
+from planner.solve import DEFAULT_CACHE, local_solve, resimulate, transcribe
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ["scenario1.json", "scenario2.json", "scenario2_child.json"]
@@ -65,10 +65,10 @@ def bench_scenario(name: str, repeats: int, build_repeats: int, workers: int) ->
     warm = _time(lambda: plan(moved, previous=base, options=opts), repeats)
     seed = make_seeds(sc, tr.obstacles)[0]
     p1 = prob.pack(tr.params, (1.0, opts.regularisation, opts.regularisation))
-    w0 = _resimulate(prob, tr, seed.controls)
-    local = _time(lambda: _local_solve(prob, tr, p1, w0, tr.ubg, 60.0), repeats)
+    w0 = resimulate(prob, tr, seed.controls)
+    local = _time(lambda: local_solve(prob, tr, p1, w0, tr.ubg, 60.0), repeats)
     prob_sx = CompiledProblem(tr.key, opts.ipopt, kernel="sx")  # the same solve on CasADi's SX machine
-    local_sx = _time(lambda: _local_solve(prob_sx, tr, p1, w0, tr.ubg, 60.0), max(3, repeats // 2))
+    local_sx = _time(lambda: local_solve(prob_sx, tr, p1, w0, tr.ubg, 60.0), max(3, repeats // 2))
     return {
         "scenario": name,
         "key": tr.key.__dict__,

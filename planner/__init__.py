@@ -1,13 +1,15 @@
 """csplan's numerical core: the minimum-collision-severity planner of Wang & Gerdts.
 
-Entry points: :func:`load_scenario`, :func:`plan` and :meth:`PlanResult.to_dict`.
+Entry points: :func:`load_scenario`, :func:`plan` (:func:`follow` for live drags) and
+:meth:`PlanResult.to_dict`.
 No web, viser or database imports here.
 """
 
 from planner.errors import CapacityError, PlannerError, ScenarioError
 from planner.result import Candidate, PlanResult, SeverityProfile, Trajectory
 from planner.scenario import Obstacle, Scenario, load_scenario, parse_scenario, save_scenario
-from planner.solve import PlannerOptions, plan
+from planner.options import PlannerOptions
+from planner.pipeline import follow, plan
 
 __all__ = [
     "CapacityError",
@@ -20,6 +22,7 @@ __all__ = [
     "ScenarioError",
     "SeverityProfile",
     "Trajectory",
+    "follow",
     "load_scenario",
     "parse_scenario",
     "plan",

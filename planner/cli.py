@@ -11,7 +11,8 @@ from planner.errors import PlannerError, ScenarioError
 from planner.presets import SEVERITY_PRESETS
 from planner.result import PlanResult
 from planner.scenario import Scenario, load_scenario
-from planner.solve import PlannerOptions, plan
+from planner.options import PlannerOptions
+from planner.pipeline import plan
 
 
 def _summary(scenario: Scenario, result: PlanResult) -> str:

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.problem import initial_state, j1_quadrature, reachable_distance
 from planner.scenario import Ego, Obstacle, Scenario
 from planner.severity import SHAPE_ELLIPSE, SHAPE_RECTANGLE, Footprint, obstacle_severity
 from planner.vehicle import simulate
@@ -62,21 +63,21 @@ def obstacle_samples(obstacle: Obstacle, t: np.ndarray) -> np.ndarray:
     return np.stack([x, y, np.cos(h), np.sin(h), vx, vy], axis=-1)
 
 
-def relevant_obstacles(scenario: Scenario, footprint: Footprint) -> list[Obstacle]:
+def relevant_obstacles(scenario: Scenario, footprint: Footprint, keep_zero_severity: bool = False) -> list[Obstacle]:
     """Obstacles that can contribute to J1 within the horizon (the others add < 1e-16 each).
 
     An obstacle is dropped when, at every quadrature time, its reach circle cannot meet the disc
-    the ego footprint can reach from its start with its largest speed, or when its C is 0.
+    the ego footprint can reach from its start with its largest speed, or when its C is 0 (unless
+    ``keep_zero_severity``: a sweep over C keeps such obstacles so the problem keeps its structure).
     """
     ego = scenario.ego
     T = scenario.horizon.duration
-    vmax = ego.speed + max(ego.accel_limits[1], 0.0) * T
-    ego_reach = vmax * T + max(abs(o) for o in footprint.offsets) + 1.0
+    ego_reach = reachable_distance(ego, scenario.horizon) + max(abs(o) for o in footprint.offsets) + 1.0
     t = np.linspace(0.0, T, 4 * scenario.horizon.steps + 1)
     p0 = np.asarray(ego.position)
     keep = []
     for o in scenario.obstacles:
-        if scenario.severity_value(o) == 0.0:
+        if scenario.severity_value(o) == 0.0 and not keep_zero_severity:
             continue
         x, y, *_ = o.states(t)
         dist = np.hypot(x - p0[0], y - p0[1])
@@ -110,8 +111,7 @@ def fine_states(
     h = scenario.horizon.dt
     n = controls.shape[0]
     fine_u = np.repeat(controls, per_interval, axis=0)
-    x0 = np.array([*ego.position, ego.heading, ego.speed, ego.steering])
-    xs = simulate(x0, fine_u, h / per_interval, ego.wheelbase, ego.steering_lag, substeps=1)
+    xs = simulate(initial_state(ego), fine_u, h / per_interval, ego.wheelbase, ego.steering_lag, substeps=1)
     t = np.linspace(0.0, n * h, n * per_interval + 1)
     return t, xs
 
@@ -122,8 +122,7 @@ def fine_j1(scenario: Scenario, controls: np.ndarray, per_interval: int = 10) ->
     total = np.zeros_like(t)
     for cs in severity_along(scenario, t, xs).values():
         total += cs * cs
-    h = t[1] - t[0]
-    return float(h / 3 * (total[0] + total[-1] + 4 * total[1:-1:2].sum() + 2 * total[2:-1:2].sum()))
+    return float(j1_quadrature(total, t[1] - t[0], rule="simpson"))
 
 
 def severity_field(

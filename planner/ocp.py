@@ -30,14 +30,15 @@ import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import casadi as ca
 import numpy as np
 
 from planner.kernel import N_POSE, Kernels, compiled_kernels
+from planner.problem import j1_quadrature, j2, trapezoid_weights
 from planner.severity import SHAPE_ELLIPSE, SHAPE_RECTANGLE, obstacle_severity
-from planner.vehicle import NU, NX, lateral_acceleration, rk4_function
+from planner.vehicle import ACCEL, NU, NX, SPEED, STEERING, STEERING_CMD, lateral_acceleration, rk4_function
 
 # The deadline/iteration-cap callback runs in Python, so each call takes the GIL and, with another
 # busy Python thread in the process, can wait for the interpreter's switch interval; calling it
@@ -46,9 +47,49 @@ from planner.vehicle import NU, NX, lateral_acceleration, rk4_function
 # CasADi's Ctrl-C check (casadi::pythoncheckinterrupted, before every function evaluation) takes
 # the GIL on the main thread only.
 CALLBACK_STEP = 5
-N_GLOBAL = 10  # h, L, DeltaT, s1, s2, s_a, w_sev, w_steer, w_acc, g1 (J1-row scale)
 SLOT_STATIC = 4  # a, b, d, C
 SLOT_DYNAMIC = 6  # xc, yc, cos, sin, vx, vy
+
+
+class Globals(NamedTuple):
+    """The scalar parameters at the head of the parameter vector, by name (numbers or symbols).
+
+    ``h`` control interval [s], ``wheelbase`` L [m], ``steering_lag`` Delta T [s]; the scales
+    ``s1`` (J1), ``s2`` (J2) and ``s_a`` (integral of a^2); the objective weights ``w_sev``,
+    ``w_steer``, ``w_acc``; ``g1`` the scale of the J1 constraint row of eq. (16).
+    """
+
+    h: Any
+    wheelbase: Any
+    steering_lag: Any
+    s1: Any
+    s2: Any
+    s_a: Any
+    w_sev: Any
+    w_steer: Any
+    w_acc: Any
+    g1: Any
+
+    @staticmethod
+    def of(vector: Any) -> Globals:
+        return Globals(*(vector[i] for i in range(N_GLOBAL)))
+
+
+N_GLOBAL = len(Globals._fields)
+
+
+@dataclass(frozen=True)
+class ConstraintLayout:
+    """Where each kind of row sits in the constraint vector g of a :class:`CompiledProblem`."""
+
+    continuity: slice  # x_{j+1} - RK4(x_j, u), NX rows per sub-step
+    lateral: slice  # lateral acceleration at nodes 1..NM (path constraint)
+    j1: int  # g1 * J1, the row of eq. (16)
+
+    @staticmethod
+    def of(n_nodes: int) -> ConstraintLayout:
+        nm = n_nodes - 1
+        return ConstraintLayout(slice(0, NX * nm), slice(NX * nm, NX * nm + nm), NX * nm + nm)
 
 
 @dataclass(frozen=True)
@@ -175,9 +216,8 @@ class CompiledProblem:
         self.n_w = NX * (nm + 1) + NU * key.steps
         self.n_g = NX * nm + nm + 1
         self.n_p = N_GLOBAL + key.n_points + SLOT_STATIC * key.n_slots + SLOT_DYNAMIC * key.n_slots * (nm + 1)
-        weights = np.ones(nm + 1)
-        weights[[0, -1]] = 0.5
-        self._weights = weights  # trapezoid weights of the J1 quadrature (times the sample step)
+        self.layout = ConstraintLayout.of(self.n_nodes)
+        self._weights = trapezoid_weights(nm + 1)  # of the J1 quadrature, eq. (12)
         sample_cost = sample_cost_function(key)
         kern = None if kernel == "sx" else compiled_kernels((key.n_ellipse, key.n_rect, key.n_points), sample_cost)
         self._derivatives: dict[str, ca.Function] = {}
@@ -192,15 +232,17 @@ class CompiledProblem:
         self._idle["cold"].append(self._new_instance("cold"))
 
     def _dynamics(self, X: Any, U: Any, glob: Any) -> tuple[Any, Any, Any]:
-        """Continuity residuals, lateral accelerations and the control terms of the objective."""
+        """Continuity residuals, lateral accelerations and the control terms of the objective.
+
+        The control terms are J2 of eq. (15) and the same integral of a^2, weighted and scaled.
+        """
         m, nm = self.key.substeps, self.n_nodes - 1
-        h, wheelbase, lag = glob[0], glob[1], glob[2]
-        s2, sa, w_steer, w_acc = glob[4], glob[5], glob[7], glob[8]
+        g = Globals.of(glob)
         u_nodes = ca.repmat(U, m, 1).reshape((NU, nm))  # control of node j is U[:, j // m]
-        xn = rk4_function(1).map(nm)(X[:, :nm], u_nodes, ca.vertcat(wheelbase, lag), h / m)
+        xn = rk4_function(1).map(nm)(X[:, :nm], u_nodes, ca.vertcat(g.wheelbase, g.steering_lag), g.h / m)
         continuity = ca.vec(xn - X[:, 1:])
-        lateral = ca.vec(lateral_acceleration(X[3, 1:], X[4, 1:], wheelbase))
-        controls = w_steer * s2 * h * ca.sumsqr(U[1, :]) + w_acc * sa * h * ca.sumsqr(U[0, :])
+        lateral = ca.vec(lateral_acceleration(X[SPEED, 1:], X[STEERING, 1:], g.wheelbase))
+        controls = g.w_steer * g.s2 * j2(U[STEERING_CMD, :], g.h) + g.w_acc * g.s_a * j2(U[ACCEL, :], g.h)
         return continuity, lateral, controls
 
     def _split_p(self, p: Any) -> tuple[Any, Any, Any, Any]:
@@ -216,10 +258,11 @@ class CompiledProblem:
         U = ca.SX.sym("U", NU, self.key.steps)
         p = ca.SX.sym("p", self.n_p)
         glob, offs, static, dyn = self._split_p(p)
-        hs = glob[0] / self.key.substeps
-        s1, w_sev, g1 = glob[3], glob[6], glob[9]
+        g = Globals.of(glob)
+        hs = g.h / self.key.substeps
+        s1, w_sev, g1 = g.s1, g.w_sev, g.g1
         cost = sample_cost.map(self.n_nodes)(X, offs, static, dyn)
-        j1 = hs * ca.dot(ca.DM(self._weights), cost.T)
+        j1 = j1_quadrature(cost, hs)
         continuity, lateral, controls = self._dynamics(X, U, glob)
         w = ca.vertcat(ca.vec(X), ca.vec(U))
         nlp = {"x": w, "p": p, "f": w_sev * s1 * j1 + controls, "g": ca.vertcat(continuity, lateral, g1 * j1)}
@@ -256,14 +299,15 @@ class CompiledProblem:
         lam_f = ca.MX.sym("lam_f")
         lam_g = ca.MX.sym("lam_g", self.n_g)
         glob, offs, static, dyn = self._split_p(p)
-        hs = glob[0] / self.key.substeps
-        s1, w_sev, g1 = glob[3], glob[6], glob[9]
+        g = Globals.of(glob)
+        hs = g.h / self.key.substeps
+        s1, w_sev, g1 = g.s1, g.w_sev, g.g1
         X = ca.reshape(w[: NX * nn], NX, nn)
         args = (X, offs, static, dyn)
         wts = ca.DM(self._weights)
 
         def j1_of(c_row: ca.MX) -> ca.MX:
-            return hs * ca.mtimes(c_row, wts)
+            return j1_quadrature(c_row, hs)
 
         def dj1_dw(grad: ca.MX) -> ca.MX:  # (4, nn) pose gradients -> (n_w, 1)
             scaled = grad * ca.repmat(hs * wts.T, N_POSE, 1)
@@ -340,8 +384,8 @@ class CompiledProblem:
         ``weights`` = (w_sev, w_steer, w_acc); ``j1_row_scale`` multiplies the J1 row of g, so
         the bound of eq. (16) can be given as 1 and IPOPT's constraint tolerance is relative.
         """
-        glob = [params.dt, params.wheelbase, params.steering_lag, params.j1_scale, params.j2_scale,
-                params.accel_scale, *weights, j1_row_scale]
+        glob = list(Globals(params.dt, params.wheelbase, params.steering_lag, params.j1_scale, params.j2_scale,
+                            params.accel_scale, *weights, j1_row_scale))
         static = params.slots.static.reshape(-1)  # slot-major: a, b, d, C per slot
         dyn = params.slots.dynamic.reshape(self.n_nodes, -1)  # node-major: (slot, field) per node
         return np.concatenate([glob, params.offsets, static, dyn.reshape(-1)])

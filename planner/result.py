@@ -1,7 +1,12 @@
-"""The plan result: plain numpy arrays and numbers, serialisable to JSON (``to_dict``)."""
+"""The plan result: plain numpy arrays and numbers, serialisable to JSON (``to_dict``).
+
+Results are immutable once built: the dataclasses are frozen and their arrays read-only, so a
+service can hand one result to every caller (and keep it as a warm start) without copies.
+"""
 
 from __future__ import annotations
 
+import json
 from collections.abc import Hashable
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -16,7 +21,14 @@ def _list(a: np.ndarray) -> list[float]:
     return [float(v) for v in np.asarray(a, dtype=float).reshape(-1)]
 
 
-@dataclass
+def _frozen(a: np.ndarray) -> np.ndarray:
+    """A read-only float copy of ``a``."""
+    out = np.array(a, dtype=float)
+    out.setflags(write=False)
+    return out
+
+
+@dataclass(frozen=True)
 class Trajectory:
     """States at the N + 1 nodes and the piecewise-constant controls of the N intervals.
 
@@ -27,6 +39,10 @@ class Trajectory:
     t: np.ndarray
     states: np.ndarray  # (N + 1, 5)
     controls: np.ndarray  # (N, 2)
+
+    def __post_init__(self) -> None:
+        for name in ("t", "states", "controls"):
+            object.__setattr__(self, name, _frozen(getattr(self, name)))
 
     def to_dict(self) -> dict[str, list[float]]:
         s, u = self.states, self.controls
@@ -61,8 +77,12 @@ class WarmStart:
     lam_g: np.ndarray
     lam_x: np.ndarray
 
+    def __post_init__(self) -> None:
+        for name in ("w", "lam_g", "lam_x"):
+            object.__setattr__(self, name, _frozen(getattr(self, name)))
 
-@dataclass
+
+@dataclass(frozen=True)
 class Candidate:
     """One start of the level-1 global search and where the local solver took it."""
 
@@ -87,12 +107,16 @@ class Candidate:
         return d
 
 
-@dataclass
+@dataclass(frozen=True)
 class SeverityProfile:
     """cs_i(t) of eq. (6) along the final plan (not squared), per obstacle id, and their sum."""
 
     t: np.ndarray
     by_obstacle: dict[str, np.ndarray]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "t", _frozen(self.t))
+        object.__setattr__(self, "by_obstacle", {k: _frozen(v) for k, v in self.by_obstacle.items()})
 
     @property
     def total(self) -> np.ndarray:
@@ -115,7 +139,7 @@ class SeverityProfile:
         }
 
 
-@dataclass
+@dataclass(frozen=True)
 class PlanResult:
     """What :func:`planner.plan` returns."""
 
@@ -159,5 +183,5 @@ class PlanResult:
             "severity": self.severity.to_dict(),
             "candidates": [c.to_dict(with_candidate_trajectories) for c in self.candidates],
             "timing": {k: float(v) for k, v in self.timing.items()},
-            "info": self.info,
+            "info": json.loads(json.dumps(self.info)),  # a copy: the caller may change it
         }

@@ -19,6 +19,8 @@ STATE_NAMES = ("x", "y", "heading", "speed", "steering")
 CONTROL_NAMES = ("accel", "steering_cmd")
 NX = len(STATE_NAMES)
 NU = len(CONTROL_NAMES)
+X, Y, HEADING, SPEED, STEERING = range(NX)  # state columns
+ACCEL, STEERING_CMD = range(NU)  # control columns
 
 
 def bicycle_rhs(state: Any, control: Any, wheelbase: Any, steering_lag: Any) -> list[Any]:

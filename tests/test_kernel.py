@@ -11,7 +11,7 @@ import pytest
 from planner import PlannerOptions
 from planner.ocp import CompiledProblem
 from planner.seeds import make_seeds
-from planner.solve import _local_solve, _resimulate, transcribe
+from planner.solve import local_solve, resimulate, transcribe
 from tests.conftest import street
 
 OBSTACLES = [
@@ -34,7 +34,7 @@ def test_compiled_nlp_functions_equal_the_sx_ones() -> None:
     assert (compiled.kernel, symbolic.kernel) == ("c", "sx")
     p = compiled.pack(tr.params, (1.0, 0.3, 0.2), 0.7)
     rng = np.random.default_rng(3)
-    w = _resimulate(compiled, tr, make_seeds(sc, tr.obstacles)[1].controls)
+    w = resimulate(compiled, tr, make_seeds(sc, tr.obstacles)[1].controls)
     w = w + rng.normal(scale=0.05, size=w.size)  # off the dynamics, so every term is active
     lam_g = rng.normal(size=compiled.n_g)
     with compiled.checkout(60) as sc_c, symbolic.checkout(60) as sc_s:
@@ -60,8 +60,8 @@ def test_compiled_and_sx_solves_agree() -> None:
     for kernel in ("auto", "sx"):
         prob = CompiledProblem(tr.key, kernel=kernel)
         p = prob.pack(tr.params, (1.0, opts.regularisation, opts.regularisation))
-        w0 = _resimulate(prob, tr, make_seeds(sc, tr.obstacles)[0].controls)
-        results.append(_local_solve(prob, tr, p, w0, tr.ubg, 60.0))
+        w0 = resimulate(prob, tr, make_seeds(sc, tr.obstacles)[0].controls)
+        results.append(local_solve(prob, tr, p, w0, tr.ubg, 60.0))
     a, b = results
     assert a.iterations == b.iterations
     assert a.J1 == pytest.approx(b.J1, rel=1e-6)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -10,9 +11,9 @@ import pytest
 from planner import PlannerOptions, PlanResult, Scenario, plan
 from planner.evaluate import fine_j1
 from planner.ocp import CALLBACK_STEP
-from planner.solve import DEFAULT_CACHE, _local_solve, _resimulate, transcribe
+from planner.solve import DEFAULT_CACHE, local_solve, resimulate, transcribe
 from planner.vehicle import simulate
-from tests.conftest import street
+from tests.conftest import GENEROUS, street
 
 PEDESTRIAN_AHEAD = [{"id": "ped", "kind": "pedestrian", "position": [14.0, 0.3], "fuzziness": 0.5}]
 CAR_AND_PEDESTRIAN = [
@@ -36,11 +37,24 @@ def test_level2_keeps_severity_bound_and_lowers_steering(scenario1: Scenario, pl
 
 
 def test_best_candidate_is_level1(plan1: PlanResult) -> None:
-    assert len(plan1.candidates) >= 8
-    seeds = {c.seed for c in plan1.candidates}
+    assert plan1.info["method"] == "global" and plan1.info["phase"] == "converged"
+    assert min(c.J1 for c in plan1.candidates) == pytest.approx(plan1.J1_level1, rel=1e-9)
+    stage = plan1.info["global_stage"]
+    assert stage["profiles_evaluated"] >= 1000  # thousands of profiles, not eleven seeds
+    assert 1 <= len(plan1.candidates) == stage["refined_classes"] <= PlannerOptions().refine_classes
+    assert all(c.seed.startswith("global_") for c in plan1.candidates)
+
+
+def test_multistart_starts_every_manoeuvre_seed(scenario1: Scenario, plan1: PlanResult) -> None:
+    """The first planner stays selectable and finds the same J1* on the paper's scenario 1."""
+    first = plan(scenario1, options=dataclasses.replace(GENEROUS, method="multistart"))
+    assert first.info["method"] == "multistart" and "global_stage" not in first.info
+    assert len(first.candidates) >= 8
+    seeds = {c.seed for c in first.candidates}
     assert {"straight", "brake"} <= seeds
     assert any(s.startswith("swerve_left") for s in seeds) and any(s.startswith("swerve_right") for s in seeds)
-    assert min(c.J1 for c in plan1.candidates) == pytest.approx(plan1.J1_level1, rel=1e-9)
+    assert min(c.J1 for c in first.candidates) == pytest.approx(first.J1_level1, rel=1e-9)
+    assert plan1.J1_level1 <= first.J1_level1 * (1 + 1e-3)
 
 
 @pytest.mark.parametrize("level", ["level1", "level2"])
@@ -71,7 +85,7 @@ def test_no_tunnelling_through_a_thin_pedestrian_with_point_footprint(x_ped: flo
     tr = transcribe(sc, opts)
     prob = DEFAULT_CACHE.get(tr.key, opts.ipopt)
     controls = np.zeros((60, 2))
-    w = _resimulate(prob, tr, controls)
+    w = resimulate(prob, tr, controls)
     j1 = float(prob.j1_function(w, prob.pack(tr.params, (1.0, 0.0, 0.0)))[0])
     fine = fine_j1(sc, controls, per_interval=10)
     assert fine > 1000.0  # a real hit: C^2 V^2 over the crossing time
@@ -128,7 +142,10 @@ def test_warm_replan_after_moving_an_obstacle() -> None:
     cold = plan(moved)
     assert any(c.seed.startswith("previous_") for c in warm.candidates)
     assert warm.status in ("optimal", "acceptable")
-    assert warm.J1_level1 <= cold.J1_level1 * 1.05 + 1e-6
+    # J1 ~ 0 on both: the tie-breaking regularisation may trade a tiny J1 (relative to its scale,
+    # one interval of full contact) for smoother controls
+    j1_ref = transcribe(moved, PlannerOptions()).j1_ref
+    assert warm.J1_level1 <= cold.J1_level1 * 1.05 + 1e-6 * j1_ref
 
 
 def test_warm_replan_restarts_from_distinct_minima_with_few_iterations() -> None:
@@ -137,8 +154,11 @@ def test_warm_replan_restarts_from_distinct_minima_with_few_iterations() -> None
     moved = sc.model_copy(deep=True)
     moved.obstacles[1].position = (14.0, 2.3)  # the pedestrian, 30 cm closer to the road
     warm = plan(moved, previous=first)
-    names = [c.seed for c in warm.candidates]
-    assert all(n.startswith("previous_") for n in names), names
+    # the previous minima restart warm; the global stage adds only classes that beat all of them
+    names = [c.seed for c in warm.candidates if c.seed.startswith("previous_")]
+    others = [c.seed for c in warm.candidates if not c.seed.startswith("previous_")]
+    assert all(n.startswith("global_") for n in others), others
+    assert len(others) <= PlannerOptions().refine_classes
     assert 1 <= len(names) <= PlannerOptions().warm_starts
     by_name = {c.seed: c for c in first.candidates}
     origins = [by_name[n.removeprefix("previous_")] for n in names]  # each restarts a first-plan minimum
@@ -146,7 +166,7 @@ def test_warm_replan_restarts_from_distinct_minima_with_few_iterations() -> None
     for i in range(len(paths)):  # one start per manoeuvre class (paths 25 cm apart or more)
         for j in range(i):
             assert np.max(np.linalg.norm(paths[i] - paths[j], axis=1)) >= 0.25
-    assert all(c.iterations <= PlannerOptions().warm_iterations for c in warm.candidates)
+    assert all(c.iterations <= PlannerOptions().warm_iterations for c in warm.candidates if c.seed in names)
     assert warm.warm_level2 is not None
     assert warm.J1_level2 <= (warm.J1_level1 + warm.info["epsilon_abs"]) * (1 + 1e-4)
 
@@ -163,26 +183,27 @@ def test_parallel_starts_equal_sequential_ones() -> None:
     np.testing.assert_allclose(par.level2.controls, seq.level2.controls, atol=1e-9)
 
 
-def test_iteration_cap_stops_a_local_solve() -> None:
+def test_iteration_cap_stops_alocal_solve() -> None:
     sc = street(CAR_AND_PEDESTRIAN)
     opts = PlannerOptions()
     tr = transcribe(sc, opts)
     prob = DEFAULT_CACHE.get(tr.key, opts.ipopt)
     p = prob.pack(tr.params, (1.0, opts.regularisation, opts.regularisation))
-    w0 = _resimulate(prob, tr, np.zeros((sc.horizon.steps, 2)))
-    full = _local_solve(prob, tr, p, w0, tr.ubg, 30.0)
+    w0 = resimulate(prob, tr, np.zeros((sc.horizon.steps, 2)))
+    full = local_solve(prob, tr, p, w0, tr.ubg, 30.0)
     assert full.iterations > CALLBACK_STEP and full.status in ("optimal", "acceptable")
-    sol = _local_solve(prob, tr, p, w0, tr.ubg, 30.0, max_iter=CALLBACK_STEP)
+    sol = local_solve(prob, tr, p, w0, tr.ubg, 30.0, max_iter=CALLBACK_STEP)
     assert sol.iterations == CALLBACK_STEP  # caps are checked every CALLBACK_STEP iterations
     assert sol.status == "best_effort" and sol.capped
 
 
 def test_previous_plan_of_another_structure_joins_the_seeds() -> None:
+    multistart = PlannerOptions(method="multistart")
     sc = street(CAR_AND_PEDESTRIAN)
-    first = plan(sc)
+    first = plan(sc, options=multistart)
     more = street([*CAR_AND_PEDESTRIAN, {"id": "ped2", "kind": "pedestrian", "position": [18.0, -2.5]},
                    {"id": "ped3", "kind": "pedestrian", "position": [19.0, -2.5]}])
-    res = plan(more, previous=first)
+    res = plan(more, previous=first, options=multistart)
     names = {c.seed for c in res.candidates}
     assert {"previous_level1", "previous_level2", "straight", "brake"} <= names
     assert res.status in ("optimal", "acceptable")

@@ -1,0 +1,55 @@
+"""Numerical settings of the planner (not part of the scenario): one frozen dataclass."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Literal
+
+if TYPE_CHECKING:
+    from planner.global_stage import GlobalStageOptions
+
+Method = Literal["global", "multistart"]
+
+
+@dataclass(frozen=True)
+class PlannerOptions:
+    """Numerical settings of :func:`planner.plan` and :func:`planner.follow`."""
+
+    method: Method = "global"
+    """"global": a batched global stage evaluates thousands of control profiles and only the best
+    profile of each of the most promising manoeuvre classes is refined by a local solve.
+    "multistart": the first planner, a two-phase multi-start over the manoeuvre seeds of
+    :mod:`planner.seeds` (kept for comparison in ``bench/``)."""
+    time_budget_s: float = 10.0
+    """Wall time for one plan [s]; past it the best plan found so far is returned (best_effort)."""
+    workers: int = 2
+    """Threads for the level-1 local solves (CasADi releases the GIL while IPOPT runs)."""
+    refine_classes: int = 3
+    """method "global": the best profiles of this many distinct manoeuvre classes are refined."""
+    global_stage: GlobalStageOptions | None = None
+    """method "global": the settings of the global stage (None: its defaults)."""
+    max_seeds: int = 12
+    """method "multistart": the number of manoeuvre seeds."""
+    warm_starts: int = 4
+    """A re-plan with ``previous`` restarts from this many of its distinct local minima."""
+    warm_iterations: int = 15
+    """Iterations a warm restart may take in the first phase of the search."""
+    screen_iterations: int = 10
+    """method "multistart": iterations a cold start may take in the first phase of the search."""
+    refine_best: int = 2
+    """method "multistart": this many of the best distinct unfinished starts are solved to convergence."""
+    follow_iterations: int = 5
+    """:func:`planner.follow`: iterations of the single warm local solve of a live drag."""
+    sample_spacing: float = 0.35
+    """Largest ego travel [m] between two samples of the J1 quadrature (chooses M)."""
+    samples_per_feature: float = 8.0
+    """At least this many samples across the narrowest obstacle (no tunnelling)."""
+    max_substeps: int = 12
+    epsilon_floor: float = 1e-6
+    """Absolute floor of epsilon in units of the J1 scale (C_ref^2 V_ref^2 dt)."""
+    regularisation: float = 1e-4
+    """Weight of the steering/acceleration terms that break ties where the leading cost is flat."""
+    keep_zero_severity: bool = False
+    """Keep obstacles whose C is 0 in the problem (their slots stay; sweeps over C need that so the
+    compiled problem stays the same across the grid); by default they are pruned."""
+    ipopt: dict[str, Any] = field(default_factory=dict)

@@ -1,0 +1,463 @@
+"""The two-level planner of Wang & Gerdts: :func:`plan`, and :func:`follow` for live drags.
+
+:func:`plan` runs the stages a reader expects, each one small function below:
+
+1. **set-up** (:func:`_begin`): the scenario is transcribed onto its compiled problem (built once
+   per structure, then only its parameters change);
+2. **level-1 starts**: method "global" evaluates thousands of control profiles in one batched
+   global stage (:mod:`planner.global_stage`) and keeps the best profile of each distinct manoeuvre
+   class (:mod:`planner.manoeuvre`); method "multistart" (the first planner) takes the manoeuvre
+   seeds of :mod:`planner.seeds`.  A previous plan of the same structure adds its distinct minima
+   as primal-dual warm starts;
+3. **level-1 refinement**: local solves of OCP1, eq. (12) subject to (7)–(11), (13), (14);
+4. **level 2**: the least steering effort, eq. (15), among paths with J1 <= J1* + eps, eq. (16),
+   from the best level-1 path;
+5. **the result**: an immutable :class:`planner.result.PlanResult` with the severity report.
+
+Neither function raises for numerical trouble: a local solver failure or the end of the wall-time
+budget still returns the best feasible path found (status ``best_effort``), and ``failed`` only
+when nothing feasible exists.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from planner.evaluate import fine_states, severity_along
+from planner.ocp import CompiledProblem
+from planner.options import PlannerOptions
+from planner.problem import severity_bound
+from planner.result import STATUS_ORDER, Candidate, PlanResult, SeverityProfile, Status, WarmStart
+from planner.scenario import Scenario
+from planner.seeds import Seed, make_seeds
+from planner.solve import (
+    DEFAULT_CACHE,
+    LocalSolution,
+    ProblemCache,
+    ProgressFn,
+    Transcription,
+    j1_of,
+    lateral_ok,
+    local_solve,
+    map_threads,
+    resimulate,
+    trajectory_of,
+    transcribe,
+)
+
+PHASE_CONVERGED = "converged"
+PHASE_FOLLOWING = "following"
+SAME_PATH_M = 0.25  # [m] two local minima closer than this everywhere are one path
+
+
+@dataclass(frozen=True)
+class Start:
+    """One start of the level-1 search: an initial decision vector, with multipliers when warm."""
+
+    name: str
+    w0: np.ndarray
+    lam: tuple[np.ndarray, np.ndarray] | None = None
+    mode: str = "cold"  # see planner.ocp.START_MODES
+
+
+@dataclass(frozen=True)
+class _Run:
+    """What every stage of one :func:`plan` call needs: the problem, its parameters, the clock."""
+
+    scenario: Scenario
+    options: PlannerOptions
+    tr: Transcription
+    prob: CompiledProblem
+    p1: np.ndarray  # parameters of level 1
+    t_start: float
+    deadline: float
+    build_s: float
+
+    def remaining(self) -> float:
+        return self.deadline - time.perf_counter()
+
+    def solve(self, w0: np.ndarray, lam: tuple[np.ndarray, np.ndarray] | None = None, mode: str | None = None,
+              max_iter: int | None = None, p: np.ndarray | None = None,
+              ubg: np.ndarray | None = None) -> LocalSolution | None:
+        """A local solve within the remaining budget, or ``None`` when the budget is spent."""
+        remaining = self.remaining()
+        if remaining <= 0.01:
+            return None
+        return local_solve(self.prob, self.tr, self.p1 if p is None else p, w0,
+                           self.tr.ubg if ubg is None else ubg, remaining, lam, mode, max_iter)
+
+
+def _same_path(a: np.ndarray, b: np.ndarray, tol: float = SAME_PATH_M) -> bool:
+    return bool(np.max(np.hypot(a[:, 0] - b[:, 0], a[:, 1] - b[:, 1])) < tol)
+
+
+# --------------------------------------------------------------------------- 1. set-up
+
+
+def _begin(scenario: Scenario, options: PlannerOptions, cache: ProblemCache) -> _Run:
+    t_start = time.perf_counter()
+    tr = transcribe(scenario, options)
+    t_build = time.perf_counter()
+    prob = cache.get(tr.key, options.ipopt)
+    build_s = time.perf_counter() - t_build  # building is a one-time cost, not the plan's
+    p1 = prob.pack(tr.params, (1.0, options.regularisation, options.regularisation))
+    return _Run(scenario, options, tr, prob, p1, t_start, t_start + options.time_budget_s + build_s, build_s)
+
+
+# --------------------------------------------------------------------------- 2. level-1 starts
+
+
+def _warm_starts(run: _Run, previous: PlanResult | None) -> list[Start]:
+    """The distinct local minima of ``previous``, best first, as primal-dual warm starts.
+
+    Only a plan of the same compiled problem qualifies (same horizon, sub-steps and slot counts);
+    starts that ended on the same path (within 25 cm) are one manoeuvre class and give one start.
+    The re-plan thus follows every class the previous search found, from where it ended.
+    """
+    if previous is None:
+        return []
+    usable = sorted((c for c in previous.candidates if c.warm is not None and c.warm.key == run.tr.key),
+                    key=lambda c: c.J1)
+    # the minima the previous search finished; the starts it stopped early were judged unpromising
+    finished = [c for c in usable if c.status in ("optimal", "acceptable")]
+    usable = finished or usable
+    kept: list[Candidate] = []
+    for c in usable:
+        if all(not _same_path(c.trajectory.states, k.trajectory.states) for k in kept):
+            kept.append(c)
+    out = []
+    for c in kept[: run.options.warm_starts]:
+        assert c.warm is not None
+        name = c.seed if c.seed.startswith("previous_") else f"previous_{c.seed}"
+        # the ego's initial state may have changed: re-simulate the controls, keep the multipliers
+        w0 = resimulate(run.prob, run.tr, run.prob.split(c.warm.w)[1])
+        mode = "warm" if c.status in ("optimal", "acceptable") else "resume"  # a stopped start resumes
+        out.append(Start(name, w0, (c.warm.lam_g, c.warm.lam_x), mode))
+    return out
+
+
+def _previous_paths(run: _Run, previous: PlanResult | None) -> list[Seed]:
+    """A plan of another structure (e.g. one obstacle more): its two paths are still good guesses."""
+    if previous is None or len(previous.level1.controls) != run.tr.key.steps:
+        return []
+    return [Seed("previous_level1", previous.level1.controls, previous.level1.states),
+            Seed("previous_level2", previous.level2.controls, previous.level2.states)]
+
+
+def _seed_starts(run: _Run, previous: PlanResult | None) -> list[Start]:
+    """Method "multistart": the manoeuvre seeds (and a previous plan's paths) as cold starts."""
+    seeds = _previous_paths(run, previous) + make_seeds(run.scenario, run.tr.obstacles, run.options.max_seeds)
+    return [Start(sd.name, resimulate(run.prob, run.tr, sd.controls)) for sd in seeds]
+
+
+def _global_starts(run: _Run, previous: PlanResult | None, warm: list[Start]) -> tuple[list[Start], dict[str, Any]]:
+    """Method "global": the best profile of each of the most promising manoeuvre classes.
+
+    The global stage ranks every profile by J1 on its own no-tunnelling quadrature.  With warm
+    starts (a re-plan), only classes whose best profile beats every warm start (J1 of its path in
+    the new scenario) are added: a drag that opens a new gap is found, one that does not costs no
+    extra solve.
+    """
+    from planner.global_stage import GlobalStageOptions, global_stage
+
+    extra = [sd.controls for sd in _previous_paths(run, previous)]
+    stage_opts = dataclasses.replace(run.options.global_stage or GlobalStageOptions(),
+                                     extra_profiles=np.asarray(extra) if extra else None)
+    stage = global_stage(run.scenario, stage_opts)
+    info: dict[str, Any] = {"profiles_evaluated": stage.profiles_evaluated, "seconds": stage.seconds,
+                            "classes": stage.classes}
+    bar = min((j1_of(run.prob, run.tr, run.p1, run.prob.split(s.w0)[1]) for s in warm), default=np.inf)
+    starts: list[Start] = []
+    seen: list[np.ndarray] = [run.prob.split(s.w0)[0][:: run.prob.key.substeps] for s in warm]
+    classes: list[Any] = []
+    for rank, prof in enumerate(stage.best):
+        if len(starts) >= run.options.refine_classes:
+            break
+        if prof.manoeuvre in classes or any(_same_path(prof.states, other) for other in seen):
+            continue
+        if warm and j1_of(run.prob, run.tr, run.p1, prof.controls) >= bar:
+            continue
+        seen.append(prof.states)
+        classes.append(prof.manoeuvre)
+        name = f"global_{rank + 1}: {prof.manoeuvre.label} ({prof.source})"
+        starts.append(Start(name, resimulate(run.prob, run.tr, prof.controls)))
+    info["refined_classes"] = len(starts)
+    return starts, info
+
+
+# --------------------------------------------------------------------------- 3. level-1 refinement
+
+
+Solved = tuple[Start, LocalSolution | None]
+
+
+def _rank_distinct(run: _Run, results: list[Solved]) -> list[int]:
+    """Indices of the solved results, lowest J1 first, one per path (the best of those within 25 cm)."""
+    solved = [(i, sol) for i, (_, sol) in enumerate(results) if sol is not None]
+    solved.sort(key=lambda item: item[1].J1)
+    kept: list[tuple[int, np.ndarray]] = []
+    for i, sol in solved:
+        states = run.prob.split(sol.w)[0]
+        if all(not _same_path(states, other) for _, other in kept):
+            kept.append((i, states))
+    return [i for i, _ in kept]
+
+
+def _refine(run: _Run, start: Start, sol: LocalSolution) -> LocalSolution:
+    """Continue a solve stopped by its iteration cap; a full solve from the start if resuming fails."""
+    more = run.solve(sol.w, (sol.lam_g, sol.lam_x), mode="resume")
+    if more is None:
+        return sol
+    spent = sol.iterations + more.iterations
+    if more.status not in ("optimal", "acceptable"):
+        # resuming can fail where the stopped point is poor; a full solve from the start cannot do worse
+        again = run.solve(start.w0, start.lam, start.mode)
+        if again is not None:
+            spent += again.iterations
+            if again.status in ("optimal", "acceptable") or again.J1 < more.J1:
+                more = again
+    return dataclasses.replace(more, iterations=spent)
+
+
+def _search_multistart(run: _Run, starts: list[Start], progress: ProgressFn | None) -> list[Solved]:
+    """Two phases: every start a few iterations, then the best distinct unfinished ones to the end."""
+    opts = run.options
+
+    def screen(start: Start) -> Solved:
+        cap = opts.warm_iterations if start.lam is not None else opts.screen_iterations
+        return start, run.solve(start.w0, start.lam, start.mode, cap)
+
+    results: list[Solved] = map_threads(screen, starts, opts.workers, progress, "level 1: {}/{} starts")
+    best = _rank_distinct(run, results)[: opts.refine_best]
+    unfinished = [i for i in best if results[i][1] is not None and results[i][1].capped]  # type: ignore[union-attr]
+
+    def finish(i: int) -> LocalSolution:
+        start, sol = results[i]
+        assert sol is not None
+        return _refine(run, start, sol)
+
+    for i, sol in zip(unfinished, map_threads(finish, unfinished, opts.workers), strict=True):
+        results[i] = (results[i][0], sol)
+    return results
+
+
+def _no_worse_than_start(run: _Run, start: Start, sol: LocalSolution | None) -> LocalSolution | None:
+    """``sol``, or the start itself where the local solve ended above the start's own J1.
+
+    A barrier method can leave the basin it started in; the start is a feasible path of the same
+    problem, so J1* is never worse than the best start the global stage found (up to what the
+    tie-breaking regularisation of the objective may trade for smoother controls).
+    """
+    if sol is None or start.lam is not None:
+        return sol
+    j1_start = float(run.prob.j1_function(start.w0, run.p1)[0])
+    # the objective's tie-breaking terms may trade up to about ``regularisation * j1_ref`` of J1
+    if sol.J1 <= j1_start + 10.0 * run.options.regularisation * run.tr.j1_ref:
+        return sol
+    n_g, n_w = run.tr.lbg.size, run.tr.lbw.size
+    return LocalSolution("best_effort", f"the local solve ended above its start ({sol.message}); the start is kept",
+                         start.w0, np.zeros(n_g), np.zeros(n_w), j1_start, sol.iterations, sol.seconds)
+
+
+def _search_refine(run: _Run, starts: list[Start], progress: ProgressFn | None) -> list[Solved]:
+    """Every start solved to convergence (warm starts first get ``warm_iterations``, then resume)."""
+    opts = run.options
+
+    def solve(start: Start) -> Solved:
+        if start.lam is None:
+            sol = run.solve(start.w0, start.lam, start.mode)
+        else:
+            sol = run.solve(start.w0, start.lam, start.mode, opts.warm_iterations)
+            sol = _refine(run, start, sol) if sol is not None and sol.capped else sol
+        return start, _no_worse_than_start(run, start, sol)
+
+    return map_threads(solve, starts, opts.workers, progress, "level 1: {}/{} starts")
+
+
+def _candidates(run: _Run, results: list[Solved]) -> tuple[list[Candidate], list[tuple[Candidate, LocalSolution]]]:
+    """Every start as a candidate (skipped ones at their start point); the feasible ones with their solutions."""
+    candidates: list[Candidate] = []
+    feasible: list[tuple[Candidate, LocalSolution]] = []
+    for start, sol in results:
+        if sol is None:
+            j1 = float(run.prob.j1_function(start.w0, run.p1)[0])
+            sol = LocalSolution("best_effort", "not solved: time budget spent", start.w0,
+                                np.zeros(run.tr.lbg.size), np.zeros(run.tr.lbw.size), j1, 0, 0.0)
+        cand = Candidate(start.name, sol.J1, sol.status, sol.iterations, sol.message,
+                         trajectory_of(run.prob, run.tr, sol.w), WarmStart(run.tr.key, sol.w, sol.lam_g, sol.lam_x))
+        candidates.append(cand)
+        if lateral_ok(run.prob, run.tr, sol.w):
+            feasible.append((cand, sol))
+    return candidates, feasible
+
+
+# --------------------------------------------------------------------------- 4. level 2
+
+
+@dataclass(frozen=True)
+class _Level2:
+    w: np.ndarray
+    J1: float
+    status: Status
+    note: str
+    warm: WarmStart | None
+
+
+def _level2(run: _Run, best: LocalSolution, bound: float, previous: PlanResult | None,
+            max_iter: int | None = None) -> _Level2:
+    """OCP2: minimise J2 of eq. (15) subject to eq. (16), ``J1 <= bound``, from the best level-1 path.
+
+    The J1 row of the constraint vector is scaled by ``1 / bound`` so that the bound reads 1 and
+    IPOPT's constraint tolerance is relative.  When the previous plan's level 1 took the same path
+    (within 0.5 m), its level-2 point is the better start.
+    """
+    tr, prob = run.tr, run.prob
+    p2 = prob.pack(tr.params, (0.0, 1.0, run.options.regularisation), 1.0 / bound)
+    w0, lam0 = best.w, (best.lam_g, best.lam_x)
+    prev2 = previous.warm_level2 if previous is not None else None
+    if (previous is not None and prev2 is not None and prev2.key == tr.key
+            and _same_path(previous.level1.states, prob.split(best.w)[0][:: prob.key.substeps], 0.5)):
+        w0, lam0 = resimulate(prob, tr, prob.split(prev2.w)[1]), (prev2.lam_g, prev2.lam_x)
+    sol = run.solve(w0, lam0, "warm", max_iter, p=p2, ubg=tr.with_j1_bound(1.0))
+    if sol is None:
+        return _Level2(best.w, best.J1, "best_effort", "time budget spent before level 2, the level-1 path is used",
+                       None)
+    warm = WarmStart(tr.key, sol.w, sol.lam_g, sol.lam_x)
+    if sol.J1 <= bound * (1 + 1e-4) and lateral_ok(prob, tr, sol.w):
+        note = ""
+        if sol.status == "best_effort":
+            note = f"level 2 stopped early ({sol.message}), its last feasible iterate is used"
+        return _Level2(sol.w, sol.J1, sol.status, note, warm)
+    return _Level2(best.w, best.J1, "best_effort",
+                   f"level 2 did not keep J1 <= J1* + eps (J1 = {sol.J1:.6g} > {bound:.6g}, {sol.message}), "
+                   "the level-1 path is used", warm)
+
+
+# --------------------------------------------------------------------------- 5. the result
+
+
+def _worse(a: Status, b: Status) -> Status:
+    return a if STATUS_ORDER[a] >= STATUS_ORDER[b] else b
+
+
+def _result(run: _Run, status: Status, message: str, j1_star: float, w1: np.ndarray, lvl2: _Level2,
+            candidates: list[Candidate], level1_s: float, level2_s: float, epsilon_abs: float,
+            phase: str, search: dict[str, Any]) -> PlanResult:
+    traj1 = trajectory_of(run.prob, run.tr, w1)
+    traj2 = trajectory_of(run.prob, run.tr, lvl2.w)
+    # severity report on twice the quadrature's sample grid, all obstacles (pruned ones included)
+    t, xs = fine_states(run.scenario, traj2.controls, 2 * run.prob.key.substeps)
+    from planner.problem import j2
+
+    total_s = time.perf_counter() - run.t_start - run.build_s
+    return PlanResult(
+        status=status,
+        message=message,
+        J1_level1=j1_star,
+        level1=traj1,
+        J1_level2=lvl2.J1,
+        J2_level2=j2(traj2.controls[:, 1], run.tr.params.dt),
+        level2=traj2,
+        severity=SeverityProfile(t, severity_along(run.scenario, t, xs)),
+        candidates=candidates,
+        timing={"total_s": total_s, "level1_s": level1_s, "level2_s": level2_s, "build_s": run.build_s,
+                **({"global_stage_s": search["seconds"]} if "seconds" in search else {})},
+        info={
+            "method": run.options.method,
+            "phase": phase,  # "converged": a full plan; "following": one cheap step of a live drag
+            "substeps": run.prob.key.substeps,
+            "kernel": run.prob.kernel,  # "c": compiled severity kernels; "sx": CasADi's SX machine
+            "slots": {"ellipse": run.prob.key.n_ellipse, "rectangle": run.prob.key.n_rect},
+            "planned_obstacles": [o.id for o in run.tr.obstacles],
+            "epsilon_abs": epsilon_abs,  # the slack of eq. (16) used: J1 <= J1* + epsilon_abs
+            **({"global_stage": search} if search else {}),
+        },
+        warm_level2=lvl2.warm,
+    )
+
+
+def _conclude(run: _Run, results: list[Solved], previous: PlanResult | None, level1_s: float,
+              search: dict[str, Any], phase: str, level2_iterations: int | None = None) -> PlanResult:
+    """Stages 4 and 5: the best feasible level-1 minimum, level 2 from it, the result."""
+    candidates, feasible = _candidates(run, results)
+    t2 = time.perf_counter()
+    if not feasible:
+        best_c = min(candidates, key=lambda c: c.J1)
+        w = resimulate(run.prob, run.tr, best_c.trajectory.controls)
+        lvl2 = _Level2(w, best_c.J1, "failed", "", None)
+        return _result(run, "failed",
+                       "no start satisfies the lateral-acceleration limit: the initial state already exceeds it",
+                       best_c.J1, w, lvl2, candidates, level1_s, 0.0, 0.0, phase, search)
+    # best J1; among near-equal ones prefer a converged solution
+    best_c, best = min(feasible, key=lambda cs: (cs[1].J1 * (1 + 1e-9), STATUS_ORDER[cs[1].status]))
+    bound, eps = severity_bound(best.J1, run.scenario.epsilon, run.options.epsilon_floor * run.tr.j1_ref)
+    lvl2 = _level2(run, best, bound, previous, level2_iterations)
+    status = _worse(best.status, lvl2.status)
+    notes = [f"level 1 best of {len(candidates)} starts: {best_c.seed}"] + ([lvl2.note] if lvl2.note else [])
+    if any(sol is None for _, sol in results):
+        status = "best_effort"
+        notes.append("some starts were skipped for the time budget")
+    return _result(run, status, "; ".join(notes), best.J1, best.w, lvl2, candidates, level1_s,
+                   time.perf_counter() - t2, eps, phase, search)
+
+
+# --------------------------------------------------------------------------- the entry points
+
+
+def plan(
+    scenario: Scenario,
+    previous: PlanResult | None = None,
+    options: PlannerOptions | None = None,
+    progress: ProgressFn | None = None,
+    cache: ProblemCache | None = None,
+) -> PlanResult:
+    """Plan the minimum-collision-severity path of ``scenario`` (both levels).
+
+    ``previous``: a plan of a nearby scenario.  When it was planned on the same compiled problem
+    (same horizon and obstacle slots), its distinct finished minima restart from their primal-dual
+    points; otherwise its paths join the starts as guesses.  See the module docstring for the stages.
+    """
+    options = options or PlannerOptions()
+    run = _begin(scenario, options, cache or DEFAULT_CACHE)
+    t1 = time.perf_counter()
+    warm = _warm_starts(run, previous)
+    search: dict[str, Any] = {}
+    if options.method == "multistart":
+        starts = warm or _seed_starts(run, previous)
+        results = _search_multistart(run, starts, progress)
+    else:
+        fresh, search = _global_starts(run, previous, warm)
+        results = _search_refine(run, warm + fresh, progress)
+    return _conclude(run, results, previous, time.perf_counter() - t1, search, PHASE_CONVERGED)
+
+
+def follow(
+    scenario: Scenario,
+    previous: PlanResult,
+    options: PlannerOptions | None = None,
+    cache: ProblemCache | None = None,
+) -> PlanResult:
+    """One cheap step for a live drag: ``previous``'s path, moved a few iterations toward the new optimum.
+
+    Level 1 restarts from the best minimum of ``previous`` (primal-dual warm start, at most
+    ``options.follow_iterations`` iterations), level 2 likewise from ``previous``'s level 2; there
+    is no global search, so the path follows the pointer within its manoeuvre class.  The result
+    says ``info["phase"] == "following"``; when the pointer is released, :func:`plan` gives the
+    converged, global answer.  A ``previous`` of another structure (an obstacle added or removed)
+    has nothing to follow: the full :func:`plan` runs.
+    """
+    options = options or PlannerOptions()
+    run = _begin(scenario, options, cache or DEFAULT_CACHE)
+    warm = _warm_starts(run, previous)[:1]
+    if not warm:
+        return plan(scenario, previous, options, cache=cache)
+    t1 = time.perf_counter()
+    start = warm[0]
+    results: list[Solved] = [(start, run.solve(start.w0, start.lam, start.mode, options.follow_iterations))]
+    return _conclude(run, results, previous, time.perf_counter() - t1, {}, PHASE_FOLLOWING,
+                     level2_iterations=options.follow_iterations)
