@@ -6,10 +6,10 @@ No web, viser or database imports here.
 """
 
 from planner.errors import CapacityError, PlannerError, ScenarioError
-from planner.result import Candidate, PlanResult, SeverityProfile, Trajectory
-from planner.scenario import Obstacle, Scenario, load_scenario, parse_scenario, save_scenario
 from planner.options import PlannerOptions
 from planner.pipeline import follow, plan
+from planner.result import Candidate, PlanResult, SeverityProfile, Trajectory
+from planner.scenario import Obstacle, Scenario, load_scenario, parse_scenario, save_scenario
 
 __all__ = [
     "CapacityError",

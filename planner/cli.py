@@ -8,11 +8,11 @@ import sys
 from pathlib import Path
 
 from planner.errors import PlannerError, ScenarioError
+from planner.options import PlannerOptions
+from planner.pipeline import plan
 from planner.presets import SEVERITY_PRESETS
 from planner.result import PlanResult
 from planner.scenario import Scenario, load_scenario
-from planner.options import PlannerOptions
-from planner.pipeline import plan
 
 
 def _summary(scenario: Scenario, result: PlanResult) -> str:

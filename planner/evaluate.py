@@ -198,7 +198,7 @@ def clearance(scenario: Scenario, t: np.ndarray, states: np.ndarray, obstacle: O
     # the ego's outline can be inside a large obstacle while the obstacle is inside the ego's body
     inside_body = _obstacle_centre_in_body(states, s, ego)
     out = gap.min(axis=1)
-    return np.where(inside_body, np.minimum(out, 0.0), out)
+    return np.asarray(np.where(inside_body, np.minimum(out, 0.0), out), dtype=float)
 
 
 def _obstacle_centre_in_body(states: np.ndarray, s: np.ndarray, ego: Ego) -> np.ndarray:
@@ -206,4 +206,4 @@ def _obstacle_centre_in_body(states: np.ndarray, s: np.ndarray, ego: Ego) -> np.
     ch, sh = np.cos(states[:, 2]), np.sin(states[:, 2])
     along = dx * ch + dy * sh - ego.wheelbase / 2.0
     across = -dx * sh + dy * ch
-    return (np.abs(along) <= ego.length / 2.0) & (np.abs(across) <= ego.width / 2.0)
+    return np.asarray((np.abs(along) <= ego.length / 2.0) & (np.abs(across) <= ego.width / 2.0), dtype=bool)

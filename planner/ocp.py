@@ -307,7 +307,8 @@ class CompiledProblem:
         wts = ca.DM(self._weights)
 
         def j1_of(c_row: ca.MX) -> ca.MX:
-            return j1_quadrature(c_row, hs)
+            j1: ca.MX = j1_quadrature(c_row, hs)
+            return j1
 
         def dj1_dw(grad: ca.MX) -> ca.MX:  # (4, nn) pose gradients -> (n_w, 1)
             scaled = grad * ca.repmat(hs * wts.T, N_POSE, 1)
@@ -407,7 +408,7 @@ class _Instance:
     callback: _DeadlineCallback
 
 
-class _DeadlineCallback(ca.Callback):  # type: ignore[misc]
+class _DeadlineCallback(ca.Callback):
     """IPOPT iteration callback that asks the solver to stop once ``deadline`` has passed or
     ``max_iter`` iterations are done (IPOPT then reports ``User_Requested_Stop``)."""
 

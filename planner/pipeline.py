@@ -169,8 +169,8 @@ def _global_starts(run: _Run, previous: PlanResult | None, warm: list[Start]) ->
     stage_opts = dataclasses.replace(run.options.global_stage or GlobalStageOptions(),
                                      extra_profiles=np.asarray(extra) if extra else None)
     stage = global_stage(run.scenario, stage_opts)
-    info: dict[str, Any] = {"profiles_evaluated": stage.profiles_evaluated, "seconds": stage.seconds,
-                            "classes": stage.classes}
+    info: dict[str, Any] = {"profiles_evaluated": stage.profiles_evaluated, "classes": stage.classes,
+                            "seconds": stage.seconds}  # "seconds" goes to the result's timing
     bar = min((j1_of(run.prob, run.tr, run.p1, run.prob.split(s.w0)[1]) for s in warm), default=np.inf)
     starts: list[Start] = []
     seen: list[np.ndarray] = [run.prob.split(s.w0)[0][:: run.prob.key.substeps] for s in warm]
@@ -246,20 +246,25 @@ def _search_multistart(run: _Run, starts: list[Start], progress: ProgressFn | No
     return results
 
 
-def _no_worse_than_start(run: _Run, start: Start, sol: LocalSolution | None) -> LocalSolution | None:
-    """``sol``, or the start itself where the local solve ended above the start's own J1.
+def _solve_or_keep(run: _Run, start: Start, max_iter: int | None = None) -> LocalSolution | None:
+    """A local solve from ``start``, never ending above the start's own J1.
 
-    A barrier method can leave the basin it started in; the start is a feasible path of the same
-    problem, so J1* is never worse than the best start the global stage found (up to what the
-    tie-breaking regularisation of the objective may trade for smoother controls).
+    A start with J1 = 0 (below the absolute floor of eq. (16)'s epsilon) is already a global
+    minimiser of J1 >= 0: it is kept as it is, since on that plateau only the tie-breaking terms
+    have a gradient and a solver could step off it.  Otherwise, where the local solve ended above
+    the start (a barrier method can leave the basin it started in), the start is kept, so J1* is
+    never worse than the best start the global stage found (up to what the tie-breaking terms
+    may trade for smoother controls, about ``regularisation * j1_ref``).
     """
-    if sol is None or start.lam is not None:
-        return sol
-    j1_start = float(run.prob.j1_function(start.w0, run.p1)[0])
-    # the objective's tie-breaking terms may trade up to about ``regularisation * j1_ref`` of J1
-    if sol.J1 <= j1_start + 10.0 * run.options.regularisation * run.tr.j1_ref:
-        return sol
     n_g, n_w = run.tr.lbg.size, run.tr.lbw.size
+    j1_start = float(run.prob.j1_function(start.w0, run.p1)[0])
+    if j1_start <= run.options.epsilon_floor * run.tr.j1_ref:
+        lam = start.lam or (np.zeros(n_g), np.zeros(n_w))
+        return LocalSolution("optimal", "the start has J1 = 0: nothing to improve", start.w0, lam[0], lam[1],
+                             j1_start, 0, 0.0)
+    sol = run.solve(start.w0, start.lam, start.mode, max_iter)
+    if sol is None or sol.J1 <= j1_start + 10.0 * run.options.regularisation * run.tr.j1_ref:
+        return sol
     return LocalSolution("best_effort", f"the local solve ended above its start ({sol.message}); the start is kept",
                          start.w0, np.zeros(n_g), np.zeros(n_w), j1_start, sol.iterations, sol.seconds)
 
@@ -270,11 +275,9 @@ def _search_refine(run: _Run, starts: list[Start], progress: ProgressFn | None) 
 
     def solve(start: Start) -> Solved:
         if start.lam is None:
-            sol = run.solve(start.w0, start.lam, start.mode)
-        else:
-            sol = run.solve(start.w0, start.lam, start.mode, opts.warm_iterations)
-            sol = _refine(run, start, sol) if sol is not None and sol.capped else sol
-        return start, _no_worse_than_start(run, start, sol)
+            return start, _solve_or_keep(run, start)
+        sol = _solve_or_keep(run, start, opts.warm_iterations)
+        return start, (_refine(run, start, sol) if sol is not None and sol.capped else sol)
 
     return map_threads(solve, starts, opts.workers, progress, "level 1: {}/{} starts")
 
@@ -375,7 +378,7 @@ def _result(run: _Run, status: Status, message: str, j1_star: float, w1: np.ndar
             "slots": {"ellipse": run.prob.key.n_ellipse, "rectangle": run.prob.key.n_rect},
             "planned_obstacles": [o.id for o in run.tr.obstacles],
             "epsilon_abs": epsilon_abs,  # the slack of eq. (16) used: J1 <= J1* + epsilon_abs
-            **({"global_stage": search} if search else {}),
+            **({"global_stage": {k: v for k, v in search.items() if k != "seconds"}} if search else {}),
         },
         warm_level2=lvl2.warm,
     )
@@ -458,6 +461,6 @@ def follow(
         return plan(scenario, previous, options, cache=cache)
     t1 = time.perf_counter()
     start = warm[0]
-    results: list[Solved] = [(start, run.solve(start.w0, start.lam, start.mode, options.follow_iterations))]
+    results: list[Solved] = [(start, _solve_or_keep(run, start, options.follow_iterations))]
     return _conclude(run, results, previous, time.perf_counter() - t1, {}, PHASE_FOLLOWING,
                      level2_iterations=options.follow_iterations)

@@ -122,7 +122,7 @@ class SeverityProfile:
     def total(self) -> np.ndarray:
         if not self.by_obstacle:
             return np.zeros_like(self.t)
-        return np.sum(np.vstack(list(self.by_obstacle.values())), axis=0)
+        return np.asarray(np.sum(np.vstack(list(self.by_obstacle.values())), axis=0), dtype=float)
 
     def peak(self) -> dict[str, float]:
         return {k: float(np.max(v)) if v.size else 0.0 for k, v in self.by_obstacle.items()}

@@ -20,7 +20,15 @@ import numpy as np
 
 from planner.errors import CapacityError
 from planner.evaluate import footprint_of, obstacle_geometry, obstacle_samples, relevant_obstacles, shape_code
-from planner.ocp import SLOT_DYNAMIC, SLOT_STATIC, CompiledProblem, ConstraintLayout, ProblemKey, ProblemParams, SlotData
+from planner.ocp import (
+    SLOT_DYNAMIC,
+    SLOT_STATIC,
+    CompiledProblem,
+    ConstraintLayout,
+    ProblemKey,
+    ProblemParams,
+    SlotData,
+)
 from planner.options import PlannerOptions
 from planner.problem import control_bounds, initial_state, reachable_speed
 from planner.result import Status, Trajectory
