@@ -12,8 +12,10 @@ Definition (all geometry in the world frame, metres):
 * Its gap to an obstacle at time t is the distance from that point to the obstacle's outline
   (rectangle, ellipse or circle of its full ``length x width`` at its pose at time t; 0 inside).
 * The *closest approach* is the sample with the smallest gap (ties inside the obstacle broken by
-  the distance to its centre).  The ego *comes near* the obstacle when that gap is at most
-  ``ego.width / 2 + near_clearance`` (body clearance about ``near_clearance``).
+  the distance to its centre).  The ego *passes* the obstacle when there the gap is at most
+  ``ego.width / 2 + near_clearance`` (a body clearance of about ``near_clearance``) and the two
+  are alongside: the obstacle is neither wholly ahead of nor wholly behind the ego's body along its
+  direction of travel (an obstacle still ahead when the horizon ends has not been passed yet).
 * The side is taken at the closest approach, relative to the ego's direction of travel (its
   heading; the model does not reverse): the obstacle's centre on the ego's right means the ego
   passes *left of* it, and vice versa.  For a moving obstacle this is the side in space-time:
@@ -36,7 +38,7 @@ from planner.evaluate import footprint_of, obstacle_samples, relevant_obstacles
 from planner.scenario import Obstacle, Scenario
 
 Side = Literal["left", "right"]
-NEAR_CLEARANCE = 1.5  # [m] body clearance below which an obstacle counts as passed
+NEAR_CLEARANCE = 2.0  # [m] body clearance below which an obstacle alongside counts as passed
 BRAKE_FRACTION = 0.5  # of the largest speed reduction the horizon allows
 LEFT, RIGHT, NOT_NEAR = 1, -1, 0  # codes of ClassCodes.sides
 
@@ -159,9 +161,13 @@ def class_codes(
         w = -dx * s[:, 3] + dy * s[:, 2]
         gap = _gap_to_outline(o, u, w)
         j = np.argmin(gap + 1e-3 * np.hypot(dx, dy), axis=1)  # closest approach per path
-        close = gap[rows, j] <= near
-        # obstacle centre relative to the ego, crossed with the direction of travel: > 0 on its left
+        # obstacle centre relative to the ego: along its direction of travel, and across (> 0: on its left)
+        along = ch[rows, j] * (-dx[rows, j]) + sh[rows, j] * (-dy[rows, j])
         cross = ch[rows, j] * (-dy[rows, j]) - sh[rows, j] * (-dx[rows, j])
+        a, b = o.semi_axes
+        rel = s[j, 2] * ch[rows, j] + s[j, 3] * sh[rows, j]  # cos of the heading difference
+        reach = 0.5 * ego.length + a * np.abs(rel) + b * np.sqrt(np.maximum(1.0 - rel * rel, 0.0))
+        close = (gap[rows, j] <= near) & (np.abs(along) <= reach)
         sides[:, i] = np.where(close, np.where(cross > 0.0, RIGHT, LEFT), NOT_NEAR)
     drop = brake_fraction * min(ego.speed, max(-ego.accel_limits[0], 0.0) * float(t[-1] - t[0]))
     braking = (np.min(xs[..., 3], axis=1) < ego.speed - drop) if drop > 0.0 else np.zeros(n_paths, dtype=bool)
