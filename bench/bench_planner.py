@@ -1,29 +1,38 @@
-"""Planner benchmark: build, cold plan, warm re-plan and one local level-1 solve per paper scenario.
+"""Planner benchmark: the first planner ("multistart") against the new one ("global"), in one run.
 
-Prints medians and spreads and writes them as JSON (``--out``).  Run ``make bench``; pin the run to
-one core with ``taskset -c 0`` to report against the one-core targets (cold <= 100 ms, warm <= 20 ms).
+Per scenario (the paper's three and ``scenarios/stress/``), medians over ``--repeats`` runs:
+
+* the global stage alone: its time and the number of control profiles it evaluates;
+* a cold plan (both levels, the whole search) with each method;
+* a warm re-plan after moving the obstacle a participant would drag (the largest contributor
+  that is not a building) by 1 m across the road, with each method;
+* one :func:`planner.follow` step (the live-drag step) after the same move;
+* one local level-1 solve from the first seed (the first planner's unit of work);
+* the ratios new / old of the cold plan and the warm re-plan, and whether both found the same J1*.
+
+``make bench`` writes ``bench/results.json``.  These machines are shared: quote medians and ratios
+measured in one run, never single timings.  Pin to one core with ``taskset -c 0`` for one-core numbers.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import platform
 import statistics
-import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from planner import PlannerOptions, load_scenario, plan
-from planner.kernel import _build, symbolic_kernels
-from planner.ocp import CompiledProblem, sample_cost_function
+from planner import PlannerOptions, Scenario, follow, load_scenario, plan
+from planner.global_stage import global_stage
 from planner.seeds import make_seeds
 from planner.solve import DEFAULT_CACHE, local_solve, resimulate, transcribe
 
 ROOT = Path(__file__).resolve().parents[1]
-SCENARIOS = ["scenario1.json", "scenario2.json", "scenario2_child.json"]
+PAPER = ["scenario1.json", "scenario2.json", "scenario2_child.json"]
 
 
 def _stats(samples: list[float]) -> dict[str, Any]:
@@ -44,66 +53,82 @@ def _time(fn: Callable[[], object], repeats: int) -> list[float]:
     return out
 
 
-def bench_scenario(name: str, repeats: int, build_repeats: int, workers: int) -> dict[str, Any]:
-    sc = load_scenario(ROOT / "scenarios" / name)
+def _dragged(sc: Scenario, base_top: list[str]) -> Scenario:
+    """``sc`` with the obstacle a participant would drag moved 1 m across the road."""
+    moved = sc.model_copy(deep=True)
+    movable = [o for o in moved.obstacles if o.kind.value not in ("building", "bus_station")]
+    target = min(movable, key=lambda o: base_top.index(o.id) if o.id in base_top else len(base_top))
+    target.position = (target.position[0], target.position[1] + 1.0)
+    if target.trajectory is not None:
+        target.trajectory = [(t, x, y + 1.0, h) for t, x, y, h in target.trajectory]
+    return moved
+
+
+def bench_scenario(path: Path, repeats: int, workers: int) -> dict[str, Any]:
+    sc = load_scenario(path)
+    row: dict[str, Any] = {"scenario": str(path.relative_to(ROOT)), "obstacles": len(sc.obstacles)}
+    stage = global_stage(sc)
+    row["global_stage"] = {**_stats(_time(lambda: global_stage(sc), repeats)),
+                           "profiles": stage.profiles_evaluated, "classes": stage.classes}
+    results: dict[str, Any] = {}
+    for method in ("multistart", "global"):
+        opts = PlannerOptions(method=method, workers=workers, time_budget_s=60.0)
+        base = plan(sc, options=opts)  # builds the problem once, warms the solver instances
+        moved = _dragged(sc, [oid for oid, _, _ in base.top_contributors(len(sc.obstacles))])
+        plan(moved, previous=base, options=opts)
+        cold = _time(lambda opts=opts: plan(sc, options=opts), repeats)  # type: ignore[misc]
+        warm = _time(lambda opts=opts, base=base, moved=moved: plan(moved, previous=base, options=opts), repeats)  # type: ignore[misc]
+        results[method] = {"status": base.status, "J1": base.J1_level1, "J2": base.J2_level2,
+                           "starts": len(base.candidates), "cold_plan": _stats(cold), "warm_replan": _stats(warm)}
+        if method == "global":
+            step = _time(lambda base=base, moved=moved, opts=opts: follow(moved, base, options=opts), repeats)  # type: ignore[misc]
+            results[method]["follow_step"] = _stats(step)
+    row.update(results)
     opts = PlannerOptions(workers=workers)
     tr = transcribe(sc, opts)
-    sym = symbolic_kernels(sample_cost_function(tr.key))
-    with tempfile.TemporaryDirectory() as tmp:  # what a fresh machine pays once per slot layout
-        kernel_compile = _time(lambda: _build(sym, Path(tmp)), 1)
-    build = _time(lambda: CompiledProblem(tr.key, opts.ipopt), build_repeats)
-    build_sx = _time(lambda: CompiledProblem(tr.key, opts.ipopt, kernel="sx"), 1)
     prob = DEFAULT_CACHE.get(tr.key, opts.ipopt)
-    base = plan(sc, options=opts)  # warms the solver instances
-    cold = _time(lambda: plan(sc, options=opts), repeats)
-    moved = sc.model_copy(deep=True)
-    # the obstacle a workshop participant would drag: the largest contributor that is not a building
-    ranked = [oid for oid, _, _ in base.top_contributors(len(sc.obstacles))]
-    movable = [o for o in moved.obstacles if o.kind.value not in ("building", "bus_station")]
-    target = min(movable, key=lambda o: ranked.index(o.id) if o.id in ranked else len(ranked))
-    target.position = (target.position[0], target.position[1] + 1.0)  # 1 m across the road
-    warm = _time(lambda: plan(moved, previous=base, options=opts), repeats)
-    seed = make_seeds(sc, tr.obstacles)[0]
     p1 = prob.pack(tr.params, (1.0, opts.regularisation, opts.regularisation))
-    w0 = resimulate(prob, tr, seed.controls)
-    local = _time(lambda: local_solve(prob, tr, p1, w0, tr.ubg, 60.0), repeats)
-    prob_sx = CompiledProblem(tr.key, opts.ipopt, kernel="sx")  # the same solve on CasADi's SX machine
-    local_sx = _time(lambda: local_solve(prob_sx, tr, p1, w0, tr.ubg, 60.0), max(3, repeats // 2))
-    return {
-        "scenario": name,
-        "key": tr.key.__dict__,
-        "starts": len(base.candidates),
-        "moved": target.id,
-        "status": base.status,
-        "kernel_compile_once": _stats(kernel_compile),
-        "build": _stats(build),
-        "build_sx": _stats(build_sx),
-        "cold_plan": _stats(cold),
-        "warm_replan": _stats(warm),
-        "local_level1_solve": _stats(local),
-        "local_level1_solve_sx": _stats(local_sx),
-        "kernel_speedup": statistics.median(local_sx) / statistics.median(local),
+    w0 = resimulate(prob, tr, make_seeds(sc, tr.obstacles)[0].controls)
+    row["local_level1_solve"] = _stats(_time(lambda: local_solve(prob, tr, p1, w0, tr.ubg, 60.0), repeats))
+    old, new = results["multistart"], results["global"]
+    row["ratio_new_over_old"] = {
+        "cold_plan": new["cold_plan"]["median_ms"] / old["cold_plan"]["median_ms"],
+        "warm_replan": new["warm_replan"]["median_ms"] / old["warm_replan"]["median_ms"],
     }
+    row["J1_new_over_old"] = new["J1"] / old["J1"] if old["J1"] > 0 else (1.0 if new["J1"] == 0 else float("inf"))
+    return row
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--build-repeats", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--workers", type=int, default=PlannerOptions().workers)
+    ap.add_argument("--only", nargs="*", help="scenario file names to run (default: all)")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
-    rows = [bench_scenario(n, args.repeats, args.build_repeats, args.workers) for n in SCENARIOS]
-    keys = ("kernel_compile_once", "build", "cold_plan", "warm_replan", "local_level1_solve", "local_level1_solve_sx")
-    heads = ("kernel compile", "build", "cold plan", "warm re-plan", "local L1", "local L1 (SX)")
-    print(f"{'scenario':<24}" + "".join(f"{h:>20}" for h in heads) + "   (median [min-max] ms)")
-    for r in rows:
-        cells = [f"{r[k]['median_ms']:.0f} [{r[k]['min_ms']:.0f}-{r[k]['max_ms']:.0f}]" for k in keys]
-        print(f"{r['scenario']:<24}" + "".join(f"{c:>20}" for c in cells))
+    paths = [ROOT / "scenarios" / n for n in PAPER] + sorted((ROOT / "scenarios" / "stress").glob("*.json"))
+    paths = [p for p in paths if p.name != "reference.json" and (not args.only or p.name in args.only)]
+    rows = []
+    head = (f"{'scenario':<34}{'obst':>5}{'stage ms':>10}{'profiles':>9}{'cold old':>10}{'cold new':>10}"
+            f"{'warm old':>10}{'warm new':>10}{'follow':>8}{'local':>8}{'J1 new/old':>11}")
+    print(head)
+    for p in paths:
+        r = bench_scenario(p, args.repeats, args.workers)
+        rows.append(r)
+        m = lambda d: f"{d['median_ms']:.0f}"  # noqa: E731
+        print(f"{p.name:<34}{r['obstacles']:>5}{m(r['global_stage']):>10}{r['global_stage']['profiles']:>9}"
+              f"{m(r['multistart']['cold_plan']):>10}{m(r['global']['cold_plan']):>10}"
+              f"{m(r['multistart']['warm_replan']):>10}{m(r['global']['warm_replan']):>10}"
+              f"{m(r['global']['follow_step']):>8}{m(r['local_level1_solve']):>8}{r['J1_new_over_old']:>11.4f}",
+              flush=True)
+    summary = {k: statistics.median(r["ratio_new_over_old"][k] for r in rows) for k in ("cold_plan", "warm_replan")}
+    print(f"median ratio new/old: cold plan {summary['cold_plan']:.2f}, warm re-plan {summary['warm_replan']:.2f}")
     if args.out:
         meta = {"python": platform.python_version(), "machine": platform.machine(), "workers": args.workers,
-                "date": time.strftime("%Y-%m-%d %H:%M")}
-        args.out.write_text(json.dumps({"meta": meta, "results": rows}, indent=2) + "\n", encoding="utf-8")
+                "repeats": args.repeats, "date": time.strftime("%Y-%m-%d %H:%M"),
+                "options": {k: v for k, v in dataclasses.asdict(PlannerOptions()).items() if k != "global_stage"}}
+        args.out.write_text(json.dumps({"meta": meta, "summary_ratio_new_over_old": summary, "results": rows},
+                                       indent=2) + "\n", encoding="utf-8")
 
 
 if __name__ == "__main__":

@@ -136,9 +136,16 @@ def _warm_starts(run: _Run, previous: PlanResult | None) -> list[Start]:
         name = c.seed if c.seed.startswith("previous_") else f"previous_{c.seed}"
         # the ego's initial state may have changed: re-simulate the controls, keep the multipliers
         w0 = resimulate(run.prob, run.tr, run.prob.split(c.warm.w)[1])
+        if not _has_multipliers(c.warm.lam_g, c.warm.lam_x):  # a kept start: a path, but no dual point
+            out.append(Start(name, w0))
+            continue
         mode = "warm" if c.status in ("optimal", "acceptable") else "resume"  # a stopped start resumes
         out.append(Start(name, w0, (c.warm.lam_g, c.warm.lam_x), mode))
     return out
+
+
+def _has_multipliers(lam_g: np.ndarray, lam_x: np.ndarray) -> bool:
+    return bool(np.any(lam_g) or np.any(lam_x))
 
 
 def _previous_paths(run: _Run, previous: PlanResult | None) -> list[Seed]:
@@ -155,13 +162,14 @@ def _seed_starts(run: _Run, previous: PlanResult | None) -> list[Start]:
     return [Start(sd.name, resimulate(run.prob, run.tr, sd.controls)) for sd in seeds]
 
 
-def _global_starts(run: _Run, previous: PlanResult | None, warm: list[Start]) -> tuple[list[Start], dict[str, Any]]:
+def _global_starts(run: _Run, previous: PlanResult | None,
+                   known: list[LocalSolution]) -> tuple[list[Start], dict[str, Any]]:
     """Method "global": the best profile of each of the most promising manoeuvre classes.
 
-    The global stage ranks every profile by J1 on its own no-tunnelling quadrature.  With warm
-    starts (a re-plan), only classes whose best profile beats every warm start (J1 of its path in
-    the new scenario) are added: a drag that opens a new gap is found, one that does not costs no
-    extra solve.
+    The global stage ranks every profile by J1 on its own no-tunnelling quadrature.  ``known``:
+    the minima a re-plan already refined from its warm starts; then only classes whose best
+    profile beats all of them (by its J1 in the problem's own quadrature) and lies on another
+    path are added: a drag that opens a new gap is found, one that does not costs no extra solve.
     """
     from planner.global_stage import GlobalStageOptions, global_stage
 
@@ -171,16 +179,16 @@ def _global_starts(run: _Run, previous: PlanResult | None, warm: list[Start]) ->
     stage = global_stage(run.scenario, stage_opts)
     info: dict[str, Any] = {"profiles_evaluated": stage.profiles_evaluated, "classes": stage.classes,
                             "seconds": stage.seconds}  # "seconds" goes to the result's timing
-    bar = min((j1_of(run.prob, run.tr, run.p1, run.prob.split(s.w0)[1]) for s in warm), default=np.inf)
+    bar = min((sol.J1 for sol in known), default=np.inf)
+    seen: list[np.ndarray] = [run.prob.split(sol.w)[0][:: run.prob.key.substeps] for sol in known]
     starts: list[Start] = []
-    seen: list[np.ndarray] = [run.prob.split(s.w0)[0][:: run.prob.key.substeps] for s in warm]
     classes: list[Any] = []
     for rank, prof in enumerate(stage.best):
         if len(starts) >= run.options.refine_classes:
             break
         if prof.manoeuvre in classes or any(_same_path(prof.states, other) for other in seen):
             continue
-        if warm and j1_of(run.prob, run.tr, run.p1, prof.controls) >= bar:
+        if known and j1_of(run.prob, run.tr, run.p1, prof.controls) >= bar:
             continue
         seen.append(prof.states)
         classes.append(prof.manoeuvre)
@@ -322,11 +330,13 @@ def _level2(run: _Run, best: LocalSolution, bound: float, previous: PlanResult |
     tr, prob = run.tr, run.prob
     p2 = prob.pack(tr.params, (0.0, 1.0, run.options.regularisation), 1.0 / bound)
     w0, lam0 = best.w, (best.lam_g, best.lam_x)
+    mode = "warm" if _has_multipliers(*lam0) else "cold"  # a kept level-1 start has no dual point
     prev2 = previous.warm_level2 if previous is not None else None
     if (previous is not None and prev2 is not None and prev2.key == tr.key
             and _same_path(previous.level1.states, prob.split(best.w)[0][:: prob.key.substeps], 0.5)):
         w0, lam0 = resimulate(prob, tr, prob.split(prev2.w)[1]), (prev2.lam_g, prev2.lam_x)
-    sol = run.solve(w0, lam0, "warm", max_iter, p=p2, ubg=tr.with_j1_bound(1.0))
+        mode = "warm"
+    sol = run.solve(w0, lam0 if mode == "warm" else None, mode, max_iter, p=p2, ubg=tr.with_j1_bound(1.0))
     if sol is None:
         return _Level2(best.w, best.J1, "best_effort", "time budget spent before level 2, the level-1 path is used",
                        None)
@@ -434,8 +444,10 @@ def plan(
         starts = warm or _seed_starts(run, previous)
         results = _search_multistart(run, starts, progress)
     else:
-        fresh, search = _global_starts(run, previous, warm)
-        results = _search_refine(run, warm + fresh, progress)
+        results = _search_refine(run, warm, progress)  # a re-plan first follows the classes it knows
+        known = [sol for _, sol in results if sol is not None and sol.status in ("optimal", "acceptable")]
+        fresh, search = _global_starts(run, previous, known)
+        results += _search_refine(run, fresh, progress)
     return _conclude(run, results, previous, time.perf_counter() - t1, search, PHASE_CONVERGED)
 
 
