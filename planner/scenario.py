@@ -18,6 +18,7 @@ from pydantic import (
     ConfigDict,
     Field,
     ValidationError,
+    ValidationInfo,
     field_validator,
     model_validator,
 )
@@ -138,6 +139,10 @@ class Obstacle(_Model):
     severity: float | None = Field(
         None, ge=0.0, le=10000.0, description="severity constant C overriding the table (e.g. a child at 200)"
     )
+    source_type: str | None = Field(
+        None, max_length=64,
+        description="the object's type in the file it was imported from (e.g. CommonRoad 'motorcycle'); kept for export",
+    )
 
     @model_validator(mode="before")
     @classmethod
@@ -232,6 +237,27 @@ class RoadMap(_Model):
     road_edges: list[list[Point]] = Field(default_factory=list, max_length=200)
 
 
+DrivableMode = Literal["none", "road", "road+sidewalk"]
+DRIVABLE_KINDS: dict[str, frozenset[str]] = {
+    "road": frozenset({"road", "crosswalk", "parking"}),
+    "road+sidewalk": frozenset({"road", "crosswalk", "parking", "sidewalk"}),
+}
+"""Which ``map.areas`` kinds each ``drivable_area`` mode lets the ego body use."""
+
+
+class ImportSource(_Model):
+    """Where an imported scenario came from (``planner.commonroad``), so it can be exported back."""
+
+    format: Literal["commonroad"] = "commonroad"
+    file: str = Field("", max_length=500, description="file name it was imported from")
+    benchmark_id: str = Field(max_length=200, description="the file's CommonRoad benchmark (scenario) id")
+    planning_problem_id: int = Field(description="the planning problem the ego comes from")
+    time_step_size: float = Field(gt=0.0, le=10.0, description="the file's time step [s]")
+    initial_time_step: int = Field(0, ge=0, description="the file's time step that is t = 0 here")
+    attribution: str = Field("", max_length=2000, description="author, affiliation and source from the file header")
+    notes: list[str] = Field(default_factory=list, max_length=2000, description="what the import changed or dropped")
+
+
 class Scenario(_Model):
     """A planning scenario (the file format, schema_version 1)."""
 
@@ -246,6 +272,22 @@ class Scenario(_Model):
     obstacles: list[Obstacle] = Field(default_factory=list, max_length=1000)
     epsilon: float = Field(0.01, ge=0.0, le=10.0, description="epsilon of eq. (16), relative to J1*")
     map: RoadMap = Field(default_factory=RoadMap)  # type: ignore[arg-type]
+    drivable_area: DrivableMode | list[Annotated[list[Point], Field(min_length=3, max_length=1000)]] = Field(
+        "none",
+        description="where the ego body must stay: 'none' (the paper: only obstacles count), 'road' (map areas "
+        "road, crosswalk, parking; for CommonRoad files the lanelet network), 'road+sidewalk', or a list of polygons",
+    )
+    source: ImportSource | None = Field(None, description="set by an import (CommonRoad), kept for export")
+
+    @field_validator("drivable_area")
+    @classmethod
+    def _drivable_has_areas(cls, v: Any, info: ValidationInfo) -> Any:
+        road_map = info.data.get("map")
+        if isinstance(v, str) and v != "none" and isinstance(road_map, RoadMap):
+            kinds = DRIVABLE_KINDS[v]
+            if not any(a.kind in kinds for a in road_map.areas):
+                raise ValueError(f"{v!r} needs map.areas of kind {', '.join(sorted(kinds))}; the map has none")
+        return v
 
     @field_validator("severity_table", mode="before")
     @classmethod

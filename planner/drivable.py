@@ -1,0 +1,268 @@
+"""The road as a limit: "every body disc of the ego lies inside the drivable area" as smooth constraints.
+
+The drivable area is a union of polygons (``Scenario.drivable_area``: the map's road areas, road and
+sidewalks, explicit polygons; for a CommonRoad file the lanelets).  Its boundary is the set of
+polygon edges that no other polygon covers (lanelets share their borders with their neighbours,
+so only the outer borders of the road remain).  A disc of radius ``r`` centred at ``p`` lies
+inside the union when ``p`` is inside and at least ``r`` from every boundary segment ``e``:
+
+    g(p) = tau * log( exp(-F / tau) + sum_e exp(c_e(p) / tau) ) <= 0,
+    c_e(p) = (r^2 - dist(p, e)^2) / (2 r)
+
+``c_e`` is ``r - dist`` to first order at the boundary (metres, so the constraint is well scaled),
+needs no square root and is C1 (the distance to a segment clamps the projection).  The log-sum-exp
+with ``tau`` (5 cm) is a smooth maximum that over-estimates the true maximum by at most
+``tau * log(number of segments within a few tau of it)``: the constraint errs on the safe side,
+by about 3.5 cm in a lane exactly as wide as the disc.  The constant ``-F`` (F = 10 m) keeps the
+log finite where no segment is near.
+
+"Inside" itself is not a constraint: the start is inside (:attr:`DrivableArea.start_violation`
+says by how much it is not), and a converged path moves its disc centres continuously (shooting
+nodes a few decimetres apart, discs over a metre wide), so it cannot cross the boundary without
+passing within ``r`` of it.  :meth:`DrivableArea.check` tests the exact condition (point in
+polygon and true distances) for the acceptance check "the path keeps it within 1 cm".
+
+Cost: one term per boundary segment and disc at every sample.  Segments that the ego cannot reach
+within the horizon (start distance beyond the largest travel plus the body) are pruned, so a
+lanelet network with hundreds of segments costs only the few dozen near the ego.
+
+The body discs are those of :meth:`planner.severity.Footprint.discs` (K = ``ego.footprint_discs``)
+whatever ``ego.footprint`` says for severity: the road limit is about the whole body.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from planner._ops import Ops, ops_for
+from planner.errors import ScenarioError
+from planner.scenario import DRIVABLE_KINDS, Scenario
+from planner.severity import Footprint
+
+SMOOTHING = 0.05
+"""tau of the smooth maximum [m]."""
+FLOOR = 10.0
+"""F: the constraint value far from every boundary segment [m] (it is -F there)."""
+COVER_TOL = 0.02
+"""An edge within this distance of another polygon (or inside it) is not boundary [m]."""
+MAX_SEGMENT = 2.0
+"""Edges are split into pieces at most this long before the coverage test [m]."""
+
+_LOG = {"numpy": np.log, "casadi": ca.log}
+
+
+def _log(ops: Ops, v: Any) -> Any:
+    return _LOG[ops.name](v)
+
+
+# --------------------------------------------------------------------------- geometry (numpy)
+
+
+def _closed_edges(poly: np.ndarray) -> np.ndarray:
+    """(n, 4) edges ``[ax, ay, bx, by]`` of a closed polygon given by its n vertices."""
+    return np.hstack([poly, np.roll(poly, -1, axis=0)])
+
+
+def _split(edges: np.ndarray, max_len: float) -> tuple[np.ndarray, np.ndarray]:
+    """Edges cut into pieces at most ``max_len`` long, and the index of the edge of each piece."""
+    out, owner = [], []
+    for k, (ax, ay, bx, by) in enumerate(edges):
+        length = math.hypot(bx - ax, by - ay)
+        if length < 1e-9:
+            continue
+        n = max(1, math.ceil(length / max_len))
+        s = np.linspace(0.0, 1.0, n + 1)
+        xs, ys = ax + (bx - ax) * s, ay + (by - ay) * s
+        out.extend(np.column_stack([xs[:-1], ys[:-1], xs[1:], ys[1:]]))
+        owner.extend([k] * n)
+    return np.asarray(out, dtype=float).reshape(-1, 4), np.asarray(owner, dtype=int)
+
+
+def _merge_runs(pieces: np.ndarray, owner: np.ndarray, keep: np.ndarray) -> list[np.ndarray]:
+    """Consecutive kept pieces of one edge joined back into one segment (fewer, untied terms)."""
+    out: list[np.ndarray] = []
+    start = None
+    for i in range(len(pieces)):
+        if keep[i] and start is None:
+            start = i
+        last = i + 1 == len(pieces) or not keep[i + 1] or owner[i + 1] != owner[i]
+        if start is not None and last:
+            out.append(np.array([*pieces[start, :2], *pieces[i, 2:]]))
+            start = None
+    return out
+
+
+def point_in_polygon(px: np.ndarray, py: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Even-odd test of points ``(px, py)`` (any equal shapes) against one polygon ``(n, 2)``."""
+    px, py = np.asarray(px, dtype=float), np.asarray(py, dtype=float)
+    inside = np.zeros(px.shape, dtype=bool)
+    x0, y0 = poly[:, 0], poly[:, 1]
+    x1, y1 = np.roll(x0, -1), np.roll(y0, -1)
+    for ax, ay, bx, by in zip(x0, y0, x1, y1, strict=True):
+        crosses = (ay > py) != (by > py)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xint = ax + (py - ay) * (bx - ax) / (by - ay)
+        inside ^= crosses & (px < xint)
+    return inside
+
+
+def segment_distance_sq(px: Any, py: Any, seg: Sequence[float]) -> Any:
+    """Squared distance [m^2] from points ``(px, py)`` to the segment ``[ax, ay, bx, by]`` (numpy or CasADi)."""
+    ops = ops_for(px, py)
+    ax, ay, bx, by = (float(v) for v in seg)
+    ex, ey = bx - ax, by - ay
+    ll = ex * ex + ey * ey
+    dx, dy = px - ax, py - ay
+    t = ops.fmin(ops.fmax((dx * ex + dy * ey) / ll, 0.0), 1.0)
+    qx, qy = dx - t * ex, dy - t * ey
+    return qx * qx + qy * qy
+
+
+def _distance_to_segments(px: np.ndarray, py: np.ndarray, segs: np.ndarray) -> np.ndarray:
+    best = np.full(np.shape(px), np.inf)
+    for seg in segs:
+        best = np.minimum(best, segment_distance_sq(px, py, seg))
+    return np.sqrt(best)
+
+
+def boundary_segments(polygons: Sequence[np.ndarray], tol: float = COVER_TOL) -> np.ndarray:
+    """(S, 4) segments of the union's boundary: edge pieces no other polygon covers (inside or within ``tol``)."""
+    out = []
+    for i, poly in enumerate(polygons):
+        pieces, owner = _split(_closed_edges(poly), MAX_SEGMENT)
+        if not len(pieces):
+            continue
+        mx, my = (pieces[:, 0] + pieces[:, 2]) / 2.0, (pieces[:, 1] + pieces[:, 3]) / 2.0
+        covered = np.zeros(len(pieces), dtype=bool)
+        for j, other in enumerate(polygons):
+            if j == i:
+                continue
+            lo, hi = other.min(axis=0) - tol, other.max(axis=0) + tol
+            near = (mx >= lo[0]) & (mx <= hi[0]) & (my >= lo[1]) & (my <= hi[1]) & ~covered
+            if not near.any():
+                continue
+            idx = np.flatnonzero(near)
+            hit = point_in_polygon(mx[idx], my[idx], other)
+            dist = _distance_to_segments(mx[idx], my[idx], _closed_edges(other))
+            covered[idx] |= hit | (dist < tol)
+        out.extend(_merge_runs(pieces, owner, ~covered))
+    return np.vstack(out) if out else np.zeros((0, 4))
+
+
+# --------------------------------------------------------------------------- the constraint
+
+
+@dataclass(frozen=True)
+class DrivableArea:
+    """The drivable area of one scenario as constraints on the ego pose.
+
+    ``polygons``: the union's pieces, each ``(n, 2)`` [m]; ``boundary``: ``(S, 4)`` boundary
+    segments ``[ax, ay, bx, by]`` [m] of the whole union; ``segments``: the ``(S', 4)`` of them
+    within the ego's reach (the constraint uses only these); ``offsets``: body disc centres [m]
+    ahead of the rear axle along the heading; ``radius``: disc radius [m].
+    """
+
+    polygons: tuple[np.ndarray, ...]
+    boundary: np.ndarray
+    segments: np.ndarray
+    offsets: tuple[float, ...]
+    radius: float
+    start_violation: float
+    smoothing: float = SMOOTHING
+
+    def disc_centres(self, x: Any, y: Any, heading: Any) -> list[tuple[Any, Any]]:
+        """Centres ``(cx, cy)`` [m] of the body discs for rear-axle pose ``(x, y, heading)``."""
+        ops = ops_for(x, y, heading)
+        c, s = ops.cos(heading), ops.sin(heading)
+        return [(x + o * c, y + o * s) for o in self.offsets]
+
+    def disc_constraint(self, cx: Any, cy: Any) -> Any:
+        """g of one disc centre [m]: <= 0 when the disc keeps ``radius`` from every reachable boundary segment."""
+        ops = ops_for(cx, cy)
+        r, tau = self.radius, self.smoothing
+        total: Any = math.exp(-FLOOR / tau)
+        for seg in self.segments:
+            c_e = (r * r - segment_distance_sq(cx, cy, seg)) / (2.0 * r)
+            total = total + ops.exp(c_e / tau)
+        return tau * _log(ops, total)
+
+    def g(self, x: Any, y: Any, heading: Any) -> list[Any]:
+        """One smooth expression per body disc, each <= 0 meaning "the disc lies in the drivable area".
+
+        ``x, y`` [m] rear-axle midpoint and ``heading`` [rad]: CasADi symbols (for the OCP's stage
+        constraint) or numpy arrays of any equal shapes (evaluated elementwise).
+        """
+        return [self.disc_constraint(cx, cy) for cx, cy in self.disc_centres(x, y, heading)]
+
+    def casadi_function(self) -> ca.Function:
+        """``h(x, y, heading) -> K x 1`` as one SX function (build once, ``.map`` it over the nodes)."""
+        x, y, h = ca.SX.sym("x"), ca.SX.sym("y"), ca.SX.sym("heading")
+        return ca.Function("drivable", [x, y, h], [ca.vertcat(*self.g(x, y, h))], ["x", "y", "heading"], ["g"])
+
+    def signed_distance(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
+        """Exact signed distance [m] of points to the union's boundary: positive inside, negative outside."""
+        px, py = np.asarray(px, dtype=float), np.asarray(py, dtype=float)
+        inside = np.zeros(px.shape, dtype=bool)
+        for poly in self.polygons:
+            inside |= point_in_polygon(px, py, poly)
+        dist = _distance_to_segments(px, py, self.boundary)
+        return np.where(inside, dist, -dist)
+
+    def violation(self, x: np.ndarray, y: np.ndarray, heading: np.ndarray) -> np.ndarray:
+        """How far [m] the body leaves the area at each pose (0 inside): max over discs of ``r - signed distance``."""
+        out = np.zeros(np.shape(x))
+        for cx, cy in self.disc_centres(np.asarray(x, float), np.asarray(y, float), np.asarray(heading, float)):
+            out = np.maximum(out, self.radius - self.signed_distance(cx, cy))
+        return out
+
+    def check(self, states: np.ndarray) -> float:
+        """Largest violation [m] along ``states`` (rows ``[x, y, heading, ...]``, e.g. ``Trajectory.states``)."""
+        s = np.atleast_2d(np.asarray(states, dtype=float))
+        return float(np.max(self.violation(s[:, 0], s[:, 1], s[:, 2]), initial=0.0))
+
+
+def drivable_polygons(scenario: Scenario) -> list[np.ndarray]:
+    """The polygons ``scenario.drivable_area`` names (none for ``"none"``)."""
+    mode = scenario.drivable_area
+    if isinstance(mode, str):
+        if mode == "none":
+            return []
+        kinds = DRIVABLE_KINDS[mode]
+        return [np.asarray(a.polygon, dtype=float) for a in scenario.map.areas if a.kind in kinds]
+    return [np.asarray(p, dtype=float) for p in mode]
+
+
+def reach_radius(scenario: Scenario) -> float:
+    """How far [m] any part of the body can get from the start within the horizon (plus 5 m)."""
+    ego, hz = scenario.ego, scenario.horizon
+    travel = (ego.speed + max(ego.accel_limits[1], 0.0) * hz.duration) * hz.duration
+    return travel + ego.length + ego.width + 5.0
+
+
+def drivable_constraints(scenario: Scenario, smoothing: float = SMOOTHING) -> DrivableArea | None:
+    """The scenario's drivable area as constraints, or None when ``drivable_area`` is ``"none"``.
+
+    Raises :class:`ScenarioError` (field ``drivable_area``) when the polygons leave no boundary.
+    """
+    polygons = drivable_polygons(scenario)
+    if not polygons:
+        if scenario.drivable_area == "none":
+            return None
+        raise ScenarioError([("drivable_area", "names no polygon")])
+    ego = scenario.ego
+    fp = Footprint.discs(ego.length, ego.width, ego.wheelbase, ego.footprint_discs)
+    boundary = boundary_segments(polygons)
+    if not len(boundary):
+        raise ScenarioError([("drivable_area", "the polygons have no boundary (degenerate)")])
+    x0, y0 = ego.position
+    d0 = np.sqrt(np.array([segment_distance_sq(x0, y0, s) for s in boundary]))
+    segments = boundary[d0 <= reach_radius(scenario)]
+    area = DrivableArea(tuple(polygons), boundary, segments, fp.offsets, fp.radius, 0.0, smoothing)
+    start = area.check(np.array([[x0, y0, ego.heading]]))
+    return DrivableArea(tuple(polygons), boundary, segments, fp.offsets, fp.radius, start, smoothing)
