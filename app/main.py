@@ -21,7 +21,7 @@ from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import HTMLResponse, RedirectResponse
 from fastapi.staticfiles import StaticFiles
 
-from app.api.routes import meta, plan, scenarios, severity
+from app.api.routes import commonroad, meta, plan, scenarios, severity
 from app.errors import BodyLimit, install_error_handlers
 from app.pool import pool_from_settings
 from app.settings import Settings
@@ -128,7 +128,7 @@ def create_app(settings: Settings | None = None, extra_lifespans: Sequence[Lifes
                            allow_headers=["*"], expose_headers=["Retry-After", "X-Csplan-Cache", "X-Colour-Scale",
                                                                  "X-Colour-Scale-Min", "X-Colour-Scale-Max"])
     install_error_handlers(app)
-    for r in (plan.router, severity.router, scenarios.router, meta.router):
+    for r in (plan.router, severity.router, commonroad.router, scenarios.router, meta.router):
         app.include_router(r, prefix="/api")
 
     app.mount("/static", StaticFiles(directory=STATIC), name="static")

@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from planner.commonroad.cli import add_commonroad_commands
 from planner.errors import PlannerError, ScenarioError
 from planner.presets import SEVERITY_PRESETS
 from planner.result import PlanResult
@@ -85,6 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="csplan", description="Minimum-collision-severity path planner.")
     sub = parser.add_subparsers(dest="command", required=True)
     add_plan_command(sub)
+    add_commonroad_commands(sub)  # csplan import / export (planner/commonroad/cli.py)
     return parser
 
 

@@ -737,15 +737,3 @@ def export_commonroad(scenario: Scenario, trajectory: Trajectory, out_dir: str |
     scn = out / f"{safe}_planned.xml"
     scn.write_text(scenario_xml(scenario, trajectory), encoding="utf-8")
     return sol, scn
-
-
-__all__ = [
-    "DEFAULT_VEHICLE",
-    "KIND_TO_TYPE",
-    "TYPE_TO_KIND",
-    "export_commonroad",
-    "import_commonroad",
-    "read_commonroad",
-    "scenario_xml",
-    "solution_xml",
-]

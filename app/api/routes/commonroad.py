@@ -1,0 +1,166 @@
+"""CommonRoad over HTTP: ``POST /api/scenarios/import`` (XML in, library scenario out) and
+``POST /api/commonroad/export`` (a plan out as a CommonRoad solution or scenario XML).
+
+Thin: the mapping is :mod:`planner.commonroad`; the library is the store; plans go to the pool.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, Body, HTTPException, Query, Request, Response, status
+from fastapi.concurrency import run_in_threadpool
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from app.api.deps import PoolDep, SettingsDep, StoreDep
+from app.api.routes.scenarios import _record
+from app.schemas import ErrorOut, ScenarioRecord, ScenarioRef, ValidationErrorOut
+from app.service import check_scenario, resolve_ref
+from planner import Scenario, ScenarioError
+from planner.result import Trajectory
+
+router = APIRouter(tags=["commonroad"])
+
+XML_TYPES = ("application/xml", "text/xml")
+_XML_BODY = {
+    "required": True,
+    "content": {
+        "application/xml": {"schema": {"type": "string", "format": "binary"},
+                            "example": '<commonRoad commonRoadVersion="2020a" ...>...</commonRoad>'},
+        "multipart/form-data": {"schema": {"type": "object", "required": ["file"],
+                                           "properties": {"file": {"type": "string", "format": "binary",
+                                                                   "description": "the CommonRoad XML file"}}}},
+    },
+}
+
+
+async def _upload(request: Request) -> tuple[bytes, str]:
+    """The XML bytes and a name for messages, from an ``application/xml`` or multipart body."""
+    ctype = request.headers.get("content-type", "").split(";", 1)[0].strip().lower()
+    if ctype in XML_TYPES:
+        return await request.body(), "<upload>"
+    if ctype == "multipart/form-data":
+        try:
+            form = await request.form()
+        except AssertionError as err:  # starlette without python-multipart
+            raise HTTPException(415, "multipart uploads need python-multipart (csplan[commonroad]); "
+                                     "send the file as application/xml instead") from err
+        item = form.get("file")
+        if item is None or isinstance(item, str):
+            raise ScenarioError([("file", "the multipart body needs a file field named 'file'")])
+        data = await item.read()
+        return data, item.filename or "<upload>"
+    raise HTTPException(status.HTTP_415_UNSUPPORTED_MEDIA_TYPE,
+                        f"send the CommonRoad file as application/xml or multipart/form-data (got {ctype or 'none'})")
+
+
+@router.post(
+    "/scenarios/import",
+    operation_id="import_commonroad",
+    summary="Import a CommonRoad XML file as a new library scenario",
+    status_code=status.HTTP_201_CREATED,
+    response_model=ScenarioRecord,
+    openapi_extra={"requestBody": _XML_BODY},
+    responses={413: {"model": ErrorOut}, 415: {"model": ErrorOut, "description": "not XML or multipart"},
+               422: {"model": ValidationErrorOut, "description": "not CommonRoad XML, an unreadable format "
+                     "version, no planning problem, an unknown problem id, or a service limit exceeded"}},
+)
+async def import_commonroad_route(
+    request: Request, response: Response, store: StoreDep, settings: SettingsDep,
+    problem: int | None = Query(None, description="planning problem id (default: the first in the file)"),
+    setting: str = Query("setting_1", description="severity preset (Table 1)"),
+    duration: float | None = Query(None, gt=0.0, description="time window [s] (default: to the goal time)"),
+    keep_road_boundaries: bool = Query(False, description="keep roadBoundary obstacles"),
+    keep_phantoms: bool = Query(False, description="keep phantom obstacles"),
+    drivable_area: Literal["none", "road", "road+sidewalk"] = Query("none", description="the road as a limit"),
+) -> ScenarioRecord:
+    """Body: the file, as ``application/xml`` or as the field ``file`` of a multipart form. The
+    scenario is saved as revision 1 of a new library entry (like ``POST /api/scenarios``);
+    ``scenario.source`` says which planning problem was used and what the import dropped or
+    approximated. The horizon is capped by the service limits."""
+    data, name = await _upload(request)
+
+    def work() -> Any:
+        from planner.commonroad import import_commonroad
+
+        try:
+            sc = import_commonroad(data, name=name, problem_id=problem, preset=setting, duration=duration,
+                                   max_duration=settings.limits.max_duration_s, max_steps=settings.limits.max_steps,
+                                   keep_road_boundaries=keep_road_boundaries, keep_phantoms=keep_phantoms,
+                                   drivable_area=drivable_area)
+        except ScenarioError as err:  # name the file in every item
+            raise ScenarioError([(p, f"{name}: {m}") for p, m in err.problems], name) from None
+        check_scenario(sc, settings.limits)
+        return store.save(sc)
+
+    saved = await run_in_threadpool(work)
+    response.headers["Location"] = f"/api/scenarios/{saved.id}"
+    return _record(saved)
+
+
+class ExportBody(BaseModel):
+    """A scenario (given or from the library) and, optionally, its plan (a ``POST /api/plan`` answer)."""
+
+    model_config = ConfigDict(extra="forbid")
+    scenario: Scenario | None = Field(None, description="the scenario (file format); or give scenario_id")
+    scenario_id: str | None = Field(None, max_length=80, description="a library scenario")
+    revision: int | None = Field(None, ge=1, description="its revision (default: the head)")
+    result: dict[str, Any] | None = Field(
+        None, description="the plan (the answer of POST /api/plan; level2.trajectory is used); default: plan it now")
+
+    @model_validator(mode="after")
+    def _one_scenario(self) -> ExportBody:
+        if (self.scenario is None) == (self.scenario_id is None):
+            raise ValueError("give either scenario or scenario_id")
+        return self
+
+
+@router.post(
+    "/commonroad/export",
+    operation_id="export_commonroad",
+    summary="A plan as a CommonRoad solution file (or the scenario XML with the planned ego)",
+    response_class=Response,
+    responses={200: {"content": {"application/xml": {}}, "description": "the XML file"},
+               404: {"model": ErrorOut}, 422: {"model": ValidationErrorOut},
+               503: {"model": ErrorOut, "description": "the solve queue is full (see Retry-After)"}},
+)
+async def export_commonroad_route(
+    body: Annotated[ExportBody, Body()], settings: SettingsDep, store: StoreDep, pool: PoolDep,
+    format: Literal["solution", "scenario"] = Query(
+        "solution", description="solution: CommonRoadSolution (KS model, the file's benchmark id); "
+                                "scenario: CommonRoad XML with the planned ego as a dynamic obstacle"),
+) -> Response:
+    """Without ``result`` the scenario is planned first (as ``POST /api/plan`` would). The
+    benchmark and planning problem ids are those of the imported file (``scenario.source``)."""
+    if body.scenario is not None:
+        scenario = body.scenario
+    else:
+        assert body.scenario_id is not None
+        scenario = await run_in_threadpool(resolve_ref, ScenarioRef(scenario_id=body.scenario_id,
+                                                                    revision=body.revision), store)
+    check_scenario(scenario, settings.limits)
+    if body.result is not None:
+        try:
+            traj = Trajectory.from_dict(body.result["level2"]["trajectory"])
+        except (KeyError, TypeError, ValueError) as err:
+            raise ScenarioError([("result.level2.trajectory", f"not a plan result ({type(err).__name__}: {err})")]
+                                ) from None
+        seconds = body.result.get("timing", {}).get("total_s")
+    else:
+        res = await asyncio.wrap_future(pool.submit(scenario))
+        traj, seconds = res.trajectory, res.timing.get("total_s")
+
+    def work() -> str:
+        from planner.commonroad import scenario_xml, solution_xml
+
+        if format == "scenario":
+            return scenario_xml(scenario, traj)
+        return solution_xml(scenario, traj, float(seconds) if isinstance(seconds, (int, float)) else None)
+
+    xml = await run_in_threadpool(work)
+    bench = scenario.source.benchmark_id if scenario.source else "ZAM_Csplan-1_1_T-1"
+    fname = f"solution_{bench}.xml" if format == "solution" else f"{bench}_planned.xml"
+    safe = "".join(c if c.isalnum() or c in "-_.:" else "_" for c in fname)
+    return Response(xml, media_type="application/xml",
+                    headers={"Content-Disposition": f'attachment; filename="{safe}"'})
