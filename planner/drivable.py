@@ -33,7 +33,7 @@ whatever ``ego.footprint`` says for severity: the road limit is about the whole 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -54,7 +54,7 @@ COVER_TOL = 0.02
 MAX_SEGMENT = 2.0
 """Edges are split into pieces at most this long before the coverage test [m]."""
 
-_LOG = {"numpy": np.log, "casadi": ca.log}
+_LOG: dict[str, Callable[[Any], Any]] = {"numpy": np.log, "casadi": ca.log}
 
 
 def _log(ops: Ops, v: Any) -> Any:
@@ -71,7 +71,8 @@ def _closed_edges(poly: np.ndarray) -> np.ndarray:
 
 def _split(edges: np.ndarray, max_len: float) -> tuple[np.ndarray, np.ndarray]:
     """Edges cut into pieces at most ``max_len`` long, and the index of the edge of each piece."""
-    out, owner = [], []
+    out: list[np.ndarray] = []
+    owner: list[int] = []
     for k, (ax, ay, bx, by) in enumerate(edges):
         length = math.hypot(bx - ax, by - ay)
         if length < 1e-9:
@@ -79,9 +80,9 @@ def _split(edges: np.ndarray, max_len: float) -> tuple[np.ndarray, np.ndarray]:
         n = max(1, math.ceil(length / max_len))
         s = np.linspace(0.0, 1.0, n + 1)
         xs, ys = ax + (bx - ax) * s, ay + (by - ay) * s
-        out.extend(np.column_stack([xs[:-1], ys[:-1], xs[1:], ys[1:]]))
+        out.extend(list(np.column_stack([xs[:-1], ys[:-1], xs[1:], ys[1:]])))
         owner.extend([k] * n)
-    return np.asarray(out, dtype=float).reshape(-1, 4), np.asarray(owner, dtype=int)
+    return np.array(out, dtype=float).reshape(-1, 4), np.array(owner, dtype=int)
 
 
 def _merge_runs(pieces: np.ndarray, owner: np.ndarray, keep: np.ndarray) -> list[np.ndarray]:

@@ -141,7 +141,8 @@ class Obstacle(_Model):
     )
     source_type: str | None = Field(
         None, max_length=64,
-        description="the object's type in the file it was imported from (e.g. CommonRoad 'motorcycle'); kept for export",
+        description="the object's type in the file it was imported from (e.g. CommonRoad 'motorcycle'), "
+        "kept for the export",
     )
 
     @model_validator(mode="before")

@@ -389,8 +389,9 @@ def _road_map(network: Any, notes: list[str]) -> dict[str, Any]:
                 markings.append({"points": line, "style": style})
             if adj is None:
                 edges.append(line)
-    limits = {"areas": (areas, 500), "lanes": (lanes, 200), "markings": (markings, 500), "road_edges": (edges, 200)}
-    for what, (items, cap) in limits.items():
+    limits: list[tuple[str, list[Any], int]] = [("areas", areas, 500), ("lanes", lanes, 200),
+                                                ("markings", markings, 500), ("road_edges", edges, 200)]
+    for what, items, cap in limits:
         if len(items) > cap:
             notes.append(f"map: kept the first {cap} of {len(items)} {what} (the model's limit)")
             del items[cap:]
@@ -516,7 +517,8 @@ def import_commonroad(
             item.update(shape=body.shape, length=body.length, width=body.width)
             if role == "static":
                 st = o.initial_state
-                x, y, h = body.pose(float(st.position[0]), float(st.position[1]), float(getattr(st, "orientation", 0.0)))
+                x, y, h = body.pose(float(st.position[0]), float(st.position[1]),
+                                    float(getattr(st, "orientation", 0.0)))
                 item.update(position=[x, y], heading=h)
             else:
                 poses = _trajectory_obstacle(o, body, t0, t_end, dt)

@@ -1,4 +1,7 @@
-"""``csplan import FILE.xml`` and ``csplan export RESULT.json --commonroad DIR`` (registered by the ``csplan`` parsers)."""
+"""``csplan import FILE.xml`` and ``csplan export RESULT.json --commonroad DIR``.
+
+Registered by both ``csplan`` parsers (planner/cli.py, app/cli.py) with :func:`add_commonroad_commands`.
+"""
 
 from __future__ import annotations
 

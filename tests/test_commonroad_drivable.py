@@ -1,0 +1,180 @@
+"""The road as a limit (planner.drivable): the smooth disc constraints against the exact geometry."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import planner
+import planner.solve
+from planner import ScenarioError, load_scenario, parse_scenario
+from planner.drivable import (
+    SMOOTHING,
+    boundary_segments,
+    drivable_constraints,
+    point_in_polygon,
+)
+from planner.severity import Footprint
+from tests.conftest import GENEROUS, street
+
+ROOT = Path(__file__).resolve().parents[1]
+ESCAPE = ROOT / "scenarios" / "stress" / "offroad_escape.json"
+DATA = ROOT / "tests" / "data" / "commonroad"
+
+
+def two_lane_road(**extra: Any) -> planner.Scenario:
+    """Two 3.5 m lanes as two touching polygons (their shared border is no boundary), plus a sidewalk."""
+    d = street([]).to_json_dict()
+    d["map"] = {"areas": [
+        {"kind": "road", "polygon": [[-20.0, -3.5], [80.0, -3.5], [80.0, 0.0], [-20.0, 0.0]]},
+        {"kind": "road", "polygon": [[-20.0, 0.0], [80.0, 0.0], [80.0, 3.5], [-20.0, 3.5]]},
+        {"kind": "sidewalk", "polygon": [[-20.0, 3.5], [80.0, 3.5], [80.0, 6.5], [-20.0, 6.5]]},
+    ]}
+    d["drivable_area"] = "road"
+    d.update(extra)
+    return parse_scenario(d)
+
+
+def test_none_gives_no_constraint() -> None:
+    assert drivable_constraints(street([])) is None
+
+
+def test_shared_borders_are_not_boundary() -> None:
+    sc = two_lane_road()
+    area = drivable_constraints(sc)
+    assert area is not None
+    segs = area.boundary
+    on_centre_line = (np.abs(segs[:, 1]) < 1e-9) & (np.abs(segs[:, 3]) < 1e-9)
+    assert not on_centre_line.any()
+    assert np.isclose(np.abs(segs[:, [1, 3]]), 3.5).all(axis=1).sum() == 2  # the two outer edges, whole
+    wide = drivable_constraints(sc.model_copy(update={"drivable_area": "road+sidewalk"}))
+    assert wide is not None
+    assert (np.isclose(wide.boundary[:, [1, 3]], 6.5).all(axis=1)).any()
+
+
+def test_inside_and_outside_poses() -> None:
+    area = drivable_constraints(two_lane_road())
+    assert area is not None and area.start_violation == 0.0
+    r = area.radius
+    lateral_limit = 3.5 - r  # disc centres at heading 0 all share the lateral position
+    ys = np.array([0.0, -1.75, 1.75, lateral_limit - 0.2, lateral_limit + 0.2, 3.5, 5.0, -8.0])
+    x, h = np.full_like(ys, 10.0), np.zeros_like(ys)
+    g = np.max(np.array(area.g(x, ys, h)), axis=0)
+    exact = area.violation(x, ys, h)
+    inside = ys.__abs__() <= lateral_limit
+    assert (exact[inside] == 0.0).all() and (exact[~inside] > 0.0).all()
+    # near the boundary (where the smooth terms matter) g agrees with r - distance within the smoothing
+    near = np.abs(np.abs(ys) - lateral_limit) <= 0.5
+    assert np.all(np.abs(g[near] - (np.abs(ys[near]) - lateral_limit)) <= SMOOTHING * math.log(2) + 1e-9)
+    assert np.all(g[inside] <= 0.0) and np.all(g[near & ~inside] > 0.0)
+    # far outside, "inside" is not part of g (a converged path cannot get there); check() says so
+    assert area.check(np.array([[10.0, -8.0, 0.0]])) == pytest.approx(8.0 - 3.5 + r)
+    # turned across the road, the front disc leaves first
+    turned = area.violation(np.array([10.0]), np.array([0.0]), np.array([math.pi / 2]))
+    front = max(area.offsets)
+    assert turned[0] == pytest.approx(max(0.0, front + r - 3.5), abs=1e-9)
+
+
+def test_numpy_and_casadi_agree_and_the_gradient_is_finite() -> None:
+    area = drivable_constraints(two_lane_road())
+    assert area is not None
+    f = area.casadi_function()
+    x, y, h = ca.SX.sym("x"), ca.SX.sym("y"), ca.SX.sym("h")
+    jac = ca.Function("dg", [x, y, h], [ca.jacobian(f(x, y, h), ca.vertcat(x, y, h))])
+    rng = np.random.default_rng(3)
+    pts = np.column_stack([rng.uniform(-30, 90, 200), rng.uniform(-10, 10, 200), rng.uniform(-4, 4, 200)])
+    pts = np.vstack([pts, [[-20.0, 3.5, 0.0], [10.0, 3.5 - area.radius, 0.0], [80.0, 0.0, 0.0]]])  # on edges
+    num = np.array(area.g(pts[:, 0], pts[:, 1], pts[:, 2])).T
+    for p, gn in zip(pts, num, strict=True):
+        gc = np.asarray(f(*p)).ravel()
+        assert gc == pytest.approx(gn, abs=1e-12)
+        jv = np.asarray(jac(*p))
+        assert np.all(np.isfinite(jv))
+    # the gradient is the finite difference (C1 away from the exact segment ends)
+    p = np.array([12.3, 2.0, 0.2])
+    eps = 1e-6
+    fd = np.column_stack([(np.asarray(f(*(p + eps * e))) - np.asarray(f(*(p - eps * e)))).ravel() / (2 * eps)
+                          for e in np.eye(3)])
+    assert np.asarray(jac(*p)) == pytest.approx(fd, abs=1e-5)
+
+
+def test_pieces_beyond_the_ego_reach_are_pruned() -> None:
+    sc = parse_scenario({**two_lane_road().to_json_dict(), "horizon": {"duration": 1.0, "steps": 10}})
+    d = sc.to_json_dict()
+    far = [[500.0, -3.5], [600.0, -3.5], [600.0, 3.5], [500.0, 3.5]]
+    d["map"]["areas"].append({"kind": "road", "polygon": far})
+    area = drivable_constraints(parse_scenario(d))
+    assert area is not None
+    assert len(area.boundary) > len(area.segments)
+    assert area.segments[:, [0, 2]].max() < 500.0
+
+
+def test_a_lanelet_network_as_the_drivable_area() -> None:
+    pytest.importorskip("commonroad", reason="needs the extra csplan[commonroad]")
+    from planner.commonroad import import_commonroad
+
+    sc = import_commonroad(DATA / "ZAM_Tutorial-1_2_T-1.xml", drivable_area="road")
+    area = drivable_constraints(sc)
+    assert area is not None
+    assert area.start_violation == 0.0
+    assert 0 < len(area.segments) <= len(area.boundary)
+    # the lanelets' shared borders are inner: a pose on the middle lane border is inside
+    polys = [np.asarray(a.polygon) for a in sc.map.areas]
+    assert len(boundary_segments(polys)) < sum(len(p) for p in polys)
+    ego = sc.ego
+    assert area.check(np.array([[ego.position[0] + 20.0, ego.position[1], 0.0]])) == 0.0
+    assert area.check(np.array([[ego.position[0] + 20.0, ego.position[1] + 30.0, 0.0]])) > 20.0
+
+
+def test_point_in_polygon_even_odd() -> None:
+    square = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]])
+    got = point_in_polygon(np.array([1.0, 3.0, -0.5, 1.9]), np.array([1.0, 1.0, 1.0, 0.1]), square)
+    assert got.tolist() == [True, False, False, True]
+
+
+def test_named_areas_must_exist() -> None:
+    d = street([]).to_json_dict()
+    d["drivable_area"] = "road"
+    with pytest.raises(ScenarioError, match=r"drivable_area: 'road' needs map.areas of kind"):
+        parse_scenario(d)
+    d["drivable_area"] = [[[0.0, -3.0], [50.0, -3.0], [50.0, 3.0], [0.0, 3.0]]]
+    area = drivable_constraints(parse_scenario(d))
+    assert area is not None and len(area.boundary) == 4
+
+
+def test_body_discs_cover_the_body_whatever_the_severity_footprint() -> None:
+    area = drivable_constraints(two_lane_road(ego={"position": [0.0, 0.0], "footprint": "point"}))
+    assert area is not None
+    fp = Footprint.discs(4.5, 1.8, 2.7, 3)
+    assert area.offsets == fp.offsets and area.radius == fp.radius
+
+
+def test_offroad_escape_leaves_the_road_without_the_limit() -> None:
+    """The stress scenario means what it says: with the road ignored, the cheapest escape is off it."""
+    sc = load_scenario(ESCAPE)
+    area = drivable_constraints(sc)
+    assert area is not None and area.start_violation == 0.0
+    free = planner.plan(sc.model_copy(update={"drivable_area": "none"}), options=GENEROUS)
+    assert free.status != "failed"
+    assert area.check(free.trajectory.states) > 1.0
+
+
+@pytest.mark.skipif(not getattr(planner.solve, "SUPPORTS_DRIVABLE_AREA", False),
+                    reason="the OCP does not yet take the drivable-area constraint "
+                           "(planner.solve.SUPPORTS_DRIVABLE_AREA, set by the stage-structured OCP)")
+def test_offroad_escape_with_the_road_as_a_limit() -> None:
+    sc = load_scenario(ESCAPE)
+    area = drivable_constraints(sc)
+    assert area is not None
+    on_road = planner.plan(sc, options=GENEROUS)
+    free = planner.plan(sc.model_copy(update={"drivable_area": "none"}), options=GENEROUS)
+    assert on_road.status != "failed", on_road.message
+    assert area.check(on_road.trajectory.states) <= 0.01  # the returned path keeps the road within 1 cm
+    assert area.check(on_road.level1.states) <= 0.01
+    assert np.abs(on_road.trajectory.states[:, 1] - free.trajectory.states[:, 1]).max() > 0.5
+    assert on_road.J1_level1 > free.J1_level1
