@@ -53,6 +53,8 @@ COVER_TOL = 0.02
 """An edge within this distance of another polygon (or inside it) is not boundary [m]."""
 MAX_SEGMENT = 2.0
 """Edges are split into pieces at most this long before the coverage test [m]."""
+SIMPLIFY_TOL = 0.01
+"""Nearly collinear boundary pieces are merged while no vertex moves more than this [m]."""
 
 _LOG: dict[str, Callable[[Any], Any]] = {"numpy": np.log, "casadi": ca.log}
 
@@ -118,7 +120,7 @@ def segment_distance_sq(px: Any, py: Any, seg: Sequence[float]) -> Any:
     ops = ops_for(px, py)
     ax, ay, bx, by = (float(v) for v in seg)
     ex, ey = bx - ax, by - ay
-    ll = ex * ex + ey * ey
+    ll = max(ex * ex + ey * ey, 1e-18)
     dx, dy = px - ax, py - ay
     t = ops.fmin(ops.fmax((dx * ex + dy * ey) / ll, 0.0), 1.0)
     qx, qy = dx - t * ex, dy - t * ey
@@ -132,8 +134,46 @@ def _distance_to_segments(px: np.ndarray, py: np.ndarray, segs: np.ndarray) -> n
     return np.sqrt(best)
 
 
-def boundary_segments(polygons: Sequence[np.ndarray], tol: float = COVER_TOL) -> np.ndarray:
-    """(S, 4) segments of the union's boundary: edge pieces no other polygon covers (inside or within ``tol``)."""
+def _simplify(segs: list[np.ndarray], tol: float) -> list[np.ndarray]:
+    """Chains of joined segments replaced by longer ones while every dropped vertex stays within ``tol``.
+
+    Lanelet borders come with a vertex every few decimetres; merging nearly collinear pieces cuts
+    the number of constraint terms several times over and changes the boundary by at most ``tol``.
+    """
+    out: list[np.ndarray] = []
+    chain: list[np.ndarray] = []  # vertices of the current chain
+
+    def flush() -> None:
+        if len(chain) >= 2:
+            out.append(np.array([*chain[0], *chain[-1]]))
+
+    for seg in segs:
+        a, b = seg[:2], seg[2:]
+        if chain and np.allclose(chain[-1], a, atol=1e-9):
+            trial = [*chain, b]
+            start, end = trial[0], trial[-1]
+            d = end - start
+            norm = float(np.hypot(*d))
+            inner = np.array(trial[1:-1])
+            if norm > 1e-9:
+                dev = np.abs(d[0] * (inner[:, 1] - start[1]) - d[1] * (inner[:, 0] - start[0])) / norm
+                along = ((inner - start) @ d) / (norm * norm)
+                if dev.max() <= tol and along.min() > 0.0 and along.max() < 1.0:
+                    chain = trial
+                    continue
+            flush()
+            chain = [a, b]
+        else:
+            flush()
+            chain = [a, b]
+    flush()
+    return out
+
+
+def boundary_segments(polygons: Sequence[np.ndarray], tol: float = COVER_TOL,
+                      simplify: float = 0.0) -> np.ndarray:
+    """(S, 4) segments of the union's boundary: edge pieces no other polygon covers (inside or within ``tol``),
+    joined where collinear (or, with ``simplify`` [m] > 0, where no vertex moves more than that)."""
     out = []
     for i, poly in enumerate(polygons):
         pieces, owner = _split(_closed_edges(poly), MAX_SEGMENT)
@@ -152,8 +192,9 @@ def boundary_segments(polygons: Sequence[np.ndarray], tol: float = COVER_TOL) ->
             hit = point_in_polygon(mx[idx], my[idx], other)
             dist = _distance_to_segments(mx[idx], my[idx], _closed_edges(other))
             covered[idx] |= hit | (dist < tol)
-        out.extend(_merge_runs(pieces, owner, ~covered))
-    return np.vstack(out) if out else np.zeros((0, 4))
+        out.extend(_simplify(_merge_runs(pieces, owner, ~covered), max(simplify, 1e-9)))
+    segs = np.vstack(out) if out else np.zeros((0, 4))
+    return segs[np.hypot(segs[:, 2] - segs[:, 0], segs[:, 3] - segs[:, 1]) > 1e-9]
 
 
 # --------------------------------------------------------------------------- the constraint
@@ -164,8 +205,9 @@ class DrivableArea:
     """The drivable area of one scenario as constraints on the ego pose.
 
     ``polygons``: the union's pieces, each ``(n, 2)`` [m]; ``boundary``: ``(S, 4)`` boundary
-    segments ``[ax, ay, bx, by]`` [m] of the whole union; ``segments``: the ``(S', 4)`` of them
-    within the ego's reach (the constraint uses only these); ``offsets``: body disc centres [m]
+    segments ``[ax, ay, bx, by]`` [m] of the whole union, exact (for :meth:`check`);
+    ``segments``: the ``(S', 4)`` the constraint uses: the boundary simplified (no vertex moved more
+    than :data:`SIMPLIFY_TOL`) and pruned to the ego's reach; ``offsets``: body disc centres [m]
     ahead of the rear axle along the heading; ``radius``: disc radius [m].
     """
 
@@ -259,11 +301,12 @@ def drivable_constraints(scenario: Scenario, smoothing: float = SMOOTHING) -> Dr
     ego = scenario.ego
     fp = Footprint.discs(ego.length, ego.width, ego.wheelbase, ego.footprint_discs)
     boundary = boundary_segments(polygons)
+    simplified = boundary_segments(polygons, simplify=SIMPLIFY_TOL)
     if not len(boundary):
         raise ScenarioError([("drivable_area", "the polygons have no boundary (degenerate)")])
     x0, y0 = ego.position
-    d0 = np.sqrt(np.array([segment_distance_sq(x0, y0, s) for s in boundary]))
-    segments = boundary[d0 <= reach_radius(scenario)]
+    d0 = np.sqrt(np.array([segment_distance_sq(x0, y0, s) for s in simplified]))
+    segments = simplified[d0 <= reach_radius(scenario)]
     area = DrivableArea(tuple(polygons), boundary, segments, fp.offsets, fp.radius, 0.0, smoothing)
     start = area.check(np.array([[x0, y0, ego.heading]]))
     return DrivableArea(tuple(polygons), boundary, segments, fp.offsets, fp.radius, start, smoothing)

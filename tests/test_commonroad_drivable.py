@@ -126,9 +126,34 @@ def test_a_lanelet_network_as_the_drivable_area() -> None:
     # the lanelets' shared borders are inner: a pose on the middle lane border is inside
     polys = [np.asarray(a.polygon) for a in sc.map.areas]
     assert len(boundary_segments(polys)) < sum(len(p) for p in polys)
+    # the constraint's simplified boundary stays within 1 cm of the exact one
+    from planner.drivable import SIMPLIFY_TOL, segment_distance_sq
+
+    for ax, ay, *_ in area.boundary:
+        d = min(segment_distance_sq(ax, ay, s) for s in boundary_segments(polys, simplify=SIMPLIFY_TOL))
+        assert math.sqrt(d) <= SIMPLIFY_TOL + 1e-9
     ego = sc.ego
     assert area.check(np.array([[ego.position[0] + 20.0, ego.position[1], 0.0]])) == 0.0
     assert area.check(np.array([[ego.position[0] + 20.0, ego.position[1] + 30.0, 0.0]])) > 20.0
+
+
+def test_where_the_constraint_holds_inside_the_network_the_disc_is_inside() -> None:
+    pytest.importorskip("commonroad", reason="needs the extra csplan[commonroad]")
+    from planner.commonroad import import_commonroad
+
+    sc = import_commonroad(DATA / "BEL_Putte-8_2_T-1.xml", drivable_area="road", duration=3.0)
+    area = drivable_constraints(sc)
+    assert area is not None and area.start_violation == 0.0
+    rng = np.random.default_rng(7)
+    cx = sc.ego.position[0] + rng.uniform(-10.0, 10.0, 4000)  # well within the reach the pruning keeps
+    cy = sc.ego.position[1] + rng.uniform(-10.0, 10.0, 4000)
+    sd = area.signed_distance(cx, cy)
+    g = area.disc_constraint(cx, cy)
+    ok = (sd > 0.0) & (g <= 0.0)
+    assert ok.sum() > 200
+    assert np.all(area.radius - sd[ok] <= 0.01)  # within 1 cm (the boundary simplification)
+    overlapping = (sd > 0.0) & (sd < area.radius - 0.05)  # centre inside, disc over the edge
+    assert overlapping.sum() > 50 and np.all(g[overlapping] > 0.0)  # there it binds
 
 
 def test_point_in_polygon_even_odd() -> None:
