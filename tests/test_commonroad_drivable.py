@@ -203,3 +203,23 @@ def test_offroad_escape_with_the_road_as_a_limit() -> None:
     assert area.check(on_road.level1.states) <= 0.01
     assert np.abs(on_road.trajectory.states[:, 1] - free.trajectory.states[:, 1]).max() > 0.5
     assert on_road.J1_level1 > free.J1_level1
+
+
+def test_ipopt_pushed_off_the_road_stops_at_the_edge_within_a_centimetre() -> None:
+    """The constraint as an NLP would use it: maximise y over a pose sequence pulled towards the grass."""
+    area = drivable_constraints(two_lane_road())
+    assert area is not None
+    n = 8
+    w = ca.SX.sym("w", 2 * n)  # y_k and heading_k at x_k = 5 k m
+    xs = [5.0 * k for k in range(n)]
+    ys, hs = w[:n], w[n:]
+    g = ca.vertcat(*[gi for k in range(n) for gi in area.g(xs[k], ys[k], hs[k])])
+    cost = ca.sumsqr(ys - 6.0) + ca.sumsqr(hs)  # the grass at y = 6 attracts every pose
+    solver = ca.nlpsol("road", "ipopt", {"x": w, "f": cost, "g": g},
+                       {"ipopt.print_level": 0, "print_time": False, "ipopt.tol": 1e-10})
+    sol = solver(x0=np.zeros(2 * n), lbg=-np.inf, ubg=0.0)
+    assert solver.stats()["success"]
+    wv = np.asarray(sol["x"]).ravel()
+    states = np.column_stack([xs, wv[:n], wv[n:]])
+    assert area.check(states) <= 0.01  # kept within 1 cm
+    assert states[:, 1].min() >= 3.5 - area.radius - 0.05  # and pushed right up to the edge
