@@ -31,6 +31,11 @@ def summary(scenario: Scenario) -> str:
         f"{len(scenario.map.road_edges)} road edges",
     ]
     lines += [f"note      {n}" for n in (src.notes if src else [])]
+    if scenario.drivable_area != "none":
+        import planner.solve
+
+        if not getattr(planner.solve, "SUPPORTS_DRIVABLE_AREA", False):
+            lines.append("note      drivable_area is stored, but this planner version does not enforce it yet")
     return "\n".join(lines)
 
 
