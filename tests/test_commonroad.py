@@ -34,6 +34,7 @@ from tests.conftest import GENEROUS  # noqa: E402
 
 DATA = Path(__file__).resolve().parent / "data" / "commonroad"
 FILES = sorted(DATA.glob("*.xml"))
+TUTORIAL_PATH = DATA / "ZAM_Tutorial-1_2_T-1.xml"
 
 # file -> (CommonRoad types of the obstacles we keep, ids dropped as the ego's copy)
 EXPECTED: dict[str, tuple[Counter[str], set[str]]] = {
@@ -219,6 +220,25 @@ def test_no_planning_problem_and_unknown_problem_id() -> None:
     assert err.value.problems == [("planningProblem", "the file has no planning problem")]
     with pytest.raises(ScenarioError, match=r"no planning problem with id 7; the file has 100"):
         import_commonroad(DATA / "ZAM_Tutorial-1_2_T-1.xml", problem_id=7)
+
+
+def test_bad_window_and_entity_declarations_are_rejected() -> None:
+    with pytest.raises(ScenarioError, match=r"duration: must be a positive number"):
+        import_commonroad(TUTORIAL_PATH, duration=float("nan"))
+    huge = import_commonroad(TUTORIAL_PATH, duration=1e300)  # capped, not an overflow
+    assert huge.horizon.duration == pytest.approx(15.0)
+    with pytest.raises(ScenarioError, match=r"entity declarations are not allowed"):
+        import_commonroad(b'<!DOCTYPE x [<!ENTITY a "b">]><commonRoad commonRoadVersion="2020a"/>', name="e.xml")
+
+
+def test_export_rejects_a_trajectory_outside_the_horizon() -> None:
+    sc = import_commonroad(TUTORIAL_PATH, duration=1.0)
+    bad = Trajectory(np.array([0.0, 50.0]), np.zeros((2, 5)), np.zeros((1, 2)))
+    with pytest.raises(ScenarioError, match=r"trajectory: ends at 50 s"):
+        solution_xml(sc, bad)
+    wound = straight(sc.ego, sc.horizon.steps, sc.horizon.duration)
+    wound.states[:, 2] += 40 * math.pi  # headings many turns round still export
+    assert "<orientation>" in solution_xml(sc, wound)
 
 
 def test_broken_content_is_a_scenario_error_not_a_crash() -> None:

@@ -31,6 +31,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import re
 import tempfile
 import warnings
 import xml.etree.ElementTree as ET
@@ -132,6 +133,9 @@ def _quiet() -> Iterator[list[str]]:
 
 
 def _header(data: bytes, name: str) -> dict[str, str]:
+    if re.search(rb"<!\s*(DOCTYPE|ENTITY)", data[:1_000_000], flags=re.IGNORECASE):
+        # CommonRoad files have no DTD; entities could pull local files into error messages (XXE)
+        raise ScenarioError([("", "DOCTYPE and entity declarations are not allowed in a CommonRoad file")], name)
     try:
         root = ET.fromstring(data)
     except ET.ParseError as err:
@@ -443,7 +447,9 @@ def import_commonroad(
         steps = (goal - t0) if goal is not None else round(3.0 / dt)
         why = "to the goal time" if goal is not None else "3 s (no goal time)"
     else:
-        steps, why = round(duration / dt), "as asked"
+        if not math.isfinite(duration) or duration <= 0.0:
+            raise ScenarioError([("duration", f"must be a positive number of seconds; got {duration}")], label)
+        steps, why = round(min(duration, max_duration + dt) / dt), "as asked"
     cap = min(max_steps, int(math.floor(max_duration / dt + 1e-9)))
     if steps > cap:
         notes.append(f"horizon: {steps * dt:g} s ({why}) capped at {cap * dt:g} s")
@@ -585,6 +591,27 @@ def _scenario_id(benchmark: str) -> Any:
         return ScenarioID.from_benchmark_id(benchmark, "2020a")
 
 
+def _wrap(angle: float) -> float:
+    """An angle in [-pi, pi] (CommonRoad checks orientations)."""
+    return math.remainder(float(angle), 2.0 * math.pi)
+
+
+def check_trajectory(traj: Trajectory, scenario: Scenario, path: str = "trajectory") -> None:
+    """A plan's trajectory fit for export: finite, times from 0 increasing, within the horizon (one step slack)."""
+    t, s = traj.t, traj.states
+    problem = None
+    if t.ndim != 1 or len(t) < 2 or s.shape != (len(t), 5):
+        problem = f"needs at least 2 times and one state row per time; got {t.shape} times, {s.shape} states"
+    elif not (np.all(np.isfinite(t)) and np.all(np.isfinite(s))):
+        problem = "times and states must be finite"
+    elif abs(t[0]) > 1e-9 or np.any(np.diff(t) <= 0.0):
+        problem = "times must start at 0 and increase"
+    elif t[-1] > scenario.horizon.duration + scenario.horizon.dt + 1e-9:
+        problem = f"ends at {t[-1]:g} s, after the scenario's horizon of {scenario.horizon.duration:g} s"
+    if problem:
+        raise ScenarioError([(path, problem)])
+
+
 def _resample(traj: Trajectory, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """The plan's states on the file's time grid: times [s] and rows [x, y, heading, speed, steering]."""
     t_end = float(traj.t[-1])
@@ -596,7 +623,25 @@ def _resample(traj: Trajectory, dt: float) -> tuple[np.ndarray, np.ndarray]:
     return t, np.column_stack(cols)
 
 
+def _writing(what: str, fn: Any, *args: Any) -> str:
+    """Run a commonroad-io writer; its asserts and value errors become a ScenarioError naming ``what``."""
+    try:
+        return str(fn(*args))
+    except ScenarioError:
+        raise
+    except (AssertionError, ValueError, TypeError, KeyError, AttributeError) as err:
+        raise ScenarioError([("scenario", f"cannot be written as a CommonRoad {what} by commonroad-io "
+                                          f"{COMMONROAD_IO_VERSION} ({type(err).__name__}): {str(err)[:300]}")]
+                            ) from None
+
+
 def solution_xml(scenario: Scenario, trajectory: Trajectory, computation_time: float | None = None) -> str:
+    """The plan as a CommonRoad solution file: kinematic single-track model (KS), vehicle type 2,
+    cost function SM1, the file's benchmark and planning problem ids (see :func:`_solution_xml`)."""
+    return _writing("solution file", _solution_xml, scenario, trajectory, computation_time)
+
+
+def _solution_xml(scenario: Scenario, trajectory: Trajectory, computation_time: float | None) -> str:
     """The plan as a CommonRoad solution file: kinematic single-track model (KS), vehicle type 2,
     cost function SM1, the file's benchmark and planning problem ids.
 
@@ -614,10 +659,11 @@ def solution_xml(scenario: Scenario, trajectory: Trajectory, computation_time: f
     from commonroad.scenario.state import KSState
     from commonroad.scenario.trajectory import Trajectory as CrTrajectory
 
+    check_trajectory(trajectory, scenario)
     benchmark, pp_id, dt, t0 = _meta(scenario)
     t, s = _resample(trajectory, dt)
     states = [KSState(time_step=t0 + k, position=np.array([s[k, 0], s[k, 1]]), steering_angle=float(s[k, 4]),
-                      velocity=float(s[k, 3]), orientation=float(s[k, 2])) for k in range(len(t))]
+                      velocity=float(s[k, 3]), orientation=_wrap(s[k, 2])) for k in range(len(t))]
     pps = PlanningProblemSolution(planning_problem_id=pp_id, vehicle_model=VehicleModel.KS,
                                   vehicle_type=VehicleType[SOLUTION_VEHICLE_TYPE], cost_function=CostFunction.SM1,
                                   trajectory=CrTrajectory(t0, states))
@@ -636,6 +682,12 @@ def _cr_shape(o_shape: str, length: float, width: float) -> Any:
 
 
 def scenario_xml(scenario: Scenario, trajectory: Trajectory | None = None) -> str:
+    """The scenario as CommonRoad 2020a XML, the planned ego (if given) as a dynamic car obstacle
+    (see :func:`_scenario_xml`)."""
+    return _writing("scenario", _scenario_xml, scenario, trajectory)
+
+
+def _scenario_xml(scenario: Scenario, trajectory: Trajectory | None) -> str:
     """The scenario as CommonRoad 2020a XML, the planned ego (if given) as a dynamic car obstacle.
 
     Obstacles keep their ids (numeric ones; others are numbered) and CommonRoad types
@@ -654,6 +706,8 @@ def scenario_xml(scenario: Scenario, trajectory: Trajectory | None = None) -> st
     from commonroad.scenario.state import CustomState, InitialState
     from commonroad.scenario.trajectory import Trajectory as CrTrajectory
 
+    if trajectory is not None:
+        check_trajectory(trajectory, scenario)
     benchmark, pp_id, dt, t0 = _meta(scenario)
     n = max(1, round(scenario.horizon.duration / dt))
     times = np.arange(n + 1) * dt
@@ -664,11 +718,11 @@ def scenario_xml(scenario: Scenario, trajectory: Trajectory | None = None) -> st
     types = {t.value for t in ObstacleType}
 
     def initial(x: float, y: float, h: float, v: float, k: int = t0) -> Any:
-        return InitialState(time_step=k, position=np.array([x, y]), orientation=h, velocity=v,
+        return InitialState(time_step=k, position=np.array([x, y]), orientation=_wrap(h), velocity=v,
                             acceleration=0.0, yaw_rate=0.0, slip_angle=0.0)
 
     def prediction(xs: np.ndarray, ys: np.ndarray, hs: np.ndarray, vs: np.ndarray, shape: Any) -> Any:
-        states = [CustomState(time_step=t0 + k, position=np.array([xs[k], ys[k]]), orientation=float(hs[k]),
+        states = [CustomState(time_step=t0 + k, position=np.array([xs[k], ys[k]]), orientation=_wrap(hs[k]),
                               velocity=float(vs[k])) for k in range(1, len(xs))]
         return TrajectoryPrediction(CrTrajectory(t0 + 1, states), shape)
 

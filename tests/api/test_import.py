@@ -57,6 +57,10 @@ async def test_import_errors_are_422_naming_file_and_element(client: httpx.Async
     assert r.status_code == 415
     r = await client.post("/api/scenarios/import", files={"other": ("a.xml", b"<x/>", "application/xml")})
     assert r.status_code == 422 and r.json()["detail"][0]["path"] == "file"
+    xxe = (b'<?xml version="1.0"?><!DOCTYPE c [<!ENTITY e SYSTEM "file:///etc/hostname">]>'
+           b'<commonRoad commonRoadVersion="2020a">&e;</commonRoad>')
+    r = await client.post("/api/scenarios/import", content=xxe, headers={"content-type": "application/xml"})
+    assert r.status_code == 422 and "DOCTYPE and entity declarations are not allowed" in r.text
 
 
 async def test_export_a_posted_result_as_a_solution(client: httpx.AsyncClient, tmp_path: Path) -> None:
@@ -95,6 +99,10 @@ async def test_export_plans_a_library_scenario_when_no_result_is_given(client: h
     assert r.status_code == 404
     r = await client.post("/api/commonroad/export", json={"scenario_id": rec["id"], "result": {"level2": {}}})
     assert r.status_code == 422 and r.json()["detail"][0]["path"] == "result.level2.trajectory"
+    far = Trajectory(np.array([0.0, 1e9]), np.zeros((2, 5)), np.zeros((1, 2))).to_dict()
+    r = await client.post("/api/commonroad/export", json={"scenario_id": rec["id"], "result": {"level2": {
+        "trajectory": far}}})
+    assert r.status_code == 422 and "after the scenario's horizon" in r.json()["detail"][0]["msg"]
 
 
 async def test_openapi_documents_the_commonroad_operations(client: httpx.AsyncClient) -> None:

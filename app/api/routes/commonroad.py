@@ -70,7 +70,8 @@ async def import_commonroad_route(
     request: Request, response: Response, store: StoreDep, settings: SettingsDep,
     problem: int | None = Query(None, description="planning problem id (default: the first in the file)"),
     setting: str = Query("setting_1", description="severity preset (Table 1)"),
-    duration: float | None = Query(None, gt=0.0, description="time window [s] (default: to the goal time)"),
+    duration: float | None = Query(None, gt=0.0, le=1000.0,
+                                   description="time window [s] (default: to the goal time; capped by the limits)"),
     keep_road_boundaries: bool = Query(False, description="keep roadBoundary obstacles"),
     keep_phantoms: bool = Query(False, description="keep phantom obstacles"),
     drivable_area: Literal["none", "road", "road+sidewalk"] = Query("none", description="the road as a limit"),
@@ -146,7 +147,11 @@ async def export_commonroad_route(
         except (KeyError, TypeError, ValueError) as err:
             raise ScenarioError([("result.level2.trajectory", f"not a plan result ({type(err).__name__}: {err})")]
                                 ) from None
-        seconds = body.result.get("timing", {}).get("total_s")
+        from planner.commonroad._mapping import check_trajectory
+
+        check_trajectory(traj, scenario, "result.level2.trajectory")
+        timing = body.result.get("timing")
+        seconds = timing.get("total_s") if isinstance(timing, dict) else None
     else:
         res = await asyncio.wrap_future(pool.submit(scenario))
         traj, seconds = res.trajectory, res.timing.get("total_s")
