@@ -417,12 +417,40 @@ def import_commonroad(
 ) -> Scenario:
     """A CommonRoad XML file as a :class:`Scenario` (see the module docstring for the mapping).
 
-    ``problem_id``: the planning problem (default: the first, by file order); ``duration`` [s]:
-    the time window from the problem's initial time (default: up to its latest goal time), capped
-    by ``max_duration`` [s] and ``max_steps`` steps of the file's time step.  ``source.notes`` of
-    the result lists what was dropped or approximated and which problem was used.
+    ``source``: a path or the file's bytes (``name`` names it in messages); ``problem_id``: the
+    planning problem (default: the first, by file order); ``preset``: the severity preset;
+    ``duration`` [s]: the time window from the problem's initial time (default: up to its latest
+    goal time), capped by ``max_duration`` [s] and ``max_steps`` steps of the file's time step;
+    road boundaries and phantoms are skipped unless kept; ``drivable_area`` is the scenario's.
+    ``source.notes`` of the result lists what was dropped or approximated and which problem was used.
+    Anything commonroad-io reads but the mapping cannot handle is a :class:`ScenarioError` too.
     """
     label = name or (Path(source).name if not isinstance(source, bytes) else "<upload>")
+    try:
+        return _import(source, problem_id=problem_id, preset=preset, duration=duration, max_duration=max_duration,
+                       max_steps=max_steps, keep_road_boundaries=keep_road_boundaries, keep_phantoms=keep_phantoms,
+                       drivable_area=drivable_area, label=label)
+    except ScenarioError:
+        raise
+    except (AttributeError, TypeError, ValueError, IndexError, KeyError, AssertionError) as err:
+        raise ScenarioError([("commonRoad", f"cannot be mapped onto a scenario ({type(err).__name__}): "
+                                            f"{str(err)[:300]}")], label) from None
+
+
+def _import(
+    source: str | Path | bytes,
+    *,
+    problem_id: int | None = None,
+    preset: str = "setting_1",
+    duration: float | None = None,
+    max_duration: float = 15.0,
+    max_steps: int = 400,
+    keep_road_boundaries: bool = False,
+    keep_phantoms: bool = False,
+    drivable_area: str = "none",
+    label: str,
+) -> Scenario:
+    """The mapping behind :func:`import_commonroad`."""
     cr, problems, header = read_commonroad(source, label)
     notes: list[str] = []
     pp_dict = problems.planning_problem_dict

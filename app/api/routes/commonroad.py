@@ -22,6 +22,16 @@ from planner.result import Trajectory
 
 router = APIRouter(tags=["commonroad"])
 
+# An import is a library write: it needs the write token (CSPLAN_API_TOKEN) where the service has one.
+try:
+    from app.schemas import WRITE_ERRORS  # type: ignore[attr-defined,unused-ignore]
+    from app.security import WriteGuard  # type: ignore[import-not-found,unused-ignore]
+
+    _WRITE_DEPS: list[Any] = [WriteGuard]
+    _WRITE_RESPONSES: dict[int | str, dict[str, Any]] = dict(WRITE_ERRORS)
+except ImportError:  # a service without the token (before app/security.py)
+    _WRITE_DEPS, _WRITE_RESPONSES = [], {}
+
 XML_TYPES = ("application/xml", "text/xml")
 _XML_BODY = {
     "required": True,
@@ -62,7 +72,9 @@ async def _upload(request: Request) -> tuple[bytes, str]:
     status_code=status.HTTP_201_CREATED,
     response_model=ScenarioRecord,
     openapi_extra={"requestBody": _XML_BODY},
-    responses={413: {"model": ErrorOut}, 415: {"model": ErrorOut, "description": "not XML or multipart"},
+    dependencies=_WRITE_DEPS,
+    responses={**_WRITE_RESPONSES, 413: {"model": ErrorOut},
+               415: {"model": ErrorOut, "description": "not XML or multipart"},
                422: {"model": ValidationErrorOut, "description": "not CommonRoad XML, an unreadable format "
                      "version, no planning problem, an unknown problem id, or a service limit exceeded"}},
 )
