@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from planner.cli import add_plan_command, run
+from planner.sweep_cli import add_sweep_commands
 
 
 def _cmd_serve(args: argparse.Namespace) -> int:
@@ -30,6 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="csplan", description="Minimum-collision-severity path planner.")
     sub = parser.add_subparsers(dest="command", required=True)
     add_plan_command(sub)
+    add_sweep_commands(sub)
     s = sub.add_parser("serve", help="start the REST service and the 3D designer (settings from CSPLAN_* variables)")
     s.add_argument("--host", help="address to bind (default CSPLAN_HOST or 127.0.0.1)")
     s.add_argument("--port", type=int, help="port (default CSPLAN_PORT or 8000)")

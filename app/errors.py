@@ -11,6 +11,7 @@ from fastapi.responses import JSONResponse
 from sqlalchemy.exc import OperationalError
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from app.jobs import SweepNotFound, SweepsBusy
 from app.pool import PoolClosed, PoolFull
 from app.schemas import REF_TAG, SCENARIO_TAG, WRAPPED_TAG
 from app.service import LimitExceeded
@@ -95,6 +96,14 @@ def install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(PoolFull)
     async def _full(_: Request, exc: PoolFull) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, status_code=503, headers={"Retry-After": str(exc.retry_after_s)})
+
+    @app.exception_handler(SweepsBusy)
+    async def _sweeps_busy(_: Request, exc: SweepsBusy) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=503, headers={"Retry-After": str(exc.retry_after_s)})
+
+    @app.exception_handler(SweepNotFound)
+    async def _sweep_not_found(_: Request, exc: SweepNotFound) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=404)
 
     @app.exception_handler(PoolClosed)
     async def _closed(_: Request, exc: PoolClosed) -> JSONResponse:

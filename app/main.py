@@ -21,8 +21,9 @@ from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import HTMLResponse, RedirectResponse
 from fastapi.staticfiles import StaticFiles
 
-from app.api.routes import meta, plan, scenarios, severity
+from app.api.routes import meta, plan, scenarios, severity, sweeps
 from app.errors import BodyLimit, install_error_handlers
+from app.jobs import sweeps_lifespan
 from app.pool import pool_from_settings
 from app.settings import Settings
 from app.store import ScenarioStore
@@ -103,7 +104,7 @@ def create_app(settings: Settings | None = None, extra_lifespans: Sequence[Lifes
         app.state.maps_admitted = 0  # maps running or waiting for the limiter
         try:
             async with AsyncExitStack() as stack:
-                for extra in extra_lifespans:
+                for extra in (sweeps_lifespan, *extra_lifespans):
                     await stack.enter_async_context(extra(app))
                 yield
         finally:
@@ -128,7 +129,7 @@ def create_app(settings: Settings | None = None, extra_lifespans: Sequence[Lifes
                            allow_headers=["*"], expose_headers=["Retry-After", "X-Csplan-Cache", "X-Colour-Scale",
                                                                  "X-Colour-Scale-Min", "X-Colour-Scale-Max"])
     install_error_handlers(app)
-    for r in (plan.router, severity.router, scenarios.router, meta.router):
+    for r in (plan.router, severity.router, scenarios.router, sweeps.router, meta.router):
         app.include_router(r, prefix="/api")
 
     app.mount("/static", StaticFiles(directory=STATIC), name="static")

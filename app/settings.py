@@ -52,6 +52,10 @@ class Settings(BaseSettings):
     cors_origins: list[str] = Field(default_factory=list,
                                     description='browser origins allowed to call the API, e.g. ["http://localhost:5173"]')
     log_level: str = "info"
+    sweep_max_jobs: int = Field(default=1, ge=1, le=64, description="sweeps running at once; past it: 503")
+    sweep_max_cells: int = Field(default=625, ge=1, le=40_000, description="cells of one sweep (e.g. 25 x 25)")
+    sweep_workers: int = Field(default=2, ge=1, le=256, description="local worker processes of one sweep")
+    dask_scheduler: str | None = Field(default=None, description="tcp://host:8786: run sweeps on a Dask cluster")
 
 
 def designer_port(settings: Settings) -> int | None:

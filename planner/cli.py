@@ -12,6 +12,7 @@ from planner.presets import SEVERITY_PRESETS
 from planner.result import PlanResult
 from planner.scenario import Scenario, load_scenario
 from planner.solve import PlannerOptions, plan
+from planner.sweep_cli import add_sweep_commands
 
 
 def _summary(scenario: Scenario, result: PlanResult) -> str:
@@ -85,6 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="csplan", description="Minimum-collision-severity path planner.")
     sub = parser.add_subparsers(dest="command", required=True)
     add_plan_command(sub)
+    add_sweep_commands(sub)
     return parser
 
 

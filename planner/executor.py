@@ -122,7 +122,7 @@ class LocalExecutor:
     def __init__(self, workers: int | None = None, max_attempts: int = 3, start_method: str = "spawn") -> None:
         self.workers = max(1, workers or os.cpu_count() or 1)
         self.max_attempts = max_attempts
-        self._ctx = mp.get_context(start_method)
+        self._ctx: Any = mp.get_context(start_method)
         self._pool: list[_Worker] = []
         self._lock = threading.Lock()  # one sweep at a time
         self.on_assign: Callable[[int, Block], None] | None = None

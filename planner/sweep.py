@@ -107,9 +107,10 @@ class Axis(BaseModel):
                     scale = parts.pop()
                 if len(parts) != 3:
                     raise ValueError
-                return Axis(path=path.strip(), start=float(parts[0]), stop=float(parts[1]),
-                            count=int(parts[2]), scale=scale)  # type: ignore[arg-type]
-            return Axis(path=path.strip(), values=[float(v) for v in rhs.split(",") if v.strip()])
+                return Axis.model_validate({"path": path.strip(), "start": float(parts[0]), "stop": float(parts[1]),
+                                            "count": int(parts[2]), "scale": scale})
+            values = [float(v) for v in rhs.split(",") if v.strip()]
+            return Axis.model_validate({"path": path.strip(), "values": values})
         except ValidationError as err:
             raise ScenarioError([(f"axis {path.strip()}.{p}".rstrip("."), m)
                                  for p, m in validation_problems(err)]) from None

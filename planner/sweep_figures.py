@@ -106,9 +106,10 @@ def decision_map(result: SweepResult, by: str = "dominant", path: Path | None = 
     bad = [(r.values[0], r.values[1]) for r in result.cells.values() if r.status in ("best_effort", "failed")]
     broken = [(r.values[0], r.values[1]) for r in result.cells.values() if r.problems]
     if bad:
-        ax.scatter(*zip(*bad, strict=True), marker="x", s=18, color="black", linewidths=0.8, zorder=4)
+        ax.scatter([p[0] for p in bad], [p[1] for p in bad], marker="x", s=18, color="black", linewidths=0.8, zorder=4)
     if broken:
-        ax.scatter(*zip(*broken, strict=True), marker="s", s=30, facecolors="none", edgecolors="red", zorder=4)
+        ax.scatter([p[0] for p in broken], [p[1] for p in broken], marker="s", s=30,
+                   facecolors="none", edgecolors="red", zorder=4)
     m0, m1 = paper_marks(result.scenario, ax0), paper_marks(result.scenario, ax1)
     for val, text in m0:
         if v0.min() <= val <= v0.max():
@@ -241,8 +242,8 @@ def compare_figures(a: tuple[str, Scenario, PlanResult], b: tuple[str, Scenario,
     only_b = [o for o in sb.obstacles if o.id not in {q.id for q in sa.obstacles}]
     for o in only_b:
         _draw_obstacle(ax, o, sb, sb.horizon.duration, placed)
-    for (name, res), c in zip(((na, ra), (nb, rb)), colours, strict=True):
-        ax.plot(res.level2.states[:, 0], res.level2.states[:, 1], color=c, lw=2.4,
+    for (name, res), c, ls, lw in zip(((na, ra), (nb, rb)), colours, ("-", "--"), (3.2, 1.8), strict=True):
+        ax.plot(res.level2.states[:, 0], res.level2.states[:, 1], color=c, lw=lw, ls=ls,
                 label=f"{name}: J1* = {res.J1_level1:.4g}, J2 = {res.J2_level2:.3g} rad²s ({res.status})")
     ax.plot(*sa.ego.position, "ko")
     ax.set_aspect("equal")

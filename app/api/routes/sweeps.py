@@ -1,0 +1,138 @@
+"""``/api/sweeps``: severity sweeps as background jobs (start, progress, results, files, cancel)."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Body, Path, Request, Response, status
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import JSONResponse
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from app.api.deps import SettingsDep, StoreDep
+from app.jobs import FILES, SweepJobs
+from app.schemas import ErrorOut, ValidationErrorOut
+from app.service import check_scenario
+from planner import Scenario
+from planner.sweep import Axis
+
+router = APIRouter(prefix="/sweeps", tags=["sweeps"])
+IdPath = Path(description="sweep id (from POST /api/sweeps)", max_length=40)
+
+
+class SweepBody(BaseModel):
+    """A scenario (or a library reference) and one or two axes."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    scenario: Scenario | None = Field(None, description="a scenario in the file format")
+    scenario_id: str | None = Field(None, max_length=80, description="or a library scenario (builtin-scenario2 ...)")
+    revision: int | None = Field(None, ge=1)
+    axes: list[Axis] = Field(min_length=1, max_length=2, description=(
+        'e.g. [{"path": "severity_table.pedestrian", "start": 10, "stop": 200, "count": 20}, '
+        '{"path": "obstacles.pedestrian_2.severity", "values": [40, 200]}]'))
+    warm_start: bool = True
+
+    @model_validator(mode="after")
+    def _one_scenario(self) -> SweepBody:
+        if (self.scenario is None) == (self.scenario_id is None):
+            raise ValueError("give either scenario or scenario_id")
+        return self
+
+
+def _jobs(request: Request) -> SweepJobs:
+    return request.app.state.sweeps  # type: ignore[no-any-return]
+
+
+def _links(request: Request, sweep_id: str, files: list[str]) -> dict[str, str]:
+    base = str(request.url_for("get_sweep", sweep_id=sweep_id))
+    return {"self": base, "cells": base + "/cells", **{n: f"{base}/files/{n}" for n in files}}
+
+
+def _view(request: Request, jobs: SweepJobs, sweep_id: str, with_cells: bool) -> dict[str, Any]:
+    st = jobs.status(sweep_id)
+    st["links"] = _links(request, sweep_id, st["files"])
+    if with_cells and st["state"] in ("done", "cancelled", "interrupted", "failed"):
+        st["table"] = [_row(c.to_dict()) for c in jobs.cells(sweep_id)]
+    return st
+
+
+def _row(cell: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in cell.items() if not k.startswith("path_")}
+
+
+@router.post("", status_code=status.HTTP_202_ACCEPTED, summary="Start a sweep", responses={
+    404: {"model": ErrorOut, "description": "unknown scenario_id or revision"},
+    422: {"model": ValidationErrorOut, "description": "invalid axes (the field is named) or too many cells"},
+    503: {"model": ErrorOut, "description": "as many sweeps as allowed are running (see Retry-After)"},
+})
+async def start_sweep(body: Annotated[SweepBody, Body()], request: Request, settings: SettingsDep,
+                      store: StoreDep) -> JSONResponse:
+    """Every cell of the grid is one full two-level plan. Answers 202 with the job's ``id``;
+    poll ``GET /api/sweeps/{id}`` for progress, the table and links to the maps."""
+    if body.scenario is not None:
+        scenario = body.scenario
+        prefix = "scenario."
+    else:
+        assert body.scenario_id is not None
+        stored = await run_in_threadpool(store.get, body.scenario_id, body.revision)
+        assert stored.scenario is not None
+        scenario, prefix = stored.scenario, ""
+    check_scenario(scenario, settings.limits, prefix)
+    jobs = _jobs(request)
+    spec = {"axes": [a.model_dump(exclude_none=True) for a in body.axes], "warm_start": body.warm_start}
+    sweep_id = await run_in_threadpool(jobs.submit, scenario, spec)
+    view = await run_in_threadpool(_view, request, jobs, sweep_id, False)
+    return JSONResponse(view, status_code=202, headers={"Location": view["links"]["self"]})
+
+
+@router.get("", summary="List sweeps, newest first")
+def list_sweeps(request: Request) -> dict[str, Any]:
+    jobs = _jobs(request)
+    items = jobs.list_jobs()
+    for it in items:
+        it["links"] = _links(request, it["id"], it["files"])
+    return {"items": items}
+
+
+@router.get("/{sweep_id}", summary="Progress, and when ended the table and links", name="get_sweep",
+            responses={404: {"model": ErrorOut}})
+def get_sweep(request: Request, sweep_id: Annotated[str, IdPath]) -> dict[str, Any]:
+    """``state``: queued, running, done, cancelled, failed, or interrupted (the service stopped
+    under it; ``POST .../resume`` plans the missing cells). ``progress``: cells done of total,
+    rate, time left. Once ended: ``table`` (one row per cell, without the paths) and ``links`` to
+    the decision maps (PNG), ``cells.parquet``, ``cells.csv`` and ``paths.json``."""
+    return _view(request, _jobs(request), sweep_id, True)
+
+
+@router.get("/{sweep_id}/cells", summary="The finished cells so far, with their paths",
+            responses={404: {"model": ErrorOut}})
+def get_cells(request: Request, sweep_id: Annotated[str, IdPath]) -> dict[str, Any]:
+    """Cells arrive one by one while the sweep runs (a map can fill in as they do)."""
+    return {"cells": [c.to_dict() for c in _jobs(request).cells(sweep_id)]}
+
+
+@router.get("/{sweep_id}/files/{name}", summary="A map (PNG), the table (Parquet, CSV) or the paths (JSON)",
+            responses={404: {"model": ErrorOut}, 200: {"content": {t: {} for t in set(FILES.values())}}})
+def get_file(request: Request, sweep_id: Annotated[str, IdPath], name: str) -> Response:
+    body, media = _jobs(request).file(sweep_id, name)
+    return Response(body, media_type=media,
+                    headers={"Content-Disposition": f'inline; filename="{sweep_id[:8]}-{name}"'})
+
+
+@router.delete("/{sweep_id}", summary="Cancel a sweep", responses={404: {"model": ErrorOut}})
+async def cancel_sweep(request: Request, sweep_id: Annotated[str, IdPath]) -> dict[str, Any]:
+    """Stops the sweep (running cells are abandoned); the finished cells and their maps are kept."""
+    jobs = _jobs(request)
+    await run_in_threadpool(jobs.cancel, sweep_id)
+    return await run_in_threadpool(_view, request, jobs, sweep_id, False)
+
+
+@router.post("/{sweep_id}/resume", status_code=status.HTTP_202_ACCEPTED, summary="Continue an interrupted sweep",
+             responses={404: {"model": ErrorOut}, 503: {"model": ErrorOut}})
+async def resume_sweep(request: Request, sweep_id: Annotated[str, IdPath]) -> JSONResponse:
+    """Plans only the cells not finished yet (an interrupted, cancelled or failed sweep)."""
+    jobs = _jobs(request)
+    await run_in_threadpool(jobs.resume, sweep_id)
+    view = await run_in_threadpool(_view, request, jobs, sweep_id, False)
+    return JSONResponse(view, status_code=202)
