@@ -285,13 +285,14 @@ class DaskExecutor:
         cancel_name = f"csplan-sweep-cancel-{job}"
         event = Event(cancel_name, client=self.client)
         sj, pj = scenario.to_json_dict(), spec.model_dump(mode="json")
-        [scen_f, spec_f] = self.client.scatter([sj, pj], broadcast=False, hash=False)
+        # the inputs travel inside each task (a few kB): scattered data would live on one worker only,
+        # and a worker that dies would take it along, cancelling every block that needs it
         done_q: queue.Queue[Any] = queue.Queue()
         live: dict[str, tuple[Any, Block]] = {}
 
         def submit(b: Block) -> None:
             key = f"csplan-sweep-{job}-{b.id}-{b.attempt}"
-            fut = self.client.submit(_dask_block, scen_f, spec_f, options, b, cancel_name, key=key, pure=False)
+            fut = self.client.submit(_dask_block, sj, pj, options, b, cancel_name, key=key, pure=False)
             live[key] = (fut, b)
             fut.add_done_callback(lambda f: done_q.put(f.key))
 
@@ -314,9 +315,9 @@ class DaskExecutor:
                     for rec in fut.result():
                         on_cell(rec)
                     continue
-                if cancel.is_set() or fut.status == "cancelled":
+                if cancel.is_set():
                     continue
-                err = fut.exception()
+                err = fut.exception() if fut.status == "error" else f"task {fut.status}"
                 if b.attempt >= self.max_attempts:
                     raise SweepAborted(f"block {b.id} failed {b.attempt} times on the cluster: {err!r}")
                 on_cell(None)
@@ -324,8 +325,6 @@ class DaskExecutor:
         finally:
             if live:
                 self.client.cancel([f for f, _ in live.values()])
-            with contextlib.suppress(Exception):
-                self.client.cancel([scen_f, spec_f])
 
     def close(self) -> None:
         if self._own:

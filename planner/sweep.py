@@ -42,7 +42,7 @@ from planner.errors import ScenarioError
 from planner.evaluate import clearance, fine_j1, fine_states
 from planner.manoeuvre import classify
 from planner.presets import SEVERITY_PRESETS, ObstacleKind
-from planner.result import PlanResult
+from planner.result import STATUS_ORDER, PlanResult
 from planner.scenario import Scenario, parse_scenario, validation_problems
 from planner.solve import PlannerOptions, plan
 from planner.vehicle import simulate
@@ -125,7 +125,10 @@ class SweepSpec(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     axes: list[Axis] = Field(min_length=1, max_length=2)
-    warm_start: bool = Field(True, description="warm-start each cell from its planned neighbour")
+    warm_start: Literal["seed", "primal_dual", "none"] = Field("seed", description=(
+        "how a cell starts from its planned neighbour: 'seed' (default): the full global search plus the "
+        "neighbour's paths as seeds; 'primal_dual': only the neighbour's minima, from their primal-dual points "
+        "(faster, but can miss a change of manoeuvre class); 'none': every cell from scratch"))
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -377,7 +380,7 @@ class CellRecord:
     contact: list[str]
     """Obstacles the body overlaps geometrically at some time (clearance <= 0)."""
     warm: bool
-    """Planned from the primal-dual point of its neighbour's plan (same compiled problem)."""
+    """Started from its neighbour's plan (as seeds, or from its primal-dual point; see ``SweepSpec.warm_start``)."""
     seconds: float
     build_s: float
     iterations: int
@@ -387,6 +390,8 @@ class CellRecord:
     path_y: list[float]
     attempt: int = 1
     worker: str = ""
+    cold_retry: bool = False
+    """The warm start did not converge, so the cell was also planned cold (the better plan is kept)."""
 
     @property
     def ok(self) -> bool:
@@ -412,6 +417,15 @@ def planner_options(options: PlannerOptions | None = None) -> PlannerOptions:
     if "keep_zero_severity" in names:
         options = dataclasses.replace(options, keep_zero_severity=True)  # type: ignore[call-arg]
     return options
+
+
+def as_seed(previous: PlanResult) -> PlanResult:
+    """``previous`` without its primal-dual points: ``plan()`` then runs its full global search with
+    the neighbour's level-1 and level-2 paths joining the manoeuvre seeds (and level 2 may still
+    restart from the neighbour's level-2 point).  A primal-dual warm start alone restarts only from
+    the neighbour's minima, and misses the switch to another manoeuvre class, which is what a
+    decision map is for."""
+    return dataclasses.replace(previous, candidates=[dataclasses.replace(c, warm=None) for c in previous.candidates])
 
 
 def _same_problem(a: PlanResult, b: PlanResult) -> bool:
@@ -453,9 +467,28 @@ def plan_cell(
     """Plan one cell (warm from ``previous`` when given) and build its record."""
     values = [float(a.grid()[i]) for a, i in zip(spec.axes, index, strict=True)]
     sc = cell_scenario(scenario, spec, values)
-    res = plan(sc, previous=previous, options=planner_options(options))
-    warm = previous is not None and _same_problem(previous, res)
-    return cell_record(sc, res, index, values, warm, attempt, worker), res
+    opts = planner_options(options)
+    mode = spec.warm_start if previous is not None else "none"
+    retried = False
+    if mode == "seed":
+        assert previous is not None
+        res = plan(sc, previous=as_seed(previous), options=opts)
+        warm = any(c.seed in ("previous_level1", "previous_level2") for c in res.candidates)
+    elif mode == "primal_dual":
+        assert previous is not None
+        res = plan(sc, previous=previous, options=opts)
+        warm = _same_problem(previous, res)
+        if res.status not in ("optimal", "acceptable"):
+            # a warm start that did not converge (e.g. the neighbour's minimum vanished): the full global search
+            cold = plan(sc, options=opts)
+            if (STATUS_ORDER[cold.status], cold.J1_level1) <= (STATUS_ORDER[res.status], res.J1_level1):
+                res, warm = cold, False
+            retried = True
+    else:
+        res, warm = plan(sc, options=opts), False
+    rec = cell_record(sc, res, index, values, warm, attempt, worker)
+    rec.cold_retry = retried
+    return rec, res
 
 
 def plan_block(scenario: Scenario, spec: SweepSpec, block: Block, options: PlannerOptions | None = None,
@@ -465,7 +498,7 @@ def plan_block(scenario: Scenario, spec: SweepSpec, block: Block, options: Plann
     for index in block.cells:
         if cancelled is not None and cancelled():
             return
-        rec, res = plan_cell(scenario, spec, index, previous if spec.warm_start else None, options,
+        rec, res = plan_cell(scenario, spec, index, previous if spec.warm_start != "none" else None, options,
                              block.attempt, worker)
         previous = res
         yield rec
@@ -545,6 +578,7 @@ class SweepResult:
             "warm_median_s": float(np.median(warm)) if warm else None,
             "cold_median_s": float(np.median(cold)) if cold else None,
             "retried_cells": sum(1 for r in recs if r.attempt > 1),
+            "warm_not_converged": sum(1 for r in recs if r.cold_retry),
         }
 
     def to_dict(self) -> dict[str, Any]:
@@ -582,7 +616,7 @@ class SweepResult:
                 put(f"share.{oid}", r.shares.get(oid, 0.0))
                 put(f"peak_cs.{oid}", r.peak_cs.get(oid, 0.0))
                 put(f"clearance.{oid}", r.clearance.get(oid, math.nan))
-            for name in ("warm", "seconds", "build_s", "iterations", "attempt", "worker"):
+            for name in ("warm", "cold_retry", "seconds", "build_s", "iterations", "attempt", "worker"):
                 put(name, getattr(r, name))
             put("checks_ok", r.ok)
             put("problems", "; ".join(r.problems))

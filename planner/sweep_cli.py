@@ -35,7 +35,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.file)
     if not args.axis:
         raise ScenarioError([("axis", "give at least one --axis PATH=START:STOP:COUNT (or PATH=v1,v2,...)")])
-    spec = validate_sweep(scenario, SweepSpec(axes=[Axis.parse(a) for a in args.axis], warm_start=not args.cold))
+    spec = validate_sweep(scenario, SweepSpec(axes=[Axis.parse(a) for a in args.axis], warm_start=args.warm))
     out = Path(args.out)
     executor = executor_from(args.scheduler, args.workers)
     cancel = CancelToken()
@@ -119,7 +119,9 @@ def add_sweep_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore
                    help="run on a Dask cluster (default: CSPLAN_DASK_SCHEDULER, else a local process pool)")
     p.add_argument("--workers", type=int, help="local worker processes (default: the number of cores)")
     p.add_argument("--budget", type=float, default=PlannerOptions().time_budget_s, help="wall-time budget per cell [s]")
-    p.add_argument("--cold", action="store_true", help="plan every cell from scratch (no warm starts)")
+    p.add_argument("--warm", choices=["seed", "primal_dual", "none"], default="seed",
+                   help="seed: global search plus the neighbour's paths (default); primal_dual: restart only the "
+                        "neighbour's minima (faster, may miss a class switch); none: every cell from scratch")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_sweep)
     c = sub.add_parser("compare", help="plan two scenarios (or one under a preset) and compare them side by side")

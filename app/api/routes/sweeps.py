@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Body, Path, Request, Response, status
 from fastapi.concurrency import run_in_threadpool
@@ -31,7 +31,7 @@ class SweepBody(BaseModel):
     axes: list[Axis] = Field(min_length=1, max_length=2, description=(
         'e.g. [{"path": "severity_table.pedestrian", "start": 10, "stop": 200, "count": 20}, '
         '{"path": "obstacles.pedestrian_2.severity", "values": [40, 200]}]'))
-    warm_start: bool = True
+    warm_start: Literal["seed", "primal_dual", "none"] = "seed"
 
     @model_validator(mode="after")
     def _one_scenario(self) -> SweepBody:
