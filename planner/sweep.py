@@ -587,6 +587,11 @@ class SweepResult:
                 "cancelled": self.cancelled, "executor": self.executor, "info": self.info}
 
     @staticmethod
+    def load(folder: str | Path) -> SweepResult:
+        """A sweep written by :meth:`write` (its ``sweep.json``)."""
+        return SweepResult.from_dict(json.loads((Path(folder) / "sweep.json").read_text(encoding="utf-8")))
+
+    @staticmethod
     def from_dict(d: dict[str, Any]) -> SweepResult:
         cells = [CellRecord.from_dict(c) for c in d["cells"]]
         return SweepResult(parse_scenario(d["scenario"]), SweepSpec.model_validate(d["spec"]),
@@ -624,7 +629,8 @@ class SweepResult:
         return cols
 
     def write(self, out: str | Path, figures: bool = True) -> list[Path]:
-        """Write ``cells.parquet``, ``cells.csv``, ``paths.json``, ``sweep.json`` and the PNG maps."""
+        """Write ``cells.parquet``, ``cells.csv``, ``paths.json``, ``sweep.json`` (everything, for
+        :meth:`load`) and the PNG maps."""
         import pyarrow as pa
         import pyarrow.csv as pacsv
         import pyarrow.parquet as pq
@@ -642,9 +648,7 @@ class SweepResult:
                  "cells": [{"index": list(r.index), "values": list(r.values), "x": r.path_x, "y": r.path_y}
                            for r in self.ordered()]}
         written[2].write_text(json.dumps(paths) + "\n", encoding="utf-8")
-        written[3].write_text(json.dumps({"spec": self.spec.model_dump(mode="json"), "summary": self.summary(),
-                                          "scenario": self.scenario.to_json_dict()}, indent=1) + "\n",
-                              encoding="utf-8")
+        written[3].write_text(json.dumps({**self.to_dict(), "summary": self.summary()}) + "\n", encoding="utf-8")
         if figures and self.cells:
             from planner.sweep_figures import write_sweep_figures
 
@@ -673,6 +677,26 @@ def paper_marks(scenario: Scenario, axis: Axis) -> list[tuple[float, str]]:
     elif t.kind == "obstacle_position":
         marks = [(scenario.obstacle(t.name).position[t.coord], "scenario's position")]
     return marks
+
+
+def paper_points(scenario: Scenario, spec: SweepSpec) -> list[tuple[float, float, str]]:
+    """The paper's cases on a two-axis map, as (value of axis 0, value of axis 1, label).
+
+    For the pedestrians' C x one pedestrian's C (case study 2): setting 1 condition 1 (40, 40),
+    setting 1 condition 2 (40, 200: the child) and setting 2 (200, 200: every pedestrian, the
+    child too).  Otherwise every pair of the axes' :func:`paper_marks`.
+    """
+    a0, a1 = spec.axes
+    t0, t1 = parse_axis_path(a0.path, scenario), parse_axis_path(a1.path, scenario)
+    pairs = [(a0, t0, a1, t1, False), (a1, t1, a0, t0, True)]
+    for _, ta, _, tb, swapped in pairs:
+        if (ta.kind == "kind_severity" and ta.name == "pedestrian" and tb.kind == "obstacle_severity"
+                and scenario.obstacle(tb.name).kind == ObstacleKind.PEDESTRIAN):
+            p1, p2 = SEVERITY_PRESETS["setting_1"]["pedestrian"], SEVERITY_PRESETS["setting_2"]["pedestrian"]
+            pts = [(p1, p1, "setting 1 · condition 1"), (p1, 200.0, "setting 1 · condition 2 (child)"),
+                   (p2, p2, "setting 2")]
+            return [(b, a, lab) for a, b, lab in pts] if swapped else pts
+    return [(a, b, f"{la} · {lb}") for a, la in paper_marks(scenario, a0) for b, lb in paper_marks(scenario, a1)]
 
 
 ProgressFn = Callable[[Progress, CellRecord | None], None]

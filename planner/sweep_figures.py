@@ -76,7 +76,7 @@ def _category(result: SweepResult, r: Any, by: str) -> str:
 
 def decision_map(result: SweepResult, by: str = "dominant", path: Path | None = None) -> bytes:
     """PNG of a two-axis sweep: colour by ``by`` ("dominant" obstacle or "manoeuvre"), J1* contours."""
-    from planner.sweep import axis_label, paper_marks
+    from planner.sweep import axis_label, paper_marks, paper_points
 
     if len(result.spec.axes) != 2:
         raise ValueError("a decision map needs two axes; use sweep_curve for one")
@@ -115,20 +115,22 @@ def decision_map(result: SweepResult, by: str = "dominant", path: Path | None = 
         if v0.min() <= val <= v0.max():
             ax.axvline(val, color="white", lw=1.6, ls="--", zorder=3)
             ax.axvline(val, color="black", lw=0.7, ls="--", zorder=3)
-            ax.annotate(text, (val, 1.0), xycoords=("data", "axes fraction"), xytext=(2, 3),
-                        textcoords="offset points", fontsize=8, rotation=0, ha="left", va="bottom")
+            ax.annotate(text, (val, 0.01), xycoords=("data", "axes fraction"), xytext=(3, 2),
+                        textcoords="offset points", fontsize=7, rotation=90, ha="left", va="bottom",
+                        bbox={"boxstyle": "round,pad=0.1", "fc": "white", "alpha": 0.7, "ec": "none"})
     for val, text in m1:
         if v1.min() <= val <= v1.max():
             ax.axhline(val, color="white", lw=1.6, ls="--", zorder=3)
             ax.axhline(val, color="black", lw=0.7, ls="--", zorder=3)
-            ax.annotate(text, (1.0, val), xycoords=("axes fraction", "data"), xytext=(3, 0),
-                        textcoords="offset points", fontsize=8, ha="left", va="center")
-    for a, ta in m0:
-        for b, tb in m1:
-            if v0.min() <= a <= v0.max() and v1.min() <= b <= v1.max():
-                ax.plot(a, b, marker="*", ms=13, color="yellow", mec="black", mew=0.9, zorder=5)
-                ax.annotate(f"{ta} · {tb}", (a, b), xytext=(6, 6), textcoords="offset points", fontsize=8,
-                            zorder=6, bbox={"boxstyle": "round,pad=0.2", "fc": "white", "alpha": 0.85, "ec": "none"})
+            ax.annotate(text, (0.99, val), xycoords=("axes fraction", "data"), xytext=(0, 3),
+                        textcoords="offset points", fontsize=7, ha="right", va="bottom",
+                        bbox={"boxstyle": "round,pad=0.1", "fc": "white", "alpha": 0.7, "ec": "none"})
+    points = [(a, b, lab) for a, b, lab in paper_points(result.scenario, result.spec)
+              if v0.min() <= a <= v0.max() and v1.min() <= b <= v1.max()]
+    for a, b, lab in points:
+        ax.plot(a, b, marker="*", ms=13, color="yellow", mec="black", mew=0.9, zorder=5)
+        ax.annotate(lab, (a, b), xytext=(7, -12), textcoords="offset points", fontsize=8, zorder=6,
+                    bbox={"boxstyle": "round,pad=0.2", "fc": "white", "alpha": 0.85, "ec": "none"})
     ax.set_xlabel(axis_label(ax0, result.scenario))
     ax.set_ylabel(axis_label(ax1, result.scenario))
     what = "which obstacle takes the largest share of the collision severity J1" if by == "dominant" else \
@@ -137,7 +139,7 @@ def decision_map(result: SweepResult, by: str = "dominant", path: Path | None = 
                  f"black lines: J1* (least total squared severity, eq. 12), {len(result.cells)} plans", fontsize=9)
     handles: list[Any] = [Patch(facecolor=c, label=lab) for c, lab in zip(colours, labels, strict=True)]
     handles.append(Line2D([], [], color="black", lw=0.8, label="contour of J1* (value written on it)"))
-    if any(v0.min() <= a <= v0.max() and v1.min() <= b <= v1.max() for a, _ in m0 for b, _ in m1):
+    if points:
         handles.append(Line2D([], [], marker="*", ls="", ms=11, color="yellow", mec="black",
                               label="the paper's cases (Table 1 settings, case study 2 conditions)"))
     if bad:

@@ -174,8 +174,8 @@ def test_outputs_table_paths_and_maps(swept: tuple[SweepResult, list[Progress]],
     assert len(paths["cells"]) == 6 and len(paths["cells"][0]["x"]) == 11
     for name in ("decision_map.png", "manoeuvre_map.png"):
         assert files[name].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    back = SweepResult.from_dict(json.loads(json.dumps(res.to_dict())))
-    assert back.cells == res.cells
+    back = SweepResult.load(tmp_path)
+    assert back.cells == res.cells and back.spec == res.spec and back.scenario == res.scenario
 
 
 def test_a_dead_worker_loses_only_its_block_which_is_retried() -> None:
