@@ -216,6 +216,30 @@ def _set(data: dict[str, Any], target: AxisTarget, value: float) -> None:
                                                    for k in (1, 2)), p[3]] for p in o["trajectory"]]
 
 
+def axis_paths(scenario: Scenario) -> list[str]:
+    """Every path a sweep of ``scenario`` can take (for the designer's lists)."""
+    out = [f"severity_table.{k.value}" for k in ObstacleKind]
+    for o in scenario.obstacles:
+        out += [f"obstacles.{o.id}.severity", f"obstacles.{o.id}.position.x", f"obstacles.{o.id}.position.y"]
+    return [*out, "epsilon", "ego.speed"]
+
+
+def default_axis(scenario: Scenario, path: str, count: int = 11) -> Axis:
+    """A sensible range for ``path``: C from 10 to 200 (Table 1's span), a position ±3 m around the
+    obstacle's, ε log-spaced from 1e-6 to 10 % (the price of caution), the speed ±30 %."""
+    t = parse_axis_path(path, scenario)
+    if t.kind in ("kind_severity", "obstacle_severity"):
+        return Axis(path=path, start=10.0, stop=200.0, count=count, values=None, scale="linear")
+    if t.kind == "obstacle_position":
+        c = scenario.obstacle(t.name).position[t.coord]
+        return Axis(path=path, start=c - 3.0, stop=c + 3.0, count=count, values=None, scale="linear")
+    if t.kind == "epsilon":
+        return Axis(path=path, start=1e-6, stop=0.1, count=count, values=None, scale="log")
+    v = scenario.ego.speed
+    return Axis(path=path, start=max(0.0, 0.7 * v), stop=min(70.0, 1.3 * v), count=count, values=None,
+                scale="linear")
+
+
 def cell_scenario(scenario: Scenario, spec: SweepSpec, values: Sequence[float]) -> Scenario:
     """``scenario`` with the axes set to ``values`` (one per axis), validated again."""
     data = scenario.to_json_dict()

@@ -22,7 +22,9 @@ from planner.sweep import (
     Progress,
     SweepResult,
     SweepSpec,
+    axis_paths,
     cell_scenario,
+    default_axis,
     make_blocks,
     plan_problems,
     run_sweep,
@@ -78,6 +80,17 @@ def test_cli_axis_forms() -> None:
     assert Axis.parse("obstacles.ped.position.y=0.1,0.5").grid().tolist() == [0.1, 0.5]
     with pytest.raises(ScenarioError, match="expected PATH=START:STOP:COUNT"):
         Axis.parse("epsilon=1:2")
+
+
+def test_every_listed_path_has_a_valid_default_axis() -> None:
+    sc = tiny()
+    paths = axis_paths(sc)
+    assert {"severity_table.pedestrian", "obstacles.car.position.y", "epsilon", "ego.speed"} <= set(paths)
+    spec = validate_sweep(sc, SweepSpec(axes=[default_axis(sc, p) for p in ("epsilon", "obstacles.car.position.x")]))
+    eps = spec.axes[0].grid()
+    assert eps[0] == pytest.approx(1e-6) and eps[-1] == pytest.approx(0.1) and spec.shape == (11, 11)
+    for p in paths:
+        validate_sweep(sc, {"axes": [default_axis(sc, p, count=3).model_dump()]})
 
 
 def test_cell_scenario_sets_each_kind_of_value() -> None:
