@@ -43,7 +43,7 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=21)
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--warm", default="seed", choices=["seed", "primal_dual", "none"])
+    ap.add_argument("--warm", default="warm", choices=["warm", "seed", "none"])
     ap.add_argument("--cold-sample", type=int, default=8)
     ap.add_argument("--skip-dask", action="store_true")
     ap.add_argument("--out", default=str(ROOT / "bench" / "sweep_results.json"))

@@ -32,8 +32,8 @@ from dataclasses import dataclass, replace
 from multiprocessing.connection import Connection, wait
 from typing import Any, Protocol
 
+from planner.options import PlannerOptions
 from planner.scenario import Scenario
-from planner.solve import PlannerOptions
 from planner.sweep import Block, CellRecord, SweepSpec
 
 OnCell = Callable[[CellRecord | None], None]

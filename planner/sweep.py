@@ -41,10 +41,11 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from planner.errors import ScenarioError
 from planner.evaluate import clearance, fine_j1, fine_states
 from planner.manoeuvre import classify
+from planner.options import PlannerOptions
+from planner.pipeline import plan
 from planner.presets import SEVERITY_PRESETS, ObstacleKind
 from planner.result import STATUS_ORDER, PlanResult
 from planner.scenario import Scenario, parse_scenario, validation_problems
-from planner.solve import PlannerOptions, plan
 from planner.vehicle import simulate
 
 MAX_AXIS_VALUES = 200
@@ -125,10 +126,11 @@ class SweepSpec(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     axes: list[Axis] = Field(min_length=1, max_length=2)
-    warm_start: Literal["seed", "primal_dual", "none"] = Field("seed", description=(
-        "how a cell starts from its planned neighbour: 'seed' (default): the full global search plus the "
-        "neighbour's paths as seeds; 'primal_dual': only the neighbour's minima, from their primal-dual points "
-        "(faster, but can miss a change of manoeuvre class); 'none': every cell from scratch"))
+    warm_start: Literal["warm", "seed", "none"] = Field("warm", description=(
+        "how a cell starts from its planned neighbour: 'warm' (default): plan(sc, previous=neighbour), the "
+        "neighbour's minima restart from their primal-dual points and the global stage adds every class that "
+        "beats them; 'seed': the neighbour's paths only join the global stage's profiles; 'none': every cell "
+        "from scratch"))
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -445,10 +447,8 @@ def planner_options(options: PlannerOptions | None = None) -> PlannerOptions:
 
 def as_seed(previous: PlanResult) -> PlanResult:
     """``previous`` without its primal-dual points: ``plan()`` then runs its full global search with
-    the neighbour's level-1 and level-2 paths joining the manoeuvre seeds (and level 2 may still
-    restart from the neighbour's level-2 point).  A primal-dual warm start alone restarts only from
-    the neighbour's minima, and misses the switch to another manoeuvre class, which is what a
-    decision map is for."""
+    the neighbour's level-1 and level-2 paths joining the global stage's profiles (or the
+    multi-start's seeds), and level 2 may still restart from the neighbour's level-2 point."""
     return dataclasses.replace(previous, candidates=[dataclasses.replace(c, warm=None) for c in previous.candidates])
 
 
@@ -496,9 +496,8 @@ def plan_cell(
     retried = False
     if mode == "seed":
         assert previous is not None
-        res = plan(sc, previous=as_seed(previous), options=opts)
-        warm = any(c.seed in ("previous_level1", "previous_level2") for c in res.candidates)
-    elif mode == "primal_dual":
+        res, warm = plan(sc, previous=as_seed(previous), options=opts), True
+    elif mode == "warm":
         assert previous is not None
         res = plan(sc, previous=previous, options=opts)
         warm = _same_problem(previous, res)

@@ -16,9 +16,10 @@ import time
 from pathlib import Path
 
 from planner.errors import ScenarioError
+from planner.options import PlannerOptions
+from planner.pipeline import plan
 from planner.presets import SEVERITY_PRESETS
 from planner.scenario import load_scenario
-from planner.solve import PlannerOptions, plan
 
 
 def _fmt_s(s: float | None) -> str:
@@ -119,9 +120,9 @@ def add_sweep_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore
                    help="run on a Dask cluster (default: CSPLAN_DASK_SCHEDULER, else a local process pool)")
     p.add_argument("--workers", type=int, help="local worker processes (default: the number of cores)")
     p.add_argument("--budget", type=float, default=PlannerOptions().time_budget_s, help="wall-time budget per cell [s]")
-    p.add_argument("--warm", choices=["seed", "primal_dual", "none"], default="seed",
-                   help="seed: global search plus the neighbour's paths (default); primal_dual: restart only the "
-                        "neighbour's minima (faster, may miss a class switch); none: every cell from scratch")
+    p.add_argument("--warm", choices=["warm", "seed", "none"], default="warm",
+                   help="warm: restart the neighbour's minima and add the global stage's better classes (default); "
+                        "seed: the neighbour's paths only join the global stage; none: every cell from scratch")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_sweep)
     c = sub.add_parser("compare", help="plan two scenarios (or one under a preset) and compare them side by side")

@@ -31,7 +31,7 @@ class SweepBody(BaseModel):
     axes: list[Axis] = Field(min_length=1, max_length=2, description=(
         'e.g. [{"path": "severity_table.pedestrian", "start": 10, "stop": 200, "count": 20}, '
         '{"path": "obstacles.pedestrian_2.severity", "values": [40, 200]}]'))
-    warm_start: Literal["seed", "primal_dual", "none"] = "seed"
+    warm_start: Literal["warm", "seed", "none"] = "warm"
 
     @model_validator(mode="after")
     def _one_scenario(self) -> SweepBody:
