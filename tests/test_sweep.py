@@ -218,3 +218,11 @@ def test_cancel_stops_the_sweep_and_keeps_the_finished_cells(executor: LocalExec
     assert res.cancelled and 1 <= len(res.cells) < 6
     again = run_sweep(tiny(), {"axes": [{"path": "epsilon", "values": [0.01]}]}, executor, OPTIONS)
     assert again.complete  # the executor replaced the terminated worker
+
+
+def test_zero_severity_keeps_the_compiled_problem_across_the_grid(executor: LocalExecutor) -> None:
+    spec = {"axes": [{"path": "obstacles.ped.severity", "values": [40.0, 0.0, 40.0]}]}
+    res = run_sweep(tiny(), spec, executor, OPTIONS, block_size=3)
+    assert [res.cells[(k,)].warm for k in range(3)] == [False, True, True]  # one problem: primal-dual restarts
+    zero = res.cells[(1,)]
+    assert zero.problems == [] and zero.peak_cs["ped"] == 0.0 and zero.dominant != "ped"
