@@ -288,7 +288,8 @@ def pool_from_settings(settings: Any) -> SolvePool:
     return SolvePool(
         workers=settings.workers,
         queue_limit=settings.queue_limit,
-        options=PlannerOptions(time_budget_s=settings.plan_budget_s),
+        options=PlannerOptions(time_budget_s=settings.plan_budget_s, kernel=settings.kernel,
+                               kernel_cache=None if settings.cache_dir is None else str(settings.cache_dir)),
         cache_ttl_s=settings.plan_cache_ttl_s,
         cache_size=settings.plan_cache_size,
         retry_after_s=settings.retry_after_s,

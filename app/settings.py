@@ -7,6 +7,7 @@ tunes (where to listen, where the database lives, how many solves run at once) l
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 from pydantic import BaseModel, Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -61,6 +62,9 @@ class Settings(BaseSettings):
     static_dir: Path = Field(default=REPO_ROOT / "static", description="the designer's page (index.html)")
     cors_origins: list[str] = Field(default_factory=list,
                                     description='browser origins allowed to call the API, e.g. ["http://localhost:5173"]')
+    kernel: Literal["auto", "sx"] = Field(
+        default="auto", description="severity kernels: 'auto' compiles C when a compiler works, 'sx' never")
+    cache_dir: Path | None = Field(default=None, description="compiled kernels go here (default ~/.cache/csplan)")
     log_level: str = "info"
     sweep_max_jobs: int = Field(default=1, ge=1, le=64, description="sweeps running at once; past it: 503")
     sweep_max_cells: int = Field(default=625, ge=1, le=40_000, description="cells of one sweep (e.g. 25 x 25)")

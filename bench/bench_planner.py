@@ -86,7 +86,7 @@ def bench_scenario(path: Path, repeats: int, workers: int) -> dict[str, Any]:
     row.update(results)
     opts = PlannerOptions(workers=workers)
     tr = transcribe(sc, opts)
-    prob = DEFAULT_CACHE.get(tr.key, opts.ipopt)
+    prob = DEFAULT_CACHE.get(tr.key, opts)
     p1 = prob.pack(tr.params, (1.0, opts.regularisation, opts.regularisation))
     w0 = resimulate(prob, tr, make_seeds(sc, tr.obstacles)[0].controls)
     row["local_level1_solve"] = _stats(_time(lambda: local_solve(prob, tr, p1, w0, tr.ubg, 60.0), repeats))

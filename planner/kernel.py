@@ -9,7 +9,7 @@ hundred kilobytes, a few seconds) and map it over the samples.
 
 The kernel depends only on the slot layout (ellipse and rectangle slot counts, footprint points),
 not on the horizon, so a handful of kernels serve every scenario.  Compiled libraries are cached
-on disk under ``$CSPLAN_CACHE_DIR`` (default ``~/.cache/csplan``), named by the SHA-256 of their
+on disk under ``PlannerOptions.kernel_cache`` (default ``~/.cache/csplan``), named by the SHA-256 of their
 source, written atomically; a second process loads them in milliseconds.  Without a C compiler
 (``$CC``, ``cc`` or ``gcc``) or when compiling fails, :func:`compiled_kernels` returns ``None``
 and the planner uses the SX functions, which compute the same numbers.
@@ -40,7 +40,7 @@ log = logging.getLogger(__name__)
 
 N_POSE = 4  # the integrand depends on x, y, heading and speed, not on the steering angle
 _lock = threading.Lock()
-_loaded: dict[tuple[int, int, int], Kernels | None] = {}
+_loaded: dict[tuple[tuple[int, int, int], str], Kernels | None] = {}
 _private: Path | None = None  # this process's fallback folder when the cache cannot be written
 _events: dict[str, str] = {}  # what went wrong, by kind, for kernel_status()
 
@@ -70,8 +70,16 @@ def symbolic_kernels(sample_cost: ca.Function) -> Kernels:
     )
 
 
-def cache_dir() -> Path:
-    return Path(os.environ.get("CSPLAN_CACHE_DIR") or Path.home() / ".cache" / "csplan") / "kernels"
+DEFAULT_CACHE_ROOT = Path.home() / ".cache" / "csplan"
+
+
+def cache_dir(root: str | Path | None = None) -> Path:
+    """Where compiled kernels are kept: ``root/kernels`` (default root ``~/.cache/csplan``).
+
+    The root is :attr:`planner.PlannerOptions.kernel_cache` (the service fills it from
+    ``CSPLAN_CACHE_DIR``); the planner itself reads no environment variables.
+    """
+    return Path(root or DEFAULT_CACHE_ROOT) / "kernels"
 
 
 def _compiler() -> str | None:
@@ -95,16 +103,17 @@ def _private_dir() -> Path:
     return _private
 
 
-def kernel_status() -> str:
-    """How severity kernels are evaluated now: ``"c (...)"`` compiled, or ``"sx (reason)"``."""
-    if os.environ.get("CSPLAN_KERNEL", "").lower() == "sx":
-        return "sx (CSPLAN_KERNEL=sx)"
+def kernel_status(mode: str = "auto", root: str | Path | None = None) -> str:
+    """How severity kernels are evaluated with ``PlannerOptions(kernel=mode, kernel_cache=root)``:
+    ``"c (...)"`` compiled, or ``"sx (reason)"``."""
+    if mode == "sx":
+        return "sx (chosen: kernel = 'sx')"
     cc = _compiler()
     if cc is None:
         return "sx (no C compiler found: install gcc for compiled kernels, about 4x faster)"
     if "compile" in _events:
         return f"sx ({_events['compile']})"
-    where = f"{_private} (the cache folder {cache_dir()} is not writable)" if _private else str(cache_dir())
+    where = f"{_private} (the cache folder {cache_dir(root)} is not writable)" if _private else str(cache_dir(root))
     notes = "; ".join(v for k, v in _events.items() if k not in ("cache", "compile"))
     return f"c (compiled with {cc}, cache {where}{'; ' + notes if notes else ''})"
 
@@ -173,20 +182,19 @@ def _load(path: Path) -> Kernels:
     )
 
 
-def compiled_kernels(layout: tuple[int, int, int], sample_cost: ca.Function) -> Kernels | None:
-    """The compiled kernels of a slot layout (n_ellipse, n_rect, n_points), or ``None``.
+def compiled_kernels(layout: tuple[int, int, int], sample_cost: ca.Function,
+                     root: str | Path | None = None) -> Kernels | None:
+    """The compiled kernels of a slot layout (n_ellipse, n_rect, n_points), or ``None`` (use SX).
 
-    Set ``CSPLAN_KERNEL=sx`` to skip compiling (the SX functions are then used).
+    ``root``: the cache root (:func:`cache_dir`).
     """
-    if os.environ.get("CSPLAN_KERNEL", "").lower() == "sx":
-        return None
     with _lock:
-        if layout in _loaded:
-            return _loaded[layout]
+        if (layout, str(cache_dir(root))) in _loaded:
+            return _loaded[(layout, str(cache_dir(root)))]
         sym = symbolic_kernels(sample_cost)
         result = None
         try:
-            path = _build(sym, cache_dir())
+            path = _build(sym, cache_dir(root))
         except OSError as err:  # e.g. no space left even for the private folder
             _note("compile", f"building the severity kernel failed ({err}): using CasADi's SX machine")
             path = None
@@ -196,7 +204,7 @@ def compiled_kernels(layout: tuple[int, int, int], sample_cost: ca.Function) -> 
             except Exception as err:  # noqa: BLE001 - a broken cached library must not stop the plan
                 _note("load", f"the cached kernel {path.name} did not load ({str(err)[:200]}); rebuilt")
                 result = _rebuild(sym, path)
-        _loaded[layout] = result
+        _loaded[(layout, str(cache_dir(root)))] = result
         return result
 
 

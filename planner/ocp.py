@@ -207,7 +207,8 @@ class CompiledProblem:
     Constraints ``g = [continuity (5NM); lateral acceleration at nodes 1..NM (NM); g1 * J1]``.
     """
 
-    def __init__(self, key: ProblemKey, ipopt_options: dict[str, Any] | None = None, kernel: str = "auto") -> None:
+    def __init__(self, key: ProblemKey, ipopt_options: dict[str, Any] | None = None, kernel: str = "auto",
+                 kernel_cache: str | None = None) -> None:
         """``kernel``: "auto" evaluates the severity with compiled C kernels when a compiler is
         available (:mod:`planner.kernel`), "sx" always with CasADi's SX functions."""
         self.key = key
@@ -219,7 +220,8 @@ class CompiledProblem:
         self.layout = ConstraintLayout.of(self.n_nodes)
         self._weights = trapezoid_weights(nm + 1)  # of the J1 quadrature, eq. (12)
         sample_cost = sample_cost_function(key)
-        kern = None if kernel == "sx" else compiled_kernels((key.n_ellipse, key.n_rect, key.n_points), sample_cost)
+        layout = (key.n_ellipse, key.n_rect, key.n_points)
+        kern = None if kernel == "sx" else compiled_kernels(layout, sample_cost, kernel_cache)
         self._derivatives: dict[str, ca.Function] = {}
         if kern is None:
             self._nlp, self.j1_function = self._assemble_sx(sample_cost)

@@ -52,4 +52,10 @@ class PlannerOptions:
     keep_zero_severity: bool = False
     """Keep obstacles whose C is 0 in the problem (their slots stay; sweeps over C need that so the
     compiled problem stays the same across the grid); by default they are pruned."""
+    kernel: Literal["auto", "sx"] = "auto"
+    """How the severity integrand and its derivatives are evaluated: "auto" compiles C kernels when a
+    C compiler works (about 4x faster), "sx" always uses CasADi's SX machine (the same numbers)."""
+    kernel_cache: str | None = None
+    """Folder of the compiled kernels (None: ``~/.cache/csplan``); the service sets it from
+    ``CSPLAN_CACHE_DIR``."""
     ipopt: dict[str, Any] = field(default_factory=dict)

@@ -103,7 +103,7 @@ def _begin(scenario: Scenario, options: PlannerOptions, cache: ProblemCache) -> 
     t_start = time.perf_counter()
     tr = transcribe(scenario, options)
     t_build = time.perf_counter()
-    prob = cache.get(tr.key, options.ipopt)
+    prob = cache.get(tr.key, options)
     build_s = time.perf_counter() - t_build  # building is a one-time cost, not the plan's
     p1 = prob.pack(tr.params, (1.0, options.regularisation, options.regularisation))
     return _Run(scenario, options, tr, prob, p1, t_start, t_start + options.time_budget_s + build_s, build_s)

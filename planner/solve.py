@@ -57,15 +57,16 @@ class ProblemCache:
     """Compiled problems by structure; building one takes seconds, so build each once per process."""
 
     def __init__(self) -> None:
-        self._problems: dict[tuple[ProblemKey, tuple[tuple[str, Any], ...]], CompiledProblem] = {}
+        self._problems: dict[tuple[Any, ...], CompiledProblem] = {}
         self._lock = threading.Lock()
 
-    def get(self, key: ProblemKey, ipopt: dict[str, Any]) -> CompiledProblem:
-        ck = (key, tuple(sorted(ipopt.items())))
+    def get(self, key: ProblemKey, options: PlannerOptions) -> CompiledProblem:
+        """The problem of ``key`` with the IPOPT and kernel settings of ``options``."""
+        ck = (key, tuple(sorted(options.ipopt.items())), options.kernel, options.kernel_cache)
         with self._lock:
             prob = self._problems.get(ck)
             if prob is None:
-                prob = CompiledProblem(key, ipopt)
+                prob = CompiledProblem(key, options.ipopt, options.kernel, options.kernel_cache)
                 self._problems[ck] = prob
             return prob
 

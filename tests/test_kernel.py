@@ -8,10 +8,10 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from planner import PlannerOptions
+from planner import PlannerOptions, plan
 from planner.ocp import CompiledProblem
 from planner.seeds import make_seeds
-from planner.solve import local_solve, resimulate, transcribe
+from planner.solve import ProblemCache, local_solve, resimulate, transcribe
 from tests.conftest import street
 
 OBSTACLES = [
@@ -67,7 +67,8 @@ def test_compiled_and_sx_solves_agree() -> None:
     assert a.J1 == pytest.approx(b.J1, rel=1e-6)
 
 
-def test_sx_fallback_is_chosen_by_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("CSPLAN_KERNEL", "sx")
-    tr = transcribe(street(OBSTACLES[:1]), PlannerOptions())
-    assert CompiledProblem(tr.key).kernel == "sx"
+def test_sx_fallback_is_chosen_by_the_options() -> None:
+    opts = PlannerOptions(kernel="sx")
+    tr = transcribe(street(OBSTACLES[:1]), opts)
+    assert ProblemCache().get(tr.key, opts).kernel == "sx"
+    assert plan(street(OBSTACLES[:1]), options=opts, cache=ProblemCache()).info["kernel"] == "sx"

@@ -10,7 +10,7 @@ no C kernel is compiled per generated obstacle layout.
 
 from __future__ import annotations
 
-import os
+import dataclasses
 import tempfile
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -44,20 +44,12 @@ async def _cheap_planner(app: FastAPI) -> AsyncIterator[None]:
     cache = ProblemCache()
 
     def plan_fn(scenario: Scenario, previous: PlanResult | None, options: PlannerOptions) -> PlanResult:
-        return plan(scenario, previous=previous, options=options, cache=cache)
+        return plan(scenario, previous=previous, options=dataclasses.replace(options, kernel="sx"), cache=cache)
 
     app.state.pool.plan_fn = plan_fn
     saved = app.state.store.save(parse_scenario(street(y=1.0, name="fuzz target")))
     LIBRARY_IDS[:] = [saved.id, "builtin-scenario1"]
-    before = os.environ.get("CSPLAN_KERNEL")
-    os.environ["CSPLAN_KERNEL"] = "sx"
-    try:
-        yield
-    finally:
-        if before is None:
-            os.environ.pop("CSPLAN_KERNEL", None)
-        else:
-            os.environ["CSPLAN_KERNEL"] = before
+    yield
 
 
 # schemathesis' lazy fixture loader does not run on pytest 9, so the app is built at import (cheap:

@@ -53,7 +53,8 @@ async def health(store: StoreDep, pool: PoolDep) -> JSONResponse:
     solver = solver_status()
     ok = db == "ok" and solver == "ok"
     stats = asdict(pool.stats())
-    body = HealthOut(status="ok" if ok else "degraded", database=db, solver=solver, kernel=kernel_status(),
+    kernel = kernel_status(pool.options.kernel, pool.options.kernel_cache)
+    body = HealthOut(status="ok" if ok else "degraded", database=db, solver=solver, kernel=kernel,
                      pool=stats)
     return JSONResponse(body.model_dump(), status_code=200 if ok else 503)
 
