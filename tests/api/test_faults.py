@@ -130,17 +130,16 @@ logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
 from planner import parse_scenario, plan, PlannerOptions
 from planner.kernel import kernel_status
 sc = parse_scenario(json.loads(sys.argv[1]))
-res = plan(sc, options=PlannerOptions(time_budget_s=120.0))
-print(json.dumps({"status": res.status, "kernel": res.info["kernel"], "health": kernel_status()}))
+res = plan(sc, options=PlannerOptions(time_budget_s=120.0, kernel_cache=sys.argv[2]))
+print(json.dumps({"status": res.status, "kernel": res.info["kernel"], "health": kernel_status("auto", sys.argv[2])}))
 """
 
 
-def plan_in_subprocess(env: dict[str, str]) -> tuple[dict[str, Any], str]:
-    """Plan the test street in a fresh interpreter (no kernels loaded yet) with ``env``."""
-    full = {**os.environ, "PYTHONPATH": str(ROOT), **env}
-    full.pop("CSPLAN_KERNEL", None)
-    out = subprocess.run([sys.executable, "-c", PLAN_SCRIPT, json.dumps(street(y=0.4))], env=full, cwd=ROOT,
-                         capture_output=True, text=True, timeout=600)
+def plan_in_subprocess(cache: Path, env: dict[str, str] | None = None) -> tuple[dict[str, Any], str]:
+    """Plan the test street in a fresh interpreter (no kernels loaded yet), kernels cached in ``cache``."""
+    full = {**os.environ, "PYTHONPATH": str(ROOT), **(env or {})}
+    out = subprocess.run([sys.executable, "-c", PLAN_SCRIPT, json.dumps(street(y=0.4)), str(cache)], env=full,
+                         cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     return json.loads(out.stdout.strip().splitlines()[-1]), out.stderr
 
@@ -148,7 +147,7 @@ def plan_in_subprocess(env: dict[str, str]) -> tuple[dict[str, Any], str]:
 def test_without_a_c_compiler_the_sx_fallback_plans_and_says_so(tmp_path: Path) -> None:
     empty = tmp_path / "bin"
     empty.mkdir()
-    got, err = plan_in_subprocess({"PATH": str(empty), "CC": "", "CSPLAN_CACHE_DIR": str(tmp_path / "cache")})
+    got, err = plan_in_subprocess(tmp_path / "cache", {"PATH": str(empty), "CC": ""})
     assert got["status"] in ("optimal", "acceptable") and got["kernel"] == "sx"
     assert got["health"].startswith("sx (no C compiler")
 
@@ -158,7 +157,6 @@ async def test_health_reports_the_sx_fallback_without_a_compiler(tmp_path: Path,
     async with Client(make_settings(tmp_path)) as c:
         monkeypatch.setenv("PATH", str(tmp_path))
         monkeypatch.delenv("CC", raising=False)
-        monkeypatch.delenv("CSPLAN_KERNEL", raising=False)
         health = (await c.get("/api/health")).json()
     assert health["kernel"].startswith("sx (no C compiler") and health["status"] == "ok"
 
@@ -171,7 +169,7 @@ needs_cc = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc")
 def test_an_unwritable_kernel_cache_compiles_to_a_private_folder(tmp_path: Path) -> None:
     blocker = tmp_path / "not-a-folder"
     blocker.write_text("a file where the cache folder should be\n")
-    got, err = plan_in_subprocess({"CSPLAN_CACHE_DIR": str(blocker / "cache")})
+    got, err = plan_in_subprocess(blocker / "cache")
     assert got["status"] in ("optimal", "acceptable") and got["kernel"] == "c"
     assert "cannot be written" in err and "is not writable" in got["health"]
 
@@ -179,13 +177,13 @@ def test_an_unwritable_kernel_cache_compiles_to_a_private_folder(tmp_path: Path)
 @needs_cc
 def test_a_broken_cached_kernel_is_rebuilt(tmp_path: Path) -> None:
     cache = tmp_path / "cache"
-    first, _ = plan_in_subprocess({"CSPLAN_CACHE_DIR": str(cache)})
+    first, _ = plan_in_subprocess(cache)
     assert first["kernel"] == "c"
     libraries = list((cache / "kernels").glob("*.so"))
     assert libraries
     for lib in libraries:
         lib.write_bytes(b"\x7fELF truncated by a full disk")
-    got, err = plan_in_subprocess({"CSPLAN_CACHE_DIR": str(cache)})
+    got, err = plan_in_subprocess(cache)
     assert got["status"] in ("optimal", "acceptable") and got["kernel"] == "c"
     assert "did not load" in err and "did not load" in got["health"]
 

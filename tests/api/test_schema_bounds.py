@@ -139,11 +139,9 @@ async def cheap(tmp_path: Path) -> AsyncIterator[httpx.AsyncClient]:
     def plan_fn(scenario: Scenario, previous: PlanResult | None, options: PlannerOptions) -> PlanResult:
         return plan(scenario, previous=previous, options=options, cache=cache)
 
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("CSPLAN_KERNEL", "sx")
-        async with Client(make_settings(tmp_path, plan_budget_s=2.0, queue_limit=64)) as c:
-            c._transport.app.state.pool.plan_fn = plan_fn  # type: ignore[attr-defined]
-            yield c
+    async with Client(make_settings(tmp_path, plan_budget_s=2.0, queue_limit=64, kernel="sx")) as c:
+        c._transport.app.state.pool.plan_fn = plan_fn  # type: ignore[attr-defined]
+        yield c
 
 
 async def test_every_number_of_a_plan_at_its_schema_bounds(cheap: httpx.AsyncClient) -> None:
