@@ -192,3 +192,14 @@ async def test_a_solver_error_over_http_is_a_failed_200(tmp_path: Path) -> None:
         assert [a.status_code for a in answers] == [200, 200, 200]
         assert all(a.json()["status"] == "failed" and "solver raised" in a.json()["message"] for a in answers)
         assert (await c.get("/api/health")).json()["pool"]["workers"] == 2
+
+
+async def test_the_commonroad_import_is_a_library_write_too(tmp_path: Path) -> None:
+    pytest.importorskip("commonroad", reason="needs the extra csplan[commonroad]")
+    xml = (Path(__file__).resolve().parents[1] / "data" / "commonroad" / "ZAM_Tutorial-1_2_T-1.xml").read_bytes()
+    async with Client(make_settings(tmp_path, api_token=TOKEN)) as c:
+        url, xml_type = "/api/scenarios/import?duration=1.5", {"content-type": "application/xml"}
+        assert (await c.post(url, content=xml, headers=xml_type)).status_code == 401
+        assert (await c.post(url, content=xml, headers={**xml_type, "Authorization": "Bearer no"})).status_code == 403
+        ok = await c.post(url, content=xml, headers={**xml_type, "Authorization": f"Bearer {TOKEN}"})
+        assert ok.status_code == 201, ok.text
