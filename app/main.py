@@ -151,8 +151,9 @@ def create_app(settings: Settings | None = None, extra_lifespans: Sequence[Lifes
     app.add_middleware(GZipMiddleware, minimum_size=2048)  # plan results with candidates are large
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["*"],
-                           allow_headers=["*"], expose_headers=["Retry-After", "X-Csplan-Cache", "X-Colour-Scale",
-                                                                 "X-Colour-Scale-Min", "X-Colour-Scale-Max"])
+                           allow_headers=["*"],
+                           expose_headers=["Retry-After", "X-Csplan-Cache", "Server-Timing", "X-Colour-Scale",
+                                           "X-Colour-Scale-Min", "X-Colour-Scale-Max"])
     install_error_handlers(app)
     for r in (plan.router, severity.router, commonroad.router, scenarios.router, sweeps.router, meta.router):
         app.include_router(r, prefix="/api")

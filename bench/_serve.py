@@ -25,8 +25,8 @@ def free_port() -> int:
 
 
 @contextmanager
-def serve(**env: str) -> Iterator[str]:
-    """A fresh service on a temporary SQLite database; yields its base URL once it is healthy."""
+def serve(**env: str) -> Iterator[tuple[str, int]]:
+    """A fresh service on a temporary SQLite database; yields its base URL and pid once it is healthy."""
     port = free_port()
     with tempfile.TemporaryDirectory(prefix="csplan-bench-") as tmp:
         full = {**os.environ, "CSPLAN_DATABASE_URL": f"sqlite:///{tmp}/bench.sqlite3", "CSPLAN_DESIGNER": "false",
@@ -48,7 +48,7 @@ def serve(**env: str) -> Iterator[str]:
                 if time.monotonic() > deadline:
                     raise RuntimeError("csplan serve did not become healthy")
                 time.sleep(0.2)
-            yield base
+            yield base, proc.pid
         finally:
             proc.send_signal(signal.SIGINT)
             try:
@@ -56,3 +56,9 @@ def serve(**env: str) -> Iterator[str]:
             except subprocess.TimeoutExpired:
                 proc.kill()
             log.close()
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process and its threads so far [s] (Linux ``/proc``)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")

@@ -25,7 +25,7 @@ import httpx
 from app.pool import usable_cores
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from bench._serve import ROOT, serve  # noqa: E402
+from bench._serve import ROOT, cpu_seconds, serve  # noqa: E402
 from planner import PlannerOptions, Scenario, load_scenario, plan
 
 SCENARIO = ROOT / "scenarios" / "scenario2.json"
@@ -61,23 +61,31 @@ def in_process(scenarios: list[Scenario], repeats: int) -> dict[str, Any]:
             "batch_cpu_s": sum(cpu_each), "repeats": repeats}
 
 
-async def over_http(base: str, scenarios: list[Scenario], repeats: int) -> dict[str, Any]:
+def solve_ms(r: httpx.Response) -> float:
+    """The server's own time from submitting the plan to its result (header ``Server-Timing``)."""
+    first = r.headers["server-timing"].split(",")[0]
+    return float(first.split("dur=")[1].split(";")[0])
+
+
+async def over_http(base: str, pid: int, scenarios: list[Scenario], repeats: int) -> dict[str, Any]:
     bodies = [sc.to_json_dict() for sc in scenarios]
     async with httpx.AsyncClient(base_url=base, timeout=600) as c:
         await c.post("/api/plan", json=bodies[0])  # build once
-        walls = []
+        walls, overheads = [], []
         for _ in range(repeats):
             t = time.perf_counter()
             r = await c.post("/api/plan", json=bodies[0])
-            walls.append(time.perf_counter() - t)
+            wall = time.perf_counter() - t
             assert r.status_code == 200, r.text
-        t = time.perf_counter()
+            walls.append(wall)
+            overheads.append(1000 * wall - solve_ms(r))  # parsing, validation, rendering, HTTP, gzip
+        cpu0, t = cpu_seconds(pid), time.perf_counter()
         answers = await asyncio.gather(*(c.post("/api/plan", json=b) for b in bodies))
-        batch = time.perf_counter() - t
+        batch, server_cpu = time.perf_counter() - t, cpu_seconds(pid) - cpu0
         assert all(a.status_code == 200 for a in answers), [a.status_code for a in answers]
-        server_ms = [a.json()["timing"]["total_s"] * 1000 for a in answers]
-    return {"plan_median_ms": 1000 * statistics.median(walls), "batch_wall_s": batch,
-            "batch_server_plan_median_ms": statistics.median(server_ms)}
+    return {"plan_median_ms": 1000 * statistics.median(walls), "http_overhead_median_ms": statistics.median(overheads),
+            "http_overhead_max_ms": max(overheads), "batch_wall_s": batch, "batch_server_cpu_s": server_cpu,
+            "batch_effective_cores": server_cpu / batch}
 
 
 def main() -> None:
@@ -96,14 +104,18 @@ def main() -> None:
     for label, planner_workers in (("one_thread_per_plan", "1"), ("shared_cores", "0")):
         env = {"CSPLAN_WORKERS": str(cores), "CSPLAN_PLANNER_WORKERS": planner_workers, "CSPLAN_PLAN_CACHE_TTL_S": "0",
                "CSPLAN_QUEUE_LIMIT": "64"}
-        with serve(**env) as base:
-            got = asyncio.run(over_http(base, scenarios, args.repeats))
-        got["http_overhead_ms"] = got["plan_median_ms"] - local["plan_median_ms"]
-        got["batch_vs_cpu_over_cores"] = got["batch_wall_s"] / (local["batch_cpu_s"] / cores)
+        with serve(**env) as (base, pid):
+            got = asyncio.run(over_http(base, pid, scenarios, args.repeats))
+        got["batch_vs_its_cpu_over_cores"] = got["batch_wall_s"] / (got["batch_server_cpu_s"] / cores)
+        got["batch_vs_in_process_cpu_over_cores"] = got["batch_wall_s"] / (local["batch_cpu_s"] / cores)
         runs[label] = got
-        print(f"{label}: plan over HTTP {got['plan_median_ms']:.0f} ms (+{got['http_overhead_ms']:.0f} ms); "
-              f"{args.batch} at once {got['batch_wall_s']:.2f} s = {got['batch_vs_cpu_over_cores']:.2f} x CPU/cores")
-    out = {"machine": {"cores": cores, "python": platform.python_version(), "load_avg_1m": _load()},
+        print(f"{label}: plan over HTTP {got['plan_median_ms']:.0f} ms, of which HTTP etc. "
+              f"{got['http_overhead_median_ms']:.1f} ms (median); {args.batch} at once {got['batch_wall_s']:.2f} s, "
+              f"server CPU {got['batch_server_cpu_s']:.2f} s = {got['batch_effective_cores']:.2f} cores busy; "
+              f"wall / (CPU/cores) = {got['batch_vs_its_cpu_over_cores']:.2f}")
+    out = {"machine": {"cores": cores, "python": platform.python_version(), "load_avg_1m_at_end": _load()},
+           "note": "a shared machine: wall times include other jobs' load; the overhead is client wall minus the "
+                   "server's own Server-Timing solve time, the batch is compared with the server's own CPU time",
            "scenario": SCENARIO.name, "in_process": local, "http": runs}
     args.out.write_text(json.dumps(out, indent=2) + "\n")
     print(f"wrote {args.out}")

@@ -141,7 +141,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "load_results.json")
     args = ap.parse_args()
     env = {"CSPLAN_API_TOKEN": TOKEN, "CSPLAN_WORKERS": str(usable_cores())}
-    with serve(**env) as base:
+    with serve(**env) as (base, _pid):
         got = asyncio.run(run(base, args.participants, args.duration, args.think, args.seed))
     got["cores"] = usable_cores()
     args.out.write_text(json.dumps(got, indent=2) + "\n")

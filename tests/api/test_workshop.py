@@ -77,6 +77,8 @@ async def test_a_plan_id_warm_starts_the_next_plan_like_the_library(client: http
     assert first.status_code == 200
     plan_id = first.json()["plan_id"]
     assert len(plan_id) == 32
+    solve = float(first.headers["server-timing"].split("solve;dur=")[1].split(";")[0])
+    assert 1000 * first.json()["timing"]["total_s"] <= solve + 1  # the server's own time includes the plan
     warm = await client.post("/api/plan", json={"scenario": moved_body, "previous_plan_id": plan_id})
     assert warm.status_code == 200, warm.text
     options = PlannerOptions(time_budget_s=120.0)

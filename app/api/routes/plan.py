@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import time
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Body, Query, Request
@@ -78,8 +79,13 @@ async def plan_route(
     plans: PlanRegistry = request.app.state.plans
     previous = plans.get(prev_id) if prev_id is not None else None
     check_scenario(scenario, settings.limits, prefix)
+    t0 = time.perf_counter()
     future, hit = pool.submit_with_info(scenario, previous)
     result = await asyncio.wrap_future(future)
+    t1 = time.perf_counter()
     plan_id = plans.add(result)
     content = await run_in_threadpool(render, result, plan_id)  # large results: off the event loop
-    return Response(content, media_type="application/json", headers={"X-Csplan-Cache": "hit" if hit else "miss"})
+    t2 = time.perf_counter()
+    timing = f"solve;dur={1000 * (t1 - t0):.1f};desc=\"queue and plan\", render;dur={1000 * (t2 - t1):.1f}"
+    return Response(content, media_type="application/json",
+                    headers={"X-Csplan-Cache": "hit" if hit else "miss", "Server-Timing": timing})
