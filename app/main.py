@@ -148,7 +148,9 @@ def create_app(settings: Settings | None = None, extra_lifespans: Sequence[Lifes
     app.state.settings = settings
     app.add_middleware(InternalErrors)
     app.add_middleware(BodyLimit, max_bytes=settings.limits.max_body_bytes)
-    app.add_middleware(GZipMiddleware, minimum_size=2048)  # plan results with candidates are large
+    # plan results with candidates are large; level 1 compresses their JSON about as well as level 9 in a
+    # fraction of the time (level 9 cost tens of ms per plan answer)
+    app.add_middleware(GZipMiddleware, minimum_size=2048, compresslevel=1)
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["*"],
                            allow_headers=["*"],

@@ -94,6 +94,25 @@ def first_non_finite(value: Any, path: str = "") -> str | None:
     return None
 
 
+def non_finite_in(result: PlanResult) -> str | None:
+    """Where ``result`` holds a NaN or infinity (a path into its JSON), or None; vectorised over the arrays."""
+    def arrays(prefix: str, traj: Trajectory) -> list[tuple[str, Any]]:
+        return [(f"{prefix}.trajectory", traj.t), (f"{prefix}.trajectory", traj.states),
+                (f"{prefix}.trajectory", traj.controls)]
+
+    checks: list[tuple[str, Any]] = [
+        ("level1.J1", result.J1_level1), ("level2.J1", result.J1_level2), ("level2.J2", result.J2_level2),
+        *arrays("level1", result.level1), *arrays("level2", result.level2), ("severity.t", result.severity.t),
+        *((f"severity.by_obstacle.{k}", v) for k, v in result.severity.by_obstacle.items()),
+    ]
+    for i, c in enumerate(result.candidates):
+        checks += [(f"candidates.{i}.J1", c.J1), *arrays(f"candidates.{i}", c.trajectory)]
+    for path, value in checks:
+        if not np.all(np.isfinite(np.asarray(value, dtype=float))):
+            return path
+    return first_non_finite({"timing": result.timing, "info": result.info})
+
+
 def failed_result(scenario: Scenario, message: str) -> PlanResult:
     """A ``failed`` plan: the ego keeps its speed and steering command 0 (no solver involved), with
     ``message``. What a caller gets when the solver itself raised."""
@@ -251,7 +270,7 @@ class SolvePool:
             except Exception as err:  # noqa: BLE001 - a solver error must not kill the worker or the request
                 log.exception("the planner raised on %r", scenario.name)
                 result = failed_result(scenario, f"the solver raised {type(err).__name__}: {err}"[:2000])
-            bad = first_non_finite(result.to_dict(with_candidate_trajectories=True))
+            bad = non_finite_in(result)
             if bad is not None:
                 raise NonFiniteResult(bad)
             with self._lock:

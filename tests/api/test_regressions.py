@@ -218,3 +218,33 @@ async def test_operation_ids_are_stable_names(openapi: dict[str, Any]) -> None:
     assert {"plan", "severity_map", "severity_presets", "list_scenarios", "create_scenario", "get_scenario",
             "update_scenario", "delete_scenario", "undelete_scenario", "list_revisions", "health",
             "version"} <= ids
+
+
+def test_a_result_with_a_nan_is_never_handed_out() -> None:
+    """The backstop behind the scenario model: were the planner to return a NaN (a bug), the pool
+    refuses the result (422 over HTTP) instead of serving it or failing in the JSON encoder."""
+    import dataclasses
+
+    import numpy as np
+
+    from app.pool import NonFiniteResult, SolvePool, non_finite_in
+    from planner import PlannerOptions, PlanResult, Scenario
+
+    good = plan(parse_scenario(street()), options=PlannerOptions(time_budget_s=120.0))
+    assert non_finite_in(good) is None
+    states = good.level2.states.copy()
+    states[2, 3] = np.nan
+    broken = dataclasses.replace(good, level2=dataclasses.replace(good.level2, states=states))
+    assert non_finite_in(broken) == "level2.trajectory"
+    assert non_finite_in(dataclasses.replace(good, J1_level1=float("inf"))) == "level1.J1"
+
+    def buggy_planner(scenario: Scenario, previous: PlanResult | None, options: PlannerOptions) -> PlanResult:
+        return broken
+
+    pool = SolvePool(workers=1, queue_limit=1, plan_fn=buggy_planner)
+    try:
+        with pytest.raises(NonFiniteResult, match="level2.trajectory"):
+            pool.submit(parse_scenario(street())).result()
+        assert pool.stats().cached == 0
+    finally:
+        pool.shutdown()
