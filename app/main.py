@@ -26,6 +26,7 @@ from app.errors import BodyLimit, InternalErrors, install_error_handlers
 from app.jobs import sweeps_lifespan
 from app.plans import PlanRegistry
 from app.pool import pool_from_settings
+from app.schemas import BODY_ERRORS
 from app.settings import Settings
 from app.store import ScenarioStore
 from planner import ScenarioError, load_scenario
@@ -112,6 +113,24 @@ def _apply_limits(schema: dict[str, Any], settings: Settings) -> None:
                     alt["maximum"] = min(alt.get("maximum", top), top)
 
 
+def _document_body_errors(schema: dict[str, Any]) -> None:
+    """Every operation with a JSON body can answer 400 (unreadable body), 413 (too large) and 415 (not JSON,
+    see :func:`app.errors.install_error_handlers`): say so in each, routers of other areas included."""
+    error = {"$ref": "#/components/schemas/ErrorOut"}
+    if "ErrorOut" not in schema.get("components", {}).get("schemas", {}):
+        return
+    for item in schema.get("paths", {}).values():
+        for op in item.values():
+            content = op.get("requestBody", {}).get("content", {}) if isinstance(op, dict) else {}
+            if "application/json" not in content:
+                continue
+            responses = op.setdefault("responses", {})
+            for code, what in BODY_ERRORS.items():
+                if code in (400, 413, 415) and str(code) not in responses:
+                    responses[str(code)] = {"description": what["description"],
+                                            "content": {"application/json": {"schema": error}}}
+
+
 def create_app(settings: Settings | None = None, extra_lifespans: Sequence[Lifespan] = ()) -> FastAPI:
     """The service. Start-up migrates the database and starts the pool; shut-down stops both."""
     settings = settings or Settings()
@@ -193,6 +212,7 @@ def create_app(settings: Settings | None = None, extra_lifespans: Sequence[Lifes
         if app.openapi_schema is None:
             schema = base_openapi()
             _apply_limits(schema, settings)
+            _document_body_errors(schema)
             _add_examples(schema, examples)
             app.openapi_schema = schema
         return app.openapi_schema

@@ -41,6 +41,8 @@ MIN_STEERING_LAG = 0.01
 LAG_STEPS = 2.5
 """A control interval may be at most this many steering lags long: RK4 on eq. (11) with one
 sub-step per interval is stable only for dt / Delta T < 2.78."""
+MIN_FUZZINESS = 1e-3
+"""Smallest d of eq. (1): (e/d)^4 overflows for a subnormal d, and below this the shape is a step."""
 MIN_TRAJECTORY_DT = 1e-3
 """Shortest time between two poses of an obstacle trajectory [s]."""
 MAX_TRAJECTORY_SPEED = 70.0
@@ -170,7 +172,7 @@ class Obstacle(_Model):
     )
     length: Size = Field(description="full extent along the heading [m]")
     width: Size = Field(description="full extent across the heading [m]")
-    fuzziness: float = Field(0.5, gt=0.0, le=10.0, description="d of eq. (1), dimensionless")
+    fuzziness: float = Field(0.5, ge=MIN_FUZZINESS, le=10.0, description="d of eq. (1), dimensionless")
     severity: float | None = Field(
         None, ge=0.0, le=10000.0, description="severity constant C overriding the table (e.g. a child at 200)"
     )
