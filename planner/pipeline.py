@@ -22,6 +22,7 @@ when nothing feasible exists.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -29,26 +30,13 @@ from typing import Any
 import numpy as np
 
 from planner.evaluate import fine_states, severity_along
-from planner.ocp import CompiledProblem
+from planner.local import LocalSolution, LocalSolver, NodeSolver
 from planner.options import PlannerOptions
-from planner.problem import severity_bound
-from planner.result import STATUS_ORDER, Candidate, PlanResult, SeverityProfile, Status, WarmStart
+from planner.problem import j2, severity_bound
+from planner.result import STATUS_ORDER, Candidate, PlanResult, SeverityProfile, Status, Trajectory, WarmStart
 from planner.scenario import Scenario
 from planner.seeds import Seed, make_seeds
-from planner.solve import (
-    DEFAULT_CACHE,
-    LocalSolution,
-    ProblemCache,
-    ProgressFn,
-    Transcription,
-    j1_of,
-    lateral_ok,
-    local_solve,
-    map_threads,
-    resimulate,
-    trajectory_of,
-    transcribe,
-)
+from planner.solve import DEFAULT_CACHE, ProblemCache, ProgressFn, Transcription, map_threads, transcribe
 
 PHASE_CONVERGED = "converged"
 PHASE_FOLLOWING = "following"
@@ -57,23 +45,22 @@ SAME_PATH_M = 0.25  # [m] two local minima closer than this everywhere are one p
 
 @dataclass(frozen=True)
 class Start:
-    """One start of the level-1 search: an initial decision vector, with multipliers when warm."""
+    """One start of the level-1 search: controls (N, 2), with a solver point when warm."""
 
     name: str
-    w0: np.ndarray
-    lam: tuple[np.ndarray, np.ndarray] | None = None
-    mode: str = "cold"  # see planner.ocp.START_MODES
+    controls: np.ndarray
+    warm: WarmStart | None = None
+    mode: str = "cold"  # "cold", "warm" (from a converged point) or "resume" (from a stopped one)
 
 
 @dataclass(frozen=True)
 class _Run:
-    """What every stage of one :func:`plan` call needs: the problem, its parameters, the clock."""
+    """What every stage of one :func:`plan` call needs: the problem, its solver, the clock."""
 
     scenario: Scenario
     options: PlannerOptions
     tr: Transcription
-    prob: CompiledProblem
-    p1: np.ndarray  # parameters of level 1
+    solver: LocalSolver
     t_start: float
     deadline: float
     build_s: float
@@ -81,15 +68,19 @@ class _Run:
     def remaining(self) -> float:
         return self.deadline - time.perf_counter()
 
-    def solve(self, w0: np.ndarray, lam: tuple[np.ndarray, np.ndarray] | None = None, mode: str | None = None,
-              max_iter: int | None = None, p: np.ndarray | None = None,
-              ubg: np.ndarray | None = None) -> LocalSolution | None:
+    def solve(self, start: Start, max_iter: int | None = None, level: int = 1,
+              bound: float = math.inf) -> LocalSolution | None:
         """A local solve within the remaining budget, or ``None`` when the budget is spent."""
-        remaining = self.remaining()
-        if remaining <= 0.01:
+        if self.remaining() <= 0.01:
             return None
-        return local_solve(self.prob, self.tr, self.p1 if p is None else p, w0,
-                           self.tr.ubg if ubg is None else ubg, remaining, lam, mode, max_iter)
+        return self.solver.solve(level, start.controls, start.warm, self.deadline, max_iter, start.mode, bound)
+
+    def kept(self, start: Start, status: Status, message: str, j1: float | None = None,
+             iterations: int = 0, seconds: float = 0.0) -> LocalSolution:
+        """``start`` itself as a solution (its path; a solver point only if the start had one)."""
+        return LocalSolution(status, message, start.controls, self.solver.states(start.controls),
+                             self.solver.j1(start.controls) if j1 is None else j1, iterations, seconds,
+                             warm=start.warm or WarmStart(self.solver.key, None))
 
 
 def _same_path(a: np.ndarray, b: np.ndarray, tol: float = SAME_PATH_M) -> bool:
@@ -103,10 +94,9 @@ def _begin(scenario: Scenario, options: PlannerOptions, cache: ProblemCache) -> 
     t_start = time.perf_counter()
     tr = transcribe(scenario, options)
     t_build = time.perf_counter()
-    prob = cache.get(tr.key, options)
+    solver = NodeSolver(cache.get(tr.key, options), tr, options)
     build_s = time.perf_counter() - t_build  # building is a one-time cost, not the plan's
-    p1 = prob.pack(tr.params, (1.0, options.regularisation, options.regularisation))
-    return _Run(scenario, options, tr, prob, p1, t_start, t_start + options.time_budget_s + build_s, build_s)
+    return _Run(scenario, options, tr, solver, t_start, t_start + options.time_budget_s + build_s, build_s)
 
 
 # --------------------------------------------------------------------------- 2. level-1 starts
@@ -115,13 +105,14 @@ def _begin(scenario: Scenario, options: PlannerOptions, cache: ProblemCache) -> 
 def _warm_starts(run: _Run, previous: PlanResult | None) -> list[Start]:
     """The distinct local minima of ``previous``, best first, as primal-dual warm starts.
 
-    Only a plan of the same compiled problem qualifies (same horizon, sub-steps and slot counts);
-    starts that ended on the same path (within 25 cm) are one manoeuvre class and give one start.
-    The re-plan thus follows every class the previous search found, from where it ended.
+    Only a plan of the same solver and compiled problem qualifies (same horizon, sub-steps and
+    slot counts); starts that ended on the same path (within 25 cm) are one manoeuvre class and
+    give one start.  The re-plan thus follows every class the previous search found, from where it
+    ended; the ego's initial state may have changed, so each start's states are re-simulated.
     """
     if previous is None:
         return []
-    usable = sorted((c for c in previous.candidates if c.warm is not None and c.warm.key == run.tr.key),
+    usable = sorted((c for c in previous.candidates if c.warm is not None and c.warm.key == run.solver.key),
                     key=lambda c: c.J1)
     # the minima the previous search finished; the starts it stopped early were judged unpromising
     finished = [c for c in usable if c.status in ("optimal", "acceptable")]
@@ -132,20 +123,10 @@ def _warm_starts(run: _Run, previous: PlanResult | None) -> list[Start]:
             kept.append(c)
     out = []
     for c in kept[: run.options.warm_starts]:
-        assert c.warm is not None
         name = c.seed if c.seed.startswith("previous_") else f"previous_{c.seed}"
-        # the ego's initial state may have changed: re-simulate the controls, keep the multipliers
-        w0 = resimulate(run.prob, run.tr, run.prob.split(c.warm.w)[1])
-        if not _has_multipliers(c.warm.lam_g, c.warm.lam_x):  # a kept start: a path, but no dual point
-            out.append(Start(name, w0))
-            continue
         mode = "warm" if c.status in ("optimal", "acceptable") else "resume"  # a stopped start resumes
-        out.append(Start(name, w0, (c.warm.lam_g, c.warm.lam_x), mode))
+        out.append(Start(name, c.trajectory.controls, c.warm, mode if c.iterations > 0 else "cold"))
     return out
-
-
-def _has_multipliers(lam_g: np.ndarray, lam_x: np.ndarray) -> bool:
-    return bool(np.any(lam_g) or np.any(lam_x))
 
 
 def _previous_paths(run: _Run, previous: PlanResult | None) -> list[Seed]:
@@ -159,7 +140,7 @@ def _previous_paths(run: _Run, previous: PlanResult | None) -> list[Seed]:
 def _seed_starts(run: _Run, previous: PlanResult | None) -> list[Start]:
     """Method "multistart": the manoeuvre seeds (and a previous plan's paths) as cold starts."""
     seeds = _previous_paths(run, previous) + make_seeds(run.scenario, run.tr.obstacles, run.options.max_seeds)
-    return [Start(sd.name, resimulate(run.prob, run.tr, sd.controls)) for sd in seeds]
+    return [Start(sd.name, sd.controls) for sd in seeds]
 
 
 def _global_starts(run: _Run, previous: PlanResult | None,
@@ -168,7 +149,7 @@ def _global_starts(run: _Run, previous: PlanResult | None,
 
     The global stage ranks every profile by J1 on its own no-tunnelling quadrature.  ``known``:
     the minima a re-plan already refined from its warm starts; then only classes whose best
-    profile beats all of them (by its J1 in the problem's own quadrature) and lies on another
+    profile beats all of them (by its J1 in the solver's own quadrature) and lies on another
     path are added: a drag that opens a new gap is found, one that does not costs no extra solve.
     """
     from planner.global_stage import GlobalStageOptions, global_stage
@@ -180,7 +161,7 @@ def _global_starts(run: _Run, previous: PlanResult | None,
     info: dict[str, Any] = {"profiles_evaluated": stage.profiles_evaluated, "classes": stage.classes,
                             "seconds": stage.seconds}  # "seconds" goes to the result's timing
     bar = min((sol.J1 for sol in known), default=np.inf)
-    seen: list[np.ndarray] = [run.prob.split(sol.w)[0][:: run.prob.key.substeps] for sol in known]
+    seen: list[np.ndarray] = [sol.states for sol in known]
     starts: list[Start] = []
     classes: list[Any] = []
     for rank, prof in enumerate(stage.best):
@@ -188,12 +169,11 @@ def _global_starts(run: _Run, previous: PlanResult | None,
             break
         if prof.manoeuvre in classes or any(_same_path(prof.states, other) for other in seen):
             continue
-        if known and j1_of(run.prob, run.tr, run.p1, prof.controls) >= bar:
+        if known and run.solver.j1(prof.controls) >= bar:
             continue
         seen.append(prof.states)
         classes.append(prof.manoeuvre)
-        name = f"global_{rank + 1}: {prof.manoeuvre.label} ({prof.source})"
-        starts.append(Start(name, resimulate(run.prob, run.tr, prof.controls)))
+        starts.append(Start(f"global_{rank + 1}: {prof.manoeuvre.label} ({prof.source})", prof.controls))
     info["refined_classes"] = len(starts)
     return starts, info
 
@@ -204,54 +184,31 @@ def _global_starts(run: _Run, previous: PlanResult | None,
 Solved = tuple[Start, LocalSolution | None]
 
 
-def _rank_distinct(run: _Run, results: list[Solved]) -> list[int]:
+def _rank_distinct(results: list[Solved]) -> list[int]:
     """Indices of the solved results, lowest J1 first, one per path (the best of those within 25 cm)."""
     solved = [(i, sol) for i, (_, sol) in enumerate(results) if sol is not None]
     solved.sort(key=lambda item: item[1].J1)
     kept: list[tuple[int, np.ndarray]] = []
     for i, sol in solved:
-        states = run.prob.split(sol.w)[0]
-        if all(not _same_path(states, other) for _, other in kept):
-            kept.append((i, states))
+        if all(not _same_path(sol.states, other) for _, other in kept):
+            kept.append((i, sol.states))
     return [i for i, _ in kept]
 
 
 def _refine(run: _Run, start: Start, sol: LocalSolution) -> LocalSolution:
     """Continue a solve stopped by its iteration cap; a full solve from the start if resuming fails."""
-    more = run.solve(sol.w, (sol.lam_g, sol.lam_x), mode="resume")
+    more = run.solve(Start(start.name, sol.controls, sol.warm, "resume"))
     if more is None:
         return sol
     spent = sol.iterations + more.iterations
     if more.status not in ("optimal", "acceptable"):
         # resuming can fail where the stopped point is poor; a full solve from the start cannot do worse
-        again = run.solve(start.w0, start.lam, start.mode)
+        again = run.solve(start)
         if again is not None:
             spent += again.iterations
             if again.status in ("optimal", "acceptable") or again.J1 < more.J1:
                 more = again
     return dataclasses.replace(more, iterations=spent)
-
-
-def _search_multistart(run: _Run, starts: list[Start], progress: ProgressFn | None) -> list[Solved]:
-    """Two phases: every start a few iterations, then the best distinct unfinished ones to the end."""
-    opts = run.options
-
-    def screen(start: Start) -> Solved:
-        cap = opts.warm_iterations if start.lam is not None else opts.screen_iterations
-        return start, run.solve(start.w0, start.lam, start.mode, cap)
-
-    results: list[Solved] = map_threads(screen, starts, opts.workers, progress, "level 1: {}/{} starts")
-    best = _rank_distinct(run, results)[: opts.refine_best]
-    unfinished = [i for i in best if results[i][1] is not None and results[i][1].capped]  # type: ignore[union-attr]
-
-    def finish(i: int) -> LocalSolution:
-        start, sol = results[i]
-        assert sol is not None
-        return _refine(run, start, sol)
-
-    for i, sol in zip(unfinished, map_threads(finish, unfinished, opts.workers), strict=True):
-        results[i] = (results[i][0], sol)
-    return results
 
 
 def _solve_or_keep(run: _Run, start: Start, max_iter: int | None = None) -> LocalSolution | None:
@@ -264,17 +221,36 @@ def _solve_or_keep(run: _Run, start: Start, max_iter: int | None = None) -> Loca
     never worse than the best start the global stage found (up to what the tie-breaking terms
     may trade for smoother controls, about ``regularisation * j1_ref``).
     """
-    n_g, n_w = run.tr.lbg.size, run.tr.lbw.size
-    j1_start = float(run.prob.j1_function(start.w0, run.p1)[0])
+    j1_start = run.solver.j1(start.controls)
     if j1_start <= run.options.epsilon_floor * run.tr.j1_ref:
-        lam = start.lam or (np.zeros(n_g), np.zeros(n_w))
-        return LocalSolution("optimal", "the start has J1 = 0: nothing to improve", start.w0, lam[0], lam[1],
-                             j1_start, 0, 0.0)
-    sol = run.solve(start.w0, start.lam, start.mode, max_iter)
+        return run.kept(start, "optimal", "the start has J1 = 0: nothing to improve", j1_start)
+    sol = run.solve(start, max_iter)
     if sol is None or sol.J1 <= j1_start + 10.0 * run.options.regularisation * run.tr.j1_ref:
         return sol
-    return LocalSolution("best_effort", f"the local solve ended above its start ({sol.message}); the start is kept",
-                         start.w0, np.zeros(n_g), np.zeros(n_w), j1_start, sol.iterations, sol.seconds)
+    return run.kept(start, "best_effort", f"the local solve ended above its start ({sol.message}); the start is kept",
+                    j1_start, sol.iterations, sol.seconds)
+
+
+def _search_multistart(run: _Run, starts: list[Start], progress: ProgressFn | None) -> list[Solved]:
+    """Two phases: every start a few iterations, then the best distinct unfinished ones to the end."""
+    opts = run.options
+
+    def screen(start: Start) -> Solved:
+        cap = opts.warm_iterations if start.warm is not None else opts.screen_iterations
+        return start, run.solve(start, cap)
+
+    results: list[Solved] = map_threads(screen, starts, opts.workers, progress, "level 1: {}/{} starts")
+    best = _rank_distinct(results)[: opts.refine_best]
+    unfinished = [i for i in best if results[i][1] is not None and results[i][1].capped]  # type: ignore[union-attr]
+
+    def finish(i: int) -> LocalSolution:
+        start, sol = results[i]
+        assert sol is not None
+        return _refine(run, start, sol)
+
+    for i, sol in zip(unfinished, map_threads(finish, unfinished, opts.workers), strict=True):
+        results[i] = (results[i][0], sol)
+    return results
 
 
 def _search_refine(run: _Run, starts: list[Start], progress: ProgressFn | None) -> list[Solved]:
@@ -282,7 +258,7 @@ def _search_refine(run: _Run, starts: list[Start], progress: ProgressFn | None) 
     opts = run.options
 
     def solve(start: Start) -> Solved:
-        if start.lam is None:
+        if start.warm is None:
             return start, _solve_or_keep(run, start)
         sol = _solve_or_keep(run, start, opts.warm_iterations)
         return start, (_refine(run, start, sol) if sol is not None and sol.capped else sol)
@@ -296,15 +272,18 @@ def _candidates(run: _Run, results: list[Solved]) -> tuple[list[Candidate], list
     feasible: list[tuple[Candidate, LocalSolution]] = []
     for start, sol in results:
         if sol is None:
-            j1 = float(run.prob.j1_function(start.w0, run.p1)[0])
-            sol = LocalSolution("best_effort", "not solved: time budget spent", start.w0,
-                                np.zeros(run.tr.lbg.size), np.zeros(run.tr.lbw.size), j1, 0, 0.0)
+            sol = run.kept(start, "best_effort", "not solved: time budget spent")
+            sol = dataclasses.replace(sol, feasible=False)  # its limits were never checked
         cand = Candidate(start.name, sol.J1, sol.status, sol.iterations, sol.message,
-                         trajectory_of(run.prob, run.tr, sol.w), WarmStart(run.tr.key, sol.w, sol.lam_g, sol.lam_x))
+                         _trajectory(run, sol), sol.warm)
         candidates.append(cand)
-        if lateral_ok(run.prob, run.tr, sol.w):
+        if sol.feasible:
             feasible.append((cand, sol))
     return candidates, feasible
+
+
+def _trajectory(run: _Run, sol: LocalSolution) -> Trajectory:
+    return Trajectory(np.arange(run.tr.key.steps + 1) * run.tr.params.dt, sol.states, sol.controls)
 
 
 # --------------------------------------------------------------------------- 4. level 2
@@ -312,8 +291,7 @@ def _candidates(run: _Run, results: list[Solved]) -> tuple[list[Candidate], list
 
 @dataclass(frozen=True)
 class _Level2:
-    w: np.ndarray
-    J1: float
+    sol: LocalSolution
     status: Status
     note: str
     warm: WarmStart | None
@@ -323,32 +301,26 @@ def _level2(run: _Run, best: LocalSolution, bound: float, previous: PlanResult |
             max_iter: int | None = None) -> _Level2:
     """OCP2: minimise J2 of eq. (15) subject to eq. (16), ``J1 <= bound``, from the best level-1 path.
 
-    The J1 row of the constraint vector is scaled by ``1 / bound`` so that the bound reads 1 and
-    IPOPT's constraint tolerance is relative.  When the previous plan's level 1 took the same path
-    (within 0.5 m), its level-2 point is the better start.
+    When the previous plan's level 1 took the same path (within 0.5 m), its level-2 point is the
+    better start.  A level-1 point that was kept without a solve has no dual point: level 2 then
+    starts cold.
     """
-    tr, prob = run.tr, run.prob
-    p2 = prob.pack(tr.params, (0.0, 1.0, run.options.regularisation), 1.0 / bound)
-    w0, lam0 = best.w, (best.lam_g, best.lam_x)
-    mode = "warm" if _has_multipliers(*lam0) else "cold"  # a kept level-1 start has no dual point
+    start = Start("level 2", best.controls, best.warm, "warm" if best.iterations > 0 else "cold")
     prev2 = previous.warm_level2 if previous is not None else None
-    if (previous is not None and prev2 is not None and prev2.key == tr.key
-            and _same_path(previous.level1.states, prob.split(best.w)[0][:: prob.key.substeps], 0.5)):
-        w0, lam0 = resimulate(prob, tr, prob.split(prev2.w)[1]), (prev2.lam_g, prev2.lam_x)
-        mode = "warm"
-    sol = run.solve(w0, lam0 if mode == "warm" else None, mode, max_iter, p=p2, ubg=tr.with_j1_bound(1.0))
+    if (previous is not None and prev2 is not None and prev2.key == run.solver.key
+            and _same_path(previous.level1.states, best.states, 0.5)):
+        start = Start("level 2", previous.level2.controls, prev2, "warm")
+    sol = run.solve(start, max_iter, level=2, bound=bound)
     if sol is None:
-        return _Level2(best.w, best.J1, "best_effort", "time budget spent before level 2, the level-1 path is used",
-                       None)
-    warm = WarmStart(tr.key, sol.w, sol.lam_g, sol.lam_x)
-    if sol.J1 <= bound * (1 + 1e-4) and lateral_ok(prob, tr, sol.w):
+        return _Level2(best, "best_effort", "time budget spent before level 2, the level-1 path is used", None)
+    if sol.J1 <= bound * (1 + 1e-4) and sol.feasible:
         note = ""
         if sol.status == "best_effort":
             note = f"level 2 stopped early ({sol.message}), its last feasible iterate is used"
-        return _Level2(sol.w, sol.J1, sol.status, note, warm)
-    return _Level2(best.w, best.J1, "best_effort",
+        return _Level2(sol, sol.status, note, sol.warm)
+    return _Level2(best, "best_effort",
                    f"level 2 did not keep J1 <= J1* + eps (J1 = {sol.J1:.6g} > {bound:.6g}, {sol.message}), "
-                   "the level-1 path is used", warm)
+                   "the level-1 path is used", sol.warm)
 
 
 # --------------------------------------------------------------------------- 5. the result
@@ -358,22 +330,19 @@ def _worse(a: Status, b: Status) -> Status:
     return a if STATUS_ORDER[a] >= STATUS_ORDER[b] else b
 
 
-def _result(run: _Run, status: Status, message: str, j1_star: float, w1: np.ndarray, lvl2: _Level2,
+def _result(run: _Run, status: Status, message: str, best: LocalSolution, lvl2: _Level2,
             candidates: list[Candidate], level1_s: float, level2_s: float, epsilon_abs: float,
             phase: str, search: dict[str, Any]) -> PlanResult:
-    traj1 = trajectory_of(run.prob, run.tr, w1)
-    traj2 = trajectory_of(run.prob, run.tr, lvl2.w)
+    traj1, traj2 = _trajectory(run, best), _trajectory(run, lvl2.sol)
     # severity report on twice the quadrature's sample grid, all obstacles (pruned ones included)
-    t, xs = fine_states(run.scenario, traj2.controls, 2 * run.prob.key.substeps)
-    from planner.problem import j2
-
+    t, xs = fine_states(run.scenario, traj2.controls, 2 * run.solver.substeps)
     total_s = time.perf_counter() - run.t_start - run.build_s
     return PlanResult(
         status=status,
         message=message,
-        J1_level1=j1_star,
+        J1_level1=best.J1,
         level1=traj1,
-        J1_level2=lvl2.J1,
+        J1_level2=lvl2.sol.J1,
         J2_level2=j2(traj2.controls[:, 1], run.tr.params.dt),
         level2=traj2,
         severity=SeverityProfile(t, severity_along(run.scenario, t, xs)),
@@ -383,9 +352,9 @@ def _result(run: _Run, status: Status, message: str, j1_star: float, w1: np.ndar
         info={
             "method": run.options.method,
             "phase": phase,  # "converged": a full plan; "following": one cheap step of a live drag
-            "substeps": run.prob.key.substeps,
-            "kernel": run.prob.kernel,  # "c": compiled severity kernels; "sx": CasADi's SX machine
-            "slots": {"ellipse": run.prob.key.n_ellipse, "rectangle": run.prob.key.n_rect},
+            "substeps": run.solver.substeps,
+            "kernel": run.solver.kernel,  # "c": compiled C kernels; "sx": CasADi's SX machine
+            "slots": dict(run.solver.slots),
             "planned_obstacles": [o.id for o in run.tr.obstacles],
             "epsilon_abs": epsilon_abs,  # the slack of eq. (16) used: J1 <= J1* + epsilon_abs
             **({"global_stage": {k: v for k, v in search.items() if k != "seconds"}} if search else {}),
@@ -401,11 +370,10 @@ def _conclude(run: _Run, results: list[Solved], previous: PlanResult | None, lev
     t2 = time.perf_counter()
     if not feasible:
         best_c = min(candidates, key=lambda c: c.J1)
-        w = resimulate(run.prob, run.tr, best_c.trajectory.controls)
-        lvl2 = _Level2(w, best_c.J1, "failed", "", None)
+        best = run.kept(Start(best_c.seed, best_c.trajectory.controls), "failed", "", best_c.J1)
         return _result(run, "failed",
                        "no start satisfies the lateral-acceleration limit: the initial state already exceeds it",
-                       best_c.J1, w, lvl2, candidates, level1_s, 0.0, 0.0, phase, search)
+                       best, _Level2(best, "failed", "", None), candidates, level1_s, 0.0, 0.0, phase, search)
     # best J1; among near-equal ones prefer a converged solution
     best_c, best = min(feasible, key=lambda cs: (cs[1].J1 * (1 + 1e-9), STATUS_ORDER[cs[1].status]))
     bound, eps = severity_bound(best.J1, run.scenario.epsilon, run.options.epsilon_floor * run.tr.j1_ref)
@@ -415,7 +383,7 @@ def _conclude(run: _Run, results: list[Solved], previous: PlanResult | None, lev
     if any(sol is None for _, sol in results):
         status = "best_effort"
         notes.append("some starts were skipped for the time budget")
-    return _result(run, status, "; ".join(notes), best.J1, best.w, lvl2, candidates, level1_s,
+    return _result(run, status, "; ".join(notes), best, lvl2, candidates, level1_s,
                    time.perf_counter() - t2, eps, phase, search)
 
 

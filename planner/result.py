@@ -68,18 +68,13 @@ class Trajectory:
 class WarmStart:
     """A local solution in the solver's own terms, to warm-start the next plan of a nearby scenario.
 
-    ``key`` identifies the compiled problem it belongs to (the primal-dual point is only meaningful
-    there); ``w`` is the decision vector, ``lam_g`` and ``lam_x`` its multipliers.  Not serialised.
+    ``key`` identifies the solver and the compiled problem it belongs to (the point is only
+    meaningful there); ``data`` is the solver's own immutable primal-dual point
+    (:class:`planner.local.NodePoint` or the stage solver's ``StageWarm``).  Not serialised.
     """
 
     key: Hashable
-    w: np.ndarray
-    lam_g: np.ndarray
-    lam_x: np.ndarray
-
-    def __post_init__(self) -> None:
-        for name in ("w", "lam_g", "lam_x"):
-            object.__setattr__(self, name, _frozen(getattr(self, name)))
+    data: Any
 
 
 @dataclass(frozen=True)
