@@ -1,0 +1,528 @@
+"""Stage-structured local solver of the two-level OCP, eqs. (12)–(16): Gauss–Newton SQP over N stages.
+
+The problem is the chain of :mod:`planner.stage_kernel`: N stages ``x_{k+1} = F(x_k, u_k)`` (M RK4
+sub-steps of eqs. (7)–(11) inside F), the J1 quadrature of eq. (12) at the sub-step starts inside the
+stage cost (as residuals, ``cs^2 = |r|^2``), the lateral limit ``|v^2 tan(delta) / L| <= a_lat`` at
+the M sub-step ends as stage rows, no reversing ``v_k >= 0`` at the nodes, the control bounds (13),
+the initial state (14) and, at level 2, the J1 bound (16).  Objectives as in :mod:`planner.ocp`:
+
+* level 1: ``s1 J1 + r (s2 J2 + s_a J_a)`` (J2 of eq. (15), ``J_a = int a^2``, tiny ``r``);
+* level 2: ``s2 J2 + r s_a J_a`` subject to ``J1 / bound <= 1``.
+
+The method is a sequential Gauss–Newton SQP in the controls (the states of every iterate are the
+roll-out of its controls, so the multiple-shooting gaps are always closed and the returned states
+*are* the re-simulated controls).  Per iteration:
+
+1. one call of the compiled stage derivatives (the stage Jacobians ``A_k``, the pose sensitivities
+   of the samples, per sample the Gauss–Newton pose Hessian ``2 w R^T R`` of the residuals);
+2. condensing along the chain, ``G_{k+1} = A^x_k G_k + A^u_k E_k`` (the forward Riccati-free
+   recursion: N small products), which gives the dense Gauss–Newton QP in the 2N controls;
+3. one dense QP (DAQP, a dual active-set solver; 2N = 72 variables, the path rows) with an adaptive
+   Levenberg–Marquardt term ``mu D`` that keeps the step bounded where J1 is flat;
+4. a backtracking line search on the l1 merit ``phi = f + nu * violation``; ``mu`` shrinks after
+   full steps that achieve what the model predicted and grows otherwise.
+
+Condensing is the structure-exploiting choice here: with nx = 5, nu = 2, N = 36 it costs
+O(N^2 nx^2 nu) (well under a millisecond), and the condensed QP is small enough for a dense solver.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import casadi as ca
+import numpy as np
+
+from planner.ocp import IPOPT_DEFAULTS, SLOT_DYNAMIC, SLOT_STATIC, ProblemKey
+from planner.stage_kernel import NGLOB, NPOSE, NZ, StageFunctions, dynamics_functions, sample_function, stage_functions
+from planner.vehicle import NU, NX
+
+Status = Literal["optimal", "acceptable", "best_effort", "failed"]
+
+# --------------------------------------------------------------------------- data
+
+
+@dataclass(frozen=True)
+class StageData:
+    """All numbers of one solve besides the start (the parameters of one :class:`StageProblem`).
+
+    ``x0`` (5,) initial state of eq. (14); ``glob`` (3,) = (h [s], L [m], Delta T [s]);
+    ``offsets`` (K,) footprint offsets [m]; ``static`` (S, 4) slot rows a, b, d, C;
+    ``dynamic`` (NM + 1, S, 6) slot poses/velocities at the sample times; ``u_lower``/``u_upper``
+    (2,) bounds of eq. (13) on (a [m/s^2], delta_s [rad]); ``lateral_limit`` [m/s^2] (inf: none);
+    ``j1_scale`` = 1 / (C_ref^2 V_ref^2 dt), ``j2_scale``, ``accel_scale`` the objective scales of
+    :mod:`planner.ocp`; ``regularisation`` the tie-breaking weight r.
+    """
+
+    key: ProblemKey
+    x0: np.ndarray
+    glob: np.ndarray
+    offsets: np.ndarray
+    static: np.ndarray
+    dynamic: np.ndarray
+    u_lower: np.ndarray
+    u_upper: np.ndarray
+    lateral_limit: float
+    j1_scale: float
+    j2_scale: float
+    accel_scale: float
+    regularisation: float = 1e-4
+
+    @staticmethod
+    def from_transcription(tr: Any, regularisation: float = 1e-4) -> StageData:
+        """From a :class:`planner.solve.Transcription` (its key, parameters, x0 and bounds)."""
+        key: ProblemKey = tr.key
+        p = tr.params
+        n = key.steps
+        lbu = np.asarray(tr.lbw[-NU * n:], dtype=float).reshape(n, NU)
+        ubu = np.asarray(tr.ubw[-NU * n:], dtype=float).reshape(n, NU)
+        nm = key.steps * key.substeps
+        lat = float(tr.ubg[NX * nm]) if tr.ubg.size > NX * nm else math.inf
+        return StageData(
+            key=key,
+            x0=np.asarray(tr.x0, dtype=float).copy(),
+            glob=np.array([p.dt, p.wheelbase, p.steering_lag], dtype=float),
+            offsets=np.asarray(p.offsets, dtype=float).copy(),
+            static=np.asarray(p.slots.static, dtype=float).copy(),
+            dynamic=np.asarray(p.slots.dynamic, dtype=float).copy(),
+            u_lower=lbu[0].copy(),
+            u_upper=ubu[0].copy(),
+            lateral_limit=lat,
+            j1_scale=float(p.j1_scale),
+            j2_scale=float(p.j2_scale),
+            accel_scale=float(p.accel_scale),
+            regularisation=regularisation,
+        )
+
+    @property
+    def dt(self) -> float:
+        return float(self.glob[0])
+
+    def weights(self) -> np.ndarray:
+        """Quadrature weights [s] of the NM + 1 samples of eq. (12): ``h/M`` times the trapezoid rule."""
+        nm = self.key.steps * self.key.substeps
+        w = np.full(nm + 1, self.dt / self.key.substeps)
+        w[[0, -1]] *= 0.5
+        return w
+
+
+@dataclass(frozen=True)
+class StageWarm:
+    """A primal-dual point to start from: controls (N, 2), the QP multipliers of the path rows
+    (lateral NM, speed N, J1 1) and of the control bounds (2N), and the method's state (the
+    Levenberg–Marquardt weight ``mu`` and the merit's penalty ``nu``)."""
+
+    key: ProblemKey
+    level: int
+    controls: np.ndarray
+    lam_rows: np.ndarray
+    lam_u: np.ndarray
+    mu: float
+    nu: float
+
+
+@dataclass(frozen=True)
+class StageSolution:
+    """The result of a local solve.
+
+    ``controls`` (N, 2); ``states`` (N + 1, 5) the RK4 roll-out of the controls (M sub-steps per
+    stage); ``J1`` eq. (12) by the planner's quadrature [C^2 m^2/s^2 s]; ``J2`` eq. (15) [rad^2 s];
+    ``kkt`` the final KKT residual estimate (scaled); ``merit`` the final l1 merit.
+    """
+
+    status: Status
+    message: str
+    controls: np.ndarray
+    states: np.ndarray
+    J1: float
+    J2: float
+    iterations: int
+    seconds: float
+    warm: StageWarm
+    kkt: float = math.nan
+    merit: float = math.nan
+    history: list[float] = field(default_factory=list, repr=False)
+
+
+# --------------------------------------------------------------------------- tolerances
+
+# Gauss–Newton converges linearly on a problem with non-zero residuals (J1* > 0 when a collision is
+# unavoidable), so the test is on the model's predicted decrease of the objective, relative to 1 + |f|:
+# with the observed contraction (about 0.7) the objective is then within a few times that of its limit.
+TOL_PRED = 1e-8  # predicted objective decrease / (1 + |f|) for "optimal"
+TOL_VIOL = 1e-6  # path-row violation [m/s^2, m/s, J1 / bound]
+ACC_PRED = 1e-6  # the same for "acceptable"
+ACC_VIOL = 1e-4
+MU_MIN, MU_MAX, MU_INIT = 1e-10, 1e8, 1e-3
+ARMIJO = 1e-4
+MAX_BACKTRACK = 12
+DEBUG = False
+
+
+@dataclass
+class _Point:
+    """An iterate with its roll-out: U (N, 2), X (N + 1, 5), sample costs (NM + 1,), lat (N, M)."""
+
+    U: np.ndarray
+    X: np.ndarray
+    c: np.ndarray
+    lat: np.ndarray
+    J1: float
+    f: float
+    viol: float
+
+    def merit(self, nu: float) -> float:
+        return self.f + nu * self.viol
+
+
+class _Workspace:
+    """One thread's memory: buffers of the compiled functions and a QP solver instance."""
+
+    def __init__(self, prob: StageProblem) -> None:
+        key = prob.key
+        n = key.steps
+        self.n_rows = prob.n_rows
+        self.value = _Call(prob.functions.value)
+        self.derivative = _Call(prob.functions.derivative)
+        sp_h = ca.Sparsity.dense(NU * n, NU * n)
+        sp_a = ca.Sparsity.dense(self.n_rows, NU * n)
+        self.qp = ca.conic("stage_qp", "daqp", {"h": sp_h, "a": sp_a},
+                         {"error_on_fail": False, "daqp": {"primal_tol": 1e-9}})
+        self.qp_call = _Call(self.qp)
+
+
+class _Call:
+    """A CasADi function evaluated through ``Function.buffer`` (no per-call argument conversion).
+
+    Inputs and outputs are flat float64 arrays in CasADi's column-major order of the nonzeros.
+    """
+
+    def __init__(self, f: ca.Function) -> None:
+        self.f = f
+        self.buf, self.trigger = f.buffer()
+        self.args = [np.zeros(f.nnz_in(i)) for i in range(f.n_in())]
+        self.res = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
+        for i, a in enumerate(self.args):
+            self.buf.set_arg(i, memoryview(a))
+        for i, r in enumerate(self.res):
+            self.buf.set_res(i, memoryview(r))
+
+    def __call__(self, *args: np.ndarray | float | None) -> list[np.ndarray]:
+        for i, a in enumerate(args):
+            if a is not None:
+                self.args[i][:] = np.asarray(a, dtype=float).reshape(-1)
+        self.trigger()
+        return self.res
+
+    def stats(self) -> dict[str, Any]:
+        return dict(self.f.stats())
+
+
+class StageProblem:
+    """The stage-structured local solver for one structure ``key`` (build once, reuse).
+
+    ``kernel``: "auto" evaluates the stage functions as compiled C when a compiler is available,
+    "sx" with CasADi's SX machine (same numbers).  Several threads may solve at once: each takes
+    its own workspace (function buffers and QP solver) from a pool.
+    """
+
+    def __init__(self, key: ProblemKey, *, kernel: str = "auto") -> None:
+        self.key = key
+        self.functions: StageFunctions = stage_functions(key, kernel)
+        self.kernel = "c" if self.functions.compiled else "sx"
+        n, m = key.steps, key.substeps
+        self.n_u = NU * n
+        self.n_lat = n * m
+        self.n_rows = self.n_lat + n + 1  # lateral (NM), speed (N), J1 (1)
+        self._idle: list[_Workspace] = []
+        self._lock = threading.Lock()
+        self._idle.append(_Workspace(self))
+
+    @contextmanager
+    def _checkout(self) -> Iterator[_Workspace]:
+        with self._lock:
+            ws = self._idle.pop() if self._idle else None
+        if ws is None:
+            ws = _Workspace(self)
+        try:
+            yield ws
+        finally:
+            with self._lock:
+                self._idle.append(ws)
+
+    # ------------------------------------------------------------------ public interface
+    def level1(self, data: StageData, controls0: np.ndarray, *, max_iter: int = 100,
+               deadline: float | None = None, warm: StageWarm | None = None) -> StageSolution:
+        """Minimise ``s1 J1 + r (s2 J2 + s_a J_a)`` (OCP_1, eqs. (12)–(14)) from ``controls0`` (N, 2)."""
+        return self._solve(data, controls0, 1, math.inf, max_iter, deadline, warm)
+
+    def level2(self, data: StageData, controls0: np.ndarray, j1_bound: float, *, max_iter: int = 100,
+               deadline: float | None = None, warm: StageWarm | None = None) -> StageSolution:
+        """Minimise ``s2 J2 + r s_a J_a`` subject to ``J1 <= j1_bound`` (OCP_2, eqs. (15)–(16))."""
+        if not j1_bound > 0:
+            raise ValueError("j1_bound must be positive")
+        return self._solve(data, controls0, 2, j1_bound, max_iter, deadline, warm)
+
+    def step(self, data: StageData, warm: StageWarm, level: int, j1_bound: float = math.inf) -> StageSolution:
+        """One real-time iteration (one Gauss–Newton QP and its line search) from ``warm``.
+
+        ``data`` may differ from the data ``warm`` was computed on (a moved obstacle): the warm
+        controls are re-simulated from ``data.x0``.  Level 2 needs ``j1_bound``.
+        """
+        if level == 2 and not j1_bound > 0:
+            raise ValueError("level 2 needs a positive j1_bound")
+        return self._solve(data, warm.controls, level, j1_bound, 1, None, warm, real_time=True)
+
+    # ------------------------------------------------------------------ evaluation
+    def _inputs(self, data: StageData) -> tuple[np.ndarray, ...]:
+        if data.key != self.key:
+            raise ValueError(f"data of {data.key} on a problem of {self.key}")
+        dyn = np.ascontiguousarray(data.dynamic, dtype=float).reshape(-1)  # (6S x (NM+1)) column-major
+        return (data.glob, data.offsets, np.asarray(data.static, dtype=float).reshape(-1), dyn, data.weights())
+
+    def _objective(self, data: StageData, level: int, J1: float, U: np.ndarray) -> float:
+        h, r = data.dt, data.regularisation
+        steer = h * float(np.sum(U[:, 1] ** 2))
+        acc = h * float(np.sum(U[:, 0] ** 2))
+        if level == 1:
+            return data.j1_scale * J1 + r * (data.j2_scale * steer + data.accel_scale * acc)
+        return data.j2_scale * steer + r * data.accel_scale * acc
+
+    def _control_weights(self, data: StageData, level: int) -> np.ndarray:
+        """(2,) weights (a, delta_s) of ``sum_k h (w_a a_k^2 + w_s delta_k^2)`` in the objective."""
+        r = data.regularisation
+        if level == 1:
+            return np.array([r * data.accel_scale, r * data.j2_scale]) * data.dt
+        return np.array([r * data.accel_scale, data.j2_scale]) * data.dt
+
+    def _point(self, ws: _Workspace, data: StageData, inputs: tuple[np.ndarray, ...], U: np.ndarray,
+               level: int, bound: float) -> _Point:
+        n, m = self.key.steps, self.key.substeps
+        xs, c, lat = ws.value(data.x0, U, *inputs)
+        X = xs.reshape(n + 1, NX).copy()
+        cc = c.copy()
+        latm = lat.reshape(n, m).copy()
+        j1 = float(np.sum(cc))
+        f = self._objective(data, level, j1, U)
+        viol = float(np.sum(np.maximum(np.abs(latm) - data.lateral_limit, 0.0)))
+        viol += float(np.sum(np.maximum(-X[1:, 3], 0.0)))
+        if level == 2:
+            viol += max(j1 / bound - 1.0, 0.0)
+        return _Point(U.copy(), X, cc, latm, j1, f, viol)
+
+    # ------------------------------------------------------------------ the method
+    def _solve(self, data: StageData, controls0: np.ndarray, level: int, bound: float, max_iter: int,
+               deadline: float | None, warm: StageWarm | None, real_time: bool = False) -> StageSolution:
+        t0 = time.perf_counter()
+        n = self.key.steps
+        U0 = np.clip(np.asarray(controls0, dtype=float).reshape(n, NU), data.u_lower, data.u_upper)
+        inputs = self._inputs(data)
+        usable = warm is not None and warm.key == self.key and warm.level == level
+        mu = warm.mu if usable and warm is not None else MU_INIT
+        nu = warm.nu if usable and warm is not None else 1.0
+        lam_rows = warm.lam_rows.copy() if usable and warm is not None else np.zeros(self.n_rows)
+        lam_u = warm.lam_u.copy() if usable and warm is not None else np.zeros(self.n_u)
+        scale_u = 0.5 * (data.u_upper - data.u_lower)
+        scale_u = np.where(scale_u > 0, scale_u, 1.0)
+        dscale = np.tile(1.0 / scale_u**2, n)  # LM metric: steps measured in half control ranges
+        wu = self._control_weights(data, level)
+        history: list[float] = []
+        status: Status = "best_effort"
+        message = ""
+        it = 0
+        kkt = math.inf
+        with self._checkout() as ws:
+            pt = self._point(ws, data, inputs, U0, level, bound)
+            history.append(pt.merit(nu))
+            while True:
+                if it >= max_iter:
+                    message = f"iteration limit ({max_iter}) reached"
+                    break
+                if deadline is not None and time.perf_counter() > deadline:
+                    message = f"deadline reached after {it} iterations"
+                    break
+                qp = self._qp(ws, data, inputs, pt, level, bound, wu, float(lam_rows[-1]))
+                g, H = qp["g"], qp["H"]
+                d = None
+                for _ in range(6):  # LM: grow mu until the QP solves
+                    d, lr, lu, ok = self._solve_qp(ws, H + np.diag(mu * dscale), g, qp, pt, data, relax=False)
+                    if not ok:
+                        d, lr, lu, ok = self._solve_qp(ws, H + np.diag(mu * dscale), g, qp, pt, data, relax=True)
+                    if ok:
+                        break
+                    mu = min(mu * 100.0, MU_MAX)
+                    d = None
+                if d is None:
+                    message = f"QP failed after {it} iterations"
+                    break
+                it += 1
+                lam_rows, lam_u = lr, lu
+                nu = max(nu, 1.1 * float(np.max(np.abs(lam_rows), initial=0.0)) + 1e-6)
+                # model of the merit
+                quad = float(g @ d + 0.5 * d @ (H @ d))
+                pred = -quad + nu * pt.viol  # the QP's linearisation has no violation
+                step_inf = float(np.max(np.abs(d) / np.tile(scale_u, n)))
+                stat = float(np.max(np.abs(H @ d + g + qp["C"].T @ lam_rows + lam_u)))
+                fscale = 1.0 + abs(pt.f)
+                kkt = max(-quad / fscale, pt.viol)
+                if pt.viol <= TOL_VIOL and -quad <= TOL_PRED * fscale and not real_time:
+                    it -= 1  # this QP only certified the point
+                    status, message = "optimal", f"converged in {it} iterations"
+                    break
+                # line search on phi = f + nu * viol
+                phi0 = pt.merit(nu)
+                dphi = quad - nu * pt.viol  # directional derivative estimate (<= -pred + ...)
+                alpha = 1.0
+                accepted = None
+                for _ in range(MAX_BACKTRACK):
+                    trial = self._point(ws, data, inputs, np.clip(pt.U + alpha * d.reshape(n, NU),
+                                                                 data.u_lower, data.u_upper), level, bound)
+                    if trial.merit(nu) <= phi0 + ARMIJO * alpha * min(dphi, -pred, 0.0) or \
+                            (trial.merit(nu) < phi0 and alpha < 1.0):
+                        accepted = trial
+                        break
+                    alpha *= 0.5
+                if accepted is None:
+                    if DEBUG:
+                        print(f"  LS fail phi0 {phi0:.10g} pred {pred:.3e} dphi {dphi:.3e} last f {trial.f:.10g} "
+                              f"viol {trial.viol:.3e} viol0 {pt.viol:.3e} mu {mu:.2e} step {step_inf:.2e} "
+                              f"gd {float(g @ d):.3e}")
+                    if pt.viol <= ACC_VIOL and -quad <= ACC_PRED * fscale:
+                        status, message = "acceptable", f"no further decrease after {it} iterations"
+                        break
+                    mu = min(mu * 16.0, MU_MAX)
+                    if mu >= MU_MAX:
+                        message = f"line search failed after {it} iterations"
+                        break
+                    continue
+                ared = phi0 - accepted.merit(nu)
+                ratio = ared / pred if pred > 0 else 0.0
+                if DEBUG:
+                    print(f"it {it:3d} phi {phi0:.8g} viol {pt.viol:.2e} pred {pred:.2e} ratio {ratio:.2f} "
+                          f"alpha {alpha:.3g} mu {mu:.1e} step {step_inf:.2e} nu {nu:.2g} J1 {pt.J1:.2f}")
+                if alpha == 1.0 and ratio > 0.5:
+                    mu = max(mu / 4.0, MU_MIN)
+                elif alpha < 0.5 or ratio < 0.1:
+                    mu = min(mu * 4.0, MU_MAX)
+                pt = accepted
+                history.append(pt.merit(nu))
+                if real_time:
+                    status, message = "best_effort", "one real-time iteration"
+                    break
+                _ = stat
+        if status == "best_effort" and not real_time and pt.viol <= ACC_VIOL and kkt <= ACC_PRED:
+            status = "acceptable"
+        if pt.viol > ACC_VIOL and status != "optimal":
+            status = "failed" if pt.viol > 1e-2 else status
+            message += f"; path rows violated by {pt.viol:.3g}"
+        warm_out = StageWarm(self.key, level, pt.U.copy(), lam_rows, lam_u, mu, nu)
+        return StageSolution(
+            status=status, message=message, controls=pt.U.copy(), states=pt.X.copy(), J1=pt.J1,
+            J2=data.dt * float(np.sum(pt.U[:, 1] ** 2)), iterations=it, seconds=time.perf_counter() - t0,
+            warm=warm_out, kkt=kkt, merit=pt.merit(nu), history=history,
+        )
+
+    def _qp(self, ws: _Workspace, data: StageData, inputs: tuple[np.ndarray, ...], pt: _Point,
+            level: int, bound: float, wu: np.ndarray, lam_j1: float) -> dict[str, Any]:
+        """The condensed Gauss–Newton QP at ``pt``: gradient, Hessian and path rows in the 2N controls."""
+        key = self.key
+        n, m = key.steps, key.substeps
+        nm1 = n * m + 1
+        nz = NZ
+        a_m, p_m, _lat, jlat, _c, grad, hess = ws.derivative(pt.X, pt.U, *inputs)
+        A = a_m.reshape(n, nz, NX).transpose(0, 2, 1)  # (N, 5, 7)
+        P = p_m.reshape(n, nz, NPOSE * m).transpose(0, 2, 1)  # (N, 4M, 7)
+        JL = jlat.reshape(n, nz, m).transpose(0, 2, 1)  # (N, M, 7)
+        gr = grad.reshape(nm1, NPOSE)
+        he = hess.reshape(nm1, NPOSE, NPOSE)
+        nu_ = NU * n
+        Gx = np.zeros((n + 1, NX, nu_))
+        Gz = np.zeros((n, nz, nu_))
+        for k in range(n):
+            Gz[k, :NX] = Gx[k]
+            Gz[k, NX + 0, NU * k] = 1.0
+            Gz[k, NX + 1, NU * k + 1] = 1.0
+            Gx[k + 1] = A[k, :, :NX] @ Gx[k]
+            Gx[k + 1, :, NU * k: NU * k + NU] += A[k, :, NX:]
+        T = np.empty((nm1, NPOSE, nu_))
+        T[:-1] = np.matmul(P, Gz).reshape(n * m, NPOSE, nu_)
+        T[-1] = Gx[n, :NPOSE]
+        g1 = np.einsum("jan,ja->n", T, gr)  # dJ1/dU
+        W = np.matmul(he, T)
+        H1 = T.reshape(-1, nu_).T @ W.reshape(-1, nu_)  # GN Hessian of J1
+        ucol = pt.U.reshape(-1)
+        wdiag = np.tile(wu, n)
+        if level == 1:
+            g = data.j1_scale * g1 + 2.0 * wdiag * ucol
+            H = data.j1_scale * H1 + np.diag(2.0 * wdiag)
+        else:
+            g = 2.0 * wdiag * ucol
+            H = np.diag(2.0 * wdiag)
+        C = np.zeros((self.n_rows, nu_))
+        lo = np.full(self.n_rows, -np.inf)
+        hi = np.full(self.n_rows, np.inf)
+        # lateral rows
+        lat_v = pt.lat.reshape(-1)
+        if math.isfinite(data.lateral_limit):
+            C[: self.n_lat] = np.matmul(JL, Gz).reshape(n * m, nu_)
+            lo[: self.n_lat] = -data.lateral_limit - lat_v
+            hi[: self.n_lat] = data.lateral_limit - lat_v
+        # speed rows v_k >= 0, k = 1..N (exactly linear in the accelerations: kept only where reachable)
+        v = pt.X[1:, 3]
+        t_k = data.dt * np.arange(1, n + 1)
+        reach = v - (data.u_upper[0] - data.u_lower[0]) * t_k <= 0.0
+        rows = self.n_lat + np.flatnonzero(reach)
+        C[rows] = Gx[1:, 3][reach]
+        lo[rows] = -v[reach]
+        # J1 row (level 2), scaled by the bound
+        if level == 2:
+            C[-1] = g1 / bound
+            hi[-1] = 1.0 - pt.J1 / bound
+            # the exact constraint's curvature is PSD in GN form: the multiplier weights it in
+            H = H + max(lam_j1, 0.0) * H1 / bound
+        return {"g": g, "H": H, "C": C, "lo": lo, "hi": hi, "H1": H1, "g1": g1}
+
+    def _solve_qp(self, ws: _Workspace, H: np.ndarray, g: np.ndarray, qp: dict[str, Any], pt: _Point,
+                  data: StageData, relax: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        lo, hi = qp["lo"].copy(), qp["hi"].copy()
+        if relax:  # an inconsistent linearisation: ask only for half of the violation to go
+            lo = np.minimum(lo, np.where(lo > 0, 0.5 * lo, lo))
+            hi = np.maximum(hi, np.where(hi < 0, 0.5 * hi, hi))
+        ucol = pt.U.reshape(-1)
+        n = self.key.steps
+        lbx = np.tile(data.u_lower, n) - ucol
+        ubx = np.tile(data.u_upper, n) - ucol
+        big = 1e20
+        Hs = 0.5 * (H + H.T)
+        rn = np.linalg.norm(qp["C"], axis=1)
+        rn = np.where(rn > 1e-12, rn, 1.0)  # rows normalised: the QP's tolerances act on distances
+        out = ws.qp_call(
+            Hs.reshape(-1, order="F"), g, (qp["C"] / rn[:, None]).reshape(-1, order="F"),
+            np.clip(lo / rn, -big, big), np.clip(hi / rn, -big, big), np.maximum(lbx, -big), np.minimum(ubx, big),
+            None, None, None,
+        )
+        # outputs: x, cost, lam_a, lam_x
+        d = out[0].copy()
+        lam_a = out[2] / rn
+        lam_x = out[3].copy()
+        ok = bool(np.all(np.isfinite(d))) and self._qp_feasible(d, qp, lo, hi, lbx, ubx)
+        if DEBUG and not ok:
+            r = qp["C"] @ d
+            print("   QP fail", np.isfinite(d).all(),
+                  float(np.max(np.maximum(lo - r, r - hi))), float(np.max(np.maximum(lbx - d, d - ubx))),
+                  "cond", np.linalg.cond(H))
+        return d, lam_a, lam_x, ok
+
+    def _qp_feasible(self, d: np.ndarray, qp: dict[str, Any], lo: np.ndarray, hi: np.ndarray,
+                     lbx: np.ndarray, ubx: np.ndarray, tol: float = 1e-6) -> bool:
+        rn = np.maximum(np.linalg.norm(qp["C"], axis=1), 1e-12)
+        r = qp["C"] @ d
+        return bool(np.all(r >= lo - tol * rn) and np.all(r <= hi + tol * rn) and np.all(d >= lbx - tol)
+                    and np.all(d <= ubx + tol))
+
