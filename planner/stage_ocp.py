@@ -185,16 +185,35 @@ class _Workspace:
     """One thread's memory: buffers of the compiled functions and a QP solver instance."""
 
     def __init__(self, prob: StageProblem) -> None:
-        key = prob.key
-        n = key.steps
-        self.n_rows = prob.n_rows
         self.value = _Call(prob.functions.value)
         self.derivative = _Call(prob.functions.derivative)
-        sp_h = ca.Sparsity.dense(NU * n, NU * n)
-        sp_a = ca.Sparsity.dense(self.n_rows, NU * n)
-        self.qp = ca.conic("stage_qp", "daqp", {"h": sp_h, "a": sp_a},
-                         {"error_on_fail": False, "daqp": {"primal_tol": 1e-9}})
-        self.qp_call = _Call(self.qp)
+        self.qp = _CondensedQP(prob.key)
+
+
+@dataclass
+class _Step:
+    """A QP solution: control step (2N,), multipliers of the path rows (lateral NM, speed N, J1 1)
+    and of the control bounds (2N,), and the model's value ``g^T d + d^T H d / 2`` (no LM term)."""
+
+    du: np.ndarray
+    lam_rows: np.ndarray
+    lam_u: np.ndarray
+    ok: bool
+    quad: float
+
+
+@dataclass
+class _Lin:
+    """Per-stage derivative data at an iterate (shapes for N stages, M sub-steps, 7 = nx + nu):
+    ``A`` (N, 5, 7), ``H1`` (N, 7, 7) and ``g1`` (N, 7) the Gauss–Newton Hessian and gradient of J1
+    per stage, ``HN`` (4, 4) and ``gN`` (4,) of the terminal sample, ``JL`` (N, M, 7) the lateral rows."""
+
+    A: np.ndarray
+    H1: np.ndarray
+    g1: np.ndarray
+    HN: np.ndarray
+    gN: np.ndarray
+    JL: np.ndarray
 
 
 class _Call:
@@ -317,6 +336,21 @@ class StageProblem:
         return _Point(U.copy(), X, cc, latm, j1, f, viol)
 
     # ------------------------------------------------------------------ the method
+    def _linearise(self, ws: _Workspace, inputs: tuple[np.ndarray, ...], pt: _Point) -> _Lin:
+        """One call of the compiled stage derivatives, reshaped per stage."""
+        n, m = self.key.steps, self.key.substeps
+        nm1 = n * m + 1
+        a_m, p_m, _lat, jlat, _c, grad, hess = ws.derivative(pt.X, pt.U, *inputs)
+        A = a_m.reshape(n, NZ, NX).transpose(0, 2, 1)
+        P = p_m.reshape(n, NZ, NPOSE * m).transpose(0, 2, 1).reshape(n, m, NPOSE, NZ)
+        JL = jlat.reshape(n, NZ, m).transpose(0, 2, 1)
+        gr = grad.reshape(nm1, NPOSE)
+        he = hess.reshape(nm1, NPOSE, NPOSE)
+        hs = he[:-1].reshape(n, m, NPOSE, NPOSE)
+        H1 = np.einsum("kmai,kmab,kmbj->kij", P, hs, P, optimize=False)
+        g1 = np.einsum("kmai,kma->ki", P, gr[:-1].reshape(n, m, NPOSE))
+        return _Lin(A, H1, g1, he[-1].copy(), gr[-1].copy(), JL)
+
     def _solve(self, data: StageData, controls0: np.ndarray, level: int, bound: float, max_iter: int,
                deadline: float | None, warm: StageWarm | None, real_time: bool = False) -> StageSolution:
         t0 = time.perf_counter()
@@ -330,7 +364,7 @@ class StageProblem:
         lam_u = warm.lam_u.copy() if usable and warm is not None else np.zeros(self.n_u)
         scale_u = 0.5 * (data.u_upper - data.u_lower)
         scale_u = np.where(scale_u > 0, scale_u, 1.0)
-        dscale = np.tile(1.0 / scale_u**2, n)  # LM metric: steps measured in half control ranges
+        dscale = 1.0 / scale_u**2  # LM metric: steps measured in half control ranges
         wu = self._control_weights(data, level)
         history: list[float] = []
         status: Status = "best_effort"
@@ -347,28 +381,25 @@ class StageProblem:
                 if deadline is not None and time.perf_counter() > deadline:
                     message = f"deadline reached after {it} iterations"
                     break
-                qp = self._qp(ws, data, inputs, pt, level, bound, wu, float(lam_rows[-1]))
-                g, H = qp["g"], qp["H"]
-                d = None
+                lin = self._linearise(ws, inputs, pt)
+                ws.qp.setup(lin, pt, data, level, bound, wu, float(lam_rows[-1]))
+                step: _Step | None = None
                 for _ in range(6):  # LM: grow mu until the QP solves
-                    d, lr, lu, ok = self._solve_qp(ws, H + np.diag(mu * dscale), g, qp, pt, data, relax=False)
-                    if not ok:
-                        d, lr, lu, ok = self._solve_qp(ws, H + np.diag(mu * dscale), g, qp, pt, data, relax=True)
-                    if ok:
+                    step = ws.qp.solve(mu, dscale, relax=False)
+                    if not step.ok:
+                        step = ws.qp.solve(mu, dscale, relax=True)
+                    if step.ok:
                         break
                     mu = min(mu * 100.0, MU_MAX)
-                    d = None
-                if d is None:
+                if step is None or not step.ok:
                     message = f"QP failed after {it} iterations"
                     break
                 it += 1
-                lam_rows, lam_u = lr, lu
+                d = step.du
+                lam_rows, lam_u = step.lam_rows, step.lam_u
                 nu = max(nu, 1.1 * float(np.max(np.abs(lam_rows), initial=0.0)) + 1e-6)
-                # model of the merit
-                quad = float(g @ d + 0.5 * d @ (H @ d))
+                quad = step.quad
                 pred = -quad + nu * pt.viol  # the QP's linearisation has no violation
-                step_inf = float(np.max(np.abs(d) / np.tile(scale_u, n)))
-                stat = float(np.max(np.abs(H @ d + g + qp["C"].T @ lam_rows + lam_u)))
                 fscale = 1.0 + abs(pt.f)
                 kkt = max(-quad / fscale, pt.viol)
                 if pt.viol <= TOL_VIOL and -quad <= TOL_PRED * fscale and not real_time:
@@ -377,22 +408,18 @@ class StageProblem:
                     break
                 # line search on phi = f + nu * viol
                 phi0 = pt.merit(nu)
-                dphi = quad - nu * pt.viol  # directional derivative estimate (<= -pred + ...)
+                dphi = quad - nu * pt.viol
                 alpha = 1.0
                 accepted = None
                 for _ in range(MAX_BACKTRACK):
                     trial = self._point(ws, data, inputs, np.clip(pt.U + alpha * d.reshape(n, NU),
                                                                  data.u_lower, data.u_upper), level, bound)
-                    if trial.merit(nu) <= phi0 + ARMIJO * alpha * min(dphi, -pred, 0.0) or \
+                    if trial.merit(nu) <= phi0 + ARMIJO * alpha * min(dphi, 0.0) or \
                             (trial.merit(nu) < phi0 and alpha < 1.0):
                         accepted = trial
                         break
                     alpha *= 0.5
                 if accepted is None:
-                    if DEBUG:
-                        print(f"  LS fail phi0 {phi0:.10g} pred {pred:.3e} dphi {dphi:.3e} last f {trial.f:.10g} "
-                              f"viol {trial.viol:.3e} viol0 {pt.viol:.3e} mu {mu:.2e} step {step_inf:.2e} "
-                              f"gd {float(g @ d):.3e}")
                     if pt.viol <= ACC_VIOL and -quad <= ACC_PRED * fscale:
                         status, message = "acceptable", f"no further decrease after {it} iterations"
                         break
@@ -405,7 +432,7 @@ class StageProblem:
                 ratio = ared / pred if pred > 0 else 0.0
                 if DEBUG:
                     print(f"it {it:3d} phi {phi0:.8g} viol {pt.viol:.2e} pred {pred:.2e} ratio {ratio:.2f} "
-                          f"alpha {alpha:.3g} mu {mu:.1e} step {step_inf:.2e} nu {nu:.2g} J1 {pt.J1:.2f}")
+                          f"alpha {alpha:.3g} mu {mu:.1e} nu {nu:.2g} J1 {pt.J1:.2f}")
                 if alpha == 1.0 and ratio > 0.5:
                     mu = max(mu / 4.0, MU_MIN)
                 elif alpha < 0.5 or ratio < 0.1:
@@ -415,7 +442,6 @@ class StageProblem:
                 if real_time:
                     status, message = "best_effort", "one real-time iteration"
                     break
-                _ = stat
         if status == "best_effort" and not real_time and pt.viol <= ACC_VIOL and kkt <= ACC_PRED:
             status = "acceptable"
         if pt.viol > ACC_VIOL and status != "optimal":
@@ -428,34 +454,57 @@ class StageProblem:
             warm=warm_out, kkt=kkt, merit=pt.merit(nu), history=history,
         )
 
-    def _qp(self, ws: _Workspace, data: StageData, inputs: tuple[np.ndarray, ...], pt: _Point,
-            level: int, bound: float, wu: np.ndarray, lam_j1: float) -> dict[str, Any]:
-        """The condensed Gauss–Newton QP at ``pt``: gradient, Hessian and path rows in the 2N controls."""
-        key = self.key
+
+# --------------------------------------------------------------------------- the QP of one iteration
+
+_BIG = 1e20
+
+
+def _relaxed(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of an inconsistent linearisation relaxed to ask only half of each violation to go."""
+    return np.minimum(lo, np.where(lo > 0, 0.5 * lo, lo)), np.maximum(hi, np.where(hi < 0, 0.5 * hi, hi))
+
+
+def _speed_rows(pt: _Point, data: StageData) -> np.ndarray:
+    """Stages k = 1..N whose ``v_k >= 0`` a control step can reach (v is linear in the accelerations)."""
+    n = pt.U.shape[0]
+    t_k = data.dt * np.arange(1, n + 1)
+    return np.asarray(pt.X[1:, 3] - (data.u_upper[0] - data.u_lower[0]) * t_k <= 0.0)
+
+
+class _CondensedQP:
+    """The same QP condensed onto the 2N controls (``G_{k+1} = A^x_k G_k + A^u_k E_k``) and solved by
+    DAQP, a dense dual active-set method.
+
+    (CasADi's HPIPM interface on the multiple-shooting form of the same QP, with the accumulated-J1
+    state, solved the first QP but returned points violating its own bounds from the second on, at
+    tens of ms a solve; condensing is also the cheaper choice at nx = 5, nu = 2, N = 36.)"""
+
+    def __init__(self, key: ProblemKey) -> None:
         n, m = key.steps, key.substeps
-        nm1 = n * m + 1
-        nz = NZ
-        a_m, p_m, _lat, jlat, _c, grad, hess = ws.derivative(pt.X, pt.U, *inputs)
-        A = a_m.reshape(n, nz, NX).transpose(0, 2, 1)  # (N, 5, 7)
-        P = p_m.reshape(n, nz, NPOSE * m).transpose(0, 2, 1)  # (N, 4M, 7)
-        JL = jlat.reshape(n, nz, m).transpose(0, 2, 1)  # (N, M, 7)
-        gr = grad.reshape(nm1, NPOSE)
-        he = hess.reshape(nm1, NPOSE, NPOSE)
-        nu_ = NU * n
+        self.n, self.m = n, m
+        self.n_u = NU * n
+        self.n_rows = n * m + n + 1
+        sp_h = ca.Sparsity.dense(self.n_u, self.n_u)
+        sp_a = ca.Sparsity.dense(self.n_rows, self.n_u)
+        self.solver = ca.conic("stage_qp_dense", "daqp", {"h": sp_h, "a": sp_a},
+                               {"error_on_fail": False, "daqp": {"primal_tol": 1e-9}})
+        self.call = _Call(self.solver)
+
+    def setup(self, lin: _Lin, pt: _Point, data: StageData, level: int, bound: float, wu: np.ndarray,
+              lam_j1: float) -> None:
+        n, m, nu_ = self.n, self.m, self.n_u
         Gx = np.zeros((n + 1, NX, nu_))
-        Gz = np.zeros((n, nz, nu_))
+        Gz = np.zeros((n, NZ, nu_))
         for k in range(n):
             Gz[k, :NX] = Gx[k]
-            Gz[k, NX + 0, NU * k] = 1.0
+            Gz[k, NX, NU * k] = 1.0
             Gz[k, NX + 1, NU * k + 1] = 1.0
-            Gx[k + 1] = A[k, :, :NX] @ Gx[k]
-            Gx[k + 1, :, NU * k: NU * k + NU] += A[k, :, NX:]
-        T = np.empty((nm1, NPOSE, nu_))
-        T[:-1] = np.matmul(P, Gz).reshape(n * m, NPOSE, nu_)
-        T[-1] = Gx[n, :NPOSE]
-        g1 = np.einsum("jan,ja->n", T, gr)  # dJ1/dU
-        W = np.matmul(he, T)
-        H1 = T.reshape(-1, nu_).T @ W.reshape(-1, nu_)  # GN Hessian of J1
+            Gx[k + 1] = lin.A[k, :, :NX] @ Gx[k]
+            Gx[k + 1, :, NU * k: NU * k + NU] += lin.A[k, :, NX:]
+        g1 = np.einsum("kin,ki->n", Gz, lin.g1) + Gx[n, :NPOSE].T @ lin.gN
+        H1 = np.einsum("kin,kij,kjl->nl", Gz, lin.H1, Gz, optimize=True) + \
+            Gx[n, :NPOSE].T @ lin.HN @ Gx[n, :NPOSE]
         ucol = pt.U.reshape(-1)
         wdiag = np.tile(wu, n)
         if level == 1:
@@ -463,66 +512,40 @@ class StageProblem:
             H = data.j1_scale * H1 + np.diag(2.0 * wdiag)
         else:
             g = 2.0 * wdiag * ucol
-            H = np.diag(2.0 * wdiag)
+            H = np.diag(2.0 * wdiag) + max(lam_j1, 0.0) * H1 / bound
         C = np.zeros((self.n_rows, nu_))
         lo = np.full(self.n_rows, -np.inf)
         hi = np.full(self.n_rows, np.inf)
-        # lateral rows
-        lat_v = pt.lat.reshape(-1)
+        nlat = n * m
         if math.isfinite(data.lateral_limit):
-            C[: self.n_lat] = np.matmul(JL, Gz).reshape(n * m, nu_)
-            lo[: self.n_lat] = -data.lateral_limit - lat_v
-            hi[: self.n_lat] = data.lateral_limit - lat_v
-        # speed rows v_k >= 0, k = 1..N (exactly linear in the accelerations: kept only where reachable)
-        v = pt.X[1:, 3]
-        t_k = data.dt * np.arange(1, n + 1)
-        reach = v - (data.u_upper[0] - data.u_lower[0]) * t_k <= 0.0
-        rows = self.n_lat + np.flatnonzero(reach)
+            C[:nlat] = np.matmul(lin.JL, Gz).reshape(nlat, nu_)
+            lat_v = pt.lat.reshape(-1)
+            lo[:nlat] = -data.lateral_limit - lat_v
+            hi[:nlat] = data.lateral_limit - lat_v
+        reach = _speed_rows(pt, data)
+        rows = nlat + np.flatnonzero(reach)
         C[rows] = Gx[1:, 3][reach]
-        lo[rows] = -v[reach]
-        # J1 row (level 2), scaled by the bound
+        lo[rows] = -pt.X[1:, 3][reach]
         if level == 2:
             C[-1] = g1 / bound
             hi[-1] = 1.0 - pt.J1 / bound
-            # the exact constraint's curvature is PSD in GN form: the multiplier weights it in
-            H = H + max(lam_j1, 0.0) * H1 / bound
-        return {"g": g, "H": H, "C": C, "lo": lo, "hi": hi, "H1": H1, "g1": g1}
+        self.Hm, self.gv, self.C, self.lo, self.hi = H, g, C, lo, hi
+        self.lbx = np.tile(data.u_lower, n) - ucol
+        self.ubx = np.tile(data.u_upper, n) - ucol
 
-    def _solve_qp(self, ws: _Workspace, H: np.ndarray, g: np.ndarray, qp: dict[str, Any], pt: _Point,
-                  data: StageData, relax: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-        lo, hi = qp["lo"].copy(), qp["hi"].copy()
-        if relax:  # an inconsistent linearisation: ask only for half of the violation to go
-            lo = np.minimum(lo, np.where(lo > 0, 0.5 * lo, lo))
-            hi = np.maximum(hi, np.where(hi < 0, 0.5 * hi, hi))
-        ucol = pt.U.reshape(-1)
-        n = self.key.steps
-        lbx = np.tile(data.u_lower, n) - ucol
-        ubx = np.tile(data.u_upper, n) - ucol
-        big = 1e20
-        Hs = 0.5 * (H + H.T)
-        rn = np.linalg.norm(qp["C"], axis=1)
+    def solve(self, mu: float, dscale: np.ndarray, relax: bool) -> _Step:
+        lo, hi = (self.lo, self.hi) if not relax else _relaxed(self.lo, self.hi)
+        H = self.Hm + np.diag(mu * np.tile(dscale, self.n))
+        rn = np.linalg.norm(self.C, axis=1)
         rn = np.where(rn > 1e-12, rn, 1.0)  # rows normalised: the QP's tolerances act on distances
-        out = ws.qp_call(
-            Hs.reshape(-1, order="F"), g, (qp["C"] / rn[:, None]).reshape(-1, order="F"),
-            np.clip(lo / rn, -big, big), np.clip(hi / rn, -big, big), np.maximum(lbx, -big), np.minimum(ubx, big),
-            None, None, None,
-        )
-        # outputs: x, cost, lam_a, lam_x
+        out = self.call(H.reshape(-1, order="F"), self.gv, (self.C / rn[:, None]).reshape(-1, order="F"),
+                        np.clip(lo / rn, -_BIG, _BIG), np.clip(hi / rn, -_BIG, _BIG), self.lbx, self.ubx,
+                        None, None, None)
         d = out[0].copy()
-        lam_a = out[2] / rn
-        lam_x = out[3].copy()
-        ok = bool(np.all(np.isfinite(d))) and self._qp_feasible(d, qp, lo, hi, lbx, ubx)
-        if DEBUG and not ok:
-            r = qp["C"] @ d
-            print("   QP fail", np.isfinite(d).all(),
-                  float(np.max(np.maximum(lo - r, r - hi))), float(np.max(np.maximum(lbx - d, d - ubx))),
-                  "cond", np.linalg.cond(H))
-        return d, lam_a, lam_x, ok
-
-    def _qp_feasible(self, d: np.ndarray, qp: dict[str, Any], lo: np.ndarray, hi: np.ndarray,
-                     lbx: np.ndarray, ubx: np.ndarray, tol: float = 1e-6) -> bool:
-        rn = np.maximum(np.linalg.norm(qp["C"], axis=1), 1e-12)
-        r = qp["C"] @ d
-        return bool(np.all(r >= lo - tol * rn) and np.all(r <= hi + tol * rn) and np.all(d >= lbx - tol)
-                    and np.all(d <= ubx + tol))
-
+        r = self.C @ d
+        tol = 1e-6
+        ok = bool(np.all(np.isfinite(d))) and bool(np.all(r >= lo - tol * rn)) and \
+            bool(np.all(r <= hi + tol * rn)) and bool(np.all(d >= self.lbx - tol)) and \
+            bool(np.all(d <= self.ubx + tol))
+        quad = float(self.gv @ d + 0.5 * d @ (self.Hm @ d))
+        return _Step(d, out[2] / rn, out[3].copy(), ok, quad)
