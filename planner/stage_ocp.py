@@ -28,7 +28,10 @@ O(N^2 nx^2 nu) (well under a millisecond), and the condensed QP is small enough 
 
 from __future__ import annotations
 
+import ctypes
+import glob as _glob
 import math
+import os
 import threading
 import time
 from collections.abc import Iterator
@@ -148,6 +151,43 @@ class StageSolution:
     kkt: float = math.nan
     merit: float = math.nan
     history: list[float] = field(default_factory=list, repr=False)
+
+
+# --------------------------------------------------------------------------- BLAS threads
+
+
+def _openblas_local() -> Any:
+    """OpenBLAS's ``openblas_set_num_threads_local`` from numpy's bundled library, or ``None``."""
+    libs = os.path.join(os.path.dirname(os.path.dirname(np.__file__)), "numpy.libs")
+    for path in _glob.glob(os.path.join(libs, "*openblas*.so*")):
+        try:
+            fn = ctypes.CDLL(path).openblas_set_num_threads_local
+        except (OSError, AttributeError):
+            continue
+        fn.argtypes, fn.restype = [ctypes.c_int], ctypes.c_int
+        return fn
+    return None
+
+
+_SET_LOCAL_THREADS = _openblas_local()
+
+
+@contextmanager
+def _single_threaded_blas() -> Iterator[None]:
+    """This thread's BLAS calls on one thread for the duration (other threads keep their setting).
+
+    The products of one iteration are small (72 x 252 x 72); OpenBLAS parallelises them anyway and,
+    on a loaded machine, the thread hand-offs cost 8 times the work (measured: 3 ms against 24 ms an
+    iteration on the 2-core machine).
+    """
+    if _SET_LOCAL_THREADS is None:
+        yield
+        return
+    previous = int(_SET_LOCAL_THREADS(1))
+    try:
+        yield
+    finally:
+        _SET_LOCAL_THREADS(max(previous, 1))
 
 
 # --------------------------------------------------------------------------- tolerances
@@ -347,7 +387,7 @@ class StageProblem:
         gr = grad.reshape(nm1, NPOSE)
         he = hess.reshape(nm1, NPOSE, NPOSE)
         hs = he[:-1].reshape(n, m, NPOSE, NPOSE)
-        H1 = np.einsum("kmai,kmab,kmbj->kij", P, hs, P, optimize=False)
+        H1 = np.matmul(P.transpose(0, 1, 3, 2), np.matmul(hs, P)).sum(axis=1)
         g1 = np.einsum("kmai,kma->ki", P, gr[:-1].reshape(n, m, NPOSE))
         return _Lin(A, H1, g1, he[-1].copy(), gr[-1].copy(), JL)
 
@@ -371,7 +411,7 @@ class StageProblem:
         message = ""
         it = 0
         kkt = math.inf
-        with self._checkout() as ws:
+        with self._checkout() as ws, _single_threaded_blas():
             pt = self._point(ws, data, inputs, U0, level, bound)
             history.append(pt.merit(nu))
             while True:
@@ -503,8 +543,8 @@ class _CondensedQP:
             Gx[k + 1] = lin.A[k, :, :NX] @ Gx[k]
             Gx[k + 1, :, NU * k: NU * k + NU] += lin.A[k, :, NX:]
         g1 = np.einsum("kin,ki->n", Gz, lin.g1) + Gx[n, :NPOSE].T @ lin.gN
-        H1 = np.einsum("kin,kij,kjl->nl", Gz, lin.H1, Gz, optimize=True) + \
-            Gx[n, :NPOSE].T @ lin.HN @ Gx[n, :NPOSE]
+        W = np.matmul(lin.H1, Gz)
+        H1 = Gz.reshape(n * NZ, nu_).T @ W.reshape(n * NZ, nu_) + Gx[n, :NPOSE].T @ lin.HN @ Gx[n, :NPOSE]
         ucol = pt.U.reshape(-1)
         wdiag = np.tile(wu, n)
         if level == 1:
@@ -549,3 +589,109 @@ class _CondensedQP:
             bool(np.all(d <= self.ubx + tol))
         quad = float(self.gv @ d + 0.5 * d @ (self.Hm @ d))
         return _Step(d, out[2] / rn, out[3].copy(), ok, quad)
+
+
+# --------------------------------------------------------------------------- IPOPT on the same NLP
+
+
+@dataclass(frozen=True)
+class ReferenceSolution:
+    """IPOPT's answer on the multiple-shooting form of the same NLP: controls (N, 2), states
+    (N + 1, 5) re-simulated from them, J1 and J2 as in :class:`StageSolution`, IPOPT's status."""
+
+    status: str
+    controls: np.ndarray
+    states: np.ndarray
+    J1: float
+    J2: float
+    iterations: int
+    seconds: float
+
+
+class IpoptReference:
+    """The same two-level NLP as :class:`StageProblem`, in multiple-shooting form with exact
+    Hessians (SX, expanded), solved by IPOPT: the reference a test and the benchmark compare with.
+
+    Variables ``(x_0, u_0, x_1, ..., x_N)``; rows: the gaps ``x_{k+1} - F(x_k, u_k)`` (5 per stage),
+    the M lateral rows per stage, the scaled J1 row ``J1 / bound``; bounds: ``x_0`` fixed (14),
+    ``v_k >= 0``, the control bounds (13).  The stage map, the residuals of eq. (6) and the
+    quadrature of eq. (12) are the functions of :mod:`planner.stage_kernel`.
+    """
+
+    def __init__(self, key: ProblemKey, ipopt: dict[str, Any] | None = None) -> None:
+        self.key = key
+        n, m = key.steps, key.substeps
+        nm1 = n * m + 1
+        d0, _ = dynamics_functions(m)
+        s0, _ = sample_function(key)
+        s = key.n_slots
+        x0 = ca.SX.sym("x0", NX)
+        glob = ca.SX.sym("glob", NGLOB)
+        offs = ca.SX.sym("offs", key.n_points)
+        static = ca.SX.sym("static", SLOT_STATIC * s)
+        dyn = ca.SX.sym("dyn", SLOT_DYNAMIC * s, nm1)
+        wq = ca.SX.sym("w", nm1)
+        wts = ca.SX.sym("wts", 4)  # J1 weight, a weight, delta_s weight (each times h), 1 / bound
+        xs = [ca.SX.sym(f"x{k}", NX) for k in range(n + 1)]
+        us = [ca.SX.sym(f"u{k}", NU) for k in range(n)]
+        wvars: list[Any] = []
+        gaps: list[Any] = []
+        j1 = 0
+        ctl = 0
+        for k in range(n):
+            xn, poses, lat = d0(xs[k], us[k], glob)
+            for i in range(m):
+                j = k * m + i
+                j1 = j1 + s0(poses[:, i], offs, static, dyn[:, j], wq[j])
+            wvars += [xs[k], us[k]]
+            gaps += [xs[k + 1] - xn, lat]
+            ctl = ctl + wts[1] * us[k][0] ** 2 + wts[2] * us[k][1] ** 2
+        j1 = j1 + s0(xs[n][:NPOSE], offs, static, dyn[:, nm1 - 1], wq[nm1 - 1])
+        wvars.append(xs[n])
+        p = ca.vertcat(x0, glob, offs, static, ca.vec(dyn), wq, wts)
+        nlp = {"x": ca.vertcat(*wvars), "p": p, "f": wts[0] * j1 + ctl, "g": ca.vertcat(*gaps, wts[3] * j1)}
+        opts = {**IPOPT_DEFAULTS, "tol": 1e-9, "constr_viol_tol": 1e-9, "max_iter": 500, **(ipopt or {})}
+        self._solver = ca.nlpsol("stage_reference", "ipopt", nlp, {"print_time": False, "error_on_fail": False,
+                                                                    "ipopt": opts})
+        self._lock = threading.Lock()
+
+    def solve(self, prob: StageProblem, data: StageData, controls0: np.ndarray, level: int = 1,
+              j1_bound: float = math.inf) -> ReferenceSolution:
+        """IPOPT from the roll-out of ``controls0`` (N, 2); ``prob`` re-simulates and evaluates J1."""
+        t0 = time.perf_counter()
+        key = self.key
+        n, m = key.steps, key.substeps
+        u0 = np.clip(np.asarray(controls0, dtype=float).reshape(n, NU), data.u_lower, data.u_upper)
+        inputs = prob._inputs(data)
+        with prob._checkout() as ws:
+            start = prob._point(ws, data, inputs, u0, level, j1_bound)
+        wu = prob._control_weights(data, level)
+        wf = data.j1_scale if level == 1 else 0.0
+        gscale = 1.0 / j1_bound if level == 2 else 0.0
+        p = np.concatenate([data.x0, data.glob, data.offsets, np.asarray(data.static).reshape(-1),
+                            np.ascontiguousarray(data.dynamic).reshape(-1), data.weights(),
+                            [wf, wu[0], wu[1], gscale]])
+        nz = NX + NU
+        w0 = np.concatenate([np.concatenate([start.X[k], u0[k]]) for k in range(n)] + [start.X[n]])
+        lbw = np.full(w0.size, -np.inf)
+        ubw = np.full(w0.size, np.inf)
+        for k in range(n + 1):
+            lbw[k * nz + 3] = 0.0
+            if k < n:
+                lbw[k * nz + NX: k * nz + nz] = data.u_lower
+                ubw[k * nz + NX: k * nz + nz] = data.u_upper
+        lbw[:NX] = ubw[:NX] = data.x0
+        lat = data.lateral_limit if math.isfinite(data.lateral_limit) else np.inf
+        lbg = np.concatenate([np.concatenate([np.zeros(NX), np.full(m, -lat)]) for _ in range(n)] + [[-np.inf]])
+        ubg = np.concatenate([np.concatenate([np.zeros(NX), np.full(m, lat)]) for _ in range(n)] +
+                             [[1.0 if level == 2 else np.inf]])
+        with self._lock:  # one nlpsol must not run in two threads at once
+            res = self._solver(x0=w0, p=p, lbx=lbw, ubx=ubw, lbg=lbg, ubg=ubg)
+            stats = self._solver.stats()
+        w = np.asarray(res["x"]).reshape(-1)
+        controls = np.array([w[k * nz + NX: k * nz + nz] for k in range(n)])
+        with prob._checkout() as ws:
+            pt = prob._point(ws, data, inputs, controls, level, j1_bound)
+        return ReferenceSolution(str(stats.get("return_status")), controls, pt.X, pt.J1,
+                                 data.dt * float(np.sum(controls[:, 1] ** 2)), int(stats.get("iter_count", -1)),
+                                 time.perf_counter() - t0)
