@@ -77,8 +77,9 @@ def sample_function(key: ProblemKey) -> tuple[ca.Function, ca.Function]:
     c = w * ca.sumsqr(r)
     grad = 2 * w * ca.mtimes(jac.T, r)
     hess = 2 * w * ca.mtimes(jac.T, jac)
+    exact = ca.hessian(c, pose)[0]
     args = [pose, offs, static, dyn, w]
-    return ca.Function("stg_s0", args, [c]), ca.Function("stg_s1", args, [c, grad, hess])
+    return ca.Function("stg_s0", args, [c]), ca.Function("stg_s1", args, [c, grad, hess, exact])
 
 
 def dynamics_functions(substeps: int) -> tuple[ca.Function, ca.Function]:
@@ -119,7 +120,8 @@ class StageFunctions:
     ``-> (X[5 x (N+1)], c[1 x (NM+1)], lat[M x N])``;
     ``derivative(X[5 x (N+1)], U, glob, offs, static, dyn, w)``
     ``-> (A[5 x 7N], P[4M x 7N], lat[M x N], Jlat[M x 7N], c[1 x (NM+1)], grad[4 x (NM+1)],``
-    ``hess[4 x 4(NM+1)])``.
+    ``hess[4 x 4(NM+1)], hess_exact[4 x 4(NM+1)])``: ``hess`` the Gauss–Newton pose Hessian of each
+    sample's cost, ``hess_exact`` its exact pose Hessian.
     """
 
     value: ca.Function
@@ -153,11 +155,11 @@ def _assemble(key: ProblemKey) -> StageFunctions:
 
     _, a_m, poses_d, p_m, lat_d, jlat = d1.map(n)(xs[:, :n], us, ca.repmat(glob, 1, n))
     poses_all_d = ca.horzcat(ca.reshape(poses_d, NPOSE, n * m), xs[:NPOSE, n])
-    cd, grad, hess = s1.map(nm1)(poses_all_d, offs, static, dyn, w)
+    cd, grad, hess, exact = s1.map(nm1)(poses_all_d, offs, static, dyn, w)
     derivative = ca.Function(
         "stg_derivative", [xs, us, glob, offs, static, dyn, w],
-        [ca.densify(e) for e in (a_m, p_m, lat_d, jlat, cd, grad, hess)],
-        ["X", "U", "glob", "offs", "static", "dyn", "w"], ["A", "P", "lat", "Jlat", "c", "grad", "hess"],
+        [ca.densify(e) for e in (a_m, p_m, lat_d, jlat, cd, grad, hess, exact)],
+        ["X", "U", "glob", "offs", "static", "dyn", "w"], ["A", "P", "lat", "Jlat", "c", "grad", "hess", "hess_exact"],
     )
     return StageFunctions(value, derivative, s0, compiled=False)
 

@@ -203,6 +203,13 @@ MU_MIN, MU_MAX, MU_INIT = 1e-10, 1e8, 1e-3
 ARMIJO = 1e-4
 MAX_BACKTRACK = 12
 DEBUG = False
+HESSIAN = "pose"
+
+
+def _psd(h: np.ndarray) -> np.ndarray:
+    """(n, 4, 4) symmetric blocks with their negative eigenvalues set to 0."""
+    lam, vec = np.linalg.eigh(0.5 * (h + h.transpose(0, 2, 1)))
+    return np.asarray(np.matmul(vec * np.maximum(lam, 0.0)[:, None, :], vec.transpose(0, 2, 1)))
 
 
 @dataclass
@@ -268,9 +275,9 @@ class _Call:
         self.args = [np.zeros(f.nnz_in(i)) for i in range(f.n_in())]
         self.res = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
         for i, a in enumerate(self.args):
-            self.buf.set_arg(i, memoryview(a))
+            self.buf.set_arg(i, memoryview(a))  # type: ignore[call-arg, arg-type]  # (stub != runtime)
         for i, r in enumerate(self.res):
-            self.buf.set_res(i, memoryview(r))
+            self.buf.set_res(i, memoryview(r))  # type: ignore[call-arg, arg-type]
 
     def __call__(self, *args: np.ndarray | float | None) -> list[np.ndarray]:
         for i, a in enumerate(args):
@@ -291,8 +298,11 @@ class StageProblem:
     its own workspace (function buffers and QP solver) from a pool.
     """
 
-    def __init__(self, key: ProblemKey, *, kernel: str = "auto") -> None:
+    def __init__(self, key: ProblemKey, *, kernel: str = "auto", hessian: str = HESSIAN) -> None:
+        if hessian not in ("gn", "pose"):
+            raise ValueError(f"hessian must be 'gn' or 'pose', not {hessian!r}")
         self.key = key
+        self.hessian = hessian
         self.functions: StageFunctions = stage_functions(key, kernel)
         self.kernel = "c" if self.functions.compiled else "sx"
         n, m = key.steps, key.substeps
@@ -380,7 +390,8 @@ class StageProblem:
         """One call of the compiled stage derivatives, reshaped per stage."""
         n, m = self.key.steps, self.key.substeps
         nm1 = n * m + 1
-        a_m, p_m, _lat, jlat, _c, grad, hess = ws.derivative(pt.X, pt.U, *inputs)
+        a_m, p_m, _lat, jlat, _c, grad, hess_gn, hess_ex = ws.derivative(pt.X, pt.U, *inputs)
+        hess = hess_gn if self.hessian == "gn" else _psd(hess_ex.reshape(nm1, NPOSE, NPOSE))
         A = a_m.reshape(n, NZ, NX).transpose(0, 2, 1)
         P = p_m.reshape(n, NZ, NPOSE * m).transpose(0, 2, 1).reshape(n, m, NPOSE, NZ)
         JL = jlat.reshape(n, NZ, m).transpose(0, 2, 1)
@@ -636,8 +647,8 @@ class IpoptReference:
         us = [ca.SX.sym(f"u{k}", NU) for k in range(n)]
         wvars: list[Any] = []
         gaps: list[Any] = []
-        j1 = 0
-        ctl = 0
+        j1: Any = 0
+        ctl: Any = 0
         for k in range(n):
             xn, poses, lat = d0(xs[k], us[k], glob)
             for i in range(m):

@@ -127,7 +127,9 @@ def test_warm_resolve_after_moving_an_obstacle_one_metre_takes_few_iterations() 
 def test_step_decreases_the_merit_and_the_kkt_residual() -> None:
     c = case("scenario1.json")
     first = c.prob.level1(c.data, c.seeds[SEED], max_iter=3, deadline=None)
-    assert first.status == "best_effort" and first.iterations == 3  # stopped, and says so
+    # stopped, and says so ("failed" while the iterate still violates a path row by more than 1e-2)
+    assert first.status in ("best_effort", "failed") and first.iterations == 3
+    assert "iteration limit" in first.message
     nxt = c.prob.step(c.data, first.warm, 1)
     assert nxt.iterations == 1
     assert nxt.merit < first.merit
