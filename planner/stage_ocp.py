@@ -9,12 +9,16 @@ the initial state (14) and, at level 2, the J1 bound (16).  Objectives as in :mo
 * level 1: ``s1 J1 + r (s2 J2 + s_a J_a)`` (J2 of eq. (15), ``J_a = int a^2``, tiny ``r``);
 * level 2: ``s2 J2 + r s_a J_a`` subject to ``J1 / bound <= 1``.
 
-The method is a sequential Gauss–Newton SQP in the controls (the states of every iterate are the
-roll-out of its controls, so the multiple-shooting gaps are always closed and the returned states
-*are* the re-simulated controls).  Per iteration:
+The method is a sequential (generalised) Gauss–Newton SQP in the controls: the states of every
+iterate are the roll-out of its controls, so the multiple-shooting gaps are always closed and the
+returned states *are* the re-simulated controls.  Per iteration:
 
-1. one call of the compiled stage derivatives (the stage Jacobians ``A_k``, the pose sensitivities
-   of the samples, per sample the Gauss–Newton pose Hessian ``2 w R^T R`` of the residuals);
+1. one call of the compiled stage derivatives: the stage Jacobians ``A_k``, the pose sensitivities
+   ``P_j`` of the samples and, per sample, the pose Hessian of its cost.  ``hessian="pose"`` (the
+   default) takes the exact 4 x 4 pose Hessian of ``w |r|^2`` with its negative eigenvalues clipped
+   (the severity's curvature is kept, only the dynamics' second derivatives are dropped: the tail
+   converges about quadratically); ``hessian="gn"`` the Gauss–Newton ``2 w R^T R`` (linear tail,
+   since J1* > 0 when a collision is unavoidable).  The stage Hessian is ``sum_j P_j^T H_j P_j``;
 2. condensing along the chain, ``G_{k+1} = A^x_k G_k + A^u_k E_k`` (the forward Riccati-free
    recursion: N small products), which gives the dense Gauss–Newton QP in the 2N controls;
 3. one dense QP (DAQP, a dual active-set solver; 2N = 72 variables, the path rows) with an adaptive
@@ -192,9 +196,9 @@ def _single_threaded_blas() -> Iterator[None]:
 
 # --------------------------------------------------------------------------- tolerances
 
-# Gauss–Newton converges linearly on a problem with non-zero residuals (J1* > 0 when a collision is
-# unavoidable), so the test is on the model's predicted decrease of the objective, relative to 1 + |f|:
-# with the observed contraction (about 0.7) the objective is then within a few times that of its limit.
+# The test is on the model's predicted decrease of the objective, relative to 1 + |f| (for the plain
+# Gauss–Newton model, whose tail contracts by about 0.7 an iteration, the objective is then within a
+# few times that of its limit), and on the violation of the path rows.
 TOL_PRED = 1e-8  # predicted objective decrease / (1 + |f|) for "optimal"
 TOL_VIOL = 1e-6  # path-row violation [m/s^2, m/s, J1 / bound]
 ACC_PRED = 1e-6  # the same for "acceptable"
@@ -202,7 +206,6 @@ ACC_VIOL = 1e-4
 MU_MIN, MU_MAX, MU_INIT = 1e-10, 1e8, 1e-3
 ARMIJO = 1e-4
 MAX_BACKTRACK = 12
-DEBUG = False
 HESSIAN = "pose"
 
 
@@ -481,9 +484,6 @@ class StageProblem:
                     continue
                 ared = phi0 - accepted.merit(nu)
                 ratio = ared / pred if pred > 0 else 0.0
-                if DEBUG:
-                    print(f"it {it:3d} phi {phi0:.8g} viol {pt.viol:.2e} pred {pred:.2e} ratio {ratio:.2f} "
-                          f"alpha {alpha:.3g} mu {mu:.1e} nu {nu:.2g} J1 {pt.J1:.2f}")
                 if alpha == 1.0 and ratio > 0.5:
                     mu = max(mu / 4.0, MU_MIN)
                 elif alpha < 0.5 or ratio < 0.1:
