@@ -19,8 +19,9 @@ from pathlib import Path
 from typing import Any
 
 from planner import load_scenario
+from planner.options import PlannerOptions
 from planner.seeds import make_seeds
-from planner.solve import DEFAULT_CACHE, PlannerOptions, _local_solve, _resimulate, transcribe
+from planner.solve import DEFAULT_CACHE, local_solve, resimulate, transcribe
 from planner.stage_ocp import IpoptReference, StageData, StageProblem
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -51,7 +52,7 @@ def bench_scenario(name: str, runs: int) -> dict[str, Any]:
     ref = IpoptReference(tr.key)
     row["build_ipopt_reference_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    old = DEFAULT_CACHE.get(tr.key, {})
+    old = DEFAULT_CACHE.get(tr.key, opts)
     row["build_old_s"] = time.perf_counter() - t0
     seeds = {s.name: s.controls for s in make_seeds(sc, tr.obstacles, 12)}
     good = seeds[GOOD_SEED]
@@ -64,8 +65,8 @@ def bench_scenario(name: str, runs: int) -> dict[str, Any]:
     ms, r = median_ms(reference, max(3, runs // 2))
     row["ipopt_same_nlp_good_start"] = {"ms": ms, "iterations": r.iterations, "J1": r.J1, "status": r.status}
     p1 = old.pack(tr.params, (1.0, opts.regularisation, opts.regularisation))
-    w0 = _resimulate(old, tr, good)
-    ms, o = median_ms(lambda: _local_solve(old, tr, p1, w0, tr.ubg, 60.0), runs)
+    w0 = resimulate(old, tr, good)
+    ms, o = median_ms(lambda: local_solve(old, tr, p1, w0, tr.ubg, 60.0), runs)
     row["old_planner_local_solve_good_start"] = {"ms": ms, "iterations": o.iterations, "J1": o.J1,
                                                  "status": o.status}
     row["J1_rel_diff_stage_vs_ipopt"] = abs(sol.J1 - r.J1) / r.J1

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import threading
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
@@ -165,32 +166,38 @@ def _assemble(key: ProblemKey) -> StageFunctions:
 
 
 _lock = threading.Lock()
-_loaded: dict[tuple[ProblemKey, str], StageFunctions] = {}
+_loaded: dict[tuple[ProblemKey, str, str], StageFunctions] = {}
 
 
-def stage_functions(key: ProblemKey, kernel: str = "auto") -> StageFunctions:
+def stage_functions(key: ProblemKey, kernel: str = "auto", root: str | Path | None = None) -> StageFunctions:
     """The stage functions of ``key``: compiled C (``kernel="auto"``, when a compiler works) or SX.
 
     The C library is built by :func:`planner.kernel._build` (named by the SHA-256 of its source,
-    cached under :func:`planner.kernel.cache_dir`); building takes tens of seconds once per
-    structure, loading a cached one milliseconds.
+    cached under :func:`planner.kernel.cache_dir` of ``root``, the planner's ``kernel_cache``);
+    compiling takes a few seconds once per structure, loading a cached one milliseconds.  Any
+    failure (no compiler, a library that does not load) gives the SX functions, same numbers.
     """
     if kernel not in ("auto", "sx"):
         raise ValueError(f"kernel must be 'auto' or 'sx', not {kernel!r}")
     with _lock:
-        ck = (key, kernel)
+        ck = (key, kernel, str(_kernel.cache_dir(root)))
         if ck in _loaded:
             return _loaded[ck]
         sym = _assemble(key)
         out = sym
         if kernel == "auto":
-            path = _kernel._build(_kernel.Kernels(sym.value, sym.derivative, sym.sample, False), _kernel.cache_dir())
-            if path is not None:
-                out = StageFunctions(
-                    ca.external("stg_value", str(path)),
-                    ca.external("stg_derivative", str(path)),
-                    ca.external("stg_s0", str(path)),
-                    compiled=True,
-                )
+            try:
+                kernels = _kernel.Kernels(sym.value, sym.derivative, sym.sample, False)
+                path = _kernel._build(kernels, _kernel.cache_dir(root))
+                if path is not None:
+                    out = StageFunctions(
+                        ca.external("stg_value", str(path)),
+                        ca.external("stg_derivative", str(path)),
+                        ca.external("stg_s0", str(path)),
+                        compiled=True,
+                    )
+            except Exception as err:  # noqa: BLE001 - a broken library or cache must not stop a solve
+                _kernel.log.warning("stage kernel not compiled (%s): using CasADi's SX machine", str(err)[:200])
+                out = sym
         _loaded[ck] = out
         return out

@@ -46,7 +46,7 @@ from typing import Any, Literal
 import casadi as ca
 import numpy as np
 
-from planner.ocp import IPOPT_DEFAULTS, SLOT_DYNAMIC, SLOT_STATIC, ProblemKey
+from planner.ocp import IPOPT_DEFAULTS, SLOT_DYNAMIC, SLOT_STATIC, ConstraintLayout, ProblemKey
 from planner.stage_kernel import NGLOB, NPOSE, NZ, StageFunctions, dynamics_functions, sample_function, stage_functions
 from planner.vehicle import NU, NX
 
@@ -89,8 +89,8 @@ class StageData:
         n = key.steps
         lbu = np.asarray(tr.lbw[-NU * n:], dtype=float).reshape(n, NU)
         ubu = np.asarray(tr.ubw[-NU * n:], dtype=float).reshape(n, NU)
-        nm = key.steps * key.substeps
-        lat = float(tr.ubg[NX * nm]) if tr.ubg.size > NX * nm else math.inf
+        lateral = np.asarray(tr.ubg)[ConstraintLayout.of(key.n_nodes).lateral]
+        lat = float(lateral[0]) if lateral.size else math.inf
         return StageData(
             key=key,
             x0=np.asarray(tr.x0, dtype=float).copy(),
@@ -297,16 +297,19 @@ class StageProblem:
     """The stage-structured local solver for one structure ``key`` (build once, reuse).
 
     ``kernel``: "auto" evaluates the stage functions as compiled C when a compiler is available,
-    "sx" with CasADi's SX machine (same numbers).  Several threads may solve at once: each takes
-    its own workspace (function buffers and QP solver) from a pool.
+    "sx" with CasADi's SX machine (same numbers); ``kernel_cache`` the cache root
+    (``PlannerOptions.kernel_cache``).  ``hessian``: "pose" (default) or "gn", see the module
+    docstring.  Several threads may solve at once: each takes its own workspace (function buffers
+    and QP solver) from a pool.
     """
 
-    def __init__(self, key: ProblemKey, *, kernel: str = "auto", hessian: str = HESSIAN) -> None:
+    def __init__(self, key: ProblemKey, *, kernel: str = "auto", hessian: str = HESSIAN,
+                 kernel_cache: str | None = None) -> None:
         if hessian not in ("gn", "pose"):
             raise ValueError(f"hessian must be 'gn' or 'pose', not {hessian!r}")
         self.key = key
         self.hessian = hessian
-        self.functions: StageFunctions = stage_functions(key, kernel)
+        self.functions: StageFunctions = stage_functions(key, kernel, kernel_cache)
         self.kernel = "c" if self.functions.compiled else "sx"
         n, m = key.steps, key.substeps
         self.n_u = NU * n

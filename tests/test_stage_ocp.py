@@ -17,8 +17,9 @@ import pytest
 
 from planner import Scenario, load_scenario
 from planner.ocp import sample_cost_function
+from planner.options import PlannerOptions
 from planner.seeds import make_seeds
-from planner.solve import PlannerOptions, transcribe
+from planner.solve import transcribe
 from planner.stage_ocp import IpoptReference, StageData, StageProblem, StageSolution
 from planner.vehicle import simulate
 
