@@ -202,6 +202,7 @@ def _single_threaded_blas() -> Iterator[None]:
 TOL_PRED = 1e-8  # predicted objective decrease / (1 + |f|) for "optimal"
 TOL_VIOL = 1e-6  # path-row violation [m/s^2, m/s, J1 / bound]
 ACC_PRED = 1e-6  # the same for "acceptable"
+FINAL_PRED = 1e-7  # a well-predicted full step this small ends the solve at its end point
 ACC_VIOL = 1e-4
 MU_MIN, MU_MAX, MU_INIT = 1e-10, 1e8, 1e-3
 ARMIJO = 1e-4
@@ -495,6 +496,12 @@ class StageProblem:
                 history.append(pt.merit(nu))
                 if real_time:
                     status, message = "best_effort", "one real-time iteration"
+                    break
+                if alpha == 1.0 and 0.5 <= ratio <= 2.0 and -quad <= FINAL_PRED * fscale and pt.viol <= TOL_VIOL:
+                    # a full step the model predicted well and that was already tiny: the next one
+                    # (superlinear tail) would only certify the point, so save its QP
+                    kkt = max(-quad / fscale, pt.viol)
+                    status, message = "optimal", f"converged in {it} iterations"
                     break
         if status == "best_effort" and not real_time and pt.viol <= ACC_VIOL and kkt <= ACC_PRED:
             status = "acceptable"
