@@ -18,7 +18,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from planner import load_scenario
+from planner.evaluate import severity_along
 from planner.options import PlannerOptions
 from planner.seeds import make_seeds
 from planner.solve import DEFAULT_CACHE, local_solve, resimulate, transcribe
@@ -26,7 +29,6 @@ from planner.stage_ocp import IpoptReference, StageData, StageProblem
 
 ROOT = Path(__file__).resolve().parents[1]
 GOOD_SEED = "swerve_left_1.75m"
-MOVED = "static_car_1"
 
 
 def median_ms(fn: Callable[[], Any], runs: int) -> tuple[float, Any]:
@@ -83,7 +85,11 @@ def bench_scenario(name: str, runs: int) -> dict[str, Any]:
     row["stage_seed_median_ms"] = statistics.median(s["ms"] for s in per_seed)
     row["stage_seed_median_iterations"] = statistics.median(s["iterations"] for s in per_seed)
 
-    moved = [o_.model_copy(update={"position": (o_.position[0] + 1.0, o_.position[1])}) if o_.id == MOVED else o_
+    # move the obstacle that contributes most to J1 at the minimum by 1 m across the road (+y)
+    t = np.linspace(0.0, sc.horizon.duration, sol.states.shape[0])
+    hit = max(severity_along(sc, t, sol.states).items(), key=lambda kv: float(np.sum(kv[1] ** 2)))[0]
+    row["moved_obstacle"] = hit
+    moved = [o_.model_copy(update={"position": (o_.position[0], o_.position[1] + 1.0)}) if o_.id == hit else o_
              for o_ in sc.obstacles]
     tr2 = transcribe(sc.model_copy(update={"obstacles": moved}), opts)
     if tr2.key == tr.key:
@@ -93,6 +99,7 @@ def bench_scenario(name: str, runs: int) -> dict[str, Any]:
         row["stage_warm_resolve_moved_1m"] = {"ms": ms, "iterations": w.iterations, "status": w.status}
         ms, st = median_ms(lambda: prob.step(data2, sol.warm, 1), runs)
         row["stage_real_time_step"] = {"ms": ms, "merit_before": float(w.history[0]), "merit_after": st.merit}
+    row["one_iteration_parts_ms"] = prob.profile_iteration(data, sol.controls, runs=max(runs, 7))
     bound = sol.J1 * (1 + 1e-3)
     ms, s2 = median_ms(lambda: prob.level2(data, sol.controls, bound, max_iter=100, deadline=None), runs)
     row["stage_level2"] = {"ms": ms, "iterations": s2.iterations, "status": s2.status, "J1": s2.J1,

@@ -208,6 +208,7 @@ MU_MIN, MU_MAX, MU_INIT = 1e-10, 1e8, 1e-3
 ARMIJO = 1e-4
 MAX_BACKTRACK = 12
 HESSIAN = "pose"
+QP_SOLVER = "daqp"
 
 
 def _psd(h: np.ndarray) -> np.ndarray:
@@ -238,7 +239,7 @@ class _Workspace:
     def __init__(self, prob: StageProblem) -> None:
         self.value = _Call(prob.functions.value)
         self.derivative = _Call(prob.functions.derivative)
-        self.qp = _CondensedQP(prob.key)
+        self.qp = _CondensedQP(prob.key, prob.qp_solver)
 
 
 @dataclass
@@ -290,8 +291,13 @@ class _Call:
         self.trigger()
         return self.res
 
-    def stats(self) -> dict[str, Any]:
-        return dict(self.f.stats())
+    def succeeded(self) -> bool:
+        """Whether the last evaluation succeeded (a QP solver's ``success`` flag, else the return code)."""
+        stats = dict(self.buf.stats())
+        return bool(stats.get("success", int(self.buf.ret()) == 0))
+
+    def return_status(self) -> str:
+        return str(dict(self.buf.stats()).get("return_status", ""))
 
 
 class StageProblem:
@@ -305,9 +311,12 @@ class StageProblem:
     """
 
     def __init__(self, key: ProblemKey, *, kernel: str = "auto", hessian: str = HESSIAN,
-                 kernel_cache: str | None = None) -> None:
+                 kernel_cache: str | None = None, qp: str = QP_SOLVER) -> None:
         if hessian not in ("gn", "pose"):
             raise ValueError(f"hessian must be 'gn' or 'pose', not {hessian!r}")
+        if qp != "daqp":
+            raise ValueError(f"qp must be 'daqp', not {qp!r}")
+        self.qp_solver = qp
         self.key = key
         self.hessian = hessian
         self.functions: StageFunctions = stage_functions(key, kernel, kernel_cache)
@@ -354,6 +363,28 @@ class StageProblem:
         if level == 2 and not j1_bound > 0:
             raise ValueError("level 2 needs a positive j1_bound")
         return self._solve(data, warm.controls, level, j1_bound, 1, None, warm, real_time=True)
+
+    def profile_iteration(self, data: StageData, controls: np.ndarray, runs: int = 7) -> dict[str, float]:
+        """Median wall time [ms] of the parts of one level-1 iteration at ``controls`` (N, 2): the
+        roll-out with the sample costs (``value``), the stage derivatives (``derivative``), the
+        condensing (``setup``) and one QP solve (``qp``).  For the benchmark."""
+        inputs = self._inputs(data)
+        parts: dict[str, list[float]] = {"value": [], "derivative": [], "setup": [], "qp": []}
+        dscale = 1.0 / (0.5 * (data.u_upper - data.u_lower)) ** 2
+        with self._checkout() as ws, _single_threaded_blas():
+            for _ in range(runs):
+                t0 = time.perf_counter()
+                pt = self._point(ws, data, inputs, np.asarray(controls, dtype=float), 1, math.inf)
+                t1 = time.perf_counter()
+                lin = self._linearise(ws, inputs, pt)
+                t2 = time.perf_counter()
+                ws.qp.setup(lin, pt, data, 1, math.inf, self._control_weights(data, 1), 0.0)
+                t3 = time.perf_counter()
+                ws.qp.solve(1e-6, dscale, relax=False)
+                t4 = time.perf_counter()
+                for name, dt in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t4 - t3), strict=True):
+                    parts[name].append(1e3 * dt)
+        return {name: float(np.median(v)) for name, v in parts.items()}
 
     # ------------------------------------------------------------------ evaluation
     def _inputs(self, data: StageData) -> tuple[np.ndarray, ...]:
@@ -537,19 +568,20 @@ class _CondensedQP:
     """The same QP condensed onto the 2N controls (``G_{k+1} = A^x_k G_k + A^u_k E_k``) and solved by
     DAQP, a dense dual active-set method.
 
-    (CasADi's HPIPM interface on the multiple-shooting form of the same QP, with the accumulated-J1
+    (qpOASES through CasADi, dense, reported failure on these QPs from the first iteration on.
+    CasADi's HPIPM interface on the multiple-shooting form of the same QP, with the accumulated-J1
     state, solved the first QP but returned points violating its own bounds from the second on, at
     tens of ms a solve; condensing is also the cheaper choice at nx = 5, nu = 2, N = 36.)"""
 
-    def __init__(self, key: ProblemKey) -> None:
+    def __init__(self, key: ProblemKey, solver: str = "daqp") -> None:
         n, m = key.steps, key.substeps
         self.n, self.m = n, m
         self.n_u = NU * n
         self.n_rows = n * m + n + 1
         sp_h = ca.Sparsity.dense(self.n_u, self.n_u)
         sp_a = ca.Sparsity.dense(self.n_rows, self.n_u)
-        self.solver = ca.conic("stage_qp_dense", "daqp", {"h": sp_h, "a": sp_a},
-                               {"error_on_fail": False, "daqp": {"primal_tol": 1e-9}})
+        opts: dict[str, Any] = {"error_on_fail": False, "daqp": {"primal_tol": 1e-9}}
+        self.solver = ca.conic("stage_qp_dense", solver, {"h": sp_h, "a": sp_a}, opts)
         self.call = _Call(self.solver)
 
     def setup(self, lin: _Lin, pt: _Point, data: StageData, level: int, bound: float, wu: np.ndarray,
@@ -605,7 +637,7 @@ class _CondensedQP:
         d = out[0].copy()
         r = self.C @ d
         tol = 1e-6
-        ok = bool(np.all(np.isfinite(d))) and bool(np.all(r >= lo - tol * rn)) and \
+        ok = self.call.succeeded() and bool(np.all(np.isfinite(d))) and bool(np.all(r >= lo - tol * rn)) and \
             bool(np.all(r <= hi + tol * rn)) and bool(np.all(d >= self.lbx - tol)) and \
             bool(np.all(d <= self.ubx + tol))
         quad = float(self.gv @ d + 0.5 * d @ (self.Hm @ d))
