@@ -9,6 +9,7 @@ if TYPE_CHECKING:
     from planner.global_stage import GlobalStageOptions
 
 Method = Literal["global", "multistart"]
+LocalSolverName = Literal["stages", "ipopt"]
 
 
 @dataclass(frozen=True)
@@ -20,6 +21,9 @@ class PlannerOptions:
     profile of each of the most promising manoeuvre classes is refined by a local solve.
     "multistart": the first planner, a two-phase multi-start over the manoeuvre seeds of
     :mod:`planner.seeds` (kept for comparison in ``bench/``)."""
+    local_solver: LocalSolverName = "stages"
+    """method "global": "stages", the N-stage Gauss–Newton SQP of :mod:`planner.stage_ocp`; or
+    "ipopt", IPOPT on the first planner's node grid (method "multistart" always uses that)."""
     time_budget_s: float = 10.0
     """Wall time for one plan [s]; past it the best plan found so far is returned (best_effort)."""
     workers: int = 2

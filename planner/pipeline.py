@@ -94,7 +94,13 @@ def _begin(scenario: Scenario, options: PlannerOptions, cache: ProblemCache) -> 
     t_start = time.perf_counter()
     tr = transcribe(scenario, options)
     t_build = time.perf_counter()
-    solver = NodeSolver(cache.get(tr.key, options), tr, options)
+    solver: LocalSolver
+    if options.method == "global" and options.local_solver == "stages":
+        from planner.stage_solver import StageSolver
+
+        solver = StageSolver(cache.stage(tr.key, options), tr, options)
+    else:
+        solver = NodeSolver(cache.get(tr.key, options), tr, options)
     build_s = time.perf_counter() - t_build  # building is a one-time cost, not the plan's
     return _Run(scenario, options, tr, solver, t_start, t_start + options.time_budget_s + build_s, build_s)
 

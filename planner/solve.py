@@ -57,7 +57,7 @@ class ProblemCache:
     """Compiled problems by structure; building one takes seconds, so build each once per process."""
 
     def __init__(self) -> None:
-        self._problems: dict[tuple[Any, ...], CompiledProblem] = {}
+        self._problems: dict[tuple[Any, ...], Any] = {}
         self._lock = threading.Lock()
 
     def get(self, key: ProblemKey, options: PlannerOptions) -> CompiledProblem:
@@ -67,6 +67,18 @@ class ProblemCache:
             prob = self._problems.get(ck)
             if prob is None:
                 prob = CompiledProblem(key, options.ipopt, options.kernel, options.kernel_cache)
+                self._problems[ck] = prob
+            return prob
+
+    def stage(self, key: ProblemKey, options: PlannerOptions) -> Any:
+        """The stage-structured problem (:class:`planner.stage_ocp.StageProblem`) of ``key``."""
+        from planner.stage_ocp import StageProblem
+
+        ck = ("stages", key, options.kernel, options.kernel_cache)
+        with self._lock:
+            prob = self._problems.get(ck)
+            if prob is None:
+                prob = StageProblem(key, kernel=options.kernel, kernel_cache=options.kernel_cache)
                 self._problems[ck] = prob
             return prob
 

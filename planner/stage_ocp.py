@@ -133,6 +133,12 @@ class StageWarm:
     mu: float
     nu: float
 
+    def __post_init__(self) -> None:  # immutable: plan results hand it to every caller
+        for name in ("controls", "lam_rows", "lam_u"):
+            a = np.array(getattr(self, name), dtype=float)
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
+
 
 @dataclass(frozen=True)
 class StageSolution:
@@ -215,6 +221,15 @@ def _psd(h: np.ndarray) -> np.ndarray:
     """(n, 4, 4) symmetric blocks with their negative eigenvalues set to 0."""
     lam, vec = np.linalg.eigh(0.5 * (h + h.transpose(0, 2, 1)))
     return np.asarray(np.matmul(vec * np.maximum(lam, 0.0)[:, None, :], vec.transpose(0, 2, 1)))
+
+
+@dataclass(frozen=True)
+class StageEvaluation:
+    """:meth:`StageProblem.evaluate`: states (N + 1, 5), J1 [C^2 m^2/s^2 s], lateral excess [m/s^2]."""
+
+    states: np.ndarray
+    J1: float
+    lateral_excess: float
 
 
 @dataclass
@@ -363,6 +378,15 @@ class StageProblem:
         if level == 2 and not j1_bound > 0:
             raise ValueError("level 2 needs a positive j1_bound")
         return self._solve(data, warm.controls, level, j1_bound, 1, None, warm, real_time=True)
+
+    def evaluate(self, data: StageData, controls: np.ndarray) -> StageEvaluation:
+        """The roll-out of ``controls`` (N, 2) with J1 of eq. (12) on this problem's quadrature and
+        the largest violation of the lateral limit [m/s^2] at the sub-step ends."""
+        inputs = self._inputs(data)
+        with self._checkout() as ws:
+            pt = self._point(ws, data, inputs, np.asarray(controls, dtype=float), 1, math.inf)
+        excess = float(np.max(np.abs(pt.lat) - data.lateral_limit, initial=0.0))
+        return StageEvaluation(pt.X, pt.J1, max(excess, 0.0))
 
     def profile_iteration(self, data: StageData, controls: np.ndarray, runs: int = 7) -> dict[str, float]:
         """Median wall time [ms] of the parts of one level-1 iteration at ``controls`` (N, 2): the

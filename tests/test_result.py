@@ -20,8 +20,10 @@ def test_results_cannot_be_changed(plan1: PlanResult) -> None:
     with pytest.raises(ValueError, match="read-only"):
         next(iter(plan1.severity.by_obstacle.values()))[0] = 1.0
     assert plan1.warm_level2 is not None
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        plan1.warm_level2.data.level = 3
     with pytest.raises(ValueError, match="read-only"):
-        plan1.warm_level2.data.w[0] = 1.0
+        plan1.warm_level2.data.controls[0, 0] = 1.0
 
 
 def test_to_dict_is_json_and_a_copy(plan1: PlanResult) -> None:

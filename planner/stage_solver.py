@@ -1,0 +1,54 @@
+"""The stage-structured local solver (:mod:`planner.stage_ocp`) behind :class:`planner.local.LocalSolver`.
+
+Its problems are built once per structure (compiled stage functions, cached on disk) and kept in
+:class:`planner.solve.ProblemCache` beside the node-grid ones; building one takes a fraction of a
+second once its C library is cached, where the node-grid IPOPT problem takes seconds.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Hashable
+
+import numpy as np
+
+from planner.local import LocalSolution
+from planner.options import PlannerOptions
+from planner.result import WarmStart
+from planner.solve import Transcription
+from planner.stage_ocp import StageData, StageProblem, StageWarm
+
+LATERAL_TOL = 1e-3  # [m/s^2] a path keeps the lateral limit within this
+
+
+class StageSolver:
+    """Gauss–Newton SQP on the N-stage transcription: level 1, level 2, warm starts."""
+
+    def __init__(self, prob: StageProblem, tr: Transcription, options: PlannerOptions) -> None:
+        self.prob = prob
+        self.data = StageData.from_transcription(tr, options.regularisation)
+        self.key: Hashable = ("stages", tr.key)
+        self.kernel = prob.kernel
+        self.substeps = tr.key.substeps
+        self.slots = {"ellipse": tr.key.n_ellipse, "rectangle": tr.key.n_rect}
+
+    def j1(self, controls: np.ndarray) -> float:
+        return self.prob.evaluate(self.data, controls).J1
+
+    def states(self, controls: np.ndarray) -> np.ndarray:
+        return self.prob.evaluate(self.data, controls).states
+
+    def solve(self, level: int, controls: np.ndarray, warm: WarmStart | None, deadline: float,
+              max_iter: int | None = None, mode: str = "cold", bound: float = math.inf) -> LocalSolution:
+        point = warm.data if warm is not None and warm.key == self.key and mode != "cold" else None
+        start = point if isinstance(point, StageWarm) else None
+        cap = 100 if max_iter is None else max_iter
+        if level == 1:
+            sol = self.prob.level1(self.data, controls, max_iter=cap, deadline=deadline, warm=start)
+        else:
+            sol = self.prob.level2(self.data, controls, bound, max_iter=cap, deadline=deadline, warm=start)
+        capped = max_iter is not None and sol.iterations >= max_iter and sol.status == "best_effort"
+        message = f"stopped after {sol.iterations} iterations: not among the best starts" if capped else sol.message
+        feasible = sol.status != "failed" and self.prob.evaluate(self.data, sol.controls).lateral_excess <= LATERAL_TOL
+        return LocalSolution(sol.status, message, sol.controls, sol.states, sol.J1, sol.iterations, sol.seconds,
+                             capped, WarmStart(self.key, sol.warm), feasible)
