@@ -15,7 +15,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from app.api.deps import PoolDep, SettingsDep, StoreDep
 from app.api.routes.scenarios import _record
-from app.schemas import ErrorOut, ScenarioRecord, ScenarioRef, ValidationErrorOut
+from app.schemas import BODY_ERRORS, ErrorOut, ScenarioRecord, ScenarioRef, ValidationErrorOut
 from app.service import check_scenario, resolve_ref
 from planner import Scenario, ScenarioError
 from planner.result import Trajectory
@@ -74,6 +74,7 @@ async def _upload(request: Request) -> tuple[bytes, str]:
     openapi_extra={"requestBody": _XML_BODY},
     dependencies=_WRITE_DEPS,
     responses={**_WRITE_RESPONSES, 413: {"model": ErrorOut},
+               400: {"model": ErrorOut, "description": "the body cannot be read (broken multipart, compressed)"},
                415: {"model": ErrorOut, "description": "not XML or multipart"},
                422: {"model": ValidationErrorOut, "description": "not CommonRoad XML, an unreadable format "
                      "version, no planning problem, an unknown problem id, or a service limit exceeded"}},
@@ -134,8 +135,8 @@ class ExportBody(BaseModel):
     operation_id="export_commonroad",
     summary="A plan as a CommonRoad solution file (or the scenario XML with the planned ego)",
     response_class=Response,
-    responses={200: {"content": {"application/xml": {}}, "description": "the XML file"},
-               404: {"model": ErrorOut}, 422: {"model": ValidationErrorOut},
+    responses={**BODY_ERRORS, 200: {"content": {"application/xml": {}}, "description": "the XML file"},
+               404: {"model": ErrorOut},
                503: {"model": ErrorOut, "description": "the solve queue is full (see Retry-After)"}},
 )
 async def export_commonroad_route(

@@ -11,7 +11,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from app.api.deps import SettingsDep, StoreDep
 from app.jobs import FILES, SweepJobs
-from app.schemas import ErrorOut, ValidationErrorOut
+from app.schemas import BODY_ERRORS, ErrorOut, ValidationErrorOut
 from app.service import check_scenario
 from planner import Scenario
 from planner.sweep import Axis
@@ -62,6 +62,7 @@ def _row(cell: dict[str, Any]) -> dict[str, Any]:
 
 
 @router.post("", status_code=status.HTTP_202_ACCEPTED, summary="Start a sweep", responses={
+    **BODY_ERRORS,
     404: {"model": ErrorOut, "description": "unknown scenario_id or revision"},
     422: {"model": ValidationErrorOut, "description": "invalid axes (the field is named) or too many cells"},
     503: {"model": ErrorOut, "description": "as many sweeps as allowed are running (see Retry-After)"},
