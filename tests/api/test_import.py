@@ -57,6 +57,9 @@ async def test_import_errors_are_422_naming_file_and_element(client: httpx.Async
     assert r.status_code == 415
     r = await client.post("/api/scenarios/import", files={"other": ("a.xml", b"<x/>", "application/xml")})
     assert r.status_code == 422 and r.json()["detail"][0]["path"] == "file"
+    broken = {"content-type": "multipart/form-data; boundary=b"}
+    r = await client.post("/api/scenarios/import", content=b"--b\r\nNone--b--\r\n", headers=broken)
+    assert r.status_code == 422 and r.json()["detail"][0]["path"] == "file"
     xxe = (b'<?xml version="1.0"?><!DOCTYPE c [<!ENTITY e SYSTEM "file:///etc/hostname">]>'
            b'<commonRoad commonRoadVersion="2020a">&e;</commonRoad>')
     r = await client.post("/api/scenarios/import", content=xxe, headers={"content-type": "application/xml"})
@@ -112,3 +115,16 @@ async def test_openapi_documents_the_commonroad_operations(client: httpx.AsyncCl
     assert {"application/xml", "multipart/form-data"} <= set(imp["requestBody"]["content"])
     exp = schema["paths"]["/api/commonroad/export"]["post"]
     assert exp["operationId"] == "export_commonroad" and "application/xml" in exp["responses"]["200"]["content"]
+
+
+async def test_import_needs_the_write_token_when_the_server_sets_one(tmp_path: Path) -> None:
+    pytest.importorskip("app.security", reason="the service has no write token (CSPLAN_API_TOKEN) yet")
+    from tests.api.conftest import Client, make_settings
+
+    async with Client(make_settings(tmp_path, api_token="s3cret")) as c:
+        body, xml = TUTORIAL.read_bytes(), {"content-type": "application/xml"}
+        assert (await c.post("/api/scenarios/import", content=body, headers=xml)).status_code == 401
+        wrong = {**xml, "authorization": "Bearer nope"}
+        assert (await c.post("/api/scenarios/import", content=body, headers=wrong)).status_code == 403
+        right = {**xml, "authorization": "Bearer s3cret"}
+        assert (await c.post("/api/scenarios/import?duration=1", content=body, headers=right)).status_code == 201

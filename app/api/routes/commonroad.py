@@ -12,6 +12,7 @@ from typing import Annotated, Any, Literal
 from fastapi import APIRouter, Body, HTTPException, Query, Request, Response, status
 from fastapi.concurrency import run_in_threadpool
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app.api.deps import PoolDep, SettingsDep, StoreDep
 from app.api.routes.scenarios import _record
@@ -56,6 +57,8 @@ async def _upload(request: Request) -> tuple[bytes, str]:
         except AssertionError as err:  # starlette without python-multipart
             raise HTTPException(415, "multipart uploads need python-multipart (csplan[commonroad]); "
                                      "send the file as application/xml instead") from err
+        except StarletteHTTPException as err:  # starlette's 400 for a malformed multipart body
+            raise ScenarioError([("file", f"unreadable multipart body: {err.detail}")]) from None
         item = form.get("file")
         if item is None or isinstance(item, str):
             raise ScenarioError([("file", "the multipart body needs a file field named 'file'")])
@@ -135,7 +138,11 @@ class ExportBody(BaseModel):
     summary="A plan as a CommonRoad solution file (or the scenario XML with the planned ego)",
     response_class=Response,
     responses={200: {"content": {"application/xml": {}}, "description": "the XML file"},
-               404: {"model": ErrorOut}, 422: {"model": ValidationErrorOut},
+               400: {"model": ErrorOut, "description": "the body cannot be read"},
+               404: {"model": ErrorOut, "description": "unknown scenario_id or revision"},
+               413: {"model": ErrorOut, "description": "body larger than the limit"},
+               415: {"model": ErrorOut, "description": "the body is not sent as application/json"},
+               422: {"model": ValidationErrorOut},
                503: {"model": ErrorOut, "description": "the solve queue is full (see Retry-After)"}},
 )
 async def export_commonroad_route(
