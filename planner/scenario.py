@@ -18,8 +18,8 @@ from pydantic import (
     ConfigDict,
     Field,
     ValidationError,
-    WithJsonSchema,
     ValidationInfo,
+    WithJsonSchema,
     field_validator,
     model_validator,
 )
