@@ -236,8 +236,10 @@ def test_export_rejects_a_trajectory_outside_the_horizon() -> None:
     bad = Trajectory(np.array([0.0, 50.0]), np.zeros((2, 5)), np.zeros((1, 2)))
     with pytest.raises(ScenarioError, match=r"trajectory: ends at 50 s"):
         solution_xml(sc, bad)
-    wound = straight(sc.ego, sc.horizon.steps, sc.horizon.duration)
-    wound.states[:, 2] += 40 * math.pi  # headings many turns round still export
+    plain = straight(sc.ego, sc.horizon.steps, sc.horizon.duration)
+    states = np.array(plain.states)
+    states[:, 2] += 40 * math.pi  # headings many turns round still export
+    wound = Trajectory(plain.t, states, plain.controls)
     assert "<orientation>" in solution_xml(sc, wound)
 
 
