@@ -1,0 +1,774 @@
+"""Stage-structured local solver of the two-level OCP, eqs. (12)–(16): Gauss–Newton SQP over N stages.
+
+The problem is the chain of :mod:`planner.stage_kernel`: N stages ``x_{k+1} = F(x_k, u_k)`` (M RK4
+sub-steps of eqs. (7)–(11) inside F), the J1 quadrature of eq. (12) at the sub-step starts inside the
+stage cost (as residuals, ``cs^2 = |r|^2``), the lateral limit ``|v^2 tan(delta) / L| <= a_lat`` at
+the M sub-step ends as stage rows, no reversing ``v_k >= 0`` at the nodes, the control bounds (13),
+the initial state (14) and, at level 2, the J1 bound (16).  Objectives as in :mod:`planner.ocp`:
+
+* level 1: ``s1 J1 + r (s2 J2 + s_a J_a)`` (J2 of eq. (15), ``J_a = int a^2``, tiny ``r``);
+* level 2: ``s2 J2 + r s_a J_a`` subject to ``J1 / bound <= 1``.
+
+The method is a sequential (generalised) Gauss–Newton SQP in the controls: the states of every
+iterate are the roll-out of its controls, so the multiple-shooting gaps are always closed and the
+returned states *are* the re-simulated controls.  Per iteration:
+
+1. one call of the compiled stage derivatives: the stage Jacobians ``A_k``, the pose sensitivities
+   ``P_j`` of the samples and, per sample, the pose Hessian of its cost.  ``hessian="pose"`` (the
+   default) takes the exact 4 x 4 pose Hessian of ``w |r|^2`` with its negative eigenvalues clipped
+   (the severity's curvature is kept, only the dynamics' second derivatives are dropped: the tail
+   converges about quadratically); ``hessian="gn"`` the Gauss–Newton ``2 w R^T R`` (linear tail,
+   since J1* > 0 when a collision is unavoidable).  The stage Hessian is ``sum_j P_j^T H_j P_j``;
+2. condensing along the chain, ``G_{k+1} = A^x_k G_k + A^u_k E_k`` (the forward Riccati-free
+   recursion: N small products), which gives the dense Gauss–Newton QP in the 2N controls;
+3. one dense QP (DAQP, a dual active-set solver; 2N = 72 variables, the path rows) with an adaptive
+   Levenberg–Marquardt term ``mu D`` that keeps the step bounded where J1 is flat;
+4. a backtracking line search on the l1 merit ``phi = f + nu * violation``; ``mu`` shrinks after
+   full steps that achieve what the model predicted and grows otherwise.
+
+Condensing is the structure-exploiting choice here: with nx = 5, nu = 2, N = 36 it costs
+O(N^2 nx^2 nu) (well under a millisecond), and the condensed QP is small enough for a dense solver.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import glob as _glob
+import math
+import os
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import casadi as ca
+import numpy as np
+
+from planner.ocp import IPOPT_DEFAULTS, SLOT_DYNAMIC, SLOT_STATIC, ConstraintLayout, ProblemKey
+from planner.stage_kernel import NGLOB, NPOSE, NZ, StageFunctions, dynamics_functions, sample_function, stage_functions
+from planner.vehicle import NU, NX
+
+Status = Literal["optimal", "acceptable", "best_effort", "failed"]
+
+# --------------------------------------------------------------------------- data
+
+
+@dataclass(frozen=True)
+class StageData:
+    """All numbers of one solve besides the start (the parameters of one :class:`StageProblem`).
+
+    ``x0`` (5,) initial state of eq. (14); ``glob`` (3,) = (h [s], L [m], Delta T [s]);
+    ``offsets`` (K,) footprint offsets [m]; ``static`` (S, 4) slot rows a, b, d, C;
+    ``dynamic`` (NM + 1, S, 6) slot poses/velocities at the sample times; ``u_lower``/``u_upper``
+    (2,) bounds of eq. (13) on (a [m/s^2], delta_s [rad]); ``lateral_limit`` [m/s^2] (inf: none);
+    ``j1_scale`` = 1 / (C_ref^2 V_ref^2 dt), ``j2_scale``, ``accel_scale`` the objective scales of
+    :mod:`planner.ocp`; ``regularisation`` the tie-breaking weight r.
+    """
+
+    key: ProblemKey
+    x0: np.ndarray
+    glob: np.ndarray
+    offsets: np.ndarray
+    static: np.ndarray
+    dynamic: np.ndarray
+    u_lower: np.ndarray
+    u_upper: np.ndarray
+    lateral_limit: float
+    j1_scale: float
+    j2_scale: float
+    accel_scale: float
+    regularisation: float = 1e-4
+
+    @staticmethod
+    def from_transcription(tr: Any, regularisation: float = 1e-4) -> StageData:
+        """From a :class:`planner.solve.Transcription` (its key, parameters, x0 and bounds)."""
+        key: ProblemKey = tr.key
+        p = tr.params
+        n = key.steps
+        lbu = np.asarray(tr.lbw[-NU * n:], dtype=float).reshape(n, NU)
+        ubu = np.asarray(tr.ubw[-NU * n:], dtype=float).reshape(n, NU)
+        lateral = np.asarray(tr.ubg)[ConstraintLayout.of(key.n_nodes).lateral]
+        lat = float(lateral[0]) if lateral.size else math.inf
+        return StageData(
+            key=key,
+            x0=np.asarray(tr.x0, dtype=float).copy(),
+            glob=np.array([p.dt, p.wheelbase, p.steering_lag], dtype=float),
+            offsets=np.asarray(p.offsets, dtype=float).copy(),
+            static=np.asarray(p.slots.static, dtype=float).copy(),
+            dynamic=np.asarray(p.slots.dynamic, dtype=float).copy(),
+            u_lower=lbu[0].copy(),
+            u_upper=ubu[0].copy(),
+            lateral_limit=lat,
+            j1_scale=float(p.j1_scale),
+            j2_scale=float(p.j2_scale),
+            accel_scale=float(p.accel_scale),
+            regularisation=regularisation,
+        )
+
+    @property
+    def dt(self) -> float:
+        return float(self.glob[0])
+
+    def weights(self) -> np.ndarray:
+        """Quadrature weights [s] of the NM + 1 samples of eq. (12): ``h/M`` times the trapezoid rule."""
+        nm = self.key.steps * self.key.substeps
+        w = np.full(nm + 1, self.dt / self.key.substeps)
+        w[[0, -1]] *= 0.5
+        return w
+
+
+@dataclass(frozen=True)
+class StageWarm:
+    """A primal-dual point to start from: controls (N, 2), the QP multipliers of the path rows
+    (lateral NM, speed N, J1 1) and of the control bounds (2N), and the method's state (the
+    Levenberg–Marquardt weight ``mu`` and the merit's penalty ``nu``)."""
+
+    key: ProblemKey
+    level: int
+    controls: np.ndarray
+    lam_rows: np.ndarray
+    lam_u: np.ndarray
+    mu: float
+    nu: float
+
+    def __post_init__(self) -> None:  # immutable: plan results hand it to every caller
+        for name in ("controls", "lam_rows", "lam_u"):
+            a = np.array(getattr(self, name), dtype=float)
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
+
+
+@dataclass(frozen=True)
+class StageSolution:
+    """The result of a local solve.
+
+    ``controls`` (N, 2); ``states`` (N + 1, 5) the RK4 roll-out of the controls (M sub-steps per
+    stage); ``J1`` eq. (12) by the planner's quadrature [C^2 m^2/s^2 s]; ``J2`` eq. (15) [rad^2 s];
+    ``kkt`` the final KKT residual estimate (scaled); ``merit`` the final l1 merit.
+    """
+
+    status: Status
+    message: str
+    controls: np.ndarray
+    states: np.ndarray
+    J1: float
+    J2: float
+    iterations: int
+    seconds: float
+    warm: StageWarm
+    kkt: float = math.nan
+    merit: float = math.nan
+    history: list[float] = field(default_factory=list, repr=False)
+
+
+# --------------------------------------------------------------------------- BLAS threads
+
+
+def _openblas_local() -> Any:
+    """OpenBLAS's ``openblas_set_num_threads_local`` from numpy's bundled library, or ``None``."""
+    libs = os.path.join(os.path.dirname(os.path.dirname(np.__file__)), "numpy.libs")
+    for path in _glob.glob(os.path.join(libs, "*openblas*.so*")):
+        try:
+            fn = ctypes.CDLL(path).openblas_set_num_threads_local
+        except (OSError, AttributeError):
+            continue
+        fn.argtypes, fn.restype = [ctypes.c_int], ctypes.c_int
+        return fn
+    return None
+
+
+_SET_LOCAL_THREADS = _openblas_local()
+
+
+@contextmanager
+def _single_threaded_blas() -> Iterator[None]:
+    """This thread's BLAS calls on one thread for the duration (other threads keep their setting).
+
+    The products of one iteration are small (72 x 252 x 72); OpenBLAS parallelises them anyway and,
+    on a loaded machine, the thread hand-offs cost 8 times the work (measured: 3 ms against 24 ms an
+    iteration on the 2-core machine).
+    """
+    if _SET_LOCAL_THREADS is None:
+        yield
+        return
+    previous = int(_SET_LOCAL_THREADS(1))
+    try:
+        yield
+    finally:
+        _SET_LOCAL_THREADS(max(previous, 1))
+
+
+# --------------------------------------------------------------------------- tolerances
+
+# The test is on the model's predicted decrease of the objective, relative to 1 + |f| (for the plain
+# Gauss–Newton model, whose tail contracts by about 0.7 an iteration, the objective is then within a
+# few times that of its limit), and on the violation of the path rows.
+TOL_PRED = 1e-8  # predicted objective decrease / (1 + |f|) for "optimal"
+TOL_VIOL = 1e-6  # path-row violation [m/s^2, m/s, J1 / bound]
+ACC_PRED = 1e-6  # the same for "acceptable"
+FINAL_PRED = 1e-7  # a well-predicted full step this small ends the solve at its end point
+ACC_VIOL = 1e-4
+MU_MIN, MU_MAX, MU_INIT = 1e-10, 1e8, 1e-3
+ARMIJO = 1e-4
+MAX_BACKTRACK = 12
+HESSIAN = "pose"
+QP_SOLVER = "daqp"
+
+
+def _psd(h: np.ndarray) -> np.ndarray:
+    """(n, 4, 4) symmetric blocks with their negative eigenvalues set to 0."""
+    lam, vec = np.linalg.eigh(0.5 * (h + h.transpose(0, 2, 1)))
+    return np.asarray(np.matmul(vec * np.maximum(lam, 0.0)[:, None, :], vec.transpose(0, 2, 1)))
+
+
+@dataclass(frozen=True)
+class StageEvaluation:
+    """:meth:`StageProblem.evaluate`: states (N + 1, 5), J1 [C^2 m^2/s^2 s], lateral excess [m/s^2]."""
+
+    states: np.ndarray
+    J1: float
+    lateral_excess: float
+
+
+@dataclass
+class _Point:
+    """An iterate with its roll-out: U (N, 2), X (N + 1, 5), sample costs (NM + 1,), lat (N, M)."""
+
+    U: np.ndarray
+    X: np.ndarray
+    c: np.ndarray
+    lat: np.ndarray
+    J1: float
+    f: float
+    viol: float
+
+    def merit(self, nu: float) -> float:
+        return self.f + nu * self.viol
+
+
+class _Workspace:
+    """One thread's memory: buffers of the compiled functions and a QP solver instance."""
+
+    def __init__(self, prob: StageProblem) -> None:
+        self.value = _Call(prob.functions.value)
+        self.derivative = _Call(prob.functions.derivative)
+        self.qp = _CondensedQP(prob.key, prob.qp_solver)
+
+
+@dataclass
+class _Step:
+    """A QP solution: control step (2N,), multipliers of the path rows (lateral NM, speed N, J1 1)
+    and of the control bounds (2N,), and the model's value ``g^T d + d^T H d / 2`` (no LM term)."""
+
+    du: np.ndarray
+    lam_rows: np.ndarray
+    lam_u: np.ndarray
+    ok: bool
+    quad: float
+
+
+@dataclass
+class _Lin:
+    """Per-stage derivative data at an iterate (shapes for N stages, M sub-steps, 7 = nx + nu):
+    ``A`` (N, 5, 7), ``H1`` (N, 7, 7) and ``g1`` (N, 7) the Gauss–Newton Hessian and gradient of J1
+    per stage, ``HN`` (4, 4) and ``gN`` (4,) of the terminal sample, ``JL`` (N, M, 7) the lateral rows."""
+
+    A: np.ndarray
+    H1: np.ndarray
+    g1: np.ndarray
+    HN: np.ndarray
+    gN: np.ndarray
+    JL: np.ndarray
+
+
+class _Call:
+    """A CasADi function evaluated through ``Function.buffer`` (no per-call argument conversion).
+
+    Inputs and outputs are flat float64 arrays in CasADi's column-major order of the nonzeros.
+    """
+
+    def __init__(self, f: ca.Function) -> None:
+        self.f = f
+        self.buf, self.trigger = f.buffer()
+        self.args = [np.zeros(f.nnz_in(i)) for i in range(f.n_in())]
+        self.res = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
+        for i, a in enumerate(self.args):
+            self.buf.set_arg(i, memoryview(a))  # type: ignore[call-arg, arg-type]  # (stub != runtime)
+        for i, r in enumerate(self.res):
+            self.buf.set_res(i, memoryview(r))  # type: ignore[call-arg, arg-type]
+
+    def __call__(self, *args: np.ndarray | float | None) -> list[np.ndarray]:
+        for i, a in enumerate(args):
+            if a is not None:
+                self.args[i][:] = np.asarray(a, dtype=float).reshape(-1)
+        self.trigger()
+        return self.res
+
+    def succeeded(self) -> bool:
+        """Whether the last evaluation succeeded (a QP solver's ``success`` flag, else the return code)."""
+        stats = dict(self.buf.stats())
+        return bool(stats.get("success", int(self.buf.ret()) == 0))
+
+    def return_status(self) -> str:
+        return str(dict(self.buf.stats()).get("return_status", ""))
+
+
+class StageProblem:
+    """The stage-structured local solver for one structure ``key`` (build once, reuse).
+
+    ``kernel``: "auto" evaluates the stage functions as compiled C when a compiler is available,
+    "sx" with CasADi's SX machine (same numbers); ``kernel_cache`` the cache root
+    (``PlannerOptions.kernel_cache``).  ``hessian``: "pose" (default) or "gn", see the module
+    docstring.  Several threads may solve at once: each takes its own workspace (function buffers
+    and QP solver) from a pool.
+    """
+
+    def __init__(self, key: ProblemKey, *, kernel: str = "auto", hessian: str = HESSIAN,
+                 kernel_cache: str | None = None, qp: str = QP_SOLVER) -> None:
+        if hessian not in ("gn", "pose"):
+            raise ValueError(f"hessian must be 'gn' or 'pose', not {hessian!r}")
+        if qp != "daqp":
+            raise ValueError(f"qp must be 'daqp', not {qp!r}")
+        self.qp_solver = qp
+        self.key = key
+        self.hessian = hessian
+        self.functions: StageFunctions = stage_functions(key, kernel, kernel_cache)
+        self.kernel = "c" if self.functions.compiled else "sx"
+        n, m = key.steps, key.substeps
+        self.n_u = NU * n
+        self.n_lat = n * m
+        self.n_rows = self.n_lat + n + 1  # lateral (NM), speed (N), J1 (1)
+        self._idle: list[_Workspace] = []
+        self._lock = threading.Lock()
+        self._idle.append(_Workspace(self))
+
+    @contextmanager
+    def _checkout(self) -> Iterator[_Workspace]:
+        with self._lock:
+            ws = self._idle.pop() if self._idle else None
+        if ws is None:
+            ws = _Workspace(self)
+        try:
+            yield ws
+        finally:
+            with self._lock:
+                self._idle.append(ws)
+
+    # ------------------------------------------------------------------ public interface
+    def level1(self, data: StageData, controls0: np.ndarray, *, max_iter: int = 100,
+               deadline: float | None = None, warm: StageWarm | None = None) -> StageSolution:
+        """Minimise ``s1 J1 + r (s2 J2 + s_a J_a)`` (OCP_1, eqs. (12)–(14)) from ``controls0`` (N, 2)."""
+        return self._solve(data, controls0, 1, math.inf, max_iter, deadline, warm)
+
+    def level2(self, data: StageData, controls0: np.ndarray, j1_bound: float, *, max_iter: int = 100,
+               deadline: float | None = None, warm: StageWarm | None = None) -> StageSolution:
+        """Minimise ``s2 J2 + r s_a J_a`` subject to ``J1 <= j1_bound`` (OCP_2, eqs. (15)–(16))."""
+        if not j1_bound > 0:
+            raise ValueError("j1_bound must be positive")
+        return self._solve(data, controls0, 2, j1_bound, max_iter, deadline, warm)
+
+    def step(self, data: StageData, warm: StageWarm, level: int, j1_bound: float = math.inf) -> StageSolution:
+        """One real-time iteration (one Gauss–Newton QP and its line search) from ``warm``.
+
+        ``data`` may differ from the data ``warm`` was computed on (a moved obstacle): the warm
+        controls are re-simulated from ``data.x0``.  Level 2 needs ``j1_bound``.
+        """
+        if level == 2 and not j1_bound > 0:
+            raise ValueError("level 2 needs a positive j1_bound")
+        return self._solve(data, warm.controls, level, j1_bound, 1, None, warm, real_time=True)
+
+    def evaluate(self, data: StageData, controls: np.ndarray) -> StageEvaluation:
+        """The roll-out of ``controls`` (N, 2) with J1 of eq. (12) on this problem's quadrature and
+        the largest violation of the lateral limit [m/s^2] at the sub-step ends."""
+        inputs = self._inputs(data)
+        with self._checkout() as ws:
+            pt = self._point(ws, data, inputs, np.asarray(controls, dtype=float), 1, math.inf)
+        excess = float(np.max(np.abs(pt.lat) - data.lateral_limit, initial=0.0))
+        return StageEvaluation(pt.X, pt.J1, max(excess, 0.0))
+
+    def profile_iteration(self, data: StageData, controls: np.ndarray, runs: int = 7) -> dict[str, float]:
+        """Median wall time [ms] of the parts of one level-1 iteration at ``controls`` (N, 2): the
+        roll-out with the sample costs (``value``), the stage derivatives (``derivative``), the
+        condensing (``setup``) and one QP solve (``qp``).  For the benchmark."""
+        inputs = self._inputs(data)
+        parts: dict[str, list[float]] = {"value": [], "derivative": [], "setup": [], "qp": []}
+        dscale = 1.0 / (0.5 * (data.u_upper - data.u_lower)) ** 2
+        with self._checkout() as ws, _single_threaded_blas():
+            for _ in range(runs):
+                t0 = time.perf_counter()
+                pt = self._point(ws, data, inputs, np.asarray(controls, dtype=float), 1, math.inf)
+                t1 = time.perf_counter()
+                lin = self._linearise(ws, inputs, pt)
+                t2 = time.perf_counter()
+                ws.qp.setup(lin, pt, data, 1, math.inf, self._control_weights(data, 1), 0.0)
+                t3 = time.perf_counter()
+                ws.qp.solve(1e-6, dscale, relax=False)
+                t4 = time.perf_counter()
+                for name, dt in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t4 - t3), strict=True):
+                    parts[name].append(1e3 * dt)
+        return {name: float(np.median(v)) for name, v in parts.items()}
+
+    # ------------------------------------------------------------------ evaluation
+    def _inputs(self, data: StageData) -> tuple[np.ndarray, ...]:
+        if data.key != self.key:
+            raise ValueError(f"data of {data.key} on a problem of {self.key}")
+        dyn = np.ascontiguousarray(data.dynamic, dtype=float).reshape(-1)  # (6S x (NM+1)) column-major
+        return (data.glob, data.offsets, np.asarray(data.static, dtype=float).reshape(-1), dyn, data.weights())
+
+    def _objective(self, data: StageData, level: int, J1: float, U: np.ndarray) -> float:
+        h, r = data.dt, data.regularisation
+        steer = h * float(np.sum(U[:, 1] ** 2))
+        acc = h * float(np.sum(U[:, 0] ** 2))
+        if level == 1:
+            return data.j1_scale * J1 + r * (data.j2_scale * steer + data.accel_scale * acc)
+        return data.j2_scale * steer + r * data.accel_scale * acc
+
+    def _control_weights(self, data: StageData, level: int) -> np.ndarray:
+        """(2,) weights (a, delta_s) of ``sum_k h (w_a a_k^2 + w_s delta_k^2)`` in the objective."""
+        r = data.regularisation
+        if level == 1:
+            return np.array([r * data.accel_scale, r * data.j2_scale]) * data.dt
+        return np.array([r * data.accel_scale, data.j2_scale]) * data.dt
+
+    def _point(self, ws: _Workspace, data: StageData, inputs: tuple[np.ndarray, ...], U: np.ndarray,
+               level: int, bound: float) -> _Point:
+        n, m = self.key.steps, self.key.substeps
+        xs, c, lat = ws.value(data.x0, U, *inputs)
+        X = xs.reshape(n + 1, NX).copy()
+        cc = c.copy()
+        latm = lat.reshape(n, m).copy()
+        j1 = float(np.sum(cc))
+        f = self._objective(data, level, j1, U)
+        viol = float(np.sum(np.maximum(np.abs(latm) - data.lateral_limit, 0.0)))
+        viol += float(np.sum(np.maximum(-X[1:, 3], 0.0)))
+        if level == 2:
+            viol += max(j1 / bound - 1.0, 0.0)
+        return _Point(U.copy(), X, cc, latm, j1, f, viol)
+
+    # ------------------------------------------------------------------ the method
+    def _linearise(self, ws: _Workspace, inputs: tuple[np.ndarray, ...], pt: _Point) -> _Lin:
+        """One call of the compiled stage derivatives, reshaped per stage."""
+        n, m = self.key.steps, self.key.substeps
+        nm1 = n * m + 1
+        a_m, p_m, _lat, jlat, _c, grad, hess_gn, hess_ex = ws.derivative(pt.X, pt.U, *inputs)
+        hess = hess_gn if self.hessian == "gn" else _psd(hess_ex.reshape(nm1, NPOSE, NPOSE))
+        A = a_m.reshape(n, NZ, NX).transpose(0, 2, 1)
+        P = p_m.reshape(n, NZ, NPOSE * m).transpose(0, 2, 1).reshape(n, m, NPOSE, NZ)
+        JL = jlat.reshape(n, NZ, m).transpose(0, 2, 1)
+        gr = grad.reshape(nm1, NPOSE)
+        he = hess.reshape(nm1, NPOSE, NPOSE)
+        hs = he[:-1].reshape(n, m, NPOSE, NPOSE)
+        H1 = np.matmul(P.transpose(0, 1, 3, 2), np.matmul(hs, P)).sum(axis=1)
+        g1 = np.einsum("kmai,kma->ki", P, gr[:-1].reshape(n, m, NPOSE))
+        return _Lin(A, H1, g1, he[-1].copy(), gr[-1].copy(), JL)
+
+    def _solve(self, data: StageData, controls0: np.ndarray, level: int, bound: float, max_iter: int,
+               deadline: float | None, warm: StageWarm | None, real_time: bool = False) -> StageSolution:
+        t0 = time.perf_counter()
+        n = self.key.steps
+        U0 = np.clip(np.asarray(controls0, dtype=float).reshape(n, NU), data.u_lower, data.u_upper)
+        inputs = self._inputs(data)
+        usable = warm is not None and warm.key == self.key and warm.level == level
+        mu = warm.mu if usable and warm is not None else MU_INIT
+        nu = warm.nu if usable and warm is not None else 1.0
+        lam_rows = warm.lam_rows.copy() if usable and warm is not None else np.zeros(self.n_rows)
+        lam_u = warm.lam_u.copy() if usable and warm is not None else np.zeros(self.n_u)
+        scale_u = 0.5 * (data.u_upper - data.u_lower)
+        scale_u = np.where(scale_u > 0, scale_u, 1.0)
+        dscale = 1.0 / scale_u**2  # LM metric: steps measured in half control ranges
+        wu = self._control_weights(data, level)
+        history: list[float] = []
+        status: Status = "best_effort"
+        message = ""
+        it = 0
+        kkt = math.inf
+        with self._checkout() as ws, _single_threaded_blas():
+            pt = self._point(ws, data, inputs, U0, level, bound)
+            history.append(pt.merit(nu))
+            while True:
+                if it >= max_iter:
+                    message = f"iteration limit ({max_iter}) reached"
+                    break
+                if deadline is not None and time.perf_counter() > deadline:
+                    message = f"deadline reached after {it} iterations"
+                    break
+                lin = self._linearise(ws, inputs, pt)
+                ws.qp.setup(lin, pt, data, level, bound, wu, float(lam_rows[-1]))
+                step: _Step | None = None
+                for _ in range(6):  # LM: grow mu until the QP solves
+                    step = ws.qp.solve(mu, dscale, relax=False)
+                    if not step.ok:
+                        step = ws.qp.solve(mu, dscale, relax=True)
+                    if step.ok:
+                        break
+                    mu = min(mu * 100.0, MU_MAX)
+                if step is None or not step.ok:
+                    message = f"QP failed after {it} iterations"
+                    break
+                it += 1
+                d = step.du
+                lam_rows, lam_u = step.lam_rows, step.lam_u
+                nu = max(nu, 1.1 * float(np.max(np.abs(lam_rows), initial=0.0)) + 1e-6)
+                quad = step.quad
+                pred = -quad + nu * pt.viol  # the QP's linearisation has no violation
+                fscale = 1.0 + abs(pt.f)
+                kkt = max(-quad / fscale, pt.viol)
+                if pt.viol <= TOL_VIOL and -quad <= TOL_PRED * fscale and not real_time:
+                    it -= 1  # this QP only certified the point
+                    status, message = "optimal", f"converged in {it} iterations"
+                    break
+                # line search on phi = f + nu * viol
+                phi0 = pt.merit(nu)
+                dphi = quad - nu * pt.viol
+                alpha = 1.0
+                accepted = None
+                for _ in range(MAX_BACKTRACK):
+                    trial = self._point(ws, data, inputs, np.clip(pt.U + alpha * d.reshape(n, NU),
+                                                                 data.u_lower, data.u_upper), level, bound)
+                    if trial.merit(nu) <= phi0 + ARMIJO * alpha * min(dphi, 0.0) or \
+                            (trial.merit(nu) < phi0 and alpha < 1.0):
+                        accepted = trial
+                        break
+                    alpha *= 0.5
+                if accepted is None:
+                    if pt.viol <= ACC_VIOL and -quad <= ACC_PRED * fscale:
+                        status, message = "acceptable", f"no further decrease after {it} iterations"
+                        break
+                    mu = min(mu * 16.0, MU_MAX)
+                    if mu >= MU_MAX:
+                        message = f"line search failed after {it} iterations"
+                        break
+                    continue
+                ared = phi0 - accepted.merit(nu)
+                ratio = ared / pred if pred > 0 else 0.0
+                if alpha == 1.0 and ratio > 0.5:
+                    mu = max(mu / 4.0, MU_MIN)
+                elif alpha < 0.5 or ratio < 0.1:
+                    mu = min(mu * 4.0, MU_MAX)
+                pt = accepted
+                history.append(pt.merit(nu))
+                if real_time:
+                    status, message = "best_effort", "one real-time iteration"
+                    break
+                if alpha == 1.0 and 0.5 <= ratio <= 2.0 and -quad <= FINAL_PRED * fscale and pt.viol <= TOL_VIOL:
+                    # a full step the model predicted well and that was already tiny: the next one
+                    # (superlinear tail) would only certify the point, so save its QP
+                    kkt = max(-quad / fscale, pt.viol)
+                    status, message = "optimal", f"converged in {it} iterations"
+                    break
+        if status == "best_effort" and not real_time and pt.viol <= ACC_VIOL and kkt <= ACC_PRED:
+            status = "acceptable"
+        if pt.viol > ACC_VIOL and status != "optimal":
+            status = "failed" if pt.viol > 1e-2 else status
+            message += f"; path rows violated by {pt.viol:.3g}"
+        warm_out = StageWarm(self.key, level, pt.U.copy(), lam_rows, lam_u, mu, nu)
+        return StageSolution(
+            status=status, message=message, controls=pt.U.copy(), states=pt.X.copy(), J1=pt.J1,
+            J2=data.dt * float(np.sum(pt.U[:, 1] ** 2)), iterations=it, seconds=time.perf_counter() - t0,
+            warm=warm_out, kkt=kkt, merit=pt.merit(nu), history=history,
+        )
+
+
+# --------------------------------------------------------------------------- the QP of one iteration
+
+_BIG = 1e20
+
+
+def _relaxed(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of an inconsistent linearisation relaxed to ask only half of each violation to go."""
+    return np.minimum(lo, np.where(lo > 0, 0.5 * lo, lo)), np.maximum(hi, np.where(hi < 0, 0.5 * hi, hi))
+
+
+def _speed_rows(pt: _Point, data: StageData) -> np.ndarray:
+    """Stages k = 1..N whose ``v_k >= 0`` a control step can reach (v is linear in the accelerations)."""
+    n = pt.U.shape[0]
+    t_k = data.dt * np.arange(1, n + 1)
+    return np.asarray(pt.X[1:, 3] - (data.u_upper[0] - data.u_lower[0]) * t_k <= 0.0)
+
+
+class _CondensedQP:
+    """The same QP condensed onto the 2N controls (``G_{k+1} = A^x_k G_k + A^u_k E_k``) and solved by
+    DAQP, a dense dual active-set method.
+
+    (qpOASES through CasADi, dense, reported failure on these QPs from the first iteration on.
+    CasADi's HPIPM interface on the multiple-shooting form of the same QP, with the accumulated-J1
+    state, solved the first QP but returned points violating its own bounds from the second on, at
+    tens of ms a solve; condensing is also the cheaper choice at nx = 5, nu = 2, N = 36.)"""
+
+    def __init__(self, key: ProblemKey, solver: str = "daqp") -> None:
+        n, m = key.steps, key.substeps
+        self.n, self.m = n, m
+        self.n_u = NU * n
+        self.n_rows = n * m + n + 1
+        sp_h = ca.Sparsity.dense(self.n_u, self.n_u)
+        sp_a = ca.Sparsity.dense(self.n_rows, self.n_u)
+        opts: dict[str, Any] = {"error_on_fail": False, "daqp": {"primal_tol": 1e-9}}
+        self.solver = ca.conic("stage_qp_dense", solver, {"h": sp_h, "a": sp_a}, opts)
+        self.call = _Call(self.solver)
+
+    def setup(self, lin: _Lin, pt: _Point, data: StageData, level: int, bound: float, wu: np.ndarray,
+              lam_j1: float) -> None:
+        n, m, nu_ = self.n, self.m, self.n_u
+        Gx = np.zeros((n + 1, NX, nu_))
+        Gz = np.zeros((n, NZ, nu_))
+        for k in range(n):
+            Gz[k, :NX] = Gx[k]
+            Gz[k, NX, NU * k] = 1.0
+            Gz[k, NX + 1, NU * k + 1] = 1.0
+            Gx[k + 1] = lin.A[k, :, :NX] @ Gx[k]
+            Gx[k + 1, :, NU * k: NU * k + NU] += lin.A[k, :, NX:]
+        g1 = np.einsum("kin,ki->n", Gz, lin.g1) + Gx[n, :NPOSE].T @ lin.gN
+        W = np.matmul(lin.H1, Gz)
+        H1 = Gz.reshape(n * NZ, nu_).T @ W.reshape(n * NZ, nu_) + Gx[n, :NPOSE].T @ lin.HN @ Gx[n, :NPOSE]
+        ucol = pt.U.reshape(-1)
+        wdiag = np.tile(wu, n)
+        if level == 1:
+            g = data.j1_scale * g1 + 2.0 * wdiag * ucol
+            H = data.j1_scale * H1 + np.diag(2.0 * wdiag)
+        else:
+            g = 2.0 * wdiag * ucol
+            H = np.diag(2.0 * wdiag) + max(lam_j1, 0.0) * H1 / bound
+        C = np.zeros((self.n_rows, nu_))
+        lo = np.full(self.n_rows, -np.inf)
+        hi = np.full(self.n_rows, np.inf)
+        nlat = n * m
+        if math.isfinite(data.lateral_limit):
+            C[:nlat] = np.matmul(lin.JL, Gz).reshape(nlat, nu_)
+            lat_v = pt.lat.reshape(-1)
+            lo[:nlat] = -data.lateral_limit - lat_v
+            hi[:nlat] = data.lateral_limit - lat_v
+        reach = _speed_rows(pt, data)
+        rows = nlat + np.flatnonzero(reach)
+        C[rows] = Gx[1:, 3][reach]
+        lo[rows] = -pt.X[1:, 3][reach]
+        if level == 2:
+            C[-1] = g1 / bound
+            hi[-1] = 1.0 - pt.J1 / bound
+        self.Hm, self.gv, self.C, self.lo, self.hi = H, g, C, lo, hi
+        self.lbx = np.tile(data.u_lower, n) - ucol
+        self.ubx = np.tile(data.u_upper, n) - ucol
+
+    def solve(self, mu: float, dscale: np.ndarray, relax: bool) -> _Step:
+        lo, hi = (self.lo, self.hi) if not relax else _relaxed(self.lo, self.hi)
+        H = self.Hm + np.diag(mu * np.tile(dscale, self.n))
+        rn = np.linalg.norm(self.C, axis=1)
+        rn = np.where(rn > 1e-12, rn, 1.0)  # rows normalised: the QP's tolerances act on distances
+        out = self.call(H.reshape(-1, order="F"), self.gv, (self.C / rn[:, None]).reshape(-1, order="F"),
+                        np.clip(lo / rn, -_BIG, _BIG), np.clip(hi / rn, -_BIG, _BIG), self.lbx, self.ubx,
+                        None, None, None)
+        d = out[0].copy()
+        r = self.C @ d
+        tol = 1e-6
+        ok = self.call.succeeded() and bool(np.all(np.isfinite(d))) and bool(np.all(r >= lo - tol * rn)) and \
+            bool(np.all(r <= hi + tol * rn)) and bool(np.all(d >= self.lbx - tol)) and \
+            bool(np.all(d <= self.ubx + tol))
+        quad = float(self.gv @ d + 0.5 * d @ (self.Hm @ d))
+        return _Step(d, out[2] / rn, out[3].copy(), ok, quad)
+
+
+# --------------------------------------------------------------------------- IPOPT on the same NLP
+
+
+@dataclass(frozen=True)
+class ReferenceSolution:
+    """IPOPT's answer on the multiple-shooting form of the same NLP: controls (N, 2), states
+    (N + 1, 5) re-simulated from them, J1 and J2 as in :class:`StageSolution`, IPOPT's status."""
+
+    status: str
+    controls: np.ndarray
+    states: np.ndarray
+    J1: float
+    J2: float
+    iterations: int
+    seconds: float
+
+
+class IpoptReference:
+    """The same two-level NLP as :class:`StageProblem`, in multiple-shooting form with exact
+    Hessians (SX, expanded), solved by IPOPT: the reference a test and the benchmark compare with.
+
+    Variables ``(x_0, u_0, x_1, ..., x_N)``; rows: the gaps ``x_{k+1} - F(x_k, u_k)`` (5 per stage),
+    the M lateral rows per stage, the scaled J1 row ``J1 / bound``; bounds: ``x_0`` fixed (14),
+    ``v_k >= 0``, the control bounds (13).  The stage map, the residuals of eq. (6) and the
+    quadrature of eq. (12) are the functions of :mod:`planner.stage_kernel`.
+    """
+
+    def __init__(self, key: ProblemKey, ipopt: dict[str, Any] | None = None) -> None:
+        self.key = key
+        n, m = key.steps, key.substeps
+        nm1 = n * m + 1
+        d0, _ = dynamics_functions(m)
+        s0, _ = sample_function(key)
+        s = key.n_slots
+        x0 = ca.SX.sym("x0", NX)
+        glob = ca.SX.sym("glob", NGLOB)
+        offs = ca.SX.sym("offs", key.n_points)
+        static = ca.SX.sym("static", SLOT_STATIC * s)
+        dyn = ca.SX.sym("dyn", SLOT_DYNAMIC * s, nm1)
+        wq = ca.SX.sym("w", nm1)
+        wts = ca.SX.sym("wts", 4)  # J1 weight, a weight, delta_s weight (each times h), 1 / bound
+        xs = [ca.SX.sym(f"x{k}", NX) for k in range(n + 1)]
+        us = [ca.SX.sym(f"u{k}", NU) for k in range(n)]
+        wvars: list[Any] = []
+        gaps: list[Any] = []
+        j1: Any = 0
+        ctl: Any = 0
+        for k in range(n):
+            xn, poses, lat = d0(xs[k], us[k], glob)
+            for i in range(m):
+                j = k * m + i
+                j1 = j1 + s0(poses[:, i], offs, static, dyn[:, j], wq[j])
+            wvars += [xs[k], us[k]]
+            gaps += [xs[k + 1] - xn, lat]
+            ctl = ctl + wts[1] * us[k][0] ** 2 + wts[2] * us[k][1] ** 2
+        j1 = j1 + s0(xs[n][:NPOSE], offs, static, dyn[:, nm1 - 1], wq[nm1 - 1])
+        wvars.append(xs[n])
+        p = ca.vertcat(x0, glob, offs, static, ca.vec(dyn), wq, wts)
+        nlp = {"x": ca.vertcat(*wvars), "p": p, "f": wts[0] * j1 + ctl, "g": ca.vertcat(*gaps, wts[3] * j1)}
+        opts = {**IPOPT_DEFAULTS, "tol": 1e-9, "constr_viol_tol": 1e-9, "max_iter": 500, **(ipopt or {})}
+        self._solver = ca.nlpsol("stage_reference", "ipopt", nlp, {"print_time": False, "error_on_fail": False,
+                                                                    "ipopt": opts})
+        self._lock = threading.Lock()
+
+    def solve(self, prob: StageProblem, data: StageData, controls0: np.ndarray, level: int = 1,
+              j1_bound: float = math.inf) -> ReferenceSolution:
+        """IPOPT from the roll-out of ``controls0`` (N, 2); ``prob`` re-simulates and evaluates J1."""
+        t0 = time.perf_counter()
+        key = self.key
+        n, m = key.steps, key.substeps
+        u0 = np.clip(np.asarray(controls0, dtype=float).reshape(n, NU), data.u_lower, data.u_upper)
+        inputs = prob._inputs(data)
+        with prob._checkout() as ws:
+            start = prob._point(ws, data, inputs, u0, level, j1_bound)
+        wu = prob._control_weights(data, level)
+        wf = data.j1_scale if level == 1 else 0.0
+        gscale = 1.0 / j1_bound if level == 2 else 0.0
+        p = np.concatenate([data.x0, data.glob, data.offsets, np.asarray(data.static).reshape(-1),
+                            np.ascontiguousarray(data.dynamic).reshape(-1), data.weights(),
+                            [wf, wu[0], wu[1], gscale]])
+        nz = NX + NU
+        w0 = np.concatenate([np.concatenate([start.X[k], u0[k]]) for k in range(n)] + [start.X[n]])
+        lbw = np.full(w0.size, -np.inf)
+        ubw = np.full(w0.size, np.inf)
+        for k in range(n + 1):
+            lbw[k * nz + 3] = 0.0
+            if k < n:
+                lbw[k * nz + NX: k * nz + nz] = data.u_lower
+                ubw[k * nz + NX: k * nz + nz] = data.u_upper
+        lbw[:NX] = ubw[:NX] = data.x0
+        lat = data.lateral_limit if math.isfinite(data.lateral_limit) else np.inf
+        lbg = np.concatenate([np.concatenate([np.zeros(NX), np.full(m, -lat)]) for _ in range(n)] + [[-np.inf]])
+        ubg = np.concatenate([np.concatenate([np.zeros(NX), np.full(m, lat)]) for _ in range(n)] +
+                             [[1.0 if level == 2 else np.inf]])
+        with self._lock:  # one nlpsol must not run in two threads at once
+            res = self._solver(x0=w0, p=p, lbx=lbw, ubx=ubw, lbg=lbg, ubg=ubg)
+            stats = self._solver.stats()
+        w = np.asarray(res["x"]).reshape(-1)
+        controls = np.array([w[k * nz + NX: k * nz + nz] for k in range(n)])
+        with prob._checkout() as ws:
+            pt = prob._point(ws, data, inputs, controls, level, j1_bound)
+        return ReferenceSolution(str(stats.get("return_status")), controls, pt.X, pt.J1,
+                                 data.dt * float(np.sum(controls[:, 1] ** 2)), int(stats.get("iter_count", -1)),
+                                 time.perf_counter() - t0)
