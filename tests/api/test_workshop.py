@@ -171,7 +171,8 @@ def test_a_plan_alone_gets_every_core_and_two_at_once_share_them() -> None:
 
 
 def test_a_solver_that_raises_gives_a_failed_plan_and_the_pool_keeps_its_workers() -> None:
-    broken = PlannerOptions(time_budget_s=120.0, ipopt={"max_iter": "many"})  # IPOPT refuses it in the worker
+    # IPOPT refuses the option inside the worker thread
+    broken = PlannerOptions(time_budget_s=120.0, local_solver="ipopt", ipopt={"max_iter": "many"})
     pool = SolvePool(workers=2, queue_limit=4, options=broken, cache_ttl_s=0)
     try:
         results = [pool.submit(parse_scenario(street(y=1.0 + 0.1 * i))).result() for i in range(3)]
@@ -182,14 +183,15 @@ def test_a_solver_that_raises_gives_a_failed_plan_and_the_pool_keeps_its_workers
         assert stats.workers == 2 and stats.running == 0 and stats.queued == 0
         pool.options = PlannerOptions(time_budget_s=120.0)  # the same workers plan again
         ok = [pool.submit(parse_scenario(street(y=1.0 + 0.1 * i))) for i in range(4)]
-        assert all(f.result().status in ("optimal", "acceptable") for f in ok)
+        assert all(f.result().status != "failed" for f in ok)
     finally:
         pool.shutdown()
 
 
 async def test_a_solver_error_over_http_is_a_failed_200(tmp_path: Path) -> None:
     async with Client(make_settings(tmp_path)) as c:
-        c._transport.app.state.pool.options = PlannerOptions(ipopt={"max_iter": "many"})  # type: ignore[attr-defined]
+        broken = PlannerOptions(local_solver="ipopt", ipopt={"max_iter": "many"})
+        c._transport.app.state.pool.options = broken  # type: ignore[attr-defined]
         answers = await asyncio.gather(*(c.post("/api/plan", json=street(y=0.2 * i)) for i in range(3)))
         assert [a.status_code for a in answers] == [200, 200, 200]
         assert all(a.json()["status"] == "failed" and "solver raised" in a.json()["message"] for a in answers)
