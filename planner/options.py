@@ -42,6 +42,8 @@ class PlannerOptions:
     """method "multistart": iterations a cold start may take in the first phase of the search."""
     refine_best: int = 2
     """method "multistart": this many of the best distinct unfinished starts are solved to convergence."""
+    level2_iterations: int = 40
+    """Iterations of level 2 on the stage solver; past them IPOPT on the node grid finishes it."""
     follow_iterations: int = 5
     """:func:`planner.follow`: iterations of the single warm local solve of a live drag."""
     sample_spacing: float = 0.35

@@ -64,6 +64,13 @@ class _Run:
     t_start: float
     deadline: float
     build_s: float
+    cache: ProblemCache
+
+    def fallback(self) -> LocalSolver | None:
+        """IPOPT on the node grid, where the default solver is another one (else ``None``)."""
+        if isinstance(self.solver, NodeSolver):
+            return None
+        return NodeSolver(self.cache.get(self.tr.key, self.options), self.tr, self.options)
 
     def remaining(self) -> float:
         return self.deadline - time.perf_counter()
@@ -102,7 +109,7 @@ def _begin(scenario: Scenario, options: PlannerOptions, cache: ProblemCache) -> 
     else:
         solver = NodeSolver(cache.get(tr.key, options), tr, options)
     build_s = time.perf_counter() - t_build  # building is a one-time cost, not the plan's
-    return _Run(scenario, options, tr, solver, t_start, t_start + options.time_budget_s + build_s, build_s)
+    return _Run(scenario, options, tr, solver, t_start, t_start + options.time_budget_s + build_s, build_s, cache)
 
 
 # --------------------------------------------------------------------------- 2. level-1 starts
@@ -307,16 +314,28 @@ def _level2(run: _Run, best: LocalSolution, bound: float, previous: PlanResult |
             max_iter: int | None = None) -> _Level2:
     """OCP2: minimise J2 of eq. (15) subject to eq. (16), ``J1 <= bound``, from the best level-1 path.
 
-    When the previous plan's level 1 took the same path (within 0.5 m), its level-2 point is the
-    better start.  A level-1 point that was kept without a solve has no dual point: level 2 then
-    starts cold.
+    When the previous plan's level 1 took the same path (within 0.5 m) and its level-2 path keeps
+    the new bound, its level-2 point is the better start.  A level-1 point that was kept without a solve has no dual point: level 2 then
+    starts cold.  A full plan's level 2 that the default solver does not finish within its
+    iterations is finished by IPOPT on the node grid (:meth:`_Run.fallback`).
     """
     start = Start("level 2", best.controls, best.warm, "warm" if best.iterations > 0 else "cold")
     prev2 = previous.warm_level2 if previous is not None else None
     if (previous is not None and prev2 is not None and prev2.key == run.solver.key
-            and _same_path(previous.level1.states, best.states, 0.5)):
+            and _same_path(previous.level1.states, best.states, 0.5)
+            and run.solver.j1(previous.level2.controls) <= bound):  # a feasible start of OCP2 only
         start = Start("level 2", previous.level2.controls, prev2, "warm")
-    sol = run.solve(start, max_iter, level=2, bound=bound)
+    full = max_iter is None  # a full plan (not a follow step)
+    can_fall_back = full and not isinstance(run.solver, NodeSolver)
+    sol = run.solve(start, run.options.level2_iterations if can_fall_back else max_iter, level=2, bound=bound)
+    fallback = run.fallback() if sol is not None and sol.capped and can_fall_back else None
+    if fallback is not None and sol is not None and run.remaining() > 0.01:
+        # a J1 bound at the absolute floor (J1* = 0: no contact) is nearly degenerate for the
+        # Gauss-Newton SQP (J1 is flat, then steep at the edge of the fuzzy band); IPOPT's barrier
+        # copes, so it finishes what the SQP began
+        again = fallback.solve(2, sol.controls, None, run.deadline, None, "cold", bound)
+        sol = dataclasses.replace(again, iterations=sol.iterations + again.iterations,
+                                  message=f"{again.message} (IPOPT after {sol.iterations} SQP iterations)")
     if sol is None:
         return _Level2(best, "best_effort", "time budget spent before level 2, the level-1 path is used", None)
     if sol.J1 <= bound * (1 + 1e-4) and sol.feasible:

@@ -47,8 +47,10 @@ class StageSolver:
             sol = self.prob.level1(self.data, controls, max_iter=cap, deadline=deadline, warm=start)
         else:
             sol = self.prob.level2(self.data, controls, bound, max_iter=cap, deadline=deadline, warm=start)
-        capped = max_iter is not None and sol.iterations >= max_iter and sol.status == "best_effort"
-        message = f"stopped after {sol.iterations} iterations: not among the best starts" if capped else sol.message
+        capped = sol.iterations >= cap and sol.status == "best_effort"
+        message = sol.message
+        if capped and max_iter is not None and level == 1:
+            message = f"stopped after {sol.iterations} iterations: not among the best starts"
         feasible = sol.status != "failed" and self.prob.evaluate(self.data, sol.controls).lateral_excess <= LATERAL_TOL
         return LocalSolution(sol.status, message, sol.controls, sol.states, sol.J1, sol.iterations, sol.seconds,
                              capped, WarmStart(self.key, sol.warm), feasible)
