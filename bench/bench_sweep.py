@@ -33,6 +33,13 @@ def spec(n: int, warm: str) -> dict[str, object]:
             "warm_start": warm}
 
 
+def tick(label: str):  # type: ignore[no-untyped-def]
+    def progress(p, rec):  # type: ignore[no-untyped-def]
+        if rec is not None and (p.done % 10 == 0 or p.done == p.total):
+            print(f"  {label}: {p.done}/{p.total} cells, {p.rate:.2f} cells/s", file=sys.stderr, flush=True)
+    return progress
+
+
 def summary(res: SweepResult) -> dict[str, object]:
     s = res.summary()
     return {k: s[k] for k in ("planned", "wall_s", "cells_per_s", "status", "failed_checks", "warm_cells",
@@ -56,7 +63,7 @@ def main() -> int:
     with LocalExecutor(args.workers) as ex:
         run_sweep(sc, {"axes": [{"path": "epsilon", "values": [1e-4, 1e-3]}]}, ex, opts)  # start + compile once
         t = time.perf_counter()
-        local = run_sweep(sc, spec(args.n, args.warm), ex, opts)
+        local = run_sweep(sc, spec(args.n, args.warm), ex, opts, progress=tick("local"))
         out["local"] = {"workers": args.workers, "wall_s": time.perf_counter() - t, **summary(local)}
         print("local", out["local"], flush=True)
     cells = sorted(local.cells)
@@ -83,7 +90,7 @@ def main() -> int:
                 run_sweep(sc, {"axes": [{"path": "epsilon", "values": [1e-4] * n_workers * 2}]}, ex2, opts,
                           block_size=1)  # every worker imports and compiles once
                 t = time.perf_counter()
-                res = run_sweep(sc, spec(args.n, args.warm), ex2, opts)
+                res = run_sweep(sc, spec(args.n, args.warm), ex2, opts, progress=tick(f"dask {n_workers}"))
                 dask[f"{n_workers}_workers"] = {"wall_s": time.perf_counter() - t, **summary(res)}
                 print("dask", n_workers, dask[f"{n_workers}_workers"], flush=True)
         w1 = dask["1_workers"]["wall_s"]  # type: ignore[index]
