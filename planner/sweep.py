@@ -416,6 +416,9 @@ class CellRecord:
     path_y: list[float]
     attempt: int = 1
     worker: str = ""
+    problem: str = ""
+    """The compiled problem the cell was planned on (sub-steps and obstacle slots): equal across a grid
+    whose cells can warm-start one another."""
     cold_retry: bool = False
     """The warm start did not converge, so the cell was also planned cold (the better plan is kept)."""
 
@@ -511,6 +514,7 @@ def plan_cell(
         res, warm = plan(sc, options=opts), False
     rec = cell_record(sc, res, index, values, warm, attempt, worker)
     rec.cold_retry = retried
+    rec.problem = json.dumps({k: res.info.get(k) for k in ("substeps", "slots")}, sort_keys=True)
     return rec, res
 
 
@@ -644,7 +648,7 @@ class SweepResult:
                 put(f"share.{oid}", r.shares.get(oid, 0.0))
                 put(f"peak_cs.{oid}", r.peak_cs.get(oid, 0.0))
                 put(f"clearance.{oid}", r.clearance.get(oid, math.nan))
-            for name in ("warm", "cold_retry", "seconds", "build_s", "iterations", "attempt", "worker"):
+            for name in ("warm", "cold_retry", "problem", "seconds", "build_s", "iterations", "attempt", "worker"):
                 put(name, getattr(r, name))
             put("checks_ok", r.ok)
             put("problems", "; ".join(r.problems))

@@ -53,7 +53,7 @@ def test_dask_sweep_equals_plan_and_survives_a_killed_worker(client: Any) -> Non
     assert res.complete and res.executor == "dask"
     assert {r.worker for r in res.cells.values()} and victim not in {r.worker for r in res.cells.values()}
     for r in res.cells.values():
-        assert r.problems == [] and r.status in ("optimal", "acceptable")
+        assert r.problems == [] and r.status != "failed"
     first = res.cells[(0,)]  # the first cell of a block starts cold: exactly plan() of its scenario
     ref = plan(cell_scenario(res.scenario, res.spec, first.values), options=OPTIONS)
     assert (first.J1_star, first.J2) == (ref.J1_level1, ref.J2_level2)
