@@ -139,7 +139,7 @@ def test_every_cell_is_planned_and_passes_the_consistency_checks(swept: tuple[Sw
     assert [p.done for p in seen] == list(range(1, 7)) and seen[-1].total == 6
     for r in res.cells.values():
         # best_effort is a legitimate answer (e.g. level 2 at its iteration cap keeps its last feasible point)
-        assert r.status != "failed", r.message
+        assert r.status in ("optimal", "acceptable"), r.message
         assert r.problems == [], (r.index, r.problems)
         assert set(r.shares) == {"ped", "car"} and sum(r.shares.values()) == pytest.approx(1.0)
         assert r.dominant in ("ped", "car") and r.manoeuvre

@@ -124,7 +124,7 @@ async def test_database_down_is_503_health_says_so_and_the_service_recovers(tmp_
 
 # ------------------------------------------------------------------ severity kernels
 
-PLANNED = ("optimal", "acceptable", "best_effort")  # a plan came out (not "failed"); its quality is not the point here
+PLANNED = ("optimal", "acceptable")  # a converged plan came out
 PLAN_SCRIPT = """
 import json, logging, sys
 logging.basicConfig(level=logging.WARNING, stream=sys.stderr)

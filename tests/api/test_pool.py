@@ -97,7 +97,7 @@ def test_queue_limit_answers_poolfull_at_once_then_recovers() -> None:
         assert (stats.running, stats.queued) == (2, 3)
         slow.release.set()
         done, _ = wait(futures, timeout=60)
-        assert len(done) == 5 and all(f.result().status != "failed" for f in futures)
+        assert len(done) == 5 and all(f.result().status in ("optimal", "acceptable") for f in futures)
         assert pool.submit(sc(9.0)).result(60) is not None  # room again
     finally:
         slow.release.set()

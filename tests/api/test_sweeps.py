@@ -74,7 +74,7 @@ async def test_a_sweep_job_runs_and_gives_its_table_and_files(tmp_path: Path) ->
         assert got["state"] == "done" and got["progress"]["done"] == 2 and got["shape"] == [2]
         assert [row["values"] for row in got["table"]] == [[0.0], [0.5]]
         for row in got["table"]:
-            assert row["status"] != "failed" and row["problems"] == [] and row["manoeuvre"]
+            assert row["status"] in ("optimal", "acceptable") and row["problems"] == [] and row["manoeuvre"]
             assert "path_x" not in row
         assert got["summary"]["planned"] == 2
         links = got["links"]

@@ -183,7 +183,7 @@ def test_a_solver_that_raises_gives_a_failed_plan_and_the_pool_keeps_its_workers
         assert stats.workers == 2 and stats.running == 0 and stats.queued == 0
         pool.options = PlannerOptions(time_budget_s=120.0)  # the same workers plan again
         ok = [pool.submit(parse_scenario(street(y=1.0 + 0.1 * i))) for i in range(4)]
-        assert all(f.result().status != "failed" for f in ok)
+        assert all(f.result().status in ("optimal", "acceptable") for f in ok)
     finally:
         pool.shutdown()
 
