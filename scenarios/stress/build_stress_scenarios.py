@@ -139,21 +139,22 @@ def _mirror(data: dict[str, Any]) -> dict[str, Any]:
 
 def gap_chicane() -> dict[str, Any]:
     """Paper-literal.  A broken-down car blocks the ego's lane (x 13.75..18.25); a car stands
-    double-parked in the oncoming lane further on (x 31.75..36.25); waiting pedestrians at a bus stop
-    line the left curb and parked cars the right.  The only free way is a chicane: left around the
-    first car, then back into the ego's lane before the second."""
+    double-parked in the oncoming lane further on (x 29.75..34.25, reached even when braking);
+    waiting pedestrians at a bus stop line the left curb (x 10..40) and parked cars the right.  The
+    only free way is a chicane: left around the first car, then back into the ego's lane before the
+    second."""
     obstacles = [
         _car("broken_down", 16.0, -1.75),
-        _car("double_parked", 34.0, 1.75, WEST),
+        _car("double_parked", 32.0, 1.75, WEST),
         _obs("bus_stop", "bus_station", 20.0, 5.5, 0.0, shape="rectangle", length=4.0, width=1.5),
-        *[_ped(f"waiting_{i}", x, 4.0) for i, x in enumerate((10.0, 13.0, 16.0, 19.0, 22.0, 25.0))],
+        *[_ped(f"waiting_{i}", 10.0 + 3.0 * i, 4.0) for i in range(11)],  # x = 10 .. 40
         *_parked_row("parked", 2.0, 50.0),
     ]
     return _scenario(
         "Stress: chicane between two stopped cars (paper-literal)",
         "A single gap threaded by a sharp, well-timed steering profile: left around a broken-down car in the "
         "ego's lane (x 13.75..18.25), back right before a car double-parked in the oncoming lane (x "
-        "31.75..36.25); pedestrians waiting at a bus stop on the left curb, parked cars on the right. Point "
+        "29.75..34.25); pedestrians waiting at a bus stop on the left curb, parked cars on the right. Point "
         "footprint, steering within +-0.2 rad, no lateral-acceleration limit, |a| <= 1 m/s^2.",
         EGO_LITERAL, obstacles)
 

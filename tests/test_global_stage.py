@@ -1,0 +1,170 @@
+"""The global stage (planner.global_stage): feasible profiles, a faithful J1, classes, the gaps."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner import Scenario, load_scenario
+from planner.evaluate import fine_j1, footprint_of, relevant_obstacles
+from planner.global_stage import (
+    GlobalStageOptions,
+    GlobalStageResult,
+    evaluate_profiles,
+    global_stage,
+    quadrature_substeps,
+    segment_bounds,
+)
+from planner.vehicle import lateral_acceleration, simulate
+from tests.conftest import SCENARIOS, street
+
+STRESS = SCENARIOS / "stress"
+
+
+def random_profiles(scenario: Scenario, count: int, seed: int) -> np.ndarray:
+    """(count, N, 2) random feasible controls: a random constant acceleration within eq. (13) and a
+    steering command interpolated through 7 random knots within the admissible range (the lateral
+    limit at the profile's largest speed), so profiles range from gentle to sharp."""
+    ego, n = scenario.ego, scenario.horizon.steps
+    rng = np.random.default_rng(seed)
+    out = np.empty((count, n, 2))
+    t = (np.arange(n) + 0.5) / n
+    knots = np.linspace(0.0, 1.0, 7)
+    for p in range(count):
+        a = rng.uniform(*ego.accel_limits)
+        v = np.maximum(ego.speed + a * scenario.horizon.duration * t, 0.0)
+        accel = np.where(v > 0.0, a, 0.0)
+        lo, hi = ego.steering_limits
+        if ego.lateral_accel_limit is not None:
+            cap = math.atan(ego.lateral_accel_limit * ego.wheelbase / max(float(v.max()), 1e-3) ** 2) * 0.99
+            lo, hi = max(lo, -cap), min(hi, cap)
+        out[p, :, 0] = accel
+        out[p, :, 1] = np.interp(t, knots, rng.uniform(lo, hi, size=knots.size))
+    return out
+
+
+def _stress_files() -> list[Path]:
+    return sorted(STRESS.glob("*.json"))
+
+
+@pytest.fixture(scope="module")
+def stage_results() -> dict[str, tuple[Scenario, GlobalStageResult]]:
+    out = {}
+    for path in _stress_files():
+        if path.name == "reference.json":
+            continue
+        sc = load_scenario(path)
+        out[path.stem] = (sc, global_stage(sc))
+    return out
+
+
+def _check_feasible(sc: Scenario, controls: np.ndarray) -> None:
+    ego = sc.ego
+    assert np.all(controls[..., 0] >= ego.accel_limits[0] - 1e-12)
+    assert np.all(controls[..., 0] <= ego.accel_limits[1] + 1e-12)
+    assert np.all(controls[..., 1] >= ego.steering_limits[0] - 1e-12)
+    assert np.all(controls[..., 1] <= ego.steering_limits[1] + 1e-12)
+
+
+def test_every_profile_respects_the_bounds_and_the_lateral_limit() -> None:
+    sc = street([{"id": "car", "kind": "car", "position": [20.0, 0.0]}], accel_limits=(-4.0, 1.0))
+    res = global_stage(sc, GlobalStageOptions(keep_per_class=1000, max_classes=1000, min_separation=0.0))
+    assert res.best
+    for p in res.best:
+        _check_feasible(sc, p.controls)
+        ego = sc.ego
+        xs = simulate(np.array([*ego.position, ego.heading, ego.speed, ego.steering]), p.controls,
+                      sc.horizon.dt, ego.wheelbase, ego.steering_lag, substeps=8)
+        assert np.max(np.abs(xs[:, :2] - p.states[:, :2])) < 0.01  # states follow the controls
+        assert np.all(xs[:, 3] >= -1e-9)  # no reversing
+        lat = lateral_acceleration(xs[:, 3], xs[:, 4], ego.wheelbase)
+        assert np.max(np.abs(lat)) <= ego.lateral_accel_limit + 1e-6  # type: ignore[operator]
+
+
+def test_profile_counts_and_result_shape(stage_results: dict[str, tuple[Scenario, GlobalStageResult]]) -> None:
+    sc, res = stage_results["gap_chicane"]
+    assert res.profiles_evaluated >= 1000
+    assert res.nodes >= 5000  # partial paths of the dynamic programming over the steering grid
+    assert res.seconds > 0.0
+    j1 = [p.J1 for p in res.best]
+    assert j1 == sorted(j1)
+    per_class: dict[object, int] = {}
+    for p in res.best:
+        assert p.controls.shape == (sc.horizon.steps, 2)
+        assert p.states.shape == (sc.horizon.steps + 1, 5)
+        per_class[p.manoeuvre] = per_class.get(p.manoeuvre, 0) + 1
+    assert max(per_class.values()) <= GlobalStageOptions().keep_per_class
+    assert len(per_class) <= GlobalStageOptions().max_classes
+
+
+@pytest.mark.parametrize("name", ["scenario1.json", "scenario2_child.json", "stress/dense_60.json",
+                                  "stress/crossing_groups.json", "stress/gap_chicane.json"])
+def test_the_stage_quadrature_agrees_with_the_fine_one(name: str) -> None:
+    """The stage's J1 of a profile is a faithful quadrature of eq. (12): within 2 % of ``fine_j1``."""
+    sc = load_scenario(SCENARIOS / name)
+    obstacles = relevant_obstacles(sc, footprint_of(sc.ego))
+    opts = GlobalStageOptions()
+    m = quadrature_substeps(sc, obstacles, opts)
+    controls = random_profiles(sc, 24, seed=7)
+    ev = evaluate_profiles(sc, controls, m, obstacles, segment_bounds(sc.horizon.steps, opts.segments))
+    fine = np.array([fine_j1(sc, u) for u in controls])
+    scale = max(float(fine.max()), 1.0)
+    assert np.all(np.abs(ev.j1 - fine) <= 0.02 * fine + 1e-6 * scale)
+    assert np.count_nonzero(fine > 1e-3 * scale) >= 5  # the check is not vacuous: most profiles collide
+
+
+def test_far_obstacles_change_nothing() -> None:
+    """Pruning: obstacles far from every path add nothing and are never evaluated wrongly."""
+    car = {"id": "car", "kind": "car", "position": [20.0, 0.0]}
+    far = [{"id": f"far_{i}", "kind": "pedestrian", "position": [15.0 + 3 * i, 60.0]} for i in range(10)]
+    a, b = street([car]), street([car, *far])
+    ra, rb = global_stage(a), global_stage(b)
+    assert [p.J1 for p in ra.best] == pytest.approx([p.J1 for p in rb.best], rel=1e-12)
+
+
+def test_the_stage_is_never_beaten_by_random_profiles(
+    stage_results: dict[str, tuple[Scenario, GlobalStageResult]],
+) -> None:
+    """On every stress scenario, the stage's best profile (re-evaluated with the fine quadrature) is no
+    worse than the best of 200 random feasible profiles; its own J1 of that profile is faithful."""
+    for name, (sc, res) in stage_results.items():
+        best = res.best[0]
+        best_fine = fine_j1(sc, best.controls, per_interval=5)
+        scale = sc.severity_value(max(sc.obstacles, key=sc.severity_value)) ** 2 * sc.ego.speed**2 * sc.horizon.dt
+        # J1 values below 1e-3 of one interval of full contact are noise for the comparison: a timed
+        # trajectory moves piecewise linearly, and the jumps of its velocity make every quadrature
+        # converge at first order there (fine_j1 itself moves by 2 % from 10 to 40 points per interval)
+        assert best.J1 == pytest.approx(best_fine, rel=0.02, abs=1e-3 * scale), name
+        random_j1 = [fine_j1(sc, u, per_interval=5) for u in random_profiles(sc, 200, seed=11)]
+        assert best_fine <= min(random_j1) + 1e-3 * scale, (name, best_fine, min(random_j1))
+
+
+GAPS = {
+    # scenario: (predicate on the sides of the gap class, what it means)
+    "gap_chicane": (lambda s: s.get("broken_down") == "left" and s.get("double_parked") != "left",
+                    "left of the broken-down car, then not left of the double-parked one"),
+    "gap_chicane_mirrored": (lambda s: s.get("broken_down") == "right" and s.get("double_parked") != "right",
+                             "the mirror image"),
+    "gap_parked_row": (lambda s: s.get("van") != "left" and s.get("parked_2") != "right" and s.get("parked_5") != "left"
+                       and "oncoming_bus" not in s,
+                       "off the road through the empty bays: not behind the parked car before them, not left of the "
+                       "van or of the parked car after them, not beside the oncoming bus"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(GAPS))
+def test_the_stage_finds_the_single_gap(name: str) -> None:
+    sc = load_scenario(STRESS / f"{name}.json")
+    res = global_stage(sc, GlobalStageOptions(keep_per_class=1, max_classes=1000, classify_top=100000,
+                                              min_separation=0.0))
+    in_gap, _ = GAPS[name]
+    best = res.best[0]
+    assert in_gap(best.manoeuvre.sides), best.manoeuvre.label
+    others = [p.J1 for p in res.best if not in_gap(p.manoeuvre.sides)]
+    assert others, "no alternative class was found"
+    scale = 20.0**2 * sc.ego.speed**2 * sc.horizon.dt  # one interval of full contact with a car
+    assert best.J1 <= 1e-3 * scale
+    assert min(others) >= 100.0 * best.J1 + 0.01 * scale  # far below every other class
