@@ -1,0 +1,286 @@
+"""Independent check of globality: a dense search of level 1 (eq. 12) against ``planner.plan``.
+
+For each scenario, written independently of ``planner/ocp.py`` and of the global stage:
+
+1. **Screening**: about 3 700 feasible control profiles (N, 2), each J1 of eq. (12) evaluated by a
+   single-shooting CasADi function (RK4 with 8 sub-steps per control interval, trapezoidal rule at
+   every sub-step), mapped over the profiles on 2 threads: 1 500 random profiles (a random constant
+   acceleration within eq. (13), the steering command through 7 random knots within its admissible
+   range) and a grid of piecewise-constant steering on 6 stretches with 3 levels (-max, 0, +max)
+   under full braking, zero and full acceleration (3 x 729).
+2. **Refinement**: the best screened profile of each of the 20 best manoeuvre classes
+   (``planner.manoeuvre``, among the 600 best screened) starts IPOPT
+   on a plain multiple-shooting SX transcription: nodes at the control intervals, the 8 RK4
+   sub-steps inside each interval, the severity at every sub-step, the control bounds of eq. (13),
+   v >= 0 and the lateral-acceleration limit at every sub-step when the scenario has one; exact
+   Hessian.  The formulas are the project's (``planner.severity.obstacle_severity``,
+   ``planner.vehicle.bicycle_rhs``); the transcription, the quadrature and the search are not.
+3. **Reference**: the best refined (or screened) profile, re-evaluated with ``planner.evaluate.fine_j1``
+   (composite Simpson, 20 points per interval), whose J1 is the scenario's reference.
+
+Then ``planner.plan(scenario)``: its ``J1_level1`` and the fine J1 of its level-1 controls are compared
+with the reference (target: within 2 %, or within 1e-3 of one control interval of full contact
+with the scenario's most severe obstacle when the reference is about zero).
+
+``python bench/global_check.py [--write] [scenario.json ...]`` (default: the paper scenarios and
+``scenarios/stress``); ``--write`` stores the references in ``scenarios/stress/reference.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from planner import Scenario, load_scenario, plan  # noqa: E402
+from planner.evaluate import (  # noqa: E402
+    fine_j1,
+    footprint_of,
+    obstacle_geometry,
+    obstacle_samples,
+    relevant_obstacles,
+    shape_code,
+)
+from planner.manoeuvre import class_codes  # noqa: E402
+from planner.severity import obstacle_severity  # noqa: E402
+from planner.solve import PlannerOptions  # noqa: E402
+from planner.vehicle import NU, NX, bicycle_rhs, lateral_acceleration, simulate  # noqa: E402
+
+SUBSTEPS = 8
+REFERENCE = ROOT / "scenarios" / "stress" / "reference.json"
+METHOD = (
+    "bench/global_check.py: 1500 random profiles (random constant acceleration, steering through 7 random "
+    "knots) + 2187 grid profiles (piecewise-constant steering on 6 stretches x 3 levels x 3 accelerations), "
+    "screened by a single-shooting CasADi J1 (RK4, 8 sub-steps per interval, trapezoid at every sub-step); "
+    "the best of each of the 20 best manoeuvre classes refined by IPOPT (exact Hessian) on an independent "
+    "multiple-shooting SX transcription (8 RK4 sub-steps inside each interval, severity and lateral limit at "
+    "every sub-step); "
+    "J1 of the best re-evaluated with planner.evaluate.fine_j1."
+)
+
+
+class Transcription:
+    """Level 1 (eqs. 7–14) of one scenario as CasADi functions, written from the paper's equations."""
+
+    def __init__(self, sc: Scenario) -> None:
+        ego, hz = sc.ego, sc.horizon
+        self.sc = sc
+        self.n = hz.steps
+        fp = footprint_of(ego)
+        obstacles = relevant_obstacles(sc, fp)
+        t = np.linspace(0.0, hz.duration, self.n * SUBSTEPS + 1)
+        h = hz.dt / SUBSTEPS
+        self.x0 = np.array([*ego.position, ego.heading, ego.speed, ego.steering], dtype=float)
+        offsets = list(fp.offsets)
+
+        def integrand(x: Any, j: int) -> Any:
+            total = 0
+            for o in obstacles:
+                g = obstacle_geometry(o, fp)
+                s = obstacle_samples(o, t[j])
+                total = total + obstacle_severity(
+                    shape_code(o), x[0], x[1], x[2], x[3], offsets, float(s[0]), float(s[1]), float(s[2]),
+                    float(s[3]), float(s[4]), float(s[5]), g.a, g.b, g.d, sc.severity_value(o), squared=True)
+            return total
+
+        def rk4(x: Any, u: Any) -> Any:
+            def f(z: Any) -> Any:
+                return ca.vertcat(*bicycle_rhs(z, u, ego.wheelbase, ego.steering_lag))
+            k1 = f(x)
+            k2 = f(x + h / 2 * k1)
+            k3 = f(x + h / 2 * k2)
+            k4 = f(x + h * k3)
+            return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+        # -- single shooting J1 of a control profile (screening)
+        U = ca.SX.sym("U", NU, self.n)
+        x = ca.DM(self.x0)
+        j1 = 0.5 * h * integrand(x, 0)
+        for k in range(self.n):
+            for m in range(SUBSTEPS):
+                x = rk4(x, U[:, k])
+                j = k * SUBSTEPS + m + 1
+                j1 = j1 + (0.5 if j == self.n * SUBSTEPS else 1.0) * h * integrand(x, j)
+        self.j1_single = ca.Function("j1", [U], [j1]).expand()
+
+        # -- multiple shooting NLP (refinement)
+        X = ca.SX.sym("X", NX, self.n + 1)
+        U2 = ca.SX.sym("U", NU, self.n)
+        gaps, lat = [], []
+        cost = 0.5 * h * integrand(X[:, 0], 0)
+        for k in range(self.n):
+            z = X[:, k]
+            for m in range(SUBSTEPS):
+                z = rk4(z, U2[:, k])
+                j = k * SUBSTEPS + m + 1
+                cost = cost + (0.5 if j == self.n * SUBSTEPS else 1.0) * h * integrand(z, j)
+                lat.append(lateral_acceleration(z[3], z[4], ego.wheelbase))
+            gaps.append(z - X[:, k + 1])
+        self.scale = max([sc.severity_value(o) for o in obstacles] + [1.0]) ** 2 * max(ego.speed, 1.0) ** 2 * hz.dt
+        w = ca.vertcat(ca.vec(X), ca.vec(U2))
+        g = ca.vertcat(*gaps)
+        self.n_gap = g.numel()
+        if ego.lateral_accel_limit is not None:
+            g = ca.vertcat(g, *lat)
+        self.lat_limit = ego.lateral_accel_limit
+        self.n_lat = g.numel() - self.n_gap
+        reg = 1e-6 * ca.sumsqr(U2)  # a tie-breaker where J1 is flat (e.g. zero)
+        self.solver = ca.nlpsol("check", "ipopt", {"x": w, "f": cost / self.scale + reg, "g": g}, {
+            "print_time": False, "ipopt": {"print_level": 0, "sb": "yes", "max_iter": 400, "tol": 1e-8}})
+        nx = NX * (self.n + 1)
+        lbw, ubw = np.full(w.numel(), -np.inf), np.full(w.numel(), np.inf)
+        lbw[3:nx:NX] = 0.0  # speed >= 0 at the nodes
+        lbw[:NX], ubw[:NX] = self.x0, self.x0  # eq. (14)
+        lbw[nx::2], ubw[nx::2] = ego.accel_limits
+        lbw[nx + 1::2], ubw[nx + 1::2] = ego.steering_limits
+        self.lbw, self.ubw = lbw, ubw
+        self.nx = nx
+
+    def screen(self, controls: np.ndarray) -> np.ndarray:
+        """J1 of each profile in ``controls`` (P, N, 2), by the single-shooting function on 2 threads."""
+        f = self.j1_single.map(controls.shape[0], "thread", 2)
+        return np.asarray(f(np.concatenate([u.T for u in controls], axis=1))).reshape(-1)
+
+    def refine(self, u0: np.ndarray) -> np.ndarray:
+        ego = self.sc.ego
+        xs = simulate(self.x0, u0, self.sc.horizon.dt, ego.wheelbase, ego.steering_lag, SUBSTEPS)
+        w0 = np.concatenate([xs.reshape(-1), u0.reshape(-1)])
+        lat = math.inf if self.lat_limit is None else self.lat_limit
+        lbg = np.concatenate([np.zeros(self.n_gap), np.full(self.n_lat, -lat)])
+        ubg = np.concatenate([np.zeros(self.n_gap), np.full(self.n_lat, lat)])
+        res = self.solver(x0=w0, lbx=self.lbw, ubx=self.ubw, lbg=lbg, ubg=ubg)
+        return np.asarray(res["x"]).reshape(-1)[self.nx:].reshape(self.n, NU)
+
+
+def _cap(sc: Scenario, vmax: float) -> tuple[float, float]:
+    ego = sc.ego
+    lo, hi = ego.steering_limits
+    if ego.lateral_accel_limit is not None:
+        c = math.atan(ego.lateral_accel_limit * ego.wheelbase / max(vmax, 1e-3) ** 2) * 0.99
+        lo, hi = max(lo, -c), min(hi, c)
+    return lo, hi
+
+
+def _accel(sc: Scenario, a: float) -> np.ndarray:
+    v, out = sc.ego.speed, []
+    for _ in range(sc.horizon.steps):
+        ak = max(a, -v / sc.horizon.dt)
+        out.append(ak)
+        v += ak * sc.horizon.dt
+    return np.array(out)
+
+
+def candidate_profiles(sc: Scenario, n_random: int = 1500, seed: int = 2024) -> np.ndarray:
+    """Random and grid profiles (P, N, 2), all within eq. (13), v >= 0 and the lateral limit."""
+    ego, n = sc.ego, sc.horizon.steps
+    rng = np.random.default_rng(seed)
+    t = (np.arange(n) + 0.5) / n
+    knots = np.linspace(0.0, 1.0, 7)
+    out = []
+    for _ in range(n_random):
+        acc = _accel(sc, rng.uniform(*ego.accel_limits))
+        lo, hi = _cap(sc, float(ego.speed + max(acc.max(), 0.0) * sc.horizon.duration))
+        out.append(np.stack([acc, np.interp(t, knots, rng.uniform(lo, hi, knots.size))], axis=1))
+    stretches = np.array_split(np.arange(n), 6)
+    for a in (ego.accel_limits[0], 0.0, ego.accel_limits[1]):
+        acc = _accel(sc, a)
+        lo, hi = _cap(sc, float(ego.speed + max(acc.max(), 0.0) * sc.horizon.duration))
+        for combo in np.ndindex(*([3] * len(stretches))):
+            steer = np.empty(n)
+            for idx, lv in zip(stretches, combo, strict=True):
+                steer[idx] = (lo, 0.0, hi)[lv]
+            out.append(np.stack([acc, steer], axis=1))
+    return np.stack(out)
+
+
+def _feasible_check(sc: Scenario, u: np.ndarray) -> np.ndarray:
+    """Clip to eq. (13) (IPOPT's bounds hold to its tolerance only)."""
+    ego = sc.ego
+    u = u.copy()
+    u[:, 0] = np.clip(u[:, 0], *ego.accel_limits)
+    u[:, 1] = np.clip(u[:, 1], *ego.steering_limits)
+    return u
+
+
+def reference(sc: Scenario, refine: int = 20) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    tr = Transcription(sc)
+    cand = candidate_profiles(sc)
+    j1 = tr.screen(cand)
+    ego = sc.ego
+    order = np.argsort(j1)[:600]
+    # starts: the best screened profile of each manoeuvre class (planner.manoeuvre), best classes first
+    paths = np.stack([simulate(tr.x0, cand[i], sc.horizon.dt, ego.wheelbase, ego.steering_lag, 2) for i in order])
+    keys = class_codes(sc, np.arange(sc.horizon.steps + 1) * sc.horizon.dt, paths).keys()
+    chosen: list[int] = []
+    seen: set[int] = set()
+    for r, i in enumerate(order):
+        if int(keys[r]) not in seen:
+            seen.add(int(keys[r]))
+            chosen.append(int(i))
+        if len(chosen) >= refine:
+            break
+    best_u, best_j, best_from = cand[order[0]], fine_j1(sc, cand[order[0]]), "screened"
+    for i in chosen:
+        u = _feasible_check(sc, tr.refine(cand[i]))
+        xs = simulate(tr.x0, u, sc.horizon.dt, ego.wheelbase, ego.steering_lag, 4)
+        if xs[:, 3].min() < -1e-6:
+            continue
+        if ego.lateral_accel_limit is not None:
+            lat = np.abs(lateral_acceleration(xs[:, 3], xs[:, 4], ego.wheelbase))
+            if lat.max() > ego.lateral_accel_limit * (1 + 1e-3):
+                continue
+        jf = fine_j1(sc, u)
+        if jf < best_j:
+            best_u, best_j, best_from = u, jf, "refined"
+    return {"J1": float(best_j), "controls": best_u.tolist(), "found": best_from,
+            "screened": int(cand.shape[0]), "refined": len(chosen), "seconds": time.perf_counter() - t0,
+            "scale": tr.scale}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("scenarios", nargs="*")
+    ap.add_argument("--write", action="store_true", help="store the references in scenarios/stress/reference.json")
+    ap.add_argument("--no-plan", action="store_true", help="only the reference search")
+    args = ap.parse_args()
+    files = [Path(f) for f in args.scenarios] or [
+        *(ROOT / "scenarios" / n for n in ("scenario1.json", "scenario2.json", "scenario2_child.json")),
+        *sorted(p for p in (ROOT / "scenarios" / "stress").glob("*.json") if p.name != REFERENCE.name),
+    ]
+    stored: dict[str, Any] = json.loads(REFERENCE.read_text()) if REFERENCE.exists() else {}
+    refs = dict(stored.get("scenarios", {}))
+    print(f"{'scenario':24} {'reference J1':>13} {'plan J1*':>12} {'plan fine':>12} {'ratio':>7}  within 2 %")
+    for f in files:
+        sc = load_scenario(f)
+        key = str(f.resolve().relative_to(ROOT))
+        ref = reference(sc)
+        refs[key] = {k: ref[k] for k in ("J1", "found", "screened", "refined", "controls")}
+        line = f"{f.stem:24} {ref['J1']:13.2f}"
+        if not args.no_plan:
+            res = plan(sc, options=PlannerOptions(time_budget_s=120.0))
+            pf = fine_j1(sc, res.level1.controls)
+            tol = max(0.02 * ref["J1"], 1e-3 * ref["scale"])
+            ok = pf <= ref["J1"] + tol
+            ratio = pf / ref["J1"] if ref["J1"] > 0 else float("inf") if pf > 0 else 1.0
+            line += f" {res.J1_level1:12.2f} {pf:12.2f} {ratio:7.3f}  {'yes' if ok else 'NO'}"
+            refs[key]["plan_J1_level1"] = float(res.J1_level1)
+            refs[key]["plan_fine_J1"] = float(pf)
+        print(line + f"   ({ref['found']}, {ref['seconds']:.0f} s)", flush=True)
+    if args.write:
+        REFERENCE.write_text(json.dumps({"method": METHOD, "scenarios": refs}, indent=1) + "\n")
+        print(f"wrote {REFERENCE}")
+
+
+if __name__ == "__main__":
+    main()
