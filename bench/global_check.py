@@ -23,7 +23,8 @@ with the reference (target: within 2 %, or within 1e-3 of one control interval o
 with the scenario's most severe obstacle when the reference is about zero).
 
 ``python bench/global_check.py [--write] [scenario.json ...]`` (default: the paper scenarios and
-``scenarios/stress``); ``--write`` stores the references in ``scenarios/stress/reference.json``.
+``scenarios/stress``); ``--write`` stores the references in ``scenarios/stress/reference.json``;
+``--stage`` only times the global stage (median of 7, with and without the seeds of planner.seeds).
 """
 
 from __future__ import annotations
@@ -248,16 +249,43 @@ def reference(sc: Scenario, refine: int = 20) -> dict[str, Any]:
             "scale": tr.scale}
 
 
+def stage_timing(files: list[Path], repeats: int = 7) -> None:
+    """Median wall and CPU time of ``planner.global_stage.global_stage`` per scenario, and profiles/s."""
+    from planner.global_stage import GlobalStageOptions, global_stage
+
+    print(f"{'scenario':24} {'profiles':>8} {'nodes':>6} {'wall ms':>8} {'cpu ms':>7} {'profiles/s':>10} "
+          f"{'no seeds: ms':>12}")
+    for f in files:
+        sc = load_scenario(f)
+        row = []
+        for opts in (GlobalStageOptions(), GlobalStageOptions(seeds=False)):
+            global_stage(sc, opts)
+            wall, cpu = [], []
+            for _ in range(repeats):
+                c = time.process_time()
+                res = global_stage(sc, opts)
+                cpu.append(time.process_time() - c)
+                wall.append(res.seconds)
+            row.append((res, float(np.median(wall)), float(np.median(cpu))))
+        (res, w, c), (_, w2, _) = row
+        print(f"{f.stem:24} {res.profiles_evaluated:8d} {res.nodes:6d} {w * 1e3:8.0f} {c * 1e3:7.0f} "
+              f"{res.profiles_evaluated / w:10.0f} {w2 * 1e3:12.0f}", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("scenarios", nargs="*")
     ap.add_argument("--write", action="store_true", help="store the references in scenarios/stress/reference.json")
     ap.add_argument("--no-plan", action="store_true", help="only the reference search")
+    ap.add_argument("--stage", action="store_true", help="only time the global stage (planner.global_stage)")
     args = ap.parse_args()
     files = [Path(f) for f in args.scenarios] or [
         *(ROOT / "scenarios" / n for n in ("scenario1.json", "scenario2.json", "scenario2_child.json")),
         *sorted(p for p in (ROOT / "scenarios" / "stress").glob("*.json") if p.name != REFERENCE.name),
     ]
+    if args.stage:
+        stage_timing(files)
+        return
     stored: dict[str, Any] = json.loads(REFERENCE.read_text()) if REFERENCE.exists() else {}
     refs = dict(stored.get("scenarios", {}))
     print(f"{'scenario':24} {'reference J1':>13} {'plan J1*':>12} {'plan fine':>12} {'ratio':>7}  within 2 %")
@@ -277,9 +305,8 @@ def main() -> None:
             refs[key]["plan_J1_level1"] = float(res.J1_level1)
             refs[key]["plan_fine_J1"] = float(pf)
         print(line + f"   ({ref['found']}, {ref['seconds']:.0f} s)", flush=True)
-    if args.write:
-        REFERENCE.write_text(json.dumps({"method": METHOD, "scenarios": refs}, indent=1) + "\n")
-        print(f"wrote {REFERENCE}")
+        if args.write:  # after every scenario: a long run stopped half-way keeps what it found
+            REFERENCE.write_text(json.dumps({"method": METHOD, "scenarios": refs}, indent=1) + "\n")
 
 
 if __name__ == "__main__":

@@ -168,3 +168,14 @@ def test_the_stage_finds_the_single_gap(name: str) -> None:
     scale = 20.0**2 * sc.ego.speed**2 * sc.horizon.dt  # one interval of full contact with a car
     assert best.J1 <= 1e-3 * scale
     assert min(others) >= 100.0 * best.J1 + 0.01 * scale  # far below every other class
+
+
+def test_an_empty_street_and_a_short_horizon() -> None:
+    empty = global_stage(street([]))
+    assert empty.best and empty.best[0].J1 == 0.0
+    assert empty.best[0].manoeuvre.label.startswith("straight")
+    short = street([{"id": "car", "kind": "car", "position": [12.0, 0.0]}])
+    short = short.model_copy(update={"horizon": short.horizon.model_copy(update={"steps": 3, "duration": 1.5})})
+    res = global_stage(short)
+    assert res.best[0].controls.shape == (3, 2)
+    assert res.best[0].J1 <= min(fine_j1(short, u) for u in random_profiles(short, 50, seed=5)) + 1e-6
