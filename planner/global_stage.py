@@ -86,7 +86,7 @@ class GlobalStageOptions:
     """Best profiles kept of each manoeuvre class."""
     max_classes: int = 8
     """Classes returned (the best ones by their best J1)."""
-    classify_top: int = 256
+    classify_top: int = 160
     """Only the best this many profiles are classified (the classes of worse ones cannot make the cut)."""
     min_separation: float = 0.5
     """[m] a profile is kept only if its path leaves every kept one by more than this somewhere
@@ -356,7 +356,8 @@ class _Roller:
 
 
 def evaluate_profiles(
-    scenario: Scenario, controls: np.ndarray, substeps: int, obstacles: list[Obstacle], bounds: np.ndarray
+    scenario: Scenario, controls: np.ndarray, substeps: int, obstacles: list[Obstacle], bounds: np.ndarray,
+    roller: _Roller | None = None,
 ) -> _Evaluation:
     """J1 (eq. 12) of every profile in ``controls`` (P, N, 2), sharing common prefixes.
 
@@ -364,7 +365,7 @@ def evaluate_profiles(
     the rollout and the J1 sum up to there.
     """
     n_p = controls.shape[0]
-    roller = _Roller(scenario, obstacles, substeps)
+    roller = roller or _Roller(scenario, obstacles, substeps)
     j1_nodes = np.array([roller.j1_start])
     parent = np.zeros(n_p, dtype=np.int64)
     states_start = roller.x0[None, :]
@@ -510,7 +511,7 @@ def _variants(scenario: Scenario, u: np.ndarray, rng: np.random.Generator, count
 
 
 def polish(
-    scenario: Scenario, controls: np.ndarray, j1: np.ndarray, substeps: int, obstacles: list[Obstacle],
+    scenario: Scenario, controls: np.ndarray, j1: np.ndarray, roller: _Roller, obstacles: list[Obstacle],
     options: GlobalStageOptions,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """A few rounds of pattern search around the profiles ``controls`` (K, N, 2) of J1 ``j1`` (K,).
@@ -530,13 +531,13 @@ def polish(
         cand = np.concatenate([_variants(scenario, u, rng, options.polish_random) for u in cur])
         per = cand.shape[0] // cur.shape[0]
         cand = _feasible(scenario, cand)
-        ev = evaluate_profiles(scenario, cand, substeps, obstacles, bounds)
+        ev = evaluate_profiles(scenario, cand, roller.m, obstacles, bounds, roller)
         evaluated += cand.shape[0]
         best = ev.j1.reshape(cur.shape[0], per).argmin(axis=1)
         for k, b in enumerate(best):
             if ev.j1[k * per + b] < cur_j1[k]:
                 cur[k], cur_j1[k] = cand[k * per + b], ev.j1[k * per + b]
-    ev = evaluate_profiles(scenario, cur, substeps, obstacles, bounds)
+    ev = evaluate_profiles(scenario, cur, roller.m, obstacles, bounds, roller)
     return cur, _states_of(ev, x0, np.arange(cur.shape[0])), ev.j1, evaluated
 
 
@@ -580,7 +581,7 @@ def global_stage(scenario: Scenario, options: GlobalStageOptions | None = None) 
     controls, j1, all_states = leaves.controls, leaves.j1, leaves.states
     if extra:
         ctrl_x = _feasible(scenario, np.stack(extra))
-        ev = evaluate_profiles(scenario, ctrl_x, m, obstacles, segment_bounds(hz.steps, options.segments))
+        ev = evaluate_profiles(scenario, ctrl_x, m, obstacles, segment_bounds(hz.steps, options.segments), roller)
         states_x = _states_of(ev, roller.x0, np.arange(ctrl_x.shape[0]))
         controls = np.concatenate([controls, ctrl_x])
         j1 = np.concatenate([j1, ev.j1])
@@ -595,7 +596,7 @@ def global_stage(scenario: Scenario, options: GlobalStageOptions | None = None) 
                 break
             if all(not _same_path(all_states[i], all_states[c], options.min_separation) for c in chosen):
                 chosen.append(int(i))
-        pc, ps, pj, n_polish = polish(scenario, controls[chosen], j1[chosen], m, obstacles, options)
+        pc, ps, pj, n_polish = polish(scenario, controls[chosen], j1[chosen], roller, obstacles, options)
         controls = np.concatenate([controls, pc])
         all_states = np.concatenate([all_states, ps])
         j1 = np.concatenate([j1, pj])
