@@ -277,6 +277,7 @@ def main() -> None:
     ap.add_argument("scenarios", nargs="*")
     ap.add_argument("--write", action="store_true", help="store the references in scenarios/stress/reference.json")
     ap.add_argument("--no-plan", action="store_true", help="only the reference search")
+    ap.add_argument("--reference", type=Path, default=REFERENCE, help="where --write stores the references")
     ap.add_argument("--stage", action="store_true", help="only time the global stage (planner.global_stage)")
     args = ap.parse_args()
     files = [Path(f) for f in args.scenarios] or [
@@ -286,7 +287,8 @@ def main() -> None:
     if args.stage:
         stage_timing(files)
         return
-    stored: dict[str, Any] = json.loads(REFERENCE.read_text()) if REFERENCE.exists() else {}
+    out: Path = args.reference
+    stored: dict[str, Any] = json.loads(out.read_text()) if out.exists() else {}
     refs = dict(stored.get("scenarios", {}))
     print(f"{'scenario':24} {'reference J1':>13} {'plan J1*':>12} {'plan fine':>12} {'ratio':>7}  within 2 %")
     for f in files:
@@ -306,7 +308,7 @@ def main() -> None:
             refs[key]["plan_fine_J1"] = float(pf)
         print(line + f"   ({ref['found']}, {ref['seconds']:.0f} s)", flush=True)
         if args.write:  # after every scenario: a long run stopped half-way keeps what it found
-            REFERENCE.write_text(json.dumps({"method": METHOD, "scenarios": refs}, indent=1) + "\n")
+            out.write_text(json.dumps({"method": METHOD, "scenarios": refs}, indent=1) + "\n")
 
 
 if __name__ == "__main__":
