@@ -7,8 +7,9 @@ tunes (where to listen, where the database lives, how many solves run at once) l
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -39,10 +40,20 @@ class Settings(BaseSettings):
     scenarios_dir: Path = Field(default=REPO_ROOT / "scenarios", description="built-in, read-only scenario files")
     workers: int = Field(default=2, ge=1, le=64, description="plans solved at the same time (solve pool threads)")
     queue_limit: int = Field(default=16, ge=0, le=10_000, description="plans waiting for a worker; past it: 503")
-    planner_workers: int = Field(default=1, ge=1, le=16, description="threads of one plan's multi-start search")
+    planner_workers: int = Field(
+        default=0, ge=0, le=64,
+        description="threads of one plan's multi-start search; 0 = share the cores among the running plans")
     plan_budget_s: float = Field(default=10.0, gt=0.0, le=600.0, description="wall-time budget of one plan [s]")
     plan_cache_ttl_s: float = Field(default=30.0, ge=0.0, description="identical plans within it are cached [s]")
     plan_cache_size: int = Field(default=64, ge=0, description="results kept in the plan cache")
+    plan_ids_size: int = Field(default=256, ge=1, le=100_000,
+                               description="plans kept for warm re-plans by plan_id (least recently used dropped)")
+    plan_ids_ttl_s: float = Field(default=600.0, gt=0.0,
+                                  description="a plan_id expires this long after its last use [s]")
+    api_token: SecretStr | None = Field(
+        default=None, description="when set, library writes need 'Authorization: Bearer <token>' (401/403)")
+    db_connect_timeout_s: int = Field(default=5, ge=1, le=120,
+                                      description="connecting to a database server gives up after it [s] (503)")
     retry_after_s: int = Field(default=2, ge=1, description="Retry-After of a 503 when the queue is full [s]")
     limits: Limits = Field(default_factory=Limits)
     designer: bool = Field(default=True, description="start the 3D designer (app.designer) beside the API")
@@ -51,7 +62,14 @@ class Settings(BaseSettings):
     static_dir: Path = Field(default=REPO_ROOT / "static", description="the designer's page (index.html)")
     cors_origins: list[str] = Field(default_factory=list,
                                     description='browser origins allowed to call the API, e.g. ["http://localhost:5173"]')
+    kernel: Literal["auto", "sx"] = Field(
+        default="auto", description="severity kernels: 'auto' compiles C when a compiler works, 'sx' never")
+    cache_dir: Path | None = Field(default=None, description="compiled kernels go here (default ~/.cache/csplan)")
     log_level: str = "info"
+    sweep_max_jobs: int = Field(default=1, ge=1, le=64, description="sweeps running at once; past it: 503")
+    sweep_max_cells: int = Field(default=625, ge=1, le=40_000, description="cells of one sweep (e.g. 25 x 25)")
+    sweep_workers: int = Field(default=2, ge=1, le=256, description="local worker processes of one sweep")
+    dask_scheduler: str | None = Field(default=None, description="tcp://host:8786: run sweeps on a Dask cluster")
 
 
 def designer_port(settings: Settings) -> int | None:
