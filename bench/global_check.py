@@ -18,7 +18,8 @@ For each scenario, written independently of ``planner/ocp.py`` and of the global
 3. **Reference**: the best refined (or screened) profile, re-evaluated with ``planner.evaluate.fine_j1``
    (composite Simpson, 20 points per interval), whose J1 is the scenario's reference.
 
-Then ``planner.plan(scenario)``: its ``J1_level1`` and the fine J1 of its level-1 controls are compared
+Then ``planner.plan(scenario)`` with both methods (``global``: the global stage then local solves;
+``multistart``: the first planner): its ``J1_level1`` and the fine J1 of its level-1 controls are compared
 with the reference (target: within 2 %, or within 1e-3 of one control interval of full contact
 with the scenario's most severe obstacle when the reference is about zero).
 
@@ -53,8 +54,8 @@ from planner.evaluate import (  # noqa: E402
     shape_code,
 )
 from planner.manoeuvre import class_codes  # noqa: E402
+from planner.options import PlannerOptions  # noqa: E402
 from planner.severity import obstacle_severity  # noqa: E402
-from planner.solve import PlannerOptions  # noqa: E402
 from planner.vehicle import NU, NX, bicycle_rhs, lateral_acceleration, simulate  # noqa: E402
 
 SUBSTEPS = 8
@@ -63,7 +64,7 @@ METHOD = (
     "bench/global_check.py: 1500 random profiles (random constant acceleration, steering through 7 random "
     "knots) + 2187 grid profiles (piecewise-constant steering on 6 stretches x 3 levels x 3 accelerations), "
     "screened by a single-shooting CasADi J1 (RK4, 8 sub-steps per interval, trapezoid at every sub-step); "
-    "the best of each of the 20 best manoeuvre classes refined by IPOPT (exact Hessian) on an independent "
+    "the best of each of the 10 best manoeuvre classes refined by IPOPT (exact Hessian) on an independent "
     "multiple-shooting SX transcription (8 RK4 sub-steps inside each interval, severity and lateral limit at "
     "every sub-step); "
     "J1 of the best re-evaluated with planner.evaluate.fine_j1."
@@ -278,6 +279,7 @@ def main() -> None:
     ap.add_argument("--write", action="store_true", help="store the references in scenarios/stress/reference.json")
     ap.add_argument("--no-plan", action="store_true", help="only the reference search")
     ap.add_argument("--reference", type=Path, default=REFERENCE, help="where --write stores the references")
+    ap.add_argument("--refine", type=int, default=20, help="manoeuvre classes refined by IPOPT per scenario")
     ap.add_argument("--stage", action="store_true", help="only time the global stage (planner.global_stage)")
     args = ap.parse_args()
     files = [Path(f) for f in args.scenarios] or [
@@ -290,22 +292,23 @@ def main() -> None:
     out: Path = args.reference
     stored: dict[str, Any] = json.loads(out.read_text()) if out.exists() else {}
     refs = dict(stored.get("scenarios", {}))
-    print(f"{'scenario':24} {'reference J1':>13} {'plan J1*':>12} {'plan fine':>12} {'ratio':>7}  within 2 %")
+    print(f"{'scenario':24} {'reference J1':>13} | {'method':10} {'plan J1*':>12} {'plan fine':>12} {'ratio':>7} "
+          f"within 2 % | ...")
     for f in files:
         sc = load_scenario(f)
         key = str(f.resolve().relative_to(ROOT))
-        ref = reference(sc)
+        ref = reference(sc, args.refine)
         refs[key] = {k: ref[k] for k in ("J1", "found", "screened", "refined", "controls")}
         line = f"{f.stem:24} {ref['J1']:13.2f}"
-        if not args.no_plan:
-            res = plan(sc, options=PlannerOptions(time_budget_s=120.0))
+        for method in () if args.no_plan else ("global", "multistart"):
+            res = plan(sc, options=PlannerOptions(method=method, time_budget_s=120.0))
             pf = fine_j1(sc, res.level1.controls)
             tol = max(0.02 * ref["J1"], 1e-3 * ref["scale"])
             ok = pf <= ref["J1"] + tol
             ratio = pf / ref["J1"] if ref["J1"] > 0 else float("inf") if pf > 0 else 1.0
-            line += f" {res.J1_level1:12.2f} {pf:12.2f} {ratio:7.3f}  {'yes' if ok else 'NO'}"
-            refs[key]["plan_J1_level1"] = float(res.J1_level1)
-            refs[key]["plan_fine_J1"] = float(pf)
+            line += f" | {method:10} {res.J1_level1:12.2f} {pf:12.2f} {ratio:7.3f} {'yes' if ok else 'NO':>10}"
+            refs[key][f"plan_{method}"] = {"J1_level1": float(res.J1_level1), "fine_J1": float(pf),
+                                           "within_2_percent": bool(ok), "status": res.status}
         print(line + f"   ({ref['found']}, {ref['seconds']:.0f} s)", flush=True)
         if args.write:  # after every scenario: a long run stopped half-way keeps what it found
             out.write_text(json.dumps({"method": METHOD, "scenarios": refs}, indent=1) + "\n")

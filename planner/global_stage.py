@@ -45,6 +45,7 @@ from planner.evaluate import (
     shape_code,
 )
 from planner.manoeuvre import Manoeuvre, class_codes
+from planner.problem import initial_state, reachable_speed, trapezoid_weights
 from planner.scenario import Obstacle, Scenario
 from planner.seeds import make_seeds
 from planner.severity import obstacle_severity
@@ -146,7 +147,7 @@ def quadrature_substeps(scenario: Scenario, obstacles: list[Obstacle], options: 
     for o in obstacles:
         g = obstacle_geometry(o, fp)
         spacing = min(spacing, 2.0 * min(g.a, g.b) * (1.0 + g.d) / options.samples_per_feature)
-    vmax = ego.speed + max(ego.accel_limits[1], 0.0) * scenario.horizon.duration
+    vmax = reachable_speed(ego, scenario.horizon.duration)
     return int(min(options.max_substeps, max(1, math.ceil(vmax * scenario.horizon.dt / spacing - 1e-9))))
 
 
@@ -322,10 +323,12 @@ class _Roller:
         self.hs = hz.dt / substeps
         self.integrand = _Integrand(scenario, obstacles, np.linspace(0.0, hz.duration, self.n * substeps + 1))
         self.par = (float(ego.wheelbase), float(ego.steering_lag))
-        self.x0 = np.array([*ego.position, ego.heading, ego.speed, ego.steering], dtype=float)
+        self.x0 = initial_state(ego)  # eq. (14)
+        # eq. (12) by the trapezoidal rule over all N M + 1 samples (planner.problem), times the sample step
+        self.weights = trapezoid_weights(self.n * substeps + 1) * self.hs
         th = np.arange(1, substeps + 1) / substeps  # sample positions inside an interval (its end included)
         self.hermite = (2 * th**3 - 3 * th**2 + 1, th**3 - 2 * th**2 + th, -2 * th**3 + 3 * th**2, th**3 - th**2)
-        self.j1_start = float(self.integrand(self.x0[None, None, :], np.array([0]), np.array([0.5 * self.hs]))[0])
+        self.j1_start = float(self.integrand(self.x0[None, None, :], np.array([0]), self.weights[:1])[0])
 
     def advance(self, start: np.ndarray, u: np.ndarray, k0: int) -> tuple[np.ndarray, np.ndarray]:
         """Paths from states ``start`` (Q, 5) under controls ``u`` (Q, L, 2) on intervals k0..k0+L-1.
@@ -349,10 +352,7 @@ class _Roller:
         h00, h10, h01, h11 = (h[:, None] for h in self.hermite)
         samples = (h00 * a + h10 * dt * fa + h01 * b + h11 * dt * fb).reshape(q, n_l * m, 4)
         ti = np.arange(k0 * m + 1, (k0 + n_l) * m + 1)
-        w = np.full(ti.size, self.hs)  # trapezoidal weights
-        if k0 + n_l == self.n:
-            w[-1] = 0.5 * self.hs
-        return xs, self.integrand(samples, ti, w, chunk=m)
+        return xs, self.integrand(samples, ti, self.weights[ti], chunk=m)
 
 
 def evaluate_profiles(
@@ -523,7 +523,7 @@ def polish(
     """
     rng = np.random.default_rng(1)
     hz = scenario.horizon
-    x0 = np.array([*scenario.ego.position, scenario.ego.heading, scenario.ego.speed, scenario.ego.steering])
+    x0 = initial_state(scenario.ego)
     cur, cur_j1 = controls.copy(), j1.copy()
     evaluated = 0
     bounds = segment_bounds(hz.steps, options.segments)

@@ -74,9 +74,8 @@ def test_every_stress_scenario_has_a_reproducible_feasible_reference() -> None:
     data = json.loads((STRESS / "reference.json").read_text(encoding="utf-8"))
     assert "IPOPT" in data["method"]
     refs = data["scenarios"]
-    for path in STRESS.glob("*.json"):
-        if path.name == "reference.json":
-            continue
+    for filename in _builder().SCENARIOS:  # the builder's scenarios (others in the folder may have one)
+        path = STRESS / filename
         key = f"scenarios/stress/{path.name}"
         assert key in refs, f"no reference for {key}"
         sc = load_scenario(path)
