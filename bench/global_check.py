@@ -273,6 +273,21 @@ def stage_timing(files: list[Path], repeats: int = 7) -> None:
               f"{res.profiles_evaluated / w:10.0f} {w2 * 1e3:12.0f}", flush=True)
 
 
+def print_table(path: Path) -> None:
+    """The comparison table of a stored reference file (``--table``)."""
+    data = json.loads(path.read_text(encoding="utf-8"))
+    print("| scenario | reference J1 | plan J1* (global) | its fine J1 | within 2 % | plan J1* (multistart) "
+          "| its fine J1 | within 2 % |")
+    print("|---|---|---|---|---|---|---|---|")
+    for key, r in data["scenarios"].items():
+        cells = [Path(key).stem, f"{r['J1']:.2f}"]
+        for method in ("global", "multistart"):
+            m = r.get(f"plan_{method}")
+            cells += [f"{m['J1_level1']:.2f}", f"{m['fine_J1']:.2f}", "yes" if m["within_2_percent"] else "**no**"] \
+                if m else ["", "", ""]
+        print("| " + " | ".join(cells) + " |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("scenarios", nargs="*")
@@ -281,7 +296,11 @@ def main() -> None:
     ap.add_argument("--reference", type=Path, default=REFERENCE, help="where --write stores the references")
     ap.add_argument("--refine", type=int, default=20, help="manoeuvre classes refined by IPOPT per scenario")
     ap.add_argument("--stage", action="store_true", help="only time the global stage (planner.global_stage)")
+    ap.add_argument("--table", action="store_true", help="print the table of the stored references and stop")
     args = ap.parse_args()
+    if args.table:
+        print_table(args.reference)
+        return
     files = [Path(f) for f in args.scenarios] or [
         *(ROOT / "scenarios" / n for n in ("scenario1.json", "scenario2.json", "scenario2_child.json")),
         *sorted(p for p in (ROOT / "scenarios" / "stress").glob("*.json") if p.name != REFERENCE.name),
@@ -305,8 +324,8 @@ def main() -> None:
             pf = fine_j1(sc, res.level1.controls)
             tol = max(0.02 * ref["J1"], 1e-3 * ref["scale"])
             ok = pf <= ref["J1"] + tol
-            ratio = pf / ref["J1"] if ref["J1"] > 0 else float("inf") if pf > 0 else 1.0
-            line += f" | {method:10} {res.J1_level1:12.2f} {pf:12.2f} {ratio:7.3f} {'yes' if ok else 'NO':>10}"
+            ratio = f"{pf / ref['J1']:7.3f}" if ref["J1"] > tol else "      -"
+            line += f" | {method:10} {res.J1_level1:12.2f} {pf:12.2f} {ratio} {'yes' if ok else 'NO':>10}"
             refs[key][f"plan_{method}"] = {"J1_level1": float(res.J1_level1), "fine_J1": float(pf),
                                            "within_2_percent": bool(ok), "status": res.status}
         print(line + f"   ({ref['found']}, {ref['seconds']:.0f} s)", flush=True)
