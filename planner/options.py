@@ -9,6 +9,7 @@ if TYPE_CHECKING:
     from planner.global_stage import GlobalStageOptions
 
 Method = Literal["global", "multistart"]
+LocalSolverName = Literal["stages", "ipopt"]
 
 
 @dataclass(frozen=True)
@@ -20,6 +21,9 @@ class PlannerOptions:
     profile of each of the most promising manoeuvre classes is refined by a local solve.
     "multistart": the first planner, a two-phase multi-start over the manoeuvre seeds of
     :mod:`planner.seeds` (kept for comparison in ``bench/``)."""
+    local_solver: LocalSolverName = "stages"
+    """method "global": "stages", the N-stage Gauss–Newton SQP of :mod:`planner.stage_ocp`; or
+    "ipopt", IPOPT on the first planner's node grid (method "multistart" always uses that)."""
     time_budget_s: float = 10.0
     """Wall time for one plan [s]; past it the best plan found so far is returned (best_effort)."""
     workers: int = 2
@@ -38,6 +42,8 @@ class PlannerOptions:
     """method "multistart": iterations a cold start may take in the first phase of the search."""
     refine_best: int = 2
     """method "multistart": this many of the best distinct unfinished starts are solved to convergence."""
+    level2_iterations: int = 40
+    """Iterations of level 2 on the stage solver; past them IPOPT on the node grid finishes it."""
     follow_iterations: int = 5
     """:func:`planner.follow`: iterations of the single warm local solve of a live drag."""
     sample_spacing: float = 0.35
