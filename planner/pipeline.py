@@ -171,7 +171,8 @@ def _global_starts(run: _Run, previous: PlanResult | None,
     stage_opts = dataclasses.replace(run.options.global_stage or GlobalStageOptions(),
                                      extra_profiles=np.asarray(extra) if extra else None)
     stage = global_stage(run.scenario, stage_opts)
-    info: dict[str, Any] = {"profiles_evaluated": stage.profiles_evaluated, "classes": stage.classes,
+    info: dict[str, Any] = {"profiles_evaluated": stage.profiles_evaluated, "partial_paths": stage.nodes,
+                            "classes": stage.classes,
                             "seconds": stage.seconds}  # "seconds" goes to the result's timing
     bar = min((sol.J1 for sol in known), default=np.inf)
     seen: list[np.ndarray] = [sol.states for sol in known]
@@ -399,8 +400,16 @@ def _conclude(run: _Run, results: list[Solved], previous: PlanResult | None, lev
         return _result(run, "failed",
                        "no start satisfies the lateral-acceleration limit: the initial state already exceeds it",
                        best, _Level2(best, "failed", "", None), candidates, level1_s, 0.0, 0.0, phase, search)
-    # best J1; among near-equal ones prefer a converged solution
-    best_c, best = min(feasible, key=lambda cs: (cs[1].J1 * (1 + 1e-9), STATUS_ORDER[cs[1].status]))
+    # best J1 (all J1 below the absolute floor of eq. (16)'s epsilon are one tie: no contact); among
+    # ties prefer a converged solution, then the least control effort (the objective's tie-breaker)
+    floor = run.options.epsilon_floor * run.tr.j1_ref
+
+    def rank(cs: tuple[Candidate, LocalSolution]) -> tuple[float, int, float]:
+        sol = cs[1]
+        effort = j2(sol.controls[:, 1], 1.0) + run.options.regularisation * j2(sol.controls[:, 0], 1.0)
+        return max(sol.J1, floor) * (1 + 1e-9), STATUS_ORDER[sol.status], effort
+
+    best_c, best = min(feasible, key=rank)
     bound, eps = severity_bound(best.J1, run.scenario.epsilon, run.options.epsilon_floor * run.tr.j1_ref)
     lvl2 = _level2(run, best, bound, previous, level2_iterations)
     status = _worse(best.status, lvl2.status)

@@ -40,7 +40,8 @@ def test_best_candidate_is_level1(plan1: PlanResult) -> None:
     assert plan1.info["method"] == "global" and plan1.info["phase"] == "converged"
     assert min(c.J1 for c in plan1.candidates) == pytest.approx(plan1.J1_level1, rel=1e-9)
     stage = plan1.info["global_stage"]
-    assert stage["profiles_evaluated"] >= 1000  # thousands of profiles, not eleven seeds
+    # hundreds of whole profiles from about a thousand scored partial paths, not eleven seeds
+    assert stage["profiles_evaluated"] >= 300 and stage["partial_paths"] >= 700
     assert 1 <= len(plan1.candidates) == stage["refined_classes"] <= PlannerOptions().refine_classes
     assert all(c.seed.startswith("global_") for c in plan1.candidates)
 
@@ -100,12 +101,24 @@ def test_planned_candidates_agree_with_fine_quadrature() -> None:
         assert c.J1 == pytest.approx(fine_j1(sc, c.trajectory.controls, per_interval=10), rel=0.02, abs=floor)
 
 
-def test_severity_scale_does_not_change_the_plan() -> None:
+def _scaled(sc: Scenario, factor: float) -> Scenario:
+    return sc.model_copy(update={"severity_table": {k: factor * v for k, v in sc.severity_table.items()}})
+
+
+def test_severity_scale_does_not_change_the_optimal_values() -> None:
+    """Where no collision is needed (J1* ~ 0) many paths are optimal; J1 scales, J2 does not."""
     base = street(CAR_AND_PEDESTRIAN)
-    scaled = base.model_copy(update={"severity_table": {k: 10.0 * v for k, v in base.severity_table.items()}})
-    r1, r10 = plan(base), plan(scaled)
-    assert r10.J1_level1 == pytest.approx(100.0 * r1.J1_level1, rel=0.02)
-    assert np.max(np.abs(r1.level1.states[:, :2] - r10.level1.states[:, :2])) < 0.05
+    r1, r10 = plan(base), plan(_scaled(base, 10.0))
+    j1_ref = transcribe(base, PlannerOptions()).j1_ref
+    assert r10.J1_level1 == pytest.approx(100.0 * r1.J1_level1, rel=0.02, abs=1e-6 * 100.0 * j1_ref)
+    assert r10.J2_level2 == pytest.approx(r1.J2_level2, rel=1e-3)
+
+
+def test_severity_scale_does_not_change_an_unavoidable_collision(scenario1: Scenario, plan1: PlanResult) -> None:
+    """Where a collision is unavoidable the least-severity path is unique: scaling C keeps it."""
+    r10 = plan(_scaled(scenario1, 10.0), options=GENEROUS)
+    assert r10.J1_level1 == pytest.approx(100.0 * plan1.J1_level1, rel=0.02)
+    assert np.max(np.abs(plan1.level1.states[:, :2] - r10.level1.states[:, :2])) < 0.05
 
 
 def test_result_json_shape(scenario1: Scenario, plan1: PlanResult) -> None:
