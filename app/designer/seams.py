@@ -11,9 +11,10 @@ import copy
 import itertools
 import json
 import threading
+from collections import OrderedDict
 from collections.abc import Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol, runtime_checkable
 
@@ -103,6 +104,120 @@ class LocalPlanner:
 
     def shutdown(self) -> None:
         self._pool.shutdown(wait=False, cancel_futures=True)
+
+
+class SharedPlans:
+    """A :class:`PlanSubmitter` over another one: identical cold plans are one solve, and every
+    caller gets a future of its own.
+
+    A workshop opens one scenario in many tabs at once: their first plans (no ``previous``) of the
+    same scenario share one solve, and a finished one is kept (``keep`` scenarios, newest first) for
+    the next tab.  Each caller's future is its own, so one tab cancelling a superseded plan never
+    cancels another tab's (the service's pool hands identical callers the *same* future); the
+    underlying solve is cancelled only when every caller waiting for it has cancelled.
+    Warm re-plans (with ``previous``) are passed through, one solve each.
+    """
+
+    def __init__(self, submit: PlanSubmitter, keep: int = 16) -> None:
+        self._submit = submit
+        self._keep = keep
+        self._lock = threading.RLock()  # cancelling a waiter runs its callbacks under it
+        self._cache: OrderedDict[str, PlanResult] = OrderedDict()
+        self._inflight: dict[str, _SharedSolve] = {}
+        self.solves = 0
+        """Solves submitted to the underlying submitter (for tests and the benchmark)."""
+        self.shared = 0
+        """Requests answered by a running or finished shared solve."""
+
+    def __call__(self, scenario: Scenario, previous: PlanResult | None = None) -> Future[PlanResult]:
+        key = scenario.model_dump_json() if previous is None else None
+        mine = _Waiter(self)
+        with self._lock:
+            if key is not None and key in self._cache:
+                self._cache.move_to_end(key)
+                self.shared += 1
+                mine.set_running_or_notify_cancel()
+                mine.set_result(self._cache[key])
+                return mine
+            solve = self._inflight.get(key) if key is not None else None
+            new = solve is None
+            if solve is None:
+                solve = _SharedSolve(self._submit(scenario, previous))  # may raise: pool full
+                self.solves += 1
+                if key is not None:
+                    self._inflight[key] = solve
+            else:
+                self.shared += 1
+            solve.waiters.append(mine)
+            mine.solve, mine.key = solve, key
+        if new:  # outside the lock: runs at once if the pool answered from its cache
+
+            def done(f: Future[PlanResult], k: str | None = key, s: _SharedSolve = solve) -> None:
+                self._finished(k, s, f)
+
+            solve.future.add_done_callback(done)
+        return mine
+
+    def _finished(self, key: str | None, solve: _SharedSolve, fut: Future[PlanResult]) -> None:
+        with self._lock:
+            if key is not None and self._inflight.get(key) is solve:
+                del self._inflight[key]
+                if not fut.cancelled() and fut.exception() is None:
+                    result = fut.result()
+                    if result.status in ("optimal", "acceptable"):  # never keep a budget-cut answer
+                        self._cache[key] = result
+                        while len(self._cache) > self._keep:
+                            self._cache.popitem(last=False)
+            waiters, solve.waiters = solve.waiters, []
+        for w in waiters:
+            if not w.set_running_or_notify_cancel():
+                continue  # that caller cancelled
+            if fut.cancelled():
+                w.set_exception(RuntimeError("the solve was cancelled (the planner is shutting down)"))
+            elif fut.exception() is not None:
+                w.set_exception(fut.exception())  # type: ignore[arg-type]
+            else:
+                w.set_result(fut.result())
+
+    def _cancel(self, mine: _Waiter) -> bool:
+        """``mine.cancel()``: refused while its solve runs for it alone (the caller then waits for
+        it, as it would for an unshared solve); otherwise it leaves the solve to the others, or
+        cancels the queued solve if nobody else waits."""
+        solve, key = mine.solve, mine.key
+        with self._lock:
+            if solve is None or mine not in solve.waiters:
+                return Future.cancel(mine)
+            others = len(solve.waiters) > 1
+            if solve.future.running() and not others:
+                return False
+            if not Future.cancel(mine):
+                return False
+            solve.waiters.remove(mine)
+            drop = not others and not solve.future.done()
+            if drop and key is not None and self._inflight.get(key) is solve:
+                del self._inflight[key]
+        if drop:
+            solve.future.cancel()  # still queued and nobody waits for it: free the pool
+        return True
+
+
+@dataclass
+class _SharedSolve:
+    future: Future[PlanResult]
+    waiters: list[_Waiter] = field(default_factory=list)
+
+
+class _Waiter(Future[PlanResult]):
+    """One caller's future of a (possibly shared) solve."""
+
+    def __init__(self, owner: SharedPlans) -> None:
+        super().__init__()
+        self.owner = owner
+        self.solve: _SharedSolve | None = None
+        self.key: str | None = None
+
+    def cancel(self) -> bool:
+        return self.owner._cancel(self)
 
 
 class FileLibrary:

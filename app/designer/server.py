@@ -10,7 +10,7 @@ import threading
 
 import viser
 
-from app.designer.seams import LibraryItem, PlanSubmitter, ScenarioLibrary
+from app.designer.seams import LibraryItem, PlanSubmitter, ScenarioLibrary, SharedPlans
 from app.designer.view import ClientDesigner
 
 
@@ -28,7 +28,9 @@ class DesignerServer:
         heatmap_budget_s: float = 0.05,
         drag_replan_interval_s: float = 0.5,
     ) -> None:
-        self.submit = submit
+        self.plans = SharedPlans(submit)
+        """Every participant plans through this: first plans of one scenario are one solve."""
+        self.submit: PlanSubmitter = self.plans
         self.library = library
         self.host = host
         self.port = port

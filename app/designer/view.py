@@ -81,6 +81,8 @@ class ClientDesigner:
         drag_replan_interval_s: float = 0.5,
     ) -> None:
         self.client = client
+        self.timeline: dict[str, float] = {"connect": time.perf_counter()}
+        """Server-side time.perf_counter() of: connect, scene_sent, first_plan_sent (flushed to viser)."""
         self.library = library
         self.session = DesignSession(initial.scenario, (initial.id, initial.revision, initial.builtin))
         self.replanner = Replanner(submit, self._on_plan_state)
@@ -178,6 +180,11 @@ class ClientDesigner:
                 self._place_ego(scenario, state)
                 self._draw_heatmap(scenario, state)
         self.client.flush()
+        now = time.perf_counter()
+        if "scenario" in dirty:
+            self.timeline.setdefault("scene_sent", now)
+        if state.current and state.result is not None:
+            self.timeline.setdefault("first_plan_sent", now)
         if "plan" in dirty and state.current and state.generation in self._drag_end_at:
             self.latencies.append(time.perf_counter() - self._drag_end_at.pop(state.generation))
             self._draw_results(scenario, state)
