@@ -36,6 +36,7 @@ PLAN_TIMEOUT = 180.0
 # waits for the page to show what the server sent: generous, because software WebGL on a loaded
 # 2-core machine (CI runs this beside the rest of the suite) can take many seconds per frame
 UI_TIMEOUT_MS = 90_000
+JOIN_TIMEOUT = 300.0
 
 
 def _browser_or_skip() -> Any:
@@ -97,22 +98,48 @@ def _designer_frame(page: Any, vport: int) -> Any:
     raise AssertionError("the page has no designer iframe")
 
 
-def _open_designer(browser: Any, url: str, vport: int, size: tuple[int, int]) -> tuple[Any, Any]:
-    """A fresh browser context (its own participant) on the designer page, once its scene is there."""
+def _open_designer(browser: Any, url: str, vport: int, size: tuple[int, int], server: Any) -> tuple[Any, Any, Any]:
+    """A fresh browser context (its own participant) on the designer page, once its plan is drawn.
+
+    Returns (page, frame, the server's ClientDesigner of that tab)."""
+    known = set(server.clients)
     ctx = browser.new_context(viewport={"width": size[0], "height": size[1]})
     page = ctx.new_page()
     page.goto(url)
     frame = _designer_frame(page, vport)
-    _wait_scene(frame)
-    return page, frame
+    client = _wait_participant(frame, server, known)
+    return page, frame, client
 
 
-def _wait_scene(frame: Any, timeout: float = PLAN_TIMEOUT) -> None:
+def _wait_participant(frame: Any, server: Any, known: set[int]) -> Any:
+    """Wait until a new participant has its own scene and first plan: on the server (its session
+    exists and has sent its scene and first plan) and in its browser (the level-2 path of *that*
+    plan is in the page's scene tree).
+
+    The browser side gets the long ceiling: software WebGL on a loaded 2-core machine may take a
+    minute to bring up a tab.  Whether the page's status line says "Connecting" is not the test:
+    with a panel label viser shows the label whatever the socket's state, and the text appears
+    only between a dropped socket and its retry."""
+    deadline = time.monotonic() + JOIN_TIMEOUT
+    client = None
+    while time.monotonic() < deadline:
+        new = [c for cid, c in list(server.clients.items()) if cid not in known]
+        if new and "first_plan_sent" in new[0].timeline:
+            client = new[0]
+            break
+        time.sleep(0.05)
+    assert client is not None, "the server never sent the new tab its first plan"
+    cid = client.client.client_id
+    want = _expected_end(client)
     frame.wait_for_function(
-        "() => window.__viserSceneTree && window.__viserSceneTree.getState()['/plan/level2'] !== undefined",
-        timeout=timeout * 1000,
+        "(a) => { const t = window.__viserSceneTree; if (!t || !t.getState()[a.n]) return false; "
+        "const f = (" + FINGERPRINT_JS + ")(a.n); return Math.abs(f[0] - a.w[0]) < 1e-2 && "
+        "Math.abs(f[1] - a.w[1]) < 1e-2; }", arg={"n": "/plan/level2", "w": want},
+        timeout=max(1.0, deadline - time.monotonic()) * 1000,
     )
-    frame.wait_for_function("() => !document.body.innerText.includes('Connecting')", timeout=60_000)
+    client.timeline.setdefault("browser_plan_drawn", time.perf_counter())
+    assert server.clients.get(cid) is client, "the tab reconnected: a new session replaced its own"
+    return client
 
 
 def _expected_end(client: Any) -> list[float]:
@@ -182,9 +209,8 @@ def test_designer_in_browser(designer: Any, tmp_path: Path) -> None:
     out_dir.mkdir(exist_ok=True)
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        page_a, frame_a = _open_designer(browser, url, vport, (1500, 950))
+        page_a, frame_a, client_a = _open_designer(browser, url, vport, (1500, 950), server)
         assert len(server.clients) == 1
-        client_a = next(iter(server.clients.values()))
         client_a.replanner.wait_current(PLAN_TIMEOUT)
         frame_a.wait_for_function(
             "(n) => window.__viserSceneTree.getState()[n] !== undefined", arg="/obs/static_car_3", timeout=UI_TIMEOUT_MS
@@ -286,22 +312,40 @@ def test_designer_in_browser(designer: Any, tmp_path: Path) -> None:
         shutil.copy(shot, out_dir / "designer_e2e.png")
         assert shot.stat().st_size > 50_000  # a rendered scene, not a blank page
 
-        # ------------------------------------------------------------ a second browser sees its own copy
-        _, frame_b = _open_designer(browser, url, vport, (1200, 800))  # a second browser context
-        assert len(server.clients) == 2
-        client_b = next(c for c in server.clients.values() if c is not client_a)
-        assert client_b.session.scenario.obstacle("static_car_3").position == pytest.approx((x0, y0))
-        assert client_b.session.scenario.severity_table["car"] == 20.0
-        frame_b.wait_for_function(
-            "() => { const n = window.__viserSceneTree.getState()['/obs/static_car_1/label']; "
-            "return n !== undefined; }", timeout=UI_TIMEOUT_MS)
-        label_b = frame_b.evaluate("() => window.__viserSceneTree.getState()['/obs/static_car_1/label']"
-                                   ".message.props.text")
-        assert "C = 20" in label_b
-        pos_b = frame_b.evaluate("() => window.__viserMutable.nodePoseData['/obs/static_car_3'].position")
-        assert pos_b[:2] == pytest.approx([x0, y0], abs=1e-6)
+        # ------------------------------------------------------------ two more browsers join at once
+        # Tab A is frozen meanwhile (as a backgrounded tab is): its idle software-WebGL GPU process
+        # would otherwise take a core from the two tabs starting up beside the rest of the suite.
+        cdp_a = page_a.context.new_cdp_session(page_a)
+        cdp_a.send("Page.setWebLifecycleState", {"state": "frozen"})
+        known = set(server.clients)
+        joiners = []
+        for size in ((1200, 800), (1000, 700)):  # both pages load before either is waited for
+            ctx = browser.new_context(viewport={"width": size[0], "height": size[1]})
+            page = ctx.new_page()
+            page.goto(url)
+            joiners.append(_designer_frame(page, vport))
+        joined: list[Any] = []
+        for f in joiners:
+            joined.append(_wait_participant(f, server, known | {c.client.client_id for c in joined}))
+        assert len(server.clients) == 3
+        for frame_b, client_b in zip(joiners, joined, strict=True):
+            assert client_b is not client_a
+            assert client_b.session.scenario.obstacle("static_car_3").position == pytest.approx((x0, y0))
+            assert client_b.session.scenario.severity_table["car"] == 20.0
+            label_b = frame_b.evaluate("() => window.__viserSceneTree.getState()['/obs/static_car_1/label']"
+                                       ".message.props.text")
+            assert "C = 20" in label_b
+            pos_b = frame_b.evaluate("() => window.__viserMutable.nodePoseData['/obs/static_car_3'].position")
+            assert pos_b[:2] == pytest.approx([x0, y0], abs=1e-6)
+        # the joiners' first plans were one solve (the same scenario), sent after their scenes
+        assert joined[0].replanner.state.result is joined[1].replanner.state.result
+        for c in joined:
+            assert c.timeline["scene_sent"] <= c.timeline["first_plan_sent"]
+        cdp_a.send("Page.setWebLifecycleState", {"state": "active"})
         pos_a = frame_a.evaluate("() => window.__viserMutable.nodePoseData['/obs/static_car_3'].position")
-        assert pos_a[1] != pytest.approx(y0, abs=0.1)
+        assert pos_a[1] != pytest.approx(y0, abs=0.1)  # A kept its own moved copy
+        assert client_a.session.scenario.severity_table["car"] == 0.0
+        join_figures = [{k: round(v - c.timeline["connect"], 3) for k, v in c.timeline.items()} for c in joined]
         browser.close()
     deadline = time.monotonic() + 20
     while server.clients and time.monotonic() < deadline:  # both disconnects were handled
@@ -314,6 +358,8 @@ def test_designer_in_browser(designer: Any, tmp_path: Path) -> None:
         "latencies_ms": [round(x, 1) for x in measured],
         "median_ms": round(statistics.median(measured), 1),
         "server_side_s": [round(x, 3) for x in client_a.latencies],
+        "join_s": {"what": "two tabs joining at once: seconds from connect (server side) to scene and first "
+                           "plan handed to viser, and to the plan drawn in the browser", "tabs": join_figures},
     }
     (out_dir / "designer_latency.json").write_text(json.dumps(figures, indent=2) + "\n")
     print("\ndesigner latency:", json.dumps(figures))
