@@ -124,6 +124,11 @@ class ClientDesigner:
         self.replanner.request(self.session.scenario)
 
     # ================================================================== life cycle
+    @property
+    def closed(self) -> bool:
+        """Whether the connection is gone and its session freed."""
+        return self._closed
+
     def close(self) -> None:
         self._closed = True
         self.replanner.close()

@@ -69,6 +69,7 @@ class WireParticipant:
     scene: dict[str, dict[str, Any]] = field(default_factory=dict)
     gui: dict[str, dict[str, Any]] = field(default_factory=dict)
     arrivals: dict[str, float] = field(default_factory=dict)
+    positions: dict[str, tuple[float, float, float]] = field(default_factory=dict)
     bytes_received: int = 0
     windows: int = 0
     connected_at: float | None = None
@@ -115,7 +116,9 @@ class WireParticipant:
 
     def _apply(self, m: dict[str, Any], now: float) -> None:
         t = m.get("type", "")
-        if t == "SceneNodeUpdateMessage":
+        if t == "SetPositionMessage":
+            self.positions[m["name"]] = tuple(m["position"])  # type: ignore[assignment]
+        elif t == "SceneNodeUpdateMessage":
             node = self.scene.get(m["name"])
             if node is not None:
                 node.setdefault("props", {}).update(m["updates"])
@@ -148,7 +151,7 @@ class WireParticipant:
 
     def markdown(self) -> list[str]:
         """The content of every markdown element shown (for reading the panels)."""
-        return [str(e["props"].get("content", "")) for e in self.gui.values()
+        return [str(e["props"].get("_markdown", "")) for e in self.gui.values()
                 if e.get("type") == "GuiMarkdownMessage"]
 
     def vertices(self, name: str) -> np.ndarray | None:
