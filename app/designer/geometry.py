@@ -168,3 +168,45 @@ def plan_pose(result: PlanResult, t: float) -> tuple[float, float, float, float]
 def body_center(x: float, y: float, heading: float, wheelbase: float) -> tuple[float, float]:
     """Centre of the ego body from its rear-axle reference (symmetric overhangs, as the footprint)."""
     return x + wheelbase / 2 * math.cos(heading), y + wheelbase / 2 * math.sin(heading)
+
+
+def label_levels(points: list[tuple[float, float]] | np.ndarray, radius: float = 4.0, max_level: int = 3) -> list[int]:
+    """A height level per label at ``points`` [m] so that labels closer than ``radius`` on the ground
+    stand at different heights (level k is drawn k label-heights higher); greedy in x order."""
+    p = np.asarray(points, dtype=float).reshape(-1, 2)
+    levels = [0] * len(p)
+    placed: list[int] = []
+    for i in np.lexsort((p[:, 1], p[:, 0])):
+        taken = {levels[j] for j in placed if math.hypot(*(p[i] - p[j])) < radius}
+        levels[i] = next((k for k in range(max_level + 1) if k not in taken), max_level)
+        placed.append(int(i))
+    return levels
+
+
+def reach_radius(speed: float, accel_max: float, duration: float, length: float) -> float:
+    """How far [m] the ego can get within the horizon, plus its length."""
+    return (speed + max(accel_max, 0.0) * duration) * duration + length
+
+
+def frame_view(ego_xy: tuple[float, float], heading: float, reach: float,
+               obstacles_xy: list[tuple[float, float]], fov: float = 1.0,
+               ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """A first camera pose (position, look-at) [m] that shows the ego, the ground it can reach and
+    the obstacles within that reach: looking along the ego's heading from behind and above it
+    (about 40° down), far enough that the box of those points fits the vertical ``fov`` [rad]."""
+    ex, ey = ego_xy
+    c, s = math.cos(heading), math.sin(heading)
+    pts = [(ex, ey), (ex + c * reach, ey + s * reach)]
+    pts += [(x, y) for x, y in obstacles_xy if math.hypot(x - ex, y - ey) <= reach + 5.0]
+    a = np.asarray(pts, dtype=float)
+    # extents along and across the heading
+    along = (a[:, 0] - ex) * c + (a[:, 1] - ey) * s
+    across = -(a[:, 0] - ex) * s + (a[:, 1] - ey) * c
+    mid_along = 0.5 * (along.min() + along.max())
+    mid_across = 0.5 * (across.min() + across.max())
+    lx, ly = ex + c * mid_along - s * mid_across, ey + s * mid_along + c * mid_across
+    size = max(along.max() - along.min(), 1.6 * (across.max() - across.min()), 12.0)
+    dist = 0.6 * size / math.tan(fov / 2)
+    down = math.radians(40.0)
+    px, py = lx - c * dist * math.cos(down), ly - s * dist * math.cos(down)
+    return (float(px), float(py), float(dist * math.sin(down))), (float(lx), float(ly), 0.0)

@@ -9,6 +9,7 @@ came in meanwhile, and a queued solve of a superseded edit is cancelled.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import threading
 import time
@@ -17,7 +18,7 @@ from concurrent.futures import CancelledError, Future
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from app.designer.seams import PlanSubmitter
+from app.designer.seams import FollowStep, PlanSubmitter
 from planner import PlanResult, Scenario, ScenarioError, parse_scenario
 from planner.presets import SEVERITY_PRESETS, ObstacleKind
 from planner.scenario import KIND_DEFAULTS
@@ -356,8 +357,13 @@ class Replanner:
         submit: PlanSubmitter,
         on_state: Callable[[PlanState], None] | None = None,
         retry_delay_s: float = 1.0,
+        follow: FollowStep | None = None,
     ) -> None:
         self._submit = submit
+        self._follow = follow
+        self._follow_pending: _Request | None = None
+        self._follow_base: PlanResult | None = None
+        self._follow_thread: threading.Thread | None = None
         self._on_state = on_state
         self._retry_delay = retry_delay_s
         self._lock = threading.RLock()  # a cancelled future runs its callback in the cancelling thread
@@ -373,6 +379,60 @@ class Replanner:
     @property
     def generation(self) -> int:
         return self._generation
+
+    @property
+    def can_follow(self) -> bool:
+        """Whether :meth:`follow` is available (a follow step was given)."""
+        return self._follow is not None
+
+    def follow(self, scenario: Scenario) -> int:
+        """A drag moved on: one cheap step from the path shown to a plan of ``scenario``.
+
+        Gets a new generation like :meth:`request`, so a full plan still running for an older
+        layout is dropped when it ends (a stale full plan never overwrites a newer step); steps run
+        on one thread per session, newest first (pointer events that came in meanwhile are
+        skipped), and a step is shown only if no newer result is shown already."""
+        assert self._follow is not None, "no follow step given"
+        with self._lock:
+            self._generation += 1
+            req = _Request(self._generation, scenario)
+            self._latest = None  # a queued full plan of an older layout is not wanted any more
+            if self._inflight is not None and self._inflight[1].cancel():
+                self._inflight = None
+            self._follow_pending = req
+            if self._follow_thread is None:
+                self._follow_thread = threading.Thread(target=self._follow_loop, name="designer-follow", daemon=True)
+                self._follow_thread.start()
+            self._done_event.notify_all()
+            return req.generation
+
+    def _follow_loop(self) -> None:
+        assert self._follow is not None
+        while True:
+            with self._lock:
+                while self._follow_pending is None and not self._closed:
+                    self._done_event.wait(0.5)
+                if self._closed:
+                    return
+                req, self._follow_pending = self._follow_pending, None
+                base = self._follow_base or self._last_result
+            if req is None or base is None:
+                continue  # nothing to follow from yet: the drag's full plan will come on release
+            try:
+                result = self._follow(req.scenario, base)
+            except Exception as err:  # a failed step leaves the path shown as it is
+                with self._lock:
+                    self._set(PlanState(self.state.status, self._generation, self.state.result_generation,
+                                        self.state.result, f"follow step failed: {type(err).__name__}: {err}",
+                                        discarded=self.state.discarded))
+                continue
+            with self._lock:
+                if req.generation <= self.state.result_generation:  # something newer is shown already
+                    self._set(dataclasses.replace(self.state, discarded=self.state.discarded + 1))
+                    continue
+                self._follow_base = result
+                self._set(PlanState(result.status, self._generation, req.generation, result, "following the drag",
+                                    time.perf_counter() - req.at, self.state.discarded, req.at))
 
     def request(self, scenario: Scenario) -> int:
         """Ask for a plan of ``scenario``; returns its generation."""
@@ -436,6 +496,7 @@ class Replanner:
                                         self.state.discarded, req.at))
                 else:
                     self._last_result = result
+                    self._follow_base = None
                     self._set(PlanState(result.status, req.generation, req.generation, result, result.message,
                                         wall, self.state.discarded, req.at))
             if self._inflight is None and self._latest is not None:
@@ -462,6 +523,7 @@ class Replanner:
         with self._lock:
             self._closed = True
             self._latest = None
+            self._done_event.notify_all()  # the follow thread ends
             if self._timer is not None:
                 self._timer.cancel()
             if self._inflight is not None:

@@ -8,6 +8,7 @@ the service, for tests and for ``python -m app.designer``.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import itertools
 import json
 import threading
@@ -30,6 +31,32 @@ class PlanSubmitter(Protocol):
     """
 
     def __call__(self, scenario: Scenario, previous: PlanResult | None = None) -> Future[PlanResult]: ...
+
+
+@runtime_checkable
+class FollowStep(Protocol):
+    """One cheap planner step from ``previous`` to a plan of ``scenario`` (while an obstacle is
+    dragged), synchronous; the result's ``info["phase"]`` is ``"following"``."""
+
+    def __call__(self, scenario: Scenario, previous: PlanResult) -> PlanResult: ...
+
+
+FOLLOW_OPTIONS = PlannerOptions(time_budget_s=0.3, workers=1, max_seeds=1, warm_starts=1, warm_iterations=3,
+                                screen_iterations=3, refine_best=1)
+"""The stand-in follow step's budget: one warm start, a few iterations, cut at 0.3 s."""
+
+
+def follow_step(scenario: Scenario, previous: PlanResult) -> PlanResult:
+    """The designer's follow step during a drag: ``planner.follow`` (one real-time step) once the
+    planner has it; until then a cheap warm plan from ``previous`` (:data:`FOLLOW_OPTIONS`)
+    marked ``info["phase"] = "following"``."""
+    import planner
+
+    follow = getattr(planner, "follow", None)
+    if follow is not None:
+        return follow(scenario, previous)  # type: ignore[no-any-return]
+    res = plan(scenario, previous=previous, options=FOLLOW_OPTIONS)
+    return dataclasses.replace(res, info={**res.info, "phase": "following"})
 
 
 @dataclass(frozen=True)

@@ -7,10 +7,12 @@ Built by the service's lifespan (``DesignerServer(submit, library, port=settings
 from __future__ import annotations
 
 import threading
+from collections.abc import Sequence
 
 import viser
 
-from app.designer.seams import LibraryItem, PlanSubmitter, ScenarioLibrary, SharedPlans
+from app.designer.panels.base import PanelFactory
+from app.designer.seams import FollowStep, LibraryItem, PlanSubmitter, ScenarioLibrary, SharedPlans, follow_step
 from app.designer.view import ClientDesigner
 
 
@@ -27,7 +29,14 @@ class DesignerServer:
         default_scenario: str = "scenario1",
         heatmap_budget_s: float = 0.05,
         drag_replan_interval_s: float = 0.5,
+        follow: FollowStep | None = follow_step,
+        panels: Sequence[PanelFactory] = (),
     ) -> None:
+        """``follow``: the cheap step run per pointer event while an obstacle is dragged (None: a
+        full plan at most every ``drag_replan_interval_s`` instead); ``panels``: extra panels
+        (Sweep, Compare, …) each participant gets, built from its :class:`PanelContext`."""
+        self.follow = follow
+        self.extra_panels = tuple(panels)
         self.plans = SharedPlans(submit)
         """Every participant plans through this: first plans of one scenario are one solve."""
         self.submit: PlanSubmitter = self.plans
@@ -64,7 +73,8 @@ class DesignerServer:
 
     def _connect(self, client: viser.ClientHandle) -> None:
         cd = ClientDesigner(client, self.submit, self.library, self._initial(),
-                            heatmap_budget_s=self.heatmap_budget_s, drag_replan_interval_s=self.drag_replan_interval_s)
+                            heatmap_budget_s=self.heatmap_budget_s, drag_replan_interval_s=self.drag_replan_interval_s,
+                            follow=self.follow, panels=self.extra_panels)
         with self._lock:
             self.clients[client.client_id] = cd
 

@@ -142,6 +142,11 @@ def _wait_participant(frame: Any, server: Any, known: set[int]) -> Any:
     return client
 
 
+def _converged(state: Any) -> bool:
+    """The full plan is shown (not a follow step of the drag)."""
+    return state.result is not None and state.result.info.get("phase", "converged") == "converged"
+
+
 def _expected_end(client: Any) -> list[float]:
     """The browser fingerprint (vertex sums) of the level-2 ribbon the server drew for its current plan."""
     st = client.replanner.state
@@ -183,7 +188,7 @@ def _end_drag_and_time(frame: Any, server_client: Any, name: str) -> float | Non
     while time.monotonic() < deadline:
         rp = server_client.replanner
         st = rp.state
-        if rp.generation > gen0 and st.current and st.status != "busy":
+        if rp.generation > gen0 and st.current and st.status != "busy" and _converged(st):
             break
         time.sleep(0.02)
     else:

@@ -1,0 +1,113 @@
+"""What every panel of the designer sees (:class:`PanelContext`) and is (:class:`Panel`).
+
+A panel owns its widgets and scene nodes: it builds them once in :meth:`Panel.build` and keeps
+them current in :meth:`Panel.render`, which the connection's render thread calls inside
+``client.atomic()`` with the set of things that changed (``"scenario"``, ``"plan"``, ``"time"``,
+``"selection"``).  Callbacks never draw: they edit the session through the context and mark what
+changed.  New panels (Sweep, Compare, CommonRoad import) subclass :class:`Panel`, name their
+``tab`` and are passed to :class:`app.designer.server.DesignerServer` as ``panels=[...]``.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import TYPE_CHECKING, Any
+
+from app.designer.model import DesignSession, EditOutcome, Replanner
+from app.designer.seams import ScenarioLibrary
+
+if TYPE_CHECKING:
+    import viser
+
+
+def set_value(handle: Any, value: Any) -> None:
+    """Assign a GUI handle's value (viser's typing marks the setter read-only on some handles)."""
+    handle.value = value
+
+
+class Quiet:
+    """"The widgets are being filled from the model": per thread, so that the ``on_update`` that
+    viser fires synchronously when this thread sets a value is ignored, while a participant's
+    edit arriving on another thread of viser's pool meanwhile is not."""
+
+    def __init__(self) -> None:
+        self._local = threading.local()
+
+    @property
+    def active(self) -> bool:
+        return bool(getattr(self._local, "depth", 0))
+
+    @contextmanager
+    def __call__(self) -> Iterator[None]:
+        self._local.depth = getattr(self._local, "depth", 0) + 1
+        try:
+            yield
+        finally:
+            self._local.depth -= 1
+
+
+class PanelContext:
+    """The participant's state and actions, shared by its panels."""
+
+    def __init__(self, client: viser.ClientHandle, session: DesignSession, replanner: Replanner,
+                 library: ScenarioLibrary, mark: Callable[..., None]) -> None:
+        self.client = client
+        self.session = session
+        self.replanner = replanner
+        self.library = library
+        self.mark = mark
+        """``mark("scenario", "plan", ...)``: ask the render thread to redraw those things."""
+        self.quiet = Quiet()
+        self.t = 0.0
+        """The time shown [s]."""
+        self.selected: str | None = None
+        self.dragging: str | None = None
+        self.playing = False
+        self.inputs: queue.Queue[tuple[Any, ...]] = queue.Queue()
+        """Gizmo events in the order viser delivered them (handled on the input thread)."""
+        self.latencies: list[float] = []
+        """Seconds from a drag's end to its new path drawn (sent to the browser)."""
+        self.message_fn: Callable[[str], None] = lambda _text: None
+        self.legend_fn: Callable[[str], None] = lambda _html: None
+        """Show the heat-map's colour legend (HTML) in the header."""
+
+    def message(self, text: str) -> None:
+        """One line under the title: what the last action did."""
+        self.message_fn(text)
+
+    def after_edit(self, out: EditOutcome, what: str) -> None:
+        """Report an edit and re-plan, or say why it was refused and restore the widgets."""
+        if not out.ok:
+            self.message("! **Not applied** – " + "; ".join(out.errors))
+            self.mark("scenario")
+            return
+        self.message(f"✓ {what}")
+        self.replanner.request(self.session.scenario)
+
+    def select(self, oid: str | None) -> None:
+        self.selected = oid
+        self.mark("selection")
+
+
+class Panel:
+    """One part of the page: its widgets (in ``tab``; None = above the tabs) and scene nodes."""
+
+    tab: str | None = None
+
+    def __init__(self, ctx: PanelContext) -> None:
+        self.ctx = ctx
+
+    def build(self, gui: Any) -> None:
+        """Create the widgets (called once, inside this panel's tab)."""
+
+    def render(self, dirty: set[str]) -> None:
+        """Bring widgets and nodes up to date with the session (render thread, inside atomic)."""
+
+    def close(self) -> None:
+        """The connection is gone."""
+
+
+PanelFactory = Callable[[PanelContext], Panel]

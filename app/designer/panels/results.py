@@ -1,0 +1,186 @@
+"""The header (title, colour key, plan status, messages, heat-map legend) and the Results tab."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import viser.uplot
+
+from app.designer import geometry as geo
+from app.designer.heatmap import legend_html
+from app.designer.model import PlanState
+from app.designer.panels.base import Panel, PanelContext
+from planner import PlanResult
+from planner.presets import ObstacleKind
+
+PLOT_COLORS = ["#d62728", "#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2"]
+
+
+def _swatch(c: tuple[int, int, int], text: str) -> str:
+    return (
+        f'<span style="white-space:nowrap"><span style="display:inline-block;width:0.9em;height:0.9em;'
+        f'background:rgb({c[0]},{c[1]},{c[2]});border:1px solid #444;vertical-align:middle"></span> {text}</span>'
+    )
+
+
+KEY_HTML = (
+    '<div style="font-size:0.85em;line-height:1.5">'
+    "The car (green) must react within 1–2 s; the planner finds the path whose collisions would do the "
+    "least harm (<i>severity</i>), then the smoothest among those.<br>"
+    "<b>Drag</b> the arrows of an obstacle's gizmo to move it, its blue ring to turn it; "
+    "the path follows while you drag and is re-planned in full when you let go. "
+    "Click an obstacle to edit it.<br>"
+    + " ".join([
+        _swatch(geo.LEVEL2_COLOR, "chosen path"),
+        _swatch(geo.LEVEL1_COLOR, "least-severity path"),
+        _swatch(geo.CANDIDATE_COLOR, "other starts (click)"),
+        _swatch(geo.EGO_COLOR, "ego car"),
+    ])
+    + "<br>"
+    + " ".join(_swatch(geo.KIND_COLORS[k.value], k.value.replace("_", " ")) for k in ObstacleKind)
+    + "</div>"
+)
+
+BADGES = {
+    "optimal": "OPTIMAL", "acceptable": "ACCEPTABLE (solver tolerance)",
+    "best_effort": "BEST EFFORT – the solver stopped early; the path is the best found, not proven optimal",
+    "failed": "FAILED – no feasible path; nothing is drawn", "error": "ERROR", "busy": "RE-PLANNING…",
+    "idle": "waiting",
+}
+PHASES = {
+    "following": "FOLLOWING – one quick step from the last path while you drag; the full plan runs when you let go",
+    "converged": "CONVERGED – the full plan of this layout",
+}
+
+
+def phase_of(state: PlanState) -> str | None:
+    """"following" or "converged" for the result shown, None without one."""
+    if state.result is None:
+        return None
+    return str(state.result.info.get("phase", "converged"))
+
+
+class HeaderPanel(Panel):
+    """Above the tabs: what the page is, the colour key, the plan's status in one line, messages."""
+
+    def build(self, gui: Any) -> None:
+        gui.add_markdown("### csplan — least-harm paths when a crash may be unavoidable")
+        gui.add_html(KEY_HTML)
+        self.status = gui.add_markdown("waiting")
+        self.busy = gui.add_progress_bar(100.0, animated=True, visible=False)
+        self.msg = gui.add_markdown(" ")
+        self.legend = gui.add_html(legend_html(1.0, 0.5, 0.0))
+        self.ctx.message_fn = self._message
+        self.ctx.legend_fn = self._legend
+
+    def _legend(self, html: str) -> None:
+        self.legend.content = html
+
+    def _message(self, text: str) -> None:
+        self.msg.content = text
+
+    def render(self, dirty: set[str]) -> None:
+        if dirty & {"plan", "scenario"}:
+            state = self.ctx.replanner.state
+            self.busy.visible = state.status == "busy"
+            phase = phase_of(state)
+            short = BADGES[state.status].split(" – ")[0]
+            if phase == "following" and state.current:
+                short = "FOLLOWING your drag"
+            self.status.content = f"**Plan:** {short}"
+
+
+class ResultsPanel(Panel):
+    """Status in words, J1*, J2, timings, top contributors, and plots over time."""
+
+    tab = "Results"
+
+    def build(self, gui: Any) -> None:
+        self.status = gui.add_markdown("waiting for the first plan…")
+        self.candidate_info = gui.add_markdown("Click a faint grey path to see its J1.")
+        xs = {"x": viser.uplot.Scale(time=False, auto=True)}
+        lg: viser.uplot.Legend = {"show": True, "live": False}
+        z = np.zeros(2)
+        t = np.array([0.0, 1.0])
+        self.plot_sev = gui.add_uplot((t, z), ({"label": "t [s]"}, {"label": "total"}),
+                                      title="Severity cs_i(t) along the path [C·m/s]", scales=xs, legend=lg,
+                                      aspect=1.4)
+        self.plot_steer = gui.add_uplot(
+            (t, z, z), ({"label": "t [s]"}, {"label": "steering δ [°]", "stroke": "#1f77b4", "width": 2},
+                        {"label": "command [°]", "stroke": "#ff7f0e", "width": 1}),
+            title="Steering angle [°]", scales=xs, legend=lg, aspect=1.6)
+        self.plot_speed = gui.add_uplot(
+            (t, z, z), ({"label": "t [s]"}, {"label": "chosen [m/s]", "stroke": "#00a0d0", "width": 2},
+                        {"label": "least-severity [m/s]", "stroke": "#2828c8", "width": 1}),
+            title="Velocity [m/s]", scales=xs, legend=lg, aspect=1.6)
+        self.plot_accel = gui.add_uplot(
+            (t, z, z), ({"label": "t [s]"}, {"label": "chosen [m/s²]", "stroke": "#00a0d0", "width": 2},
+                        {"label": "least-severity [m/s²]", "stroke": "#2828c8", "width": 1}),
+            title="Acceleration [m/s²]", scales=xs, legend=lg, aspect=1.6)
+        self._plotted: int | None = None
+
+    def show_candidate(self, index: int, cand: Any) -> None:
+        self.candidate_info.content = (
+            f"**Clicked candidate {index + 1}** – start *{cand.seed}*: J1 = {cand.J1:.4g}, {cand.status}, "
+            f"{cand.iterations} iterations. {cand.message}"
+        )
+
+    def render(self, dirty: set[str]) -> None:
+        if not dirty & {"plan", "scenario", "latency"}:
+            return
+        scenario = self.ctx.session.scenario
+        state = self.ctx.replanner.state
+        r = state.result
+        lines = [f"**Status:** {BADGES[state.status]}"]
+        phase = phase_of(state)
+        if phase is not None and state.status not in ("failed", "error"):
+            lines.append(f"**Shown:** {PHASES.get(phase, phase)}")
+        if state.message and state.status not in ("optimal",):
+            lines.append(f"<small>{state.message}</small>")
+        if r is not None and state.status not in ("failed", "error"):
+            if not state.current:
+                lines.append("*The path shown (faded) belongs to an earlier edit.*")
+            lines.append(f"**J1\\*** = {r.J1_level1:.4g} (least total severity, level 1) · **J1** = "
+                         f"{r.J1_level2:.4g}, **J2** = {r.J2_level2:.4g} (steering effort of the chosen path, "
+                         f"level 2, ε = {scenario.epsilon:g})")
+            tm = r.timing
+            parts = [f"{k.removesuffix('_s')} {v:.2f} s" for k, v in tm.items() if k != "total_s"]
+            lines.append(f"**Timing:** solve {tm.get('total_s', float('nan')):.2f} s ({', '.join(parts)})"
+                         + (f"; edit → result {state.solve_wall_s:.2f} s" if state.solve_wall_s else ""))
+            top = [c for c in r.top_contributors(5) if c[2] >= 0.005]
+            if top:
+                lines.append("**Top severity contributors** (share of J1, peak cs):")
+                lines += [f"- {oid}: {share * 100:.0f} %, peak {peak:.3g}" for oid, peak, share in top]
+            else:
+                lines.append("No obstacle is hit: J1 = 0.")
+        lat = sorted(self.ctx.latencies)
+        if lat:
+            lines.append(f"<small>drag end → new path drawn: last {self.ctx.latencies[-1] * 1000:.0f} ms, "
+                         f"median {lat[len(lat) // 2] * 1000:.0f} ms ({len(lat)} drags)</small>")
+        lines.append(f"<small>plan #{state.generation} · stale results dropped: {state.discarded}</small>")
+        self.status.content = "\n\n".join(lines)
+        if r is not None and state.status not in ("failed", "error") and self._plotted != id(r):
+            self._plotted = id(r)
+            self._plots(r)
+
+    def _plots(self, r: PlanResult) -> None:
+        sev = r.severity
+        ids = [k for k, _p, _s in r.top_contributors(6)]
+        t = np.asarray(sev.t, dtype=float)
+        series: list[viser.uplot.Series] = [{"label": "t [s]"}, {"label": "total", "stroke": "#000", "width": 2}]
+        data = [t, np.asarray(sev.total, dtype=float)]
+        for i, k in enumerate(ids):
+            series.append({"label": k, "stroke": PLOT_COLORS[i % len(PLOT_COLORS)], "width": 1.5})
+            data.append(np.asarray(sev.by_obstacle[k], dtype=float))
+        self.plot_sev.series = tuple(series)
+        self.plot_sev.data = tuple(data)
+        l2, l1 = r.level2, r.level1
+        self.plot_steer.data = (l2.t, np.degrees(l2.states[:, 4]),
+                                np.degrees(np.r_[l2.controls[:, 1], l2.controls[-1, 1]]))
+        self.plot_speed.data = (l2.t, l2.states[:, 3], l1.states[:, 3])
+        self.plot_accel.data = (l2.t[:-1], l2.controls[:, 0], l1.controls[:, 0])
+
+
+def make_results(ctx: PanelContext) -> ResultsPanel:
+    return ResultsPanel(ctx)

@@ -1,0 +1,79 @@
+"""The Severity tab: C per kind (Table 1) and its presets, ε, horizon, footprint, layer switches."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from app.designer import limits as lim
+from app.designer.panels.base import Panel, set_value
+from planner.presets import PRESET_DESCRIPTIONS, SEVERITY_PRESETS, ObstacleKind
+
+
+class SeverityPanel(Panel):
+    tab = "Severity"
+
+    def build(self, gui: Any) -> None:
+        ctx = self.ctx
+        gui.add_markdown("Severity value **C** per kind of object (Table 1 of the paper): how bad it is to "
+                         "hit one. Higher = the planner tries harder to avoid it.")
+        for name in SEVERITY_PRESETS:
+            b = gui.add_button(f"Preset: {name.replace('_', ' ')}", hint=PRESET_DESCRIPTIONS.get(name))
+            b.on_click(self._preset_cb(name))
+        self.sev: dict[str, Any] = {}
+        lo, hi = lim.SEVERITY_VALUE.widget(1.0)
+        for k in ObstacleKind:
+            h = gui.add_number(f"C {k.value}", 0.0, min=lo, max=hi, step=1.0)
+            h.on_update(self._severity_cb(k.value, h))
+            self.sev[k.value] = h
+        lo, hi = lim.EPSILON.widget(0.005)
+        self.eps = gui.add_number("ε (level-2 slack)", 0.01, min=lo, max=hi, step=0.005,
+                                  hint="Level 2 may raise J1 by at most ε·J1* to steer less (eq. 16)")
+        lo, hi = lim.HORIZON_DURATION.widget(0.1)
+        self.duration = gui.add_number("Horizon [s]", 3.0, min=lo, max=hi, step=0.1)
+        lo, hi = lim.HORIZON_STEPS.widget(1.0)
+        self.steps = gui.add_number("Steps N", 30, min=int(lo), max=int(hi), step=1)
+        self.footprint = gui.add_dropdown("Ego footprint", ("discs", "point"),
+                                          hint="point: the paper's rear-axle point; discs: the body")
+        self.heat = gui.add_checkbox("Show heat-map", True)
+        self.candidates = gui.add_checkbox("Show other multi-start paths", True)
+
+        def edit(fn: Callable[[], Any], what: str) -> Callable[[Any], None]:
+            def cb(_e: Any) -> None:
+                if not ctx.quiet.active:
+                    ctx.after_edit(fn(), what)
+
+            return cb
+
+        self.eps.on_update(edit(lambda: ctx.session.set_epsilon(float(self.eps.value)), "ε"))
+        self.duration.on_update(edit(lambda: ctx.session.set_horizon(duration=float(self.duration.value)),
+                                     "horizon"))
+        self.steps.on_update(edit(lambda: ctx.session.set_horizon(steps=int(self.steps.value)), "steps"))
+        self.footprint.on_update(edit(lambda: ctx.session.set_footprint(str(self.footprint.value)), "footprint"))
+        self.heat.on_update(lambda _e: ctx.mark("time"))
+        self.candidates.on_update(lambda _e: ctx.mark("plan"))
+
+    def _preset_cb(self, name: str) -> Callable[[Any], None]:
+        def cb(_e: Any) -> None:
+            self.ctx.after_edit(self.ctx.session.apply_preset(name), f"preset {name}")
+
+        return cb
+
+    def _severity_cb(self, kind: str, h: Any) -> Callable[[Any], None]:
+        def cb(_e: Any) -> None:
+            if not self.ctx.quiet.active:
+                self.ctx.after_edit(self.ctx.session.set_severity(kind, float(h.value)), f"C {kind}")
+
+        return cb
+
+    def render(self, dirty: set[str]) -> None:
+        if "scenario" not in dirty:
+            return
+        scenario = self.ctx.session.scenario
+        with self.ctx.quiet():
+            for kind, h in self.sev.items():
+                set_value(h, float(scenario.severity_table[ObstacleKind(kind)]))
+            set_value(self.eps, scenario.epsilon)
+            set_value(self.duration, scenario.horizon.duration)
+            set_value(self.steps, scenario.horizon.steps)
+            set_value(self.footprint, scenario.ego.footprint)

@@ -1,0 +1,139 @@
+"""The designer's parts below the browser: schema-derived widget limits, the per-thread quiet
+guard, label stacking and first-view framing, and the follow steps of a drag (latency first)."""
+
+from __future__ import annotations
+
+import math
+import threading
+
+import pytest
+from pydantic import ValidationError
+
+from app.designer import geometry as geo
+from app.designer import limits as lim
+from app.designer.model import Replanner
+from app.designer.panels.base import Quiet
+from planner import PlanResult, Scenario
+from planner.scenario import Horizon
+
+from .conftest import FakePlanner, straight_result
+
+
+@pytest.mark.parametrize(("limits", "step"), [(lim.HORIZON_DURATION, 0.1), (lim.OBSTACLE_LENGTH, 0.05),
+                                              (lim.OBSTACLE_FUZZINESS, 0.05), (lim.EPSILON, 0.005),
+                                              (lim.SEVERITY_VALUE, 1.0), (lim.HORIZON_STEPS, 1.0)])
+def test_widget_limits_are_what_the_model_accepts(limits: lim.Limits, step: float) -> None:
+    lo, hi = limits.widget(step)
+    assert limits.accepts(lo) and limits.accepts(hi)
+    assert not limits.accepts(lo - step) and not limits.accepts(hi + step)
+
+
+def test_the_horizon_widget_goes_as_low_as_the_model() -> None:
+    lo, _hi = lim.HORIZON_DURATION.widget(0.1)
+    assert lo == pytest.approx(0.1)  # the model says "> 0"; the old widget stopped at 0.5
+    Horizon(duration=lo, steps=30)
+    with pytest.raises(ValidationError):
+        Horizon(duration=0.0, steps=30)
+
+
+def test_quiet_is_per_thread() -> None:
+    q = Quiet()
+    seen: list[bool] = []
+    with q():
+        assert q.active
+        t = threading.Thread(target=lambda: seen.append(q.active))  # a participant's edit meanwhile
+        t.start()
+        t.join()
+    assert seen == [False] and not q.active
+
+
+def test_labels_of_close_obstacles_stand_at_different_heights() -> None:
+    pts = [(0.0, 0.0), (1.0, 0.5), (1.5, -0.5), (30.0, 0.0)]
+    levels = geo.label_levels(pts, radius=4.0)
+    assert len(set(levels[:3])) == 3 and levels[3] == 0
+
+
+def test_first_view_frames_the_ego_and_what_it_can_reach() -> None:
+    reach = 30.0
+    (px, py, pz), (lx, ly, lz) = geo.frame_view((0.0, 0.0), 0.0, reach, [(20.0, 3.0), (25.0, -4.0), (300.0, 0.0)])
+    assert px < 0.0 < pz and lz == 0.0  # from behind the ego and above the street
+    assert 0.0 < lx < reach  # looking at the reachable stretch, not at the far obstacle
+    fov = 1.0
+    dist = math.dist((px, py, pz), (lx, ly, lz))
+    assert dist * math.tan(fov / 2) >= 0.5 * reach  # half the box fits in half the view
+
+
+class GatedFollow:
+    """A follow step the test releases, to order it against full plans."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[Scenario, threading.Event, list[PlanResult]]] = []
+        self.lock = threading.Lock()
+
+    def __call__(self, scenario: Scenario, previous: PlanResult) -> PlanResult:
+        gate = threading.Event()
+        box: list[PlanResult] = []
+        with self.lock:
+            self.calls.append((scenario, gate, box))
+        gate.wait(10)
+        res = straight_result(scenario, lateral=7.0)
+        res.info["phase"] = "following"
+        box.append(res)
+        return res
+
+
+def _wait(cond: object, timeout: float = 10.0) -> None:
+    import time
+
+    deadline = time.monotonic() + timeout
+    while not cond():  # type: ignore[operator]
+        assert time.monotonic() < deadline
+        time.sleep(0.005)
+
+
+def test_follow_steps_show_and_a_stale_full_plan_never_overwrites_them(scn1: Scenario) -> None:
+    planner, follow = FakePlanner(), GatedFollow()
+    rp = Replanner(planner, follow=follow)
+    rp.request(scn1)
+    planner.finish(0)
+    _wait(lambda: rp.state.current)
+    moved = scn1.model_copy(update={"epsilon": 0.02})
+    g_full = rp.request(moved)  # a full plan starts (e.g. a severity edit) ...
+    planner.start(1)
+    g_step = rp.follow(moved)  # ... then a drag moves on
+    assert g_step > g_full
+    _wait(lambda: len(follow.calls) == 1)
+    follow.calls[0][1].set()
+    _wait(lambda: rp.state.result_generation == g_step)
+    assert rp.state.current and rp.state.result is not None
+    assert rp.state.result.info["phase"] == "following"
+    planner.finish(1)  # the older full plan ends late: dropped
+    _wait(lambda: rp.state.discarded >= 1)
+    assert rp.state.result.info["phase"] == "following" and rp.state.result_generation == g_step
+    g_end = rp.request(moved)  # release: the full plan replaces the step
+    planner.finish(2)
+    _wait(lambda: rp.state.result_generation == g_end)
+    assert rp.state.current and rp.state.result.info.get("phase", "converged") == "converged"
+    rp.close()
+
+
+def test_a_late_follow_step_never_overwrites_the_full_plan(scn1: Scenario) -> None:
+    planner, follow = FakePlanner(auto=True), GatedFollow()
+    rp = Replanner(planner, follow=follow)
+    rp.request(scn1)
+    _wait(lambda: rp.state.current)
+    rp.follow(scn1)
+    _wait(lambda: len(follow.calls) == 1)
+    g_end = rp.request(scn1)  # released before the step finished
+    _wait(lambda: rp.state.result_generation == g_end)
+    follow.calls[0][1].set()
+    _wait(lambda: bool(follow.calls[0][2]))
+    _wait(lambda: rp.state.discarded >= 1)
+    assert rp.state.result_generation == g_end
+    assert rp.state.result is not None and "phase" not in rp.state.result.info
+    rp.close()
+
+
+def test_without_a_follow_step_drags_replan_in_full(scn1: Scenario) -> None:
+    rp = Replanner(FakePlanner(auto=True))
+    assert not rp.can_follow  # the view then re-plans in full at most every drag_replan_interval_s
