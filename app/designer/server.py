@@ -12,6 +12,7 @@ from collections.abc import Sequence
 import viser
 
 from app.designer.panels.base import PanelFactory
+from app.designer.panels.library import WriteCheck
 from app.designer.seams import FollowStep, LibraryItem, PlanSubmitter, ScenarioLibrary, SharedPlans, follow_step
 from app.designer.view import ClientDesigner
 
@@ -31,12 +32,15 @@ class DesignerServer:
         drag_replan_interval_s: float = 0.5,
         follow: FollowStep | None = follow_step,
         panels: Sequence[PanelFactory] = (),
+        write_check: WriteCheck | None = None,
     ) -> None:
         """``follow``: the cheap step run per pointer event while an obstacle is dragged (None: a
         full plan at most every ``drag_replan_interval_s`` instead); ``panels``: extra panels
         (Sweep, Compare, …) each participant gets, built from its :class:`PanelContext`."""
         self.follow = follow
         self.extra_panels = tuple(panels)
+        self.write_check = write_check
+        """None: the library is open; else ``check(token)`` (the service's ``CSPLAN_API_TOKEN``)."""
         self.plans = SharedPlans(submit)
         """Every participant plans through this: first plans of one scenario are one solve."""
         self.submit: PlanSubmitter = self.plans
@@ -74,7 +78,7 @@ class DesignerServer:
     def _connect(self, client: viser.ClientHandle) -> None:
         cd = ClientDesigner(client, self.submit, self.library, self._initial(),
                             heatmap_budget_s=self.heatmap_budget_s, drag_replan_interval_s=self.drag_replan_interval_s,
-                            follow=self.follow, panels=self.extra_panels)
+                            follow=self.follow, panels=self.extra_panels, write_check=self.write_check)
         with self._lock:
             self.clients[client.client_id] = cd
 

@@ -21,7 +21,7 @@ from app.designer import geometry as geo
 from app.designer.model import PlanState, Replanner
 from app.designer.panels.base import Panel, PanelContext, PanelFactory
 from app.designer.panels.editor import ObstacleEditorPanel
-from app.designer.panels.library import LibraryPanel
+from app.designer.panels.library import LibraryPanel, WriteCheck
 from app.designer.panels.results import HeaderPanel, ResultsPanel
 from app.designer.panels.scene import ScenePanel
 from app.designer.panels.severity import SeverityPanel
@@ -43,6 +43,7 @@ class ClientDesigner:
         drag_replan_interval_s: float = 0.5,
         follow: FollowStep | None = None,
         panels: Sequence[PanelFactory] = (),
+        write_check: WriteCheck | None = None,
     ) -> None:
         from app.designer.model import DesignSession, RateLimiter
 
@@ -64,7 +65,7 @@ class ClientDesigner:
         self.scene = ScenePanel(ctx, heatmap_budget_s, on_candidate=self.results.show_candidate)
         self.editor = ObstacleEditorPanel(ctx)
         self.severity = SeverityPanel(ctx)
-        self.library_panel = LibraryPanel(ctx)
+        self.library_panel = LibraryPanel(ctx, write_check)
         self.panels: list[Panel] = [self.header, self.scene, self.editor, self.severity, self.results,
                                     self.library_panel, *(make(ctx) for make in panels)]
         self.session.on_change(lambda _s, _label: self._mark("scenario"))

@@ -137,3 +137,49 @@ def test_a_late_follow_step_never_overwrites_the_full_plan(scn1: Scenario) -> No
 def test_without_a_follow_step_drags_replan_in_full(scn1: Scenario) -> None:
     rp = Replanner(FakePlanner(auto=True))
     assert not rp.can_follow  # the view then re-plans in full at most every drag_replan_interval_s
+
+
+def test_saving_is_locked_per_tab_until_the_token_is_given(scn1: Scenario) -> None:
+    """CSPLAN_API_TOKEN set: a tab saves only after the facilitator's token; editing stays open."""
+    import viser
+
+    from app.designer.seams import FileLibrary
+    from app.designer.server import DesignerServer
+
+    from .conftest import SCENARIOS
+    from .viser_wire import WireParticipant
+
+    calls: list[str | None] = []
+
+    def check(token: str | None) -> bool:
+        calls.append(token)
+        return token == "s3cret"
+
+    server = DesignerServer(FakePlanner(auto=True), FileLibrary(SCENARIOS), port=0, write_check=check)
+    port = server.start()
+    try:
+        import asyncio
+
+        async def join() -> WireParticipant:
+            p = WireParticipant(f"ws://127.0.0.1:{port}")
+            await p.connect()
+            await p.wait_for(lambda q: "/plan/level2" in q.scene, 60)
+            return p
+
+        p = asyncio.run(join())
+        _wait(lambda: len(server.clients) == 1)
+        lib = next(iter(server.clients.values())).library_panel
+        assert not lib.unlocked and lib.save.disabled
+        lib._save()
+        assert "locked" in lib.msg.content and not server.library.list_entries()[-1].id.startswith("user-")
+        lib.token.value = "wrong"
+        lib._unlock()
+        assert not lib.unlocked and "Wrong token" in lib.lock_note.content
+        lib.token.value = "s3cret"
+        lib._unlock()
+        assert lib.unlocked and not lib.save.disabled and lib.token.value == ""
+        lib._save()
+        assert server.library.get("user-1").scenario.name == scn1.name
+        assert isinstance(viser.__version__, str) and p.windows > 0
+    finally:
+        server.stop()

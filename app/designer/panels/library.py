@@ -3,14 +3,27 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from typing import Any
 
-from app.designer.panels.base import Panel
+from app.designer.panels.base import Panel, PanelContext
 from app.designer.seams import LibraryConflictError, LibraryReadOnlyError
+
+WriteCheck = Callable[[str | None], bool]
+"""``check(token)``: whether ``token`` may write to the library (``check(None)``: no token needed)."""
 
 
 class LibraryPanel(Panel):
+    """With a ``write_check`` that refuses ``None`` (the server sets ``CSPLAN_API_TOKEN``), saving
+    is locked in each tab until the facilitator's token is entered once; everybody can still
+    load, edit, plan and export their own copy."""
+
     tab = "Library"
+
+    def __init__(self, ctx: PanelContext, write_check: WriteCheck | None = None) -> None:
+        super().__init__(ctx)
+        self.write_check = write_check
+        self.unlocked = write_check is None or write_check(None)
 
     def build(self, gui: Any) -> None:
         self.source = gui.add_markdown("")
@@ -21,6 +34,15 @@ class LibraryPanel(Panel):
         self.export_scn = gui.add_button("Export scenario JSON")
         self.export_res = gui.add_button("Export result JSON")
         self.msg = gui.add_markdown(" ")
+        self.token: Any = None
+        if not self.unlocked:
+            self.save.disabled = True
+            self.lock_note = gui.add_markdown(
+                "Saving to the shared library is locked on this server: ask the facilitator to enter the "
+                "token once in this tab. You can still edit, plan and export your own copy.")
+            self.token = gui.add_text("Facilitator token", "")
+            self.unlock = gui.add_button("Unlock saving in this tab")
+            self.unlock.on_click(lambda _e: self._unlock())
         self.load.on_click(lambda _e: self._load())
         self.refresh.on_click(lambda _e: setattr(self.library, "options", self._options()))
         self.save.on_click(lambda _e: self._save())
@@ -28,6 +50,18 @@ class LibraryPanel(Panel):
         self.export_res.on_click(lambda _e: self._export_result())
         self.on_load: list[Any] = []
         """Called with the loaded scenario (the scene re-frames its camera)."""
+
+    def _unlock(self) -> None:
+        token = str(self.token.value)
+        self.token.value = ""  # not left readable on the screen
+        if self.write_check is not None and self.write_check(token or None):
+            self.unlocked = True
+            self.save.disabled = False
+            self.unlock.visible = False
+            self.token.visible = False
+            self.lock_note.content = "✓ Saving unlocked in this tab."
+        else:
+            self.lock_note.content = "! Wrong token: saving stays locked (editing and planning still work)."
 
     def _options(self) -> tuple[str, ...]:
         entries = self.ctx.library.list_entries()
@@ -50,6 +84,9 @@ class LibraryPanel(Panel):
 
     def _save(self) -> None:
         ctx = self.ctx
+        if not self.unlocked:
+            self.msg.content = "! saving is locked in this tab: the facilitator's token unlocks it"
+            return
         src = ctx.session.source
         scenario = ctx.session.scenario
         try:
