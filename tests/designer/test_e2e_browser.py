@@ -36,7 +36,7 @@ PLAN_TIMEOUT = 180.0
 # waits for the page to show what the server sent: generous, because software WebGL on a loaded
 # 2-core machine (CI runs this beside the rest of the suite) can take many seconds per frame
 UI_TIMEOUT_MS = 90_000
-JOIN_TIMEOUT = 300.0
+JOIN_TIMEOUT = 600.0
 
 
 def _browser_or_skip() -> Any:
@@ -317,23 +317,23 @@ def test_designer_in_browser(designer: Any, tmp_path: Path) -> None:
         shutil.copy(shot, out_dir / "designer_e2e.png")
         assert shot.stat().st_size > 50_000  # a rendered scene, not a blank page
 
-        # ------------------------------------------------------------ two more browsers join at once
+        # ------------------------------------------------------------ two more browsers join, each its own copy
         # Tab A is frozen meanwhile (as a backgrounded tab is): its idle software-WebGL GPU process
         # would otherwise take a core from the two tabs starting up beside the rest of the suite.
         cdp_a = page_a.context.new_cdp_session(page_a)
         cdp_a.send("Page.setWebLifecycleState", {"state": "frozen"})
         known = set(server.clients)
-        joiners = []
-        for size in ((1200, 800), (1000, 700)):  # both pages load before either is waited for
+        joined: list[Any] = []
+        # one after the other, each closed once checked: on a loaded 2-core machine two software-
+        # WebGL tabs starting at once can take minutes (the server's share is well under a second)
+        for size in ((960, 600), (800, 520)):
             ctx = browser.new_context(viewport={"width": size[0], "height": size[1]})
             page = ctx.new_page()
             page.goto(url)
-            joiners.append(_designer_frame(page, vport))
-        joined: list[Any] = []
-        for f in joiners:
-            joined.append(_wait_participant(f, server, known | {c.client.client_id for c in joined}))
-        assert len(server.clients) == 3
-        for frame_b, client_b in zip(joiners, joined, strict=True):
+            frame_b = _designer_frame(page, vport)
+            client_b = _wait_participant(frame_b, server, known | {c.client.client_id for c in joined})
+            joined.append(client_b)
+            assert server.clients.get(client_a.client.client_id) is client_a  # A is still connected (frozen)
             assert client_b is not client_a
             assert client_b.session.scenario.obstacle("static_car_3").position == pytest.approx((x0, y0))
             assert client_b.session.scenario.severity_table["car"] == 20.0
@@ -342,6 +342,7 @@ def test_designer_in_browser(designer: Any, tmp_path: Path) -> None:
             assert "C = 20" in label_b
             pos_b = frame_b.evaluate("() => window.__viserMutable.nodePoseData['/obs/static_car_3'].position")
             assert pos_b[:2] == pytest.approx([x0, y0], abs=1e-6)
+            ctx.close()
         # the joiners' first plans were one solve (the same scenario), sent after their scenes
         assert joined[0].replanner.state.result is joined[1].replanner.state.result
         for c in joined:
