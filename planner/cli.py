@@ -7,11 +7,14 @@ import json
 import sys
 from pathlib import Path
 
+from planner.commonroad.cli import add_commonroad_commands
 from planner.errors import PlannerError, ScenarioError
+from planner.options import PlannerOptions
+from planner.pipeline import plan
 from planner.presets import SEVERITY_PRESETS
 from planner.result import PlanResult
 from planner.scenario import Scenario, load_scenario
-from planner.solve import PlannerOptions, plan
+from planner.sweep_cli import add_sweep_commands
 
 
 def _summary(scenario: Scenario, result: PlanResult) -> str:
@@ -85,6 +88,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="csplan", description="Minimum-collision-severity path planner.")
     sub = parser.add_subparsers(dest="command", required=True)
     add_plan_command(sub)
+    add_commonroad_commands(sub)  # csplan import / export (planner/commonroad/cli.py)
+    add_sweep_commands(sub)
     return parser
 
 
