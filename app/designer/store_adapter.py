@@ -47,8 +47,10 @@ def designer_lifespan(app: Any) -> Any:
     """An ``extra_lifespans`` entry for :func:`app.main.create_app`: the designer on
     :func:`app.settings.designer_port` (off with ``CSPLAN_DESIGNER=false``), planning through
     ``app.state.pool`` over ``app.state.store``.
-    The bound port lands on ``app.state.designer_port``."""
+    The bound port lands on ``app.state.designer_port``.  With ``CSPLAN_API_TOKEN`` set, saving in
+    a designer tab needs the token once (:func:`app.security.check_token`)."""
     from app.designer.server import DesignerServer
+    from app.security import check_token, token_required
     from app.settings import designer_port
 
     @asynccontextmanager
@@ -59,8 +61,9 @@ def designer_lifespan(app: Any) -> Any:
             app.state.designer_port = None
             yield
             return
+        write_check = (lambda token: check_token(settings, token)) if token_required(settings) else None
         designer = DesignerServer(app.state.pool.submit, StoreLibrary(app.state.store), host=settings.host,
-                                  port=port, default_scenario="builtin-scenario1")
+                                  port=port, default_scenario="builtin-scenario1", write_check=write_check)
         app.state.designer_port = designer.start()
         try:
             yield

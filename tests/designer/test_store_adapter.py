@@ -37,3 +37,35 @@ def test_designer_lifespan_inside_the_service(tmp_path: Path) -> None:
 
     html = asyncio.run(run())
     assert "<html" in html.lower()  # viser's client, served by the designer started in the lifespan
+
+
+def test_the_service_token_locks_saving_in_designer_tabs(tmp_path: Path) -> None:
+    """CSPLAN_API_TOKEN set: the designer's write check is the service's check_token."""
+    from app.main import create_app
+    from app.settings import Settings
+
+    settings = Settings(database_url=f"sqlite:///{tmp_path / 'svc.sqlite3'}", viser_port=0, workers=1,
+                        api_token="workshop-secret")
+    app = create_app(settings, extra_lifespans=[designer_lifespan])
+    seen: dict[str, object] = {}
+
+    async def run() -> None:
+        from app.designer import server as server_mod
+
+        original = server_mod.DesignerServer.start
+
+        def spy(self: server_mod.DesignerServer) -> int:
+            seen["check"] = self.write_check
+            return original(self)
+
+        server_mod.DesignerServer.start = spy  # type: ignore[method-assign]
+        try:
+            async with app.router.lifespan_context(app):
+                pass
+        finally:
+            server_mod.DesignerServer.start = original  # type: ignore[method-assign]
+
+    asyncio.run(run())
+    check = seen["check"]
+    assert callable(check)
+    assert not check(None) and not check("wrong") and check("workshop-secret")
