@@ -155,8 +155,8 @@ class ClientDesigner:
         with self.client.atomic():
             for p in self.panels:  # the scene panel first: the scene goes out before the plan's numbers
                 p.render(dirty)
+            now = time.perf_counter()  # handed to viser (sent when the atomic block closes)
         self.client.flush()
-        now = time.perf_counter()
         if "scenario" in dirty:
             self.timeline.setdefault("scene_sent", now)
         if state.current and state.result is not None:

@@ -65,6 +65,9 @@ async def _room(server: DesignerServer, url: str) -> None:
     await asyncio.gather(*(p.wait_for(_has_plan, CEILING_S) for p in ps))
     await _until(lambda: len(server.clients) == N)
     sessions = list(server.clients.values())
+    # the render thread notes its timestamps as it hands the messages over: a fast reader may have
+    # them before the note is written
+    await _until(lambda: all("first_plan_sent" in c.timeline for c in sessions))
 
     # ---- everyone has a whole scene and its first plan; the plans were one solve; scene before plan
     assert server.plans.solves == 1, server.plans.solves
