@@ -364,7 +364,8 @@ def test_designer_in_browser(designer: Any, tmp_path: Path) -> None:
         "latencies_ms": [round(x, 1) for x in measured],
         "median_ms": round(statistics.median(measured), 1),
         "server_side_s": [round(x, 3) for x in client_a.latencies],
-        "join_s": {"what": "two tabs joining at once: seconds from connect (server side) to scene and first "
+        "join_s": {"what": "two more tabs joining (one after the other) while the first is connected: "
+                           "seconds from connect (server side) to scene and first "
                            "plan handed to viser, and to the plan drawn in the browser", "tabs": join_figures},
     }
     (out_dir / "designer_latency.json").write_text(json.dumps(figures, indent=2) + "\n")
