@@ -115,12 +115,16 @@ def point_in_polygon(px: np.ndarray, py: np.ndarray, poly: np.ndarray) -> np.nda
     return inside
 
 
-def segment_distance_sq(px: Any, py: Any, seg: Sequence[float]) -> Any:
-    """Squared distance [m^2] from points ``(px, py)`` to the segment ``[ax, ay, bx, by]`` (numpy or CasADi)."""
-    ops = ops_for(px, py)
-    ax, ay, bx, by = (float(v) for v in seg)
+def segment_distance_sq(px: Any, py: Any, seg: Sequence[Any]) -> Any:
+    """Squared distance [m^2] from points ``(px, py)`` to the segment ``[ax, ay, bx, by]``.
+
+    Points and segment ends may be numbers, numpy arrays or CasADi expressions (the OCP passes the
+    segments as parameters).
+    """
+    ax, ay, bx, by = seg
+    ops = ops_for(px, py, ax, ay, bx, by)
     ex, ey = bx - ax, by - ay
-    ll = max(ex * ex + ey * ey, 1e-18)
+    ll = ops.fmax(ex * ex + ey * ey, 1e-18)
     dx, dy = px - ax, py - ay
     t = ops.fmin(ops.fmax((dx * ex + dy * ey) / ll, 0.0), 1.0)
     qx, qy = dx - t * ex, dy - t * ey
@@ -131,7 +135,7 @@ def _distance_to_segments(px: np.ndarray, py: np.ndarray, segs: np.ndarray) -> n
     best = np.full(np.shape(px), np.inf)
     for seg in segs:
         best = np.minimum(best, segment_distance_sq(px, py, seg))
-    return np.sqrt(best)
+    return np.asarray(np.sqrt(best))
 
 
 def _simplify(segs: list[np.ndarray], tol: float) -> list[np.ndarray]:
@@ -199,6 +203,52 @@ def boundary_segments(polygons: Sequence[np.ndarray], tol: float = COVER_TOL,
 
 # --------------------------------------------------------------------------- the constraint
 
+SEGMENT_FIELDS = 5
+"""A segment slot of the OCP's parameter vector: ``ax, ay, bx, by, on`` (``on`` = 0: a padding slot)."""
+
+
+def disc_constraint_of(cx: Any, cy: Any, segments: Sequence[Sequence[Any]], radius: Any, smoothing: Any,
+                       on: Sequence[Any] | None = None) -> Any:
+    """g of one disc centre [m], the formula of the module docstring (numbers, numpy or CasADi).
+
+    ``segments``: ``[ax, ay, bx, by]`` each (numbers, or CasADi parameters of the OCP); ``on``: a
+    weight per segment (1 a real segment, 0 a padding slot of the compiled OCP that never binds),
+    None for all 1.  ``radius`` and ``smoothing`` [m] may be parameters too.
+    """
+    ops = ops_for(cx, cy, radius, smoothing, *(segments[0] if len(segments) else ()))
+    total: Any = ops.exp(-FLOOR / smoothing)
+    for k, seg in enumerate(segments):
+        c_e = (radius * radius - segment_distance_sq(cx, cy, seg)) / (2.0 * radius)
+        term = ops.exp(c_e / smoothing)
+        total = total + (term if on is None else on[k] * term)
+    return smoothing * _log(ops, total)
+
+
+def disc_centres_of(x: Any, y: Any, heading: Any, offsets: Sequence[Any]) -> list[tuple[Any, Any]]:
+    """Centres ``(cx, cy)`` [m] of body discs ``offsets`` [m] ahead of the rear axle, pose ``(x, y, heading)``."""
+    ops = ops_for(x, y, heading)
+    c, s = ops.cos(heading), ops.sin(heading)
+    return [(x + o * c, y + o * s) for o in offsets]
+
+
+def parameter_size(n_discs: int, n_segments: int) -> int:
+    """Length of the OCP's drivable parameter block: radius, smoothing, disc offsets, segment slots."""
+    return 0 if n_segments == 0 else 2 + n_discs + SEGMENT_FIELDS * n_segments
+
+
+def g_of_parameters(x: Any, y: Any, heading: Any, block: Any, n_discs: int, n_segments: int) -> list[Any]:
+    """The constraints of :meth:`DrivableArea.g` with the area given as a parameter block
+    (:meth:`DrivableArea.parameters`, e.g. CasADi symbols of the compiled OCP): one per disc."""
+    radius, smoothing = block[0], block[1]
+    offsets = [block[2 + k] for k in range(n_discs)]
+    base = 2 + n_discs
+    slots = [[block[base + SEGMENT_FIELDS * i + j] for j in range(SEGMENT_FIELDS)] for i in range(n_segments)]
+    segs, on = [s[:4] for s in slots], [s[4] for s in slots]
+    return [disc_constraint_of(cx, cy, segs, radius, smoothing, on)
+            for cx, cy in disc_centres_of(x, y, heading, offsets)]
+
+
+
 
 @dataclass(frozen=True)
 class DrivableArea:
@@ -221,19 +271,12 @@ class DrivableArea:
 
     def disc_centres(self, x: Any, y: Any, heading: Any) -> list[tuple[Any, Any]]:
         """Centres ``(cx, cy)`` [m] of the body discs for rear-axle pose ``(x, y, heading)``."""
-        ops = ops_for(x, y, heading)
-        c, s = ops.cos(heading), ops.sin(heading)
-        return [(x + o * c, y + o * s) for o in self.offsets]
+        return disc_centres_of(x, y, heading, self.offsets)
 
     def disc_constraint(self, cx: Any, cy: Any) -> Any:
         """g of one disc centre [m]: <= 0 when the disc keeps ``radius`` from every reachable boundary segment."""
-        ops = ops_for(cx, cy)
-        r, tau = self.radius, self.smoothing
-        total: Any = math.exp(-FLOOR / tau)
-        for seg in self.segments:
-            c_e = (r * r - segment_distance_sq(cx, cy, seg)) / (2.0 * r)
-            total = total + ops.exp(c_e / tau)
-        return tau * _log(ops, total)
+        return disc_constraint_of(cx, cy, [tuple(float(v) for v in s) for s in self.segments], self.radius,
+                                  self.smoothing)
 
     def g(self, x: Any, y: Any, heading: Any) -> list[Any]:
         """One smooth expression per body disc, each <= 0 meaning "the disc lies in the drivable area".
@@ -242,6 +285,19 @@ class DrivableArea:
         constraint) or numpy arrays of any equal shapes (evaluated elementwise).
         """
         return [self.disc_constraint(cx, cy) for cx, cy in self.disc_centres(x, y, heading)]
+
+    def parameters(self, n_segments: int) -> np.ndarray:
+        """The parameter block of :func:`g_of_parameters` with ``n_segments`` slots (>= len(segments)):
+        radius, smoothing, disc offsets, then ``ax, ay, bx, by, on`` per slot; a padding slot is a
+        1 m segment at the first real one (or the origin) with ``on`` = 0, so it never binds."""
+        n = len(self.segments)
+        if n_segments < n:
+            raise ValueError(f"{n} segments do not fit into {n_segments} slots")
+        slots = np.zeros((n_segments, SEGMENT_FIELDS))
+        slots[:n, :4], slots[:n, 4] = self.segments, 1.0
+        ax, ay = (self.segments[0, 0], self.segments[0, 1]) if n else (0.0, 0.0)
+        slots[n:, :4] = (ax, ay, ax + 1.0, ay)
+        return np.concatenate([[self.radius, self.smoothing], self.offsets, slots.reshape(-1)])
 
     def casadi_function(self) -> ca.Function:
         """``h(x, y, heading) -> K x 1`` as one SX function (build once, ``.map`` it over the nodes)."""

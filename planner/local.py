@@ -26,7 +26,7 @@ import numpy as np
 from planner.ocp import CompiledProblem
 from planner.options import PlannerOptions
 from planner.result import Status, WarmStart
-from planner.solve import Transcription, j1_of, lateral_ok, local_solve, resimulate, trajectory_of
+from planner.solve import Transcription, drivable_ok, j1_of, lateral_ok, local_solve, resimulate, trajectory_of
 
 
 @dataclass(frozen=True)
@@ -45,7 +45,7 @@ class LocalSolution:
     """Stopped by the iteration cap, not converged: worth continuing if it is promising."""
     warm: WarmStart | None = None
     feasible: bool = True
-    """The path keeps the path constraints (the lateral-acceleration limit)."""
+    """The path keeps the path constraints (the lateral-acceleration limit, the drivable area)."""
 
 
 class LocalSolver(Protocol):
@@ -88,7 +88,10 @@ class NodePoint:
 
 
 class NodeSolver:
-    """IPOPT on the node-grid transcription of :mod:`planner.ocp` (the first planner's local solver)."""
+    """IPOPT on the node-grid transcription of :mod:`planner.ocp` (the first planner's local solver).
+
+    The only one that takes the drivable area (``tr.drivable``) as a path constraint: a solution is
+    feasible when it also keeps that (exact check, :data:`planner.solve.DRIVABLE_TOL`)."""
 
     def __init__(self, prob: CompiledProblem, tr: Transcription, options: PlannerOptions) -> None:
         self.prob, self.tr, self.options = prob, tr, options
@@ -122,4 +125,4 @@ class NodeSolver:
         traj = trajectory_of(prob, tr, sol.w)
         return LocalSolution(sol.status, sol.message, traj.controls, traj.states, sol.J1, sol.iterations,
                              sol.seconds, sol.capped, WarmStart(self.key, NodePoint(sol.w, sol.lam_g, sol.lam_x)),
-                             lateral_ok(prob, tr, sol.w))
+                             lateral_ok(prob, tr, sol.w) and drivable_ok(prob, tr, sol.w))

@@ -9,7 +9,10 @@ Everything that changes between re-plans is a *parameter* of one compiled NLP: t
 state (as variable bounds), geometry and bounds, the step length, every obstacle's semi-axes,
 fuzziness, severity constant and sampled pose and velocity, the cost weights and scales, and the
 J1 bound of eq. (16).  Obstacles occupy fixed slots, separately for ellipses (circles included)
-and rectangles; an unused slot has C = 0 and contributes nothing.  Level 1 and level 2 are the same
+and rectangles; an unused slot has C = 0 and contributes nothing.  The drivable area (the road as
+a limit, :mod:`planner.drivable`), when the scenario has one, is a path constraint ``g <= 0`` per
+body disc at nodes 1..NM whose boundary segments are parameters in fixed slots too (a padding slot
+is switched off); a problem without it has no such rows and no such parameters.  Level 1 and level 2 are the same
 NLP with different weights and bounds:
 
 * level 1: minimise ``s1 * J1 + r * (s2 * J2 + s_a * J_a)``, J1 row unbounded;
@@ -29,12 +32,13 @@ import threading
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
 import casadi as ca
 import numpy as np
 
+from planner.drivable import g_of_parameters, parameter_size
 from planner.kernel import N_POSE, Kernels, compiled_kernels
 from planner.problem import j1_quadrature, j2, trapezoid_weights
 from planner.severity import SHAPE_ELLIPSE, SHAPE_RECTANGLE, obstacle_severity
@@ -85,11 +89,19 @@ class ConstraintLayout:
     continuity: slice  # x_{j+1} - RK4(x_j, u), NX rows per sub-step
     lateral: slice  # lateral acceleration at nodes 1..NM (path constraint)
     j1: int  # g1 * J1, the row of eq. (16)
+    drivable: slice  # the road as a limit at nodes 1..NM, node-major: one row per body disc
 
     @staticmethod
-    def of(n_nodes: int) -> ConstraintLayout:
+    def of(n_nodes: int, n_drivable: int = 0) -> ConstraintLayout:
+        """The layout of ``n_nodes`` nodes with ``n_drivable`` drivable-area rows per node 1..NM."""
         nm = n_nodes - 1
-        return ConstraintLayout(slice(0, NX * nm), slice(NX * nm, NX * nm + nm), NX * nm + nm)
+        lat = NX * nm + nm
+        end = lat + n_drivable * nm
+        return ConstraintLayout(slice(0, NX * nm), slice(NX * nm, lat), end, slice(lat, end))
+
+    @staticmethod
+    def for_key(key: ProblemKey) -> ConstraintLayout:
+        return ConstraintLayout.of(key.n_nodes, key.n_drivable)
 
 
 @dataclass(frozen=True)
@@ -101,10 +113,19 @@ class ProblemKey:
     n_ellipse: int
     n_rect: int
     n_points: int
+    n_segments: int = 0
+    """Boundary-segment slots of the drivable area (0: no drivable area, the paper's problem)."""
+    n_discs: int = 0
+    """Body discs of the drivable-area constraint (0 without one)."""
 
     @property
     def n_slots(self) -> int:
         return self.n_ellipse + self.n_rect
+
+    @property
+    def n_drivable(self) -> int:
+        """Drivable-area rows per node."""
+        return self.n_discs if self.n_segments else 0
 
     @property
     def n_nodes(self) -> int:
@@ -135,6 +156,8 @@ class ProblemParams:
     accel_scale: float
     offsets: np.ndarray  # (K,)
     slots: SlotData
+    drivable: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    """The drivable-area block (:meth:`planner.drivable.DrivableArea.parameters`), empty without one."""
 
 
 def sample_cost_function(key: ProblemKey) -> ca.Function:
@@ -204,7 +227,8 @@ class CompiledProblem:
     its Hessian is block-diagonal and cheap.
 
     Decision vector ``w = [vec(X) (5 x (NM+1), column-major); vec(U) (2 x N)]``.
-    Constraints ``g = [continuity (5NM); lateral acceleration at nodes 1..NM (NM); g1 * J1]``.
+    Constraints ``g = [continuity (5NM); lateral acceleration at nodes 1..NM (NM);
+    drivable area at nodes 1..NM (K NM, only with one); g1 * J1]`` (:class:`ConstraintLayout`).
     """
 
     def __init__(self, key: ProblemKey, ipopt_options: dict[str, Any] | None = None, kernel: str = "auto",
@@ -215,9 +239,11 @@ class CompiledProblem:
         nm = key.steps * key.substeps
         self.n_nodes = nm + 1
         self.n_w = NX * (nm + 1) + NU * key.steps
-        self.n_g = NX * nm + nm + 1
-        self.n_p = N_GLOBAL + key.n_points + SLOT_STATIC * key.n_slots + SLOT_DYNAMIC * key.n_slots * (nm + 1)
-        self.layout = ConstraintLayout.of(self.n_nodes)
+        self.n_g = NX * nm + nm + key.n_drivable * nm + 1
+        self.n_drv = parameter_size(key.n_discs, key.n_segments)
+        self.n_p = (N_GLOBAL + key.n_points + SLOT_STATIC * key.n_slots + SLOT_DYNAMIC * key.n_slots * (nm + 1)
+                    + self.n_drv)
+        self.layout = ConstraintLayout.for_key(key)
         self._weights = trapezoid_weights(nm + 1)  # of the J1 quadrature, eq. (12)
         sample_cost = sample_cost_function(key)
         layout = (key.n_ellipse, key.n_rect, key.n_points)
@@ -233,10 +259,12 @@ class CompiledProblem:
         self._lock = threading.Lock()
         self._idle["cold"].append(self._new_instance("cold"))
 
-    def _dynamics(self, X: Any, U: Any, glob: Any) -> tuple[Any, Any, Any]:
-        """Continuity residuals, lateral accelerations and the control terms of the objective.
+    def _dynamics(self, X: Any, U: Any, glob: Any, drv: Any = None) -> tuple[Any, Any]:
+        """Path rows (continuity residuals, lateral accelerations, drivable area) and the control
+        terms of the objective.
 
         The control terms are J2 of eq. (15) and the same integral of a^2, weighted and scaled.
+        ``drv``: the drivable-area parameter block (only when the key has segment slots).
         """
         m, nm = self.key.substeps, self.n_nodes - 1
         g = Globals.of(glob)
@@ -245,36 +273,52 @@ class CompiledProblem:
         continuity = ca.vec(xn - X[:, 1:])
         lateral = ca.vec(lateral_acceleration(X[SPEED, 1:], X[STEERING, 1:], g.wheelbase))
         controls = g.w_steer * g.s2 * j2(U[STEERING_CMD, :], g.h) + g.w_acc * g.s_a * j2(U[ACCEL, :], g.h)
-        return continuity, lateral, controls
+        rows = ca.vertcat(continuity, lateral)
+        if self.key.n_drivable:
+            rows = ca.vertcat(rows, self._drivable_rows(X, drv))
+        return rows, controls
 
-    def _split_p(self, p: Any) -> tuple[Any, Any, Any, Any]:
+    def _drivable_rows(self, X: Any, drv: Any) -> Any:
+        """``g <= 0`` of every body disc at nodes 1..NM, node-major (the formula of :mod:`planner.drivable`)."""
+        k, nm = self.key, self.n_nodes - 1
+        x, y, h = ca.SX.sym("x"), ca.SX.sym("y"), ca.SX.sym("heading")
+        block = ca.SX.sym("drivable", self.n_drv)
+        one = ca.Function("drivable", [x, y, h, block],
+                          [ca.vertcat(*g_of_parameters(x, y, h, block, k.n_discs, k.n_segments))])
+        rows = one.map(nm)(X[0, 1:], X[1, 1:], X[2, 1:], drv)  # (K, NM): one column per node
+        return ca.vec(rows)
+
+    def _split_p(self, p: Any) -> tuple[Any, Any, Any, Any, Any]:
+        """Globals, footprint offsets, static and dynamic slot data, drivable block (None without one)."""
         k = self.key
         i1 = N_GLOBAL + k.n_points
         i2 = i1 + SLOT_STATIC * k.n_slots
-        dyn = ca.reshape(p[i2:], SLOT_DYNAMIC * k.n_slots, self.n_nodes)
-        return p[:N_GLOBAL], p[N_GLOBAL:i1], p[i1:i2], dyn
+        i3 = i2 + SLOT_DYNAMIC * k.n_slots * self.n_nodes
+        dyn = ca.reshape(p[i2:i3], SLOT_DYNAMIC * k.n_slots, self.n_nodes)
+        return p[:N_GLOBAL], p[N_GLOBAL:i1], p[i1:i2], dyn, (p[i3:] if self.n_drv else None)
 
     def _assemble_sx(self, sample_cost: ca.Function) -> tuple[dict[str, Any], ca.Function]:
         """The whole NLP as one expanded SX graph; IPOPT's interface derives the rest."""
         X = ca.SX.sym("X", NX, self.n_nodes)
         U = ca.SX.sym("U", NU, self.key.steps)
         p = ca.SX.sym("p", self.n_p)
-        glob, offs, static, dyn = self._split_p(p)
+        glob, offs, static, dyn, drv = self._split_p(p)
         g = Globals.of(glob)
         hs = g.h / self.key.substeps
         s1, w_sev, g1 = g.s1, g.w_sev, g.g1
         cost = sample_cost.map(self.n_nodes)(X, offs, static, dyn)
         j1 = j1_quadrature(cost, hs)
-        continuity, lateral, controls = self._dynamics(X, U, glob)
+        rows, controls = self._dynamics(X, U, glob, drv)
         w = ca.vertcat(ca.vec(X), ca.vec(U))
-        nlp = {"x": w, "p": p, "f": w_sev * s1 * j1 + controls, "g": ca.vertcat(continuity, lateral, g1 * j1)}
+        nlp = {"x": w, "p": p, "f": w_sev * s1 * j1 + controls, "g": ca.vertcat(rows, g1 * j1)}
         return nlp, ca.Function("j1", [w, p], [j1, cost])
 
     def _assemble_kernel(self, kern: Kernels) -> tuple[dict[str, Any], ca.Function, dict[str, ca.Function]]:
         """The NLP over compiled severity kernels, with its derivatives written out.
 
-        The dynamics, the lateral-acceleration rows and the control terms are small SX graphs
-        differentiated by CasADi.  The severity part is ``J1 = hs * sum_j w_j c(x_j)``: its
+        The dynamics, the lateral-acceleration rows, the drivable-area rows (when the key has any:
+        they depend on x, y, heading only) and the control terms are small SX graphs differentiated
+        by CasADi.  The severity part is ``J1 = hs * sum_j w_j c(x_j)``: its
         gradient places ``hs w_j dc/dx_j`` at node j's pose, and its Hessian is block-diagonal,
         ``kappa hs w_j d2c/dx_j2`` with ``kappa = lam_f w_sev s1 + lam_J1 g1`` (the objective's
         weight plus the J1 row's multiplier), laid out directly as the nonzeros of a fixed
@@ -285,22 +329,24 @@ class CompiledProblem:
         Xs = ca.SX.sym("X", NX, nn)
         Us = ca.SX.sym("U", NU, self.key.steps)
         gs = ca.SX.sym("glob", N_GLOBAL)
+        ds = ca.SX.sym("drivable", self.n_drv)
         ws = ca.vertcat(ca.vec(Xs), ca.vec(Us))
-        continuity, lateral, controls = self._dynamics(Xs, Us, gs)
-        g_dyn = ca.vertcat(continuity, lateral)
+        g_dyn, controls = self._dynamics(Xs, Us, gs, ds)
+        ins = [ws, gs, ds] if self.n_drv else [ws, gs]  # without a drivable area: today's functions
         lam_fs = ca.SX.sym("lam_f")
         lam_ds = ca.SX.sym("lam_dyn", g_dyn.numel())
         hess_dyn = ca.triu(ca.hessian(lam_fs * controls + ca.dot(lam_ds, g_dyn), ws)[0])
         ctl0 = ca.Function("ctl0", [ws, gs], [controls])
-        dyn0 = ca.Function("dyn0", [ws, gs], [g_dyn])
-        dyn1 = ca.Function("dyn1", [ws, gs], [ca.gradient(controls, ws), ca.jacobian(g_dyn, ws)])
-        dyn2 = ca.Function("dyn2", [ws, gs, lam_fs, lam_ds], [hess_dyn])
+        dyn0 = ca.Function("dyn0", ins, [g_dyn])
+        dyn1 = ca.Function("dyn1", ins, [ca.gradient(controls, ws), ca.jacobian(g_dyn, ws)])
+        dyn2 = ca.Function("dyn2", [*ins, lam_fs, lam_ds], [hess_dyn])
         # -- MX assembly around the mapped kernels
         w = ca.MX.sym("x", self.n_w)
         p = ca.MX.sym("p", self.n_p)
         lam_f = ca.MX.sym("lam_f")
         lam_g = ca.MX.sym("lam_g", self.n_g)
-        glob, offs, static, dyn = self._split_p(p)
+        glob, offs, static, dyn, drv = self._split_p(p)
+        dargs = (w, glob, drv) if self.n_drv else (w, glob)
         g = Globals.of(glob)
         hs = g.h / self.key.substeps
         s1, w_sev, g1 = g.s1, g.w_sev, g.g1
@@ -318,11 +364,11 @@ class CompiledProblem:
 
         c0 = kern.value.map(nn)(*args)
         j1 = j1_of(c0)
-        nlp = {"x": w, "p": p, "f": w_sev * s1 * j1 + ctl0(w, glob), "g": ca.vertcat(dyn0(w, glob), g1 * j1)}
+        nlp = {"x": w, "p": p, "f": w_sev * s1 * j1 + ctl0(w, glob), "g": ca.vertcat(dyn0(*dargs), g1 * j1)}
 
         c1, grad1 = kern.gradient.map(nn)(*args)
-        gc1, jac_dyn1 = dyn1(w, glob)
-        controls1, g_dyn1 = ctl0(w, glob), dyn0(w, glob)
+        gc1, jac_dyn1 = dyn1(*dargs)
+        controls1, g_dyn1 = ctl0(w, glob), dyn0(*dargs)
         j1_1, d1 = j1_of(c1), dj1_dw(grad1)
         grad_f = ca.Function("nlp_grad_f", [w, p], [w_sev * s1 * j1_1 + controls1, w_sev * s1 * d1 + gc1],
                              ["x", "p"], ["f", "grad_f_x"])
@@ -335,7 +381,7 @@ class CompiledProblem:
         block = ca.diagcat(ca.Sparsity.dense(N_POSE, N_POSE), ca.Sparsity(NX - N_POSE, NX - N_POSE))
         pattern = ca.diagcat(*([block] * nn), ca.Sparsity(n_u, n_u))
         hess_sev = ca.MX(pattern, ca.vec(kappa * hess2 * scale))
-        hess = ca.triu(hess_sev) + dyn2(w, glob, lam_f, lam_g[:-1])
+        hess = ca.triu(hess_sev) + dyn2(*dargs, lam_f, lam_g[:-1])
         hess_lag = ca.Function("nlp_hess_l", [w, p, lam_f, lam_g], [hess],
                                ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
         j1_function = ca.Function("j1", [w, p], [j1, c0])
@@ -391,7 +437,10 @@ class CompiledProblem:
                             params.accel_scale, *weights, j1_row_scale))
         static = params.slots.static.reshape(-1)  # slot-major: a, b, d, C per slot
         dyn = params.slots.dynamic.reshape(self.n_nodes, -1)  # node-major: (slot, field) per node
-        return np.concatenate([glob, params.offsets, static, dyn.reshape(-1)])
+        drv = np.asarray(params.drivable, dtype=float).reshape(-1)
+        if drv.size != self.n_drv:
+            raise ValueError(f"the drivable-area block has {drv.size} values, the problem takes {self.n_drv}")
+        return np.concatenate([glob, params.offsets, static, dyn.reshape(-1), drv])
 
     def split(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Node states (NM+1, 5) and controls (N, 2) from a decision vector."""

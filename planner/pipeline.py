@@ -36,7 +36,15 @@ from planner.problem import j2, severity_bound
 from planner.result import STATUS_ORDER, Candidate, PlanResult, SeverityProfile, Status, Trajectory, WarmStart
 from planner.scenario import Scenario
 from planner.seeds import Seed, make_seeds
-from planner.solve import DEFAULT_CACHE, ProblemCache, ProgressFn, Transcription, map_threads, transcribe
+from planner.solve import (
+    DEFAULT_CACHE,
+    DRIVABLE_TOL,
+    ProblemCache,
+    ProgressFn,
+    Transcription,
+    map_threads,
+    transcribe,
+)
 
 PHASE_CONVERGED = "converged"
 PHASE_FOLLOWING = "following"
@@ -64,6 +72,7 @@ class _Run:
     t_start: float
     deadline: float
     build_s: float
+    local_solver: str = "ipopt"  # which local solver runs ("stages" or "ipopt"), for info["local_solver"]
 
     def remaining(self) -> float:
         return self.deadline - time.perf_counter()
@@ -78,9 +87,15 @@ class _Run:
     def kept(self, start: Start, status: Status, message: str, j1: float | None = None,
              iterations: int = 0, seconds: float = 0.0) -> LocalSolution:
         """``start`` itself as a solution (its path; a solver point only if the start had one)."""
-        return LocalSolution(status, message, start.controls, self.solver.states(start.controls),
+        states = self.solver.states(start.controls)
+        return LocalSolution(status, message, start.controls, states,
                              self.solver.j1(start.controls) if j1 is None else j1, iterations, seconds,
-                             warm=start.warm or WarmStart(self.solver.key, None))
+                             warm=start.warm or WarmStart(self.solver.key, None), feasible=self.on_road(states))
+
+    def on_road(self, states: np.ndarray) -> bool:
+        """Whether ``states`` keep the drivable area (always, without one)."""
+        area = self.tr.drivable
+        return area is None or area.check(states) <= DRIVABLE_TOL
 
 
 def _same_path(a: np.ndarray, b: np.ndarray, tol: float = SAME_PATH_M) -> bool:
@@ -95,14 +110,17 @@ def _begin(scenario: Scenario, options: PlannerOptions, cache: ProblemCache) -> 
     tr = transcribe(scenario, options)
     t_build = time.perf_counter()
     solver: LocalSolver
-    if options.method == "global" and options.local_solver == "stages":
+    if options.method == "global" and options.local_solver == "stages" and tr.drivable is None:
         from planner.stage_solver import StageSolver
 
-        solver = StageSolver(cache.stage(tr.key, options), tr, options)
+        solver, name = StageSolver(cache.stage(tr.key, options), tr, options), "stages"
     else:
-        solver = NodeSolver(cache.get(tr.key, options), tr, options)
+        # the drivable area is a path constraint of the node-grid OCP only (the stage OCP does not take it yet)
+        solver, name = NodeSolver(cache.get(tr.key, options), tr, options), "ipopt"
+        if tr.drivable is not None and options.local_solver == "stages" and options.method == "global":
+            name = "ipopt (the drivable area needs it; the stage solver does not take it)"
     build_s = time.perf_counter() - t_build  # building is a one-time cost, not the plan's
-    return _Run(scenario, options, tr, solver, t_start, t_start + options.time_budget_s + build_s, build_s)
+    return _Run(scenario, options, tr, solver, t_start, t_start + options.time_budget_s + build_s, build_s, name)
 
 
 # --------------------------------------------------------------------------- 2. level-1 starts
@@ -170,8 +188,19 @@ def _global_starts(run: _Run, previous: PlanResult | None,
     seen: list[np.ndarray] = [sol.states for sol in known]
     starts: list[Start] = []
     classes: list[Any] = []
-    for rank, prof in enumerate(stage.best):
-        if len(starts) >= run.options.refine_classes:
+    ranked = list(enumerate(stage.best))
+    if run.tr.drivable is not None:
+        # the global stage does not know the drivable area: the profiles that keep it are refined
+        # first, and the manoeuvre seeds that keep it join as starts (IPOPT takes an off-road start
+        # too, but from far off the road it seldom finds its way back)
+        ranked.sort(key=lambda item: not run.on_road(item[1].states))
+        for sd in make_seeds(run.scenario, run.tr.obstacles, run.options.max_seeds):
+            if run.on_road(sd.states) and not any(_same_path(sd.states, other) for other in seen):
+                seen.append(sd.states)
+                starts.append(Start(f"seed {sd.name} (keeps the drivable area)", sd.controls))
+    n_seeds = len(starts)
+    for rank, prof in ranked:
+        if len(starts) - n_seeds >= run.options.refine_classes:
             break
         if prof.manoeuvre in classes or any(_same_path(prof.states, other) for other in seen):
             continue
@@ -228,10 +257,11 @@ def _solve_or_keep(run: _Run, start: Start, max_iter: int | None = None) -> Loca
     may trade for smoother controls, about ``regularisation * j1_ref``).
     """
     j1_start = run.solver.j1(start.controls)
-    if j1_start <= run.options.epsilon_floor * run.tr.j1_ref:
+    on_road = run.on_road(run.solver.states(start.controls))  # a start off the drivable area is no answer
+    if j1_start <= run.options.epsilon_floor * run.tr.j1_ref and on_road:
         return run.kept(start, "optimal", "the start has J1 = 0: nothing to improve", j1_start)
     sol = run.solve(start, max_iter)
-    if sol is None or sol.J1 <= j1_start + 10.0 * run.options.regularisation * run.tr.j1_ref:
+    if sol is None or not on_road or sol.J1 <= j1_start + 10.0 * run.options.regularisation * run.tr.j1_ref:
         return sol
     return run.kept(start, "best_effort", f"the local solve ended above its start ({sol.message}); the start is kept",
                     j1_start, sol.iterations, sol.seconds)
@@ -357,6 +387,7 @@ def _result(run: _Run, status: Status, message: str, best: LocalSolution, lvl2: 
                 **({"global_stage_s": search["seconds"]} if "seconds" in search else {})},
         info={
             "method": run.options.method,
+            "local_solver": run.local_solver,
             "phase": phase,  # "converged": a full plan; "following": one cheap step of a live drag
             "substeps": run.solver.substeps,
             "kernel": run.solver.kernel,  # "c": compiled C kernels; "sx": CasADi's SX machine
@@ -377,8 +408,10 @@ def _conclude(run: _Run, results: list[Solved], previous: PlanResult | None, lev
     if not feasible:
         best_c = min(candidates, key=lambda c: c.J1)
         best = run.kept(Start(best_c.seed, best_c.trajectory.controls), "failed", "", best_c.J1)
-        return _result(run, "failed",
-                       "no start satisfies the lateral-acceleration limit: the initial state already exceeds it",
+        why = ("no start satisfies the lateral-acceleration limit: the initial state already exceeds it"
+               if run.tr.drivable is None else
+               "no local solve found a path that keeps the lateral-acceleration limit and the drivable area")
+        return _result(run, "failed", why,
                        best, _Level2(best, "failed", "", None), candidates, level1_s, 0.0, 0.0, phase, search)
     # best J1; among near-equal ones prefer a converged solution
     best_c, best = min(feasible, key=lambda cs: (cs[1].J1 * (1 + 1e-9), STATUS_ORDER[cs[1].status]))

@@ -18,7 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from planner.errors import CapacityError
+from planner.drivable import DrivableArea, drivable_constraints
+from planner.errors import CapacityError, ScenarioError
 from planner.evaluate import footprint_of, obstacle_geometry, obstacle_samples, relevant_obstacles, shape_code
 from planner.ocp import (
     SLOT_DYNAMIC,
@@ -41,6 +42,15 @@ ProgressFn = Callable[[str], None]
 # --------------------------------------------------------------------------- compiled problems
 
 SLOT_BUCKETS = (0, 1, 2, 4, 8, 12, 16, 24, 32, 48, 64, 96, 128)
+SEGMENT_BUCKETS = (0, 8, 16, 32, 64, 128, 256)
+"""Boundary-segment slots of the drivable area a compiled problem offers (padding slots never bind)."""
+SUPPORTS_DRIVABLE_AREA = True
+"""The node-grid OCP takes ``Scenario.drivable_area`` as a path constraint (:mod:`planner.drivable`);
+the pipeline then uses :class:`planner.local.NodeSolver` (the stage solver does not take it yet)."""
+DRIVABLE_TOL = 0.01
+"""A path keeps the drivable area when no body disc leaves it by more than this [m] (exact check)."""
+START_TOL = 1e-6
+"""A start whose body leaves the drivable area by more than this [m] is rejected."""
 
 
 def slot_bucket(n: int) -> int:
@@ -50,6 +60,16 @@ def slot_bucket(n: int) -> int:
             return b
     raise CapacityError(
         f"{n} obstacles of one shape can reach the ego within the horizon; at most {SLOT_BUCKETS[-1]} are supported"
+    )
+
+
+def segment_bucket(n: int) -> int:
+    """The number of segment slots a compiled problem offers for ``n`` drivable-area boundary segments."""
+    for b in SEGMENT_BUCKETS:
+        if n <= b:
+            return b
+    raise CapacityError(
+        f"{n} drivable-area boundary segments lie within the ego's reach; at most {SEGMENT_BUCKETS[-1]} are supported"
     )
 
 
@@ -126,12 +146,23 @@ class Transcription:
     lbg: np.ndarray
     ubg: np.ndarray
     j1_ref: float  # J1 scale denominator C_ref^2 V_ref^2 dt
+    drivable: DrivableArea | None = None  # the road as a limit (None: drivable_area "none")
 
     def with_j1_bound(self, bound: float) -> np.ndarray:
         """The upper bounds of g with the (scaled) J1 row of eq. (16) set to ``bound``."""
         ubg = self.ubg.copy()
-        ubg[ConstraintLayout.of(self.key.n_nodes).j1] = bound
+        ubg[ConstraintLayout.for_key(self.key).j1] = bound
         return ubg
+
+
+def scenario_drivable_area(scenario: Scenario) -> DrivableArea | None:
+    """The scenario's drivable area (None for "none"); a start already off it is a :class:`ScenarioError`."""
+    area = drivable_constraints(scenario)
+    if area is not None and area.start_violation > START_TOL:
+        x, y = scenario.ego.position
+        raise ScenarioError([("drivable_area", f"the ego starts off the drivable area: at ({x:g}, {y:g}), heading "
+                              f"{scenario.ego.heading:g} rad, its body leaves it by {area.start_violation:.3f} m")])
+    return area
 
 
 def transcribe(scenario: Scenario, options: PlannerOptions) -> Transcription:
@@ -142,7 +173,10 @@ def transcribe(scenario: Scenario, options: PlannerOptions) -> Transcription:
     ell = [o for o in rel if shape_code(o) != SHAPE_RECTANGLE]
     rect = [o for o in rel if shape_code(o) == SHAPE_RECTANGLE]
     m = choose_substeps(scenario, rel, options)
-    key = ProblemKey(hz.steps, m, slot_bucket(len(ell)), slot_bucket(len(rect)), len(fp.offsets))
+    area = scenario_drivable_area(scenario)
+    n_seg = segment_bucket(len(area.segments)) if area is not None else 0
+    n_discs = len(area.offsets) if area is not None and n_seg else 0
+    key = ProblemKey(hz.steps, m, slot_bucket(len(ell)), slot_bucket(len(rect)), len(fp.offsets), n_seg, n_discs)
     n = hz.steps
     t = node_times(scenario, m)
     static = np.zeros((key.n_slots, SLOT_STATIC))
@@ -171,6 +205,7 @@ def transcribe(scenario: Scenario, options: PlannerOptions) -> Transcription:
         accel_scale=1.0 / (acc_ref**2 * hz.duration),
         offsets=np.asarray(fp.offsets, dtype=float),
         slots=SlotData(static, dynamic),
+        drivable=area.parameters(n_seg) if area is not None and n_seg else np.zeros(0),
     )
     x0 = initial_state(ego)
     lbx = np.full((key.n_nodes, NX), -np.inf)
@@ -178,15 +213,16 @@ def transcribe(scenario: Scenario, options: PlannerOptions) -> Transcription:
     lbx[:, SPEED] = 0.0  # no reversing
     lbx[0], ubx[0] = x0, x0
     lat = math.inf if ego.lateral_accel_limit is None else ego.lateral_accel_limit
-    layout = ConstraintLayout.of(key.n_nodes)
+    layout = ConstraintLayout.for_key(key)
     lbg = np.zeros(layout.j1 + 1)
     ubg = np.zeros(layout.j1 + 1)
     lbg[layout.lateral], ubg[layout.lateral] = -lat, lat
+    lbg[layout.drivable], ubg[layout.drivable] = -np.inf, 0.0  # every body disc inside: g <= 0
     lbg[layout.j1], ubg[layout.j1] = -np.inf, np.inf
     return Transcription(
         key, ordered, params, x0,
         CompiledProblem.join(lbx, np.tile(lo, (n, 1))), CompiledProblem.join(ubx, np.tile(hi, (n, 1))),
-        lbg, ubg, j1_ref,
+        lbg, ubg, j1_ref, area,
     )
 
 
@@ -284,6 +320,11 @@ def lateral_ok(prob: CompiledProblem, tr: Transcription, w: np.ndarray, tol: flo
     xs, _ = prob.split(w)
     lat = lateral_acceleration(xs[1:, SPEED], xs[1:, STEERING], tr.params.wheelbase)
     return bool(np.all(np.abs(lat) <= tr.ubg[prob.layout.lateral] + tol))
+
+
+def drivable_ok(prob: CompiledProblem, tr: Transcription, w: np.ndarray, tol: float = DRIVABLE_TOL) -> bool:
+    """Whether the path ``w`` keeps the drivable area at every node (exact check, within ``tol`` m)."""
+    return tr.drivable is None or tr.drivable.check(prob.split(w)[0]) <= tol
 
 
 def trajectory_of(prob: CompiledProblem, tr: Transcription, w: np.ndarray) -> Trajectory:
