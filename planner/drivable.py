@@ -26,6 +26,11 @@ Cost: one term per boundary segment and disc at every sample.  Segments that the
 within the horizon (start distance beyond the largest travel plus the body) are pruned, so a
 lanelet network with hundreds of segments costs only the few dozen near the ego.
 
+The formula is written once (:func:`disc_constraint_of`) for numbers, numpy arrays and CasADi
+expressions, segments included: :meth:`DrivableArea.g` passes the area's own segments as constants,
+the compiled OCP (:mod:`planner.ocp`) passes them as parameters (:func:`g_of_parameters`, the block
+:meth:`DrivableArea.parameters`: fixed segment slots, a padding slot switched off by ``on = 0``).
+
 The body discs are those of :meth:`planner.severity.Footprint.discs` (K = ``ego.footprint_discs``)
 whatever ``ego.footprint`` says for severity: the road limit is about the whole body.
 """

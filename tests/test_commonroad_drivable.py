@@ -190,8 +190,8 @@ def test_offroad_escape_leaves_the_road_without_the_limit() -> None:
 
 
 @pytest.mark.skipif(not getattr(planner.solve, "SUPPORTS_DRIVABLE_AREA", False),
-                    reason="the OCP does not yet take the drivable-area constraint "
-                           "(planner.solve.SUPPORTS_DRIVABLE_AREA, set by the stage-structured OCP)")
+                    reason="the OCP does not take the drivable-area constraint "
+                           "(planner.solve.SUPPORTS_DRIVABLE_AREA, set by the node-grid OCP)")
 def test_offroad_escape_with_the_road_as_a_limit() -> None:
     sc = load_scenario(ESCAPE)
     area = drivable_constraints(sc)

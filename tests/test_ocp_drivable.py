@@ -12,8 +12,9 @@ import pytest
 import planner
 from planner import PlannerOptions, ScenarioError, parse_scenario
 from planner.drivable import drivable_constraints, g_of_parameters
-from planner.ocp import NX, CompiledProblem, ConstraintLayout
+from planner.ocp import CompiledProblem, ConstraintLayout
 from planner.solve import ProblemCache, local_solve, resimulate, transcribe
+from planner.vehicle import NX
 from tests.conftest import GENEROUS, street
 
 CAR = [{"id": "car", "kind": "car", "position": [14.0, 0.4], "heading": 0.0}]
