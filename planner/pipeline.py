@@ -346,9 +346,10 @@ def _level2(run: _Run, best: LocalSolution, bound: float, previous: PlanResult |
     """OCP2: minimise J2 of eq. (15) subject to eq. (16), ``J1 <= bound``, from the best level-1 path.
 
     When the previous plan's level 1 took the same path (within 0.5 m) and its level-2 path keeps
-    the new bound, its level-2 point is the better start.  A level-1 point that was kept without a solve has no dual point: level 2 then
-    starts cold.  A full plan's level 2 that the default solver does not finish within its
-    iterations is finished by IPOPT on the node grid (:meth:`_Run.fallback`).
+    the new bound, its level-2 point is the better start.  A level-1 point that was kept without a
+    solve has no dual point: level 2 then starts cold.  A full plan's level 2 that the default
+    solver does not finish within its iterations is finished by IPOPT on the node grid
+    (:meth:`_Run.fallback`).
     """
     start = Start("level 2", best.controls, best.warm, "warm" if best.iterations > 0 else "cold")
     prev2 = previous.warm_level2 if previous is not None else None
