@@ -14,6 +14,7 @@ from pathlib import Path
 
 from app.designer.seams import FileLibrary, LocalPlanner
 from app.designer.server import DesignerServer
+from app.designer.sweeping import SweepRunner, sweep_panels
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -40,7 +41,8 @@ def main(argv: list[str] | None = None) -> None:
     a = ap.parse_args(argv)
     planner = LocalPlanner(workers=a.workers)
     designer = DesignerServer(planner, FileLibrary(ROOT / "scenarios"), host=a.host,
-                              port=a.viser_port or a.port + 1, default_scenario=a.scenario)
+                              port=a.viser_port or a.port + 1, default_scenario=a.scenario,
+                              panels=sweep_panels(SweepRunner(workers=a.workers)))
     vport = designer.start()
     httpd = serve_static(a.host, a.port)
     print(f"csplan designer: http://{a.host}:{a.port}/?viser_port={vport}  (viser on {vport}); Ctrl-C stops")

@@ -48,8 +48,11 @@ def designer_lifespan(app: Any) -> Any:
     :func:`app.settings.designer_port` (off with ``CSPLAN_DESIGNER=false``), planning through
     ``app.state.pool`` over ``app.state.store``.
     The bound port lands on ``app.state.designer_port``.  With ``CSPLAN_API_TOKEN`` set, saving in
-    a designer tab needs the token once (:func:`app.security.check_token`)."""
+    a designer tab needs the token once (:func:`app.security.check_token`).
+    Every tab gets the Sweep and Compare panels and the price-of-caution plot
+    (:func:`app.designer.sweeping.sweep_panels`; a sweep from a tab uses at most 2 local processes)."""
     from app.designer.server import DesignerServer
+    from app.designer.sweeping import SweepRunner, sweep_panels
     from app.security import check_token, token_required
     from app.settings import designer_port
 
@@ -63,7 +66,8 @@ def designer_lifespan(app: Any) -> Any:
             return
         write_check = (lambda token: check_token(settings, token)) if token_required(settings) else None
         designer = DesignerServer(app.state.pool.submit, StoreLibrary(app.state.store), host=settings.host,
-                                  port=port, default_scenario="builtin-scenario1", write_check=write_check)
+                                  port=port, default_scenario="builtin-scenario1", write_check=write_check,
+                                  panels=sweep_panels(SweepRunner(workers=min(settings.sweep_workers, 2))))
         app.state.designer_port = designer.start()
         try:
             yield

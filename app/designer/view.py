@@ -59,7 +59,7 @@ class ClientDesigner:
         self._cv = threading.Condition()
         self._drag_start: dict[str, tuple[float, float, float]] = {}
         self._drag_end_at: dict[int, float] = {}
-        ctx = self.ctx = PanelContext(client, self.session, self.replanner, library, self._mark)
+        ctx = self.ctx = PanelContext(client, self.session, self.replanner, library, self._mark, submit)
         self.header = HeaderPanel(ctx)
         self.results = ResultsPanel(ctx)
         self.scene = ScenePanel(ctx, heatmap_budget_s, on_candidate=self.results.show_candidate)

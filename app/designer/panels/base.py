@@ -17,7 +17,7 @@ from contextlib import contextmanager
 from typing import TYPE_CHECKING, Any
 
 from app.designer.model import DesignSession, EditOutcome, Replanner
-from app.designer.seams import ScenarioLibrary
+from app.designer.seams import PlanSubmitter, ScenarioLibrary
 
 if TYPE_CHECKING:
     import viser
@@ -53,10 +53,12 @@ class PanelContext:
     """The participant's state and actions, shared by its panels."""
 
     def __init__(self, client: viser.ClientHandle, session: DesignSession, replanner: Replanner,
-                 library: ScenarioLibrary, mark: Callable[..., None]) -> None:
+                 library: ScenarioLibrary, mark: Callable[..., None], submit: PlanSubmitter | None = None) -> None:
         self.client = client
         self.session = session
         self.replanner = replanner
+        self.submit = submit
+        """The planner seam for plans other than the working copy's (the Compare panel's B); None: none."""
         self.library = library
         self.mark = mark
         """``mark("scenario", "plan", ...)``: ask the render thread to redraw those things."""
