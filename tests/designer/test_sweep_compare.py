@@ -269,3 +269,18 @@ def test_markdown_table_sums_up_untouched_obstacles() -> None:
     md = table_markdown(rows)
     assert "| near: minimum clearance [m] | 0.5 | 0.5 | 0 |" in md and "far: C" not in md
     assert "more than 2 m away in both plans: far" in md and "| **1** |" in md
+
+
+def test_loading_another_scene_picks_its_own_axes(server: viser.ViserServer) -> None:
+    h = Harness(server, FakePlanner(auto=True), tiny())
+    sweep: SweepPanel = h.add(SweepPanel(h.ctx, inline_runner()))
+    try:
+        other = tiny().to_json_dict()
+        other["obstacles"][0]["id"] = "child"
+        h.session.load(parse_scenario(other), None)
+        h.render()
+        assert [a.value for a in sweep.axis] == ["severity_table.pedestrian", "obstacles.child.severity"]
+        assert "obstacles.ped.severity" not in sweep.axis[1].options
+        assert (sweep.start[1].value, sweep.stop[1].value) == (10.0, 200.0)
+    finally:
+        h.close()

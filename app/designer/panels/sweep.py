@@ -74,20 +74,15 @@ class SweepPanel(Panel):
 
     # ------------------------------------------------------------------ widgets
     def build(self, gui: Any) -> None:
-        sc = self.ctx.session.scenario
-        paths = axis_paths(sc)
+        paths = axis_paths(self.ctx.session.scenario)
         gui.add_markdown("**At which values does the car change its mind?** Plan one full plan per cell of "
                          "a small grid over one or two values of this scene; the map fills in as cells finish. "
                          "Then pick a cell to load it.")
-        first = "severity_table.pedestrian" if "severity_table.pedestrian" in paths else paths[0]
-        peds = [p for p in paths if p.endswith(".severity") and p.startswith("obstacles.")
-                and sc.obstacle(p.split(".")[1]).kind.value == "pedestrian"]
-        second = peds[-1] if peds else NONE
         self.axis: list[Any] = []
         self.start: list[Any] = []
         self.stop: list[Any] = []
         self.count: list[Any] = []
-        for i, initial in enumerate((first, second)):
+        for i, initial in enumerate(self._initial_axes()):
             with gui.add_folder(f"Axis {i + 1}"):
                 options = tuple(paths) if i == 0 else (NONE, *paths)
                 self.axis.append(gui.add_dropdown("Value ", options, initial_value=initial))
@@ -109,6 +104,14 @@ class SweepPanel(Panel):
         self.cancel.on_click(lambda _e: self.cancel_sweep())
         self.load.on_click(lambda _e: self.load_cell())
         self.colour.on_update(lambda _e: self._fig_wake.set())
+
+    def _initial_axes(self) -> tuple[str, str]:
+        """C of every pedestrian × C of the last pedestrian (case study 2), or what the scene has."""
+        sc = self.ctx.session.scenario
+        paths = axis_paths(sc)
+        first = "severity_table.pedestrian" if "severity_table.pedestrian" in paths else paths[0]
+        peds = [f"obstacles.{o.id}.severity" for o in sc.obstacles if o.kind.value == "pedestrian"]
+        return first, (peds[-1] if peds else NONE)
 
     def _axis_cb(self, i: int) -> Any:
         def cb(_e: Any) -> None:
@@ -275,13 +278,17 @@ class SweepPanel(Panel):
 
     def _refresh_axes(self) -> None:
         paths = tuple(axis_paths(self.ctx.session.scenario))
-        with self.ctx.quiet():
-            for i, h in enumerate(self.axis):
-                options = paths if i == 0 else (NONE, *paths)
-                if tuple(h.options) != options:
-                    value = str(h.value)
-                    h.options = options
-                    set_value(h, value if value in options else options[0])
+        initial = self._initial_axes()
+        for i, h in enumerate(self.axis):
+            options = paths if i == 0 else (NONE, *paths)
+            if tuple(h.options) == options:
+                continue
+            value = str(h.value)
+            with self.ctx.quiet():
+                h.options = options
+                set_value(h, value if value in options else initial[i])
+            if value not in options:  # e.g. another scene was loaded: its own defaults
+                self._defaults(i)
 
     def _draw_cell_path(self) -> None:
         loaded = self._loaded
