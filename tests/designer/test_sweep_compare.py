@@ -284,3 +284,10 @@ def test_loading_another_scene_picks_its_own_axes(server: viser.ViserServer) -> 
         assert (sweep.start[1].value, sweep.stop[1].value) == (10.0, 200.0)
     finally:
         h.close()
+
+
+def test_pipes_in_metric_names_do_not_break_the_table() -> None:
+    from planner.compare import Row
+
+    md = table_markdown([Row("largest |steering angle|", "rad", 0.1, 0.2, 0.1)])
+    assert "| largest \\|steering angle\\| [rad] | 0.1 | 0.2 | **0.1** |" in md

@@ -66,7 +66,8 @@ def table_markdown(rows: list[Row]) -> str:
         diff = _fmt(r.diff)
         if r.diff not in (None, 0.0):
             diff = f"**{diff}**"
-        lines.append(f"| {r.metric}{unit} | {_fmt(r.a)} | {_fmt(r.b)} | {diff} |")
+        cells = [f"{r.metric}{unit}", _fmt(r.a), _fmt(r.b), diff]
+        lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")  # e.g. |steering angle|
     out = "\n".join(lines)
     if quiet:
         out += f"\n\n<small>Not touched and more than 2 m away in both plans: {', '.join(sorted(quiet))}.</small>"
