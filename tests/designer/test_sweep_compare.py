@@ -291,3 +291,18 @@ def test_pipes_in_metric_names_do_not_break_the_table() -> None:
 
     md = table_markdown([Row("largest |steering angle|", "rad", 0.1, 0.2, 0.1)])
     assert "| largest \\|steering angle\\| [rad] | 0.1 | 0.2 | **0.1** |" in md
+
+
+def test_the_default_panels_are_the_caution_plot_sweep_and_compare(server: viser.ViserServer) -> None:
+    from app.designer.sweeping import sweep_panels
+
+    h = Harness(server, FakePlanner(auto=True), tiny())
+    try:
+        panels = [h.add(make(h.ctx)) for make in sweep_panels(inline_runner())]
+        assert [(type(p).__name__, p.tab) for p in panels] == [
+            ("CautionPanel", "Results"), ("SweepPanel", "Sweep"), ("ComparePanel", "Compare")]
+        assert panels[0].runner is panels[1].runner  # one sweep per tab across both
+        compare = panels[2]
+        assert any(c.startswith("library: scenario1 (r1)") for c in compare.choice.options)
+    finally:
+        h.close()

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from app.designer import geometry as geo
-from app.designer.panels.base import Panel, PanelContext
+from app.designer.panels.base import Panel, PanelContext, set_value
 from planner import PlanResult, Scenario, ScenarioError, plan
 from planner.compare import Row, comparison_table, variant
 from planner.presets import SEVERITY_PRESETS
@@ -112,6 +112,14 @@ class ComparePanel(Panel):
             pass
         return tuple(out)
 
+    def _refresh_choices(self) -> None:
+        """List the library's newest revisions (others may have saved meanwhile), keeping the choice."""
+        value, choices = str(self.choice.value), self._choices()
+        if tuple(self.choice.options) != choices:
+            self.choice.options = choices
+            if value in choices:
+                set_value(self.choice, value)
+
     def _variant(self, a: Scenario, choice: str) -> tuple[str, Scenario, bool]:
         """(B's name, B, whether B has A's obstacles)."""
         if choice.startswith(PRESET):
@@ -141,6 +149,7 @@ class ComparePanel(Panel):
         seq = self._seq
         self.done.clear()
         self.table.content = f"Planning B ({name}) …"
+        self._refresh_choices()
         threading.Thread(target=self._run, args=(seq, version, a, ra, name, b, same), daemon=True,
                          name="designer-compare").start()
         return True
