@@ -22,4 +22,5 @@ bench: $(BIN)/.installed
 
 lint: $(BIN)/.installed
 	$(BIN)/ruff check planner app tests bench scenarios
-	$(BIN)/mypy planner app
+	$(BIN)/mypy --strict planner
+	$(BIN)/mypy app

@@ -73,7 +73,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
 
 def add_plan_command(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:  # type: ignore[type-arg]
     """Add the ``plan`` subcommand to ``sub`` (the service's ``csplan`` adds ``serve`` beside it)."""
-    p = sub.add_parser("plan", help="plan a scenario file and print a summary")
+    p: argparse.ArgumentParser = sub.add_parser("plan", help="plan a scenario file and print a summary")
     p.add_argument("file", help="scenario JSON file")
     p.add_argument("--out", metavar="DIR", help="write result.json and PNG figures into DIR")
     p.add_argument("--json", action="store_true", help="print the result JSON on stdout")

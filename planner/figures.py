@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -158,7 +159,7 @@ def write_figures(scenario: Scenario, result: PlanResult, out: Path) -> list[Pat
     t, tu = tr.t, list(tr.t[:-1]) + [tr.t[-1]]
     u_ext = list(tr.controls[:, 1]) + [tr.controls[-1, 1]]
     a_ext = list(tr.controls[:, 0]) + [tr.controls[-1, 0]]
-    files = {
+    files: dict[str, Callable[[Path], None]] = {
         "paths.png": lambda p: plot_paths(scenario, result, p),
         "severity.png": lambda p: plot_severity(scenario, result, p),
         "steering.png": lambda p: _plot_series(p, "Steering angle (Fig. 10)", "[rad]", [

@@ -335,7 +335,7 @@ class Scenario(_Model):
     )
     obstacles: list[Obstacle] = Field(default_factory=list, max_length=1000)
     epsilon: float = Field(0.01, ge=0.0, le=10.0, description="epsilon of eq. (16), relative to J1*")
-    map: RoadMap = Field(default_factory=RoadMap)  # type: ignore[arg-type]
+    map: RoadMap = Field(default_factory=RoadMap)
     drivable_area: DrivableMode | list[Annotated[list[Point], Field(min_length=3, max_length=1000)]] = Field(
         "none",
         description="where the ego body must stay: 'none' (the paper: only obstacles count), 'road' (map areas "

@@ -442,10 +442,7 @@ class CellRecord:
 def planner_options(options: PlannerOptions | None = None) -> PlannerOptions:
     """``options`` with zero-C obstacles kept in their slots, when this planner has that option."""
     options = options or PlannerOptions()
-    names = {f.name for f in dataclasses.fields(PlannerOptions)}
-    if "keep_zero_severity" in names:
-        options = dataclasses.replace(options, keep_zero_severity=True)  # type: ignore[call-arg]
-    return options
+    return dataclasses.replace(options, keep_zero_severity=True)
 
 
 def as_seed(previous: PlanResult) -> PlanResult:

@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import io
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -263,7 +264,7 @@ def compare_figures(a: tuple[str, Scenario, PlanResult], b: tuple[str, Scenario,
     files.append(out / "compare_paths.png")
     _png(fig, files[-1])
 
-    series = [
+    series: list[tuple[str, str, str, Callable[[PlanResult], tuple[np.ndarray, np.ndarray]]]] = [
         ("compare_severity.png", "Total collision severity along the path (cf. Fig. 16)",
          "cs = Σ C·V_r·f_d", lambda r: (r.severity.t, r.severity.total)),
         ("compare_steering.png", "Steering angle (cf. Fig. 17)", "δ [rad]",

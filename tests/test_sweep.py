@@ -16,6 +16,7 @@ import pytest
 
 from planner import PlannerOptions, ScenarioError, parse_scenario, plan
 from planner.executor import CancelToken, LocalExecutor
+from planner.solve import transcribe
 from planner.sweep import (
     Axis,
     CellRecord,
@@ -166,8 +167,9 @@ def test_three_random_cells_equal_an_independent_plan(swept: tuple[SweepResult, 
             assert (rec.J1_star, rec.J1, rec.J2, rec.status) == (ref.J1_level1, ref.J1_level2, ref.J2_level2,
                                                                  ref.status)
             assert rec.path_x == ref.level2.states[:, 0].tolist() and rec.path_y == ref.level2.states[:, 1].tolist()
-        else:
-            assert rec.J1_star <= ref.J1_level1 * (1 + 1e-3) + 1e-6
+        else:  # a warm cell is never worse, up to the planner's own zero (the absolute floor of epsilon)
+            zero = OPTIONS.epsilon_floor * transcribe(sc, OPTIONS).j1_ref
+            assert rec.J1_star <= max(ref.J1_level1 * (1 + 1e-3), zero)
 
 
 def test_outputs_table_paths_and_maps(swept: tuple[SweepResult, list[Progress]], tmp_path: Path) -> None:

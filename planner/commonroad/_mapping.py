@@ -353,7 +353,7 @@ def _decimate(points: np.ndarray, limit: int) -> np.ndarray:
     if len(points) <= limit:
         return points
     idx = np.unique(np.linspace(0, len(points) - 1, limit).round().astype(int))
-    return points[idx]
+    return np.asarray(points[idx], dtype=float)
 
 
 def _road_map(network: Any, notes: list[str]) -> dict[str, Any]:
