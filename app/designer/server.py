@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Sequence
+from typing import Any
 
 import viser
 
@@ -33,6 +34,7 @@ class DesignerServer:
         follow: FollowStep | None = follow_step,
         panels: Sequence[PanelFactory] = (),
         write_check: WriteCheck | None = None,
+        limits: Any = None,
     ) -> None:
         """``follow``: the cheap step run per pointer event while an obstacle is dragged (None: a
         full plan at most every ``drag_replan_interval_s`` instead); ``panels``: extra panels
@@ -41,6 +43,8 @@ class DesignerServer:
         self.extra_panels = tuple(panels)
         self.write_check = write_check
         """None: the library is open; else ``check(token)`` (the service's ``CSPLAN_API_TOKEN``)."""
+        self.limits = limits
+        """The service's ``Limits`` (a CommonRoad import is capped by them), or None: the defaults."""
         self.plans = SharedPlans(submit)
         """Every participant plans through this: first plans of one scenario are one solve."""
         self.submit: PlanSubmitter = self.plans
@@ -78,7 +82,8 @@ class DesignerServer:
     def _connect(self, client: viser.ClientHandle) -> None:
         cd = ClientDesigner(client, self.submit, self.library, self._initial(),
                             heatmap_budget_s=self.heatmap_budget_s, drag_replan_interval_s=self.drag_replan_interval_s,
-                            follow=self.follow, panels=self.extra_panels, write_check=self.write_check)
+                            follow=self.follow, panels=self.extra_panels, write_check=self.write_check,
+                            limits=self.limits)
         with self._lock:
             self.clients[client.client_id] = cd
 

@@ -63,7 +63,8 @@ def designer_lifespan(app: Any) -> Any:
             return
         write_check = (lambda token: check_token(settings, token)) if token_required(settings) else None
         designer = DesignerServer(app.state.pool.submit, StoreLibrary(app.state.store), host=settings.host,
-                                  port=port, default_scenario="builtin-scenario1", write_check=write_check)
+                                  port=port, default_scenario="builtin-scenario1", write_check=write_check,
+                                  limits=settings.limits)
         app.state.designer_port = designer.start()
         try:
             yield

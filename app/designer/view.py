@@ -44,6 +44,7 @@ class ClientDesigner:
         follow: FollowStep | None = None,
         panels: Sequence[PanelFactory] = (),
         write_check: WriteCheck | None = None,
+        limits: Any = None,
     ) -> None:
         from app.designer.model import DesignSession, RateLimiter
 
@@ -60,6 +61,7 @@ class ClientDesigner:
         self._drag_start: dict[str, tuple[float, float, float]] = {}
         self._drag_end_at: dict[int, float] = {}
         ctx = self.ctx = PanelContext(client, self.session, self.replanner, library, self._mark)
+        ctx.limits = limits
         self.header = HeaderPanel(ctx)
         self.results = ResultsPanel(ctx)
         self.scene = ScenePanel(ctx, heatmap_budget_s, on_candidate=self.results.show_candidate)

@@ -73,6 +73,9 @@ class PanelContext:
         self.message_fn: Callable[[str], None] = lambda _text: None
         self.legend_fn: Callable[[str], None] = lambda _html: None
         """Show the heat-map's colour legend (HTML) in the header."""
+        self.limits: Any = None
+        """The service's input limits (``app.settings.Limits``: ``max_steps``, ``max_duration_s``,
+        ``max_obstacles``, ``max_body_bytes``), or None outside the service (the planner's defaults)."""
 
     def message(self, text: str) -> None:
         """One line under the title: what the last action did."""

@@ -1,16 +1,39 @@
-"""The Library tab: load a scenario, save the working copy as a new revision, export JSON."""
+"""The Library tab: load a scenario, save the working copy as a new revision, export JSON;
+import a CommonRoad file from the participant's machine and export the plan as CommonRoad XML.
+
+The CommonRoad parts need the optional extra ``csplan[commonroad]`` (commonroad-io); without it
+the tab says so and the rest works as before.
+"""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 from collections.abc import Callable
 from typing import Any
 
 from app.designer.panels.base import Panel, PanelContext
 from app.designer.seams import LibraryConflictError, LibraryReadOnlyError
+from planner import Scenario, ScenarioError
 
 WriteCheck = Callable[[str | None], bool]
 """``check(token)``: whether ``token`` may write to the library (``check(None)``: no token needed)."""
+
+NO_EXTRA = "CommonRoad import and export need the extra: pip install 'csplan[commonroad]'"
+DEFAULT_MAX_DURATION_S = 15.0
+DEFAULT_MAX_STEPS = 400
+DEFAULT_MAX_UPLOAD_BYTES = 1_000_000
+"""Limits of an import when the context carries no service limits (``ctx.limits``): those of
+:func:`planner.commonroad.import_commonroad` and the service's default body size."""
+
+
+def commonroad_available() -> bool:
+    """Whether commonroad-io (the ``csplan[commonroad]`` extra) is installed."""
+    return importlib.util.find_spec("commonroad") is not None
+
+
+def _safe_name(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)[:120] or "commonroad.xml"
 
 
 class LibraryPanel(Panel):
@@ -34,6 +57,7 @@ class LibraryPanel(Panel):
         self.export_scn = gui.add_button("Export scenario JSON")
         self.export_res = gui.add_button("Export result JSON")
         self.msg = gui.add_markdown(" ")
+        self._build_commonroad(gui)
         self.token: Any = None
         if not self.unlocked:
             self.save.disabled = True
@@ -51,6 +75,130 @@ class LibraryPanel(Panel):
         self.on_load: list[Any] = []
         """Called with the loaded scenario (the scene re-frames its camera)."""
 
+    def _build_commonroad(self, gui: Any) -> None:
+        self.cr_available = commonroad_available()
+        with gui.add_folder("CommonRoad"):
+            self.cr_upload = gui.add_upload_button("Import CommonRoad file (.xml)",
+                                                   mime_type=".xml,application/xml,text/xml",
+                                                   hint="Replaces the working copy (undoable); "
+                                                        "'Save as new revision' puts it in the library")
+            self.cr_solution = gui.add_button("Export plan as CommonRoad solution",
+                                              hint="CommonRoadSolution XML: KS model, the file's benchmark id")
+            self.cr_scenario = gui.add_button("Export scenario + plan as CommonRoad XML",
+                                              hint="The scenario with the planned ego as a dynamic obstacle")
+            self.cr_note = gui.add_markdown("")
+            self.cr_summary = gui.add_markdown("")
+        self.cr_upload.on_upload(lambda e: self.import_file(e.target.value.name, e.target.value.content))
+        self.cr_solution.on_click(lambda _e: self.export_commonroad("solution"))
+        self.cr_scenario.on_click(lambda _e: self.export_commonroad("scenario"))
+        if not self.cr_available:
+            self.cr_upload.disabled = True
+            self.cr_note.content = f"! {NO_EXTRA}."
+        self._update_cr_buttons()
+
+    # ------------------------------------------------------------------ CommonRoad
+    def _limit(self, name: str, default: Any) -> Any:
+        return getattr(self.ctx.limits, name, default) if getattr(self.ctx, "limits", None) is not None else default
+
+    def _notify(self, title: str, body: str, error: bool = False) -> None:
+        try:
+            self.ctx.client.add_notification(title, body, auto_close_seconds=None if error else 8.0,
+                                             color="red" if error else None)
+        except Exception:  # the connection may be gone; the tab's message line still says it
+            pass
+
+    def import_file(self, name: str, data: bytes) -> Scenario | None:
+        """Import an uploaded CommonRoad file as the working copy (undoable; not yet in the library).
+
+        A bad file leaves the working copy unchanged and says why (file and element)."""
+        name = name or "<upload>"
+        try:
+            scenario = self._import(name, data)
+        except ScenarioError as err:
+            text = str(err) if name in str(err) else f"{name}: {err}"
+            self._fail(f"Cannot import {name}", text)
+            return None
+        except Exception as err:  # never a crash of the callback: say what happened
+            self._fail(f"Cannot import {name}", f"{name}: import failed ({type(err).__name__}: {str(err)[:300]})")
+            return None
+        from planner.commonroad.cli import summary
+
+        text = summary(scenario)
+        self._adopt(scenario, None)
+        self.cr_summary.content = "```\n" + text + "\n```"
+        self.msg.content = (f"✓ imported {name} as the working copy: not in the library yet; "
+                            "'Save as new revision' saves it")
+        self._notify(f"Imported {name}", text.splitlines()[0])
+        return scenario
+
+    def _import(self, name: str, data: bytes) -> Scenario:
+        if not self.cr_available:
+            raise ScenarioError([("", NO_EXTRA)], name)
+        max_bytes = int(self._limit("max_body_bytes", DEFAULT_MAX_UPLOAD_BYTES))
+        if len(data) > max_bytes:
+            raise ScenarioError([("", f"the file has {len(data)} bytes; at most {max_bytes} (service limit)")], name)
+        if not data:
+            raise ScenarioError([("", "the file is empty")], name)
+        from planner.commonroad import import_commonroad
+
+        scenario = import_commonroad(data, name=name,
+                                     max_duration=float(self._limit("max_duration_s", DEFAULT_MAX_DURATION_S)),
+                                     max_steps=int(self._limit("max_steps", DEFAULT_MAX_STEPS)))
+        max_obstacles = self._limit("max_obstacles", None)
+        if max_obstacles is not None and len(scenario.obstacles) > int(max_obstacles):
+            raise ScenarioError([("obstacles", f"at most {max_obstacles} obstacles (service limit); "
+                                               f"the file gives {len(scenario.obstacles)}")], name)
+        return scenario
+
+    def _fail(self, title: str, text: str) -> None:
+        self.msg.content = f"! {text}"
+        self._notify(title, text, error=True)
+
+    def _plan(self) -> Any:
+        st = self.ctx.replanner.state
+        return st.result if st.result is not None and st.current else None
+
+    def _update_cr_buttons(self) -> None:
+        ready = self.cr_available and self._plan() is not None
+        for b in (self.cr_solution, self.cr_scenario):
+            b.disabled = not ready
+        if self.cr_available:
+            self.cr_note.content = ("" if ready else
+                                    "CommonRoad export: waits for the plan of the current working copy.")
+
+    def export_commonroad(self, what: str) -> bytes | None:
+        """Send the current plan to the browser as a CommonRoad ``solution`` or ``scenario`` file."""
+        if not self.cr_available:
+            self._fail("CommonRoad export", NO_EXTRA)
+            return None
+        result = self._plan()
+        if result is None:
+            self.msg.content = "! no plan for the current working copy yet: CommonRoad export waits for it"
+            return None
+        scenario = self.ctx.session.scenario
+        from planner.commonroad import scenario_xml, solution_xml
+
+        try:
+            if what == "solution":
+                seconds = result.timing.get("total_s") if isinstance(result.timing, dict) else None
+                xml = solution_xml(scenario, result.trajectory,
+                                   float(seconds) if isinstance(seconds, int | float) else None)
+            else:
+                xml = scenario_xml(scenario, result.trajectory)
+        except ScenarioError as err:
+            self._fail("CommonRoad export", str(err))
+            return None
+        except Exception as err:
+            self._fail("CommonRoad export", f"export failed ({type(err).__name__}: {str(err)[:300]})")
+            return None
+        bench = scenario.source.benchmark_id if scenario.source else "ZAM_Csplan-1_1_T-1"
+        fname = _safe_name(f"solution_{bench}.xml" if what == "solution" else f"{bench}_planned.xml")
+        data = xml.encode()
+        self.ctx.client.send_file_download(fname, data, save_immediately=True)
+        self.msg.content = f"✓ exported {fname}"
+        return data
+
+    # ------------------------------------------------------------------ library
     def _unlock(self) -> None:
         token = str(self.token.value)
         self.token.value = ""  # not left readable on the screen
@@ -75,11 +223,16 @@ class LibraryPanel(Panel):
         except KeyError as err:
             self.msg.content = f"! {err}"
             return
-        ctx.session.load(item.scenario, (item.id, item.revision, item.builtin))
+        self._adopt(item.scenario, (item.id, item.revision, item.builtin))
+        self.msg.content = f"✓ loaded {item.id} rev {item.revision}"
+
+    def _adopt(self, scenario: Scenario, source: tuple[str, int, bool] | None) -> None:
+        """Make ``scenario`` the working copy (undoable) and plan it, as loading from the library does."""
+        ctx = self.ctx
+        ctx.session.load(scenario, source)
         ctx.t = 0.0
         for fn in self.on_load:
-            fn(item.scenario)
-        self.msg.content = f"✓ loaded {item.id} rev {item.revision}"
+            fn(scenario)
         ctx.replanner.request(ctx.session.scenario)
 
     def _save(self) -> None:
@@ -119,6 +272,8 @@ class LibraryPanel(Panel):
         self.ctx.client.send_file_download("result.json", json.dumps(body).encode(), save_immediately=True)
 
     def render(self, dirty: set[str]) -> None:
+        if dirty & {"plan", "scenario"}:
+            self._update_cr_buttons()
         if "scenario" not in dirty:
             return
         scenario = self.ctx.session.scenario
