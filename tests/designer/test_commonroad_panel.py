@@ -39,13 +39,16 @@ class FakeClient:
 
     def __init__(self) -> None:
         self.downloads: list[tuple[str, bytes]] = []
-        self.notes: list[tuple[str, str]] = []
+        self.notes: list[SimpleNamespace] = []
+        """Every notification shown; a loading one is updated in place when the work ends."""
 
     def send_file_download(self, filename: str, content: bytes, save_immediately: bool = False) -> None:
         self.downloads.append((filename, content))
 
-    def add_notification(self, title: str, body: str, **_kw: Any) -> None:
-        self.notes.append((title, body))
+    def add_notification(self, title: str, body: str, **kw: Any) -> SimpleNamespace:
+        note = SimpleNamespace(title=title, body=body, **kw)
+        self.notes.append(note)
+        return note
 
 
 @pytest.fixture
@@ -87,7 +90,8 @@ def test_a_commonroad_file_imports_into_the_working_copy_and_saves(server: viser
     assert panel.ctx.session.source is None  # not in the library yet
     assert loaded == [sc] and planner.submitted[-1][0] == work  # planned like a loaded scenario
     assert "planning problem" in panel.cr_summary.content and "imported" in panel.msg.content
-    assert client.notes and client.notes[-1][0] == f"Imported {TUTORIAL.name}"
+    assert [n.title for n in client.notes] == [f"Imported {TUTORIAL.name}"]  # the loading one, updated
+    assert not client.notes[0].loading and "planning problem 100" in client.notes[0].body
     assert rp.wait_current(10).current
 
     panel._save()  # the existing save: a new library scenario
@@ -118,8 +122,8 @@ def test_a_bad_file_says_why_and_leaves_the_working_copy(server: viser.ViserServ
     assert panel.ctx.session.source == ("scenario1", 1, True)
     assert not planner.submitted  # nothing re-planned
     assert panel.msg.content.startswith("! ") and name in panel.msg.content and says in panel.msg.content
-    title, body = client.notes[-1]
-    assert name in title and says in body
+    (note,) = client.notes
+    assert name in note.title and says in note.body and name in note.body and not note.loading
     rp.close()
 
 

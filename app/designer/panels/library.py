@@ -100,26 +100,40 @@ class LibraryPanel(Panel):
     def _limit(self, name: str, default: Any) -> Any:
         return getattr(self.ctx.limits, name, default) if getattr(self.ctx, "limits", None) is not None else default
 
-    def _notify(self, title: str, body: str, error: bool = False) -> None:
+    def _notify(self, title: str, body: str, error: bool = False, handle: Any = None) -> None:
+        """A notification in this tab's browser (or ``handle``, a loading one, turned into it)."""
         try:
-            self.ctx.client.add_notification(title, body, auto_close_seconds=None if error else 8.0,
-                                             color="red" if error else None)
+            if handle is None:
+                self.ctx.client.add_notification(title, body, auto_close_seconds=None if error else 8.0,
+                                                 color="red" if error else None)
+                return
+            handle.title, handle.body, handle.loading, handle.with_close_button = title, body, False, True
+            handle.color = "red" if error else None
+            handle.auto_close_seconds = None if error else 8.0
         except Exception:  # the connection may be gone; the tab's message line still says it
             pass
+
+    def _progress(self, title: str, body: str) -> Any:
+        try:
+            return self.ctx.client.add_notification(title, body, loading=True, with_close_button=False)
+        except Exception:
+            return None
 
     def import_file(self, name: str, data: bytes) -> Scenario | None:
         """Import an uploaded CommonRoad file as the working copy (undoable; not yet in the library).
 
         A bad file leaves the working copy unchanged and says why (file and element)."""
         name = name or "<upload>"
+        note = self._progress(f"Importing {name}", f"{len(data)} bytes: reading the CommonRoad file")
         try:
             scenario = self._import(name, data)
         except ScenarioError as err:
             text = str(err) if name in str(err) else f"{name}: {err}"
-            self._fail(f"Cannot import {name}", text)
+            self._fail(f"Cannot import {name}", text, note)
             return None
         except Exception as err:  # never a crash of the callback: say what happened
-            self._fail(f"Cannot import {name}", f"{name}: import failed ({type(err).__name__}: {str(err)[:300]})")
+            self._fail(f"Cannot import {name}", f"{name}: import failed ({type(err).__name__}: {str(err)[:300]})",
+                       note)
             return None
         from planner.commonroad.cli import summary
 
@@ -128,7 +142,7 @@ class LibraryPanel(Panel):
         self.cr_summary.content = "```\n" + text + "\n```"
         self.msg.content = (f"✓ imported {name} as the working copy: not in the library yet; "
                             "'Save as new revision' saves it")
-        self._notify(f"Imported {name}", text.splitlines()[0])
+        self._notify(f"Imported {name}", text.splitlines()[0], handle=note)
         return scenario
 
     def _import(self, name: str, data: bytes) -> Scenario:
@@ -150,9 +164,9 @@ class LibraryPanel(Panel):
                                                f"the file gives {len(scenario.obstacles)}")], name)
         return scenario
 
-    def _fail(self, title: str, text: str) -> None:
+    def _fail(self, title: str, text: str, note: Any = None) -> None:
         self.msg.content = f"! {text}"
-        self._notify(title, text, error=True)
+        self._notify(title, text, error=True, handle=note)
 
     def _plan(self) -> Any:
         st = self.ctx.replanner.state
@@ -161,10 +175,12 @@ class LibraryPanel(Panel):
     def _update_cr_buttons(self) -> None:
         ready = self.cr_available and self._plan() is not None
         for b in (self.cr_solution, self.cr_scenario):
-            b.disabled = not ready
+            if b.disabled == ready:  # only what changed goes to the browser
+                b.disabled = not ready
         if self.cr_available:
-            self.cr_note.content = ("" if ready else
-                                    "CommonRoad export: waits for the plan of the current working copy.")
+            note = "" if ready else "CommonRoad export: waits for the plan of the current working copy."
+            if self.cr_note.content != note:
+                self.cr_note.content = note
 
     def export_commonroad(self, what: str) -> bytes | None:
         """Send the current plan to the browser as a CommonRoad ``solution`` or ``scenario`` file."""
