@@ -227,3 +227,20 @@ def test_the_upload_button_imports_over_the_wire(scn1: Scenario) -> None:
         assert src is not None and src.benchmark_id == BENCHMARK
     finally:
         designer.stop()
+
+
+def test_a_paper_scenario_exports_too(server: viser.ViserServer, scn1: Scenario) -> None:
+    from planner.commonroad import read_commonroad
+
+    planner = FakePlanner(auto=True)
+    panel, client, rp = make_panel(server, scn1, planner)
+    rp.request(scn1)
+    assert rp.wait_current(10).current
+    panel.render({"plan"})
+    assert not panel.cr_scenario.disabled
+    data = panel.export_commonroad("scenario")
+    assert data is not None and "made-up benchmark id" in panel.msg.content
+    cr, _problems, _header = read_commonroad(data, name="planned.xml")
+    assert len(cr.dynamic_obstacles) + len(cr.static_obstacles) == len(scn1.obstacles) + 1
+    assert panel.export_commonroad("solution") is not None and len(client.downloads) == 2
+    rp.close()

@@ -211,7 +211,8 @@ class LibraryPanel(Panel):
         fname = _safe_name(f"solution_{bench}.xml" if what == "solution" else f"{bench}_planned.xml")
         data = xml.encode()
         self.ctx.client.send_file_download(fname, data, save_immediately=True)
-        self.msg.content = f"✓ exported {fname}"
+        self.msg.content = f"✓ exported {fname}" + ("" if scenario.source else
+                                                    " (not imported from CommonRoad: a made-up benchmark id)")
         return data
 
     # ------------------------------------------------------------------ library
