@@ -67,7 +67,9 @@ def designer_lifespan(app: Any) -> Any:
         write_check = (lambda token: check_token(settings, token)) if token_required(settings) else None
         designer = DesignerServer(app.state.pool.submit, StoreLibrary(app.state.store), host=settings.host,
                                   port=port, default_scenario="builtin-scenario1", write_check=write_check,
-                                  panels=sweep_panels(SweepRunner(workers=min(settings.sweep_workers, 2))))
+                                  limits=settings.limits,
+                                  panels=sweep_panels(SweepRunner(workers=min(settings.sweep_workers, 2),
+                                                                max_cells=min(81, settings.sweep_max_cells))))
         app.state.designer_port = designer.start()
         try:
             yield
