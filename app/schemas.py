@@ -8,7 +8,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, WithJsonSchema, field_validator, model_validator
 
 from planner import Scenario
-from planner.scenario import SEVERITY_TABLE_SCHEMA, Horizon, _bool_in
+from planner.scenario import SEVERITY_TABLE_SCHEMA, Horizon, no_booleans
 
 # Tags of the tagged unions; written so that they can never be a field name in an error path.
 SCENARIO_TAG = "<scenario>"
@@ -24,14 +24,7 @@ PLAN_ID_PATTERN = r"^[0-9a-f]{32}$"
 class _Body(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
-    @field_validator("*", mode="before")
-    @classmethod
-    def _no_booleans(cls, v: Any) -> Any:
-        """No field of a request body is a boolean: ``true`` is never taken as the number 1."""
-        where = _bool_in(v)
-        if where is not None:
-            raise ValueError(f"must be a number, not a boolean{f' (item {where})' if where else ''}")
-        return v
+    _no_booleans = field_validator("*", mode="before")(no_booleans)
 
 
 _H = Horizon.model_fields

@@ -61,17 +61,20 @@ def _bool_in(v: Any, path: str = "") -> str | None:
     return None
 
 
+def no_booleans(v: Any) -> Any:
+    """``v``, unless it is (or holds) a boolean: ``true`` is never taken as the number 1.
+
+    The scenario model and the service's request bodies validate every field with it."""
+    where = _bool_in(v)
+    if where is not None:
+        raise ValueError(f"must be a number, not a boolean{f' (item {where})' if where else ''}")
+    return v
+
+
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, validate_default=True)
 
-    @field_validator("*", mode="before")
-    @classmethod
-    def _no_booleans(cls, v: Any) -> Any:
-        """No field of the scenario is a boolean: ``true`` is never taken as the number 1."""
-        where = _bool_in(v)
-        if where is not None:
-            raise ValueError(f"must be a number, not a boolean{f' (item {where})' if where else ''}")
-        return v
+    _no_booleans = field_validator("*", mode="before")(no_booleans)
 
 
 class Horizon(_Model):
