@@ -484,6 +484,8 @@ def plan(
         results = _search_refine(run, warm, progress)  # a re-plan first follows the classes it knows
         known = [sol for _, sol in results if sol is not None and sol.status in ("optimal", "acceptable")]
         fresh, search = _global_starts(run, previous, known)
+        if not results and not fresh:  # nothing to refine (cannot happen with the seeds in the stage)
+            fresh = _seed_starts(run, previous)
         results += _search_refine(run, fresh, progress)
     return _conclude(run, results, previous, time.perf_counter() - t1, search, PHASE_CONVERGED)
 
