@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import threading
+import time
+from collections.abc import Callable
 from concurrent.futures import Future
 from pathlib import Path
 from typing import Any
@@ -90,3 +92,16 @@ def check_library_contract(lib: Any, builtin_id: str, scenario: Scenario) -> Non
         lib.put(builtin_id, scenario, base_revision=1)
     with pytest.raises(KeyError):
         lib.get("no-such-id")
+
+
+WAIT_CEILING_S = 300.0
+"""Waits are for conditions; the ceiling only ends a test that would otherwise hang, so it is
+generous enough for a loaded 2-core machine."""
+
+
+def wait_for(cond: Callable[[], object], timeout: float = WAIT_CEILING_S) -> None:
+    """Poll ``cond`` until it holds; fail after ``timeout`` seconds."""
+    deadline = time.monotonic() + timeout
+    while not cond():
+        assert time.monotonic() < deadline, "condition not met in time"
+        time.sleep(0.005)

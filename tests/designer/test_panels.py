@@ -16,7 +16,7 @@ from app.designer.panels.base import Quiet
 from planner import PlanResult, Scenario
 from planner.scenario import Horizon
 
-from .conftest import FakePlanner, straight_result
+from .conftest import FakePlanner, straight_result, wait_for
 
 
 @pytest.mark.parametrize(("limits", "step"), [(lim.HORIZON_DURATION, 0.1), (lim.OBSTACLE_LENGTH, 0.05),
@@ -82,37 +82,28 @@ class GatedFollow:
         return res
 
 
-def _wait(cond: object, timeout: float = 10.0) -> None:
-    import time
-
-    deadline = time.monotonic() + timeout
-    while not cond():  # type: ignore[operator]
-        assert time.monotonic() < deadline
-        time.sleep(0.005)
-
-
 def test_follow_steps_show_and_a_stale_full_plan_never_overwrites_them(scn1: Scenario) -> None:
     planner, follow = FakePlanner(), GatedFollow()
     rp = Replanner(planner, follow=follow)
     rp.request(scn1)
     planner.finish(0)
-    _wait(lambda: rp.state.current)
+    wait_for(lambda: rp.state.current)
     moved = scn1.model_copy(update={"epsilon": 0.02})
     g_full = rp.request(moved)  # a full plan starts (e.g. a severity edit) ...
     planner.start(1)
     g_step = rp.follow(moved)  # ... then a drag moves on
     assert g_step > g_full
-    _wait(lambda: len(follow.calls) == 1)
+    wait_for(lambda: len(follow.calls) == 1)
     follow.calls[0][1].set()
-    _wait(lambda: rp.state.result_generation == g_step)
+    wait_for(lambda: rp.state.result_generation == g_step)
     assert rp.state.current and rp.state.result is not None
     assert rp.state.result.info["phase"] == "following"
     planner.finish(1)  # the older full plan ends late: dropped
-    _wait(lambda: rp.state.discarded >= 1)
+    wait_for(lambda: rp.state.discarded >= 1)
     assert rp.state.result.info["phase"] == "following" and rp.state.result_generation == g_step
     g_end = rp.request(moved)  # release: the full plan replaces the step
     planner.finish(2)
-    _wait(lambda: rp.state.result_generation == g_end)
+    wait_for(lambda: rp.state.result_generation == g_end)
     assert rp.state.current and rp.state.result.info.get("phase", "converged") == "converged"
     rp.close()
 
@@ -121,14 +112,14 @@ def test_a_late_follow_step_never_overwrites_the_full_plan(scn1: Scenario) -> No
     planner, follow = FakePlanner(auto=True), GatedFollow()
     rp = Replanner(planner, follow=follow)
     rp.request(scn1)
-    _wait(lambda: rp.state.current)
+    wait_for(lambda: rp.state.current)
     rp.follow(scn1)
-    _wait(lambda: len(follow.calls) == 1)
+    wait_for(lambda: len(follow.calls) == 1)
     g_end = rp.request(scn1)  # released before the step finished
-    _wait(lambda: rp.state.result_generation == g_end)
+    wait_for(lambda: rp.state.result_generation == g_end)
     follow.calls[0][1].set()
-    _wait(lambda: bool(follow.calls[0][2]))
-    _wait(lambda: rp.state.discarded >= 1)
+    wait_for(lambda: bool(follow.calls[0][2]))
+    wait_for(lambda: rp.state.discarded >= 1)
     assert rp.state.result_generation == g_end
     assert rp.state.result is not None and "phase" not in rp.state.result.info
     rp.close()
@@ -167,7 +158,7 @@ def test_saving_is_locked_per_tab_until_the_token_is_given(scn1: Scenario) -> No
             return p
 
         p = asyncio.run(join())
-        _wait(lambda: len(server.clients) == 1)
+        wait_for(lambda: len(server.clients) == 1)
         lib = next(iter(server.clients.values())).library_panel
         assert not lib.unlocked and lib.save.disabled
         lib._save()

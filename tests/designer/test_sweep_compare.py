@@ -40,13 +40,6 @@ def tiny() -> Scenario:
     })
 
 
-def wait_for(cond: Callable[[], object], timeout: float = CEILING_S) -> None:
-    deadline = time.monotonic() + timeout
-    while not cond():
-        assert time.monotonic() < deadline, "condition not met in time"
-        time.sleep(0.01)
-
-
 class Harness:
     """A participant without a browser: the server's own gui and scene, and a render step that
     draws what the panels marked (as the connection's render thread does)."""
