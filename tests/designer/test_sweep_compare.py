@@ -22,6 +22,7 @@ from app.designer.seams import FileLibrary, LocalPlanner
 from app.designer.sweeping import InlineExecutor, SweepRunner
 from planner import PlannerOptions, Scenario, parse_scenario
 from planner.presets import ObstacleKind
+from tests.test_sweep import tiny
 
 from .conftest import SCENARIOS, FakePlanner
 
@@ -29,15 +30,6 @@ OPTIONS = PlannerOptions(time_budget_s=300.0)  # correctness, not timing
 CEILING_S = 300.0
 
 
-def tiny() -> Scenario:
-    """As tests/test_sweep.py: 1.5 s, 10 steps, a pedestrian ahead and a car beside the lane."""
-    return parse_scenario({
-        "name": "sweep test street", "horizon": {"duration": 1.5, "steps": 10},
-        "ego": {"position": [0.0, 0.0], "heading": 0.0, "speed": 8.0}, "severity_table": "setting_1",
-        "obstacles": [{"id": "ped", "kind": "pedestrian", "position": [10.0, 0.3]},
-                      {"id": "car", "kind": "car", "position": [11.0, -2.5],
-                       "trajectory": [[0.0, 11.0, -2.5, 0.0], [1.5, 12.0, -2.5, 0.0]]}],
-    })
 
 
 class Harness:
