@@ -24,7 +24,7 @@ from app.designer.panels.library import NO_EXTRA, LibraryPanel
 from app.designer.seams import FileLibrary
 from planner import Scenario
 
-from .conftest import SCENARIOS, FakePlanner
+from .conftest import SCENARIOS, WAIT_CEILING_S, FakePlanner, wait_for
 
 pytest.importorskip("commonroad")
 
@@ -92,7 +92,7 @@ def test_a_commonroad_file_imports_into_the_working_copy_and_saves(server: viser
     assert "planning problem" in panel.cr_summary.content and "imported" in panel.msg.content
     assert [n.title for n in client.notes] == [f"Imported {TUTORIAL.name}"]  # the loading one, updated
     assert not client.notes[0].loading and "planning problem 100" in client.notes[0].body
-    assert rp.wait_current(10).current
+    assert rp.wait_current(WAIT_CEILING_S).current
 
     panel._save()  # the existing save: a new library scenario
     src = panel.ctx.session.source
@@ -166,7 +166,7 @@ def test_the_plan_exports_as_commonroad_that_reads_back(server: viser.ViserServe
     assert not client.downloads
 
     planner.finish(len(planner.submitted) - 1)
-    assert rp.wait_current(10).current
+    assert rp.wait_current(WAIT_CEILING_S).current
     panel.render({"plan"})
     assert not panel.cr_solution.disabled and not panel.cr_scenario.disabled
 
@@ -194,7 +194,6 @@ def test_the_upload_button_imports_over_the_wire(scn1: Scenario) -> None:
     """The web client's upload: FileTransferStartUpload + parts to the button → the working copy."""
     from app.designer.server import DesignerServer
 
-    from .test_panels import _wait
     from .viser_wire import WireParticipant
 
     designer = DesignerServer(FakePlanner(auto=True), FileLibrary(SCENARIOS), port=0, follow=None)
@@ -222,7 +221,7 @@ def test_the_upload_button_imports_over_the_wire(scn1: Scenario) -> None:
             return cd
 
         cd = asyncio.run(upload())
-        _wait(lambda: cd.session.scenario.source is not None)
+        wait_for(lambda: cd.session.scenario.source is not None)
         src = cd.session.scenario.source
         assert src is not None and src.benchmark_id == BENCHMARK
     finally:
@@ -235,7 +234,7 @@ def test_a_paper_scenario_exports_too(server: viser.ViserServer, scn1: Scenario)
     planner = FakePlanner(auto=True)
     panel, client, rp = make_panel(server, scn1, planner)
     rp.request(scn1)
-    assert rp.wait_current(10).current
+    assert rp.wait_current(WAIT_CEILING_S).current
     panel.render({"plan"})
     assert not panel.cr_scenario.disabled
     data = panel.export_commonroad("scenario")
