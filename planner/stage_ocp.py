@@ -21,8 +21,9 @@ returned states *are* the re-simulated controls.  Per iteration:
    since J1* > 0 when a collision is unavoidable).  The stage Hessian is ``sum_j P_j^T H_j P_j``;
 2. condensing along the chain, ``G_{k+1} = A^x_k G_k + A^u_k E_k`` (the forward Riccati-free
    recursion: N small products), which gives the dense Gauss–Newton QP in the 2N controls;
-3. one dense QP (DAQP, a dual active-set solver; 2N = 72 variables, the path rows) with an adaptive
-   Levenberg–Marquardt term ``mu D`` that keeps the step bounded where J1 is flat;
+3. one dense QP (DAQP, a dual active-set solver, called directly; 2N = 72 variables, only the path
+   rows that can bind) with an adaptive Levenberg–Marquardt term ``mu D`` that keeps the step
+   bounded where J1 is flat; its working set starts from the previous QP's multipliers;
 4. a backtracking line search on the l1 merit ``phi = f + nu * violation``; ``mu`` shrinks after
    full steps that achieve what the model predicted and grows otherwise.
 
@@ -44,6 +45,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import casadi as ca
+import daqp  # untyped (no stubs): its results are Any here
 import numpy as np
 
 from planner.ocp import IPOPT_DEFAULTS, SLOT_DYNAMIC, SLOT_STATIC, ConstraintLayout, ProblemKey
@@ -213,6 +215,7 @@ ACC_VIOL = 1e-4
 MU_MIN, MU_MAX, MU_INIT = 1e-10, 1e8, 1e-3
 ARMIJO = 1e-4
 MAX_BACKTRACK = 12
+THETA_MIN = 0.05  # the curvature correction keeps at least this share of the model's curvature along a step
 HESSIAN = "pose"
 QP_SOLVER = "daqp"
 
@@ -321,17 +324,23 @@ class StageProblem:
     ``kernel``: "auto" evaluates the stage functions as compiled C when a compiler is available,
     "sx" with CasADi's SX machine (same numbers); ``kernel_cache`` the cache root
     (``PlannerOptions.kernel_cache``).  ``hessian``: "pose" (default) or "gn", see the module
-    docstring.  Several threads may solve at once: each takes its own workspace (function buffers
-    and QP solver) from a pool.
+    docstring.  ``curvature_correction`` (off by default): at level 1, scale the model's curvature
+    along the last step down to what the change of the exact gradient shows
+    (:meth:`_CondensedQP.secant`); it cuts the iterations where the convexified model crawls (the
+    warm re-solve of scenario 1 after a 1 m move: 54 -> 10) but, measured on every seed of the paper
+    and stress scenarios, it also changes which local minimum some seeds reach, worse on 15-22 of
+    155 seeds, so it is not the default.  Several threads may solve at once: each takes its own
+    workspace (function buffers and QP solver) from a pool.
     """
 
     def __init__(self, key: ProblemKey, *, kernel: str = "auto", hessian: str = HESSIAN,
-                 kernel_cache: str | None = None, qp: str = QP_SOLVER) -> None:
+                 kernel_cache: str | None = None, qp: str = QP_SOLVER, curvature_correction: bool = False) -> None:
         if hessian not in ("gn", "pose"):
             raise ValueError(f"hessian must be 'gn' or 'pose', not {hessian!r}")
         if qp != "daqp":
             raise ValueError(f"qp must be 'daqp', not {qp!r}")
         self.qp_solver = qp
+        self.curvature_correction = curvature_correction
         self.key = key
         self.hessian = hessian
         self.functions: StageFunctions = stage_functions(key, kernel, kernel_cache)
@@ -391,9 +400,10 @@ class StageProblem:
     def profile_iteration(self, data: StageData, controls: np.ndarray, runs: int = 7) -> dict[str, float]:
         """Median wall time [ms] of the parts of one level-1 iteration at ``controls`` (N, 2): the
         roll-out with the sample costs (``value``), the stage derivatives (``derivative``), the
-        condensing (``setup``) and one QP solve (``qp``).  For the benchmark."""
+        condensing (``setup``) and one QP solve, cold (``qp``) and warm-started with the working set
+        of that solve (``qp_warm``, as near convergence).  For the benchmark."""
         inputs = self._inputs(data)
-        parts: dict[str, list[float]] = {"value": [], "derivative": [], "setup": [], "qp": []}
+        parts: dict[str, list[float]] = {"value": [], "derivative": [], "setup": [], "qp": [], "qp_warm": []}
         dscale = 1.0 / (0.5 * (data.u_upper - data.u_lower)) ** 2
         with self._checkout() as ws, _single_threaded_blas():
             for _ in range(runs):
@@ -404,9 +414,11 @@ class StageProblem:
                 t2 = time.perf_counter()
                 ws.qp.setup(lin, pt, data, 1, math.inf, self._control_weights(data, 1), 0.0)
                 t3 = time.perf_counter()
-                ws.qp.solve(1e-6, dscale, relax=False)
+                cold = ws.qp.solve(1e-6, dscale, relax=False)
                 t4 = time.perf_counter()
-                for name, dt in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t4 - t3), strict=True):
+                ws.qp.solve(1e-6, dscale, False, cold.lam_u, cold.lam_rows)  # the working set known
+                t5 = time.perf_counter()
+                for name, dt in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4), strict=True):
                     parts[name].append(1e3 * dt)
         return {name: float(np.median(v)) for name, v in parts.items()}
 
@@ -484,6 +496,7 @@ class StageProblem:
         message = ""
         it = 0
         kkt = math.inf
+        last: tuple[np.ndarray, np.ndarray] | None = None  # the last step and the gradient before it
         with self._checkout() as ws, _single_threaded_blas():
             pt = self._point(ws, data, inputs, U0, level, bound)
             history.append(pt.merit(nu))
@@ -496,11 +509,13 @@ class StageProblem:
                     break
                 lin = self._linearise(ws, inputs, pt)
                 ws.qp.setup(lin, pt, data, level, bound, wu, float(lam_rows[-1]))
+                if last is not None:
+                    ws.qp.secant(last[0], ws.qp.gv - last[1])
                 step: _Step | None = None
                 for _ in range(6):  # LM: grow mu until the QP solves
-                    step = ws.qp.solve(mu, dscale, relax=False)
+                    step = ws.qp.solve(mu, dscale, False, lam_u, lam_rows)
                     if not step.ok:
-                        step = ws.qp.solve(mu, dscale, relax=True)
+                        step = ws.qp.solve(mu, dscale, True, lam_u, lam_rows)
                     if step.ok:
                         break
                     mu = min(mu * 100.0, MU_MAX)
@@ -547,6 +562,8 @@ class StageProblem:
                     mu = max(mu / 4.0, MU_MIN)
                 elif alpha < 0.5 or ratio < 0.1:
                     mu = min(mu * 4.0, MU_MAX)
+                if self.curvature_correction and level == 1:
+                    last = ((accepted.U - pt.U).reshape(-1), ws.qp.gv.copy())
                 pt = accepted
                 history.append(pt.merit(nu))
                 if real_time:
@@ -573,7 +590,8 @@ class StageProblem:
 
 # --------------------------------------------------------------------------- the QP of one iteration
 
-_BIG = 1e20
+_BIG = 1e30  # DAQP's infinity
+_DAQP_ACTIVE, _DAQP_LOWER = 1, 2  # DAQP's working-set flags (its "sense" bits)
 
 
 def _relaxed(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -590,35 +608,50 @@ def _speed_rows(pt: _Point, data: StageData) -> np.ndarray:
 
 class _CondensedQP:
     """The same QP condensed onto the 2N controls (``G_{k+1} = A^x_k G_k + A^u_k E_k``) and solved by
-    DAQP, a dense dual active-set method.
+    DAQP, a dense dual active-set method, called directly (the ``daqp`` package).
 
-    (qpOASES through CasADi, dense, reported failure on these QPs from the first iteration on.
-    CasADi's HPIPM interface on the multiple-shooting form of the same QP, with the accumulated-J1
-    state, solved the first QP but returned points violating its own bounds from the second on, at
-    tens of ms a solve; condensing is also the cheaper choice at nx = 5, nu = 2, N = 36.)"""
+    Only the rows that can bind are passed: the lateral rows when the limit is finite, the speed rows
+    ``v_k >= 0`` that a step can reach, the J1 row at level 2; the others are infinite or zero rows
+    and would only cost work.  The working set is warm-started from the multipliers of the previous
+    QP (the previous iteration, or the :class:`StageWarm` of a previous solve): near convergence the
+    active set no longer changes and DAQP needs one or two iterations; a warm start that DAQP rejects
+    is retried cold.
+
+    (Through ``casadi.conic`` the same DAQP costs about 1.7 ms more per call in argument conversion
+    and checks, more than the solve itself near convergence.  qpOASES through CasADi, dense, reported
+    failure on these QPs from the first iteration on.  CasADi's HPIPM interface on the
+    multiple-shooting form of the same QP, with the accumulated-J1 state, solved the first QP but
+    returned points violating its own bounds from the second on, at tens of ms a solve; condensing is
+    also the cheaper choice at nx = 5, nu = 2, N = 36.)"""
 
     def __init__(self, key: ProblemKey, solver: str = "daqp") -> None:
+        if solver != "daqp":
+            raise ValueError(f"qp must be 'daqp', not {solver!r}")
         n, m = key.steps, key.substeps
         self.n, self.m = n, m
         self.n_u = NU * n
         self.n_rows = n * m + n + 1
-        sp_h = ca.Sparsity.dense(self.n_u, self.n_u)
-        sp_a = ca.Sparsity.dense(self.n_rows, self.n_u)
-        opts: dict[str, Any] = {"error_on_fail": False, "daqp": {"primal_tol": 1e-9}}
-        self.solver = ca.conic("stage_qp_dense", solver, {"h": sp_h, "a": sp_a}, opts)
-        self.call = _Call(self.solver)
+        # the sensitivities dx_k/du (n + 1, 5, 2N) and dz_k/du of z_k = (x_k, u_k), reused by every setup
+        self._gx = np.zeros((n + 1, NX, self.n_u))
+        self._gz = np.zeros((n, NZ, self.n_u))
+        self._gz[np.arange(n), NX, NU * np.arange(n)] = 1.0
+        self._gz[np.arange(n), NX + 1, NU * np.arange(n) + 1] = 1.0
+        self.cold_solves = 0  # warm starts DAQP rejected (then solved cold); for tests and profiling
+        self.daqp_iterations = 0  # DAQP iterations of the last solve
 
     def setup(self, lin: _Lin, pt: _Point, data: StageData, level: int, bound: float, wu: np.ndarray,
               lam_j1: float) -> None:
+        """The condensed QP at ``pt``: ``min g^T d + d^T H d / 2`` s.t. ``lo <= C d <= hi`` (the rows
+        that can bind, their indices into the layout [lateral NM; speed N; J1] in ``rows``) and
+        ``lbx <= d <= ubx`` (the control bounds (13) shifted by the iterate)."""
         n, m, nu_ = self.n, self.m, self.n_u
-        Gx = np.zeros((n + 1, NX, nu_))
-        Gz = np.zeros((n, NZ, nu_))
-        for k in range(n):
-            Gz[k, :NX] = Gx[k]
-            Gz[k, NX, NU * k] = 1.0
-            Gz[k, NX + 1, NU * k + 1] = 1.0
-            Gx[k + 1] = lin.A[k, :, :NX] @ Gx[k]
-            Gx[k + 1, :, NU * k: NU * k + NU] += lin.A[k, :, NX:]
+        Gx, Gz = self._gx, self._gz
+        ax, au = lin.A[:, :, :NX], lin.A[:, :, NX:]
+        for k in range(n):  # causal: x_{k+1} depends on u_0..u_k only, the other columns stay 0
+            c = NU * k
+            np.matmul(ax[k], Gx[k, :, :c], out=Gx[k + 1, :, :c])
+            Gx[k + 1, :, c: c + NU] = au[k]
+        Gz[:, :NX] = Gx[:n]
         g1 = np.einsum("kin,ki->n", Gz, lin.g1) + Gx[n, :NPOSE].T @ lin.gN
         W = np.matmul(lin.H1, Gz)
         H1 = Gz.reshape(n * NZ, nu_).T @ W.reshape(n * NZ, nu_) + Gx[n, :NPOSE].T @ lin.HN @ Gx[n, :NPOSE]
@@ -630,42 +663,93 @@ class _CondensedQP:
         else:
             g = 2.0 * wdiag * ucol
             H = np.diag(2.0 * wdiag) + max(lam_j1, 0.0) * H1 / bound
-        C = np.zeros((self.n_rows, nu_))
-        lo = np.full(self.n_rows, -np.inf)
-        hi = np.full(self.n_rows, np.inf)
+        blocks: list[np.ndarray] = []
+        los: list[np.ndarray] = []
+        his: list[np.ndarray] = []
+        idx: list[np.ndarray] = []
         nlat = n * m
         if math.isfinite(data.lateral_limit):
-            C[:nlat] = np.matmul(lin.JL, Gz).reshape(nlat, nu_)
+            blocks.append(np.matmul(lin.JL, Gz).reshape(nlat, nu_))
             lat_v = pt.lat.reshape(-1)
-            lo[:nlat] = -data.lateral_limit - lat_v
-            hi[:nlat] = data.lateral_limit - lat_v
+            los.append(-data.lateral_limit - lat_v)
+            his.append(data.lateral_limit - lat_v)
+            idx.append(np.arange(nlat))
         reach = _speed_rows(pt, data)
-        rows = nlat + np.flatnonzero(reach)
-        C[rows] = Gx[1:, 3][reach]
-        lo[rows] = -pt.X[1:, 3][reach]
+        if reach.any():
+            blocks.append(Gx[1:, 3][reach])
+            los.append(-pt.X[1:, 3][reach])
+            his.append(np.full(int(reach.sum()), np.inf))
+            idx.append(nlat + np.flatnonzero(reach))
         if level == 2:
-            C[-1] = g1 / bound
-            hi[-1] = 1.0 - pt.J1 / bound
-        self.Hm, self.gv, self.C, self.lo, self.hi = H, g, C, lo, hi
+            blocks.append(g1[None, :] / bound)
+            los.append(np.array([-np.inf]))
+            his.append(np.array([1.0 - pt.J1 / bound]))
+            idx.append(np.array([self.n_rows - 1]))
+        if blocks:
+            C = np.concatenate(blocks)
+            lo, hi, rows = np.concatenate(los), np.concatenate(his), np.concatenate(idx)
+        else:
+            C, lo, hi, rows = np.zeros((0, nu_)), np.zeros(0), np.zeros(0), np.zeros(0, dtype=int)
+        rn = np.linalg.norm(C, axis=1)
+        self.rn = np.where(rn > 1e-12, rn, 1.0)  # rows normalised: the QP's tolerances act on distances
+        self.Cn = np.ascontiguousarray(C / self.rn[:, None])
+        self.Hm, self.gv, self.C, self.lo, self.hi, self.rows = H, g, C, lo, hi, rows
         self.lbx = np.tile(data.u_lower, n) - ucol
         self.ubx = np.tile(data.u_upper, n) - ucol
 
-    def solve(self, mu: float, dscale: np.ndarray, relax: bool) -> _Step:
+    def secant(self, s: np.ndarray, y: np.ndarray) -> None:
+        """Take out of the model the curvature along the last step ``s`` that the gradients do not
+        show: with ``theta = s^T y / s^T B s`` (``y`` the change of the exact gradient over ``s``,
+        ``B`` this model's Hessian) below 1, ``B <- B - (1 - theta) B s s^T B / s^T B s``, so that
+        ``s^T B s`` becomes ``s^T y`` (at least ``THETA_MIN`` of it; B stays PSD)."""
+        Bs = self.Hm @ s
+        sbs = float(s @ Bs)
+        if not sbs > 1e-300:
+            return
+        theta = max(float(s @ y) / sbs, THETA_MIN)
+        if theta < 1.0:
+            self.Hm = self.Hm - ((1.0 - theta) / sbs) * np.outer(Bs, Bs)
+
+    def _sense(self, lam_u: np.ndarray | None, lam_rows: np.ndarray | None) -> np.ndarray | None:
+        """DAQP's working-set flags from multipliers (> 0 upper bound active, < 0 lower bound)."""
+        if lam_u is None or lam_rows is None:
+            return None
+        lam = np.concatenate([lam_u, lam_rows[self.rows]])
+        if not np.any(lam):
+            return None
+        return np.asarray((lam != 0.0) * _DAQP_ACTIVE + (lam < 0.0) * _DAQP_LOWER, dtype=np.int32)
+
+    def solve(self, mu: float, dscale: np.ndarray, relax: bool, lam_u: np.ndarray | None = None,
+              lam_rows: np.ndarray | None = None) -> _Step:
+        """The step with the LM term ``mu diag(dscale)``; ``relax`` asks only half of each violated
+        row's violation to go; ``lam_u``/``lam_rows`` (full layouts) warm-start the working set."""
         lo, hi = (self.lo, self.hi) if not relax else _relaxed(self.lo, self.hi)
         H = self.Hm + np.diag(mu * np.tile(dscale, self.n))
-        rn = np.linalg.norm(self.C, axis=1)
-        rn = np.where(rn > 1e-12, rn, 1.0)  # rows normalised: the QP's tolerances act on distances
-        out = self.call(H.reshape(-1, order="F"), self.gv, (self.C / rn[:, None]).reshape(-1, order="F"),
-                        np.clip(lo / rn, -_BIG, _BIG), np.clip(hi / rn, -_BIG, _BIG), self.lbx, self.ubx,
-                        None, None, None)
-        d = out[0].copy()
+        rn = self.rn
+        bu = np.concatenate([self.ubx, np.clip(hi / rn, -_BIG, _BIG)])
+        bl = np.concatenate([self.lbx, np.clip(lo / rn, -_BIG, _BIG)])
+        sense = self._sense(lam_u, lam_rows)
+        d, flag, lam = self._daqp(H, bu, bl, sense)
+        if flag < 1 and sense is not None:
+            self.cold_solves += 1
+            d, flag, lam = self._daqp(H, bu, bl, None)
         r = self.C @ d
         tol = 1e-6
-        ok = self.call.succeeded() and bool(np.all(np.isfinite(d))) and bool(np.all(r >= lo - tol * rn)) and \
+        ok = flag >= 1 and bool(np.all(np.isfinite(d))) and bool(np.all(r >= lo - tol * rn)) and \
             bool(np.all(r <= hi + tol * rn)) and bool(np.all(d >= self.lbx - tol)) and \
             bool(np.all(d <= self.ubx + tol))
         quad = float(self.gv @ d + 0.5 * d @ (self.Hm @ d))
-        return _Step(d, out[2] / rn, out[3].copy(), ok, quad)
+        lam_full = np.zeros(self.n_rows)
+        lam_full[self.rows] = lam[self.n_u:] / rn
+        return _Step(d, lam_full, lam[:self.n_u].copy(), ok, quad)
+
+    def _daqp(self, H: np.ndarray, bu: np.ndarray, bl: np.ndarray,
+              sense: np.ndarray | None) -> tuple[np.ndarray, int, np.ndarray]:
+        if sense is None:
+            sense = np.zeros(bu.size, dtype=np.int32)
+        x, _fval, flag, info = daqp.solve(H, self.gv, self.Cn, bu, bl, sense, primal_tol=1e-9)
+        self.daqp_iterations = int(info["iterations"])
+        return np.asarray(x, dtype=float), int(flag), np.asarray(info["lam"], dtype=float)
 
 
 # --------------------------------------------------------------------------- IPOPT on the same NLP

@@ -171,3 +171,128 @@ def test_level2_rejects_a_non_positive_bound() -> None:
     with pytest.raises(ValueError):
         c.prob.level2(c.data, c.seeds[SEED], 0.0, max_iter=5, deadline=None)
     assert math.isinf(c.data.lateral_limit) is False
+
+
+# --------------------------------------------------------------------------- the QP of one iteration
+
+
+def _qp_at(c: Case, controls: np.ndarray, level: int = 1, bound: float = math.inf) -> tuple[object, object]:
+    """The condensed QP of one iteration at ``controls`` (workspace QP after setup, and the point)."""
+    prob, data = c.prob, c.data
+    inputs = prob._inputs(data)
+    with prob._checkout() as ws:
+        pt = prob._point(ws, data, inputs, np.asarray(controls, dtype=float), level, bound)
+        lin = prob._linearise(ws, inputs, pt)
+        qp = ws.qp
+        qp.setup(lin, pt, data, level, bound, prob._control_weights(data, level), 1.0)
+    return qp, pt
+
+
+def _full_qp(qp: object, pt: object, data: StageData, level: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every path row of the layout at ``pt``: the lateral rows (zero rows with infinite bounds when
+    the limit is infinite), all N speed rows ``v_k >= 0``, and the J1 row (infinite at level 1)."""
+    n, m, nu_ = qp.n, qp.m, qp.n_u  # type: ignore[attr-defined]
+    nlat = n * m
+    rows = np.zeros((nlat + n + 1, nu_))
+    lo = np.full(nlat + n + 1, -np.inf)
+    hi = np.full(nlat + n + 1, np.inf)
+    if math.isfinite(data.lateral_limit):
+        rows[:nlat] = qp.C[:nlat]  # type: ignore[attr-defined]
+        lo[:nlat] = -data.lateral_limit - pt.lat.reshape(-1)  # type: ignore[attr-defined]
+        hi[:nlat] = data.lateral_limit - pt.lat.reshape(-1)  # type: ignore[attr-defined]
+    rows[nlat: nlat + n] = qp._gx[1:, 3]  # type: ignore[attr-defined]  # dv_k/du
+    lo[nlat: nlat + n] = -pt.X[1:, 3]  # type: ignore[attr-defined]
+    if level == 2:
+        rows[-1] = qp.C[-1]  # type: ignore[attr-defined]
+        hi[-1] = qp.hi[-1]  # type: ignore[attr-defined]
+    return rows, lo, hi
+
+
+@pytest.mark.parametrize("name, level", [("scenario1.json", 1), ("scenario1.json", 2),
+                                         ("stress/gap_chicane.json", 1)])
+def test_the_qp_with_only_the_rows_that_can_bind_gives_the_step_of_the_full_qp(name: str, level: int) -> None:
+    c = case(name)
+    start = c.seeds[SEED] if SEED in c.seeds else next(iter(c.seeds.values()))
+    sol = c.prob.level1(c.data, start, max_iter=3, deadline=None)  # an iterate on the way, rows binding
+    bound = sol.J1 * 1.01 if level == 2 else math.inf
+    qp, pt = _qp_at(c, sol.controls, level, bound)
+    n_layout = qp.n_rows  # type: ignore[attr-defined]
+    if not math.isfinite(c.data.lateral_limit):
+        assert qp.C.shape[0] < n_layout - qp.n * qp.m  # type: ignore[attr-defined]  # no lateral rows passed
+    dscale = 1.0 / (0.5 * (c.data.u_upper - c.data.u_lower)) ** 2
+    step = qp.solve(1e-6, dscale, False)  # type: ignore[attr-defined]
+    assert step.ok and step.lam_rows.shape == (n_layout,)
+    # the reduced QP is a relaxation of the full one: its step is optimal for the full QP when it
+    # satisfies every row of it; and DAQP on the full QP (through CasADi) finds no lower objective
+    rows, lo, hi = _full_qp(qp, pt, c.data, level)
+    r = rows @ step.du
+    assert np.all(r >= lo - 1e-7) and np.all(r <= hi + 1e-7)
+    import casadi as ca
+
+    H = qp.Hm + np.diag(1e-6 * np.tile(dscale, qp.n))  # type: ignore[attr-defined]
+    rn = np.linalg.norm(rows, axis=1)
+    rn = np.where(rn > 0, rn, 1.0)  # rows normalised, as the solver does (DAQP's tolerance is absolute)
+    solver = ca.conic("full", "daqp", {"h": ca.Sparsity.dense(*H.shape), "a": ca.Sparsity.dense(*rows.shape)},
+                      {"error_on_fail": False, "daqp": {"primal_tol": 1e-9}})
+    out = solver(h=H, g=qp.gv, a=rows / rn[:, None], lba=np.clip(lo / rn, -1e20, 1e20),  # type: ignore[attr-defined]
+                 uba=np.clip(hi / rn, -1e20, 1e20), lbx=qp.lbx, ubx=qp.ubx)  # type: ignore[attr-defined]
+    assert solver.stats()["success"]
+    full = np.asarray(out["x"]).reshape(-1)
+
+    def model(d: np.ndarray) -> float:
+        return float(qp.gv @ d + 0.5 * d @ H @ d)  # type: ignore[attr-defined]
+
+    # (H is ill-conditioned, eigenvalues from 1e-5: DAQP through CasADi stops at a point about 1e-6
+    # higher and up to 1e-2 away; the reduced QP's step is at least as good and feasible for all rows)
+    assert model(step.du) <= model(full) + 1e-8 * abs(model(full))
+
+
+def test_a_warm_started_qp_gives_the_cold_step_in_fewer_active_set_iterations() -> None:
+    c = case("scenario1.json")
+    sol = c.prob.level1(c.data, c.seeds[SEED], max_iter=4, deadline=None)
+    qp, _ = _qp_at(c, sol.controls)
+    dscale = 1.0 / (0.5 * (c.data.u_upper - c.data.u_lower)) ** 2
+    cold = qp.solve(1e-6, dscale, False)  # type: ignore[attr-defined]
+    cold_iterations = qp.daqp_iterations  # type: ignore[attr-defined]
+    warm = qp.solve(1e-6, dscale, False, cold.lam_u, cold.lam_rows)  # type: ignore[attr-defined]
+    assert warm.ok and cold.ok
+    assert float(np.max(np.abs(warm.du - cold.du))) < 1e-8
+    assert qp.daqp_iterations < cold_iterations  # type: ignore[attr-defined]
+    # a wrong working set (every bound active at its upper end) is still solved, to the same step
+    wrong = qp.solve(1e-6, dscale, False, np.ones_like(cold.lam_u), np.zeros_like(cold.lam_rows))  # type: ignore[attr-defined]
+    assert wrong.ok and float(np.max(np.abs(wrong.du - cold.du))) < 1e-8
+
+
+def test_the_curvature_correction_takes_out_only_the_curvature_the_gradients_do_not_show() -> None:
+    c = case("scenario1.json")
+    qp, _ = _qp_at(c, c.seeds[SEED])
+    B = qp.Hm.copy()  # type: ignore[attr-defined]
+    rng = np.random.default_rng(3)
+    s = rng.normal(size=B.shape[0])
+    sbs = float(s @ B @ s)
+    qp.secant(s, 0.3 * (B @ s))  # type: ignore[attr-defined]  # the gradients show 30 % of the model's curvature
+    H = qp.Hm  # type: ignore[attr-defined]
+    assert float(s @ H @ s) == pytest.approx(0.3 * sbs, rel=1e-9)
+    assert float(np.min(np.linalg.eigvalsh(0.5 * (H + H.T)))) > -1e-9 * float(np.max(np.abs(B)))
+    t = rng.normal(size=B.shape[0])
+    t -= (t @ B @ s) / sbs * s  # B-conjugate to s: untouched
+    assert float(t @ H @ t) == pytest.approx(float(t @ B @ t), rel=1e-9)
+    qp.Hm = B.copy()  # type: ignore[attr-defined]
+    qp.secant(s, 2.0 * (B @ s))  # type: ignore[attr-defined]  # more curvature than the model: no change
+    assert np.array_equal(qp.Hm, B)  # type: ignore[attr-defined]
+
+
+def test_the_curvature_correction_cuts_the_crawl_of_a_warm_re_solve_to_the_same_minimum() -> None:
+    c = case("scenario1.json")
+    corrected = StageProblem(c.tr.key, curvature_correction=True)
+    sol = c.prob.level1(c.data, c.seeds[SEED], max_iter=100, deadline=None)
+    # the bench's case: the obstacle hit at the minimum moved 1 m across the road opens a gap
+    moved = [o.model_copy(update={"position": (o.position[0], o.position[1] + 1.0)}) if o.id == "static_car_3"
+             else o for o in c.scenario.obstacles]
+    tr2 = transcribe(c.scenario.model_copy(update={"obstacles": moved}), PlannerOptions())
+    data2 = StageData.from_transcription(tr2)
+    plain = c.prob.level1(data2, sol.controls, max_iter=100, deadline=None, warm=sol.warm)
+    fast = corrected.level1(data2, sol.controls, max_iter=100, deadline=None, warm=sol.warm)
+    assert plain.status == fast.status == "optimal"
+    assert fast.J1 == pytest.approx(plain.J1, rel=1e-4)
+    assert fast.iterations < plain.iterations / 2
