@@ -1,18 +1,31 @@
 """Benchmark of the stage-structured local solver (planner.stage_ocp) against IPOPT on the same NLP
-and against today's local solve (planner.ocp through planner.solve), in one run, medians.
+and against today's local solve (planner.ocp through planner.solve), in one run, medians; and the
+same solver before and after a change, side by side.
 
-    python bench/bench_stages.py [--runs 7] [--out bench/stages_results.json]
+    python bench/bench_stages.py [--runs 7] [--out bench/stages_results.json] [--before /path/to/old/tree]
 
-Per paper scenario: the one-time builds; a level-1 solve from a good start (the seed that reaches
-the paper's minimum) by each solver; every one of the 11 seeds (converged count, iterations); a warm
-re-solve after moving the obstacle hit at the minimum by 1 m; one real-time step; a level-2 solve.
+Per scenario (the paper's two and the stress scenario gap_chicane): the one-time builds; a level-1
+solve from a good start (the seed that reaches the paper's minimum) by each solver; every seed
+(converged count, iterations); a warm re-solve after moving the obstacle hit at the minimum by 1 m;
+one real-time step; a level-2 solve; the parts of one iteration.
+
+With ``--before TREE`` every scenario is also measured with the planner of that source tree (a
+checkout of main, say), in a subprocess with ``PYTHONPATH=TREE``, interleaved with this tree's
+measurement scenario by scenario so that both see the same machine load; the IPOPT and old-planner
+rows are measured for this tree only.  ``--sweep`` adds, for both trees, the iterations, status and
+J1 of a level-1 solve from every seed of every paper and stress scenario, and the warm re-solve after
+the 1 m move (iterations are deterministic: one solve each).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -20,15 +33,9 @@ from typing import Any
 
 import numpy as np
 
-from planner import load_scenario
-from planner.evaluate import severity_along
-from planner.options import PlannerOptions
-from planner.seeds import make_seeds
-from planner.solve import DEFAULT_CACHE, local_solve, resimulate, transcribe
-from planner.stage_ocp import IpoptReference, StageData, StageProblem
-
 ROOT = Path(__file__).resolve().parents[1]
 GOOD_SEED = "swerve_left_1.75m"
+TIMED = ("scenario1.json", "scenario2.json", "stress/gap_chicane.json")
 
 
 def median_ms(fn: Callable[[], Any], runs: int) -> tuple[float, Any]:
@@ -40,7 +47,27 @@ def median_ms(fn: Callable[[], Any], runs: int) -> tuple[float, Any]:
     return 1e3 * statistics.median(times), out
 
 
-def bench_scenario(name: str, runs: int) -> dict[str, Any]:
+def _moved(sc: Any, states: np.ndarray) -> tuple[str, Any] | None:
+    """The scenario with the obstacle that contributes most to J1 along ``states`` moved 1 m (+y)."""
+    from planner.evaluate import severity_along
+
+    t = np.linspace(0.0, sc.horizon.duration, states.shape[0])
+    sev = severity_along(sc, t, states)
+    if not sev:
+        return None
+    hit = max(sev.items(), key=lambda kv: float(np.sum(kv[1] ** 2)))[0]
+    moved = [o.model_copy(update={"position": (o.position[0], o.position[1] + 1.0)}) if o.id == hit else o
+             for o in sc.obstacles]
+    return hit, sc.model_copy(update={"obstacles": moved})
+
+
+def bench_scenario(name: str, runs: int, references: bool) -> dict[str, Any]:
+    from planner import load_scenario
+    from planner.options import PlannerOptions
+    from planner.seeds import make_seeds
+    from planner.solve import DEFAULT_CACHE, local_solve, resimulate, transcribe
+    from planner.stage_ocp import IpoptReference, StageData, StageProblem
+
     sc = load_scenario(ROOT / "scenarios" / name)
     opts = PlannerOptions()
     tr = transcribe(sc, opts)
@@ -50,28 +77,27 @@ def bench_scenario(name: str, runs: int) -> dict[str, Any]:
     prob = StageProblem(tr.key)
     row["build_stage_s"] = time.perf_counter() - t0
     row["kernel"] = prob.kernel
-    t0 = time.perf_counter()
-    ref = IpoptReference(tr.key)
-    row["build_ipopt_reference_s"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    old = DEFAULT_CACHE.get(tr.key, opts)
-    row["build_old_s"] = time.perf_counter() - t0
     seeds = {s.name: s.controls for s in make_seeds(sc, tr.obstacles, 12)}
     good = seeds[GOOD_SEED]
 
     ms, sol = median_ms(lambda: prob.level1(data, good, max_iter=100, deadline=None), runs)
-    row["stage_level1_good_start"] = {"ms": ms, "iterations": sol.iterations, "J1": sol.J1, "status": sol.status}
-    def reference() -> Any:
-        return ref.solve(prob, data, good)
-
-    ms, r = median_ms(reference, max(3, runs // 2))
-    row["ipopt_same_nlp_good_start"] = {"ms": ms, "iterations": r.iterations, "J1": r.J1, "status": r.status}
-    p1 = old.pack(tr.params, (1.0, opts.regularisation, opts.regularisation))
-    w0 = resimulate(old, tr, good)
-    ms, o = median_ms(lambda: local_solve(old, tr, p1, w0, tr.ubg, 60.0), runs)
-    row["old_planner_local_solve_good_start"] = {"ms": ms, "iterations": o.iterations, "J1": o.J1,
-                                                 "status": o.status}
-    row["J1_rel_diff_stage_vs_ipopt"] = abs(sol.J1 - r.J1) / r.J1
+    row["stage_level1_good_start"] = {"ms": ms, "iterations": sol.iterations, "J1": sol.J1, "status": sol.status,
+                                      "ms_per_iteration": ms / max(sol.iterations + 1, 1)}
+    if references:
+        t0 = time.perf_counter()
+        ref = IpoptReference(tr.key)
+        row["build_ipopt_reference_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        old = DEFAULT_CACHE.get(tr.key, opts)
+        row["build_old_s"] = time.perf_counter() - t0
+        ms, r = median_ms(lambda: ref.solve(prob, data, good), max(3, runs // 2))
+        row["ipopt_same_nlp_good_start"] = {"ms": ms, "iterations": r.iterations, "J1": r.J1, "status": r.status}
+        p1 = old.pack(tr.params, (1.0, opts.regularisation, opts.regularisation))
+        w0 = resimulate(old, tr, good)
+        ms, o = median_ms(lambda: local_solve(old, tr, p1, w0, tr.ubg, 60.0), runs)
+        row["old_planner_local_solve_good_start"] = {"ms": ms, "iterations": o.iterations, "J1": o.J1,
+                                                     "status": o.status}
+        row["J1_rel_diff_stage_vs_ipopt"] = abs(sol.J1 - r.J1) / r.J1
 
     per_seed = []
     for sname, u in seeds.items():
@@ -85,20 +111,27 @@ def bench_scenario(name: str, runs: int) -> dict[str, Any]:
     row["stage_seed_median_ms"] = statistics.median(s["ms"] for s in per_seed)
     row["stage_seed_median_iterations"] = statistics.median(s["iterations"] for s in per_seed)
 
-    # move the obstacle that contributes most to J1 at the minimum by 1 m across the road (+y)
-    t = np.linspace(0.0, sc.horizon.duration, sol.states.shape[0])
-    hit = max(severity_along(sc, t, sol.states).items(), key=lambda kv: float(np.sum(kv[1] ** 2)))[0]
-    row["moved_obstacle"] = hit
-    moved = [o_.model_copy(update={"position": (o_.position[0], o_.position[1] + 1.0)}) if o_.id == hit else o_
-             for o_ in sc.obstacles]
-    tr2 = transcribe(sc.model_copy(update={"obstacles": moved}), opts)
-    if tr2.key == tr.key:
-        data2 = StageData.from_transcription(tr2)
-        ms, w = median_ms(lambda: prob.level1(data2, sol.controls, max_iter=100, deadline=None, warm=sol.warm),
-                          runs)
-        row["stage_warm_resolve_moved_1m"] = {"ms": ms, "iterations": w.iterations, "status": w.status}
-        ms, st = median_ms(lambda: prob.step(data2, sol.warm, 1), runs)
-        row["stage_real_time_step"] = {"ms": ms, "merit_before": float(w.history[0]), "merit_after": st.merit}
+    mv = _moved(sc, sol.states)
+    if mv is not None:
+        row["moved_obstacle"] = mv[0]
+        tr2 = transcribe(mv[1], opts)
+        if tr2.key == tr.key:
+            data2 = StageData.from_transcription(tr2)
+            ms, w = median_ms(lambda: prob.level1(data2, sol.controls, max_iter=100, deadline=None, warm=sol.warm),
+                              runs)
+            row["stage_warm_resolve_moved_1m"] = {"ms": ms, "iterations": w.iterations, "status": w.status,
+                                                  "J1": w.J1}
+            try:
+                corrected = StageProblem(tr.key, curvature_correction=True)
+            except TypeError:  # a tree without the option
+                corrected = None
+            if corrected is not None:
+                ms, wc = median_ms(lambda: corrected.level1(data2, sol.controls, max_iter=100, deadline=None,
+                                                            warm=sol.warm), runs)
+                row["stage_warm_resolve_moved_1m_curvature_correction"] = {
+                    "ms": ms, "iterations": wc.iterations, "status": wc.status, "J1": wc.J1}
+            ms, st = median_ms(lambda: prob.step(data2, sol.warm, 1), runs)
+            row["stage_real_time_step"] = {"ms": ms, "merit_before": float(w.history[0]), "merit_after": st.merit}
     row["one_iteration_parts_ms"] = prob.profile_iteration(data, sol.controls, runs=max(runs, 7))
     bound = sol.J1 * (1 + 1e-3)
     ms, s2 = median_ms(lambda: prob.level2(data, sol.controls, bound, max_iter=100, deadline=None), runs)
@@ -107,26 +140,123 @@ def bench_scenario(name: str, runs: int) -> dict[str, Any]:
     return row
 
 
+def sweep() -> dict[str, Any]:
+    """Iterations, status and J1 from every seed of every paper and stress scenario (one solve each)."""
+    from planner import load_scenario
+    from planner.options import PlannerOptions
+    from planner.seeds import make_seeds
+    from planner.solve import transcribe
+    from planner.stage_ocp import StageData, StageProblem
+
+    names = ["scenario1.json", "scenario2.json", "scenario2_child.json"] + sorted(
+        "stress/" + p.name for p in (ROOT / "scenarios" / "stress").glob("*.json") if p.name != "reference.json")
+    out: dict[str, Any] = {}
+    probs: dict[Any, Any] = {}
+    opts = PlannerOptions()
+    for name in names:
+        sc = load_scenario(ROOT / "scenarios" / name)
+        tr = transcribe(sc, opts)
+        data = StageData.from_transcription(tr, opts.regularisation)
+        prob = probs.setdefault(tr.key, StageProblem(tr.key))
+        rows, best = [], None
+        for s in make_seeds(sc, tr.obstacles, 12):
+            sol = prob.level1(data, s.controls, max_iter=100, deadline=None)
+            rows.append({"seed": s.name, "iterations": sol.iterations, "status": sol.status, "J1": sol.J1,
+                         "ms": 1e3 * sol.seconds})
+            if best is None or sol.J1 < best.J1:
+                best = sol
+        entry: dict[str, Any] = {"seeds": rows, "iterations": sum(r["iterations"] for r in rows),
+                                 "ms": sum(r["ms"] for r in rows)}
+        mv = _moved(sc, best.states) if best is not None else None
+        if best is not None and mv is not None:
+            tr2 = transcribe(mv[1], opts)
+            if tr2.key == tr.key:
+                d2 = StageData.from_transcription(tr2, opts.regularisation)
+                w = prob.level1(d2, best.controls, max_iter=100, deadline=None, warm=best.warm)
+                entry["warm_moved_1m"] = {"obstacle": mv[0], "iterations": w.iterations, "status": w.status,
+                                          "J1": w.J1, "ms": 1e3 * w.seconds}
+        out[name] = entry
+    return out
+
+
+def _worker(tree: Path, args: list[str]) -> Any:
+    """This file's ``--worker`` run with the planner of ``tree``; its JSON answer."""
+    with tempfile.NamedTemporaryFile(suffix=".json", delete=False) as f:
+        path = f.name
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    subprocess.run([sys.executable, __file__, "--worker", *args, "--out", path], env=env, check=True)
+    try:
+        return json.loads(Path(path).read_text())
+    finally:
+        os.unlink(path)
+
+
+def _ratios(before: dict[str, Any], after: dict[str, Any]) -> dict[str, Any]:
+    """after / before of the timed rows, and the iterations of both."""
+    out: dict[str, Any] = {}
+    for key in ("stage_level1_good_start", "stage_warm_resolve_moved_1m", "stage_real_time_step", "stage_level2"):
+        if key in before and key in after:
+            out[key] = {"ms_before": before[key]["ms"], "ms_after": after[key]["ms"],
+                        "ratio": after[key]["ms"] / before[key]["ms"],
+                        "iterations_before": before[key].get("iterations"),
+                        "iterations_after": after[key].get("iterations")}
+    out["stage_seed_median_ms"] = {"before": before["stage_seed_median_ms"], "after": after["stage_seed_median_ms"],
+                                   "ratio": after["stage_seed_median_ms"] / before["stage_seed_median_ms"]}
+    pb, pa = before["one_iteration_parts_ms"], after["one_iteration_parts_ms"]
+    out["one_iteration_parts_ms"] = {k: {"before": pb.get(k), "after": pa.get(k)} for k in sorted(set(pb) | set(pa))}
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=7)
     ap.add_argument("--out", default=str(ROOT / "bench" / "stages_results.json"))
+    ap.add_argument("--before", default=None, help="source tree of the planner to compare with (e.g. main)")
+    ap.add_argument("--sweep", action="store_true", help="also every seed of every paper and stress scenario")
+    ap.add_argument("--worker", nargs="?", const="", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--no-references", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
-    out = {"runs": args.runs, "scenarios": {}}
-    for name in ("scenario1.json", "scenario2.json"):
-        row = bench_scenario(name, args.runs)
+    if args.worker is not None:  # one measurement in this process's planner (PYTHONPATH)
+        res = sweep() if args.worker == "sweep" else bench_scenario(args.worker, args.runs, not args.no_references)
+        Path(args.out).write_text(json.dumps(res, indent=1, default=float))
+        return
+    here = ROOT
+    out: dict[str, Any] = {"runs": args.runs, "before_tree": args.before, "scenarios": {}}
+    for name in TIMED:
+        row: dict[str, Any] = {}
+        if args.before:
+            row["before"] = _worker(Path(args.before), [name, "--runs", str(args.runs), "--no-references"])
+        row["after"] = _worker(here, [name, "--runs", str(args.runs)])
+        if args.before:
+            row["after_over_before"] = _ratios(row["before"], row["after"])
         out["scenarios"][name] = row
-        g, i, o = (row["stage_level1_good_start"], row["ipopt_same_nlp_good_start"],
-                   row["old_planner_local_solve_good_start"])
-        print(f"{name}: stage {g['ms']:.1f} ms ({g['iterations']} it) | IPOPT same NLP {i['ms']:.0f} ms "
-              f"({i['iterations']} it) | old local solve {o['ms']:.0f} ms ({o['iterations']} it) | "
-              f"seeds converged {row['stage_seeds_converged']}/{len(row['stage_all_seeds'])}, median "
-              f"{row['stage_seed_median_ms']:.1f} ms, {row['stage_seed_median_iterations']} it")
-        if "stage_warm_resolve_moved_1m" in row:
-            lv2 = row["stage_level2"]
-            print(f"   warm re-solve {row['stage_warm_resolve_moved_1m']}, "
-                  f"step {row['stage_real_time_step']['ms']:.2f} ms, "
-                  f"level 2 {lv2['ms']:.1f} ms ({lv2['iterations']} it)")
+        a = row["after"]
+        g = a["stage_level1_good_start"]
+        line = (f"{name}: stage {g['ms']:.1f} ms ({g['iterations']} it), seeds converged "
+                f"{a['stage_seeds_converged']}/{len(a['stage_all_seeds'])}, median {a['stage_seed_median_ms']:.1f} ms")
+        if "ipopt_same_nlp_good_start" in a:
+            i = a["ipopt_same_nlp_good_start"]
+            line += f" | IPOPT same NLP {i['ms']:.0f} ms ({i['iterations']} it)"
+        if args.before:
+            b = row["before"]["stage_level1_good_start"]
+            line += f" | before {b['ms']:.1f} ms ({b['iterations']} it)"
+        print(line)
+        if "stage_warm_resolve_moved_1m" in a:
+            w = a["stage_warm_resolve_moved_1m"]
+            line = f"   warm re-solve {w['ms']:.1f} ms ({w['iterations']} it)"
+            if args.before and "stage_warm_resolve_moved_1m" in row["before"]:
+                wb = row["before"]["stage_warm_resolve_moved_1m"]
+                line += f", before {wb['ms']:.1f} ms ({wb['iterations']} it)"
+            print(line + f"; parts of one iteration {a['one_iteration_parts_ms']}")
+        Path(args.out).write_text(json.dumps(out, indent=1, default=float))
+    if args.sweep:
+        out["sweep"] = {}
+        if args.before:
+            out["sweep"]["before"] = _worker(Path(args.before), ["sweep"])
+        out["sweep"]["after"] = _worker(here, ["sweep"])
+        for label, sw in out["sweep"].items():
+            print(f"sweep {label}: {sum(e['iterations'] for e in sw.values())} iterations over all seeds, "
+                  f"{sum(e['ms'] for e in sw.values()):.0f} ms")
     Path(args.out).write_text(json.dumps(out, indent=1, default=float))
 
 
