@@ -25,7 +25,10 @@ returned states *are* the re-simulated controls.  Per iteration:
    rows that can bind) with an adaptive Levenberg–Marquardt term ``mu D`` that keeps the step
    bounded where J1 is flat; its working set starts from the previous QP's multipliers;
 4. a backtracking line search on the l1 merit ``phi = f + nu * violation``; ``mu`` shrinks after
-   full steps that achieve what the model predicted and grows otherwise.
+   full steps that achieve what the model predicted and grows otherwise.  At level 2 a full step
+   that breaks the J1 row (16) is first corrected to second order (one more QP with the rows
+   shifted by their error at the trial point) before it is halved; a cold level 2 starts from the
+   least-squares multiplier of that row, so that its first model has J1's curvature.
 
 Condensing is the structure-exploiting choice here: with nx = 5, nu = 2, N = 36 it costs
 O(N^2 nx^2 nu) (well under a millisecond), and the condensed QP is small enough for a dense solver.
@@ -546,6 +549,19 @@ class StageProblem:
                             (trial.merit(nu) < phi0 and alpha < 1.0):
                         accepted = trial
                         break
+                    if alpha == 1.0 and level == 2 and trial.viol > pt.viol:
+                        # the full step broke the J1 row (16) the QP had linearised (the Maratos
+                        # effect: level 2 slides along J1 = bound): the same QP with the rows shifted
+                        # by their second-order error at the trial point, one more QP solve.  (At
+                        # level 1, with the lateral rows, it also saves iterations, but changes which
+                        # minimum some seeds of the dry stress scenarios reach: not used there.)
+                        soc = ws.qp.corrected(trial, d, bound, mu, dscale, lam_u, lam_rows)
+                        if soc is not None:
+                            t2 = self._point(ws, data, inputs, np.clip(pt.U + soc.reshape(n, NU), data.u_lower,
+                                                                       data.u_upper), level, bound)
+                            if t2.merit(nu) <= phi0 + ARMIJO * min(dphi, 0.0):
+                                accepted = t2
+                                break
                     alpha *= 0.5
                 if accepted is None:
                     if pt.viol <= ACC_VIOL and -quad <= ACC_PRED * fscale:
@@ -662,6 +678,12 @@ class _CondensedQP:
             H = data.j1_scale * H1 + np.diag(2.0 * wdiag)
         else:
             g = 2.0 * wdiag * ucol
+            cj = g1 / bound
+            if not lam_j1 > 0.0 and float(cj @ cj) > 0.0:
+                # no multiplier of the J1 row yet (a cold start): the least-squares one of the
+                # Lagrangian's stationarity g + lam cj = 0, so that the first model has J1's curvature
+                # (without it the first step of level 2 leaves J1's valley by orders of magnitude)
+                lam_j1 = max(-float(g @ cj) / float(cj @ cj), 0.0)
             H = np.diag(2.0 * wdiag) + max(lam_j1, 0.0) * H1 / bound
         blocks: list[np.ndarray] = []
         los: list[np.ndarray] = []
@@ -694,8 +716,30 @@ class _CondensedQP:
         self.rn = np.where(rn > 1e-12, rn, 1.0)  # rows normalised: the QP's tolerances act on distances
         self.Cn = np.ascontiguousarray(C / self.rn[:, None])
         self.Hm, self.gv, self.C, self.lo, self.hi, self.rows = H, g, C, lo, hi, rows
+        self.r0 = self._row_values(pt, bound)
         self.lbx = np.tile(data.u_lower, n) - ucol
         self.ubx = np.tile(data.u_upper, n) - ucol
+
+    def _row_values(self, pt: _Point, bound: float) -> np.ndarray:
+        """The passed rows' values at ``pt`` (lateral acceleration, speed, J1 / bound)."""
+        full = np.concatenate([pt.lat.reshape(-1), pt.X[1:, 3], [pt.J1 / bound]])
+        return np.asarray(full[self.rows])
+
+    def corrected(self, trial: _Point, d: np.ndarray, bound: float, mu: float, dscale: np.ndarray,
+                  lam_u: np.ndarray, lam_rows: np.ndarray) -> np.ndarray | None:
+        """Second-order correction of the step ``d`` whose end point ``trial`` violates rows: the QP
+        with each row's bounds shifted by ``e = r(x + d) - r(x) - C d`` (its error beyond the
+        linearisation), so that its step meets the rows to second order; ``None`` if it fails."""
+        if self.rows.size == 0:
+            return None
+        e = self._row_values(trial, bound) - self.r0 - self.C @ d
+        lo, hi = self.lo, self.hi
+        self.lo, self.hi = lo - e, hi - e
+        try:
+            step = self.solve(mu, dscale, False, lam_u, lam_rows)
+        finally:
+            self.lo, self.hi = lo, hi
+        return step.du if step.ok else None
 
     def secant(self, s: np.ndarray, y: np.ndarray) -> None:
         """Take out of the model the curvature along the last step ``s`` that the gradients do not
