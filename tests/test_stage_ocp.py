@@ -176,7 +176,8 @@ def test_level2_rejects_a_non_positive_bound() -> None:
 # --------------------------------------------------------------------------- the QP of one iteration
 
 
-def _qp_at(c: Case, controls: np.ndarray, level: int = 1, bound: float = math.inf) -> tuple[object, object]:
+def _qp_at(c: Case, controls: np.ndarray, level: int = 1, bound: float = math.inf,
+           lam_j1: float = 1.0) -> tuple[object, object]:
     """The condensed QP of one iteration at ``controls`` (workspace QP after setup, and the point)."""
     prob, data = c.prob, c.data
     inputs = prob._inputs(data)
@@ -184,7 +185,7 @@ def _qp_at(c: Case, controls: np.ndarray, level: int = 1, bound: float = math.in
         pt = prob._point(ws, data, inputs, np.asarray(controls, dtype=float), level, bound)
         lin = prob._linearise(ws, inputs, pt)
         qp = ws.qp
-        qp.setup(lin, pt, data, level, bound, prob._control_weights(data, level), 1.0)
+        qp.setup(lin, pt, data, level, bound, prob._control_weights(data, level), lam_j1)
     return qp, pt
 
 
@@ -296,3 +297,39 @@ def test_the_curvature_correction_cuts_the_crawl_of_a_warm_re_solve_to_the_same_
     assert plain.status == fast.status == "optimal"
     assert fast.J1 == pytest.approx(plain.J1, rel=1e-4)
     assert fast.iterations < plain.iterations / 2
+
+
+def test_level2_corrects_a_full_step_that_breaks_the_j1_row_to_second_order() -> None:
+    c = case("stress/gap_chicane.json")
+    sol1 = c.prob.level1(c.data, c.seeds[SEED], max_iter=100, deadline=None)
+    bound = sol1.J1 * (1 + 1e-3)
+    qp, pt = _qp_at(c, sol1.controls, 2, bound, lam_j1=0.0)  # a cold level 2: no multiplier yet
+    dscale = 1.0 / (0.5 * (c.data.u_upper - c.data.u_lower)) ** 2
+    step = qp.solve(1e-3, dscale, False)  # type: ignore[attr-defined]
+    inputs = c.prob._inputs(c.data)
+    n = c.tr.key.steps
+
+    def at(d: np.ndarray) -> object:
+        with c.prob._checkout() as ws:
+            return c.prob._point(ws, c.data, inputs, np.clip(sol1.controls + d.reshape(n, 2), c.data.u_lower,
+                                                             c.data.u_upper), 2, bound)
+
+    trial = at(step.du)
+    # the least-squares multiplier gives the first model J1's curvature: the full step stays near
+    # the bound (without it, J1 of this step is 1e7 times the bound)
+    assert 0.0 < trial.viol < 0.1  # type: ignore[attr-defined]
+    soc = qp.corrected(trial, step.du, bound, 1e-3, dscale, step.lam_u, step.lam_rows)  # type: ignore[attr-defined]
+    assert soc is not None
+    assert at(soc).viol < 0.01 * trial.viol  # type: ignore[attr-defined]
+
+
+def test_level2_converges_where_the_step_slides_along_the_j1_bound() -> None:
+    c = case("stress/gap_parked_row.json")
+    sol1 = c.prob.level1(c.data, c.seeds["swerve_left_1.75m"], max_iter=100, deadline=None)
+    bound = sol1.J1 * (1 + 1e-3)
+    sol2 = c.prob.level2(c.data, sol1.controls, bound, max_iter=100, deadline=None)
+    # (it stopped at the iteration limit, "acceptable", before the second-order correction)
+    assert sol2.status == "optimal", sol2.message
+    assert sol2.iterations < 60
+    assert sol2.J1 <= bound * (1 + 1e-6)
+    assert sol2.J2 <= sol1.J2
