@@ -340,10 +340,11 @@ class _Level2:
     status: Status
     note: str
     warm: WarmStart | None
+    solver: str  # which local solver(s) gave level 2 ("" when none ran), for info["level2_solver"]
 
 
 def _level2(run: _Run, best: LocalSolution, bound: float, previous: PlanResult | None,
-            max_iter: int | None = None) -> _Level2:
+            max_iter: int | None = None, at_floor: bool = False) -> _Level2:
     """OCP2: minimise J2 of eq. (15) subject to eq. (16), ``J1 <= bound``, from the best level-1 path.
 
     When the previous plan's level 1 took the same path (within 0.5 m) and its level-2 path keeps
@@ -351,34 +352,61 @@ def _level2(run: _Run, best: LocalSolution, bound: float, previous: PlanResult |
     solve has no dual point: level 2 then starts cold.  A full plan's level 2 that the default
     solver does not finish within its iterations is finished by IPOPT on the node grid
     (:meth:`_Run.fallback`).
+
+    ``at_floor``: J1* is below the absolute floor of eq. (16)'s epsilon (no contact is needed), so
+    the bound is the floor itself.  J1 is then flat (zero) inside the feasible set and steep at the
+    edge of every fuzzy band, which a Gauss-Newton SQP crosses only in many small steps (100-300
+    iterations on the paper-literal stress scenarios, and it stopped at twice the J2 that IPOPT
+    finds); IPOPT's barrier handles that edge in 15-50 iterations, so a full plan's level 2 goes
+    to the fallback directly.
     """
-    start = Start("level 2", best.controls, best.warm, "warm" if best.iterations > 0 else "cold")
     prev2 = previous.warm_level2 if previous is not None else None
-    if (previous is not None and prev2 is not None and prev2.key == run.solver.key
-            and _same_path(previous.level1.states, best.states, 0.5)
-            and run.solver.j1(previous.level2.controls) <= bound):  # a feasible start of OCP2 only
-        start = Start("level 2", previous.level2.controls, prev2, "warm")
+
+    def previous_start(solver: LocalSolver) -> bool:
+        """Whether ``previous``'s level-2 point suits ``solver`` and this level 1 (and keeps the bound)."""
+        return (previous is not None and prev2 is not None and prev2.key == solver.key
+                and _same_path(previous.level1.states, best.states, 0.5)
+                and solver.j1(previous.level2.controls) <= bound)  # a feasible start of OCP2 only
+
+    spent = "time budget spent before level 2, the level-1 path is used"
     full = max_iter is None  # a full plan (not a follow step)
     can_fall_back = full and not isinstance(run.solver, NodeSolver)
+    fallback = run.fallback() if can_fall_back and at_floor else None
+    if fallback is not None:
+        if run.remaining() <= 0.01:
+            return _Level2(best, "best_effort", spent, None, "")
+        if previous_start(fallback) and previous is not None:
+            direct = fallback.solve(2, previous.level2.controls, prev2, run.deadline, None, "warm", bound)
+        else:
+            direct = fallback.solve(2, best.controls, None, run.deadline, None, "cold", bound)
+        return _accept_level2(best, direct, bound, "ipopt (J1* at the floor)")
+    start = Start("level 2", best.controls, best.warm, "warm" if best.iterations > 0 else "cold")
+    if previous_start(run.solver) and previous is not None:
+        start = Start("level 2", previous.level2.controls, prev2, "warm")
     sol = run.solve(start, run.options.level2_iterations if can_fall_back else max_iter, level=2, bound=bound)
     fallback = run.fallback() if sol is not None and sol.capped and can_fall_back else None
+    solver = run.local_solver
     if fallback is not None and sol is not None and run.remaining() > 0.01:
-        # a J1 bound at the absolute floor (J1* = 0: no contact) is nearly degenerate for the
-        # Gauss-Newton SQP (J1 is flat, then steep at the edge of the fuzzy band); IPOPT's barrier
-        # copes, so it finishes what the SQP began
+        # the SQP's iterations ran out: IPOPT on the node grid finishes what it began
         again = fallback.solve(2, sol.controls, None, run.deadline, None, "cold", bound)
         sol = dataclasses.replace(again, iterations=sol.iterations + again.iterations,
                                   message=f"{again.message} (IPOPT after {sol.iterations} SQP iterations)")
+        solver = f"{run.local_solver}, then ipopt"
     if sol is None:
-        return _Level2(best, "best_effort", "time budget spent before level 2, the level-1 path is used", None)
+        return _Level2(best, "best_effort", spent, None, "")
+    return _accept_level2(best, sol, bound, solver)
+
+
+def _accept_level2(best: LocalSolution, sol: LocalSolution, bound: float, solver: str) -> _Level2:
+    """Level 2's solution where it keeps eq. (16) and the path limits, else the level-1 path."""
     if sol.J1 <= bound * (1 + 1e-4) and sol.feasible:
         note = ""
         if sol.status == "best_effort":
             note = f"level 2 stopped early ({sol.message}), its last feasible iterate is used"
-        return _Level2(sol, sol.status, note, sol.warm)
+        return _Level2(sol, sol.status, note, sol.warm, solver)
     return _Level2(best, "best_effort",
                    f"level 2 did not keep J1 <= J1* + eps (J1 = {sol.J1:.6g} > {bound:.6g}, {sol.message}), "
-                   "the level-1 path is used", sol.warm)
+                   "the level-1 path is used", sol.warm, solver)
 
 
 # --------------------------------------------------------------------------- 5. the result
@@ -410,6 +438,7 @@ def _result(run: _Run, status: Status, message: str, best: LocalSolution, lvl2: 
         info={
             "method": run.options.method,
             "local_solver": run.local_solver,
+            "level2_solver": lvl2.solver,
             "phase": phase,  # "converged": a full plan; "following": one cheap step of a live drag
             "substeps": run.solver.substeps,
             "kernel": run.solver.kernel,  # "c": compiled C kernels; "sx": CasADi's SX machine
@@ -434,7 +463,7 @@ def _conclude(run: _Run, results: list[Solved], previous: PlanResult | None, lev
                if run.tr.drivable is None else
                "no local solve found a path that keeps the lateral-acceleration limit and the drivable area")
         return _result(run, "failed", why,
-                       best, _Level2(best, "failed", "", None), candidates, level1_s, 0.0, 0.0, phase, search)
+                       best, _Level2(best, "failed", "", None, ""), candidates, level1_s, 0.0, 0.0, phase, search)
     # best J1 (all J1 below the absolute floor of eq. (16)'s epsilon are one tie: no contact); among
     # ties prefer a converged solution, then the least control effort (the objective's tie-breaker)
     floor = run.options.epsilon_floor * run.tr.j1_ref
@@ -446,7 +475,7 @@ def _conclude(run: _Run, results: list[Solved], previous: PlanResult | None, lev
 
     best_c, best = min(feasible, key=rank)
     bound, eps = severity_bound(best.J1, run.scenario.epsilon, run.options.epsilon_floor * run.tr.j1_ref)
-    lvl2 = _level2(run, best, bound, previous, level2_iterations)
+    lvl2 = _level2(run, best, bound, previous, level2_iterations, at_floor=best.J1 <= floor)
     status = _worse(best.status, lvl2.status)
     notes = [f"level 1 best of {len(candidates)} starts: {best_c.seed}"] + ([lvl2.note] if lvl2.note else [])
     if any(sol is None for _, sol in results):

@@ -6,6 +6,8 @@ import numpy as np
 
 from planner import PlannerOptions, follow, plan
 from planner.evaluate import fine_j1
+from planner.problem import j2
+from planner.solve import transcribe
 from tests.conftest import GENEROUS, street
 
 CAR_AND_PEDESTRIAN = [
@@ -50,3 +52,25 @@ def test_zero_severity_obstacles_keep_their_slots_when_asked() -> None:
     assert kept.J1_level1 == np.float64(kept.J1_level1)  # a number, and the same problem size as C > 0
     full = plan(sc, options=PlannerOptions(time_budget_s=300.0, keep_zero_severity=True))
     assert kept.info["slots"] == full.info["slots"]
+
+
+def test_level2_at_the_floor_is_ipopts_and_smooths_the_level1_path() -> None:
+    """J1* = 0 (the car can be passed): level 2 minimises J2 among the contact-free paths by IPOPT.
+
+    The Gauss-Newton SQP crosses the edge of a fuzzy band only in many small steps when the bound of
+    eq. (16) is the absolute floor; a plan says which solver gave level 2, and level 2 is never
+    rougher than level 1 nor above the bound.
+    """
+    sc = street([{"id": "car", "kind": "car", "position": [16.0, 0.0]}])
+    res = plan(sc, options=GENEROUS)
+    floor = GENEROUS.epsilon_floor * transcribe(sc, GENEROUS).j1_ref
+    assert res.J1_level1 <= floor
+    assert res.info["level2_solver"].startswith("ipopt")
+    assert res.J1_level2 <= (res.J1_level1 + res.info["epsilon_abs"]) * (1 + 1e-4)
+    assert j2(res.level2.controls[:, 1], sc.horizon.duration / sc.horizon.steps) <= \
+        j2(res.level1.controls[:, 1], sc.horizon.duration / sc.horizon.steps) + 1e-9
+    # where a collision is unavoidable (J1* well above the floor) the stage SQP does level 2
+    wall = street([{"id": "bus", "kind": "bus", "position": [12.0, 0.0], "length": 12.0, "width": 9.0}])
+    hit = plan(wall, options=GENEROUS)
+    assert hit.J1_level1 > GENEROUS.epsilon_floor * transcribe(wall, GENEROUS).j1_ref
+    assert hit.info["level2_solver"].startswith("stages")

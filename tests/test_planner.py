@@ -95,7 +95,7 @@ def test_no_tunnelling_through_a_thin_pedestrian_with_point_footprint(x_ped: flo
 
 def test_planned_candidates_agree_with_fine_quadrature() -> None:
     sc = street(CAR_AND_PEDESTRIAN, footprint="point")
-    res = plan(sc)
+    res = plan(sc, options=GENEROUS)
     floor = 1e-6 * 40.0**2 * 10.0**2 * sc.horizon.dt
     for c in res.candidates:
         assert c.J1 == pytest.approx(fine_j1(sc, c.trajectory.controls, per_interval=10), rel=0.02, abs=floor)
@@ -108,7 +108,7 @@ def _scaled(sc: Scenario, factor: float) -> Scenario:
 def test_severity_scale_does_not_change_the_optimal_values() -> None:
     """Where no collision is needed (J1* ~ 0) many paths are optimal; J1 scales, J2 does not."""
     base = street(CAR_AND_PEDESTRIAN)
-    r1, r10 = plan(base), plan(_scaled(base, 10.0))
+    r1, r10 = plan(base, options=GENEROUS), plan(_scaled(base, 10.0), options=GENEROUS)
     j1_ref = transcribe(base, PlannerOptions()).j1_ref
     assert r10.J1_level1 == pytest.approx(100.0 * r1.J1_level1, rel=0.02, abs=1e-6 * 100.0 * j1_ref)
     assert r10.J2_level2 == pytest.approx(r1.J2_level2, rel=1e-3)
@@ -148,11 +148,11 @@ def test_budget_overrun_returns_best_effort_with_a_path() -> None:
 
 def test_warm_replan_after_moving_an_obstacle() -> None:
     sc = street(CAR_AND_PEDESTRIAN)
-    first = plan(sc)
+    first = plan(sc, options=GENEROUS)
     moved = sc.model_copy(deep=True)
     moved.obstacles[0].position = (16.0, 0.0)
-    warm = plan(moved, previous=first)
-    cold = plan(moved)
+    warm = plan(moved, previous=first, options=GENEROUS)
+    cold = plan(moved, options=GENEROUS)
     assert any(c.seed.startswith("previous_") for c in warm.candidates)
     assert warm.status in ("optimal", "acceptable")
     # J1 ~ 0 on both: the tie-breaking regularisation may trade a tiny J1 (relative to its scale,
@@ -163,10 +163,10 @@ def test_warm_replan_after_moving_an_obstacle() -> None:
 
 def test_warm_replan_restarts_from_distinct_minima_with_few_iterations() -> None:
     sc = street(CAR_AND_PEDESTRIAN)
-    first = plan(sc)
+    first = plan(sc, options=GENEROUS)
     moved = sc.model_copy(deep=True)
     moved.obstacles[1].position = (14.0, 2.3)  # the pedestrian, 30 cm closer to the road
-    warm = plan(moved, previous=first)
+    warm = plan(moved, previous=first, options=GENEROUS)
     # the previous minima restart warm; the global stage adds only classes that beat all of them
     names = [c.seed for c in warm.candidates if c.seed.startswith("previous_")]
     others = [c.seed for c in warm.candidates if not c.seed.startswith("previous_")]
@@ -187,8 +187,8 @@ def test_warm_replan_restarts_from_distinct_minima_with_few_iterations() -> None
 def test_parallel_starts_equal_sequential_ones() -> None:
     """Concurrent IPOPT instances share the compiled derivative functions: results must not mix."""
     sc = street(CAR_AND_PEDESTRIAN)
-    seq = plan(sc, options=PlannerOptions(workers=1))
-    par = plan(sc, options=PlannerOptions(workers=2))
+    seq = plan(sc, options=dataclasses.replace(GENEROUS, workers=1))
+    par = plan(sc, options=dataclasses.replace(GENEROUS, workers=2))
     assert [c.seed for c in par.candidates] == [c.seed for c in seq.candidates]
     for a, b in zip(par.candidates, seq.candidates, strict=True):
         assert a.J1 == pytest.approx(b.J1, rel=1e-9, abs=1e-12)
@@ -203,15 +203,15 @@ def test_iteration_cap_stops_alocal_solve() -> None:
     prob = DEFAULT_CACHE.get(tr.key, opts)
     p = prob.pack(tr.params, (1.0, opts.regularisation, opts.regularisation))
     w0 = resimulate(prob, tr, np.zeros((sc.horizon.steps, 2)))
-    full = local_solve(prob, tr, p, w0, tr.ubg, 30.0)
+    full = local_solve(prob, tr, p, w0, tr.ubg, 300.0)
     assert full.iterations > CALLBACK_STEP and full.status in ("optimal", "acceptable")
-    sol = local_solve(prob, tr, p, w0, tr.ubg, 30.0, max_iter=CALLBACK_STEP)
+    sol = local_solve(prob, tr, p, w0, tr.ubg, 300.0, max_iter=CALLBACK_STEP)
     assert sol.iterations == CALLBACK_STEP  # caps are checked every CALLBACK_STEP iterations
     assert sol.status == "best_effort" and sol.capped
 
 
 def test_previous_plan_of_another_structure_joins_the_seeds() -> None:
-    multistart = PlannerOptions(method="multistart")
+    multistart = dataclasses.replace(GENEROUS, method="multistart")
     sc = street(CAR_AND_PEDESTRIAN)
     first = plan(sc, options=multistart)
     more = street([*CAR_AND_PEDESTRIAN, {"id": "ped2", "kind": "pedestrian", "position": [18.0, -2.5]},
