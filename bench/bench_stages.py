@@ -13,8 +13,8 @@ With ``--before TREE`` every scenario is also measured with the planner of that 
 checkout of main, say), in a subprocess with ``PYTHONPATH=TREE``, interleaved with this tree's
 measurement scenario by scenario so that both see the same machine load; the IPOPT and old-planner
 rows are measured for this tree only.  ``--sweep`` adds, for both trees, the iterations, status and
-J1 of a level-1 solve from every seed of every paper and stress scenario, and the warm re-solve after
-the 1 m move (iterations are deterministic: one solve each).
+J1 of a level-1 solve from every seed of every paper and stress scenario, the warm re-solve after the
+1 m move and a level-2 solve from the best seed (iterations are deterministic: one solve each).
 """
 
 from __future__ import annotations
@@ -141,7 +141,8 @@ def bench_scenario(name: str, runs: int, references: bool) -> dict[str, Any]:
 
 
 def sweep() -> dict[str, Any]:
-    """Iterations, status and J1 from every seed of every paper and stress scenario (one solve each)."""
+    """Iterations, status and J1 from every seed of every paper and stress scenario (one solve each),
+    the warm re-solve after the 1 m move, and level 2 (bound J1* (1 + 1e-3)) from the best seed."""
     from planner import load_scenario
     from planner.options import PlannerOptions
     from planner.seeds import make_seeds
@@ -175,6 +176,11 @@ def sweep() -> dict[str, Any]:
                 w = prob.level1(d2, best.controls, max_iter=100, deadline=None, warm=best.warm)
                 entry["warm_moved_1m"] = {"obstacle": mv[0], "iterations": w.iterations, "status": w.status,
                                           "J1": w.J1, "ms": 1e3 * w.seconds}
+        if best is not None and best.J1 > 0:
+            bound = best.J1 * (1 + 1e-3)
+            s2 = prob.level2(data, best.controls, bound, max_iter=100, deadline=None)
+            entry["level2"] = {"iterations": s2.iterations, "status": s2.status, "J1_over_bound": s2.J1 / bound,
+                               "J2": s2.J2, "J2_level1": best.J2, "ms": 1e3 * s2.seconds}
         out[name] = entry
     return out
 
@@ -205,6 +211,29 @@ def _ratios(before: dict[str, Any], after: dict[str, Any]) -> dict[str, Any]:
     pb, pa = before["one_iteration_parts_ms"], after["one_iteration_parts_ms"]
     out["one_iteration_parts_ms"] = {k: {"before": pb.get(k), "after": pa.get(k)} for k in sorted(set(pb) | set(pa))}
     return out
+
+
+def _compare_sweeps(before: dict[str, Any], after: dict[str, Any]) -> dict[str, Any]:
+    """Seeds whose level-1 J1 got worse by more than 0.1 % or whose status got worse; level 2's J2."""
+    rank = {"optimal": 0, "acceptable": 1, "best_effort": 2, "failed": 3}
+    worse, level2 = [], {}
+    for name, a in after.items():
+        b = before.get(name)
+        if b is None:
+            continue
+        for sb, sa in zip(b["seeds"], a["seeds"], strict=True):
+            if sa["J1"] > sb["J1"] * (1 + 1e-3) + 1e-12 or rank[sa["status"]] > rank[sb["status"]]:
+                worse.append({"scenario": name, "seed": sa["seed"], "before": sb, "after": sa})
+        if "level2" in a and "level2" in b:
+            level2[name] = {k: (b["level2"][k], a["level2"][k]) for k in ("iterations", "status", "J2")}
+    summary = {"level1_iterations": (sum(e["iterations"] for e in before.values()),
+                                     sum(e["iterations"] for e in after.values())),
+               "level1_seeds_worse": len(worse),
+               "level2_iterations": (sum(v["iterations"][0] for v in level2.values()),
+                                     sum(v["iterations"][1] for v in level2.values())),
+               "level2_optimal": (sum(v["status"][0] == "optimal" for v in level2.values()),
+                                  sum(v["status"][1] == "optimal" for v in level2.values()))}
+    return {"summary": summary, "level1_seeds_worse": worse, "level2": level2}
 
 
 def main() -> None:
@@ -255,8 +284,13 @@ def main() -> None:
             out["sweep"]["before"] = _worker(Path(args.before), ["sweep"])
         out["sweep"]["after"] = _worker(here, ["sweep"])
         for label, sw in out["sweep"].items():
-            print(f"sweep {label}: {sum(e['iterations'] for e in sw.values())} iterations over all seeds, "
-                  f"{sum(e['ms'] for e in sw.values()):.0f} ms")
+            l2 = [e["level2"] for e in sw.values() if "level2" in e]
+            print(f"sweep {label}: level 1 {sum(e['iterations'] for e in sw.values())} iterations over all seeds, "
+                  f"{sum(e['ms'] for e in sw.values()):.0f} ms; level 2 {sum(x['iterations'] for x in l2)} "
+                  f"iterations, {sum(x['status'] == 'optimal' for x in l2)}/{len(l2)} optimal")
+        if args.before:
+            out["sweep"]["comparison"] = _compare_sweeps(out["sweep"]["before"], out["sweep"]["after"])
+            print(json.dumps(out["sweep"]["comparison"]["summary"]))
     Path(args.out).write_text(json.dumps(out, indent=1, default=float))
 
 
