@@ -38,12 +38,20 @@ GOOD_SEED = "swerve_left_1.75m"
 TIMED = ("scenario1.json", "scenario2.json", "stress/gap_chicane.json")
 
 
+CPU_MS: list[float] = []  # the process CPU time [ms] of the last median_ms call's median run
+
+
 def median_ms(fn: Callable[[], Any], runs: int) -> tuple[float, Any]:
-    times, out = [], None
+    """Median wall time [ms] of ``runs`` calls and the last result; the median process CPU time of
+    the same calls goes to ``CPU_MS[-1]`` (on a shared machine the solves wait for a core: their CPU
+    time is the steadier measure, and the solver is single-threaded)."""
+    times, cpu, out = [], [], None
     for _ in range(runs):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    CPU_MS.append(1e3 * statistics.median(cpu))
     return 1e3 * statistics.median(times), out
 
 
@@ -59,6 +67,41 @@ def _moved(sc: Any, states: np.ndarray) -> tuple[str, Any] | None:
     moved = [o.model_copy(update={"position": (o.position[0], o.position[1] + 1.0)}) if o.id == hit else o
              for o in sc.obstacles]
     return hit, sc.model_copy(update={"obstacles": moved})
+
+
+def iteration_parts_cpu(prob: Any, data: Any, controls: np.ndarray, runs: int) -> dict[str, float]:
+    """:meth:`StageProblem.profile_iteration` in process CPU time [ms], medians: value, derivative,
+    setup, a cold QP and (where the tree's QP takes multipliers) one warm-started by that QP's."""
+    import math
+
+    from planner.stage_ocp import _single_threaded_blas
+
+    inputs = prob._inputs(data)
+    parts: dict[str, list[float]] = {"value": [], "derivative": [], "setup": [], "qp": [], "qp_warm": []}
+    dscale = 1.0 / (0.5 * (data.u_upper - data.u_lower)) ** 2
+    warm = True
+    with prob._checkout() as ws, _single_threaded_blas():
+        for _ in range(runs):
+            t = [time.process_time()]
+            pt = prob._point(ws, data, inputs, np.asarray(controls, dtype=float), 1, math.inf)
+            t.append(time.process_time())
+            lin = prob._linearise(ws, inputs, pt)
+            t.append(time.process_time())
+            ws.qp.setup(lin, pt, data, 1, math.inf, prob._control_weights(data, 1), 0.0)
+            t.append(time.process_time())
+            cold = ws.qp.solve(1e-6, dscale, False)
+            t.append(time.process_time())
+            try:
+                ws.qp.solve(1e-6, dscale, False, cold.lam_u, cold.lam_rows)
+            except TypeError:  # a tree whose QP has no warm start
+                warm = False
+            t.append(time.process_time())
+            for i, key in enumerate(parts):
+                parts[key].append(1e3 * (t[i + 1] - t[i]))
+    out = {k: float(np.median(v)) for k, v in parts.items()}
+    if not warm:
+        del out["qp_warm"]
+    return out
 
 
 def bench_scenario(name: str, runs: int, references: bool) -> dict[str, Any]:
@@ -81,7 +124,8 @@ def bench_scenario(name: str, runs: int, references: bool) -> dict[str, Any]:
     good = seeds[GOOD_SEED]
 
     ms, sol = median_ms(lambda: prob.level1(data, good, max_iter=100, deadline=None), runs)
-    row["stage_level1_good_start"] = {"ms": ms, "iterations": sol.iterations, "J1": sol.J1, "status": sol.status,
+    row["stage_level1_good_start"] = {"ms": ms, "cpu_ms": CPU_MS[-1],
+                                      "iterations": sol.iterations, "J1": sol.J1, "status": sol.status,
                                       "ms_per_iteration": ms / max(sol.iterations + 1, 1)}
     if references:
         t0 = time.perf_counter()
@@ -91,11 +135,13 @@ def bench_scenario(name: str, runs: int, references: bool) -> dict[str, Any]:
         old = DEFAULT_CACHE.get(tr.key, opts)
         row["build_old_s"] = time.perf_counter() - t0
         ms, r = median_ms(lambda: ref.solve(prob, data, good), max(3, runs // 2))
-        row["ipopt_same_nlp_good_start"] = {"ms": ms, "iterations": r.iterations, "J1": r.J1, "status": r.status}
+        row["ipopt_same_nlp_good_start"] = {"ms": ms, "cpu_ms": CPU_MS[-1],
+                                            "iterations": r.iterations, "J1": r.J1, "status": r.status}
         p1 = old.pack(tr.params, (1.0, opts.regularisation, opts.regularisation))
         w0 = resimulate(old, tr, good)
         ms, o = median_ms(lambda: local_solve(old, tr, p1, w0, tr.ubg, 60.0), runs)
-        row["old_planner_local_solve_good_start"] = {"ms": ms, "iterations": o.iterations, "J1": o.J1,
+        row["old_planner_local_solve_good_start"] = {"ms": ms, "cpu_ms": CPU_MS[-1],
+                                                     "iterations": o.iterations, "J1": o.J1,
                                                      "status": o.status}
         row["J1_rel_diff_stage_vs_ipopt"] = abs(sol.J1 - r.J1) / r.J1
 
@@ -105,10 +151,12 @@ def bench_scenario(name: str, runs: int, references: bool) -> dict[str, Any]:
             return prob.level1(data, u, max_iter=100, deadline=None)
 
         ms, s = median_ms(solve_seed, runs)
-        per_seed.append({"seed": sname, "ms": ms, "iterations": s.iterations, "status": s.status, "J1": s.J1})
+        per_seed.append({"seed": sname, "ms": ms, "cpu_ms": CPU_MS[-1],
+                         "iterations": s.iterations, "status": s.status, "J1": s.J1})
     row["stage_all_seeds"] = per_seed
     row["stage_seeds_converged"] = sum(s["status"] == "optimal" for s in per_seed)
     row["stage_seed_median_ms"] = statistics.median(s["ms"] for s in per_seed)
+    row["stage_seed_median_cpu_ms"] = statistics.median(s["cpu_ms"] for s in per_seed)
     row["stage_seed_median_iterations"] = statistics.median(s["iterations"] for s in per_seed)
 
     mv = _moved(sc, sol.states)
@@ -119,7 +167,8 @@ def bench_scenario(name: str, runs: int, references: bool) -> dict[str, Any]:
             data2 = StageData.from_transcription(tr2)
             ms, w = median_ms(lambda: prob.level1(data2, sol.controls, max_iter=100, deadline=None, warm=sol.warm),
                               runs)
-            row["stage_warm_resolve_moved_1m"] = {"ms": ms, "iterations": w.iterations, "status": w.status,
+            row["stage_warm_resolve_moved_1m"] = {"ms": ms, "cpu_ms": CPU_MS[-1],
+                                                  "iterations": w.iterations, "status": w.status,
                                                   "J1": w.J1}
             try:
                 corrected = StageProblem(tr.key, curvature_correction=True)
@@ -129,13 +178,16 @@ def bench_scenario(name: str, runs: int, references: bool) -> dict[str, Any]:
                 ms, wc = median_ms(lambda: corrected.level1(data2, sol.controls, max_iter=100, deadline=None,
                                                             warm=sol.warm), runs)
                 row["stage_warm_resolve_moved_1m_curvature_correction"] = {
-                    "ms": ms, "iterations": wc.iterations, "status": wc.status, "J1": wc.J1}
+                    "ms": ms, "cpu_ms": CPU_MS[-1], "iterations": wc.iterations, "status": wc.status, "J1": wc.J1}
             ms, st = median_ms(lambda: prob.step(data2, sol.warm, 1), runs)
-            row["stage_real_time_step"] = {"ms": ms, "merit_before": float(w.history[0]), "merit_after": st.merit}
+            row["stage_real_time_step"] = {"ms": ms, "cpu_ms": CPU_MS[-1],
+                                           "merit_before": float(w.history[0]), "merit_after": st.merit}
     row["one_iteration_parts_ms"] = prob.profile_iteration(data, sol.controls, runs=max(runs, 7))
+    row["one_iteration_parts_cpu_ms"] = iteration_parts_cpu(prob, data, sol.controls, max(3 * runs, 21))
     bound = sol.J1 * (1 + 1e-3)
     ms, s2 = median_ms(lambda: prob.level2(data, sol.controls, bound, max_iter=100, deadline=None), runs)
-    row["stage_level2"] = {"ms": ms, "iterations": s2.iterations, "status": s2.status, "J1": s2.J1,
+    row["stage_level2"] = {"ms": ms, "cpu_ms": CPU_MS[-1],
+                           "iterations": s2.iterations, "status": s2.status, "J1": s2.J1,
                            "bound": bound, "J2": s2.J2, "J2_level1": sol.J2}
     return row
 
@@ -204,12 +256,18 @@ def _ratios(before: dict[str, Any], after: dict[str, Any]) -> dict[str, Any]:
         if key in before and key in after:
             out[key] = {"ms_before": before[key]["ms"], "ms_after": after[key]["ms"],
                         "ratio": after[key]["ms"] / before[key]["ms"],
+                        "cpu_ms_before": before[key]["cpu_ms"], "cpu_ms_after": after[key]["cpu_ms"],
+                        "cpu_ratio": after[key]["cpu_ms"] / before[key]["cpu_ms"],
                         "iterations_before": before[key].get("iterations"),
                         "iterations_after": after[key].get("iterations")}
     out["stage_seed_median_ms"] = {"before": before["stage_seed_median_ms"], "after": after["stage_seed_median_ms"],
                                    "ratio": after["stage_seed_median_ms"] / before["stage_seed_median_ms"]}
-    pb, pa = before["one_iteration_parts_ms"], after["one_iteration_parts_ms"]
-    out["one_iteration_parts_ms"] = {k: {"before": pb.get(k), "after": pa.get(k)} for k in sorted(set(pb) | set(pa))}
+    out["stage_seed_median_cpu_ms"] = {
+        "before": before["stage_seed_median_cpu_ms"], "after": after["stage_seed_median_cpu_ms"],
+        "ratio": after["stage_seed_median_cpu_ms"] / before["stage_seed_median_cpu_ms"]}
+    for key in ("one_iteration_parts_ms", "one_iteration_parts_cpu_ms"):
+        pb, pa = before[key], after[key]
+        out[key] = {k: {"before": pb.get(k), "after": pa.get(k)} for k in sorted(set(pb) | set(pa))}
     return out
 
 
@@ -276,7 +334,7 @@ def main() -> None:
             if args.before and "stage_warm_resolve_moved_1m" in row["before"]:
                 wb = row["before"]["stage_warm_resolve_moved_1m"]
                 line += f", before {wb['ms']:.1f} ms ({wb['iterations']} it)"
-            print(line + f"; parts of one iteration {a['one_iteration_parts_ms']}")
+            print(line + f"; parts of one iteration (CPU ms) {a['one_iteration_parts_cpu_ms']}")
         Path(args.out).write_text(json.dumps(out, indent=1, default=float))
     if args.sweep:
         out["sweep"] = {}
