@@ -440,6 +440,7 @@ class Replanner:
             self._generation += 1
             req = _Request(self._generation, scenario)
             self._latest = req
+            self._follow_pending = None  # a follow step of an older layout is not wanted any more
             if self._inflight is not None and self._inflight[1].cancel():
                 self._inflight = None
             self._set(PlanState("busy", req.generation, self.state.result_generation, self.state.result,
@@ -454,7 +455,9 @@ class Replanner:
             return
         self._latest = None
         try:
-            fut = self._submit(req.scenario, self._last_result)
+            # warm from the path shown: after a drag that is the newest follow step, planned for a
+            # layout next to this one (the plan before the drag may be metres away)
+            fut = self._submit(req.scenario, self._follow_base or self._last_result)
         except Exception as err:  # the pool is full (or refuses): retry the newest edit later
             self._latest = req
             self._set(PlanState("busy", self._generation, self.state.result_generation, self.state.result,

@@ -5,6 +5,13 @@ each panel to draw what changed (inside ``client.atomic()``), so a slow redraw n
 viser's callback pool and the newest state is what gets drawn.  Gizmo events are handled in order
 on an input thread: while an obstacle is dragged each pointer event runs one cheap planner step
 from the path shown (the path follows the pointer); on release the full plan runs and replaces it.
+
+Latency first during a drag: pointer updates that queued up while one was handled are coalesced
+to the newest pose (a move is relative to the drag's start, so skipping one loses nothing); the
+follow steps are coalesced the same way by the re-planner; and the heat-map, the one costly
+drawing (a grid of eq. (6), tens of ms), is a render pass of its own that runs only when nothing
+else waits to be drawn, and at most every ``HEAT_INTERVAL_DRAGGING_S`` while a drag goes on, so
+the path and the obstacles go out first.
 """
 
 from __future__ import annotations
@@ -28,6 +35,10 @@ from app.designer.panels.severity import SeverityPanel
 from app.designer.seams import FollowStep, LibraryItem, PlanSubmitter, ScenarioLibrary
 
 TAB_ORDER = ("Scene", "Severity", "Results", "Library")
+HEAT_INPUTS = frozenset({"plan", "scenario", "time"})
+"""What the heat-map depends on: marking any of them also marks "heat"."""
+HEAT_INTERVAL_DRAGGING_S = 0.5
+"""While an obstacle is dragged the heat-map is redrawn at most this often (on release at once)."""
 
 
 class ClientDesigner:
@@ -60,6 +71,11 @@ class ClientDesigner:
         self._cv = threading.Condition()
         self._drag_start: dict[str, tuple[float, float, float]] = {}
         self._drag_end_at: dict[int, float] = {}
+        self._heat_at = -math.inf  # time.monotonic() of the last heat-map pass
+        self.render_passes = 0
+        """Render passes without the heat-map (for tests and the benchmark)."""
+        self.heat_passes = 0
+        """Heat-map passes (for tests and the benchmark)."""
         ctx = self.ctx = PanelContext(client, self.session, self.replanner, library, self._mark, submit)
         ctx.limits = limits
         self.header = HeaderPanel(ctx)
@@ -136,16 +152,39 @@ class ClientDesigner:
     def _mark(self, *what: str) -> None:
         with self._cv:
             self._dirty.update(what)
+            if HEAT_INPUTS.intersection(what):
+                self._dirty.add("heat")
             self._cv.notify_all()
+
+    def _next_dirty(self) -> set[str] | None:
+        """What to draw next (None: closed), waiting until there is something.
+
+        Everything but the heat-map first, in one pass; the heat-map alone, once nothing else is
+        waiting, and during a drag only if its last pass is ``HEAT_INTERVAL_DRAGGING_S`` old."""
+        with self._cv:
+            while not self._closed:
+                fast = self._dirty - {"heat"}
+                if fast:
+                    self._dirty -= fast
+                    return fast
+                if "heat" in self._dirty:
+                    wait = 0.0
+                    if self.ctx.dragging is not None:
+                        wait = self._heat_at + HEAT_INTERVAL_DRAGGING_S - time.monotonic()
+                    if wait <= 0:
+                        self._dirty.discard("heat")
+                        self._heat_at = time.monotonic()
+                        return {"heat"}
+                    self._cv.wait(wait)
+                else:
+                    self._cv.wait(0.5)
+            return None
 
     def _render_loop(self) -> None:
         self._frame_camera(self.session.scenario)
         while not self._closed:
-            with self._cv:
-                while not self._dirty and not self._closed:
-                    self._cv.wait(0.5)
-                dirty, self._dirty = self._dirty, set()
-            if self._closed:
+            dirty = self._next_dirty()
+            if dirty is None or self._closed:
                 return
             try:
                 self._render(dirty)
@@ -159,6 +198,10 @@ class ClientDesigner:
                 p.render(dirty)
             now = time.perf_counter()  # handed to viser (sent when the atomic block closes)
         self.client.flush()
+        if dirty == {"heat"}:
+            self.heat_passes += 1
+            return
+        self.render_passes += 1
         if "scenario" in dirty:
             self.timeline.setdefault("scene_sent", now)
         if state.current and state.result is not None:
@@ -198,13 +241,19 @@ class ClientDesigner:
 
         while not self._closed:
             try:
-                item = self.ctx.inputs.get(timeout=0.5)
+                items = [self.ctx.inputs.get(timeout=0.5)]
             except queue.Empty:
                 continue
-            try:
-                self._on_gizmo(*item)
-            except Exception as err:
-                self.ctx.message(f"! drag failed: {type(err).__name__}: {err}")
+            while True:  # everything that queued up meanwhile
+                try:
+                    items.append(self.ctx.inputs.get_nowait())
+                except queue.Empty:
+                    break
+            for item in coalesce_pointer_updates(items):
+                try:
+                    self._on_gizmo(*item)
+                except Exception as err:
+                    self.ctx.message(f"! drag failed: {type(err).__name__}: {err}")
 
     def _on_gizmo(self, oid: str, g: Any, phase: str, x: float, y: float, yaw: float) -> None:
         ctx = self.ctx
@@ -240,3 +289,16 @@ class ClientDesigner:
 
     def _on_plan_state(self, _state: PlanState) -> None:
         self._mark("plan")
+
+
+def coalesce_pointer_updates(items: Sequence[tuple[Any, ...]]) -> list[tuple[Any, ...]]:
+    """Gizmo events ``(oid, gizmo, phase, x, y, yaw)`` with each run of "update"s of one obstacle cut
+    to its newest: a drag's pose is absolute (relative to its start), so only the newest counts;
+    "start" and "end" events are all kept, in order."""
+    out: list[tuple[Any, ...]] = []
+    for item in items:
+        if out and item[2] == "update" and out[-1][2] == "update" and out[-1][0] == item[0]:
+            out[-1] = item
+        else:
+            out.append(item)
+    return out

@@ -117,6 +117,7 @@ class ScenePanel(Panel):
             self._draw_plan(state)
         if dirty & {"plan", "scenario", "time"}:
             self._place_ego(scenario, state)
+        if "heat" in dirty:  # a pass of its own (ClientDesigner): it never holds up the path
             self._draw_heatmap(scenario, state)
 
     def _draw_map(self, scenario: Scenario) -> None:

@@ -1,0 +1,293 @@
+"""Live drag in the designer: path updates per second during a drag, and drag end -> converged path.
+
+Issue 8: "during a drag the path follows at >= 10 Hz; drag end -> new path drawn <= 300 ms".  For
+each scenario a fresh designer server over the service's solve pool (``app.pool.SolvePool``,
+2 workers, as ``csplan serve``) gets one websocket client speaking viser 1.1.1's protocol
+(``tests/designer/viser_wire.py``).  It waits for its first plan, then drags the gizmo of the
+obstacle a user would drag (the largest contributor to J1 that is not a building) with the
+messages the web client's transform controls send: drag start, one pose update every 1/30 s for
+4 s moving it 6 m across the road, drag end.  The client records, with its receive time, every
+message that changes the ego path (the vertices of ``/plan/level2``).
+
+Which layout a drawn path belongs to is known from the server side: the follow step and the full
+plan are wrapped so that each result's path (the ribbon vertices the scene panel makes of it) is
+noted with the dragged obstacle's position in the scenario it was planned for; the client matches
+the vertices it receives.  Reported per scenario:
+
+* path updates received during the drag (from the first pose update to drag end) and per second;
+  the gaps between them (median, max), and the first one's delay after the drag started;
+* the pointer events that got a follow step of their own (the others were coalesced);
+* drag end -> the converged path (the full plan of the final position) received;
+* stale overwrites: a path of an older pointer position received after one of a newer position,
+  or any follow path received after the converged one; and whether the last path shown is the
+  full plan of the final position;
+* the server's follow-step time (median) and render time per path update (median);
+* the machine's load (``os.getloadavg``) before and after: the machine is shared.
+
+Writes ``bench/drag_results.json``.
+
+    nice -n 5 .venv/bin/python bench/bench_drag.py [--scenarios scenario1 scenario2] [--rate 30] [--seconds 4]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import hashlib
+import json
+import math
+import os
+import platform
+import statistics
+import sys
+import threading
+import time
+from concurrent.futures import Future
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from app.designer import geometry as geo  # noqa: E402
+from app.designer.seams import FileLibrary, follow_step  # noqa: E402
+from app.designer.server import DesignerServer  # noqa: E402
+from app.pool import SolvePool  # noqa: E402
+from planner import PlannerOptions, PlanResult, Scenario  # noqa: E402
+from tests.designer.viser_wire import WireParticipant  # noqa: E402
+
+PATH_NODE = "/plan/level2"
+
+
+def path_key(vertices: Any) -> str:
+    """Fingerprint of a path ribbon's vertices as they go over the wire (float32)."""
+    return hashlib.sha1(np.ascontiguousarray(np.asarray(vertices, dtype=np.float32).reshape(-1)).tobytes()).hexdigest()
+
+
+def result_key(result: PlanResult) -> str:
+    l2 = result.level2.states
+    v, _f = geo.ribbon(l2[:, 0], l2[:, 1], 0.7, 0.11)  # as ScenePanel._draw_plan draws level 2
+    return path_key(v)
+
+
+class Recorder:
+    """Server side: which layout (dragged obstacle's position) each drawn path was planned for."""
+
+    def __init__(self) -> None:
+        self.oid: str | None = None
+        self.paths: dict[str, tuple[str, tuple[float, float]]] = {}
+        self.follow_s: list[float] = []
+        self.plans: list[tuple[float, tuple[float, float]]] = []
+        self.lock = threading.Lock()
+
+    def note(self, kind: str, scenario: Scenario, result: PlanResult) -> None:
+        if self.oid is None:
+            return
+        pos = tuple(scenario.obstacle(self.oid).position)
+        with self.lock:
+            self.paths.setdefault(result_key(result), (kind, (float(pos[0]), float(pos[1]))))
+
+    def follow(self, scenario: Scenario, previous: PlanResult) -> PlanResult:
+        t = time.perf_counter()
+        res = follow_step(scenario, previous)
+        self.follow_s.append(time.perf_counter() - t)
+        self.note("follow", scenario, res)
+        return res
+
+    def wrap_submit(self, submit: Any) -> Any:
+        def sub(scenario: Scenario, previous: PlanResult | None = None) -> Future[PlanResult]:
+            fut: Future[PlanResult] = submit(scenario, previous)
+
+            def done(f: Future[PlanResult]) -> None:
+                if not f.cancelled() and f.exception() is None:
+                    self.note("plan", scenario, f.result())
+
+            fut.add_done_callback(done)
+            return fut
+
+        return sub
+
+
+class PathWatcher(WireParticipant):
+    """A wire participant that also logs every change of the ego path with its receive time."""
+
+    def __init__(self, url: str) -> None:
+        super().__init__(url)
+        self.path_log: list[tuple[float, str]] = []
+
+    def _apply(self, m: dict[str, Any], now: float) -> None:
+        super()._apply(m, now)
+        if m.get("name") != PATH_NODE:
+            return
+        t = m.get("type", "")
+        if t == "SceneNodeUpdateMessage" and "vertices" in m["updates"]:
+            self.path_log.append((now, path_key(m["updates"]["vertices"])))
+        elif t != "SceneNodeUpdateMessage" and "props" in m and "vertices" in m["props"]:
+            self.path_log.append((now, path_key(m["props"]["vertices"])))
+
+
+def _has_plan(p: WireParticipant) -> bool:
+    return PATH_NODE in p.scene
+
+
+async def _drag(server: DesignerServer, rec: Recorder, url: str, rate: float, seconds: float,
+                across: float) -> dict[str, Any]:
+    p = PathWatcher(url)
+    await p.connect()
+    await p.wait_for(_has_plan, 300.0)
+    while not server.clients:
+        await asyncio.sleep(0.01)
+    cd = next(iter(server.clients.values()))
+    while not (cd.replanner.state.current and cd.replanner.state.status != "busy"):
+        await asyncio.sleep(0.01)
+    sc = cd.session.scenario
+    result = cd.replanner.state.result
+    assert result is not None
+    movable = [o for o in sc.obstacles if o.kind.value not in ("building", "bus_station")]
+    top = [k for k, *_ in result.top_contributors(len(sc.obstacles))]
+    target = min(movable, key=lambda o: top.index(o.id) if o.id in top else len(top))
+    rec.oid = target.id
+    x0, y0 = target.position
+    name = f"/obs/{target.id}"
+    await p.wait_for(lambda q: name in q.scene, 60.0)
+    wxyz = list(geo.yaw_wxyz(target.heading))
+    owner = p.scene[name].get("owner", "")
+    n = int(round(rate * seconds))
+    direction = -1.0 if y0 > 0 else 1.0  # across the road, towards and past its centre line
+    positions = [(x0, y0 + direction * across * (k + 1) / n) for k in range(n)]
+    await asyncio.sleep(1.0)  # let the first plan's redraws settle
+    p.path_log.clear()
+    render0 = _render_count(cd)
+    t_start = time.perf_counter()
+    await p.send({"type": "TransformControlsDragStartMessage", "name": name, "owner": owner})
+    sent: list[float] = []
+    for k, (x, y) in enumerate(positions):
+        target_t = t_start + (k + 1) / rate
+        delay = target_t - time.perf_counter()
+        if delay > 0:
+            await asyncio.sleep(delay)
+        await p.send({"type": "TransformControlsUpdateMessage", "name": name, "wxyz": wxyz,
+                      "position": [x, y, 0.0], "owner": owner})
+        sent.append(time.perf_counter())
+    await p.send({"type": "TransformControlsDragEndMessage", "name": name, "owner": owner})
+    t_end = time.perf_counter()
+    final = positions[-1]
+
+    def converged(q: PathWatcher) -> bool:
+        for _t, key in q.path_log:
+            kind, pos = rec.paths.get(key, ("?", (math.nan, math.nan)))
+            if kind == "plan" and math.dist(pos, final) < 1e-6:
+                return True
+        return False
+
+    await p.wait_for(converged, 120.0)
+    await asyncio.sleep(1.0)  # anything arriving late (a stale step) would show up now
+    log = list(p.path_log)
+    renders = _render_count(cd) - render0
+    await p.close()
+
+    index = {pos: k for k, pos in enumerate(positions)}
+
+    def classify(key: str) -> tuple[str, int | None]:
+        kind, pos = rec.paths.get(key, ("?", (math.nan, math.nan)))
+        k = min(index, key=lambda q: math.dist(q, pos)) if kind != "?" and index else None
+        if k is not None and math.dist(k, pos) > 1e-6:
+            return kind, None  # a layout from before the drag
+        return kind, (index[k] if k is not None else None)
+
+    rows = [(t, *classify(key)) for t, key in log]
+    during = [r for r in rows if t_start <= r[0] <= t_end]
+    t_conv = next(t for t, kind, k in rows if kind == "plan" and k == n - 1)
+    stale = 0
+    newest = -1
+    seen_conv = False
+    for _t, kind, k in rows:
+        if seen_conv and kind == "follow":
+            stale += 1
+        if kind == "plan" and k == n - 1:
+            seen_conv = True
+        if k is not None:
+            if k < newest:
+                stale += 1
+            newest = max(newest, k)
+    last_kind, last_k = rows[-1][1], rows[-1][2]
+    times = [r[0] for r in during]
+    gaps = [b - a for a, b in zip([t_start, *times], [*times, t_end], strict=True)]
+    followed = sorted({k for _t, kind, k in rows if kind == "follow" and k is not None})
+    return {
+        "dragged": target.id,
+        "from": [x0, y0],
+        "to": list(final),
+        "pointer_events": n,
+        "pointer_rate_hz": (n - 1) / (sent[-1] - sent[0]),
+        "drag_s": t_end - t_start,
+        "path_updates_during_drag": len(during),
+        "path_updates_per_s": len(during) / (t_end - t_start),
+        "first_update_after_start_ms": 1000 * (times[0] - t_start) if times else None,
+        "gap_ms": {"median": 1000 * statistics.median(gaps), "max": 1000 * max(gaps)} if gaps else None,
+        "pointer_events_with_own_follow_path": len(followed),
+        "unmatched_path_updates": sum(1 for r in rows if r[1] == "?"),
+        "drag_end_to_converged_ms": 1000 * (t_conv - t_end),
+        "last_pointer_event_to_converged_ms": 1000 * (t_conv - sent[-1]),
+        "stale_overwrites": stale,
+        "last_path_is_converged_final": last_kind == "plan" and last_k == n - 1,
+        "follow_step_ms_median": 1000 * statistics.median(rec.follow_s) if rec.follow_s else None,
+        "follow_steps": len(rec.follow_s),
+        "renders_during_and_after": renders,
+    }
+
+
+def _render_count(cd: Any) -> int:
+    return int(getattr(cd, "render_passes", 0))
+
+
+def measure(scenario: str, rate: float, seconds: float, across: float) -> dict[str, Any]:
+    rec = Recorder()
+    pool = SolvePool(workers=2, queue_limit=64, options=PlannerOptions(time_budget_s=10.0), cache_ttl_s=0)
+    server = DesignerServer(rec.wrap_submit(pool.submit), FileLibrary(ROOT / "scenarios"), port=0,
+                            default_scenario=scenario, follow=rec.follow)
+    port = server.start()
+    load0 = os.getloadavg()
+    try:
+        out = asyncio.run(_drag(server, rec, f"ws://127.0.0.1:{port}", rate, seconds, across))
+    finally:
+        server.stop()
+        pool.shutdown(wait=False)
+    out["loadavg_before"] = load0
+    out["loadavg_after"] = os.getloadavg()
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--scenarios", nargs="*", default=["scenario1", "scenario2"])
+    ap.add_argument("--rate", type=float, default=30.0, help="pointer events per second")
+    ap.add_argument("--seconds", type=float, default=4.0)
+    ap.add_argument("--across", type=float, default=6.0, help="metres the obstacle moves across the road")
+    ap.add_argument("--out", default=str(ROOT / "bench" / "drag_results.json"))
+    args = ap.parse_args()
+    rows = {}
+    for name in args.scenarios:
+        r = measure(name, args.rate, args.seconds, args.across)
+        rows[name] = r
+        print(f"{name}: {r['path_updates_per_s']:.1f} path updates/s during the drag (gap median "
+              f"{r['gap_ms']['median'] if r['gap_ms'] else float('nan'):.0f} ms, max "
+              f"{r['gap_ms']['max'] if r['gap_ms'] else float('nan'):.0f} ms), drag end -> converged "
+              f"{r['drag_end_to_converged_ms']:.0f} ms, stale {r['stale_overwrites']}, follow step "
+              f"{r['follow_step_ms_median'] or float('nan'):.0f} ms, load {r['loadavg_before'][0]:.2f}", flush=True)
+    out = {
+        "what": "bench/bench_drag.py: a viser wire client drags the top contributor's gizmo at "
+                f"{args.rate:g} pointer events/s for {args.seconds:g} s, {args.across:g} m across the road",
+        "date": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
+        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "nice": os.nice(0)},
+        "targets": {"path_updates_per_s": ">= 10", "drag_end_to_converged_ms": "<= 300"},
+        "scenarios": rows,
+    }
+    Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
