@@ -59,6 +59,10 @@ from planner import PlannerOptions, PlanResult, Scenario  # noqa: E402
 from tests.designer.viser_wire import WireParticipant  # noqa: E402
 
 PATH_NODE = "/plan/level2"
+MEDIANS = ("path_updates_per_s", "follow_steps_per_s", "follow_step_ms_median", "drag_end_to_converged_ms",
+           "of_which_full_plan_ms", "of_which_designer_ms", "first_update_after_start_ms",
+           "follow_done_to_received_ms_median")
+"""Reported per scenario as the median over the repeated drags (each drag is in ``runs``)."""
 
 
 def path_key(vertices: Any) -> str:
@@ -79,7 +83,10 @@ class Recorder:
         self.oid: str | None = None
         self.paths: dict[str, tuple[str, tuple[float, float]]] = {}
         self.follow_s: list[float] = []
-        self.plans: list[tuple[float, tuple[float, float]]] = []
+        self.plans: list[dict[str, Any]] = []
+        """Each full plan: submitted and finished (perf_counter), status, the planner's timing."""
+        self.follows: list[tuple[float, str]] = []
+        """Each follow step: finished (perf_counter) and its path's key."""
         self.lock = threading.Lock()
 
     def note(self, kind: str, scenario: Scenario, result: PlanResult) -> None:
@@ -87,22 +94,32 @@ class Recorder:
             return
         pos = tuple(scenario.obstacle(self.oid).position)
         with self.lock:
-            self.paths.setdefault(result_key(result), (kind, (float(pos[0]), float(pos[1]))))
+            key, val = result_key(result), (kind, (float(pos[0]), float(pos[1])))
+            if kind == "plan":  # the same path as a step's: it is the converged one now
+                self.paths[key] = val
+            else:
+                self.paths.setdefault(key, val)
 
     def follow(self, scenario: Scenario, previous: PlanResult) -> PlanResult:
         t = time.perf_counter()
         res = follow_step(scenario, previous)
         self.follow_s.append(time.perf_counter() - t)
         self.note("follow", scenario, res)
+        self.follows.append((time.perf_counter(), result_key(res)))
         return res
 
     def wrap_submit(self, submit: Any) -> Any:
         def sub(scenario: Scenario, previous: PlanResult | None = None) -> Future[PlanResult]:
+            t0 = time.perf_counter()
             fut: Future[PlanResult] = submit(scenario, previous)
 
             def done(f: Future[PlanResult]) -> None:
                 if not f.cancelled() and f.exception() is None:
-                    self.note("plan", scenario, f.result())
+                    res = f.result()
+                    self.note("plan", scenario, res)
+                    warm = None if previous is None else previous.info.get("phase", "converged")
+                    self.plans.append({"submitted": t0, "done": time.perf_counter(), "status": res.status,
+                                       "timing_s": dict(res.timing), "previous": warm})
 
             fut.add_done_callback(done)
             return fut
@@ -186,6 +203,7 @@ async def _drag(server: DesignerServer, rec: Recorder, url: str, rate: float, se
     await asyncio.sleep(1.0)  # anything arriving late (a stale step) would show up now
     log = list(p.path_log)
     renders = _render_count(cd) - render0
+    heat_passes = int(getattr(cd, "heat_passes", -1))
     await p.close()
 
     index = {pos: k for k, pos in enumerate(positions)}
@@ -216,6 +234,17 @@ async def _drag(server: DesignerServer, rec: Recorder, url: str, rate: float, se
     times = [r[0] for r in during]
     gaps = [b - a for a, b in zip([t_start, *times], [*times, t_end], strict=True)]
     followed = sorted({k for _t, kind, k in rows if kind == "follow" and k is not None})
+    received = {}
+    for t, key in log:
+        received.setdefault(key, t)
+    drawn = [received[key] - t for t, key in rec.follows if key in received and received[key] >= t]
+    in_drag = [(t, key) for t, key in rec.follows if t_start <= t <= t_end]
+    ft = [t for t, _key in in_drag]
+    fgaps = [b - a for a, b in zip([t_start, *ft], [*ft, t_end], strict=True)]
+    same = sum(1 for (_a, k0), (_b, k1) in zip(in_drag, in_drag[1:], strict=False) if k0 == k1)
+    release = [pl for pl in rec.plans if pl["submitted"] >= t_start]
+    conv_ms = 1000 * (t_conv - t_end)
+    release_wall = 1000 * (release[-1]["done"] - release[-1]["submitted"]) if release else math.nan
     return {
         "dragged": target.id,
         "from": [x0, y0],
@@ -229,13 +258,27 @@ async def _drag(server: DesignerServer, rec: Recorder, url: str, rate: float, se
         "gap_ms": {"median": 1000 * statistics.median(gaps), "max": 1000 * max(gaps)} if gaps else None,
         "pointer_events_with_own_follow_path": len(followed),
         "unmatched_path_updates": sum(1 for r in rows if r[1] == "?"),
-        "drag_end_to_converged_ms": 1000 * (t_conv - t_end),
+        "drag_end_to_converged_ms": conv_ms,
+        "of_which_full_plan_ms": release_wall,
+        "of_which_designer_ms": conv_ms - release_wall,
         "last_pointer_event_to_converged_ms": 1000 * (t_conv - sent[-1]),
         "stale_overwrites": stale,
         "last_path_is_converged_final": last_kind == "plan" and last_k == n - 1,
         "follow_step_ms_median": 1000 * statistics.median(rec.follow_s) if rec.follow_s else None,
         "follow_steps": len(rec.follow_s),
+        "follow_step_ms_max": 1000 * max(rec.follow_s) if rec.follow_s else None,
+        "follow_step_ms_all": [round(1000 * x, 1) for x in rec.follow_s],
         "renders_during_and_after": renders,
+        "heat_map_passes_in_session": heat_passes,
+        "follow_steps_drawn": len(drawn),
+        "follow_steps_during_drag": len(in_drag),
+        "follow_steps_per_s": len(in_drag) / (t_end - t_start),
+        "follow_steps_same_path_as_the_step_before": same,
+        "follow_gap_ms": {"median": 1000 * statistics.median(fgaps), "max": 1000 * max(fgaps)},
+        "follow_done_to_received_ms_median": 1000 * statistics.median(drawn) if drawn else None,
+        "release_plans": [{"wall_ms": 1000 * (pl["done"] - pl["submitted"]), "status": pl["status"],
+                           "planner_total_ms": 1000 * pl["timing_s"].get("total_s", math.nan),
+                           "warm_from": pl["previous"]} for pl in release],
     }
 
 
@@ -266,20 +309,31 @@ def main() -> None:
     ap.add_argument("--rate", type=float, default=30.0, help="pointer events per second")
     ap.add_argument("--seconds", type=float, default=4.0)
     ap.add_argument("--across", type=float, default=6.0, help="metres the obstacle moves across the road")
+    ap.add_argument("--repeats", type=int, default=3, help="drags per scenario (a fresh server each)")
     ap.add_argument("--out", default=str(ROOT / "bench" / "drag_results.json"))
     args = ap.parse_args()
-    rows = {}
+    rows: dict[str, Any] = {}
     for name in args.scenarios:
-        r = measure(name, args.rate, args.seconds, args.across)
+        runs = [measure(name, args.rate, args.seconds, args.across) for _ in range(args.repeats)]
+        r = {key: statistics.median(float(x[key]) for x in runs) for key in MEDIANS}
+        r["gap_ms"] = {"median": statistics.median(x["gap_ms"]["median"] for x in runs if x["gap_ms"]),
+                       "max": statistics.median(x["gap_ms"]["max"] for x in runs if x["gap_ms"])}
+        r["follow_gap_ms"] = {"median": statistics.median(x["follow_gap_ms"]["median"] for x in runs),
+                              "max": statistics.median(x["follow_gap_ms"]["max"] for x in runs)}
+        r["stale_overwrites"] = sum(x["stale_overwrites"] for x in runs)
+        r["last_path_is_converged_final"] = all(x["last_path_is_converged_final"] for x in runs)
+        r["runs"] = runs
+        r["loadavg_before"] = runs[0]["loadavg_before"]
         rows[name] = r
-        print(f"{name}: {r['path_updates_per_s']:.1f} path updates/s during the drag (gap median "
-              f"{r['gap_ms']['median'] if r['gap_ms'] else float('nan'):.0f} ms, max "
-              f"{r['gap_ms']['max'] if r['gap_ms'] else float('nan'):.0f} ms), drag end -> converged "
-              f"{r['drag_end_to_converged_ms']:.0f} ms, stale {r['stale_overwrites']}, follow step "
-              f"{r['follow_step_ms_median'] or float('nan'):.0f} ms, load {r['loadavg_before'][0]:.2f}", flush=True)
+        print(f"{name}: {r['path_updates_per_s']:.1f} path updates/s, {r['follow_steps_per_s']:.1f} follow steps/s "
+              f"during the drag (gap median {r['gap_ms']['median']:.0f} ms, max {r['gap_ms']['max']:.0f} ms), "
+              f"drag end -> converged {r['drag_end_to_converged_ms']:.0f} ms (full plan "
+              f"{r['of_which_full_plan_ms']:.0f} ms), stale {r['stale_overwrites']}, follow step "
+              f"{r['follow_step_ms_median']:.0f} ms, load {r['loadavg_before'][0]:.2f}", flush=True)
     out = {
         "what": "bench/bench_drag.py: a viser wire client drags the top contributor's gizmo at "
                 f"{args.rate:g} pointer events/s for {args.seconds:g} s, {args.across:g} m across the road",
+        "repeats": args.repeats,
         "date": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "nice": os.nice(0)},
         "targets": {"path_updates_per_s": ">= 10", "drag_end_to_converged_ms": "<= 300"},
