@@ -37,30 +37,33 @@ paths.  Writes ``bench/plain_casadi_results.json``.
 
     nice -n 5 .venv/bin/python bench/bench_plain_casadi.py [--repeats 5] [scenario.json ...]
 
-Results (17 Dec 2026, ``bench/plain_casadi_results.json``: medians of 5, alternating, load average
-5–14 on the shared 2-core machine; the models agree within 2.3e-4 on every scenario):
+Results (17 Dec 2026, after merging main at 1d88b36; ``bench/plain_casadi_results.json``: medians
+of 5, alternating, load average 4.8–7.4 on the shared 2-core machine; the two models agree within
+2.3e-4 on every scenario):
 
-==================== ======== ======== ======= ============================ =========================
-scenario             plain ms ours ms  ratio   J1* fine: plain / ours       what the plain script got
-==================== ======== ======== ======= ============================ =========================
-scenario1            2136     480      0.22    25629 / 25662                the same manoeuvre
-scenario2            2128     731      0.34    24624 / 24642                the same manoeuvre
-scenario2_child      5182     1287     0.25    24714 / 24737                the same manoeuvre
-gap_chicane          854      658      0.77    10084 / 1.8e-13              a local minimum (hits)
-gap_chicane_mirrored 1463     1392     0.95    10084 / 1.8e-39              a local minimum (hits)
-gap_parked_row       1166     1207     1.04    22200 / 4.5e-55              a local minimum (hits)
-slalom               2225     1933     0.87    0.009 / 3.5e-7               tunnels in level 2 (19.4)
-==================== ======== ======== ======= ============================ =========================
+==================== ======== ======= ===== ====================== ==============================
+scenario             plain ms ours ms ratio J1* fine: plain / ours what the plain script got
+==================== ======== ======= ===== ====================== ==============================
+scenario1            2713     503     0.19  25626 / 25662          the same manoeuvre
+scenario2            1160     366     0.32  24616 / 24642          the same manoeuvre
+scenario2_child      1724     512     0.30  24710 / 24737          the same manoeuvre
+gap_chicane          1222     975     0.80  10080 / 1.8e-13        a local minimum (a collision)
+gap_chicane_mirrored 1524     1140    0.75  10080 / 1.8e-39        a local minimum (a collision)
+gap_parked_row       387      383     0.99  22204 / 4.5e-55        a local minimum (a collision)
+slalom               714      533     0.75  0.009 / 3.5e-7         level 2 tunnels (fine J1 19.4)
+==================== ======== ======= ===== ====================== ==============================
 
-The target (ours <= 0.2x the plain script) is not reached: 0.22–0.34 on the paper scenarios,
-0.77–1.04 on the paper-literal stress scenarios (median 0.77).  On those four the plain script is
-as fast as it is because its answers are wrong: on the three single-gap layouts its 5 starts end
-in local minima 10 000–22 000 above the gap ours finds, and on ``slalom`` its node quadrature
+The target (ours <= 0.2x the plain script) is reached on scenario1 only (0.19; 0.22 in an
+earlier run before the merge): 0.30–0.32 on the other paper scenarios, 0.75–0.99 on the
+paper-literal stress scenarios (median over all 7: 0.75).  On those four the plain script is as
+fast as it is because its answers are wrong: on the three single-gap layouts its 5 starts end in
+local minima 10 000–22 000 above the gap ours finds, and on ``slalom`` its node quadrature
 (samples 1 m apart) lets level 2 pass through debris between two nodes (fine J1 of its final path
-19.4 against a bound of ~1e-4).  On the paper scenarios the plain script's J1* is 0.1 % *below*
-ours (within the 2 % target of issue 8, but the planner is not the lowest there).  The plain
-script's build (SX expressions and two nlpsol objects with exact Hessians) is 3.6–6.9 s per
-scenario, excluded from its time.
+19.4 against a bound of about 1e-4).  On the paper scenarios the plain script's J1* is 0.1 %
+below ours, bought by exceeding the lateral-acceleration limit between its nodes (it constrains
+the nodes only: 1.2018 m/s^2 against 1.2 on a fine grid, scenario1).  The plain script's build
+(SX expressions and two nlpsol objects with exact Hessians) is 2.0–4.2 s per scenario, excluded
+from its time.
 """
 
 from __future__ import annotations
