@@ -236,10 +236,12 @@ async def _drag(server: DesignerServer, rec: Recorder, url: str, rate: float, se
 
     def classify(key: str) -> tuple[str, int | None]:
         kind, pos = rec.paths.get(key, ("?", (math.nan, math.nan)))
-        k = min(index, key=lambda q: math.dist(q, pos)) if kind != "?" and index else None
-        if k is not None and math.dist(k, pos) > 1e-6:
+        if kind == "?":
+            return kind, None
+        nearest = min(index, key=lambda q: math.dist(q, pos))
+        if math.dist(nearest, pos) > 1e-6:
             return kind, None  # a layout from before the drag
-        return kind, (index[k] if k is not None else None)
+        return kind, index[nearest]
 
     rows = [(t, *classify(key)) for t, key in log]
     during = [r for r in rows if t_start <= r[0] <= t_end]
