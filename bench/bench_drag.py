@@ -28,31 +28,31 @@ Writes ``bench/drag_results.json``.
 
     nice -n 5 .venv/bin/python bench/bench_drag.py [--scenarios scenario1 scenario2] [--rate 30] [--seconds 4]
 
-Results (17 Dec 2026, ``bench/drag_results.json``: 3 rounds, each dragging once with the designer
-of main at fdcef7b ("before") and once with this one ("after"), medians; load average 4.7–6.5 from
+Results (17 Dec 2026, ``bench/drag_results.json``: 6 rounds, each dragging once with the designer
+of main at fdcef7b ("before") and once with this one ("after"), medians; load average 2.4–6.5 from
 other jobs on the 2-core machine, so not idle):
 
 ================================= ============== ==============
 scenario1 / scenario2             before         after
 ================================= ============== ==============
-path changes drawn per s          2.2 / 2.7      5.2 / 9.5
-follow steps per s (path current) 18.2 / 10.0    12.5 / 14.7
-follow step done -> on the wire   127 / 99 ms    14 / 8 ms
-drag end -> converged path        1776 / 1707 ms 827 / 499 ms
-  of which the full plan          1723 / 1658 ms 816 / 482 ms
-  of which the designer           53 / 49 ms     21 / 16 ms
+path changes drawn per s          2.2 / 3.7      7.4 / 8.9
+follow steps per s (path current) 18.4 / 10.2    15.7 / 11.9
+follow step done -> on the wire   141 / 117 ms   11 / 10 ms
+drag end -> converged path        1099 / 1657 ms 839 / 1379 ms
+  of which the full plan          1059 / 1599 ms 825 / 1360 ms
+  of which the designer           46 / 51 ms     19 / 20 ms
 stale paths drawn                 0 / 0          0 / 0
 ================================= ============== ==============
 
 Before, every pointer event redrew the heat-map (a grid of eq. (6), 90–120 ms on this machine)
-before the path could go out, so a follow step's path waited ~100 ms and most steps were
-superseded before they were drawn.  Now the path is on the wire 8–14 ms after its step ends, and
-the drawn path is brought up to date 12–15 times a second (the follow steps themselves, 50–60 ms
-each here, are the limit); a third of the steps return the path already shown (the obstacle is
-outside the path's reach), for which viser sends nothing, so "path changes drawn" is below the step
-rate and its longest gaps (1–1.5 s) are stretches where the path did not change.  Drag end ->
-converged is the full plan's time (planner.plan, warm; 300–2000 ms on this loaded machine) plus
-16–21 ms: the 300 ms target is the planner's to reach.
+before the path could go out, so a follow step's path waited 120–140 ms and most steps were
+superseded before they were drawn.  Now the path is on the wire about 10 ms after its step ends,
+and the drawn path is brought up to date 12–16 times a second (the follow steps themselves,
+43–73 ms each here, are the limit); a third of the steps return the path already shown (the
+obstacle is outside the path's reach), for which viser sends nothing, so "path changes drawn" is
+below the step rate and its longest gaps (1–1.5 s) are stretches where the path did not change.
+Drag end -> converged is the full plan's time (planner.plan, warm; 0.3–1.7 s on this loaded
+machine) plus about 20 ms: the 300 ms target is the planner's to reach.
 """
 
 from __future__ import annotations
