@@ -1,15 +1,24 @@
 """The Sweep tab: plan a small grid over one or two values of the working copy, watch the decision
-map fill in cell by cell, and load a cell's scenario (and its path) into the scene.
+map fill in cell by cell, and click a cell to load its scenario (and its path) into the scene.
 
 The sweep runs in a background thread (:class:`app.designer.sweeping.SweepRunner`, one per tab at a
 time, cancellable); a figure thread draws the newest map (``planner.sweep_figures.decision_map``,
 or ``sweep_curve`` for one axis) so that drawing never holds up planning or the scene.
+
+A picture in viser's panel reports no click position, so the map is also drawn in the 3D scene as
+a board of coloured squares beside the street (:class:`ClickableMap`: one batched mesh whose
+clicks name the square, ``instance_index``; the same colours as the picture, axis values and
+titles in words, a legend, the loaded cell framed).  The picture stays in the tab for reading
+(contours of J1*, the paper's cases); the "Cell" dropdown and its button are the keyboard path.
 """
 
 from __future__ import annotations
 
 import io
+import math
 import threading
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -18,7 +27,16 @@ from app.designer import geometry as geo
 from app.designer.panels.base import Panel, PanelContext, set_value
 from app.designer.sweeping import SweepBusyError, SweepJob, SweepRunner
 from planner import Scenario, ScenarioError
-from planner.sweep import CellRecord, SweepResult, axis_paths, cell_scenario, default_axis, validate_sweep
+from planner.sweep import (
+    CellRecord,
+    SweepResult,
+    SweepSpec,
+    axis_label,
+    axis_paths,
+    cell_scenario,
+    default_axis,
+    validate_sweep,
+)
 
 NONE = "(none: one axis)"
 DEFAULT_COUNT = 5
@@ -26,6 +44,221 @@ MAX_COUNT = 9
 """Values per axis at most from the designer (9 × 9 = 81 cells)."""
 CELL_PATH_COLOR = (170, 60, 210)
 COLOUR_BY = {"obstacle hit (largest share of J1)": "dominant", "manoeuvre (which way the car goes)": "manoeuvre"}
+
+
+UNPLANNED = (222, 222, 222)
+"""Colour of a square whose cell is not planned yet."""
+BOARD_COLOR = (252, 252, 250)
+PICK_COLOR = (15, 15, 15)
+TILT = math.radians(40.0)
+"""The board leans back so that it faces a camera looking 40° down (``geometry.frame_view``)."""
+SQUARE = 0.9
+"""Side of a square as a share of its cell (the gaps show the grid)."""
+
+
+def hex_rgb(colour: str) -> tuple[int, int, int]:
+    h = colour.lstrip("#")
+    return int(h[0:2], 16), int(h[2:4], 16), int(h[4:6], 16)
+
+
+def board_shape(spec: SweepSpec) -> tuple[int, int]:
+    """Columns × rows of the board: axis 1's values across, axis 2's up (one row for one axis)."""
+    shape = spec.shape
+    return (shape[0], shape[1]) if len(shape) == 2 else (shape[0], 1)
+
+
+@dataclass(frozen=True)
+class BoardPose:
+    """Where the clickable map stands: its local frame (x to the viewer's right, y up the board,
+    z towards the viewer) in the world; the squares fill [0, columns·tile] × [0, rows·tile]."""
+
+    position: tuple[float, float, float]
+    rotation: np.ndarray
+    """3 × 3: the local axes as columns, in world coordinates."""
+    tile: float
+    """Side of one cell [m]."""
+
+    @property
+    def wxyz(self) -> tuple[float, float, float, float]:
+        import viser.transforms as vtf
+
+        w, x, y, z = (float(v) for v in vtf.SO3.from_matrix(self.rotation).wxyz)
+        return w, x, y, z
+
+    def world(self, local: tuple[float, float, float]) -> np.ndarray:
+        out: np.ndarray = np.asarray(self.position) + self.rotation @ np.asarray(local, dtype=float)
+        return out
+
+    def local(self, point: tuple[float, float, float]) -> np.ndarray:
+        out: np.ndarray = self.rotation.T @ (np.asarray(point, dtype=float) - np.asarray(self.position))
+        return out
+
+
+def board_pose(scenario: Scenario, shape: tuple[int, int]) -> BoardPose:
+    """The clickable map's place: left of the street (viser's panel covers the right of the view),
+    beyond every obstacle within the ego's reach, from a third of that reach on, leaning back to
+    face a camera behind the ego that looks along its heading (the designer's first view)."""
+    e = scenario.ego
+    c, s = math.cos(e.heading), math.sin(e.heading)
+    reach = geo.reach_radius(e.speed, e.accel_limits[1], scenario.horizon.duration, e.length)
+    n0, n1 = shape
+    tile = float(np.clip(0.5 * reach / max(n0, n1), 1.5, 8.0))  # the board: about half the reach wide
+    left = e.width / 2
+    for o in scenario.obstacles:
+        dx, dy = o.position[0] - e.position[0], o.position[1] - e.position[1]
+        along, across = dx * c + dy * s, -dx * s + dy * c
+        if -5.0 <= along <= reach + 5.0:
+            left = max(left, across + math.hypot(o.length, o.width) / 2)
+    x_axis = np.array([s, -c, 0.0])  # the viewer's right: towards the street
+    up = np.array([c * math.sin(TILT), s * math.sin(TILT), math.cos(TILT)])
+    rot = np.column_stack([x_axis, up, np.cross(x_axis, up)])
+    right_edge = left + 3.0  # across the street's left side, where the squares end
+    across0, along0 = right_edge + n0 * tile, max(reach / 3.0, 6.0)
+    ground = np.array([e.position[0] + c * along0 - s * across0, e.position[1] + s * along0 + c * across0, 0.0])
+    origin = ground + up * (1.6 * tile)  # room below the squares for the axis values and title
+    return BoardPose((float(origin[0]), float(origin[1]), float(origin[2])), rot, tile)
+
+
+class ClickableMap:
+    """The decision map as a board of coloured squares in one participant's 3D scene.
+
+    One batched mesh holds the squares (instance k = cell ``np.unravel_index(k, spec.shape)``);
+    a click calls ``on_pick(k)``.  Axis values and titles are labels in words with units, the
+    legend is a swatch per colour, and the loaded cell is framed in black."""
+
+    ROOT = "/sweep/map"
+
+    def __init__(self, scene: Any, on_pick: Callable[[int | None], object]) -> None:
+        self.scene = scene
+        self.on_pick = on_pick
+        self.pose: BoardPose | None = None
+        self.shape: tuple[int, int] = (0, 0)
+        self.squares: Any = None
+        self.header: Any = None
+        self._nodes: list[Any] = []
+        self._legend: list[tuple[Any, Any]] = []
+        self._ring: Any = None
+        self._colors: np.ndarray | None = None
+
+    def build(self, scenario: Scenario, spec: SweepSpec) -> None:
+        """(Re)draw an empty board for ``spec`` (every square grey)."""
+        self.clear()
+        shape = board_shape(spec)
+        pose = board_pose(scenario, shape)
+        self.shape, self.pose = shape, pose
+        sc, a, root = self.scene, pose.tile, self.ROOT
+        n0, n1 = shape
+        add = self._nodes.append
+        add(sc.add_frame(root, show_axes=False, position=pose.position, wxyz=pose.wxyz))
+        width, height = n0 * a, n1 * a
+        add(sc.add_box(f"{root}/board", color=BOARD_COLOR, dimensions=(width + 1.2 * a, height + 2.6 * a, 0.08),
+                       position=(width / 2 - 0.3 * a, height / 2 - 0.55 * a, -0.08), cast_shadow=False))
+        square = np.array([[-0.5, -0.5, 0.0], [0.5, -0.5, 0.0], [0.5, 0.5, 0.0], [-0.5, 0.5, 0.0]], dtype=np.float32)
+        faces = np.array([[0, 1, 2], [0, 2, 3]], dtype=np.uint32)
+        cells = list(np.ndindex(shape))
+        n = len(cells)
+        pos = np.array([((i + 0.5) * a, (j + 0.5) * a, 0.0) for i, j in cells], dtype=np.float32)
+        self._colors = np.tile(np.array(UNPLANNED, dtype=np.uint8), (n, 1))
+        self.squares = sc.add_batched_meshes_simple(
+            f"{root}/squares", square, faces, batched_wxyzs=np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)),
+            batched_positions=pos, batched_scales=np.full(n, SQUARE * a), batched_colors=self._colors,
+            lod="off", side="double", cast_shadow=False, receive_shadow=False)
+        add(self.squares)
+        self.squares.on_click(self._clicked)
+        ax = spec.axes
+        for i, v in enumerate(ax[0].grid()):
+            add(sc.add_label(f"{root}/x{i}", f"{v:.4g}", position=((i + 0.5) * a, -0.12 * a, 0.05),
+                             anchor="top-center", font_screen_scale=0.7))
+        add(sc.add_label(f"{root}/xtitle", f"{axis_label(ax[0], scenario)} →", position=(width / 2, -0.75 * a, 0.05),
+                         anchor="top-center", font_screen_scale=0.8))
+        if len(ax) == 2:
+            for j, v in enumerate(ax[1].grid()):
+                add(sc.add_label(f"{root}/y{j}", f"{v:.4g}", position=(-0.12 * a, (j + 0.5) * a, 0.05),
+                                 anchor="center-right", font_screen_scale=0.7))
+            add(sc.add_label(f"{root}/ytitle", f"↑ {axis_label(ax[1], scenario)}",
+                             position=(0.0, height + 0.15 * a, 0.05), anchor="bottom-left", font_screen_scale=0.8))
+        self.header = sc.add_label(f"{root}/header", "", position=(0.0, height + 1.1 * a, 0.05), anchor="bottom-left",
+                                   font_screen_scale=0.9)
+        add(self.header)
+        ring = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5]]) * (a * 0.98)
+        ring3 = np.zeros((4, 2, 3), dtype=np.float32)
+        ring3[:, 0, :2], ring3[:, 1, :2] = ring[:-1], ring[1:]
+        ring3[..., 2] = 0.04
+        self._ring = sc.add_line_segments(f"{root}/picked", ring3, PICK_COLOR, thickness=0.08 * a, visible=False)
+        add(self._ring)
+
+    def _clicked(self, event: Any) -> None:
+        k = event.instance_index
+        if k is None:  # viser's docstring promises the index for batched axes only: the ray then
+            k = self.index_at(event.ray_origin, event.ray_direction)
+        self.on_pick(k)
+
+    def index_at(self, origin: tuple[float, float, float], direction: tuple[float, float, float]) -> int | None:
+        """The square a ray from ``origin`` along ``direction`` (world) goes through, or None."""
+        if self.pose is None:
+            return None
+        o = self.pose.local(origin)
+        d = self.pose.rotation.T @ np.asarray(direction, dtype=float)
+        if abs(d[2]) < 1e-12:
+            return None
+        p = o - o[2] / d[2] * d
+        i, j = int(math.floor(p[0] / self.pose.tile)), int(math.floor(p[1] / self.pose.tile))
+        if not (0 <= i < self.shape[0] and 0 <= j < self.shape[1]):
+            return None
+        return i * self.shape[1] + j
+
+    def square_center(self, k: int) -> np.ndarray:
+        """World position of square ``k`` (for tests and the camera)."""
+        assert self.pose is not None
+        i, j = divmod(k, self.shape[1])
+        return self.pose.world(((i + 0.5) * self.pose.tile, (j + 0.5) * self.pose.tile, 0.0))
+
+    def corners(self) -> list[np.ndarray]:
+        """World corners of the board with its labels' margins."""
+        assert self.pose is not None
+        a = self.pose.tile
+        w, h = self.shape[0] * a, self.shape[1] * a
+        return [self.pose.world((x, y, 0.0)) for x in (-2.0 * a, w) for y in (-1.6 * a, h + 2.0 * a)]
+
+    def update(self, colors: np.ndarray | None, legend: list[tuple[str, tuple[int, int, int]]],
+               picked: int | None, header: str) -> None:
+        if self.squares is None or self.pose is None:
+            return
+        if colors is not None and self._colors is not None and colors.shape == self._colors.shape and \
+                not np.array_equal(colors, self._colors):
+            self._colors = colors
+            self.squares.batched_colors = colors
+        a, top = self.pose.tile, self.shape[1] * self.pose.tile + 1.1 * self.pose.tile
+        for r, (text, rgb) in enumerate(legend):
+            y = top + 0.65 * a * (len(legend) - r)
+            if r >= len(self._legend):
+                sw = self.scene.add_box(f"{self.ROOT}/legend{r}/swatch", color=rgb, dimensions=(0.5 * a, 0.5 * a, 0.04),
+                                        position=(0.25 * a, y, 0.02), cast_shadow=False)
+                lab = self.scene.add_label(f"{self.ROOT}/legend{r}/text", text, position=(0.65 * a, y, 0.05),
+                                           anchor="center-left", font_screen_scale=0.75)
+                self._legend.append((sw, lab))
+            sw, lab = self._legend[r]
+            sw.color, sw.position, sw.visible = rgb, (0.25 * a, y, 0.02), True
+            lab.text, lab.position, lab.visible = text, (0.65 * a, y, 0.05), True
+        for sw, lab in self._legend[len(legend):]:
+            sw.visible = lab.visible = False
+        self.header.text = header
+        self.header.position = (0.0, top + 0.65 * a * (len(legend) + 1) - 0.3 * a, 0.05)
+        if picked is None:
+            self._ring.visible = False
+        else:
+            i, j = divmod(picked, self.shape[1])
+            self._ring.position = ((i + 0.5) * a, (j + 0.5) * a, 0.0)
+            self._ring.visible = True
+
+    def clear(self) -> None:
+        if self._nodes:  # the board's frame: viser removes its descendants with it
+            try:
+                self._nodes[0].remove()
+            except Exception:  # noqa: BLE001 - already gone with its connection
+                pass
+        self._nodes, self._legend = [], []
+        self.squares = self.header = self._ring = self.pose = self._colors = None
 
 
 def png_to_array(png: bytes) -> np.ndarray:
@@ -41,6 +274,21 @@ def sweep_figure(result: SweepResult, by: str) -> bytes:
     from planner.sweep_figures import decision_map, sweep_curve
 
     return decision_map(result, by) if len(result.spec.axes) == 2 else sweep_curve(result)
+
+
+def square_colors(result: SweepResult, by: str) -> tuple[np.ndarray, list[tuple[str, tuple[int, int, int]]]]:
+    """The board's colours (one RGB row per cell, in ``np.ndindex`` order; grey where not planned)
+    and its legend, exactly as :func:`planner.sweep_figures.decision_map` colours the picture."""
+    from planner.sweep_figures import PALETTE, _category_grid
+
+    grid, labels = _category_grid(result, by)
+    rgb = [hex_rgb(PALETTE[i % len(PALETTE)]) for i in range(len(labels))]
+    flat = grid.reshape(-1)
+    out = np.tile(np.array(UNPLANNED, dtype=np.uint8), (flat.size, 1))
+    for k, g in enumerate(flat):
+        if np.isfinite(g):
+            out[k] = rgb[int(g)]
+    return out, list(zip(labels, rgb, strict=True))
 
 
 def short_path(path: str) -> str:
@@ -67,6 +315,13 @@ class SweepPanel(Panel):
         self._scale = ["linear", "linear"]
         self._loaded: tuple[int, CellRecord] | None = None
         self._path_node: Any = None
+        self.board = ClickableMap(ctx.client.scene, self.click_cell)
+        self._board_job: SweepJob | None = None
+        self._tiles: tuple[SweepJob, np.ndarray, list[tuple[str, tuple[int, int, int]]]] | None = None
+        """The squares' colours and the legend, from the same snapshot as the picture."""
+        self._picked: tuple[SweepJob, int] | None = None
+        """The square of the cell loaded last (framed on the board)."""
+        self._frame_pending = False
         self._fig_wake = threading.Event()
         self._closed = False
         self._fig_thread = threading.Thread(target=self._figure_loop, name="designer-sweep-figure", daemon=True)
@@ -76,8 +331,8 @@ class SweepPanel(Panel):
     def build(self, gui: Any) -> None:
         paths = axis_paths(self.ctx.session.scenario)
         gui.add_markdown("**At which values does the car change its mind?** Plan one full plan per cell of "
-                         "a small grid over one or two values of this scene; the map fills in as cells finish. "
-                         "Then pick a cell to load it.")
+                         "a small grid over one or two values of this scene; the map fills in as cells finish, "
+                         "here and as squares beside the street. Click a square to load that cell.")
         self.axis: list[Any] = []
         self.start: list[Any] = []
         self.stop: list[Any] = []
@@ -98,8 +353,12 @@ class SweepPanel(Panel):
         self.status = gui.add_markdown("No sweep yet.")
         self.image = gui.add_image(np.full((4, 4, 3), 255, dtype=np.uint8), label="map", format="png",
                                    visible=False)
+        self.pick_note = gui.add_markdown("", visible=False)
+        self.show_map = gui.add_button("Look at the clickable map and the street", disabled=True,
+                                       hint="Moves the camera so that the squares and the street are in view")
         self.cell = gui.add_dropdown("Cell", ("(no cells yet)",), disabled=True)
         self.load = gui.add_button("Load this cell into the scene", disabled=True)
+        self.show_map.on_click(lambda _e: self.look_at_map())
         self.run.on_click(lambda _e: self.start_sweep())
         self.cancel.on_click(lambda _e: self.cancel_sweep())
         self.load.on_click(lambda _e: self.load_cell())
@@ -161,6 +420,7 @@ class SweepPanel(Panel):
         self._cells = {}
         self.map_cells = 0
         self._loaded = None
+        self._frame_pending = True  # the squares fill in beside the street: show them
         self.status.content = f"Sweep started: {spec.n_cells} cells of *{scenario.name}* …"
         self.cancel.disabled = False
         self.run.disabled = True
@@ -182,6 +442,34 @@ class SweepPanel(Panel):
     def _on_end(self, job: SweepJob) -> None:
         self._on_cell(job)
 
+    def look_at_map(self) -> None:
+        """Point this participant's camera at the clickable map and the street (at the next render)."""
+        self._frame_pending = True
+        self.ctx.mark("sweep")
+
+    def click_cell(self, k: int | None) -> bool:
+        """A click on square ``k`` of the board: load that cell if it is planned, else say why not."""
+        job = self.job
+        if job is None or job is not self._board_job or k is None or not 0 <= k < job.spec.n_cells:
+            self._say("! That is not a square of the current sweep's map.")
+            return False
+        index = tuple(int(i) for i in np.unravel_index(k, job.spec.shape))
+        with job.lock:
+            rec = job.cells.get(index)
+        if rec is None:
+            values = [float(a.grid()[i]) for a, i in zip(job.spec.axes, index, strict=True)]
+            where = ", ".join(f"{short_path(a.path)} = {v:.4g}" for a, v in zip(job.spec.axes, values, strict=True))
+            state = "is not planned yet: wait until its square has a colour" if job.running else \
+                "was not planned (the sweep ended before it)"
+            self._say(f"! The cell {where} {state}. Nothing was loaded.")
+            return False
+        return self._load(job, rec)
+
+    def _say(self, text: str) -> None:
+        self.pick_note.content = text
+        self.pick_note.visible = True
+        self.ctx.message(text)
+
     def load_cell(self, label: str | None = None) -> bool:
         """Load the chosen finished cell's scenario into the working copy (undoable) and re-plan."""
         job = self.job
@@ -190,6 +478,9 @@ class SweepPanel(Panel):
         if job is None or rec is None:
             self.ctx.message("! pick a finished cell first")
             return False
+        return self._load(job, rec)
+
+    def _load(self, job: SweepJob, rec: CellRecord) -> bool:
         sc: Scenario = cell_scenario(job.scenario, job.spec, rec.values)
         new = sc.to_json_dict()
 
@@ -202,6 +493,14 @@ class SweepPanel(Panel):
         out = self.ctx.session.edit(what, mutate)
         if out.ok:
             self._loaded = (self.ctx.session.version, rec)
+            self._picked = (job, int(np.ravel_multi_index(rec.index, job.spec.shape)))
+            self.pick_note.content = (f"Loaded **{cell_label([a.path for a in job.spec.axes], rec)}** (framed on "
+                                      "the map; its sweep path in purple). Undo in the Scene tab.")
+            self.pick_note.visible = True
+            label = cell_label([a.path for a in job.spec.axes], rec)
+            if label in self._cells:
+                with self.ctx.quiet():
+                    set_value(self.cell, label)
         self.ctx.after_edit(out, f"loaded {what} (its sweep path in purple; re-planning)")
         self.ctx.mark("sweep")
         return out.ok
@@ -218,8 +517,13 @@ class SweepPanel(Panel):
             snap = job.snapshot()
             if not snap.cells:
                 continue
+            by = COLOUR_BY.get(str(self.colour.value), "dominant")
             try:
-                img = png_to_array(sweep_figure(snap, COLOUR_BY.get(str(self.colour.value), "dominant")))
+                colors, legend = square_colors(snap, by)
+                if job is self.job:
+                    self._tiles = (job, colors, legend)
+                    self.ctx.mark("sweep")
+                img = png_to_array(sweep_figure(snap, by))
             except Exception as err:  # a figure bug must not end the thread
                 self.ctx.message(f"! sweep map failed: {type(err).__name__}: {err}")
                 continue
@@ -237,6 +541,7 @@ class SweepPanel(Panel):
         job = self.job
         if job is None:
             return
+        self._draw_board(job)
         if self._image is not None:
             self.image.image = self._image
             self.image.visible = True
@@ -273,8 +578,42 @@ class SweepPanel(Panel):
                 bad = s.get("failed_checks", 0)
                 self.status.content = (f"**Done:** {done} cells in {s.get('wall_s', 0.0):.1f} s"
                                        + (f"; {bad} fail a consistency check (red squares)" if bad else "")
-                                       + ". Pick a cell below to load it.")
+                                       + ". Click a square of the map beside the street, or pick a cell "
+                                         "below, to load it.")
         self._draw_cell_path()
+
+    def _draw_board(self, job: SweepJob) -> None:
+        if self._board_job is not job:
+            self.board.build(job.scenario, job.spec)
+            self._board_job = job
+            self.show_map.disabled = False
+        tiles = self._tiles if self._tiles is not None and self._tiles[0] is job else None
+        picked = self._picked[1] if self._picked is not None and self._picked[0] is job else None
+        with job.lock:
+            done = len(job.cells)
+        n = job.spec.n_cells
+        header = ("Sweep map: click a coloured square to load that cell into the scene"
+                  + (f" ({done} of {n} planned; grey: not yet)" if done < n else ""))
+        self.board.update(tiles[1] if tiles else None, tiles[2] if tiles else [], picked, header)
+        if self._frame_pending:
+            self._frame_pending = False
+            self._frame_camera(job)
+
+    def _frame_camera(self, job: SweepJob) -> None:
+        cam = getattr(self.ctx.client, "camera", None)
+        if cam is None or self.board.pose is None:
+            return
+        sc = job.scenario
+        e = sc.ego
+        pts = [(float(p[0]), float(p[1])) for p in self.board.corners()]
+        pts += [(o.position[0], o.position[1]) for o in sc.obstacles if o.kind.value not in ("building", "bus_station")]
+        reach = geo.reach_radius(e.speed, e.accel_limits[1], sc.horizon.duration, e.length)
+        reach = max([reach] + [math.hypot(x - e.position[0], y - e.position[1]) for x, y in pts[:4]])
+        position, look_at = geo.frame_view((e.position[0], e.position[1]), e.heading, reach, pts,
+                                           fov=float(getattr(cam, "fov", 1.0)))
+        cam.up_direction = (0.0, 0.0, 1.0)
+        cam.position = position
+        cam.look_at = look_at
 
     def _refresh_axes(self) -> None:
         paths = tuple(axis_paths(self.ctx.session.scenario))
@@ -310,6 +649,7 @@ class SweepPanel(Panel):
 
     def close(self) -> None:
         self._closed = True
+        self.board.clear()
         self._fig_wake.set()
         if self.job is not None:
             self.job.cancel()
