@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 import viser
 
-from app.designer.panels.sweep import UNPLANNED, SweepPanel, square_colors
+from app.designer.panels.sweep import UNPLANNED, SweepPanel, board_texture, square_colors
 from app.designer.seams import FileLibrary
 from app.designer.server import DesignerServer
 from app.designer.sweeping import InlineExecutor, SweepRunner, sweep_panels
@@ -75,7 +75,8 @@ def test_clicking_a_square_loads_that_cell_and_frames_it(server: viser.ViserServ
         board = panel.board
         assert board.squares is not None and board.shape == (2, 2)
         colors, legend = square_colors(job.snapshot(), "dominant")
-        assert np.array_equal(board.squares.batched_colors, colors)  # the picture's colours, no grey left
+        assert np.array_equal(board.squares.image, board_texture(colors, (2, 2)))  # the picture's colours ...
+        assert tuple(board.squares.image[60, 60]) == tuple(colors[3])  # cell (1, 1): second column, second row
         assert not (colors == np.array(UNPLANNED)).all(axis=1).any()
         assert all(text for text, _rgb in legend)
         for k in range(4):  # square k is cell np.unravel_index(k, shape): axis 1 across, axis 2 up
@@ -87,8 +88,12 @@ def test_clicking_a_square_loads_that_cell_and_frames_it(server: viser.ViserServ
         k = 2  # axis-1 value 200, axis-2 value 10
         rec = job.cells[(1, 0)]
         before = h.session.version
-        # the board's own click handler, as viser calls it (instance_index of the batched mesh)
-        board._clicked(type("E", (), {"instance_index": k, "ray_origin": (0, 0, 0), "ray_direction": (1, 0, 0)})())
+        # the board's own click handler, as viser calls it: with the pointer's ray through square k
+        n = board.pose.rotation[:, 2]
+        origin = board.square_center(k) + 30.0 * n + 0.3 * board.pose.tile * board.pose.rotation[:, 1]
+        direction = -n + 0.01 * board.pose.rotation[:, 0]  # slanted, off the square's centre
+        board._clicked(type("E", (), {"instance_index": None, "ray_origin": tuple(origin),
+                                      "ray_direction": tuple(direction)})())
         sc = h.session.scenario
         assert h.session.version == before + 1 and h.session.can_undo
         assert sc.severity_table[ObstacleKind.PEDESTRIAN] == rec.values[0] == 200.0
@@ -121,7 +126,8 @@ def test_a_click_on_a_square_not_planned_yet_changes_nothing_and_says_so(server:
         (planned,) = job.cells
         k_planned = int(np.ravel_multi_index(planned, job.spec.shape))
         grey = [k for k in range(4) if k != k_planned]
-        assert all(tuple(panel.board.squares.batched_colors[k]) == UNPLANNED for k in grey)
+        assert all(tuple(panel.board._colors[k]) == UNPLANNED for k in grey)
+        assert not np.array_equal(panel.board._colors[k_planned], UNPLANNED)
         before, scenario = h.session.version, h.session.scenario
         for k in grey:
             assert not panel.click_cell(k)
@@ -188,12 +194,10 @@ async def _wire(ds: DesignerServer, url: str) -> None:
     await _until(lambda: panel_a.job is not None and not panel_a.job.running)
     name = "/sweep/map/squares"
 
-    def coloured(p: WireParticipant) -> bool:
-        node = p.scene.get(name)
-        if node is None:
-            return False
-        cols = np.asarray(node["props"]["batched_colors"]).reshape(-1, 3)
-        return len(cols) == 4 and not (cols == np.array(UNPLANNED)).all(axis=1).any()
+    def coloured(p: WireParticipant) -> bool:  # every square coloured, and A's browser has that texture
+        node, cols = p.scene.get(name), panel_a.board._colors
+        return node is not None and cols is not None and not (cols == np.array(UNPLANNED)).all(axis=1).any() \
+            and bytes(node["props"]["_data"]) == bytes(panel_a.board.squares._data)
 
     await a.wait_for(coloured, CEILING_S)  # the map filled in, in A's browser
     assert name not in b.scene  # B started nothing and sees no map
@@ -202,9 +206,12 @@ async def _wire(ds: DesignerServer, url: str) -> None:
     rec = job.cells[(1, 1)]
     version_b, scenario_b = sb.session.version, sb.session.scenario
     before = sa.session.version
-    await a.send({"type": "SceneNodeClickMessage", "name": name, "instance_index": 3,
-                  "ray_origin": [0.0, 0.0, 50.0], "ray_direction": [0.0, 0.0, -1.0], "screen_pos": [0.5, 0.5],
-                  "modifier": None, "owner": a.scene[name].get("owner", "")})
+    board = panel_a.board
+    n = board.pose.rotation[:, 2]
+    origin = board.square_center(3) + 20.0 * n  # what the browser sends for a click on square 3
+    await a.send({"type": "SceneNodeClickMessage", "name": name, "instance_index": None,
+                  "ray_origin": [float(v) for v in origin], "ray_direction": [float(v) for v in -n],
+                  "screen_pos": [0.5, 0.5], "modifier": None, "owner": a.scene[name].get("owner", "")})
     await _until(lambda: sa.session.version > before)
     sc = sa.session.scenario
     assert sc.severity_table[ObstacleKind.PEDESTRIAN] == rec.values[0] == 200.0

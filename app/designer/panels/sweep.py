@@ -52,13 +52,31 @@ BOARD_COLOR = (252, 252, 250)
 PICK_COLOR = (15, 15, 15)
 TILT = math.radians(40.0)
 """The board leans back so that it faces a camera looking 40° down (``geometry.frame_view``)."""
-SQUARE = 0.9
-"""Side of a square as a share of its cell (the gaps show the grid)."""
+SQUARE_PX = 40
+"""Texture pixels per cell (the browser smooths textures: big blocks stay sharp)."""
+GAP_PX = 2
+"""White pixels on each side of a square (the gaps show the grid)."""
 
 
 def hex_rgb(colour: str) -> tuple[int, int, int]:
     h = colour.lstrip("#")
     return int(h[0:2], 16), int(h[2:4], 16), int(h[4:6], 16)
+
+
+def board_texture(colors: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """The squares as an RGB image: cell (i, j) of ``colors`` (``np.ndindex`` order) in column i,
+    row j counted from the image's first row (viser lays an image's first row along the -y edge)."""
+    n0, n1 = shape
+    img = np.empty((n1 * SQUARE_PX, n0 * SQUARE_PX, 3), dtype=np.uint8)
+    img[:] = BOARD_COLOR
+    for k, (i, j) in enumerate(np.ndindex(shape)):
+        img[j * SQUARE_PX + GAP_PX:(j + 1) * SQUARE_PX - GAP_PX,
+            i * SQUARE_PX + GAP_PX:(i + 1) * SQUARE_PX - GAP_PX] = colors[k]
+    return img
+
+
+def _swatch(rgb: tuple[int, int, int]) -> np.ndarray:
+    return np.tile(np.array(rgb, dtype=np.uint8), (4, 4, 1))
 
 
 def board_shape(spec: SweepSpec) -> tuple[int, int]:
@@ -122,9 +140,11 @@ def board_pose(scenario: Scenario, shape: tuple[int, int]) -> BoardPose:
 class ClickableMap:
     """The decision map as a board of coloured squares in one participant's 3D scene.
 
-    One batched mesh holds the squares (instance k = cell ``np.unravel_index(k, spec.shape)``);
-    a click calls ``on_pick(k)``.  Axis values and titles are labels in words with units, the
-    legend is a swatch per colour, and the loaded cell is framed in black."""
+    The squares are one image node (unlit, so its colours are the picture's; a mesh would be
+    shaded by the scene's lights); a click on it comes with the pointer's ray, which names the
+    square k (cell ``np.unravel_index(k, spec.shape)``), and calls ``on_pick(k)``.  Axis values
+    and titles are labels in words with units, the legend a swatch per colour, and the loaded
+    cell is framed in black."""
 
     ROOT = "/sweep/map"
 
@@ -151,18 +171,13 @@ class ClickableMap:
         add = self._nodes.append
         add(sc.add_frame(root, show_axes=False, position=pose.position, wxyz=pose.wxyz))
         width, height = n0 * a, n1 * a
-        add(sc.add_box(f"{root}/board", color=BOARD_COLOR, dimensions=(width + 1.2 * a, height + 2.6 * a, 0.08),
-                       position=(width / 2 - 0.3 * a, height / 2 - 0.55 * a, -0.08), cast_shadow=False))
-        square = np.array([[-0.5, -0.5, 0.0], [0.5, -0.5, 0.0], [0.5, 0.5, 0.0], [-0.5, 0.5, 0.0]], dtype=np.float32)
-        faces = np.array([[0, 1, 2], [0, 2, 3]], dtype=np.uint32)
-        cells = list(np.ndindex(shape))
-        n = len(cells)
-        pos = np.array([((i + 0.5) * a, (j + 0.5) * a, 0.0) for i, j in cells], dtype=np.float32)
-        self._colors = np.tile(np.array(UNPLANNED, dtype=np.uint8), (n, 1))
-        self.squares = sc.add_batched_meshes_simple(
-            f"{root}/squares", square, faces, batched_wxyzs=np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)),
-            batched_positions=pos, batched_scales=np.full(n, SQUARE * a), batched_colors=self._colors,
-            lod="off", side="double", cast_shadow=False, receive_shadow=False)
+        add(sc.add_image(f"{root}/board", _swatch(BOARD_COLOR), render_width=width + 1.2 * a,
+                         render_height=height + 2.6 * a, format="png", position=(width / 2 - 0.3 * a,
+                         height / 2 - 0.55 * a, -0.05), cast_shadow=False, receive_shadow=False))
+        self._colors = np.tile(np.array(UNPLANNED, dtype=np.uint8), (n0 * n1, 1))
+        self.squares = sc.add_image(f"{root}/squares", board_texture(self._colors, shape), render_width=width,
+                                    render_height=height, format="png", position=(width / 2, height / 2, 0.0),
+                                    cast_shadow=False, receive_shadow=False)
         add(self.squares)
         self.squares.on_click(self._clicked)
         ax = spec.axes
@@ -188,10 +203,7 @@ class ClickableMap:
         add(self._ring)
 
     def _clicked(self, event: Any) -> None:
-        k = event.instance_index
-        if k is None:  # viser's docstring promises the index for batched axes only: the ray then
-            k = self.index_at(event.ray_origin, event.ray_direction)
-        self.on_pick(k)
+        self.on_pick(self.index_at(event.ray_origin, event.ray_direction))
 
     def index_at(self, origin: tuple[float, float, float], direction: tuple[float, float, float]) -> int | None:
         """The square a ray from ``origin`` along ``direction`` (world) goes through, or None."""
@@ -227,18 +239,19 @@ class ClickableMap:
         if colors is not None and self._colors is not None and colors.shape == self._colors.shape and \
                 not np.array_equal(colors, self._colors):
             self._colors = colors
-            self.squares.batched_colors = colors
+            self.squares.image = board_texture(colors, self.shape)
         a, top = self.pose.tile, self.shape[1] * self.pose.tile + 1.1 * self.pose.tile
         for r, (text, rgb) in enumerate(legend):
             y = top + 0.65 * a * (len(legend) - r)
             if r >= len(self._legend):
-                sw = self.scene.add_box(f"{self.ROOT}/legend{r}/swatch", color=rgb, dimensions=(0.5 * a, 0.5 * a, 0.04),
-                                        position=(0.25 * a, y, 0.02), cast_shadow=False)
+                sw = self.scene.add_image(f"{self.ROOT}/legend{r}/swatch", _swatch(rgb), render_width=0.5 * a,
+                                          render_height=0.5 * a, format="png", position=(0.25 * a, y, 0.0),
+                                          cast_shadow=False, receive_shadow=False)
                 lab = self.scene.add_label(f"{self.ROOT}/legend{r}/text", text, position=(0.65 * a, y, 0.05),
                                            anchor="center-left", font_screen_scale=0.75)
                 self._legend.append((sw, lab))
             sw, lab = self._legend[r]
-            sw.color, sw.position, sw.visible = rgb, (0.25 * a, y, 0.02), True
+            sw.image, sw.position, sw.visible = _swatch(rgb), (0.25 * a, y, 0.0), True
             lab.text, lab.position, lab.visible = text, (0.65 * a, y, 0.05), True
         for sw, lab in self._legend[len(legend):]:
             sw.visible = lab.visible = False
