@@ -88,12 +88,11 @@ def test_clicking_a_square_loads_that_cell_and_frames_it(server: viser.ViserServ
         k = 2  # axis-1 value 200, axis-2 value 10
         rec = job.cells[(1, 0)]
         before = h.session.version
-        # the board's own click handler, as viser calls it: with the pointer's ray through square k
+        # the board's own click handler, as viser calls it for a click on square k
+        assert board.targets is not None
         n = board.pose.rotation[:, 2]
-        origin = board.square_center(k) + 30.0 * n + 0.3 * board.pose.tile * board.pose.rotation[:, 1]
-        direction = -n + 0.01 * board.pose.rotation[:, 0]  # slanted, off the square's centre
-        board._clicked(type("E", (), {"instance_index": None, "ray_origin": tuple(origin),
-                                      "ray_direction": tuple(direction)})())
+        origin = board.square_center(k) + 30.0 * n
+        board._clicked(type("E", (), {"instance_index": k, "ray_origin": tuple(origin), "ray_direction": tuple(-n)})())
         sc = h.session.scenario
         assert h.session.version == before + 1 and h.session.can_undo
         assert sc.severity_table[ObstacleKind.PEDESTRIAN] == rec.values[0] == 200.0
@@ -104,10 +103,10 @@ def test_clicking_a_square_loads_that_cell_and_frames_it(server: viser.ViserServ
             tuple(board.pose.local(tuple(board.square_center(k)))), abs=1e-6)  # the loaded cell is framed
         assert panel._path_node is not None and panel._path_node.visible
         assert "Loaded" in panel.pick_note.content and str(panel.cell.value).startswith("C pedestrian = 200")
-        # a ray through a square names it too (viser's fallback when no instance index comes)
+        # without an instance index the click's ray names the square (slanted, off its centre)
         c = board.square_center(1)
-        n = board.pose.rotation[:, 2]
-        assert board.index_at(tuple(c + 5.0 * n), tuple(-n)) == 1
+        origin = c + 5.0 * n + 0.3 * board.pose.tile * board.pose.rotation[:, 1]
+        assert board.index_at(tuple(origin), tuple(-n + 0.01 * board.pose.rotation[:, 0])) == 1
         assert board.index_at(tuple(c + 5.0 * n + 40.0 * board.pose.rotation[:, 0]), tuple(-n)) is None
     finally:
         h.close()
@@ -208,10 +207,11 @@ async def _wire(ds: DesignerServer, url: str) -> None:
     before = sa.session.version
     board = panel_a.board
     n = board.pose.rotation[:, 2]
-    origin = board.square_center(3) + 20.0 * n  # what the browser sends for a click on square 3
-    await a.send({"type": "SceneNodeClickMessage", "name": name, "instance_index": None,
+    origin = board.square_center(3) + 20.0 * n
+    target = "/sweep/map/targets"  # what the browser sends for a click on square 3 (cell (1, 1))
+    await a.send({"type": "SceneNodeClickMessage", "name": target, "instance_index": 3,
                   "ray_origin": [float(v) for v in origin], "ray_direction": [float(v) for v in -n],
-                  "screen_pos": [0.5, 0.5], "modifier": None, "owner": a.scene[name].get("owner", "")})
+                  "screen_pos": [0.5, 0.5], "modifier": None, "owner": a.scene[target].get("owner", "")})
     await _until(lambda: sa.session.version > before)
     sc = sa.session.scenario
     assert sc.severity_table[ObstacleKind.PEDESTRIAN] == rec.values[0] == 200.0

@@ -6,9 +6,9 @@ time, cancellable); a figure thread draws the newest map (``planner.sweep_figure
 or ``sweep_curve`` for one axis) so that drawing never holds up planning or the scene.
 
 A picture in viser's panel reports no click position, so the map is also drawn in the 3D scene as
-a board of coloured squares beside the street (:class:`ClickableMap`: one batched mesh whose
-clicks name the square, ``instance_index``; the same colours as the picture, axis values and
-titles in words, a legend, the loaded cell framed).  The picture stays in the tab for reading
+a board of coloured squares beside the street (:class:`ClickableMap`: the same colours as the
+picture, axis values and titles in words, a legend, the loaded cell framed; a click names the
+square).  The picture stays in the tab for reading
 (contours of J1*, the paper's cases); the "Cell" dropdown and its button are the keyboard path.
 """
 
@@ -140,11 +140,13 @@ def board_pose(scenario: Scenario, shape: tuple[int, int]) -> BoardPose:
 class ClickableMap:
     """The decision map as a board of coloured squares in one participant's 3D scene.
 
-    The squares are one image node (unlit, so its colours are the picture's; a mesh would be
-    shaded by the scene's lights); a click on it comes with the pointer's ray, which names the
-    square k (cell ``np.unravel_index(k, spec.shape)``), and calls ``on_pick(k)``.  Axis values
-    and titles are labels in words with units, the legend a swatch per colour, and the loaded
-    cell is framed in black."""
+    The squares are drawn as one image node (unlit, so its colours are the picture's; a mesh is
+    shaded by the scene's lights, and viser tints a whole hovered node yellow) in front of an
+    opaque backing; the pointer hits a see-through batched mesh of one plate per square in front
+    of it, whose click names the square k (``instance_index``; else the click's ray does), cell
+    ``np.unravel_index(k, spec.shape)``, and calls ``on_pick(k)``.  Axis values and titles are
+    labels in words with units, the legend a swatch per colour, and the loaded cell is framed in
+    black."""
 
     ROOT = "/sweep/map"
 
@@ -154,11 +156,14 @@ class ClickableMap:
         self.pose: BoardPose | None = None
         self.shape: tuple[int, int] = (0, 0)
         self.squares: Any = None
+        self.targets: Any = None
         self.header: Any = None
         self._nodes: list[Any] = []
         self._legend: list[tuple[Any, Any]] = []
         self._ring: Any = None
         self._colors: np.ndarray | None = None
+        self._shown: tuple[Any, ...] | None = None
+        self._backing: Any = None
 
     def build(self, scenario: Scenario, spec: SweepSpec) -> None:
         """(Re)draw an empty board for ``spec`` (every square grey)."""
@@ -171,15 +176,30 @@ class ClickableMap:
         add = self._nodes.append
         add(sc.add_frame(root, show_axes=False, position=pose.position, wxyz=pose.wxyz))
         width, height = n0 * a, n1 * a
-        add(sc.add_image(f"{root}/board", _swatch(BOARD_COLOR), render_width=width + 1.2 * a,
-                         render_height=height + 2.6 * a, format="png", position=(width / 2 - 0.3 * a,
-                         height / 2 - 0.55 * a, -0.05), cast_shadow=False, receive_shadow=False))
+        # an opaque backing: it writes depth before any see-through node (the squares, the heat-map on
+        # the ground) is drawn, so the heat-map behind the board can never be drawn over the squares
+        self._backing = sc.add_box(f"{root}/board", color=BOARD_COLOR, dimensions=(width + 2.4 * a, height + 2.6 * a,
+                                   0.06), position=(width / 2 - 0.9 * a, height / 2 - 0.55 * a, -0.06),
+                                   cast_shadow=False, receive_shadow=False)
+        add(self._backing)
         self._colors = np.tile(np.array(UNPLANNED, dtype=np.uint8), (n0 * n1, 1))
         self.squares = sc.add_image(f"{root}/squares", board_texture(self._colors, shape), render_width=width,
                                     render_height=height, format="png", position=(width / 2, height / 2, 0.0),
                                     cast_shadow=False, receive_shadow=False)
         add(self.squares)
-        self.squares.on_click(self._clicked)
+        # what the pointer hits: one see-through square per cell in front of the picture, so that
+        # viser outlines only the square under the pointer (an outlined picture turns all yellow)
+        # and names it in the click (instance_index)
+        plate = np.array([[-0.5, -0.5, 0.0], [0.5, -0.5, 0.0], [0.5, 0.5, 0.0], [-0.5, 0.5, 0.0]], dtype=np.float32)
+        cells = list(np.ndindex(shape))
+        self.targets = sc.add_batched_meshes_simple(
+            f"{root}/targets", plate, np.array([[0, 1, 2], [0, 2, 3]], dtype=np.uint32),
+            batched_wxyzs=np.tile([1.0, 0.0, 0.0, 0.0], (len(cells), 1)),
+            batched_positions=np.array([((i + 0.5) * a, (j + 0.5) * a, 0.02) for i, j in cells], dtype=np.float32),
+            batched_scales=np.full(len(cells), a * (1 - 2 * GAP_PX / SQUARE_PX)), batched_colors=(255, 255, 255),
+            opacity=0.0, lod="off", side="double", cast_shadow=False, receive_shadow=False)
+        add(self.targets)
+        self.targets.on_click(self._clicked)
         ax = spec.axes
         for i, v in enumerate(ax[0].grid()):
             add(sc.add_label(f"{root}/x{i}", f"{v:.4g}", position=((i + 0.5) * a, -0.12 * a, 0.05),
@@ -203,7 +223,10 @@ class ClickableMap:
         add(self._ring)
 
     def _clicked(self, event: Any) -> None:
-        self.on_pick(self.index_at(event.ray_origin, event.ray_direction))
+        k = event.instance_index
+        if k is None:  # viser documents the index for batched axes only: then the ray names it
+            k = self.index_at(event.ray_origin, event.ray_direction)
+        self.on_pick(k)
 
     def index_at(self, origin: tuple[float, float, float], direction: tuple[float, float, float]) -> int | None:
         """The square a ray from ``origin`` along ``direction`` (world) goes through, or None."""
@@ -240,6 +263,10 @@ class ClickableMap:
                 not np.array_equal(colors, self._colors):
             self._colors = colors
             self.squares.image = board_texture(colors, self.shape)
+        shown = (tuple(legend), picked, header)
+        if shown == self._shown:
+            return
+        self._shown = shown
         a, top = self.pose.tile, self.shape[1] * self.pose.tile + 1.1 * self.pose.tile
         for r, (text, rgb) in enumerate(legend):
             y = top + 0.65 * a * (len(legend) - r)
@@ -257,6 +284,9 @@ class ClickableMap:
             sw.visible = lab.visible = False
         self.header.text = header
         self.header.position = (0.0, top + 0.65 * a * (len(legend) + 1) - 0.3 * a, 0.05)
+        w, bottom, up = self.shape[0] * a, -1.85 * a, top + 0.65 * a * (len(legend) + 0.6)
+        self._backing.dimensions = (w + 2.4 * a, up - bottom, 0.06)  # behind the legend's swatches too
+        self._backing.position = (w / 2 - 0.9 * a, (up + bottom) / 2, -0.06)
         if picked is None:
             self._ring.visible = False
         else:
@@ -270,8 +300,8 @@ class ClickableMap:
                 self._nodes[0].remove()
             except Exception:  # noqa: BLE001 - already gone with its connection
                 pass
-        self._nodes, self._legend = [], []
-        self.squares = self.header = self._ring = self.pose = self._colors = None
+        self._nodes, self._legend, self._shown = [], [], None
+        self.squares = self.targets = self.header = self._ring = self.pose = self._colors = self._backing = None
 
 
 def png_to_array(png: bytes) -> np.ndarray:
@@ -605,8 +635,11 @@ class SweepPanel(Panel):
         with job.lock:
             done = len(job.cells)
         n = job.spec.n_cells
+        by = COLOUR_BY.get(str(self.colour.value), "dominant")
         header = ("Sweep map: click a coloured square to load that cell into the scene"
-                  + (f" ({done} of {n} planned; grey: not yet)" if done < n else ""))
+                  + (f"\n{done} of {n} cells planned (grey: not yet)" if done < n else "")
+                  + ("\ncolour: the obstacle with the largest share of the collision severity J1" if by == "dominant"
+                     else "\ncolour: which way the car goes (manoeuvre of the chosen path)"))
         self.board.update(tiles[1] if tiles else None, tiles[2] if tiles else [], picked, header)
         if self._frame_pending:
             self._frame_pending = False
