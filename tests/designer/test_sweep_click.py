@@ -221,3 +221,22 @@ async def _wire(ds: DesignerServer, url: str) -> None:
     assert sb.session.version == version_b and sb.session.scenario == scenario_b  # B's copy untouched
     await a.close()
     await b.close()
+
+
+def test_a_one_axis_sweep_is_one_row_of_squares(server: viser.ViserServer) -> None:
+    h = Harness(server, FakePlanner(auto=True), tiny())
+    panel: SweepPanel = h.add(SweepPanel(h.ctx, inline_runner()))
+    try:
+        panel.axis[1].value = "(none: one axis)"
+        panel.count[0].value = 3
+        job = panel.start_sweep()
+        assert job is not None and job.spec.shape == (3,)
+        h.until(lambda: not job.running and panel._tiles is not None and len(panel._tiles[1]) == 3
+                and panel.board.squares is not None)
+        h.render()
+        assert panel.board.shape == (3, 1) and panel.board.squares.image.shape[:2] == (40, 120)
+        rec = job.cells[(1,)]
+        assert panel.click_cell(1)
+        assert h.session.scenario.severity_table[ObstacleKind.PEDESTRIAN] == rec.values[0] == 105.0
+    finally:
+        h.close()
