@@ -53,7 +53,7 @@ def _png(fig: Figure, path: Path | None) -> bytes:
     return data
 
 
-def _category_grid(result: SweepResult, by: str) -> tuple[np.ndarray, list[str]]:
+def category_grid(result: SweepResult, by: str) -> tuple[np.ndarray, list[str]]:
     labels: list[str] = []
     grid = np.full(result.spec.shape, np.nan)
     counts: dict[str, int] = {}
@@ -84,7 +84,7 @@ def decision_map(result: SweepResult, by: str = "dominant", path: Path | None = 
     ax0, ax1 = result.spec.axes
     v0, v1 = ax0.grid(), ax1.grid()
     log0, log1 = _is_log(result, 0), _is_log(result, 1)
-    grid, labels = _category_grid(result, by)
+    grid, labels = category_grid(result, by)
     colours = [PALETTE[i % len(PALETTE)] for i in range(len(labels))]
     fig = Figure(figsize=(9.5, 7.2 + 0.22 * len(labels)), layout="constrained")
     ax = fig.add_subplot()

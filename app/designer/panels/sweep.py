@@ -322,9 +322,9 @@ def sweep_figure(result: SweepResult, by: str) -> bytes:
 def square_colors(result: SweepResult, by: str) -> tuple[np.ndarray, list[tuple[str, tuple[int, int, int]]]]:
     """The board's colours (one RGB row per cell, in ``np.ndindex`` order; grey where not planned)
     and its legend, exactly as :func:`planner.sweep_figures.decision_map` colours the picture."""
-    from planner.sweep_figures import PALETTE, _category_grid
+    from planner.sweep_figures import PALETTE, category_grid
 
-    grid, labels = _category_grid(result, by)
+    grid, labels = category_grid(result, by)
     rgb = [hex_rgb(PALETTE[i % len(PALETTE)]) for i in range(len(labels))]
     flat = grid.reshape(-1)
     out = np.tile(np.array(UNPLANNED, dtype=np.uint8), (flat.size, 1))
