@@ -54,6 +54,9 @@ def _png(fig: Figure, path: Path | None) -> bytes:
 
 
 def category_grid(result: SweepResult, by: str) -> tuple[np.ndarray, list[str]]:
+    """The map's categories: per cell the index into the returned labels (NaN: not planned), by
+    ``by`` ("dominant": the obstacle with the largest share of J1, or "manoeuvre"); label i has the
+    colour ``PALETTE[i % len(PALETTE)]`` in every map."""
     labels: list[str] = []
     grid = np.full(result.spec.shape, np.nan)
     counts: dict[str, int] = {}
