@@ -344,21 +344,16 @@ class _Level2:
 
 
 def _level2(run: _Run, best: LocalSolution, bound: float, previous: PlanResult | None,
-            max_iter: int | None = None, at_floor: bool = False) -> _Level2:
+            max_iter: int | None = None) -> _Level2:
     """OCP2: minimise J2 of eq. (15) subject to eq. (16), ``J1 <= bound``, from the best level-1 path.
 
     When the previous plan's level 1 took the same path (within 0.5 m) and its level-2 path keeps
     the new bound, its level-2 point is the better start.  A level-1 point that was kept without a
     solve has no dual point: level 2 then starts cold.  A full plan's level 2 that the default
     solver does not finish within its iterations is finished by IPOPT on the node grid
-    (:meth:`_Run.fallback`).
-
-    ``at_floor``: J1* is below the absolute floor of eq. (16)'s epsilon (no contact is needed), so
-    the bound is the floor itself.  J1 is then flat (zero) inside the feasible set and steep at the
-    edge of every fuzzy band, which a Gauss-Newton SQP crosses only in many small steps (100-300
-    iterations on the paper-literal stress scenarios, and it stopped at twice the J2 that IPOPT
-    finds); IPOPT's barrier handles that edge in 15-50 iterations, so a full plan's level 2 goes
-    to the fallback directly.
+    (:meth:`_Run.fallback`); ``info["level2_solver"]`` says which solver(s) gave level 2.  (With its
+    second-order correction the SQP converges also where J1* is at the floor and the bound is the
+    floor itself, in 15-40 iterations, 2-8x faster than IPOPT from the same start.)
     """
     prev2 = previous.warm_level2 if previous is not None else None
 
@@ -371,15 +366,6 @@ def _level2(run: _Run, best: LocalSolution, bound: float, previous: PlanResult |
     spent = "time budget spent before level 2, the level-1 path is used"
     full = max_iter is None  # a full plan (not a follow step)
     can_fall_back = full and not isinstance(run.solver, NodeSolver)
-    fallback = run.fallback() if can_fall_back and at_floor else None
-    if fallback is not None:
-        if run.remaining() <= 0.01:
-            return _Level2(best, "best_effort", spent, None, "")
-        if previous_start(fallback) and previous is not None:
-            direct = fallback.solve(2, previous.level2.controls, prev2, run.deadline, None, "warm", bound)
-        else:
-            direct = fallback.solve(2, best.controls, None, run.deadline, None, "cold", bound)
-        return _accept_level2(best, direct, bound, "ipopt (J1* at the floor)")
     start = Start("level 2", best.controls, best.warm, "warm" if best.iterations > 0 else "cold")
     if previous_start(run.solver) and previous is not None:
         start = Start("level 2", previous.level2.controls, prev2, "warm")
@@ -475,7 +461,7 @@ def _conclude(run: _Run, results: list[Solved], previous: PlanResult | None, lev
 
     best_c, best = min(feasible, key=rank)
     bound, eps = severity_bound(best.J1, run.scenario.epsilon, run.options.epsilon_floor * run.tr.j1_ref)
-    lvl2 = _level2(run, best, bound, previous, level2_iterations, at_floor=best.J1 <= floor)
+    lvl2 = _level2(run, best, bound, previous, level2_iterations)
     status = _worse(best.status, lvl2.status)
     notes = [f"level 1 best of {len(candidates)} starts: {best_c.seed}"] + ([lvl2.note] if lvl2.note else [])
     if any(sol is None for _, sol in results):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from planner import PlannerOptions, follow, plan
@@ -54,23 +56,21 @@ def test_zero_severity_obstacles_keep_their_slots_when_asked() -> None:
     assert kept.info["slots"] == full.info["slots"]
 
 
-def test_level2_at_the_floor_is_ipopts_and_smooths_the_level1_path() -> None:
-    """J1* = 0 (the car can be passed): level 2 minimises J2 among the contact-free paths by IPOPT.
+def test_level2_at_the_floor_keeps_the_bound_and_smooths_the_level1_path() -> None:
+    """J1* = 0 (the car can be passed): level 2 minimises J2 among the contact-free paths.
 
-    The Gauss-Newton SQP crosses the edge of a fuzzy band only in many small steps when the bound of
-    eq. (16) is the absolute floor; a plan says which solver gave level 2, and level 2 is never
-    rougher than level 1 nor above the bound.
+    The bound of eq. (16) is then the absolute floor, where J1 is flat inside the feasible set and
+    steep at the edge of every fuzzy band; level 2 is never rougher than level 1 nor above the
+    bound, and the plan says which solver gave it.
     """
     sc = street([{"id": "car", "kind": "car", "position": [16.0, 0.0]}])
     res = plan(sc, options=GENEROUS)
     floor = GENEROUS.epsilon_floor * transcribe(sc, GENEROUS).j1_ref
     assert res.J1_level1 <= floor
-    assert res.info["level2_solver"].startswith("ipopt")
+    assert res.status in ("optimal", "acceptable")
+    assert res.info["level2_solver"] in ("stages", "stages, then ipopt")
     assert res.J1_level2 <= (res.J1_level1 + res.info["epsilon_abs"]) * (1 + 1e-4)
-    assert j2(res.level2.controls[:, 1], sc.horizon.duration / sc.horizon.steps) <= \
-        j2(res.level1.controls[:, 1], sc.horizon.duration / sc.horizon.steps) + 1e-9
-    # where a collision is unavoidable (J1* well above the floor) the stage SQP does level 2
-    wall = street([{"id": "bus", "kind": "bus", "position": [12.0, 0.0], "length": 12.0, "width": 9.0}])
-    hit = plan(wall, options=GENEROUS)
-    assert hit.J1_level1 > GENEROUS.epsilon_floor * transcribe(wall, GENEROUS).j1_ref
-    assert hit.info["level2_solver"].startswith("stages")
+    dt = sc.horizon.duration / sc.horizon.steps
+    assert j2(res.level2.controls[:, 1], dt) <= j2(res.level1.controls[:, 1], dt) + 1e-9
+    ipopt = plan(sc, options=dataclasses.replace(GENEROUS, local_solver="ipopt"))
+    assert ipopt.info["level2_solver"] == "ipopt"
