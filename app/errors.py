@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import logging
+import re
 from typing import Any
 
 from fastapi import FastAPI, Request
+from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 from sqlalchemy.exc import DBAPIError, InterfaceError, OperationalError
 from sqlalchemy.exc import TimeoutError as PoolTimeout
+from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app.jobs import SweepNotFound, SweepsBusy
@@ -80,7 +83,28 @@ def _problems(problems: list[tuple[str, str]], kind: str) -> list[dict[str, Any]
             for p, m in problems]
 
 
+def allowed_methods(app: FastAPI, path: str) -> list[str]:
+    """Every method the published schema documents at ``path`` (one route per method, so the
+    route that answered 405 only knows its own)."""
+    paths = app.openapi().get("paths", {})
+    for template, item in sorted(paths.items(), key=lambda kv: "{" in kv[0]):  # literal paths first
+        pattern = "^" + re.sub(r"\\{[^/]+?\\}", "[^/]+", re.escape(template)) + "$"
+        if re.match(pattern, path):
+            return sorted(m.upper() for m in item if m in HTTP_METHODS)
+    return []
+
+
+HTTP_METHODS = ("get", "put", "post", "delete", "options", "head", "patch", "trace")
+
+
 def install_error_handlers(app: FastAPI) -> None:
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, exc: StarletteHTTPException) -> Response:
+        headers = dict(exc.headers or {})
+        if exc.status_code == 405:
+            headers["Allow"] = ", ".join(allowed_methods(app, request.url.path)) or headers.get("Allow", "")
+        return await http_exception_handler(request, StarletteHTTPException(exc.status_code, exc.detail, headers))
+
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
         content_type = request.headers.get("content-type")

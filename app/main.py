@@ -27,6 +27,7 @@ from app.jobs import sweeps_lifespan
 from app.plans import PlanRegistry
 from app.pool import pool_from_settings
 from app.schemas import BODY_ERRORS
+from app.security import token_required
 from app.settings import Settings
 from app.store import ScenarioStore
 from planner import ScenarioError, load_scenario
@@ -131,6 +132,20 @@ def _document_body_errors(schema: dict[str, Any]) -> None:
                                             "content": {"application/json": {"schema": error}}}
 
 
+def _document_security(schema: dict[str, Any], settings: Settings) -> None:
+    """Library writes need the bearer token only when the server sets one (``CSPLAN_API_TOKEN``):
+    without it the schema declares no security, as the server asks for none."""
+    if token_required(settings):
+        return
+    for item in schema.get("paths", {}).values():
+        for op in item.values():
+            if isinstance(op, dict):
+                op.pop("security", None)
+                for code in ("401",):
+                    op.get("responses", {}).pop(code, None)
+    schema.get("components", {}).pop("securitySchemes", None)
+
+
 def create_app(settings: Settings | None = None, extra_lifespans: Sequence[Lifespan] = ()) -> FastAPI:
     """The service. Start-up migrates the database and starts the pool; shut-down stops both."""
     settings = settings or Settings()
@@ -213,6 +228,7 @@ def create_app(settings: Settings | None = None, extra_lifespans: Sequence[Lifes
             schema = base_openapi()
             _apply_limits(schema, settings)
             _document_body_errors(schema)
+            _document_security(schema, settings)
             _add_examples(schema, examples)
             app.openapi_schema = schema
         return app.openapi_schema

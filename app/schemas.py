@@ -8,7 +8,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, WithJsonSchema, field_validator, model_validator
 
 from planner import Scenario
-from planner.scenario import SEVERITY_TABLE_SCHEMA, Horizon, no_booleans
+from planner.scenario import MIN_DURATION, SEVERITY_TABLE_SCHEMA, Horizon, json_numbers
 
 # Tags of the tagged unions; written so that they can never be a field name in an error path.
 SCENARIO_TAG = "<scenario>"
@@ -21,10 +21,19 @@ MAX_DB_INT = 2**31 - 1
 PLAN_ID_PATTERN = r"^[0-9a-f]{32}$"
 
 
+def one_of(first: tuple[str, str], second: tuple[str, str]) -> dict[str, Any]:
+    """JSON schema: exactly one of two fields is given (not null); ``(name, JSON type)`` each."""
+    return {"oneOf": [{"required": [name], "properties": {name: {"type": kind}}} for name, kind in (first, second)]}
+
+
+SCENARIO_OR_ID = one_of(("scenario", "object"), ("scenario_id", "string"))
+"""A body with ``scenario`` or ``scenario_id``, never both: what ``_one_scenario`` validators check."""
+
+
 class _Body(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
-    _no_booleans = field_validator("*", mode="before")(no_booleans)
+    _json_numbers = field_validator("*", mode="before")(json_numbers)
 
 
 _H = Horizon.model_fields
@@ -33,7 +42,7 @@ _H = Horizon.model_fields
 class HorizonOverride(_Body):
     """Replaces the stored horizon's fields that are given (the same bounds as the scenario's horizon)."""
 
-    duration: float | None = Field(default=None, gt=0.0, le=15.0, description=_H["duration"].description)
+    duration: float | None = Field(default=None, ge=MIN_DURATION, le=15.0, description=_H["duration"].description)
     steps: int | None = Field(default=None, ge=2, le=400, description=_H["steps"].description)
 
 

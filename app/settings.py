@@ -12,6 +12,8 @@ from typing import Literal
 from pydantic import BaseModel, Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from planner.scenario import MIN_DURATION
+
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -20,7 +22,7 @@ class Limits(BaseModel):
 
     max_obstacles: int = Field(default=100, ge=1, le=128, description="obstacles per scenario")
     max_steps: int = Field(default=400, ge=2, le=400, description="horizon.steps")
-    max_duration_s: float = Field(default=15.0, gt=0.0, le=15.0, description="horizon.duration [s]")
+    max_duration_s: float = Field(default=15.0, ge=MIN_DURATION, le=15.0, description="horizon.duration [s]")
     max_grid_cells: int = Field(default=250_000, ge=1, description="cells of one severity map")
     max_body_bytes: int = Field(default=1_000_000, ge=1024, description="request body size [bytes]")
 

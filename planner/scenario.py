@@ -10,7 +10,8 @@ import itertools
 import json
 import math
 from pathlib import Path
-from typing import Annotated, Any, Literal, Self
+from types import UnionType
+from typing import Annotated, Any, Literal, Self, Union, get_args, get_origin
 
 import numpy as np
 from pydantic import (
@@ -43,6 +44,9 @@ LAG_STEPS = 2.5
 sub-step per interval is stable only for dt / Delta T < 2.78."""
 MIN_FUZZINESS = 1e-3
 """Smallest d of eq. (1): (e/d)^4 overflows for a subnormal d, and below this the shape is a step."""
+MIN_DURATION = 0.1
+"""Shortest planning horizon [s]: with 400 intervals still 0.25 ms each; a subnormal horizon made the
+planner's cost scale (proportional to dt) zero and its divisions by dt overflow."""
 MIN_TRAJECTORY_DT = 1e-3
 """Shortest time between two poses of an obstacle trajectory [s]."""
 MAX_TRAJECTORY_SPEED = 70.0
@@ -62,25 +66,80 @@ def _bool_in(v: Any, path: str = "") -> str | None:
 
 
 def no_booleans(v: Any) -> Any:
-    """``v``, unless it is (or holds) a boolean: ``true`` is never taken as the number 1.
-
-    The scenario model and the service's request bodies validate every field with it."""
+    """``v``, unless it is (or holds) a boolean: ``true`` is never taken as the number 1."""
     where = _bool_in(v)
     if where is not None:
         raise ValueError(f"must be a number, not a boolean{f' (item {where})' if where else ''}")
     return v
 
 
+def _numeric(tp: Any) -> bool:
+    return tp in (float, int)
+
+
+def _string_for_number(tp: Any, v: Any, path: str = "") -> str | None:
+    """The path of a string inside ``v`` where the annotation ``tp`` wants a number, or None.
+
+    pydantic's lax mode reads ``"10"`` as the number 10; the published schema says ``number``."""
+    while get_origin(tp) is Annotated:
+        tp = get_args(tp)[0]
+    origin, args = get_origin(tp), get_args(tp)
+    if _numeric(tp):
+        return path if isinstance(v, str) else None
+    if origin in (Union, UnionType):
+        members = [a for a in args if a is not type(None)]
+        bare = [get_args(a)[0] if get_origin(a) is Annotated else a for a in members]
+        if isinstance(v, str):
+            return path if bare and all(_numeric(a) for a in bare) else None
+        for a, b in zip(members, bare, strict=True):
+            kind = get_origin(b)
+            if (kind in (list, tuple) and isinstance(v, (list, tuple))) or (kind is dict and isinstance(v, dict)):
+                return _string_for_number(a, v, path)
+        return None
+
+    def sub(i: object) -> str:
+        return f"{path}.{i}" if path else str(i)
+
+    if origin is tuple and isinstance(v, (list, tuple)):
+        items = [args[0]] * len(v) if len(args) == 2 and args[1] is Ellipsis else list(args)
+        for i, (a, item) in enumerate(zip(items, v, strict=False)):
+            if (found := _string_for_number(a, item, sub(i))) is not None:
+                return found
+    elif origin is list and isinstance(v, (list, tuple)) and args:
+        for i, item in enumerate(v):
+            if (found := _string_for_number(args[0], item, sub(i))) is not None:
+                return found
+    elif origin is dict and isinstance(v, dict) and len(args) == 2:
+        for k, item in v.items():
+            if (found := _string_for_number(args[1], item, sub(k))) is not None:
+                return found
+    return None
+
+
+def json_numbers(cls: type[BaseModel], v: Any, info: ValidationInfo) -> Any:
+    """``v`` if its numbers are JSON numbers: never a boolean (``true`` is not 1) and never a
+    string where the field wants a number (``"10"`` is not 10), as the published schema says.
+
+    The scenario model and the service's request bodies validate every field with it."""
+    no_booleans(v)
+    field = cls.model_fields.get(info.field_name or "")
+    if field is not None:
+        where = _string_for_number(field.annotation, v)
+        if where is not None:
+            raise ValueError(f"must be a number, not a string{f' (item {where})' if where else ''}")
+    return v
+
+
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, validate_default=True)
 
-    _no_booleans = field_validator("*", mode="before")(no_booleans)
+    _json_numbers = field_validator("*", mode="before")(json_numbers)
 
 
 class Horizon(_Model):
     """Planning horizon: ``steps`` uniform intervals over ``duration``; controls are constant on each."""
 
-    duration: float = Field(3.0, gt=0.0, le=15.0, description="t_f - t_0 [s]")
+    duration: float = Field(3.0, ge=MIN_DURATION, le=15.0, description="t_f - t_0 [s]")
     steps: int = Field(30, ge=2, le=400, description="number of control intervals N")
 
     @property
@@ -161,6 +220,12 @@ class Obstacle(_Model):
     ``trajectory`` of timed poses ``[t, x, y, heading]`` interpolated linearly; before its first
     and after its last time the obstacle rests at the end pose.
     """
+
+    # the published schema says what _consistent checks of speed and trajectory
+    model_config = ConfigDict(json_schema_extra={
+        "if": {"required": ["trajectory"], "properties": {"trajectory": {"type": "array"}}},
+        "then": {"properties": {"speed": {"const": 0}}},
+    })
 
     id: str = Field(pattern=r"^[A-Za-z0-9_.\-]{1,64}$")
     kind: ObstacleKind

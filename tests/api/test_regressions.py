@@ -248,3 +248,98 @@ def test_a_result_with_a_nan_is_never_handed_out() -> None:
         assert pool.stats().cached == 0
     finally:
         pool.shutdown()
+
+
+# ------------------------------------------------------------------ found by fuzzing the live service (csplan serve)
+
+
+@pytest.mark.parametrize(("where", "value", "path"), [
+    (("ego", "speed"), "8", "ego.speed"), (("horizon", "steps"), "10", "horizon.steps"),
+    (("epsilon",), "0.1", "epsilon"), (("ego", "position"), ["1", 0.0], "ego.position"),
+    (("obstacles", 0, "severity"), "200", "obstacles.0.severity"),
+    (("severity_table",), {"preset": "setting_1", "car": "30"}, "severity_table"),
+])
+async def test_strings_are_not_numbers(client: httpx.AsyncClient, where: tuple[Any, ...], value: Any,
+                                       path: str) -> None:
+    """pydantic's lax mode read "8" as 8 where the schema says number: the server took what the schema rejects."""
+    body = deep(street())
+    target: Any = body
+    for key in where[:-1]:
+        target = target[key]
+    target[where[-1]] = value
+    r = await client.post("/api/plan", json=body)
+    assert paths(r) == [path] and "not a string" in r.json()["detail"][0]["msg"]
+    assert (await client.post("/api/scenarios", json={**street(), "name": "5"})).status_code == 201  # strings stay strings
+    ref = await client.post("/api/plan", json={"scenario_id": "builtin-scenario1", "epsilon": "0.1"})
+    assert paths(ref) == ["epsilon"]
+
+
+@pytest.mark.parametrize("duration", [5e-324, 1e-300, 0.05])
+async def test_a_vanishing_horizon_is_422_naming_it(client: httpx.AsyncClient, duration: float) -> None:
+    """horizon.duration = 5e-324 gave a 'failed' plan (ZeroDivisionError in the planner's cost scale)."""
+    body = street()
+    body["horizon"]["duration"] = duration
+    assert paths(await client.post("/api/plan", json=body)) == ["horizon.duration"]
+    ref = await client.post("/api/plan", json={"scenario_id": "builtin-scenario1", "horizon": {"duration": duration}})
+    assert paths(ref) == ["horizon.duration"]
+
+
+async def test_export_and_sweep_bodies_refuse_huge_revisions_and_booleans(client: httpx.AsyncClient) -> None:
+    """POST /api/commonroad/export with revision 1e20 was a 500 (an uncaught ValidationError); true was read as 1."""
+    for url, extra in (("/api/commonroad/export", {}), ("/api/sweeps", {"axes": [{"path": "epsilon", "values": [0.1]}]})):
+        for revision in (HUGE, True, "1"):
+            r = await client.post(url, json={"scenario_id": "builtin-scenario1", "revision": revision, **extra})
+            assert paths(r) == ["revision"], (url, revision)
+    r = await client.post("/api/sweeps", json={"scenario_id": "builtin-scenario1",
+                                               "axes": [{"path": "epsilon", "start": "0", "stop": 1, "count": 2}]})
+    assert paths(r) == ["axes.0.start"]
+
+
+async def test_scenario_or_scenario_id_is_in_the_schema(client: httpx.AsyncClient, openapi: dict[str, Any]) -> None:
+    """{} passed the export and sweep schemas (both fields optional) and the server answered 422."""
+    registry = openapi["components"]["schemas"]
+    for name, extra in (("ExportBody", {}), ("SweepBody", {"axes": [{"path": "epsilon", "values": [0.1]}]})):
+        one_of = registry[name]["oneOf"]
+        for body, ok in (({}, False), ({"scenario_id": "builtin-scenario1"}, True), ({"scenario": {}}, True),
+                         ({"scenario": {}, "scenario_id": "x"}, False), ({"scenario": None, "scenario_id": "x"}, True)):
+            valid = jsonschema.Draft202012Validator({"oneOf": one_of}).is_valid({**body, **extra})
+            assert valid == ok, (name, body)
+    r = await client.post("/api/commonroad/export", json={})
+    assert r.status_code == 422
+
+
+async def test_the_import_example_imports(client: httpx.AsyncClient, openapi: dict[str, Any]) -> None:
+    """The published example of the import body was '<commonRoad ...>...</commonRoad>': a 422."""
+    example = openapi["paths"]["/api/scenarios/import"]["post"]["requestBody"]["content"]["application/xml"]["example"]
+    r = await client.post("/api/scenarios/import", content=example, headers={"content-type": "application/xml"})
+    assert r.status_code == 201, r.text
+
+
+async def test_405_lists_every_method_of_the_path(client: httpx.AsyncClient) -> None:
+    """Allow named only the first route's method (GET) on paths that also take POST, PUT or DELETE."""
+    for path, allowed in (("/api/scenarios", "GET, POST"), ("/api/scenarios/builtin-scenario1", "DELETE, GET, PUT"),
+                          ("/api/sweeps", "GET, POST"), ("/api/scenarios/import", "POST")):
+        for method in ("OPTIONS", "PATCH"):
+            r = await client.request(method, path)
+            assert r.status_code == 405 and r.headers["allow"] == allowed, (method, path)
+
+
+async def test_an_open_library_declares_no_security(client: httpx.AsyncClient, openapi: dict[str, Any],
+                                                    tmp_path: Path) -> None:
+    """Without CSPLAN_API_TOKEN the schema said writes need a bearer token; the server took them without."""
+    ops = [op for item in openapi["paths"].values() for op in item.values()]
+    assert not any("security" in op for op in ops) and "securitySchemes" not in openapi["components"]
+    assert (await client.post("/api/scenarios", json=street())).status_code == 201
+    async with Client(make_settings(tmp_path, api_token="s3cret")) as locked:
+        schema = (await locked.get("/api/openapi.json")).json()
+        assert schema["paths"]["/api/scenarios"]["post"]["security"] and "401" in schema["paths"]["/api/scenarios"][
+            "post"]["responses"]
+
+
+async def test_an_obstacle_with_a_trajectory_has_no_speed_in_the_schema_too(openapi: dict[str, Any]) -> None:
+    obstacle = openapi["components"]["schemas"]["Obstacle"]
+    check = jsonschema.Draft202012Validator({"if": obstacle["if"], "then": obstacle["then"]})
+    trajectory = [[0, 1, 1, 0], [1, 2, 1, 0]]
+    assert not check.is_valid({"speed": 1.0, "trajectory": trajectory})
+    assert check.is_valid({"speed": 0.0, "trajectory": trajectory}) and check.is_valid({"speed": 1.0})
+    assert check.is_valid({"speed": 1.0, "trajectory": None})

@@ -11,15 +11,25 @@ from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Body, HTTPException, Query, Request, Response, status
 from fastapi.concurrency import run_in_threadpool
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import ConfigDict, Field, model_validator
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app.api.deps import PoolDep, SettingsDep, StoreDep
 from app.api.routes.scenarios import _record
-from app.schemas import BODY_ERRORS, ErrorOut, ScenarioRecord, ScenarioRef, ValidationErrorOut
+from app.schemas import (
+    BODY_ERRORS,
+    MAX_DB_INT,
+    SCENARIO_OR_ID,
+    ErrorOut,
+    ScenarioRecord,
+    ScenarioRef,
+    ValidationErrorOut,
+    _Body,
+)
 from app.service import check_scenario, resolve_ref
 from planner import Scenario, ScenarioError
 from planner.result import Trajectory
+from planner.scenario import MIN_DURATION
 
 router = APIRouter(tags=["commonroad"])
 
@@ -34,11 +44,47 @@ except ImportError:  # a service without the token (before app/security.py)
     _WRITE_DEPS, _WRITE_RESPONSES = [], {}
 
 XML_TYPES = ("application/xml", "text/xml")
+EXAMPLE_XML = """<?xml version="1.0" ?>
+<commonRoad author="csplan" affiliation="csplan" source="example" benchmarkID="ZAM_Example-1_1_T-1"
+ commonRoadVersion="2020a" date="2026-01-01" timeStepSize="0.1">
+  <location><geoNameId>-999</geoNameId><gpsLatitude>999</gpsLatitude><gpsLongitude>999</gpsLongitude></location>
+  <scenarioTags><urban/></scenarioTags>
+  <lanelet id="1">
+    <leftBound><point><x>0.0</x><y>3.5</y></point><point><x>60.0</x><y>3.5</y></point></leftBound>
+    <rightBound><point><x>0.0</x><y>0.0</y></point><point><x>60.0</x><y>0.0</y></point></rightBound>
+    <laneletType>urban</laneletType>
+  </lanelet>
+  <staticObstacle id="2">
+    <type>parkedVehicle</type>
+    <shape><rectangle><length>4.5</length><width>1.8</width></rectangle></shape>
+    <initialState>
+      <position><point><x>25.0</x><y>1.75</y></point></position>
+      <orientation><exact>0.0</exact></orientation>
+      <time><exact>0</exact></time>
+    </initialState>
+  </staticObstacle>
+  <planningProblem id="3">
+    <initialState>
+      <position><point><x>5.0</x><y>1.75</y></point></position>
+      <velocity><exact>8.0</exact></velocity>
+      <orientation><exact>0.0</exact></orientation>
+      <yawRate><exact>0.0</exact></yawRate>
+      <slipAngle><exact>0.0</exact></slipAngle>
+      <time><exact>0</exact></time>
+    </initialState>
+    <goalState>
+      <time><intervalStart>20</intervalStart><intervalEnd>30</intervalEnd></time>
+    </goalState>
+  </planningProblem>
+</commonRoad>
+"""
+"""A complete CommonRoad 2020a file (one lanelet, a parked car, one planning problem): the body's
+example, so that a client trying the example imports a scenario instead of getting a 422."""
 _XML_BODY = {
     "required": True,
     "content": {
         "application/xml": {"schema": {"type": "string", "format": "binary"},
-                            "example": '<commonRoad commonRoadVersion="2020a" ...>...</commonRoad>'},
+                            "example": EXAMPLE_XML},
         "multipart/form-data": {"schema": {"type": "object", "required": ["file"],
                                            "properties": {"file": {"type": "string", "format": "binary",
                                                                    "description": "the CommonRoad XML file"}}}},
@@ -86,7 +132,7 @@ async def import_commonroad_route(
     request: Request, response: Response, store: StoreDep, settings: SettingsDep,
     problem: int | None = Query(None, description="planning problem id (default: the first in the file)"),
     setting: str = Query("setting_1", description="severity preset (Table 1)"),
-    duration: float | None = Query(None, gt=0.0, le=1000.0,
+    duration: float | None = Query(None, ge=MIN_DURATION, le=1000.0,
                                    description="time window [s] (default: to the goal time; capped by the limits)"),
     keep_road_boundaries: bool = Query(False, description="keep roadBoundary obstacles"),
     keep_phantoms: bool = Query(False, description="keep phantom obstacles"),
@@ -116,13 +162,13 @@ async def import_commonroad_route(
     return _record(saved)
 
 
-class ExportBody(BaseModel):
+class ExportBody(_Body):
     """A scenario (given or from the library) and, optionally, its plan (a ``POST /api/plan`` answer)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(json_schema_extra=SCENARIO_OR_ID)
     scenario: Scenario | None = Field(None, description="the scenario (file format); or give scenario_id")
     scenario_id: str | None = Field(None, max_length=80, description="a library scenario")
-    revision: int | None = Field(None, ge=1, description="its revision (default: the head)")
+    revision: int | None = Field(None, ge=1, le=MAX_DB_INT, description="its revision (default: the head)")
     result: dict[str, Any] | None = Field(
         None, description="the plan (the answer of POST /api/plan; level2.trajectory is used); default: plan it now")
 

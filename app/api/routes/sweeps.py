@@ -7,28 +7,41 @@ from typing import Annotated, Any, Literal
 from fastapi import APIRouter, Body, Path, Request, Response, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import ConfigDict, Field, field_validator, model_validator
 
 from app.api.deps import SettingsDep, StoreDep
 from app.jobs import FILES, SweepJobs
-from app.schemas import BODY_ERRORS, ErrorOut, ValidationErrorOut
+from app.schemas import BODY_ERRORS, MAX_DB_INT, SCENARIO_OR_ID, ErrorOut, ValidationErrorOut, _Body, one_of
 from app.service import check_scenario
 from planner import Scenario
+from planner.scenario import json_numbers
 from planner.sweep import Axis
 
 router = APIRouter(prefix="/sweeps", tags=["sweeps"])
 IdPath = Path(description="sweep id (from POST /api/sweeps)", max_length=40)
 
 
-class SweepBody(BaseModel):
+class AxisBody(Axis):
+    """:class:`planner.sweep.Axis` as the body gives it: JSON numbers only, one of its two forms."""
+
+    model_config = ConfigDict(json_schema_extra={
+        **one_of(("values", "array"), ("start", "number")),
+        "dependentRequired": {"start": ["stop", "count"], "stop": ["start", "count"], "count": ["start", "stop"]},
+        "if": {"required": ["scale", "start"], "properties": {"scale": {"const": "log"}}},
+        "then": {"properties": {"start": {"exclusiveMinimum": 0}, "stop": {"exclusiveMinimum": 0}}},
+    })
+    _json_numbers = field_validator("*", mode="before")(json_numbers)
+
+
+class SweepBody(_Body):
     """A scenario (or a library reference) and one or two axes."""
 
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    model_config = ConfigDict(json_schema_extra=SCENARIO_OR_ID)
 
     scenario: Scenario | None = Field(None, description="a scenario in the file format")
     scenario_id: str | None = Field(None, max_length=80, description="or a library scenario (builtin-scenario2 ...)")
-    revision: int | None = Field(None, ge=1)
-    axes: list[Axis] = Field(min_length=1, max_length=2, description=(
+    revision: int | None = Field(None, ge=1, le=MAX_DB_INT)
+    axes: list[AxisBody] = Field(min_length=1, max_length=2, description=(
         'e.g. [{"path": "severity_table.pedestrian", "start": 10, "stop": 200, "count": 20}, '
         '{"path": "obstacles.pedestrian_2.severity", "values": [40, 200]}]'))
     warm_start: Literal["warm", "seed", "none"] = "warm"
