@@ -269,7 +269,8 @@ async def test_strings_are_not_numbers(client: httpx.AsyncClient, where: tuple[A
     target[where[-1]] = value
     r = await client.post("/api/plan", json=body)
     assert paths(r) == [path] and "not a string" in r.json()["detail"][0]["msg"]
-    assert (await client.post("/api/scenarios", json={**street(), "name": "5"})).status_code == 201  # strings stay strings
+    named = await client.post("/api/scenarios", json={**street(), "name": "5"})  # strings stay strings
+    assert named.status_code == 201
     ref = await client.post("/api/plan", json={"scenario_id": "builtin-scenario1", "epsilon": "0.1"})
     assert paths(ref) == ["epsilon"]
 
@@ -286,7 +287,8 @@ async def test_a_vanishing_horizon_is_422_naming_it(client: httpx.AsyncClient, d
 
 async def test_export_and_sweep_bodies_refuse_huge_revisions_and_booleans(client: httpx.AsyncClient) -> None:
     """POST /api/commonroad/export with revision 1e20 was a 500 (an uncaught ValidationError); true was read as 1."""
-    for url, extra in (("/api/commonroad/export", {}), ("/api/sweeps", {"axes": [{"path": "epsilon", "values": [0.1]}]})):
+    axes = {"axes": [{"path": "epsilon", "values": [0.1]}]}
+    for url, extra in (("/api/commonroad/export", {}), ("/api/sweeps", axes)):
         for revision in (HUGE, True, "1"):
             r = await client.post(url, json={"scenario_id": "builtin-scenario1", "revision": revision, **extra})
             assert paths(r) == ["revision"], (url, revision)
