@@ -7,6 +7,10 @@ It never computes severity itself (``planner.evaluate.severity_field`` does).
 from __future__ import annotations
 
 import io
+import logging
+import math
+import re
+import xml.etree.ElementTree as ET  # noqa: N817
 from typing import Any
 
 import numpy as np
@@ -17,6 +21,7 @@ from app.store import ScenarioStore
 from planner import Scenario, ScenarioError, parse_scenario
 from planner.evaluate import severity_field
 
+log = logging.getLogger(__name__)
 COLOUR_MAP = "viridis"
 SEVERITY_UNITS = "C * m/s (severity constant times relative speed, eq. 6)"
 
@@ -120,3 +125,50 @@ def severity_png(req: SeverityMapRequest, grid: dict[str, Any], vmax: float | No
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     return buf.getvalue(), top
+
+
+MAX_ORIENTATION = 100.0
+"""Largest |orientation| [rad] let through to commonroad-io (a scenario angle's bound): it normalises
+an angle by subtracting 2 pi in a loop, which never ends for infinity or 1e300 (a request that never
+answers, a core spinning)."""
+
+
+def _unbounded_orientation(data: bytes) -> str | None:
+    """The first ``<orientation>`` value commonroad-io could not normalise in reasonable time, or None."""
+    if re.search(rb"<!\s*(DOCTYPE|ENTITY)", data, flags=re.IGNORECASE):
+        return None  # refused by the importer before commonroad-io reads it
+    try:
+        root = ET.fromstring(data)
+    except ET.ParseError:
+        return None  # the importer says why
+    for element in root.iter():
+        if not isinstance(element.tag, str) or element.tag.rsplit("}", 1)[-1] != "orientation":
+            continue
+        for value in element.iter():
+            text = (value.text or "").strip()
+            try:
+                angle = float(text)
+            except ValueError:
+                continue
+            if not math.isfinite(angle) or abs(angle) > MAX_ORIENTATION:
+                return text[:40]
+    return None
+
+
+def import_file(data: bytes, name: str, **kwargs: Any) -> Scenario:
+    """``planner.commonroad.import_commonroad`` for an untrusted upload: every way a file can be
+    unreadable is a :class:`ScenarioError` (a 422) naming the file, never a 500 or a hang."""
+    from planner.commonroad import import_commonroad
+
+    if (bad := _unbounded_orientation(data)) is not None:
+        raise ScenarioError([("commonRoad", f"{name}: an orientation of {bad} rad; at most {MAX_ORIENTATION:g} "
+                                            "in magnitude")], name)
+    try:
+        return import_commonroad(data, name=name, **kwargs)
+    except ScenarioError as err:  # name the file in every item
+        raise ScenarioError([(p, f"{name}: {m}") for p, m in err.problems], name) from None
+    except (ArithmeticError, ValueError, TypeError, KeyError, IndexError, AttributeError) as err:
+        # the mapping did not foresee this content (e.g. timeStepSize="0"): the file's fault, logged as a bug
+        log.exception("CommonRoad import of %s raised", name)
+        raise ScenarioError([("commonRoad", f"{name}: cannot be imported ({type(err).__name__}: {err})"[:500])],
+                            name) from None

@@ -345,3 +345,27 @@ async def test_an_obstacle_with_a_trajectory_has_no_speed_in_the_schema_too(open
     assert not check.is_valid({"speed": 1.0, "trajectory": trajectory})
     assert check.is_valid({"speed": 0.0, "trajectory": trajectory}) and check.is_valid({"speed": 1.0})
     assert check.is_valid({"speed": 1.0, "trajectory": None})
+
+
+def _commonroad_example(client_schema: dict[str, Any]) -> str:
+    content = client_schema["paths"]["/api/scenarios/import"]["post"]["requestBody"]["content"]
+    return str(content["application/xml"]["example"])
+
+
+@pytest.mark.parametrize("angle", ["1e300", "inf", "-1e300", "nan"])
+async def test_an_unbounded_orientation_in_a_commonroad_file_is_422_not_a_hang(
+        client: httpx.AsyncClient, openapi: dict[str, Any], angle: str) -> None:
+    """commonroad-io normalises an orientation by subtracting 2 pi in a loop: 1e300 never answered
+    and kept a core spinning. Checked before commonroad-io reads the file."""
+    xml = _commonroad_example(openapi).replace("<orientation><exact>0.0</exact></orientation>",
+                                               f"<orientation><exact>{angle}</exact></orientation>", 1)
+    r = await client.post("/api/scenarios/import", content=xml, headers={"content-type": "application/xml"})
+    assert paths(r) == ["commonRoad"] and "orientation" in r.json()["detail"][0]["msg"]
+
+
+async def test_a_zero_time_step_in_a_commonroad_file_is_422(client: httpx.AsyncClient,
+                                                            openapi: dict[str, Any]) -> None:
+    """timeStepSize="0" was a 500 (ZeroDivisionError in the mapping)."""
+    xml = _commonroad_example(openapi).replace('timeStepSize="0.1"', 'timeStepSize="0"')
+    r = await client.post("/api/scenarios/import", content=xml, headers={"content-type": "application/xml"})
+    assert paths(r) == ["commonRoad"] and "ZeroDivisionError" in r.json()["detail"][0]["msg"]

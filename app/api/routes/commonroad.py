@@ -26,7 +26,7 @@ from app.schemas import (
     ValidationErrorOut,
     _Body,
 )
-from app.service import check_scenario, resolve_ref
+from app.service import check_scenario, import_file, resolve_ref
 from planner import Scenario, ScenarioError
 from planner.result import Trajectory
 from planner.scenario import MIN_DURATION
@@ -145,15 +145,10 @@ async def import_commonroad_route(
     data, name = await _upload(request)
 
     def work() -> Any:
-        from planner.commonroad import import_commonroad
-
-        try:
-            sc = import_commonroad(data, name=name, problem_id=problem, preset=setting, duration=duration,
-                                   max_duration=settings.limits.max_duration_s, max_steps=settings.limits.max_steps,
-                                   keep_road_boundaries=keep_road_boundaries, keep_phantoms=keep_phantoms,
-                                   drivable_area=drivable_area)
-        except ScenarioError as err:  # name the file in every item
-            raise ScenarioError([(p, f"{name}: {m}") for p, m in err.problems], name) from None
+        sc = import_file(data, name, problem_id=problem, preset=setting, duration=duration,
+                         max_duration=settings.limits.max_duration_s, max_steps=settings.limits.max_steps,
+                         keep_road_boundaries=keep_road_boundaries, keep_phantoms=keep_phantoms,
+                         drivable_area=drivable_area)
         check_scenario(sc, settings.limits)
         return store.save(sc)
 

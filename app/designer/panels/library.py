@@ -153,11 +153,10 @@ class LibraryPanel(Panel):
             raise ScenarioError([("", f"the file has {len(data)} bytes; at most {max_bytes} (service limit)")], name)
         if not data:
             raise ScenarioError([("", "the file is empty")], name)
-        from planner.commonroad import import_commonroad
+        from app.service import import_file  # no hang or crash on a hostile file (the API's import)
 
-        scenario = import_commonroad(data, name=name,
-                                     max_duration=float(self._limit("max_duration_s", DEFAULT_MAX_DURATION_S)),
-                                     max_steps=int(self._limit("max_steps", DEFAULT_MAX_STEPS)))
+        scenario = import_file(data, name, max_duration=float(self._limit("max_duration_s", DEFAULT_MAX_DURATION_S)),
+                               max_steps=int(self._limit("max_steps", DEFAULT_MAX_STEPS)))
         max_obstacles = self._limit("max_obstacles", None)
         if max_obstacles is not None and len(scenario.obstacles) > int(max_obstacles):
             raise ScenarioError([("obstacles", f"at most {max_obstacles} obstacles (service limit); "
