@@ -24,6 +24,8 @@ from hypothesis import settings as hyp_settings
 from schemathesis.checks import not_a_server_error
 from schemathesis.specs.openapi.checks import (
     content_type_conformance,
+    ignored_auth,
+    negative_data_rejection,
     response_schema_conformance,
     status_code_conformance,
 )
@@ -33,7 +35,19 @@ from planner import PlannerOptions, PlanResult, Scenario, parse_scenario, plan
 from planner.solve import ProblemCache
 from tests.api.conftest import make_settings, street
 
-CHECKS = [not_a_server_error, status_code_conformance, content_type_conformance, response_schema_conformance]
+
+
+def schema_violations_rejected(ctx: Any, response: Any, case: Any) -> bool | None:
+    """What the schema rejects the server rejects too (it once took "10" for 10). A 413 is a
+    rejection as well: the body limit refuses an oversized body (thousands of items) before it is read."""
+    if response.status_code == 413:
+        return None
+    return negative_data_rejection(ctx, response, case)  # type: ignore[no-any-return]
+
+
+# ignored_auth: the schema declares a token only where the server asks for one
+CHECKS = [not_a_server_error, status_code_conformance, content_type_conformance, response_schema_conformance,
+          schema_violations_rejected, ignored_auth]
 LIBRARY_IDS: list[str] = []  # a saved scenario and a built-in, filled when the app starts
 FUZZ_LIMITS = {"max_obstacles": 4, "max_steps": 24, "max_duration_s": 4.0, "max_grid_cells": 4000}
 
