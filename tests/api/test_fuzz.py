@@ -36,7 +36,6 @@ from planner.solve import ProblemCache
 from tests.api.conftest import make_settings, street
 
 
-
 def schema_violations_rejected(ctx: Any, response: Any, case: Any) -> bool | None:
     """What the schema rejects the server rejects too (it once took "10" for 10). A 413 is a
     rejection as well: the body limit refuses an oversized body (thousands of items) before it is read."""
