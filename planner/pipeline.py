@@ -208,17 +208,23 @@ def _global_starts(run: _Run, previous: PlanResult | None,
                 seen.append(sd.states)
                 starts.append(Start(f"seed {sd.name} (keeps the drivable area)", sd.controls))
     n_seeds = len(starts)
-    for rank, prof in ranked:
-        if len(starts) - n_seeds >= run.options.refine_classes:
-            break
-        if prof.manoeuvre in classes or any(_same_path(prof.states, other) for other in seen):
-            continue
-        if known and run.solver.j1(prof.controls) >= bar:
-            continue
-        seen.append(prof.states)
-        classes.append(prof.manoeuvre)
-        starts.append(Start(f"global_{rank + 1}: {prof.manoeuvre.label} ({prof.source})", prof.controls))
-    info["refined_classes"] = len(starts)
+    # first the best profile of each class; where the stage found fewer classes than there are
+    # starts to refine, further distinct paths of the chosen classes (one class can hold several
+    # local minima of J1, e.g. braking with the wheel turned either way)
+    for second_pass in (False, True):
+        for rank, prof in ranked:
+            if len(starts) - n_seeds >= run.options.refine_classes:
+                break
+            if (prof.manoeuvre in classes) != second_pass or any(_same_path(prof.states, o) for o in seen):
+                continue
+            if known and run.solver.j1(prof.controls) >= bar:
+                continue
+            seen.append(prof.states)
+            classes.append(prof.manoeuvre)
+            starts.append(Start(f"global_{rank + 1}: {prof.manoeuvre.label} ({prof.source})", prof.controls))
+        if not second_pass:
+            info["refined_classes"] = len(starts)  # starts of distinct classes (and the road's seeds)
+    info["refined_starts"] = len(starts)
     return starts, info
 
 

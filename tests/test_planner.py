@@ -42,7 +42,8 @@ def test_best_candidate_is_level1(plan1: PlanResult) -> None:
     stage = plan1.info["global_stage"]
     # hundreds of whole profiles from about a thousand scored partial paths, not eleven seeds
     assert stage["profiles_evaluated"] >= 300 and stage["partial_paths"] >= 700
-    assert 1 <= len(plan1.candidates) == stage["refined_classes"] <= PlannerOptions().refine_classes
+    assert 1 <= stage["refined_classes"] <= len(plan1.candidates) == stage["refined_starts"]
+    assert stage["refined_starts"] <= PlannerOptions().refine_classes
     assert all(c.seed.startswith("global_") for c in plan1.candidates)
 
 
