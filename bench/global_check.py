@@ -25,7 +25,9 @@ with the scenario's most severe obstacle when the reference is about zero).
 
 ``python bench/global_check.py [--write] [scenario.json ...]`` (default: the paper scenarios and
 ``scenarios/stress``); ``--write`` stores the references in ``scenarios/stress/reference.json``;
-``--stage`` only times the global stage (median of 7, with and without the seeds of planner.seeds).
+``--stage`` only times the global stage (median of 7, with and without the seeds of planner.seeds);
+``--stored`` compares the plans with the stored references instead of searching again (minutes instead
+of hours), ``--methods global`` plans with the new method only.
 """
 
 from __future__ import annotations
@@ -297,6 +299,9 @@ def main() -> None:
     ap.add_argument("--refine", type=int, default=20, help="manoeuvre classes refined by IPOPT per scenario")
     ap.add_argument("--stage", action="store_true", help="only time the global stage (planner.global_stage)")
     ap.add_argument("--table", action="store_true", help="print the table of the stored references and stop")
+    ap.add_argument("--stored", action="store_true",
+                    help="compare the plans with the stored references (no new reference search)")
+    ap.add_argument("--methods", nargs="+", default=["global", "multistart"], help="planner methods compared")
     args = ap.parse_args()
     if args.table:
         print_table(args.reference)
@@ -316,10 +321,19 @@ def main() -> None:
     for f in files:
         sc = load_scenario(f)
         key = str(f.resolve().relative_to(ROOT))
-        ref = reference(sc, args.refine)
-        refs[key] = {k: ref[k] for k in ("J1", "found", "screened", "refined", "controls")}
+        if args.stored:
+            if key not in refs:
+                print(f"{f.stem:24} (no stored reference)")
+                continue
+            obstacles = relevant_obstacles(sc, footprint_of(sc.ego))
+            scale = (max([sc.severity_value(o) for o in obstacles] + [1.0]) ** 2 * max(sc.ego.speed, 1.0) ** 2
+                     * sc.horizon.dt)  # as Transcription.scale
+            ref = {**refs[key], "scale": scale, "seconds": 0.0, "found": "stored"}
+        else:
+            ref = reference(sc, args.refine)
+        refs[key] = {k: ref[k] for k in ("J1", "found", "screened", "refined", "controls") if k in ref}
         line = f"{f.stem:24} {ref['J1']:13.2f}"
-        for method in () if args.no_plan else ("global", "multistart"):
+        for method in () if args.no_plan else args.methods:
             res = plan(sc, options=PlannerOptions(method=method, time_budget_s=120.0))
             pf = fine_j1(sc, res.level1.controls)
             tol = max(0.02 * ref["J1"], 1e-3 * ref["scale"])

@@ -31,7 +31,9 @@ manoeuvre class (:mod:`planner.manoeuvre`) for the local solver to refine:
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -47,9 +49,11 @@ from planner.evaluate import (
 from planner.manoeuvre import Manoeuvre, class_codes
 from planner.problem import initial_state, reachable_speed, trapezoid_weights
 from planner.scenario import Obstacle, Scenario
-from planner.seeds import make_seeds
+from planner.seeds import Seed, make_seeds, seed_offsets, track_offset
 from planner.severity import obstacle_severity
 from planner.vehicle import NU, NX, bicycle_rhs, rk4_step
+
+MAX_SEEDS = 12  # make_seeds' default
 
 # exp(-(e/d)^4) < 1e-8 once e > d * (ln 1e8)^(1/4): there cs^2 < 1e-16 C^2 V_r^2, nothing J1 can see
 PRUNE_REACH = float(np.log(1e8) ** 0.25)
@@ -133,6 +137,8 @@ class GlobalStageResult:
     classes: int
     nodes: int = 0
     """Partial paths (one stretch each) the dynamic programming rolled out and scored."""
+    reused: int = 0
+    """Of those, the partial paths taken from the :class:`StageCache` (not rolled out again)."""
 
 
 # --------------------------------------------------------------------------- quadrature
@@ -156,84 +162,243 @@ def _rhs(x: np.ndarray, u: np.ndarray, p: tuple[float, float]) -> np.ndarray:
     return np.stack(bicycle_rhs(x, u, p[0], p[1]))
 
 
-class _Integrand:
-    """Sum over obstacles of cs_i^2 (eq. 12's integrand) at batches of samples, with pruning."""
+ObstacleKey = tuple[object, ...]
 
-    def __init__(self, scenario: Scenario, obstacles: list[Obstacle], t: np.ndarray) -> None:
-        fp = footprint_of(scenario.ego)
+
+def obstacle_key(scenario: Scenario, obstacle: Obstacle) -> ObstacleKey:
+    """Everything of ``obstacle`` that its term of J1 (eq. 12) and its manoeuvre side depend on.
+
+    Shape, extents, fuzziness, motion and its severity constant C; not its id (two obstacles
+    that differ only in their ids contribute alike).
+    """
+    traj = None if obstacle.trajectory is None else tuple(tuple(p) for p in obstacle.trajectory)
+    return (obstacle.shape, tuple(obstacle.position), obstacle.heading, obstacle.speed, traj, obstacle.length,
+            obstacle.width, obstacle.fuzziness, scenario.severity_value(obstacle))
+
+
+@dataclass(frozen=True)
+class _ObstacleData:
+    """One obstacle at the stage's quadrature samples: its poses and its support box (pruning)."""
+
+    shape: int
+    a: float
+    b: float
+    d: float
+    c: float
+    ra: float  # half extents of the support box in the obstacle's frame (grown by the footprint's spread)
+    rb: float
+    s: np.ndarray  # (T, 6) float32: x, y, cos, sin of the heading, vx, vy at the T sample times
+    hx: np.ndarray  # (T,) float32 world-axis half extents of the rotated support box
+    hy: np.ndarray
+
+
+def _obstacle_data(scenario: Scenario, obstacle: Obstacle, t: np.ndarray, reach_fp: float) -> _ObstacleData:
+    g = obstacle_geometry(obstacle, footprint_of(scenario.ego))
+    ra = g.a * (1.0 + PRUNE_REACH * g.d) + reach_fp
+    rb = g.b * (1.0 + PRUNE_REACH * g.d) + reach_fp
+    s = obstacle_samples(obstacle, t)
+    hx = np.abs(s[:, 2]) * ra + np.abs(s[:, 3]) * rb
+    hy = np.abs(s[:, 3]) * ra + np.abs(s[:, 2]) * rb
+    return _ObstacleData(shape_code(obstacle), g.a, g.b, g.d, scenario.severity_value(obstacle), ra, rb,
+                         s.astype(np.float32), hx.astype(np.float32), hy.astype(np.float32))
+
+
+class _ObstacleTable:
+    """The obstacles of one call stacked for :func:`_severity_sums` (O obstacles)."""
+
+    def __init__(self, items: list[_ObstacleData], n_t: int) -> None:
+        self.items = items
+        self.n = len(items)
+        f32 = np.float32
+        self.shape = np.array([it.shape for it in items], dtype=np.int8)
+        self.a = np.array([it.a for it in items], dtype=f32)
+        self.b = np.array([it.b for it in items], dtype=f32)
+        self.d = np.array([it.d for it in items], dtype=f32)
+        self.c = np.array([it.c for it in items], dtype=f32)
+        self.ra = np.array([it.ra for it in items], dtype=f32) + f32(0.01)  # the 1 cm margin of the fine test
+        self.rb = np.array([it.rb for it in items], dtype=f32) + f32(0.01)
+        self.s = np.stack([it.s for it in items]) if items else np.zeros((0, n_t, 6), dtype=f32)
+        hx = np.stack([it.hx for it in items]) if items else np.zeros((0, n_t), dtype=f32)
+        hy = np.stack([it.hy for it in items]) if items else np.zeros((0, n_t), dtype=f32)
+        self.lo_x, self.hi_x = self.s[..., 0] - hx, self.s[..., 0] + hx  # (O, T) world box of the support
+        self.lo_y, self.hi_y = self.s[..., 1] - hy, self.s[..., 1] + hy
+
+    def subset(self, which: np.ndarray) -> _ObstacleTable:
+        return _ObstacleTable([self.items[int(i)] for i in which], self.s.shape[1])
+
+
+@dataclass(frozen=True)
+class _Samples:
+    """Ego samples prepared for :func:`_severity_sums`: P paths at S sample times (single precision).
+
+    ``x``, ``y`` (R, S): the middle of the footprint points (where the pruning boxes are tested);
+    ``p`` (R, S, 4): x, y, heading and speed of the rear axle; ``box`` (P, 4, C): the bounding box
+    (x lo, x hi, y lo, y hi) of each path's run of ``chunk`` samples; ``rows`` (P,): the rows of
+    x, y, p that are the paths (None: all R, in order), so a table's samples need no copy.
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    p: np.ndarray
+    box: np.ndarray
+    rows: np.ndarray | None = None
+
+
+def _prepare(xs: np.ndarray, centre: float, chunk: int) -> _Samples:
+    """:class:`_Samples` of states ``xs`` (P, S, >=4), the pruning point ``centre`` [m] ahead of the rear axle."""
+    if centre == 0.0:
+        x, y = xs[..., 0].astype(np.float32), xs[..., 1].astype(np.float32)
+    else:
+        x = (xs[..., 0] + centre * np.cos(xs[..., 2])).astype(np.float32)
+        y = (xs[..., 1] + centre * np.sin(xs[..., 2])).astype(np.float32)
+    n_p, n_s = x.shape
+    xr, yr = x.reshape(n_p, n_s // chunk, chunk), y.reshape(n_p, n_s // chunk, chunk)
+    box = np.stack([xr.min(axis=2), xr.max(axis=2), yr.min(axis=2), yr.max(axis=2)], axis=1)
+    return _Samples(x, y, np.ascontiguousarray(xs[..., :4], dtype=np.float32), box)
+
+
+def _severity_sums(
+    tab: _ObstacleTable, smp: _Samples, ti: np.ndarray, weights: np.ndarray, chunk: int, offsets: tuple[float, ...],
+) -> np.ndarray:
+    """Quadrature sums ``sum_j weights_j cs_i^2(sample j)`` per path and obstacle, shape (P, O).
+
+    ``smp``: P paths at the sample times of indices ``ti`` (S,), ``weights`` (T,) [s] of all
+    samples.  The integrand is :func:`planner.severity.obstacle_severity` (``cs_i^2`` of eq. 6).
+    Pruning in three levels, all obstacles at once: each run of ``chunk`` consecutive samples of
+    a path (S a multiple of it) is boxed, the box around all paths is tested against each
+    obstacle's support box over those times (where its shape value exceeds 1e-16, grown by the
+    footprint), then each path's box, and only the samples of runs that pass are tested one by one
+    in the obstacle's frame.  The tests run in single precision with a 1 cm margin, and so does the
+    severity of the pairs that pass (positions within 10 um, relative errors of 1e-6, far below
+    the quadrature's); the sums are double.  Each (path, obstacle) sum depends on that path and
+    that obstacle only, never on the rest of the batch.
+    """
+    n_p, n_c = smp.box.shape[0], smp.box.shape[2]
+    n_o = tab.n
+    if n_o == 0 or n_p == 0:
+        return np.zeros((n_p, n_o))
+    bx_lo, bx_hi, by_lo, by_hi = (smp.box[:, i] for i in range(4))  # (P, C) box of each run of each path
+    ox_lo = tab.lo_x[:, ti].reshape(n_o, n_c, chunk).min(axis=2)  # (O, C) support box over each run
+    ox_hi = tab.hi_x[:, ti].reshape(n_o, n_c, chunk).max(axis=2)
+    oy_lo = tab.lo_y[:, ti].reshape(n_o, n_c, chunk).min(axis=2)
+    oy_hi = tab.hi_y[:, ti].reshape(n_o, n_c, chunk).max(axis=2)
+    live_o, live_c = np.nonzero((bx_lo.min(axis=0) <= ox_hi) & (bx_hi.max(axis=0) >= ox_lo)
+                                & (by_lo.min(axis=0) <= oy_hi) & (by_hi.max(axis=0) >= oy_lo))
+    if live_o.size == 0:
+        return np.zeros((n_p, n_o))
+    hit = ((bx_lo[:, live_c] <= ox_hi[live_o, live_c]) & (bx_hi[:, live_c] >= ox_lo[live_o, live_c])
+           & (by_lo[:, live_c] <= oy_hi[live_o, live_c]) & (by_hi[:, live_c] >= oy_lo[live_o, live_c]))
+    pq, pl = np.nonzero(hit)
+    if pq.size == 0:
+        return np.zeros((n_p, n_o))
+    n_s, n_t = smp.x.shape[1], tab.s.shape[1]
+    pi = np.repeat(pq, chunk)
+    oi = np.repeat(live_o[pl], chunk)
+    sj = (live_c[pl][:, None] * chunk + np.arange(chunk)).reshape(-1)
+    tj = ti[sj]
+    flat = (pi if smp.rows is None else smp.rows[pi]) * n_s + sj  # flat sample index (rows of the storage)
+    st = tab.s.reshape(-1, 6).take(oi * n_t + tj, axis=0)  # (K, 6)
+    dx = smp.x.reshape(-1).take(flat) - st[:, 0]
+    dy = smp.y.reshape(-1).take(flat) - st[:, 1]
+    cs, sn = st[:, 2], st[:, 3]
+    keep = np.flatnonzero((np.abs(dx * cs + dy * sn) <= tab.ra[oi]) & (np.abs(dy * cs - dx * sn) <= tab.rb[oi]))
+    if keep.size == 0:
+        return np.zeros((n_p, n_o))
+    pi, oi, tj, st = pi[keep], oi[keep], tj[keep], st.take(keep, axis=0)
+    p = smp.p.reshape(-1, 4).take(flat[keep], axis=0)
+    val = np.empty(keep.size, dtype=np.float32)
+    codes = tab.shape[oi]
+    present = np.unique(codes)
+    for code in present:
+        if present.size > 1:
+            sel = np.flatnonzero(codes == code)
+            o, q, r = oi[sel], st.take(sel, axis=0), p.take(sel, axis=0)
+        else:
+            o, q, r = oi, st, p
+        v = obstacle_severity(
+            int(code), r[:, 0], r[:, 1], r[:, 2], r[:, 3], offsets,
+            q[:, 0], q[:, 1], q[:, 2], q[:, 3], q[:, 4], q[:, 5], tab.a[o], tab.b[o], tab.d[o], tab.c[o], squared=True,
+        )
+        if present.size > 1:
+            val[sel] = v
+        else:
+            val = v
+    sums = np.bincount(pi * n_o + oi, weights=val * weights[tj], minlength=n_p * n_o)
+    return sums.reshape(n_p, n_o)
+
+
+class _Roller:
+    """Rolls batches of paths over stretches of control intervals and integrates J1 there.
+
+    One RK4 step of eqs. (7)–(11) per control interval (vectorised over the batch), cubic Hermite
+    states at the M quadrature samples of each interval, the trapezoidal rule of eq. (12).
+    """
+
+    def __init__(self, scenario: Scenario, obstacles: list[Obstacle], substeps: int,
+                 data: list[_ObstacleData] | None = None) -> None:
+        ego, hz = scenario.ego, scenario.horizon
+        self.n, self.m, self.dt = hz.steps, substeps, hz.dt
+        self.hs = hz.dt / substeps
+        fp = footprint_of(ego)
         self.offsets = tuple(float(o) for o in fp.offsets)
         # the pruning test is made at the middle of the footprint points, grown by their spread
         self.centre = 0.5 * (min(self.offsets) + max(self.offsets))
-        reach_fp = 0.5 * (max(self.offsets) - min(self.offsets))
-        self.items = []
-        for o in obstacles:
-            g = obstacle_geometry(o, fp)
-            c = scenario.severity_value(o)
-            ra = g.a * (1.0 + PRUNE_REACH * g.d) + reach_fp  # support box in the obstacle's frame
-            rb = g.b * (1.0 + PRUNE_REACH * g.d) + reach_fp
-            s = obstacle_samples(o, t)  # (T, 6)
-            # world-axis half extents of the rotated support box at each time
-            hx = np.abs(s[:, 2]) * ra + np.abs(s[:, 3]) * rb
-            hy = np.abs(s[:, 3]) * ra + np.abs(s[:, 2]) * rb
-            self.items.append((shape_code(o), g, c, ra, rb, s, hx, hy))
+        self.reach_fp = 0.5 * (max(self.offsets) - min(self.offsets))
+        self.t = np.linspace(0.0, hz.duration, self.n * substeps + 1)
+        if data is None:
+            data = [_obstacle_data(scenario, o, self.t, self.reach_fp) for o in obstacles]
+        self.table = _ObstacleTable(data, self.t.size)
+        self.par = (float(ego.wheelbase), float(ego.steering_lag))
+        self.x0 = initial_state(ego)  # eq. (14)
+        # eq. (12) by the trapezoidal rule over all N M + 1 samples (planner.problem), times the sample step
+        self.weights = trapezoid_weights(self.n * substeps + 1) * self.hs
+        th = np.arange(1, substeps + 1) / substeps  # sample positions inside an interval (its end included)
+        self.hermite = tuple(h[:, None] for h in (2 * th**3 - 3 * th**2 + 1, (th**3 - 2 * th**2 + th) * hz.dt,
+                                                  -2 * th**3 + 3 * th**2, (th**3 - th**2) * hz.dt))
+        self.start_terms = self.sums(_prepare(self.x0[None, None, :], self.centre, 1), np.array([0]), 1)[0]  # (O,)
+        self.j1_start = float(self.start_terms.sum())
 
-    def __call__(self, xs: np.ndarray, ti: np.ndarray, weights: np.ndarray, chunk: int = 1) -> np.ndarray:
-        """Quadrature sums ``sum_j weights_j sum_i cs_i^2(sample j)`` of P paths, shape (P,).
+    def sums(self, smp: _Samples, ti: np.ndarray, chunk: int, table: _ObstacleTable | None = None) -> np.ndarray:
+        """(P, O) terms of J1 per path and obstacle of ``table`` (default: all) at samples ``ti``."""
+        return _severity_sums(self.table if table is None else table, smp, ti, self.weights, chunk, self.offsets)
 
-        ``xs`` (P, S, >=4) states at the sample times of indices ``ti`` (S,), ``weights`` (S,) [s].
-        Pruning in two levels: each run of ``chunk`` consecutive samples of a path (S a multiple of
-        it) is boxed and tested against the obstacle's support box over those times; only the
-        samples of runs that pass are tested one by one, in the obstacle's frame.  The tests run in
-        single precision with a 1 cm margin, and so does the severity of the pairs that pass (positions
-        within 10 um, relative errors of 1e-6, far below the quadrature's); the sums are double.
+    def rollout(self, start: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Node states (Q, L + 1, 5) from ``start`` (Q, 5) under controls ``u`` (Q, L, 2), and the
+        quadrature samples inside the L intervals (Q, L M, 5), from cubic Hermite interpolation
+        with the model's derivatives at the nodes under each interval's control."""
+        q, n_l = u.shape[:2]
+        xs = np.empty((q, n_l + 1, NX))
+        fa = np.empty((q, n_l, NX))
+        xs[:, 0] = start
+        x = start.T
+        first: list[np.ndarray] = []
+
+        def f(z: np.ndarray, c: np.ndarray, p: tuple[float, float]) -> np.ndarray:
+            out = _rhs(z, c, p)
+            if not first:
+                first.append(out)  # RK4's first stage: the derivative at the node under this control
+            return out
+
+        for j in range(n_l):
+            first.clear()
+            x = rk4_step(f, x, u[:, j].T, self.par, self.dt)
+            xs[:, j + 1] = x.T
+            fa[:, j] = first[0].T
+        fb = _rhs(xs[:, 1:].transpose(2, 0, 1), u.transpose(2, 0, 1), self.par).transpose(1, 2, 0)
+        h00, h10, h01, h11 = self.hermite
+        a, b = xs[:, :-1, None, :4], xs[:, 1:, None, :4]
+        samples = h00 * a + h10 * fa[:, :, None, :4] + h01 * b + h11 * fb[:, :, None, :4]
+        return xs, samples.reshape(q, n_l * self.m, 4)
+
+    def advance(self, start: np.ndarray, u: np.ndarray, k0: int) -> tuple[np.ndarray, np.ndarray]:
+        """Paths from states ``start`` (Q, 5) under controls ``u`` (Q, L, 2) on intervals k0..k0+L-1.
+
+        Returns the states at the L + 1 interval boundaries (Q, L + 1, 5) and the J1 of eq. (12)
+        accumulated over those intervals (Q,) (the sample at the start is the previous stretch's).
         """
-        n_p, n_s = xs.shape[:2]
-        n_c = n_s // chunk
-        ch, sh = np.cos(xs[..., 2]), np.sin(xs[..., 2])
-        x = (xs[..., 0] + self.centre * ch).astype(np.float32)
-        y = (xs[..., 1] + self.centre * sh).astype(np.float32)
-        xs32 = xs[..., :4].astype(np.float32)
-        xr, yr = x.reshape(n_p, n_c, chunk), y.reshape(n_p, n_c, chunk)
-        bx_lo, bx_hi = xr.min(axis=2), xr.max(axis=2)  # (P, C) box of each run of each path
-        by_lo, by_hi = yr.min(axis=2), yr.max(axis=2)
-        gx_lo, gx_hi = bx_lo.min(axis=0), bx_hi.max(axis=0)  # (C,) box of all paths
-        gy_lo, gy_hi = by_lo.min(axis=0), by_hi.max(axis=0)
-        tc = ti.reshape(n_c, chunk)
-        rows: list[np.ndarray] = []
-        vals: list[np.ndarray] = []
-        for shape, g, c, ra, rb, s, hx, hy in self.items:
-            ox, oy = s[tc, 0], s[tc, 1]  # (C, chunk)
-            ox_lo, ox_hi = (ox - hx[tc]).min(axis=1), (ox + hx[tc]).max(axis=1)
-            oy_lo, oy_hi = (oy - hy[tc]).min(axis=1), (oy + hy[tc]).max(axis=1)
-            live = np.flatnonzero((gx_lo <= ox_hi) & (gx_hi >= ox_lo) & (gy_lo <= oy_hi) & (gy_hi >= oy_lo))
-            if live.size == 0:
-                continue
-            hit = ((bx_lo[:, live] <= ox_hi[live]) & (bx_hi[:, live] >= ox_lo[live])
-                   & (by_lo[:, live] <= oy_hi[live]) & (by_hi[:, live] >= oy_lo[live]))
-            pq, pc = np.nonzero(hit)
-            if pq.size == 0:
-                continue
-            pi = np.repeat(pq, chunk)
-            sj = (live[pc][:, None] * chunk + np.arange(chunk)).reshape(-1)
-            st = s[ti[sj]]
-            dx = x[pi, sj] - st[:, 0].astype(np.float32)
-            dy = y[pi, sj] - st[:, 1].astype(np.float32)
-            cs, sn = st[:, 2].astype(np.float32), st[:, 3].astype(np.float32)
-            keep = (np.abs(dx * cs + dy * sn) <= ra + 0.01) & (np.abs(dy * cs - dx * sn) <= rb + 0.01)
-            pi, sj = pi[keep], sj[keep]
-            if pi.size == 0:
-                continue
-            p = xs32[pi, sj]
-            q = st[keep].astype(np.float32)
-            val = obstacle_severity(
-                shape, p[:, 0], p[:, 1], p[:, 2], p[:, 3], self.offsets,
-                q[:, 0], q[:, 1], q[:, 2], q[:, 3], q[:, 4], q[:, 5], g.a, g.b, g.d, c, squared=True,
-            )
-            rows.append(pi)
-            vals.append(val * weights[sj])
-        if not rows:
-            return np.zeros(n_p)
-        return np.bincount(np.concatenate(rows), weights=np.concatenate(vals), minlength=n_p)
+        xs, samples = self.rollout(start, u)
+        ti = np.arange(k0 * self.m + 1, (k0 + u.shape[1]) * self.m + 1)
+        return xs, self.sums(_prepare(samples, self.centre, self.m), ti, self.m).sum(axis=1)
 
 
 # --------------------------------------------------------------------------- profiles
@@ -310,51 +475,6 @@ class _Evaluation:
     level_states: list[np.ndarray]  # per level: (n_nodes, seg + 1, 5) states at its interval boundaries
 
 
-class _Roller:
-    """Rolls batches of paths over stretches of control intervals and integrates J1 there.
-
-    One RK4 step of eqs. (7)–(11) per control interval (vectorised over the batch), cubic Hermite
-    states at the M quadrature samples of each interval, the trapezoidal rule of eq. (12).
-    """
-
-    def __init__(self, scenario: Scenario, obstacles: list[Obstacle], substeps: int) -> None:
-        ego, hz = scenario.ego, scenario.horizon
-        self.n, self.m, self.dt = hz.steps, substeps, hz.dt
-        self.hs = hz.dt / substeps
-        self.integrand = _Integrand(scenario, obstacles, np.linspace(0.0, hz.duration, self.n * substeps + 1))
-        self.par = (float(ego.wheelbase), float(ego.steering_lag))
-        self.x0 = initial_state(ego)  # eq. (14)
-        # eq. (12) by the trapezoidal rule over all N M + 1 samples (planner.problem), times the sample step
-        self.weights = trapezoid_weights(self.n * substeps + 1) * self.hs
-        th = np.arange(1, substeps + 1) / substeps  # sample positions inside an interval (its end included)
-        self.hermite = (2 * th**3 - 3 * th**2 + 1, th**3 - 2 * th**2 + th, -2 * th**3 + 3 * th**2, th**3 - th**2)
-        self.j1_start = float(self.integrand(self.x0[None, None, :], np.array([0]), self.weights[:1])[0])
-
-    def advance(self, start: np.ndarray, u: np.ndarray, k0: int) -> tuple[np.ndarray, np.ndarray]:
-        """Paths from states ``start`` (Q, 5) under controls ``u`` (Q, L, 2) on intervals k0..k0+L-1.
-
-        Returns the states at the L + 1 interval boundaries (Q, L + 1, 5) and the J1 of eq. (12)
-        accumulated over those intervals (Q,) (the sample at the start is the previous stretch's).
-        """
-        q, n_l = u.shape[:2]
-        dt, m = self.dt, self.m
-        xs = np.empty((q, n_l + 1, NX))
-        xs[:, 0] = start
-        x = start.T
-        for j in range(n_l):
-            x = rk4_step(_rhs, x, u[:, j].T, self.par, dt)
-            xs[:, j + 1] = x.T
-        # cubic Hermite between the nodes of each interval, with the derivatives under its control
-        ut = u.transpose(2, 0, 1)
-        fa = _rhs(xs[:, :-1].transpose(2, 0, 1), ut, self.par).transpose(1, 2, 0)[:, :, None, :4]
-        fb = _rhs(xs[:, 1:].transpose(2, 0, 1), ut, self.par).transpose(1, 2, 0)[:, :, None, :4]
-        a, b = xs[:, :-1, None, :4], xs[:, 1:, None, :4]
-        h00, h10, h01, h11 = (h[:, None] for h in self.hermite)
-        samples = (h00 * a + h10 * dt * fa + h01 * b + h11 * dt * fb).reshape(q, n_l * m, 4)
-        ti = np.arange(k0 * m + 1, (k0 + n_l) * m + 1)
-        return xs, self.integrand(samples, ti, self.weights[ti], chunk=m)
-
-
 def evaluate_profiles(
     scenario: Scenario, controls: np.ndarray, substeps: int, obstacles: list[Obstacle], bounds: np.ndarray,
     roller: _Roller | None = None,
@@ -383,6 +503,217 @@ def evaluate_profiles(
     return _Evaluation(j1_nodes[parent], node_of, level_states)
 
 
+# --------------------------------------------------------------------------- reuse between calls
+
+
+class _Table:
+    """Partial paths kept between calls: their node states, prepared samples and per-obstacle terms.
+
+    Rows are appended (capacity doubling) and found by an int64 code (:meth:`find`); ``terms``
+    (rows, slots) holds each path's term of J1 over its samples for the obstacle of each slot
+    (``slots``: obstacle key -> column), NaN where not computed yet.
+    """
+
+    def __init__(self) -> None:
+        self.size = 0
+        self.codes = np.empty(0, dtype=np.int64)
+        self.xs = np.empty((0, 0, NX))
+        self.sx = np.empty((0, 0), dtype=np.float32)
+        self.sy = np.empty((0, 0), dtype=np.float32)
+        self.sp = np.empty((0, 0, 4), dtype=np.float32)
+        self.sb = np.empty((0, 4, 0), dtype=np.float32)
+        self.terms = np.empty((0, 0))
+        self.slots: dict[ObstacleKey, int] = {}
+        self._sorted = np.empty(0, dtype=np.int64)
+        self._perm = np.empty(0, dtype=np.int64)
+
+    def find(self, codes: np.ndarray) -> np.ndarray:
+        """Row of each code, -1 where absent."""
+        if self.size == 0:
+            return np.full(codes.shape, -1, dtype=np.int64)
+        pos = np.minimum(np.searchsorted(self._sorted, codes), self.size - 1)
+        return np.where(self._sorted[pos] == codes, self._perm[pos], -1)
+
+    def append(self, codes: np.ndarray, xs: np.ndarray, smp: _Samples) -> np.ndarray:
+        """Rows of the new paths ``codes`` (not in the table yet)."""
+        n_new = codes.size
+        if self.size == 0:
+            self.xs = np.empty((0, *xs.shape[1:]))
+            self.sx = np.empty((0, smp.x.shape[1]), dtype=np.float32)
+            self.sy, self.sp = self.sx.copy(), np.empty((0, *smp.p.shape[1:]), dtype=np.float32)
+            self.sb = np.empty((0, *smp.box.shape[1:]), dtype=np.float32)
+        if self.size + n_new > self.codes.size:
+            cap = max(2 * self.codes.size, self.size + n_new, 256)
+            self.codes = self._grown(self.codes, cap)
+            self.xs, self.sx, self.sy, self.sp, self.sb = (self._grown(a, cap) for a in
+                                                           (self.xs, self.sx, self.sy, self.sp, self.sb))
+            self.terms = self._grown(self.terms, cap, np.nan)
+        rows = np.arange(self.size, self.size + n_new)
+        self.codes[rows], self.xs[rows], self.sx[rows], self.sy[rows], self.sp[rows], self.sb[rows] = (
+            codes, xs, smp.x, smp.y, smp.p, smp.box)
+        self.terms[rows] = np.nan
+        self.size += n_new
+        self.recode(self.codes[: self.size])
+        return rows
+
+    def _grown(self, a: np.ndarray, cap: int, fill: float | None = None) -> np.ndarray:
+        out = np.empty((cap, *a.shape[1:]), dtype=a.dtype) if fill is None else np.full((cap, *a.shape[1:]), fill)
+        out[: self.size] = a[: self.size]
+        return out
+
+    def recode(self, codes: np.ndarray) -> None:
+        """The codes of the rows (same order)."""
+        self.codes[: codes.size] = codes
+        self._perm = np.argsort(codes, kind="stable")
+        self._sorted = codes[self._perm]
+
+    def samples(self, rows: np.ndarray) -> _Samples:
+        return _Samples(self.sx, self.sy, self.sp, self.sb[rows], rows)
+
+    def columns(self, keys: list[ObstacleKey]) -> np.ndarray:
+        """The term columns of the obstacles ``keys`` (new ones get a free or a new column)."""
+        free = sorted(set(range(self.terms.shape[1])) - set(self.slots.values()))
+        for k in keys:
+            if k not in self.slots:
+                if not free:
+                    grow = max(self.terms.shape[1], 8)
+                    free = list(range(self.terms.shape[1], self.terms.shape[1] + grow))
+                    self.terms = np.concatenate([self.terms, np.full((self.terms.shape[0], grow), np.nan)], axis=1)
+                slot = free.pop(0)
+                self.terms[:, slot] = np.nan
+                self.slots[k] = slot
+        return np.array([self.slots[k] for k in keys], dtype=np.int64)
+
+    def keep_only(self, keys: set[ObstacleKey], rows: np.ndarray | None) -> None:
+        """Forget the terms of obstacles not in ``keys`` and, if ``rows`` is given, every other row."""
+        self.slots = {k: v for k, v in self.slots.items() if k in keys}
+        if rows is None:
+            return
+        rows = np.unique(rows)
+        self.codes = self.codes[rows]
+        self.xs, self.sx, self.sy, self.sp, self.sb = (a[rows] for a in (self.xs, self.sx, self.sy, self.sp, self.sb))
+        self.terms = self.terms[rows]
+        self.size = rows.size
+        self.recode(self.codes)
+
+
+class StageCache:
+    """What :func:`global_stage` may reuse from its earlier calls: pass one object to every call.
+
+    The stage's work splits into what depends on the ego, the horizon and the options only (the
+    profiles, their roll-outs and quadrature samples, the manoeuvre seeds) and the terms of J1,
+    which decompose over the obstacles (eq. 12 sums ``cs_i^2`` over i).  The cache keeps, for the
+    ego, horizon, options and sample count M of the latest call, every partial path of the dynamic
+    programming (by its sequence of choices) and every other profile evaluated (by its controls),
+    with their samples and their term of J1 per obstacle (by :func:`obstacle_key`), and the
+    obstacles' poses at the samples.  A call with the same ego then rolls out only paths it has
+    not seen and evaluates only the terms of obstacles that changed: a re-plan after one obstacle
+    moved re-evaluates that obstacle's term on the cached samples, and the search's decisions
+    (which it redoes in full, from the same numbers) come out as in a cold call.
+
+    Bounded: terms are kept only for the obstacles of the latest call; a table that has grown past
+    ``max_rows`` keeps only the rows the latest call used.  A new ego, horizon, option set or M
+    clears it.  Thread-safe: a call that finds the cache in use by another runs without it.
+    """
+
+    def __init__(self, max_rows: int = 40000) -> None:
+        self.max_rows = max_rows
+        self._lock = threading.Lock()
+        self.clear()
+
+    def clear(self) -> None:
+        """Forget everything (the next call is cold)."""
+        self._key: object = None
+        self.levels: list[_Table] = []
+        self.profiles = _Table()
+        self.profile_codes: dict[bytes, int] = {}
+        self.seeds: dict[tuple[float, float], tuple[np.ndarray, np.ndarray]] = {}
+        self.obstacles: dict[ObstacleKey, _ObstacleData] = {}
+
+    def _enter(self, key: object, n_levels: int) -> None:
+        if key != self._key:
+            self.clear()
+            self._key = key
+        if len(self.levels) != n_levels:
+            self.levels = [_Table() for _ in range(n_levels)]
+
+    def _leave(self, keys: set[ObstacleKey], used: list[np.ndarray], used_profiles: list[np.ndarray]) -> None:
+        big = sum(t.size for t in self.levels) > self.max_rows
+        for t, rows in zip(self.levels, used, strict=False):
+            t.keep_only(keys, rows if big else None)
+        if self.profiles.size > self.max_rows // 8 and used_profiles:
+            keep = np.unique(np.concatenate(used_profiles))
+            remap = np.full(self.profiles.size, -1, dtype=np.int64)
+            remap[keep] = np.arange(keep.size)
+            self.profiles.keep_only(keys, keep)
+            self.profiles.recode(np.arange(keep.size, dtype=np.int64))  # profile rows are numbered
+            self.profile_codes = {b: int(remap[r]) for b, r in self.profile_codes.items() if remap[r] >= 0}
+        else:
+            self.profiles.keep_only(keys, None)
+        self.obstacles = {k: v for k, v in self.obstacles.items() if k in keys}
+
+
+@dataclass
+class _Context:
+    """One call of :func:`global_stage`: the roller, the obstacles' keys, and the cache if any."""
+
+    roller: _Roller
+    keys: list[ObstacleKey]
+    cache: StageCache | None
+    used: list[np.ndarray] = field(default_factory=list)
+    used_profiles: list[np.ndarray] = field(default_factory=list)
+
+    def terms(self, table: _Table, rows: np.ndarray, ti: np.ndarray, chunk: int) -> np.ndarray:
+        """(len(rows), O) terms of J1 of the paths ``rows`` of ``table`` over the samples ``ti``.
+
+        The terms the table holds are taken; the missing ones (paths new to the table, obstacles
+        new or moved) are evaluated on the stored samples and stored.
+        """
+        roller = self.roller
+        if not self.keys:
+            return np.empty((rows.size, 0))
+        cols = table.columns(self.keys)
+        held: np.ndarray = np.ascontiguousarray(table.terms[rows][:, cols])  # C order: sums as in a call without cache
+        miss = np.isnan(held)
+        if miss.any():
+            which_o = np.flatnonzero(miss.any(axis=0))
+            which = np.flatnonzero(miss.any(axis=1))
+            sub = roller.table if which_o.size == roller.table.n else roller.table.subset(which_o)
+            vals = roller.sums(table.samples(rows[which]), ti, chunk, sub)
+            held[np.ix_(which, which_o)] = vals
+            table.terms[np.ix_(rows[which], cols[which_o])] = vals
+        return held
+
+
+def _evaluate(ctx: _Context, controls: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """J1 (P,) of eq. (12) and node states (P, N + 1, 5) of whole profiles ``controls`` (P, N, 2).
+
+    With a cache, profiles evaluated before (equal controls) are not rolled out again, and only
+    the terms of obstacles new since then are evaluated.
+    """
+    roller, cache = ctx.roller, ctx.cache
+    n_p, n = controls.shape[:2]
+    ti = np.arange(1, n * roller.m + 1)
+    if cache is None:
+        xs, samples = roller.rollout(np.repeat(roller.x0[None], n_p, axis=0), controls)
+        return roller.j1_start + roller.sums(_prepare(samples, roller.centre, roller.m), ti, roller.m).sum(axis=1), xs
+    table, codes = cache.profiles, cache.profile_codes
+    blobs = [np.ascontiguousarray(c + 0.0).tobytes() for c in controls]  # -0.0 -> 0.0
+    first: dict[bytes, int] = {}
+    for i, blob in enumerate(blobs):
+        if blob not in codes:
+            first.setdefault(blob, i)
+    if first:
+        idx = np.array(list(first.values()))
+        xs, samples = roller.rollout(np.repeat(roller.x0[None], idx.size, axis=0), controls[idx])
+        rows = table.append(np.arange(table.size, table.size + idx.size, dtype=np.int64), xs,
+                            _prepare(samples, roller.centre, roller.m))
+        codes.update(zip(first, (int(r) for r in rows), strict=True))
+    rows = np.array([codes[b] for b in blobs], dtype=np.int64)
+    ctx.used_profiles.append(rows)
+    return roller.j1_start + ctx.terms(table, rows, ti, roller.m).sum(axis=1), table.xs[rows]
+
+
 @dataclass(frozen=True)
 class _Leaves:
     controls: np.ndarray  # (B, N, 2)
@@ -390,24 +721,51 @@ class _Leaves:
     j1: np.ndarray  # (B,)
     sources: list[str]
     nodes: int
+    reused: int = 0
 
 
-def _truncate(cells: np.ndarray, j1: np.ndarray, width: int, rng: np.random.Generator) -> np.ndarray:
+def _mix(codes: np.ndarray) -> np.ndarray:
+    """A pseudo-random uint64 of each int64 path code (splitmix64's finaliser): a fixed, uniform draw."""
+    z = codes.astype(np.uint64) + np.uint64(0x9E3779B97F4A7C15)
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
+
+
+def _truncate(cells: np.ndarray, j1: np.ndarray, draw: np.ndarray, width: int) -> np.ndarray:
     """At most ``width`` of ``cells``: the better half by J1 so far, the rest drawn evenly from the others.
 
     Many paths have J1 = 0 so far; ranking those by J1 alone would keep an arbitrary subset of them,
-    the draw keeps the survivors spread over the reachable states.
+    the draw keeps the survivors spread over the reachable states.  ``draw`` (uint64 per path) is
+    each path's fixed random number (:func:`_mix` of its code): it breaks ties of J1 and makes the
+    draw, so which paths survive depends only on the paths and their J1, not on their order (a
+    re-plan where few J1 changed keeps almost the same paths, and finds them in the cache).
     """
     if cells.size <= width:
         return cells
-    order = cells[np.argsort(j1[cells], kind="stable")]
+    order = cells[np.lexsort((draw[cells], j1[cells]))]
     half = width // 2
     rest = order[half:]
-    pick = rng.choice(rest.size, size=width - half, replace=False)
-    return np.concatenate([order[:half], rest[np.sort(pick)]])
+    pick = rest[np.argsort(draw[rest], kind="stable")[: width - half]]
+    return np.concatenate([order[:half], np.sort(pick)])
 
 
-def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions) -> _Leaves:
+def _families(scenario: Scenario, options: GlobalStageOptions) -> list[tuple[float, np.ndarray, np.ndarray]]:
+    """The acceleration families of :func:`beam_search`: (acceleration, its profile (N,), steering values (V,))."""
+    ego = scenario.ego
+    fams: list[tuple[float, np.ndarray, np.ndarray]] = []
+    accels = [a * f for a in ego.accel_limits for f in options.accel_fractions] + [0.0]
+    accels = [a for a in accels if a == 0.0 or abs(a) > 1e-9]
+    for a in dict.fromkeys(accels):
+        acc = _accel_profile(scenario, a)
+        lo, hi = _steering_cap(scenario, np.array([_speeds(scenario, acc).max()]))
+        frac = np.linspace(-1.0, 1.0, options.beam_levels) if options.beam_levels > 1 else np.zeros(1)
+        fams.append((a, acc, np.where(frac < 0, -frac * lo[0], frac * hi[0]) + 0.0))
+    return fams
+
+
+def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions,
+                ctx: _Context | None = None) -> _Leaves:
     """Dynamic programming over the steering grid: the stage's main profile family.
 
     The horizon is cut into ``beam_segments`` stretches; on each, every kept path branches into
@@ -419,38 +777,52 @@ def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions
     ``beam_width`` cells per family survive (least J1 first).  The grid thus covers
     ``beam_levels ** beam_segments`` profiles per family with the work of ``beam_width * beam_levels``
     per stretch; the last stretch's children are all complete profiles.
+
+    A partial path is named by its code (family, then one base-``beam_levels`` digit per stretch);
+    with a cache in ``ctx`` (:class:`StageCache`), a path rolled out by an earlier call is taken
+    from it with its terms of J1, and only missing terms are evaluated.
     """
     ego, hz = scenario.ego, scenario.horizon
     n = hz.steps
     bounds = segment_bounds(n, options.beam_segments)
-    fams: list[tuple[float, np.ndarray, np.ndarray]] = []
-    accels = [a * f for a in ego.accel_limits for f in options.accel_fractions] + [0.0]
-    accels = [a for a in accels if a == 0.0 or abs(a) > 1e-9]
-    for a in dict.fromkeys(accels):
-        acc = _accel_profile(scenario, a)
-        lo, hi = _steering_cap(scenario, np.array([_speeds(scenario, acc).max()]))
-        frac = np.linspace(-1.0, 1.0, options.beam_levels) if options.beam_levels > 1 else np.zeros(1)
-        fams.append((a, acc, np.where(frac < 0, -frac * lo[0], frac * hi[0]) + 0.0))
+    fams = _families(scenario, options)
     n_f, n_v = len(fams), options.beam_levels
     acc_table = np.stack([f[1] for f in fams])  # (F, N)
     val_table = np.stack([f[2] for f in fams])  # (F, V)
     left = np.array([-math.sin(ego.heading), math.cos(ego.heading)])
     p0 = np.asarray(ego.position, dtype=float)
-    rng = np.random.default_rng(0)  # deterministic: the same scenario gives the same profiles
     fam = np.arange(n_f)
+    code = np.arange(n_f, dtype=np.int64)
     start = np.repeat(roller.x0[None, :], n_f, axis=0)
     j1 = np.full(n_f, roller.j1_start)
     history: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # per stretch: parent, value index, states
-    nodes = 0
+    nodes = reused = 0
+    tables = ctx.cache.levels if ctx is not None and ctx.cache is not None else None
+    m = roller.m
     for s_i, (k0, k1) in enumerate(zip(bounds[:-1], bounds[1:], strict=True)):
         q = fam.size
         par = np.repeat(np.arange(q), n_v)
         vi = np.tile(np.arange(n_v), q)
         cf = fam[par]
+        child = code[par] * n_v + vi
         u = np.empty((q * n_v, k1 - k0, NU))
         u[..., 0] = acc_table[cf, k0:k1]
         u[..., 1] = val_table[cf, vi][:, None]
-        xs, dj1 = roller.advance(start[par], u, int(k0))
+        ti = np.arange(int(k0) * m + 1, int(k1) * m + 1)
+        if tables is None or ctx is None:
+            xs, samples = roller.rollout(start[par], u)
+            dj1 = roller.sums(_prepare(samples, roller.centre, roller.m), ti, m).sum(axis=1)
+        else:
+            table = tables[s_i]
+            rows = table.find(child)
+            new = rows < 0
+            reused += int(q * n_v - np.count_nonzero(new))
+            if new.any():
+                xs_new, samples = roller.rollout(start[par[new]], u[new])
+                rows[new] = table.append(child[new], xs_new, _prepare(samples, roller.centre, roller.m))
+            xs = table.xs[rows]
+            dj1 = ctx.terms(table, rows, ti, m).sum(axis=1)
+            ctx.used.append(rows)
         cj1 = j1[par] + dj1
         nodes += q * n_v
         keep = np.arange(q * n_v)
@@ -460,17 +832,18 @@ def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions
             hdg = np.round((end[:, 2] - ego.heading) / options.bin_heading)
             st = np.round(end[:, 4] / options.bin_steering)
             cell = np.stack([cf, lat, hdg, st], axis=1)
-            order = np.lexsort((cj1, *cell.T[::-1]))
+            draw = _mix(child)  # deterministic: the same scenario gives the same profiles
+            order = np.lexsort((draw, cj1, *cell.T[::-1]))
             cs = cell[order]
             first = np.ones(order.size, dtype=bool)
             first[1:] = np.any(cs[1:] != cs[:-1], axis=1)
             keep = order[first]
             kept = []
             for f in range(n_f):  # at most beam_width cells per family
-                kept.append(_truncate(keep[cf[keep] == f], cj1, options.beam_width, rng))
+                kept.append(_truncate(keep[cf[keep] == f], cj1, draw, options.beam_width))
             keep = np.concatenate(kept)
         history.append((par[keep], vi[keep], xs[keep]))
-        fam, start, j1 = cf[keep], xs[keep, -1], cj1[keep]
+        fam, code, start, j1 = cf[keep], child[keep], xs[keep, -1], cj1[keep]
     # backtrack the leaves
     b = fam.size
     states = np.empty((b, n + 1, NX))
@@ -483,7 +856,7 @@ def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions
         idx = par_k[idx]
     controls[..., 0] = acc_table[fam]
     sources = [f"beam a={fams[f][0]:+g}" for f in fam]
-    return _Leaves(controls, states, j1, sources, nodes)
+    return _Leaves(controls, states, j1, sources, nodes, reused)
 
 
 def _variants(scenario: Scenario, u: np.ndarray, rng: np.random.Generator, count: int) -> np.ndarray:
@@ -511,7 +884,7 @@ def _variants(scenario: Scenario, u: np.ndarray, rng: np.random.Generator, count
 
 
 def polish(
-    scenario: Scenario, controls: np.ndarray, j1: np.ndarray, roller: _Roller, obstacles: list[Obstacle],
+    scenario: Scenario, controls: np.ndarray, j1: np.ndarray, states: np.ndarray, ctx: _Context,
     options: GlobalStageOptions,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """A few rounds of pattern search around the profiles ``controls`` (K, N, 2) of J1 ``j1`` (K,).
@@ -522,56 +895,95 @@ def polish(
     Returns the improved controls, their states (K, N + 1, 5), J1 and the profiles evaluated.
     """
     rng = np.random.default_rng(1)
-    hz = scenario.horizon
-    x0 = initial_state(scenario.ego)
-    cur, cur_j1 = controls.copy(), j1.copy()
+    cur, cur_j1, cur_x = controls.copy(), j1.copy(), states.copy()
     evaluated = 0
-    bounds = segment_bounds(hz.steps, options.segments)
     for _ in range(options.polish_rounds):
         cand = np.concatenate([_variants(scenario, u, rng, options.polish_random) for u in cur])
         per = cand.shape[0] // cur.shape[0]
         cand = _feasible(scenario, cand)
-        ev = evaluate_profiles(scenario, cand, roller.m, obstacles, bounds, roller)
+        cj, cx = _evaluate(ctx, cand)
         evaluated += cand.shape[0]
-        best = ev.j1.reshape(cur.shape[0], per).argmin(axis=1)
+        best = cj.reshape(cur.shape[0], per).argmin(axis=1)
         for k, b in enumerate(best):
-            if ev.j1[k * per + b] < cur_j1[k]:
-                cur[k], cur_j1[k] = cand[k * per + b], ev.j1[k * per + b]
-    ev = evaluate_profiles(scenario, cur, roller.m, obstacles, bounds, roller)
-    return cur, _states_of(ev, x0, np.arange(cur.shape[0])), ev.j1, evaluated
+            if cj[k * per + b] < cur_j1[k]:
+                cur[k], cur_j1[k], cur_x[k] = cand[k * per + b], cj[k * per + b], cx[k * per + b]
+    return cur, cur_x, cur_j1, evaluated
 
 
-def _states_of(ev: _Evaluation, x0: np.ndarray, idx: np.ndarray) -> np.ndarray:
-    """(len(idx), N + 1, 5) node states of the profiles ``idx`` from the prefix tree."""
-    parts = [np.broadcast_to(x0, (idx.size, 1, NX))]
-    for nodes, xs in zip(ev.node_of, ev.level_states, strict=True):
-        parts.append(xs[nodes[idx], 1:])
-    return np.concatenate(parts, axis=1)
+def _near_any(kept: list[np.ndarray], path: np.ndarray, tol: float) -> bool:
+    """Whether ``path`` (N + 1, 5) stays within ``tol`` [m] of one of the ``kept`` paths."""
+    if not kept:
+        return False
+    k = np.stack(kept)
+    d = np.hypot(k[:, :, 0] - path[:, 0], k[:, :, 1] - path[:, 1]).max(axis=1)
+    return bool(np.any(d < tol))
 
 
-def _same_path(a: np.ndarray, b: np.ndarray, tol: float = 0.25) -> bool:
-    """Whether two (N + 1, 5) node-state paths stay within ``tol`` [m] of each other."""
-    return bool(np.max(np.hypot(a[:, 0] - b[:, 0], a[:, 1] - b[:, 1])) < tol)
+def _seeds(scenario: Scenario, obstacles: list[Obstacle], cache: StageCache | None) -> list[Seed]:
+    """The manoeuvre seeds of :func:`planner.seeds.make_seeds` (the same list, tested); with a
+    cache, each seed's tracking run (:func:`planner.seeds.track_offset`, which depends on the ego,
+    the horizon, its lateral offset and its acceleration only) is made once."""
+    if cache is None:
+        return make_seeds(scenario, obstacles)
+
+    def run(name: str, offset: float, accel: float) -> Seed:
+        key = (float(offset), float(accel))
+        got = cache.seeds.get(key)
+        if got is None:
+            got = cache.seeds[key] = track_offset(scenario, offset, accel=accel)
+        return Seed(name, *got)
+
+    seeds = [run(name, off, 0.0) for name, off in seed_offsets(scenario, obstacles)[: MAX_SEEDS - 1]]
+    return [*seeds, run("brake", 0.0, scenario.ego.accel_limits[0])]
 
 
-def global_stage(scenario: Scenario, options: GlobalStageOptions | None = None) -> GlobalStageResult:
+def global_stage(scenario: Scenario, options: GlobalStageOptions | None = None,
+                 cache: StageCache | None = None) -> GlobalStageResult:
     """Evaluate the structured profile set of ``scenario`` and keep the best few of each class.
 
     Uses the scenario's horizon (N intervals of ``dt``); returns controls (N, 2) per profile.
-    See the module docstring for the families, the quadrature and the pruning.
+    See the module docstring for the families, the quadrature and the pruning.  ``cache``: a
+    :class:`StageCache` shared by successive calls (e.g. the re-plans of a drag); the result is
+    the one a call without it gives, only faster when the ego, the horizon and the options are
+    those of the previous call.
     """
     options = options or GlobalStageOptions()
     t_start = time.perf_counter()
+    if cache is not None and not cache._lock.acquire(blocking=False):
+        cache = None  # another call is using it: run without
+    try:
+        return _global_stage(scenario, options, cache, t_start)
+    finally:
+        if cache is not None:
+            cache._lock.release()
+
+
+def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageCache | None,
+                  t_start: float) -> GlobalStageResult:
     ego, hz = scenario.ego, scenario.horizon
     fp = footprint_of(ego)
     obstacles = relevant_obstacles(scenario, fp)
     m = quadrature_substeps(scenario, obstacles, options)
-    roller = _Roller(scenario, obstacles, m)
-    leaves = beam_search(scenario, roller, options)
+    keys = [obstacle_key(scenario, o) for o in obstacles]
+    data: list[_ObstacleData] | None = None
+    if cache is not None:
+        key = (ego.model_dump_json(), hz.model_dump_json(), dataclasses.replace(options, extra_profiles=None), m)
+        cache._enter(key, segment_bounds(hz.steps, options.beam_segments).size - 1)
+        t = np.linspace(0.0, hz.duration, hz.steps * m + 1)
+        reach_fp = 0.5 * (max(fp.offsets) - min(fp.offsets))
+        data = []
+        for o, k in zip(obstacles, keys, strict=True):
+            got = cache.obstacles.get(k)
+            if got is None:
+                got = cache.obstacles[k] = _obstacle_data(scenario, o, t, reach_fp)
+            data.append(got)
+    roller = _Roller(scenario, obstacles, m, data)
+    ctx = _Context(roller, keys, cache)
+    leaves = beam_search(scenario, roller, options, ctx)
     extra: list[np.ndarray] = []
     sources: list[str] = []
     if options.seeds:
-        for sd in make_seeds(scenario, obstacles):
+        for sd in _seeds(scenario, obstacles, cache):
             extra.append(sd.controls)
             sources.append(f"seed {sd.name}")
     if options.extra_profiles is not None:
@@ -581,12 +993,12 @@ def global_stage(scenario: Scenario, options: GlobalStageOptions | None = None) 
     controls, j1, all_states = leaves.controls, leaves.j1, leaves.states
     if extra:
         ctrl_x = _feasible(scenario, np.stack(extra))
-        ev = evaluate_profiles(scenario, ctrl_x, m, obstacles, segment_bounds(hz.steps, options.segments), roller)
-        states_x = _states_of(ev, roller.x0, np.arange(ctrl_x.shape[0]))
+        j1_x, states_x = _evaluate(ctx, ctrl_x)
         controls = np.concatenate([controls, ctrl_x])
-        j1 = np.concatenate([j1, ev.j1])
+        j1 = np.concatenate([j1, j1_x])
         all_states = np.concatenate([all_states, states_x])
     sources = leaves.sources + sources
+    evaluated_extra = 0
     if options.polish_rounds > 0 and options.polish_profiles > 0:
         # the best distinct profiles, polished, join the pool (their originals stay)
         order = np.argsort(j1, kind="stable")
@@ -594,16 +1006,15 @@ def global_stage(scenario: Scenario, options: GlobalStageOptions | None = None) 
         for i in order:
             if len(chosen) >= options.polish_profiles:
                 break
-            if all(not _same_path(all_states[i], all_states[c], options.min_separation) for c in chosen):
+            if not _near_any([all_states[c] for c in chosen], all_states[i], options.min_separation):
                 chosen.append(int(i))
-        pc, ps, pj, n_polish = polish(scenario, controls[chosen], j1[chosen], roller, obstacles, options)
+        pc, ps, pj, evaluated_extra = polish(scenario, controls[chosen], j1[chosen], all_states[chosen], ctx, options)
         controls = np.concatenate([controls, pc])
         all_states = np.concatenate([all_states, ps])
         j1 = np.concatenate([j1, pj])
         sources += [f"polished {sources[c]}" for c in chosen]
-        evaluated_extra = n_polish
-    else:
-        evaluated_extra = 0
+    if cache is not None:
+        cache._leave(set(keys), ctx.used, ctx.used_profiles)
     n_p = controls.shape[0]
     top = min(options.classify_top, n_p)
     idx = np.argpartition(j1, top - 1)[:top] if top < n_p else np.arange(n_p)
@@ -611,18 +1022,20 @@ def global_stage(scenario: Scenario, options: GlobalStageOptions | None = None) 
     states = all_states[idx]
     t_nodes = np.arange(hz.steps + 1) * hz.dt
     codes = class_codes(scenario, t_nodes, states, obstacles)
-    keys = codes.keys()
+    class_keys = codes.keys()
     kept: list[Profile] = []
+    kept_states: list[np.ndarray] = []
     per_class: dict[int, int] = {}
     for r, p in enumerate(idx):
-        c = int(keys[r])
+        c = int(class_keys[r])
         if c not in per_class and len(per_class) >= options.max_classes:
             continue
         if per_class.get(c, 0) >= options.keep_per_class:
             continue
-        if any(_same_path(k.states, states[r], options.min_separation) for k in kept):
+        if _near_any(kept_states, states[r], options.min_separation):
             continue  # another profile kept already follows (almost) the same path
         per_class[c] = per_class.get(c, 0) + 1
+        kept_states.append(states[r])
         kept.append(Profile(controls[p].copy(), states[r].copy(), float(j1[p]), codes.manoeuvre(r), sources[p]))
-    return GlobalStageResult(kept, n_p + evaluated_extra, time.perf_counter() - t_start, m, int(np.unique(keys).size),
-                             leaves.nodes)
+    return GlobalStageResult(kept, n_p + evaluated_extra, time.perf_counter() - t_start, m,
+                             int(np.unique(class_keys).size), leaves.nodes, leaves.reused)
