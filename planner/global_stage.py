@@ -253,8 +253,17 @@ def _prepare(xs: np.ndarray, centre: float, chunk: int) -> _Samples:
         y = (xs[..., 1] + centre * np.sin(xs[..., 2])).astype(np.float32)
     n_p, n_s = x.shape
     xr, yr = x.reshape(n_p, n_s // chunk, chunk), y.reshape(n_p, n_s // chunk, chunk)
-    box = np.stack([xr.min(axis=2), xr.max(axis=2), yr.min(axis=2), yr.max(axis=2)], axis=1)
+    box = np.stack([_runs(np.minimum, xr), _runs(np.maximum, xr), _runs(np.minimum, yr), _runs(np.maximum, yr)], axis=1)
     return _Samples(x, y, np.ascontiguousarray(xs[..., :4], dtype=np.float32), box)
+
+
+def _runs(op: np.ufunc, a: np.ndarray) -> np.ndarray:
+    """``op`` (np.minimum or np.maximum) reduced over the short last axis of ``a``, one slice at a time
+    (numpy's reduction along a short contiguous axis is tens of times slower)."""
+    out = a[..., 0].copy()
+    for j in range(1, a.shape[-1]):
+        op(out, a[..., j], out=out)
+    return out
 
 
 def _severity_sums(
@@ -278,10 +287,10 @@ def _severity_sums(
     if n_o == 0 or n_p == 0:
         return np.zeros((n_p, n_o))
     bx_lo, bx_hi, by_lo, by_hi = (smp.box[:, i] for i in range(4))  # (P, C) box of each run of each path
-    ox_lo = tab.lo_x[:, ti].reshape(n_o, n_c, chunk).min(axis=2)  # (O, C) support box over each run
-    ox_hi = tab.hi_x[:, ti].reshape(n_o, n_c, chunk).max(axis=2)
-    oy_lo = tab.lo_y[:, ti].reshape(n_o, n_c, chunk).min(axis=2)
-    oy_hi = tab.hi_y[:, ti].reshape(n_o, n_c, chunk).max(axis=2)
+    ox_lo = _runs(np.minimum, tab.lo_x[:, ti].reshape(n_o, n_c, chunk))  # (O, C) support box over each run
+    ox_hi = _runs(np.maximum, tab.hi_x[:, ti].reshape(n_o, n_c, chunk))
+    oy_lo = _runs(np.minimum, tab.lo_y[:, ti].reshape(n_o, n_c, chunk))
+    oy_hi = _runs(np.maximum, tab.hi_y[:, ti].reshape(n_o, n_c, chunk))
     live_o, live_c = np.nonzero((bx_lo.min(axis=0) <= ox_hi) & (bx_hi.max(axis=0) >= ox_lo)
                                 & (by_lo.min(axis=0) <= oy_hi) & (by_hi.max(axis=0) >= oy_lo))
     if live_o.size == 0:
@@ -353,8 +362,9 @@ class _Roller:
         # eq. (12) by the trapezoidal rule over all N M + 1 samples (planner.problem), times the sample step
         self.weights = trapezoid_weights(self.n * substeps + 1) * self.hs
         th = np.arange(1, substeps + 1) / substeps  # sample positions inside an interval (its end included)
-        self.hermite = tuple(h[:, None] for h in (2 * th**3 - 3 * th**2 + 1, (th**3 - 2 * th**2 + th) * hz.dt,
-                                                  -2 * th**3 + 3 * th**2, (th**3 - th**2) * hz.dt))
+        # cubic Hermite basis (m, 4) for (start, dt * start slope, end, dt * end slope)
+        self.hermite = np.stack([2 * th**3 - 3 * th**2 + 1, (th**3 - 2 * th**2 + th) * hz.dt,
+                                 -2 * th**3 + 3 * th**2, (th**3 - th**2) * hz.dt], axis=1)
         self.start_terms = self.sums(_prepare(self.x0[None, None, :], self.centre, 1), np.array([0]), 1)[0]  # (O,)
         self.j1_start = float(self.start_terms.sum())
 
@@ -367,10 +377,10 @@ class _Roller:
         quadrature samples inside the L intervals (Q, L M, 5), from cubic Hermite interpolation
         with the model's derivatives at the nodes under each interval's control."""
         q, n_l = u.shape[:2]
-        xs = np.empty((q, n_l + 1, NX))
-        fa = np.empty((q, n_l, NX))
-        xs[:, 0] = start
-        x = start.T
+        xs = np.empty((n_l + 1, NX, q))  # step-major while rolling out: each step's states contiguous
+        fa = np.empty((n_l, NX, q))
+        xs[0] = start.T
+        uk = np.ascontiguousarray(u.transpose(1, 2, 0))  # (L, 2, Q)
         first: list[np.ndarray] = []
 
         def f(z: np.ndarray, c: np.ndarray, p: tuple[float, float]) -> np.ndarray:
@@ -381,14 +391,13 @@ class _Roller:
 
         for j in range(n_l):
             first.clear()
-            x = rk4_step(f, x, u[:, j].T, self.par, self.dt)
-            xs[:, j + 1] = x.T
-            fa[:, j] = first[0].T
-        fb = _rhs(xs[:, 1:].transpose(2, 0, 1), u.transpose(2, 0, 1), self.par).transpose(1, 2, 0)
-        h00, h10, h01, h11 = self.hermite
-        a, b = xs[:, :-1, None, :4], xs[:, 1:, None, :4]
-        samples = h00 * a + h10 * fa[:, :, None, :4] + h01 * b + h11 * fb[:, :, None, :4]
-        return xs, samples.reshape(q, n_l * self.m, 4)
+            xs[j + 1] = rk4_step(f, xs[j], uk[j], self.par, self.dt)
+            fa[j] = first[0]
+        fb = _rhs(xs[1:].transpose(1, 0, 2), uk.transpose(1, 0, 2), self.par)  # (5, L, Q)
+        ends = np.stack([xs[:-1, :4], fa[:, :4], xs[1:, :4], fb[:4].transpose(1, 0, 2)], axis=1)  # (L, 4, 4, Q)
+        samples = np.tensordot(self.hermite, ends, axes=([1], [1]))  # (M, L, 4, Q)
+        return (np.ascontiguousarray(xs.transpose(2, 0, 1)),
+                np.ascontiguousarray(samples.transpose(3, 1, 0, 2)).reshape(q, n_l * self.m, 4))
 
     def advance(self, start: np.ndarray, u: np.ndarray, k0: int) -> tuple[np.ndarray, np.ndarray]:
         """Paths from states ``start`` (Q, 5) under controls ``u`` (Q, L, 2) on intervals k0..k0+L-1.

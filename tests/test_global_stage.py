@@ -13,11 +13,14 @@ from planner.evaluate import fine_j1, footprint_of, relevant_obstacles
 from planner.global_stage import (
     GlobalStageOptions,
     GlobalStageResult,
+    StageCache,
+    _seeds,
     evaluate_profiles,
     global_stage,
     quadrature_substeps,
     segment_bounds,
 )
+from planner.seeds import make_seeds
 from planner.vehicle import lateral_acceleration, simulate
 from tests.conftest import SCENARIOS, street
 
@@ -179,3 +182,66 @@ def test_an_empty_street_and_a_short_horizon() -> None:
     res = global_stage(short)
     assert res.best[0].controls.shape == (3, 2)
     assert res.best[0].J1 <= min(fine_j1(short, u) for u in random_profiles(short, 50, seed=5)) + 1e-6
+
+
+def _moved(sc: Scenario, obstacle_id: str, dy: float) -> Scenario:
+    """``sc`` with one obstacle moved ``dy`` [m] across the road (a drag in the designer)."""
+    out = sc.model_copy(deep=True)
+    o = out.obstacle(obstacle_id)
+    o.position = (o.position[0], o.position[1] + dy)
+    if o.trajectory is not None:
+        o.trajectory = [(t, x, y + dy, h) for t, x, y, h in o.trajectory]
+    return out
+
+
+def _summary(res: GlobalStageResult) -> list[tuple[float, str, str]]:
+    return [(p.J1, p.source, p.manoeuvre.label) for p in res.best]
+
+
+@pytest.mark.parametrize("name, dragged", [("scenario1.json", "bus"), ("stress/crossing_groups.json", None),
+                                           ("stress/gap_chicane.json", "double_parked")])
+def test_a_cached_replan_gives_the_cold_result(name: str, dragged: str | None) -> None:
+    """With a StageCache, a re-plan after a drag reuses roll-outs and terms of J1 and still returns exactly
+    what a call without the cache returns (same profiles, same J1), drag after drag."""
+    sc = load_scenario(SCENARIOS / name)
+    target = dragged or next(o.id for o in sc.obstacles if o.kind.value == "pedestrian")
+    cache = StageCache()
+    first = global_stage(sc, cache=cache)
+    assert first.reused == 0
+    assert _summary(first) == _summary(global_stage(sc))
+    for dy in (1.0, 1.25, -0.5):
+        moved = _moved(sc, target, dy)
+        warm, cold = global_stage(moved, cache=cache), global_stage(moved)
+        assert _summary(warm) == _summary(cold)
+        assert warm.profiles_evaluated == cold.profiles_evaluated and warm.nodes == cold.nodes
+        assert warm.reused > 0.3 * warm.nodes  # most partial paths came from the cache
+    again = global_stage(sc, cache=cache)  # back where it started: the same paths, all in the cache
+    assert _summary(again) == _summary(first)
+    assert again.reused == again.nodes
+
+
+def test_the_cache_is_keyed_by_the_ego_and_bounded() -> None:
+    sc = load_scenario(SCENARIOS / "scenario1.json")
+    cache = StageCache(max_rows=1500)
+    global_stage(sc, cache=cache)
+    faster = sc.model_copy(update={"ego": sc.ego.model_copy(update={"speed": sc.ego.speed + 1.0})})
+    res = global_stage(faster, cache=cache)
+    assert res.reused == 0  # a new ego: nothing could be reused
+    assert _summary(res) == _summary(global_stage(faster))
+    for dy in (0.5, 1.0, 1.5, 2.0):
+        global_stage(_moved(faster, "bus", dy), cache=cache)
+        assert sum(t.size for t in cache.levels) <= 1500 + res.nodes  # compacted to the rows of the latest call
+        assert len(cache.obstacles) == len(relevant_obstacles(faster, footprint_of(faster.ego)))
+
+
+def test_the_cached_seeds_are_the_manoeuvre_seeds() -> None:
+    sc = load_scenario(SCENARIOS / "scenario2.json")
+    obstacles = relevant_obstacles(sc, footprint_of(sc.ego))
+    cache = StageCache()
+    for _ in range(2):
+        got = _seeds(sc, obstacles, cache)
+        want = make_seeds(sc, obstacles)
+        assert [s.name for s in got] == [s.name for s in want]
+        for a, b in zip(got, want, strict=True):
+            np.testing.assert_array_equal(a.controls, b.controls)
+            np.testing.assert_array_equal(a.states, b.states)
