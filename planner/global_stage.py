@@ -919,13 +919,30 @@ def polish(
     return cur, cur_x, cur_j1, evaluated
 
 
-def _near_any(kept: list[np.ndarray], path: np.ndarray, tol: float) -> bool:
-    """Whether ``path`` (N + 1, 5) stays within ``tol`` [m] of one of the ``kept`` paths."""
-    if not kept:
-        return False
-    k = np.stack(kept)
-    d = np.hypot(k[:, :, 0] - path[:, 0], k[:, :, 1] - path[:, 1]).max(axis=1)
-    return bool(np.any(d < tol))
+class _Distinct:
+    """Paths kept so far, to test whether another one follows (almost) the same path."""
+
+    def __init__(self, tol: float, capacity: int) -> None:
+        self.tol = tol
+        self.xy: np.ndarray | None = None
+        self.n = 0
+        self.capacity = capacity
+
+    def near(self, path: np.ndarray) -> bool:
+        """Whether ``path`` (N + 1, 5) stays within ``tol`` [m] of a kept path all along."""
+        if self.xy is None or self.n == 0:
+            return False
+        d = self.xy[: self.n] - path[:, :2]
+        return bool(np.any(np.max(d[..., 0] ** 2 + d[..., 1] ** 2, axis=1) < self.tol**2))
+
+    def add(self, path: np.ndarray) -> None:
+        if self.xy is None or self.n == self.xy.shape[0]:
+            grown = np.empty((max(self.capacity, 2 * self.n), path.shape[0], 2))
+            if self.xy is not None:
+                grown[: self.n] = self.xy[: self.n]
+            self.xy = grown
+        self.xy[self.n] = path[:, :2]
+        self.n += 1
 
 
 def _seeds(scenario: Scenario, obstacles: list[Obstacle], cache: StageCache | None) -> list[Seed]:
@@ -1012,11 +1029,13 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
         # the best distinct profiles, polished, join the pool (their originals stay)
         order = np.argsort(j1, kind="stable")
         chosen: list[int] = []
+        distinct = _Distinct(options.min_separation, options.polish_profiles)
         for i in order:
             if len(chosen) >= options.polish_profiles:
                 break
-            if not _near_any([all_states[c] for c in chosen], all_states[i], options.min_separation):
+            if not distinct.near(all_states[i]):
                 chosen.append(int(i))
+                distinct.add(all_states[i])
         pc, ps, pj, evaluated_extra = polish(scenario, controls[chosen], j1[chosen], all_states[chosen], ctx, options)
         controls = np.concatenate([controls, pc])
         all_states = np.concatenate([all_states, ps])
@@ -1033,7 +1052,7 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
     codes = class_codes(scenario, t_nodes, states, obstacles)
     class_keys = codes.keys()
     kept: list[Profile] = []
-    kept_states: list[np.ndarray] = []
+    kept_paths = _Distinct(options.min_separation, 16)
     per_class: dict[int, int] = {}
     for r, p in enumerate(idx):
         c = int(class_keys[r])
@@ -1041,10 +1060,10 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
             continue
         if per_class.get(c, 0) >= options.keep_per_class:
             continue
-        if _near_any(kept_states, states[r], options.min_separation):
+        if kept_paths.near(states[r]):
             continue  # another profile kept already follows (almost) the same path
         per_class[c] = per_class.get(c, 0) + 1
-        kept_states.append(states[r])
+        kept_paths.add(states[r])
         kept.append(Profile(controls[p].copy(), states[r].copy(), float(j1[p]), codes.manoeuvre(r), sources[p]))
     return GlobalStageResult(kept, n_p + evaluated_extra, time.perf_counter() - t_start, m,
                              int(np.unique(class_keys).size), leaves.nodes, leaves.reused)
