@@ -15,9 +15,10 @@ manoeuvre class (:mod:`planner.manoeuvre`) for the local solver to refine:
   the profile's largest speed, and since the steering state of eq. (11) is a running average of
   past commands (and of ``delta_0``), it stays within that cap too.  Braking stops at v = 0.
 * **Rollout**: eqs. (7)–(11) (:func:`planner.vehicle.bicycle_rhs`, one RK4 step per control
-  interval, :func:`planner.vehicle.rk4_step`) vectorised over profiles in numpy.  Profiles that
-  share their first segments share that part of the rollout and of the J1 sum (a prefix tree),
-  so the grid costs about a third of independent rollouts.
+  interval, :func:`planner.vehicle.rk4_step`) vectorised over profiles in numpy.  The dynamic
+  programming of :func:`beam_search` rolls out one stretch per partial path (children share their
+  parent's roll-out and J1 so far); the seeds, extra profiles and the polish's neighbours are
+  rolled out whole.
 * **J1 of eq. (12)**: the trapezoidal rule on M samples per control interval, M chosen like the
   planner's quadrature (samples at most ``sample_spacing`` of travel apart and at least
   ``samples_per_feature`` across the narrowest obstacle: no tunnelling).  States between the RK4
@@ -26,7 +27,18 @@ manoeuvre class (:mod:`planner.manoeuvre`) for the local solver to refine:
   evaluated only on (profile, sample, obstacle) triples that an exact bounding box of the
   obstacle's support (where its shape value exceeds 1e-16, grown by the footprint) does not rule
   out; a first test of each obstacle against the box around all profiles at each sample time
-  skips whole time slices, so the cost grows with the obstacles actually near the paths.
+  skips whole time slices, so the cost grows with the obstacles actually near the paths.  All
+  obstacles are tested and evaluated in one vectorised pass (:func:`_severity_sums`), and each
+  (path, obstacle) term is kept apart: J1 is their sum.
+* **Reuse between calls** (:class:`StageCache`, optional): everything but the obstacles' terms
+  depends on the ego, the horizon and the options only.  A cache passed to successive calls keeps
+  the partial paths of the dynamic programming (named by their choices), the other profiles (by
+  their controls), their samples and their term per obstacle (by :func:`obstacle_key`), and the
+  seeds' tracking runs; a re-plan after a drag re-evaluates only the moved obstacle's terms and
+  the paths it has not seen, and redoes every decision of the search from those numbers, so it
+  returns exactly what a call without the cache returns.  The beam's survivors depend only on
+  the paths and their J1, not on the order they were found in (ties and the random half are
+  decided by a fixed hash of each path's code), so a small change keeps most of the same paths.
 """
 
 from __future__ import annotations
@@ -78,7 +90,7 @@ class GlobalStageOptions:
     bin_steering: float = 0.1
     """[rad] cell size of the steering angle."""
     segments: int = 5
-    """Stretches shared in the prefix tree of the seeds and extra profiles."""
+    """Stretches shared in the prefix tree of :func:`evaluate_profiles`."""
     polish_rounds: int = 2
     """Rounds of the local pattern search on the best distinct profiles (:func:`polish`)."""
     polish_profiles: int = 4
