@@ -881,27 +881,38 @@ def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions
 
 
 def _variants(scenario: Scenario, u: np.ndarray, rng: np.random.Generator, count: int) -> np.ndarray:
-    """(count + 12, N, 2) neighbours of the controls ``u`` (N, 2) for the pattern search.
+    """(K, count + 12, N, 2) neighbours of each of the controls ``u`` (K, N, 2) for the pattern search.
 
     Its acceleration held at 8 levels across [a_min, a_max] (the steering kept), its steering
     scaled by 0.85 and 1.15 and shifted one interval earlier and later, and ``count`` random smooth
     perturbations (steering through 7 knots, 15 % of its range, and the acceleration by 15 %).
     """
-    ego, n = scenario.ego, u.shape[0]
+    ego = scenario.ego
+    n_k, n = u.shape[:2]
     lo_a, hi_a = ego.accel_limits
     lo_s, hi_s = ego.steering_limits
-    out = [np.stack([np.full(n, a), u[:, 1]], axis=1) for a in np.linspace(lo_a, hi_a, 8)]
-    for f in (0.85, 1.15):
-        out.append(np.stack([u[:, 0], u[:, 1] * f], axis=1))
-    out.append(np.stack([u[:, 0], np.concatenate([u[1:, 1], u[-1:, 1]])], axis=1))
-    out.append(np.stack([u[:, 0], np.concatenate([u[:1, 1], u[:-1, 1]])], axis=1))
+    out = np.empty((n_k, 12 + count, n, NU))
+    out[:, :8, :, 0] = np.linspace(lo_a, hi_a, 8)[None, :, None]
+    out[:, :8, :, 1] = u[:, None, :, 1]
+    out[:, 8:12, :, 0] = u[:, None, :, 0]
+    out[:, 8, :, 1] = u[..., 1] * 0.85
+    out[:, 9, :, 1] = u[..., 1] * 1.15
+    out[:, 10, :, 1] = np.concatenate([u[:, 1:, 1], u[:, -1:, 1]], axis=1)
+    out[:, 11, :, 1] = np.concatenate([u[:, :1, 1], u[:, :-1, 1]], axis=1)
     t = (np.arange(n) + 0.5) / n
     knots = np.linspace(0.0, 1.0, 7)
-    for _ in range(count):
-        ds = np.interp(t, knots, rng.normal(0.0, 0.15 * (hi_s - lo_s), size=knots.size))
-        da = rng.normal(0.0, 0.15 * (hi_a - lo_a))
-        out.append(np.stack([u[:, 0] + da, u[:, 1] + ds], axis=1))
-    return np.stack(out)
+    # the random draws in a fixed order (profile by profile), then applied at once
+    dk = np.empty((n_k, count, knots.size))
+    da = np.empty((n_k, count))
+    for k in range(n_k):
+        for c in range(count):
+            dk[k, c] = rng.normal(0.0, 0.15 * (hi_s - lo_s), size=knots.size)
+            da[k, c] = rng.normal(0.0, 0.15 * (hi_a - lo_a))
+    # piecewise-linear interpolation through the knots, as a (N, 7) matrix
+    basis = np.stack([np.interp(t, knots, np.eye(knots.size)[j]) for j in range(knots.size)], axis=1)
+    out[:, 12:, :, 0] = u[:, None, :, 0] + da[..., None]
+    out[:, 12:, :, 1] = u[:, None, :, 1] + dk @ basis.T
+    return out
 
 
 def polish(
@@ -919,9 +930,9 @@ def polish(
     cur, cur_j1, cur_x = controls.copy(), j1.copy(), states.copy()
     evaluated = 0
     for _ in range(options.polish_rounds):
-        cand = np.concatenate([_variants(scenario, u, rng, options.polish_random) for u in cur])
-        per = cand.shape[0] // cur.shape[0]
-        cand = _feasible(scenario, cand)
+        cand = _variants(scenario, cur, rng, options.polish_random)
+        per = cand.shape[1]
+        cand = _feasible(scenario, cand.reshape(-1, *cur.shape[1:]))
         cj, cx = _evaluate(ctx, cand)
         evaluated += cand.shape[0]
         best = cj.reshape(cur.shape[0], per).argmin(axis=1)
