@@ -632,8 +632,9 @@ class StageCache:
     moved re-evaluates that obstacle's term on the cached samples, and the search's decisions
     (which it redoes in full, from the same numbers) come out as in a cold call.
 
-    Bounded: terms are kept only for the obstacles of the latest call; a table that has grown past
-    ``max_rows`` keeps only the rows the latest call used.  A new ego, horizon, option set or M
+    Bounded: terms are kept only for the obstacles of the latest call; when the partial paths have
+    grown past ``max_rows`` (about 1 kB each), or the whole profiles past ``max_rows / 20`` (about
+    10 kB each), only the rows the latest call used are kept.  A new ego, horizon, option set or M
     clears it.  Thread-safe: a call that finds the cache in use by another runs without it.
     """
 
@@ -662,7 +663,7 @@ class StageCache:
         big = sum(t.size for t in self.levels) > self.max_rows
         for t, rows in zip(self.levels, used, strict=False):
             t.keep_only(keys, rows if big else None)
-        if self.profiles.size > self.max_rows // 8 and used_profiles:
+        if self.profiles.size > self.max_rows // 20 and used_profiles:  # whole-horizon rows are ~10x larger
             keep = np.unique(np.concatenate(used_profiles))
             remap = np.full(self.profiles.size, -1, dtype=np.int64)
             remap[keep] = np.arange(keep.size)
@@ -1090,3 +1091,7 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
         kept.append(Profile(controls[p].copy(), states[r].copy(), float(j1[p]), codes.manoeuvre(r), sources[p]))
     return GlobalStageResult(kept, n_p + evaluated_extra, time.perf_counter() - t_start, m,
                              int(np.unique(class_keys).size), leaves.nodes, leaves.reused)
+
+
+STAGE_CACHE = StageCache()
+"""A process-wide cache for the planner's successive plans (see :class:`StageCache`)."""

@@ -245,3 +245,15 @@ def test_the_cached_seeds_are_the_manoeuvre_seeds() -> None:
         for a, b in zip(got, want, strict=True):
             np.testing.assert_array_equal(a.controls, b.controls)
             np.testing.assert_array_equal(a.states, b.states)
+
+
+def test_a_cache_in_use_elsewhere_is_not_waited_for() -> None:
+    """A call that finds the cache held by another call runs without it (same result, nothing reused)."""
+    sc = load_scenario(SCENARIOS / "scenario2.json")
+    cache = StageCache()
+    global_stage(sc, cache=cache)
+    with cache._lock:  # another thread's call in progress
+        res = global_stage(sc, cache=cache)
+    assert res.reused == 0
+    assert _summary(res) == _summary(global_stage(sc))
+    assert global_stage(sc, cache=cache).reused > 0  # released: used again
