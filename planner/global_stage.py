@@ -234,9 +234,18 @@ class _ObstacleTable:
         hy = np.stack([it.hy for it in items]) if items else np.zeros((0, n_t), dtype=f32)
         self.lo_x, self.hi_x = self.s[..., 0] - hx, self.s[..., 0] + hx  # (O, T) world box of the support
         self.lo_y, self.hi_y = self.s[..., 1] - hy, self.s[..., 1] + hy
+        self._groups: list[tuple[int, np.ndarray, _ObstacleTable]] | None = None
 
     def subset(self, which: np.ndarray) -> _ObstacleTable:
         return _ObstacleTable([self.items[int(i)] for i in which], self.s.shape[1])
+
+    def by_shape(self) -> list[tuple[int, np.ndarray, _ObstacleTable]]:
+        """(shape code, obstacle indices, their table) per shape present (built once)."""
+        if self._groups is None:
+            codes = np.unique(self.shape)
+            self._groups = [(int(c), np.flatnonzero(self.shape == c), self) for c in codes] if codes.size == 1 else [
+                (int(c), idx, self.subset(idx)) for c in codes for idx in [np.flatnonzero(self.shape == c)]]
+        return self._groups
 
 
 @dataclass(frozen=True)
@@ -294,10 +303,23 @@ def _severity_sums(
     the quadrature's); the sums are double.  Each (path, obstacle) sum depends on that path and
     that obstacle only, never on the rest of the batch.
     """
+    n_p, n_o = smp.box.shape[0], tab.n
+    groups = tab.by_shape() if n_o and n_p else []
+    if len(groups) == 1:
+        return _shape_sums(groups[0][0], tab, smp, ti, weights, chunk, offsets)
+    out = np.zeros((n_p, n_o))
+    for code, idx, sub in groups:
+        out[:, idx] = _shape_sums(code, sub, smp, ti, weights, chunk, offsets)
+    return out
+
+
+def _shape_sums(
+    code: int, tab: _ObstacleTable, smp: _Samples, ti: np.ndarray, weights: np.ndarray, chunk: int,
+    offsets: tuple[float, ...],
+) -> np.ndarray:
+    """:func:`_severity_sums` for obstacles of one shape ``code``."""
     n_p, n_c = smp.box.shape[0], smp.box.shape[2]
     n_o = tab.n
-    if n_o == 0 or n_p == 0:
-        return np.zeros((n_p, n_o))
     bx_lo, bx_hi, by_lo, by_hi = (smp.box[:, i] for i in range(4))  # (P, C) box of each run of each path
     ox_lo = _runs(np.minimum, tab.lo_x[:, ti].reshape(n_o, n_c, chunk))  # (O, C) support box over each run
     ox_hi = _runs(np.maximum, tab.hi_x[:, ti].reshape(n_o, n_c, chunk))
@@ -326,24 +348,12 @@ def _severity_sums(
     if keep.size == 0:
         return np.zeros((n_p, n_o))
     pi, oi, tj, st = pi[keep], oi[keep], tj[keep], st.take(keep, axis=0)
-    p = smp.p.reshape(-1, 4).take(flat[keep], axis=0)
-    val = np.empty(keep.size, dtype=np.float32)
-    codes = tab.shape[oi]
-    present = np.unique(codes)
-    for code in present:
-        if present.size > 1:
-            sel = np.flatnonzero(codes == code)
-            o, q, r = oi[sel], st.take(sel, axis=0), p.take(sel, axis=0)
-        else:
-            o, q, r = oi, st, p
-        v = obstacle_severity(
-            int(code), r[:, 0], r[:, 1], r[:, 2], r[:, 3], offsets,
-            q[:, 0], q[:, 1], q[:, 2], q[:, 3], q[:, 4], q[:, 5], tab.a[o], tab.b[o], tab.d[o], tab.c[o], squared=True,
-        )
-        if present.size > 1:
-            val[sel] = v
-        else:
-            val = v
+    r = smp.p.reshape(-1, 4).take(flat[keep], axis=0)
+    q = st
+    val = obstacle_severity(
+        code, r[:, 0], r[:, 1], r[:, 2], r[:, 3], offsets,
+        q[:, 0], q[:, 1], q[:, 2], q[:, 3], q[:, 4], q[:, 5], tab.a[oi], tab.b[oi], tab.d[oi], tab.c[oi], squared=True,
+    )
     sums = np.bincount(pi * n_o + oi, weights=val * weights[tj], minlength=n_p * n_o)
     return sums.reshape(n_p, n_o)
 
