@@ -25,7 +25,8 @@ with the scenario's most severe obstacle when the reference is about zero).
 
 ``python bench/global_check.py [--write] [scenario.json ...]`` (default: the paper scenarios and
 ``scenarios/stress``); ``--write`` stores the references in ``scenarios/stress/reference.json``;
-``--stage`` only times the global stage (median of 7, with and without the seeds of planner.seeds);
+``--stage`` only times the global stage (median of 7: cold, a re-plan with its cache after the obstacle
+nearest the best path moved 1 m, and the same scenario again);
 ``--stored`` compares the plans with the stored references instead of searching again (minutes instead
 of hours), ``--methods global`` plans with the new method only.
 """
@@ -252,27 +253,57 @@ def reference(sc: Scenario, refine: int = 20) -> dict[str, Any]:
             "scale": tr.scale}
 
 
-def stage_timing(files: list[Path], repeats: int = 7) -> None:
-    """Median wall and CPU time of ``planner.global_stage.global_stage`` per scenario, and profiles/s."""
-    from planner.global_stage import GlobalStageOptions, global_stage
+def _nearest_moved(sc: Scenario, path: np.ndarray, dy: float = 1.0) -> tuple[Scenario, str]:
+    """``sc`` with the movable obstacle nearest ``path`` (N + 1, 5) moved ``dy`` [m] across the road."""
+    t = np.arange(sc.horizon.steps + 1) * sc.horizon.dt
+    movable = [o for o in relevant_obstacles(sc, footprint_of(sc.ego))
+               if o.kind.value not in ("building", "bus_station")]
 
-    print(f"{'scenario':24} {'profiles':>8} {'nodes':>6} {'wall ms':>8} {'cpu ms':>7} {'profiles/s':>10} "
-          f"{'no seeds: ms':>12}")
+    def gap(o: Any) -> float:
+        x, y, *_ = o.states(t)
+        return float(np.min(np.hypot(path[:, 0] - x, path[:, 1] - y)))
+
+    target = min(movable, key=gap).id
+    moved = sc.model_copy(deep=True)
+    o = moved.obstacle(target)
+    o.position = (o.position[0], o.position[1] + dy)
+    if o.trajectory is not None:
+        o.trajectory = [(tt, x, y + dy, h) for tt, x, y, h in o.trajectory]
+    return moved, target
+
+
+def stage_timing(files: list[Path], repeats: int = 7) -> None:
+    """Median times of ``planner.global_stage.global_stage`` per scenario: cold (no cache), a re-plan
+    after the movable obstacle nearest the best path moved 1 m (with a ``StageCache`` filled by
+    the plan before the move), and the same scenario again with that cache; wall and CPU."""
+    from planner.global_stage import StageCache, global_stage
+
+    print(f"{'scenario':24} {'profiles':>8} {'nodes':>6} {'cold ms':>8} {'cpu':>5} {'re-plan ms':>10} {'cpu':>5} "
+          f"{'reused':>7} {'again ms':>8}  moved")
     for f in files:
         sc = load_scenario(f)
-        row = []
-        for opts in (GlobalStageOptions(), GlobalStageOptions(seeds=False)):
-            global_stage(sc, opts)
-            wall, cpu = [], []
-            for _ in range(repeats):
-                c = time.process_time()
-                res = global_stage(sc, opts)
-                cpu.append(time.process_time() - c)
-                wall.append(res.seconds)
-            row.append((res, float(np.median(wall)), float(np.median(cpu))))
-        (res, w, c), (_, w2, _) = row
-        print(f"{f.stem:24} {res.profiles_evaluated:8d} {res.nodes:6d} {w * 1e3:8.0f} {c * 1e3:7.0f} "
-              f"{res.profiles_evaluated / w:10.0f} {w2 * 1e3:12.0f}", flush=True)
+        base = global_stage(sc)
+        moved, target = _nearest_moved(sc, base.best[0].states)
+        times: dict[str, list[tuple[float, float]]] = {"cold": [], "replan": [], "again": []}
+        reused = 0
+        for _ in range(repeats):
+            c, w = time.process_time(), time.perf_counter()
+            global_stage(sc)
+            times["cold"].append((time.perf_counter() - w, time.process_time() - c))
+            cache = StageCache()
+            global_stage(sc, cache=cache)
+            c, w = time.process_time(), time.perf_counter()
+            res = global_stage(moved, cache=cache)
+            times["replan"].append((time.perf_counter() - w, time.process_time() - c))
+            reused = res.reused
+            c, w = time.process_time(), time.perf_counter()
+            global_stage(moved, cache=cache)
+            times["again"].append((time.perf_counter() - w, time.process_time() - c))
+        med = {k: (float(np.median([a for a, _ in v])) * 1e3, float(np.median([b for _, b in v])) * 1e3)
+               for k, v in times.items()}
+        print(f"{f.stem:24} {base.profiles_evaluated:8d} {base.nodes:6d} {med['cold'][0]:8.0f} {med['cold'][1]:5.0f} "
+              f"{med['replan'][0]:10.0f} {med['replan'][1]:5.0f} {reused / base.nodes:7.0%} {med['again'][0]:8.0f}  "
+              f"{target}", flush=True)
 
 
 def print_table(path: Path) -> None:
