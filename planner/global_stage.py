@@ -61,7 +61,7 @@ from planner.evaluate import (
 from planner.manoeuvre import Manoeuvre, class_codes
 from planner.problem import initial_state, reachable_speed, trapezoid_weights
 from planner.scenario import Obstacle, Scenario
-from planner.seeds import Seed, make_seeds, seed_offsets, track_offset
+from planner.seeds import Seed, make_seeds, seed_offsets, track_offsets
 from planner.severity import obstacle_severity
 from planner.vehicle import NU, NX, bicycle_rhs, rk4_step
 
@@ -764,18 +764,20 @@ def _mix(codes: np.ndarray) -> np.ndarray:
     return z ^ (z >> np.uint64(31))
 
 
-def _truncate(cells: np.ndarray, j1: np.ndarray, draw: np.ndarray, width: int) -> np.ndarray:
+def _truncate(cells: np.ndarray, j1: np.ndarray, codes: np.ndarray, width: int) -> np.ndarray:
     """At most ``width`` of ``cells``: the better half by J1 so far, the rest drawn evenly from the others.
 
     Many paths have J1 = 0 so far; ranking those by J1 alone would keep an arbitrary subset of them,
-    the draw keeps the survivors spread over the reachable states.  ``draw`` (uint64 per path) is
-    each path's fixed random number (:func:`_mix` of its code): it breaks ties of J1 and makes the
-    draw, so which paths survive depends only on the paths and their J1, not on their order (a
-    re-plan where few J1 changed keeps almost the same paths, and finds them in the cache).
+    the draw keeps the survivors spread over the reachable states.  Ties of J1 go to the smaller
+    path code, and the draw takes the paths of the smallest fixed random numbers (:func:`_mix` of
+    their codes), so which paths survive depends only on the paths and their J1, not on the order
+    they come in (a re-plan where few J1 changed keeps almost the same paths, and finds them in the
+    cache).
     """
     if cells.size <= width:
         return cells
-    order = cells[np.lexsort((draw[cells], j1[cells]))]
+    order = cells[np.lexsort((codes[cells], j1[cells]))]
+    draw = _mix(codes)
     half = width // 2
     rest = order[half:]
     pick = rest[np.argsort(draw[rest], kind="stable")[: width - half]]
@@ -864,15 +866,14 @@ def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions
             hdg = np.round((end[:, 2] - ego.heading) / options.bin_heading)
             st = np.round(end[:, 4] / options.bin_steering)
             cell = np.stack([cf, lat, hdg, st], axis=1)
-            draw = _mix(child)  # deterministic: the same scenario gives the same profiles
-            order = np.lexsort((draw, cj1, *cell.T[::-1]))
+            order = np.lexsort((child, cj1, *cell.T[::-1]))  # ties of J1: the smallest code
             cs = cell[order]
             first = np.ones(order.size, dtype=bool)
             first[1:] = np.any(cs[1:] != cs[:-1], axis=1)
             keep = order[first]
             kept = []
             for f in range(n_f):  # at most beam_width cells per family
-                kept.append(_truncate(keep[cf[keep] == f], cj1, draw, options.beam_width))
+                kept.append(_truncate(keep[cf[keep] == f], cj1, child, options.beam_width))
             keep = np.concatenate(kept)
         history.append((par[keep], vi[keep], xs[keep]))
         fam, code, start, j1 = cf[keep], child[keep], xs[keep, -1], cj1[keep]
@@ -981,20 +982,17 @@ class _Distinct:
 
 def _seeds(scenario: Scenario, obstacles: list[Obstacle], cache: StageCache | None) -> list[Seed]:
     """The manoeuvre seeds of :func:`planner.seeds.make_seeds` (the same list, tested); with a
-    cache, each seed's tracking run (:func:`planner.seeds.track_offset`, which depends on the ego,
+    cache, each seed's tracking run (:func:`planner.seeds.track_offsets`, which depends on the ego,
     the horizon, its lateral offset and its acceleration only) is made once."""
     if cache is None:
         return make_seeds(scenario, obstacles)
-
-    def run(name: str, offset: float, accel: float) -> Seed:
-        key = (float(offset), float(accel))
-        got = cache.seeds.get(key)
-        if got is None:
-            got = cache.seeds[key] = track_offset(scenario, offset, accel=accel)
-        return Seed(name, *got)
-
-    seeds = [run(name, off, 0.0) for name, off in seed_offsets(scenario, obstacles)[: MAX_SEEDS - 1]]
-    return [*seeds, run("brake", 0.0, scenario.ego.accel_limits[0])]
+    named = seed_offsets(scenario, obstacles)[: MAX_SEEDS - 1] + [("brake", 0.0)]
+    runs = [(float(off), 0.0) for _, off in named[:-1]] + [(0.0, float(scenario.ego.accel_limits[0]))]
+    missing = list(dict.fromkeys(r for r in runs if r not in cache.seeds))
+    if missing:
+        u, x = track_offsets(scenario, [r[0] for r in missing], [r[1] for r in missing])
+        cache.seeds.update({r: (u[i], x[i]) for i, r in enumerate(missing)})
+    return [Seed(name, *cache.seeds[r]) for (name, _), r in zip(named, runs, strict=True)]
 
 
 def global_stage(scenario: Scenario, options: GlobalStageOptions | None = None,

@@ -10,12 +10,13 @@ of the nearest obstacles ahead.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from planner.scenario import Obstacle, Scenario
-from planner.vehicle import simulate
+from planner.vehicle import NX, bicycle_rhs, rk4_step
 
 SWERVE_AMPLITUDES = (1.75, 3.5, 5.0)  # [m] lateral offsets, about half, one and 1.4 lanes
 PASS_MARGIN = 0.4  # [m] clearance aimed for when passing beside an obstacle
@@ -29,44 +30,67 @@ class Seed:
     states: np.ndarray  # (N + 1, 5)
 
 
-def _steering_bound(scenario: Scenario, speed: float) -> tuple[float, float]:
+def _steering_bound(scenario: Scenario, speed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Steering command bounds (lo, hi) at each ``speed``: eq. (13), and the lateral limit (95 %) above 0.1 m/s."""
     ego = scenario.ego
-    lo, hi = ego.steering_limits
-    if ego.lateral_accel_limit is not None and speed > 0.1:
-        cap = math.atan(ego.lateral_accel_limit * ego.wheelbase / (speed * speed)) * 0.95
-        lo, hi = max(lo, -cap), min(hi, cap)
+    lo = np.full(speed.shape, float(ego.steering_limits[0]))
+    hi = np.full(speed.shape, float(ego.steering_limits[1]))
+    if ego.lateral_accel_limit is not None:
+        fast = speed > 0.1
+        cap = np.arctan(ego.lateral_accel_limit * ego.wheelbase / np.where(fast, speed * speed, 1.0)) * 0.95
+        lo = np.where(fast, np.maximum(lo, -cap), lo)
+        hi = np.where(fast, np.minimum(hi, cap), hi)
     return lo, hi
+
+
+def track_offsets(
+    scenario: Scenario, offsets: Sequence[float], accels: Sequence[float], substeps: int = 2
+) -> tuple[np.ndarray, np.ndarray]:
+    """Controls (S, N, 2) and states (S, N + 1, 5) that steer onto lines ``offsets`` [m] left of the
+    initial heading line, each holding its acceleration of ``accels`` (clipped to its bounds).
+
+    A pure-pursuit law on the ego's rear axle with a speed-dependent look-ahead, clipped to the
+    steering and lateral-acceleration limits; the S runs are integrated together (eqs. 7–11, RK4
+    with ``substeps`` steps per control interval, as :func:`planner.vehicle.simulate`).
+    """
+    ego = scenario.ego
+    n, h = scenario.horizon.steps, scenario.horizon.dt
+    phi0 = ego.heading
+    p0 = np.asarray(ego.position, dtype=float)
+    left = np.array([-math.sin(phi0), math.cos(phi0)])
+    off = np.asarray(offsets, dtype=float)
+    a = np.clip(np.asarray(accels, dtype=float), *ego.accel_limits)
+    par = (float(ego.wheelbase), float(ego.steering_lag))
+
+    def rhs(z: np.ndarray, c: np.ndarray, p: tuple[float, float]) -> np.ndarray:
+        return np.stack(bicycle_rhs(z, c, p[0], p[1]))
+
+    x = np.repeat(np.array([*ego.position, ego.heading, ego.speed, ego.steering], dtype=float)[:, None], off.size, 1)
+    states = np.empty((off.size, n + 1, NX))
+    controls = np.empty((off.size, n, 2))
+    states[:, 0] = x.T
+    for k in range(n):
+        v = np.maximum(x[3], 0.5)
+        look = np.maximum(1.2 * v, 5.0)
+        err = (x[0] - p0[0]) * left[0] + (x[1] - p0[1]) * left[1] - off
+        theta = np.arctan2(-err, look) - (x[2] - phi0)
+        delta = np.arctan(2.0 * ego.wheelbase * np.sin(theta) / look)
+        lo, hi = _steering_bound(scenario, x[3])
+        u = np.stack([a, np.clip(delta, lo, hi)])
+        for _ in range(substeps):
+            x = rk4_step(rhs, x, u, par, h / substeps)
+        controls[:, k] = u.T
+        states[:, k + 1] = x.T
+    return controls, states
 
 
 def track_offset(
     scenario: Scenario, offset: float, accel: float = 0.0, substeps: int = 2
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Controls and states that steer onto a line ``offset`` [m] left of the initial heading line.
-
-    A pure-pursuit law on the ego's rear axle with a speed-dependent look-ahead, clipped to the
-    steering and lateral-acceleration limits; ``accel`` is held (clipped to its bounds).
-    """
-    ego = scenario.ego
-    n, h = scenario.horizon.steps, scenario.horizon.dt
-    phi0 = ego.heading
-    p0 = np.asarray(ego.position)
-    left = np.array([-math.sin(phi0), math.cos(phi0)])
-    a = float(np.clip(accel, *ego.accel_limits))
-    x = np.array([*ego.position, ego.heading, ego.speed, ego.steering], dtype=float)
-    states = [x]
-    controls = []
-    for _ in range(n):
-        v = max(x[3], 0.5)
-        look = max(1.2 * v, 5.0)
-        err = float((x[:2] - p0) @ left) - offset
-        theta = math.atan2(-err, look) - (x[2] - phi0)
-        delta = math.atan(2.0 * ego.wheelbase * math.sin(theta) / look)
-        lo, hi = _steering_bound(scenario, x[3])
-        u = np.array([a, float(np.clip(delta, lo, hi))])
-        x = simulate(x, u[None, :], h, ego.wheelbase, ego.steering_lag, substeps)[-1]
-        controls.append(u)
-        states.append(x)
-    return np.array(controls), np.array(states)
+    """Controls (N, 2) and states (N + 1, 5) that steer onto a line ``offset`` [m] left of the initial
+    heading line, ``accel`` held (:func:`track_offsets` for one line)."""
+    u, x = track_offsets(scenario, [offset], [accel], substeps)
+    return u[0], x[0]
 
 
 def _lateral_extent(o: Obstacle, heading: float) -> float:
@@ -108,11 +132,10 @@ def seed_offsets(scenario: Scenario, obstacles: list[Obstacle], nearest: int = 3
 
 
 def make_seeds(scenario: Scenario, obstacles: list[Obstacle], max_seeds: int = 12) -> list[Seed]:
-    """Seeds for the global search, the braking one included, at most ``max_seeds``."""
-    seeds = []
-    for name, off in seed_offsets(scenario, obstacles)[: max_seeds - 1]:
-        u, x = track_offset(scenario, off)
-        seeds.append(Seed(name, u, x))
-    u, x = track_offset(scenario, 0.0, accel=scenario.ego.accel_limits[0])
-    seeds.append(Seed("brake", u, x))
-    return seeds
+    """Seeds for the global search, the braking one included, at most ``max_seeds`` (tracked together)."""
+    named = seed_offsets(scenario, obstacles)[: max_seeds - 1]
+    offsets = [off for _, off in named] + [0.0]
+    accels = [0.0] * len(named) + [scenario.ego.accel_limits[0]]
+    u, x = track_offsets(scenario, offsets, accels)
+    names = [name for name, _ in named] + ["brake"]
+    return [Seed(name, u[i], x[i]) for i, name in enumerate(names)]
