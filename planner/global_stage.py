@@ -396,7 +396,7 @@ class _Roller:
 
     def rollout(self, start: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Node states (Q, L + 1, 5) from ``start`` (Q, 5) under controls ``u`` (Q, L, 2), and the
-        quadrature samples inside the L intervals (Q, L M, 5), from cubic Hermite interpolation
+        quadrature samples (x, y, heading, speed) inside the L intervals (Q, L M, 4), from cubic Hermite interpolation
         with the model's derivatives at the nodes under each interval's control."""
         q, n_l = u.shape[:2]
         xs = np.empty((n_l + 1, NX, q))  # step-major while rolling out: each step's states contiguous
@@ -683,6 +683,8 @@ class StageCache:
         else:
             self.profiles.keep_only(keys, None)
         self.obstacles = {k: v for k, v in self.obstacles.items() if k in keys}
+        if len(self.seeds) > 256:  # the seeds passing a dragged obstacle change with it
+            self.seeds.clear()
 
 
 @dataclass
