@@ -584,7 +584,10 @@ class _Table:
             codes, xs, smp.x, smp.y, smp.p, smp.box)
         self.terms[rows] = np.nan
         self.size += n_new
-        self.recode(self.codes[: self.size])
+        new_order = np.argsort(codes, kind="stable")  # merged into the sorted index (the codes are new)
+        at = np.searchsorted(self._sorted, codes[new_order])
+        self._sorted = np.insert(self._sorted, at, codes[new_order])
+        self._perm = np.insert(self._perm, at, rows[new_order])
         return rows
 
     def _grown(self, a: np.ndarray, cap: int, fill: float | None = None) -> np.ndarray:
