@@ -574,7 +574,7 @@ class _Table:
             self.sy, self.sp = self.sx.copy(), np.empty((0, *smp.p.shape[1:]), dtype=np.float32)
             self.sb = np.empty((0, *smp.box.shape[1:]), dtype=np.float32)
         if self.size + n_new > self.codes.size:
-            cap = max(2 * self.codes.size, self.size + n_new, 256)
+            cap = max(2 * self.codes.size, (3 * (self.size + n_new)) // 2, 256)  # room for a re-plan's new paths
             self.codes = self._grown(self.codes, cap)
             self.xs, self.sx, self.sy, self.sp, self.sb = (self._grown(a, cap) for a in
                                                            (self.xs, self.sx, self.sy, self.sp, self.sb))
@@ -607,15 +607,15 @@ class _Table:
     def columns(self, keys: list[ObstacleKey]) -> np.ndarray:
         """The term columns of the obstacles ``keys`` (new ones get a free or a new column)."""
         free = sorted(set(range(self.terms.shape[1])) - set(self.slots.values()))
-        for k in keys:
-            if k not in self.slots:
-                if not free:
-                    grow = max(self.terms.shape[1], 8)
-                    free = list(range(self.terms.shape[1], self.terms.shape[1] + grow))
-                    self.terms = np.concatenate([self.terms, np.full((self.terms.shape[0], grow), np.nan)], axis=1)
-                slot = free.pop(0)
-                self.terms[:, slot] = np.nan
-                self.slots[k] = slot
+        new = [k for k in dict.fromkeys(keys) if k not in self.slots]
+        if len(new) > len(free):
+            grow = max(len(new) - len(free) + 8, self.terms.shape[1] // 2)
+            free += list(range(self.terms.shape[1], self.terms.shape[1] + grow))
+            self.terms = np.concatenate([self.terms, np.full((self.terms.shape[0], grow), np.nan)], axis=1)
+        for k in new:
+            slot = free.pop(0)
+            self.terms[:, slot] = np.nan
+            self.slots[k] = slot
         return np.array([self.slots[k] for k in keys], dtype=np.int64)
 
     def keep_only(self, keys: set[ObstacleKey], rows: np.ndarray | None) -> None:
