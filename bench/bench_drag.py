@@ -1,0 +1,375 @@
+"""Live drag in the designer: path updates per second during a drag, and drag end -> converged path.
+
+Issue 8: "during a drag the path follows at >= 10 Hz; drag end -> new path drawn <= 300 ms".  For
+each scenario a fresh designer server over the service's solve pool (``app.pool.SolvePool``,
+2 workers, as ``csplan serve``) gets one websocket client speaking viser 1.1.1's protocol
+(``tests/designer/viser_wire.py``).  It waits for its first plan, then drags the gizmo of the
+obstacle a user would drag (the largest contributor to J1 that is not a building) with the
+messages the web client's transform controls send: drag start, one pose update every 1/30 s for
+4 s moving it 6 m across the road, drag end.  The client records, with its receive time, every
+message that changes the ego path (the vertices of ``/plan/level2``).
+
+Which layout a drawn path belongs to is known from the server side: the follow step and the full
+plan are wrapped so that each result's path (the ribbon vertices the scene panel makes of it) is
+noted with the dragged obstacle's position in the scenario it was planned for; the client matches
+the vertices it receives.  Reported per scenario:
+
+* path updates received during the drag (from the first pose update to drag end) and per second;
+  the gaps between them (median, max), and the first one's delay after the drag started;
+* the pointer events that got a follow step of their own (the others were coalesced);
+* drag end -> the converged path (the full plan of the final position) received;
+* stale overwrites: a path of an older pointer position received after one of a newer position,
+  or any follow path received after the converged one; and whether the last path shown is the
+  full plan of the final position;
+* the server's follow-step time (median) and render time per path update (median);
+* the machine's load (``os.getloadavg``) before and after: the machine is shared.
+
+Writes ``bench/drag_results.json``.
+
+    nice -n 5 .venv/bin/python bench/bench_drag.py [--scenarios scenario1 scenario2] [--rate 30] [--seconds 4]
+
+Results (17 Dec 2026, ``bench/drag_results.json``: 6 rounds, each dragging once with the designer
+of main at fdcef7b ("before") and once with this one ("after"), medians; load average 2.4–6.5 from
+other jobs on the 2-core machine, so not idle):
+
+================================= ============== ==============
+scenario1 / scenario2             before         after
+================================= ============== ==============
+path changes drawn per s          2.2 / 3.7      7.4 / 8.9
+follow steps per s (path current) 18.4 / 10.2    15.7 / 11.9
+follow step done -> on the wire   141 / 117 ms   11 / 10 ms
+drag end -> converged path        1099 / 1657 ms 839 / 1379 ms
+  of which the full plan          1059 / 1599 ms 825 / 1360 ms
+  of which the designer           46 / 51 ms     19 / 20 ms
+stale paths drawn                 0 / 0          0 / 0
+================================= ============== ==============
+
+Before, every pointer event redrew the heat-map (a grid of eq. (6), 90–120 ms on this machine)
+before the path could go out, so a follow step's path waited 120–140 ms and most steps were
+superseded before they were drawn.  Now the path is on the wire about 10 ms after its step ends,
+and the drawn path is brought up to date 12–16 times a second (the follow steps themselves,
+43–73 ms each here, are the limit); a third of the steps return the path already shown (the
+obstacle is outside the path's reach), for which viser sends nothing, so "path changes drawn" is
+below the step rate and its longest gaps (1–1.5 s) are stretches where the path did not change.
+Drag end -> converged is the full plan's time (planner.plan, warm; 0.3–1.7 s on this loaded
+machine) plus about 20 ms: the 300 ms target is the planner's to reach.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import hashlib
+import json
+import math
+import os
+import platform
+import statistics
+import sys
+import threading
+import time
+from concurrent.futures import Future
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from app.designer import geometry as geo  # noqa: E402
+from app.designer.seams import FileLibrary, follow_step  # noqa: E402
+from app.designer.server import DesignerServer  # noqa: E402
+from app.pool import SolvePool  # noqa: E402
+from planner import PlannerOptions, PlanResult, Scenario  # noqa: E402
+from tests.designer.viser_wire import WireParticipant  # noqa: E402
+
+PATH_NODE = "/plan/level2"
+MEDIANS = ("path_updates_per_s", "follow_steps_per_s", "follow_step_ms_median", "drag_end_to_converged_ms",
+           "of_which_full_plan_ms", "of_which_designer_ms", "first_update_after_start_ms",
+           "follow_done_to_received_ms_median")
+"""Reported per scenario as the median over the repeated drags (each drag is in ``runs``)."""
+
+
+def path_key(vertices: Any) -> str:
+    """Fingerprint of a path ribbon's vertices as they go over the wire (float32)."""
+    return hashlib.sha1(np.ascontiguousarray(np.asarray(vertices, dtype=np.float32).reshape(-1)).tobytes()).hexdigest()
+
+
+def result_key(result: PlanResult) -> str:
+    l2 = result.level2.states
+    v, _f = geo.ribbon(l2[:, 0], l2[:, 1], 0.7, 0.11)  # as ScenePanel._draw_plan draws level 2
+    return path_key(v)
+
+
+class Recorder:
+    """Server side: which layout (dragged obstacle's position) each drawn path was planned for."""
+
+    def __init__(self) -> None:
+        self.oid: str | None = None
+        self.paths: dict[str, tuple[str, tuple[float, float]]] = {}
+        self.follow_s: list[float] = []
+        self.plans: list[dict[str, Any]] = []
+        """Each full plan: submitted and finished (perf_counter), status, the planner's timing."""
+        self.follows: list[tuple[float, str]] = []
+        """Each follow step: finished (perf_counter) and its path's key."""
+        self.lock = threading.Lock()
+
+    def note(self, kind: str, scenario: Scenario, result: PlanResult) -> None:
+        if self.oid is None:
+            return
+        pos = tuple(scenario.obstacle(self.oid).position)
+        with self.lock:
+            key, val = result_key(result), (kind, (float(pos[0]), float(pos[1])))
+            if kind == "plan":  # the same path as a step's: it is the converged one now
+                self.paths[key] = val
+            else:
+                self.paths.setdefault(key, val)
+
+    def follow(self, scenario: Scenario, previous: PlanResult) -> PlanResult:
+        t = time.perf_counter()
+        res = follow_step(scenario, previous)
+        self.follow_s.append(time.perf_counter() - t)
+        self.note("follow", scenario, res)
+        self.follows.append((time.perf_counter(), result_key(res)))
+        return res
+
+    def wrap_submit(self, submit: Any) -> Any:
+        def sub(scenario: Scenario, previous: PlanResult | None = None) -> Future[PlanResult]:
+            t0 = time.perf_counter()
+            fut: Future[PlanResult] = submit(scenario, previous)
+
+            def done(f: Future[PlanResult]) -> None:
+                if not f.cancelled() and f.exception() is None:
+                    res = f.result()
+                    self.note("plan", scenario, res)
+                    warm = None if previous is None else previous.info.get("phase", "converged")
+                    self.plans.append({"submitted": t0, "done": time.perf_counter(), "status": res.status,
+                                       "timing_s": dict(res.timing), "previous": warm})
+
+            fut.add_done_callback(done)
+            return fut
+
+        return sub
+
+
+class PathWatcher(WireParticipant):
+    """A wire participant that also logs every change of the ego path with its receive time."""
+
+    def __init__(self, url: str) -> None:
+        super().__init__(url)
+        self.path_log: list[tuple[float, str]] = []
+
+    def _apply(self, m: dict[str, Any], now: float) -> None:
+        super()._apply(m, now)
+        if m.get("name") != PATH_NODE:
+            return
+        t = m.get("type", "")
+        if t == "SceneNodeUpdateMessage" and "vertices" in m["updates"]:
+            self.path_log.append((now, path_key(m["updates"]["vertices"])))
+        elif t != "SceneNodeUpdateMessage" and "props" in m and "vertices" in m["props"]:
+            self.path_log.append((now, path_key(m["props"]["vertices"])))
+
+
+def _has_plan(p: WireParticipant) -> bool:
+    return PATH_NODE in p.scene
+
+
+async def _drag(server: DesignerServer, rec: Recorder, url: str, rate: float, seconds: float,
+                across: float) -> dict[str, Any]:
+    p = PathWatcher(url)
+    await p.connect()
+    await p.wait_for(_has_plan, 300.0)
+    while not server.clients:
+        await asyncio.sleep(0.01)
+    cd = next(iter(server.clients.values()))
+    while not (cd.replanner.state.current and cd.replanner.state.status != "busy"):
+        await asyncio.sleep(0.01)
+    sc = cd.session.scenario
+    result = cd.replanner.state.result
+    assert result is not None
+    movable = [o for o in sc.obstacles if o.kind.value not in ("building", "bus_station")]
+    top = [k for k, *_ in result.top_contributors(len(sc.obstacles))]
+    target = min(movable, key=lambda o: top.index(o.id) if o.id in top else len(top))
+    rec.oid = target.id
+    x0, y0 = target.position
+    name = f"/obs/{target.id}"
+    await p.wait_for(lambda q: name in q.scene, 60.0)
+    wxyz = list(geo.yaw_wxyz(target.heading))
+    owner = p.scene[name].get("owner", "")
+    n = int(round(rate * seconds))
+    direction = -1.0 if y0 > 0 else 1.0  # across the road, towards and past its centre line
+    positions = [(x0, y0 + direction * across * (k + 1) / n) for k in range(n)]
+    await asyncio.sleep(1.0)  # let the first plan's redraws settle
+    p.path_log.clear()
+    render0 = _render_count(cd)
+    t_start = time.perf_counter()
+    await p.send({"type": "TransformControlsDragStartMessage", "name": name, "owner": owner})
+    sent: list[float] = []
+    for k, (x, y) in enumerate(positions):
+        target_t = t_start + (k + 1) / rate
+        delay = target_t - time.perf_counter()
+        if delay > 0:
+            await asyncio.sleep(delay)
+        await p.send({"type": "TransformControlsUpdateMessage", "name": name, "wxyz": wxyz,
+                      "position": [x, y, 0.0], "owner": owner})
+        sent.append(time.perf_counter())
+    await p.send({"type": "TransformControlsDragEndMessage", "name": name, "owner": owner})
+    t_end = time.perf_counter()
+    final = positions[-1]
+
+    def converged(q: PathWatcher) -> bool:
+        for _t, key in q.path_log:
+            kind, pos = rec.paths.get(key, ("?", (math.nan, math.nan)))
+            if kind == "plan" and math.dist(pos, final) < 1e-6:
+                return True
+        return False
+
+    await p.wait_for(converged, 120.0)
+    await asyncio.sleep(1.0)  # anything arriving late (a stale step) would show up now
+    log = list(p.path_log)
+    renders = _render_count(cd) - render0
+    heat_passes = int(getattr(cd, "heat_passes", -1))
+    await p.close()
+
+    index = {pos: k for k, pos in enumerate(positions)}
+
+    def classify(key: str) -> tuple[str, int | None]:
+        kind, pos = rec.paths.get(key, ("?", (math.nan, math.nan)))
+        if kind == "?":
+            return kind, None
+        nearest = min(index, key=lambda q: math.dist(q, pos))
+        if math.dist(nearest, pos) > 1e-6:
+            return kind, None  # a layout from before the drag
+        return kind, index[nearest]
+
+    rows = [(t, *classify(key)) for t, key in log]
+    during = [r for r in rows if t_start <= r[0] <= t_end]
+    t_conv = next(t for t, kind, k in rows if kind == "plan" and k == n - 1)
+    stale = 0
+    newest = -1
+    seen_conv = False
+    for _t, kind, k in rows:
+        if seen_conv and kind == "follow":
+            stale += 1
+        if kind == "plan" and k == n - 1:
+            seen_conv = True
+        if k is not None:
+            if k < newest:
+                stale += 1
+            newest = max(newest, k)
+    last_kind, last_k = rows[-1][1], rows[-1][2]
+    times = [r[0] for r in during]
+    gaps = [b - a for a, b in zip([t_start, *times], [*times, t_end], strict=True)]
+    followed = sorted({k for _t, kind, k in rows if kind == "follow" and k is not None})
+    received = {}
+    for t, key in log:
+        received.setdefault(key, t)
+    drawn = [received[key] - t for t, key in rec.follows if key in received and received[key] >= t]
+    in_drag = [(t, key) for t, key in rec.follows if t_start <= t <= t_end]
+    ft = [t for t, _key in in_drag]
+    fgaps = [b - a for a, b in zip([t_start, *ft], [*ft, t_end], strict=True)]
+    same = sum(1 for (_a, k0), (_b, k1) in zip(in_drag, in_drag[1:], strict=False) if k0 == k1)
+    release = [pl for pl in rec.plans if pl["submitted"] >= t_start]
+    conv_ms = 1000 * (t_conv - t_end)
+    release_wall = 1000 * (release[-1]["done"] - release[-1]["submitted"]) if release else math.nan
+    return {
+        "dragged": target.id,
+        "from": [x0, y0],
+        "to": list(final),
+        "pointer_events": n,
+        "pointer_rate_hz": (n - 1) / (sent[-1] - sent[0]),
+        "drag_s": t_end - t_start,
+        "path_updates_during_drag": len(during),
+        "path_updates_per_s": len(during) / (t_end - t_start),
+        "first_update_after_start_ms": 1000 * (times[0] - t_start) if times else None,
+        "gap_ms": {"median": 1000 * statistics.median(gaps), "max": 1000 * max(gaps)} if gaps else None,
+        "pointer_events_with_own_follow_path": len(followed),
+        "unmatched_path_updates": sum(1 for r in rows if r[1] == "?"),
+        "drag_end_to_converged_ms": conv_ms,
+        "of_which_full_plan_ms": release_wall,
+        "of_which_designer_ms": conv_ms - release_wall,
+        "last_pointer_event_to_converged_ms": 1000 * (t_conv - sent[-1]),
+        "stale_overwrites": stale,
+        "last_path_is_converged_final": last_kind == "plan" and last_k == n - 1,
+        "follow_step_ms_median": 1000 * statistics.median(rec.follow_s) if rec.follow_s else None,
+        "follow_steps": len(rec.follow_s),
+        "follow_step_ms_max": 1000 * max(rec.follow_s) if rec.follow_s else None,
+        "follow_step_ms_all": [round(1000 * x, 1) for x in rec.follow_s],
+        "renders_during_and_after": renders,
+        "heat_map_passes_in_session": heat_passes,
+        "follow_steps_drawn": len(drawn),
+        "follow_steps_during_drag": len(in_drag),
+        "follow_steps_per_s": len(in_drag) / (t_end - t_start),
+        "follow_steps_same_path_as_the_step_before": same,
+        "follow_gap_ms": {"median": 1000 * statistics.median(fgaps), "max": 1000 * max(fgaps)},
+        "follow_done_to_received_ms_median": 1000 * statistics.median(drawn) if drawn else None,
+        "release_plans": [{"wall_ms": 1000 * (pl["done"] - pl["submitted"]), "status": pl["status"],
+                           "planner_total_ms": 1000 * pl["timing_s"].get("total_s", math.nan),
+                           "warm_from": pl["previous"]} for pl in release],
+    }
+
+
+def _render_count(cd: Any) -> int:
+    return int(getattr(cd, "render_passes", 0))
+
+
+def measure(scenario: str, rate: float, seconds: float, across: float) -> dict[str, Any]:
+    rec = Recorder()
+    pool = SolvePool(workers=2, queue_limit=64, options=PlannerOptions(time_budget_s=10.0), cache_ttl_s=0)
+    server = DesignerServer(rec.wrap_submit(pool.submit), FileLibrary(ROOT / "scenarios"), port=0,
+                            default_scenario=scenario, follow=rec.follow)
+    port = server.start()
+    load0 = os.getloadavg()
+    try:
+        out = asyncio.run(_drag(server, rec, f"ws://127.0.0.1:{port}", rate, seconds, across))
+    finally:
+        server.stop()
+        pool.shutdown(wait=False)
+    out["loadavg_before"] = load0
+    out["loadavg_after"] = os.getloadavg()
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--scenarios", nargs="*", default=["scenario1", "scenario2"])
+    ap.add_argument("--rate", type=float, default=30.0, help="pointer events per second")
+    ap.add_argument("--seconds", type=float, default=4.0)
+    ap.add_argument("--across", type=float, default=6.0, help="metres the obstacle moves across the road")
+    ap.add_argument("--repeats", type=int, default=3, help="drags per scenario (a fresh server each)")
+    ap.add_argument("--out", default=str(ROOT / "bench" / "drag_results.json"))
+    args = ap.parse_args()
+    rows: dict[str, Any] = {}
+    for name in args.scenarios:
+        runs = [measure(name, args.rate, args.seconds, args.across) for _ in range(args.repeats)]
+        r = {key: statistics.median(float(x[key]) for x in runs) for key in MEDIANS}
+        r["gap_ms"] = {"median": statistics.median(x["gap_ms"]["median"] for x in runs if x["gap_ms"]),
+                       "max": statistics.median(x["gap_ms"]["max"] for x in runs if x["gap_ms"])}
+        r["follow_gap_ms"] = {"median": statistics.median(x["follow_gap_ms"]["median"] for x in runs),
+                              "max": statistics.median(x["follow_gap_ms"]["max"] for x in runs)}
+        r["stale_overwrites"] = sum(x["stale_overwrites"] for x in runs)
+        r["last_path_is_converged_final"] = all(x["last_path_is_converged_final"] for x in runs)
+        r["runs"] = runs
+        r["loadavg_before"] = runs[0]["loadavg_before"]
+        rows[name] = r
+        print(f"{name}: {r['path_updates_per_s']:.1f} path updates/s, {r['follow_steps_per_s']:.1f} follow steps/s "
+              f"during the drag (gap median {r['gap_ms']['median']:.0f} ms, max {r['gap_ms']['max']:.0f} ms), "
+              f"drag end -> converged {r['drag_end_to_converged_ms']:.0f} ms (full plan "
+              f"{r['of_which_full_plan_ms']:.0f} ms), stale {r['stale_overwrites']}, follow step "
+              f"{r['follow_step_ms_median']:.0f} ms, load {r['loadavg_before'][0]:.2f}", flush=True)
+    out = {
+        "what": "bench/bench_drag.py: a viser wire client drags the top contributor's gizmo at "
+                f"{args.rate:g} pointer events/s for {args.seconds:g} s, {args.across:g} m across the road",
+        "repeats": args.repeats,
+        "date": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
+        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "nice": os.nice(0)},
+        "targets": {"path_updates_per_s": ">= 10", "drag_end_to_converged_ms": "<= 300"},
+        "scenarios": rows,
+    }
+    Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
