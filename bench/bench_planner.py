@@ -7,7 +7,8 @@ Per scenario (the paper's three and ``scenarios/stress/``), medians over ``--rep
 * a warm re-plan after moving the obstacle a participant would drag (the largest contributor
   that is not a building) by 1 m across the road, with each method;
 * one :func:`planner.follow` step (the live-drag step) after the same move;
-* one local level-1 solve from the first seed (the first planner's unit of work);
+* one local level-1 solve from the first seed: IPOPT on the node grid (the first planner's unit
+  of work) and the stage SQP (the new one's);
 * the ratios new / old of the cold plan and the warm re-plan, and whether both found the same J1*.
 
 ``make bench`` writes ``bench/results.json``.  These machines are shared: quote medians and ratios
@@ -30,6 +31,7 @@ from planner import PlannerOptions, Scenario, follow, load_scenario, plan
 from planner.global_stage import global_stage
 from planner.seeds import make_seeds
 from planner.solve import DEFAULT_CACHE, local_solve, resimulate, transcribe
+from planner.stage_solver import StageSolver
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ["scenario1.json", "scenario2.json", "scenario2_child.json"]
@@ -44,9 +46,12 @@ def _stats(samples: list[float]) -> dict[str, Any]:
     }
 
 
-def _time(fn: Callable[[], object], repeats: int) -> list[float]:
+def _time(fn: Callable[[], object], repeats: int, setup: Callable[[], object] | None = None) -> list[float]:
+    """Wall times of ``repeats`` calls of ``fn``, each after an untimed ``setup``."""
     out = []
     for _ in range(repeats):
+        if setup is not None:
+            setup()
         t = time.perf_counter()
         fn()
         out.append(time.perf_counter() - t)
@@ -71,13 +76,23 @@ def bench_scenario(path: Path, repeats: int, workers: int) -> dict[str, Any]:
     row["global_stage"] = {**_stats(_time(lambda: global_stage(sc), repeats)),
                            "profiles": stage.profiles_evaluated, "classes": stage.classes}
     results: dict[str, Any] = {}
+    # cold: no global-stage cache of this ego (a new scene); warm: the cache holds the stage of
+    # ``sc`` only, as after the plan before a drag (a repeat of the same re-plan would find
+    # everything cached)
+    forget = DEFAULT_CACHE.forget_global_stages
+
+    def before_drag() -> None:
+        forget()
+        global_stage(sc, cache=DEFAULT_CACHE.global_stage_cache(sc))
+
     for method in ("multistart", "global"):
         opts = PlannerOptions(method=method, workers=workers, time_budget_s=60.0)
         base = plan(sc, options=opts)  # builds the problem once, warms the solver instances
         moved = _dragged(sc, [oid for oid, _, _ in base.top_contributors(len(sc.obstacles))])
         plan(moved, previous=base, options=opts)
-        cold = _time(lambda opts=opts: plan(sc, options=opts), repeats)  # type: ignore[misc]
-        warm = _time(lambda opts=opts, base=base, moved=moved: plan(moved, previous=base, options=opts), repeats)  # type: ignore[misc]
+        cold = _time(lambda opts=opts: plan(sc, options=opts), repeats, forget)  # type: ignore[misc]
+        warm = _time(lambda opts=opts, base=base, moved=moved: plan(moved, previous=base, options=opts),  # type: ignore[misc]
+                     repeats, before_drag if method == "global" else None)
         results[method] = {"status": base.status, "J1": base.J1_level1, "J2": base.J2_level2,
                            "starts": len(base.candidates), "cold_plan": _stats(cold), "warm_replan": _stats(warm)}
         if method == "global":
@@ -86,6 +101,10 @@ def bench_scenario(path: Path, repeats: int, workers: int) -> dict[str, Any]:
     row.update(results)
     opts = PlannerOptions(workers=workers)
     tr = transcribe(sc, opts)
+    stage_solver = StageSolver(DEFAULT_CACHE.stage(tr.key, opts), tr, opts)
+    first_seed = make_seeds(sc, tr.obstacles)[0].controls
+    row["stage_level1_solve"] = _stats(_time(
+        lambda: stage_solver.solve(1, first_seed, None, time.perf_counter() + 60.0), repeats))
     prob = DEFAULT_CACHE.get(tr.key, opts)
     p1 = prob.pack(tr.params, (1.0, opts.regularisation, opts.regularisation))
     w0 = resimulate(prob, tr, make_seeds(sc, tr.obstacles)[0].controls)
@@ -110,7 +129,7 @@ def main() -> None:
     paths = [p for p in paths if p.name != "reference.json" and (not args.only or p.name in args.only)]
     rows = []
     head = (f"{'scenario':<34}{'obst':>5}{'stage ms':>10}{'profiles':>9}{'cold old':>10}{'cold new':>10}"
-            f"{'warm old':>10}{'warm new':>10}{'follow':>8}{'local':>8}{'J1 new/old':>11}")
+            f"{'warm old':>10}{'warm new':>10}{'follow':>8}{'local':>8}{'stage':>8}{'J1 new/old':>11}")
     print(head)
     for p in paths:
         r = bench_scenario(p, args.repeats, args.workers)
@@ -119,7 +138,8 @@ def main() -> None:
         print(f"{p.name:<34}{r['obstacles']:>5}{m(r['global_stage']):>10}{r['global_stage']['profiles']:>9}"
               f"{m(r['multistart']['cold_plan']):>10}{m(r['global']['cold_plan']):>10}"
               f"{m(r['multistart']['warm_replan']):>10}{m(r['global']['warm_replan']):>10}"
-              f"{m(r['global']['follow_step']):>8}{m(r['local_level1_solve']):>8}{r['J1_new_over_old']:>11.4f}",
+              f"{m(r['global']['follow_step']):>8}{m(r['local_level1_solve']):>8}"
+              f"{m(r['stage_level1_solve']):>8}{r['J1_new_over_old']:>11.4f}",
               flush=True)
     summary = {k: statistics.median(r["ratio_new_over_old"][k] for r in rows) for k in ("cold_plan", "warm_replan")}
     print(f"median ratio new/old: cold plan {summary['cold_plan']:.2f}, warm re-plan {summary['warm_replan']:.2f}")

@@ -1105,6 +1105,3 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
     return GlobalStageResult(kept, n_p + evaluated_extra, time.perf_counter() - t_start, m,
                              int(np.unique(class_keys).size), leaves.nodes, leaves.reused)
 
-
-STAGE_CACHE = StageCache()
-"""A process-wide cache for the planner's successive plans (see :class:`StageCache`)."""

@@ -189,9 +189,9 @@ def _global_starts(run: _Run, previous: PlanResult | None,
     extra = [sd.controls for sd in _previous_paths(run, previous)]
     stage_opts = dataclasses.replace(run.options.global_stage or GlobalStageOptions(),
                                      extra_profiles=np.asarray(extra) if extra else None)
-    stage = global_stage(run.scenario, stage_opts)
+    stage = global_stage(run.scenario, stage_opts, cache=run.cache.global_stage_cache(run.scenario))
     info: dict[str, Any] = {"profiles_evaluated": stage.profiles_evaluated, "partial_paths": stage.nodes,
-                            "classes": stage.classes,
+                            "reused_partial_paths": stage.reused, "classes": stage.classes,
                             "seconds": stage.seconds}  # "seconds" goes to the result's timing
     bar = min((sol.J1 for sol in known), default=np.inf)
     seen: list[np.ndarray] = [sol.states for sol in known]
@@ -494,7 +494,7 @@ def plan(
     points; otherwise its paths join the starts as guesses.  See the module docstring for the stages.
     """
     options = options or PlannerOptions()
-    run = _begin(scenario, options, cache or DEFAULT_CACHE)
+    run = _begin(scenario, options, DEFAULT_CACHE if cache is None else cache)  # an empty cache is falsy
     t1 = time.perf_counter()
     warm = _warm_starts(run, previous)
     search: dict[str, Any] = {}
@@ -527,7 +527,7 @@ def follow(
     has nothing to follow: the full :func:`plan` runs.
     """
     options = options or PlannerOptions()
-    run = _begin(scenario, options, cache or DEFAULT_CACHE)
+    run = _begin(scenario, options, DEFAULT_CACHE if cache is None else cache)  # an empty cache is falsy
     warm = _warm_starts(run, previous)[:1]
     if not warm:
         return plan(scenario, previous, options, cache=cache)

@@ -76,9 +76,11 @@ def segment_bucket(n: int) -> int:
 class ProblemCache:
     """Compiled problems by structure; building one takes seconds, so build each once per process."""
 
-    def __init__(self) -> None:
+    def __init__(self, stage_caches: int = 4) -> None:
         self._problems: dict[tuple[Any, ...], Any] = {}
         self._lock = threading.Lock()
+        self._stage_caches: dict[tuple[str, str], Any] = {}  # most recently used last
+        self.max_stage_caches = stage_caches
 
     def get(self, key: ProblemKey, options: PlannerOptions) -> CompiledProblem:
         """The problem of ``key`` with the IPOPT and kernel settings of ``options``."""
@@ -101,6 +103,29 @@ class ProblemCache:
                 prob = StageProblem(key, kernel=options.kernel, kernel_cache=options.kernel_cache)
                 self._problems[ck] = prob
             return prob
+
+    def global_stage_cache(self, scenario: Scenario) -> Any:
+        """The :class:`planner.global_stage.StageCache` for ``scenario``'s ego and horizon.
+
+        Re-plans of one ego (a drag, a sweep over severity values) reuse the global stage's
+        roll-outs and its J1 terms of the obstacles that did not change; one cache per ego and
+        horizon, for the ``max_stage_caches`` most recently planned (several participants of a
+        workshop plan different scenes on one server), each bounded by itself.
+        """
+        from planner.global_stage import StageCache
+
+        key = (scenario.ego.model_dump_json(), scenario.horizon.model_dump_json())
+        with self._lock:
+            cache = self._stage_caches.pop(key, None) or StageCache()
+            self._stage_caches[key] = cache
+            while len(self._stage_caches) > self.max_stage_caches:
+                self._stage_caches.pop(next(iter(self._stage_caches)))
+            return cache
+
+    def forget_global_stages(self) -> None:
+        """Drop the global stage's caches (the next plan of every ego starts its stage cold)."""
+        with self._lock:
+            self._stage_caches.clear()
 
     def __len__(self) -> int:
         return len(self._problems)

@@ -9,7 +9,7 @@ import numpy as np
 from planner import PlannerOptions, follow, plan
 from planner.evaluate import fine_j1
 from planner.problem import j2
-from planner.solve import transcribe
+from planner.solve import ProblemCache, transcribe
 from tests.conftest import GENEROUS, street
 
 CAR_AND_PEDESTRIAN = [
@@ -74,3 +74,23 @@ def test_level2_at_the_floor_keeps_the_bound_and_smooths_the_level1_path() -> No
     assert j2(res.level2.controls[:, 1], dt) <= j2(res.level1.controls[:, 1], dt) + 1e-9
     ipopt = plan(sc, options=dataclasses.replace(GENEROUS, local_solver="ipopt"))
     assert ipopt.info["level2_solver"] == "ipopt"
+
+
+def test_replans_reuse_the_global_stage_of_the_same_ego() -> None:
+    """A re-plan after a drag reuses the global stage's roll-outs (same answer as a fresh cache)."""
+    sc = street(CAR_AND_PEDESTRIAN)
+    cache = ProblemCache()
+    first = plan(sc, options=GENEROUS, cache=cache)
+    assert first.info["global_stage"]["reused_partial_paths"] == 0
+    moved = sc.model_copy(deep=True)
+    moved.obstacles[1].position = (14.0, 1.6)  # the pedestrian, dragged 1 m
+    again = plan(moved, previous=first, options=GENEROUS, cache=cache)
+    assert again.info["global_stage"]["reused_partial_paths"] > 0
+    fresh = plan(moved, previous=first, options=GENEROUS, cache=ProblemCache())
+    assert fresh.info["global_stage"]["reused_partial_paths"] == 0
+    assert again.J1_level1 == fresh.J1_level1
+    # another ego is another cache; the oldest of more than max_stage_caches egos is dropped
+    for speed in (8.0, 9.0, 11.0, 12.0):
+        plan(street(CAR_AND_PEDESTRIAN, speed=speed), options=GENEROUS, cache=cache)
+    third = plan(moved, previous=first, options=GENEROUS, cache=cache)
+    assert third.info["global_stage"]["reused_partial_paths"] == 0
