@@ -189,9 +189,9 @@ def _global_starts(run: _Run, previous: PlanResult | None,
     extra = [sd.controls for sd in _previous_paths(run, previous)]
     stage_opts = dataclasses.replace(run.options.global_stage or GlobalStageOptions(),
                                      extra_profiles=np.asarray(extra) if extra else None)
-    stage = global_stage(run.scenario, stage_opts)
+    stage = global_stage(run.scenario, stage_opts, cache=run.cache.global_stage_cache(run.scenario))
     info: dict[str, Any] = {"profiles_evaluated": stage.profiles_evaluated, "partial_paths": stage.nodes,
-                            "classes": stage.classes,
+                            "reused_partial_paths": stage.reused, "classes": stage.classes,
                             "seconds": stage.seconds}  # "seconds" goes to the result's timing
     bar = min((sol.J1 for sol in known), default=np.inf)
     seen: list[np.ndarray] = [sol.states for sol in known]
@@ -208,17 +208,23 @@ def _global_starts(run: _Run, previous: PlanResult | None,
                 seen.append(sd.states)
                 starts.append(Start(f"seed {sd.name} (keeps the drivable area)", sd.controls))
     n_seeds = len(starts)
-    for rank, prof in ranked:
-        if len(starts) - n_seeds >= run.options.refine_classes:
-            break
-        if prof.manoeuvre in classes or any(_same_path(prof.states, other) for other in seen):
-            continue
-        if known and run.solver.j1(prof.controls) >= bar:
-            continue
-        seen.append(prof.states)
-        classes.append(prof.manoeuvre)
-        starts.append(Start(f"global_{rank + 1}: {prof.manoeuvre.label} ({prof.source})", prof.controls))
-    info["refined_classes"] = len(starts)
+    # first the best profile of each class; where the stage found fewer classes than there are
+    # starts to refine, further distinct paths of the chosen classes (one class can hold several
+    # local minima of J1, e.g. braking with the wheel turned either way)
+    for second_pass in (False, True):
+        for rank, prof in ranked:
+            if len(starts) - n_seeds >= run.options.refine_classes:
+                break
+            if (prof.manoeuvre in classes) != second_pass or any(_same_path(prof.states, o) for o in seen):
+                continue
+            if known and run.solver.j1(prof.controls) >= bar:
+                continue
+            seen.append(prof.states)
+            classes.append(prof.manoeuvre)
+            starts.append(Start(f"global_{rank + 1}: {prof.manoeuvre.label} ({prof.source})", prof.controls))
+        if not second_pass:
+            info["refined_classes"] = len(starts)  # starts of distinct classes (and the road's seeds)
+    info["refined_starts"] = len(starts)
     return starts, info
 
 
@@ -488,7 +494,7 @@ def plan(
     points; otherwise its paths join the starts as guesses.  See the module docstring for the stages.
     """
     options = options or PlannerOptions()
-    run = _begin(scenario, options, cache or DEFAULT_CACHE)
+    run = _begin(scenario, options, DEFAULT_CACHE if cache is None else cache)  # an empty cache is falsy
     t1 = time.perf_counter()
     warm = _warm_starts(run, previous)
     search: dict[str, Any] = {}
@@ -521,7 +527,7 @@ def follow(
     has nothing to follow: the full :func:`plan` runs.
     """
     options = options or PlannerOptions()
-    run = _begin(scenario, options, cache or DEFAULT_CACHE)
+    run = _begin(scenario, options, DEFAULT_CACHE if cache is None else cache)  # an empty cache is falsy
     warm = _warm_starts(run, previous)[:1]
     if not warm:
         return plan(scenario, previous, options, cache=cache)
