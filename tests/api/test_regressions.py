@@ -369,3 +369,12 @@ async def test_a_zero_time_step_in_a_commonroad_file_is_422(client: httpx.AsyncC
     xml = _commonroad_example(openapi).replace('timeStepSize="0.1"', 'timeStepSize="0"')
     r = await client.post("/api/scenarios/import", content=xml, headers={"content-type": "application/xml"})
     assert paths(r) == ["commonRoad"] and "ZeroDivisionError" in r.json()["detail"][0]["msg"]
+
+
+async def test_the_two_forms_of_a_sweep_axis_are_in_the_schema(openapi: dict[str, Any]) -> None:
+    """{"path", "start", "count"} passed the schema; the server wants start, stop and count, or values."""
+    one_of = jsonschema.Draft202012Validator({"oneOf": openapi["components"]["schemas"]["AxisBody"]["oneOf"]})
+    for axis, ok in (({"start": 0, "count": 2}, False), ({"start": 0, "stop": 1, "count": 2}, True),
+                     ({"values": [1.0]}, True), ({"values": [1.0], "start": 0, "stop": 1, "count": 2}, False),
+                     ({}, False)):
+        assert one_of.is_valid({"path": "epsilon", **axis}) == ok, axis

@@ -11,7 +11,7 @@ from pydantic import ConfigDict, Field, field_validator, model_validator
 
 from app.api.deps import SettingsDep, StoreDep
 from app.jobs import FILES, SweepJobs
-from app.schemas import BODY_ERRORS, MAX_DB_INT, SCENARIO_OR_ID, ErrorOut, ValidationErrorOut, _Body, one_of
+from app.schemas import BODY_ERRORS, MAX_DB_INT, SCENARIO_OR_ID, ErrorOut, ValidationErrorOut, _Body
 from app.service import check_scenario
 from planner import Scenario
 from planner.scenario import json_numbers
@@ -25,8 +25,9 @@ class AxisBody(Axis):
     """:class:`planner.sweep.Axis` as the body gives it: JSON numbers only, one of its two forms."""
 
     model_config = ConfigDict(json_schema_extra={
-        **one_of(("values", "array"), ("start", "number")),
-        "dependentRequired": {"start": ["stop", "count"], "stop": ["start", "count"], "count": ["start", "stop"]},
+        "oneOf": [{"required": ["values"], "properties": {"values": {"type": "array"}}},
+                  {"required": ["start", "stop", "count"], "properties": {
+                      "start": {"type": "number"}, "stop": {"type": "number"}, "count": {"type": "integer"}}}],
         "if": {"required": ["scale", "start"], "properties": {"scale": {"const": "log"}}},
         "then": {"properties": {"start": {"exclusiveMinimum": 0}, "stop": {"exclusiveMinimum": 0}}},
     })
