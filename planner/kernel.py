@@ -29,6 +29,7 @@ import shutil
 import subprocess
 import tempfile
 import threading
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -118,8 +119,9 @@ def kernel_status(mode: str = "auto", root: str | Path | None = None) -> str:
     return f"c (compiled with {cc}, cache {where}{'; ' + notes if notes else ''})"
 
 
-def _build(kernels: Kernels, directory: Path) -> Path | None:
-    """C source of the three kernels, compiled to a shared library in ``directory`` (cached).
+def _build(kernels: Kernels | Sequence[ca.Function], directory: Path) -> Path | None:
+    """C source of the three kernels (or of the given functions), compiled to a shared library in
+    ``directory`` (cached).
 
     A ``directory`` that cannot be written makes it compile into :func:`_private_dir` instead."""
     cc = _compiler()
@@ -128,7 +130,8 @@ def _build(kernels: Kernels, directory: Path) -> Path | None:
         return None
     with tempfile.TemporaryDirectory() as tmp:
         gen = ca.CodeGenerator("kernel.c", {"with_header": False})
-        for f in (kernels.value, kernels.gradient, kernels.hessian):
+        functions = (kernels.value, kernels.gradient, kernels.hessian) if isinstance(kernels, Kernels) else kernels
+        for f in functions:
             gen.add(f)
         gen.generate(tmp + os.sep)
         source = Path(tmp, "kernel.c").read_bytes()

@@ -41,32 +41,47 @@ NZ = NX + NU  # stage variables z_k = (x_k, u_k)
 NGLOB = 3  # h [s], wheelbase L [m], steering lag Delta T [s]
 
 
-def severity_residual(pose: Any, offs: Any, static: Any, dyn: Any, key: ProblemKey) -> list[Any]:
-    """Residual form of eq. (6) for every slot at one sample: ``[C f (rx), C f (ry)]`` per slot.
+def slot_residual(shape: int, pose: Any, offs: Any, static: Any, dyn: Any) -> list[Any]:
+    """Residual form of eq. (6) of one obstacle slot at one sample: ``[C f rx, C f ry]``.
 
-    ``pose`` = (x [m], y [m], phi [rad], v [m/s]); ``static`` (4 S) slot-major a, b, d, C; ``dyn``
-    (6 S) slot-major xc, yc, cos, sin, vx, vy.  The sum of squares of the 2 S entries is
-    ``sum_i cs_i^2``, the integrand of eq. (12), with the relative *vector* velocity of
+    ``pose`` = (x [m], y [m], phi [rad], v [m/s]); ``offs`` (K) the footprint offsets; ``static``
+    the slot's a, b, d, C; ``dyn`` its xc, yc, cos, sin, vx, vy.  ``|r|^2 = cs^2``, with the relative
+    *vector* velocity ``(rx, ry) = v (cos phi, sin phi) - v_o`` of
     :func:`planner.severity.relative_speed_sq`.
     """
+    a, b, d, c_val = (static[j] for j in range(SLOT_STATIC))
+    xc, yc, ch, sh, vx, vy = (dyn[j] for j in range(SLOT_DYNAMIC))
+    f = body_shape_value(shape, pose[0], pose[1], pose[2], [offs[m] for m in range(offs.numel())],
+                         xc, yc, ch, sh, a, b, d)
+    rx = pose[3] * ca.cos(pose[2]) - vx
+    ry = pose[3] * ca.sin(pose[2]) - vy
+    return [c_val * f * rx, c_val * f * ry]
+
+
+def slot_shape(key: ProblemKey, slot: int) -> int:
+    """The shape code of a slot: the ellipse slots come first, then the rectangles."""
+    return SHAPE_ELLIPSE if slot < key.n_ellipse else SHAPE_RECTANGLE
+
+
+def severity_residual(pose: Any, offs: Any, static: Any, dyn: Any, key: ProblemKey) -> list[Any]:
+    """:func:`slot_residual` of every slot at one sample, ``2 S`` entries.
+
+    ``static`` (4 S) slot-major a, b, d, C; ``dyn`` (6 S) slot-major xc, yc, cos, sin, vx, vy.  The
+    sum of squares is ``sum_i cs_i^2``, the integrand of eq. (12).
+    """
     out: list[Any] = []
-    k = key.n_points
     for i in range(key.n_slots):
-        shape = SHAPE_ELLIPSE if i < key.n_ellipse else SHAPE_RECTANGLE
-        a, b, d, c_val = (static[SLOT_STATIC * i + j] for j in range(SLOT_STATIC))
-        xc, yc, ch, sh, vx, vy = (dyn[SLOT_DYNAMIC * i + j] for j in range(SLOT_DYNAMIC))
-        f = body_shape_value(shape, pose[0], pose[1], pose[2], [offs[m] for m in range(k)], xc, yc, ch, sh, a, b, d)
-        rx = pose[3] * ca.cos(pose[2]) - vx
-        ry = pose[3] * ca.sin(pose[2]) - vy
-        out += [c_val * f * rx, c_val * f * ry]
+        out += slot_residual(slot_shape(key, i), pose, offs, static[SLOT_STATIC * i: SLOT_STATIC * (i + 1)],
+                             dyn[SLOT_DYNAMIC * i: SLOT_DYNAMIC * (i + 1)])
     return out
 
 
 def sample_function(key: ProblemKey) -> tuple[ca.Function, ca.Function]:
-    """``(pose[4], offs[K], static[4S], dyn[6S], w) -> c`` and ``-> (c, grad[4], hess_gn[4x4])``.
+    """``(pose[4], offs[K], static[4S], dyn[6S], w) -> c`` and ``-> (c, grad[4], hess_gn[4x4], hess[4x4])``.
 
-    ``c = w |r|^2`` (``w`` the quadrature weight [s]), ``grad = 2 w R^T r`` and the Gauss–Newton
-    Hessian ``2 w R^T R`` with ``R = dr/dpose``.
+    ``c = w |r|^2`` (``w`` the quadrature weight [s]), ``grad = 2 w R^T r``, the Gauss–Newton
+    Hessian ``2 w R^T R`` with ``R = dr/dpose`` and the exact pose Hessian.  Every slot at once: the
+    IPOPT reference and the unpruned :func:`full_functions`.
     """
     pose = ca.SX.sym("pose", NPOSE)
     offs = ca.SX.sym("offs", key.n_points)
@@ -81,6 +96,40 @@ def sample_function(key: ProblemKey) -> tuple[ca.Function, ca.Function]:
     exact = ca.hessian(c, pose)[0]
     args = [pose, offs, static, dyn, w]
     return ca.Function("stg_s0", args, [c]), ca.Function("stg_s1", args, [c, grad, hess, exact])
+
+
+# One (sample, slot) pair: its inputs and outputs as one column each, so that a block of pairs is
+# one matrix and the solver gathers and scatters whole rows.
+PAIR_IN = NPOSE + SLOT_STATIC + SLOT_DYNAMIC + 1  # pose, (a, b, d, C), (xc, yc, cos, sin, vx, vy), w
+PAIR_OUT = 1 + NPOSE + NPOSE * NPOSE  # c, grad, pose Hessian (column-major)
+PAIR_BLOCK = 32  # pairs per call of a mapped pair function
+
+
+def pair_functions(shape: int, n_points: int) -> tuple[ca.Function, ca.Function, ca.Function]:
+    """The sample cost of one obstacle of ``shape`` at one sample, and its pose derivatives.
+
+    ``value: (pair[15], offs[K]) -> c``; ``exact: -> [c; grad[4]; vec(hess[4x4])]`` with the exact
+    pose Hessian; ``gn: ->`` the same with the Gauss–Newton Hessian ``2 w R^T R``.  ``pair`` =
+    (pose, a, b, d, C, xc, yc, cos, sin, vx, vy, w), ``c = w |r|^2`` of :func:`slot_residual`.  The
+    cost of a sample is the sum over its slots (eq. (12)'s integrand is a sum over obstacles), and so
+    are its gradient and both Hessians (``R^T R`` sums over the stacked residuals).
+    """
+    z = ca.SX.sym("pair", PAIR_IN)
+    offs = ca.SX.sym("offs", n_points)
+    pose = z[:NPOSE]
+    static = z[NPOSE: NPOSE + SLOT_STATIC]
+    dyn = z[NPOSE + SLOT_STATIC: PAIR_IN - 1]
+    w = z[PAIR_IN - 1]
+    r = ca.vertcat(*slot_residual(shape, pose, offs, static, dyn))
+    jac = ca.jacobian(r, pose)
+    c = w * ca.sumsqr(r)
+    grad = 2 * w * ca.mtimes(jac.T, r)
+    gn = 2 * w * ca.mtimes(jac.T, jac)
+    exact = ca.hessian(c, pose)[0]
+    tag = "e" if shape == SHAPE_ELLIPSE else "r"
+    return (ca.Function(f"stg_p{tag}0", [z, offs], [c]),
+            ca.Function(f"stg_p{tag}x", [z, offs], [ca.vertcat(c, grad, ca.vec(exact))]),
+            ca.Function(f"stg_p{tag}g", [z, offs], [ca.vertcat(c, grad, ca.vec(gn))]))
 
 
 def dynamics_functions(substeps: int) -> tuple[ca.Function, ca.Function]:
@@ -115,23 +164,62 @@ def dynamics_functions(substeps: int) -> tuple[ca.Function, ca.Function]:
 
 @dataclass(frozen=True)
 class StageFunctions:
-    """The mapped functions of one structure (see the module docstring).
+    """The compiled functions of one structure (see the module docstring).
 
-    ``value(x0[5], U[2 x N], glob[3], offs[K], static[4S], dyn[6S x (NM+1)], w[1 x (NM+1)])``
-    ``-> (X[5 x (N+1)], c[1 x (NM+1)], lat[M x N])``;
-    ``derivative(X[5 x (N+1)], U, glob, offs, static, dyn, w)``
-    ``-> (A[5 x 7N], P[4M x 7N], lat[M x N], Jlat[M x 7N], c[1 x (NM+1)], grad[4 x (NM+1)],``
-    ``hess[4 x 4(NM+1)], hess_exact[4 x 4(NM+1)])``: ``hess`` the Gauss–Newton pose Hessian of each
-    sample's cost, ``hess_exact`` its exact pose Hessian.
+    ``roll(x0[5], U[2 x N], glob[3]) -> (X[5 x (N+1)], poses[4 x (NM+1)], lat[M x N])``: the
+    roll-out, the poses of the NM + 1 samples and the lateral accelerations at the sub-step ends;
+    ``dynamics(X[5 x (N+1)], U, glob) -> (A[5 x 7N], P[4M x 7N], Jlat[M x 7N])``: the stage
+    Jacobians, the pose sensitivities of the samples and the Jacobians of the lateral rows;
+    ``pair_value[shape]``, ``pair_exact[shape]``, ``pair_gn[shape]``: the :func:`pair_functions` of
+    each shape code mapped over :data:`PAIR_BLOCK` pairs, ``(pairs[15 x B], offs[K]) -> c[1 x B]``
+    or ``-> out[21 x B]``.
     """
 
-    value: ca.Function
-    derivative: ca.Function
-    sample: ca.Function
+    roll: ca.Function
+    dynamics: ca.Function
+    pair_value: tuple[ca.Function, ca.Function]
+    pair_exact: tuple[ca.Function, ca.Function]
+    pair_gn: tuple[ca.Function, ca.Function]
     compiled: bool
+
+    def all(self) -> list[ca.Function]:
+        return [self.roll, self.dynamics, *self.pair_value, *self.pair_exact, *self.pair_gn]
+
+
+_SHAPES = (SHAPE_ELLIPSE, SHAPE_RECTANGLE)
 
 
 def _assemble(key: ProblemKey) -> StageFunctions:
+    n, m = key.steps, key.substeps
+    d0, d1 = dynamics_functions(m)
+    x0 = ca.MX.sym("x0", NX)
+    xs = ca.MX.sym("X", NX, n + 1)
+    us = ca.MX.sym("U", NU, n)
+    glob = ca.MX.sym("glob", NGLOB)
+    x_next, poses, lat = d0.mapaccum("stg_mroll", n)(x0, us, ca.repmat(glob, 1, n))
+    poses_all = ca.horzcat(ca.reshape(poses, NPOSE, n * m), x_next[:NPOSE, -1])
+    roll = ca.Function("stg_roll", [x0, us, glob], [ca.densify(e) for e in (ca.horzcat(x0, x_next), poses_all, lat)],
+                       ["x0", "U", "glob"], ["X", "poses", "lat"])
+    _, a_m, _, p_m, _, jlat = d1.map("stg_mdyn", "serial", n, [2], [])(xs[:, :n], us, glob)
+    dyn = ca.Function("stg_dynamics", [xs, us, glob], [ca.densify(e) for e in (a_m, p_m, jlat)],
+                      ["X", "U", "glob"], ["A", "P", "Jlat"])
+    per_shape = [pair_functions(shape, key.n_points) for shape in _SHAPES]
+
+    def mapped(i: int) -> tuple[ca.Function, ca.Function]:
+        fs = [per_shape[s][i] for s in range(len(_SHAPES))]
+        return (fs[0].map(fs[0].name() + "_map", "serial", PAIR_BLOCK, [1], []),
+                fs[1].map(fs[1].name() + "_map", "serial", PAIR_BLOCK, [1], []))
+
+    return StageFunctions(roll, dyn, mapped(0), mapped(1), mapped(2), compiled=False)
+
+
+def full_functions(key: ProblemKey) -> tuple[ca.Function, ca.Function]:
+    """The unpruned stage functions (every slot at every sample, SX), the reference of the tests.
+
+    ``value(x0, U, glob, offs, static[4S], dyn[6S x (NM+1)], w[1 x (NM+1)]) -> (X, c[1 x (NM+1)], lat)``;
+    ``derivative(X, U, glob, offs, static, dyn, w) -> (A, P, lat, Jlat, c, grad[4 x (NM+1)],
+    hess_gn[4 x 4(NM+1)], hess_exact[4 x 4(NM+1)])``.
+    """
     n, m = key.steps, key.substeps
     nm1 = n * m + 1
     s0, s1 = sample_function(key)
@@ -144,25 +232,17 @@ def _assemble(key: ProblemKey) -> StageFunctions:
     static = ca.MX.sym("static", SLOT_STATIC * key.n_slots)
     dyn = ca.MX.sym("dyn", SLOT_DYNAMIC * key.n_slots, nm1)
     w = ca.MX.sym("w", 1, nm1)
-
-    roll = d0.mapaccum("stg_roll", n)
-    x_next, poses, lat = roll(x0, us, ca.repmat(glob, 1, n))
-    xs_all = ca.horzcat(x0, x_next)
+    x_next, poses, lat = d0.mapaccum("full_roll", n)(x0, us, ca.repmat(glob, 1, n))
     poses_all = ca.horzcat(ca.reshape(poses, NPOSE, n * m), x_next[:NPOSE, -1])
     c = s0.map(nm1)(poses_all, offs, static, dyn, w)
-    value = ca.Function("stg_value", [x0, us, glob, offs, static, dyn, w],
-                        [ca.densify(e) for e in (xs_all, c, lat)],
-                        ["x0", "U", "glob", "offs", "static", "dyn", "w"], ["X", "c", "lat"])
-
+    value = ca.Function("full_value", [x0, us, glob, offs, static, dyn, w],
+                        [ca.densify(e) for e in (ca.horzcat(x0, x_next), c, lat)])
     _, a_m, poses_d, p_m, lat_d, jlat = d1.map(n)(xs[:, :n], us, ca.repmat(glob, 1, n))
     poses_all_d = ca.horzcat(ca.reshape(poses_d, NPOSE, n * m), xs[:NPOSE, n])
     cd, grad, hess, exact = s1.map(nm1)(poses_all_d, offs, static, dyn, w)
-    derivative = ca.Function(
-        "stg_derivative", [xs, us, glob, offs, static, dyn, w],
-        [ca.densify(e) for e in (a_m, p_m, lat_d, jlat, cd, grad, hess, exact)],
-        ["X", "U", "glob", "offs", "static", "dyn", "w"], ["A", "P", "lat", "Jlat", "c", "grad", "hess", "hess_exact"],
-    )
-    return StageFunctions(value, derivative, s0, compiled=False)
+    derivative = ca.Function("full_derivative", [xs, us, glob, offs, static, dyn, w],
+                             [ca.densify(e) for e in (a_m, p_m, lat_d, jlat, cd, grad, hess, exact)])
+    return value.expand(), derivative.expand()
 
 
 _lock = threading.Lock()
@@ -187,13 +267,18 @@ def stage_functions(key: ProblemKey, kernel: str = "auto", root: str | Path | No
         out = sym
         if kernel == "auto":
             try:
-                kernels = _kernel.Kernels(sym.value, sym.derivative, sym.sample, False)
-                path = _kernel._build(kernels, _kernel.cache_dir(root))
+                path = _kernel._build(sym.all(), _kernel.cache_dir(root))
                 if path is not None:
+                    lib = str(path)
+
+                    def ext(f: ca.Function) -> ca.Function:
+                        return ca.external(f.name(), lib)
+
                     out = StageFunctions(
-                        ca.external("stg_value", str(path)),
-                        ca.external("stg_derivative", str(path)),
-                        ca.external("stg_s0", str(path)),
+                        ext(sym.roll), ext(sym.dynamics),
+                        (ext(sym.pair_value[0]), ext(sym.pair_value[1])),
+                        (ext(sym.pair_exact[0]), ext(sym.pair_exact[1])),
+                        (ext(sym.pair_gn[0]), ext(sym.pair_gn[1])),
                         compiled=True,
                     )
             except Exception as err:  # noqa: BLE001 - a broken library or cache must not stop a solve

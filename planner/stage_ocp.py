@@ -47,7 +47,17 @@ import casadi as ca
 import numpy as np
 
 from planner.ocp import IPOPT_DEFAULTS, SLOT_DYNAMIC, SLOT_STATIC, ConstraintLayout, ProblemKey
-from planner.stage_kernel import NGLOB, NPOSE, NZ, StageFunctions, dynamics_functions, sample_function, stage_functions
+from planner.stage_kernel import (
+    NGLOB,
+    NPOSE,
+    NZ,
+    PAIR_BLOCK,
+    PAIR_IN,
+    StageFunctions,
+    dynamics_functions,
+    sample_function,
+    stage_functions,
+)
 from planner.vehicle import NU, NX
 
 Status = Literal["optimal", "acceptable", "best_effort", "failed"]
@@ -234,7 +244,9 @@ class StageEvaluation:
 
 @dataclass
 class _Point:
-    """An iterate with its roll-out: U (N, 2), X (N + 1, 5), sample costs (NM + 1,), lat (N, M)."""
+    """An iterate with its roll-out: U (N, 2), X (N + 1, 5), sample costs (NM + 1,), lat (N, M);
+    ``poses`` (NM + 1, 4) the poses of the samples and ``pairs`` the (sample, slot) pairs of each
+    shape that can contribute there (:meth:`_Inputs.pairs`)."""
 
     U: np.ndarray
     X: np.ndarray
@@ -243,17 +255,151 @@ class _Point:
     J1: float
     f: float
     viol: float
+    poses: np.ndarray | None = None
+    pairs: tuple[_PairSet, ...] = ()
 
     def merit(self, nu: float) -> float:
         return self.f + nu * self.viol
+
+
+# exp(-(e/d)^4) < 2.4e-16 once e > d * 36^(1/4): beyond that reach a slot adds cs^2 < 6e-32 C^2 V_r^2
+# to a sample (K footprint points: less than K^2 times that), far below the rounding of any sum J1 sees
+PRUNE_REACH = 36.0 ** 0.25
+
+
+@dataclass(frozen=True)
+class _PairSet:
+    """The pairs of one shape at one point: sample index (sorted) and row of :attr:`_Inputs.slots`."""
+
+    sample: np.ndarray
+    row: np.ndarray
+
+    @property
+    def size(self) -> int:
+        return int(self.sample.size)
+
+
+class _Inputs:
+    """The numbers of one :class:`StageData` in the form the evaluation needs (built once a solve).
+
+    Only slots with C != 0 take part (the others add exactly 0).  ``slots`` (NM + 1, S', 11): per
+    sample and used slot the pair columns after the pose (a, b, d, C, xc, yc, cos, sin, vx, vy, w),
+    flattened to rows ``j S' + s``; ``ne`` the used ellipse slots (they come first).  The pruning
+    test (:meth:`pairs`) is the support box of each slot in its own frame, grown by the reach
+    :data:`PRUNE_REACH` of the fuzzy band and by the spread of the footprint points about their
+    centre, against that centre: outside it, every footprint point has ``e > PRUNE_REACH d``.
+    """
+
+    def __init__(self, data: StageData) -> None:
+        key = data.key
+        st = np.asarray(data.static, dtype=float).reshape(key.n_slots, 4)
+        dyn = np.asarray(data.dynamic, dtype=float).reshape(-1, key.n_slots, 6)
+        used = np.flatnonzero(st[:, 3] != 0.0)
+        self.key = key
+        self.glob = np.asarray(data.glob, dtype=float)
+        self.offsets = np.asarray(data.offsets, dtype=float)
+        self.nm1 = dyn.shape[0]
+        self.ne = int(np.searchsorted(used, key.n_ellipse))
+        self.n_used = int(used.size)
+        w = data.weights()
+        su, du = st[used], dyn[:, used]
+        slots = np.empty((self.nm1, used.size, PAIR_IN - NPOSE))
+        slots[:, :, :4] = su[None]
+        slots[:, :, 4:10] = du
+        slots[:, :, 10] = w[:, None]
+        self.slots = slots.reshape(-1, PAIR_IN - NPOSE)
+        off = self.offsets
+        self.centre = 0.5 * float(off.min() + off.max())
+        spread = 0.5 * float(off.max() - off.min())
+        grow = 1.0 + PRUNE_REACH * su[:, 2]
+        self.reach_a = su[:, 0] * grow + spread
+        self.reach_b = su[:, 1] * grow + spread
+        self.ox, self.oy = np.ascontiguousarray(du[:, :, 0]), np.ascontiguousarray(du[:, :, 1])
+        self.oc, self.os = np.ascontiguousarray(du[:, :, 2]), np.ascontiguousarray(du[:, :, 3])
+
+    def pairs(self, poses: np.ndarray) -> tuple[_PairSet, _PairSet]:
+        """The (sample, slot) pairs of each shape (ellipses, rectangles) that can contribute at the
+        samples ``poses`` (NM + 1, 4): every other pair adds less than 1e-30 C^2 V_r^2 w."""
+        px = poses[:, 0] + self.centre * np.cos(poses[:, 2])
+        py = poses[:, 1] + self.centre * np.sin(poses[:, 2])
+        dx = px[:, None] - self.ox
+        dy = py[:, None] - self.oy
+        along = np.abs(dx * self.oc + dy * self.os) <= self.reach_a
+        across = np.abs(dy * self.oc - dx * self.os) <= self.reach_b
+        j, s = np.nonzero(along & across)  # sorted by sample
+        rows = j * self.n_used + s
+        ell = s < self.ne
+        rect = ~ell
+        return _PairSet(j[ell], rows[ell]), _PairSet(j[rect], rows[rect])
+
+
+class _PairCall:
+    """The pair functions of one shape evaluated on any number of pairs, :data:`PAIR_BLOCK` at a
+    time, straight from one staging array into one result array (a buffer per block, no copies)."""
+
+    def __init__(self, fs: tuple[ca.Function, ca.Function, ca.Function], n_points: int, capacity: int) -> None:
+        self.fs = fs  # value, exact, Gauss-Newton
+        nb = max(1, -(-capacity // PAIR_BLOCK))
+        self.stage = np.zeros((nb * PAIR_BLOCK, PAIR_IN))
+        self.stage[:, NPOSE: NPOSE + 3] = 1.0  # padding rows stay finite: a = b = d = 1, C = 0, w = 0
+        self.offs = np.zeros(n_points)
+        self.out = [np.zeros((nb * PAIR_BLOCK, f.size1_out(0))) for f in fs]
+        self._blocks: list[list[Any]] = [[] for _ in fs]
+        self._keep: list[Any] = []
+
+    def _trigger(self, which: int, block: int) -> Any:
+        blocks = self._blocks[which]
+        while len(blocks) <= block:
+            b = len(blocks)
+            buf, trig = self.fs[which].buffer()
+            rows = slice(b * PAIR_BLOCK, (b + 1) * PAIR_BLOCK)
+            views = (memoryview(self.stage[rows].reshape(-1)), memoryview(self.offs),
+                     memoryview(self.out[which][rows].reshape(-1)))
+            buf.set_arg(0, views[0])  # type: ignore[call-arg, arg-type]  # (stub != runtime)
+            buf.set_arg(1, views[1])  # type: ignore[call-arg, arg-type]
+            buf.set_res(0, views[2])  # type: ignore[call-arg, arg-type]
+            self._keep.append((buf, views))
+            blocks.append(trig)
+        return blocks[block]
+
+    def __call__(self, which: int, inputs: _Inputs, poses: np.ndarray, pairs: _PairSet) -> np.ndarray:
+        """Outputs (P, width) of function ``which`` (0 value, 1 exact, 2 Gauss–Newton) at ``pairs``."""
+        n = pairs.size
+        if n == 0:
+            return self.out[which][:0]
+        self.offs[:] = inputs.offsets
+        self.stage[:n, :NPOSE] = poses[pairs.sample]
+        self.stage[:n, NPOSE:] = inputs.slots[pairs.row]
+        for b in range(-(-n // PAIR_BLOCK)):
+            self._trigger(which, b)()
+        return self.out[which][:n]
+
+
+def _per_sample(nm1: int, parts: list[tuple[_PairSet, np.ndarray]], width: int) -> np.ndarray:
+    """Sums per sample (NM + 1, width) of per-pair rows (each part's samples sorted)."""
+    total = np.zeros((nm1, width))
+    for ps, rows in parts:
+        if ps.size == 0:
+            continue
+        j = ps.sample
+        first = np.flatnonzero(np.concatenate(([True], j[1:] != j[:-1])))
+        total[j[first]] += np.add.reduceat(rows.reshape(ps.size, width), first, axis=0)
+    return total
 
 
 class _Workspace:
     """One thread's memory: buffers of the compiled functions and a QP solver instance."""
 
     def __init__(self, prob: StageProblem) -> None:
-        self.value = _Call(prob.functions.value)
-        self.derivative = _Call(prob.functions.derivative)
+        fs = prob.functions
+        key = prob.key
+        self.roll = _Call(fs.roll)
+        self.dynamics = _Call(fs.dynamics)
+        nm1 = key.steps * key.substeps + 1
+        self.pairs = tuple(
+            _PairCall((fs.pair_value[i], fs.pair_exact[i], fs.pair_gn[i]), key.n_points, nm1 * count)
+            for i, count in enumerate((key.n_ellipse, key.n_rect))
+        )
         self.qp = _CondensedQP(prob.key, prob.qp_solver)
 
 
@@ -411,11 +557,10 @@ class StageProblem:
         return {name: float(np.median(v)) for name, v in parts.items()}
 
     # ------------------------------------------------------------------ evaluation
-    def _inputs(self, data: StageData) -> tuple[np.ndarray, ...]:
+    def _inputs(self, data: StageData) -> _Inputs:
         if data.key != self.key:
             raise ValueError(f"data of {data.key} on a problem of {self.key}")
-        dyn = np.ascontiguousarray(data.dynamic, dtype=float).reshape(-1)  # (6S x (NM+1)) column-major
-        return (data.glob, data.offsets, np.asarray(data.static, dtype=float).reshape(-1), dyn, data.weights())
+        return _Inputs(data)
 
     def _objective(self, data: StageData, level: int, J1: float, U: np.ndarray) -> float:
         h, r = data.dt, data.regularisation
@@ -432,37 +577,49 @@ class StageProblem:
             return np.array([r * data.accel_scale, r * data.j2_scale]) * data.dt
         return np.array([r * data.accel_scale, data.j2_scale]) * data.dt
 
-    def _point(self, ws: _Workspace, data: StageData, inputs: tuple[np.ndarray, ...], U: np.ndarray,
+    def _point(self, ws: _Workspace, data: StageData, inputs: _Inputs, U: np.ndarray,
                level: int, bound: float) -> _Point:
+        """The roll-out of ``U`` with the sample costs of the pairs that can contribute there."""
         n, m = self.key.steps, self.key.substeps
-        xs, c, lat = ws.value(data.x0, U, *inputs)
+        xs, poses, lat = ws.roll(data.x0, U, inputs.glob)
         X = xs.reshape(n + 1, NX).copy()
-        cc = c.copy()
+        P = poses.reshape(-1, NPOSE).copy()
         latm = lat.reshape(n, m).copy()
-        j1 = float(np.sum(cc))
+        pairs = inputs.pairs(P)
+        c = np.zeros(inputs.nm1)
+        for call, ps in zip(ws.pairs, pairs, strict=True):
+            if ps.size:
+                c += np.bincount(ps.sample, weights=call(0, inputs, P, ps)[:, 0], minlength=inputs.nm1)
+        j1 = float(np.sum(c))
         f = self._objective(data, level, j1, U)
         viol = float(np.sum(np.maximum(np.abs(latm) - data.lateral_limit, 0.0)))
         viol += float(np.sum(np.maximum(-X[1:, 3], 0.0)))
         if level == 2:
             viol += max(j1 / bound - 1.0, 0.0)
-        return _Point(U.copy(), X, cc, latm, j1, f, viol)
+        return _Point(U.copy(), X, c, latm, j1, f, viol, P, pairs)
 
     # ------------------------------------------------------------------ the method
-    def _linearise(self, ws: _Workspace, inputs: tuple[np.ndarray, ...], pt: _Point) -> _Lin:
-        """One call of the compiled stage derivatives, reshaped per stage."""
+    def _linearise(self, ws: _Workspace, inputs: _Inputs, pt: _Point) -> _Lin:
+        """The compiled stage Jacobians and the pair derivatives at ``pt``'s pairs, per stage."""
         n, m = self.key.steps, self.key.substeps
         nm1 = n * m + 1
-        a_m, p_m, _lat, jlat, _c, grad, hess_gn, hess_ex = ws.derivative(pt.X, pt.U, *inputs)
-        hess = hess_gn if self.hessian == "gn" else _psd(hess_ex.reshape(nm1, NPOSE, NPOSE))
+        a_m, p_m, jlat = ws.dynamics(pt.X, pt.U, inputs.glob)
+        assert pt.poses is not None
+        which = 2 if self.hessian == "gn" else 1
+        parts = [(ps, call(which, inputs, pt.poses, ps)) for call, ps in zip(ws.pairs, pt.pairs, strict=True)]
+        total = _per_sample(nm1, parts, 1 + NPOSE + NPOSE * NPOSE)
+        gr = total[:, 1: 1 + NPOSE]
+        he = total[:, 1 + NPOSE:].reshape(nm1, NPOSE, NPOSE)
+        if which == 1:
+            live = np.unique(np.concatenate([ps.sample for ps in pt.pairs]))
+            he[live] = _psd(he[live])
         A = a_m.reshape(n, NZ, NX).transpose(0, 2, 1)
         P = p_m.reshape(n, NZ, NPOSE * m).transpose(0, 2, 1).reshape(n, m, NPOSE, NZ)
         JL = jlat.reshape(n, NZ, m).transpose(0, 2, 1)
-        gr = grad.reshape(nm1, NPOSE)
-        he = hess.reshape(nm1, NPOSE, NPOSE)
         hs = he[:-1].reshape(n, m, NPOSE, NPOSE)
         H1 = np.matmul(P.transpose(0, 1, 3, 2), np.matmul(hs, P)).sum(axis=1)
         g1 = np.einsum("kmai,kma->ki", P, gr[:-1].reshape(n, m, NPOSE))
-        return _Lin(A, H1, g1, he[-1].copy(), gr[-1].copy(), JL)
+        return _Lin(A.copy(), H1, g1, he[-1].copy(), gr[-1].copy(), JL.copy())
 
     def _solve(self, data: StageData, controls0: np.ndarray, level: int, bound: float, max_iter: int,
                deadline: float | None, warm: StageWarm | None, real_time: bool = False) -> StageSolution:
