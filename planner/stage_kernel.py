@@ -41,6 +41,17 @@ NZ = NX + NU  # stage variables z_k = (x_k, u_k)
 NGLOB = 3  # h [s], wheelbase L [m], steering lag Delta T [s]
 
 
+def _slot_factors(shape: int, pose: Any, offs: Any, static: Any, dyn: Any) -> tuple[Any, Any, Any]:
+    """``(C, f, (rx, ry))`` of one slot at one sample: severity constant, shape value of the whole
+    footprint (eqs. (1)–(5)) and relative velocity; see :func:`slot_residual`."""
+    a, b, d, c_val = (static[j] for j in range(SLOT_STATIC))
+    xc, yc, ch, sh, vx, vy = (dyn[j] for j in range(SLOT_DYNAMIC))
+    f = body_shape_value(shape, pose[0], pose[1], pose[2], [offs[m] for m in range(offs.numel())],
+                         xc, yc, ch, sh, a, b, d)
+    rel = ca.vertcat(pose[3] * ca.cos(pose[2]) - vx, pose[3] * ca.sin(pose[2]) - vy)
+    return c_val, f, rel
+
+
 def slot_residual(shape: int, pose: Any, offs: Any, static: Any, dyn: Any) -> list[Any]:
     """Residual form of eq. (6) of one obstacle slot at one sample: ``[C f rx, C f ry]``.
 
@@ -49,13 +60,8 @@ def slot_residual(shape: int, pose: Any, offs: Any, static: Any, dyn: Any) -> li
     *vector* velocity ``(rx, ry) = v (cos phi, sin phi) - v_o`` of
     :func:`planner.severity.relative_speed_sq`.
     """
-    a, b, d, c_val = (static[j] for j in range(SLOT_STATIC))
-    xc, yc, ch, sh, vx, vy = (dyn[j] for j in range(SLOT_DYNAMIC))
-    f = body_shape_value(shape, pose[0], pose[1], pose[2], [offs[m] for m in range(offs.numel())],
-                         xc, yc, ch, sh, a, b, d)
-    rx = pose[3] * ca.cos(pose[2]) - vx
-    ry = pose[3] * ca.sin(pose[2]) - vy
-    return [c_val * f * rx, c_val * f * ry]
+    c_val, f, rel = _slot_factors(shape, pose, offs, static, dyn)
+    return [c_val * f * rel[0], c_val * f * rel[1]]
 
 
 def slot_shape(key: ProblemKey, slot: int) -> int:
@@ -102,7 +108,7 @@ def sample_function(key: ProblemKey) -> tuple[ca.Function, ca.Function]:
 # one matrix and the solver gathers and scatters whole rows.
 PAIR_IN = NPOSE + SLOT_STATIC + SLOT_DYNAMIC + 1  # pose, (a, b, d, C), (xc, yc, cos, sin, vx, vy), w
 PAIR_OUT = 1 + NPOSE + NPOSE * NPOSE  # c, grad, pose Hessian (column-major)
-PAIR_BLOCK = 32  # pairs per call of a mapped pair function
+BLOCK = 32  # pairs (or samples) per call of a mapped pair (or clipping) function
 
 
 def pair_functions(shape: int, n_points: int) -> tuple[ca.Function, ca.Function, ca.Function]:
@@ -125,10 +131,19 @@ def pair_functions(shape: int, n_points: int) -> tuple[ca.Function, ca.Function,
     c = w * ca.sumsqr(r)
     grad = 2 * w * ca.mtimes(jac.T, r)
     gn = 2 * w * ca.mtimes(jac.T, jac)
-    exact = ca.hessian(c, pose)[0]
+    # the exact Hessian by the product rule on c = w C^2 f^2 q, q = |rel|^2 (f depends on x, y, phi
+    # only, q on phi, v only): a quarter fewer operations than differentiating c as a whole
+    c_val, f, rel = _slot_factors(shape, pose, offs, static, dyn)
+    q = ca.sumsqr(rel)
+    hf, gf = ca.hessian(f, pose)
+    hq, gq = ca.hessian(q, pose)
+    s = w * c_val * c_val
+    g_ex = s * (2 * f * q * gf + f * f * gq)
+    exact = s * (2 * q * (ca.mtimes(gf, gf.T) + f * hf) + 2 * f * (ca.mtimes(gf, gq.T) + ca.mtimes(gq, gf.T))
+                 + f * f * hq)
     tag = "e" if shape == SHAPE_ELLIPSE else "r"
     return (ca.Function(f"stg_p{tag}0", [z, offs], [c]),
-            ca.Function(f"stg_p{tag}x", [z, offs], [ca.vertcat(c, grad, ca.vec(exact))]),
+            ca.Function(f"stg_p{tag}x", [z, offs], [ca.vertcat(s * f * f * q, g_ex, ca.vec(exact))]),
             ca.Function(f"stg_p{tag}g", [z, offs], [ca.vertcat(c, grad, ca.vec(gn))]))
 
 
@@ -162,28 +177,55 @@ def dynamics_functions(substeps: int) -> tuple[ca.Function, ca.Function]:
     return value, deriv
 
 
+def stage_linearisation(substeps: int) -> ca.Function:
+    """``(x[5], u[2], glob[3], g[4 x M], h[16 x M]) -> (A[5 x 7], H[7 x 7], q[7], Jlat[M x 7])``.
+
+    At one stage: the Jacobian ``A = dF/d(x, u)`` of the stage map, and, given each sample's pose
+    gradient ``g_i`` and pose Hessian ``h_i`` (column-major 4 x 4) of its cost, the stage's
+    Hessian ``H = sum_i P_i^T h_i P_i`` and gradient ``q = sum_i P_i^T g_i`` in ``(x, u)``, with
+    ``P_i`` the pose sensitivity of sample i (the dynamics' second derivatives are dropped, as in
+    Gauss–Newton); ``Jlat`` the Jacobian of the lateral rows.
+    """
+    _, d1 = dynamics_functions(substeps)
+    x = ca.SX.sym("x", NX)
+    u = ca.SX.sym("u", NU)
+    glob = ca.SX.sym("glob", NGLOB)
+    g = ca.SX.sym("g", NPOSE, substeps)
+    h = ca.SX.sym("h", NPOSE * NPOSE, substeps)
+    _, a, _, p, _, jlat = d1(x, u, glob)
+    hess = ca.SX.zeros(NZ, NZ)
+    grad = ca.SX.zeros(NZ, 1)
+    for i in range(substeps):
+        pi = p[NPOSE * i: NPOSE * (i + 1), :]
+        hp = ca.mtimes(ca.reshape(h[:, i], NPOSE, NPOSE), pi)
+        hess += ca.mtimes(pi.T, hp)
+        grad += ca.mtimes(pi.T, g[:, i])
+    return ca.Function("stg_lin1", [x, u, glob, g, h], [a, hess, grad, jlat])
+
+
 @dataclass(frozen=True)
 class StageFunctions:
     """The compiled functions of one structure (see the module docstring).
 
     ``roll(x0[5], U[2 x N], glob[3]) -> (X[5 x (N+1)], poses[4 x (NM+1)], lat[M x N])``: the
     roll-out, the poses of the NM + 1 samples and the lateral accelerations at the sub-step ends;
-    ``dynamics(X[5 x (N+1)], U, glob) -> (A[5 x 7N], P[4M x 7N], Jlat[M x 7N])``: the stage
-    Jacobians, the pose sensitivities of the samples and the Jacobians of the lateral rows;
+    ``linearise(X[5 x (N+1)], U, glob, g[4 x NM], h[16 x NM]) -> (A[5 x 7N], H[7 x 7N], q[7 x N],
+    Jlat[M x 7N])``: :func:`stage_linearisation` of every stage, given the pose gradients and pose
+    Hessians of the samples' costs (but the last);
     ``pair_value[shape]``, ``pair_exact[shape]``, ``pair_gn[shape]``: the :func:`pair_functions` of
-    each shape code mapped over :data:`PAIR_BLOCK` pairs, ``(pairs[15 x B], offs[K]) -> c[1 x B]``
+    each shape code mapped over :data:`BLOCK` pairs, ``(pairs[15 x B], offs[K]) -> c[1 x B]``
     or ``-> out[21 x B]``.
     """
 
     roll: ca.Function
-    dynamics: ca.Function
+    linearise: ca.Function
     pair_value: tuple[ca.Function, ca.Function]
     pair_exact: tuple[ca.Function, ca.Function]
     pair_gn: tuple[ca.Function, ca.Function]
     compiled: bool
 
     def all(self) -> list[ca.Function]:
-        return [self.roll, self.dynamics, *self.pair_value, *self.pair_exact, *self.pair_gn]
+        return [self.roll, self.linearise, *self.pair_value, *self.pair_exact, *self.pair_gn]
 
 
 _SHAPES = (SHAPE_ELLIPSE, SHAPE_RECTANGLE)
@@ -191,7 +233,7 @@ _SHAPES = (SHAPE_ELLIPSE, SHAPE_RECTANGLE)
 
 def _assemble(key: ProblemKey) -> StageFunctions:
     n, m = key.steps, key.substeps
-    d0, d1 = dynamics_functions(m)
+    d0, _ = dynamics_functions(m)
     x0 = ca.MX.sym("x0", NX)
     xs = ca.MX.sym("X", NX, n + 1)
     us = ca.MX.sym("U", NU, n)
@@ -200,17 +242,19 @@ def _assemble(key: ProblemKey) -> StageFunctions:
     poses_all = ca.horzcat(ca.reshape(poses, NPOSE, n * m), x_next[:NPOSE, -1])
     roll = ca.Function("stg_roll", [x0, us, glob], [ca.densify(e) for e in (ca.horzcat(x0, x_next), poses_all, lat)],
                        ["x0", "U", "glob"], ["X", "poses", "lat"])
-    _, a_m, _, p_m, _, jlat = d1.map("stg_mdyn", "serial", n, [2], [])(xs[:, :n], us, glob)
-    dyn = ca.Function("stg_dynamics", [xs, us, glob], [ca.densify(e) for e in (a_m, p_m, jlat)],
-                      ["X", "U", "glob"], ["A", "P", "Jlat"])
+    g = ca.MX.sym("g", NPOSE, n * m)
+    h = ca.MX.sym("h", NPOSE * NPOSE, n * m)
+    a_m, h_m, q_m, jlat = stage_linearisation(m).map("stg_mlin", "serial", n, [2], [])(xs[:, :n], us, glob, g, h)
+    lin = ca.Function("stg_linearise", [xs, us, glob, g, h], [ca.densify(e) for e in (a_m, h_m, q_m, jlat)],
+                      ["X", "U", "glob", "g", "h"], ["A", "H", "q", "Jlat"])
     per_shape = [pair_functions(shape, key.n_points) for shape in _SHAPES]
 
     def mapped(i: int) -> tuple[ca.Function, ca.Function]:
         fs = [per_shape[s][i] for s in range(len(_SHAPES))]
-        return (fs[0].map(fs[0].name() + "_map", "serial", PAIR_BLOCK, [1], []),
-                fs[1].map(fs[1].name() + "_map", "serial", PAIR_BLOCK, [1], []))
+        return (fs[0].map(fs[0].name() + "_map", "serial", BLOCK, [1], []),
+                fs[1].map(fs[1].name() + "_map", "serial", BLOCK, [1], []))
 
-    return StageFunctions(roll, dyn, mapped(0), mapped(1), mapped(2), compiled=False)
+    return StageFunctions(roll, lin, mapped(0), mapped(1), mapped(2), compiled=False)
 
 
 def full_functions(key: ProblemKey) -> tuple[ca.Function, ca.Function]:
@@ -242,7 +286,7 @@ def full_functions(key: ProblemKey) -> tuple[ca.Function, ca.Function]:
     cd, grad, hess, exact = s1.map(nm1)(poses_all_d, offs, static, dyn, w)
     derivative = ca.Function("full_derivative", [xs, us, glob, offs, static, dyn, w],
                              [ca.densify(e) for e in (a_m, p_m, lat_d, jlat, cd, grad, hess, exact)])
-    return value.expand(), derivative.expand()
+    return value, derivative
 
 
 _lock = threading.Lock()
@@ -275,7 +319,7 @@ def stage_functions(key: ProblemKey, kernel: str = "auto", root: str | Path | No
                         return ca.external(f.name(), lib)
 
                     out = StageFunctions(
-                        ext(sym.roll), ext(sym.dynamics),
+                        ext(sym.roll), ext(sym.linearise),
                         (ext(sym.pair_value[0]), ext(sym.pair_value[1])),
                         (ext(sym.pair_exact[0]), ext(sym.pair_exact[1])),
                         (ext(sym.pair_gn[0]), ext(sym.pair_gn[1])),

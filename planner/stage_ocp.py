@@ -51,7 +51,7 @@ from planner.stage_kernel import (
     NGLOB,
     NPOSE,
     NZ,
-    PAIR_BLOCK,
+    BLOCK,
     PAIR_IN,
     StageFunctions,
     dynamics_functions,
@@ -333,17 +333,17 @@ class _Inputs:
         return _PairSet(j[ell], rows[ell]), _PairSet(j[rect], rows[rect])
 
 
-class _PairCall:
-    """The pair functions of one shape evaluated on any number of pairs, :data:`PAIR_BLOCK` at a
-    time, straight from one staging array into one result array (a buffer per block, no copies)."""
+class _BlockCall:
+    """Functions mapped over :data:`BLOCK` columns evaluated on any number of columns, a block at a
+    time, straight from one staging array into one result array per function (a buffer per block,
+    no copies).  ``consts``: the further arguments, the same for every block."""
 
-    def __init__(self, fs: tuple[ca.Function, ca.Function, ca.Function], n_points: int, capacity: int) -> None:
-        self.fs = fs  # value, exact, Gauss-Newton
-        nb = max(1, -(-capacity // PAIR_BLOCK))
-        self.stage = np.zeros((nb * PAIR_BLOCK, PAIR_IN))
-        self.stage[:, NPOSE: NPOSE + 3] = 1.0  # padding rows stay finite: a = b = d = 1, C = 0, w = 0
-        self.offs = np.zeros(n_points)
-        self.out = [np.zeros((nb * PAIR_BLOCK, f.size1_out(0))) for f in fs]
+    def __init__(self, fs: tuple[ca.Function, ...], capacity: int, consts: tuple[np.ndarray, ...] = ()) -> None:
+        self.fs = fs
+        nb = max(1, -(-capacity // BLOCK))
+        self.stage = np.zeros((nb * BLOCK, fs[0].size1_in(0)))
+        self.consts = consts
+        self.out = [np.zeros((nb * BLOCK, f.size1_out(0))) for f in fs]
         self._blocks: list[list[Any]] = [[] for _ in fs]
         self._keep: list[Any] = []
 
@@ -352,27 +352,39 @@ class _PairCall:
         while len(blocks) <= block:
             b = len(blocks)
             buf, trig = self.fs[which].buffer()
-            rows = slice(b * PAIR_BLOCK, (b + 1) * PAIR_BLOCK)
-            views = (memoryview(self.stage[rows].reshape(-1)), memoryview(self.offs),
-                     memoryview(self.out[which][rows].reshape(-1)))
-            buf.set_arg(0, views[0])  # type: ignore[call-arg, arg-type]  # (stub != runtime)
-            buf.set_arg(1, views[1])  # type: ignore[call-arg, arg-type]
-            buf.set_res(0, views[2])  # type: ignore[call-arg, arg-type]
+            rows = slice(b * BLOCK, (b + 1) * BLOCK)
+            views = [memoryview(self.stage[rows].reshape(-1)), *(memoryview(c) for c in self.consts)]
+            for i, view in enumerate(views):
+                buf.set_arg(i, view)  # type: ignore[call-arg, arg-type]  # (stub != runtime)
+            views.append(memoryview(self.out[which][rows].reshape(-1)))
+            buf.set_res(0, views[-1])  # type: ignore[call-arg, arg-type]
             self._keep.append((buf, views))
             blocks.append(trig)
         return blocks[block]
+
+    def run(self, which: int, n: int) -> np.ndarray:
+        """Function ``which`` on the first ``n`` staged columns: its outputs (n, width)."""
+        for b in range(-(-n // BLOCK)):
+            self._trigger(which, b)()
+        return self.out[which][:n]
+
+
+class _PairCall(_BlockCall):
+    """The pair functions of one shape (value, exact, Gauss–Newton) on the pairs of a point."""
+
+    def __init__(self, fs: tuple[ca.Function, ca.Function, ca.Function], n_points: int, capacity: int) -> None:
+        super().__init__(fs, capacity, (np.zeros(n_points),))
+        self.stage[:, NPOSE: NPOSE + 3] = 1.0  # padding columns stay finite: a = b = d = 1, C = 0, w = 0
 
     def __call__(self, which: int, inputs: _Inputs, poses: np.ndarray, pairs: _PairSet) -> np.ndarray:
         """Outputs (P, width) of function ``which`` (0 value, 1 exact, 2 Gauss–Newton) at ``pairs``."""
         n = pairs.size
         if n == 0:
             return self.out[which][:0]
-        self.offs[:] = inputs.offsets
+        self.consts[0][:] = inputs.offsets
         self.stage[:n, :NPOSE] = poses[pairs.sample]
         self.stage[:n, NPOSE:] = inputs.slots[pairs.row]
-        for b in range(-(-n // PAIR_BLOCK)):
-            self._trigger(which, b)()
-        return self.out[which][:n]
+        return self.run(which, n)
 
 
 def _per_sample(nm1: int, parts: list[tuple[_PairSet, np.ndarray]], width: int) -> np.ndarray:
@@ -394,7 +406,7 @@ class _Workspace:
         fs = prob.functions
         key = prob.key
         self.roll = _Call(fs.roll)
-        self.dynamics = _Call(fs.dynamics)
+        self.linearise = _Call(fs.linearise)
         nm1 = key.steps * key.substeps + 1
         self.pairs = tuple(
             _PairCall((fs.pair_value[i], fs.pair_exact[i], fs.pair_gn[i]), key.n_points, nm1 * count)
@@ -603,23 +615,20 @@ class StageProblem:
         """The compiled stage Jacobians and the pair derivatives at ``pt``'s pairs, per stage."""
         n, m = self.key.steps, self.key.substeps
         nm1 = n * m + 1
-        a_m, p_m, jlat = ws.dynamics(pt.X, pt.U, inputs.glob)
         assert pt.poses is not None
         which = 2 if self.hessian == "gn" else 1
         parts = [(ps, call(which, inputs, pt.poses, ps)) for call, ps in zip(ws.pairs, pt.pairs, strict=True)]
         total = _per_sample(nm1, parts, 1 + NPOSE + NPOSE * NPOSE)
-        gr = total[:, 1: 1 + NPOSE]
-        he = total[:, 1 + NPOSE:].reshape(nm1, NPOSE, NPOSE)
         if which == 1:
             live = np.unique(np.concatenate([ps.sample for ps in pt.pairs]))
-            he[live] = _psd(he[live])
-        A = a_m.reshape(n, NZ, NX).transpose(0, 2, 1)
-        P = p_m.reshape(n, NZ, NPOSE * m).transpose(0, 2, 1).reshape(n, m, NPOSE, NZ)
-        JL = jlat.reshape(n, NZ, m).transpose(0, 2, 1)
-        hs = he[:-1].reshape(n, m, NPOSE, NPOSE)
-        H1 = np.matmul(P.transpose(0, 1, 3, 2), np.matmul(hs, P)).sum(axis=1)
-        g1 = np.einsum("kmai,kma->ki", P, gr[:-1].reshape(n, m, NPOSE))
-        return _Lin(A.copy(), H1, g1, he[-1].copy(), gr[-1].copy(), JL.copy())
+            he = total[live, 1 + NPOSE:].reshape(-1, NPOSE, NPOSE)
+            total[live, 1 + NPOSE:] = _psd(he).reshape(-1, NPOSE * NPOSE)
+        a_m, h_m, q_m, jlat = ws.linearise(pt.X, pt.U, inputs.glob, total[:-1, 1: 1 + NPOSE], total[:-1, 1 + NPOSE:])
+        A = a_m.reshape(n, NZ, NX).transpose(0, 2, 1).copy()
+        H1 = h_m.reshape(n, NZ, NZ).transpose(0, 2, 1).copy()
+        g1 = q_m.reshape(n, NZ).copy()
+        JL = jlat.reshape(n, NZ, m).transpose(0, 2, 1).copy()
+        return _Lin(A, H1, g1, total[-1, 1 + NPOSE:].reshape(NPOSE, NPOSE).copy(), total[-1, 1: 1 + NPOSE].copy(), JL)
 
     def _solve(self, data: StageData, controls0: np.ndarray, level: int, bound: float, max_iter: int,
                deadline: float | None, warm: StageWarm | None, real_time: bool = False) -> StageSolution:
