@@ -20,6 +20,8 @@ from typing import Any
 
 import numpy as np
 
+import stage_evaluation  # type: ignore[import-not-found]  # bench/, beside this file
+
 from planner import load_scenario
 from planner.evaluate import severity_along
 from planner.options import PlannerOptions
@@ -111,8 +113,13 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=7)
     ap.add_argument("--out", default=str(ROOT / "bench" / "stages_results.json"))
+    ap.add_argument("--baseline", default="/work/main",
+                    help="checkout whose planner the per-iteration evaluation is compared with ('' to skip)")
     args = ap.parse_args()
-    out = {"runs": args.runs, "scenarios": {}}
+    out: dict[str, Any] = {"runs": args.runs, "scenarios": {}}
+    if args.baseline:
+        out["evaluation"] = stage_evaluation.compare(args.baseline, runs=max(args.runs, 9))
+        stage_evaluation.report(out["evaluation"])
     for name in ("scenario1.json", "scenario2.json"):
         row = bench_scenario(name, args.runs)
         out["scenarios"][name] = row

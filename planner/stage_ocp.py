@@ -388,15 +388,14 @@ class _PairCall(_BlockCall):
 
 
 def _per_sample(nm1: int, parts: list[tuple[_PairSet, np.ndarray]], width: int) -> np.ndarray:
-    """Sums per sample (NM + 1, width) of per-pair rows (each part's samples sorted)."""
-    total = np.zeros((nm1, width))
-    for ps, rows in parts:
-        if ps.size == 0:
-            continue
-        j = ps.sample
-        first = np.flatnonzero(np.concatenate(([True], j[1:] != j[:-1])))
-        total[j[first]] += np.add.reduceat(rows.reshape(ps.size, width), first, axis=0)
-    return total
+    """Sums per sample (NM + 1, width) of per-pair rows (one bincount over the flattened entries)."""
+    parts = [(ps, rows) for ps, rows in parts if ps.size]
+    if not parts:
+        return np.zeros((nm1, width))
+    j = np.concatenate([ps.sample for ps, _ in parts])
+    rows = np.concatenate([r.reshape(-1, width) for _, r in parts])
+    flat = (j[:, None] * width + np.arange(width)).reshape(-1)
+    return np.bincount(flat, weights=rows.reshape(-1), minlength=nm1 * width).reshape(nm1, width)
 
 
 class _Workspace:
@@ -620,7 +619,7 @@ class StageProblem:
         parts = [(ps, call(which, inputs, pt.poses, ps)) for call, ps in zip(ws.pairs, pt.pairs, strict=True)]
         total = _per_sample(nm1, parts, 1 + NPOSE + NPOSE * NPOSE)
         if which == 1:
-            live = np.unique(np.concatenate([ps.sample for ps in pt.pairs]))
+            live = np.flatnonzero(np.bincount(np.concatenate([ps.sample for ps in pt.pairs]), minlength=nm1))
             he = total[live, 1 + NPOSE:].reshape(-1, NPOSE, NPOSE)
             total[live, 1 + NPOSE:] = _psd(he).reshape(-1, NPOSE * NPOSE)
         a_m, h_m, q_m, jlat = ws.linearise(pt.X, pt.U, inputs.glob, total[:-1, 1: 1 + NPOSE], total[:-1, 1 + NPOSE:])
