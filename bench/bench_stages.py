@@ -19,7 +19,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
 import stage_evaluation  # type: ignore[import-not-found]  # bench/, beside this file
 
 from planner import load_scenario

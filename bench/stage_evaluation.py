@@ -56,7 +56,8 @@ def points(names: list[str]) -> dict[str, np.ndarray]:
     out = {}
     for name in names:
         sc, tr, data, prob = _problem(name)
-        sols = [prob.level1(data, s.controls, max_iter=100, deadline=None) for s in make_seeds(sc, tr.obstacles, 12)[:4]]
+        seeds = make_seeds(sc, tr.obstacles, 12)[:4]
+        sols = [prob.level1(data, s.controls, max_iter=100, deadline=None) for s in seeds]
         out[name] = min(sols, key=lambda s: s.J1).controls
     return out
 

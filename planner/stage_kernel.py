@@ -147,6 +147,47 @@ def pair_functions(shape: int, n_points: int) -> tuple[ca.Function, ca.Function,
             ca.Function(f"stg_p{tag}g", [z, offs], [ca.vertcat(c, grad, ca.vec(gn))]))
 
 
+PSD_SWEEPS = 6  # cyclic Jacobi sweeps; the pose Hessians of the stress scenarios are diagonal to rounding after 5
+
+
+def psd_function(sweeps: int = PSD_SWEEPS) -> ca.Function:
+    """``h[16] -> h+[16]``: a symmetric 4 x 4 matrix (column-major; its symmetric part) with its
+    negative eigenvalues set to 0, ``V max(Lambda, 0) V^T``, by ``sweeps`` cyclic Jacobi sweeps.
+
+    Straight-line code: compiled, it takes about 0.8 us a matrix, where LAPACK's ``syevd`` through
+    numpy's batched ``eigh`` takes 1.3 us (per-matrix overhead) before the reconstruction.
+    """
+    n = NPOSE
+    h = ca.SX.sym("h", n * n)
+    a = [[0.5 * (h[n * c + r] + h[n * r + c]) for c in range(n)] for r in range(n)]
+    v = [[ca.SX(1.0 if r == c else 0.0) for c in range(n)] for r in range(n)]
+    for _ in range(sweeps):
+        for p in range(n - 1):
+            for q in range(p + 1, n):
+                apq = a[p][q]
+                zero = apq == 0
+                # the rotation that zeroes a_pq: t = tan(angle), the smaller root (stable)
+                tau = (a[q][q] - a[p][p]) / (2 * ca.if_else(zero, 1.0, apq))
+                t = ca.if_else(tau == 0, 1.0, ca.sign(tau) / (ca.fabs(tau) + ca.sqrt(1 + tau * tau)))
+                t = ca.if_else(zero, 0.0, t)
+                c = 1 / ca.sqrt(1 + t * t)
+                s = t * c
+                app, aqq = a[p][p] - t * apq, a[q][q] + t * apq
+                for r in range(n):
+                    if r not in (p, q):
+                        arp, arq = a[r][p], a[r][q]
+                        a[r][p] = a[p][r] = c * arp - s * arq
+                        a[r][q] = a[q][r] = s * arp + c * arq
+                    vrp, vrq = v[r][p], v[r][q]
+                    v[r][p] = c * vrp - s * vrq
+                    v[r][q] = s * vrp + c * vrq
+                a[p][p], a[q][q] = app, aqq
+                a[p][q] = a[q][p] = ca.SX(0.0)
+    lam = [ca.fmax(a[k][k], 0.0) for k in range(n)]
+    out = [sum(v[r][k] * lam[k] * v[c][k] for k in range(n)) for c in range(n) for r in range(n)]
+    return ca.Function("stg_psd", [h], [ca.vertcat(*out)])
+
+
 def dynamics_functions(substeps: int) -> tuple[ca.Function, ca.Function]:
     """The stage map F of eqs. (7)–(11) by ``substeps`` RK4 steps, and its derivatives.
 
@@ -214,7 +255,7 @@ class StageFunctions:
     Hessians of the samples' costs (but the last);
     ``pair_value[shape]``, ``pair_exact[shape]``, ``pair_gn[shape]``: the :func:`pair_functions` of
     each shape code mapped over :data:`BLOCK` pairs, ``(pairs[15 x B], offs[K]) -> c[1 x B]``
-    or ``-> out[21 x B]``.
+    or ``-> out[21 x B]``; ``psd``: :func:`psd_function` mapped over B matrices (16 x B).
     """
 
     roll: ca.Function
@@ -222,10 +263,11 @@ class StageFunctions:
     pair_value: tuple[ca.Function, ca.Function]
     pair_exact: tuple[ca.Function, ca.Function]
     pair_gn: tuple[ca.Function, ca.Function]
+    psd: ca.Function
     compiled: bool
 
     def all(self) -> list[ca.Function]:
-        return [self.roll, self.linearise, *self.pair_value, *self.pair_exact, *self.pair_gn]
+        return [self.roll, self.linearise, *self.pair_value, *self.pair_exact, *self.pair_gn, self.psd]
 
 
 _SHAPES = (SHAPE_ELLIPSE, SHAPE_RECTANGLE)
@@ -254,7 +296,8 @@ def _assemble(key: ProblemKey) -> StageFunctions:
         return (fs[0].map(fs[0].name() + "_map", "serial", BLOCK, [1], []),
                 fs[1].map(fs[1].name() + "_map", "serial", BLOCK, [1], []))
 
-    return StageFunctions(roll, lin, mapped(0), mapped(1), mapped(2), compiled=False)
+    psd = psd_function().map("stg_psd_map", "serial", BLOCK, [], [])
+    return StageFunctions(roll, lin, mapped(0), mapped(1), mapped(2), psd, compiled=False)
 
 
 def full_functions(key: ProblemKey) -> tuple[ca.Function, ca.Function]:
@@ -323,6 +366,7 @@ def stage_functions(key: ProblemKey, kernel: str = "auto", root: str | Path | No
                         (ext(sym.pair_value[0]), ext(sym.pair_value[1])),
                         (ext(sym.pair_exact[0]), ext(sym.pair_exact[1])),
                         (ext(sym.pair_gn[0]), ext(sym.pair_gn[1])),
+                        ext(sym.psd),
                         compiled=True,
                     )
             except Exception as err:  # noqa: BLE001 - a broken library or cache must not stop a solve

@@ -48,10 +48,10 @@ import numpy as np
 
 from planner.ocp import IPOPT_DEFAULTS, SLOT_DYNAMIC, SLOT_STATIC, ConstraintLayout, ProblemKey
 from planner.stage_kernel import (
+    BLOCK,
     NGLOB,
     NPOSE,
     NZ,
-    BLOCK,
     PAIR_IN,
     StageFunctions,
     dynamics_functions,
@@ -227,12 +227,6 @@ HESSIAN = "pose"
 QP_SOLVER = "daqp"
 
 
-def _psd(h: np.ndarray) -> np.ndarray:
-    """(n, 4, 4) symmetric blocks with their negative eigenvalues set to 0."""
-    lam, vec = np.linalg.eigh(0.5 * (h + h.transpose(0, 2, 1)))
-    return np.asarray(np.matmul(vec * np.maximum(lam, 0.0)[:, None, :], vec.transpose(0, 2, 1)))
-
-
 @dataclass(frozen=True)
 class StageEvaluation:
     """:meth:`StageProblem.evaluate`: states (N + 1, 5), J1 [C^2 m^2/s^2 s], lateral excess [m/s^2]."""
@@ -353,11 +347,11 @@ class _BlockCall:
             b = len(blocks)
             buf, trig = self.fs[which].buffer()
             rows = slice(b * BLOCK, (b + 1) * BLOCK)
-            views = [memoryview(self.stage[rows].reshape(-1)), *(memoryview(c) for c in self.consts)]
-            for i, view in enumerate(views):
-                buf.set_arg(i, view)  # type: ignore[call-arg, arg-type]  # (stub != runtime)
-            views.append(memoryview(self.out[which][rows].reshape(-1)))
-            buf.set_res(0, views[-1])  # type: ignore[call-arg, arg-type]
+            arrays = [self.stage[rows].reshape(-1), *self.consts, self.out[which][rows].reshape(-1)]
+            views = [memoryview(a) for a in arrays]  # type: ignore[arg-type]  # (numpy stub != runtime)
+            for i, view in enumerate(views[:-1]):
+                buf.set_arg(i, view)  # type: ignore[call-arg]  # (stub != runtime)
+            buf.set_res(0, views[-1])  # type: ignore[call-arg]
             self._keep.append((buf, views))
             blocks.append(trig)
         return blocks[block]
@@ -411,7 +405,13 @@ class _Workspace:
             _PairCall((fs.pair_value[i], fs.pair_exact[i], fs.pair_gn[i]), key.n_points, nm1 * count)
             for i, count in enumerate((key.n_ellipse, key.n_rect))
         )
+        self.psd = _BlockCall((fs.psd,), nm1)
         self.qp = _CondensedQP(prob.key, prob.qp_solver)
+
+    def clip(self, h: np.ndarray) -> np.ndarray:
+        """(n, 16) symmetric 4 x 4 blocks with their negative eigenvalues set to 0 (compiled Jacobi)."""
+        self.psd.stage[: h.shape[0]] = h
+        return self.psd.run(0, h.shape[0])
 
 
 @dataclass
@@ -620,8 +620,7 @@ class StageProblem:
         total = _per_sample(nm1, parts, 1 + NPOSE + NPOSE * NPOSE)
         if which == 1:
             live = np.flatnonzero(np.bincount(np.concatenate([ps.sample for ps in pt.pairs]), minlength=nm1))
-            he = total[live, 1 + NPOSE:].reshape(-1, NPOSE, NPOSE)
-            total[live, 1 + NPOSE:] = _psd(he).reshape(-1, NPOSE * NPOSE)
+            total[live, 1 + NPOSE:] = ws.clip(total[live, 1 + NPOSE:])
         a_m, h_m, q_m, jlat = ws.linearise(pt.X, pt.U, inputs.glob, total[:-1, 1: 1 + NPOSE], total[:-1, 1 + NPOSE:])
         A = a_m.reshape(n, NZ, NX).transpose(0, 2, 1).copy()
         H1 = h_m.reshape(n, NZ, NZ).transpose(0, 2, 1).copy()

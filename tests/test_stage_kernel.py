@@ -21,8 +21,15 @@ from planner.options import PlannerOptions
 from planner.seeds import make_seeds
 from planner.severity import SHAPE_ELLIPSE, SHAPE_RECTANGLE
 from planner.solve import transcribe
-from planner.stage_kernel import NPOSE, full_functions, pair_functions, sample_function
-from planner.stage_ocp import PRUNE_REACH, StageData, StageProblem, _psd
+from planner.stage_kernel import NPOSE, full_functions, pair_functions, psd_function, sample_function
+from planner.stage_ocp import PRUNE_REACH, StageData, StageProblem
+
+
+def _psd(h: np.ndarray) -> np.ndarray:
+    """(n, 4, 4) symmetric blocks with their negative eigenvalues set to 0 (LAPACK, the reference)."""
+    lam, vec = np.linalg.eigh(0.5 * (h + h.transpose(0, 2, 1)))
+    return np.asarray(np.matmul(vec * np.maximum(lam, 0.0)[:, None, :], vec.transpose(0, 2, 1)))
+
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 CASES = ["scenario1.json", "scenario2_child.json", "stress/dense_28.json", "stress/gap_chicane.json",
@@ -208,3 +215,21 @@ def test_zero_severity_slots_are_never_evaluated() -> None:
     assert sum(ps.size for ps in pt.pairs) == 0
     assert pt.J1 == 0.0 and not np.any(lin.H1) and not np.any(lin.g1)
     assert np.all(np.isfinite(lin.A)) and np.all(np.isfinite(lin.JL))
+
+
+def test_jacobi_clipping_equals_lapack_eigen_clipping() -> None:
+    """Random symmetric matrices over twelve orders of magnitude of scaling, definite, semi-definite
+    (rank 1, 2) and indefinite, and the zero matrix."""
+    rng = np.random.default_rng(2)
+    mats = []
+    for _ in range(300):
+        b = rng.normal(size=(4, 4)) * np.exp(rng.normal(size=(1, 4)) * 3.0)
+        mats += [b + b.T, b @ b.T, np.outer(b[0], b[0]), np.outer(b[0], b[0]) + np.outer(b[1], b[1])]
+    mats.append(np.zeros((4, 4)))
+    h = np.array(mats)
+    clip = psd_function().map(len(mats))
+    got = np.asarray(clip(h.reshape(-1, 16).T)).T.reshape(-1, 4, 4)
+    want = _psd(h)
+    scale = np.maximum(np.abs(h).max(axis=(1, 2)), 1e-300)
+    assert float(np.max(np.abs(got - want).max(axis=(1, 2)) / scale)) < 1e-12
+    assert not np.any(got[-1])
