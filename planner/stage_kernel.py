@@ -8,18 +8,27 @@ and once more at ``x_N`` (trapezoid weights, exactly the samples and weights of 
 ``(rx, ry) = v (cos phi, sin phi) - v_o`` the pair ``r_i = C_i f_i (rx, ry)`` of obstacle i
 satisfies ``cs_i^2 = |r_i|^2`` (eq. (6) squared), so J1 is a sum of squares and Gauss–Newton applies.
 
-Three functions, mapped over the horizon so that one call evaluates all stages:
+The integrand is a sum over obstacles, and an obstacle is felt only within a short reach of its
+body (``exp(-(e/d)^4)``), so the severity is evaluated per *(sample, slot) pair*, on the pairs the
+solver finds within reach (:class:`planner.stage_ocp._Inputs`): the work grows with the obstacles
+near the path, not with the slots of the problem.  The functions:
 
-* ``value``: the roll-out ``x0, U -> X`` (N + 1 states), the weighted sample costs, the lateral
-  accelerations at the sub-step ends (the line search needs nothing else);
-* ``derivative``: at given ``X, U`` the stage Jacobians ``A_k = dF/d(x_k, u_k)``, the pose
-  sensitivities of the samples, the lateral rows with their Jacobians, and per sample the cost,
-  its gradient and its Gauss–Newton Hessian with respect to the pose ``(x, y, phi, v)``;
-* ``sample``: cost, pose gradient and Gauss–Newton pose Hessian of one sample (the building block).
+* ``roll``: the roll-out ``x0, U -> X`` (N + 1 states), the poses of the NM + 1 samples and the
+  lateral accelerations at the sub-step ends;
+* ``pair_value`` / ``pair_exact`` / ``pair_gn`` (per shape): :func:`pair_functions` mapped over a
+  block of :data:`BLOCK` pairs: one obstacle's cost at one sample, with its pose gradient and exact
+  (or Gauss–Newton) pose Hessian; the solver adds them up per sample;
+* ``psd``: :func:`psd_function` mapped over a block: the pose Hessians with negative eigenvalues
+  clipped;
+* ``linearise``: at given ``X, U`` and per-sample pose gradients and Hessians, the stage Jacobians
+  ``A_k = dF/d(x_k, u_k)``, the stage Hessians ``sum_i P_i^T H_i P_i`` and gradients with the pose
+  sensitivities ``P_i`` of the samples, and the lateral rows' Jacobians (:func:`stage_linearisation`).
 
-The sample kernel is called (not inlined) by the mapped functions, so the generated C stays the size
-of one sample's kernel plus one stage's dynamics.  :func:`stage_functions` compiles them with
-:func:`planner.kernel._build` (cached on disk by source hash) and falls back to the SX functions.
+None depends on the obstacles' count: one library per (N, M, footprint points).
+:func:`stage_functions` compiles them with :func:`planner.kernel._build` (cached on disk by source
+hash) and falls back to the SX functions (same numbers).  :func:`full_functions` are the unpruned
+functions (every slot at every sample), the reference of the tests; :func:`sample_function` the
+all-slot sample kernel of the IPOPT reference.
 """
 
 from __future__ import annotations

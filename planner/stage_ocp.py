@@ -13,8 +13,11 @@ The method is a sequential (generalised) Gauss–Newton SQP in the controls: the
 iterate are the roll-out of its controls, so the multiple-shooting gaps are always closed and the
 returned states *are* the re-simulated controls.  Per iteration:
 
-1. one call of the compiled stage derivatives: the stage Jacobians ``A_k``, the pose sensitivities
-   ``P_j`` of the samples and, per sample, the pose Hessian of its cost.  ``hessian="pose"`` (the
+1. the stage derivatives: the compiled pair kernels of :mod:`planner.stage_kernel` on the (sample,
+   slot) pairs within reach of the iterate's roll-out (the same pruning test as every evaluation of
+   the line search, each on its own roll-out; the pairs left out add less than 1e-30 C^2 V_r^2 to a
+   sample), summed per sample, and one compiled call for the stage Jacobians ``A_k``, the pose
+   sensitivities ``P_j`` of the samples and the stage Hessians.  ``hessian="pose"`` (the
    default) takes the exact 4 x 4 pose Hessian of ``w |r|^2`` with its negative eigenvalues clipped
    (the severity's curvature is kept, only the dynamics' second derivatives are dropped: the tail
    converges about quadratically); ``hessian="gn"`` the Gauss–Newton ``2 w R^T R`` (linear tail,
@@ -548,7 +551,8 @@ class StageProblem:
     def profile_iteration(self, data: StageData, controls: np.ndarray, runs: int = 7) -> dict[str, float]:
         """Median wall time [ms] of the parts of one level-1 iteration at ``controls`` (N, 2): the
         roll-out with the sample costs (``value``), the stage derivatives (``derivative``), the
-        condensing (``setup``) and one QP solve (``qp``).  For the benchmark."""
+        condensing (``setup``) and one QP solve (``qp``); ``pairs`` the (sample, slot) pairs evaluated
+        there, ``all_pairs`` samples x slots.  For the benchmark."""
         inputs = self._inputs(data)
         parts: dict[str, list[float]] = {"value": [], "derivative": [], "setup": [], "qp": []}
         dscale = 1.0 / (0.5 * (data.u_upper - data.u_lower)) ** 2
@@ -565,7 +569,10 @@ class StageProblem:
                 t4 = time.perf_counter()
                 for name, dt in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t4 - t3), strict=True):
                     parts[name].append(1e3 * dt)
-        return {name: float(np.median(v)) for name, v in parts.items()}
+        out = {name: float(np.median(v)) for name, v in parts.items()}
+        out["pairs"] = float(sum(ps.size for ps in pt.pairs))
+        out["all_pairs"] = float(inputs.nm1 * self.key.n_slots)
+        return out
 
     # ------------------------------------------------------------------ evaluation
     def _inputs(self, data: StageData) -> _Inputs:
