@@ -151,19 +151,23 @@ def pair_functions(shape: int, n_points: int) -> tuple[ca.Function, ca.Function,
     exact = s * (2 * q * (ca.mtimes(gf, gf.T) + f * hf) + 2 * f * (ca.mtimes(gf, gq.T) + ca.mtimes(gq, gf.T))
                  + f * f * hq)
     tag = "e" if shape == SHAPE_ELLIPSE else "r"
-    return (ca.Function(f"stg_p{tag}0", [z, offs], [c]),
-            ca.Function(f"stg_p{tag}x", [z, offs], [ca.vertcat(s * f * f * q, g_ex, ca.vec(exact))]),
-            ca.Function(f"stg_p{tag}g", [z, offs], [ca.vertcat(c, grad, ca.vec(gn))]))
+    # ca.cse merges repeated subexpressions (the same operations, so the same numbers): 10 % fewer
+    return (ca.Function(f"stg_p{tag}0", [z, offs], [ca.cse(c)]),
+            ca.Function(f"stg_p{tag}x", [z, offs], [ca.cse(ca.vertcat(s * f * f * q, g_ex, ca.vec(exact)))]),
+            ca.Function(f"stg_p{tag}g", [z, offs], [ca.cse(ca.vertcat(c, grad, ca.vec(gn)))]))
 
 
-PSD_SWEEPS = 6  # cyclic Jacobi sweeps; the pose Hessians of the stress scenarios are diagonal to rounding after 5
+# cyclic Jacobi sweeps: on the pose Hessians of the paper and stress scenarios the largest error of
+# the clipped matrix is 5e-11 (relative to the matrix) after 4 sweeps, 4e-15 after 5 (quadratic
+# convergence); an unconverged sweep would still give a symmetric, nearly clipped matrix
+PSD_SWEEPS = 5
 
 
 def psd_function(sweeps: int = PSD_SWEEPS) -> ca.Function:
     """``h[16] -> h+[16]``: a symmetric 4 x 4 matrix (column-major; its symmetric part) with its
     negative eigenvalues set to 0, ``V max(Lambda, 0) V^T``, by ``sweeps`` cyclic Jacobi sweeps.
 
-    Straight-line code: compiled, it takes about 0.8 us a matrix, where LAPACK's ``syevd`` through
+    Straight-line code: compiled, it takes about 0.7 us a matrix, where LAPACK's ``syevd`` through
     numpy's batched ``eigh`` takes 1.3 us (per-matrix overhead) before the reconstruction.
     """
     n = NPOSE
@@ -194,7 +198,7 @@ def psd_function(sweeps: int = PSD_SWEEPS) -> ca.Function:
                 a[p][q] = a[q][p] = ca.SX(0.0)
     lam = [ca.fmax(a[k][k], 0.0) for k in range(n)]
     out = [sum(v[r][k] * lam[k] * v[c][k] for k in range(n)) for c in range(n) for r in range(n)]
-    return ca.Function("stg_psd", [h], [ca.vertcat(*out)])
+    return ca.Function("stg_psd", [h], [ca.cse(ca.vertcat(*out))])
 
 
 def dynamics_functions(substeps: int) -> tuple[ca.Function, ca.Function]:
