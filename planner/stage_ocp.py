@@ -41,6 +41,7 @@ import math
 import os
 import threading
 import time
+import weakref
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -576,9 +577,16 @@ class StageProblem:
 
     # ------------------------------------------------------------------ evaluation
     def _inputs(self, data: StageData) -> _Inputs:
+        """The evaluation's form of ``data``; the last one is kept (a solver re-solves, and a real-time
+        step runs, on the same data object many times; 60-300 us to build)."""
         if data.key != self.key:
             raise ValueError(f"data of {data.key} on a problem of {self.key}")
-        return _Inputs(data)
+        last: tuple[weakref.ref[StageData], _Inputs] | None = getattr(self, "_last_inputs", None)
+        if last is not None and last[0]() is data:
+            return last[1]
+        inputs = _Inputs(data)
+        self._last_inputs = (weakref.ref(data), inputs)
+        return inputs
 
     def _objective(self, data: StageData, level: int, J1: float, U: np.ndarray) -> float:
         h, r = data.dt, data.regularisation

@@ -208,6 +208,7 @@ def test_zero_severity_slots_are_never_evaluated() -> None:
     static = data.static.copy()
     static[:, 3] = 0.0
     zero = StageData(**{**data.__dict__, "static": static})
+    assert evaluated(prob, data, starts[0])[0] > 0  # the same problem on other data first: no stale pairs
     inputs = prob._inputs(zero)
     with prob._checkout() as ws:
         pt = prob._point(ws, zero, inputs, starts[0], 1, math.inf)
