@@ -291,7 +291,7 @@ class _Inputs:
     def __init__(self, data: StageData) -> None:
         key = data.key
         st = np.asarray(data.static, dtype=float).reshape(key.n_slots, 4)
-        dyn = np.asarray(data.dynamic, dtype=float).reshape(-1, key.n_slots, 6)
+        dyn = np.asarray(data.dynamic, dtype=float).reshape(key.steps * key.substeps + 1, key.n_slots, 6)
         used = np.flatnonzero(st[:, 3] != 0.0)
         self.key = key
         self.glob = np.asarray(data.glob, dtype=float)

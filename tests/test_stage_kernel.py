@@ -23,6 +23,7 @@ from planner.severity import SHAPE_ELLIPSE, SHAPE_RECTANGLE
 from planner.solve import transcribe
 from planner.stage_kernel import NPOSE, full_functions, pair_functions, psd_function, sample_function
 from planner.stage_ocp import PRUNE_REACH, StageData, StageProblem
+from tests.conftest import street
 
 
 def _psd(h: np.ndarray) -> np.ndarray:
@@ -234,3 +235,16 @@ def test_jacobi_clipping_equals_lapack_eigen_clipping() -> None:
     scale = np.maximum(np.abs(h).max(axis=(1, 2)), 1e-300)
     assert float(np.max(np.abs(got - want).max(axis=(1, 2)) / scale)) < 1e-12
     assert not np.any(got[-1])
+
+
+def test_a_problem_without_obstacle_slots_solves() -> None:
+    """No slots at all (an empty road): J1 = 0 everywhere, the solve still runs."""
+    sc = street([])
+    tr = transcribe(sc, PlannerOptions())
+    assert tr.key.n_slots == 0
+    data = StageData.from_transcription(tr)
+    prob = StageProblem(tr.key)
+    u = np.zeros((tr.key.steps, 2))
+    assert prob.evaluate(data, u).J1 == 0.0
+    sol = prob.level1(data, u, max_iter=20, deadline=None)
+    assert sol.J1 == 0.0 and sol.status in ("optimal", "acceptable")
