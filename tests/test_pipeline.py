@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from planner import PlannerOptions, follow, plan
 from planner.evaluate import fine_j1
 from planner.problem import j2
-from planner.solve import transcribe
+from planner.solve import ProblemCache, transcribe
 from tests.conftest import GENEROUS, street
 
 CAR_AND_PEDESTRIAN = [
@@ -54,23 +56,41 @@ def test_zero_severity_obstacles_keep_their_slots_when_asked() -> None:
     assert kept.info["slots"] == full.info["slots"]
 
 
-def test_level2_at_the_floor_is_ipopts_and_smooths_the_level1_path() -> None:
-    """J1* = 0 (the car can be passed): level 2 minimises J2 among the contact-free paths by IPOPT.
+def test_level2_at_the_floor_keeps_the_bound_and_smooths_the_level1_path() -> None:
+    """J1* = 0 (the car can be passed): level 2 minimises J2 among the contact-free paths.
 
-    The Gauss-Newton SQP crosses the edge of a fuzzy band only in many small steps when the bound of
-    eq. (16) is the absolute floor; a plan says which solver gave level 2, and level 2 is never
-    rougher than level 1 nor above the bound.
+    The bound of eq. (16) is then the absolute floor, where J1 is flat inside the feasible set and
+    steep at the edge of every fuzzy band; level 2 is never rougher than level 1 nor above the
+    bound, and the plan says which solver gave it.
     """
     sc = street([{"id": "car", "kind": "car", "position": [16.0, 0.0]}])
     res = plan(sc, options=GENEROUS)
     floor = GENEROUS.epsilon_floor * transcribe(sc, GENEROUS).j1_ref
     assert res.J1_level1 <= floor
-    assert res.info["level2_solver"].startswith("ipopt")
+    assert res.status in ("optimal", "acceptable")
+    assert res.info["level2_solver"] in ("stages", "stages, then ipopt")
     assert res.J1_level2 <= (res.J1_level1 + res.info["epsilon_abs"]) * (1 + 1e-4)
-    assert j2(res.level2.controls[:, 1], sc.horizon.duration / sc.horizon.steps) <= \
-        j2(res.level1.controls[:, 1], sc.horizon.duration / sc.horizon.steps) + 1e-9
-    # where a collision is unavoidable (J1* well above the floor) the stage SQP does level 2
-    wall = street([{"id": "bus", "kind": "bus", "position": [12.0, 0.0], "length": 12.0, "width": 9.0}])
-    hit = plan(wall, options=GENEROUS)
-    assert hit.J1_level1 > GENEROUS.epsilon_floor * transcribe(wall, GENEROUS).j1_ref
-    assert hit.info["level2_solver"].startswith("stages")
+    dt = sc.horizon.duration / sc.horizon.steps
+    assert j2(res.level2.controls[:, 1], dt) <= j2(res.level1.controls[:, 1], dt) + 1e-9
+    ipopt = plan(sc, options=dataclasses.replace(GENEROUS, local_solver="ipopt"))
+    assert ipopt.info["level2_solver"] == "ipopt"
+
+
+def test_replans_reuse_the_global_stage_of_the_same_ego() -> None:
+    """A re-plan after a drag reuses the global stage's roll-outs (same answer as a fresh cache)."""
+    sc = street(CAR_AND_PEDESTRIAN)
+    cache = ProblemCache()
+    first = plan(sc, options=GENEROUS, cache=cache)
+    assert first.info["global_stage"]["reused_partial_paths"] == 0
+    moved = sc.model_copy(deep=True)
+    moved.obstacles[1].position = (14.0, 1.6)  # the pedestrian, dragged 1 m
+    again = plan(moved, previous=first, options=GENEROUS, cache=cache)
+    assert again.info["global_stage"]["reused_partial_paths"] > 0
+    fresh = plan(moved, previous=first, options=GENEROUS, cache=ProblemCache())
+    assert fresh.info["global_stage"]["reused_partial_paths"] == 0
+    assert again.J1_level1 == fresh.J1_level1
+    # another ego is another cache; the oldest of more than max_stage_caches egos is dropped
+    for speed in (8.0, 9.0, 11.0, 12.0):
+        plan(street(CAR_AND_PEDESTRIAN, speed=speed), options=GENEROUS, cache=cache)
+    third = plan(moved, previous=first, options=GENEROUS, cache=cache)
+    assert third.info["global_stage"]["reused_partial_paths"] == 0
