@@ -531,9 +531,13 @@ class StageProblem:
 
     # ------------------------------------------------------------------ public interface
     def level1(self, data: StageData, controls0: np.ndarray, *, max_iter: int = 100,
-               deadline: float | None = None, warm: StageWarm | None = None) -> StageSolution:
-        """Minimise ``s1 J1 + r (s2 J2 + s_a J_a)`` (OCP_1, eqs. (12)–(14)) from ``controls0`` (N, 2)."""
-        return self._solve(data, controls0, 1, math.inf, max_iter, deadline, warm)
+               deadline: float | None = None, warm: StageWarm | None = None,
+               curvature_correction: bool | None = None) -> StageSolution:
+        """Minimise ``s1 J1 + r (s2 J2 + s_a J_a)`` (OCP_1, eqs. (12)–(14)) from ``controls0`` (N, 2).
+
+        ``curvature_correction``: this solve's choice (``None``: the problem's, see the class)."""
+        correct = self.curvature_correction if curvature_correction is None else curvature_correction
+        return self._solve(data, controls0, 1, math.inf, max_iter, deadline, warm, correct=correct)
 
     def level2(self, data: StageData, controls0: np.ndarray, j1_bound: float, *, max_iter: int = 100,
                deadline: float | None = None, warm: StageWarm | None = None) -> StageSolution:
@@ -659,7 +663,8 @@ class StageProblem:
         return _Lin(A, H1, g1, total[-1, 1 + NPOSE:].reshape(NPOSE, NPOSE).copy(), total[-1, 1: 1 + NPOSE].copy(), JL)
 
     def _solve(self, data: StageData, controls0: np.ndarray, level: int, bound: float, max_iter: int,
-               deadline: float | None, warm: StageWarm | None, real_time: bool = False) -> StageSolution:
+               deadline: float | None, warm: StageWarm | None, real_time: bool = False,
+               correct: bool = False) -> StageSolution:
         t0 = time.perf_counter()
         n = self.key.steps
         U0 = np.clip(np.asarray(controls0, dtype=float).reshape(n, NU), data.u_lower, data.u_upper)
@@ -757,7 +762,7 @@ class StageProblem:
                     mu = max(mu / 4.0, MU_MIN)
                 elif alpha < 0.5 or ratio < 0.1:
                     mu = min(mu * 4.0, MU_MAX)
-                if self.curvature_correction and level == 1:
+                if correct and level == 1:
                     last = ((accepted.U - pt.U).reshape(-1), ws.qp.gv.copy())
                 pt = accepted
                 history.append(pt.merit(nu))

@@ -44,7 +44,12 @@ class StageSolver:
         start = point if isinstance(point, StageWarm) else None
         cap = 100 if max_iter is None else max_iter
         if level == 1:
-            sol = self.prob.level1(self.data, controls, max_iter=cap, deadline=deadline, warm=start)
+            # a restart from a converged neighbour (a re-plan, a drag, a sweep cell) corrects the
+            # model's curvature along its steps: the minimum moved, and the convexified model
+            # crawls after it (scenario 1, the collision partner dragged 1 m: 54 -> 10 iterations).
+            # Cold starts keep the plain model, with which fewer seeds end in worse minima.
+            sol = self.prob.level1(self.data, controls, max_iter=cap, deadline=deadline, warm=start,
+                                   curvature_correction=start is not None)
         else:
             sol = self.prob.level2(self.data, controls, bound, max_iter=cap, deadline=deadline, warm=start)
         capped = sol.iterations >= cap and sol.status == "best_effort"
