@@ -333,3 +333,25 @@ def test_level2_converges_where_the_step_slides_along_the_j1_bound() -> None:
     assert sol2.iterations < 60
     assert sol2.J1 <= bound * (1 + 1e-6)
     assert sol2.J2 <= sol1.J2
+
+
+def test_the_planner_corrects_the_curvature_of_warm_restarts_only() -> None:
+    """StageSolver: a restart from a solver point (a re-plan) takes the corrected model, a cold start the plain one."""
+    from planner.result import WarmStart
+    from planner.stage_solver import StageSolver
+
+    c = case("scenario1.json")
+    sol = c.prob.level1(c.data, c.seeds[SEED], max_iter=100, deadline=None)
+    moved = [o.model_copy(update={"position": (o.position[0], o.position[1] + 1.0)}) if o.id == "static_car_3"
+             else o for o in c.scenario.obstacles]
+    opts = PlannerOptions()
+    tr2 = transcribe(c.scenario.model_copy(update={"obstacles": moved}), opts)
+    solver = StageSolver(c.prob, tr2, opts)
+    data2 = solver.data
+    warm = solver.solve(1, sol.controls, WarmStart(solver.key, sol.warm), math.inf, mode="warm")
+    cold = solver.solve(1, sol.controls, None, math.inf, mode="cold")
+    corrected = c.prob.level1(data2, sol.controls, max_iter=100, warm=sol.warm, curvature_correction=True)
+    plain = c.prob.level1(data2, sol.controls, max_iter=100, curvature_correction=False)
+    assert warm.iterations == corrected.iterations and warm.J1 == corrected.J1
+    assert cold.iterations == plain.iterations and cold.J1 == plain.J1
+    assert warm.iterations < cold.iterations
