@@ -190,9 +190,10 @@ def _global_starts(run: _Run, previous: PlanResult | None,
     stage_opts = dataclasses.replace(run.options.global_stage or GlobalStageOptions(),
                                      extra_profiles=np.asarray(extra) if extra else None)
     stage = global_stage(run.scenario, stage_opts, cache=run.cache.global_stage_cache(run.scenario))
+    # "seconds" and "reused" go to the result's timing: how the answer was computed, not what it is
+    # (a plan of the same scene gives the same answer with or without the stage cache)
     info: dict[str, Any] = {"profiles_evaluated": stage.profiles_evaluated, "partial_paths": stage.nodes,
-                            "reused_partial_paths": stage.reused, "classes": stage.classes,
-                            "seconds": stage.seconds}  # "seconds" goes to the result's timing
+                            "classes": stage.classes, "seconds": stage.seconds, "reused": stage.reused}
     bar = min((sol.J1 for sol in known), default=np.inf)
     seen: list[np.ndarray] = [sol.states for sol in known]
     starts: list[Start] = []
@@ -426,7 +427,8 @@ def _result(run: _Run, status: Status, message: str, best: LocalSolution, lvl2: 
         severity=SeverityProfile(t, severity_along(run.scenario, t, xs)),
         candidates=candidates,
         timing={"total_s": total_s, "level1_s": level1_s, "level2_s": level2_s, "build_s": run.build_s,
-                **({"global_stage_s": search["seconds"]} if "seconds" in search else {})},
+                **({"global_stage_s": search["seconds"], "global_stage_reused_paths": float(search["reused"])}
+                   if "seconds" in search else {})},
         info={
             "method": run.options.method,
             "local_solver": run.local_solver,
@@ -437,7 +439,8 @@ def _result(run: _Run, status: Status, message: str, best: LocalSolution, lvl2: 
             "slots": dict(run.solver.slots),
             "planned_obstacles": [o.id for o in run.tr.obstacles],
             "epsilon_abs": epsilon_abs,  # the slack of eq. (16) used: J1 <= J1* + epsilon_abs
-            **({"global_stage": {k: v for k, v in search.items() if k != "seconds"}} if search else {}),
+            **({"global_stage": {k: v for k, v in search.items() if k not in ("seconds", "reused")}}
+               if search else {}),
         },
         warm_level2=lvl2.warm,
     )

@@ -81,16 +81,16 @@ def test_replans_reuse_the_global_stage_of_the_same_ego() -> None:
     sc = street(CAR_AND_PEDESTRIAN)
     cache = ProblemCache()
     first = plan(sc, options=GENEROUS, cache=cache)
-    assert first.info["global_stage"]["reused_partial_paths"] == 0
+    assert first.timing["global_stage_reused_paths"] == 0
     moved = sc.model_copy(deep=True)
     moved.obstacles[1].position = (14.0, 1.6)  # the pedestrian, dragged 1 m
     again = plan(moved, previous=first, options=GENEROUS, cache=cache)
-    assert again.info["global_stage"]["reused_partial_paths"] > 0
+    assert again.timing["global_stage_reused_paths"] > 0
     fresh = plan(moved, previous=first, options=GENEROUS, cache=ProblemCache())
-    assert fresh.info["global_stage"]["reused_partial_paths"] == 0
+    assert fresh.timing["global_stage_reused_paths"] == 0
     assert again.J1_level1 == fresh.J1_level1
     # another ego is another cache; the oldest of more than max_stage_caches egos is dropped
     for speed in (8.0, 9.0, 11.0, 12.0):
         plan(street(CAR_AND_PEDESTRIAN, speed=speed), options=GENEROUS, cache=cache)
     third = plan(moved, previous=first, options=GENEROUS, cache=cache)
-    assert third.info["global_stage"]["reused_partial_paths"] == 0
+    assert third.timing["global_stage_reused_paths"] == 0
