@@ -15,6 +15,8 @@ measurement scenario by scenario so that both see the same machine load; the IPO
 rows are measured for this tree only.  ``--sweep`` adds, for both trees, the iterations, status and
 J1 of a level-1 solve from every seed of every paper and stress scenario, the warm re-solve after the
 1 m move and a level-2 solve from the best seed (iterations are deterministic: one solve each).
+With ``--before``, key ``evaluation``: the value and derivatives of one iteration on every paper and
+stress scenario, both trees (``bench/stage_evaluation.py``).
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import stage_evaluation  # type: ignore[import-not-found]  # bench/, beside this file
 
 ROOT = Path(__file__).resolve().parents[1]
 GOOD_SEED = "swerve_left_1.75m"
@@ -309,6 +312,9 @@ def main() -> None:
         return
     here = ROOT
     out: dict[str, Any] = {"runs": args.runs, "before_tree": args.before, "scenarios": {}}
+    if args.before:  # value + derivative of one iteration on every paper and stress scenario
+        out["evaluation"] = stage_evaluation.compare(args.before, runs=max(args.runs, 9))
+        stage_evaluation.report(out["evaluation"])
     for name in TIMED:
         row: dict[str, Any] = {}
         if args.before:

@@ -8,18 +8,27 @@ and once more at ``x_N`` (trapezoid weights, exactly the samples and weights of 
 ``(rx, ry) = v (cos phi, sin phi) - v_o`` the pair ``r_i = C_i f_i (rx, ry)`` of obstacle i
 satisfies ``cs_i^2 = |r_i|^2`` (eq. (6) squared), so J1 is a sum of squares and Gauss–Newton applies.
 
-Three functions, mapped over the horizon so that one call evaluates all stages:
+The integrand is a sum over obstacles, and an obstacle is felt only within a short reach of its
+body (``exp(-(e/d)^4)``), so the severity is evaluated per *(sample, slot) pair*, on the pairs the
+solver finds within reach (:class:`planner.stage_ocp._Inputs`): the work grows with the obstacles
+near the path, not with the slots of the problem.  The functions:
 
-* ``value``: the roll-out ``x0, U -> X`` (N + 1 states), the weighted sample costs, the lateral
-  accelerations at the sub-step ends (the line search needs nothing else);
-* ``derivative``: at given ``X, U`` the stage Jacobians ``A_k = dF/d(x_k, u_k)``, the pose
-  sensitivities of the samples, the lateral rows with their Jacobians, and per sample the cost,
-  its gradient and its Gauss–Newton Hessian with respect to the pose ``(x, y, phi, v)``;
-* ``sample``: cost, pose gradient and Gauss–Newton pose Hessian of one sample (the building block).
+* ``roll``: the roll-out ``x0, U -> X`` (N + 1 states), the poses of the NM + 1 samples and the
+  lateral accelerations at the sub-step ends;
+* ``pair_value`` / ``pair_exact`` / ``pair_gn`` (per shape): :func:`pair_functions` mapped over a
+  block of :data:`BLOCK` pairs: one obstacle's cost at one sample, with its pose gradient and exact
+  (or Gauss–Newton) pose Hessian; the solver adds them up per sample;
+* ``psd``: :func:`psd_function` mapped over a block: the pose Hessians with negative eigenvalues
+  clipped;
+* ``linearise``: at given ``X, U`` and per-sample pose gradients and Hessians, the stage Jacobians
+  ``A_k = dF/d(x_k, u_k)``, the stage Hessians ``sum_i P_i^T H_i P_i`` and gradients with the pose
+  sensitivities ``P_i`` of the samples, and the lateral rows' Jacobians (:func:`stage_linearisation`).
 
-The sample kernel is called (not inlined) by the mapped functions, so the generated C stays the size
-of one sample's kernel plus one stage's dynamics.  :func:`stage_functions` compiles them with
-:func:`planner.kernel._build` (cached on disk by source hash) and falls back to the SX functions.
+None depends on the obstacles' count: one library per (N, M, footprint points).
+:func:`stage_functions` compiles them with :func:`planner.kernel._build` (cached on disk by source
+hash) and falls back to the SX functions (same numbers).  :func:`full_functions` are the unpruned
+functions (every slot at every sample), the reference of the tests; :func:`sample_function` the
+all-slot sample kernel of the IPOPT reference.
 """
 
 from __future__ import annotations
@@ -41,32 +50,53 @@ NZ = NX + NU  # stage variables z_k = (x_k, u_k)
 NGLOB = 3  # h [s], wheelbase L [m], steering lag Delta T [s]
 
 
-def severity_residual(pose: Any, offs: Any, static: Any, dyn: Any, key: ProblemKey) -> list[Any]:
-    """Residual form of eq. (6) for every slot at one sample: ``[C f (rx), C f (ry)]`` per slot.
+def _slot_factors(shape: int, pose: Any, offs: Any, static: Any, dyn: Any) -> tuple[Any, Any, Any]:
+    """``(C, f, (rx, ry))`` of one slot at one sample: severity constant, shape value of the whole
+    footprint (eqs. (1)–(5)) and relative velocity; see :func:`slot_residual`."""
+    a, b, d, c_val = (static[j] for j in range(SLOT_STATIC))
+    xc, yc, ch, sh, vx, vy = (dyn[j] for j in range(SLOT_DYNAMIC))
+    f = body_shape_value(shape, pose[0], pose[1], pose[2], [offs[m] for m in range(offs.numel())],
+                         xc, yc, ch, sh, a, b, d)
+    rel = ca.vertcat(pose[3] * ca.cos(pose[2]) - vx, pose[3] * ca.sin(pose[2]) - vy)
+    return c_val, f, rel
 
-    ``pose`` = (x [m], y [m], phi [rad], v [m/s]); ``static`` (4 S) slot-major a, b, d, C; ``dyn``
-    (6 S) slot-major xc, yc, cos, sin, vx, vy.  The sum of squares of the 2 S entries is
-    ``sum_i cs_i^2``, the integrand of eq. (12), with the relative *vector* velocity of
+
+def slot_residual(shape: int, pose: Any, offs: Any, static: Any, dyn: Any) -> list[Any]:
+    """Residual form of eq. (6) of one obstacle slot at one sample: ``[C f rx, C f ry]``.
+
+    ``pose`` = (x [m], y [m], phi [rad], v [m/s]); ``offs`` (K) the footprint offsets; ``static``
+    the slot's a, b, d, C; ``dyn`` its xc, yc, cos, sin, vx, vy.  ``|r|^2 = cs^2``, with the relative
+    *vector* velocity ``(rx, ry) = v (cos phi, sin phi) - v_o`` of
     :func:`planner.severity.relative_speed_sq`.
     """
+    c_val, f, rel = _slot_factors(shape, pose, offs, static, dyn)
+    return [c_val * f * rel[0], c_val * f * rel[1]]
+
+
+def slot_shape(key: ProblemKey, slot: int) -> int:
+    """The shape code of a slot: the ellipse slots come first, then the rectangles."""
+    return SHAPE_ELLIPSE if slot < key.n_ellipse else SHAPE_RECTANGLE
+
+
+def severity_residual(pose: Any, offs: Any, static: Any, dyn: Any, key: ProblemKey) -> list[Any]:
+    """:func:`slot_residual` of every slot at one sample, ``2 S`` entries.
+
+    ``static`` (4 S) slot-major a, b, d, C; ``dyn`` (6 S) slot-major xc, yc, cos, sin, vx, vy.  The
+    sum of squares is ``sum_i cs_i^2``, the integrand of eq. (12).
+    """
     out: list[Any] = []
-    k = key.n_points
     for i in range(key.n_slots):
-        shape = SHAPE_ELLIPSE if i < key.n_ellipse else SHAPE_RECTANGLE
-        a, b, d, c_val = (static[SLOT_STATIC * i + j] for j in range(SLOT_STATIC))
-        xc, yc, ch, sh, vx, vy = (dyn[SLOT_DYNAMIC * i + j] for j in range(SLOT_DYNAMIC))
-        f = body_shape_value(shape, pose[0], pose[1], pose[2], [offs[m] for m in range(k)], xc, yc, ch, sh, a, b, d)
-        rx = pose[3] * ca.cos(pose[2]) - vx
-        ry = pose[3] * ca.sin(pose[2]) - vy
-        out += [c_val * f * rx, c_val * f * ry]
+        out += slot_residual(slot_shape(key, i), pose, offs, static[SLOT_STATIC * i: SLOT_STATIC * (i + 1)],
+                             dyn[SLOT_DYNAMIC * i: SLOT_DYNAMIC * (i + 1)])
     return out
 
 
 def sample_function(key: ProblemKey) -> tuple[ca.Function, ca.Function]:
-    """``(pose[4], offs[K], static[4S], dyn[6S], w) -> c`` and ``-> (c, grad[4], hess_gn[4x4])``.
+    """``(pose[4], offs[K], static[4S], dyn[6S], w) -> c`` and ``-> (c, grad[4], hess_gn[4x4], hess[4x4])``.
 
-    ``c = w |r|^2`` (``w`` the quadrature weight [s]), ``grad = 2 w R^T r`` and the Gauss–Newton
-    Hessian ``2 w R^T R`` with ``R = dr/dpose``.
+    ``c = w |r|^2`` (``w`` the quadrature weight [s]), ``grad = 2 w R^T r``, the Gauss–Newton
+    Hessian ``2 w R^T R`` with ``R = dr/dpose`` and the exact pose Hessian.  Every slot at once: the
+    IPOPT reference and the unpruned :func:`full_functions`.
     """
     pose = ca.SX.sym("pose", NPOSE)
     offs = ca.SX.sym("offs", key.n_points)
@@ -81,6 +111,94 @@ def sample_function(key: ProblemKey) -> tuple[ca.Function, ca.Function]:
     exact = ca.hessian(c, pose)[0]
     args = [pose, offs, static, dyn, w]
     return ca.Function("stg_s0", args, [c]), ca.Function("stg_s1", args, [c, grad, hess, exact])
+
+
+# One (sample, slot) pair: its inputs and outputs as one column each, so that a block of pairs is
+# one matrix and the solver gathers and scatters whole rows.
+PAIR_IN = NPOSE + SLOT_STATIC + SLOT_DYNAMIC + 1  # pose, (a, b, d, C), (xc, yc, cos, sin, vx, vy), w
+PAIR_OUT = 1 + NPOSE + NPOSE * NPOSE  # c, grad, pose Hessian (column-major)
+BLOCK = 32  # pairs (or samples) per call of a mapped pair (or clipping) function
+
+
+def pair_functions(shape: int, n_points: int) -> tuple[ca.Function, ca.Function, ca.Function]:
+    """The sample cost of one obstacle of ``shape`` at one sample, and its pose derivatives.
+
+    ``value: (pair[15], offs[K]) -> c``; ``exact: -> [c; grad[4]; vec(hess[4x4])]`` with the exact
+    pose Hessian; ``gn: ->`` the same with the Gauss–Newton Hessian ``2 w R^T R``.  ``pair`` =
+    (pose, a, b, d, C, xc, yc, cos, sin, vx, vy, w), ``c = w |r|^2`` of :func:`slot_residual`.  The
+    cost of a sample is the sum over its slots (eq. (12)'s integrand is a sum over obstacles), and so
+    are its gradient and both Hessians (``R^T R`` sums over the stacked residuals).
+    """
+    z = ca.SX.sym("pair", PAIR_IN)
+    offs = ca.SX.sym("offs", n_points)
+    pose = z[:NPOSE]
+    static = z[NPOSE: NPOSE + SLOT_STATIC]
+    dyn = z[NPOSE + SLOT_STATIC: PAIR_IN - 1]
+    w = z[PAIR_IN - 1]
+    r = ca.vertcat(*slot_residual(shape, pose, offs, static, dyn))
+    jac = ca.jacobian(r, pose)
+    c = w * ca.sumsqr(r)
+    grad = 2 * w * ca.mtimes(jac.T, r)
+    gn = 2 * w * ca.mtimes(jac.T, jac)
+    # the exact Hessian by the product rule on c = w C^2 f^2 q, q = |rel|^2 (f depends on x, y, phi
+    # only, q on phi, v only): a quarter fewer operations than differentiating c as a whole
+    c_val, f, rel = _slot_factors(shape, pose, offs, static, dyn)
+    q = ca.sumsqr(rel)
+    hf, gf = ca.hessian(f, pose)
+    hq, gq = ca.hessian(q, pose)
+    s = w * c_val * c_val
+    g_ex = s * (2 * f * q * gf + f * f * gq)
+    exact = s * (2 * q * (ca.mtimes(gf, gf.T) + f * hf) + 2 * f * (ca.mtimes(gf, gq.T) + ca.mtimes(gq, gf.T))
+                 + f * f * hq)
+    tag = "e" if shape == SHAPE_ELLIPSE else "r"
+    # ca.cse merges repeated subexpressions (the same operations, so the same numbers): 10 % fewer
+    return (ca.Function(f"stg_p{tag}0", [z, offs], [ca.cse(c)]),
+            ca.Function(f"stg_p{tag}x", [z, offs], [ca.cse(ca.vertcat(s * f * f * q, g_ex, ca.vec(exact)))]),
+            ca.Function(f"stg_p{tag}g", [z, offs], [ca.cse(ca.vertcat(c, grad, ca.vec(gn)))]))
+
+
+# cyclic Jacobi sweeps: on the pose Hessians of the paper and stress scenarios the largest error of
+# the clipped matrix is 5e-11 (relative to the matrix) after 4 sweeps, 4e-15 after 5 (quadratic
+# convergence); an unconverged sweep would still give a symmetric, nearly clipped matrix
+PSD_SWEEPS = 5
+
+
+def psd_function(sweeps: int = PSD_SWEEPS) -> ca.Function:
+    """``h[16] -> h+[16]``: a symmetric 4 x 4 matrix (column-major; its symmetric part) with its
+    negative eigenvalues set to 0, ``V max(Lambda, 0) V^T``, by ``sweeps`` cyclic Jacobi sweeps.
+
+    Straight-line code: compiled, it takes about 0.7 us a matrix, where LAPACK's ``syevd`` through
+    numpy's batched ``eigh`` takes 1.3 us (per-matrix overhead) before the reconstruction.
+    """
+    n = NPOSE
+    h = ca.SX.sym("h", n * n)
+    a = [[0.5 * (h[n * c + r] + h[n * r + c]) for c in range(n)] for r in range(n)]
+    v = [[ca.SX(1.0 if r == c else 0.0) for c in range(n)] for r in range(n)]
+    for _ in range(sweeps):
+        for p in range(n - 1):
+            for q in range(p + 1, n):
+                apq = a[p][q]
+                zero = apq == 0
+                # the rotation that zeroes a_pq: t = tan(angle), the smaller root (stable)
+                tau = (a[q][q] - a[p][p]) / (2 * ca.if_else(zero, 1.0, apq))
+                t = ca.if_else(tau == 0, 1.0, ca.sign(tau) / (ca.fabs(tau) + ca.sqrt(1 + tau * tau)))
+                t = ca.if_else(zero, 0.0, t)
+                c = 1 / ca.sqrt(1 + t * t)
+                s = t * c
+                app, aqq = a[p][p] - t * apq, a[q][q] + t * apq
+                for r in range(n):
+                    if r not in (p, q):
+                        arp, arq = a[r][p], a[r][q]
+                        a[r][p] = a[p][r] = c * arp - s * arq
+                        a[r][q] = a[q][r] = s * arp + c * arq
+                    vrp, vrq = v[r][p], v[r][q]
+                    v[r][p] = c * vrp - s * vrq
+                    v[r][q] = s * vrp + c * vrq
+                a[p][p], a[q][q] = app, aqq
+                a[p][q] = a[q][p] = ca.SX(0.0)
+    lam = [ca.fmax(a[k][k], 0.0) for k in range(n)]
+    out = [sum(v[r][k] * lam[k] * v[c][k] for k in range(n)) for c in range(n) for r in range(n)]
+    return ca.Function("stg_psd", [h], [ca.cse(ca.vertcat(*out))])
 
 
 def dynamics_functions(substeps: int) -> tuple[ca.Function, ca.Function]:
@@ -113,25 +231,95 @@ def dynamics_functions(substeps: int) -> tuple[ca.Function, ca.Function]:
     return value, deriv
 
 
+def stage_linearisation(substeps: int) -> ca.Function:
+    """``(x[5], u[2], glob[3], g[4 x M], h[16 x M]) -> (A[5 x 7], H[7 x 7], q[7], Jlat[M x 7])``.
+
+    At one stage: the Jacobian ``A = dF/d(x, u)`` of the stage map, and, given each sample's pose
+    gradient ``g_i`` and pose Hessian ``h_i`` (column-major 4 x 4) of its cost, the stage's
+    Hessian ``H = sum_i P_i^T h_i P_i`` and gradient ``q = sum_i P_i^T g_i`` in ``(x, u)``, with
+    ``P_i`` the pose sensitivity of sample i (the dynamics' second derivatives are dropped, as in
+    Gauss–Newton); ``Jlat`` the Jacobian of the lateral rows.
+    """
+    _, d1 = dynamics_functions(substeps)
+    x = ca.SX.sym("x", NX)
+    u = ca.SX.sym("u", NU)
+    glob = ca.SX.sym("glob", NGLOB)
+    g = ca.SX.sym("g", NPOSE, substeps)
+    h = ca.SX.sym("h", NPOSE * NPOSE, substeps)
+    _, a, _, p, _, jlat = d1(x, u, glob)
+    hess = ca.SX.zeros(NZ, NZ)
+    grad = ca.SX.zeros(NZ, 1)
+    for i in range(substeps):
+        pi = p[NPOSE * i: NPOSE * (i + 1), :]
+        hp = ca.mtimes(ca.reshape(h[:, i], NPOSE, NPOSE), pi)
+        hess += ca.mtimes(pi.T, hp)
+        grad += ca.mtimes(pi.T, g[:, i])
+    return ca.Function("stg_lin1", [x, u, glob, g, h], [a, hess, grad, jlat])
+
+
 @dataclass(frozen=True)
 class StageFunctions:
-    """The mapped functions of one structure (see the module docstring).
+    """The compiled functions of one structure (see the module docstring).
 
-    ``value(x0[5], U[2 x N], glob[3], offs[K], static[4S], dyn[6S x (NM+1)], w[1 x (NM+1)])``
-    ``-> (X[5 x (N+1)], c[1 x (NM+1)], lat[M x N])``;
-    ``derivative(X[5 x (N+1)], U, glob, offs, static, dyn, w)``
-    ``-> (A[5 x 7N], P[4M x 7N], lat[M x N], Jlat[M x 7N], c[1 x (NM+1)], grad[4 x (NM+1)],``
-    ``hess[4 x 4(NM+1)], hess_exact[4 x 4(NM+1)])``: ``hess`` the Gauss–Newton pose Hessian of each
-    sample's cost, ``hess_exact`` its exact pose Hessian.
+    ``roll(x0[5], U[2 x N], glob[3]) -> (X[5 x (N+1)], poses[4 x (NM+1)], lat[M x N])``: the
+    roll-out, the poses of the NM + 1 samples and the lateral accelerations at the sub-step ends;
+    ``linearise(X[5 x (N+1)], U, glob, g[4 x NM], h[16 x NM]) -> (A[5 x 7N], H[7 x 7N], q[7 x N],
+    Jlat[M x 7N])``: :func:`stage_linearisation` of every stage, given the pose gradients and pose
+    Hessians of the samples' costs (but the last);
+    ``pair_value[shape]``, ``pair_exact[shape]``, ``pair_gn[shape]``: the :func:`pair_functions` of
+    each shape code mapped over :data:`BLOCK` pairs, ``(pairs[15 x B], offs[K]) -> c[1 x B]``
+    or ``-> out[21 x B]``; ``psd``: :func:`psd_function` mapped over B matrices (16 x B).
     """
 
-    value: ca.Function
-    derivative: ca.Function
-    sample: ca.Function
+    roll: ca.Function
+    linearise: ca.Function
+    pair_value: tuple[ca.Function, ca.Function]
+    pair_exact: tuple[ca.Function, ca.Function]
+    pair_gn: tuple[ca.Function, ca.Function]
+    psd: ca.Function
     compiled: bool
+
+    def all(self) -> list[ca.Function]:
+        return [self.roll, self.linearise, *self.pair_value, *self.pair_exact, *self.pair_gn, self.psd]
+
+
+_SHAPES = (SHAPE_ELLIPSE, SHAPE_RECTANGLE)
 
 
 def _assemble(key: ProblemKey) -> StageFunctions:
+    n, m = key.steps, key.substeps
+    d0, _ = dynamics_functions(m)
+    x0 = ca.MX.sym("x0", NX)
+    xs = ca.MX.sym("X", NX, n + 1)
+    us = ca.MX.sym("U", NU, n)
+    glob = ca.MX.sym("glob", NGLOB)
+    x_next, poses, lat = d0.mapaccum("stg_mroll", n)(x0, us, ca.repmat(glob, 1, n))
+    poses_all = ca.horzcat(ca.reshape(poses, NPOSE, n * m), x_next[:NPOSE, -1])
+    roll = ca.Function("stg_roll", [x0, us, glob], [ca.densify(e) for e in (ca.horzcat(x0, x_next), poses_all, lat)],
+                       ["x0", "U", "glob"], ["X", "poses", "lat"])
+    g = ca.MX.sym("g", NPOSE, n * m)
+    h = ca.MX.sym("h", NPOSE * NPOSE, n * m)
+    a_m, h_m, q_m, jlat = stage_linearisation(m).map("stg_mlin", "serial", n, [2], [])(xs[:, :n], us, glob, g, h)
+    lin = ca.Function("stg_linearise", [xs, us, glob, g, h], [ca.densify(e) for e in (a_m, h_m, q_m, jlat)],
+                      ["X", "U", "glob", "g", "h"], ["A", "H", "q", "Jlat"])
+    per_shape = [pair_functions(shape, key.n_points) for shape in _SHAPES]
+
+    def mapped(i: int) -> tuple[ca.Function, ca.Function]:
+        fs = [per_shape[s][i] for s in range(len(_SHAPES))]
+        return (fs[0].map(fs[0].name() + "_map", "serial", BLOCK, [1], []),
+                fs[1].map(fs[1].name() + "_map", "serial", BLOCK, [1], []))
+
+    psd = psd_function().map("stg_psd_map", "serial", BLOCK, [], [])
+    return StageFunctions(roll, lin, mapped(0), mapped(1), mapped(2), psd, compiled=False)
+
+
+def full_functions(key: ProblemKey) -> tuple[ca.Function, ca.Function]:
+    """The unpruned stage functions (every slot at every sample, SX), the reference of the tests.
+
+    ``value(x0, U, glob, offs, static[4S], dyn[6S x (NM+1)], w[1 x (NM+1)]) -> (X, c[1 x (NM+1)], lat)``;
+    ``derivative(X, U, glob, offs, static, dyn, w) -> (A, P, lat, Jlat, c, grad[4 x (NM+1)],
+    hess_gn[4 x 4(NM+1)], hess_exact[4 x 4(NM+1)])``.
+    """
     n, m = key.steps, key.substeps
     nm1 = n * m + 1
     s0, s1 = sample_function(key)
@@ -144,25 +332,17 @@ def _assemble(key: ProblemKey) -> StageFunctions:
     static = ca.MX.sym("static", SLOT_STATIC * key.n_slots)
     dyn = ca.MX.sym("dyn", SLOT_DYNAMIC * key.n_slots, nm1)
     w = ca.MX.sym("w", 1, nm1)
-
-    roll = d0.mapaccum("stg_roll", n)
-    x_next, poses, lat = roll(x0, us, ca.repmat(glob, 1, n))
-    xs_all = ca.horzcat(x0, x_next)
+    x_next, poses, lat = d0.mapaccum("full_roll", n)(x0, us, ca.repmat(glob, 1, n))
     poses_all = ca.horzcat(ca.reshape(poses, NPOSE, n * m), x_next[:NPOSE, -1])
     c = s0.map(nm1)(poses_all, offs, static, dyn, w)
-    value = ca.Function("stg_value", [x0, us, glob, offs, static, dyn, w],
-                        [ca.densify(e) for e in (xs_all, c, lat)],
-                        ["x0", "U", "glob", "offs", "static", "dyn", "w"], ["X", "c", "lat"])
-
+    value = ca.Function("full_value", [x0, us, glob, offs, static, dyn, w],
+                        [ca.densify(e) for e in (ca.horzcat(x0, x_next), c, lat)])
     _, a_m, poses_d, p_m, lat_d, jlat = d1.map(n)(xs[:, :n], us, ca.repmat(glob, 1, n))
     poses_all_d = ca.horzcat(ca.reshape(poses_d, NPOSE, n * m), xs[:NPOSE, n])
     cd, grad, hess, exact = s1.map(nm1)(poses_all_d, offs, static, dyn, w)
-    derivative = ca.Function(
-        "stg_derivative", [xs, us, glob, offs, static, dyn, w],
-        [ca.densify(e) for e in (a_m, p_m, lat_d, jlat, cd, grad, hess, exact)],
-        ["X", "U", "glob", "offs", "static", "dyn", "w"], ["A", "P", "lat", "Jlat", "c", "grad", "hess", "hess_exact"],
-    )
-    return StageFunctions(value, derivative, s0, compiled=False)
+    derivative = ca.Function("full_derivative", [xs, us, glob, offs, static, dyn, w],
+                             [ca.densify(e) for e in (a_m, p_m, lat_d, jlat, cd, grad, hess, exact)])
+    return value, derivative
 
 
 _lock = threading.Lock()
@@ -187,13 +367,19 @@ def stage_functions(key: ProblemKey, kernel: str = "auto", root: str | Path | No
         out = sym
         if kernel == "auto":
             try:
-                kernels = _kernel.Kernels(sym.value, sym.derivative, sym.sample, False)
-                path = _kernel._build(kernels, _kernel.cache_dir(root))
+                path = _kernel._build(sym.all(), _kernel.cache_dir(root))
                 if path is not None:
+                    lib = str(path)
+
+                    def ext(f: ca.Function) -> ca.Function:
+                        return ca.external(f.name(), lib)
+
                     out = StageFunctions(
-                        ca.external("stg_value", str(path)),
-                        ca.external("stg_derivative", str(path)),
-                        ca.external("stg_s0", str(path)),
+                        ext(sym.roll), ext(sym.linearise),
+                        (ext(sym.pair_value[0]), ext(sym.pair_value[1])),
+                        (ext(sym.pair_exact[0]), ext(sym.pair_exact[1])),
+                        (ext(sym.pair_gn[0]), ext(sym.pair_gn[1])),
+                        ext(sym.psd),
                         compiled=True,
                     )
             except Exception as err:  # noqa: BLE001 - a broken library or cache must not stop a solve

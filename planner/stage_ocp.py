@@ -13,8 +13,11 @@ The method is a sequential (generalised) Gauss–Newton SQP in the controls: the
 iterate are the roll-out of its controls, so the multiple-shooting gaps are always closed and the
 returned states *are* the re-simulated controls.  Per iteration:
 
-1. one call of the compiled stage derivatives: the stage Jacobians ``A_k``, the pose sensitivities
-   ``P_j`` of the samples and, per sample, the pose Hessian of its cost.  ``hessian="pose"`` (the
+1. the stage derivatives: the compiled pair kernels of :mod:`planner.stage_kernel` on the (sample,
+   slot) pairs within reach of the iterate's roll-out (the same pruning test as every evaluation of
+   the line search, each on its own roll-out; the pairs left out add less than 1e-30 C^2 V_r^2 to a
+   sample), summed per sample, and one compiled call for the stage Jacobians ``A_k``, the pose
+   sensitivities ``P_j`` of the samples and the stage Hessians.  ``hessian="pose"`` (the
    default) takes the exact 4 x 4 pose Hessian of ``w |r|^2`` with its negative eigenvalues clipped
    (the severity's curvature is kept, only the dynamics' second derivatives are dropped: the tail
    converges about quadratically); ``hessian="gn"`` the Gauss–Newton ``2 w R^T R`` (linear tail,
@@ -42,6 +45,7 @@ import math
 import os
 import threading
 import time
+import weakref
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -52,7 +56,17 @@ import daqp  # untyped (no stubs): its results are Any here
 import numpy as np
 
 from planner.ocp import IPOPT_DEFAULTS, SLOT_DYNAMIC, SLOT_STATIC, ConstraintLayout, ProblemKey
-from planner.stage_kernel import NGLOB, NPOSE, NZ, StageFunctions, dynamics_functions, sample_function, stage_functions
+from planner.stage_kernel import (
+    BLOCK,
+    NGLOB,
+    NPOSE,
+    NZ,
+    PAIR_IN,
+    StageFunctions,
+    dynamics_functions,
+    sample_function,
+    stage_functions,
+)
 from planner.vehicle import NU, NX
 
 Status = Literal["optimal", "acceptable", "best_effort", "failed"]
@@ -223,12 +237,6 @@ HESSIAN = "pose"
 QP_SOLVER = "daqp"
 
 
-def _psd(h: np.ndarray) -> np.ndarray:
-    """(n, 4, 4) symmetric blocks with their negative eigenvalues set to 0."""
-    lam, vec = np.linalg.eigh(0.5 * (h + h.transpose(0, 2, 1)))
-    return np.asarray(np.matmul(vec * np.maximum(lam, 0.0)[:, None, :], vec.transpose(0, 2, 1)))
-
-
 @dataclass(frozen=True)
 class StageEvaluation:
     """:meth:`StageProblem.evaluate`: states (N + 1, 5), J1 [C^2 m^2/s^2 s], lateral excess [m/s^2]."""
@@ -240,7 +248,9 @@ class StageEvaluation:
 
 @dataclass
 class _Point:
-    """An iterate with its roll-out: U (N, 2), X (N + 1, 5), sample costs (NM + 1,), lat (N, M)."""
+    """An iterate with its roll-out: U (N, 2), X (N + 1, 5), sample costs (NM + 1,), lat (N, M);
+    ``poses`` (NM + 1, 4) the poses of the samples and ``pairs`` the (sample, slot) pairs of each
+    shape that can contribute there (:meth:`_Inputs.pairs`)."""
 
     U: np.ndarray
     X: np.ndarray
@@ -249,18 +259,169 @@ class _Point:
     J1: float
     f: float
     viol: float
+    poses: np.ndarray | None = None
+    pairs: tuple[_PairSet, ...] = ()
 
     def merit(self, nu: float) -> float:
         return self.f + nu * self.viol
+
+
+# exp(-(e/d)^4) < 2.4e-16 once e > d * 36^(1/4): beyond that reach a slot adds cs^2 < 6e-32 C^2 V_r^2
+# to a sample (K footprint points: less than K^2 times that), far below the rounding of any sum J1 sees
+PRUNE_REACH = 36.0 ** 0.25
+
+
+@dataclass(frozen=True)
+class _PairSet:
+    """The pairs of one shape at one point: sample index (sorted) and row of :attr:`_Inputs.slots`."""
+
+    sample: np.ndarray
+    row: np.ndarray
+
+    @property
+    def size(self) -> int:
+        return int(self.sample.size)
+
+
+class _Inputs:
+    """The numbers of one :class:`StageData` in the form the evaluation needs (built once a solve).
+
+    Only slots with C != 0 take part (the others add exactly 0).  ``slots`` (NM + 1, S', 11): per
+    sample and used slot the pair columns after the pose (a, b, d, C, xc, yc, cos, sin, vx, vy, w),
+    flattened to rows ``j S' + s``; ``ne`` the used ellipse slots (they come first).  The pruning
+    test (:meth:`pairs`) is the support box of each slot in its own frame, grown by the reach
+    :data:`PRUNE_REACH` of the fuzzy band and by the spread of the footprint points about their
+    centre, against that centre: outside it, every footprint point has ``e > PRUNE_REACH d``.
+    """
+
+    def __init__(self, data: StageData) -> None:
+        key = data.key
+        st = np.asarray(data.static, dtype=float).reshape(key.n_slots, 4)
+        dyn = np.asarray(data.dynamic, dtype=float).reshape(key.steps * key.substeps + 1, key.n_slots, 6)
+        used = np.flatnonzero(st[:, 3] != 0.0)
+        self.key = key
+        self.glob = np.asarray(data.glob, dtype=float)
+        self.offsets = np.asarray(data.offsets, dtype=float)
+        self.nm1 = dyn.shape[0]
+        self.ne = int(np.searchsorted(used, key.n_ellipse))
+        self.n_used = int(used.size)
+        w = data.weights()
+        su, du = st[used], dyn[:, used]
+        slots = np.empty((self.nm1, used.size, PAIR_IN - NPOSE))
+        slots[:, :, :4] = su[None]
+        slots[:, :, 4:10] = du
+        slots[:, :, 10] = w[:, None]
+        self.slots = slots.reshape(-1, PAIR_IN - NPOSE)
+        off = self.offsets
+        self.centre = 0.5 * float(off.min() + off.max())
+        spread = 0.5 * float(off.max() - off.min())
+        grow = 1.0 + PRUNE_REACH * su[:, 2]
+        self.reach_a = su[:, 0] * grow + spread
+        self.reach_b = su[:, 1] * grow + spread
+        self.ox, self.oy = np.ascontiguousarray(du[:, :, 0]), np.ascontiguousarray(du[:, :, 1])
+        self.oc, self.os = np.ascontiguousarray(du[:, :, 2]), np.ascontiguousarray(du[:, :, 3])
+
+    def pairs(self, poses: np.ndarray) -> tuple[_PairSet, _PairSet]:
+        """The (sample, slot) pairs of each shape (ellipses, rectangles) that can contribute at the
+        samples ``poses`` (NM + 1, 4): every other pair adds less than 1e-30 C^2 V_r^2 w."""
+        px = poses[:, 0] + self.centre * np.cos(poses[:, 2])
+        py = poses[:, 1] + self.centre * np.sin(poses[:, 2])
+        dx = px[:, None] - self.ox
+        dy = py[:, None] - self.oy
+        along = np.abs(dx * self.oc + dy * self.os) <= self.reach_a
+        across = np.abs(dy * self.oc - dx * self.os) <= self.reach_b
+        j, s = np.nonzero(along & across)  # sorted by sample
+        rows = j * self.n_used + s
+        ell = s < self.ne
+        rect = ~ell
+        return _PairSet(j[ell], rows[ell]), _PairSet(j[rect], rows[rect])
+
+
+class _BlockCall:
+    """Functions mapped over :data:`BLOCK` columns evaluated on any number of columns, a block at a
+    time, straight from one staging array into one result array per function (a buffer per block,
+    no copies).  ``consts``: the further arguments, the same for every block."""
+
+    def __init__(self, fs: tuple[ca.Function, ...], capacity: int, consts: tuple[np.ndarray, ...] = ()) -> None:
+        self.fs = fs
+        nb = max(1, -(-capacity // BLOCK))
+        self.stage = np.zeros((nb * BLOCK, fs[0].size1_in(0)))
+        self.consts = consts
+        self.out = [np.zeros((nb * BLOCK, f.size1_out(0))) for f in fs]
+        self._blocks: list[list[Any]] = [[] for _ in fs]
+        self._keep: list[Any] = []
+
+    def _trigger(self, which: int, block: int) -> Any:
+        blocks = self._blocks[which]
+        while len(blocks) <= block:
+            b = len(blocks)
+            buf, trig = self.fs[which].buffer()
+            rows = slice(b * BLOCK, (b + 1) * BLOCK)
+            arrays = [self.stage[rows].reshape(-1), *self.consts, self.out[which][rows].reshape(-1)]
+            views = [memoryview(a) for a in arrays]  # type: ignore[arg-type]  # (numpy stub != runtime)
+            for i, view in enumerate(views[:-1]):
+                buf.set_arg(i, view)  # type: ignore[call-arg]  # (stub != runtime)
+            buf.set_res(0, views[-1])  # type: ignore[call-arg]
+            self._keep.append((buf, views))
+            blocks.append(trig)
+        return blocks[block]
+
+    def run(self, which: int, n: int) -> np.ndarray:
+        """Function ``which`` on the first ``n`` staged columns: its outputs (n, width)."""
+        for b in range(-(-n // BLOCK)):
+            self._trigger(which, b)()
+        return self.out[which][:n]
+
+
+class _PairCall(_BlockCall):
+    """The pair functions of one shape (value, exact, Gauss–Newton) on the pairs of a point."""
+
+    def __init__(self, fs: tuple[ca.Function, ca.Function, ca.Function], n_points: int, capacity: int) -> None:
+        super().__init__(fs, capacity, (np.zeros(n_points),))
+        self.stage[:, NPOSE: NPOSE + 3] = 1.0  # padding columns stay finite: a = b = d = 1, C = 0, w = 0
+
+    def __call__(self, which: int, inputs: _Inputs, poses: np.ndarray, pairs: _PairSet) -> np.ndarray:
+        """Outputs (P, width) of function ``which`` (0 value, 1 exact, 2 Gauss–Newton) at ``pairs``."""
+        n = pairs.size
+        if n == 0:
+            return self.out[which][:0]
+        self.consts[0][:] = inputs.offsets
+        self.stage[:n, :NPOSE] = poses[pairs.sample]
+        self.stage[:n, NPOSE:] = inputs.slots[pairs.row]
+        return self.run(which, n)
+
+
+def _per_sample(nm1: int, parts: list[tuple[_PairSet, np.ndarray]], width: int) -> np.ndarray:
+    """Sums per sample (NM + 1, width) of per-pair rows (one bincount over the flattened entries)."""
+    parts = [(ps, rows) for ps, rows in parts if ps.size]
+    if not parts:
+        return np.zeros((nm1, width))
+    j = np.concatenate([ps.sample for ps, _ in parts])
+    rows = np.concatenate([r.reshape(-1, width) for _, r in parts])
+    flat = (j[:, None] * width + np.arange(width)).reshape(-1)
+    return np.bincount(flat, weights=rows.reshape(-1), minlength=nm1 * width).reshape(nm1, width)
 
 
 class _Workspace:
     """One thread's memory: buffers of the compiled functions and a QP solver instance."""
 
     def __init__(self, prob: StageProblem) -> None:
-        self.value = _Call(prob.functions.value)
-        self.derivative = _Call(prob.functions.derivative)
+        fs = prob.functions
+        key = prob.key
+        self.roll = _Call(fs.roll)
+        self.linearise = _Call(fs.linearise)
+        nm1 = key.steps * key.substeps + 1
+        self.pairs = tuple(
+            _PairCall((fs.pair_value[i], fs.pair_exact[i], fs.pair_gn[i]), key.n_points, nm1 * count)
+            for i, count in enumerate((key.n_ellipse, key.n_rect))
+        )
+        self.psd = _BlockCall((fs.psd,), nm1)
         self.qp = _CondensedQP(prob.key, prob.qp_solver)
+
+    def clip(self, h: np.ndarray) -> np.ndarray:
+        """(n, 16) symmetric 4 x 4 blocks with their negative eigenvalues set to 0 (compiled Jacobi)."""
+        self.psd.stage[: h.shape[0]] = h
+        return self.psd.run(0, h.shape[0])
 
 
 @dataclass
@@ -370,9 +531,13 @@ class StageProblem:
 
     # ------------------------------------------------------------------ public interface
     def level1(self, data: StageData, controls0: np.ndarray, *, max_iter: int = 100,
-               deadline: float | None = None, warm: StageWarm | None = None) -> StageSolution:
-        """Minimise ``s1 J1 + r (s2 J2 + s_a J_a)`` (OCP_1, eqs. (12)–(14)) from ``controls0`` (N, 2)."""
-        return self._solve(data, controls0, 1, math.inf, max_iter, deadline, warm)
+               deadline: float | None = None, warm: StageWarm | None = None,
+               curvature_correction: bool | None = None) -> StageSolution:
+        """Minimise ``s1 J1 + r (s2 J2 + s_a J_a)`` (OCP_1, eqs. (12)–(14)) from ``controls0`` (N, 2).
+
+        ``curvature_correction``: this solve's choice (``None``: the problem's, see the class)."""
+        correct = self.curvature_correction if curvature_correction is None else curvature_correction
+        return self._solve(data, controls0, 1, math.inf, max_iter, deadline, warm, correct=correct)
 
     def level2(self, data: StageData, controls0: np.ndarray, j1_bound: float, *, max_iter: int = 100,
                deadline: float | None = None, warm: StageWarm | None = None) -> StageSolution:
@@ -404,7 +569,8 @@ class StageProblem:
         """Median wall time [ms] of the parts of one level-1 iteration at ``controls`` (N, 2): the
         roll-out with the sample costs (``value``), the stage derivatives (``derivative``), the
         condensing (``setup``) and one QP solve, cold (``qp``) and warm-started with the working set
-        of that solve (``qp_warm``, as near convergence).  For the benchmark."""
+        of that solve (``qp_warm``, as near convergence); ``pairs`` the (sample, slot) pairs evaluated
+        there, ``all_pairs`` samples x slots.  For the benchmark."""
         inputs = self._inputs(data)
         parts: dict[str, list[float]] = {"value": [], "derivative": [], "setup": [], "qp": [], "qp_warm": []}
         dscale = 1.0 / (0.5 * (data.u_upper - data.u_lower)) ** 2
@@ -423,14 +589,23 @@ class StageProblem:
                 t5 = time.perf_counter()
                 for name, dt in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4), strict=True):
                     parts[name].append(1e3 * dt)
-        return {name: float(np.median(v)) for name, v in parts.items()}
+        out = {name: float(np.median(v)) for name, v in parts.items()}
+        out["pairs"] = float(sum(ps.size for ps in pt.pairs))
+        out["all_pairs"] = float(inputs.nm1 * self.key.n_slots)
+        return out
 
     # ------------------------------------------------------------------ evaluation
-    def _inputs(self, data: StageData) -> tuple[np.ndarray, ...]:
+    def _inputs(self, data: StageData) -> _Inputs:
+        """The evaluation's form of ``data``; the last one is kept (a solver re-solves, and a real-time
+        step runs, on the same data object many times; 60-300 us to build)."""
         if data.key != self.key:
             raise ValueError(f"data of {data.key} on a problem of {self.key}")
-        dyn = np.ascontiguousarray(data.dynamic, dtype=float).reshape(-1)  # (6S x (NM+1)) column-major
-        return (data.glob, data.offsets, np.asarray(data.static, dtype=float).reshape(-1), dyn, data.weights())
+        last: tuple[weakref.ref[StageData], _Inputs] | None = getattr(self, "_last_inputs", None)
+        if last is not None and last[0]() is data:
+            return last[1]
+        inputs = _Inputs(data)
+        self._last_inputs = (weakref.ref(data), inputs)
+        return inputs
 
     def _objective(self, data: StageData, level: int, J1: float, U: np.ndarray) -> float:
         h, r = data.dt, data.regularisation
@@ -447,40 +622,49 @@ class StageProblem:
             return np.array([r * data.accel_scale, r * data.j2_scale]) * data.dt
         return np.array([r * data.accel_scale, data.j2_scale]) * data.dt
 
-    def _point(self, ws: _Workspace, data: StageData, inputs: tuple[np.ndarray, ...], U: np.ndarray,
+    def _point(self, ws: _Workspace, data: StageData, inputs: _Inputs, U: np.ndarray,
                level: int, bound: float) -> _Point:
+        """The roll-out of ``U`` with the sample costs of the pairs that can contribute there."""
         n, m = self.key.steps, self.key.substeps
-        xs, c, lat = ws.value(data.x0, U, *inputs)
+        xs, poses, lat = ws.roll(data.x0, U, inputs.glob)
         X = xs.reshape(n + 1, NX).copy()
-        cc = c.copy()
+        P = poses.reshape(-1, NPOSE).copy()
         latm = lat.reshape(n, m).copy()
-        j1 = float(np.sum(cc))
+        pairs = inputs.pairs(P)
+        c = np.zeros(inputs.nm1)
+        for call, ps in zip(ws.pairs, pairs, strict=True):
+            if ps.size:
+                c += np.bincount(ps.sample, weights=call(0, inputs, P, ps)[:, 0], minlength=inputs.nm1)
+        j1 = float(np.sum(c))
         f = self._objective(data, level, j1, U)
         viol = float(np.sum(np.maximum(np.abs(latm) - data.lateral_limit, 0.0)))
         viol += float(np.sum(np.maximum(-X[1:, 3], 0.0)))
         if level == 2:
             viol += max(j1 / bound - 1.0, 0.0)
-        return _Point(U.copy(), X, cc, latm, j1, f, viol)
+        return _Point(U.copy(), X, c, latm, j1, f, viol, P, pairs)
 
     # ------------------------------------------------------------------ the method
-    def _linearise(self, ws: _Workspace, inputs: tuple[np.ndarray, ...], pt: _Point) -> _Lin:
-        """One call of the compiled stage derivatives, reshaped per stage."""
+    def _linearise(self, ws: _Workspace, inputs: _Inputs, pt: _Point) -> _Lin:
+        """The compiled stage Jacobians and the pair derivatives at ``pt``'s pairs, per stage."""
         n, m = self.key.steps, self.key.substeps
         nm1 = n * m + 1
-        a_m, p_m, _lat, jlat, _c, grad, hess_gn, hess_ex = ws.derivative(pt.X, pt.U, *inputs)
-        hess = hess_gn if self.hessian == "gn" else _psd(hess_ex.reshape(nm1, NPOSE, NPOSE))
-        A = a_m.reshape(n, NZ, NX).transpose(0, 2, 1)
-        P = p_m.reshape(n, NZ, NPOSE * m).transpose(0, 2, 1).reshape(n, m, NPOSE, NZ)
-        JL = jlat.reshape(n, NZ, m).transpose(0, 2, 1)
-        gr = grad.reshape(nm1, NPOSE)
-        he = hess.reshape(nm1, NPOSE, NPOSE)
-        hs = he[:-1].reshape(n, m, NPOSE, NPOSE)
-        H1 = np.matmul(P.transpose(0, 1, 3, 2), np.matmul(hs, P)).sum(axis=1)
-        g1 = np.einsum("kmai,kma->ki", P, gr[:-1].reshape(n, m, NPOSE))
-        return _Lin(A, H1, g1, he[-1].copy(), gr[-1].copy(), JL)
+        assert pt.poses is not None
+        which = 2 if self.hessian == "gn" else 1
+        parts = [(ps, call(which, inputs, pt.poses, ps)) for call, ps in zip(ws.pairs, pt.pairs, strict=True)]
+        total = _per_sample(nm1, parts, 1 + NPOSE + NPOSE * NPOSE)
+        if which == 1:
+            live = np.flatnonzero(np.bincount(np.concatenate([ps.sample for ps in pt.pairs]), minlength=nm1))
+            total[live, 1 + NPOSE:] = ws.clip(total[live, 1 + NPOSE:])
+        a_m, h_m, q_m, jlat = ws.linearise(pt.X, pt.U, inputs.glob, total[:-1, 1: 1 + NPOSE], total[:-1, 1 + NPOSE:])
+        A = a_m.reshape(n, NZ, NX).transpose(0, 2, 1).copy()
+        H1 = h_m.reshape(n, NZ, NZ).transpose(0, 2, 1).copy()
+        g1 = q_m.reshape(n, NZ).copy()
+        JL = jlat.reshape(n, NZ, m).transpose(0, 2, 1).copy()
+        return _Lin(A, H1, g1, total[-1, 1 + NPOSE:].reshape(NPOSE, NPOSE).copy(), total[-1, 1: 1 + NPOSE].copy(), JL)
 
     def _solve(self, data: StageData, controls0: np.ndarray, level: int, bound: float, max_iter: int,
-               deadline: float | None, warm: StageWarm | None, real_time: bool = False) -> StageSolution:
+               deadline: float | None, warm: StageWarm | None, real_time: bool = False,
+               correct: bool = False) -> StageSolution:
         t0 = time.perf_counter()
         n = self.key.steps
         U0 = np.clip(np.asarray(controls0, dtype=float).reshape(n, NU), data.u_lower, data.u_upper)
@@ -578,7 +762,7 @@ class StageProblem:
                     mu = max(mu / 4.0, MU_MIN)
                 elif alpha < 0.5 or ratio < 0.1:
                     mu = min(mu * 4.0, MU_MAX)
-                if self.curvature_correction and level == 1:
+                if correct and level == 1:
                     last = ((accepted.U - pt.U).reshape(-1), ws.qp.gv.copy())
                 pt = accepted
                 history.append(pt.merit(nu))
