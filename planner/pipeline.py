@@ -454,9 +454,13 @@ def _conclude(run: _Run, results: list[Solved], previous: PlanResult | None, lev
     if not feasible:
         best_c = min(candidates, key=lambda c: c.J1)
         best = run.kept(Start(best_c.seed, best_c.trajectory.controls), "failed", "", best_c.J1)
-        why = ("no start satisfies the lateral-acceleration limit: the initial state already exceeds it"
-               if run.tr.drivable is None else
-               "no local solve found a path that keeps the lateral-acceleration limit and the drivable area")
+        if all(sol is None for _, sol in results):
+            why = (f"the time budget ({run.options.time_budget_s:g} s) was spent before any start was solved; "
+                   "the best start is shown, its limits unchecked")
+        elif run.tr.drivable is None:
+            why = "no start satisfies the lateral-acceleration limit: the initial state already exceeds it"
+        else:
+            why = "no local solve found a path that keeps the lateral-acceleration limit and the drivable area"
         return _result(run, "failed", why,
                        best, _Level2(best, "failed", "", None, ""), candidates, level1_s, 0.0, 0.0, phase, search)
     # best J1 (all J1 below the absolute floor of eq. (16)'s epsilon are one tie: no contact); among

@@ -221,3 +221,13 @@ def test_previous_plan_of_another_structure_joins_the_seeds() -> None:
     names = {c.seed for c in res.candidates}
     assert {"previous_level1", "previous_level2", "straight", "brake"} <= names
     assert res.status in ("optimal", "acceptable")
+
+
+def test_a_budget_spent_before_any_solve_says_so() -> None:
+    """Nothing solved (the budget ends before the first local solve): "failed", and the message says why."""
+    wall = street([{"id": "bus", "kind": "bus", "position": [12.0, 0.0], "length": 12.0, "width": 9.0}])
+    plan(wall, options=GENEROUS)  # build the problem outside the budget
+    res = plan(wall, options=dataclasses.replace(GENEROUS, time_budget_s=1e-6))
+    assert res.status == "failed"
+    assert "time budget" in res.message and "lateral" not in res.message
+    assert all(c.message == "not solved: time budget spent" for c in res.candidates)
