@@ -116,7 +116,8 @@ class ProblemCache:
 
         key = (scenario.ego.model_dump_json(), scenario.horizon.model_dump_json())
         with self._lock:
-            cache = self._stage_caches.pop(key, None) or StageCache()
+            cache = self._stage_caches.pop(key, None)
+            cache = StageCache() if cache is None else cache
             self._stage_caches[key] = cache
             while len(self._stage_caches) > self.max_stage_caches:
                 self._stage_caches.pop(next(iter(self._stage_caches)))
