@@ -194,6 +194,16 @@ async def test_a_form_body_is_415_naming_the_content_type(client: httpx.AsyncCli
             ).status_code == 201
 
 
+def _street_with(where: tuple[Any, ...], value: Any) -> dict[str, Any]:
+    """The test street's body with the item at the key path ``where`` set to ``value``."""
+    body = deep(street())
+    target: Any = body
+    for key in where[:-1]:
+        target = target[key]
+    target[where[-1]] = value
+    return body
+
+
 @pytest.mark.parametrize(("where", "value", "path"), [
     (("ego", "speed"), True, "ego.speed"), (("horizon", "steps"), True, "horizon.steps"),
     (("epsilon",), False, "epsilon"), (("ego", "position"), [True, 0.0], "ego.position"),
@@ -202,12 +212,7 @@ async def test_a_form_body_is_415_naming_the_content_type(client: httpx.AsyncCli
 ])
 async def test_booleans_are_not_numbers(client: httpx.AsyncClient, where: tuple[Any, ...], value: Any,
                                         path: str) -> None:
-    body = deep(street())
-    target: Any = body
-    for key in where[:-1]:
-        target = target[key]
-    target[where[-1]] = value
-    r = await client.post("/api/plan", json=body)
+    r = await client.post("/api/plan", json=_street_with(where, value))
     assert paths(r) == [path] and "boolean" in r.json()["detail"][0]["msg"]
     ref = await client.post("/api/plan", json={"scenario_id": "builtin-scenario1", "epsilon": True})
     assert paths(ref) == ["epsilon"]
@@ -262,12 +267,7 @@ def test_a_result_with_a_nan_is_never_handed_out() -> None:
 async def test_strings_are_not_numbers(client: httpx.AsyncClient, where: tuple[Any, ...], value: Any,
                                        path: str) -> None:
     """pydantic's lax mode read "8" as 8 where the schema says number: the server took what the schema rejects."""
-    body = deep(street())
-    target: Any = body
-    for key in where[:-1]:
-        target = target[key]
-    target[where[-1]] = value
-    r = await client.post("/api/plan", json=body)
+    r = await client.post("/api/plan", json=_street_with(where, value))
     assert paths(r) == [path] and "not a string" in r.json()["detail"][0]["msg"]
     named = await client.post("/api/scenarios", json={**street(), "name": "5"})  # strings stay strings
     assert named.status_code == 201
