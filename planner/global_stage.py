@@ -63,7 +63,7 @@ from planner.problem import initial_state, reachable_speed, trapezoid_weights
 from planner.scenario import Obstacle, Scenario
 from planner.seeds import Seed, make_seeds, seed_offsets, track_offsets
 from planner.severity import obstacle_severity
-from planner.vehicle import NU, NX, bicycle_rhs, rk4_step
+from planner.vehicle import NU, NX, rk4_step, stacked_rhs
 
 MAX_SEEDS = 12  # make_seeds' default
 
@@ -167,11 +167,6 @@ def quadrature_substeps(scenario: Scenario, obstacles: list[Obstacle], options: 
         spacing = min(spacing, 2.0 * min(g.a, g.b) * (1.0 + g.d) / options.samples_per_feature)
     vmax = reachable_speed(ego, scenario.horizon.duration)
     return int(min(options.max_substeps, max(1, math.ceil(vmax * scenario.horizon.dt / spacing - 1e-9))))
-
-
-def _rhs(x: np.ndarray, u: np.ndarray, p: tuple[float, float]) -> np.ndarray:
-    """Eqs. (7)–(11) on stacked arrays: ``x`` (5, ...), ``u`` (2, ...) -> (5, ...)."""
-    return np.stack(bicycle_rhs(x, u, p[0], p[1]))
 
 
 ObstacleKey = tuple[object, ...]
@@ -406,7 +401,7 @@ class _Roller:
         first: list[np.ndarray] = []
 
         def f(z: np.ndarray, c: np.ndarray, p: tuple[float, float]) -> np.ndarray:
-            out = _rhs(z, c, p)
+            out = stacked_rhs(z, c, p)
             if not first:
                 first.append(out)  # RK4's first stage: the derivative at the node under this control
             return out
@@ -415,7 +410,7 @@ class _Roller:
             first.clear()
             xs[j + 1] = rk4_step(f, xs[j], uk[j], self.par, self.dt)
             fa[j] = first[0]
-        fb = _rhs(xs[1:].transpose(1, 0, 2), uk.transpose(1, 0, 2), self.par)  # (5, L, Q)
+        fb = stacked_rhs(xs[1:].transpose(1, 0, 2), uk.transpose(1, 0, 2), self.par)  # (5, L, Q)
         ends = np.stack([xs[:-1, :4], fa[:, :4], xs[1:, :4], fb[:4].transpose(1, 0, 2)], axis=1)  # (L, 4, 4, Q)
         samples = np.tensordot(self.hermite, ends, axes=([1], [1]))  # (M, L, 4, Q)
         return (np.ascontiguousarray(xs.transpose(2, 0, 1)),

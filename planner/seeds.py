@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.scenario import Obstacle, Scenario
-from planner.vehicle import NX, bicycle_rhs, rk4_step
+from planner.vehicle import NX, rk4_step, stacked_rhs
 
 SWERVE_AMPLITUDES = (1.75, 3.5, 5.0)  # [m] lateral offsets, about half, one and 1.4 lanes
 PASS_MARGIN = 0.4  # [m] clearance aimed for when passing beside an obstacle
@@ -62,9 +62,6 @@ def track_offsets(
     a = np.clip(np.asarray(accels, dtype=float), *ego.accel_limits)
     par = (float(ego.wheelbase), float(ego.steering_lag))
 
-    def rhs(z: np.ndarray, c: np.ndarray, p: tuple[float, float]) -> np.ndarray:
-        return np.stack(bicycle_rhs(z, c, p[0], p[1]))
-
     x = np.repeat(np.array([*ego.position, ego.heading, ego.speed, ego.steering], dtype=float)[:, None], off.size, 1)
     states = np.empty((off.size, n + 1, NX))
     controls = np.empty((off.size, n, 2))
@@ -78,7 +75,7 @@ def track_offsets(
         lo, hi = _steering_bound(scenario, x[3])
         u = np.stack([a, np.clip(delta, lo, hi)])
         for _ in range(substeps):
-            x = rk4_step(rhs, x, u, par, h / substeps)
+            x = rk4_step(stacked_rhs, x, u, par, h / substeps)
         controls[:, k] = u.T
         states[:, k + 1] = x.T
     return controls, states

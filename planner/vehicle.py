@@ -64,6 +64,12 @@ def dynamics() -> ca.Function:
     return ca.Function("bicycle", [x, u, p], [xdot], ["x", "u", "p"], ["xdot"])
 
 
+def stacked_rhs(x: np.ndarray, u: np.ndarray, p: tuple[float, float]) -> np.ndarray:
+    """Eqs. (7)–(11) on stacked numpy arrays: ``x`` (5, ...), ``u`` (2, ...), ``p`` = (L, Delta T)
+    -> (5, ...); the ``f`` of :func:`rk4_step` for many roll-outs at once."""
+    return np.stack(bicycle_rhs(x, u, p[0], p[1]))
+
+
 def rk4_step(f: Any, x: Any, u: Any, p: Any, h: Any) -> Any:
     """One classical Runge–Kutta step of ``x' = f(x, u, p)`` with the control held constant."""
     k1 = f(x, u, p)
