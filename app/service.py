@@ -8,9 +8,6 @@ from __future__ import annotations
 
 import io
 import logging
-import math
-import re
-import xml.etree.ElementTree as ET  # noqa: N817
 from typing import Any
 
 import numpy as np
@@ -127,42 +124,11 @@ def severity_png(req: SeverityMapRequest, grid: dict[str, Any], vmax: float | No
     return buf.getvalue(), top
 
 
-MAX_ORIENTATION = 100.0
-"""Largest |orientation| [rad] let through to commonroad-io (a scenario angle's bound): it normalises
-an angle by subtracting 2 pi in a loop, which never ends for infinity or 1e300 (a request that never
-answers, a core spinning)."""
-
-
-def _unbounded_orientation(data: bytes) -> str | None:
-    """The first ``<orientation>`` value commonroad-io could not normalise in reasonable time, or None."""
-    if re.search(rb"<!\s*(DOCTYPE|ENTITY)", data, flags=re.IGNORECASE):
-        return None  # refused by the importer before commonroad-io reads it
-    try:
-        root = ET.fromstring(data)
-    except ET.ParseError:
-        return None  # the importer says why
-    for element in root.iter():
-        if not isinstance(element.tag, str) or element.tag.rsplit("}", 1)[-1] != "orientation":
-            continue
-        for value in element.iter():
-            text = (value.text or "").strip()
-            try:
-                angle = float(text)
-            except ValueError:
-                continue
-            if not math.isfinite(angle) or abs(angle) > MAX_ORIENTATION:
-                return text[:40]
-    return None
-
-
 def import_file(data: bytes, name: str, **kwargs: Any) -> Scenario:
     """``planner.commonroad.import_commonroad`` for an untrusted upload: every way a file can be
     unreadable is a :class:`ScenarioError` (a 422) naming the file, never a 500 or a hang."""
     from planner.commonroad import import_commonroad
 
-    if (bad := _unbounded_orientation(data)) is not None:
-        raise ScenarioError([("commonRoad", f"{name}: an orientation of {bad} rad; at most {MAX_ORIENTATION:g} "
-                                            "in magnitude")], name)
     try:
         return import_commonroad(data, name=name, **kwargs)
     except ScenarioError as err:  # name the file in every item

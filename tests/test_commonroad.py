@@ -212,6 +212,19 @@ def test_unreadable_format_version_names_the_element() -> None:
     assert "old.xml" in str(err.value) and "2017a" in str(err.value)
 
 
+@pytest.mark.parametrize("angle", ["1e300", "-inf", "nan"])
+def test_an_unbounded_orientation_is_refused_before_commonroad_io_reads_it(angle: str) -> None:
+    """commonroad-io normalises an angle by subtracting 2 pi in a loop, which never ends for 1e300 or
+    infinity: the importer (CLI, API and designer alike) refuses it, naming the file."""
+    text = (DATA / "ZAM_Tutorial-1_2_T-1.xml").read_text(encoding="utf-8")
+    bad = text.replace("<orientation>0.0</orientation>", f"<orientation>{angle}</orientation>", 1)
+    assert bad != text
+    with pytest.raises(ScenarioError) as err:
+        import_commonroad(bad.encode(), name="spin.xml")
+    assert err.value.problems[0][0] == "commonRoad" and "orientation" in err.value.problems[0][1]
+    assert "spin.xml" in str(err.value)
+
+
 def test_no_planning_problem_and_unknown_problem_id() -> None:
     text = (DATA / "ZAM_Tutorial-1_2_T-1.xml").read_text(encoding="utf-8")
     stripped = re.sub(r"<planningProblem .*?</planningProblem>", "", text, flags=re.S)

@@ -143,7 +143,31 @@ def _header(data: bytes, name: str) -> dict[str, str]:
     tag = root.tag.rsplit("}", 1)[-1]
     if tag != "commonRoad":
         raise ScenarioError([("", f"not CommonRoad XML: the root element is <{tag}>, not <commonRoad>")], name)
+    if (bad := _unbounded_orientation(root)) is not None:
+        raise ScenarioError([("commonRoad", f"an orientation of {bad} rad; at most {MAX_ORIENTATION:g} in magnitude")],
+                            name)
     return dict(root.attrib)
+
+
+MAX_ORIENTATION = 100.0
+"""Largest |orientation| [rad] let through to commonroad-io: it normalises an angle by subtracting
+2 pi in a loop, which never ends for infinity or 1e300 (a request that never answers, a core spinning)."""
+
+
+def _unbounded_orientation(root: ET.Element) -> str | None:
+    """The first ``<orientation>`` value commonroad-io could not normalise in reasonable time, or None."""
+    for element in root.iter():
+        if not isinstance(element.tag, str) or element.tag.rsplit("}", 1)[-1] != "orientation":
+            continue
+        for value in element.iter():
+            text = (value.text or "").strip()
+            try:
+                angle = float(text)
+            except ValueError:
+                continue
+            if not math.isfinite(angle) or abs(angle) > MAX_ORIENTATION:
+                return text[:40]
+    return None
 
 
 def read_commonroad(source: str | Path | bytes, name: str | None = None) -> tuple[Any, Any, dict[str, str]]:
