@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import io
+import textwrap
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -42,6 +43,14 @@ def _edges(v: np.ndarray, log: bool) -> np.ndarray:
 
 def _is_log(result: SweepResult, k: int) -> bool:
     return result.spec.axes[k].scale == "log"
+
+
+LEGEND_WIDTH = 75
+"""[characters] legend entries are wrapped to this width so that long manoeuvre names stay inside the figure."""
+
+
+def _wrapped(label: str) -> str:
+    return textwrap.fill(label, LEGEND_WIDTH, break_on_hyphens=False)
 
 
 def _png(fig: Figure, path: Path | None) -> bytes:
@@ -89,7 +98,8 @@ def decision_map(result: SweepResult, by: str = "dominant", path: Path | None = 
     log0, log1 = _is_log(result, 0), _is_log(result, 1)
     grid, labels = category_grid(result, by)
     colours = [PALETTE[i % len(PALETTE)] for i in range(len(labels))]
-    fig = Figure(figsize=(9.5, 7.2 + 0.22 * len(labels)), layout="constrained")
+    shown = [_wrapped(lab) for lab in labels]
+    fig = Figure(figsize=(9.5, 7.2 + 0.22 * sum(lab.count("\n") + 1 for lab in shown)), layout="constrained")
     ax = fig.add_subplot()
     cmap = ListedColormap(colours)
     norm = BoundaryNorm(np.arange(len(labels) + 1) - 0.5, len(labels))
@@ -141,7 +151,7 @@ def decision_map(result: SweepResult, by: str = "dominant", path: Path | None = 
         "which way the vehicle goes (manoeuvre class of the chosen path)"
     ax.set_title(f"{result.scenario.name[:70]}\nColour: {what}\n"
                  f"black lines: J1* (least total squared severity, eq. 12), {len(result.cells)} plans", fontsize=9)
-    handles: list[Any] = [Patch(facecolor=c, label=lab) for c, lab in zip(colours, labels, strict=True)]
+    handles: list[Any] = [Patch(facecolor=c, label=lab) for c, lab in zip(colours, shown, strict=True)]
     handles.append(Line2D([], [], color="black", lw=0.8, label="contour of J1* (value written on it)"))
     if points:
         handles.append(Line2D([], [], marker="*", ls="", ms=11, color="yellow", mec="black",
@@ -150,7 +160,8 @@ def decision_map(result: SweepResult, by: str = "dominant", path: Path | None = 
         handles.append(Line2D([], [], marker="x", ls="", color="black", label="plan is best effort or failed"))
     if broken:
         handles.append(Line2D([], [], marker="s", ls="", mfc="none", mec="red", label="fails a consistency check"))
-    fig.legend(handles=handles, loc="outside lower center", fontsize=8, ncols=1 if len(labels) > 3 else 2,
+    one_column = len(labels) > 3 or any("\n" in lab for lab in shown)
+    fig.legend(handles=handles, loc="outside lower center", fontsize=8, ncols=1 if one_column else 2,
                frameon=False)
     return _png(fig, path)
 
@@ -205,7 +216,8 @@ def sweep_curve(result: SweepResult, path: Path | None = None) -> bytes:
     strip.set_yticks([])
     strip.set_ylabel("manoeuvre", fontsize=8)
     strip.set_xlabel(axis_label(axis, result.scenario))
-    strip.legend(handles=[Patch(facecolor=PALETTE[i % len(PALETTE)], label=lab) for i, lab in enumerate(labels)],
+    strip.legend(handles=[Patch(facecolor=PALETTE[i % len(PALETTE)], label=_wrapped(lab))
+                          for i, lab in enumerate(labels)],
                  fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.9), ncols=1, frameon=False)
     return _png(fig, path)
 
