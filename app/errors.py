@@ -20,7 +20,7 @@ from app.plans import UnknownPlan
 from app.pool import NonFiniteResult, PoolClosed, PoolFull
 from app.schemas import PLAN_TAG, REF_TAG, SCENARIO_TAG, WRAPPED_TAG
 from app.service import LimitExceeded
-from app.store import BuiltinReadOnly, NotFound, RevisionConflict, StoreCorrupt
+from app.store import BuiltinReadOnly, NotDeleted, NotFound, RevisionConflict, StoreCorrupt
 from planner import CapacityError, ScenarioError
 
 log = logging.getLogger(__name__)
@@ -145,6 +145,10 @@ def install_error_handlers(app: FastAPI) -> None:
     async def _conflict(_: Request, exc: RevisionConflict) -> JSONResponse:
         return JSONResponse({"detail": str(exc), "head_revision": exc.head_revision,
                              "base_revision": exc.base_revision}, status_code=409)
+
+    @app.exception_handler(NotDeleted)
+    async def _not_deleted(_: Request, exc: NotDeleted) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=409)
 
     @app.exception_handler(BuiltinReadOnly)
     async def _read_only(_: Request, exc: BuiltinReadOnly) -> JSONResponse:

@@ -46,9 +46,9 @@ Minimum-collision-severity path planning (Wang & Gerdts) over HTTP.
   soft delete with undo; the paper's scenarios are read-only built-ins.
 
 Errors: 400 unreadable body, 401/403 library write without the right token (when the server sets
-`CSPLAN_API_TOKEN`), 404 unknown id, revision or plan id, 409 stale revision, 413 body too large,
-415 body not sent as `application/json`, 422 invalid input (each item names the field `path` and
-the rule `msg`), 503 solve queue full or database down (with `Retry-After`).
+`CSPLAN_API_TOKEN`), 404 unknown id, revision or plan id, 409 stale revision (or undelete of a live
+scenario), 413 body too large, 415 body not sent as `application/json`, 422 invalid input (each item
+names the field `path` and the rule `msg`), 503 solve queue full or database down (with `Retry-After`).
 """
 
 

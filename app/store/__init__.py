@@ -9,6 +9,7 @@ Plain Python, no HTTP::
 
 from app.store.library import (
     BuiltinReadOnly,
+    NotDeleted,
     NotFound,
     RevisionConflict,
     RevisionInfo,
@@ -20,6 +21,7 @@ from app.store.library import (
 
 __all__ = [
     "BuiltinReadOnly",
+    "NotDeleted",
     "NotFound",
     "RevisionConflict",
     "RevisionInfo",

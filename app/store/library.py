@@ -64,6 +64,10 @@ class RevisionConflict(StoreError):
         )
 
 
+class NotDeleted(StoreError):
+    """Undelete of a scenario that is not deleted: the request conflicts with its state (nothing changes)."""
+
+
 class BuiltinReadOnly(StoreError):
     """Built-in scenarios cannot be changed or deleted (save a copy instead)."""
 
@@ -305,7 +309,8 @@ class ScenarioStore:
 
     def _set_deleted(self, scenario_id: str, when: datetime | None) -> None:
         """Mark a live scenario deleted at ``when``, or (``None``) restore a deleted one: one transaction,
-        and the row must be in the opposite state, else :class:`NotFound` says which state it is in."""
+        and the row must be in the opposite state: else :class:`NotFound` (no such scenario, or deleting a
+        deleted one, which is gone for every other operation too) or :class:`NotDeleted` (restoring a live one)."""
         self._writable(scenario_id)
         opposite = scenarios.c.deleted_at.is_(None) if when is not None else scenarios.c.deleted_at.is_not(None)
         with self._tx() as conn:
@@ -315,7 +320,7 @@ class ScenarioStore:
                 row = conn.execute(select(scenarios).where(scenarios.c.id == scenario_id)).mappings().first()
                 if when is not None or row is None:
                     raise NotFound(self._missing(scenario_id, row))
-                raise NotFound(f"scenario {scenario_id} is not deleted")
+                raise NotDeleted(f"scenario {scenario_id} is not deleted: nothing to undo")
 
     # ------------------------------------------------------------------ helpers
 

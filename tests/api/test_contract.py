@@ -356,7 +356,8 @@ async def test_library_lifecycle(client: httpx.AsyncClient) -> None:
     assert peek.status_code == 200 and peek.json()["deleted"] and peek.json()["name"] == "v2"
     r = await client.post(f"/api/scenarios/{sid}/undelete")
     assert r.status_code == 200 and r.json()["deleted"] is False and r.json()["revision"] == 2
-    assert (await client.post(f"/api/scenarios/{sid}/undelete")).status_code == 404
+    r = await client.post(f"/api/scenarios/{sid}/undelete")  # a live scenario: a conflict with its state
+    assert r.status_code == 409 and "not deleted" in r.json()["detail"]
     assert len((await client.get(f"/api/scenarios/{sid}/revisions")).json()["items"]) == 2
 
     # listing: pagination

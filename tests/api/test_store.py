@@ -9,7 +9,7 @@ import pytest
 from sqlalchemy import text
 from sqlalchemy.exc import DBAPIError
 
-from app.store import BuiltinReadOnly, NotFound, RevisionConflict, ScenarioStore
+from app.store import BuiltinReadOnly, NotDeleted, NotFound, RevisionConflict, ScenarioStore
 from app.store.db import current_revision, head_revision, migrate
 from planner import Scenario, parse_scenario
 from tests.api.conftest import SCENARIOS, street
@@ -107,7 +107,7 @@ def test_soft_delete_list_and_undo(store: ScenarioStore) -> None:
     back = store.undelete(gone.id)
     assert not back.deleted and back.revision == 2 and back.name == "gone2"
     assert [r.revision for r in store.revisions(gone.id)] == [2, 1]  # nothing lost
-    with pytest.raises(NotFound, match="not deleted"):
+    with pytest.raises(NotDeleted, match="not deleted"):
         store.undelete(gone.id)
     assert store.count() == 3 + 2 and store.count(deleted=True) == 0
 

@@ -111,7 +111,8 @@ def delete_scenario(store: StoreDep, scenario_id: str = IdPath) -> ScenarioRecor
 
 @router.post("/{scenario_id}/undelete", operation_id="undelete_scenario", summary="Undo a delete",
              response_model=ScenarioRecord, dependencies=[WriteGuard],
-             responses={**NOT_FOUND, **QUERY_ERRORS, **WRITES})
+             responses={**NOT_FOUND, **QUERY_ERRORS, **WRITES,
+                        409: {"model": ErrorOut, "description": "the scenario is not deleted (nothing changes)"}})
 def undelete_scenario(store: StoreDep, scenario_id: str = IdPath) -> ScenarioRecord:
     return _record(store.undelete(scenario_id))
 
