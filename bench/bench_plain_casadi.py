@@ -87,6 +87,7 @@ sys.path.insert(0, str(ROOT))
 
 from planner import PlannerOptions, Scenario, load_scenario, plan  # noqa: E402
 from planner.evaluate import fine_j1  # noqa: E402
+from planner.solve import DEFAULT_CACHE  # noqa: E402
 
 SCENARIOS = [
     "scenarios/scenario1.json",
@@ -317,6 +318,7 @@ def bench_scenario(path: str, repeats: int, opts: PlannerOptions) -> dict[str, A
         t = time.perf_counter()
         plain_res = ocp.solve()
         t_plain.append(time.perf_counter() - t)
+        DEFAULT_CACHE.forget_global_stages()  # a cold plan: no global stage of this scene kept
         t = time.perf_counter()
         ours_res = plan(sc, options=opts)
         t_ours.append(time.perf_counter() - t)
