@@ -15,11 +15,13 @@ RUN apt-get update \
  && apt-get install -y --no-install-recommends gcc libc6-dev \
  && rm -rf /var/lib/apt/lists/*
 
-# 1. Dependencies in their own layer: rebuilt only when pyproject.toml changes.
+# 1. Dependencies in their own layer: rebuilt only when pyproject.toml changes.  With the extras a
+#    workshop uses: CommonRoad import/export (the designer's Library tab, POST /api/scenarios/import)
+#    and Dask (sweeps on a cluster), as `make run` installs them.
 COPY pyproject.toml README.md ./
 RUN mkdir -p planner app \
  && touch planner/__init__.py app/__init__.py \
- && pip install . \
+ && pip install '.[commonroad,dask]' \
  && pip uninstall -y csplan \
  && rm -rf planner app build *.egg-info
 
