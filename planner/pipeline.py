@@ -117,12 +117,13 @@ def _begin(scenario: Scenario, options: PlannerOptions, cache: ProblemCache) -> 
     tr = transcribe(scenario, options)
     t_build = time.perf_counter()
     solver: LocalSolver
-    if options.method == "global" and options.local_solver == "stages" and tr.drivable is None:
-        from planner.stage_solver import StageSolver
+    from planner import stage_solver
 
-        solver, name = StageSolver(cache.stage(tr.key, options), tr, options), "stages"
+    if options.method == "global" and options.local_solver == "stages" and (
+            tr.drivable is None or stage_solver.TAKES_DRIVABLE_AREA):
+        solver, name = stage_solver.StageSolver(cache.stage(tr.key, options), tr, options), "stages"
     else:
-        # the drivable area is a path constraint of the node-grid OCP only (the stage OCP does not take it yet)
+        # with the stage solver's road rows switched off, the drivable area needs the node-grid OCP
         solver, name = NodeSolver(cache.get(tr.key, options), tr, options), "ipopt"
         if tr.drivable is not None and options.local_solver == "stages" and options.method == "global":
             name = "ipopt (the drivable area needs it; the stage solver does not take it)"

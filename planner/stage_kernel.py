@@ -22,7 +22,10 @@ near the path, not with the slots of the problem.  The functions:
   clipped;
 * ``linearise``: at given ``X, U`` and per-sample pose gradients and Hessians, the stage Jacobians
   ``A_k = dF/d(x_k, u_k)``, the stage Hessians ``sum_i P_i^T H_i P_i`` and gradients with the pose
-  sensitivities ``P_i`` of the samples, and the lateral rows' Jacobians (:func:`stage_linearisation`).
+  sensitivities ``P_i`` of the samples, and the lateral rows' Jacobians (:func:`stage_linearisation`);
+* ``road`` / ``road_linearise`` (only when the key has drivable-area segment slots): the road rows
+  ``g <= 0`` of :func:`planner.drivable.g_of_parameters` (one per body disc) at the sample poses,
+  and their Jacobians in ``(x_k, u_k)`` through the pose sensitivities (:func:`road_functions`).
 
 None depends on the obstacles' count: one library per (N, M, footprint points).
 :func:`stage_functions` compiles them with :func:`planner.kernel._build` (cached on disk by source
@@ -41,6 +44,7 @@ from typing import Any
 import casadi as ca
 
 from planner import kernel as _kernel
+from planner.drivable import g_of_parameters, parameter_size
 from planner.ocp import SLOT_DYNAMIC, SLOT_STATIC, ProblemKey
 from planner.severity import SHAPE_ELLIPSE, SHAPE_RECTANGLE, body_shape_value
 from planner.vehicle import NU, NX, dynamics, lateral_acceleration, rk4_step
@@ -257,6 +261,45 @@ def stage_linearisation(substeps: int) -> ca.Function:
     return ca.Function("stg_lin1", [x, u, glob, g, h], [a, hess, grad, jlat])
 
 
+def road_functions(key: ProblemKey) -> tuple[ca.Function, ca.Function]:
+    """The drivable-area rows of the stage OCP: the constraint of :func:`planner.drivable.g_of_parameters`
+    (``g <= 0`` per body disc, K = ``key.n_discs``) at the samples, given the area's parameter block
+    (:meth:`planner.drivable.DrivableArea.parameters` with ``key.n_segments`` slots).
+
+    ``value: (poses[4 x (NM+1)], block) -> g[K x (NM+1)]`` at the poses of a roll-out (the line
+    search); ``derivative: (X[5 x (N+1)], U[2 x N], glob[3], block) -> (g[K x (NM+1)],
+    J[KM x 7N], JN[K x 4])``: the rows at the M sub-step starts of every stage (``J`` their Jacobians
+    in ``(x_k, u_k)``, sample-major, ``J_i = dg/dpose_i P_i`` with the pose sensitivities ``P_i`` of
+    :func:`dynamics_functions`) and at ``x_N`` (``JN`` in its pose).  The pose function is called,
+    not inlined, so the library grows with the segment slots once, not once per sample.
+    """
+    n, m, nd, ns = key.steps, key.substeps, key.n_discs, key.n_segments
+    size = parameter_size(nd, ns)
+    pose = ca.SX.sym("pose", NPOSE)
+    block = ca.SX.sym("block", size)
+    g = ca.vertcat(*g_of_parameters(pose[0], pose[1], pose[2], block, nd, ns))
+    g0 = ca.Function("stg_rd0", [pose, block], [ca.cse(g)])
+    g1 = ca.Function("stg_rd1", [pose, block], [ca.cse(g), ca.cse(ca.jacobian(g, pose))])
+    # one stage: the rows at its M sub-step starts and their Jacobians in z = (x, u)
+    _, d1 = dynamics_functions(m)
+    x, u = ca.MX.sym("x", NX), ca.MX.sym("u", NU)
+    glob, blk = ca.MX.sym("glob", NGLOB), ca.MX.sym("block", size)
+    _, _, poses, p_m, _, _ = d1(x, u, glob)
+    gv, jp = g1.map("stg_rdm", "serial", m, [1], [])(poses, blk)  # (K x M), (K x 4M)
+    rows = [ca.mtimes(jp[:, NPOSE * i: NPOSE * (i + 1)], p_m[NPOSE * i: NPOSE * (i + 1), :]) for i in range(m)]
+    stage = ca.Function("stg_rds", [x, u, glob, blk], [gv, ca.vertcat(*rows)])
+    pm = ca.MX.sym("poses", NPOSE, n * m + 1)
+    value = ca.Function("stg_road", [pm, blk], [g0.map("stg_rdv", "serial", n * m + 1, [1], [])(pm, blk)],
+                        ["poses", "block"], ["g"])
+    xs, us = ca.MX.sym("X", NX, n + 1), ca.MX.sym("U", NU, n)
+    gs, js = stage.map("stg_rdsm", "serial", n, [2, 3], [])(xs[:, :n], us, glob, blk)
+    gn, jn = g1(xs[:NPOSE, n], blk)
+    deriv = ca.Function("stg_road_lin", [xs, us, glob, blk],
+                        [ca.densify(e) for e in (ca.horzcat(gs, gn), js, jn)],
+                        ["X", "U", "glob", "block"], ["g", "J", "JN"])
+    return value, deriv
+
+
 @dataclass(frozen=True)
 class StageFunctions:
     """The compiled functions of one structure (see the module docstring).
@@ -268,7 +311,9 @@ class StageFunctions:
     Hessians of the samples' costs (but the last);
     ``pair_value[shape]``, ``pair_exact[shape]``, ``pair_gn[shape]``: the :func:`pair_functions` of
     each shape code mapped over :data:`BLOCK` pairs, ``(pairs[15 x B], offs[K]) -> c[1 x B]``
-    or ``-> out[21 x B]``; ``psd``: :func:`psd_function` mapped over B matrices (16 x B).
+    or ``-> out[21 x B]``; ``psd``: :func:`psd_function` mapped over B matrices (16 x B);
+    ``road`` / ``road_linearise``: :func:`road_functions` when the key has drivable-area segment
+    slots, else ``None``.
     """
 
     roll: ca.Function
@@ -278,9 +323,12 @@ class StageFunctions:
     pair_gn: tuple[ca.Function, ca.Function]
     psd: ca.Function
     compiled: bool
+    road: ca.Function | None = None
+    road_linearise: ca.Function | None = None
 
     def all(self) -> list[ca.Function]:
-        return [self.roll, self.linearise, *self.pair_value, *self.pair_exact, *self.pair_gn, self.psd]
+        road = [f for f in (self.road, self.road_linearise) if f is not None]
+        return [self.roll, self.linearise, *self.pair_value, *self.pair_exact, *self.pair_gn, self.psd, *road]
 
 
 _SHAPES = (SHAPE_ELLIPSE, SHAPE_RECTANGLE)
@@ -310,7 +358,9 @@ def _assemble(key: ProblemKey) -> StageFunctions:
                 fs[1].map(fs[1].name() + "_map", "serial", BLOCK, [1], []))
 
     psd = psd_function().map("stg_psd_map", "serial", BLOCK, [], [])
-    return StageFunctions(roll, lin, mapped(0), mapped(1), mapped(2), psd, compiled=False)
+    road, road_lin = road_functions(key) if key.n_segments > 0 else (None, None)
+    return StageFunctions(roll, lin, mapped(0), mapped(1), mapped(2), psd, compiled=False, road=road,
+                          road_linearise=road_lin)
 
 
 def full_functions(key: ProblemKey) -> tuple[ca.Function, ca.Function]:
@@ -381,6 +431,8 @@ def stage_functions(key: ProblemKey, kernel: str = "auto", root: str | Path | No
                         (ext(sym.pair_gn[0]), ext(sym.pair_gn[1])),
                         ext(sym.psd),
                         compiled=True,
+                        road=None if sym.road is None else ext(sym.road),
+                        road_linearise=None if sym.road_linearise is None else ext(sym.road_linearise),
                     )
             except Exception as err:  # noqa: BLE001 - a broken library or cache must not stop a solve
                 _kernel.log.warning("stage kernel not compiled (%s): using CasADi's SX machine", str(err)[:200])

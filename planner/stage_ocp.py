@@ -83,7 +83,9 @@ class StageData:
     ``dynamic`` (NM + 1, S, 6) slot poses/velocities at the sample times; ``u_lower``/``u_upper``
     (2,) bounds of eq. (13) on (a [m/s^2], delta_s [rad]); ``lateral_limit`` [m/s^2] (inf: none);
     ``j1_scale`` = 1 / (C_ref^2 V_ref^2 dt), ``j2_scale``, ``accel_scale`` the objective scales of
-    :mod:`planner.ocp`; ``regularisation`` the tie-breaking weight r.
+    :mod:`planner.ocp`; ``regularisation`` the tie-breaking weight r; ``drivable`` the drivable-area
+    block (:meth:`planner.drivable.DrivableArea.parameters` with ``key.n_segments`` slots; empty
+    without one).
     """
 
     key: ProblemKey
@@ -99,6 +101,7 @@ class StageData:
     j2_scale: float
     accel_scale: float
     regularisation: float = 1e-4
+    drivable: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @staticmethod
     def from_transcription(tr: Any, regularisation: float = 1e-4) -> StageData:
@@ -124,6 +127,7 @@ class StageData:
             j2_scale=float(p.j2_scale),
             accel_scale=float(p.accel_scale),
             regularisation=regularisation,
+            drivable=np.asarray(p.drivable, dtype=float).copy(),
         )
 
     @property
@@ -239,18 +243,23 @@ QP_SOLVER = "daqp"
 
 @dataclass(frozen=True)
 class StageEvaluation:
-    """:meth:`StageProblem.evaluate`: states (N + 1, 5), J1 [C^2 m^2/s^2 s], lateral excess [m/s^2]."""
+    """:meth:`StageProblem.evaluate`: states (N + 1, 5), J1 [C^2 m^2/s^2 s], lateral excess [m/s^2];
+    ``poses`` (NM + 1, 4) the sample poses, ``road_excess`` the largest smooth drivable-area row
+    ``g`` (:mod:`planner.drivable`, > 0 where a body disc leaves the road; -inf without a road)."""
 
     states: np.ndarray
     J1: float
     lateral_excess: float
+    poses: np.ndarray | None = None
+    road_excess: float = -math.inf
 
 
 @dataclass
 class _Point:
     """An iterate with its roll-out: U (N, 2), X (N + 1, 5), sample costs (NM + 1,), lat (N, M);
     ``poses`` (NM + 1, 4) the poses of the samples and ``pairs`` the (sample, slot) pairs of each
-    shape that can contribute there (:meth:`_Inputs.pairs`)."""
+    shape that can contribute there (:meth:`_Inputs.pairs`); ``road`` (NM + 1, K) the drivable-area
+    rows ``g`` at the samples (``None`` without a drivable area; sample 0 is the fixed start)."""
 
     U: np.ndarray
     X: np.ndarray
@@ -261,6 +270,7 @@ class _Point:
     viol: float
     poses: np.ndarray | None = None
     pairs: tuple[_PairSet, ...] = ()
+    road: np.ndarray | None = None
 
     def merit(self, nu: float) -> float:
         return self.f + nu * self.viol
@@ -301,6 +311,7 @@ class _Inputs:
         used = np.flatnonzero(st[:, 3] != 0.0)
         self.key = key
         self.glob = np.asarray(data.glob, dtype=float)
+        self.drivable = np.asarray(data.drivable, dtype=float)
         self.offsets = np.asarray(data.offsets, dtype=float)
         self.nm1 = dyn.shape[0]
         self.ne = int(np.searchsorted(used, key.n_ellipse))
@@ -416,6 +427,8 @@ class _Workspace:
             for i, count in enumerate((key.n_ellipse, key.n_rect))
         )
         self.psd = _BlockCall((fs.psd,), nm1)
+        self.road = None if fs.road is None else _Call(fs.road)
+        self.road_lin = None if fs.road_linearise is None else _Call(fs.road_linearise)
         self.qp = _CondensedQP(prob.key, prob.qp_solver)
 
     def clip(self, h: np.ndarray) -> np.ndarray:
@@ -440,7 +453,9 @@ class _Step:
 class _Lin:
     """Per-stage derivative data at an iterate (shapes for N stages, M sub-steps, 7 = nx + nu):
     ``A`` (N, 5, 7), ``H1`` (N, 7, 7) and ``g1`` (N, 7) the Gauss–Newton Hessian and gradient of J1
-    per stage, ``HN`` (4, 4) and ``gN`` (4,) of the terminal sample, ``JL`` (N, M, 7) the lateral rows."""
+    per stage, ``HN`` (4, 4) and ``gN`` (4,) of the terminal sample, ``JL`` (N, M, 7) the lateral rows;
+    ``JR`` (N, M K, 7) the drivable-area rows at the sub-step starts (sample-major, disc inner) and
+    ``JRN`` (K, 4) those at ``x_N`` in its pose (``None`` without a drivable area)."""
 
     A: np.ndarray
     H1: np.ndarray
@@ -448,6 +463,8 @@ class _Lin:
     HN: np.ndarray
     gN: np.ndarray
     JL: np.ndarray
+    JR: np.ndarray | None = None
+    JRN: np.ndarray | None = None
 
 
 class _Call:
@@ -512,7 +529,8 @@ class StageProblem:
         n, m = key.steps, key.substeps
         self.n_u = NU * n
         self.n_lat = n * m
-        self.n_rows = self.n_lat + n + 1  # lateral (NM), speed (N), J1 (1)
+        self.n_road = key.n_drivable * n * m  # drivable area (K per sample 1..NM)
+        self.n_rows = self.n_lat + n + self.n_road + 1  # lateral (NM), speed (N), road (K NM), J1 (1)
         self._idle: list[_Workspace] = []
         self._lock = threading.Lock()
         self._idle.append(_Workspace(self))
@@ -563,7 +581,8 @@ class StageProblem:
         with self._checkout() as ws:
             pt = self._point(ws, data, inputs, np.asarray(controls, dtype=float), 1, math.inf)
         excess = float(np.max(np.abs(pt.lat) - data.lateral_limit, initial=0.0))
-        return StageEvaluation(pt.X, pt.J1, max(excess, 0.0))
+        road = -math.inf if pt.road is None else float(np.max(pt.road[1:], initial=-math.inf))
+        return StageEvaluation(pt.X, pt.J1, max(excess, 0.0), pt.poses, road)
 
     def profile_iteration(self, data: StageData, controls: np.ndarray, runs: int = 7) -> dict[str, float]:
         """Median wall time [ms] of the parts of one level-1 iteration at ``controls`` (N, 2): the
@@ -639,9 +658,14 @@ class StageProblem:
         f = self._objective(data, level, j1, U)
         viol = float(np.sum(np.maximum(np.abs(latm) - data.lateral_limit, 0.0)))
         viol += float(np.sum(np.maximum(-X[1:, 3], 0.0)))
+        road = None
+        if ws.road is not None:
+            # the drivable-area rows at the samples (sample-major); sample 0 is the fixed start
+            road = ws.road(P, data.drivable)[0].reshape(inputs.nm1, -1).copy()
+            viol += float(np.sum(np.maximum(road[1:], 0.0)))
         if level == 2:
             viol += max(j1 / bound - 1.0, 0.0)
-        return _Point(U.copy(), X, c, latm, j1, f, viol, P, pairs)
+        return _Point(U.copy(), X, c, latm, j1, f, viol, P, pairs, road)
 
     # ------------------------------------------------------------------ the method
     def _linearise(self, ws: _Workspace, inputs: _Inputs, pt: _Point) -> _Lin:
@@ -660,7 +684,13 @@ class StageProblem:
         H1 = h_m.reshape(n, NZ, NZ).transpose(0, 2, 1).copy()
         g1 = q_m.reshape(n, NZ).copy()
         JL = jlat.reshape(n, NZ, m).transpose(0, 2, 1).copy()
-        return _Lin(A, H1, g1, total[-1, 1 + NPOSE:].reshape(NPOSE, NPOSE).copy(), total[-1, 1: 1 + NPOSE].copy(), JL)
+        JR = JRN = None
+        if ws.road_lin is not None:
+            _, jr, jrn = ws.road_lin(pt.X, pt.U, inputs.glob, inputs.drivable)
+            JR = jr.reshape(n, NZ, -1).transpose(0, 2, 1).copy()
+            JRN = jrn.reshape(NPOSE, -1).T.copy()
+        return _Lin(A, H1, g1, total[-1, 1 + NPOSE:].reshape(NPOSE, NPOSE).copy(), total[-1, 1: 1 + NPOSE].copy(), JL,
+                    JR, JRN)
 
     def _solve(self, data: StageData, controls0: np.ndarray, level: int, bound: float, max_iter: int,
                deadline: float | None, warm: StageWarm | None, real_time: bool = False,
@@ -806,6 +836,36 @@ def _speed_rows(pt: _Point, data: StageData) -> np.ndarray:
     return np.asarray(pt.X[1:, 3] - (data.u_upper[0] - data.u_lower[0]) * t_k <= 0.0)
 
 
+# a drivable-area row whose g (about the disc's clearance to the road's edge, negated [m]) is above
+# this can bind after one step and is passed to the QP; one that a step moves further makes the
+# trial point's violation grow, so the line search backtracks and the next QP has the row
+ROAD_MARGIN = 1.5
+
+
+def _road_rows(lin: _Lin, pt: _Point, Gz: np.ndarray, GxN: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The drivable-area rows ``g <= 0`` of samples 1..NM that can bind (``g > -ROAD_MARGIN``):
+    their condensed Jacobians (R, 2N), values (R,) and indices into the road block (sample-major)."""
+    if lin.JR is None or lin.JRN is None or pt.road is None:
+        return None
+    vals = pt.road[1:].reshape(-1)
+    sel = np.flatnonzero(vals > -ROAD_MARGIN)
+    if sel.size == 0:
+        return None
+    k = lin.JRN.shape[0]
+    n_stage = vals.size - k  # rows at the sub-step starts of the stages (sample 0's left out)
+    J = np.empty((sel.size, Gz.shape[2]))
+    inner = sel < n_stage
+    if inner.any():
+        full = sel[inner] + k  # index among the stage rows, sample 0 included
+        per = lin.JR.shape[1]
+        stage, row = np.divmod(full, per)
+        J[inner] = np.einsum("rz,rzn->rn", lin.JR[stage, row], Gz[stage])
+    if (~inner).any():
+        J[~inner] = lin.JRN[sel[~inner] - n_stage] @ GxN[:NPOSE]
+    return J, vals[sel], sel
+
+
 class _CondensedQP:
     """The same QP condensed onto the 2N controls (``G_{k+1} = A^x_k G_k + A^u_k E_k``) and solved by
     DAQP, a dense dual active-set method, called directly (the ``daqp`` package).
@@ -830,7 +890,8 @@ class _CondensedQP:
         n, m = key.steps, key.substeps
         self.n, self.m = n, m
         self.n_u = NU * n
-        self.n_rows = n * m + n + 1
+        self.n_road = key.n_drivable * n * m  # the drivable-area rows of samples 1..NM, K each
+        self.n_rows = n * m + n + self.n_road + 1
         # the sensitivities dx_k/du (n + 1, 5, 2N) and dz_k/du of z_k = (x_k, u_k), reused by every setup
         self._gx = np.zeros((n + 1, NX, self.n_u))
         self._gz = np.zeros((n, NZ, self.n_u))
@@ -886,6 +947,12 @@ class _CondensedQP:
             los.append(-pt.X[1:, 3][reach])
             his.append(np.full(int(reach.sum()), np.inf))
             idx.append(nlat + np.flatnonzero(reach))
+        road = _road_rows(lin, pt, Gz, Gx[n])
+        if road is not None:
+            blocks.append(road[0])
+            los.append(np.full(road[0].shape[0], -np.inf))
+            his.append(-road[1])
+            idx.append(nlat + n + road[2])
         if level == 2:
             blocks.append(g1[None, :] / bound)
             los.append(np.array([-np.inf]))
@@ -905,8 +972,9 @@ class _CondensedQP:
         self.ubx = np.tile(data.u_upper, n) - ucol
 
     def _row_values(self, pt: _Point, bound: float) -> np.ndarray:
-        """The passed rows' values at ``pt`` (lateral acceleration, speed, J1 / bound)."""
-        full = np.concatenate([pt.lat.reshape(-1), pt.X[1:, 3], [pt.J1 / bound]])
+        """The passed rows' values at ``pt`` (lateral acceleration, speed, drivable area, J1 / bound)."""
+        road = pt.road[1:].reshape(-1) if pt.road is not None else np.zeros(0)
+        full = np.concatenate([pt.lat.reshape(-1), pt.X[1:, 3], road, [pt.J1 / bound]])
         return np.asarray(full[self.rows])
 
     def corrected(self, trial: _Point, d: np.ndarray, bound: float, mu: float, dscale: np.ndarray,

@@ -15,10 +15,13 @@ import numpy as np
 from planner.local import LocalSolution
 from planner.options import PlannerOptions
 from planner.result import WarmStart
-from planner.solve import Transcription
+from planner.solve import DRIVABLE_TOL, Transcription
 from planner.stage_ocp import StageData, StageProblem, StageWarm
 
 LATERAL_TOL = 1e-3  # [m/s^2] a path keeps the lateral limit within this
+TAKES_DRIVABLE_AREA = True
+"""The stage OCP has the drivable-area rows (:func:`planner.stage_kernel.road_functions`): the
+pipeline plans a road-limited scenario with it (False: with IPOPT on the node grid, as before)."""
 
 
 class StageSolver:
@@ -31,6 +34,15 @@ class StageSolver:
         self.kernel = prob.kernel
         self.substeps = tr.key.substeps
         self.slots = {"ellipse": tr.key.n_ellipse, "rectangle": tr.key.n_rect}
+        self.drivable = tr.drivable
+
+    def feasible(self, controls: np.ndarray) -> bool:
+        """Whether the roll-out of ``controls`` keeps the lateral limit and the drivable area (the exact
+        check of :meth:`planner.drivable.DrivableArea.check` at every sample, within 1 cm)."""
+        ev = self.prob.evaluate(self.data, controls)
+        if ev.lateral_excess > LATERAL_TOL:
+            return False
+        return self.drivable is None or ev.poses is None or self.drivable.check(ev.poses) <= DRIVABLE_TOL
 
     def j1(self, controls: np.ndarray) -> float:
         return self.prob.evaluate(self.data, controls).J1
@@ -56,6 +68,6 @@ class StageSolver:
         message = sol.message
         if capped and max_iter is not None and level == 1:
             message = f"stopped after {sol.iterations} iterations: not among the best starts"
-        feasible = sol.status != "failed" and self.prob.evaluate(self.data, sol.controls).lateral_excess <= LATERAL_TOL
+        feasible = sol.status != "failed" and self.feasible(sol.controls)
         return LocalSolution(sol.status, message, sol.controls, sol.states, sol.J1, sol.iterations, sol.seconds,
                              capped, WarmStart(self.key, sol.warm), feasible)
