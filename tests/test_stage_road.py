@@ -1,0 +1,138 @@
+"""The drivable area in the stage SQP (planner.stage_kernel.road_functions, planner.stage_ocp).
+
+The road rows are the formula of :mod:`planner.drivable` (one ``g <= 0`` per body disc at the
+samples 1..NM), their Jacobians are the derivatives of the roll-out's rows, a solve keeps the road
+where the same solve without the rows leaves it, and a step that would leave the road is not taken.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+
+import numpy as np
+import pytest
+
+from planner import PlannerOptions
+from planner.evaluate import fine_states
+from planner.seeds import make_seeds
+from planner.solve import DRIVABLE_TOL, transcribe
+from planner.stage_kernel import road_functions, stage_functions
+from planner.stage_ocp import StageData, StageProblem
+from tests.test_ocp_drivable import road
+
+CAR = [{"id": "car", "kind": "car", "position": [16.0, 0.0], "heading": 0.0}]
+
+
+def _case(half_width: float = 3.0, drivable: str = "road") -> tuple[object, StageData, StageProblem]:
+    sc = road(half_width, obstacles=CAR)
+    sc = sc.model_copy(update={"drivable_area": drivable})
+    tr = transcribe(sc, PlannerOptions())
+    return tr, StageData.from_transcription(tr), StageProblem(tr.key, kernel="sx")
+
+
+def _left(n: int, steer: float) -> np.ndarray:
+    u = np.zeros((n, 2))
+    u[:, 1] = steer
+    return u
+
+
+def test_the_road_rows_are_the_drivable_formula_and_their_jacobians_its_derivatives() -> None:
+    tr, data, prob = _case()
+    key, area = tr.key, tr.drivable  # type: ignore[attr-defined]
+    assert key.n_segments > 0 and area is not None
+    value, deriv = road_functions(key)
+    fs = stage_functions(key, "sx")
+    n, m, k = key.steps, key.substeps, key.n_discs
+    rng = np.random.default_rng(3)
+    u = np.column_stack([rng.uniform(-1.0, 1.0, n), rng.uniform(-0.2, 0.3, n)])
+    glob = data.glob
+
+    def rows(uu: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        x, poses, _ = fs.roll(data.x0, uu.T, glob)
+        return np.asarray(x), np.asarray(value(poses, data.drivable))
+
+    x, g = rows(u)
+    _, poses, _ = fs.roll(data.x0, u.T, glob)
+    p = np.asarray(poses)
+    np.testing.assert_allclose(g, np.array(area.g(p[0], p[1], p[2])), atol=1e-12)
+    gd, jac, jn = (np.asarray(a) for a in deriv(x, u.T, glob, data.drivable))
+    np.testing.assert_allclose(gd, g, atol=1e-12)
+    assert jac.shape == (k * m, 7 * n) and jn.shape == (k, 4)
+    # d(rows of stage s)/d(u_s): central differences through the roll-out
+    for s, c in ((1, 0), (4, 1), (n - 1, 1)):
+        e = np.zeros_like(u)
+        e[s, c] = 1e-6
+        fd = (rows(u + e)[1] - rows(u - e)[1]) / 2e-6
+        np.testing.assert_allclose(jac[:, 7 * s + 5 + c], fd[:, s * m:(s + 1) * m].T.reshape(-1), atol=1e-6)
+    # the terminal rows in x_N's pose
+    for c in range(3):
+        dx = np.zeros(3)
+        dx[c] = 1e-6
+        hi = np.array(area.g(*(x[:3, n] + dx)))
+        lo = np.array(area.g(*(x[:3, n] - dx)))
+        np.testing.assert_allclose(jn[:, c], (hi - lo) / 2e-6, atol=1e-6)
+
+
+@pytest.mark.skipif(not (shutil.which("cc") or shutil.which("gcc")), reason="no C compiler")
+def test_the_compiled_road_rows_equal_the_sx_ones() -> None:
+    tr, data, _ = _case()
+    key = tr.key  # type: ignore[attr-defined]
+    c, s = stage_functions(key, "auto"), stage_functions(key, "sx")
+    assert c.compiled and c.road is not None and s.road is not None
+    assert c.road_linearise is not None and s.road_linearise is not None
+    u = _left(key.steps, 0.2)
+    x, poses, _ = s.roll(data.x0, u.T, data.glob)
+    np.testing.assert_allclose(np.asarray(c.road(poses, data.drivable)), np.asarray(s.road(poses, data.drivable)),
+                               atol=1e-12)
+    for a, b in zip(c.road_linearise(x, u.T, data.glob, data.drivable),
+                    s.road_linearise(x, u.T, data.glob, data.drivable), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-12)
+
+
+def test_without_a_drivable_area_there_are_no_road_rows() -> None:
+    tr, data, prob = _case(drivable="none")
+    assert prob.functions.road is None and data.drivable.size == 0
+    key = tr.key  # type: ignore[attr-defined]
+    assert prob.n_rows == key.steps * key.substeps + key.steps + 1
+
+
+def test_a_solve_keeps_the_road_where_the_same_solve_without_it_leaves_it() -> None:
+    """A swerve past the car: without the road the minimum ends on the grass; with it the path
+    keeps the road (exact check, within 1 cm, also between the samples) and its J1 is higher."""
+    tr, data, prob = _case()
+    tr0, data0, prob0 = _case(drivable="none")
+    area = tr.drivable  # type: ignore[attr-defined]
+    key = tr.key  # type: ignore[attr-defined]
+    assert prob.n_rows == key.steps * key.substeps * (1 + key.n_discs) + key.steps + 1
+    start = next(s.controls for s in make_seeds(road(3.0, obstacles=CAR), tr.obstacles, 12)  # type: ignore[attr-defined]
+                 if s.name == "swerve_left_1.75m")
+    assert area.check(prob.evaluate(data, start).poses) <= DRIVABLE_TOL  # the start keeps the road
+    free = prob0.level1(data0, start)
+    held = prob.level1(data, start)
+    assert free.status in ("optimal", "acceptable") and held.status in ("optimal", "acceptable"), held.message
+    assert area.check(prob0.evaluate(data0, free.controls).poses) > 0.1
+    ev = prob.evaluate(data, held.controls)
+    assert ev.poses is not None and area.check(ev.poses) <= DRIVABLE_TOL
+    _, fine = fine_states(road(3.0, obstacles=CAR), held.controls, 4 * key.substeps)
+    assert area.check(fine) <= DRIVABLE_TOL
+    assert held.J1 > free.J1
+    assert ev.road_excess > -0.05  # the road binds: a disc ends at its edge
+    # the road rows are part of the multiplier layout, and some carry a multiplier
+    nm, n = key.steps * key.substeps, key.steps
+    lam_road = held.warm.lam_rows[nm + n: nm + n + key.n_discs * nm]
+    assert held.warm.lam_rows.shape == (prob.n_rows,) and np.any(lam_road != 0.0)
+
+
+def test_a_trial_step_that_leaves_the_road_costs_in_the_merit() -> None:
+    tr, data, prob = _case()
+    key = tr.key  # type: ignore[attr-defined]
+    inputs = prob._inputs(data)
+    with prob._checkout() as ws:
+        on = prob._point(ws, data, inputs, _left(key.steps, 0.02), 1, math.inf)
+        off = prob._point(ws, data, inputs, _left(key.steps, 0.1), 1, math.inf)
+    assert on.road is not None and off.road is not None
+    assert on.viol == 0.0
+    # off the road: the violation is the rows' excess (the lateral limit of this scene is not hit)
+    assert off.viol == pytest.approx(float(np.sum(np.maximum(off.road[1:], 0.0))), rel=1e-12)
+    assert off.viol > 0.1 and off.merit(1.0) > off.f
