@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 from typing import Any
@@ -203,6 +204,29 @@ def test_offroad_escape_with_the_road_as_a_limit() -> None:
     assert area.check(on_road.level1.states) <= 0.01
     assert np.abs(on_road.trajectory.states[:, 1] - free.trajectory.states[:, 1]).max() > 0.5
     assert on_road.J1_level1 > free.J1_level1
+    # the stage solver plans it (the road rows of the stage OCP) and brakes on the road
+    assert on_road.info["local_solver"] == "stages"
+    v0 = sc.ego.speed
+    assert on_road.level1.states[-1, 3] < v0 - 2.0 and on_road.trajectory.states[-1, 3] < v0 - 2.0
+    node = planner.plan(sc, options=dataclasses.replace(GENEROUS, local_solver="ipopt"))
+    assert node.info["local_solver"] == "ipopt" and area.check(node.level1.states) <= 0.01
+    assert on_road.J1_level1 <= 1.02 * node.J1_level1
+
+
+def test_a_lanelet_network_planned_by_the_stage_solver_keeps_the_road_at_ipopts_j1() -> None:
+    pytest.importorskip("commonroad", reason="needs the extra csplan[commonroad]")
+    from planner.commonroad import import_commonroad
+
+    sc = import_commonroad(DATA / "BEL_Putte-8_2_T-1.xml", drivable_area="road")
+    area = drivable_constraints(sc)
+    assert area is not None
+    res = planner.plan(sc, options=GENEROUS)
+    assert res.status != "failed", res.message
+    assert res.info["local_solver"] == "stages"
+    assert area.check(res.trajectory.states) <= 0.01 and area.check(res.level1.states) <= 0.01
+    node = planner.plan(sc, options=dataclasses.replace(GENEROUS, local_solver="ipopt"))
+    assert node.status != "failed" and node.info["local_solver"] == "ipopt"
+    assert res.J1_level1 <= 1.02 * node.J1_level1
 
 
 def test_ipopt_pushed_off_the_road_stops_at_the_edge_within_a_centimetre() -> None:

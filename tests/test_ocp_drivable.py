@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 from typing import Any
 
@@ -12,6 +13,7 @@ import pytest
 import planner
 from planner import PlannerOptions, ScenarioError, parse_scenario
 from planner.drivable import drivable_constraints, g_of_parameters
+from planner.evaluate import fine_states
 from planner.ocp import CompiledProblem, ConstraintLayout
 from planner.solve import ProblemCache, local_solve, resimulate, transcribe
 from planner.vehicle import NX
@@ -119,13 +121,32 @@ def test_a_start_off_the_road_is_a_scenario_error() -> None:
         planner.plan(sc, options=GENEROUS)
 
 
-def test_the_plan_keeps_the_road_and_says_which_solver_ran() -> None:
-    sc = road(1.9, obstacles=[{"id": "car", "kind": "car", "position": [16.0, 0.0], "heading": 0.0}])
+@pytest.mark.parametrize("half_width", [1.9, 3.0])
+def test_the_plan_keeps_the_road_and_says_which_solver_ran(half_width: float) -> None:
+    """The stage solver plans a road-limited scene (the road binds on the 6 m road: the free plan
+    swerves onto the grass) to the node-grid IPOPT's J1* (within 2 %), keeping the road."""
+    sc = road(half_width, obstacles=[{"id": "car", "kind": "car", "position": [16.0, 0.0], "heading": 0.0}])
     res = planner.plan(sc, options=GENEROUS)
     assert res.status != "failed", res.message
-    assert res.info["local_solver"].startswith("ipopt")
+    assert res.info["local_solver"] == "stages"
     area = drivable_constraints(sc)
     assert area is not None
     assert area.check(res.trajectory.states) <= 0.01 and area.check(res.level1.states) <= 0.01
+    _, fine = fine_states(sc, res.trajectory.controls, 20)
+    assert area.check(fine) <= 0.01
+    node = planner.plan(sc, options=dataclasses.replace(GENEROUS, local_solver="ipopt"))
+    assert node.info["local_solver"] == "ipopt" and node.status != "failed"
+    assert res.J1_level1 <= 1.02 * node.J1_level1
     free = planner.plan(sc.model_copy(update={"drivable_area": "none"}), options=GENEROUS)
     assert free.info["local_solver"] == "stages"
+    if half_width == 3.0:
+        assert area.check(free.trajectory.states) > 1.0 and res.J1_level1 > free.J1_level1
+
+
+def test_with_the_stage_solver_switched_off_for_the_road_ipopt_plans_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    import planner.stage_solver
+
+    monkeypatch.setattr(planner.stage_solver, "TAKES_DRIVABLE_AREA", False)
+    sc = road(1.9, obstacles=[{"id": "car", "kind": "car", "position": [16.0, 0.0], "heading": 0.0}])
+    res = planner.plan(sc, options=GENEROUS)
+    assert res.info["local_solver"].startswith("ipopt (the drivable area needs it")
