@@ -351,7 +351,7 @@ def main() -> None:
           f"within 2 % | ...")
     for f in files:
         sc = load_scenario(f)
-        key = str(f.resolve().relative_to(ROOT))
+        key = str(f.resolve().relative_to(ROOT)) if f.resolve().is_relative_to(ROOT) else str(f.resolve())
         if args.stored:
             if key not in refs:
                 print(f"{f.stem:24} (no stored reference)")
