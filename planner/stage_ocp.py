@@ -4,7 +4,13 @@ The problem is the chain of :mod:`planner.stage_kernel`: N stages ``x_{k+1} = F(
 sub-steps of eqs. (7)–(11) inside F), the J1 quadrature of eq. (12) at the sub-step starts inside the
 stage cost (as residuals, ``cs^2 = |r|^2``), the lateral limit ``|v^2 tan(delta) / L| <= a_lat`` at
 the M sub-step ends as stage rows, no reversing ``v_k >= 0`` at the nodes, the control bounds (13),
-the initial state (14) and, at level 2, the J1 bound (16).  Objectives as in :mod:`planner.ocp`:
+the initial state (14) and, at level 2, the J1 bound (16).  With a drivable area (the road as a
+limit, :mod:`planner.drivable`) every body disc keeps ``g <= 0`` at the samples 1..NM (the sub-step
+starts and x_N; sample 0 is the fixed start): rows of their own, compiled with the stage functions
+(:func:`planner.stage_kernel.road_functions`), in the merit's violation (a trial step that leaves
+the road is backtracked) and, where a step can make them bind (``g > -ROAD_MARGIN``), in the QP.
+The row layout is [lateral NM; speed N; road K NM (only with a drivable area); J1 1].
+Objectives as in :mod:`planner.ocp`:
 
 * level 1: ``s1 J1 + r (s2 J2 + s_a J_a)`` (J2 of eq. (15), ``J_a = int a^2``, tiny ``r``);
 * level 2: ``s2 J2 + r s_a J_a`` subject to ``J1 / bound <= 1``.
@@ -145,8 +151,8 @@ class StageData:
 @dataclass(frozen=True)
 class StageWarm:
     """A primal-dual point to start from: controls (N, 2), the QP multipliers of the path rows
-    (lateral NM, speed N, J1 1) and of the control bounds (2N), and the method's state (the
-    Levenberg–Marquardt weight ``mu`` and the merit's penalty ``nu``)."""
+    (lateral NM, speed N, road K NM with a drivable area, J1 1) and of the control bounds (2N), and
+    the method's state (the Levenberg–Marquardt weight ``mu`` and the merit's penalty ``nu``)."""
 
     key: ProblemKey
     level: int
@@ -439,7 +445,7 @@ class _Workspace:
 
 @dataclass
 class _Step:
-    """A QP solution: control step (2N,), multipliers of the path rows (lateral NM, speed N, J1 1)
+    """A QP solution: control step (2N,), multipliers of the path rows (the layout of :class:`StageWarm`)
     and of the control bounds (2N,), and the model's value ``g^T d + d^T H d / 2`` (no LM term)."""
 
     du: np.ndarray
@@ -903,7 +909,7 @@ class _CondensedQP:
     def setup(self, lin: _Lin, pt: _Point, data: StageData, level: int, bound: float, wu: np.ndarray,
               lam_j1: float) -> None:
         """The condensed QP at ``pt``: ``min g^T d + d^T H d / 2`` s.t. ``lo <= C d <= hi`` (the rows
-        that can bind, their indices into the layout [lateral NM; speed N; J1] in ``rows``) and
+        that can bind, their indices into the layout [lateral NM; speed N; road; J1] in ``rows``) and
         ``lbx <= d <= ubx`` (the control bounds (13) shifted by the iterate)."""
         n, m, nu_ = self.n, self.m, self.n_u
         Gx, Gz = self._gx, self._gz
