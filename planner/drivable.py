@@ -37,9 +37,13 @@ whatever ``ego.footprint`` says for severity: the road limit is about the whole 
 
 from __future__ import annotations
 
+import hashlib
 import math
+import threading
+from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import casadi as ca
@@ -106,17 +110,30 @@ def _merge_runs(pieces: np.ndarray, owner: np.ndarray, keep: np.ndarray) -> list
     return out
 
 
+_CHUNK = 1 << 18  # points x edges (or segments) per vectorised block, to bound the temporaries
+
+
 def point_in_polygon(px: np.ndarray, py: np.ndarray, poly: np.ndarray) -> np.ndarray:
-    """Even-odd test of points ``(px, py)`` (any equal shapes) against one polygon ``(n, 2)``."""
+    """Even-odd test of points ``(px, py)`` (any equal shapes) against one polygon ``(n, 2)``.
+
+    Only the points inside the polygon's bounding box are tested, against all edges at once."""
     px, py = np.asarray(px, dtype=float), np.asarray(py, dtype=float)
     inside = np.zeros(px.shape, dtype=bool)
+    if not len(poly):
+        return inside
+    lo, hi = poly.min(axis=0), poly.max(axis=0)
+    box = np.flatnonzero(((px >= lo[0]) & (px <= hi[0]) & (py >= lo[1]) & (py <= hi[1])).reshape(-1))
     x0, y0 = poly[:, 0], poly[:, 1]
     x1, y1 = np.roll(x0, -1), np.roll(y0, -1)
-    for ax, ay, bx, by in zip(x0, y0, x1, y1, strict=True):
-        crosses = (ay > py) != (by > py)
+    flat = inside.reshape(-1)
+    step = max(1, _CHUNK // len(poly))
+    for i in range(0, box.size, step):
+        idx = box[i: i + step]
+        qx, qy = px.reshape(-1)[idx, None], py.reshape(-1)[idx, None]
+        crosses = (y0 > qy) != (y1 > qy)
         with np.errstate(divide="ignore", invalid="ignore"):
-            xint = ax + (py - ay) * (bx - ax) / (by - ay)
-        inside ^= crosses & (px < xint)
+            xint = x0 + (qy - y0) * (x1 - x0) / (y1 - y0)
+        flat[idx] = np.count_nonzero(crosses & (qx < xint), axis=1) % 2 == 1
     return inside
 
 
@@ -136,11 +153,52 @@ def segment_distance_sq(px: Any, py: Any, seg: Sequence[Any]) -> Any:
     return qx * qx + qy * qy
 
 
+class _Union:
+    """Point in a union of polygons, every polygon's edges at once (the even-odd rule per polygon)."""
+
+    def __init__(self, polygons: Sequence[np.ndarray]) -> None:
+        polys = [np.asarray(p, dtype=float).reshape(-1, 2) for p in polygons if len(p)]
+        self.n_edges = sum(len(p) for p in polys)
+        a = np.vstack(polys) if polys else np.zeros((0, 2))
+        b = np.vstack([np.roll(p, -1, axis=0) for p in polys]) if polys else np.zeros((0, 2))
+        self.x0, self.y0, self.x1, self.y1 = a[:, 0], a[:, 1], b[:, 0], b[:, 1]
+        self.starts = np.cumsum([0] + [len(p) for p in polys[:-1]])
+        self.lo = a.min(axis=0) if polys else np.zeros(2)
+        self.hi = a.max(axis=0) if polys else np.zeros(2)
+
+    def contains(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
+        """Whether each point (any equal shapes) lies inside at least one polygon."""
+        inside = np.zeros(px.shape, dtype=bool)
+        if not self.n_edges:
+            return inside
+        fx, fy = px.reshape(-1), py.reshape(-1)
+        flat = inside.reshape(-1)
+        box = np.flatnonzero((fx >= self.lo[0]) & (fx <= self.hi[0]) & (fy >= self.lo[1]) & (fy <= self.hi[1]))
+        step = max(1, _CHUNK // self.n_edges)
+        for i in range(0, box.size, step):
+            idx = box[i: i + step]
+            qx, qy = fx[idx, None], fy[idx, None]
+            crosses = (self.y0 > qy) != (self.y1 > qy)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                xint = self.x0 + (qy - self.y0) * (self.x1 - self.x0) / (self.y1 - self.y0)
+            hits = (crosses & (qx < xint)).astype(np.int32)
+            flat[idx] = np.any(np.add.reduceat(hits, self.starts, axis=1) % 2 == 1, axis=1)
+        return inside
+
+
 def _distance_to_segments(px: np.ndarray, py: np.ndarray, segs: np.ndarray) -> np.ndarray:
-    best = np.full(np.shape(px), np.inf)
-    for seg in segs:
-        best = np.minimum(best, segment_distance_sq(px, py, seg))
-    return np.asarray(np.sqrt(best))
+    """Distance [m] of each point to the nearest of ``segs`` (S, 4), all segments at once."""
+    px, py = np.asarray(px, dtype=float), np.asarray(py, dtype=float)
+    shape = np.broadcast(px, py).shape
+    fx, fy = np.broadcast_to(px, shape).reshape(-1), np.broadcast_to(py, shape).reshape(-1)
+    best = np.full(fx.shape, np.inf)
+    if len(segs):
+        cols = [segs[:, j] for j in range(4)]
+        step = max(1, _CHUNK // len(segs))
+        for i in range(0, fx.size, step):
+            d = segment_distance_sq(fx[i: i + step, None], fy[i: i + step, None], cols)
+            best[i: i + step] = np.min(d, axis=1)
+    return np.asarray(np.sqrt(best)).reshape(shape)
 
 
 def _simplify(segs: list[np.ndarray], tol: float) -> list[np.ndarray]:
@@ -312,11 +370,13 @@ class DrivableArea:
     def signed_distance(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
         """Exact signed distance [m] of points to the union's boundary: positive inside, negative outside."""
         px, py = np.asarray(px, dtype=float), np.asarray(py, dtype=float)
-        inside = np.zeros(px.shape, dtype=bool)
-        for poly in self.polygons:
-            inside |= point_in_polygon(px, py, poly)
+        inside = self._union.contains(px, py)
         dist = _distance_to_segments(px, py, self.boundary)
         return np.where(inside, dist, -dist)
+
+    @cached_property
+    def _union(self) -> _Union:
+        return _Union(self.polygons)
 
     def violation(self, x: np.ndarray, y: np.ndarray, heading: np.ndarray) -> np.ndarray:
         """How far [m] the body leaves the area at each pose (0 inside): max over discs of ``r - signed distance``."""
@@ -349,6 +409,35 @@ def reach_radius(scenario: Scenario) -> float:
     return travel + ego.length + ego.width + 5.0
 
 
+_BOUNDARIES: OrderedDict[bytes, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+_BOUNDARIES_LOCK = threading.Lock()
+BOUNDARY_CACHE = 16
+"""Maps whose boundaries are kept: a re-plan of the same map (a drag) does not recompute them."""
+
+
+def _boundaries(polygons: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The exact and the simplified boundary of the union (:func:`boundary_segments`), cached by the
+    polygons' coordinates (read-only arrays: every caller shares them)."""
+    digest = hashlib.sha256()
+    for poly in polygons:
+        a = np.ascontiguousarray(poly, dtype=float)
+        digest.update(np.int64(a.shape[0]).tobytes() + a.tobytes())
+    key = digest.digest()
+    with _BOUNDARIES_LOCK:
+        hit = _BOUNDARIES.get(key)
+        if hit is not None:
+            _BOUNDARIES.move_to_end(key)
+            return hit
+    out = (boundary_segments(polygons), boundary_segments(polygons, simplify=SIMPLIFY_TOL))
+    for a in out:
+        a.setflags(write=False)
+    with _BOUNDARIES_LOCK:
+        _BOUNDARIES[key] = out
+        while len(_BOUNDARIES) > BOUNDARY_CACHE:
+            _BOUNDARIES.popitem(last=False)
+    return out
+
+
 def drivable_constraints(scenario: Scenario, smoothing: float = SMOOTHING) -> DrivableArea | None:
     """The scenario's drivable area as constraints, or None when ``drivable_area`` is ``"none"``.
 
@@ -361,8 +450,7 @@ def drivable_constraints(scenario: Scenario, smoothing: float = SMOOTHING) -> Dr
         raise ScenarioError([("drivable_area", "names no polygon")])
     ego = scenario.ego
     fp = Footprint.discs(ego.length, ego.width, ego.wheelbase, ego.footprint_discs)
-    boundary = boundary_segments(polygons)
-    simplified = boundary_segments(polygons, simplify=SIMPLIFY_TOL)
+    boundary, simplified = _boundaries(polygons)
     if not len(boundary):
         raise ScenarioError([("drivable_area", "the polygons have no boundary (degenerate)")])
     x0, y0 = ego.position

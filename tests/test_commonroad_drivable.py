@@ -247,3 +247,37 @@ def test_ipopt_pushed_off_the_road_stops_at_the_edge_within_a_centimetre() -> No
     states = np.column_stack([xs, wv[:n], wv[n:]])
     assert area.check(states) <= 0.01  # kept within 1 cm
     assert states[:, 1].min() >= 3.5 - area.radius - 0.05  # and pushed right up to the edge
+
+
+def test_the_boundary_of_a_map_is_computed_once_per_geometry() -> None:
+    """A re-plan of the same map (a drag) reuses the boundary; a changed polygon gets its own."""
+    sc = two_lane_road(ego={"position": [0.0, -1.75]})
+    a, b = drivable_constraints(sc), drivable_constraints(sc)
+    assert a is not None and b is not None
+    assert a.boundary is b.boundary and not a.boundary.flags.writeable
+    d = sc.to_json_dict()
+    d["map"]["areas"][1]["polygon"][2] = [80.0, 4.0]  # the left lane widens towards its end
+    c = drivable_constraints(parse_scenario(d))
+    assert c is not None and c.boundary is not a.boundary
+    assert not np.array_equal(c.boundary, a.boundary)
+
+
+def test_the_union_test_is_the_even_odd_rule_of_each_polygon() -> None:
+    rng = np.random.default_rng(11)
+    polys = [np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 3.0], [2.0, 1.0], [0.0, 3.0]]),  # not convex
+             np.array([[3.0, 2.0], [6.0, 2.0], [6.0, 5.0], [3.0, 5.0]])]
+    area = drivable_constraints(parse_scenario({**two_lane_road().to_json_dict(), "drivable_area": [
+        p.tolist() for p in polys]}))
+    assert area is not None
+    px, py = rng.uniform(-1.0, 7.0, (40, 50)), rng.uniform(-1.0, 6.0, (40, 50))
+    expected = point_in_polygon(px, py, polys[0]) | point_in_polygon(px, py, polys[1])
+    inside = area.signed_distance(px, py) > 0.0
+    assert inside.shape == px.shape and np.array_equal(inside, expected) and 0 < expected.sum() < expected.size
+    # the even-odd rule itself, one edge at a time
+    x0, y0 = polys[0][:, 0], polys[0][:, 1]
+    x1, y1 = np.roll(x0, -1), np.roll(y0, -1)
+    parity = np.zeros(px.shape, dtype=bool)
+    for ax, ay, bx, by in zip(x0, y0, x1, y1, strict=True):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            parity ^= ((ay > py) != (by > py)) & (px < ax + (py - ay) * (bx - ax) / (by - ay))
+    assert np.array_equal(parity, point_in_polygon(px, py, polys[0]))
