@@ -313,6 +313,32 @@ def g_of_parameters(x: Any, y: Any, heading: Any, block: Any, n_discs: int, n_se
 
 
 
+def block_geometry(block: np.ndarray, n_discs: int, n_segments: int) -> tuple[float, float, np.ndarray, np.ndarray]:
+    """``(radius, smoothing, offsets (K,), segments (S', 4))`` of a parameter block of
+    :meth:`DrivableArea.parameters`: the segments are the slots that are switched on."""
+    block = np.asarray(block, dtype=float)
+    slots = block[2 + n_discs:].reshape(n_segments, SEGMENT_FIELDS)
+    return float(block[0]), float(block[1]), block[2: 2 + n_discs].copy(), slots[slots[:, 4] > 0.0, :4].copy()
+
+
+def g_upper_bound(x: np.ndarray, y: np.ndarray, heading: np.ndarray, radius: float, smoothing: float,
+                  offsets: np.ndarray, segments: np.ndarray) -> np.ndarray:
+    """An upper bound of the largest g over the body discs (:func:`disc_constraint_of`, ``on`` <= 1)
+    at poses of any equal shapes: the log-sum-exp is at most its largest term plus
+    ``tau log(terms)``, and the largest term is that of the nearest segment."""
+    x, y, heading = (np.asarray(v, dtype=float) for v in (x, y, heading))
+    out = np.full(x.shape, -np.inf)
+    extra = smoothing * math.log(1.0 + len(segments))
+    for cx, cy in disc_centres_of(x, y, heading, [float(o) for o in offsets]):
+        if len(segments):
+            d = _distance_to_segments(cx, cy, segments)
+            top = np.maximum((radius * radius - d * d) / (2.0 * radius), -FLOOR)
+        else:
+            top = np.full(x.shape, -FLOOR)
+        out = np.maximum(out, top + extra)
+    return out
+
+
 @dataclass(frozen=True)
 class DrivableArea:
     """The drivable area of one scenario as constraints on the ego pose.

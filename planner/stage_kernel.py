@@ -23,9 +23,12 @@ near the path, not with the slots of the problem.  The functions:
 * ``linearise``: at given ``X, U`` and per-sample pose gradients and Hessians, the stage Jacobians
   ``A_k = dF/d(x_k, u_k)``, the stage Hessians ``sum_i P_i^T H_i P_i`` and gradients with the pose
   sensitivities ``P_i`` of the samples, and the lateral rows' Jacobians (:func:`stage_linearisation`);
-* ``road`` / ``road_linearise`` (only when the key has drivable-area segment slots): the road rows
-  ``g <= 0`` of :func:`planner.drivable.g_of_parameters` (one per body disc) at the sample poses,
-  and their Jacobians in ``(x_k, u_k)`` through the pose sensitivities (:func:`road_functions`).
+* ``road_sample`` / ``road_stage`` / ``road_pose`` (only when the key has drivable-area segment
+  slots; :func:`road_block_functions`, mapped over a block like the pair functions, so the solver
+  evaluates them only at the samples and stages near the road's edge): the road rows ``g <= 0`` of
+  :func:`planner.drivable.g_of_parameters` (one per body disc) at sample poses, and their
+  Jacobians in ``(x_k, u_k)`` through the pose sensitivities (:func:`road_functions` are the same
+  rows for a whole roll-out at once, the reference of the tests).
 
 None depends on the obstacles' count: one library per (N, M, footprint points).
 :func:`stage_functions` compiles them with :func:`planner.kernel._build` (cached on disk by source
@@ -300,6 +303,38 @@ def road_functions(key: ProblemKey) -> tuple[ca.Function, ca.Function]:
     return value, deriv
 
 
+
+
+def road_block_functions(key: ProblemKey) -> tuple[ca.Function, ca.Function, ca.Function]:
+    """The road rows of :func:`road_functions` one sample or one stage at a time, mapped over
+    :data:`BLOCK` columns (the block of parameters the same for all):
+
+    ``sample: (pose[4 x B], block) -> g[K x B]``; ``stage: (z[7 x B], glob[3], block) -> out[8KM x B]``
+    with ``z = (x_k, u_k)`` and ``out = [g (K M, sample-major); vec(J) (K M x 7, column-major)]`` at
+    the stage's M sub-step starts; ``pose: (pose[4 x B], block) -> [g (K); vec(dg/dpose) (K x 4)]``.
+    """
+    m, nd, ns = key.substeps, key.n_discs, key.n_segments
+    size = parameter_size(nd, ns)
+    pose = ca.SX.sym("pose", NPOSE)
+    block = ca.SX.sym("block", size)
+    g = ca.vertcat(*g_of_parameters(pose[0], pose[1], pose[2], block, nd, ns))
+    # dense outputs: the solver reads them as full columns (dg/dv is a structural zero, and so are
+    # parts of the pose sensitivities)
+    g0 = ca.Function("stg_rb0", [pose, block], [ca.densify(ca.cse(g))])
+    g1 = ca.Function("stg_rb1", [pose, block], [ca.densify(ca.cse(ca.vertcat(g, ca.vec(ca.jacobian(g, pose)))))])
+    _, d1 = dynamics_functions(m)
+    z = ca.MX.sym("z", NZ)
+    glob, blk = ca.MX.sym("glob", NGLOB), ca.MX.sym("block", size)
+    _, _, poses, p_m, _, _ = d1(z[:NX], z[NX:], glob)
+    out = g1.map("stg_rbm", "serial", m, [1], [])(poses, blk)  # (K + 4K) x M
+    gv = ca.vec(out[:nd, :])
+    rows = [ca.mtimes(ca.reshape(out[nd:, i], nd, NPOSE), p_m[NPOSE * i: NPOSE * (i + 1), :]) for i in range(m)]
+    stage = ca.Function("stg_rbs", [z, glob, blk], [ca.densify(ca.vertcat(gv, ca.vec(ca.vertcat(*rows))))])
+    return (g0.map("stg_rb0_map", "serial", BLOCK, [1], []),
+            stage.map("stg_rbs_map", "serial", BLOCK, [1, 2], []),
+            g1.map("stg_rb1_map", "serial", BLOCK, [1], []))
+
+
 @dataclass(frozen=True)
 class StageFunctions:
     """The compiled functions of one structure (see the module docstring).
@@ -312,8 +347,8 @@ class StageFunctions:
     ``pair_value[shape]``, ``pair_exact[shape]``, ``pair_gn[shape]``: the :func:`pair_functions` of
     each shape code mapped over :data:`BLOCK` pairs, ``(pairs[15 x B], offs[K]) -> c[1 x B]``
     or ``-> out[21 x B]``; ``psd``: :func:`psd_function` mapped over B matrices (16 x B);
-    ``road`` / ``road_linearise``: :func:`road_functions` when the key has drivable-area segment
-    slots, else ``None``.
+    ``road_sample``, ``road_stage``, ``road_pose``: :func:`road_block_functions` when the key has
+    drivable-area segment slots, else ``None``.
     """
 
     roll: ca.Function
@@ -323,11 +358,12 @@ class StageFunctions:
     pair_gn: tuple[ca.Function, ca.Function]
     psd: ca.Function
     compiled: bool
-    road: ca.Function | None = None
-    road_linearise: ca.Function | None = None
+    road_sample: ca.Function | None = None
+    road_stage: ca.Function | None = None
+    road_pose: ca.Function | None = None
 
     def all(self) -> list[ca.Function]:
-        road = [f for f in (self.road, self.road_linearise) if f is not None]
+        road = [f for f in (self.road_sample, self.road_stage, self.road_pose) if f is not None]
         return [self.roll, self.linearise, *self.pair_value, *self.pair_exact, *self.pair_gn, self.psd, *road]
 
 
@@ -358,9 +394,9 @@ def _assemble(key: ProblemKey) -> StageFunctions:
                 fs[1].map(fs[1].name() + "_map", "serial", BLOCK, [1], []))
 
     psd = psd_function().map("stg_psd_map", "serial", BLOCK, [], [])
-    road, road_lin = road_functions(key) if key.n_segments > 0 else (None, None)
-    return StageFunctions(roll, lin, mapped(0), mapped(1), mapped(2), psd, compiled=False, road=road,
-                          road_linearise=road_lin)
+    road = road_block_functions(key) if key.n_segments > 0 else (None, None, None)
+    return StageFunctions(roll, lin, mapped(0), mapped(1), mapped(2), psd, compiled=False, road_sample=road[0],
+                          road_stage=road[1], road_pose=road[2])
 
 
 def full_functions(key: ProblemKey) -> tuple[ca.Function, ca.Function]:
@@ -431,8 +467,9 @@ def stage_functions(key: ProblemKey, kernel: str = "auto", root: str | Path | No
                         (ext(sym.pair_gn[0]), ext(sym.pair_gn[1])),
                         ext(sym.psd),
                         compiled=True,
-                        road=None if sym.road is None else ext(sym.road),
-                        road_linearise=None if sym.road_linearise is None else ext(sym.road_linearise),
+                        road_sample=None if sym.road_sample is None else ext(sym.road_sample),
+                        road_stage=None if sym.road_stage is None else ext(sym.road_stage),
+                        road_pose=None if sym.road_pose is None else ext(sym.road_pose),
                     )
             except Exception as err:  # noqa: BLE001 - a broken library or cache must not stop a solve
                 _kernel.log.warning("stage kernel not compiled (%s): using CasADi's SX machine", str(err)[:200])

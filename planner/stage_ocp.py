@@ -61,6 +61,7 @@ import casadi as ca
 import daqp  # untyped (no stubs): its results are Any here
 import numpy as np
 
+from planner.drivable import block_geometry, g_upper_bound
 from planner.ocp import IPOPT_DEFAULTS, SLOT_DYNAMIC, SLOT_STATIC, ConstraintLayout, ProblemKey
 from planner.stage_kernel import (
     BLOCK,
@@ -318,6 +319,9 @@ class _Inputs:
         self.key = key
         self.glob = np.asarray(data.glob, dtype=float)
         self.drivable = np.asarray(data.drivable, dtype=float)
+        self.road_geometry = None
+        if key.n_segments > 0:
+            self.road_geometry = block_geometry(self.drivable, key.n_discs, key.n_segments)
         self.offsets = np.asarray(data.offsets, dtype=float)
         self.nm1 = dyn.shape[0]
         self.ne = int(np.searchsorted(used, key.n_ellipse))
@@ -337,6 +341,14 @@ class _Inputs:
         self.reach_b = su[:, 1] * grow + spread
         self.ox, self.oy = np.ascontiguousarray(du[:, :, 0]), np.ascontiguousarray(du[:, :, 1])
         self.oc, self.os = np.ascontiguousarray(du[:, :, 2]), np.ascontiguousarray(du[:, :, 3])
+
+    def near_road(self, poses: np.ndarray) -> np.ndarray:
+        """The samples (of ``poses`` (NM + 1, 4)) where a disc's drivable-area row may be above
+        ``-ROAD_MARGIN`` (:func:`planner.drivable.g_upper_bound`); elsewhere every row is below it."""
+        assert self.road_geometry is not None
+        radius, smoothing, offsets, segments = self.road_geometry
+        bound = g_upper_bound(poses[:, 0], poses[:, 1], poses[:, 2], radius, smoothing, offsets, segments)
+        return np.asarray(bound > -ROAD_MARGIN)
 
     def pairs(self, poses: np.ndarray) -> tuple[_PairSet, _PairSet]:
         """The (sample, slot) pairs of each shape (ellipses, rectangles) that can contribute at the
@@ -433,14 +445,67 @@ class _Workspace:
             for i, count in enumerate((key.n_ellipse, key.n_rect))
         )
         self.psd = _BlockCall((fs.psd,), nm1)
-        self.road = None if fs.road is None else _Call(fs.road)
-        self.road_lin = None if fs.road_linearise is None else _Call(fs.road_linearise)
+        self.road: _RoadCall | None = None
+        if fs.road_sample is not None and fs.road_stage is not None and fs.road_pose is not None:
+            self.road = _RoadCall(fs.road_sample, fs.road_stage, fs.road_pose, key)
         self.qp = _CondensedQP(prob.key, prob.qp_solver)
 
     def clip(self, h: np.ndarray) -> np.ndarray:
         """(n, 16) symmetric 4 x 4 blocks with their negative eigenvalues set to 0 (compiled Jacobi)."""
         self.psd.stage[: h.shape[0]] = h
         return self.psd.run(0, h.shape[0])
+
+
+ROAD_FAR = -1e3
+"""The value a drivable-area row is given where it is certainly below ``-ROAD_MARGIN`` (not evaluated)."""
+
+
+class _RoadCall:
+    """The drivable-area rows (:func:`planner.stage_kernel.road_block_functions`) at the samples and
+    stages near the road's edge only: far from every boundary segment a row is certainly below
+    ``-ROAD_MARGIN`` (it never enters the QP, and adds nothing to the violation)."""
+
+    def __init__(self, sample: ca.Function, stage: ca.Function, pose: ca.Function, key: ProblemKey) -> None:
+        n, m = key.steps, key.substeps
+        self.k, self.m, self.n = key.n_discs, m, n
+        block = np.zeros(sample.size1_in(1))
+        self.block = block
+        self.glob = np.zeros(NGLOB)
+        self.sample = _BlockCall((sample,), n * m + 1, (block,))
+        self.stage = _BlockCall((stage,), n, (self.glob, block))
+        self.pose = _BlockCall((pose,), 1, (block,))
+
+    def samples(self, inputs: _Inputs, poses: np.ndarray, near: np.ndarray) -> np.ndarray:
+        """(NM + 1, K) rows at ``poses``: evaluated where ``near``, :data:`ROAD_FAR` elsewhere."""
+        out = np.full((poses.shape[0], self.k), ROAD_FAR)
+        idx = np.flatnonzero(near)
+        if idx.size:
+            self.block[:] = inputs.drivable
+            self.sample.stage[: idx.size] = poses[idx]
+            out[idx] = self.sample.run(0, idx.size)
+        return out
+
+    def jacobians(self, inputs: _Inputs, pt: _Point) -> tuple[np.ndarray, np.ndarray]:
+        """``JR`` (N, M K, 7) and ``JRN`` (K, 4) of :class:`_Lin`, zero at stages with no row above
+        ``-ROAD_MARGIN`` (their rows are not passed to the QP)."""
+        n, m, k = self.n, self.m, self.k
+        assert pt.road is not None
+        live = pt.road > -ROAD_MARGIN
+        live[0] = False  # the fixed start
+        jr = np.zeros((n, m * k, NZ))
+        jrn = np.zeros((k, NPOSE))
+        self.block[:] = inputs.drivable
+        stages = np.flatnonzero(live[:-1].reshape(n, m * k).any(axis=1))
+        if stages.size:
+            self.glob[:] = inputs.glob
+            self.stage.stage[: stages.size, :NX] = pt.X[stages]
+            self.stage.stage[: stages.size, NX:] = pt.U[stages]
+            out = self.stage.run(0, stages.size)
+            jr[stages] = out[:, m * k:].reshape(stages.size, NZ, m * k).transpose(0, 2, 1)
+        if live[-1].any():
+            self.pose.stage[0] = pt.X[n, :NPOSE]
+            jrn[:] = self.pose.run(0, 1)[0, k:].reshape(NPOSE, k).T
+        return jr, jrn
 
 
 @dataclass
@@ -666,8 +731,9 @@ class StageProblem:
         viol += float(np.sum(np.maximum(-X[1:, 3], 0.0)))
         road = None
         if ws.road is not None:
-            # the drivable-area rows at the samples (sample-major); sample 0 is the fixed start
-            road = ws.road(P, data.drivable)[0].reshape(inputs.nm1, -1).copy()
+            # the drivable-area rows at the samples near the road's edge (the others are below
+            # -ROAD_MARGIN: they bind nowhere and are kept as ROAD_FAR); sample 0 is the fixed start
+            road = ws.road.samples(inputs, P, inputs.near_road(P))
             viol += float(np.sum(np.maximum(road[1:], 0.0)))
         if level == 2:
             viol += max(j1 / bound - 1.0, 0.0)
@@ -691,10 +757,8 @@ class StageProblem:
         g1 = q_m.reshape(n, NZ).copy()
         JL = jlat.reshape(n, NZ, m).transpose(0, 2, 1).copy()
         JR = JRN = None
-        if ws.road_lin is not None:
-            _, jr, jrn = ws.road_lin(pt.X, pt.U, inputs.glob, inputs.drivable)
-            JR = jr.reshape(n, NZ, -1).transpose(0, 2, 1).copy()
-            JRN = jrn.reshape(NPOSE, -1).T.copy()
+        if ws.road is not None and pt.road is not None:
+            JR, JRN = ws.road.jacobians(inputs, pt)
         return _Lin(A, H1, g1, total[-1, 1 + NPOSE:].reshape(NPOSE, NPOSE).copy(), total[-1, 1: 1 + NPOSE].copy(), JL,
                     JR, JRN)
 

@@ -17,8 +17,8 @@ from planner import PlannerOptions
 from planner.evaluate import fine_states
 from planner.seeds import make_seeds
 from planner.solve import DRIVABLE_TOL, transcribe
-from planner.stage_kernel import road_functions, stage_functions
-from planner.stage_ocp import StageData, StageProblem
+from planner.stage_kernel import BLOCK, road_functions, stage_functions
+from planner.stage_ocp import ROAD_FAR, ROAD_MARGIN, StageData, StageProblem
 from tests.test_ocp_drivable import road
 
 CAR = [{"id": "car", "kind": "car", "position": [16.0, 0.0], "heading": 0.0}]
@@ -79,20 +79,51 @@ def test_the_compiled_road_rows_equal_the_sx_ones() -> None:
     tr, data, _ = _case()
     key = tr.key  # type: ignore[attr-defined]
     c, s = stage_functions(key, "auto"), stage_functions(key, "sx")
-    assert c.compiled and c.road is not None and s.road is not None
-    assert c.road_linearise is not None and s.road_linearise is not None
-    u = _left(key.steps, 0.2)
-    x, poses, _ = s.roll(data.x0, u.T, data.glob)
-    np.testing.assert_allclose(np.asarray(c.road(poses, data.drivable)), np.asarray(s.road(poses, data.drivable)),
-                               atol=1e-12)
-    for a, b in zip(c.road_linearise(x, u.T, data.glob, data.drivable),
-                    s.road_linearise(x, u.T, data.glob, data.drivable), strict=True):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-12)
+    assert c.compiled
+    rng = np.random.default_rng(8)
+    for fc, fsx, rows in ((c.road_sample, s.road_sample, 4), (c.road_stage, s.road_stage, 7),
+                          (c.road_pose, s.road_pose, 4)):
+        assert fc is not None and fsx is not None
+        assert fc.nnz_out(0) == fc.numel_out(0)  # dense: the solver reads whole columns
+        z = rng.normal(size=(rows, BLOCK)) + np.array([10.0, 1.0, 0.1, 10.0, 0.0, 0.0, 0.0])[:rows, None]
+        consts = [data.drivable] if rows == 4 else [data.glob, data.drivable]
+        np.testing.assert_allclose(np.asarray(fc(z, *consts)), np.asarray(fsx(z, *consts)), atol=1e-12)
+
+
+@pytest.mark.parametrize("steer", [0.0, 0.03, 0.1])
+def test_the_rows_near_the_edge_are_the_full_rows_and_the_others_below_the_margin(steer: float) -> None:
+    """The solver evaluates the road rows only at samples near a boundary segment (the bound of
+    drivable.g_upper_bound); there they and their Jacobians are the whole roll-out's rows."""
+    tr, data, prob = _case()
+    key = tr.key  # type: ignore[attr-defined]
+    n, m, k = key.steps, key.substeps, key.n_discs
+    value, deriv = road_functions(key)
+    u = _left(n, steer)
+    u[:, 0] = -0.5
+    inputs = prob._inputs(data)
+    with prob._checkout() as ws:
+        pt = prob._point(ws, data, inputs, u, 1, math.inf)
+        lin = prob._linearise(ws, inputs, pt)
+    assert pt.road is not None and lin.JR is not None and lin.JRN is not None
+    g = np.asarray(value(pt.poses.T, data.drivable)).T  # type: ignore[union-attr]
+    near = pt.road != ROAD_FAR
+    np.testing.assert_allclose(pt.road[near], g[near], atol=1e-12)
+    assert np.all(g[~near] < -ROAD_MARGIN)
+    _, jac, jn = (np.asarray(a) for a in deriv(pt.X.T, u.T, data.glob, data.drivable))
+    jr = jac.reshape(k * m, n, 7).transpose(1, 0, 2)  # (stage, row, z)
+    live = (pt.road > -ROAD_MARGIN)
+    live[0] = False
+    stage_live = live[:-1].reshape(n, m * k).any(axis=1)
+    np.testing.assert_allclose(lin.JR[stage_live], jr[stage_live], atol=1e-12)
+    if live[-1].any():
+        np.testing.assert_allclose(lin.JRN[:, :3], jn[:, :3], atol=1e-12)
+    if steer == 0.1:
+        assert near.any() and (~near).any()  # both kinds of samples occur
 
 
 def test_without_a_drivable_area_there_are_no_road_rows() -> None:
     tr, data, prob = _case(drivable="none")
-    assert prob.functions.road is None and data.drivable.size == 0
+    assert prob.functions.road_sample is None and data.drivable.size == 0
     key = tr.key  # type: ignore[attr-defined]
     assert prob.n_rows == key.steps * key.substeps + key.steps + 1
 
