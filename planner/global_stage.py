@@ -6,14 +6,14 @@ large structured set of feasible control profiles at once and keeps the best few
 manoeuvre class (:mod:`planner.manoeuvre`) for the local solver to refine:
 
 * **Profiles** (controls ``(N, 2)``, piecewise constant per control interval of the scenario's
-  horizon): the steering command constant on each of ``segments`` equal stretches of the horizon,
-  taking each of ``levels`` values evenly spread over its admissible range (all combinations),
-  with zero acceleration; the same with the largest braking and the largest acceleration on a
-  coarser steering grid (``accel_levels`` values); and the manoeuvre seeds of
-  :mod:`planner.seeds`.  Every profile respects the bounds of eq. (13) and the
-  lateral-acceleration limit: the steering command is capped at ``atan(a_lat L / v_max^2)`` for
-  the profile's largest speed, and since the steering state of eq. (11) is a running average of
-  past commands (and of ``delta_0``), it stays within that cap too.  Braking stops at v = 0.
+  horizon): on each of ``beam_segments`` stretches of the horizon the steering command is one of
+  ``beam_levels`` fractions (evenly spread from full right to full left) of its admissible range,
+  under zero acceleration, full braking and full acceleration (:func:`beam_search`); and the
+  manoeuvre seeds of :mod:`planner.seeds`.  Every profile respects the bounds of eq. (13) and the
+  lateral-acceleration limit: on each control interval the steering command is capped at
+  ``atan(a_lat L / v^2)`` for the largest speed from there on (:func:`_steering_caps`), and since
+  the steering state of eq. (11) is a running average of past commands (and of ``delta_0``), it
+  stays within that cap too; a braking profile may steer harder as it slows.  Braking stops at v = 0.
 * **Rollout**: eqs. (7)–(11) (:func:`planner.vehicle.bicycle_rhs`, one RK4 step per control
   interval, :func:`planner.vehicle.rk4_step`) vectorised over profiles in numpy.  The dynamic
   programming of :func:`beam_search` rolls out one stretch per partial path (children share their
@@ -58,7 +58,7 @@ from planner.evaluate import (
     relevant_obstacles,
     shape_code,
 )
-from planner.manoeuvre import Manoeuvre, class_codes
+from planner.manoeuvre import ClassCodes, Manoeuvre, class_codes
 from planner.problem import initial_state, reachable_speed, trapezoid_weights
 from planner.scenario import Obstacle, Scenario
 from planner.seeds import Seed, make_seeds, seed_offsets, track_offsets
@@ -94,7 +94,9 @@ class GlobalStageOptions:
     polish_rounds: int = 2
     """Rounds of the local pattern search on the best distinct profiles (:func:`polish`)."""
     polish_profiles: int = 4
-    """Distinct best profiles polished."""
+    """Profiles polished: the best one of each of the best classes (distinct paths), so that the
+    classes compete with their best profiles (polishing the best few paths, often of one class, let
+    the ranking of the others hang on the grid's levels)."""
     polish_random: int = 4
     """Random neighbours per profile and round (besides the 12 structured ones)."""
     seeds: bool = True
@@ -430,18 +432,57 @@ class _Roller:
 # --------------------------------------------------------------------------- profiles
 
 
-def _steering_cap(scenario: Scenario, vmax: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Admissible steering command range (lo, hi) per profile of largest speed ``vmax`` [m/s].
+def _steering_caps(scenario: Scenario, speeds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Admissible steering command range (lo, hi), each (..., N), per control interval of profiles
+    with the speeds ``speeds`` (..., N + 1) [m/s] at the nodes.
 
-    Eq. (13) bounds, tightened so that ``|v^2 tan(delta) / L|`` stays within the lateral limit.
+    Eq. (13) bounds, tightened so that ``|v^2 tan(delta) / L|`` stays within the lateral limit: on
+    interval k the cap is ``atan(a_lat L / v_k^2)`` for the largest speed ``v_k`` of that interval
+    (the speed is monotone on it), and then the least of the caps from k to the end.  That suffix
+    minimum never decreases along the horizon, and the steering state of eq. (11) is a running
+    average of past commands (and of ``delta_0``), so it stays within the cap of every later
+    interval too.  A braking profile may thus steer harder as it slows (the sharp, late turn that
+    threads a gap or reaches a softer obstacle), where one cap for the profile's largest speed
+    would forbid it; an accelerating one keeps the cap of its final speed.  These are caps on the
+    steering *state*; :func:`_command_range` gives the commands that keep it within them.
     """
     ego = scenario.ego
-    lo = np.full(vmax.shape, float(ego.steering_limits[0]))
-    hi = np.full(vmax.shape, float(ego.steering_limits[1]))
+    speeds = np.asarray(speeds, dtype=float)
+    shape = speeds.shape[:-1] + (speeds.shape[-1] - 1,)
+    lo = np.full(shape, float(ego.steering_limits[0]))
+    hi = np.full(shape, float(ego.steering_limits[1]))
     if ego.lateral_accel_limit is not None:
+        vmax = np.maximum(speeds[..., :-1], speeds[..., 1:])
         cap = np.arctan(ego.lateral_accel_limit * ego.wheelbase / np.maximum(vmax, 1e-3) ** 2) * 0.999
+        cap = np.flip(np.minimum.accumulate(np.flip(cap, axis=-1), axis=-1), axis=-1)
         lo, hi = np.maximum(lo, -cap), np.minimum(hi, cap)
     return lo, hi
+
+
+def _command_range(scenario: Scenario, steering: np.ndarray, lo: np.ndarray,
+                   hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Steering commands (cmin, cmax) for one control interval from the steering state ``steering``
+    that keep the state within its caps ``[lo, hi]`` (:func:`_steering_caps`) and eq. (13).
+
+    Under a constant command ``c`` eq. (11) gives ``delta(t) = c + (delta_k - c) exp(-t / Delta T)``,
+    monotone between ``delta_k`` and ``c``: the state stays within the caps on the whole interval
+    when it is within them at its end, ``c + (delta_k - c) e <= hi`` with ``e = exp(-h / Delta T)``.
+    So a command may exceed the cap while the wheels are still turning (a driver steering hard into
+    a late turn), which a cap on the command itself would forbid.  (A state already beyond a cap,
+    e.g. ``delta_0``, gets the commands that bring it back fastest.)
+    """
+    ego, h = scenario.ego, scenario.horizon.dt
+    e = math.exp(-h / ego.steering_lag)
+    s_lo, s_hi = float(ego.steering_limits[0]), float(ego.steering_limits[1])
+    cmax = np.clip((hi - steering * e) / (1.0 - e), s_lo, s_hi)
+    cmin = np.clip((lo - steering * e) / (1.0 - e), s_lo, cmax)
+    return cmin, cmax
+
+
+def _lag_step(scenario: Scenario, steering: np.ndarray, command: np.ndarray) -> np.ndarray:
+    """The steering state after one control interval under ``command``: eq. (11) solved exactly."""
+    e = math.exp(-scenario.horizon.dt / scenario.ego.steering_lag)
+    return np.asarray(command + (steering - command) * e)
 
 
 def _accel_profile(scenario: Scenario, accel: float) -> np.ndarray:
@@ -468,18 +509,23 @@ def segment_bounds(steps: int, segments: int) -> np.ndarray:
 
 
 def _feasible(scenario: Scenario, controls: np.ndarray) -> np.ndarray:
-    """Controls clipped to eq. (13), with no reversing and the lateral cap of :func:`_steering_cap`."""
+    """Controls clipped to eq. (13), with no reversing, and steering commands clipped to the range
+    of :func:`_command_range` (the steering state within the lateral caps of :func:`_steering_caps`)."""
     ego, dt = scenario.ego, scenario.horizon.dt
     u = np.array(controls, dtype=float)
     u[..., 0] = np.clip(u[..., 0], *ego.accel_limits)
-    v = np.full(u.shape[0], float(ego.speed))
-    vmax = v.copy()
-    for k in range(u.shape[1]):
-        u[:, k, 0] = np.maximum(u[:, k, 0], -v / dt)
-        v = v + u[:, k, 0] * dt
-        vmax = np.maximum(vmax, v)
-    lo, hi = _steering_cap(scenario, vmax)
-    u[..., 1] = np.clip(u[..., 1], lo[:, None], hi[:, None])
+    n_p, n = u.shape[:2]
+    v = np.empty((n_p, n + 1))
+    v[:, 0] = float(ego.speed)
+    for k in range(n):
+        u[:, k, 0] = np.maximum(u[:, k, 0], -v[:, k] / dt)
+        v[:, k + 1] = v[:, k] + u[:, k, 0] * dt
+    lo, hi = _steering_caps(scenario, v)
+    d = np.full(n_p, float(ego.steering))
+    for k in range(n):
+        cmin, cmax = _command_range(scenario, d, lo[:, k], hi[:, k])
+        u[:, k, 1] = np.clip(u[:, k, 1], cmin, cmax)
+        d = _lag_step(scenario, d, u[:, k, 1])
     return u
 
 
@@ -785,16 +831,15 @@ def _truncate(cells: np.ndarray, j1: np.ndarray, codes: np.ndarray, width: int) 
 
 
 def _families(scenario: Scenario, options: GlobalStageOptions) -> list[tuple[float, np.ndarray, np.ndarray]]:
-    """The acceleration families of :func:`beam_search`: (acceleration, its profile (N,), steering values (V,))."""
+    """The acceleration families of :func:`beam_search`: (acceleration, its profile (N,), the caps
+    of the steering state (2, N): :func:`_steering_caps` of its speeds)."""
     ego = scenario.ego
     fams: list[tuple[float, np.ndarray, np.ndarray]] = []
     accels = [a * f for a in ego.accel_limits for f in options.accel_fractions] + [0.0]
     accels = [a for a in accels if a == 0.0 or abs(a) > 1e-9]
     for a in dict.fromkeys(accels):
         acc = _accel_profile(scenario, a)
-        lo, hi = _steering_cap(scenario, np.array([_speeds(scenario, acc).max()]))
-        frac = np.linspace(-1.0, 1.0, options.beam_levels) if options.beam_levels > 1 else np.zeros(1)
-        fams.append((a, acc, np.where(frac < 0, -frac * lo[0], frac * hi[0]) + 0.0))
+        fams.append((a, acc, np.stack(_steering_caps(scenario, _speeds(scenario, acc)))))
     return fams
 
 
@@ -803,9 +848,11 @@ def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions
     """Dynamic programming over the steering grid: the stage's main profile family.
 
     The horizon is cut into ``beam_segments`` stretches; on each, every kept path branches into
-    ``beam_levels`` steering commands spread over the admissible range (eq. 13 and the lateral
-    limit), under each of the acceleration families (zero, and ``accel_fractions`` of full braking
-    and of full acceleration, each held until the ego would stop).  After
+    ``beam_levels`` steering levels from full right to full left: fractions of the cap of the
+    steering state on each interval (eq. 13 and the lateral limit, :func:`_steering_caps`), and at
+    the two extremes the hardest command the steering lag allows (:func:`_command_range`), under
+    each of the acceleration families (zero, and ``accel_fractions`` of full braking and of full
+    acceleration, each held until the ego would stop).  After
     each stretch, paths that end in the same cell of (family, lateral offset, heading, steering
     angle) have the same future, so only the one with the least J1 so far is kept; at most
     ``beam_width`` cells per family survive (least J1 first).  The grid thus covers
@@ -822,7 +869,8 @@ def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions
     fams = _families(scenario, options)
     n_f, n_v = len(fams), options.beam_levels
     acc_table = np.stack([f[1] for f in fams])  # (F, N)
-    val_table = np.stack([f[2] for f in fams])  # (F, V)
+    cap_table = np.stack([f[2] for f in fams])  # (F, 2, N): caps of the steering state
+    frac = np.linspace(-1.0, 1.0, n_v) if n_v > 1 else np.zeros(1)  # full right .. full left
     left = np.array([-math.sin(ego.heading), math.cos(ego.heading)])
     p0 = np.asarray(ego.position, dtype=float)
     fam = np.arange(n_f)
@@ -841,7 +889,17 @@ def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions
         child = code[par] * n_v + vi
         u = np.empty((q * n_v, k1 - k0, NU))
         u[..., 0] = acc_table[cf, k0:k1]
-        u[..., 1] = val_table[cf, vi][:, None]
+        # the steering command of each interval: a fraction of the state's cap, and for the two
+        # extreme levels the hardest command that keeps the steering state within its caps (from
+        # the parent's steering state, eq. (11) solved exactly; :func:`_command_range`)
+        d, fr = start[par, 4], frac[vi]
+        for j in range(int(k0), int(k1)):
+            cmin, cmax = _command_range(scenario, d, cap_table[cf, 0, j], cap_table[cf, 1, j])
+            lo_j, hi_j = cap_table[cf, 0, j], cap_table[cf, 1, j]
+            plain = np.where(fr >= 0, fr * hi_j, -fr * lo_j)  # within the state's caps for any state
+            bang = np.where(fr >= 0, cmax, cmin)  # full steering: as hard as the lag allows
+            u[:, j - k0, 1] = np.clip(np.where(np.abs(fr) >= 1.0, bang, plain), cmin, cmax) + 0.0
+            d = _lag_step(scenario, d, u[:, j - k0, 1])
         ti = np.arange(int(k0) * m + 1, int(k1) * m + 1)
         if tables is None or ctx is None:
             xs, samples = roller.rollout(start[par], u)
@@ -875,7 +933,7 @@ def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions
             for f in range(n_f):  # at most beam_width cells per family
                 kept.append(_truncate(keep[cf[keep] == f], cj1, child, options.beam_width))
             keep = np.concatenate(kept)
-        history.append((par[keep], vi[keep], xs[keep]))
+        history.append((par[keep], u[keep, :, 1], xs[keep]))
         fam, code, start, j1 = cf[keep], child[keep], xs[keep, -1], cj1[keep]
     # backtrack the leaves
     b = fam.size
@@ -883,9 +941,9 @@ def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions
     controls = np.empty((b, n, NU))
     states[:, 0] = roller.x0
     idx = np.arange(b)
-    for (par_k, vi_k, xs_k), k0, k1 in zip(history[::-1], bounds[-2::-1], bounds[:0:-1], strict=True):
+    for (par_k, steer_k, xs_k), k0, k1 in zip(history[::-1], bounds[-2::-1], bounds[:0:-1], strict=True):
         states[:, k0 + 1 : k1 + 1] = xs_k[idx, 1:]
-        controls[:, k0:k1, 1] = val_table[fam, vi_k[idx]][:, None]
+        controls[:, k0:k1, 1] = steer_k[idx]
         idx = par_k[idx]
     controls[..., 0] = acc_table[fam]
     sources = [f"beam a={fams[f][0]:+g}" for f in fam]
@@ -1057,15 +1115,24 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
         all_states = np.concatenate([all_states, states_x])
     sources = leaves.sources + sources
     evaluated_extra = 0
+    t_nodes = np.arange(hz.steps + 1) * hz.dt
+    # classes of the best profiles, row per profile (-1: not classified); the polished ones are
+    # classified as they join, so each profile is classified once
+    row_of = np.full(controls.shape[0], -1, dtype=np.int64)
+    order = np.argsort(j1, kind="stable")[: options.classify_top]
+    codes = class_codes(scenario, t_nodes, all_states[order], obstacles)
+    row_of[order] = np.arange(order.size)
     if options.polish_rounds > 0 and options.polish_profiles > 0:
-        # the best distinct profiles, polished, join the pool (their originals stay)
-        order = np.argsort(j1, kind="stable")
+        # the best profile of each of the best classes, polished, joins the pool (the originals stay)
+        pre = codes.keys()
         chosen: list[int] = []
+        seen_classes: set[int] = set()
         distinct = _Distinct(options.min_separation, options.polish_profiles)
-        for i in order:
+        for r_i, i in enumerate(order):
             if len(chosen) >= options.polish_profiles:
                 break
-            if not distinct.near(all_states[i]):
+            if int(pre[r_i]) not in seen_classes and not distinct.near(all_states[i]):
+                seen_classes.add(int(pre[r_i]))
                 chosen.append(int(i))
                 distinct.add(all_states[i])
         pc, ps, pj, evaluated_extra = polish(scenario, controls[chosen], j1[chosen], all_states[chosen], ctx, options)
@@ -1073,6 +1140,10 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
         all_states = np.concatenate([all_states, ps])
         j1 = np.concatenate([j1, pj])
         sources += [f"polished {sources[c]}" for c in chosen]
+        more = class_codes(scenario, t_nodes, ps, obstacles)
+        row_of = np.concatenate([row_of, len(codes) + np.arange(len(more))])
+        codes = ClassCodes(codes.obstacle_ids, np.concatenate([codes.sides, more.sides]),
+                           np.concatenate([codes.braking, more.braking]))
     if cache is not None:
         cache._leave(set(keys), ctx.used, ctx.used_profiles)
     n_p = controls.shape[0]
@@ -1080,8 +1151,13 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
     idx = np.argpartition(j1, top - 1)[:top] if top < n_p else np.arange(n_p)
     idx = idx[np.argsort(j1[idx], kind="stable")]
     states = all_states[idx]
-    t_nodes = np.arange(hz.steps + 1) * hz.dt
-    codes = class_codes(scenario, t_nodes, states, obstacles)
+    missing = idx[row_of[idx] < 0]  # only where ties of J1 at the cut chose another profile
+    if missing.size:
+        more = class_codes(scenario, t_nodes, all_states[missing], obstacles)
+        row_of[missing] = len(codes) + np.arange(missing.size)
+        codes = ClassCodes(codes.obstacle_ids, np.concatenate([codes.sides, more.sides]),
+                           np.concatenate([codes.braking, more.braking]))
+    codes = ClassCodes(codes.obstacle_ids, codes.sides[row_of[idx]], codes.braking[row_of[idx]])
     class_keys = codes.keys()
     kept: list[Profile] = []
     kept_paths = _Distinct(options.min_separation, 16)

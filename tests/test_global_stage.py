@@ -14,7 +14,10 @@ from planner.global_stage import (
     GlobalStageOptions,
     GlobalStageResult,
     StageCache,
+    _command_range,
+    _lag_step,
     _seeds,
+    _steering_caps,
     evaluate_profiles,
     global_stage,
     quadrature_substeps,
@@ -257,3 +260,52 @@ def test_a_cache_in_use_elsewhere_is_not_waited_for() -> None:
     assert res.reused == 0
     assert _summary(res) == _summary(global_stage(sc))
     assert global_stage(sc, cache=cache).reused > 0  # released: used again
+
+
+def test_command_range_keeps_the_steering_state_within_its_caps() -> None:
+    """Any command of :func:`_command_range`, from any state within the caps, ends the interval
+    (and so stays, the state being monotone) within them: checked against the fine RK4 roll-out."""
+    sc = street([], steering_limits=(-0.55, 0.55))
+    ego, dt = sc.ego, sc.horizon.dt
+    rng = np.random.default_rng(3)
+    lo = -rng.uniform(0.05, 0.5, 200)
+    hi = rng.uniform(0.05, 0.5, 200)
+    d = rng.uniform(lo, hi)
+    cmin, cmax = _command_range(sc, d, lo, hi)
+    assert np.all(cmin <= cmax) and np.all(cmin >= -0.55) and np.all(cmax <= 0.55)
+    assert np.any(cmax > hi + 0.05)  # the lag lets a command exceed the cap of the state
+    for c in (cmin, cmax, 0.5 * (cmin + cmax)):
+        end = _lag_step(sc, d, c)
+        assert np.all(end <= hi + 1e-12) and np.all(end >= lo - 1e-12)
+        for i in range(0, 200, 40):  # the exact solution against the model's own integration
+            x0 = np.array([0.0, 0.0, 0.0, 0.0, d[i]])
+            xs = simulate(x0, np.array([[0.0, c[i]]]), dt, ego.wheelbase, ego.steering_lag, substeps=20)
+            assert abs(xs[-1, 4] - end[i]) < 1e-8
+
+
+def test_steering_caps_grow_as_a_braking_profile_slows() -> None:
+    sc = street([], lateral_accel_limit=8.0, accel_limits=(-4.0, 1.0), steering_limits=(-0.55, 0.55))
+    n = sc.horizon.steps
+    braking = sc.ego.speed - 4.0 * sc.horizon.dt * np.arange(n + 1)
+    lo, hi = _steering_caps(sc, np.maximum(braking, 0.0))
+    assert np.all(np.diff(hi) >= 0) and np.all(lo == -hi) and hi[-1] > 2 * hi[0]
+    accelerating = sc.ego.speed + 1.0 * sc.horizon.dt * np.arange(n + 1)
+    _, hi_acc = _steering_caps(sc, accelerating)
+    assert np.allclose(hi_acc, hi_acc[-1])  # the cap of the final speed from the start on
+
+
+def test_a_late_hard_turn_is_found() -> None:
+    """A random street where the least-severity path turns hard right as it brakes (the steering
+    command beyond the cap at the start speed while the wheels turn, more steering as it slows):
+    a grid of commands capped at the start speed found 154 000 at best and its refinement stopped
+    at 117 500 (the independent dense search: 112 000); the whole path costs about 52 000."""
+    sc = load_scenario(Path(__file__).parent / "data" / "random_street_202.json")
+    res = global_stage(sc)
+    assert res.best[0].J1 < 80_000
+    u = res.best[0].controls
+    ego = sc.ego
+    cap0 = math.atan(ego.lateral_accel_limit * ego.wheelbase / ego.speed**2)  # type: ignore[operator]
+    assert np.max(np.abs(u[:, 1])) > 1.5 * cap0
+    xs = simulate(np.array([*ego.position, ego.heading, ego.speed, ego.steering]), u,
+                  sc.horizon.dt, ego.wheelbase, ego.steering_lag, substeps=8)
+    assert np.max(np.abs(lateral_acceleration(xs[:, 3], xs[:, 4], ego.wheelbase))) <= ego.lateral_accel_limit  # type: ignore[operator]
