@@ -252,7 +252,8 @@ QP_SOLVER = "daqp"
 class StageEvaluation:
     """:meth:`StageProblem.evaluate`: states (N + 1, 5), J1 [C^2 m^2/s^2 s], lateral excess [m/s^2];
     ``poses`` (NM + 1, 4) the sample poses, ``road_excess`` the largest smooth drivable-area row
-    ``g`` (:mod:`planner.drivable`, > 0 where a body disc leaves the road; -inf without a road)."""
+    ``g`` (:mod:`planner.drivable`, > 0 where a body disc leaves the road; -inf without a road,
+    :data:`ROAD_FAR` where every row is below ``-ROAD_MARGIN``)."""
 
     states: np.ndarray
     J1: float
