@@ -233,6 +233,9 @@ MU_MIN, MU_MAX, MU_INIT = 1e-10, 1e8, 1e-3
 ARMIJO = 1e-4
 MAX_BACKTRACK = 12
 THETA_MIN = 0.05  # the curvature correction keeps at least this share of the model's curvature along a step
+# the tail correction: after a full step that did better than predicted from a QP whose warm-started
+# active set needed at most this many DAQP iterations (the active set has settled)
+TAIL_QP_ITERATIONS = 20
 HESSIAN = "pose"
 QP_SOLVER = "daqp"
 
@@ -493,18 +496,28 @@ class StageProblem:
     (:meth:`_CondensedQP.secant`); it cuts the iterations where the convexified model crawls (the
     warm re-solve of scenario 1 after a 1 m move: 54 -> 10) but, measured on every seed of the paper
     and stress scenarios, it also changes which local minimum some seeds reach, worse on 15-22 of
-    155 seeds, so it is not the default.  Several threads may solve at once: each takes its own
-    workspace (function buffers and QP solver) from a pool.
+    155 seeds, so it is not the default.  ``tail_correction`` (on by default): the same correction,
+    but only along a full step that decreased the merit more than the model predicted, from a QP
+    whose warm-started active set needed at most :data:`TAIL_QP_ITERATIONS` DAQP iterations (the
+    active set has settled, the model over-estimates the curvature: the tail converges linearly, at
+    the ratio of the model's curvature to the true one).  The early, large steps keep the plain
+    model, so which minimum a seed reaches changes little: measured on every seed of the paper and
+    stress scenarios (155 solves) it cut the iterations by 20 % (3967 -> 3171), 8 seeds ended
+    worse and 7 better, and the plans' J1* (``bench/global_check.py --stored``) did not change.
+    Several threads may solve at once: each takes its own workspace (function buffers and QP solver)
+    from a pool.
     """
 
     def __init__(self, key: ProblemKey, *, kernel: str = "auto", hessian: str = HESSIAN,
-                 kernel_cache: str | None = None, qp: str = QP_SOLVER, curvature_correction: bool = False) -> None:
+                 kernel_cache: str | None = None, qp: str = QP_SOLVER, curvature_correction: bool = False,
+                 tail_correction: bool = True) -> None:
         if hessian not in ("gn", "pose"):
             raise ValueError(f"hessian must be 'gn' or 'pose', not {hessian!r}")
         if qp != "daqp":
             raise ValueError(f"qp must be 'daqp', not {qp!r}")
         self.qp_solver = qp
         self.curvature_correction = curvature_correction
+        self.tail_correction = tail_correction
         self.key = key
         self.hessian = hessian
         self.functions: StageFunctions = stage_functions(key, kernel, kernel_cache)
@@ -762,8 +775,11 @@ class StageProblem:
                     mu = max(mu / 4.0, MU_MIN)
                 elif alpha < 0.5 or ratio < 0.1:
                     mu = min(mu * 4.0, MU_MAX)
-                if correct and level == 1:
+                if level == 1 and (correct or (self.tail_correction and alpha == 1.0 and ratio > 1.0
+                                               and ws.qp.daqp_iterations <= TAIL_QP_ITERATIONS)):
                     last = ((accepted.U - pt.U).reshape(-1), ws.qp.gv.copy())
+                else:
+                    last = None
                 pt = accepted
                 history.append(pt.merit(nu))
                 if real_time:

@@ -292,11 +292,35 @@ def test_the_curvature_correction_cuts_the_crawl_of_a_warm_re_solve_to_the_same_
              else o for o in c.scenario.obstacles]
     tr2 = transcribe(c.scenario.model_copy(update={"obstacles": moved}), PlannerOptions())
     data2 = StageData.from_transcription(tr2)
-    plain = c.prob.level1(data2, sol.controls, max_iter=100, deadline=None, warm=sol.warm)
+    uncorrected = StageProblem(c.tr.key, tail_correction=False)
+    plain = uncorrected.level1(data2, sol.controls, max_iter=100, deadline=None, warm=sol.warm)
     fast = corrected.level1(data2, sol.controls, max_iter=100, deadline=None, warm=sol.warm)
-    assert plain.status == fast.status == "optimal"
+    tail = c.prob.level1(data2, sol.controls, max_iter=100, deadline=None, warm=sol.warm)  # the default
+    assert plain.status == fast.status == tail.status == "optimal"
     assert fast.J1 == pytest.approx(plain.J1, rel=1e-4)
+    assert tail.J1 == pytest.approx(plain.J1, rel=1e-4)
     assert fast.iterations < plain.iterations / 2
+    assert tail.iterations < plain.iterations / 2
+
+
+@pytest.mark.parametrize("name, seeds", [
+    ("stress/slalom.json", ["swerve_right_1.75m", "swerve_left_3.5m", "swerve_right_3.5m", "swerve_left_5m"]),
+    ("stress/gap_parked_row.json", ["straight", "pass_parked_0_left", "pass_building_right_a_right"]),
+])
+def test_the_tail_correction_cuts_the_crawl_of_cold_solves_to_the_same_minimum(name: str, seeds: list[str]) -> None:
+    """Cold solves whose plain model crawls to the minimum (full steps that do better than predicted,
+    the active set settled) reach the same minimum in far fewer iterations with the tail correction."""
+    c = case(name)
+    plain_prob = StageProblem(c.tr.key, tail_correction=False)
+    plain_its = tail_its = 0
+    for seed in seeds:
+        plain = plain_prob.level1(c.data, c.seeds[seed], max_iter=100, deadline=None)
+        tail = c.prob.level1(c.data, c.seeds[seed], max_iter=100, deadline=None)
+        assert plain.status == tail.status == "optimal", seed
+        assert tail.J1 == pytest.approx(plain.J1, rel=1e-3, abs=1e-5), seed
+        plain_its += plain.iterations
+        tail_its += tail.iterations
+    assert tail_its < 0.6 * plain_its
 
 
 def test_level2_corrects_a_full_step_that_breaks_the_j1_row_to_second_order() -> None:
