@@ -28,10 +28,12 @@ returned states *are* the re-simulated controls.  Per iteration:
    rows that can bind) with an adaptive Levenberg–Marquardt term ``mu D`` that keeps the step
    bounded where J1 is flat; its working set starts from the previous QP's multipliers;
 4. a backtracking line search on the l1 merit ``phi = f + nu * violation``; ``mu`` shrinks after
-   full steps that achieve what the model predicted and grows otherwise.  At level 2 a full step
-   that breaks the J1 row (16) is first corrected to second order (one more QP with the rows
-   shifted by their error at the trial point) before it is halved; a cold level 2 starts from the
-   least-squares multiplier of that row, so that its first model has J1's curvature.
+   full steps that achieve what the model predicted and grows otherwise.  A full step that breaks
+   path rows the QP had linearised (the J1 row (16) at level 2, the lateral rows at level 1) is
+   first corrected to second order (one more QP with the rows shifted by their error at the trial
+   point) before it is halved; a cold level 2 starts from the least-squares multiplier of that row,
+   so that its first model has J1's curvature.  At level 1 the model's curvature is corrected along
+   the last step once the active set has settled (``tail_correction`` of :class:`StageProblem`).
 
 Condensing is the structure-exploiting choice here: with nx = 5, nu = 2, N = 36 it costs
 O(N^2 nx^2 nu) (well under a millisecond), and the condensed QP is small enough for a dense solver.
@@ -231,6 +233,9 @@ FINAL_PRED = 1e-7  # a well-predicted full step this small ends the solve at its
 ACC_VIOL = 1e-4
 MU_MIN, MU_MAX, MU_INIT = 1e-10, 1e8, 1e-3
 ARMIJO = 1e-4
+# mu grows after a step that achieved less than this share of the model's predicted decrease (the
+# trust-region rule; at 0.1, solves crawled for tens of full steps at 13-18 % of the prediction)
+RATIO_LOW = 0.25
 MAX_BACKTRACK = 12
 THETA_MIN = 0.05  # the curvature correction keeps at least this share of the model's curvature along a step
 # the tail correction: after a full step that did better than predicted from a QP whose warm-started
@@ -504,13 +509,22 @@ class StageProblem:
     model, so which minimum a seed reaches changes little: measured on every seed of the paper and
     stress scenarios (155 solves) it cut the iterations by 20 % (3967 -> 3171), 8 seeds ended
     worse and 7 better, and the plans' J1* (``bench/global_check.py --stored``) did not change.
+    ``second_order_correction`` (on by default; level 2 always corrects): at level 1 too, a full step
+    that breaks lateral rows is corrected to second order before it is halved (without it, solves on
+    the dry stress scenarios crawl at half steps for tens of iterations: the full step keeps leaving
+    the lateral rows' linearisation).  Both corrections and :data:`RATIO_LOW` = 0.25 (was 0.1),
+    against neither, on every seed of the paper and stress scenarios: 3967 -> 2747 iterations, 9
+    seeds worse (6 of them by less than 0.002 in a J1 about 0) and 11 better, the plans' J1*
+    (``bench/global_check.py --stored``) unchanged; CPU time of all seeds' solves 0.6-0.9 times,
+    except the icy ``icy_choice`` (about 1.06: many lateral rows bind, the correction's extra QP
+    costs more than it saves).
     Several threads may solve at once: each takes its own workspace (function buffers and QP solver)
     from a pool.
     """
 
     def __init__(self, key: ProblemKey, *, kernel: str = "auto", hessian: str = HESSIAN,
                  kernel_cache: str | None = None, qp: str = QP_SOLVER, curvature_correction: bool = False,
-                 tail_correction: bool = True) -> None:
+                 tail_correction: bool = True, second_order_correction: bool = True) -> None:
         if hessian not in ("gn", "pose"):
             raise ValueError(f"hessian must be 'gn' or 'pose', not {hessian!r}")
         if qp != "daqp":
@@ -518,6 +532,7 @@ class StageProblem:
         self.qp_solver = qp
         self.curvature_correction = curvature_correction
         self.tail_correction = tail_correction
+        self.second_order_correction = second_order_correction
         self.key = key
         self.hessian = hessian
         self.functions: StageFunctions = stage_functions(key, kernel, kernel_cache)
@@ -746,12 +761,11 @@ class StageProblem:
                             (trial.merit(nu) < phi0 and alpha < 1.0):
                         accepted = trial
                         break
-                    if alpha == 1.0 and level == 2 and trial.viol > pt.viol:
-                        # the full step broke the J1 row (16) the QP had linearised (the Maratos
-                        # effect: level 2 slides along J1 = bound): the same QP with the rows shifted
-                        # by their second-order error at the trial point, one more QP solve.  (At
-                        # level 1, with the lateral rows, it also saves iterations, but changes which
-                        # minimum some seeds of the dry stress scenarios reach: not used there.)
+                    if alpha == 1.0 and (level == 2 or self.second_order_correction) and trial.viol > pt.viol:
+                        # the full step broke path rows the QP had linearised (the Maratos effect:
+                        # level 2 slides along the J1 row (16) = bound, level 1 along the lateral
+                        # rows): the same QP with the rows shifted by their second-order error at the
+                        # trial point, one more QP solve
                         soc = ws.qp.corrected(trial, d, bound, mu, dscale, lam_u, lam_rows)
                         if soc is not None:
                             t2 = self._point(ws, data, inputs, np.clip(pt.U + soc.reshape(n, NU), data.u_lower,
@@ -773,7 +787,7 @@ class StageProblem:
                 ratio = ared / pred if pred > 0 else 0.0
                 if alpha == 1.0 and ratio > 0.5:
                     mu = max(mu / 4.0, MU_MIN)
-                elif alpha < 0.5 or ratio < 0.1:
+                elif alpha < 0.5 or ratio < RATIO_LOW:
                     mu = min(mu * 4.0, MU_MAX)
                 if level == 1 and (correct or (self.tail_correction and alpha == 1.0 and ratio > 1.0
                                                and ws.qp.daqp_iterations <= TAIL_QP_ITERATIONS)):

@@ -323,6 +323,23 @@ def test_the_tail_correction_cuts_the_crawl_of_cold_solves_to_the_same_minimum(n
     assert tail_its < 0.6 * plain_its
 
 
+def test_level1_corrects_full_steps_that_break_the_lateral_rows_instead_of_crawling_at_half_steps() -> None:
+    """Dry stress scenarios (lateral limit 8 m/s^2): without the second-order correction the full
+    steps keep leaving the lateral rows' linearisation and the solves crawl at half steps."""
+    c = case("stress/crossing_groups.json")
+    plain_prob = StageProblem(c.tr.key, second_order_correction=False)
+    plain_its = its = 0
+    for seed in ("straight", "swerve_right_1.75m", "pass_tree_left", "brake"):
+        plain = plain_prob.level1(c.data, c.seeds[seed], max_iter=100, deadline=None)
+        sol = c.prob.level1(c.data, c.seeds[seed], max_iter=100, deadline=None)
+        assert plain.status == sol.status == "optimal", seed
+        assert c.prob.evaluate(c.data, sol.controls).lateral_excess <= 1e-6
+        assert sol.J1 == pytest.approx(plain.J1, abs=1e-3), seed  # (J1 about 0.007: both avoid contact)
+        plain_its += plain.iterations
+        its += sol.iterations
+    assert its < 0.75 * plain_its
+
+
 def test_level2_corrects_a_full_step_that_breaks_the_j1_row_to_second_order() -> None:
     c = case("stress/gap_chicane.json")
     sol1 = c.prob.level1(c.data, c.seeds[SEED], max_iter=100, deadline=None)
