@@ -866,6 +866,12 @@ class _CondensedQP:
         self._gz = np.zeros((n, NZ, self.n_u))
         self._gz[np.arange(n), NX, NU * np.arange(n)] = 1.0
         self._gz[np.arange(n), NX + 1, NU * np.arange(n) + 1] = 1.0
+        # views of the recursion G_{k+1} = A^x_k G_k + A^u_k E_k: the columns of u_0..u_{k-1} at k and
+        # k + 1, and G_{1..n} by stage and control block (its [k, :, k] are the blocks dx_{k+1}/du_k)
+        self._gx_src = [self._gx[k, :, :NU * k] for k in range(n)]
+        self._gx_dst = [self._gx[k + 1, :, :NU * k] for k in range(n)]
+        self._gx_blocks = self._gx[1:].reshape(n, NX, n, NU)
+        self._ar = np.arange(n)
         self.cold_solves = 0  # warm starts DAQP rejected (then solved cold); for tests and profiling
         self.daqp_iterations = 0  # DAQP iterations of the last solve
 
@@ -876,11 +882,11 @@ class _CondensedQP:
         ``lbx <= d <= ubx`` (the control bounds (13) shifted by the iterate)."""
         n, m, nu_ = self.n, self.m, self.n_u
         Gx, Gz = self._gx, self._gz
-        ax, au = lin.A[:, :, :NX], lin.A[:, :, NX:]
-        for k in range(n):  # causal: x_{k+1} depends on u_0..u_k only, the other columns stay 0
-            c = NU * k
-            np.matmul(ax[k], Gx[k, :, :c], out=Gx[k + 1, :, :c])
-            Gx[k + 1, :, c: c + NU] = au[k]
+        ax = lin.A[:, :, :NX]
+        self._gx_blocks[self._ar, :, self._ar, :] = lin.A[:, :, NX:]  # dx_{k+1}/du_k, all k at once
+        for a, src, dst in zip(ax, self._gx_src, self._gx_dst, strict=True):
+            # causal: x_{k+1} depends on u_0..u_k only, the other columns stay 0
+            np.matmul(a, src, out=dst)
         Gz[:, :NX] = Gx[:n]
         g1 = np.einsum("kin,ki->n", Gz, lin.g1) + Gx[n, :NPOSE].T @ lin.gN
         W = np.matmul(lin.H1, Gz)
@@ -889,7 +895,8 @@ class _CondensedQP:
         wdiag = np.tile(wu, n)
         if level == 1:
             g = data.j1_scale * g1 + 2.0 * wdiag * ucol
-            H = data.j1_scale * H1 + np.diag(2.0 * wdiag)
+            H = data.j1_scale * H1
+            H.flat[:: nu_ + 1] += 2.0 * wdiag
         else:
             g = 2.0 * wdiag * ucol
             cj = g1 / bound
@@ -926,9 +933,9 @@ class _CondensedQP:
             lo, hi, rows = np.concatenate(los), np.concatenate(his), np.concatenate(idx)
         else:
             C, lo, hi, rows = np.zeros((0, nu_)), np.zeros(0), np.zeros(0), np.zeros(0, dtype=int)
-        rn = np.linalg.norm(C, axis=1)
+        rn = np.sqrt(np.einsum("ij,ij->i", C, C))
         self.rn = np.where(rn > 1e-12, rn, 1.0)  # rows normalised: the QP's tolerances act on distances
-        self.Cn = np.ascontiguousarray(C / self.rn[:, None])
+        self.Cn = C / self.rn[:, None]
         self.Hm, self.gv, self.C, self.lo, self.hi, self.rows = H, g, C, lo, hi, rows
         self.r0 = self._row_values(pt, bound)
         self.lbx = np.tile(data.u_lower, n) - ucol
@@ -982,7 +989,8 @@ class _CondensedQP:
         """The step with the LM term ``mu diag(dscale)``; ``relax`` asks only half of each violated
         row's violation to go; ``lam_u``/``lam_rows`` (full layouts) warm-start the working set."""
         lo, hi = (self.lo, self.hi) if not relax else _relaxed(self.lo, self.hi)
-        H = self.Hm + np.diag(mu * np.tile(dscale, self.n))
+        H = self.Hm.copy()
+        H.flat[:: self.n_u + 1] += mu * np.tile(dscale, self.n)
         rn = self.rn
         bu = np.concatenate([self.ubx, np.clip(hi / rn, -_BIG, _BIG)])
         bl = np.concatenate([self.lbx, np.clip(lo / rn, -_BIG, _BIG)])
@@ -993,9 +1001,9 @@ class _CondensedQP:
             d, flag, lam = self._daqp(H, bu, bl, None)
         r = self.C @ d
         tol = 1e-6
-        ok = flag >= 1 and bool(np.all(np.isfinite(d))) and bool(np.all(r >= lo - tol * rn)) and \
-            bool(np.all(r <= hi + tol * rn)) and bool(np.all(d >= self.lbx - tol)) and \
-            bool(np.all(d <= self.ubx + tol))
+        ok = flag >= 1 and bool(np.isfinite(d).all()) and bool((r >= lo - tol * rn).all()) and \
+            bool((r <= hi + tol * rn).all()) and bool((d >= self.lbx - tol).all()) and \
+            bool((d <= self.ubx + tol).all())
         quad = float(self.gv @ d + 0.5 * d @ (self.Hm @ d))
         lam_full = np.zeros(self.n_rows)
         lam_full[self.rows] = lam[self.n_u:] / rn
