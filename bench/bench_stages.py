@@ -17,6 +17,13 @@ J1 of a level-1 solve from every seed of every paper and stress scenario, the wa
 1 m move and a level-2 solve from the best seed (iterations are deterministic: one solve each).
 With ``--before``, key ``evaluation``: the value and derivatives of one iteration on every paper and
 stress scenario, both trees (``bench/stage_evaluation.py``).
+
+``--paired TREE`` (key ``paired``) measures only what ``bench/bench_planner.py`` calls
+``stage_level1_solve`` (a cold level-1 solve from the first seed, through ``StageSolver``) and the
+parts of one iteration, for this tree and TREE, pair by pair: one long-lived worker process per tree,
+the two asked in turn (order alternating) for one solve at a time, process CPU time; the ratio is the
+median of the per-pair ratios.  The parts of one iteration (:func:`iteration_parts_cpu`) are taken
+by both at the same point: TREE's solution from that seed.  On every paper and stress scenario.
 """
 
 from __future__ import annotations
@@ -195,6 +202,97 @@ def bench_scenario(name: str, runs: int, references: bool) -> dict[str, Any]:
     return row
 
 
+class _Server:
+    """A worker process with the planner of ``tree`` that answers :func:`_serve` requests."""
+
+    def __init__(self, tree: Path) -> None:
+        env = {**os.environ, "PYTHONPATH": str(tree)}
+        self.proc = subprocess.Popen([sys.executable, __file__, "--serve"], env=env, stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, text=True)
+
+    def ask(self, **request: Any) -> Any:
+        assert self.proc.stdin is not None and self.proc.stdout is not None
+        self.proc.stdin.write(json.dumps(request) + "\n")
+        self.proc.stdin.flush()
+        return json.loads(self.proc.stdout.readline())
+
+    def close(self) -> None:
+        assert self.proc.stdin is not None
+        self.proc.stdin.close()
+        self.proc.wait()
+
+
+def _serve() -> None:
+    """``--serve``: answer JSON requests, one per line on stdin: ``solve`` (one cold first-seed
+    level-1 solve of scenario ``name`` through StageSolver: CPU ms, iterations, J1, controls) and
+    ``parts`` (:func:`iteration_parts_cpu` at ``controls``)."""
+    from planner import load_scenario
+    from planner.options import PlannerOptions
+    from planner.seeds import make_seeds
+    from planner.solve import DEFAULT_CACHE, transcribe
+    from planner.stage_solver import StageSolver
+
+    solvers: dict[str, tuple[Any, Any]] = {}
+    for line in sys.stdin:
+        req = json.loads(line)
+        name = req["name"]
+        if name not in solvers:
+            sc = load_scenario(ROOT / "scenarios" / name)
+            opts = PlannerOptions()
+            tr = transcribe(sc, opts)
+            solvers[name] = (StageSolver(DEFAULT_CACHE.stage(tr.key, opts), tr, opts),
+                             make_seeds(sc, tr.obstacles)[0].controls)
+        solver, seed = solvers[name]
+        if req["cmd"] == "solve":
+            c0 = time.process_time()
+            sol = solver.solve(1, seed, None, time.perf_counter() + 60.0)
+            ans: Any = {"cpu_ms": 1e3 * (time.process_time() - c0), "iterations": sol.iterations, "J1": sol.J1,
+                        "status": sol.status, "controls": np.asarray(sol.controls).tolist()}
+        else:
+            ans = iteration_parts_cpu(solver.prob, solver.data, np.asarray(req["controls"]), req["runs"])
+        print(json.dumps(ans), flush=True)
+
+
+def paired(before: Path, names: list[str], runs: int) -> dict[str, Any]:
+    """This tree against ``before``: the first-seed cold level-1 solve pair by pair, and the parts of
+    one iteration at the same point (see the module docstring)."""
+    servers = {"before": _Server(before), "after": _Server(ROOT)}
+    out: dict[str, Any] = {}
+    try:
+        for name in names:
+            for s in servers.values():  # builds, caches, warms
+                s.ask(cmd="solve", name=name)
+            rows: dict[str, list[Any]] = {"before": [], "after": []}
+            for r in range(runs):
+                for label in (("before", "after") if r % 2 else ("after", "before")):
+                    rows[label].append(servers[label].ask(cmd="solve", name=name))
+            ratios = [a["cpu_ms"] / b["cpu_ms"] for a, b in zip(rows["after"], rows["before"], strict=True)]
+            point = rows["before"][-1]["controls"]
+            parts: dict[str, list[dict[str, float]]] = {"before": [], "after": []}
+            for r in range(3):
+                for label in (("before", "after") if r % 2 else ("after", "before")):
+                    parts[label].append(servers[label].ask(cmd="parts", name=name, controls=point, runs=9))
+            entry: dict[str, Any] = {"ratio_cpu": statistics.median(ratios)}
+            for label in ("before", "after"):
+                last = rows[label][-1]
+                entry[label] = {"cpu_ms": statistics.median(x["cpu_ms"] for x in rows[label]),
+                                "iterations": last["iterations"], "J1": last["J1"], "status": last["status"],
+                                "parts_cpu_ms": {k: statistics.median(p[k] for p in parts[label])
+                                                 for k in parts[label][0]}}
+            pb, pa = entry["before"]["parts_cpu_ms"], entry["after"]["parts_cpu_ms"]
+            entry["parts_ratio"] = {k: pa[k] / pb[k] for k in pa if k in pb and pb[k] > 0}
+            out[name] = entry
+            b, a = entry["before"], entry["after"]
+            print(f"{name:34} before {b['cpu_ms']:6.1f} ms ({b['iterations']:3d} it)  after {a['cpu_ms']:6.1f} ms "
+                  f"({a['iterations']:3d} it)  ratio {entry['ratio_cpu']:.2f}  J1 {b['J1']:.6g} -> {a['J1']:.6g}  "
+                  "parts before/after " + " ".join(f"{k} {pb[k]:.2f}/{pa[k]:.2f}" for k in pa if k in pb),
+                  flush=True)
+    finally:
+        for s in servers.values():
+            s.close()
+    return out
+
+
 def sweep() -> dict[str, Any]:
     """Iterations, status and J1 from every seed of every paper and stress scenario (one solve each),
     the warm re-solve after the 1 m move, and level 2 (bound J1* (1 + 1e-3)) from the best seed."""
@@ -303,9 +401,23 @@ def main() -> None:
     ap.add_argument("--out", default=str(ROOT / "bench" / "stages_results.json"))
     ap.add_argument("--before", default=None, help="source tree of the planner to compare with (e.g. main)")
     ap.add_argument("--sweep", action="store_true", help="also every seed of every paper and stress scenario")
+    ap.add_argument("--paired", default=None, help="source tree to compare the first-seed solve with, pair by pair")
     ap.add_argument("--worker", nargs="?", const="", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--serve", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--no-references", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.serve:
+        _serve()
+        return
+    if args.paired:
+        names = ["scenario1.json", "scenario2.json", "scenario2_child.json"] + sorted(
+            "stress/" + p.name for p in (ROOT / "scenarios" / "stress").glob("*.json") if p.name != "reference.json")
+        res = {"paired_with": args.paired, "runs": args.runs, "scenarios": paired(Path(args.paired), names, args.runs)}
+        path = Path(args.out)
+        stored = json.loads(path.read_text()) if path.exists() else {}
+        stored["paired"] = res
+        path.write_text(json.dumps(stored, indent=1, default=float))
+        return
     if args.worker is not None:  # one measurement in this process's planner (PYTHONPATH)
         res = sweep() if args.worker == "sweep" else bench_scenario(args.worker, args.runs, not args.no_references)
         Path(args.out).write_text(json.dumps(res, indent=1, default=float))

@@ -713,6 +713,7 @@ class StageProblem:
         kkt = math.inf
         last: tuple[np.ndarray, np.ndarray] | None = None  # the last step and the gradient before it
         with self._checkout() as ws, _single_threaded_blas():
+            ws.qp.settled = False  # (no row screening before this solve's QPs have settled)
             pt = self._point(ws, data, inputs, U0, level, bound)
             history.append(pt.merit(nu))
             while True:
@@ -822,6 +823,9 @@ class StageProblem:
 
 _BIG = 1e30  # DAQP's infinity
 _DAQP_ACTIVE, _DAQP_LOWER = 1, 2  # DAQP's working-set flags (its "sense" bits)
+DAQP_PRIMAL_TOL = 1e-9  # DAQP's primal tolerance on the normalised rows (an omitted row violated by more is added)
+SCREEN_SETTLED = 3  # row screening after a QP solve of at most this many DAQP iterations (the active set settled)
+SCREEN_SLACK = 0.05  # rows this close to a bound at d = 0 (normalised units) are passed from the start
 
 
 def _relaxed(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -873,6 +877,10 @@ class _CondensedQP:
         self._gx_blocks = self._gx[1:].reshape(n, NX, n, NU)
         self._ar = np.arange(n)
         self.cold_solves = 0  # warm starts DAQP rejected (then solved cold); for tests and profiling
+        self.screen = True  # row screening in the tail (:meth:`solve`); off: DAQP gets every row
+        self.screen_rounds = 0  # re-solves with rows the screen had left out; for tests and profiling
+        self.rows_passed = 0  # rows DAQP got in the last solve
+        self.settled = False  # the last solve took at most SCREEN_SETTLED DAQP iterations (reset a solve)
         self.daqp_iterations = 0  # DAQP iterations of the last solve
 
     def setup(self, lin: _Lin, pt: _Point, data: StageData, level: int, bound: float, wu: np.ndarray,
@@ -975,30 +983,57 @@ class _CondensedQP:
         if theta < 1.0:
             self.Hm = self.Hm - ((1.0 - theta) / sbs) * np.outer(Bs, Bs)
 
-    def _sense(self, lam_u: np.ndarray | None, lam_rows: np.ndarray | None) -> np.ndarray | None:
-        """DAQP's working-set flags from multipliers (> 0 upper bound active, < 0 lower bound)."""
-        if lam_u is None or lam_rows is None:
-            return None
-        lam = np.concatenate([lam_u, lam_rows[self.rows]])
-        if not np.any(lam):
-            return None
-        return np.asarray((lam != 0.0) * _DAQP_ACTIVE + (lam < 0.0) * _DAQP_LOWER, dtype=np.int32)
-
     def solve(self, mu: float, dscale: np.ndarray, relax: bool, lam_u: np.ndarray | None = None,
               lam_rows: np.ndarray | None = None) -> _Step:
         """The step with the LM term ``mu diag(dscale)``; ``relax`` asks only half of each violated
-        row's violation to go; ``lam_u``/``lam_rows`` (full layouts) warm-start the working set."""
+        row's violation to go; ``lam_u``/``lam_rows`` (full layouts) warm-start the working set.
+
+        Row screening (once the active set has settled: the previous solve took at most
+        :data:`SCREEN_SETTLED` DAQP iterations, and with a warm start): DAQP's set-up costs a
+        triangular solve per row and its iterations a product per row, and in the tail of a solve
+        few rows bind.  DAQP then gets only the rows active in the warm start and those within
+        :data:`SCREEN_SLACK` (in the rows' normalised units) of a bound; the omitted rows are checked
+        at DAQP's step, and those it violates by more than DAQP's own tolerance are added for
+        another, warm-started, solve, until none is.  The answer is the solution of the full QP: the
+        last reduced QP is a relaxation of it whose minimiser meets every row of it, so it is
+        feasible, hence optimal, for the full QP (unique: ``H`` is positive definite with mu > 0)."""
         lo, hi = (self.lo, self.hi) if not relax else _relaxed(self.lo, self.hi)
         H = self.Hm.copy()
         H.flat[:: self.n_u + 1] += mu * np.tile(dscale, self.n)
         rn = self.rn
-        bu = np.concatenate([self.ubx, np.clip(hi / rn, -_BIG, _BIG)])
-        bl = np.concatenate([self.lbx, np.clip(lo / rn, -_BIG, _BIG)])
-        sense = self._sense(lam_u, lam_rows)
-        d, flag, lam = self._daqp(H, bu, bl, sense)
-        if flag < 1 and sense is not None:
-            self.cold_solves += 1
-            d, flag, lam = self._daqp(H, bu, bl, None)
+        ru = np.clip(hi / rn, -_BIG, _BIG)
+        rl = np.clip(lo / rn, -_BIG, _BIG)
+        warm = lam_u is not None and lam_rows is not None
+        lam_b = np.asarray(lam_u, dtype=float) if warm else np.zeros(self.n_u)
+        lam_r = np.asarray(lam_rows, dtype=float)[self.rows] if warm else np.zeros(self.rows.size)
+        sel = None
+        if self.screen and self.settled and self.rows.size and (lam_r.any() or lam_b.any()):
+            sel = (lam_r != 0.0) | (np.minimum(ru, -rl) < SCREEN_SLACK)
+        iterations = 0
+        cold = not warm
+        while True:
+            idx = slice(None) if sel is None else np.flatnonzero(sel)
+            d, flag, lam = self._daqp(H, ru[idx], rl[idx], idx, _sense(lam_b, lam_r[idx]))
+            iterations += self.daqp_iterations
+            if flag < 1 and not cold:
+                self.cold_solves += 1
+                cold = True
+                d, flag, lam = self._daqp(H, ru[idx], rl[idx], idx, None)
+                iterations += self.daqp_iterations
+            lam_b = lam[:self.n_u]
+            lam_r = np.zeros(self.rows.size)
+            lam_r[idx] = lam[self.n_u:]
+            if flag < 1 or sel is None:
+                break
+            rv = self.Cn @ d
+            miss = ~sel & ((rv > ru + DAQP_PRIMAL_TOL) | (rv < rl - DAQP_PRIMAL_TOL))
+            if not miss.any():
+                break
+            self.screen_rounds += 1
+            sel |= miss
+        self.daqp_iterations = iterations
+        self.rows_passed = self.rows.size if sel is None else int(sel.sum())
+        self.settled = iterations <= SCREEN_SETTLED
         r = self.C @ d
         tol = 1e-6
         ok = flag >= 1 and bool(np.isfinite(d).all()) and bool((r >= lo - tol * rn).all()) and \
@@ -1006,16 +1041,29 @@ class _CondensedQP:
             bool((d <= self.ubx + tol).all())
         quad = float(self.gv @ d + 0.5 * d @ (self.Hm @ d))
         lam_full = np.zeros(self.n_rows)
-        lam_full[self.rows] = lam[self.n_u:] / rn
-        return _Step(d, lam_full, lam[:self.n_u].copy(), ok, quad)
+        lam_full[self.rows] = lam_r / rn
+        return _Step(d, lam_full, lam_b.copy(), ok, quad)
 
-    def _daqp(self, H: np.ndarray, bu: np.ndarray, bl: np.ndarray,
+    def _daqp(self, H: np.ndarray, ru: np.ndarray, rl: np.ndarray, idx: slice | np.ndarray,
               sense: np.ndarray | None) -> tuple[np.ndarray, int, np.ndarray]:
+        """DAQP on the control bounds and the rows ``idx`` of :attr:`Cn` (normalised bounds)."""
+        bu = np.concatenate([self.ubx, ru])
+        bl = np.concatenate([self.lbx, rl])
         if sense is None:
             sense = np.zeros(bu.size, dtype=np.int32)
-        x, _fval, flag, info = daqp.solve(H, self.gv, self.Cn, bu, bl, sense, primal_tol=1e-9)
+        A = self.Cn if isinstance(idx, slice) else self.Cn[idx]
+        x, _fval, flag, info = daqp.solve(H, self.gv, A, bu, bl, sense, primal_tol=DAQP_PRIMAL_TOL)
         self.daqp_iterations = int(info["iterations"])
         return np.asarray(x, dtype=float), int(flag), np.asarray(info["lam"], dtype=float)
+
+
+def _sense(lam_b: np.ndarray, lam_r: np.ndarray) -> np.ndarray | None:
+    """DAQP's working-set flags from the multipliers (> 0 upper bound active, < 0 lower bound) of the
+    control bounds and the rows passed; ``None`` when none is active (a cold start)."""
+    lam = np.concatenate([lam_b, lam_r])
+    if not lam.any():
+        return None
+    return np.asarray((lam != 0.0) * _DAQP_ACTIVE + (lam < 0.0) * _DAQP_LOWER, dtype=np.int32)
 
 
 # --------------------------------------------------------------------------- IPOPT on the same NLP

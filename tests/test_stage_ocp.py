@@ -248,6 +248,41 @@ def test_the_qp_with_only_the_rows_that_can_bind_gives_the_step_of_the_full_qp(n
     assert model(step.du) <= model(full) + 1e-8 * abs(model(full))
 
 
+@pytest.mark.parametrize("name", ["scenario1.json", "stress/child_between_cars.json"])
+def test_the_screened_qp_gives_the_full_qps_step_on_random_points(name: str) -> None:
+    """Row screening (the settled tail of a solve) passes DAQP only some rows and adds the omitted
+    ones its step violates: the answer is the step and multipliers of the QP with every row, also
+    when the working set it starts from is another point's (so that rows must be added)."""
+    c = case(name)
+    rng = np.random.default_rng(7)
+    lo, hi = c.data.u_lower, c.data.u_upper
+    start = c.seeds[SEED] if SEED in c.seeds else next(iter(c.seeds.values()))
+    dscale = 1.0 / (0.5 * (hi - lo)) ** 2
+    passed, added = [], 0
+    previous = None
+    for _ in range(6):
+        u = np.clip(start + rng.normal(scale=0.1, size=start.shape) * (hi - lo), lo, hi)
+        qp, _ = _qp_at(c, u)
+        qp.screen = False  # type: ignore[attr-defined]
+        full = qp.solve(1e-4, dscale, False)  # type: ignore[attr-defined]
+        for warm in ((full.lam_u, full.lam_rows), previous):
+            if warm is None:
+                continue
+            qp.screen, qp.settled = True, True  # type: ignore[attr-defined]
+            rounds = qp.screen_rounds  # type: ignore[attr-defined]
+            step = qp.solve(1e-4, dscale, False, *warm)  # type: ignore[attr-defined]
+            added += qp.screen_rounds - rounds  # type: ignore[attr-defined]
+            passed.append(qp.rows_passed / qp.rows.size)  # type: ignore[attr-defined]
+            assert step.ok and full.ok
+            assert float(np.max(np.abs(step.du - full.du))) < 1e-7
+            scale = 1.0 + float(np.max(np.abs(full.lam_rows)))
+            assert float(np.max(np.abs(step.lam_rows - full.lam_rows))) < 1e-6 * scale
+        previous = (full.lam_u, full.lam_rows)
+    assert min(passed) < 1.0  # rows were left out
+    if math.isinf(c.data.lateral_limit) or c.data.lateral_limit > 5.0:
+        assert added > 0  # (dry: few rows near their bounds) and some had to be added back
+
+
 def test_a_warm_started_qp_gives_the_cold_step_in_fewer_active_set_iterations() -> None:
     c = case("scenario1.json")
     sol = c.prob.level1(c.data, c.seeds[SEED], max_iter=4, deadline=None)
