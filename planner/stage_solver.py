@@ -47,7 +47,8 @@ class StageSolver:
             # a restart from a converged neighbour (a re-plan, a drag, a sweep cell) corrects the
             # model's curvature along its steps: the minimum moved, and the convexified model
             # crawls after it (scenario 1, the collision partner dragged 1 m: 54 -> 10 iterations).
-            # Cold starts keep the plain model, with which fewer seeds end in worse minima.
+            # Cold starts keep the plain model for their large steps, with which fewer seeds end in
+            # worse minima (both get the correction in the tail: StageProblem's tail_correction).
             sol = self.prob.level1(self.data, controls, max_iter=cap, deadline=deadline, warm=start,
                                    curvature_correction=start is not None)
         else:
