@@ -248,6 +248,41 @@ def test_the_qp_with_only_the_rows_that_can_bind_gives_the_step_of_the_full_qp(n
     assert model(step.du) <= model(full) + 1e-8 * abs(model(full))
 
 
+@pytest.mark.parametrize("name", ["scenario1.json", "stress/child_between_cars.json"])
+def test_the_screened_qp_gives_the_full_qps_step_on_random_points(name: str) -> None:
+    """Row screening (the settled tail of a solve) passes DAQP only some rows and adds the omitted
+    ones its step violates: the answer is the step and multipliers of the QP with every row, also
+    when the working set it starts from is another point's (so that rows must be added)."""
+    c = case(name)
+    rng = np.random.default_rng(7)
+    lo, hi = c.data.u_lower, c.data.u_upper
+    start = c.seeds[SEED] if SEED in c.seeds else next(iter(c.seeds.values()))
+    dscale = 1.0 / (0.5 * (hi - lo)) ** 2
+    passed, added = [], 0
+    previous = None
+    for _ in range(6):
+        u = np.clip(start + rng.normal(scale=0.1, size=start.shape) * (hi - lo), lo, hi)
+        qp, _ = _qp_at(c, u)
+        qp.screen = False  # type: ignore[attr-defined]
+        full = qp.solve(1e-4, dscale, False)  # type: ignore[attr-defined]
+        for warm in ((full.lam_u, full.lam_rows), previous):
+            if warm is None:
+                continue
+            qp.screen, qp.settled = True, True  # type: ignore[attr-defined]
+            rounds = qp.screen_rounds  # type: ignore[attr-defined]
+            step = qp.solve(1e-4, dscale, False, *warm)  # type: ignore[attr-defined]
+            added += qp.screen_rounds - rounds  # type: ignore[attr-defined]
+            passed.append(qp.rows_passed / qp.rows.size)  # type: ignore[attr-defined]
+            assert step.ok and full.ok
+            assert float(np.max(np.abs(step.du - full.du))) < 1e-7
+            scale = 1.0 + float(np.max(np.abs(full.lam_rows)))
+            assert float(np.max(np.abs(step.lam_rows - full.lam_rows))) < 1e-6 * scale
+        previous = (full.lam_u, full.lam_rows)
+    assert min(passed) < 1.0  # rows were left out
+    if math.isinf(c.data.lateral_limit) or c.data.lateral_limit > 5.0:
+        assert added > 0  # (dry: few rows near their bounds) and some had to be added back
+
+
 def test_a_warm_started_qp_gives_the_cold_step_in_fewer_active_set_iterations() -> None:
     c = case("scenario1.json")
     sol = c.prob.level1(c.data, c.seeds[SEED], max_iter=4, deadline=None)
@@ -292,11 +327,52 @@ def test_the_curvature_correction_cuts_the_crawl_of_a_warm_re_solve_to_the_same_
              else o for o in c.scenario.obstacles]
     tr2 = transcribe(c.scenario.model_copy(update={"obstacles": moved}), PlannerOptions())
     data2 = StageData.from_transcription(tr2)
-    plain = c.prob.level1(data2, sol.controls, max_iter=100, deadline=None, warm=sol.warm)
+    uncorrected = StageProblem(c.tr.key, tail_correction=False)
+    plain = uncorrected.level1(data2, sol.controls, max_iter=100, deadline=None, warm=sol.warm)
     fast = corrected.level1(data2, sol.controls, max_iter=100, deadline=None, warm=sol.warm)
-    assert plain.status == fast.status == "optimal"
+    tail = c.prob.level1(data2, sol.controls, max_iter=100, deadline=None, warm=sol.warm)  # the default
+    assert plain.status == fast.status == tail.status == "optimal"
     assert fast.J1 == pytest.approx(plain.J1, rel=1e-4)
+    assert tail.J1 == pytest.approx(plain.J1, rel=1e-4)
     assert fast.iterations < plain.iterations / 2
+    assert tail.iterations < plain.iterations / 2
+
+
+@pytest.mark.parametrize("name, seeds", [
+    ("stress/slalom.json", ["swerve_right_1.75m", "swerve_left_3.5m", "swerve_right_3.5m", "swerve_left_5m"]),
+    ("stress/gap_parked_row.json", ["straight", "pass_parked_0_left", "pass_building_right_a_right"]),
+])
+def test_the_tail_correction_cuts_the_crawl_of_cold_solves_to_the_same_minimum(name: str, seeds: list[str]) -> None:
+    """Cold solves whose plain model crawls to the minimum (full steps that do better than predicted,
+    the active set settled) reach the same minimum in far fewer iterations with the tail correction."""
+    c = case(name)
+    plain_prob = StageProblem(c.tr.key, tail_correction=False)
+    plain_its = tail_its = 0
+    for seed in seeds:
+        plain = plain_prob.level1(c.data, c.seeds[seed], max_iter=100, deadline=None)
+        tail = c.prob.level1(c.data, c.seeds[seed], max_iter=100, deadline=None)
+        assert plain.status == tail.status == "optimal", seed
+        assert tail.J1 == pytest.approx(plain.J1, rel=1e-3, abs=1e-5), seed
+        plain_its += plain.iterations
+        tail_its += tail.iterations
+    assert tail_its < 0.6 * plain_its
+
+
+def test_level1_corrects_full_steps_that_break_the_lateral_rows_instead_of_crawling_at_half_steps() -> None:
+    """Dry stress scenarios (lateral limit 8 m/s^2): without the second-order correction the full
+    steps keep leaving the lateral rows' linearisation and the solves crawl at half steps."""
+    c = case("stress/crossing_groups.json")
+    plain_prob = StageProblem(c.tr.key, second_order_correction=False)
+    plain_its = its = 0
+    for seed in ("straight", "swerve_right_1.75m", "pass_tree_left", "brake"):
+        plain = plain_prob.level1(c.data, c.seeds[seed], max_iter=100, deadline=None)
+        sol = c.prob.level1(c.data, c.seeds[seed], max_iter=100, deadline=None)
+        assert plain.status == sol.status == "optimal", seed
+        assert c.prob.evaluate(c.data, sol.controls).lateral_excess <= 1e-6
+        assert sol.J1 == pytest.approx(plain.J1, abs=1e-3), seed  # (J1 about 0.007: both avoid contact)
+        plain_its += plain.iterations
+        its += sol.iterations
+    assert its < 0.75 * plain_its
 
 
 def test_level2_corrects_a_full_step_that_breaks_the_j1_row_to_second_order() -> None:
