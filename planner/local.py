@@ -90,8 +90,8 @@ class NodePoint:
 class NodeSolver:
     """IPOPT on the node-grid transcription of :mod:`planner.ocp` (the first planner's local solver).
 
-    The only one that takes the drivable area (``tr.drivable``) as a path constraint: a solution is
-    feasible when it also keeps that (exact check, :data:`planner.solve.DRIVABLE_TOL`)."""
+    It takes the drivable area (``tr.drivable``) as a path constraint (so does the stage solver): a
+    solution is feasible when it also keeps that (exact check, :data:`planner.solve.DRIVABLE_TOL`)."""
 
     def __init__(self, prob: CompiledProblem, tr: Transcription, options: PlannerOptions) -> None:
         self.prob, self.tr, self.options = prob, tr, options

@@ -46,7 +46,7 @@ SEGMENT_BUCKETS = (0, 8, 16, 32, 64, 128, 256)
 """Boundary-segment slots of the drivable area a compiled problem offers (padding slots never bind)."""
 SUPPORTS_DRIVABLE_AREA = True
 """The node-grid OCP takes ``Scenario.drivable_area`` as a path constraint (:mod:`planner.drivable`);
-the pipeline then uses :class:`planner.local.NodeSolver` (the stage solver does not take it yet)."""
+so does the stage OCP (:data:`planner.stage_solver.TAKES_DRIVABLE_AREA`)."""
 DRIVABLE_TOL = 0.01
 """A path keeps the drivable area when no body disc leaves it by more than this [m] (exact check)."""
 START_TOL = 1e-6
