@@ -51,6 +51,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from planner import global_kernel as _gk
 from planner.evaluate import (
     footprint_of,
     obstacle_geometry,
@@ -113,6 +114,11 @@ class GlobalStageOptions:
     samples_per_feature: float = 8.0
     """At least this many samples across the narrowest obstacle."""
     max_substeps: int = 12
+    kernel: str = "auto"
+    """Roll-outs and severity as compiled C (:mod:`planner.global_kernel`, "auto": when a C compiler
+    works) or in numpy ("numpy"); the same numbers up to rounding."""
+    kernel_cache: str | None = None
+    """Cache root of the compiled kernels (:func:`planner.kernel.cache_dir`; None: ``~/.cache/csplan``)."""
     extra_profiles: np.ndarray | None = field(default=None, compare=False)
     """Optional (P, N, 2) controls evaluated as well (e.g. the previous plan's)."""
 
@@ -222,6 +228,7 @@ class _ObstacleTable:
         self.b = np.array([it.b for it in items], dtype=f32)
         self.d = np.array([it.d for it in items], dtype=f32)
         self.c = np.array([it.c for it in items], dtype=f32)
+        self.abdc = np.stack([self.a, self.b, self.d, self.c], axis=1) if items else np.zeros((0, 4), dtype=f32)
         self.ra = np.array([it.ra for it in items], dtype=f32) + f32(0.01)  # the 1 cm margin of the fine test
         self.rb = np.array([it.rb for it in items], dtype=f32) + f32(0.01)
         self.s = np.stack([it.s for it in items]) if items else np.zeros((0, n_t, 6), dtype=f32)
@@ -284,6 +291,7 @@ def _runs(op: np.ufunc, a: np.ndarray) -> np.ndarray:
 
 def _severity_sums(
     tab: _ObstacleTable, smp: _Samples, ti: np.ndarray, weights: np.ndarray, chunk: int, offsets: tuple[float, ...],
+    kernels: _gk.GlobalKernels | None = None,
 ) -> np.ndarray:
     """Quadrature sums ``sum_j weights_j cs_i^2(sample j)`` per path and obstacle, shape (P, O).
 
@@ -296,21 +304,23 @@ def _severity_sums(
     in the obstacle's frame.  The tests run in single precision with a 1 cm margin, and so does the
     severity of the pairs that pass (positions within 10 um, relative errors of 1e-6, far below
     the quadrature's); the sums are double.  Each (path, obstacle) sum depends on that path and
-    that obstacle only, never on the rest of the batch.
+    that obstacle only, never on the rest of the batch.  With ``kernels``, the severity of the
+    triples that pass is the compiled :func:`planner.global_kernel.severity_sq` (double precision
+    on the single-precision samples), else numpy.
     """
     n_p, n_o = smp.box.shape[0], tab.n
     groups = tab.by_shape() if n_o and n_p else []
     if len(groups) == 1:
-        return _shape_sums(groups[0][0], tab, smp, ti, weights, chunk, offsets)
+        return _shape_sums(groups[0][0], tab, smp, ti, weights, chunk, offsets, kernels)
     out = np.zeros((n_p, n_o))
     for code, idx, sub in groups:
-        out[:, idx] = _shape_sums(code, sub, smp, ti, weights, chunk, offsets)
+        out[:, idx] = _shape_sums(code, sub, smp, ti, weights, chunk, offsets, kernels)
     return out
 
 
 def _shape_sums(
     code: int, tab: _ObstacleTable, smp: _Samples, ti: np.ndarray, weights: np.ndarray, chunk: int,
-    offsets: tuple[float, ...],
+    offsets: tuple[float, ...], kernels: _gk.GlobalKernels | None = None,
 ) -> np.ndarray:
     """:func:`_severity_sums` for obstacles of one shape ``code``."""
     n_p, n_c = smp.box.shape[0], smp.box.shape[2]
@@ -324,11 +334,41 @@ def _shape_sums(
                                 & (by_lo.min(axis=0) <= oy_hi) & (by_hi.max(axis=0) >= oy_lo))
     if live_o.size == 0:
         return np.zeros((n_p, n_o))
+    if kernels is not None:  # the same triples, in the same order, by one compiled loop
+        n_t = tab.s.shape[1]
+        pi, oi, flat_k, tj = _gk.triples(kernels, (live_o, live_c), smp.box, (ox_lo, ox_hi, oy_lo, oy_hi), chunk, ti,
+                                         smp.rows, smp.x, smp.y, tab.s, tab.ra, tab.rb)
+        if pi.size == 0:
+            return np.zeros((n_p, n_o))
+        val = _gk.severity(kernels, code, flat_k, oi, tj, n_t, smp.p.reshape(-1, 4), tab.s, tab.abdc, offsets)
+        sums = np.bincount(pi * n_o + oi, weights=val * weights[tj], minlength=n_p * n_o)
+        return sums.reshape(n_p, n_o)
+    pi, oi, tj, q, r = _triples_numpy(tab, smp, ti, chunk, (live_o, live_c), (ox_lo, ox_hi, oy_lo, oy_hi))
+    if pi.size == 0:
+        return np.zeros((n_p, n_o))
+    val = obstacle_severity(
+        code, r[:, 0], r[:, 1], r[:, 2], r[:, 3], offsets,
+        q[:, 0], q[:, 1], q[:, 2], q[:, 3], q[:, 4], q[:, 5], tab.a[oi], tab.b[oi], tab.d[oi], tab.c[oi], squared=True,
+    )
+    sums = np.bincount(pi * n_o + oi, weights=val * weights[tj], minlength=n_p * n_o)
+    return sums.reshape(n_p, n_o)
+
+
+def _triples_numpy(
+    tab: _ObstacleTable, smp: _Samples, ti: np.ndarray, chunk: int, live: tuple[np.ndarray, np.ndarray],
+    obox: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The triples of :func:`_shape_sums` in numpy (:func:`planner.global_kernel.triples` compiled):
+    path, obstacle and time index of each, the obstacle's pose (K, 6) and the ego's (K, 4) there."""
+    live_o, live_c = live
+    ox_lo, ox_hi, oy_lo, oy_hi = obox
+    bx_lo, bx_hi, by_lo, by_hi = (smp.box[:, i] for i in range(4))
+    empty = np.empty(0, dtype=np.int64)
     hit = ((bx_lo[:, live_c] <= ox_hi[live_o, live_c]) & (bx_hi[:, live_c] >= ox_lo[live_o, live_c])
            & (by_lo[:, live_c] <= oy_hi[live_o, live_c]) & (by_hi[:, live_c] >= oy_lo[live_o, live_c]))
     pq, pl = np.nonzero(hit)
     if pq.size == 0:
-        return np.zeros((n_p, n_o))
+        return empty, empty, empty, np.empty((0, 6), dtype=np.float32), np.empty((0, 4), dtype=np.float32)
     n_s, n_t = smp.x.shape[1], tab.s.shape[1]
     pi = np.repeat(pq, chunk)
     oi = np.repeat(live_o[pl], chunk)
@@ -341,16 +381,9 @@ def _shape_sums(
     cs, sn = st[:, 2], st[:, 3]
     keep = np.flatnonzero((np.abs(dx * cs + dy * sn) <= tab.ra[oi]) & (np.abs(dy * cs - dx * sn) <= tab.rb[oi]))
     if keep.size == 0:
-        return np.zeros((n_p, n_o))
+        return empty, empty, empty, np.empty((0, 6), dtype=np.float32), np.empty((0, 4), dtype=np.float32)
     pi, oi, tj, st = pi[keep], oi[keep], tj[keep], st.take(keep, axis=0)
-    r = smp.p.reshape(-1, 4).take(flat[keep], axis=0)
-    q = st
-    val = obstacle_severity(
-        code, r[:, 0], r[:, 1], r[:, 2], r[:, 3], offsets,
-        q[:, 0], q[:, 1], q[:, 2], q[:, 3], q[:, 4], q[:, 5], tab.a[oi], tab.b[oi], tab.d[oi], tab.c[oi], squared=True,
-    )
-    sums = np.bincount(pi * n_o + oi, weights=val * weights[tj], minlength=n_p * n_o)
-    return sums.reshape(n_p, n_o)
+    return pi, oi, tj, st, smp.p.reshape(-1, 4).take(flat[keep], axis=0)
 
 
 class _Roller:
@@ -361,8 +394,9 @@ class _Roller:
     """
 
     def __init__(self, scenario: Scenario, obstacles: list[Obstacle], substeps: int,
-                 data: list[_ObstacleData] | None = None) -> None:
+                 data: list[_ObstacleData] | None = None, kernels: _gk.GlobalKernels | None = None) -> None:
         ego, hz = scenario.ego, scenario.horizon
+        self.kernels = kernels
         self.n, self.m, self.dt = hz.steps, substeps, hz.dt
         self.hs = hz.dt / substeps
         fp = footprint_of(ego)
@@ -387,12 +421,26 @@ class _Roller:
 
     def sums(self, smp: _Samples, ti: np.ndarray, chunk: int, table: _ObstacleTable | None = None) -> np.ndarray:
         """(P, O) terms of J1 per path and obstacle of ``table`` (default: all) at samples ``ti``."""
-        return _severity_sums(self.table if table is None else table, smp, ti, self.weights, chunk, self.offsets)
+        return _severity_sums(self.table if table is None else table, smp, ti, self.weights, chunk, self.offsets,
+                              self.kernels)
 
     def rollout(self, start: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Node states (Q, L + 1, 5) from ``start`` (Q, 5) under controls ``u`` (Q, L, 2), and the
         quadrature samples (x, y, heading, speed) inside the L intervals (Q, L M, 4), from cubic Hermite interpolation
-        with the model's derivatives at the nodes under each interval's control."""
+        with the model's derivatives at the nodes under each interval's control.
+
+        Compiled (:func:`planner.global_kernel.roll`) when the roller has kernels, else numpy
+        (:meth:`rollout_numpy`); the two agree to rounding."""
+        if self.kernels is None:
+            return self.rollout_numpy(start, u)
+        q, n_l = u.shape[:2]
+        xs, fa, fb = _gk.roll(self.kernels, start, u, self.par, self.dt)
+        ends = np.stack([xs[:, :-1, :4], fa[..., :4], xs[:, 1:, :4], fb[..., :4]], axis=2)  # (Q, L, 4, 4)
+        samples = np.matmul(self.hermite, ends)  # (Q, L, M, 4)
+        return xs, samples.reshape(q, n_l * self.m, 4)
+
+    def rollout_numpy(self, start: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`rollout` in numpy: each RK4 step vectorised over the profiles."""
         q, n_l = u.shape[:2]
         xs = np.empty((n_l + 1, NX, q))  # step-major while rolling out: each step's states contiguous
         fa = np.empty((n_l, NX, q))
@@ -503,7 +551,7 @@ class _Evaluation:
 
 def evaluate_profiles(
     scenario: Scenario, controls: np.ndarray, substeps: int, obstacles: list[Obstacle], bounds: np.ndarray,
-    roller: _Roller | None = None,
+    roller: _Roller | None = None, kernel: str = "auto",
 ) -> _Evaluation:
     """J1 (eq. 12) of every profile in ``controls`` (P, N, 2), sharing common prefixes.
 
@@ -511,7 +559,8 @@ def evaluate_profiles(
     the rollout and the J1 sum up to there.
     """
     n_p = controls.shape[0]
-    roller = roller or _Roller(scenario, obstacles, substeps)
+    roller = roller or _Roller(scenario, obstacles, substeps,
+                               kernels=_gk.global_kernels(len(footprint_of(scenario.ego).offsets), kernel))
     j1_nodes = np.array([roller.j1_start])
     parent = np.zeros(n_p, dtype=np.int64)
     states_start = roller.x0[None, :]
@@ -1035,7 +1084,8 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
             if got is None:
                 got = cache.obstacles[k] = _obstacle_data(scenario, o, t, reach_fp)
             data.append(got)
-    roller = _Roller(scenario, obstacles, m, data)
+    kernels = _gk.global_kernels(len(fp.offsets), options.kernel, options.kernel_cache)
+    roller = _Roller(scenario, obstacles, m, data, kernels)
     ctx = _Context(roller, keys, cache)
     leaves = beam_search(scenario, roller, options, ctx)
     extra: list[np.ndarray] = []

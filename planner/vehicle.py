@@ -13,7 +13,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from planner._ops import ops_for
+from planner._ops import NUMPY, Ops, ops_for
 
 STATE_NAMES = ("x", "y", "heading", "speed", "steering")
 CONTROL_NAMES = ("accel", "steering_cmd")
@@ -23,15 +23,17 @@ X, Y, HEADING, SPEED, STEERING = range(NX)  # state columns
 ACCEL, STEERING_CMD = range(NU)  # control columns
 
 
-def bicycle_rhs(state: Any, control: Any, wheelbase: Any, steering_lag: Any) -> list[Any]:
+def bicycle_rhs(state: Any, control: Any, wheelbase: Any, steering_lag: Any, ops: Ops | None = None) -> list[Any]:
     """Right-hand side of eqs. (7)–(11) as a list of five expressions.
 
     (7) x' = v cos(phi), (8) y' = v sin(phi), (9) phi' = v tan(delta) / L, (10) v' = a,
-    (11) delta' = (delta_s - delta) / Delta T.
+    (11) delta' = (delta_s - delta) / Delta T.  ``ops``: the backend when the caller knows it
+    (default: :func:`planner._ops.ops_for` of the arguments).
     """
-    _, _, phi, v, delta = (state[i] for i in range(NX))
+    phi, v, delta = state[HEADING], state[SPEED], state[STEERING]
     accel, delta_s = control[0], control[1]
-    ops = ops_for(phi, v, delta, accel, delta_s, wheelbase, steering_lag)
+    if ops is None:
+        ops = ops_for(phi, v, delta, accel, delta_s, wheelbase, steering_lag)
     return [
         v * ops.cos(phi),
         v * ops.sin(phi),
@@ -66,8 +68,17 @@ def dynamics() -> ca.Function:
 
 def stacked_rhs(x: np.ndarray, u: np.ndarray, p: tuple[float, float]) -> np.ndarray:
     """Eqs. (7)–(11) on stacked numpy arrays: ``x`` (5, ...), ``u`` (2, ...), ``p`` = (L, Delta T)
-    -> (5, ...); the ``f`` of :func:`rk4_step` for many roll-outs at once."""
-    return np.stack(bicycle_rhs(x, u, p[0], p[1]))
+    -> (5, ...); the ``f`` of :func:`rk4_step` for many roll-outs at once.
+
+    The rows are written into one array (``np.stack`` costs 10 us a call, as much as the formulas
+    on a few hundred roll-outs)."""
+    rows = bicycle_rhs(x, u, p[0], p[1], NUMPY)
+    shapes = [np.shape(r) for r in rows]
+    shape = shapes[0] if all(sh == shapes[0] for sh in shapes) else np.broadcast_shapes(*shapes)
+    out = np.empty((NX, *shape))
+    for i, r in enumerate(rows):
+        out[i] = r
+    return out
 
 
 def rk4_step(f: Any, x: Any, u: Any, p: Any, h: Any) -> Any:

@@ -1,0 +1,421 @@
+"""Compiled kernels of the global stage (:mod:`planner.global_stage`): roll-outs and severity on blocks.
+
+The global stage rolls out hundreds to thousands of control profiles stretch by stretch and
+evaluates the severity of eq. (6) on every (profile, sample, obstacle) triple its pruning leaves.
+In numpy each RK4 step of eqs. (7)–(11) costs about 90 us whatever the number of profiles (2 or
+500: per-call overhead of some 60 array operations), and the severity about 40 array operations
+per shape and stretch.  CasADi's SX machine mapped over the profiles is slower still (0.39 ms a
+step on 400 profiles), so both are compiled to C, from the same formulas:
+
+* ``gk_roll<L>`` (L in :data:`CHUNKS`): ``L`` chained RK4 steps (:func:`planner.vehicle.rk4_step`
+  of :func:`planner.vehicle.dynamics`, i.e. :func:`planner.vehicle.bicycle_rhs`) of one profile,
+  ``(x0[5], U[2 L], p[3] = (L_wb, Delta T, dt)) -> (X[5 L], FA[5 L], FB[5 L])``: the states at the
+  interval ends and the model's derivatives at each interval's start and end under its control
+  (the slopes of the stage's cubic Hermite samples), mapped over :data:`BLOCK` profiles.  A stretch
+  of any length is a few calls (greedy over :data:`CHUNKS`), so one library serves every horizon.
+* ``gk_sev<shape>``: :func:`planner.severity.obstacle_severity` (``squared=True``, the integrand
+  ``cs^2`` of eq. (12)) of one triple, ``(z[14] = (x, y, phi, v, xc, yc, cos, sin, vx, vy, a, b,
+  d, C), offs[K]) -> cs^2``, mapped over :data:`BLOCK` triples.  One library per footprint size K.
+
+Both are evaluated through ``Function.buffer`` on staging arrays bound once per thread
+(:class:`_Workspace`), a block per call, with no per-call conversion.  They compute in double
+precision (the numpy severity of the stage works on single-precision samples; the values agree
+to about 1e-6 relative, the roll-outs to rounding).  Built with :func:`planner.kernel._build`
+(cached on disk by source hash, a few seconds once); without a C compiler, or with
+``kernel="numpy"``, :func:`global_kernels` returns ``None`` and the stage uses its numpy code.
+
+Measured on this 2-core machine (medians): an RK4 step on 80 profiles 90 us in numpy, 6 us
+compiled; on 1000 profiles 150 us and 60 us.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import subprocess
+import tempfile
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from planner import kernel as _kernel
+from planner.severity import SHAPE_ELLIPSE, SHAPE_RECTANGLE, obstacle_severity
+from planner.vehicle import NU, NX, dynamics, rk4_step
+
+BLOCK = 64
+"""Profiles (or triples) per call of a mapped kernel."""
+CHUNKS = (16, 4, 1)
+"""Chained intervals per roll-out kernel; a stretch of L intervals takes L // 16 + (L % 16) // 4 + L % 4 calls."""
+NZ_SEV = 14  # x, y, phi, v, xc, yc, cos, sin, vx, vy, a, b, d, C
+NP_ROLL = 3  # wheelbase, steering lag, dt
+SHAPES = (SHAPE_ELLIPSE, SHAPE_RECTANGLE)
+
+
+def roll_function(length: int) -> ca.Function:
+    """``length`` RK4 steps of eqs. (7)–(11) of one profile, and the model's derivatives at both ends
+    of every interval (see the module docstring)."""
+    f = dynamics()
+    x0 = ca.SX.sym("x0", NX)
+    u = ca.SX.sym("u", NU * length)
+    p = ca.SX.sym("p", NP_ROLL)
+    par = ca.vertcat(p[0], p[1])
+    xs, fa, fb = [], [], []
+    x = x0
+    for j in range(length):
+        uj = u[NU * j: NU * (j + 1)]
+        fa.append(f(x, uj, par))
+        x = rk4_step(f, x, uj, par, p[2])
+        xs.append(x)
+        fb.append(f(x, uj, par))
+    # one common-subexpression pass over all outputs: an interval's end derivatives share their
+    # cos, sin and tan with the next interval's start derivatives (12 instead of 23 per step)
+    outs = ca.cse([ca.vertcat(*xs), ca.vertcat(*fa), ca.vertcat(*fb)])
+    return ca.Function(f"gk_roll{length}", [x0, u, p], outs)
+
+
+def severity_function(shape: int, n_points: int) -> ca.Function:
+    """``cs^2`` of eq. (6) (:func:`planner.severity.obstacle_severity`) of one (sample, obstacle) triple."""
+    z = ca.SX.sym("z", NZ_SEV)
+    offs = ca.SX.sym("offs", n_points)
+    val = obstacle_severity(shape, z[0], z[1], z[2], z[3], [offs[k] for k in range(n_points)],
+                            z[4], z[5], z[6], z[7], z[8], z[9], z[10], z[11], z[12], z[13], squared=True)
+    return ca.Function(f"gk_sev{shape}", [z, offs], [ca.cse(val)])
+
+
+# The triples of the severity pruning (see :func:`triples`): for each path, each (obstacle, run)
+# pair whose boxes overlap the path's box over that run, each sample of the run that lies in the
+# obstacle's support box (in its frame), in the order (path, pair, sample); single precision, the
+# operations of the numpy pruning one for one, so the same triples pass.
+_TRIPLES_C = """
+#include <stdint.h>
+#include <math.h>
+int64_t gk_triples(int64_t n_p, int64_t n_live, const int64_t* live_o, const int64_t* live_c, int64_t n_c,
+    const float* box, const float* ox_lo, const float* ox_hi, const float* oy_lo, const float* oy_hi,
+    int64_t chunk, const int64_t* ti, const int64_t* rows, int64_t n_s, int64_t n_t,
+    const float* x, const float* y, const float* s, const float* ra, const float* rb,
+    int64_t cap, int64_t* out_p, int64_t* out_o, int64_t* out_f, int64_t* out_t) {
+  int64_t n = 0, p, l, j;
+  for (p = 0; p < n_p; ++p) {
+    const float* bp = box + p * 4 * n_c;
+    int64_t row = rows ? rows[p] : p;
+    for (l = 0; l < n_live; ++l) {
+      int64_t o = live_o[l], c = live_c[l], oc = o * n_c + c;
+      if (!(bp[c] <= ox_hi[oc] && bp[n_c + c] >= ox_lo[oc] && bp[2 * n_c + c] <= oy_hi[oc]
+            && bp[3 * n_c + c] >= oy_lo[oc])) continue;
+      for (j = 0; j < chunk; ++j) {
+        int64_t sj = c * chunk + j, tj = ti[sj], f = row * n_s + sj;
+        const float* st = s + (o * n_t + tj) * 6;
+        float dx = x[f] - st[0], dy = y[f] - st[1];
+        float cs = st[2], sn = st[3];
+        float u = dx * cs + dy * sn, v = dy * cs - dx * sn;
+        if (fabsf(u) <= ra[o] && fabsf(v) <= rb[o]) {
+          if (n < cap) { out_p[n] = p; out_o[n] = o; out_f[n] = f; out_t[n] = tj; }
+          ++n;
+        }
+      }
+    }
+  }
+  return n;
+}
+"""
+
+
+_VEC = 256  # elements per pass of a vectorised kernel (its work arrays stay in the L1 cache)
+_UNARY = {ca.OP_NEG: "-{0}", ca.OP_SQ: "{0} * {0}", ca.OP_TWICE: "{0} + {0}", ca.OP_EXP: "expf({0})",
+          ca.OP_SQRT: "sqrtf({0})", ca.OP_SIN: "sinf({0})", ca.OP_COS: "cosf({0})", ca.OP_TAN: "tanf({0})",
+          ca.OP_FABS: "fabsf({0})", ca.OP_INV: "1.0f / {0}", ca.OP_ASSIGN: "{0}"}
+_BINARY = {ca.OP_ADD: "{0} + {1}", ca.OP_SUB: "{0} - {1}", ca.OP_MUL: "{0} * {1}", ca.OP_DIV: "{0} / {1}",
+           ca.OP_FMAX: "fmaxf({0}, {1})", ca.OP_FMIN: "fminf({0}, {1})"}
+
+
+def _vector_source(f: ca.Function, name: str) -> str:
+    """C of the severity function ``f`` (:func:`severity_function`) evaluated on many triples at once,
+    in single precision: each of its SX instructions becomes a loop over a block of :data:`_VEC`
+    triples (the compiler vectorises the arithmetic), reading each triple's inputs where they are
+    stored (ego pose ``pose[f]``, obstacle pose ``s[o, t]``, ``abdc[o]``) with no gathering first."""
+    lines = []
+    for k in range(f.n_instructions()):
+        op = f.instruction_id(k)
+        out = f.instruction_output(k)
+        arg = f.instruction_input(k)
+        if op == ca.OP_INPUT:
+            i, nz = arg
+            if i == 1:
+                src = f"offs[{nz}]"
+            elif nz < 4:
+                src = f"pose[4 * fi[b + i] + {nz}]"
+            elif nz < 10:
+                src = f"s[(oi[b + i] * n_t + ti[b + i]) * 6 + {nz - 4}]"
+            else:
+                src = f"abdc[4 * oi[b + i] + {nz - 10}]"
+            expr = src
+        elif op == ca.OP_OUTPUT:
+            lines.append(f"for (i = 0; i < m; ++i) out[b + i] = w{arg[0]}[i];")
+            continue
+        elif op == ca.OP_CONST:
+            expr = f"(float){f.instruction_constant(k)!r}"
+        elif op in _UNARY:
+            expr = _UNARY[op].format(f"w{arg[0]}[i]")
+        elif op in _BINARY:
+            expr = _BINARY[op].format(f"w{arg[0]}[i]", f"w{arg[1]}[i]")
+        else:
+            raise ValueError(f"operation {op} of {f.name()} has no vector form")
+        lines.append(f"for (i = 0; i < m; ++i) w{out[0]}[i] = {expr};")
+    work = ", ".join(f"w{j}[{_VEC}]" for j in range(f.sz_w()))
+    body = "\n    ".join(lines)
+    return f"""
+void {name}(int64_t n, const int64_t* fi, const int64_t* oi, const int64_t* ti, int64_t n_t, const float* pose,
+    const float* s, const float* abdc, const float* offs, float* out) {{
+  float {work};
+  int64_t b, i, m;
+  for (b = 0; b < n; b += {_VEC}) {{
+    m = n - b < {_VEC} ? n - b : {_VEC};
+    {body}
+  }}
+}}
+"""
+
+
+@dataclass(frozen=True)
+class GlobalKernels:
+    """The kernels of one footprint size: ``roll[L]`` per chunk length (CasADi externals mapped over
+    :data:`BLOCK` profiles), ``triples`` the severity pruning (ctypes, :func:`triples`)."""
+
+    roll: dict[int, ca.Function]
+    triples: Any
+    severity: dict[int, Any]
+    n_points: int
+
+
+def _build_library(functions: list[ca.Function], extra: str, directory: Path, real: str = "double",
+                   flags: tuple[str, ...] = ("-O2",)) -> Path | None:
+    """C source of ``functions`` (CasADi's code generator, ``casadi_real`` = ``real``) followed by
+    ``extra``, compiled to a shared library in ``directory``, cached by the SHA-256 of the source
+    (as :func:`planner.kernel._build`)."""
+    cc = _kernel._compiler()
+    if cc is None:
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        src = Path(tmp, "gkernel.c")
+        if functions:
+            gen = ca.CodeGenerator("gkernel.c", {"with_header": False, "casadi_real": real})
+            for f in functions:
+                gen.add(f)
+            gen.generate(tmp + os.sep)
+        source = (src.read_bytes() if functions else b"") + extra.encode()
+        src.write_bytes(source)
+        digest = hashlib.sha256(source + " ".join((cc, *flags)).encode()).hexdigest()[:24]
+        name = f"csplan_gkernel_{digest}.so"
+        for folder in (directory, _kernel._private):
+            if folder is not None and (folder / name).is_file():
+                return folder / name
+        built = Path(tmp, "gkernel.so")
+        try:
+            subprocess.run([cc, *flags, "-shared", "-fPIC", "-o", str(built), str(src), "-lm"], check=True,
+                           capture_output=True, timeout=600)
+        except (OSError, subprocess.SubprocessError) as err:
+            detail = (getattr(err, "stderr", b"") or b"").decode(errors="replace")[:300]
+            _kernel.log.warning("compiling the global-stage kernels with %s failed (%s): using numpy. %s",
+                                cc, err, detail)
+            return None
+        return _kernel._publish(built, directory, name)
+
+
+def _load(roll_path: Path, triples_path: Path, n_points: int) -> GlobalKernels:
+    lib = ctypes.CDLL(str(triples_path))
+    i64, ptr = ctypes.c_int64, ctypes.c_void_p
+    fn = lib.gk_triples
+    fn.restype = i64
+    fn.argtypes = [i64, i64, ptr, ptr, i64, *([ptr] * 5), i64, ptr, ptr, i64, i64, *([ptr] * 5), i64, *([ptr] * 4)]
+    sev = {}
+    for shape in SHAPES:
+        g = getattr(lib, f"gk_vsev{shape}")
+        g.restype = None
+        g.argtypes = [i64, ptr, ptr, ptr, i64, *([ptr] * 5)]
+        sev[shape] = g
+    roll = {c: ca.external(f"gk_mroll{c}", str(roll_path)) for c in CHUNKS}
+    return GlobalKernels(roll, fn, sev, n_points)
+
+
+_lock = threading.Lock()
+_loaded: dict[tuple[int, str], GlobalKernels | None] = {}
+
+
+def global_kernels(n_points: int, kernel: str = "auto", root: str | Path | None = None) -> GlobalKernels | None:
+    """The compiled kernels for a footprint of ``n_points`` points, or ``None`` (use numpy).
+
+    ``kernel``: "auto" compiles when a C compiler works (else ``None``), "numpy" always ``None``;
+    ``root``: the cache root of :func:`planner.kernel.cache_dir`.  Built once per process and size
+    (a second or two of gcc the first time, then loaded from the disk cache in milliseconds).
+    """
+    if kernel not in ("auto", "numpy"):
+        raise ValueError(f"kernel must be 'auto' or 'numpy', not {kernel!r}")
+    if kernel == "numpy":
+        return None
+    with _lock:
+        key = (n_points, str(_kernel.cache_dir(root)))
+        if key in _loaded:
+            return _loaded[key]
+        out: GlobalKernels | None = None
+        try:
+            folder = _kernel.cache_dir(root)
+            roll = [roll_function(c).map(f"gk_mroll{c}", "serial", BLOCK, [2], []) for c in CHUNKS]
+            roll_path = _build_library(roll, "", folder)
+            vec = "".join(_vector_source(severity_function(sh, n_points), f"gk_vsev{sh}") for sh in SHAPES)
+            # no contraction into fused multiply-adds: the single-precision operations of the numpy code
+            triples_path = _build_library([], _TRIPLES_C + vec, folder, flags=("-O3", "-ffp-contract=off"))
+            if roll_path is not None and triples_path is not None:
+                out = _load(roll_path, triples_path, n_points)
+        except Exception as err:  # noqa: BLE001 - a broken library or cache must not stop a plan
+            _kernel.log.warning("global-stage kernels not available (%s): using numpy", str(err)[:200])
+            out = None
+        _loaded[key] = out
+        return out
+
+
+class _Bound:
+    """One mapped function bound to staging arrays of ``capacity`` rows (a buffer per block)."""
+
+    def __init__(self, f: ca.Function, capacity: int, row_in: tuple[int, ...], consts: tuple[np.ndarray, ...],
+                 row_out: tuple[int, ...]) -> None:
+        nb = max(1, -(-capacity // BLOCK))
+        self.capacity = nb * BLOCK
+        self.ins = [np.zeros((self.capacity, w)) for w in row_in]
+        self.outs = [np.zeros((self.capacity, w)) for w in row_out]
+        self.triggers: list[Any] = []
+        self._keep: list[Any] = []
+        for b in range(nb):
+            buf, trig = f.buffer()
+            rows = slice(b * BLOCK, (b + 1) * BLOCK)
+            # argument order: the mapped inputs first, then the constants, as the functions declare them
+            views = [memoryview(a) for a in (*(a[rows].reshape(-1) for a in self.ins), *consts)]  # type: ignore[arg-type]
+            for i, v in enumerate(views):
+                buf.set_arg(i, v)  # type: ignore[call-arg]  # (stub != runtime)
+            res = [memoryview(o[rows].reshape(-1)) for o in self.outs]  # type: ignore[arg-type]
+            for i, v in enumerate(res):
+                buf.set_res(i, v)  # type: ignore[call-arg]
+            self._keep.append((buf, views, res))
+            self.triggers.append(trig)
+
+    def run(self, n: int) -> None:
+        for b in range(-(-n // BLOCK)):
+            self.triggers[b]()
+
+
+class _Workspace:
+    """One thread's staging arrays for one set of kernels (grown on demand)."""
+
+    def __init__(self, kernels: GlobalKernels) -> None:
+        self.kernels = kernels
+        self.p = np.zeros(NP_ROLL)
+        self.roll: dict[int, _Bound] = {}
+
+    def roll_call(self, c: int, n: int) -> _Bound:
+        got = self.roll.get(c)
+        if got is None or got.capacity < n:
+            got = self.roll[c] = _Bound(self.kernels.roll[c], max(n, 2 * (got.capacity if got else 0)),
+                                        (NX, NU * c), (self.p,), (NX * c, NX * c, NX * c))
+        return got
+
+
+_local = threading.local()
+
+
+def _workspace(kernels: GlobalKernels) -> _Workspace:
+    spaces: dict[int, _Workspace] = getattr(_local, "spaces", None) or {}
+    _local.spaces = spaces
+    ws = spaces.get(id(kernels))
+    if ws is None or ws.kernels is not kernels:
+        ws = spaces[id(kernels)] = _Workspace(kernels)
+    return ws
+
+
+def chunks_of(length: int) -> list[int]:
+    """The chunk lengths (:data:`CHUNKS`, greedy) that add up to ``length`` intervals."""
+    out: list[int] = []
+    for c in CHUNKS:
+        out += [c] * (length // c)
+        length %= c
+    return out
+
+
+def roll(kernels: GlobalKernels, start: np.ndarray, u: np.ndarray, par: tuple[float, float],
+         dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """RK4 roll-outs of eqs. (7)–(11) from ``start`` (Q, 5) under ``u`` (Q, L, 2), one step per interval of ``dt``.
+
+    Returns the node states (Q, L + 1, 5) and the model's derivatives at the start and at the end of
+    every interval under its control, (Q, L, 5) each.
+    """
+    ws = _workspace(kernels)
+    q, n_l = u.shape[:2]
+    xs = np.empty((q, n_l + 1, NX))
+    fa = np.empty((q, n_l, NX))
+    fb = np.empty((q, n_l, NX))
+    xs[:, 0] = start
+    ws.p[:] = (par[0], par[1], dt)
+    pos = 0
+    for c in chunks_of(n_l):
+        call = ws.roll_call(c, q)
+        call.ins[0][:q] = xs[:, pos]
+        call.ins[1][:q] = u[:, pos: pos + c].reshape(q, NU * c)
+        call.run(q)
+        xs[:, pos + 1: pos + c + 1] = call.outs[0][:q].reshape(q, c, NX)
+        fa[:, pos: pos + c] = call.outs[1][:q].reshape(q, c, NX)
+        fb[:, pos: pos + c] = call.outs[2][:q].reshape(q, c, NX)
+        pos += c
+    return xs, fa, fb
+
+
+def _ptr(a: np.ndarray) -> int:
+    return int(a.ctypes.data)
+
+
+def triples(kernels: GlobalKernels, live: tuple[np.ndarray, np.ndarray], box: np.ndarray,
+            obox: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], chunk: int, ti: np.ndarray,
+            rows: np.ndarray | None, x: np.ndarray, y: np.ndarray, obstacles: np.ndarray, ra: np.ndarray,
+            rb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The (path, obstacle, sample) triples the severity pruning of :mod:`planner.global_stage` keeps.
+
+    ``live``: obstacle and run index (int64) of the (obstacle, run) pairs to test; ``box`` (P, 4, C)
+    each path's box over each run (x lo, x hi, y lo, y hi); ``obox`` four (O, C) arrays, each
+    obstacle's support box over each run; a run is ``chunk`` consecutive samples of indices ``ti``;
+    ``rows`` (P,) the storage rows of the paths in ``x``, ``y`` (R, S) (None: in order);
+    ``obstacles`` (O, T, 6) the obstacles' poses, ``ra``, ``rb`` (O,) their support boxes' half
+    sides; float32 all.  Returns path, obstacle, flat sample (row * S + sample) and time index of
+    each triple (int64), ordered by path, pair, sample.
+    """
+    f32, i64 = np.float32, np.int64
+    lo, lc = (np.ascontiguousarray(a, dtype=i64) for a in live)
+    ti_c = np.ascontiguousarray(ti, dtype=i64)
+    rows_c = None if rows is None else np.ascontiguousarray(rows, dtype=i64)
+    fl = [np.ascontiguousarray(a, dtype=f32) for a in (box, *obox, x, y, obstacles, ra, rb)]
+    n_p, n_c = box.shape[0], box.shape[2]
+    cap = max(1024, 4 * n_p * chunk)
+    while True:
+        out = [np.empty(cap, dtype=i64) for _ in range(4)]
+        n = kernels.triples(n_p, lo.size, _ptr(lo), _ptr(lc), n_c, *(_ptr(a) for a in fl[:5]), chunk, _ptr(ti_c),
+                            None if rows_c is None else _ptr(rows_c), x.shape[1], obstacles.shape[1],
+                            *(_ptr(a) for a in fl[5:]), cap, *(_ptr(a) for a in out))
+        if n <= cap:
+            return out[0][:n], out[1][:n], out[2][:n], out[3][:n]
+        cap = int(n)
+
+
+def severity(kernels: GlobalKernels, shape: int, flat: np.ndarray, obstacle: np.ndarray, time_index: np.ndarray,
+             n_t: int, pose: np.ndarray, poses: np.ndarray, abdc: np.ndarray, offsets: tuple[float, ...]) -> np.ndarray:
+    """``cs^2`` (K,) float32 of eq. (6) (:func:`severity_function`, vectorised) at K triples.
+
+    ``flat``: row of each triple's ego pose in ``pose`` (R, 4); ``obstacle``, ``time_index``: the
+    row of its obstacle pose in ``poses`` (O, T, 6) and of its extents, fuzziness and C in ``abdc``
+    (O, 4), all float32; ``offsets`` the footprint points."""
+    i64, f32 = np.int64, np.float32
+    fi, oi, ti = (np.ascontiguousarray(a, dtype=i64) for a in (flat, obstacle, time_index))
+    arrays = [np.ascontiguousarray(a, dtype=f32) for a in (pose, poses, abdc, np.asarray(offsets))]
+    out = np.empty(fi.size, dtype=f32)
+    kernels.severity[shape](fi.size, _ptr(fi), _ptr(oi), _ptr(ti), n_t, *(_ptr(a) for a in arrays), _ptr(out))
+    return out
