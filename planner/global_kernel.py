@@ -87,45 +87,8 @@ def severity_function(shape: int, n_points: int) -> ca.Function:
     return ca.Function(f"gk_sev{shape}", [z, offs], [ca.cse(val)])
 
 
-# The triples of the severity pruning (see :func:`triples`): for each path, each (obstacle, run)
-# pair whose boxes overlap the path's box over that run, each sample of the run that lies in the
-# obstacle's support box (in its frame), in the order (path, pair, sample); single precision, the
-# operations of the numpy pruning one for one, so the same triples pass.
-_TRIPLES_C = """
-#include <stdint.h>
-#include <math.h>
-int64_t gk_triples(int64_t n_p, int64_t n_live, const int64_t* live_o, const int64_t* live_c, int64_t n_c,
-    const float* box, const float* ox_lo, const float* ox_hi, const float* oy_lo, const float* oy_hi,
-    int64_t chunk, const int64_t* ti, const int64_t* rows, int64_t n_s, int64_t n_t,
-    const float* x, const float* y, const float* s, const float* ra, const float* rb,
-    int64_t cap, int64_t* out_p, int64_t* out_o, int64_t* out_f, int64_t* out_t) {
-  int64_t n = 0, p, l, j;
-  for (p = 0; p < n_p; ++p) {
-    const float* bp = box + p * 4 * n_c;
-    int64_t row = rows ? rows[p] : p;
-    for (l = 0; l < n_live; ++l) {
-      int64_t o = live_o[l], c = live_c[l], oc = o * n_c + c;
-      if (!(bp[c] <= ox_hi[oc] && bp[n_c + c] >= ox_lo[oc] && bp[2 * n_c + c] <= oy_hi[oc]
-            && bp[3 * n_c + c] >= oy_lo[oc])) continue;
-      for (j = 0; j < chunk; ++j) {
-        int64_t sj = c * chunk + j, tj = ti[sj], f = row * n_s + sj;
-        const float* st = s + (o * n_t + tj) * 6;
-        float dx = x[f] - st[0], dy = y[f] - st[1];
-        float cs = st[2], sn = st[3];
-        float u = dx * cs + dy * sn, v = dy * cs - dx * sn;
-        if (fabsf(u) <= ra[o] && fabsf(v) <= rb[o]) {
-          if (n < cap) { out_p[n] = p; out_o[n] = o; out_f[n] = f; out_t[n] = tj; }
-          ++n;
-        }
-      }
-    }
-  }
-  return n;
-}
-"""
-
-
-_VEC = 256  # elements per pass of a vectorised kernel (its work arrays stay in the L1 cache)
+_VEC = 256  # triples per block of the vectorised severity (its work arrays stay in the L1 cache)
+NPOSE = 6  # a sample's ego pose as stored for the kernels: x, y, heading, speed, cos and sin of the heading
 _UNARY = {ca.OP_NEG: "-{0}", ca.OP_SQ: "{0} * {0}", ca.OP_TWICE: "{0} + {0}", ca.OP_EXP: "expf({0})",
           ca.OP_SQRT: "sqrtf({0})", ca.OP_SIN: "sinf({0})", ca.OP_COS: "cosf({0})", ca.OP_TAN: "tanf({0})",
           ca.OP_FABS: "fabsf({0})", ca.OP_INV: "1.0f / {0}", ca.OP_ASSIGN: "{0}"}
@@ -134,29 +97,32 @@ _BINARY = {ca.OP_ADD: "{0} + {1}", ca.OP_SUB: "{0} - {1}", ca.OP_MUL: "{0} * {1}
 
 
 def _vector_source(f: ca.Function, name: str) -> str:
-    """C of the severity function ``f`` (:func:`severity_function`) evaluated on many triples at once,
-    in single precision: each of its SX instructions becomes a loop over a block of :data:`_VEC`
-    triples (the compiler vectorises the arithmetic), reading each triple's inputs where they are
-    stored (ego pose ``pose[f]``, obstacle pose ``s[o, t]``, ``abdc[o]``) with no gathering first."""
+    """C of the severity function ``f`` (:func:`severity_function`) on a block of triples, in single
+    precision: each of its SX instructions becomes a loop over the block (the compiler vectorises
+    the arithmetic), reading each triple's inputs where they are stored (ego pose ``pose[fi]``,
+    obstacle pose ``s[oi, ti]``, ``abdc[oi]``), and the cosine and sine of the ego's heading from
+    its stored pose (computed once per sample by numpy, not once per triple)."""
     lines = []
+    heading: set[int] = set()  # work slots holding the heading input
     for k in range(f.n_instructions()):
         op = f.instruction_id(k)
         out = f.instruction_output(k)
         arg = f.instruction_input(k)
+        if op == ca.OP_OUTPUT:
+            lines.append(f"for (i = 0; i < m; ++i) out[i] = w{arg[0]}[i];")
+            continue
         if op == ca.OP_INPUT:
             i, nz = arg
             if i == 1:
-                src = f"offs[{nz}]"
+                expr = f"offs[{nz}]"
             elif nz < 4:
-                src = f"pose[4 * fi[b + i] + {nz}]"
+                expr = f"pose[{NPOSE} * fi[i] + {nz}]"
             elif nz < 10:
-                src = f"s[(oi[b + i] * n_t + ti[b + i]) * 6 + {nz - 4}]"
+                expr = f"s[(oi[i] * n_t + ti[i]) * 6 + {nz - 4}]"
             else:
-                src = f"abdc[4 * oi[b + i] + {nz - 10}]"
-            expr = src
-        elif op == ca.OP_OUTPUT:
-            lines.append(f"for (i = 0; i < m; ++i) out[b + i] = w{arg[0]}[i];")
-            continue
+                expr = f"abdc[4 * oi[i] + {nz - 10}]"
+        elif op in (ca.OP_COS, ca.OP_SIN) and arg[0] in heading:
+            expr = f"pose[{NPOSE} * fi[i] + {4 if op == ca.OP_COS else 5}]"
         elif op == ca.OP_CONST:
             expr = f"(float){f.instruction_constant(k)!r}"
         elif op in _UNARY:
@@ -165,30 +131,90 @@ def _vector_source(f: ca.Function, name: str) -> str:
             expr = _BINARY[op].format(f"w{arg[0]}[i]", f"w{arg[1]}[i]")
         else:
             raise ValueError(f"operation {op} of {f.name()} has no vector form")
+        heading.discard(out[0])
+        if op == ca.OP_INPUT and arg == [0, 2]:
+            heading.add(out[0])
         lines.append(f"for (i = 0; i < m; ++i) w{out[0]}[i] = {expr};")
     work = ", ".join(f"w{j}[{_VEC}]" for j in range(f.sz_w()))
-    body = "\n    ".join(lines)
+    body = "\n  ".join(lines)
     return f"""
-void {name}(int64_t n, const int64_t* fi, const int64_t* oi, const int64_t* ti, int64_t n_t, const float* pose,
-    const float* s, const float* abdc, const float* offs, float* out) {{
+static void {name}(int64_t m, const int64_t* fi, const int64_t* oi, const int64_t* ti, int64_t n_t,
+    const float* pose, const float* s, const float* abdc, const float* offs, float* out) {{
   float {work};
-  int64_t b, i, m;
-  for (b = 0; b < n; b += {_VEC}) {{
-    m = n - b < {_VEC} ? n - b : {_VEC};
-    {body}
-  }}
+  int64_t i;
+  {body}
 }}
 """
+
+
+# The severity sums of one shape (see :func:`shape_sums`): for each path, each (obstacle, run) pair
+# whose boxes overlap the path's box over that run, each sample of the run that lies in the
+# obstacle's support box (in its frame) is a triple, in the order (path, pair, sample): the tests
+# are the single-precision operations of the numpy pruning one for one, so the same triples pass.
+# Their cs^2 is evaluated a block at a time and added to the (path, obstacle) sums times the
+# sample's weight, in the triples' order (as numpy's bincount does).
+_SUMS_C = """
+static void gk_flush{shape}(int64_t nb, const int64_t* bp, const int64_t* bo, const int64_t* bf, const int64_t* bt,
+    int64_t n_t, const float* pose, const float* s, const float* abdc, const float* offs, const double* weights,
+    int64_t n_o, double* sums) {{
+  float val[{vec}];
+  int64_t k;
+  gk_vsev{shape}(nb, bf, bo, bt, n_t, pose, s, abdc, offs, val);
+  for (k = 0; k < nb; ++k) sums[bp[k] * n_o + bo[k]] += (double)val[k] * weights[bt[k]];
+}}
+
+int64_t gk_sums{shape}(int64_t n_p, int64_t n_live, const int64_t* live_o, const int64_t* live_c, int64_t n_c,
+    const float* box, const float* ox_lo, const float* ox_hi, const float* oy_lo, const float* oy_hi,
+    int64_t chunk, const int64_t* ti, const int64_t* rows, int64_t n_s, int64_t n_t,
+    const float* x, const float* y, const float* s, const float* ra, const float* rb,
+    const float* pose, const float* abdc, const float* offs, const double* weights, int64_t n_o, double* sums) {{
+  int64_t bp[{vec}], bo[{vec}], bf[{vec}], bt[{vec}];
+  int64_t n = 0, nb = 0, p, l, j;
+  for (p = 0; p < n_p; ++p) {{
+    const float* bx = box + p * 4 * n_c;
+    int64_t row = rows ? rows[p] : p;
+    for (l = 0; l < n_live; ++l) {{
+      int64_t o = live_o[l], c = live_c[l], oc = o * n_c + c;
+      if (!(bx[c] <= ox_hi[oc] && bx[n_c + c] >= ox_lo[oc] && bx[2 * n_c + c] <= oy_hi[oc]
+            && bx[3 * n_c + c] >= oy_lo[oc])) continue;
+      for (j = 0; j < chunk; ++j) {{
+        int64_t sj = c * chunk + j, tj = ti[sj], f = row * n_s + sj;
+        const float* st = s + (o * n_t + tj) * 6;
+        float dx = x[f] - st[0], dy = y[f] - st[1];
+        float cs = st[2], sn = st[3];
+        float u = dx * cs + dy * sn, v = dy * cs - dx * sn;
+        if (fabsf(u) <= ra[o] && fabsf(v) <= rb[o]) {{
+          bp[nb] = p; bo[nb] = o; bf[nb] = f; bt[nb] = tj;
+          ++n;
+          if (++nb == {vec}) {{
+            gk_flush{shape}(nb, bp, bo, bf, bt, n_t, pose, s, abdc, offs, weights, n_o, sums);
+            nb = 0;
+          }}
+        }}
+      }}
+    }}
+  }}
+  if (nb) gk_flush{shape}(nb, bp, bo, bf, bt, n_t, pose, s, abdc, offs, weights, n_o, sums);
+  return n;
+}}
+"""
+
+
+def _sums_source(n_points: int) -> str:
+    out = "#include <stdint.h>\n#include <math.h>\n"
+    for shape in SHAPES:
+        out += _vector_source(severity_function(shape, n_points), f"gk_vsev{shape}")
+        out += _SUMS_C.format(shape=shape, vec=_VEC)
+    return out
 
 
 @dataclass(frozen=True)
 class GlobalKernels:
     """The kernels of one footprint size: ``roll[L]`` per chunk length (CasADi externals mapped over
-    :data:`BLOCK` profiles), ``triples`` the severity pruning (ctypes, :func:`triples`)."""
+    :data:`BLOCK` profiles), ``sums[shape]`` the pruned severity sums (ctypes, :func:`shape_sums`)."""
 
     roll: dict[int, ca.Function]
-    triples: Any
-    severity: dict[int, Any]
+    sums: dict[int, Any]
     n_points: int
 
 
@@ -226,20 +252,17 @@ def _build_library(functions: list[ca.Function], extra: str, directory: Path, re
         return _kernel._publish(built, directory, name)
 
 
-def _load(roll_path: Path, triples_path: Path, n_points: int) -> GlobalKernels:
-    lib = ctypes.CDLL(str(triples_path))
+def _load(roll_path: Path, sums_path: Path, n_points: int) -> GlobalKernels:
+    lib = ctypes.CDLL(str(sums_path))
     i64, ptr = ctypes.c_int64, ctypes.c_void_p
-    fn = lib.gk_triples
-    fn.restype = i64
-    fn.argtypes = [i64, i64, ptr, ptr, i64, *([ptr] * 5), i64, ptr, ptr, i64, i64, *([ptr] * 5), i64, *([ptr] * 4)]
-    sev = {}
+    sums = {}
     for shape in SHAPES:
-        g = getattr(lib, f"gk_vsev{shape}")
-        g.restype = None
-        g.argtypes = [i64, ptr, ptr, ptr, i64, *([ptr] * 5)]
-        sev[shape] = g
+        fn = getattr(lib, f"gk_sums{shape}")
+        fn.restype = i64
+        fn.argtypes = [i64, i64, ptr, ptr, i64, *([ptr] * 5), i64, ptr, ptr, i64, i64, *([ptr] * 9), i64, ptr]
+        sums[shape] = fn
     roll = {c: ca.external(f"gk_mroll{c}", str(roll_path)) for c in CHUNKS}
-    return GlobalKernels(roll, fn, sev, n_points)
+    return GlobalKernels(roll, sums, n_points)
 
 
 _lock = threading.Lock()
@@ -266,11 +289,10 @@ def global_kernels(n_points: int, kernel: str = "auto", root: str | Path | None 
             folder = _kernel.cache_dir(root)
             roll = [roll_function(c).map(f"gk_mroll{c}", "serial", BLOCK, [2], []) for c in CHUNKS]
             roll_path = _build_library(roll, "", folder)
-            vec = "".join(_vector_source(severity_function(sh, n_points), f"gk_vsev{sh}") for sh in SHAPES)
             # no contraction into fused multiply-adds: the single-precision operations of the numpy code
-            triples_path = _build_library([], _TRIPLES_C + vec, folder, flags=("-O3", "-ffp-contract=off"))
-            if roll_path is not None and triples_path is not None:
-                out = _load(roll_path, triples_path, n_points)
+            sums_path = _build_library([], _sums_source(n_points), folder, flags=("-O3", "-ffp-contract=off"))
+            if roll_path is not None and sums_path is not None:
+                out = _load(roll_path, sums_path, n_points)
         except Exception as err:  # noqa: BLE001 - a broken library or cache must not stop a plan
             _kernel.log.warning("global-stage kernels not available (%s): using numpy", str(err)[:200])
             out = None
@@ -375,47 +397,32 @@ def _ptr(a: np.ndarray) -> int:
     return int(a.ctypes.data)
 
 
-def triples(kernels: GlobalKernels, live: tuple[np.ndarray, np.ndarray], box: np.ndarray,
-            obox: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], chunk: int, ti: np.ndarray,
-            rows: np.ndarray | None, x: np.ndarray, y: np.ndarray, obstacles: np.ndarray, ra: np.ndarray,
-            rb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The (path, obstacle, sample) triples the severity pruning of :mod:`planner.global_stage` keeps.
+def shape_sums(kernels: GlobalKernels, shape: int, live: tuple[np.ndarray, np.ndarray], box: np.ndarray,
+               obox: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], chunk: int, ti: np.ndarray,
+               rows: np.ndarray | None, x: np.ndarray, y: np.ndarray, pose: np.ndarray, obstacles: np.ndarray,
+               support: tuple[np.ndarray, np.ndarray], abdc: np.ndarray, offsets: tuple[float, ...],
+               weights: np.ndarray) -> np.ndarray:
+    """Quadrature sums (P, O) of ``cs^2`` (eq. 6, :func:`severity_function`) over the pruned triples.
 
     ``live``: obstacle and run index (int64) of the (obstacle, run) pairs to test; ``box`` (P, 4, C)
     each path's box over each run (x lo, x hi, y lo, y hi); ``obox`` four (O, C) arrays, each
     obstacle's support box over each run; a run is ``chunk`` consecutive samples of indices ``ti``;
-    ``rows`` (P,) the storage rows of the paths in ``x``, ``y`` (R, S) (None: in order);
-    ``obstacles`` (O, T, 6) the obstacles' poses, ``ra``, ``rb`` (O,) their support boxes' half
-    sides; float32 all.  Returns path, obstacle, flat sample (row * S + sample) and time index of
-    each triple (int64), ordered by path, pair, sample.
+    ``rows`` (P,) the storage rows of the paths in ``x``, ``y`` (R, S) (the pruning points) and
+    ``pose`` (R, S, 6) (:data:`NPOSE`), None: in order; ``obstacles`` (O, T, 6) the obstacles' poses,
+    ``support`` their support boxes' half sides (O,) each, ``abdc`` (O, 4) extents, fuzziness and C;
+    float32 all; ``weights`` (T,) [s].  A triple (path, obstacle, sample of a pair's run) counts
+    where the sample's point lies in the obstacle's support box, in the obstacle's frame.
     """
     f32, i64 = np.float32, np.int64
     lo, lc = (np.ascontiguousarray(a, dtype=i64) for a in live)
     ti_c = np.ascontiguousarray(ti, dtype=i64)
     rows_c = None if rows is None else np.ascontiguousarray(rows, dtype=i64)
-    fl = [np.ascontiguousarray(a, dtype=f32) for a in (box, *obox, x, y, obstacles, ra, rb)]
-    n_p, n_c = box.shape[0], box.shape[2]
-    cap = max(1024, 4 * n_p * chunk)
-    while True:
-        out = [np.empty(cap, dtype=i64) for _ in range(4)]
-        n = kernels.triples(n_p, lo.size, _ptr(lo), _ptr(lc), n_c, *(_ptr(a) for a in fl[:5]), chunk, _ptr(ti_c),
-                            None if rows_c is None else _ptr(rows_c), x.shape[1], obstacles.shape[1],
-                            *(_ptr(a) for a in fl[5:]), cap, *(_ptr(a) for a in out))
-        if n <= cap:
-            return out[0][:n], out[1][:n], out[2][:n], out[3][:n]
-        cap = int(n)
-
-
-def severity(kernels: GlobalKernels, shape: int, flat: np.ndarray, obstacle: np.ndarray, time_index: np.ndarray,
-             n_t: int, pose: np.ndarray, poses: np.ndarray, abdc: np.ndarray, offsets: tuple[float, ...]) -> np.ndarray:
-    """``cs^2`` (K,) float32 of eq. (6) (:func:`severity_function`, vectorised) at K triples.
-
-    ``flat``: row of each triple's ego pose in ``pose`` (R, 4); ``obstacle``, ``time_index``: the
-    row of its obstacle pose in ``poses`` (O, T, 6) and of its extents, fuzziness and C in ``abdc``
-    (O, 4), all float32; ``offsets`` the footprint points."""
-    i64, f32 = np.int64, np.float32
-    fi, oi, ti = (np.ascontiguousarray(a, dtype=i64) for a in (flat, obstacle, time_index))
-    arrays = [np.ascontiguousarray(a, dtype=f32) for a in (pose, poses, abdc, np.asarray(offsets))]
-    out = np.empty(fi.size, dtype=f32)
-    kernels.severity[shape](fi.size, _ptr(fi), _ptr(oi), _ptr(ti), n_t, *(_ptr(a) for a in arrays), _ptr(out))
-    return out
+    fl = [np.ascontiguousarray(a, dtype=f32) for a in (box, *obox, x, y, obstacles, *support, pose, abdc,
+                                                        np.asarray(offsets))]
+    w = np.ascontiguousarray(weights, dtype=np.float64)
+    n_p, n_c, n_o = box.shape[0], box.shape[2], obstacles.shape[0]
+    sums = np.zeros((n_p, n_o))
+    kernels.sums[shape](n_p, lo.size, _ptr(lo), _ptr(lc), n_c, *(_ptr(a) for a in fl[:5]), chunk, _ptr(ti_c),
+                        None if rows_c is None else _ptr(rows_c), x.shape[1], obstacles.shape[1],
+                        *(_ptr(a) for a in fl[5:]), _ptr(w), n_o, _ptr(sums))
+    return sums

@@ -255,7 +255,7 @@ class _Samples:
     """Ego samples prepared for :func:`_severity_sums`: P paths at S sample times (single precision).
 
     ``x``, ``y`` (R, S): the middle of the footprint points (where the pruning boxes are tested);
-    ``p`` (R, S, 4): x, y, heading and speed of the rear axle; ``box`` (P, 4, C): the bounding box
+    ``p`` (R, S, 6): x, y, heading and speed of the rear axle, cos and sin of the heading; ``box`` (P, 4, C): the bounding box
     (x lo, x hi, y lo, y hi) of each path's run of ``chunk`` samples; ``rows`` (P,): the rows of
     x, y, p that are the paths (None: all R, in order), so a table's samples need no copy.
     """
@@ -277,7 +277,12 @@ def _prepare(xs: np.ndarray, centre: float, chunk: int) -> _Samples:
     n_p, n_s = x.shape
     xr, yr = x.reshape(n_p, n_s // chunk, chunk), y.reshape(n_p, n_s // chunk, chunk)
     box = np.stack([_runs(np.minimum, xr), _runs(np.maximum, xr), _runs(np.minimum, yr), _runs(np.maximum, yr)], axis=1)
-    return _Samples(x, y, np.ascontiguousarray(xs[..., :4], dtype=np.float32), box)
+    p = np.empty((n_p, n_s, _gk.NPOSE), dtype=np.float32)
+    p[..., :4] = xs[..., :4]
+    heading = np.ascontiguousarray(p[..., 2])  # (numpy's trigonometry is several times slower on strided arrays)
+    p[..., 4] = np.cos(heading)
+    p[..., 5] = np.sin(heading)
+    return _Samples(x, y, p, box)
 
 
 def _runs(op: np.ufunc, a: np.ndarray) -> np.ndarray:
@@ -334,15 +339,9 @@ def _shape_sums(
                                 & (by_lo.min(axis=0) <= oy_hi) & (by_hi.max(axis=0) >= oy_lo))
     if live_o.size == 0:
         return np.zeros((n_p, n_o))
-    if kernels is not None:  # the same triples, in the same order, by one compiled loop
-        n_t = tab.s.shape[1]
-        pi, oi, flat_k, tj = _gk.triples(kernels, (live_o, live_c), smp.box, (ox_lo, ox_hi, oy_lo, oy_hi), chunk, ti,
-                                         smp.rows, smp.x, smp.y, tab.s, tab.ra, tab.rb)
-        if pi.size == 0:
-            return np.zeros((n_p, n_o))
-        val = _gk.severity(kernels, code, flat_k, oi, tj, n_t, smp.p.reshape(-1, 4), tab.s, tab.abdc, offsets)
-        sums = np.bincount(pi * n_o + oi, weights=val * weights[tj], minlength=n_p * n_o)
-        return sums.reshape(n_p, n_o)
+    if kernels is not None:  # the same triples, in the same order, in one compiled loop
+        return _gk.shape_sums(kernels, code, (live_o, live_c), smp.box, (ox_lo, ox_hi, oy_lo, oy_hi), chunk, ti,
+                              smp.rows, smp.x, smp.y, smp.p, tab.s, (tab.ra, tab.rb), tab.abdc, offsets, weights)
     pi, oi, tj, q, r = _triples_numpy(tab, smp, ti, chunk, (live_o, live_c), (ox_lo, ox_hi, oy_lo, oy_hi))
     if pi.size == 0:
         return np.zeros((n_p, n_o))
@@ -383,7 +382,7 @@ def _triples_numpy(
     if keep.size == 0:
         return empty, empty, empty, np.empty((0, 6), dtype=np.float32), np.empty((0, 4), dtype=np.float32)
     pi, oi, tj, st = pi[keep], oi[keep], tj[keep], st.take(keep, axis=0)
-    return pi, oi, tj, st, smp.p.reshape(-1, 4).take(flat[keep], axis=0)
+    return pi, oi, tj, st, smp.p.reshape(-1, _gk.NPOSE).take(flat[keep], axis=0)[:, :4]
 
 
 class _Roller:
@@ -435,9 +434,10 @@ class _Roller:
             return self.rollout_numpy(start, u)
         q, n_l = u.shape[:2]
         xs, fa, fb = _gk.roll(self.kernels, start, u, self.par, self.dt)
-        ends = np.stack([xs[:, :-1, :4], fa[..., :4], xs[:, 1:, :4], fb[..., :4]], axis=2)  # (Q, L, 4, 4)
-        samples = np.matmul(self.hermite, ends)  # (Q, L, M, 4)
-        return xs, samples.reshape(q, n_l * self.m, 4)
+        ends = np.empty((4, q, n_l, 4))  # start, start slope, end, end slope of each interval
+        ends[0], ends[1], ends[2], ends[3] = xs[:, :-1, :4], fa[..., :4], xs[:, 1:, :4], fb[..., :4]
+        samples = (self.hermite @ ends.reshape(4, -1)).reshape(self.m, q, n_l, 4)  # one matrix product
+        return xs, np.ascontiguousarray(samples.transpose(1, 2, 0, 3)).reshape(q, n_l * self.m, 4)
 
     def rollout_numpy(self, start: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`rollout` in numpy: each RK4 step vectorised over the profiles."""
