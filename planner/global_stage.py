@@ -255,9 +255,10 @@ class _Samples:
     """Ego samples prepared for :func:`_severity_sums`: P paths at S sample times (single precision).
 
     ``x``, ``y`` (R, S): the middle of the footprint points (where the pruning boxes are tested);
-    ``p`` (R, S, 6): x, y, heading and speed of the rear axle, cos and sin of the heading; ``box`` (P, 4, C): the bounding box
-    (x lo, x hi, y lo, y hi) of each path's run of ``chunk`` samples; ``rows`` (P,): the rows of
-    x, y, p that are the paths (None: all R, in order), so a table's samples need no copy.
+    ``p`` (R, S, 6): x, y, heading and speed of the rear axle, cos and sin of the heading; ``box``
+    (P, 4, C): the bounding box (x lo, x hi, y lo, y hi) of each path's run of ``chunk`` samples;
+    ``rows`` (P,): the rows of x, y, p that are the paths (None: all R, in order), so a table's
+    samples need no copy.
     """
 
     x: np.ndarray

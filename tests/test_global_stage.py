@@ -9,11 +9,15 @@ import numpy as np
 import pytest
 
 from planner import Scenario, load_scenario
+from planner import global_kernel as _gk
 from planner.evaluate import fine_j1, footprint_of, relevant_obstacles
 from planner.global_stage import (
     GlobalStageOptions,
     GlobalStageResult,
     StageCache,
+    _prepare,
+    _Roller,
+    _Samples,
     _seeds,
     evaluate_profiles,
     global_stage,
@@ -198,24 +202,27 @@ def _summary(res: GlobalStageResult) -> list[tuple[float, str, str]]:
     return [(p.J1, p.source, p.manoeuvre.label) for p in res.best]
 
 
+@pytest.mark.parametrize("kernel", ["auto", "numpy"])
 @pytest.mark.parametrize("name, dragged", [("scenario1.json", "bus"), ("stress/crossing_groups.json", None),
                                            ("stress/gap_chicane.json", "double_parked")])
-def test_a_cached_replan_gives_the_cold_result(name: str, dragged: str | None) -> None:
+def test_a_cached_replan_gives_the_cold_result(name: str, dragged: str | None, kernel: str) -> None:
     """With a StageCache, a re-plan after a drag reuses roll-outs and terms of J1 and still returns exactly
-    what a call without the cache returns (same profiles, same J1), drag after drag."""
+    what a call without the cache returns (same profiles, same J1), drag after drag; with the compiled
+    kernels and with numpy."""
     sc = load_scenario(SCENARIOS / name)
+    opts = GlobalStageOptions(kernel=kernel)
     target = dragged or next(o.id for o in sc.obstacles if o.kind.value == "pedestrian")
     cache = StageCache()
-    first = global_stage(sc, cache=cache)
+    first = global_stage(sc, opts, cache=cache)
     assert first.reused == 0
-    assert _summary(first) == _summary(global_stage(sc))
+    assert _summary(first) == _summary(global_stage(sc, opts))
     for dy in (1.0, 1.25, -0.5):
         moved = _moved(sc, target, dy)
-        warm, cold = global_stage(moved, cache=cache), global_stage(moved)
+        warm, cold = global_stage(moved, opts, cache=cache), global_stage(moved, opts)
         assert _summary(warm) == _summary(cold)
         assert warm.profiles_evaluated == cold.profiles_evaluated and warm.nodes == cold.nodes
         assert warm.reused > 0.3 * warm.nodes  # most partial paths came from the cache
-    again = global_stage(sc, cache=cache)  # back where it started: the same paths, all in the cache
+    again = global_stage(sc, opts, cache=cache)  # back where it started: the same paths, all in the cache
     assert _summary(again) == _summary(first)
     assert again.reused == again.nodes
 
@@ -257,3 +264,75 @@ def test_a_cache_in_use_elsewhere_is_not_waited_for() -> None:
     assert res.reused == 0
     assert _summary(res) == _summary(global_stage(sc))
     assert global_stage(sc, cache=cache).reused > 0  # released: used again
+
+
+# --------------------------------------------------------------------------- compiled kernels
+
+
+def _kernels_or_skip(sc: Scenario) -> _gk.GlobalKernels:
+    kernels = _gk.global_kernels(len(footprint_of(sc.ego).offsets))
+    if kernels is None:
+        pytest.skip("no C compiler: the stage runs in numpy")
+    return kernels
+
+
+def _rollers(sc: Scenario) -> tuple[_Roller, _Roller]:
+    obstacles = relevant_obstacles(sc, footprint_of(sc.ego))
+    m = quadrature_substeps(sc, obstacles, GlobalStageOptions())
+    return _Roller(sc, obstacles, m, kernels=_kernels_or_skip(sc)), _Roller(sc, obstacles, m)
+
+
+@pytest.mark.parametrize("name", ["scenario1.json", "stress/gap_chicane.json"])
+def test_compiled_rollouts_agree_with_numpy(name: str) -> None:
+    """The compiled RK4 roll-out (chunks of 16, 4 and 1 intervals) gives the numpy states and Hermite samples
+    to rounding, from the initial state and from mid-horizon states, over stretches of any length."""
+    sc = load_scenario(SCENARIOS / name)
+    compiled, numpy_ = _rollers(sc)
+    u = random_profiles(sc, 70, 3)  # 70: a full block of 64 and a partial one
+    start = np.repeat(compiled.x0[None], u.shape[0], axis=0)
+    for lo, hi in ((0, sc.horizon.steps), (4, 9), (9, 30), (30, 31)):
+        xc, sc_ = compiled.rollout(start, u[:, lo:hi])
+        xn, sn = numpy_.rollout(start, u[:, lo:hi])
+        assert xc.shape == xn.shape and sc_.shape == sn.shape
+        np.testing.assert_allclose(xc, xn, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(sc_, sn, rtol=0, atol=1e-9)
+        start = xn[:, -1]
+
+
+@pytest.mark.parametrize("name", ["scenario1.json", "stress/crossing_groups.json", "stress/gap_chicane.json"])
+def test_compiled_severity_sums_agree_with_numpy(name: str) -> None:
+    """The compiled pruning and cs^2 (single precision, as numpy) give the numpy terms of J1 per path and
+    obstacle to 1e-5 of the largest, with the same exact zeros (the beam's ties); a path's terms are the
+    same whether its samples sit in a table's rows (the StageCache) or in a batch of their own."""
+    sc = load_scenario(SCENARIOS / name)
+    compiled, numpy_ = _rollers(sc)
+    u = random_profiles(sc, 120, 4)
+    _, samples = numpy_.rollout(np.repeat(numpy_.x0[None], u.shape[0], axis=0), u)
+    smp = _prepare(samples, numpy_.centre, numpy_.m)
+    ti = np.arange(1, sc.horizon.steps * numpy_.m + 1)
+    a, b = compiled.sums(smp, ti, numpy_.m), numpy_.sums(smp, ti, numpy_.m)
+    assert b.max() > 0.0
+    np.testing.assert_allclose(a, b, rtol=0, atol=1e-5 * b.max())
+    np.testing.assert_array_equal(a == 0.0, b == 0.0)
+    rows = np.arange(u.shape[0])[::-3]  # some paths, in another order, read from the full storage
+    sub = _Samples(smp.x, smp.y, smp.p, smp.box[rows], rows)
+    for roller, full in ((compiled, a), (numpy_, b)):
+        np.testing.assert_array_equal(roller.sums(sub, ti, numpy_.m), full[rows])
+
+
+@pytest.mark.parametrize("name", ["scenario1.json", "scenario2.json", "stress/crossing_groups.json",
+                                  "stress/gap_chicane.json", "stress/dense_60.json"])
+def test_the_compiled_stage_gives_the_numpy_answer(name: str) -> None:
+    """Compiled or numpy, the stage keeps the same best profile with the same J1 (to 1e-6)."""
+    sc = load_scenario(SCENARIOS / name)
+    _kernels_or_skip(sc)
+    got, want = global_stage(sc), global_stage(sc, GlobalStageOptions(kernel="numpy"))
+    assert got.best[0].source == want.best[0].source
+    assert got.best[0].manoeuvre.label == want.best[0].manoeuvre.label
+    assert got.best[0].J1 == pytest.approx(want.best[0].J1, rel=1e-6, abs=1e-9)
+    assert got.profiles_evaluated == want.profiles_evaluated
+
+
+def test_an_unknown_kernel_is_refused() -> None:
+    with pytest.raises(ValueError, match="kernel"):
+        global_stage(load_scenario(SCENARIOS / "scenario1.json"), GlobalStageOptions(kernel="sx"))

@@ -10,7 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner.vehicle import NU, NX, bicycle_rhs, dynamics, lateral_acceleration, simulate
+from planner._ops import NUMPY
+from planner.vehicle import NU, NX, bicycle_rhs, dynamics, lateral_acceleration, simulate, stacked_rhs
 
 L = 2.7
 LAG = 0.2
@@ -150,3 +151,20 @@ def test_dynamics_signature():
     assert f.n_in() == 3
     assert f.size1_in(0) == NX and f.size1_in(1) == NU and f.size1_in(2) == 2
     assert f.size1_out(0) == NX
+
+
+def test_stacked_rhs_is_the_rhs_row_by_row():
+    """stacked_rhs (the numpy roll-outs' f) is eqs. (7)-(11) of bicycle_rhs on every column, also when
+    the controls broadcast against the states."""
+    rng = np.random.default_rng(5)
+    x = rng.normal(size=(NX, 4, 3))
+    u = rng.normal(size=(NU, 4, 3))
+    got = stacked_rhs(x, u, (L, LAG))
+    assert got.shape == (NX, 4, 3)
+    for i in range(4):
+        for j in range(3):
+            want = bicycle_rhs(x[:, i, j], u[:, i, j], L, LAG)
+            np.testing.assert_allclose(got[:, i, j], np.array(want, dtype=float), rtol=1e-15)
+    one = stacked_rhs(x, u[:, :1, :1], (L, LAG))  # one control for every state
+    np.testing.assert_allclose(one[3], np.broadcast_to(u[0, 0, 0], (4, 3)))
+    np.testing.assert_array_equal(np.array(bicycle_rhs(x, u, L, LAG, NUMPY)), got)
