@@ -1,31 +1,45 @@
-"""Compiled kernels of the global stage (:mod:`planner.global_stage`): roll-outs and severity on blocks.
+"""Compiled kernels of the global stage (:mod:`planner.global_stage`): roll-outs and severity sums.
 
 The global stage rolls out hundreds to thousands of control profiles stretch by stretch and
 evaluates the severity of eq. (6) on every (profile, sample, obstacle) triple its pruning leaves.
-In numpy each RK4 step of eqs. (7)–(11) costs about 90 us whatever the number of profiles (2 or
-500: per-call overhead of some 60 array operations), and the severity about 40 array operations
-per shape and stretch.  CasADi's SX machine mapped over the profiles is slower still (0.39 ms a
-step on 400 profiles), so both are compiled to C, from the same formulas:
+In numpy an RK4 step of eqs. (7)–(11) costs 50–90 us whatever the number of profiles (3 or 80:
+per-call overhead of some 60 array operations), and the pruning and the severity some 60 array
+operations per shape and stretch on arrays of every candidate triple.  CasADi's SX machine mapped
+over the profiles is slower still (0.39 ms a step on 400 profiles).  So both are C, generated
+from the formulas written once in :mod:`planner.vehicle` and :mod:`planner.severity`:
 
-* ``gk_roll<L>`` (L in :data:`CHUNKS`): ``L`` chained RK4 steps (:func:`planner.vehicle.rk4_step`
-  of :func:`planner.vehicle.dynamics`, i.e. :func:`planner.vehicle.bicycle_rhs`) of one profile,
-  ``(x0[5], U[2 L], p[3] = (L_wb, Delta T, dt)) -> (X[5 L], FA[5 L], FB[5 L])``: the states at the
-  interval ends and the model's derivatives at each interval's start and end under its control
-  (the slopes of the stage's cubic Hermite samples), mapped over :data:`BLOCK` profiles.  A stretch
-  of any length is a few calls (greedy over :data:`CHUNKS`), so one library serves every horizon.
-* ``gk_sev<shape>``: :func:`planner.severity.obstacle_severity` (``squared=True``, the integrand
-  ``cs^2`` of eq. (12)) of one triple, ``(z[14] = (x, y, phi, v, xc, yc, cos, sin, vx, vy, a, b,
-  d, C), offs[K]) -> cs^2``, mapped over :data:`BLOCK` triples.  One library per footprint size K.
+* **Roll-outs** ``gk_mroll<L>`` (L in :data:`CHUNKS`, :func:`roll_function`): ``L`` chained RK4
+  steps (:func:`planner.vehicle.rk4_step` of :func:`planner.vehicle.dynamics`, i.e.
+  :func:`planner.vehicle.bicycle_rhs`) of one profile, with the model's derivatives at each
+  interval's start and end under its control (the slopes of the stage's cubic Hermite samples),
+  CasADi's C code mapped over :data:`BLOCK` profiles and called through ``Function.buffer`` on
+  staging arrays bound once per thread (:class:`_Workspace`).  A stretch of any length is a few
+  calls (greedy over :data:`CHUNKS`): one library serves every horizon.  Double precision; the
+  states agree with numpy's to 1e-14.
+* **Severity sums** ``gk_sums<shape>`` (:func:`shape_sums`): the stage's pruning (each path's box
+  over a run of samples against each obstacle's support box, then each sample in the obstacle's
+  frame) written as one C loop that performs the numpy pruning's single-precision operations one
+  for one (the same triples pass, in the same order), and ``cs^2`` of the triples that pass
+  (:func:`planner.severity.obstacle_severity`, ``squared=True``), a block of 256 at a time: its SX
+  graph (:func:`severity_function`) is turned into one loop per instruction over the block
+  (:func:`_vector_source`; the compiler vectorises the arithmetic), in single precision like the
+  numpy code, with the heading's cosine and sine taken from the samples (numpy's, computed once
+  per sample).  The weighted values are added to the (path, obstacle) sums in the triples' order,
+  as numpy's ``bincount``.  The terms agree with numpy's to about 1e-6 relative (``expf`` and
+  numpy's float32 ``exp`` differ in the last bit now and then) with the same exact zeros, so the
+  beam's ties and decisions come out alike (the same best profile and J1* to 1e-8 on the paper
+  and stress scenarios).
 
-Both are evaluated through ``Function.buffer`` on staging arrays bound once per thread
-(:class:`_Workspace`), a block per call, with no per-call conversion.  They compute in double
-precision (the numpy severity of the stage works on single-precision samples; the values agree
-to about 1e-6 relative, the roll-outs to rounding).  Built with :func:`planner.kernel._build`
-(cached on disk by source hash, a few seconds once); without a C compiler, or with
-``kernel="numpy"``, :func:`global_kernels` returns ``None`` and the stage uses its numpy code.
+The libraries are built by :func:`_build_library` (CasADi's code generator and ``$CC``, cached
+on disk under :func:`planner.kernel.cache_dir` by the SHA-256 of source and flags, about a
+second of gcc once per footprint size, milliseconds to load).  Without a C compiler, or with
+``kernel="numpy"``, :func:`global_kernels` returns ``None`` and the stage runs its numpy code.
 
-Measured on this 2-core machine (medians): an RK4 step on 80 profiles 90 us in numpy, 6 us
-compiled; on 1000 profiles 150 us and 60 us.
+Measured on this shared 2-core machine (CPU-time medians, one process): an RK4 step on 80 profiles
+17 us compiled against 60 us in numpy, on 64 whole-horizon profiles 8 us against 56 us, on 1000
+profiles 131 us against 178 us (the C code is bound by ``sin``, ``cos`` and ``tan``: 12 a step);
+``cs^2`` of 78 000 triples (scenario 1, one stage) 4 ms against 6.4 ms, the pruning before it
+2 ms against 8 ms.
 """
 
 from __future__ import annotations
@@ -93,7 +107,8 @@ _UNARY = {ca.OP_NEG: "-{0}", ca.OP_SQ: "{0} * {0}", ca.OP_TWICE: "{0} + {0}", ca
           ca.OP_SQRT: "sqrtf({0})", ca.OP_SIN: "sinf({0})", ca.OP_COS: "cosf({0})", ca.OP_TAN: "tanf({0})",
           ca.OP_FABS: "fabsf({0})", ca.OP_INV: "1.0f / {0}", ca.OP_ASSIGN: "{0}"}
 _BINARY = {ca.OP_ADD: "{0} + {1}", ca.OP_SUB: "{0} - {1}", ca.OP_MUL: "{0} * {1}", ca.OP_DIV: "{0} / {1}",
-           ca.OP_FMAX: "fmaxf({0}, {1})", ca.OP_FMIN: "fminf({0}, {1})"}
+           # numpy's maximum and minimum (NaN first), as selections the compiler vectorises (fmaxf is a call)
+           ca.OP_FMAX: "({0} >= {1} || {0} != {0}) ? {0} : {1}", ca.OP_FMIN: "({0} <= {1} || {0} != {0}) ? {0} : {1}"}
 
 
 def _vector_source(f: ca.Function, name: str) -> str:
@@ -200,8 +215,43 @@ int64_t gk_sums{shape}(int64_t n_p, int64_t n_live, const int64_t* live_o, const
 """
 
 
+# The stage's quadrature samples of rolled-out intervals (see :func:`samples`): cubic Hermite
+# interpolation of x, y, heading and speed between each interval's ends with the model's slopes
+# there, the pruning point ``centre`` ahead of the rear axle, and each interval's box of it.
+_SAMPLES_C = """
+#include <stdint.h>
+#include <math.h>
+void gk_samples(int64_t q, int64_t n_l, int64_t m, const double* xs, const double* fa, const double* fb,
+    const double* h, double centre, float* x, float* y, float* pose, float* box) {
+  int64_t a, j, i, c;
+  for (a = 0; a < q; ++a) {
+    for (j = 0; j < n_l; ++j) {
+      const double* x0 = xs + (a * (n_l + 1) + j) * 5;
+      const double* x1 = x0 + 5;
+      const double* d0 = fa + (a * n_l + j) * 5;
+      const double* d1 = fb + (a * n_l + j) * 5;
+      float lx = INFINITY, hx = -INFINITY, ly = INFINITY, hy = -INFINITY;
+      for (i = 0; i < m; ++i) {
+        int64_t k = (a * n_l + j) * m + i;
+        const double* hi = h + 4 * i;
+        double v[4];
+        for (c = 0; c < 4; ++c) v[c] = hi[0] * x0[c] + hi[1] * d0[c] + hi[2] * x1[c] + hi[3] * d1[c];
+        float px = centre == 0.0 ? (float)v[0] : (float)(v[0] + centre * cos(v[2]));
+        float py = centre == 0.0 ? (float)v[1] : (float)(v[1] + centre * sin(v[2]));
+        x[k] = px; y[k] = py;
+        for (c = 0; c < 4; ++c) pose[6 * k + c] = (float)v[c];
+        lx = px < lx ? px : lx; hx = px > hx ? px : hx; ly = py < ly ? py : ly; hy = py > hy ? py : hy;
+      }
+      box[(a * 4 + 0) * n_l + j] = lx; box[(a * 4 + 1) * n_l + j] = hx;
+      box[(a * 4 + 2) * n_l + j] = ly; box[(a * 4 + 3) * n_l + j] = hy;
+    }
+  }
+}
+"""
+
+
 def _sums_source(n_points: int) -> str:
-    out = "#include <stdint.h>\n#include <math.h>\n"
+    out = _SAMPLES_C
     for shape in SHAPES:
         out += _vector_source(severity_function(shape, n_points), f"gk_vsev{shape}")
         out += _SUMS_C.format(shape=shape, vec=_VEC)
@@ -215,6 +265,7 @@ class GlobalKernels:
 
     roll: dict[int, ca.Function]
     sums: dict[int, Any]
+    samples: Any
     n_points: int
 
 
@@ -261,8 +312,11 @@ def _load(roll_path: Path, sums_path: Path, n_points: int) -> GlobalKernels:
         fn.restype = i64
         fn.argtypes = [i64, i64, ptr, ptr, i64, *([ptr] * 5), i64, ptr, ptr, i64, i64, *([ptr] * 9), i64, ptr]
         sums[shape] = fn
+    smp = lib.gk_samples
+    smp.restype = None
+    smp.argtypes = [i64, i64, i64, ptr, ptr, ptr, ptr, ctypes.c_double, ptr, ptr, ptr, ptr]
     roll = {c: ca.external(f"gk_mroll{c}", str(roll_path)) for c in CHUNKS}
-    return GlobalKernels(roll, sums, n_points)
+    return GlobalKernels(roll, sums, smp, n_points)
 
 
 _lock = threading.Lock()
@@ -426,3 +480,22 @@ def shape_sums(kernels: GlobalKernels, shape: int, live: tuple[np.ndarray, np.nd
                         None if rows_c is None else _ptr(rows_c), x.shape[1], obstacles.shape[1],
                         *(_ptr(a) for a in fl[5:]), _ptr(w), n_o, _ptr(sums))
     return sums
+
+
+def samples(kernels: GlobalKernels, xs: np.ndarray, fa: np.ndarray, fb: np.ndarray, hermite: np.ndarray,
+            centre: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The quadrature samples of roll-outs: node states ``xs`` (Q, L + 1, 5) and derivatives ``fa``,
+    ``fb`` (Q, L, 5) at each interval's start and end (:func:`roll`), ``hermite`` (M, 4) the cubic
+    Hermite basis at the M samples of an interval (slopes scaled by its length), ``centre`` [m] the
+    pruning point ahead of the rear axle.  Returns its positions ``x``, ``y`` (Q, L M), the poses
+    (Q, L M, :data:`NPOSE`) with x, y, heading and speed filled (the cosine and sine are the
+    caller's), and each interval's box of the pruning points (Q, 4, L), float32 all."""
+    q, n_l = fa.shape[:2]
+    m = hermite.shape[0]
+    x = np.empty((q, n_l * m), dtype=np.float32)
+    y = np.empty((q, n_l * m), dtype=np.float32)
+    pose = np.empty((q, n_l * m, NPOSE), dtype=np.float32)
+    box = np.empty((q, 4, n_l), dtype=np.float32)
+    arrays = [np.ascontiguousarray(a, dtype=np.float64) for a in (xs, fa, fb, hermite)]
+    kernels.samples(q, n_l, m, *(_ptr(a) for a in arrays), float(centre), _ptr(x), _ptr(y), _ptr(pose), _ptr(box))
+    return x, y, pose, box

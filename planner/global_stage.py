@@ -280,10 +280,16 @@ def _prepare(xs: np.ndarray, centre: float, chunk: int) -> _Samples:
     box = np.stack([_runs(np.minimum, xr), _runs(np.maximum, xr), _runs(np.minimum, yr), _runs(np.maximum, yr)], axis=1)
     p = np.empty((n_p, n_s, _gk.NPOSE), dtype=np.float32)
     p[..., :4] = xs[..., :4]
+    _heading_trig(p)
+    return _Samples(x, y, p, box)
+
+
+def _heading_trig(p: np.ndarray) -> None:
+    """Columns 4 and 5 of the poses ``p`` (..., 6): the cosine and sine of the heading (column 2),
+    numpy's single precision (the severity kernels use them)."""
     heading = np.ascontiguousarray(p[..., 2])  # (numpy's trigonometry is several times slower on strided arrays)
     p[..., 4] = np.cos(heading)
     p[..., 5] = np.sin(heading)
-    return _Samples(x, y, p, box)
 
 
 def _runs(op: np.ufunc, a: np.ndarray) -> np.ndarray:
@@ -440,6 +446,17 @@ class _Roller:
         samples = (self.hermite @ ends.reshape(4, -1)).reshape(self.m, q, n_l, 4)  # one matrix product
         return xs, np.ascontiguousarray(samples.transpose(1, 2, 0, 3)).reshape(q, n_l * self.m, 4)
 
+    def prepared(self, start: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, _Samples]:
+        """Node states (Q, L + 1, 5) and the :class:`_Samples` (:func:`_prepare`) of :meth:`rollout`;
+        compiled, the samples are made in one call (:func:`planner.global_kernel.samples`)."""
+        if self.kernels is None:
+            xs, smp = self.rollout_numpy(start, u)
+            return xs, _prepare(smp, self.centre, self.m)
+        xs, fa, fb = _gk.roll(self.kernels, start, u, self.par, self.dt)
+        x, y, p, box = _gk.samples(self.kernels, xs, fa, fb, self.hermite, self.centre)
+        _heading_trig(p)
+        return xs, _Samples(x, y, p, box)
+
     def rollout_numpy(self, start: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`rollout` in numpy: each RK4 step vectorised over the profiles."""
         q, n_l = u.shape[:2]
@@ -471,9 +488,9 @@ class _Roller:
         Returns the states at the L + 1 interval boundaries (Q, L + 1, 5) and the J1 of eq. (12)
         accumulated over those intervals (Q,) (the sample at the start is the previous stretch's).
         """
-        xs, samples = self.rollout(start, u)
+        xs, smp = self.prepared(start, u)
         ti = np.arange(k0 * self.m + 1, (k0 + u.shape[1]) * self.m + 1)
-        return xs, self.sums(_prepare(samples, self.centre, self.m), ti, self.m).sum(axis=1)
+        return xs, self.sums(smp, ti, self.m).sum(axis=1)
 
 
 # --------------------------------------------------------------------------- profiles
@@ -777,8 +794,8 @@ def _evaluate(ctx: _Context, controls: np.ndarray) -> tuple[np.ndarray, np.ndarr
     n_p, n = controls.shape[:2]
     ti = np.arange(1, n * roller.m + 1)
     if cache is None:
-        xs, samples = roller.rollout(np.repeat(roller.x0[None], n_p, axis=0), controls)
-        return roller.j1_start + roller.sums(_prepare(samples, roller.centre, roller.m), ti, roller.m).sum(axis=1), xs
+        xs, smp = roller.prepared(np.repeat(roller.x0[None], n_p, axis=0), controls)
+        return roller.j1_start + roller.sums(smp, ti, roller.m).sum(axis=1), xs
     table, codes = cache.profiles, cache.profile_codes
     blobs = [np.ascontiguousarray(c + 0.0).tobytes() for c in controls]  # -0.0 -> 0.0
     first: dict[bytes, int] = {}
@@ -787,9 +804,8 @@ def _evaluate(ctx: _Context, controls: np.ndarray) -> tuple[np.ndarray, np.ndarr
             first.setdefault(blob, i)
     if first:
         idx = np.array(list(first.values()))
-        xs, samples = roller.rollout(np.repeat(roller.x0[None], idx.size, axis=0), controls[idx])
-        rows = table.append(np.arange(table.size, table.size + idx.size, dtype=np.int64), xs,
-                            _prepare(samples, roller.centre, roller.m))
+        xs, smp = roller.prepared(np.repeat(roller.x0[None], idx.size, axis=0), controls[idx])
+        rows = table.append(np.arange(table.size, table.size + idx.size, dtype=np.int64), xs, smp)
         codes.update(zip(first, (int(r) for r in rows), strict=True))
     rows = np.array([codes[b] for b in blobs], dtype=np.int64)
     ctx.used_profiles.append(rows)
@@ -894,16 +910,16 @@ def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions
         u[..., 1] = val_table[cf, vi][:, None]
         ti = np.arange(int(k0) * m + 1, int(k1) * m + 1)
         if tables is None or ctx is None:
-            xs, samples = roller.rollout(start[par], u)
-            dj1 = roller.sums(_prepare(samples, roller.centre, roller.m), ti, m).sum(axis=1)
+            xs, smp = roller.prepared(start[par], u)
+            dj1 = roller.sums(smp, ti, m).sum(axis=1)
         else:
             table = tables[s_i]
             rows = table.find(child)
             new = rows < 0
             reused += int(q * n_v - np.count_nonzero(new))
             if new.any():
-                xs_new, samples = roller.rollout(start[par[new]], u[new])
-                rows[new] = table.append(child[new], xs_new, _prepare(samples, roller.centre, roller.m))
+                xs_new, smp = roller.prepared(start[par[new]], u[new])
+                rows[new] = table.append(child[new], xs_new, smp)
             xs = table.xs[rows]
             dj1 = ctx.terms(table, rows, ti, m).sum(axis=1)
             ctx.used.append(rows)

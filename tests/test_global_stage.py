@@ -296,6 +296,13 @@ def test_compiled_rollouts_agree_with_numpy(name: str) -> None:
         assert xc.shape == xn.shape and sc_.shape == sn.shape
         np.testing.assert_allclose(xc, xn, rtol=0, atol=1e-9)
         np.testing.assert_allclose(sc_, sn, rtol=0, atol=1e-9)
+        # the samples as the severity sums read them, made in one compiled call: float32 of the same
+        xp, smp_c = compiled.prepared(start, u[:, lo:hi])
+        smp_n = _prepare(sn, numpy_.centre, numpy_.m)
+        np.testing.assert_array_equal(xp, xc)
+        for got, want in ((smp_c.x, smp_n.x), (smp_c.y, smp_n.y), (smp_c.p, smp_n.p), (smp_c.box, smp_n.box)):
+            assert got.shape == want.shape and got.dtype == want.dtype == np.float32
+            np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-5)
         start = xn[:, -1]
 
 
