@@ -178,13 +178,44 @@ static void gk_flush{shape}(int64_t nb, const int64_t* bp, const int64_t* bo, co
   for (k = 0; k < nb; ++k) sums[bp[k] * n_o + bo[k]] += (double)val[k] * weights[bt[k]];
 }}
 
-int64_t gk_sums{shape}(int64_t n_p, int64_t n_live, const int64_t* live_o, const int64_t* live_c, int64_t n_c,
-    const float* box, const float* ox_lo, const float* ox_hi, const float* oy_lo, const float* oy_hi,
-    int64_t chunk, const int64_t* ti, const int64_t* rows, int64_t n_s, int64_t n_t,
-    const float* x, const float* y, const float* s, const float* ra, const float* rb,
-    const float* pose, const float* abdc, const float* offs, const double* weights, int64_t n_o, double* sums) {{
+int64_t gk_sums{shape}(int64_t n_p, int64_t n_c, const float* box, const float* lo_x, const float* hi_x,
+    const float* lo_y, const float* hi_y, int64_t chunk, const int64_t* ti, const int64_t* rows, int64_t n_s,
+    int64_t n_t, const float* x, const float* y, const float* s, const float* ra, const float* rb,
+    const float* pose, const float* abdc, const float* offs, const double* weights, int64_t n_o, double* sums,
+    float* work, int64_t* live) {{
   int64_t bp[{vec}], bo[{vec}], bf[{vec}], bt[{vec}];
-  int64_t n = 0, nb = 0, p, l, j;
+  int64_t n = 0, nb = 0, n_live = 0, p, l, j, o, c;
+  /* each obstacle's support box over each run (O, C), and the (obstacle, run) pairs that meet the box
+     around all paths over that run, obstacle by obstacle (numpy's nonzero order) */
+  float* ox_lo = work;
+  float* ox_hi = work + n_o * n_c;
+  float* oy_lo = work + 2 * n_o * n_c;
+  float* oy_hi = work + 3 * n_o * n_c;
+  int64_t* live_o = live;
+  int64_t* live_c = live + n_o * n_c;
+  for (c = 0; c < n_c; ++c) {{
+    float alx = INFINITY, ahx = -INFINITY, aly = INFINITY, ahy = -INFINITY;
+    for (p = 0; p < n_p; ++p) {{
+      const float* bx = box + p * 4 * n_c;
+      alx = bx[c] < alx ? bx[c] : alx; ahx = bx[n_c + c] > ahx ? bx[n_c + c] : ahx;
+      aly = bx[2 * n_c + c] < aly ? bx[2 * n_c + c] : aly; ahy = bx[3 * n_c + c] > ahy ? bx[3 * n_c + c] : ahy;
+    }}
+    for (o = 0; o < n_o; ++o) {{
+      const int64_t* tc = ti + c * chunk;
+      int64_t t0 = o * n_t + tc[0];
+      float l0 = lo_x[t0], h0 = hi_x[t0], l1 = lo_y[t0], h1 = hi_y[t0];
+      for (j = 1; j < chunk; ++j) {{
+        int64_t t = o * n_t + tc[j];
+        l0 = lo_x[t] < l0 ? lo_x[t] : l0; h0 = hi_x[t] > h0 ? hi_x[t] : h0;
+        l1 = lo_y[t] < l1 ? lo_y[t] : l1; h1 = hi_y[t] > h1 ? hi_y[t] : h1;
+      }}
+      ox_lo[o * n_c + c] = l0; ox_hi[o * n_c + c] = h0; oy_lo[o * n_c + c] = l1; oy_hi[o * n_c + c] = h1;
+      work[4 * n_o * n_c + o * n_c + c] = (alx <= h0 && ahx >= l0 && aly <= h1 && ahy >= l1) ? 1.0f : 0.0f;
+    }}
+  }}
+  for (o = 0; o < n_o; ++o)
+    for (c = 0; c < n_c; ++c)
+      if (work[4 * n_o * n_c + o * n_c + c] != 0.0f) {{ live_o[n_live] = o; live_c[n_live] = c; ++n_live; }}
   for (p = 0; p < n_p; ++p) {{
     const float* bx = box + p * 4 * n_c;
     int64_t row = rows ? rows[p] : p;
@@ -310,7 +341,7 @@ def _load(roll_path: Path, sums_path: Path, n_points: int) -> GlobalKernels:
     for shape in SHAPES:
         fn = getattr(lib, f"gk_sums{shape}")
         fn.restype = i64
-        fn.argtypes = [i64, i64, ptr, ptr, i64, *([ptr] * 5), i64, ptr, ptr, i64, i64, *([ptr] * 9), i64, ptr]
+        fn.argtypes = [i64, i64, *([ptr] * 5), i64, ptr, ptr, i64, i64, *([ptr] * 9), i64, ptr, ptr, ptr]
         sums[shape] = fn
     smp = lib.gk_samples
     smp.restype = None
@@ -451,34 +482,36 @@ def _ptr(a: np.ndarray) -> int:
     return int(a.ctypes.data)
 
 
-def shape_sums(kernels: GlobalKernels, shape: int, live: tuple[np.ndarray, np.ndarray], box: np.ndarray,
-               obox: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], chunk: int, ti: np.ndarray,
+def shape_sums(kernels: GlobalKernels, shape: int, box: np.ndarray,
+               support: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], chunk: int, ti: np.ndarray,
                rows: np.ndarray | None, x: np.ndarray, y: np.ndarray, pose: np.ndarray, obstacles: np.ndarray,
-               support: tuple[np.ndarray, np.ndarray], abdc: np.ndarray, offsets: tuple[float, ...],
+               half: tuple[np.ndarray, np.ndarray], abdc: np.ndarray, offsets: tuple[float, ...],
                weights: np.ndarray) -> np.ndarray:
     """Quadrature sums (P, O) of ``cs^2`` (eq. 6, :func:`severity_function`) over the pruned triples.
 
-    ``live``: obstacle and run index (int64) of the (obstacle, run) pairs to test; ``box`` (P, 4, C)
-    each path's box over each run (x lo, x hi, y lo, y hi); ``obox`` four (O, C) arrays, each
-    obstacle's support box over each run; a run is ``chunk`` consecutive samples of indices ``ti``;
-    ``rows`` (P,) the storage rows of the paths in ``x``, ``y`` (R, S) (the pruning points) and
-    ``pose`` (R, S, 6) (:data:`NPOSE`), None: in order; ``obstacles`` (O, T, 6) the obstacles' poses,
-    ``support`` their support boxes' half sides (O,) each, ``abdc`` (O, 4) extents, fuzziness and C;
-    float32 all; ``weights`` (T,) [s].  A triple (path, obstacle, sample of a pair's run) counts
-    where the sample's point lies in the obstacle's support box, in the obstacle's frame.
+    ``box`` (P, 4, C): each path's box (x lo, x hi, y lo, y hi) over each run of ``chunk``
+    consecutive samples, of sample indices ``ti``; ``support``: x lo, x hi, y lo, y hi (O, T) of
+    each obstacle's support box at each sample time; ``rows`` (P,) the storage rows of the paths in
+    ``x``, ``y`` (R, S) (the pruning points) and ``pose`` (R, S, :data:`NPOSE`), None: in order;
+    ``obstacles`` (O, T, 6) the obstacles' poses, ``half`` the support boxes' half sides in their
+    frames (O,) each, ``abdc`` (O, 4) extents, fuzziness and C; float32 all; ``weights`` (T,) [s].
+    The (obstacle, run) pairs whose boxes meet the box around all paths are tested path by path;
+    a triple (path, obstacle, sample of a pair's run that passed) counts where the sample's point
+    lies in the obstacle's support box, in the obstacle's frame.
     """
     f32, i64 = np.float32, np.int64
-    lo, lc = (np.ascontiguousarray(a, dtype=i64) for a in live)
     ti_c = np.ascontiguousarray(ti, dtype=i64)
     rows_c = None if rows is None else np.ascontiguousarray(rows, dtype=i64)
-    fl = [np.ascontiguousarray(a, dtype=f32) for a in (box, *obox, x, y, obstacles, *support, pose, abdc,
+    fl = [np.ascontiguousarray(a, dtype=f32) for a in (box, *support, x, y, obstacles, *half, pose, abdc,
                                                         np.asarray(offsets))]
     w = np.ascontiguousarray(weights, dtype=np.float64)
     n_p, n_c, n_o = box.shape[0], box.shape[2], obstacles.shape[0]
     sums = np.zeros((n_p, n_o))
-    kernels.sums[shape](n_p, lo.size, _ptr(lo), _ptr(lc), n_c, *(_ptr(a) for a in fl[:5]), chunk, _ptr(ti_c),
+    work = np.empty(5 * n_o * n_c, dtype=f32)
+    live = np.empty(2 * n_o * n_c, dtype=i64)
+    kernels.sums[shape](n_p, n_c, *(_ptr(a) for a in fl[:5]), chunk, _ptr(ti_c),
                         None if rows_c is None else _ptr(rows_c), x.shape[1], obstacles.shape[1],
-                        *(_ptr(a) for a in fl[5:]), _ptr(w), n_o, _ptr(sums))
+                        *(_ptr(a) for a in fl[5:]), _ptr(w), n_o, _ptr(sums), _ptr(work), _ptr(live))
     return sums
 
 

@@ -337,6 +337,9 @@ def _shape_sums(
     """:func:`_severity_sums` for obstacles of one shape ``code``."""
     n_p, n_c = smp.box.shape[0], smp.box.shape[2]
     n_o = tab.n
+    if kernels is not None:  # the same triples, in the same order, in one compiled loop
+        return _gk.shape_sums(kernels, code, smp.box, (tab.lo_x, tab.hi_x, tab.lo_y, tab.hi_y), chunk, ti, smp.rows,
+                              smp.x, smp.y, smp.p, tab.s, (tab.ra, tab.rb), tab.abdc, offsets, weights)
     bx_lo, bx_hi, by_lo, by_hi = (smp.box[:, i] for i in range(4))  # (P, C) box of each run of each path
     ox_lo = _runs(np.minimum, tab.lo_x[:, ti].reshape(n_o, n_c, chunk))  # (O, C) support box over each run
     ox_hi = _runs(np.maximum, tab.hi_x[:, ti].reshape(n_o, n_c, chunk))
@@ -346,9 +349,6 @@ def _shape_sums(
                                 & (by_lo.min(axis=0) <= oy_hi) & (by_hi.max(axis=0) >= oy_lo))
     if live_o.size == 0:
         return np.zeros((n_p, n_o))
-    if kernels is not None:  # the same triples, in the same order, in one compiled loop
-        return _gk.shape_sums(kernels, code, (live_o, live_c), smp.box, (ox_lo, ox_hi, oy_lo, oy_hi), chunk, ti,
-                              smp.rows, smp.x, smp.y, smp.p, tab.s, (tab.ra, tab.rb), tab.abdc, offsets, weights)
     pi, oi, tj, q, r = _triples_numpy(tab, smp, ti, chunk, (live_o, live_c), (ox_lo, ox_hi, oy_lo, oy_hi))
     if pi.size == 0:
         return np.zeros((n_p, n_o))
