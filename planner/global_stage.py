@@ -774,9 +774,17 @@ class _Context:
         cols = table.columns(self.keys)
         held: np.ndarray = np.ascontiguousarray(table.terms[rows][:, cols])  # C order: sums as in a call without cache
         miss = np.isnan(held)
-        if miss.any():
-            which_o = np.flatnonzero(miss.any(axis=0))
-            which = np.flatnonzero(miss.any(axis=1))
+        if not miss.any():
+            return held
+        # the paths new to the table (every term missing) with every obstacle, the others with the
+        # obstacles they miss (after a drag: the moved one); a term depends on its path and its
+        # obstacle only, so the grouping changes no number
+        new = miss.all(axis=1)
+        groups = [(np.flatnonzero(new), np.arange(held.shape[1]))] if new.any() else []
+        seen = np.flatnonzero(miss.any(axis=1) & ~new)
+        if seen.size:
+            groups.append((seen, np.flatnonzero(miss[seen].any(axis=0))))
+        for which, which_o in groups:
             sub = roller.table if which_o.size == roller.table.n else roller.table.subset(which_o)
             vals = roller.sums(table.samples(rows[which]), ti, chunk, sub)
             held[np.ix_(which, which_o)] = vals
