@@ -357,13 +357,14 @@ _loaded: dict[tuple[int, str], GlobalKernels | None] = {}
 def global_kernels(n_points: int, kernel: str = "auto", root: str | Path | None = None) -> GlobalKernels | None:
     """The compiled kernels for a footprint of ``n_points`` points, or ``None`` (use numpy).
 
-    ``kernel``: "auto" compiles when a C compiler works (else ``None``), "numpy" always ``None``;
+    ``kernel``: "auto" compiles when a C compiler works (else ``None``), "numpy" (or "sx", the
+    planner's setting for no compiled code, :attr:`planner.PlannerOptions.kernel`) always ``None``;
     ``root``: the cache root of :func:`planner.kernel.cache_dir`.  Built once per process and size
     (a second or two of gcc the first time, then loaded from the disk cache in milliseconds).
     """
-    if kernel not in ("auto", "numpy"):
-        raise ValueError(f"kernel must be 'auto' or 'numpy', not {kernel!r}")
-    if kernel == "numpy":
+    if kernel not in ("auto", "numpy", "sx"):
+        raise ValueError(f"kernel must be 'auto', 'numpy' or 'sx', not {kernel!r}")
+    if kernel != "auto":
         return None
     with _lock:
         key = (n_points, str(_kernel.cache_dir(root)))

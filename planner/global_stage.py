@@ -15,7 +15,8 @@ manoeuvre class (:mod:`planner.manoeuvre`) for the local solver to refine:
   the profile's largest speed, and since the steering state of eq. (11) is a running average of
   past commands (and of ``delta_0``), it stays within that cap too.  Braking stops at v = 0.
 * **Rollout**: eqs. (7)–(11) (:func:`planner.vehicle.bicycle_rhs`, one RK4 step per control
-  interval, :func:`planner.vehicle.rk4_step`) vectorised over profiles in numpy.  The dynamic
+  interval, :func:`planner.vehicle.rk4_step`) over blocks of profiles, compiled C (below) or
+  vectorised over the profiles in numpy.  The dynamic
   programming of :func:`beam_search` rolls out one stretch per partial path (children share their
   parent's roll-out and J1 so far); the seeds, extra profiles and the polish's neighbours are
   rolled out whole.
@@ -39,6 +40,22 @@ manoeuvre class (:mod:`planner.manoeuvre`) for the local solver to refine:
   returns exactly what a call without the cache returns.  The beam's survivors depend only on
   the paths and their J1, not on the order they were found in (ties and the random half are
   decided by a fixed hash of each path's code), so a small change keeps most of the same paths.
+* **Compiled kernels** (:mod:`planner.global_kernel`, ``GlobalStageOptions.kernel="auto"``, when
+  a C compiler works): the roll-outs (RK4 chained in C over chunks of intervals, with the Hermite
+  samples, their pruning points and boxes) and the severity sums (the pruning's tests and ``cs^2``
+  of eq. (6) in single precision like the numpy code, the same triples in the same order, the
+  weighted values added in that order), both generated from the formulas above.  numpy pays some
+  60 array operations per RK4 step and per pruning pass whatever the batch, which made the
+  roll-outs of a handful of profiles cost as much as those of hundreds; in C the work follows the
+  batch.  The numpy code stays (``kernel="numpy"``, or no compiler): the terms agree to about
+  1e-6 relative with the same exact zeros, so both give the same best profile (J1* to 1e-8 on the
+  paper and stress scenarios).  Measured on the shared 2-core machine (CPU-time medians of 9,
+  old numpy code and this one alternating in one process): a cold call on scenario 1 34 -> 19 ms,
+  scenario 2 36 -> 20 ms, gap_chicane 78 -> 48 ms, dense_60 68 -> 40 ms, crossing_groups
+  108 -> 54 ms; a re-plan with the cache after a 1 m move 19 -> 13 ms (scenario 1) to
+  98 -> 57 ms (crossing_groups).  What remains is mostly numpy outside this module: the seeds'
+  tracking runs (:func:`planner.seeds.track_offsets`, about 4 ms, cold only) and the manoeuvre
+  classes (:func:`planner.manoeuvre.class_codes`, 2 ms on scenario 1, 12 ms on dense_60).
 """
 
 from __future__ import annotations
@@ -115,8 +132,9 @@ class GlobalStageOptions:
     """At least this many samples across the narrowest obstacle."""
     max_substeps: int = 12
     kernel: str = "auto"
-    """Roll-outs and severity as compiled C (:mod:`planner.global_kernel`, "auto": when a C compiler
-    works) or in numpy ("numpy"); the same numbers up to rounding."""
+    """Roll-outs and severity sums as compiled C (:mod:`planner.global_kernel`, "auto": when a C
+    compiler works) or in numpy ("numpy", or "sx" as :attr:`planner.PlannerOptions.kernel` says for
+    no compiled code); the same numbers up to rounding, the same best profile."""
     kernel_cache: str | None = None
     """Cache root of the compiled kernels (:func:`planner.kernel.cache_dir`; None: ``~/.cache/csplan``)."""
     extra_profiles: np.ndarray | None = field(default=None, compare=False)

@@ -342,4 +342,5 @@ def test_the_compiled_stage_gives_the_numpy_answer(name: str) -> None:
 
 def test_an_unknown_kernel_is_refused() -> None:
     with pytest.raises(ValueError, match="kernel"):
-        global_stage(load_scenario(SCENARIOS / "scenario1.json"), GlobalStageOptions(kernel="sx"))
+        global_stage(load_scenario(SCENARIOS / "scenario1.json"), GlobalStageOptions(kernel="fast"))
+    assert _gk.global_kernels(3, "sx") is None and _gk.global_kernels(3, "numpy") is None
