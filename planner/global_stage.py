@@ -558,8 +558,9 @@ def _command_range(scenario: Scenario, steering: np.ndarray, lo: np.ndarray,
     ego, h = scenario.ego, scenario.horizon.dt
     e = math.exp(-h / ego.steering_lag)
     s_lo, s_hi = float(ego.steering_limits[0]), float(ego.steering_limits[1])
-    cmax = np.clip((hi - steering * e) / (1.0 - e), s_lo, s_hi)
-    cmin = np.clip((lo - steering * e) / (1.0 - e), s_lo, cmax)
+    # np.clip's numbers by np.minimum(np.maximum()), at half its cost (this runs once per interval)
+    cmax = np.minimum(np.maximum((hi - steering * e) / (1.0 - e), s_lo), s_hi)
+    cmin = np.minimum(np.maximum((lo - steering * e) / (1.0 - e), s_lo), cmax)
     return cmin, cmax
 
 
@@ -608,7 +609,7 @@ def _feasible(scenario: Scenario, controls: np.ndarray) -> np.ndarray:
     d = np.full(n_p, float(ego.steering))
     for k in range(n):
         cmin, cmax = _command_range(scenario, d, lo[:, k], hi[:, k])
-        u[:, k, 1] = np.clip(u[:, k, 1], cmin, cmax)
+        u[:, k, 1] = np.minimum(np.maximum(u[:, k, 1], cmin), cmax)
         d = _lag_step(scenario, d, u[:, k, 1])
     return u
 
@@ -985,13 +986,15 @@ def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions
         # extreme levels the hardest command that keeps the steering state within its caps (from
         # the parent's steering state, eq. (11) solved exactly; :func:`_command_range`)
         d, fr = start[par, 4], frac[vi]
-        for j in range(int(k0), int(k1)):
-            cmin, cmax = _command_range(scenario, d, cap_table[cf, 0, j], cap_table[cf, 1, j])
-            lo_j, hi_j = cap_table[cf, 0, j], cap_table[cf, 1, j]
-            plain = np.where(fr >= 0, fr * hi_j, -fr * lo_j)  # within the state's caps for any state
-            bang = np.where(fr >= 0, cmax, cmin)  # full steering: as hard as the lag allows
-            u[:, j - k0, 1] = np.clip(np.where(np.abs(fr) >= 1.0, bang, plain), cmin, cmax) + 0.0
-            d = _lag_step(scenario, d, u[:, j - k0, 1])
+        caps = cap_table[cf, :, k0:k1]  # (Q, 2, L)
+        left_turn, full = fr >= 0, np.abs(fr) >= 1.0
+        # within the state's caps for any state
+        plain = np.where(left_turn[:, None], fr[:, None] * caps[:, 1], -fr[:, None] * caps[:, 0])
+        for j in range(int(k1) - int(k0)):
+            cmin, cmax = _command_range(scenario, d, caps[:, 0, j], caps[:, 1, j])
+            bang = np.where(left_turn, cmax, cmin)  # full steering: as hard as the lag allows
+            u[:, j, 1] = np.minimum(np.maximum(np.where(full, bang, plain[:, j]), cmin), cmax) + 0.0
+            d = _lag_step(scenario, d, u[:, j, 1])
         ti = np.arange(int(k0) * m + 1, int(k1) * m + 1)
         if tables is None or ctx is None:
             xs, smp = roller.prepared(start[par], u)

@@ -333,7 +333,8 @@ def test_compiled_severity_sums_agree_with_numpy(name: str) -> None:
 @pytest.mark.parametrize("name", ["scenario1.json", "scenario2.json", "stress/crossing_groups.json",
                                   "stress/gap_chicane.json", "stress/dense_60.json"])
 def test_the_compiled_stage_gives_the_numpy_answer(name: str) -> None:
-    """Compiled or numpy, the stage keeps the same best profile with the same J1 (to 1e-6)."""
+    """Compiled or numpy, the stage keeps the same best profile with the same J1 (to 1e-6).  (Where two
+    profiles tie to 1e-9, as on oncoming_gap, rounding may pick either: the J1 is the same.)"""
     sc = load_scenario(SCENARIOS / name)
     _kernels_or_skip(sc)
     got, want = global_stage(sc), global_stage(sc, GlobalStageOptions(kernel="numpy"))
