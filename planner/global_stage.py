@@ -1213,7 +1213,7 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
     evaluated_extra = 0
     t_nodes = np.arange(hz.steps + 1) * hz.dt
     # classes of the best profiles, row per profile (-1: not classified); the polished ones are
-    # classified as they join, so each profile is classified once
+    # classified with the final ranking, so each profile is classified once at most
     row_of = np.full(controls.shape[0], -1, dtype=np.int64)
     order = np.argsort(j1, kind="stable")[: options.classify_top]
     codes = class_codes(scenario, t_nodes, all_states[order], obstacles)
@@ -1236,10 +1236,7 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
         all_states = np.concatenate([all_states, ps])
         j1 = np.concatenate([j1, pj])
         sources += [f"polished {sources[c]}" for c in chosen]
-        more = class_codes(scenario, t_nodes, ps, obstacles)
-        row_of = np.concatenate([row_of, len(codes) + np.arange(len(more))])
-        codes = ClassCodes(codes.obstacle_ids, np.concatenate([codes.sides, more.sides]),
-                           np.concatenate([codes.braking, more.braking]))
+        row_of = np.concatenate([row_of, np.full(pc.shape[0], -1, dtype=np.int64)])  # classified below
     if cache is not None:
         cache._leave(set(keys), ctx.used, ctx.used_profiles)
     n_p = controls.shape[0]
@@ -1247,7 +1244,9 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
     idx = np.argpartition(j1, top - 1)[:top] if top < n_p else np.arange(n_p)
     idx = idx[np.argsort(j1[idx], kind="stable")]
     states = all_states[idx]
-    missing = idx[row_of[idx] < 0]  # only where ties of J1 at the cut chose another profile
+    # the polished profiles among the best, and where ties of J1 at the cut chose another profile:
+    # one call (a class depends on its path only; numpy's cost of a call is mostly per obstacle)
+    missing = idx[row_of[idx] < 0]
     if missing.size:
         more = class_codes(scenario, t_nodes, all_states[missing], obstacles)
         row_of[missing] = len(codes) + np.arange(missing.size)
