@@ -680,6 +680,7 @@ class _Table:
         self.sy = np.empty((0, 0), dtype=np.float32)
         self.sp = np.empty((0, 0, 4), dtype=np.float32)
         self.sb = np.empty((0, 4, 0), dtype=np.float32)
+        self.steer = np.empty((0, 0))  # the steering commands of the rows' intervals (partial paths)
         self.terms = np.empty((0, 0))
         self.slots: dict[ObstacleKey, int] = {}
         self._sorted = np.empty(0, dtype=np.int64)
@@ -692,23 +693,26 @@ class _Table:
         pos = np.minimum(np.searchsorted(self._sorted, codes), self.size - 1)
         return np.where(self._sorted[pos] == codes, self._perm[pos], -1)
 
-    def append(self, codes: np.ndarray, xs: np.ndarray, smp: _Samples) -> np.ndarray:
-        """Rows of the new paths ``codes`` (not in the table yet)."""
+    def append(self, codes: np.ndarray, xs: np.ndarray, smp: _Samples, steer: np.ndarray | None = None) -> np.ndarray:
+        """Rows of the new paths ``codes`` (not in the table yet); ``steer`` their steering commands."""
+        steer = np.zeros((codes.size, 0)) if steer is None else steer
         n_new = codes.size
         if self.size == 0:
             self.xs = np.empty((0, *xs.shape[1:]))
             self.sx = np.empty((0, smp.x.shape[1]), dtype=np.float32)
             self.sy, self.sp = self.sx.copy(), np.empty((0, *smp.p.shape[1:]), dtype=np.float32)
             self.sb = np.empty((0, *smp.box.shape[1:]), dtype=np.float32)
+            self.steer = np.empty((0, *steer.shape[1:]))
         if self.size + n_new > self.codes.size:
             cap = max(2 * self.codes.size, (3 * (self.size + n_new)) // 2, 256)  # room for a re-plan's new paths
             self.codes = self._grown(self.codes, cap)
-            self.xs, self.sx, self.sy, self.sp, self.sb = (self._grown(a, cap) for a in
-                                                           (self.xs, self.sx, self.sy, self.sp, self.sb))
+            self.xs, self.sx, self.sy, self.sp, self.sb, self.steer = (
+                self._grown(a, cap) for a in (self.xs, self.sx, self.sy, self.sp, self.sb, self.steer))
             self.terms = self._grown(self.terms, cap, np.nan)
         rows = np.arange(self.size, self.size + n_new)
         self.codes[rows], self.xs[rows], self.sx[rows], self.sy[rows], self.sp[rows], self.sb[rows] = (
             codes, xs, smp.x, smp.y, smp.p, smp.box)
+        self.steer[rows] = steer
         self.terms[rows] = np.nan
         self.size += n_new
         new_order = np.argsort(codes, kind="stable")  # merged into the sorted index (the codes are new)
@@ -752,7 +756,8 @@ class _Table:
             return
         rows = np.unique(rows)
         self.codes = self.codes[rows]
-        self.xs, self.sx, self.sy, self.sp, self.sb = (a[rows] for a in (self.xs, self.sx, self.sy, self.sp, self.sb))
+        self.xs, self.sx, self.sy, self.sp, self.sb, self.steer = (
+            a[rows] for a in (self.xs, self.sx, self.sy, self.sp, self.sb, self.steer))
         self.terms = self.terms[rows]
         self.size = rows.size
         self.recode(self.codes)
@@ -936,6 +941,29 @@ def _families(scenario: Scenario, options: GlobalStageOptions) -> list[tuple[flo
     return fams
 
 
+def _beam_commands(scenario: Scenario, steering: np.ndarray, frac: np.ndarray, caps: np.ndarray) -> np.ndarray:
+    """The steering commands (Q, L) of the beam's children over a stretch of L intervals.
+
+    ``steering`` (Q,): each child's steering state at the stretch's start (its parent's end);
+    ``frac`` (Q,): its level, a fraction of the state's cap from -1 (full right) to 1 (full left);
+    ``caps`` (Q, 2, L): the caps (lo, hi) of the steering state on each interval
+    (:func:`_steering_caps`).  The command is that fraction of the cap, and for the two extreme
+    levels the hardest command that keeps the steering state within its caps (eq. (11) solved
+    exactly from the state, :func:`_command_range`).  A child's commands depend on its path only.
+    """
+    left_turn, full = frac >= 0, np.abs(frac) >= 1.0
+    # within the state's caps for any state
+    plain = np.where(left_turn[:, None], frac[:, None] * caps[:, 1], -frac[:, None] * caps[:, 0])
+    out = np.empty(plain.shape)
+    d = steering
+    for j in range(plain.shape[1]):
+        cmin, cmax = _command_range(scenario, d, caps[:, 0, j], caps[:, 1, j])
+        bang = np.where(left_turn, cmax, cmin)  # full steering: as hard as the lag allows
+        out[:, j] = np.minimum(np.maximum(np.where(full, bang, plain[:, j]), cmin), cmax) + 0.0
+        d = _lag_step(scenario, d, out[:, j])
+    return out
+
+
 def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions,
                 ctx: _Context | None = None) -> _Leaves:
     """Dynamic programming over the steering grid: the stage's main profile family.
@@ -980,33 +1008,24 @@ def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions
         vi = np.tile(np.arange(n_v), q)
         cf = fam[par]
         child = code[par] * n_v + vi
-        u = np.empty((q * n_v, k1 - k0, NU))
-        u[..., 0] = acc_table[cf, k0:k1]
-        # the steering command of each interval: a fraction of the state's cap, and for the two
-        # extreme levels the hardest command that keeps the steering state within its caps (from
-        # the parent's steering state, eq. (11) solved exactly; :func:`_command_range`)
         d, fr = start[par, 4], frac[vi]
         caps = cap_table[cf, :, k0:k1]  # (Q, 2, L)
-        left_turn, full = fr >= 0, np.abs(fr) >= 1.0
-        # within the state's caps for any state
-        plain = np.where(left_turn[:, None], fr[:, None] * caps[:, 1], -fr[:, None] * caps[:, 0])
-        for j in range(int(k1) - int(k0)):
-            cmin, cmax = _command_range(scenario, d, caps[:, 0, j], caps[:, 1, j])
-            bang = np.where(left_turn, cmax, cmin)  # full steering: as hard as the lag allows
-            u[:, j, 1] = np.minimum(np.maximum(np.where(full, bang, plain[:, j]), cmin), cmax) + 0.0
-            d = _lag_step(scenario, d, u[:, j, 1])
+        acc = acc_table[cf, k0:k1]
         ti = np.arange(int(k0) * m + 1, int(k1) * m + 1)
         if tables is None or ctx is None:
-            xs, smp = roller.prepared(start[par], u)
+            steer = _beam_commands(scenario, d, fr, caps)
+            xs, smp = roller.prepared(start[par], np.stack([acc, steer], axis=2))
             dj1 = roller.sums(smp, ti, m).sum(axis=1)
-        else:
+        else:  # the paths in the table keep their commands, roll-outs and terms
             table = tables[s_i]
             rows = table.find(child)
             new = rows < 0
             reused += int(q * n_v - np.count_nonzero(new))
             if new.any():
-                xs_new, smp = roller.prepared(start[par[new]], u[new])
-                rows[new] = table.append(child[new], xs_new, smp)
+                steer_new = _beam_commands(scenario, d[new], fr[new], caps[new])
+                xs_new, smp = roller.prepared(start[par[new]], np.stack([acc[new], steer_new], axis=2))
+                rows[new] = table.append(child[new], xs_new, smp, steer_new)
+            steer = table.steer[rows]
             xs = table.xs[rows]
             dj1 = ctx.terms(table, rows, ti, m).sum(axis=1)
             ctx.used.append(rows)
@@ -1028,7 +1047,7 @@ def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions
             for f in range(n_f):  # at most beam_width cells per family
                 kept.append(_truncate(keep[cf[keep] == f], cj1, child, options.beam_width))
             keep = np.concatenate(kept)
-        history.append((par[keep], u[keep, :, 1], xs[keep]))
+        history.append((par[keep], steer[keep], xs[keep]))
         fam, code, start, j1 = cf[keep], child[keep], xs[keep, -1], cj1[keep]
     # backtrack the leaves
     b = fam.size
