@@ -49,13 +49,14 @@ manoeuvre class (:mod:`planner.manoeuvre`) for the local solver to refine:
   roll-outs of a handful of profiles cost as much as those of hundreds; in C the work follows the
   batch.  The numpy code stays (``kernel="numpy"``, or no compiler): the terms agree to about
   1e-6 relative with the same exact zeros, so both give the same best profile (J1* to 1e-8 on the
-  paper and stress scenarios).  Measured on the shared 2-core machine (CPU-time medians of 9,
-  old numpy code and this one alternating in one process): a cold call on scenario 1 34 -> 19 ms,
-  scenario 2 36 -> 20 ms, gap_chicane 78 -> 48 ms, dense_60 68 -> 40 ms, crossing_groups
-  108 -> 54 ms; a re-plan with the cache after a 1 m move 19 -> 13 ms (scenario 1) to
-  98 -> 57 ms (crossing_groups).  What remains is mostly numpy outside this module: the seeds'
-  tracking runs (:func:`planner.seeds.track_offsets`, about 4 ms, cold only) and the manoeuvre
-  classes (:func:`planner.manoeuvre.class_codes`, 2 ms on scenario 1, 12 ms on dense_60).
+  paper and stress scenarios; with ``kernel="numpy"`` the stage is bit for bit the numpy-only
+  one).  Measured on the shared, loaded 2-core machine (CPU-time medians of 9, the numpy-only stage
+  and this one alternating in one process), cold: scenario 1 42 -> 23 ms, scenario 2 38 -> 23 ms,
+  gap_chicane 99 -> 68 ms, dense_60 100 -> 67 ms, crossing_groups 94 -> 52 ms, oncoming_gap
+  94 -> 52 ms; a re-plan with the cache after a 1 m move: 25 -> 15, 18 -> 13, 95 -> 68, 79 -> 51,
+  99 -> 52, 81 -> 47 ms.  What remains is mostly numpy outside this module: the seeds' tracking
+  runs (:func:`planner.seeds.track_offsets`, about 4 ms, cold only) and the manoeuvre classes
+  (:func:`planner.manoeuvre.class_codes`, 2-3 ms on scenario 1, 12-15 ms on dense_60).
 """
 
 from __future__ import annotations
@@ -772,8 +773,9 @@ class StageCache:
     ego, horizon, options and sample count M of the latest call, every partial path of the dynamic
     programming (by its sequence of choices) and every other profile evaluated (by its controls),
     with their samples and their term of J1 per obstacle (by :func:`obstacle_key`), and the
-    obstacles' poses at the samples.  A call with the same ego then rolls out only paths it has
-    not seen and evaluates only the terms of obstacles that changed: a re-plan after one obstacle
+    obstacles' poses at the samples (and a partial path's steering commands).  A call with the same
+    ego then rolls out only paths it has not seen (with every obstacle) and evaluates for the
+    others only the terms of obstacles that changed: a re-plan after one obstacle
     moved re-evaluates that obstacle's term on the cached samples, and the search's decisions
     (which it redoes in full, from the same numbers) come out as in a cold call.
 
