@@ -764,6 +764,79 @@ class _Table:
         self.recode(self.codes)
 
 
+class _ClassMemo:
+    """Manoeuvre-class sides kept between calls: per path (by its node states, exact bytes) and
+    obstacle (by :func:`obstacle_key`), the side of :func:`planner.manoeuvre.class_codes`, and the
+    path's braking flag.  A side depends on the path and that obstacle only (and the ego, fixed by
+    the cache's key), so a re-plan classifies the new paths and, for the others, only the obstacles
+    that changed.  Holds the paths of the latest call only."""
+
+    def __init__(self) -> None:
+        self.rows: dict[bytes, int] = {}
+        self.slots: dict[ObstacleKey, int] = {}
+        self.sides = np.zeros((0, 0), dtype=np.int8)
+        self.braking = np.zeros(0, dtype=bool)
+        self.used: set[int] = set()
+
+    def codes(self, scenario: Scenario, t: np.ndarray, states: np.ndarray, obstacles: list[Obstacle],
+              keys: list[ObstacleKey]) -> ClassCodes:
+        """:func:`planner.manoeuvre.class_codes` of ``states`` (P, N + 1, 5) at times ``t``, the same arrays."""
+        rank = {o.id: i for i, o in enumerate(scenario.obstacles)}
+        perm = sorted(range(len(obstacles)), key=lambda i: rank.get(obstacles[i].id, len(rank)))  # class_codes' order
+        ids = tuple(obstacles[i].id for i in perm)
+        if len(set(ids)) < len(ids) or states.shape[0] == 0:
+            return class_codes(scenario, t, states, obstacles)
+        for k in keys:
+            if k not in self.slots:
+                self.slots[k] = len(self.slots)
+        if self.sides.shape[1] < len(self.slots):
+            grown = np.full((self.sides.shape[0], len(self.slots) + 8), _UNKNOWN, dtype=np.int8)
+            grown[:, : self.sides.shape[1]] = self.sides
+            self.sides = grown
+        cols = np.array([self.slots[keys[i]] for i in perm], dtype=np.int64)
+        blobs = [np.ascontiguousarray(x).tobytes() for x in states]
+        rows = np.array([self.rows.get(b, -1) for b in blobs], dtype=np.int64)
+        new = rows < 0
+        if new.any():  # the new paths get rows (duplicates among them share one)
+            first: dict[bytes, int] = {}
+            for i in np.flatnonzero(new):
+                first.setdefault(blobs[i], len(self.rows) + len(first))
+            self.sides = np.concatenate([self.sides, np.full((len(first), self.sides.shape[1]), _UNKNOWN, np.int8)])
+            self.braking = np.concatenate([self.braking, np.zeros(len(first), dtype=bool)])
+            self.rows.update(first)
+            rows = np.array([self.rows[b] for b in blobs], dtype=np.int64)
+        held = self.sides[rows][:, cols]
+        miss = held == _UNKNOWN
+        if miss.any():
+            every = miss.all(axis=1)
+            groups = [(np.flatnonzero(every), np.arange(len(perm)))] if every.any() else []
+            seen = np.flatnonzero(miss.any(axis=1) & ~every)
+            if seen.size:
+                groups.append((seen, np.flatnonzero(miss[seen].any(axis=0))))
+            for which, which_o in groups:
+                got = class_codes(scenario, t, states[which], [obstacles[perm[j]] for j in which_o])
+                got_sides = got.sides[:, [got.obstacle_ids.index(ids[j]) for j in which_o]]
+                held[np.ix_(which, which_o)] = got_sides
+                self.sides[np.ix_(rows[which], cols[which_o])] = got_sides
+                self.braking[rows[which]] = got.braking
+        self.used.update(int(r) for r in rows)
+        return ClassCodes(ids, np.ascontiguousarray(held), self.braking[rows].copy())
+
+    def keep_used(self, keys: list[ObstacleKey]) -> None:
+        """Forget the paths the latest call did not classify and the obstacles not in ``keys``."""
+        keep = sorted(self.used)
+        remap = {old: new for new, old in enumerate(keep)}
+        self.rows = {b: remap[r] for b, r in self.rows.items() if r in remap}
+        live = [k for k in dict.fromkeys(keys) if k in self.slots]
+        self.sides = self.sides[keep][:, [self.slots[k] for k in live]]
+        self.braking = self.braking[keep]
+        self.slots = {k: i for i, k in enumerate(live)}
+        self.used = set()
+
+
+_UNKNOWN = np.int8(-128)  # a side not evaluated yet
+
+
 class StageCache:
     """What :func:`global_stage` may reuse from its earlier calls: pass one object to every call.
 
@@ -798,6 +871,7 @@ class StageCache:
         self.profile_codes: dict[bytes, int] = {}
         self.seeds: dict[tuple[float, float], tuple[np.ndarray, np.ndarray]] = {}
         self.obstacles: dict[ObstacleKey, _ObstacleData] = {}
+        self.classes = _ClassMemo()
 
     def _enter(self, key: object, n_levels: int) -> None:
         if key != self._key:
@@ -1237,7 +1311,9 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
     # classified with the final ranking, so each profile is classified once at most
     row_of = np.full(controls.shape[0], -1, dtype=np.int64)
     order = np.argsort(j1, kind="stable")[: options.classify_top]
-    codes = class_codes(scenario, t_nodes, all_states[order], obstacles)
+    classify = (cache.classes.codes if cache is not None else
+                lambda sc, t, x, obs, _keys: class_codes(sc, t, x, obs))
+    codes = classify(scenario, t_nodes, all_states[order], obstacles, keys)
     row_of[order] = np.arange(order.size)
     if options.polish_rounds > 0 and options.polish_profiles > 0:
         # the best profile of each of the best classes, polished, joins the pool (the originals stay)
@@ -1269,7 +1345,7 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
     # one call (a class depends on its path only; numpy's cost of a call is mostly per obstacle)
     missing = idx[row_of[idx] < 0]
     if missing.size:
-        more = class_codes(scenario, t_nodes, all_states[missing], obstacles)
+        more = classify(scenario, t_nodes, all_states[missing], obstacles, keys)
         row_of[missing] = len(codes) + np.arange(missing.size)
         codes = ClassCodes(codes.obstacle_ids, np.concatenate([codes.sides, more.sides]),
                            np.concatenate([codes.braking, more.braking]))
@@ -1289,6 +1365,8 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
         per_class[c] = per_class.get(c, 0) + 1
         kept_paths.add(states[r])
         kept.append(Profile(controls[p].copy(), states[r].copy(), float(j1[p]), codes.manoeuvre(r), sources[p]))
+    if cache is not None:
+        cache.classes.keep_used(keys)
     return GlobalStageResult(kept, n_p + evaluated_extra, time.perf_counter() - t_start, m,
                              int(np.unique(class_keys).size), leaves.nodes, leaves.reused)
 
