@@ -397,3 +397,29 @@ def test_a_late_hard_turn_is_found() -> None:
     xs = simulate(np.array([*ego.position, ego.heading, ego.speed, ego.steering]), u,
                   sc.horizon.dt, ego.wheelbase, ego.steering_lag, substeps=8)
     assert np.max(np.abs(lateral_acceleration(xs[:, 3], xs[:, 4], ego.wheelbase))) <= ego.lateral_accel_limit  # type: ignore[operator]
+
+
+def test_the_class_memo_gives_class_codes() -> None:
+    """The StageCache's class memo returns what planner.manoeuvre.class_codes returns (ids, sides,
+    braking), for new paths, repeated ones and after an obstacle moved (only its sides recomputed)."""
+    from planner.global_stage import _ClassMemo, obstacle_key
+    from planner.manoeuvre import class_codes
+
+    sc = load_scenario(SCENARIOS / "scenario1.json")
+    obstacles = relevant_obstacles(sc, footprint_of(sc.ego))
+    t = np.arange(sc.horizon.steps + 1) * sc.horizon.dt
+    ego = sc.ego
+    x0 = np.array([*ego.position, ego.heading, ego.speed, ego.steering])
+    u = random_profiles(sc, 40, 9)
+    states = np.stack([simulate(x0, c, sc.horizon.dt, ego.wheelbase, ego.steering_lag) for c in u])
+    memo = _ClassMemo()
+    for scene, batch in ((sc, states[:25]), (sc, states[10:]), (sc, states[[3, 3, 30]]),
+                         (_moved(sc, "bus", 1.0), states[5:35])):
+        obs = relevant_obstacles(scene, footprint_of(scene.ego))
+        got = memo.codes(scene, t, batch, obs, [obstacle_key(scene, o) for o in obs])
+        want = class_codes(scene, t, batch, obs)
+        assert got.obstacle_ids == want.obstacle_ids
+        np.testing.assert_array_equal(got.sides, want.sides)
+        np.testing.assert_array_equal(got.braking, want.braking)
+        memo.keep_used([obstacle_key(scene, o) for o in obs])
+    assert len(memo.rows) <= 30 and memo.sides.shape == (len(memo.rows), len(obstacles))
