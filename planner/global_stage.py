@@ -51,12 +51,13 @@ manoeuvre class (:mod:`planner.manoeuvre`) for the local solver to refine:
   1e-6 relative with the same exact zeros, so both give the same best profile (J1* to 1e-8 on the
   paper and stress scenarios; with ``kernel="numpy"`` the stage is bit for bit the numpy-only
   one).  Measured on the shared, loaded 2-core machine (CPU-time medians of 9, the numpy-only stage
-  and this one alternating in one process), cold: scenario 1 42 -> 23 ms, scenario 2 38 -> 23 ms,
-  gap_chicane 99 -> 68 ms, dense_60 100 -> 67 ms, crossing_groups 94 -> 52 ms, oncoming_gap
-  94 -> 52 ms; a re-plan with the cache after a 1 m move: 25 -> 15, 18 -> 13, 95 -> 68, 79 -> 51,
-  99 -> 52, 81 -> 47 ms.  What remains is mostly numpy outside this module: the seeds' tracking
-  runs (:func:`planner.seeds.track_offsets`, about 4 ms, cold only) and the manoeuvre classes
-  (:func:`planner.manoeuvre.class_codes`, 2-3 ms on scenario 1, 12-15 ms on dense_60).
+  and this one alternating in one process), cold: scenario 1 36 -> 22 ms, scenario 2 37 -> 22 ms,
+  gap_chicane 70 -> 47 ms, dense_60 69 -> 44 ms, crossing_groups 92 -> 53 ms, oncoming_gap
+  91 -> 52 ms; a re-plan with the cache after a 1 m move: 23 -> 14, 18 -> 12, 70 -> 51, 56 -> 31,
+  89 -> 52, 80 -> 46 ms.  What remains is mostly numpy: the seeds' tracking runs
+  (:func:`planner.seeds.track_offsets`, about 4 ms, cold only), the manoeuvre classes
+  (:func:`planner.manoeuvre.class_codes`, 2-3 ms on scenario 1, 12-15 ms cold on dense_60), the
+  beam's per-interval steering commands and :func:`_feasible` (1-2 ms each).
 """
 
 from __future__ import annotations
