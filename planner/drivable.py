@@ -270,21 +270,34 @@ SEGMENT_FIELDS = 5
 """A segment slot of the OCP's parameter vector: ``ax, ay, bx, by, on`` (``on`` = 0: a padding slot)."""
 
 
+def segment_term_of(cx: Any, cy: Any, seg: Sequence[Any], radius: Any, smoothing: Any) -> Any:
+    """``exp(c_e / tau)`` of one boundary segment ``[ax, ay, bx, by]`` at a disc centre: a term of the
+    log-sum-exp of :func:`disc_constraint_of` (numbers, numpy or CasADi)."""
+    ops = ops_for(cx, cy, radius, smoothing, *seg)
+    c_e = (radius * radius - segment_distance_sq(cx, cy, seg)) / (2.0 * radius)
+    return ops.exp(c_e / smoothing)
+
+
+def smooth_max_of(terms: Any, smoothing: Any) -> Any:
+    """``tau log(exp(-F / tau) + terms)``: g of a disc from the sum of its segment terms."""
+    ops = ops_for(terms, smoothing)
+    return smoothing * _log(ops, ops.exp(-FLOOR / smoothing) + terms)
+
+
 def disc_constraint_of(cx: Any, cy: Any, segments: Sequence[Sequence[Any]], radius: Any, smoothing: Any,
                        on: Sequence[Any] | None = None) -> Any:
-    """g of one disc centre [m], the formula of the module docstring (numbers, numpy or CasADi).
+    """g of one disc centre [m], the formula of the module docstring (numbers, numpy or CasADi):
+    :func:`smooth_max_of` the sum of the :func:`segment_term_of` of the segments.
 
     ``segments``: ``[ax, ay, bx, by]`` each (numbers, or CasADi parameters of the OCP); ``on``: a
     weight per segment (1 a real segment, 0 a padding slot of the compiled OCP that never binds),
     None for all 1.  ``radius`` and ``smoothing`` [m] may be parameters too.
     """
-    ops = ops_for(cx, cy, radius, smoothing, *(segments[0] if len(segments) else ()))
-    total: Any = ops.exp(-FLOOR / smoothing)
+    total: Any = 0.0
     for k, seg in enumerate(segments):
-        c_e = (radius * radius - segment_distance_sq(cx, cy, seg)) / (2.0 * radius)
-        term = ops.exp(c_e / smoothing)
+        term = segment_term_of(cx, cy, seg, radius, smoothing)
         total = total + (term if on is None else on[k] * term)
-    return smoothing * _log(ops, total)
+    return smooth_max_of(total, smoothing)
 
 
 def disc_centres_of(x: Any, y: Any, heading: Any, offsets: Sequence[Any]) -> list[tuple[Any, Any]]:

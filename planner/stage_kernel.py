@@ -47,7 +47,14 @@ from typing import Any
 import casadi as ca
 
 from planner import kernel as _kernel
-from planner.drivable import g_of_parameters, parameter_size
+from planner.drivable import (
+    SEGMENT_FIELDS,
+    disc_centres_of,
+    g_of_parameters,
+    parameter_size,
+    segment_term_of,
+    smooth_max_of,
+)
 from planner.ocp import SLOT_DYNAMIC, SLOT_STATIC, ProblemKey
 from planner.severity import SHAPE_ELLIPSE, SHAPE_RECTANGLE, body_shape_value
 from planner.vehicle import NU, NX, dynamics, lateral_acceleration, rk4_step
@@ -305,6 +312,23 @@ def road_functions(key: ProblemKey) -> tuple[ca.Function, ca.Function]:
 
 
 
+def _road_rows_mapped(pose: Any, block: Any, n_discs: int, n_segments: int) -> Any:
+    """:func:`planner.drivable.g_of_parameters` at ``pose`` (MX) with the segment terms
+    (:func:`planner.drivable.segment_term_of`) as one function mapped over the segment slots: the
+    generated code is a loop over the slots, so its size (and the compile time: 87 s for 256 slots
+    inlined) does not grow with them."""
+    c, seg, rt = ca.SX.sym("c", 2), ca.SX.sym("seg", SEGMENT_FIELDS), ca.SX.sym("rt", 2)
+    term = ca.Function("stg_rseg", [c, seg, rt],
+                       [seg[4] * segment_term_of(c[0], c[1], [seg[j] for j in range(4)], rt[0], rt[1])])
+    terms = term.map("stg_rsegm", "serial", n_segments, [0, 2], [])
+    radius, smoothing = block[0], block[1]
+    slots = ca.reshape(block[2 + n_discs:], SEGMENT_FIELDS, n_segments)
+    offsets = [block[2 + k] for k in range(n_discs)]
+    rows = [smooth_max_of(ca.sum2(terms(ca.vertcat(cx, cy), slots, ca.vertcat(radius, smoothing))), smoothing)
+            for cx, cy in disc_centres_of(pose[0], pose[1], pose[2], offsets)]
+    return ca.vertcat(*rows)
+
+
 def road_block_functions(key: ProblemKey) -> tuple[ca.Function, ca.Function, ca.Function]:
     """The road rows of :func:`road_functions` one sample or one stage at a time, mapped over
     :data:`BLOCK` columns (the block of parameters the same for all):
@@ -315,13 +339,13 @@ def road_block_functions(key: ProblemKey) -> tuple[ca.Function, ca.Function, ca.
     """
     m, nd, ns = key.substeps, key.n_discs, key.n_segments
     size = parameter_size(nd, ns)
-    pose = ca.SX.sym("pose", NPOSE)
-    block = ca.SX.sym("block", size)
-    g = ca.vertcat(*g_of_parameters(pose[0], pose[1], pose[2], block, nd, ns))
+    pose = ca.MX.sym("pose", NPOSE)
+    block = ca.MX.sym("block", size)
+    g = _road_rows_mapped(pose, block, nd, ns)
     # dense outputs: the solver reads them as full columns (dg/dv is a structural zero, and so are
     # parts of the pose sensitivities)
-    g0 = ca.Function("stg_rb0", [pose, block], [ca.densify(ca.cse(g))])
-    g1 = ca.Function("stg_rb1", [pose, block], [ca.densify(ca.cse(ca.vertcat(g, ca.vec(ca.jacobian(g, pose)))))])
+    g0 = ca.Function("stg_rb0", [pose, block], [ca.densify(g)])
+    g1 = ca.Function("stg_rb1", [pose, block], [ca.densify(ca.vertcat(g, ca.vec(ca.jacobian(g, pose))))])
     _, d1 = dynamics_functions(m)
     z = ca.MX.sym("z", NZ)
     glob, blk = ca.MX.sym("glob", NGLOB), ca.MX.sym("block", size)

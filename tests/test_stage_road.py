@@ -9,15 +9,18 @@ from __future__ import annotations
 
 import math
 import shutil
+from pathlib import Path
 
+import casadi as ca
 import numpy as np
 import pytest
 
 from planner import PlannerOptions
 from planner.evaluate import fine_states
+from planner.ocp import ProblemKey
 from planner.seeds import make_seeds
 from planner.solve import DRIVABLE_TOL, transcribe
-from planner.stage_kernel import BLOCK, road_functions, stage_functions
+from planner.stage_kernel import BLOCK, road_block_functions, road_functions, stage_functions
 from planner.stage_ocp import ROAD_FAR, ROAD_MARGIN, StageData, StageProblem
 from tests.test_ocp_drivable import road
 
@@ -167,3 +170,16 @@ def test_a_trial_step_that_leaves_the_road_costs_in_the_merit() -> None:
     # off the road: the violation is the rows' excess (the lateral limit of this scene is not hit)
     assert off.viol == pytest.approx(float(np.sum(np.maximum(off.road[1:], 0.0))), rel=1e-12)
     assert off.viol > 0.1 and off.merit(1.0) > off.f
+
+
+def test_the_road_code_does_not_grow_with_the_segment_slots(tmp_path: Path) -> None:
+    """The segment terms are one function mapped over the slots: the C source of 256 slots is about
+    that of 8 (inlined, 256 slots took 87 s to compile, against 0.6 s now)."""
+    sizes = []
+    for ns in (8, 256):
+        gen = ca.CodeGenerator(f"road{ns}.c", {"with_header": False})
+        for f in road_block_functions(ProblemKey(10, 5, 0, 1, 3, ns, 3)):
+            gen.add(f)
+        gen.generate(str(tmp_path) + "/")
+        sizes.append((tmp_path / f"road{ns}.c").stat().st_size)
+    assert sizes[1] < 2.0 * sizes[0]
