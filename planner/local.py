@@ -126,3 +126,16 @@ class NodeSolver:
         return LocalSolution(sol.status, sol.message, traj.controls, traj.states, sol.J1, sol.iterations,
                              sol.seconds, sol.capped, WarmStart(self.key, NodePoint(sol.w, sol.lam_g, sol.lam_x)),
                              lateral_ok(prob, tr, sol.w) and drivable_ok(prob, tr, sol.w))
+
+
+def evaluate(solver: LocalSolver, controls: np.ndarray) -> tuple[np.ndarray, float]:
+    """The roll-out (N + 1, 5) of ``controls`` and its J1 on ``solver``'s quadrature.
+
+    The stage solver gives both from one evaluation (its ``j1`` and ``states`` are one each).
+    """
+    from planner.stage_solver import StageSolver
+
+    if isinstance(solver, StageSolver):
+        ev = solver.prob.evaluate(solver.data, controls)
+        return ev.states, ev.J1
+    return solver.states(controls), solver.j1(controls)

@@ -24,13 +24,15 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from planner.evaluate import fine_states, severity_along
-from planner.local import LocalSolution, LocalSolver, NodeSolver
+from planner.evaluate import fine_states, footprint_of, relevant_obstacles, severity_along
+from planner.global_stage import GlobalStageResult
+from planner.local import LocalSolution, LocalSolver, NodeSolver, evaluate
+from planner.manoeuvre import Manoeuvre, class_codes
 from planner.options import PlannerOptions
 from planner.problem import j2, severity_bound
 from planner.result import STATUS_ORDER, Candidate, PlanResult, SeverityProfile, Status, Trajectory, WarmStart
@@ -49,16 +51,25 @@ from planner.solve import (
 PHASE_CONVERGED = "converged"
 PHASE_FOLLOWING = "following"
 SAME_PATH_M = 0.25  # [m] two local minima closer than this everywhere are one path
+FAR = 4.0  # a previous minimum this many times above the best one of a re-plan is beaten by far ...
+WORSENED = 0.05  # ... unless the drag raised its J1 by more than this fraction (then it may slide far)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Start:
-    """One start of the level-1 search: controls (N, 2), with a solver point when warm."""
+    """One start of the level-1 search: controls (N, 2), with a solver point when warm.
+
+    ``previous_j1``: a warm start's J1 in the previous plan's scene; ``hint``: a global-stage
+    start's J1 on the stage's quadrature, and ``manoeuvre`` its class.
+    """
 
     name: str
     controls: np.ndarray
     warm: WarmStart | None = None
     mode: str = "cold"  # "cold", "warm" (from a converged point) or "resume" (from a stopped one)
+    previous_j1: float | None = None
+    hint: float = math.inf
+    manoeuvre: Manoeuvre | None = None
 
 
 @dataclass(frozen=True)
@@ -74,6 +85,8 @@ class _Run:
     build_s: float
     cache: ProblemCache
     local_solver: str = "ipopt"  # which local solver runs ("stages" or "ipopt"), for info["local_solver"]
+    evaluated: dict[bytes, tuple[np.ndarray, float]] = field(default_factory=dict)
+    """The roll-out and J1 of every control profile evaluated in this plan, by its bytes (each once)."""
 
     def fallback(self) -> LocalSolver | None:
         """IPOPT on the node grid, where the default solver is another one (else ``None``)."""
@@ -91,12 +104,33 @@ class _Run:
             return None
         return self.solver.solve(level, start.controls, start.warm, self.deadline, max_iter, start.mode, bound)
 
+    def _point(self, controls: np.ndarray) -> tuple[np.ndarray, float]:
+        key = np.ascontiguousarray(controls, dtype=float).tobytes()
+        got = self.evaluated.get(key)
+        if got is None:
+            got = self.evaluated[key] = evaluate(self.solver, controls)
+        return got
+
+    def states(self, controls: np.ndarray) -> np.ndarray:
+        """The solver's roll-out (N + 1, 5) of ``controls``."""
+        return self._point(controls)[0]
+
+    def j1(self, controls: np.ndarray) -> float:
+        """J1 of eq. (12) of ``controls`` on the solver's quadrature."""
+        return self._point(controls)[1]
+
+    def at_floor(self, start: Start) -> bool:
+        """Whether ``start`` is already a global minimiser: J1 below the absolute floor of eq. (16)'s
+        epsilon (J1 >= 0 everywhere), on the road."""
+        return (self.j1(start.controls) <= self.options.epsilon_floor * self.tr.j1_ref
+                and self.on_road(self.states(start.controls)))
+
     def kept(self, start: Start, status: Status, message: str, j1: float | None = None,
              iterations: int = 0, seconds: float = 0.0) -> LocalSolution:
         """``start`` itself as a solution (its path; a solver point only if the start had one)."""
-        states = self.solver.states(start.controls)
+        states = self.states(start.controls)
         return LocalSolution(status, message, start.controls, states,
-                             self.solver.j1(start.controls) if j1 is None else j1, iterations, seconds,
+                             self.j1(start.controls) if j1 is None else j1, iterations, seconds,
                              warm=start.warm or WarmStart(self.solver.key, None), feasible=self.on_road(states))
 
     def on_road(self, states: np.ndarray) -> bool:
@@ -141,6 +175,7 @@ def _warm_starts(run: _Run, previous: PlanResult | None) -> list[Start]:
     slot counts); starts that ended on the same path (within 25 cm) are one manoeuvre class and
     give one start.  The re-plan thus follows every class the previous search found, from where it
     ended; the ego's initial state may have changed, so each start's states are re-simulated.
+    Each start remembers its J1 in the previous scene (``previous_j1``).
     """
     if previous is None:
         return []
@@ -157,7 +192,8 @@ def _warm_starts(run: _Run, previous: PlanResult | None) -> list[Start]:
     for c in kept[: run.options.warm_starts]:
         name = c.seed if c.seed.startswith("previous_") else f"previous_{c.seed}"
         mode = "warm" if c.status in ("optimal", "acceptable") else "resume"  # a stopped start resumes
-        out.append(Start(name, c.trajectory.controls, c.warm, mode if c.iterations > 0 else "cold"))
+        out.append(Start(name, c.trajectory.controls, c.warm, mode if c.iterations > 0 else "cold",
+                         previous_j1=c.J1))
     return out
 
 
@@ -175,29 +211,36 @@ def _seed_starts(run: _Run, previous: PlanResult | None) -> list[Start]:
     return [Start(sd.name, sd.controls) for sd in seeds]
 
 
-def _global_starts(run: _Run, previous: PlanResult | None,
-                   known: list[LocalSolution]) -> tuple[list[Start], dict[str, Any]]:
-    """Method "global": the best profile of each of the most promising manoeuvre classes.
+def _stage(run: _Run, extra: list[Seed]) -> tuple[GlobalStageResult, dict[str, Any]]:
+    """Method "global": the global stage of ``run``'s scenario (with the stage cache of its ego).
 
-    The global stage ranks every profile by J1 on its own no-tunnelling quadrature.  ``known``:
-    the minima a re-plan already refined from its warm starts; then only classes whose best
-    profile beats all of them (by its J1 in the solver's own quadrature) and lies on another
-    path are added: a drag that opens a new gap is found, one that does not costs no extra solve.
+    ``extra``: paths evaluated beside the stage's own profiles (a previous plan of another
+    structure).  A re-plan of the same structure passes none: its previous minima are followed as
+    warm starts anyway, and the stage is then exactly a cold plan's (its cached roll-outs reused).
     """
     from planner.global_stage import GlobalStageOptions, global_stage
 
-    extra = [sd.controls for sd in _previous_paths(run, previous)]
     stage_opts = dataclasses.replace(run.options.global_stage or GlobalStageOptions(),
-                                     extra_profiles=np.asarray(extra) if extra else None)
+                                     extra_profiles=np.asarray([sd.controls for sd in extra]) if extra else None)
     stage = global_stage(run.scenario, stage_opts, cache=run.cache.global_stage_cache(run.scenario))
     # "seconds" and "reused" go to the result's timing: how the answer was computed, not what it is
     # (a plan of the same scene gives the same answer with or without the stage cache)
     info: dict[str, Any] = {"profiles_evaluated": stage.profiles_evaluated, "partial_paths": stage.nodes,
                             "classes": stage.classes, "seconds": stage.seconds, "reused": stage.reused}
-    bar = min((sol.J1 for sol in known), default=np.inf)
-    seen: list[np.ndarray] = [sol.states for sol in known]
+    return stage, info
+
+
+def _global_starts(run: _Run, stage: GlobalStageResult, info: dict[str, Any]) -> list[Start]:
+    """The starts a cold plan refines: the best profile of each of the most promising classes.
+
+    The global stage ranks every profile by J1 on its own no-tunnelling quadrature; each start
+    keeps that J1 (``hint``) and its class.  Where the stage found fewer classes than there are
+    starts to refine, further distinct paths of the chosen classes follow (one class can hold
+    several local minima of J1, e.g. braking with the wheel turned either way).
+    """
+    seen: list[np.ndarray] = []
     starts: list[Start] = []
-    classes: list[Any] = []
+    classes: list[Manoeuvre] = []
     ranked = list(enumerate(stage.best))
     if run.tr.drivable is not None:
         # the global stage does not know the drivable area: the profiles that keep it are refined
@@ -207,26 +250,22 @@ def _global_starts(run: _Run, previous: PlanResult | None,
         for sd in make_seeds(run.scenario, run.tr.obstacles, run.options.max_seeds):
             if run.on_road(sd.states) and not any(_same_path(sd.states, other) for other in seen):
                 seen.append(sd.states)
-                starts.append(Start(f"seed {sd.name} (keeps the drivable area)", sd.controls))
+                starts.append(Start(f"seed {sd.name} (keeps the drivable area)", sd.controls,
+                                    hint=run.j1(sd.controls)))
     n_seeds = len(starts)
-    # first the best profile of each class; where the stage found fewer classes than there are
-    # starts to refine, further distinct paths of the chosen classes (one class can hold several
-    # local minima of J1, e.g. braking with the wheel turned either way)
     for second_pass in (False, True):
         for rank, prof in ranked:
             if len(starts) - n_seeds >= run.options.refine_classes:
                 break
             if (prof.manoeuvre in classes) != second_pass or any(_same_path(prof.states, o) for o in seen):
                 continue
-            if known and run.solver.j1(prof.controls) >= bar:
-                continue
             seen.append(prof.states)
             classes.append(prof.manoeuvre)
-            starts.append(Start(f"global_{rank + 1}: {prof.manoeuvre.label} ({prof.source})", prof.controls))
+            starts.append(Start(f"global_{rank + 1}: {prof.manoeuvre.label} ({prof.source})", prof.controls,
+                                hint=prof.J1, manoeuvre=prof.manoeuvre))
         if not second_pass:
             info["refined_classes"] = len(starts)  # starts of distinct classes (and the road's seeds)
-    info["refined_starts"] = len(starts)
-    return starts, info
+    return starts
 
 
 # --------------------------------------------------------------------------- 3. level-1 refinement
@@ -272,10 +311,10 @@ def _solve_or_keep(run: _Run, start: Start, max_iter: int | None = None) -> Loca
     never worse than the best start the global stage found (up to what the tie-breaking terms
     may trade for smoother controls, about ``regularisation * j1_ref``).
     """
-    j1_start = run.solver.j1(start.controls)
-    on_road = run.on_road(run.solver.states(start.controls))  # a start off the drivable area is no answer
-    if j1_start <= run.options.epsilon_floor * run.tr.j1_ref and on_road:
+    j1_start = run.j1(start.controls)
+    if run.at_floor(start):
         return run.kept(start, "optimal", "the start has J1 = 0: nothing to improve", j1_start)
+    on_road = run.on_road(run.states(start.controls))  # a start off the drivable area is no answer
     sol = run.solve(start, max_iter)
     if sol is None or not on_road or sol.J1 <= j1_start + 10.0 * run.options.regularisation * run.tr.j1_ref:
         return sol
@@ -305,17 +344,94 @@ def _search_multistart(run: _Run, starts: list[Start], progress: ProgressFn | No
     return results
 
 
-def _search_refine(run: _Run, starts: list[Start], progress: ProgressFn | None) -> list[Solved]:
-    """Every start solved to convergence (warm starts first get ``warm_iterations``, then resume)."""
-    opts = run.options
+def _solve_start(run: _Run, start: Start) -> Solved:
+    """One start to convergence (a warm start first gets ``warm_iterations``, then resumes)."""
+    if start.warm is None:
+        return start, _solve_or_keep(run, start)
+    sol = _solve_or_keep(run, start, run.options.warm_iterations)
+    return start, (_refine(run, start, sol) if sol is not None and sol.capped else sol)
 
-    def solve(start: Start) -> Solved:
-        if start.warm is None:
-            return start, _solve_or_keep(run, start)
-        sol = _solve_or_keep(run, start, opts.warm_iterations)
-        return start, (_refine(run, start, sol) if sol is not None and sol.capped else sol)
 
-    return map_threads(solve, starts, opts.workers, progress, "level 1: {}/{} starts")
+def _beaten_by_far(run: _Run, start: Start, bar: float) -> bool:
+    """Whether a previous minimum need not be followed: ``FAR`` times above the best minimum of
+    this re-plan (``bar``), and the drag has not made it worse (it is still about the minimum it
+    was, so refining it would not bring it down to ``bar``)."""
+    j1 = run.j1(start.controls)
+    return start.previous_j1 is not None and j1 > FAR * bar and j1 <= (1.0 + WORSENED) * start.previous_j1
+
+
+def _search_global(run: _Run, warm: list[Start], fresh: list[Start], info: dict[str, Any],
+                   progress: ProgressFn | None) -> list[Solved]:
+    """Method "global": one ranked list of a re-plan's warm starts and the global stage's starts.
+
+    1. A start with J1 = 0 (below the floor of eq. (16)'s epsilon) and on the road is a global
+       minimiser of J1 >= 0: the starts at the floor are kept as they are and nothing else is
+       solved (every other local minimum could at best tie with them).
+    2. The warm starts (a re-plan's previous minima), lowest J1 in the new scene first, each to its
+       minimum; one that the best minimum so far beats by far and that the drag did not make worse
+       is not followed (:func:`_beaten_by_far`).
+    3. The global stage's starts (those a cold plan refines, :func:`_global_starts`): all of them
+       in a cold plan; in a re-plan those whose profile beats every minimum of step 2 (by its J1
+       on the stage's quadrature) and lies on another path, and the stage's best class on the
+       road when no minimum of step 2 follows that class: a drag that opens a new gap is found,
+       one that does not costs no extra solve.  A start off the drivable area has no J1 to
+       compare; a re-plan refines it only where step 2 found no feasible path.
+    """
+    at_floor = [s for s in warm + fresh if run.at_floor(s)]
+    if at_floor:
+        info["refined_starts"] = sum(1 for s in at_floor if s in fresh)
+        return [(s, _solve_or_keep(run, s)) for s in at_floor]
+    results: list[Solved] = []
+    bar = math.inf
+    for start in sorted(warm, key=lambda s: run.j1(s.controls)):
+        if results and _beaten_by_far(run, start, bar):
+            continue
+        solved = _solve_start(run, start)
+        results.append(solved)
+        sol = solved[1]
+        if sol is not None and sol.feasible:
+            bar = min(bar, sol.J1)
+        if progress:
+            progress(f"level 1: {len(results)} warm starts")
+    if results:
+        fresh = _worth_refining(run, results, fresh, bar)
+    info["refined_starts"] = len(fresh)
+    return results + map_threads(lambda s: _solve_start(run, s), fresh, run.options.workers, progress,
+                                 "level 1: {}/{} starts")
+
+
+def _worth_refining(run: _Run, results: list[Solved], fresh: list[Start], bar: float) -> list[Start]:
+    """The global stage's starts a re-plan refines beside its followed minima (step 3 of :func:`_search_global`)."""
+    known = [sol for _, sol in results if sol is not None and sol.status in ("optimal", "acceptable")]
+    seen = [sol.states for sol in known]
+    feasible = any(sol.feasible for sol in known)
+    on_road = [s for s in fresh if s.manoeuvre is not None and run.on_road(run.states(s.controls))]
+    best = min(on_road, key=lambda s: s.hint) if on_road else None
+    if best is not None and best.manoeuvre is not None and known:
+        t = np.arange(run.tr.key.steps + 1) * run.tr.params.dt
+        obstacles = relevant_obstacles(run.scenario, footprint_of(run.scenario.ego))
+        codes = class_codes(run.scenario, t, np.stack([sol.states for sol in known]), obstacles)
+        if any(_compatible(best.manoeuvre, codes.manoeuvre(i)) for i in range(len(known))):
+            best = None  # a followed minimum is of the stage's best class
+    out = []
+    for s in fresh:
+        if any(_same_path(run.states(s.controls), o) for o in seen):
+            continue
+        if not run.on_road(run.states(s.controls)):
+            if not feasible:
+                out.append(s)
+        elif s.hint < bar or s is best:
+            out.append(s)
+    return out
+
+
+def _compatible(a: Manoeuvre, b: Manoeuvre) -> bool:
+    """Whether two classes agree on braking and on the side of every obstacle both paths pass.
+
+    A refined minimum passes more obstacles than the coarse profile it came from (it hugs them),
+    so the classes of one basin often differ only in obstacles one of the paths does not come near.
+    """
+    return a.braking == b.braking and all(b.sides.get(k, side) == side for k, side in a.sides.items())
 
 
 def _candidates(run: _Run, results: list[Solved]) -> tuple[list[Candidate], list[tuple[Candidate, LocalSolution]]]:
@@ -350,32 +466,44 @@ class _Level2:
     solver: str  # which local solver(s) gave level 2 ("" when none ran), for info["level2_solver"]
 
 
+def _level2_start(run: _Run, best: LocalSolution, bound: float, previous: PlanResult | None) -> Start:
+    """Level 2's start: the best level-1 path, or the previous plan's level-2 path where that is the better one.
+
+    Both are feasible points of OCP2 when the previous level-2 path keeps the new bound (and the
+    drivable area); then the one with the lower J2 (eq. 15, level 2's objective) is the better
+    start, whichever manoeuvre class the level-1 path took (at J1* = 0 every contact-free path is
+    a level-1 minimiser).  The previous primal-dual point is used where it is this solver's (a
+    level 2 finished by IPOPT gives the stage solver none: its path then starts cold).  A level-1
+    point that was kept without a solve has no dual point either: level 2 then starts cold.
+    """
+    start = Start("level 2", best.controls, best.warm, "warm" if best.iterations > 0 else "cold")
+    if previous is None or previous.level2.controls.shape != best.controls.shape:
+        return start
+    u = previous.level2.controls
+    dt = run.tr.params.dt
+    if (run.j1(u) > bound * (1 + 1e-4) or not run.on_road(run.states(u))
+            or j2(u[:, 1], dt) > j2(best.controls[:, 1], dt)):
+        return start
+    prev2 = previous.warm_level2
+    if prev2 is not None and prev2.key == run.solver.key:
+        return Start("level 2", u, prev2, "warm")
+    return Start("level 2", u)
+
+
 def _level2(run: _Run, best: LocalSolution, bound: float, previous: PlanResult | None,
             max_iter: int | None = None) -> _Level2:
-    """OCP2: minimise J2 of eq. (15) subject to eq. (16), ``J1 <= bound``, from the best level-1 path.
+    """OCP2: minimise J2 of eq. (15) subject to eq. (16), ``J1 <= bound``, from :func:`_level2_start`.
 
-    When the previous plan's level 1 took the same path (within 0.5 m) and its level-2 path keeps
-    the new bound, its level-2 point is the better start.  A level-1 point that was kept without a
-    solve has no dual point: level 2 then starts cold.  A full plan's level 2 that the default
-    solver does not finish within its iterations is finished by IPOPT on the node grid
-    (:meth:`_Run.fallback`); ``info["level2_solver"]`` says which solver(s) gave level 2.  (With its
-    second-order correction the SQP converges also where J1* is at the floor and the bound is the
-    floor itself, in 15-40 iterations, 2-8x faster than IPOPT from the same start.)
+    A full plan's level 2 that the default solver does not finish within its iterations is
+    finished by IPOPT on the node grid (:meth:`_Run.fallback`); ``info["level2_solver"]`` says
+    which solver(s) gave level 2.  (With its second-order correction the SQP converges also where
+    J1* is at the floor and the bound is the floor itself, in 15-40 iterations, 2-8x faster than
+    IPOPT from the same start.)
     """
-    prev2 = previous.warm_level2 if previous is not None else None
-
-    def previous_start(solver: LocalSolver) -> bool:
-        """Whether ``previous``'s level-2 point suits ``solver`` and this level 1 (and keeps the bound)."""
-        return (previous is not None and prev2 is not None and prev2.key == solver.key
-                and _same_path(previous.level1.states, best.states, 0.5)
-                and solver.j1(previous.level2.controls) <= bound)  # a feasible start of OCP2 only
-
     spent = "time budget spent before level 2, the level-1 path is used"
     full = max_iter is None  # a full plan (not a follow step)
     can_fall_back = full and not isinstance(run.solver, NodeSolver)
-    start = Start("level 2", best.controls, best.warm, "warm" if best.iterations > 0 else "cold")
-    if previous_start(run.solver) and previous is not None:
-        start = Start("level 2", previous.level2.controls, prev2, "warm")
+    start = _level2_start(run, best, bound, previous)
     sol = run.solve(start, run.options.level2_iterations if can_fall_back else max_iter, level=2, bound=bound)
     fallback = run.fallback() if sol is not None and sol.capped and can_fall_back else None
     solver = run.local_solver
@@ -506,15 +634,14 @@ def plan(
     warm = _warm_starts(run, previous)
     search: dict[str, Any] = {}
     if options.method == "multistart":
-        starts = warm or _seed_starts(run, previous)
-        results = _search_multistart(run, starts, progress)
+        results = _search_multistart(run, warm or _seed_starts(run, previous), progress)
     else:
-        results = _search_refine(run, warm, progress)  # a re-plan first follows the classes it knows
-        known = [sol for _, sol in results if sol is not None and sol.status in ("optimal", "acceptable")]
-        fresh, search = _global_starts(run, previous, known)
-        if not results and not fresh:  # nothing to refine (cannot happen with the seeds in the stage)
+        # the global stage first: its starts and the previous minima are one ranked list
+        stage, search = _stage(run, [] if warm else _previous_paths(run, previous))
+        fresh = _global_starts(run, stage, search)
+        if not warm and not fresh:  # nothing to refine (cannot happen with the seeds in the stage)
             fresh = _seed_starts(run, previous)
-        results += _search_refine(run, fresh, progress)
+        results = _search_global(run, warm, fresh, search, progress)
     return _conclude(run, results, previous, time.perf_counter() - t1, search, PHASE_CONVERGED)
 
 
