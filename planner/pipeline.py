@@ -29,10 +29,10 @@ from typing import Any
 
 import numpy as np
 
-from planner.evaluate import fine_states, footprint_of, relevant_obstacles, severity_along
+from planner.evaluate import fine_states, severity_along
 from planner.global_stage import GlobalStageResult
 from planner.local import LocalSolution, LocalSolver, NodeSolver, evaluate
-from planner.manoeuvre import Manoeuvre, class_codes
+from planner.manoeuvre import Manoeuvre
 from planner.options import PlannerOptions
 from planner.problem import j2, severity_bound
 from planner.result import STATUS_ORDER, Candidate, PlanResult, SeverityProfile, Status, Trajectory, WarmStart
@@ -53,23 +53,28 @@ PHASE_FOLLOWING = "following"
 SAME_PATH_M = 0.25  # [m] two local minima closer than this everywhere are one path
 FAR = 4.0  # a previous minimum this many times above the best one of a re-plan is beaten by far ...
 WORSENED = 0.05  # ... unless the drag raised its J1 by more than this fraction (then it may slide far)
+NEW_CLASS_MARGIN = 1.25  # a re-plan refines a stage start of a new class this close to its best minimum
+SCREEN_ITERATIONS = 5  # a re-plan screens the stage's best start this many iterations ...
+SCREEN_MARGIN = 1.1  # ... and continues it where it is then this close to the best minimum (on another path)
 
 
 @dataclass(frozen=True, eq=False)
 class Start:
     """One start of the level-1 search: controls (N, 2), with a solver point when warm.
 
-    ``previous_j1``: a warm start's J1 in the previous plan's scene; ``hint``: a global-stage
-    start's J1 on the stage's quadrature, and ``manoeuvre`` its class.
+    ``classes``: the global stage's classes (manoeuvre labels, or a seed's name) the start stands
+    for: a stage start its own; a warm start those of every start of the previous plans that
+    ended on its path.  ``previous_j1``: a warm start's J1 in the previous plan's scene; ``hint``:
+    a stage start's J1 on the stage's quadrature.
     """
 
     name: str
     controls: np.ndarray
     warm: WarmStart | None = None
     mode: str = "cold"  # "cold", "warm" (from a converged point) or "resume" (from a stopped one)
+    classes: frozenset[str] = frozenset()
     previous_j1: float | None = None
     hint: float = math.inf
-    manoeuvre: Manoeuvre | None = None
 
 
 @dataclass(frozen=True)
@@ -184,16 +189,20 @@ def _warm_starts(run: _Run, previous: PlanResult | None) -> list[Start]:
     # the minima the previous search finished; the starts it stopped early were judged unpromising
     finished = [c for c in usable if c.status in ("optimal", "acceptable")]
     usable = finished or usable
-    kept: list[Candidate] = []
+    kept: list[tuple[Candidate, set[str]]] = []
     for c in usable:
-        if all(not _same_path(c.trajectory.states, k.trajectory.states) for k in kept):
-            kept.append(c)
+        same = next((k for k in kept if _same_path(c.trajectory.states, k[0].trajectory.states)), None)
+        if same is None:
+            kept.append((c, set(c.classes)))
+        else:
+            same[1].update(c.classes)  # one path: the classes of every start that ended there
     out = []
-    for c in kept[: run.options.warm_starts]:
+    for c, classes in kept[: run.options.warm_starts]:
         name = c.seed if c.seed.startswith("previous_") else f"previous_{c.seed}"
         mode = "warm" if c.status in ("optimal", "acceptable") else "resume"  # a stopped start resumes
-        out.append(Start(name, c.trajectory.controls, c.warm, mode if c.iterations > 0 else "cold",
-                         previous_j1=c.J1))
+        has_point = c.warm is not None and c.warm.data is not None  # a start kept unsolved has none
+        out.append(Start(name, c.trajectory.controls, c.warm, mode if has_point else "cold",
+                         frozenset(classes), previous_j1=c.J1))
     return out
 
 
@@ -250,8 +259,8 @@ def _global_starts(run: _Run, stage: GlobalStageResult, info: dict[str, Any]) ->
         for sd in make_seeds(run.scenario, run.tr.obstacles, run.options.max_seeds):
             if run.on_road(sd.states) and not any(_same_path(sd.states, other) for other in seen):
                 seen.append(sd.states)
-                starts.append(Start(f"seed {sd.name} (keeps the drivable area)", sd.controls,
-                                    hint=run.j1(sd.controls)))
+                name = f"seed {sd.name} (keeps the drivable area)"
+                starts.append(Start(name, sd.controls, classes=frozenset({name}), hint=run.j1(sd.controls)))
     n_seeds = len(starts)
     for second_pass in (False, True):
         for rank, prof in ranked:
@@ -262,7 +271,7 @@ def _global_starts(run: _Run, stage: GlobalStageResult, info: dict[str, Any]) ->
             seen.append(prof.states)
             classes.append(prof.manoeuvre)
             starts.append(Start(f"global_{rank + 1}: {prof.manoeuvre.label} ({prof.source})", prof.controls,
-                                hint=prof.J1, manoeuvre=prof.manoeuvre))
+                                classes=frozenset({prof.manoeuvre.label}), hint=prof.J1))
         if not second_pass:
             info["refined_classes"] = len(starts)  # starts of distinct classes (and the road's seeds)
     return starts
@@ -369,13 +378,14 @@ def _search_global(run: _Run, warm: list[Start], fresh: list[Start], info: dict[
        solved (every other local minimum could at best tie with them).
     2. The warm starts (a re-plan's previous minima), lowest J1 in the new scene first, each to its
        minimum; one that the best minimum so far beats by far and that the drag did not make worse
-       is not followed (:func:`_beaten_by_far`).
+       is kept as it is, not solved again (:func:`_beaten_by_far`).
     3. The global stage's starts (those a cold plan refines, :func:`_global_starts`): all of them
-       in a cold plan; in a re-plan those whose profile beats every minimum of step 2 (by its J1
-       on the stage's quadrature) and lies on another path, and the stage's best class on the
-       road when no minimum of step 2 follows that class: a drag that opens a new gap is found,
-       one that does not costs no extra solve.  A start off the drivable area has no J1 to
-       compare; a re-plan refines it only where step 2 found no feasible path.
+       in a cold plan; in a re-plan (:func:`_worth_refining`) those on another path than the
+       previous minima whose profile beats every minimum of step 2 (by its J1 on the stage's
+       quadrature) or is of a class no start of the previous plans had and nearly does, and the
+       stage's best start screened by a few iterations: a drag that opens a new gap is found, one
+       that does not costs a few iterations.  A start off the drivable area has no J1 to compare; a
+       re-plan refines it only where step 2 found no feasible path.
     """
     at_floor = [s for s in warm + fresh if run.at_floor(s)]
     if at_floor:
@@ -385,6 +395,8 @@ def _search_global(run: _Run, warm: list[Start], fresh: list[Start], info: dict[
     bar = math.inf
     for start in sorted(warm, key=lambda s: run.j1(s.controls)):
         if results and _beaten_by_far(run, start, bar):
+            why = f"not solved again: its J1 ({run.j1(start.controls):.6g}) is far above the best, and not raised"
+            results.append((start, run.kept(start, "acceptable", why)))
             continue
         solved = _solve_start(run, start)
         results.append(solved)
@@ -393,45 +405,69 @@ def _search_global(run: _Run, warm: list[Start], fresh: list[Start], info: dict[
             bar = min(bar, sol.J1)
         if progress:
             progress(f"level 1: {len(results)} warm starts")
+    screened: Start | None = None
     if results:
-        fresh = _worth_refining(run, results, fresh, bar)
-    info["refined_starts"] = len(fresh)
-    return results + map_threads(lambda s: _solve_start(run, s), fresh, run.options.workers, progress,
-                                 "level 1: {}/{} starts")
+        fresh, screened = _worth_refining(run, results, fresh, bar)
+    info["refined_starts"] = len(fresh) + (screened is not None)
+    results += map_threads(lambda s: _solve_start(run, s), fresh, run.options.workers, progress,
+                           "level 1: {}/{} starts")
+    if screened is not None:
+        results.append((screened, _screen(run, screened, results)))
+    return results
 
 
-def _worth_refining(run: _Run, results: list[Solved], fresh: list[Start], bar: float) -> list[Start]:
-    """The global stage's starts a re-plan refines beside its followed minima (step 3 of :func:`_search_global`)."""
-    known = [sol for _, sol in results if sol is not None and sol.status in ("optimal", "acceptable")]
-    seen = [sol.states for sol in known]
-    feasible = any(sol.feasible for sol in known)
-    on_road = [s for s in fresh if s.manoeuvre is not None and run.on_road(run.states(s.controls))]
+def _minima(results: list[Solved]) -> list[LocalSolution]:
+    return [sol for _, sol in results if sol is not None and sol.status in ("optimal", "acceptable")]
+
+
+def _worth_refining(run: _Run, results: list[Solved], fresh: list[Start],
+                    bar: float) -> tuple[list[Start], Start | None]:
+    """The global stage's starts a re-plan refines beside the previous minima (step 3 of
+    :func:`_search_global`), and the one it screens.
+
+    ``results``: the previous minima, followed or left; ``bar``: the best feasible J1 among them.
+    Only starts on another path than every previous minimum count.  Refined: those whose profile
+    beats ``bar``, and those of a new class (no start of the previous plans had it: the change
+    reordered the classes the stage ranks first, as a new gap does) within ``NEW_CLASS_MARGIN``
+    of ``bar``.  Screened (:func:`_screen`): the stage's best profile otherwise, since a coarse
+    profile often refines far below its J1 (20-140x on the paper scenarios).  An off-road start
+    has no J1 to compare: it is refined only where no previous minimum is feasible.
+    """
+    minima = _minima(results)
+    seen = [sol.states for sol in minima]
+    feasible = any(sol.feasible for sol in minima)
+    known = frozenset().union(*(start.classes for start, _ in results))
+    on_road = [s for s in fresh if run.on_road(run.states(s.controls))]
     best = min(on_road, key=lambda s: s.hint) if on_road else None
-    if best is not None and best.manoeuvre is not None and known:
-        t = np.arange(run.tr.key.steps + 1) * run.tr.params.dt
-        obstacles = relevant_obstacles(run.scenario, footprint_of(run.scenario.ego))
-        codes = class_codes(run.scenario, t, np.stack([sol.states for sol in known]), obstacles)
-        if any(_compatible(best.manoeuvre, codes.manoeuvre(i)) for i in range(len(known))):
-            best = None  # a followed minimum is of the stage's best class
     out = []
     for s in fresh:
-        if any(_same_path(run.states(s.controls), o) for o in seen):
+        states = run.states(s.controls)
+        if any(_same_path(states, o) for o in seen):
+            if s is best:
+                best = None
             continue
-        if not run.on_road(run.states(s.controls)):
+        if s not in on_road:
             if not feasible:
                 out.append(s)
-        elif s.hint < bar or s is best:
+        elif s.hint < bar or (not s.classes <= known and s.hint < NEW_CLASS_MARGIN * bar):
             out.append(s)
-    return out
+            if s is best:
+                best = None
+    return out, best
 
 
-def _compatible(a: Manoeuvre, b: Manoeuvre) -> bool:
-    """Whether two classes agree on braking and on the side of every obstacle both paths pass.
-
-    A refined minimum passes more obstacles than the coarse profile it came from (it hugs them),
-    so the classes of one basin often differ only in obstacles one of the paths does not come near.
-    """
-    return a.braking == b.braking and all(b.sides.get(k, side) == side for k, side in a.sides.items())
+def _screen(run: _Run, start: Start, results: list[Solved]) -> LocalSolution | None:
+    """``SCREEN_ITERATIONS`` iterations from ``start``; continued to its minimum where it then beats
+    the best minimum so far, or is within ``SCREEN_MARGIN`` of it on another path than every
+    minimum (else it is on its way to one of them, or far behind)."""
+    sol = _solve_or_keep(run, start, SCREEN_ITERATIONS)
+    if sol is None or not sol.capped or not sol.feasible:
+        return sol
+    minima = _minima(results)
+    bar = min((m.J1 for m in minima if m.feasible), default=math.inf)
+    if sol.J1 < bar or (sol.J1 < SCREEN_MARGIN * bar and not any(_same_path(sol.states, m.states) for m in minima)):
+        return _refine(run, start, sol)
+    return sol
 
 
 def _candidates(run: _Run, results: list[Solved]) -> tuple[list[Candidate], list[tuple[Candidate, LocalSolution]]]:
@@ -443,7 +479,7 @@ def _candidates(run: _Run, results: list[Solved]) -> tuple[list[Candidate], list
             sol = run.kept(start, "best_effort", "not solved: time budget spent")
             sol = dataclasses.replace(sol, feasible=False)  # its limits were never checked
         cand = Candidate(start.name, sol.J1, sol.status, sol.iterations, sol.message,
-                         _trajectory(run, sol), sol.warm)
+                         _trajectory(run, sol), sol.warm, start.classes)
         candidates.append(cand)
         if sol.feasible:
             feasible.append((cand, sol))

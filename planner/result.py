@@ -88,6 +88,9 @@ class Candidate:
     message: str
     trajectory: Trajectory
     warm: WarmStart | None = field(default=None, repr=False, compare=False)
+    classes: frozenset[str] = field(default=frozenset(), repr=False, compare=False)
+    """The global stage's manoeuvre classes this start stood for (its own, or, for a restart of an
+    earlier minimum, those of every start that ended there): a re-plan refines only new ones."""
 
     def to_dict(self, with_trajectory: bool = True) -> dict[str, Any]:
         d: dict[str, Any] = {
