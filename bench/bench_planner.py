@@ -5,7 +5,8 @@ Per scenario (the paper's three and ``scenarios/stress/``), medians over ``--rep
 * the global stage alone: its time and the number of control profiles it evaluates;
 * a cold plan (both levels, the whole search) with each method;
 * a warm re-plan after moving the obstacle a participant would drag (the largest contributor
-  that is not a building) by 1 m across the road, with each method;
+  that is not a building) by 1 m across the road, with each method, and a cold plan of that moved
+  scene (``cold_moved_plan``: what the re-plan saves; ``warm_over_cold`` is their ratio);
 * one :func:`planner.follow` step (the live-drag step) after the same move;
 * one local level-1 solve from the first seed: IPOPT on the node grid (the first planner's unit
   of work) and the stage SQP (the new one's);
@@ -69,7 +70,8 @@ def _dragged(sc: Scenario, base_top: list[str]) -> Scenario:
     return moved
 
 
-def bench_scenario(path: Path, repeats: int, workers: int) -> dict[str, Any]:
+def bench_scenario(path: Path, repeats: int, workers: int,
+                   methods: tuple[str, ...] = ("multistart", "global")) -> dict[str, Any]:
     sc = load_scenario(path)
     row: dict[str, Any] = {"scenario": str(path.relative_to(ROOT)), "obstacles": len(sc.obstacles)}
     stage = global_stage(sc)
@@ -85,20 +87,31 @@ def bench_scenario(path: Path, repeats: int, workers: int) -> dict[str, Any]:
         forget()
         global_stage(sc, cache=DEFAULT_CACHE.global_stage_cache(sc))
 
-    for method in ("multistart", "global"):
+    for method in methods:
         opts = PlannerOptions(method=method, workers=workers, time_budget_s=60.0)
         base = plan(sc, options=opts)  # builds the problem once, warms the solver instances
         moved = _dragged(sc, [oid for oid, _, _ in base.top_contributors(len(sc.obstacles))])
-        plan(moved, previous=base, options=opts)
+        j1_warm = plan(moved, previous=base, options=opts).J1_level1
+        forget()
+        j1_cold = plan(moved, options=opts).J1_level1
+        floor = opts.epsilon_floor * transcribe(moved, opts).j1_ref
         cold = _time(lambda opts=opts: plan(sc, options=opts), repeats, forget)  # type: ignore[misc]
         warm = _time(lambda opts=opts, base=base, moved=moved: plan(moved, previous=base, options=opts),  # type: ignore[misc]
                      repeats, before_drag if method == "global" else None)
+        cold_moved = _time(lambda opts=opts, moved=moved: plan(moved, options=opts), repeats,  # type: ignore[misc]
+                           forget)
         results[method] = {"status": base.status, "J1": base.J1_level1, "J2": base.J2_level2,
-                           "starts": len(base.candidates), "cold_plan": _stats(cold), "warm_replan": _stats(warm)}
+                           "starts": len(base.candidates), "cold_plan": _stats(cold), "warm_replan": _stats(warm),
+                           "cold_moved_plan": _stats(cold_moved),
+                           "warm_over_cold": statistics.median(warm) / statistics.median(cold_moved),
+                           # J1 below the floor of eq. (16)'s epsilon is one tie (no contact)
+                           "J1_warm_over_cold": max(j1_warm, floor) / max(j1_cold, floor)}
         if method == "global":
             step = _time(lambda base=base, moved=moved, opts=opts: follow(moved, base, options=opts), repeats)  # type: ignore[misc]
             results[method]["follow_step"] = _stats(step)
     row.update(results)
+    if "multistart" not in results:
+        return row
     opts = PlannerOptions(workers=workers)
     tr = transcribe(sc, opts)
     stage_solver = StageSolver(DEFAULT_CACHE.stage(tr.key, opts), tr, opts)
@@ -118,20 +131,38 @@ def bench_scenario(path: Path, repeats: int, workers: int) -> dict[str, Any]:
     return row
 
 
+def paths(only: list[str] | None) -> list[Path]:
+    """The paper scenarios and ``scenarios/stress``, or those named in ``only``."""
+    found = [ROOT / "scenarios" / n for n in PAPER] + sorted((ROOT / "scenarios" / "stress").glob("*.json"))
+    return [p for p in found if p.name != "reference.json" and (not only or p.name in only)]
+
+
+def _global_only(found: list[Path], repeats: int, workers: int) -> None:
+    print(f"{'scenario':<34}{'cold':>8}{'cold moved':>12}{'warm':>8}{'warm/cold':>11}{'follow':>8}{'J1 warm/cold':>14}")
+    for p in found:
+        r = bench_scenario(p, repeats, workers, ("global",))["global"]
+        m = lambda d: f"{d['median_ms']:.0f}"  # noqa: E731
+        print(f"{p.name:<34}{m(r['cold_plan']):>8}{m(r['cold_moved_plan']):>12}{m(r['warm_replan']):>8}"
+              f"{r['warm_over_cold']:>11.2f}{m(r['follow_step']):>8}{r['J1_warm_over_cold']:>14.4f}", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--workers", type=int, default=PlannerOptions().workers)
     ap.add_argument("--only", nargs="*", help="scenario file names to run (default: all)")
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--methods", nargs="+", default=["multistart", "global"], choices=["multistart", "global"],
+                    help="'global' alone: only the new planner's cold plan, warm re-plan and follow step (no ratios)")
     args = ap.parse_args()
-    paths = [ROOT / "scenarios" / n for n in PAPER] + sorted((ROOT / "scenarios" / "stress").glob("*.json"))
-    paths = [p for p in paths if p.name != "reference.json" and (not args.only or p.name in args.only)]
+    if args.methods == ["global"]:
+        _global_only(paths(args.only), args.repeats, args.workers)
+        return
     rows = []
     head = (f"{'scenario':<34}{'obst':>5}{'stage ms':>10}{'profiles':>9}{'cold old':>10}{'cold new':>10}"
             f"{'warm old':>10}{'warm new':>10}{'follow':>8}{'local':>8}{'stage':>8}{'J1 new/old':>11}")
     print(head)
-    for p in paths:
+    for p in paths(args.only):
         r = bench_scenario(p, args.repeats, args.workers)
         rows.append(r)
         m = lambda d: f"{d['median_ms']:.0f}"  # noqa: E731

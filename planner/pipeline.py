@@ -55,7 +55,7 @@ FAR = 4.0  # a previous minimum this many times above the best one of a re-plan 
 WORSENED = 0.05  # ... unless the drag raised its J1 by more than this fraction (then it may slide far)
 NEW_CLASS_MARGIN = 1.25  # a re-plan refines a stage start of a new class this close to its best minimum
 SCREEN_ITERATIONS = 5  # a re-plan screens the stage's best start this many iterations ...
-SCREEN_MARGIN = 1.1  # ... and continues it where it is then this close to the best minimum (on another path)
+SCREEN_MARGIN = 0.99  # ... and continues it where it then beats the best minimum by 1 %
 
 
 @dataclass(frozen=True, eq=False)
@@ -457,17 +457,15 @@ def _worth_refining(run: _Run, results: list[Solved], fresh: list[Start],
 
 
 def _screen(run: _Run, start: Start, results: list[Solved]) -> LocalSolution | None:
-    """``SCREEN_ITERATIONS`` iterations from ``start``; continued to its minimum where it then beats
-    the best minimum so far, or is within ``SCREEN_MARGIN`` of it on another path than every
-    minimum (else it is on its way to one of them, or far behind)."""
+    """``SCREEN_ITERATIONS`` iterations from ``start``, continued to its minimum where it then beats
+    the best minimum so far by ``1 - SCREEN_MARGIN`` (else it is on its way to one of them, or
+    behind: measured on 116 drags of the paper and stress scenarios, a screened start then never
+    ended more than 3 % below the best)."""
     sol = _solve_or_keep(run, start, SCREEN_ITERATIONS)
     if sol is None or not sol.capped or not sol.feasible:
         return sol
-    minima = _minima(results)
-    bar = min((m.J1 for m in minima if m.feasible), default=math.inf)
-    if sol.J1 < bar or (sol.J1 < SCREEN_MARGIN * bar and not any(_same_path(sol.states, m.states) for m in minima)):
-        return _refine(run, start, sol)
-    return sol
+    bar = min((m.J1 for m in _minima(results) if m.feasible), default=math.inf)
+    return _refine(run, start, sol) if sol.J1 < SCREEN_MARGIN * bar else sol
 
 
 def _candidates(run: _Run, results: list[Solved]) -> tuple[list[Candidate], list[tuple[Candidate, LocalSolution]]]:

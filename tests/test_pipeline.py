@@ -5,12 +5,14 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pytest
 
-from planner import PlannerOptions, follow, plan
+from planner import PlannerOptions, Scenario, follow, load_scenario, plan
 from planner.evaluate import fine_j1
+from planner.pipeline import SCREEN_ITERATIONS as PIPELINE_SCREEN
 from planner.problem import j2
 from planner.solve import ProblemCache, transcribe
-from tests.conftest import GENEROUS, street
+from tests.conftest import GENEROUS, SCENARIOS, street
 
 CAR_AND_PEDESTRIAN = [
     {"id": "car", "kind": "car", "position": [15.0, 0.0]},
@@ -94,3 +96,66 @@ def test_replans_reuse_the_global_stage_of_the_same_ego() -> None:
         plan(street(CAR_AND_PEDESTRIAN, speed=speed), options=GENEROUS, cache=cache)
     third = plan(moved, previous=first, options=GENEROUS, cache=cache)
     assert third.timing["global_stage_reused_paths"] == 0
+
+
+def _moved(sc: Scenario, oid: str, dx: float, dy: float) -> Scenario:
+    """``sc`` with obstacle ``oid`` (and its timed trajectory) moved by (dx, dy) [m]."""
+    moved = sc.model_copy(deep=True)
+    o = next(q for q in moved.obstacles if q.id == oid)
+    o.position = (o.position[0] + dx, o.position[1] + dy)
+    if o.trajectory is not None:
+        o.trajectory = [(t, x + dx, y + dy, h) for t, x, y, h in o.trajectory]
+    return moved
+
+
+# drags after which a re-plan that only follows its previous minima, or adds only the stage's
+# profiles that beat them, ends 3 %-2.5x above a cold plan: a new class the stage ranks third
+# (icy_choice), a better minimum of the same class (crossing_groups), the stage's best class
+# refining 20x below its profile (oncoming_gap, scenario2); and one where the drag blocks the
+# previous gap and opens another (gap_parked_row: J1* = 0 again)
+HARD_DRAGS = [
+    ("stress/icy_choice.json", "static_car", 0.0, 1.0),
+    ("stress/crossing_groups.json", "group_a_0", 0.0, 1.0),
+    ("stress/oncoming_gap.json", "parked_1", 0.0, 1.0),
+    ("scenario2.json", "pedestrian_3", 0.0, 1.0),
+    ("stress/gap_parked_row.json", "van", 0.0, 1.0),
+]
+
+
+@pytest.mark.parametrize(("name", "oid", "dx", "dy"), HARD_DRAGS)
+def test_a_warm_replan_is_never_worse_than_a_cold_plan(name: str, oid: str, dx: float, dy: float) -> None:
+    sc = load_scenario(SCENARIOS / name)
+    first = plan(sc, options=GENEROUS)
+    moved = _moved(sc, oid, dx, dy)
+    warm = plan(moved, previous=first, options=GENEROUS)
+    cold = plan(moved, options=GENEROUS, cache=ProblemCache())
+    assert any(c.seed.startswith("previous_") for c in warm.candidates) or warm.J1_level1 <= warm.info["epsilon_abs"]
+    floor = GENEROUS.epsilon_floor * transcribe(moved, GENEROUS).j1_ref  # J1 below it is one tie (no contact)
+    assert max(warm.J1_level1, floor) <= max(cold.J1_level1, floor) * 1.02, (warm.message, cold.message)
+
+
+def test_a_start_at_the_floor_ends_the_level1_search() -> None:
+    """The drag blocks the previous gap and the stage finds another with J1 = 0: that start is a
+    global minimiser of J1 >= 0, so the previous minima (now in contact) are not solved at all."""
+    sc = load_scenario(SCENARIOS / "stress/gap_parked_row.json")
+    first = plan(sc, options=GENEROUS)
+    moved = _moved(sc, "van", 0.0, 1.0)
+    floor = GENEROUS.epsilon_floor * transcribe(moved, GENEROUS).j1_ref
+    assert min(fine_j1(moved, c.trajectory.controls) for c in first.candidates) > floor  # every old path hits the van
+    warm = plan(moved, previous=first, options=GENEROUS)
+    assert warm.J1_level1 <= floor
+    assert warm.candidates and all(c.iterations == 0 and c.J1 <= floor for c in warm.candidates)
+    assert not any(c.seed.startswith("previous_") for c in warm.candidates)
+    assert warm.J1_level2 <= (warm.J1_level1 + warm.info["epsilon_abs"]) * (1 + 1e-4)
+
+
+def test_a_replan_of_an_unchanged_scene_solves_little() -> None:
+    """Nothing moved: the previous minima are still minima, the stage ranks the same classes, so
+    the re-plan takes a few iterations (the stage's best start is screened) and the same J1*."""
+    sc = load_scenario(SCENARIOS / "scenario1.json")
+    first = plan(sc, options=GENEROUS)
+    again = plan(sc, previous=first, options=GENEROUS)
+    assert again.J1_level1 == pytest.approx(first.J1_level1, rel=1e-3)
+    solved = sum(c.iterations for c in again.candidates)
+    assert solved <= 2 * len(again.candidates) + PIPELINE_SCREEN, [(c.seed, c.iterations) for c in again.candidates]
+    assert sum(c.iterations for c in first.candidates) > 3 * solved
