@@ -462,7 +462,7 @@ def _screen(run: _Run, start: Start, results: list[Solved]) -> LocalSolution | N
     behind: measured on 116 drags of the paper and stress scenarios, a screened start then never
     ended more than 3 % below the best)."""
     sol = _solve_or_keep(run, start, SCREEN_ITERATIONS)
-    if sol is None or not sol.capped or not sol.feasible:
+    if sol is None or not sol.capped:  # (a stopped iterate may still break the lateral limit)
         return sol
     bar = min((m.J1 for m in _minima(results) if m.feasible), default=math.inf)
     return _refine(run, start, sol) if sol.J1 < SCREEN_MARGIN * bar else sol

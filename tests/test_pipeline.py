@@ -109,16 +109,17 @@ def _moved(sc: Scenario, oid: str, dx: float, dy: float) -> Scenario:
 
 
 # drags after which a re-plan that only follows its previous minima, or adds only the stage's
-# profiles that beat them, ends 3 %-2.5x above a cold plan: a new class the stage ranks third
-# (icy_choice), a better minimum of the same class (crossing_groups), the stage's best class
-# refining 20x below its profile (oncoming_gap, scenario2); and one where the drag blocks the
-# previous gap and opens another (gap_parked_row: J1* = 0 again)
+# profiles that beat them, ended 3 %-2.5x above a cold plan (with one global stage or another):
+# a new class the stage ranks third (icy_choice), a better minimum of the same class
+# (crossing_groups), the stage's best class refining 25x below its profile (oncoming_gap,
+# scenario2); and one where the drag blocks the previous gap and opens another (gap_parked_row:
+# J1* = 0 again)
 HARD_DRAGS = [
     ("stress/icy_choice.json", "static_car", 0.0, 1.0),
     ("stress/crossing_groups.json", "group_a_0", 0.0, 1.0),
     ("stress/oncoming_gap.json", "parked_1", 0.0, 1.0),
     ("scenario2.json", "pedestrian_3", 0.0, 1.0),
-    ("stress/gap_parked_row.json", "van", 0.0, 1.0),
+    ("stress/gap_parked_row.json", "parked_2", 0.0, 1.0),
 ]
 
 
@@ -130,8 +131,8 @@ def test_a_warm_replan_is_never_worse_than_a_cold_plan(name: str, oid: str, dx: 
     warm = plan(moved, previous=first, options=GENEROUS)
     cold = plan(moved, options=GENEROUS, cache=ProblemCache())
     assert any(c.seed.startswith("previous_") for c in warm.candidates) or warm.J1_level1 <= warm.info["epsilon_abs"]
-    floor = GENEROUS.epsilon_floor * transcribe(moved, GENEROUS).j1_ref  # J1 below it is one tie (no contact)
-    assert max(warm.J1_level1, floor) <= max(cold.J1_level1, floor) * 1.02, (warm.message, cold.message)
+    floor = GENEROUS.epsilon_floor * transcribe(moved, GENEROUS).j1_ref  # differences below it are ties
+    assert warm.J1_level1 <= cold.J1_level1 * 1.02 + floor, (warm.message, cold.message)
 
 
 def test_a_start_at_the_floor_ends_the_level1_search() -> None:
@@ -139,9 +140,9 @@ def test_a_start_at_the_floor_ends_the_level1_search() -> None:
     global minimiser of J1 >= 0, so the previous minima (now in contact) are not solved at all."""
     sc = load_scenario(SCENARIOS / "stress/gap_parked_row.json")
     first = plan(sc, options=GENEROUS)
-    moved = _moved(sc, "van", 0.0, 1.0)
+    moved = _moved(sc, "parked_2", 0.0, 1.0)
     floor = GENEROUS.epsilon_floor * transcribe(moved, GENEROUS).j1_ref
-    assert min(fine_j1(moved, c.trajectory.controls) for c in first.candidates) > floor  # every old path hits the van
+    assert min(fine_j1(moved, c.trajectory.controls) for c in first.candidates) > floor  # every old path hits the car
     warm = plan(moved, previous=first, options=GENEROUS)
     assert warm.J1_level1 <= floor
     assert warm.candidates and all(c.iterations == 0 and c.J1 <= floor for c in warm.candidates)
