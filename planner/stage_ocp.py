@@ -28,10 +28,12 @@ returned states *are* the re-simulated controls.  Per iteration:
    rows that can bind) with an adaptive Levenberg–Marquardt term ``mu D`` that keeps the step
    bounded where J1 is flat; its working set starts from the previous QP's multipliers;
 4. a backtracking line search on the l1 merit ``phi = f + nu * violation``; ``mu`` shrinks after
-   full steps that achieve what the model predicted and grows otherwise.  At level 2 a full step
-   that breaks the J1 row (16) is first corrected to second order (one more QP with the rows
-   shifted by their error at the trial point) before it is halved; a cold level 2 starts from the
-   least-squares multiplier of that row, so that its first model has J1's curvature.
+   full steps that achieve what the model predicted and grows otherwise.  A full step that breaks
+   path rows the QP had linearised (the J1 row (16) at level 2, the lateral rows at level 1) is
+   first corrected to second order (one more QP with the rows shifted by their error at the trial
+   point) before it is halved; a cold level 2 starts from the least-squares multiplier of that row,
+   so that its first model has J1's curvature.  At level 1 the model's curvature is corrected along
+   the last step once the active set has settled (``tail_correction`` of :class:`StageProblem`).
 
 Condensing is the structure-exploiting choice here: with nx = 5, nu = 2, N = 36 it costs
 O(N^2 nx^2 nu) (well under a millisecond), and the condensed QP is small enough for a dense solver.
@@ -231,8 +233,14 @@ FINAL_PRED = 1e-7  # a well-predicted full step this small ends the solve at its
 ACC_VIOL = 1e-4
 MU_MIN, MU_MAX, MU_INIT = 1e-10, 1e8, 1e-3
 ARMIJO = 1e-4
+# mu grows after a step that achieved less than this share of the model's predicted decrease (the
+# trust-region rule; at 0.1, solves crawled for tens of full steps at 13-18 % of the prediction)
+RATIO_LOW = 0.25
 MAX_BACKTRACK = 12
 THETA_MIN = 0.05  # the curvature correction keeps at least this share of the model's curvature along a step
+# the tail correction: after a full step that did better than predicted from a QP whose warm-started
+# active set needed at most this many DAQP iterations (the active set has settled)
+TAIL_QP_ITERATIONS = 20
 HESSIAN = "pose"
 QP_SOLVER = "daqp"
 
@@ -493,18 +501,38 @@ class StageProblem:
     (:meth:`_CondensedQP.secant`); it cuts the iterations where the convexified model crawls (the
     warm re-solve of scenario 1 after a 1 m move: 54 -> 10) but, measured on every seed of the paper
     and stress scenarios, it also changes which local minimum some seeds reach, worse on 15-22 of
-    155 seeds, so it is not the default.  Several threads may solve at once: each takes its own
-    workspace (function buffers and QP solver) from a pool.
+    155 seeds, so it is not the default.  ``tail_correction`` (on by default): the same correction,
+    but only along a full step that decreased the merit more than the model predicted, from a QP
+    whose warm-started active set needed at most :data:`TAIL_QP_ITERATIONS` DAQP iterations (the
+    active set has settled, the model over-estimates the curvature: the tail converges linearly, at
+    the ratio of the model's curvature to the true one).  The early, large steps keep the plain
+    model, so which minimum a seed reaches changes little: measured on every seed of the paper and
+    stress scenarios (155 solves) it cut the iterations by 20 % (3967 -> 3171), 8 seeds ended
+    worse and 7 better, and the plans' J1* (``bench/global_check.py --stored``) did not change.
+    ``second_order_correction`` (on by default; level 2 always corrects): at level 1 too, a full step
+    that breaks lateral rows is corrected to second order before it is halved (without it, solves on
+    the dry stress scenarios crawl at half steps for tens of iterations: the full step keeps leaving
+    the lateral rows' linearisation).  Both corrections and :data:`RATIO_LOW` = 0.25 (was 0.1),
+    against neither, on every seed of the paper and stress scenarios: 3967 -> 2747 iterations, 9
+    seeds worse (6 of them by less than 0.002 in a J1 about 0) and 11 better, the plans' J1*
+    (``bench/global_check.py --stored``) unchanged; CPU time of all seeds' solves 0.6-0.9 times,
+    except the icy ``icy_choice`` (about 1.06: many lateral rows bind, the correction's extra QP
+    costs more than it saves).
+    Several threads may solve at once: each takes its own workspace (function buffers and QP solver)
+    from a pool.
     """
 
     def __init__(self, key: ProblemKey, *, kernel: str = "auto", hessian: str = HESSIAN,
-                 kernel_cache: str | None = None, qp: str = QP_SOLVER, curvature_correction: bool = False) -> None:
+                 kernel_cache: str | None = None, qp: str = QP_SOLVER, curvature_correction: bool = False,
+                 tail_correction: bool = True, second_order_correction: bool = True) -> None:
         if hessian not in ("gn", "pose"):
             raise ValueError(f"hessian must be 'gn' or 'pose', not {hessian!r}")
         if qp != "daqp":
             raise ValueError(f"qp must be 'daqp', not {qp!r}")
         self.qp_solver = qp
         self.curvature_correction = curvature_correction
+        self.tail_correction = tail_correction
+        self.second_order_correction = second_order_correction
         self.key = key
         self.hessian = hessian
         self.functions: StageFunctions = stage_functions(key, kernel, kernel_cache)
@@ -685,6 +713,7 @@ class StageProblem:
         kkt = math.inf
         last: tuple[np.ndarray, np.ndarray] | None = None  # the last step and the gradient before it
         with self._checkout() as ws, _single_threaded_blas():
+            ws.qp.settled = False  # (no row screening before this solve's QPs have settled)
             pt = self._point(ws, data, inputs, U0, level, bound)
             history.append(pt.merit(nu))
             while True:
@@ -733,12 +762,11 @@ class StageProblem:
                             (trial.merit(nu) < phi0 and alpha < 1.0):
                         accepted = trial
                         break
-                    if alpha == 1.0 and level == 2 and trial.viol > pt.viol:
-                        # the full step broke the J1 row (16) the QP had linearised (the Maratos
-                        # effect: level 2 slides along J1 = bound): the same QP with the rows shifted
-                        # by their second-order error at the trial point, one more QP solve.  (At
-                        # level 1, with the lateral rows, it also saves iterations, but changes which
-                        # minimum some seeds of the dry stress scenarios reach: not used there.)
+                    if alpha == 1.0 and (level == 2 or self.second_order_correction) and trial.viol > pt.viol:
+                        # the full step broke path rows the QP had linearised (the Maratos effect:
+                        # level 2 slides along the J1 row (16) = bound, level 1 along the lateral
+                        # rows): the same QP with the rows shifted by their second-order error at the
+                        # trial point, one more QP solve
                         soc = ws.qp.corrected(trial, d, bound, mu, dscale, lam_u, lam_rows)
                         if soc is not None:
                             t2 = self._point(ws, data, inputs, np.clip(pt.U + soc.reshape(n, NU), data.u_lower,
@@ -760,10 +788,13 @@ class StageProblem:
                 ratio = ared / pred if pred > 0 else 0.0
                 if alpha == 1.0 and ratio > 0.5:
                     mu = max(mu / 4.0, MU_MIN)
-                elif alpha < 0.5 or ratio < 0.1:
+                elif alpha < 0.5 or ratio < RATIO_LOW:
                     mu = min(mu * 4.0, MU_MAX)
-                if correct and level == 1:
+                if level == 1 and (correct or (self.tail_correction and alpha == 1.0 and ratio > 1.0
+                                               and ws.qp.daqp_iterations <= TAIL_QP_ITERATIONS)):
                     last = ((accepted.U - pt.U).reshape(-1), ws.qp.gv.copy())
+                else:
+                    last = None
                 pt = accepted
                 history.append(pt.merit(nu))
                 if real_time:
@@ -792,6 +823,9 @@ class StageProblem:
 
 _BIG = 1e30  # DAQP's infinity
 _DAQP_ACTIVE, _DAQP_LOWER = 1, 2  # DAQP's working-set flags (its "sense" bits)
+DAQP_PRIMAL_TOL = 1e-9  # DAQP's primal tolerance on the normalised rows (an omitted row violated by more is added)
+SCREEN_SETTLED = 3  # row screening after a QP solve of at most this many DAQP iterations (the active set settled)
+SCREEN_SLACK = 0.05  # rows this close to a bound at d = 0 (normalised units) are passed from the start
 
 
 def _relaxed(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -836,7 +870,17 @@ class _CondensedQP:
         self._gz = np.zeros((n, NZ, self.n_u))
         self._gz[np.arange(n), NX, NU * np.arange(n)] = 1.0
         self._gz[np.arange(n), NX + 1, NU * np.arange(n) + 1] = 1.0
+        # views of the recursion G_{k+1} = A^x_k G_k + A^u_k E_k: the columns of u_0..u_{k-1} at k and
+        # k + 1, and G_{1..n} by stage and control block (its [k, :, k] are the blocks dx_{k+1}/du_k)
+        self._gx_src = [self._gx[k, :, :NU * k] for k in range(n)]
+        self._gx_dst = [self._gx[k + 1, :, :NU * k] for k in range(n)]
+        self._gx_blocks = self._gx[1:].reshape(n, NX, n, NU)
+        self._ar = np.arange(n)
         self.cold_solves = 0  # warm starts DAQP rejected (then solved cold); for tests and profiling
+        self.screen = True  # row screening in the tail (:meth:`solve`); off: DAQP gets every row
+        self.screen_rounds = 0  # re-solves with rows the screen had left out; for tests and profiling
+        self.rows_passed = 0  # rows DAQP got in the last solve
+        self.settled = False  # the last solve took at most SCREEN_SETTLED DAQP iterations (reset a solve)
         self.daqp_iterations = 0  # DAQP iterations of the last solve
 
     def setup(self, lin: _Lin, pt: _Point, data: StageData, level: int, bound: float, wu: np.ndarray,
@@ -846,11 +890,11 @@ class _CondensedQP:
         ``lbx <= d <= ubx`` (the control bounds (13) shifted by the iterate)."""
         n, m, nu_ = self.n, self.m, self.n_u
         Gx, Gz = self._gx, self._gz
-        ax, au = lin.A[:, :, :NX], lin.A[:, :, NX:]
-        for k in range(n):  # causal: x_{k+1} depends on u_0..u_k only, the other columns stay 0
-            c = NU * k
-            np.matmul(ax[k], Gx[k, :, :c], out=Gx[k + 1, :, :c])
-            Gx[k + 1, :, c: c + NU] = au[k]
+        ax = lin.A[:, :, :NX]
+        self._gx_blocks[self._ar, :, self._ar, :] = lin.A[:, :, NX:]  # dx_{k+1}/du_k, all k at once
+        for a, src, dst in zip(ax, self._gx_src, self._gx_dst, strict=True):
+            # causal: x_{k+1} depends on u_0..u_k only, the other columns stay 0
+            np.matmul(a, src, out=dst)
         Gz[:, :NX] = Gx[:n]
         g1 = np.einsum("kin,ki->n", Gz, lin.g1) + Gx[n, :NPOSE].T @ lin.gN
         W = np.matmul(lin.H1, Gz)
@@ -859,7 +903,8 @@ class _CondensedQP:
         wdiag = np.tile(wu, n)
         if level == 1:
             g = data.j1_scale * g1 + 2.0 * wdiag * ucol
-            H = data.j1_scale * H1 + np.diag(2.0 * wdiag)
+            H = data.j1_scale * H1
+            H.flat[:: nu_ + 1] += 2.0 * wdiag
         else:
             g = 2.0 * wdiag * ucol
             cj = g1 / bound
@@ -896,9 +941,9 @@ class _CondensedQP:
             lo, hi, rows = np.concatenate(los), np.concatenate(his), np.concatenate(idx)
         else:
             C, lo, hi, rows = np.zeros((0, nu_)), np.zeros(0), np.zeros(0), np.zeros(0, dtype=int)
-        rn = np.linalg.norm(C, axis=1)
+        rn = np.sqrt(np.einsum("ij,ij->i", C, C))
         self.rn = np.where(rn > 1e-12, rn, 1.0)  # rows normalised: the QP's tolerances act on distances
-        self.Cn = np.ascontiguousarray(C / self.rn[:, None])
+        self.Cn = C / self.rn[:, None]
         self.Hm, self.gv, self.C, self.lo, self.hi, self.rows = H, g, C, lo, hi, rows
         self.r0 = self._row_values(pt, bound)
         self.lbx = np.tile(data.u_lower, n) - ucol
@@ -938,46 +983,87 @@ class _CondensedQP:
         if theta < 1.0:
             self.Hm = self.Hm - ((1.0 - theta) / sbs) * np.outer(Bs, Bs)
 
-    def _sense(self, lam_u: np.ndarray | None, lam_rows: np.ndarray | None) -> np.ndarray | None:
-        """DAQP's working-set flags from multipliers (> 0 upper bound active, < 0 lower bound)."""
-        if lam_u is None or lam_rows is None:
-            return None
-        lam = np.concatenate([lam_u, lam_rows[self.rows]])
-        if not np.any(lam):
-            return None
-        return np.asarray((lam != 0.0) * _DAQP_ACTIVE + (lam < 0.0) * _DAQP_LOWER, dtype=np.int32)
-
     def solve(self, mu: float, dscale: np.ndarray, relax: bool, lam_u: np.ndarray | None = None,
               lam_rows: np.ndarray | None = None) -> _Step:
         """The step with the LM term ``mu diag(dscale)``; ``relax`` asks only half of each violated
-        row's violation to go; ``lam_u``/``lam_rows`` (full layouts) warm-start the working set."""
+        row's violation to go; ``lam_u``/``lam_rows`` (full layouts) warm-start the working set.
+
+        Row screening (once the active set has settled: the previous solve took at most
+        :data:`SCREEN_SETTLED` DAQP iterations, and with a warm start): DAQP's set-up costs a
+        triangular solve per row and its iterations a product per row, and in the tail of a solve
+        few rows bind.  DAQP then gets only the rows active in the warm start and those within
+        :data:`SCREEN_SLACK` (in the rows' normalised units) of a bound; the omitted rows are checked
+        at DAQP's step, and those it violates by more than DAQP's own tolerance are added for
+        another, warm-started, solve, until none is.  The answer is the solution of the full QP: the
+        last reduced QP is a relaxation of it whose minimiser meets every row of it, so it is
+        feasible, hence optimal, for the full QP (unique: ``H`` is positive definite with mu > 0)."""
         lo, hi = (self.lo, self.hi) if not relax else _relaxed(self.lo, self.hi)
-        H = self.Hm + np.diag(mu * np.tile(dscale, self.n))
+        H = self.Hm.copy()
+        H.flat[:: self.n_u + 1] += mu * np.tile(dscale, self.n)
         rn = self.rn
-        bu = np.concatenate([self.ubx, np.clip(hi / rn, -_BIG, _BIG)])
-        bl = np.concatenate([self.lbx, np.clip(lo / rn, -_BIG, _BIG)])
-        sense = self._sense(lam_u, lam_rows)
-        d, flag, lam = self._daqp(H, bu, bl, sense)
-        if flag < 1 and sense is not None:
-            self.cold_solves += 1
-            d, flag, lam = self._daqp(H, bu, bl, None)
+        ru = np.clip(hi / rn, -_BIG, _BIG)
+        rl = np.clip(lo / rn, -_BIG, _BIG)
+        warm = lam_u is not None and lam_rows is not None
+        lam_b = np.asarray(lam_u, dtype=float) if warm else np.zeros(self.n_u)
+        lam_r = np.asarray(lam_rows, dtype=float)[self.rows] if warm else np.zeros(self.rows.size)
+        sel = None
+        if self.screen and self.settled and self.rows.size and (lam_r.any() or lam_b.any()):
+            sel = (lam_r != 0.0) | (np.minimum(ru, -rl) < SCREEN_SLACK)
+        iterations = 0
+        cold = not warm
+        while True:
+            idx = slice(None) if sel is None else np.flatnonzero(sel)
+            d, flag, lam = self._daqp(H, ru[idx], rl[idx], idx, _sense(lam_b, lam_r[idx]))
+            iterations += self.daqp_iterations
+            if flag < 1 and not cold:
+                self.cold_solves += 1
+                cold = True
+                d, flag, lam = self._daqp(H, ru[idx], rl[idx], idx, None)
+                iterations += self.daqp_iterations
+            lam_b = lam[:self.n_u]
+            lam_r = np.zeros(self.rows.size)
+            lam_r[idx] = lam[self.n_u:]
+            if flag < 1 or sel is None:
+                break
+            rv = self.Cn @ d
+            miss = ~sel & ((rv > ru + DAQP_PRIMAL_TOL) | (rv < rl - DAQP_PRIMAL_TOL))
+            if not miss.any():
+                break
+            self.screen_rounds += 1
+            sel |= miss
+        self.daqp_iterations = iterations
+        self.rows_passed = self.rows.size if sel is None else int(sel.sum())
+        self.settled = iterations <= SCREEN_SETTLED
         r = self.C @ d
         tol = 1e-6
-        ok = flag >= 1 and bool(np.all(np.isfinite(d))) and bool(np.all(r >= lo - tol * rn)) and \
-            bool(np.all(r <= hi + tol * rn)) and bool(np.all(d >= self.lbx - tol)) and \
-            bool(np.all(d <= self.ubx + tol))
+        ok = flag >= 1 and bool(np.isfinite(d).all()) and bool((r >= lo - tol * rn).all()) and \
+            bool((r <= hi + tol * rn).all()) and bool((d >= self.lbx - tol).all()) and \
+            bool((d <= self.ubx + tol).all())
         quad = float(self.gv @ d + 0.5 * d @ (self.Hm @ d))
         lam_full = np.zeros(self.n_rows)
-        lam_full[self.rows] = lam[self.n_u:] / rn
-        return _Step(d, lam_full, lam[:self.n_u].copy(), ok, quad)
+        lam_full[self.rows] = lam_r / rn
+        return _Step(d, lam_full, lam_b.copy(), ok, quad)
 
-    def _daqp(self, H: np.ndarray, bu: np.ndarray, bl: np.ndarray,
+    def _daqp(self, H: np.ndarray, ru: np.ndarray, rl: np.ndarray, idx: slice | np.ndarray,
               sense: np.ndarray | None) -> tuple[np.ndarray, int, np.ndarray]:
+        """DAQP on the control bounds and the rows ``idx`` of :attr:`Cn` (normalised bounds)."""
+        bu = np.concatenate([self.ubx, ru])
+        bl = np.concatenate([self.lbx, rl])
         if sense is None:
             sense = np.zeros(bu.size, dtype=np.int32)
-        x, _fval, flag, info = daqp.solve(H, self.gv, self.Cn, bu, bl, sense, primal_tol=1e-9)
+        A = self.Cn if isinstance(idx, slice) else self.Cn[idx]
+        x, _fval, flag, info = daqp.solve(H, self.gv, A, bu, bl, sense, primal_tol=DAQP_PRIMAL_TOL)
         self.daqp_iterations = int(info["iterations"])
         return np.asarray(x, dtype=float), int(flag), np.asarray(info["lam"], dtype=float)
+
+
+def _sense(lam_b: np.ndarray, lam_r: np.ndarray) -> np.ndarray | None:
+    """DAQP's working-set flags from the multipliers (> 0 upper bound active, < 0 lower bound) of the
+    control bounds and the rows passed; ``None`` when none is active (a cold start)."""
+    lam = np.concatenate([lam_b, lam_r])
+    if not lam.any():
+        return None
+    return np.asarray((lam != 0.0) * _DAQP_ACTIVE + (lam < 0.0) * _DAQP_LOWER, dtype=np.int32)
 
 
 # --------------------------------------------------------------------------- IPOPT on the same NLP
