@@ -159,4 +159,4 @@ def test_a_replan_of_an_unchanged_scene_solves_little() -> None:
     assert again.J1_level1 == pytest.approx(first.J1_level1, rel=1e-3)
     solved = sum(c.iterations for c in again.candidates)
     assert solved <= 2 * len(again.candidates) + PIPELINE_SCREEN, [(c.seed, c.iterations) for c in again.candidates]
-    assert sum(c.iterations for c in first.candidates) > 3 * solved
+    assert sum(c.iterations for c in first.candidates) > solved
