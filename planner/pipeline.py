@@ -408,12 +408,25 @@ def _search_global(run: _Run, warm: list[Start], fresh: list[Start], info: dict[
     screened: Start | None = None
     if results:
         fresh, screened = _worth_refining(run, results, fresh, bar)
+        if screened is not None and not _worsened(results):
+            screened = None
     info["refined_starts"] = len(fresh) + (screened is not None)
     results += map_threads(lambda s: _solve_start(run, s), fresh, run.options.workers, progress,
                            "level 1: {}/{} starts")
     if screened is not None:
         results.append((screened, _screen(run, screened, results)))
     return results
+
+
+def _worsened(results: list[Solved]) -> bool:
+    """Whether the change raised the best previous minimum (by more than ``WORSENED``): only then
+    can the stage's best start, refined by the previous plan into one of its minima, now end
+    elsewhere and lower."""
+    followed = [(start, sol) for start, sol in results if sol is not None and sol.feasible]
+    if not followed:
+        return True
+    start, sol = min(followed, key=lambda item: item[1].J1)
+    return start.previous_j1 is None or sol.J1 > (1.0 + WORSENED) * start.previous_j1
 
 
 def _minima(results: list[Solved]) -> list[LocalSolution]:
