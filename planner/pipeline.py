@@ -529,7 +529,7 @@ def _level2_start(run: _Run, best: LocalSolution, bound: float, previous: PlanRe
     u = previous.level2.controls
     dt = run.tr.params.dt
     if (run.j1(u) > bound * (1 + 1e-4) or not run.on_road(run.states(u))
-            or j2(u[:, 1], dt) > j2(best.controls[:, 1], dt)):
+            or j2(u[:, 1], dt) > j2(best.controls[:, 1], dt) * (1 + 1e-6) + 1e-12):  # a tie: its duals help
         return start
     prev2 = previous.warm_level2
     if prev2 is not None and prev2.key == run.solver.key:
