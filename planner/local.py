@@ -128,14 +128,18 @@ class NodeSolver:
                              lateral_ok(prob, tr, sol.w) and drivable_ok(prob, tr, sol.w))
 
 
-def evaluate(solver: LocalSolver, controls: np.ndarray) -> tuple[np.ndarray, float]:
-    """The roll-out (N + 1, 5) of ``controls`` and its J1 on ``solver``'s quadrature.
+def evaluate(solver: LocalSolver, controls: np.ndarray) -> tuple[np.ndarray, float, bool]:
+    """The roll-out (N + 1, 5) of ``controls``, its J1 on ``solver``'s quadrature, and whether it
+    keeps the lateral-acceleration limit (within the solver's tolerance).
 
-    The stage solver gives both from one evaluation (its ``j1`` and ``states`` are one each).
+    The stage solver gives all three from one evaluation (its ``j1`` and ``states`` are one each).
     """
-    from planner.stage_solver import StageSolver
+    from planner.stage_solver import LATERAL_TOL, StageSolver
 
     if isinstance(solver, StageSolver):
         ev = solver.prob.evaluate(solver.data, controls)
-        return ev.states, ev.J1
-    return solver.states(controls), solver.j1(controls)
+        return ev.states, ev.J1, ev.lateral_excess <= LATERAL_TOL
+    if isinstance(solver, NodeSolver):
+        w = resimulate(solver.prob, solver.tr, controls)
+        return solver.states(controls), solver.j1(controls), lateral_ok(solver.prob, solver.tr, w)
+    return solver.states(controls), solver.j1(controls), True

@@ -90,8 +90,9 @@ class _Run:
     build_s: float
     cache: ProblemCache
     local_solver: str = "ipopt"  # which local solver runs ("stages" or "ipopt"), for info["local_solver"]
-    evaluated: dict[bytes, tuple[np.ndarray, float]] = field(default_factory=dict)
-    """The roll-out and J1 of every control profile evaluated in this plan, by its bytes (each once)."""
+    evaluated: dict[bytes, tuple[np.ndarray, float, bool]] = field(default_factory=dict)
+    """The roll-out, J1 and lateral check of every control profile evaluated in this plan, by its
+    bytes (each once)."""
 
     def fallback(self) -> LocalSolver | None:
         """IPOPT on the node grid, where the default solver is another one (else ``None``)."""
@@ -109,7 +110,7 @@ class _Run:
             return None
         return self.solver.solve(level, start.controls, start.warm, self.deadline, max_iter, start.mode, bound)
 
-    def _point(self, controls: np.ndarray) -> tuple[np.ndarray, float]:
+    def _point(self, controls: np.ndarray) -> tuple[np.ndarray, float, bool]:
         key = np.ascontiguousarray(controls, dtype=float).tobytes()
         got = self.evaluated.get(key)
         if got is None:
@@ -124,11 +125,14 @@ class _Run:
         """J1 of eq. (12) of ``controls`` on the solver's quadrature."""
         return self._point(controls)[1]
 
+    def feasible(self, controls: np.ndarray) -> bool:
+        """Whether ``controls`` keep the path constraints: the lateral-acceleration limit and the road."""
+        return self._point(controls)[2] and self.on_road(self.states(controls))
+
     def at_floor(self, start: Start) -> bool:
         """Whether ``start`` is already a global minimiser: J1 below the absolute floor of eq. (16)'s
-        epsilon (J1 >= 0 everywhere), on the road."""
-        return (self.j1(start.controls) <= self.options.epsilon_floor * self.tr.j1_ref
-                and self.on_road(self.states(start.controls)))
+        epsilon (J1 >= 0 everywhere), and feasible."""
+        return self.j1(start.controls) <= self.options.epsilon_floor * self.tr.j1_ref and self.feasible(start.controls)
 
     def kept(self, start: Start, status: Status, message: str, j1: float | None = None,
              iterations: int = 0, seconds: float = 0.0) -> LocalSolution:
@@ -136,7 +140,8 @@ class _Run:
         states = self.states(start.controls)
         return LocalSolution(status, message, start.controls, states,
                              self.j1(start.controls) if j1 is None else j1, iterations, seconds,
-                             warm=start.warm or WarmStart(self.solver.key, None), feasible=self.on_road(states))
+                             warm=start.warm or WarmStart(self.solver.key, None),
+                             feasible=self.feasible(start.controls))
 
     def on_road(self, states: np.ndarray) -> bool:
         """Whether ``states`` keep the drivable area (always, without one)."""
@@ -528,7 +533,7 @@ def _level2_start(run: _Run, best: LocalSolution, bound: float, previous: PlanRe
         return start
     u = previous.level2.controls
     dt = run.tr.params.dt
-    if (run.j1(u) > bound * (1 + 1e-4) or not run.on_road(run.states(u))
+    if (run.j1(u) > bound * (1 + 1e-4) or not run.feasible(u)
             or j2(u[:, 1], dt) > j2(best.controls[:, 1], dt) * (1 + 1e-6) + 1e-12):  # a tie: its duals help
         return start
     prev2 = previous.warm_level2
