@@ -15,7 +15,8 @@ manoeuvre class (:mod:`planner.manoeuvre`) for the local solver to refine:
   the steering state of eq. (11) is a running average of past commands (and of ``delta_0``), it
   stays within that cap too; a braking profile may steer harder as it slows.  Braking stops at v = 0.
 * **Rollout**: eqs. (7)–(11) (:func:`planner.vehicle.bicycle_rhs`, one RK4 step per control
-  interval, :func:`planner.vehicle.rk4_step`) vectorised over profiles in numpy.  The dynamic
+  interval, :func:`planner.vehicle.rk4_step`) over blocks of profiles, compiled C (below) or
+  vectorised over the profiles in numpy.  The dynamic
   programming of :func:`beam_search` rolls out one stretch per partial path (children share their
   parent's roll-out and J1 so far); the seeds, extra profiles and the polish's neighbours are
   rolled out whole.
@@ -39,6 +40,24 @@ manoeuvre class (:mod:`planner.manoeuvre`) for the local solver to refine:
   returns exactly what a call without the cache returns.  The beam's survivors depend only on
   the paths and their J1, not on the order they were found in (ties and the random half are
   decided by a fixed hash of each path's code), so a small change keeps most of the same paths.
+* **Compiled kernels** (:mod:`planner.global_kernel`, ``GlobalStageOptions.kernel="auto"``, when
+  a C compiler works): the roll-outs (RK4 chained in C over chunks of intervals, with the Hermite
+  samples, their pruning points and boxes) and the severity sums (the pruning's tests and ``cs^2``
+  of eq. (6) in single precision like the numpy code, the same triples in the same order, the
+  weighted values added in that order), both generated from the formulas above.  numpy pays some
+  60 array operations per RK4 step and per pruning pass whatever the batch, which made the
+  roll-outs of a handful of profiles cost as much as those of hundreds; in C the work follows the
+  batch.  The numpy code stays (``kernel="numpy"``, or no compiler): the terms agree to about
+  1e-6 relative with the same exact zeros, so both give the same best profile (J1* to 1e-8 on the
+  paper and stress scenarios; with ``kernel="numpy"`` the stage is bit for bit the numpy-only
+  one).  Measured on the shared, loaded 2-core machine (CPU-time medians of 9, the numpy-only stage
+  and this one alternating in one process), cold: scenario 1 36 -> 22 ms, scenario 2 37 -> 22 ms,
+  gap_chicane 70 -> 47 ms, dense_60 69 -> 44 ms, crossing_groups 92 -> 53 ms, oncoming_gap
+  91 -> 52 ms; a re-plan with the cache after a 1 m move: 23 -> 14, 18 -> 12, 70 -> 51, 56 -> 31,
+  89 -> 52, 80 -> 46 ms.  What remains is mostly numpy: the seeds' tracking runs
+  (:func:`planner.seeds.track_offsets`, about 4 ms, cold only), the manoeuvre classes
+  (:func:`planner.manoeuvre.class_codes`, 2-3 ms on scenario 1, 12-15 ms cold on dense_60), the
+  beam's per-interval steering commands and :func:`_feasible` (1-2 ms each).
 """
 
 from __future__ import annotations
@@ -51,6 +70,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from planner import global_kernel as _gk
 from planner.evaluate import (
     footprint_of,
     obstacle_geometry,
@@ -115,6 +135,12 @@ class GlobalStageOptions:
     samples_per_feature: float = 8.0
     """At least this many samples across the narrowest obstacle."""
     max_substeps: int = 12
+    kernel: str = "auto"
+    """Roll-outs and severity sums as compiled C (:mod:`planner.global_kernel`, "auto": when a C
+    compiler works) or in numpy ("numpy", or "sx" as :attr:`planner.PlannerOptions.kernel` says for
+    no compiled code); the same numbers up to rounding, the same best profile."""
+    kernel_cache: str | None = None
+    """Cache root of the compiled kernels (:func:`planner.kernel.cache_dir`; None: ``~/.cache/csplan``)."""
     extra_profiles: np.ndarray | None = field(default=None, compare=False)
     """Optional (P, N, 2) controls evaluated as well (e.g. the previous plan's)."""
 
@@ -224,6 +250,7 @@ class _ObstacleTable:
         self.b = np.array([it.b for it in items], dtype=f32)
         self.d = np.array([it.d for it in items], dtype=f32)
         self.c = np.array([it.c for it in items], dtype=f32)
+        self.abdc = np.stack([self.a, self.b, self.d, self.c], axis=1) if items else np.zeros((0, 4), dtype=f32)
         self.ra = np.array([it.ra for it in items], dtype=f32) + f32(0.01)  # the 1 cm margin of the fine test
         self.rb = np.array([it.rb for it in items], dtype=f32) + f32(0.01)
         self.s = np.stack([it.s for it in items]) if items else np.zeros((0, n_t, 6), dtype=f32)
@@ -250,9 +277,10 @@ class _Samples:
     """Ego samples prepared for :func:`_severity_sums`: P paths at S sample times (single precision).
 
     ``x``, ``y`` (R, S): the middle of the footprint points (where the pruning boxes are tested);
-    ``p`` (R, S, 4): x, y, heading and speed of the rear axle; ``box`` (P, 4, C): the bounding box
-    (x lo, x hi, y lo, y hi) of each path's run of ``chunk`` samples; ``rows`` (P,): the rows of
-    x, y, p that are the paths (None: all R, in order), so a table's samples need no copy.
+    ``p`` (R, S, 6): x, y, heading and speed of the rear axle, cos and sin of the heading; ``box``
+    (P, 4, C): the bounding box (x lo, x hi, y lo, y hi) of each path's run of ``chunk`` samples;
+    ``rows`` (P,): the rows of x, y, p that are the paths (None: all R, in order), so a table's
+    samples need no copy.
     """
 
     x: np.ndarray
@@ -272,7 +300,18 @@ def _prepare(xs: np.ndarray, centre: float, chunk: int) -> _Samples:
     n_p, n_s = x.shape
     xr, yr = x.reshape(n_p, n_s // chunk, chunk), y.reshape(n_p, n_s // chunk, chunk)
     box = np.stack([_runs(np.minimum, xr), _runs(np.maximum, xr), _runs(np.minimum, yr), _runs(np.maximum, yr)], axis=1)
-    return _Samples(x, y, np.ascontiguousarray(xs[..., :4], dtype=np.float32), box)
+    p = np.empty((n_p, n_s, _gk.NPOSE), dtype=np.float32)
+    p[..., :4] = xs[..., :4]
+    _heading_trig(p)
+    return _Samples(x, y, p, box)
+
+
+def _heading_trig(p: np.ndarray) -> None:
+    """Columns 4 and 5 of the poses ``p`` (..., 6): the cosine and sine of the heading (column 2),
+    numpy's single precision (the severity kernels use them)."""
+    heading = np.ascontiguousarray(p[..., 2])  # (numpy's trigonometry is several times slower on strided arrays)
+    p[..., 4] = np.cos(heading)
+    p[..., 5] = np.sin(heading)
 
 
 def _runs(op: np.ufunc, a: np.ndarray) -> np.ndarray:
@@ -286,6 +325,7 @@ def _runs(op: np.ufunc, a: np.ndarray) -> np.ndarray:
 
 def _severity_sums(
     tab: _ObstacleTable, smp: _Samples, ti: np.ndarray, weights: np.ndarray, chunk: int, offsets: tuple[float, ...],
+    kernels: _gk.GlobalKernels | None = None,
 ) -> np.ndarray:
     """Quadrature sums ``sum_j weights_j cs_i^2(sample j)`` per path and obstacle, shape (P, O).
 
@@ -298,25 +338,30 @@ def _severity_sums(
     in the obstacle's frame.  The tests run in single precision with a 1 cm margin, and so does the
     severity of the pairs that pass (positions within 10 um, relative errors of 1e-6, far below
     the quadrature's); the sums are double.  Each (path, obstacle) sum depends on that path and
-    that obstacle only, never on the rest of the batch.
+    that obstacle only, never on the rest of the batch.  With ``kernels``, each shape's pruning,
+    severity and sums are one compiled call (:func:`planner.global_kernel.shape_sums`: the same
+    tests and the same single-precision severity, up to rounding in ``exp``), else numpy.
     """
     n_p, n_o = smp.box.shape[0], tab.n
     groups = tab.by_shape() if n_o and n_p else []
     if len(groups) == 1:
-        return _shape_sums(groups[0][0], tab, smp, ti, weights, chunk, offsets)
+        return _shape_sums(groups[0][0], tab, smp, ti, weights, chunk, offsets, kernels)
     out = np.zeros((n_p, n_o))
     for code, idx, sub in groups:
-        out[:, idx] = _shape_sums(code, sub, smp, ti, weights, chunk, offsets)
+        out[:, idx] = _shape_sums(code, sub, smp, ti, weights, chunk, offsets, kernels)
     return out
 
 
 def _shape_sums(
     code: int, tab: _ObstacleTable, smp: _Samples, ti: np.ndarray, weights: np.ndarray, chunk: int,
-    offsets: tuple[float, ...],
+    offsets: tuple[float, ...], kernels: _gk.GlobalKernels | None = None,
 ) -> np.ndarray:
     """:func:`_severity_sums` for obstacles of one shape ``code``."""
     n_p, n_c = smp.box.shape[0], smp.box.shape[2]
     n_o = tab.n
+    if kernels is not None:  # the same triples, in the same order, in one compiled loop
+        return _gk.shape_sums(kernels, code, smp.box, (tab.lo_x, tab.hi_x, tab.lo_y, tab.hi_y), chunk, ti, smp.rows,
+                              smp.x, smp.y, smp.p, tab.s, (tab.ra, tab.rb), tab.abdc, offsets, weights)
     bx_lo, bx_hi, by_lo, by_hi = (smp.box[:, i] for i in range(4))  # (P, C) box of each run of each path
     ox_lo = _runs(np.minimum, tab.lo_x[:, ti].reshape(n_o, n_c, chunk))  # (O, C) support box over each run
     ox_hi = _runs(np.maximum, tab.hi_x[:, ti].reshape(n_o, n_c, chunk))
@@ -326,11 +371,32 @@ def _shape_sums(
                                 & (by_lo.min(axis=0) <= oy_hi) & (by_hi.max(axis=0) >= oy_lo))
     if live_o.size == 0:
         return np.zeros((n_p, n_o))
+    pi, oi, tj, q, r = _triples_numpy(tab, smp, ti, chunk, (live_o, live_c), (ox_lo, ox_hi, oy_lo, oy_hi))
+    if pi.size == 0:
+        return np.zeros((n_p, n_o))
+    val = obstacle_severity(
+        code, r[:, 0], r[:, 1], r[:, 2], r[:, 3], offsets,
+        q[:, 0], q[:, 1], q[:, 2], q[:, 3], q[:, 4], q[:, 5], tab.a[oi], tab.b[oi], tab.d[oi], tab.c[oi], squared=True,
+    )
+    sums = np.bincount(pi * n_o + oi, weights=val * weights[tj], minlength=n_p * n_o)
+    return sums.reshape(n_p, n_o)
+
+
+def _triples_numpy(
+    tab: _ObstacleTable, smp: _Samples, ti: np.ndarray, chunk: int, live: tuple[np.ndarray, np.ndarray],
+    obox: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The triples of :func:`_shape_sums` in numpy (compiled: :func:`planner.global_kernel.shape_sums`):
+    path, obstacle and time index of each, the obstacle's pose (K, 6) and the ego's (K, 4) there."""
+    live_o, live_c = live
+    ox_lo, ox_hi, oy_lo, oy_hi = obox
+    bx_lo, bx_hi, by_lo, by_hi = (smp.box[:, i] for i in range(4))
+    empty = np.empty(0, dtype=np.int64)
     hit = ((bx_lo[:, live_c] <= ox_hi[live_o, live_c]) & (bx_hi[:, live_c] >= ox_lo[live_o, live_c])
            & (by_lo[:, live_c] <= oy_hi[live_o, live_c]) & (by_hi[:, live_c] >= oy_lo[live_o, live_c]))
     pq, pl = np.nonzero(hit)
     if pq.size == 0:
-        return np.zeros((n_p, n_o))
+        return empty, empty, empty, np.empty((0, 6), dtype=np.float32), np.empty((0, 4), dtype=np.float32)
     n_s, n_t = smp.x.shape[1], tab.s.shape[1]
     pi = np.repeat(pq, chunk)
     oi = np.repeat(live_o[pl], chunk)
@@ -343,16 +409,9 @@ def _shape_sums(
     cs, sn = st[:, 2], st[:, 3]
     keep = np.flatnonzero((np.abs(dx * cs + dy * sn) <= tab.ra[oi]) & (np.abs(dy * cs - dx * sn) <= tab.rb[oi]))
     if keep.size == 0:
-        return np.zeros((n_p, n_o))
+        return empty, empty, empty, np.empty((0, 6), dtype=np.float32), np.empty((0, 4), dtype=np.float32)
     pi, oi, tj, st = pi[keep], oi[keep], tj[keep], st.take(keep, axis=0)
-    r = smp.p.reshape(-1, 4).take(flat[keep], axis=0)
-    q = st
-    val = obstacle_severity(
-        code, r[:, 0], r[:, 1], r[:, 2], r[:, 3], offsets,
-        q[:, 0], q[:, 1], q[:, 2], q[:, 3], q[:, 4], q[:, 5], tab.a[oi], tab.b[oi], tab.d[oi], tab.c[oi], squared=True,
-    )
-    sums = np.bincount(pi * n_o + oi, weights=val * weights[tj], minlength=n_p * n_o)
-    return sums.reshape(n_p, n_o)
+    return pi, oi, tj, st, smp.p.reshape(-1, _gk.NPOSE).take(flat[keep], axis=0)[:, :4]
 
 
 class _Roller:
@@ -363,8 +422,9 @@ class _Roller:
     """
 
     def __init__(self, scenario: Scenario, obstacles: list[Obstacle], substeps: int,
-                 data: list[_ObstacleData] | None = None) -> None:
+                 data: list[_ObstacleData] | None = None, kernels: _gk.GlobalKernels | None = None) -> None:
         ego, hz = scenario.ego, scenario.horizon
+        self.kernels = kernels
         self.n, self.m, self.dt = hz.steps, substeps, hz.dt
         self.hs = hz.dt / substeps
         fp = footprint_of(ego)
@@ -389,12 +449,38 @@ class _Roller:
 
     def sums(self, smp: _Samples, ti: np.ndarray, chunk: int, table: _ObstacleTable | None = None) -> np.ndarray:
         """(P, O) terms of J1 per path and obstacle of ``table`` (default: all) at samples ``ti``."""
-        return _severity_sums(self.table if table is None else table, smp, ti, self.weights, chunk, self.offsets)
+        return _severity_sums(self.table if table is None else table, smp, ti, self.weights, chunk, self.offsets,
+                              self.kernels)
 
     def rollout(self, start: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Node states (Q, L + 1, 5) from ``start`` (Q, 5) under controls ``u`` (Q, L, 2), and the
         quadrature samples (x, y, heading, speed) inside the L intervals (Q, L M, 4), from cubic Hermite interpolation
-        with the model's derivatives at the nodes under each interval's control."""
+        with the model's derivatives at the nodes under each interval's control.
+
+        Compiled (:func:`planner.global_kernel.roll`) when the roller has kernels, else numpy
+        (:meth:`rollout_numpy`); the two agree to rounding."""
+        if self.kernels is None:
+            return self.rollout_numpy(start, u)
+        q, n_l = u.shape[:2]
+        xs, fa, fb = _gk.roll(self.kernels, start, u, self.par, self.dt)
+        ends = np.empty((4, q, n_l, 4))  # start, start slope, end, end slope of each interval
+        ends[0], ends[1], ends[2], ends[3] = xs[:, :-1, :4], fa[..., :4], xs[:, 1:, :4], fb[..., :4]
+        samples = (self.hermite @ ends.reshape(4, -1)).reshape(self.m, q, n_l, 4)  # one matrix product
+        return xs, np.ascontiguousarray(samples.transpose(1, 2, 0, 3)).reshape(q, n_l * self.m, 4)
+
+    def prepared(self, start: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, _Samples]:
+        """Node states (Q, L + 1, 5) and the :class:`_Samples` (:func:`_prepare`) of :meth:`rollout`;
+        compiled, the samples are made in one call (:func:`planner.global_kernel.samples`)."""
+        if self.kernels is None:
+            xs, smp = self.rollout_numpy(start, u)
+            return xs, _prepare(smp, self.centre, self.m)
+        xs, fa, fb = _gk.roll(self.kernels, start, u, self.par, self.dt)
+        x, y, p, box = _gk.samples(self.kernels, xs, fa, fb, self.hermite, self.centre)
+        _heading_trig(p)
+        return xs, _Samples(x, y, p, box)
+
+    def rollout_numpy(self, start: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`rollout` in numpy: each RK4 step vectorised over the profiles."""
         q, n_l = u.shape[:2]
         xs = np.empty((n_l + 1, NX, q))  # step-major while rolling out: each step's states contiguous
         fa = np.empty((n_l, NX, q))
@@ -424,9 +510,9 @@ class _Roller:
         Returns the states at the L + 1 interval boundaries (Q, L + 1, 5) and the J1 of eq. (12)
         accumulated over those intervals (Q,) (the sample at the start is the previous stretch's).
         """
-        xs, samples = self.rollout(start, u)
+        xs, smp = self.prepared(start, u)
         ti = np.arange(k0 * self.m + 1, (k0 + u.shape[1]) * self.m + 1)
-        return xs, self.sums(_prepare(samples, self.centre, self.m), ti, self.m).sum(axis=1)
+        return xs, self.sums(smp, ti, self.m).sum(axis=1)
 
 
 # --------------------------------------------------------------------------- profiles
@@ -474,8 +560,9 @@ def _command_range(scenario: Scenario, steering: np.ndarray, lo: np.ndarray,
     ego, h = scenario.ego, scenario.horizon.dt
     e = math.exp(-h / ego.steering_lag)
     s_lo, s_hi = float(ego.steering_limits[0]), float(ego.steering_limits[1])
-    cmax = np.clip((hi - steering * e) / (1.0 - e), s_lo, s_hi)
-    cmin = np.clip((lo - steering * e) / (1.0 - e), s_lo, cmax)
+    # np.clip's numbers by np.minimum(np.maximum()), at half its cost (this runs once per interval)
+    cmax = np.minimum(np.maximum((hi - steering * e) / (1.0 - e), s_lo), s_hi)
+    cmin = np.minimum(np.maximum((lo - steering * e) / (1.0 - e), s_lo), cmax)
     return cmin, cmax
 
 
@@ -524,7 +611,7 @@ def _feasible(scenario: Scenario, controls: np.ndarray) -> np.ndarray:
     d = np.full(n_p, float(ego.steering))
     for k in range(n):
         cmin, cmax = _command_range(scenario, d, lo[:, k], hi[:, k])
-        u[:, k, 1] = np.clip(u[:, k, 1], cmin, cmax)
+        u[:, k, 1] = np.minimum(np.maximum(u[:, k, 1], cmin), cmax)
         d = _lag_step(scenario, d, u[:, k, 1])
     return u
 
@@ -549,7 +636,7 @@ class _Evaluation:
 
 def evaluate_profiles(
     scenario: Scenario, controls: np.ndarray, substeps: int, obstacles: list[Obstacle], bounds: np.ndarray,
-    roller: _Roller | None = None,
+    roller: _Roller | None = None, kernel: str = "auto",
 ) -> _Evaluation:
     """J1 (eq. 12) of every profile in ``controls`` (P, N, 2), sharing common prefixes.
 
@@ -557,7 +644,8 @@ def evaluate_profiles(
     the rollout and the J1 sum up to there.
     """
     n_p = controls.shape[0]
-    roller = roller or _Roller(scenario, obstacles, substeps)
+    roller = roller or _Roller(scenario, obstacles, substeps,
+                               kernels=_gk.global_kernels(len(footprint_of(scenario.ego).offsets), kernel))
     j1_nodes = np.array([roller.j1_start])
     parent = np.zeros(n_p, dtype=np.int64)
     states_start = roller.x0[None, :]
@@ -594,6 +682,7 @@ class _Table:
         self.sy = np.empty((0, 0), dtype=np.float32)
         self.sp = np.empty((0, 0, 4), dtype=np.float32)
         self.sb = np.empty((0, 4, 0), dtype=np.float32)
+        self.steer = np.empty((0, 0))  # the steering commands of the rows' intervals (partial paths)
         self.terms = np.empty((0, 0))
         self.slots: dict[ObstacleKey, int] = {}
         self._sorted = np.empty(0, dtype=np.int64)
@@ -606,23 +695,26 @@ class _Table:
         pos = np.minimum(np.searchsorted(self._sorted, codes), self.size - 1)
         return np.where(self._sorted[pos] == codes, self._perm[pos], -1)
 
-    def append(self, codes: np.ndarray, xs: np.ndarray, smp: _Samples) -> np.ndarray:
-        """Rows of the new paths ``codes`` (not in the table yet)."""
+    def append(self, codes: np.ndarray, xs: np.ndarray, smp: _Samples, steer: np.ndarray | None = None) -> np.ndarray:
+        """Rows of the new paths ``codes`` (not in the table yet); ``steer`` their steering commands."""
+        steer = np.zeros((codes.size, 0)) if steer is None else steer
         n_new = codes.size
         if self.size == 0:
             self.xs = np.empty((0, *xs.shape[1:]))
             self.sx = np.empty((0, smp.x.shape[1]), dtype=np.float32)
             self.sy, self.sp = self.sx.copy(), np.empty((0, *smp.p.shape[1:]), dtype=np.float32)
             self.sb = np.empty((0, *smp.box.shape[1:]), dtype=np.float32)
+            self.steer = np.empty((0, *steer.shape[1:]))
         if self.size + n_new > self.codes.size:
             cap = max(2 * self.codes.size, (3 * (self.size + n_new)) // 2, 256)  # room for a re-plan's new paths
             self.codes = self._grown(self.codes, cap)
-            self.xs, self.sx, self.sy, self.sp, self.sb = (self._grown(a, cap) for a in
-                                                           (self.xs, self.sx, self.sy, self.sp, self.sb))
+            self.xs, self.sx, self.sy, self.sp, self.sb, self.steer = (
+                self._grown(a, cap) for a in (self.xs, self.sx, self.sy, self.sp, self.sb, self.steer))
             self.terms = self._grown(self.terms, cap, np.nan)
         rows = np.arange(self.size, self.size + n_new)
         self.codes[rows], self.xs[rows], self.sx[rows], self.sy[rows], self.sp[rows], self.sb[rows] = (
             codes, xs, smp.x, smp.y, smp.p, smp.box)
+        self.steer[rows] = steer
         self.terms[rows] = np.nan
         self.size += n_new
         new_order = np.argsort(codes, kind="stable")  # merged into the sorted index (the codes are new)
@@ -666,10 +758,84 @@ class _Table:
             return
         rows = np.unique(rows)
         self.codes = self.codes[rows]
-        self.xs, self.sx, self.sy, self.sp, self.sb = (a[rows] for a in (self.xs, self.sx, self.sy, self.sp, self.sb))
+        self.xs, self.sx, self.sy, self.sp, self.sb, self.steer = (
+            a[rows] for a in (self.xs, self.sx, self.sy, self.sp, self.sb, self.steer))
         self.terms = self.terms[rows]
         self.size = rows.size
         self.recode(self.codes)
+
+
+class _ClassMemo:
+    """Manoeuvre-class sides kept between calls: per path (by its node states, exact bytes) and
+    obstacle (by :func:`obstacle_key`), the side of :func:`planner.manoeuvre.class_codes`, and the
+    path's braking flag.  A side depends on the path and that obstacle only (and the ego, fixed by
+    the cache's key), so a re-plan classifies the new paths and, for the others, only the obstacles
+    that changed.  Holds the paths of the latest call only."""
+
+    def __init__(self) -> None:
+        self.rows: dict[bytes, int] = {}
+        self.slots: dict[ObstacleKey, int] = {}
+        self.sides = np.zeros((0, 0), dtype=np.int8)
+        self.braking = np.zeros(0, dtype=bool)
+        self.used: set[int] = set()
+
+    def codes(self, scenario: Scenario, t: np.ndarray, states: np.ndarray, obstacles: list[Obstacle],
+              keys: list[ObstacleKey]) -> ClassCodes:
+        """:func:`planner.manoeuvre.class_codes` of ``states`` (P, N + 1, 5) at times ``t``, the same arrays."""
+        rank = {o.id: i for i, o in enumerate(scenario.obstacles)}
+        perm = sorted(range(len(obstacles)), key=lambda i: rank.get(obstacles[i].id, len(rank)))  # class_codes' order
+        ids = tuple(obstacles[i].id for i in perm)
+        if len(set(ids)) < len(ids) or states.shape[0] == 0:
+            return class_codes(scenario, t, states, obstacles)
+        for k in keys:
+            if k not in self.slots:
+                self.slots[k] = len(self.slots)
+        if self.sides.shape[1] < len(self.slots):
+            grown = np.full((self.sides.shape[0], len(self.slots) + 8), _UNKNOWN, dtype=np.int8)
+            grown[:, : self.sides.shape[1]] = self.sides
+            self.sides = grown
+        cols = np.array([self.slots[keys[i]] for i in perm], dtype=np.int64)
+        blobs = [np.ascontiguousarray(x).tobytes() for x in states]
+        rows = np.array([self.rows.get(b, -1) for b in blobs], dtype=np.int64)
+        new = rows < 0
+        if new.any():  # the new paths get rows (duplicates among them share one)
+            first: dict[bytes, int] = {}
+            for i in np.flatnonzero(new):
+                first.setdefault(blobs[i], len(self.rows) + len(first))
+            self.sides = np.concatenate([self.sides, np.full((len(first), self.sides.shape[1]), _UNKNOWN, np.int8)])
+            self.braking = np.concatenate([self.braking, np.zeros(len(first), dtype=bool)])
+            self.rows.update(first)
+            rows = np.array([self.rows[b] for b in blobs], dtype=np.int64)
+        held = self.sides[rows][:, cols]
+        miss = held == _UNKNOWN
+        if miss.any():
+            every = miss.all(axis=1)
+            groups = [(np.flatnonzero(every), np.arange(len(perm)))] if every.any() else []
+            seen = np.flatnonzero(miss.any(axis=1) & ~every)
+            if seen.size:
+                groups.append((seen, np.flatnonzero(miss[seen].any(axis=0))))
+            for which, which_o in groups:
+                got = class_codes(scenario, t, states[which], [obstacles[perm[j]] for j in which_o])
+                got_sides = got.sides[:, [got.obstacle_ids.index(ids[j]) for j in which_o]]
+                held[np.ix_(which, which_o)] = got_sides
+                self.sides[np.ix_(rows[which], cols[which_o])] = got_sides
+                self.braking[rows[which]] = got.braking
+        self.used.update(int(r) for r in rows)
+        return ClassCodes(ids, np.ascontiguousarray(held), self.braking[rows].copy())
+
+    def keep_used(self, keys: list[ObstacleKey]) -> None:
+        """Forget the paths the latest call did not classify and the obstacles not in ``keys``."""
+        keep = sorted(self.used)
+        remap = {old: new for new, old in enumerate(keep)}
+        self.rows = {b: remap[r] for b, r in self.rows.items() if r in remap}
+        live = [k for k in dict.fromkeys(keys) if k in self.slots]
+        self.sides = self.sides[keep][:, [self.slots[k] for k in live]]
+        self.braking = self.braking[keep]
+        self.slots = {k: i for i, k in enumerate(live)}
+        self.used = set()
+
+
+_UNKNOWN = np.int8(-128)  # a side not evaluated yet
 
 
 class StageCache:
@@ -681,8 +847,9 @@ class StageCache:
     ego, horizon, options and sample count M of the latest call, every partial path of the dynamic
     programming (by its sequence of choices) and every other profile evaluated (by its controls),
     with their samples and their term of J1 per obstacle (by :func:`obstacle_key`), and the
-    obstacles' poses at the samples.  A call with the same ego then rolls out only paths it has
-    not seen and evaluates only the terms of obstacles that changed: a re-plan after one obstacle
+    obstacles' poses at the samples (and a partial path's steering commands).  A call with the same
+    ego then rolls out only paths it has not seen (with every obstacle) and evaluates for the
+    others only the terms of obstacles that changed: a re-plan after one obstacle
     moved re-evaluates that obstacle's term on the cached samples, and the search's decisions
     (which it redoes in full, from the same numbers) come out as in a cold call.
 
@@ -705,6 +872,7 @@ class StageCache:
         self.profile_codes: dict[bytes, int] = {}
         self.seeds: dict[tuple[float, float], tuple[np.ndarray, np.ndarray]] = {}
         self.obstacles: dict[ObstacleKey, _ObstacleData] = {}
+        self.classes = _ClassMemo()
 
     def _enter(self, key: object, n_levels: int) -> None:
         if key != self._key:
@@ -753,9 +921,17 @@ class _Context:
         cols = table.columns(self.keys)
         held: np.ndarray = np.ascontiguousarray(table.terms[rows][:, cols])  # C order: sums as in a call without cache
         miss = np.isnan(held)
-        if miss.any():
-            which_o = np.flatnonzero(miss.any(axis=0))
-            which = np.flatnonzero(miss.any(axis=1))
+        if not miss.any():
+            return held
+        # the paths new to the table (every term missing) with every obstacle, the others with the
+        # obstacles they miss (after a drag: the moved one); a term depends on its path and its
+        # obstacle only, so the grouping changes no number
+        new = miss.all(axis=1)
+        groups = [(np.flatnonzero(new), np.arange(held.shape[1]))] if new.any() else []
+        seen = np.flatnonzero(miss.any(axis=1) & ~new)
+        if seen.size:
+            groups.append((seen, np.flatnonzero(miss[seen].any(axis=0))))
+        for which, which_o in groups:
             sub = roller.table if which_o.size == roller.table.n else roller.table.subset(which_o)
             vals = roller.sums(table.samples(rows[which]), ti, chunk, sub)
             held[np.ix_(which, which_o)] = vals
@@ -773,8 +949,8 @@ def _evaluate(ctx: _Context, controls: np.ndarray) -> tuple[np.ndarray, np.ndarr
     n_p, n = controls.shape[:2]
     ti = np.arange(1, n * roller.m + 1)
     if cache is None:
-        xs, samples = roller.rollout(np.repeat(roller.x0[None], n_p, axis=0), controls)
-        return roller.j1_start + roller.sums(_prepare(samples, roller.centre, roller.m), ti, roller.m).sum(axis=1), xs
+        xs, smp = roller.prepared(np.repeat(roller.x0[None], n_p, axis=0), controls)
+        return roller.j1_start + roller.sums(smp, ti, roller.m).sum(axis=1), xs
     table, codes = cache.profiles, cache.profile_codes
     blobs = [np.ascontiguousarray(c + 0.0).tobytes() for c in controls]  # -0.0 -> 0.0
     first: dict[bytes, int] = {}
@@ -783,9 +959,8 @@ def _evaluate(ctx: _Context, controls: np.ndarray) -> tuple[np.ndarray, np.ndarr
             first.setdefault(blob, i)
     if first:
         idx = np.array(list(first.values()))
-        xs, samples = roller.rollout(np.repeat(roller.x0[None], idx.size, axis=0), controls[idx])
-        rows = table.append(np.arange(table.size, table.size + idx.size, dtype=np.int64), xs,
-                            _prepare(samples, roller.centre, roller.m))
+        xs, smp = roller.prepared(np.repeat(roller.x0[None], idx.size, axis=0), controls[idx])
+        rows = table.append(np.arange(table.size, table.size + idx.size, dtype=np.int64), xs, smp)
         codes.update(zip(first, (int(r) for r in rows), strict=True))
     rows = np.array([codes[b] for b in blobs], dtype=np.int64)
     ctx.used_profiles.append(rows)
@@ -843,6 +1018,29 @@ def _families(scenario: Scenario, options: GlobalStageOptions) -> list[tuple[flo
     return fams
 
 
+def _beam_commands(scenario: Scenario, steering: np.ndarray, frac: np.ndarray, caps: np.ndarray) -> np.ndarray:
+    """The steering commands (Q, L) of the beam's children over a stretch of L intervals.
+
+    ``steering`` (Q,): each child's steering state at the stretch's start (its parent's end);
+    ``frac`` (Q,): its level, a fraction of the state's cap from -1 (full right) to 1 (full left);
+    ``caps`` (Q, 2, L): the caps (lo, hi) of the steering state on each interval
+    (:func:`_steering_caps`).  The command is that fraction of the cap, and for the two extreme
+    levels the hardest command that keeps the steering state within its caps (eq. (11) solved
+    exactly from the state, :func:`_command_range`).  A child's commands depend on its path only.
+    """
+    left_turn, full = frac >= 0, np.abs(frac) >= 1.0
+    # within the state's caps for any state
+    plain = np.where(left_turn[:, None], frac[:, None] * caps[:, 1], -frac[:, None] * caps[:, 0])
+    out = np.empty(plain.shape)
+    d = steering
+    for j in range(plain.shape[1]):
+        cmin, cmax = _command_range(scenario, d, caps[:, 0, j], caps[:, 1, j])
+        bang = np.where(left_turn, cmax, cmin)  # full steering: as hard as the lag allows
+        out[:, j] = np.minimum(np.maximum(np.where(full, bang, plain[:, j]), cmin), cmax) + 0.0
+        d = _lag_step(scenario, d, out[:, j])
+    return out
+
+
 def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions,
                 ctx: _Context | None = None) -> _Leaves:
     """Dynamic programming over the steering grid: the stage's main profile family.
@@ -887,31 +1085,24 @@ def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions
         vi = np.tile(np.arange(n_v), q)
         cf = fam[par]
         child = code[par] * n_v + vi
-        u = np.empty((q * n_v, k1 - k0, NU))
-        u[..., 0] = acc_table[cf, k0:k1]
-        # the steering command of each interval: a fraction of the state's cap, and for the two
-        # extreme levels the hardest command that keeps the steering state within its caps (from
-        # the parent's steering state, eq. (11) solved exactly; :func:`_command_range`)
         d, fr = start[par, 4], frac[vi]
-        for j in range(int(k0), int(k1)):
-            cmin, cmax = _command_range(scenario, d, cap_table[cf, 0, j], cap_table[cf, 1, j])
-            lo_j, hi_j = cap_table[cf, 0, j], cap_table[cf, 1, j]
-            plain = np.where(fr >= 0, fr * hi_j, -fr * lo_j)  # within the state's caps for any state
-            bang = np.where(fr >= 0, cmax, cmin)  # full steering: as hard as the lag allows
-            u[:, j - k0, 1] = np.clip(np.where(np.abs(fr) >= 1.0, bang, plain), cmin, cmax) + 0.0
-            d = _lag_step(scenario, d, u[:, j - k0, 1])
+        caps = cap_table[cf, :, k0:k1]  # (Q, 2, L)
+        acc = acc_table[cf, k0:k1]
         ti = np.arange(int(k0) * m + 1, int(k1) * m + 1)
         if tables is None or ctx is None:
-            xs, samples = roller.rollout(start[par], u)
-            dj1 = roller.sums(_prepare(samples, roller.centre, roller.m), ti, m).sum(axis=1)
-        else:
+            steer = _beam_commands(scenario, d, fr, caps)
+            xs, smp = roller.prepared(start[par], np.stack([acc, steer], axis=2))
+            dj1 = roller.sums(smp, ti, m).sum(axis=1)
+        else:  # the paths in the table keep their commands, roll-outs and terms
             table = tables[s_i]
             rows = table.find(child)
             new = rows < 0
             reused += int(q * n_v - np.count_nonzero(new))
             if new.any():
-                xs_new, samples = roller.rollout(start[par[new]], u[new])
-                rows[new] = table.append(child[new], xs_new, _prepare(samples, roller.centre, roller.m))
+                steer_new = _beam_commands(scenario, d[new], fr[new], caps[new])
+                xs_new, smp = roller.prepared(start[par[new]], np.stack([acc[new], steer_new], axis=2))
+                rows[new] = table.append(child[new], xs_new, smp, steer_new)
+            steer = table.steer[rows]
             xs = table.xs[rows]
             dj1 = ctx.terms(table, rows, ti, m).sum(axis=1)
             ctx.used.append(rows)
@@ -933,7 +1124,7 @@ def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions
             for f in range(n_f):  # at most beam_width cells per family
                 kept.append(_truncate(keep[cf[keep] == f], cj1, child, options.beam_width))
             keep = np.concatenate(kept)
-        history.append((par[keep], u[keep, :, 1], xs[keep]))
+        history.append((par[keep], steer[keep], xs[keep]))
         fam, code, start, j1 = cf[keep], child[keep], xs[keep, -1], cj1[keep]
     # backtrack the leaves
     b = fam.size
@@ -1093,7 +1284,8 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
             if got is None:
                 got = cache.obstacles[k] = _obstacle_data(scenario, o, t, reach_fp)
             data.append(got)
-    roller = _Roller(scenario, obstacles, m, data)
+    kernels = _gk.global_kernels(len(fp.offsets), options.kernel, options.kernel_cache)
+    roller = _Roller(scenario, obstacles, m, data, kernels)
     ctx = _Context(roller, keys, cache)
     leaves = beam_search(scenario, roller, options, ctx)
     extra: list[np.ndarray] = []
@@ -1117,10 +1309,12 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
     evaluated_extra = 0
     t_nodes = np.arange(hz.steps + 1) * hz.dt
     # classes of the best profiles, row per profile (-1: not classified); the polished ones are
-    # classified as they join, so each profile is classified once
+    # classified with the final ranking, so each profile is classified once at most
     row_of = np.full(controls.shape[0], -1, dtype=np.int64)
     order = np.argsort(j1, kind="stable")[: options.classify_top]
-    codes = class_codes(scenario, t_nodes, all_states[order], obstacles)
+    classify = (cache.classes.codes if cache is not None else
+                lambda sc, t, x, obs, _keys: class_codes(sc, t, x, obs))
+    codes = classify(scenario, t_nodes, all_states[order], obstacles, keys)
     row_of[order] = np.arange(order.size)
     if options.polish_rounds > 0 and options.polish_profiles > 0:
         # the best profile of each of the best classes, polished, joins the pool (the originals stay)
@@ -1140,10 +1334,7 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
         all_states = np.concatenate([all_states, ps])
         j1 = np.concatenate([j1, pj])
         sources += [f"polished {sources[c]}" for c in chosen]
-        more = class_codes(scenario, t_nodes, ps, obstacles)
-        row_of = np.concatenate([row_of, len(codes) + np.arange(len(more))])
-        codes = ClassCodes(codes.obstacle_ids, np.concatenate([codes.sides, more.sides]),
-                           np.concatenate([codes.braking, more.braking]))
+        row_of = np.concatenate([row_of, np.full(pc.shape[0], -1, dtype=np.int64)])  # classified below
     if cache is not None:
         cache._leave(set(keys), ctx.used, ctx.used_profiles)
     n_p = controls.shape[0]
@@ -1151,9 +1342,11 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
     idx = np.argpartition(j1, top - 1)[:top] if top < n_p else np.arange(n_p)
     idx = idx[np.argsort(j1[idx], kind="stable")]
     states = all_states[idx]
-    missing = idx[row_of[idx] < 0]  # only where ties of J1 at the cut chose another profile
+    # the polished profiles among the best, and where ties of J1 at the cut chose another profile:
+    # one call (a class depends on its path only; numpy's cost of a call is mostly per obstacle)
+    missing = idx[row_of[idx] < 0]
     if missing.size:
-        more = class_codes(scenario, t_nodes, all_states[missing], obstacles)
+        more = classify(scenario, t_nodes, all_states[missing], obstacles, keys)
         row_of[missing] = len(codes) + np.arange(missing.size)
         codes = ClassCodes(codes.obstacle_ids, np.concatenate([codes.sides, more.sides]),
                            np.concatenate([codes.braking, more.braking]))
@@ -1173,6 +1366,8 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
         per_class[c] = per_class.get(c, 0) + 1
         kept_paths.add(states[r])
         kept.append(Profile(controls[p].copy(), states[r].copy(), float(j1[p]), codes.manoeuvre(r), sources[p]))
+    if cache is not None:
+        cache.classes.keep_used(keys)
     return GlobalStageResult(kept, n_p + evaluated_extra, time.perf_counter() - t_start, m,
                              int(np.unique(class_keys).size), leaves.nodes, leaves.reused)
 
