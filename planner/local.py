@@ -126,3 +126,20 @@ class NodeSolver:
         return LocalSolution(sol.status, sol.message, traj.controls, traj.states, sol.J1, sol.iterations,
                              sol.seconds, sol.capped, WarmStart(self.key, NodePoint(sol.w, sol.lam_g, sol.lam_x)),
                              lateral_ok(prob, tr, sol.w) and drivable_ok(prob, tr, sol.w))
+
+
+def evaluate(solver: LocalSolver, controls: np.ndarray) -> tuple[np.ndarray, float, bool]:
+    """The roll-out (N + 1, 5) of ``controls``, its J1 on ``solver``'s quadrature, and whether it
+    keeps the lateral-acceleration limit (within the solver's tolerance).
+
+    The stage solver gives all three from one evaluation (its ``j1`` and ``states`` are one each).
+    """
+    from planner.stage_solver import LATERAL_TOL, StageSolver
+
+    if isinstance(solver, StageSolver):
+        ev = solver.prob.evaluate(solver.data, controls)
+        return ev.states, ev.J1, ev.lateral_excess <= LATERAL_TOL
+    if isinstance(solver, NodeSolver):
+        w = resimulate(solver.prob, solver.tr, controls)
+        return solver.states(controls), solver.j1(controls), lateral_ok(solver.prob, solver.tr, w)
+    return solver.states(controls), solver.j1(controls), True
