@@ -235,7 +235,9 @@ def _stage(run: _Run, extra: list[Seed]) -> tuple[GlobalStageResult, dict[str, A
     """
     from planner.global_stage import GlobalStageOptions, global_stage
 
+    # the planner's kernel setting and cache folder hold for the stage's compiled kernels too
     stage_opts = dataclasses.replace(run.options.global_stage or GlobalStageOptions(),
+                                     kernel=run.options.kernel, kernel_cache=run.options.kernel_cache,
                                      extra_profiles=np.asarray([sd.controls for sd in extra]) if extra else None)
     stage = global_stage(run.scenario, stage_opts, cache=run.cache.global_stage_cache(run.scenario))
     # "seconds" and "reused" go to the result's timing: how the answer was computed, not what it is

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -160,3 +161,14 @@ def test_a_replan_of_an_unchanged_scene_solves_little() -> None:
     solved = sum(c.iterations for c in again.candidates)
     assert solved <= 2 * len(again.candidates) + PIPELINE_SCREEN, [(c.seed, c.iterations) for c in again.candidates]
     assert sum(c.iterations for c in first.candidates) > solved
+
+
+def test_the_global_stage_uses_the_planners_kernel_settings(tmp_path: Path) -> None:
+    """``PlannerOptions.kernel_cache`` holds the global stage's compiled kernels too, and
+    ``kernel="sx"`` (no compiled code) keeps the stage in numpy."""
+    sc = street([{"id": "car", "kind": "car", "position": [15.0, 0.0]}])
+    plan(sc, options=dataclasses.replace(GENEROUS, kernel="sx", kernel_cache=str(tmp_path / "sx")),
+         cache=ProblemCache())
+    assert not list((tmp_path / "sx").rglob("csplan_gkernel_*"))
+    plan(sc, options=dataclasses.replace(GENEROUS, kernel_cache=str(tmp_path / "c")), cache=ProblemCache())
+    assert list((tmp_path / "c").rglob("csplan_gkernel_*"))
