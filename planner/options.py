@@ -42,8 +42,11 @@ class PlannerOptions:
     """method "multistart": iterations a cold start may take in the first phase of the search."""
     refine_best: int = 2
     """method "multistart": this many of the best distinct unfinished starts are solved to convergence."""
-    level2_iterations: int = 40
-    """Iterations of level 2 on the stage solver; past them IPOPT on the node grid finishes it."""
+    level2_iterations: int = 80
+    """Iterations of level 2 on the stage solver; past them IPOPT on the node grid finishes it.
+    (Where J1* is at the floor and a tight gap leaves little room, the SQP needs 40-80: with 40,
+    gap_chicane's cold plan handed level 2 to IPOPT and took 270 ms, with 80 it took 124 ms for the
+    same J2; where the SQP does not finish within 150 either, e.g. slalom, IPOPT finishes it.)"""
     follow_iterations: int = 5
     """:func:`planner.follow`: iterations of the single warm local solve of a live drag."""
     sample_spacing: float = 0.35
