@@ -37,33 +37,33 @@ paths.  Writes ``bench/plain_casadi_results.json``.
 
     nice -n 5 .venv/bin/python bench/bench_plain_casadi.py [--repeats 5] [scenario.json ...]
 
-Results (17 Dec 2026, after merging main at 1d88b36; ``bench/plain_casadi_results.json``: medians
-of 5, alternating, load average 4.8–7.4 on the shared 2-core machine; the two models agree within
-2.3e-4 on every scenario):
+Results (18 Dec 2026, ``bench/plain_casadi_results.json``: medians of 5, alternating, ours a cold
+plan (no global-stage cache of the scene), no other job on the shared 2-core machine; the two
+models agree within 2.3e-4 on every scenario):
 
 ==================== ======== ======= ===== ====================== ==============================
 scenario             plain ms ours ms ratio J1* fine: plain / ours what the plain script got
 ==================== ======== ======= ===== ====================== ==============================
-scenario1            2713     503     0.19  25626 / 25662          the same manoeuvre
-scenario2            1160     366     0.32  24616 / 24642          the same manoeuvre
-scenario2_child      1724     512     0.30  24710 / 24737          the same manoeuvre
-gap_chicane          1222     975     0.80  10080 / 1.8e-13        a local minimum (a collision)
-gap_chicane_mirrored 1524     1140    0.75  10080 / 1.8e-39        a local minimum (a collision)
-gap_parked_row       387      383     0.99  22204 / 4.5e-55        a local minimum (a collision)
-slalom               714      533     0.75  0.009 / 3.5e-7         level 2 tunnels (fine J1 19.4)
+scenario1            934      76      0.08  25626 / 25662          the same manoeuvre
+scenario2            735      76      0.10  24616 / 24642          the same manoeuvre
+scenario2_child      753      76      0.10  24710 / 24737          the same manoeuvre
+gap_chicane          538      126     0.23  10080 / 9.3e-76        a local minimum (a collision)
+gap_chicane_mirrored 556      92      0.16  10080 / 6.9e-36        a local minimum (a collision)
+gap_parked_row       294      87      0.30  22204 / 6.0e-51        a local minimum (a collision)
+slalom               564      330     0.59  0.009 / 8.3e-8         level 2 tunnels (fine J1 19.4)
 ==================== ======== ======= ===== ====================== ==============================
 
-The target (ours <= 0.2x the plain script) is reached on scenario1 only (0.19; 0.22 in an
-earlier run before the merge): 0.30–0.32 on the other paper scenarios, 0.75–0.99 on the
-paper-literal stress scenarios (median over all 7: 0.75).  On those four the plain script is as
-fast as it is because its answers are wrong: on the three single-gap layouts its 5 starts end in
-local minima 10 000–22 000 above the gap ours finds, and on ``slalom`` its node quadrature
-(samples 1 m apart) lets level 2 pass through debris between two nodes (fine J1 of its final path
-19.4 against a bound of about 1e-4).  On the paper scenarios the plain script's J1* is 0.1 %
-below ours, bought by exceeding the lateral-acceleration limit between its nodes (it constrains
-the nodes only: 1.2018 m/s^2 against 1.2 on a fine grid, scenario1).  The plain script's build
-(SX expressions and two nlpsol objects with exact Hessians) is 2.0–4.2 s per scenario, excluded
-from its time.
+The target (ours <= 0.2x the plain script) is reached on 4 of 7 (median 0.16): 0.08–0.10 on the
+paper scenarios, 0.16–0.59 on the paper-literal stress scenarios.  Where it is not, the plain
+script is as fast as it is because its answers are wrong: on the three single-gap layouts its 5
+starts end in local minima 10 000–22 000 above the gap ours finds, and on ``slalom`` its node
+quadrature (samples 1 m apart) lets level 2 pass through debris between two nodes (fine J1 of its
+final path 19.4 against a bound of about 1e-4); ours spends most of that time in level 2 at the
+floor, which IPOPT finishes.  On the paper scenarios the plain script's J1* is 0.1 % below ours,
+bought by exceeding the lateral-acceleration limit between its nodes (it constrains the nodes
+only: 1.2018 m/s^2 against 1.2 on a fine grid, scenario1).  The plain script's build (SX
+expressions and two nlpsol objects with exact Hessians) is 1.1–1.9 s per scenario, excluded from
+its time.
 """
 
 from __future__ import annotations
