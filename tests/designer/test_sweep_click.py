@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -26,7 +25,7 @@ from planner.sweep import plan_block
 from tests.test_sweep import tiny
 
 from .conftest import FakePlanner
-from .test_sweep_compare import CEILING_S, OPTIONS, Harness, inline_runner
+from .test_sweep_compare import CEILING_S, OPTIONS, GatedExecutor, Harness, inline_runner
 from .viser_wire import WireParticipant
 
 
@@ -37,24 +36,16 @@ def server() -> Iterator[viser.ViserServer]:
     s.stop()
 
 
-class FirstCellThenWait:
+class FirstCellThenWait(GatedExecutor):
     """Plans the sweep's first cell, then nothing until released (a sweep caught half-way)."""
 
     name = "first-cell"
-    workers = 1
-
-    def __init__(self) -> None:
-        self.gate = threading.Event()
 
     def run(self, scenario: Any, spec: Any, blocks: Any, options: Any, on_cell: Any, cancel: Any) -> None:
         for rec in plan_block(scenario, spec, blocks[0], options, worker="t", cancelled=cancel.is_set):
             on_cell(rec)
             break
-        while not self.gate.is_set() and not cancel.is_set():
-            self.gate.wait(0.05)
-
-    def close(self) -> None:
-        pass
+        super().run(scenario, spec, blocks, options, on_cell, cancel)
 
 
 def _two_by_two(panel: SweepPanel) -> None:
