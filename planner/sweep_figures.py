@@ -53,6 +53,15 @@ def _wrapped(label: str) -> str:
     return textwrap.fill(label, LEGEND_WIDTH, break_on_hyphens=False)
 
 
+def level_format(levels: np.ndarray) -> Callable[[float], str]:
+    """The contour-label format of ``levels``: 3 significant digits, more where fewer would print two
+    levels alike (J1* of a sweep often spans 1 %: 24 700, 24 750, 24 800)."""
+    for digits in range(3, 10):
+        if len({f"{x:.{digits}g}" for x in levels}) == len(levels):
+            break
+    return lambda x: f"{x:.{digits}g}"
+
+
 def _png(fig: Figure, path: Path | None) -> bytes:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
@@ -116,7 +125,7 @@ def decision_map(result: SweepResult, by: str = "dominant", path: Path | None = 
             np.linspace(lo, hi, 8)[1:-1]
         cs = ax.contour(v0, v1, np.ma.masked_invalid(j1.T), levels=levels, colors="black", linewidths=0.8,
                         alpha=0.75)
-        ax.clabel(cs, fmt=lambda x: f"{x:.3g}", fontsize=7)
+        ax.clabel(cs, fmt=level_format(levels), fontsize=7)
     bad = [(r.values[0], r.values[1]) for r in result.cells.values() if r.status in ("best_effort", "failed")]
     broken = [(r.values[0], r.values[1]) for r in result.cells.values() if r.problems]
     if bad:

@@ -231,3 +231,13 @@ def test_zero_severity_keeps_the_compiled_problem_across_the_grid(executor: Loca
     # so each neighbour restarts from primal-dual points (one that does not converge is also planned cold)
     assert [res.cells[(k,)].warm or res.cells[(k,)].cold_retry for k in range(3)] == [False, True, True]
     assert zero.problems == [] and zero.peak_cs["ped"] == 0.0 and zero.dominant != "ped"
+
+
+def test_contour_labels_tell_the_levels_apart() -> None:
+    """A sweep's J1* often spans about 1 %: three significant digits would print two levels alike."""
+    from planner.sweep_figures import level_format
+
+    levels = np.linspace(24_650.0, 24_950.0, 8)[1:-1]
+    fmt = level_format(levels)
+    assert len({fmt(x) for x in levels}) == len(levels)
+    assert level_format(np.array([1.0, 20.0, 300.0]))(20.0) == "20"  # 3 digits where they suffice
