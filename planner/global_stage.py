@@ -1308,14 +1308,11 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
     sources = leaves.sources + sources
     evaluated_extra = 0
     t_nodes = np.arange(hz.steps + 1) * hz.dt
-    # classes of the best profiles, row per profile (-1: not classified); the polished ones are
-    # classified with the final ranking, so each profile is classified once at most
-    row_of = np.full(controls.shape[0], -1, dtype=np.int64)
+    # the classes of the best profiles; the memo (the cache's, or one for this call) remembers each
+    # path's, so the final ranking classifies only the polished profiles and those new at the cut
+    memo = cache.classes if cache is not None else _ClassMemo()
     order = np.argsort(j1, kind="stable")[: options.classify_top]
-    classify = (cache.classes.codes if cache is not None else
-                lambda sc, t, x, obs, _keys: class_codes(sc, t, x, obs))
-    codes = classify(scenario, t_nodes, all_states[order], obstacles, keys)
-    row_of[order] = np.arange(order.size)
+    codes = memo.codes(scenario, t_nodes, all_states[order], obstacles, keys)
     if options.polish_rounds > 0 and options.polish_profiles > 0:
         # the best profile of each of the best classes, polished, joins the pool (the originals stay)
         pre = codes.keys()
@@ -1334,7 +1331,6 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
         all_states = np.concatenate([all_states, ps])
         j1 = np.concatenate([j1, pj])
         sources += [f"polished {sources[c]}" for c in chosen]
-        row_of = np.concatenate([row_of, np.full(pc.shape[0], -1, dtype=np.int64)])  # classified below
     if cache is not None:
         cache._leave(set(keys), ctx.used, ctx.used_profiles)
     n_p = controls.shape[0]
@@ -1342,15 +1338,7 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
     idx = np.argpartition(j1, top - 1)[:top] if top < n_p else np.arange(n_p)
     idx = idx[np.argsort(j1[idx], kind="stable")]
     states = all_states[idx]
-    # the polished profiles among the best, and where ties of J1 at the cut chose another profile:
-    # one call (a class depends on its path only; numpy's cost of a call is mostly per obstacle)
-    missing = idx[row_of[idx] < 0]
-    if missing.size:
-        more = classify(scenario, t_nodes, all_states[missing], obstacles, keys)
-        row_of[missing] = len(codes) + np.arange(missing.size)
-        codes = ClassCodes(codes.obstacle_ids, np.concatenate([codes.sides, more.sides]),
-                           np.concatenate([codes.braking, more.braking]))
-    codes = ClassCodes(codes.obstacle_ids, codes.sides[row_of[idx]], codes.braking[row_of[idx]])
+    codes = memo.codes(scenario, t_nodes, states, obstacles, keys)
     class_keys = codes.keys()
     kept: list[Profile] = []
     kept_paths = _Distinct(options.min_separation, 16)
