@@ -64,6 +64,11 @@ class LocalSolver(Protocol):
         """The roll-out (N + 1, 5) of ``controls`` at the control nodes."""
         ...
 
+    def evaluate(self, controls: np.ndarray) -> tuple[np.ndarray, float, bool]:
+        """:meth:`states`, :meth:`j1` and whether the path keeps the lateral-acceleration limit
+        (within the solver's tolerance), from one roll-out."""
+        ...
+
     def solve(self, level: int, controls: np.ndarray, warm: WarmStart | None, deadline: float,
               max_iter: int | None = None, mode: str = "cold", bound: float = math.inf) -> LocalSolution:
         """Level 1 or 2 (with ``J1 <= bound``) from ``controls`` (and ``warm``), until ``deadline``
@@ -108,6 +113,11 @@ class NodeSolver:
     def states(self, controls: np.ndarray) -> np.ndarray:
         return np.asarray(self.prob.split(resimulate(self.prob, self.tr, controls))[0][:: self.substeps])
 
+    def evaluate(self, controls: np.ndarray) -> tuple[np.ndarray, float, bool]:
+        w = resimulate(self.prob, self.tr, controls)
+        states = np.asarray(self.prob.split(w)[0][:: self.substeps])
+        return states, float(self.prob.j1_function(w, self._p1)[0]), lateral_ok(self.prob, self.tr, w)
+
     def solve(self, level: int, controls: np.ndarray, warm: WarmStart | None, deadline: float,
               max_iter: int | None = None, mode: str = "cold", bound: float = math.inf) -> LocalSolution:
         tr, prob = self.tr, self.prob
@@ -127,19 +137,3 @@ class NodeSolver:
                              sol.seconds, sol.capped, WarmStart(self.key, NodePoint(sol.w, sol.lam_g, sol.lam_x)),
                              lateral_ok(prob, tr, sol.w) and drivable_ok(prob, tr, sol.w))
 
-
-def evaluate(solver: LocalSolver, controls: np.ndarray) -> tuple[np.ndarray, float, bool]:
-    """The roll-out (N + 1, 5) of ``controls``, its J1 on ``solver``'s quadrature, and whether it
-    keeps the lateral-acceleration limit (within the solver's tolerance).
-
-    The stage solver gives all three from one evaluation (its ``j1`` and ``states`` are one each).
-    """
-    from planner.stage_solver import LATERAL_TOL, StageSolver
-
-    if isinstance(solver, StageSolver):
-        ev = solver.prob.evaluate(solver.data, controls)
-        return ev.states, ev.J1, ev.lateral_excess <= LATERAL_TOL
-    if isinstance(solver, NodeSolver):
-        w = resimulate(solver.prob, solver.tr, controls)
-        return solver.states(controls), solver.j1(controls), lateral_ok(solver.prob, solver.tr, w)
-    return solver.states(controls), solver.j1(controls), True

@@ -31,7 +31,7 @@ import numpy as np
 
 from planner.evaluate import fine_states, severity_along
 from planner.global_stage import GlobalStageResult
-from planner.local import LocalSolution, LocalSolver, NodeSolver, evaluate
+from planner.local import LocalSolution, LocalSolver, NodeSolver
 from planner.manoeuvre import Manoeuvre
 from planner.options import PlannerOptions
 from planner.problem import j2, severity_bound
@@ -114,7 +114,7 @@ class _Run:
         key = np.ascontiguousarray(controls, dtype=float).tobytes()
         got = self.evaluated.get(key)
         if got is None:
-            got = self.evaluated[key] = evaluate(self.solver, controls)
+            got = self.evaluated[key] = self.solver.evaluate(controls)
         return got
 
     def states(self, controls: np.ndarray) -> np.ndarray:

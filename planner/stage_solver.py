@@ -50,6 +50,10 @@ class StageSolver:
     def states(self, controls: np.ndarray) -> np.ndarray:
         return self.prob.evaluate(self.data, controls).states
 
+    def evaluate(self, controls: np.ndarray) -> tuple[np.ndarray, float, bool]:
+        ev = self.prob.evaluate(self.data, controls)
+        return ev.states, ev.J1, ev.lateral_excess <= LATERAL_TOL
+
     def solve(self, level: int, controls: np.ndarray, warm: WarmStart | None, deadline: float,
               max_iter: int | None = None, mode: str = "cold", bound: float = math.inf) -> LocalSolution:
         point = warm.data if warm is not None and warm.key == self.key and mode != "cold" else None
