@@ -132,7 +132,12 @@ class _Run:
     def at_floor(self, start: Start) -> bool:
         """Whether ``start`` is already a global minimiser: J1 below the absolute floor of eq. (16)'s
         epsilon (J1 >= 0 everywhere), and feasible."""
-        return self.j1(start.controls) <= self.options.epsilon_floor * self.tr.j1_ref and self.feasible(start.controls)
+        return self.j1(start.controls) <= self.floor and self.feasible(start.controls)
+
+    @property
+    def floor(self) -> float:
+        """The absolute floor of eq. (16)'s epsilon [J1]: J1 below it is no contact (a tie with 0)."""
+        return self.options.epsilon_floor * self.tr.j1_ref
 
     def kept(self, start: Start, status: Status, message: str, j1: float | None = None,
              iterations: int = 0, seconds: float = 0.0) -> LocalSolution:
@@ -149,8 +154,13 @@ class _Run:
         return area is None or area.check(states) <= DRIVABLE_TOL
 
 
-def _same_path(a: np.ndarray, b: np.ndarray, tol: float = SAME_PATH_M) -> bool:
-    return bool(np.max(np.hypot(a[:, 0] - b[:, 0], a[:, 1] - b[:, 1])) < tol)
+def _same_path(a: np.ndarray, b: np.ndarray) -> bool:
+    return bool(np.max(np.hypot(a[:, 0] - b[:, 0], a[:, 1] - b[:, 1])) < SAME_PATH_M)
+
+
+def _keeps_bound(j1: float, bound: float) -> bool:
+    """Whether J1 keeps the level-2 bound of eq. (16), ``J1 <= J1* + eps``, within the SQP's 1e-4."""
+    return j1 <= bound * (1 + 1e-4)
 
 
 # --------------------------------------------------------------------------- 1. set-up
@@ -536,7 +546,7 @@ def _level2_start(run: _Run, best: LocalSolution, bound: float, previous: PlanRe
         return start
     u = previous.level2.controls
     dt = run.tr.params.dt
-    if (run.j1(u) > bound * (1 + 1e-4) or not run.feasible(u)
+    if (not _keeps_bound(run.j1(u), bound) or not run.feasible(u)
             or j2(u[:, 1], dt) > j2(best.controls[:, 1], dt) * (1 + 1e-6) + 1e-12):  # a tie: its duals help
         return start
     prev2 = previous.warm_level2
@@ -575,7 +585,7 @@ def _level2(run: _Run, best: LocalSolution, bound: float, previous: PlanResult |
 
 def _accept_level2(best: LocalSolution, sol: LocalSolution, bound: float, solver: str) -> _Level2:
     """Level 2's solution where it keeps eq. (16) and the path limits, else the level-1 path."""
-    if sol.J1 <= bound * (1 + 1e-4) and sol.feasible:
+    if _keeps_bound(sol.J1, bound) and sol.feasible:
         note = ""
         if sol.status == "best_effort":
             note = f"level 2 stopped early ({sol.message}), its last feasible iterate is used"
@@ -648,7 +658,7 @@ def _conclude(run: _Run, results: list[Solved], previous: PlanResult | None, lev
                        best, _Level2(best, "failed", "", None, ""), candidates, level1_s, 0.0, 0.0, phase, search)
     # best J1 (all J1 below the absolute floor of eq. (16)'s epsilon are one tie: no contact); among
     # ties prefer a converged solution, then the least control effort (the objective's tie-breaker)
-    floor = run.options.epsilon_floor * run.tr.j1_ref
+    floor = run.floor
 
     def rank(cs: tuple[Candidate, LocalSolution]) -> tuple[float, int, float]:
         sol = cs[1]
@@ -656,7 +666,7 @@ def _conclude(run: _Run, results: list[Solved], previous: PlanResult | None, lev
         return max(sol.J1, floor) * (1 + 1e-9), STATUS_ORDER[sol.status], effort
 
     best_c, best = min(feasible, key=rank)
-    bound, eps = severity_bound(best.J1, run.scenario.epsilon, run.options.epsilon_floor * run.tr.j1_ref)
+    bound, eps = severity_bound(best.J1, run.scenario.epsilon, floor)
     lvl2 = _level2(run, best, bound, previous, level2_iterations)
     status = _worse(best.status, lvl2.status)
     notes = [f"level 1 best of {len(candidates)} starts: {best_c.seed}"] + ([lvl2.note] if lvl2.note else [])

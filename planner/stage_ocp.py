@@ -7,7 +7,7 @@ the M sub-step ends as stage rows, no reversing ``v_k >= 0`` at the nodes, the c
 the initial state (14) and, at level 2, the J1 bound (16).  With a drivable area (the road as a
 limit, :mod:`planner.drivable`) every body disc keeps ``g <= 0`` at the samples 1..NM (the sub-step
 starts and x_N; sample 0 is the fixed start): rows of their own, compiled with the stage functions
-(:func:`planner.stage_kernel.road_functions`), in the merit's violation (a trial step that leaves
+(:func:`planner.stage_kernel.road_block_functions`), in the merit's violation (a trial step that leaves
 the road is backtracked) and, where a step can make them bind (``g > -ROAD_MARGIN``), in the QP.
 The row layout is [lateral NM; speed N; road K NM (only with a drivable area); J1 1].
 Objectives as in :mod:`planner.ocp`:

@@ -20,7 +20,7 @@ from planner.stage_ocp import StageData, StageProblem, StageWarm
 
 LATERAL_TOL = 1e-3  # [m/s^2] a path keeps the lateral limit within this
 TAKES_DRIVABLE_AREA = True
-"""The stage OCP has the drivable-area rows (:func:`planner.stage_kernel.road_functions`): the
+"""The stage OCP has the drivable-area rows (:func:`planner.stage_kernel.road_block_functions`): the
 pipeline plans a road-limited scenario with it (False: with IPOPT on the node grid, as before)."""
 
 
