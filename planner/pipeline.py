@@ -90,9 +90,9 @@ class _Run:
     build_s: float
     cache: ProblemCache
     local_solver: str = "ipopt"  # which local solver runs ("stages" or "ipopt"), for info["local_solver"]
-    evaluated: dict[bytes, tuple[np.ndarray, float, bool]] = field(default_factory=dict)
-    """The roll-out, J1 and lateral check of every control profile evaluated in this plan, by its
-    bytes (each once)."""
+    evaluated: dict[bytes, tuple[np.ndarray, float, bool, bool]] = field(default_factory=dict)
+    """The roll-out, J1, lateral check and road check of every control profile evaluated in this
+    plan, by its bytes (each once)."""
 
     def fallback(self) -> LocalSolver | None:
         """IPOPT on the node grid, where the default solver is another one (else ``None``)."""
@@ -110,11 +110,12 @@ class _Run:
             return None
         return self.solver.solve(level, start.controls, start.warm, self.deadline, max_iter, start.mode, bound)
 
-    def _point(self, controls: np.ndarray) -> tuple[np.ndarray, float, bool]:
+    def _point(self, controls: np.ndarray) -> tuple[np.ndarray, float, bool, bool]:
         key = np.ascontiguousarray(controls, dtype=float).tobytes()
         got = self.evaluated.get(key)
         if got is None:
-            got = self.evaluated[key] = self.solver.evaluate(controls)
+            states, j1, lateral_ok = self.solver.evaluate(controls)
+            got = self.evaluated[key] = (states, j1, lateral_ok, self.on_road(states))
         return got
 
     def states(self, controls: np.ndarray) -> np.ndarray:
@@ -127,7 +128,12 @@ class _Run:
 
     def feasible(self, controls: np.ndarray) -> bool:
         """Whether ``controls`` keep the path constraints: the lateral-acceleration limit and the road."""
-        return self._point(controls)[2] and self.on_road(self.states(controls))
+        _, _, lateral_ok, road_ok = self._point(controls)
+        return lateral_ok and road_ok
+
+    def keeps_road(self, controls: np.ndarray) -> bool:
+        """Whether the roll-out of ``controls`` keeps the drivable area (always, without one)."""
+        return self._point(controls)[3]
 
     def at_floor(self, start: Start) -> bool:
         """Whether ``start`` is already a global minimiser: J1 below the absolute floor of eq. (16)'s
@@ -341,7 +347,7 @@ def _solve_or_keep(run: _Run, start: Start, max_iter: int | None = None) -> Loca
     j1_start = run.j1(start.controls)
     if run.at_floor(start):
         return run.kept(start, "optimal", "the start has J1 = 0: nothing to improve", j1_start)
-    on_road = run.on_road(run.states(start.controls))  # a start off the drivable area is no answer
+    on_road = run.keeps_road(start.controls)  # a start off the drivable area is no answer
     sol = run.solve(start, max_iter)
     if sol is None or not on_road or sol.J1 <= j1_start + 10.0 * run.options.regularisation * run.tr.j1_ref:
         return sol
@@ -468,7 +474,7 @@ def _worth_refining(run: _Run, results: list[Solved], fresh: list[Start],
     seen = [sol.states for sol in minima]
     feasible = any(sol.feasible for sol in minima)
     known = frozenset().union(*(start.classes for start, _ in results))
-    on_road = [s for s in fresh if run.on_road(run.states(s.controls))]
+    on_road = [s for s in fresh if run.keeps_road(s.controls)]
     best = min(on_road, key=lambda s: s.hint) if on_road else None
     out = []
     for s in fresh:
