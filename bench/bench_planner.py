@@ -120,7 +120,7 @@ def bench_scenario(path: Path, repeats: int, workers: int,
         lambda: stage_solver.solve(1, first_seed, None, time.perf_counter() + 60.0), repeats))
     prob = DEFAULT_CACHE.get(tr.key, opts)
     p1 = prob.pack(tr.params, (1.0, opts.regularisation, opts.regularisation))
-    w0 = resimulate(prob, tr, make_seeds(sc, tr.obstacles)[0].controls)
+    w0 = resimulate(prob, tr, first_seed)
     row["local_level1_solve"] = _stats(_time(lambda: local_solve(prob, tr, p1, w0, tr.ubg, 60.0), repeats))
     old, new = results["multistart"], results["global"]
     row["ratio_new_over_old"] = {
