@@ -30,7 +30,7 @@ from the formulas written once in :mod:`planner.vehicle` and :mod:`planner.sever
   beam's ties and decisions come out alike (the same best profile and J1* to 1e-8 on the paper
   and stress scenarios).
 
-The libraries are built by :func:`_build_library` (CasADi's code generator and ``$CC``, cached
+The libraries are built by :func:`planner.kernel._build` (CasADi's code generator and ``$CC``, cached
 on disk under :func:`planner.kernel.cache_dir` by the SHA-256 of source and flags, about a
 second of gcc once per footprint size, milliseconds to load).  Without a C compiler, or with
 ``kernel="numpy"``, :func:`global_kernels` returns ``None`` and the stage runs its numpy code.
@@ -45,10 +45,7 @@ profiles 131 us against 178 us (the C code is bound by ``sin``, ``cos`` and ``ta
 from __future__ import annotations
 
 import ctypes
-import hashlib
-import os
-import subprocess
-import tempfile
+import functools
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -300,40 +297,6 @@ class GlobalKernels:
     n_points: int
 
 
-def _build_library(functions: list[ca.Function], extra: str, directory: Path, real: str = "double",
-                   flags: tuple[str, ...] = ("-O2",)) -> Path | None:
-    """C source of ``functions`` (CasADi's code generator, ``casadi_real`` = ``real``) followed by
-    ``extra``, compiled to a shared library in ``directory``, cached by the SHA-256 of the source
-    (as :func:`planner.kernel._build`)."""
-    cc = _kernel._compiler()
-    if cc is None:
-        return None
-    with tempfile.TemporaryDirectory() as tmp:
-        src = Path(tmp, "gkernel.c")
-        if functions:
-            gen = ca.CodeGenerator("gkernel.c", {"with_header": False, "casadi_real": real})
-            for f in functions:
-                gen.add(f)
-            gen.generate(tmp + os.sep)
-        source = (src.read_bytes() if functions else b"") + extra.encode()
-        src.write_bytes(source)
-        digest = hashlib.sha256(source + " ".join((cc, *flags)).encode()).hexdigest()[:24]
-        name = f"csplan_gkernel_{digest}.so"
-        for folder in (directory, _kernel._private):
-            if folder is not None and (folder / name).is_file():
-                return folder / name
-        built = Path(tmp, "gkernel.so")
-        try:
-            subprocess.run([cc, *flags, "-shared", "-fPIC", "-o", str(built), str(src), "-lm"], check=True,
-                           capture_output=True, timeout=600)
-        except (OSError, subprocess.SubprocessError) as err:
-            detail = (getattr(err, "stderr", b"") or b"").decode(errors="replace")[:300]
-            _kernel.log.warning("compiling the global-stage kernels with %s failed (%s): using numpy. %s",
-                                cc, err, detail)
-            return None
-        return _kernel._publish(built, directory, name)
-
-
 def _load(roll_path: Path, sums_path: Path, n_points: int) -> GlobalKernels:
     lib = ctypes.CDLL(str(sums_path))
     i64, ptr = ctypes.c_int64, ctypes.c_void_p
@@ -374,9 +337,11 @@ def global_kernels(n_points: int, kernel: str = "auto", root: str | Path | None 
         try:
             folder = _kernel.cache_dir(root)
             roll = [roll_function(c).map(f"gk_mroll{c}", "serial", BLOCK, [2], []) for c in CHUNKS]
-            roll_path = _build_library(roll, "", folder)
+            build = functools.partial(_kernel._build, directory=folder, prefix="csplan_gkernel",
+                                      what="the global-stage kernels", fallback="numpy")
+            roll_path = build(roll)
             # no contraction into fused multiply-adds: the single-precision operations of the numpy code
-            sums_path = _build_library([], _sums_source(n_points), folder, flags=("-O3", "-ffp-contract=off"))
+            sums_path = build([], extra=_sums_source(n_points), flags=("-O3", "-ffp-contract=off"))
             if roll_path is not None and sums_path is not None:
                 out = _load(roll_path, sums_path, n_points)
         except Exception as err:  # noqa: BLE001 - a broken library or cache must not stop a plan

@@ -119,9 +119,13 @@ def kernel_status(mode: str = "auto", root: str | Path | None = None) -> str:
     return f"c (compiled with {cc}, cache {where}{'; ' + notes if notes else ''})"
 
 
-def _build(kernels: Kernels | Sequence[ca.Function], directory: Path) -> Path | None:
-    """C source of the three kernels (or of the given functions), compiled to a shared library in
-    ``directory`` (cached).
+def _build(kernels: Kernels | Sequence[ca.Function], directory: Path, *, extra: str = "",
+           flags: tuple[str, ...] = ("-O2",), prefix: str = "csplan_kernel", what: str = "the severity kernel",
+           fallback: str = "CasADi's SX machine") -> Path | None:
+    """C source of the three kernels (or of the given functions, then the C source ``extra``),
+    compiled with ``flags`` to a shared library ``prefix_<hash>.so`` in ``directory`` (cached by the
+    SHA-256 of the source, the compiler and the flags); ``None`` (and a note naming ``what`` and
+    ``fallback``, what the caller uses instead) when there is no compiler or compiling fails.
 
     A ``directory`` that cannot be written makes it compile into :func:`_private_dir` instead."""
     cc = _compiler()
@@ -129,24 +133,27 @@ def _build(kernels: Kernels | Sequence[ca.Function], directory: Path) -> Path | 
         _note("compiler", "no C compiler found: the planner evaluates the severity with CasADi's SX machine")
         return None
     with tempfile.TemporaryDirectory() as tmp:
-        gen = ca.CodeGenerator("kernel.c", {"with_header": False})
+        src = Path(tmp, "kernel.c")
         functions = (kernels.value, kernels.gradient, kernels.hessian) if isinstance(kernels, Kernels) else kernels
-        for f in functions:
-            gen.add(f)
-        gen.generate(tmp + os.sep)
-        source = Path(tmp, "kernel.c").read_bytes()
-        digest = hashlib.sha256(source + cc.encode()).hexdigest()[:24]
-        name = f"csplan_kernel_{digest}.so"
+        if functions:
+            gen = ca.CodeGenerator("kernel.c", {"with_header": False})
+            for f in functions:
+                gen.add(f)
+            gen.generate(tmp + os.sep)
+        source = (src.read_bytes() if functions else b"") + extra.encode()
+        src.write_bytes(source)
+        digest = hashlib.sha256(source + " ".join((cc, *flags)).encode()).hexdigest()[:24]
+        name = f"{prefix}_{digest}.so"
         for folder in (directory, _private):
             if folder is not None and (folder / name).is_file():
                 return folder / name
         partial = Path(tmp, "kernel.so")
-        cmd = [cc, "-O2", "-shared", "-fPIC", "-o", str(partial), str(Path(tmp, "kernel.c"))]
+        cmd = [cc, *flags, "-shared", "-fPIC", "-o", str(partial), str(src), "-lm"]
         try:
             subprocess.run(cmd, check=True, capture_output=True, timeout=600)
         except (OSError, subprocess.SubprocessError) as err:
             detail = getattr(err, "stderr", b"") or b""
-            _note("compile", f"compiling the severity kernel with {cc} failed ({err}): using CasADi's SX machine. "
+            _note("compile", f"compiling {what} with {cc} failed ({err}): using {fallback}. "
                              + detail.decode(errors="replace")[:300])
             return None
         return _publish(partial, directory, name)
