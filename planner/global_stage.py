@@ -109,8 +109,6 @@ class GlobalStageOptions:
     """[rad] cell size of the heading."""
     bin_steering: float = 0.1
     """[rad] cell size of the steering angle."""
-    segments: int = 5
-    """Stretches shared in the prefix tree of :func:`evaluate_profiles`."""
     polish_rounds: int = 2
     """Rounds of the local pattern search on the best distinct profiles (:func:`polish`)."""
     polish_profiles: int = 4
@@ -504,16 +502,6 @@ class _Roller:
         return (np.ascontiguousarray(xs.transpose(2, 0, 1)),
                 np.ascontiguousarray(samples.transpose(3, 1, 0, 2)).reshape(q, n_l * self.m, 4))
 
-    def advance(self, start: np.ndarray, u: np.ndarray, k0: int) -> tuple[np.ndarray, np.ndarray]:
-        """Paths from states ``start`` (Q, 5) under controls ``u`` (Q, L, 2) on intervals k0..k0+L-1.
-
-        Returns the states at the L + 1 interval boundaries (Q, L + 1, 5) and the J1 of eq. (12)
-        accumulated over those intervals (Q,) (the sample at the start is the previous stretch's).
-        """
-        xs, smp = self.prepared(start, u)
-        ti = np.arange(k0 * self.m + 1, (k0 + u.shape[1]) * self.m + 1)
-        return xs, self.sums(smp, ti, self.m).sum(axis=1)
-
 
 # --------------------------------------------------------------------------- profiles
 
@@ -614,53 +602,6 @@ def _feasible(scenario: Scenario, controls: np.ndarray) -> np.ndarray:
         u[:, k, 1] = np.minimum(np.maximum(u[:, k, 1], cmin), cmax)
         d = _lag_step(scenario, d, u[:, k, 1])
     return u
-
-
-# --------------------------------------------------------------------------- evaluation
-
-
-def _unique_rows(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(first index, inverse) of the distinct rows of a 2-D float array (exact, by bytes)."""
-    rows = np.ascontiguousarray(rows + 0.0)  # -0.0 -> 0.0
-    view = rows.view(np.dtype((np.void, rows.dtype.itemsize * rows.shape[1]))).reshape(-1)
-    _, first, inverse = np.unique(view, return_index=True, return_inverse=True)
-    return first, inverse.reshape(-1)
-
-
-@dataclass
-class _Evaluation:
-    j1: np.ndarray  # (P,)
-    node_of: list[np.ndarray]  # per level: (P,) node index of each profile
-    level_states: list[np.ndarray]  # per level: (n_nodes, seg + 1, 5) states at its interval boundaries
-
-
-def evaluate_profiles(
-    scenario: Scenario, controls: np.ndarray, substeps: int, obstacles: list[Obstacle], bounds: np.ndarray,
-    roller: _Roller | None = None, kernel: str = "auto",
-) -> _Evaluation:
-    """J1 (eq. 12) of every profile in ``controls`` (P, N, 2), sharing common prefixes.
-
-    The horizon is cut at the control-interval indices ``bounds``; profiles equal up to a cut share
-    the rollout and the J1 sum up to there.
-    """
-    n_p = controls.shape[0]
-    roller = roller or _Roller(scenario, obstacles, substeps,
-                               kernels=_gk.global_kernels(len(footprint_of(scenario.ego).offsets), kernel))
-    j1_nodes = np.array([roller.j1_start])
-    parent = np.zeros(n_p, dtype=np.int64)
-    states_start = roller.x0[None, :]
-    node_of: list[np.ndarray] = []
-    level_states: list[np.ndarray] = []
-    for k0, k1 in zip(bounds[:-1], bounds[1:], strict=True):
-        seg = controls[:, k0:k1, :].reshape(n_p, -1)
-        first, inverse = _unique_rows(np.concatenate([parent[:, None].astype(float), seg], axis=1))
-        xs, dj1 = roller.advance(states_start[parent[first]], controls[first, k0:k1, :], int(k0))
-        j1_nodes = j1_nodes[parent[first]] + dj1
-        node_of.append(inverse)
-        level_states.append(xs)
-        parent = inverse
-        states_start = xs[:, -1]
-    return _Evaluation(j1_nodes[parent], node_of, level_states)
 
 
 # --------------------------------------------------------------------------- reuse between calls

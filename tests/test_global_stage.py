@@ -16,16 +16,17 @@ from planner.global_stage import (
     GlobalStageResult,
     StageCache,
     _command_range,
+    _Context,
+    _evaluate,
     _lag_step,
     _prepare,
     _Roller,
     _Samples,
     _seeds,
     _steering_caps,
-    evaluate_profiles,
     global_stage,
+    obstacle_key,
     quadrature_substeps,
-    segment_bounds,
 )
 from planner.seeds import make_seeds
 from planner.vehicle import lateral_acceleration, simulate
@@ -119,10 +120,11 @@ def test_the_stage_quadrature_agrees_with_the_fine_one(name: str) -> None:
     opts = GlobalStageOptions()
     m = quadrature_substeps(sc, obstacles, opts)
     controls = random_profiles(sc, 24, seed=7)
-    ev = evaluate_profiles(sc, controls, m, obstacles, segment_bounds(sc.horizon.steps, opts.segments))
+    roller = _Roller(sc, obstacles, m, kernels=_gk.global_kernels(len(footprint_of(sc.ego).offsets)))
+    j1, _ = _evaluate(_Context(roller, [obstacle_key(sc, o) for o in obstacles], None), controls)
     fine = np.array([fine_j1(sc, u) for u in controls])
     scale = max(float(fine.max()), 1.0)
-    assert np.all(np.abs(ev.j1 - fine) <= 0.02 * fine + 1e-6 * scale)
+    assert np.all(np.abs(j1 - fine) <= 0.02 * fine + 1e-6 * scale)
     assert np.count_nonzero(fine > 1e-3 * scale) >= 5  # the check is not vacuous: most profiles collide
 
 
