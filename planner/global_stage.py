@@ -420,7 +420,10 @@ class _Roller:
     """
 
     def __init__(self, scenario: Scenario, obstacles: list[Obstacle], substeps: int,
-                 data: list[_ObstacleData] | None = None, kernels: _gk.GlobalKernels | None = None) -> None:
+                 memo: tuple[list[ObstacleKey], dict[ObstacleKey, _ObstacleData]] | None = None,
+                 kernels: _gk.GlobalKernels | None = None) -> None:
+        """``memo``: the obstacles' keys and a store of their poses at the samples by key (a
+        :class:`StageCache`'s), looked up before they are computed and filled after."""
         ego, hz = scenario.ego, scenario.horizon
         self.kernels = kernels
         self.n, self.m, self.dt = hz.steps, substeps, hz.dt
@@ -431,8 +434,15 @@ class _Roller:
         self.centre = 0.5 * (min(self.offsets) + max(self.offsets))
         self.reach_fp = 0.5 * (max(self.offsets) - min(self.offsets))
         self.t = np.linspace(0.0, hz.duration, self.n * substeps + 1)
-        if data is None:
+        if memo is None:
             data = [_obstacle_data(scenario, o, self.t, self.reach_fp) for o in obstacles]
+        else:
+            keys, store = memo
+            data = []
+            for o, k in zip(obstacles, keys, strict=True):
+                if k not in store:
+                    store[k] = _obstacle_data(scenario, o, self.t, self.reach_fp)
+                data.append(store[k])
         self.table = _ObstacleTable(data, self.t.size)
         self.par = (float(ego.wheelbase), float(ego.steering_lag))
         self.x0 = initial_state(ego)  # eq. (14)
@@ -1213,20 +1223,11 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
     obstacles = relevant_obstacles(scenario, fp)
     m = quadrature_substeps(scenario, obstacles, options)
     keys = [obstacle_key(scenario, o) for o in obstacles]
-    data: list[_ObstacleData] | None = None
     if cache is not None:
         key = (ego.model_dump_json(), hz.model_dump_json(), dataclasses.replace(options, extra_profiles=None), m)
         cache._enter(key, segment_bounds(hz.steps, options.beam_segments).size - 1)
-        t = np.linspace(0.0, hz.duration, hz.steps * m + 1)
-        reach_fp = 0.5 * (max(fp.offsets) - min(fp.offsets))
-        data = []
-        for o, k in zip(obstacles, keys, strict=True):
-            got = cache.obstacles.get(k)
-            if got is None:
-                got = cache.obstacles[k] = _obstacle_data(scenario, o, t, reach_fp)
-            data.append(got)
     kernels = _gk.global_kernels(len(fp.offsets), options.kernel, options.kernel_cache)
-    roller = _Roller(scenario, obstacles, m, data, kernels)
+    roller = _Roller(scenario, obstacles, m, (keys, cache.obstacles) if cache is not None else None, kernels)
     ctx = _Context(roller, keys, cache)
     leaves = beam_search(scenario, roller, options, ctx)
     extra: list[np.ndarray] = []
