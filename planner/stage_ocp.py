@@ -193,6 +193,8 @@ class StageSolution:
     kkt: float = math.nan
     merit: float = math.nan
     history: list[float] = field(default_factory=list, repr=False)
+    evaluation: StageEvaluation | None = field(default=None, repr=False)
+    """The final point's :meth:`StageProblem.evaluate` (from the solve's own roll-out)."""
 
 
 # --------------------------------------------------------------------------- BLAS threads
@@ -680,9 +682,7 @@ class StageProblem:
         inputs = self._inputs(data)
         with self._checkout() as ws:
             pt = self._point(ws, data, inputs, np.asarray(controls, dtype=float), 1, math.inf)
-        excess = float(np.max(np.abs(pt.lat) - data.lateral_limit, initial=0.0))
-        road = -math.inf if pt.road is None else float(np.max(pt.road[1:], initial=-math.inf))
-        return StageEvaluation(pt.X, pt.J1, max(excess, 0.0), pt.poses, road)
+        return _evaluation(pt, data)
 
     def profile_iteration(self, data: StageData, controls: np.ndarray, runs: int = 7) -> dict[str, float]:
         """Median wall time [ms] of the parts of one level-1 iteration at ``controls`` (N, 2): the
@@ -916,8 +916,16 @@ class StageProblem:
         return StageSolution(
             status=status, message=message, controls=pt.U.copy(), states=pt.X.copy(), J1=pt.J1,
             J2=data.dt * float(np.sum(pt.U[:, 1] ** 2)), iterations=it, seconds=time.perf_counter() - t0,
-            warm=warm_out, kkt=kkt, merit=pt.merit(nu), history=history,
+            warm=warm_out, kkt=kkt, merit=pt.merit(nu), history=history, evaluation=_evaluation(pt, data),
         )
+
+
+def _evaluation(pt: _Point, data: StageData) -> StageEvaluation:
+    """The :class:`StageEvaluation` of an iterate (its roll-out, J1 and path rows do not depend on the
+    level or the J1 bound it was evaluated for)."""
+    excess = float(np.max(np.abs(pt.lat) - data.lateral_limit, initial=0.0))
+    road = -math.inf if pt.road is None else float(np.max(pt.road[1:], initial=-math.inf))
+    return StageEvaluation(pt.X, pt.J1, max(excess, 0.0), pt.poses, road)
 
 
 # --------------------------------------------------------------------------- the QP of one iteration

@@ -16,7 +16,7 @@ from planner.local import LocalSolution
 from planner.options import PlannerOptions
 from planner.result import WarmStart
 from planner.solve import DRIVABLE_TOL, Transcription
-from planner.stage_ocp import StageData, StageProblem, StageWarm
+from planner.stage_ocp import StageData, StageEvaluation, StageProblem, StageWarm
 
 LATERAL_TOL = 1e-3  # [m/s^2] a path keeps the lateral limit within this
 TAKES_DRIVABLE_AREA = True
@@ -39,7 +39,9 @@ class StageSolver:
     def feasible(self, controls: np.ndarray) -> bool:
         """Whether the roll-out of ``controls`` keeps the lateral limit and the drivable area (the exact
         check of :meth:`planner.drivable.DrivableArea.check` at every sample, within 1 cm)."""
-        ev = self.prob.evaluate(self.data, controls)
+        return self._keeps_limits(self.prob.evaluate(self.data, controls))
+
+    def _keeps_limits(self, ev: StageEvaluation) -> bool:
         if ev.lateral_excess > LATERAL_TOL:
             return False
         return self.drivable is None or ev.poses is None or self.drivable.check(ev.poses) <= DRIVABLE_TOL
@@ -73,6 +75,7 @@ class StageSolver:
         message = sol.message
         if capped and max_iter is not None and level == 1:
             message = f"stopped after {sol.iterations} iterations: not among the best starts"
-        feasible = sol.status != "failed" and self.feasible(sol.controls)
+        ev = sol.evaluation or self.prob.evaluate(self.data, sol.controls)
+        feasible = sol.status != "failed" and self._keeps_limits(ev)
         return LocalSolution(sol.status, message, sol.controls, sol.states, sol.J1, sol.iterations, sol.seconds,
                              capped, WarmStart(self.key, sol.warm), feasible)
