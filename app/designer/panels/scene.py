@@ -21,6 +21,22 @@ from planner import Obstacle, Scenario
 from planner.presets import ObstacleKind
 
 STATIC_KINDS = {"building", "bus_station"}
+
+
+def frame_camera(cam: Any, scenario: Scenario, extra: list[tuple[float, float]] | None = None) -> None:
+    """Point the camera ``cam`` at the ego, the ground it can reach and the movable obstacles
+    within that reach, and at the ground points ``extra`` [m] (e.g. a sweep board beside the
+    street: the view then reaches as far as they are)."""
+    e = scenario.ego
+    extra = extra or []
+    reach = geo.reach_radius(e.speed, e.accel_limits[1], scenario.horizon.duration, e.length)
+    reach = max([reach] + [math.hypot(x - e.position[0], y - e.position[1]) for x, y in extra])
+    pts = extra + [(o.position[0], o.position[1]) for o in scenario.obstacles if o.kind.value not in STATIC_KINDS]
+    position, look_at = geo.frame_view((e.position[0], e.position[1]), e.heading, reach, pts,
+                                       fov=float(getattr(cam, "fov", 1.0)))
+    cam.up_direction = (0.0, 0.0, 1.0)
+    cam.position = position  # moves look_at along; set look_at after it
+    cam.look_at = look_at
 LABEL_STEP = 1.1
 """Height [m] between stacked labels of obstacles standing close together."""
 
@@ -387,12 +403,4 @@ class ScenePanel(Panel):
     # ------------------------------------------------------------------ camera
     def frame_camera(self, scenario: Scenario) -> None:
         """Point this participant's camera at the ego and the obstacles it can reach."""
-        e = scenario.ego
-        reach = geo.reach_radius(e.speed, e.accel_limits[1], scenario.horizon.duration, e.length)
-        pts = [tuple(o.position) for o in scenario.obstacles if o.kind.value not in STATIC_KINDS]
-        cam = self.ctx.client.camera
-        position, look_at = geo.frame_view(tuple(e.position), e.heading, reach, pts,  # type: ignore[arg-type]
-                                           fov=float(getattr(cam, "fov", 1.0)))
-        cam.up_direction = (0.0, 0.0, 1.0)
-        cam.position = position  # moves look_at along; set look_at after it
-        cam.look_at = look_at
+        frame_camera(self.ctx.client.camera, scenario)

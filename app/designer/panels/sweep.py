@@ -25,6 +25,7 @@ import numpy as np
 
 from app.designer import geometry as geo
 from app.designer.panels.base import Panel, PanelContext, set_value
+from app.designer.panels.scene import frame_camera
 from app.designer.sweeping import SweepBusyError, SweepJob, SweepRunner
 from planner import Scenario, ScenarioError
 from planner.sweep import (
@@ -649,17 +650,7 @@ class SweepPanel(Panel):
         cam = getattr(self.ctx.client, "camera", None)
         if cam is None or self.board.pose is None:
             return
-        sc = job.scenario
-        e = sc.ego
-        pts = [(float(p[0]), float(p[1])) for p in self.board.corners()]
-        pts += [(o.position[0], o.position[1]) for o in sc.obstacles if o.kind.value not in ("building", "bus_station")]
-        reach = geo.reach_radius(e.speed, e.accel_limits[1], sc.horizon.duration, e.length)
-        reach = max([reach] + [math.hypot(x - e.position[0], y - e.position[1]) for x, y in pts[:4]])
-        position, look_at = geo.frame_view((e.position[0], e.position[1]), e.heading, reach, pts,
-                                           fov=float(getattr(cam, "fov", 1.0)))
-        cam.up_direction = (0.0, 0.0, 1.0)
-        cam.position = position
-        cam.look_at = look_at
+        frame_camera(cam, job.scenario, [(float(p[0]), float(p[1])) for p in self.board.corners()])
 
     def _refresh_axes(self) -> None:
         paths = tuple(axis_paths(self.ctx.session.scenario))
