@@ -538,10 +538,10 @@ class SweepPanel(Panel):
         if out.ok:
             self._loaded = (self.ctx.session.version, rec)
             self._picked = (job, int(np.ravel_multi_index(rec.index, job.spec.shape)))
-            self.pick_note.content = (f"Loaded **{cell_label([a.path for a in job.spec.axes], rec)}** (framed on "
+            label = cell_label([a.path for a in job.spec.axes], rec)
+            self.pick_note.content = (f"Loaded **{label}** (framed on "
                                       "the map; its sweep path in purple). Undo in the Scene tab.")
             self.pick_note.visible = True
-            label = cell_label([a.path for a in job.spec.axes], rec)
             if label in self._cells:
                 with self.ctx.quiet():
                     set_value(self.cell, label)
