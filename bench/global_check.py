@@ -131,7 +131,7 @@ class Transcription:
                 cost = cost + (0.5 if j == self.n * SUBSTEPS else 1.0) * h * integrand(z, j)
                 lat.append(lateral_acceleration(z[3], z[4], ego.wheelbase))
             gaps.append(z - X[:, k + 1])
-        self.scale = max([sc.severity_value(o) for o in obstacles] + [1.0]) ** 2 * max(ego.speed, 1.0) ** 2 * hz.dt
+        self.scale = j1_scale(sc, obstacles)
         w = ca.vertcat(ca.vec(X), ca.vec(U2))
         g = ca.vertcat(*gaps)
         self.n_gap = g.numel()
@@ -253,6 +253,12 @@ def reference(sc: Scenario, refine: int = 20) -> dict[str, Any]:
             "scale": tr.scale}
 
 
+def j1_scale(sc: Scenario, obstacles: list[Any]) -> float:
+    """One control interval of full contact with the most severe of ``obstacles``, C^2 v0^2 dt
+    (as ``Transcription.scale``): the unit of the "about zero" tolerance."""
+    return max([sc.severity_value(o) for o in obstacles] + [1.0]) ** 2 * max(sc.ego.speed, 1.0) ** 2 * sc.horizon.dt
+
+
 def _nearest_moved(sc: Scenario, path: np.ndarray, dy: float = 1.0) -> tuple[Scenario, str]:
     """``sc`` with the movable obstacle nearest ``path`` (N + 1, 5) moved ``dy`` [m] across the road."""
     t = np.arange(sc.horizon.steps + 1) * sc.horizon.dt
@@ -356,9 +362,7 @@ def main() -> None:
             if key not in refs:
                 print(f"{f.stem:24} (no stored reference)")
                 continue
-            obstacles = relevant_obstacles(sc, footprint_of(sc.ego))
-            scale = (max([sc.severity_value(o) for o in obstacles] + [1.0]) ** 2 * max(sc.ego.speed, 1.0) ** 2
-                     * sc.horizon.dt)  # as Transcription.scale
+            scale = j1_scale(sc, relevant_obstacles(sc, footprint_of(sc.ego)))
             ref = {**refs[key], "scale": scale, "seconds": 0.0, "found": "stored"}
         else:
             ref = reference(sc, args.refine)
