@@ -81,11 +81,9 @@ from planner.evaluate import (
 from planner.manoeuvre import ClassCodes, Manoeuvre, class_codes
 from planner.problem import initial_state, reachable_speed, trapezoid_weights
 from planner.scenario import Obstacle, Scenario
-from planner.seeds import Seed, make_seeds, seed_offsets, track_offsets
+from planner.seeds import Seed, make_seeds, seed_runs, track_offsets
 from planner.severity import obstacle_severity
 from planner.vehicle import NU, NX, rk4_step, stacked_rhs
-
-MAX_SEEDS = 12  # make_seeds' default
 
 # exp(-(e/d)^4) < 1e-8 once e > d * (ln 1e8)^(1/4): there cs^2 < 1e-16 C^2 V_r^2, nothing J1 can see
 PRUNE_REACH = float(np.log(1e8) ** 0.25)
@@ -1186,13 +1184,12 @@ def _seeds(scenario: Scenario, obstacles: list[Obstacle], cache: StageCache | No
     the horizon, its lateral offset and its acceleration only) is made once."""
     if cache is None:
         return make_seeds(scenario, obstacles)
-    named = seed_offsets(scenario, obstacles)[: MAX_SEEDS - 1] + [("brake", 0.0)]
-    runs = [(float(off), 0.0) for _, off in named[:-1]] + [(0.0, float(scenario.ego.accel_limits[0]))]
-    missing = list(dict.fromkeys(r for r in runs if r not in cache.seeds))
+    runs = [(name, (off, acc)) for name, off, acc in seed_runs(scenario, obstacles)]
+    missing = list(dict.fromkeys(r for _, r in runs if r not in cache.seeds))
     if missing:
         u, x = track_offsets(scenario, [r[0] for r in missing], [r[1] for r in missing])
         cache.seeds.update({r: (u[i], x[i]) for i, r in enumerate(missing)})
-    return [Seed(name, *cache.seeds[r]) for (name, _), r in zip(named, runs, strict=True)]
+    return [Seed(name, *cache.seeds[r]) for name, r in runs]
 
 
 def global_stage(scenario: Scenario, options: GlobalStageOptions | None = None,

@@ -128,11 +128,20 @@ def seed_offsets(scenario: Scenario, obstacles: list[Obstacle], nearest: int = 3
     return kept
 
 
-def make_seeds(scenario: Scenario, obstacles: list[Obstacle], max_seeds: int = 12) -> list[Seed]:
-    """Seeds for the global search, the braking one included, at most ``max_seeds`` (tracked together)."""
+MAX_SEEDS = 12
+"""Seeds made at most (the braking one included)."""
+
+
+def seed_runs(scenario: Scenario, obstacles: list[Obstacle],
+              max_seeds: int = MAX_SEEDS) -> list[tuple[str, float, float]]:
+    """The seeds to make, at most ``max_seeds``: (name, lateral offset [m], acceleration [m/s^2]) of
+    each tracking run (:func:`track_offsets`), the braking one last."""
     named = seed_offsets(scenario, obstacles)[: max_seeds - 1]
-    offsets = [off for _, off in named] + [0.0]
-    accels = [0.0] * len(named) + [scenario.ego.accel_limits[0]]
-    u, x = track_offsets(scenario, offsets, accels)
-    names = [name for name, _ in named] + ["brake"]
-    return [Seed(name, u[i], x[i]) for i, name in enumerate(names)]
+    return [(name, float(off), 0.0) for name, off in named] + [("brake", 0.0, float(scenario.ego.accel_limits[0]))]
+
+
+def make_seeds(scenario: Scenario, obstacles: list[Obstacle], max_seeds: int = MAX_SEEDS) -> list[Seed]:
+    """Seeds for the global search, the braking one included, at most ``max_seeds`` (tracked together)."""
+    runs = seed_runs(scenario, obstacles, max_seeds)
+    u, x = track_offsets(scenario, [off for _, off, _ in runs], [acc for _, _, acc in runs])
+    return [Seed(name, u[i], x[i]) for i, (name, _, _) in enumerate(runs)]
