@@ -714,6 +714,19 @@ class _Table:
         self.recode(self.codes)
 
 
+def _miss_groups(miss: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(rows, columns) blocks that cover the True entries of ``miss`` (rows x obstacles): the rows
+    missing every column with all of them, the other rows that miss some with the columns any of
+    them misses (after a drag: the moved obstacle); so new paths and changed obstacles are each
+    evaluated in one call, and a value depends on its row and column only."""
+    every = miss.all(axis=1)
+    groups = [(np.flatnonzero(every), np.arange(miss.shape[1]))] if every.any() else []
+    seen = np.flatnonzero(miss.any(axis=1) & ~every)
+    if seen.size:
+        groups.append((seen, np.flatnonzero(miss[seen].any(axis=0))))
+    return groups
+
+
 class _ClassMemo:
     """Manoeuvre-class sides kept between calls: per path (by its node states, exact bytes) and
     obstacle (by :func:`obstacle_key`), the side of :func:`planner.manoeuvre.class_codes`, and the
@@ -758,12 +771,7 @@ class _ClassMemo:
         held = self.sides[rows][:, cols]
         miss = held == _UNKNOWN
         if miss.any():
-            every = miss.all(axis=1)
-            groups = [(np.flatnonzero(every), np.arange(len(perm)))] if every.any() else []
-            seen = np.flatnonzero(miss.any(axis=1) & ~every)
-            if seen.size:
-                groups.append((seen, np.flatnonzero(miss[seen].any(axis=0))))
-            for which, which_o in groups:
+            for which, which_o in _miss_groups(miss):
                 got = class_codes(scenario, t, states[which], [obstacles[perm[j]] for j in which_o])
                 got_sides = got.sides[:, [got.obstacle_ids.index(ids[j]) for j in which_o]]
                 held[np.ix_(which, which_o)] = got_sides
@@ -875,12 +883,7 @@ class _Context:
         # the paths new to the table (every term missing) with every obstacle, the others with the
         # obstacles they miss (after a drag: the moved one); a term depends on its path and its
         # obstacle only, so the grouping changes no number
-        new = miss.all(axis=1)
-        groups = [(np.flatnonzero(new), np.arange(held.shape[1]))] if new.any() else []
-        seen = np.flatnonzero(miss.any(axis=1) & ~new)
-        if seen.size:
-            groups.append((seen, np.flatnonzero(miss[seen].any(axis=0))))
-        for which, which_o in groups:
+        for which, which_o in _miss_groups(miss):
             sub = roller.table if which_o.size == roller.table.n else roller.table.subset(which_o)
             vals = roller.sums(table.samples(rows[which]), ti, chunk, sub)
             held[np.ix_(which, which_o)] = vals
