@@ -69,6 +69,9 @@ async def _room(server: DesignerServer, url: str) -> None:
     # them before the note is written
     await _until(lambda: all("first_plan_sent" in c.timeline for c in sessions))
 
+    # the heat-map has its own render pass after the plan (the path is not held up by it): wait for it
+    await asyncio.gather(*(p.wait_for(lambda q: "/heatmap" in q.scene, CEILING_S) for p in ps))
+
     # ---- everyone has a whole scene and its first plan; the plans were one solve; scene before plan
     assert server.plans.solves == 1, server.plans.solves
     for p in ps:
