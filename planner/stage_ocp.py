@@ -13,7 +13,8 @@ The row layout is [lateral NM; speed N; road K NM (only with a drivable area); J
 Objectives as in :mod:`planner.ocp`:
 
 * level 1: ``s1 J1 + r (s2 J2 + s_a J_a)`` (J2 of eq. (15), ``J_a = int a^2``, tiny ``r``);
-* level 2: ``s2 J2 + r s_a J_a`` subject to ``J1 / bound <= 1``.
+* level 2: ``s2 J2 + r s_a J_a`` subject to ``log(J1 / bound) <= 0`` (:func:`j1_row`: the bound (16)
+  in the form a linear model follows).
 
 The method is a sequential (generalised) Gauss–Newton SQP in the controls: the states of every
 iterate are the roll-out of its controls, so the multiple-shooting gaps are always closed and the
@@ -38,8 +39,12 @@ returned states *are* the re-simulated controls.  Per iteration:
    path rows the QP had linearised (the J1 row (16) at level 2, the lateral rows at level 1) is
    first corrected to second order (one more QP with the rows shifted by their error at the trial
    point) before it is halved; a cold level 2 starts from the least-squares multiplier of that row,
-   so that its first model has J1's curvature.  At level 1 the model's curvature is corrected along
-   the last step once the active set has settled (``tail_correction`` of :class:`StageProblem`).
+   so that its first model has J1's curvature.  The model's curvature is corrected along the last
+   step once the active set has settled (``tail_correction`` of :class:`StageProblem`).  At level 2
+   the step also keeps within a box trust region that follows the line search (where it had to cut a
+   step, the next one is no longer; a full step it cut that the model predicted well grows it): the
+   J1 row's model does not see debris a step would run into, and the Levenberg–Marquardt weight
+   alone shrank the steps too slowly there.
 
 Condensing is the structure-exploiting choice here: with nx = 5, nu = 2, N = 36 it costs
 O(N^2 nx^2 nu) (well under a millisecond), and the condensed QP is small enough for a dense solver.
@@ -250,6 +255,16 @@ ARMIJO = 1e-4
 # trust-region rule; at 0.1, solves crawled for tens of full steps at 13-18 % of the prediction)
 RATIO_LOW = 0.25
 MAX_BACKTRACK = 12
+# the trust region (StageProblem's trust_region levels), in half control ranges: its smallest radius
+# (below it a failed line search grows mu instead), the radius beyond which it is dropped, and the share
+# of the radius at which a step counts as cut by it
+TR_MIN, TR_MAX, TR_BINDING = 1e-6, 4.0, 0.999
+TR_GROW = 4.0  # the radius grows by this after a full step that it cut and the model predicted well
+# the merit's first penalty at level 2 (it grows to 1.1 times the J1 row's multiplier): a violation of
+# the log row (16) by 1, J1 e times the bound, costs 0.5 of the scaled J2.  Measured on level 2 of every
+# paper and stress plan: 1.0 took 233 iterations in all (trust region and log row), 0.3-0.5 168-170
+# with the same J2 (slalom's 1 % above IPOPT's), 0.1 leaves car_pulling_out for a J2 six times larger
+NU_LEVEL2 = 0.5
 THETA_MIN = 0.05  # the curvature correction keeps at least this share of the model's curvature along a step
 # the tail correction: after a full step that did better than predicted from a QP whose warm-started
 # active set needed at most this many DAQP iterations (the active set has settled)
@@ -615,7 +630,8 @@ class StageProblem:
 
     def __init__(self, key: ProblemKey, *, kernel: str = "auto", hessian: str = HESSIAN,
                  kernel_cache: str | None = None, qp: str = QP_SOLVER, curvature_correction: bool = False,
-                 tail_correction: bool = True, second_order_correction: bool = True) -> None:
+                 tail_correction: bool = True, second_order_correction: bool = True,
+                 trust_region: tuple[int, ...] = (2,)) -> None:
         if hessian not in ("gn", "pose"):
             raise ValueError(f"hessian must be 'gn' or 'pose', not {hessian!r}")
         if qp != "daqp":
@@ -624,6 +640,7 @@ class StageProblem:
         self.curvature_correction = curvature_correction
         self.tail_correction = tail_correction
         self.second_order_correction = second_order_correction
+        self.trust_region = trust_region
         self.key = key
         self.hessian = hessian
         self.functions: StageFunctions = stage_functions(key, kernel, kernel_cache)
@@ -765,7 +782,7 @@ class StageProblem:
             road = ws.road.samples(inputs, P, inputs.near_road(P))
             viol += float(np.sum(np.maximum(road[1:], 0.0)))
         if level == 2:
-            viol += max(j1 / bound - 1.0, 0.0)
+            viol += max(j1_row(j1, bound, data)[0], 0.0)
         return _Point(U.copy(), X, c, latm, j1, f, viol, P, pairs, road)
 
     # ------------------------------------------------------------------ the method
@@ -800,7 +817,7 @@ class StageProblem:
         inputs = self._inputs(data)
         usable = warm is not None and warm.key == self.key and warm.level == level
         mu = warm.mu if usable and warm is not None else MU_INIT
-        nu = warm.nu if usable and warm is not None else 1.0
+        nu = warm.nu if usable and warm is not None else (1.0 if level == 1 else NU_LEVEL2)
         lam_rows = warm.lam_rows.copy() if usable and warm is not None else np.zeros(self.n_rows)
         lam_u = warm.lam_u.copy() if usable and warm is not None else np.zeros(self.n_u)
         scale_u = 0.5 * (data.u_upper - data.u_lower)
@@ -813,8 +830,12 @@ class StageProblem:
         it = 0
         kkt = math.inf
         last: tuple[np.ndarray, np.ndarray] | None = None  # the last step and the gradient before it
+        # the trust region (levels in self.trust_region): |d_i| <= radius half control ranges
+        radius = math.inf
+        box_unit = np.tile(scale_u, n)
         with self._checkout() as ws, _single_threaded_blas():
             ws.qp.settled = False  # (no row screening before this solve's QPs have settled)
+            ws.qp.box = None
             pt = self._point(ws, data, inputs, U0, level, bound)
             history.append(pt.merit(nu))
             while True:
@@ -827,7 +848,8 @@ class StageProblem:
                 lin = self._linearise(ws, inputs, pt)
                 ws.qp.setup(lin, pt, data, level, bound, wu, float(lam_rows[-1]))
                 if last is not None:
-                    ws.qp.secant(last[0], ws.qp.gv - last[1])
+                    ws.qp.secant(last[0], ws.qp.lagrangian_gradient(float(lam_rows[-1])) - last[1])
+                ws.qp.box = radius * box_unit if math.isfinite(radius) else None
                 step: _Step | None = None
                 for _ in range(6):  # LM: grow mu until the QP solves
                     step = ws.qp.solve(mu, dscale, False, lam_u, lam_rows)
@@ -847,7 +869,11 @@ class StageProblem:
                 pred = -quad + nu * pt.viol  # the QP's linearisation has no violation
                 fscale = 1.0 + abs(pt.f)
                 kkt = max(-quad / fscale, pt.viol)
-                if pt.viol <= TOL_VIOL and -quad <= TOL_PRED * fscale and not real_time:
+                d_norm = float(np.max(np.abs(d) / box_unit, initial=0.0))
+                boxed = d_norm >= TR_BINDING * radius  # the trust region cut the step: not a certificate
+                if boxed:
+                    kkt = max(kkt, ACC_PRED * 10.0)
+                if pt.viol <= TOL_VIOL and -quad <= TOL_PRED * fscale and not real_time and not boxed:
                     it -= 1  # this QP only certified the point
                     status, message = "optimal", f"converged in {it} iterations"
                     break
@@ -876,10 +902,14 @@ class StageProblem:
                                 accepted = t2
                                 break
                     alpha *= 0.5
+                trusting = level in self.trust_region
                 if accepted is None:
-                    if pt.viol <= ACC_VIOL and -quad <= ACC_PRED * fscale:
+                    if pt.viol <= ACC_VIOL and -quad <= ACC_PRED * fscale and not boxed:
                         status, message = "acceptable", f"no further decrease after {it} iterations"
                         break
+                    if trusting and d_norm > TR_MIN:
+                        radius = 0.25 * d_norm
+                        continue
                     mu = min(mu * 16.0, MU_MAX)
                     if mu >= MU_MAX:
                         message = f"line search failed after {it} iterations"
@@ -887,13 +917,23 @@ class StageProblem:
                     continue
                 ared = phi0 - accepted.merit(nu)
                 ratio = ared / pred if pred > 0 else 0.0
+                if trusting:
+                    # the radius follows the line search: where it had to cut the step, the next step
+                    # is no longer than the accepted one; a full step that the region cut and the
+                    # model predicted well doubles it
+                    if alpha < 1.0:
+                        radius = max(alpha * d_norm, TR_MIN)
+                    elif boxed and ratio > 0.5:
+                        radius = TR_GROW * radius
+                    if radius >= TR_MAX:
+                        radius = math.inf
                 if alpha == 1.0 and ratio > 0.5:
                     mu = max(mu / 4.0, MU_MIN)
-                elif alpha < 0.5 or ratio < RATIO_LOW:
+                elif (alpha < 0.5 or ratio < RATIO_LOW) and not trusting:
                     mu = min(mu * 4.0, MU_MAX)
-                if level == 1 and (correct or (self.tail_correction and alpha == 1.0 and ratio > 1.0
-                                               and ws.qp.daqp_iterations <= TAIL_QP_ITERATIONS)):
-                    last = ((accepted.U - pt.U).reshape(-1), ws.qp.gv.copy())
+                if (level == 1 and correct) or (self.tail_correction and alpha == 1.0 and ratio > 1.0
+                                                and ws.qp.daqp_iterations <= TAIL_QP_ITERATIONS):
+                    last = ((accepted.U - pt.U).reshape(-1), ws.qp.lagrangian_gradient(float(lam_rows[-1])))
                 else:
                     last = None
                 pt = accepted
@@ -901,7 +941,8 @@ class StageProblem:
                 if real_time:
                     status, message = "best_effort", "one real-time iteration"
                     break
-                if alpha == 1.0 and 0.5 <= ratio <= 2.0 and -quad <= FINAL_PRED * fscale and pt.viol <= TOL_VIOL:
+                if alpha == 1.0 and 0.5 <= ratio <= 2.0 and -quad <= FINAL_PRED * fscale and pt.viol <= TOL_VIOL \
+                        and not boxed:
                     # a full step the model predicted well and that was already tiny: the next one
                     # (superlinear tail) would only certify the point, so save its QP
                     kkt = max(-quad / fscale, pt.viol)
@@ -940,6 +981,25 @@ SCREEN_SLACK = 0.05  # rows this close to a bound at d = 0 (normalised units) ar
 def _relaxed(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Bounds of an inconsistent linearisation relaxed to ask only half of each violation to go."""
     return np.minimum(lo, np.where(lo > 0, 0.5 * lo, lo)), np.maximum(hi, np.where(hi < 0, 0.5 * hi, hi))
+
+
+# J1 below this share of 1 / j1_scale (C_ref^2 V_ref^2 dt) counts as this much in the log row of eq. (16)
+# (far above the pruned pairs' < 1e-30 a sample, so the log's slope is still the sum's own)
+J1_LOG_FLOOR = 1e-20
+
+
+def j1_row(j1: float, bound: float, data: StageData) -> tuple[float, float]:
+    """The J1 bound of eq. (16), ``J1 <= bound``, as the row ``log(J1 / bound) <= 0`` (the same set):
+    its value and the factor ``1 / J1`` that turns J1's derivatives into the row's.
+
+    J1 is a sum of exponential bumps (eq. (3)'s ``exp(-(e/d)^4)`` per sample): linearised as it is,
+    it has no slope where J1 is tiny and a wall where it is not, so that a step chosen on the linear
+    row lands orders of magnitude above the bound (slalom's level 2 at the floor crawled for hundreds
+    of iterations); its logarithm is the exponent's polynomial, which a linear model follows.  At
+    ``J1 = bound`` the row and its slope are those of ``J1 / bound - 1``.  J1 is floored at
+    :data:`J1_LOG_FLOOR` / ``j1_scale``."""
+    j = max(j1, J1_LOG_FLOOR / data.j1_scale)
+    return math.log(j / bound), 1.0 / j
 
 
 def _speed_rows(pt: _Point, data: StageData) -> np.ndarray:
@@ -1022,6 +1082,10 @@ class _CondensedQP:
         self.rows_passed = 0  # rows DAQP got in the last solve
         self.settled = False  # the last solve took at most SCREEN_SETTLED DAQP iterations (reset a solve)
         self.daqp_iterations = 0  # DAQP iterations of the last solve
+        self.data: StageData | None = None  # the data of the last setup
+        self.box: np.ndarray | None = None  # a trust region |d_i| <= box_i on the step (None: none)
+        self.cj: np.ndarray | None = None  # the J1 row's gradient at the last setup (level 2; else None)
+        self.j1_value = 0.0  # the J1 row's value (:func:`j1_row`) at the last setup's point (level 2)
 
     def setup(self, lin: _Lin, pt: _Point, data: StageData, level: int, bound: float, wu: np.ndarray,
               lam_j1: float) -> None:
@@ -1041,19 +1105,22 @@ class _CondensedQP:
         H1 = Gz.reshape(n * NZ, nu_).T @ W.reshape(n * NZ, nu_) + Gx[n, :NPOSE].T @ lin.HN @ Gx[n, :NPOSE]
         ucol = pt.U.reshape(-1)
         wdiag = np.tile(wu, n)
+        self.cj = None
         if level == 1:
             g = data.j1_scale * g1 + 2.0 * wdiag * ucol
             H = data.j1_scale * H1
             H.flat[:: nu_ + 1] += 2.0 * wdiag
         else:
             g = 2.0 * wdiag * ucol
-            cj = g1 / bound
+            self.j1_value, j1_slope = j1_row(pt.J1, bound, data)
+            cj = g1 * j1_slope
+            self.cj = cj
             if not lam_j1 > 0.0 and float(cj @ cj) > 0.0:
                 # no multiplier of the J1 row yet (a cold start): the least-squares one of the
                 # Lagrangian's stationarity g + lam cj = 0, so that the first model has J1's curvature
                 # (without it the first step of level 2 leaves J1's valley by orders of magnitude)
                 lam_j1 = max(-float(g @ cj) / float(cj @ cj), 0.0)
-            H = np.diag(2.0 * wdiag) + max(lam_j1, 0.0) * H1 / bound
+            H = np.diag(2.0 * wdiag) + max(lam_j1, 0.0) * H1 * j1_slope
         blocks: list[np.ndarray] = []
         los: list[np.ndarray] = []
         his: list[np.ndarray] = []
@@ -1078,9 +1145,9 @@ class _CondensedQP:
             his.append(-road[1])
             idx.append(nlat + n + road[2])
         if level == 2:
-            blocks.append(g1[None, :] / bound)
+            blocks.append(cj[None, :])
             los.append(np.array([-np.inf]))
-            his.append(np.array([1.0 - pt.J1 / bound]))
+            his.append(np.array([-self.j1_value]))
             idx.append(np.array([self.n_rows - 1]))
         if blocks:
             C = np.concatenate(blocks)
@@ -1091,14 +1158,18 @@ class _CondensedQP:
         self.rn = np.where(rn > 1e-12, rn, 1.0)  # rows normalised: the QP's tolerances act on distances
         self.Cn = C / self.rn[:, None]
         self.Hm, self.gv, self.C, self.lo, self.hi, self.rows = H, g, C, lo, hi, rows
+        self.data = data
         self.r0 = self._row_values(pt, bound)
         self.lbx = np.tile(data.u_lower, n) - ucol
         self.ubx = np.tile(data.u_upper, n) - ucol
 
     def _row_values(self, pt: _Point, bound: float) -> np.ndarray:
-        """The passed rows' values at ``pt`` (lateral acceleration, speed, drivable area, J1 / bound)."""
+        """The passed rows' values at ``pt`` (lateral acceleration, speed, drivable area, the J1 row
+        of :func:`j1_row`)."""
         road = pt.road[1:].reshape(-1) if pt.road is not None else np.zeros(0)
-        full = np.concatenate([pt.lat.reshape(-1), pt.X[1:, 3], road, [pt.J1 / bound]])
+        assert self.data is not None
+        j1 = j1_row(pt.J1, bound, self.data)[0] if math.isfinite(bound) else 0.0
+        full = np.concatenate([pt.lat.reshape(-1), pt.X[1:, 3], road, [j1]])
         return np.asarray(full[self.rows])
 
     def corrected(self, trial: _Point, d: np.ndarray, bound: float, mu: float, dscale: np.ndarray,
@@ -1116,6 +1187,13 @@ class _CondensedQP:
         finally:
             self.lo, self.hi = lo, hi
         return step.du if step.ok else None
+
+    def lagrangian_gradient(self, lam_j1: float) -> np.ndarray:
+        """The gradient of the objective, and at level 2 of ``lam_j1`` times the J1 row, at the last
+        setup's point (the curvature corrections compare it across a step with one multiplier)."""
+        if self.cj is None:
+            return np.array(self.gv)
+        return np.asarray(self.gv + max(lam_j1, 0.0) * self.cj)
 
     def secant(self, s: np.ndarray, y: np.ndarray) -> None:
         """Take out of the model the curvature along the last step ``s`` that the gradients do not
@@ -1184,18 +1262,25 @@ class _CondensedQP:
         r = self.C @ d
         tol = 1e-6
         ok = flag >= 1 and bool(np.isfinite(d).all()) and bool((r >= lo - tol * rn).all()) and \
-            bool((r <= hi + tol * rn).all()) and bool((d >= self.lbx - tol).all()) and \
-            bool((d <= self.ubx + tol).all())
+            bool((r <= hi + tol * rn).all()) and bool((d >= self._lbx() - tol).all()) and \
+            bool((d <= self._ubx() + tol).all())
         quad = float(self.gv @ d + 0.5 * d @ (self.Hm @ d))
         lam_full = np.zeros(self.n_rows)
         lam_full[self.rows] = lam_r / rn
         return _Step(d, lam_full, lam_b.copy(), ok, quad)
 
+    def _lbx(self) -> np.ndarray:
+        """The step's lower bounds: the control bounds (13), within the trust region :attr:`box`."""
+        return self.lbx if self.box is None else np.asarray(np.maximum(self.lbx, -self.box))
+
+    def _ubx(self) -> np.ndarray:
+        return self.ubx if self.box is None else np.asarray(np.minimum(self.ubx, self.box))
+
     def _daqp(self, H: np.ndarray, ru: np.ndarray, rl: np.ndarray, idx: slice | np.ndarray,
               sense: np.ndarray | None) -> tuple[np.ndarray, int, np.ndarray]:
         """DAQP on the control bounds and the rows ``idx`` of :attr:`Cn` (normalised bounds)."""
-        bu = np.concatenate([self.ubx, ru])
-        bl = np.concatenate([self.lbx, rl])
+        bu = np.concatenate([self._ubx(), ru])
+        bl = np.concatenate([self._lbx(), rl])
         if sense is None:
             sense = np.zeros(bu.size, dtype=np.int32)
         A = self.Cn if isinstance(idx, slice) else self.Cn[idx]

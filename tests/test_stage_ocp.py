@@ -431,3 +431,36 @@ def test_the_planner_corrects_the_curvature_of_warm_restarts_only() -> None:
     assert warm.iterations == corrected.iterations and warm.J1 == corrected.J1
     assert cold.iterations == plain.iterations and cold.J1 == plain.J1
     assert warm.iterations < cold.iterations
+
+
+def test_the_log_j1_row_is_the_bound_of_eq16_and_its_slope() -> None:
+    from planner.stage_ocp import j1_row
+
+    c = case("scenario1.json")
+    bound = 2.0
+    for j1 in (1e-9, 0.5, 2.0, 7.0):
+        value, slope = j1_row(j1, bound, c.data)
+        assert (value <= 0.0) == (j1 <= bound)  # the same feasible set
+        assert slope == pytest.approx(1.0 / j1)
+    value, slope = j1_row(bound, bound, c.data)
+    assert value == 0.0 and slope * bound == pytest.approx(1.0)  # at the bound: the row J1 / bound - 1
+    assert math.isfinite(j1_row(0.0, bound, c.data)[0])  # J1 = 0 (no pair within reach) is floored
+
+
+def test_level2_at_the_floor_finishes_on_the_sqp_near_ipopts_j2() -> None:
+    """slalom: J1* is about 0 and the bound is eq. (16)'s floor; J1 rises by orders of magnitude within
+    a short step (debris on both sides).  Before the log row and the trust region the SQP crawled
+    for 300 iterations at J1 up to 3.6e6 times the bound; the plan handed it to IPOPT."""
+    from planner import plan
+
+    c = case("stress/slalom.json")
+    start = plan(c.scenario).level1.controls  # the plan's level-1 path (from its global stage)
+    best = c.prob.evaluate(c.data, start)
+    bound = best.J1 + PlannerOptions().epsilon_floor * c.tr.j1_ref
+    sol2 = c.prob.level2(c.data, start, bound, max_iter=PlannerOptions().level2_iterations, deadline=None)
+    assert sol2.status == "optimal", sol2.message
+    assert sol2.J1 <= bound * (1 + 1e-6)
+    assert sol2.J2 < c.data.dt * float(np.sum(start[:, 1] ** 2))
+    ref = reference(c).solve(c.prob, c.data, start, level=2, j1_bound=bound)
+    assert ref.J1 <= bound * (1 + 1e-6)
+    assert sol2.J2 <= ref.J2 * 1.05  # a non-convex level 2: IPOPT's minimum may differ a little
