@@ -248,6 +248,10 @@ TOL_PRED = 1e-8  # predicted objective decrease / (1 + |f|) for "optimal"
 TOL_VIOL = 1e-6  # path-row violation [m/s^2, m/s, J1 / bound]
 ACC_PRED = 1e-6  # the same for "acceptable"
 FINAL_PRED = 1e-7  # a well-predicted full step this small ends the solve at its end point
+# ... or one whose predicted decrease is below this share of the objective (for the objectives above
+# about 0.1: the certifying QP saved; measured on every seed of the paper and stress scenarios, 2705 ->
+# 2635 iterations with every J1 the same within 0.1 %; 1e-6 of 1 + |f| instead ended 22 seeds early)
+FINAL_REL = 1e-6
 ACC_VIOL = 1e-4
 MU_MIN, MU_MAX, MU_INIT = 1e-10, 1e8, 1e-3
 ARMIJO = 1e-4
@@ -941,8 +945,8 @@ class StageProblem:
                 if real_time:
                     status, message = "best_effort", "one real-time iteration"
                     break
-                if alpha == 1.0 and 0.5 <= ratio <= 2.0 and -quad <= FINAL_PRED * fscale and pt.viol <= TOL_VIOL \
-                        and not boxed:
+                tiny = -quad <= max(FINAL_PRED * fscale, FINAL_REL * abs(pt.f))
+                if alpha == 1.0 and 0.5 <= ratio <= 2.0 and tiny and pt.viol <= TOL_VIOL and not boxed:
                     # a full step the model predicted well and that was already tiny: the next one
                     # (superlinear tail) would only certify the point, so save its QP
                     kkt = max(-quad / fscale, pt.viol)
