@@ -19,11 +19,14 @@ With ``--before``, key ``evaluation``: the value and derivatives of one iteratio
 stress scenario, both trees (``bench/stage_evaluation.py``).
 
 ``--paired TREE`` (key ``paired``) measures only what ``bench/bench_planner.py`` calls
-``stage_level1_solve`` (a cold level-1 solve from the first seed, through ``StageSolver``) and the
-parts of one iteration, for this tree and TREE, pair by pair: one long-lived worker process per tree,
-the two asked in turn (order alternating) for one solve at a time, process CPU time; the ratio is the
-median of the per-pair ratios.  The parts of one iteration (:func:`iteration_parts_cpu`) are taken
-by both at the same point: TREE's solution from that seed.  On every paper and stress scenario.
+``stage_level1_solve`` (a cold level-1 solve from the first seed, through ``StageSolver``; with its
+DAQP iterations and calls, the noise-free measure of the QP work), the parts of one iteration and
+the level-2 solve of the scenario's plan (from the plan's own start and bound, within the plan's
+iteration cap: a capped one is what the plan hands to IPOPT), for this tree and TREE, pair by pair:
+one long-lived worker process per tree, the two asked in turn (order alternating) for one solve at a
+time, process CPU time; the ratio is the median of the per-pair ratios.  The parts of one iteration
+(:func:`iteration_parts_cpu`) are taken by both at the same point: TREE's solution from that seed.
+On every paper and stress scenario.
 """
 
 from __future__ import annotations
@@ -222,17 +225,67 @@ class _Server:
         self.proc.wait()
 
 
+class _QPCount:
+    """DAQP iterations and calls of the stage QP (the tree's ``_CondensedQP._daqp`` wrapped): a
+    noise-free measure of the QP work beside the CPU time."""
+
+    def __init__(self) -> None:
+        import planner.stage_ocp as so
+
+        self.iterations = self.calls = 0
+        inner = so._CondensedQP._daqp
+        count = self
+
+        def counted(qp: Any, *args: Any) -> Any:
+            out = inner(qp, *args)
+            count.iterations += int(qp.daqp_iterations)
+            count.calls += 1
+            return out
+
+        so._CondensedQP._daqp = counted  # type: ignore[method-assign]
+
+    def reset(self) -> None:
+        self.iterations = self.calls = 0
+
+
+def _plan_level2(sc: Any, solver: Any) -> tuple[Any, ...]:
+    """The arguments of the level-2 solve of ``planner.plan(sc)`` (its start, warm point, mode and
+    bound: the level-1 minimum and J1* + eps), taken from the plan's call of ``StageSolver.solve``."""
+    import planner
+    import planner.stage_solver as ss
+
+    seen: list[tuple[Any, ...]] = []
+    inner = ss.StageSolver.solve
+
+    def spy(self: Any, level: int, controls: Any, warm: Any, deadline: float, max_iter: Any = None,
+            mode: str = "cold", bound: float = float("inf")) -> Any:
+        if level == 2 and not seen:
+            seen.append((np.array(controls), warm, max_iter, mode, bound))
+        return inner(self, level, controls, warm, deadline, max_iter, mode, bound)
+
+    ss.StageSolver.solve = spy  # type: ignore[method-assign]
+    try:
+        planner.plan(sc)
+    finally:
+        ss.StageSolver.solve = inner  # type: ignore[method-assign]
+    return seen[0] if seen else ()
+
+
 def _serve() -> None:
     """``--serve``: answer JSON requests, one per line on stdin: ``solve`` (one cold first-seed
-    level-1 solve of scenario ``name`` through StageSolver: CPU ms, iterations, J1, controls) and
-    ``parts`` (:func:`iteration_parts_cpu` at ``controls``)."""
+    level-1 solve of scenario ``name`` through StageSolver: CPU ms, iterations, DAQP iterations and
+    calls, J1, controls), ``level2`` (the level-2 solve of the scenario's plan, from the plan's own
+    start and bound, within the plan's iteration cap: CPU ms, iterations, status, DAQP iterations, J2)
+    and ``parts`` (:func:`iteration_parts_cpu` at ``controls``)."""
     from planner import load_scenario
     from planner.options import PlannerOptions
     from planner.seeds import make_seeds
     from planner.solve import DEFAULT_CACHE, transcribe
     from planner.stage_solver import StageSolver
 
-    solvers: dict[str, tuple[Any, Any]] = {}
+    count = _QPCount()
+    solvers: dict[str, tuple[Any, Any, Any]] = {}
+    level2: dict[str, tuple[Any, ...]] = {}
     for line in sys.stdin:
         req = json.loads(line)
         name = req["name"]
@@ -241,13 +294,30 @@ def _serve() -> None:
             opts = PlannerOptions()
             tr = transcribe(sc, opts)
             solvers[name] = (StageSolver(DEFAULT_CACHE.stage(tr.key, opts), tr, opts),
-                             make_seeds(sc, tr.obstacles)[0].controls)
-        solver, seed = solvers[name]
+                             make_seeds(sc, tr.obstacles)[0].controls, sc)
+        solver, seed, sc = solvers[name]
+        count.reset()
+        ans: Any
         if req["cmd"] == "solve":
             c0 = time.process_time()
             sol = solver.solve(1, seed, None, time.perf_counter() + 60.0)
-            ans: Any = {"cpu_ms": 1e3 * (time.process_time() - c0), "iterations": sol.iterations, "J1": sol.J1,
-                        "status": sol.status, "controls": np.asarray(sol.controls).tolist()}
+            ans = {"cpu_ms": 1e3 * (time.process_time() - c0), "iterations": sol.iterations, "J1": sol.J1,
+                   "status": sol.status, "controls": np.asarray(sol.controls).tolist(),
+                   "daqp_iterations": count.iterations, "qp_calls": count.calls}
+        elif req["cmd"] == "level2":
+            if name not in level2:
+                level2[name] = _plan_level2(sc, solver)
+            if not level2[name]:
+                ans = {}
+            else:
+                u, warm, cap, mode, bound = level2[name]
+                count.reset()
+                c0 = time.process_time()
+                sol = solver.solve(2, u, warm, time.perf_counter() + 60.0, cap, mode, bound)
+                ans = {"cpu_ms": 1e3 * (time.process_time() - c0), "iterations": sol.iterations,
+                       "status": sol.status, "capped": sol.capped, "J1_over_bound": sol.J1 / bound,
+                       "J2": float(solver.data.dt * np.sum(np.asarray(sol.controls)[:, 1] ** 2)),
+                       "daqp_iterations": count.iterations, "qp_calls": count.calls}
         else:
             ans = iteration_parts_cpu(solver.prob, solver.data, np.asarray(req["controls"]), req["runs"])
         print(json.dumps(ans), flush=True)
@@ -281,12 +351,32 @@ def paired(before: Path, names: list[str], runs: int) -> dict[str, Any]:
                                                  for k in parts[label][0]}}
             pb, pa = entry["before"]["parts_cpu_ms"], entry["after"]["parts_cpu_ms"]
             entry["parts_ratio"] = {k: pa[k] / pb[k] for k in pa if k in pb and pb[k] > 0}
+            for label in ("before", "after"):
+                last = rows[label][-1]
+                entry[label]["daqp_iterations"] = last.get("daqp_iterations")
+                entry[label]["qp_calls"] = last.get("qp_calls")
+            l2: dict[str, list[Any]] = {"before": [], "after": []}
+            for r in range(runs):  # level 2 of the plan, from the plan's start and bound
+                for label in (("before", "after") if r % 2 else ("after", "before")):
+                    l2[label].append(servers[label].ask(cmd="level2", name=name))
+            if all(l2[label][-1] for label in l2):
+                entry["level2_ratio_cpu"] = statistics.median(
+                    a["cpu_ms"] / b["cpu_ms"] for a, b in zip(l2["after"], l2["before"], strict=True))
+                for label in ("before", "after"):
+                    last = l2[label][-1]
+                    entry[label]["level2"] = {**{k: v for k, v in last.items() if k != "cpu_ms"},
+                                              "cpu_ms": statistics.median(x["cpu_ms"] for x in l2[label])}
             out[name] = entry
             b, a = entry["before"], entry["after"]
-            print(f"{name:34} before {b['cpu_ms']:6.1f} ms ({b['iterations']:3d} it)  after {a['cpu_ms']:6.1f} ms "
-                  f"({a['iterations']:3d} it)  ratio {entry['ratio_cpu']:.2f}  J1 {b['J1']:.6g} -> {a['J1']:.6g}  "
-                  "parts before/after " + " ".join(f"{k} {pb[k]:.2f}/{pa[k]:.2f}" for k in pa if k in pb),
-                  flush=True)
+            line = (f"{name:34} before {b['cpu_ms']:6.1f} ms ({b['iterations']:3d} it, {b['daqp_iterations']} DAQP)  "
+                    f"after {a['cpu_ms']:6.1f} ms ({a['iterations']:3d} it, {a['daqp_iterations']} DAQP)  "
+                    f"ratio {entry['ratio_cpu']:.2f}  J1 {b['J1']:.6g} -> {a['J1']:.6g}")
+            if "level2" in b and "level2" in a:
+                b2, a2 = b["level2"], a["level2"]
+                line += (f" | level 2 {b2['cpu_ms']:.1f} ms ({b2['iterations']} it{', capped' if b2['capped'] else ''})"
+                         f" -> {a2['cpu_ms']:.1f} ms ({a2['iterations']} it{', capped' if a2['capped'] else ''}),"
+                         f" J2 {b2['J2']:.5g} -> {a2['J2']:.5g}")
+            print(line, flush=True)
     finally:
         for s in servers.values():
             s.close()
