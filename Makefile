@@ -22,5 +22,4 @@ bench: $(BIN)/.installed
 
 lint: $(BIN)/.installed
 	$(BIN)/ruff check planner app tests bench scenarios
-	$(BIN)/mypy --strict planner
-	$(BIN)/mypy app
+	$(BIN)/mypy --strict planner app

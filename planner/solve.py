@@ -44,9 +44,6 @@ ProgressFn = Callable[[str], None]
 SLOT_BUCKETS = (0, 1, 2, 4, 8, 12, 16, 24, 32, 48, 64, 96, 128)
 SEGMENT_BUCKETS = (0, 8, 16, 32, 64, 128, 256)
 """Boundary-segment slots of the drivable area a compiled problem offers (padding slots never bind)."""
-SUPPORTS_DRIVABLE_AREA = True
-"""The node-grid OCP takes ``Scenario.drivable_area`` as a path constraint (:mod:`planner.drivable`);
-so does the stage OCP (:data:`planner.stage_solver.TAKES_DRIVABLE_AREA`)."""
 DRIVABLE_TOL = 0.01
 """A path keeps the drivable area when no body disc leaves it by more than this [m] (exact check)."""
 START_TOL = 1e-6

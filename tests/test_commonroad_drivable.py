@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 
 import planner
-import planner.solve
 from planner import ScenarioError, load_scenario, parse_scenario
 from planner.drivable import (
     SMOOTHING,
@@ -190,9 +189,6 @@ def test_offroad_escape_leaves_the_road_without_the_limit() -> None:
     assert area.check(free.trajectory.states) > 1.0
 
 
-@pytest.mark.skipif(not getattr(planner.solve, "SUPPORTS_DRIVABLE_AREA", False),
-                    reason="the OCP does not take the drivable-area constraint "
-                           "(planner.solve.SUPPORTS_DRIVABLE_AREA, set by the node-grid OCP)")
 def test_offroad_escape_with_the_road_as_a_limit() -> None:
     sc = load_scenario(ESCAPE)
     area = drivable_constraints(sc)

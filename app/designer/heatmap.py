@@ -82,7 +82,7 @@ class HeatmapFrame:
 
     @property
     def shape(self) -> tuple[int, int]:
-        return self.values.shape  # type: ignore[return-value]
+        return self.values.shape
 
 
 class AdaptiveHeatmap:

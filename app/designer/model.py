@@ -156,7 +156,7 @@ class DesignSession:
             give.append((label, self._data, self.source))
             self.source = source
             self._commit(parse_scenario(data), f"{verb} {label}")
-            return label
+            return str(label)
 
     def load(self, scenario: Scenario, source: tuple[str, int, bool] | None) -> None:
         """Replace the working copy by a library scenario (undoable)."""

@@ -202,7 +202,7 @@ class SharedPlans:
             if fut.cancelled():
                 w.set_exception(RuntimeError("the solve was cancelled (the planner is shutting down)"))
             elif fut.exception() is not None:
-                w.set_exception(fut.exception())  # type: ignore[arg-type]
+                w.set_exception(fut.exception())
             else:
                 w.set_result(fut.result())
 

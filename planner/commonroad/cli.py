@@ -32,10 +32,9 @@ def summary(scenario: Scenario) -> str:
     ]
     lines += [f"note      {n}" for n in (src.notes if src else [])]
     if scenario.drivable_area != "none":
-        import planner.solve
-
-        if not getattr(planner.solve, "SUPPORTS_DRIVABLE_AREA", False):
-            lines.append("note      drivable_area is stored, but this planner version does not enforce it yet")
+        area = scenario.drivable_area
+        what = repr(area) if isinstance(area, str) else f"{len(area)} polygons"
+        lines.append(f"note      drivable area {what}: the planner keeps the ego body on it")
     return "\n".join(lines)
 
 

@@ -33,10 +33,10 @@ class ObstacleEditorPanel(Panel):
             self.delete = gui.add_button("Delete this obstacle", color="red")
         ctx = self.ctx
 
-        @self.select.on_update
-        def _(_e: Any) -> None:
+        def on_select(_e: Any) -> None:
             if not ctx.quiet.active and self.select.value in {o.id for o in ctx.session.scenario.obstacles}:
                 ctx.select(str(self.select.value))
+        self.select.on_update(on_select)
 
         self.kind.on_update(lambda _e: self._edit_kind())
         self.shape.on_update(lambda _e: self._edit_shape())
@@ -45,23 +45,23 @@ class ObstacleEditorPanel(Panel):
             h.on_update(self._field_cb(name, h))
         self.heading.on_update(lambda _e: self._edit(heading=math.radians(float(self.heading.value))))
 
-        @self.own.on_update
-        def _(_e: Any) -> None:
+        def on_own(_e: Any) -> None:
             if ctx.quiet.active:
                 return
             self.own_value.disabled = not self.own.value
             self._edit(severity=float(self.own_value.value) if self.own.value else None)
+        self.own.on_update(on_own)
 
-        @self.own_value.on_update
-        def _(_e: Any) -> None:
+        def on_own_value(_e: Any) -> None:
             if self.own.value:
                 self._edit(severity=float(self.own_value.value))
+        self.own_value.on_update(on_own_value)
 
-        @self.delete.on_click
-        def _(_e: Any) -> None:
+        def on_delete(_e: Any) -> None:
             if ctx.selected is not None:
                 oid = ctx.selected
                 ctx.after_edit(ctx.session.delete_obstacle(oid), f"deleted {oid}")
+        self.delete.on_click(on_delete)
 
     @staticmethod
     def _number(gui: Any, label: str, limits: lim.Limits, step: float, hint: str | None = None) -> Any:

@@ -77,17 +77,16 @@ class ScenePanel(Panel):
         self.undo = gui.add_button("Undo", disabled=True)
         self.redo = gui.add_button("Redo", disabled=True)
 
-        @self.time.on_update
-        def _(_e: Any) -> None:
+        def on_time(_e: Any) -> None:
             ctx.t = float(self.time.value)
             ctx.mark("time")
+        self.time.on_update(on_time)
 
-        @self.play.on_click
-        def _(_e: Any) -> None:
+        def on_play(_e: Any) -> None:
             ctx.playing = not ctx.playing
+        self.play.on_click(on_play)
 
-        @self.add.on_click
-        def _(_e: Any) -> None:
+        def on_add(_e: Any) -> None:
             e = ctx.session.scenario.ego
             d = max(10.0, e.speed * ctx.session.scenario.horizon.duration * 0.6)
             pos = (e.position[0] + d * math.cos(e.heading), e.position[1] + d * math.sin(e.heading))
@@ -95,6 +94,7 @@ class ScenePanel(Panel):
             ctx.after_edit(out, f"added {oid} {d:.0f} m ahead of the ego — drag it where you want it")
             if out.ok:
                 ctx.select(oid)
+        self.add.on_click(on_add)
 
         self.move_static.on_update(lambda _e: ctx.mark("selection"))
         self.undo.on_click(lambda _e: self._history(ctx.session.undo, "undid"))
@@ -211,9 +211,9 @@ class ScenePanel(Panel):
                              font_screen_scale=0.8)
         ctx = self.ctx
 
-        @body.on_click
-        def _(_event: Any, oid: str = o.id) -> None:
+        def on_body_click(_event: Any, oid: str = o.id) -> None:
             ctx.select(oid)
+        body.on_click(on_body_click)
 
         @gizmo.on_update
         async def _(event: viser.TransformControlsEvent, oid: str = o.id) -> None:
