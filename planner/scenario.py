@@ -148,7 +148,12 @@ class Horizon(_Model):
 
 
 class Ego(_Model):
-    """The automated vehicle: initial state (eq. 14), geometry and bounds (eq. 13)."""
+    """The automated vehicle: initial state (eq. 14), geometry and bounds (eq. 13).
+
+    Rules across fields (checked on every input; JSON Schema cannot state them): ``accel_limits``
+    is ``[min, max]`` with min <= max, ``steering_limits`` with min < max, the initial ``steering``
+    lies within ``steering_limits``, and ``wheelbase`` <= ``length``.
+    """
 
     position: Point = Field(description="rear-axle midpoint [m]")
     heading: Angle = 0.0
@@ -219,6 +224,9 @@ class Obstacle(_Model):
     Motion: constant ``speed`` along ``heading`` from ``position`` (the paper), or a
     ``trajectory`` of timed poses ``[t, x, y, heading]`` interpolated linearly; before its first
     and after its last time the obstacle rests at the end pose.
+
+    Rules across fields (checked on every input): a ``circle`` has ``length`` == ``width`` (its
+    diameter), and ``speed`` is 0 when a ``trajectory`` is given (the schema states this one).
     """
 
     # the published schema says what _consistent checks of speed and trajectory
@@ -391,7 +399,12 @@ class ImportSource(_Model):
 
 
 class Scenario(_Model):
-    """A planning scenario (the file format, schema_version 1)."""
+    """A planning scenario (the file format, schema_version 1).
+
+    Rules across fields (checked on every input; JSON Schema cannot state them): obstacle ids are
+    unique, and ``ego.steering_lag`` >= ``horizon.duration / horizon.steps`` / 2.5 (eq. (11) must
+    be integrable on the control grid); a ``drivable_area`` mode needs ``map.areas`` of its kinds.
+    """
 
     schema_version: Literal[1] = SCHEMA_VERSION
     name: str = Field("untitled", max_length=200)
