@@ -37,33 +37,36 @@ paths.  Writes ``bench/plain_casadi_results.json``.
 
     nice -n 5 .venv/bin/python bench/bench_plain_casadi.py [--repeats 5] [scenario.json ...]
 
-Results (18 Dec 2026, ``bench/plain_casadi_results.json``: medians of 5, alternating, ours a cold
-plan (no global-stage cache of the scene), no other job on the shared 2-core machine; the two
-models agree within 2.3e-4 on every scenario):
+Results (18 Dec 2026 01:45, ``bench/plain_casadi_results.json``: medians of 5, alternating, ours a
+cold plan; a heavily loaded shared 2-core machine, so the milliseconds of both are up to 2x the idle
+ones, the ratios are of the same process; the two models agree within 6.4e-7 on every scenario).
+``before`` is this script of the tree before the stage SQP's level-2 changes (the J1 row in log form
+and the trust region: slalom's level 2 at the floor finishes on the SQP instead of IPOPT), run just
+before it (key ``before_after``):
 
-==================== ======== ======= ===== ====================== ==============================
-scenario             plain ms ours ms ratio J1* fine: plain / ours what the plain script got
-==================== ======== ======= ===== ====================== ==============================
-scenario1            934      76      0.08  25626 / 25662          the same manoeuvre
-scenario2            735      76      0.10  24616 / 24642          the same manoeuvre
-scenario2_child      753      76      0.10  24710 / 24737          the same manoeuvre
-gap_chicane          538      126     0.23  10080 / 9.3e-76        a local minimum (a collision)
-gap_chicane_mirrored 556      92      0.16  10080 / 6.9e-36        a local minimum (a collision)
-gap_parked_row       294      87      0.30  22204 / 6.0e-51        a local minimum (a collision)
-slalom               564      330     0.59  0.009 / 8.3e-8         level 2 tunnels (fine J1 19.4)
-==================== ======== ======= ===== ====================== ==============================
+==================== ============ =========== ====================== =============================
+scenario             ratio before ratio after J1* fine: plain / ours what the plain script got
+==================== ============ =========== ====================== =============================
+scenario1            0.08         0.08        25630 / 25660          the same manoeuvre
+scenario2            0.11         0.12        24620 / 24640          the same manoeuvre
+scenario2_child      0.10         0.10        24710 / 24740          the same manoeuvre
+gap_chicane          0.22         0.20        10080 / 9.3e-76        a local minimum (a collision)
+gap_chicane_mirrored 0.18         0.23        10080 / 6.9e-36        a local minimum (a collision)
+gap_parked_row       0.29         0.27        22200 / 6.0e-51        a local minimum (a collision)
+slalom               0.58         0.15        0.009 / 8.3e-8         level 2 tunnels (fine J1 19.4)
+==================== ============ =========== ====================== =============================
 
-The target (ours <= 0.2x the plain script) is reached on 4 of 7 (median 0.16): 0.08–0.10 on the
-paper scenarios, 0.16–0.59 on the paper-literal stress scenarios.  Where it is not, the plain
-script is as fast as it is because its answers are wrong: on the three single-gap layouts its 5
-starts end in local minima 10 000–22 000 above the gap ours finds, and on ``slalom`` its node
-quadrature (samples 1 m apart) lets level 2 pass through debris between two nodes (fine J1 of its
-final path 19.4 against a bound of about 1e-4); ours spends most of that time in level 2 at the
-floor, which IPOPT finishes.  On the paper scenarios the plain script's J1* is 0.1 % below ours,
-bought by exceeding the lateral-acceleration limit between its nodes (it constrains the nodes
-only: 1.2018 m/s^2 against 1.2 on a fine grid, scenario1).  The plain script's build (SX
-expressions and two nlpsol objects with exact Hessians) is 1.1–1.9 s per scenario, excluded from
-its time.
+The target (ours <= 0.2x the plain script) is reached on 5 of 7 (median 0.15): 0.08–0.12 on the
+paper scenarios, 0.15–0.27 on the paper-literal stress scenarios (gap_chicane_mirrored's level 2
+takes 34 SQP iterations where it took 19; gap_parked_row's plan is mostly its global stage and
+level 1).  Where it is not, the plain script is as fast as it is because its answers are wrong: on
+the three single-gap layouts its 5 starts end in local minima 10 000–22 000 above the gap ours
+finds, and on ``slalom`` its node quadrature (samples 1 m apart) lets level 2 pass through debris
+between two nodes (fine J1 of its final path 19.4 against a bound of about 1e-4).  On the paper
+scenarios the plain script's J1* is 0.1 % below ours, bought by exceeding the lateral-acceleration
+limit between its nodes (it constrains the nodes only: 1.2018 m/s^2 against 1.2 on a fine grid,
+scenario1).  The plain script's build (SX expressions and two nlpsol objects with exact Hessians)
+is 1.2–4 s per scenario, excluded from its time.
 """
 
 from __future__ import annotations
