@@ -628,6 +628,12 @@ class StageProblem:
     (``bench/global_check.py --stored``) unchanged; CPU time of all seeds' solves 0.6-0.9 times,
     except the icy ``icy_choice`` (about 1.06: many lateral rows bind, the correction's extra QP
     costs more than it saves).
+    ``trust_region`` (the levels that use it; level 2 by default): the box trust region of the
+    module docstring.  At level 2 with the log row of :func:`j1_row`, on the level 2 of every paper
+    and stress plan: 244 SQP iterations and one hand-over to IPOPT (slalom, at the floor, capped at
+    80) -> 168 and none, the same J2 within 0.2 % except slalom's, 1 % above IPOPT's (a non-convex
+    level 2: another local minimum); without the trust region 218 iterations and slalom capped.  At
+    level 1 too it cost 16 % more iterations on every seed, so it is not used there.
     Several threads may solve at once: each takes its own workspace (function buffers and QP solver)
     from a pool.
     """
