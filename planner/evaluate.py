@@ -7,11 +7,12 @@ planner and every report or heat-map see the same numbers.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from planner.problem import initial_state, j1_quadrature, reachable_distance
+from planner.problem import initial_state, j1_quadrature, reachable_distance, reachable_speed
 from planner.scenario import Ego, Obstacle, Scenario
 from planner.severity import SHAPE_ELLIPSE, SHAPE_RECTANGLE, Footprint, obstacle_severity
 from planner.vehicle import simulate
@@ -61,6 +62,80 @@ def obstacle_samples(obstacle: Obstacle, t: np.ndarray) -> np.ndarray:
     """(..., 6) array of x, y, cos(heading), sin(heading), vx, vy at times ``t``."""
     x, y, h, vx, vy = obstacle.states(t)
     return np.stack([x, y, np.cos(h), np.sin(h), vx, vy], axis=-1)
+
+
+def obstacle_max_speed(obstacle: Obstacle) -> float:
+    """The largest speed [m/s] of ``obstacle``: its constant speed, or its trajectory's fastest leg."""
+    if obstacle.trajectory is None:
+        return abs(float(obstacle.speed))
+    tr = np.asarray(obstacle.trajectory, dtype=float)
+    if len(tr) < 2:
+        return 0.0
+    return float(np.max(np.hypot(np.diff(tr[:, 1]), np.diff(tr[:, 2])) / np.diff(tr[:, 0])))
+
+
+SUBSTEP_BUCKETS = (16, 24, 32, 48, 64)
+"""M above ``max_substeps`` is rounded up to one of these (each M is a compiled problem of its own)."""
+SUBSTEP_BOUND = SUBSTEP_BUCKETS[-1]
+"""Hard bound on M: the cost of every quadrature is linear in M."""
+
+
+@dataclass(frozen=True)
+class Substeps:
+    """M, the J1 quadrature's samples per control interval, and what the no-tunnelling rule asked for.
+
+    ``m`` is used; ``wanted`` is the rule's M; ``capped``: even the hard bound is below it, so a
+    sample spacing wider than ``1 / samples_per_feature`` of some obstacle's width remains;
+    ``note`` says so for the plan's message.
+    """
+
+    m: int
+    wanted: int
+    tightest: str | None = None
+    """The obstacle id that asked for the most samples (None: the ego's travel did)."""
+
+    @property
+    def capped(self) -> bool:
+        return self.wanted > self.m
+
+    @property
+    def note(self) -> str:
+        if not self.capped:
+            return ""
+        who = f"obstacle {self.tightest!r}" if self.tightest is not None else "the ego's travel"
+        return (f"the J1 quadrature uses {self.m} samples per control interval, {who} asks for "
+                f"{self.wanted}: samples are up to {self.wanted / self.m:.2g}x further apart than the "
+                "no-tunnelling rule wants, so J1 may miss part of that obstacle")
+
+
+def quadrature_substeps(scenario: Scenario, obstacles: list[Obstacle], sample_spacing: float,
+                        samples_per_feature: float, max_substeps: int) -> Substeps:
+    """M for the J1 quadrature of eq. (12): the one rule of every transcription (no tunnelling).
+
+    Consecutive samples are at most ``sample_spacing`` [m] of ego travel apart, and every relevant
+    obstacle is crossed by at least ``samples_per_feature`` samples of the *relative* motion: the
+    ego's reachable speed plus the obstacle's largest speed, per control interval, against that
+    obstacle's width (core plus fuzzy band, grown by the footprint radius).  So a slow wide
+    obstacle and a fast thin one each get enough samples.  Up to ``max_substeps`` the rule's M is
+    used as is; above, it is raised to the next of :data:`SUBSTEP_BUCKETS`, at most
+    :data:`SUBSTEP_BOUND` (``capped`` then says the rule is not met).
+    """
+    ego, dt = scenario.ego, scenario.horizon.dt
+    fp = footprint_of(ego)
+    v_ego = reachable_speed(ego, scenario.horizon.duration)
+    wanted = max(1, math.ceil(v_ego * dt / sample_spacing - 1e-9))
+    tightest: str | None = None
+    for o in obstacles:
+        g = obstacle_geometry(o, fp)
+        width = 2.0 * min(g.a, g.b) * (1.0 + g.d)
+        need = math.ceil((v_ego + obstacle_max_speed(o)) * dt * samples_per_feature / width - 1e-9)
+        if need > wanted:
+            wanted, tightest = need, o.id
+    if wanted <= max_substeps:
+        return Substeps(wanted, wanted, tightest)
+    bound = max(max_substeps, SUBSTEP_BOUND)
+    m = next((b for b in SUBSTEP_BUCKETS if wanted <= b), bound)
+    return Substeps(min(max(m, max_substeps), bound), wanted, tightest)
 
 
 def relevant_obstacles(scenario: Scenario, footprint: Footprint, keep_zero_severity: bool = False) -> list[Obstacle]:
@@ -117,8 +192,18 @@ def fine_states(
 
 
 def fine_j1(scenario: Scenario, controls: np.ndarray, per_interval: int = 10) -> float:
-    """J1 of eq. (12) by a fine quadrature: composite Simpson on ``2 * per_interval`` sub-points."""
-    t, xs = fine_states(scenario, controls, 2 * per_interval)
+    """J1 of eq. (12) by a fine quadrature: composite Simpson on ``2 * per_interval`` sub-points.
+
+    ``per_interval`` is raised to what the no-tunnelling rule (:func:`quadrature_substeps` with the
+    default settings, uncapped) asks for, so that a fast or thin obstacle cannot slip between the
+    reference's samples either (the consistency check would then agree with a tunnelling plan).
+    """
+    from planner.options import PlannerOptions
+
+    opts = PlannerOptions()
+    rel = relevant_obstacles(scenario, footprint_of(scenario.ego))
+    rule = quadrature_substeps(scenario, rel, opts.sample_spacing, opts.samples_per_feature, opts.max_substeps)
+    t, xs = fine_states(scenario, controls, 2 * max(per_interval, rule.wanted))
     total = np.zeros_like(t)
     for cs in severity_along(scenario, t, xs).values():
         total += cs * cs

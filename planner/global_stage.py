@@ -181,16 +181,11 @@ class GlobalStageResult:
 
 
 def quadrature_substeps(scenario: Scenario, obstacles: list[Obstacle], options: GlobalStageOptions) -> int:
-    """M samples per control interval: at most ``sample_spacing`` of travel apart, and at least
-    ``samples_per_feature`` across the narrowest obstacle (core plus fuzzy band, grown by the footprint)."""
-    ego = scenario.ego
-    fp = footprint_of(ego)
-    spacing = options.sample_spacing
-    for o in obstacles:
-        g = obstacle_geometry(o, fp)
-        spacing = min(spacing, 2.0 * min(g.a, g.b) * (1.0 + g.d) / options.samples_per_feature)
-    vmax = reachable_speed(ego, scenario.horizon.duration)
-    return int(min(options.max_substeps, max(1, math.ceil(vmax * scenario.horizon.dt / spacing - 1e-9))))
+    """M samples per control interval: :func:`planner.evaluate.quadrature_substeps` (the one rule of
+    every transcription: relative travel of the ego and each obstacle against its width) with ``options``."""
+    from planner.evaluate import quadrature_substeps as rule
+
+    return rule(scenario, obstacles, options.sample_spacing, options.samples_per_feature, options.max_substeps).m
 
 
 ObstacleKey = tuple[object, ...]

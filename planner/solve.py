@@ -20,7 +20,15 @@ import numpy as np
 
 from planner.drivable import DrivableArea, drivable_constraints
 from planner.errors import CapacityError, ScenarioError
-from planner.evaluate import footprint_of, obstacle_geometry, obstacle_samples, relevant_obstacles, shape_code
+from planner.evaluate import (
+    Substeps,
+    footprint_of,
+    obstacle_geometry,
+    obstacle_samples,
+    quadrature_substeps,
+    relevant_obstacles,
+    shape_code,
+)
 from planner.ocp import (
     SLOT_DYNAMIC,
     SLOT_STATIC,
@@ -138,22 +146,10 @@ def node_times(scenario: Scenario, substeps: int) -> np.ndarray:
     return np.linspace(0.0, scenario.horizon.duration, nm + 1)
 
 
-def choose_substeps(scenario: Scenario, obstacles: list[Obstacle], options: PlannerOptions) -> int:
-    """M such that consecutive quadrature samples are at most ``spacing`` apart along the path.
-
-    ``spacing`` is ``sample_spacing``, or less where a thin obstacle needs it: the narrowest
-    relevant obstacle (core plus fuzzy band, grown by the footprint radius) is crossed by at
-    least ``samples_per_feature`` samples, so the quadrature cannot step over it.
-    """
-    ego = scenario.ego
-    fp = footprint_of(ego)
-    spacing = options.sample_spacing
-    for o in obstacles:
-        g = obstacle_geometry(o, fp)
-        width = 2.0 * min(g.a, g.b) * (1.0 + g.d)
-        spacing = min(spacing, width / options.samples_per_feature)
-    travel = reachable_speed(ego, scenario.horizon.duration) * scenario.horizon.dt
-    return int(min(options.max_substeps, max(1, math.ceil(travel / spacing - 1e-9))))
+def choose_substeps(scenario: Scenario, obstacles: list[Obstacle], options: PlannerOptions) -> Substeps:
+    """M of the node grid and the stages: :func:`planner.evaluate.quadrature_substeps` with ``options``."""
+    return quadrature_substeps(scenario, obstacles, options.sample_spacing, options.samples_per_feature,
+                               options.max_substeps)
 
 
 @dataclass(frozen=True)
@@ -170,6 +166,7 @@ class Transcription:
     ubg: np.ndarray
     j1_ref: float  # J1 scale denominator C_ref^2 V_ref^2 dt
     drivable: DrivableArea | None = None  # the road as a limit (None: drivable_area "none")
+    quadrature: Substeps | None = None  # M and what the no-tunnelling rule asked for (``quadrature.note``)
 
     def with_j1_bound(self, bound: float) -> np.ndarray:
         """The upper bounds of g with the (scaled) J1 row of eq. (16) set to ``bound``."""
@@ -195,7 +192,8 @@ def transcribe(scenario: Scenario, options: PlannerOptions) -> Transcription:
     rel = relevant_obstacles(scenario, fp, options.keep_zero_severity)
     ell = [o for o in rel if shape_code(o) != SHAPE_RECTANGLE]
     rect = [o for o in rel if shape_code(o) == SHAPE_RECTANGLE]
-    m = choose_substeps(scenario, rel, options)
+    quad = choose_substeps(scenario, rel, options)
+    m = quad.m
     area = scenario_drivable_area(scenario)
     n_seg = segment_bucket(len(area.segments)) if area is not None else 0
     n_discs = len(area.offsets) if area is not None and n_seg else 0
@@ -245,7 +243,7 @@ def transcribe(scenario: Scenario, options: PlannerOptions) -> Transcription:
     return Transcription(
         key, ordered, params, x0,
         CompiledProblem.join(lbx, np.tile(lo, (n, 1))), CompiledProblem.join(ubx, np.tile(hi, (n, 1))),
-        lbg, ubg, j1_ref, area,
+        lbg, ubg, j1_ref, area, quad,
     )
 
 
