@@ -74,10 +74,12 @@ def obstacle_max_speed(obstacle: Obstacle) -> float:
     return float(np.max(np.hypot(np.diff(tr[:, 1]), np.diff(tr[:, 2])) / np.diff(tr[:, 0])))
 
 
-SUBSTEP_BUCKETS = (16, 24, 32, 48, 64)
+SUBSTEP_BUCKETS = (16, 24, 32)
 """M above ``max_substeps`` is rounded up to one of these (each M is a compiled problem of its own)."""
 SUBSTEP_BOUND = SUBSTEP_BUCKETS[-1]
-"""Hard bound on M: the cost of every quadrature is linear in M."""
+"""Hard bound on M: the cost of every quadrature is linear in M and building a problem more than
+that (red_point_cap, which asks for 90: M = 32 builds in 12 s and plans in 1.4 s, J1* = 0 as the
+dense search; M = 48: 25 s and 2.9 s; M = 64: 68 s and 3.1 s; M = 24 tunnels: J1* = 0, fine 5828)."""
 
 
 @dataclass(frozen=True)
@@ -191,19 +193,24 @@ def fine_states(
     return t, xs
 
 
+FINE_PER_SUBSTEP = 2.5
+"""The fine quadrature's points per sample of the planner's rule (10 per interval where M = 4)."""
+
+
 def fine_j1(scenario: Scenario, controls: np.ndarray, per_interval: int = 10) -> float:
     """J1 of eq. (12) by a fine quadrature: composite Simpson on ``2 * per_interval`` sub-points.
 
-    ``per_interval`` is raised to what the no-tunnelling rule (:func:`quadrature_substeps` with the
-    default settings, uncapped) asks for, so that a fast or thin obstacle cannot slip between the
-    reference's samples either (the consistency check would then agree with a tunnelling plan).
+    ``per_interval`` (10: 2.5 times the M = 4 of a typical street) is raised to 2.5 times what the
+    no-tunnelling rule (:func:`quadrature_substeps` with the default settings, uncapped) asks for,
+    so that a fast or thin obstacle cannot slip between the reference's samples either (the
+    consistency check would then agree with a tunnelling plan).
     """
     from planner.options import PlannerOptions
 
     opts = PlannerOptions()
     rel = relevant_obstacles(scenario, footprint_of(scenario.ego))
     rule = quadrature_substeps(scenario, rel, opts.sample_spacing, opts.samples_per_feature, opts.max_substeps)
-    t, xs = fine_states(scenario, controls, 2 * max(per_interval, rule.wanted))
+    t, xs = fine_states(scenario, controls, 2 * max(per_interval, math.ceil(FINE_PER_SUBSTEP * rule.wanted)))
     total = np.zeros_like(t)
     for cs in severity_along(scenario, t, xs).values():
         total += cs * cs

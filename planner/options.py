@@ -54,6 +54,9 @@ class PlannerOptions:
     samples_per_feature: float = 8.0
     """At least this many samples across the narrowest obstacle (no tunnelling)."""
     max_substeps: int = 12
+    """M up to which the no-tunnelling rule's M is used as is (:func:`planner.evaluate.quadrature_substeps`);
+    where a fast or thin obstacle asks for more it is raised to the next of ``SUBSTEP_BUCKETS`` up to
+    the hard bound ``SUBSTEP_BOUND`` (32), and where even that is not enough the plan's message says so."""
     epsilon_floor: float = 1e-6
     """Absolute floor of epsilon in units of the J1 scale (C_ref^2 V_ref^2 dt)."""
     regularisation: float = 1e-4

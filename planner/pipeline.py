@@ -45,6 +45,7 @@ from planner.solve import (
     ProgressFn,
     Transcription,
     map_threads,
+    quadrature_message,
     transcribe,
 )
 
@@ -617,7 +618,7 @@ def _result(run: _Run, status: Status, message: str, best: LocalSolution, lvl2: 
     total_s = time.perf_counter() - run.t_start - run.build_s
     return PlanResult(
         status=status,
-        message=message,
+        message=quadrature_message(message, run.tr),
         J1_level1=best.J1,
         level1=traj1,
         J1_level2=lvl2.sol.J1,

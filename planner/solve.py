@@ -152,6 +152,13 @@ def choose_substeps(scenario: Scenario, obstacles: list[Obstacle], options: Plan
                                options.max_substeps)
 
 
+def quadrature_message(message: str, tr: Transcription) -> str:
+    """``message`` with the quadrature's note appended where even the hard bound on M is below what
+    the no-tunnelling rule asks for (the plan's J1 may then miss part of a fast or thin obstacle)."""
+    note = tr.quadrature.note if tr.quadrature is not None else ""
+    return f"{message}; {note}" if note and message else (note or message)
+
+
 @dataclass(frozen=True)
 class Transcription:
     """A scenario mapped onto one compiled problem: slots, parameters, bounds."""

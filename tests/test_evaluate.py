@@ -1,4 +1,4 @@
-"""Geometric clearance between the ego body and obstacles (planner.evaluate.clearance)."""
+"""Geometric clearance (planner.evaluate.clearance), the no-tunnelling rule for M and the fine quadrature."""
 
 from __future__ import annotations
 
@@ -7,8 +7,24 @@ import math
 import numpy as np
 import pytest
 
-from planner.evaluate import clearance
+from pathlib import Path
+
+from planner import PlannerOptions, load_scenario
+from planner.evaluate import (
+    SUBSTEP_BOUND,
+    Substeps,
+    clearance,
+    fine_j1,
+    footprint_of,
+    obstacle_geometry,
+    obstacle_max_speed,
+    quadrature_substeps,
+    relevant_obstacles,
+)
+from planner.scenario import Scenario
 from tests.conftest import street
+
+DATA = Path(__file__).parent / "data"
 
 # default ego: 4.5 x 1.8 m, wheelbase 2.7 m, so its body spans x in [-0.9, 3.6] around the rear axle
 
@@ -43,3 +59,72 @@ def test_gap_follows_the_ego_heading() -> None:
            "length": 4.5, "width": 1.8}
     # ego pointing north: its front is 3.6 m up the y axis; the car's rear is 1.0 m beyond it
     assert _gap(car, heading=math.pi / 2) == pytest.approx(1.0, abs=1e-6)
+
+
+# --------------------------------------------------------------------------- M, the quadrature's samples
+
+
+def _m(sc: Scenario) -> Substeps:
+    o = PlannerOptions()
+    rel = relevant_obstacles(sc, footprint_of(sc.ego))
+    return quadrature_substeps(sc, rel, o.sample_spacing, o.samples_per_feature, o.max_substeps)
+
+
+def _crossing(speed: float, width: float = 0.6, ego_speed: float = 0.0) -> Scenario:
+    """A pedestrian-sized obstacle crossing 6 m ahead of the ego at ``speed``."""
+    return street([{"id": "x", "kind": "pedestrian", "position": [6.0, -2.0 - 2.0 * speed], "heading": math.pi / 2,
+                    "speed": speed, "length": width, "width": width}], speed=ego_speed)
+
+
+def test_m_grows_with_the_obstacle_speed() -> None:
+    ms = [_m(_crossing(v)).m for v in (0.0, 5.0, 15.0, 30.0)]
+    assert ms == sorted(ms) and ms[-1] > ms[0]
+    # the relative travel per interval across the obstacle's width (grown by the footprint): >= 8 samples
+    sc = _crossing(30.0)
+    g = obstacle_geometry(sc.obstacles[0], footprint_of(sc.ego))
+    g_width = 2.0 * min(g.a, g.b) * (1.0 + g.d)  # core plus fuzzy band, grown by the footprint
+    v_rel = sc.ego.speed + sc.ego.accel_limits[1] * sc.horizon.duration + 30.0
+    assert v_rel * sc.horizon.dt / _m(sc).m <= g_width / PlannerOptions().samples_per_feature * (1 + 1e-9)
+
+
+def test_a_static_scene_keeps_the_ego_travel_rule() -> None:
+    sc = street([{"id": "p", "kind": "pedestrian", "position": [15.0, 0.0]}])
+    travel = (sc.ego.speed + sc.ego.accel_limits[1] * sc.horizon.duration) * sc.horizon.dt
+    assert _m(sc).m >= math.ceil(travel / PlannerOptions().sample_spacing - 1e-9)
+    assert _m(sc) == _m(street([{"id": "p", "kind": "pedestrian", "position": [15.0, 0.0], "speed": 0.0}]))
+
+
+def test_each_obstacle_against_its_own_width() -> None:
+    """A slow wide obstacle does not hide a fast thin one (and the fast one is named)."""
+    fast_thin = {"id": "thin", "kind": "bicycle", "position": [8.0, -30.0], "heading": math.pi / 2, "speed": 15.0,
+                 "length": 0.4, "width": 0.4}
+    slow_wide = {"id": "bus", "kind": "bus", "position": [20.0, 3.5], "speed": 1.0}
+    both = _m(street([fast_thin, slow_wide], speed=2.0))
+    assert both.m == _m(street([fast_thin], speed=2.0)).m > _m(street([slow_wide], speed=2.0)).m
+    assert both.tightest == "thin"
+
+
+def test_trajectory_obstacles_use_their_fastest_leg() -> None:
+    sc = street([{"id": "t", "kind": "car", "trajectory": [[0.0, 10.0, -20.0, 1.57], [1.0, 10.0, -18.0, 1.57],
+                                                           [1.5, 10.0, -8.0, 1.57]]}])
+    assert obstacle_max_speed(sc.obstacles[0]) == pytest.approx(20.0)
+
+
+def test_above_max_substeps_m_is_raised_up_to_the_bound_and_says_so() -> None:
+    sc = load_scenario(DATA / "red_point_cap.json")  # 33.5 m/s past 0.3 m hard-edged pedestrians: ~90 wanted
+    q = _m(sc)
+    assert q.wanted > SUBSTEP_BOUND and q.m == SUBSTEP_BOUND and q.capped
+    assert "samples per control interval" in q.note and repr(q.tightest) in q.note
+    fast = _m(load_scenario(DATA / "red_fast_crossing.json"))  # the standing ego, a car at 30 m/s
+    assert not fast.capped and fast.m > 1 and fast.tightest == "car"
+
+
+@pytest.mark.parametrize("name", ["red_point_cap.json", "red_fast_crossing.json"])
+def test_fine_j1_follows_fast_and_thin_obstacles(name: str) -> None:
+    """The reference quadrature of the consistency checks samples by the same rule (uncapped):
+    driving straight on, it agrees with a far finer one (a check that tunnels cannot catch tunnelling)."""
+    sc = load_scenario(DATA / name)
+    controls = np.zeros((sc.horizon.steps, 2))
+    reference = fine_j1(sc, controls, per_interval=400)
+    assert reference > 0.0
+    assert fine_j1(sc, controls) == pytest.approx(reference, rel=0.02)

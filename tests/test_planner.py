@@ -4,14 +4,15 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from planner import PlannerOptions, PlanResult, Scenario, plan
-from planner.evaluate import fine_j1
+from planner import PlannerOptions, PlanResult, Scenario, load_scenario, plan
+from planner.evaluate import SUBSTEP_BOUND, fine_j1
 from planner.ocp import CALLBACK_STEP
-from planner.solve import DEFAULT_CACHE, local_solve, resimulate, transcribe
+from planner.solve import DEFAULT_CACHE, local_solve, quadrature_message, resimulate, transcribe
 from planner.vehicle import simulate
 from tests.conftest import GENEROUS, street
 
@@ -231,3 +232,38 @@ def test_a_budget_spent_before_any_solve_says_so() -> None:
     assert res.status == "failed"
     assert "time budget" in res.message and "lateral" not in res.message
     assert all(c.message == "not solved: time budget spent" for c in res.candidates)
+
+
+# --------------------------------------------------------------------------- fast and thin obstacles (no tunnelling)
+
+RED = Path(__file__).parent / "data"
+
+
+def test_a_fast_crossing_car_is_not_stepped_over() -> None:
+    """The ego stands; a car crosses just ahead at 30 m/s (3 m per control interval).  M follows the
+    relative travel, so the plan's J1* is the J1 of a far finer quadrature of its own controls (on
+    main, M = 1 from the ego's travel alone: J1* = 72 692 against a fine 99 104)."""
+    sc = load_scenario(RED / "red_fast_crossing.json")
+    res = plan(sc, options=GENEROUS)
+    car = next(o for o in sc.obstacles if o.id == "car")
+    m = res.info["substeps"]
+    # the car moves at most 1/8 of its (grown) width between two of the planner's samples
+    tr = transcribe(sc, PlannerOptions())
+    assert tr.key.substeps == m and not tr.quadrature.capped
+    assert car.speed * sc.horizon.dt / m < car.width
+    dense = fine_j1(sc, res.level1.controls, per_interval=100)
+    assert res.J1_level1 == pytest.approx(dense, rel=0.02)
+    assert res.J1_level2 == pytest.approx(fine_j1(sc, res.level2.controls, per_interval=100), rel=0.02)
+
+
+def test_where_even_the_bound_on_m_is_too_few_the_plan_says_so() -> None:
+    """Point footprint at 33.5 m/s past 0.3 m hard-edged pedestrians: the rule asks for 90 samples
+    per interval; M is raised to the hard bound and the message says the rule is not met."""
+    sc = load_scenario(RED / "red_point_cap.json")
+    tr = transcribe(sc, PlannerOptions())
+    assert tr.key.substeps == SUBSTEP_BOUND > PlannerOptions().max_substeps
+    assert tr.quadrature is not None and tr.quadrature.wanted > SUBSTEP_BOUND
+    msg = quadrature_message("level 1 best of 3 starts: x", tr)
+    assert msg.startswith("level 1 best of 3 starts: x; ") and f"uses {SUBSTEP_BOUND} samples" in msg
+    quiet = transcribe(load_scenario(RED / "red_fast_crossing.json"), PlannerOptions())
+    assert quadrature_message("ok", quiet) == "ok"
