@@ -79,7 +79,7 @@ from planner.evaluate import (
     shape_code,
 )
 from planner.manoeuvre import ClassCodes, Manoeuvre, class_codes
-from planner.problem import initial_state, reachable_speed, trapezoid_weights
+from planner.problem import initial_state, trapezoid_weights
 from planner.scenario import Obstacle, Scenario
 from planner.seeds import Seed, make_seeds, seed_runs, track_offsets
 from planner.severity import obstacle_severity

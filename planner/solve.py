@@ -39,7 +39,7 @@ from planner.ocp import (
     SlotData,
 )
 from planner.options import PlannerOptions
-from planner.problem import control_bounds, initial_state, reachable_speed
+from planner.problem import control_bounds, initial_state
 from planner.result import Status, Trajectory
 from planner.scenario import Obstacle, Scenario
 from planner.severity import SHAPE_RECTANGLE

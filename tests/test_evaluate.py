@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
-
-from pathlib import Path
 
 from planner import PlannerOptions, load_scenario
 from planner.evaluate import (
