@@ -193,24 +193,22 @@ def fine_states(
     return t, xs
 
 
-FINE_PER_SUBSTEP = 2.5
-"""The fine quadrature's points per sample of the planner's rule (10 per interval where M = 4)."""
-
-
 def fine_j1(scenario: Scenario, controls: np.ndarray, per_interval: int = 10) -> float:
     """J1 of eq. (12) by a fine quadrature: composite Simpson on ``2 * per_interval`` sub-points.
 
-    ``per_interval`` (10: 2.5 times the M = 4 of a typical street) is raised to 2.5 times what the
-    no-tunnelling rule (:func:`quadrature_substeps` with the default settings, uncapped) asks for,
-    so that a fast or thin obstacle cannot slip between the reference's samples either (the
-    consistency check would then agree with a tunnelling plan).
+    ``per_interval`` is raised to the M the no-tunnelling rule (:func:`quadrature_substeps` with
+    the default settings, uncapped) asks for, so the ``2 * per_interval`` sub-points put at least
+    twice the rule's samples across every obstacle, in its relative motion: a fast or thin obstacle
+    cannot slip between the reference's samples either (a check that tunnels with the plan could
+    not catch it).  Where the rule asks for at most 10 (every paper and stress scenario) this is the
+    10-sub-step quadrature of the consistency checks.
     """
     from planner.options import PlannerOptions
 
     opts = PlannerOptions()
     rel = relevant_obstacles(scenario, footprint_of(scenario.ego))
     rule = quadrature_substeps(scenario, rel, opts.sample_spacing, opts.samples_per_feature, opts.max_substeps)
-    t, xs = fine_states(scenario, controls, 2 * max(per_interval, math.ceil(FINE_PER_SUBSTEP * rule.wanted)))
+    t, xs = fine_states(scenario, controls, 2 * max(per_interval, rule.wanted))
     total = np.zeros_like(t)
     for cs in severity_along(scenario, t, xs).values():
         total += cs * cs

@@ -118,12 +118,15 @@ def test_above_max_substeps_m_is_raised_up_to_the_bound_and_says_so() -> None:
     assert not fast.capped and fast.m > 1 and fast.tightest == "car"
 
 
-@pytest.mark.parametrize("name", ["red_point_cap.json", "red_fast_crossing.json"])
-def test_fine_j1_follows_fast_and_thin_obstacles(name: str) -> None:
+@pytest.mark.parametrize(("name", "rel"), [("red_point_cap.json", 0.03), ("red_fast_crossing.json", 0.02)])
+def test_fine_j1_follows_fast_and_thin_obstacles(name: str, rel: float) -> None:
     """The reference quadrature of the consistency checks samples by the same rule (uncapped):
-    driving straight on, it agrees with a far finer one (a check that tunnels cannot catch tunnelling)."""
+    driving straight on, it agrees with a far finer one (a check that tunnels cannot catch tunnelling;
+    on main, fine_j1 put 20 points per interval on point_cap: 5518 against 9380 at 200).  The
+    pedestrians of point_cap have hard edges (d = 0.001), a step in the integrand that Simpson's
+    rule resolves only to first order: 3 % there."""
     sc = load_scenario(DATA / name)
     controls = np.zeros((sc.horizon.steps, 2))
     reference = fine_j1(sc, controls, per_interval=400)
     assert reference > 0.0
-    assert fine_j1(sc, controls) == pytest.approx(reference, rel=0.02)
+    assert fine_j1(sc, controls) == pytest.approx(reference, rel=rel)
