@@ -71,6 +71,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from planner import global_kernel as _gk
+from planner.drivable import FLOOR, DrivableArea, disc_centres_of, disc_constraint_of, drivable_constraints
 from planner.evaluate import (
     footprint_of,
     obstacle_geometry,
@@ -155,6 +156,8 @@ class Profile:
     J1: float
     manoeuvre: Manoeuvre
     source: str
+    keeps_road: bool = True
+    """Whether its roll-out keeps the scenario's drivable area (:class:`_Road`; always without one)."""
 
 
 @dataclass(frozen=True)
@@ -511,6 +514,79 @@ class _Roller:
                 np.ascontiguousarray(samples.transpose(3, 1, 0, 2)).reshape(q, n_l * self.m, 4))
 
 
+# --------------------------------------------------------------------------- the drivable area
+
+
+ROAD_FAR = 10.0
+"""A boundary segment farther than ``radius + smoothing * (ln(S + 1) + ROAD_FAR)`` from a disc centre
+adds less than ``exp(-ROAD_FAR) / (S + 1)`` to the log-sum-exp of :func:`planner.drivable.disc_constraint_of`
+(all such together move ``g`` by under ``smoothing * exp(-ROAD_FAR)``, 2 um): the stage skips them."""
+
+
+class _Road:
+    """The drivable area at the stage's quadrature samples: the largest ``g`` of the road's body discs.
+
+    ``g`` is the planner's own road constraint (:func:`planner.drivable.disc_constraint_of`, the
+    formula the OCP and the stage SQP impose, ``g <= 0`` per body disc), evaluated on the stage's
+    samples (the Hermite states between the RK4 nodes, at most ``sample_spacing`` of travel apart,
+    far less than a disc's radius): a profile *keeps the road* when ``g <= 0`` at all of them.
+    ``g`` is blind to the side of the boundary (a disc far outside reads as inside), which is why
+    the test is made on every sample from the start, which is inside: a disc centre cannot cross
+    the boundary without a sample within ``radius`` of it.  Since ``g`` over-estimates the distance
+    term by at most ``smoothing * ln(segments near)``, a road-keeping profile keeps the exact test
+    of :meth:`planner.drivable.DrivableArea.check` (the planner's acceptance) and is a feasible
+    start for the local solvers' road rows.
+
+    Pruning: each run of ``chunk`` samples of a path (an interval: the boxes :func:`_prepare` made
+    for the severity) is tested against each segment's box grown by the discs' spread around the
+    pruning point, ``radius`` and the margin of :data:`ROAD_FAR`; only the runs that meet one are
+    evaluated, with every segment that meets any run (the others change ``g`` by microns).
+    """
+
+    def __init__(self, area: DrivableArea, centre: float) -> None:
+        self.area = area
+        segs = np.asarray(area.segments, dtype=float).reshape(-1, 4)
+        self.segments = segs
+        self.offsets = np.asarray(area.offsets, dtype=float)
+        spread = float(np.max(np.abs(self.offsets - centre), initial=0.0))
+        self.grow = spread + area.radius + area.smoothing * (math.log(len(segs) + 1.0) + ROAD_FAR)
+        self.lo_x = np.minimum(segs[:, 0], segs[:, 2]) - self.grow
+        self.hi_x = np.maximum(segs[:, 0], segs[:, 2]) + self.grow
+        self.lo_y = np.minimum(segs[:, 1], segs[:, 3]) - self.grow
+        self.hi_y = np.maximum(segs[:, 1], segs[:, 3]) + self.grow
+
+    @staticmethod
+    def of(scenario: Scenario, centre: float) -> _Road | None:
+        """The road of ``scenario`` (None without a drivable area or without a boundary in reach)."""
+        area = drivable_constraints(scenario)
+        return None if area is None or not len(area.segments) else _Road(area, centre)
+
+    def g_max(self, smp: _Samples, chunk: int) -> np.ndarray:
+        """(P,) the largest ``g`` [m] over the body discs at every sample of ``smp`` (-FLOOR where
+        no segment is near): <= 0 keeps the road."""
+        n_p, _, n_c = smp.box.shape
+        out = np.full(n_p, -FLOOR)
+        if n_p == 0 or not len(self.segments):
+            return out
+        box = smp.box  # (P, 4, C): x lo, x hi, y lo, y hi of each run
+        near = ((box[:, 0, :, None] <= self.hi_x) & (box[:, 1, :, None] >= self.lo_x)
+                & (box[:, 2, :, None] <= self.hi_y) & (box[:, 3, :, None] >= self.lo_y))  # (P, C, S)
+        pi, ci = np.nonzero(near.any(axis=2))
+        if pi.size == 0:
+            return out
+        segs = self.segments[near.any(axis=(0, 1))]
+        n_s = smp.x.shape[1]
+        row = pi if smp.rows is None else smp.rows[pi]
+        flat = ((row * n_s + ci * chunk)[:, None] + np.arange(chunk)).reshape(-1)
+        pose = smp.p.reshape(-1, _gk.NPOSE).take(flat, axis=0).astype(float)  # (Q chunk, 6)
+        g = np.full(flat.size, -np.inf)
+        cols = [tuple(float(v) for v in s) for s in segs]
+        for cx, cy in disc_centres_of(pose[:, 0], pose[:, 1], pose[:, 2], [float(o) for o in self.offsets]):
+            g = np.maximum(g, disc_constraint_of(cx, cy, cols, self.area.radius, self.area.smoothing))
+        np.maximum.at(out, pi, g.reshape(pi.size, chunk).max(axis=1))
+        return out
+
+
 # --------------------------------------------------------------------------- profiles
 
 
@@ -865,6 +941,13 @@ class _Context:
     cache: StageCache | None
     used: list[np.ndarray] = field(default_factory=list)
     used_profiles: list[np.ndarray] = field(default_factory=list)
+    road: _Road | None = None
+    """The drivable area (None: the scenario has none): profiles that leave it are no answer."""
+
+    def road_g(self, smp: _Samples, chunk: int) -> np.ndarray:
+        """(P,) the largest road constraint ``g`` of the paths of ``smp`` (:meth:`_Road.g_max`;
+        -FLOOR without a road)."""
+        return np.full(smp.box.shape[0], -FLOOR) if self.road is None else self.road.g_max(smp, chunk)
 
     def terms(self, table: _Table, rows: np.ndarray, ti: np.ndarray, chunk: int) -> np.ndarray:
         """(len(rows), O) terms of J1 of the paths ``rows`` of ``table`` over the samples ``ti``.
@@ -892,7 +975,15 @@ class _Context:
 
 
 def _evaluate(ctx: _Context, controls: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """J1 (P,) of eq. (12) and node states (P, N + 1, 5) of whole profiles ``controls`` (P, N, 2).
+    """J1 (P,) of eq. (12) and node states (P, N + 1, 5) of whole profiles ``controls`` (P, N, 2)."""
+    j1, xs, _ = _evaluate_road(ctx, controls)
+    return j1, xs
+
+
+def _evaluate_road(ctx: _Context, controls: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """J1 (P,) of eq. (12), node states (P, N + 1, 5) and the largest road constraint ``g`` (P,)
+    (:meth:`_Context.road_g`, <= 0: the profile keeps the drivable area) of whole profiles
+    ``controls`` (P, N, 2).
 
     With a cache, profiles evaluated before (equal controls) are not rolled out again, and only
     the terms of obstacles new since then are evaluated.
@@ -902,7 +993,7 @@ def _evaluate(ctx: _Context, controls: np.ndarray) -> tuple[np.ndarray, np.ndarr
     ti = np.arange(1, n * roller.m + 1)
     if cache is None:
         xs, smp = roller.prepared(np.repeat(roller.x0[None], n_p, axis=0), controls)
-        return roller.j1_start + roller.sums(smp, ti, roller.m).sum(axis=1), xs
+        return roller.j1_start + roller.sums(smp, ti, roller.m).sum(axis=1), xs, ctx.road_g(smp, roller.m)
     table, codes = cache.profiles, cache.profile_codes
     blobs = [np.ascontiguousarray(c + 0.0).tobytes() for c in controls]  # -0.0 -> 0.0
     first: dict[bytes, int] = {}
@@ -916,7 +1007,8 @@ def _evaluate(ctx: _Context, controls: np.ndarray) -> tuple[np.ndarray, np.ndarr
         codes.update(zip(first, (int(r) for r in rows), strict=True))
     rows = np.array([codes[b] for b in blobs], dtype=np.int64)
     ctx.used_profiles.append(rows)
-    return roller.j1_start + ctx.terms(table, rows, ti, roller.m).sum(axis=1), table.xs[rows]
+    road = ctx.road_g(table.samples(rows), roller.m)
+    return roller.j1_start + ctx.terms(table, rows, ti, roller.m).sum(axis=1), table.xs[rows], road
 
 
 @dataclass(frozen=True)
@@ -927,6 +1019,7 @@ class _Leaves:
     sources: list[str]
     nodes: int
     reused: int = 0
+    road: np.ndarray | None = None  # (B,) the largest road constraint g along each (None: no road)
 
 
 def _mix(codes: np.ndarray) -> np.ndarray:
@@ -1027,6 +1120,7 @@ def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions
     code = np.arange(n_f, dtype=np.int64)
     start = np.repeat(roller.x0[None, :], n_f, axis=0)
     j1 = np.full(n_f, roller.j1_start)
+    road_g = np.full(n_f, -FLOOR)  # the largest road constraint g so far (the start keeps the road)
     history: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # per stretch: parent, value index, states
     nodes = reused = 0
     tables = ctx.cache.levels if ctx is not None and ctx.cache is not None else None
@@ -1045,6 +1139,7 @@ def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions
             steer = _beam_commands(scenario, d, fr, caps)
             xs, smp = roller.prepared(start[par], np.stack([acc, steer], axis=2))
             dj1 = roller.sums(smp, ti, m).sum(axis=1)
+            dg = ctx.road_g(smp, m) if ctx is not None else np.full(q * n_v, -FLOOR)
         else:  # the paths in the table keep their commands, roll-outs and terms
             table = tables[s_i]
             rows = table.find(child)
@@ -1057,17 +1152,23 @@ def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions
             steer = table.steer[rows]
             xs = table.xs[rows]
             dj1 = ctx.terms(table, rows, ti, m).sum(axis=1)
+            dg = ctx.road_g(table.samples(rows), m)
             ctx.used.append(rows)
         cj1 = j1[par] + dj1
+        cg = np.maximum(road_g[par], dg)
         nodes += q * n_v
-        keep = np.arange(q * n_v)
+        # a path that has left the drivable area is no answer, nor is any continuation of it: only
+        # the paths that keep it go on (all, where none does: the least bad are then found by J1)
+        keep = np.flatnonzero(cg <= 0.0)
+        if keep.size == 0:
+            keep = np.arange(q * n_v)
         if s_i < len(bounds) - 2:  # merge paths that end in the same cell; the last stretch keeps all
             end = xs[:, -1]
             lat = np.round((end[:, :2] - p0) @ left / options.bin_lateral)
             hdg = np.round((end[:, 2] - ego.heading) / options.bin_heading)
             st = np.round(end[:, 4] / options.bin_steering)
             cell = np.stack([cf, lat, hdg, st], axis=1)
-            order = np.lexsort((child, cj1, *cell.T[::-1]))  # ties of J1: the smallest code
+            order = keep[np.lexsort((child[keep], cj1[keep], *cell[keep].T[::-1]))]  # ties of J1: the smallest code
             cs = cell[order]
             first = np.ones(order.size, dtype=bool)
             first[1:] = np.any(cs[1:] != cs[:-1], axis=1)
@@ -1077,7 +1178,7 @@ def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions
                 kept.append(_truncate(keep[cf[keep] == f], cj1, child, options.beam_width))
             keep = np.concatenate(kept)
         history.append((par[keep], steer[keep], xs[keep]))
-        fam, code, start, j1 = cf[keep], child[keep], xs[keep, -1], cj1[keep]
+        fam, code, start, j1, road_g = cf[keep], child[keep], xs[keep, -1], cj1[keep], cg[keep]
     # backtrack the leaves
     b = fam.size
     states = np.empty((b, n + 1, NX))
@@ -1090,7 +1191,8 @@ def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions
         idx = par_k[idx]
     controls[..., 0] = acc_table[fam]
     sources = [f"beam a={fams[f][0]:+g}" for f in fam]
-    return _Leaves(controls, states, j1, sources, nodes, reused)
+    has_road = ctx is not None and ctx.road is not None
+    return _Leaves(controls, states, j1, sources, nodes, reused, road_g if has_road else None)
 
 
 def _variants(scenario: Scenario, u: np.ndarray, rng: np.random.Generator, count: int) -> np.ndarray:
@@ -1130,29 +1232,35 @@ def _variants(scenario: Scenario, u: np.ndarray, rng: np.random.Generator, count
 
 def polish(
     scenario: Scenario, controls: np.ndarray, j1: np.ndarray, states: np.ndarray, ctx: _Context,
-    options: GlobalStageOptions,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    options: GlobalStageOptions, road: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, np.ndarray]:
     """A few rounds of pattern search around the profiles ``controls`` (K, N, 2) of J1 ``j1`` (K,).
 
     J1 is continuous in the controls, and the grid's discrete levels (a handful of accelerations and
     steering commands) leave a little on the table; every round evaluates the neighbours of
     :func:`_variants` of each profile (made feasible) and moves to the best one when it is better.
-    Returns the improved controls, their states (K, N + 1, 5), J1 and the profiles evaluated.
+    With a drivable area (``road``: the profiles' largest road constraint g, :class:`_Road`) "better"
+    is lexicographic: keeping the road first, then J1; a neighbour that leaves the road never
+    replaces one that keeps it.  Returns the improved controls, their states (K, N + 1, 5), J1, the
+    profiles evaluated and their road constraint (K,).
     """
     rng = np.random.default_rng(1)
     cur, cur_j1, cur_x = controls.copy(), j1.copy(), states.copy()
+    cur_g = np.full(cur.shape[0], -FLOOR) if road is None else road.copy()
     evaluated = 0
     for _ in range(options.polish_rounds):
         cand = _variants(scenario, cur, rng, options.polish_random)
         per = cand.shape[1]
         cand = _feasible(scenario, cand.reshape(-1, *cur.shape[1:]))
-        cj, cx = _evaluate(ctx, cand)
+        cj, cx, cg = _evaluate_road(ctx, cand)
         evaluated += cand.shape[0]
-        best = cj.reshape(cur.shape[0], per).argmin(axis=1)
+        rank = np.where(cg <= 0.0, cj, np.inf)  # the best road-keeping neighbour
+        best = rank.reshape(cur.shape[0], per).argmin(axis=1)
         for k, b in enumerate(best):
-            if cj[k * per + b] < cur_j1[k]:
-                cur[k], cur_j1[k], cur_x[k] = cand[k * per + b], cj[k * per + b], cx[k * per + b]
-    return cur, cur_x, cur_j1, evaluated
+            i = k * per + b
+            if cg[i] <= 0.0 and (cur_g[k] > 0.0 or cj[i] < cur_j1[k]):
+                cur[k], cur_j1[k], cur_x[k], cur_g[k] = cand[i], cj[i], cx[i], cg[i]
+    return cur, cur_x, cur_j1, evaluated, cur_g
 
 
 class _Distinct:
@@ -1195,6 +1303,22 @@ def _seeds(scenario: Scenario, obstacles: list[Obstacle], cache: StageCache | No
     return [Seed(name, *cache.seeds[r]) for name, r in runs]
 
 
+def _road_rank(j1: np.ndarray, road_g: np.ndarray) -> np.ndarray:
+    """The stage's ranking of profiles: J1 among those that keep the drivable area (road constraint
+    ``road_g <= 0``), all of them before any that leaves it (those by how far they leave it, then J1).
+
+    A filter rather than a penalty on J1: a profile that leaves the road is no answer however low
+    its J1, and a local solve started from it seldom comes back (``g`` does not see which side of
+    the boundary a disc is on); the polish and the beam only ever move to road-keeping profiles, so
+    a road-keeping start of each good class is what the local solvers get.
+    """
+    off = road_g > 0.0
+    if not off.any():
+        return j1
+    big = float(np.max(j1[~off], initial=0.0)) + 1.0
+    return np.where(off, big * (1.0 + road_g) + j1, j1)
+
+
 def global_stage(scenario: Scenario, options: GlobalStageOptions | None = None,
                  cache: StageCache | None = None) -> GlobalStageResult:
     """Evaluate the structured profile set of ``scenario`` and keep the best few of each class.
@@ -1228,7 +1352,7 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
         cache._enter(key, segment_bounds(hz.steps, options.beam_segments).size - 1)
     kernels = _gk.global_kernels(len(fp.offsets), options.kernel, options.kernel_cache)
     roller = _Roller(scenario, obstacles, m, (keys, cache.obstacles) if cache is not None else None, kernels)
-    ctx = _Context(roller, keys, cache)
+    ctx = _Context(roller, keys, cache, road=_Road.of(scenario, roller.centre))
     leaves = beam_search(scenario, roller, options, ctx)
     extra: list[np.ndarray] = []
     sources: list[str] = []
@@ -1241,19 +1365,21 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
         extra += list(ex)
         sources += ["extra"] * ex.shape[0]
     controls, j1, all_states = leaves.controls, leaves.j1, leaves.states
+    road_g = leaves.road if leaves.road is not None else np.full(j1.size, -FLOOR)
     if extra:
         ctrl_x = _feasible(scenario, np.stack(extra))
-        j1_x, states_x = _evaluate(ctx, ctrl_x)
+        j1_x, states_x, g_x = _evaluate_road(ctx, ctrl_x)
         controls = np.concatenate([controls, ctrl_x])
         j1 = np.concatenate([j1, j1_x])
         all_states = np.concatenate([all_states, states_x])
+        road_g = np.concatenate([road_g, g_x])
     sources = leaves.sources + sources
     evaluated_extra = 0
     t_nodes = np.arange(hz.steps + 1) * hz.dt
     # the classes of the best profiles; the memo (the cache's, or one for this call) remembers each
     # path's, so the final ranking classifies only the polished profiles and those new at the cut
     memo = cache.classes if cache is not None else _ClassMemo()
-    order = np.argsort(j1, kind="stable")[: options.classify_top]
+    order = np.argsort(_road_rank(j1, road_g), kind="stable")[: options.classify_top]
     codes = memo.codes(scenario, t_nodes, all_states[order], obstacles, keys)
     if options.polish_rounds > 0 and options.polish_profiles > 0:
         # the best profile of each of the best classes, polished, joins the pool (the originals stay)
@@ -1268,17 +1394,22 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
                 seen_classes.add(int(pre[r_i]))
                 chosen.append(int(i))
                 distinct.add(all_states[i])
-        pc, ps, pj, evaluated_extra = polish(scenario, controls[chosen], j1[chosen], all_states[chosen], ctx, options)
+        pc, ps, pj, evaluated_extra, pg = polish(scenario, controls[chosen], j1[chosen], all_states[chosen], ctx,
+                                                 options, road_g[chosen])
         controls = np.concatenate([controls, pc])
         all_states = np.concatenate([all_states, ps])
         j1 = np.concatenate([j1, pj])
+        road_g = np.concatenate([road_g, pg])
         sources += [f"polished {sources[c]}" for c in chosen]
     if cache is not None:
         cache._leave(set(keys), ctx.used, ctx.used_profiles)
     n_p = controls.shape[0]
     top = min(options.classify_top, n_p)
-    idx = np.argpartition(j1, top - 1)[:top] if top < n_p else np.arange(n_p)
-    idx = idx[np.argsort(j1[idx], kind="stable")]
+    rank = _road_rank(j1, road_g)
+    idx = np.argpartition(rank, top - 1)[:top] if top < n_p else np.arange(n_p)
+    idx = idx[np.argsort(rank[idx], kind="stable")]
+    if road_g[idx[0]] <= 0.0:
+        idx = idx[road_g[idx] <= 0.0]  # some profile keeps the road: only those are answers
     states = all_states[idx]
     codes = memo.codes(scenario, t_nodes, states, obstacles, keys)
     class_keys = codes.keys()
@@ -1295,7 +1426,8 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
             continue  # another profile kept already follows (almost) the same path
         per_class[c] = per_class.get(c, 0) + 1
         kept_paths.add(states[r])
-        kept.append(Profile(controls[p].copy(), states[r].copy(), float(j1[p]), codes.manoeuvre(r), sources[p]))
+        kept.append(Profile(controls[p].copy(), states[r].copy(), float(j1[p]), codes.manoeuvre(r), sources[p],
+                            bool(road_g[p] <= 0.0)))
     if cache is not None:
         cache.classes.keep_used(keys)
     return GlobalStageResult(kept, n_p + evaluated_extra, time.perf_counter() - t_start, m,

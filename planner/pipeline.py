@@ -266,29 +266,20 @@ def _stage(run: _Run, extra: list[Seed]) -> tuple[GlobalStageResult, dict[str, A
 def _global_starts(run: _Run, stage: GlobalStageResult, info: dict[str, Any]) -> list[Start]:
     """The starts a cold plan refines: the best profile of each of the most promising classes.
 
-    The global stage ranks every profile by J1 on its own no-tunnelling quadrature; each start
-    keeps that J1 (``hint``) and its class.  Where the stage found fewer classes than there are
-    starts to refine, further distinct paths of the chosen classes follow (one class can hold
-    several local minima of J1, e.g. braking with the wheel turned either way).
+    The global stage ranks every profile by J1 on its own no-tunnelling quadrature, among those
+    that keep the drivable area when the scenario has one (the stage knows it: its best profiles
+    keep it, so the starts of the best classes do); each start keeps that J1 (``hint``) and its
+    class.  Where the stage found fewer classes than there are starts to refine, further distinct
+    paths of the chosen classes follow (one class can hold several local minima of J1, e.g.
+    braking with the wheel turned either way).
     """
     seen: list[np.ndarray] = []
     starts: list[Start] = []
     classes: list[Manoeuvre] = []
     ranked = list(enumerate(stage.best))
-    if run.tr.drivable is not None:
-        # the global stage does not know the drivable area: the profiles that keep it are refined
-        # first, and the manoeuvre seeds that keep it join as starts (IPOPT takes an off-road start
-        # too, but from far off the road it seldom finds its way back)
-        ranked.sort(key=lambda item: not run.on_road(item[1].states))
-        for sd in make_seeds(run.scenario, run.tr.obstacles, run.options.max_seeds):
-            if run.on_road(sd.states) and not any(_same_path(sd.states, other) for other in seen):
-                seen.append(sd.states)
-                name = f"seed {sd.name} (keeps the drivable area)"
-                starts.append(Start(name, sd.controls, classes=frozenset({name}), hint=run.j1(sd.controls)))
-    n_seeds = len(starts)
     for second_pass in (False, True):
         for rank, prof in ranked:
-            if len(starts) - n_seeds >= run.options.refine_classes:
+            if len(starts) >= run.options.refine_classes:
                 break
             if (prof.manoeuvre in classes) != second_pass or any(_same_path(prof.states, o) for o in seen):
                 continue
@@ -297,7 +288,7 @@ def _global_starts(run: _Run, stage: GlobalStageResult, info: dict[str, Any]) ->
             starts.append(Start(f"global_{rank + 1}: {prof.manoeuvre.label} ({prof.source})", prof.controls,
                                 classes=frozenset({prof.manoeuvre.label}), hint=prof.J1))
         if not second_pass:
-            info["refined_classes"] = len(starts)  # starts of distinct classes (and the road's seeds)
+            info["refined_classes"] = len(starts)  # starts of distinct classes
     return starts
 
 
