@@ -18,6 +18,13 @@ For each scenario, written independently of ``planner/ocp.py`` and of the global
 3. **Reference**: the best refined (or screened) profile, re-evaluated with ``planner.evaluate.fine_j1``
    (composite Simpson, 20 points per interval), whose J1 is the scenario's reference.
 
+With a drivable area (``Scenario.drivable_area``), a profile counts only where its fine roll-out
+(:data:`SUBSTEPS` RK4 sub-steps per interval) keeps it: the exact test
+``planner.drivable.DrivableArea.check`` within ``planner.solve.DRIVABLE_TOL``, the planner's own
+acceptance.  Screened profiles that leave it are dropped before the ranking, the refinement has
+the road's constraint ``g <= 0`` (``planner.drivable``, the formula the planner's OCP imposes) at
+every sub-step, and a refined profile that still leaves it is discarded.
+
 Then ``planner.plan(scenario)`` with both methods (``global``: the global stage then local solves;
 ``multistart``: the first planner): its ``J1_level1`` and the fine J1 of its level-1 controls are compared
 with the reference (target: within 2 %, or within 1e-3 of one control interval of full contact
@@ -48,8 +55,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from planner import Scenario, load_scenario, plan  # noqa: E402
+from planner.drivable import DrivableArea, drivable_constraints  # noqa: E402
 from planner.evaluate import (  # noqa: E402
     fine_j1,
+    fine_states,
     footprint_of,
     obstacle_geometry,
     obstacle_samples,
@@ -59,6 +68,7 @@ from planner.evaluate import (  # noqa: E402
 from planner.manoeuvre import class_codes  # noqa: E402
 from planner.options import PlannerOptions  # noqa: E402
 from planner.severity import obstacle_severity  # noqa: E402
+from planner.solve import DRIVABLE_TOL  # noqa: E402
 from planner.vehicle import NU, NX, bicycle_rhs, lateral_acceleration, simulate  # noqa: E402
 
 SUBSTEPS = 8
@@ -70,6 +80,10 @@ METHOD = (
     "the best of each of the 10 best manoeuvre classes refined by IPOPT (exact Hessian) on an independent "
     "multiple-shooting SX transcription (8 RK4 sub-steps inside each interval, severity and lateral limit at "
     "every sub-step); "
+    "with a drivable area, only profiles whose fine roll-out (8 RK4 sub-steps per interval) keeps it "
+    "(planner.drivable.DrivableArea.check <= planner.solve.DRIVABLE_TOL) are screened, ranked and kept (up to 4 "
+    "more batches of 1500 random profiles while fewer than 3000 keep it), and the "
+    "refinement has the road constraint g <= 0 of planner.drivable at every sub-step; "
     "J1 of the best re-evaluated with planner.evaluate.fine_j1."
 )
 
@@ -121,7 +135,8 @@ class Transcription:
         # -- multiple shooting NLP (refinement)
         X = ca.SX.sym("X", NX, self.n + 1)
         U2 = ca.SX.sym("U", NU, self.n)
-        gaps, lat = [], []
+        self.area: DrivableArea | None = drivable_constraints(sc)
+        gaps, lat, road = [], [], []
         cost = 0.5 * h * integrand(X[:, 0], 0)
         for k in range(self.n):
             z = X[:, k]
@@ -130,6 +145,8 @@ class Transcription:
                 j = k * SUBSTEPS + m + 1
                 cost = cost + (0.5 if j == self.n * SUBSTEPS else 1.0) * h * integrand(z, j)
                 lat.append(lateral_acceleration(z[3], z[4], ego.wheelbase))
+                if self.area is not None:
+                    road.extend(self.area.g(z[0], z[1], z[2]))
             gaps.append(z - X[:, k + 1])
         self.scale = j1_scale(sc, obstacles)
         w = ca.vertcat(ca.vec(X), ca.vec(U2))
@@ -139,6 +156,8 @@ class Transcription:
             g = ca.vertcat(g, *lat)
         self.lat_limit = ego.lateral_accel_limit
         self.n_lat = g.numel() - self.n_gap
+        g = ca.vertcat(g, *road)
+        self.n_road = len(road)
         reg = 1e-6 * ca.sumsqr(U2)  # a tie-breaker where J1 is flat (e.g. zero)
         self.solver = ca.nlpsol("check", "ipopt", {"x": w, "f": cost / self.scale + reg, "g": g}, {
             "print_time": False, "ipopt": {"print_level": 0, "sb": "yes", "max_iter": 400, "tol": 1e-8}})
@@ -156,13 +175,23 @@ class Transcription:
         f = self.j1_single.map(controls.shape[0], "thread", 2)
         return np.asarray(f(np.concatenate([u.T for u in controls], axis=1))).reshape(-1)
 
+    def keeps_road(self, controls: np.ndarray) -> np.ndarray:
+        """(P,) whether the fine roll-out (:data:`SUBSTEPS` RK4 sub-steps per interval) of each profile
+        ``controls`` (P, N, 2) keeps the drivable area within ``DRIVABLE_TOL`` (all True without one)."""
+        ok = np.ones(controls.shape[0], dtype=bool)
+        if self.area is None:
+            return ok
+        for i, u in enumerate(controls):
+            ok[i] = self.area.check(fine_states(self.sc, u, SUBSTEPS)[1]) <= DRIVABLE_TOL
+        return ok
+
     def refine(self, u0: np.ndarray) -> np.ndarray:
         ego = self.sc.ego
         xs = simulate(self.x0, u0, self.sc.horizon.dt, ego.wheelbase, ego.steering_lag, SUBSTEPS)
         w0 = np.concatenate([xs.reshape(-1), u0.reshape(-1)])
         lat = math.inf if self.lat_limit is None else self.lat_limit
-        lbg = np.concatenate([np.zeros(self.n_gap), np.full(self.n_lat, -lat)])
-        ubg = np.concatenate([np.zeros(self.n_gap), np.full(self.n_lat, lat)])
+        lbg = np.concatenate([np.zeros(self.n_gap), np.full(self.n_lat, -lat), np.full(self.n_road, -np.inf)])
+        ubg = np.concatenate([np.zeros(self.n_gap), np.full(self.n_lat, lat), np.zeros(self.n_road)])
         res = self.solver(x0=w0, lbx=self.lbw, ubx=self.ubw, lbg=lbg, ubg=ubg)
         return np.asarray(res["x"]).reshape(-1)[self.nx:].reshape(self.n, NU)
 
@@ -221,6 +250,14 @@ def reference(sc: Scenario, refine: int = 20) -> dict[str, Any]:
     t0 = time.perf_counter()
     tr = Transcription(sc)
     cand = candidate_profiles(sc)
+    cand = cand[tr.keeps_road(cand)]  # with a drivable area, only the profiles that keep it
+    for extra_seed in range(2025, 2029):  # where the road rejects many, more random ones (as many kept as without)
+        if cand.shape[0] >= 3000:
+            break
+        more = candidate_profiles(sc, seed=extra_seed)[:1500]
+        cand = np.concatenate([cand, more[tr.keeps_road(more)]])
+    if cand.shape[0] == 0:
+        raise SystemExit(f"{sc.name}: no screened profile keeps the drivable area")
     j1 = tr.screen(cand)
     ego = sc.ego
     order = np.argsort(j1)[:600]
@@ -245,6 +282,8 @@ def reference(sc: Scenario, refine: int = 20) -> dict[str, Any]:
             lat = np.abs(lateral_acceleration(xs[:, 3], xs[:, 4], ego.wheelbase))
             if lat.max() > ego.lateral_accel_limit * (1 + 1e-3):
                 continue
+        if not tr.keeps_road(u[None])[0]:
+            continue
         jf = fine_j1(sc, u)
         if jf < best_j:
             best_u, best_j, best_from = u, jf, "refined"
@@ -372,11 +411,14 @@ def main() -> None:
             res = plan(sc, options=PlannerOptions(method=method, time_budget_s=120.0))
             pf = fine_j1(sc, res.level1.controls)
             tol = max(0.02 * ref["J1"], 1e-3 * ref["scale"])
-            ok = pf <= ref["J1"] + tol
+            area = drivable_constraints(sc)
+            on_road = area is None or area.check(fine_states(sc, res.level1.controls, SUBSTEPS)[1]) <= DRIVABLE_TOL
+            ok = pf <= ref["J1"] + tol and on_road
             ratio = f"{pf / ref['J1']:7.3f}" if ref["J1"] > tol else "      -"
             line += f" | {method:10} {res.J1_level1:12.2f} {pf:12.2f} {ratio} {'yes' if ok else 'NO':>10}"
             refs[key][f"plan_{method}"] = {"J1_level1": float(res.J1_level1), "fine_J1": float(pf),
-                                           "within_2_percent": bool(ok), "status": res.status}
+                                           "within_2_percent": bool(ok), "status": res.status,
+                                           **({} if area is None else {"keeps_road": bool(on_road)})}
         print(line + f"   ({ref['found']}, {ref['seconds']:.0f} s)", flush=True)
         if args.write:  # after every scenario: a long run stopped half-way keeps what it found
             out.write_text(json.dumps({"method": METHOD, "scenarios": refs}, indent=1) + "\n")

@@ -10,7 +10,8 @@ import pytest
 
 from planner import Scenario, load_scenario
 from planner import global_kernel as _gk
-from planner.evaluate import fine_j1, footprint_of, relevant_obstacles
+from planner.drivable import drivable_constraints
+from planner.evaluate import fine_j1, fine_states, footprint_of, relevant_obstacles
 from planner.global_stage import (
     GlobalStageOptions,
     GlobalStageResult,
@@ -18,8 +19,10 @@ from planner.global_stage import (
     _command_range,
     _Context,
     _evaluate,
+    _evaluate_road,
     _lag_step,
     _prepare,
+    _Road,
     _Roller,
     _Samples,
     _seeds,
@@ -28,6 +31,7 @@ from planner.global_stage import (
     obstacle_key,
     quadrature_substeps,
 )
+from planner.solve import DRIVABLE_TOL
 from planner.seeds import make_seeds
 from planner.vehicle import lateral_acceleration, simulate
 from tests.conftest import SCENARIOS, street
@@ -55,6 +59,13 @@ def random_profiles(scenario: Scenario, count: int, seed: int) -> np.ndarray:
         out[p, :, 0] = accel
         out[p, :, 1] = np.interp(t, knots, rng.uniform(lo, hi, size=knots.size))
     return out
+
+
+def keeps_road(scenario: Scenario, controls: np.ndarray) -> bool:
+    """Whether the fine roll-out (8 RK4 points per interval) of ``controls`` keeps the scenario's
+    drivable area: the planner's exact acceptance test (always, without one)."""
+    area = drivable_constraints(scenario)
+    return area is None or area.check(fine_states(scenario, controls, 8)[1]) <= DRIVABLE_TOL
 
 
 def _stress_files() -> list[Path]:
@@ -141,17 +152,75 @@ def test_the_stage_is_never_beaten_by_random_profiles(
     stage_results: dict[str, tuple[Scenario, GlobalStageResult]],
 ) -> None:
     """On every stress scenario, the stage's best profile (re-evaluated with the fine quadrature) is no
-    worse than the best of 200 random feasible profiles; its own J1 of that profile is faithful."""
+    worse than the best of 200 random feasible profiles (on a road scene: those that keep the
+    drivable area, as the stage's best does); its own J1 of that profile is faithful."""
     for name, (sc, res) in stage_results.items():
         best = res.best[0]
+        assert keeps_road(sc, best.controls), name
         best_fine = fine_j1(sc, best.controls, per_interval=5)
         scale = sc.severity_value(max(sc.obstacles, key=sc.severity_value)) ** 2 * sc.ego.speed**2 * sc.horizon.dt
         # J1 values below 1e-3 of one interval of full contact are noise for the comparison: a timed
         # trajectory moves piecewise linearly, and the jumps of its velocity make every quadrature
         # converge at first order there (fine_j1 itself moves by 2 % from 10 to 40 points per interval)
         assert best.J1 == pytest.approx(best_fine, rel=0.02, abs=1e-3 * scale), name
-        random_j1 = [fine_j1(sc, u, per_interval=5) for u in random_profiles(sc, 200, seed=11)]
+        random_j1 = [fine_j1(sc, u, per_interval=5) for u in random_profiles(sc, 200, seed=11) if keeps_road(sc, u)]
+        assert len(random_j1) >= 20, name
         assert best_fine <= min(random_j1) + 1e-3 * scale, (name, best_fine, min(random_j1))
+
+
+def _road_scenes() -> list[str]:
+    return sorted(p.stem for p in _stress_files() if p.name != "reference.json"
+                  and load_scenario(p).drivable_area != "none")
+
+
+def _on_the_road(name: str) -> Scenario:
+    """A stress scenario with the road as a limit: its own, or the street's road and parking strip."""
+    sc = load_scenario(STRESS / f"{name}.json")
+    return sc if sc.drivable_area != "none" else sc.model_copy(update={"drivable_area": "road"})
+
+
+@pytest.mark.parametrize("name", ["gap_parked_row", "oncoming_gap", "road_bend", "road_bus_stop_gap",
+                                  "road_oncoming_narrow"])
+def test_the_stage_returns_profiles_that_keep_the_road(name: str) -> None:
+    """On a road scene every profile the stage returns keeps the drivable area (the exact test on a
+    fine roll-out, the planner's own acceptance), of several classes; where the best paths off the
+    road are cheaper (gap_parked_row's empty bays open onto a car park, oncoming_gap's cheapest
+    escape is the sidewalk), the stage still returns road-keeping ones, not those."""
+    sc = _on_the_road(name)
+    res = global_stage(sc)
+    assert len({p.manoeuvre.label for p in res.best}) >= 2
+    for p in res.best:
+        assert p.keeps_road and keeps_road(sc, p.controls), (name, p.source, p.manoeuvre.label)
+
+
+def test_the_road_scenes_are_road_scenes() -> None:
+    assert {"road_bend", "road_bus_stop_gap", "road_oncoming_narrow"} <= set(_road_scenes())
+
+
+def test_the_stage_road_constraint_is_the_drivable_formula() -> None:
+    """_Road.g_max (pruned: only the runs and segments near each other) is the largest ``g`` of
+    planner.drivable (every segment, every disc) over the stage's samples, and its sign says
+    whether the exact test passes there."""
+    sc = load_scenario(STRESS / "road_bend.json")
+    area = drivable_constraints(sc)
+    assert area is not None and len(area.segments) > 20  # a curved road of many lanelet-like borders
+    obstacles = relevant_obstacles(sc, footprint_of(sc.ego))
+    m = quadrature_substeps(sc, obstacles, GlobalStageOptions())
+    roller = _Roller(sc, obstacles, m)
+    road = _Road(area, roller.centre)
+    controls = random_profiles(sc, 60, seed=5)
+    xs, smp = roller.prepared(np.repeat(roller.x0[None], controls.shape[0], axis=0), controls)
+    got = road.g_max(smp, m)
+    p = smp.p.astype(float)
+    full = np.max(np.stack(area.g(p[..., 0], p[..., 1], p[..., 2])), axis=(0, 2))
+    near = full > -0.5  # where g is far below zero the pruning may leave it at -FLOOR
+    np.testing.assert_allclose(got[near], full[near], atol=1e-6)
+    assert np.all(got[~near] <= 0.0)
+    assert 0 < np.count_nonzero(got > 0.0) < controls.shape[0]  # some leave the road, some keep it
+    exact = np.array([area.check(p[i, :, :3]) for i in range(controls.shape[0])])
+    assert np.all(exact[got <= 0.0] <= 1e-9)
+    j1, _, g = _evaluate_road(_Context(roller, [obstacle_key(sc, o) for o in obstacles], None, road=road), controls)
+    np.testing.assert_array_equal(g, got)
 
 
 GAPS = {

@@ -28,7 +28,7 @@ def _builder() -> ModuleType:
 
 def test_the_files_are_what_the_builder_writes() -> None:
     builder = _builder()
-    assert 8 <= len(builder.SCENARIOS) <= 12
+    assert 8 <= len(builder.SCENARIOS) <= 16
     for filename, build in builder.SCENARIOS.items():
         on_disk = load_scenario(STRESS / filename).to_json_dict()
         assert parse_scenario(build()).to_json_dict() == on_disk, f"{filename}: rerun the builder"

@@ -322,6 +322,141 @@ def dense(total: int) -> dict[str, Any]:
     return data
 
 
+# --- road scenes: the drivable area is the wall --------------------------------------------------
+# drivable_area "road": the body must stay on the road surface (road and parking strip, y in
+# [-6, 3.5] on the straight street); nothing beyond the kerb is an obstacle the severity could
+# price, so without the road limit the cheapest escape would be the sidewalk or the grass.
+
+
+def road_bus_stop_gap() -> dict[str, Any]:
+    """Dry, on the road only.  A delivery truck stops in the ego's lane (x 17..27, reaching 0.2 m into
+    the oncoming lane); a bus stands at the bus stop in the oncoming lane further on (x 33..45,
+    against the left kerb), its passengers wait on the sidewalk (x 14..32); parked cars line the right.
+    The one way through: the gap between the truck and the left kerb, then back into the lane before
+    the bus; the kerb (the road's edge) is the wall on the left, the parked row on the right."""
+    obstacles = [
+        _obs("truck", "truck", 22.0, -1.4, EAST, shape="rectangle", length=10.0, width=2.4),
+        _obs("bus_at_stop", "bus", 39.0, 2.2, EAST, shape="rectangle", length=12.0, width=2.5),
+        _obs("bus_stop", "bus_station", 24.0, 5.2, 0.0, shape="rectangle", length=4.0, width=1.5),
+        *[_ped(f"waiting_{i}", 14.0 + 2.5 * i, 4.3 if i % 2 == 0 else 5.5) for i in range(8)],  # x = 14 .. 31.5
+        *_parked_row("parked", 2.0, 50.0),
+    ]
+    data = _scenario(
+        "Stress: between the truck and the bus-stop kerb (road only)",
+        "A truck blocks the ego's lane (x 17..27), a bus stands at the stop in the oncoming lane (x 33..45), its "
+        "passengers wait on the left sidewalk; parked cars on the right. The body must keep the road (drivable "
+        "area 'road': road and parking strip), so the left kerb is a wall: through the gap between the truck and the "
+        "kerb and back before the bus. Dry road (lateral acceleration <= 8 m/s^2), braking limited to 2 m/s^2, "
+        "3-disc footprint.",
+        EGO_DRY, obstacles, buildings=False)
+    data["drivable_area"] = "road"
+    return data
+
+
+NARROW = 3.0  # lane width of the narrow street
+
+
+def _narrow_map() -> dict[str, Any]:
+    """A two-lane street of 3 m lanes (road y in [-3, 3]), sidewalks beyond, no parking strip."""
+    w = NARROW
+    return {
+        "areas": [
+            {"kind": "road", "polygon": [[-10, -w], [70, -w], [70, w], [-10, w]]},
+            {"kind": "sidewalk", "polygon": [[-10, -w - 2.5], [70, -w - 2.5], [70, -w], [-10, -w]]},
+            {"kind": "sidewalk", "polygon": [[-10, w], [70, w], [70, w + 2.5], [-10, w + 2.5]]},
+        ],
+        "lanes": [
+            {"id": "east", "centerline": [[-10, -w / 2], [70, -w / 2]], "width": w, "direction": 1},
+            {"id": "west", "centerline": [[70, w / 2], [-10, w / 2]], "width": w, "direction": 1},
+        ],
+        "markings": [{"points": [[-10, 0], [70, 0]], "style": "dashed"}],
+        "road_edges": [[[-10, w], [70, w]], [[-10, -w], [70, -w]]],
+    }
+
+
+def road_oncoming_narrow() -> dict[str, Any]:
+    """Dry, on the road only.  A narrow two-lane street (3 m lanes, the road's edges 1.5 m beside each
+    lane's centre): a broken-down car in the ego's lane (x 18.75..23.25), oncoming car A meets the ego
+    at about 0.7 s, car B at about 3.0 s; pedestrians on both sidewalks.  The gap in the oncoming
+    lane is there for a moment, and the road's left edge bounds how wide the overtaking can swing."""
+    w = NARROW
+    obstacles = [
+        _car("broken_down", 21.0, -w / 2),
+        _car("oncoming_a", 14.0, w / 2, WEST, speed=10.0),
+        _car("oncoming_b", 60.0, w / 2, WEST, speed=10.0),
+        *[_ped(f"left_{i}", x, w + 1.0) for i, x in enumerate((16.0, 27.0, 38.0))],
+        *[_ped(f"right_{i}", x, -w - 1.0) for i, x in enumerate((10.0, 24.0))],
+    ]
+    data = _scenario(
+        "Stress: a gap in oncoming traffic on a narrow street (road only)",
+        "Overtaking a broken-down car through the moment between two oncoming cars on a street of two 3 m lanes; "
+        "the body must keep the road (drivable area 'road'), pedestrians stand on both sidewalks. Dry road "
+        "(lateral acceleration <= 8 m/s^2), braking limited to 2 m/s^2, 3-disc footprint.",
+        {**EGO_DRY, "position": [0.0, -w / 2]}, obstacles, buildings=False)
+    data["map"] = _narrow_map()
+    data["drivable_area"] = "road"
+    return data
+
+
+BEND_CENTRE = (0.0, 40.0)  # centre of the left-hand bend; the dashed centre line has radius 40 m
+BEND_ANGLES = (-100.0, -20.0)  # degrees of the sector drawn, from the ego's side (-90) on
+
+
+def _arc(radius: float, a0: float, a1: float, step: float = 2.0) -> list[list[float]]:
+    """Points on the bend's circle of ``radius`` [m] from angle ``a0`` to ``a1`` [deg], every ``step`` degrees."""
+    n = int(round(abs(a1 - a0) / step))
+    cx, cy = BEND_CENTRE
+    return [[round(cx + radius * math.cos(math.radians(a)), 4), round(cy + radius * math.sin(math.radians(a)), 4)]
+            for a in (a0 + (a1 - a0) * k / n for k in range(n + 1))]
+
+
+def _on_bend(radius: float, s: float) -> tuple[float, float, float]:
+    """Position and heading (direction of travel of the ego, counter-clockwise) ``s`` [m] of arc on
+    from the ego's start angle (-90 deg) at ``radius`` [m]."""
+    a = -math.pi / 2 + s / radius
+    cx, cy = BEND_CENTRE
+    return cx + radius * math.cos(a), cy + radius * math.sin(a), a + math.pi / 2
+
+
+def road_bend() -> dict[str, Any]:
+    """Dry, on the road only, on a CommonRoad-like map: a left-hand bend of 40 m radius (lanes of 3.5 m,
+    lanelet-like borders every 2 degrees).  A car has stopped in the ego's lane 24 m on, a little left
+    of the lane's middle; an oncoming bus and a car behind it come round the bend in the other lane
+    (8 m/s), pedestrians stand on the inner sidewalk.  Without the road limit the cheapest escape is
+    the grass outside the bend, right of the stopped car (J1 = 0); with it, the outer edge is the wall."""
+    a0, a1 = BEND_ANGLES
+    r_in, r_mid, r_out = 40.0 - LANE, 40.0, 40.0 + LANE
+    road = _arc(r_out, a0, a1) + _arc(r_in, a1, a0)
+    inner_walk = _arc(r_in, a0, a1) + _arc(r_in - 3.0, a1, a0)
+    outer_grass = _arc(r_out + 6.0, a0, a1) + _arc(r_out, a1, a0)
+    x, y, h = _on_bend(r_mid + 1.2, 24.0)  # 0.55 m left of the lane's middle: no room on its right on the road
+    bx, by, bh = _on_bend(r_mid - LANE / 2, 32.0)
+    cx, cy, ch = _on_bend(r_mid - LANE / 2, 46.0)
+    obstacles = [
+        _car("stopped", x, y, h),
+        _obs("oncoming_bus", "bus", bx, by, bh + math.pi, 8.0, shape="rectangle", length=12.0, width=2.5),
+        _car("oncoming_car", cx, cy, ch + math.pi, speed=8.0),
+        *[_ped(f"walker_{i}", *_on_bend(r_in - 1.2, s)[:2]) for i, s in enumerate((14.0, 22.0, 30.0))],
+    ]
+    data = _scenario(
+        "Stress: a stopped car in a left-hand bend (road only)",
+        "A left-hand bend of 40 m radius, two 3.5 m lanes, lanelet-like borders: a car stands in the ego's lane "
+        "24 m ahead (0.55 m left of the lane's middle), an oncoming bus and a car behind it come round the bend "
+        "(8 m/s), pedestrians on the inner sidewalk; grass outside the bend. The body must keep the road (drivable area 'road'). Dry road (lateral acceleration "
+        "<= 8 m/s^2), braking limited to 2 m/s^2, 3-disc footprint.",
+        {**EGO_DRY, "position": [0.0, 40.0 - (r_mid + LANE / 2)]}, obstacles, buildings=False)
+    data["map"] = {
+        "areas": [{"kind": "road", "polygon": road}, {"kind": "sidewalk", "polygon": inner_walk},
+                  {"kind": "grass", "polygon": outer_grass}],
+        "lanes": [{"id": "outer", "centerline": _arc(r_mid + LANE / 2, a0, a1), "width": LANE, "direction": 1},
+                  {"id": "inner", "centerline": _arc(r_mid - LANE / 2, a1, a0), "width": LANE, "direction": 1}],
+        "markings": [{"points": _arc(r_mid, a0, a1), "style": "dashed"}],
+        "road_edges": [_arc(r_out, a0, a1), _arc(r_in, a0, a1)],
+    }
+    data["drivable_area"] = "road"
+    return data
+
+
 SCENARIOS = {
     "gap_chicane.json": gap_chicane,
     "gap_chicane_mirrored.json": gap_chicane_mirrored,
@@ -334,6 +469,9 @@ SCENARIOS = {
     "icy_choice.json": icy_choice,
     "dense_28.json": lambda: dense(28),
     "dense_60.json": lambda: dense(60),
+    "road_bus_stop_gap.json": road_bus_stop_gap,
+    "road_oncoming_narrow.json": road_oncoming_narrow,
+    "road_bend.json": road_bend,
 }
 
 
