@@ -31,6 +31,17 @@ manoeuvre class (:mod:`planner.manoeuvre`) for the local solver to refine:
   skips whole time slices, so the cost grows with the obstacles actually near the paths.  All
   obstacles are tested and evaluated in one vectorised pass (:func:`_severity_sums`), and each
   (path, obstacle) term is kept apart: J1 is their sum.
+* **The drivable area** (``Scenario.drivable_area``, :class:`_Road`): every partial path of the
+  dynamic programming, seed, extra profile and polish neighbour is tested at the same quadrature
+  samples with the planner's own road constraint (``g <= 0`` per body disc,
+  :func:`planner.drivable.disc_constraint_of`, pruned to the boundary segments near each
+  interval's box).  A partial path that leaves the road is dropped from the beam (no continuation
+  of it is an answer, and the room goes to paths that keep it), the polish moves only to
+  road-keeping neighbours, and the ranking puts every road-keeping profile first
+  (:func:`_road_rank`): the stage returns road-keeping profiles of the best classes
+  (:attr:`Profile.keeps_road`), and only where none keeps the road the least bad ones.  A filter,
+  not a penalty on J1: an off-road profile is no answer however low its J1, and a local solve
+  started off the road seldom finds its way back (``g`` cannot tell inside from far outside).
 * **Reuse between calls** (:class:`StageCache`, optional): everything but the obstacles' terms
   depends on the ego, the horizon and the options only.  A cache passed to successive calls keeps
   the partial paths of the dynamic programming (named by their choices), the other profiles (by
@@ -71,7 +82,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from planner import global_kernel as _gk
-from planner.drivable import FLOOR, DrivableArea, disc_centres_of, disc_constraint_of, drivable_constraints
+from planner.drivable import (
+    FLOOR,
+    DrivableArea,
+    disc_centres_of,
+    drivable_constraints,
+    segment_term_of,
+    smooth_max_of,
+)
 from planner.evaluate import (
     footprint_of,
     obstacle_geometry,
@@ -517,10 +535,11 @@ class _Roller:
 # --------------------------------------------------------------------------- the drivable area
 
 
-ROAD_FAR = 10.0
+ROAD_FAR = 5.0
 """A boundary segment farther than ``radius + smoothing * (ln(S + 1) + ROAD_FAR)`` from a disc centre
-adds less than ``exp(-ROAD_FAR) / (S + 1)`` to the log-sum-exp of :func:`planner.drivable.disc_constraint_of`
-(all such together move ``g`` by under ``smoothing * exp(-ROAD_FAR)``, 2 um): the stage skips them."""
+adds less than ``exp(-ROAD_FAR) / (S + 1)`` to the sum of :func:`planner.drivable.disc_constraint_of`
+(all such together move ``g`` by under ``smoothing * exp(-ROAD_FAR)``, 0.3 mm, far inside the
+planner's 1 cm acceptance): the stage skips them."""
 
 
 class _Road:
@@ -537,10 +556,9 @@ class _Road:
     of :meth:`planner.drivable.DrivableArea.check` (the planner's acceptance) and is a feasible
     start for the local solvers' road rows.
 
-    Pruning: each run of ``chunk`` samples of a path (an interval: the boxes :func:`_prepare` made
-    for the severity) is tested against each segment's box grown by the discs' spread around the
-    pruning point, ``radius`` and the margin of :data:`ROAD_FAR`; only the runs that meet one are
-    evaluated, with every segment that meets any run (the others change ``g`` by microns).
+    Pruning: for each body disc, the box of its centres over each run of ``chunk`` samples of a
+    path (an interval) is tested against each segment's box grown by ``radius`` and the margin of
+    :data:`ROAD_FAR`; only the pairs that meet are evaluated (the others change ``g`` by under 0.3 mm).
     """
 
     def __init__(self, area: DrivableArea, centre: float) -> None:
@@ -548,8 +566,8 @@ class _Road:
         segs = np.asarray(area.segments, dtype=float).reshape(-1, 4)
         self.segments = segs
         self.offsets = np.asarray(area.offsets, dtype=float)
-        spread = float(np.max(np.abs(self.offsets - centre), initial=0.0))
-        self.grow = spread + area.radius + area.smoothing * (math.log(len(segs) + 1.0) + ROAD_FAR)
+        self.grow = area.radius + area.smoothing * (math.log(len(segs) + 1.0) + ROAD_FAR)
+        self.spread = float(np.max(np.abs(self.offsets - centre), initial=0.0)) + 1e-3  # (+ float32 rounding)
         self.lo_x = np.minimum(segs[:, 0], segs[:, 2]) - self.grow
         self.hi_x = np.maximum(segs[:, 0], segs[:, 2]) + self.grow
         self.lo_y = np.minimum(segs[:, 1], segs[:, 3]) - self.grow
@@ -563,27 +581,49 @@ class _Road:
 
     def g_max(self, smp: _Samples, chunk: int) -> np.ndarray:
         """(P,) the largest ``g`` [m] over the body discs at every sample of ``smp`` (-FLOOR where
-        no segment is near): <= 0 keeps the road."""
+        no segment is near): <= 0 keeps the road.
+
+        Disc by disc, vectorised over the (run, segment) pairs whose boxes meet (the run's box of
+        that disc's centres, the segment's grown by ``radius`` and the margin): each pair's terms
+        (:func:`planner.drivable.segment_term_of`) at the run's samples, summed per sample over the
+        run's segments, then :func:`planner.drivable.smooth_max_of`."""
         n_p, _, n_c = smp.box.shape
         out = np.full(n_p, -FLOOR)
         if n_p == 0 or not len(self.segments):
             return out
-        box = smp.box  # (P, 4, C): x lo, x hi, y lo, y hi of each run
-        near = ((box[:, 0, :, None] <= self.hi_x) & (box[:, 1, :, None] >= self.lo_x)
-                & (box[:, 2, :, None] <= self.hi_y) & (box[:, 3, :, None] >= self.lo_y))  # (P, C, S)
-        pi, ci = np.nonzero(near.any(axis=2))
-        if pi.size == 0:
+        # first the paths whose severity pruning boxes (free: :func:`_prepare` made them), grown by the
+        # discs' spread around the pruning point, meet a segment's grown box
+        b, sp = smp.box, self.spread
+        paths = np.flatnonzero(np.any(
+            (b[:, 0, :, None] - sp <= self.hi_x) & (b[:, 1, :, None] + sp >= self.lo_x)
+            & (b[:, 2, :, None] - sp <= self.hi_y) & (b[:, 3, :, None] + sp >= self.lo_y), axis=(1, 2)))
+        if paths.size == 0:
             return out
-        segs = self.segments[near.any(axis=(0, 1))]
-        n_s = smp.x.shape[1]
-        row = pi if smp.rows is None else smp.rows[pi]
-        flat = ((row * n_s + ci * chunk)[:, None] + np.arange(chunk)).reshape(-1)
-        pose = smp.p.reshape(-1, _gk.NPOSE).take(flat, axis=0).astype(float)  # (Q chunk, 6)
-        g = np.full(flat.size, -np.inf)
-        cols = [tuple(float(v) for v in s) for s in segs]
-        for cx, cy in disc_centres_of(pose[:, 0], pose[:, 1], pose[:, 2], [float(o) for o in self.offsets]):
-            g = np.maximum(g, disc_constraint_of(cx, cy, cols, self.area.radius, self.area.smoothing))
-        np.maximum.at(out, pi, g.reshape(pi.size, chunk).max(axis=1))
+        rows = paths if smp.rows is None else smp.rows[paths]
+        p = smp.p[rows, : n_c * chunk].astype(float)  # (P', S, 6)
+        n_q = paths.size
+        radius, tau = self.area.radius, self.area.smoothing
+        for cx, cy in disc_centres_of(p[..., 0], p[..., 1], p[..., 2], [float(o) for o in self.offsets]):
+            rx, ry = cx.reshape(n_q, n_c, chunk), cy.reshape(n_q, n_c, chunk)
+            lo_x, hi_x, lo_y, hi_y = rx.min(axis=2), rx.max(axis=2), ry.min(axis=2), ry.max(axis=2)  # (P, C)
+            # the segments near the box around all runs, then each run against those
+            cand = np.flatnonzero((lo_x.min() <= self.hi_x) & (hi_x.max() >= self.lo_x)
+                                  & (lo_y.min() <= self.hi_y) & (hi_y.max() >= self.lo_y))
+            if cand.size == 0:
+                continue
+            near = ((lo_x[..., None] <= self.hi_x[cand]) & (hi_x[..., None] >= self.lo_x[cand])
+                    & (lo_y[..., None] <= self.hi_y[cand]) & (hi_y[..., None] >= self.lo_y[cand]))
+            pi, ci, sj = np.nonzero(near)  # (P, C, S'): grouped by run (p, c), in order
+            if pi.size == 0:
+                continue
+            si = cand[sj]
+            first = np.ones(pi.size, dtype=bool)
+            first[1:] = (pi[1:] != pi[:-1]) | (ci[1:] != ci[:-1])
+            starts = np.flatnonzero(first)
+            seg = [self.segments[si, j][:, None] for j in range(4)]
+            terms = segment_term_of(rx[pi, ci], ry[pi, ci], seg, radius, tau)  # (pairs, chunk)
+            g = smooth_max_of(np.add.reduceat(terms, starts, axis=0), tau).max(axis=1)  # per run
+            np.maximum.at(out, paths[pi[starts]], g)
         return out
 
 

@@ -31,8 +31,8 @@ from planner.global_stage import (
     obstacle_key,
     quadrature_substeps,
 )
-from planner.solve import DRIVABLE_TOL
 from planner.seeds import make_seeds
+from planner.solve import DRIVABLE_TOL
 from planner.vehicle import lateral_acceleration, simulate
 from tests.conftest import SCENARIOS, street
 
@@ -163,8 +163,11 @@ def test_the_stage_is_never_beaten_by_random_profiles(
         # trajectory moves piecewise linearly, and the jumps of its velocity make every quadrature
         # converge at first order there (fine_j1 itself moves by 2 % from 10 to 40 points per interval)
         assert best.J1 == pytest.approx(best_fine, rel=0.02, abs=1e-3 * scale), name
-        random_j1 = [fine_j1(sc, u, per_interval=5) for u in random_profiles(sc, 200, seed=11) if keeps_road(sc, u)]
-        assert len(random_j1) >= 20, name
+        # on a road scene, the first 200 of up to 2000 random profiles that keep the road
+        pool = random_profiles(sc, 200 if sc.drivable_area == "none" else 2000, seed=11)
+        on_road = [u for u in pool if keeps_road(sc, u)][:200]
+        assert len(on_road) >= 20, name
+        random_j1 = [fine_j1(sc, u, per_interval=5) for u in on_road]
         assert best_fine <= min(random_j1) + 1e-3 * scale, (name, best_fine, min(random_j1))
 
 
@@ -278,7 +281,8 @@ def _summary(res: GlobalStageResult) -> list[tuple[float, str, str]]:
 
 @pytest.mark.parametrize("kernel", ["auto", "numpy"])
 @pytest.mark.parametrize("name, dragged", [("scenario1.json", "bus"), ("stress/crossing_groups.json", None),
-                                           ("stress/gap_chicane.json", "double_parked")])
+                                           ("stress/gap_chicane.json", "double_parked"),
+                                           ("stress/road_bus_stop_gap.json", "truck")])
 def test_a_cached_replan_gives_the_cold_result(name: str, dragged: str | None, kernel: str) -> None:
     """With a StageCache, a re-plan after a drag reuses roll-outs and terms of J1 and still returns exactly
     what a call without the cache returns (same profiles, same J1), drag after drag; with the compiled
