@@ -183,3 +183,35 @@ def test_the_road_code_does_not_grow_with_the_segment_slots(tmp_path: Path) -> N
         gen.generate(str(tmp_path) + "/")
         sizes.append((tmp_path / f"road{ns}.c").stat().st_size)
     assert sizes[1] < 2.0 * sizes[0]
+
+
+ROAD_SCENES = ["road_bend", "road_bus_stop_gap", "road_oncoming_narrow"]
+
+
+@pytest.mark.parametrize("name", ROAD_SCENES)
+def test_on_a_road_scene_the_plan_is_within_2_percent_of_the_dense_search(name: str) -> None:
+    """J1* of the planner on the road stress scenes against the dense independent search of
+    bench/global_check.py (scenarios/stress/reference.json, road-keeping profiles only): within 2 %
+    (or 1e-3 of one interval of full contact with the most severe obstacle where the reference is
+    about zero), and the level-1 path keeps the drivable area.  Before the global stage knew the
+    road its best classes were lost on such scenes (oncoming_gap with the road as a limit: J1* 7440
+    where 7.3 exists)."""
+    import json
+
+    from planner import load_scenario, plan
+    from planner.drivable import drivable_constraints
+    from planner.evaluate import fine_j1, footprint_of, relevant_obstacles
+    from tests.conftest import ROOT
+
+    key = f"scenarios/stress/{name}.json"
+    ref = json.loads((ROOT / "scenarios" / "stress" / "reference.json").read_text(encoding="utf-8"))["scenarios"][key]
+    sc = load_scenario(ROOT / key)
+    assert sc.drivable_area == "road"
+    res = plan(sc, options=PlannerOptions(time_budget_s=120.0))
+    area = drivable_constraints(sc)
+    assert area is not None
+    assert area.check(fine_states(sc, res.level1.controls, 8)[1]) <= DRIVABLE_TOL
+    obstacles = relevant_obstacles(sc, footprint_of(sc.ego))
+    scale = max([sc.severity_value(o) for o in obstacles] + [1.0]) ** 2 * max(sc.ego.speed, 1.0) ** 2 * sc.horizon.dt
+    got = fine_j1(sc, res.level1.controls)
+    assert got <= ref["J1"] + max(0.02 * ref["J1"], 1e-3 * scale), (name, got, ref["J1"])
