@@ -568,14 +568,21 @@ def _level2(run: _Run, best: LocalSolution, bound: float, previous: PlanResult |
     can_fall_back = full and not isinstance(run.solver, NodeSolver)
     start = _level2_start(run, best, bound, previous)
     sol = run.solve(start, run.options.level2_iterations if can_fall_back else max_iter, level=2, bound=bound)
-    fallback = run.fallback() if sol is not None and sol.capped and can_fall_back else None
+    unfinished = sol is not None and (sol.capped or not _keeps_bound(sol.J1, bound) or not sol.feasible)
+    fallback = run.fallback() if unfinished and can_fall_back else None
     solver = run.local_solver
     if fallback is not None and sol is not None and run.remaining() > 0.01:
-        # the SQP's iterations ran out: IPOPT on the node grid finishes what it began
-        again = fallback.solve(2, sol.controls, None, run.deadline, None, "cold", bound)
-        sol = dataclasses.replace(again, iterations=sol.iterations + again.iterations,
-                                  message=f"{again.message} (IPOPT after {sol.iterations} SQP iterations)")
-        solver = f"{run.local_solver}, then ipopt"
+        # the SQP's iterations ran out, or it ended off the bound (16) or the path limits: IPOPT on the
+        # node grid finishes what it began, from its last iterate where that keeps the bound, else
+        # from level 2's own start (a feasible point: an iterate far above the bound can leave IPOPT
+        # in the restoration phase, "infeasible problem detected")
+        keeps = _keeps_bound(sol.J1, bound) and sol.feasible
+        again = fallback.solve(2, sol.controls if keeps else start.controls, None, run.deadline, None, "cold", bound)
+        if not keeps or (_keeps_bound(again.J1, bound) and again.feasible):  # else the SQP's iterate stays
+            how = "after" if keeps else "from level 2's start, the SQP's last iterate off the bound after"
+            sol = dataclasses.replace(again, iterations=sol.iterations + again.iterations,
+                                      message=f"{again.message} (IPOPT {how} {sol.iterations} SQP iterations)")
+            solver = f"{run.local_solver}, then ipopt"
     if sol is None:
         return _Level2(best, "best_effort", spent, None, "")
     return _accept_level2(best, sol, bound, solver)

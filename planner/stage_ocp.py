@@ -40,11 +40,12 @@ returned states *are* the re-simulated controls.  Per iteration:
    first corrected to second order (one more QP with the rows shifted by their error at the trial
    point) before it is halved; a cold level 2 starts from the least-squares multiplier of that row,
    so that its first model has J1's curvature.  The model's curvature is corrected along the last
-   step once the active set has settled (``tail_correction`` of :class:`StageProblem`).  At level 2
-   the step also keeps within a box trust region that follows the line search (where it had to cut a
-   step, the next one is no longer; a full step it cut that the model predicted well grows it): the
-   J1 row's model does not see debris a step would run into, and the Levenberg–Marquardt weight
-   alone shrank the steps too slowly there.
+   step once the active set has settled (``tail_correction`` of :class:`StageProblem`).  A level 2
+   that does not converge is solved again from the same start with the step kept within a box trust
+   region that follows the line search (where it had to cut a step, the next one is no longer; a
+   full step it cut that the model predicted well grows it): where J1* is at the floor among debris
+   the J1 row's model does not see debris a step would run into, and the Levenberg–Marquardt weight
+   alone shrinks the steps too slowly there; elsewhere the box slows level 2 down or stops it.
 
 Condensing is the structure-exploiting choice here: with nx = 5, nu = 2, N = 36 it costs
 O(N^2 nx^2 nu) (well under a millisecond), and the condensed QP is small enough for a dense solver.
@@ -61,7 +62,7 @@ import time
 import weakref
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import casadi as ca
@@ -70,6 +71,7 @@ import numpy as np
 
 from planner.drivable import block_geometry, g_upper_bound
 from planner.ocp import IPOPT_DEFAULTS, SLOT_DYNAMIC, SLOT_STATIC, ConstraintLayout, ProblemKey
+from planner.result import STATUS_ORDER
 from planner.stage_kernel import (
     BLOCK,
     NGLOB,
@@ -200,6 +202,8 @@ class StageSolution:
     history: list[float] = field(default_factory=list, repr=False)
     evaluation: StageEvaluation | None = field(default=None, repr=False)
     """The final point's :meth:`StageProblem.evaluate` (from the solve's own roll-out)."""
+    trust_region: bool = False
+    """Whether the box trust region was on (:meth:`StageProblem.level2`)."""
 
 
 # --------------------------------------------------------------------------- BLAS threads
@@ -259,9 +263,9 @@ ARMIJO = 1e-4
 # trust-region rule; at 0.1, solves crawled for tens of full steps at 13-18 % of the prediction)
 RATIO_LOW = 0.25
 MAX_BACKTRACK = 12
-# the trust region (StageProblem's trust_region levels), in half control ranges: its smallest radius
-# (below it a failed line search grows mu instead), the radius beyond which it is dropped, and the share
-# of the radius at which a step counts as cut by it
+# the trust region (level 2's second attempt; StageProblem's trust_region levels), in half control
+# ranges: its smallest radius (below it a failed line search grows mu instead), the radius beyond
+# which it is dropped, and the share of the radius at which a step counts as cut by it
 TR_MIN, TR_MAX, TR_BINDING = 1e-6, 4.0, 0.999
 TR_GROW = 4.0  # the radius grows by this after a full step that it cut and the model predicted well
 # the merit's first penalty at level 2 (it grows to 1.1 times the J1 row's multiplier): a violation of
@@ -628,12 +632,15 @@ class StageProblem:
     (``bench/global_check.py --stored``) unchanged; CPU time of all seeds' solves 0.6-0.9 times,
     except the icy ``icy_choice`` (about 1.06: many lateral rows bind, the correction's extra QP
     costs more than it saves).
-    ``trust_region`` (the levels that use it; level 2 by default): the box trust region of the
-    module docstring.  At level 2 with the log row of :func:`j1_row`, on the level 2 of every paper
-    and stress plan: 244 SQP iterations and one hand-over to IPOPT (slalom, at the floor, capped at
-    80) -> 168 and none, the same J2 within 0.2 % except slalom's, 1 % above IPOPT's (a non-convex
-    level 2: another local minimum); without the trust region 218 iterations and slalom capped.  At
-    level 1 too it cost 16 % more iterations on every seed, so it is not used there.
+    ``trust_region`` (the levels whose every solve uses it; none by default): the box trust region
+    of the module docstring, which a level 2 that does not converge without it gets in a second
+    attempt from the same start (:meth:`level2`).  At level 2 with the log row of :func:`j1_row`, on
+    the level 2 of every paper and stress plan: with the box always, 168 SQP iterations, the same J2
+    within 0.2 % except slalom's, 1 % above IPOPT's (a non-convex level 2: another local minimum);
+    without it, 218 with slalom capped at 80 (it then needs the box: 19-47 more).  But with the box
+    always, scenes with a pedestrian group beside a wall or a speck of an obstacle capped or failed
+    at level 2 where without it they converge in 14-40 (``tests/data/red_vip_child.json``,
+    ``red_tiny_obstacle.json``).  At level 1 it cost 16 % more iterations on every seed.
     Several threads may solve at once: each takes its own workspace (function buffers and QP solver)
     from a pool.
     """
@@ -641,7 +648,7 @@ class StageProblem:
     def __init__(self, key: ProblemKey, *, kernel: str = "auto", hessian: str = HESSIAN,
                  kernel_cache: str | None = None, qp: str = QP_SOLVER, curvature_correction: bool = False,
                  tail_correction: bool = True, second_order_correction: bool = True,
-                 trust_region: tuple[int, ...] = (2,)) -> None:
+                 trust_region: tuple[int, ...] = ()) -> None:
         if hessian not in ("gn", "pose"):
             raise ValueError(f"hessian must be 'gn' or 'pose', not {hessian!r}")
         if qp != "daqp":
@@ -688,10 +695,29 @@ class StageProblem:
 
     def level2(self, data: StageData, controls0: np.ndarray, j1_bound: float, *, max_iter: int = 100,
                deadline: float | None = None, warm: StageWarm | None = None) -> StageSolution:
-        """Minimise ``s2 J2 + r s_a J_a`` subject to ``J1 <= j1_bound`` (OCP_2, eqs. (15)–(16))."""
+        """Minimise ``s2 J2 + r s_a J_a`` subject to ``J1 <= j1_bound`` (OCP_2, eqs. (15)–(16)).
+
+        Where the solve does not converge (stopped at ``max_iter``, or failed) without the box trust
+        region, it is solved again from the same start with it (up to ``max_iter`` more iterations);
+        the better of the two is returned, with both attempts' iterations.  (Switching the box on
+        where a full step lands far above the bound does not tell the two kinds apart: slalom's steps
+        land at 1e6 times the bound, and so do those of ``red_tiny_obstacle.json``, which the box
+        stops.)"""
         if not j1_bound > 0:
             raise ValueError("j1_bound must be positive")
-        return self._solve(data, controls0, 2, j1_bound, max_iter, deadline, warm)
+        first = self._solve(data, controls0, 2, j1_bound, max_iter, deadline, warm)
+        if first.status in ("optimal", "acceptable") or first.trust_region:
+            return first
+        again = self._solve(data, controls0, 2, j1_bound, max_iter, deadline, warm, trust=True)
+        keeps = [s.J1 <= j1_bound * (1.0 + 1e-6) for s in (first, again)]
+        better = again if (STATUS_ORDER[again.status] < STATUS_ORDER[first.status] or keeps[1] > keeps[0] or (
+            again.status == first.status and keeps[1] == keeps[0] and again.J2 <= first.J2)) else first
+        if better is again:
+            message = f"{again.message} (with the trust region, after {first.iterations} without: {first.message})"
+        else:
+            message = f"{first.message} (with the trust region: {again.message})"
+        return replace(better, iterations=first.iterations + again.iterations,
+                       seconds=first.seconds + again.seconds, message=message)
 
     def step(self, data: StageData, warm: StageWarm, level: int, j1_bound: float = math.inf) -> StageSolution:
         """One real-time iteration (one Gauss–Newton QP and its line search) from ``warm``.
@@ -820,7 +846,7 @@ class StageProblem:
 
     def _solve(self, data: StageData, controls0: np.ndarray, level: int, bound: float, max_iter: int,
                deadline: float | None, warm: StageWarm | None, real_time: bool = False,
-               correct: bool = False) -> StageSolution:
+               correct: bool = False, trust: bool = False) -> StageSolution:
         t0 = time.perf_counter()
         n = self.key.steps
         U0 = np.clip(np.asarray(controls0, dtype=float).reshape(n, NU), data.u_lower, data.u_upper)
@@ -912,7 +938,7 @@ class StageProblem:
                                 accepted = t2
                                 break
                     alpha *= 0.5
-                trusting = level in self.trust_region
+                trusting = trust or level in self.trust_region
                 if accepted is None:
                     if pt.viol <= ACC_VIOL and -quad <= ACC_PRED * fscale and not boxed:
                         status, message = "acceptable", f"no further decrease after {it} iterations"
@@ -968,6 +994,7 @@ class StageProblem:
             status=status, message=message, controls=pt.U.copy(), states=pt.X.copy(), J1=pt.J1,
             J2=data.dt * float(np.sum(pt.U[:, 1] ** 2)), iterations=it, seconds=time.perf_counter() - t0,
             warm=warm_out, kkt=kkt, merit=pt.merit(nu), history=history, evaluation=_evaluation(pt, data),
+            trust_region=trust or level in self.trust_region,
         )
 
 

@@ -450,7 +450,8 @@ def test_the_log_j1_row_is_the_bound_of_eq16_and_its_slope() -> None:
 def test_level2_at_the_floor_finishes_on_the_sqp_near_ipopts_j2() -> None:
     """slalom: J1* is about 0 and the bound is eq. (16)'s floor; J1 rises by orders of magnitude within
     a short step (debris on both sides).  Before the log row and the trust region the SQP crawled
-    for 300 iterations at J1 up to 3.6e6 times the bound; the plan handed it to IPOPT."""
+    for 300 iterations at J1 up to 3.6e6 times the bound; the plan handed it to IPOPT.  (Without the
+    box it stops at the cap; level 2's second attempt, with the box, converges.)"""
     from planner import plan
 
     c = case("stress/slalom.json")
@@ -464,3 +465,20 @@ def test_level2_at_the_floor_finishes_on_the_sqp_near_ipopts_j2() -> None:
     ref = reference(c).solve(c.prob, c.data, start, level=2, j1_bound=bound)
     assert ref.J1 <= bound * (1 + 1e-6)
     assert sol2.J2 <= ref.J2 * 1.05  # a non-convex level 2: IPOPT's minimum may differ a little
+
+
+@pytest.mark.parametrize("name", ["red_tiny_obstacle.json", "red_vip_child.json"])
+def test_level2_converges_where_the_trust_region_would_stop_it(name: str) -> None:
+    """A speck of an obstacle beside the path (J1* = 0), and a child among adults beside a wall:
+    with the box trust region from the start, level 2 stopped at its cap or failed its QP, and the
+    plan fell back to the level-1 path (best_effort).  Level 2 must finish on the SQP, keep the
+    bound (16) and lower J2."""
+    from planner import plan
+
+    sc = load_scenario(Path(__file__).parent / "data" / name)
+    r = plan(sc)
+    assert r.status == "optimal", r.message
+    assert r.info["level2_solver"] == "stages"
+    assert r.J1_level2 <= (r.J1_level1 + r.info["epsilon_abs"]) * (1 + 1e-6)
+    j2_level1 = sc.horizon.dt * float(np.sum(r.level1.controls[:, 1] ** 2))
+    assert r.J2_level2 < j2_level1
