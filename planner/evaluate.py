@@ -74,6 +74,10 @@ def obstacle_max_speed(obstacle: Obstacle) -> float:
     return float(np.max(np.hypot(np.diff(tr[:, 1]), np.diff(tr[:, 2])) / np.diff(tr[:, 0])))
 
 
+MIN_SUBSTEPS = 3
+"""At least this many quadrature samples per control interval: with 2 (a 0.5 s horizon in 10 steps
+at 12 m/s, pedestrians met at its end: ``tests/data/red_short_horizon.json``) the plan's J1* was
+2.4 % above a fine quadrature of its path, with 3 0.13 %; the paper's scenarios have 4."""
 SUBSTEP_BUCKETS = (16, 24, 32)
 """M above ``max_substeps`` is rounded up to one of these (each M is a compiled problem of its own)."""
 SUBSTEP_BOUND = SUBSTEP_BUCKETS[-1]
@@ -114,9 +118,9 @@ def quadrature_substeps(scenario: Scenario, obstacles: list[Obstacle], sample_sp
                         samples_per_feature: float, max_substeps: int) -> Substeps:
     """M for the J1 quadrature of eq. (12): the one rule of every transcription (no tunnelling).
 
-    Consecutive samples are at most ``sample_spacing`` [m] of ego travel apart, and every relevant
-    obstacle is crossed by at least ``samples_per_feature`` samples of the *relative* motion: the
-    ego's reachable speed plus the obstacle's largest speed, per control interval, against that
+    At least :data:`MIN_SUBSTEPS`; consecutive samples at most ``sample_spacing`` [m] of ego travel
+    apart, and every relevant obstacle crossed by at least ``samples_per_feature`` samples of the
+    *relative* motion: the ego's reachable speed plus the obstacle's largest speed, per control interval, against that
     obstacle's width (core plus fuzzy band, grown by the footprint radius).  So a slow wide
     obstacle and a fast thin one each get enough samples.  Up to ``max_substeps`` the rule's M is
     used as is; above, it is raised to the next of :data:`SUBSTEP_BUCKETS`, at most
@@ -125,7 +129,7 @@ def quadrature_substeps(scenario: Scenario, obstacles: list[Obstacle], sample_sp
     ego, dt = scenario.ego, scenario.horizon.dt
     fp = footprint_of(ego)
     v_ego = reachable_speed(ego, scenario.horizon.duration)
-    wanted = max(1, math.ceil(v_ego * dt / sample_spacing - 1e-9))
+    wanted = max(MIN_SUBSTEPS, math.ceil(v_ego * dt / sample_spacing - 1e-9))
     tightest: str | None = None
     for o in obstacles:
         g = obstacle_geometry(o, fp)

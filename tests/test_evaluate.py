@@ -130,3 +130,17 @@ def test_fine_j1_follows_fast_and_thin_obstacles(name: str, rel: float) -> None:
     reference = fine_j1(sc, controls, per_interval=400)
     assert reference > 0.0
     assert fine_j1(sc, controls) == pytest.approx(reference, rel=rel)
+
+
+def test_a_short_coarse_horizon_gets_enough_samples_for_its_j1() -> None:
+    """0.5 s in 10 steps at 12 m/s, two pedestrians met at the horizon's end: the travel rule alone
+    gives M = 2, and the plan's J1* was 2.4 % above a fine quadrature of its own path (MIN_SUBSTEPS)."""
+    import planner
+    from planner.evaluate import MIN_SUBSTEPS
+
+    sc = load_scenario(DATA / "red_short_horizon.json")
+    assert _m(sc).m == MIN_SUBSTEPS
+    r = planner.plan(sc)
+    assert r.status == "optimal", r.message
+    assert r.J1_level1 == pytest.approx(fine_j1(sc, r.level1.controls), rel=0.02)
+    assert r.J1_level2 == pytest.approx(fine_j1(sc, r.level2.controls), rel=0.02)
