@@ -45,6 +45,7 @@ from planner.solve import (
     ProgressFn,
     Transcription,
     map_threads,
+    objective_ref,
     quadrature_message,
     transcribe,
 )
@@ -173,24 +174,37 @@ def _keeps_bound(j1: float, bound: float) -> bool:
 # --------------------------------------------------------------------------- 1. set-up
 
 
-def _begin(scenario: Scenario, options: PlannerOptions, cache: ProblemCache) -> _Run:
-    t_start = time.perf_counter()
-    tr = transcribe(scenario, options)
-    t_build = time.perf_counter()
-    solver: LocalSolver
+def _solver(tr: Transcription, options: PlannerOptions, cache: ProblemCache) -> tuple[LocalSolver, str]:
+    """The local solver of ``tr`` (built once per compiled problem in ``cache``) and its name."""
     from planner import stage_solver
 
     if options.method == "global" and options.local_solver == "stages" and (
             tr.drivable is None or stage_solver.TAKES_DRIVABLE_AREA):
-        solver, name = stage_solver.StageSolver(cache.stage(tr.key, options), tr, options), "stages"
-    else:
-        # with the stage solver's road rows switched off, the drivable area needs the node-grid OCP
-        solver, name = NodeSolver(cache.get(tr.key, options), tr, options), "ipopt"
-        if tr.drivable is not None and options.local_solver == "stages" and options.method == "global":
-            name = "ipopt (the drivable area needs it; the stage solver does not take it)"
+        return stage_solver.StageSolver(cache.stage(tr.key, options), tr, options), "stages"
+    # with the stage solver's road rows switched off, the drivable area needs the node-grid OCP
+    name = "ipopt"
+    if tr.drivable is not None and options.local_solver == "stages" and options.method == "global":
+        name = "ipopt (the drivable area needs it; the stage solver does not take it)"
+    return NodeSolver(cache.get(tr.key, options), tr, options), name
+
+
+def _begin(scenario: Scenario, options: PlannerOptions, cache: ProblemCache) -> _Run:
+    t_start = time.perf_counter()
+    tr = transcribe(scenario, options)
+    t_build = time.perf_counter()
+    solver, name = _solver(tr, options, cache)
     build_s = time.perf_counter() - t_build  # building is a one-time cost, not the plan's
     return _Run(scenario, options, tr, solver, t_start, t_start + options.time_budget_s + build_s, build_s, cache,
                 name)
+
+
+def _rescaled(run: _Run, j1_objective: float) -> _Run:
+    """``run`` with its local solves' J1 divided by ``j1_objective`` (:func:`planner.solve.objective_ref`)."""
+    if j1_objective == run.tr.objective_ref:
+        return run
+    tr = run.tr.with_objective_ref(j1_objective)
+    solver, _ = _solver(tr, run.options, run.cache)
+    return dataclasses.replace(run, tr=tr, solver=solver)
 
 
 # --------------------------------------------------------------------------- 2. level-1 starts
@@ -334,14 +348,14 @@ def _solve_or_keep(run: _Run, start: Start, max_iter: int | None = None) -> Loca
     have a gradient and a solver could step off it.  Otherwise, where the local solve ended above
     the start (a barrier method can leave the basin it started in), the start is kept, so J1* is
     never worse than the best start the global stage found (up to what the tie-breaking terms
-    may trade for smoother controls, about ``regularisation * j1_ref``).
+    may trade for smoother controls, about ``regularisation`` times the objective's J1 scale).
     """
     j1_start = run.j1(start.controls)
     if run.at_floor(start):
         return run.kept(start, "optimal", "the start has J1 = 0: nothing to improve", j1_start)
     on_road = run.keeps_road(start.controls)  # a start off the drivable area is no answer
     sol = run.solve(start, max_iter)
-    if sol is None or not on_road or sol.J1 <= j1_start + 10.0 * run.options.regularisation * run.tr.j1_ref:
+    if sol is None or not on_road or sol.J1 <= j1_start + 10.0 * run.options.regularisation * run.tr.objective_ref:
         return sol
     return run.kept(start, "best_effort", f"the local solve ended above its start ({sol.message}); the start is kept",
                     j1_start, sol.iterations, sol.seconds)
@@ -637,6 +651,7 @@ def _result(run: _Run, status: Status, message: str, best: LocalSolution, lvl2: 
             "slots": dict(run.solver.slots),
             "planned_obstacles": [o.id for o in run.tr.obstacles],
             "epsilon_abs": epsilon_abs,  # the slack of eq. (16) used: J1 <= J1* + epsilon_abs
+            "objective_ref": run.tr.objective_ref,  # the local solves divide J1 by this (solve.objective_ref)
             **({"global_stage": {k: v for k, v in search.items() if k not in ("seconds", "reused")}}
                if search else {}),
         },
@@ -708,6 +723,8 @@ def plan(
     else:
         # the global stage first: its starts and the previous minima are one ranked list
         stage, search = _stage(run, [] if warm else _previous_paths(run, previous))
+        # the local solves' objective scale: the stage's best J1 (see planner.solve.objective_ref)
+        run = _rescaled(run, objective_ref(run.tr.j1_ref, stage.best[0].J1 if stage.best else 0.0, run.floor))
         fresh = _global_starts(run, stage, search)
         if not warm and not fresh:  # nothing to refine (cannot happen with the seeds in the stage)
             fresh = _seed_starts(run, previous)
@@ -732,6 +749,8 @@ def follow(
     """
     options = options or PlannerOptions()
     run = _begin(scenario, options, DEFAULT_CACHE if cache is None else cache)  # an empty cache is falsy
+    if "objective_ref" in previous.info:  # the objective scale of the minimum it follows
+        run = _rescaled(run, float(previous.info["objective_ref"]))
     warm = _warm_starts(run, previous)[:1]
     if not warm:
         return plan(scenario, previous, options, cache=cache)

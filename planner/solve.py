@@ -13,7 +13,7 @@ import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -175,6 +175,16 @@ class Transcription:
     drivable: DrivableArea | None = None  # the road as a limit (None: drivable_area "none")
     quadrature: Substeps | None = None  # M and what the no-tunnelling rule asked for (``quadrature.note``)
 
+    @property
+    def objective_ref(self) -> float:
+        """The J1 that the local solves' objective divides by (``1 / params.j1_scale``)."""
+        return 1.0 / self.params.j1_scale
+
+    def with_objective_ref(self, j1_objective: float) -> Transcription:
+        """This transcription with the local solves' J1 divided by ``j1_objective`` instead of
+        :attr:`j1_ref` (see :func:`objective_ref`); the epsilon floor keeps :attr:`j1_ref`."""
+        return replace(self, params=replace(self.params, j1_scale=1.0 / j1_objective))
+
     def with_j1_bound(self, bound: float) -> np.ndarray:
         """The upper bounds of g with the (scaled) J1 row of eq. (16) set to ``bound``."""
         ubg = self.ubg.copy()
@@ -190,6 +200,19 @@ def scenario_drivable_area(scenario: Scenario) -> DrivableArea | None:
         raise ScenarioError([("drivable_area", f"the ego starts off the drivable area: at ({x:g}, {y:g}), heading "
                               f"{scenario.ego.heading:g} rad, its body leaves it by {area.start_violation:.3f} m")])
     return area
+
+
+def objective_ref(j1_ref: float, best_j1: float, floor: float) -> float:
+    """The J1 the local solves divide their objective by: the best J1 the global stage found,
+    within [``floor``, ``j1_ref``].
+
+    ``j1_ref`` (C_ref^2 V_ref^2 dt) follows the largest C present, also of an obstacle no path
+    comes near: a C = 10 000 pedestrian behind the ego made J1 of every path it could take tiny
+    against the tie-breaking terms (``regularisation``) and the solvers' tolerances, and J1* rose
+    by up to 7x (``tests/data/red_*_probe.json``).  The stage's best J1 is what the solves
+    actually trade, so the scaled objective starts near 1 whatever C the scene holds elsewhere.
+    """
+    return min(j1_ref, max(best_j1, floor))
 
 
 def transcribe(scenario: Scenario, options: PlannerOptions) -> Transcription:
