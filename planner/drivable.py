@@ -278,6 +278,21 @@ def segment_term_of(cx: Any, cy: Any, seg: Sequence[Any], radius: Any, smoothing
     return ops.exp(c_e / smoothing)
 
 
+NEAR_FAR = 5.0
+"""A boundary segment farther than :func:`segment_reach` from a disc centre adds less than
+``exp(-NEAR_FAR) / (S + 1)`` to the sum of :func:`disc_constraint_of`: all such segments together
+move ``g`` by under ``smoothing * exp(-NEAR_FAR)`` (0.3 mm) where the disc is near the edge."""
+
+
+def segment_reach(radius: float, smoothing: float, n_segments: int, margin: float = 0.0) -> float:
+    """``radius + margin + smoothing (ln(S + 1) + NEAR_FAR)`` [m]: beyond it from a disc centre, a
+    segment's :func:`segment_term_of` is below ``exp(-(margin / smoothing + NEAR_FAR)) / (S + 1)``
+    (``c_e <= -(d - radius)`` for a distance ``d >= radius``), so an evaluation that leaves all such
+    segments out is below :func:`disc_constraint_of` by under ``smoothing * exp(-NEAR_FAR)`` wherever
+    ``g >= -margin`` (and below it anywhere)."""
+    return radius + margin + smoothing * (math.log(n_segments + 1.0) + NEAR_FAR)
+
+
 def smooth_max_of(terms: Any, smoothing: Any) -> Any:
     """``tau log(exp(-F / tau) + terms)``: g of a disc from the sum of its segment terms."""
     ops = ops_for(terms, smoothing)

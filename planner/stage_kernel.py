@@ -329,23 +329,33 @@ def _road_rows_mapped(pose: Any, block: Any, n_discs: int, n_segments: int) -> A
     return ca.vertcat(*rows)
 
 
-def road_block_functions(key: ProblemKey) -> tuple[ca.Function, ca.Function, ca.Function]:
+ROAD_NEAR_SLOTS = 24
+"""Segment slots of the near-road functions (:attr:`StageFunctions.road_near`): the rows of a few
+samples or stages are evaluated with only the boundary segments within reach of them."""
+ROAD_BLOCK = 4
+"""Columns (samples or stages) per call of a near-road function."""
+
+
+def road_block_functions(key: ProblemKey, n_segments: int | None = None, block: int = BLOCK,
+                         suffix: str = "") -> tuple[ca.Function, ca.Function, ca.Function]:
     """The road rows of :func:`road_functions` one sample or one stage at a time, mapped over
-    :data:`BLOCK` columns (the block of parameters the same for all):
+    ``block`` columns (the block of parameters the same for all), with ``n_segments`` segment
+    slots (default: the key's; fewer for the near-road functions, named with ``suffix``):
 
     ``sample: (pose[4 x B], block) -> g[K x B]``; ``stage: (z[7 x B], glob[3], block) -> out[8KM x B]``
     with ``z = (x_k, u_k)`` and ``out = [g (K M, sample-major); vec(J) (K M x 7, column-major)]`` at
     the stage's M sub-step starts; ``pose: (pose[4 x B], block) -> [g (K); vec(dg/dpose) (K x 4)]``.
     """
-    m, nd, ns = key.substeps, key.n_discs, key.n_segments
+    m, nd = key.substeps, key.n_discs
+    ns = key.n_segments if n_segments is None else n_segments
     size = parameter_size(nd, ns)
     pose = ca.MX.sym("pose", NPOSE)
-    block = ca.MX.sym("block", size)
-    g = _road_rows_mapped(pose, block, nd, ns)
+    par = ca.MX.sym("block", size)
+    g = _road_rows_mapped(pose, par, nd, ns)
     # dense outputs: the solver reads them as full columns (dg/dv is a structural zero, and so are
     # parts of the pose sensitivities)
-    g0 = ca.Function("stg_rb0", [pose, block], [ca.densify(g)])
-    g1 = ca.Function("stg_rb1", [pose, block], [ca.densify(ca.vertcat(g, ca.vec(ca.jacobian(g, pose))))])
+    g0 = ca.Function("stg_rb0" + suffix, [pose, par], [ca.densify(g)])
+    g1 = ca.Function("stg_rb1" + suffix, [pose, par], [ca.densify(ca.vertcat(g, ca.vec(ca.jacobian(g, pose))))])
     _, d1 = dynamics_functions(m)
     z = ca.MX.sym("z", NZ)
     glob, blk = ca.MX.sym("glob", NGLOB), ca.MX.sym("block", size)
@@ -353,10 +363,10 @@ def road_block_functions(key: ProblemKey) -> tuple[ca.Function, ca.Function, ca.
     out = g1.map("stg_rbm", "serial", m, [1], [])(poses, blk)  # (K + 4K) x M
     gv = ca.vec(out[:nd, :])
     rows = [ca.mtimes(ca.reshape(out[nd:, i], nd, NPOSE), p_m[NPOSE * i: NPOSE * (i + 1), :]) for i in range(m)]
-    stage = ca.Function("stg_rbs", [z, glob, blk], [ca.densify(ca.vertcat(gv, ca.vec(ca.vertcat(*rows))))])
-    return (g0.map("stg_rb0_map", "serial", BLOCK, [1], []),
-            stage.map("stg_rbs_map", "serial", BLOCK, [1, 2], []),
-            g1.map("stg_rb1_map", "serial", BLOCK, [1], []))
+    stage = ca.Function("stg_rbs" + suffix, [z, glob, blk], [ca.densify(ca.vertcat(gv, ca.vec(ca.vertcat(*rows))))])
+    return (g0.map("stg_rb0_map" + suffix, "serial", block, [1], []),
+            stage.map("stg_rbs_map" + suffix, "serial", block, [1, 2], []),
+            g1.map("stg_rb1_map" + suffix, "serial", block, [1], []))
 
 
 @dataclass(frozen=True)
@@ -385,9 +395,12 @@ class StageFunctions:
     road_sample: ca.Function | None = None
     road_stage: ca.Function | None = None
     road_pose: ca.Function | None = None
+    road_near: tuple[ca.Function, ...] = ()
+    """``(sample, stage)`` of :func:`road_block_functions` with :data:`ROAD_NEAR_SLOTS` slots over
+    :data:`ROAD_BLOCK` columns, when the key has more slots than that (else empty)."""
 
     def all(self) -> list[ca.Function]:
-        road = [f for f in (self.road_sample, self.road_stage, self.road_pose) if f is not None]
+        road = [f for f in (self.road_sample, self.road_stage, self.road_pose, *self.road_near) if f is not None]
         return [self.roll, self.linearise, *self.pair_value, *self.pair_exact, *self.pair_gn, self.psd, *road]
 
 
@@ -419,8 +432,11 @@ def _assemble(key: ProblemKey) -> StageFunctions:
 
     psd = psd_function().map("stg_psd_map", "serial", BLOCK, [], [])
     road = road_block_functions(key) if key.n_segments > 0 else (None, None, None)
+    near: tuple[ca.Function, ...] = ()
+    if key.n_segments > ROAD_NEAR_SLOTS:
+        near = road_block_functions(key, ROAD_NEAR_SLOTS, ROAD_BLOCK, "_near")[:2]
     return StageFunctions(roll, lin, mapped(0), mapped(1), mapped(2), psd, compiled=False, road_sample=road[0],
-                          road_stage=road[1], road_pose=road[2])
+                          road_stage=road[1], road_pose=road[2], road_near=near)
 
 
 def full_functions(key: ProblemKey) -> tuple[ca.Function, ca.Function]:
@@ -494,6 +510,7 @@ def stage_functions(key: ProblemKey, kernel: str = "auto", root: str | Path | No
                         road_sample=None if sym.road_sample is None else ext(sym.road_sample),
                         road_stage=None if sym.road_stage is None else ext(sym.road_stage),
                         road_pose=None if sym.road_pose is None else ext(sym.road_pose),
+                        road_near=tuple(ext(f) for f in sym.road_near),
                     )
             except Exception as err:  # noqa: BLE001 - a broken library or cache must not stop a solve
                 _kernel.log.warning("stage kernel not compiled (%s): using CasADi's SX machine", str(err)[:200])

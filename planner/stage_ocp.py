@@ -68,10 +68,9 @@ import casadi as ca
 import daqp  # untyped (no stubs): its results are Any here
 import numpy as np
 
-from planner.drivable import block_geometry, g_upper_bound
+from planner.drivable import SEGMENT_FIELDS, block_geometry, g_upper_bound, segment_reach
 from planner.ocp import IPOPT_DEFAULTS, SLOT_DYNAMIC, SLOT_STATIC, ConstraintLayout, ProblemKey
 from planner.stage_kernel import (
-    BLOCK,
     NGLOB,
     NPOSE,
     NZ,
@@ -403,10 +402,11 @@ class _BlockCall:
 
     def __init__(self, fs: tuple[ca.Function, ...], capacity: int, consts: tuple[np.ndarray, ...] = ()) -> None:
         self.fs = fs
-        nb = max(1, -(-capacity // BLOCK))
-        self.stage = np.zeros((nb * BLOCK, fs[0].size1_in(0)))
+        self.width = width = fs[0].size2_in(0)  # the columns of one call (BLOCK, or ROAD_BLOCK)
+        nb = max(1, -(-capacity // width))
+        self.stage = np.zeros((nb * width, fs[0].size1_in(0)))
         self.consts = consts
-        self.out = [np.zeros((nb * BLOCK, f.size1_out(0))) for f in fs]
+        self.out = [np.zeros((nb * width, f.size1_out(0))) for f in fs]
         self._blocks: list[list[Any]] = [[] for _ in fs]
         self._keep: list[Any] = []
 
@@ -415,7 +415,7 @@ class _BlockCall:
         while len(blocks) <= block:
             b = len(blocks)
             buf, trig = self.fs[which].buffer()
-            rows = slice(b * BLOCK, (b + 1) * BLOCK)
+            rows = slice(b * self.width, (b + 1) * self.width)
             arrays = [self.stage[rows].reshape(-1), *self.consts, self.out[which][rows].reshape(-1)]
             views = [memoryview(a) for a in arrays]  # type: ignore[arg-type]  # (numpy stub != runtime)
             for i, view in enumerate(views[:-1]):
@@ -427,7 +427,7 @@ class _BlockCall:
 
     def run(self, which: int, n: int) -> np.ndarray:
         """Function ``which`` on the first ``n`` staged columns: its outputs (n, width)."""
-        for b in range(-(-n // BLOCK)):
+        for b in range(-(-n // self.width)):
             self._trigger(which, b)()
         return self.out[which][:n]
 
@@ -477,7 +477,7 @@ class _Workspace:
         self.psd = _BlockCall((fs.psd,), nm1)
         self.road: _RoadCall | None = None
         if fs.road_sample is not None and fs.road_stage is not None and fs.road_pose is not None:
-            self.road = _RoadCall(fs.road_sample, fs.road_stage, fs.road_pose, key)
+            self.road = _RoadCall(fs.road_sample, fs.road_stage, fs.road_pose, key, fs.road_near)
         self.qp = _CondensedQP(prob.key, prob.qp_solver)
 
     def clip(self, h: np.ndarray) -> np.ndarray:
@@ -493,26 +493,91 @@ ROAD_FAR = -1e3
 class _RoadCall:
     """The drivable-area rows (:func:`planner.stage_kernel.road_block_functions`) at the samples and
     stages near the road's edge only: far from every boundary segment a row is certainly below
-    ``-ROAD_MARGIN`` (it never enters the QP, and adds nothing to the violation)."""
+    ``-ROAD_MARGIN`` (it never enters the QP, and adds nothing to the violation).
 
-    def __init__(self, sample: ca.Function, stage: ca.Function, pose: ca.Function, key: ProblemKey) -> None:
+    With ``near`` functions (fewer segment slots, :data:`planner.stage_kernel.ROAD_NEAR_SLOTS`), a
+    few samples (or stages) at a time are evaluated with only the segments within
+    :func:`planner.drivable.segment_reach` (with the margin ``ROAD_MARGIN``) of their disc centres:
+    leaving the others out lowers a row by under ``smoothing * exp(-NEAR_FAR)`` where it is above
+    ``-ROAD_MARGIN`` (:data:`planner.drivable.NEAR_FAR`), and keeps the others below it; where more
+    segments are in reach, with all of them."""
+
+    def __init__(self, sample: ca.Function, stage: ca.Function, pose: ca.Function, key: ProblemKey,
+                 near: tuple[ca.Function, ...] = ()) -> None:
         n, m = key.steps, key.substeps
         self.k, self.m, self.n = key.n_discs, m, n
+        self.ns = key.n_segments
         block = np.zeros(sample.size1_in(1))
         self.block = block
         self.glob = np.zeros(NGLOB)
         self.sample = _BlockCall((sample,), n * m + 1, (block,))
         self.stage = _BlockCall((stage,), n, (self.glob, block))
         self.pose = _BlockCall((pose,), 1, (block,))
+        self.near: tuple[_BlockCall, _BlockCall] | None = None
+        if near:
+            self.near_block = np.zeros(near[0].size1_in(1))
+            self.near_slots = (self.near_block.size - 2 - self.k) // SEGMENT_FIELDS
+            self.near = (_BlockCall((near[0],), 1, (self.near_block,)),
+                         _BlockCall((near[1],), 1, (self.glob, self.near_block)))
+
+    def _geometry(self, drivable: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The switched-on slots (S', 5), their boxes grown by the reach (4, S'), the disc offsets."""
+        k = self.k
+        slots = drivable[2 + k:].reshape(self.ns, SEGMENT_FIELDS)
+        slots = slots[slots[:, 4] > 0.0]
+        reach = segment_reach(float(drivable[0]), float(drivable[1]), slots.shape[0], ROAD_MARGIN)
+        boxes = np.stack([np.minimum(slots[:, 0], slots[:, 2]) - reach, np.maximum(slots[:, 0], slots[:, 2]) + reach,
+                          np.minimum(slots[:, 1], slots[:, 3]) - reach, np.maximum(slots[:, 1], slots[:, 3]) + reach])
+        return slots, boxes, drivable[2: 2 + k]
+
+    def _near(self, geo: tuple[np.ndarray, np.ndarray, np.ndarray], poses: np.ndarray) -> np.ndarray:
+        """(G, S') the segments in reach of the disc centres of each group of poses (G, P, >= 3)."""
+        slots, boxes, offsets = geo
+        c, sn = np.cos(poses[..., 2]), np.sin(poses[..., 2])
+        cx = (poses[..., 0, None] + offsets * c[..., None]).reshape(poses.shape[0], -1)
+        cy = (poses[..., 1, None] + offsets * sn[..., None]).reshape(poses.shape[0], -1)
+        return np.asarray((cx.min(axis=1)[:, None] <= boxes[1]) & (cx.max(axis=1)[:, None] >= boxes[0])
+                          & (cy.min(axis=1)[:, None] <= boxes[3]) & (cy.max(axis=1)[:, None] >= boxes[2]))
+
+    def _fill(self, drivable: np.ndarray, slots: np.ndarray, hit: np.ndarray) -> bool:
+        """Fill the near block with the segments ``hit`` (S',) of ``slots``; False when they do not fit."""
+        idx = np.flatnonzero(hit)
+        if idx.size > self.near_slots:
+            return False
+        head = 2 + self.k
+        self.near_block[:head] = drivable[:head]
+        out = self.near_block[head:].reshape(self.near_slots, SEGMENT_FIELDS)
+        out[: idx.size] = slots[idx]
+        pad = slots[idx[0], :4] if idx.size else slots[0, :4] if slots.shape[0] else np.zeros(4)
+        out[idx.size:, :4] = (pad[0], pad[1], pad[0] + 1.0, pad[1])
+        out[idx.size:, 4] = 0.0
+        return True
+
+    @staticmethod
+    def _groups(idx: np.ndarray, width: int) -> np.ndarray:
+        """``idx`` in groups of ``width`` (G, width), the last padded with its last entry."""
+        g = -(-idx.size // width)
+        return np.concatenate([idx, np.full(g * width - idx.size, idx[-1])]).reshape(g, width)
 
     def samples(self, inputs: _Inputs, poses: np.ndarray, near: np.ndarray) -> np.ndarray:
         """(NM + 1, K) rows at ``poses``: evaluated where ``near``, :data:`ROAD_FAR` elsewhere."""
         out = np.full((poses.shape[0], self.k), ROAD_FAR)
         idx = np.flatnonzero(near)
-        if idx.size:
-            self.block[:] = inputs.drivable
+        if not idx.size:
+            return out
+        self.block[:] = inputs.drivable
+        if self.near is None:
             self.sample.stage[: idx.size] = poses[idx]
             out[idx] = self.sample.run(0, idx.size)
+            return out
+        geo = self._geometry(inputs.drivable)
+        call = self.near[0]
+        groups = self._groups(idx, call.width)
+        hits = self._near(geo, poses[groups])
+        for part, hit in zip(groups, hits, strict=True):
+            use = call if self._fill(inputs.drivable, geo[0], hit) else self.sample
+            use.stage[: part.size] = poses[part]
+            out[part] = use.run(0, part.size)
         return out
 
     def jacobians(self, inputs: _Inputs, pt: _Point) -> tuple[np.ndarray, np.ndarray]:
@@ -528,14 +593,28 @@ class _RoadCall:
         stages = np.flatnonzero(live[:-1].reshape(n, m * k).any(axis=1))
         if stages.size:
             self.glob[:] = inputs.glob
-            self.stage.stage[: stages.size, :NX] = pt.X[stages]
-            self.stage.stage[: stages.size, NX:] = pt.U[stages]
-            out = self.stage.run(0, stages.size)
-            jr[stages] = out[:, m * k:].reshape(stages.size, NZ, m * k).transpose(0, 2, 1)
+            if self.near is None or pt.poses is None:
+                self._stages(self.stage, pt, stages, jr)
+            else:
+                geo = self._geometry(inputs.drivable)
+                call = self.near[1]
+                groups = self._groups(stages, call.width)
+                sub = pt.poses[groups[..., None] * m + np.arange(m)]  # (G, width, M, 4): the sub-step starts
+                hits = self._near(geo, sub.reshape(groups.shape[0], -1, NPOSE))
+                for part, hit in zip(groups, hits, strict=True):
+                    use = call if self._fill(inputs.drivable, geo[0], hit) else self.stage
+                    self._stages(use, pt, part, jr)
         if live[-1].any():
             self.pose.stage[0] = pt.X[n, :NPOSE]
             jrn[:] = self.pose.run(0, 1)[0, k:].reshape(NPOSE, k).T
         return jr, jrn
+
+    def _stages(self, call: _BlockCall, pt: _Point, stages: np.ndarray, jr: np.ndarray) -> None:
+        mk = self.m * self.k
+        call.stage[: stages.size, :NX] = pt.X[stages]
+        call.stage[: stages.size, NX:] = pt.U[stages]
+        out = call.run(0, stages.size)
+        jr[stages] = out[:, mk:].reshape(stages.size, NZ, mk).transpose(0, 2, 1)
 
 
 @dataclass

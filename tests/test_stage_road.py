@@ -15,12 +15,13 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from planner import PlannerOptions
+from planner import PlannerOptions, load_scenario
+from planner.drivable import NEAR_FAR, SMOOTHING
 from planner.evaluate import fine_states
 from planner.ocp import ProblemKey
 from planner.seeds import make_seeds
 from planner.solve import DRIVABLE_TOL, transcribe
-from planner.stage_kernel import BLOCK, road_block_functions, road_functions, stage_functions
+from planner.stage_kernel import BLOCK, ROAD_NEAR_SLOTS, road_block_functions, road_functions, stage_functions
 from planner.stage_ocp import ROAD_FAR, ROAD_MARGIN, StageData, StageProblem
 from tests.test_ocp_drivable import road
 
@@ -215,3 +216,40 @@ def test_on_a_road_scene_the_plan_is_within_2_percent_of_the_dense_search(name: 
     scale = max([sc.severity_value(o) for o in obstacles] + [1.0]) ** 2 * max(sc.ego.speed, 1.0) ** 2 * sc.horizon.dt
     got = fine_j1(sc, res.level1.controls)
     assert got <= ref["J1"] + max(0.02 * ref["J1"], 1e-3 * scale), (name, got, ref["J1"])
+
+
+@pytest.mark.parametrize("steer", [0.0, 0.05])
+def test_with_many_segments_the_rows_use_the_near_ones_and_equal_the_full_rows(steer: float) -> None:
+    """A road of more segments than ROAD_NEAR_SLOTS (the bend): a few samples or stages at a time
+    are evaluated with only the segments in reach; the rows and their Jacobians are the full
+    formula's within smoothing * exp(-NEAR_FAR) (the far segments' share) where they are above
+    -ROAD_MARGIN (the rows the QP sees), and below it elsewhere."""
+    sc = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "stress" / "road_bend.json")
+    tr = transcribe(sc, PlannerOptions())
+    key = tr.key
+    assert key.n_segments > ROAD_NEAR_SLOTS
+    data, prob = StageData.from_transcription(tr), StageProblem(key, kernel="sx")
+    assert len(prob.functions.road_near) == 2
+    n, m, k = key.steps, key.substeps, key.n_discs
+    value, deriv = road_functions(key)
+    u = _left(n, steer)
+    inputs = prob._inputs(data)
+    with prob._checkout() as ws:
+        assert ws.road is not None and ws.road.near is not None
+        pt = prob._point(ws, data, inputs, u, 1, math.inf)
+        lin = prob._linearise(ws, inputs, pt)
+    assert pt.road is not None and lin.JR is not None
+    g = np.asarray(value(pt.poses.T, data.drivable)).T  # type: ignore[union-attr]
+    near = pt.road != ROAD_FAR
+    tol = SMOOTHING * math.exp(-NEAR_FAR)
+    live = g > -ROAD_MARGIN
+    assert (near & live).sum() > 10
+    np.testing.assert_allclose(pt.road[near & live], g[near & live], atol=tol)
+    assert np.all(pt.road[near & ~live] < -ROAD_MARGIN)
+    _, jac, _ = (np.asarray(a) for a in deriv(pt.X.T, u.T, data.glob, data.drivable))
+    jr = jac.reshape(k * m, n, 7).transpose(1, 0, 2)
+    rows = live.copy()
+    rows[0] = False
+    rows = rows[:-1].reshape(n, m * k)  # the rows above -ROAD_MARGIN (the others bind nowhere)
+    assert rows.any()
+    np.testing.assert_allclose(lin.JR[rows], jr[rows], atol=1e-3)
