@@ -344,7 +344,8 @@ def road_block_functions(key: ProblemKey, n_segments: int | None = None, block: 
 
     ``sample: (pose[4 x B], block) -> g[K x B]``; ``stage: (z[7 x B], glob[3], block) -> out[8KM x B]``
     with ``z = (x_k, u_k)`` and ``out = [g (K M, sample-major); vec(J) (K M x 7, column-major)]`` at
-    the stage's M sub-step starts; ``pose: (pose[4 x B], block) -> [g (K); vec(dg/dpose) (K x 4)]``.
+    the stage's M sub-step starts; ``pose: (pose[4 x 1], block) -> [g (K); vec(dg/dpose) (K x 4)]``
+    (one column: the solver calls it at ``x_N`` alone).
     """
     m, nd = key.substeps, key.n_discs
     ns = key.n_segments if n_segments is None else n_segments
@@ -366,7 +367,7 @@ def road_block_functions(key: ProblemKey, n_segments: int | None = None, block: 
     stage = ca.Function("stg_rbs" + suffix, [z, glob, blk], [ca.densify(ca.vertcat(gv, ca.vec(ca.vertcat(*rows))))])
     return (g0.map("stg_rb0_map" + suffix, "serial", block, [1], []),
             stage.map("stg_rbs_map" + suffix, "serial", block, [1, 2], []),
-            g1.map("stg_rb1_map" + suffix, "serial", block, [1], []))
+            g1.map("stg_rb1_map" + suffix, "serial", 1, [1], []))  # the terminal pose only
 
 
 @dataclass(frozen=True)

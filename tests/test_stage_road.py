@@ -21,7 +21,7 @@ from planner.evaluate import fine_states
 from planner.ocp import ProblemKey
 from planner.seeds import make_seeds
 from planner.solve import DRIVABLE_TOL, transcribe
-from planner.stage_kernel import BLOCK, ROAD_NEAR_SLOTS, road_block_functions, road_functions, stage_functions
+from planner.stage_kernel import ROAD_NEAR_SLOTS, road_block_functions, road_functions, stage_functions
 from planner.stage_ocp import ROAD_FAR, ROAD_MARGIN, StageData, StageProblem
 from tests.test_ocp_drivable import road
 
@@ -89,7 +89,7 @@ def test_the_compiled_road_rows_equal_the_sx_ones() -> None:
                           (c.road_pose, s.road_pose, 4)):
         assert fc is not None and fsx is not None
         assert fc.nnz_out(0) == fc.numel_out(0)  # dense: the solver reads whole columns
-        z = rng.normal(size=(rows, BLOCK)) + np.array([10.0, 1.0, 0.1, 10.0, 0.0, 0.0, 0.0])[:rows, None]
+        z = rng.normal(size=(rows, fc.size2_in(0))) + np.array([10.0, 1.0, 0.1, 10.0, 0.0, 0.0, 0.0])[:rows, None]
         consts = [data.drivable] if rows == 4 else [data.glob, data.drivable]
         np.testing.assert_allclose(np.asarray(fc(z, *consts)), np.asarray(fsx(z, *consts)), atol=1e-12)
 
