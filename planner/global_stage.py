@@ -593,10 +593,14 @@ class _Road:
             return out
         # first the paths whose severity pruning boxes (free: :func:`_prepare` made them), grown by the
         # discs' spread around the pruning point, meet a segment's grown box
-        b, sp = smp.box, self.spread
+        # (each path's box over all its intervals: looser than interval by interval, and the runs
+        # below test exactly, so the same numbers come out, at 1 / C of the comparisons)
+        sp = self.spread
+        b = np.stack([smp.box[:, 0].min(axis=1), smp.box[:, 1].max(axis=1),
+                      smp.box[:, 2].min(axis=1), smp.box[:, 3].max(axis=1)], axis=1)  # (P, 4)
         paths = np.flatnonzero(np.any(
-            (b[:, 0, :, None] - sp <= self.hi_x) & (b[:, 1, :, None] + sp >= self.lo_x)
-            & (b[:, 2, :, None] - sp <= self.hi_y) & (b[:, 3, :, None] + sp >= self.lo_y), axis=(1, 2)))
+            (b[:, 0, None] - sp <= self.hi_x) & (b[:, 1, None] + sp >= self.lo_x)
+            & (b[:, 2, None] - sp <= self.hi_y) & (b[:, 3, None] + sp >= self.lo_y), axis=1))
         if paths.size == 0:
             return out
         rows = paths if smp.rows is None else smp.rows[paths]
@@ -605,7 +609,12 @@ class _Road:
         radius, tau = self.area.radius, self.area.smoothing
         for cx, cy in disc_centres_of(p[..., 0], p[..., 1], p[..., 2], [float(o) for o in self.offsets]):
             rx, ry = cx.reshape(n_q, n_c, chunk), cy.reshape(n_q, n_c, chunk)
-            lo_x, hi_x, lo_y, hi_y = rx.min(axis=2), rx.max(axis=2), ry.min(axis=2), ry.max(axis=2)  # (P, C)
+            lo_x, hi_x, lo_y, hi_y = (rx[..., 0].copy(), rx[..., 0].copy(), ry[..., 0].copy(), ry[..., 0].copy())
+            for j in range(1, chunk):  # (P, C): elementwise over the short run axis (a reduction over
+                np.minimum(lo_x, rx[..., j], out=lo_x)  # an axis of 4 is several times slower)
+                np.maximum(hi_x, rx[..., j], out=hi_x)
+                np.minimum(lo_y, ry[..., j], out=lo_y)
+                np.maximum(hi_y, ry[..., j], out=hi_y)
             # the segments near the box around all runs, then each run against those
             cand = np.flatnonzero((lo_x.min() <= self.hi_x) & (hi_x.max() >= self.lo_x)
                                   & (lo_y.min() <= self.hi_y) & (hi_y.max() >= self.lo_y))
