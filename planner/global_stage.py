@@ -568,6 +568,8 @@ class _Road:
         self.offsets = np.asarray(area.offsets, dtype=float)
         self.grow = area.radius + area.smoothing * (math.log(len(segs) + 1.0) + ROAD_FAR)
         self.spread = float(np.max(np.abs(self.offsets - centre), initial=0.0)) + 1e-3  # (+ float32 rounding)
+        self.key = (segs.tobytes(), self.offsets.tobytes(), float(area.radius), float(area.smoothing), centre)
+        """What :meth:`g_max` depends on besides the paths (the cache keeps its results by it)."""
         self.lo_x = np.minimum(segs[:, 0], segs[:, 2]) - self.grow
         self.hi_x = np.maximum(segs[:, 0], segs[:, 2]) + self.grow
         self.lo_y = np.minimum(segs[:, 1], segs[:, 3]) - self.grow
@@ -758,6 +760,8 @@ class _Table:
         self.sb = np.empty((0, 4, 0), dtype=np.float32)
         self.steer = np.empty((0, 0))  # the steering commands of the rows' intervals (partial paths)
         self.terms = np.empty((0, 0))
+        self.road = np.empty(0)  # each row's largest road g (:meth:`_Context.road_rows`), NaN: not yet
+        self.road_key: object = None  # the road ``road`` was computed for
         self.slots: dict[ObstacleKey, int] = {}
         self._sorted = np.empty(0, dtype=np.int64)
         self._perm = np.empty(0, dtype=np.int64)
@@ -785,11 +789,13 @@ class _Table:
             self.xs, self.sx, self.sy, self.sp, self.sb, self.steer = (
                 self._grown(a, cap) for a in (self.xs, self.sx, self.sy, self.sp, self.sb, self.steer))
             self.terms = self._grown(self.terms, cap, np.nan)
+            self.road = self._grown(self.road, cap, np.nan)
         rows = np.arange(self.size, self.size + n_new)
         self.codes[rows], self.xs[rows], self.sx[rows], self.sy[rows], self.sp[rows], self.sb[rows] = (
             codes, xs, smp.x, smp.y, smp.p, smp.box)
         self.steer[rows] = steer
         self.terms[rows] = np.nan
+        self.road[rows] = np.nan
         self.size += n_new
         new_order = np.argsort(codes, kind="stable")  # merged into the sorted index (the codes are new)
         at = np.searchsorted(self._sorted, codes[new_order])
@@ -835,6 +841,7 @@ class _Table:
         self.xs, self.sx, self.sy, self.sp, self.sb, self.steer = (
             a[rows] for a in (self.xs, self.sx, self.sy, self.sp, self.sb, self.steer))
         self.terms = self.terms[rows]
+        self.road = self.road[rows]
         self.size = rows.size
         self.recode(self.codes)
 
@@ -998,6 +1005,23 @@ class _Context:
         -FLOOR without a road)."""
         return np.full(smp.box.shape[0], -FLOOR) if self.road is None else self.road.g_max(smp, chunk)
 
+    def road_rows(self, table: _Table, rows: np.ndarray, chunk: int) -> np.ndarray:
+        """:meth:`road_g` of the paths ``rows`` of ``table``, kept in the table: the road is fixed
+        while obstacles move, so a re-plan evaluates only the paths new to it (a path's ``g`` does
+        not depend on the others evaluated with it)."""
+        if self.road is None:
+            return np.full(rows.size, -FLOOR)
+        if table.road_key != self.road.key:
+            table.road[:] = np.nan
+            table.road_key = self.road.key
+        held: np.ndarray = table.road[rows]
+        miss = np.isnan(held)
+        if miss.any():
+            sub = rows[miss]
+            held[miss] = self.road.g_max(table.samples(sub), chunk)
+            table.road[sub] = held[miss]
+        return held
+
     def terms(self, table: _Table, rows: np.ndarray, ti: np.ndarray, chunk: int) -> np.ndarray:
         """(len(rows), O) terms of J1 of the paths ``rows`` of ``table`` over the samples ``ti``.
 
@@ -1056,7 +1080,7 @@ def _evaluate_road(ctx: _Context, controls: np.ndarray) -> tuple[np.ndarray, np.
         codes.update(zip(first, (int(r) for r in rows), strict=True))
     rows = np.array([codes[b] for b in blobs], dtype=np.int64)
     ctx.used_profiles.append(rows)
-    road = ctx.road_g(table.samples(rows), roller.m)
+    road = ctx.road_rows(table, rows, roller.m)
     return roller.j1_start + ctx.terms(table, rows, ti, roller.m).sum(axis=1), table.xs[rows], road
 
 
@@ -1201,7 +1225,7 @@ def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions
             steer = table.steer[rows]
             xs = table.xs[rows]
             dj1 = ctx.terms(table, rows, ti, m).sum(axis=1)
-            dg = ctx.road_g(table.samples(rows), m)
+            dg = ctx.road_rows(table, rows, m)
             ctx.used.append(rows)
         cj1 = j1[par] + dj1
         cg = np.maximum(road_g[par], dg)

@@ -498,3 +498,36 @@ def test_the_class_memo_gives_class_codes() -> None:
         np.testing.assert_array_equal(got.braking, want.braking)
         memo.keep_used([obstacle_key(scene, o) for o in obs])
     assert len(memo.rows) <= 30 and memo.sides.shape == (len(memo.rows), len(obstacles))
+
+
+def test_the_cache_keeps_the_road_results_of_its_paths(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A re-plan with a StageCache after a drag checks the road only on the paths new to the cache
+    (the road is fixed while obstacles move) and still returns the cold result; a changed road on
+    the same ego is checked again."""
+    sc = load_scenario(STRESS / "road_bus_stop_gap.json")
+    checked: list[int] = []
+    g_max = _Road.g_max
+
+    def counting(self: _Road, smp: _Samples, chunk: int) -> np.ndarray:
+        checked.append(int(smp.box.shape[0]))
+        return g_max(self, smp, chunk)
+
+    monkeypatch.setattr(_Road, "g_max", counting)
+    cache = StageCache()
+    global_stage(sc, cache=cache)
+    cold_paths = sum(checked)
+    checked.clear()
+    moved = _moved(sc, "truck", 1.0)
+    warm = global_stage(moved, cache=cache)
+    assert sum(checked) < 0.5 * cold_paths
+    assert _summary(warm) == _summary(global_stage(moved))
+    # the same ego on a narrower road: every path is checked against the new road
+    narrow = moved.model_copy(deep=True)
+    area = next(a for a in narrow.map.areas if a.kind == "road")
+    ys = [y for _, y in area.polygon]
+    lo, hi = min(ys), max(ys)
+    area.polygon = [(x, y + 0.4 if y == lo else y - 0.4 if y == hi else y) for x, y in area.polygon]
+    checked.clear()
+    got = global_stage(narrow, cache=cache)
+    assert sum(checked) >= 0.5 * cold_paths
+    assert _summary(got) == _summary(global_stage(narrow))
