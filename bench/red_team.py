@@ -1,0 +1,783 @@
+"""Red-team harness: scenarios and inputs nobody on the team wrote, to break the planner and the service.
+
+Independent of ``scenarios/stress``, the paper scenarios and ``bench/random_streets.py``: timed
+crossings (pedestrian groups, a fast cyclist, a car cutting in), obstacles behind, beside and
+overlapping the ego at t = 0, the ego at 0 and 32 m/s, 0.5 s and 4 s (200 steps) horizons, C of
+10 000 and of 0, a bus stop with 120 pedestrians, obstacles only far away, a 1e-6 m obstacle, and
+CommonRoad files (with and without ``drivable_area="road"``).  For each:
+
+* **plan**: status, ``planner.sweep.plan_problems`` (states = re-integrated controls, bounds,
+  tyre limit, eq. 16, J2, reported J1 against a fine quadrature), the wall time;
+* **invariances**: the whole scene rotated (90°, 180°, 37° plus a translation, a translation to
+  (9e4, -9e4)), mirrored left/right, and every C scaled by k (J1* must scale by k², since
+  J1 = ∫ cs² and cs ∝ C; the path must not change);
+* **globality**: J1* (fine quadrature of the level-1 controls) against the dense search of
+  ``bench/global_check.py`` (``reference``; fewer random profiles than there, the same grid), and
+  against the other planners (``method="multistart"``, ``local_solver="ipopt"``) — for road scenes,
+  where the dense search does not honour the road, only against those;
+* **service**: the FastAPI app in-process (httpx over ASGI): numerically nasty but valid bodies,
+  invalid ones that must be 422 (never 500), ``previous_plan_id`` misuse, concurrent plans that must
+  give the cold answer.
+
+Every scenario that shows a problem is written to ``tests/data/red_<name>.json``.
+``python bench/red_team.py [--no-dense] [--only plan,inv,dense,cr,api] [--save]``; seeded, so
+reruns give the same scenarios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import copy
+import json
+import math
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+
+from planner import PlannerOptions, Scenario, parse_scenario, plan  # noqa: E402
+from planner.evaluate import fine_j1, footprint_of, relevant_obstacles  # noqa: E402
+from planner.sweep import plan_problems  # noqa: E402
+
+DATA = ROOT / "tests" / "data"
+SEED = 8
+PI = math.pi
+Scene = dict[str, Any]
+
+# --------------------------------------------------------------------------------------- builders
+
+
+def _ego(**kw: Any) -> dict[str, Any]:
+    e: dict[str, Any] = {"position": [0.0, 0.0], "heading": 0.0, "speed": 12.0, "accel_limits": [-2.0, 1.0]}
+    e.update(kw)
+    return e
+
+
+def _scene(name: str, obstacles: list[dict[str, Any]], ego: dict[str, Any] | None = None,
+           duration: float = 3.0, steps: int = 30, table: Any = "setting_1", **kw: Any) -> Scene:
+    d: Scene = {"schema_version": 1, "name": f"red {name}", "description": "bench/red_team.py",
+                "horizon": {"duration": duration, "steps": steps}, "ego": ego or _ego(),
+                "severity_table": table, "obstacles": obstacles}
+    d.update(kw)
+    return d
+
+
+def _ped(i: str, x: float, y: float, **kw: Any) -> dict[str, Any]:
+    return {"id": i, "kind": "pedestrian", "position": [x, y], **kw}
+
+
+def _crossing(i: str, x: float, y0: float, y1: float, t0: float, v: float, kind: str = "pedestrian") -> dict[str, Any]:
+    """An obstacle waiting at (x, y0) until t0, then crossing to (x, y1) at v [m/s]."""
+    h = PI / 2 if y1 > y0 else -PI / 2
+    return {"id": i, "kind": kind, "trajectory": [[t0, x, y0, h], [t0 + abs(y1 - y0) / v, x, y1, h]]}
+
+
+def _road(x0: float = -60.0, x1: float = 160.0, y0: float = -3.5, y1: float = 7.0) -> dict[str, Any]:
+    return {"areas": [{"kind": "road", "polygon": [[x0, y0], [x1, y0], [x1, y1], [x0, y1]]},
+                      {"kind": "sidewalk", "polygon": [[x0, y0 - 3.0], [x1, y0 - 3.0], [x1, y0], [x0, y0]]}],
+            "road_edges": [[[x0, y0], [x1, y0]], [[x0, y1], [x1, y1]]]}
+
+
+def ped_groups() -> Scene:
+    """Two groups of four crossing from opposite sides at different times; parked cars on the right."""
+    obs = [_crossing(f"ga{i}", 18.0 + 0.8 * (i % 3), -5.0 - 1.0 * (i // 3), 9.0, 0.2 + 0.15 * i, 1.5)
+           for i in range(6)]
+    obs += [_crossing(f"gb{i}", 25.0 + 0.7 * (i % 3), 9.0 + 1.0 * (i // 3), -5.0, 0.0 + 0.2 * i, 1.7)
+            for i in range(6)]
+    obs += [{"id": f"parked{i}", "kind": "car", "position": [8.0 + 6.0 * i, -2.6]} for i in range(4)]
+    obs += [{"id": "wall_r", "kind": "building", "position": [20.0, -12.0], "length": 60.0, "width": 6.0},
+            {"id": "wall_l", "kind": "building", "position": [20.0, 15.0], "length": 60.0, "width": 6.0}]
+    return _scene("ped_groups", obs)
+
+
+def fast_cyclist() -> Scene:
+    """A cyclist at ~8 m/s crossing diagonally, a stopped van ahead-right."""
+    obs = [{"id": "cyclist", "kind": "bicycle", "trajectory": [[0.0, 40.0, 14.0, -2.2], [4.0, 18.0, -12.0, -2.2]]},
+           {"id": "van", "kind": "truck", "position": [30.0, -0.5], "length": 6.0, "width": 2.2},
+           _ped("ped_left", 27.0, 4.5), {"id": "wall", "kind": "building", "position": [30.0, 9.5], "length": 50.0,
+                                         "width": 4.0}]
+    return _scene("fast_cyclist", obs)
+
+
+def car_cut_in() -> Scene:
+    """A car from the left lane cuts in ahead of the ego; a truck is stopped further ahead."""
+    cut = {"id": "cutter", "kind": "car", "trajectory": [[0.0, 8.0, 3.5, 0.0], [0.6, 16.0, 3.5, 0.0],
+                                                         [1.6, 29.0, 0.3, -0.2], [4.0, 50.0, 0.0, 0.0]]}
+    obs = [cut, {"id": "truck", "kind": "truck", "position": [40.0, 0.0]},
+           {"id": "oncoming", "kind": "car", "position": [62.0, 3.5], "heading": PI, "speed": 12.0},
+           _ped("ped_curb", 36.0, -2.6), {"id": "parked", "kind": "car", "position": [28.0, -2.9]}]
+    return _scene("car_cut_in", obs, ego=_ego(speed=14.0))
+
+
+def behind_beside() -> Scene:
+    """A faster car right behind, a car beside at t = 0, a pedestrian stepping out ahead."""
+    obs = [{"id": "behind", "kind": "car", "position": [-6.0, 0.0], "speed": 16.0},
+           {"id": "beside", "kind": "car", "position": [1.5, 3.3], "speed": 12.0},
+           _crossing("stepper", 24.0, -4.0, 2.0, 0.4, 1.8)]
+    return _scene("behind_beside", obs)
+
+
+def overlap_t0() -> Scene:
+    """A pedestrian and a car already inside the ego body at t = 0."""
+    obs = [_ped("inside", 2.0, 0.3), {"id": "rear_car", "kind": "car", "position": [-2.0, 0.2], "speed": 3.0},
+           _ped("ahead", 20.0, 0.0)]
+    return _scene("overlap_t0", obs)
+
+
+def standstill() -> Scene:
+    """The ego stands still; a pedestrian walks across its front and a car closes from behind."""
+    obs = [_crossing("walker", 4.5, -4.0, 4.0, 0.0, 1.4),
+           {"id": "closing", "kind": "car", "position": [-15.0, 0.0], "speed": 9.0}]
+    return _scene("standstill", obs, ego=_ego(speed=0.0))
+
+
+def highway_32() -> Scene:
+    """32 m/s, a stopped car in the lane 60 m ahead, a car in the left lane, a truck on the shoulder."""
+    obs = [{"id": "stopped", "kind": "car", "position": [50.0, 0.0]},
+           {"id": "left", "kind": "car", "position": [8.0, 3.6], "speed": 28.0},
+           {"id": "shoulder", "kind": "truck", "position": [50.0, -3.4]}]
+    return _scene("highway_32", obs, ego=_ego(speed=32.0, accel_limits=[-8.0, 1.0]), duration=2.5, steps=50)
+
+
+def short_horizon() -> Scene:
+    """0.5 s in 10 steps, a pedestrian 5 m ahead."""
+    return _scene("short_horizon", [_ped("close", 7.5, 0.4), _ped("close2", 7.0, -1.2)], duration=0.5, steps=10,
+                  ego=_ego(steering_lag=0.1))
+
+
+def long_horizon() -> Scene:
+    """4 s in 200 steps (dt 0.02 s), staggered crossings far ahead."""
+    obs = [_crossing(f"c{i}", 20.0 + 7.0 * i, -5.0 if i % 2 else 8.0, 8.0 if i % 2 else -5.0, 0.3 * i, 1.6)
+           for i in range(5)]
+    return _scene("long_horizon", obs, duration=4.0, steps=200)
+
+
+def huge_c() -> Scene:
+    """ped_groups with every C = 10 000."""
+    d = ped_groups()
+    d["name"] = "red huge_c"
+    d["severity_table"] = {k: 10000.0 for k in _kinds()}
+    return d
+
+
+def zero_c() -> Scene:
+    """ped_groups with every C = 0: nothing to avoid."""
+    d = ped_groups()
+    d["name"] = "red zero_c"
+    d["severity_table"] = {k: 0.0 for k in _kinds()}
+    return d
+
+
+def bus_stop_120(seed: int = SEED) -> Scene:
+    """A bus in the lane at a stop, 120 pedestrians on (and a few off) the kerb, a wall of buildings left."""
+    rng = np.random.default_rng(seed)
+    obs: list[dict[str, Any]] = [{"id": "bus", "kind": "bus", "position": [34.0, -0.6]},
+                                 {"id": "shelter", "kind": "bus_station", "position": [34.0, -5.5]}]
+    for i in range(120):
+        x, y = rng.uniform(18.0, 50.0), rng.uniform(-8.0, -3.2)
+        obs.append(_ped(f"p{i:03d}", round(float(x), 2), round(float(y), 2)))
+    for i in range(8):  # spilling into the lane in front of the bus
+        obs.append(_crossing(f"x{i}", 24.0 + 0.9 * i, -3.5, 6.0, 0.1 * i, 1.3))
+    for i in range(6):
+        obs.append({"id": f"wall{i}", "kind": "building", "position": [10.0 + 10.0 * i, 12.0]})
+    obs.append({"id": "oncoming", "kind": "car", "position": [50.0, 3.5], "heading": PI, "speed": 10.0})
+    return _scene("bus_stop_120", obs)
+
+
+def far_only() -> Scene:
+    """Obstacles only far away (300-900 m)."""
+    obs = [_ped(f"far{i}", 300.0 + 150.0 * i, 10.0 * i) for i in range(5)]
+    obs.append({"id": "far_car", "kind": "car", "position": [-500.0, 0.0], "speed": 20.0})
+    return _scene("far_only", obs)
+
+
+def tiny_obstacle() -> Scene:
+    """A 1e-6 m 'unknown' object right in the lane, and a normal pedestrian on the right."""
+    obs = [{"id": "speck", "kind": "unknown", "shape": "circle", "position": [15.0, 0.0], "length": 1e-6,
+            "width": 1e-6, "fuzziness": 1e-3}, _ped("ped", 16.0, -1.5)]
+    return _scene("tiny_obstacle", obs)
+
+
+def tiny_point() -> Scene:
+    """tiny_obstacle with the paper's point footprint (no disc radius to grow the speck)."""
+    d = tiny_obstacle()
+    d["name"] = "red tiny_point"
+    d["ego"]["footprint"] = "point"
+    return d
+
+
+def symmetric() -> Scene:
+    """A scene symmetric about the ego's line: the same parked car on both sides, a pedestrian dead ahead."""
+    obs = [{"id": "l", "kind": "car", "position": [25.0, 2.6]}, {"id": "r", "kind": "car", "position": [25.0, -2.6]},
+           _ped("mid", 22.0, 0.0), {"id": "wl", "kind": "building", "position": [25.0, 6.0], "length": 40.0, "width": 2.0},
+           {"id": "wr", "kind": "building", "position": [25.0, -6.0], "length": 40.0, "width": 2.0}]
+    return _scene("symmetric", obs)
+
+
+def road_squeeze() -> Scene:
+    """ped_groups' crossing on a road with kerbs (drivable_area road): the escape onto the pavement is barred."""
+    d = car_cut_in()
+    d["name"] = "red road_squeeze"
+    d["map"] = _road()
+    d["drivable_area"] = "road"
+    return d
+
+
+def _kinds() -> list[str]:
+    from planner.presets import ObstacleKind
+    return [k.value for k in ObstacleKind]
+
+
+BUILDERS: dict[str, Callable[[], Scene]] = {f.__name__: f for f in (
+    ped_groups, fast_cyclist, car_cut_in, behind_beside, overlap_t0, standstill, highway_32, short_horizon,
+    long_horizon, huge_c, zero_c, bus_stop_120, far_only, tiny_obstacle, tiny_point, symmetric, road_squeeze)}
+
+# ------------------------------------------------------------------------------------ transforms
+
+
+def _tp(p: list[float], c: float, s: float, t: tuple[float, float], mirror: bool) -> list[float]:
+    x, y = p[0], (-p[1] if mirror else p[1])
+    return [c * x - s * y + t[0], s * x + c * y + t[1]]
+
+
+def transform(d: Scene, angle: float = 0.0, shift: tuple[float, float] = (0.0, 0.0), mirror: bool = False) -> Scene:
+    """The whole scene mirrored (y -> -y, first), rotated by ``angle`` about the origin and shifted."""
+    d = copy.deepcopy(d)
+    c, s = math.cos(angle), math.sin(angle)
+
+    def head(h: float) -> float:
+        return (-h if mirror else h) + angle
+
+    def pts(ps: list[list[float]]) -> list[list[float]]:
+        return [_tp(p, c, s, shift, mirror) for p in ps]
+
+    e = d["ego"]
+    e["position"] = _tp(e["position"], c, s, shift, mirror)
+    e["heading"] = head(e.get("heading", 0.0))
+    if mirror:
+        e["steering"] = -e.get("steering", 0.0)
+        lo, hi = e.get("steering_limits", [-0.55, 0.55])
+        e["steering_limits"] = [-hi, -lo]
+    for o in d["obstacles"]:
+        if o.get("position") is not None:
+            o["position"] = _tp(o["position"], c, s, shift, mirror)
+        o["heading"] = head(o.get("heading", 0.0))
+        if o.get("trajectory"):
+            o["trajectory"] = [[t, *_tp([x, y], c, s, shift, mirror), head(h)] for t, x, y, h in o["trajectory"]]
+    m = d.get("map")
+    if m:
+        for a in m.get("areas", []):
+            a["polygon"] = pts(a["polygon"])
+        for ln in m.get("lanes", []):
+            ln["centerline"] = pts(ln["centerline"])
+        for mk in m.get("markings", []):
+            mk["points"] = pts(mk["points"])
+        m["road_edges"] = [pts(r) for r in m.get("road_edges", [])]
+    if isinstance(d.get("drivable_area"), list):
+        d["drivable_area"] = [pts(p) for p in d["drivable_area"]]
+    return d
+
+
+def back_transform_path(xy: np.ndarray, angle: float, shift: tuple[float, float], mirror: bool) -> np.ndarray:
+    """Points of a transformed scene mapped back into the original frame."""
+    c, s = math.cos(angle), math.sin(angle)
+    x, y = xy[:, 0] - shift[0], xy[:, 1] - shift[1]
+    ox, oy = c * x + s * y, -s * x + c * y
+    return np.column_stack([ox, -oy if mirror else oy])
+
+
+def scale_c(d: Scene, k: float) -> Scene:
+    """Every severity constant times k (the table expanded, the overrides too)."""
+    d = copy.deepcopy(d)
+    table = parse_scenario(d).severity_table
+    d["severity_table"] = {kk.value: v * k for kk, v in table.items()}
+    for o in d["obstacles"]:
+        if o.get("severity") is not None:
+            o["severity"] *= k
+    return d
+
+
+# ------------------------------------------------------------------------------------ running
+
+ROWS: list[dict[str, Any]] = []
+PROBLEMS: dict[str, list[str]] = {}
+
+
+def save(name: str, d: Scene, why: str) -> None:
+    """Remember a problem; the scenario goes to tests/data/red_<name>.json when --save."""
+    PROBLEMS.setdefault(name, []).append(why)
+    if ARGS.save:
+        DATA.mkdir(parents=True, exist_ok=True)
+        (DATA / f"red_{name}.json").write_text(json.dumps(d, indent=1) + "\n", encoding="utf-8")
+
+
+def run_plan(d: Scene, options: PlannerOptions | None = None) -> tuple[Scenario, Any, float, str | None]:
+    sc = parse_scenario(d)
+    t0 = time.perf_counter()
+    try:
+        res = plan(sc, options=options or PlannerOptions(time_budget_s=60.0))
+    except Exception as err:  # a crash is what we are looking for
+        return sc, None, time.perf_counter() - t0, f"{type(err).__name__}: {err}"
+    return sc, res, time.perf_counter() - t0, None
+
+
+def _scale(sc: Scenario) -> float:
+    from global_check import j1_scale
+    return float(j1_scale(sc, relevant_obstacles(sc, footprint_of(sc.ego))))
+
+
+def _close(a: float, b: float, sc: Scenario) -> bool:
+    return abs(a - b) <= max(0.02 * max(abs(a), abs(b)), 1e-3 * _scale(sc))
+
+
+def section_plan() -> dict[str, tuple[Scenario, Any]]:
+    """Plan every red scenario; status, consistency and time."""
+    print("\n== plans ==")
+    print(f"{'scenario':16} {'obst':>4} {'status':11} {'J1*':>12} {'fine J1':>12} {'J2':>9} {'t [s]':>6}  problems")
+    out = {}
+    for name, build in BUILDERS.items():
+        d = build()
+        sc, res, dt, err = run_plan(d)
+        if err:
+            print(f"{name:16} {len(d['obstacles']):4d} CRASH  {err[:100]}")
+            save(name, d, f"plan raised {err}")
+            continue
+        probs = plan_problems(sc, res)
+        pf = fine_j1(sc, res.level1.controls)
+        if res.status != "optimal":
+            probs.append(f"status {res.status}: {res.message[:120]}")
+        if name == "zero_c" and res.J1_level1 != 0.0:
+            probs.append(f"J1* = {res.J1_level1} with every C = 0")
+        if dt > 10.0:
+            probs.append(f"took {dt:.1f} s (service budget 10 s)")
+        print(f"{name:16} {len(d['obstacles']):4d} {res.status:11} {res.J1_level1:12.5g} {pf:12.5g} "
+              f"{res.J2_level2:9.3g} {dt:6.2f}  {'; '.join(probs)}")
+        ROWS.append({"section": "plan", "scenario": name, "status": res.status, "J1": res.J1_level1, "fine": pf,
+                     "seconds": dt, "problems": probs})
+        if probs:
+            save(name, d, "; ".join(probs))
+        out[name] = (sc, res)
+    return out
+
+
+TRANSFORMS: list[tuple[str, float, tuple[float, float], bool]] = [
+    ("rot90", PI / 2, (0.0, 0.0), False),
+    ("rot180", PI, (0.0, 0.0), False),
+    ("rot37+shift", math.radians(37.0), (1234.5, -678.9), False),
+    ("shift9e4", 0.0, (9.0e4, -9.0e4), False),
+    ("mirror", 0.0, (0.0, 0.0), True),
+    ("mirror+rot-90", -PI / 2, (-50.0, 20.0), True),
+]
+INV_SCENES = ["ped_groups", "fast_cyclist", "car_cut_in", "behind_beside", "highway_32", "symmetric",
+              "bus_stop_120", "road_squeeze", "long_horizon"]
+
+
+def section_invariance(base: dict[str, tuple[Scenario, Any]]) -> None:
+    print("\n== invariances (J1* of the transformed scene / of the original; path gap [m] mapped back) ==")
+    print(f"{'scenario':16} {'transform':14} {'J1*':>12} {'orig J1*':>12} {'ratio':>8} {'path gap':>8} {'t [s]':>6}  verdict")
+    for name in INV_SCENES:
+        if name not in base:
+            continue
+        sc0, r0 = base[name]
+        d0 = BUILDERS[name]()
+        for tname, ang, shift, mir in TRANSFORMS:
+            d = transform(d0, ang, shift, mir)
+            sc, res, dt, err = run_plan(d)
+            if err:
+                print(f"{name:16} {tname:14} CRASH {err[:100]}")
+                save(f"{name}_{tname}", d, f"plan raised {err}")
+                continue
+            back = back_transform_path(res.level1.states[:, :2], ang, shift, mir)
+            gap = float(np.max(np.hypot(*(back - r0.level1.states[:, :2]).T)))
+            ok = _close(res.J1_level1, r0.J1_level1, sc0)
+            ratio = res.J1_level1 / r0.J1_level1 if r0.J1_level1 > 0 else float("nan")
+            verdict = "ok" if ok else "J1* NOT INVARIANT"
+            print(f"{name:16} {tname:14} {res.J1_level1:12.5g} {r0.J1_level1:12.5g} {ratio:8.4f} {gap:8.2f} {dt:6.2f}  "
+                  f"{verdict}")
+            ROWS.append({"section": "invariance", "scenario": name, "transform": tname, "J1": res.J1_level1,
+                         "J1_orig": r0.J1_level1, "path_gap_m": gap, "ok": ok})
+            if not ok:
+                save(f"{name}_{tname}", d, f"J1* {res.J1_level1:.6g} vs {r0.J1_level1:.6g} untransformed "
+                     f"(file red_{name}.json is the original)")
+                save(name, d0, f"original of the {tname} invariance failure")
+        for k in (0.1, 7.0):
+            d = scale_c(d0, k)
+            sc, res, dt, err = run_plan(d)
+            if err:
+                print(f"{name:16} {'C x ' + str(k):14} CRASH {err[:100]}")
+                save(f"{name}_c{k:g}", d, f"plan raised {err}")
+                continue
+            gap = float(np.max(np.hypot(*(res.level1.states[:, :2] - r0.level1.states[:, :2]).T)))
+            want = r0.J1_level1 * k * k
+            ok = abs(res.J1_level1 - want) <= max(0.02 * want, 1e-3 * _scale(sc))
+            print(f"{name:16} {'C x ' + format(k, 'g'):14} {res.J1_level1:12.5g} {want:12.5g} "
+                  f"{res.J1_level1 / want if want else float('nan'):8.4f} {gap:8.2f} {dt:6.2f}  "
+                  f"{'ok' if ok else 'J1* NOT k^2 * J1*'}{'' if gap < 0.05 else ' (path moved)'}")
+            ROWS.append({"section": "scaling", "scenario": name, "k": k, "J1": res.J1_level1, "expected": want,
+                         "path_gap_m": gap, "ok": ok})
+            if not ok:
+                save(f"{name}_c{k:g}", d, f"J1* {res.J1_level1:.6g} vs k^2 J1* = {want:.6g}")
+
+
+DENSE_SCENES = ["ped_groups", "fast_cyclist", "car_cut_in", "behind_beside", "overlap_t0", "standstill",
+                "highway_32", "short_horizon", "symmetric", "huge_c", "tiny_obstacle", "long_horizon"]
+
+
+def section_dense(base: dict[str, tuple[Scenario, Any]]) -> None:
+    import global_check as gc
+
+    full = gc.candidate_profiles
+    gc.candidate_profiles = lambda sc, n_random=400, seed=2024: full(sc, n_random, seed)  # type: ignore[assignment]
+    print("\n== globality: fine J1 of the level-1 controls against the dense search (bench/global_check.reference, "
+          "400 random + 2187 grid profiles, 8 classes refined) and the other planners ==")
+    print(f"{'scenario':16} {'global':>12} {'multistart':>12} {'ipopt':>12} {'dense':>12} {'ratio':>7} {'t ref':>6}  verdict")
+    for name in DENSE_SCENES:
+        if name not in base:
+            continue
+        sc, res = base[name]
+        pf = fine_j1(sc, res.level1.controls)
+        others = {}
+        for label, opt in (("multistart", PlannerOptions(method="multistart", time_budget_s=60.0)),
+                           ("ipopt", PlannerOptions(local_solver="ipopt", time_budget_s=60.0))):
+            _, r2, _, err = run_plan(BUILDERS[name](), opt)
+            others[label] = fine_j1(sc, r2.level1.controls) if r2 is not None else float("nan")
+        ref = gc.reference(sc, refine=8)
+        best = min(ref["J1"], *others.values())
+        tol = max(0.02 * best, 1e-3 * ref["scale"])
+        ok = pf <= best + tol
+        ratio = pf / best if best > tol else float("nan")
+        print(f"{name:16} {pf:12.5g} {others['multistart']:12.5g} {others['ipopt']:12.5g} {ref['J1']:12.5g} "
+              f"{ratio:7.3f} {ref['seconds']:6.0f}  {'ok' if ok else 'NOT GLOBAL'}", flush=True)
+        ROWS.append({"section": "dense", "scenario": name, "plan_fine": pf, "dense": ref["J1"], **others, "ok": ok})
+        if not ok:
+            save(name, BUILDERS[name](), f"J1* (fine) {pf:.6g} vs best other {best:.6g} (dense {ref['J1']:.6g}, "
+                 f"multistart {others['multistart']:.6g}, ipopt {others['ipopt']:.6g})")
+    gc.candidate_profiles = full  # type: ignore[assignment]
+
+
+def section_road(base: dict[str, tuple[Scenario, Any]]) -> None:
+    """Road scenes: the default plan against IPOPT-based planners; the plan must keep the road."""
+    from planner.drivable import drivable_constraints
+
+    print("\n== road scenes: default vs IPOPT multi-start planners (fine J1 of level 1; road violation [m]) ==")
+    for name in ["road_squeeze"]:
+        if name not in base:
+            continue
+        sc, res = base[name]
+        area = drivable_constraints(sc)
+        viol = area.check(res.level2.states) if area is not None else 0.0
+        pf = fine_j1(sc, res.level1.controls)
+        vals = {}
+        for label, opt in (("multistart", PlannerOptions(method="multistart", time_budget_s=60.0)),
+                           ("ipopt", PlannerOptions(local_solver="ipopt", time_budget_s=60.0))):
+            _, r2, _, _ = run_plan(BUILDERS[name](), opt)
+            vals[label] = fine_j1(sc, r2.level1.controls) if r2 is not None else float("nan")
+        best = min(vals.values())
+        ok = pf <= best + max(0.02 * best, 1e-3 * _scale(sc)) and viol <= 0.01
+        print(f"{name:16} default {pf:.5g} multistart {vals['multistart']:.5g} ipopt {vals['ipopt']:.5g} "
+              f"road violation {viol:.3f}  {'ok' if ok else 'PROBLEM'}")
+        ROWS.append({"section": "road", "scenario": name, "plan_fine": pf, **vals, "violation": viol, "ok": ok})
+        if not ok:
+            save(name, BUILDERS[name](), f"default {pf:.6g} vs {vals} road violation {viol:.3g}")
+
+
+# ------------------------------------------------------------------------------------ CommonRoad
+
+
+def section_commonroad() -> None:
+    from planner.commonroad import import_commonroad
+    from planner.drivable import drivable_constraints
+
+    print("\n== CommonRoad imports (default planner vs multistart IPOPT; fine J1 of level 1) ==")
+    print(f"{'file':40} {'area':5} {'obst':>4} {'status':11} {'J1* fine':>12} {'multistart':>12} {'road viol':>9} "
+          f"{'t [s]':>6}  problems")
+    for f in sorted(Path("/work/shared/data/commonroad").glob("*.xml")):
+        for area in ("none", "road"):
+            try:
+                sc = import_commonroad(f, drivable_area=area, duration=3.0)
+            except Exception as err:
+                print(f"{f.stem:40} {area:5} import: {type(err).__name__}: {str(err)[:90]}")
+                ROWS.append({"section": "commonroad", "file": f.name, "area": area, "import_error": str(err)[:300]})
+                continue
+            d = sc.to_json_dict()
+            sc, res, dt, err = run_plan(d)
+            name = f"cr_{f.stem.replace('-', '_')}_{area}"
+            if err:
+                print(f"{f.stem:40} {area:5} CRASH {err[:100]}")
+                save(name, d, f"plan raised {err}")
+                continue
+            probs = plan_problems(sc, res)
+            if res.status != "optimal":
+                probs.append(f"status {res.status}: {res.message[:100]}")
+            dr = drivable_constraints(sc)
+            viol = dr.check(res.level2.states) if dr is not None else 0.0
+            if viol > 0.01:
+                probs.append(f"level 2 leaves the road by {viol:.2f} m")
+            pf = fine_j1(sc, res.level1.controls)
+            _, r2, _, err2 = run_plan(d, PlannerOptions(method="multistart", time_budget_s=60.0))
+            ms = fine_j1(sc, r2.level1.controls) if r2 is not None else float("nan")
+            if r2 is not None and pf > ms + max(0.02 * ms, 1e-3 * _scale(sc)):
+                probs.append(f"multistart IPOPT finds {ms:.5g} < {pf:.5g}")
+            print(f"{f.stem:40} {area:5} {len(sc.obstacles):4d} {res.status:11} {pf:12.5g} {ms:12.5g} {viol:9.3f} "
+                  f"{dt:6.2f}  {'; '.join(probs)}", flush=True)
+            ROWS.append({"section": "commonroad", "file": f.name, "area": area, "status": res.status, "fine": pf,
+                         "multistart": ms, "violation": viol, "seconds": dt, "problems": probs})
+            if probs:
+                save(name, d, "; ".join(probs))
+
+
+# ------------------------------------------------------------------------------------ the service
+
+
+async def _api() -> None:
+    import httpx
+
+    from app.main import create_app
+    from app.settings import Settings
+
+    tmp = Path(tempfile.mkdtemp(prefix="red_api_"))
+    settings = Settings(_env_file=None, database_url=f"sqlite:///{tmp / 'db.sqlite3'}",  # type: ignore[call-arg]
+                        scenarios_dir=ROOT / "scenarios", workers=2, queue_limit=32, plan_budget_s=30.0,
+                        designer=False)
+    app = create_app(settings)
+    print("\n== service (in-process, httpx over ASGI) ==")
+    print(f"{'case':44} {'want':>8} {'got':>5}  detail")
+    async with app.router.lifespan_context(app):
+        async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://red.test",
+                                     timeout=300) as cl:
+            base = BUILDERS["fast_cyclist"]()
+
+            async def case(label: str, want: set[int], body: Any = None, raw: bytes | None = None,
+                           path: str = "/api/plan", params: dict[str, Any] | None = None,
+                           check: Callable[[Any], str | None] | None = None) -> Any:
+                t0 = time.perf_counter()
+                if raw is not None:
+                    r = await cl.post(path, content=raw, headers={"content-type": "application/json"}, params=params)
+                else:
+                    r = await cl.post(path, json=body, params=params)
+                dt = time.perf_counter() - t0
+                try:
+                    js = r.json()
+                except Exception:
+                    js = None
+                detail = ""
+                if r.status_code >= 400 and isinstance(js, dict):
+                    detail = json.dumps(js.get("detail", js))[:110]
+                elif isinstance(js, dict) and "status" in js:
+                    detail = f"status {js['status']} J1* {js['level1']['J1']:.5g} {dt:.2f} s"
+                bad = r.status_code not in want
+                extra = check(js) if (check and not bad and js is not None) else None
+                if extra:
+                    bad = True
+                    detail = extra + " | " + detail
+                print(f"{label:44} {'/'.join(map(str, sorted(want))):>8} {r.status_code:5d}  {detail}"
+                      f"{'   <-- PROBLEM' if bad else ''}", flush=True)
+                ROWS.append({"section": "api", "case": label, "want": sorted(want), "got": r.status_code,
+                             "detail": detail, "ok": not bad})
+                if bad:
+                    name = "api_" + "".join(c if c.isalnum() else "_" for c in label)[:40].strip("_")
+                    PROBLEMS.setdefault(name, []).append(f"{label}: want {want}, got {r.status_code} {detail}")
+                    if ARGS.save and isinstance(body, dict):
+                        (DATA / f"red_{name}.json").write_text(json.dumps(body, indent=1) + "\n")
+                return js
+
+            def finite_plan(js: Any) -> str | None:
+                tr = js["level2"]["trajectory"]
+                vals = [v for k in ("x", "y", "speed") for v in tr[k]]
+                return None if all(math.isfinite(v) for v in vals) else "non-finite trajectory"
+
+            first = await case("valid scenario", {200}, base, check=finite_plan)
+            pid = first.get("plan_id") if isinstance(first, dict) else None
+            # numerically nasty but valid
+            edge = transform(base, 0.0, (9.99e4 - 60.0, -9.99e4 + 10.0))
+            await case("coordinates near the 1e5 bound", {200}, edge, check=finite_plan)
+            over = transform(base, 0.0, (9.99e4, 0.0))  # the ego starts inside, obstacles outside the bound
+            await case("obstacles past the 1e5 bound", {422}, over)
+            await case("coordinates 1e6", {422}, transform(base, 0.0, (1e6, 0.0)))
+            await case("1e-6 m obstacle", {200}, tiny_obstacle(), check=finite_plan)
+            d = copy.deepcopy(base)
+            d["horizon"] = {"duration": 15.0, "steps": 400}
+            await case("400 steps, 15 s", {200}, d, check=finite_plan)
+            d = copy.deepcopy(base)
+            d["horizon"] = {"duration": 3.0, "steps": 10000}
+            await case("10 000 steps", {422}, d)
+            d = copy.deepcopy(base)
+            d["horizon"] = {"duration": 0.1, "steps": 400}
+            d["ego"]["steering_lag"] = 0.01
+            await case("0.1 s in 400 steps, lag 0.01", {200}, d, check=finite_plan)
+            d = copy.deepcopy(base)
+            d["obstacles"][0]["fuzziness"] = 1e-3
+            d["obstacles"][1]["fuzziness"] = 10.0
+            await case("fuzziness 1e-3 and 10", {200}, d, check=finite_plan)
+            d = copy.deepcopy(base)
+            d["obstacles"][0]["trajectory"] = [[-1000.0 + 0.5 * i, 40.0 - 0.01 * i, 10.0 - 0.01 * i, 0.0]
+                                               for i in range(2000)]
+            await case("trajectory of 2000 poses, all in the past", {200}, d, check=finite_plan)
+            d = copy.deepcopy(base)
+            d["obstacles"][0]["trajectory"] = [[0.0, 40.0, 10.0, 0.0], [0.001, 40.07, 10.0, 0.0],
+                                               [1000.0, 40.07, 10.0, 0.0]]
+            await case("trajectory 70 m/s for 1 ms", {200}, d, check=finite_plan)
+            d = copy.deepcopy(base)
+            d["obstacles"][0]["heading"] = 99.0
+            d["ego"]["heading"] = -99.0 + 0.0
+            await case("headings +-99 rad", {200}, transform(d, 0.0), check=finite_plan)
+            d = copy.deepcopy(base)
+            d["severity_table"] = {k: 10000.0 for k in _kinds()}
+            d["epsilon"] = 0.0
+            await case("C 10 000 everywhere, epsilon 0", {200}, d, check=finite_plan)
+            d = copy.deepcopy(base)
+            d["ego"]["speed"] = 70.0
+            d["ego"]["lateral_accel_limit"] = None
+            await case("ego at 70 m/s, no tyre limit", {200}, d, check=finite_plan)
+            await case("101 obstacles (service limit 100)", {422}, bus_stop_120())
+            d = bus_stop_120()
+            d["obstacles"] = d["obstacles"][:100]
+            await case("100 obstacles (bus stop)", {200}, d, check=finite_plan)
+            await case("all obstacles identical position", {200}, _scene(
+                "stack", [_ped(f"s{i}", 20.0, 0.0) for i in range(60)]), check=finite_plan)
+            # invalid: must be 4xx with a message, never 500
+            txt = json.dumps(base)
+            await case("NaN literal", {400, 422}, raw=txt.replace('"speed": 12.0', '"speed": NaN', 1).encode())
+            await case("Infinity literal", {400, 422}, raw=txt.replace('"speed": 12.0', '"speed": Infinity', 1).encode())
+            await case("1e400 (overflows to inf)", {400, 422}, raw=txt.replace('"speed": 12.0', '"speed": 1e400', 1).encode())
+            await case("-0.0 / 1e-320 numbers", {200}, raw=txt.replace('"heading": 0.0', '"heading": -1e-320', 1).encode())
+            d = copy.deepcopy(base)
+            d["ego"]["speed"] = "NaN"
+            await case("'NaN' string as a number", {422}, d)
+            d = copy.deepcopy(base)
+            d["obstacles"][0]["trajectory"][0][0] = "nan"
+            await case("'nan' string in a trajectory", {422}, d)
+            await case("huge integer 10**400", {400, 422}, raw=txt.replace('"speed": 12.0', '"speed": 1' + "0" * 400, 1).encode())
+            await case("deeply nested arrays", {400, 422}, raw=txt.replace('"speed": 12.0', '"speed": ' + "[" * 5000 + "]" * 5000, 1).encode())
+            await case("duplicate keys", {200, 422}, raw=txt.replace('"speed": 12.0', '"speed": 12.0, "speed": -5', 1).encode())
+            await case("not an object", {422}, raw=b"[1, 2, 3]")
+            await case("empty body", {400, 422}, raw=b"")
+            d = copy.deepcopy(base)
+            d["obstacles"][0]["id"] = "ped\u00e9"
+            await case("non-ascii id", {422}, d)
+            d = copy.deepcopy(base)
+            d["obstacles"][1]["length"] = 0.0
+            await case("zero length", {422}, d)
+            # previous_plan_id misuse
+            await case("unknown previous_plan_id", {404}, {"scenario": base, "previous_plan_id": "0" * 32})
+            await case("previous_plan_id an integer", {422}, {"scenario": base, "previous_plan_id": 12345})
+            await case("previous_plan_id null", {200}, {"scenario": base, "previous_plan_id": None})
+            await case("previous_plan_id empty", {404, 422}, {"scenario": base, "previous_plan_id": ""})
+            await case("previous_plan_id 10 kB", {404, 422}, {"scenario": base, "previous_plan_id": "a" * 10000})
+            if pid:
+                other = ped_groups()
+                cold = await case("cold plan of another scene", {200}, other)
+                want = cold["level1"]["J1"] if isinstance(cold, dict) else None
+
+                def same_j1(js: Any, want: Any = want, sc: Scenario = parse_scenario(other)) -> str | None:
+                    if want is None:
+                        return None
+                    return None if _close(js["level1"]["J1"], want, sc) else f"J1* {js['level1']['J1']:.5g} != cold {want:.5g}"
+
+                await case("previous_plan_id of an unrelated scene", {200}, {"scenario": other, "previous_plan_id": pid},
+                           check=same_j1)
+                await case("previous_plan_id in body and query", {200, 422},
+                           {"scenario": other, "previous_plan_id": pid}, params={"previous_plan_id": "0" * 32})
+                await case("previous_plan_id with scenario_id", {200},
+                           {"scenario_id": "builtin-scenario1", "previous_plan_id": pid}, check=finite_plan)
+                # the same id by 4 requests at once, on 4 different moved scenes
+                moved = [transform(base, 0.0, (0.0, 0.3 * i)) for i in range(4)]
+                outs = await asyncio.gather(*[cl.post("/api/plan", json={"scenario": m, "previous_plan_id": pid})
+                                              for m in moved])
+                codes = [r.status_code for r in outs]
+                colds = [plan(parse_scenario(m), options=PlannerOptions(time_budget_s=60.0)).J1_level1 for m in moved]
+                got = [r.json()["level1"]["J1"] if r.status_code == 200 else float("nan") for r in outs]
+                ok = all(c == 200 for c in codes) and all(_close(g, c, parse_scenario(m))
+                                                          for g, c, m in zip(got, colds, moved, strict=True))
+                print(f"{'one previous_plan_id, 4 warm plans at once':44} {'200':>8} {max(codes):5d}  "
+                      f"J1* {[f'{g:.4g}' for g in got]} cold {[f'{c:.4g}' for c in colds]}"
+                      f"{'' if ok else '   <-- PROBLEM'}")
+                ROWS.append({"section": "api", "case": "shared previous_plan_id", "codes": codes, "got": got,
+                             "cold": colds, "ok": ok})
+                if not ok:
+                    PROBLEMS.setdefault("api_shared_previous", []).append(f"codes {codes} J1 {got} cold {colds}")
+            # concurrent cold plans: must equal the sequential answers
+            scenes = [BUILDERS[n]() for n in ("ped_groups", "car_cut_in", "behind_beside", "standstill",
+                                              "overlap_t0", "symmetric", "fast_cyclist", "short_horizon")]
+            for s in scenes:
+                s["name"] += " (concurrent)"  # not the plan cache's entries from above
+            t0 = time.perf_counter()
+            outs = await asyncio.gather(*[cl.post("/api/plan", json=s) for s in scenes])
+            wall = time.perf_counter() - t0
+            seq = [plan(parse_scenario(s), options=PlannerOptions(time_budget_s=60.0)).J1_level1 for s in scenes]
+            codes = [r.status_code for r in outs]
+            got = [r.json()["level1"]["J1"] if r.status_code == 200 else float("nan") for r in outs]
+            bad = [i for i, (g, c) in enumerate(zip(got, seq, strict=True))
+                   if codes[i] != 200 or not _close(g, c, parse_scenario(scenes[i]))]
+            print(f"{'8 different plans at once':44} {'200':>8} {max(codes):5d}  {wall:.1f} s; differ from "
+                  f"sequential: {[scenes[i]['name'] for i in bad]}{'   <-- PROBLEM' if bad else ''}")
+            ROWS.append({"section": "api", "case": "8 concurrent", "codes": codes, "got": got, "sequential": seq,
+                         "ok": not bad})
+            if bad:
+                PROBLEMS.setdefault("api_concurrent", []).append(
+                    f"{[(scenes[i]['name'], got[i], seq[i], codes[i]) for i in bad]}")
+            # severity map: hostile grids
+            sm = "/api/severity-map"
+            await case("severity map, 1e-6 m resolution", {422}, {"scenario": base, "t": 0.0,
+                       "grid": {"x": [0, 50], "y": [-5, 5], "resolution": 1e-6}}, path=sm)
+            await case("severity map, x min > max", {422}, {"scenario": base, "t": 0.0,
+                       "grid": {"x": [50, 0], "y": [-5, 5], "resolution": 0.5}}, path=sm)
+            await case("severity map, zero-area grid", {200, 422}, {"scenario": base, "t": 0.0,
+                       "grid": {"x": [10, 10], "y": [-5, 5], "resolution": 0.5}}, path=sm)
+            await case("severity map, t = -1e9", {200, 422}, {"scenario": base, "t": -1e9,
+                       "grid": {"x": [0, 50], "y": [-5, 5], "resolution": 0.5}}, path=sm)
+            await case("severity map, at 1e5", {200}, {"scenario": edge, "t": 1.0,
+                       "grid": {"x": [99800, 99900], "y": [-99895, -99885], "resolution": 0.5}}, path=sm)
+            await case("severity map, speck 1e-6 m", {200}, {"scenario": tiny_point(), "t": 0.0,
+                       "grid": {"x": [14, 16], "y": [-1, 1], "resolution": 0.01}}, path=sm)
+
+
+def section_api() -> None:
+    asyncio.run(_api())
+
+
+# ------------------------------------------------------------------------------------ main
+
+
+def main() -> None:
+    global ARGS
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--only", default="plan,inv,dense,cr,api", help="sections: plan, inv, dense, cr, api")
+    ap.add_argument("--no-dense", action="store_true", help="skip the dense search (minutes)")
+    ap.add_argument("--save", action="store_true", help="write the scenarios with problems to tests/data/red_*.json")
+    ap.add_argument("--json", type=Path, default=None, help="write every row to this file")
+    ARGS = ap.parse_args()
+    only = set(ARGS.only.split(","))
+    t0 = time.perf_counter()
+    base: dict[str, tuple[Scenario, Any]] = {}
+    if only & {"plan", "inv", "dense"}:
+        base = section_plan()
+    if "inv" in only:
+        section_invariance(base)
+    if "dense" in only and not ARGS.no_dense:
+        section_road(base)
+        section_dense(base)
+    if "cr" in only:
+        section_commonroad()
+    if "api" in only:
+        section_api()
+    print(f"\n== problems ({len(PROBLEMS)} scenarios or cases, {time.perf_counter() - t0:.0f} s) ==")
+    for k, v in PROBLEMS.items():
+        print(f"- {k}: {' | '.join(v)[:400]}")
+    if ARGS.json:
+        ARGS.json.write_text(json.dumps({"rows": ROWS, "problems": PROBLEMS}, indent=1, default=str) + "\n")
+
+
+ARGS = argparse.Namespace(save=False)
+
+if __name__ == "__main__":
+    main()
