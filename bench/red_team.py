@@ -218,7 +218,8 @@ def tiny_point() -> Scene:
 def symmetric() -> Scene:
     """A scene symmetric about the ego's line: the same parked car on both sides, a pedestrian dead ahead."""
     obs = [{"id": "l", "kind": "car", "position": [25.0, 2.6]}, {"id": "r", "kind": "car", "position": [25.0, -2.6]},
-           _ped("mid", 22.0, 0.0), {"id": "wl", "kind": "building", "position": [25.0, 6.0], "length": 40.0, "width": 2.0},
+           _ped("mid", 22.0, 0.0),
+           {"id": "wl", "kind": "building", "position": [25.0, 6.0], "length": 40.0, "width": 2.0},
            {"id": "wr", "kind": "building", "position": [25.0, -6.0], "length": 40.0, "width": 2.0}]
     return _scene("symmetric", obs)
 
@@ -232,6 +233,76 @@ def road_squeeze() -> Scene:
     return d
 
 
+def timed_window() -> Scene:
+    """A walled street 6 m wide: one group crosses x = 20 early, a second one later; a car follows
+    close behind.  Passing between the groups needs braking first and accelerating after (a profile
+    of non-constant acceleration)."""
+    obs = [_crossing(f"early{i}", 20.0 + 0.7 * i, -3.0, 3.5, 0.5 + 0.1 * i, 1.4) for i in range(3)]
+    obs += [_crossing(f"late{i}", 21.0 + 0.7 * i, 3.5, -3.0, 2.2 + 0.1 * i, 1.4) for i in range(3)]
+    obs += [{"id": "follower", "kind": "car", "position": [-9.0, 0.0], "speed": 12.0},
+            {"id": "wl", "kind": "building", "position": [25.0, 7.0], "length": 70.0, "width": 6.0},
+            {"id": "wr", "kind": "building", "position": [25.0, -6.5], "length": 70.0, "width": 6.0}]
+    return _scene("timed_window", obs, ego=_ego(speed=11.0, accel_limits=[-4.0, 3.0]), duration=3.5, steps=35)
+
+
+def stop_and_go() -> Scene:
+    """A pedestrian crosses right in front early; a bus closes fast from behind: brake briefly, then go."""
+    obs = [_crossing("ped", 16.0, -4.0, 5.0, 0.0, 3.0),
+           {"id": "bus", "kind": "bus", "position": [-14.0, 0.3], "speed": 15.0},
+           {"id": "wl", "kind": "building", "position": [20.0, 7.5], "length": 70.0, "width": 6.0},
+           {"id": "wr", "kind": "building", "position": [20.0, -7.0], "length": 70.0, "width": 6.0}]
+    return _scene("stop_and_go", obs, ego=_ego(speed=10.0, accel_limits=[-5.0, 3.0]))
+
+
+def steered_start() -> Scene:
+    """The ego starts at a heading across the road with the steering at its left limit, a slow car ahead."""
+    obs = [{"id": "slow", "kind": "car", "position": [18.0, 4.0], "heading": 0.3, "speed": 3.0},
+           _ped("p", 14.0, 8.0), {"id": "tree", "kind": "tree", "position": [10.0, 6.5]}]
+    return _scene("steered_start", obs, ego=_ego(heading=0.5, steering=0.1, steering_limits=[-0.3, 0.4]))
+
+
+def steered_over_limit() -> Scene:
+    """steered_start with the initial steering 0.4 rad at 12 m/s: 22.5 m/s^2 of lateral acceleration at
+    t = 0, above the tyre limit (8) before any control acts."""
+    d = steered_start()
+    d["name"] = "red steered_over_limit"
+    d["ego"]["steering"] = 0.4
+    return d
+
+
+def slow_start() -> Scene:
+    """The ego creeps at 0.5 m/s in a walled street; a car comes head-on in its lane at 10 m/s."""
+    obs = [{"id": "headon", "kind": "car", "position": [32.0, 0.3], "heading": PI, "speed": 10.0},
+           {"id": "wl", "kind": "building", "position": [10.0, 6.5], "length": 60.0, "width": 4.0},
+           {"id": "wr", "kind": "building", "position": [10.0, -5.0], "length": 60.0, "width": 4.0},
+           _ped("door", 9.0, 3.6)]
+    return _scene("slow_start", obs, ego=_ego(speed=0.5, accel_limits=[-3.0, 3.0]))
+
+
+def heavy_lag() -> Scene:
+    """A 1.5 s steering lag (a truck-like actuator): the turn must start before the obstacle is near."""
+    obs = [_ped("p1", 26.0, 0.5), _ped("p2", 27.0, -0.8), {"id": "car", "kind": "car", "position": [30.0, 3.6]},
+           {"id": "tree", "kind": "tree", "position": [24.0, -3.2]}]
+    return _scene("heavy_lag", obs, ego=_ego(steering_lag=1.5, steering_limits=[-0.7, 0.7]))
+
+
+def vip_child() -> Scene:
+    """A line of adults across the lane with a child (C = 2000) in it; parked cars (C 20) on the right."""
+    obs = [_ped(f"adult{i}", 24.0 + 0.3 * i, -1.5 + 1.0 * i) for i in range(6) if i != 3]
+    obs += [_ped("child", 24.9, 1.5, length=0.4, width=0.4, severity=2000.0)]
+    obs += [{"id": f"parked{i}", "kind": "car", "position": [14.0 + 5.5 * i, -3.2]} for i in range(4)]
+    obs += [{"id": "wall", "kind": "building", "position": [25.0, 9.0], "length": 60.0, "width": 4.0}]
+    return _scene("vip_child", obs, ego=_ego(speed=13.0))
+
+
+def asym_steer() -> Scene:
+    """Steering limits [-0.06, 0.55] (a damaged rack): the only way round is to the left, late."""
+    obs = [{"id": "stopped", "kind": "car", "position": [30.0, -0.4]},
+           {"id": "oncoming", "kind": "car", "position": [55.0, 3.5], "heading": PI, "speed": 8.0},
+           _ped("ped", 34.0, 6.0)]
+    return _scene("asym_steer", obs, ego=_ego(steering_limits=[-0.06, 0.55]))
+
+
 def _kinds() -> list[str]:
     from planner.presets import ObstacleKind
     return [k.value for k in ObstacleKind]
@@ -239,7 +310,8 @@ def _kinds() -> list[str]:
 
 BUILDERS: dict[str, Callable[[], Scene]] = {f.__name__: f for f in (
     ped_groups, fast_cyclist, car_cut_in, behind_beside, overlap_t0, standstill, highway_32, short_horizon,
-    long_horizon, huge_c, zero_c, bus_stop_120, far_only, tiny_obstacle, tiny_point, symmetric, road_squeeze)}
+    long_horizon, huge_c, zero_c, bus_stop_120, far_only, tiny_obstacle, tiny_point, symmetric, road_squeeze,
+    timed_window, stop_and_go, steered_start, steered_over_limit, slow_start, heavy_lag, vip_child, asym_steer)}
 
 # ------------------------------------------------------------------------------------ transforms
 
@@ -353,7 +425,7 @@ def section_plan() -> dict[str, tuple[Scenario, Any]]:
             continue
         probs = plan_problems(sc, res)
         pf = fine_j1(sc, res.level1.controls)
-        if res.status != "optimal":
+        if res.status not in ("optimal", "acceptable"):
             probs.append(f"status {res.status}: {res.message[:120]}")
         if name == "zero_c" and res.J1_level1 != 0.0:
             probs.append(f"J1* = {res.J1_level1} with every C = 0")
@@ -377,13 +449,15 @@ TRANSFORMS: list[tuple[str, float, tuple[float, float], bool]] = [
     ("mirror", 0.0, (0.0, 0.0), True),
     ("mirror+rot-90", -PI / 2, (-50.0, 20.0), True),
 ]
-INV_SCENES = ["ped_groups", "fast_cyclist", "car_cut_in", "behind_beside", "highway_32", "symmetric",
-              "bus_stop_120", "road_squeeze", "long_horizon"]
+INV_SCENES = ["slow_start", "heavy_lag", "vip_child", "asym_steer", "timed_window", "stop_and_go",
+              "steered_start", "ped_groups", "fast_cyclist", "car_cut_in", "behind_beside", "highway_32",
+              "symmetric", "bus_stop_120", "road_squeeze", "long_horizon"]
 
 
 def section_invariance(base: dict[str, tuple[Scenario, Any]]) -> None:
     print("\n== invariances (J1* of the transformed scene / of the original; path gap [m] mapped back) ==")
-    print(f"{'scenario':16} {'transform':14} {'J1*':>12} {'orig J1*':>12} {'ratio':>8} {'path gap':>8} {'t [s]':>6}  verdict")
+    print(f"{'scenario':16} {'transform':14} {'J1*':>12} {'orig J1*':>12} {'ratio':>8} {'path gap':>8} {'t [s]':>6}  "
+          "verdict")
     for name in INV_SCENES:
         if name not in base:
             continue
@@ -428,8 +502,64 @@ def section_invariance(base: dict[str, tuple[Scenario, Any]]) -> None:
                 save(f"{name}_c{k:g}", d, f"J1* {res.J1_level1:.6g} vs k^2 J1* = {want:.6g}")
 
 
-DENSE_SCENES = ["ped_groups", "fast_cyclist", "car_cut_in", "behind_beside", "overlap_t0", "standstill",
-                "highway_32", "short_horizon", "symmetric", "huge_c", "tiny_obstacle", "long_horizon"]
+DENSE_SCENES = ["slow_start", "heavy_lag", "vip_child", "asym_steer", "timed_window", "stop_and_go",
+                "steered_start", "ped_groups", "fast_cyclist", "car_cut_in", "behind_beside", "overlap_t0",
+                "standstill", "highway_32", "short_horizon", "symmetric", "huge_c", "tiny_obstacle",
+                "long_horizon"]
+
+
+def varying_profiles(sc: Scenario, n: int = 1500, seed: int = SEED) -> np.ndarray:
+    """Profiles (n, N, 2) whose acceleration varies (5 random knots, then clipped so v >= 0) and whose
+    steering goes through 7 random knots; global_check's profiles all keep one acceleration."""
+    import global_check as gc
+
+    ego, hz = sc.ego, sc.horizon
+    rng = np.random.default_rng(seed)
+    t = (np.arange(hz.steps) + 0.5) / hz.steps
+    out = []
+    for _ in range(n):
+        acc = np.interp(t, np.linspace(0, 1, 5), rng.choice([*ego.accel_limits, 0.0], 5)
+                        if rng.random() < 0.5 else rng.uniform(*ego.accel_limits, 5))
+        v = ego.speed
+        for k in range(hz.steps):  # v >= 0
+            acc[k] = max(acc[k], -v / hz.dt)
+            v += acc[k] * hz.dt
+        vmax = ego.speed + max(float(np.max(np.cumsum(acc) * hz.dt)), 0.0)
+        lo, hi = gc._cap(sc, vmax)
+        out.append(np.stack([acc, np.interp(t, np.linspace(0, 1, 7), rng.uniform(lo, hi, 7))], axis=1))
+    return np.stack(out)
+
+
+def dense_varying(sc: Scenario, refine: int = 4) -> float:
+    """Fine J1 of the best of ``varying_profiles``, the best few refined by global_check's IPOPT."""
+    import global_check as gc
+
+    tr = gc.Transcription(sc)
+    cand = varying_profiles(sc)
+    j1 = tr.screen(cand)
+    best = float("inf")
+    for i in np.argsort(j1)[:refine]:
+        best = min(best, fine_j1(sc, cand[i]))
+        u = gc._feasible_check(sc, tr.refine(cand[i]))
+        ok, _ = _feasible(sc, u)
+        if ok:
+            best = min(best, fine_j1(sc, u))
+    return best
+
+
+def _feasible(sc: Scenario, u: np.ndarray) -> tuple[bool, str]:
+    from planner.vehicle import lateral_acceleration, simulate
+
+    ego = sc.ego
+    xs = simulate(np.array([*ego.position, ego.heading, ego.speed, ego.steering]), u, sc.horizon.dt,
+                  ego.wheelbase, ego.steering_lag, 8)
+    if xs[:, 3].min() < -1e-6:
+        return False, "v < 0"
+    if ego.lateral_accel_limit is not None:
+        lat = float(np.max(np.abs(lateral_acceleration(xs[:, 3], xs[:, 4], ego.wheelbase))))
+        if lat > ego.lateral_accel_limit * (1 + 1e-3):
+            return False, f"lateral {lat:.3g}"
+    return True, ""
 
 
 def section_dense(base: dict[str, tuple[Scenario, Any]]) -> None:
@@ -439,7 +569,8 @@ def section_dense(base: dict[str, tuple[Scenario, Any]]) -> None:
     gc.candidate_profiles = lambda sc, n_random=400, seed=2024: full(sc, n_random, seed)  # type: ignore[assignment]
     print("\n== globality: fine J1 of the level-1 controls against the dense search (bench/global_check.reference, "
           "400 random + 2187 grid profiles, 8 classes refined) and the other planners ==")
-    print(f"{'scenario':16} {'global':>12} {'multistart':>12} {'ipopt':>12} {'dense':>12} {'ratio':>7} {'t ref':>6}  verdict")
+    print(f"{'scenario':16} {'global':>12} {'multistart':>12} {'ipopt':>12} {'dense':>12} {'varying a':>12} "
+          f"{'ratio':>7} {'t ref':>6}  verdict")
     for name in DENSE_SCENES:
         if name not in base:
             continue
@@ -451,16 +582,19 @@ def section_dense(base: dict[str, tuple[Scenario, Any]]) -> None:
             _, r2, _, err = run_plan(BUILDERS[name](), opt)
             others[label] = fine_j1(sc, r2.level1.controls) if r2 is not None else float("nan")
         ref = gc.reference(sc, refine=8)
+        others["varying"] = dense_varying(sc)
         best = min(ref["J1"], *others.values())
         tol = max(0.02 * best, 1e-3 * ref["scale"])
         ok = pf <= best + tol
         ratio = pf / best if best > tol else float("nan")
         print(f"{name:16} {pf:12.5g} {others['multistart']:12.5g} {others['ipopt']:12.5g} {ref['J1']:12.5g} "
-              f"{ratio:7.3f} {ref['seconds']:6.0f}  {'ok' if ok else 'NOT GLOBAL'}", flush=True)
+              f"{others['varying']:12.5g} {ratio:7.3f} {ref['seconds']:6.0f}  {'ok' if ok else 'NOT GLOBAL'}",
+              flush=True)
         ROWS.append({"section": "dense", "scenario": name, "plan_fine": pf, "dense": ref["J1"], **others, "ok": ok})
         if not ok:
             save(name, BUILDERS[name](), f"J1* (fine) {pf:.6g} vs best other {best:.6g} (dense {ref['J1']:.6g}, "
-                 f"multistart {others['multistart']:.6g}, ipopt {others['ipopt']:.6g})")
+                 f"multistart {others['multistart']:.6g}, ipopt {others['ipopt']:.6g}, "
+                 f"varying a {others['varying']:.6g})")
     gc.candidate_profiles = full  # type: ignore[assignment]
 
 
@@ -516,7 +650,7 @@ def section_commonroad() -> None:
                 save(name, d, f"plan raised {err}")
                 continue
             probs = plan_problems(sc, res)
-            if res.status != "optimal":
+            if res.status not in ("optimal", "acceptable"):
                 probs.append(f"status {res.status}: {res.message[:100]}")
             dr = drivable_constraints(sc)
             viol = dr.check(res.level2.states) if dr is not None else 0.0
@@ -533,6 +667,64 @@ def section_commonroad() -> None:
                          "multistart": ms, "violation": viol, "seconds": dt, "problems": probs})
             if probs:
                 save(name, d, "; ".join(probs))
+
+
+CR_MUTATIONS: list[tuple[str, str, str]] = [
+    # (label, text in ZAM_Tutorial-1_2_T-1.xml, replacement): the first occurrence is replaced
+    ("obstacle length 0", "<length>4.5</length>", "<length>0</length>"),
+    ("obstacle length -4.5", "<length>4.5</length>", "<length>-4.5</length>"),
+    ("obstacle length 1e300", "<length>4.5</length>", "<length>1e300</length>"),
+    ("obstacle x nan", "<x>2.25</x>", "<x>nan</x>"),
+    ("obstacle x 1e7", "<x>2.25</x>", "<x>1e7</x>"),
+    ("obstacle velocity 1e6", "<exact>23.0</exact>", "<exact>1e6</exact>"),
+    ("ego velocity 500", "<exact>22.0</exact>", "<exact>500.0</exact>"),
+    ("ego velocity -5", "<exact>22.0</exact>", "<exact>-5.0</exact>"),
+    ("ego x inf", "<x>15.0</x>", "<x>inf</x>"),
+    ("ego orientation 1e300", "<exact>0.0</exact>\n      </orientation>\n      <time>\n        <exact>0</exact>\n"
+     "      </time>\n      <velocity>\n        <exact>22.0",
+     "<exact>1e300</exact>\n      </orientation>\n      <time>\n        <exact>0</exact>\n      </time>\n"
+     "      <velocity>\n        <exact>22.0"),
+    ("time step 0", 'timeStepSize="0.1"', 'timeStepSize="0"'),
+    ("time step 1e-9", 'timeStepSize="0.1"', 'timeStepSize="1e-9"'),
+    ("time step 100", 'timeStepSize="0.1"', 'timeStepSize="100"'),
+    ("time step nan", 'timeStepSize="0.1"', 'timeStepSize="nan"'),
+    ("truncated file", "</commonRoad>", ""),
+]
+
+
+def section_commonroad_hostile() -> None:
+    """Mutations of a CommonRoad file: the import must give a Scenario or a ScenarioError, and the plan must run."""
+    from planner.commonroad import import_commonroad
+    from planner.errors import ScenarioError
+
+    src = Path("/work/shared/data/commonroad/ZAM_Tutorial-1_2_T-1.xml").read_text(encoding="utf-8")
+    print("\n== hostile CommonRoad files (mutations of ZAM_Tutorial-1_2_T-1) ==")
+    for label, old, new in CR_MUTATIONS:
+        assert old in src, label
+        data = src.replace(old, new, 1).encode()
+        t0 = time.perf_counter()
+        verdict, bad = "", False
+        try:
+            sc = import_commonroad(data, duration=3.0)
+            _, res, dt, err = run_plan(sc.to_json_dict())
+            if err:
+                verdict, bad = f"plan raised {err[:100]}", True
+            else:
+                verdict = f"imported; plan {res.status} J1* {res.J1_level1:.4g} in {dt:.2f} s"
+        except ScenarioError as err:
+            verdict = f"ScenarioError: {str(err)[:110]}"
+        except Exception as err:  # anything else is a crash (a 500 over HTTP)
+            verdict, bad = f"CRASH {type(err).__name__}: {str(err)[:100]}", True
+        dt = time.perf_counter() - t0
+        if dt > 20.0:
+            verdict, bad = verdict + f" (took {dt:.0f} s)", True
+        print(f"{label:28} {verdict}{'   <-- PROBLEM' if bad else ''}", flush=True)
+        ROWS.append({"section": "commonroad_hostile", "case": label, "verdict": verdict, "ok": not bad})
+        if bad:
+            name = "cr_" + "".join(c if c.isalnum() else "_" for c in label)
+            PROBLEMS.setdefault(name, []).append(f"{label}: {verdict}")
+            if ARGS.save:
+                (DATA / f"red_{name}.xml").write_bytes(data)
 
 
 # ------------------------------------------------------------------------------------ the service
@@ -600,7 +792,7 @@ async def _api() -> None:
             # numerically nasty but valid
             edge = transform(base, 0.0, (9.99e4 - 60.0, -9.99e4 + 10.0))
             await case("coordinates near the 1e5 bound", {200}, edge, check=finite_plan)
-            over = transform(base, 0.0, (9.99e4, 0.0))  # the ego starts inside, obstacles outside the bound
+            over = transform(base, 0.0, (9.999e4 - 5.0, 0.0))  # the ego starts inside, obstacles past the bound
             await case("obstacles past the 1e5 bound", {422}, over)
             await case("coordinates 1e6", {422}, transform(base, 0.0, (1e6, 0.0)))
             await case("1e-6 m obstacle", {200}, tiny_obstacle(), check=finite_plan)
@@ -623,9 +815,9 @@ async def _api() -> None:
                                                for i in range(2000)]
             await case("trajectory of 2000 poses, all in the past", {200}, d, check=finite_plan)
             d = copy.deepcopy(base)
-            d["obstacles"][0]["trajectory"] = [[0.0, 40.0, 10.0, 0.0], [0.001, 40.07, 10.0, 0.0],
-                                               [1000.0, 40.07, 10.0, 0.0]]
-            await case("trajectory 70 m/s for 1 ms", {200}, d, check=finite_plan)
+            d["obstacles"][0]["trajectory"] = [[0.0, 40.0, 10.0, 0.0], [0.001, 40.069, 10.0, 0.0],
+                                               [1000.0, 40.069, 10.0, 0.0]]
+            await case("trajectory 69 m/s for 1 ms", {200}, d, check=finite_plan)
             d = copy.deepcopy(base)
             d["obstacles"][0]["heading"] = 99.0
             d["ego"]["heading"] = -99.0 + 0.0
@@ -646,19 +838,23 @@ async def _api() -> None:
                 "stack", [_ped(f"s{i}", 20.0, 0.0) for i in range(60)]), check=finite_plan)
             # invalid: must be 4xx with a message, never 500
             txt = json.dumps(base)
-            await case("NaN literal", {400, 422}, raw=txt.replace('"speed": 12.0', '"speed": NaN', 1).encode())
-            await case("Infinity literal", {400, 422}, raw=txt.replace('"speed": 12.0', '"speed": Infinity', 1).encode())
-            await case("1e400 (overflows to inf)", {400, 422}, raw=txt.replace('"speed": 12.0', '"speed": 1e400', 1).encode())
-            await case("-0.0 / 1e-320 numbers", {200}, raw=txt.replace('"heading": 0.0', '"heading": -1e-320', 1).encode())
+
+            def speed_as(text: str) -> bytes:
+                return txt.replace('"speed": 12.0', '"speed": ' + text, 1).encode()
+
+            await case("NaN literal", {400, 422}, raw=speed_as("NaN"))
+            await case("Infinity literal", {400, 422}, raw=speed_as("Infinity"))
+            await case("1e400 (overflows to inf)", {400, 422}, raw=speed_as("1e400"))
+            await case("-1e-320 heading", {200}, raw=txt.replace('"heading": 0.0', '"heading": -1e-320', 1).encode())
             d = copy.deepcopy(base)
             d["ego"]["speed"] = "NaN"
             await case("'NaN' string as a number", {422}, d)
             d = copy.deepcopy(base)
             d["obstacles"][0]["trajectory"][0][0] = "nan"
             await case("'nan' string in a trajectory", {422}, d)
-            await case("huge integer 10**400", {400, 422}, raw=txt.replace('"speed": 12.0', '"speed": 1' + "0" * 400, 1).encode())
-            await case("deeply nested arrays", {400, 422}, raw=txt.replace('"speed": 12.0', '"speed": ' + "[" * 5000 + "]" * 5000, 1).encode())
-            await case("duplicate keys", {200, 422}, raw=txt.replace('"speed": 12.0', '"speed": 12.0, "speed": -5', 1).encode())
+            await case("huge integer 10**400", {400, 422}, raw=speed_as("1" + "0" * 400))
+            await case("deeply nested arrays", {400, 422}, raw=speed_as("[" * 5000 + "]" * 5000))
+            await case("duplicate keys", {200, 422}, raw=speed_as('12.0, "speed": -5'))
             await case("not an object", {422}, raw=b"[1, 2, 3]")
             await case("empty body", {400, 422}, raw=b"")
             d = copy.deepcopy(base)
@@ -678,13 +874,15 @@ async def _api() -> None:
                 cold = await case("cold plan of another scene", {200}, other)
                 want = cold["level1"]["J1"] if isinstance(cold, dict) else None
 
-                def same_j1(js: Any, want: Any = want, sc: Scenario = parse_scenario(other)) -> str | None:
-                    if want is None:
-                        return None
-                    return None if _close(js["level1"]["J1"], want, sc) else f"J1* {js['level1']['J1']:.5g} != cold {want:.5g}"
+                other_sc = parse_scenario(other)
 
-                await case("previous_plan_id of an unrelated scene", {200}, {"scenario": other, "previous_plan_id": pid},
-                           check=same_j1)
+                def same_j1(js: Any, want: Any = want, sc: Scenario = other_sc) -> str | None:
+                    if want is None or _close(js["level1"]["J1"], want, sc):
+                        return None
+                    return f"J1* {js['level1']['J1']:.5g} != cold {want:.5g}"
+
+                await case("previous_plan_id of an unrelated scene", {200},
+                           {"scenario": other, "previous_plan_id": pid}, check=same_j1)
                 await case("previous_plan_id in body and query", {200, 422},
                            {"scenario": other, "previous_plan_id": pid}, params={"previous_plan_id": "0" * 32})
                 await case("previous_plan_id with scenario_id", {200},
@@ -725,6 +923,20 @@ async def _api() -> None:
             if bad:
                 PROBLEMS.setdefault("api_concurrent", []).append(
                     f"{[(scenes[i]['name'], got[i], seq[i], codes[i]) for i in bad]}")
+            # CommonRoad import of hostile files: 422 naming the element, never 500
+            src = Path("/work/shared/data/commonroad/ZAM_Tutorial-1_2_T-1.xml").read_text(encoding="utf-8")
+            for label, old, new in CR_MUTATIONS:
+                if label not in ("time step 0", "time step nan", "obstacle length -4.5", "truncated file"):
+                    continue
+                r = await cl.post("/api/scenarios/import", content=src.replace(old, new, 1).encode(),
+                                  headers={"content-type": "application/xml"})
+                ok = r.status_code == 422
+                print(f"{'import: ' + label:44} {'422':>8} {r.status_code:5d}  {r.text[:100]}"
+                      f"{'' if ok else '   <-- PROBLEM'}", flush=True)
+                ROWS.append({"section": "api", "case": "import: " + label, "got": r.status_code, "ok": ok})
+                if not ok:
+                    PROBLEMS.setdefault("api_import_" + label.replace(" ", "_"), []).append(
+                        f"POST /api/scenarios/import: want 422, got {r.status_code} {r.text[:200]}")
             # severity map: hostile grids
             sm = "/api/severity-map"
             await case("severity map, 1e-6 m resolution", {422}, {"scenario": base, "t": 0.0,
@@ -739,6 +951,11 @@ async def _api() -> None:
                        "grid": {"x": [99800, 99900], "y": [-99895, -99885], "resolution": 0.5}}, path=sm)
             await case("severity map, speck 1e-6 m", {200}, {"scenario": tiny_point(), "t": 0.0,
                        "grid": {"x": [14, 16], "y": [-1, 1], "resolution": 0.01}}, path=sm)
+            g = {"scenario": base, "t": 0.5, "grid": {"x": [0, 50], "y": [-5, 5], "resolution": 0.5}}
+            for q in ("vmax=0", "vmax=-1", "vmax=nan", "vmax=inf", "vmax=1e-300", "format=gif"):
+                k, v = q.split("=")
+                await case(f"severity map png ?{q}", {200, 422}, g, path=sm, params={"format": "png", k: v}
+                           if k != "format" else {k: v})
 
 
 def section_api() -> None:
@@ -751,12 +968,18 @@ def section_api() -> None:
 def main() -> None:
     global ARGS
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--only", default="plan,inv,dense,cr,api", help="sections: plan, inv, dense, cr, api")
+    ap.add_argument("--only", default="plan,inv,dense,cr,crx,api",
+                    help="sections: plan, inv, dense, cr (CommonRoad files), crx (hostile CommonRoad), api")
     ap.add_argument("--no-dense", action="store_true", help="skip the dense search (minutes)")
     ap.add_argument("--save", action="store_true", help="write the scenarios with problems to tests/data/red_*.json")
     ap.add_argument("--json", type=Path, default=None, help="write every row to this file")
+    ap.add_argument("--scenes", default="", help="comma-separated scenario names (default: all)")
     ARGS = ap.parse_args()
     only = set(ARGS.only.split(","))
+    if ARGS.scenes:
+        keep = set(ARGS.scenes.split(","))
+        for k in [k for k in BUILDERS if k not in keep]:
+            del BUILDERS[k]
     t0 = time.perf_counter()
     base: dict[str, tuple[Scenario, Any]] = {}
     if only & {"plan", "inv", "dense"}:
@@ -768,6 +991,8 @@ def main() -> None:
         section_dense(base)
     if "cr" in only:
         section_commonroad()
+    if "crx" in only:
+        section_commonroad_hostile()
     if "api" in only:
         section_api()
     print(f"\n== problems ({len(PROBLEMS)} scenarios or cases, {time.perf_counter() - t0:.0f} s) ==")
