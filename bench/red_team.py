@@ -303,6 +303,14 @@ def asym_steer() -> Scene:
     return _scene("asym_steer", obs, ego=_ego(steering_limits=[-0.06, 0.55]))
 
 
+def fast_crossing() -> Scene:
+    """The ego stands at a junction; a car crosses just in front at 30 m/s, a pedestrian waits on the right.
+    The quadrature's sub-steps follow the ego's travel, not the car's (3 m per control interval here)."""
+    obs = [{"id": "car", "kind": "car", "position": [4.0, -40.0], "heading": PI / 2, "speed": 30.0},
+           _ped("waiting", 3.0, -3.0)]
+    return _scene("fast_crossing", obs, ego=_ego(speed=0.0))
+
+
 def _kinds() -> list[str]:
     from planner.presets import ObstacleKind
     return [k.value for k in ObstacleKind]
@@ -311,7 +319,8 @@ def _kinds() -> list[str]:
 BUILDERS: dict[str, Callable[[], Scene]] = {f.__name__: f for f in (
     ped_groups, fast_cyclist, car_cut_in, behind_beside, overlap_t0, standstill, highway_32, short_horizon,
     long_horizon, huge_c, zero_c, bus_stop_120, far_only, tiny_obstacle, tiny_point, symmetric, road_squeeze,
-    timed_window, stop_and_go, steered_start, steered_over_limit, slow_start, heavy_lag, vip_child, asym_steer)}
+    timed_window, stop_and_go, steered_start, steered_over_limit, slow_start, heavy_lag, vip_child, asym_steer,
+    fast_crossing)}
 
 # ------------------------------------------------------------------------------------ transforms
 
@@ -449,7 +458,7 @@ TRANSFORMS: list[tuple[str, float, tuple[float, float], bool]] = [
     ("mirror", 0.0, (0.0, 0.0), True),
     ("mirror+rot-90", -PI / 2, (-50.0, 20.0), True),
 ]
-INV_SCENES = ["slow_start", "heavy_lag", "vip_child", "asym_steer", "timed_window", "stop_and_go",
+INV_SCENES = ["fast_crossing", "slow_start", "heavy_lag", "vip_child", "asym_steer", "timed_window", "stop_and_go",
               "steered_start", "ped_groups", "fast_cyclist", "car_cut_in", "behind_beside", "highway_32",
               "symmetric", "bus_stop_120", "road_squeeze", "long_horizon"]
 
@@ -502,7 +511,7 @@ def section_invariance(base: dict[str, tuple[Scenario, Any]]) -> None:
                 save(f"{name}_c{k:g}", d, f"J1* {res.J1_level1:.6g} vs k^2 J1* = {want:.6g}")
 
 
-DENSE_SCENES = ["slow_start", "heavy_lag", "vip_child", "asym_steer", "timed_window", "stop_and_go",
+DENSE_SCENES = ["fast_crossing", "slow_start", "heavy_lag", "vip_child", "asym_steer", "timed_window", "stop_and_go",
                 "steered_start", "ped_groups", "fast_cyclist", "car_cut_in", "behind_beside", "overlap_t0",
                 "standstill", "highway_32", "short_horizon", "symmetric", "huge_c", "tiny_obstacle",
                 "long_horizon"]
@@ -622,6 +631,70 @@ def section_road(base: dict[str, tuple[Scenario, Any]]) -> None:
         ROWS.append({"section": "road", "scenario": name, "plan_fine": pf, **vals, "violation": viol, "ok": ok})
         if not ok:
             save(name, BUILDERS[name](), f"default {pf:.6g} vs {vals} road violation {viol:.3g}")
+
+
+WARM_SCENES = ["fast_crossing", "behind_beside", "overlap_t0", "standstill", "symmetric", "vip_child", "stop_and_go",
+               "slow_start",
+               "timed_window", "road_squeeze", "ped_groups", "huge_c"]
+
+
+def _moved(d: Scene, obstacle_id: str, dx: float, dy: float) -> Scene:
+    d = copy.deepcopy(d)
+    for o in d["obstacles"]:
+        if o["id"] == obstacle_id:
+            if o.get("position") is not None:
+                o["position"] = [o["position"][0] + dx, o["position"][1] + dy]
+            if o.get("trajectory"):
+                o["trajectory"] = [[t, x + dx, y + dy, h] for t, x, y, h in o["trajectory"]]
+    return d
+
+
+def section_warm() -> None:
+    """Re-plans after a drag (the largest contributor moved 1 m four ways): plan(moved, previous=...) and
+    follow() against a cold plan of the moved scene on a fresh cache."""
+    from planner import follow
+    from planner.pipeline import ProblemCache
+
+    print("\n== warm re-plans: J1* of plan(moved, previous) / follow vs a cold plan of the moved scene ==")
+    print(f"{'scenario':16} {'moved':18} {'cold':>12} {'warm':>12} {'follow':>12} {'warm/cold':>9}  verdict")
+    opts = PlannerOptions(time_budget_s=60.0)
+    for name in WARM_SCENES:
+        if name not in BUILDERS:
+            continue
+        d0 = BUILDERS[name]()
+        sc0 = parse_scenario(d0)
+        cache = ProblemCache()
+        r0 = plan(sc0, options=opts, cache=cache)
+        shares = r0.severity.integral_sq()
+        movable = {o.id for o in sc0.obstacles if o.kind.value not in ("building", "bus_station")}
+        ranked = [k for k in sorted(shares, key=lambda k: -shares[k]) if k in movable and shares[k] > 0]
+        if not ranked:
+            continue
+        target = ranked[0]
+        for dx, dy in ((1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)):
+            d = _moved(d0, target, dx, dy)
+            sc = parse_scenario(d)
+            try:
+                warm = plan(sc, previous=r0, options=opts, cache=cache)
+                fol = follow(sc, r0, options=opts, cache=cache)
+            except Exception as err:
+                print(f"{name:16} {target}+({dx:g},{dy:g}) CRASH {type(err).__name__}: {err}")
+                save(f"{name}_warm", d, f"warm re-plan raised {err}")
+                continue
+            cold = plan(sc, options=opts, cache=ProblemCache())
+            ok = warm.J1_level1 <= cold.J1_level1 + max(0.02 * cold.J1_level1, 1e-3 * _scale(sc))
+            probs = plan_problems(sc, warm) + [f"follow: {p}" for p in plan_problems(sc, fol)]
+            ok = ok and not probs
+            ratio = warm.J1_level1 / cold.J1_level1 if cold.J1_level1 > 0 else float("nan")
+            print(f"{name:16} {target[:10] + f'({dx:+g},{dy:+g})':18} {cold.J1_level1:12.5g} {warm.J1_level1:12.5g} "
+                  f"{fol.J1_level1:12.5g} {ratio:9.3f}  {'ok' if ok else 'PROBLEM ' + '; '.join(probs)[:150]}",
+                  flush=True)
+            ROWS.append({"section": "warm", "scenario": name, "moved": [target, dx, dy], "cold": cold.J1_level1,
+                         "warm": warm.J1_level1, "follow": fol.J1_level1, "problems": probs, "ok": ok})
+            if not ok:
+                save(f"{name}_moved", d, f"warm re-plan J1* {warm.J1_level1:.6g} vs cold {cold.J1_level1:.6g}; "
+                     f"previous plan: red_{name}.json; {'; '.join(probs)}")
+                save(name, d0, "the scene before the drag of red_" + name + "_moved.json")
 
 
 # ------------------------------------------------------------------------------------ CommonRoad
@@ -968,8 +1041,9 @@ def section_api() -> None:
 def main() -> None:
     global ARGS
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--only", default="plan,inv,dense,cr,crx,api",
-                    help="sections: plan, inv, dense, cr (CommonRoad files), crx (hostile CommonRoad), api")
+    ap.add_argument("--only", default="plan,inv,dense,warm,cr,crx,api",
+                    help="sections: plan, inv, dense, warm (re-plans), cr (CommonRoad files), crx (hostile "
+                    "CommonRoad), api")
     ap.add_argument("--no-dense", action="store_true", help="skip the dense search (minutes)")
     ap.add_argument("--save", action="store_true", help="write the scenarios with problems to tests/data/red_*.json")
     ap.add_argument("--json", type=Path, default=None, help="write every row to this file")
@@ -989,6 +1063,8 @@ def main() -> None:
     if "dense" in only and not ARGS.no_dense:
         section_road(base)
         section_dense(base)
+    if "warm" in only:
+        section_warm()
     if "cr" in only:
         section_commonroad()
     if "crx" in only:
