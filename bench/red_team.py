@@ -50,6 +50,10 @@ from planner.sweep import plan_problems  # noqa: E402
 
 DATA = ROOT / "tests" / "data"
 SEED = 8
+ABS_TOL = 1e-6
+"""Absolute tolerance of J1 comparisons in units of C_max^2 v0^2 dt (the planner's epsilon floor);
+global_check uses 1e-3, which a single severe obstacle (a child at C = 2000) makes larger than every
+other J1 of the scene."""
 PI = math.pi
 Scene = dict[str, Any]
 
@@ -311,6 +315,16 @@ def fast_crossing() -> Scene:
     return _scene("fast_crossing", obs, ego=_ego(speed=0.0))
 
 
+def point_cap() -> Scene:
+    """Paper-literal point footprint at 32 m/s, a row of nine 0.3 m pedestrians with hard edges (d = 0.001)
+    0.1 m apart across the lane, the steering nearly locked: only a gap of the row is free.  3.2 m of
+    travel per control interval needs 85 sub-steps for 8 samples across a pedestrian; the planner caps
+    them at 12 (max_substeps), so its samples step over the row."""
+    obs = [_ped(f"p{i}", 60.0, -1.6 + 0.4 * i, length=0.3, width=0.3, fuzziness=0.001) for i in range(9)]
+    return _scene("point_cap", obs, ego=_ego(speed=32.0, footprint="point", lateral_accel_limit=None,
+                                             steering_limits=[-0.001, 0.001], accel_limits=[-0.5, 0.5]))
+
+
 def _kinds() -> list[str]:
     from planner.presets import ObstacleKind
     return [k.value for k in ObstacleKind]
@@ -320,7 +334,7 @@ BUILDERS: dict[str, Callable[[], Scene]] = {f.__name__: f for f in (
     ped_groups, fast_cyclist, car_cut_in, behind_beside, overlap_t0, standstill, highway_32, short_horizon,
     long_horizon, huge_c, zero_c, bus_stop_120, far_only, tiny_obstacle, tiny_point, symmetric, road_squeeze,
     timed_window, stop_and_go, steered_start, steered_over_limit, slow_start, heavy_lag, vip_child, asym_steer,
-    fast_crossing)}
+    fast_crossing, point_cap)}
 
 # ------------------------------------------------------------------------------------ transforms
 
@@ -417,7 +431,7 @@ def _scale(sc: Scenario) -> float:
 
 
 def _close(a: float, b: float, sc: Scenario) -> bool:
-    return abs(a - b) <= max(0.02 * max(abs(a), abs(b)), 1e-3 * _scale(sc))
+    return abs(a - b) <= max(0.02 * max(abs(a), abs(b)), ABS_TOL * _scale(sc))
 
 
 def section_plan() -> dict[str, tuple[Scenario, Any]]:
@@ -501,7 +515,7 @@ def section_invariance(base: dict[str, tuple[Scenario, Any]]) -> None:
                 continue
             gap = float(np.max(np.hypot(*(res.level1.states[:, :2] - r0.level1.states[:, :2]).T)))
             want = r0.J1_level1 * k * k
-            ok = abs(res.J1_level1 - want) <= max(0.02 * want, 1e-3 * _scale(sc))
+            ok = abs(res.J1_level1 - want) <= max(0.02 * want, ABS_TOL * _scale(sc))
             print(f"{name:16} {'C x ' + format(k, 'g'):14} {res.J1_level1:12.5g} {want:12.5g} "
                   f"{res.J1_level1 / want if want else float('nan'):8.4f} {gap:8.2f} {dt:6.2f}  "
                   f"{'ok' if ok else 'J1* NOT k^2 * J1*'}{'' if gap < 0.05 else ' (path moved)'}")
@@ -511,7 +525,8 @@ def section_invariance(base: dict[str, tuple[Scenario, Any]]) -> None:
                 save(f"{name}_c{k:g}", d, f"J1* {res.J1_level1:.6g} vs k^2 J1* = {want:.6g}")
 
 
-DENSE_SCENES = ["fast_crossing", "slow_start", "heavy_lag", "vip_child", "asym_steer", "timed_window", "stop_and_go",
+DENSE_SCENES = ["point_cap", "fast_crossing", "slow_start", "heavy_lag", "vip_child", "asym_steer", "timed_window",
+                "stop_and_go",
                 "steered_start", "ped_groups", "fast_cyclist", "car_cut_in", "behind_beside", "overlap_t0",
                 "standstill", "highway_32", "short_horizon", "symmetric", "huge_c", "tiny_obstacle",
                 "long_horizon"]
@@ -593,7 +608,7 @@ def section_dense(base: dict[str, tuple[Scenario, Any]]) -> None:
         ref = gc.reference(sc, refine=8)
         others["varying"] = dense_varying(sc)
         best = min(ref["J1"], *others.values())
-        tol = max(0.02 * best, 1e-3 * ref["scale"])
+        tol = max(0.02 * best, ABS_TOL * ref["scale"])
         ok = pf <= best + tol
         ratio = pf / best if best > tol else float("nan")
         print(f"{name:16} {pf:12.5g} {others['multistart']:12.5g} {others['ipopt']:12.5g} {ref['J1']:12.5g} "
@@ -625,7 +640,7 @@ def section_road(base: dict[str, tuple[Scenario, Any]]) -> None:
             _, r2, _, _ = run_plan(BUILDERS[name](), opt)
             vals[label] = fine_j1(sc, r2.level1.controls) if r2 is not None else float("nan")
         best = min(vals.values())
-        ok = pf <= best + max(0.02 * best, 1e-3 * _scale(sc)) and viol <= 0.01
+        ok = pf <= best + max(0.02 * best, ABS_TOL * _scale(sc)) and viol <= 0.01
         print(f"{name:16} default {pf:.5g} multistart {vals['multistart']:.5g} ipopt {vals['ipopt']:.5g} "
               f"road violation {viol:.3f}  {'ok' if ok else 'PROBLEM'}")
         ROWS.append({"section": "road", "scenario": name, "plan_fine": pf, **vals, "violation": viol, "ok": ok})
@@ -682,7 +697,7 @@ def section_warm() -> None:
                 save(f"{name}_warm", d, f"warm re-plan raised {err}")
                 continue
             cold = plan(sc, options=opts, cache=ProblemCache())
-            ok = warm.J1_level1 <= cold.J1_level1 + max(0.02 * cold.J1_level1, 1e-3 * _scale(sc))
+            ok = warm.J1_level1 <= cold.J1_level1 + max(0.02 * cold.J1_level1, ABS_TOL * _scale(sc))
             probs = plan_problems(sc, warm) + [f"follow: {p}" for p in plan_problems(sc, fol)]
             ok = ok and not probs
             ratio = warm.J1_level1 / cold.J1_level1 if cold.J1_level1 > 0 else float("nan")
@@ -732,7 +747,7 @@ def section_commonroad() -> None:
             pf = fine_j1(sc, res.level1.controls)
             _, r2, _, err2 = run_plan(d, PlannerOptions(method="multistart", time_budget_s=60.0))
             ms = fine_j1(sc, r2.level1.controls) if r2 is not None else float("nan")
-            if r2 is not None and pf > ms + max(0.02 * ms, 1e-3 * _scale(sc)):
+            if r2 is not None and pf > ms + max(0.02 * ms, ABS_TOL * _scale(sc)):
                 probs.append(f"multistart IPOPT finds {ms:.5g} < {pf:.5g}")
             print(f"{f.stem:40} {area:5} {len(sc.obstacles):4d} {res.status:11} {pf:12.5g} {ms:12.5g} {viol:9.3f} "
                   f"{dt:6.2f}  {'; '.join(probs)}", flush=True)
