@@ -325,6 +325,16 @@ def point_cap() -> Scene:
                                              steering_limits=[-0.001, 0.001], accel_limits=[-0.5, 0.5]))
 
 
+def vip_child_c10000() -> Scene:
+    """vip_child with the child at C = 10 000 (the schema's largest): the child is never reached either way."""
+    d = vip_child()
+    d["name"] = "red vip_child_c10000"
+    for o in d["obstacles"]:
+        if o["id"] == "child":
+            o["severity"] = 10000.0
+    return d
+
+
 def _kinds() -> list[str]:
     from planner.presets import ObstacleKind
     return [k.value for k in ObstacleKind]
@@ -334,7 +344,7 @@ BUILDERS: dict[str, Callable[[], Scene]] = {f.__name__: f for f in (
     ped_groups, fast_cyclist, car_cut_in, behind_beside, overlap_t0, standstill, highway_32, short_horizon,
     long_horizon, huge_c, zero_c, bus_stop_120, far_only, tiny_obstacle, tiny_point, symmetric, road_squeeze,
     timed_window, stop_and_go, steered_start, steered_over_limit, slow_start, heavy_lag, vip_child, asym_steer,
-    fast_crossing, point_cap)}
+    fast_crossing, point_cap, vip_child_c10000)}
 
 # ------------------------------------------------------------------------------------ transforms
 
@@ -646,6 +656,43 @@ def section_road(base: dict[str, tuple[Scenario, Any]]) -> None:
         ROWS.append({"section": "road", "scenario": name, "plan_fine": pf, **vals, "violation": viol, "ok": ok})
         if not ok:
             save(name, BUILDERS[name](), f"default {pf:.6g} vs {vals} road violation {viol:.3g}")
+
+
+PROBE_SCENES = ["behind_beside", "overlap_t0", "standstill", "symmetric", "stop_and_go", "slow_start", "road_squeeze",
+                "vip_child", "timed_window"]
+
+
+def section_probe() -> None:
+    """An obstacle no path can reach in time (a static pedestrian 1 m outside the ego's reach... but kept: it is
+    placed behind the ego, 1.5 body lengths back) with C = 10 000 must not change J1* or the path."""
+    print("\n== a severe obstacle nobody reaches (C = 10 000, static, behind the ego) must change nothing ==")
+    print(f"{'scenario':16} {'J1*':>12} {'with probe':>12} {'ratio':>8} {'path gap':>8}  verdict")
+    for name in PROBE_SCENES:
+        if name not in BUILDERS:
+            continue
+        d0 = BUILDERS[name]()
+        e = d0["ego"]
+        h = e.get("heading", 0.0)
+        d = copy.deepcopy(d0)
+        d["obstacles"].append(_ped("probe", e["position"][0] - 8.0 * math.cos(h), e["position"][1] - 8.0 * math.sin(h),
+                                   severity=10000.0))
+        _, r0, _, err0 = run_plan(d0)
+        sc, r1, _, err1 = run_plan(d)
+        if err0 or err1:
+            print(f"{name:16} CRASH {err0 or err1}")
+            continue
+        hit = r1.severity.integral_sq().get("probe", 0.0)
+        gap = float(np.max(np.hypot(*(r1.level1.states[:, :2] - r0.level1.states[:, :2]).T)))
+        ok = abs(r1.J1_level1 - r0.J1_level1) <= 0.02 * max(r0.J1_level1, 1e-9) + hit
+        ratio = r1.J1_level1 / r0.J1_level1 if r0.J1_level1 > 0 else float("nan")
+        print(f"{name:16} {r0.J1_level1:12.5g} {r1.J1_level1:12.5g} {ratio:8.3f} {gap:8.2f}  "
+              f"{'ok' if ok else 'J1* CHANGED'} (probe's own share {hit:.3g})", flush=True)
+        ROWS.append({"section": "probe", "scenario": name, "J1": r0.J1_level1, "with_probe": r1.J1_level1,
+                     "probe_share": hit, "path_gap_m": gap, "ok": ok})
+        if not ok:
+            save(f"{name}_probe", d, f"J1* {r1.J1_level1:.6g} with an unreached C = 10000 pedestrian behind the ego, "
+                 f"{r0.J1_level1:.6g} without (red_{name}.json)")
+            save(name, d0, f"the scene of red_{name}_probe.json without the probe")
 
 
 WARM_SCENES = ["fast_crossing", "behind_beside", "overlap_t0", "standstill", "symmetric", "vip_child", "stop_and_go",
@@ -1056,8 +1103,9 @@ def section_api() -> None:
 def main() -> None:
     global ARGS
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--only", default="plan,inv,dense,warm,cr,crx,api",
-                    help="sections: plan, inv, dense, warm (re-plans), cr (CommonRoad files), crx (hostile "
+    ap.add_argument("--only", default="plan,inv,dense,probe,warm,cr,crx,api",
+                    help="sections: plan, inv, dense, probe (an unreached severe obstacle), warm (re-plans), "
+                    "cr (CommonRoad files), crx (hostile "
                     "CommonRoad), api")
     ap.add_argument("--no-dense", action="store_true", help="skip the dense search (minutes)")
     ap.add_argument("--save", action="store_true", help="write the scenarios with problems to tests/data/red_*.json")
@@ -1078,6 +1126,8 @@ def main() -> None:
     if "dense" in only and not ARGS.no_dense:
         section_road(base)
         section_dense(base)
+    if "probe" in only:
+        section_probe()
     if "warm" in only:
         section_warm()
     if "cr" in only:
