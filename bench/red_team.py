@@ -422,6 +422,8 @@ def save(name: str, d: Scene, why: str) -> None:
     PROBLEMS.setdefault(name, []).append(why)
     if ARGS.save:
         DATA.mkdir(parents=True, exist_ok=True)
+        d = copy.deepcopy(d)
+        d["description"] = (d.get("description", "") + " | found: " + " | ".join(PROBLEMS[name]))[:20000]
         (DATA / f"red_{name}.json").write_text(json.dumps(d, indent=1) + "\n", encoding="utf-8")
 
 
@@ -516,7 +518,8 @@ def section_invariance(base: dict[str, tuple[Scenario, Any]]) -> None:
                 save(f"{name}_{tname}", d, f"J1* {res.J1_level1:.6g} vs {r0.J1_level1:.6g} untransformed "
                      f"(file red_{name}.json is the original)")
                 save(name, d0, f"original of the {tname} invariance failure")
-        for k in (0.1, 7.0):
+        c_max = max([*parse_scenario(d0).severity_table.values()] + [o.get("severity") or 0.0 for o in d0["obstacles"]])
+        for k in (0.1, min(7.0, 10000.0 / max(c_max, 1e-9))):
             d = scale_c(d0, k)
             sc, res, dt, err = run_plan(d)
             if err:
@@ -538,8 +541,8 @@ def section_invariance(base: dict[str, tuple[Scenario, Any]]) -> None:
 DENSE_SCENES = ["point_cap", "fast_crossing", "slow_start", "heavy_lag", "vip_child", "asym_steer", "timed_window",
                 "stop_and_go",
                 "steered_start", "ped_groups", "fast_cyclist", "car_cut_in", "behind_beside", "overlap_t0",
-                "standstill", "highway_32", "short_horizon", "symmetric", "huge_c", "tiny_obstacle",
-                "long_horizon"]
+                "standstill", "highway_32", "short_horizon", "symmetric", "huge_c", "tiny_obstacle"]
+# long_horizon (200 steps) is left out: global_check's reference takes 8 minutes on it (J1 = 0 for every planner)
 
 
 def varying_profiles(sc: Scenario, n: int = 1500, seed: int = SEED) -> np.ndarray:
@@ -812,9 +815,15 @@ CR_MUTATIONS: list[tuple[str, str, str]] = [
     ("obstacle x nan", "<x>2.25</x>", "<x>nan</x>"),
     ("obstacle x 1e7", "<x>2.25</x>", "<x>1e7</x>"),
     ("obstacle velocity 1e6", "<exact>23.0</exact>", "<exact>1e6</exact>"),
-    ("ego velocity 500", "<exact>22.0</exact>", "<exact>500.0</exact>"),
-    ("ego velocity -5", "<exact>22.0</exact>", "<exact>-5.0</exact>"),
-    ("ego x inf", "<x>15.0</x>", "<x>inf</x>"),
+    ("ego velocity 500", '<planningProblem id="100">\n    <initialState>\n      <position>\n        <point>\n'
+     '          <x>15.0</x>\n          <y>0.0</y>\n        </point>\n      </position>\n      <orientation>\n'
+     '        <exact>0.0</exact>\n      </orientation>\n      <time>\n        <exact>0</exact>\n      </time>\n'
+     '      <velocity>\n        <exact>22.0</exact>',
+     '<planningProblem id="100">\n    <initialState>\n      <position>\n        <point>\n'
+     '          <x>15.0</x>\n          <y>0.0</y>\n        </point>\n      </position>\n      <orientation>\n'
+     '        <exact>0.0</exact>\n      </orientation>\n      <time>\n        <exact>0</exact>\n      </time>\n'
+     '      <velocity>\n        <exact>500.0</exact>'),
+    ("lanelet x inf", "<x>15.0</x>", "<x>inf</x>"),
     ("ego orientation 1e300", "<exact>0.0</exact>\n      </orientation>\n      <time>\n        <exact>0</exact>\n"
      "      </time>\n      <velocity>\n        <exact>22.0",
      "<exact>1e300</exact>\n      </orientation>\n      <time>\n        <exact>0</exact>\n      </time>\n"
@@ -846,6 +855,8 @@ def section_commonroad_hostile() -> None:
                 verdict, bad = f"plan raised {err[:100]}", True
             else:
                 verdict = f"imported; plan {res.status} J1* {res.J1_level1:.4g} in {dt:.2f} s"
+            if label == "ego velocity 500" and not any("speed" in n for n in (sc.source.notes if sc.source else [])):
+                verdict, bad = verdict + f"; ego speed {sc.ego.speed:g} m/s, no note says the 500 m/s was cut", True
         except ScenarioError as err:
             verdict = f"ScenarioError: {str(err)[:110]}"
         except Exception as err:  # anything else is a crash (a 500 over HTTP)
@@ -873,7 +884,7 @@ async def _api() -> None:
 
     tmp = Path(tempfile.mkdtemp(prefix="red_api_"))
     settings = Settings(_env_file=None, database_url=f"sqlite:///{tmp / 'db.sqlite3'}",  # type: ignore[call-arg]
-                        scenarios_dir=ROOT / "scenarios", workers=2, queue_limit=32, plan_budget_s=30.0,
+                        scenarios_dir=ROOT / "scenarios", workers=2, queue_limit=32, plan_budget_s=10.0,
                         designer=False)
     app = create_app(settings)
     print("\n== service (in-process, httpx over ASGI) ==")
@@ -911,7 +922,7 @@ async def _api() -> None:
                 ROWS.append({"section": "api", "case": label, "want": sorted(want), "got": r.status_code,
                              "detail": detail, "ok": not bad})
                 if bad:
-                    name = "api_" + "".join(c if c.isalnum() else "_" for c in label)[:40].strip("_")
+                    name = "api_" + "_".join("".join(c if c.isalnum() else " " for c in label).split())[:40]
                     PROBLEMS.setdefault(name, []).append(f"{label}: want {want}, got {r.status_code} {detail}")
                     if ARGS.save and isinstance(body, dict):
                         (DATA / f"red_{name}.json").write_text(json.dumps(body, indent=1) + "\n")
@@ -933,7 +944,9 @@ async def _api() -> None:
             await case("1e-6 m obstacle", {200}, tiny_obstacle(), check=finite_plan)
             d = copy.deepcopy(base)
             d["horizon"] = {"duration": 15.0, "steps": 400}
-            await case("400 steps, 15 s", {200}, d, check=finite_plan)
+            await case("400 steps, 15 s (4 obstacles)", {200}, d,
+                       check=lambda js: finite_plan(js) or (f"{js['status']} within the default 10 s budget"
+                                                            if js["status"] not in ("optimal", "acceptable") else None))
             d = copy.deepcopy(base)
             d["horizon"] = {"duration": 3.0, "steps": 10000}
             await case("10 000 steps", {422}, d)
@@ -1123,9 +1136,6 @@ def main() -> None:
         base = section_plan()
     if "inv" in only:
         section_invariance(base)
-    if "dense" in only and not ARGS.no_dense:
-        section_road(base)
-        section_dense(base)
     if "probe" in only:
         section_probe()
     if "warm" in only:
@@ -1136,6 +1146,9 @@ def main() -> None:
         section_commonroad_hostile()
     if "api" in only:
         section_api()
+    if "dense" in only and not ARGS.no_dense:  # last: the longest (global_check's reference, minutes)
+        section_road(base)
+        section_dense(base)
     print(f"\n== problems ({len(PROBLEMS)} scenarios or cases, {time.perf_counter() - t0:.0f} s) ==")
     for k, v in PROBLEMS.items():
         print(f"- {k}: {' | '.join(v)[:400]}")
