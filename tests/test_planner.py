@@ -267,3 +267,15 @@ def test_where_even_the_bound_on_m_is_too_few_the_plan_says_so() -> None:
     assert msg.startswith("level 1 best of 3 starts: x; ") and f"uses {SUBSTEP_BOUND} samples" in msg
     quiet = transcribe(load_scenario(RED / "red_fast_crossing.json"), PlannerOptions())
     assert quadrature_message("ok", quiet) == "ok"
+
+
+@pytest.mark.parametrize("name", ["red_behind_beside", "red_symmetric", "red_road_squeeze"])
+def test_a_severe_obstacle_no_path_reaches_changes_nothing(name: str) -> None:
+    """A C = 10 000 pedestrian 8 m behind the ego (its share of J1 is 0 on every plan): J1* must be
+    that of the scene without it (it was up to 7x higher when the objective's scale followed the
+    largest C present: the tie-breaking terms and tolerances swamped J1)."""
+    data = Path(__file__).parent / "data"
+    without = plan(load_scenario(data / f"{name}.json"))
+    with_probe = plan(load_scenario(data / f"{name}_probe.json"))
+    assert with_probe.severity.integral_sq().get("probe", 0.0) == pytest.approx(0.0, abs=1e-9)
+    assert with_probe.J1_level1 == pytest.approx(without.J1_level1, rel=1e-3)
