@@ -197,6 +197,11 @@ def fine_states(
     return t, xs
 
 
+FINE_BOUND = 100
+"""Largest ``per_interval`` :func:`fine_j1` raises to (samples of all obstacles: 400 steps x 200
+points x 100 obstacles, the service's limits, are 8 million values)."""
+
+
 def fine_j1(scenario: Scenario, controls: np.ndarray, per_interval: int = 10) -> float:
     """J1 of eq. (12) by a fine quadrature: composite Simpson on ``2 * per_interval`` sub-points.
 
@@ -205,14 +210,15 @@ def fine_j1(scenario: Scenario, controls: np.ndarray, per_interval: int = 10) ->
     twice the rule's samples across every obstacle, in its relative motion: a fast or thin obstacle
     cannot slip between the reference's samples either (a check that tunnels with the plan could
     not catch it).  Where the rule asks for at most 10 (every paper and stress scenario) this is the
-    10-sub-step quadrature of the consistency checks.
+    10-sub-step quadrature of the consistency checks.  At most :data:`FINE_BOUND` per interval: a
+    speck of 1e-6 m asks for 12 million, whose samples took 24 GB (``tests/data/red_tiny_point.json``).
     """
     from planner.options import PlannerOptions
 
     opts = PlannerOptions()
     rel = relevant_obstacles(scenario, footprint_of(scenario.ego))
     rule = quadrature_substeps(scenario, rel, opts.sample_spacing, opts.samples_per_feature, opts.max_substeps)
-    t, xs = fine_states(scenario, controls, 2 * max(per_interval, rule.wanted))
+    t, xs = fine_states(scenario, controls, 2 * max(per_interval, min(rule.wanted, FINE_BOUND)))
     total = np.zeros_like(t)
     for cs in severity_along(scenario, t, xs).values():
         total += cs * cs

@@ -144,3 +144,14 @@ def test_a_short_coarse_horizon_gets_enough_samples_for_its_j1() -> None:
     assert r.status == "optimal", r.message
     assert r.J1_level1 == pytest.approx(fine_j1(sc, r.level1.controls), rel=0.02)
     assert r.J1_level2 == pytest.approx(fine_j1(sc, r.level2.controls), rel=0.02)
+
+
+def test_fine_j1_of_a_speck_stays_bounded() -> None:
+    """A 1e-6 m obstacle with hard edges asks the rule for about 12 million samples per interval;
+    the reference quadrature takes at most FINE_BOUND (it took 24 GB and was killed)."""
+    from planner.evaluate import FINE_BOUND
+
+    sc = load_scenario(DATA / "red_tiny_point.json")
+    assert _m(sc).wanted > 1000 * FINE_BOUND
+    controls = np.zeros((sc.horizon.steps, 2))
+    assert math.isfinite(fine_j1(sc, controls))
