@@ -78,7 +78,7 @@ from planner.evaluate import (
     relevant_obstacles,
     shape_code,
 )
-from planner.manoeuvre import ClassCodes, Manoeuvre, class_codes
+from planner.manoeuvre import ClassCodes, Manoeuvre, class_codes, obstacle_poses
 from planner.problem import initial_state, reachable_speed, trapezoid_weights
 from planner.scenario import Obstacle, Scenario
 from planner.seeds import Seed, make_seeds, seed_runs, track_offsets
@@ -740,15 +740,23 @@ class _ClassMemo:
         self.sides = np.zeros((0, 0), dtype=np.int8)
         self.braking = np.zeros(0, dtype=bool)
         self.used: set[int] = set()
+        self.poses: dict[ObstacleKey, np.ndarray] = {}
+        self.t = b""
 
     def codes(self, scenario: Scenario, t: np.ndarray, states: np.ndarray, obstacles: list[Obstacle],
-              keys: list[ObstacleKey]) -> ClassCodes:
-        """:func:`planner.manoeuvre.class_codes` of ``states`` (P, N + 1, 5) at times ``t``, the same arrays."""
+              keys: list[ObstacleKey], kernel: str = "auto", kernel_cache: str | None = None) -> ClassCodes:
+        """:func:`planner.manoeuvre.class_codes` of ``states`` (P, N + 1, 5) at times ``t``, the same arrays
+        (``kernel``, ``kernel_cache``: its compiled kernel's settings)."""
         rank = {o.id: i for i, o in enumerate(scenario.obstacles)}
         perm = sorted(range(len(obstacles)), key=lambda i: rank.get(obstacles[i].id, len(rank)))  # class_codes' order
         ids = tuple(obstacles[i].id for i in perm)
         if len(set(ids)) < len(ids) or states.shape[0] == 0:
-            return class_codes(scenario, t, states, obstacles)
+            return class_codes(scenario, t, states, obstacles, kernel=kernel, kernel_cache=kernel_cache)
+        if self.t != t.tobytes():  # the obstacles' poses at the times t, by key
+            self.poses, self.t = {}, t.tobytes()
+        for o, k in zip(obstacles, keys, strict=True):
+            if k not in self.poses:
+                self.poses[k] = obstacle_poses(o, t)
         for k in keys:
             if k not in self.slots:
                 self.slots[k] = len(self.slots)
@@ -772,7 +780,9 @@ class _ClassMemo:
         miss = held == _UNKNOWN
         if miss.any():
             for which, which_o in _miss_groups(miss):
-                got = class_codes(scenario, t, states[which], [obstacles[perm[j]] for j in which_o])
+                got = class_codes(scenario, t, states[which], [obstacles[perm[j]] for j in which_o],
+                                  poses=[self.poses[keys[perm[j]]] for j in which_o], kernel=kernel,
+                                  kernel_cache=kernel_cache)
                 got_sides = got.sides[:, [got.obstacle_ids.index(ids[j]) for j in which_o]]
                 held[np.ix_(which, which_o)] = got_sides
                 self.sides[np.ix_(rows[which], cols[which_o])] = got_sides
@@ -789,6 +799,7 @@ class _ClassMemo:
         self.sides = self.sides[keep][:, [self.slots[k] for k in live]]
         self.braking = self.braking[keep]
         self.slots = {k: i for i, k in enumerate(live)}
+        self.poses = {k: v for k, v in self.poses.items() if k in self.slots}
         self.used = set()
 
 
@@ -1254,7 +1265,7 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
     # path's, so the final ranking classifies only the polished profiles and those new at the cut
     memo = cache.classes if cache is not None else _ClassMemo()
     order = np.argsort(j1, kind="stable")[: options.classify_top]
-    codes = memo.codes(scenario, t_nodes, all_states[order], obstacles, keys)
+    codes = memo.codes(scenario, t_nodes, all_states[order], obstacles, keys, options.kernel, options.kernel_cache)
     if options.polish_rounds > 0 and options.polish_profiles > 0:
         # the best profile of each of the best classes, polished, joins the pool (the originals stay)
         pre = codes.keys()
@@ -1280,7 +1291,7 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
     idx = np.argpartition(j1, top - 1)[:top] if top < n_p else np.arange(n_p)
     idx = idx[np.argsort(j1[idx], kind="stable")]
     states = all_states[idx]
-    codes = memo.codes(scenario, t_nodes, states, obstacles, keys)
+    codes = memo.codes(scenario, t_nodes, states, obstacles, keys, options.kernel, options.kernel_cache)
     class_keys = codes.keys()
     kept: list[Profile] = []
     kept_paths = _Distinct(options.min_separation, 16)

@@ -28,12 +28,16 @@ Definition (all geometry in the world frame, metres):
 
 from __future__ import annotations
 
+import ctypes
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal
+from pathlib import Path
+from typing import Any, Literal
 
 import numpy as np
 
+from planner import kernel as _kernel
 from planner.evaluate import footprint_of, obstacle_samples, relevant_obstacles
 from planner.scenario import Obstacle, Scenario
 
@@ -121,6 +125,11 @@ def _gap_to_outline(obstacle: Obstacle, u: np.ndarray, w: np.ndarray) -> np.ndar
     return np.maximum(np.hypot(u / a, w / b) - 1.0, 0.0) * min(a, b)
 
 
+def obstacle_poses(obstacle: Obstacle, t: np.ndarray) -> np.ndarray:
+    """(S, 4) x, y, cos and sin of the heading of ``obstacle`` at the sample times ``t`` (S,)."""
+    return np.ascontiguousarray(obstacle_samples(obstacle, t)[:, :4])
+
+
 def class_codes(
     scenario: Scenario,
     t: np.ndarray,
@@ -128,13 +137,22 @@ def class_codes(
     obstacles: Sequence[Obstacle] | None = None,
     near_clearance: float = NEAR_CLEARANCE,
     brake_fraction: float = BRAKE_FRACTION,
+    *,
+    poses: Sequence[np.ndarray] | None = None,
+    kernel: str = "auto",
+    kernel_cache: str | None = None,
 ) -> ClassCodes:
     """Manoeuvre classes of many paths at once (the definition in the module docstring).
 
     ``t``: (S,) sample times [s]; ``states``: (P, S, 5) ego states (x, y, heading, speed,
     steering) of P paths at those times (or (S, 5) for one path).  ``obstacles``: the obstacles
     to consider, default :func:`planner.evaluate.relevant_obstacles`; they are reported in
-    scenario order.  Cost: O(P S n) for n obstacles.
+    scenario order.  ``poses``: optionally each obstacle's :func:`obstacle_poses` at ``t`` (in the
+    order of ``obstacles``; a caller classifying many batches keeps them).  Cost: O(P S n) for n
+    obstacles.  ``kernel``: "auto" runs the closest approaches and sides as compiled C
+    (:func:`sides_kernel`, when a C compiler works; the same operations in double precision, the
+    same codes), "numpy" or "sx" in numpy (:func:`_sides_numpy`); ``kernel_cache``: the cache root
+    of :func:`planner.kernel.cache_dir`.
     """
     t = np.asarray(t, dtype=float).reshape(-1)
     xs = np.asarray(states, dtype=float)
@@ -146,16 +164,36 @@ def class_codes(
     if obstacles is None:
         obstacles = relevant_obstacles(scenario, footprint_of(ego))
     order = {o.id: i for i, o in enumerate(scenario.obstacles)}
-    obs = sorted(obstacles, key=lambda o: order.get(o.id, len(order)))
+    perm = sorted(range(len(obstacles)), key=lambda i: order.get(obstacles[i].id, len(order)))
+    obs = [obstacles[i] for i in perm]
+    pose = [obstacle_poses(o, t) for o in obs] if poses is None else [poses[i] for i in perm]
     n_paths = xs.shape[0]
     ch, sh = np.cos(xs[..., 2]), np.sin(xs[..., 2])
     cx = xs[..., 0] + 0.5 * ego.wheelbase * ch  # body centre (P, S)
     cy = xs[..., 1] + 0.5 * ego.wheelbase * sh
     near = ego.width / 2.0 + near_clearance
+    lib = sides_kernel(kernel_cache) if kernel == "auto" and obs and n_paths else None
+    if lib is not None:
+        sides = _sides_c(lib, (cx, cy, ch, sh), obs, pose, near, 0.5 * ego.length)
+    else:
+        sides = _sides_numpy((cx, cy, ch, sh), obs, pose, near, 0.5 * ego.length)
+    drop = brake_fraction * min(ego.speed, max(-ego.accel_limits[0], 0.0) * float(t[-1] - t[0]))
+    braking = (np.min(xs[..., 3], axis=1) < ego.speed - drop) if drop > 0.0 else np.zeros(n_paths, dtype=bool)
+    return ClassCodes(tuple(o.id for o in obs), sides, braking)
+
+
+Body = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+"""The ego's body centre x, y and the cosine and sine of its heading, (P, S) each."""
+
+
+def _sides_numpy(body: Body, obs: Sequence[Obstacle], poses: Sequence[np.ndarray], near: float,
+                 half_length: float) -> np.ndarray:
+    """(P, n) side codes of the paths ``body`` for the obstacles ``obs`` at their ``poses`` (S, 4)."""
+    cx, cy, ch, sh = body
+    n_paths = cx.shape[0]
     sides = np.zeros((n_paths, len(obs)), dtype=np.int8)
     rows = np.arange(n_paths)
-    for i, o in enumerate(obs):
-        s = obstacle_samples(o, t)  # (S, 6)
+    for i, (o, s) in enumerate(zip(obs, poses, strict=True)):
         dx, dy = cx - s[:, 0], cy - s[:, 1]
         u = dx * s[:, 2] + dy * s[:, 3]
         w = -dx * s[:, 3] + dy * s[:, 2]
@@ -166,12 +204,116 @@ def class_codes(
         cross = ch[rows, j] * (-dy[rows, j]) - sh[rows, j] * (-dx[rows, j])
         a, b = o.semi_axes
         rel = s[j, 2] * ch[rows, j] + s[j, 3] * sh[rows, j]  # cos of the heading difference
-        reach = 0.5 * ego.length + a * np.abs(rel) + b * np.sqrt(np.maximum(1.0 - rel * rel, 0.0))
+        reach = half_length + a * np.abs(rel) + b * np.sqrt(np.maximum(1.0 - rel * rel, 0.0))
         close = (gap[rows, j] <= near) & (np.abs(along) <= reach)
         sides[:, i] = np.where(close, np.where(cross > 0.0, RIGHT, LEFT), NOT_NEAR)
-    drop = brake_fraction * min(ego.speed, max(-ego.accel_limits[0], 0.0) * float(t[-1] - t[0]))
-    braking = (np.min(xs[..., 3], axis=1) < ego.speed - drop) if drop > 0.0 else np.zeros(n_paths, dtype=bool)
-    return ClassCodes(tuple(o.id for o in obs), sides, braking)
+    return sides
+
+
+# The loop of _sides_numpy in C: the same double-precision operations in the same order (no fused
+# multiply-adds), hypot and sqrt of the C library as numpy's, the first closest sample on ties.
+_SIDES_SOURCE = f"#define SIDE_LEFT {LEFT}\n#define SIDE_RIGHT {RIGHT}\n#define NOT_NEAR {NOT_NEAR}\n" + r"""
+#include <math.h>
+#include <stdint.h>
+void mc_sides(int64_t n_p, int64_t n_s, int64_t n_o, const double *cx, const double *cy, const double *ch,
+              const double *sh, const double *pose, const int8_t *rect, const double *ab, double near,
+              double half_length, int8_t *out) {
+  for (int64_t i = 0; i < n_o; ++i) {
+    const double a = ab[2 * i], b = ab[2 * i + 1], m = a < b ? a : b, big = a < b ? b : a;
+    const double *q = pose + 4 * n_s * i;
+    /* every gap exceeds `near` where the centres are farther apart than `far` (the rectangle's
+       half-diagonal, or the ellipse's bound (|d| / big - 1) m <= gap, and 1e-9 of rounding room) */
+    const double far = (rect[i] ? hypot(a, b) + near : big * (1.0 + near / m)) * (1.0 + 1e-9) + 1e-9;
+    for (int64_t p = 0; p < n_p; ++p) {
+      const double *px = cx + n_s * p, *py = cy + n_s * p;
+      double d2 = INFINITY;
+      for (int64_t s = 0; s < n_s; ++s) {
+        const double dx = px[s] - q[4 * s], dy = py[s] - q[4 * s + 1], e = dx * dx + dy * dy;
+        d2 = e < d2 ? e : d2;
+      }
+      if (d2 > far * far) {
+        out[n_o * p + i] = NOT_NEAR;
+        continue;
+      }
+      int64_t j = 0;
+      double best = 0.0, gap_j = 0.0;
+      for (int64_t s = 0; s < n_s; ++s) {
+        const double dx = px[s] - q[4 * s], dy = py[s] - q[4 * s + 1];
+        const double u = dx * q[4 * s + 2] + dy * q[4 * s + 3];
+        const double w = -dx * q[4 * s + 3] + dy * q[4 * s + 2];
+        double gap;
+        if (rect[i]) {
+          double du = fabs(u) - a, dw = fabs(w) - b;
+          du = du > 0.0 ? du : 0.0;
+          dw = dw > 0.0 ? dw : 0.0;
+          gap = hypot(du, dw);
+        } else {
+          double r = hypot(u / a, w / b) - 1.0;
+          gap = (r > 0.0 ? r : 0.0) * m;
+        }
+        const double score = gap + 1e-3 * hypot(dx, dy);
+        if (s == 0 || score < best) {
+          best = score;
+          j = s;
+          gap_j = gap;
+        }
+      }
+      const double c = ch[n_s * p + j], sn = sh[n_s * p + j];
+      const double dx = px[j] - q[4 * j], dy = py[j] - q[4 * j + 1];
+      const double along = c * (-dx) + sn * (-dy);
+      const double cross = c * (-dy) - sn * (-dx);
+      const double rel = q[4 * j + 2] * c + q[4 * j + 3] * sn;
+      const double r2 = 1.0 - rel * rel;
+      const double reach = half_length + a * fabs(rel) + b * sqrt(r2 > 0.0 ? r2 : 0.0);
+      const int close = gap_j <= near && fabs(along) <= reach;
+      out[n_o * p + i] = close ? (cross > 0.0 ? SIDE_RIGHT : SIDE_LEFT) : NOT_NEAR;
+    }
+  }
+}
+"""
+
+_lock = threading.Lock()
+_loaded: dict[str, Any] = {}
+
+
+def sides_kernel(root: str | Path | None = None) -> Any:
+    """The compiled side loop of :func:`class_codes` (a ctypes function), or ``None`` (use numpy).
+
+    Compiled once per process and cache root by :func:`planner.kernel._build` (cached on disk);
+    without a working C compiler, ``None``.
+    """
+    with _lock:
+        key = str(_kernel.cache_dir(root))
+        if key not in _loaded:
+            fn = None
+            try:
+                path = _kernel._build([], _kernel.cache_dir(root), extra=_SIDES_SOURCE,
+                                      flags=("-O2", "-ffp-contract=off"), prefix="csplan_ckernel",
+                                      what="the manoeuvre-class kernel", fallback="numpy")
+                if path is not None:
+                    fn = ctypes.CDLL(str(path)).mc_sides
+                    i64, ptr = ctypes.c_int64, ctypes.c_void_p
+                    fn.restype = None
+                    fn.argtypes = [i64, i64, i64, *([ptr] * 7), ctypes.c_double, ctypes.c_double, ptr]
+            except Exception as err:  # noqa: BLE001 - a broken library or cache must not stop a plan
+                _kernel.log.warning("manoeuvre-class kernel not available (%s): using numpy", str(err)[:200])
+                fn = None
+            _loaded[key] = fn
+        return _loaded[key]
+
+
+def _sides_c(fn: Any, body: Body, obs: Sequence[Obstacle], poses: Sequence[np.ndarray], near: float,
+             half_length: float) -> np.ndarray:
+    """:func:`_sides_numpy` by the compiled loop ``fn`` (:func:`sides_kernel`)."""
+    cx, cy, ch, sh = (np.ascontiguousarray(a, dtype=np.float64) for a in body)
+    n_paths, n_s = cx.shape
+    pose = np.ascontiguousarray(np.stack(poses), dtype=np.float64)  # (n, S, 4)
+    rect = np.array([o.shape == "rectangle" for o in obs], dtype=np.int8)
+    ab = np.array([o.semi_axes for o in obs], dtype=np.float64)
+    out = np.empty((n_paths, len(obs)), dtype=np.int8)
+    arrays = (cx, cy, ch, sh, pose, rect, ab)
+    fn(n_paths, n_s, len(obs), *(a.ctypes.data for a in arrays), float(near), float(half_length), out.ctypes.data)
+    return out
 
 
 def classify(

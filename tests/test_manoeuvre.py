@@ -5,8 +5,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
-from planner.manoeuvre import LEFT, RIGHT, Manoeuvre, class_codes, classify
+from planner.manoeuvre import LEFT, RIGHT, Manoeuvre, class_codes, classify, sides_kernel
 from planner.scenario import Scenario
 from planner.seeds import track_offset
 from tests.conftest import street
@@ -90,3 +91,26 @@ def test_vectorised_codes_agree_with_classify() -> None:
         for q in range(len(paths)):
             assert (keys[p] == keys[q]) == (single[p] == single[q])
     assert len(set(single)) >= 4  # the offsets and braking give several distinct classes
+
+
+def test_compiled_sides_are_the_numpy_sides() -> None:
+    """The compiled side loop (``kernel="auto"``) gives exactly the numpy codes, near and far obstacles,
+    rectangles and ellipses, moving and static, paths that swerve, brake and pass close."""
+    obstacles = [
+        CAR,
+        {"id": "ped", "kind": "pedestrian", "position": [14.0, 3.0], "heading": -1.5708, "speed": 1.2},
+        {"id": "bus", "kind": "bus", "position": [34.0, -1.0], "heading": 0.3},
+        {"id": "far", "kind": "car", "position": [30.0, 25.0]},
+    ]
+    if sides_kernel() is None:
+        pytest.skip("no working C compiler")
+    sc = street(obstacles, accel_limits=(-6.0, 1.0))
+    paths = [_path(sc, off, acc) for off in np.linspace(-5.0, 5.0, 41) for acc in (0.0, -6.0, 1.0)]
+    t = paths[0][0]
+    states = np.stack([x for _, x in paths])
+    numpy_codes = class_codes(sc, t, states, sc.obstacles, kernel="numpy")
+    compiled = class_codes(sc, t, states, sc.obstacles, kernel="auto")
+    np.testing.assert_array_equal(compiled.sides, numpy_codes.sides)
+    np.testing.assert_array_equal(compiled.braking, numpy_codes.braking)
+    assert len(np.unique(numpy_codes.sides[:, :3], axis=0)) >= 6  # many distinct side patterns compared
+    assert not numpy_codes.sides[:, 3].any()  # the far car is never passed
