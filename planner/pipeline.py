@@ -56,6 +56,7 @@ WORSENED = 0.05  # ... unless the drag raised its J1 by more than this fraction 
 NEW_CLASS_MARGIN = 1.25  # a re-plan refines a stage start of a new class this close to its best minimum
 SCREEN_ITERATIONS = 5  # a re-plan screens the stage's best start this many iterations ...
 SCREEN_MARGIN = 0.99  # ... and continues it where it then beats the best minimum by 1 %
+UNTOUCHED = 1e-9  # a path whose J1 changed by less than this fraction is one the change did not touch
 
 
 @dataclass(frozen=True, eq=False)
@@ -64,8 +65,8 @@ class Start:
 
     ``classes``: the global stage's classes (manoeuvre labels, or a seed's name) the start stands
     for: a stage start its own; a warm start those of every start of the previous plans that
-    ended on its path.  ``previous_j1``: a warm start's J1 in the previous plan's scene; ``hint``:
-    a stage start's J1 on the stage's quadrature.
+    ended on its path.  ``previous_j1``, ``previous_status``: a warm start's J1 and its solve's
+    status in the previous plan's scene; ``hint``: a stage start's J1 on the stage's quadrature.
     """
 
     name: str
@@ -75,6 +76,7 @@ class Start:
     classes: frozenset[str] = frozenset()
     previous_j1: float | None = None
     hint: float = math.inf
+    previous_status: Status | None = None
 
 
 @dataclass(frozen=True)
@@ -224,7 +226,7 @@ def _warm_starts(run: _Run, previous: PlanResult | None) -> list[Start]:
         mode = "warm" if c.status in ("optimal", "acceptable") else "resume"  # a stopped start resumes
         has_point = c.warm is not None and c.warm.data is not None  # a start kept unsolved has none
         out.append(Start(name, c.trajectory.controls, c.warm, mode if has_point else "cold",
-                         frozenset(classes), previous_j1=c.J1))
+                         frozenset(classes), previous_j1=c.J1, previous_status=c.status))
     return out
 
 
@@ -393,6 +395,17 @@ def _beaten_by_far(run: _Run, start: Start, bar: float) -> bool:
     return start.previous_j1 is not None and j1 > FAR * bar and j1 <= (1.0 + WORSENED) * start.previous_j1
 
 
+def _untouched(run: _Run, start: Start) -> bool:
+    """Whether a warm start is a minimum the change did not touch: converged in the previous plan,
+    and its J1 in the new scene is its J1 there (within ``UNTOUCHED``, relative).  The terms of J1
+    along it are then the previous ones (each is >= 0, so an obstacle that moved added and took
+    nothing there), it is still that local minimum, and solving it again would take its one or two
+    iterations back to the same point."""
+    if start.mode != "warm" or start.previous_j1 is None or start.previous_status not in ("optimal", "acceptable"):
+        return False
+    return abs(run.j1(start.controls) - start.previous_j1) <= UNTOUCHED * max(start.previous_j1, run.floor)
+
+
 def _search_global(run: _Run, warm: list[Start], fresh: list[Start], info: dict[str, Any],
                    progress: ProgressFn | None) -> list[Solved]:
     """Method "global": one ranked list of a re-plan's warm starts and the global stage's starts.
@@ -402,7 +415,8 @@ def _search_global(run: _Run, warm: list[Start], fresh: list[Start], info: dict[
        solved (every other local minimum could at best tie with them).
     2. The warm starts (a re-plan's previous minima), lowest J1 in the new scene first, each to its
        minimum; one that the best minimum so far beats by far and that the drag did not make worse
-       is kept as it is, not solved again (:func:`_beaten_by_far`).
+       (:func:`_beaten_by_far`), or that the change did not touch (:func:`_untouched`), is kept as
+       it is, not solved again.
     3. The global stage's starts (those a cold plan refines, :func:`_global_starts`): all of them
        in a cold plan; in a re-plan (:func:`_worth_refining`) those on another path than the
        previous minima whose profile beats every minimum of step 2 (by its J1 on the stage's
@@ -421,6 +435,13 @@ def _search_global(run: _Run, warm: list[Start], fresh: list[Start], info: dict[
         if results and _beaten_by_far(run, start, bar):
             why = f"not solved again: its J1 ({run.j1(start.controls):.6g}) is far above the best, and not raised"
             results.append((start, run.kept(start, "acceptable", why)))
+            continue
+        if _untouched(run, start):
+            assert start.previous_status is not None
+            kept = run.kept(start, start.previous_status, "not solved again: the change left its J1 as it was")
+            results.append((start, kept))
+            if kept.feasible:
+                bar = min(bar, kept.J1)
             continue
         solved = _solve_start(run, start)
         results.append(solved)
@@ -561,6 +582,20 @@ def _level2_start(run: _Run, best: LocalSolution, bound: float, previous: PlanRe
     return Start("level 2", u)
 
 
+def _level2_untouched(run: _Run, start: Start, bound: float, previous: PlanResult) -> bool:
+    """Whether level 2's start is the previous plan's converged level-2 point and the change did not
+    touch it: the same bound of eq. (16) (J1* as it was) and its J1 as it was (within
+    ``UNTOUCHED``); then it is still that minimiser of OCP2 (J2 of eq. 15 does not depend on the
+    obstacles), and it is kept as it is."""
+    if start.mode != "warm" or start.controls is not previous.level2.controls:
+        return False
+    if previous.status not in ("optimal", "acceptable"):
+        return False
+    before, _ = severity_bound(previous.J1_level1, run.scenario.epsilon, run.floor)
+    same_j1 = abs(run.j1(start.controls) - previous.J1_level2) <= UNTOUCHED * max(previous.J1_level2, run.floor)
+    return same_j1 and abs(bound - before) <= UNTOUCHED * max(before, run.floor)
+
+
 def _level2(run: _Run, best: LocalSolution, bound: float, previous: PlanResult | None,
             max_iter: int | None = None) -> _Level2:
     """OCP2: minimise J2 of eq. (15) subject to eq. (16), ``J1 <= bound``, from :func:`_level2_start`.
@@ -575,6 +610,9 @@ def _level2(run: _Run, best: LocalSolution, bound: float, previous: PlanResult |
     full = max_iter is None  # a full plan (not a follow step)
     can_fall_back = full and not isinstance(run.solver, NodeSolver)
     start = _level2_start(run, best, bound, previous)
+    if previous is not None and _level2_untouched(run, start, bound, previous):
+        kept = run.kept(start, previous.status, "level 2 not solved again: its path, J1 and bound are as they were")
+        return _accept_level2(best, kept, bound, "")
     sol = run.solve(start, run.options.level2_iterations if can_fall_back else max_iter, level=2, bound=bound)
     fallback = run.fallback() if sol is not None and sol.capped and can_fall_back else None
     solver = run.local_solver
@@ -706,6 +744,11 @@ def plan(
     search: dict[str, Any] = {}
     if options.method == "multistart":
         results = _search_multistart(run, warm or _seed_starts(run, previous), progress)
+    elif any(run.at_floor(s) for s in warm):
+        # a previous minimum has J1 = 0 in the new scene: a global minimiser of J1 >= 0, which ends
+        # the level-1 search (_search_global); the global stage's starts could at best tie with it
+        search = {"profiles_evaluated": 0, "skipped": "a previous minimum has J1 = 0: a global minimiser"}
+        results = _search_global(run, warm, [], search, progress)
     else:
         # the global stage first: its starts and the previous minima are one ranked list
         stage, search = _stage(run, [] if warm else _previous_paths(run, previous))

@@ -79,15 +79,14 @@ def test_level2_at_the_floor_keeps_the_bound_and_smooths_the_level1_path() -> No
     assert ipopt.info["level2_solver"] == "ipopt"
 
 
-def test_replans_reuse_the_global_stage_of_the_same_ego() -> None:
+def test_replans_reuse_the_global_stage_of_the_same_ego(scenario1: Scenario) -> None:
     """A re-plan after a drag reuses the global stage's roll-outs (same answer as a fresh cache)."""
-    sc = street(CAR_AND_PEDESTRIAN)
     cache = ProblemCache()
-    first = plan(sc, options=GENEROUS, cache=cache)
+    first = plan(scenario1, options=GENEROUS, cache=cache)
     assert first.timing["global_stage_reused_paths"] == 0
-    moved = sc.model_copy(deep=True)
-    moved.obstacles[1].position = (14.0, 1.6)  # the pedestrian, dragged 1 m
+    moved = _moved(scenario1, "static_car_3", 0.0, 1.0)  # the largest contributor, dragged 1 m
     again = plan(moved, previous=first, options=GENEROUS, cache=cache)
+    assert again.J1_level1 > GENEROUS.epsilon_floor * transcribe(moved, GENEROUS).j1_ref  # J1* > 0: the stage runs
     assert again.timing["global_stage_reused_paths"] > 0
     fresh = plan(moved, previous=first, options=GENEROUS, cache=ProblemCache())
     assert fresh.timing["global_stage_reused_paths"] == 0
@@ -97,6 +96,39 @@ def test_replans_reuse_the_global_stage_of_the_same_ego() -> None:
         plan(street(CAR_AND_PEDESTRIAN, speed=speed), options=GENEROUS, cache=cache)
     third = plan(moved, previous=first, options=GENEROUS, cache=cache)
     assert third.timing["global_stage_reused_paths"] == 0
+
+
+def test_a_previous_minimum_at_the_floor_skips_the_global_stage() -> None:
+    """The pedestrian dragged 1 m: the previous path still touches nothing (J1 = 0, a global
+    minimiser of J1 >= 0), so the re-plan keeps it without a global stage or a level-1 solve."""
+    sc = street(CAR_AND_PEDESTRIAN)
+    first = plan(sc, options=GENEROUS)
+    moved = _moved(sc, "ped", 0.0, -1.0)
+    floor = GENEROUS.epsilon_floor * transcribe(moved, GENEROUS).j1_ref
+    again = plan(moved, previous=first, options=GENEROUS)
+    assert first.J1_level1 <= floor and again.J1_level1 <= floor
+    assert "skipped" in again.info["global_stage"] and "global_stage_s" not in again.timing
+    assert all(c.iterations == 0 and c.seed.startswith("previous_") for c in again.candidates)
+    assert fine_j1(moved, again.level1.controls) <= floor
+    assert again.J1_level2 <= (again.J1_level1 + again.info["epsilon_abs"]) * (1 + 1e-4)
+    cold = plan(moved, options=GENEROUS, cache=ProblemCache())
+    assert cold.J1_level1 <= floor and "skipped" not in cold.info["global_stage"]
+
+
+def test_a_change_that_touches_no_path_solves_nothing(scenario1: Scenario) -> None:
+    """A car far behind the ego moved 1 m: J1 of every previous minimum and of the level-2 path is as
+    it was, so they are kept as they are (no iteration at either level) and the plan is the previous one."""
+    first = plan(scenario1, options=GENEROUS)
+    moved = _moved(scenario1, "moving_car_1", 0.0, 1.0)
+    again = plan(moved, previous=first, options=GENEROUS)
+    assert [c.iterations for c in again.candidates] == [0] * len(again.candidates)
+    assert all(c.seed.startswith("previous_") for c in again.candidates)
+    assert again.info["level2_solver"] == ""  # level 2 kept
+    assert again.J1_level1 == pytest.approx(first.J1_level1, rel=1e-9)
+    np.testing.assert_array_equal(again.level2.controls, first.level2.controls)
+    assert again.status == first.status
+    cold = plan(moved, options=GENEROUS, cache=ProblemCache())
+    assert again.J1_level1 <= cold.J1_level1 * 1.02
 
 
 def _moved(sc: Scenario, oid: str, dx: float, dy: float) -> Scenario:
