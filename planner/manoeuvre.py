@@ -91,8 +91,10 @@ class ClassCodes:
 
     def keys(self) -> np.ndarray:
         """(P,) int64 class index: equal for paths of the same class, numbered 0, 1, ... ."""
-        rows = np.concatenate([self.sides, self.braking[:, None].astype(np.int8)], axis=1)
-        _, inverse = np.unique(rows, axis=0, return_inverse=True)
+        rows = np.ascontiguousarray(np.concatenate([self.sides, self.braking[:, None].astype(np.int8)], axis=1))
+        # each row as one opaque value: a 1-d unique (np.unique's axis=0 is many times slower)
+        flat = rows.view(np.dtype((np.void, rows.shape[1]))).reshape(-1)
+        _, inverse = np.unique(flat, return_inverse=True)
         return np.asarray(inverse, dtype=np.int64).reshape(-1)
 
     def manoeuvre(self, p: int) -> Manoeuvre:
