@@ -217,44 +217,61 @@ def _sides_numpy(body: Body, obs: Sequence[Obstacle], poses: Sequence[np.ndarray
 _SIDES_SOURCE = f"#define SIDE_LEFT {LEFT}\n#define SIDE_RIGHT {RIGHT}\n#define NOT_NEAR {NOT_NEAR}\n" + r"""
 #include <math.h>
 #include <stdint.h>
+#include <stdlib.h>
+
+/* gap of (u, w) in the obstacle's frame to its outline (_gap_to_outline), and the score argmin'd */
+static double gap_of(int rect, double u, double w, double a, double b, double m) {
+  if (rect) {
+    double du = fabs(u) - a, dw = fabs(w) - b;
+    du = du > 0.0 ? du : 0.0;
+    dw = dw > 0.0 ? dw : 0.0;
+    return hypot(du, dw);
+  }
+  double r = hypot(u / a, w / b) - 1.0;
+  return (r > 0.0 ? r : 0.0) * m;
+}
+
 void mc_sides(int64_t n_p, int64_t n_s, int64_t n_o, const double *cx, const double *cy, const double *ch,
               const double *sh, const double *pose, const int8_t *rect, const double *ab, double near,
               double half_length, int8_t *out) {
+  double *d2 = malloc(sizeof(double) * (size_t)(n_s > 0 ? n_s : 1));
   for (int64_t i = 0; i < n_o; ++i) {
     const double a = ab[2 * i], b = ab[2 * i + 1], m = a < b ? a : b, big = a < b ? b : a;
     const double *q = pose + 4 * n_s * i;
-    /* every gap exceeds `near` where the centres are farther apart than `far` (the rectangle's
-       half-diagonal, or the ellipse's bound (|d| / big - 1) m <= gap, and 1e-9 of rounding room) */
-    const double far = (rect[i] ? hypot(a, b) + near : big * (1.0 + near / m)) * (1.0 + 1e-9) + 1e-9;
+    /* the gap is at least |d| - R (rectangle: R its half-diagonal) or (|d| / big - 1) m (ellipse)
+       for a centre distance |d|: every gap exceeds `near` beyond `far`, and a sample whose bound
+       of the score exceeds the best score so far is not the closest approach (1e-9 of rounding room) */
+    const double diag = hypot(a, b);
+    const double far = (rect[i] ? diag + near : big * (1.0 + near / m)) * (1.0 + 1e-9) + 1e-9;
     for (int64_t p = 0; p < n_p; ++p) {
       const double *px = cx + n_s * p, *py = cy + n_s * p;
-      double d2 = INFINITY;
+      int64_t s0 = 0;
       for (int64_t s = 0; s < n_s; ++s) {
-        const double dx = px[s] - q[4 * s], dy = py[s] - q[4 * s + 1], e = dx * dx + dy * dy;
-        d2 = e < d2 ? e : d2;
+        const double dx = px[s] - q[4 * s], dy = py[s] - q[4 * s + 1];
+        d2[s] = dx * dx + dy * dy;
+        if (d2[s] < d2[s0]) s0 = s;
       }
-      if (d2 > far * far) {
+      if (n_s == 0 || d2[s0] > far * far) {
         out[n_o * p + i] = NOT_NEAR;
         continue;
       }
-      int64_t j = 0;
+      int64_t j = -1;
       double best = 0.0, gap_j = 0.0;
-      for (int64_t s = 0; s < n_s; ++s) {
+      for (int64_t k = -1; k < n_s; ++k) {  /* the nearest sample first, then the others */
+        const int64_t s = k < 0 ? s0 : k;
+        if (k == s0) continue;
+        if (j >= 0) {
+          const double d = sqrt(d2[s]);
+          double lb = rect[i] ? d - diag : (d / big - 1.0) * m;
+          lb = (lb > 0.0 ? lb : 0.0) + 1e-3 * d;
+          if (lb * (1.0 - 1e-9) - 1e-12 > best) continue;
+        }
         const double dx = px[s] - q[4 * s], dy = py[s] - q[4 * s + 1];
         const double u = dx * q[4 * s + 2] + dy * q[4 * s + 3];
         const double w = -dx * q[4 * s + 3] + dy * q[4 * s + 2];
-        double gap;
-        if (rect[i]) {
-          double du = fabs(u) - a, dw = fabs(w) - b;
-          du = du > 0.0 ? du : 0.0;
-          dw = dw > 0.0 ? dw : 0.0;
-          gap = hypot(du, dw);
-        } else {
-          double r = hypot(u / a, w / b) - 1.0;
-          gap = (r > 0.0 ? r : 0.0) * m;
-        }
+        const double gap = gap_of(rect[i], u, w, a, b, m);
         const double score = gap + 1e-3 * hypot(dx, dy);
-        if (s == 0 || score < best) {
+        if (j < 0 || score < best || (score == best && s < j)) {  /* numpy's argmin: the first minimum */
           best = score;
           j = s;
           gap_j = gap;
@@ -271,6 +288,7 @@ void mc_sides(int64_t n_p, int64_t n_s, int64_t n_o, const double *cx, const dou
       out[n_o * p + i] = close ? (cross > 0.0 ? SIDE_RIGHT : SIDE_LEFT) : NOT_NEAR;
     }
   }
+  free(d2);
 }
 """
 
