@@ -255,9 +255,16 @@ class _ObstacleTable:
         self.lo_x, self.hi_x = self.s[..., 0] - hx, self.s[..., 0] + hx  # (O, T) world box of the support
         self.lo_y, self.hi_y = self.s[..., 1] - hy, self.s[..., 1] + hy
         self._groups: list[tuple[int, np.ndarray, _ObstacleTable]] | None = None
+        self._subsets: dict[bytes, _ObstacleTable] = {}
 
     def subset(self, which: np.ndarray) -> _ObstacleTable:
-        return _ObstacleTable([self.items[int(i)] for i in which], self.s.shape[1])
+        """The table of the obstacles ``which`` (made once per index set: a re-plan asks for the
+        moved obstacle's at every stretch)."""
+        key = np.asarray(which, dtype=np.int64).tobytes()
+        got = self._subsets.get(key)
+        if got is None:
+            got = self._subsets[key] = _ObstacleTable([self.items[int(i)] for i in which], self.s.shape[1])
+        return got
 
     def by_shape(self) -> list[tuple[int, np.ndarray, _ObstacleTable]]:
         """(shape code, obstacle indices, their table) per shape present (built once)."""
