@@ -89,18 +89,27 @@ def relevant_obstacles(scenario: Scenario, footprint: Footprint, keep_zero_sever
 def severity_along(
     scenario: Scenario, t: np.ndarray, states: np.ndarray, obstacles: list[Obstacle] | None = None
 ) -> dict[str, np.ndarray]:
-    """cs_i(t) of eq. (6) per obstacle id for ego ``states`` (len(t), >= 4) at times ``t``."""
+    """cs_i(t) of eq. (6) per obstacle id for ego ``states`` (len(t), >= 4) at times ``t``.
+
+    The obstacles of one shape are evaluated in one call (rows of an (O, T) array; every value is
+    the one a call per obstacle gives: the same elementwise operations)."""
     fp = footprint_of(scenario.ego)
-    out = {}
-    for o in scenario.obstacles if obstacles is None else obstacles:
-        g = obstacle_geometry(o, fp)
-        s = obstacle_samples(o, t)
-        out[o.id] = obstacle_severity(
-            shape_code(o), states[:, 0], states[:, 1], states[:, 2], states[:, 3], fp.offsets,
-            s[:, 0], s[:, 1], s[:, 2], s[:, 3], s[:, 4], s[:, 5], g.a, g.b, g.d,
-            scenario.severity_value(o),
+    obs = list(scenario.obstacles if obstacles is None else obstacles)
+    codes = [shape_code(o) for o in obs]
+    out: dict[str, np.ndarray] = {}
+    for code in sorted(set(codes)):
+        group = [o for o, c in zip(obs, codes, strict=True) if c == code]
+        geo = [obstacle_geometry(o, fp) for o in group]
+        s = np.stack([obstacle_samples(o, t) for o in group])  # (O, T, 6)
+        a, b, d, c = (np.array(v, dtype=float)[:, None] for v in ([g.a for g in geo], [g.b for g in geo],
+                                                                 [g.d for g in geo],
+                                                                 [scenario.severity_value(o) for o in group]))
+        cs = obstacle_severity(
+            code, states[:, 0], states[:, 1], states[:, 2], states[:, 3], fp.offsets,
+            s[..., 0], s[..., 1], s[..., 2], s[..., 3], s[..., 4], s[..., 5], a, b, d, c,
         )
-    return out
+        out.update({o.id: np.array(v) for o, v in zip(group, np.broadcast_to(cs, s.shape[:2]), strict=True)})
+    return {o.id: out[o.id] for o in obs}
 
 
 def fine_states(
