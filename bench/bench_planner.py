@@ -14,6 +14,9 @@ Per scenario (the paper's three and ``scenarios/stress/``), medians over ``--rep
 
 ``make bench`` writes ``bench/results.json``.  These machines are shared: quote medians and ratios
 measured in one run, never single timings.  Pin to one core with ``taskset -c 0`` for one-core numbers.
+``--clock cpu`` times the process's CPU seconds (all its threads) instead of the wall clock: on a
+machine loaded by others the wall time of a single-threaded plan grows with the load, its CPU time
+much less.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from planner import PlannerOptions, Scenario, follow, load_scenario, plan
+from planner import PlannerOptions, PlanResult, Scenario, follow, load_scenario, plan
 from planner.global_stage import global_stage
 from planner.seeds import make_seeds
 from planner.solve import DEFAULT_CACHE, local_solve, resimulate, transcribe
@@ -47,16 +50,36 @@ def _stats(samples: list[float]) -> dict[str, Any]:
     }
 
 
-def _time(fn: Callable[[], object], repeats: int, setup: Callable[[], object] | None = None) -> list[float]:
-    """Wall times of ``repeats`` calls of ``fn``, each after an untimed ``setup``."""
+CLOCK: Callable[[], float] = time.perf_counter
+"""The clock :func:`_time` reads (``--clock``): the wall clock, or ``time.process_time``."""
+
+
+def _time(fn: Callable[[], object], repeats: int, setup: Callable[[], object] | None = None,
+          keep: list[Any] | None = None) -> list[float]:
+    """Times (:data:`CLOCK`) of ``repeats`` calls of ``fn``, each after an untimed ``setup``; their
+    results are appended to ``keep`` if given."""
     out = []
     for _ in range(repeats):
         if setup is not None:
             setup()
-        t = time.perf_counter()
-        fn()
-        out.append(time.perf_counter() - t)
+        t = CLOCK()
+        got = fn()
+        out.append(CLOCK() - t)
+        if keep is not None:
+            keep.append(got)
     return out
+
+
+def _split(plans: list[PlanResult]) -> dict[str, float]:
+    """Where a plan's wall time went, medians [ms]: the global stage, the level-1 search after it
+    (warm starts and refinements), level 2, and the rest (set-up, the result's severity report)."""
+    parts = {
+        "global_stage_ms": [p.timing.get("global_stage_s", 0.0) for p in plans],
+        "level1_search_ms": [p.timing["level1_s"] - p.timing.get("global_stage_s", 0.0) for p in plans],
+        "level2_ms": [p.timing["level2_s"] for p in plans],
+        "rest_ms": [p.timing["total_s"] - p.timing["level1_s"] - p.timing["level2_s"] for p in plans],
+    }
+    return {k: 1000 * statistics.median(v) for k, v in parts.items()}
 
 
 def _dragged(sc: Scenario, base_top: list[str]) -> Scenario:
@@ -96,13 +119,14 @@ def bench_scenario(path: Path, repeats: int, workers: int,
         j1_cold = plan(moved, options=opts).J1_level1
         floor = opts.epsilon_floor * transcribe(moved, opts).j1_ref
         cold = _time(lambda opts=opts: plan(sc, options=opts), repeats, forget)  # type: ignore[misc]
+        warm_plans: list[PlanResult] = []
         warm = _time(lambda opts=opts, base=base, moved=moved: plan(moved, previous=base, options=opts),  # type: ignore[misc]
-                     repeats, before_drag if method == "global" else None)
+                     repeats, before_drag if method == "global" else None, warm_plans)
         cold_moved = _time(lambda opts=opts, moved=moved: plan(moved, options=opts), repeats,  # type: ignore[misc]
                            forget)
         results[method] = {"status": base.status, "J1": base.J1_level1, "J2": base.J2_level2,
                            "starts": len(base.candidates), "cold_plan": _stats(cold), "warm_replan": _stats(warm),
-                           "cold_moved_plan": _stats(cold_moved),
+                           "cold_moved_plan": _stats(cold_moved), "warm_split": _split(warm_plans),
                            "warm_over_cold": statistics.median(warm) / statistics.median(cold_moved),
                            # J1 below the floor of eq. (16)'s epsilon is one tie (no contact)
                            "J1_warm_over_cold": max(j1_warm, floor) / max(j1_cold, floor)}
@@ -138,12 +162,14 @@ def paths(only: list[str] | None) -> list[Path]:
 
 
 def _global_only(found: list[Path], repeats: int, workers: int) -> None:
-    print(f"{'scenario':<34}{'cold':>8}{'cold moved':>12}{'warm':>8}{'warm/cold':>11}{'follow':>8}{'J1 warm/cold':>14}")
+    print(f"{'scenario':<34}{'cold':>8}{'cold moved':>12}{'warm':>8}{'warm/cold':>11}{'follow':>8}{'J1 warm/cold':>14}"
+          "   warm: stage / level 1 / level 2 / rest [ms, wall]")
     for p in found:
         r = bench_scenario(p, repeats, workers, ("global",))["global"]
         m = lambda d: f"{d['median_ms']:.0f}"  # noqa: E731
         print(f"{p.name:<34}{m(r['cold_plan']):>8}{m(r['cold_moved_plan']):>12}{m(r['warm_replan']):>8}"
-              f"{r['warm_over_cold']:>11.2f}{m(r['follow_step']):>8}{r['J1_warm_over_cold']:>14.4f}", flush=True)
+              f"{r['warm_over_cold']:>11.2f}{m(r['follow_step']):>8}{r['J1_warm_over_cold']:>14.4f}   "
+              + " / ".join(f"{v:.1f}" for v in r["warm_split"].values()), flush=True)
 
 
 def main() -> None:
@@ -154,7 +180,11 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--methods", nargs="+", default=["multistart", "global"], choices=["multistart", "global"],
                     help="'global' alone: only the new planner's cold plan, warm re-plan and follow step (no ratios)")
+    ap.add_argument("--clock", choices=["wall", "cpu"], default="wall",
+                    help="'cpu': the process's CPU seconds instead of the wall clock (a loaded machine)")
     args = ap.parse_args()
+    global CLOCK
+    CLOCK = time.process_time if args.clock == "cpu" else time.perf_counter
     if args.methods == ["global"]:
         _global_only(paths(args.only), args.repeats, args.workers)
         return
@@ -176,6 +206,7 @@ def main() -> None:
     print(f"median ratio new/old: cold plan {summary['cold_plan']:.2f}, warm re-plan {summary['warm_replan']:.2f}")
     if args.out:
         meta = {"python": platform.python_version(), "machine": platform.machine(), "workers": args.workers,
+                "clock": args.clock,
                 "repeats": args.repeats, "date": time.strftime("%Y-%m-%d %H:%M"),
                 "options": {k: v for k, v in dataclasses.asdict(PlannerOptions()).items() if k != "global_stage"}}
         args.out.write_text(json.dumps({"meta": meta, "summary_ratio_new_over_old": summary, "results": rows},
