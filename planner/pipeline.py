@@ -52,7 +52,8 @@ PHASE_CONVERGED = "converged"
 PHASE_FOLLOWING = "following"
 SAME_PATH_M = 0.25  # [m] two local minima closer than this everywhere are one path
 FAR = 4.0  # a previous minimum this many times above the best one of a re-plan is beaten by far ...
-WORSENED = 0.05  # ... unless the drag raised its J1 by more than this fraction (then it may slide far)
+WORSENED = 0.05  # ... unless the drag raised its J1 by more than this fraction (then it may slide far) ...
+FAR_WORSENED = 20.0  # ... and is still less than this many times above the best one
 NEW_CLASS_MARGIN = 1.25  # a re-plan refines a stage start of a new class this close to its best minimum
 SCREEN_ITERATIONS = 5  # a re-plan screens the stage's best start this many iterations ...
 SCREEN_MARGIN = 0.99  # ... and continues it where it then beats the best minimum by 1 %
@@ -390,9 +391,13 @@ def _solve_start(run: _Run, start: Start) -> Solved:
 def _beaten_by_far(run: _Run, start: Start, bar: float) -> bool:
     """Whether a previous minimum need not be followed: ``FAR`` times above the best minimum of
     this re-plan (``bar``), and the drag has not made it worse (it is still about the minimum it
-    was, so refining it would not bring it down to ``bar``)."""
+    was, so refining it would not bring it down to ``bar``); or ``FAR_WORSENED`` times above it
+    however the drag changed it (the drag moved an obstacle toward it; a path that slides away
+    from there into a gap the obstacle left is the global stage's to find)."""
     j1 = run.j1(start.controls)
-    return start.previous_j1 is not None and j1 > FAR * bar and j1 <= (1.0 + WORSENED) * start.previous_j1
+    if start.previous_j1 is None:
+        return False
+    return j1 > FAR_WORSENED * bar or (j1 > FAR * bar and j1 <= (1.0 + WORSENED) * start.previous_j1)
 
 
 def _untouched(run: _Run, start: Start) -> bool:

@@ -10,6 +10,7 @@ import pytest
 
 from planner import PlannerOptions, Scenario, follow, load_scenario, plan
 from planner.evaluate import fine_j1
+from planner.pipeline import FAR_WORSENED
 from planner.pipeline import SCREEN_ITERATIONS as PIPELINE_SCREEN
 from planner.problem import j2
 from planner.solve import ProblemCache, transcribe
@@ -204,3 +205,17 @@ def test_the_global_stage_uses_the_planners_kernel_settings(tmp_path: Path) -> N
     assert not list((tmp_path / "sx").rglob("csplan_gkernel_*"))
     plan(sc, options=dataclasses.replace(GENEROUS, kernel_cache=str(tmp_path / "c")), cache=ProblemCache())
     assert list((tmp_path / "c").rglob("csplan_gkernel_*"))
+
+
+def test_previous_minima_far_above_the_best_are_not_solved_again(scenario1: Scenario) -> None:
+    """The largest contributor dragged 1 m: the best previous minimum falls to a few hundred, the
+    two others rise to some 50 000 (80x): those are kept as they are, and J1* is a cold plan's."""
+    first = plan(scenario1, options=GENEROUS)
+    moved = _moved(scenario1, "static_car_3", 0.0, 1.0)
+    warm = plan(moved, previous=first, options=GENEROUS)
+    solved = [c for c in warm.candidates if c.iterations > 0]
+    kept = [c for c in warm.candidates if c.iterations == 0]
+    assert len(solved) == 1 and solved[0].J1 == warm.J1_level1
+    assert kept and all(c.J1 > FAR_WORSENED * warm.J1_level1 for c in kept)
+    cold = plan(moved, options=GENEROUS, cache=ProblemCache())
+    assert warm.J1_level1 <= cold.J1_level1 * 1.02
