@@ -572,17 +572,25 @@ def _level2_start(run: _Run, best: LocalSolution, bound: float, previous: PlanRe
     a level-1 minimiser).  The previous primal-dual point is used where it is this solver's (a
     level 2 finished by IPOPT gives the stage solver none: its path then starts cold).  A level-1
     point that was kept without a solve has no dual point either: level 2 then starts cold.
+
+    Where the level-1 path is the start, the stage SQP takes the previous level-2 multipliers with
+    it (its warm start is the multipliers only; those of the J1 row and the active limits of OCP2
+    are a far better guess than level 1's, which has no J1 row: on the paper scenarios and
+    dense_60 after a 1 m drag, 3-10 -> 1-6 iterations, the same J2 to 1e-4).
     """
     start = Start("level 2", best.controls, best.warm, "warm" if best.iterations > 0 else "cold")
     if previous is None or previous.level2.controls.shape != best.controls.shape:
         return start
+    prev2 = previous.warm_level2
+    usable = prev2 is not None and prev2.key == run.solver.key and prev2.data is not None
     u = previous.level2.controls
     dt = run.tr.params.dt
     if (not _keeps_bound(run.j1(u), bound) or not run.feasible(u)
             or j2(u[:, 1], dt) > j2(best.controls[:, 1], dt) * (1 + 1e-6) + 1e-12):  # a tie: its duals help
+        if usable and not isinstance(run.solver, NodeSolver):  # (IPOPT's warm mode also keeps a tiny barrier)
+            return Start("level 2", best.controls, prev2, "warm")
         return start
-    prev2 = previous.warm_level2
-    if prev2 is not None and prev2.key == run.solver.key:
+    if usable:
         return Start("level 2", u, prev2, "warm")
     return Start("level 2", u)
 
