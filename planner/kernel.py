@@ -22,6 +22,7 @@ does not load (truncated, foreign) is rebuilt there; a compiler that fails gives
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import logging
 import os
@@ -32,6 +33,7 @@ import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import casadi as ca
 
@@ -229,3 +231,32 @@ def _rebuild(sym: Kernels, broken: Path) -> Kernels | None:
     else:
         _note("compile", "the rebuilt severity kernel did not load: using CasADi's SX machine")
     return None
+
+
+_c_loaded: dict[tuple[str, str, str], Any] = {}
+
+
+def c_function(source: str, name: str, argtypes: Sequence[Any], what: str,
+               root: str | Path | None = None) -> Any:
+    """The C function ``name`` of ``source`` (plain C, no CasADi) as a ctypes function returning
+    nothing, or ``None`` where no C compiler works (the caller uses its numpy code).
+
+    Compiled once per process, source and cache root by :func:`_build` (``-O2``, no fused
+    multiply-adds: the operations in the order the source writes them), cached on disk.
+    """
+    key = (source, name, str(cache_dir(root)))
+    with _lock:
+        if key not in _c_loaded:
+            fn = None
+            try:
+                path = _build([], cache_dir(root), extra=source, flags=("-O2", "-ffp-contract=off"),
+                              prefix="csplan_ckernel", what=what, fallback="numpy")
+                if path is not None:
+                    fn = getattr(ctypes.CDLL(str(path)), name)
+                    fn.restype = None
+                    fn.argtypes = list(argtypes)
+            except Exception as err:  # noqa: BLE001 - a broken library or cache must not stop a plan
+                log.warning("%s not available (%s): using numpy", what, str(err)[:200])
+                fn = None
+            _c_loaded[key] = fn
+        return _c_loaded[key]

@@ -29,7 +29,6 @@ Definition (all geometry in the world frame, metres):
 from __future__ import annotations
 
 import ctypes
-import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -292,34 +291,12 @@ void mc_sides(int64_t n_p, int64_t n_s, int64_t n_o, const double *cx, const dou
 }
 """
 
-_lock = threading.Lock()
-_loaded: dict[str, Any] = {}
-
-
 def sides_kernel(root: str | Path | None = None) -> Any:
-    """The compiled side loop of :func:`class_codes` (a ctypes function), or ``None`` (use numpy).
-
-    Compiled once per process and cache root by :func:`planner.kernel._build` (cached on disk);
-    without a working C compiler, ``None``.
-    """
-    with _lock:
-        key = str(_kernel.cache_dir(root))
-        if key not in _loaded:
-            fn = None
-            try:
-                path = _kernel._build([], _kernel.cache_dir(root), extra=_SIDES_SOURCE,
-                                      flags=("-O2", "-ffp-contract=off"), prefix="csplan_ckernel",
-                                      what="the manoeuvre-class kernel", fallback="numpy")
-                if path is not None:
-                    fn = ctypes.CDLL(str(path)).mc_sides
-                    i64, ptr = ctypes.c_int64, ctypes.c_void_p
-                    fn.restype = None
-                    fn.argtypes = [i64, i64, i64, *([ptr] * 7), ctypes.c_double, ctypes.c_double, ptr]
-            except Exception as err:  # noqa: BLE001 - a broken library or cache must not stop a plan
-                _kernel.log.warning("manoeuvre-class kernel not available (%s): using numpy", str(err)[:200])
-                fn = None
-            _loaded[key] = fn
-        return _loaded[key]
+    """The compiled side loop of :func:`class_codes` (a ctypes function), or ``None`` (use numpy),
+    by :func:`planner.kernel.c_function`."""
+    i64, ptr = ctypes.c_int64, ctypes.c_void_p
+    return _kernel.c_function(_SIDES_SOURCE, "mc_sides", [i64, i64, i64, *([ptr] * 7), ctypes.c_double,
+                                                          ctypes.c_double, ptr], "the manoeuvre-class kernel", root)
 
 
 def _sides_c(fn: Any, body: Body, obs: Sequence[Obstacle], poses: Sequence[np.ndarray], near: float,
