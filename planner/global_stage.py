@@ -54,10 +54,11 @@ manoeuvre class (:mod:`planner.manoeuvre`) for the local solver to refine:
   and this one alternating in one process), cold: scenario 1 36 -> 22 ms, scenario 2 37 -> 22 ms,
   gap_chicane 70 -> 47 ms, dense_60 69 -> 44 ms, crossing_groups 92 -> 53 ms, oncoming_gap
   91 -> 52 ms; a re-plan with the cache after a 1 m move: 23 -> 14, 18 -> 12, 70 -> 51, 56 -> 31,
-  89 -> 52, 80 -> 46 ms.  What remains is mostly numpy: the seeds' tracking runs
-  (:func:`planner.seeds.track_offsets`, about 4 ms, cold only), the manoeuvre classes
-  (:func:`planner.manoeuvre.class_codes`, 2-3 ms on scenario 1, 12-15 ms cold on dense_60), the
-  beam's per-interval steering commands and :func:`_feasible` (1-2 ms each).
+  89 -> 52, 80 -> 46 ms.  The seeds' tracking runs (:func:`planner.seeds.track_offsets`, 4-5 ms
+  in numpy) and the manoeuvre classes' closest approaches (:func:`planner.manoeuvre.class_codes`,
+  2-3 ms on scenario 1, 12-15 ms cold on dense_60) are compiled C too (0.2 ms and 1-3 ms); what
+  remains is mostly numpy bookkeeping: the beam's per-interval steering commands, the cached
+  terms' gathers, :func:`_feasible` and the polish (1-5 ms each).
 """
 
 from __future__ import annotations
@@ -1199,16 +1200,18 @@ class _Distinct:
         self.n += 1
 
 
-def _seeds(scenario: Scenario, obstacles: list[Obstacle], cache: StageCache | None) -> list[Seed]:
+def _seeds(scenario: Scenario, obstacles: list[Obstacle], cache: StageCache | None, kernel: str = "auto",
+           kernel_cache: str | None = None) -> list[Seed]:
     """The manoeuvre seeds of :func:`planner.seeds.make_seeds` (the same list, tested); with a
     cache, each seed's tracking run (:func:`planner.seeds.track_offsets`, which depends on the ego,
     the horizon, its lateral offset and its acceleration only) is made once."""
     if cache is None:
-        return make_seeds(scenario, obstacles)
+        return make_seeds(scenario, obstacles, kernel=kernel, kernel_cache=kernel_cache)
     runs = [(name, (off, acc)) for name, off, acc in seed_runs(scenario, obstacles)]
     missing = list(dict.fromkeys(r for _, r in runs if r not in cache.seeds))
     if missing:
-        u, x = track_offsets(scenario, [r[0] for r in missing], [r[1] for r in missing])
+        u, x = track_offsets(scenario, [r[0] for r in missing], [r[1] for r in missing], kernel=kernel,
+                             kernel_cache=kernel_cache)
         cache.seeds.update({r: (u[i], x[i]) for i, r in enumerate(missing)})
     return [Seed(name, *cache.seeds[r]) for name, r in runs]
 
@@ -1251,7 +1254,7 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
     extra: list[np.ndarray] = []
     sources: list[str] = []
     if options.seeds:
-        for sd in _seeds(scenario, obstacles, cache):
+        for sd in _seeds(scenario, obstacles, cache, options.kernel, options.kernel_cache):
             extra.append(sd.controls)
             sources.append(f"seed {sd.name}")
     if options.extra_profiles is not None:

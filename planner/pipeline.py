@@ -241,7 +241,8 @@ def _previous_paths(run: _Run, previous: PlanResult | None) -> list[Seed]:
 
 def _seed_starts(run: _Run, previous: PlanResult | None) -> list[Start]:
     """Method "multistart": the manoeuvre seeds (and a previous plan's paths) as cold starts."""
-    seeds = _previous_paths(run, previous) + make_seeds(run.scenario, run.tr.obstacles, run.options.max_seeds)
+    seeds = _previous_paths(run, previous) + make_seeds(run.scenario, run.tr.obstacles, run.options.max_seeds,
+                                                        run.options.kernel, run.options.kernel_cache)
     return [Start(sd.name, sd.controls) for sd in seeds]
 
 

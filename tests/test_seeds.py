@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from planner.evaluate import footprint_of, relevant_obstacles
 from planner.problem import control_bounds, initial_state
 from planner.scenario import Scenario
-from planner.seeds import MERGE_DISTANCE, make_seeds, seed_offsets
+from planner.seeds import MERGE_DISTANCE, make_seeds, seed_offsets, track_offsets, tracking_kernel
 from planner.vehicle import lateral_acceleration, simulate
 
 
@@ -30,3 +31,18 @@ def test_seed_offsets_are_distinct(scenario1: Scenario) -> None:
     offs = [o for _, o in seed_offsets(scenario1, scenario1.obstacles)]
     gaps = np.abs(np.subtract.outer(offs, offs)) + np.eye(len(offs)) * 1e9
     assert gaps.min() >= MERGE_DISTANCE
+
+
+def test_compiled_tracking_runs_are_the_numpy_runs(scenario1: Scenario) -> None:
+    """The compiled tracking loop (``kernel="auto"``) drives the numpy runs: straight, swerves both
+    ways, braking and accelerating past the bounds (clipped), to rounding (tan and atan of the C
+    library against numpy's own)."""
+    if tracking_kernel() is None:
+        pytest.skip("no working C compiler")
+    offsets = np.linspace(-6.0, 6.0, 13)
+    accels = np.tile([0.0, -9.0, 0.4, 9.0], 4)[:13]
+    u_np, x_np = track_offsets(scenario1, offsets, accels, kernel="numpy")
+    u_c, x_c = track_offsets(scenario1, offsets, accels)
+    np.testing.assert_allclose(u_c, u_np, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(x_c, x_np, rtol=0, atol=1e-12)
+    assert np.ptp(u_np[:, :, 1]) > 0.05 and np.ptp(u_np[:, :, 0]) > 0.5  # steering and accelerations vary
