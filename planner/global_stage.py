@@ -571,6 +571,8 @@ class _Road:
         self.offsets = np.asarray(area.offsets, dtype=float)
         self.grow = area.radius + area.smoothing * (math.log(len(segs) + 1.0) + ROAD_FAR)
         self.spread = float(np.max(np.abs(self.offsets - centre), initial=0.0)) + 1e-3  # (+ float32 rounding)
+        self.key = (segs.tobytes(), self.offsets.tobytes(), float(area.radius), float(area.smoothing), centre)
+        """What :meth:`g_max` depends on besides the paths (the cache keeps its results by it)."""
         self.lo_x = np.minimum(segs[:, 0], segs[:, 2]) - self.grow
         self.hi_x = np.maximum(segs[:, 0], segs[:, 2]) + self.grow
         self.lo_y = np.minimum(segs[:, 1], segs[:, 3]) - self.grow
@@ -596,10 +598,14 @@ class _Road:
             return out
         # first the paths whose severity pruning boxes (free: :func:`_prepare` made them), grown by the
         # discs' spread around the pruning point, meet a segment's grown box
-        b, sp = smp.box, self.spread
+        # (each path's box over all its intervals: looser than interval by interval, and the runs
+        # below test exactly, so the same numbers come out, at 1 / C of the comparisons)
+        sp = self.spread
+        b = np.stack([smp.box[:, 0].min(axis=1), smp.box[:, 1].max(axis=1),
+                      smp.box[:, 2].min(axis=1), smp.box[:, 3].max(axis=1)], axis=1)  # (P, 4)
         paths = np.flatnonzero(np.any(
-            (b[:, 0, :, None] - sp <= self.hi_x) & (b[:, 1, :, None] + sp >= self.lo_x)
-            & (b[:, 2, :, None] - sp <= self.hi_y) & (b[:, 3, :, None] + sp >= self.lo_y), axis=(1, 2)))
+            (b[:, 0, None] - sp <= self.hi_x) & (b[:, 1, None] + sp >= self.lo_x)
+            & (b[:, 2, None] - sp <= self.hi_y) & (b[:, 3, None] + sp >= self.lo_y), axis=1))
         if paths.size == 0:
             return out
         rows = paths if smp.rows is None else smp.rows[paths]
@@ -608,7 +614,12 @@ class _Road:
         radius, tau = self.area.radius, self.area.smoothing
         for cx, cy in disc_centres_of(p[..., 0], p[..., 1], p[..., 2], [float(o) for o in self.offsets]):
             rx, ry = cx.reshape(n_q, n_c, chunk), cy.reshape(n_q, n_c, chunk)
-            lo_x, hi_x, lo_y, hi_y = rx.min(axis=2), rx.max(axis=2), ry.min(axis=2), ry.max(axis=2)  # (P, C)
+            lo_x, hi_x, lo_y, hi_y = (rx[..., 0].copy(), rx[..., 0].copy(), ry[..., 0].copy(), ry[..., 0].copy())
+            for j in range(1, chunk):  # (P, C): elementwise over the short run axis (a reduction over
+                np.minimum(lo_x, rx[..., j], out=lo_x)  # an axis of 4 is several times slower)
+                np.maximum(hi_x, rx[..., j], out=hi_x)
+                np.minimum(lo_y, ry[..., j], out=lo_y)
+                np.maximum(hi_y, ry[..., j], out=hi_y)
             # the segments near the box around all runs, then each run against those
             cand = np.flatnonzero((lo_x.min() <= self.hi_x) & (hi_x.max() >= self.lo_x)
                                   & (lo_y.min() <= self.hi_y) & (hi_y.max() >= self.lo_y))
@@ -752,6 +763,8 @@ class _Table:
         self.sb = np.empty((0, 4, 0), dtype=np.float32)
         self.steer = np.empty((0, 0))  # the steering commands of the rows' intervals (partial paths)
         self.terms = np.empty((0, 0))
+        self.road = np.empty(0)  # each row's largest road g (:meth:`_Context.road_rows`), NaN: not yet
+        self.road_key: object = None  # the road ``road`` was computed for
         self.slots: dict[ObstacleKey, int] = {}
         self._sorted = np.empty(0, dtype=np.int64)
         self._perm = np.empty(0, dtype=np.int64)
@@ -779,11 +792,13 @@ class _Table:
             self.xs, self.sx, self.sy, self.sp, self.sb, self.steer = (
                 self._grown(a, cap) for a in (self.xs, self.sx, self.sy, self.sp, self.sb, self.steer))
             self.terms = self._grown(self.terms, cap, np.nan)
+            self.road = self._grown(self.road, cap, np.nan)
         rows = np.arange(self.size, self.size + n_new)
         self.codes[rows], self.xs[rows], self.sx[rows], self.sy[rows], self.sp[rows], self.sb[rows] = (
             codes, xs, smp.x, smp.y, smp.p, smp.box)
         self.steer[rows] = steer
         self.terms[rows] = np.nan
+        self.road[rows] = np.nan
         self.size += n_new
         new_order = np.argsort(codes, kind="stable")  # merged into the sorted index (the codes are new)
         at = np.searchsorted(self._sorted, codes[new_order])
@@ -829,6 +844,7 @@ class _Table:
         self.xs, self.sx, self.sy, self.sp, self.sb, self.steer = (
             a[rows] for a in (self.xs, self.sx, self.sy, self.sp, self.sb, self.steer))
         self.terms = self.terms[rows]
+        self.road = self.road[rows]
         self.size = rows.size
         self.recode(self.codes)
 
@@ -1003,6 +1019,23 @@ class _Context:
         -FLOOR without a road)."""
         return np.full(smp.box.shape[0], -FLOOR) if self.road is None else self.road.g_max(smp, chunk)
 
+    def road_rows(self, table: _Table, rows: np.ndarray, chunk: int) -> np.ndarray:
+        """:meth:`road_g` of the paths ``rows`` of ``table``, kept in the table: the road is fixed
+        while obstacles move, so a re-plan evaluates only the paths new to it (a path's ``g`` does
+        not depend on the others evaluated with it)."""
+        if self.road is None:
+            return np.full(rows.size, -FLOOR)
+        if table.road_key != self.road.key:
+            table.road[:] = np.nan
+            table.road_key = self.road.key
+        held: np.ndarray = table.road[rows]
+        miss = np.isnan(held)
+        if miss.any():
+            sub = rows[miss]
+            held[miss] = self.road.g_max(table.samples(sub), chunk)
+            table.road[sub] = held[miss]
+        return held
+
     def terms(self, table: _Table, rows: np.ndarray, ti: np.ndarray, chunk: int) -> np.ndarray:
         """(len(rows), O) terms of J1 of the paths ``rows`` of ``table`` over the samples ``ti``.
 
@@ -1061,7 +1094,7 @@ def _evaluate_road(ctx: _Context, controls: np.ndarray) -> tuple[np.ndarray, np.
         codes.update(zip(first, (int(r) for r in rows), strict=True))
     rows = np.array([codes[b] for b in blobs], dtype=np.int64)
     ctx.used_profiles.append(rows)
-    road = ctx.road_g(table.samples(rows), roller.m)
+    road = ctx.road_rows(table, rows, roller.m)
     return roller.j1_start + ctx.terms(table, rows, ti, roller.m).sum(axis=1), table.xs[rows], road
 
 
@@ -1206,7 +1239,7 @@ def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions
             steer = table.steer[rows]
             xs = table.xs[rows]
             dj1 = ctx.terms(table, rows, ti, m).sum(axis=1)
-            dg = ctx.road_g(table.samples(rows), m)
+            dg = ctx.road_rows(table, rows, m)
             ctx.used.append(rows)
         cj1 = j1[par] + dj1
         cg = np.maximum(road_g[par], dg)

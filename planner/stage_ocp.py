@@ -40,11 +40,12 @@ returned states *are* the re-simulated controls.  Per iteration:
    first corrected to second order (one more QP with the rows shifted by their error at the trial
    point) before it is halved; a cold level 2 starts from the least-squares multiplier of that row,
    so that its first model has J1's curvature.  The model's curvature is corrected along the last
-   step once the active set has settled (``tail_correction`` of :class:`StageProblem`).  At level 2
-   the step also keeps within a box trust region that follows the line search (where it had to cut a
-   step, the next one is no longer; a full step it cut that the model predicted well grows it): the
-   J1 row's model does not see debris a step would run into, and the Levenberg–Marquardt weight
-   alone shrank the steps too slowly there.
+   step once the active set has settled (``tail_correction`` of :class:`StageProblem`).  A level 2
+   that does not converge is solved again from the same start with the step kept within a box trust
+   region that follows the line search (where it had to cut a step, the next one is no longer; a
+   full step it cut that the model predicted well grows it): where J1* is at the floor among debris
+   the J1 row's model does not see debris a step would run into, and the Levenberg–Marquardt weight
+   alone shrinks the steps too slowly there; elsewhere the box slows level 2 down or stops it.
 
 Condensing is the structure-exploiting choice here: with nx = 5, nu = 2, N = 36 it costs
 O(N^2 nx^2 nu) (well under a millisecond), and the condensed QP is small enough for a dense solver.
@@ -61,17 +62,17 @@ import time
 import weakref
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import casadi as ca
 import daqp  # untyped (no stubs): its results are Any here
 import numpy as np
 
-from planner.drivable import block_geometry, g_upper_bound
+from planner.drivable import SEGMENT_FIELDS, block_geometry, g_upper_bound, segment_reach
 from planner.ocp import IPOPT_DEFAULTS, SLOT_DYNAMIC, SLOT_STATIC, ConstraintLayout, ProblemKey
+from planner.result import STATUS_ORDER
 from planner.stage_kernel import (
-    BLOCK,
     NGLOB,
     NPOSE,
     NZ,
@@ -200,6 +201,8 @@ class StageSolution:
     history: list[float] = field(default_factory=list, repr=False)
     evaluation: StageEvaluation | None = field(default=None, repr=False)
     """The final point's :meth:`StageProblem.evaluate` (from the solve's own roll-out)."""
+    trust_region: bool = False
+    """Whether the box trust region was on (:meth:`StageProblem.level2`)."""
 
 
 # --------------------------------------------------------------------------- BLAS threads
@@ -259,9 +262,9 @@ ARMIJO = 1e-4
 # trust-region rule; at 0.1, solves crawled for tens of full steps at 13-18 % of the prediction)
 RATIO_LOW = 0.25
 MAX_BACKTRACK = 12
-# the trust region (StageProblem's trust_region levels), in half control ranges: its smallest radius
-# (below it a failed line search grows mu instead), the radius beyond which it is dropped, and the share
-# of the radius at which a step counts as cut by it
+# the trust region (level 2's second attempt; StageProblem's trust_region levels), in half control
+# ranges: its smallest radius (below it a failed line search grows mu instead), the radius beyond
+# which it is dropped, and the share of the radius at which a step counts as cut by it
 TR_MIN, TR_MAX, TR_BINDING = 1e-6, 4.0, 0.999
 TR_GROW = 4.0  # the radius grows by this after a full step that it cut and the model predicted well
 # the merit's first penalty at level 2 (it grows to 1.1 times the J1 row's multiplier): a violation of
@@ -403,10 +406,11 @@ class _BlockCall:
 
     def __init__(self, fs: tuple[ca.Function, ...], capacity: int, consts: tuple[np.ndarray, ...] = ()) -> None:
         self.fs = fs
-        nb = max(1, -(-capacity // BLOCK))
-        self.stage = np.zeros((nb * BLOCK, fs[0].size1_in(0)))
+        self.width = width = fs[0].size2_in(0)  # the columns of one call (BLOCK, or ROAD_BLOCK)
+        nb = max(1, -(-capacity // width))
+        self.stage = np.zeros((nb * width, fs[0].size1_in(0)))
         self.consts = consts
-        self.out = [np.zeros((nb * BLOCK, f.size1_out(0))) for f in fs]
+        self.out = [np.zeros((nb * width, f.size1_out(0))) for f in fs]
         self._blocks: list[list[Any]] = [[] for _ in fs]
         self._keep: list[Any] = []
 
@@ -415,7 +419,7 @@ class _BlockCall:
         while len(blocks) <= block:
             b = len(blocks)
             buf, trig = self.fs[which].buffer()
-            rows = slice(b * BLOCK, (b + 1) * BLOCK)
+            rows = slice(b * self.width, (b + 1) * self.width)
             arrays = [self.stage[rows].reshape(-1), *self.consts, self.out[which][rows].reshape(-1)]
             views = [memoryview(a) for a in arrays]  # type: ignore[arg-type]  # (numpy stub != runtime)
             for i, view in enumerate(views[:-1]):
@@ -427,7 +431,7 @@ class _BlockCall:
 
     def run(self, which: int, n: int) -> np.ndarray:
         """Function ``which`` on the first ``n`` staged columns: its outputs (n, width)."""
-        for b in range(-(-n // BLOCK)):
+        for b in range(-(-n // self.width)):
             self._trigger(which, b)()
         return self.out[which][:n]
 
@@ -477,7 +481,7 @@ class _Workspace:
         self.psd = _BlockCall((fs.psd,), nm1)
         self.road: _RoadCall | None = None
         if fs.road_sample is not None and fs.road_stage is not None and fs.road_pose is not None:
-            self.road = _RoadCall(fs.road_sample, fs.road_stage, fs.road_pose, key)
+            self.road = _RoadCall(fs.road_sample, fs.road_stage, fs.road_pose, key, fs.road_near)
         self.qp = _CondensedQP(prob.key, prob.qp_solver)
 
     def clip(self, h: np.ndarray) -> np.ndarray:
@@ -493,26 +497,91 @@ ROAD_FAR = -1e3
 class _RoadCall:
     """The drivable-area rows (:func:`planner.stage_kernel.road_block_functions`) at the samples and
     stages near the road's edge only: far from every boundary segment a row is certainly below
-    ``-ROAD_MARGIN`` (it never enters the QP, and adds nothing to the violation)."""
+    ``-ROAD_MARGIN`` (it never enters the QP, and adds nothing to the violation).
 
-    def __init__(self, sample: ca.Function, stage: ca.Function, pose: ca.Function, key: ProblemKey) -> None:
+    With ``near`` functions (fewer segment slots, :data:`planner.stage_kernel.ROAD_NEAR_SLOTS`), a
+    few samples (or stages) at a time are evaluated with only the segments within
+    :func:`planner.drivable.segment_reach` (with the margin ``ROAD_MARGIN``) of their disc centres:
+    leaving the others out lowers a row by under ``smoothing * exp(-NEAR_FAR)`` where it is above
+    ``-ROAD_MARGIN`` (:data:`planner.drivable.NEAR_FAR`), and keeps the others below it; where more
+    segments are in reach, with all of them."""
+
+    def __init__(self, sample: ca.Function, stage: ca.Function, pose: ca.Function, key: ProblemKey,
+                 near: tuple[ca.Function, ...] = ()) -> None:
         n, m = key.steps, key.substeps
         self.k, self.m, self.n = key.n_discs, m, n
+        self.ns = key.n_segments
         block = np.zeros(sample.size1_in(1))
         self.block = block
         self.glob = np.zeros(NGLOB)
         self.sample = _BlockCall((sample,), n * m + 1, (block,))
         self.stage = _BlockCall((stage,), n, (self.glob, block))
         self.pose = _BlockCall((pose,), 1, (block,))
+        self.near: tuple[_BlockCall, _BlockCall] | None = None
+        if near:
+            self.near_block = np.zeros(near[0].size1_in(1))
+            self.near_slots = (self.near_block.size - 2 - self.k) // SEGMENT_FIELDS
+            self.near = (_BlockCall((near[0],), 1, (self.near_block,)),
+                         _BlockCall((near[1],), 1, (self.glob, self.near_block)))
+
+    def _geometry(self, drivable: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The switched-on slots (S', 5), their boxes grown by the reach (4, S'), the disc offsets."""
+        k = self.k
+        slots = drivable[2 + k:].reshape(self.ns, SEGMENT_FIELDS)
+        slots = slots[slots[:, 4] > 0.0]
+        reach = segment_reach(float(drivable[0]), float(drivable[1]), slots.shape[0], ROAD_MARGIN)
+        boxes = np.stack([np.minimum(slots[:, 0], slots[:, 2]) - reach, np.maximum(slots[:, 0], slots[:, 2]) + reach,
+                          np.minimum(slots[:, 1], slots[:, 3]) - reach, np.maximum(slots[:, 1], slots[:, 3]) + reach])
+        return slots, boxes, drivable[2: 2 + k]
+
+    def _near(self, geo: tuple[np.ndarray, np.ndarray, np.ndarray], poses: np.ndarray) -> np.ndarray:
+        """(G, S') the segments in reach of the disc centres of each group of poses (G, P, >= 3)."""
+        slots, boxes, offsets = geo
+        c, sn = np.cos(poses[..., 2]), np.sin(poses[..., 2])
+        cx = (poses[..., 0, None] + offsets * c[..., None]).reshape(poses.shape[0], -1)
+        cy = (poses[..., 1, None] + offsets * sn[..., None]).reshape(poses.shape[0], -1)
+        return np.asarray((cx.min(axis=1)[:, None] <= boxes[1]) & (cx.max(axis=1)[:, None] >= boxes[0])
+                          & (cy.min(axis=1)[:, None] <= boxes[3]) & (cy.max(axis=1)[:, None] >= boxes[2]))
+
+    def _fill(self, drivable: np.ndarray, slots: np.ndarray, hit: np.ndarray) -> bool:
+        """Fill the near block with the segments ``hit`` (S',) of ``slots``; False when they do not fit."""
+        idx = np.flatnonzero(hit)
+        if idx.size > self.near_slots:
+            return False
+        head = 2 + self.k
+        self.near_block[:head] = drivable[:head]
+        out = self.near_block[head:].reshape(self.near_slots, SEGMENT_FIELDS)
+        out[: idx.size] = slots[idx]
+        pad = slots[idx[0], :4] if idx.size else slots[0, :4] if slots.shape[0] else np.zeros(4)
+        out[idx.size:, :4] = (pad[0], pad[1], pad[0] + 1.0, pad[1])
+        out[idx.size:, 4] = 0.0
+        return True
+
+    @staticmethod
+    def _groups(idx: np.ndarray, width: int) -> np.ndarray:
+        """``idx`` in groups of ``width`` (G, width), the last padded with its last entry."""
+        g = -(-idx.size // width)
+        return np.concatenate([idx, np.full(g * width - idx.size, idx[-1])]).reshape(g, width)
 
     def samples(self, inputs: _Inputs, poses: np.ndarray, near: np.ndarray) -> np.ndarray:
         """(NM + 1, K) rows at ``poses``: evaluated where ``near``, :data:`ROAD_FAR` elsewhere."""
         out = np.full((poses.shape[0], self.k), ROAD_FAR)
         idx = np.flatnonzero(near)
-        if idx.size:
-            self.block[:] = inputs.drivable
+        if not idx.size:
+            return out
+        self.block[:] = inputs.drivable
+        if self.near is None:
             self.sample.stage[: idx.size] = poses[idx]
             out[idx] = self.sample.run(0, idx.size)
+            return out
+        geo = self._geometry(inputs.drivable)
+        call = self.near[0]
+        groups = self._groups(idx, call.width)
+        hits = self._near(geo, poses[groups])
+        for part, hit in zip(groups, hits, strict=True):
+            use = call if self._fill(inputs.drivable, geo[0], hit) else self.sample
+            use.stage[: part.size] = poses[part]
+            out[part] = use.run(0, part.size)
         return out
 
     def jacobians(self, inputs: _Inputs, pt: _Point) -> tuple[np.ndarray, np.ndarray]:
@@ -528,14 +597,28 @@ class _RoadCall:
         stages = np.flatnonzero(live[:-1].reshape(n, m * k).any(axis=1))
         if stages.size:
             self.glob[:] = inputs.glob
-            self.stage.stage[: stages.size, :NX] = pt.X[stages]
-            self.stage.stage[: stages.size, NX:] = pt.U[stages]
-            out = self.stage.run(0, stages.size)
-            jr[stages] = out[:, m * k:].reshape(stages.size, NZ, m * k).transpose(0, 2, 1)
+            if self.near is None or pt.poses is None:
+                self._stages(self.stage, pt, stages, jr)
+            else:
+                geo = self._geometry(inputs.drivable)
+                call = self.near[1]
+                groups = self._groups(stages, call.width)
+                sub = pt.poses[groups[..., None] * m + np.arange(m)]  # (G, width, M, 4): the sub-step starts
+                hits = self._near(geo, sub.reshape(groups.shape[0], -1, NPOSE))
+                for part, hit in zip(groups, hits, strict=True):
+                    use = call if self._fill(inputs.drivable, geo[0], hit) else self.stage
+                    self._stages(use, pt, part, jr)
         if live[-1].any():
             self.pose.stage[0] = pt.X[n, :NPOSE]
             jrn[:] = self.pose.run(0, 1)[0, k:].reshape(NPOSE, k).T
         return jr, jrn
+
+    def _stages(self, call: _BlockCall, pt: _Point, stages: np.ndarray, jr: np.ndarray) -> None:
+        mk = self.m * self.k
+        call.stage[: stages.size, :NX] = pt.X[stages]
+        call.stage[: stages.size, NX:] = pt.U[stages]
+        out = call.run(0, stages.size)
+        jr[stages] = out[:, mk:].reshape(stages.size, NZ, mk).transpose(0, 2, 1)
 
 
 @dataclass
@@ -628,12 +711,15 @@ class StageProblem:
     (``bench/global_check.py --stored``) unchanged; CPU time of all seeds' solves 0.6-0.9 times,
     except the icy ``icy_choice`` (about 1.06: many lateral rows bind, the correction's extra QP
     costs more than it saves).
-    ``trust_region`` (the levels that use it; level 2 by default): the box trust region of the
-    module docstring.  At level 2 with the log row of :func:`j1_row`, on the level 2 of every paper
-    and stress plan: 244 SQP iterations and one hand-over to IPOPT (slalom, at the floor, capped at
-    80) -> 168 and none, the same J2 within 0.2 % except slalom's, 1 % above IPOPT's (a non-convex
-    level 2: another local minimum); without the trust region 218 iterations and slalom capped.  At
-    level 1 too it cost 16 % more iterations on every seed, so it is not used there.
+    ``trust_region`` (the levels whose every solve uses it; none by default): the box trust region
+    of the module docstring, which a level 2 that does not converge without it gets in a second
+    attempt from the same start (:meth:`level2`).  At level 2 with the log row of :func:`j1_row`, on
+    the level 2 of every paper and stress plan: with the box always, 168 SQP iterations, the same J2
+    within 0.2 % except slalom's, 1 % above IPOPT's (a non-convex level 2: another local minimum);
+    without it, 218 with slalom capped at 80 (it then needs the box: 19-47 more).  But with the box
+    always, scenes with a pedestrian group beside a wall or a speck of an obstacle capped or failed
+    at level 2 where without it they converge in 14-40 (``tests/data/red_vip_child.json``,
+    ``red_tiny_obstacle.json``).  At level 1 it cost 16 % more iterations on every seed.
     Several threads may solve at once: each takes its own workspace (function buffers and QP solver)
     from a pool.
     """
@@ -641,7 +727,7 @@ class StageProblem:
     def __init__(self, key: ProblemKey, *, kernel: str = "auto", hessian: str = HESSIAN,
                  kernel_cache: str | None = None, qp: str = QP_SOLVER, curvature_correction: bool = False,
                  tail_correction: bool = True, second_order_correction: bool = True,
-                 trust_region: tuple[int, ...] = (2,)) -> None:
+                 trust_region: tuple[int, ...] = ()) -> None:
         if hessian not in ("gn", "pose"):
             raise ValueError(f"hessian must be 'gn' or 'pose', not {hessian!r}")
         if qp != "daqp":
@@ -688,10 +774,29 @@ class StageProblem:
 
     def level2(self, data: StageData, controls0: np.ndarray, j1_bound: float, *, max_iter: int = 100,
                deadline: float | None = None, warm: StageWarm | None = None) -> StageSolution:
-        """Minimise ``s2 J2 + r s_a J_a`` subject to ``J1 <= j1_bound`` (OCP_2, eqs. (15)–(16))."""
+        """Minimise ``s2 J2 + r s_a J_a`` subject to ``J1 <= j1_bound`` (OCP_2, eqs. (15)–(16)).
+
+        Where the solve does not converge (stopped at ``max_iter``, or failed) without the box trust
+        region, it is solved again from the same start with it (up to ``max_iter`` more iterations);
+        the better of the two is returned, with both attempts' iterations.  (Switching the box on
+        where a full step lands far above the bound does not tell the two kinds apart: slalom's steps
+        land at 1e6 times the bound, and so do those of ``red_tiny_obstacle.json``, which the box
+        stops.)"""
         if not j1_bound > 0:
             raise ValueError("j1_bound must be positive")
-        return self._solve(data, controls0, 2, j1_bound, max_iter, deadline, warm)
+        first = self._solve(data, controls0, 2, j1_bound, max_iter, deadline, warm)
+        if first.status in ("optimal", "acceptable") or first.trust_region:
+            return first
+        again = self._solve(data, controls0, 2, j1_bound, max_iter, deadline, warm, trust=True)
+        keeps = [s.J1 <= j1_bound * (1.0 + 1e-6) for s in (first, again)]
+        better = again if (STATUS_ORDER[again.status] < STATUS_ORDER[first.status] or keeps[1] > keeps[0] or (
+            again.status == first.status and keeps[1] == keeps[0] and again.J2 <= first.J2)) else first
+        if better is again:
+            message = f"{again.message} (with the trust region, after {first.iterations} without: {first.message})"
+        else:
+            message = f"{first.message} (with the trust region: {again.message})"
+        return replace(better, iterations=first.iterations + again.iterations,
+                       seconds=first.seconds + again.seconds, message=message)
 
     def step(self, data: StageData, warm: StageWarm, level: int, j1_bound: float = math.inf) -> StageSolution:
         """One real-time iteration (one Gauss–Newton QP and its line search) from ``warm``.
@@ -820,7 +925,7 @@ class StageProblem:
 
     def _solve(self, data: StageData, controls0: np.ndarray, level: int, bound: float, max_iter: int,
                deadline: float | None, warm: StageWarm | None, real_time: bool = False,
-               correct: bool = False) -> StageSolution:
+               correct: bool = False, trust: bool = False) -> StageSolution:
         t0 = time.perf_counter()
         n = self.key.steps
         U0 = np.clip(np.asarray(controls0, dtype=float).reshape(n, NU), data.u_lower, data.u_upper)
@@ -912,7 +1017,7 @@ class StageProblem:
                                 accepted = t2
                                 break
                     alpha *= 0.5
-                trusting = level in self.trust_region
+                trusting = trust or level in self.trust_region
                 if accepted is None:
                     if pt.viol <= ACC_VIOL and -quad <= ACC_PRED * fscale and not boxed:
                         status, message = "acceptable", f"no further decrease after {it} iterations"
@@ -968,6 +1073,7 @@ class StageProblem:
             status=status, message=message, controls=pt.U.copy(), states=pt.X.copy(), J1=pt.J1,
             J2=data.dt * float(np.sum(pt.U[:, 1] ** 2)), iterations=it, seconds=time.perf_counter() - t0,
             warm=warm_out, kkt=kkt, merit=pt.merit(nu), history=history, evaluation=_evaluation(pt, data),
+            trust_region=trust or level in self.trust_region,
         )
 
 
