@@ -65,10 +65,11 @@ manoeuvre class (:mod:`planner.manoeuvre`) for the local solver to refine:
   and this one alternating in one process), cold: scenario 1 36 -> 22 ms, scenario 2 37 -> 22 ms,
   gap_chicane 70 -> 47 ms, dense_60 69 -> 44 ms, crossing_groups 92 -> 53 ms, oncoming_gap
   91 -> 52 ms; a re-plan with the cache after a 1 m move: 23 -> 14, 18 -> 12, 70 -> 51, 56 -> 31,
-  89 -> 52, 80 -> 46 ms.  What remains is mostly numpy: the seeds' tracking runs
-  (:func:`planner.seeds.track_offsets`, about 4 ms, cold only), the manoeuvre classes
-  (:func:`planner.manoeuvre.class_codes`, 2-3 ms on scenario 1, 12-15 ms cold on dense_60), the
-  beam's per-interval steering commands and :func:`_feasible` (1-2 ms each).
+  89 -> 52, 80 -> 46 ms.  The seeds' tracking runs (:func:`planner.seeds.track_offsets`, 4-5 ms
+  in numpy) and the manoeuvre classes' closest approaches (:func:`planner.manoeuvre.class_codes`,
+  2-3 ms on scenario 1, 12-15 ms cold on dense_60) are compiled C too (0.2 ms and 1-3 ms); what
+  remains is mostly numpy bookkeeping: the beam's per-interval steering commands, the cached
+  terms' gathers, :func:`_feasible` and the polish (1-5 ms each).
 """
 
 from __future__ import annotations
@@ -97,7 +98,7 @@ from planner.evaluate import (
     relevant_obstacles,
     shape_code,
 )
-from planner.manoeuvre import ClassCodes, Manoeuvre, class_codes
+from planner.manoeuvre import ClassCodes, Manoeuvre, class_codes, obstacle_poses
 from planner.problem import initial_state, trapezoid_weights
 from planner.scenario import Obstacle, Scenario
 from planner.seeds import Seed, make_seeds, seed_runs, track_offsets
@@ -271,9 +272,16 @@ class _ObstacleTable:
         self.lo_x, self.hi_x = self.s[..., 0] - hx, self.s[..., 0] + hx  # (O, T) world box of the support
         self.lo_y, self.hi_y = self.s[..., 1] - hy, self.s[..., 1] + hy
         self._groups: list[tuple[int, np.ndarray, _ObstacleTable]] | None = None
+        self._subsets: dict[bytes, _ObstacleTable] = {}
 
     def subset(self, which: np.ndarray) -> _ObstacleTable:
-        return _ObstacleTable([self.items[int(i)] for i in which], self.s.shape[1])
+        """The table of the obstacles ``which`` (made once per index set: a re-plan asks for the
+        moved obstacle's at every stretch)."""
+        key = np.asarray(which, dtype=np.int64).tobytes()
+        got = self._subsets.get(key)
+        if got is None:
+            got = self._subsets[key] = _ObstacleTable([self.items[int(i)] for i in which], self.s.shape[1])
+        return got
 
     def by_shape(self) -> list[tuple[int, np.ndarray, _ObstacleTable]]:
         """(shape code, obstacle indices, their table) per shape present (built once)."""
@@ -867,15 +875,23 @@ class _ClassMemo:
         self.sides = np.zeros((0, 0), dtype=np.int8)
         self.braking = np.zeros(0, dtype=bool)
         self.used: set[int] = set()
+        self.poses: dict[ObstacleKey, np.ndarray] = {}
+        self.t = b""
 
     def codes(self, scenario: Scenario, t: np.ndarray, states: np.ndarray, obstacles: list[Obstacle],
-              keys: list[ObstacleKey]) -> ClassCodes:
-        """:func:`planner.manoeuvre.class_codes` of ``states`` (P, N + 1, 5) at times ``t``, the same arrays."""
+              keys: list[ObstacleKey], kernel: str = "auto", kernel_cache: str | None = None) -> ClassCodes:
+        """:func:`planner.manoeuvre.class_codes` of ``states`` (P, N + 1, 5) at times ``t``, the same arrays
+        (``kernel``, ``kernel_cache``: its compiled kernel's settings)."""
         rank = {o.id: i for i, o in enumerate(scenario.obstacles)}
         perm = sorted(range(len(obstacles)), key=lambda i: rank.get(obstacles[i].id, len(rank)))  # class_codes' order
         ids = tuple(obstacles[i].id for i in perm)
         if len(set(ids)) < len(ids) or states.shape[0] == 0:
-            return class_codes(scenario, t, states, obstacles)
+            return class_codes(scenario, t, states, obstacles, kernel=kernel, kernel_cache=kernel_cache)
+        if self.t != t.tobytes():  # the obstacles' poses at the times t, by key
+            self.poses, self.t = {}, t.tobytes()
+        for o, k in zip(obstacles, keys, strict=True):
+            if k not in self.poses:
+                self.poses[k] = obstacle_poses(o, t)
         for k in keys:
             if k not in self.slots:
                 self.slots[k] = len(self.slots)
@@ -899,7 +915,9 @@ class _ClassMemo:
         miss = held == _UNKNOWN
         if miss.any():
             for which, which_o in _miss_groups(miss):
-                got = class_codes(scenario, t, states[which], [obstacles[perm[j]] for j in which_o])
+                got = class_codes(scenario, t, states[which], [obstacles[perm[j]] for j in which_o],
+                                  poses=[self.poses[keys[perm[j]]] for j in which_o], kernel=kernel,
+                                  kernel_cache=kernel_cache)
                 got_sides = got.sides[:, [got.obstacle_ids.index(ids[j]) for j in which_o]]
                 held[np.ix_(which, which_o)] = got_sides
                 self.sides[np.ix_(rows[which], cols[which_o])] = got_sides
@@ -916,6 +934,7 @@ class _ClassMemo:
         self.sides = self.sides[keep][:, [self.slots[k] for k in live]]
         self.braking = self.braking[keep]
         self.slots = {k: i for i, k in enumerate(live)}
+        self.poses = {k: v for k, v in self.poses.items() if k in self.slots}
         self.used = set()
 
 
@@ -1357,16 +1376,18 @@ class _Distinct:
         self.n += 1
 
 
-def _seeds(scenario: Scenario, obstacles: list[Obstacle], cache: StageCache | None) -> list[Seed]:
+def _seeds(scenario: Scenario, obstacles: list[Obstacle], cache: StageCache | None, kernel: str = "auto",
+           kernel_cache: str | None = None) -> list[Seed]:
     """The manoeuvre seeds of :func:`planner.seeds.make_seeds` (the same list, tested); with a
     cache, each seed's tracking run (:func:`planner.seeds.track_offsets`, which depends on the ego,
     the horizon, its lateral offset and its acceleration only) is made once."""
     if cache is None:
-        return make_seeds(scenario, obstacles)
+        return make_seeds(scenario, obstacles, kernel=kernel, kernel_cache=kernel_cache)
     runs = [(name, (off, acc)) for name, off, acc in seed_runs(scenario, obstacles)]
     missing = list(dict.fromkeys(r for _, r in runs if r not in cache.seeds))
     if missing:
-        u, x = track_offsets(scenario, [r[0] for r in missing], [r[1] for r in missing])
+        u, x = track_offsets(scenario, [r[0] for r in missing], [r[1] for r in missing], kernel=kernel,
+                             kernel_cache=kernel_cache)
         cache.seeds.update({r: (u[i], x[i]) for i, r in enumerate(missing)})
     return [Seed(name, *cache.seeds[r]) for name, r in runs]
 
@@ -1425,7 +1446,7 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
     extra: list[np.ndarray] = []
     sources: list[str] = []
     if options.seeds:
-        for sd in _seeds(scenario, obstacles, cache):
+        for sd in _seeds(scenario, obstacles, cache, options.kernel, options.kernel_cache):
             extra.append(sd.controls)
             sources.append(f"seed {sd.name}")
     if options.extra_profiles is not None:
@@ -1448,7 +1469,7 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
     # path's, so the final ranking classifies only the polished profiles and those new at the cut
     memo = cache.classes if cache is not None else _ClassMemo()
     order = np.argsort(_road_rank(j1, road_g), kind="stable")[: options.classify_top]
-    codes = memo.codes(scenario, t_nodes, all_states[order], obstacles, keys)
+    codes = memo.codes(scenario, t_nodes, all_states[order], obstacles, keys, options.kernel, options.kernel_cache)
     if options.polish_rounds > 0 and options.polish_profiles > 0:
         # the best profile of each of the best classes, polished, joins the pool (the originals stay)
         pre = codes.keys()
@@ -1479,7 +1500,7 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
     if road_g[idx[0]] <= 0.0:
         idx = idx[road_g[idx] <= 0.0]  # some profile keeps the road: only those are answers
     states = all_states[idx]
-    codes = memo.codes(scenario, t_nodes, states, obstacles, keys)
+    codes = memo.codes(scenario, t_nodes, states, obstacles, keys, options.kernel, options.kernel_cache)
     class_keys = codes.keys()
     kept: list[Profile] = []
     kept_paths = _Distinct(options.min_separation, 16)

@@ -28,12 +28,15 @@ Definition (all geometry in the world frame, metres):
 
 from __future__ import annotations
 
+import ctypes
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal
+from pathlib import Path
+from typing import Any, Literal
 
 import numpy as np
 
+from planner import kernel as _kernel
 from planner.evaluate import footprint_of, obstacle_samples, relevant_obstacles
 from planner.scenario import Obstacle, Scenario
 
@@ -87,8 +90,10 @@ class ClassCodes:
 
     def keys(self) -> np.ndarray:
         """(P,) int64 class index: equal for paths of the same class, numbered 0, 1, ... ."""
-        rows = np.concatenate([self.sides, self.braking[:, None].astype(np.int8)], axis=1)
-        _, inverse = np.unique(rows, axis=0, return_inverse=True)
+        rows = np.ascontiguousarray(np.concatenate([self.sides, self.braking[:, None].astype(np.int8)], axis=1))
+        # each row as one opaque value: a 1-d unique (np.unique's axis=0 is many times slower)
+        flat = rows.view(np.dtype((np.void, rows.shape[1]))).reshape(-1)
+        _, inverse = np.unique(flat, return_inverse=True)
         return np.asarray(inverse, dtype=np.int64).reshape(-1)
 
     def manoeuvre(self, p: int) -> Manoeuvre:
@@ -121,6 +126,11 @@ def _gap_to_outline(obstacle: Obstacle, u: np.ndarray, w: np.ndarray) -> np.ndar
     return np.maximum(np.hypot(u / a, w / b) - 1.0, 0.0) * min(a, b)
 
 
+def obstacle_poses(obstacle: Obstacle, t: np.ndarray) -> np.ndarray:
+    """(S, 4) x, y, cos and sin of the heading of ``obstacle`` at the sample times ``t`` (S,)."""
+    return np.ascontiguousarray(obstacle_samples(obstacle, t)[:, :4])
+
+
 def class_codes(
     scenario: Scenario,
     t: np.ndarray,
@@ -128,13 +138,22 @@ def class_codes(
     obstacles: Sequence[Obstacle] | None = None,
     near_clearance: float = NEAR_CLEARANCE,
     brake_fraction: float = BRAKE_FRACTION,
+    *,
+    poses: Sequence[np.ndarray] | None = None,
+    kernel: str = "auto",
+    kernel_cache: str | None = None,
 ) -> ClassCodes:
     """Manoeuvre classes of many paths at once (the definition in the module docstring).
 
     ``t``: (S,) sample times [s]; ``states``: (P, S, 5) ego states (x, y, heading, speed,
     steering) of P paths at those times (or (S, 5) for one path).  ``obstacles``: the obstacles
     to consider, default :func:`planner.evaluate.relevant_obstacles`; they are reported in
-    scenario order.  Cost: O(P S n) for n obstacles.
+    scenario order.  ``poses``: optionally each obstacle's :func:`obstacle_poses` at ``t`` (in the
+    order of ``obstacles``; a caller classifying many batches keeps them).  Cost: O(P S n) for n
+    obstacles.  ``kernel``: "auto" runs the closest approaches and sides as compiled C
+    (:func:`sides_kernel`, when a C compiler works; the same operations in double precision, the
+    same codes), "numpy" or "sx" in numpy (:func:`_sides_numpy`); ``kernel_cache``: the cache root
+    of :func:`planner.kernel.cache_dir`.
     """
     t = np.asarray(t, dtype=float).reshape(-1)
     xs = np.asarray(states, dtype=float)
@@ -146,16 +165,36 @@ def class_codes(
     if obstacles is None:
         obstacles = relevant_obstacles(scenario, footprint_of(ego))
     order = {o.id: i for i, o in enumerate(scenario.obstacles)}
-    obs = sorted(obstacles, key=lambda o: order.get(o.id, len(order)))
+    perm = sorted(range(len(obstacles)), key=lambda i: order.get(obstacles[i].id, len(order)))
+    obs = [obstacles[i] for i in perm]
+    pose = [obstacle_poses(o, t) for o in obs] if poses is None else [poses[i] for i in perm]
     n_paths = xs.shape[0]
     ch, sh = np.cos(xs[..., 2]), np.sin(xs[..., 2])
     cx = xs[..., 0] + 0.5 * ego.wheelbase * ch  # body centre (P, S)
     cy = xs[..., 1] + 0.5 * ego.wheelbase * sh
     near = ego.width / 2.0 + near_clearance
+    lib = sides_kernel(kernel_cache) if kernel == "auto" and obs and n_paths else None
+    if lib is not None:
+        sides = _sides_c(lib, (cx, cy, ch, sh), obs, pose, near, 0.5 * ego.length)
+    else:
+        sides = _sides_numpy((cx, cy, ch, sh), obs, pose, near, 0.5 * ego.length)
+    drop = brake_fraction * min(ego.speed, max(-ego.accel_limits[0], 0.0) * float(t[-1] - t[0]))
+    braking = (np.min(xs[..., 3], axis=1) < ego.speed - drop) if drop > 0.0 else np.zeros(n_paths, dtype=bool)
+    return ClassCodes(tuple(o.id for o in obs), sides, braking)
+
+
+Body = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+"""The ego's body centre x, y and the cosine and sine of its heading, (P, S) each."""
+
+
+def _sides_numpy(body: Body, obs: Sequence[Obstacle], poses: Sequence[np.ndarray], near: float,
+                 half_length: float) -> np.ndarray:
+    """(P, n) side codes of the paths ``body`` for the obstacles ``obs`` at their ``poses`` (S, 4)."""
+    cx, cy, ch, sh = body
+    n_paths = cx.shape[0]
     sides = np.zeros((n_paths, len(obs)), dtype=np.int8)
     rows = np.arange(n_paths)
-    for i, o in enumerate(obs):
-        s = obstacle_samples(o, t)  # (S, 6)
+    for i, (o, s) in enumerate(zip(obs, poses, strict=True)):
         dx, dy = cx - s[:, 0], cy - s[:, 1]
         u = dx * s[:, 2] + dy * s[:, 3]
         w = -dx * s[:, 3] + dy * s[:, 2]
@@ -166,12 +205,112 @@ def class_codes(
         cross = ch[rows, j] * (-dy[rows, j]) - sh[rows, j] * (-dx[rows, j])
         a, b = o.semi_axes
         rel = s[j, 2] * ch[rows, j] + s[j, 3] * sh[rows, j]  # cos of the heading difference
-        reach = 0.5 * ego.length + a * np.abs(rel) + b * np.sqrt(np.maximum(1.0 - rel * rel, 0.0))
+        reach = half_length + a * np.abs(rel) + b * np.sqrt(np.maximum(1.0 - rel * rel, 0.0))
         close = (gap[rows, j] <= near) & (np.abs(along) <= reach)
         sides[:, i] = np.where(close, np.where(cross > 0.0, RIGHT, LEFT), NOT_NEAR)
-    drop = brake_fraction * min(ego.speed, max(-ego.accel_limits[0], 0.0) * float(t[-1] - t[0]))
-    braking = (np.min(xs[..., 3], axis=1) < ego.speed - drop) if drop > 0.0 else np.zeros(n_paths, dtype=bool)
-    return ClassCodes(tuple(o.id for o in obs), sides, braking)
+    return sides
+
+
+# The loop of _sides_numpy in C: the same double-precision operations in the same order (no fused
+# multiply-adds), hypot and sqrt of the C library as numpy's, the first closest sample on ties.
+_SIDES_SOURCE = f"#define SIDE_LEFT {LEFT}\n#define SIDE_RIGHT {RIGHT}\n#define NOT_NEAR {NOT_NEAR}\n" + r"""
+#include <math.h>
+#include <stdint.h>
+#include <stdlib.h>
+
+/* gap of (u, w) in the obstacle's frame to its outline (_gap_to_outline), and the score argmin'd */
+static double gap_of(int rect, double u, double w, double a, double b, double m) {
+  if (rect) {
+    double du = fabs(u) - a, dw = fabs(w) - b;
+    du = du > 0.0 ? du : 0.0;
+    dw = dw > 0.0 ? dw : 0.0;
+    return hypot(du, dw);
+  }
+  double r = hypot(u / a, w / b) - 1.0;
+  return (r > 0.0 ? r : 0.0) * m;
+}
+
+void mc_sides(int64_t n_p, int64_t n_s, int64_t n_o, const double *cx, const double *cy, const double *ch,
+              const double *sh, const double *pose, const int8_t *rect, const double *ab, double near,
+              double half_length, int8_t *out) {
+  double *d2 = malloc(sizeof(double) * (size_t)(n_s > 0 ? n_s : 1));
+  for (int64_t i = 0; i < n_o; ++i) {
+    const double a = ab[2 * i], b = ab[2 * i + 1], m = a < b ? a : b, big = a < b ? b : a;
+    const double *q = pose + 4 * n_s * i;
+    /* the gap is at least |d| - R (rectangle: R its half-diagonal) or (|d| / big - 1) m (ellipse)
+       for a centre distance |d|: every gap exceeds `near` beyond `far`, and a sample whose bound
+       of the score exceeds the best score so far is not the closest approach (1e-9 of rounding room) */
+    const double diag = hypot(a, b);
+    const double far = (rect[i] ? diag + near : big * (1.0 + near / m)) * (1.0 + 1e-9) + 1e-9;
+    for (int64_t p = 0; p < n_p; ++p) {
+      const double *px = cx + n_s * p, *py = cy + n_s * p;
+      int64_t s0 = 0;
+      for (int64_t s = 0; s < n_s; ++s) {
+        const double dx = px[s] - q[4 * s], dy = py[s] - q[4 * s + 1];
+        d2[s] = dx * dx + dy * dy;
+        if (d2[s] < d2[s0]) s0 = s;
+      }
+      if (n_s == 0 || d2[s0] > far * far) {
+        out[n_o * p + i] = NOT_NEAR;
+        continue;
+      }
+      int64_t j = -1;
+      double best = 0.0, gap_j = 0.0;
+      for (int64_t k = -1; k < n_s; ++k) {  /* the nearest sample first, then the others */
+        const int64_t s = k < 0 ? s0 : k;
+        if (k == s0) continue;
+        if (j >= 0) {
+          const double d = sqrt(d2[s]);
+          double lb = rect[i] ? d - diag : (d / big - 1.0) * m;
+          lb = (lb > 0.0 ? lb : 0.0) + 1e-3 * d;
+          if (lb * (1.0 - 1e-9) - 1e-12 > best) continue;
+        }
+        const double dx = px[s] - q[4 * s], dy = py[s] - q[4 * s + 1];
+        const double u = dx * q[4 * s + 2] + dy * q[4 * s + 3];
+        const double w = -dx * q[4 * s + 3] + dy * q[4 * s + 2];
+        const double gap = gap_of(rect[i], u, w, a, b, m);
+        const double score = gap + 1e-3 * hypot(dx, dy);
+        if (j < 0 || score < best || (score == best && s < j)) {  /* numpy's argmin: the first minimum */
+          best = score;
+          j = s;
+          gap_j = gap;
+        }
+      }
+      const double c = ch[n_s * p + j], sn = sh[n_s * p + j];
+      const double dx = px[j] - q[4 * j], dy = py[j] - q[4 * j + 1];
+      const double along = c * (-dx) + sn * (-dy);
+      const double cross = c * (-dy) - sn * (-dx);
+      const double rel = q[4 * j + 2] * c + q[4 * j + 3] * sn;
+      const double r2 = 1.0 - rel * rel;
+      const double reach = half_length + a * fabs(rel) + b * sqrt(r2 > 0.0 ? r2 : 0.0);
+      const int close = gap_j <= near && fabs(along) <= reach;
+      out[n_o * p + i] = close ? (cross > 0.0 ? SIDE_RIGHT : SIDE_LEFT) : NOT_NEAR;
+    }
+  }
+  free(d2);
+}
+"""
+
+def sides_kernel(root: str | Path | None = None) -> Any:
+    """The compiled side loop of :func:`class_codes` (a ctypes function), or ``None`` (use numpy),
+    by :func:`planner.kernel.c_function`."""
+    i64, ptr = ctypes.c_int64, ctypes.c_void_p
+    return _kernel.c_function(_SIDES_SOURCE, "mc_sides", [i64, i64, i64, *([ptr] * 7), ctypes.c_double,
+                                                          ctypes.c_double, ptr], "the manoeuvre-class kernel", root)
+
+
+def _sides_c(fn: Any, body: Body, obs: Sequence[Obstacle], poses: Sequence[np.ndarray], near: float,
+             half_length: float) -> np.ndarray:
+    """:func:`_sides_numpy` by the compiled loop ``fn`` (:func:`sides_kernel`)."""
+    cx, cy, ch, sh = (np.ascontiguousarray(a, dtype=np.float64) for a in body)
+    n_paths, n_s = cx.shape
+    pose = np.ascontiguousarray(np.stack(poses), dtype=np.float64)  # (n, S, 4)
+    rect = np.array([o.shape == "rectangle" for o in obs], dtype=np.int8)
+    ab = np.array([o.semi_axes for o in obs], dtype=np.float64)
+    out = np.empty((n_paths, len(obs)), dtype=np.int8)
+    arrays = (cx, cy, ch, sh, pose, rect, ab)
+    fn(n_paths, n_s, len(obs), *(a.ctypes.data for a in arrays), float(near), float(half_length), out.ctypes.data)
+    return out
 
 
 def classify(

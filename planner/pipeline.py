@@ -54,10 +54,12 @@ PHASE_CONVERGED = "converged"
 PHASE_FOLLOWING = "following"
 SAME_PATH_M = 0.25  # [m] two local minima closer than this everywhere are one path
 FAR = 4.0  # a previous minimum this many times above the best one of a re-plan is beaten by far ...
-WORSENED = 0.05  # ... unless the drag raised its J1 by more than this fraction (then it may slide far)
+WORSENED = 0.05  # ... unless the drag raised its J1 by more than this fraction (then it may slide far) ...
+FAR_WORSENED = 20.0  # ... and is still less than this many times above the best one
 NEW_CLASS_MARGIN = 1.25  # a re-plan refines a stage start of a new class this close to its best minimum
 SCREEN_ITERATIONS = 5  # a re-plan screens the stage's best start this many iterations ...
 SCREEN_MARGIN = 0.99  # ... and continues it where it then beats the best minimum by 1 %
+UNTOUCHED = 1e-9  # a path whose J1 changed by less than this fraction is one the change did not touch
 
 
 @dataclass(frozen=True, eq=False)
@@ -66,8 +68,8 @@ class Start:
 
     ``classes``: the global stage's classes (manoeuvre labels, or a seed's name) the start stands
     for: a stage start its own; a warm start those of every start of the previous plans that
-    ended on its path.  ``previous_j1``: a warm start's J1 in the previous plan's scene; ``hint``:
-    a stage start's J1 on the stage's quadrature.
+    ended on its path.  ``previous_j1``, ``previous_status``: a warm start's J1 and its solve's
+    status in the previous plan's scene; ``hint``: a stage start's J1 on the stage's quadrature.
     """
 
     name: str
@@ -77,6 +79,7 @@ class Start:
     classes: frozenset[str] = frozenset()
     previous_j1: float | None = None
     hint: float = math.inf
+    previous_status: Status | None = None
 
 
 @dataclass(frozen=True)
@@ -239,7 +242,7 @@ def _warm_starts(run: _Run, previous: PlanResult | None) -> list[Start]:
         mode = "warm" if c.status in ("optimal", "acceptable") else "resume"  # a stopped start resumes
         has_point = c.warm is not None and c.warm.data is not None  # a start kept unsolved has none
         out.append(Start(name, c.trajectory.controls, c.warm, mode if has_point else "cold",
-                         frozenset(classes), previous_j1=c.J1))
+                         frozenset(classes), previous_j1=c.J1, previous_status=c.status))
     return out
 
 
@@ -253,7 +256,8 @@ def _previous_paths(run: _Run, previous: PlanResult | None) -> list[Seed]:
 
 def _seed_starts(run: _Run, previous: PlanResult | None) -> list[Start]:
     """Method "multistart": the manoeuvre seeds (and a previous plan's paths) as cold starts."""
-    seeds = _previous_paths(run, previous) + make_seeds(run.scenario, run.tr.obstacles, run.options.max_seeds)
+    seeds = _previous_paths(run, previous) + make_seeds(run.scenario, run.tr.obstacles, run.options.max_seeds,
+                                                        run.options.kernel, run.options.kernel_cache)
     return [Start(sd.name, sd.controls) for sd in seeds]
 
 
@@ -394,9 +398,24 @@ def _solve_start(run: _Run, start: Start) -> Solved:
 def _beaten_by_far(run: _Run, start: Start, bar: float) -> bool:
     """Whether a previous minimum need not be followed: ``FAR`` times above the best minimum of
     this re-plan (``bar``), and the drag has not made it worse (it is still about the minimum it
-    was, so refining it would not bring it down to ``bar``)."""
+    was, so refining it would not bring it down to ``bar``); or ``FAR_WORSENED`` times above it
+    however the drag changed it (the drag moved an obstacle toward it; a path that slides away
+    from there into a gap the obstacle left is the global stage's to find)."""
     j1 = run.j1(start.controls)
-    return start.previous_j1 is not None and j1 > FAR * bar and j1 <= (1.0 + WORSENED) * start.previous_j1
+    if start.previous_j1 is None:
+        return False
+    return j1 > FAR_WORSENED * bar or (j1 > FAR * bar and j1 <= (1.0 + WORSENED) * start.previous_j1)
+
+
+def _untouched(run: _Run, start: Start) -> bool:
+    """Whether a warm start is a minimum the change did not touch: converged in the previous plan,
+    and its J1 in the new scene is its J1 there (within ``UNTOUCHED``, relative).  The terms of J1
+    along it are then the previous ones (each is >= 0, so an obstacle that moved added and took
+    nothing there), it is still that local minimum, and solving it again would take its one or two
+    iterations back to the same point."""
+    if start.mode != "warm" or start.previous_j1 is None or start.previous_status not in ("optimal", "acceptable"):
+        return False
+    return abs(run.j1(start.controls) - start.previous_j1) <= UNTOUCHED * max(start.previous_j1, run.floor)
 
 
 def _search_global(run: _Run, warm: list[Start], fresh: list[Start], info: dict[str, Any],
@@ -408,7 +427,8 @@ def _search_global(run: _Run, warm: list[Start], fresh: list[Start], info: dict[
        solved (every other local minimum could at best tie with them).
     2. The warm starts (a re-plan's previous minima), lowest J1 in the new scene first, each to its
        minimum; one that the best minimum so far beats by far and that the drag did not make worse
-       is kept as it is, not solved again (:func:`_beaten_by_far`).
+       (:func:`_beaten_by_far`), or that the change did not touch (:func:`_untouched`), is kept as
+       it is, not solved again.
     3. The global stage's starts (those a cold plan refines, :func:`_global_starts`): all of them
        in a cold plan; in a re-plan (:func:`_worth_refining`) those on another path than the
        previous minima whose profile beats every minimum of step 2 (by its J1 on the stage's
@@ -427,6 +447,13 @@ def _search_global(run: _Run, warm: list[Start], fresh: list[Start], info: dict[
         if results and _beaten_by_far(run, start, bar):
             why = f"not solved again: its J1 ({run.j1(start.controls):.6g}) is far above the best, and not raised"
             results.append((start, run.kept(start, "acceptable", why)))
+            continue
+        if _untouched(run, start):
+            assert start.previous_status is not None
+            kept = run.kept(start, start.previous_status, "not solved again: the change left its J1 as it was")
+            results.append((start, kept))
+            if kept.feasible:
+                bar = min(bar, kept.J1)
             continue
         solved = _solve_start(run, start)
         results.append(solved)
@@ -552,19 +579,41 @@ def _level2_start(run: _Run, best: LocalSolution, bound: float, previous: PlanRe
     a level-1 minimiser).  The previous primal-dual point is used where it is this solver's (a
     level 2 finished by IPOPT gives the stage solver none: its path then starts cold).  A level-1
     point that was kept without a solve has no dual point either: level 2 then starts cold.
+
+    Where the level-1 path is the start, the stage SQP takes the previous level-2 multipliers with
+    it (its warm start is the multipliers only; those of the J1 row and the active limits of OCP2
+    are a far better guess than level 1's, which has no J1 row: on the paper scenarios and
+    dense_60 after a 1 m drag, 3-10 -> 1-6 iterations, the same J2 to 1e-4).
     """
     start = Start("level 2", best.controls, best.warm, "warm" if best.iterations > 0 else "cold")
     if previous is None or previous.level2.controls.shape != best.controls.shape:
         return start
+    prev2 = previous.warm_level2
+    usable = prev2 is not None and prev2.key == run.solver.key and prev2.data is not None
     u = previous.level2.controls
     dt = run.tr.params.dt
     if (not _keeps_bound(run.j1(u), bound) or not run.feasible(u)
             or j2(u[:, 1], dt) > j2(best.controls[:, 1], dt) * (1 + 1e-6) + 1e-12):  # a tie: its duals help
+        if usable and not isinstance(run.solver, NodeSolver):  # (IPOPT's warm mode also keeps a tiny barrier)
+            return Start("level 2", best.controls, prev2, "warm")
         return start
-    prev2 = previous.warm_level2
-    if prev2 is not None and prev2.key == run.solver.key:
+    if usable:
         return Start("level 2", u, prev2, "warm")
     return Start("level 2", u)
+
+
+def _level2_untouched(run: _Run, start: Start, bound: float, previous: PlanResult) -> bool:
+    """Whether level 2's start is the previous plan's converged level-2 point and the change did not
+    touch it: the same bound of eq. (16) (J1* as it was) and its J1 as it was (within
+    ``UNTOUCHED``); then it is still that minimiser of OCP2 (J2 of eq. 15 does not depend on the
+    obstacles), and it is kept as it is."""
+    if start.mode != "warm" or start.controls is not previous.level2.controls:
+        return False
+    if previous.status not in ("optimal", "acceptable"):
+        return False
+    before, _ = severity_bound(previous.J1_level1, run.scenario.epsilon, run.floor)
+    same_j1 = abs(run.j1(start.controls) - previous.J1_level2) <= UNTOUCHED * max(previous.J1_level2, run.floor)
+    return same_j1 and abs(bound - before) <= UNTOUCHED * max(before, run.floor)
 
 
 def _level2(run: _Run, best: LocalSolution, bound: float, previous: PlanResult | None,
@@ -581,6 +630,9 @@ def _level2(run: _Run, best: LocalSolution, bound: float, previous: PlanResult |
     full = max_iter is None  # a full plan (not a follow step)
     can_fall_back = full and not isinstance(run.solver, NodeSolver)
     start = _level2_start(run, best, bound, previous)
+    if previous is not None and _level2_untouched(run, start, bound, previous):
+        kept = run.kept(start, previous.status, "level 2 not solved again: its path, J1 and bound are as they were")
+        return _accept_level2(best, kept, bound, "")
     sol = run.solve(start, run.options.level2_iterations if can_fall_back else max_iter, level=2, bound=bound)
     unfinished = sol is not None and (sol.capped or not _keeps_bound(sol.J1, bound) or not sol.feasible)
     fallback = run.fallback() if unfinished and can_fall_back else None
@@ -720,6 +772,11 @@ def plan(
     search: dict[str, Any] = {}
     if options.method == "multistart":
         results = _search_multistart(run, warm or _seed_starts(run, previous), progress)
+    elif any(run.at_floor(s) for s in warm):
+        # a previous minimum has J1 = 0 in the new scene: a global minimiser of J1 >= 0, which ends
+        # the level-1 search (_search_global); the global stage's starts could at best tie with it
+        search = {"profiles_evaluated": 0, "skipped": "a previous minimum has J1 = 0: a global minimiser"}
+        results = _search_global(run, warm, [], search, progress)
     else:
         # the global stage first: its starts and the previous minima are one ranked list
         stage, search = _stage(run, [] if warm else _previous_paths(run, previous))
