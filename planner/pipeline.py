@@ -201,6 +201,15 @@ def _begin(scenario: Scenario, options: PlannerOptions, cache: ProblemCache) -> 
                 name)
 
 
+def _previous_scale(run: _Run, previous: PlanResult | None) -> _Run:
+    """``run`` on the objective scale of ``previous`` (its warm points were found on it), where
+    ``previous`` came from the same method (a global stage sets its own scale after)."""
+    ref = previous.info.get("objective_ref") if previous is not None else None
+    if ref is None or previous is None or previous.info.get("method") != run.options.method:
+        return run
+    return _rescaled(run, float(ref))
+
+
 def _rescaled(run: _Run, j1_objective: float) -> _Run:
     """``run`` with its local solves' J1 divided by ``j1_objective`` (:func:`planner.solve.objective_ref`)."""
     if j1_objective == run.tr.objective_ref:
@@ -766,7 +775,7 @@ def plan(
     points; otherwise its paths join the starts as guesses.  See the module docstring for the stages.
     """
     options = options or PlannerOptions()
-    run = _begin(scenario, options, DEFAULT_CACHE if cache is None else cache)  # an empty cache is falsy
+    run = _previous_scale(_begin(scenario, options, DEFAULT_CACHE if cache is None else cache), previous)
     t1 = time.perf_counter()
     warm = _warm_starts(run, previous)
     search: dict[str, Any] = {}
@@ -805,9 +814,7 @@ def follow(
     has nothing to follow: the full :func:`plan` runs.
     """
     options = options or PlannerOptions()
-    run = _begin(scenario, options, DEFAULT_CACHE if cache is None else cache)  # an empty cache is falsy
-    if "objective_ref" in previous.info:  # the objective scale of the minimum it follows
-        run = _rescaled(run, float(previous.info["objective_ref"]))
+    run = _previous_scale(_begin(scenario, options, DEFAULT_CACHE if cache is None else cache), previous)
     warm = _warm_starts(run, previous)[:1]
     if not warm:
         return plan(scenario, previous, options, cache=cache)
