@@ -33,7 +33,9 @@ SCHEMA_VERSION: Literal[1] = 1
 Coord = Annotated[float, Field(ge=-1.0e5, le=1.0e5, description="[m]")]
 Angle = Annotated[float, Field(ge=-100.0, le=100.0, description="[rad]")]
 Size = Annotated[float, Field(gt=0.0, le=200.0, description="[m]")]
-Speed = Annotated[float, Field(ge=0.0, le=70.0, description="[m/s]")]
+MAX_SPEED = 70.0
+"""Largest speed [m/s] of the ego and of an obstacle's constant motion."""
+Speed = Annotated[float, Field(ge=0.0, le=MAX_SPEED, description="[m/s]")]
 Point = tuple[Coord, Coord]
 Time = Annotated[float, Field(ge=-1000.0, le=1000.0, description="[s]")]
 

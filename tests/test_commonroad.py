@@ -354,3 +354,31 @@ def test_every_imported_scenario_plans(path: Path) -> None:
     assert math.isfinite(res.J1_level1) and math.isfinite(res.J2_level2)
     assert res.trajectory.states.shape == (sc.horizon.steps + 1, 5)
     assert res.trajectory.states[0, :2] == pytest.approx(sc.ego.position)
+
+
+@pytest.mark.parametrize("step", ["0", "nan", "-0.1"])
+def test_a_time_step_that_is_not_positive_is_named(step: str) -> None:
+    """timeStepSize 0 divided by zero inside the importer (a traceback in the CLI, a 422 that said
+    "ZeroDivisionError" over HTTP): now it names the attribute."""
+    text = TUTORIAL_PATH.read_text(encoding="utf-8").replace('timeStepSize="0.1"', f'timeStepSize="{step}"', 1)
+    with pytest.raises(ScenarioError) as err:
+        import_commonroad(text.encode(), name="dt.xml")
+    assert err.value.problems[0][0] == "timeStepSize", err.value.problems
+    assert "dt.xml" in str(err.value)
+
+
+def test_an_ego_speed_above_the_model_is_cut_with_a_note() -> None:
+    sc = import_commonroad(Path(__file__).resolve().parent / "data" / "red_cr_ego_velocity_500.xml")
+    assert sc.ego.speed == 70.0
+    assert sc.source is not None and any("500 m/s" in n for n in sc.source.notes)
+
+
+def test_a_road_limit_the_ego_starts_outside_is_refused_at_import() -> None:
+    """test_reading_all's ego starts 1.2 m behind its lanelets: with drivable_area "road" every plan
+    failed; the import says so and how to import it instead."""
+    path = DATA / "test_reading_all.xml"
+    assert import_commonroad(path).drivable_area == "none"
+    with pytest.raises(ScenarioError) as err:
+        import_commonroad(path, drivable_area="road")
+    assert err.value.problems[0][0] == "drivable_area"
+    assert "starts off the drivable area" in str(err.value) and "'none'" in str(err.value)

@@ -45,7 +45,7 @@ import numpy as np
 from planner.errors import ScenarioError
 from planner.presets import ObstacleKind
 from planner.result import Trajectory
-from planner.scenario import ImportSource, Scenario, parse_scenario
+from planner.scenario import MAX_SPEED, ImportSource, Scenario, parse_scenario
 
 COMMONROAD_IO_VERSION = "2026.1"
 
@@ -491,6 +491,8 @@ def _import(
     problem = pp_dict[problem_id]
     init = problem.initial_state
     dt = float(cr.dt)
+    if not (math.isfinite(dt) and dt > 0.0):
+        raise ScenarioError([("timeStepSize", f"must be a positive number of seconds; the file has {dt:g}")], label)
     t0 = int(init.time_step)
 
     # horizon
@@ -531,7 +533,9 @@ def _import(
     speed = float(getattr(init, "velocity", 0.0) or 0.0)
     if speed < 0.0:
         notes.append(f"ego speed {speed:g} m/s (reversing) taken as 0")
-    ego = {"position": rear.tolist(), "heading": heading, "speed": min(max(speed, 0.0), 70.0),
+    elif speed > MAX_SPEED:
+        notes.append(f"ego speed {speed:g} m/s above the model's {MAX_SPEED:g} m/s: taken as {MAX_SPEED:g}")
+    ego = {"position": rear.tolist(), "heading": heading, "speed": min(max(speed, 0.0), MAX_SPEED),
            "length": vehicle.length, "width": vehicle.width, "wheelbase": vehicle.wheelbase}
 
     for o in cr.static_obstacles:
@@ -605,7 +609,16 @@ def _import(
                                time_step_size=dt, initial_time_step=t0, attribution=attribution[:2000],
                                notes=notes[:2000]).model_dump(),
     }
-    return parse_scenario(data, label)
+    scenario = parse_scenario(data, label)
+    if drivable_area != "none":
+        from planner.solve import scenario_drivable_area
+
+        try:  # a start off the road would fail every plan: say so here, where the choice is made
+            scenario_drivable_area(scenario)
+        except ScenarioError as err:
+            raise ScenarioError([(path, f"{msg} (import with drivable_area 'none' to plan without the road limit)")
+                                 for path, msg in err.problems], label) from None
+    return scenario
 
 
 # --------------------------------------------------------------------------- export
