@@ -49,6 +49,7 @@ from planner.solve import (
     quadrature_message,
     transcribe,
 )
+from planner.vehicle import lateral_acceleration
 
 PHASE_CONVERGED = "converged"
 PHASE_FOLLOWING = "following"
@@ -720,6 +721,21 @@ def _result(run: _Run, status: Status, message: str, best: LocalSolution, lvl2: 
     )
 
 
+def _start_beyond_limit(scenario: Scenario) -> str:
+    """Why no path keeps the lateral limit, where the initial state is already beyond it (else "")."""
+    ego = scenario.ego
+    limit = ego.lateral_accel_limit
+    if limit is None:
+        return ""
+    a0 = abs(float(lateral_acceleration(ego.speed, ego.steering, ego.wheelbase)))
+    if a0 <= limit:
+        return ""
+    within = math.atan(limit * ego.wheelbase / max(ego.speed**2, 1e-9))
+    return (f": the initial state is already beyond it (ego.steering {ego.steering:g} rad at ego.speed "
+            f"{ego.speed:g} m/s is {a0:.3g} m/s^2 of lateral acceleration, ego.lateral_accel_limit "
+            f"{limit:g} m/s^2); start with |steering| <= {within:.3g} rad, a lower speed, or a higher limit")
+
+
 def _conclude(run: _Run, results: list[Solved], previous: PlanResult | None, level1_s: float,
               search: dict[str, Any], phase: str, level2_iterations: int | None = None) -> PlanResult:
     """Stages 4 and 5: the best feasible level-1 minimum, level 2 from it, the result."""
@@ -732,7 +748,7 @@ def _conclude(run: _Run, results: list[Solved], previous: PlanResult | None, lev
             why = (f"the time budget ({run.options.time_budget_s:g} s) was spent before any start was solved; "
                    "the best start is shown, its limits unchecked")
         elif run.tr.drivable is None:
-            why = "no start satisfies the lateral-acceleration limit: the initial state already exceeds it"
+            why = "no start satisfies the lateral-acceleration limit" + _start_beyond_limit(run.scenario)
         else:
             why = "no local solve found a path that keeps the lateral-acceleration limit and the drivable area"
         return _result(run, "failed", why,

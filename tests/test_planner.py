@@ -279,3 +279,11 @@ def test_a_severe_obstacle_no_path_reaches_changes_nothing(name: str) -> None:
     with_probe = plan(load_scenario(data / f"{name}_probe.json"))
     assert with_probe.severity.integral_sq().get("probe", 0.0) == pytest.approx(0.0, abs=1e-9)
     assert with_probe.J1_level1 == pytest.approx(without.J1_level1, rel=1e-3)
+
+
+def test_a_start_beyond_the_tyre_limit_names_the_fields_and_the_fix() -> None:
+    """0.4 rad of steering at 12 m/s is 22.5 m/s^2, above the 8 m/s^2 limit: no path can start there."""
+    r = plan(load_scenario(Path(__file__).parent / "data" / "red_steered_over_limit.json"))
+    assert r.status == "failed"
+    for name in ("ego.steering", "ego.speed", "ego.lateral_accel_limit", "22.5 m/s^2", "<= 0.149 rad"):
+        assert name in r.message, r.message
