@@ -1404,8 +1404,10 @@ def _road_rank(j1: np.ndarray, road_g: np.ndarray) -> np.ndarray:
     off = road_g > 0.0
     if not off.any():
         return j1
-    big = float(np.max(j1[~off], initial=0.0)) + 1.0
-    return np.where(off, big * (1.0 + road_g) + j1, j1)
+    order = np.lexsort((j1, np.where(off, road_g, 0.0)))  # road-keeping (0) first, then by g; J1 within
+    rank = np.empty(j1.shape, dtype=float)
+    rank[order] = np.arange(j1.size, dtype=float)
+    return rank
 
 
 def global_stage(scenario: Scenario, options: GlobalStageOptions | None = None,
@@ -1497,7 +1499,7 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
     rank = _road_rank(j1, road_g)
     idx = np.argpartition(rank, top - 1)[:top] if top < n_p else np.arange(n_p)
     idx = idx[np.argsort(rank[idx], kind="stable")]
-    if road_g[idx[0]] <= 0.0:
+    if idx.size and road_g[idx[0]] <= 0.0:
         idx = idx[road_g[idx] <= 0.0]  # some profile keeps the road: only those are answers
     states = all_states[idx]
     codes = memo.codes(scenario, t_nodes, states, obstacles, keys, options.kernel, options.kernel_cache)

@@ -750,7 +750,8 @@ def _conclude(run: _Run, results: list[Solved], previous: PlanResult | None, lev
         elif run.tr.drivable is None:
             why = "no start satisfies the lateral-acceleration limit" + _start_beyond_limit(run.scenario)
         else:
-            why = "no local solve found a path that keeps the lateral-acceleration limit and the drivable area"
+            why = ("no local solve found a path that keeps the lateral-acceleration limit and the drivable area"
+                   + _start_beyond_limit(run.scenario))
         return _result(run, "failed", why,
                        best, _Level2(best, "failed", "", None, ""), candidates, level1_s, 0.0, 0.0, phase, search)
     # best J1 (all J1 below the absolute floor of eq. (16)'s epsilon are one tie: no contact); among
@@ -805,8 +806,10 @@ def plan(
     else:
         # the global stage first: its starts and the previous minima are one ranked list
         stage, search = _stage(run, [] if warm else _previous_paths(run, previous))
-        # the local solves' objective scale: the stage's best J1 (see planner.solve.objective_ref)
-        run = _rescaled(run, objective_ref(run.tr.j1_ref, stage.best[0].J1 if stage.best else 0.0, run.floor))
+        # the local solves' objective scale: the stage's best J1 (see planner.solve.objective_ref);
+        # a re-plan that follows previous minima keeps the scale their primal-dual points are on
+        if not warm:
+            run = _rescaled(run, objective_ref(run.tr.j1_ref, stage.best[0].J1 if stage.best else 0.0, run.floor))
         fresh = _global_starts(run, stage, search)
         if not warm and not fresh:  # nothing to refine (cannot happen with the seeds in the stage)
             fresh = _seed_starts(run, previous)

@@ -212,7 +212,8 @@ def objective_ref(j1_ref: float, best_j1: float, floor: float) -> float:
     by up to 7x (``tests/data/red_*_probe.json``).  The stage's best J1 is what the solves
     actually trade, so the scaled objective starts near 1 whatever C the scene holds elsewhere.
     """
-    return min(j1_ref, max(best_j1, floor))
+    ref = min(j1_ref, max(best_j1, floor))
+    return ref if ref > 0.0 else j1_ref  # an epsilon floor of 0 and a stage at J1 = 0: the C scale
 
 
 def transcribe(scenario: Scenario, options: PlannerOptions) -> Transcription:

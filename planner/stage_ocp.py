@@ -97,10 +97,10 @@ class StageData:
     ``offsets`` (K,) footprint offsets [m]; ``static`` (S, 4) slot rows a, b, d, C;
     ``dynamic`` (NM + 1, S, 6) slot poses/velocities at the sample times; ``u_lower``/``u_upper``
     (2,) bounds of eq. (13) on (a [m/s^2], delta_s [rad]); ``lateral_limit`` [m/s^2] (inf: none);
-    ``j1_scale`` = 1 / (C_ref^2 V_ref^2 dt), ``j2_scale``, ``accel_scale`` the objective scales of
-    :mod:`planner.ocp`; ``regularisation`` the tie-breaking weight r; ``drivable`` the drivable-area
-    block (:meth:`planner.drivable.DrivableArea.parameters` with ``key.n_segments`` slots; empty
-    without one).
+    ``j1_scale`` = 1 / the objective's J1 scale (:func:`planner.solve.objective_ref`), ``j2_scale``,
+    ``accel_scale`` the objective scales of :mod:`planner.ocp`; ``regularisation`` the tie-breaking
+    weight r; ``drivable`` the drivable-area block (:meth:`planner.drivable.DrivableArea.parameters`
+    with ``key.n_segments`` slots; empty without one).
     """
 
     key: ProblemKey
@@ -267,6 +267,7 @@ MAX_BACKTRACK = 12
 # which it is dropped, and the share of the radius at which a step counts as cut by it
 TR_MIN, TR_MAX, TR_BINDING = 1e-6, 4.0, 0.999
 TR_GROW = 4.0  # the radius grows by this after a full step that it cut and the model predicted well
+RETRY_MIN_ITER = 20  # a level 2 given fewer iterations is not solved again with the trust region
 # the merit's first penalty at level 2 (it grows to 1.1 times the J1 row's multiplier): a violation of
 # the log row (16) by 1, J1 e times the bound, costs 0.5 of the scaled J2.  Measured on level 2 of every
 # paper and stress plan: 1.0 took 233 iterations in all (trust region and log row), 0.3-0.5 168-170
@@ -782,11 +783,11 @@ class StageProblem:
         where a full step lands far above the bound does not tell the two kinds apart: slalom's steps
         land at 1e6 times the bound, and so do those of ``red_tiny_obstacle.json``, which the box
         stops.)"""
-        if not j1_bound > 0:
-            raise ValueError("j1_bound must be positive")
+        if not (j1_bound > 0 and math.isfinite(j1_bound)):
+            raise ValueError(f"j1_bound must be positive and finite, not {j1_bound}")
         first = self._solve(data, controls0, 2, j1_bound, max_iter, deadline, warm)
-        if first.status in ("optimal", "acceptable") or first.trust_region:
-            return first
+        if first.status in ("optimal", "acceptable") or first.trust_region or max_iter < RETRY_MIN_ITER:
+            return first  # a short solve (a follow step's few iterations) is not retried: its cap is the point
         again = self._solve(data, controls0, 2, j1_bound, max_iter, deadline, warm, trust=True)
         keeps = [s.J1 <= j1_bound * (1.0 + 1e-6) for s in (first, again)]
         better = again if (STATUS_ORDER[again.status] < STATUS_ORDER[first.status] or keeps[1] > keeps[0] or (
@@ -804,8 +805,8 @@ class StageProblem:
         ``data`` may differ from the data ``warm`` was computed on (a moved obstacle): the warm
         controls are re-simulated from ``data.x0``.  Level 2 needs ``j1_bound``.
         """
-        if level == 2 and not j1_bound > 0:
-            raise ValueError("level 2 needs a positive j1_bound")
+        if level == 2 and not (j1_bound > 0 and math.isfinite(j1_bound)):
+            raise ValueError(f"level 2 needs a positive, finite j1_bound, not {j1_bound}")
         return self._solve(data, warm.controls, level, j1_bound, 1, None, warm, real_time=True)
 
     def evaluate(self, data: StageData, controls: np.ndarray) -> StageEvaluation:
@@ -1035,7 +1036,7 @@ class StageProblem:
                 if trusting:
                     # the radius follows the line search: where it had to cut the step, the next step
                     # is no longer than the accepted one; a full step that the region cut and the
-                    # model predicted well doubles it
+                    # model predicted well grows it by TR_GROW
                     if alpha < 1.0:
                         radius = max(alpha * d_norm, TR_MIN)
                     elif boxed and ratio > 0.5:
@@ -1099,7 +1100,8 @@ def _relaxed(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.minimum(lo, np.where(lo > 0, 0.5 * lo, lo)), np.maximum(hi, np.where(hi < 0, 0.5 * hi, hi))
 
 
-# J1 below this share of 1 / j1_scale (C_ref^2 V_ref^2 dt) counts as this much in the log row of eq. (16)
+# J1 below this share of 1 / j1_scale (the objective's J1 scale) counts as this much in the log row
+# of eq. (16)
 # (far above the pruned pairs' < 1e-30 a sample, so the log's slope is still the sum's own)
 J1_LOG_FLOOR = 1e-20
 

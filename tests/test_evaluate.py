@@ -89,8 +89,11 @@ def test_m_grows_with_the_obstacle_speed() -> None:
 def test_a_static_scene_keeps_the_ego_travel_rule() -> None:
     sc = street([{"id": "p", "kind": "pedestrian", "position": [15.0, 0.0]}])
     travel = (sc.ego.speed + sc.ego.accel_limits[1] * sc.horizon.duration) * sc.horizon.dt
-    assert _m(sc).m >= math.ceil(travel / PlannerOptions().sample_spacing - 1e-9)
-    assert _m(sc) == _m(street([{"id": "p", "kind": "pedestrian", "position": [15.0, 0.0], "speed": 0.0}]))
+    from planner.evaluate import MIN_SUBSTEPS
+
+    # a standing pedestrian (4 m wide with the footprint) needs fewer samples than the ego's travel
+    assert _m(sc).m == max(MIN_SUBSTEPS, math.ceil(travel / PlannerOptions().sample_spacing - 1e-9))
+    assert _m(sc).tightest is None
 
 
 def test_each_obstacle_against_its_own_width() -> None:

@@ -482,3 +482,15 @@ def test_level2_converges_where_the_trust_region_would_stop_it(name: str) -> Non
     assert r.J1_level2 <= (r.J1_level1 + r.info["epsilon_abs"]) * (1 + 1e-6)
     j2_level1 = sc.horizon.dt * float(np.sum(r.level1.controls[:, 1] ** 2))
     assert r.J2_level2 < j2_level1
+
+
+def test_level2_needs_a_finite_bound_and_a_short_solve_is_not_retried() -> None:
+    """The log row of eq. (16) has no value for an infinite bound: refused with a message.  A level 2
+    of a follow step's few iterations stops at them (no second attempt with the trust region)."""
+    c = case("scenario1.json")
+    u = make_seeds(c.scenario, c.tr.obstacles)[0].controls
+    with pytest.raises(ValueError, match="finite"):
+        c.prob.level2(c.data, u, math.inf)
+    j1 = c.prob.evaluate(c.data, u).J1
+    short = c.prob.level2(c.data, u, 0.5 * j1, max_iter=3)  # far below the start: not finished in 3
+    assert short.iterations <= 3 and not short.trust_region
