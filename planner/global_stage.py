@@ -88,6 +88,7 @@ from planner.drivable import (
     DrivableArea,
     disc_centres_of,
     drivable_constraints,
+    segment_reach,
     segment_term_of,
     smooth_max_of,
 )
@@ -103,7 +104,7 @@ from planner.problem import initial_state, trapezoid_weights
 from planner.scenario import Obstacle, Scenario
 from planner.seeds import Seed, make_seeds, seed_runs, track_offsets
 from planner.severity import obstacle_severity
-from planner.vehicle import NU, NX, rk4_step, stacked_rhs
+from planner.vehicle import NU, NX, lateral_steering_cap, rk4_step, stacked_rhs
 
 # exp(-(e/d)^4) < 1e-8 once e > d * (ln 1e8)^(1/4): there cs^2 < 1e-16 C^2 V_r^2, nothing J1 can see
 PRUNE_REACH = float(np.log(1e8) ** 0.25)
@@ -538,13 +539,6 @@ class _Roller:
 # --------------------------------------------------------------------------- the drivable area
 
 
-ROAD_FAR = 5.0
-"""A boundary segment farther than ``radius + smoothing * (ln(S + 1) + ROAD_FAR)`` from a disc centre
-adds less than ``exp(-ROAD_FAR) / (S + 1)`` to the sum of :func:`planner.drivable.disc_constraint_of`
-(all such together move ``g`` by under ``smoothing * exp(-ROAD_FAR)``, 0.3 mm, far inside the
-planner's 1 cm acceptance): the stage skips them."""
-
-
 class _Road:
     """The drivable area at the stage's quadrature samples: the largest ``g`` of the road's body discs.
 
@@ -560,8 +554,9 @@ class _Road:
     start for the local solvers' road rows.
 
     Pruning: for each body disc, the box of its centres over each run of ``chunk`` samples of a
-    path (an interval) is tested against each segment's box grown by ``radius`` and the margin of
-    :data:`ROAD_FAR`; only the pairs that meet are evaluated (the others change ``g`` by under 0.3 mm).
+    path (an interval) is tested against each segment's box grown by
+    :func:`planner.drivable.segment_reach`; only the pairs that meet are evaluated (the others change
+    ``g`` by under 0.3 mm, far inside the planner's 1 cm acceptance).
     """
 
     def __init__(self, area: DrivableArea, centre: float) -> None:
@@ -569,7 +564,7 @@ class _Road:
         segs = np.asarray(area.segments, dtype=float).reshape(-1, 4)
         self.segments = segs
         self.offsets = np.asarray(area.offsets, dtype=float)
-        self.grow = area.radius + area.smoothing * (math.log(len(segs) + 1.0) + ROAD_FAR)
+        self.grow = segment_reach(area.radius, area.smoothing, len(segs))
         self.spread = float(np.max(np.abs(self.offsets - centre), initial=0.0)) + 1e-3  # (+ float32 rounding)
         self.key = (segs.tobytes(), self.offsets.tobytes(), float(area.radius), float(area.smoothing), centre)
         """What :meth:`g_max` depends on besides the paths (the cache keeps its results by it)."""
@@ -665,7 +660,7 @@ def _steering_caps(scenario: Scenario, speeds: np.ndarray) -> tuple[np.ndarray, 
     hi = np.full(shape, float(ego.steering_limits[1]))
     if ego.lateral_accel_limit is not None:
         vmax = np.maximum(speeds[..., :-1], speeds[..., 1:])
-        cap = np.arctan(ego.lateral_accel_limit * ego.wheelbase / np.maximum(vmax, 1e-3) ** 2) * 0.999
+        cap = lateral_steering_cap(ego.lateral_accel_limit, np.maximum(vmax, 1e-3), ego.wheelbase) * 0.999
         cap = np.flip(np.minimum.accumulate(np.flip(cap, axis=-1), axis=-1), axis=-1)
         lo, hi = np.maximum(lo, -cap), np.minimum(hi, cap)
     return lo, hi

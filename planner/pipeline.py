@@ -49,7 +49,7 @@ from planner.solve import (
     quadrature_message,
     transcribe,
 )
-from planner.vehicle import lateral_acceleration
+from planner.vehicle import lateral_acceleration, lateral_steering_cap
 
 PHASE_CONVERGED = "converged"
 PHASE_FOLLOWING = "following"
@@ -730,7 +730,7 @@ def _start_beyond_limit(scenario: Scenario) -> str:
     a0 = abs(float(lateral_acceleration(ego.speed, ego.steering, ego.wheelbase)))
     if a0 <= limit:
         return ""
-    within = math.atan(limit * ego.wheelbase / max(ego.speed**2, 1e-9))
+    within = float(lateral_steering_cap(limit, max(ego.speed, 1e-4), ego.wheelbase))
     return (f": the initial state is already beyond it (ego.steering {ego.steering:g} rad at ego.speed "
             f"{ego.speed:g} m/s is {a0:.3g} m/s^2 of lateral acceleration, ego.lateral_accel_limit "
             f"{limit:g} m/s^2); start with |steering| <= {within:.3g} rad, a lower speed, or a higher limit")

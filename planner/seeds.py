@@ -19,7 +19,7 @@ import numpy as np
 
 from planner import kernel as _kernel
 from planner.scenario import Obstacle, Scenario
-from planner.vehicle import NX, rk4_step, stacked_rhs
+from planner.vehicle import NX, lateral_steering_cap, rk4_step, stacked_rhs
 
 SWERVE_AMPLITUDES = (1.75, 3.5, 5.0)  # [m] lateral offsets, about half, one and 1.4 lanes
 PASS_MARGIN = 0.4  # [m] clearance aimed for when passing beside an obstacle
@@ -40,7 +40,7 @@ def _steering_bound(scenario: Scenario, speed: np.ndarray) -> tuple[np.ndarray, 
     hi = np.full(speed.shape, float(ego.steering_limits[1]))
     if ego.lateral_accel_limit is not None:
         fast = speed > 0.1
-        cap = np.arctan(ego.lateral_accel_limit * ego.wheelbase / np.where(fast, speed * speed, 1.0)) * 0.95
+        cap = lateral_steering_cap(ego.lateral_accel_limit, np.where(fast, speed, 1.0), ego.wheelbase) * 0.95
         lo = np.where(fast, np.maximum(lo, -cap), lo)
         hi = np.where(fast, np.minimum(hi, cap), hi)
     return lo, hi
@@ -125,7 +125,7 @@ void sd_track(int64_t n_runs, int64_t n, int64_t substeps, const double *x0, con
       const double delta = atan(two_wb * sin(theta) / look);
       double lo = lo_s, hi = hi_s;
       if (lat >= 0.0 && x[3] > 0.1) {
-        const double cap = atan(lat_wb / (x[3] * x[3])) * 0.95;
+        const double cap = atan(lat_wb / (x[3] * x[3])) * 0.95;  /* vehicle.lateral_steering_cap, as _steering_bound */
         lo = lo > -cap ? lo : -cap;
         hi = hi < cap ? hi : cap;
       }

@@ -53,6 +53,12 @@ def lateral_acceleration(speed: Any, steering: Any, wheelbase: Any) -> Any:
     return speed * speed * ops.tan(steering) / wheelbase
 
 
+def lateral_steering_cap(limit: Any, speed: Any, wheelbase: Any) -> Any:
+    """The largest steering angle [rad] at ``speed`` within the lateral limit: :func:`lateral_acceleration`
+    solved for ``delta``, ``atan(a_lat L / v^2)`` (numpy; ``speed`` > 0, the caller guards standstill)."""
+    return np.arctan(limit * wheelbase / (speed * speed))
+
+
 @lru_cache(maxsize=1)
 def dynamics() -> ca.Function:
     """Eqs. (7)–(11) as one CasADi function ``f(x[5], u[2], p[2]=(L, DeltaT)) -> xdot[5]``.
