@@ -365,10 +365,12 @@ async def test_an_unbounded_orientation_in_a_commonroad_file_is_422_not_a_hang(
 
 async def test_a_zero_time_step_in_a_commonroad_file_is_422(client: httpx.AsyncClient,
                                                             openapi: dict[str, Any]) -> None:
-    """timeStepSize="0" was a 500 (ZeroDivisionError in the mapping)."""
+    """timeStepSize="0" was a 500 (ZeroDivisionError in the mapping), then a 422 that said
+    "ZeroDivisionError"; now the 422 names the attribute and what it must be."""
     xml = _commonroad_example(openapi).replace('timeStepSize="0.1"', 'timeStepSize="0"')
     r = await client.post("/api/scenarios/import", content=xml, headers={"content-type": "application/xml"})
-    assert paths(r) == ["commonRoad"] and "ZeroDivisionError" in r.json()["detail"][0]["msg"]
+    assert r.status_code == 422
+    assert paths(r) == ["timeStepSize"] and "must be a positive number" in r.json()["detail"][0]["msg"]
 
 
 async def test_the_two_forms_of_a_sweep_axis_are_in_the_schema(openapi: dict[str, Any]) -> None:
