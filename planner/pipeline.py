@@ -57,9 +57,9 @@ SAME_PATH_M = 0.25  # [m] two local minima closer than this everywhere are one p
 FAR = 4.0  # a previous minimum this many times above the best one of a re-plan is beaten by far ...
 WORSENED = 0.05  # ... unless the drag raised its J1 by more than this fraction (then it may slide far) ...
 FAR_WORSENED = 20.0  # ... and is still less than this many times above the best one
-NEW_CLASS_MARGIN = 1.25  # a re-plan refines a stage start of a new class this close to its best minimum
 SCREEN_ITERATIONS = 5  # a re-plan screens the stage's best start this many iterations ...
 SCREEN_MARGIN = 0.99  # ... and continues it where it then beats the best minimum by 1 %
+SCREEN_HINT_RATIO = 3.0  # a cold plan screens the classes whose best profile is within this of the best one
 UNTOUCHED = 1e-9  # a path whose J1 changed by less than this fraction is one the change did not touch
 
 
@@ -256,6 +256,17 @@ def _warm_starts(run: _Run, previous: PlanResult | None) -> list[Start]:
     return out
 
 
+def _screened_starts(run: _Run, previous: PlanResult | None) -> list[Start]:
+    """The starts ``previous`` screened and did not refine (:func:`_screen_and_refine`), to resume
+    from their stopped points (same solver and compiled problem only)."""
+    if previous is None:
+        return []
+    return [Start(c.seed if c.seed.startswith("previous_") else f"previous_{c.seed}", c.trajectory.controls,
+                  c.warm, "resume", c.classes, previous_j1=c.J1, previous_status=c.status)
+            for c in previous.candidates
+            if c.screened and c.warm is not None and c.warm.key == run.solver.key and c.warm.data is not None]
+
+
 def _previous_paths(run: _Run, previous: PlanResult | None) -> list[Seed]:
     """A plan of another structure (e.g. one obstacle more): its two paths are still good guesses."""
     if previous is None or len(previous.level1.controls) != run.tr.key.steps:
@@ -293,12 +304,17 @@ def _stage(run: _Run, extra: list[Seed]) -> tuple[GlobalStageResult, dict[str, A
 
 
 def _global_starts(run: _Run, stage: GlobalStageResult, info: dict[str, Any]) -> list[Start]:
-    """The starts a cold plan refines: the best profile of each of the most promising classes.
+    """The starts of a cold plan: the best profile of each of the ``screen_classes`` most promising
+    classes (:func:`_screen_and_refine` screens them and refines the best).
 
     The global stage ranks every profile by J1 on its own no-tunnelling quadrature, among those
     that keep the drivable area when the scenario has one (the stage knows it: its best profiles
     keep it, so the starts of the best classes do); each start keeps that J1 (``hint``) and its
-    class.  Where the stage found fewer classes than there are starts to refine, further distinct
+    class.  Beyond the first ``refine_classes`` only classes within ``SCREEN_HINT_RATIO`` of the
+    best profile's J1 are taken: the global minima that came from a lower-ranked class were at
+    1.9-2.0 times the best profile (the two road scenes of ``screen_classes``; on the paper and
+    stress scenarios every class at 2.8 or more ended at a minimum another class found too).
+    Where the stage found fewer classes than there are starts to refine (not screen), further distinct
     paths of the chosen classes follow (one class can hold several local minima of J1, e.g.
     braking with the wheel turned either way).
     """
@@ -306,18 +322,23 @@ def _global_starts(run: _Run, stage: GlobalStageResult, info: dict[str, Any]) ->
     starts: list[Start] = []
     classes: list[Manoeuvre] = []
     ranked = list(enumerate(stage.best))
+    top = max(stage.best[0].J1, run.floor) if stage.best else math.inf
     for second_pass in (False, True):
+        count = run.options.refine_classes if second_pass else max(run.options.screen_classes,
+                                                                    run.options.refine_classes)
         for rank, prof in ranked:
-            if len(starts) >= run.options.refine_classes:
+            if len(starts) >= count:
                 break
             if (prof.manoeuvre in classes) != second_pass or any(_same_path(prof.states, o) for o in seen):
+                continue
+            if len(starts) >= run.options.refine_classes and prof.J1 > SCREEN_HINT_RATIO * top:
                 continue
             seen.append(prof.states)
             classes.append(prof.manoeuvre)
             starts.append(Start(f"global_{rank + 1}: {prof.manoeuvre.label} ({prof.source})", prof.controls,
                                 classes=frozenset({prof.manoeuvre.label}), hint=prof.J1))
         if not second_pass:
-            info["refined_classes"] = len(starts)  # starts of distinct classes
+            info["start_classes"] = len(starts)  # starts of distinct classes
     return starts
 
 
@@ -429,7 +450,7 @@ def _untouched(run: _Run, start: Start) -> bool:
 
 
 def _search_global(run: _Run, warm: list[Start], fresh: list[Start], info: dict[str, Any],
-                   progress: ProgressFn | None) -> list[Solved]:
+                   progress: ProgressFn | None, screened_before: list[Start] | None = None) -> list[Solved]:
     """Method "global": one ranked list of a re-plan's warm starts and the global stage's starts.
 
     1. A start with J1 = 0 (below the floor of eq. (16)'s epsilon) and on the road is a global
@@ -439,13 +460,18 @@ def _search_global(run: _Run, warm: list[Start], fresh: list[Start], info: dict[
        minimum; one that the best minimum so far beats by far and that the drag did not make worse
        (:func:`_beaten_by_far`), or that the change did not touch (:func:`_untouched`), is kept as
        it is, not solved again.
-    3. The global stage's starts (those a cold plan refines, :func:`_global_starts`): all of them
-       in a cold plan; in a re-plan (:func:`_worth_refining`) those on another path than the
-       previous minima whose profile beats every minimum of step 2 (by its J1 on the stage's
-       quadrature) or is of a class no start of the previous plans had and nearly does, and the
-       stage's best start screened by a few iterations: a drag that opens a new gap is found, one
-       that does not costs a few iterations.  A start off the drivable area has no J1 to compare; a
-       re-plan refines it only where step 2 found no feasible path.
+    3. The global stage's starts (:func:`_global_starts`): in a cold plan all of them, screened
+       and the best refined (:func:`_screen_and_refine`); in a re-plan (:func:`_worth_refining`)
+       those on another path than the previous minima whose profile beats every minimum of step 2
+       (by its J1 on the stage's quadrature) are refined, and those of a class no start of the
+       previous plans had (and the stage's best start, where the change raised the best previous
+       minimum) screened by a few iterations: a drag that opens a new gap is found, one that does
+       not costs a few iterations.  A start off the drivable area has no J1 to compare; a re-plan
+       refines it only where step 2 found no feasible path.
+    4. A re-plan's ``screened_before`` (the starts the previous plan screened and left): those the
+       change brought below the best minimum of step 2 are resumed to their minima (the cold plan
+       of the new scene would refine them); the others are carried on as they are, so the next
+       re-plan of a drag still knows them.
     """
     at_floor = [s for s in warm + fresh if run.at_floor(s)]
     if at_floor:
@@ -472,17 +498,75 @@ def _search_global(run: _Run, warm: list[Start], fresh: list[Start], info: dict[
             bar = min(bar, sol.J1)
         if progress:
             progress(f"level 1: {len(results)} warm starts")
-    screened: Start | None = None
+    results += _resume_screened(run, screened_before or [], results, bar)
+    bar = min([bar] + [sol.J1 for _, sol in results if sol is not None and sol.feasible and not sol.capped])
+    if not results and len(fresh) > run.options.refine_classes:
+        return _screen_and_refine(run, fresh, info, progress)
+    screen: list[Start] = []
     if results:
-        fresh, screened = _worth_refining(run, results, fresh, bar)
-        if screened is not None and not _worsened(results):
-            screened = None
-    info["refined_starts"] = len(fresh) + (screened is not None)
+        fresh, screen = _worth_refining(run, results, fresh, bar)
+    info["refined_starts"] = len(fresh) + len(screen)
     results += map_threads(lambda s: _solve_start(run, s), fresh, run.options.workers, progress,
                            "level 1: {}/{} starts")
-    if screened is not None:
-        results.append((screened, _screen(run, screened, results)))
+    known = list(results)
+    results += map_threads(lambda s: (s, _screen(run, s, known)), screen, run.options.workers)
     return results
+
+
+def _screen_and_refine(run: _Run, starts: list[Start], info: dict[str, Any],
+                       progress: ProgressFn | None) -> list[Solved]:
+    """A cold plan's level-1 search over more classes than it refines: the first
+    ``refine_classes`` starts (the stage's best classes) to their minima, every further start
+    ``SCREEN_ITERATIONS`` iterations, and those of them that then beat the best minimum (by
+    ``1 - SCREEN_MARGIN``) on to theirs, lowest first, until none is left below the best minimum
+    (so the answer is always a finished solve, never a stopped one that happened to be lower).
+
+    The global stage's J1 ranks its coarse profiles only roughly (a profile often refines 20-140x
+    below its J1, some classes far more than others); a few iterations tell where a start is going
+    at a fraction of a full solve (the two road scenes of ``PlannerOptions.screen_classes``: after 5
+    iterations their lower-ranked winners were already 12-14 % below the others' minima)."""
+    head, tail = starts[: run.options.refine_classes], starts[run.options.refine_classes:]
+    both = [(s, None) for s in head] + [(s, SCREEN_ITERATIONS) for s in tail]
+    results: list[Solved] = map_threads(
+        lambda item: _solve_start(run, item[0]) if item[1] is None else (item[0], _solve_or_keep(run, *item)),
+        both, run.options.workers, progress, "level 1: {}/{} starts")
+    info["screened_starts"] = len(tail)
+
+    def finish(i: int) -> Solved:
+        start, sol = results[i]
+        return start, (_refine(run, start, sol) if sol is not None and sol.capped else sol)
+
+    refined = len(head)
+    while True:
+        best = min((sol.J1 for _, sol in results if sol is not None and sol.feasible and not sol.capped),
+                   default=math.inf)
+        todo = [i for i in _rank_distinct(results) if (sol := results[i][1]) is not None and sol.capped
+                and sol.J1 < SCREEN_MARGIN * best][: run.options.workers]
+        if not todo:
+            break
+        for i, solved in zip(todo, map_threads(finish, todo, run.options.workers), strict=True):
+            results[i] = solved
+        refined += len(todo)
+    info["refined_starts"] = refined
+    return results
+
+
+def _resume_screened(run: _Run, starts: list[Start], results: list[Solved], bar: float) -> list[Solved]:
+    """Step 4 of :func:`_search_global`: the previous plan's screened starts, resumed where their J1
+    in the new scene is below ``SCREEN_MARGIN`` times ``bar`` (at most ``refine_classes`` of them,
+    lowest first) and on another path than the minima found; the others kept where they stopped."""
+    seen = [sol.states for sol in _minima(results)]
+    out: list[Solved] = []
+    resumed = 0
+    for start in sorted(starts, key=lambda s: run.j1(s.controls)):
+        if (resumed < run.options.refine_classes and run.j1(start.controls) < SCREEN_MARGIN * bar
+                and not any(_same_path(run.states(start.controls), o) for o in seen)):
+            resumed += 1
+            out.append(_solve_start(run, start))
+        else:
+            kept = run.kept(start, "best_effort", "screened in an earlier plan, not resumed")
+            out.append((start, dataclasses.replace(kept, capped=True)))
+    return out
 
 
 def _worsened(results: list[Solved]) -> bool:
@@ -501,39 +585,39 @@ def _minima(results: list[Solved]) -> list[LocalSolution]:
 
 
 def _worth_refining(run: _Run, results: list[Solved], fresh: list[Start],
-                    bar: float) -> tuple[list[Start], Start | None]:
+                    bar: float) -> tuple[list[Start], list[Start]]:
     """The global stage's starts a re-plan refines beside the previous minima (step 3 of
-    :func:`_search_global`), and the one it screens.
+    :func:`_search_global`), and those it screens.
 
     ``results``: the previous minima, followed or left; ``bar``: the best feasible J1 among them.
     Only starts on another path than every previous minimum count.  Refined: those whose profile
-    beats ``bar``, and those of a new class (no start of the previous plans had it: the change
-    reordered the classes the stage ranks first, as a new gap does) within ``NEW_CLASS_MARGIN``
-    of ``bar``.  Screened (:func:`_screen`): the stage's best profile otherwise, since a coarse
-    profile often refines far below its J1 (20-140x on the paper scenarios).  An off-road start
-    has no J1 to compare: it is refined only where no previous minimum is feasible.
+    beats ``bar``.  Screened (:func:`_screen`): those of a new class (no start of the previous plans
+    had it: the change reordered the classes the stage ranks first, as a new gap does; a cold plan
+    would screen them too), and the stage's best profile where the change raised the best previous
+    minimum (:func:`_worsened`), since a coarse profile often refines far below its J1 (20-140x on
+    the paper scenarios).  An off-road start has no J1 to compare: it is refined only where no
+    previous minimum is feasible.
     """
     minima = _minima(results)
     seen = [sol.states for sol in minima]
     feasible = any(sol.feasible for sol in minima)
     known = frozenset().union(*(start.classes for start, _ in results))
     on_road = [s for s in fresh if run.keeps_road(s.controls)]
-    best = min(on_road, key=lambda s: s.hint) if on_road else None
-    out = []
+    best = min(on_road, key=lambda s: s.hint) if on_road and _worsened(results) else None
+    refine: list[Start] = []
+    screen: list[Start] = []
     for s in fresh:
         states = run.states(s.controls)
         if any(_same_path(states, o) for o in seen):
-            if s is best:
-                best = None
             continue
         if s not in on_road:
             if not feasible:
-                out.append(s)
-        elif s.hint < bar or (not s.classes <= known and s.hint < NEW_CLASS_MARGIN * bar):
-            out.append(s)
-            if s is best:
-                best = None
-    return out, best
+                refine.append(s)
+        elif s.hint < bar:
+            refine.append(s)
+        elif s is best or not s.classes <= known:
+            screen.append(s)
+    return refine, screen
 
 
 def _screen(run: _Run, start: Start, results: list[Solved]) -> LocalSolution | None:
@@ -557,7 +641,7 @@ def _candidates(run: _Run, results: list[Solved]) -> tuple[list[Candidate], list
             sol = run.kept(start, "best_effort", "not solved: time budget spent")
             sol = dataclasses.replace(sol, feasible=False)  # its limits were never checked
         cand = Candidate(start.name, sol.J1, sol.status, sol.iterations, sol.message,
-                         _trajectory(run, sol), sol.warm, start.classes)
+                         _trajectory(run, sol), sol.warm, start.classes, sol.capped)
         candidates.append(cand)
         if sol.feasible:
             feasible.append((cand, sol))
@@ -813,7 +897,7 @@ def plan(
         fresh = _global_starts(run, stage, search)
         if not warm and not fresh:  # nothing to refine (cannot happen with the seeds in the stage)
             fresh = _seed_starts(run, previous)
-        results = _search_global(run, warm, fresh, search, progress)
+        results = _search_global(run, warm, fresh, search, progress, _screened_starts(run, previous) if warm else [])
     return _conclude(run, results, previous, time.perf_counter() - t1, search, PHASE_CONVERGED)
 
 

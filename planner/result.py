@@ -91,6 +91,9 @@ class Candidate:
     classes: frozenset[str] = field(default=frozenset(), repr=False, compare=False)
     """The global stage's manoeuvre classes this start stood for (its own, or, for a restart of an
     earlier minimum, those of every start that ended there): a re-plan refines only new ones."""
+    screened: bool = field(default=False, repr=False, compare=False)
+    """Stopped after its screen, not refined (it was not among the best screened starts): a
+    re-plan resumes it only where the change brought its J1 below the re-plan's best minimum."""
 
     def to_dict(self, with_trajectory: bool = True) -> dict[str, Any]:
         d: dict[str, Any] = {

@@ -71,7 +71,9 @@ class StageSolver:
                                    curvature_correction=start is not None)
         else:
             sol = self.prob.level2(self.data, controls, bound, max_iter=cap, deadline=deadline, warm=start)
-        capped = sol.iterations >= cap and sol.status == "best_effort"
+        # stopped by the cap: unfinished, whether or not its iterate keeps the path rows yet (a
+        # screened start can still break the lateral limit after a few iterations on its way down)
+        capped = sol.iterations >= cap and sol.status in ("best_effort", "failed")
         message = sol.message
         if capped and max_iter is not None and level == 1:
             message = f"stopped after {sol.iterations} iterations: not among the best starts"

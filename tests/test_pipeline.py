@@ -174,7 +174,8 @@ def test_a_start_at_the_floor_ends_the_level1_search() -> None:
     global minimiser of J1 >= 0, so the previous minima (now in contact) are not solved at all."""
     sc = load_scenario(SCENARIOS / "stress/gap_parked_row.json")
     first = plan(sc, options=GENEROUS)
-    moved = _moved(sc, "parked_2", 0.0, 1.0)
+    # 1.5 m into the road: a braking path of the first plan slipped past it when moved 1.0 m
+    moved = _moved(sc, "parked_2", 0.0, 1.5)
     floor = GENEROUS.epsilon_floor * transcribe(moved, GENEROUS).j1_ref
     assert min(fine_j1(moved, c.trajectory.controls) for c in first.candidates) > floor  # every old path hits the car
     warm = plan(moved, previous=first, options=GENEROUS)
@@ -209,13 +210,32 @@ def test_the_global_stage_uses_the_planners_kernel_settings(tmp_path: Path) -> N
 
 def test_previous_minima_far_above_the_best_are_not_solved_again(scenario1: Scenario) -> None:
     """The largest contributor dragged 1 m: the best previous minimum falls to a few hundred, the
-    two others rise to some 50 000 (80x): those are kept as they are, and J1* is a cold plan's."""
+    two others rise to some 50 000 (80x): those are kept as they are, and J1* is a cold plan's.
+    Beside the one minimum followed only starts of classes new to the re-plan are screened."""
     first = plan(scenario1, options=GENEROUS)
     moved = _moved(scenario1, "static_car_3", 0.0, 1.0)
     warm = plan(moved, previous=first, options=GENEROUS)
-    solved = [c for c in warm.candidates if c.iterations > 0]
-    kept = [c for c in warm.candidates if c.iterations == 0]
-    assert len(solved) == 1 and solved[0].J1 == warm.J1_level1
+    previous = [c for c in warm.candidates if c.seed.startswith("previous_") and not c.screened]
+    followed = [c for c in previous if c.iterations > 0]
+    assert len(followed) == 1 and followed[0].J1 == warm.J1_level1
+    kept = [c for c in previous if c.iterations == 0]
     assert kept and all(c.J1 > FAR_WORSENED * warm.J1_level1 for c in kept)
+    fresh = [c for c in warm.candidates if not c.seed.startswith("previous_")]
+    assert all(c.iterations <= PIPELINE_SCREEN for c in fresh if c.screened)
     cold = plan(moved, options=GENEROUS, cache=ProblemCache())
     assert warm.J1_level1 <= cold.J1_level1 * 1.02
+
+
+@pytest.mark.parametrize("path", ["tests/data/red_road_squeeze.json", "scenarios/stress/road_oncoming_narrow.json"])
+def test_a_global_minimum_in_a_class_the_stage_ranks_low_is_found(path: str) -> None:
+    """Road scenes where the global minimum lies in the 9th / 10th class the stage ranks (its coarse
+    profile at 1.9-2.0x the best one's J1): refining only the three best classes ended 1.4-1.7x
+    above it.  The plan screens the further classes and must be within 2 % of refining every
+    class (12) to its minimum."""
+    sc = load_scenario(SCENARIOS.parent / path)
+    res = plan(sc, options=GENEROUS)
+    every = plan(sc, options=dataclasses.replace(GENEROUS, screen_classes=12, refine_classes=12))
+    assert res.J1_level1 <= every.J1_level1 * 1.02, (res.message, every.message)
+    three = plan(sc, options=dataclasses.replace(GENEROUS, screen_classes=3))
+    assert res.J1_level1 <= 0.8 * three.J1_level1  # the case guarded: the three best classes miss it
+    assert any(c.screened for c in res.candidates)

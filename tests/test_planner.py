@@ -12,6 +12,7 @@ import pytest
 from planner import PlannerOptions, PlanResult, Scenario, load_scenario, plan
 from planner.evaluate import SUBSTEP_BOUND, fine_j1
 from planner.ocp import CALLBACK_STEP
+from planner.pipeline import SCREEN_ITERATIONS as PIPELINE_SCREEN
 from planner.solve import DEFAULT_CACHE, local_solve, quadrature_message, resimulate, transcribe
 from planner.vehicle import simulate
 from tests.conftest import GENEROUS, street
@@ -43,8 +44,13 @@ def test_best_candidate_is_level1(plan1: PlanResult) -> None:
     stage = plan1.info["global_stage"]
     # hundreds of whole profiles from about a thousand scored partial paths, not eleven seeds
     assert stage["profiles_evaluated"] >= 300 and stage["partial_paths"] >= 700
-    assert 1 <= stage["refined_classes"] <= len(plan1.candidates) == stage["refined_starts"]
-    assert stage["refined_starts"] <= PlannerOptions().refine_classes
+    # the best profiles of up to screen_classes classes screened, the best refine_classes refined
+    opts = PlannerOptions()
+    assert 1 <= stage["start_classes"] <= len(plan1.candidates) <= opts.screen_classes
+    assert len(plan1.candidates) == opts.refine_classes + stage["screened_starts"]
+    assert opts.refine_classes <= stage["refined_starts"] < len(plan1.candidates)
+    assert 1 <= sum(c.screened for c in plan1.candidates) <= stage["screened_starts"]
+    assert all(c.iterations == PIPELINE_SCREEN for c in plan1.candidates if c.screened)
     assert all(c.seed.startswith("global_") for c in plan1.candidates)
 
 
