@@ -708,7 +708,7 @@ def _accel_profile(scenario: Scenario, accel: float) -> np.ndarray:
 
 def _speeds(scenario: Scenario, accel: np.ndarray) -> np.ndarray:
     """(N + 1,) speeds [m/s] under the acceleration profile ``accel`` (N,)."""
-    return scenario.ego.speed + np.concatenate([[0.0], np.cumsum(accel) * scenario.horizon.dt])
+    return np.asarray(scenario.ego.speed + np.concatenate([[0.0], np.cumsum(accel) * scenario.horizon.dt]))
 
 
 def segment_bounds(steps: int, segments: int) -> np.ndarray:
@@ -1109,7 +1109,7 @@ def _mix(codes: np.ndarray) -> np.ndarray:
     z = codes.astype(np.uint64) + np.uint64(0x9E3779B97F4A7C15)
     z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
     z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-    return z ^ (z >> np.uint64(31))
+    return np.asarray(z ^ (z >> np.uint64(31)))
 
 
 def _truncate(cells: np.ndarray, j1: np.ndarray, codes: np.ndarray, width: int) -> np.ndarray:

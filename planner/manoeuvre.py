@@ -123,7 +123,7 @@ def _gap_to_outline(obstacle: Obstacle, u: np.ndarray, w: np.ndarray) -> np.ndar
     a, b = obstacle.semi_axes
     if obstacle.shape == "rectangle":
         return np.asarray(np.hypot(np.maximum(np.abs(u) - a, 0.0), np.maximum(np.abs(w) - b, 0.0)))
-    return np.maximum(np.hypot(u / a, w / b) - 1.0, 0.0) * min(a, b)
+    return np.asarray(np.maximum(np.hypot(u / a, w / b) - 1.0, 0.0) * min(a, b))
 
 
 def obstacle_poses(obstacle: Obstacle, t: np.ndarray) -> np.ndarray:

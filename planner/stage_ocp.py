@@ -871,8 +871,8 @@ class StageProblem:
         """(2,) weights (a, delta_s) of ``sum_k h (w_a a_k^2 + w_s delta_k^2)`` in the objective."""
         r = data.regularisation
         if level == 1:
-            return np.array([r * data.accel_scale, r * data.j2_scale]) * data.dt
-        return np.array([r * data.accel_scale, data.j2_scale]) * data.dt
+            return np.array([r * data.accel_scale * data.dt, r * data.j2_scale * data.dt])
+        return np.array([r * data.accel_scale * data.dt, data.j2_scale * data.dt])
 
     def _point(self, ws: _Workspace, data: StageData, inputs: _Inputs, U: np.ndarray,
                level: int, bound: float) -> _Point:

@@ -170,7 +170,7 @@ def colorize(values: np.ndarray, vmax: float, floor: float = 1e-3) -> np.ndarray
     rgba = colormaps[COLORMAP](v)
     alpha = np.where(v > floor, 0.25 + 0.6 * np.sqrt(v), 0.0)
     rgba[..., 3] = alpha
-    return (rgba * 255).round().astype(np.uint8)
+    return np.asarray((rgba * 255).round(), dtype=np.uint8)
 
 
 def sharp_texture(rgba: np.ndarray, max_pixels: int = 1400) -> np.ndarray:

@@ -442,7 +442,8 @@ def road_bend() -> dict[str, Any]:
         "Stress: a stopped car in a left-hand bend (road only)",
         "A left-hand bend of 40 m radius, two 3.5 m lanes, lanelet-like borders: a car stands in the ego's lane "
         "24 m ahead (0.55 m left of the lane's middle), an oncoming bus and a car behind it come round the bend "
-        "(8 m/s), pedestrians on the inner sidewalk; grass outside the bend. The body must keep the road (drivable area 'road'). Dry road (lateral acceleration "
+        "(8 m/s), pedestrians on the inner sidewalk; grass outside the bend. The body must keep the road "
+        "(drivable area 'road'). Dry road (lateral acceleration "
         "<= 8 m/s^2), braking limited to 2 m/s^2, 3-disc footprint.",
         {**EGO_DRY, "position": [0.0, 40.0 - (r_mid + LANE / 2)]}, obstacles, buildings=False)
     data["map"] = {
