@@ -554,11 +554,12 @@ def _screen_and_refine(run: _Run, starts: list[Start], info: dict[str, Any],
 def _resume_screened(run: _Run, starts: list[Start], results: list[Solved], bar: float) -> list[Solved]:
     """Step 4 of :func:`_search_global`: the previous plan's screened starts, resumed where their J1
     in the new scene is below ``SCREEN_MARGIN`` times ``bar`` (at most ``refine_classes`` of them,
-    lowest first) and on another path than the minima found; the others kept where they stopped."""
+    lowest first) and on another path than the minima found; the others kept where they stopped
+    (the ``screen_classes`` lowest: a long drag's re-plans do not pile them up)."""
     seen = [sol.states for sol in _minima(results)]
     out: list[Solved] = []
     resumed = 0
-    for start in sorted(starts, key=lambda s: run.j1(s.controls)):
+    for start in sorted(starts, key=lambda s: run.j1(s.controls))[: run.options.screen_classes]:
         if (resumed < run.options.refine_classes and run.j1(start.controls) < SCREEN_MARGIN * bar
                 and not any(_same_path(run.states(start.controls), o) for o in seen)):
             resumed += 1

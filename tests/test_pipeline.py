@@ -239,3 +239,20 @@ def test_a_global_minimum_in_a_class_the_stage_ranks_low_is_found(path: str) -> 
     three = plan(sc, options=dataclasses.replace(GENEROUS, screen_classes=3))
     assert res.J1_level1 <= 0.8 * three.J1_level1  # the case guarded: the three best classes miss it
     assert any(c.screened for c in res.candidates)
+
+
+def test_a_long_drag_of_replans_keeps_a_bounded_set_of_starts(scenario1: Scenario) -> None:
+    """Eight re-plans in a row, each from the one before, as the pointer moves a car across the
+    road: the screened starts carried from plan to plan stay at most ``screen_classes``, so a
+    plan's candidates never pile up, and each J1* is that of a cold plan of its scene."""
+    previous = plan(scenario1, options=GENEROUS)
+    opts = GENEROUS
+    for step in range(1, 9):
+        moved = _moved(scenario1, "static_car_3", 0.0, 0.25 * step)
+        previous = plan(moved, previous=previous, options=opts)
+        carried = [c for c in previous.candidates if c.screened and c.iterations == 0]
+        assert len(carried) <= opts.screen_classes
+        assert len(previous.candidates) <= opts.warm_starts + 2 * opts.screen_classes
+    cold = plan(moved, options=opts, cache=ProblemCache())
+    floor = opts.epsilon_floor * transcribe(moved, opts).j1_ref
+    assert previous.J1_level1 <= cold.J1_level1 * 1.02 + floor
