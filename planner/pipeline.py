@@ -57,8 +57,8 @@ SAME_PATH_M = 0.25  # [m] two local minima closer than this everywhere are one p
 FAR = 4.0  # a previous minimum this many times above the best one of a re-plan is beaten by far ...
 WORSENED = 0.05  # ... unless the drag raised its J1 by more than this fraction (then it may slide far) ...
 FAR_WORSENED = 20.0  # ... and is still less than this many times above the best one
-SCREEN_ITERATIONS = 5  # a re-plan screens the stage's best start this many iterations ...
-SCREEN_MARGIN = 0.99  # ... and continues it where it then beats the best minimum by 1 %
+SCREEN_ITERATIONS = 5  # a screened start gets this many iterations, and goes on where it then beats
+# the best minimum (a stopped start below the best finished one would otherwise be the answer, unfinished)
 SCREEN_HINT_RATIO = 3.0  # a cold plan screens the classes whose best profile is within this of the best one
 UNTOUCHED = 1e-9  # a path whose J1 changed by less than this fraction is one the change did not touch
 
@@ -517,8 +517,8 @@ def _screen_and_refine(run: _Run, starts: list[Start], info: dict[str, Any],
                        progress: ProgressFn | None) -> list[Solved]:
     """A cold plan's level-1 search over more classes than it refines: the first
     ``refine_classes`` starts (the stage's best classes) to their minima, every further start
-    ``SCREEN_ITERATIONS`` iterations, and those of them that then beat the best minimum (by
-    ``1 - SCREEN_MARGIN``) on to theirs, lowest first, until none is left below the best minimum
+    ``SCREEN_ITERATIONS`` iterations, and those of them that then beat the best minimum on to
+    theirs, lowest first, until none is left below the best minimum
     (so the answer is always a finished solve, never a stopped one that happened to be lower).
 
     The global stage's J1 ranks its coarse profiles only roughly (a profile often refines 20-140x
@@ -541,7 +541,7 @@ def _screen_and_refine(run: _Run, starts: list[Start], info: dict[str, Any],
         best = min((sol.J1 for _, sol in results if sol is not None and sol.feasible and not sol.capped),
                    default=math.inf)
         todo = [i for i in _rank_distinct(results) if (sol := results[i][1]) is not None and sol.capped
-                and sol.J1 < SCREEN_MARGIN * best][: run.options.workers]
+                and sol.J1 < best][: run.options.workers]
         if not todo:
             break
         for i, solved in zip(todo, map_threads(finish, todo, run.options.workers), strict=True):
@@ -553,20 +553,21 @@ def _screen_and_refine(run: _Run, starts: list[Start], info: dict[str, Any],
 
 def _resume_screened(run: _Run, starts: list[Start], results: list[Solved], bar: float) -> list[Solved]:
     """Step 4 of :func:`_search_global`: the previous plan's screened starts, resumed where their J1
-    in the new scene is below ``SCREEN_MARGIN`` times ``bar`` (at most ``refine_classes`` of them,
-    lowest first) and on another path than the minima found; the others kept where they stopped
-    (the ``screen_classes`` lowest: a long drag's re-plans do not pile them up)."""
+    in the new scene is below ``bar`` (at most ``refine_classes`` of them, lowest first) and on
+    another path than the minima found; the others kept where they stopped (the ``screen_classes``
+    lowest: a long drag's re-plans do not pile them up), as starts for the next re-plan, never as
+    this plan's answer (unsolved here, they count as not feasible)."""
     seen = [sol.states for sol in _minima(results)]
     out: list[Solved] = []
     resumed = 0
     for start in sorted(starts, key=lambda s: run.j1(s.controls))[: run.options.screen_classes]:
-        if (resumed < run.options.refine_classes and run.j1(start.controls) < SCREEN_MARGIN * bar
+        if (resumed < run.options.refine_classes and run.j1(start.controls) < bar
                 and not any(_same_path(run.states(start.controls), o) for o in seen)):
             resumed += 1
             out.append(_solve_start(run, start))
         else:
             kept = run.kept(start, "best_effort", "screened in an earlier plan, not resumed")
-            out.append((start, dataclasses.replace(kept, capped=True)))
+            out.append((start, dataclasses.replace(kept, capped=True, feasible=False)))
     return out
 
 
@@ -623,14 +624,12 @@ def _worth_refining(run: _Run, results: list[Solved], fresh: list[Start],
 
 def _screen(run: _Run, start: Start, results: list[Solved]) -> LocalSolution | None:
     """``SCREEN_ITERATIONS`` iterations from ``start``, continued to its minimum where it then beats
-    the best minimum so far by ``1 - SCREEN_MARGIN`` (else it is on its way to one of them, or
-    behind: measured on 116 drags of the paper and stress scenarios, a screened start then never
-    ended more than 3 % below the best)."""
+    the best minimum so far (else it is on its way to one of them, or behind)."""
     sol = _solve_or_keep(run, start, SCREEN_ITERATIONS)
     if sol is None or not sol.capped:  # (a stopped iterate may still break the lateral limit)
         return sol
     bar = min((m.J1 for m in _minima(results) if m.feasible), default=math.inf)
-    return _refine(run, start, sol) if sol.J1 < SCREEN_MARGIN * bar else sol
+    return _refine(run, start, sol) if sol.J1 < bar else sol
 
 
 def _candidates(run: _Run, results: list[Solved]) -> tuple[list[Candidate], list[tuple[Candidate, LocalSolution]]]:

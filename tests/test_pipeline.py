@@ -256,3 +256,15 @@ def test_a_long_drag_of_replans_keeps_a_bounded_set_of_starts(scenario1: Scenari
     cold = plan(moved, options=opts, cache=ProblemCache())
     floor = opts.epsilon_floor * transcribe(moved, opts).j1_ref
     assert previous.J1_level1 <= cold.J1_level1 * 1.02 + floor
+
+
+def test_the_answer_is_a_finished_solve_not_a_stopped_screen() -> None:
+    """A random road street where a screened start stopped just below (within 1 %) the best
+    finished minimum: it was the answer, unfinished (status best_effort).  Every screened start
+    below the best minimum goes on, so the best candidate is a finished solve."""
+    sc = load_scenario(Path(__file__).parent / "data" / "road_street_507.json")
+    res = plan(sc, options=GENEROUS)
+    assert res.status in ("optimal", "acceptable"), res.message
+    best = min(res.candidates, key=lambda c: c.J1)
+    assert not best.screened and best.status in ("optimal", "acceptable")
+    assert all(c.J1 >= best.J1 for c in res.candidates if c.screened)
