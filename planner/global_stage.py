@@ -120,6 +120,11 @@ class GlobalStageOptions:
     """Steering commands per stretch, evenly spread over the admissible range."""
     accel_fractions: tuple[float, ...] = (1.0,)
     """Acceleration families: these fractions of a_min and of a_max (eq. 13), and zero."""
+    accel_switches: tuple[float, ...] = (1 / 3, 1 / 2)
+    """Further families that brake fully until this fraction of the horizon and then hold the speed
+    or accelerate fully: with constant accelerations only, the stage missed streets whose answer
+    is to brake for a second and then keep the speed through a gap (two seeded random streets:
+    J1* 5.7x and 1.05x a dense search's; tests/data/random_street_405.json, _406.json)."""
     beam_width: int = 100
     """Paths kept per acceleration family after each stretch (distinct state cells)."""
     bin_lateral: float = 0.5
@@ -1132,17 +1137,26 @@ def _truncate(cells: np.ndarray, j1: np.ndarray, codes: np.ndarray, width: int) 
     return np.concatenate([order[:half], np.sort(pick)])
 
 
-def _families(scenario: Scenario, options: GlobalStageOptions) -> list[tuple[float, np.ndarray, np.ndarray]]:
-    """The acceleration families of :func:`beam_search`: (acceleration, its profile (N,), the caps
-    of the steering state (2, N): :func:`_steering_caps` of its speeds)."""
-    ego = scenario.ego
-    fams: list[tuple[float, np.ndarray, np.ndarray]] = []
+def _families(scenario: Scenario, options: GlobalStageOptions) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """The acceleration families of :func:`beam_search`: (its name, its profile (N,), the caps of
+    the steering state (2, N): :func:`_steering_caps` of its speeds).  Constant accelerations
+    (``accel_fractions``, and zero), then full braking switched at ``accel_switches`` of the
+    horizon to zero or to full acceleration."""
+    ego, n = scenario.ego, scenario.horizon.steps
+    profiles: dict[str, np.ndarray] = {}
     accels = [a * f for a in ego.accel_limits for f in options.accel_fractions] + [0.0]
-    accels = [a for a in accels if a == 0.0 or abs(a) > 1e-9]
-    for a in dict.fromkeys(accels):
-        acc = _accel_profile(scenario, a)
-        fams.append((a, acc, np.stack(_steering_caps(scenario, _speeds(scenario, acc)))))
-    return fams
+    for a in dict.fromkeys(a for a in accels if a == 0.0 or abs(a) > 1e-9):
+        profiles[f"a={a:+g}"] = _accel_profile(scenario, a)
+    brake = _accel_profile(scenario, ego.accel_limits[0])
+    for frac in options.accel_switches:
+        k = int(round(frac * n))
+        if not 0 < k < n or brake[k - 1] > ego.accel_limits[0]:  # (stopped before the switch: no new family)
+            continue
+        for after in dict.fromkeys((0.0, ego.accel_limits[1])):
+            acc = brake.copy()
+            acc[k:] = after
+            profiles[f"a={ego.accel_limits[0]:+g}, then {after:+g} from {k * scenario.horizon.dt:.2g} s"] = acc
+    return [(name, acc, np.stack(_steering_caps(scenario, _speeds(scenario, acc)))) for name, acc in profiles.items()]
 
 
 def _beam_commands(scenario: Scenario, steering: np.ndarray, frac: np.ndarray, caps: np.ndarray) -> np.ndarray:
@@ -1176,8 +1190,9 @@ def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions
     ``beam_levels`` steering levels from full right to full left: fractions of the cap of the
     steering state on each interval (eq. 13 and the lateral limit, :func:`_steering_caps`), and at
     the two extremes the hardest command the steering lag allows (:func:`_command_range`), under
-    each of the acceleration families (zero, and ``accel_fractions`` of full braking and of full
-    acceleration, each held until the ego would stop).  After
+    each of the acceleration families (:func:`_families`: zero, ``accel_fractions`` of full braking
+    and of full acceleration, each held until the ego would stop, and full braking switched to zero
+    or to full acceleration at ``accel_switches``).  After
     each stretch, paths that end in the same cell of (family, lateral offset, heading, steering
     angle) have the same future, so only the one with the least J1 so far is kept; at most
     ``beam_width`` cells per family survive (least J1 first).  The grid thus covers
@@ -1272,7 +1287,7 @@ def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions
         controls[:, k0:k1, 1] = steer_k[idx]
         idx = par_k[idx]
     controls[..., 0] = acc_table[fam]
-    sources = [f"beam a={fams[f][0]:+g}" for f in fam]
+    sources = [f"beam {fams[f][0]}" for f in fam]
     has_road = ctx is not None and ctx.road is not None
     return _Leaves(controls, states, j1, sources, nodes, reused, road_g if has_road else None)
 

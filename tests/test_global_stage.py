@@ -290,7 +290,7 @@ def test_a_cached_replan_gives_the_cold_result(name: str, dragged: str | None, k
     sc = load_scenario(SCENARIOS / name)
     opts = GlobalStageOptions(kernel=kernel)
     target = dragged or next(o.id for o in sc.obstacles if o.kind.value == "pedestrian")
-    cache = StageCache()
+    cache = StageCache(max_rows=200_000)  # room for all four scenes (the bound is tested below)
     first = global_stage(sc, opts, cache=cache)
     assert first.reused == 0
     assert _summary(first) == _summary(global_stage(sc, opts))

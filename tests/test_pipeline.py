@@ -268,3 +268,19 @@ def test_the_answer_is_a_finished_solve_not_a_stopped_screen() -> None:
     best = min(res.candidates, key=lambda c: c.J1)
     assert not best.screened and best.status in ("optimal", "acceptable")
     assert all(c.J1 >= best.J1 for c in res.candidates if c.screened)
+
+
+@pytest.mark.parametrize(("name", "dense"), [("random_street_405", 44210.0), ("random_street_406", 2267.0)])
+def test_an_answer_that_brakes_then_keeps_its_speed_is_found(name: str, dense: float) -> None:
+    """Two seeded random streets (bench/random_streets.py) where the best path brakes for about a
+    second and then keeps or regains its speed through a gap: with constant-acceleration families
+    only, the global stage and every local solver from its starts ended 1.05x and 5.7x above the
+    dense search of bench/global_check.py (``dense``, its J1 of 22 Dec 2026).  With the switched
+    families (GlobalStageOptions.accel_switches) J1* is within 2 % of it."""
+    from planner.global_stage import GlobalStageOptions
+
+    sc = load_scenario(Path(__file__).parent / "data" / f"{name}.json")
+    res = plan(sc, options=GENEROUS)
+    assert fine_j1(sc, res.level1.controls) <= 1.02 * dense, res.message
+    constant = plan(sc, options=dataclasses.replace(GENEROUS, global_stage=GlobalStageOptions(accel_switches=())))
+    assert constant.J1_level1 >= 1.04 * dense  # the case guarded
