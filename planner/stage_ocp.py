@@ -1091,6 +1091,11 @@ def _evaluation(pt: _Point, data: StageData) -> StageEvaluation:
 _BIG = 1e30  # DAQP's infinity
 _DAQP_ACTIVE, _DAQP_LOWER = 1, 2  # DAQP's working-set flags (its "sense" bits)
 DAQP_PRIMAL_TOL = 1e-9  # DAQP's primal tolerance on the normalised rows (an omitted row violated by more is added)
+# DAQP's iteration cap: a sound QP of ours takes up to about 1 100 iterations from a cold start
+# (crossing_groups, 161 rows), but a degenerate one can cycle to DAQP's default cap of 10 000
+# (155 ms a call: a follow step of crossing_groups took 700 ms in four such calls); past the
+# cap the step is refused and the line search's Levenberg-Marquardt term grows, as for any failed QP
+DAQP_ITER_LIMIT = 2000
 SCREEN_SETTLED = 3  # row screening after a QP solve of at most this many DAQP iterations (the active set settled)
 SCREEN_SLACK = 0.05  # rows this close to a bound at d = 0 (normalised units) are passed from the start
 
@@ -1402,7 +1407,8 @@ class _CondensedQP:
         if sense is None:
             sense = np.zeros(bu.size, dtype=np.int32)
         A = self.Cn if isinstance(idx, slice) else self.Cn[idx]
-        x, _fval, flag, info = daqp.solve(H, self.gv, A, bu, bl, sense, primal_tol=DAQP_PRIMAL_TOL)
+        x, _fval, flag, info = daqp.solve(H, self.gv, A, bu, bl, sense, primal_tol=DAQP_PRIMAL_TOL,
+                                          iter_limit=DAQP_ITER_LIMIT)
         self.daqp_iterations = int(info["iterations"])
         return np.asarray(x, dtype=float), int(flag), np.asarray(info["lam"], dtype=float)
 

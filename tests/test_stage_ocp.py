@@ -497,3 +497,34 @@ def test_level2_needs_a_finite_bound_and_a_short_solve_is_not_retried() -> None:
     j1 = c.prob.evaluate(c.data, u).J1
     short = c.prob.level2(c.data, u, 0.5 * j1, max_iter=3)  # far below the start: not finished in 3
     assert short.iterations <= 3 and not short.trust_region
+
+
+def test_a_degenerate_qp_is_given_up_at_the_iteration_cap(monkeypatch: pytest.MonkeyPatch) -> None:
+    """crossing_groups, its largest contributor dragged 1 m (as bench/bench_planner.py does): the
+    follow step's QPs cycled in DAQP to its default cap of 10 000 iterations (155 ms each, the step
+    700 ms).  Every DAQP call now stops at DAQP_ITER_LIMIT, and the step still returns a path."""
+    import sys
+
+    import daqp
+
+    from planner import follow, plan
+    from planner.stage_ocp import DAQP_ITER_LIMIT
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    from bench_planner import _dragged
+
+    sc = case("stress/crossing_groups.json").scenario
+    base = plan(sc)
+    moved = _dragged(sc, [oid for oid, _, _ in base.top_contributors(len(sc.obstacles))])
+    seen: list[int] = []
+    solve = daqp.solve
+
+    def counted(*args: object, **kwargs: object) -> object:
+        out = solve(*args, **kwargs)
+        seen.append(int(out[3]["iterations"]))
+        return out
+
+    monkeypatch.setattr(daqp, "solve", counted)
+    step = follow(moved, base)
+    assert seen and max(seen) <= DAQP_ITER_LIMIT + 1  # (DAQP may count the one that hit the cap)
+    assert step.info["phase"] == "following" and np.isfinite(step.J1_level1)
