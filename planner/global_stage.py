@@ -1216,6 +1216,9 @@ def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions
     fam = np.arange(n_f)
     code = np.arange(n_f, dtype=np.int64)
     start = np.repeat(roller.x0[None, :], n_f, axis=0)
+    # the steering state of eq. (11) solved exactly (the roll-out's one RK4 step per interval is
+    # 4e-4 rad off at dt = 0.15 s, lag 0.2 s: commands ranged from its state broke the lateral caps)
+    delta = np.full(n_f, float(ego.steering))
     j1 = np.full(n_f, roller.j1_start)
     road_g = np.full(n_f, -FLOOR)  # the largest road constraint g so far (the start keeps the road)
     history: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # per stretch: parent, value index, states
@@ -1228,7 +1231,7 @@ def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions
         vi = np.tile(np.arange(n_v), q)
         cf = fam[par]
         child = code[par] * n_v + vi
-        d, fr = start[par, 4], frac[vi]
+        d, fr = delta[par], frac[vi]
         caps = cap_table[cf, :, k0:k1]  # (Q, 2, L)
         acc = acc_table[cf, k0:k1]
         ti = np.arange(int(k0) * m + 1, int(k1) * m + 1)
@@ -1253,6 +1256,9 @@ def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions
             ctx.used.append(rows)
         cj1 = j1[par] + dj1
         cg = np.maximum(road_g[par], dg)
+        cd = d
+        for j in range(steer.shape[1]):
+            cd = _lag_step(scenario, cd, steer[:, j])
         nodes += q * n_v
         # a path that has left the drivable area is no answer, nor is any continuation of it: only
         # the paths that keep it go on (all, where none does: the least bad are then found by J1)
@@ -1275,7 +1281,7 @@ def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions
                 kept.append(_truncate(keep[cf[keep] == f], cj1, child, options.beam_width))
             keep = np.concatenate(kept)
         history.append((par[keep], steer[keep], xs[keep]))
-        fam, code, start, j1, road_g = cf[keep], child[keep], xs[keep, -1], cj1[keep], cg[keep]
+        fam, code, start, j1, road_g, delta = cf[keep], child[keep], xs[keep, -1], cj1[keep], cg[keep], cd[keep]
     # backtrack the leaves
     b = fam.size
     states = np.empty((b, n + 1, NX))

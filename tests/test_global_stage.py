@@ -531,3 +531,25 @@ def test_the_cache_keeps_the_road_results_of_its_paths(monkeypatch: pytest.Monke
     got = global_stage(narrow, cache=cache)
     assert sum(checked) >= 0.5 * cold_paths
     assert _summary(got) == _summary(global_stage(narrow))
+
+
+@pytest.mark.parametrize("dt_steps", [(1.5, 10), (3.0, 30)])
+def test_the_beams_commands_keep_the_exact_steering_state_within_its_caps(dt_steps: tuple[float, int]) -> None:
+    """The beam ranges each command from the steering state of eq. (11) solved exactly, not from
+    its roll-out's one RK4 step per interval (4e-4 rad off at dt = 0.15 s, lag 0.2 s): ranged from
+    that, a sharp profile broke the lateral limit by 0.1 % and a start with J1 = 0 was not
+    feasible.  Every kept profile is unchanged by the exact clipping of ``_feasible``, and keeps
+    the lateral limit on a fine re-simulation."""
+    from planner.global_stage import _feasible
+
+    duration, steps = dt_steps
+    sc = street([{"id": "ped", "kind": "pedestrian", "position": [10.0, 0.3]},
+                 {"id": "car", "kind": "car", "position": [16.0, -1.0]}], speed=8.0)
+    sc = sc.model_copy(update={"horizon": sc.horizon.model_copy(update={"duration": duration, "steps": steps})})
+    res = global_stage(sc)
+    assert res.best
+    for prof in res.best:
+        assert np.max(np.abs(_feasible(sc, prof.controls[None])[0] - prof.controls)) <= 1e-12, prof.source
+        _, states = fine_states(sc, prof.controls, 8)
+        lat = lateral_acceleration(states[:, 3], states[:, 4], sc.ego.wheelbase)
+        assert np.max(np.abs(lat)) <= sc.ego.lateral_accel_limit * (1 + 1e-6), prof.source
