@@ -29,14 +29,15 @@ class PlannerOptions:
     workers: int = 2
     """Threads for the level-1 local solves (CasADi releases the GIL while IPOPT runs)."""
     refine_classes: int = 3
-    """method "global": this many of the screened starts, the best distinct ones after their screen,
-    are refined to convergence (all of them where the stage found no more)."""
+    """method "global": the best profiles of this many of the global stage's best classes are
+    refined to convergence."""
     screen_classes: int = 8
-    """method "global": the best profiles of this many distinct manoeuvre classes are screened by a
-    few local iterations each before the best ``refine_classes`` of them go on.  The stage's coarse
-    profiles rank the classes only roughly: on two road scenes the global minimum came from the
-    9th and 10th class (J1 0.59 and 0.71 of the minimum of the first three), and a few iterations
-    already rank them right (tests/data/red_road_squeeze.json, scenarios/stress/road_oncoming_narrow.json)."""
+    """method "global": the best profiles of the further classes up to this many (those within 3x
+    the best profile's J1) are screened by a few local iterations each, and go on to their minima
+    where they then beat the best one.  The stage's coarse profiles rank the classes only roughly:
+    on two road scenes the global minimum came from the 9th and 10th class (J1 0.59 and 0.71 of the
+    minimum of the first three), and after 5 iterations they were already below it
+    (tests/data/red_road_squeeze.json, scenarios/stress/road_oncoming_narrow.json)."""
     global_stage: GlobalStageOptions | None = None
     """method "global": the settings of the global stage (None: its defaults)."""
     max_seeds: int = 12
