@@ -248,7 +248,7 @@ def _warm_starts(run: _Run, previous: PlanResult | None) -> list[Start]:
             same[1].update(c.classes)  # one path: the classes of every start that ended there
     out = []
     for c, classes in kept[: run.options.warm_starts]:
-        name = c.seed if c.seed.startswith("previous_") else f"previous_{c.seed}"
+        name = _previous_name(c)
         mode = "warm" if c.status in ("optimal", "acceptable") else "resume"  # a stopped start resumes
         has_point = c.warm is not None and c.warm.data is not None  # a start kept unsolved has none
         out.append(Start(name, c.trajectory.controls, c.warm, mode if has_point else "cold",
@@ -256,13 +256,18 @@ def _warm_starts(run: _Run, previous: PlanResult | None) -> list[Start]:
     return out
 
 
+def _previous_name(c: Candidate) -> str:
+    """The name of a start that restarts ``c`` of a previous plan (one ``previous_`` prefix)."""
+    return c.seed if c.seed.startswith("previous_") else f"previous_{c.seed}"
+
+
 def _screened_starts(run: _Run, previous: PlanResult | None) -> list[Start]:
     """The starts ``previous`` screened and did not refine (:func:`_screen_and_refine`), to resume
     from their stopped points (same solver and compiled problem only)."""
     if previous is None:
         return []
-    return [Start(c.seed if c.seed.startswith("previous_") else f"previous_{c.seed}", c.trajectory.controls,
-                  c.warm, "resume", c.classes, previous_j1=c.J1, previous_status=c.status)
+    return [Start(_previous_name(c), c.trajectory.controls, c.warm, "resume", c.classes,
+                  previous_j1=c.J1, previous_status=c.status)
             for c in previous.candidates
             if c.screened and c.warm is not None and c.warm.key == run.solver.key and c.warm.data is not None]
 
@@ -499,7 +504,7 @@ def _search_global(run: _Run, warm: list[Start], fresh: list[Start], info: dict[
         if progress:
             progress(f"level 1: {len(results)} warm starts")
     results += _resume_screened(run, screened_before or [], results, bar)
-    bar = min([bar] + [sol.J1 for _, sol in results if sol is not None and sol.feasible and not sol.capped])
+    bar = min(bar, _best_finished(results))
     if not results and len(fresh) > run.options.refine_classes:
         return _screen_and_refine(run, fresh, info, progress)
     screen: list[Start] = []
@@ -538,8 +543,7 @@ def _screen_and_refine(run: _Run, starts: list[Start], info: dict[str, Any],
 
     refined = len(head)
     while True:
-        best = min((sol.J1 for _, sol in results if sol is not None and sol.feasible and not sol.capped),
-                   default=math.inf)
+        best = _best_finished(results)
         todo = [i for i in _rank_distinct(results) if (sol := results[i][1]) is not None and sol.capped
                 and sol.J1 < best][: run.options.workers]
         if not todo:
@@ -549,6 +553,12 @@ def _screen_and_refine(run: _Run, starts: list[Start], info: dict[str, Any],
         refined += len(todo)
     info["refined_starts"] = refined
     return results
+
+
+def _best_finished(results: list[Solved]) -> float:
+    """The least J1 among the feasible solves that were not stopped by their cap (inf: none)."""
+    return min((sol.J1 for _, sol in results if sol is not None and sol.feasible and not sol.capped),
+               default=math.inf)
 
 
 def _resume_screened(run: _Run, starts: list[Start], results: list[Solved], bar: float) -> list[Solved]:

@@ -503,14 +503,12 @@ def test_a_degenerate_qp_is_given_up_at_the_iteration_cap(monkeypatch: pytest.Mo
     """crossing_groups, its largest contributor dragged 1 m (as bench/bench_planner.py does): the
     follow step's QPs cycled in DAQP to its default cap of 10 000 iterations (155 ms each, the step
     700 ms).  Every DAQP call now stops at DAQP_ITER_LIMIT, and the step still returns a path."""
-    import sys
-
     import daqp
 
     from planner import follow, plan
     from planner.stage_ocp import DAQP_ITER_LIMIT
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "bench"))
     from bench_planner import _dragged
 
     sc = case("stress/crossing_groups.json").scenario
