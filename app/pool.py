@@ -12,10 +12,12 @@ At most ``workers`` plans run at once and ``queue_limit`` more wait; past that
 ``Retry-After``) instead of queueing without bound. Identical requests are coalesced while one
 is running and answered from a small time-limited cache afterwards.
 
-Threads of a plan and workers of the pool share the same cores: unless ``planner_workers`` fixes
-it, a plan that starts while ``k`` plans run (itself included) gets ``max(1, cores // k)`` threads
-for its multi-start search, so an idle server gives one plan every core and a busy one runs one
-plan per core instead of oversubscribing them.
+The processes of a plan and workers of the pool share the same cores: unless ``planner_workers``
+fixes it, a plan that starts while ``k`` plans run (itself included) gets ``max(1, cores // k)``
+workers for its level-1 search (``PlannerOptions.workers``: its own thread and that many less one
+of the planner's helper processes, :mod:`planner.parallel`; the first planner, "multistart", uses
+threads), so an idle server gives one plan every core and a busy one runs one plan per core
+instead of oversubscribing them.
 
 A worker never dies of a plan: a solver that raises gives a ``failed`` result with the error as
 its message (input errors, :class:`planner.PlannerError`, still reach the caller), and a result
@@ -253,7 +255,7 @@ class SolvePool:
     # ------------------------------------------------------------------ internals
 
     def threads_for(self, running: int) -> int:
-        """Threads a plan gets when it starts with ``running`` plans running (itself included)."""
+        """Workers a plan gets when it starts with ``running`` plans running (itself included)."""
         if self.planner_workers > 0:
             return self.planner_workers
         return max(1, self.cores // max(1, running))

@@ -8,6 +8,8 @@ Per scenario (the paper's three and ``scenarios/stress/``), medians over ``--rep
   that is not a building) by 1 m across the road, with each method, and a cold plan of that moved
   scene (``cold_moved_plan``: what the re-plan saves; ``warm_over_cold`` is their ratio);
 * one :func:`planner.follow` step (the live-drag step) after the same move;
+* with ``--workers`` above 1, the new planner's cold plan and warm re-plan again, pair by pair with
+  the same in one process (``workers=1``: no helper process, :mod:`planner.parallel`);
 * one local level-1 solve from the first seed: IPOPT on the node grid (the first planner's unit
   of work) and the stage SQP (the new one's);
 * the ratios new / old of the cold plan and the warm re-plan, and whether both found the same J1*.
@@ -33,6 +35,7 @@ from typing import Any
 
 from planner import PlannerOptions, PlanResult, Scenario, follow, load_scenario, plan
 from planner.global_stage import global_stage
+from planner.parallel import DEFAULT_POOL
 from planner.seeds import make_seeds
 from planner.solve import DEFAULT_CACHE, local_solve, resimulate, transcribe
 from planner.stage_solver import StageSolver
@@ -93,6 +96,24 @@ def _dragged(sc: Scenario, base_top: list[str]) -> Scenario:
     return moved
 
 
+def _one_process(sc: Scenario, moved: Scenario, base: PlanResult, opts: PlannerOptions, repeats: int,
+                 before_drag: Callable[[], object]) -> dict[str, Any]:
+    """The cold plan and the warm re-plan with ``opts`` against the same with ``workers=1`` (no
+    helper process: :mod:`planner.parallel`), pair by pair in turn; ratios are medians of the pairs'."""
+    one = dataclasses.replace(opts, workers=1)
+    forget = DEFAULT_CACHE.forget_global_stages
+    out: dict[str, list[float]] = {"cold_helpers": [], "cold_one": [], "warm_helpers": [], "warm_one": []}
+    for _ in range(repeats):
+        for label, o in (("helpers", opts), ("one", one)):
+            out[f"cold_{label}"] += _time(lambda o=o: plan(sc, options=o), 1, forget)  # type: ignore[misc]
+            out[f"warm_{label}"] += _time(lambda o=o: plan(moved, previous=base, options=o), 1,  # type: ignore[misc]
+                                          before_drag)
+    ratio = {k: statistics.median(a / b for a, b in zip(out[f"{k}_helpers"], out[f"{k}_one"], strict=True))
+             for k in ("cold", "warm")}
+    return {"cold_plan": _stats(out["cold_one"]), "warm_replan": _stats(out["warm_one"]),
+            "cold_helpers_over_one": ratio["cold"], "warm_helpers_over_one": ratio["warm"]}
+
+
 def bench_scenario(path: Path, repeats: int, workers: int,
                    methods: tuple[str, ...] = ("multistart", "global")) -> dict[str, Any]:
     sc = load_scenario(path)
@@ -133,6 +154,8 @@ def bench_scenario(path: Path, repeats: int, workers: int,
         if method == "global":
             step = _time(lambda base=base, moved=moved, opts=opts: follow(moved, base, options=opts), repeats)  # type: ignore[misc]
             results[method]["follow_step"] = _stats(step)
+            if workers > 1:
+                results[method]["one_process"] = _one_process(sc, moved, base, opts, repeats, before_drag)
     row.update(results)
     if "multistart" not in results:
         return row
@@ -183,6 +206,8 @@ def main() -> None:
     ap.add_argument("--clock", choices=["wall", "cpu"], default="wall",
                     help="'cpu': the process's CPU seconds instead of the wall clock (a loaded machine)")
     args = ap.parse_args()
+    if args.workers > 1 and DEFAULT_POOL.enabled and not DEFAULT_POOL.start(wait_s=120.0):
+        print("warning: the helper processes did not start within 120 s; plans run in one process")
     global CLOCK
     CLOCK = time.process_time if args.clock == "cpu" else time.perf_counter
     if args.methods == ["global"]:
@@ -190,7 +215,8 @@ def main() -> None:
         return
     rows = []
     head = (f"{'scenario':<34}{'obst':>5}{'stage ms':>10}{'profiles':>9}{'cold old':>10}{'cold new':>10}"
-            f"{'warm old':>10}{'warm new':>10}{'follow':>8}{'local':>8}{'stage':>8}{'J1 new/old':>11}")
+            f"{'warm old':>10}{'warm new':>10}{'follow':>8}{'local':>8}{'stage':>8}{'J1 new/old':>11}"
+            f"{'helpers/1p cold, warm':>24}")
     print(head)
     for p in paths(args.only):
         r = bench_scenario(p, args.repeats, args.workers)
@@ -200,10 +226,18 @@ def main() -> None:
               f"{m(r['multistart']['cold_plan']):>10}{m(r['global']['cold_plan']):>10}"
               f"{m(r['multistart']['warm_replan']):>10}{m(r['global']['warm_replan']):>10}"
               f"{m(r['global']['follow_step']):>8}{m(r['local_level1_solve']):>8}"
-              f"{m(r['stage_level1_solve']):>8}{r['J1_new_over_old']:>11.4f}",
+              f"{m(r['stage_level1_solve']):>8}{r['J1_new_over_old']:>11.4f}"
+              + (f"{one['cold_helpers_over_one']:>16.2f}, {one['warm_helpers_over_one']:.2f}"
+                 if (one := r["global"].get("one_process")) else ""),
               flush=True)
     summary = {k: statistics.median(r["ratio_new_over_old"][k] for r in rows) for k in ("cold_plan", "warm_replan")}
     print(f"median ratio new/old: cold plan {summary['cold_plan']:.2f}, warm re-plan {summary['warm_replan']:.2f}")
+    ones = [r["global"]["one_process"] for r in rows if "one_process" in r["global"]]
+    if ones:
+        summary.update({f"{k}_helpers_over_one_process": statistics.median(o[f"{k}_helpers_over_one"] for o in ones)
+                        for k in ("cold", "warm")})
+        print(f"median ratio with helpers / one process: cold plan {summary['cold_helpers_over_one_process']:.2f}, "
+              f"warm re-plan {summary['warm_helpers_over_one_process']:.2f}")
     if args.out:
         meta = {"python": platform.python_version(), "machine": platform.machine(), "workers": args.workers,
                 "clock": args.clock,

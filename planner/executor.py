@@ -77,9 +77,11 @@ class Executor(Protocol):
 
 def _worker_main(conn: Connection) -> None:
     """A local worker: plan blocks sent over ``conn``, one message per finished cell."""
+    from planner import parallel
     from planner.scenario import parse_scenario
     from planner.sweep import plan_block
 
+    parallel.disable()  # the sweep's processes use the cores already
     me = f"local:{os.getpid()}"
     jobs: dict[str, tuple[Scenario, SweepSpec]] = {}
     while True:
@@ -245,9 +247,11 @@ def _dask_block(scenario_json: dict[str, Any], spec_json: dict[str, Any], option
     """A Dask task: plan one block on a worker (its process keeps the compiled problems)."""
     from distributed import Event, get_worker
 
+    from planner import parallel
     from planner.scenario import parse_scenario
     from planner.sweep import plan_block
 
+    parallel.disable()  # the cluster's workers are the sweep's parallelism
     me = get_worker().address
     event = Event(cancel_name)
     sc, spec = parse_scenario(scenario_json), SweepSpec.model_validate(spec_json)

@@ -27,7 +27,10 @@ class PlannerOptions:
     time_budget_s: float = 10.0
     """Wall time for one plan [s]; past it the best plan found so far is returned (best_effort)."""
     workers: int = 2
-    """Threads for the level-1 local solves (CasADi releases the GIL while IPOPT runs)."""
+    """Processes for the level-1 local solves: the plan's own thread and up to ``workers - 1`` of
+    the planner's helper processes (:mod:`planner.parallel`; the stage SQP's Python holds the GIL,
+    so threads would not help).  Method "multistart" runs its IPOPT solves on this many threads
+    (CasADi releases the GIL while IPOPT runs).  The plan is the same for every value."""
     refine_classes: int = 3
     """method "global": the best profiles of this many of the global stage's best classes are
     refined to convergence."""

@@ -34,6 +34,7 @@ from planner.global_stage import GlobalStageResult
 from planner.local import LocalSolution, LocalSolver, NodeSolver
 from planner.manoeuvre import Manoeuvre
 from planner.options import PlannerOptions
+from planner.parallel import DEFAULT_POOL, Ahead, RunSpec, new_token
 from planner.problem import j2, severity_bound
 from planner.result import STATUS_ORDER, Candidate, PlanResult, SeverityProfile, Status, Trajectory, WarmStart
 from planner.scenario import Scenario
@@ -99,6 +100,13 @@ class _Run:
     evaluated: dict[bytes, tuple[np.ndarray, float, bool, bool]] = field(default_factory=dict)
     """The roll-out, J1, lateral check and road check of every control profile evaluated in this
     plan, by its bytes (each once)."""
+    token: int = field(default_factory=new_token, init=False)
+    """This problem's name for the helper processes (:mod:`planner.parallel`); a rescaled run is
+    another problem and gets another."""
+
+    def spec(self) -> RunSpec:
+        """What a helper process needs to rebuild this run (:func:`helper_run`)."""
+        return RunSpec(self.token, self.scenario, self.options, self.tr.params.j1_scale, self.deadline)
 
     def fallback(self) -> LocalSolver | None:
         """IPOPT on the node grid, where the default solver is another one (else ``None``)."""
@@ -218,6 +226,42 @@ def _rescaled(run: _Run, j1_objective: float) -> _Run:
     tr = run.tr.with_objective_ref(j1_objective)
     solver, _ = _solver(tr, run.options, run.cache)
     return dataclasses.replace(run, tr=tr, solver=solver)
+
+
+def helper_run(spec: RunSpec) -> _Run:
+    """A helper process's copy of a plan's run (:mod:`planner.parallel`): the same problem on the
+    same objective scale, with the plan's deadline."""
+    run = _begin(spec.scenario, spec.options, DEFAULT_CACHE)
+    if spec.j1_scale != run.tr.params.j1_scale:
+        tr = dataclasses.replace(run.tr, params=dataclasses.replace(run.tr.params, j1_scale=spec.j1_scale))
+        run = dataclasses.replace(run, tr=tr, solver=_solver(tr, run.options, run.cache)[0])
+    return dataclasses.replace(run, deadline=spec.deadline)
+
+
+def _parallel(run: _Run, task: str, items: list[Any], progress: ProgressFn | None = None,
+              label: str = "") -> list[Any]:
+    """``[TASKS[task](run, x) for x in items]``, on the calling thread and up to
+    ``options.workers - 1`` helper processes (:mod:`planner.parallel`), in item order."""
+    fn = TASKS[task]
+    if run.options.workers > 1 and len(items) > 1 and DEFAULT_POOL.enabled:
+        return DEFAULT_POOL.map(run.spec(), task, fn, run, items, run.options.workers, progress, label)
+    out = []
+    for x in items:
+        out.append(fn(run, x))
+        if progress:
+            progress(label.format(len(out), len(items)))
+    return out
+
+
+def _ahead(run: _Run, warm: list[Start]) -> Ahead | None:
+    """A re-plan's first warm solve (the previous minimum of least J1 in the new scene, the first
+    that :func:`_search_global` solves), started on a helper process while the global stage runs."""
+    if run.options.workers < 2 or not warm or not DEFAULT_POOL.enabled:
+        return None
+    first = min(warm, key=lambda s: run.j1(s.controls))
+    if _untouched(run, first):
+        return None
+    return DEFAULT_POOL.submit(run.spec(), "solve", _task_solve, run, first)
 
 
 # --------------------------------------------------------------------------- 2. level-1 starts
@@ -455,7 +499,8 @@ def _untouched(run: _Run, start: Start) -> bool:
 
 
 def _search_global(run: _Run, warm: list[Start], fresh: list[Start], info: dict[str, Any],
-                   progress: ProgressFn | None, screened_before: list[Start] | None = None) -> list[Solved]:
+                   progress: ProgressFn | None, screened_before: list[Start] | None = None,
+                   ahead: Ahead | None = None) -> list[Solved]:
     """Method "global": one ranked list of a re-plan's warm starts and the global stage's starts.
 
     1. A start with J1 = 0 (below the floor of eq. (16)'s epsilon) and on the road is a global
@@ -477,9 +522,13 @@ def _search_global(run: _Run, warm: list[Start], fresh: list[Start], info: dict[
        change brought below the best minimum of step 2 are resumed to their minima (the cold plan
        of the new scene would refine them); the others are carried on as they are, so the next
        re-plan of a drag still knows them.
+
+    ``ahead``: step 2's first solve, started on a helper process during the global stage (:func:`_ahead`).
     """
     at_floor = [s for s in warm + fresh if run.at_floor(s)]
     if at_floor:
+        if ahead is not None:
+            ahead.drop()
         info["refined_starts"] = sum(1 for s in at_floor if s in fresh)
         return [(s, _solve_or_keep(run, s)) for s in at_floor]
     results: list[Solved] = []
@@ -496,9 +545,8 @@ def _search_global(run: _Run, warm: list[Start], fresh: list[Start], info: dict[
             if kept.feasible:
                 bar = min(bar, kept.J1)
             continue
-        solved = _solve_start(run, start)
-        results.append(solved)
-        sol = solved[1]
+        sol = ahead.result() if ahead is not None and start is ahead.item else _task_solve(run, start)
+        results.append((start, sol))
         if sol is not None and sol.feasible:
             bar = min(bar, sol.J1)
         if progress:
@@ -511,10 +559,9 @@ def _search_global(run: _Run, warm: list[Start], fresh: list[Start], info: dict[
     if results:
         fresh, screen = _worth_refining(run, results, fresh, bar)
     info["refined_starts"] = len(fresh) + len(screen)
-    results += map_threads(lambda s: _solve_start(run, s), fresh, run.options.workers, progress,
-                           "level 1: {}/{} starts")
-    known = list(results)
-    results += map_threads(lambda s: (s, _screen(run, s, known)), screen, run.options.workers)
+    results += zip(fresh, _parallel(run, "solve", fresh, progress, "level 1: {}/{} starts"), strict=True)
+    bar = min((m.J1 for m in _minima(results) if m.feasible), default=math.inf)
+    results += zip(screen, _parallel(run, "screen", [(s, bar) for s in screen]), strict=True)
     return results
 
 
@@ -532,15 +579,9 @@ def _screen_and_refine(run: _Run, starts: list[Start], info: dict[str, Any],
     iterations their lower-ranked winners were already 12-14 % below the others' minima)."""
     head, tail = starts[: run.options.refine_classes], starts[run.options.refine_classes:]
     both = [(s, None) for s in head] + [(s, SCREEN_ITERATIONS) for s in tail]
-    results: list[Solved] = map_threads(
-        lambda item: _solve_start(run, item[0]) if item[1] is None else (item[0], _solve_or_keep(run, *item)),
-        both, run.options.workers, progress, "level 1: {}/{} starts")
+    results: list[Solved] = list(zip(starts, _parallel(run, "solve_capped", both, progress, "level 1: {}/{} starts"),
+                                     strict=True))
     info["screened_starts"] = len(tail)
-
-    def finish(i: int) -> Solved:
-        start, sol = results[i]
-        return start, (_refine(run, start, sol) if sol is not None and sol.capped else sol)
-
     refined = len(head)
     while True:
         best = _best_finished(results)
@@ -548,8 +589,8 @@ def _screen_and_refine(run: _Run, starts: list[Start], info: dict[str, Any],
                 and sol.J1 < best][: run.options.workers]
         if not todo:
             break
-        for i, solved in zip(todo, map_threads(finish, todo, run.options.workers), strict=True):
-            results[i] = solved
+        for i, sol in zip(todo, _parallel(run, "finish", [results[i] for i in todo]), strict=True):
+            results[i] = (results[i][0], sol)
         refined += len(todo)
     info["refined_starts"] = refined
     return results
@@ -632,14 +673,43 @@ def _worth_refining(run: _Run, results: list[Solved], fresh: list[Start],
     return refine, screen
 
 
-def _screen(run: _Run, start: Start, results: list[Solved]) -> LocalSolution | None:
+def _screen(run: _Run, start: Start, bar: float) -> LocalSolution | None:
     """``SCREEN_ITERATIONS`` iterations from ``start``, continued to its minimum where it then beats
-    the best minimum so far (else it is on its way to one of them, or behind)."""
+    ``bar``, the best feasible minimum so far (else it is on its way to one of them, or behind)."""
     sol = _solve_or_keep(run, start, SCREEN_ITERATIONS)
     if sol is None or not sol.capped:  # (a stopped iterate may still break the lateral limit)
         return sol
-    bar = min((m.J1 for m in _minima(results) if m.feasible), default=math.inf)
     return _refine(run, start, sol) if sol.J1 < bar else sol
+
+
+# the level-1 solves that run on helper processes (planner.parallel): fn(run, item) -> LocalSolution | None
+
+
+def _task_solve(run: _Run, start: Start) -> LocalSolution | None:
+    """:func:`_solve_start`'s solution."""
+    return _solve_start(run, start)[1]
+
+
+def _task_solve_capped(run: _Run, item: tuple[Start, int | None]) -> LocalSolution | None:
+    """A start to its minimum (cap ``None``), or ``cap`` iterations of it (a screen)."""
+    start, cap = item
+    return _task_solve(run, start) if cap is None else _solve_or_keep(run, start, cap)
+
+
+def _task_screen(run: _Run, item: tuple[Start, float]) -> LocalSolution | None:
+    """:func:`_screen` against the bar ``item[1]``."""
+    return _screen(run, *item)
+
+
+def _task_finish(run: _Run, item: Solved) -> LocalSolution | None:
+    """A screened start's solve continued to its minimum where its cap stopped it."""
+    start, sol = item
+    return _refine(run, start, sol) if sol is not None and sol.capped else sol
+
+
+TASKS: dict[str, Any] = {"solve": _task_solve, "solve_capped": _task_solve_capped, "screen": _task_screen,
+                         "finish": _task_finish}
+"""The tasks :func:`_parallel` may give a helper process, by name."""
 
 
 def _candidates(run: _Run, results: list[Solved]) -> tuple[list[Candidate], list[tuple[Candidate, LocalSolution]]]:
@@ -898,7 +968,9 @@ def plan(
         search = {"profiles_evaluated": 0, "skipped": "a previous minimum has J1 = 0: a global minimiser"}
         results = _search_global(run, warm, [], search, progress)
     else:
-        # the global stage first: its starts and the previous minima are one ranked list
+        # the global stage first: its starts and the previous minima are one ranked list; a re-plan's
+        # first warm solve runs beside it on a helper process
+        ahead = _ahead(run, warm)
         stage, search = _stage(run, [] if warm else _previous_paths(run, previous))
         # the local solves' objective scale: the stage's best J1 (see planner.solve.objective_ref);
         # a re-plan that follows previous minima keeps the scale their primal-dual points are on
@@ -907,7 +979,10 @@ def plan(
         fresh = _global_starts(run, stage, search)
         if not warm and not fresh:  # nothing to refine (cannot happen with the seeds in the stage)
             fresh = _seed_starts(run, previous)
-        results = _search_global(run, warm, fresh, search, progress, _screened_starts(run, previous) if warm else [])
+        results = _search_global(run, warm, fresh, search, progress, _screened_starts(run, previous) if warm else [],
+                                 ahead)
+        if ahead is not None:
+            ahead.drop()  # (where the search did not need it)
     return _conclude(run, results, previous, time.perf_counter() - t1, search, PHASE_CONVERGED)
 
 

@@ -1,0 +1,84 @@
+"""Level-1 solves on helper processes (planner.parallel): the same plan as one process, robust to a
+helper that dies."""
+
+from __future__ import annotations
+
+import os
+import signal
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner import PlannerOptions, load_scenario, plan
+from planner.parallel import DEFAULT_POOL
+from planner.result import PlanResult
+
+ROOT = Path(__file__).resolve().parents[1]
+OPTS = {w: PlannerOptions(time_budget_s=120.0, workers=w) for w in (1, 2)}
+
+
+@pytest.fixture
+def helpers():
+    """The default pool, started and ready, with a record of the jobs its helpers got."""
+    if not DEFAULT_POOL.enabled:
+        pytest.skip("helpers are off on a single core")
+    assert DEFAULT_POOL.start(wait_s=120.0), "the helper processes did not start"
+    jobs: list[tuple[int, str]] = []
+    DEFAULT_POOL.on_job = lambda pid, task: jobs.append((pid, task))
+    yield jobs
+    DEFAULT_POOL.on_job = None
+
+
+def _same(a: PlanResult, b: PlanResult) -> None:
+    assert a.status == b.status
+    assert a.J1_level1 == b.J1_level1
+    np.testing.assert_array_equal(a.level1.controls, b.level1.controls)
+    np.testing.assert_array_equal(a.level2.controls, b.level2.controls)
+    assert [(c.seed, c.J1, c.status, c.iterations) for c in a.candidates] == \
+        [(c.seed, c.J1, c.status, c.iterations) for c in b.candidates]
+
+
+@pytest.mark.parametrize("name", ["scenario1.json", "stress/dense_28.json"])
+def test_helpers_give_the_plan_of_one_process(helpers, name: str) -> None:
+    sc = load_scenario(ROOT / "scenarios" / name)
+    alone = plan(sc, options=OPTS[1])
+    assert not helpers
+    both = plan(sc, options=OPTS[2])
+    assert helpers, "the cold plan's starts went to no helper"
+    _same(alone, both)
+    # a re-plan after a drag: its first warm solve runs on a helper during the global stage
+    moved = sc.model_copy(deep=True)
+    top = both.top_contributors(1)[0][0]  # the obstacle the path hits: its move changes the minimum
+    target = next(o for o in moved.obstacles if o.id == top)
+    target.position = (target.position[0], target.position[1] + 1.0)
+    helpers.clear()
+    warm_both = plan(moved, previous=both, options=OPTS[2])
+    assert "solve" in {task for _, task in helpers}
+    _same(plan(moved, previous=alone, options=OPTS[1]), warm_both)
+
+
+def test_a_helper_that_dies_costs_only_time(helpers) -> None:
+    sc = load_scenario(ROOT / "scenarios" / "scenario2.json")
+    alone = plan(sc, options=OPTS[1])
+    killed: list[int] = []
+
+    def kill(pid: int, task: str) -> None:  # the helper dies with its first job
+        if not killed:
+            os.kill(pid, signal.SIGKILL)
+            killed.append(pid)
+
+    DEFAULT_POOL.on_job = kill
+    _same(alone, plan(sc, options=OPTS[2]))
+    assert killed
+    # the pool replaces it: once the new helper has started, plans use it again
+    DEFAULT_POOL.on_job = lambda pid, task: helpers.append((pid, task))
+    assert DEFAULT_POOL.start(wait_s=120.0)
+    assert killed[0] not in DEFAULT_POOL.pids()
+    _same(alone, plan(sc, options=OPTS[2]))
+    assert helpers and all(pid != killed[0] for pid, _ in helpers)
+
+
+def test_one_worker_uses_no_helper(helpers) -> None:
+    plan(load_scenario(ROOT / "scenarios" / "scenario1.json"), options=OPTS[1])
+    assert helpers == []
