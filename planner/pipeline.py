@@ -60,6 +60,8 @@ WORSENED = 0.05  # ... unless the drag raised its J1 by more than this fraction 
 FAR_WORSENED = 20.0  # ... and is still less than this many times above the best one
 SCREEN_ITERATIONS = 5  # a screened start gets this many iterations, and goes on where it then beats
 # the best minimum (a stopped start below the best finished one would otherwise be the answer, unfinished)
+REFINE_BATCH = 2  # screened starts below the best minimum are refined this many at a time (lowest first),
+# whatever ``options.workers`` is: the plan must not depend on the cores it ran on
 SCREEN_HINT_RATIO = 3.0  # a cold plan screens the classes whose best profile is within this of the best one
 UNTOUCHED = 1e-9  # a path whose J1 changed by less than this fraction is one the change did not touch
 
@@ -586,7 +588,7 @@ def _screen_and_refine(run: _Run, starts: list[Start], info: dict[str, Any],
     while True:
         best = _best_finished(results)
         todo = [i for i in _rank_distinct(results) if (sol := results[i][1]) is not None and sol.capped
-                and sol.J1 < best][: run.options.workers]
+                and sol.J1 < best][:REFINE_BATCH]
         if not todo:
             break
         for i, sol in zip(todo, _parallel(run, "finish", [results[i] for i in todo]), strict=True):
