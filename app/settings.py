@@ -44,7 +44,8 @@ class Settings(BaseSettings):
     queue_limit: int = Field(default=16, ge=0, le=10_000, description="plans waiting for a worker; past it: 503")
     planner_workers: int = Field(
         default=0, ge=0, le=64,
-        description="threads of one plan's multi-start search; 0 = share the cores among the running plans")
+        description="processes of one plan's level-1 search (its thread and the planner's helper processes); "
+                    "0 = share the cores among the running plans")
     plan_budget_s: float = Field(default=10.0, gt=0.0, le=600.0, description="wall-time budget of one plan [s]")
     plan_cache_ttl_s: float = Field(default=30.0, ge=0.0, description="identical plans within it are cached [s]")
     plan_cache_size: int = Field(default=64, ge=0, description="results kept in the plan cache")
