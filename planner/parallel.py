@@ -92,12 +92,20 @@ class _Helper:
     def alive(self) -> bool:
         return not self.broken and self.process.poll() is None
 
-    def send(self, job: int, spec: RunSpec, task: str, item: Any) -> None:
+    def send(self, job: int, spec: RunSpec, task: str, item: Any) -> bool:
+        """Give the helper ``task`` on ``item`` (with the problem where it does not have it); False
+        (and the job's answer an error) where the helper is gone."""
         payload = spec if spec.token != self.run_token else None
-        self.conn.send((job, payload, spec.token, task, item))
-        self.run_token = spec.token
         self.job = job
         self.answer = None
+        try:
+            self.conn.send((job, payload, spec.token, task, item))
+        except (OSError, ValueError):  # (a closed socket; ValueError: a closed Connection)
+            self.broken = True
+            self.answer = ("error", "the helper process is gone")
+            return False
+        self.run_token = spec.token
+        return True
 
     def collect(self, timeout: float | None) -> bool:
         """Read the outstanding job's answer if it comes within ``timeout`` (None: wait); True when
@@ -289,10 +297,10 @@ class HelperPool:
                     if not pending:
                         return
                     i = pending.pop()  # helpers from the back, the calling thread from the front
-                h.send(next(self._jobs), spec, task, items[i])
-                if self.on_job is not None:
-                    self.on_job(h.pid, task)
-                h.collect(None)
+                if h.send(next(self._jobs), spec, task, items[i]):
+                    if self.on_job is not None:
+                        self.on_job(h.pid, task)
+                    h.collect(None)
                 kind, body = h.answer if h.answer is not None else ("error", "no answer")
                 h.job, h.answer = None, None
                 with lock:
@@ -341,7 +349,9 @@ class HelperPool:
         if not got:
             return None
         h = got[0]
-        h.send(next(self._jobs), spec, task, item)
+        if not h.send(next(self._jobs), spec, task, item):
+            self.give_back(got)
+            return None
         if self.on_job is not None:
             self.on_job(h.pid, task)
         return Ahead(self, h, fn, run, item)

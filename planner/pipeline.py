@@ -973,18 +973,20 @@ def plan(
         # the global stage first: its starts and the previous minima are one ranked list; a re-plan's
         # first warm solve runs beside it on a helper process
         ahead = _ahead(run, warm)
-        stage, search = _stage(run, [] if warm else _previous_paths(run, previous))
-        # the local solves' objective scale: the stage's best J1 (see planner.solve.objective_ref);
-        # a re-plan that follows previous minima keeps the scale their primal-dual points are on
-        if not warm:
-            run = _rescaled(run, objective_ref(run.tr.j1_ref, stage.best[0].J1 if stage.best else 0.0, run.floor))
-        fresh = _global_starts(run, stage, search)
-        if not warm and not fresh:  # nothing to refine (cannot happen with the seeds in the stage)
-            fresh = _seed_starts(run, previous)
-        results = _search_global(run, warm, fresh, search, progress, _screened_starts(run, previous) if warm else [],
-                                 ahead)
-        if ahead is not None:
-            ahead.drop()  # (where the search did not need it)
+        try:
+            stage, search = _stage(run, [] if warm else _previous_paths(run, previous))
+            # the local solves' objective scale: the stage's best J1 (see planner.solve.objective_ref);
+            # a re-plan that follows previous minima keeps the scale their primal-dual points are on
+            if not warm:
+                run = _rescaled(run, objective_ref(run.tr.j1_ref, stage.best[0].J1 if stage.best else 0.0, run.floor))
+            fresh = _global_starts(run, stage, search)
+            if not warm and not fresh:  # nothing to refine (cannot happen with the seeds in the stage)
+                fresh = _seed_starts(run, previous)
+            screened = _screened_starts(run, previous) if warm else []
+            results = _search_global(run, warm, fresh, search, progress, screened, ahead)
+        finally:
+            if ahead is not None:
+                ahead.drop()  # (where the search did not need it, or raised)
     return _conclude(run, results, previous, time.perf_counter() - t1, search, PHASE_CONVERGED)
 
 

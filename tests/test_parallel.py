@@ -85,3 +85,33 @@ def test_a_helper_that_dies_costs_only_time(helpers) -> None:
 def test_one_worker_uses_no_helper(helpers) -> None:
     plan(load_scenario(ROOT / "scenarios" / "scenario1.json"), options=OPTS[1])
     assert helpers == []
+
+
+def test_a_plan_that_raises_gives_its_helper_back(helpers, monkeypatch) -> None:
+    import time
+
+    import planner.pipeline as pipeline
+
+    sc = load_scenario(ROOT / "scenarios" / "scenario1.json")
+    base = plan(sc, options=OPTS[2])
+    moved = sc.model_copy(deep=True)
+    top = base.top_contributors(1)[0][0]
+    target = next(o for o in moved.obstacles if o.id == top)
+    target.position = (target.position[0], target.position[1] + 1.0)
+    helpers.clear()
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("the global stage broke")
+
+    monkeypatch.setattr(pipeline, "_stage", broken)
+    with pytest.raises(RuntimeError, match="the global stage broke"):
+        plan(moved, previous=base, options=OPTS[2])
+    assert helpers, "the re-plan's first warm solve was not sent ahead to a helper"
+    monkeypatch.undo()
+    end = time.monotonic() + 120.0  # the helper finishes the abandoned solve, then is lent again
+    lent = []
+    while not lent and time.monotonic() < end:
+        lent = DEFAULT_POOL.lend(1)
+        time.sleep(0.05)
+    DEFAULT_POOL.give_back(lent)
+    assert lent, "the helper of the raising plan was never given back"
