@@ -375,6 +375,8 @@ class Ahead:
             h = self.helper
             h.collect(None)
             kind, body = h.answer if h.answer is not None else ("error", "no answer")
+            if kind != "ok":
+                h.run_token = None  # (it may have failed to build the problem: send it again)
             self.pool.give_back([h])
             self._value = body if kind == "ok" else self.fn(self.run, self.item)
             self._done = True
