@@ -44,11 +44,13 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection, wait
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from planner.solve import ProgressFn
 
 # a task: a function of planner.pipeline, ``fn(run, item)``, named in TASKS there
 TaskFn = Callable[[Any, Any], Any]
-ProgressFn = Callable[[str], None]
 
 
 @dataclass(frozen=True)
@@ -83,7 +85,6 @@ class _Helper:
     answer: tuple[str, Any] | None = None
     run_token: int | None = None  # the last problem sent to it
     broken: bool = False
-    jobs: int = 0  # jobs answered (for tests and logs)
 
     @property
     def pid(self) -> int:
@@ -125,12 +126,8 @@ class _Helper:
                 self.broken = True
                 self.answer = ("error", "the helper process ended")
                 return True
-            if kind == "ready":
-                self.ready = True
-                continue
-            if job == self.job:  # (an answer of an abandoned job is dropped)
+            if job == self.job:  # (an answer of an abandoned job is dropped; "ready", job 0, came before lending)
                 self.answer = (kind, body)
-                self.jobs += 1
         return True
 
 
@@ -250,9 +247,11 @@ class HelperPool:
                         self._poll_ready(h)
                 if all(h.ready and h.alive() for h in self.helpers):
                     return True
-            if time.monotonic() >= end:
+                waiting = [h.conn for h in self.helpers if not h.ready and not h.busy and h.alive()]
+            left = end - time.monotonic()
+            if left <= 0 or not waiting:
                 return False
-            time.sleep(0.02)
+            wait(waiting, left)  # until a helper says it is ready (or ends)
 
     def _close(self, h: _Helper) -> None:
         with contextlib.suppress(OSError):

@@ -247,12 +247,7 @@ def _parallel(run: _Run, task: str, items: list[Any], progress: ProgressFn | Non
     fn = TASKS[task]
     if run.options.workers > 1 and len(items) > 1 and DEFAULT_POOL.enabled:
         return DEFAULT_POOL.map(run.spec(), task, fn, run, items, run.options.workers, progress, label)
-    out = []
-    for x in items:
-        out.append(fn(run, x))
-        if progress:
-            progress(label.format(len(out), len(items)))
-    return out
+    return map_threads(lambda x: fn(run, x), items, 1, progress, label)
 
 
 def _ahead(run: _Run, warm: list[Start]) -> Ahead | None:

@@ -88,8 +88,6 @@ def test_one_worker_uses_no_helper(helpers) -> None:
 
 
 def test_a_plan_that_raises_gives_its_helper_back(helpers, monkeypatch) -> None:
-    import time
-
     import planner.pipeline as pipeline
 
     sc = load_scenario(ROOT / "scenarios" / "scenario1.json")
@@ -108,10 +106,8 @@ def test_a_plan_that_raises_gives_its_helper_back(helpers, monkeypatch) -> None:
         plan(moved, previous=base, options=OPTS[2])
     assert helpers, "the re-plan's first warm solve was not sent ahead to a helper"
     monkeypatch.undo()
-    end = time.monotonic() + 120.0  # the helper finishes the abandoned solve, then is lent again
-    lent = []
-    while not lent and time.monotonic() < end:
-        lent = DEFAULT_POOL.lend(1)
-        time.sleep(0.05)
+    for h in DEFAULT_POOL.helpers:  # the helper finishes the abandoned solve: its answer comes in ...
+        h.collect(None)
+    lent = DEFAULT_POOL.lend(1)  # ... and it is lent again
     DEFAULT_POOL.give_back(lent)
     assert lent, "the helper of the raising plan was never given back"
