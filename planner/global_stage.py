@@ -777,38 +777,37 @@ class _Table:
         return np.where(self._sorted[pos] == codes, self._perm[pos], -1)
 
     def append(self, codes: np.ndarray, xs: np.ndarray, smp: _Samples, steer: np.ndarray | None = None) -> np.ndarray:
-        """Rows of the new paths ``codes`` (not in the table yet); ``steer`` their steering commands."""
+        """Rows of the new paths ``codes`` (not in the table yet); ``steer`` their steering commands.
+
+        The arrays grow by half again their size (a re-plan's new paths then fit), allocated
+        empty: only the rows written are touched (a cold call with a cache writes its paths once,
+        no NaN fill of room it may never use)."""
         steer = np.zeros((codes.size, 0)) if steer is None else steer
-        n_new = codes.size
-        if self.size == 0:
-            self.xs = np.empty((0, *xs.shape[1:]))
-            self.sx = np.empty((0, smp.x.shape[1]), dtype=np.float32)
-            self.sy, self.sp = self.sx.copy(), np.empty((0, *smp.p.shape[1:]), dtype=np.float32)
-            self.sb = np.empty((0, *smp.box.shape[1:]), dtype=np.float32)
-            self.steer = np.empty((0, *steer.shape[1:]))
-        if self.size + n_new > self.codes.size:
-            cap = max(2 * self.codes.size, (3 * (self.size + n_new)) // 2, 256)  # room for a re-plan's new paths
-            self.codes = self._grown(self.codes, cap)
-            self.xs, self.sx, self.sy, self.sp, self.sb, self.steer = (
-                self._grown(a, cap) for a in (self.xs, self.sx, self.sy, self.sp, self.sb, self.steer))
-            self.terms = self._grown(self.terms, cap, np.nan)
-            self.road = self._grown(self.road, cap, np.nan)
-        rows = np.arange(self.size, self.size + n_new)
-        self.codes[rows], self.xs[rows], self.sx[rows], self.sy[rows], self.sp[rows], self.sb[rows] = (
-            codes, xs, smp.x, smp.y, smp.p, smp.box)
-        self.steer[rows] = steer
-        self.terms[rows] = np.nan
-        self.road[rows] = np.nan
-        self.size += n_new
+        lo, hi = self.size, self.size + codes.size
+        parts = {"codes": codes, "xs": xs, "sx": smp.x, "sy": smp.y, "sp": smp.p, "sb": smp.box, "steer": steer}
+        if hi > self.codes.size:
+            cap = max(2 * self.codes.size, (3 * hi) // 2, 256)  # room for a re-plan's new paths
+            for name, part in parts.items():
+                setattr(self, name, self._grown(getattr(self, name), cap, part))
+            self.terms = self._grown(self.terms, cap, self.terms)
+            self.road = self._grown(self.road, cap, self.road)
+        for name, part in parts.items():
+            getattr(self, name)[lo:hi] = part
+        self.terms[lo:hi] = np.nan
+        self.road[lo:hi] = np.nan
+        self.size = hi
+        rows = np.arange(lo, hi)
         new_order = np.argsort(codes, kind="stable")  # merged into the sorted index (the codes are new)
         at = np.searchsorted(self._sorted, codes[new_order])
         self._sorted = np.insert(self._sorted, at, codes[new_order])
         self._perm = np.insert(self._perm, at, rows[new_order])
         return rows
 
-    def _grown(self, a: np.ndarray, cap: int, fill: float | None = None) -> np.ndarray:
-        out = np.empty((cap, *a.shape[1:]), dtype=a.dtype) if fill is None else np.full((cap, *a.shape[1:]), fill)
-        out[: self.size] = a[: self.size]
+    def _grown(self, a: np.ndarray, cap: int, like: np.ndarray) -> np.ndarray:
+        """``a``'s first ``size`` rows in an empty array of ``cap`` rows shaped and typed like ``like``'s."""
+        out = np.empty((cap, *like.shape[1:]), dtype=like.dtype)
+        if self.size:
+            out[: self.size] = a[: self.size]
         return out
 
     def recode(self, codes: np.ndarray) -> None:
@@ -821,17 +820,20 @@ class _Table:
         return _Samples(self.sx, self.sy, self.sp, self.sb[rows], rows)
 
     def columns(self, keys: list[ObstacleKey]) -> np.ndarray:
-        """The term columns of the obstacles ``keys`` (new ones get a free or a new column)."""
-        free = sorted(set(range(self.terms.shape[1])) - set(self.slots.values()))
+        """The term columns of the obstacles ``keys`` (new ones get a free or a new column, NaN)."""
         new = [k for k in dict.fromkeys(keys) if k not in self.slots]
-        if len(new) > len(free):
-            grow = max(len(new) - len(free) + 8, self.terms.shape[1] // 2)
-            free += list(range(self.terms.shape[1], self.terms.shape[1] + grow))
-            self.terms = np.concatenate([self.terms, np.full((self.terms.shape[0], grow), np.nan)], axis=1)
-        for k in new:
-            slot = free.pop(0)
-            self.terms[:, slot] = np.nan
-            self.slots[k] = slot
+        if new:
+            free = sorted(set(range(self.terms.shape[1])) - set(self.slots.values()))
+            n_cols = self.terms.shape[1]
+            if len(new) > len(free):
+                grow = max(len(new) - len(free) + 8, n_cols // 2)
+                wider = np.empty((self.terms.shape[0], n_cols + grow))
+                wider[: self.size, :n_cols] = self.terms[: self.size]
+                self.terms = wider
+                free += list(range(n_cols, n_cols + grow))
+            slots = free[: len(new)]
+            self.terms[: self.size, slots] = np.nan  # (the rows appended later are NaN from the start)
+            self.slots.update(zip(new, slots, strict=True))
         return np.array([self.slots[k] for k in keys], dtype=np.int64)
 
     def keep_only(self, keys: set[ObstacleKey], rows: np.ndarray | None) -> None:
@@ -1002,6 +1004,32 @@ class StageCache:
             self.seeds.clear()
 
 
+Index = np.ndarray | slice
+
+
+def _run_or(idx: np.ndarray) -> Index:
+    """``idx`` as a slice where it is a run of consecutive indices (a cold call's rows and columns
+    are): numpy copies a slice's block many times faster than it gathers or scatters an index array."""
+    if idx.size and int(idx[-1]) - int(idx[0]) == idx.size - 1 and (idx.size < 3 or bool(np.all(np.diff(idx) == 1))):
+        return slice(int(idx[0]), int(idx[-1]) + 1)
+    return idx
+
+
+def _take(a: np.ndarray, rows: Index, cols: Index) -> np.ndarray:
+    """``a[rows][:, cols]`` (each a slice or an index array)."""
+    if isinstance(rows, slice) or isinstance(cols, slice):
+        return a[rows, cols]
+    return a[np.ix_(rows, cols)]
+
+
+def _put(a: np.ndarray, rows: Index, cols: Index, vals: np.ndarray) -> None:
+    """``a[rows][:, cols] = vals`` in place (each a slice or an index array)."""
+    if isinstance(rows, slice) or isinstance(cols, slice):
+        a[rows, cols] = vals
+    else:
+        a[np.ix_(rows, cols)] = vals
+
+
 @dataclass
 class _Context:
     """One call of :func:`global_stage`: the roller, the obstacles' keys, and the cache if any."""
@@ -1046,7 +1074,8 @@ class _Context:
         if not self.keys:
             return np.empty((rows.size, 0))
         cols = table.columns(self.keys)
-        held: np.ndarray = np.ascontiguousarray(table.terms[rows][:, cols])  # C order: sums as in a call without cache
+        # (C order: sums as in a call without cache)
+        held: np.ndarray = np.ascontiguousarray(_take(table.terms, _run_or(rows), _run_or(cols)))
         miss = np.isnan(held)
         if not miss.any():
             return held
@@ -1056,8 +1085,8 @@ class _Context:
         for which, which_o in _miss_groups(miss):
             sub = roller.table if which_o.size == roller.table.n else roller.table.subset(which_o)
             vals = roller.sums(table.samples(rows[which]), ti, chunk, sub)
-            held[np.ix_(which, which_o)] = vals
-            table.terms[np.ix_(rows[which], cols[which_o])] = vals
+            _put(held, _run_or(which), _run_or(which_o), vals)
+            _put(table.terms, _run_or(rows[which]), _run_or(cols[which_o]), vals)
         return held
 
 
@@ -1135,6 +1164,22 @@ def _truncate(cells: np.ndarray, j1: np.ndarray, codes: np.ndarray, width: int) 
     rest = order[half:]
     pick = rest[np.argsort(draw[rest], kind="stable")[: width - half]]
     return np.concatenate([order[:half], np.sort(pick)])
+
+
+def _cell_keys(*columns: np.ndarray) -> np.ndarray:
+    """One int64 per row of the integer-valued ``columns`` that orders the rows as the columns do,
+    lexicographically (the first column leading): one sort key instead of four."""
+    key = np.zeros(columns[0].size, dtype=np.int64)
+    span = 1
+    for col in columns:
+        c = col.astype(np.int64)
+        lo = int(c.min()) if c.size else 0
+        width = (int(c.max()) - lo + 1) if c.size else 1
+        span *= width
+        if span >= 2**62:  # (cannot happen with the stage's bins; kept exact regardless)
+            raise OverflowError("cell keys out of range")
+        key = key * width + (c - lo)
+    return key
 
 
 def _families(scenario: Scenario, options: GlobalStageOptions) -> list[tuple[str, np.ndarray, np.ndarray]]:
@@ -1270,16 +1315,15 @@ def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions
             lat = np.round((end[:, :2] - p0) @ left / options.bin_lateral)
             hdg = np.round((end[:, 2] - ego.heading) / options.bin_heading)
             st = np.round(end[:, 4] / options.bin_steering)
-            cell = np.stack([cf, lat, hdg, st], axis=1)
-            order = keep[np.lexsort((child[keep], cj1[keep], *cell[keep].T[::-1]))]  # ties of J1: the smallest code
+            cell = _cell_keys(cf[keep], lat[keep], hdg[keep], st[keep])
+            order = np.lexsort((child[keep], cj1[keep], cell))  # ties of J1: the smallest code
             cs = cell[order]
             first = np.ones(order.size, dtype=bool)
-            first[1:] = np.any(cs[1:] != cs[:-1], axis=1)
-            keep = order[first]
-            kept = []
-            for f in range(n_f):  # at most beam_width cells per family
-                kept.append(_truncate(keep[cf[keep] == f], cj1, child, options.beam_width))
-            keep = np.concatenate(kept)
+            first[1:] = cs[1:] != cs[:-1]
+            keep = keep[order[first]]  # the best path of each cell, by family (the key's leading part)
+            ends = np.searchsorted(cf[keep], np.arange(n_f + 1))
+            keep = np.concatenate([_truncate(keep[a:b], cj1, child, options.beam_width)  # at most beam_width
+                                   for a, b in zip(ends[:-1], ends[1:], strict=True)])  # cells per family
         history.append((par[keep], steer[keep], xs[keep]))
         fam, code, start, j1, road_g, delta = cf[keep], child[keep], xs[keep, -1], cj1[keep], cg[keep], cd[keep]
     # backtrack the leaves
@@ -1293,7 +1337,8 @@ def beam_search(scenario: Scenario, roller: _Roller, options: GlobalStageOptions
         controls[:, k0:k1, 1] = steer_k[idx]
         idx = par_k[idx]
     controls[..., 0] = acc_table[fam]
-    sources = [f"beam {fams[f][0]}" for f in fam]
+    names = [f"beam {name}" for name, _, _ in fams]
+    sources = [names[f] for f in fam.tolist()]
     has_road = ctx is not None and ctx.road is not None
     return _Leaves(controls, states, j1, sources, nodes, reused, road_g if has_road else None)
 
