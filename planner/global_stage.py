@@ -1017,9 +1017,8 @@ def _run_or(idx: np.ndarray) -> Index:
 
 def _take(a: np.ndarray, rows: Index, cols: Index) -> np.ndarray:
     """``a[rows][:, cols]`` (each a slice or an index array)."""
-    if isinstance(rows, slice) or isinstance(cols, slice):
-        return a[rows, cols]
-    return a[np.ix_(rows, cols)]
+    out: np.ndarray = a[rows, cols] if isinstance(rows, slice) or isinstance(cols, slice) else a[np.ix_(rows, cols)]
+    return out
 
 
 def _put(a: np.ndarray, rows: Index, cols: Index, vals: np.ndarray) -> None:
