@@ -7,6 +7,7 @@ import sys
 
 from planner.cli import add_plan_command, run
 from planner.commonroad.cli import add_commonroad_commands
+from planner.memory import keep_freed_memory
 from planner.sweep_cli import add_sweep_commands
 
 
@@ -42,6 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    keep_freed_memory()
     return run(build_parser().parse_args(argv))
 
 

@@ -31,6 +31,7 @@ from app.security import token_required
 from app.settings import Settings
 from app.store import ScenarioStore
 from planner import ScenarioError, load_scenario
+from planner.memory import keep_freed_memory
 from planner.parallel import DEFAULT_POOL
 
 log = logging.getLogger(__name__)
@@ -156,6 +157,7 @@ def create_app(settings: Settings | None = None, extra_lifespans: Sequence[Lifes
         store = await run_in_threadpool(ScenarioStore.open, settings.database_url, Path(settings.scenarios_dir),
                                         True, settings.db_connect_timeout_s)
         pool = pool_from_settings(settings)
+        keep_freed_memory()  # freed arrays are reused by the next plan (no page faults on fresh memory)
         DEFAULT_POOL.start()  # the planner's helper processes start now, in the background, not at the first plan
         app.state.settings, app.state.store, app.state.pool = settings, store, pool
         app.state.plans = PlanRegistry(settings.plan_ids_size, settings.plan_ids_ttl_s)

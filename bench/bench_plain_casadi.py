@@ -90,6 +90,7 @@ sys.path.insert(0, str(ROOT))
 
 from planner import PlannerOptions, Scenario, load_scenario, plan  # noqa: E402
 from planner.evaluate import fine_j1  # noqa: E402
+from planner.memory import keep_freed_memory  # noqa: E402
 from planner.solve import DEFAULT_CACHE  # noqa: E402
 
 SCENARIOS = [
@@ -354,6 +355,7 @@ def bench_scenario(path: str, repeats: int, opts: PlannerOptions) -> dict[str, A
 
 
 def main() -> None:
+    keep_freed_memory()  # as the service and the command line do (planner.memory)
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("scenarios", nargs="*", default=SCENARIOS)
     ap.add_argument("--repeats", type=int, default=5)

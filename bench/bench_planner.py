@@ -35,6 +35,7 @@ from typing import Any
 
 from planner import PlannerOptions, PlanResult, Scenario, follow, load_scenario, plan
 from planner.global_stage import global_stage
+from planner.memory import keep_freed_memory
 from planner.parallel import DEFAULT_POOL
 from planner.seeds import make_seeds
 from planner.solve import DEFAULT_CACHE, local_solve, resimulate, transcribe
@@ -196,6 +197,7 @@ def _global_only(found: list[Path], repeats: int, workers: int) -> None:
 
 
 def main() -> None:
+    keep_freed_memory()  # as the service and the command line do (planner.memory)
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--workers", type=int, default=PlannerOptions().workers)

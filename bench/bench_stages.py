@@ -486,6 +486,9 @@ def _compare_sweeps(before: dict[str, Any], after: dict[str, Any]) -> dict[str, 
 
 
 def main() -> None:
+    from planner.memory import keep_freed_memory
+
+    keep_freed_memory()  # as the service and the command line do (planner.memory)
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=7)
     ap.add_argument("--out", default=str(ROOT / "bench" / "stages_results.json"))

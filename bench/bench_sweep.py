@@ -24,6 +24,7 @@ sys.path.insert(0, str(ROOT))
 
 from planner import PlannerOptions, load_scenario, plan  # noqa: E402
 from planner.executor import DaskExecutor, LocalExecutor  # noqa: E402
+from planner.memory import keep_freed_memory  # noqa: E402
 from planner.sweep import SweepResult, cell_scenario, run_sweep  # noqa: E402
 
 
@@ -47,6 +48,7 @@ def summary(res: SweepResult) -> dict[str, object]:
 
 
 def main() -> int:
+    keep_freed_memory()  # as the service and the command line do (planner.memory)
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=21)
     ap.add_argument("--workers", type=int, default=2)

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from planner.commonroad.cli import add_commonroad_commands
 from planner.errors import PlannerError, ScenarioError
+from planner.memory import keep_freed_memory
 from planner.options import PlannerOptions
 from planner.pipeline import plan
 from planner.presets import SEVERITY_PRESETS
@@ -106,6 +107,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    keep_freed_memory()
     return run(build_parser().parse_args(argv))
 
 

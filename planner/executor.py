@@ -78,10 +78,12 @@ class Executor(Protocol):
 def _worker_main(conn: Connection) -> None:
     """A local worker: plan blocks sent over ``conn``, one message per finished cell."""
     from planner import parallel
+    from planner.memory import keep_freed_memory
     from planner.scenario import parse_scenario
     from planner.sweep import plan_block
 
     parallel.disable()  # the sweep's processes use the cores already
+    keep_freed_memory()
     me = f"local:{os.getpid()}"
     jobs: dict[str, tuple[Scenario, SweepSpec]] = {}
     while True:
@@ -248,10 +250,12 @@ def _dask_block(scenario_json: dict[str, Any], spec_json: dict[str, Any], option
     from distributed import Event, get_worker
 
     from planner import parallel
+    from planner.memory import keep_freed_memory
     from planner.scenario import parse_scenario
     from planner.sweep import plan_block
 
     parallel.disable()  # the cluster's workers are the sweep's parallelism
+    keep_freed_memory()  # (once per worker process)
     me = get_worker().address
     event = Event(cancel_name)
     sc, spec = parse_scenario(scenario_json), SweepSpec.model_validate(spec_json)

@@ -414,6 +414,9 @@ def helper_main(fd: int) -> None:
     conn = Connection(fd)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     from planner import pipeline
+    from planner.memory import keep_freed_memory
+
+    keep_freed_memory()
 
     conn.send((0, "ready", None))
     runs: dict[int, Any] = {}
