@@ -1168,15 +1168,17 @@ def _truncate(cells: np.ndarray, j1: np.ndarray, codes: np.ndarray, width: int) 
 def _cell_keys(*columns: np.ndarray) -> np.ndarray:
     """One int64 per row of the integer-valued ``columns`` that orders the rows as the columns do,
     lexicographically (the first column leading): one sort key instead of four."""
-    key = np.zeros(columns[0].size, dtype=np.int64)
+    ints = [col.astype(np.int64) for col in columns]
+    if not ints[0].size:
+        return np.zeros(0, dtype=np.int64)
+    key = np.zeros(ints[0].size, dtype=np.int64)
     span = 1
-    for col in columns:
-        c = col.astype(np.int64)
-        lo = int(c.min()) if c.size else 0
-        width = (int(c.max()) - lo + 1) if c.size else 1
+    for c in ints:
+        lo = int(c.min())
+        width = int(c.max()) - lo + 1
         span *= width
-        if span >= 2**62:  # (cannot happen with the stage's bins; kept exact regardless)
-            raise OverflowError("cell keys out of range")
+        if span >= 2**62:  # (not with the stage's bins and horizons) the rank of each row's cell instead
+            return np.asarray(np.unique(np.stack(ints, axis=1), axis=0, return_inverse=True)[1], dtype=np.int64)
         key = key * width + (c - lo)
     return key
 

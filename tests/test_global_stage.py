@@ -16,6 +16,7 @@ from planner.global_stage import (
     GlobalStageOptions,
     GlobalStageResult,
     StageCache,
+    _cell_keys,
     _command_range,
     _Context,
     _evaluate,
@@ -553,3 +554,17 @@ def test_the_beams_commands_keep_the_exact_steering_state_within_its_caps(dt_ste
         _, states = fine_states(sc, prof.controls, 8)
         lat = lateral_acceleration(states[:, 3], states[:, 4], sc.ego.wheelbase)
         assert np.max(np.abs(lat)) <= sc.ego.lateral_accel_limit * (1 + 1e-6), prof.source
+
+
+@pytest.mark.parametrize("spread", [5, 2**20])
+def test_cell_keys_order_rows_as_their_columns_do(spread: int) -> None:
+    """The beam merges paths per cell on one packed key: it must order the cells as the four columns
+    (family, lateral, heading, steering bins) do, also where the bins are too wide to pack."""
+    rng = np.random.default_rng(spread)
+    cols = [rng.integers(-spread, spread + 1, 500).astype(float) for _ in range(4)]
+    cols[0][:250] = cols[0][250:]  # repeated cells
+    key = _cell_keys(*cols)
+    table = np.stack(cols, axis=1)
+    assert np.array_equal(table[np.argsort(key, kind="stable")], table[np.lexsort(cols[::-1])])
+    same = (table[:, None, :] == table[None, :, :]).all(axis=2)
+    assert np.array_equal(same, key[:, None] == key[None, :])  # one key per cell
