@@ -503,8 +503,12 @@ def _search_global(run: _Run, warm: list[Start], fresh: list[Start], info: dict[
     1. A start with J1 = 0 (below the floor of eq. (16)'s epsilon) and on the road is a global
        minimiser of J1 >= 0: the starts at the floor are kept as they are and nothing else is
        solved (every other local minimum could at best tie with them).
-    2. The warm starts (a re-plan's previous minima), lowest J1 in the new scene first, each to its
-       minimum; one that the best minimum so far beats by far and that the drag did not make worse
+    2. The warm starts (a re-plan's previous minima), lowest J1 in the new scene first: the first
+       to its minimum, each further one screened against the best minimum so far (:func:`_screen`:
+       a few iterations, and on to its minimum where it then beats that; on
+       ``road_oncoming_narrow`` after a 1 m drag two previous minima slid 14 and 32 iterations into
+       a third's, 330 -> 217 ms on ``road_bus_stop_gap``, the same J1* on every scenario); one that
+       the best minimum so far beats by far and that the drag did not make worse
        (:func:`_beaten_by_far`), or that the change did not touch (:func:`_untouched`), is kept as
        it is, not solved again.
     3. The global stage's starts (:func:`_global_starts`): in a cold plan all of them, screened
@@ -542,7 +546,12 @@ def _search_global(run: _Run, warm: list[Start], fresh: list[Start], info: dict[
             if kept.feasible:
                 bar = min(bar, kept.J1)
             continue
-        sol = ahead.result() if ahead is not None and start is ahead.item else _task_solve(run, start)
+        if ahead is not None and start is ahead.item:
+            sol = ahead.result()
+        elif math.isinf(bar):
+            sol = _task_solve(run, start)
+        else:  # below the best minimum so far after a few iterations, or left there (_screen)
+            sol = _screen(run, start, bar)
         results.append((start, sol))
         if sol is not None and sol.feasible:
             bar = min(bar, sol.J1)
