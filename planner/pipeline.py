@@ -507,7 +507,8 @@ def _search_global(run: _Run, warm: list[Start], fresh: list[Start], info: dict[
        to its minimum, each further one screened against the best minimum so far (:func:`_screen`:
        a few iterations, and on to its minimum where it then beats that; on
        ``road_oncoming_narrow`` after a 1 m drag two previous minima slid 14 and 32 iterations into
-       a third's, 330 -> 217 ms on ``road_bus_stop_gap``, the same J1* on every scenario); one that
+       a third's: its re-plan 680-772 -> 500-516 ms, ``road_bus_stop_gap`` 301-403 -> 222-286 ms in
+       three alternating runs, the same J1* on every scenario); one that
        the best minimum so far beats by far and that the drag did not make worse
        (:func:`_beaten_by_far`), or that the change did not touch (:func:`_untouched`), is kept as
        it is, not solved again.
