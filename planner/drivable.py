@@ -354,17 +354,15 @@ def g_upper_bound(x: np.ndarray, y: np.ndarray, heading: np.ndarray, radius: flo
     """An upper bound of the largest g over the body discs (:func:`disc_constraint_of`, ``on`` <= 1)
     at poses of any equal shapes: the log-sum-exp is at most its largest term plus
     ``tau log(terms)``, and the largest term is that of the nearest segment."""
-    x, y, heading = (np.asarray(v, dtype=float) for v in (x, y, heading))
-    out = np.full(x.shape, -np.inf)
+    x, y, heading = (np.asarray(v, dtype=float) for v in np.broadcast_arrays(x, y, heading))
     extra = smoothing * math.log(1.0 + len(segments))
-    for cx, cy in disc_centres_of(x, y, heading, [float(o) for o in offsets]):
-        if len(segments):
-            d = _distance_to_segments(cx, cy, segments)
-            top = np.maximum((radius * radius - d * d) / (2.0 * radius), -FLOOR)
-        else:
-            top = np.full(x.shape, -FLOOR)
-        out = np.maximum(out, top + extra)
-    return out
+    if not len(segments) or not len(offsets):
+        return np.full(x.shape, -FLOOR + extra if len(offsets) else -np.inf)
+    centres = disc_centres_of(x, y, heading, [float(o) for o in offsets])
+    # every disc's centres in one call (its cost is per call, not per point, at a plan's sizes)
+    d = _distance_to_segments(np.stack([c[0] for c in centres]), np.stack([c[1] for c in centres]), segments)
+    top = np.maximum((radius * radius - d * d) / (2.0 * radius), -FLOOR)
+    return np.asarray(top.max(axis=0) + extra)
 
 
 @dataclass(frozen=True)
