@@ -88,13 +88,9 @@ def _split(plans: list[PlanResult]) -> dict[str, float]:
 
 def _dragged(sc: Scenario, base_top: list[str]) -> Scenario:
     """``sc`` with the obstacle a participant would drag moved 1 m across the road."""
-    moved = sc.model_copy(deep=True)
-    movable = [o for o in moved.obstacles if o.kind.value not in ("building", "bus_station")]
+    movable = [o for o in sc.obstacles if o.kind.value not in ("building", "bus_station")]
     target = min(movable, key=lambda o: base_top.index(o.id) if o.id in base_top else len(base_top))
-    target.position = (target.position[0], target.position[1] + 1.0)
-    if target.trajectory is not None:
-        target.trajectory = [(t, x, y + 1.0, h) for t, x, y, h in target.trajectory]
-    return moved
+    return sc.with_obstacle_moved(target.id, 0.0, 1.0)
 
 
 def _one_process(sc: Scenario, moved: Scenario, base: PlanResult, opts: PlannerOptions, repeats: int,

@@ -45,23 +45,13 @@ def nearest_obstacles(sc: Scenario, t: np.ndarray, states: np.ndarray, count: in
     return [oid for _, oid in sorted(gaps)[:count]]
 
 
-def moved(sc: Scenario, oid: str, dx: float, dy: float) -> Scenario:
-    """``sc`` with obstacle ``oid`` (and its timed trajectory) moved by (dx, dy) [m]."""
-    out = sc.model_copy(deep=True)
-    o = next(q for q in out.obstacles if q.id == oid)
-    o.position = (o.position[0] + dx, o.position[1] + dy)
-    if o.trajectory is not None:
-        o.trajectory = [(t, x + dx, y + dy, h) for t, x, y, h in o.trajectory]
-    return out
-
-
 def check(path: Path, options: PlannerOptions) -> list[dict[str, Any]]:
     sc = load_scenario(path)
     first = plan(sc, options=options)
     rows = []
     for oid in nearest_obstacles(sc, first.level2.t, first.level2.states):
         for dx, dy in MOVES:
-            sc2 = moved(sc, oid, dx, dy)
+            sc2 = sc.with_obstacle_moved(oid, dx, dy)
             t0 = time.perf_counter()
             warm = plan(sc2, previous=first, options=options)
             t1 = time.perf_counter()

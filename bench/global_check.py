@@ -309,12 +309,7 @@ def _nearest_moved(sc: Scenario, path: np.ndarray, dy: float = 1.0) -> tuple[Sce
         return float(np.min(np.hypot(path[:, 0] - x, path[:, 1] - y)))
 
     target = min(movable, key=gap).id
-    moved = sc.model_copy(deep=True)
-    o = moved.obstacle(target)
-    o.position = (o.position[0], o.position[1] + dy)
-    if o.trajectory is not None:
-        o.trajectory = [(tt, x, y + dy, h) for tt, x, y, h in o.trajectory]
-    return moved, target
+    return sc.with_obstacle_moved(target, 0.0, dy), target
 
 
 def stage_timing(files: list[Path], repeats: int = 7) -> None:

@@ -488,6 +488,16 @@ class Scenario(_Model):
                 return o
         raise KeyError(obstacle_id)
 
+    def with_obstacle_moved(self, obstacle_id: str, dx: float, dy: float) -> Scenario:
+        """A copy with obstacle ``obstacle_id`` (and its timed trajectory, if any) moved by
+        ``(dx, dy)`` [m]: a drag in the designer."""
+        out = self.model_copy(deep=True)
+        o = out.obstacle(obstacle_id)
+        o.position = (o.position[0] + dx, o.position[1] + dy)
+        if o.trajectory is not None:
+            o.trajectory = [(t, x + dx, y + dy, h) for t, x, y, h in o.trajectory]
+        return out
+
     def to_json_dict(self) -> dict[str, Any]:
         """The JSON form, with the full severity mapping."""
         return self.model_dump(mode="json")

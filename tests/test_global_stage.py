@@ -268,12 +268,7 @@ def test_an_empty_street_and_a_short_horizon() -> None:
 
 def _moved(sc: Scenario, obstacle_id: str, dy: float) -> Scenario:
     """``sc`` with one obstacle moved ``dy`` [m] across the road (a drag in the designer)."""
-    out = sc.model_copy(deep=True)
-    o = out.obstacle(obstacle_id)
-    o.position = (o.position[0], o.position[1] + dy)
-    if o.trajectory is not None:
-        o.trajectory = [(t, x, y + dy, h) for t, x, y, h in o.trajectory]
-    return out
+    return sc.with_obstacle_moved(obstacle_id, 0.0, dy)
 
 
 def _summary(res: GlobalStageResult) -> list[tuple[float, str, str]]:

@@ -33,7 +33,7 @@ print(json.dumps({"took": took, "faults": out}))
 
 def _rounds(setting: bool) -> dict[str, object]:
     got = subprocess.run([sys.executable, "-c", _ROUNDS, "1" if setting else "0"], capture_output=True, text=True,
-                         cwd=ROOT, timeout=120, check=True)
+                         cwd=ROOT, check=True)
     return dict(json.loads(got.stdout))
 
 

@@ -134,12 +134,7 @@ def test_a_change_that_touches_no_path_solves_nothing(scenario1: Scenario) -> No
 
 def _moved(sc: Scenario, oid: str, dx: float, dy: float) -> Scenario:
     """``sc`` with obstacle ``oid`` (and its timed trajectory) moved by (dx, dy) [m]."""
-    moved = sc.model_copy(deep=True)
-    o = next(q for q in moved.obstacles if q.id == oid)
-    o.position = (o.position[0] + dx, o.position[1] + dy)
-    if o.trajectory is not None:
-        o.trajectory = [(t, x + dx, y + dy, h) for t, x, y, h in o.trajectory]
-    return moved
+    return sc.with_obstacle_moved(oid, dx, dy)
 
 
 # drags after which a re-plan that only follows its previous minima, or adds only the stage's

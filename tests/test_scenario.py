@@ -97,6 +97,19 @@ def test_round_trip_of_a_built_scenario_with_trajectory():
     assert s.obstacle("walker").heading == 0.0
 
 
+def test_an_obstacle_moved_takes_its_trajectory_along_and_leaves_the_original():
+    d = base()
+    d["obstacles"].append({"id": "walker", "kind": "pedestrian", "trajectory": [[0, 1, 2, 0], [1, 2, 2, 0.5]]})
+    s = parse_scenario(d)
+    m = s.with_obstacle_moved("walker", 0.5, -1.0)
+    assert m.obstacle("walker").position == (1.5, 1.0)
+    assert m.obstacle("walker").trajectory == [(0, 1.5, 1.0, 0), (1, 2.5, 1.0, 0.5)]
+    assert s.obstacle("walker").trajectory == [(0, 1, 2, 0), (1, 2, 2, 0.5)]  # a copy: the scenario is as it was
+    assert [o.id for o in m.obstacles] == [o.id for o in s.obstacles]
+    with pytest.raises(KeyError):
+        s.with_obstacle_moved("nobody", 1.0, 0.0)
+
+
 # --------------------------------------------------------------------------- presets (Table 1)
 
 
