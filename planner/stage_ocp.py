@@ -255,6 +255,14 @@ FINAL_PRED = 1e-7  # a well-predicted full step this small ends the solve at its
 # about 0.1: the certifying QP saved; measured on every seed of the paper and stress scenarios, 2705 ->
 # 2635 iterations with every J1 the same within 0.1 %; 1e-6 of 1 + |f| instead ended 22 seeds early)
 FINAL_REL = 1e-6
+# At level 1, a step the model no longer predicts (the line search cut it, or it achieved less than
+# RATIO_LOW of the prediction) from a point whose model predicts less than this share of the
+# objective's J1 term ends the solve at the step's feasible end point: the model's remaining decrease
+# is below what it resolves there.  (Relative to J1, not to 1 + |f|: near J1 = 0 the tie-breaking
+# terms are most of f, and a test on f stopped seeds at 2-18 times their J1.)
+# (scenario2_child from its first seed: 15 -> 10 iterations, the last 5 had taken f from 0.544982 to
+# 0.544979 at ratios 0.12-0.37 and half steps.)
+STALL_PRED = 1e-5
 ACC_VIOL = 1e-4
 MU_MIN, MU_MAX, MU_INIT = 1e-10, 1e8, 1e-3
 ARMIJO = 1e-4
@@ -1064,6 +1072,13 @@ class StageProblem:
                     kkt = max(-quad / fscale, pt.viol)
                     status, message = "optimal", f"converged in {it} iterations"
                     break
+                j1_part = data.j1_scale * pt.J1  # (level 1: the objective's J1 term)
+                if level == 1 and (alpha < 1.0 or ratio < RATIO_LOW) and -quad <= STALL_PRED * j1_part \
+                        and pt.viol <= TOL_VIOL and not boxed:
+                    kkt = max(-quad / fscale, pt.viol)
+                    status, message = "optimal", (f"converged in {it} iterations (predicted decrease {-quad / j1_part:.1e} "
+                                                  "of J1, below what the model resolves)")
+                    break
         if status == "best_effort" and not real_time and pt.viol <= ACC_VIOL and kkt <= ACC_PRED:
             status = "acceptable"
         if pt.viol > ACC_VIOL and status != "optimal":
@@ -1209,6 +1224,16 @@ class _CondensedQP:
         self.box: np.ndarray | None = None  # a trust region |d_i| <= box_i on the step (None: none)
         self.cj: np.ndarray | None = None  # the J1 row's gradient at the last setup (level 2; else None)
         self.j1_value = 0.0  # the J1 row's value (:func:`j1_row`) at the last setup's point (level 2)
+        # DAQP's workspace, kept between calls: a QP with the Hessian, gradient and rows of the last
+        # call and other bounds (a second-order correction, a relaxed retry) only updates its bounds
+        # and starts from the working set DAQP ended with (its factorisation kept): 0.03 against
+        # 0.33 ms a call, most of which is DAQP's set-up of H and the rows (:meth:`_daqp`)
+        self._model = daqp.Model()
+        self._model.settings = {"primal_tol": DAQP_PRIMAL_TOL, "iter_limit": DAQP_ITER_LIMIT}
+        self._model_key: tuple[Any, ...] | None = None  # what the workspace holds; None: nothing reusable
+        self._model_sense: np.ndarray | None = None  # the working set it ended with
+        self.reused = 0  # solves that only updated the kept workspace's bounds; for tests and profiling
+        self._version = 0  # bumped whenever H or g change (setup, secant)
 
     def setup(self, lin: _Lin, pt: _Point, data: StageData, level: int, bound: float, wu: np.ndarray,
               lam_j1: float) -> None:
@@ -1282,6 +1307,7 @@ class _CondensedQP:
         self.Cn = C / self.rn[:, None]
         self.Hm, self.gv, self.C, self.lo, self.hi, self.rows = H, g, C, lo, hi, rows
         self.data = data
+        self._version += 1
         self.r0 = self._row_values(pt, bound)
         self.lbx = np.tile(data.u_lower, n) - ucol
         self.ubx = np.tile(data.u_upper, n) - ucol
@@ -1330,6 +1356,7 @@ class _CondensedQP:
         theta = max(float(s @ y) / sbs, THETA_MIN)
         if theta < 1.0:
             self.Hm = self.Hm - ((1.0 - theta) / sbs) * np.outer(Bs, Bs)
+            self._version += 1
 
     def solve(self, mu: float, dscale: np.ndarray, relax: bool, lam_u: np.ndarray | None = None,
               lam_rows: np.ndarray | None = None) -> _Step:
@@ -1361,12 +1388,12 @@ class _CondensedQP:
         cold = not warm
         while True:
             idx = slice(None) if sel is None else np.flatnonzero(sel)
-            d, flag, lam = self._daqp(H, ru[idx], rl[idx], idx, _sense(lam_b, lam_r[idx]))
+            d, flag, lam = self._daqp(H, ru[idx], rl[idx], idx, _sense(lam_b, lam_r[idx]), (self._version, mu))
             iterations += self.daqp_iterations
             if flag < 1 and not cold:
                 self.cold_solves += 1
                 cold = True
-                d, flag, lam = self._daqp(H, ru[idx], rl[idx], idx, None)
+                d, flag, lam = self._daqp(H, ru[idx], rl[idx], idx, None, None)
                 iterations += self.daqp_iterations
             lam_b = lam[:self.n_u]
             lam_r = np.zeros(self.rows.size)
@@ -1400,17 +1427,40 @@ class _CondensedQP:
         return self.ubx if self.box is None else np.asarray(np.minimum(self.ubx, self.box))
 
     def _daqp(self, H: np.ndarray, ru: np.ndarray, rl: np.ndarray, idx: slice | np.ndarray,
-              sense: np.ndarray | None) -> tuple[np.ndarray, int, np.ndarray]:
-        """DAQP on the control bounds and the rows ``idx`` of :attr:`Cn` (normalised bounds)."""
+              sense: np.ndarray | None, h_key: tuple[int, float] | None) -> tuple[np.ndarray, int, np.ndarray]:
+        """DAQP on the control bounds and the rows ``idx`` of :attr:`Cn` (normalised bounds).
+
+        ``h_key`` names ``H`` and :attr:`gv` (the setup's version and mu).  Where the workspace holds
+        the same ``H``, gradient and rows from a successful solve and ``sense`` is that solve's
+        working set (the warm start every re-solve of one iteration passes: the multipliers of the
+        step it corrects), only the bounds are updated and DAQP goes on from that working set;
+        otherwise the QP is set up anew (``h_key`` ``None``: a cold solve, never reused)."""
         bu = np.concatenate([self._ubx(), ru])
         bl = np.concatenate([self._lbx(), rl])
-        if sense is None:
-            sense = np.zeros(bu.size, dtype=np.int32)
-        A = self.Cn if isinstance(idx, slice) else self.Cn[idx]
-        x, _fval, flag, info = daqp.solve(H, self.gv, A, bu, bl, sense, primal_tol=DAQP_PRIMAL_TOL,
-                                          iter_limit=DAQP_ITER_LIMIT)
+        rows = None if isinstance(idx, slice) else idx.tobytes()
+        key = None if h_key is None else (h_key, rows)
+        model = self._model
+        if key is not None and key == self._model_key and sense is not None and \
+                np.array_equal(sense, self._model_sense):
+            model.update(bupper=bu, blower=bl)
+            self.reused += 1
+        else:
+            if sense is None:
+                sense = np.zeros(bu.size, dtype=np.int32)
+            A = self.Cn if isinstance(idx, slice) else self.Cn[idx]
+            failed, _ = model.setup(H, self.gv, A, bu, bl, sense)
+            if failed < 0:  # (H not positive definite, bounds crossed): no workspace to solve or keep
+                self._model_key = self._model_sense = None
+                self.daqp_iterations = 0
+                return np.zeros(self.n_u), int(failed), np.zeros(bu.size)
+        x, _fval, flag, info = model.solve()
         self.daqp_iterations = int(info["iterations"])
-        return np.asarray(x, dtype=float), int(flag), np.asarray(info["lam"], dtype=float)
+        lam = np.asarray(info["lam"], dtype=float)
+        # the working set DAQP ended with (a re-solve that starts from it may reuse the workspace)
+        ok = flag >= 1 and key is not None
+        self._model_key = key if ok else None
+        self._model_sense = _sense(lam[:self.n_u], lam[self.n_u:]) if ok else None
+        return np.asarray(x, dtype=float), int(flag), lam
 
 
 def _sense(lam_b: np.ndarray, lam_r: np.ndarray) -> np.ndarray | None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import threading
+from typing import Any
 from pathlib import Path
 
 import numpy as np
@@ -299,6 +300,51 @@ def test_a_warm_started_qp_gives_the_cold_step_in_fewer_active_set_iterations() 
     assert wrong.ok and float(np.max(np.abs(wrong.du - cold.du))) < 1e-8
 
 
+def test_a_level1_solve_stops_where_the_model_no_longer_resolves_the_decrease(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """scenario2_child from its straight seed: the last iterations of the tight test (a predicted
+    decrease of 1e-8 of 1 + |f|) took half steps at poor ratios for changes of J1 below 1e-5 of it.
+    The solve now ends there, at a feasible point as good within that share, and sooner."""
+    import planner.stage_ocp as so
+
+    c = case("scenario2_child.json")
+    u0 = c.seeds["straight"]
+    stopped = c.prob.level1(c.data, u0, max_iter=100, deadline=None)
+    monkeypatch.setattr(so, "STALL_PRED", 0.0)
+    tight = c.prob.level1(c.data, u0, max_iter=100, deadline=None)
+    assert stopped.status == tight.status == "optimal", (stopped.message, tight.message)
+    assert "below what the model resolves" in stopped.message
+    assert stopped.iterations < tight.iterations
+    assert abs(stopped.J1 - tight.J1) <= 1e-5 * tight.J1
+    assert c.prob.evaluate(c.data, stopped.controls).lateral_excess <= 1e-6
+
+
+def test_a_re_solve_with_shifted_bounds_continues_in_daqps_workspace_to_the_fresh_step() -> None:
+    """A second-order correction re-solves the QP of its iteration with the rows' bounds shifted: in
+    the workspace DAQP kept (same H, gradient and rows, the working set of the step it corrects),
+    updating only the bounds, and to the step a fresh set-up of the same QP gives."""
+    c = case("scenario2_child.json")
+    sol = c.prob.level1(c.data, c.seeds[SEED], max_iter=3, deadline=None)
+    qp, _ = _qp_at(c, sol.controls)
+    dscale = 1.0 / (0.5 * (c.data.u_upper - c.data.u_lower)) ** 2
+    first = qp.solve(1e-6, dscale, False)  # type: ignore[attr-defined]
+    assert first.ok
+    shift = 0.02 * np.random.default_rng(5).standard_normal(qp.lo.shape)  # type: ignore[attr-defined]
+    qp.lo, qp.hi = qp.lo - np.abs(shift), qp.hi - shift  # type: ignore[attr-defined]
+    reused = qp.reused  # type: ignore[attr-defined]
+    again = qp.solve(1e-6, dscale, False, first.lam_u, first.lam_rows)  # type: ignore[attr-defined]
+    assert qp.reused == reused + 1  # type: ignore[attr-defined]
+    qp._model_key = None  # type: ignore[attr-defined]  # nothing kept: a fresh set-up
+    ref = qp.solve(1e-6, dscale, False, first.lam_u, first.lam_rows)  # type: ignore[attr-defined]
+    assert qp.reused == reused + 1  # type: ignore[attr-defined]
+    assert again.ok and ref.ok
+    assert float(np.max(np.abs(again.du - ref.du))) < 1e-8
+    assert float(np.max(np.abs(again.du - first.du))) > 1e-6  # (the shift changed the step)
+    # another mu is another H: set up anew
+    qp.solve(1e-3, dscale, False, ref.lam_u, ref.lam_rows)  # type: ignore[attr-defined]
+    assert qp.reused == reused + 1  # type: ignore[attr-defined]
+
+
 def test_the_curvature_correction_takes_out_only_the_curvature_the_gradients_do_not_show() -> None:
     c = case("scenario1.json")
     qp, _ = _qp_at(c, c.seeds[SEED])
@@ -503,10 +549,8 @@ def test_a_degenerate_qp_is_given_up_at_the_iteration_cap(monkeypatch: pytest.Mo
     """crossing_groups, its largest contributor dragged 1 m (as bench/bench_planner.py does): the
     follow step's QPs cycled in DAQP to its default cap of 10 000 iterations (155 ms each, the step
     700 ms).  Every DAQP call now stops at DAQP_ITER_LIMIT, and the step still returns a path."""
-    import daqp
-
     from planner import follow, plan
-    from planner.stage_ocp import DAQP_ITER_LIMIT
+    from planner.stage_ocp import DAQP_ITER_LIMIT, _CondensedQP
 
     monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "bench"))
     from bench_planner import _dragged
@@ -515,14 +559,14 @@ def test_a_degenerate_qp_is_given_up_at_the_iteration_cap(monkeypatch: pytest.Mo
     base = plan(sc)
     moved = _dragged(sc, [oid for oid, _, _ in base.top_contributors(len(sc.obstacles))])
     seen: list[int] = []
-    solve = daqp.solve
+    inner = _CondensedQP._daqp
 
-    def counted(*args: object, **kwargs: object) -> object:
-        out = solve(*args, **kwargs)
-        seen.append(int(out[3]["iterations"]))
+    def counted(qp: _CondensedQP, *args: Any) -> Any:
+        out = inner(qp, *args)
+        seen.append(qp.daqp_iterations)
         return out
 
-    monkeypatch.setattr(daqp, "solve", counted)
+    monkeypatch.setattr(_CondensedQP, "_daqp", counted)
     step = follow(moved, base)
     assert seen and max(seen) <= DAQP_ITER_LIMIT + 1  # (DAQP may count the one that hit the cap)
     assert step.info["phase"] == "following" and np.isfinite(step.J1_level1)
