@@ -1076,8 +1076,9 @@ class StageProblem:
                 if level == 1 and (alpha < 1.0 or ratio < RATIO_LOW) and -quad <= STALL_PRED * j1_part \
                         and pt.viol <= TOL_VIOL and not boxed:
                     kkt = max(-quad / fscale, pt.viol)
-                    status, message = "optimal", (f"converged in {it} iterations (predicted decrease {-quad / j1_part:.1e} "
-                                                  "of J1, below what the model resolves)")
+                    status = "optimal"
+                    message = (f"converged in {it} iterations (predicted decrease {-quad / j1_part:.1e} of J1, "
+                               "below what the model resolves)")
                     break
         if status == "best_effort" and not real_time and pt.viol <= ACC_VIOL and kkt <= ACC_PRED:
             status = "acceptable"
