@@ -1441,8 +1441,9 @@ class _CondensedQP:
         rows = None if isinstance(idx, slice) else idx.tobytes()
         key = None if h_key is None else (h_key, rows)
         model = self._model
-        if key is not None and key == self._model_key and sense is not None and \
-                np.array_equal(sense, self._model_sense):
+        kept = self._model_sense
+        if key is not None and key == self._model_key and sense is not None and kept is not None and \
+                np.array_equal(sense, kept):
             model.update(bupper=bu, blower=bl)
             self.reused += 1
         else:
