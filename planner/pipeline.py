@@ -261,6 +261,35 @@ def _ahead(run: _Run, warm: list[Start]) -> Ahead | None:
     return DEFAULT_POOL.submit(run.spec(), "solve", _task_solve, run, first)
 
 
+@dataclass(eq=False)
+class _Level2Ahead:
+    """Level 2's solve from the best level-1 minimum so far (:func:`_best`), on a helper process
+    while the plan's thread runs the last level-1 solves, one start at a time (:func:`_search_global`,
+    step 3); where that minimum stays the best, its level 2 is the plan's (:func:`_conclude`): the
+    same computation on the same problem, done meanwhile."""
+
+    basis: Level2Basis | None
+    best: LocalSolution | None = None
+    job: Ahead | None = None
+
+    def start(self, run: _Run, best: LocalSolution) -> None:
+        if run.options.workers < 2 or not DEFAULT_POOL.enabled:
+            return
+        self.job = DEFAULT_POOL.submit(run.spec(), "level2", _task_level2, run, (best, self.basis))
+        self.best = best if self.job is not None else None
+
+    def take(self, best: LocalSolution) -> _Level2SQP | None:
+        """The helper's level-2 solve where it started from ``best`` (waits for it), else ``None``."""
+        if self.job is None or best is not self.best:
+            return None
+        got = self.job.result()
+        return got if isinstance(got, _Level2SQP) else None
+
+    def drop(self) -> None:
+        if self.job is not None:
+            self.job.drop()
+
+
 # --------------------------------------------------------------------------- 2. level-1 starts
 
 
@@ -497,7 +526,7 @@ def _untouched(run: _Run, start: Start) -> bool:
 
 def _search_global(run: _Run, warm: list[Start], fresh: list[Start], info: dict[str, Any],
                    progress: ProgressFn | None, screened_before: list[Start] | None = None,
-                   ahead: Ahead | None = None) -> list[Solved]:
+                   ahead: Ahead | None = None, lead: _Level2Ahead | None = None) -> list[Solved]:
     """Method "global": one ranked list of a re-plan's warm starts and the global stage's starts.
 
     1. A start with J1 = 0 (below the floor of eq. (16)'s epsilon) and on the road is a global
@@ -526,6 +555,8 @@ def _search_global(run: _Run, warm: list[Start], fresh: list[Start], info: dict[
        re-plan of a drag still knows them.
 
     ``ahead``: step 2's first solve, started on a helper process during the global stage (:func:`_ahead`).
+    ``lead``: where step 3 solves at most one start of each kind (so on this thread, one at a time),
+    level 2 from the best minimum so far starts on a helper meanwhile (:class:`_Level2Ahead`).
     """
     at_floor = [s for s in warm + fresh if run.at_floor(s)]
     if at_floor:
@@ -565,6 +596,10 @@ def _search_global(run: _Run, warm: list[Start], fresh: list[Start], info: dict[
     screen: list[Start] = []
     if results:
         fresh, screen = _worth_refining(run, results, fresh, bar)
+    found = [sol for _, sol in results if sol is not None and sol.feasible]
+    if lead is not None and found and 0 < len(fresh) + len(screen) and len(fresh) <= 1 and len(screen) <= 1:
+        # the last solves run here, one at a time (_parallel of one item): the helper is free for level 2
+        lead.start(run, _best(run, found))
     info["refined_starts"] = len(fresh) + len(screen)
     results += zip(fresh, _parallel(run, "solve", fresh, progress, "level 1: {}/{} starts"), strict=True)
     bar = min((m.J1 for m in _minima(results) if m.feasible), default=math.inf)
@@ -697,6 +732,15 @@ def _task_solve(run: _Run, start: Start) -> LocalSolution | None:
     return _solve_start(run, start)[1]
 
 
+def _task_level2(run: _Run, item: tuple[LocalSolution, Level2Basis | None]) -> _Level2SQP:
+    """:class:`_Level2Ahead`'s job: level 2's solve (:func:`_level2_sqp`) from the level-1 solution
+    ``item[0]``, with the bound of eq. (16) from its J1, as :func:`_conclude` runs it.  What IPOPT
+    may have to finish is left to the plan (its node-grid problem is built where the plan runs)."""
+    best, basis = item
+    bound, _ = severity_bound(best.J1, run.scenario.epsilon, run.floor)
+    return _level2_sqp(run, best, bound, basis)
+
+
 def _task_solve_capped(run: _Run, item: tuple[Start, int | None]) -> LocalSolution | None:
     """A start to its minimum (cap ``None``), or ``cap`` iterations of it (a screen)."""
     start, cap = item
@@ -715,7 +759,7 @@ def _task_finish(run: _Run, item: Solved) -> LocalSolution | None:
 
 
 TASKS: dict[str, Any] = {"solve": _task_solve, "solve_capped": _task_solve_capped, "screen": _task_screen,
-                         "finish": _task_finish}
+                         "finish": _task_finish, "level2": _task_level2}
 """The tasks :func:`_parallel` may give a helper process, by name."""
 
 
@@ -751,7 +795,27 @@ class _Level2:
     solver: str  # which local solver(s) gave level 2 ("" when none ran), for info["level2_solver"]
 
 
-def _level2_start(run: _Run, best: LocalSolution, bound: float, previous: PlanResult | None) -> Start:
+@dataclass(frozen=True, eq=False)
+class Level2Basis:
+    """What level 2 of a re-plan takes from the previous plan (:func:`_level2_start`,
+    :func:`_level2_untouched`): its level-2 controls and primal-dual point, its status and its J1
+    at both levels; small enough to send a helper process with a level-2 solve."""
+
+    controls: np.ndarray
+    warm: WarmStart | None
+    status: Status
+    J1_level1: float
+    J1_level2: float
+
+    @staticmethod
+    def of(previous: PlanResult | None) -> Level2Basis | None:
+        if previous is None:
+            return None
+        return Level2Basis(previous.level2.controls, previous.warm_level2, previous.status,
+                           previous.J1_level1, previous.J1_level2)
+
+
+def _level2_start(run: _Run, best: LocalSolution, bound: float, previous: Level2Basis | None) -> Start:
     """Level 2's start: the best level-1 path, or the previous plan's level-2 path where that is the better one.
 
     Both are feasible points of OCP2 when the previous level-2 path keeps the new bound (and the
@@ -767,11 +831,11 @@ def _level2_start(run: _Run, best: LocalSolution, bound: float, previous: PlanRe
     dense_60 after a 1 m drag, 3-10 -> 1-6 iterations, the same J2 to 1e-4).
     """
     start = Start("level 2", best.controls, best.warm, "warm" if best.iterations > 0 else "cold")
-    if previous is None or previous.level2.controls.shape != best.controls.shape:
+    if previous is None or previous.controls.shape != best.controls.shape:
         return start
-    prev2 = previous.warm_level2
+    prev2 = previous.warm
     usable = prev2 is not None and prev2.key == run.solver.key and prev2.data is not None
-    u = previous.level2.controls
+    u = previous.controls
     dt = run.tr.params.dt
     if (not _keeps_bound(run.j1(u), bound) or not run.feasible(u)
             or j2(u[:, 1], dt) > j2(best.controls[:, 1], dt) * (1 + 1e-6) + 1e-12):  # a tie: its duals help
@@ -783,12 +847,12 @@ def _level2_start(run: _Run, best: LocalSolution, bound: float, previous: PlanRe
     return Start("level 2", u)
 
 
-def _level2_untouched(run: _Run, start: Start, bound: float, previous: PlanResult) -> bool:
+def _level2_untouched(run: _Run, start: Start, bound: float, previous: Level2Basis) -> bool:
     """Whether level 2's start is the previous plan's converged level-2 point and the change did not
     touch it: the same bound of eq. (16) (J1* as it was) and its J1 as it was (within
     ``UNTOUCHED``); then it is still that minimiser of OCP2 (J2 of eq. 15 does not depend on the
     obstacles), and it is kept as it is."""
-    if start.mode != "warm" or start.controls is not previous.level2.controls:
+    if start.mode != "warm" or start.controls is not previous.controls:
         return False
     if previous.status not in ("optimal", "acceptable"):
         return False
@@ -797,24 +861,46 @@ def _level2_untouched(run: _Run, start: Start, bound: float, previous: PlanResul
     return same_j1 and abs(bound - before) <= UNTOUCHED * max(before, run.floor)
 
 
-def _level2(run: _Run, best: LocalSolution, bound: float, previous: PlanResult | None,
-            max_iter: int | None = None) -> _Level2:
+@dataclass(frozen=True)
+class _Level2SQP:
+    """Level 2's solve by the default solver (:func:`_level2_sqp`): its start and solution, or
+    ``done``, the previous level 2 kept (:func:`_level2_untouched`)."""
+
+    start: Start
+    sol: LocalSolution | None
+    done: _Level2 | None = None
+
+
+def _level2_sqp(run: _Run, best: LocalSolution, bound: float, previous: Level2Basis | None,
+                max_iter: int | None = None) -> _Level2SQP:
+    """The first part of :func:`_level2`: from :func:`_level2_start`, the default solver's solve
+    (within ``level2_iterations`` where IPOPT may finish it, else ``max_iter``)."""
+    can_fall_back = max_iter is None and not isinstance(run.solver, NodeSolver)
+    start = _level2_start(run, best, bound, previous)
+    if previous is not None and _level2_untouched(run, start, bound, previous):
+        kept = run.kept(start, previous.status, "level 2 not solved again: its path, J1 and bound are as they were")
+        return _Level2SQP(start, kept, _accept_level2(best, kept, bound, ""))
+    return _Level2SQP(start, run.solve(start, run.options.level2_iterations if can_fall_back else max_iter,
+                                       level=2, bound=bound))
+
+
+def _level2(run: _Run, best: LocalSolution, bound: float, previous: Level2Basis | None,
+            max_iter: int | None = None, sqp: _Level2SQP | None = None) -> _Level2:
     """OCP2: minimise J2 of eq. (15) subject to eq. (16), ``J1 <= bound``, from :func:`_level2_start`.
 
     A full plan's level 2 that the default solver does not finish within its iterations is
     finished by IPOPT on the node grid (:meth:`_Run.fallback`); ``info["level2_solver"]`` says
     which solver(s) gave level 2.  (With its second-order correction the SQP converges also where
     J1* is at the floor and the bound is the floor itself, in 15-40 iterations, 2-8x faster than
-    IPOPT from the same start.)
+    IPOPT from the same start.)  ``sqp``: the default solver's part, already done
+    (:func:`_level2_sqp` with the same arguments, on a helper process: :class:`_Level2Ahead`).
     """
     spent = "time budget spent before level 2, the level-1 path is used"
-    full = max_iter is None  # a full plan (not a follow step)
-    can_fall_back = full and not isinstance(run.solver, NodeSolver)
-    start = _level2_start(run, best, bound, previous)
-    if previous is not None and _level2_untouched(run, start, bound, previous):
-        kept = run.kept(start, previous.status, "level 2 not solved again: its path, J1 and bound are as they were")
-        return _accept_level2(best, kept, bound, "")
-    sol = run.solve(start, run.options.level2_iterations if can_fall_back else max_iter, level=2, bound=bound)
+    can_fall_back = max_iter is None and not isinstance(run.solver, NodeSolver)  # a full plan (not a follow step)
+    part = sqp if sqp is not None else _level2_sqp(run, best, bound, previous, max_iter)
+    if part.done is not None:
+        return part.done
+    start, sol = part.start, part.sol
     unfinished = sol is not None and (sol.capped or not _keeps_bound(sol.J1, bound) or not sol.feasible)
     fallback = run.fallback() if unfinished and can_fall_back else None
     solver = run.local_solver
@@ -856,7 +942,8 @@ def _worse(a: Status, b: Status) -> Status:
 
 def _result(run: _Run, status: Status, message: str, best: LocalSolution, lvl2: _Level2,
             candidates: list[Candidate], level1_s: float, level2_s: float, epsilon_abs: float,
-            phase: str, search: dict[str, Any]) -> PlanResult:
+            phase: str, search: dict[str, Any], level2_ahead: bool = False) -> PlanResult:
+    """``level2_ahead``: level 2's solve ran on a helper during level 1 (timing ``level2_ahead``)."""
     traj1, traj2 = _trajectory(run, best), _trajectory(run, lvl2.sol)
     # severity report on twice the quadrature's sample grid, all obstacles (pruned ones included)
     t, xs = fine_states(run.scenario, traj2.controls, 2 * run.solver.substeps)
@@ -873,7 +960,8 @@ def _result(run: _Run, status: Status, message: str, best: LocalSolution, lvl2: 
         candidates=candidates,
         timing={"total_s": total_s, "level1_s": level1_s, "level2_s": level2_s, "build_s": run.build_s,
                 **({"global_stage_s": search["seconds"], "global_stage_reused_paths": float(search["reused"])}
-                   if "seconds" in search else {})},
+                   if "seconds" in search else {}),
+                **({"level2_ahead": 1.0} if level2_ahead else {})},
         info={
             "method": run.options.method,
             "local_solver": run.local_solver,
@@ -907,9 +995,26 @@ def _start_beyond_limit(scenario: Scenario) -> str:
             f"{limit:g} m/s^2); start with |steering| <= {within:.3g} rad, a lower speed, or a higher limit")
 
 
+def _best(run: _Run, sols: list[LocalSolution]) -> LocalSolution:
+    """The level-1 answer among feasible solutions: the least J1 (all J1 below the absolute floor of
+    eq. (16)'s epsilon are one tie: no contact); among ties a converged solution, then the least
+    control effort (the objective's tie-breaker); the first of equals."""
+    floor = run.floor
+
+    def rank(sol: LocalSolution) -> tuple[float, int, float]:
+        effort = j2(sol.controls[:, 1], 1.0) + run.options.regularisation * j2(sol.controls[:, 0], 1.0)
+        return max(sol.J1, floor) * (1 + 1e-9), STATUS_ORDER[sol.status], effort
+
+    return min(sols, key=rank)
+
+
 def _conclude(run: _Run, results: list[Solved], previous: PlanResult | None, level1_s: float,
-              search: dict[str, Any], phase: str, level2_iterations: int | None = None) -> PlanResult:
-    """Stages 4 and 5: the best feasible level-1 minimum, level 2 from it, the result."""
+              search: dict[str, Any], phase: str, level2_iterations: int | None = None,
+              lead: _Level2Ahead | None = None) -> PlanResult:
+    """Stages 4 and 5: the best feasible level-1 minimum (:func:`_best`), level 2 from it, the result.
+
+    ``lead``: level 2's solve started on a helper from the best minimum before the last level-1
+    solves (:class:`_Level2Ahead`); taken where that minimum is still the best."""
     candidates, feasible = _candidates(run, results)
     t2 = time.perf_counter()
     if not feasible:
@@ -925,25 +1030,18 @@ def _conclude(run: _Run, results: list[Solved], previous: PlanResult | None, lev
                    + _start_beyond_limit(run.scenario))
         return _result(run, "failed", why,
                        best, _Level2(best, "failed", "", None, ""), candidates, level1_s, 0.0, 0.0, phase, search)
-    # best J1 (all J1 below the absolute floor of eq. (16)'s epsilon are one tie: no contact); among
-    # ties prefer a converged solution, then the least control effort (the objective's tie-breaker)
-    floor = run.floor
-
-    def rank(cs: tuple[Candidate, LocalSolution]) -> tuple[float, int, float]:
-        sol = cs[1]
-        effort = j2(sol.controls[:, 1], 1.0) + run.options.regularisation * j2(sol.controls[:, 0], 1.0)
-        return max(sol.J1, floor) * (1 + 1e-9), STATUS_ORDER[sol.status], effort
-
-    best_c, best = min(feasible, key=rank)
-    bound, eps = severity_bound(best.J1, run.scenario.epsilon, floor)
-    lvl2 = _level2(run, best, bound, previous, level2_iterations)
+    best = _best(run, [sol for _, sol in feasible])
+    best_c = next(c for c, sol in feasible if sol is best)
+    bound, eps = severity_bound(best.J1, run.scenario.epsilon, run.floor)
+    sqp = lead.take(best) if lead is not None else None
+    lvl2 = _level2(run, best, bound, Level2Basis.of(previous), level2_iterations, sqp)
     status = _worse(best.status, lvl2.status)
     notes = [f"level 1 best of {len(candidates)} starts: {best_c.seed}"] + ([lvl2.note] if lvl2.note else [])
     if any(sol is None for _, sol in results):
         status = "best_effort"
         notes.append("some starts were skipped for the time budget")
     return _result(run, status, "; ".join(notes), best, lvl2, candidates, level1_s,
-                   time.perf_counter() - t2, eps, phase, search)
+                   time.perf_counter() - t2, eps, phase, search, level2_ahead=sqp is not None)
 
 
 # --------------------------------------------------------------------------- the entry points
@@ -978,6 +1076,7 @@ def plan(
         # the global stage first: its starts and the previous minima are one ranked list; a re-plan's
         # first warm solve runs beside it on a helper process
         ahead = _ahead(run, warm)
+        lead = _Level2Ahead(Level2Basis.of(previous)) if warm else None
         try:
             stage, search = _stage(run, [] if warm else _previous_paths(run, previous))
             # the local solves' objective scale: the stage's best J1 (see planner.solve.objective_ref);
@@ -988,10 +1087,14 @@ def plan(
             if not warm and not fresh:  # nothing to refine (cannot happen with the seeds in the stage)
                 fresh = _seed_starts(run, previous)
             screened = _screened_starts(run, previous) if warm else []
-            results = _search_global(run, warm, fresh, search, progress, screened, ahead)
+            results = _search_global(run, warm, fresh, search, progress, screened, ahead, lead)
+            return _conclude(run, results, previous, time.perf_counter() - t1, search, PHASE_CONVERGED,
+                             lead=lead)
         finally:
             if ahead is not None:
-                ahead.drop()  # (where the search did not need it, or raised)
+                ahead.drop()  # (where the plan did not need it, or raised)
+            if lead is not None:
+                lead.drop()
     return _conclude(run, results, previous, time.perf_counter() - t1, search, PHASE_CONVERGED)
 
 

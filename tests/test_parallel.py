@@ -58,7 +58,25 @@ def test_helpers_give_the_plan_of_one_process(helpers, name: str) -> None:
     helpers.clear()
     warm_both = plan(moved, previous=both, options=OPTS[2])
     assert "solve" in {task for _, task in helpers}
-    _same(plan(moved, previous=alone, options=OPTS[1]), warm_both)
+    warm_alone = plan(moved, previous=alone, options=OPTS[1])
+    _same(warm_alone, warm_both)
+    assert "level2_ahead" not in warm_alone.timing
+
+
+def test_a_re_plan_takes_level_2_from_the_helper_while_it_screens(helpers) -> None:
+    """scenario 2, its collision partner dragged 1 m: the re-plan's last level-1 solve is one screen
+    on the plan's thread; level 2 from the best minimum so far runs on the helper meanwhile, and
+    the plan takes it (that minimum stays the best): the level 2 it would have solved itself."""
+    sc = load_scenario(ROOT / "scenarios" / "scenario2.json")
+    base = plan(sc, options=OPTS[2])
+    moved = sc.with_obstacle_moved(base.top_contributors(1)[0][0], 0.0, 1.0)
+    helpers.clear()
+    warm = plan(moved, previous=base, options=OPTS[2])
+    assert [task for _, task in helpers] == ["solve", "level2"]
+    assert warm.timing.get("level2_ahead") == 1.0
+    alone = plan(moved, previous=plan(sc, options=OPTS[1]), options=OPTS[1])
+    assert "level2_ahead" not in alone.timing
+    _same(alone, warm)
 
 
 def test_a_helper_that_dies_costs_only_time(helpers) -> None:
