@@ -97,9 +97,31 @@ def allowed_methods(app: FastAPI, path: str) -> list[str]:
 HTTP_METHODS = ("get", "put", "post", "delete", "options", "head", "patch", "trace")
 
 
+PARSE_FAILED = "There was an error parsing the body"  # FastAPI's 400 where decoding the JSON body raised
+
+
+def body_parse_problem(request: Request, cause: BaseException | None) -> str:
+    """What was wrong with a JSON body that FastAPI could not decode (its ``PARSE_FAILED`` 400
+    says only that): a content encoding, bytes that are not UTF-8, nesting too deep for the
+    decoder, an integer too long to convert."""
+    encoding = request.headers.get("content-encoding", "").strip().lower()
+    if encoding and encoding != "identity":
+        return f"Content-Encoding {encoding!r} is not supported: send the JSON body uncompressed"
+    if isinstance(cause, RecursionError):
+        return "the JSON body is nested too deeply to decode"
+    if isinstance(cause, UnicodeDecodeError):
+        return f"the body is not UTF-8 text (byte {cause.start}): send it as UTF-8 JSON"
+    if isinstance(cause, ValueError) and "digits" in str(cause):
+        return f"a number in the JSON body has too many digits ({cause})"
+    return f"the JSON body could not be decoded ({type(cause).__name__}: {cause})" if cause else PARSE_FAILED
+
+
 def install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException) -> Response:
+        if exc.status_code == 400 and exc.detail == PARSE_FAILED:
+            return JSONResponse({"detail": body_parse_problem(request, exc.__cause__)}, status_code=400,
+                                headers=dict(exc.headers or {}))
         headers = dict(exc.headers or {})
         if exc.status_code == 405:
             headers["Allow"] = ", ".join(allowed_methods(app, request.url.path)) or headers.get("Allow", "")

@@ -226,15 +226,19 @@ def candidate_profiles(sc: Scenario, n_random: int = 1500, seed: int = 2024) -> 
         lo, hi = _cap(sc, float(ego.speed + max(acc.max(), 0.0) * sc.horizon.duration))
         out.append(np.stack([acc, np.interp(t, knots, rng.uniform(lo, hi, knots.size))], axis=1))
     stretches = np.array_split(np.arange(n), 6)
-    for a in (ego.accel_limits[0], 0.0, ego.accel_limits[1]):
+    # zero acceleration and steering only where eq. (13) allows them (limits such as [0.5, 2] m/s^2
+    # exclude them: a red-team run found the reference built from such an infeasible profile)
+    a_mid = float(np.clip(0.0, *ego.accel_limits))
+    for a in sorted({ego.accel_limits[0], a_mid, ego.accel_limits[1]}):
         acc = _accel(sc, a)
         lo, hi = _cap(sc, float(ego.speed + max(acc.max(), 0.0) * sc.horizon.duration))
+        mid = float(np.clip(0.0, lo, hi))
         for combo in np.ndindex(*([3] * len(stretches))):
             steer = np.empty(n)
             for idx, lv in zip(stretches, combo, strict=True):
-                steer[idx] = (lo, 0.0, hi)[lv]
+                steer[idx] = (lo, mid, hi)[lv]
             out.append(np.stack([acc, steer], axis=1))
-    return np.stack(out)
+    return np.stack([_feasible_check(sc, u) for u in out])
 
 
 def _feasible_check(sc: Scenario, u: np.ndarray) -> np.ndarray:

@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 
+from planner.cli_args import budget, output_folder
 from planner.commonroad.cli import add_commonroad_commands
 from planner.errors import PlannerError, ScenarioError
 from planner.memory import keep_freed_memory
@@ -50,15 +50,14 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     if args.setting:
         scenario = scenario.model_copy(update={"severity_table": scenario.model_validate(
             {**scenario.to_json_dict(), "severity_table": args.setting}).severity_table})
+    out = output_folder(args.out) if args.out else None
     progress = None if args.quiet else (lambda msg: print(f"\r{msg}", end="", file=sys.stderr, flush=True))
     result = plan(scenario, options=PlannerOptions(time_budget_s=args.budget), progress=progress)
     if progress:
         print(file=sys.stderr)
-    if args.out:
+    if out is not None:
         from planner.figures import write_figures
 
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
         (out / "result.json").write_text(json.dumps(result.to_dict()) + "\n", encoding="utf-8")
         (out / "scenario.json").write_text(json.dumps(scenario.to_json_dict(), indent=2) + "\n", encoding="utf-8")
         written = write_figures(scenario, result, out)
@@ -79,7 +78,7 @@ def add_plan_command(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
     p.add_argument("--out", metavar="DIR", help="write result.json and PNG figures into DIR")
     p.add_argument("--json", action="store_true", help="print the result JSON on stdout")
     p.add_argument("--setting", choices=sorted(SEVERITY_PRESETS), help="replace the severity table by a Table 1 preset")
-    p.add_argument("--budget", type=float, default=PlannerOptions().time_budget_s, help="wall-time budget [s]")
+    p.add_argument("--budget", type=budget, default=PlannerOptions().time_budget_s, help="wall-time budget [s]")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=_cmd_plan)
     return p
@@ -103,6 +102,10 @@ def run(args: argparse.Namespace) -> int:
         return 2
     except PlannerError as err:
         print(f"csplan: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:  # an output file that cannot be written
+        where = f" {err.filename!r}" if err.filename else ""
+        print(f"csplan: cannot write{where}: {err.strerror or err}", file=sys.stderr)
         return 2
 
 

@@ -64,6 +64,7 @@ REFINE_BATCH = 2  # screened starts below the best minimum are refined this many
 # whatever ``options.workers`` is: the plan must not depend on the cores it ran on
 SCREEN_HINT_RATIO = 3.0  # a cold plan screens the classes whose best profile is within this of the best one
 UNTOUCHED = 1e-9  # a path whose J1 changed by less than this fraction is one the change did not touch
+TIE_J1 = 1e-4  # level-1 minima within this fraction of the least J1 are one tie (_best)
 
 
 @dataclass(frozen=True, eq=False)
@@ -996,14 +997,21 @@ def _start_beyond_limit(scenario: Scenario) -> str:
 
 
 def _best(run: _Run, sols: list[LocalSolution]) -> LocalSolution:
-    """The level-1 answer among feasible solutions: the least J1 (all J1 below the absolute floor of
-    eq. (16)'s epsilon are one tie: no contact); among ties a converged solution, then the least
-    control effort (the objective's tie-breaker); the first of equals."""
-    floor = run.floor
+    """The level-1 answer among feasible solutions: the least J1, where J1 within ``TIE_J1`` of the
+    least (and all J1 below the absolute floor of eq. (16)'s epsilon: no contact) are one tie; among
+    ties a converged solution first, then the least J1, then the least control effort (the
+    objective's tie-breaker); the first of equals.
 
-    def rank(sol: LocalSolution) -> tuple[float, int, float]:
+    (A solve its iteration cap stopped can end a hair below a converged one on the same path: a
+    crowd scene of a red-team run answered "best_effort" for a stopped start 8e-6 below a
+    converged one, giving no reason.)"""
+    floor = run.floor
+    least = max(min(sol.J1 for sol in sols), floor)
+
+    def rank(sol: LocalSolution) -> tuple[bool, int, float, float]:
         effort = j2(sol.controls[:, 1], 1.0) + run.options.regularisation * j2(sol.controls[:, 0], 1.0)
-        return max(sol.J1, floor) * (1 + 1e-9), STATUS_ORDER[sol.status], effort
+        tied = sol.J1 <= least * (1 + TIE_J1)
+        return not tied, STATUS_ORDER[sol.status] if tied else 0, max(sol.J1, floor), effort
 
     return min(sols, key=rank)
 
@@ -1036,7 +1044,10 @@ def _conclude(run: _Run, results: list[Solved], previous: PlanResult | None, lev
     sqp = lead.take(best) if lead is not None else None
     lvl2 = _level2(run, best, bound, Level2Basis.of(previous), level2_iterations, sqp)
     status = _worse(best.status, lvl2.status)
-    notes = [f"level 1 best of {len(candidates)} starts: {best_c.seed}"] + ([lvl2.note] if lvl2.note else [])
+    notes = [f"level 1 best of {len(candidates)} starts: {best_c.seed}"]
+    if best.status == "best_effort":
+        notes.append(f"its solve did not converge ({best.message})")
+    notes += [lvl2.note] if lvl2.note else []
     if any(sol is None for _, sol in results):
         status = "best_effort"
         notes.append("some starts were skipped for the time budget")

@@ -32,7 +32,11 @@ SCHEMA_VERSION: Literal[1] = 1
 
 Coord = Annotated[float, Field(ge=-1.0e5, le=1.0e5, description="[m]")]
 Angle = Annotated[float, Field(ge=-100.0, le=100.0, description="[rad]")]
-Size = Annotated[float, Field(gt=0.0, le=200.0, description="[m]")]
+# 1 cm at least: below it a shape is no obstacle for a vehicle, and below about 1e-154 m the
+# squared distance of eq. (1) in its normalised coordinates underflows (the severity became NaN);
+# the CommonRoad import grows shapes to 5 cm (planner.commonroad._mapping.MIN_SIZE)
+MIN_SIZE = 0.01
+Size = Annotated[float, Field(ge=MIN_SIZE, le=200.0, description="[m]")]
 MAX_SPEED = 70.0
 """Largest speed [m/s] of the ego and of an obstacle's constant motion."""
 Speed = Annotated[float, Field(ge=0.0, le=MAX_SPEED, description="[m/s]")]
@@ -545,6 +549,8 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ScenarioError([("", where)], str(p)) from None
     except ValueError as err:
         raise ScenarioError([("", str(err))], str(p)) from None
+    except RecursionError:
+        raise ScenarioError([("", "invalid JSON: nested too deeply to decode")], str(p)) from None
     return parse_scenario(data, str(p))
 
 

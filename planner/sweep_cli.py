@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+from planner.cli_args import budget, output_folder, workers
 from planner.errors import ScenarioError
 from planner.options import PlannerOptions
 from planner.pipeline import plan
@@ -37,7 +38,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if not args.axis:
         raise ScenarioError([("axis", "give at least one --axis PATH=START:STOP:COUNT (or PATH=v1,v2,...)")])
     spec = validate_sweep(scenario, SweepSpec(axes=[Axis.parse(a) for a in args.axis], warm_start=args.warm))
-    out = Path(args.out)
+    out = output_folder(args.out)
     executor = executor_from(args.scheduler, args.workers)
     cancel = CancelToken()
     shape = " x ".join(str(n) for n in spec.shape)
@@ -94,12 +95,12 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     else:
         b, name_b = load_scenario(args.b), Path(args.b).stem
     name_a = Path(args.a).stem
+    out = output_folder(args.out) if args.out else None
     options = PlannerOptions(time_budget_s=args.budget)
     ra, rb = plan(a, options=options), plan(b, options=options)
     rows = comparison_table(a, ra, b, rb)
     print(format_table(rows, name_a, name_b))
-    if args.out:
-        out = Path(args.out)
+    if out is not None:
         files = compare_figures((name_a, a, ra), (name_b, b, rb), out)
         (out / "comparison.json").write_text(json.dumps({"a": name_a, "b": name_b,
                                                          "rows": [r.to_dict() for r in rows]}, indent=1) + "\n",
@@ -118,8 +119,9 @@ def add_sweep_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore
     p.add_argument("--out", metavar="DIR", required=True, help="write cells.parquet, cells.csv, paths.json, PNGs")
     p.add_argument("--scheduler", metavar="tcp://HOST:8786",
                    help="run on a Dask cluster (default: CSPLAN_DASK_SCHEDULER, else a local process pool)")
-    p.add_argument("--workers", type=int, help="local worker processes (default: the number of cores)")
-    p.add_argument("--budget", type=float, default=PlannerOptions().time_budget_s, help="wall-time budget per cell [s]")
+    p.add_argument("--workers", type=workers, help="local worker processes (default: the number of cores)")
+    p.add_argument("--budget", type=budget, default=PlannerOptions().time_budget_s,
+                   help="wall-time budget per cell [s]")
     p.add_argument("--warm", choices=["warm", "seed", "none"], default="warm",
                    help="warm: restart the neighbour's minima and add the global stage's better classes (default); "
                         "seed: the neighbour's paths only join the global stage; none: every cell from scratch")
@@ -129,5 +131,5 @@ def add_sweep_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore
     c.add_argument("a", help="scenario JSON file A")
     c.add_argument("b", help=f"scenario JSON file B, or a preset applied to A ({', '.join(SEVERITY_PRESETS)})")
     c.add_argument("--out", metavar="DIR", help="write comparison.json and paired figures")
-    c.add_argument("--budget", type=float, default=PlannerOptions().time_budget_s, help="wall-time budget [s]")
+    c.add_argument("--budget", type=budget, default=PlannerOptions().time_budget_s, help="wall-time budget [s]")
     c.set_defaults(func=_cmd_compare)

@@ -279,3 +279,25 @@ def test_an_answer_that_brakes_then_keeps_its_speed_is_found(name: str, dense: f
     assert fine_j1(sc, res.level1.controls) <= 1.02 * dense, res.message
     constant = plan(sc, options=dataclasses.replace(GENEROUS, global_stage=GlobalStageOptions(accel_switches=())))
     assert constant.J1_level1 >= 1.04 * dense  # the case guarded
+
+
+def test_a_stopped_solve_a_hair_below_a_converged_one_does_not_make_the_answer() -> None:
+    """Level-1 minima within TIE_J1 of the least J1 are one tie, and a converged one wins it: a
+    red-team crowd scene answered "best_effort" for a start its iteration cap stopped 8e-6 below a
+    converged one on the same path, with no reason given.  Beyond the tie the least J1 wins."""
+    import types
+
+    from planner.local import LocalSolution
+    from planner.pipeline import TIE_J1, _best
+
+    u = np.zeros((10, 2))
+    x = np.zeros((11, 5))
+
+    def sol(j1: float, status: str) -> LocalSolution:
+        return LocalSolution(status, "", u, x, j1, 100, 0.1)  # type: ignore[arg-type]
+
+    run = types.SimpleNamespace(floor=1e-3, options=types.SimpleNamespace(regularisation=1e-4))
+    stopped, converged = sol(8061.749, "best_effort"), sol(8061.810, "optimal")
+    assert _best(run, [stopped, converged]) is converged  # type: ignore[arg-type]
+    lower = sol(8061.749 * (1 - 2 * TIE_J1), "best_effort")
+    assert _best(run, [lower, converged]) is lower  # type: ignore[arg-type]

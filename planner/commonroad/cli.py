@@ -62,6 +62,8 @@ def _load_trajectory(path: Path) -> tuple[Trajectory, float | None]:
         traj = Trajectory.from_dict(data["level2"]["trajectory"])
     except OSError as err:
         raise ScenarioError([("", f"cannot read file: {err.strerror or err}")], str(path)) from None
+    except RecursionError:
+        raise ScenarioError([("", "invalid JSON: nested too deeply to decode")], str(path)) from None
     except (ValueError, KeyError, TypeError) as err:
         raise ScenarioError([("level2.trajectory", f"not a csplan result JSON ({type(err).__name__}: {err})")],
                             str(path)) from None

@@ -157,7 +157,7 @@ async def test_plan_errors(client: httpx.AsyncClient) -> None:
     bad = street()
     bad["obstacles"][0].update(shape="rectangle", length=-1.0, width=1.0)
     r = await client.post("/api/plan", json=bad)
-    assert paths(r) == ["obstacles.0.length"] and "greater than 0" in r.json()["detail"][0]["msg"]
+    assert paths(r) == ["obstacles.0.length"] and "greater than or equal to 0.01" in r.json()["detail"][0]["msg"]
     bad = street()
     bad["obstacles"].append(deep(bad["obstacles"][0]))
     assert paths(await client.post("/api/plan", json=bad)) == ["obstacles.1.id"]

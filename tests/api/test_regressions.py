@@ -380,3 +380,32 @@ async def test_the_two_forms_of_a_sweep_axis_are_in_the_schema(openapi: dict[str
                      ({"values": [1.0]}, True), ({"values": [1.0], "start": 0, "stop": 1, "count": 2}, False),
                      ({}, False)):
         assert one_of.is_valid({"path": "epsilon", **axis}) == ok, axis
+
+
+# ------------------------------------------------------------------ a red-team run of 24 Dec 2026
+
+
+async def test_a_speck_below_a_centimetre_is_422_naming_its_size(client: httpx.AsyncClient) -> None:
+    """A 1e-200 m obstacle was valid and gave a NaN severity (422 without a field, after 2.4 s of
+    planning); the smallest size is now 1 cm, checked with the rest of the scenario."""
+    body = street()
+    body["obstacles"].append({"id": "dot", "kind": "unknown", "shape": "circle", "position": [15.0, 0.0],
+                              "length": 1e-200, "width": 1e-200})
+    assert paths(await client.post("/api/plan", json=body)) == ["obstacles.1.length", "obstacles.1.width"]
+    body["obstacles"][1].update(length=0.01, width=0.01)  # the smallest size plans to a finite answer
+    r = await client.post("/api/plan", json=body)
+    assert r.status_code == 200, r.text
+
+
+async def test_a_body_the_decoder_cannot_read_is_400_saying_why(client: httpx.AsyncClient) -> None:
+    import gzip
+    import json
+
+    raw = json.dumps(street()).encode()
+    headers = {"content-type": "application/json"}
+    r = await client.post("/api/plan", content=gzip.compress(raw), headers={**headers, "content-encoding": "gzip"})
+    assert r.status_code == 400 and "Content-Encoding 'gzip' is not supported" in r.json()["detail"]
+    r = await client.post("/api/plan", content=b"[" * 5000 + b"]" * 5000, headers=headers)
+    assert r.status_code == 400 and "nested too deeply" in r.json()["detail"]
+    r = await client.post("/api/plan", content=b'{"epsilon": ' + b"9" * 5000 + b"}", headers=headers)
+    assert r.status_code == 400 and "too many digits" in r.json()["detail"]
