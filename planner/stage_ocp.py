@@ -260,8 +260,9 @@ FINAL_REL = 1e-6
 # objective's J1 term ends the solve at the step's feasible end point: the model's remaining decrease
 # is below what it resolves there.  (Relative to J1, not to 1 + |f|: near J1 = 0 the tie-breaking
 # terms are most of f, and a test on f stopped seeds at 2-18 times their J1.)
-# (scenario2_child from its first seed: 15 -> 10 iterations, the last 5 had taken f from 0.544982 to
-# 0.544979 at ratios 0.12-0.37 and half steps.)
+# (scenario2_child from its first seed: 15 -> 11 iterations, 35 -> 24 ms; its last 5 had taken f from
+# 0.544982 to 0.544979 at ratios 0.12-0.37 and half steps.  Every seed of every paper and stress
+# scenario: 3024 -> 2952 iterations, each J1 within 4e-5.)
 STALL_PRED = 1e-5
 ACC_VIOL = 1e-4
 MU_MIN, MU_MAX, MU_INIT = 1e-10, 1e8, 1e-3
@@ -1227,8 +1228,9 @@ class _CondensedQP:
         self.j1_value = 0.0  # the J1 row's value (:func:`j1_row`) at the last setup's point (level 2)
         # DAQP's workspace, kept between calls: a QP with the Hessian, gradient and rows of the last
         # call and other bounds (a second-order correction, a relaxed retry) only updates its bounds
-        # and starts from the working set DAQP ended with (its factorisation kept): 0.03 against
-        # 0.33 ms a call, most of which is DAQP's set-up of H and the rows (:meth:`_daqp`)
+        # and starts from the working set DAQP ended with (its factorisation kept): on gap_chicane's
+        # level 2, 0.045 against 0.165 ms a call, most of which is DAQP's set-up of H and the rows
+        # (:meth:`_daqp`); 20 of its 74 calls
         self._model = daqp.Model()
         self._model.settings = {"primal_tol": DAQP_PRIMAL_TOL, "iter_limit": DAQP_ITER_LIMIT}
         self._model_key: tuple[Any, ...] | None = None  # what the workspace holds; None: nothing reusable
