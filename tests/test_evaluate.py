@@ -150,11 +150,12 @@ def test_a_short_coarse_horizon_gets_enough_samples_for_its_j1() -> None:
 
 
 def test_fine_j1_of_a_speck_stays_bounded() -> None:
-    """A 1e-6 m obstacle with hard edges asks the rule for about 12 million samples per interval;
-    the reference quadrature takes at most FINE_BOUND (it took 24 GB and was killed)."""
+    """A speck with hard edges asks the rule for many samples per interval: about 12 million at
+    1e-6 m (the reference quadrature took 24 GB and was killed), 1 200 at the smallest size a
+    scenario may now hold (1 cm); the reference quadrature takes at most FINE_BOUND."""
     from planner.evaluate import FINE_BOUND
 
     sc = load_scenario(DATA / "red_tiny_point.json")
-    assert _m(sc).wanted > 1000 * FINE_BOUND
+    assert _m(sc).wanted > 10 * FINE_BOUND
     controls = np.zeros((sc.horizon.steps, 2))
     assert math.isfinite(fine_j1(sc, controls))

@@ -66,7 +66,7 @@ def test_drag_of_trajectory_obstacle_shifts_the_whole_trajectory(scn1: Scenario)
 @pytest.mark.parametrize(
     ("values", "expected"),
     [
-        ({"length": -1.0}, "obstacle 'bus' length: Input should be greater than 0"),
+        ({"length": -1.0}, "obstacle 'bus' length: Input should be greater than or equal to 0.01"),
         ({"fuzziness": 0.0}, "obstacle 'bus' fuzziness: Input should be greater than or equal to 0.001"),
         ({"speed": 500.0}, "obstacle 'bus' speed: Input should be less than or equal to 70"),
         ({"severity": -3.0}, "obstacle 'bus' severity: Input should be greater than or equal to 0"),
