@@ -120,6 +120,11 @@ class _Run:
     def remaining(self) -> float:
         return self.deadline - time.perf_counter()
 
+    @property
+    def helpers(self) -> bool:
+        """Whether this plan may use helper processes (:mod:`planner.parallel`)."""
+        return self.options.workers > 1 and DEFAULT_POOL.enabled
+
     def solve(self, start: Start, max_iter: int | None = None, level: int = 1,
               bound: float = math.inf) -> LocalSolution | None:
         """A local solve within the remaining budget, or ``None`` when the budget is spent."""
@@ -246,7 +251,7 @@ def _parallel(run: _Run, task: str, items: list[Any], progress: ProgressFn | Non
     """``[TASKS[task](run, x) for x in items]``, on the calling thread and up to
     ``options.workers - 1`` helper processes (:mod:`planner.parallel`), in item order."""
     fn = TASKS[task]
-    if run.options.workers > 1 and len(items) > 1 and DEFAULT_POOL.enabled:
+    if run.helpers and len(items) > 1:
         return DEFAULT_POOL.map(run.spec(), task, fn, run, items, run.options.workers, progress, label)
     return map_threads(lambda x: fn(run, x), items, 1, progress, label)
 
@@ -254,7 +259,7 @@ def _parallel(run: _Run, task: str, items: list[Any], progress: ProgressFn | Non
 def _ahead(run: _Run, warm: list[Start]) -> Ahead | None:
     """A re-plan's first warm solve (the previous minimum of least J1 in the new scene, the first
     that :func:`_search_global` solves), started on a helper process while the global stage runs."""
-    if run.options.workers < 2 or not warm or not DEFAULT_POOL.enabled:
+    if not run.helpers or not warm:
         return None
     first = min(warm, key=lambda s: run.j1(s.controls))
     if _untouched(run, first):
@@ -274,7 +279,7 @@ class _Level2Ahead:
     job: Ahead | None = None
 
     def start(self, run: _Run, best: LocalSolution) -> None:
-        if run.options.workers < 2 or not DEFAULT_POOL.enabled:
+        if not run.helpers:
             return
         self.job = DEFAULT_POOL.submit(run.spec(), "level2", _task_level2, run, (best, self.basis))
         self.best = best if self.job is not None else None
@@ -597,10 +602,11 @@ def _search_global(run: _Run, warm: list[Start], fresh: list[Start], info: dict[
     screen: list[Start] = []
     if results:
         fresh, screen = _worth_refining(run, results, fresh, bar)
-    found = [sol for _, sol in results if sol is not None and sol.feasible]
-    if lead is not None and found and 0 < len(fresh) + len(screen) and len(fresh) <= 1 and len(screen) <= 1:
+    if lead is not None and 0 < len(fresh) + len(screen) and len(fresh) <= 1 and len(screen) <= 1:
         # the last solves run here, one at a time (_parallel of one item): the helper is free for level 2
-        lead.start(run, _best(run, found))
+        found = [sol for _, sol in results if sol is not None and sol.feasible]
+        if found:
+            lead.start(run, _best(run, found))
     info["refined_starts"] = len(fresh) + len(screen)
     results += zip(fresh, _parallel(run, "solve", fresh, progress, "level 1: {}/{} starts"), strict=True)
     bar = min((m.J1 for m in _minima(results) if m.feasible), default=math.inf)
@@ -876,13 +882,18 @@ def _level2_sqp(run: _Run, best: LocalSolution, bound: float, previous: Level2Ba
                 max_iter: int | None = None) -> _Level2SQP:
     """The first part of :func:`_level2`: from :func:`_level2_start`, the default solver's solve
     (within ``level2_iterations`` where IPOPT may finish it, else ``max_iter``)."""
-    can_fall_back = max_iter is None and not isinstance(run.solver, NodeSolver)
     start = _level2_start(run, best, bound, previous)
     if previous is not None and _level2_untouched(run, start, bound, previous):
         kept = run.kept(start, previous.status, "level 2 not solved again: its path, J1 and bound are as they were")
         return _Level2SQP(start, kept, _accept_level2(best, kept, bound, ""))
-    return _Level2SQP(start, run.solve(start, run.options.level2_iterations if can_fall_back else max_iter,
-                                       level=2, bound=bound))
+    cap = run.options.level2_iterations if _can_fall_back(run, max_iter) else max_iter
+    return _Level2SQP(start, run.solve(start, cap, level=2, bound=bound))
+
+
+def _can_fall_back(run: _Run, max_iter: int | None) -> bool:
+    """Whether IPOPT on the node grid may finish level 2: in a full plan (not a follow step, which
+    caps its iterations) whose default solver is another one."""
+    return max_iter is None and not isinstance(run.solver, NodeSolver)
 
 
 def _level2(run: _Run, best: LocalSolution, bound: float, previous: Level2Basis | None,
@@ -897,7 +908,7 @@ def _level2(run: _Run, best: LocalSolution, bound: float, previous: Level2Basis 
     (:func:`_level2_sqp` with the same arguments, on a helper process: :class:`_Level2Ahead`).
     """
     spent = "time budget spent before level 2, the level-1 path is used"
-    can_fall_back = max_iter is None and not isinstance(run.solver, NodeSolver)  # a full plan (not a follow step)
+    can_fall_back = _can_fall_back(run, max_iter)
     part = sqp if sqp is not None else _level2_sqp(run, best, bound, previous, max_iter)
     if part.done is not None:
         return part.done

@@ -533,8 +533,9 @@ def parse_scenario(data: Any, source: str | None = None) -> Scenario:
         raise ScenarioError(validation_problems(err), source) from None
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario JSON file."""
+def read_json_file(path: str | Path) -> Any:
+    """A JSON file's decoded value; :class:`ScenarioError` saying why a file cannot be read or is no
+    JSON (not UTF-8, invalid JSON with its line and column, a non-finite constant, nested too deeply)."""
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
@@ -543,7 +544,7 @@ def load_scenario(path: str | Path) -> Scenario:
     except UnicodeDecodeError as err:
         raise ScenarioError([("", f"not UTF-8 text (byte {err.start}): {err.reason}")], str(p)) from None
     try:
-        data = json.loads(text, parse_constant=_reject_constant)
+        return json.loads(text, parse_constant=_reject_constant)
     except json.JSONDecodeError as err:
         where = f"invalid JSON at line {err.lineno} column {err.colno}: {err.msg}"
         raise ScenarioError([("", where)], str(p)) from None
@@ -551,7 +552,11 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ScenarioError([("", str(err))], str(p)) from None
     except RecursionError:
         raise ScenarioError([("", "invalid JSON: nested too deeply to decode")], str(p)) from None
-    return parse_scenario(data, str(p))
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario JSON file."""
+    return parse_scenario(read_json_file(path), str(Path(path)))
 
 
 def _reject_constant(name: str) -> float:

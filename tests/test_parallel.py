@@ -51,10 +51,8 @@ def test_helpers_give_the_plan_of_one_process(helpers, name: str) -> None:
     assert helpers, "the cold plan's starts went to no helper"
     _same(alone, both)
     # a re-plan after a drag: its first warm solve runs on a helper during the global stage
-    moved = sc.model_copy(deep=True)
-    top = both.top_contributors(1)[0][0]  # the obstacle the path hits: its move changes the minimum
-    target = next(o for o in moved.obstacles if o.id == top)
-    target.position = (target.position[0], target.position[1] + 1.0)
+    # (the obstacle the path hits: its move changes the minimum)
+    moved = sc.with_obstacle_moved(both.top_contributors(1)[0][0], 0.0, 1.0)
     helpers.clear()
     warm_both = plan(moved, previous=both, options=OPTS[2])
     assert "solve" in {task for _, task in helpers}
@@ -110,10 +108,7 @@ def test_a_plan_that_raises_gives_its_helper_back(helpers, monkeypatch) -> None:
 
     sc = load_scenario(ROOT / "scenarios" / "scenario1.json")
     base = plan(sc, options=OPTS[2])
-    moved = sc.model_copy(deep=True)
-    top = base.top_contributors(1)[0][0]
-    target = next(o for o in moved.obstacles if o.id == top)
-    target.position = (target.position[0], target.position[1] + 1.0)
+    moved = sc.with_obstacle_moved(base.top_contributors(1)[0][0], 0.0, 1.0)
     helpers.clear()
 
     def broken(*args, **kwargs):

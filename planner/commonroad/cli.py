@@ -14,7 +14,7 @@ from pathlib import Path
 from planner.errors import ScenarioError
 from planner.presets import SEVERITY_PRESETS
 from planner.result import Trajectory
-from planner.scenario import Scenario, load_scenario, save_scenario
+from planner.scenario import Scenario, load_scenario, read_json_file, save_scenario
 
 
 def summary(scenario: Scenario) -> str:
@@ -57,13 +57,9 @@ def _cmd_import(args: argparse.Namespace) -> int:
 
 
 def _load_trajectory(path: Path) -> tuple[Trajectory, float | None]:
+    data = read_json_file(path)
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
         traj = Trajectory.from_dict(data["level2"]["trajectory"])
-    except OSError as err:
-        raise ScenarioError([("", f"cannot read file: {err.strerror or err}")], str(path)) from None
-    except RecursionError:
-        raise ScenarioError([("", "invalid JSON: nested too deeply to decode")], str(path)) from None
     except (ValueError, KeyError, TypeError) as err:
         raise ScenarioError([("level2.trajectory", f"not a csplan result JSON ({type(err).__name__}: {err})")],
                             str(path)) from None
