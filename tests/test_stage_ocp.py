@@ -547,8 +547,10 @@ def test_level2_needs_a_finite_bound_and_a_short_solve_is_not_retried() -> None:
 
 def test_a_degenerate_qp_is_given_up_at_the_iteration_cap(monkeypatch: pytest.MonkeyPatch) -> None:
     """crossing_groups, its largest contributor dragged 1 m (as bench/bench_planner.py does): the
-    follow step's QPs cycled in DAQP to its default cap of 10 000 iterations (155 ms each, the step
-    700 ms).  Every DAQP call now stops at DAQP_ITER_LIMIT, and the step still returns a path."""
+    follow step's QPs cycle in DAQP.  Every DAQP call that reaches DAQP_ITER_LIMIT is given up there
+    (DAQP's exit flag -4, the iteration limit, never taken as a solution), and the step still returns
+    a path.  DAQP may count a few iterations past the cap, and how many depends on the CPU's
+    rounding, so the count is bounded, not pinned."""
     from planner import follow, plan
     from planner.stage_ocp import DAQP_ITER_LIMIT, _CondensedQP
 
@@ -558,15 +560,18 @@ def test_a_degenerate_qp_is_given_up_at_the_iteration_cap(monkeypatch: pytest.Mo
     sc = case("stress/crossing_groups.json").scenario
     base = plan(sc)
     moved = _dragged(sc, [oid for oid, _, _ in base.top_contributors(len(sc.obstacles))])
-    seen: list[int] = []
+    seen: list[tuple[int, int]] = []
     inner = _CondensedQP._daqp
 
     def counted(qp: _CondensedQP, *args: Any) -> Any:
         out = inner(qp, *args)
-        seen.append(qp.daqp_iterations)
+        seen.append((qp.daqp_iterations, out[1]))
         return out
 
     monkeypatch.setattr(_CondensedQP, "_daqp", counted)
     step = follow(moved, base)
-    assert seen and max(seen) <= DAQP_ITER_LIMIT + 1  # (DAQP may count the one that hit the cap)
+    assert seen
+    capped = [(n, flag) for n, flag in seen if n >= DAQP_ITER_LIMIT]
+    assert all(flag == -4 for _, flag in capped), capped
+    assert all(n <= 1.01 * DAQP_ITER_LIMIT for n, _ in seen), seen
     assert step.info["phase"] == "following" and np.isfinite(step.J1_level1)
