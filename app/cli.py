@@ -1,14 +1,14 @@
-"""The ``csplan`` command: ``csplan plan ...`` (from :mod:`planner.cli`) and ``csplan serve``."""
+"""The ``csplan`` command: ``csplan plan ...`` (from :mod:`planner.cli.main`) and ``csplan serve``."""
 
 from __future__ import annotations
 
 import argparse
 import sys
 
-from planner.cli import add_plan_command, run
-from planner.commonroad.cli import add_commonroad_commands
-from planner.memory import keep_freed_memory
-from planner.sweep_cli import add_sweep_commands
+from planner.cli.commonroad import add_commonroad_commands
+from planner.cli.main import add_plan_command, run
+from planner.cli.sweep import add_sweep_commands
+from planner.runtime.memory import keep_freed_memory
 
 
 def _cmd_serve(args: argparse.Namespace) -> int:
@@ -33,7 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="csplan", description="Minimum-collision-severity path planner.")
     sub = parser.add_subparsers(dest="command", required=True)
     add_plan_command(sub)
-    add_commonroad_commands(sub)  # csplan import / export (planner/commonroad/cli.py)
+    add_commonroad_commands(sub)  # csplan import / export (planner/cli/commonroad.py)
     add_sweep_commands(sub)
     s = sub.add_parser("serve", help="start the REST service and the 3D designer (settings from CSPLAN_* variables)")
     s.add_argument("--host", help="address to bind (default CSPLAN_HOST or 127.0.0.1)")

@@ -42,8 +42,8 @@ from sqlalchemy import (
 from app.service import LimitExceeded
 from app.store.tables import metadata
 from planner import PlannerOptions, Scenario, parse_scenario
-from planner.executor import CancelToken, DaskExecutor, LocalExecutor
-from planner.sweep import CellRecord, Progress, SweepResult, SweepSpec, run_sweep, validate_sweep
+from planner.studies.executor import CancelToken, DaskExecutor, LocalExecutor
+from planner.studies.sweep import CellRecord, Progress, SweepResult, SweepSpec, run_sweep, validate_sweep
 
 log = logging.getLogger(__name__)
 

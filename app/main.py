@@ -31,8 +31,8 @@ from app.security import token_required
 from app.settings import Settings
 from app.store import ScenarioStore
 from planner import ScenarioError, load_scenario
-from planner.memory import keep_freed_memory
-from planner.parallel import DEFAULT_POOL
+from planner.runtime.memory import keep_freed_memory
+from planner.runtime.parallel import DEFAULT_POOL
 
 log = logging.getLogger(__name__)
 STATIC = Path(__file__).resolve().parent / "static"

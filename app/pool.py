@@ -3,7 +3,7 @@
 Threads are enough: CasADi releases the GIL while IPOPT runs (during a 0.5 s IPOPT solve
 another Python thread is never stalled for more than a few ms; ``tests/api/test_pool.py`` checks
 it). Inside a solve only two things take it back: the planner's deadline callback (every
-``planner.ocp.CALLBACK_STEP`` iterations) and CasADi's Ctrl-C check before every function
+``planner.solvers.node_grid.CALLBACK_STEP`` iterations) and CasADi's Ctrl-C check before every function
 evaluation, which it does on the main thread only (found with ``py-spy dump --native``), so solves
 on these worker threads do not convoy behind busy Python threads. The Python parts of a plan
 (seeds, transcription, re-simulation) hold it, so short plans overlap less than long ones.
@@ -15,7 +15,7 @@ is running and answered from a small time-limited cache afterwards.
 The processes of a plan and workers of the pool share the same cores: unless ``planner_workers``
 fixes it, a plan that starts while ``k`` plans run (itself included) gets ``max(1, cores // k)``
 workers for its level-1 search (``PlannerOptions.workers``: its own thread and that many less one
-of the planner's helper processes, :mod:`planner.parallel`; the first planner, "multistart", uses
+of the planner's helper processes, :mod:`planner.runtime.parallel`; the first planner, "multistart", uses
 threads), so an idle server gives one plan every core and a busy one runs one plan per core
 instead of oversubscribing them.
 
@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from planner import PlannerError, PlannerOptions, PlanResult, Scenario, SeverityProfile, Trajectory, plan
-from planner.evaluate import fine_j1, fine_states, severity_along
+from planner.formulation.evaluate import fine_j1, fine_states, severity_along
 
 log = logging.getLogger(__name__)
 

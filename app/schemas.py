@@ -8,7 +8,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, WithJsonSchema, field_validator, model_validator
 
 from planner import Scenario
-from planner.scenario import MIN_DURATION, SEVERITY_TABLE_SCHEMA, Horizon, json_numbers
+from planner.model.scenario import MIN_DURATION, SEVERITY_TABLE_SCHEMA, Horizon, json_numbers
 
 # Tags of the tagged unions; written so that they can never be a field name in an error path.
 SCENARIO_TAG = "<scenario>"

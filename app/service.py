@@ -1,7 +1,7 @@
 """What the routes call: service limits, scenario references and severity maps.
 
 Routes stay thin; this module translates between request bodies and ``planner``.
-It never computes severity itself (``planner.evaluate.severity_field`` does).
+It never computes severity itself (``planner.formulation.evaluate.severity_field`` does).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from app.schemas import Grid, ScenarioRef, SeverityMapRequest
 from app.settings import Limits
 from app.store import ScenarioStore
 from planner import Scenario, ScenarioError, parse_scenario
-from planner.evaluate import severity_field
+from planner.formulation.evaluate import severity_field
 
 log = logging.getLogger(__name__)
 COLOUR_MAP = "viridis"
@@ -125,9 +125,9 @@ def severity_png(req: SeverityMapRequest, grid: dict[str, Any], vmax: float | No
 
 
 def import_file(data: bytes, name: str, **kwargs: Any) -> Scenario:
-    """``planner.commonroad.import_commonroad`` for an untrusted upload: every way a file can be
+    """``planner.io.commonroad.import_commonroad`` for an untrusted upload: every way a file can be
     unreadable is a :class:`ScenarioError` (a 422) naming the file, never a 500 or a hang."""
-    from planner.commonroad import import_commonroad
+    from planner.io.commonroad import import_commonroad
 
     try:
         return import_commonroad(data, name=name, **kwargs)

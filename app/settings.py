@@ -12,7 +12,7 @@ from typing import Literal
 from pydantic import BaseModel, Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from planner.scenario import MIN_DURATION
+from planner.model.scenario import MIN_DURATION
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 

@@ -3,8 +3,8 @@
 Issue 8 asks for ``planner.plan`` against "a plain CasADi SX + IPOPT script (5 starts + level 2,
 node quadrature) in the same run, paper-literal mode: target <= 0.2x".  This file is that script,
 written from the paper's equations (1)–(16) without importing any of ``planner``'s OCP code: only
-``planner.scenario`` loads the JSON (and gives each obstacle's pose at a time), and
-``planner.evaluate.fine_j1`` scores both answers on the same fine quadrature afterwards.
+``planner.model.scenario`` loads the JSON (and gives each obstacle's pose at a time), and
+``planner.formulation.evaluate.fine_j1`` scores both answers on the same fine quadrature afterwards.
 
 The plain script (class :class:`PlainOCP`):
 
@@ -27,7 +27,7 @@ The plain script (class :class:`PlainOCP`):
 
 Agreement check: before timing, the script's J1 on a fine grid (its own formulas, 20 RK4 steps
 per interval, trapezoid at every one) of two control profiles (straight ahead, and planner's
-level-1 controls) is compared with ``planner.evaluate.fine_j1``; they must agree within 1 %, so
+level-1 controls) is compared with ``planner.formulation.evaluate.fine_j1``; they must agree within 1 %, so
 both solve the same problem.
 
 Timing: per scenario, after one untimed warm-up of each, ``--repeats`` runs alternating plain and
@@ -89,9 +89,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from planner import PlannerOptions, Scenario, load_scenario, plan  # noqa: E402
-from planner.evaluate import fine_j1  # noqa: E402
-from planner.memory import keep_freed_memory  # noqa: E402
-from planner.solve import DEFAULT_CACHE  # noqa: E402
+from planner.formulation.evaluate import fine_j1  # noqa: E402
+from planner.runtime.memory import keep_freed_memory  # noqa: E402
+from planner.solvers.node_solve import DEFAULT_CACHE  # noqa: E402
 
 SCENARIOS = [
     "scenarios/scenario1.json",
@@ -355,7 +355,7 @@ def bench_scenario(path: str, repeats: int, opts: PlannerOptions) -> dict[str, A
 
 
 def main() -> None:
-    keep_freed_memory()  # as the service and the command line do (planner.memory)
+    keep_freed_memory()  # as the service and the command line do (planner.runtime.memory)
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("scenarios", nargs="*", default=SCENARIOS)
     ap.add_argument("--repeats", type=int, default=5)

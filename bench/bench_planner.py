@@ -9,7 +9,7 @@ Per scenario (the paper's three and ``scenarios/stress/``), medians over ``--rep
   scene (``cold_moved_plan``: what the re-plan saves; ``warm_over_cold`` is their ratio);
 * one :func:`planner.follow` step (the live-drag step) after the same move;
 * with ``--workers`` above 1, the new planner's cold plan and warm re-plan again, pair by pair with
-  the same in one process (``workers=1``: no helper process, :mod:`planner.parallel`);
+  the same in one process (``workers=1``: no helper process, :mod:`planner.runtime.parallel`);
 * one local level-1 solve from the first seed: IPOPT on the node grid (the first planner's unit
   of work) and the stage SQP (the new one's);
 * the ratios new / old of the cold plan and the warm re-plan, and whether both found the same J1*.
@@ -34,12 +34,12 @@ from pathlib import Path
 from typing import Any
 
 from planner import PlannerOptions, PlanResult, Scenario, follow, load_scenario, plan
-from planner.global_stage import global_stage
-from planner.memory import keep_freed_memory
-from planner.parallel import DEFAULT_POOL
-from planner.seeds import make_seeds
-from planner.solve import DEFAULT_CACHE, local_solve, resimulate, transcribe
-from planner.stage_solver import StageSolver
+from planner.runtime.memory import keep_freed_memory
+from planner.runtime.parallel import DEFAULT_POOL
+from planner.search.global_stage import global_stage
+from planner.search.seeds import make_seeds
+from planner.solvers.node_solve import DEFAULT_CACHE, local_solve, resimulate, transcribe
+from planner.solvers.stage_solver import StageSolver
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ["scenario1.json", "scenario2.json", "scenario2_child.json"]
@@ -96,7 +96,7 @@ def _dragged(sc: Scenario, base_top: list[str]) -> Scenario:
 def _one_process(sc: Scenario, moved: Scenario, base: PlanResult, opts: PlannerOptions, repeats: int,
                  before_drag: Callable[[], object]) -> dict[str, Any]:
     """The cold plan and the warm re-plan with ``opts`` against the same with ``workers=1`` (no
-    helper process: :mod:`planner.parallel`), pair by pair in turn; ratios are medians of the pairs'."""
+    helper process: :mod:`planner.runtime.parallel`), pair by pair in turn; ratios are medians of the pairs'."""
     one = dataclasses.replace(opts, workers=1)
     forget = DEFAULT_CACHE.forget_global_stages
     out: dict[str, list[float]] = {"cold_helpers": [], "cold_one": [], "warm_helpers": [], "warm_one": []}
@@ -193,7 +193,7 @@ def _global_only(found: list[Path], repeats: int, workers: int) -> None:
 
 
 def main() -> None:
-    keep_freed_memory()  # as the service and the command line do (planner.memory)
+    keep_freed_memory()  # as the service and the command line do (planner.runtime.memory)
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--workers", type=int, default=PlannerOptions().workers)

@@ -1,5 +1,5 @@
-"""Benchmark of the stage-structured local solver (planner.stage_ocp) against IPOPT on the same NLP
-and against today's local solve (planner.ocp through planner.solve), in one run, medians; and the
+"""Benchmark of the stage-structured local solver (planner.solvers.stage_sqp) against IPOPT on the same NLP
+and against today's local solve (planner.solvers.node_grid through planner.solvers.node_solve), in one run, medians; and the
 same solver before and after a change, side by side.
 
     python bench/bench_stages.py [--runs 7] [--out bench/stages_results.json] [--before /path/to/old/tree]
@@ -70,7 +70,7 @@ def median_ms(fn: Callable[[], Any], runs: int) -> tuple[float, Any]:
 
 def _moved(sc: Any, states: np.ndarray) -> tuple[str, Any] | None:
     """The scenario with the obstacle that contributes most to J1 along ``states`` moved 1 m (+y)."""
-    from planner.evaluate import severity_along
+    from planner.formulation.evaluate import severity_along
 
     t = np.linspace(0.0, sc.horizon.duration, states.shape[0])
     sev = severity_along(sc, t, states)
@@ -87,7 +87,7 @@ def iteration_parts_cpu(prob: Any, data: Any, controls: np.ndarray, runs: int) -
     setup, a cold QP and (where the tree's QP takes multipliers) one warm-started by that QP's."""
     import math
 
-    from planner.stage_ocp import _single_threaded_blas
+    from planner.solvers.stage_sqp import _single_threaded_blas
 
     inputs = prob._inputs(data)
     parts: dict[str, list[float]] = {"value": [], "derivative": [], "setup": [], "qp": [], "qp_warm": []}
@@ -120,9 +120,9 @@ def iteration_parts_cpu(prob: Any, data: Any, controls: np.ndarray, runs: int) -
 def bench_scenario(name: str, runs: int, references: bool) -> dict[str, Any]:
     from planner import load_scenario
     from planner.options import PlannerOptions
-    from planner.seeds import make_seeds
-    from planner.solve import DEFAULT_CACHE, local_solve, resimulate, transcribe
-    from planner.stage_ocp import IpoptReference, StageData, StageProblem
+    from planner.search.seeds import make_seeds
+    from planner.solvers.node_solve import DEFAULT_CACHE, local_solve, resimulate, transcribe
+    from planner.solvers.stage_sqp import IpoptReference, StageData, StageProblem
 
     sc = load_scenario(ROOT / "scenarios" / name)
     opts = PlannerOptions()
@@ -230,7 +230,7 @@ class _QPCount:
     noise-free measure of the QP work beside the CPU time."""
 
     def __init__(self) -> None:
-        import planner.stage_ocp as so
+        import planner.solvers.stage_sqp as so
 
         self.iterations = self.calls = 0
         inner = so._CondensedQP._daqp
@@ -252,7 +252,7 @@ def _plan_level2(sc: Any, solver: Any) -> tuple[Any, ...]:
     """The arguments of the level-2 solve of ``planner.plan(sc)`` (its start, warm point, mode and
     bound: the level-1 minimum and J1* + eps), taken from the plan's call of ``StageSolver.solve``."""
     import planner
-    import planner.stage_solver as ss
+    import planner.solvers.stage_solver as ss
 
     seen: list[tuple[Any, ...]] = []
     inner = ss.StageSolver.solve
@@ -279,9 +279,9 @@ def _serve() -> None:
     and ``parts`` (:func:`iteration_parts_cpu` at ``controls``)."""
     from planner import load_scenario
     from planner.options import PlannerOptions
-    from planner.seeds import make_seeds
-    from planner.solve import DEFAULT_CACHE, transcribe
-    from planner.stage_solver import StageSolver
+    from planner.search.seeds import make_seeds
+    from planner.solvers.node_solve import DEFAULT_CACHE, transcribe
+    from planner.solvers.stage_solver import StageSolver
 
     count = _QPCount()
     solvers: dict[str, tuple[Any, Any, Any]] = {}
@@ -388,9 +388,9 @@ def sweep() -> dict[str, Any]:
     the warm re-solve after the 1 m move, and level 2 (bound J1* (1 + 1e-3)) from the best seed."""
     from planner import load_scenario
     from planner.options import PlannerOptions
-    from planner.seeds import make_seeds
-    from planner.solve import transcribe
-    from planner.stage_ocp import StageData, StageProblem
+    from planner.search.seeds import make_seeds
+    from planner.solvers.node_solve import transcribe
+    from planner.solvers.stage_sqp import StageData, StageProblem
 
     names = ["scenario1.json", "scenario2.json", "scenario2_child.json"] + sorted(
         "stress/" + p.name for p in (ROOT / "scenarios" / "stress").glob("*.json") if p.name != "reference.json")
@@ -486,9 +486,9 @@ def _compare_sweeps(before: dict[str, Any], after: dict[str, Any]) -> dict[str, 
 
 
 def main() -> None:
-    from planner.memory import keep_freed_memory
+    from planner.runtime.memory import keep_freed_memory
 
-    keep_freed_memory()  # as the service and the command line do (planner.memory)
+    keep_freed_memory()  # as the service and the command line do (planner.runtime.memory)
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=7)
     ap.add_argument("--out", default=str(ROOT / "bench" / "stages_results.json"))

@@ -23,9 +23,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from planner import PlannerOptions, load_scenario, plan  # noqa: E402
-from planner.executor import DaskExecutor, LocalExecutor  # noqa: E402
-from planner.memory import keep_freed_memory  # noqa: E402
-from planner.sweep import SweepResult, cell_scenario, run_sweep  # noqa: E402
+from planner.runtime.memory import keep_freed_memory  # noqa: E402
+from planner.studies.executor import DaskExecutor, LocalExecutor  # noqa: E402
+from planner.studies.sweep import SweepResult, cell_scenario, run_sweep  # noqa: E402
 
 
 def spec(n: int, warm: str) -> dict[str, object]:
@@ -48,7 +48,7 @@ def summary(res: SweepResult) -> dict[str, object]:
 
 
 def main() -> int:
-    keep_freed_memory()  # as the service and the command line do (planner.memory)
+    keep_freed_memory()  # as the service and the command line do (planner.runtime.memory)
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=21)
     ap.add_argument("--workers", type=int, default=2)

@@ -1,6 +1,6 @@
 """Independent check of globality: a dense search of level 1 (eq. 12) against ``planner.plan``.
 
-For each scenario, written independently of ``planner/ocp.py`` and of the global stage:
+For each scenario, written independently of ``planner/solvers/node_grid.py`` and of the global stage:
 
 1. **Screening**: about 3 700 feasible control profiles (N, 2), each J1 of eq. (12) evaluated by a
    single-shooting CasADi function (RK4 with 8 sub-steps per control interval, trapezoidal rule at
@@ -9,20 +9,20 @@ For each scenario, written independently of ``planner/ocp.py`` and of the global
    range) and a grid of piecewise-constant steering on 6 stretches with 3 levels (-max, 0, +max)
    under full braking, zero and full acceleration (3 x 729).
 2. **Refinement**: the best screened profile of each of the 20 best manoeuvre classes
-   (``planner.manoeuvre``, among the 600 best screened) starts IPOPT
+   (``planner.formulation.manoeuvre``, among the 600 best screened) starts IPOPT
    on a plain multiple-shooting SX transcription: nodes at the control intervals, the 8 RK4
    sub-steps inside each interval, the severity at every sub-step, the control bounds of eq. (13),
    v >= 0 and the lateral-acceleration limit at every sub-step when the scenario has one; exact
-   Hessian.  The formulas are the project's (``planner.severity.obstacle_severity``,
-   ``planner.vehicle.bicycle_rhs``); the transcription, the quadrature and the search are not.
-3. **Reference**: the best refined (or screened) profile, re-evaluated with ``planner.evaluate.fine_j1``
+   Hessian.  The formulas are the project's (``planner.model.severity.obstacle_severity``,
+   ``planner.model.vehicle.bicycle_rhs``); the transcription, the quadrature and the search are not.
+3. **Reference**: the best refined (or screened) profile, re-evaluated with ``planner.formulation.evaluate.fine_j1``
    (composite Simpson, 20 points per interval), whose J1 is the scenario's reference.
 
 With a drivable area (``Scenario.drivable_area``), a profile counts only where its fine roll-out
 (:data:`SUBSTEPS` RK4 sub-steps per interval) keeps it: the exact test
-``planner.drivable.DrivableArea.check`` within ``planner.solve.DRIVABLE_TOL``, the planner's own
+``planner.model.drivable.DrivableArea.check`` within ``planner.solvers.node_solve.DRIVABLE_TOL``, the planner's own
 acceptance.  Screened profiles that leave it are dropped before the ranking, the refinement has
-the road's constraint ``g <= 0`` (``planner.drivable``, the formula the planner's OCP imposes) at
+the road's constraint ``g <= 0`` (``planner.model.drivable``, the formula the planner's OCP imposes) at
 every sub-step, and a refined profile that still leaves it is discarded.
 
 Then ``planner.plan(scenario)`` with both methods (``global``: the global stage then local solves;
@@ -55,8 +55,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from planner import Scenario, load_scenario, plan  # noqa: E402
-from planner.drivable import DrivableArea, drivable_constraints  # noqa: E402
-from planner.evaluate import (  # noqa: E402
+from planner.formulation.evaluate import (  # noqa: E402
     fine_j1,
     fine_states,
     footprint_of,
@@ -65,11 +64,12 @@ from planner.evaluate import (  # noqa: E402
     relevant_obstacles,
     shape_code,
 )
-from planner.manoeuvre import class_codes  # noqa: E402
+from planner.formulation.manoeuvre import class_codes  # noqa: E402
+from planner.model.drivable import DrivableArea, drivable_constraints  # noqa: E402
+from planner.model.severity import obstacle_severity  # noqa: E402
+from planner.model.vehicle import NU, NX, bicycle_rhs, lateral_acceleration, simulate  # noqa: E402
 from planner.options import PlannerOptions  # noqa: E402
-from planner.severity import obstacle_severity  # noqa: E402
-from planner.solve import DRIVABLE_TOL  # noqa: E402
-from planner.vehicle import NU, NX, bicycle_rhs, lateral_acceleration, simulate  # noqa: E402
+from planner.solvers.node_solve import DRIVABLE_TOL  # noqa: E402
 
 SUBSTEPS = 8
 REFERENCE = ROOT / "scenarios" / "stress" / "reference.json"
@@ -81,10 +81,10 @@ METHOD = (
     "multiple-shooting SX transcription (8 RK4 sub-steps inside each interval, severity and lateral limit at "
     "every sub-step); "
     "with a drivable area, only profiles whose fine roll-out (8 RK4 sub-steps per interval) keeps it "
-    "(planner.drivable.DrivableArea.check <= planner.solve.DRIVABLE_TOL) are screened, ranked and kept (up to 4 "
+    "(planner.model.drivable.DrivableArea.check <= planner.solvers.node_solve.DRIVABLE_TOL) are screened, ranked and kept (up to 4 "
     "more batches of 1500 random profiles while fewer than 3000 keep it), and the "
-    "refinement has the road constraint g <= 0 of planner.drivable at every sub-step; "
-    "J1 of the best re-evaluated with planner.evaluate.fine_j1."
+    "refinement has the road constraint g <= 0 of planner.model.drivable at every sub-step; "
+    "J1 of the best re-evaluated with planner.formulation.evaluate.fine_j1."
 )
 
 
@@ -265,7 +265,7 @@ def reference(sc: Scenario, refine: int = 20) -> dict[str, Any]:
     j1 = tr.screen(cand)
     ego = sc.ego
     order = np.argsort(j1)[:600]
-    # starts: the best screened profile of each manoeuvre class (planner.manoeuvre), best classes first
+    # starts: the best screened profile of each manoeuvre class (planner.formulation.manoeuvre), best classes first
     paths = np.stack([simulate(tr.x0, cand[i], sc.horizon.dt, ego.wheelbase, ego.steering_lag, 2) for i in order])
     keys = class_codes(sc, np.arange(sc.horizon.steps + 1) * sc.horizon.dt, paths).keys()
     chosen: list[int] = []
@@ -317,10 +317,10 @@ def _nearest_moved(sc: Scenario, path: np.ndarray, dy: float = 1.0) -> tuple[Sce
 
 
 def stage_timing(files: list[Path], repeats: int = 7) -> None:
-    """Median times of ``planner.global_stage.global_stage`` per scenario: cold (no cache), a re-plan
+    """Median times of ``planner.search.global_stage.global_stage`` per scenario: cold (no cache), a re-plan
     after the movable obstacle nearest the best path moved 1 m (with a ``StageCache`` filled by
     the plan before the move), and the same scenario again with that cache; wall and CPU."""
-    from planner.global_stage import StageCache, global_stage
+    from planner.search.global_stage import StageCache, global_stage
 
     print(f"{'scenario':24} {'profiles':>8} {'nodes':>6} {'cold ms':>8} {'cpu':>5} {'re-plan ms':>10} {'cpu':>5} "
           f"{'reused':>7} {'again ms':>8}  moved")
@@ -372,7 +372,7 @@ def main() -> None:
     ap.add_argument("--no-plan", action="store_true", help="only the reference search")
     ap.add_argument("--reference", type=Path, default=REFERENCE, help="where --write stores the references")
     ap.add_argument("--refine", type=int, default=20, help="manoeuvre classes refined by IPOPT per scenario")
-    ap.add_argument("--stage", action="store_true", help="only time the global stage (planner.global_stage)")
+    ap.add_argument("--stage", action="store_true", help="only time the global stage (planner.search.global_stage)")
     ap.add_argument("--table", action="store_true", help="print the table of the stored references and stop")
     ap.add_argument("--stored", action="store_true",
                     help="compare the plans with the stored references (no new reference search)")

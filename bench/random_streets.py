@@ -12,7 +12,7 @@ Obstacles within 5 m of the ego's start are dropped.  A seed always gives the sa
 
 Results (17 Dec 2026, 20 streets: seeds 201-206 and 301-308 as here, 101-106 sparser,
 ``random_street(seed, (4, 10), (6, 38), (-6, 5))``): J1* within 2 % of the dense search on all 20
-after the lag-aware steering grid of ``planner.global_stage`` (on 202 it was 4.7 % above before
+after the lag-aware steering grid of ``planner.search.global_stage`` (on 202 it was 4.7 % above before
 it; now 0.46 of the dense search's answer, which uses the older, command-capped grid), below it on
 4, 1.8 % above on 304 (paper-literal: a bang-bang steering with six switches).
 """
@@ -43,7 +43,7 @@ from build_stress_scenarios import (  # noqa: E402
 )
 
 from planner import Scenario, parse_scenario, save_scenario  # noqa: E402
-from planner.presets import SEVERITY_PRESETS  # noqa: E402
+from planner.model.presets import SEVERITY_PRESETS  # noqa: E402
 
 
 def random_street(seed: int, count: tuple[int, int] = (8, 16), x_range: tuple[float, float] = (8.0, 30.0),

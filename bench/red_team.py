@@ -6,7 +6,7 @@ overlapping the ego at t = 0, the ego at 0 and 32 m/s, 0.5 s and 4 s (200 steps)
 10 000 and of 0, a bus stop with 120 pedestrians, obstacles only far away, a 1e-6 m obstacle, and
 CommonRoad files (with and without ``drivable_area="road"``).  For each:
 
-* **plan**: status, ``planner.sweep.plan_problems`` (states = re-integrated controls, bounds,
+* **plan**: status, ``planner.studies.sweep.plan_problems`` (states = re-integrated controls, bounds,
   tyre limit, eq. 16, J2, reported J1 against a fine quadrature), the wall time;
 * **invariances**: the whole scene rotated (90°, 180°, 37° plus a translation, a translation to
   (9e4, -9e4)), mirrored left/right, and every C scaled by k (J1* must scale by k², since
@@ -45,8 +45,8 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
 from planner import PlannerOptions, Scenario, parse_scenario, plan  # noqa: E402
-from planner.evaluate import fine_j1, footprint_of, relevant_obstacles  # noqa: E402
-from planner.sweep import plan_problems  # noqa: E402
+from planner.formulation.evaluate import fine_j1, footprint_of, relevant_obstacles  # noqa: E402
+from planner.studies.sweep import plan_problems  # noqa: E402
 
 DATA = ROOT / "tests" / "data"
 SEED = 8
@@ -337,7 +337,7 @@ def vip_child_c10000() -> Scene:
 
 
 def _kinds() -> list[str]:
-    from planner.presets import ObstacleKind
+    from planner.model.presets import ObstacleKind
     return [k.value for k in ObstacleKind]
 
 
@@ -586,7 +586,7 @@ def dense_varying(sc: Scenario, refine: int = 4) -> float:
 
 
 def _feasible(sc: Scenario, u: np.ndarray) -> tuple[bool, str]:
-    from planner.vehicle import lateral_acceleration, simulate
+    from planner.model.vehicle import lateral_acceleration, simulate
 
     ego = sc.ego
     xs = simulate(np.array([*ego.position, ego.heading, ego.speed, ego.steering]), u, sc.horizon.dt,
@@ -638,7 +638,7 @@ def section_dense(base: dict[str, tuple[Scenario, Any]]) -> None:
 
 def section_road(base: dict[str, tuple[Scenario, Any]]) -> None:
     """Road scenes: the default plan against IPOPT-based planners; the plan must keep the road."""
-    from planner.drivable import drivable_constraints
+    from planner.model.drivable import drivable_constraints
 
     print("\n== road scenes: default vs IPOPT multi-start planners (fine J1 of level 1; road violation [m]) ==")
     for name in ["road_squeeze"]:
@@ -719,7 +719,7 @@ def section_warm() -> None:
     """Re-plans after a drag (the largest contributor moved 1 m four ways): plan(moved, previous=...) and
     follow() against a cold plan of the moved scene on a fresh cache."""
     from planner import follow
-    from planner.pipeline import ProblemCache
+    from planner.runtime.pipeline import ProblemCache
 
     print("\n== warm re-plans: J1* of plan(moved, previous) / follow vs a cold plan of the moved scene ==")
     print(f"{'scenario':16} {'moved':18} {'cold':>12} {'warm':>12} {'follow':>12} {'warm/cold':>9}  verdict")
@@ -767,8 +767,8 @@ def section_warm() -> None:
 
 
 def section_commonroad() -> None:
-    from planner.commonroad import import_commonroad
-    from planner.drivable import drivable_constraints
+    from planner.io.commonroad import import_commonroad
+    from planner.model.drivable import drivable_constraints
 
     print("\n== CommonRoad imports (default planner vs multistart IPOPT; fine J1 of level 1) ==")
     print(f"{'file':40} {'area':5} {'obst':>4} {'status':11} {'J1* fine':>12} {'multistart':>12} {'road viol':>9} "
@@ -839,8 +839,8 @@ CR_MUTATIONS: list[tuple[str, str, str]] = [
 
 def section_commonroad_hostile() -> None:
     """Mutations of a CommonRoad file: the import must give a Scenario or a ScenarioError, and the plan must run."""
-    from planner.commonroad import import_commonroad
     from planner.errors import ScenarioError
+    from planner.io.commonroad import import_commonroad
 
     src = Path("/work/shared/data/commonroad/ZAM_Tutorial-1_2_T-1.xml").read_text(encoding="utf-8")
     print("\n== hostile CommonRoad files (mutations of ZAM_Tutorial-1_2_T-1) ==")

@@ -1,4 +1,4 @@
-"""The evaluation side of one local-solver iteration (planner.stage_ocp): roll-out with the sample
+"""The evaluation side of one local-solver iteration (planner.solvers.stage_sqp): roll-out with the sample
 costs (``value``, once per line-search trial) and the stage derivatives (``derivative``, once per
 iteration), for this checkout and a baseline checkout, in one run.
 
@@ -41,8 +41,8 @@ SCENARIOS = ["scenario1.json", "scenario2.json", "scenario2_child.json"] + sorte
 def _problem(name: str) -> tuple[Any, Any, Any, Any]:
     from planner import load_scenario
     from planner.options import PlannerOptions
-    from planner.solve import transcribe
-    from planner.stage_ocp import StageData, StageProblem
+    from planner.solvers.node_solve import transcribe
+    from planner.solvers.stage_sqp import StageData, StageProblem
 
     sc = load_scenario(ROOT / "scenarios" / name)
     tr = transcribe(sc, PlannerOptions())
@@ -51,7 +51,7 @@ def _problem(name: str) -> tuple[Any, Any, Any, Any]:
 
 def points(names: list[str]) -> dict[str, np.ndarray]:
     """The controls (N, 2) each scenario is timed at."""
-    from planner.seeds import make_seeds
+    from planner.search.seeds import make_seeds
 
     out = {}
     for name in names:

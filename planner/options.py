@@ -1,15 +1,71 @@
-"""Numerical settings of the planner (not part of the scenario): one frozen dataclass."""
+"""Numerical settings of the planner (not part of the scenario): frozen dataclasses, a leaf module."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any, Literal
 
-if TYPE_CHECKING:
-    from planner.global_stage import GlobalStageOptions
+import numpy as np
 
 Method = Literal["global", "multistart"]
 LocalSolverName = Literal["stages", "ipopt"]
+
+
+@dataclass(frozen=True)
+class GlobalStageOptions:
+    """Settings of the global stage (:func:`planner.search.global_stage.global_stage`)."""
+
+    beam_segments: int = 9
+    """Stretches of the horizon with their own steering command (:func:`planner.search.global_stage.beam_search`)."""
+    beam_levels: int = 5
+    """Steering commands per stretch, evenly spread over the admissible range."""
+    accel_fractions: tuple[float, ...] = (1.0,)
+    """Acceleration families: these fractions of a_min and of a_max (eq. 13), and zero."""
+    accel_switches: tuple[float, ...] = (1 / 3, 1 / 2)
+    """Further families that brake fully until this fraction of the horizon and then hold the speed
+    or accelerate fully: with constant accelerations only, the stage missed streets whose answer
+    is to brake for a second and then keep the speed through a gap (two seeded random streets:
+    J1* 5.7x and 1.05x a dense search's; tests/data/random_street_405.json, _406.json)."""
+    beam_width: int = 100
+    """Paths kept per acceleration family after each stretch (distinct state cells)."""
+    bin_lateral: float = 0.5
+    """[m] cell size of the lateral offset from the initial line (paths in one cell are merged)."""
+    bin_heading: float = 0.08
+    """[rad] cell size of the heading."""
+    bin_steering: float = 0.1
+    """[rad] cell size of the steering angle."""
+    polish_rounds: int = 2
+    """Rounds of the local pattern search on the best distinct profiles (:func:`planner.search.global_stage.polish`)."""
+    polish_profiles: int = 4
+    """Profiles polished: the best one of each of the best classes (distinct paths), so that the
+    classes compete with their best profiles (polishing the best few paths, often of one class, let
+    the ranking of the others hang on the grid's levels)."""
+    polish_random: int = 4
+    """Random neighbours per profile and round (besides the 12 structured ones)."""
+    seeds: bool = True
+    """Include the manoeuvre seeds of :mod:`planner.search.seeds`."""
+    keep_per_class: int = 2
+    """Best profiles kept of each manoeuvre class."""
+    max_classes: int = 8
+    """Classes returned (the best ones by their best J1)."""
+    classify_top: int = 160
+    """Only the best this many profiles are classified (the classes of worse ones cannot make the cut)."""
+    min_separation: float = 0.5
+    """[m] a profile is kept only if its path leaves every kept one by more than this somewhere
+    (classes that differ only in whether a far obstacle counts as passed are then not kept twice)."""
+    sample_spacing: float = 0.35
+    """Largest ego travel [m] between two samples of the J1 quadrature."""
+    samples_per_feature: float = 8.0
+    """At least this many samples across the narrowest obstacle."""
+    max_substeps: int = 12
+    kernel: str = "auto"
+    """Roll-outs and severity sums as compiled C (:mod:`planner.search.global_kernel`, "auto": when a C
+    compiler works) or in numpy ("numpy", or "sx" as :attr:`planner.PlannerOptions.kernel` says for
+    no compiled code); the same numbers up to rounding, the same best profile."""
+    kernel_cache: str | None = None
+    """Cache root of the compiled kernels (:func:`planner.native.cache_dir`; None: ``~/.cache/csplan``)."""
+    extra_profiles: np.ndarray | None = field(default=None, compare=False)
+    """Optional (P, N, 2) controls evaluated as well (e.g. the previous plan's)."""
 
 
 @dataclass(frozen=True)
@@ -20,15 +76,15 @@ class PlannerOptions:
     """"global": a batched global stage evaluates thousands of control profiles and only the best
     profile of each of the most promising manoeuvre classes is refined by a local solve.
     "multistart": the first planner, a two-phase multi-start over the manoeuvre seeds of
-    :mod:`planner.seeds` (kept for comparison in ``bench/``)."""
+    :mod:`planner.search.seeds` (kept for comparison in ``bench/``)."""
     local_solver: LocalSolverName = "stages"
-    """method "global": "stages", the N-stage Gauss–Newton SQP of :mod:`planner.stage_ocp`; or
+    """method "global": "stages", the N-stage Gauss–Newton SQP of :mod:`planner.solvers.stage_sqp`; or
     "ipopt", IPOPT on the first planner's node grid (method "multistart" always uses that)."""
     time_budget_s: float = 10.0
     """Wall time for one plan [s]; past it the best plan found so far is returned (best_effort)."""
     workers: int = 2
     """Processes for the level-1 local solves: the plan's own thread and up to ``workers - 1`` of
-    the planner's helper processes (:mod:`planner.parallel`; the stage SQP's Python holds the GIL,
+    the planner's helper processes (:mod:`planner.runtime.parallel`; the stage SQP's Python holds the GIL,
     so threads would not help).  Method "multistart" runs its IPOPT solves on this many threads
     (CasADi releases the GIL while IPOPT runs).  The plan is the same for every value."""
     refine_classes: int = 3
@@ -65,7 +121,7 @@ class PlannerOptions:
     samples_per_feature: float = 8.0
     """At least this many samples across the narrowest obstacle (no tunnelling)."""
     max_substeps: int = 12
-    """M up to which the no-tunnelling rule's M is used as is (:func:`planner.evaluate.quadrature_substeps`);
+    """M up to which the no-tunnelling rule's M is used as is (:func:`planner.formulation.evaluate.quadrature_substeps`);
     where a fast or thin obstacle asks for more it is raised to the next of ``SUBSTEP_BUCKETS`` up to
     the hard bound ``SUBSTEP_BOUND`` (32), and where even that is not enough the plan's message says so."""
     epsilon_floor: float = 1e-6

@@ -1,4 +1,4 @@
-"""The ``csplan`` command line (planner.cli, planner.sweep_cli): bad arguments and files give one
+"""The ``csplan`` command line (planner.cli.main, planner.cli.sweep): bad arguments and files give one
 line naming what is wrong and exit code 2, before any planning."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from planner.cli import main
+from planner.cli.main import main
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = str(ROOT / "scenarios" / "scenario1.json")
@@ -40,14 +40,14 @@ def test_a_budget_must_be_a_positive_number_of_seconds(value: str, capsys: pytes
 
 def test_an_output_folder_that_cannot_be_made_is_reported_before_planning(
         tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
-    import planner.cli
-    import planner.sweep_cli
+    import planner.cli.main
+    import planner.cli.sweep
 
     def no_plan(*args: object, **kwargs: object) -> None:
         raise AssertionError("planned before checking the output folder")
 
-    monkeypatch.setattr(planner.cli, "plan", no_plan)
-    monkeypatch.setattr(planner.sweep_cli, "plan", no_plan)
+    monkeypatch.setattr(planner.cli.main, "plan", no_plan)
+    monkeypatch.setattr(planner.cli.sweep, "plan", no_plan)
     blocker = tmp_path / "a_file"
     blocker.write_text("not a folder")
     err = _fails(["plan", SCENARIO, "--quiet", "--out", str(blocker / "out")], capsys)

@@ -1,4 +1,4 @@
-"""CommonRoad import and export (planner.commonroad) on the real files in tests/data/commonroad/.
+"""CommonRoad import and export (planner.io.commonroad) on the real files in tests/data/commonroad/.
 
 The files are BSD-3 CommonRoad scenarios (see tests/data/commonroad/LICENSES.md).  Expected
 counts and kinds are the facts of each file (listed in that LICENSES.md table), cross-checked
@@ -18,8 +18,8 @@ import pytest
 pytest.importorskip("commonroad", reason="CommonRoad tests need the extra csplan[commonroad]")
 
 from planner import ScenarioError, plan  # noqa: E402
-from planner.cli import main as cli_main  # noqa: E402
-from planner.commonroad import (  # noqa: E402
+from planner.cli.main import main as cli_main  # noqa: E402
+from planner.io.commonroad import (  # noqa: E402
     DEFAULT_VEHICLE,
     TYPE_TO_KIND,
     import_commonroad,
@@ -27,9 +27,9 @@ from planner.commonroad import (  # noqa: E402
     scenario_xml,
     solution_xml,
 )
-from planner.presets import SEVERITY_PRESETS, ObstacleKind  # noqa: E402
+from planner.model.presets import SEVERITY_PRESETS, ObstacleKind  # noqa: E402
+from planner.model.scenario import load_scenario  # noqa: E402
 from planner.result import Trajectory  # noqa: E402
-from planner.scenario import load_scenario  # noqa: E402
 from tests.conftest import GENEROUS  # noqa: E402
 
 DATA = Path(__file__).resolve().parent / "data" / "commonroad"

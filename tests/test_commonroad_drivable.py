@@ -1,4 +1,4 @@
-"""The road as a limit (planner.drivable): the smooth disc constraints against the exact geometry."""
+"""The road as a limit (planner.model.drivable): the smooth disc constraints against the exact geometry."""
 
 from __future__ import annotations
 
@@ -13,13 +13,13 @@ import pytest
 
 import planner
 from planner import ScenarioError, load_scenario, parse_scenario
-from planner.drivable import (
+from planner.model.drivable import (
     SMOOTHING,
     boundary_segments,
     drivable_constraints,
     point_in_polygon,
 )
-from planner.severity import Footprint
+from planner.model.severity import Footprint
 from tests.conftest import GENEROUS, street
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -116,7 +116,7 @@ def test_pieces_beyond_the_ego_reach_are_pruned() -> None:
 
 def test_a_lanelet_network_as_the_drivable_area() -> None:
     pytest.importorskip("commonroad", reason="needs the extra csplan[commonroad]")
-    from planner.commonroad import import_commonroad
+    from planner.io.commonroad import import_commonroad
 
     sc = import_commonroad(DATA / "ZAM_Tutorial-1_2_T-1.xml", drivable_area="road")
     area = drivable_constraints(sc)
@@ -127,7 +127,7 @@ def test_a_lanelet_network_as_the_drivable_area() -> None:
     polys = [np.asarray(a.polygon) for a in sc.map.areas]
     assert len(boundary_segments(polys)) < sum(len(p) for p in polys)
     # the constraint's simplified boundary stays within 1 cm of the exact one
-    from planner.drivable import SIMPLIFY_TOL, segment_distance_sq
+    from planner.model.drivable import SIMPLIFY_TOL, segment_distance_sq
 
     for ax, ay, *_ in area.boundary:
         d = min(segment_distance_sq(ax, ay, s) for s in boundary_segments(polys, simplify=SIMPLIFY_TOL))
@@ -139,7 +139,7 @@ def test_a_lanelet_network_as_the_drivable_area() -> None:
 
 def test_where_the_constraint_holds_inside_the_network_the_disc_is_inside() -> None:
     pytest.importorskip("commonroad", reason="needs the extra csplan[commonroad]")
-    from planner.commonroad import import_commonroad
+    from planner.io.commonroad import import_commonroad
 
     sc = import_commonroad(DATA / "BEL_Putte-8_2_T-1.xml", drivable_area="road", duration=3.0)
     area = drivable_constraints(sc)
@@ -211,7 +211,7 @@ def test_offroad_escape_with_the_road_as_a_limit() -> None:
 
 def test_a_lanelet_network_planned_by_the_stage_solver_keeps_the_road_at_ipopts_j1() -> None:
     pytest.importorskip("commonroad", reason="needs the extra csplan[commonroad]")
-    from planner.commonroad import import_commonroad
+    from planner.io.commonroad import import_commonroad
 
     sc = import_commonroad(DATA / "BEL_Putte-8_2_T-1.xml", drivable_area="road")
     area = drivable_constraints(sc)

@@ -1,4 +1,4 @@
-"""Geometric clearance (planner.evaluate.clearance), the no-tunnelling rule for M and the fine quadrature."""
+"""Geometric clearance (planner.formulation.evaluate.clearance), the no-tunnelling rule for M and the fine quadrature."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from planner import PlannerOptions, load_scenario
-from planner.evaluate import (
+from planner.formulation.evaluate import (
     SUBSTEP_BOUND,
     Substeps,
     clearance,
@@ -20,7 +20,7 @@ from planner.evaluate import (
     quadrature_substeps,
     relevant_obstacles,
 )
-from planner.scenario import Scenario
+from planner.model.scenario import Scenario
 from tests.conftest import street
 
 DATA = Path(__file__).parent / "data"
@@ -89,7 +89,7 @@ def test_m_grows_with_the_obstacle_speed() -> None:
 def test_a_static_scene_keeps_the_ego_travel_rule() -> None:
     sc = street([{"id": "p", "kind": "pedestrian", "position": [15.0, 0.0]}])
     travel = (sc.ego.speed + sc.ego.accel_limits[1] * sc.horizon.duration) * sc.horizon.dt
-    from planner.evaluate import MIN_SUBSTEPS
+    from planner.formulation.evaluate import MIN_SUBSTEPS
 
     # a standing pedestrian (4 m wide with the footprint) needs fewer samples than the ego's travel
     assert _m(sc).m == max(MIN_SUBSTEPS, math.ceil(travel / PlannerOptions().sample_spacing - 1e-9))
@@ -139,7 +139,7 @@ def test_a_short_coarse_horizon_gets_enough_samples_for_its_j1() -> None:
     """0.5 s in 10 steps at 12 m/s, two pedestrians met at the horizon's end: the travel rule alone
     gives M = 2, and the plan's J1* was 2.4 % above a fine quadrature of its own path (MIN_SUBSTEPS)."""
     import planner
-    from planner.evaluate import MIN_SUBSTEPS
+    from planner.formulation.evaluate import MIN_SUBSTEPS
 
     sc = load_scenario(DATA / "red_short_horizon.json")
     assert _m(sc).m == MIN_SUBSTEPS
@@ -153,7 +153,7 @@ def test_fine_j1_of_a_speck_stays_bounded() -> None:
     """A speck with hard edges asks the rule for many samples per interval: about 12 million at
     1e-6 m (the reference quadrature took 24 GB and was killed), 1 200 at the smallest size a
     scenario may now hold (1 cm); the reference quadrature takes at most FINE_BOUND."""
-    from planner.evaluate import FINE_BOUND
+    from planner.formulation.evaluate import FINE_BOUND
 
     sc = load_scenario(DATA / "red_tiny_point.json")
     assert _m(sc).wanted > 10 * FINE_BOUND

@@ -1,4 +1,4 @@
-"""The global stage (planner.global_stage): feasible profiles, a faithful J1, classes, the gaps."""
+"""The global stage (planner.search.global_stage): feasible profiles, a faithful J1, classes, the gaps."""
 
 from __future__ import annotations
 
@@ -9,11 +9,12 @@ import numpy as np
 import pytest
 
 from planner import Scenario, load_scenario
-from planner import global_kernel as _gk
-from planner.drivable import drivable_constraints
-from planner.evaluate import fine_j1, fine_states, footprint_of, relevant_obstacles
-from planner.global_stage import (
-    GlobalStageOptions,
+from planner.formulation.evaluate import fine_j1, fine_states, footprint_of, relevant_obstacles
+from planner.model.drivable import drivable_constraints
+from planner.model.vehicle import lateral_acceleration, simulate
+from planner.options import GlobalStageOptions
+from planner.search import global_kernel as _gk
+from planner.search.global_stage import (
     GlobalStageResult,
     StageCache,
     _cell_keys,
@@ -32,9 +33,8 @@ from planner.global_stage import (
     obstacle_key,
     quadrature_substeps,
 )
-from planner.seeds import make_seeds
-from planner.solve import DRIVABLE_TOL
-from planner.vehicle import lateral_acceleration, simulate
+from planner.search.seeds import make_seeds
+from planner.solvers.node_solve import DRIVABLE_TOL
 from tests.conftest import SCENARIOS, street
 
 STRESS = SCENARIOS / "stress"
@@ -203,7 +203,7 @@ def test_the_road_scenes_are_road_scenes() -> None:
 
 def test_the_stage_road_constraint_is_the_drivable_formula() -> None:
     """_Road.g_max (pruned: only the runs and segments near each other) is the largest ``g`` of
-    planner.drivable (every segment, every disc) over the stage's samples, and its sign says
+    planner.model.drivable (every segment, every disc) over the stage's samples, and its sign says
     whether the exact test passes there."""
     sc = load_scenario(STRESS / "road_bend.json")
     area = drivable_constraints(sc)
@@ -471,10 +471,10 @@ def test_a_late_hard_turn_is_found() -> None:
 
 
 def test_the_class_memo_gives_class_codes() -> None:
-    """The StageCache's class memo returns what planner.manoeuvre.class_codes returns (ids, sides,
+    """The StageCache's class memo returns what planner.formulation.manoeuvre.class_codes returns (ids, sides,
     braking), for new paths, repeated ones and after an obstacle moved (only its sides recomputed)."""
-    from planner.global_stage import _ClassMemo, obstacle_key
-    from planner.manoeuvre import class_codes
+    from planner.formulation.manoeuvre import class_codes
+    from planner.search.global_stage import _ClassMemo, obstacle_key
 
     sc = load_scenario(SCENARIOS / "scenario1.json")
     obstacles = relevant_obstacles(sc, footprint_of(sc.ego))
@@ -536,7 +536,7 @@ def test_the_beams_commands_keep_the_exact_steering_state_within_its_caps(dt_ste
     that, a sharp profile broke the lateral limit by 0.1 % and a start with J1 = 0 was not
     feasible.  Every kept profile is unchanged by the exact clipping of ``_feasible``, and keeps
     the lateral limit on a fine re-simulation."""
-    from planner.global_stage import _feasible
+    from planner.search.global_stage import _feasible
 
     duration, steps = dt_steps
     sc = street([{"id": "ped", "kind": "pedestrian", "position": [10.0, 0.3]},

@@ -1,4 +1,4 @@
-"""The compiled severity kernels (planner.kernel) against the SX assembly of the same NLP."""
+"""The compiled severity kernels (planner.native) against the SX assembly of the same NLP."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from planner import PlannerOptions, plan
-from planner.ocp import CompiledProblem
-from planner.seeds import make_seeds
-from planner.solve import ProblemCache, local_solve, resimulate, transcribe
+from planner.search.seeds import make_seeds
+from planner.solvers.node_grid import CompiledProblem
+from planner.solvers.node_solve import ProblemCache, local_solve, resimulate, transcribe
 from tests.conftest import street
 
 OBSTACLES = [

@@ -1,4 +1,4 @@
-"""Manoeuvre classes (planner.manoeuvre): sides, braking, labels, and the vectorised form."""
+"""Manoeuvre classes (planner.formulation.manoeuvre): sides, braking, labels, and the vectorised form."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from planner.manoeuvre import LEFT, RIGHT, Manoeuvre, class_codes, classify, sides_kernel
-from planner.scenario import Scenario
-from planner.seeds import track_offset
+from planner.formulation.manoeuvre import LEFT, RIGHT, Manoeuvre, class_codes, classify, sides_kernel
+from planner.model.scenario import Scenario
+from planner.search.seeds import track_offset
 from tests.conftest import street
 
 CAR = {"id": "car", "kind": "car", "position": [20.0, 0.0], "length": 4.5, "width": 1.8}

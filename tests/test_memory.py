@@ -1,4 +1,4 @@
-"""planner.memory: a planning process reuses freed memory instead of faulting in fresh pages."""
+"""planner.runtime.memory: a planning process reuses freed memory instead of faulting in fresh pages."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from planner.memory import keep_freed_memory
+from planner.runtime.memory import keep_freed_memory
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
 _ROUNDS = """
 import json, resource, sys
 import numpy as np
-from planner.memory import keep_freed_memory
+from planner.runtime.memory import keep_freed_memory
 took = keep_freed_memory() if sys.argv[1] == "1" else None
 def faults():
     return resource.getrusage(resource.RUSAGE_SELF).ru_minflt

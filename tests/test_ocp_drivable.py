@@ -1,4 +1,4 @@
-"""The drivable area inside the node-grid OCP (planner.ocp, planner.solve): slots, rows, derivatives."""
+"""The drivable area inside the node-grid OCP (planner.solvers.node_grid, planner.solvers.node_solve): slots, rows, derivatives."""
 
 from __future__ import annotations
 
@@ -12,11 +12,11 @@ import pytest
 
 import planner
 from planner import PlannerOptions, ScenarioError, parse_scenario
-from planner.drivable import drivable_constraints, g_of_parameters
-from planner.evaluate import fine_states
-from planner.ocp import CompiledProblem, ConstraintLayout
-from planner.solve import ProblemCache, local_solve, resimulate, transcribe
-from planner.vehicle import NX
+from planner.formulation.evaluate import fine_states
+from planner.model.drivable import drivable_constraints, g_of_parameters
+from planner.model.vehicle import NX
+from planner.solvers.node_grid import CompiledProblem, ConstraintLayout
+from planner.solvers.node_solve import ProblemCache, local_solve, resimulate, transcribe
 from tests.conftest import GENEROUS, street
 
 CAR = [{"id": "car", "kind": "car", "position": [14.0, 0.4], "heading": 0.0}]
@@ -144,9 +144,9 @@ def test_the_plan_keeps_the_road_and_says_which_solver_ran(half_width: float) ->
 
 
 def test_with_the_stage_solver_switched_off_for_the_road_ipopt_plans_it(monkeypatch: pytest.MonkeyPatch) -> None:
-    import planner.stage_solver
+    import planner.solvers.stage_solver
 
-    monkeypatch.setattr(planner.stage_solver, "TAKES_DRIVABLE_AREA", False)
+    monkeypatch.setattr(planner.solvers.stage_solver, "TAKES_DRIVABLE_AREA", False)
     sc = road(1.9, obstacles=[{"id": "car", "kind": "car", "position": [16.0, 0.0], "heading": 0.0}])
     res = planner.plan(sc, options=GENEROUS)
     assert res.info["local_solver"].startswith("ipopt (the drivable area needs it")

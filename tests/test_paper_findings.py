@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from planner import PlannerOptions, PlanResult, Scenario, load_scenario, plan
-from planner.evaluate import clearance, fine_states
+from planner.formulation.evaluate import clearance, fine_states
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 # a generous budget: these plans must be the converged ones whatever the machine's load

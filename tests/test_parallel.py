@@ -1,4 +1,4 @@
-"""Level-1 solves on helper processes (planner.parallel): the same plan as one process, robust to a
+"""Level-1 solves on helper processes (planner.runtime.parallel): the same plan as one process, robust to a
 helper that dies."""
 
 from __future__ import annotations
@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from planner import PlannerOptions, load_scenario, plan
-from planner.parallel import DEFAULT_POOL
 from planner.result import PlanResult
+from planner.runtime.parallel import DEFAULT_POOL
 
 ROOT = Path(__file__).resolve().parents[1]
 OPTS = {w: PlannerOptions(time_budget_s=120.0, workers=w) for w in (1, 2)}
@@ -104,7 +104,7 @@ def test_one_worker_uses_no_helper(helpers) -> None:
 
 
 def test_a_plan_that_raises_gives_its_helper_back(helpers, monkeypatch) -> None:
-    import planner.pipeline as pipeline
+    import planner.runtime.pipeline as pipeline
 
     sc = load_scenario(ROOT / "scenarios" / "scenario1.json")
     base = plan(sc, options=OPTS[2])

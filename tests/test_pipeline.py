@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from planner import PlannerOptions, Scenario, follow, load_scenario, plan
-from planner.evaluate import fine_j1
-from planner.pipeline import FAR_WORSENED
-from planner.pipeline import SCREEN_ITERATIONS as PIPELINE_SCREEN
-from planner.problem import j2
-from planner.solve import ProblemCache, transcribe
+from planner.formulation.evaluate import fine_j1
+from planner.formulation.problem import j2
+from planner.runtime.pipeline import FAR_WORSENED
+from planner.runtime.pipeline import SCREEN_ITERATIONS as PIPELINE_SCREEN
+from planner.solvers.node_solve import ProblemCache, transcribe
 from tests.conftest import GENEROUS, SCENARIOS, street
 
 CAR_AND_PEDESTRIAN = [
@@ -272,7 +272,7 @@ def test_an_answer_that_brakes_then_keeps_its_speed_is_found(name: str, dense: f
     only, the global stage and every local solver from its starts ended 1.05x and 5.7x above the
     dense search of bench/global_check.py (``dense``, its J1 of 22 Dec 2026).  With the switched
     families (GlobalStageOptions.accel_switches) J1* is within 2 % of it."""
-    from planner.global_stage import GlobalStageOptions
+    from planner.options import GlobalStageOptions
 
     sc = load_scenario(Path(__file__).parent / "data" / f"{name}.json")
     res = plan(sc, options=GENEROUS)
@@ -287,8 +287,8 @@ def test_a_stopped_solve_a_hair_below_a_converged_one_does_not_make_the_answer()
     converged one on the same path, with no reason given.  Beyond the tie the least J1 wins."""
     import types
 
-    from planner.local import LocalSolution
-    from planner.pipeline import TIE_J1, _best
+    from planner.runtime.pipeline import TIE_J1, _best
+    from planner.solvers.local import LocalSolution
 
     u = np.zeros((10, 2))
     x = np.zeros((11, 5))

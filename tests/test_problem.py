@@ -1,4 +1,4 @@
-"""Eqs. (12)–(16) as named pieces (planner.problem): the same numbers for numpy and CasADi."""
+"""Eqs. (12)–(16) as named pieces (planner.formulation.problem): the same numbers for numpy and CasADi."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from planner.problem import (
+from planner.formulation.problem import (
     control_bounds,
     initial_state,
     j1_quadrature,

@@ -1,4 +1,4 @@
-"""The scenario model (planner/scenario.py) and the severity presets of Table 1 (planner/presets.py)."""
+"""The scenario model (planner/model/scenario.py) and the severity presets of Table 1 (planner/model/presets.py)."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from planner.errors import ScenarioError
-from planner.presets import SEVERITY_PRESETS, ObstacleKind, preset
-from planner.scenario import Obstacle, load_scenario, parse_scenario, save_scenario
+from planner.model.presets import SEVERITY_PRESETS, ObstacleKind, preset
+from planner.model.scenario import Obstacle, load_scenario, parse_scenario, save_scenario
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 SCENARIO_FILES = sorted(SCENARIO_DIR.glob("*.json"))

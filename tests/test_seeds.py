@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from planner.evaluate import footprint_of, relevant_obstacles
-from planner.problem import control_bounds, initial_state
-from planner.scenario import Scenario
-from planner.seeds import MERGE_DISTANCE, make_seeds, seed_offsets, track_offsets, tracking_kernel
-from planner.vehicle import lateral_acceleration, simulate
+from planner.formulation.evaluate import footprint_of, relevant_obstacles
+from planner.formulation.problem import control_bounds, initial_state
+from planner.model.scenario import Scenario
+from planner.model.vehicle import lateral_acceleration, simulate
+from planner.search.seeds import MERGE_DISTANCE, make_seeds, seed_offsets, track_offsets, tracking_kernel
 
 
 def test_seeds_are_feasible_trajectories(scenario1: Scenario) -> None:

@@ -1,5 +1,5 @@
-"""Properties of the collision severity model, eqs. (1)-(6) of Wang & Gerdts (planner/severity.py)
-and of the severity heat-map built on it (planner/evaluate.py)."""
+"""Properties of the collision severity model, eqs. (1)-(6) of Wang & Gerdts (planner/model/severity.py)
+and of the severity heat-map built on it (planner/formulation/evaluate.py)."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner.evaluate import severity_field
-from planner.scenario import parse_scenario
-from planner.severity import (
+from planner.formulation.evaluate import severity_field
+from planner.model.scenario import parse_scenario
+from planner.model.severity import (
     SHAPE_ELLIPSE,
     SHAPE_RECTANGLE,
     Footprint,

@@ -1,4 +1,4 @@
-"""The pruned stage evaluation of :mod:`planner.stage_ocp` over the kernels of :mod:`planner.stage_kernel`.
+"""The pruned stage evaluation of :mod:`planner.solvers.stage_sqp` over the kernels of :mod:`planner.solvers.stage_kernel`.
 
 The solver evaluates the severity of eq. (12) only on the (sample, slot) pairs whose obstacle can be
 felt at that sample: every J1, gradient and Hessian it sees must equal the unpruned ones (every slot
@@ -16,13 +16,13 @@ import numpy as np
 import pytest
 
 from planner import load_scenario
-from planner.ocp import ProblemKey
+from planner.model.severity import SHAPE_ELLIPSE, SHAPE_RECTANGLE
 from planner.options import PlannerOptions
-from planner.seeds import make_seeds
-from planner.severity import SHAPE_ELLIPSE, SHAPE_RECTANGLE
-from planner.solve import transcribe
-from planner.stage_kernel import NPOSE, full_functions, pair_functions, psd_function, sample_function
-from planner.stage_ocp import PRUNE_REACH, StageData, StageProblem
+from planner.search.seeds import make_seeds
+from planner.solvers.node_grid import ProblemKey
+from planner.solvers.node_solve import transcribe
+from planner.solvers.stage_kernel import NPOSE, full_functions, pair_functions, psd_function, sample_function
+from planner.solvers.stage_sqp import PRUNE_REACH, StageData, StageProblem
 from tests.conftest import street
 
 

@@ -1,4 +1,4 @@
-"""The stage-structured Gauss–Newton SQP (:mod:`planner.stage_ocp`) against IPOPT on the same NLP.
+"""The stage-structured Gauss–Newton SQP (:mod:`planner.solvers.stage_sqp`) against IPOPT on the same NLP.
 
 Each test proves a property the lead's planner relies on: the same J1* and path as IPOPT from the
 same start (eqs. (12)–(14)), states that are the re-simulated controls, J1 by the old planner's
@@ -17,12 +17,12 @@ import numpy as np
 import pytest
 
 from planner import Scenario, load_scenario
-from planner.ocp import sample_cost_function
+from planner.model.vehicle import simulate
 from planner.options import PlannerOptions
-from planner.seeds import make_seeds
-from planner.solve import transcribe
-from planner.stage_ocp import IpoptReference, StageData, StageProblem, StageSolution
-from planner.vehicle import simulate
+from planner.search.seeds import make_seeds
+from planner.solvers.node_grid import sample_cost_function
+from planner.solvers.node_solve import transcribe
+from planner.solvers.stage_sqp import IpoptReference, StageData, StageProblem, StageSolution
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 SEED = "swerve_left_1.75m"  # a start from which both solvers reach the paper's minimum
@@ -55,7 +55,7 @@ def reference(c: Case) -> IpoptReference:
 
 
 def old_quadrature_j1(c: Case, controls: np.ndarray) -> float:
-    """J1 exactly as planner.ocp's j1_function: trapezoid over the NM + 1 single-RK4-step nodes."""
+    """J1 exactly as planner.solvers.node_grid's j1_function: trapezoid over the NM + 1 single-RK4-step nodes."""
     key, p = c.tr.key, c.tr.params
     m = key.substeps
     xs = simulate(c.tr.x0, np.repeat(controls, m, axis=0), p.dt / m, p.wheelbase, p.steering_lag, 1)
@@ -80,7 +80,7 @@ def test_level1_same_optimum_and_path_as_ipopt(name: str) -> None:
     # the same path; it may drift by centimetres at the end of the horizon, past every obstacle, where
     # only the 1e-4 regularisation shapes it and both solvers stop at their tolerances
     assert float(np.median(gap)) < 0.01  # [m]
-    assert float(gap.max()) < 0.25  # [m], planner.solve's "same path"
+    assert float(gap.max()) < 0.25  # [m], planner.solvers.node_solve's "same path"
 
 
 def test_states_are_the_resimulated_controls_and_j1_is_the_old_quadrature() -> None:
@@ -305,7 +305,7 @@ def test_a_level1_solve_stops_where_the_model_no_longer_resolves_the_decrease(
     """scenario2_child from its straight seed: the last iterations of the tight test (a predicted
     decrease of 1e-8 of 1 + |f|) took half steps at poor ratios for changes of J1 below 1e-5 of it.
     The solve now ends there, at a feasible point as good within that share, and sooner."""
-    import planner.stage_ocp as so
+    import planner.solvers.stage_sqp as so
 
     c = case("scenario2_child.json")
     u0 = c.seeds["straight"]
@@ -460,7 +460,7 @@ def test_level2_converges_where_the_step_slides_along_the_j1_bound() -> None:
 def test_the_planner_corrects_the_curvature_of_warm_restarts_only() -> None:
     """StageSolver: a restart from a solver point (a re-plan) takes the corrected model, a cold start the plain one."""
     from planner.result import WarmStart
-    from planner.stage_solver import StageSolver
+    from planner.solvers.stage_solver import StageSolver
 
     c = case("scenario1.json")
     sol = c.prob.level1(c.data, c.seeds[SEED], max_iter=100, deadline=None)
@@ -480,7 +480,7 @@ def test_the_planner_corrects_the_curvature_of_warm_restarts_only() -> None:
 
 
 def test_the_log_j1_row_is_the_bound_of_eq16_and_its_slope() -> None:
-    from planner.stage_ocp import j1_row
+    from planner.solvers.stage_sqp import j1_row
 
     c = case("scenario1.json")
     bound = 2.0
@@ -552,7 +552,7 @@ def test_a_degenerate_qp_is_given_up_at_the_iteration_cap(monkeypatch: pytest.Mo
     a path.  DAQP may count a few iterations past the cap, and how many depends on the CPU's
     rounding, so the count is bounded, not pinned."""
     from planner import follow, plan
-    from planner.stage_ocp import DAQP_ITER_LIMIT, _CondensedQP
+    from planner.solvers.stage_sqp import DAQP_ITER_LIMIT, _CondensedQP
 
     monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "bench"))
     from bench_planner import _dragged

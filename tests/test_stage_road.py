@@ -1,6 +1,6 @@
-"""The drivable area in the stage SQP (planner.stage_kernel.road_functions, planner.stage_ocp).
+"""The drivable area in the stage SQP (planner.solvers.stage_kernel.road_functions, planner.solvers.stage_sqp).
 
-The road rows are the formula of :mod:`planner.drivable` (one ``g <= 0`` per body disc at the
+The road rows are the formula of :mod:`planner.model.drivable` (one ``g <= 0`` per body disc at the
 samples 1..NM), their Jacobians are the derivatives of the roll-out's rows, a solve keeps the road
 where the same solve without the rows leaves it, and a step that would leave the road is not taken.
 """
@@ -16,13 +16,13 @@ import numpy as np
 import pytest
 
 from planner import PlannerOptions, load_scenario
-from planner.drivable import NEAR_FAR, SMOOTHING
-from planner.evaluate import fine_states
-from planner.ocp import ProblemKey
-from planner.seeds import make_seeds
-from planner.solve import DRIVABLE_TOL, transcribe
-from planner.stage_kernel import ROAD_NEAR_SLOTS, road_block_functions, road_functions, stage_functions
-from planner.stage_ocp import ROAD_FAR, ROAD_MARGIN, StageData, StageProblem
+from planner.formulation.evaluate import fine_states
+from planner.model.drivable import NEAR_FAR, SMOOTHING
+from planner.search.seeds import make_seeds
+from planner.solvers.node_grid import ProblemKey
+from planner.solvers.node_solve import DRIVABLE_TOL, transcribe
+from planner.solvers.stage_kernel import ROAD_NEAR_SLOTS, road_block_functions, road_functions, stage_functions
+from planner.solvers.stage_sqp import ROAD_FAR, ROAD_MARGIN, StageData, StageProblem
 from tests.test_ocp_drivable import road
 
 CAR = [{"id": "car", "kind": "car", "position": [16.0, 0.0], "heading": 0.0}]
@@ -200,8 +200,8 @@ def test_on_a_road_scene_the_plan_is_within_2_percent_of_the_dense_search(name: 
     import json
 
     from planner import load_scenario, plan
-    from planner.drivable import drivable_constraints
-    from planner.evaluate import fine_j1, footprint_of, relevant_obstacles
+    from planner.formulation.evaluate import fine_j1, footprint_of, relevant_obstacles
+    from planner.model.drivable import drivable_constraints
     from tests.conftest import ROOT
 
     key = f"scenarios/stress/{name}.json"

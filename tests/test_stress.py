@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from planner import load_scenario, parse_scenario
-from planner.evaluate import fine_j1
-from planner.vehicle import lateral_acceleration, simulate
+from planner.formulation.evaluate import fine_j1
+from planner.model.vehicle import lateral_acceleration, simulate
 from tests.conftest import ROOT
 
 STRESS = ROOT / "scenarios" / "stress"

@@ -15,9 +15,9 @@ import pyarrow.parquet as pq
 import pytest
 
 from planner import PlannerOptions, ScenarioError, parse_scenario, plan
-from planner.executor import CancelToken, LocalExecutor
-from planner.solve import transcribe
-from planner.sweep import (
+from planner.solvers.node_solve import transcribe
+from planner.studies.executor import CancelToken, LocalExecutor
+from planner.studies.sweep import (
     Axis,
     CellRecord,
     Progress,
@@ -235,7 +235,7 @@ def test_zero_severity_keeps_the_compiled_problem_across_the_grid(executor: Loca
 
 def test_contour_labels_tell_the_levels_apart() -> None:
     """A sweep's J1* often spans about 1 %: three significant digits would print two levels alike."""
-    from planner.sweep_figures import level_format
+    from planner.io.sweep_figures import level_format
 
     levels = np.linspace(24_650.0, 24_950.0, 8)[1:-1]
     fmt = level_format(levels)

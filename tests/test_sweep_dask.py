@@ -14,8 +14,8 @@ import pytest
 distributed = pytest.importorskip("distributed")
 
 from planner import plan  # noqa: E402
-from planner.executor import DaskExecutor  # noqa: E402
-from planner.sweep import SweepResult, cell_scenario, run_sweep  # noqa: E402
+from planner.studies.executor import DaskExecutor  # noqa: E402
+from planner.studies.sweep import SweepResult, cell_scenario, run_sweep  # noqa: E402
 from tests.test_sweep import OPTIONS, tiny  # noqa: E402
 
 

@@ -1,4 +1,4 @@
-"""Properties of the kinematic bicycle model with steering lag, eqs. (7)-(11) (planner/vehicle.py)."""
+"""Properties of the kinematic bicycle model with steering lag, eqs. (7)-(11) (planner/model/vehicle.py)."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner._ops import NUMPY
-from planner.vehicle import NU, NX, bicycle_rhs, dynamics, lateral_acceleration, simulate, stacked_rhs
+from planner.model._ops import NUMPY
+from planner.model.vehicle import NU, NX, bicycle_rhs, dynamics, lateral_acceleration, simulate, stacked_rhs
 
 L = 2.7
 LAG = 0.2

@@ -10,7 +10,7 @@ import math
 import numpy as np
 
 from planner import Obstacle, PlanResult
-from planner.presets import ObstacleKind
+from planner.model.presets import ObstacleKind
 
 KIND_COLORS: dict[str, tuple[int, int, int]] = {
     ObstacleKind.PEDESTRIAN.value: (225, 30, 150),

@@ -1,6 +1,6 @@
 """The severity heat-map layer: a grid of eq. (6) summed over obstacles, coloured, with adaptive cells.
 
-The values come from :func:`planner.evaluate.severity_field` (the planner's own numbers); this
+The values come from :func:`planner.formulation.evaluate.severity_field` (the planner's own numbers); this
 module only chooses the grid, keeps its update time under a budget and makes the colour image.
 """
 
@@ -15,7 +15,7 @@ import numpy as np
 from matplotlib import colormaps
 
 from planner import Scenario
-from planner.evaluate import severity_field
+from planner.formulation.evaluate import severity_field
 
 CELL_LEVELS = (0.2, 0.25, 0.35, 0.5, 0.7, 1.0, 1.4, 2.0, 2.8, 4.0, 5.6, 8.0)
 """Cell sizes [m] the adaptation moves between (a few fixed levels, so it does not jitter)."""

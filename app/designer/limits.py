@@ -10,7 +10,7 @@ import annotated_types as at
 from pydantic import BaseModel
 from pydantic.fields import FieldInfo
 
-from planner.scenario import Ego, Horizon, Obstacle, Scenario
+from planner.model.scenario import Ego, Horizon, Obstacle, Scenario
 
 
 @dataclass(frozen=True)

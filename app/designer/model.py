@@ -20,8 +20,8 @@ from typing import Any, Literal
 
 from app.designer.seams import FollowStep, PlanSubmitter
 from planner import PlanResult, Scenario, ScenarioError, parse_scenario
-from planner.presets import SEVERITY_PRESETS, ObstacleKind
-from planner.scenario import KIND_DEFAULTS
+from planner.model.presets import SEVERITY_PRESETS, ObstacleKind
+from planner.model.scenario import KIND_DEFAULTS
 
 HISTORY_LIMIT = 100
 

@@ -1,7 +1,7 @@
 """Sweeps started from the designer: one per tab at a time, a few per server, in a background thread.
 
 :class:`SweepRunner` is shared by every tab of a :class:`app.designer.server.DesignerServer`: it
-makes the executor of each sweep (default: a :class:`planner.executor.LocalExecutor` of
+makes the executor of each sweep (default: a :class:`planner.studies.executor.LocalExecutor` of
 ``workers`` processes, closed when the sweep ends), bounds the cells of one sweep and the sweeps
 running at once on the server, and keeps one job per tab (the Sweep panel and the price-of-caution
 plot of the Results tab share it).  :class:`InlineExecutor` plans in the calling thread instead
@@ -18,12 +18,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from planner import PlannerOptions, Scenario
-from planner.executor import CancelToken, LocalExecutor
-from planner.sweep import Block, CellRecord, Progress, SweepResult, SweepSpec, plan_block, run_sweep
+from planner.studies.executor import CancelToken, LocalExecutor
+from planner.studies.sweep import Block, CellRecord, Progress, SweepResult, SweepSpec, plan_block, run_sweep
 
 
 class InlineExecutor:
-    """An :class:`planner.executor.Executor` that plans every block in the calling thread."""
+    """An :class:`planner.studies.executor.Executor` that plans every block in the calling thread."""
 
     name = "inline"
     workers = 1

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from planner import parse_scenario, save_scenario
-from planner.presets import SEVERITY_PRESETS
+from planner.model.presets import SEVERITY_PRESETS
 
 HERE = Path(__file__).resolve().parent
 PAPER = HERE.parent

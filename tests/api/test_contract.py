@@ -17,8 +17,8 @@ from openapi_spec_validator import validate
 
 from app.pool import PoolFull
 from planner import PlannerOptions, parse_scenario, plan
-from planner.evaluate import severity_field
-from planner.presets import SEVERITY_PRESETS
+from planner.formulation.evaluate import severity_field
+from planner.model.presets import SEVERITY_PRESETS
 from tests.api.conftest import SCENARIOS, Client, deep, make_settings, street, without_timing
 
 pytestmark = pytest.mark.anyio

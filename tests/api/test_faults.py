@@ -20,7 +20,7 @@ from typing import Any
 
 import pytest
 
-from planner.kernel import kernel_status
+from planner.native import kernel_status
 from tests.api.conftest import ROOT, Client, make_settings, street
 
 pytestmark = pytest.mark.anyio
@@ -129,7 +129,7 @@ PLAN_SCRIPT = """
 import json, logging, sys
 logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
 from planner import parse_scenario, plan, PlannerOptions
-from planner.kernel import kernel_status
+from planner.native import kernel_status
 sc = parse_scenario(json.loads(sys.argv[1]))
 res = plan(sc, options=PlannerOptions(time_budget_s=120.0, kernel_cache=sys.argv[2]))
 print(json.dumps({"status": res.status, "kernel": res.info["kernel"], "health": kernel_status("auto", sys.argv[2])}))
@@ -185,8 +185,8 @@ def test_a_broken_cached_kernel_is_rebuilt(tmp_path: Path) -> None:
     for lib in libraries:
         lib.write_bytes(b"\x7fELF truncated by a full disk")
     got, err = plan_in_subprocess(cache)
-    # the plan comes out: the node-grid kernels are rebuilt in a private folder (planner.kernel); the
-    # stage solver's kernels (planner.stage_kernel) fall back to SX; either way a warning says so
+    # the plan comes out: the node-grid kernels are rebuilt in a private folder (planner.native); the
+    # stage solver's kernels (planner.solvers.stage_kernel) fall back to SX; either way a warning says so
     assert got["status"] in PLANNED and got["kernel"] in ("c", "sx")
     assert "did not load" in err or "not compiled" in err
 

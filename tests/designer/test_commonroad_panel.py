@@ -153,7 +153,7 @@ def test_the_plan_exports_as_commonroad_that_reads_back(server: viser.ViserServe
                                                         tmp_path: Path) -> None:
     from commonroad.common.solution import CommonRoadSolutionReader
 
-    from planner.commonroad import import_commonroad, read_commonroad
+    from planner.io.commonroad import import_commonroad, read_commonroad
 
     planner = FakePlanner()  # plans finish when the test says so
     panel, client, rp = make_panel(server, scn1, planner)
@@ -229,7 +229,7 @@ def test_the_upload_button_imports_over_the_wire(scn1: Scenario) -> None:
 
 
 def test_a_paper_scenario_exports_too(server: viser.ViserServer, scn1: Scenario) -> None:
-    from planner.commonroad import read_commonroad
+    from planner.io.commonroad import read_commonroad
 
     planner = FakePlanner(auto=True)
     panel, client, rp = make_panel(server, scn1, planner)

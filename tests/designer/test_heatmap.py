@@ -7,7 +7,7 @@ import pytest
 
 from app.designer.heatmap import AdaptiveHeatmap, Bounds, colorize, legend_html, scene_bounds, sharp_texture
 from planner import Scenario
-from planner.evaluate import severity_field
+from planner.formulation.evaluate import severity_field
 
 
 class FakeClock:

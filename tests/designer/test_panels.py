@@ -14,7 +14,7 @@ from app.designer import limits as lim
 from app.designer.model import Replanner
 from app.designer.panels.base import Quiet
 from planner import PlanResult, Scenario
-from planner.scenario import Horizon
+from planner.model.scenario import Horizon
 
 from .conftest import FakePlanner, straight_result, wait_for
 

@@ -20,8 +20,8 @@ from app.designer.panels.sweep import UNPLANNED, SweepPanel, board_texture, squa
 from app.designer.seams import FileLibrary
 from app.designer.server import DesignerServer
 from app.designer.sweeping import InlineExecutor, SweepRunner, sweep_panels
-from planner.presets import ObstacleKind
-from planner.sweep import plan_block
+from planner.model.presets import ObstacleKind
+from planner.studies.sweep import plan_block
 from tests.test_sweep import tiny
 
 from .conftest import FakePlanner

@@ -21,7 +21,7 @@ from app.designer.panels.sweep import SweepPanel
 from app.designer.seams import FileLibrary, LocalPlanner
 from app.designer.sweeping import InlineExecutor, SweepRunner
 from planner import PlannerOptions, Scenario, parse_scenario
-from planner.presets import ObstacleKind
+from planner.model.presets import ObstacleKind
 from tests.test_sweep import tiny
 
 from .conftest import SCENARIOS, FakePlanner
@@ -244,7 +244,7 @@ def test_too_many_cells_and_bad_ranges_are_refused(server: viser.ViserServer) ->
 
 
 def test_markdown_table_sums_up_untouched_obstacles() -> None:
-    from planner.compare import Row
+    from planner.studies.compare import Row
 
     rows = [Row("J2 (steering effort, level 2)", "rad²s", 1.0, 2.0, 1.0)]
     for oid, gap in (("near", 0.5), ("far", 30.0)):
@@ -272,7 +272,7 @@ def test_loading_another_scene_picks_its_own_axes(server: viser.ViserServer) -> 
 
 
 def test_pipes_in_metric_names_do_not_break_the_table() -> None:
-    from planner.compare import Row
+    from planner.studies.compare import Row
 
     md = table_markdown([Row("largest |steering angle|", "rad", 0.1, 0.2, 0.1)])
     assert "| largest \\|steering angle\\| [rad] | 0.1 | 0.2 | **0.1** |" in md

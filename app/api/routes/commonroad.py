@@ -1,7 +1,7 @@
 """CommonRoad over HTTP: ``POST /api/scenarios/import`` (XML in, library scenario out) and
 ``POST /api/commonroad/export`` (a plan out as a CommonRoad solution or scenario XML).
 
-Thin: the mapping is :mod:`planner.commonroad`; the library is the store; plans go to the pool.
+Thin: the mapping is :mod:`planner.io.commonroad`; the library is the store; plans go to the pool.
 """
 
 from __future__ import annotations
@@ -28,8 +28,8 @@ from app.schemas import (
 )
 from app.service import check_scenario, import_file, resolve_ref
 from planner import Scenario, ScenarioError
+from planner.model.scenario import MIN_DURATION
 from planner.result import Trajectory
-from planner.scenario import MIN_DURATION
 
 router = APIRouter(tags=["commonroad"])
 
@@ -204,7 +204,7 @@ async def export_commonroad_route(
         except (KeyError, TypeError, ValueError) as err:
             raise ScenarioError([("result.level2.trajectory", f"not a plan result ({type(err).__name__}: {err})")]
                                 ) from None
-        from planner.commonroad._mapping import check_trajectory
+        from planner.io.commonroad._mapping import check_trajectory
 
         check_trajectory(traj, scenario, "result.level2.trajectory")
         timing = body.result.get("timing")
@@ -214,7 +214,7 @@ async def export_commonroad_route(
         traj, seconds = res.trajectory, res.timing.get("total_s")
 
     def work() -> str:
-        from planner.commonroad import scenario_xml, solution_xml
+        from planner.io.commonroad import scenario_xml, solution_xml
 
         if format == "scenario":
             return scenario_xml(scenario, traj)

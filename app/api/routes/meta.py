@@ -14,8 +14,8 @@ from app.api.deps import PoolDep, StoreDep
 from app.errors import db_error_text
 from app.schemas import ErrorOut, HealthOut, VersionOut
 from app.store.db import current_revision
-from planner.kernel import kernel_status
-from planner.scenario import SCHEMA_VERSION
+from planner.model.scenario import SCHEMA_VERSION
+from planner.native import kernel_status
 
 router = APIRouter(tags=["meta"])
 API_VERSION = "1"

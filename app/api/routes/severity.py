@@ -12,7 +12,7 @@ from app.api.deps import SettingsDep
 from app.pool import PoolFull
 from app.schemas import BODY_ERRORS, ErrorOut, PresetOut, SeverityMap, SeverityMapRequest
 from app.service import COLOUR_MAP, severity_grid, severity_png
-from planner.presets import PRESET_DESCRIPTIONS, SEVERITY_PRESETS
+from planner.model.presets import PRESET_DESCRIPTIONS, SEVERITY_PRESETS
 
 router = APIRouter(tags=["severity"])
 
@@ -66,6 +66,6 @@ async def severity_map_route(
             response_model=dict[str, PresetOut])
 def presets_route() -> dict[str, PresetOut]:
     """Kinds missing from Table 1 (bicycle, truck, tree, unknown) are completed by analogy,
-    as documented in ``planner/presets.py``."""
+    as documented in ``planner/model/presets.py``."""
     return {name: PresetOut(description=PRESET_DESCRIPTIONS.get(name, name), table=dict(table))
             for name, table in SEVERITY_PRESETS.items()}

@@ -14,15 +14,15 @@ from app.jobs import FILES, SweepJobs
 from app.schemas import BODY_ERRORS, MAX_DB_INT, SCENARIO_OR_ID, ErrorOut, ValidationErrorOut, _Body
 from app.service import check_scenario
 from planner import Scenario
-from planner.scenario import json_numbers
-from planner.sweep import Axis
+from planner.model.scenario import json_numbers
+from planner.studies.sweep import Axis
 
 router = APIRouter(prefix="/sweeps", tags=["sweeps"])
 IdPath = Path(description="sweep id (from POST /api/sweeps)", max_length=40)
 
 
 class AxisBody(Axis):
-    """:class:`planner.sweep.Axis` as the body gives it: JSON numbers only, one of its two forms."""
+    """:class:`planner.studies.sweep.Axis` as the body gives it: JSON numbers only, one of its two forms."""
 
     model_config = ConfigDict(json_schema_extra={
         "oneOf": [{"required": ["values"], "properties": {"values": {"type": "array"}}},

@@ -3,7 +3,7 @@
 B is the working copy (A) under a preset (Table 1's settings), with one obstacle's C changed, or a
 library scenario.  B is planned through the context's planner seam (warm from A's plan when both
 have the same obstacles), drawn in the scene in orange beside A's chosen path, and the two are set
-side by side in :func:`planner.compare.comparison_table` (J1*, J2, each obstacle's share, peak cs
+side by side in :func:`planner.studies.compare.comparison_table` (J1*, J2, each obstacle's share, peak cs
 and clearance, and B - A).
 """
 
@@ -18,8 +18,8 @@ import numpy as np
 from app.designer import geometry as geo
 from app.designer.panels.base import Panel, PanelContext, set_value
 from planner import PlanResult, Scenario, ScenarioError, plan
-from planner.compare import Row, comparison_table, variant
-from planner.presets import SEVERITY_PRESETS
+from planner.model.presets import SEVERITY_PRESETS
+from planner.studies.compare import Row, comparison_table, variant
 
 B_COLOR = (255, 120, 0)
 OBSTACLE_C = "one obstacle's C (below)"

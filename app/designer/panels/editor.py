@@ -8,8 +8,8 @@ from typing import Any
 from app.designer import limits as lim
 from app.designer.panels.base import Panel, set_value
 from planner import Obstacle
-from planner.presets import ObstacleKind
-from planner.scenario import KIND_DEFAULTS
+from planner.model.presets import ObstacleKind
+from planner.model.scenario import KIND_DEFAULTS
 
 
 class ObstacleEditorPanel(Panel):

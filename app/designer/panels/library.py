@@ -24,7 +24,7 @@ DEFAULT_MAX_DURATION_S = 15.0
 DEFAULT_MAX_STEPS = 400
 DEFAULT_MAX_UPLOAD_BYTES = 1_000_000
 """Limits of an import when the context carries no service limits (``ctx.limits``): those of
-:func:`planner.commonroad.import_commonroad` and the service's default body size."""
+:func:`planner.io.commonroad.import_commonroad` and the service's default body size."""
 
 
 def commonroad_available() -> bool:
@@ -135,7 +135,7 @@ class LibraryPanel(Panel):
             self._fail(f"Cannot import {name}", f"{name}: import failed ({type(err).__name__}: {str(err)[:300]})",
                        note)
             return None
-        from planner.commonroad.cli import summary
+        from planner.cli.commonroad import summary
 
         text = summary(scenario)
         self._adopt(scenario, None)
@@ -191,7 +191,7 @@ class LibraryPanel(Panel):
             self.msg.content = "! no plan for the current working copy yet: CommonRoad export waits for it"
             return None
         scenario = self.ctx.session.scenario
-        from planner.commonroad import scenario_xml, solution_xml
+        from planner.io.commonroad import scenario_xml, solution_xml
 
         try:
             if what == "solution":

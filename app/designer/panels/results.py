@@ -12,7 +12,7 @@ from app.designer.heatmap import legend_html
 from app.designer.model import PlanState
 from app.designer.panels.base import Panel, PanelContext
 from planner import PlanResult
-from planner.presets import ObstacleKind
+from planner.model.presets import ObstacleKind
 
 PLOT_COLORS = ["#d62728", "#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2"]
 

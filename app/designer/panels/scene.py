@@ -18,7 +18,7 @@ from app.designer import geometry as geo
 from app.designer.heatmap import AdaptiveHeatmap, colorize, legend_html, scene_bounds, sharp_texture
 from app.designer.panels.base import Panel, PanelContext, set_value
 from planner import Obstacle, Scenario
-from planner.presets import ObstacleKind
+from planner.model.presets import ObstacleKind
 
 STATIC_KINDS = {"building", "bus_station"}
 

@@ -7,7 +7,7 @@ from typing import Any
 
 from app.designer import limits as lim
 from app.designer.panels.base import Panel, set_value
-from planner.presets import PRESET_DESCRIPTIONS, SEVERITY_PRESETS, ObstacleKind
+from planner.model.presets import PRESET_DESCRIPTIONS, SEVERITY_PRESETS, ObstacleKind
 
 
 class SeverityPanel(Panel):

@@ -2,7 +2,7 @@
 map fill in cell by cell, and click a cell to load its scenario (and its path) into the scene.
 
 The sweep runs in a background thread (:class:`app.designer.sweeping.SweepRunner`, one per tab at a
-time, cancellable); a figure thread draws the newest map (``planner.sweep_figures.decision_map``,
+time, cancellable); a figure thread draws the newest map (``planner.io.sweep_figures.decision_map``,
 or ``sweep_curve`` for one axis) so that drawing never holds up planning or the scene.
 
 A picture in viser's panel reports no click position, so the map is also drawn in the 3D scene as
@@ -28,7 +28,7 @@ from app.designer.panels.base import Panel, PanelContext, set_value
 from app.designer.panels.scene import frame_camera
 from app.designer.sweeping import SweepBusyError, SweepJob, SweepRunner
 from planner import Scenario, ScenarioError
-from planner.sweep import (
+from planner.studies.sweep import (
     CellRecord,
     SweepResult,
     SweepSpec,
@@ -315,15 +315,15 @@ def png_to_array(png: bytes) -> np.ndarray:
 
 def sweep_figure(result: SweepResult, by: str) -> bytes:
     """The decision map of a two-axis sweep (colour by ``by``), the curve of a one-axis sweep."""
-    from planner.sweep_figures import decision_map, sweep_curve
+    from planner.io.sweep_figures import decision_map, sweep_curve
 
     return decision_map(result, by) if len(result.spec.axes) == 2 else sweep_curve(result)
 
 
 def square_colors(result: SweepResult, by: str) -> tuple[np.ndarray, list[tuple[str, tuple[int, int, int]]]]:
     """The board's colours (one RGB row per cell, in ``np.ndindex`` order; grey where not planned)
-    and its legend, exactly as :func:`planner.sweep_figures.decision_map` colours the picture."""
-    from planner.sweep_figures import PALETTE, category_grid
+    and its legend, exactly as :func:`planner.io.sweep_figures.decision_map` colours the picture."""
+    from planner.io.sweep_figures import PALETTE, category_grid
 
     grid, labels = category_grid(result, by)
     rgb = [hex_rgb(PALETTE[i % len(PALETTE)]) for i in range(len(labels))]
@@ -424,7 +424,7 @@ class SweepPanel(Panel):
         return cb
 
     def _defaults(self, i: int) -> None:
-        """Fill axis ``i``'s range with :func:`planner.sweep.default_axis` for its value."""
+        """Fill axis ``i``'s range with :func:`planner.studies.sweep.default_axis` for its value."""
         path = str(self.axis[i].value)
         if path == NONE:
             return

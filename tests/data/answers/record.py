@@ -64,7 +64,7 @@ def load(rel: Path) -> Any:
         try:
             from planner.io.commonroad import import_commonroad
         except ImportError:
-            from planner.commonroad import import_commonroad  # type: ignore[no-redef]
+            from planner.io.commonroad import import_commonroad  # type: ignore[no-redef]
         try:
             return import_commonroad(ROOT / rel)
         except (PlannerError, ValueError):

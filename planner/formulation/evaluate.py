@@ -1,0 +1,318 @@
+"""Numeric evaluation of the severity model on scenarios: obstacle data, profiles, J1, heat-maps.
+
+The OCP (:mod:`planner.solvers.node_grid`) and this module share :func:`obstacle_geometry` and
+:func:`obstacle_samples`, and both evaluate :func:`planner.model.severity.obstacle_severity`, so the
+planner and every report or heat-map see the same numbers.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.formulation.problem import initial_state, j1_quadrature, reachable_distance, reachable_speed
+from planner.model.scenario import Ego, Obstacle, Scenario
+from planner.model.severity import SHAPE_ELLIPSE, SHAPE_RECTANGLE, Footprint, obstacle_severity
+from planner.model.vehicle import simulate
+
+# exp(-(e/d)^4) < 1e-16 once e > d * (ln 1e16)^(1/4): beyond that an obstacle contributes nothing.
+NEGLIGIBLE_REACH = float(np.log(1e16) ** 0.25)
+
+
+def footprint_of(ego: Ego) -> Footprint:
+    """The footprint the ego's settings ask for (see :class:`planner.model.severity.Footprint`)."""
+    if ego.footprint == "point":
+        return Footprint.point()
+    return Footprint.discs(ego.length, ego.width, ego.wheelbase, ego.footprint_discs)
+
+
+def shape_code(obstacle: Obstacle) -> int:
+    return SHAPE_RECTANGLE if obstacle.shape == "rectangle" else SHAPE_ELLIPSE
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """Semi-axes grown by the footprint radius, and the fuzziness that keeps the band's width.
+
+    Growing (a, b) by r would widen the fuzzy band ``d * b`` too, since d is relative; we use
+    ``d_eff = d * min(a, b) / min(a + r, b + r)`` so that the band across the obstacle keeps its
+    width in metres, and the severity of a footprint disc matches the paper's point model.
+    """
+
+    a: float
+    b: float
+    d: float
+
+    @property
+    def reach(self) -> float:
+        """Distance from the centre [m] beyond which the shape value is below 1e-16."""
+        return max(self.a, self.b) * (1.0 + NEGLIGIBLE_REACH * self.d)
+
+
+def obstacle_geometry(obstacle: Obstacle, footprint: Footprint) -> Geometry:
+    a, b = obstacle.semi_axes
+    r = footprint.radius
+    d = obstacle.fuzziness * min(a, b) / min(a + r, b + r)
+    return Geometry(a + r, b + r, d)
+
+
+def obstacle_samples(obstacle: Obstacle, t: np.ndarray) -> np.ndarray:
+    """(..., 6) array of x, y, cos(heading), sin(heading), vx, vy at times ``t``."""
+    x, y, h, vx, vy = obstacle.states(t)
+    return np.stack([x, y, np.cos(h), np.sin(h), vx, vy], axis=-1)
+
+
+def obstacle_max_speed(obstacle: Obstacle) -> float:
+    """The largest speed [m/s] of ``obstacle``: its constant speed, or its trajectory's fastest leg."""
+    if obstacle.trajectory is None:
+        return abs(float(obstacle.speed))
+    tr = np.asarray(obstacle.trajectory, dtype=float)
+    if len(tr) < 2:
+        return 0.0
+    return float(np.max(np.hypot(np.diff(tr[:, 1]), np.diff(tr[:, 2])) / np.diff(tr[:, 0])))
+
+
+MIN_SUBSTEPS = 3
+"""At least this many quadrature samples per control interval: with 2 (a 0.5 s horizon in 10 steps
+at 12 m/s, pedestrians met at its end: ``tests/data/red_short_horizon.json``) the plan's J1* was
+2.4 % above a fine quadrature of its path, with 3 0.13 %; the paper's scenarios have 4."""
+SUBSTEP_BUCKETS = (16, 24, 32)
+"""M above ``max_substeps`` is rounded up to one of these (each M is a compiled problem of its own)."""
+SUBSTEP_BOUND = SUBSTEP_BUCKETS[-1]
+"""Hard bound on M: the cost of every quadrature is linear in M and building a problem more than
+that (red_point_cap, which asks for 90: M = 32 builds in 12 s and plans in 1.4 s, J1* = 0 as the
+dense search; M = 48: 25 s and 2.9 s; M = 64: 68 s and 3.1 s; M = 24 tunnels: J1* = 0, fine 5828)."""
+
+
+@dataclass(frozen=True)
+class Substeps:
+    """M, the J1 quadrature's samples per control interval, and what the no-tunnelling rule asked for.
+
+    ``m`` is used; ``wanted`` is the rule's M; ``capped``: even the hard bound is below it, so a
+    sample spacing wider than ``1 / samples_per_feature`` of some obstacle's width remains;
+    ``note`` says so for the plan's message.
+    """
+
+    m: int
+    wanted: int
+    tightest: str | None = None
+    """The obstacle id that asked for the most samples (None: the ego's travel did)."""
+
+    @property
+    def capped(self) -> bool:
+        return self.wanted > self.m
+
+    @property
+    def note(self) -> str:
+        if not self.capped:
+            return ""
+        who = f"obstacle {self.tightest!r}" if self.tightest is not None else "the ego's travel"
+        return (f"the J1 quadrature uses {self.m} samples per control interval, {who} asks for "
+                f"{self.wanted}: samples are up to {self.wanted / self.m:.2g}x further apart than the "
+                "no-tunnelling rule wants, so J1 may miss part of that obstacle")
+
+
+def quadrature_substeps(scenario: Scenario, obstacles: list[Obstacle], sample_spacing: float,
+                        samples_per_feature: float, max_substeps: int) -> Substeps:
+    """M for the J1 quadrature of eq. (12): the one rule of every transcription (no tunnelling).
+
+    At least :data:`MIN_SUBSTEPS`; consecutive samples at most ``sample_spacing`` [m] of ego travel
+    apart, and every relevant obstacle crossed by at least ``samples_per_feature`` samples of the
+    *relative* motion: the ego's reachable speed plus the obstacle's largest speed, per control interval, against that
+    obstacle's width (core plus fuzzy band, grown by the footprint radius).  So a slow wide
+    obstacle and a fast thin one each get enough samples.  Up to ``max_substeps`` the rule's M is
+    used as is; above, it is raised to the next of :data:`SUBSTEP_BUCKETS`, at most
+    :data:`SUBSTEP_BOUND` (``capped`` then says the rule is not met).
+    """
+    ego, dt = scenario.ego, scenario.horizon.dt
+    fp = footprint_of(ego)
+    v_ego = reachable_speed(ego, scenario.horizon.duration)
+    wanted = max(MIN_SUBSTEPS, math.ceil(v_ego * dt / sample_spacing - 1e-9))
+    tightest: str | None = None
+    for o in obstacles:
+        g = obstacle_geometry(o, fp)
+        width = 2.0 * min(g.a, g.b) * (1.0 + g.d)
+        need = math.ceil((v_ego + obstacle_max_speed(o)) * dt * samples_per_feature / width - 1e-9)
+        if need > wanted:
+            wanted, tightest = need, o.id
+    if wanted <= max_substeps:
+        return Substeps(wanted, wanted, tightest)
+    bound = max(max_substeps, SUBSTEP_BOUND)
+    m = next((b for b in SUBSTEP_BUCKETS if wanted <= b), bound)
+    return Substeps(min(max(m, max_substeps), bound), wanted, tightest)
+
+
+def relevant_obstacles(scenario: Scenario, footprint: Footprint, keep_zero_severity: bool = False) -> list[Obstacle]:
+    """Obstacles that can contribute to J1 within the horizon (the others add < 1e-16 each).
+
+    An obstacle is dropped when, at every quadrature time, its reach circle cannot meet the disc
+    the ego footprint can reach from its start with its largest speed, or when its C is 0 (unless
+    ``keep_zero_severity``: a sweep over C keeps such obstacles so the problem keeps its structure).
+    """
+    ego = scenario.ego
+    T = scenario.horizon.duration
+    ego_reach = reachable_distance(ego, scenario.horizon) + max(abs(o) for o in footprint.offsets) + 1.0
+    t = np.linspace(0.0, T, 4 * scenario.horizon.steps + 1)
+    p0 = np.asarray(ego.position)
+    keep = []
+    for o in scenario.obstacles:
+        if scenario.severity_value(o) == 0.0 and not keep_zero_severity:
+            continue
+        x, y, *_ = o.states(t)
+        dist = np.hypot(x - p0[0], y - p0[1])
+        if np.min(dist) <= ego_reach + obstacle_geometry(o, footprint).reach:
+            keep.append(o)
+    return keep
+
+
+def severity_along(
+    scenario: Scenario, t: np.ndarray, states: np.ndarray, obstacles: list[Obstacle] | None = None
+) -> dict[str, np.ndarray]:
+    """cs_i(t) of eq. (6) per obstacle id for ego ``states`` (len(t), >= 4) at times ``t``.
+
+    The obstacles of one shape are evaluated in one call (rows of an (O, T) array; every value is
+    the one a call per obstacle gives: the same elementwise operations)."""
+    fp = footprint_of(scenario.ego)
+    obs = list(scenario.obstacles if obstacles is None else obstacles)
+    codes = [shape_code(o) for o in obs]
+    out: dict[str, np.ndarray] = {}
+    for code in sorted(set(codes)):
+        group = [o for o, c in zip(obs, codes, strict=True) if c == code]
+        geo = [obstacle_geometry(o, fp) for o in group]
+        s = np.stack([obstacle_samples(o, t) for o in group])  # (O, T, 6)
+        a, b, d, c = (np.array(v, dtype=float)[:, None] for v in ([g.a for g in geo], [g.b for g in geo],
+                                                                 [g.d for g in geo],
+                                                                 [scenario.severity_value(o) for o in group]))
+        cs = obstacle_severity(
+            code, states[:, 0], states[:, 1], states[:, 2], states[:, 3], fp.offsets,
+            s[..., 0], s[..., 1], s[..., 2], s[..., 3], s[..., 4], s[..., 5], a, b, d, c,
+        )
+        out.update({o.id: np.array(v) for o, v in zip(group, np.broadcast_to(cs, s.shape[:2]), strict=True)})
+    return {o.id: out[o.id] for o in obs}
+
+
+def fine_states(
+    scenario: Scenario, controls: np.ndarray, per_interval: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Times and states on a grid of ``per_interval`` points per control interval (RK4 re-simulation)."""
+    ego = scenario.ego
+    h = scenario.horizon.dt
+    n = controls.shape[0]
+    fine_u = np.repeat(controls, per_interval, axis=0)
+    xs = simulate(initial_state(ego), fine_u, h / per_interval, ego.wheelbase, ego.steering_lag, substeps=1)
+    t = np.linspace(0.0, n * h, n * per_interval + 1)
+    return t, xs
+
+
+FINE_BOUND = 100
+"""Largest ``per_interval`` :func:`fine_j1` raises to (samples of all obstacles: 400 steps x 200
+points x 100 obstacles, the service's limits, are 8 million values)."""
+
+
+def fine_j1(scenario: Scenario, controls: np.ndarray, per_interval: int = 10) -> float:
+    """J1 of eq. (12) by a fine quadrature: composite Simpson on ``2 * per_interval`` sub-points.
+
+    ``per_interval`` is raised to the M the no-tunnelling rule (:func:`quadrature_substeps` with
+    the default settings, uncapped) asks for, so the ``2 * per_interval`` sub-points put at least
+    twice the rule's samples across every obstacle, in its relative motion: a fast or thin obstacle
+    cannot slip between the reference's samples either (a check that tunnels with the plan could
+    not catch it).  Where the rule asks for at most 10 (every paper and stress scenario) this is the
+    10-sub-step quadrature of the consistency checks.  At most :data:`FINE_BOUND` per interval: a
+    speck of 1e-6 m asks for 12 million, whose samples took 24 GB (``tests/data/red_tiny_point.json``).
+    """
+    from planner.options import PlannerOptions
+
+    opts = PlannerOptions()
+    rel = relevant_obstacles(scenario, footprint_of(scenario.ego))
+    rule = quadrature_substeps(scenario, rel, opts.sample_spacing, opts.samples_per_feature, opts.max_substeps)
+    t, xs = fine_states(scenario, controls, 2 * max(per_interval, min(rule.wanted, FINE_BOUND)))
+    total = np.zeros_like(t)
+    for cs in severity_along(scenario, t, xs).values():
+        total += cs * cs
+    return float(j1_quadrature(total, t[1] - t[0], rule="simpson"))
+
+
+def severity_field(
+    scenario: Scenario,
+    t: float,
+    xs: np.ndarray,
+    ys: np.ndarray,
+    ego_speed: float | None = None,
+    ego_heading: float | None = None,
+) -> np.ndarray:
+    """Total severity sum_i cs_i (eq. 6) of an ego reference point placed at each (x, y) at time t.
+
+    ``xs``, ``ys`` broadcastable arrays [m]; the ego moves with ``ego_speed`` along
+    ``ego_heading`` (default: its initial state) and carries its footprint.
+    """
+    ego = scenario.ego
+    v = ego.speed if ego_speed is None else ego_speed
+    h = ego.heading if ego_heading is None else ego_heading
+    fp = footprint_of(ego)
+    xs, ys = np.broadcast_arrays(np.asarray(xs, dtype=float), np.asarray(ys, dtype=float))
+    total = np.zeros(xs.shape)
+    for o in scenario.obstacles:
+        g = obstacle_geometry(o, fp)
+        s = obstacle_samples(o, np.asarray(t, dtype=float))
+        total += obstacle_severity(
+            shape_code(o), xs, ys, h, v, fp.offsets, s[0], s[1], s[2], s[3], s[4], s[5],
+            g.a, g.b, g.d, scenario.severity_value(o),
+        )
+    return total
+
+
+def _outline(half_length: float, half_width: float, per_side: int = 12) -> np.ndarray:
+    """(4 * per_side, 2) points on the boundary of a centred, axis-aligned rectangle."""
+    s = np.linspace(-1.0, 1.0, per_side, endpoint=False)
+    edges = [
+        np.column_stack([s * half_length, np.full_like(s, -half_width)]),
+        np.column_stack([np.full_like(s, half_length), s * half_width]),
+        np.column_stack([-s * half_length, np.full_like(s, half_width)]),
+        np.column_stack([np.full_like(s, -half_length), -s * half_width]),
+    ]
+    return np.vstack(edges)
+
+
+def clearance(scenario: Scenario, t: np.ndarray, states: np.ndarray, obstacle: Obstacle) -> np.ndarray:
+    """Geometric gap [m] between the ego body and ``obstacle``'s outline at each time (<= 0: overlap).
+
+    Purely geometric (no fuzziness, no severity): the ego is its ``length x width`` rectangle
+    centred ``wheelbase / 2`` ahead of the rear axle, as in the disc footprint; the obstacle is
+    its circle, ellipse or rectangle at its pose at time t.  The gap is measured from points on
+    the ego's outline to the obstacle (exact for circles and rectangles up to the outline sampling,
+    about 2 % of the body length; ellipses are treated as their bounding rectangle's inscribed
+    ellipse by scaling, a lower bound on the true gap).  Positive values are exact to the sampling.
+    """
+    ego = scenario.ego
+    t = np.asarray(t, dtype=float)
+    states = np.asarray(states, dtype=float)
+    body = _outline(ego.length / 2.0, ego.width / 2.0) + np.array([ego.wheelbase / 2.0, 0.0])
+    ch, sh = np.cos(states[:, 2])[:, None], np.sin(states[:, 2])[:, None]
+    px = states[:, 0:1] + ch * body[None, :, 0] - sh * body[None, :, 1]
+    py = states[:, 1:2] + sh * body[None, :, 0] + ch * body[None, :, 1]
+    s = obstacle_samples(obstacle, t)
+    dx, dy = px - s[:, 0:1], py - s[:, 1:2]
+    u = dx * s[:, 2:3] + dy * s[:, 3:4]  # eq. (5): into the obstacle's frame
+    w = -dx * s[:, 3:4] + dy * s[:, 2:3]
+    a, b = obstacle.semi_axes
+    if obstacle.shape == "rectangle":
+        ex, ey = np.abs(u) - a, np.abs(w) - b
+        outside = np.hypot(np.maximum(ex, 0.0), np.maximum(ey, 0.0))
+        gap = np.where((ex <= 0) & (ey <= 0), np.maximum(ex, ey), outside)
+    else:
+        r = np.hypot(u / a, w / b)
+        gap = (r - 1.0) * min(a, b)
+    # the ego's outline can be inside a large obstacle while the obstacle is inside the ego's body
+    inside_body = _obstacle_centre_in_body(states, s, ego)
+    out = gap.min(axis=1)
+    return np.asarray(np.where(inside_body, np.minimum(out, 0.0), out), dtype=float)
+
+
+def _obstacle_centre_in_body(states: np.ndarray, s: np.ndarray, ego: Ego) -> np.ndarray:
+    dx, dy = s[:, 0] - states[:, 0], s[:, 1] - states[:, 1]
+    ch, sh = np.cos(states[:, 2]), np.sin(states[:, 2])
+    along = dx * ch + dy * sh - ego.wheelbase / 2.0
+    across = -dx * sh + dy * ch
+    return np.asarray((np.abs(along) <= ego.length / 2.0) & (np.abs(across) <= ego.width / 2.0), dtype=bool)

@@ -1,0 +1,119 @@
+"""The optimal control problem of Wang & Gerdts, eqs. (12)–(16), as named pieces written once.
+
+Every transcription (the first planner's node grid in :mod:`planner.solvers.node_grid`, the batched global
+stage, the reports and checks in :mod:`planner.formulation.evaluate`) builds its problem from these functions,
+so the objective, the bounds and the initial state mean the same everywhere.  Functions that take
+arrays work on numpy arrays and on CasADi symbols alike (through :mod:`planner.model._ops` or plain
+arithmetic).
+
+Units: lengths m, time s, speeds m/s, accelerations m/s^2, angles rad; J1 in (C m/s)^2 s,
+J2 in rad^2 s.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from planner.model.scenario import Ego, Horizon
+from planner.model.vehicle import NX
+
+# --------------------------------------------------------------------------- eq. (12)
+
+
+def trapezoid_weights(n_samples: int) -> np.ndarray:
+    """Weights of the J1 quadrature of eq. (12) over ``n_samples`` equidistant samples (per step).
+
+    The trapezoidal rule: 1/2 at both ends, 1 inside.  The interior weights are uniform, so an
+    optimiser cannot hide a severity peak between low-weight samples (which Simpson's alternating
+    weights 4/3, 2/3 would invite).
+    """
+    if n_samples < 2:
+        raise ValueError("the J1 quadrature needs at least two samples")
+    w = np.ones(n_samples)
+    w[[0, -1]] = 0.5
+    return w
+
+
+def j1_quadrature(integrand: Any, step: float | Any, rule: str = "trapezoid") -> Any:
+    """J1 of eq. (12), ``sum_i int cs_i(t)^2 dt``, from the summed integrand at equidistant samples.
+
+    ``integrand``: ``sum_i cs_i^2`` at the n samples (numpy (n,) or a CasADi row/column vector),
+    ``step`` [s] the sample spacing.  ``rule``: "trapezoid" (what the optimiser sees: uniform
+    interior weights) or "simpson" (composite Simpson, n odd: the reference quadrature of the
+    consistency checks).
+    """
+    n = int(integrand.numel()) if hasattr(integrand, "numel") else int(np.size(integrand))
+    if rule == "trapezoid":
+        w = trapezoid_weights(n)
+    elif rule == "simpson":
+        if n % 2 == 0 or n < 3:
+            raise ValueError("Simpson's rule needs an odd number (>= 3) of samples")
+        w = np.ones(n)
+        w[1:-1:2] = 4.0
+        w[2:-1:2] = 2.0
+        w = w / 3.0
+    else:
+        raise ValueError(f"unknown quadrature rule {rule!r}")
+    if isinstance(integrand, np.ndarray):
+        return float(step * np.dot(w, integrand.reshape(-1)))
+    import casadi as ca
+
+    return step * ca.dot(ca.DM(w), ca.vec(integrand))
+
+
+# --------------------------------------------------------------------------- eqs. (13), (14)
+
+
+def control_bounds(ego: Ego) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. (13): ``([a_min, delta_min], [a_max, delta_max])`` of the control (accel, steering_cmd)."""
+    lo = np.array([ego.accel_limits[0], ego.steering_limits[0]], dtype=float)
+    hi = np.array([ego.accel_limits[1], ego.steering_limits[1]], dtype=float)
+    return lo, hi
+
+
+def initial_state(ego: Ego) -> np.ndarray:
+    """Eq. (14): ``(x0, y0, phi0, v0, delta0)`` of the ego, shape (5,)."""
+    x0 = np.array([ego.position[0], ego.position[1], ego.heading, ego.speed, ego.steering], dtype=float)
+    assert x0.shape == (NX,)
+    return x0
+
+
+def reachable_speed(ego: Ego, duration: float) -> float:
+    """The largest speed [m/s] the ego can reach within ``duration`` [s] under eq. (13)."""
+    return float(ego.speed + max(ego.accel_limits[1], 0.0) * duration)
+
+
+def reachable_distance(ego: Ego, horizon: Horizon) -> float:
+    """An upper bound [m] on the distance the rear axle can travel within the horizon."""
+    return reachable_speed(ego, horizon.duration) * horizon.duration
+
+
+# --------------------------------------------------------------------------- eq. (15)
+
+
+def j2(steering_cmd: Any, dt: float | Any) -> Any:
+    """J2 of eq. (15), ``int delta_s(t)^2 dt``, for a piecewise-constant steering command [rad^2 s].
+
+    ``steering_cmd``: the command of each control interval (numpy (N,) or a CasADi vector),
+    ``dt`` [s] the interval length.
+    """
+    if isinstance(steering_cmd, np.ndarray):
+        return float(dt * np.sum(steering_cmd.reshape(-1) ** 2))
+    import casadi as ca
+
+    return dt * ca.sumsqr(steering_cmd)
+
+
+# --------------------------------------------------------------------------- eq. (16)
+
+
+def severity_bound(j1_star: float, epsilon: float, floor: float) -> tuple[float, float]:
+    """Eq. (16): level 2 keeps ``J1 <= J1* + eps``; returns ``(J1* + eps, eps)``.
+
+    ``epsilon`` is the scenario's relative slack (eps = epsilon * J1*), ``floor`` an absolute
+    lower bound on eps [(C m/s)^2 s] so that J1* = 0 still leaves level 2 room to move.
+    """
+    eps = max(epsilon * j1_star, floor)
+    return j1_star + eps, eps

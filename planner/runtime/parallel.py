@@ -1,0 +1,436 @@
+"""Level-1 local solves on helper processes: the second core for the stage SQP.
+
+The stage SQP (:mod:`planner.solvers.stage_sqp`) spends about half of an iteration in Python and numpy
+glue that holds the GIL (its compiled kernels and DAQP release it), so two threads solve two starts
+no faster than one (measured: ``workers=2`` as fast as ``workers=1``).  Helper processes do.
+
+A :class:`HelperPool` keeps up to ``size`` helper processes, started in the background on first
+use and kept for the life of the process (each builds its compiled problems once, as the main
+process does).  A plan lends the idle ones for one batch of solves (:meth:`HelperPool.map`) or one
+solve ahead of time (:meth:`HelperPool.submit`); the plan's own thread solves too, so a plan that
+finds no idle helper (another plan has them, or they are still starting) runs as it would alone.
+Nothing waits for a helper to start.
+
+What a helper solves is exactly what the main process would: the same task function of
+:mod:`planner.runtime.pipeline` on the same problem, rebuilt in the helper from the plan's scenario,
+options, objective scale and deadline (``time.perf_counter`` is the system's monotonic clock, one
+for every process).  Results come back in item order, so a plan does not depend on which process
+solved what.  A helper that raises or dies costs nothing but time: its item is solved again in the
+calling thread (where the error, if it is one, surfaces), and the helper is replaced.
+
+Helpers are plain ``python -m planner.runtime._helper`` subprocesses talking over a socket pair with
+:class:`multiprocessing.connection.Connection` (pickles): unlike ``multiprocessing``'s ``spawn``
+they do not import the parent's ``__main__`` (a script without a ``__main__`` guard, a test
+runner), and unlike ``fork`` they do not copy a parent's threads and locks (the web service runs
+several).
+
+No web or database imports here.
+"""
+
+from __future__ import annotations
+
+import atexit
+import contextlib
+import itertools
+import os
+import pickle
+import socket
+import subprocess
+import sys
+import threading
+import time
+import traceback
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from multiprocessing.connection import Connection, wait
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from planner.solvers.node_solve import ProgressFn
+
+# a task: a function of planner.runtime.pipeline, ``fn(run, item)``, named in TASKS there
+TaskFn = Callable[[Any, Any], Any]
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """What a helper needs to rebuild a plan's problem exactly: the scenario, the options, the local
+    solves' objective scale (``params.j1_scale``, see :func:`planner.solvers.node_solve.objective_ref`) and the
+    plan's deadline."""
+
+    token: int
+    scenario: Any  # planner.model.scenario.Scenario (pickled as it is)
+    options: Any  # planner.options.PlannerOptions
+    j1_scale: float
+    deadline: float
+
+
+_tokens = itertools.count(1)
+
+
+def new_token() -> int:
+    """A token unique in this process, naming one plan's problem for the helpers."""
+    return next(_tokens)
+
+
+@dataclass(eq=False)
+class _Helper:
+    process: subprocess.Popen[bytes]
+    conn: Connection
+    sentinel: _PidSentinel
+    ready: bool = False
+    busy: bool = False  # lent to a plan
+    job: int | None = None  # the outstanding job's id (its answer not read yet)
+    answer: tuple[str, Any] | None = None
+    run_token: int | None = None  # the last problem sent to it
+    broken: bool = False
+
+    @property
+    def pid(self) -> int:
+        return int(self.process.pid)
+
+    def alive(self) -> bool:
+        return not self.broken and self.process.poll() is None
+
+    def send(self, job: int, spec: RunSpec, task: str, item: Any) -> bool:
+        """Give the helper ``task`` on ``item`` (with the problem where it does not have it); False
+        (and the job's answer an error) where the helper is gone."""
+        payload = spec if spec.token != self.run_token else None
+        self.job = job
+        self.answer = None
+        try:
+            self.conn.send((job, payload, spec.token, task, item))
+        except (OSError, ValueError):  # (a closed socket; ValueError: a closed Connection)
+            self.broken = True
+            self.answer = ("error", "the helper process is gone")
+            return False
+        self.run_token = spec.token
+        return True
+
+    def collect(self, timeout: float | None) -> bool:
+        """Read the outstanding job's answer if it comes within ``timeout`` (None: wait); True when
+        it is in (or the helper broke: then ``answer`` is an error)."""
+        while self.job is not None and self.answer is None:
+            if self.broken:
+                self.answer = ("error", "the helper process is gone")
+                return True
+            try:
+                got = wait([self.conn, self.sentinel.fileno()], timeout)
+                if not got:
+                    return False
+                if self.conn not in got and not self.conn.poll():
+                    raise EOFError  # the process ended and left no answer
+                job, kind, body = self.conn.recv()
+            except (EOFError, OSError, pickle.UnpicklingError):
+                self.broken = True
+                self.answer = ("error", "the helper process ended")
+                return True
+            if job == self.job:  # (an answer of an abandoned job is dropped; "ready", job 0, came before lending)
+                self.answer = (kind, body)
+        return True
+
+
+class _PidSentinel:
+    """A pidfd (Linux >= 5.3) of a subprocess, readable once it has ended; without pidfd support a
+    never-ready pipe (a dead helper is then noticed by its closed connection)."""
+
+    def __init__(self, process: subprocess.Popen[bytes]) -> None:
+        self._fd = -1
+        with contextlib.suppress(AttributeError, OSError):
+            self._fd = os.pidfd_open(process.pid)
+        if self._fd < 0:
+            r, w = os.pipe()
+            self._keep = w
+            self._fd = r
+
+    def fileno(self) -> int:
+        return self._fd
+
+    def __del__(self) -> None:
+        with contextlib.suppress(OSError):
+            os.close(self._fd)
+            if hasattr(self, "_keep"):
+                os.close(self._keep)
+
+
+@dataclass
+class HelperPool:
+    """Up to ``size`` helper processes for level-1 solves (see the module docstring)."""
+
+    size: int = 1
+    helpers: list[_Helper] = field(default_factory=list)
+    enabled: bool = True
+    _lock: threading.Lock = field(default_factory=threading.Lock)
+    _jobs: itertools.count[int] = field(default_factory=lambda: itertools.count(1))
+    on_job: Callable[[int, str], None] | None = None
+    """Called with (helper pid, task) when a helper gets a job (for tests and logs)."""
+
+    # ------------------------------------------------------------------ helpers
+    def _spawn(self) -> _Helper:
+        parent, child = socket.socketpair()
+        env = dict(os.environ)
+        env.setdefault("OMP_NUM_THREADS", "1")
+        # this process's planner package, wherever it was imported from (a checkout on sys.path)
+        here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+        env["PYTHONPATH"] = os.pathsep.join([here, *filter(None, [env.get("PYTHONPATH")])])
+        proc = subprocess.Popen([sys.executable, "-m", "planner.runtime._helper", str(child.fileno())],
+                                pass_fds=(child.fileno(),), env=env, stdin=subprocess.DEVNULL,
+                                close_fds=True)
+        child.close()
+        conn = Connection(parent.detach())
+        return _Helper(proc, conn, _PidSentinel(proc))
+
+    def _fill(self) -> None:
+        """Replace the helpers that died (and are not lent) and start missing ones (lock held)."""
+        for h in [h for h in self.helpers if not h.alive() and not h.busy]:
+            self._close(h)
+            self.helpers.remove(h)
+        while len(self.helpers) < self.size:
+            try:
+                self.helpers.append(self._spawn())
+            except OSError:
+                break
+
+    def _poll_ready(self, h: _Helper) -> None:
+        while not h.ready and not h.broken:
+            try:
+                if not h.conn.poll(0):
+                    return
+                _, kind, _ = h.conn.recv()
+            except (EOFError, OSError):
+                h.broken = True
+                return
+            h.ready = kind == "ready"
+
+    def lend(self, wanted: int) -> list[_Helper]:
+        """Up to ``wanted`` idle, started helpers for the caller alone (give them back with
+        :meth:`give_back`); starts missing helpers in the background (they are lent once started)."""
+        if wanted <= 0 or not self.enabled:
+            return []
+        out: list[_Helper] = []
+        with self._lock:
+            self._fill()
+            for h in self.helpers:
+                if len(out) >= wanted:
+                    break
+                if h.busy or not h.alive():
+                    continue
+                self._poll_ready(h)
+                if h.job is not None:
+                    h.collect(0.0)  # a job abandoned by an earlier plan: busy until its answer is in
+                    if h.answer is None:
+                        continue
+                    h.job, h.answer = None, None
+                if h.ready:
+                    h.busy = True
+                    out.append(h)
+        return out
+
+    def give_back(self, helpers: Sequence[_Helper]) -> None:
+        with self._lock:
+            for h in helpers:
+                h.busy = False
+                if h.answer is not None:
+                    h.job, h.answer = None, None
+
+    def start(self, wait_s: float = 0.0) -> bool:
+        """Start the helpers now; with ``wait_s``, wait up to that long until all are ready (True
+        when they are).  A plan never waits for them; benchmarks and tests may."""
+        with self._lock:
+            self._fill()
+        end = time.monotonic() + wait_s
+        while True:
+            with self._lock:
+                for h in self.helpers:
+                    if not h.busy:
+                        self._poll_ready(h)
+                if all(h.ready and h.alive() for h in self.helpers):
+                    return True
+                waiting = [h.conn for h in self.helpers if not h.ready and not h.busy and h.alive()]
+            left = end - time.monotonic()
+            if left <= 0 or not waiting:
+                return False
+            wait(waiting, left)  # until a helper says it is ready (or ends)
+
+    def _close(self, h: _Helper) -> None:
+        with contextlib.suppress(OSError):
+            h.conn.close()
+        if h.process.poll() is None:
+            h.process.terminate()
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                h.process.wait(2)
+            if h.process.poll() is None:
+                h.process.kill()
+
+    def close(self) -> None:
+        """Stop every helper (a later use starts new ones)."""
+        with self._lock:
+            for h in self.helpers:
+                self._close(h)
+            self.helpers.clear()
+
+    def pids(self) -> list[int]:
+        with self._lock:
+            return [h.pid for h in self.helpers if h.alive()]
+
+    # ------------------------------------------------------------------ work
+    def map(self, spec: RunSpec, task: str, fn: TaskFn, run: Any, items: Sequence[Any], workers: int,
+            progress: ProgressFn | None = None, label: str = "") -> list[Any]:
+        """``[fn(run, x) for x in items]``, with up to ``workers - 1`` helpers beside the calling
+        thread; ``task`` is ``fn``'s name in ``planner.runtime.pipeline.TASKS`` (what a helper runs).
+
+        The calling thread solves items from the front of the list; a feeder thread per helper
+        (waiting, it does not hold the GIL) sends it the next item from the back as soon as it has
+        answered, so a helper never waits for the calling thread to finish its own solve."""
+        out: list[Any] = [None] * len(items)
+        helpers = self.lend(min(workers - 1, len(items) - 1))
+        pending = deque(range(len(items)))
+        lock = threading.Lock()
+        redo: list[int] = []
+        done = [0]
+
+        def feed(h: _Helper) -> None:
+            while h.alive():
+                with lock:
+                    if not pending:
+                        return
+                    i = pending.pop()  # helpers from the back, the calling thread from the front
+                if h.send(next(self._jobs), spec, task, items[i]):
+                    if self.on_job is not None:
+                        self.on_job(h.pid, task)
+                    h.collect(None)
+                kind, body = h.answer if h.answer is not None else ("error", "no answer")
+                h.job, h.answer = None, None
+                with lock:
+                    if kind == "ok":
+                        out[i] = body
+                        done[0] += 1
+                    else:
+                        h.run_token = None  # (it may have failed to build the problem: send it again)
+                        redo.append(i)
+
+        def report() -> None:
+            if progress:
+                progress(label.format(done[0], len(items)))
+
+        feeders = [threading.Thread(target=feed, args=(h,), daemon=True, name="csplan-helper-feed") for h in helpers]
+        try:
+            for t in feeders:
+                t.start()
+            while True:
+                with lock:
+                    if not pending:
+                        break
+                    i = pending.popleft()
+                out[i] = fn(run, items[i])
+                with lock:
+                    done[0] += 1
+                report()
+            for t in feeders:
+                t.join()
+            for i in redo:  # a helper's error: solved again here, where it surfaces if it is one
+                out[i] = fn(run, items[i])
+                done[0] += 1
+                report()
+        finally:
+            with lock:
+                pending.clear()  # (an exception here: the feeders stop after their current item)
+            for t in feeders:
+                t.join()
+            self.give_back(helpers)
+        return out
+
+    def submit(self, spec: RunSpec, task: str, fn: TaskFn, run: Any, item: Any) -> Ahead | None:
+        """``fn(run, item)`` started on an idle helper now, to be taken later (:meth:`Ahead.result`);
+        ``None`` when no helper is idle (the caller then solves it itself when it gets there)."""
+        got = self.lend(1)
+        if not got:
+            return None
+        h = got[0]
+        if not h.send(next(self._jobs), spec, task, item):
+            self.give_back(got)
+            return None
+        if self.on_job is not None:
+            self.on_job(h.pid, task)
+        return Ahead(self, h, fn, run, item)
+
+
+@dataclass(eq=False)
+class Ahead:
+    """A solve started ahead of time on a helper (:meth:`HelperPool.submit`)."""
+
+    pool: HelperPool
+    helper: _Helper
+    fn: TaskFn
+    run: Any
+    item: Any
+    _value: Any = None
+    _done: bool = False
+
+    def result(self) -> Any:
+        """The answer (waits for it); solved in the calling thread where the helper failed."""
+        if not self._done:
+            h = self.helper
+            h.collect(None)
+            kind, body = h.answer if h.answer is not None else ("error", "no answer")
+            if kind != "ok":
+                h.run_token = None  # (it may have failed to build the problem: send it again)
+            self.pool.give_back([h])
+            self._value = body if kind == "ok" else self.fn(self.run, self.item)
+            self._done = True
+        return self._value
+
+    def drop(self) -> None:
+        """Not needed after all: the helper goes back to the pool (busy until its answer is in)."""
+        if not self._done:
+            self._done = True
+            self.pool.give_back([self.helper])
+
+
+def _default_size() -> int:
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return max(0, min(8, cores - 1))
+
+
+DEFAULT_POOL = HelperPool(size=max(1, _default_size()), enabled=_default_size() > 0)
+"""The helpers of this process (one less than its cores, at least one; off on a single core)."""
+
+
+def disable() -> None:
+    """No helpers in this process (a sweep worker: the sweep's processes already use every core)."""
+    DEFAULT_POOL.enabled = False
+    DEFAULT_POOL.close()
+
+
+atexit.register(DEFAULT_POOL.close)
+
+
+# --------------------------------------------------------------------------- the helper's side
+
+
+def helper_main(fd: int) -> None:
+    """A helper: rebuild the plan's problem when it changes, run each task, answer."""
+    conn = Connection(fd)
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    from planner.runtime import pipeline
+    from planner.runtime.memory import keep_freed_memory
+
+    keep_freed_memory()
+
+    conn.send((0, "ready", None))
+    runs: dict[int, Any] = {}
+    while True:
+        try:
+            job, spec, token, task, item = conn.recv()
+        except (EOFError, OSError, KeyboardInterrupt):
+            return
+        try:
+            if spec is not None:
+                runs.clear()
+                runs[spec.token] = pipeline.helper_run(spec)
+            answer = pipeline.TASKS[task](runs[token], item)
+            conn.send((job, "ok", answer))
+        except Exception:  # noqa: BLE001 - the caller solves the item again itself
+            conn.send((job, "error", traceback.format_exc()))
+
