@@ -1,7 +1,7 @@
 """The bounded solve pool: plans run on worker threads, never on the event loop.
 
 Threads are enough: CasADi releases the GIL while IPOPT runs (during a 0.5 s IPOPT solve
-another Python thread is never stalled for more than a few ms; ``tests/api/test_pool.py`` checks
+another Python thread is never stalled for more than a few ms; ``tests/app/api/test_pool.py`` checks
 it). Inside a solve only two things take it back: the planner's deadline callback (every
 ``planner.solvers.node_grid.CALLBACK_STEP`` iterations) and CasADi's Ctrl-C check before every function
 evaluation, which it does on the main thread only (found with ``py-spy dump --native``), so solves

@@ -1,7 +1,7 @@
 """Designer benchmark: a room of participants joining one designer server at once.
 
 For 1, 5, 10 and 20 participants joining together (websocket clients speaking viser 1.1.1's
-protocol, ``tests/designer/viser_wire.py``) on a fresh server over the service's solve pool
+protocol, ``tests/app/designer/viser_wire.py``) on a fresh server over the service's solve pool
 (``app.pool.SolvePool``, 2 workers, as ``csplan serve``): seconds from each one's connect to its
 scene and to its first plan handed to viser (server side), the slowest of them, the number of
 solves, and the server's resident memory per participant.  Then the same with headless Chromium
@@ -32,7 +32,7 @@ from app.designer.seams import FileLibrary  # noqa: E402
 from app.designer.server import DesignerServer  # noqa: E402
 from app.pool import SolvePool  # noqa: E402
 from planner import PlannerOptions  # noqa: E402
-from tests.designer.viser_wire import WireParticipant  # noqa: E402
+from tests.app.designer.viser_wire import WireParticipant  # noqa: E402
 
 CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--no-sandbox", "--headless=new", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",

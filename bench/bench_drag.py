@@ -3,7 +3,7 @@
 Issue 8: "during a drag the path follows at >= 10 Hz; drag end -> new path drawn <= 300 ms".  For
 each scenario a fresh designer server over the service's solve pool (``app.pool.SolvePool``,
 2 workers, as ``csplan serve``) gets one websocket client speaking viser 1.1.1's protocol
-(``tests/designer/viser_wire.py``).  It waits for its first plan, then drags the gizmo of the
+(``tests/app/designer/viser_wire.py``).  It waits for its first plan, then drags the gizmo of the
 obstacle a user would drag (the largest contributor to J1 that is not a building) with the
 messages the web client's transform controls send: drag start, one pose update every 1/30 s for
 4 s moving it 6 m across the road, drag end.  The client records, with its receive time, every
@@ -82,7 +82,7 @@ from app.designer.seams import FileLibrary, follow_step  # noqa: E402
 from app.designer.server import DesignerServer  # noqa: E402
 from app.pool import SolvePool  # noqa: E402
 from planner import PlannerOptions, PlanResult, Scenario  # noqa: E402
-from tests.designer.viser_wire import WireParticipant  # noqa: E402
+from tests.app.designer.viser_wire import WireParticipant  # noqa: E402
 
 PATH_NODE = "/plan/level2"
 MEDIANS = ("path_updates_per_s", "follow_steps_per_s", "follow_step_ms_median", "drag_end_to_converged_ms",

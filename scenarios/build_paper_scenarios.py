@@ -1,7 +1,7 @@
 """Write the three paper scenarios (Wang & Gerdts, Tables 2 and 3) from one set of documented choices.
 
 The paper gives positions and speeds only; everything else here is our choice, made so that the
-paper's findings hold with our planner (``tests/test_paper_findings.py`` checks them).  Run
+paper's findings hold with our planner (``tests/planner/test_paper_findings.py`` checks them).  Run
 ``python scenarios/build_paper_scenarios.py`` after changing a choice; the JSON files it writes are
 what the library, the service and the designer load.  See ``scenarios/README.md`` for the reasons.
 """

@@ -333,7 +333,7 @@ def make_blocks(shape: Sequence[int], block_size: int) -> list[Block]:
 def plan_problems(scenario: Scenario, result: PlanResult) -> list[str]:
     """The planner's consistency checks on one plan; empty when it passes them all.
 
-    The properties ``tests/test_planner.py`` proves for the paper scenarios, applied to any plan:
+    The properties ``tests/planner/test_planner.py`` proves for the paper scenarios, applied to any plan:
     finite numbers; states the re-integration of the controls (40 RK4 sub-steps, within 1 cm);
     controls within their bounds; the lateral-acceleration limit kept; level 2 keeps
     J1 <= J1* + epsilon (eq. 16); J2 is the steering integral of the level-2 controls; and the

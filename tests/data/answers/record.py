@@ -2,7 +2,7 @@
 
 The answers are J1*, J2 and the path of each scenario file under ``scenarios/`` and ``tests/data/``
 (CommonRoad files included where they import), planned with a budget no plan reaches so that the
-answer does not depend on the machine's load.  ``tests/test_answers.py`` compares a fresh plan of
+answer does not depend on the machine's load.  ``tests/planner/test_answers.py`` compares a fresh plan of
 each file with ``answers.json``; run this file to record them anew after a deliberate change:
 
     .venv/bin/python tests/data/answers/record.py

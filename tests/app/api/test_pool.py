@@ -1,0 +1,162 @@
+"""The bounded solve pool: GIL release, queue limit, coalescing, cache, equality with plain plans."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import wait
+
+import pytest
+
+from app.pool import PoolFull, SolvePool, request_key
+from planner import PlannerOptions, PlanResult, Scenario, parse_scenario, plan
+from tests.app.api.conftest import street, without_timing
+
+OPTIONS = PlannerOptions(time_budget_s=120.0, workers=1)
+
+
+def sc(y: float = 0.0) -> Scenario:
+    return parse_scenario(street(y=y))
+
+
+def _max_gap_while(work: Callable[[], object]) -> tuple[float, float, int]:
+    """Run ``work`` in a thread while this thread spins; (work's seconds, longest spin gap, spins).
+
+    A thread that holds the GIL inside a C call stops every other Python thread for the whole
+    call, so the spinner would see one gap as long as the call; one that releases it does not.
+    """
+    span: list[float] = []
+
+    def run() -> None:
+        t0 = time.perf_counter()
+        work()
+        span.extend((t0, time.perf_counter()))
+
+    th = threading.Thread(target=run)
+    last = time.perf_counter()
+    gap, spins = 0.0, 0
+    th.start()
+    while th.is_alive():
+        now = time.perf_counter()
+        gap, last, spins = max(gap, now - last), now, spins + 1
+    th.join()
+    return span[1] - span[0], gap, spins
+
+
+def test_casadi_releases_the_gil_during_an_ipopt_solve() -> None:
+    """The finding the pool rests on: threads are enough because IPOPT runs without the GIL."""
+    import casadi as ca
+
+    n = 400
+    x = ca.SX.sym("x", n)
+    f = ca.sum1(100 * (x[1:] - x[:-1] ** 2) ** 2 + (1 - x[:-1]) ** 2)  # Rosenbrock chain: ~0.5 s in IPOPT
+    solver = ca.nlpsol("gil", "ipopt", {"x": x, "f": f},
+                       {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False})
+    seconds, gap, spins = _max_gap_while(lambda: solver(x0=[-1.2] * n))
+    assert seconds > 0.1, "the test solve is too short to tell"
+    assert gap < 0.5 * seconds, f"another thread stalled {gap:.3f} s of a {seconds:.3f} s solve: GIL held"
+    assert spins > 1000
+
+
+def test_a_plan_does_not_stall_other_threads() -> None:
+    plan(sc(), options=OPTIONS)  # compile outside the measurement
+    seconds, gap, _ = _max_gap_while(lambda: plan(sc(0.05), options=OPTIONS))
+    assert gap < 0.25, f"a plan stalled the other thread for {gap:.3f} s (of {seconds:.3f} s)"
+
+
+class SlowPlan:
+    """A plan function that blocks until released (the queue-limit logic, without solver timing)."""
+
+    def __init__(self) -> None:
+        self.release = threading.Event()
+        self.calls = 0
+        self.lock = threading.Lock()
+
+    def __call__(self, scenario: Scenario, previous: PlanResult | None, options: PlannerOptions) -> PlanResult:
+        with self.lock:
+            self.calls += 1
+        self.release.wait(30)
+        return plan(scenario, previous=previous, options=options)
+
+
+def test_queue_limit_answers_poolfull_at_once_then_recovers() -> None:
+    slow = SlowPlan()
+    pool = SolvePool(workers=2, queue_limit=3, options=OPTIONS, plan_fn=slow)
+    try:
+        futures = [pool.submit(sc(0.1 * i)) for i in range(5)]  # 2 running + 3 waiting
+        deadline = time.monotonic() + 10
+        while slow.calls < 2 and time.monotonic() < deadline:  # both workers have picked one up
+            time.sleep(0.005)
+        t0 = time.perf_counter()
+        with pytest.raises(PoolFull) as err:
+            pool.submit(sc(9.0))
+        assert time.perf_counter() - t0 < 0.5  # refused at once, not a hang
+        assert err.value.retry_after_s == pool.retry_after_s and err.value.queued == 3
+        stats = pool.stats()
+        assert (stats.running, stats.queued) == (2, 3)
+        slow.release.set()
+        done, _ = wait(futures, timeout=60)
+        assert len(done) == 5 and all(f.result().status in ("optimal", "acceptable") for f in futures)
+        assert pool.submit(sc(9.0)).result(60) is not None  # room again
+    finally:
+        slow.release.set()
+        pool.shutdown()
+
+
+def test_identical_requests_share_one_solve_and_are_cached() -> None:
+    slow = SlowPlan()
+    pool = SolvePool(workers=1, queue_limit=0, options=OPTIONS, plan_fn=slow, cache_ttl_s=60)
+    try:
+        a = pool.submit(sc(0.2))
+        b = pool.submit(sc(0.2))  # identical while running: the same future, no PoolFull
+        assert a is b
+        slow.release.set()
+        first = a.result(60)
+        c = pool.submit(sc(0.2))
+        assert c.done() and c.result() is first and slow.calls == 1
+        assert pool.was_cached(sc(0.2)) and not pool.was_cached(sc(0.3))
+        assert pool.stats().cache_hits == 2
+    finally:
+        slow.release.set()
+        pool.shutdown()
+
+
+def test_cache_entries_expire() -> None:
+    pool = SolvePool(workers=1, queue_limit=2, options=OPTIONS, cache_ttl_s=1.0)
+    try:
+        first = pool.submit(sc(0.4)).result(60)
+        assert pool.was_cached(sc(0.4))
+        time.sleep(1.1)
+        assert not pool.was_cached(sc(0.4))
+        again = pool.submit(sc(0.4)).result(60)
+        assert again is not first and pool.stats().solved == 2
+    finally:
+        pool.shutdown()
+
+
+def test_request_key_tells_scenarios_and_options_apart() -> None:
+    assert request_key(sc(0.1), OPTIONS) == request_key(parse_scenario(street(y=0.1)), OPTIONS)
+    assert request_key(sc(0.1), OPTIONS) != request_key(sc(0.2), OPTIONS)
+    assert request_key(sc(0.1), OPTIONS) != request_key(sc(0.1), PlannerOptions(time_budget_s=5.0, workers=1))
+
+
+def test_pool_results_equal_plain_plans() -> None:
+    pool = SolvePool(workers=2, queue_limit=4, options=OPTIONS)
+    try:
+        scenarios = [sc(0.15 * i) for i in range(4)]
+        futures = [pool.submit(s) for s in scenarios]
+        got = [without_timing(f.result(120).to_dict()) for f in futures]
+    finally:
+        pool.shutdown()
+    want = [without_timing(plan(s, options=OPTIONS).to_dict()) for s in scenarios]
+    assert got == want
+
+
+def test_shutdown_refuses_new_work() -> None:
+    from app.pool import PoolClosed
+
+    pool = SolvePool(workers=1, queue_limit=1, options=OPTIONS)
+    pool.shutdown()
+    with pytest.raises(PoolClosed):
+        pool.submit(sc())

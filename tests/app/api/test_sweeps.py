@@ -1,0 +1,138 @@
+"""``/api/sweeps``: 422 naming the field, the cell limit, 202 + id, progress and results with links,
+503 + Retry-After past the jobs limit, cancel, and jobs that survive a restart as interrupted."""
+
+from __future__ import annotations
+
+import io
+import threading
+from pathlib import Path
+from typing import Any
+
+import pyarrow.parquet as pq
+import pytest
+from fastapi.concurrency import run_in_threadpool
+from sqlalchemy import update
+
+from app.jobs import sweeps
+from tests.app.api.conftest import Client, make_settings, street
+
+pytestmark = pytest.mark.anyio
+
+
+class WaitingExecutor:
+    """An executor that holds its job slot and plans nothing until the sweep is cancelled."""
+
+    name = "waiting"
+    workers = 1
+
+    def __init__(self) -> None:
+        self.started = threading.Event()
+
+    def run(self, scenario: Any, spec: Any, blocks: Any, options: Any, on_cell: Any, cancel: Any) -> None:
+        self.started.set()
+        cancel.wait()
+
+    def close(self) -> None:
+        pass
+
+
+def body(**extra: Any) -> dict[str, Any]:
+    return {"scenario": street(), "axes": [{"path": "obstacles.ped.position.y", "values": [0.0, 0.5]}], **extra}
+
+
+async def test_bad_axes_answer_422_naming_the_field(tmp_path: Path) -> None:
+    async with Client(make_settings(tmp_path, sweep_max_cells=4)) as c:
+        r = await c.post("/api/sweeps", json=body(axes=[{"path": "obstacles.pedestrian_9.severity", "values": [1]}]))
+        assert r.status_code == 422
+        assert r.json()["detail"][0]["path"] == "axes.0.path"
+        assert r.json()["detail"][0]["msg"] == "unknown obstacle 'pedestrian_9'"
+        r = await c.post("/api/sweeps", json=body(axes=[{"path": "epsilon", "start": 0.0}]))
+        assert r.status_code == 422 and r.json()["detail"][0]["path"] == "axes.0"
+        assert "missing stop, count" in r.json()["detail"][0]["msg"]
+        r = await c.post("/api/sweeps", json=body(axes=[{"path": "epsilon", "values": [0.1, 0.2, 0.3]},
+                                                        {"path": "ego.speed", "values": [8.0, 9.0]}]))
+        assert r.status_code == 422
+        assert r.json()["detail"] == [{"path": "axes", "msg": r.json()["detail"][0]["msg"], "type": "limit",
+                                       "loc": ["axes"]}]
+        assert "3 x 2 = 6 cells; at most 4" in r.json()["detail"][0]["msg"]
+        r = await c.post("/api/sweeps", json={"scenario_id": "nope", "axes": [{"path": "epsilon", "values": [0.1]}]})
+        assert r.status_code == 404
+        assert (await c.get("/api/sweeps/0123456789abcdef")).status_code == 404
+
+
+async def test_a_sweep_job_runs_and_gives_its_table_and_files(tmp_path: Path) -> None:
+    client = Client(make_settings(tmp_path, sweep_workers=1))
+    async with client as c:
+        r = await c.post("/api/sweeps", json=body())
+        assert r.status_code == 202
+        sid = r.json()["id"]
+        assert r.headers["location"].endswith(f"/api/sweeps/{sid}")
+        assert r.json()["progress"]["total"] == 2
+        state = await run_in_threadpool(client.app.state.sweeps.wait, sid)
+        assert state == "done"
+        got = (await c.get(f"/api/sweeps/{sid}")).json()
+        assert got["state"] == "done" and got["progress"]["done"] == 2 and got["shape"] == [2]
+        assert [row["values"] for row in got["table"]] == [[0.0], [0.5]]
+        for row in got["table"]:
+            assert row["status"] in ("optimal", "acceptable") and row["problems"] == [] and row["manoeuvre"]
+            assert "path_x" not in row
+        assert got["summary"]["planned"] == 2
+        links = got["links"]
+        assert {"sweep_curve.png", "cells.parquet", "cells.csv", "paths.json"} <= set(links)
+        png = await c.get(links["sweep_curve.png"])
+        assert png.status_code == 200 and png.headers["content-type"] == "image/png" and png.content[:4] == b"\x89PNG"
+        table = pq.read_table(io.BytesIO((await c.get(links["cells.parquet"])).content)).to_pylist()
+        assert [row["J1_star"] for row in table] == [row["J1_star"] for row in got["table"]]
+        cells = (await c.get(links["cells"])).json()["cells"]
+        assert len(cells) == 2 and len(cells[0]["path_x"]) == street()["horizon"]["steps"] + 1
+        assert (await c.get(f"/api/sweeps/{sid}/files/nope.png")).status_code == 404
+        listed = (await c.get("/api/sweeps")).json()["items"]
+        assert [it["id"] for it in listed] == [sid]
+
+
+async def test_jobs_limit_answers_503_and_delete_cancels(tmp_path: Path) -> None:
+    client = Client(make_settings(tmp_path, sweep_max_jobs=1, retry_after_s=7))
+    async with client as c:
+        gate = WaitingExecutor()
+        client.app.state.sweeps.executor_factory = lambda: gate
+        first = await c.post("/api/sweeps", json=body())
+        assert first.status_code == 202
+        await run_in_threadpool(gate.started.wait)
+        busy = await c.post("/api/sweeps", json=body())
+        assert busy.status_code == 503 and busy.headers["retry-after"] == "7"
+        sid = first.json()["id"]
+        assert (await c.get(f"/api/sweeps/{sid}")).json()["state"] == "running"
+        gone = await c.delete(f"/api/sweeps/{sid}")
+        assert gone.status_code == 200 and gone.json()["state"] == "cancelled"
+        again = await c.post("/api/sweeps", json=body())  # the slot is free again
+        assert again.status_code == 202
+        await c.delete(f"/api/sweeps/{again.json()['id']}")
+
+
+async def test_jobs_survive_a_restart_as_interrupted_and_resume(tmp_path: Path) -> None:
+    settings = make_settings(tmp_path, sweep_workers=1)
+    first = Client(settings)
+    async with first as c:
+        gate = WaitingExecutor()
+        first.app.state.sweeps.executor_factory = lambda: gate
+        stopped = (await c.post("/api/sweeps", json=body())).json()["id"]
+        crashed = (await c.post("/api/sweeps", json=body(axes=[{"path": "epsilon", "values": [0.01]}])))
+        assert crashed.status_code == 503  # one job at a time by default
+        await run_in_threadpool(gate.started.wait)
+    # the service stopped under the job; and a second job's row is left 'running' as by a crash
+    second = Client(settings)
+    async with second as c:
+        got = (await c.get(f"/api/sweeps/{stopped}")).json()
+        assert got["state"] == "interrupted" and "service stopped" in got["message"]
+        engine = second.app.state.store.engine
+        with engine.begin() as conn:
+            conn.execute(update(sweeps).where(sweeps.c.id == stopped).values(state="running"))
+    third = Client(settings)
+    async with third as c:
+        got = (await c.get(f"/api/sweeps/{stopped}")).json()
+        assert got["state"] == "interrupted" and "stopped while this sweep ran" in got["message"]
+        r = await c.post(f"/api/sweeps/{stopped}/resume")
+        assert r.status_code == 202
+        assert await run_in_threadpool(third.app.state.sweeps.wait, stopped) == "done"
+        got = (await c.get(f"/api/sweeps/{stopped}")).json()
+        assert got["progress"]["done"] == 2 and len(got["table"]) == 2

@@ -1,0 +1,126 @@
+"""Level-1 solves on helper processes (planner.runtime.parallel): the same plan as one process, robust to a
+helper that dies."""
+
+from __future__ import annotations
+
+import os
+import signal
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner import PlannerOptions, load_scenario, plan
+from planner.result import PlanResult
+from planner.runtime.parallel import DEFAULT_POOL
+
+ROOT = Path(__file__).resolve().parents[3]
+OPTS = {w: PlannerOptions(time_budget_s=120.0, workers=w) for w in (1, 2)}
+
+
+@pytest.fixture
+def helpers():
+    """The default pool, started and ready, with a record of the jobs its helpers got."""
+    if not DEFAULT_POOL.enabled:
+        pytest.skip("helpers are off on a single core")
+    assert DEFAULT_POOL.start(wait_s=120.0), "the helper processes did not start"
+    jobs: list[tuple[int, str]] = []
+    DEFAULT_POOL.on_job = lambda pid, task: jobs.append((pid, task))
+    yield jobs
+    DEFAULT_POOL.on_job = None
+
+
+def _same(a: PlanResult, b: PlanResult) -> None:
+    assert a.status == b.status
+    assert a.J1_level1 == b.J1_level1
+    np.testing.assert_array_equal(a.level1.controls, b.level1.controls)
+    np.testing.assert_array_equal(a.level2.controls, b.level2.controls)
+    assert [(c.seed, c.J1, c.status, c.iterations) for c in a.candidates] == \
+        [(c.seed, c.J1, c.status, c.iterations) for c in b.candidates]
+
+
+# random_street_405: two screened starts below the best minimum, refined in one batch (the batch once
+# followed ``workers``, so that the plan depended on the cores it ran on)
+@pytest.mark.parametrize("name", ["scenarios/scenario1.json", "scenarios/stress/dense_28.json",
+                                  "tests/data/random_street_405.json"])
+def test_helpers_give_the_plan_of_one_process(helpers, name: str) -> None:
+    sc = load_scenario(ROOT / name)
+    alone = plan(sc, options=OPTS[1])
+    assert not helpers
+    both = plan(sc, options=OPTS[2])
+    assert helpers, "the cold plan's starts went to no helper"
+    _same(alone, both)
+    # a re-plan after a drag: its first warm solve runs on a helper during the global stage
+    # (the obstacle the path hits: its move changes the minimum)
+    moved = sc.with_obstacle_moved(both.top_contributors(1)[0][0], 0.0, 1.0)
+    helpers.clear()
+    warm_both = plan(moved, previous=both, options=OPTS[2])
+    assert "solve" in {task for _, task in helpers}
+    warm_alone = plan(moved, previous=alone, options=OPTS[1])
+    _same(warm_alone, warm_both)
+    assert "level2_ahead" not in warm_alone.timing
+
+
+def test_a_re_plan_takes_level_2_from_the_helper_while_it_screens(helpers) -> None:
+    """scenario 2, its collision partner dragged 1 m: the re-plan's last level-1 solve is one screen
+    on the plan's thread; level 2 from the best minimum so far runs on the helper meanwhile, and
+    the plan takes it (that minimum stays the best): the level 2 it would have solved itself."""
+    sc = load_scenario(ROOT / "scenarios" / "scenario2.json")
+    base = plan(sc, options=OPTS[2])
+    moved = sc.with_obstacle_moved(base.top_contributors(1)[0][0], 0.0, 1.0)
+    helpers.clear()
+    warm = plan(moved, previous=base, options=OPTS[2])
+    assert [task for _, task in helpers] == ["solve", "level2"]
+    assert warm.timing.get("level2_ahead") == 1.0
+    alone = plan(moved, previous=plan(sc, options=OPTS[1]), options=OPTS[1])
+    assert "level2_ahead" not in alone.timing
+    _same(alone, warm)
+
+
+def test_a_helper_that_dies_costs_only_time(helpers) -> None:
+    sc = load_scenario(ROOT / "scenarios" / "scenario2.json")
+    alone = plan(sc, options=OPTS[1])
+    killed: list[int] = []
+
+    def kill(pid: int, task: str) -> None:  # the helper dies with its first job
+        if not killed:
+            os.kill(pid, signal.SIGKILL)
+            killed.append(pid)
+
+    DEFAULT_POOL.on_job = kill
+    _same(alone, plan(sc, options=OPTS[2]))
+    assert killed
+    # the pool replaces it: once the new helper has started, plans use it again
+    DEFAULT_POOL.on_job = lambda pid, task: helpers.append((pid, task))
+    assert DEFAULT_POOL.start(wait_s=120.0)
+    assert killed[0] not in DEFAULT_POOL.pids()
+    _same(alone, plan(sc, options=OPTS[2]))
+    assert helpers and all(pid != killed[0] for pid, _ in helpers)
+
+
+def test_one_worker_uses_no_helper(helpers) -> None:
+    plan(load_scenario(ROOT / "scenarios" / "scenario1.json"), options=OPTS[1])
+    assert helpers == []
+
+
+def test_a_plan_that_raises_gives_its_helper_back(helpers, monkeypatch) -> None:
+    import planner.runtime.pipeline as pipeline
+
+    sc = load_scenario(ROOT / "scenarios" / "scenario1.json")
+    base = plan(sc, options=OPTS[2])
+    moved = sc.with_obstacle_moved(base.top_contributors(1)[0][0], 0.0, 1.0)
+    helpers.clear()
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("the global stage broke")
+
+    monkeypatch.setattr(pipeline, "_stage", broken)
+    with pytest.raises(RuntimeError, match="the global stage broke"):
+        plan(moved, previous=base, options=OPTS[2])
+    assert helpers, "the re-plan's first warm solve was not sent ahead to a helper"
+    monkeypatch.undo()
+    for h in DEFAULT_POOL.helpers:  # the helper finishes the abandoned solve: its answer comes in ...
+        h.collect(None)
+    lent = DEFAULT_POOL.lend(1)  # ... and it is lent again
+    DEFAULT_POOL.give_back(lent)
+    assert lent, "the helper of the raising plan was never given back"
