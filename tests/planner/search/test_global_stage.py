@@ -458,7 +458,7 @@ def test_a_late_hard_turn_is_found() -> None:
     command beyond the cap at the start speed while the wheels turn, more steering as it slows):
     a grid of commands capped at the start speed found 154 000 at best and its refinement stopped
     at 117 500 (the independent dense search: 112 000); the whole path costs about 52 000."""
-    sc = load_scenario(Path(__file__).parent / "data" / "random_street_202.json")
+    sc = load_scenario(Path(__file__).resolve().parents[2] / "data" / "random_street_202.json")
     res = global_stage(sc)
     assert res.best[0].J1 < 80_000
     u = res.best[0].controls
