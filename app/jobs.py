@@ -43,7 +43,9 @@ from app.service import LimitExceeded
 from app.store.tables import metadata
 from planner import PlannerOptions, Scenario, parse_scenario
 from planner.studies.executor import CancelToken, DaskExecutor, LocalExecutor
-from planner.studies.sweep import CellRecord, Progress, SweepResult, SweepSpec, run_sweep, validate_sweep
+from planner.studies.sweep import Progress, run_sweep
+from planner.studies.sweep_result import CellRecord, SweepResult
+from planner.studies.sweep_spec import SweepSpec, validate_sweep
 
 log = logging.getLogger(__name__)
 
@@ -351,10 +353,12 @@ class SweepJobs:
         import tempfile
         from pathlib import Path
 
+        from planner.io.sweep_figures import write_sweep_figures
+
         if not result.cells:
             return
         with tempfile.TemporaryDirectory(prefix="csplan-sweep-") as tmp:
-            written = result.write(Path(tmp))
+            written = result.write(Path(tmp)) + write_sweep_figures(result, Path(tmp))
             with self.engine.begin() as conn:
                 conn.execute(delete(sweep_files).where(sweep_files.c.sweep_id == sweep_id))
                 for p in written:

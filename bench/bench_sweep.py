@@ -25,7 +25,9 @@ sys.path.insert(0, str(ROOT))
 from planner import PlannerOptions, load_scenario, plan  # noqa: E402
 from planner.runtime.memory import keep_freed_memory  # noqa: E402
 from planner.studies.executor import DaskExecutor, LocalExecutor  # noqa: E402
-from planner.studies.sweep import SweepResult, cell_scenario, run_sweep  # noqa: E402
+from planner.studies.sweep import run_sweep  # noqa: E402
+from planner.studies.sweep_result import SweepResult  # noqa: E402
+from planner.studies.sweep_spec import cell_scenario  # noqa: E402
 
 
 def spec(n: int, warm: str) -> dict[str, object]:

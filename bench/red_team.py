@@ -46,7 +46,7 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 from planner import PlannerOptions, Scenario, parse_scenario, plan  # noqa: E402
 from planner.formulation.evaluate import fine_j1, footprint_of, relevant_obstacles  # noqa: E402
-from planner.studies.sweep import plan_problems  # noqa: E402
+from planner.studies.sweep_cells import plan_problems  # noqa: E402
 
 DATA = ROOT / "tests" / "data"
 SEED = 8

@@ -19,7 +19,10 @@ from typing import Any
 
 from planner import PlannerOptions, Scenario
 from planner.studies.executor import CancelToken, LocalExecutor
-from planner.studies.sweep import Block, CellRecord, Progress, SweepResult, SweepSpec, plan_block, run_sweep
+from planner.studies.sweep import Progress, run_sweep
+from planner.studies.sweep_cells import plan_block
+from planner.studies.sweep_result import CellRecord, SweepResult
+from planner.studies.sweep_spec import Block, SweepSpec
 
 
 class InlineExecutor:

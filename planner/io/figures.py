@@ -42,8 +42,10 @@ def _label_position(x: float, y: float, step: float, placed: list[tuple[float, f
     return x, y
 
 
-def _draw_obstacle(ax: Axes, o: Obstacle, scenario: Scenario, t_end: float,
-                   placed: list[tuple[float, float]]) -> None:
+def draw_obstacle(ax: Axes, o: Obstacle, scenario: Scenario, t_end: float,
+                  placed: list[tuple[float, float]]) -> None:
+    """Draw ``o`` at its initial pose, an arrow to where it is at ``t_end`` [s], and its id and C as a
+    label placed clear of the labels in ``placed`` (which it extends)."""
     colour = KIND_COLOURS[o.kind.value]
     a, b = o.semi_axes
     if o.shape == "rectangle":
@@ -90,7 +92,7 @@ def plot_paths(scenario: Scenario, result: PlanResult, path: Path) -> None:
     t_end = scenario.horizon.duration
     placed: list[tuple[float, float]] = []
     for o in sorted(scenario.obstacles, key=lambda o: abs(o.position[1] - scenario.ego.position[1])):
-        _draw_obstacle(ax, o, scenario, t_end, placed)
+        draw_obstacle(ax, o, scenario, t_end, placed)
     for i, c in enumerate(result.candidates):
         ax.plot(c.trajectory.states[:, 0], c.trajectory.states[:, 1], color="#444444", lw=0.7, alpha=0.35,
                 label="other local optima (multi-start)" if i == 0 else None)

@@ -5,6 +5,9 @@
   conditions marked where they lie on the axes.
 * :func:`sweep_curve`: a 1-axis sweep as curves of J1*, J1 and J2 (for ε: the price of caution).
 * :func:`compare_figures`: two plans side by side, after the paper's Figures 13 and 16–18.
+
+The figures take a finished :class:`planner.studies.sweep_result.SweepResult` and draw; the CLI and the
+service call them (``studies`` never imports ``io``).
 """
 
 from __future__ import annotations
@@ -21,10 +24,12 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
+from planner.studies.sweep_spec import axis_label, paper_marks, paper_points
+
 if TYPE_CHECKING:
     from planner.model.scenario import Scenario
     from planner.result import PlanResult
-    from planner.studies.sweep import SweepResult
+    from planner.studies.sweep_result import SweepResult
 
 PALETTE = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22",
            "#17becf", "#aec7e8", "#ffbb78", "#98df8a", "#ff9896", "#c5b0d5", "#c49c94"]
@@ -98,8 +103,6 @@ def _category(result: SweepResult, r: Any, by: str) -> str:
 
 def decision_map(result: SweepResult, by: str = "dominant", path: Path | None = None) -> bytes:
     """PNG of a two-axis sweep: colour by ``by`` ("dominant" obstacle or "manoeuvre"), J1* contours."""
-    from planner.studies.sweep import axis_label, paper_marks, paper_points
-
     if len(result.spec.axes) != 2:
         raise ValueError("a decision map needs two axes; use sweep_curve for one")
     ax0, ax1 = result.spec.axes
@@ -181,8 +184,6 @@ def sweep_curve(result: SweepResult, path: Path | None = None) -> bytes:
     For ``epsilon`` this is the price of caution: how much severity (J1 - J1*) level 2 may spend
     for how much less steering (J2), on a log axis with the scenario's ε marked.
     """
-    from planner.studies.sweep import axis_label, paper_marks
-
     axis = result.spec.axes[0]
     recs = result.ordered()
     x = np.array([r.values[0] for r in recs])
@@ -249,7 +250,7 @@ def write_sweep_figures(result: SweepResult, out: Path) -> list[Path]:
 
 def compare_figures(a: tuple[str, Scenario, PlanResult], b: tuple[str, Scenario, PlanResult], out: Path) -> list[Path]:
     """Paired figures of two plans, like the paper's Figs. 13 and 16–18: paths, severity, steering, velocity."""
-    from planner.io.figures import AREA_COLOURS, _draw_obstacle
+    from planner.io.figures import AREA_COLOURS, draw_obstacle
 
     out.mkdir(parents=True, exist_ok=True)
     colours = ("#1f3a93", "#e67e22")
@@ -262,13 +263,13 @@ def compare_figures(a: tuple[str, Scenario, PlanResult], b: tuple[str, Scenario,
         ax.fill(*zip(*area.polygon, strict=True), color=AREA_COLOURS[area.kind], zorder=0, lw=0)
     placed: list[tuple[float, float]] = []
     for o in sorted(sa.obstacles, key=lambda o: abs(o.position[1] - sa.ego.position[1])):
-        _draw_obstacle(ax, o, sa, sa.horizon.duration, placed)  # labelled with A's C
+        draw_obstacle(ax, o, sa, sa.horizon.duration, placed)  # labelled with A's C
     changed = [f"{o.id}: C {sa.severity_value(sa.obstacle(o.id)):g} → {sb.severity_value(o):g}"
                for o in sb.obstacles if o.id in {q.id for q in sa.obstacles}
                and sb.severity_value(o) != sa.severity_value(sa.obstacle(o.id))]
     only_b = [o for o in sb.obstacles if o.id not in {q.id for q in sa.obstacles}]
     for o in only_b:
-        _draw_obstacle(ax, o, sb, sb.horizon.duration, placed)
+        draw_obstacle(ax, o, sb, sb.horizon.duration, placed)
     for (name, res), c, ls, lw in zip(((na, ra), (nb, rb)), colours, ("-", "--"), (3.2, 1.8), strict=True):
         ax.plot(res.level2.states[:, 0], res.level2.states[:, 1], color=c, lw=lw, ls=ls,
                 label=f"{name}: J1* = {res.J1_level1:.4g}, J2 = {res.J2_level2:.3g} rad²s ({res.status})")

@@ -1,10 +1,11 @@
 """Where sweep blocks run: one interface, a local process pool and Dask distributed.
 
-An executor takes the blocks of a sweep (:class:`planner.studies.sweep.Block`: neighbouring cells in snake
-order) and reports every finished cell through ``on_cell(record)``; a block whose worker died is
-retried (``on_cell(None)`` tells of the retry) up to ``max_attempts`` times, and only its cells
-not reported yet are planned again.  Cancelling (:class:`CancelToken`) stops the sweep: running
-local workers are terminated; Dask tasks stop after their current cell.
+An executor takes the blocks of a sweep (:class:`planner.studies.sweep_spec.Block`: neighbouring cells
+in snake order), plans each with :func:`planner.studies.sweep_cells.plan_block` and reports every
+finished cell through ``on_cell(record)``; a block whose worker died is retried (``on_cell(None)``
+tells of the retry) up to ``max_attempts`` times, and only its cells not reported yet are planned
+again.  Cancelling (:class:`CancelToken`) stops the sweep: running local workers are terminated;
+Dask tasks stop after their current cell.
 
 * :class:`LocalExecutor`: ``workers`` processes on this machine (default: every core); each keeps
   its compiled problems (``planner.solvers.node_solve.DEFAULT_CACHE``) between blocks and between sweeps, and
@@ -34,7 +35,9 @@ from typing import Any, Protocol
 
 from planner.model.scenario import Scenario
 from planner.options import PlannerOptions
-from planner.studies.sweep import Block, CellRecord, SweepSpec
+from planner.studies.sweep_cells import plan_block
+from planner.studies.sweep_result import CellRecord
+from planner.studies.sweep_spec import Block, SweepSpec
 
 OnCell = Callable[[CellRecord | None], None]
 DASK_ENV = "CSPLAN_DASK_SCHEDULER"
@@ -80,7 +83,6 @@ def _worker_main(conn: Connection) -> None:
     from planner.model.scenario import parse_scenario
     from planner.runtime import parallel
     from planner.runtime.memory import keep_freed_memory
-    from planner.studies.sweep import plan_block
 
     parallel.disable()  # the sweep's processes use the cores already
     keep_freed_memory()
@@ -252,7 +254,6 @@ def _dask_block(scenario_json: dict[str, Any], spec_json: dict[str, Any], option
     from planner.model.scenario import parse_scenario
     from planner.runtime import parallel
     from planner.runtime.memory import keep_freed_memory
-    from planner.studies.sweep import plan_block
 
     parallel.disable()  # the cluster's workers are the sweep's parallelism
     keep_freed_memory()  # (once per worker process)

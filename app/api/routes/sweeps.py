@@ -15,7 +15,7 @@ from app.schemas import BODY_ERRORS, MAX_DB_INT, SCENARIO_OR_ID, ErrorOut, Valid
 from app.service import check_scenario
 from planner import Scenario
 from planner.model.scenario import json_numbers
-from planner.studies.sweep import Axis
+from planner.studies.sweep_spec import Axis
 
 router = APIRouter(prefix="/sweeps", tags=["sweeps"])
 IdPath = Path(description="sweep id (from POST /api/sweeps)", max_length=40)

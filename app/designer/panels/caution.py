@@ -17,7 +17,7 @@ import viser.uplot
 from app.designer.panels.base import Panel, PanelContext
 from app.designer.sweeping import SweepBusyError, SweepJob, SweepRunner
 from planner import ScenarioError
-from planner.studies.sweep import validate_sweep
+from planner.studies.sweep_spec import validate_sweep
 
 EPS_LO, EPS_HI = 1e-6, 0.1
 DEFAULT_VALUES = 5

@@ -28,16 +28,8 @@ from app.designer.panels.base import Panel, PanelContext, set_value
 from app.designer.panels.scene import frame_camera
 from app.designer.sweeping import SweepBusyError, SweepJob, SweepRunner
 from planner import Scenario, ScenarioError
-from planner.studies.sweep import (
-    CellRecord,
-    SweepResult,
-    SweepSpec,
-    axis_label,
-    axis_paths,
-    cell_scenario,
-    default_axis,
-    validate_sweep,
-)
+from planner.studies.sweep_result import CellRecord, SweepResult
+from planner.studies.sweep_spec import SweepSpec, axis_label, axis_paths, cell_scenario, default_axis, validate_sweep
 
 NONE = "(none: one axis)"
 DEFAULT_COUNT = 5

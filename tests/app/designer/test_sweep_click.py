@@ -21,7 +21,7 @@ from app.designer.seams import FileLibrary
 from app.designer.server import DesignerServer
 from app.designer.sweeping import InlineExecutor, SweepRunner, sweep_panels
 from planner.model.presets import ObstacleKind
-from planner.studies.sweep import plan_block
+from planner.studies.sweep_cells import plan_block
 from tests.planner.studies.test_sweep import tiny
 
 from .conftest import FakePlanner

@@ -15,7 +15,9 @@ distributed = pytest.importorskip("distributed")
 
 from planner import plan  # noqa: E402
 from planner.studies.executor import DaskExecutor  # noqa: E402
-from planner.studies.sweep import SweepResult, cell_scenario, run_sweep  # noqa: E402
+from planner.studies.sweep import run_sweep  # noqa: E402
+from planner.studies.sweep_result import SweepResult  # noqa: E402
+from planner.studies.sweep_spec import cell_scenario  # noqa: E402
 from tests.planner.studies.test_sweep import OPTIONS, tiny  # noqa: E402
 
 
