@@ -204,7 +204,7 @@ async def export_commonroad_route(
         except (KeyError, TypeError, ValueError) as err:
             raise ScenarioError([("result.level2.trajectory", f"not a plan result ({type(err).__name__}: {err})")]
                                 ) from None
-        from planner.io.commonroad._mapping import check_trajectory
+        from planner.io.commonroad import check_trajectory
 
         check_trajectory(traj, scenario, "result.level2.trajectory")
         timing = body.result.get("timing")
