@@ -148,7 +148,8 @@ class SweepResult:
     # ---------------------------------------------------------------- output
 
     def table_columns(self) -> dict[str, list[Any]]:
-        """The table: one row per planned cell, columns named in words (see the README)."""
+        """The results table: one row per planned cell; columns ``i<k>`` and the axis paths, then the record's
+        fields, and ``share.<id>``, ``peak_cs.<id>``, ``clearance.<id>`` per obstacle."""
         ids = [o.id for o in self.scenario.obstacles]
         cols: dict[str, list[Any]] = {}
 
