@@ -1,30 +1,33 @@
-"""Level-1 local solves on helper processes: the second core for the stage SQP.
+"""A pool of helper processes that run named tasks: the plan's second core for the stage SQP.
 
 The stage SQP (:mod:`planner.solvers.stage_sqp`) spends about half of an iteration in Python and numpy
 glue that holds the GIL (its compiled kernels and DAQP release it), so two threads solve two starts
-no faster than one (measured: ``workers=2`` as fast as ``workers=1``).  Helper processes do.
+no faster than one; helper processes do.
 
 A :class:`HelperPool` keeps up to ``size`` helper processes, started in the background on first
-use and kept for the life of the process (each builds its compiled problems once, as the main
-process does).  A plan lends the idle ones for one batch of solves (:meth:`HelperPool.map`) or one
-solve ahead of time (:meth:`HelperPool.submit`); the plan's own thread solves too, so a plan that
-finds no idle helper (another plan has them, or they are still starting) runs as it would alone.
+use and kept for the life of the process (each builds its problems once, as the main process
+does).  A caller lends the idle ones for one batch of tasks (:meth:`HelperPool.map`) or one task
+ahead of time (:meth:`HelperPool.submit`); the caller's own thread works too, so a caller that
+finds no idle helper (another has them, or they are still starting) runs as it would alone.
 Nothing waits for a helper to start.
 
-What a helper solves is exactly what the main process would: the same task function of
-:mod:`planner.runtime.pipeline` on the same problem, rebuilt in the helper from the plan's scenario,
-options, objective scale and deadline (``time.perf_counter`` is the system's monotonic clock, one
-for every process).  Results come back in item order, so a plan does not depend on which process
-solved what.  A helper that raises or dies costs nothing but time: its item is solved again in the
-calling thread (where the error, if it is one, surfaces), and the helper is replaced.
+The pool knows no planner: its user hands it a task table (names to functions ``fn(run, item)``)
+and a problem (anything picklable with a ``token``, :class:`Problem`).  A helper runs the pool's
+``entry`` module, which serves the same table (:func:`serve`) on its copy of the problem, rebuilt
+once per token; for the planner that is :mod:`planner.runtime._helper` with the table of
+:mod:`planner.runtime.tasks` (``time.perf_counter`` is the system's monotonic clock, one for every
+process, so a plan's deadline holds in its helpers).  Results come back in item order, so a
+caller does not depend on which process ran what.  A helper that raises or dies costs nothing but
+time: its item is run again in the calling thread (where the error, if it is one, surfaces), and
+the helper is replaced.
 
-Helpers are plain ``python -m planner.runtime._helper`` subprocesses talking over a socket pair with
+Helpers are plain ``python -m ENTRY FD`` subprocesses talking over a socket pair with
 :class:`multiprocessing.connection.Connection` (pickles): unlike ``multiprocessing``'s ``spawn``
 they do not import the parent's ``__main__`` (a script without a ``__main__`` guard, a test
 runner), and unlike ``fork`` they do not copy a parent's threads and locks (the web service runs
 several).
 
-No web or database imports here.
+No web or database imports here, and nothing of the planner.
 """
 
 from __future__ import annotations
@@ -41,29 +44,22 @@ import threading
 import time
 import traceback
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection, wait
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
-if TYPE_CHECKING:
-    from planner.solvers.node_solve import ProgressFn
-
-# a task: a function of planner.runtime.pipeline, ``fn(run, item)``, named in TASKS there
 TaskFn = Callable[[Any, Any], Any]
+"""A task, ``fn(run, item)``: ``run`` is the caller's problem (in a helper: the one it rebuilt)."""
+ProgressFn = Callable[[str], None]
 
 
-@dataclass(frozen=True)
-class RunSpec:
-    """What a helper needs to rebuild a plan's problem exactly: the scenario, the options, the local
-    solves' objective scale (``params.j1_scale``, see :func:`planner.solvers.node_solve.objective_ref`) and the
-    plan's deadline."""
+class Problem(Protocol):
+    """What a helper is sent with its first task on a problem (picklable): it rebuilds its own copy
+    from it, once per ``token`` (:func:`serve`)."""
 
-    token: int
-    scenario: Any  # planner.model.scenario.Scenario (pickled as it is)
-    options: Any  # planner.options.PlannerOptions
-    j1_scale: float
-    deadline: float
+    @property
+    def token(self) -> int: ...
 
 
 _tokens = itertools.count(1)
@@ -93,7 +89,7 @@ class _Helper:
     def alive(self) -> bool:
         return not self.broken and self.process.poll() is None
 
-    def send(self, job: int, spec: RunSpec, task: str, item: Any) -> bool:
+    def send(self, job: int, spec: Problem, task: str, item: Any) -> bool:
         """Give the helper ``task`` on ``item`` (with the problem where it does not have it); False
         (and the job's answer an error) where the helper is gone."""
         payload = spec if spec.token != self.run_token else None
@@ -156,9 +152,11 @@ class _PidSentinel:
 
 @dataclass
 class HelperPool:
-    """Up to ``size`` helper processes for level-1 solves (see the module docstring)."""
+    """Up to ``size`` helper processes, each running ``python -m entry FD`` (see the module docstring)."""
 
     size: int = 1
+    entry: str = "planner.runtime._helper"
+    """The module a helper runs: it serves (:func:`serve`) the task table the pool's users hand it."""
     helpers: list[_Helper] = field(default_factory=list)
     enabled: bool = True
     _lock: threading.Lock = field(default_factory=threading.Lock)
@@ -171,10 +169,10 @@ class HelperPool:
         parent, child = socket.socketpair()
         env = dict(os.environ)
         env.setdefault("OMP_NUM_THREADS", "1")
-        # this process's planner package, wherever it was imported from (a checkout on sys.path)
-        here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+        # the folder that holds this package, wherever it was imported from (a checkout on sys.path)
+        here = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
         env["PYTHONPATH"] = os.pathsep.join([here, *filter(None, [env.get("PYTHONPATH")])])
-        proc = subprocess.Popen([sys.executable, "-m", "planner.runtime._helper", str(child.fileno())],
+        proc = subprocess.Popen([sys.executable, "-m", self.entry, str(child.fileno())],
                                 pass_fds=(child.fileno(),), env=env, stdin=subprocess.DEVNULL,
                                 close_fds=True)
         child.close()
@@ -275,14 +273,15 @@ class HelperPool:
             return [h.pid for h in self.helpers if h.alive()]
 
     # ------------------------------------------------------------------ work
-    def map(self, spec: RunSpec, task: str, fn: TaskFn, run: Any, items: Sequence[Any], workers: int,
-            progress: ProgressFn | None = None, label: str = "") -> list[Any]:
-        """``[fn(run, x) for x in items]``, with up to ``workers - 1`` helpers beside the calling
-        thread; ``task`` is ``fn``'s name in ``planner.runtime.pipeline.TASKS`` (what a helper runs).
+    def map(self, tasks: Mapping[str, TaskFn], task: str, spec: Problem, run: Any, items: Sequence[Any],
+            workers: int, progress: ProgressFn | None = None, label: str = "") -> list[Any]:
+        """``[tasks[task](run, x) for x in items]``, with up to ``workers - 1`` helpers beside the
+        calling thread; ``tasks`` is the table the helpers serve, ``spec`` what they rebuild ``run`` from.
 
-        The calling thread solves items from the front of the list; a feeder thread per helper
+        The calling thread runs items from the front of the list; a feeder thread per helper
         (waiting, it does not hold the GIL) sends it the next item from the back as soon as it has
-        answered, so a helper never waits for the calling thread to finish its own solve."""
+        answered, so a helper never waits for the calling thread to finish its own item."""
+        fn = tasks[task]
         out: list[Any] = [None] * len(items)
         helpers = self.lend(min(workers - 1, len(items) - 1))
         pending = deque(range(len(items)))
@@ -341,9 +340,10 @@ class HelperPool:
             self.give_back(helpers)
         return out
 
-    def submit(self, spec: RunSpec, task: str, fn: TaskFn, run: Any, item: Any) -> Ahead | None:
-        """``fn(run, item)`` started on an idle helper now, to be taken later (:meth:`Ahead.result`);
-        ``None`` when no helper is idle (the caller then solves it itself when it gets there)."""
+    def submit(self, tasks: Mapping[str, TaskFn], task: str, spec: Problem, run: Any, item: Any) -> Ahead | None:
+        """``tasks[task](run, item)`` started on an idle helper now, to be taken later
+        (:meth:`Ahead.result`); ``None`` when no helper is idle (the caller then runs it itself when
+        it gets there)."""
         got = self.lend(1)
         if not got:
             return None
@@ -353,12 +353,12 @@ class HelperPool:
             return None
         if self.on_job is not None:
             self.on_job(h.pid, task)
-        return Ahead(self, h, fn, run, item)
+        return Ahead(self, h, tasks[task], run, item)
 
 
 @dataclass(eq=False)
 class Ahead:
-    """A solve started ahead of time on a helper (:meth:`HelperPool.submit`)."""
+    """A task started ahead of time on a helper (:meth:`HelperPool.submit`)."""
 
     pool: HelperPool
     helper: _Helper
@@ -369,7 +369,7 @@ class Ahead:
     _done: bool = False
 
     def result(self) -> Any:
-        """The answer (waits for it); solved in the calling thread where the helper failed."""
+        """The answer (waits for it); run in the calling thread where the helper failed."""
         if not self._done:
             h = self.helper
             h.collect(None)
@@ -409,15 +409,10 @@ atexit.register(DEFAULT_POOL.close)
 # --------------------------------------------------------------------------- the helper's side
 
 
-def helper_main(fd: int) -> None:
-    """A helper: rebuild the plan's problem when it changes, run each task, answer."""
+def serve(fd: int, tasks: Mapping[str, TaskFn], build: Callable[[Any], Any]) -> None:
+    """A helper's loop on the connection ``fd``: rebuild the problem (``build(spec)``) when a new
+    one comes, run each task of ``tasks`` on it, answer; until the connection closes."""
     conn = Connection(fd)
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    from planner.runtime import pipeline
-    from planner.runtime.memory import keep_freed_memory
-
-    keep_freed_memory()
-
     conn.send((0, "ready", None))
     runs: dict[int, Any] = {}
     while True:
@@ -428,9 +423,8 @@ def helper_main(fd: int) -> None:
         try:
             if spec is not None:
                 runs.clear()
-                runs[spec.token] = pipeline.helper_run(spec)
-            answer = pipeline.TASKS[task](runs[token], item)
+                runs[spec.token] = build(spec)
+            answer = tasks[task](runs[token], item)
             conn.send((job, "ok", answer))
-        except Exception:  # noqa: BLE001 - the caller solves the item again itself
+        except Exception:  # noqa: BLE001 - the caller runs the item again itself
             conn.send((job, "error", traceback.format_exc()))
-

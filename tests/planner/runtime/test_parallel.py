@@ -114,7 +114,7 @@ def test_a_plan_that_raises_gives_its_helper_back(helpers, monkeypatch) -> None:
     def broken(*args, **kwargs):
         raise RuntimeError("the global stage broke")
 
-    monkeypatch.setattr(pipeline, "_stage", broken)
+    monkeypatch.setattr(pipeline, "run_global_stage", broken)
     with pytest.raises(RuntimeError, match="the global stage broke"):
         plan(moved, previous=base, options=OPTS[2])
     assert helpers, "the re-plan's first warm solve was not sent ahead to a helper"

@@ -11,10 +11,12 @@ import pytest
 from planner import PlannerOptions, Scenario, follow, load_scenario, plan
 from planner.formulation.evaluate import fine_j1
 from planner.formulation.problem import j2
-from planner.runtime.pipeline import FAR_WORSENED
-from planner.runtime.pipeline import SCREEN_ITERATIONS as PIPELINE_SCREEN
+from planner.runtime.local_solves import SCREEN_ITERATIONS as PIPELINE_SCREEN
+from planner.runtime.replan import FAR_WORSENED
 from planner.solvers.node_solve import ProblemCache, transcribe
 from tests.conftest import GENEROUS, SCENARIOS, street
+
+DATA = Path(__file__).resolve().parents[2] / "data"
 
 CAR_AND_PEDESTRIAN = [
     {"id": "car", "kind": "car", "position": [15.0, 0.0]},
@@ -257,7 +259,7 @@ def test_the_answer_is_a_finished_solve_not_a_stopped_screen() -> None:
     """A random road street where a screened start stopped just below (within 1 %) the best
     finished minimum: it was the answer, unfinished (status best_effort).  Every screened start
     below the best minimum goes on, so the best candidate is a finished solve."""
-    sc = load_scenario(Path(__file__).parent / "data" / "road_street_507.json")
+    sc = load_scenario(DATA / "road_street_507.json")
     res = plan(sc, options=GENEROUS)
     assert res.status in ("optimal", "acceptable"), res.message
     best = min(res.candidates, key=lambda c: c.J1)
@@ -274,7 +276,7 @@ def test_an_answer_that_brakes_then_keeps_its_speed_is_found(name: str, dense: f
     families (GlobalStageOptions.accel_switches) J1* is within 2 % of it."""
     from planner.options import GlobalStageOptions
 
-    sc = load_scenario(Path(__file__).parent / "data" / f"{name}.json")
+    sc = load_scenario(DATA / f"{name}.json")
     res = plan(sc, options=GENEROUS)
     assert fine_j1(sc, res.level1.controls) <= 1.02 * dense, res.message
     constant = plan(sc, options=dataclasses.replace(GENEROUS, global_stage=GlobalStageOptions(accel_switches=())))
@@ -282,12 +284,10 @@ def test_an_answer_that_brakes_then_keeps_its_speed_is_found(name: str, dense: f
 
 
 def test_a_stopped_solve_a_hair_below_a_converged_one_does_not_make_the_answer() -> None:
-    """Level-1 minima within TIE_J1 of the least J1 are one tie, and a converged one wins it: a
-    red-team crowd scene answered "best_effort" for a start its iteration cap stopped 8e-6 below a
-    converged one on the same path, with no reason given.  Beyond the tie the least J1 wins."""
-    import types
-
-    from planner.runtime.pipeline import TIE_J1, _best
+    """Level-1 minima within TIE_J1 of the least J1 are one tie, and a converged one wins it (a
+    red-team crowd scene: a start its iteration cap stopped 8e-6 below a converged one on the same
+    path must not make the answer "best_effort").  Beyond the tie the least J1 wins."""
+    from planner.runtime.answer import TIE_J1, level1_answer
     from planner.solvers.local import LocalSolution
 
     u = np.zeros((10, 2))
@@ -296,8 +296,8 @@ def test_a_stopped_solve_a_hair_below_a_converged_one_does_not_make_the_answer()
     def sol(j1: float, status: str) -> LocalSolution:
         return LocalSolution(status, "", u, x, j1, 100, 0.1)  # type: ignore[arg-type]
 
-    run = types.SimpleNamespace(floor=1e-3, options=types.SimpleNamespace(regularisation=1e-4))
+    floor, regularisation = 1e-3, 1e-4
     stopped, converged = sol(8061.749, "best_effort"), sol(8061.810, "optimal")
-    assert _best(run, [stopped, converged]) is converged  # type: ignore[arg-type]
+    assert level1_answer([stopped, converged], floor, regularisation) is converged
     lower = sol(8061.749 * (1 - 2 * TIE_J1), "best_effort")
-    assert _best(run, [lower, converged]) is lower  # type: ignore[arg-type]
+    assert level1_answer([lower, converged], floor, regularisation) is lower
