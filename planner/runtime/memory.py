@@ -1,13 +1,11 @@
 """The C allocator's settings of a planning process: freed memory is kept for the next plan.
 
-The global stage allocates and frees some 10-50 MB of numpy arrays per call (roll-outs,
+The global stage allocates and frees tens of MB of numpy arrays per call (roll-outs,
 quadrature samples, terms).  glibc's ``malloc`` serves each block above its mmap threshold
 (128 kB at first, raised as such blocks are freed, up to 32 MB) with a fresh ``mmap``, and gives
 freed memory at the top of its heap back to the system above its trim threshold: every plan then
-touches new pages, one page fault per 4 kB on first write.  Measured on the 2-core machine:
-gap_chicane's stage with an empty cache took 5600-8300 page faults and 104-116 ms, with the
-settings below none and 86-88 ms; the stage from its cache 33-41 ms against 26 ms; scenario 1's
-cold plan 104-124 ms against 90-102 ms.
+touches new pages, one page fault per 4 kB on first write (see docs/performance.md, 'Freed
+memory kept').
 
 :func:`keep_freed_memory` fixes the mmap threshold at its largest value and trims only beyond
 ``trim_mb`` of free memory: a long-running service keeps up to that much freed memory per malloc

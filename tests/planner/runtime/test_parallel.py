@@ -39,8 +39,8 @@ def _same(a: PlanResult, b: PlanResult) -> None:
         [(c.seed, c.J1, c.status, c.iterations) for c in b.candidates]
 
 
-# random_street_405: two screened starts below the best minimum, refined in one batch (the batch once
-# followed ``workers``, so that the plan depended on the cores it ran on)
+# random_street_405: two screened starts below the best minimum, refined in one batch (the batch must
+# not follow ``workers``: the plan must not depend on the cores it ran on)
 @pytest.mark.parametrize("name", ["scenarios/scenario1.json", "scenarios/stress/dense_28.json",
                                   "tests/data/random_street_405.json"])
 def test_helpers_give_the_plan_of_one_process(helpers, name: str) -> None:
