@@ -39,8 +39,8 @@ def _same(a: PlanResult, b: PlanResult) -> None:
         [(c.seed, c.J1, c.status, c.iterations) for c in b.candidates]
 
 
-# random_street_405: two screened starts below the best minimum, refined in one batch (the batch once
-# followed ``workers``, so that the plan depended on the cores it ran on)
+# random_street_405: two screened starts below the best minimum, refined in one batch (the batch must
+# not follow ``workers``: the plan must not depend on the cores it ran on)
 @pytest.mark.parametrize("name", ["scenarios/scenario1.json", "scenarios/stress/dense_28.json",
                                   "tests/data/random_street_405.json"])
 def test_helpers_give_the_plan_of_one_process(helpers, name: str) -> None:
@@ -114,7 +114,7 @@ def test_a_plan_that_raises_gives_its_helper_back(helpers, monkeypatch) -> None:
     def broken(*args, **kwargs):
         raise RuntimeError("the global stage broke")
 
-    monkeypatch.setattr(pipeline, "_stage", broken)
+    monkeypatch.setattr(pipeline, "run_global_stage", broken)
     with pytest.raises(RuntimeError, match="the global stage broke"):
         plan(moved, previous=base, options=OPTS[2])
     assert helpers, "the re-plan's first warm solve was not sent ahead to a helper"
