@@ -12,9 +12,10 @@ import threading
 from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
+from app.designer.panels import sweep_panels
 from app.designer.seams import FileLibrary, LocalPlanner
 from app.designer.server import DesignerServer
-from app.designer.sweeping import SweepRunner, sweep_panels
+from app.designer.sweeping import SweepRunner
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -50,9 +50,10 @@ def designer_lifespan(app: Any) -> Any:
     The bound port lands on ``app.state.designer_port``.  With ``CSPLAN_API_TOKEN`` set, saving in
     a designer tab needs the token once (:func:`app.security.check_token`).
     Every tab gets the Sweep and Compare panels and the price-of-caution plot
-    (:func:`app.designer.sweeping.sweep_panels`; a sweep from a tab uses at most 2 local processes)."""
+    (:func:`app.designer.panels.sweep_panels`; a sweep from a tab uses at most 2 local processes)."""
+    from app.designer.panels import sweep_panels
     from app.designer.server import DesignerServer
-    from app.designer.sweeping import SweepRunner, sweep_panels
+    from app.designer.sweeping import SweepRunner
     from app.security import check_token, token_required
     from app.settings import designer_port
 

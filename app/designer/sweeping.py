@@ -6,7 +6,7 @@ makes the executor of each sweep (default: a :class:`planner.studies.executor.Lo
 running at once on the server, and keeps one job per tab (the Sweep panel and the price-of-caution
 plot of the Results tab share it).  :class:`InlineExecutor` plans in the calling thread instead
 (tests, or a machine where spawning processes costs more than it saves).
-:func:`sweep_panels` lists the panels the designer gets by default.
+The panels that use it are listed by :func:`app.designer.panels.sweep_panels`.
 """
 
 from __future__ import annotations
@@ -140,13 +140,3 @@ class SweepRunner:
 
         threading.Thread(target=run, name=f"designer-sweep-{owner}", daemon=True).start()
         return job
-
-
-def sweep_panels(runner: SweepRunner | None = None) -> list[Callable[[Any], Any]]:
-    """The Sweep and Compare panels and the price-of-caution plot, sharing ``runner``."""
-    from app.designer.panels.caution import CautionPanel
-    from app.designer.panels.compare import ComparePanel
-    from app.designer.panels.sweep import SweepPanel
-
-    r = runner or SweepRunner()
-    return [lambda ctx: CautionPanel(ctx, r), lambda ctx: SweepPanel(ctx, r), ComparePanel]

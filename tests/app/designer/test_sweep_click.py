@@ -16,10 +16,11 @@ import numpy as np
 import pytest
 import viser
 
+from app.designer.panels import sweep_panels
 from app.designer.panels.sweep import UNPLANNED, SweepPanel, board_texture, square_colors
 from app.designer.seams import FileLibrary
 from app.designer.server import DesignerServer
-from app.designer.sweeping import InlineExecutor, SweepRunner, sweep_panels
+from app.designer.sweeping import InlineExecutor, SweepRunner
 from planner.model.presets import ObstacleKind
 from planner.studies.sweep import plan_block
 from tests.planner.studies.test_sweep import tiny

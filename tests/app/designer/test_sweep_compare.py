@@ -279,7 +279,7 @@ def test_pipes_in_metric_names_do_not_break_the_table() -> None:
 
 
 def test_the_default_panels_are_the_caution_plot_sweep_and_compare(server: viser.ViserServer) -> None:
-    from app.designer.sweeping import sweep_panels
+    from app.designer.panels import sweep_panels
 
     h = Harness(server, FakePlanner(auto=True), tiny())
     try:
