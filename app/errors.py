@@ -1,9 +1,10 @@
-"""Every error -> HTTP status mapping of the service, in one place, plus the body-size limit."""
+"""Every error -> HTTP status mapping of the service, in one place (:data:`HANDLERS`)."""
 
 from __future__ import annotations
 
 import logging
 import re
+from collections.abc import Awaitable, Callable
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -13,7 +14,6 @@ from fastapi.responses import JSONResponse, Response
 from sqlalchemy.exc import DBAPIError, InterfaceError, OperationalError
 from sqlalchemy.exc import TimeoutError as PoolTimeout
 from starlette.exceptions import HTTPException as StarletteHTTPException
-from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app.jobs import SweepNotFound, SweepsBusy
 from app.plans import UnknownPlan
@@ -116,185 +116,132 @@ def body_parse_problem(request: Request, cause: BaseException | None) -> str:
     return f"the JSON body could not be decoded ({type(cause).__name__}: {cause})" if cause else PARSE_FAILED
 
 
+async def _http(request: Request, exc: StarletteHTTPException) -> Response:
+    """FastAPI's own HTTP errors, with what was wrong with an undecodable body (400) and every
+    method of the path in ``Allow`` (405)."""
+    if exc.status_code == 400 and exc.detail == PARSE_FAILED:
+        return JSONResponse({"detail": body_parse_problem(request, exc.__cause__)}, status_code=400,
+                            headers=dict(exc.headers or {}))
+    headers = dict(exc.headers or {})
+    if exc.status_code == 405:
+        headers["Allow"] = ", ".join(allowed_methods(request.app, request.url.path)) or headers.get("Allow", "")
+    return await http_exception_handler(request, StarletteHTTPException(exc.status_code, exc.detail, headers))
+
+
+async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
+    """Invalid input: 422 with one item per problem; 415 when a body was not sent as JSON."""
+    content_type = request.headers.get("content-type")
+    if (request.method in ("POST", "PUT", "PATCH") and not _is_json(content_type)
+            and any(tuple(e.get("loc", ()))[:1] == ("body",) for e in exc.errors())):
+        said = f"this request said {content_type!r}" if content_type else "this request had no Content-Type"
+        return JSONResponse({"detail": f"send the body as JSON with 'Content-Type: application/json' ({said})"},
+                            status_code=415)
+    return JSONResponse({"detail": validation_items(list(exc.errors()))}, status_code=422)
+
+
+async def _not_found(_: Request, exc: Exception) -> JSONResponse:
+    """An unknown scenario, revision, plan id or sweep."""
+    return JSONResponse({"detail": str(exc)}, status_code=404)
+
+
+async def _read_only(_: Request, exc: BuiltinReadOnly) -> JSONResponse:
+    """A write to one of the paper's built-in scenarios."""
+    return JSONResponse({"detail": str(exc)}, status_code=403)
+
+
+async def _conflict(_: Request, exc: RevisionConflict) -> JSONResponse:
+    """A write based on a revision that is no longer the head: both revisions in the body."""
+    return JSONResponse({"detail": str(exc), "head_revision": exc.head_revision,
+                         "base_revision": exc.base_revision}, status_code=409)
+
+
+async def _not_deleted(_: Request, exc: NotDeleted) -> JSONResponse:
+    """Undelete of a live scenario."""
+    return JSONResponse({"detail": str(exc)}, status_code=409)
+
+
+async def _scenario(_: Request, exc: ScenarioError) -> JSONResponse:
+    """A scenario the planner refuses: one item per problem."""
+    return JSONResponse({"detail": _problems(exc.problems, "scenario")}, status_code=422)
+
+
+async def _limit(_: Request, exc: LimitExceeded) -> JSONResponse:
+    """Input beyond a service limit (``Settings.limits``)."""
+    return JSONResponse({"detail": _problems(exc.problems, "limit")}, status_code=422)
+
+
+async def _capacity(_: Request, exc: CapacityError) -> JSONResponse:
+    """More obstacles than the planner's compiled problems hold."""
+    return JSONResponse({"detail": _problems([("obstacles", str(exc))], "capacity")}, status_code=422)
+
+
+async def _non_finite(_: Request, exc: NonFiniteResult) -> JSONResponse:
+    """A plan whose result holds NaN or infinity (logged: the planner should not return one)."""
+    log.error("non-finite plan result at %s", exc.path)
+    return JSONResponse({"detail": _problems([("", str(exc))], "non_finite")}, status_code=422)
+
+
+async def _busy(_: Request, exc: PoolFull | SweepsBusy) -> JSONResponse:
+    """The solve queue or the sweeps are full: try again after the error's ``retry_after_s``."""
+    return JSONResponse({"detail": str(exc)}, status_code=503, headers={"Retry-After": str(exc.retry_after_s)})
+
+
+async def _closed(_: Request, exc: PoolClosed) -> JSONResponse:
+    """The solve pool is shutting down."""
+    return JSONResponse({"detail": str(exc)}, status_code=503, headers={"Retry-After": "5"})
+
+
+async def _db_down(_: Request, exc: DBAPIError) -> JSONResponse:
+    """The database did not answer (503; plans of a scenario in the body still work); any other
+    database error is a 500."""
+    if not (isinstance(exc, (OperationalError, InterfaceError)) or exc.connection_invalidated):
+        log.exception("database error", exc_info=exc)
+        return JSONResponse({"detail": f"database error ({type(exc.orig).__name__})"}, status_code=500)
+    log.error("database unavailable: %s", db_error_text(exc))
+    return JSONResponse({"detail": f"the scenario library's database is unavailable ({db_error_text(exc)}); "
+                                   f"plans of a scenario sent in the body still work; try again shortly"},
+                        status_code=503, headers={"Retry-After": str(DB_RETRY_AFTER_S)})
+
+
+async def _db_busy(_: Request, exc: PoolTimeout) -> JSONResponse:
+    """No database connection came free in time."""
+    log.error("no database connection free: %s", exc)
+    return JSONResponse({"detail": "the scenario library's database did not answer in time; try again shortly"},
+                        status_code=503, headers={"Retry-After": str(DB_RETRY_AFTER_S)})
+
+
+async def _corrupt(_: Request, exc: StoreCorrupt) -> JSONResponse:
+    """A stored revision that no longer reads as a scenario."""
+    log.error("corrupt revision: %s", exc)
+    return JSONResponse({"detail": str(exc)}, status_code=500)
+
+
+Handler = Callable[[Request, Any], Awaitable[Response]]
+
+HANDLERS: tuple[tuple[type[Exception], Handler], ...] = (
+    (StarletteHTTPException, _http),  # 400 undecodable body, 405 with Allow, the rest as FastAPI answers them
+    (RequestValidationError, _validation),  # 415, 422
+    (UnknownPlan, _not_found),  # 404
+    (NonFiniteResult, _non_finite),  # 422
+    (ScenarioError, _scenario),  # 422
+    (LimitExceeded, _limit),  # 422
+    (CapacityError, _capacity),  # 422
+    (NotFound, _not_found),  # 404
+    (RevisionConflict, _conflict),  # 409
+    (NotDeleted, _not_deleted),  # 409
+    (BuiltinReadOnly, _read_only),  # 403
+    (PoolFull, _busy),  # 503
+    (SweepsBusy, _busy),  # 503
+    (SweepNotFound, _not_found),  # 404
+    (PoolClosed, _closed),  # 503
+    (DBAPIError, _db_down),  # 503 or 500
+    (PoolTimeout, _db_busy),  # 503
+    (StoreCorrupt, _corrupt),  # 500
+)
+"""Which handler answers which error, with the status it answers."""
+
+
 def install_error_handlers(app: FastAPI) -> None:
-    @app.exception_handler(StarletteHTTPException)
-    async def _http(request: Request, exc: StarletteHTTPException) -> Response:
-        if exc.status_code == 400 and exc.detail == PARSE_FAILED:
-            return JSONResponse({"detail": body_parse_problem(request, exc.__cause__)}, status_code=400,
-                                headers=dict(exc.headers or {}))
-        headers = dict(exc.headers or {})
-        if exc.status_code == 405:
-            headers["Allow"] = ", ".join(allowed_methods(app, request.url.path)) or headers.get("Allow", "")
-        return await http_exception_handler(request, StarletteHTTPException(exc.status_code, exc.detail, headers))
-
-    @app.exception_handler(RequestValidationError)
-    async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
-        content_type = request.headers.get("content-type")
-        if (request.method in ("POST", "PUT", "PATCH") and not _is_json(content_type)
-                and any(tuple(e.get("loc", ()))[:1] == ("body",) for e in exc.errors())):
-            return JSONResponse({"detail": f"send the body as JSON with 'Content-Type: application/json' "
-                                           f"(this request said {content_type!r})" if content_type else
-                                           "send the body as JSON with 'Content-Type: application/json' "
-                                           "(this request had no Content-Type)"}, status_code=415)
-        return JSONResponse({"detail": validation_items(list(exc.errors()))}, status_code=422)
-
-    @app.exception_handler(UnknownPlan)
-    async def _unknown_plan(_: Request, exc: UnknownPlan) -> JSONResponse:
-        return JSONResponse({"detail": str(exc)}, status_code=404)
-
-    @app.exception_handler(NonFiniteResult)
-    async def _non_finite(_: Request, exc: NonFiniteResult) -> JSONResponse:
-        log.error("non-finite plan result at %s", exc.path)
-        return JSONResponse({"detail": _problems([("", str(exc))], "non_finite")}, status_code=422)
-
-    @app.exception_handler(ScenarioError)
-    async def _scenario(_: Request, exc: ScenarioError) -> JSONResponse:
-        return JSONResponse({"detail": _problems(exc.problems, "scenario")}, status_code=422)
-
-    @app.exception_handler(LimitExceeded)
-    async def _limit(_: Request, exc: LimitExceeded) -> JSONResponse:
-        return JSONResponse({"detail": _problems(exc.problems, "limit")}, status_code=422)
-
-    @app.exception_handler(CapacityError)
-    async def _capacity(_: Request, exc: CapacityError) -> JSONResponse:
-        return JSONResponse({"detail": _problems([("obstacles", str(exc))], "capacity")}, status_code=422)
-
-    @app.exception_handler(NotFound)
-    async def _not_found(_: Request, exc: NotFound) -> JSONResponse:
-        return JSONResponse({"detail": str(exc)}, status_code=404)
-
-    @app.exception_handler(RevisionConflict)
-    async def _conflict(_: Request, exc: RevisionConflict) -> JSONResponse:
-        return JSONResponse({"detail": str(exc), "head_revision": exc.head_revision,
-                             "base_revision": exc.base_revision}, status_code=409)
-
-    @app.exception_handler(NotDeleted)
-    async def _not_deleted(_: Request, exc: NotDeleted) -> JSONResponse:
-        return JSONResponse({"detail": str(exc)}, status_code=409)
-
-    @app.exception_handler(BuiltinReadOnly)
-    async def _read_only(_: Request, exc: BuiltinReadOnly) -> JSONResponse:
-        return JSONResponse({"detail": str(exc)}, status_code=403)
-
-    @app.exception_handler(PoolFull)
-    async def _full(_: Request, exc: PoolFull) -> JSONResponse:
-        return JSONResponse({"detail": str(exc)}, status_code=503, headers={"Retry-After": str(exc.retry_after_s)})
-
-    @app.exception_handler(SweepsBusy)
-    async def _sweeps_busy(_: Request, exc: SweepsBusy) -> JSONResponse:
-        return JSONResponse({"detail": str(exc)}, status_code=503, headers={"Retry-After": str(exc.retry_after_s)})
-
-    @app.exception_handler(SweepNotFound)
-    async def _sweep_not_found(_: Request, exc: SweepNotFound) -> JSONResponse:
-        return JSONResponse({"detail": str(exc)}, status_code=404)
-
-    @app.exception_handler(PoolClosed)
-    async def _closed(_: Request, exc: PoolClosed) -> JSONResponse:
-        return JSONResponse({"detail": str(exc)}, status_code=503, headers={"Retry-After": "5"})
-
-    @app.exception_handler(DBAPIError)
-    async def _db_down(_: Request, exc: DBAPIError) -> JSONResponse:
-        if not (isinstance(exc, (OperationalError, InterfaceError)) or exc.connection_invalidated):
-            log.exception("database error", exc_info=exc)
-            return JSONResponse({"detail": f"database error ({type(exc.orig).__name__})"}, status_code=500)
-        log.error("database unavailable: %s", db_error_text(exc))
-        return JSONResponse({"detail": f"the scenario library's database is unavailable ({db_error_text(exc)}); "
-                                       f"plans of a scenario sent in the body still work; try again shortly"},
-                            status_code=503, headers={"Retry-After": str(DB_RETRY_AFTER_S)})
-
-    @app.exception_handler(PoolTimeout)
-    async def _db_busy(_: Request, exc: PoolTimeout) -> JSONResponse:
-        log.error("no database connection free: %s", exc)
-        return JSONResponse({"detail": "the scenario library's database did not answer in time; try again shortly"},
-                            status_code=503, headers={"Retry-After": str(DB_RETRY_AFTER_S)})
-
-    @app.exception_handler(StoreCorrupt)
-    async def _corrupt(_: Request, exc: StoreCorrupt) -> JSONResponse:
-        log.error("corrupt revision: %s", exc)
-        return JSONResponse({"detail": str(exc)}, status_code=500)
-
-
-class InternalErrors:
-    """ASGI middleware: an unexpected exception answers 500 with a JSON body and is logged, without
-    re-raising, so the server keeps the client's keep-alive connection (Starlette's own handler
-    re-raises, and the next request on that connection is reset)."""
-
-    def __init__(self, app: ASGIApp) -> None:
-        self.app = app
-
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http":
-            await self.app(scope, receive, send)
-            return
-        started = False
-
-        async def tracking_send(message: Message) -> None:
-            nonlocal started
-            if message["type"] == "http.response.start":
-                started = True
-            await send(message)
-
-        try:
-            await self.app(scope, receive, tracking_send)
-        except Exception as err:
-            log.exception("unhandled error on %s %s", scope.get("method"), scope.get("path"))
-            if started:
-                raise
-            resp = JSONResponse({"detail": f"internal server error ({type(err).__name__}); it is logged"},
-                                status_code=500)
-            await resp(scope, receive, send)
-
-
-class BodyLimit:
-    """ASGI middleware: a request body over ``max_bytes`` answers 413 before the app reads it.
-
-    Bodies are small (at most ``max_bytes``), so it buffers the body and replays it to the app.
-    """
-
-    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
-        self.app = app
-        self.max_bytes = max_bytes
-
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http" or scope["method"] in ("GET", "HEAD", "OPTIONS", "DELETE"):
-            await self.app(scope, receive, send)
-            return
-        for name, value in scope.get("headers", ()):
-            if name == b"content-length":
-                try:
-                    declared = int(value)
-                except ValueError:
-                    declared = 0
-                if declared > self.max_bytes:
-                    await self._too_large(scope, receive, send)
-                    return
-        chunks: list[bytes] = []
-        size = 0
-        more = True
-        while more:
-            message = await receive()
-            if message["type"] == "http.disconnect":
-                return
-            body = message.get("body", b"")
-            size += len(body)
-            if size > self.max_bytes:
-                await self._too_large(scope, receive, send)
-                return
-            chunks.append(body)
-            more = message.get("more_body", False)
-        whole = b"".join(chunks)
-        sent = False
-
-        async def replay() -> Message:
-            nonlocal sent
-            if not sent:
-                sent = True
-                return {"type": "http.request", "body": whole, "more_body": False}
-            return await receive()
-
-        await self.app(scope, replay, send)
-
-    async def _too_large(self, scope: Scope, receive: Receive, send: Send) -> None:
-        resp = JSONResponse({"detail": f"request body larger than {self.max_bytes} bytes (service limit)"},
-                            status_code=413)
-        await resp(scope, receive, send)
+    """Register every handler of :data:`HANDLERS` on ``app``."""
+    for error, handler in HANDLERS:
+        app.add_exception_handler(error, handler)

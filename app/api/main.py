@@ -1,0 +1,11 @@
+"""``api_router``: every router of the REST API, in the order the schema lists them (mounted at ``/api``)."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+from app.api.routes import commonroad, meta, plan, scenarios, severity, sweeps
+
+api_router = APIRouter()
+for _area in (plan, severity, commonroad, scenarios, sweeps, meta):
+    api_router.include_router(_area.router)
