@@ -1,1 +1,2 @@
-"""One router per area: planning, severity, scenario library, meta (health, version)."""
+"""One router per area: planning, severity, CommonRoad, scenario library, sweeps, meta (health, version),
+and the two pages outside the schema (``/docs``, ``/``)."""

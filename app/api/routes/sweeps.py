@@ -128,7 +128,7 @@ def get_cells(request: Request, sweep_id: Annotated[str, IdPath]) -> dict[str, A
 
 
 @router.get("/{sweep_id}/files/{name}", summary="A map (PNG), the table (Parquet, CSV) or the paths (JSON)",
-            responses={404: {"model": ErrorOut}, 200: {"content": {t: {} for t in set(FILES.values())}}})
+            responses={404: {"model": ErrorOut}, 200: {"content": {t: {} for t in dict.fromkeys(FILES.values())}}})
 def get_file(request: Request, sweep_id: Annotated[str, IdPath], name: str) -> Response:
     body, media = _jobs(request).file(sweep_id, name)
     return Response(body, media_type=media,
