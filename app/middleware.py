@@ -23,8 +23,8 @@ def install_middleware(app: FastAPI, settings: Settings) -> None:
     the last-resort 500, in this order (``add_middleware`` puts each new one outside the last)."""
     app.add_middleware(InternalErrors)
     app.add_middleware(BodyLimit, max_bytes=settings.limits.max_body_bytes)
-    # level 1: plan results with candidates are large, and level 1 compresses their JSON about as well
-    # as level 9 at a fraction of the cost (see docs/performance.md)
+    # plan results with candidates are large: level 1 compresses their JSON about as well as level 9
+    # for a fraction of the time (see docs/performance.md, 'gzip level of the service')
     app.add_middleware(GZipMiddleware, minimum_size=2048, compresslevel=1)
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["*"],

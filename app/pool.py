@@ -1,12 +1,11 @@
 """The bounded solve pool: plans run on worker threads, never on the event loop.
 
-Threads are enough: CasADi releases the GIL while IPOPT runs (during a 0.5 s IPOPT solve
-another Python thread is never stalled for more than a few ms; ``tests/app/api/test_pool.py`` checks
-it). Inside a solve only two things take it back: the planner's deadline callback (every
-``planner.solvers.node_grid.CALLBACK_STEP`` iterations) and CasADi's Ctrl-C check before every function
-evaluation, which it does on the main thread only (found with ``py-spy dump --native``), so solves
-on these worker threads do not convoy behind busy Python threads. The Python parts of a plan
-(seeds, transcription, re-simulation) hold it, so short plans overlap less than long ones.
+Threads are enough: CasADi releases the GIL while IPOPT runs, so a solve does not stall the other
+Python threads (``tests/app/api/test_pool.py`` checks it). Inside a solve only two things take it
+back: the planner's deadline callback (every ``planner.solvers.node_grid.CALLBACK_STEP`` iterations)
+and CasADi's Ctrl-C check before every function evaluation, which it does on the main thread only,
+so solves on these worker threads do not convoy behind busy Python threads. The Python parts of a
+plan (seeds, transcription, re-simulation) hold it, so short plans overlap less than long ones.
 At most ``workers`` plans run at once and ``queue_limit`` more wait; past that
 :meth:`SolvePool.submit` raises :class:`PoolFull` at once (the route answers 503 with
 ``Retry-After``) instead of queueing without bound. Identical requests are coalesced while one

@@ -9,7 +9,7 @@ from the path shown (the path follows the pointer); on release the full plan run
 Latency first during a drag: pointer updates that queued up while one was handled are coalesced
 to the newest pose (a move is relative to the drag's start, so skipping one loses nothing); the
 follow steps are coalesced the same way by the re-planner; and the heat-map, the one costly
-drawing (a grid of eq. (6), tens of ms), is a render pass of its own that runs only when nothing
+drawing (eq. (6) over a grid), is a render pass of its own that runs only when nothing
 else waits to be drawn, and at most every ``HEAT_INTERVAL_DRAGGING_S`` while a drag goes on, so
 the path and the obstacles go out first.
 """
