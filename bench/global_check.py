@@ -320,7 +320,8 @@ def stage_timing(files: list[Path], repeats: int = 7) -> None:
     """Median times of ``planner.search.global_stage.global_stage`` per scenario: cold (no cache), a re-plan
     after the movable obstacle nearest the best path moved 1 m (with a ``StageCache`` filled by
     the plan before the move), and the same scenario again with that cache; wall and CPU."""
-    from planner.search.global_stage import StageCache, global_stage
+    from planner.search.global_stage import global_stage
+    from planner.search.stage_cache import StageCache
 
     print(f"{'scenario':24} {'profiles':>8} {'nodes':>6} {'cold ms':>8} {'cpu':>5} {'re-plan ms':>10} {'cpu':>5} "
           f"{'reused':>7} {'again ms':>8}  moved")

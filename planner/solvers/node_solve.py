@@ -117,7 +117,7 @@ class ProblemCache:
         horizon, for the ``max_stage_caches`` most recently planned (several participants of a
         workshop plan different scenes on one server), each bounded by itself.
         """
-        from planner.search.global_stage import StageCache
+        from planner.search.stage_cache import StageCache
 
         key = (scenario.ego.model_dump_json(), scenario.horizon.model_dump_json())
         with self._lock:

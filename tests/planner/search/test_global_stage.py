@@ -14,26 +14,14 @@ from planner.model.drivable import drivable_constraints
 from planner.model.vehicle import lateral_acceleration, simulate
 from planner.options import GlobalStageOptions
 from planner.search import global_kernel as _gk
-from planner.search.global_stage import (
-    GlobalStageResult,
-    StageCache,
-    _cell_keys,
-    _command_range,
-    _Context,
-    _evaluate,
-    _evaluate_road,
-    _lag_step,
-    _prepare,
-    _Road,
-    _Roller,
-    _Samples,
-    _seeds,
-    _steering_caps,
-    global_stage,
-    obstacle_key,
-    quadrature_substeps,
-)
+from planner.search._beam import cell_keys
+from planner.search._context import StageContext, evaluate, evaluate_road
+from planner.search._controls import command_range, feasible_controls, lag_step, steering_caps
+from planner.search._road import Road
+from planner.search._rollout import Roller, Samples, obstacle_key, prepare_samples, quadrature_substeps
+from planner.search.global_stage import GlobalStageResult, _seeds, global_stage
 from planner.search.seeds import make_seeds
+from planner.search.stage_cache import ClassMemo, StageCache
 from planner.solvers.node_solve import DRIVABLE_TOL
 from tests.conftest import SCENARIOS, street
 
@@ -132,8 +120,8 @@ def test_the_stage_quadrature_agrees_with_the_fine_one(name: str) -> None:
     opts = GlobalStageOptions()
     m = quadrature_substeps(sc, obstacles, opts)
     controls = random_profiles(sc, 24, seed=7)
-    roller = _Roller(sc, obstacles, m, kernels=_gk.global_kernels(len(footprint_of(sc.ego).offsets)))
-    j1, _ = _evaluate(_Context(roller, [obstacle_key(sc, o) for o in obstacles], None), controls)
+    roller = Roller(sc, obstacles, m, kernels=_gk.global_kernels(len(footprint_of(sc.ego).offsets)))
+    j1, _ = evaluate(StageContext(roller, [obstacle_key(sc, o) for o in obstacles], None), controls)
     fine = np.array([fine_j1(sc, u) for u in controls])
     scale = max(float(fine.max()), 1.0)
     assert np.all(np.abs(j1 - fine) <= 0.02 * fine + 1e-6 * scale)
@@ -202,7 +190,7 @@ def test_the_road_scenes_are_road_scenes() -> None:
 
 
 def test_the_stage_road_constraint_is_the_drivable_formula() -> None:
-    """_Road.g_max (pruned: only the runs and segments near each other) is the largest ``g`` of
+    """Road.g_max (pruned: only the runs and segments near each other) is the largest ``g`` of
     planner.model.drivable (every segment, every disc) over the stage's samples, and its sign says
     whether the exact test passes there."""
     sc = load_scenario(STRESS / "road_bend.json")
@@ -210,8 +198,8 @@ def test_the_stage_road_constraint_is_the_drivable_formula() -> None:
     assert area is not None and len(area.segments) > 20  # a curved road of many lanelet-like borders
     obstacles = relevant_obstacles(sc, footprint_of(sc.ego))
     m = quadrature_substeps(sc, obstacles, GlobalStageOptions())
-    roller = _Roller(sc, obstacles, m)
-    road = _Road(area, roller.centre)
+    roller = Roller(sc, obstacles, m)
+    road = Road(area, roller.centre)
     controls = random_profiles(sc, 60, seed=5)
     xs, smp = roller.prepared(np.repeat(roller.x0[None], controls.shape[0], axis=0), controls)
     got = road.g_max(smp, m)
@@ -223,7 +211,7 @@ def test_the_stage_road_constraint_is_the_drivable_formula() -> None:
     assert 0 < np.count_nonzero(got > 0.0) < controls.shape[0]  # some leave the road, some keep it
     exact = np.array([area.check(p[i, :, :3]) for i in range(controls.shape[0])])
     assert np.all(exact[got <= 0.0] <= 1e-9)
-    j1, _, g = _evaluate_road(_Context(roller, [obstacle_key(sc, o) for o in obstacles], None, road=road), controls)
+    j1, _, g = evaluate_road(StageContext(roller, [obstacle_key(sc, o) for o in obstacles], None, road=road), controls)
     np.testing.assert_array_equal(g, got)
 
 
@@ -333,7 +321,7 @@ def test_a_cache_in_use_elsewhere_is_not_waited_for() -> None:
     sc = load_scenario(SCENARIOS / "scenario2.json")
     cache = StageCache()
     global_stage(sc, cache=cache)
-    with cache._lock:  # another thread's call in progress
+    with cache.held():  # another thread's call in progress
         res = global_stage(sc, cache=cache)
     assert res.reused == 0
     assert _summary(res) == _summary(global_stage(sc))
@@ -350,10 +338,10 @@ def _kernels_or_skip(sc: Scenario) -> _gk.GlobalKernels:
     return kernels
 
 
-def _rollers(sc: Scenario) -> tuple[_Roller, _Roller]:
+def _rollers(sc: Scenario) -> tuple[Roller, Roller]:
     obstacles = relevant_obstacles(sc, footprint_of(sc.ego))
     m = quadrature_substeps(sc, obstacles, GlobalStageOptions())
-    return _Roller(sc, obstacles, m, kernels=_kernels_or_skip(sc)), _Roller(sc, obstacles, m)
+    return Roller(sc, obstacles, m, kernels=_kernels_or_skip(sc)), Roller(sc, obstacles, m)
 
 
 @pytest.mark.parametrize("name", ["scenario1.json", "stress/gap_chicane.json"])
@@ -372,7 +360,7 @@ def test_compiled_rollouts_agree_with_numpy(name: str) -> None:
         np.testing.assert_allclose(sc_, sn, rtol=0, atol=1e-9)
         # the samples as the severity sums read them, made in one compiled call: float32 of the same
         xp, smp_c = compiled.prepared(start, u[:, lo:hi])
-        smp_n = _prepare(sn, numpy_.centre, numpy_.m)
+        smp_n = prepare_samples(sn, numpy_.centre, numpy_.m)
         np.testing.assert_array_equal(xp, xc)
         for got, want in ((smp_c.x, smp_n.x), (smp_c.y, smp_n.y), (smp_c.p, smp_n.p), (smp_c.box, smp_n.box)):
             assert got.shape == want.shape and got.dtype == want.dtype == np.float32
@@ -389,14 +377,14 @@ def test_compiled_severity_sums_agree_with_numpy(name: str) -> None:
     compiled, numpy_ = _rollers(sc)
     u = random_profiles(sc, 120, 4)
     _, samples = numpy_.rollout(np.repeat(numpy_.x0[None], u.shape[0], axis=0), u)
-    smp = _prepare(samples, numpy_.centre, numpy_.m)
+    smp = prepare_samples(samples, numpy_.centre, numpy_.m)
     ti = np.arange(1, sc.horizon.steps * numpy_.m + 1)
     a, b = compiled.sums(smp, ti, numpy_.m), numpy_.sums(smp, ti, numpy_.m)
     assert b.max() > 0.0
     np.testing.assert_allclose(a, b, rtol=0, atol=1e-5 * b.max())
     np.testing.assert_array_equal(a == 0.0, b == 0.0)
     rows = np.arange(u.shape[0])[::-3]  # some paths, in another order, read from the full storage
-    sub = _Samples(smp.x, smp.y, smp.p, smp.box[rows], rows)
+    sub = Samples(smp.x, smp.y, smp.p, smp.box[rows], rows)
     for roller, full in ((compiled, a), (numpy_, b)):
         np.testing.assert_array_equal(roller.sums(sub, ti, numpy_.m), full[rows])
 
@@ -422,7 +410,7 @@ def test_an_unknown_kernel_is_refused() -> None:
 
 
 def test_command_range_keeps_the_steering_state_within_its_caps() -> None:
-    """Any command of :func:`_command_range`, from any state within the caps, ends the interval
+    """Any command of :func:`command_range`, from any state within the caps, ends the interval
     (and so stays, the state being monotone) within them: checked against the fine RK4 roll-out."""
     sc = street([], steering_limits=(-0.55, 0.55))
     ego, dt = sc.ego, sc.horizon.dt
@@ -430,11 +418,11 @@ def test_command_range_keeps_the_steering_state_within_its_caps() -> None:
     lo = -rng.uniform(0.05, 0.5, 200)
     hi = rng.uniform(0.05, 0.5, 200)
     d = rng.uniform(lo, hi)
-    cmin, cmax = _command_range(sc, d, lo, hi)
+    cmin, cmax = command_range(sc, d, lo, hi)
     assert np.all(cmin <= cmax) and np.all(cmin >= -0.55) and np.all(cmax <= 0.55)
     assert np.any(cmax > hi + 0.05)  # the lag lets a command exceed the cap of the state
     for c in (cmin, cmax, 0.5 * (cmin + cmax)):
-        end = _lag_step(sc, d, c)
+        end = lag_step(sc, d, c)
         assert np.all(end <= hi + 1e-12) and np.all(end >= lo - 1e-12)
         for i in range(0, 200, 40):  # the exact solution against the model's own integration
             x0 = np.array([0.0, 0.0, 0.0, 0.0, d[i]])
@@ -446,10 +434,10 @@ def test_steering_caps_grow_as_a_braking_profile_slows() -> None:
     sc = street([], lateral_accel_limit=8.0, accel_limits=(-4.0, 1.0), steering_limits=(-0.55, 0.55))
     n = sc.horizon.steps
     braking = sc.ego.speed - 4.0 * sc.horizon.dt * np.arange(n + 1)
-    lo, hi = _steering_caps(sc, np.maximum(braking, 0.0))
+    lo, hi = steering_caps(sc, np.maximum(braking, 0.0))
     assert np.all(np.diff(hi) >= 0) and np.all(lo == -hi) and hi[-1] > 2 * hi[0]
     accelerating = sc.ego.speed + 1.0 * sc.horizon.dt * np.arange(n + 1)
-    _, hi_acc = _steering_caps(sc, accelerating)
+    _, hi_acc = steering_caps(sc, accelerating)
     assert np.allclose(hi_acc, hi_acc[-1])  # the cap of the final speed from the start on
 
 
@@ -474,7 +462,6 @@ def test_the_class_memo_gives_class_codes() -> None:
     """The StageCache's class memo returns what planner.formulation.manoeuvre.class_codes returns (ids, sides,
     braking), for new paths, repeated ones and after an obstacle moved (only its sides recomputed)."""
     from planner.formulation.manoeuvre import class_codes
-    from planner.search.global_stage import _ClassMemo, obstacle_key
 
     sc = load_scenario(SCENARIOS / "scenario1.json")
     obstacles = relevant_obstacles(sc, footprint_of(sc.ego))
@@ -483,7 +470,7 @@ def test_the_class_memo_gives_class_codes() -> None:
     x0 = np.array([*ego.position, ego.heading, ego.speed, ego.steering])
     u = random_profiles(sc, 40, 9)
     states = np.stack([simulate(x0, c, sc.horizon.dt, ego.wheelbase, ego.steering_lag) for c in u])
-    memo = _ClassMemo()
+    memo = ClassMemo()
     for scene, batch in ((sc, states[:25]), (sc, states[10:]), (sc, states[[3, 3, 30]]),
                          (_moved(sc, "bus", 1.0), states[5:35])):
         obs = relevant_obstacles(scene, footprint_of(scene.ego))
@@ -502,13 +489,13 @@ def test_the_cache_keeps_the_road_results_of_its_paths(monkeypatch: pytest.Monke
     the same ego is checked again."""
     sc = load_scenario(STRESS / "road_bus_stop_gap.json")
     checked: list[int] = []
-    g_max = _Road.g_max
+    g_max = Road.g_max
 
-    def counting(self: _Road, smp: _Samples, chunk: int) -> np.ndarray:
+    def counting(self: Road, smp: Samples, chunk: int) -> np.ndarray:
         checked.append(int(smp.box.shape[0]))
         return g_max(self, smp, chunk)
 
-    monkeypatch.setattr(_Road, "g_max", counting)
+    monkeypatch.setattr(Road, "g_max", counting)
     cache = StageCache()
     global_stage(sc, cache=cache)
     cold_paths = sum(checked)
@@ -534,10 +521,8 @@ def test_the_beams_commands_keep_the_exact_steering_state_within_its_caps(dt_ste
     """The beam ranges each command from the steering state of eq. (11) solved exactly, not from
     its roll-out's one RK4 step per interval (4e-4 rad off at dt = 0.15 s, lag 0.2 s): ranged from
     that, a sharp profile broke the lateral limit by 0.1 % and a start with J1 = 0 was not
-    feasible.  Every kept profile is unchanged by the exact clipping of ``_feasible``, and keeps
+    feasible.  Every kept profile is unchanged by the exact clipping of ``feasible_controls``, and keeps
     the lateral limit on a fine re-simulation."""
-    from planner.search.global_stage import _feasible
-
     duration, steps = dt_steps
     sc = street([{"id": "ped", "kind": "pedestrian", "position": [10.0, 0.3]},
                  {"id": "car", "kind": "car", "position": [16.0, -1.0]}], speed=8.0)
@@ -545,7 +530,7 @@ def test_the_beams_commands_keep_the_exact_steering_state_within_its_caps(dt_ste
     res = global_stage(sc)
     assert res.best
     for prof in res.best:
-        assert np.max(np.abs(_feasible(sc, prof.controls[None])[0] - prof.controls)) <= 1e-12, prof.source
+        assert np.max(np.abs(feasible_controls(sc, prof.controls[None])[0] - prof.controls)) <= 1e-12, prof.source
         _, states = fine_states(sc, prof.controls, 8)
         lat = lateral_acceleration(states[:, 3], states[:, 4], sc.ego.wheelbase)
         assert np.max(np.abs(lat)) <= sc.ego.lateral_accel_limit * (1 + 1e-6), prof.source
@@ -558,7 +543,7 @@ def test_cell_keys_order_rows_as_their_columns_do(spread: int) -> None:
     rng = np.random.default_rng(spread)
     cols = [rng.integers(-spread, spread + 1, 500).astype(float) for _ in range(4)]
     cols[0][:250] = cols[0][250:]  # repeated cells
-    key = _cell_keys(*cols)
+    key = cell_keys(*cols)
     table = np.stack(cols, axis=1)
     assert np.array_equal(table[np.argsort(key, kind="stable")], table[np.lexsort(cols[::-1])])
     same = (table[:, None, :] == table[None, :, :]).all(axis=2)
