@@ -75,15 +75,13 @@ def obstacle_max_speed(obstacle: Obstacle) -> float:
 
 
 MIN_SUBSTEPS = 3
-"""At least this many quadrature samples per control interval: with 2 (a 0.5 s horizon in 10 steps
-at 12 m/s, pedestrians met at its end: ``tests/data/red_short_horizon.json``) the plan's J1* was
-2.4 % above a fine quadrature of its path, with 3 0.13 %; the paper's scenarios have 4."""
+"""At least this many quadrature samples per control interval: fewer lets a short horizon's J1* drift
+from a fine quadrature of its path by percents (``tests/data/red_short_horizon.json``)."""
 SUBSTEP_BUCKETS = (16, 24, 32)
 """M above ``max_substeps`` is rounded up to one of these (each M is a compiled problem of its own)."""
 SUBSTEP_BOUND = SUBSTEP_BUCKETS[-1]
-"""Hard bound on M: the cost of every quadrature is linear in M and building a problem more than
-that (red_point_cap, which asks for 90: M = 32 builds in 12 s and plans in 1.4 s, J1* = 0 as the
-dense search; M = 48: 25 s and 2.9 s; M = 64: 68 s and 3.1 s; M = 24 tunnels: J1* = 0, fine 5828)."""
+"""Hard bound on M: the cost of every quadrature is linear in M, and building a problem grows faster
+than that (``tests/data/red_point_cap.json`` asks for more; see docs/decisions.md, 'Quadrature bound')."""
 
 
 @dataclass(frozen=True)
@@ -220,7 +218,7 @@ def fine_j1(scenario: Scenario, controls: np.ndarray, per_interval: int = 10) ->
     cannot slip between the reference's samples either (a check that tunnels with the plan could
     not catch it).  Where the rule asks for at most 10 (every paper and stress scenario) this is the
     10-sub-step quadrature of the consistency checks.  At most :data:`FINE_BOUND` per interval: a
-    speck of 1e-6 m asks for 12 million, whose samples took 24 GB (``tests/data/red_tiny_point.json``).
+    tiny speck asks for millions, whose samples would not fit in memory (``tests/data/red_tiny_point.json``).
     """
     from planner.options import PlannerOptions
 

@@ -33,7 +33,7 @@ SCHEMA_VERSION: Literal[1] = 1
 Coord = Annotated[float, Field(ge=-1.0e5, le=1.0e5, description="[m]")]
 Angle = Annotated[float, Field(ge=-100.0, le=100.0, description="[rad]")]
 # 1 cm at least: below it a shape is no obstacle for a vehicle, and below about 1e-154 m the
-# squared distance of eq. (1) in its normalised coordinates underflows (the severity became NaN);
+# squared distance of eq. (1) in its normalised coordinates underflows (the severity is then NaN);
 # the CommonRoad import grows shapes to 5 cm (planner.io.commonroad._mapping.MIN_SIZE)
 MIN_SIZE = 0.01
 Size = Annotated[float, Field(ge=MIN_SIZE, le=200.0, description="[m]")]
@@ -51,8 +51,8 @@ sub-step per interval is stable only for dt / Delta T < 2.78."""
 MIN_FUZZINESS = 1e-3
 """Smallest d of eq. (1): (e/d)^4 overflows for a subnormal d, and below this the shape is a step."""
 MIN_DURATION = 0.1
-"""Shortest planning horizon [s]: with 400 intervals still 0.25 ms each; a subnormal horizon made the
-planner's cost scale (proportional to dt) zero and its divisions by dt overflow."""
+"""Shortest planning horizon [s]: with 400 intervals still 0.25 ms each; a subnormal horizon would make
+the planner's cost scale (proportional to dt) zero and its divisions by dt overflow."""
 MIN_TRAJECTORY_DT = 1e-3
 """Shortest time between two poses of an obstacle trajectory [s]."""
 MAX_TRAJECTORY_SPEED = 70.0

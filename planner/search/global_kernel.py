@@ -1,12 +1,12 @@
-"""Compiled kernels of the global stage (:mod:`planner.search.global_stage`): roll-outs and severity sums.
+"""Compiled kernels of the global stage (:mod:`planner.search._rollout`): roll-outs and severity sums.
 
 The global stage rolls out hundreds to thousands of control profiles stretch by stretch and
 evaluates the severity of eq. (6) on every (profile, sample, obstacle) triple its pruning leaves.
-In numpy an RK4 step of eqs. (7)–(11) costs 50–90 us whatever the number of profiles (3 or 80:
+In numpy an RK4 step of eqs. (7)–(11) costs about the same whatever the number of profiles (the
 per-call overhead of some 60 array operations), and the pruning and the severity some 60 array
 operations per shape and stretch on arrays of every candidate triple.  CasADi's SX machine mapped
-over the profiles is slower still (0.39 ms a step on 400 profiles).  So both are C, generated
-from the formulas written once in :mod:`planner.model.vehicle` and :mod:`planner.model.severity`:
+over the profiles is slower still.  So both are C, generated from the formulas written once in
+:mod:`planner.model.vehicle` and :mod:`planner.model.severity`:
 
 * **Roll-outs** ``gk_mroll<L>`` (L in :data:`CHUNKS`, :func:`roll_function`): ``L`` chained RK4
   steps (:func:`planner.model.vehicle.rk4_step` of :func:`planner.model.vehicle.dynamics`, i.e.
@@ -31,15 +31,10 @@ from the formulas written once in :mod:`planner.model.vehicle` and :mod:`planner
   and stress scenarios).
 
 The libraries are built by :func:`planner.native._build` (CasADi's code generator and ``$CC``, cached
-on disk under :func:`planner.native.cache_dir` by the SHA-256 of source and flags, about a
-second of gcc once per footprint size, milliseconds to load).  Without a C compiler, or with
-``kernel="numpy"``, :func:`global_kernels` returns ``None`` and the stage runs its numpy code.
-
-Measured on this shared 2-core machine (CPU-time medians, one process): an RK4 step on 80 profiles
-17 us compiled against 60 us in numpy, on 64 whole-horizon profiles 8 us against 56 us, on 1000
-profiles 131 us against 178 us (the C code is bound by ``sin``, ``cos`` and ``tan``: 12 a step);
-``cs^2`` of 78 000 triples (scenario 1, one stage) 4 ms against 6.4 ms, the pruning before it
-2 ms against 8 ms.
+on disk under :func:`planner.native.cache_dir` by the SHA-256 of source and flags: compiled once per
+footprint size, then loaded).  Without a C compiler, or with ``kernel="numpy"``,
+:func:`global_kernels` returns ``None`` and the stage runs its numpy code.  The C roll-out is bound
+by ``sin``, ``cos`` and ``tan`` (12 a step).
 """
 
 from __future__ import annotations

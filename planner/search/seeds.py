@@ -58,8 +58,8 @@ def track_offsets(
     with ``substeps`` steps per control interval, as :func:`planner.model.vehicle.simulate`).
     ``kernel``: "auto" runs the loop as compiled C (:func:`tracking_kernel`, when a C compiler
     works: the same operations, with the C library's tan and atan where numpy has its own, so the
-    runs agree to rounding, about 1e-15), "numpy" or "sx" in numpy; numpy pays some 40 array
-    operations per step whatever the batch (4-5 ms for the seeds), C about 0.1 ms.
+    runs agree to rounding, about 1e-15), "numpy" or "sx" in numpy (some 40 array operations per
+    step whatever the batch).
     """
     ego = scenario.ego
     n, h = scenario.horizon.steps, scenario.horizon.dt

@@ -23,7 +23,7 @@ from planner.search.global_stage import GlobalStageResult, _seeds, global_stage
 from planner.search.seeds import make_seeds
 from planner.search.stage_cache import ClassMemo, StageCache
 from planner.solvers.node_solve import DRIVABLE_TOL
-from tests.conftest import SCENARIOS, street
+from tests.conftest import ROOT, SCENARIOS, street
 
 STRESS = SCENARIOS / "stress"
 
@@ -442,11 +442,11 @@ def test_steering_caps_grow_as_a_braking_profile_slows() -> None:
 
 
 def test_a_late_hard_turn_is_found() -> None:
-    """A random street where the least-severity path turns hard right as it brakes (the steering
-    command beyond the cap at the start speed while the wheels turn, more steering as it slows):
-    a grid of commands capped at the start speed found 154 000 at best and its refinement stopped
-    at 117 500 (the independent dense search: 112 000); the whole path costs about 52 000."""
-    sc = load_scenario(Path(__file__).parent / "data" / "random_street_202.json")
+    """A random street where the least-severity path turns hard right as it brakes: the stage must
+    find a path below 80 000 (an independent dense search finds 112 000, the planner's whole path
+    about 52 000), which takes a steering command beyond the cap at the start speed while the wheels
+    turn, more steering as it slows, and the lateral limit kept."""
+    sc = load_scenario(ROOT / "tests" / "data" / "random_street_202.json")
     res = global_stage(sc)
     assert res.best[0].J1 < 80_000
     u = res.best[0].controls
@@ -519,10 +519,9 @@ def test_the_cache_keeps_the_road_results_of_its_paths(monkeypatch: pytest.Monke
 @pytest.mark.parametrize("dt_steps", [(1.5, 10), (3.0, 30)])
 def test_the_beams_commands_keep_the_exact_steering_state_within_its_caps(dt_steps: tuple[float, int]) -> None:
     """The beam ranges each command from the steering state of eq. (11) solved exactly, not from
-    its roll-out's one RK4 step per interval (4e-4 rad off at dt = 0.15 s, lag 0.2 s): ranged from
-    that, a sharp profile broke the lateral limit by 0.1 % and a start with J1 = 0 was not
-    feasible.  Every kept profile is unchanged by the exact clipping of ``feasible_controls``, and keeps
-    the lateral limit on a fine re-simulation."""
+    its roll-out's one RK4 step per interval (not exact at dt = 0.15 s, lag 0.2 s): every kept
+    profile is unchanged by the exact clipping of ``feasible_controls``, and keeps the lateral
+    limit on a fine re-simulation."""
     duration, steps = dt_steps
     sc = street([{"id": "ped", "kind": "pedestrian", "position": [10.0, 0.3]},
                  {"id": "car", "kind": "car", "position": [16.0, -1.0]}], speed=8.0)
