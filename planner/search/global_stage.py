@@ -87,7 +87,6 @@ class GlobalStageResult:
     """Of those, the partial paths taken from the :class:`StageCache` (not rolled out again)."""
 
 
-
 def global_stage(scenario: Scenario, options: GlobalStageOptions | None = None,
                  cache: StageCache | None = None) -> GlobalStageResult:
     """Evaluate the structured profile set of ``scenario`` and keep the best few of each class.
@@ -108,6 +107,7 @@ def global_stage(scenario: Scenario, options: GlobalStageOptions | None = None,
 
 def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageCache | None,
                   t_start: float) -> GlobalStageResult:
+    """:func:`global_stage` with the cache held (or None): the steps of the module docstring."""
     call = _Call.open(scenario, options, cache)
     leaves = beam_search(scenario, call.ctx.roller, options, call.ctx)
     pool = _Pool.of_leaves(leaves).joined(_other_profiles(call))
