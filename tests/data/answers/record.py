@@ -10,7 +10,9 @@ each file with ``answers.json``; run this file to record them anew after a delib
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
 import platform
 import sys
 from pathlib import Path
@@ -37,18 +39,23 @@ def _is_scenario(path: Path) -> bool:
 
 
 def machine() -> str:
-    """The floating point the answers were recorded on: the CPU and numpy's BLAS."""
+    """The floating point the answers were recorded on: the CPU, its instruction set (numpy and
+    OpenBLAS choose their kernels by it, unless ``OPENBLAS_CORETYPE`` fixes OpenBLAS's) and numpy's BLAS."""
     import numpy as np
 
     blas = np.show_config(mode="dicts").get("Build Dependencies", {}).get("blas", {})  # type: ignore[union-attr]
-    cpu = platform.processor() or _cpu_model()
-    return f"{platform.machine()} {cpu} {blas.get('name', '?')} {blas.get('version', '?')}"
+    cpu = platform.processor() or _cpuinfo("model name")
+    flags = hashlib.sha256(_cpuinfo("flags").encode()).hexdigest()[:12]
+    coretype = os.environ.get("OPENBLAS_CORETYPE", "-")
+    blas_name = f"{blas.get('name', '?')} {blas.get('version', '?')}"
+    return f"{platform.machine()} {cpu} flags {flags} {blas_name} core {coretype}"
 
 
-def _cpu_model() -> str:
+def _cpuinfo(field: str) -> str:
+    """The first value of ``field`` in /proc/cpuinfo ("?" where there is none)."""
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
+            if line.split(":", 1)[0].strip() == field:
                 return line.split(":", 1)[1].strip()
     except OSError:
         pass
