@@ -18,7 +18,7 @@ test: $(BIN)/.installed
 	$(BIN)/python -m pytest -q
 
 bench: $(BIN)/.installed
-	$(BIN)/python bench/bench_planner.py --out bench/results.json
+	$(BIN)/python bench/bench_planner.py --out bench/results/results.json
 
 lint: $(BIN)/.installed
 	$(BIN)/ruff check planner app tests bench scenarios

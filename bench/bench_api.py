@@ -3,7 +3,7 @@ different plans sent at once against eight plans' CPU time divided by the cores.
 
 Runs ``csplan serve`` twice: with the old sizing (``CSPLAN_PLANNER_WORKERS=1``: every plan one
 thread) and with the pool sharing the cores (``0``, the default). The result cache is off so every
-request is solved. Writes ``bench/api_results.json``::
+request is solved. Writes ``bench/results/api_results.json``::
 
     .venv/bin/python bench/bench_api.py
 """
@@ -92,7 +92,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--batch", type=int, default=8)
-    ap.add_argument("--out", type=Path, default=ROOT / "bench" / "api_results.json")
+    ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "api_results.json")
     args = ap.parse_args()
     cores = usable_cores()
     scenarios = variants(args.batch)

@@ -6,9 +6,9 @@ protocol, ``tests/app/designer/viser_wire.py``) on a fresh server over the servi
 scene and to its first plan handed to viser (server side), the slowest of them, the number of
 solves, and the server's resident memory per participant.  Then the same with headless Chromium
 tabs (software WebGL) for 1 and 3 tabs: from connect (server side) to the first plan being in the
-page's scene tree.  Writes ``bench/designer_results.json``.
+page's scene tree.  Writes ``bench/results/designer_results.json``.
 
-    .venv/bin/python bench/bench_designer.py [--out bench/designer_results.json] [--no-browser]
+    .venv/bin/python bench/bench_designer.py [--out bench/results/designer_results.json] [--no-browser]
 """
 
 from __future__ import annotations
@@ -138,7 +138,7 @@ def measure_browser(tabs: int) -> dict[str, Any]:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--out", default=str(ROOT / "bench" / "designer_results.json"))
+    ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "designer_results.json"))
     ap.add_argument("--sizes", default="1,5,10,20")
     ap.add_argument("--no-browser", action="store_true")
     a = ap.parse_args()

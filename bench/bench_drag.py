@@ -24,11 +24,11 @@ the vertices it receives.  Reported per scenario:
 * the server's follow-step time (median) and render time per path update (median);
 * the machine's load (``os.getloadavg``) before and after: the machine is shared.
 
-Writes ``bench/drag_results.json``.
+Writes ``bench/results/drag_results.json``.
 
     nice -n 5 .venv/bin/python bench/bench_drag.py [--scenarios scenario1 scenario2] [--rate 30] [--seconds 4]
 
-Results (17 Dec 2026, ``bench/drag_results.json``: 6 rounds, each dragging once with the designer
+Results (17 Dec 2026, ``bench/results/drag_results.json``: 6 rounds, each dragging once with the designer
 of main at fdcef7b ("before") and once with this one ("after"), medians; load average 2.4–6.5 from
 other jobs on the 2-core machine, so not idle):
 
@@ -338,7 +338,7 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=4.0)
     ap.add_argument("--across", type=float, default=6.0, help="metres the obstacle moves across the road")
     ap.add_argument("--repeats", type=int, default=3, help="drags per scenario (a fresh server each)")
-    ap.add_argument("--out", default=str(ROOT / "bench" / "drag_results.json"))
+    ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "drag_results.json"))
     args = ap.parse_args()
     rows: dict[str, Any] = {}
     for name in args.scenarios:

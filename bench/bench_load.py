@@ -5,7 +5,7 @@ Each participant owns one library scenario and, every ``--think`` seconds on ave
 a plan of their edited scenario (cold, or warm from their last ``plan_id``), a severity map, or a
 save of a new revision. Reports throughput, p50/p99 latency per kind and the share of 503s; any
 status other than 200/201/503 is a failure. Afterwards every revision written is read back and
-compared with what was sent. Writes ``bench/load_results.json``::
+compared with what was sent. Writes ``bench/results/load_results.json``::
 
     .venv/bin/python bench/bench_load.py --participants 20 --duration 60
 """
@@ -138,7 +138,7 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--think", type=float, default=3.0, help="mean seconds between one participant's actions")
     ap.add_argument("--seed", type=int, default=11)
-    ap.add_argument("--out", type=Path, default=ROOT / "bench" / "load_results.json")
+    ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "load_results.json")
     args = ap.parse_args()
     env = {"CSPLAN_API_TOKEN": TOKEN, "CSPLAN_WORKERS": str(usable_cores())}
     with serve(**env) as (base, _pid):

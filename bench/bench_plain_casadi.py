@@ -33,11 +33,11 @@ both solve the same problem.
 Timing: per scenario, after one untimed warm-up of each, ``--repeats`` runs alternating plain and
 ``planner.plan(scenario, options=PlannerOptions())``; medians, ratio ours / plain, and J1* of both
 on the fine quadrature (``fine_j1`` of each answer's level-1 controls) and of the final (level-2)
-paths.  Writes ``bench/plain_casadi_results.json``.
+paths.  Writes ``bench/results/plain_casadi_results.json``.
 
     nice -n 5 .venv/bin/python bench/bench_plain_casadi.py [--repeats 5] [scenario.json ...]
 
-Results (18 Dec 2026 01:45, ``bench/plain_casadi_results.json``: medians of 5, alternating, ours a
+Results (18 Dec 2026 01:45, ``bench/results/plain_casadi_results.json``: medians of 5, alternating, ours a
 cold plan; a heavily loaded shared 2-core machine, so the milliseconds of both are up to 2x the idle
 ones, the ratios are of the same process; the two models agree within 6.4e-7 on every scenario).
 ``before`` is this script of the tree before the stage SQP's level-2 changes (the J1 row in log form
@@ -359,7 +359,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("scenarios", nargs="*", default=SCENARIOS)
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--out", default=str(ROOT / "bench" / "plain_casadi_results.json"))
+    ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "plain_casadi_results.json"))
     args = ap.parse_args()
     opts = PlannerOptions()
     load0 = os.getloadavg()

@@ -1,8 +1,8 @@
 """Benchmark of the stage-structured local solver (planner.solvers.stage_sqp) against IPOPT on the same NLP
-and against today's local solve (planner.solvers.node_grid through planner.solvers.node_solve), in one run, medians; and the
-same solver before and after a change, side by side.
+and against today's local solve (planner.solvers.node_grid through planner.solvers.node_solve), in one run,
+medians; and the same solver before and after a change, side by side.
 
-    python bench/bench_stages.py [--runs 7] [--out bench/stages_results.json] [--before /path/to/old/tree]
+    python bench/bench_stages.py [--runs 7] [--out bench/results/stages_results.json] [--before /path/to/old/tree]
 
 Per scenario (the paper's two and the stress scenario gap_chicane): the one-time builds; a level-1
 solve from a good start (the seed that reaches the paper's minimum) by each solver; every seed
@@ -491,7 +491,7 @@ def main() -> None:
     keep_freed_memory()  # as the service and the command line do (planner.runtime.memory)
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=7)
-    ap.add_argument("--out", default=str(ROOT / "bench" / "stages_results.json"))
+    ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "stages_results.json"))
     ap.add_argument("--before", default=None, help="source tree of the planner to compare with (e.g. main)")
     ap.add_argument("--sweep", action="store_true", help="also every seed of every paper and stress scenario")
     ap.add_argument("--paired", default=None, help="source tree to compare the first-seed solve with, pair by pair")

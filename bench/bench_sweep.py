@@ -1,6 +1,6 @@
 """Sweep benchmark: scenario 2 (pedestrian C x child C), local executor and a Dask LocalCluster.
 
-``python bench/bench_sweep.py --n 21 --out bench/sweep_results.json`` plans an n x n grid of
+``python bench/bench_sweep.py --n 21 --out bench/results/sweep_results.json`` plans an n x n grid of
 ``severity_table.pedestrian`` x ``obstacles.pedestrian_2.severity`` from 10 to 200 on
 ``scenarios/scenario2_child.json``: the local process pool (wall time, cells/s), a LocalCluster
 with 1 and with 2 worker processes (speed-up), and a sample of cells planned cold against their
@@ -55,7 +55,7 @@ def main() -> int:
     ap.add_argument("--warm", default="warm", choices=["warm", "seed", "none"])
     ap.add_argument("--cold-sample", type=int, default=8)
     ap.add_argument("--skip-dask", action="store_true")
-    ap.add_argument("--out", default=str(ROOT / "bench" / "sweep_results.json"))
+    ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "sweep_results.json"))
     args = ap.parse_args()
     sc = load_scenario(ROOT / "scenarios" / "scenario2_child.json")
     opts = PlannerOptions(time_budget_s=60.0, workers=1)

@@ -20,8 +20,9 @@ CommonRoad files (with and without ``drivable_area="road"``).  For each:
   give the cold answer.
 
 Every scenario that shows a problem is written to ``tests/data/red_<name>.json``.
-``python bench/red_team.py [--no-dense] [--only plan,inv,dense,cr,api] [--save]``; seeded, so
-reruns give the same scenarios.
+``python bench/red_team.py [--no-dense] [--only plan,inv,dense,cr,api] [--save] [--json FILE]``; seeded, so
+reruns give the same scenarios.  The committed run is in ``bench/results/``: its rows
+(``--json bench/results/red_team_results.json``) and what it printed (``red_team_output*.txt``).
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ iteration), for this checkout and a baseline checkout, in one run.
 
     python bench/stage_evaluation.py [--baseline /work/main] [--runs 9] [--reps 3]
 
-Used by ``bench/bench_stages.py --before TREE`` (key ``evaluation`` of ``bench/stages_results.json``).  The
+Used by ``bench/bench_stages.py --before TREE`` (key ``evaluation`` of ``bench/results/stages_results.json``).  The
 baseline runs in a child process with ``PYTHONPATH`` set to its checkout (the same script, the
 other planner); both time the same points (the controls are computed here and handed over), with
 each thread's CPU time, not wall time (the machine is shared), alternating baseline and this
