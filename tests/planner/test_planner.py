@@ -276,6 +276,7 @@ def test_where_even_the_bound_on_m_is_too_few_the_plan_says_so() -> None:
 
 
 @pytest.mark.parametrize("name", ["red_behind_beside", "red_symmetric", "red_road_squeeze"])
+@pytest.mark.slow
 def test_a_severe_obstacle_no_path_reaches_changes_nothing(name: str) -> None:
     """A C = 10 000 pedestrian 8 m behind the ego (its share of J1 is 0 on every plan): J1* must be
     that of the scene without it (it was up to 7x higher when the objective's scale followed the

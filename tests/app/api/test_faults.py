@@ -88,6 +88,7 @@ def cluster() -> Iterator[Cluster]:
         shutil.rmtree(folder, ignore_errors=True)
 
 
+@pytest.mark.db
 async def test_database_down_is_503_health_says_so_and_the_service_recovers(tmp_path: Path, cluster: Cluster) -> None:
     async with Client(make_settings(tmp_path, database_url=cluster.url, db_connect_timeout_s=5)) as c:
         saved = await c.post("/api/scenarios", json=street())
@@ -167,6 +168,7 @@ needs_cc = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc")
 
 
 @needs_cc
+@pytest.mark.slow
 def test_an_unwritable_kernel_cache_compiles_to_a_private_folder(tmp_path: Path) -> None:
     blocker = tmp_path / "not-a-folder"
     blocker.write_text("a file where the cache folder should be\n")
@@ -176,6 +178,7 @@ def test_an_unwritable_kernel_cache_compiles_to_a_private_folder(tmp_path: Path)
 
 
 @needs_cc
+@pytest.mark.slow
 def test_a_broken_cached_kernel_is_rebuilt(tmp_path: Path) -> None:
     cache = tmp_path / "cache"
     first, _ = plan_in_subprocess(cache)

@@ -17,6 +17,7 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any
 
+import pytest
 import schemathesis
 from fastapi import FastAPI
 from hypothesis import HealthCheck
@@ -34,6 +35,8 @@ from app.main import create_app
 from planner import PlannerOptions, PlanResult, Scenario, parse_scenario, plan
 from planner.solvers.node_solve import ProblemCache
 from tests.app.api.conftest import make_settings, street
+
+pytestmark = pytest.mark.slow
 
 
 def schema_violations_rejected(ctx: Any, response: Any, case: Any) -> bool | None:

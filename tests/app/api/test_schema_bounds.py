@@ -144,6 +144,7 @@ async def cheap(tmp_path: Path) -> AsyncIterator[httpx.AsyncClient]:
         yield c
 
 
+@pytest.mark.slow
 async def test_every_number_of_a_plan_at_its_schema_bounds(cheap: httpx.AsyncClient) -> None:
     doc = (await cheap.get("/api/openapi.json")).json()
     base = full_scenario()

@@ -70,6 +70,7 @@ def serve(tmp_path: Path, db: Path, **env: str) -> Iterator[tuple[str, subproces
         log.close()
 
 
+@pytest.mark.slow
 def test_serve_plans_scenario1_like_the_library(tmp_path: Path) -> None:
     options = PlannerOptions(time_budget_s=300.0, workers=2)
     env = {"CSPLAN_PLAN_BUDGET_S": "300", "CSPLAN_PLANNER_WORKERS": "2", "CSPLAN_WORKERS": "1"}
@@ -108,6 +109,7 @@ def check_history(url: str, sid: str, low: int, high: int) -> int:
         store.close()
 
 
+@pytest.mark.slow
 def test_kill_9_during_saves_leaves_old_or_new_revision(tmp_path: Path) -> None:
     db = tmp_path / "kill.sqlite3"
     url = f"sqlite:///{db}"
@@ -144,6 +146,7 @@ def test_kill_9_during_saves_leaves_old_or_new_revision(tmp_path: Path) -> None:
     assert committed >= 1 + 6 * 3
 
 
+@pytest.mark.slow
 def test_kill_9_of_the_server_during_http_saves(tmp_path: Path) -> None:
     db = tmp_path / "http.sqlite3"
     with serve(tmp_path, db) as (base, proc):

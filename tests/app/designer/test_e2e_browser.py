@@ -26,6 +26,8 @@ from app.designer.server import DesignerServer
 
 from .conftest import ROOT, SCENARIOS
 
+pytestmark = pytest.mark.browser
+
 CHROMIUM = "/usr/bin/chromium"
 ARGS = [
     "--no-sandbox", "--headless=new", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",

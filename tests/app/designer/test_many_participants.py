@@ -54,6 +54,7 @@ async def _until(pred: Any, timeout: float = CEILING_S) -> None:
         await asyncio.sleep(0.05)
 
 
+@pytest.mark.slow
 def test_a_room_of_participants(room: tuple[DesignerServer, str]) -> None:
     server, url = room
     asyncio.run(_room(server, url))

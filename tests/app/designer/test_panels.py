@@ -130,6 +130,7 @@ def test_without_a_follow_step_drags_replan_in_full(scn1: Scenario) -> None:
     assert not rp.can_follow  # the view then re-plans in full at most every drag_replan_interval_s
 
 
+@pytest.mark.slow
 def test_saving_is_locked_per_tab_until_the_token_is_given(scn1: Scenario) -> None:
     """CSPLAN_API_TOKEN set: a tab saves only after the facilitator's token; editing stays open."""
     import viser

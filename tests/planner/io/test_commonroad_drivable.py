@@ -189,6 +189,7 @@ def test_offroad_escape_leaves_the_road_without_the_limit() -> None:
     assert area.check(free.trajectory.states) > 1.0
 
 
+@pytest.mark.slow
 def test_offroad_escape_with_the_road_as_a_limit() -> None:
     sc = load_scenario(ESCAPE)
     area = drivable_constraints(sc)
@@ -209,6 +210,7 @@ def test_offroad_escape_with_the_road_as_a_limit() -> None:
     assert on_road.J1_level1 <= 1.02 * node.J1_level1
 
 
+@pytest.mark.slow
 def test_a_lanelet_network_planned_by_the_stage_solver_keeps_the_road_at_ipopts_j1() -> None:
     pytest.importorskip("commonroad", reason="needs the extra csplan[commonroad]")
     from planner.io.commonroad import import_commonroad

@@ -192,6 +192,7 @@ def test_a_replan_of_an_unchanged_scene_solves_little() -> None:
     assert sum(c.iterations for c in first.candidates) > solved
 
 
+@pytest.mark.slow
 def test_the_global_stage_uses_the_planners_kernel_settings(tmp_path: Path) -> None:
     """``PlannerOptions.kernel_cache`` holds the global stage's compiled kernels too, and
     ``kernel="sx"`` (no compiled code) keeps the stage in numpy."""
@@ -222,6 +223,7 @@ def test_previous_minima_far_above_the_best_are_not_solved_again(scenario1: Scen
 
 
 @pytest.mark.parametrize("path", ["tests/data/red_road_squeeze.json", "scenarios/stress/road_oncoming_narrow.json"])
+@pytest.mark.slow
 def test_a_global_minimum_in_a_class_the_stage_ranks_low_is_found(path: str) -> None:
     """Road scenes where the global minimum lies in the 9th / 10th class the stage ranks (its coarse
     profile at 1.9-2.0x the best one's J1): refining only the three best classes ended 1.4-1.7x
@@ -253,6 +255,7 @@ def test_a_long_drag_of_replans_keeps_a_bounded_set_of_starts(scenario1: Scenari
     assert previous.J1_level1 <= cold.J1_level1 * 1.02 + floor
 
 
+@pytest.mark.slow
 def test_the_answer_is_a_finished_solve_not_a_stopped_screen() -> None:
     """A random road street where a screened start stopped just below (within 1 %) the best
     finished minimum: it was the answer, unfinished (status best_effort).  Every screened start
@@ -266,6 +269,7 @@ def test_the_answer_is_a_finished_solve_not_a_stopped_screen() -> None:
 
 
 @pytest.mark.parametrize(("name", "dense"), [("random_street_405", 44210.0), ("random_street_406", 2267.0)])
+@pytest.mark.slow
 def test_an_answer_that_brakes_then_keeps_its_speed_is_found(name: str, dense: float) -> None:
     """Two seeded random streets (bench/random_streets.py) where the best path brakes for about a
     second and then keeps or regains its speed through a gap: with constant-acceleration families

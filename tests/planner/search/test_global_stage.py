@@ -149,6 +149,7 @@ def test_far_obstacles_change_nothing() -> None:
     assert [p.J1 for p in ra.best] == pytest.approx([p.J1 for p in rb.best], rel=1e-12)
 
 
+@pytest.mark.slow
 def test_the_stage_is_never_beaten_by_random_profiles(
     stage_results: dict[str, tuple[Scenario, GlobalStageResult]],
 ) -> None:

@@ -122,6 +122,7 @@ def test_a_start_off_the_road_is_a_scenario_error() -> None:
 
 
 @pytest.mark.parametrize("half_width", [1.9, 3.0])
+@pytest.mark.slow
 def test_the_plan_keeps_the_road_and_says_which_solver_ran(half_width: float) -> None:
     """The stage solver plans a road-limited scene (the road binds on the 6 m road: the free plan
     swerves onto the grass) to the node-grid IPOPT's J1* (within 2 %), keeping the road."""

@@ -68,6 +68,7 @@ def old_quadrature_j1(c: Case, controls: np.ndarray) -> float:
 
 
 @pytest.mark.parametrize("name", ["scenario1.json", "scenario2.json"])
+@pytest.mark.slow
 def test_level1_same_optimum_and_path_as_ipopt(name: str) -> None:
     c = case(name)
     start = c.seeds[SEED]
@@ -98,6 +99,7 @@ def test_states_are_the_resimulated_controls_and_j1_is_the_old_quadrature() -> N
     assert float(np.max(np.abs(lat))) <= c.data.lateral_limit + 1e-5
 
 
+@pytest.mark.slow
 def test_level2_keeps_the_j1_bound_lowers_j2_and_matches_ipopt() -> None:
     c = case("scenario1.json")
     sol1 = c.prob.level1(c.data, c.seeds[SEED], max_iter=100, deadline=None)
@@ -493,6 +495,7 @@ def test_the_log_j1_row_is_the_bound_of_eq16_and_its_slope() -> None:
     assert math.isfinite(j1_row(0.0, bound, c.data)[0])  # J1 = 0 (no pair within reach) is floored
 
 
+@pytest.mark.slow
 def test_level2_at_the_floor_finishes_on_the_sqp_near_ipopts_j2() -> None:
     """slalom: J1* is about 0 and the bound is eq. (16)'s floor; J1 rises by orders of magnitude within
     a short step (debris on both sides).  Before the log row and the trust region the SQP crawled
