@@ -6,7 +6,6 @@ import asyncio
 import json
 import re
 import threading
-import time
 from pathlib import Path
 from typing import Any
 
@@ -218,14 +217,15 @@ async def test_twenty_simultaneous_plans_answered_and_one_more_gets_503(tmp_path
                 refused.set()
                 raise
 
+        waited_out: list[object] = []  # solves whose gate opened by its timeout, not by the refusal
+
         def gated_plan(*args: Any) -> Any:
-            refused.wait(60)
+            if not refused.wait(60):
+                waited_out.append(args)
             return real_plan(*args)
 
         pool.submit_with_info, pool.plan_fn = submit, gated_plan
-        t0 = time.perf_counter()
         responses = await asyncio.gather(*(c.post("/api/plan", json=b) for b in bodies))
-        elapsed = time.perf_counter() - t0
         codes = [r.status_code for r in responses]
         assert codes.count(503) == 1 and codes.count(200) == 20, codes
         no = responses[codes.index(503)]
@@ -236,18 +236,27 @@ async def test_twenty_simultaneous_plans_answered_and_one_more_gets_503(tmp_path
             assert result == want[i], f"plan {i} differs from the sequential one"
         stats = (await c.get("/api/health")).json()["pool"]
         assert stats["running"] == 0 and stats["queued"] == 0 and stats["solved"] == 20
-    assert elapsed < 60
+    assert not waited_out  # the refusal came while the 20 waited: the 21st was not left hanging
 
 
 async def test_planning_never_blocks_the_event_loop(tmp_path: Path) -> None:
     async with Client(make_settings(tmp_path, workers=1, queue_limit=4)) as c:
+        pool = c._transport.app.state.pool  # type: ignore[attr-defined]
+        answered, real_plan = threading.Event(), pool.plan_fn
+        waited_out: list[object] = []  # solves whose gate opened by its timeout, not by health's answer
+
+        def held_plan(*args: Any) -> Any:  # a solve that runs until health has answered
+            if not answered.wait(60):
+                waited_out.append(args)
+            return real_plan(*args)
+
+        pool.plan_fn = held_plan
         plans = [asyncio.create_task(c.post("/api/plan", json=street(y=0.1 * i))) for i in range(3)]
         await asyncio.sleep(0.05)
-        t0 = time.perf_counter()
         r = await c.get("/api/health")
-        waited = time.perf_counter() - t0
+        answered.set()
         assert r.status_code == 200 and r.json()["pool"]["running"] + r.json()["pool"]["queued"] >= 1
-        assert waited < 0.5, f"health waited {waited:.2f} s behind the solves"
+        assert not waited_out, "health waited behind the solves"
         assert [p.status_code for p in await asyncio.gather(*plans)] == [200, 200, 200]
 
 

@@ -88,10 +88,9 @@ def test_queue_limit_answers_poolfull_at_once_then_recovers() -> None:
         deadline = time.monotonic() + 10
         while slow.calls < 2 and time.monotonic() < deadline:  # both workers have picked one up
             time.sleep(0.005)
-        t0 = time.perf_counter()
         with pytest.raises(PoolFull) as err:
             pool.submit(sc(9.0))
-        assert time.perf_counter() - t0 < 0.5  # refused at once, not a hang
+        assert not any(f.done() for f in futures)  # refused at once, not a hang: no place had been freed
         assert err.value.retry_after_s == pool.retry_after_s and err.value.queued == 3
         stats = pool.stats()
         assert (stats.running, stats.queued) == (2, 3)

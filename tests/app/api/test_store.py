@@ -172,7 +172,6 @@ def test_sqlite_runs_in_wal_mode(tmp_path: Path) -> None:
 
 def test_sqlite_writes_take_the_lock_at_begin_and_readers_never_wait(tmp_path: Path) -> None:
     import sqlite3
-    import time
 
     from sqlalchemy import event
 
@@ -188,9 +187,9 @@ def test_sqlite_writes_take_the_lock_at_begin_and_readers_never_wait(tmp_path: P
         other = sqlite3.connect(db, isolation_level=None)
         other.execute("BEGIN IMMEDIATE")  # another writer holds the write lock ...
         other.execute("UPDATE scenarios SET name = 'uncommitted'")
-        t0 = time.perf_counter()
+        # no busy wait on the store's connections from here: a read that had to wait for the lock fails at once
+        event.listen(s.engine, "checkout", lambda dbapi, *_: dbapi.execute("PRAGMA busy_timeout = 0"))
         assert s.get(saved.id).name == "v1"  # ... a reader still sees the last commit, at once (WAL)
-        assert time.perf_counter() - t0 < 1.0
         other.execute("ROLLBACK")
         other.close()
     finally:

@@ -60,10 +60,11 @@ def test_resolution_coarsens_to_meet_the_budget_and_refines_when_cheap(scn1: Sce
 
 def test_real_update_stays_near_budget_after_adapting(scn1: Scenario) -> None:
     hm = AdaptiveHeatmap(budget_s=0.05)
-    for _ in range(5):
-        f = hm.compute(scn1, 1.0)
-    # a loaded 2-core machine may exceed it now and then; the adaptation must have reacted
-    assert f.elapsed_s < 0.15, (f.elapsed_s, f.cell)
+    frames = [hm.compute(scn1, 1.0) for _ in range(5)]
+    # a loaded 2-core machine may exceed it now and then; the adaptation must have reacted: every
+    # frame over the budget is followed by a coarser one, unless it already had the coarsest cells
+    for f, after in zip(frames[:-1], frames[1:], strict=True):
+        assert f.elapsed_s <= hm.budget_s or after.cell > f.cell or f.cell == hm.levels[-1], (f.elapsed_s, f.cell)
 
 
 def test_colours_are_sharp_transparent_at_zero_and_rows_keep_grid_order() -> None:

@@ -178,6 +178,7 @@ def test_queued_solve_of_superseded_edit_is_cancelled(scn1: Scenario) -> None:
 
 
 def test_latest_wins_with_a_slow_real_thread_planner(scn1: Scenario) -> None:
+    import threading
     import time
     from concurrent.futures import ThreadPoolExecutor
 
@@ -185,11 +186,12 @@ def test_latest_wins_with_a_slow_real_thread_planner(scn1: Scenario) -> None:
 
     pool = ThreadPoolExecutor(1)
     calls: list[float] = []
+    edited = threading.Event()  # the first solve lasts until every edit has been made
 
     def slow(scenario: Scenario, previous=None):
         def run():
             calls.append(scenario.severity_table["car"])
-            time.sleep(0.15)
+            edited.wait(5.0)
             return straight_result(scenario, lateral=scenario.severity_table["car"])
         return pool.submit(run)
 
@@ -199,6 +201,7 @@ def test_latest_wins_with_a_slow_real_thread_planner(scn1: Scenario) -> None:
         s.set_severity("car", v)
         rp.request(s.scenario)
         time.sleep(0.03)
+    edited.set()
     st = rp.wait_current(5.0)
     assert st.result is not None and st.result.level2.states[0, 1] == pytest.approx(scn1.ego.position[1] - 25.0)
     assert calls[0] == 21.0 and calls[-1] == 25.0 and len(calls) < 5  # intermediate edits were skipped

@@ -41,7 +41,8 @@ def machine() -> str:
     import numpy as np
 
     blas = np.show_config(mode="dicts").get("Build Dependencies", {}).get("blas", {})  # type: ignore[union-attr]
-    return f"{platform.machine()} {platform.processor() or _cpu_model()} {blas.get('name', '?')} {blas.get('version', '?')}"
+    cpu = platform.processor() or _cpu_model()
+    return f"{platform.machine()} {cpu} {blas.get('name', '?')} {blas.get('version', '?')}"
 
 
 def _cpu_model() -> str:
