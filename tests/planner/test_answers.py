@@ -1,9 +1,12 @@
 """The planner's answers do not change: every scenario file the project keeps is planned as it was
 recorded (``tests/data/answers/record.py``).
 
-On the machine the answers were recorded on, J1*, J2 and both levels' paths agree to 1e-9.  Another
-CPU or BLAS rounds differently, and a local solver's iterates then part by more than rounding, so
-there J1* and J2 must agree to 1e-4 relative (the same minimum) and the paths are not compared.
+On the machine the answers were recorded on (``record.machine()``: the CPU, the BLAS and its kernels,
+numpy's SIMD code), J1*, J2 and both levels' paths agree to 1e-9.  Another CPU or BLAS rounds
+differently, and a local solver's iterates then part by more than rounding: there the status must be
+the same and J1* the same minimum (to 1e-4 relative, or both below eq. (16)'s floor: no contact, a tie
+with 0).  J2 and the paths are not compared there: level 2 is a local solve of eq. (15) within the
+bound of eq. (16), and other rounding can end it in another local minimum of J2.
 """
 
 from __future__ import annotations
@@ -40,8 +43,8 @@ def test_the_answer_is_the_recorded_one(rel: str) -> None:
         for key in ("level1", "states"):
             assert np.allclose(got[key], want[key], rtol=1e-9, atol=1e-9), key
     else:
-        for key in ("J1", "J2"):
-            assert got[key] == pytest.approx(want[key], rel=1e-4, abs=1e-9), key
+        no_contact = max(got["J1"], want["J1"]) <= got["epsilon_abs"]
+        assert no_contact or got["J1"] == pytest.approx(want["J1"], rel=1e-4, abs=1e-9), "J1"
 
 
 def test_every_kept_scenario_file_has_a_recorded_answer() -> None:

@@ -37,12 +37,25 @@ def _is_scenario(path: Path) -> bool:
 
 
 def machine() -> str:
-    """The floating point the answers were recorded on: the CPU and numpy's BLAS."""
+    """The floating point the answers were recorded on: the CPU, numpy's BLAS and the kernels it runs
+    (``OPENBLAS_CORETYPE`` chooses them where it is set, for numpy's and CasADi's OpenBLAS alike; unset,
+    OpenBLAS picks them for the CPU) and the SIMD code numpy dispatches to on this CPU."""
+    import os
+
     import numpy as np
 
     blas = np.show_config(mode="dicts").get("Build Dependencies", {}).get("blas", {})  # type: ignore[union-attr]
     cpu = platform.processor() or _cpu_model()
-    return f"{platform.machine()} {cpu} {blas.get('name', '?')} {blas.get('version', '?')}"
+    core = os.environ.get("OPENBLAS_CORETYPE") or "auto"
+    return f"{platform.machine()} {cpu} {blas.get('name', '?')} {blas.get('version', '?')} {core} {_simd()}"
+
+
+def _simd() -> str:
+    try:
+        from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
+    except ImportError:
+        return "?"
+    return ",".join(f for f in __cpu_dispatch__ if __cpu_features__.get(f)) or "baseline"
 
 
 def _cpu_model() -> str:
@@ -61,11 +74,8 @@ def load(rel: Path) -> Any:
 
     if rel.suffix == ".xml":
         from planner.errors import PlannerError
+        from planner.io.commonroad import import_commonroad
 
-        try:
-            from planner.io.commonroad import import_commonroad
-        except ImportError:
-            from planner.io.commonroad import import_commonroad  # type: ignore[no-redef]
         try:
             return import_commonroad(ROOT / rel)
         except (PlannerError, ValueError):
@@ -89,6 +99,7 @@ def answer(rel: Path) -> dict[str, Any] | None:
         "status": res.status,
         "J1": float(res.J1_level1),
         "J2": float(res.J2_level2),
+        "epsilon_abs": float(res.info.get("epsilon_abs", 0.0)),  # eq. (16)'s slack: J1* below it is no contact
         "level1": res.level1.states.tolist(),
         "states": res.trajectory.states.tolist(),
     }

@@ -163,10 +163,10 @@ def test_parallel_solves_equal_sequential_ones() -> None:
         t.start()
     for t in threads:
         t.join()
-    for a, b in zip(seq, par, strict=True):
+    for a, b in zip(seq, par, strict=True):  # to rounding: concurrent BLAS calls may round differently
         assert b is not None
-        assert b.J1 == a.J1 and b.iterations == a.iterations
-        assert np.array_equal(a.controls, b.controls)
+        assert b.J1 == pytest.approx(a.J1, rel=1e-9, abs=1e-12) and b.iterations == a.iterations
+        np.testing.assert_allclose(b.controls, a.controls, rtol=0, atol=1e-9)
 
 
 def test_level2_rejects_a_non_positive_bound() -> None:
