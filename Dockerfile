@@ -10,7 +10,7 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
 WORKDIR /app
 
 # A C compiler for the planner's severity kernels (planner/native.py compiles them once per slot
-# layout; without one the planner falls back to CasADi's SX machine, 4-5x slower).
+# layout; without one the planner falls back to CasADi's SX machine, which is slower).
 RUN apt-get update \
  && apt-get install -y --no-install-recommends gcc libc6-dev \
  && rm -rf /var/lib/apt/lists/*

@@ -1,7 +1,7 @@
 """Live drag in the designer: path updates per second during a drag, and drag end -> converged path.
 
-Issue 8: "during a drag the path follows at >= 10 Hz; drag end -> new path drawn <= 300 ms".  For
-each scenario a fresh designer server over the service's solve pool (``app.pool.SolvePool``,
+The targets: during a drag the path follows at 10 Hz or more; from drag end to the new path drawn
+at most 300 ms.  For each scenario a fresh designer server over the service's solve pool (``app.pool.SolvePool``,
 2 workers, as ``csplan serve``) gets one websocket client speaking viser 1.1.1's protocol
 (``tests/app/designer/viser_wire.py``).  It waits for its first plan, then drags the gizmo of the
 obstacle a user would drag (the largest contributor to J1 that is not a building) with the
@@ -28,31 +28,7 @@ Writes ``bench/results/drag_results.json``.
 
     nice -n 5 .venv/bin/python bench/bench_drag.py [--scenarios scenario1 scenario2] [--rate 30] [--seconds 4]
 
-Results (17 Dec 2026, ``bench/results/drag_results.json``: 6 rounds, each dragging once with the designer
-of main at fdcef7b ("before") and once with this one ("after"), medians; load average 2.4–6.5 from
-other jobs on the 2-core machine, so not idle):
-
-================================= ============== ==============
-scenario1 / scenario2             before         after
-================================= ============== ==============
-path changes drawn per s          2.2 / 3.7      7.4 / 8.9
-follow steps per s (path current) 18.4 / 10.2    15.7 / 11.9
-follow step done -> on the wire   141 / 117 ms   11 / 10 ms
-drag end -> converged path        1099 / 1657 ms 839 / 1379 ms
-  of which the full plan          1059 / 1599 ms 825 / 1360 ms
-  of which the designer           46 / 51 ms     19 / 20 ms
-stale paths drawn                 0 / 0          0 / 0
-================================= ============== ==============
-
-Before, every pointer event redrew the heat-map (a grid of eq. (6), 90–120 ms on this machine)
-before the path could go out, so a follow step's path waited 120–140 ms and most steps were
-superseded before they were drawn.  Now the path is on the wire about 10 ms after its step ends,
-and the drawn path is brought up to date 12–16 times a second (the follow steps themselves,
-43–73 ms each here, are the limit); a third of the steps return the path already shown (the
-obstacle is outside the path's reach), for which viser sends nothing, so "path changes drawn" is
-below the step rate and its longest gaps (1–1.5 s) are stretches where the path did not change.
-Drag end -> converged is the full plan's time (planner.plan, warm; 0.3–1.7 s on this loaded
-machine) plus about 20 ms: the 300 ms target is the planner's to reach.
+Measured results and what they show: docs/performance.md.
 """
 
 from __future__ import annotations

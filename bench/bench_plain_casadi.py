@@ -1,7 +1,7 @@
 """Baseline: the plain CasADi SX + IPOPT script a competent user would write from the paper.
 
-Issue 8 asks for ``planner.plan`` against "a plain CasADi SX + IPOPT script (5 starts + level 2,
-node quadrature) in the same run, paper-literal mode: target <= 0.2x".  This file is that script,
+The comparison: ``planner.plan`` against a plain CasADi SX + IPOPT script (5 starts + level 2,
+node quadrature) in the same run, paper-literal mode, the target ours <= 0.2x.  This file is that script,
 written from the paper's equations (1)–(16) without importing any of ``planner``'s OCP code: only
 ``planner.model.scenario`` loads the JSON (and gives each obstacle's pose at a time), and
 ``planner.formulation.evaluate.fine_j1`` scores both answers on the same fine quadrature afterwards.
@@ -37,36 +37,7 @@ paths.  Writes ``bench/results/plain_casadi_results.json``.
 
     nice -n 5 .venv/bin/python bench/bench_plain_casadi.py [--repeats 5] [scenario.json ...]
 
-Results (18 Dec 2026 01:45, ``bench/results/plain_casadi_results.json``: medians of 5, alternating, ours a
-cold plan; a heavily loaded shared 2-core machine, so the milliseconds of both are up to 2x the idle
-ones, the ratios are of the same process; the two models agree within 6.4e-7 on every scenario).
-``before`` is this script of the tree before the stage SQP's level-2 changes (the J1 row in log form
-and the trust region: slalom's level 2 at the floor finishes on the SQP instead of IPOPT), run just
-before it (key ``before_after``):
-
-==================== ============ =========== ====================== =============================
-scenario             ratio before ratio after J1* fine: plain / ours what the plain script got
-==================== ============ =========== ====================== =============================
-scenario1            0.08         0.08        25630 / 25660          the same manoeuvre
-scenario2            0.11         0.12        24620 / 24640          the same manoeuvre
-scenario2_child      0.10         0.10        24710 / 24740          the same manoeuvre
-gap_chicane          0.22         0.20        10080 / 9.3e-76        a local minimum (a collision)
-gap_chicane_mirrored 0.18         0.23        10080 / 6.9e-36        a local minimum (a collision)
-gap_parked_row       0.29         0.27        22200 / 6.0e-51        a local minimum (a collision)
-slalom               0.58         0.15        0.009 / 8.3e-8         level 2 tunnels (fine J1 19.4)
-==================== ============ =========== ====================== =============================
-
-The target (ours <= 0.2x the plain script) is reached on 5 of 7 (median 0.15): 0.08–0.12 on the
-paper scenarios, 0.15–0.27 on the paper-literal stress scenarios (gap_chicane_mirrored's level 2
-takes 34 SQP iterations where it took 19; gap_parked_row's plan is mostly its global stage and
-level 1).  Where it is not, the plain script is as fast as it is because its answers are wrong: on
-the three single-gap layouts its 5 starts end in local minima 10 000–22 000 above the gap ours
-finds, and on ``slalom`` its node quadrature (samples 1 m apart) lets level 2 pass through debris
-between two nodes (fine J1 of its final path 19.4 against a bound of about 1e-4).  On the paper
-scenarios the plain script's J1* is 0.1 % below ours, bought by exceeding the lateral-acceleration
-limit between its nodes (it constrains the nodes only: 1.2018 m/s^2 against 1.2 on a fine grid,
-scenario1).  The plain script's build (SX expressions and two nlpsol objects with exact Hessians)
-is 1.2–4 s per scenario, excluded from its time.
+Measured results and what they show: docs/performance.md.
 """
 
 from __future__ import annotations

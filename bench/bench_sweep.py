@@ -4,7 +4,7 @@
 ``severity_table.pedestrian`` x ``obstacles.pedestrian_2.severity`` from 10 to 200 on
 ``scenarios/scenario2_child.json``: the local process pool (wall time, cells/s), a LocalCluster
 with 1 and with 2 worker processes (speed-up), and a sample of cells planned cold against their
-time inside the sweep (warm-start speed-up).  Targets (issue 9): 21 x 21 in <= 60 s locally;
+time inside the sweep (warm-start speed-up).  Targets: 21 x 21 in <= 60 s locally;
 2 workers >= 1.7x faster than 1.
 """
 

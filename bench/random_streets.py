@@ -10,11 +10,7 @@ Obstacles within 5 m of the ego's start are dropped.  A seed always gives the sa
     python bench/random_streets.py --out /tmp/streets 201 202 203
     python bench/global_check.py --methods global --reference /tmp/streets/reference.json --write /tmp/streets/*.json
 
-Results (17 Dec 2026, 20 streets: seeds 201-206 and 301-308 as here, 101-106 sparser,
-``random_street(seed, (4, 10), (6, 38), (-6, 5))``): J1* within 2 % of the dense search on all 20
-after the lag-aware steering grid of ``planner.search.global_stage`` (on 202 it was 4.7 % above before
-it; now 0.46 of the dense search's answer, which uses the older, command-capped grid), below it on
-4, 1.8 % above on 304 (paper-literal: a bang-bang steering with six switches).
+Measured results: docs/performance.md.
 """
 
 from __future__ import annotations

@@ -206,8 +206,8 @@ def far_only() -> Scene:
 
 
 def tiny_obstacle() -> Scene:
-    """The smallest 'unknown' object a scenario may hold (1 cm; it was 1e-6 m before sizes had a
-    lower bound) right in the lane, and a normal pedestrian on the right."""
+    """The smallest 'unknown' object a scenario may hold (1 cm, the lower bound of sizes) right in
+    the lane, and a normal pedestrian on the right."""
     obs = [{"id": "speck", "kind": "unknown", "shape": "circle", "position": [15.0, 0.0], "length": 0.01,
             "width": 0.01, "fuzziness": 1e-3}, _ped("ped", 16.0, -1.5)]
     return _scene("tiny_obstacle", obs)
