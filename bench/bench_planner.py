@@ -14,7 +14,7 @@ Per scenario (the paper's three and ``scenarios/stress/``), medians over ``--rep
   of work) and the stage SQP (the new one's);
 * the ratios new / old of the cold plan and the warm re-plan, and whether both found the same J1*.
 
-``make bench`` writes ``bench/results/results.json``.  These machines are shared: quote medians and ratios
+Writes ``bench/results/results.json`` (or ``--out``), as ``make bench`` does.  These machines are shared: quote medians and ratios
 measured in one run, never single timings.  Pin to one core with ``taskset -c 0`` for one-core numbers.
 ``--clock cpu`` times the process's CPU seconds (all its threads) instead of the wall clock: on a
 machine loaded by others the wall time of a single-threaded plan grows with the load, its CPU time
@@ -198,8 +198,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--workers", type=int, default=PlannerOptions().workers)
     ap.add_argument("--only", nargs="*", help="scenario file names to run (default: all)")
-    ap.add_argument("--out", type=Path, default=None,
-                    help="write the results to this file (make bench: bench/results/results.json)")
+    ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "results.json")
     ap.add_argument("--methods", nargs="+", default=["multistart", "global"], choices=["multistart", "global"],
                     help="'global' alone: only the new planner's cold plan, warm re-plan and follow step (no ratios)")
     ap.add_argument("--clock", choices=["wall", "cpu"], default="wall",

@@ -5,10 +5,10 @@ nearest the planned path, and move each by 1 m in x and in y, both ways (12 drag
 Each moved scene is planned twice: as a re-plan from the first plan (``previous=``, the designer's
 and ``previous_plan_id``'s way) and cold (a fresh :class:`planner.solvers.node_solve.ProblemCache`). A drag
 fails when the re-plan's J1* is above the cold plan's by more than 2 % (differences below the
-epsilon floor of eq. (16) are ties).  Prints each failure and a summary; ``--out`` writes them
-(the committed run: ``bench/results/drag_check_results.json``).
+epsilon floor of eq. (16) are ties).  Prints each failure and a summary and writes
+``bench/results/drag_check_results.json`` (or ``--out``).
 
-    .venv/bin/python bench/drag_check.py [--only scenario1.json ...] [--out bench/results/drag_check_results.json]
+    .venv/bin/python bench/drag_check.py [--only scenario1.json ...] [--out /tmp/drags.json]
 """
 
 from __future__ import annotations
@@ -70,7 +70,7 @@ def main() -> None:
     keep_freed_memory()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", nargs="*", help="scenario file names (default: the paper and stress scenarios)")
-    ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "drag_check_results.json")
     args = ap.parse_args()
     options = PlannerOptions(time_budget_s=60.0)
     rows: list[dict[str, Any]] = []

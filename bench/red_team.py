@@ -21,8 +21,8 @@ CommonRoad files (with and without ``drivable_area="road"``).  For each:
 
 Every scenario that shows a problem is written to ``tests/data/red_<name>.json``.
 ``python bench/red_team.py [--no-dense] [--only plan,inv,dense,cr,api] [--save] [--json FILE]``; seeded, so
-reruns give the same scenarios.  The committed run is in ``bench/results/``: its rows
-(``--json bench/results/red_team_results.json``) and what it printed (``red_team_output*.txt``).
+reruns give the same scenarios.  Every row goes to ``bench/results/red_team_results.json`` (or ``--json``);
+what the committed run printed is ``bench/results/red_team_output*.txt``.
 """
 
 from __future__ import annotations
@@ -1124,7 +1124,8 @@ def main() -> None:
                     "CommonRoad), api")
     ap.add_argument("--no-dense", action="store_true", help="skip the dense search (minutes)")
     ap.add_argument("--save", action="store_true", help="write the scenarios with problems to tests/data/red_*.json")
-    ap.add_argument("--json", type=Path, default=None, help="write every row to this file")
+    ap.add_argument("--json", type=Path, default=ROOT / "bench" / "results" / "red_team_results.json",
+                    help="write every row to this file")
     ap.add_argument("--scenes", default="", help="comma-separated scenario names (default: all)")
     ARGS = ap.parse_args()
     only = set(ARGS.only.split(","))
