@@ -14,8 +14,9 @@ Per scenario (the paper's three and ``scenarios/stress/``), medians over ``--rep
   of work) and the stage SQP (the new one's);
 * the ratios new / old of the cold plan and the warm re-plan, and whether both found the same J1*.
 
-Writes ``bench/results/results.json`` (or ``--out``), as ``make bench`` does.  These machines are shared: quote medians and ratios
-measured in one run, never single timings.  Pin to one core with ``taskset -c 0`` for one-core numbers.
+Writes ``bench/results/results.json`` (or ``--out``), as ``make bench`` does.  These machines are
+shared: quote medians and ratios measured in one run, never single timings.  Pin to one core with
+``taskset -c 0`` for one-core numbers.
 ``--clock cpu`` times the process's CPU seconds (all its threads) instead of the wall clock: on a
 machine loaded by others the wall time of a single-threaded plan grows with the load, its CPU time
 much less.
