@@ -20,8 +20,9 @@ CommonRoad files (with and without ``drivable_area="road"``).  For each:
   give the cold answer.
 
 Every scenario that shows a problem is written to ``tests/data/red_<name>.json``.
-``python bench/red_team.py [--no-dense] [--only plan,inv,dense,cr,api] [--save]``; seeded, so
-reruns give the same scenarios.
+``python bench/red_team.py [--no-dense] [--only plan,inv,dense,cr,api] [--save] [--json FILE]``; seeded, so
+reruns give the same scenarios.  Every row goes to ``bench/results/red_team_results.json`` (or ``--json``);
+what the committed run printed is ``bench/results/red_team_output*.txt``.
 """
 
 from __future__ import annotations
@@ -205,8 +206,8 @@ def far_only() -> Scene:
 
 
 def tiny_obstacle() -> Scene:
-    """The smallest 'unknown' object a scenario may hold (1 cm; it was 1e-6 m before sizes had a
-    lower bound) right in the lane, and a normal pedestrian on the right."""
+    """The smallest 'unknown' object a scenario may hold (1 cm, the lower bound of sizes) right in
+    the lane, and a normal pedestrian on the right."""
     obs = [{"id": "speck", "kind": "unknown", "shape": "circle", "position": [15.0, 0.0], "length": 0.01,
             "width": 0.01, "fuzziness": 1e-3}, _ped("ped", 16.0, -1.5)]
     return _scene("tiny_obstacle", obs)
@@ -1123,7 +1124,8 @@ def main() -> None:
                     "CommonRoad), api")
     ap.add_argument("--no-dense", action="store_true", help="skip the dense search (minutes)")
     ap.add_argument("--save", action="store_true", help="write the scenarios with problems to tests/data/red_*.json")
-    ap.add_argument("--json", type=Path, default=None, help="write every row to this file")
+    ap.add_argument("--json", type=Path, default=ROOT / "bench" / "results" / "red_team_results.json",
+                    help="write every row to this file")
     ap.add_argument("--scenes", default="", help="comma-separated scenario names (default: all)")
     ARGS = ap.parse_args()
     only = set(ARGS.only.split(","))

@@ -10,9 +10,7 @@ each file with ``answers.json``; run this file to record them anew after a delib
 
 from __future__ import annotations
 
-import hashlib
 import json
-import os
 import platform
 import sys
 from pathlib import Path
@@ -39,23 +37,31 @@ def _is_scenario(path: Path) -> bool:
 
 
 def machine() -> str:
-    """The floating point the answers were recorded on: the CPU, its instruction set (numpy and
-    OpenBLAS choose their kernels by it, unless ``OPENBLAS_CORETYPE`` fixes OpenBLAS's) and numpy's BLAS."""
+    """The floating point the answers were recorded on: the CPU, numpy's BLAS and the kernels it runs
+    (``OPENBLAS_CORETYPE`` chooses them where it is set, for numpy's and CasADi's OpenBLAS alike; unset,
+    OpenBLAS picks them for the CPU) and the SIMD code numpy dispatches to on this CPU."""
+    import os
+
     import numpy as np
 
     blas = np.show_config(mode="dicts").get("Build Dependencies", {}).get("blas", {})  # type: ignore[union-attr]
-    cpu = platform.processor() or _cpuinfo("model name")
-    flags = hashlib.sha256(_cpuinfo("flags").encode()).hexdigest()[:12]
-    coretype = os.environ.get("OPENBLAS_CORETYPE", "-")
-    blas_name = f"{blas.get('name', '?')} {blas.get('version', '?')}"
-    return f"{platform.machine()} {cpu} flags {flags} {blas_name} core {coretype}"
+    cpu = platform.processor() or _cpu_model()
+    core = os.environ.get("OPENBLAS_CORETYPE") or "auto"
+    return f"{platform.machine()} {cpu} {blas.get('name', '?')} {blas.get('version', '?')} {core} {_simd()}"
 
 
-def _cpuinfo(field: str) -> str:
-    """The first value of ``field`` in /proc/cpuinfo ("?" where there is none)."""
+def _simd() -> str:
+    try:
+        from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
+    except ImportError:
+        return "?"
+    return ",".join(f for f in __cpu_dispatch__ if __cpu_features__.get(f)) or "baseline"
+
+
+def _cpu_model() -> str:
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.split(":", 1)[0].strip() == field:
+            if line.startswith("model name"):
                 return line.split(":", 1)[1].strip()
     except OSError:
         pass
@@ -68,11 +74,8 @@ def load(rel: Path) -> Any:
 
     if rel.suffix == ".xml":
         from planner.errors import PlannerError
+        from planner.io.commonroad import import_commonroad
 
-        try:
-            from planner.io.commonroad import import_commonroad
-        except ImportError:
-            from planner.io.commonroad import import_commonroad  # type: ignore[no-redef]
         try:
             return import_commonroad(ROOT / rel)
         except (PlannerError, ValueError):
@@ -96,6 +99,7 @@ def answer(rel: Path) -> dict[str, Any] | None:
         "status": res.status,
         "J1": float(res.J1_level1),
         "J2": float(res.J2_level2),
+        "epsilon_abs": float(res.info.get("epsilon_abs", 0.0)),  # eq. (16)'s slack: J1* below it is no contact
         "level1": res.level1.states.tolist(),
         "states": res.trajectory.states.tolist(),
     }
