@@ -23,7 +23,7 @@ from planner.formulation.evaluate import (
 from planner.model.scenario import Scenario
 from tests.conftest import street
 
-DATA = Path(__file__).parent / "data"
+DATA = Path(__file__).resolve().parents[2] / "data"
 
 # default ego: 4.5 x 1.8 m, wheelbase 2.7 m, so its body spans x in [-0.9, 3.6] around the rear axle
 

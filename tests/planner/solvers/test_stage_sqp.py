@@ -524,7 +524,7 @@ def test_level2_converges_where_the_trust_region_would_stop_it(name: str) -> Non
     bound (16) and lower J2."""
     from planner import plan
 
-    sc = load_scenario(Path(__file__).parent / "data" / name)
+    sc = load_scenario(Path(__file__).resolve().parents[2] / "data" / name)
     r = plan(sc)
     assert r.status == "optimal", r.message
     assert r.info["level2_solver"] == "stages"
