@@ -242,7 +242,7 @@ def test_a_budget_spent_before_any_solve_says_so() -> None:
 
 # --------------------------------------------------------------------------- fast and thin obstacles (no tunnelling)
 
-RED = Path(__file__).parent / "data"
+RED = Path(__file__).resolve().parents[1] / "data"
 
 
 def test_a_fast_crossing_car_is_not_stepped_over() -> None:
@@ -280,7 +280,7 @@ def test_a_severe_obstacle_no_path_reaches_changes_nothing(name: str) -> None:
     """A C = 10 000 pedestrian 8 m behind the ego (its share of J1 is 0 on every plan): J1* must be
     that of the scene without it (it was up to 7x higher when the objective's scale followed the
     largest C present: the tie-breaking terms and tolerances swamped J1)."""
-    data = Path(__file__).parent / "data"
+    data = Path(__file__).resolve().parents[1] / "data"
     without = plan(load_scenario(data / f"{name}.json"))
     with_probe = plan(load_scenario(data / f"{name}_probe.json"))
     assert with_probe.severity.integral_sq().get("probe", 0.0) == pytest.approx(0.0, abs=1e-9)
@@ -289,7 +289,7 @@ def test_a_severe_obstacle_no_path_reaches_changes_nothing(name: str) -> None:
 
 def test_a_start_beyond_the_tyre_limit_names_the_fields_and_the_fix() -> None:
     """0.4 rad of steering at 12 m/s is 22.5 m/s^2, above the 8 m/s^2 limit: no path can start there."""
-    r = plan(load_scenario(Path(__file__).parent / "data" / "red_steered_over_limit.json"))
+    r = plan(load_scenario(Path(__file__).resolve().parents[1] / "data" / "red_steered_over_limit.json"))
     assert r.status == "failed"
     for name in ("ego.steering", "ego.speed", "ego.lateral_accel_limit", "22.5 m/s^2", "<= 0.149 rad"):
         assert name in r.message, r.message

@@ -257,7 +257,7 @@ def test_the_answer_is_a_finished_solve_not_a_stopped_screen() -> None:
     """A random road street where a screened start stopped just below (within 1 %) the best
     finished minimum: it was the answer, unfinished (status best_effort).  Every screened start
     below the best minimum goes on, so the best candidate is a finished solve."""
-    sc = load_scenario(Path(__file__).parent / "data" / "road_street_507.json")
+    sc = load_scenario(Path(__file__).resolve().parents[2] / "data" / "road_street_507.json")
     res = plan(sc, options=GENEROUS)
     assert res.status in ("optimal", "acceptable"), res.message
     best = min(res.candidates, key=lambda c: c.J1)
@@ -274,7 +274,7 @@ def test_an_answer_that_brakes_then_keeps_its_speed_is_found(name: str, dense: f
     families (GlobalStageOptions.accel_switches) J1* is within 2 % of it."""
     from planner.options import GlobalStageOptions
 
-    sc = load_scenario(Path(__file__).parent / "data" / f"{name}.json")
+    sc = load_scenario(Path(__file__).resolve().parents[2] / "data" / f"{name}.json")
     res = plan(sc, options=GENEROUS)
     assert fine_j1(sc, res.level1.controls) <= 1.02 * dense, res.message
     constant = plan(sc, options=dataclasses.replace(GENEROUS, global_stage=GlobalStageOptions(accel_switches=())))
