@@ -91,7 +91,7 @@ sys.path.insert(0, str(ROOT))
 from planner import PlannerOptions, Scenario, load_scenario, plan  # noqa: E402
 from planner.formulation.evaluate import fine_j1  # noqa: E402
 from planner.runtime.memory import keep_freed_memory  # noqa: E402
-from planner.solvers.node_solve import DEFAULT_CACHE  # noqa: E402
+from planner.runtime.problem_cache import DEFAULT_CACHE  # noqa: E402
 
 SCENARIOS = [
     "scenarios/scenario1.json",

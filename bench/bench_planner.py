@@ -34,11 +34,13 @@ from pathlib import Path
 from typing import Any
 
 from planner import PlannerOptions, PlanResult, Scenario, follow, load_scenario, plan
+from planner.formulation.transcription import transcribe
 from planner.runtime.memory import keep_freed_memory
 from planner.runtime.parallel import DEFAULT_POOL
+from planner.runtime.problem_cache import DEFAULT_CACHE
 from planner.search.global_stage import global_stage
 from planner.search.seeds import make_seeds
-from planner.solvers.node_solve import DEFAULT_CACHE, local_solve, resimulate, transcribe
+from planner.solvers.node_solve import local_solve, resimulate
 from planner.solvers.stage_solver import StageSolver
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -82,12 +82,35 @@ def _moved(sc: Any, states: np.ndarray) -> tuple[str, Any] | None:
     return hit, sc.model_copy(update={"obstacles": moved})
 
 
+def _stage_modules() -> tuple[Any, Any, Any, Any, Any]:
+    """``(transcribe, DEFAULT_CACHE, StageData, StageProblem, IpoptReference)`` of the planner on the path:
+    this tree's modules, or those of a tree from before the formulation left the solvers."""
+    try:
+        from planner.formulation.stage_data import StageData
+        from planner.formulation.transcription import transcribe
+        from planner.runtime.problem_cache import DEFAULT_CACHE
+        from planner.solvers.stage_reference import IpoptReference
+        from planner.solvers.stage_sqp import StageProblem
+    except ImportError:  # an older tree
+        from planner.solvers.node_solve import DEFAULT_CACHE, transcribe  # type: ignore[attr-defined, no-redef]
+        from planner.solvers.stage_sqp import (  # type: ignore[attr-defined, no-redef]
+            IpoptReference,
+            StageData,
+            StageProblem,
+        )
+    return transcribe, DEFAULT_CACHE, StageData, StageProblem, IpoptReference
+
+
 def iteration_parts_cpu(prob: Any, data: Any, controls: np.ndarray, runs: int) -> dict[str, float]:
     """:meth:`StageProblem.profile_iteration` in process CPU time [ms], medians: value, derivative,
     setup, a cold QP and (where the tree's QP takes multipliers) one warm-started by that QP's."""
+    import inspect
     import math
 
-    from planner.solvers.stage_sqp import _single_threaded_blas
+    if "clock" in inspect.signature(prob.profile_iteration).parameters:
+        out = prob.profile_iteration(data, controls, runs, clock=time.process_time)
+        return {k: v for k, v in out.items() if k not in ("pairs", "all_pairs")}
+    from planner.solvers.stage_sqp import _single_threaded_blas  # an older tree
 
     inputs = prob._inputs(data)
     parts: dict[str, list[float]] = {"value": [], "derivative": [], "setup": [], "qp": [], "qp_warm": []}
@@ -121,9 +144,9 @@ def bench_scenario(name: str, runs: int, references: bool) -> dict[str, Any]:
     from planner import load_scenario
     from planner.options import PlannerOptions
     from planner.search.seeds import make_seeds
-    from planner.solvers.node_solve import DEFAULT_CACHE, local_solve, resimulate, transcribe
-    from planner.solvers.stage_sqp import IpoptReference, StageData, StageProblem
+    from planner.solvers.node_solve import local_solve, resimulate
 
+    transcribe, DEFAULT_CACHE, StageData, StageProblem, IpoptReference = _stage_modules()
     sc = load_scenario(ROOT / "scenarios" / name)
     opts = PlannerOptions()
     tr = transcribe(sc, opts)
@@ -230,19 +253,22 @@ class _QPCount:
     noise-free measure of the QP work beside the CPU time."""
 
     def __init__(self) -> None:
-        import planner.solvers.stage_sqp as so
+        try:
+            from planner.solvers.stage_qp import CondensedQP as QP
+        except ImportError:  # an older tree
+            from planner.solvers.stage_sqp import _CondensedQP as QP  # type: ignore[attr-defined, no-redef]
 
         self.iterations = self.calls = 0
-        inner = so._CondensedQP._daqp
+        inner = QP._daqp
         count = self
 
         def counted(qp: Any, *args: Any) -> Any:
             out = inner(qp, *args)
-            count.iterations += int(qp.daqp_iterations)
+            count.iterations += int(getattr(out, "iterations", getattr(qp, "daqp_iterations", 0)))
             count.calls += 1
             return out
 
-        so._CondensedQP._daqp = counted  # type: ignore[method-assign]
+        QP._daqp = counted  # type: ignore[method-assign]
 
     def reset(self) -> None:
         self.iterations = self.calls = 0
@@ -280,9 +306,9 @@ def _serve() -> None:
     from planner import load_scenario
     from planner.options import PlannerOptions
     from planner.search.seeds import make_seeds
-    from planner.solvers.node_solve import DEFAULT_CACHE, transcribe
     from planner.solvers.stage_solver import StageSolver
 
+    transcribe, DEFAULT_CACHE, _, _, _ = _stage_modules()
     count = _QPCount()
     solvers: dict[str, tuple[Any, Any, Any]] = {}
     level2: dict[str, tuple[Any, ...]] = {}
@@ -389,9 +415,8 @@ def sweep() -> dict[str, Any]:
     from planner import load_scenario
     from planner.options import PlannerOptions
     from planner.search.seeds import make_seeds
-    from planner.solvers.node_solve import transcribe
-    from planner.solvers.stage_sqp import StageData, StageProblem
 
+    transcribe, _, StageData, StageProblem, _ = _stage_modules()
     names = ["scenario1.json", "scenario2.json", "scenario2_child.json"] + sorted(
         "stress/" + p.name for p in (ROOT / "scenarios" / "stress").glob("*.json") if p.name != "reference.json")
     out: dict[str, Any] = {}

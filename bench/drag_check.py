@@ -27,8 +27,9 @@ sys.path.insert(0, str(ROOT))
 from bench_planner import paths  # noqa: E402
 
 from planner import PlannerOptions, Scenario, load_scenario, plan  # noqa: E402
+from planner.formulation.transcription import transcribe  # noqa: E402
 from planner.runtime.memory import keep_freed_memory  # noqa: E402
-from planner.solvers.node_solve import ProblemCache, transcribe  # noqa: E402
+from planner.runtime.problem_cache import ProblemCache  # noqa: E402
 
 MOVES = ((1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0))
 TOLERANCE = 0.02

@@ -65,11 +65,11 @@ from planner.formulation.evaluate import (  # noqa: E402
     shape_code,
 )
 from planner.formulation.manoeuvre import class_codes  # noqa: E402
+from planner.formulation.transcription import DRIVABLE_TOL  # noqa: E402
 from planner.model.drivable import DrivableArea, drivable_constraints  # noqa: E402
 from planner.model.severity import obstacle_severity  # noqa: E402
 from planner.model.vehicle import NU, NX, bicycle_rhs, lateral_acceleration, simulate  # noqa: E402
 from planner.options import PlannerOptions  # noqa: E402
-from planner.solvers.node_solve import DRIVABLE_TOL  # noqa: E402
 
 SUBSTEPS = 8
 REFERENCE = ROOT / "scenarios" / "stress" / "reference.json"

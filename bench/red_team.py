@@ -719,7 +719,7 @@ def section_warm() -> None:
     """Re-plans after a drag (the largest contributor moved 1 m four ways): plan(moved, previous=...) and
     follow() against a cold plan of the moved scene on a fresh cache."""
     from planner import follow
-    from planner.runtime.pipeline import ProblemCache
+    from planner.runtime.problem_cache import ProblemCache
 
     print("\n== warm re-plans: J1* of plan(moved, previous) / follow vs a cold plan of the moved scene ==")
     print(f"{'scenario':16} {'moved':18} {'cold':>12} {'warm':>12} {'follow':>12} {'warm/cold':>9}  verdict")

@@ -41,8 +41,14 @@ SCENARIOS = ["scenario1.json", "scenario2.json", "scenario2_child.json"] + sorte
 def _problem(name: str) -> tuple[Any, Any, Any, Any]:
     from planner import load_scenario
     from planner.options import PlannerOptions
-    from planner.solvers.node_solve import transcribe
-    from planner.solvers.stage_sqp import StageData, StageProblem
+    from planner.solvers.stage_sqp import StageProblem
+
+    try:
+        from planner.formulation.stage_data import StageData
+        from planner.formulation.transcription import transcribe
+    except ImportError:  # a tree from before the formulation left the solvers
+        from planner.solvers.node_solve import transcribe  # type: ignore[attr-defined, no-redef]
+        from planner.solvers.stage_sqp import StageData  # type: ignore[attr-defined, no-redef]
 
     sc = load_scenario(ROOT / "scenarios" / name)
     tr = transcribe(sc, PlannerOptions())
@@ -62,6 +68,16 @@ def points(names: list[str]) -> dict[str, np.ndarray]:
     return out
 
 
+def _evaluation(prob: Any, ws: Any) -> tuple[Any, Any]:
+    """``(point(data, inputs, u), linearise(inputs, pt))`` of a checked-out workspace at level 1: its
+    evaluator's, or the problem's own methods in a tree from before the evaluator."""
+    ev = getattr(ws, "evaluator", None)
+    if ev is not None:
+        return (lambda data, inputs, u: ev.point(data, inputs, u, 1, math.inf)), ev.linearise
+    return ((lambda data, inputs, u: prob._point(ws, data, inputs, u, 1, math.inf)),
+            (lambda inputs, pt: prob._linearise(ws, inputs, pt)))
+
+
 def measure(names: list[str], controls: dict[str, np.ndarray], runs: int) -> dict[str, dict[str, float]]:
     """Per scenario: median thread-CPU ms of ``value`` and ``derivative`` at its point."""
     import planner
@@ -73,15 +89,16 @@ def measure(names: list[str], controls: dict[str, np.ndarray], runs: int) -> dic
         inputs = prob._inputs(data)
         tv, td = [], []
         with prob._checkout() as ws:
-            pt = prob._point(ws, data, inputs, u, 1, math.inf)
-            prob._linearise(ws, inputs, pt)
+            point, linearise = _evaluation(prob, ws)
+            pt = point(data, inputs, u)
+            linearise(inputs, pt)
             for _ in range(runs):
                 t0 = time.thread_time()
                 for _ in range(10):
-                    pt = prob._point(ws, data, inputs, u, 1, math.inf)
+                    pt = point(data, inputs, u)
                 t1 = time.thread_time()
                 for _ in range(10):
-                    prob._linearise(ws, inputs, pt)
+                    linearise(inputs, pt)
                 t2 = time.thread_time()
                 tv.append(100.0 * (t1 - t0))
                 td.append(100.0 * (t2 - t1))

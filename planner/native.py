@@ -1,9 +1,9 @@
 """The severity integrand of eq. (12) at one sample, with its derivatives, as compiled C code.
 
 Most of a solve's time goes into evaluating the severity of every obstacle slot at every
-quadrature sample, with gradient and Hessian.  CasADi's SX virtual machine does that at about
-3 ns per instruction; the same expressions as C code compiled with ``-O2`` run about 3.5 times
-faster.  Compiling the whole NLP would give tens of megabytes of C (minutes of gcc), but the
+quadrature sample, with gradient and Hessian.  The same expressions as C code compiled with
+``-O2`` run several times faster than in CasADi's SX virtual machine (see docs/performance.md).
+Compiling the whole NLP would give tens of megabytes of C (minutes of gcc), but the
 integrand is the same function at every sample, so we compile *one sample's* kernel (a few
 hundred kilobytes, a few seconds) and map it over the samples.
 

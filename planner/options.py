@@ -10,6 +10,20 @@ import numpy as np
 Method = Literal["global", "multistart"]
 LocalSolverName = Literal["stages", "ipopt"]
 
+IPOPT_DEFAULTS: dict[str, Any] = {
+    "print_level": 0,
+    "sb": "yes",
+    "tol": 1e-7,
+    "constr_viol_tol": 1e-7,
+    "acceptable_tol": 1e-4,
+    "acceptable_iter": 5,
+    "max_iter": 200,
+    "mu_strategy": "adaptive",
+    "linear_solver": "mumps",
+}
+"""IPOPT's options for the node grid (:mod:`planner.solvers.node_grid`); :attr:`PlannerOptions.ipopt`
+overrides them one by one."""
+
 
 @dataclass(frozen=True)
 class GlobalStageOptions:
@@ -23,9 +37,8 @@ class GlobalStageOptions:
     """Acceleration families: these fractions of a_min and of a_max (eq. 13), and zero."""
     accel_switches: tuple[float, ...] = (1 / 3, 1 / 2)
     """Further families that brake fully until this fraction of the horizon and then hold the speed
-    or accelerate fully: with constant accelerations only, the stage missed streets whose answer
-    is to brake for a second and then keep the speed through a gap (two seeded random streets:
-    J1* 5.7x and 1.05x a dense search's; tests/data/random_street_405.json, _406.json)."""
+    or accelerate fully: constant accelerations alone miss streets whose answer is to brake for a
+    second and then keep the speed through a gap (tests/data/random_street_405.json, _406.json)."""
     beam_width: int = 100
     """Paths kept per acceleration family after each stretch (distinct state cells)."""
     bin_lateral: float = 0.5
@@ -93,9 +106,8 @@ class PlannerOptions:
     screen_classes: int = 8
     """method "global": the best profiles of the further classes up to this many (those within 3x
     the best profile's J1) are screened by a few local iterations each, and go on to their minima
-    where they then beat the best one.  The stage's coarse profiles rank the classes only roughly:
-    on two road scenes the global minimum came from the 9th and 10th class (J1 0.59 and 0.71 of the
-    minimum of the first three), and after 5 iterations they were already below it
+    where they then beat the best one.  The stage's coarse profiles rank the classes only roughly,
+    so the global minimum can come from a class beyond the first few
     (tests/data/red_road_squeeze.json, scenarios/stress/road_oncoming_narrow.json)."""
     global_stage: GlobalStageOptions | None = None
     """method "global": the settings of the global stage (None: its defaults)."""
@@ -111,9 +123,8 @@ class PlannerOptions:
     """method "multistart": this many of the best distinct unfinished starts are solved to convergence."""
     level2_iterations: int = 80
     """Iterations of level 2 on the stage solver; past them IPOPT on the node grid finishes it.
-    (Where J1* is at the floor and a tight gap leaves little room, the SQP needs 40-80: with 40,
-    gap_chicane's cold plan handed level 2 to IPOPT and took 270 ms, with 80 it took 124 ms for the
-    same J2; where the SQP does not finish within 150 either, e.g. slalom, IPOPT finishes it.)"""
+    Where J1* is at the floor and a tight gap leaves little room, the SQP needs many iterations, and
+    handing level 2 to IPOPT costs more than letting the SQP finish within this cap."""
     follow_iterations: int = 5
     """:func:`planner.follow`: iterations of the single warm local solve of a live drag."""
     sample_spacing: float = 0.35
@@ -121,9 +132,10 @@ class PlannerOptions:
     samples_per_feature: float = 8.0
     """At least this many samples across the narrowest obstacle (no tunnelling)."""
     max_substeps: int = 12
-    """M up to which the no-tunnelling rule's M is used as is (:func:`planner.formulation.evaluate.quadrature_substeps`);
-    where a fast or thin obstacle asks for more it is raised to the next of ``SUBSTEP_BUCKETS`` up to
-    the hard bound ``SUBSTEP_BOUND`` (32), and where even that is not enough the plan's message says so."""
+    """M up to which the no-tunnelling rule's M is used as is
+    (:func:`planner.formulation.evaluate.quadrature_substeps`); where a fast or thin obstacle asks for
+    more it is raised to the next of ``SUBSTEP_BUCKETS`` up to the hard bound ``SUBSTEP_BOUND`` (32),
+    and where even that is not enough the plan's message says so."""
     epsilon_floor: float = 1e-6
     """Absolute floor of epsilon in units of the J1 scale (C_ref^2 V_ref^2 dt)."""
     regularisation: float = 1e-4
@@ -133,8 +145,9 @@ class PlannerOptions:
     compiled problem stays the same across the grid); by default they are pruned."""
     kernel: Literal["auto", "sx"] = "auto"
     """How the severity integrand and its derivatives are evaluated: "auto" compiles C kernels when a
-    C compiler works (about 4x faster), "sx" always uses CasADi's SX machine (the same numbers)."""
+    C compiler works (faster), "sx" always uses CasADi's SX machine (the same numbers)."""
     kernel_cache: str | None = None
     """Folder of the compiled kernels (None: ``~/.cache/csplan``); the service sets it from
     ``CSPLAN_CACHE_DIR``."""
     ipopt: dict[str, Any] = field(default_factory=dict)
+    """IPOPT options over :data:`IPOPT_DEFAULTS` (the node grid's solves)."""

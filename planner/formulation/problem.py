@@ -1,7 +1,8 @@
 """The optimal control problem of Wang & Gerdts, eqs. (12)–(16), as named pieces written once.
 
-Every transcription (the first planner's node grid in :mod:`planner.solvers.node_grid`, the batched global
-stage, the reports and checks in :mod:`planner.formulation.evaluate`) builds its problem from these functions,
+Every transcription (the node grid in :mod:`planner.solvers.node_grid`, the stage form in
+:mod:`planner.formulation.stage_data`, the batched global stage, the reports and checks in
+:mod:`planner.formulation.evaluate`) builds its problem from these functions,
 so the objective, the bounds and the initial state mean the same everywhere.  Functions that take
 arrays work on numpy arrays and on CasADi symbols alike (through :mod:`planner.model._ops` or plain
 arithmetic).
@@ -104,6 +105,22 @@ def j2(steering_cmd: Any, dt: float | Any) -> Any:
     import casadi as ca
 
     return dt * ca.sumsqr(steering_cmd)
+
+
+# --------------------------------------------------------------------------- the two levels
+
+
+def objective_weights(level: int, regularisation: float) -> tuple[float, float, float]:
+    """The weights ``(w_sev, w_steer, w_acc)`` of the objective ``w_sev s1 J1 + w_steer s2 J2 + w_acc s_a J_a``
+    of each level (``s1``, ``s2``, ``s_a`` the transcription's scales, ``J_a = int a^2``).
+
+    Level 1 (OCP_1, eqs. (12)-(14)): ``(1, r, r)``, J1 leads and the control terms only break ties
+    where it is flat (``r`` the small ``regularisation``).  Level 2 (OCP_2, eqs. (15)-(16)):
+    ``(0, 1, r)``, J2 leads and J1 enters only through the bound (16).
+    """
+    if level == 1:
+        return 1.0, regularisation, regularisation
+    return 0.0, 1.0, regularisation
 
 
 # --------------------------------------------------------------------------- eq. (16)

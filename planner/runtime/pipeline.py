@@ -32,25 +32,17 @@ import numpy as np
 from planner.formulation.evaluate import fine_states, severity_along
 from planner.formulation.manoeuvre import Manoeuvre
 from planner.formulation.problem import j2, severity_bound
+from planner.formulation.transcription import DRIVABLE_TOL, Transcription, objective_ref, quadrature_message, transcribe
 from planner.model.scenario import Scenario
 from planner.model.vehicle import lateral_acceleration, lateral_steering_cap
 from planner.options import PlannerOptions
 from planner.result import STATUS_ORDER, Candidate, PlanResult, SeverityProfile, Status, Trajectory, WarmStart
 from planner.runtime.parallel import DEFAULT_POOL, Ahead, RunSpec, new_token
+from planner.runtime.problem_cache import DEFAULT_CACHE, ProblemCache
 from planner.search.global_stage import GlobalStageResult
 from planner.search.seeds import Seed, make_seeds
-from planner.solvers.local import LocalSolution, LocalSolver, NodeSolver
-from planner.solvers.node_solve import (
-    DEFAULT_CACHE,
-    DRIVABLE_TOL,
-    ProblemCache,
-    ProgressFn,
-    Transcription,
-    map_threads,
-    objective_ref,
-    quadrature_message,
-    transcribe,
-)
+from planner.solvers.local import LocalSolution, LocalSolver
+from planner.solvers.node_solve import NodeSolver, ProgressFn, map_threads
 
 PHASE_CONVERGED = "converged"
 PHASE_FOLLOWING = "following"

@@ -32,17 +32,19 @@ import threading
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import casadi as ca
 import numpy as np
 
+from planner.formulation.layout import SLOT_DYNAMIC, SLOT_STATIC, ConstraintLayout, ProblemKey, ProblemParams
 from planner.formulation.problem import j1_quadrature, j2, trapezoid_weights
 from planner.model.drivable import g_of_parameters, parameter_size
 from planner.model.severity import SHAPE_ELLIPSE, SHAPE_RECTANGLE, obstacle_severity
 from planner.model.vehicle import ACCEL, NU, NX, SPEED, STEERING, STEERING_CMD, lateral_acceleration, rk4_function
 from planner.native import N_POSE, Kernels, compiled_kernels
+from planner.options import IPOPT_DEFAULTS
 
 # The deadline/iteration-cap callback runs in Python, so each call takes the GIL and, with another
 # busy Python thread in the process, can wait for the interpreter's switch interval; calling it
@@ -51,8 +53,6 @@ from planner.native import N_POSE, Kernels, compiled_kernels
 # CasADi's Ctrl-C check (casadi::pythoncheckinterrupted, before every function evaluation) takes
 # the GIL on the main thread only.
 CALLBACK_STEP = 5
-SLOT_STATIC = 4  # a, b, d, C
-SLOT_DYNAMIC = 6  # xc, yc, cos, sin, vx, vy
 
 
 class Globals(NamedTuple):
@@ -82,84 +82,6 @@ class Globals(NamedTuple):
 N_GLOBAL = len(Globals._fields)
 
 
-@dataclass(frozen=True)
-class ConstraintLayout:
-    """Where each kind of row sits in the constraint vector g of a :class:`CompiledProblem`."""
-
-    continuity: slice  # x_{j+1} - RK4(x_j, u), NX rows per sub-step
-    lateral: slice  # lateral acceleration at nodes 1..NM (path constraint)
-    j1: int  # g1 * J1, the row of eq. (16)
-    drivable: slice  # the road as a limit at nodes 1..NM, node-major: one row per body disc
-
-    @staticmethod
-    def of(n_nodes: int, n_drivable: int = 0) -> ConstraintLayout:
-        """The layout of ``n_nodes`` nodes with ``n_drivable`` drivable-area rows per node 1..NM."""
-        nm = n_nodes - 1
-        lat = NX * nm + nm
-        end = lat + n_drivable * nm
-        return ConstraintLayout(slice(0, NX * nm), slice(NX * nm, lat), end, slice(lat, end))
-
-    @staticmethod
-    def for_key(key: ProblemKey) -> ConstraintLayout:
-        return ConstraintLayout.of(key.n_nodes, key.n_drivable)
-
-
-@dataclass(frozen=True)
-class ProblemKey:
-    """What fixes the structure of a compiled problem (everything else is a parameter)."""
-
-    steps: int
-    substeps: int
-    n_ellipse: int
-    n_rect: int
-    n_points: int
-    n_segments: int = 0
-    """Boundary-segment slots of the drivable area (0: no drivable area, the paper's problem)."""
-    n_discs: int = 0
-    """Body discs of the drivable-area constraint (0 without one)."""
-
-    @property
-    def n_slots(self) -> int:
-        return self.n_ellipse + self.n_rect
-
-    @property
-    def n_drivable(self) -> int:
-        """Drivable-area rows per node."""
-        return self.n_discs if self.n_segments else 0
-
-    @property
-    def n_nodes(self) -> int:
-        return self.steps * self.substeps + 1
-
-
-@dataclass
-class SlotData:
-    """Numeric obstacle data for the slots of one problem.
-
-    ``static``: (n_slots, 4) rows a, b, d, C.  ``dynamic``: (NM + 1, n_slots, 6) sampled
-    xc, yc, cos(heading), sin(heading), vx, vy at the node times.
-    """
-
-    static: np.ndarray
-    dynamic: np.ndarray
-
-
-@dataclass
-class ProblemParams:
-    """All numbers a solve needs besides the initial guess."""
-
-    dt: float
-    wheelbase: float
-    steering_lag: float
-    j1_scale: float
-    j2_scale: float
-    accel_scale: float
-    offsets: np.ndarray  # (K,)
-    slots: SlotData
-    drivable: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    """The drivable-area block (:meth:`planner.model.drivable.DrivableArea.parameters`), empty without one."""
-
-
 def sample_cost_function(key: ProblemKey) -> ca.Function:
     """``sum_i cs_i^2`` (integrand of eq. 12) at one sample: ``(x[5], offsets, static, dyn) -> c``.
 
@@ -181,23 +103,11 @@ def sample_cost_function(key: ProblemKey) -> ca.Function:
     return ca.Function("sample_cost", [x, offs, static, dyn], [total])
 
 
-IPOPT_DEFAULTS: dict[str, Any] = {
-    "print_level": 0,
-    "sb": "yes",
-    "tol": 1e-7,
-    "constr_viol_tol": 1e-7,
-    "acceptable_tol": 1e-4,
-    "acceptable_iter": 5,
-    "max_iter": 200,
-    "mu_strategy": "adaptive",
-    "linear_solver": "mumps",
-}
-
 START_MODES: dict[str, dict[str, Any]] = {
     # from the interior, IPOPT's defaults: for seeds that are only rough guesses
     "cold": {},
     # from the given primal-dual point with a tiny barrier parameter instead of pushing the iterate
-    # back into the interior: a re-plan after a 1 m drag then takes a few iterations, not 30
+    # back into the interior: a re-plan after a small drag then takes a few iterations
     "warm": {
         "warm_start_init_point": "yes",
         "mu_init": 1e-6,
@@ -443,14 +353,11 @@ class CompiledProblem:
         return np.concatenate([glob, params.offsets, static, dyn.reshape(-1), drv])
 
     def split(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Node states (NM+1, 5) and controls (N, 2) from a decision vector."""
+        """Node states (NM+1, 5) and controls (N, 2) from a decision vector
+        (:func:`planner.formulation.layout.join_decision`)."""
         xs = w[: NX * self.n_nodes].reshape(self.n_nodes, NX)
         us = w[NX * self.n_nodes :].reshape(self.key.steps, NU)
         return xs, us
-
-    @staticmethod
-    def join(states: np.ndarray, controls: np.ndarray) -> np.ndarray:
-        return np.concatenate([np.asarray(states).reshape(-1), np.asarray(controls).reshape(-1)])
 
 
 @dataclass

@@ -10,7 +10,7 @@ satisfies ``cs_i^2 = |r_i|^2`` (eq. (6) squared), so J1 is a sum of squares and 
 
 The integrand is a sum over obstacles, and an obstacle is felt only within a short reach of its
 body (``exp(-(e/d)^4)``), so the severity is evaluated per *(sample, slot) pair*, on the pairs the
-solver finds within reach (:class:`planner.solvers.stage_sqp._Inputs`): the work grows with the obstacles
+solver finds within reach (:class:`planner.solvers.stage_eval.StageInputs`): the work grows with the obstacles
 near the path, not with the slots of the problem.  The functions:
 
 * ``roll``: the roll-out ``x0, U -> X`` (N + 1 states), the poses of the NM + 1 samples and the
@@ -47,6 +47,7 @@ from typing import Any
 import casadi as ca
 
 from planner import native as _kernel
+from planner.formulation.layout import SLOT_DYNAMIC, SLOT_STATIC, ProblemKey
 from planner.model.drivable import (
     SEGMENT_FIELDS,
     disc_centres_of,
@@ -57,7 +58,6 @@ from planner.model.drivable import (
 )
 from planner.model.severity import SHAPE_ELLIPSE, SHAPE_RECTANGLE, body_shape_value
 from planner.model.vehicle import NU, NX, dynamics, lateral_acceleration, rk4_step
-from planner.solvers.node_grid import SLOT_DYNAMIC, SLOT_STATIC, ProblemKey
 
 NPOSE = 4  # the integrand depends on x, y, heading, speed
 NZ = NX + NU  # stage variables z_k = (x_k, u_k)
@@ -165,15 +165,14 @@ def pair_functions(shape: int, n_points: int) -> tuple[ca.Function, ca.Function,
     exact = s * (2 * q * (ca.mtimes(gf, gf.T) + f * hf) + 2 * f * (ca.mtimes(gf, gq.T) + ca.mtimes(gq, gf.T))
                  + f * f * hq)
     tag = "e" if shape == SHAPE_ELLIPSE else "r"
-    # ca.cse merges repeated subexpressions (the same operations, so the same numbers): 10 % fewer
+    # ca.cse merges repeated subexpressions (the same operations, so the same numbers): less work
     return (ca.Function(f"stg_p{tag}0", [z, offs], [ca.cse(c)]),
             ca.Function(f"stg_p{tag}x", [z, offs], [ca.cse(ca.vertcat(s * f * f * q, g_ex, ca.vec(exact)))]),
             ca.Function(f"stg_p{tag}g", [z, offs], [ca.cse(ca.vertcat(c, grad, ca.vec(gn)))]))
 
 
-# cyclic Jacobi sweeps: on the pose Hessians of the paper and stress scenarios the largest error of
-# the clipped matrix is 5e-11 (relative to the matrix) after 4 sweeps, 4e-15 after 5 (quadratic
-# convergence); an unconverged sweep would still give a symmetric, nearly clipped matrix
+# cyclic Jacobi sweeps: the method converges quadratically, and 5 sweeps reach rounding on the pose
+# Hessians the solver sees; an unconverged sweep would still give a symmetric, nearly clipped matrix
 PSD_SWEEPS = 5
 
 
@@ -315,8 +314,8 @@ def road_functions(key: ProblemKey) -> tuple[ca.Function, ca.Function]:
 def _road_rows_mapped(pose: Any, block: Any, n_discs: int, n_segments: int) -> Any:
     """:func:`planner.model.drivable.g_of_parameters` at ``pose`` (MX) with the segment terms
     (:func:`planner.model.drivable.segment_term_of`) as one function mapped over the segment slots: the
-    generated code is a loop over the slots, so its size (and the compile time: 87 s for 256 slots
-    inlined) does not grow with them."""
+    generated code is a loop over the slots, so its size (and the compile time, which inlined terms
+    make grow with the slots) does not grow with them."""
     c, seg, rt = ca.SX.sym("c", 2), ca.SX.sym("seg", SEGMENT_FIELDS), ca.SX.sym("rt", 2)
     term = ca.Function("stg_rseg", [c, seg, rt],
                        [seg[4] * segment_term_of(c[0], c[1], [seg[j] for j in range(4)], rt[0], rt[1])])

@@ -1,8 +1,9 @@
-"""The stage-structured local solver (:mod:`planner.solvers.stage_sqp`) behind :class:`planner.solvers.local.LocalSolver`.
+"""The stage-structured local solver (:mod:`planner.solvers.stage_sqp`) behind
+:class:`planner.solvers.local.LocalSolver`: :class:`StageSolver`.
 
 Its problems are built once per structure (compiled stage functions, cached on disk) and kept in
-:class:`planner.solvers.node_solve.ProblemCache` beside the node-grid ones; building one takes a fraction of a
-second once its C library is cached, where the node-grid IPOPT problem takes seconds.
+:class:`planner.runtime.problem_cache.ProblemCache` beside the node-grid ones; building one takes a fraction
+of a second once its C library is cached, where the node-grid IPOPT problem takes seconds.
 """
 
 from __future__ import annotations
@@ -12,11 +13,13 @@ from collections.abc import Hashable
 
 import numpy as np
 
+from planner.formulation.stage_data import StageData
+from planner.formulation.transcription import DRIVABLE_TOL, Transcription
 from planner.options import PlannerOptions
 from planner.result import WarmStart
 from planner.solvers.local import LocalSolution
-from planner.solvers.node_solve import DRIVABLE_TOL, Transcription
-from planner.solvers.stage_sqp import StageData, StageEvaluation, StageProblem, StageWarm
+from planner.solvers.stage_eval import StageEvaluation
+from planner.solvers.stage_sqp import StageProblem, StageWarm
 
 LATERAL_TOL = 1e-3  # [m/s^2] a path keeps the lateral limit within this
 TAKES_DRIVABLE_AREA = True
@@ -64,9 +67,9 @@ class StageSolver:
         if level == 1:
             # a restart from a converged neighbour (a re-plan, a drag, a sweep cell) corrects the
             # model's curvature along its steps: the minimum moved, and the convexified model
-            # crawls after it (scenario 1, the collision partner dragged 1 m: 54 -> 10 iterations).
-            # Cold starts keep the plain model for their large steps, with which fewer seeds end in
-            # worse minima (both get the correction in the tail: StageProblem's tail_correction).
+            # crawls after it.  Cold starts keep the plain model for their large steps, with which
+            # fewer seeds end in worse minima (both get the correction in the tail: StageProblem's
+            # tail_correction).
             sol = self.prob.level1(self.data, controls, max_iter=cap, deadline=deadline, warm=start,
                                    curvature_correction=start is not None)
         else:

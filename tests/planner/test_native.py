@@ -9,9 +9,11 @@ import numpy as np
 import pytest
 
 from planner import PlannerOptions, plan
+from planner.formulation.transcription import transcribe
+from planner.runtime.problem_cache import ProblemCache
 from planner.search.seeds import make_seeds
 from planner.solvers.node_grid import CompiledProblem
-from planner.solvers.node_solve import ProblemCache, local_solve, resimulate, transcribe
+from planner.solvers.node_solve import local_solve, resimulate
 from tests.conftest import street
 
 OBSTACLES = [

@@ -11,10 +11,12 @@ import pytest
 
 from planner import PlannerOptions, PlanResult, Scenario, load_scenario, plan
 from planner.formulation.evaluate import SUBSTEP_BOUND, fine_j1
+from planner.formulation.transcription import quadrature_message, transcribe
 from planner.model.vehicle import simulate
 from planner.runtime.pipeline import SCREEN_ITERATIONS as PIPELINE_SCREEN
+from planner.runtime.problem_cache import DEFAULT_CACHE
 from planner.solvers.node_grid import CALLBACK_STEP
-from planner.solvers.node_solve import DEFAULT_CACHE, local_solve, quadrature_message, resimulate, transcribe
+from planner.solvers.node_solve import local_solve, resimulate
 from tests.conftest import GENEROUS, street
 
 PEDESTRIAN_AHEAD = [{"id": "ped", "kind": "pedestrian", "position": [14.0, 0.3], "fuzziness": 0.5}]

@@ -611,7 +611,7 @@ def _import(
     }
     scenario = parse_scenario(data, label)
     if drivable_area != "none":
-        from planner.solvers.node_solve import scenario_drivable_area
+        from planner.formulation.transcription import scenario_drivable_area
 
         try:  # a start off the road would fail every plan: say so here, where the choice is made
             scenario_drivable_area(scenario)

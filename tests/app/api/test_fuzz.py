@@ -32,7 +32,7 @@ from schemathesis.specs.openapi.checks import (
 
 from app.main import create_app
 from planner import PlannerOptions, PlanResult, Scenario, parse_scenario, plan
-from planner.solvers.node_solve import ProblemCache
+from planner.runtime.problem_cache import ProblemCache
 from tests.app.api.conftest import make_settings, street
 
 

@@ -20,7 +20,7 @@ import httpx
 import pytest
 
 from planner import PlannerOptions, PlanResult, Scenario, plan
-from planner.solvers.node_solve import ProblemCache
+from planner.runtime.problem_cache import ProblemCache
 from tests.app.api.conftest import Client, deep, make_settings, street
 
 pytestmark = pytest.mark.anyio

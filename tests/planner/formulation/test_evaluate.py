@@ -1,4 +1,5 @@
-"""Geometric clearance (planner.formulation.evaluate.clearance), the no-tunnelling rule for M and the fine quadrature."""
+"""Geometric clearance (planner.formulation.evaluate.clearance), the no-tunnelling rule for M and the fine
+quadrature."""
 
 from __future__ import annotations
 
@@ -137,7 +138,7 @@ def test_fine_j1_follows_fast_and_thin_obstacles(name: str, rel: float) -> None:
 
 def test_a_short_coarse_horizon_gets_enough_samples_for_its_j1() -> None:
     """0.5 s in 10 steps at 12 m/s, two pedestrians met at the horizon's end: the travel rule alone
-    gives M = 2, and the plan's J1* was 2.4 % above a fine quadrature of its own path (MIN_SUBSTEPS)."""
+    gives M = 2, too few for J1* to be within 2 % of a fine quadrature of its own path (MIN_SUBSTEPS)."""
     import planner
     from planner.formulation.evaluate import MIN_SUBSTEPS
 
@@ -151,8 +152,8 @@ def test_a_short_coarse_horizon_gets_enough_samples_for_its_j1() -> None:
 
 def test_fine_j1_of_a_speck_stays_bounded() -> None:
     """A speck with hard edges asks the rule for many samples per interval: about 12 million at
-    1e-6 m (the reference quadrature took 24 GB and was killed), 1 200 at the smallest size a
-    scenario may now hold (1 cm); the reference quadrature takes at most FINE_BOUND."""
+    1e-6 m, 1 200 at the smallest size a scenario may hold (1 cm); the reference quadrature takes
+    at most FINE_BOUND."""
     from planner.formulation.evaluate import FINE_BOUND
 
     sc = load_scenario(DATA / "red_tiny_point.json")

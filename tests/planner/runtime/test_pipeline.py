@@ -11,9 +11,10 @@ import pytest
 from planner import PlannerOptions, Scenario, follow, load_scenario, plan
 from planner.formulation.evaluate import fine_j1
 from planner.formulation.problem import j2
+from planner.formulation.transcription import transcribe
 from planner.runtime.pipeline import FAR_WORSENED
 from planner.runtime.pipeline import SCREEN_ITERATIONS as PIPELINE_SCREEN
-from planner.solvers.node_solve import ProblemCache, transcribe
+from planner.runtime.problem_cache import ProblemCache
 from tests.conftest import GENEROUS, SCENARIOS, street
 
 CAR_AND_PEDESTRIAN = [

@@ -10,6 +10,7 @@ import pytest
 
 from planner import Scenario, load_scenario
 from planner.formulation.evaluate import fine_j1, fine_states, footprint_of, relevant_obstacles
+from planner.formulation.transcription import DRIVABLE_TOL
 from planner.model.drivable import drivable_constraints
 from planner.model.vehicle import lateral_acceleration, simulate
 from planner.options import GlobalStageOptions
@@ -34,7 +35,6 @@ from planner.search.global_stage import (
     quadrature_substeps,
 )
 from planner.search.seeds import make_seeds
-from planner.solvers.node_solve import DRIVABLE_TOL
 from tests.conftest import SCENARIOS, street
 
 STRESS = SCENARIOS / "stress"

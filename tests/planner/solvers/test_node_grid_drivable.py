@@ -1,4 +1,5 @@
-"""The drivable area inside the node-grid OCP (planner.solvers.node_grid, planner.solvers.node_solve): slots, rows, derivatives."""
+"""The drivable area inside the node-grid OCP (planner.solvers.node_grid, planner.solvers.node_solve): slots,
+rows, derivatives."""
 
 from __future__ import annotations
 
@@ -13,10 +14,13 @@ import pytest
 import planner
 from planner import PlannerOptions, ScenarioError, parse_scenario
 from planner.formulation.evaluate import fine_states
+from planner.formulation.layout import ConstraintLayout
+from planner.formulation.transcription import transcribe
 from planner.model.drivable import drivable_constraints, g_of_parameters
 from planner.model.vehicle import NX
-from planner.solvers.node_grid import CompiledProblem, ConstraintLayout
-from planner.solvers.node_solve import ProblemCache, local_solve, resimulate, transcribe
+from planner.runtime.problem_cache import ProblemCache
+from planner.solvers.node_grid import CompiledProblem
+from planner.solvers.node_solve import local_solve, resimulate
 from tests.conftest import GENEROUS, street
 
 CAR = [{"id": "car", "kind": "car", "position": [14.0, 0.4], "heading": 0.0}]

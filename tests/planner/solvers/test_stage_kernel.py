@@ -1,4 +1,5 @@
-"""The pruned stage evaluation of :mod:`planner.solvers.stage_sqp` over the kernels of :mod:`planner.solvers.stage_kernel`.
+"""The pruned stage evaluation (:mod:`planner.solvers.stage_eval`) over the kernels of
+:mod:`planner.solvers.stage_kernel`.
 
 The solver evaluates the severity of eq. (12) only on the (sample, slot) pairs whose obstacle can be
 felt at that sample: every J1, gradient and Hessian it sees must equal the unpruned ones (every slot
@@ -16,13 +17,15 @@ import numpy as np
 import pytest
 
 from planner import load_scenario
+from planner.formulation.layout import ProblemKey
+from planner.formulation.stage_data import StageData
+from planner.formulation.transcription import transcribe
 from planner.model.severity import SHAPE_ELLIPSE, SHAPE_RECTANGLE
 from planner.options import PlannerOptions
 from planner.search.seeds import make_seeds
-from planner.solvers.node_grid import ProblemKey
-from planner.solvers.node_solve import transcribe
+from planner.solvers.stage_eval import PRUNE_REACH
 from planner.solvers.stage_kernel import NPOSE, full_functions, pair_functions, psd_function, sample_function
-from planner.solvers.stage_sqp import PRUNE_REACH, StageData, StageProblem
+from planner.solvers.stage_sqp import StageProblem
 from tests.conftest import street
 
 
@@ -74,10 +77,7 @@ def unpruned(prob: StageProblem, data: StageData, u: np.ndarray, hessian: str) -
 
 
 def pruned(prob: StageProblem, data: StageData, u: np.ndarray) -> dict[str, np.ndarray]:
-    inputs = prob._inputs(data)
-    with prob._checkout() as ws:
-        pt = prob._point(ws, data, inputs, u, 1, math.inf)
-        lin = prob._linearise(ws, inputs, pt)
+    pt, lin = prob.linearisation(data, u)
     return {"c": pt.c, "lat": pt.lat, "X": pt.X, "A": lin.A, "H1": lin.H1, "g1": lin.g1, "HN": lin.HN,
             "gN": lin.gN, "JL": lin.JL, "J1": np.array(pt.J1)}
 
@@ -173,9 +173,7 @@ def test_pair_kernels_sum_to_the_sample_kernel_of_all_slots() -> None:
 
 
 def evaluated(prob: StageProblem, data: StageData, u: np.ndarray) -> tuple[int, float]:
-    inputs = prob._inputs(data)
-    with prob._checkout() as ws:
-        pt = prob._point(ws, data, inputs, u, 1, math.inf)
+    pt = prob.iterate(data, u)
     return sum(ps.size for ps in pt.pairs), pt.J1
 
 
@@ -210,10 +208,7 @@ def test_zero_severity_slots_are_never_evaluated() -> None:
     static[:, 3] = 0.0
     zero = StageData(**{**data.__dict__, "static": static})
     assert evaluated(prob, data, starts[0])[0] > 0  # the same problem on other data first: no stale pairs
-    inputs = prob._inputs(zero)
-    with prob._checkout() as ws:
-        pt = prob._point(ws, zero, inputs, starts[0], 1, math.inf)
-        lin = prob._linearise(ws, inputs, pt)
+    pt, lin = prob.linearisation(zero, starts[0])
     assert sum(ps.size for ps in pt.pairs) == 0
     assert pt.J1 == 0.0 and not np.any(lin.H1) and not np.any(lin.g1)
     assert np.all(np.isfinite(lin.A)) and np.all(np.isfinite(lin.JL))

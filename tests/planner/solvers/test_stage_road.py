@@ -17,12 +17,14 @@ import pytest
 
 from planner import PlannerOptions, load_scenario
 from planner.formulation.evaluate import fine_states
+from planner.formulation.layout import ProblemKey
+from planner.formulation.stage_data import StageData
+from planner.formulation.transcription import DRIVABLE_TOL, transcribe
 from planner.model.drivable import NEAR_FAR, SMOOTHING
 from planner.search.seeds import make_seeds
-from planner.solvers.node_grid import ProblemKey
-from planner.solvers.node_solve import DRIVABLE_TOL, transcribe
 from planner.solvers.stage_kernel import ROAD_NEAR_SLOTS, road_block_functions, road_functions, stage_functions
-from planner.solvers.stage_sqp import ROAD_FAR, ROAD_MARGIN, StageData, StageProblem
+from planner.solvers.stage_road import ROAD_FAR, ROAD_MARGIN
+from planner.solvers.stage_sqp import StageProblem
 from tests.planner.solvers.test_node_grid_drivable import road
 
 CAR = [{"id": "car", "kind": "car", "position": [16.0, 0.0], "heading": 0.0}]
@@ -104,10 +106,7 @@ def test_the_rows_near_the_edge_are_the_full_rows_and_the_others_below_the_margi
     value, deriv = road_functions(key)
     u = _left(n, steer)
     u[:, 0] = -0.5
-    inputs = prob._inputs(data)
-    with prob._checkout() as ws:
-        pt = prob._point(ws, data, inputs, u, 1, math.inf)
-        lin = prob._linearise(ws, inputs, pt)
+    pt, lin = prob.linearisation(data, u)
     assert pt.road is not None and lin.JR is not None and lin.JRN is not None
     g = np.asarray(value(pt.poses.T, data.drivable)).T  # type: ignore[union-attr]
     near = pt.road != ROAD_FAR
@@ -162,10 +161,8 @@ def test_a_solve_keeps_the_road_where_the_same_solve_without_it_leaves_it() -> N
 def test_a_trial_step_that_leaves_the_road_costs_in_the_merit() -> None:
     tr, data, prob = _case()
     key = tr.key  # type: ignore[attr-defined]
-    inputs = prob._inputs(data)
-    with prob._checkout() as ws:
-        on = prob._point(ws, data, inputs, _left(key.steps, 0.02), 1, math.inf)
-        off = prob._point(ws, data, inputs, _left(key.steps, 0.1), 1, math.inf)
+    on = prob.iterate(data, _left(key.steps, 0.02))
+    off = prob.iterate(data, _left(key.steps, 0.1))
     assert on.road is not None and off.road is not None
     assert on.viol == 0.0
     # off the road: the violation is the rows' excess (the lateral limit of this scene is not hit)
@@ -174,8 +171,8 @@ def test_a_trial_step_that_leaves_the_road_costs_in_the_merit() -> None:
 
 
 def test_the_road_code_does_not_grow_with_the_segment_slots(tmp_path: Path) -> None:
-    """The segment terms are one function mapped over the slots: the C source of 256 slots is about
-    that of 8 (inlined, 256 slots took 87 s to compile, against 0.6 s now)."""
+    """The segment terms are one function mapped over the slots: the C source of 256 slots is less
+    than twice that of 8 (inlined, it would grow with the slots, and so would the compile time)."""
     sizes = []
     for ns in (8, 256):
         gen = ca.CodeGenerator(f"road{ns}.c", {"with_header": False})
@@ -194,9 +191,8 @@ def test_on_a_road_scene_the_plan_is_within_2_percent_of_the_dense_search(name: 
     """J1* of the planner on the road stress scenes against the dense independent search of
     bench/global_check.py (scenarios/stress/reference.json, road-keeping profiles only): within 2 %
     (or 1e-3 of one interval of full contact with the most severe obstacle where the reference is
-    about zero), and the level-1 path keeps the drivable area.  Before the global stage knew the
-    road its best classes were lost on such scenes (oncoming_gap with the road as a limit: J1* 7440
-    where 7.3 exists)."""
+    about zero), and the level-1 path keeps the drivable area (a global stage that does not know the
+    road loses its best classes on such scenes)."""
     import json
 
     from planner import load_scenario, plan
@@ -233,11 +229,8 @@ def test_with_many_segments_the_rows_use_the_near_ones_and_equal_the_full_rows(s
     n, m, k = key.steps, key.substeps, key.n_discs
     value, deriv = road_functions(key)
     u = _left(n, steer)
-    inputs = prob._inputs(data)
-    with prob._checkout() as ws:
-        assert ws.road is not None and ws.road.near is not None
-        pt = prob._point(ws, data, inputs, u, 1, math.inf)
-        lin = prob._linearise(ws, inputs, pt)
+    assert prob.near_road_rows
+    pt, lin = prob.linearisation(data, u)
     assert pt.road is not None and lin.JR is not None
     g = np.asarray(value(pt.poses.T, data.drivable)).T  # type: ignore[union-attr]
     near = pt.road != ROAD_FAR

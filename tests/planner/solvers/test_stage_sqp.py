@@ -17,12 +17,16 @@ import numpy as np
 import pytest
 
 from planner import Scenario, load_scenario
+from planner.formulation.stage_data import StageData
+from planner.formulation.transcription import transcribe
 from planner.model.vehicle import simulate
 from planner.options import PlannerOptions
 from planner.search.seeds import make_seeds
 from planner.solvers.node_grid import sample_cost_function
-from planner.solvers.node_solve import transcribe
-from planner.solvers.stage_sqp import IpoptReference, StageData, StageProblem, StageSolution
+from planner.solvers.stage_eval import Iterate
+from planner.solvers.stage_qp import CondensedQP
+from planner.solvers.stage_reference import IpoptReference
+from planner.solvers.stage_sqp import StageProblem, StageSolution
 
 SCENARIOS = Path(__file__).resolve().parents[3] / "scenarios"
 SEED = "swerve_left_1.75m"  # a start from which both solvers reach the paper's minimum
@@ -178,35 +182,28 @@ def test_level2_rejects_a_non_positive_bound() -> None:
 
 
 def _qp_at(c: Case, controls: np.ndarray, level: int = 1, bound: float = math.inf,
-           lam_j1: float = 1.0) -> tuple[object, object]:
-    """The condensed QP of one iteration at ``controls`` (workspace QP after setup, and the point)."""
-    prob, data = c.prob, c.data
-    inputs = prob._inputs(data)
-    with prob._checkout() as ws:
-        pt = prob._point(ws, data, inputs, np.asarray(controls, dtype=float), level, bound)
-        lin = prob._linearise(ws, inputs, pt)
-        qp = ws.qp
-        qp.setup(lin, pt, data, level, bound, prob._control_weights(data, level), lam_j1)
-    return qp, pt
+           lam_j1: float = 1.0) -> tuple[CondensedQP, Iterate]:
+    """The condensed QP of one iteration at ``controls`` (after setup), and the point."""
+    return c.prob.qp_at(c.data, controls, level, bound, lam_j1)
 
 
-def _full_qp(qp: object, pt: object, data: StageData, level: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _full_qp(qp: CondensedQP, pt: Iterate, data: StageData, level: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every path row of the layout at ``pt``: the lateral rows (zero rows with infinite bounds when
     the limit is infinite), all N speed rows ``v_k >= 0``, and the J1 row (infinite at level 1)."""
-    n, m, nu_ = qp.n, qp.m, qp.n_u  # type: ignore[attr-defined]
+    n, m, nu_ = qp.n, qp.m, qp.n_u
     nlat = n * m
     rows = np.zeros((nlat + n + 1, nu_))
     lo = np.full(nlat + n + 1, -np.inf)
     hi = np.full(nlat + n + 1, np.inf)
     if math.isfinite(data.lateral_limit):
-        rows[:nlat] = qp.C[:nlat]  # type: ignore[attr-defined]
-        lo[:nlat] = -data.lateral_limit - pt.lat.reshape(-1)  # type: ignore[attr-defined]
-        hi[:nlat] = data.lateral_limit - pt.lat.reshape(-1)  # type: ignore[attr-defined]
-    rows[nlat: nlat + n] = qp._gx[1:, 3]  # type: ignore[attr-defined]  # dv_k/du
-    lo[nlat: nlat + n] = -pt.X[1:, 3]  # type: ignore[attr-defined]
+        rows[:nlat] = qp.C[:nlat]
+        lo[:nlat] = -data.lateral_limit - pt.lat.reshape(-1)
+        hi[:nlat] = data.lateral_limit - pt.lat.reshape(-1)
+    rows[nlat: nlat + n] = qp.state_sensitivities[1:, 3]  # dv_k/du
+    lo[nlat: nlat + n] = -pt.X[1:, 3]
     if level == 2:
-        rows[-1] = qp.C[-1]  # type: ignore[attr-defined]
-        hi[-1] = qp.hi[-1]  # type: ignore[attr-defined]
+        rows[-1] = qp.C[-1]
+        hi[-1] = qp.hi[-1]
     return rows, lo, hi
 
 
@@ -218,11 +215,11 @@ def test_the_qp_with_only_the_rows_that_can_bind_gives_the_step_of_the_full_qp(n
     sol = c.prob.level1(c.data, start, max_iter=3, deadline=None)  # an iterate on the way, rows binding
     bound = sol.J1 * 1.01 if level == 2 else math.inf
     qp, pt = _qp_at(c, sol.controls, level, bound)
-    n_layout = qp.n_rows  # type: ignore[attr-defined]
+    n_layout = qp.n_rows
     if not math.isfinite(c.data.lateral_limit):
-        assert qp.C.shape[0] < n_layout - qp.n * qp.m  # type: ignore[attr-defined]  # no lateral rows passed
+        assert qp.C.shape[0] < n_layout - qp.n * qp.m  # no lateral rows passed
     dscale = 1.0 / (0.5 * (c.data.u_upper - c.data.u_lower)) ** 2
-    step = qp.solve(1e-6, dscale, False)  # type: ignore[attr-defined]
+    step = qp.solve(1e-6, dscale, False)
     assert step.ok and step.lam_rows.shape == (n_layout,)
     # the reduced QP is a relaxation of the full one: its step is optimal for the full QP when it
     # satisfies every row of it; and DAQP on the full QP (through CasADi) finds no lower objective
@@ -231,18 +228,18 @@ def test_the_qp_with_only_the_rows_that_can_bind_gives_the_step_of_the_full_qp(n
     assert np.all(r >= lo - 1e-7) and np.all(r <= hi + 1e-7)
     import casadi as ca
 
-    H = qp.Hm + np.diag(1e-6 * np.tile(dscale, qp.n))  # type: ignore[attr-defined]
+    H = qp.H + np.diag(1e-6 * np.tile(dscale, qp.n))
     rn = np.linalg.norm(rows, axis=1)
     rn = np.where(rn > 0, rn, 1.0)  # rows normalised, as the solver does (DAQP's tolerance is absolute)
     solver = ca.conic("full", "daqp", {"h": ca.Sparsity.dense(*H.shape), "a": ca.Sparsity.dense(*rows.shape)},
                       {"error_on_fail": False, "daqp": {"primal_tol": 1e-9}})
-    out = solver(h=H, g=qp.gv, a=rows / rn[:, None], lba=np.clip(lo / rn, -1e20, 1e20),  # type: ignore[attr-defined]
-                 uba=np.clip(hi / rn, -1e20, 1e20), lbx=qp.lbx, ubx=qp.ubx)  # type: ignore[attr-defined]
+    out = solver(h=H, g=qp.g, a=rows / rn[:, None], lba=np.clip(lo / rn, -1e20, 1e20),
+                 uba=np.clip(hi / rn, -1e20, 1e20), lbx=qp.lbx, ubx=qp.ubx)
     assert solver.stats()["success"]
     full = np.asarray(out["x"]).reshape(-1)
 
     def model(d: np.ndarray) -> float:
-        return float(qp.gv @ d + 0.5 * d @ H @ d)  # type: ignore[attr-defined]
+        return float(qp.g @ d + 0.5 * d @ H @ d)
 
     # (H is ill-conditioned, eigenvalues from 1e-5: DAQP through CasADi stops at a point about 1e-6
     # higher and up to 1e-2 away; the reduced QP's step is at least as good and feasible for all rows)
@@ -264,16 +261,16 @@ def test_the_screened_qp_gives_the_full_qps_step_on_random_points(name: str) -> 
     for _ in range(6):
         u = np.clip(start + rng.normal(scale=0.1, size=start.shape) * (hi - lo), lo, hi)
         qp, _ = _qp_at(c, u)
-        qp.screen = False  # type: ignore[attr-defined]
-        full = qp.solve(1e-4, dscale, False)  # type: ignore[attr-defined]
+        qp.screen = False
+        full = qp.solve(1e-4, dscale, False)
         for warm in ((full.lam_u, full.lam_rows), previous):
             if warm is None:
                 continue
-            qp.screen, qp.settled = True, True  # type: ignore[attr-defined]
-            rounds = qp.screen_rounds  # type: ignore[attr-defined]
-            step = qp.solve(1e-4, dscale, False, *warm)  # type: ignore[attr-defined]
-            added += qp.screen_rounds - rounds  # type: ignore[attr-defined]
-            passed.append(qp.rows_passed / qp.rows.size)  # type: ignore[attr-defined]
+            qp.screen, qp.settled = True, True
+            rounds = qp.diagnostics.screen_rounds
+            step = qp.solve(1e-4, dscale, False, *warm)
+            added += qp.diagnostics.screen_rounds - rounds
+            passed.append(qp.diagnostics.rows_passed / qp.rows.size)
             assert step.ok and full.ok
             assert float(np.max(np.abs(step.du - full.du))) < 1e-7
             scale = 1.0 + float(np.max(np.abs(full.lam_rows)))
@@ -289,22 +286,22 @@ def test_a_warm_started_qp_gives_the_cold_step_in_fewer_active_set_iterations() 
     sol = c.prob.level1(c.data, c.seeds[SEED], max_iter=4, deadline=None)
     qp, _ = _qp_at(c, sol.controls)
     dscale = 1.0 / (0.5 * (c.data.u_upper - c.data.u_lower)) ** 2
-    cold = qp.solve(1e-6, dscale, False)  # type: ignore[attr-defined]
-    cold_iterations = qp.daqp_iterations  # type: ignore[attr-defined]
-    warm = qp.solve(1e-6, dscale, False, cold.lam_u, cold.lam_rows)  # type: ignore[attr-defined]
+    cold = qp.solve(1e-6, dscale, False)
+    cold_iterations = qp.diagnostics.daqp_iterations
+    warm = qp.solve(1e-6, dscale, False, cold.lam_u, cold.lam_rows)
     assert warm.ok and cold.ok
     assert float(np.max(np.abs(warm.du - cold.du))) < 1e-8
-    assert qp.daqp_iterations < cold_iterations  # type: ignore[attr-defined]
+    assert qp.diagnostics.daqp_iterations < cold_iterations
     # a wrong working set (every bound active at its upper end) is still solved, to the same step
-    wrong = qp.solve(1e-6, dscale, False, np.ones_like(cold.lam_u), np.zeros_like(cold.lam_rows))  # type: ignore[attr-defined]
+    wrong = qp.solve(1e-6, dscale, False, np.ones_like(cold.lam_u), np.zeros_like(cold.lam_rows))
     assert wrong.ok and float(np.max(np.abs(wrong.du - cold.du))) < 1e-8
 
 
 def test_a_level1_solve_stops_where_the_model_no_longer_resolves_the_decrease(
         monkeypatch: pytest.MonkeyPatch) -> None:
     """scenario2_child from its straight seed: the last iterations of the tight test (a predicted
-    decrease of 1e-8 of 1 + |f|) took half steps at poor ratios for changes of J1 below 1e-5 of it.
-    The solve now ends there, at a feasible point as good within that share, and sooner."""
+    decrease of 1e-8 of 1 + |f|) take half steps at poor ratios for changes of J1 below 1e-5 of it.
+    The solve ends there, at a feasible point as good within that share, and sooner."""
     import planner.solvers.stage_sqp as so
 
     c = case("scenario2_child.json")
@@ -327,41 +324,41 @@ def test_a_re_solve_with_shifted_bounds_continues_in_daqps_workspace_to_the_fres
     sol = c.prob.level1(c.data, c.seeds[SEED], max_iter=3, deadline=None)
     qp, _ = _qp_at(c, sol.controls)
     dscale = 1.0 / (0.5 * (c.data.u_upper - c.data.u_lower)) ** 2
-    first = qp.solve(1e-6, dscale, False)  # type: ignore[attr-defined]
+    first = qp.solve(1e-6, dscale, False)
     assert first.ok
-    shift = 0.02 * np.random.default_rng(5).standard_normal(qp.lo.shape)  # type: ignore[attr-defined]
-    qp.lo, qp.hi = qp.lo - np.abs(shift), qp.hi - shift  # type: ignore[attr-defined]
-    reused = qp.reused  # type: ignore[attr-defined]
-    again = qp.solve(1e-6, dscale, False, first.lam_u, first.lam_rows)  # type: ignore[attr-defined]
-    assert qp.reused == reused + 1  # type: ignore[attr-defined]
-    qp._model_key = None  # type: ignore[attr-defined]  # nothing kept: a fresh set-up
-    ref = qp.solve(1e-6, dscale, False, first.lam_u, first.lam_rows)  # type: ignore[attr-defined]
-    assert qp.reused == reused + 1  # type: ignore[attr-defined]
+    shift = 0.02 * np.random.default_rng(5).standard_normal(qp.lo.shape)
+    qp.lo, qp.hi = qp.lo - np.abs(shift), qp.hi - shift
+    reused = qp.diagnostics.reused
+    again = qp.solve(1e-6, dscale, False, first.lam_u, first.lam_rows)
+    assert qp.diagnostics.reused == reused + 1
+    qp.forget_workspace()  # nothing kept: a fresh set-up
+    ref = qp.solve(1e-6, dscale, False, first.lam_u, first.lam_rows)
+    assert qp.diagnostics.reused == reused + 1
     assert again.ok and ref.ok
     assert float(np.max(np.abs(again.du - ref.du))) < 1e-8
     assert float(np.max(np.abs(again.du - first.du))) > 1e-6  # (the shift changed the step)
     # another mu is another H: set up anew
-    qp.solve(1e-3, dscale, False, ref.lam_u, ref.lam_rows)  # type: ignore[attr-defined]
-    assert qp.reused == reused + 1  # type: ignore[attr-defined]
+    qp.solve(1e-3, dscale, False, ref.lam_u, ref.lam_rows)
+    assert qp.diagnostics.reused == reused + 1
 
 
 def test_the_curvature_correction_takes_out_only_the_curvature_the_gradients_do_not_show() -> None:
     c = case("scenario1.json")
     qp, _ = _qp_at(c, c.seeds[SEED])
-    B = qp.Hm.copy()  # type: ignore[attr-defined]
+    B = qp.H.copy()
     rng = np.random.default_rng(3)
     s = rng.normal(size=B.shape[0])
     sbs = float(s @ B @ s)
-    qp.secant(s, 0.3 * (B @ s))  # type: ignore[attr-defined]  # the gradients show 30 % of the model's curvature
-    H = qp.Hm  # type: ignore[attr-defined]
+    qp.secant(s, 0.3 * (B @ s))  # the gradients show 30 % of the model's curvature
+    H = qp.H
     assert float(s @ H @ s) == pytest.approx(0.3 * sbs, rel=1e-9)
     assert float(np.min(np.linalg.eigvalsh(0.5 * (H + H.T)))) > -1e-9 * float(np.max(np.abs(B)))
     t = rng.normal(size=B.shape[0])
     t -= (t @ B @ s) / sbs * s  # B-conjugate to s: untouched
     assert float(t @ H @ t) == pytest.approx(float(t @ B @ t), rel=1e-9)
-    qp.Hm = B.copy()  # type: ignore[attr-defined]
-    qp.secant(s, 2.0 * (B @ s))  # type: ignore[attr-defined]  # more curvature than the model: no change
-    assert np.array_equal(qp.Hm, B)  # type: ignore[attr-defined]
+    qp.H = B.copy()
+    qp.secant(s, 2.0 * (B @ s))  # more curvature than the model: no change
+    assert np.array_equal(qp.H, B)
 
 
 def test_the_curvature_correction_cuts_the_crawl_of_a_warm_re_solve_to_the_same_minimum() -> None:
@@ -427,22 +424,20 @@ def test_level2_corrects_a_full_step_that_breaks_the_j1_row_to_second_order() ->
     bound = sol1.J1 * (1 + 1e-3)
     qp, pt = _qp_at(c, sol1.controls, 2, bound, lam_j1=0.0)  # a cold level 2: no multiplier yet
     dscale = 1.0 / (0.5 * (c.data.u_upper - c.data.u_lower)) ** 2
-    step = qp.solve(1e-3, dscale, False)  # type: ignore[attr-defined]
-    inputs = c.prob._inputs(c.data)
+    step = qp.solve(1e-3, dscale, False)
     n = c.tr.key.steps
 
-    def at(d: np.ndarray) -> object:
-        with c.prob._checkout() as ws:
-            return c.prob._point(ws, c.data, inputs, np.clip(sol1.controls + d.reshape(n, 2), c.data.u_lower,
-                                                             c.data.u_upper), 2, bound)
+    def at(d: np.ndarray) -> Iterate:
+        return c.prob.iterate(c.data, np.clip(sol1.controls + d.reshape(n, 2), c.data.u_lower, c.data.u_upper),
+                              2, bound)
 
     trial = at(step.du)
     # the least-squares multiplier gives the first model J1's curvature: the full step stays near
     # the bound (without it, J1 of this step is 1e7 times the bound)
-    assert 0.0 < trial.viol < 0.1  # type: ignore[attr-defined]
-    soc = qp.corrected(trial, step.du, bound, 1e-3, dscale, step.lam_u, step.lam_rows)  # type: ignore[attr-defined]
+    assert 0.0 < trial.viol < 0.1
+    soc = qp.corrected(trial, step.du, bound, 1e-3, dscale, step.lam_u, step.lam_rows)
     assert soc is not None
-    assert at(soc).viol < 0.01 * trial.viol  # type: ignore[attr-defined]
+    assert at(soc).viol < 0.01 * trial.viol
 
 
 def test_level2_converges_where_the_step_slides_along_the_j1_bound() -> None:
@@ -450,7 +445,6 @@ def test_level2_converges_where_the_step_slides_along_the_j1_bound() -> None:
     sol1 = c.prob.level1(c.data, c.seeds["swerve_left_1.75m"], max_iter=100, deadline=None)
     bound = sol1.J1 * (1 + 1e-3)
     sol2 = c.prob.level2(c.data, sol1.controls, bound, max_iter=100, deadline=None)
-    # (it stopped at the iteration limit, "acceptable", before the second-order correction)
     assert sol2.status == "optimal", sol2.message
     assert sol2.iterations < 60
     assert sol2.J1 <= bound * (1 + 1e-6)
@@ -480,7 +474,7 @@ def test_the_planner_corrects_the_curvature_of_warm_restarts_only() -> None:
 
 
 def test_the_log_j1_row_is_the_bound_of_eq16_and_its_slope() -> None:
-    from planner.solvers.stage_sqp import j1_row
+    from planner.formulation.stage_data import j1_row
 
     c = case("scenario1.json")
     bound = 2.0
@@ -495,9 +489,8 @@ def test_the_log_j1_row_is_the_bound_of_eq16_and_its_slope() -> None:
 
 def test_level2_at_the_floor_finishes_on_the_sqp_near_ipopts_j2() -> None:
     """slalom: J1* is about 0 and the bound is eq. (16)'s floor; J1 rises by orders of magnitude within
-    a short step (debris on both sides).  Before the log row and the trust region the SQP crawled
-    for 300 iterations at J1 up to 3.6e6 times the bound; the plan handed it to IPOPT.  (Without the
-    box it stops at the cap; level 2's second attempt, with the box, converges.)"""
+    a short step (debris on both sides).  Without the box it stops at the cap; level 2's second
+    attempt, with the box, must converge, keep the bound (16) and come within 5 % of IPOPT's J2."""
     from planner import plan
 
     c = case("stress/slalom.json")
@@ -519,9 +512,8 @@ def test_level2_at_the_floor_finishes_on_the_sqp_near_ipopts_j2() -> None:
 @pytest.mark.parametrize("name", ["red_tiny_obstacle.json", "red_vip_child.json"])
 def test_level2_converges_where_the_trust_region_would_stop_it(name: str) -> None:
     """A speck of an obstacle beside the path (J1* = 0), and a child among adults beside a wall:
-    with the box trust region from the start, level 2 stopped at its cap or failed its QP, and the
-    plan fell back to the level-1 path (best_effort).  Level 2 must finish on the SQP, keep the
-    bound (16) and lower J2."""
+    scenes where the box trust region from the start stops level 2 at its cap or fails its QP.
+    Level 2 must finish on the SQP, keep the bound (16) and lower J2."""
     from planner import plan
 
     sc = load_scenario(Path(__file__).resolve().parents[2] / "data" / name)
@@ -552,7 +544,7 @@ def test_a_degenerate_qp_is_given_up_at_the_iteration_cap(monkeypatch: pytest.Mo
     a path.  DAQP may count a few iterations past the cap, and how many depends on the CPU's
     rounding, so the count is bounded, not pinned."""
     from planner import follow, plan
-    from planner.solvers.stage_sqp import DAQP_ITER_LIMIT, _CondensedQP
+    from planner.solvers.stage_qp import DAQP_ITER_LIMIT, DaqpResult
 
     monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[3] / "bench"))
     from bench_planner import _dragged
@@ -561,14 +553,14 @@ def test_a_degenerate_qp_is_given_up_at_the_iteration_cap(monkeypatch: pytest.Mo
     base = plan(sc)
     moved = _dragged(sc, [oid for oid, _, _ in base.top_contributors(len(sc.obstacles))])
     seen: list[tuple[int, int]] = []
-    inner = _CondensedQP._daqp
+    inner = CondensedQP._daqp
 
-    def counted(qp: _CondensedQP, *args: Any) -> Any:
+    def counted(qp: CondensedQP, *args: Any) -> DaqpResult:
         out = inner(qp, *args)
-        seen.append((qp.daqp_iterations, out[1]))
+        seen.append((out.iterations, out.flag))
         return out
 
-    monkeypatch.setattr(_CondensedQP, "_daqp", counted)
+    monkeypatch.setattr(CondensedQP, "_daqp", counted)
     step = follow(moved, base)
     assert seen
     capped = [(n, flag) for n, flag in seen if n >= DAQP_ITER_LIMIT]

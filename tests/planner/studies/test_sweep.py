@@ -15,7 +15,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from planner import PlannerOptions, ScenarioError, parse_scenario, plan
-from planner.solvers.node_solve import transcribe
+from planner.formulation.transcription import transcribe
 from planner.studies.executor import CancelToken, LocalExecutor
 from planner.studies.sweep import (
     Axis,

@@ -1,0 +1,278 @@
+"""The stage problem at one iterate: the roll-out of its controls, the severity of eq. (12) on the
+(sample, obstacle) pairs within reach, the objective and the path rows' violation; and the stage
+derivatives one SQP iteration condenses (:mod:`planner.solvers.stage_qp`).
+
+The integrand is a sum over obstacles, and an obstacle is felt only within a short reach of its
+body (``exp(-(e/d)^4)``), so the pair kernels of :mod:`planner.solvers.stage_kernel` run only on
+the pairs whose footprint centre lies within :data:`PRUNE_REACH` of a slot's support box: the work
+grows with the obstacles near the path, not with the slots of the problem.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from planner.formulation.layout import ProblemKey
+from planner.formulation.stage_data import StageData, j1_row, stage_objective
+from planner.model.drivable import block_geometry
+from planner.model.vehicle import NX
+from planner.solvers._buffers import BlockCall, FunctionCall
+from planner.solvers.stage_kernel import NPOSE, NZ, PAIR_IN, StageFunctions
+from planner.solvers.stage_road import RoadCall, RoadGeometry, near_road
+
+PRUNE_REACH = 36.0 ** 0.25
+"""exp(-(e/d)^4) < 2.4e-16 once e > d * 36^(1/4): beyond that reach a slot adds cs^2 < 6e-32 C^2 V_r^2
+to a sample (K footprint points: less than K^2 times that), far below the rounding of any sum J1 sees."""
+
+
+@dataclass(frozen=True)
+class PairSet:
+    """The pairs of one shape at one point: sample index (sorted) and row of :attr:`StageInputs.slots`."""
+
+    sample: np.ndarray
+    row: np.ndarray
+
+    @property
+    def size(self) -> int:
+        return int(self.sample.size)
+
+
+@dataclass
+class Iterate:
+    """An iterate with its roll-out: ``U`` (N, 2), ``X`` (N + 1, 5), sample costs ``c`` (NM + 1,),
+    lateral accelerations ``lat`` (N, M), J1 of eq. (12), the objective ``f`` of its level and the
+    path rows' violation ``viol`` (l1; at level 2 with the J1 row of eq. (16)); ``poses`` (NM + 1, 4)
+    the poses of the samples and ``pairs`` the (sample, slot) pairs of each shape that can contribute
+    there (:meth:`StageInputs.pairs`); ``road`` (NM + 1, K) the road rows ``g`` at the samples
+    (``None`` without a drivable area; sample 0 is the fixed start)."""
+
+    U: np.ndarray
+    X: np.ndarray
+    c: np.ndarray
+    lat: np.ndarray
+    J1: float
+    f: float
+    viol: float
+    poses: np.ndarray | None = None
+    pairs: tuple[PairSet, ...] = ()
+    road: np.ndarray | None = None
+
+    def merit(self, nu: float) -> float:
+        """The l1 merit ``f + nu * viol``."""
+        return self.f + nu * self.viol
+
+
+@dataclass
+class Linearisation:
+    """Per-stage derivative data at an iterate (shapes for N stages, M sub-steps, 7 = nx + nu):
+    ``A`` (N, 5, 7), ``H1`` (N, 7, 7) and ``g1`` (N, 7) the Hessian model and gradient of J1 per
+    stage, ``HN`` (4, 4) and ``gN`` (4,) of the terminal sample, ``JL`` (N, M, 7) the lateral rows;
+    ``JR`` (N, M K, 7) the road rows at the sub-step starts (sample-major, disc inner) and ``JRN``
+    (K, 4) those at ``x_N`` in its pose (``None`` without a drivable area)."""
+
+    A: np.ndarray
+    H1: np.ndarray
+    g1: np.ndarray
+    HN: np.ndarray
+    gN: np.ndarray
+    JL: np.ndarray
+    JR: np.ndarray | None = None
+    JRN: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class StageEvaluation:
+    """:meth:`planner.solvers.stage_sqp.StageProblem.evaluate`: states (N + 1, 5), J1 [C^2 m^2/s^2 s],
+    lateral excess [m/s^2]; ``poses`` (NM + 1, 4) the sample poses, ``road_excess`` the largest
+    smooth road row ``g`` (:mod:`planner.model.drivable`, > 0 where a body disc leaves the road;
+    -inf without a road, :data:`planner.solvers.stage_road.ROAD_FAR` where every row is below
+    ``-ROAD_MARGIN``)."""
+
+    states: np.ndarray
+    J1: float
+    lateral_excess: float
+    poses: np.ndarray | None = None
+    road_excess: float = -math.inf
+
+
+def evaluation_of(pt: Iterate, data: StageData) -> StageEvaluation:
+    """The :class:`StageEvaluation` of an iterate (its roll-out, J1 and path rows do not depend on the
+    level or the J1 bound it was evaluated for)."""
+    excess = float(np.max(np.abs(pt.lat) - data.lateral_limit, initial=0.0))
+    road = -math.inf if pt.road is None else float(np.max(pt.road[1:], initial=-math.inf))
+    return StageEvaluation(pt.X, pt.J1, max(excess, 0.0), pt.poses, road)
+
+
+class StageInputs:
+    """The numbers of one :class:`planner.formulation.stage_data.StageData` in the form the evaluation
+    needs (built once a solve).
+
+    Only slots with C != 0 take part (the others add exactly 0).  ``slots`` (NM + 1, S', 11): per
+    sample and used slot the pair columns after the pose (a, b, d, C, xc, yc, cos, sin, vx, vy, w),
+    flattened to rows ``j S' + s``; ``ne`` the used ellipse slots (they come first).  The pruning
+    test (:meth:`pairs`) is the support box of each slot in its own frame, grown by the reach
+    :data:`PRUNE_REACH` of the fuzzy band and by the spread of the footprint points about their
+    centre, against that centre: outside it, every footprint point has ``e > PRUNE_REACH d``.
+    """
+
+    def __init__(self, data: StageData) -> None:
+        key = data.key
+        st = np.asarray(data.static, dtype=float).reshape(key.n_slots, 4)
+        dyn = np.asarray(data.dynamic, dtype=float).reshape(key.steps * key.substeps + 1, key.n_slots, 6)
+        used = np.flatnonzero(st[:, 3] != 0.0)
+        self.key = key
+        self.glob = np.asarray(data.glob, dtype=float)
+        self.drivable = np.asarray(data.drivable, dtype=float)
+        self.road_geometry: RoadGeometry | None = None
+        if key.n_segments > 0:
+            self.road_geometry = block_geometry(self.drivable, key.n_discs, key.n_segments)
+        self.offsets = np.asarray(data.offsets, dtype=float)
+        self.nm1 = dyn.shape[0]
+        self.ne = int(np.searchsorted(used, key.n_ellipse))
+        self.n_used = int(used.size)
+        w = data.weights()
+        su, du = st[used], dyn[:, used]
+        slots = np.empty((self.nm1, used.size, PAIR_IN - NPOSE))
+        slots[:, :, :4] = su[None]
+        slots[:, :, 4:10] = du
+        slots[:, :, 10] = w[:, None]
+        self.slots = slots.reshape(-1, PAIR_IN - NPOSE)
+        off = self.offsets
+        self.centre = 0.5 * float(off.min() + off.max())
+        spread = 0.5 * float(off.max() - off.min())
+        grow = 1.0 + PRUNE_REACH * su[:, 2]
+        self.reach_a = su[:, 0] * grow + spread
+        self.reach_b = su[:, 1] * grow + spread
+        self.ox, self.oy = np.ascontiguousarray(du[:, :, 0]), np.ascontiguousarray(du[:, :, 1])
+        self.oc, self.os = np.ascontiguousarray(du[:, :, 2]), np.ascontiguousarray(du[:, :, 3])
+
+    def near_road(self, poses: np.ndarray) -> np.ndarray:
+        """The samples where a road row may be above ``-ROAD_MARGIN`` (:func:`planner.solvers.stage_road.near_road`)."""
+        assert self.road_geometry is not None
+        return near_road(self.road_geometry, poses)
+
+    def pairs(self, poses: np.ndarray) -> tuple[PairSet, PairSet]:
+        """The (sample, slot) pairs of each shape (ellipses, rectangles) that can contribute at the
+        samples ``poses`` (NM + 1, 4): every other pair adds less than 1e-30 C^2 V_r^2 w."""
+        px = poses[:, 0] + self.centre * np.cos(poses[:, 2])
+        py = poses[:, 1] + self.centre * np.sin(poses[:, 2])
+        dx = px[:, None] - self.ox
+        dy = py[:, None] - self.oy
+        along = np.abs(dx * self.oc + dy * self.os) <= self.reach_a
+        across = np.abs(dy * self.oc - dx * self.os) <= self.reach_b
+        j, s = np.nonzero(along & across)  # sorted by sample
+        rows = j * self.n_used + s
+        ell = s < self.ne
+        rect = ~ell
+        return PairSet(j[ell], rows[ell]), PairSet(j[rect], rows[rect])
+
+
+class PairCall(BlockCall):
+    """The pair functions of one shape (value, exact, Gauss–Newton) on the pairs of a point."""
+
+    def __init__(self, fs: tuple[ca.Function, ca.Function, ca.Function], n_points: int, capacity: int) -> None:
+        super().__init__(fs, capacity, (np.zeros(n_points),))
+        self.stage[:, NPOSE: NPOSE + 3] = 1.0  # padding columns stay finite: a = b = d = 1, C = 0, w = 0
+
+    def __call__(self, which: int, inputs: StageInputs, poses: np.ndarray, pairs: PairSet) -> np.ndarray:
+        """Outputs (P, width) of function ``which`` (0 value, 1 exact, 2 Gauss–Newton) at ``pairs``."""
+        n = pairs.size
+        if n == 0:
+            return self.out[which][:0]
+        self.consts[0][:] = inputs.offsets
+        self.stage[:n, :NPOSE] = poses[pairs.sample]
+        self.stage[:n, NPOSE:] = inputs.slots[pairs.row]
+        return self.run(which, n)
+
+
+def per_sample(nm1: int, parts: list[tuple[PairSet, np.ndarray]], width: int) -> np.ndarray:
+    """Sums per sample (NM + 1, width) of per-pair rows (one bincount over the flattened entries)."""
+    parts = [(ps, rows) for ps, rows in parts if ps.size]
+    if not parts:
+        return np.zeros((nm1, width))
+    j = np.concatenate([ps.sample for ps, _ in parts])
+    rows = np.concatenate([r.reshape(-1, width) for _, r in parts])
+    flat = (j[:, None] * width + np.arange(width)).reshape(-1)
+    return np.bincount(flat, weights=rows.reshape(-1), minlength=nm1 * width).reshape(nm1, width)
+
+
+class Evaluator:
+    """One thread's buffers of the compiled stage functions, and the evaluations of an iterate.
+
+    ``hessian``: "pose" takes the exact 4 x 4 pose Hessian of each sample's cost with its negative
+    eigenvalues clipped, "gn" the Gauss–Newton ``2 w R^T R`` (see :mod:`planner.solvers.stage_sqp`).
+    """
+
+    def __init__(self, functions: StageFunctions, key: ProblemKey, hessian: str) -> None:
+        fs = functions
+        self.key = key
+        self.hessian = hessian
+        self.roll = FunctionCall(fs.roll)
+        self.stage_linearise = FunctionCall(fs.linearise)
+        nm1 = key.steps * key.substeps + 1
+        self.pairs = tuple(
+            PairCall((fs.pair_value[i], fs.pair_exact[i], fs.pair_gn[i]), key.n_points, nm1 * count)
+            for i, count in enumerate((key.n_ellipse, key.n_rect))
+        )
+        self.psd = BlockCall((fs.psd,), nm1)
+        self.road: RoadCall | None = None
+        if fs.road_sample is not None and fs.road_stage is not None and fs.road_pose is not None:
+            self.road = RoadCall(fs.road_sample, fs.road_stage, fs.road_pose, key, fs.road_near)
+
+    def clip(self, h: np.ndarray) -> np.ndarray:
+        """(n, 16) symmetric 4 x 4 blocks with their negative eigenvalues set to 0 (compiled Jacobi)."""
+        self.psd.stage[: h.shape[0]] = h
+        return self.psd.run(0, h.shape[0])
+
+    def point(self, data: StageData, inputs: StageInputs, U: np.ndarray, level: int, bound: float) -> Iterate:
+        """The roll-out of ``U`` with the sample costs of the pairs that can contribute there."""
+        n, m = self.key.steps, self.key.substeps
+        xs, poses, lat = self.roll(data.x0, U, inputs.glob)
+        X = xs.reshape(n + 1, NX).copy()
+        P = poses.reshape(-1, NPOSE).copy()
+        latm = lat.reshape(n, m).copy()
+        pairs = inputs.pairs(P)
+        c = np.zeros(inputs.nm1)
+        for call, ps in zip(self.pairs, pairs, strict=True):
+            if ps.size:
+                c += np.bincount(ps.sample, weights=call(0, inputs, P, ps)[:, 0], minlength=inputs.nm1)
+        j1 = float(np.sum(c))
+        f = stage_objective(data, level, j1, U)
+        viol = float(np.sum(np.maximum(np.abs(latm) - data.lateral_limit, 0.0)))
+        viol += float(np.sum(np.maximum(-X[1:, 3], 0.0)))
+        road = None
+        if self.road is not None:
+            # the road rows at the samples near the road's edge (the others are below -ROAD_MARGIN:
+            # they bind nowhere and are kept as ROAD_FAR); sample 0 is the fixed start
+            road = self.road.samples(inputs.drivable, P, inputs.near_road(P))
+            viol += float(np.sum(np.maximum(road[1:], 0.0)))
+        if level == 2:
+            viol += max(j1_row(j1, bound, data)[0], 0.0)
+        return Iterate(U.copy(), X, c, latm, j1, f, viol, P, pairs, road)
+
+    def linearise(self, inputs: StageInputs, pt: Iterate) -> Linearisation:
+        """The compiled stage Jacobians and the pair derivatives at ``pt``'s pairs, per stage."""
+        n, m = self.key.steps, self.key.substeps
+        nm1 = n * m + 1
+        assert pt.poses is not None
+        which = 2 if self.hessian == "gn" else 1
+        parts = [(ps, call(which, inputs, pt.poses, ps)) for call, ps in zip(self.pairs, pt.pairs, strict=True)]
+        total = per_sample(nm1, parts, 1 + NPOSE + NPOSE * NPOSE)
+        if which == 1:
+            live = np.flatnonzero(np.bincount(np.concatenate([ps.sample for ps in pt.pairs]), minlength=nm1))
+            total[live, 1 + NPOSE:] = self.clip(total[live, 1 + NPOSE:])
+        a_m, h_m, q_m, jlat = self.stage_linearise(pt.X, pt.U, inputs.glob, total[:-1, 1: 1 + NPOSE],
+                                                   total[:-1, 1 + NPOSE:])
+        A = a_m.reshape(n, NZ, NX).transpose(0, 2, 1).copy()
+        H1 = h_m.reshape(n, NZ, NZ).transpose(0, 2, 1).copy()
+        g1 = q_m.reshape(n, NZ).copy()
+        JL = jlat.reshape(n, NZ, m).transpose(0, 2, 1).copy()
+        JR = JRN = None
+        if self.road is not None and pt.road is not None:
+            JR, JRN = self.road.jacobians(inputs.drivable, inputs.glob, pt.X, pt.U, pt.poses, pt.road)
+        return Linearisation(A, H1, g1, total[-1, 1 + NPOSE:].reshape(NPOSE, NPOSE).copy(),
+                             total[-1, 1: 1 + NPOSE].copy(), JL, JR, JRN)

@@ -1,0 +1,191 @@
+"""The road rows of the stage problem: every body disc keeps ``g <= 0`` (:mod:`planner.model.drivable`)
+at the samples 1..NM, evaluated only near the road's edge, and their condensed rows in the QP.
+
+The rows are compiled with the stage functions (:func:`planner.solvers.stage_kernel.road_block_functions`).
+They count in the merit's violation (a trial step that leaves the road is backtracked) and, where a
+step can make them bind (``g > -ROAD_MARGIN``), in the QP (:mod:`planner.solvers.stage_qp`).
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from planner.formulation.layout import ProblemKey
+from planner.model.drivable import SEGMENT_FIELDS, g_upper_bound, segment_reach
+from planner.model.vehicle import NX
+from planner.solvers._buffers import BlockCall
+from planner.solvers.stage_kernel import NGLOB, NPOSE, NZ
+
+ROAD_MARGIN = 1.5
+"""A road row whose g (about the disc's clearance to the road's edge, negated [m]) is above this can
+bind after one step and is passed to the QP; one that a step moves further makes the trial point's
+violation grow, so the line search backtracks and the next QP has the row."""
+ROAD_FAR = -1e3
+"""The value a road row is given where it is certainly below ``-ROAD_MARGIN`` (not evaluated)."""
+
+RoadGeometry = tuple[float, float, np.ndarray, np.ndarray]
+""":func:`planner.model.drivable.block_geometry` of a drivable-area block: disc radius, smoothing,
+disc offsets (K,), the switched-on segments (S', 4)."""
+
+
+def near_road(geometry: RoadGeometry, poses: np.ndarray) -> np.ndarray:
+    """The samples (of ``poses`` (NM + 1, 4)) where a disc's road row may be above ``-ROAD_MARGIN``
+    (:func:`planner.model.drivable.g_upper_bound`); elsewhere every row is below it."""
+    radius, smoothing, offsets, segments = geometry
+    bound = g_upper_bound(poses[:, 0], poses[:, 1], poses[:, 2], radius, smoothing, offsets, segments)
+    return np.asarray(bound > -ROAD_MARGIN)
+
+
+class RoadCall:
+    """The road rows at the samples and stages near the road's edge only: far from every boundary
+    segment a row is certainly below ``-ROAD_MARGIN`` (it never enters the QP, and adds nothing to
+    the violation).
+
+    With ``near`` functions (fewer segment slots, :data:`planner.solvers.stage_kernel.ROAD_NEAR_SLOTS`), a
+    few samples (or stages) at a time are evaluated with only the segments within
+    :func:`planner.model.drivable.segment_reach` (with the margin ``ROAD_MARGIN``) of their disc centres:
+    leaving the others out lowers a row by under ``smoothing * exp(-NEAR_FAR)`` where it is above
+    ``-ROAD_MARGIN`` (:data:`planner.model.drivable.NEAR_FAR`), and keeps the others below it; where more
+    segments are in reach, with all of them."""
+
+    def __init__(self, sample: ca.Function, stage: ca.Function, pose: ca.Function, key: ProblemKey,
+                 near: tuple[ca.Function, ...] = ()) -> None:
+        n, m = key.steps, key.substeps
+        self.k, self.m, self.n = key.n_discs, m, n
+        self.ns = key.n_segments
+        block = np.zeros(sample.size1_in(1))
+        self.block = block
+        self.glob = np.zeros(NGLOB)
+        self.sample = BlockCall((sample,), n * m + 1, (block,))
+        self.stage = BlockCall((stage,), n, (self.glob, block))
+        self.pose = BlockCall((pose,), 1, (block,))
+        self.near: tuple[BlockCall, BlockCall] | None = None
+        if near:
+            self.near_block = np.zeros(near[0].size1_in(1))
+            self.near_slots = (self.near_block.size - 2 - self.k) // SEGMENT_FIELDS
+            self.near = (BlockCall((near[0],), 1, (self.near_block,)),
+                         BlockCall((near[1],), 1, (self.glob, self.near_block)))
+
+    def _geometry(self, drivable: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The switched-on slots (S', 5), their boxes grown by the reach (4, S'), the disc offsets."""
+        k = self.k
+        slots = drivable[2 + k:].reshape(self.ns, SEGMENT_FIELDS)
+        slots = slots[slots[:, 4] > 0.0]
+        reach = segment_reach(float(drivable[0]), float(drivable[1]), slots.shape[0], ROAD_MARGIN)
+        boxes = np.stack([np.minimum(slots[:, 0], slots[:, 2]) - reach, np.maximum(slots[:, 0], slots[:, 2]) + reach,
+                          np.minimum(slots[:, 1], slots[:, 3]) - reach, np.maximum(slots[:, 1], slots[:, 3]) + reach])
+        return slots, boxes, drivable[2: 2 + k]
+
+    def _near(self, geo: tuple[np.ndarray, np.ndarray, np.ndarray], poses: np.ndarray) -> np.ndarray:
+        """(G, S') the segments in reach of the disc centres of each group of poses (G, P, >= 3)."""
+        slots, boxes, offsets = geo
+        c, sn = np.cos(poses[..., 2]), np.sin(poses[..., 2])
+        cx = (poses[..., 0, None] + offsets * c[..., None]).reshape(poses.shape[0], -1)
+        cy = (poses[..., 1, None] + offsets * sn[..., None]).reshape(poses.shape[0], -1)
+        return np.asarray((cx.min(axis=1)[:, None] <= boxes[1]) & (cx.max(axis=1)[:, None] >= boxes[0])
+                          & (cy.min(axis=1)[:, None] <= boxes[3]) & (cy.max(axis=1)[:, None] >= boxes[2]))
+
+    def _fill(self, drivable: np.ndarray, slots: np.ndarray, hit: np.ndarray) -> bool:
+        """Fill the near block with the segments ``hit`` (S',) of ``slots``; False when they do not fit."""
+        idx = np.flatnonzero(hit)
+        if idx.size > self.near_slots:
+            return False
+        head = 2 + self.k
+        self.near_block[:head] = drivable[:head]
+        out = self.near_block[head:].reshape(self.near_slots, SEGMENT_FIELDS)
+        out[: idx.size] = slots[idx]
+        pad = slots[idx[0], :4] if idx.size else slots[0, :4] if slots.shape[0] else np.zeros(4)
+        out[idx.size:, :4] = (pad[0], pad[1], pad[0] + 1.0, pad[1])
+        out[idx.size:, 4] = 0.0
+        return True
+
+    @staticmethod
+    def _groups(idx: np.ndarray, width: int) -> np.ndarray:
+        """``idx`` in groups of ``width`` (G, width), the last padded with its last entry."""
+        g = -(-idx.size // width)
+        return np.concatenate([idx, np.full(g * width - idx.size, idx[-1])]).reshape(g, width)
+
+    def samples(self, drivable: np.ndarray, poses: np.ndarray, near: np.ndarray) -> np.ndarray:
+        """(NM + 1, K) rows at ``poses`` of the block ``drivable``: evaluated where ``near``,
+        :data:`ROAD_FAR` elsewhere."""
+        out = np.full((poses.shape[0], self.k), ROAD_FAR)
+        idx = np.flatnonzero(near)
+        if not idx.size:
+            return out
+        self.block[:] = drivable
+        if self.near is None:
+            self.sample.stage[: idx.size] = poses[idx]
+            out[idx] = self.sample.run(0, idx.size)
+            return out
+        geo = self._geometry(drivable)
+        call = self.near[0]
+        groups = self._groups(idx, call.width)
+        hits = self._near(geo, poses[groups])
+        for part, hit in zip(groups, hits, strict=True):
+            use = call if self._fill(drivable, geo[0], hit) else self.sample
+            use.stage[: part.size] = poses[part]
+            out[part] = use.run(0, part.size)
+        return out
+
+    def jacobians(self, drivable: np.ndarray, glob: np.ndarray, X: np.ndarray, U: np.ndarray,
+                  poses: np.ndarray | None, road: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The Jacobians of the rows ``road`` (NM + 1, K) of the roll-out ``X`` (N + 1, 5), ``U`` (N, 2)
+        with sample poses ``poses``: ``JR`` (N, M K, 7) and ``JRN`` (K, 4) of
+        :class:`planner.solvers.stage_eval.Linearisation`, zero at stages with no row above
+        ``-ROAD_MARGIN`` (their rows are not passed to the QP)."""
+        n, m, k = self.n, self.m, self.k
+        live = road > -ROAD_MARGIN
+        live[0] = False  # the fixed start
+        jr = np.zeros((n, m * k, NZ))
+        jrn = np.zeros((k, NPOSE))
+        self.block[:] = drivable
+        stages = np.flatnonzero(live[:-1].reshape(n, m * k).any(axis=1))
+        if stages.size:
+            self.glob[:] = glob
+            if self.near is None or poses is None:
+                self._stages(self.stage, X, U, stages, jr)
+            else:
+                geo = self._geometry(drivable)
+                call = self.near[1]
+                groups = self._groups(stages, call.width)
+                sub = poses[groups[..., None] * m + np.arange(m)]  # (G, width, M, 4): the sub-step starts
+                hits = self._near(geo, sub.reshape(groups.shape[0], -1, NPOSE))
+                for part, hit in zip(groups, hits, strict=True):
+                    use = call if self._fill(drivable, geo[0], hit) else self.stage
+                    self._stages(use, X, U, part, jr)
+        if live[-1].any():
+            self.pose.stage[0] = X[n, :NPOSE]
+            jrn[:] = self.pose.run(0, 1)[0, k:].reshape(NPOSE, k).T
+        return jr, jrn
+
+    def _stages(self, call: BlockCall, X: np.ndarray, U: np.ndarray, stages: np.ndarray, jr: np.ndarray) -> None:
+        mk = self.m * self.k
+        call.stage[: stages.size, :NX] = X[stages]
+        call.stage[: stages.size, NX:] = U[stages]
+        out = call.run(0, stages.size)
+        jr[stages] = out[:, mk:].reshape(stages.size, NZ, mk).transpose(0, 2, 1)
+
+
+def road_rows(JR: np.ndarray, JRN: np.ndarray, road: np.ndarray, Gz: np.ndarray, GxN: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The road rows ``g <= 0`` of samples 1..NM that can bind (``g > -ROAD_MARGIN``), condensed: their
+    Jacobians in the 2N controls (R, 2N) through the sensitivities ``Gz`` (N, 7, 2N) of the stage
+    variables and ``GxN`` (5, 2N) of ``x_N``, their values (R,) and indices into the road block
+    (sample-major); ``None`` where none can bind."""
+    vals = road[1:].reshape(-1)
+    sel = np.flatnonzero(vals > -ROAD_MARGIN)
+    if sel.size == 0:
+        return None
+    k = JRN.shape[0]
+    n_stage = vals.size - k  # rows at the sub-step starts of the stages (sample 0's left out)
+    J = np.empty((sel.size, Gz.shape[2]))
+    inner = sel < n_stage
+    if inner.any():
+        full = sel[inner] + k  # index among the stage rows, sample 0 included
+        per = JR.shape[1]
+        stage, row = np.divmod(full, per)
+        J[inner] = np.einsum("rz,rzn->rn", JR[stage, row], Gz[stage])
+    if (~inner).any():
+        J[~inner] = JRN[sel[~inner] - n_stage] @ GxN[:NPOSE]
+    return J, vals[sel], sel
