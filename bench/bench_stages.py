@@ -110,7 +110,7 @@ def iteration_parts_cpu(prob: Any, data: Any, controls: np.ndarray, runs: int) -
     if "clock" in inspect.signature(prob.profile_iteration).parameters:
         out = prob.profile_iteration(data, controls, runs, clock=time.process_time)
         return {k: v for k, v in out.items() if k not in ("pairs", "all_pairs")}
-    from planner.solvers.stage_sqp import _single_threaded_blas  # an older tree
+    from planner.solvers.stage_sqp import _single_threaded_blas  # type: ignore[attr-defined]  # an older tree
 
     inputs = prob._inputs(data)
     parts: dict[str, list[float]] = {"value": [], "derivative": [], "setup": [], "qp": [], "qp_warm": []}

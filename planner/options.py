@@ -30,15 +30,15 @@ class GlobalStageOptions:
     """Settings of the global stage (:func:`planner.search.global_stage.global_stage`)."""
 
     beam_segments: int = 9
-    """Stretches of the horizon with their own steering command (:func:`planner.search.global_stage.beam_search`)."""
+    """Stretches of the horizon with their own steering command (:func:`planner.search._beam.beam_search`)."""
     beam_levels: int = 5
     """Steering commands per stretch, evenly spread over the admissible range."""
     accel_fractions: tuple[float, ...] = (1.0,)
     """Acceleration families: these fractions of a_min and of a_max (eq. 13), and zero."""
     accel_switches: tuple[float, ...] = (1 / 3, 1 / 2)
     """Further families that brake fully until this fraction of the horizon and then hold the speed
-    or accelerate fully: constant accelerations alone miss streets whose answer is to brake for a
-    second and then keep the speed through a gap (tests/data/random_street_405.json, _406.json)."""
+    or accelerate fully: constant accelerations alone miss the streets whose answer is to brake for
+    a moment and then keep the speed through a gap (tests/data/random_street_405.json, _406.json)."""
     beam_width: int = 100
     """Paths kept per acceleration family after each stretch (distinct state cells)."""
     bin_lateral: float = 0.5
@@ -48,11 +48,10 @@ class GlobalStageOptions:
     bin_steering: float = 0.1
     """[rad] cell size of the steering angle."""
     polish_rounds: int = 2
-    """Rounds of the local pattern search on the best distinct profiles (:func:`planner.search.global_stage.polish`)."""
+    """Rounds of the local pattern search on the best distinct profiles (:func:`planner.search._polish.polish`)."""
     polish_profiles: int = 4
     """Profiles polished: the best one of each of the best classes (distinct paths), so that the
-    classes compete with their best profiles (polishing the best few paths, often of one class, let
-    the ranking of the others hang on the grid's levels)."""
+    classes compete with their best profiles, not with where the grid's levels happen to fall."""
     polish_random: int = 4
     """Random neighbours per profile and round (besides the 12 structured ones)."""
     seeds: bool = True
@@ -71,6 +70,7 @@ class GlobalStageOptions:
     samples_per_feature: float = 8.0
     """At least this many samples across the narrowest obstacle."""
     max_substeps: int = 12
+    """M up to which the no-tunnelling rule's M is used as is (as :attr:`PlannerOptions.max_substeps`)."""
     kernel: str = "auto"
     """Roll-outs and severity sums as compiled C (:mod:`planner.search.global_kernel`, "auto": when a C
     compiler works) or in numpy ("numpy", or "sx" as :attr:`planner.PlannerOptions.kernel` says for

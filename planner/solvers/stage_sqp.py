@@ -190,7 +190,7 @@ FINAL_REL = 1e-6
 # RATIO_LOW of the prediction) from a point whose model predicts less than this share of the
 # objective's J1 term ends the solve at the step's feasible end point: the model's remaining decrease
 # is below what it resolves there.  (Relative to J1, not to 1 + |f|: near J1 = 0 the tie-breaking
-# terms are most of f.  See docs/decisions.md, 'Stage SQP stall rule'.)
+# terms are most of f.  See docs/decisions.md, 'Stage SQP stopping rules'.)
 STALL_PRED = 1e-5
 ACC_VIOL = 1e-4
 MU_MIN, MU_MAX, MU_INIT = 1e-10, 1e8, 1e-3

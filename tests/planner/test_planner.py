@@ -249,8 +249,8 @@ RED = Path(__file__).resolve().parents[1] / "data"
 
 def test_a_fast_crossing_car_is_not_stepped_over() -> None:
     """The ego stands; a car crosses just ahead at 30 m/s (3 m per control interval).  M follows the
-    relative travel, so the plan's J1* is the J1 of a far finer quadrature of its own controls (on
-    main, M = 1 from the ego's travel alone: J1* = 72 692 against a fine 99 104)."""
+    relative travel, so the plan's J1* is the J1 of a far finer quadrature of its own controls (M
+    from the ego's travel alone would be 1 and step over the car)."""
     sc = load_scenario(RED / "red_fast_crossing.json")
     res = plan(sc, options=GENEROUS)
     car = next(o for o in sc.obstacles if o.id == "car")
@@ -280,18 +280,17 @@ def test_where_even_the_bound_on_m_is_too_few_the_plan_says_so() -> None:
 @pytest.mark.parametrize("name", ["red_behind_beside", "red_symmetric", "red_road_squeeze"])
 def test_a_severe_obstacle_no_path_reaches_changes_nothing(name: str) -> None:
     """A C = 10 000 pedestrian 8 m behind the ego (its share of J1 is 0 on every plan): J1* must be
-    that of the scene without it (it was up to 7x higher when the objective's scale followed the
-    largest C present: the tie-breaking terms and tolerances swamped J1)."""
-    data = Path(__file__).resolve().parents[1] / "data"
-    without = plan(load_scenario(data / f"{name}.json"))
-    with_probe = plan(load_scenario(data / f"{name}_probe.json"))
+    that of the scene without it (an objective scale that followed the largest C present would let
+    the tie-breaking terms and tolerances swamp J1)."""
+    without = plan(load_scenario(RED / f"{name}.json"))
+    with_probe = plan(load_scenario(RED / f"{name}_probe.json"))
     assert with_probe.severity.integral_sq().get("probe", 0.0) == pytest.approx(0.0, abs=1e-9)
     assert with_probe.J1_level1 == pytest.approx(without.J1_level1, rel=1e-3)
 
 
 def test_a_start_beyond_the_tyre_limit_names_the_fields_and_the_fix() -> None:
     """0.4 rad of steering at 12 m/s is 22.5 m/s^2, above the 8 m/s^2 limit: no path can start there."""
-    r = plan(load_scenario(Path(__file__).resolve().parents[1] / "data" / "red_steered_over_limit.json"))
+    r = plan(load_scenario(RED / "red_steered_over_limit.json"))
     assert r.status == "failed"
     for name in ("ego.steering", "ego.speed", "ego.lateral_accel_limit", "22.5 m/s^2", "<= 0.149 rad"):
         assert name in r.message, r.message

@@ -1,10 +1,8 @@
-"""Geometric clearance (planner.formulation.evaluate.clearance), the no-tunnelling rule for M and the fine
-quadrature."""
+"""Geometric clearance (planner.formulation.evaluate.clearance), the no-tunnelling rule for M, the fine quadrature."""
 
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,9 +20,9 @@ from planner.formulation.evaluate import (
     relevant_obstacles,
 )
 from planner.model.scenario import Scenario
-from tests.conftest import street
+from tests.conftest import ROOT, street
 
-DATA = Path(__file__).resolve().parents[2] / "data"
+DATA = ROOT / "tests" / "data"
 
 # default ego: 4.5 x 1.8 m, wheelbase 2.7 m, so its body spans x in [-0.9, 3.6] around the rear axle
 
@@ -138,7 +136,7 @@ def test_fine_j1_follows_fast_and_thin_obstacles(name: str, rel: float) -> None:
 
 def test_a_short_coarse_horizon_gets_enough_samples_for_its_j1() -> None:
     """0.5 s in 10 steps at 12 m/s, two pedestrians met at the horizon's end: the travel rule alone
-    gives M = 2, too few for J1* to be within 2 % of a fine quadrature of its own path (MIN_SUBSTEPS)."""
+    gives M = 2; with MIN_SUBSTEPS the plan's J1* is within 2 % of a fine quadrature of its own path."""
     import planner
     from planner.formulation.evaluate import MIN_SUBSTEPS
 
@@ -151,9 +149,9 @@ def test_a_short_coarse_horizon_gets_enough_samples_for_its_j1() -> None:
 
 
 def test_fine_j1_of_a_speck_stays_bounded() -> None:
-    """A speck with hard edges asks the rule for many samples per interval: about 12 million at
-    1e-6 m, 1 200 at the smallest size a scenario may hold (1 cm); the reference quadrature takes
-    at most FINE_BOUND."""
+    """A speck with hard edges asks the rule for many samples per interval (1 200 at the smallest
+    size a scenario may hold, 1 cm, millions for a smaller one); the reference quadrature takes at
+    most FINE_BOUND and stays finite."""
     from planner.formulation.evaluate import FINE_BOUND
 
     sc = load_scenario(DATA / "red_tiny_point.json")

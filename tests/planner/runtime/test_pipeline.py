@@ -17,6 +17,8 @@ from planner.runtime.pipeline import SCREEN_ITERATIONS as PIPELINE_SCREEN
 from planner.runtime.problem_cache import ProblemCache
 from tests.conftest import GENEROUS, SCENARIOS, street
 
+DATA = Path(__file__).resolve().parents[2] / "data"
+
 CAR_AND_PEDESTRIAN = [
     {"id": "car", "kind": "car", "position": [15.0, 0.0]},
     {"id": "ped", "kind": "pedestrian", "position": [14.0, 2.6], "heading": -1.5708, "speed": 1.0},
@@ -138,12 +140,11 @@ def _moved(sc: Scenario, oid: str, dx: float, dy: float) -> Scenario:
     return sc.with_obstacle_moved(oid, dx, dy)
 
 
-# drags after which a re-plan that only follows its previous minima, or adds only the stage's
-# profiles that beat them, ended 3 %-2.5x above a cold plan (with one global stage or another):
-# a new class the stage ranks third (icy_choice), a better minimum of the same class
-# (crossing_groups), the stage's best class refining 25x below its profile (oncoming_gap,
-# scenario2); and one where the drag blocks the previous gap and opens another (gap_parked_row:
-# J1* = 0 again)
+# drags after which a re-plan that only followed its previous minima, or added only the stage's
+# profiles that beat them, would end above a cold plan: a new class the stage ranks third
+# (icy_choice), a better minimum of the same class (crossing_groups), the stage's best class
+# refining far below its profile (oncoming_gap, scenario2); and one where the drag blocks the
+# previous gap and opens another (gap_parked_row: J1* = 0 again)
 HARD_DRAGS = [
     ("stress/icy_choice.json", "static_car", 0.0, 1.0),
     ("stress/crossing_groups.json", "group_a_0", 0.0, 1.0),
@@ -225,8 +226,8 @@ def test_previous_minima_far_above_the_best_are_not_solved_again(scenario1: Scen
 @pytest.mark.parametrize("path", ["tests/data/red_road_squeeze.json", "scenarios/stress/road_oncoming_narrow.json"])
 def test_a_global_minimum_in_a_class_the_stage_ranks_low_is_found(path: str) -> None:
     """Road scenes where the global minimum lies in the 9th / 10th class the stage ranks (its coarse
-    profile at 1.9-2.0x the best one's J1): refining only the three best classes ended 1.4-1.7x
-    above it.  The plan screens the further classes and must be within 2 % of refining every
+    profile at about twice the best one's J1): refining only the three best classes misses it.
+    The plan screens the further classes and must be within 2 % of refining every
     class (12) to its minimum."""
     sc = load_scenario(SCENARIOS.parent / path)
     res = plan(sc, options=GENEROUS)
@@ -255,10 +256,10 @@ def test_a_long_drag_of_replans_keeps_a_bounded_set_of_starts(scenario1: Scenari
 
 
 def test_the_answer_is_a_finished_solve_not_a_stopped_screen() -> None:
-    """A random road street where a screened start stopped just below (within 1 %) the best
-    finished minimum: it was the answer, unfinished (status best_effort).  Every screened start
-    below the best minimum goes on, so the best candidate is a finished solve."""
-    sc = load_scenario(Path(__file__).resolve().parents[2] / "data" / "road_street_507.json")
+    """A random road street where a screened start stops just below (within 1 %) the best
+    finished minimum: it must not be the answer, unfinished (status best_effort).  Every screened
+    start below the best minimum goes on, so the best candidate is a finished solve."""
+    sc = load_scenario(DATA / "road_street_507.json")
     res = plan(sc, options=GENEROUS)
     assert res.status in ("optimal", "acceptable"), res.message
     best = min(res.candidates, key=lambda c: c.J1)
@@ -270,12 +271,12 @@ def test_the_answer_is_a_finished_solve_not_a_stopped_screen() -> None:
 def test_an_answer_that_brakes_then_keeps_its_speed_is_found(name: str, dense: float) -> None:
     """Two seeded random streets (bench/random_streets.py) where the best path brakes for about a
     second and then keeps or regains its speed through a gap: with constant-acceleration families
-    only, the global stage and every local solver from its starts ended 1.05x and 5.7x above the
-    dense search of bench/global_check.py (``dense``, its J1 of 22 Dec 2026).  With the switched
-    families (GlobalStageOptions.accel_switches) J1* is within 2 % of it."""
+    only, the global stage and every local solver from its starts end above the dense search of
+    bench/global_check.py (``dense``, its J1).  With the switched families
+    (GlobalStageOptions.accel_switches) J1* is within 2 % of it."""
     from planner.options import GlobalStageOptions
 
-    sc = load_scenario(Path(__file__).resolve().parents[2] / "data" / f"{name}.json")
+    sc = load_scenario(DATA / f"{name}.json")
     res = plan(sc, options=GENEROUS)
     assert fine_j1(sc, res.level1.controls) <= 1.02 * dense, res.message
     constant = plan(sc, options=dataclasses.replace(GENEROUS, global_stage=GlobalStageOptions(accel_switches=())))

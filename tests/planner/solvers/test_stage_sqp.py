@@ -171,6 +171,22 @@ def test_parallel_solves_equal_sequential_ones() -> None:
         assert np.array_equal(a.controls, b.controls)
 
 
+def test_the_diagnostics_count_the_qp_work_of_the_solves() -> None:
+    """A new problem has one workspace and no QP work; a level-1 solve solves at least one QP an
+    iteration, each by at least one DAQP call, and the counters only grow."""
+    c = case("scenario1.json")
+    prob = StageProblem(c.tr.key)
+    fresh = prob.diagnostics
+    assert fresh.workspaces == 1 and fresh.qp_solves == fresh.daqp_calls == fresh.daqp_iterations == 0
+    sol = prob.level1(c.data, c.seeds[SEED], max_iter=100, deadline=None)
+    once = prob.diagnostics
+    assert once.qp_solves >= sol.iterations > 0
+    assert once.daqp_calls >= once.qp_solves and once.daqp_iterations > 0
+    prob.level1(c.data, c.seeds[SEED], max_iter=100, deadline=None)
+    twice = prob.diagnostics
+    assert twice.qp_solves == 2 * once.qp_solves and twice.daqp_iterations == 2 * once.daqp_iterations
+
+
 def test_level2_rejects_a_non_positive_bound() -> None:
     c = case("scenario1.json")
     with pytest.raises(ValueError):
