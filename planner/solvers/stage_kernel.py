@@ -180,8 +180,8 @@ def psd_function(sweeps: int = PSD_SWEEPS) -> ca.Function:
     """``h[16] -> h+[16]``: a symmetric 4 x 4 matrix (column-major; its symmetric part) with its
     negative eigenvalues set to 0, ``V max(Lambda, 0) V^T``, by ``sweeps`` cyclic Jacobi sweeps.
 
-    Straight-line code: compiled, it takes about 0.7 us a matrix, where LAPACK's ``syevd`` through
-    numpy's batched ``eigh`` takes 1.3 us (per-matrix overhead) before the reconstruction.
+    Straight-line code: compiled, it is cheaper a matrix than LAPACK's ``syevd`` through numpy's
+    batched ``eigh`` (whose per-matrix overhead comes before the reconstruction).
     """
     n = NPOSE
     h = ca.SX.sym("h", n * n)
