@@ -10,7 +10,8 @@ from planner.formulation.problem import severity_bound
 from planner.result import Status, WarmStart
 from planner.runtime.replan import Level2Basis, level2_start, level2_untouched
 from planner.runtime.run import Run, Start, keeps_bound
-from planner.solvers.local import LocalSolution, NodeSolver
+from planner.solvers.local import LocalSolution
+from planner.solvers.node_solve import NodeSolver
 
 
 @dataclass(frozen=True)

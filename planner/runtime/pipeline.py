@@ -33,6 +33,7 @@ import numpy as np
 
 from planner.formulation.evaluate import fine_states, severity_along
 from planner.formulation.problem import j2, severity_bound
+from planner.formulation.transcription import objective_ref, quadrature_message
 from planner.model.scenario import Scenario
 from planner.model.vehicle import lateral_acceleration, lateral_steering_cap
 from planner.options import PlannerOptions
@@ -41,17 +42,12 @@ from planner.runtime.answer import level1_answer
 from planner.runtime.level1 import global_starts, run_global_stage, search_global, search_multistart, seed_starts
 from planner.runtime.level2 import Level2, solve_level2
 from planner.runtime.local_solves import solve_or_keep
+from planner.runtime.problem_cache import DEFAULT_CACHE, ProblemCache
 from planner.runtime.replan import Level2Basis, previous_paths, previous_scale, screened_starts, warm_starts
 from planner.runtime.run import Run, Solved, Start, begin, rescaled
 from planner.runtime.tasks import Level2Ahead, solve_ahead
 from planner.solvers.local import LocalSolution
-from planner.solvers.node_solve import (
-    DEFAULT_CACHE,
-    ProblemCache,
-    ProgressFn,
-    objective_ref,
-    quadrature_message,
-)
+from planner.solvers.node_solve import ProgressFn
 
 PHASE_CONVERGED = "converged"
 PHASE_FOLLOWING = "following"
@@ -92,7 +88,8 @@ def plan(
         lead = Level2Ahead(Level2Basis.of(previous)) if warm else None
         try:
             stage, search = run_global_stage(run, [] if warm else previous_paths(run, previous))
-            # the local solves' objective scale: the stage's best J1 (see planner.solvers.node_solve.objective_ref);
+            # the local solves' objective scale: the stage's best J1
+            # (see planner.formulation.transcription.objective_ref);
             # a re-plan that follows previous minima keeps the scale their primal-dual points are on
             if not warm:
                 run = rescaled(run, objective_ref(run.tr.j1_ref, stage.best[0].J1 if stage.best else 0.0, run.floor))

@@ -16,8 +16,8 @@ from planner.runtime.local_solves import minima, screen, solve_start, solve_to_m
 from planner.runtime.parallel import Ahead
 from planner.runtime.run import Run, Solved, Start, keeps_bound, rescaled, same_path
 from planner.search.seeds import Seed
-from planner.solvers.local import LocalSolution, NodeSolver
-from planner.solvers.node_solve import ProgressFn
+from planner.solvers.local import LocalSolution
+from planner.solvers.node_solve import NodeSolver, ProgressFn
 
 FAR = 4.0  # a previous minimum this many times above the best one of a re-plan is beaten by far ...
 WORSENED = 0.05  # ... unless the drag raised its J1 by more than this fraction (then it may slide far) ...

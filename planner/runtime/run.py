@@ -10,13 +10,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from planner.formulation.transcription import DRIVABLE_TOL, Transcription, transcribe
 from planner.model.scenario import Scenario
 from planner.options import PlannerOptions
 from planner.result import Status, WarmStart
 from planner.runtime.parallel import DEFAULT_POOL, new_token
+from planner.runtime.problem_cache import DEFAULT_CACHE, ProblemCache
 from planner.solvers import stage_solver
-from planner.solvers.local import LocalSolution, LocalSolver, NodeSolver
-from planner.solvers.node_solve import DEFAULT_CACHE, DRIVABLE_TOL, ProblemCache, Transcription, transcribe
+from planner.solvers.local import LocalSolution, LocalSolver
+from planner.solvers.node_solve import NodeSolver
 
 SAME_PATH_M = 0.25  # [m] two local minima closer than this everywhere are one path
 
@@ -49,7 +51,7 @@ Solved = tuple[Start, LocalSolution | None]
 class RunSpec:
     """What a helper process needs to rebuild a plan's run exactly (:func:`rebuild_run`): the
     scenario, the options, the local solves' objective scale (``params.j1_scale``, see
-    :func:`planner.solvers.node_solve.objective_ref`) and the plan's deadline; ``token`` names it."""
+    :func:`planner.formulation.transcription.objective_ref`) and the plan's deadline; ``token`` names it."""
 
     token: int
     scenario: Scenario
@@ -190,7 +192,7 @@ def begin(scenario: Scenario, options: PlannerOptions, cache: ProblemCache) -> R
 
 def rescaled(run: Run, j1_objective: float) -> Run:
     """``run`` with its local solves' J1 divided by ``j1_objective``
-    (:func:`planner.solvers.node_solve.objective_ref`)."""
+    (:func:`planner.formulation.transcription.objective_ref`)."""
     if j1_objective == run.tr.objective_ref:
         return run
     tr = run.tr.with_objective_ref(j1_objective)

@@ -398,7 +398,7 @@ def _provenance(cr: Any, header: dict[str, str], problem_id: int, dt: float, t0:
 
 def _check_start_on_road(scenario: Scenario, label: str) -> None:
     """A start off the drivable area would fail every plan: say so at import, where the choice is made."""
-    from planner.solvers.node_solve import scenario_drivable_area
+    from planner.formulation.transcription import scenario_drivable_area
 
     try:
         scenario_drivable_area(scenario)

@@ -11,9 +11,10 @@ import pytest
 from planner import PlannerOptions, Scenario, follow, load_scenario, plan
 from planner.formulation.evaluate import fine_j1
 from planner.formulation.problem import j2
+from planner.formulation.transcription import transcribe
 from planner.runtime.local_solves import SCREEN_ITERATIONS as PIPELINE_SCREEN
+from planner.runtime.problem_cache import ProblemCache
 from planner.runtime.replan import FAR_WORSENED
-from planner.solvers.node_solve import ProblemCache, transcribe
 from tests.conftest import GENEROUS, SCENARIOS, street
 
 DATA = Path(__file__).resolve().parents[2] / "data"

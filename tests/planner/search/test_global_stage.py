@@ -10,6 +10,7 @@ import pytest
 
 from planner import Scenario, load_scenario
 from planner.formulation.evaluate import fine_j1, fine_states, footprint_of, relevant_obstacles
+from planner.formulation.transcription import DRIVABLE_TOL
 from planner.model.drivable import drivable_constraints
 from planner.model.vehicle import lateral_acceleration, simulate
 from planner.options import GlobalStageOptions
@@ -22,7 +23,6 @@ from planner.search._rollout import Roller, Samples, obstacle_key, prepare_sampl
 from planner.search.global_stage import GlobalStageResult, _seeds, global_stage
 from planner.search.seeds import make_seeds
 from planner.search.stage_cache import ClassMemo, StageCache
-from planner.solvers.node_solve import DRIVABLE_TOL
 from tests.conftest import ROOT, SCENARIOS, street
 
 STRESS = SCENARIOS / "stress"

@@ -15,8 +15,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from planner import PlannerOptions, ScenarioError, parse_scenario, plan
+from planner.formulation.transcription import transcribe
 from planner.io.sweep_figures import write_sweep_figures
-from planner.solvers.node_solve import transcribe
 from planner.studies.executor import CancelToken, LocalExecutor
 from planner.studies.sweep import Progress, run_sweep
 from planner.studies.sweep_cells import plan_problems
