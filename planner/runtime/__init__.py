@@ -5,4 +5,5 @@
 stage shares), ``level1`` (the starts and the search, eq. 12), ``local_solves`` (one start's
 solves), ``replan`` (what a re-plan takes from the previous plan), ``answer`` (the level-1 answer
 and its tie rule), ``level2`` (eqs. 15-16) and ``tasks`` (the work on helper processes of the
-generic pool ``parallel``); ``memory`` holds the allocator settings of a planning process."""
+generic pool ``parallel``); ``problem_cache`` keeps the process's compiled problems and the global
+stage's caches per ego; ``memory`` holds the allocator settings of a planning process."""
