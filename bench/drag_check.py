@@ -3,7 +3,7 @@
 For every paper and stress scenario: plan it, take the 3 obstacles (not buildings) that come
 nearest the planned path, and move each by 1 m in x and in y, both ways (12 drags per scenario).
 Each moved scene is planned twice: as a re-plan from the first plan (``previous=``, the designer's
-and ``previous_plan_id``'s way) and cold (a fresh :class:`planner.solvers.node_solve.ProblemCache`). A drag
+and ``previous_plan_id``'s way) and cold (a fresh :class:`planner.runtime.problem_cache.ProblemCache`). A drag
 fails when the re-plan's J1* is above the cold plan's by more than 2 % (differences below the
 epsilon floor of eq. (16) are ties).  Prints each failure and a summary and writes
 ``bench/results/drag_check_results.json`` (or ``--out``).

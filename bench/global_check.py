@@ -20,10 +20,11 @@ For each scenario, written independently of ``planner/solvers/node_grid.py`` and
 
 With a drivable area (``Scenario.drivable_area``), a profile counts only where its fine roll-out
 (:data:`SUBSTEPS` RK4 sub-steps per interval) keeps it: the exact test
-``planner.model.drivable.DrivableArea.check`` within ``planner.solvers.node_solve.DRIVABLE_TOL``, the planner's own
-acceptance.  Screened profiles that leave it are dropped before the ranking, the refinement has
-the road's constraint ``g <= 0`` (``planner.model.drivable``, the formula the planner's OCP imposes) at
-every sub-step, and a refined profile that still leaves it is discarded.
+``planner.model.drivable.DrivableArea.check`` within
+``planner.formulation.transcription.DRIVABLE_TOL``, the planner's own acceptance. Screened profiles
+that leave it are dropped before the ranking, the refinement has the road's constraint ``g <= 0``
+(``planner.model.drivable``, the formula the planner's OCP imposes) at every sub-step, and a refined
+profile that still leaves it is discarded.
 
 Then ``planner.plan(scenario)`` with both methods (``global``: the global stage then local solves;
 ``multistart``: the first planner): its ``J1_level1`` and the fine J1 of its level-1 controls are compared
@@ -81,7 +82,7 @@ METHOD = (
     "multiple-shooting SX transcription (8 RK4 sub-steps inside each interval, severity and lateral limit at "
     "every sub-step); "
     "with a drivable area, only profiles whose fine roll-out (8 RK4 sub-steps per interval) keeps it "
-    "(planner.model.drivable.DrivableArea.check <= planner.solvers.node_solve.DRIVABLE_TOL) are screened, "
+    "(planner.model.drivable.DrivableArea.check <= planner.formulation.transcription.DRIVABLE_TOL) are screened, "
     "ranked and kept (up to 4 "
     "more batches of 1500 random profiles while fewer than 3000 keep it), and the "
     "refinement has the road constraint g <= 0 of planner.model.drivable at every sub-step; "

@@ -6,7 +6,7 @@ overlapping the ego at t = 0, the ego at 0 and 32 m/s, 0.5 s and 4 s (200 steps)
 10 000 and of 0, a bus stop with 120 pedestrians, obstacles only far away, a 1e-6 m obstacle, and
 CommonRoad files (with and without ``drivable_area="road"``).  For each:
 
-* **plan**: status, ``planner.studies.sweep.plan_problems`` (states = re-integrated controls, bounds,
+* **plan**: status, ``planner.studies.sweep_cells.plan_problems`` (states = re-integrated controls, bounds,
   tyre limit, eq. 16, J2, reported J1 against a fine quadrature), the wall time;
 * **invariances**: the whole scene rotated (90°, 180°, 37° plus a translation, a translation to
   (9e4, -9e4)), mirrored left/right, and every C scaled by k (J1* must scale by k², since

@@ -70,7 +70,7 @@ class WarmStart:
 
     ``key`` identifies the solver and the compiled problem it belongs to (the point is only
     meaningful there); ``data`` is the solver's own immutable primal-dual point
-    (:class:`planner.solvers.local.NodePoint` or the stage solver's ``StageWarm``).  Not serialised.
+    (:class:`planner.solvers.node_solve.NodePoint` or the stage solver's ``StageWarm``).  Not serialised.
     """
 
     key: Hashable

@@ -34,7 +34,7 @@ Coord = Annotated[float, Field(ge=-1.0e5, le=1.0e5, description="[m]")]
 Angle = Annotated[float, Field(ge=-100.0, le=100.0, description="[rad]")]
 # 1 cm at least: below it a shape is no obstacle for a vehicle, and below about 1e-154 m the
 # squared distance of eq. (1) in its normalised coordinates underflows (the severity is then NaN);
-# the CommonRoad import grows shapes to 5 cm (planner.io.commonroad._mapping.MIN_SIZE)
+# the CommonRoad import grows shapes to 5 cm (planner.io.commonroad._vocabulary.MIN_SIZE)
 MIN_SIZE = 0.01
 Size = Annotated[float, Field(ge=MIN_SIZE, le=200.0, description="[m]")]
 MAX_SPEED = 70.0

@@ -47,7 +47,7 @@ class ProblemCache:
             return prob
 
     def global_stage_cache(self, scenario: Scenario) -> StageCache:
-        """The :class:`planner.search.global_stage.StageCache` for ``scenario``'s ego and horizon.
+        """The :class:`planner.search.stage_cache.StageCache` for ``scenario``'s ego and horizon.
 
         Re-plans of one ego (a drag, a sweep over severity values) reuse the global stage's
         roll-outs and its J1 terms of the obstacles that did not change; one cache per ego and

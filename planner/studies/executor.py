@@ -8,7 +8,7 @@ again.  Cancelling (:class:`CancelToken`) stops the sweep: running local workers
 Dask tasks stop after their current cell.
 
 * :class:`LocalExecutor`: ``workers`` processes on this machine (default: every core); each keeps
-  its compiled problems (``planner.solvers.node_solve.DEFAULT_CACHE``) between blocks and between sweeps, and
+  its compiled problems (``planner.runtime.problem_cache.DEFAULT_CACHE``) between blocks and between sweeps, and
   streams its cells one by one.
 * :class:`DaskExecutor`: a ``distributed`` cluster (``tcp://host:8786``, or the
   ``CSPLAN_DASK_SCHEDULER`` variable through :func:`executor_from`); one task per block; the

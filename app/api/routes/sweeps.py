@@ -22,7 +22,7 @@ IdPath = Path(description="sweep id (from POST /api/sweeps)", max_length=40)
 
 
 class AxisBody(Axis):
-    """:class:`planner.studies.sweep.Axis` as the body gives it: JSON numbers only, one of its two forms."""
+    """:class:`planner.studies.sweep_spec.Axis` as the body gives it: JSON numbers only, one of its two forms."""
 
     model_config = ConfigDict(json_schema_extra={
         "oneOf": [{"required": ["values"], "properties": {"values": {"type": "array"}}},

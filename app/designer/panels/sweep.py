@@ -416,7 +416,7 @@ class SweepPanel(Panel):
         return cb
 
     def _defaults(self, i: int) -> None:
-        """Fill axis ``i``'s range with :func:`planner.studies.sweep.default_axis` for its value."""
+        """Fill axis ``i``'s range with :func:`planner.studies.sweep_spec.default_axis` for its value."""
         path = str(self.axis[i].value)
         if path == NONE:
             return
