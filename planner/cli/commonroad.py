@@ -47,6 +47,7 @@ def _cmd_import(args: argparse.Namespace) -> int:
         drivable_area=args.drivable_area,
     )
     if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         save_scenario(sc, args.out)
         print(f"{summary(sc)}\nwrote     {args.out}", file=sys.stderr)
     else:

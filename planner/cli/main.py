@@ -34,7 +34,7 @@ def _summary(scenario: Scenario, result: PlanResult) -> str:
         o = scenario.obstacle(oid)
         c_val = scenario.severity_value(o)
         lines.append(f"  {oid:<22} {o.kind.value:<12} C={c_val:<6g} peak {peak:9.3f}  {100 * share:5.1f} %")
-    lines.append("candidates (multi-start):")
+    lines.append("local minima found (one per start, least J1 first):")
     for c in sorted(result.candidates, key=lambda c: c.J1):
         note = f" ({c.message})" if c.status == "best_effort" else ""
         lines.append(f"  {c.seed:<32} J1={c.J1:<12.6g} {c.status}{note}")

@@ -73,7 +73,7 @@ def draw_obstacle(ax: Axes, o: Obstacle, scenario: Scenario, t_end: float,
 
 
 def plot_paths(scenario: Scenario, result: PlanResult, path: Path) -> None:
-    """Fig. 6: the scene, the level-2 plan, the level-1 plan and the other multi-start candidates."""
+    """Fig. 6: the scene, the level-2 plan, the level-1 plan and the other local minima found."""
     ext_x = [o.position[0] for o in scenario.obstacles] + [float(v) for v in result.level2.states[:, 0]]
     ext_y = [o.position[1] for o in scenario.obstacles] + [float(v) for v in result.level2.states[:, 1]]
     xlim = (min(ext_x) - 8, max(ext_x) + 8)
@@ -95,7 +95,7 @@ def plot_paths(scenario: Scenario, result: PlanResult, path: Path) -> None:
         draw_obstacle(ax, o, scenario, t_end, placed)
     for i, c in enumerate(result.candidates):
         ax.plot(c.trajectory.states[:, 0], c.trajectory.states[:, 1], color="#444444", lw=0.7, alpha=0.35,
-                label="other local optima (multi-start)" if i == 0 else None)
+                label="other local minima found" if i == 0 else None)
     ax.plot(result.level1.states[:, 0], result.level1.states[:, 1], color="#2ca02c", lw=1.5, ls="--",
             label=f"level 1: least severity, J1* = {result.J1_level1:.4g}")
     ax.plot(result.level2.states[:, 0], result.level2.states[:, 1], color="black", lw=2.5,
