@@ -326,7 +326,8 @@ def test_cli_import_and_export(tmp_path: Path, capsys: pytest.CaptureFixture[str
     sc = load_scenario(out)
     assert sc.source is not None and sc.source.planning_problem_id == 103
     nested = tmp_path / "new" / "folder" / "scenario.json"  # its folder is made, as `csplan plan --out` makes its own
-    assert cli_main(["import", str(DATA / "ZAM_Loading_Bay-1_1_T.xml"), "--problem", "103", "--out", str(nested)]) == 0
+    assert cli_main(["import", str(DATA / "ZAM_Loading_Bay-1_1_T.xml"), "--problem", "103", "--out", str(nested),
+                     "--duration", "1.0"]) == 0
     assert load_scenario(nested).source == sc.source
     assert cli_main(["import", str(DATA / "ZAM_Loading_Bay-1_1_T.xml"), "--problem", "7"]) == 2
     assert "ZAM_Loading_Bay-1_1_T.xml: planningProblem: no planning problem with id 7" in capsys.readouterr().err
