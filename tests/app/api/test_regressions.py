@@ -382,12 +382,12 @@ async def test_the_two_forms_of_a_sweep_axis_are_in_the_schema(openapi: dict[str
         assert one_of.is_valid({"path": "epsilon", **axis}) == ok, axis
 
 
-# ------------------------------------------------------------------ a red-team run of 24 Dec 2026
+# ------------------------------------------------------------------ found by bench/red_team.py
 
 
 async def test_a_speck_below_a_centimetre_is_422_naming_its_size(client: httpx.AsyncClient) -> None:
-    """A 1e-200 m obstacle was valid and gave a NaN severity (422 without a field, after 2.4 s of
-    planning); the smallest size is now 1 cm, checked with the rest of the scenario."""
+    """A 1e-200 m obstacle would give a NaN severity: the smallest size is 1 cm, checked with the rest
+    of the scenario, and the 422 names the field."""
     body = street()
     body["obstacles"].append({"id": "dot", "kind": "unknown", "shape": "circle", "position": [15.0, 0.0],
                               "length": 1e-200, "width": 1e-200})
