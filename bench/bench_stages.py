@@ -84,16 +84,16 @@ def _moved(sc: Any, states: np.ndarray) -> tuple[str, Any] | None:
 
 def _stage_modules() -> tuple[Any, Any, Any, Any, Any]:
     """``(transcribe, DEFAULT_CACHE, StageData, StageProblem, IpoptReference)`` of the planner on the path:
-    this tree's modules, or those of a tree from before the formulation left the solvers."""
+    this tree's modules, or those of a tree from before planner/ had subpackages."""
     try:
         from planner.formulation.stage_data import StageData
         from planner.formulation.transcription import transcribe
         from planner.runtime.problem_cache import DEFAULT_CACHE
         from planner.solvers.stage_reference import IpoptReference
         from planner.solvers.stage_sqp import StageProblem
-    except ImportError:  # an older tree
-        from planner.solvers.node_solve import DEFAULT_CACHE, transcribe  # type: ignore[attr-defined, no-redef]
-        from planner.solvers.stage_sqp import (  # type: ignore[attr-defined, no-redef]
+    except ImportError:  # a tree from before the subpackages
+        from planner.solve import DEFAULT_CACHE, transcribe  # type: ignore[import-not-found, no-redef]
+        from planner.stage_ocp import (  # type: ignore[import-not-found, no-redef]
             IpoptReference,
             StageData,
             StageProblem,
@@ -110,7 +110,7 @@ def iteration_parts_cpu(prob: Any, data: Any, controls: np.ndarray, runs: int) -
     if "clock" in inspect.signature(prob.profile_iteration).parameters:
         out = prob.profile_iteration(data, controls, runs, clock=time.process_time)
         return {k: v for k, v in out.items() if k not in ("pairs", "all_pairs")}
-    from planner.solvers.stage_sqp import _single_threaded_blas  # type: ignore[attr-defined]  # an older tree
+    from planner.stage_ocp import _single_threaded_blas  # type: ignore[import-not-found]  # a tree from before the subpackages
 
     inputs = prob._inputs(data)
     parts: dict[str, list[float]] = {"value": [], "derivative": [], "setup": [], "qp": [], "qp_warm": []}
@@ -255,8 +255,8 @@ class _QPCount:
     def __init__(self) -> None:
         try:
             from planner.solvers.stage_qp import CondensedQP as QP
-        except ImportError:  # an older tree
-            from planner.solvers.stage_sqp import _CondensedQP as QP  # type: ignore[attr-defined, no-redef]
+        except ImportError:  # a tree from before the subpackages
+            from planner.stage_ocp import _CondensedQP as QP  # type: ignore[import-not-found, no-redef]
 
         self.iterations = self.calls = 0
         inner = QP._daqp

@@ -41,14 +41,13 @@ SCENARIOS = ["scenario1.json", "scenario2.json", "scenario2_child.json"] + sorte
 def _problem(name: str) -> tuple[Any, Any, Any, Any]:
     from planner import load_scenario
     from planner.options import PlannerOptions
-    from planner.solvers.stage_sqp import StageProblem
-
     try:
         from planner.formulation.stage_data import StageData
         from planner.formulation.transcription import transcribe
-    except ImportError:  # a tree from before the formulation left the solvers
-        from planner.solvers.node_solve import transcribe  # type: ignore[attr-defined, no-redef]
-        from planner.solvers.stage_sqp import StageData  # type: ignore[attr-defined, no-redef]
+        from planner.solvers.stage_sqp import StageProblem
+    except ImportError:  # a tree from before the subpackages
+        from planner.solve import transcribe  # type: ignore[import-not-found, no-redef]
+        from planner.stage_ocp import StageData, StageProblem  # type: ignore[import-not-found, no-redef]
 
     sc = load_scenario(ROOT / "scenarios" / name)
     tr = transcribe(sc, PlannerOptions())

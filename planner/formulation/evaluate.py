@@ -16,6 +16,7 @@ from planner.formulation.problem import initial_state, j1_quadrature, reachable_
 from planner.model.scenario import Ego, Obstacle, Scenario
 from planner.model.severity import SHAPE_ELLIPSE, SHAPE_RECTANGLE, Footprint, obstacle_severity
 from planner.model.vehicle import simulate
+from planner.options import PlannerOptions
 
 # exp(-(e/d)^4) < 1e-16 once e > d * (ln 1e16)^(1/4): beyond that an obstacle contributes nothing.
 NEGLIGIBLE_REACH = float(np.log(1e16) ** 0.25)
@@ -220,8 +221,6 @@ def fine_j1(scenario: Scenario, controls: np.ndarray, per_interval: int = 10) ->
     10-sub-step quadrature of the consistency checks.  At most :data:`FINE_BOUND` per interval: a
     tiny speck asks for millions, whose samples would not fit in memory (``tests/data/red_tiny_point.json``).
     """
-    from planner.options import PlannerOptions
-
     opts = PlannerOptions()
     rel = relevant_obstacles(scenario, footprint_of(scenario.ego))
     rule = quadrature_substeps(scenario, rel, opts.sample_spacing, opts.samples_per_feature, opts.max_substeps)

@@ -153,6 +153,11 @@ class CondensedQP:
         self._version = 0  # bumped whenever H or g change (setup, secant)
 
     @property
+    def daqp_iterations(self) -> int:
+        """DAQP's iterations in the last :meth:`solve` (all its DAQP calls)."""
+        return self._daqp_iterations
+
+    @property
     def diagnostics(self) -> QPDiagnostics:
         """The counters of the last solve and since this QP was built."""
         return QPDiagnostics(self._daqp_iterations, self._rows_passed, self.settled, **self._counts)
@@ -239,19 +244,20 @@ class CondensedQP:
         los: list[np.ndarray] = []
         his: list[np.ndarray] = []
         idx: list[np.ndarray] = []
-        nlat = n * self.m
+        rows = self.layout
+        nlat = rows.lateral.stop
         if math.isfinite(data.lateral_limit):
             blocks.append(np.matmul(lin.JL, Gz).reshape(nlat, nu_))
             lat_v = pt.lat.reshape(-1)
             los.append(-data.lateral_limit - lat_v)
             his.append(data.lateral_limit - lat_v)
-            idx.append(np.arange(nlat))
+            idx.append(np.arange(rows.lateral.start, rows.lateral.stop))
         reach = _speed_rows(pt, data)
         if reach.any():
             blocks.append(Gx[1:, 3][reach])
             los.append(-pt.X[1:, 3][reach])
             his.append(np.full(int(reach.sum()), np.inf))
-            idx.append(nlat + np.flatnonzero(reach))
+            idx.append(rows.speed.start + np.flatnonzero(reach))
         road = None
         if lin.JR is not None and lin.JRN is not None and pt.road is not None:
             road = road_rows(lin.JR, lin.JRN, pt.road, Gz, Gx[n])
@@ -259,13 +265,13 @@ class CondensedQP:
             blocks.append(road[0])
             los.append(np.full(road[0].shape[0], -np.inf))
             his.append(-road[1])
-            idx.append(nlat + n + road[2])
+            idx.append(rows.road.start + road[2])
         if level == 2:
             assert self.cj is not None
             blocks.append(self.cj[None, :])
             los.append(np.array([-np.inf]))
             his.append(np.array([-self.j1_value]))
-            idx.append(np.array([self.n_rows - 1]))
+            idx.append(np.array([rows.j1]))
         if blocks:
             return np.concatenate(blocks), np.concatenate(los), np.concatenate(his), np.concatenate(idx)
         return np.zeros((0, nu_)), np.zeros(0), np.zeros(0), np.zeros(0, dtype=int)

@@ -213,7 +213,6 @@ NU_LEVEL2 = 0.5
 # active set needed at most this many DAQP iterations (the active set has settled)
 TAIL_QP_ITERATIONS = 20
 HESSIAN = "pose"
-QP_SOLVER = "daqp"
 
 
 # --------------------------------------------------------------------------- one solve
@@ -327,14 +326,11 @@ class StageProblem:
     """
 
     def __init__(self, key: ProblemKey, *, kernel: str = "auto", hessian: str = HESSIAN,
-                 kernel_cache: str | None = None, qp: str = QP_SOLVER, curvature_correction: bool = False,
+                 kernel_cache: str | None = None, curvature_correction: bool = False,
                  tail_correction: bool = True, second_order_correction: bool = True,
                  trust_region: tuple[int, ...] = ()) -> None:
         if hessian not in ("gn", "pose"):
             raise ValueError(f"hessian must be 'gn' or 'pose', not {hessian!r}")
-        if qp != "daqp":
-            raise ValueError(f"qp must be 'daqp', not {qp!r}")
-        self.qp_solver = qp
         self.curvature_correction = curvature_correction
         self.tail_correction = tail_correction
         self.second_order_correction = second_order_correction
@@ -457,9 +453,9 @@ class StageProblem:
         """Whether the road rows are evaluated, a few samples or stages at a time, with only the
         segments in reach (the key has more segment slots than
         :data:`planner.solvers.stage_kernel.ROAD_NEAR_SLOTS`)."""
-        with self._checkout() as ws:
-            road = ws.evaluator.road
-            return road is not None and road.near is not None
+        fs = self.functions
+        has_road = fs.road_sample is not None and fs.road_stage is not None and fs.road_pose is not None
+        return has_road and bool(fs.road_near)
 
     def profile_iteration(self, data: StageData, controls: np.ndarray, runs: int = 7,
                           clock: Callable[[], float] = time.perf_counter) -> dict[str, float]:
@@ -675,7 +671,7 @@ class StageProblem:
         qp = run.ws.qp
         if (run.mode.level == 1 and run.mode.correct) or (
                 self.tail_correction and alpha == 1.0 and ratio > 1.0
-                and qp.diagnostics.daqp_iterations <= TAIL_QP_ITERATIONS):
+                and qp.daqp_iterations <= TAIL_QP_ITERATIONS):
             state.secant = ((trial.U - pt.U).reshape(-1), qp.lagrangian_gradient(float(state.lam_rows[-1])))
         else:
             state.secant = None
