@@ -353,12 +353,12 @@ class SweepJobs:
         import tempfile
         from pathlib import Path
 
-        from planner.io.sweep_figures import write_sweep_figures
+        from planner.io.sweep_figures import write_sweep
 
         if not result.cells:
             return
         with tempfile.TemporaryDirectory(prefix="csplan-sweep-") as tmp:
-            written = result.write(Path(tmp)) + write_sweep_figures(result, Path(tmp))
+            written = write_sweep(result, Path(tmp))
             with self.engine.begin() as conn:
                 conn.execute(delete(sweep_files).where(sweep_files.c.sweep_id == sweep_id))
                 for p in written:

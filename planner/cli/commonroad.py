@@ -11,6 +11,7 @@ import sys
 from collections import Counter
 from pathlib import Path
 
+from planner.cli.args import output_folder
 from planner.errors import ScenarioError
 from planner.model.presets import SEVERITY_PRESETS
 from planner.model.scenario import Scenario, load_scenario, read_json_file, save_scenario
@@ -41,13 +42,14 @@ def summary(scenario: Scenario) -> str:
 def _cmd_import(args: argparse.Namespace) -> int:
     from planner.io.commonroad import import_commonroad
 
+    if args.out:
+        output_folder(Path(args.out).parent)
     sc = import_commonroad(
         args.file, problem_id=args.problem, preset=args.setting, duration=args.duration,
         keep_road_boundaries=args.keep_road_boundaries, keep_phantoms=args.keep_phantoms,
         drivable_area=args.drivable_area,
     )
     if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         save_scenario(sc, args.out)
         print(f"{summary(sc)}\nwrote     {args.out}", file=sys.stderr)
     else:

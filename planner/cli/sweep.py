@@ -31,7 +31,7 @@ def _fmt_s(s: float | None) -> str:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from planner.io.sweep_figures import write_sweep_figures
+    from planner.io.sweep_figures import write_sweep
     from planner.studies.executor import CancelToken, executor_from
     from planner.studies.sweep import Progress, run_sweep
     from planner.studies.sweep_spec import Axis, SweepSpec, validate_sweep
@@ -71,9 +71,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         executor.close()
     if not args.quiet:
         print(file=sys.stderr)
-    written = result.write(out)
-    if result.cells:
-        written += write_sweep_figures(result, out)
+    written = write_sweep(result, out)
     s = result.summary()
     print(f"cells      {s['planned']}/{s['cells']} planned in {s['wall_s']:.1f} s "
           f"({s['cells_per_s'] or 0:.2f} cells/s on {s['executor']})")

@@ -232,6 +232,15 @@ def sweep_curve(result: SweepResult, path: Path | None = None) -> bytes:
     return _png(fig, path)
 
 
+def write_sweep(result: SweepResult, out: Path) -> list[Path]:
+    """Every file of a sweep in ``out``: its data (:meth:`SweepResult.write`) and, where a cell was
+    planned, its maps (:func:`write_sweep_figures`)."""
+    written = result.write(out)
+    if result.cells:
+        written += write_sweep_figures(result, out)
+    return written
+
+
 def write_sweep_figures(result: SweepResult, out: Path) -> list[Path]:
     """The sweep's PNGs in ``out``: two decision maps (2 axes) or the curve (1 axis)."""
     out.mkdir(parents=True, exist_ok=True)

@@ -6,7 +6,6 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from planner.formulation.problem import severity_bound
 from planner.result import Status, WarmStart
 from planner.runtime.replan import Level2Basis, level2_start, level2_untouched
 from planner.runtime.run import Run, Start, keeps_bound
@@ -52,13 +51,6 @@ def level2_sqp(run: Run, best: LocalSolution, bound: float, previous: Level2Basi
         return Level2SQP(start, kept, accept_level2(best, kept, bound, ""))
     cap = run.options.level2_iterations if ipopt_may_finish(run, max_iter) else max_iter
     return Level2SQP(start, run.solve(start, cap, level=2, bound=bound))
-
-
-def level2_sqp_from(run: Run, best: LocalSolution, previous: Level2Basis | None) -> Level2SQP:
-    """:func:`level2_sqp` from the level-1 solution ``best``, with the bound of eq. (16) from its J1,
-    as :func:`planner.runtime.pipeline.plan` runs it."""
-    bound, _ = severity_bound(best.J1, run.scenario.epsilon, run.floor)
-    return level2_sqp(run, best, bound, previous)
 
 
 def solve_level2(run: Run, best: LocalSolution, bound: float, previous: Level2Basis | None,

@@ -132,9 +132,13 @@ class _Call:
     scenario: Scenario
     options: GlobalStageOptions
     obstacles: list[Obstacle]
-    keys: list[ObstacleKey]
     ctx: StageContext
     memo: ClassMemo
+
+    @property
+    def keys(self) -> list[ObstacleKey]:
+        """The keys of :attr:`obstacles`, in their order."""
+        return self.ctx.keys
 
     @staticmethod
     def open(scenario: Scenario, options: GlobalStageOptions, cache: StageCache | None) -> _Call:
@@ -154,7 +158,7 @@ class _Call:
         # the memo (the cache's, or one for this call) remembers each path's class, so the final
         # ranking classifies only the polished profiles and those new at the cut
         memo = cache.classes if cache is not None else ClassMemo()
-        return _Call(scenario, options, obstacles, keys, ctx, memo)
+        return _Call(scenario, options, obstacles, ctx, memo)
 
     def classes(self, states: np.ndarray) -> ClassCodes:
         """The manoeuvre classes of the paths ``states`` (P, N + 1, 5) at the horizon's nodes."""

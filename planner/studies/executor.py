@@ -33,7 +33,7 @@ from dataclasses import dataclass, replace
 from multiprocessing.connection import Connection, wait
 from typing import Any, Protocol
 
-from planner.model.scenario import Scenario
+from planner.model.scenario import Scenario, parse_scenario
 from planner.options import PlannerOptions
 from planner.studies.sweep_cells import plan_block
 from planner.studies.sweep_result import CellRecord
@@ -80,7 +80,6 @@ class Executor(Protocol):
 
 def _worker_main(conn: Connection) -> None:
     """A local worker: plan blocks sent over ``conn``, one message per finished cell."""
-    from planner.model.scenario import parse_scenario
     from planner.runtime import parallel
     from planner.runtime.memory import keep_freed_memory
 
@@ -251,7 +250,6 @@ def _dask_block(scenario_json: dict[str, Any], spec_json: dict[str, Any], option
     """A Dask task: plan one block on a worker (its process keeps the compiled problems)."""
     from distributed import Event, get_worker
 
-    from planner.model.scenario import parse_scenario
     from planner.runtime import parallel
     from planner.runtime.memory import keep_freed_memory
 

@@ -178,7 +178,7 @@ class SweepResult:
 
     def write(self, out: str | Path) -> list[Path]:
         """Write ``cells.parquet``, ``cells.csv``, ``paths.json`` and ``sweep.json`` (everything, for
-        :meth:`load`); the maps are :func:`planner.io.sweep_figures.write_sweep_figures`."""
+        :meth:`load`); :func:`planner.io.sweep_figures.write_sweep` writes these and the maps."""
         import pyarrow as pa
         import pyarrow.csv as pacsv
         import pyarrow.parquet as pq

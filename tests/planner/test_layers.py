@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+import planner
+
 PLANNER = Path(__file__).resolve().parents[2] / "planner"
 
 # the rank of each part of planner/: a module may import its own part and parts of a lower rank
@@ -45,7 +47,8 @@ def _type_checking_nodes(tree: ast.AST) -> set[int]:
 
 
 def _imports(path: Path) -> list[str]:
-    """Every module ``path`` imports at run time (top level and inside functions)."""
+    """Every module ``path`` imports at run time (top level and inside functions); a name of
+    ``planner/__init__`` (``from planner import plan``) counts as the module it is loaded from."""
     tree = ast.parse(path.read_text(encoding="utf-8"))
     typing_only = _type_checking_nodes(tree)
     out: list[str] = []
@@ -54,6 +57,8 @@ def _imports(path: Path) -> list[str]:
             continue
         if isinstance(node, ast.Import):
             out += [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module == "planner":
+            out += [planner._WHERE.get(a.name, f"planner.{a.name}") for a in node.names]
         elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
             out += [node.module] + [f"{node.module}.{a.name}" for a in node.names]
     return out

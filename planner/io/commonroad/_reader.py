@@ -32,6 +32,8 @@ import math
 import re
 import tempfile
 import xml.etree.ElementTree as ET
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -213,62 +215,47 @@ def import_commonroad(
     Anything commonroad-io reads but the mapping cannot handle is a :class:`ScenarioError` too.
     """
     label = name or (Path(source).name if not isinstance(source, bytes) else "<upload>")
+    with _mapping_errors(label):
+        cr, problems, header = read_commonroad(source, label)
+        notes: list[str] = []  # each step appends what it dropped or approximated, in this order
+        problem_id, problem = _planning_problem(problems.planning_problem_dict, problem_id, label, notes)
+        init = problem.initial_state
+        dt = _time_step_size(cr, label)
+        t0 = int(init.time_step)
+        steps = _horizon_steps(problem, t0, dt, duration, max_duration, max_steps, label, notes)
+        others, vehicle = _without_ego_copies(cr.dynamic_obstacles, problem_id, init, notes)
+        ego = _ego(init, vehicle, notes)
+        kept = [("dynamic", o) for o in others] + _other_obstacles(cr, keep_road_boundaries, keep_phantoms, notes)
+        items = [obstacle_item(role, o, t0, t0 + steps, dt, notes) for role, o in kept]
+        road_map = _road_map(cr.lanelet_network, notes)
+        title, description, source_info = _provenance(cr, header, problem_id, dt, t0, label, notes)
+        data = {
+            "name": title,
+            "description": description,
+            "horizon": {"duration": steps * dt, "steps": steps},
+            "ego": ego,
+            "severity_table": preset,
+            "obstacles": [item for item in items if item is not None],
+            "map": road_map,
+            "drivable_area": drivable_area,
+            "source": source_info,
+        }
+        scenario = parse_scenario(data, label)
+        if drivable_area != "none":
+            _check_start_on_road(scenario, label)
+        return scenario
+
+
+@contextmanager
+def _mapping_errors(label: str) -> Iterator[None]:
+    """Anything commonroad-io read but the mapping cannot handle, as a :class:`ScenarioError`."""
     try:
-        return _import(source, problem_id=problem_id, preset=preset, duration=duration, max_duration=max_duration,
-                       max_steps=max_steps, keep_road_boundaries=keep_road_boundaries, keep_phantoms=keep_phantoms,
-                       drivable_area=drivable_area, label=label)
+        yield
     except ScenarioError:
         raise
     except (AttributeError, TypeError, ValueError, IndexError, KeyError, AssertionError) as err:
         raise ScenarioError([("commonRoad", f"cannot be mapped onto a scenario ({type(err).__name__}): "
                                             f"{str(err)[:300]}")], label) from None
-
-
-def _import(
-    source: str | Path | bytes,
-    *,
-    problem_id: int | None = None,
-    preset: str = "setting_1",
-    duration: float | None = None,
-    max_duration: float = 15.0,
-    max_steps: int = 400,
-    keep_road_boundaries: bool = False,
-    keep_phantoms: bool = False,
-    drivable_area: str = "none",
-    label: str,
-) -> Scenario:
-    """The mapping behind :func:`import_commonroad`: problem, horizon, ego, obstacles, road, then the notes.
-
-    Each step appends to ``notes`` what it dropped or approximated, in this order.
-    """
-    cr, problems, header = read_commonroad(source, label)
-    notes: list[str] = []
-    problem_id, problem = _planning_problem(problems.planning_problem_dict, problem_id, label, notes)
-    init = problem.initial_state
-    dt = _time_step_size(cr, label)
-    t0 = int(init.time_step)
-    steps = _horizon_steps(problem, t0, dt, duration, max_duration, max_steps, label, notes)
-    others, vehicle = _without_ego_copies(cr.dynamic_obstacles, problem_id, init, notes)
-    ego = _ego(init, vehicle, notes)
-    kept = [("dynamic", o) for o in others] + _other_obstacles(cr, keep_road_boundaries, keep_phantoms, notes)
-    items = [obstacle_item(role, o, t0, t0 + steps, dt, notes) for role, o in kept]
-    road_map = _road_map(cr.lanelet_network, notes)
-    name, description, source_info = _provenance(cr, header, problem_id, dt, t0, label, notes)
-    data = {
-        "name": name,
-        "description": description,
-        "horizon": {"duration": steps * dt, "steps": steps},
-        "ego": ego,
-        "severity_table": preset,
-        "obstacles": [item for item in items if item is not None],
-        "map": road_map,
-        "drivable_area": drivable_area,
-        "source": source_info,
-    }
-    scenario = parse_scenario(data, label)
-    if drivable_area != "none":
-        _check_start_on_road(scenario, label)
-    return scenario
 
 
 def _planning_problem(pp_dict: dict[int, Any], problem_id: int | None, label: str,

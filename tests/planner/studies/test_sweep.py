@@ -16,7 +16,7 @@ import pytest
 
 from planner import PlannerOptions, ScenarioError, parse_scenario, plan
 from planner.formulation.transcription import transcribe
-from planner.io.sweep_figures import write_sweep_figures
+from planner.io.sweep_figures import write_sweep
 from planner.studies.executor import CancelToken, LocalExecutor
 from planner.studies.sweep import Progress, run_sweep
 from planner.studies.sweep_cells import plan_problems
@@ -173,7 +173,7 @@ def test_three_random_cells_equal_an_independent_plan(swept: tuple[SweepResult, 
 
 def test_outputs_table_paths_and_maps(swept: tuple[SweepResult, list[Progress]], tmp_path: Path) -> None:
     res, _ = swept
-    files = {p.name: p for p in [*res.write(tmp_path), *write_sweep_figures(res, tmp_path)]}
+    files = {p.name: p for p in write_sweep(res, tmp_path)}
     assert {"cells.parquet", "cells.csv", "paths.json", "sweep.json", "decision_map.png",
             "manoeuvre_map.png"} <= set(files)
     table = pq.read_table(files["cells.parquet"]).to_pylist()
