@@ -146,14 +146,47 @@ def test_result_json_shape(scenario1: Scenario, plan1: PlanResult) -> None:
     assert d["status"] in ("optimal", "acceptable", "best_effort", "failed")
 
 
-def test_budget_overrun_returns_best_effort_with_a_path() -> None:
+class _TickingClock:
+    """``time.perf_counter`` replaced by a clock 1 ms further at every reading: the same readings
+    on every machine, so a time budget runs out at the same point however fast the machine is."""
+
+    def __init__(self, monkeypatch: pytest.MonkeyPatch) -> None:
+        import time
+
+        self.start = time.perf_counter()
+        self.readings = 0
+        monkeypatch.setattr(time, "perf_counter", self)
+
+    def __call__(self) -> float:
+        self.readings += 1
+        return self.start + 1e-3 * self.readings
+
+
+def test_budget_overrun_returns_best_effort_with_a_path(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A plan cut by its time budget returns a path and says so: failed where the budget was spent
+    before any start was solved, best_effort once a start was solved (the time budget, or level 2's
+    deadline, named in the message), optimal once the budget outlasts the plan, in that order as the
+    budget grows; and some budget cuts it after level 1 with a path.  On a ticking clock, in one
+    process (helper processes would read the real clock)."""
     sc = street(CAR_AND_PEDESTRIAN)
     plan(sc)  # build the problem outside the budget
-    res = plan(sc, options=PlannerOptions(time_budget_s=0.02))
-    assert res.status == "best_effort"
-    assert "budget" in res.message
-    assert res.level2.states.shape == (sc.horizon.steps + 1, 5)
-    assert np.isfinite(res.J1_level2)
+    clock = _TickingClock(monkeypatch)
+    assert plan(sc, options=PlannerOptions(workers=1)).status == "optimal"
+    order = {"failed": 0, "best_effort": 1, "optimal": 2}
+    seen: list[str] = []
+    cut_messages = []
+    for ms in range(1, clock.readings + 1):
+        res = plan(sc, options=PlannerOptions(time_budget_s=ms * 1e-3, workers=1))
+        seen.append(res.status)
+        assert res.level2.states.shape == (sc.horizon.steps + 1, 5)
+        if res.status != "optimal":
+            assert "budget" in res.message or "deadline reached" in res.message, res.message
+        if res.status == "best_effort":
+            assert np.isfinite(res.J1_level2)
+            cut_messages.append(res.message)
+    assert [order[s] for s in seen] == sorted(order[s] for s in seen), seen
+    assert seen[-1] == "optimal"
+    assert any("budget" in m for m in cut_messages), seen
 
 
 def test_warm_replan_after_moving_an_obstacle() -> None:
