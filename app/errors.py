@@ -19,6 +19,7 @@ from app.jobs import SweepNotFound, SweepsBusy
 from app.plans import UnknownPlan
 from app.pool import NonFiniteResult, PoolClosed, PoolFull
 from app.schemas import PLAN_TAG, REF_TAG, SCENARIO_TAG, WRAPPED_TAG
+from app.security import TooManyGuesses
 from app.service import LimitExceeded
 from app.store import BuiltinReadOnly, NotDeleted, NotFound, RevisionConflict, StoreCorrupt
 from planner import CapacityError, ScenarioError
@@ -186,6 +187,11 @@ async def _busy(_: Request, exc: PoolFull | SweepsBusy) -> JSONResponse:
     return JSONResponse({"detail": str(exc)}, status_code=503, headers={"Retry-After": str(exc.retry_after_s)})
 
 
+async def _too_many_guesses(_: Request, exc: TooManyGuesses) -> JSONResponse:
+    """Too many wrong tokens or keys from one address: wait ``Retry-After`` seconds (it doubles)."""
+    return JSONResponse({"detail": str(exc)}, status_code=429, headers={"Retry-After": str(exc.retry_after_s)})
+
+
 async def _closed(_: Request, exc: PoolClosed) -> JSONResponse:
     """The solve pool is shutting down."""
     return JSONResponse({"detail": str(exc)}, status_code=503, headers={"Retry-After": "5"})
@@ -234,6 +240,7 @@ HANDLERS: tuple[tuple[type[Exception], Handler], ...] = (
     (SweepsBusy, _busy),  # 503
     (SweepNotFound, _not_found),  # 404
     (PoolClosed, _closed),  # 503
+    (TooManyGuesses, _too_many_guesses),  # 429
     (DBAPIError, _db_down),  # 503 or 500
     (PoolTimeout, _db_busy),  # 503
     (StoreCorrupt, _corrupt),  # 500

@@ -7,15 +7,21 @@ was queued or running when the service stopped is marked ``interrupted`` at the 
 (its finished cells are kept, and ``resume`` plans only the rest).
 
 States: ``queued`` -> ``running`` -> ``done`` | ``cancelled`` | ``failed``; ``interrupted``
-when the service stopped under it.  At most ``settings.sweep_max_jobs`` run at once
+when the service stopped under it.  A job belongs to whoever started it: :meth:`SweepJobs.submit`
+returns a key (kept only as its SHA-256), and :meth:`SweepJobs.owns` checks it before a cancel or
+resume.  Each start or resume is a run: the progress counts the time of the runs, not the time
+the job lay interrupted.  At most ``settings.sweep_max_jobs`` run at once
 (:class:`SweepsBusy` past that: 503 with Retry-After); a sweep has at most
 ``settings.sweep_max_cells`` cells (422 naming ``axes``).
 """
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import json
 import logging
+import secrets
 import threading
 import uuid
 from collections.abc import AsyncIterator, Callable
@@ -27,6 +33,7 @@ from sqlalchemy import (
     Column,
     DateTime,
     Engine,
+    Float,
     ForeignKey,
     Integer,
     LargeBinary,
@@ -76,6 +83,10 @@ sweeps = Table(
     Column("executor", String(200), nullable=False),
     Column("message", Text, nullable=False),
     Column("summary", Text, nullable=True),
+    Column("key_hash", String(64), nullable=True, comment="SHA-256 of the key its start answered (None: older jobs)"),
+    Column("run_started_at", DateTime(timezone=True), nullable=True, comment="start of the last run"),
+    Column("run_first_cell", Integer, nullable=False, server_default="0", comment="cells done before the last run"),
+    Column("worked_s", Float, nullable=False, server_default="0", comment="seconds of the runs before the last"),
 )
 sweep_cells = Table(
     "sweep_cells",
@@ -119,6 +130,26 @@ def _cell_key(index: tuple[int, ...]) -> str:
     return ",".join(str(i) for i in index)
 
 
+def _key_hash(key: str) -> str:
+    return hashlib.sha256(key.encode("utf-8")).hexdigest()
+
+
+def _seconds(later: datetime, earlier: datetime) -> float:
+    return max(0.0, (later.replace(tzinfo=UTC) - earlier.replace(tzinfo=UTC)).total_seconds())
+
+
+def _progress(r: Any, now: datetime) -> dict[str, Any]:
+    """Cells done of total, the time of all runs (``elapsed_s``) and of the last (``run_elapsed_s``),
+    and the rate and time left of the last run (a resume plans only the missing cells)."""
+    end = r.finished_at or now
+    run_s = _seconds(end, r.run_started_at if r.run_started_at is not None else r.created_at)
+    run = Progress(r.done_cells - r.run_first_cell, r.total_cells - r.run_first_cell, 0, max(run_s, 1e-9),
+                   r.retried_blocks)
+    return {"done": r.done_cells, "total": r.total_cells, "elapsed_s": r.worked_s + run_s, "run_elapsed_s": run_s,
+            "rate_cells_per_s": run.rate, "eta_s": run.eta_s if r.state in ACTIVE else None,
+            "retried_blocks": r.retried_blocks}
+
+
 ExecutorFactory = Callable[[], Any]
 
 
@@ -131,7 +162,8 @@ class SweepJobs:
 
     def __init__(self, engine: Engine, max_jobs: int = 1, max_cells: int = 625, workers: int = 2,
                  dask_scheduler: str | None = None, options: PlannerOptions | None = None,
-                 retry_after_s: int = 10, executor_factory: ExecutorFactory | None = None) -> None:
+                 retry_after_s: int = 10, executor_factory: ExecutorFactory | None = None,
+                 clock: Callable[[], datetime] = _now) -> None:
         self.engine = engine
         self.max_jobs = max_jobs
         self.max_cells = max_cells
@@ -140,6 +172,8 @@ class SweepJobs:
         self.options = options or PlannerOptions()
         self.retry_after_s = retry_after_s
         self.executor_factory = executor_factory or self._default_executor
+        self.clock = clock
+        """The time of the job rows (tests set it)."""
         self._lock = threading.Lock()
         self._running: dict[str, tuple[threading.Thread, CancelToken]] = {}
         self._closed = False
@@ -152,10 +186,12 @@ class SweepJobs:
     # ---------------------------------------------------------------- lifecycle
 
     def recover(self) -> int:
-        """Mark the jobs a previous process left queued or running as ``interrupted``; returns how many."""
+        """Mark the jobs a previous process left queued or running as ``interrupted``; returns how many.
+
+        Their run ended at their last sign of life (``updated_at``), not now."""
         with self.engine.begin() as conn:
             res = conn.execute(update(sweeps).where(sweeps.c.state.in_(ACTIVE)).values(
-                state="interrupted", updated_at=_now(), finished_at=_now(),
+                state="interrupted", finished_at=sweeps.c.updated_at, updated_at=self.clock(),
                 message="the service stopped while this sweep ran; its finished cells are kept (POST .../resume)"))
             return int(res.rowcount or 0)
 
@@ -180,24 +216,33 @@ class SweepJobs:
                                           "per sweep (service limit CSPLAN_SWEEP_MAX_CELLS)")])
         return spec
 
-    def submit(self, scenario: Scenario, spec: SweepSpec | dict[str, Any]) -> str:
-        """Start a job; its id.  Raises :class:`SweepsBusy` when ``max_jobs`` are running."""
+    def submit(self, scenario: Scenario, spec: SweepSpec | dict[str, Any]) -> tuple[str, str]:
+        """Start a job; its id and its key (the key is not kept: only its hash is).
+        Raises :class:`SweepsBusy` when ``max_jobs`` are running."""
         spec = self.check(scenario, spec)
-        sweep_id = uuid.uuid4().hex
+        sweep_id, key = uuid.uuid4().hex, secrets.token_urlsafe(24)
         request = {"scenario": scenario.to_json_dict(), "spec": spec.model_dump(mode="json")}
         with self._lock:
             if self._closed:
                 raise SweepsBusy(len(self._running), self.max_jobs, self.retry_after_s)
             if len(self._running) >= self.max_jobs:
                 raise SweepsBusy(len(self._running), self.max_jobs, self.retry_after_s)
-            now = _now()
+            now = self.clock()
             with self.engine.begin() as conn:
                 conn.execute(insert(sweeps).values(
                     id=sweep_id, name=scenario.name[:200], state="queued", created_at=now, updated_at=now,
                     request=json.dumps(request), total_cells=spec.n_cells, done_cells=0, retried_blocks=0,
-                    executor="", message=""))
+                    executor="", message="", key_hash=_key_hash(key), run_started_at=now, run_first_cell=0,
+                    worked_s=0.0))
             self._start(sweep_id, scenario, spec, {})
-        return sweep_id
+        return sweep_id, key
+
+    def owns(self, sweep_id: str, key: str) -> bool | None:
+        """Whether ``key`` is the key of the job (constant time); None for a job started without one."""
+        row = self._row(sweep_id)
+        if row.key_hash is None:
+            return None
+        return hmac.compare_digest(_key_hash(key), str(row.key_hash))
 
     def resume(self, sweep_id: str) -> None:
         """Continue an interrupted (or cancelled, or failed) job: only its missing cells are planned."""
@@ -210,9 +255,11 @@ class SweepJobs:
         with self._lock:
             if len(self._running) >= self.max_jobs or self._closed:
                 raise SweepsBusy(len(self._running), self.max_jobs, self.retry_after_s)
+            now = self.clock()
             with self.engine.begin() as conn:
                 conn.execute(update(sweeps).where(sweeps.c.id == sweep_id).values(
-                    state="queued", updated_at=_now(), finished_at=None, message="resumed"))
+                    state="queued", updated_at=now, finished_at=None, message="resumed", run_started_at=now,
+                    run_first_cell=len(done), worked_s=float(_progress(row, now)["elapsed_s"])))
                 conn.execute(delete(sweep_files).where(sweep_files.c.sweep_id == sweep_id))
             self._start(sweep_id, scenario, spec, done)
 
@@ -253,9 +300,6 @@ class SweepJobs:
         """The job: state, progress, axes, and the summary when it has ended."""
         r = self._row(sweep_id)
         req = json.loads(r.request)
-        elapsed = ((r.finished_at or _now()).replace(tzinfo=UTC) - r.created_at.replace(tzinfo=UTC)).total_seconds() \
-            if r.created_at is not None else 0.0
-        p = Progress(r.done_cells, r.total_cells, 0, max(elapsed, 1e-9), r.retried_blocks)
         with self.engine.connect() as conn:
             names = [n for (n,) in conn.execute(select(sweep_files.c.name).where(sweep_files.c.sweep_id == sweep_id))]
         return {
@@ -263,7 +307,7 @@ class SweepJobs:
             "created_at": r.created_at.replace(tzinfo=UTC).isoformat(),
             "finished_at": r.finished_at.replace(tzinfo=UTC).isoformat() if r.finished_at else None,
             "axes": req["spec"]["axes"], "shape": list(SweepSpec.model_validate(req["spec"]).shape),
-            "progress": {k: v for k, v in p.to_dict().items() if k != "failed"},
+            "progress": _progress(r, self.clock()),
             "summary": json.loads(r.summary) if r.summary else None,
             "files": sorted(names),
         }
@@ -307,7 +351,7 @@ class SweepJobs:
 
     def _set(self, sweep_id: str, **values: Any) -> None:
         with self.engine.begin() as conn:
-            conn.execute(update(sweeps).where(sweeps.c.id == sweep_id).values(updated_at=_now(), **values))
+            conn.execute(update(sweeps).where(sweeps.c.id == sweep_id).values(updated_at=self.clock(), **values))
 
     def _run(self, sweep_id: str, scenario: Scenario, spec: SweepSpec, done: dict[tuple[int, ...], CellRecord],
              token: CancelToken) -> None:
@@ -326,7 +370,7 @@ class SweepJobs:
                         conn.execute(insert(sweep_cells).values(sweep_id=sweep_id, cell=_cell_key(rec.index),
                                                                 record=json.dumps(rec.to_dict())))
                     conn.execute(update(sweeps).where(sweeps.c.id == sweep_id).values(
-                        done_cells=max(p.done, base), retried_blocks=p.retried_blocks, updated_at=_now()))
+                        done_cells=max(p.done, base), retried_blocks=p.retried_blocks, updated_at=self.clock()))
 
             result = run_sweep(scenario, spec, executor, self.options, progress, token, skip=done)
             if token.is_set():
@@ -335,11 +379,11 @@ class SweepJobs:
             else:
                 state, msg = "done", "finished"
             self._store_files(sweep_id, result)
-            self._set(sweep_id, state=state, message=msg, finished_at=_now(), done_cells=len(result.cells),
+            self._set(sweep_id, state=state, message=msg, finished_at=self.clock(), done_cells=len(result.cells),
                       summary=json.dumps(result.summary()))
         except Exception as err:  # noqa: BLE001 - the job records the failure; the service goes on
             log.exception("sweep %s failed", sweep_id)
-            self._set(sweep_id, state="failed", message=f"{type(err).__name__}: {err}", finished_at=_now())
+            self._set(sweep_id, state="failed", message=f"{type(err).__name__}: {err}", finished_at=self.clock())
         finally:
             if executor is not None:
                 try:

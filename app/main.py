@@ -24,6 +24,7 @@ from app.jobs import sweeps_lifespan
 from app.middleware import install_middleware
 from app.plans import PlanRegistry
 from app.pool import SolvePool, pool_from_settings
+from app.security import GuessLimiter
 from app.settings import Settings
 from app.store import ScenarioStore
 from planner.runtime.memory import keep_freed_memory
@@ -48,6 +49,7 @@ def create_app(settings: Settings | None = None, extra_lifespans: Sequence[Lifes
         generate_unique_id_function=lambda route: route.name,  # stable operation ids for generated clients
     )
     app.state.settings = settings
+    app.state.guesses = GuessLimiter()
     install_middleware(app, settings)
     install_error_handlers(app)
     app.include_router(api_router, prefix="/api")

@@ -257,6 +257,7 @@ QUERY_ERRORS: Responses = {
 WRITE_ERRORS: Responses = {
     401: {"model": ErrorOut, "description": "the server sets CSPLAN_API_TOKEN and no bearer token was sent"},
     403: {"model": ErrorOut, "description": "wrong token, or a built-in scenario (read-only)"},
+    429: {"model": ErrorOut, "description": "too many wrong tokens or keys from this address: wait Retry-After s"},
 }
 """Every library write can answer these."""
 

@@ -48,13 +48,14 @@ def designer_lifespan(app: Any) -> Any:
     :func:`app.settings.designer_port` (off with ``CSPLAN_DESIGNER=false``), planning through
     ``app.state.pool`` over ``app.state.store``.
     The bound port lands on ``app.state.designer_port``.  With ``CSPLAN_API_TOKEN`` set, saving in
-    a designer tab needs the token once (:func:`app.security.check_token`).
+    a designer tab needs the token once (:func:`app.security.check_token`); its wrong guesses count
+    in the service's :class:`app.security.GuessLimiter`, with those of the REST routes.
     Every tab gets the Sweep and Compare panels and the price-of-caution plot
     (:func:`app.designer.panels.sweep_panels`; a sweep from a tab uses at most 2 local processes)."""
     from app.designer.panels import sweep_panels
     from app.designer.server import DesignerServer
     from app.designer.sweeping import SweepRunner
-    from app.security import check_token, token_required
+    from app.security import check_token, service_limiter, token_required
     from app.settings import designer_port
 
     @asynccontextmanager
@@ -65,9 +66,14 @@ def designer_lifespan(app: Any) -> Any:
             app.state.designer_port = None
             yield
             return
-        write_check = (lambda token: check_token(settings, token)) if token_required(settings) else None
+        guesses = service_limiter(app)
+
+        def write_check(token: str, client: str) -> bool:
+            return guesses.guess(client, check_token(settings, token))
+
         designer = DesignerServer(app.state.pool.submit, StoreLibrary(app.state.store), host=settings.host,
-                                  port=port, default_scenario="builtin-scenario1", write_check=write_check,
+                                  port=port, default_scenario="builtin-scenario1",
+                                  write_check=write_check if token_required(settings) else None,
                                   limits=settings.limits,
                                   panels=sweep_panels(SweepRunner(workers=min(settings.sweep_workers, 2),
                                                                 max_cells=min(81, settings.sweep_max_cells))))

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from fastapi import APIRouter, Request
 from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import HTMLResponse, RedirectResponse
 
+from app.start_page import start_page
+
 router = APIRouter(include_in_schema=False)
-PORT_TAG = '<meta name="csplan-viser-port" content="">'
 
 
 @router.get("/docs")
@@ -30,8 +29,7 @@ def root(request: Request) -> HTMLResponse | RedirectResponse:
     """The designer page (``static/index.html``) pointed at the designer's bound port; the API
     docs when the designer is off."""
     port = getattr(request.app.state, "designer_port", None)
-    page = Path(request.app.state.settings.static_dir) / "index.html"
-    if port is None or not page.is_file():
+    html = start_page(request.app.state.settings.static_dir, port) if port is not None else None
+    if html is None:
         return RedirectResponse("/docs")
-    html = page.read_text(encoding="utf-8").replace(PORT_TAG, f'<meta name="csplan-viser-port" content="{int(port)}">')
     return HTMLResponse(html, headers={"Cache-Control": "no-store"})

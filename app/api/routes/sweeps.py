@@ -1,17 +1,31 @@
-"""``/api/sweeps``: severity sweeps as background jobs (start, progress, results, files, cancel)."""
+"""``/api/sweeps``: severity sweeps as background jobs (start, progress, results, files, cancel).
+
+A job belongs to whoever started it: the start answers its ``key`` once, and cancelling or resuming
+needs it (header ``X-Sweep-Key``) or the server's token. With ``CSPLAN_API_TOKEN`` set, starting a
+sweep needs the token (a sweep holds one of the few sweep slots). Reading stays open.
+"""
 
 from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Body, Path, Request, Response, status
+from fastapi import APIRouter, Body, Depends, Header, HTTPException, Path, Request, Response, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
 from pydantic import ConfigDict, Field, field_validator, model_validator
 
 from app.api.deps import SettingsDep, StoreDep
 from app.jobs import FILES, SweepJobs
-from app.schemas import BODY_ERRORS, MAX_DB_INT, SCENARIO_OR_ID, ErrorOut, ValidationErrorOut, _Body
+from app.schemas import BODY_ERRORS, MAX_DB_INT, SCENARIO_OR_ID, WRITE_ERRORS, ErrorOut, ValidationErrorOut, _Body
+from app.security import (
+    BearerDep,
+    WriteGuard,
+    bearer_token,
+    client_address,
+    guess_limiter,
+    token_is_right,
+    token_required,
+)
 from app.service import check_scenario
 from planner import Scenario
 from planner.model.scenario import json_numbers
@@ -75,15 +89,54 @@ def _row(cell: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in cell.items() if not k.startswith("path_")}
 
 
-@router.post("", status_code=status.HTTP_202_ACCEPTED, summary="Start a sweep", responses={
+KEY_HEADER = "X-Sweep-Key"
+
+
+def require_owner(request: Request, sweep_id: Annotated[str, IdPath], credentials: BearerDep,
+                  key: Annotated[str | None, Header(alias=KEY_HEADER, max_length=200, description=(
+                      "the key that POST /api/sweeps answered for this sweep"))] = None) -> None:
+    """Dependency of cancel and resume: the job's key or the server's token. 401 with neither,
+    403 with a wrong one, 429 after too many wrong ones from one address; 404 for an unknown job."""
+    jobs = _jobs(request)
+    owned = jobs.owns(sweep_id, key or "")
+    token = bearer_token(credentials)
+    if token is not None and token_required(request.app.state.settings) and token_is_right(request, token):
+        return
+    if token is not None and token_required(request.app.state.settings):
+        raise HTTPException(status.HTTP_403_FORBIDDEN, "wrong token")
+    if key is not None and owned is not None:
+        if guess_limiter(request).guess(client_address(request), bool(owned)):
+            return
+        raise HTTPException(status.HTTP_403_FORBIDDEN, f"wrong {KEY_HEADER} for sweep {sweep_id}")
+    if owned is None and not token_required(request.app.state.settings):
+        return  # a job from before keys, on an open server
+    raise HTTPException(status.HTTP_401_UNAUTHORIZED, (
+        f"cancelling or resuming sweep {sweep_id} needs the key its start answered (header {KEY_HEADER})"
+        + (" or the server's token (Authorization: Bearer)" if token_required(request.app.state.settings) else "")),
+        headers={"WWW-Authenticate": 'Bearer realm="csplan sweeps"'})
+
+
+_OWNER_DEPS = [Depends(require_owner)]
+_OWNER_RESPONSES: dict[int | str, dict[str, Any]] = {
+    401: {"model": ErrorOut, "description": f"no {KEY_HEADER} (nor token)"},
+    403: {"model": ErrorOut, "description": f"a wrong {KEY_HEADER} or token"},
+    404: {"model": ErrorOut},
+    429: {"model": ErrorOut, "description": "too many wrong keys or tokens from this address (see Retry-After)"},
+}
+
+
+@router.post("", status_code=status.HTTP_202_ACCEPTED, summary="Start a sweep", dependencies=[WriteGuard],
+             responses={
     **BODY_ERRORS,
+    **WRITE_ERRORS,
     404: {"model": ErrorOut, "description": "unknown scenario_id or revision"},
     422: {"model": ValidationErrorOut, "description": "invalid axes (the field is named) or too many cells"},
     503: {"model": ErrorOut, "description": "as many sweeps as allowed are running (see Retry-After)"},
 })
 async def start_sweep(body: Annotated[SweepBody, Body()], request: Request, settings: SettingsDep,
                       store: StoreDep) -> JSONResponse:
-    """Every cell of the grid is one full two-level plan. Answers 202 with the job's ``id``;
+    """Every cell of the grid is one full two-level plan. Answers 202 with the job's ``id`` and
+    ``key`` (shown only here: cancelling or resuming the job needs it, as header ``X-Sweep-Key``);
     poll ``GET /api/sweeps/{id}`` for progress, the table and links to the maps."""
     if body.scenario is not None:
         scenario = body.scenario
@@ -96,9 +149,10 @@ async def start_sweep(body: Annotated[SweepBody, Body()], request: Request, sett
     check_scenario(scenario, settings.limits, prefix)
     jobs = _jobs(request)
     spec = {"axes": [a.model_dump(exclude_none=True) for a in body.axes], "warm_start": body.warm_start}
-    sweep_id = await run_in_threadpool(jobs.submit, scenario, spec)
+    sweep_id, key = await run_in_threadpool(jobs.submit, scenario, spec)
     view = await run_in_threadpool(_view, request, jobs, sweep_id, False)
-    return JSONResponse(view, status_code=202, headers={"Location": view["links"]["self"]})
+    return JSONResponse({**view, "key": key}, status_code=202,
+                        headers={"Location": view["links"]["self"], "Cache-Control": "no-store"})
 
 
 @router.get("", summary="List sweeps, newest first")
@@ -135,7 +189,7 @@ def get_file(request: Request, sweep_id: Annotated[str, IdPath], name: str) -> R
                     headers={"Content-Disposition": f'inline; filename="{sweep_id[:8]}-{name}"'})
 
 
-@router.delete("/{sweep_id}", summary="Cancel a sweep", responses={404: {"model": ErrorOut}})
+@router.delete("/{sweep_id}", summary="Cancel a sweep", dependencies=_OWNER_DEPS, responses=_OWNER_RESPONSES)
 async def cancel_sweep(request: Request, sweep_id: Annotated[str, IdPath]) -> dict[str, Any]:
     """Stops the sweep (running cells are abandoned); the finished cells and their maps are kept."""
     jobs = _jobs(request)
@@ -144,7 +198,7 @@ async def cancel_sweep(request: Request, sweep_id: Annotated[str, IdPath]) -> di
 
 
 @router.post("/{sweep_id}/resume", status_code=status.HTTP_202_ACCEPTED, summary="Continue an interrupted sweep",
-             responses={404: {"model": ErrorOut}, 503: {"model": ErrorOut}})
+             dependencies=_OWNER_DEPS, responses={**_OWNER_RESPONSES, 503: {"model": ErrorOut}})
 async def resume_sweep(request: Request, sweep_id: Annotated[str, IdPath]) -> JSONResponse:
     """Plans only the cells not finished yet (an interrupted, cancelled or failed sweep)."""
     jobs = _jobs(request)

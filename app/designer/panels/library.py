@@ -12,12 +12,16 @@ import json
 from collections.abc import Callable
 from typing import Any
 
+from app.designer.clients import peer_address
 from app.designer.panels.base import Panel, PanelContext
 from app.designer.seams import LibraryConflictError, LibraryReadOnlyError
+from app.security import TooManyGuesses
 from planner import Scenario, ScenarioError
 
-WriteCheck = Callable[[str | None], bool]
-"""``check(token)``: whether ``token`` may write to the library (``check(None)``: no token needed)."""
+WriteCheck = Callable[[str, str], bool]
+"""``check(token, client)``: whether ``token``, entered in the tab of ``client`` (its address), may
+write to the library; raises :class:`app.security.TooManyGuesses` while that client must wait.
+No check at all (None): the library is open."""
 
 NO_EXTRA = "CommonRoad import and export need the extra: pip install 'csplan[commonroad]'"
 DEFAULT_MAX_DURATION_S = 15.0
@@ -46,7 +50,7 @@ class LibraryPanel(Panel):
     def __init__(self, ctx: PanelContext, write_check: WriteCheck | None = None) -> None:
         super().__init__(ctx)
         self.write_check = write_check
-        self.unlocked = write_check is None or write_check(None)
+        self.unlocked = write_check is None
 
     def build(self, gui: Any) -> None:
         self.source = gui.add_markdown("")
@@ -218,7 +222,17 @@ class LibraryPanel(Panel):
     def _unlock(self) -> None:
         token = str(self.token.value)
         self.token.value = ""  # not left readable on the screen
-        if self.write_check is not None and self.write_check(token or None):
+        if self.write_check is None:
+            return
+        if not token:
+            self.lock_note.content = "! Enter the facilitator's token first: saving stays locked."
+            return
+        try:
+            right = self.write_check(token, peer_address(self.ctx.client))
+        except TooManyGuesses as err:
+            self.lock_note.content = f"! {err}. Saving stays locked (editing and planning still work)."
+            return
+        if right:
             self.unlocked = True
             self.save.disabled = False
             self.unlock.visible = False

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import io
 import threading
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
 
@@ -102,11 +103,11 @@ async def test_jobs_limit_answers_503_and_delete_cancels(tmp_path: Path) -> None
         assert busy.status_code == 503 and busy.headers["retry-after"] == "7"
         sid = first.json()["id"]
         assert (await c.get(f"/api/sweeps/{sid}")).json()["state"] == "running"
-        gone = await c.delete(f"/api/sweeps/{sid}")
+        gone = await c.delete(f"/api/sweeps/{sid}", headers={"X-Sweep-Key": first.json()["key"]})
         assert gone.status_code == 200 and gone.json()["state"] == "cancelled"
         again = await c.post("/api/sweeps", json=body())  # the slot is free again
         assert again.status_code == 202
-        await c.delete(f"/api/sweeps/{again.json()['id']}")
+        await c.delete(f"/api/sweeps/{again.json()['id']}", headers={"X-Sweep-Key": again.json()["key"]})
 
 
 async def test_jobs_survive_a_restart_as_interrupted_and_resume(tmp_path: Path) -> None:
@@ -115,7 +116,8 @@ async def test_jobs_survive_a_restart_as_interrupted_and_resume(tmp_path: Path) 
     async with first as c:
         gate = WaitingExecutor()
         first.app.state.sweeps.executor_factory = lambda: gate
-        stopped = (await c.post("/api/sweeps", json=body())).json()["id"]
+        started = (await c.post("/api/sweeps", json=body())).json()
+        stopped, key = started["id"], started["key"]
         crashed = (await c.post("/api/sweeps", json=body(axes=[{"path": "epsilon", "values": [0.01]}])))
         assert crashed.status_code == 503  # one job at a time by default
         await run_in_threadpool(gate.started.wait)
@@ -131,8 +133,111 @@ async def test_jobs_survive_a_restart_as_interrupted_and_resume(tmp_path: Path) 
     async with third as c:
         got = (await c.get(f"/api/sweeps/{stopped}")).json()
         assert got["state"] == "interrupted" and "stopped while this sweep ran" in got["message"]
-        r = await c.post(f"/api/sweeps/{stopped}/resume")
+        r = await c.post(f"/api/sweeps/{stopped}/resume", headers={"X-Sweep-Key": key})
         assert r.status_code == 202
         assert await run_in_threadpool(third.app.state.sweeps.wait, stopped) == "done"
         got = (await c.get(f"/api/sweeps/{stopped}")).json()
         assert got["progress"]["done"] == 2 and len(got["table"]) == 2
+
+
+class Clock:
+    """The job rows' clock, moved by hand."""
+
+    def __init__(self) -> None:
+        self.now = datetime(2026, 12, 24, 12, 0, 0, tzinfo=UTC)
+
+    def __call__(self) -> datetime:
+        return self.now
+
+    def advance(self, seconds: float) -> None:
+        self.now += timedelta(seconds=seconds)
+
+
+class AdvancingExecutor:
+    """A real executor that lets ``seconds`` pass on ``clock`` before it plans."""
+
+    def __init__(self, clock: Clock, seconds: float) -> None:
+        from planner.studies.executor import LocalExecutor
+
+        self.inner, self.clock, self.seconds = LocalExecutor(1), clock, seconds
+        self.name, self.workers = self.inner.name, self.inner.workers
+
+    def run(self, *args: Any) -> None:
+        self.clock.advance(self.seconds)
+        self.inner.run(*args)
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+async def test_a_resumed_sweep_counts_the_time_of_its_runs_not_since_its_creation(tmp_path: Path) -> None:
+    """10 s of a first run, 1000 s interrupted, a 17 s resume: 27 s elapsed, the resume's rate."""
+    settings = make_settings(tmp_path, sweep_workers=1)
+    clock = Clock()
+    first = Client(settings)
+    async with first as c:
+        gate = WaitingExecutor()
+        first.app.state.sweeps.clock = clock
+        first.app.state.sweeps.executor_factory = lambda: gate
+        started = (await c.post("/api/sweeps", json=body())).json()
+        await run_in_threadpool(gate.started.wait)
+        clock.advance(10.0)
+    clock.advance(1000.0)
+    second = Client(settings)
+    async with second as c:
+        jobs = second.app.state.sweeps
+        jobs.clock = clock
+        jobs.executor_factory = lambda: AdvancingExecutor(clock, 17.0)
+        got = (await c.get(f"/api/sweeps/{started['id']}")).json()
+        assert got["state"] == "interrupted" and got["progress"]["elapsed_s"] == pytest.approx(10.0)
+        r = await c.post(f"/api/sweeps/{started['id']}/resume", headers={"X-Sweep-Key": started["key"]})
+        assert r.status_code == 202
+        assert await run_in_threadpool(jobs.wait, started["id"]) == "done"
+        progress = (await c.get(f"/api/sweeps/{started['id']}")).json()["progress"]
+    assert progress["done"] == 2 and progress["eta_s"] is None
+    assert progress["elapsed_s"] == pytest.approx(27.0) and progress["run_elapsed_s"] == pytest.approx(17.0)
+    assert progress["rate_cells_per_s"] == pytest.approx(2 / 17.0)
+
+
+async def test_cancel_and_resume_need_the_key_of_the_job_or_the_token(tmp_path: Path) -> None:
+    """A token server: starting needs the token; cancel and resume the job's key or the token."""
+    token = {"Authorization": "Bearer workshop-secret"}
+    client = Client(make_settings(tmp_path, api_token="workshop-secret"))
+    async with client as c:
+        gate = WaitingExecutor()
+        client.app.state.sweeps.executor_factory = lambda: gate
+        anonymous = await c.post("/api/sweeps", json=body())
+        assert anonymous.status_code == 401 and "Bearer" in anonymous.json()["detail"]
+        started = await c.post("/api/sweeps", json=body(), headers=token)
+        assert started.status_code == 202 and started.headers["cache-control"] == "no-store"
+        sid, key = started.json()["id"], started.json()["key"]
+        await run_in_threadpool(gate.started.wait)
+        assert "key" not in (await c.get(f"/api/sweeps/{sid}")).json()  # shown once, to its starter
+        assert all("key" not in it for it in (await c.get("/api/sweeps")).json()["items"])
+        nobody = await c.delete(f"/api/sweeps/{sid}")
+        assert nobody.status_code == 401 and "X-Sweep-Key" in nobody.json()["detail"]
+        wrong = await c.delete(f"/api/sweeps/{sid}", headers={"X-Sweep-Key": key[::-1]})
+        assert wrong.status_code == 403 and "X-Sweep-Key" in wrong.json()["detail"]
+        assert (await c.post(f"/api/sweeps/{sid}/resume")).status_code == 401
+        assert (await c.get(f"/api/sweeps/{sid}")).json()["state"] == "running"  # untouched
+        assert (await c.delete("/api/sweeps/0123456789abcdef", headers=token)).status_code == 404
+        owner = await c.delete(f"/api/sweeps/{sid}", headers={"X-Sweep-Key": key})
+        assert owner.status_code == 200 and owner.json()["state"] == "cancelled"
+        client.app.state.sweeps.executor_factory = lambda: WaitingExecutor()
+        resumed = await c.post(f"/api/sweeps/{sid}/resume", headers=token)  # the facilitator's token
+        assert resumed.status_code == 202
+        assert (await c.delete(f"/api/sweeps/{sid}", headers=token)).json()["state"] == "cancelled"
+
+
+async def test_on_an_open_server_a_job_is_still_its_starters(tmp_path: Path) -> None:
+    client = Client(make_settings(tmp_path))
+    async with client as c:
+        gate = WaitingExecutor()
+        client.app.state.sweeps.executor_factory = lambda: gate
+        started = (await c.post("/api/sweeps", json=body())).json()
+        await run_in_threadpool(gate.started.wait)
+        assert (await c.delete(f"/api/sweeps/{started['id']}")).status_code == 401
+        assert (await c.delete(f"/api/sweeps/{started['id']}", headers={"Authorization": "Bearer x"})).status_code \
+            == 401  # no token on this server: a bearer header is no key
+        gone = await c.delete(f"/api/sweeps/{started['id']}", headers={"X-Sweep-Key": started["key"]})
+        assert gone.json()["state"] == "cancelled"

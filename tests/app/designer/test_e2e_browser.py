@@ -61,7 +61,7 @@ def designer():
     planner = LocalPlanner(workers=1, queue_limit=16, time_budget_s=20.0)
     server = DesignerServer(planner, FileLibrary(SCENARIOS), port=0, drag_replan_interval_s=0.5)
     vport = server.start()
-    httpd = serve_static("127.0.0.1", 0)
+    httpd = serve_static("127.0.0.1", 0, designer_port=vport)
     page_port = httpd.server_address[1]
     yield server, f"http://127.0.0.1:{page_port}/?viser_port={vport}", vport
     httpd.shutdown()

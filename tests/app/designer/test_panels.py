@@ -142,9 +142,11 @@ def test_saving_is_locked_per_tab_until_the_token_is_given(scn1: Scenario) -> No
     from .viser_wire import WireParticipant
 
     calls: list[str | None] = []
+    clients: list[str] = []
 
-    def check(token: str | None) -> bool:
+    def check(token: str, client: str) -> bool:
         calls.append(token)
+        clients.append(client)
         return token == "s3cret"
 
     server = DesignerServer(FakePlanner(auto=True), FileLibrary(SCENARIOS), port=0, write_check=check)
@@ -170,6 +172,7 @@ def test_saving_is_locked_per_tab_until_the_token_is_given(scn1: Scenario) -> No
         lib.token.value = "s3cret"
         lib._unlock()
         assert lib.unlocked and not lib.save.disabled and lib.token.value == ""
+        assert calls == ["wrong", "s3cret"] and clients == ["127.0.0.1", "127.0.0.1"]  # the tab's address
         lib._save()
         assert server.library.get("user-1").scenario.name == scn1.name
         assert isinstance(viser.__version__, str) and p.windows > 0

@@ -6,6 +6,8 @@ import asyncio
 import urllib.request
 from pathlib import Path
 
+import pytest
+
 from app.designer.store_adapter import StoreLibrary, designer_lifespan
 from app.store.library import ScenarioStore
 from planner import Scenario
@@ -40,7 +42,8 @@ def test_designer_lifespan_inside_the_service(tmp_path: Path) -> None:
 
 
 def test_the_service_token_locks_saving_in_designer_tabs(tmp_path: Path) -> None:
-    """CSPLAN_API_TOKEN set: the designer's write check is the service's check_token."""
+    """CSPLAN_API_TOKEN set: the designer's write check is the service's check_token, and its wrong
+    guesses count in the service's guess limit (one address: the REST token is refused too)."""
     from app.main import create_app
     from app.settings import Settings
 
@@ -68,4 +71,13 @@ def test_the_service_token_locks_saving_in_designer_tabs(tmp_path: Path) -> None
     asyncio.run(run())
     check = seen["check"]
     assert callable(check)
-    assert not check(None) and not check("wrong") and check("workshop-secret")
+    assert not check("wrong", "10.0.0.7") and check("workshop-secret", "10.0.0.7")
+    from app.security import FREE_GUESSES, TooManyGuesses
+
+    for _ in range(FREE_GUESSES + 1):
+        assert not check("wrong", "10.0.0.8")
+    with pytest.raises(TooManyGuesses):
+        check("workshop-secret", "10.0.0.8")  # the right token too, while that address must wait
+    with pytest.raises(TooManyGuesses):
+        app.state.guesses.check("10.0.0.8")  # the same limiter as the REST routes'
+    assert check("workshop-secret", "10.0.0.9")  # other addresses are not held up
