@@ -1,4 +1,5 @@
-"""The service's ASGI middleware, outermost last: the last-resort 500, the body-size limit, gzip and CORS."""
+"""The service's ASGI middleware, outermost last: the last-resort 500, the body-size limit, the
+security headers, gzip and CORS."""
 
 from __future__ import annotations
 
@@ -16,19 +17,45 @@ log = logging.getLogger(__name__)
 EXPOSED_HEADERS = ["Retry-After", "X-Csplan-Cache", "Server-Timing", "X-Colour-Scale", "X-Colour-Scale-Min",
                    "X-Colour-Scale-Max"]
 """Response headers a browser client on another origin may read."""
+SECURITY_HEADERS = [
+    (b"x-content-type-options", b"nosniff"),  # a CSV or JSON answer is never run as a page or script
+    (b"referrer-policy", b"no-referrer"),
+    (b"x-frame-options", b"DENY"),  # no other site frames the API, /docs or the start page
+]
+"""Headers of every answer of the service (the designer's own port is viser's)."""
 
 
 def install_middleware(app: FastAPI, settings: Settings) -> None:
-    """Each request passes CORS (when ``settings.cors_origins`` names any), gzip, the body limit and
-    the last-resort 500, in this order (``add_middleware`` puts each new one outside the last)."""
+    """Each request passes CORS (when ``settings.cors_origins`` names any), gzip, the security
+    headers, the body limit and the last-resort 500, in this order (``add_middleware`` puts each new one outside the last)."""
     app.add_middleware(InternalErrors)
     app.add_middleware(BodyLimit, max_bytes=settings.limits.max_body_bytes)
+    app.add_middleware(SecurityHeaders)
     # plan results with candidates are large: level 1 compresses their JSON about as well as level 9
     # for a fraction of the time (see docs/performance.md, 'gzip level of the service')
     app.add_middleware(GZipMiddleware, minimum_size=2048, compresslevel=1)
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["*"],
                            allow_headers=["*"], expose_headers=EXPOSED_HEADERS)
+
+
+class SecurityHeaders:
+    """ASGI middleware: :data:`SECURITY_HEADERS` on every HTTP answer."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+
+        async def with_headers(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                message["headers"] = [*message.get("headers", []), *SECURITY_HEADERS]
+            await send(message)
+
+        await self.app(scope, receive, with_headers)
 
 
 class InternalErrors:

@@ -241,3 +241,20 @@ async def test_on_an_open_server_a_job_is_still_its_starters(tmp_path: Path) -> 
             == 401  # no token on this server: a bearer header is no key
         gone = await c.delete(f"/api/sweeps/{started['id']}", headers={"X-Sweep-Key": started["key"]})
         assert gone.json()["state"] == "cancelled"
+
+
+async def test_a_job_from_before_keys_is_managed_by_the_token_or_on_an_open_server_by_anyone(tmp_path: Path) -> None:
+    for token, want in ((None, 200), ("workshop-secret", 401)):
+        client = Client(make_settings(tmp_path / str(bool(token)), api_token=token))
+        async with client as c:
+            gate = WaitingExecutor()
+            client.app.state.sweeps.executor_factory = lambda gate=gate: gate
+            auth = {"Authorization": f"Bearer {token}"} if token else {}
+            sid = (await c.post("/api/sweeps", json=body(), headers=auth)).json()["id"]
+            await run_in_threadpool(gate.started.wait)
+            with client.app.state.store.engine.begin() as conn:  # as migration 0003 leaves an older job
+                conn.execute(update(sweeps).where(sweeps.c.id == sid).values(key_hash=None))
+            assert (await c.delete(f"/api/sweeps/{sid}")).status_code == want, token
+            assert (await c.delete(f"/api/sweeps/{sid}", headers={"X-Sweep-Key": "any"})).status_code == want
+            if token:
+                assert (await c.delete(f"/api/sweeps/{sid}", headers=auth)).json()["state"] == "cancelled"

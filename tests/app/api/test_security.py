@@ -1,5 +1,6 @@
 """Token and key guesses: a few are free, then each wrong guess from one address makes it wait
-twice as long (429 + Retry-After), the right token included; other addresses are not held up."""
+twice as long (429 + Retry-After), the right token included; other addresses are not held up.
+And the security headers of every answer."""
 
 from __future__ import annotations
 
@@ -88,3 +89,12 @@ async def test_repeated_wrong_tokens_get_429_with_a_growing_wait(tmp_path: Path)
             assert (await hostile.post("/api/scenarios", json=street(), headers=good)).status_code == 201
         schema = (await c.get("/api/openapi.json")).json()
         assert "429" in schema["paths"]["/api/scenarios"]["post"]["responses"]
+
+
+@pytest.mark.anyio
+async def test_every_answer_carries_the_security_headers(tmp_path: Path) -> None:
+    async with Client(make_settings(tmp_path)) as c:
+        for r in (await c.get("/api/health"), await c.get("/docs"), await c.get("/api/nope"),
+                  await c.post("/api/scenarios", content=b"{", headers={"Content-Type": "application/json"})):
+            assert r.headers["x-content-type-options"] == "nosniff", r.url
+            assert r.headers["x-frame-options"] == "DENY" and r.headers["referrer-policy"] == "no-referrer"
