@@ -29,31 +29,42 @@ an unknown problem id) raise :class:`planner.errors.ScenarioError` naming the fi
 from __future__ import annotations
 
 import math
-import re
 import tempfile
 import xml.etree.ElementTree as ET
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
+from xml.parsers import expat
 
 import numpy as np
+from pydantic import ValidationError
 
 from planner.errors import ScenarioError
 from planner.io.commonroad._obstacles import ego_copy_reason, obstacle_item, obstacle_type
 from planner.io.commonroad._vocabulary import COMMONROAD_IO_VERSION, DEFAULT_VEHICLE, MAX_ORIENTATION, Vehicle, quiet
-from planner.model.scenario import MAX_SPEED, ImportSource, Scenario, parse_scenario
+from planner.io.commonroad._xml import refuse_declarations
+from planner.model.scenario import (
+    LAG_STEPS,
+    MAX_SPEED,
+    MIN_DURATION,
+    Ego,
+    ImportSource,
+    Scenario,
+    parse_scenario,
+    validation_problems,
+)
 
 # --------------------------------------------------------------------------- reading
 
 
 def _header(data: bytes, name: str) -> dict[str, str]:
-    if re.search(rb"<!\s*(DOCTYPE|ENTITY)", data[:1_000_000], flags=re.IGNORECASE):
-        # CommonRoad files have no DTD; entities could pull local files into error messages (XXE)
-        raise ScenarioError([("", "DOCTYPE and entity declarations are not allowed in a CommonRoad file")], name)
+    refuse_declarations(data, name)  # before any other parser sees the file
     try:
         root = ET.fromstring(data)
     except ET.ParseError as err:
+        if err.code == expat.errors.codes[expat.errors.XML_ERROR_NO_MEMORY]:
+            raise MemoryError("the XML parser ran out of memory") from None
         raise ScenarioError([("", f"not XML: {err}")], name) from None
     tag = root.tag.rsplit("}", 1)[-1]
     if tag != "commonRoad":
@@ -220,7 +231,7 @@ def import_commonroad(
         notes: list[str] = []  # each step appends what it dropped or approximated, in this order
         problem_id, problem = _planning_problem(problems.planning_problem_dict, problem_id, label, notes)
         init = problem.initial_state
-        dt = _time_step_size(cr, label)
+        dt = _time_step_size(cr, max_steps, label)
         t0 = int(init.time_step)
         steps = _horizon_steps(problem, t0, dt, duration, max_duration, max_steps, label, notes)
         others, vehicle = _without_ego_copies(cr.dynamic_obstacles, problem_id, init, notes)
@@ -253,6 +264,9 @@ def _mapping_errors(label: str) -> Iterator[None]:
         yield
     except ScenarioError:
         raise
+    except ValidationError as err:  # a part of the scenario built directly (the source): its fields, no help URLs
+        raise ScenarioError([(f"source.{path}".rstrip("."), msg) for path, msg in validation_problems(err)],
+                            label) from None
     except (AttributeError, TypeError, ValueError, IndexError, KeyError, AssertionError) as err:
         raise ScenarioError([("commonRoad", f"cannot be mapped onto a scenario ({type(err).__name__}): "
                                             f"{str(err)[:300]}")], label) from None
@@ -274,11 +288,20 @@ def _planning_problem(pp_dict: dict[int, Any], problem_id: int | None, label: st
     return problem_id, pp_dict[problem_id]
 
 
-def _time_step_size(cr: Any, label: str) -> float:
-    """The file's time step [s], which must be positive."""
+def _time_step_size(cr: Any, max_steps: int, label: str) -> float:
+    """The file's time step [s]: positive, long enough that ``max_steps`` steps reach the model's
+    shortest horizon, and no longer than the control interval the imported ego's steering lag
+    allows (eq. 11: ``LAG_STEPS`` lags)."""
     dt = float(cr.dt)
     if not (math.isfinite(dt) and dt > 0.0):
         raise ScenarioError([("timeStepSize", f"must be a positive number of seconds; the file has {dt:g}")], label)
+    lag = float(Ego.model_fields["steering_lag"].default)
+    shortest, longest = MIN_DURATION / max_steps, LAG_STEPS * lag
+    if max_steps * dt < MIN_DURATION or dt > longest:
+        raise ScenarioError([("timeStepSize", (
+            f"a time step of {dt:g} s; CommonRoad time steps here must be between {shortest:g} and {longest:g} s "
+            f"(at most {max_steps} steps must span the shortest horizon, {MIN_DURATION:g} s; the ego's "
+            f"steering lag, {lag:g} s, allows control intervals up to {longest:g} s)"))], label)
     return dt
 
 
@@ -295,7 +318,8 @@ def _goal_end(problem: Any) -> int | None:
 def _horizon_steps(problem: Any, t0: int, dt: float, duration: float | None, max_duration: float, max_steps: int,
                    label: str, notes: list[str]) -> int:
     """Steps of the horizon from time step ``t0``: to the goal time (3 s without one) or ``duration`` [s],
-    capped by ``max_duration`` [s] and ``max_steps``; at least 2."""
+    capped by ``max_duration`` [s] and ``max_steps``; at least 2, and at least the model's shortest
+    horizon (:data:`MIN_DURATION`; :func:`_time_step_size` made sure ``max_steps`` steps reach it)."""
     goal = _goal_end(problem)
     if duration is None:
         steps = (goal - t0) if goal is not None else round(3.0 / dt)
@@ -308,7 +332,13 @@ def _horizon_steps(problem: Any, t0: int, dt: float, duration: float | None, max
     if steps > cap:
         notes.append(f"horizon: {steps * dt:g} s ({why}) capped at {cap * dt:g} s")
         steps = cap
-    return max(steps, 2)
+    shortest = max(2, math.ceil(MIN_DURATION / dt - 1e-9))
+    while shortest * dt < MIN_DURATION:  # (rounding)
+        shortest += 1
+    if steps < shortest:
+        notes.append(f"horizon: {max(steps, 0) * dt:g} s ({why}) extended to {shortest * dt:g} s, the model's shortest")
+        steps = shortest
+    return steps
 
 
 def _without_ego_copies(dynamic: list[Any], problem_id: int, init: Any, notes: list[str]) -> tuple[list[Any], Vehicle]:

@@ -63,7 +63,7 @@ async def test_import_errors_are_422_naming_file_and_element(client: httpx.Async
     xxe = (b'<?xml version="1.0"?><!DOCTYPE c [<!ENTITY e SYSTEM "file:///etc/hostname">]>'
            b'<commonRoad commonRoadVersion="2020a">&e;</commonRoad>')
     r = await client.post("/api/scenarios/import", content=xxe, headers={"content-type": "application/xml"})
-    assert r.status_code == 422 and "DOCTYPE and entity declarations are not allowed" in r.text
+    assert r.status_code == 422 and "may not declare a DTD or entities (<!DOCTYPE c ...> found at line 1)" in r.text
 
 
 async def test_export_a_posted_result_as_a_solution(client: httpx.AsyncClient, tmp_path: Path) -> None:

@@ -240,7 +240,7 @@ def test_bad_window_and_entity_declarations_are_rejected() -> None:
         import_commonroad(TUTORIAL_PATH, duration=float("nan"))
     huge = import_commonroad(TUTORIAL_PATH, duration=1e300)  # capped, not an overflow
     assert huge.horizon.duration == pytest.approx(15.0)
-    with pytest.raises(ScenarioError, match=r"entity declarations are not allowed"):
+    with pytest.raises(ScenarioError, match=r"may not declare a DTD or entities \(<!DOCTYPE x ...> found at line 1\)"):
         import_commonroad(b'<!DOCTYPE x [<!ENTITY a "b">]><commonRoad commonRoadVersion="2020a"/>', name="e.xml")
 
 
