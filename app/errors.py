@@ -15,6 +15,7 @@ from sqlalchemy.exc import DBAPIError, InterfaceError, OperationalError
 from sqlalchemy.exc import TimeoutError as PoolTimeout
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from app.imports import ImportsBusy
 from app.jobs import SweepNotFound, SweepsBusy
 from app.plans import UnknownPlan
 from app.pool import NonFiniteResult, PoolClosed, PoolFull
@@ -181,8 +182,8 @@ async def _non_finite(_: Request, exc: NonFiniteResult) -> JSONResponse:
     return JSONResponse({"detail": _problems([("", str(exc))], "non_finite")}, status_code=422)
 
 
-async def _busy(_: Request, exc: PoolFull | SweepsBusy) -> JSONResponse:
-    """The solve queue or the sweeps are full: try again after the error's ``retry_after_s``."""
+async def _busy(_: Request, exc: PoolFull | SweepsBusy | ImportsBusy) -> JSONResponse:
+    """The solve queue, the sweeps or the imports are full: try again after the error's ``retry_after_s``."""
     return JSONResponse({"detail": str(exc)}, status_code=503, headers={"Retry-After": str(exc.retry_after_s)})
 
 
@@ -232,6 +233,7 @@ HANDLERS: tuple[tuple[type[Exception], Handler], ...] = (
     (BuiltinReadOnly, _read_only),  # 403
     (PoolFull, _busy),  # 503
     (SweepsBusy, _busy),  # 503
+    (ImportsBusy, _busy),  # 503
     (SweepNotFound, _not_found),  # 404
     (PoolClosed, _closed),  # 503
     (DBAPIError, _db_down),  # 503 or 500

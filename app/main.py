@@ -20,6 +20,7 @@ from app.api.main import api_router
 from app.api.openapi import DESCRIPTION, install_openapi
 from app.api.routes import pages
 from app.errors import install_error_handlers
+from app.imports import IMPORTS, limits_from_settings
 from app.jobs import sweeps_lifespan
 from app.middleware import install_middleware
 from app.plans import PlanRegistry
@@ -66,6 +67,8 @@ def _lifespan(settings: Settings, extra_lifespans: Sequence[Lifespan]) -> Lifesp
         store = await run_in_threadpool(ScenarioStore.open, settings.database_url, Path(settings.scenarios_dir),
                                         True, settings.db_connect_timeout_s)
         pool = pool_from_settings(settings)
+        IMPORTS.configure(limits_from_settings(settings))
+        IMPORTS.start()  # in the background, not at the first import; they end with the process
         keep_freed_memory()  # freed arrays are reused by the next plan (no page faults on fresh memory)
         DEFAULT_POOL.start()  # the planner's helper processes start now, in the background, not at the first plan
         _put_state(app, settings, store, pool)

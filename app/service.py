@@ -7,18 +7,17 @@ It never computes severity itself (``planner.formulation.evaluate.severity_field
 from __future__ import annotations
 
 import io
-import logging
 from typing import Any
 
 import numpy as np
 
+from app.imports import IMPORTS
 from app.schemas import Grid, ScenarioRef, SeverityMapRequest
 from app.settings import Limits
 from app.store import ScenarioStore
 from planner import Scenario, ScenarioError, parse_scenario
 from planner.formulation.evaluate import severity_field
 
-log = logging.getLogger(__name__)
 COLOUR_MAP = "viridis"
 SEVERITY_UNITS = "C * m/s (severity constant times relative speed, eq. 6)"
 
@@ -125,16 +124,8 @@ def severity_png(req: SeverityMapRequest, grid: dict[str, Any], vmax: float | No
 
 
 def import_file(data: bytes, name: str, **kwargs: Any) -> Scenario:
-    """``planner.io.commonroad.import_commonroad`` for an untrusted upload: every way a file can be
-    unreadable is a :class:`ScenarioError` (a 422) naming the file, never a 500 or a hang."""
-    from planner.io.commonroad import import_commonroad
-
-    try:
-        return import_commonroad(data, name=name, **kwargs)
-    except ScenarioError as err:  # name the file in every item
-        raise ScenarioError([(p, f"{name}: {m}") for p, m in err.problems], name) from None
-    except (ArithmeticError, ValueError, TypeError, KeyError, IndexError, AttributeError) as err:
-        # the mapping did not foresee this content (e.g. timeStepSize="0"): the file's fault, logged as a bug
-        log.exception("CommonRoad import of %s raised", name)
-        raise ScenarioError([("commonRoad", f"{name}: cannot be imported ({type(err).__name__}: {err})"[:500])],
-                            name) from None
+    """``planner.io.commonroad.import_commonroad`` for an untrusted upload, read in an import worker
+    process (:data:`app.imports.IMPORTS`: memory and time capped, a few at once): every way a file
+    can be unreadable is a :class:`ScenarioError` (a 422) naming the file, never a 500 or a hang;
+    :class:`app.imports.ImportsBusy` when no worker can take it now."""
+    return parse_scenario(IMPORTS.run(data, name, kwargs), name)

@@ -73,6 +73,15 @@ class Settings(BaseSettings):
     sweep_max_cells: int = Field(default=625, ge=1, le=40_000, description="cells of one sweep (e.g. 25 x 25)")
     sweep_workers: int = Field(default=2, ge=1, le=256, description="local worker processes of one sweep")
     dask_scheduler: str | None = Field(default=None, description="tcp://host:8786: run sweeps on a Dask cluster")
+    import_workers: int = Field(default=1, ge=1, le=16,
+                                description="CommonRoad files read at once, each in its own worker process")
+    import_queue_limit: int = Field(default=4, ge=0, le=256,
+                                    description="CommonRoad imports waiting for a worker; past it: 503")
+    import_memory_mb: int = Field(default=256, ge=32, le=65_536,
+                                  description="memory one CommonRoad import may use in its worker, beyond the "
+                                              "worker's own [MB]; past it: 422")
+    import_time_s: float = Field(default=30.0, gt=0.0, le=600.0,
+                                 description="wall time one CommonRoad import may take [s]; past it: 422")
 
 
 def designer_port(settings: Settings) -> int | None:

@@ -125,8 +125,10 @@ async def _upload(request: Request) -> tuple[bytes, str]:
     responses={**_WRITE_RESPONSES, 413: {"model": ErrorOut},
                400: {"model": ErrorOut, "description": "the body cannot be read (broken multipart, compressed)"},
                415: {"model": ErrorOut, "description": "not XML or multipart"},
-               422: {"model": ValidationErrorOut, "description": "not CommonRoad XML, an unreadable format "
-                     "version, no planning problem, an unknown problem id, or a service limit exceeded"}},
+               422: {"model": ValidationErrorOut, "description": "not CommonRoad XML (a DTD or entity declaration "
+                     "included), an unreadable format version, no planning problem, an unknown problem id, a "
+                     "service limit exceeded, or more memory or time than one import may take"},
+               503: {"model": ErrorOut, "description": "the CommonRoad imports are busy: retry after Retry-After"}},
 )
 async def import_commonroad_route(
     request: Request, response: Response, store: StoreDep, settings: SettingsDep,
@@ -141,7 +143,9 @@ async def import_commonroad_route(
     """Body: the file, as ``application/xml`` or as the field ``file`` of a multipart form. The
     scenario is saved as revision 1 of a new library entry (like ``POST /api/scenarios``);
     ``scenario.source`` says which planning problem was used and what the import dropped or
-    approximated. The horizon is capped by the service limits."""
+    approximated. The horizon is capped by the service limits. The file is read in an import worker
+    process, with the memory and time one import may take (``CSPLAN_IMPORT_MEMORY_MB``,
+    ``CSPLAN_IMPORT_TIME_S``), at most ``CSPLAN_IMPORT_WORKERS`` at once."""
     data, name = await _upload(request)
 
     def work() -> Any:

@@ -14,12 +14,14 @@ from typing import Any
 
 from app.designer.panels.base import Panel, PanelContext
 from app.designer.seams import LibraryConflictError, LibraryReadOnlyError
+from app.imports import ImportsBusy
 from planner import Scenario, ScenarioError
 
 WriteCheck = Callable[[str | None], bool]
 """``check(token)``: whether ``token`` may write to the library (``check(None)``: no token needed)."""
 
 NO_EXTRA = "CommonRoad import and export need the extra: pip install 'csplan[commonroad]'"
+IMPORT_LOCKED = "importing is locked in this tab: the facilitator's token unlocks it"
 DEFAULT_MAX_DURATION_S = 15.0
 DEFAULT_MAX_STEPS = 400
 DEFAULT_MAX_UPLOAD_BYTES = 1_000_000
@@ -92,9 +94,16 @@ class LibraryPanel(Panel):
         self.cr_solution.on_click(lambda _e: self.export_commonroad("solution"))
         self.cr_scenario.on_click(lambda _e: self.export_commonroad("scenario"))
         if not self.cr_available:
-            self.cr_upload.disabled = True
             self.cr_note.content = f"! {NO_EXTRA}."
+        self._apply_lock()
         self._update_cr_buttons()
+
+    def _apply_lock(self) -> None:
+        """The upload button follows the tab's lock: an import needs the token wherever saving does
+        (the REST import is a library write), so it is enabled once ``self.unlocked`` (and the extra is there)."""
+        enabled = self.cr_available and self.unlocked
+        if self.cr_upload.disabled == enabled:  # only what changed goes to the browser
+            self.cr_upload.disabled = not enabled
 
     # ------------------------------------------------------------------ CommonRoad
     def _limit(self, name: str, default: Any) -> Any:
@@ -124,12 +133,19 @@ class LibraryPanel(Panel):
 
         A bad file leaves the working copy unchanged and says why (file and element)."""
         name = name or "<upload>"
+        if not self.unlocked:  # (the button is disabled too; a client can still send the upload)
+            self._fail(f"Cannot import {name}", IMPORT_LOCKED)
+            return None
         note = self._progress(f"Importing {name}", f"{len(data)} bytes: reading the CommonRoad file")
         try:
             scenario = self._import(name, data)
         except ScenarioError as err:
-            text = str(err) if name in str(err) else f"{name}: {err}"
+            said = [(p, m.removeprefix(f"{name}: ")) for p, m in err.problems]
+            text = f"{name}: " + "; ".join(f"{p}: {m}" if p else m for p, m in said)
             self._fail(f"Cannot import {name}", text, note)
+            return None
+        except ImportsBusy as err:
+            self._fail(f"Cannot import {name}", f"{name}: {err}", note)
             return None
         except Exception as err:  # never a crash of the callback: say what happened
             self._fail(f"Cannot import {name}", f"{name}: import failed ({type(err).__name__}: {str(err)[:300]})",
@@ -153,7 +169,7 @@ class LibraryPanel(Panel):
             raise ScenarioError([("", f"the file has {len(data)} bytes; at most {max_bytes} (service limit)")], name)
         if not data:
             raise ScenarioError([("", "the file is empty")], name)
-        from app.service import import_file  # no hang or crash on a hostile file (the API's import)
+        from app.service import import_file  # in an import worker process, like the API's import
 
         scenario = import_file(data, name, max_duration=float(self._limit("max_duration_s", DEFAULT_MAX_DURATION_S)),
                                max_steps=int(self._limit("max_steps", DEFAULT_MAX_STEPS)))

@@ -371,6 +371,29 @@ def test_a_time_step_that_is_not_positive_is_named(step: str) -> None:
     assert "dt.xml" in str(err.value)
 
 
+@pytest.mark.parametrize("step", ["1e-9", "1e300", "0.6"])
+def test_a_time_step_the_model_cannot_plan_is_named_with_its_range(step: str) -> None:
+    """1e-9 said "horizon.duration: Input should be greater than or equal to 0.1" (a field the file
+    does not have) and 1e300 put the validation library's help URL in the message."""
+    text = TUTORIAL_PATH.read_text(encoding="utf-8").replace('timeStepSize="0.1"', f'timeStepSize="{step}"', 1)
+    with pytest.raises(ScenarioError) as err:
+        import_commonroad(text.encode(), name="dt.xml")
+    (path, msg), = err.value.problems
+    assert path == "timeStepSize" and err.value.source == "dt.xml"
+    assert msg.startswith(f"a time step of {float(step):g} s; CommonRoad time steps here must be between "
+                          "0.00025 and 0.5 s"), msg
+    assert "pydantic" not in str(err.value) and "Input should" not in str(err.value)
+
+
+def test_a_goal_sooner_than_the_shortest_horizon_extends_the_horizon_with_a_note() -> None:
+    """A 1 ms time step with the goal 40 steps on: 0.04 s, shorter than the model's 0.1 s."""
+    text = TUTORIAL_PATH.read_text(encoding="utf-8").replace('timeStepSize="0.1"', 'timeStepSize="0.001"', 1)
+    text = re.sub(r"<dynamicObstacle .*?</dynamicObstacle>", "", text, flags=re.S)  # (1000 times as fast)
+    sc = import_commonroad(text.encode(), name="dt.xml")
+    assert sc.horizon.steps == 100 and sc.horizon.duration == pytest.approx(0.1)
+    assert sc.source is not None and any("extended to 0.1 s, the model's shortest" in n for n in sc.source.notes)
+
+
 def test_an_ego_speed_above_the_model_is_cut_with_a_note() -> None:
     sc = import_commonroad(Path(__file__).resolve().parents[2] / "data" / "red_cr_ego_velocity_500.xml")
     assert sc.ego.speed == 70.0
