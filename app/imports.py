@@ -28,6 +28,7 @@ import logging
 import os
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import threading
@@ -74,12 +75,14 @@ class ImportsBusy(RuntimeError):
 class _Worker:
     """One ``python -m app.import_worker`` process and its socket."""
 
-    def __init__(self, memory_mb: int) -> None:
+    def __init__(self, memory_mb: int, time_s: float) -> None:
         parent, child = socket.socketpair()
+        seconds = int(time_s)
+        parent.setsockopt(socket.SOL_SOCKET, socket.SO_SNDTIMEO,  # a worker that stops reading: no hang
+                          struct.pack("ll", seconds, int((time_s - seconds) * 1e6)))
         env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
         here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # the checkout that holds app/
         env["PYTHONPATH"] = os.pathsep.join([here, *filter(None, [env.get("PYTHONPATH")])])
-        self.memory_mb = memory_mb
         self.process = subprocess.Popen(
             [sys.executable, "-m", "app.import_worker", str(child.fileno()), str(memory_mb)],
             pass_fds=(child.fileno(),), env=env, stdin=subprocess.DEVNULL, close_fds=True)
@@ -107,6 +110,8 @@ class _Worker:
             reply = json.loads(self.conn.recv_bytes(MAX_ANSWER_BYTES))
             if isinstance(reply, dict):
                 return reply
+        except BlockingIOError:  # it took no more of the file within time_s
+            return {"timeout": True}
         except (EOFError, OSError, ValueError):
             pass
         with contextlib.suppress(subprocess.TimeoutExpired):
@@ -157,7 +162,7 @@ class ImportWorkers:
         """Start the missing workers now, in the background (nothing waits for them)."""
         with self._cond:
             while len(self._idle) + self._running < self.limits.workers:
-                self._idle.append(_Worker(self.limits.memory_mb))
+                self._idle.append(_Worker(self.limits.memory_mb, self.limits.time_s))
 
     def close(self) -> None:
         """Stop the idle workers; a running import's worker stops when it is done (later imports start new ones)."""
@@ -199,8 +204,8 @@ class ImportWorkers:
         with self._cond:
             limits = self.limits
             if self._admitted >= limits.workers + limits.queue_limit:
-                raise ImportsBusy(f"{self._admitted} CommonRoad imports are running or waiting (at most "
-                                  f"{limits.workers} at once and {limits.queue_limit} waiting); "
+                raise ImportsBusy(f"the CommonRoad imports are busy ({self._admitted} running or waiting; at "
+                                  f"most {limits.workers} at once and {limits.queue_limit} waiting); "
                                   f"retry in {limits.retry_after_s} s", limits.retry_after_s)
             self._admitted += 1
             return limits
@@ -222,7 +227,7 @@ class ImportWorkers:
                     worker = None
             generation = self._generation
         try:
-            worker = worker or _Worker(limits.memory_mb)
+            worker = worker or _Worker(limits.memory_mb, limits.time_s)
         except OSError as err:
             self._give_back(None, generation, False)
             raise ImportsBusy(f"no CommonRoad import worker could start ({err}); retry in "
@@ -247,8 +252,7 @@ class ImportWorkers:
             self._running -= 1
             self._busy = [w for w in self._busy if w is not worker]
             if worker is not None and keep:
-                if generation == self._generation and worker.memory_mb == self.limits.memory_mb \
-                        and len(self._idle) + self._running < self.limits.workers:
+                if generation == self._generation and len(self._idle) + self._running < self.limits.workers:
                     self._idle.append(worker)
                 else:
                     stale = worker
