@@ -27,7 +27,8 @@ SECURITY_HEADERS = [
 
 def install_middleware(app: FastAPI, settings: Settings) -> None:
     """Each request passes CORS (when ``settings.cors_origins`` names any), gzip, the security
-    headers, the body limit and the last-resort 500, in this order (``add_middleware`` puts each new one outside the last)."""
+    headers, the body limit and the last-resort 500, in this order (``add_middleware`` puts each
+    new one outside the last)."""
     app.add_middleware(InternalErrors)
     app.add_middleware(BodyLimit, max_bytes=settings.limits.max_body_bytes)
     app.add_middleware(SecurityHeaders)

@@ -240,7 +240,7 @@ def test_bad_window_and_entity_declarations_are_rejected() -> None:
         import_commonroad(TUTORIAL_PATH, duration=float("nan"))
     huge = import_commonroad(TUTORIAL_PATH, duration=1e300)  # capped, not an overflow
     assert huge.horizon.duration == pytest.approx(15.0)
-    with pytest.raises(ScenarioError, match=r"entity declarations are not allowed"):
+    with pytest.raises(ScenarioError, match=r"may not declare a DTD or entities \(<!DOCTYPE x ...> found at line 1\)"):
         import_commonroad(b'<!DOCTYPE x [<!ENTITY a "b">]><commonRoad commonRoadVersion="2020a"/>', name="e.xml")
 
 
@@ -369,6 +369,29 @@ def test_a_time_step_that_is_not_positive_is_named(step: str) -> None:
         import_commonroad(text.encode(), name="dt.xml")
     assert err.value.problems[0][0] == "timeStepSize", err.value.problems
     assert "dt.xml" in str(err.value)
+
+
+@pytest.mark.parametrize("step", ["1e-9", "1e300", "0.6"])
+def test_a_time_step_the_model_cannot_plan_is_named_with_its_range(step: str) -> None:
+    """1e-9 said "horizon.duration: Input should be greater than or equal to 0.1" (a field the file
+    does not have) and 1e300 put the validation library's help URL in the message."""
+    text = TUTORIAL_PATH.read_text(encoding="utf-8").replace('timeStepSize="0.1"', f'timeStepSize="{step}"', 1)
+    with pytest.raises(ScenarioError) as err:
+        import_commonroad(text.encode(), name="dt.xml")
+    (path, msg), = err.value.problems
+    assert path == "timeStepSize" and err.value.source == "dt.xml"
+    assert msg.startswith(f"a time step of {float(step):g} s; CommonRoad time steps here must be between "
+                          "0.00025 and 0.5 s"), msg
+    assert "pydantic" not in str(err.value) and "Input should" not in str(err.value)
+
+
+def test_a_goal_sooner_than_the_shortest_horizon_extends_the_horizon_with_a_note() -> None:
+    """A 1 ms time step with the goal 40 steps on: 0.04 s, shorter than the model's 0.1 s."""
+    text = TUTORIAL_PATH.read_text(encoding="utf-8").replace('timeStepSize="0.1"', 'timeStepSize="0.001"', 1)
+    text = re.sub(r"<dynamicObstacle .*?</dynamicObstacle>", "", text, flags=re.S)  # (1000 times as fast)
+    sc = import_commonroad(text.encode(), name="dt.xml")
+    assert sc.horizon.steps == 100 and sc.horizon.duration == pytest.approx(0.1)
+    assert sc.source is not None and any("extended to 0.1 s, the model's shortest" in n for n in sc.source.notes)
 
 
 def test_an_ego_speed_above_the_model_is_cut_with_a_note() -> None:
