@@ -101,6 +101,8 @@ def severity_png(req: SeverityMapRequest, grid: dict[str, Any], vmax: float | No
     """A PNG of the map with axes in metres and a colour bar (viridis, 0 .. ``vmax``); returns (png, vmax)."""
     from matplotlib.figure import Figure  # the OO API: no pyplot state, safe in worker threads
 
+    from planner.io.figure_text import AS_TYPED
+
     field = np.asarray(grid["severity"], dtype=float)
     top = float(vmax) if vmax is not None else (grid["max"] if grid["max"] > 0 else 1.0)
     xs, ys = grid["x"], grid["y"]
@@ -118,7 +120,7 @@ def severity_png(req: SeverityMapRequest, grid: dict[str, Any], vmax: float | No
     ax.set_ylabel("y [m]")
     ax.set_aspect("equal")
     ax.set_title(f"{req.scenario.name[:60]}: severity map at t = {req.t:g} s, ego {grid['ego_speed']:g} m/s\n"
-                 f"colour scale: viridis, 0 (dark) to {top:.4g} (yellow)", fontsize=10)
+                 f"colour scale: viridis, 0 (dark) to {top:.4g} (yellow)", fontsize=10, **AS_TYPED)  # the name as typed
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     return buf.getvalue(), top

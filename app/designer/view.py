@@ -33,6 +33,7 @@ from app.designer.panels.results import HeaderPanel, ResultsPanel
 from app.designer.panels.scene import ScenePanel
 from app.designer.panels.severity import SeverityPanel
 from app.designer.seams import FollowStep, LibraryItem, PlanSubmitter, ScenarioLibrary
+from app.designer.text import md_text
 
 TAB_ORDER = ("Scene", "Severity", "Results", "Library")
 HEAT_INPUTS = frozenset({"plan", "scenario", "time"})
@@ -189,7 +190,7 @@ class ClientDesigner:
             try:
                 self._render(dirty)
             except Exception as err:  # a drawing bug must not kill the connection's renderer
-                self.ctx.message(f"! drawing failed: {type(err).__name__}: {err}")
+                self.ctx.message(f"! drawing failed: {md_text(f'{type(err).__name__}: {err}')}")
 
     def _render(self, dirty: set[str]) -> None:
         state = self.replanner.state
@@ -253,7 +254,7 @@ class ClientDesigner:
                 try:
                     self._on_gizmo(*item)
                 except Exception as err:
-                    self.ctx.message(f"! drag failed: {type(err).__name__}: {err}")
+                    self.ctx.message(f"! drag failed: {md_text(f'{type(err).__name__}: {err}')}")
 
     def _on_gizmo(self, oid: str, g: Any, phase: str, x: float, y: float, yaw: float) -> None:
         ctx = self.ctx
@@ -273,13 +274,13 @@ class ClientDesigner:
             g.wxyz = geo.yaw_wxyz(yaw)  # keep only the yaw of whatever the ring did
             if not out.ok:
                 ctx.dragging = None
-                ctx.message("! **Move refused** – " + "; ".join(out.errors))
+                ctx.message("! **Move refused** – " + "; ".join(md_text(e) for e in out.errors))
                 self._mark("scenario", "time")
                 return
             gen = self.replanner.request(self.session.scenario)  # the full plan replaces the steps
             self._drag_end_at[gen] = time.perf_counter()
             ctx.dragging = None
-            ctx.message(f"✓ moved {oid}")
+            ctx.message(f"✓ moved {md_text(oid)}")
             ctx.select(oid)
         elif out.ok:
             if self.replanner.can_follow:

@@ -15,6 +15,7 @@ import numpy as np  # noqa: E402
 from matplotlib import patches  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
 
+from planner.io.figure_text import AS_TYPED, as_typed  # noqa: E402
 from planner.model.scenario import Obstacle, Scenario  # noqa: E402
 from planner.result import PlanResult  # noqa: E402
 
@@ -69,7 +70,7 @@ def draw_obstacle(ax: Axes, o: Obstacle, scenario: Scenario, t_end: float,
         ax.plot([o.position[0], lx], [edge, ly], color="#777777", lw=0.4, zorder=2)
     ax.text(lx, ly, f"{o.id}\nC={scenario.severity_value(o):g}", fontsize=6, ha="center",
             va="bottom" if above else "top",
-            bbox={"boxstyle": "round,pad=0.15", "facecolor": "white", "alpha": 0.7, "edgecolor": "none"})
+            bbox={"boxstyle": "round,pad=0.15", "facecolor": "white", "alpha": 0.7, "edgecolor": "none"}, **AS_TYPED)
 
 
 def plot_paths(scenario: Scenario, result: PlanResult, path: Path) -> None:
@@ -108,7 +109,7 @@ def plot_paths(scenario: Scenario, result: PlanResult, path: Path) -> None:
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.set_title(f"{scenario.name}: planned path ({result.status})")
+    ax.set_title(f"{scenario.name}: planned path ({result.status})", **AS_TYPED)
     ax.legend(loc="best", fontsize=7, framealpha=0.9)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
@@ -130,7 +131,7 @@ def plot_severity(scenario: Scenario, result: PlanResult, path: Path, top: int =
     ax.set_xlabel("t [s]")
     ax.set_ylabel("collision severity cs = C·V_r·f_d")
     ax.set_title("Collision severity along the planned path")
-    ax.legend(fontsize=7)
+    as_typed(ax.legend(fontsize=7))  # obstacle ids
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=130)

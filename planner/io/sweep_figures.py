@@ -24,6 +24,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
+from planner.io.figure_text import AS_TYPED, as_typed
 from planner.studies.sweep_spec import axis_label, paper_marks, paper_points
 
 if TYPE_CHECKING:
@@ -157,12 +158,13 @@ def decision_map(result: SweepResult, by: str = "dominant", path: Path | None = 
         ax.plot(a, b, marker="*", ms=13, color="yellow", mec="black", mew=0.9, zorder=5)
         ax.annotate(lab, (a, b), xytext=(7, -12), textcoords="offset points", fontsize=8, zorder=6,
                     bbox={"boxstyle": "round,pad=0.2", "fc": "white", "alpha": 0.85, "ec": "none"})
-    ax.set_xlabel(axis_label(ax0, result.scenario))
-    ax.set_ylabel(axis_label(ax1, result.scenario))
+    ax.set_xlabel(axis_label(ax0, result.scenario), **AS_TYPED)
+    ax.set_ylabel(axis_label(ax1, result.scenario), **AS_TYPED)
     what = "which obstacle takes the largest share of the collision severity J1" if by == "dominant" else \
         "which way the vehicle goes (manoeuvre class of the chosen path)"
     ax.set_title(f"{result.scenario.name[:70]}\nColour: {what}\n"
-                 f"black lines: J1* (least total squared severity, eq. 12), {len(result.cells)} plans", fontsize=9)
+                 f"black lines: J1* (least total squared severity, eq. 12), {len(result.cells)} plans", fontsize=9,
+                 **AS_TYPED)
     handles: list[Any] = [Patch(facecolor=c, label=lab) for c, lab in zip(colours, shown, strict=True)]
     handles.append(Line2D([], [], color="black", lw=0.8, label="contour of J1* (value written on it)"))
     if points:
@@ -173,8 +175,8 @@ def decision_map(result: SweepResult, by: str = "dominant", path: Path | None = 
     if broken:
         handles.append(Line2D([], [], marker="s", ls="", mfc="none", mec="red", label="fails a consistency check"))
     one_column = len(labels) > 3 or any("\n" in lab for lab in shown)
-    fig.legend(handles=handles, loc="outside lower center", fontsize=8, ncols=1 if one_column else 2,
-               frameon=False)
+    as_typed(fig.legend(handles=handles, loc="outside lower center", fontsize=8, ncols=1 if one_column else 2,
+                        frameon=False))
     return _png(fig, path)
 
 
@@ -215,7 +217,7 @@ def sweep_curve(result: SweepResult, path: Path | None = None) -> bytes:
     ax.grid(alpha=0.3)
     title = "The price of caution: severity against steering as ε grows" if axis.path == "epsilon" else \
         f"What changes with {axis.path}"
-    ax.set_title(f"{result.scenario.name[:70]}\n{title}", fontsize=9)
+    ax.set_title(f"{result.scenario.name[:70]}\n{title}", fontsize=9, **AS_TYPED)
     labels: list[str] = []
     for r in recs:
         if r.manoeuvre not in labels:
@@ -225,10 +227,10 @@ def sweep_curve(result: SweepResult, path: Path | None = None) -> bytes:
         strip.axvspan(edges[k], edges[k + 1], color=PALETTE[labels.index(r.manoeuvre) % len(PALETTE)])
     strip.set_yticks([])
     strip.set_ylabel("manoeuvre", fontsize=8)
-    strip.set_xlabel(axis_label(axis, result.scenario))
-    strip.legend(handles=[Patch(facecolor=PALETTE[i % len(PALETTE)], label=_wrapped(lab))
-                          for i, lab in enumerate(labels)],
-                 fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.9), ncols=1, frameon=False)
+    strip.set_xlabel(axis_label(axis, result.scenario), **AS_TYPED)
+    as_typed(strip.legend(handles=[Patch(facecolor=PALETTE[i % len(PALETTE)], label=_wrapped(lab))
+                                   for i, lab in enumerate(labels)],
+                          fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.9), ncols=1, frameon=False))
     return _png(fig, path)
 
 
@@ -289,8 +291,8 @@ def compare_figures(a: tuple[str, Scenario, PlanResult], b: tuple[str, Scenario,
     note = ("; B changes " + ", ".join(changed[:4]) + (" …" if len(changed) > 4 else "")) if changed else ""
     note += ("; B adds " + ", ".join(o.id for o in only_b)) if only_b else ""
     ax.set_title(f"Planned paths of A and B (cf. the paper's Fig. 13); obstacles labelled with A's C{note}",
-                 fontsize=9)
-    ax.legend(fontsize=8, loc="best")
+                 fontsize=9, **AS_TYPED)
+    as_typed(ax.legend(fontsize=8, loc="best"))  # the names of A and B
     xs = np.concatenate([ra.level2.states[:, 0], rb.level2.states[:, 0]])
     ys = np.concatenate([ra.level2.states[:, 1], rb.level2.states[:, 1]])
     ax.set_xlim(xs.min() - 6, xs.max() + 6)
@@ -315,7 +317,7 @@ def compare_figures(a: tuple[str, Scenario, PlanResult], b: tuple[str, Scenario,
         ax.set_ylabel(ylabel)
         ax.set_title(title)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        as_typed(ax.legend(fontsize=8))
         files.append(out / name)
         _png(fig, files[-1])
     return files

@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 from app.designer.model import DesignSession, EditOutcome, Replanner
 from app.designer.seams import PlanSubmitter, ScenarioLibrary
+from app.designer.text import md_text
 
 if TYPE_CHECKING:
     import viser
@@ -80,16 +81,17 @@ class PanelContext:
         ``max_obstacles``, ``max_body_bytes``), or None outside the service (the planner's defaults)."""
 
     def message(self, text: str) -> None:
-        """One line under the title: what the last action did."""
+        """One line under the title: what the last action did (markdown: user strings in it go
+        through :func:`app.designer.text.md_text`)."""
         self.message_fn(text)
 
     def after_edit(self, out: EditOutcome, what: str) -> None:
-        """Report an edit and re-plan, or say why it was refused and restore the widgets."""
+        """Report an edit (``what``: plain text) and re-plan, or say why it was refused and restore the widgets."""
         if not out.ok:
-            self.message("! **Not applied** – " + "; ".join(out.errors))
+            self.message("! **Not applied** – " + "; ".join(md_text(e) for e in out.errors))
             self.mark("scenario")
             return
-        self.message(f"✓ {what}")
+        self.message(f"✓ {md_text(what)}")
         self.replanner.request(self.session.scenario)
 
     def select(self, oid: str | None) -> None:

@@ -16,6 +16,7 @@ import viser.uplot
 
 from app.designer.panels.base import Panel, PanelContext
 from app.designer.sweeping import SweepBusyError, SweepJob, SweepRunner
+from app.designer.text import md_problems, md_text
 from planner import ScenarioError
 from planner.studies.sweep_spec import validate_sweep
 
@@ -75,10 +76,10 @@ class CautionPanel(Panel):
                                                        "values": epsilon_values(scenario.epsilon, count)}]})
             job = self.runner.start(ctx, scenario, spec, "caution", self._on_cell, self._on_cell)
         except ScenarioError as err:
-            self.note.content = "! " + "; ".join(f"{p}: {m}" for p, m in err.problems)
+            self.note.content = "! " + md_problems(err.problems)
             return None
         except SweepBusyError as err:
-            self.note.content = f"! **Not started** – {err}"
+            self.note.content = f"! **Not started** – {md_text(err)}"
             return None
         self.job = job
         self.points = 0
@@ -112,7 +113,7 @@ class CautionPanel(Panel):
             return
         self.run.disabled = False
         if job.error:
-            self.note.content = f"! **Failed** – {job.error}"
+            self.note.content = f"! **Failed** – {md_text(job.error)}"
             return
         moved = "" if current == planned_at else \
             f" The scene's ε is now {current:g}: plan again to mark it."

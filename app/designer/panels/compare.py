@@ -17,6 +17,7 @@ import numpy as np
 
 from app.designer import geometry as geo
 from app.designer.panels.base import Panel, PanelContext, set_value
+from app.designer.text import html_text, md_text
 from planner import PlanResult, Scenario, ScenarioError, plan
 from planner.model.presets import SEVERITY_PRESETS
 from planner.studies.compare import Row, comparison_table, variant
@@ -34,9 +35,10 @@ def _swatch(c: tuple[int, int, int]) -> str:
 
 
 def _fmt(v: float | str | None) -> str:
+    """A table cell's value as markdown (a string value is text)."""
     if v is None:
         return ""
-    return v if isinstance(v, str) else f"{v:.4g}"
+    return md_text(v) if isinstance(v, str) else f"{v:.4g}"
 
 
 def table_markdown(rows: list[Row]) -> str:
@@ -66,11 +68,12 @@ def table_markdown(rows: list[Row]) -> str:
         diff = _fmt(r.diff)
         if r.diff not in (None, 0.0):
             diff = f"**{diff}**"
-        cells = [f"{r.metric}{unit}", _fmt(r.a), _fmt(r.b), diff]
-        lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")  # e.g. |steering angle|
+        cells = [md_text(f"{r.metric}{unit}"), _fmt(r.a), _fmt(r.b), diff]  # md_text escapes | (e.g. |steering angle|)
+        lines.append("| " + " | ".join(cells) + " |")
     out = "\n".join(lines)
     if quiet:
-        out += f"\n\n<small>Not touched and more than 2 m away in both plans: {', '.join(sorted(quiet))}.</small>"
+        names = ", ".join(md_text(q) for q in sorted(quiet))
+        out += f"\n\n<small>Not touched and more than 2 m away in both plans: {names}.</small>"
     return out
 
 
@@ -141,14 +144,14 @@ class ComparePanel(Panel):
         try:
             name, b, same = self._variant(a, str(self.choice.value) if choice is None else choice)
         except (ScenarioError, KeyError, ValueError) as err:
-            ctx.message(f"! **Cannot compare** – {err}")
+            ctx.message(f"! **Cannot compare** – {md_text(err)}")
             return False
         state = ctx.replanner.state
         ra = state.result if state.current and state.result is not None and state.status in OK_STATUSES else None
         self._seq += 1
         seq = self._seq
         self.done.clear()
-        self.table.content = f"Planning B ({name}) …"
+        self.table.content = f"Planning B ({md_text(name)}) …"
         self._refresh_choices()
         threading.Thread(target=self._run, args=(seq, version, a, ra, name, b, same), daemon=True,
                          name="designer-compare").start()
@@ -203,7 +206,7 @@ class ComparePanel(Panel):
         if not dirty & {"compare", "scenario"}:
             return
         if self._error is not None:
-            self.table.content = f"! **Comparison failed** – {self._error}"
+            self.table.content = f"! **Comparison failed** – {md_text(self._error)}"
         if self.b is None or self.rows is None:
             self.clear.disabled = self.b is None
             self.legend.content = " "
@@ -218,7 +221,7 @@ class ComparePanel(Panel):
         self.clear.disabled = False
         self.legend.content = (
             f'<div style="font-size:0.85em">{_swatch(geo.LEVEL2_COLOR)} A: the chosen path of the working copy'
-            f"<br>{_swatch(B_COLOR)} B: {name} ({rb.status})"
+            f"<br>{_swatch(B_COLOR)} B: {html_text(name)} ({html_text(rb.status)})"
             + ("<br><i>The working copy has changed since: compare again.</i>" if stale else "") + "</div>")
         self.table.content = table_markdown(self.rows)
         l2 = rb.level2.states

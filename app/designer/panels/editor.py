@@ -7,6 +7,7 @@ from typing import Any
 
 from app.designer import limits as lim
 from app.designer.panels.base import Panel, set_value
+from app.designer.text import md_text
 from planner import Obstacle
 from planner.model.presets import ObstacleKind
 from planner.model.scenario import KIND_DEFAULTS
@@ -109,7 +110,7 @@ class ObstacleEditorPanel(Panel):
                 set_value(self.select, ctx.selected)
                 self._fill(scenario.obstacle(ctx.selected))
         if "selection" in dirty and ctx.selected is not None:
-            self.hint.content = f"Selected **{ctx.selected}**"
+            self.hint.content = f"Selected **{md_text(ctx.selected)}**"
 
     def _fill(self, o: Obstacle) -> None:
         set_value(self.kind, o.kind.value)

@@ -14,6 +14,7 @@ from typing import Any
 
 from app.designer.panels.base import Panel, PanelContext
 from app.designer.seams import LibraryConflictError, LibraryReadOnlyError
+from app.designer.text import md_code_block, md_text
 from planner import Scenario, ScenarioError
 
 WriteCheck = Callable[[str | None], bool]
@@ -139,8 +140,8 @@ class LibraryPanel(Panel):
 
         text = summary(scenario)
         self._adopt(scenario, None)
-        self.cr_summary.content = "```\n" + text + "\n```"
-        self.msg.content = (f"✓ imported {name} as the working copy: not in the library yet; "
+        self.cr_summary.content = md_code_block(text)
+        self.msg.content = (f"✓ imported {md_text(name)} as the working copy: not in the library yet; "
                             "'Save as new revision' saves it")
         self._notify(f"Imported {name}", text.splitlines()[0], handle=note)
         return scenario
@@ -164,7 +165,8 @@ class LibraryPanel(Panel):
         return scenario
 
     def _fail(self, title: str, text: str, note: Any = None) -> None:
-        self.msg.content = f"! {text}"
+        """Say ``text`` (plain text) in the tab and in a notification (notifications are text)."""
+        self.msg.content = f"! {md_text(text)}"
         self._notify(title, text, error=True, handle=note)
 
     def _plan(self) -> Any:
@@ -210,7 +212,7 @@ class LibraryPanel(Panel):
         fname = _safe_name(f"solution_{bench}.xml" if what == "solution" else f"{bench}_planned.xml")
         data = xml.encode()
         self.ctx.client.send_file_download(fname, data, save_immediately=True)
-        self.msg.content = f"✓ exported {fname}" + ("" if scenario.source else
+        self.msg.content = f"✓ exported {md_text(fname)}" + ("" if scenario.source else
                                                     " (not imported from CommonRoad: a made-up benchmark id)")
         return data
 
@@ -237,10 +239,10 @@ class LibraryPanel(Panel):
         try:
             item = ctx.library.get(sid)
         except KeyError as err:
-            self.msg.content = f"! {err}"
+            self.msg.content = f"! {md_text(err)}"
             return
         self._adopt(item.scenario, (item.id, item.revision, item.builtin))
-        self.msg.content = f"✓ loaded {item.id} rev {item.revision}"
+        self.msg.content = f"✓ loaded {md_text(item.id)} rev {item.revision}"
 
     def _adopt(self, scenario: Scenario, source: tuple[str, int, bool] | None) -> None:
         """Make ``scenario`` the working copy (undoable) and plan it, as loading from the library does."""
@@ -265,12 +267,12 @@ class LibraryPanel(Panel):
                 item = ctx.library.save_new(scenario)
         except LibraryConflictError as err:
             item = ctx.library.save_new(scenario)
-            self.msg.content = f"! {err}. Saved as a new scenario {item.id} instead."
+            self.msg.content = f"! {md_text(err)}. Saved as a new scenario {md_text(item.id)} instead."
         except LibraryReadOnlyError:
             item = ctx.library.save_new(scenario)
-            self.msg.content = f"✓ saved as {item.id} revision {item.revision}"
+            self.msg.content = f"✓ saved as {md_text(item.id)} revision {item.revision}"
         else:
-            self.msg.content = f"✓ saved as {item.id} revision {item.revision}"
+            self.msg.content = f"✓ saved as {md_text(item.id)} revision {item.revision}"
         ctx.session.source = (item.id, item.revision, item.builtin)
         self.library.options = self._options()
         ctx.mark("scenario")
@@ -294,5 +296,6 @@ class LibraryPanel(Panel):
             return
         scenario = self.ctx.session.scenario
         src = self.ctx.session.source
-        self.source.content = (f"**{scenario.name}** — from library `{src[0]}` rev {src[1]}"
-                               + (" (built-in)" if src[2] else "") if src else f"**{scenario.name}**")
+        name = f"**{md_text(scenario.name)}**"
+        self.source.content = (f"{name} — from library {md_text(src[0])} rev {src[1]}"
+                               + (" (built-in)" if src[2] else "") if src else name)

@@ -11,6 +11,7 @@ from app.designer import geometry as geo
 from app.designer.heatmap import legend_html
 from app.designer.model import PlanState
 from app.designer.panels.base import Panel, PanelContext
+from app.designer.text import md_text
 from planner import PlanResult
 from planner.model.presets import ObstacleKind
 
@@ -122,8 +123,8 @@ class ResultsPanel(Panel):
 
     def show_candidate(self, index: int, cand: Any) -> None:
         self.candidate_info.content = (
-            f"**Clicked candidate {index + 1}** – start *{cand.seed}*: J1 = {cand.J1:.4g}, {cand.status}, "
-            f"{cand.iterations} iterations. {cand.message}"
+            f"**Clicked candidate {index + 1}** – start *{md_text(cand.seed)}*: J1 = {cand.J1:.4g}, "
+            f"{md_text(cand.status)}, {cand.iterations} iterations. {md_text(cand.message)}"
         )
 
     def render(self, dirty: set[str]) -> None:
@@ -137,7 +138,7 @@ class ResultsPanel(Panel):
         if phase is not None and state.status not in ("failed", "error"):
             lines.append(f"**Shown:** {PHASES.get(phase, phase)}")
         if state.message and state.status not in ("optimal",):
-            lines.append(f"<small>{state.message}</small>")
+            lines.append(f"<small>{md_text(state.message)}</small>")
         if r is not None and state.status not in ("failed", "error"):
             if not state.current:
                 lines.append("*The path shown (faded) belongs to an earlier edit.*")
@@ -151,7 +152,7 @@ class ResultsPanel(Panel):
             top = [c for c in r.top_contributors(5) if c[2] >= 0.005]
             if top:
                 lines.append("**Top severity contributors** (share of J1, peak cs):")
-                lines += [f"- {oid}: {share * 100:.0f} %, peak {peak:.3g}" for oid, peak, share in top]
+                lines += [f"- {md_text(oid)}: {share * 100:.0f} %, peak {peak:.3g}" for oid, peak, share in top]
             else:
                 lines.append("No obstacle is hit: J1 = 0.")
         lat = sorted(self.ctx.latencies)

@@ -17,6 +17,7 @@ import viser
 from app.designer import geometry as geo
 from app.designer.heatmap import AdaptiveHeatmap, colorize, legend_html, scene_bounds, sharp_texture
 from app.designer.panels.base import Panel, PanelContext, set_value
+from app.designer.text import md_text
 from planner import Obstacle, Scenario
 from planner.model.presets import ObstacleKind
 
@@ -105,7 +106,7 @@ class ScenePanel(Panel):
         if label is None:
             self.ctx.message("nothing to " + verb[:-1])
             return
-        self.ctx.message(f"✓ {verb} {label}")
+        self.ctx.message(f"✓ {verb} {md_text(label)}")
         self.ctx.replanner.request(self.ctx.session.scenario)
 
     def set_time(self, t: float) -> None:

@@ -27,6 +27,7 @@ from app.designer import geometry as geo
 from app.designer.panels.base import Panel, PanelContext, set_value
 from app.designer.panels.scene import frame_camera
 from app.designer.sweeping import SweepBusyError, SweepJob, SweepRunner
+from app.designer.text import md_problems, md_text
 from planner import Scenario, ScenarioError
 from planner.studies.sweep_result import CellRecord, SweepResult
 from planner.studies.sweep_spec import SweepSpec, axis_label, axis_paths, cell_scenario, default_axis, validate_sweep
@@ -447,17 +448,17 @@ class SweepPanel(Panel):
             spec = validate_sweep(scenario, self.spec_dict())
             job = self.runner.start(ctx, scenario, spec, "sweep", self._on_cell, self._on_end)
         except ScenarioError as err:
-            self.status.content = "! **Sweep refused** – " + "; ".join(f"{p}: {m}" for p, m in err.problems)
+            self.status.content = "! **Sweep refused** – " + md_problems(err.problems)
             return None
         except SweepBusyError as err:
-            self.status.content = f"! **Not started** – {err}"
+            self.status.content = f"! **Not started** – {md_text(err)}"
             return None
         self.job = job
         self._cells = {}
         self.map_cells = 0
         self._loaded = None
         self._frame_pending = True  # the squares fill in beside the street: show them
-        self.status.content = f"Sweep started: {spec.n_cells} cells of *{scenario.name}* …"
+        self.status.content = f"Sweep started: {spec.n_cells} cells of *{md_text(scenario.name)}* …"
         self.cancel.disabled = False
         self.run.disabled = True
         self.bar.value = 0.0
@@ -497,11 +498,12 @@ class SweepPanel(Panel):
             where = ", ".join(f"{short_path(a.path)} = {v:.4g}" for a, v in zip(job.spec.axes, values, strict=True))
             state = "is not planned yet: wait until its square has a colour" if job.running else \
                 "was not planned (the sweep ended before it)"
-            self._say(f"! The cell {where} {state}. Nothing was loaded.")
+            self._say(f"! The cell {md_text(where)} {state}. Nothing was loaded.")
             return False
         return self._load(job, rec)
 
     def _say(self, text: str) -> None:
+        """``text``: markdown (user strings in it through ``md_text``), under the map and as the message."""
         self.pick_note.content = text
         self.pick_note.visible = True
         self.ctx.message(text)
@@ -531,7 +533,7 @@ class SweepPanel(Panel):
             self._loaded = (self.ctx.session.version, rec)
             self._picked = (job, int(np.ravel_multi_index(rec.index, job.spec.shape)))
             label = cell_label([a.path for a in job.spec.axes], rec)
-            self.pick_note.content = (f"Loaded **{label}** (framed on "
+            self.pick_note.content = (f"Loaded **{md_text(label)}** (framed on "
                                       "the map; its sweep path in purple). Undo in the Scene tab.")
             self.pick_note.visible = True
             if label in self._cells:
@@ -561,7 +563,7 @@ class SweepPanel(Panel):
                     self.ctx.mark("sweep")
                 img = png_to_array(sweep_figure(snap, by))
             except Exception as err:  # a figure bug must not end the thread
-                self.ctx.message(f"! sweep map failed: {type(err).__name__}: {err}")
+                self.ctx.message(f"! sweep map failed: {md_text(f'{type(err).__name__}: {err}')}")
                 continue
             if job is self.job:
                 self._image = img
@@ -606,7 +608,7 @@ class SweepPanel(Panel):
             self.run.disabled = False
             res = job.result
             if job.error:
-                self.status.content = f"! **Sweep failed** after {done} cells – {job.error}"
+                self.status.content = f"! **Sweep failed** after {done} cells – {md_text(job.error)}"
             elif res is not None and res.cancelled:
                 self.status.content = f"Cancelled: {done} of {total} cells planned (they stay on the map)."
             else:

@@ -25,6 +25,7 @@ from app.designer.seams import FileLibrary
 from planner import Scenario
 
 from .conftest import SCENARIOS, WAIT_CEILING_S, FakePlanner, wait_for
+from .markdown_view import shown
 
 pytest.importorskip("commonroad")
 
@@ -121,7 +122,7 @@ def test_a_bad_file_says_why_and_leaves_the_working_copy(server: viser.ViserServ
     assert panel.ctx.session.data == before and panel.ctx.session.version == version
     assert panel.ctx.session.source == ("scenario1", 1, True)
     assert not planner.submitted  # nothing re-planned
-    assert panel.msg.content.startswith("! ") and name in panel.msg.content and says in panel.msg.content
+    assert panel.msg.content.startswith("! ") and name in shown(panel.msg.content) and says in shown(panel.msg.content)
     (note,) = client.notes
     assert name in note.title and says in note.body and name in note.body and not note.loading
     rp.close()
@@ -145,7 +146,7 @@ def test_without_the_extra_the_tab_says_so(server: viser.ViserServer, scn1: Scen
     panel, _client, rp = make_panel(server, scn1, FakePlanner(auto=True))
     assert panel.cr_upload.disabled and panel.cr_solution.disabled and NO_EXTRA in panel.cr_note.content
     assert panel.import_file(TUTORIAL.name, TUTORIAL.read_bytes()) is None
-    assert NO_EXTRA in panel.msg.content and panel.ctx.session.scenario == scn1
+    assert NO_EXTRA in shown(panel.msg.content) and panel.ctx.session.scenario == scn1
     rp.close()
 
 

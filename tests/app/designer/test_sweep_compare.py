@@ -25,6 +25,7 @@ from planner.model.presets import ObstacleKind
 from tests.planner.studies.test_sweep import tiny
 
 from .conftest import SCENARIOS, FakePlanner
+from .markdown_view import shown, view
 
 OPTIONS = PlannerOptions(time_budget_s=300.0)  # correctness, not timing
 CEILING_S = 300.0
@@ -144,7 +145,7 @@ def test_compare_with_setting_2_differs_where_c_changed(server: viser.ViserServe
         rows = {r.metric: r for r in panel.rows or []}
         assert rows["ped: C"].a == 40.0 and rows["ped: C"].b == 200.0 and rows["ped: C"].diff == 160.0
         assert rows["car: C"].diff == 0.0  # cars are 20 in both settings
-        assert "| ped: C | 40 | 200 | **160** |" in panel.table.content
+        assert ["ped: C", "40", "200", "160"] in view(panel.table.content).rows
         assert panel._node is not None and panel._node.visible and "B: setting 2" in panel._label.text
         assert "A: the chosen path" in panel.legend.content
         panel.clear_comparison()
@@ -238,7 +239,7 @@ def test_too_many_cells_and_bad_ranges_are_refused(server: viser.ViserServer) ->
         set_value(sweep.axis[1], "(none: one axis)")
         set_value(sweep.stop[0], 20000.0)
         set_value(sweep.count[0], 2)
-        assert sweep.start_sweep() is None and "axes.0.stop" in sweep.status.content
+        assert sweep.start_sweep() is None and "axes.0.stop" in shown(sweep.status.content)
     finally:
         h.close()
 
@@ -251,9 +252,10 @@ def test_markdown_table_sums_up_untouched_obstacles() -> None:
         rows += [Row(f"{oid}: C", "", 10.0, 10.0, 0.0, oid), Row(f"{oid}: share of J1", "", 0.0, 0.0, 0.0, oid),
                  Row(f"{oid}: peak cs", "C·m/s", 0.0, 0.0, 0.0, oid),
                  Row(f"{oid}: minimum clearance", "m", gap, gap, 0.0, oid)]
-    md = table_markdown(rows)
-    assert "| near: minimum clearance [m] | 0.5 | 0.5 | 0 |" in md and "far: C" not in md
-    assert "more than 2 m away in both plans: far" in md and "| **1** |" in md
+    md = view(table_markdown(rows))
+    assert ["near: minimum clearance [m]", "0.5", "0.5", "0"] in md.rows and "far: C" not in md.text
+    assert "more than 2 m away in both plans: far" in md.text
+    assert ["J2 (steering effort, level 2) [rad²s]", "1", "2", "1"] in md.rows and "strong" in md.tags
 
 
 def test_loading_another_scene_picks_its_own_axes(server: viser.ViserServer) -> None:
@@ -274,8 +276,8 @@ def test_loading_another_scene_picks_its_own_axes(server: viser.ViserServer) -> 
 def test_pipes_in_metric_names_do_not_break_the_table() -> None:
     from planner.studies.compare import Row
 
-    md = table_markdown([Row("largest |steering angle|", "rad", 0.1, 0.2, 0.1)])
-    assert "| largest \\|steering angle\\| [rad] | 0.1 | 0.2 | **0.1** |" in md
+    md = view(table_markdown([Row("largest |steering angle|", "rad", 0.1, 0.2, 0.1)]))
+    assert md.rows[1:] == [["largest |steering angle| [rad]", "0.1", "0.2", "0.1"]]
 
 
 def test_the_default_panels_are_the_caution_plot_sweep_and_compare(server: viser.ViserServer) -> None:
