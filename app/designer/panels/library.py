@@ -213,7 +213,7 @@ class LibraryPanel(Panel):
         data = xml.encode()
         self.ctx.client.send_file_download(fname, data, save_immediately=True)
         self.msg.content = f"✓ exported {md_text(fname)}" + ("" if scenario.source else
-                                                    " (not imported from CommonRoad: a made-up benchmark id)")
+                                                             " (not imported from CommonRoad: a made-up benchmark id)")
         return data
 
     # ------------------------------------------------------------------ library
