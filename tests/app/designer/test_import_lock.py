@@ -12,6 +12,7 @@ import pytest
 
 from app.designer.panels.library import IMPORT_LOCKED
 from app.designer.seams import FileLibrary
+from app.designer.text import md_text
 
 from .conftest import SCENARIOS, WAIT_CEILING_S, FakePlanner, wait_for
 from .viser_wire import WireParticipant
@@ -59,7 +60,7 @@ def test_an_upload_into_a_locked_tab_is_refused_until_the_token_unlocks_it() -> 
             before = cd.session.scenario
 
             await _upload(p, data, TUTORIAL.name)  # a client can send it even with the button disabled
-            await p.wait_for(lambda q: any(IMPORT_LOCKED in m for m in q.markdown()), WAIT_CEILING_S)
+            await p.wait_for(lambda q: any(md_text(IMPORT_LOCKED) in m for m in q.markdown()), WAIT_CEILING_S)
             assert cd.session.scenario == before  # the working copy is not the file
 
             lib.token.value = "s3cret"
