@@ -522,10 +522,20 @@ class Replanner:
                 self._done_event.wait(left)
             return self.state
 
+    @property
+    def threads(self) -> tuple[threading.Thread, ...]:
+        """The threads this re-planner started (the follow steps', the retry timer), ended or not."""
+        return tuple(t for t in (self._follow_thread, self._timer) if t is not None)
+
     def close(self) -> None:
+        """Stop re-planning: a queued solve is cancelled; a running one (which cannot be) ends
+        unseen, since nothing is called back any more, so it keeps only this object alive and not
+        the session whose ``on_state`` it was."""
         with self._lock:
             self._closed = True
             self._latest = None
+            self._follow_pending = None
+            self._on_state = None
             self._done_event.notify_all()  # the follow thread ends
             if self._timer is not None:
                 self._timer.cancel()

@@ -2,11 +2,17 @@
 
 Built by the service's lifespan (``DesignerServer(submit, library, port=settings.viser_port).start()``,
 ``stop()`` on shutdown) or stand-alone by ``python -m app.designer``.
+
+A connection's session lives exactly as long as its client: it is closed when the client leaves,
+also when it leaves while its session is still being built, and the :class:`SessionCollector`
+frees it once its threads have ended.
 """
 
 from __future__ import annotations
 
+import gc
 import threading
+import weakref
 from collections.abc import Sequence
 from typing import Any
 
@@ -16,6 +22,81 @@ from app.designer.panels.base import PanelFactory
 from app.designer.panels.library import WriteCheck
 from app.designer.seams import FollowStep, LibraryItem, PlanSubmitter, ScenarioLibrary, SharedPlans, follow_step
 from app.designer.view import ClientDesigner
+
+
+class SessionCollector:
+    """Frees the sessions of clients that have left, as soon as their threads have ended.
+
+    A session is a web of references (viser's handle of the client, its GUI and scene handles,
+    their callbacks, the panels and their context refer to one another), so reference counting
+    never frees it: only the cyclic garbage collector does, and its full pass runs only once the
+    long-lived objects have grown by a quarter, which on a server that has been up a while may take
+    many sessions.  Meanwhile every dropped session holds its widgets, scene and heat-map texture.
+    Here each batch of sessions closed is followed by one full collection (on a thread of its own,
+    once their threads have ended); a session that something still holds (a solve or a sweep that
+    cannot be cancelled, winding down) is tried again after a growing pause, up to ``patience_s``.
+    """
+
+    def __init__(self, join_timeout_s: float = 5.0, patience_s: float = 60.0) -> None:
+        self.join_timeout_s = join_timeout_s
+        self.patience_s = patience_s
+        self._lock = threading.Lock()
+        self._wake = threading.Condition(self._lock)
+        self._closed: list[ClientDesigner] = []
+        self._thread: threading.Thread | None = None
+        self._idle = threading.Event()
+        self._idle.set()
+        self.received = 0
+        """Sessions handed over so far."""
+        self.collections = 0
+        """Full collections run for closed sessions."""
+        self.given_up = 0
+        """Sessions still alive after ``patience_s`` (left to Python's own collector)."""
+
+    def add(self, session: ClientDesigner) -> None:
+        """Free ``session`` (closed already) once its threads have ended."""
+        with self._lock:
+            self._closed.append(session)
+            self.received += 1
+            self._idle.clear()
+            self._wake.notify_all()
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._run, name="designer-collect", daemon=True)
+                self._thread.start()
+
+    def wait_idle(self, timeout: float) -> bool:
+        """Wait until every session handed over has been freed or given up; whether that happened."""
+        return self._idle.wait(timeout)
+
+    def _take(self) -> list[weakref.ref[ClientDesigner]]:
+        """Join the threads of the sessions closed since the last call; weak references to them."""
+        with self._lock:
+            batch, self._closed = self._closed, []
+        for session in batch:
+            session.join(self.join_timeout_s)
+        return [weakref.ref(s) for s in batch]
+
+    def _run(self) -> None:
+        waiting: list[weakref.ref[ClientDesigner]] = []
+        pause = waited = 0.0
+        while True:
+            fresh = self._take()
+            if fresh:  # patience starts again with every new batch
+                pause = waited = 0.0
+            gc.collect()
+            self.collections += 1
+            waiting = [r for r in (*waiting, *fresh) if r() is not None]
+            with self._lock:
+                if self._closed:
+                    continue
+                if not waiting or waited >= self.patience_s:
+                    self.given_up += len(waiting)
+                    self._thread = None
+                    self._idle.set()
+                    return
+                pause = min(max(2 * pause, 0.25), self.patience_s - waited)
+                self._wake.wait(pause)  # what still holds them (a solve, a sweep) is winding down
+                waited += pause
 
 
 class DesignerServer:
@@ -56,6 +137,8 @@ class DesignerServer:
         self.drag_replan_interval_s = drag_replan_interval_s
         self.server: viser.ViserServer | None = None
         self.clients: dict[int, ClientDesigner] = {}
+        self.collector = SessionCollector()
+        """Frees the sessions of the clients that left."""
         self._lock = threading.Lock()
 
     def start(self) -> int:
@@ -84,14 +167,26 @@ class DesignerServer:
                             heatmap_budget_s=self.heatmap_budget_s, drag_replan_interval_s=self.drag_replan_interval_s,
                             follow=self.follow, panels=self.extra_panels, write_check=self.write_check,
                             limits=self.limits)
+        # viser runs the connect and disconnect callbacks on its thread pool, side by side, and
+        # lists a client until just before its disconnect callbacks: a client that left while its
+        # session was being built had its disconnect callback find nothing to close
+        server = self.server
         with self._lock:
-            self.clients[client.client_id] = cd
+            gone = server is None or client.client_id not in server.get_clients()
+            if not gone:
+                self.clients[client.client_id] = cd
+        if gone:
+            self._release(cd)
 
     def _disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:
             cd = self.clients.pop(client.client_id, None)
         if cd is not None:
-            cd.close()
+            self._release(cd)
+
+    def _release(self, cd: ClientDesigner) -> None:
+        cd.close()
+        self.collector.add(cd)
 
     def stop(self) -> None:
         with self._lock:

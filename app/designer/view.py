@@ -26,7 +26,7 @@ import viser
 
 from app.designer import geometry as geo
 from app.designer.model import PlanState, Replanner
-from app.designer.panels.base import Panel, PanelContext, PanelFactory
+from app.designer.panels.base import Panel, PanelContext, PanelFactory, SessionPlans
 from app.designer.panels.editor import ObstacleEditorPanel
 from app.designer.panels.library import LibraryPanel, WriteCheck
 from app.designer.panels.results import HeaderPanel, ResultsPanel
@@ -76,7 +76,9 @@ class ClientDesigner:
         """Render passes without the heat-map (for tests and the benchmark)."""
         self.heat_passes = 0
         """Heat-map passes (for tests and the benchmark)."""
-        ctx = self.ctx = PanelContext(client, self.session, self.replanner, library, self._mark, submit)
+        self.plans = SessionPlans(submit)
+        """This connection's plans beside its working copy's (cancelled when it closes)."""
+        ctx = self.ctx = PanelContext(client, self.session, self.replanner, library, self._mark, self.plans)
         ctx.limits = limits
         self.header = HeaderPanel(ctx)
         self.results = ResultsPanel(ctx)
@@ -126,12 +128,32 @@ class ClientDesigner:
         return self._closed
 
     def close(self) -> None:
+        """The connection is gone: cancel its solves and sweeps and stop its threads (they end
+        within :meth:`join`).  Nothing shared refers to the session afterwards; what is left is a
+        web of references between it, its panels and viser's handle of the client, which the
+        cyclic garbage collector frees (:class:`app.designer.server.SessionCollector`)."""
+        if self._closed:
+            return
         self._closed = True
         self.replanner.close()
+        self.plans.close()
         for p in self.panels:
             p.close()
         with self._cv:
             self._cv.notify_all()
+
+    @property
+    def threads(self) -> tuple[threading.Thread, ...]:
+        """The threads of this connection (render, play, input, the re-planner's and the panels')."""
+        return (*self._threads, *self.replanner.threads, *(th for p in self.panels for th in p.threads))
+
+    def join(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` seconds for this closed connection's threads to end; whether they have."""
+        deadline = time.monotonic() + timeout
+        for th in self.threads:
+            if th is not threading.current_thread():
+                th.join(max(0.0, deadline - time.monotonic()))
+        return not any(th.is_alive() for th in self.threads if th is not threading.current_thread())
 
     def _build_gui(self) -> None:
         gui = self.client.gui
@@ -224,6 +246,8 @@ class ClientDesigner:
 
     def _frame_camera(self, scenario: Any) -> None:
         for _ in range(50):  # the camera state arrives with the client's first message
+            if self._closed:
+                return
             try:
                 self.scene.frame_camera(scenario)
                 return

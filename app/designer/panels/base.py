@@ -13,11 +13,13 @@ from __future__ import annotations
 import queue
 import threading
 from collections.abc import Callable, Iterator
+from concurrent.futures import Future
 from contextlib import contextmanager
 from typing import TYPE_CHECKING, Any
 
 from app.designer.model import DesignSession, EditOutcome, Replanner
 from app.designer.seams import PlanSubmitter, ScenarioLibrary
+from planner import PlanResult, Scenario
 
 if TYPE_CHECKING:
     import viser
@@ -47,6 +49,49 @@ class Quiet:
             yield
         finally:
             self._local.depth -= 1
+
+
+class SessionPlans:
+    """A :class:`PlanSubmitter` for one connection's own plans beside its working copy's (the
+    Compare panel's): :meth:`close` cancels every solve it handed out that has not ended, so a tab
+    that leaves takes its queued plans with it, and refuses new ones."""
+
+    def __init__(self, submit: PlanSubmitter) -> None:
+        self._submit = submit
+        self._lock = threading.Lock()
+        self._pending: set[Future[PlanResult]] = set()
+        self._closed = False
+
+    def __call__(self, scenario: Scenario, previous: PlanResult | None = None) -> Future[PlanResult]:
+        if self._closed:
+            raise RuntimeError("this designer tab has closed: it plans nothing more")
+        fut = self._submit(scenario, previous)
+        with self._lock:
+            closed = self._closed
+            if not closed:
+                self._pending.add(fut)
+        if closed:
+            fut.cancel()
+        else:
+            fut.add_done_callback(self._ended)
+        return fut
+
+    def _ended(self, fut: Future[PlanResult]) -> None:
+        with self._lock:
+            self._pending.discard(fut)
+
+    @property
+    def pending(self) -> int:
+        """Solves handed out that have not ended."""
+        with self._lock:
+            return len(self._pending)
+
+    def close(self) -> None:
+        with self._lock:
+            self._closed = True
+            pending, self._pending = list(self._pending), set()
+        for fut in pending:
+            fut.cancel()
 
 
 class PanelContext:
@@ -112,7 +157,13 @@ class Panel:
         """Bring widgets and nodes up to date with the session (render thread, inside atomic)."""
 
     def close(self) -> None:
-        """The connection is gone."""
+        """The connection is gone: stop whatever this panel runs or waits for (its threads, its
+        sweeps), so that nothing outlives the session."""
+
+    @property
+    def threads(self) -> tuple[threading.Thread, ...]:
+        """The threads this panel runs for its whole life (they end after :meth:`close`)."""
+        return ()
 
 
 PanelFactory = Callable[[PanelContext], Panel]

@@ -86,6 +86,10 @@ class CautionPanel(Panel):
         self.note.content = f"Planning {spec.n_cells} values of ε …"
         return job
 
+    def close(self) -> None:
+        if self.job is not None:
+            self.job.cancel()  # a tab that leaves frees its sweep slot (the server runs few at once)
+
     def _on_cell(self, job: SweepJob) -> None:
         if job is self.job:
             self.ctx.mark("caution")

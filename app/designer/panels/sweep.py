@@ -682,3 +682,7 @@ class SweepPanel(Panel):
         self._fig_wake.set()
         if self.job is not None:
             self.job.cancel()
+
+    @property
+    def threads(self) -> tuple[threading.Thread, ...]:
+        return (self._fig_thread,)
