@@ -173,8 +173,16 @@ def colorize(values: np.ndarray, vmax: float, floor: float = 1e-3) -> np.ndarray
     return np.asarray((rgba * 255).round(), dtype=np.uint8)
 
 
-def sharp_texture(rgba: np.ndarray, max_pixels: int = 1400) -> np.ndarray:
-    """Repeat each cell into a k x k block so the browser's texture smoothing cannot blur cells."""
+TEXTURE_MAX_PIXELS = 700
+"""The long side of the heat-map's texture at most [px].  Every participant's scene keeps its
+texture (viser holds the array of each image node) and each heat-map pass PNG-encodes it, so its
+size is memory per participant and time per pass: 700 px is 1.4 MB for the 0.5 m cells of
+scenario 1 (k = 4); 1400 px would be 5.6 MB and three times the encoding time."""
+
+
+def sharp_texture(rgba: np.ndarray, max_pixels: int = TEXTURE_MAX_PIXELS) -> np.ndarray:
+    """Repeat each cell into a k x k block (k <= 8, the long side within ``max_pixels``) so the
+    browser's texture smoothing blurs only the outer texel of a cell, not the cells into each other."""
     ny, nx = rgba.shape[:2]
     k = max(1, min(8, max_pixels // max(nx, ny)))
     return np.repeat(np.repeat(rgba, k, axis=0), k, axis=1)
