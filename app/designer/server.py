@@ -11,7 +11,9 @@ frees it once its threads have ended.
 from __future__ import annotations
 
 import gc
+import math
 import threading
+import time
 import weakref
 from collections.abc import Sequence
 from typing import Any
@@ -33,13 +35,16 @@ class SessionCollector:
     long-lived objects have grown by a quarter, which on a server that has been up a while may take
     many sessions.  Meanwhile every dropped session holds its widgets, scene and heat-map texture.
     Here each batch of sessions closed is followed by one full collection (on a thread of its own,
-    once their threads have ended); a session that something still holds (a solve or a sweep that
-    cannot be cancelled, winding down) is tried again after a growing pause, up to ``patience_s``.
+    once their threads have ended; at most one per ``min_interval_s``, so clients that come and go
+    all the time cost a bounded share of the interpreter); a session that something still holds (a
+    solve or a sweep that cannot be cancelled, winding down) is tried again after a pause that
+    doubles each time, until ``patience_s`` have passed.
     """
 
-    def __init__(self, join_timeout_s: float = 5.0, patience_s: float = 60.0) -> None:
+    def __init__(self, join_timeout_s: float = 5.0, patience_s: float = 60.0, min_interval_s: float = 1.0) -> None:
         self.join_timeout_s = join_timeout_s
         self.patience_s = patience_s
+        self.min_interval_s = min_interval_s
         self._lock = threading.Lock()
         self._wake = threading.Condition(self._lock)
         self._closed: list[ClientDesigner] = []
@@ -79,11 +84,15 @@ class SessionCollector:
     def _run(self) -> None:
         waiting: list[weakref.ref[ClientDesigner]] = []
         pause = waited = 0.0
+        last = -math.inf
         while True:
+            # one pass per min_interval_s at most: sessions closed meanwhile make one batch
+            time.sleep(max(0.0, last + self.min_interval_s - time.monotonic()))
             fresh = self._take()
             if fresh:  # patience starts again with every new batch
-                pause = waited = 0.0
+                pause, waited = self.min_interval_s, 0.0
             gc.collect()
+            last = time.monotonic()
             self.collections += 1
             waiting = [r for r in (*waiting, *fresh) if r() is not None]
             with self._lock:
@@ -94,9 +103,9 @@ class SessionCollector:
                     self._thread = None
                     self._idle.set()
                     return
-                pause = min(max(2 * pause, 0.25), self.patience_s - waited)
                 self._wake.wait(pause)  # what still holds them (a solve, a sweep) is winding down
                 waited += pause
+                pause *= 2
 
 
 class DesignerServer:
