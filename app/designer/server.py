@@ -20,9 +20,11 @@ from typing import Any
 
 import viser
 
+from app.designer.clients import limit_message_size
 from app.designer.panels.base import PanelFactory
-from app.designer.panels.library import WriteCheck
+from app.designer.panels.library import DEFAULT_MAX_UPLOAD_BYTES, WriteCheck
 from app.designer.seams import FollowStep, LibraryItem, PlanSubmitter, ScenarioLibrary, SharedPlans, follow_step
+from app.designer.uploads import guard_uploads
 from app.designer.view import ClientDesigner
 
 
@@ -132,7 +134,7 @@ class DesignerServer:
         self.follow = follow
         self.extra_panels = tuple(panels)
         self.write_check = write_check
-        """None: the library is open; else ``check(token)`` (the service's ``CSPLAN_API_TOKEN``)."""
+        """None: the library is open; else ``check(token, client)`` (the service's ``CSPLAN_API_TOKEN``)."""
         self.limits = limits
         """The service's ``Limits`` (a CommonRoad import is capped by them), or None: the defaults."""
         self.plans = SharedPlans(submit)
@@ -172,6 +174,8 @@ class DesignerServer:
             return self.library.get(entries[0].id)
 
     def _connect(self, client: viser.ClientHandle) -> None:
+        limit_message_size(client)
+        guard_uploads(client, int(getattr(self.limits, "max_body_bytes", DEFAULT_MAX_UPLOAD_BYTES)))
         cd = ClientDesigner(client, self.submit, self.library, self._initial(),
                             heatmap_budget_s=self.heatmap_budget_s, drag_replan_interval_s=self.drag_replan_interval_s,
                             follow=self.follow, panels=self.extra_panels, write_check=self.write_check,

@@ -60,8 +60,12 @@ def test_an_upload_into_a_locked_tab_is_refused_until_the_token_unlocks_it() -> 
             before = cd.session.scenario
 
             await _upload(p, data, TUTORIAL.name)  # a client can send it even with the button disabled
-            await p.wait_for(lambda q: any(md_text(IMPORT_LOCKED) in m for m in q.markdown()), WAIT_CEILING_S)
+            await asyncio.sleep(0.3)
+            assert cd.client.gui._current_file_upload_states == {}  # not a byte of it is held
             assert cd.session.scenario == before  # the working copy is not the file
+            assert lib.import_file(TUTORIAL.name, data) is None  # nor when the panel is called with it
+            await p.wait_for(lambda q: any(md_text(IMPORT_LOCKED) in m for m in q.markdown()), WAIT_CEILING_S)
+            assert cd.session.scenario == before
 
             lib.token.value = "s3cret"
             lib._unlock()

@@ -1,0 +1,138 @@
+"""What a hostile browser can make the designer hold through uploads: at most the body limit.
+
+Over viser's wire, as a browser sends them: an upload that declares too much, one whose parts add
+up to more than it declared, a second at once, one into a locked tab, and a websocket message
+larger than any upload part are refused before they are buffered."""
+
+from __future__ import annotations
+
+import asyncio
+import uuid
+from collections.abc import Callable
+from typing import Any
+
+import pytest
+import websockets
+
+from app.designer.clients import MAX_MESSAGE_BYTES
+from app.designer.panels.library import DEFAULT_MAX_UPLOAD_BYTES
+from app.designer.seams import FileLibrary
+from app.designer.uploads import upload_refusal
+
+from .conftest import SCENARIOS, WAIT_CEILING_S, FakePlanner, wait_for
+from .viser_wire import WireParticipant
+
+PART = 512 * 1024  # what viser's web client sends per part
+
+
+def _button(p: WireParticipant) -> str:
+    return next(u for u, e in p.gui.items() if e.get("type") == "GuiUploadButtonMessage")
+
+
+async def _start(p: WireParticipant, size: int, parts: int, name: str = "f.xml") -> str:
+    tid = str(uuid.uuid4())
+    await p.send({"type": "FileTransferStartUpload", "source_component_uuid": _button(p), "transfer_uuid": tid,
+                  "filename": name, "mime_type": "text/xml", "part_count": parts, "size_bytes": size})
+    return tid
+
+
+async def _part(p: WireParticipant, tid: str, index: int, content: bytes) -> None:
+    await p.send({"type": "FileTransferPart", "source_component_uuid": _button(p), "transfer_uuid": tid,
+                  "part_index": index, "content": content})
+
+
+def _run(write_check: Any, body: Callable[[Any, WireParticipant, Any], Any]) -> None:
+    from app.designer.server import DesignerServer
+
+    designer = DesignerServer(FakePlanner(auto=True), FileLibrary(SCENARIOS), port=0, follow=None,
+                              write_check=write_check)
+    port = designer.start()
+    try:
+        async def run() -> None:
+            p = WireParticipant(f"ws://127.0.0.1:{port}")
+            await p.connect()
+            await p.wait_for(lambda q: any(e.get("type") == "GuiUploadButtonMessage" for e in q.gui.values()),
+                             WAIT_CEILING_S)
+            wait_for(lambda: len(designer.clients) == 1)
+            cd = next(iter(designer.clients.values()))
+            imported: list[int] = []
+            cd.library_panel.import_file = lambda name, data: imported.append(len(data))  # type: ignore[method-assign]
+            await body(designer, p, imported)
+            await p.close()
+
+        asyncio.run(run())
+    finally:
+        designer.stop()
+
+
+def _states(designer: Any) -> dict[str, Any]:
+    cd = next(iter(designer.clients.values()))
+    states: dict[str, Any] = cd.client.gui._current_file_upload_states
+    return states
+
+
+def test_uploads_are_bounded_before_they_are_buffered() -> None:
+    async def body(designer: Any, p: WireParticipant, imported: list[int]) -> None:
+        await _start(p, 10 * 2**30, 20_480)  # declares 10 GB
+        await _start(p, 100, 10**9)  # more parts than bytes
+        await asyncio.sleep(0.3)
+        assert _states(designer) == {}  # neither was taken
+        liar = await _start(p, 1000, 2)
+        for i in range(2):
+            await _part(p, liar, i, b"x" * PART)  # parts beyond what it declared
+        await asyncio.sleep(0.3)
+        assert _states(designer) == {} and imported == []  # dropped at its first oversized part
+        first = await _start(p, PART + 1000, 2)
+        await _part(p, first, 0, b"a" * PART)
+        second = await _start(p, 10, 1)  # a second upload while the first is arriving
+        await asyncio.sleep(0.3)
+        assert list(_states(designer)) == [first]
+        await _part(p, second, 0, b"b" * 10)
+        await _part(p, first, 1, b"a" * 1000)
+        await asyncio.to_thread(wait_for, lambda: imported == [PART + 1000])  # the honest one arrives whole
+        assert _states(designer) == {}
+
+    _run(None, body)
+
+
+def test_a_locked_upload_button_takes_no_bytes() -> None:
+    async def body(designer: Any, p: WireParticipant, imported: list[int]) -> None:
+        tid = await _start(p, 1000, 1)
+        await _part(p, tid, 0, b"x" * 1000)
+        await asyncio.sleep(0.3)
+        assert _states(designer) == {} and imported == []
+
+    _run(lambda token, client: token == "s3cret", body)
+
+
+def test_a_websocket_message_larger_than_an_upload_part_closes_the_connection() -> None:
+    async def body(designer: Any, p: WireParticipant, imported: list[int]) -> None:
+        tid = await _start(p, 4 * MAX_MESSAGE_BYTES, 1)
+        await _part(p, tid, 0, b"x" * (MAX_MESSAGE_BYTES + 1))
+        with pytest.raises(websockets.ConnectionClosed):
+            await asyncio.wait_for(p._ws.wait_closed(), WAIT_CEILING_S)
+            await p._ws.send(b"")
+        assert p._ws.close_code == 1009  # message too big
+        assert imported == []
+
+    _run(None, body)
+
+
+@pytest.mark.parametrize(("size", "parts", "disabled", "busy", "says"), [
+    (DEFAULT_MAX_UPLOAD_BYTES + 1, 3, False, 0, "at most"),
+    (-1, 0, False, 0, "at most"),
+    (10, 11, False, 0, "parts"),
+    (10, 1, True, 0, "locked"),
+    (10, 1, False, 1, "another upload"),
+    (0, 0, False, 0, None),
+    (DEFAULT_MAX_UPLOAD_BYTES, 2, False, 0, None),
+])
+def test_upload_refusals_name_the_reason(size: int, parts: int, disabled: bool, busy: int, says: str | None) -> None:
+    from types import SimpleNamespace
+
+    from viser import _messages
+
+    msg = _messages.FileTransferStartUpload("b", "t", "f.xml", "text/xml", parts, size)
+    button = SimpleNamespace(_impl=SimpleNamespace(props=SimpleNamespace(disabled=disabled)))
+    refusal = upload_refusal(msg, DEFAULT_MAX_UPLOAD_BYTES, button, busy)
+    assert (refusal is None) if says is None else (refusal is not None and says in refusal)
