@@ -25,7 +25,9 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     designer = "designer off" if port is None else f"3D designer at http://{settings.host}:{settings.port}/"
     print(f"csplan: serving on http://{settings.host}:{settings.port} ({designer}; API docs at /docs), "
           f"database {settings.database_url}", file=sys.stderr, flush=True)
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level=settings.log_level)
+    # proxy_headers=False: the service is reached directly, so X-Forwarded-For is a client's claim,
+    # not its address (the guess limit counts by address)
+    uvicorn.run(app, host=settings.host, port=settings.port, log_level=settings.log_level, proxy_headers=False)
     return 0
 
 

@@ -20,6 +20,7 @@ from typing import Any
 
 import viser
 
+from app.designer.client_page import viser_server
 from app.designer.clients import limit_message_size
 from app.designer.panels.base import PanelFactory
 from app.designer.panels.library import DEFAULT_MAX_UPLOAD_BYTES, WriteCheck
@@ -154,7 +155,7 @@ class DesignerServer:
 
     def start(self) -> int:
         """Start serving; returns the port actually bound (viser moves on if the port is busy)."""
-        server = viser.ViserServer(host=self.host, port=self.port, label="csplan designer", verbose=False)
+        server = viser_server(host=self.host, port=self.port, label="csplan designer", verbose=False)
         server.gui.configure_theme(show_share_button=False, show_logo=False)
         server.scene.set_up_direction("+z")
         server.scene.world_axes.visible = False
