@@ -25,8 +25,8 @@ from app.designer.clients import limit_message_size
 from app.designer.panels.base import PanelFactory
 from app.designer.panels.library import DEFAULT_MAX_UPLOAD_BYTES, WriteCheck
 from app.designer.seams import FollowStep, LibraryItem, PlanSubmitter, ScenarioLibrary, SharedPlans, follow_step
-from app.designer.uploads import guard_uploads
 from app.designer.view import ClientDesigner
+from app.designer.wire_guard import guard_gui_updates, guard_uploads
 
 
 class SessionCollector:
@@ -176,6 +176,7 @@ class DesignerServer:
 
     def _connect(self, client: viser.ClientHandle) -> None:
         limit_message_size(client)
+        guard_gui_updates(client)
         guard_uploads(client, int(getattr(self.limits, "max_body_bytes", DEFAULT_MAX_UPLOAD_BYTES)))
         cd = ClientDesigner(client, self.submit, self.library, self._initial(),
                             heatmap_budget_s=self.heatmap_budget_s, drag_replan_interval_s=self.drag_replan_interval_s,

@@ -1,8 +1,10 @@
-"""What a hostile browser can make the designer hold through uploads: at most the body limit.
+"""What a hostile browser can send the designer over viser's wire.
 
-Over viser's wire, as a browser sends them: an upload that declares too much, one whose parts add
-up to more than it declared, a second at once, one into a locked tab, and a websocket message
-larger than any upload part are refused before they are buffered."""
+Uploads: an upload that declares too much, one whose parts add up to more than it declared, a
+second at once, one into a locked tab, and a websocket message larger than any upload part are
+refused before they are buffered (at most the body limit is held). GUI updates: only a value an
+enabled input could have produced is applied (no ``disabled: false`` from the browser, no dropdown
+value outside its options, no 100 kB string)."""
 
 from __future__ import annotations
 
@@ -17,7 +19,7 @@ import websockets
 from app.designer.clients import MAX_MESSAGE_BYTES
 from app.designer.panels.library import DEFAULT_MAX_UPLOAD_BYTES
 from app.designer.seams import FileLibrary
-from app.designer.uploads import upload_refusal
+from app.designer.wire_guard import MAX_TEXT, upload_refusal
 
 from .conftest import SCENARIOS, WAIT_CEILING_S, FakePlanner, wait_for
 from .viser_wire import WireParticipant
@@ -136,3 +138,23 @@ def test_upload_refusals_name_the_reason(size: int, parts: int, disabled: bool, 
     button = SimpleNamespace(_impl=SimpleNamespace(props=SimpleNamespace(disabled=disabled)))
     refusal = upload_refusal(msg, DEFAULT_MAX_UPLOAD_BYTES, button, busy)
     assert (refusal is None) if says is None else (refusal is not None and says in refusal)
+
+
+def test_only_a_value_an_enabled_input_could_send_is_applied() -> None:
+    async def body(designer: Any, p: WireParticipant, imported: list[int]) -> None:
+        cd = next(iter(designer.clients.values()))
+        ed, lib = cd.editor, cd.library_panel
+        uuid_of = {id(h): h._impl.uuid for h in (ed.kind, lib.token, lib.save, lib.cr_upload)}
+
+        async def update(handle: Any, **updates: Any) -> None:
+            await p.send({"type": "GuiUpdateMessage", "uuid": uuid_of[id(handle)], "updates": updates})
+
+        await update(lib.cr_upload, disabled=False)  # unlock the import from the browser
+        await update(lib.save, disabled=False)
+        await update(ed.kind, value="x" * 100_000)  # not one of the kinds
+        await update(lib.token, value="y" * (MAX_TEXT + 1))
+        await update(lib.token, value="typed")  # what a browser sends
+        await asyncio.to_thread(wait_for, lambda: lib.token.value == "typed")  # in order: the rest has arrived
+        assert lib.cr_upload.disabled and lib.save.disabled and ed.kind.value in ed.kind.options
+
+    _run(lambda token, client: token == "s3cret", body)

@@ -1,4 +1,9 @@
-"""Bounds on what a browser can make the designer hold through viser's file uploads.
+"""Bounds on what a browser can send the designer over viser's wire: GUI updates and file uploads.
+
+A browser's GUI input sends ``GuiUpdateMessage(updates={"value": v})`` and nothing else; viser 1.1
+applies any property a client names (``disabled`` too) and any value (a dropdown's outside its
+options). :func:`guard_gui_updates` keeps only a value, of an enabled input, that the input could
+have produced: one of a dropdown's options, a string of at most :data:`MAX_TEXT` characters.
 
 viser 1.1 buffers every part of an upload in memory until the last one arrives, whatever size the
 client declares, for any upload button (a disabled one too), and several uploads of one client at
@@ -18,6 +23,42 @@ from typing import Any
 
 import viser
 from viser import _messages
+
+MAX_TEXT = 10_000
+"""The longest string a text input takes from a browser."""
+
+
+def update_refusal(handle: Any, updates: dict[str, Any]) -> str | None:
+    """Why a browser's update of the input ``handle`` is dropped, or None to let viser apply it."""
+    if handle is None:
+        return None  # viser ignores updates of unknown elements itself
+    if set(updates) != {"value"}:
+        return f"only a value can be set from the browser, not {sorted(updates)}"
+    props = handle._impl.props
+    if getattr(props, "disabled", False):
+        return "the input is disabled"
+    value = updates["value"]
+    options = getattr(props, "options", None)
+    if options is not None and isinstance(handle._impl.value, str) and value not in options:
+        return "not one of the options"
+    if isinstance(value, str) and len(value) > MAX_TEXT:
+        return f"{len(value)} characters; at most {MAX_TEXT}"
+    return None
+
+
+def guard_gui_updates(client: viser.ClientHandle) -> None:
+    """Put :func:`update_refusal` in front of viser's GUI-update handler of ``client``'s GUI."""
+    gui: Any = client.gui
+    interface: Any = client._websock_connection
+    apply = gui._handle_gui_updates
+
+    async def guarded(client_id: int, message: _messages.GuiUpdateMessage) -> None:
+        handle = gui._gui_input_handle_from_uuid.get(message.uuid)
+        if update_refusal(handle, dict(message.updates)) is None:
+            await apply(client_id, message)
+
+    interface.unregister_handler(_messages.GuiUpdateMessage, apply)
+    interface.register_handler(_messages.GuiUpdateMessage, guarded)
 
 
 def upload_refusal(message: _messages.FileTransferStartUpload, max_bytes: int, button: Any,
