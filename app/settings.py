@@ -60,6 +60,10 @@ class Settings(BaseSettings):
     retry_after_s: int = Field(default=2, ge=1, description="Retry-After of a 503 when the queue is full [s]")
     limits: Limits = Field(default_factory=Limits)
     designer: bool = Field(default=True, description="start the 3D designer (app.designer) beside the API")
+    designer_max_tabs: int = Field(default=120, ge=1, le=10_000,
+                                   description="designer tabs with a session on the server; past it a tab gets a note")
+    designer_tabs_per_address: int = Field(
+        default=8, ge=1, le=10_000, description="designer tabs with a session from one machine (the laptop's own: any)")
     viser_port: int | None = Field(default=None, ge=0, le=65535,
                                    description="3D designer port; default: the API port + 1 (0: any free port)")
     static_dir: Path = Field(default=REPO_ROOT / "static", description="the designer's page (index.html)")

@@ -21,7 +21,7 @@ from typing import Any
 import viser
 
 from app.designer.client_page import viser_server
-from app.designer.clients import limit_message_size
+from app.designer.clients import limit_message_size, peer_address
 from app.designer.panels.base import PanelFactory
 from app.designer.panels.library import DEFAULT_MAX_UPLOAD_BYTES, WriteCheck
 from app.designer.seams import FollowStep, LibraryItem, PlanSubmitter, ScenarioLibrary, SharedPlans, follow_step
@@ -111,6 +111,14 @@ class SessionCollector:
                 pause *= 2
 
 
+MAX_TABS = 120
+"""Designer tabs with a session, on one server (a room of 30 with a few tabs each)."""
+MAX_TABS_PER_ADDRESS = 8
+"""Designer tabs with a session from one machine."""
+LOOPBACK = ("127.0.0.1", "::1")
+"""The laptop that runs the server: its tabs count only towards :data:`MAX_TABS`."""
+
+
 class DesignerServer:
     """A viser server whose every connection gets its own working copy of ``default_scenario``."""
 
@@ -128,10 +136,19 @@ class DesignerServer:
         panels: Sequence[PanelFactory] = (),
         write_check: WriteCheck | None = None,
         limits: Any = None,
+        max_tabs: int = MAX_TABS,
+        max_tabs_per_address: int = MAX_TABS_PER_ADDRESS,
+        unlimited_addresses: Sequence[str] = LOOPBACK,
     ) -> None:
         """``follow``: the cheap step run per pointer event while an obstacle is dragged (None: a
         full plan at most every ``drag_replan_interval_s`` instead); ``panels``: extra panels
-        (Sweep, Compare, …) each participant gets, built from its :class:`PanelContext`."""
+        (Sweep, Compare, …) each participant gets, built from its :class:`PanelContext`.
+        A tab past ``max_tabs`` on the server, or past ``max_tabs_per_address`` from one machine
+        (but those of ``unlimited_addresses``: the laptop itself), gets a note instead of a session."""
+        self.max_tabs, self.max_tabs_per_address = max_tabs, max_tabs_per_address
+        self.unlimited_addresses = frozenset(unlimited_addresses)
+        self._addresses: dict[int, str] = {}
+        """The address of each client that holds a session (or is getting one)."""
         self.follow = follow
         self.extra_panels = tuple(panels)
         self.write_check = write_check
@@ -174,14 +191,31 @@ class DesignerServer:
                 raise RuntimeError("the scenario library is empty: the designer has nothing to show") from None
             return self.library.get(entries[0].id)
 
+    def _admit(self, client: viser.ClientHandle) -> str | None:
+        """Reserve a session for ``client``; or why it gets none (too many tabs)."""
+        address = peer_address(client)
+        with self._lock:
+            if len(self._addresses) >= self.max_tabs:
+                return f"The designer has {len(self._addresses)} tabs open, its limit: close a tab and reload."
+            mine = sum(1 for a in self._addresses.values() if a == address)
+            if mine >= self.max_tabs_per_address and address not in self.unlimited_addresses:
+                return (f"This machine has {mine} designer tabs open, the limit per machine: "
+                        "close one and reload this page.")
+            self._addresses[client.client_id] = address
+        return None
+
     def _connect(self, client: viser.ClientHandle) -> None:
         limit_message_size(client)
-        guard_gui_updates(client)
-        guard_uploads(client, int(getattr(self.limits, "max_body_bytes", DEFAULT_MAX_UPLOAD_BYTES)))
-        cd = ClientDesigner(client, self.submit, self.library, self._initial(),
-                            heatmap_budget_s=self.heatmap_budget_s, drag_replan_interval_s=self.drag_replan_interval_s,
-                            follow=self.follow, panels=self.extra_panels, write_check=self.write_check,
-                            limits=self.limits)
+        refusal = self._admit(client)
+        if refusal is not None:
+            client.gui.add_markdown(f"**No designer session.** {refusal}")
+            return
+        try:
+            cd = self._session(client)
+        except BaseException:
+            with self._lock:
+                self._addresses.pop(client.client_id, None)
+            raise
         # viser runs the connect and disconnect callbacks on its thread pool, side by side, and
         # lists a client until just before its disconnect callbacks: a client that left while its
         # session was being built had its disconnect callback find nothing to close
@@ -190,12 +224,23 @@ class DesignerServer:
             gone = server is None or client.client_id not in server.get_clients()
             if not gone:
                 self.clients[client.client_id] = cd
+            else:
+                self._addresses.pop(client.client_id, None)
         if gone:
             self._release(cd)
+
+    def _session(self, client: viser.ClientHandle) -> ClientDesigner:
+        guard_gui_updates(client)
+        guard_uploads(client, int(getattr(self.limits, "max_body_bytes", DEFAULT_MAX_UPLOAD_BYTES)))
+        return ClientDesigner(client, self.submit, self.library, self._initial(),
+                              heatmap_budget_s=self.heatmap_budget_s,
+                              drag_replan_interval_s=self.drag_replan_interval_s, follow=self.follow,
+                              panels=self.extra_panels, write_check=self.write_check, limits=self.limits)
 
     def _disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:
             cd = self.clients.pop(client.client_id, None)
+            self._addresses.pop(client.client_id, None)
         if cd is not None:
             self._release(cd)
 
@@ -206,6 +251,7 @@ class DesignerServer:
     def stop(self) -> None:
         with self._lock:
             clients, self.clients = list(self.clients.values()), {}
+            self._addresses.clear()
         for cd in clients:
             cd.close()
         if self.server is not None:

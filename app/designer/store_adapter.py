@@ -74,7 +74,8 @@ def designer_lifespan(app: Any) -> Any:
         designer = DesignerServer(app.state.pool.submit, StoreLibrary(app.state.store), host=settings.host,
                                   port=port, default_scenario="builtin-scenario1",
                                   write_check=write_check if token_required(settings) else None,
-                                  limits=settings.limits,
+                                  limits=settings.limits, max_tabs=settings.designer_max_tabs,
+                                  max_tabs_per_address=settings.designer_tabs_per_address,
                                   panels=sweep_panels(SweepRunner(workers=min(settings.sweep_workers, 2),
                                                                 max_cells=min(81, settings.sweep_max_cells))))
         app.state.designer_port = designer.start()

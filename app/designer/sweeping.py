@@ -17,6 +17,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from app.designer.clients import peer_address
 from planner import PlannerOptions, Scenario
 from planner.studies.executor import CancelToken, LocalExecutor
 from planner.studies.sweep import Progress, run_sweep
@@ -84,13 +85,18 @@ class SweepRunner:
     """Starts the designer's sweeps (see the module's docstring)."""
 
     def __init__(self, executor_factory: ExecutorFactory | None = None, *, workers: int = 1,
-                 max_cells: int = 81, max_running: int = 2, options: PlannerOptions | None = None) -> None:
+                 max_cells: int = 81, max_running: int = 2, max_per_address: int = 1,
+                 options: PlannerOptions | None = None) -> None:
         self.executor_factory: ExecutorFactory = executor_factory or (lambda: LocalExecutor(workers))
         self.max_cells = max_cells
         self.max_running = max_running
+        self.max_per_address = max_per_address
+        """Sweeps one machine (the tabs of one address) may run at once: one participant cannot take
+        every slot of the server."""
         self.options = options
         self._lock = threading.Lock()
         self._running = 0
+        self._by_address: dict[str, int] = {}
         self._jobs: weakref.WeakKeyDictionary[Any, SweepJob] = weakref.WeakKeyDictionary()
 
     def job(self, tab: Any) -> SweepJob | None:
@@ -101,7 +107,8 @@ class SweepRunner:
     def start(self, tab: Any, scenario: Scenario, spec: SweepSpec, owner: str,
               on_cell: Callable[[SweepJob], None], on_end: Callable[[SweepJob], None]) -> SweepJob:
         """Run ``spec`` over ``scenario`` in a thread; ``on_cell`` after each finished cell and
-        ``on_end`` once (from that thread).  :class:`SweepBusyError` if the tab or server is busy."""
+        ``on_end`` once (from that thread).  :class:`SweepBusyError` if the tab, its machine (the
+        address of ``tab.client``) or the server is busy."""
         if spec.n_cells > self.max_cells:
             raise SweepBusyError(f"{spec.n_cells} cells: at most {self.max_cells} from the designer "
                                  "(use `csplan sweep` or POST /api/sweeps for bigger grids)")
@@ -110,9 +117,14 @@ class SweepRunner:
             if old is not None and old.running:
                 where = "Sweep tab" if old.owner == "sweep" else "price-of-caution plot (Results tab)"
                 raise SweepBusyError(f"this tab already runs a sweep (from the {where}): cancel it or wait")
+            address = peer_address(getattr(tab, "client", None))
+            if self._by_address.get(address, 0) >= self.max_per_address:
+                raise SweepBusyError(f"another tab of this machine runs a sweep already (at most "
+                                     f"{self.max_per_address} at once per machine): cancel it or wait")
             if self._running >= self.max_running:
                 raise SweepBusyError(f"{self._running} sweeps run on this server already; try again shortly")
             self._running += 1
+            self._by_address[address] = self._by_address.get(address, 0) + 1
             job = SweepJob(scenario, spec, owner)
             self._jobs[tab] = job
 
@@ -138,6 +150,9 @@ class SweepRunner:
                         pass
                 with self._lock:
                     self._running -= 1
+                    left = self._by_address.pop(address) - 1
+                    if left > 0:
+                        self._by_address[address] = left
                 job.done.set()
                 on_end(job)
 

@@ -210,7 +210,7 @@ class GatedExecutor:
 
 def test_one_sweep_per_tab_and_cancel(server: viser.ViserServer) -> None:
     ex = GatedExecutor()
-    runner = SweepRunner(lambda: ex, max_running=1)
+    runner = SweepRunner(lambda: ex, max_running=1, max_per_address=2)
     h = Harness(server, FakePlanner(auto=True), tiny())
     sweep: SweepPanel = h.add(SweepPanel(h.ctx, runner))
     caution: CautionPanel = h.add(CautionPanel(h.ctx, runner))
@@ -229,6 +229,26 @@ def test_one_sweep_per_tab_and_cancel(server: viser.ViserServer) -> None:
     finally:
         h.close()
         other.close()
+
+
+def test_one_machine_cannot_take_every_sweep_slot(server: viser.ViserServer) -> None:
+    """Two tabs of one participant (one address): the second waits; the server's other slot stays free."""
+    ex = GatedExecutor()
+    runner = SweepRunner(lambda: ex, max_running=2)
+    tabs = [Harness(server, FakePlanner(auto=True), tiny()) for _ in range(2)]
+    panels: list[SweepPanel] = [t.add(SweepPanel(t.ctx, runner)) for t in tabs]
+    try:
+        job = panels[0].start_sweep()
+        assert job is not None and job.running
+        assert panels[1].start_sweep() is None and "another tab of this machine" in panels[1].status.content
+        panels[0].cancel_sweep()
+        tabs[0].until(lambda: not job.running)
+        assert panels[1].start_sweep() is not None  # its machine's sweep ended
+        panels[1].cancel_sweep()
+        ex.gate.set()
+    finally:
+        for t in tabs:
+            t.close()
 
 
 def test_too_many_cells_and_bad_ranges_are_refused(server: viser.ViserServer) -> None:

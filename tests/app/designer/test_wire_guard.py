@@ -158,3 +158,34 @@ def test_only_a_value_an_enabled_input_could_send_is_applied() -> None:
         assert lib.cr_upload.disabled and lib.save.disabled and ed.kind.value in ed.kind.options
 
     _run(lambda token, client: token == "s3cret", body)
+
+
+def test_tabs_past_the_limits_get_a_note_instead_of_a_session() -> None:
+    from app.designer.server import DesignerServer
+
+    designer = DesignerServer(FakePlanner(auto=True), FileLibrary(SCENARIOS), port=0, follow=None,
+                              max_tabs=3, max_tabs_per_address=2, unlimited_addresses=())
+    port = designer.start()
+    try:
+        async def run() -> None:
+            tabs = [WireParticipant(f"ws://127.0.0.1:{port}") for _ in range(3)]
+            for t in tabs:
+                await t.connect()
+            await tabs[2].wait_for(lambda q: any("No designer session" in m for m in q.markdown()), WAIT_CEILING_S)
+            assert any("limit per machine" in m for m in tabs[2].markdown())
+            await asyncio.to_thread(wait_for, lambda: len(designer.clients) == 2)
+            await tabs[0].close()  # a tab closes: the machine may open another
+            await asyncio.to_thread(wait_for, lambda: len(designer.clients) == 1)
+            again = WireParticipant(f"ws://127.0.0.1:{port}")
+            await again.connect()
+            await asyncio.to_thread(wait_for, lambda: len(designer.clients) == 2)
+            for t in (*tabs[1:], again):
+                await t.close()
+            await asyncio.to_thread(wait_for, lambda: not designer.clients and not designer._addresses)
+
+        asyncio.run(run())
+        loopback = DesignerServer(FakePlanner(auto=True), FileLibrary(SCENARIOS), port=0, follow=None,
+                                  max_tabs=3, max_tabs_per_address=1)
+        assert loopback.unlimited_addresses == {"127.0.0.1", "::1"}  # the laptop's own tabs count only in total
+    finally:
+        designer.stop()
