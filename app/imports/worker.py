@@ -1,4 +1,4 @@
-"""An import worker process (``python -m app.import_worker FD MEMORY_MB``): reads untrusted CommonRoad
+"""An import worker process (``python -m app.imports.worker FD MEMORY_MB``): reads untrusted CommonRoad
 files with :func:`import_here` for :class:`app.imports.ImportWorkers`, one at a time, on the socket ``FD``.
 
 After its start-up (commonroad-io imported, one file read), the worker caps its address space at

@@ -1,5 +1,5 @@
 """CommonRoad imports away from the service: each file is read in a worker process
-(:mod:`app.import_worker`) with a memory cap and a wall-time cap, at most ``workers`` at once.
+(:mod:`app.imports.worker`) with a memory cap and a wall-time cap, at most ``workers`` at once.
 
 An upload is untrusted XML.  Read in the service's process, one hostile file could take its
 memory or its cores from every plan; read in a worker, the worst it does is end that worker.  The
@@ -73,7 +73,7 @@ class ImportsBusy(RuntimeError):
 
 
 class _Worker:
-    """One ``python -m app.import_worker`` process and its socket."""
+    """One ``python -m app.imports.worker`` process and its socket."""
 
     def __init__(self, memory_mb: int, time_s: float) -> None:
         parent, child = socket.socketpair()
@@ -84,7 +84,7 @@ class _Worker:
         here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # the checkout that holds app/
         env["PYTHONPATH"] = os.pathsep.join([here, *filter(None, [env.get("PYTHONPATH")])])
         self.process = subprocess.Popen(
-            [sys.executable, "-m", "app.import_worker", str(child.fileno()), str(memory_mb)],
+            [sys.executable, "-m", "app.imports.worker", str(child.fileno()), str(memory_mb)],
             pass_fds=(child.fileno(),), env=env, stdin=subprocess.DEVNULL, close_fds=True)
         child.close()
         self.conn = Connection(parent.detach())
