@@ -34,6 +34,7 @@ import sys
 import threading
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
+from pathlib import Path
 from typing import Any
 
 from planner import ScenarioError
@@ -81,7 +82,7 @@ class _Worker:
         parent.setsockopt(socket.SOL_SOCKET, socket.SO_SNDTIMEO,  # a worker that stops reading: no hang
                           struct.pack("ll", seconds, int((time_s - seconds) * 1e6)))
         env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-        here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # the checkout that holds app/
+        here = str(Path(__file__).resolve().parents[2])  # the checkout that holds app/
         env["PYTHONPATH"] = os.pathsep.join([here, *filter(None, [env.get("PYTHONPATH")])])
         self.process = subprocess.Popen(
             [sys.executable, "-m", "app.imports.worker", str(child.fileno()), str(memory_mb)],
