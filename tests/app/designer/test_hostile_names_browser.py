@@ -14,7 +14,7 @@ import pytest
 
 from tests.app.api.test_server import serve
 
-from .conftest import SCENARIOS
+from .conftest import ROOT, SCENARIOS
 from .test_e2e_browser import ARGS, CHROMIUM, UI_TIMEOUT_MS, _browser_or_skip, _designer_frame
 
 pytestmark = pytest.mark.browser
@@ -86,6 +86,8 @@ def test_a_scenario_named_with_script_loads_and_plans_as_text(tmp_path: Path) ->
             after = (frame.evaluate(INJECTED_JS), page.evaluate(INJECTED_JS))
             shown = frame.evaluate("(n) => [...document.querySelectorAll('strong')].some(e => e.textContent === n)",
                                    HOSTILE_NAME)
+            (ROOT / "out").mkdir(exist_ok=True)
+            page.screenshot(path=str(ROOT / "out" / "designer_hostile_name.png"))  # to look at, not asserted
             browser.close()
     assert after == before, f"something of the name ran or became an element: {before} -> {after}"
     (designer, start_page) = after
