@@ -27,6 +27,7 @@ from app.designer.panels.library import DEFAULT_MAX_UPLOAD_BYTES, WriteCheck
 from app.designer.seams import FollowStep, LibraryItem, PlanSubmitter, ScenarioLibrary, SharedPlans, follow_step
 from app.designer.view import ClientDesigner
 from app.designer.wire_guard import guard_gui_updates, guard_uploads
+from planner.runtime.memory import release_freed_memory
 
 
 class SessionCollector:
@@ -41,7 +42,9 @@ class SessionCollector:
     once their threads have ended; at most one per ``min_interval_s``, so clients that come and go
     all the time cost a bounded share of the interpreter); a session that something still holds (a
     solve or a sweep that cannot be cancelled, winding down) is tried again after a pause that
-    doubles each time, until ``patience_s`` have passed.
+    doubles each time, until ``patience_s`` have passed. Once sessions are freed, the free pages
+    of the allocator go back to the system (:func:`planner.runtime.memory.release_freed_memory`),
+    so the server's resident memory falls back after a room's tabs have left.
     """
 
     def __init__(self, join_timeout_s: float = 5.0, patience_s: float = 60.0, min_interval_s: float = 1.0) -> None:
@@ -97,7 +100,10 @@ class SessionCollector:
             gc.collect()
             last = time.monotonic()
             self.collections += 1
+            before = len(waiting) + len(fresh)
             waiting = [r for r in (*waiting, *fresh) if r() is not None]
+            if len(waiting) < before:  # sessions were freed: their pages go back to the system
+                release_freed_memory()
             with self._lock:
                 if self._closed:
                     continue

@@ -19,6 +19,7 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import functools
+from typing import Any
 
 _M_TRIM_THRESHOLD = -1
 _M_TOP_PAD = -2
@@ -45,3 +46,26 @@ def keep_freed_memory(trim_mb: int = 512, top_pad_mb: int = 64) -> bool:
     mb = 1 << 20
     return all(mallopt(param, value * mb) == 1 for param, value in (
         (_M_MMAP_THRESHOLD, MMAP_MB), (_M_TRIM_THRESHOLD, trim_mb), (_M_TOP_PAD, top_pad_mb)))
+
+
+@functools.cache
+def _malloc_trim() -> Any:
+    name = ctypes.util.find_library("c")
+    try:
+        trim = ctypes.CDLL(name).malloc_trim if name is not None else None
+    except (OSError, AttributeError):
+        return None
+    if trim is not None:
+        trim.argtypes, trim.restype = [ctypes.c_size_t], ctypes.c_int
+    return trim
+
+
+def release_freed_memory() -> bool:
+    """Give the free pages of every malloc arena back to the system now (glibc's ``malloc_trim``),
+    whatever :func:`keep_freed_memory` keeps: for a long-running process after a burst of work
+    has ended (the designer, once the sessions of tabs that left are freed). Whether it ran."""
+    trim = _malloc_trim()
+    if trim is None:
+        return False
+    trim(0)
+    return True

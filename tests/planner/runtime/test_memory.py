@@ -48,3 +48,29 @@ def test_freed_arrays_are_reused_without_page_faults() -> None:
 
 def test_is_idempotent() -> None:
     assert keep_freed_memory() == keep_freed_memory()
+
+
+_RELEASE = """
+import json, sys
+import numpy as np
+from planner.runtime.memory import keep_freed_memory, release_freed_memory
+keep_freed_memory()
+def rss_mb():
+    return int([l.split()[1] for l in open("/proc/self/status") if l.startswith("VmRSS")][0]) / 1024
+arrays = [np.ones(3 << 17) for _ in range(40)]  # 40 x 3 MB, from the heap (below the mmap threshold)
+del arrays
+kept = rss_mb()
+ran = release_freed_memory()
+print(json.dumps({"ran": ran, "kept": kept, "released": rss_mb()}))
+"""
+
+
+def test_freed_memory_goes_back_to_the_system_when_asked() -> None:
+    """keep_freed_memory keeps the 120 MB a burst freed; release_freed_memory gives it back."""
+    if not Path("/proc/self/status").exists():
+        pytest.skip("no /proc: cannot read the resident size")
+    got = json.loads(subprocess.run([sys.executable, "-c", _RELEASE], capture_output=True, text=True, cwd=ROOT,
+                                    check=True).stdout)
+    if not got["ran"]:
+        pytest.skip("the C library is not glibc")
+    assert got["kept"] - got["released"] > 80, got
