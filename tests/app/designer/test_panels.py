@@ -169,6 +169,16 @@ def test_saving_is_locked_per_tab_until_the_token_is_given(scn1: Scenario) -> No
         lib.token.value = "wrong"
         lib._unlock()
         assert not lib.unlocked and "Wrong token" in lib.lock_note.content
+        from app.security import TooManyGuesses
+
+        def locked_out(token: str, client: str) -> bool:
+            raise TooManyGuesses(3.0)
+
+        lib.write_check, kept = locked_out, lib.write_check
+        lib.token.value = "s3cret"
+        lib._unlock()  # this address guessed too often: even the right token waits
+        assert not lib.unlocked and "try again in 3 s" in lib.lock_note.content and lib.token.value == ""
+        lib.write_check = kept
         lib.token.value = "s3cret"
         lib._unlock()
         assert lib.unlocked and not lib.save.disabled and lib.token.value == ""
