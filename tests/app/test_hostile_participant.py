@@ -45,8 +45,9 @@ def test_an_upload_into_a_locked_tab_holds_no_more_than_the_body_limit() -> None
         async def run() -> int:
             p = WireParticipant(f"ws://127.0.0.1:{port}")
             await p.connect()
-            await p.wait_for(lambda q: any(e.get("type") == "GuiUploadButtonMessage" for e in q.gui.values()),
-                             WAIT_CEILING_S)
+            await p.wait_for(lambda q: any(e.get("type") == "GuiUploadButtonMessage" for e in q.gui.values())
+                             and any(e["props"].get("label") == "Facilitator token" for e in q.gui.values()),
+                             WAIT_CEILING_S)  # the page arrives in parts: both widgets are in it
             wait_for(lambda: len(designer.clients) == 1)
             lib = next(iter(designer.clients.values())).library_panel
             assert not lib.unlocked

@@ -75,33 +75,32 @@ def _states(designer: Any) -> dict[str, Any]:
 
 def test_uploads_are_bounded_before_they_are_buffered() -> None:
     async def body(designer: Any, p: WireParticipant, imported: list[int]) -> None:
+        states = _states(designer)
         await _start(p, 10 * 2**30, 20_480)  # declares 10 GB
         await _start(p, 100, 10**9)  # more parts than bytes
-        await asyncio.sleep(0.3)
-        assert _states(designer) == {}  # neither was taken
         liar = await _start(p, 1000, 2)
         for i in range(2):
             await _part(p, liar, i, b"x" * PART)  # parts beyond what it declared
-        await asyncio.sleep(0.3)
-        assert _states(designer) == {} and imported == []  # dropped at its first oversized part
-        first = await _start(p, PART + 1000, 2)
+        first = await _start(p, PART + 1000, 2)  # an honest one, after them: viser handles them in order
         await _part(p, first, 0, b"a" * PART)
+        await asyncio.to_thread(wait_for, lambda: first in states)
+        assert list(states) == [first] and imported == []  # none of the others was taken
         second = await _start(p, 10, 1)  # a second upload while the first is arriving
-        await asyncio.sleep(0.3)
-        assert list(_states(designer)) == [first]
         await _part(p, second, 0, b"b" * 10)
         await _part(p, first, 1, b"a" * 1000)
-        await asyncio.to_thread(wait_for, lambda: imported == [PART + 1000])  # the honest one arrives whole
-        assert _states(designer) == {}
+        await asyncio.to_thread(wait_for, lambda: PART + 1000 in imported)  # the honest one arrives whole
+        assert imported == [PART + 1000] and states == {}  # the second was refused, not imported before it
 
     _run(None, body)
 
 
 def test_a_locked_upload_button_takes_no_bytes() -> None:
     async def body(designer: Any, p: WireParticipant, imported: list[int]) -> None:
+        lib = next(iter(designer.clients.values())).library_panel
         tid = await _start(p, 1000, 1)
         await _part(p, tid, 0, b"x" * 1000)
-        await asyncio.sleep(0.3)
+        await p.send({"type": "GuiUpdateMessage", "uuid": lib.token._impl.uuid, "updates": {"value": "sync"}})
+        await asyncio.to_thread(wait_for, lambda: lib.token.value == "sync")  # handled in order: so were the parts
         assert _states(designer) == {} and imported == []
 
     _run(lambda token, client: token == "s3cret", body)
@@ -169,8 +168,10 @@ def test_tabs_past_the_limits_get_a_note_instead_of_a_session() -> None:
     try:
         async def run() -> None:
             tabs = [WireParticipant(f"ws://127.0.0.1:{port}") for _ in range(3)]
-            for t in tabs:
+            for t in tabs[:2]:
                 await t.connect()
+            await asyncio.to_thread(wait_for, lambda: len(designer.clients) == 2)
+            await tabs[2].connect()  # the machine's third
             await tabs[2].wait_for(lambda q: any("No designer session" in m for m in q.markdown()), WAIT_CEILING_S)
             assert any("limit per machine" in m for m in tabs[2].markdown())
             await asyncio.to_thread(wait_for, lambda: len(designer.clients) == 2)
