@@ -18,10 +18,9 @@ import httpx
 import pytest
 
 from app.designer.panels.library import DEFAULT_MAX_UPLOAD_BYTES
-from app.designer.seams import FileLibrary
 from tests.app.api.test_server import serve
-from tests.app.designer.conftest import SCENARIOS, WAIT_CEILING_S, FakePlanner, wait_for
-from tests.app.designer.viser_wire import WireParticipant
+from tests.app.designer.conftest import wait_for
+from tests.app.designer.viser_wire import WireParticipant, with_one_participant
 
 PART_BYTES = 1_000_000
 PARTS_SENT = 3
@@ -36,42 +35,22 @@ def _buffered_upload_bytes(designer: Any) -> int:
 
 
 def test_an_upload_into_a_locked_tab_holds_no_more_than_the_body_limit() -> None:
-    from app.designer.server import DesignerServer
+    held: list[int] = []
 
-    designer = DesignerServer(FakePlanner(auto=True), FileLibrary(SCENARIOS), port=0, follow=None,
-                              write_check=lambda token, _client: token == "s3cret")
-    port = designer.start()
-    try:
-        async def run() -> int:
-            p = WireParticipant(f"ws://127.0.0.1:{port}")
-            await p.connect()
-            await p.wait_for(lambda q: any(e.get("type") == "GuiUploadButtonMessage" for e in q.gui.values())
-                             and any(e["props"].get("label") == "Facilitator token" for e in q.gui.values()),
-                             WAIT_CEILING_S)  # the page arrives in parts: both widgets are in it
-            wait_for(lambda: len(designer.clients) == 1)
-            lib = next(iter(designer.clients.values())).library_panel
-            assert not lib.unlocked
-            button = next(u for u, e in p.gui.items() if e.get("type") == "GuiUploadButtonMessage")
-            token_field = next(u for u, e in p.gui.items() if e["props"].get("label") == "Facilitator token")
-            # a declared size and part count far past any limit, as a hostile client sends them
-            await p.send({"type": "FileTransferStartUpload", "source_component_uuid": button, "transfer_uuid": "t",
-                          "filename": "big.xml", "mime_type": "text/xml", "part_count": 10**6,
-                          "size_bytes": 10**12})
-            for i in range(PARTS_SENT):
-                await p.send({"type": "FileTransferPart", "source_component_uuid": button, "transfer_uuid": "t",
-                              "part_index": i, "content": b"x" * PART_BYTES})
-            # viser handles one connection's messages in order: once this edit arrived, so did every part
-            await p.send({"type": "GuiUpdateMessage", "uuid": token_field, "updates": {"value": "sync"}})
-            wait_for(lambda: lib.token.value == "sync")
-            held = _buffered_upload_bytes(designer)
-            await p.close()
-            return held
+    async def body(designer: Any, p: WireParticipant, cd: Any) -> None:
+        lib = cd.library_panel
+        assert not lib.unlocked
+        # a declared size and part count far past any limit, as a hostile client sends them
+        tid = await p.start_upload(10**12, 10**6, "big.xml")
+        for i in range(PARTS_SENT):
+            await p.send_part(tid, i, b"x" * PART_BYTES)
+        await p.set_value(lib.token._impl.uuid, "sync")
+        await asyncio.to_thread(wait_for, lambda: lib.token.value == "sync")  # every part has been handled
+        held.append(_buffered_upload_bytes(designer))
 
-        held = asyncio.run(run())
-    finally:
-        designer.stop()
-    assert held <= DEFAULT_MAX_UPLOAD_BYTES, (
-        f"the server holds {held} bytes of an upload into a locked tab; at most {DEFAULT_MAX_UPLOAD_BYTES}")
+    with_one_participant(lambda token, _client: token == "s3cret", body)
+    assert held[0] <= DEFAULT_MAX_UPLOAD_BYTES, (
+        f"the server holds {held[0]} bytes of an upload into a locked tab; at most {DEFAULT_MAX_UPLOAD_BYTES}")
 
 
 @pytest.mark.slow

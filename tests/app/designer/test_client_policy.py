@@ -49,7 +49,9 @@ def test_a_link_cannot_point_the_designer_at_another_server(designer: Any) -> No
                 page = browser.new_page()
                 page.goto(f"http://127.0.0.1:{port}/?websocket=ws://127.0.0.1:{hostile.get_port()}")
                 deadline = time.monotonic() + 5.0
-                while time.monotonic() < deadline:  # the page retries its websocket; give it time to
+                # the page's websocket lives in viser's worker, where no violation event reaches the test:
+                # it is watched for a while (the page retries), which can only pass, never fail, by timing
+                while time.monotonic() < deadline:
                     assert not hostile.get_clients()
                     time.sleep(0.2)
                 assert page.evaluate("window.__xss") is None

@@ -9,7 +9,6 @@ value outside its options, no 100 kB string)."""
 from __future__ import annotations
 
 import asyncio
-import uuid
 from collections.abc import Callable
 from typing import Any
 
@@ -22,49 +21,19 @@ from app.designer.seams import FileLibrary
 from app.designer.wire_guard import MAX_TEXT, upload_refusal
 
 from .conftest import SCENARIOS, WAIT_CEILING_S, FakePlanner, wait_for
-from .viser_wire import WireParticipant
+from .viser_wire import WireParticipant, with_one_participant
 
 PART = 512 * 1024  # what viser's web client sends per part
 
 
-def _button(p: WireParticipant) -> str:
-    return next(u for u, e in p.gui.items() if e.get("type") == "GuiUploadButtonMessage")
-
-
-async def _start(p: WireParticipant, size: int, parts: int, name: str = "f.xml") -> str:
-    tid = str(uuid.uuid4())
-    await p.send({"type": "FileTransferStartUpload", "source_component_uuid": _button(p), "transfer_uuid": tid,
-                  "filename": name, "mime_type": "text/xml", "part_count": parts, "size_bytes": size})
-    return tid
-
-
-async def _part(p: WireParticipant, tid: str, index: int, content: bytes) -> None:
-    await p.send({"type": "FileTransferPart", "source_component_uuid": _button(p), "transfer_uuid": tid,
-                  "part_index": index, "content": content})
-
-
 def _run(write_check: Any, body: Callable[[Any, WireParticipant, Any], Any]) -> None:
-    from app.designer.server import DesignerServer
+    """``body(designer, p, imported)``: ``imported`` lists the sizes of the files the tab's panel got."""
+    async def with_imports(designer: Any, p: WireParticipant, cd: Any) -> None:
+        imported: list[int] = []
+        cd.library_panel.import_file = lambda name, data: imported.append(len(data))
+        await body(designer, p, imported)
 
-    designer = DesignerServer(FakePlanner(auto=True), FileLibrary(SCENARIOS), port=0, follow=None,
-                              write_check=write_check)
-    port = designer.start()
-    try:
-        async def run() -> None:
-            p = WireParticipant(f"ws://127.0.0.1:{port}")
-            await p.connect()
-            await p.wait_for(lambda q: any(e.get("type") == "GuiUploadButtonMessage" for e in q.gui.values()),
-                             WAIT_CEILING_S)
-            wait_for(lambda: len(designer.clients) == 1)
-            cd = next(iter(designer.clients.values()))
-            imported: list[int] = []
-            cd.library_panel.import_file = lambda name, data: imported.append(len(data))  # type: ignore[method-assign]
-            await body(designer, p, imported)
-            await p.close()
-
-        asyncio.run(run())
-    finally:
-        designer.stop()
+    with_one_participant(write_check, with_imports)
 
 
 def _states(designer: Any) -> dict[str, Any]:
@@ -76,18 +45,18 @@ def _states(designer: Any) -> dict[str, Any]:
 def test_uploads_are_bounded_before_they_are_buffered() -> None:
     async def body(designer: Any, p: WireParticipant, imported: list[int]) -> None:
         states = _states(designer)
-        await _start(p, 10 * 2**30, 20_480)  # declares 10 GB
-        await _start(p, 100, 10**9)  # more parts than bytes
-        liar = await _start(p, 1000, 2)
+        await p.start_upload(10 * 2**30, 20_480)  # declares 10 GB
+        await p.start_upload(100, 10**9)  # more parts than bytes
+        liar = await p.start_upload(1000, 2)
         for i in range(2):
-            await _part(p, liar, i, b"x" * PART)  # parts beyond what it declared
-        first = await _start(p, PART + 1000, 2)  # an honest one, after them: viser handles them in order
-        await _part(p, first, 0, b"a" * PART)
+            await p.send_part(liar, i, b"x" * PART)  # parts beyond what it declared
+        first = await p.start_upload(PART + 1000, 2)  # an honest one, after them: viser handles them in order
+        await p.send_part(first, 0, b"a" * PART)
         await asyncio.to_thread(wait_for, lambda: first in states)
         assert list(states) == [first] and imported == []  # none of the others was taken
-        second = await _start(p, 10, 1)  # a second upload while the first is arriving
-        await _part(p, second, 0, b"b" * 10)
-        await _part(p, first, 1, b"a" * 1000)
+        second = await p.start_upload(10, 1)  # a second upload while the first is arriving
+        await p.send_part(second, 0, b"b" * 10)
+        await p.send_part(first, 1, b"a" * 1000)
         await asyncio.to_thread(wait_for, lambda: PART + 1000 in imported)  # the honest one arrives whole
         assert imported == [PART + 1000] and states == {}  # the second was refused, not imported before it
 
@@ -97,9 +66,9 @@ def test_uploads_are_bounded_before_they_are_buffered() -> None:
 def test_a_locked_upload_button_takes_no_bytes() -> None:
     async def body(designer: Any, p: WireParticipant, imported: list[int]) -> None:
         lib = next(iter(designer.clients.values())).library_panel
-        tid = await _start(p, 1000, 1)
-        await _part(p, tid, 0, b"x" * 1000)
-        await p.send({"type": "GuiUpdateMessage", "uuid": lib.token._impl.uuid, "updates": {"value": "sync"}})
+        tid = await p.start_upload(1000, 1)
+        await p.send_part(tid, 0, b"x" * 1000)
+        await p.set_value(lib.token._impl.uuid, "sync")
         await asyncio.to_thread(wait_for, lambda: lib.token.value == "sync")  # handled in order: so were the parts
         assert _states(designer) == {} and imported == []
 
@@ -108,8 +77,8 @@ def test_a_locked_upload_button_takes_no_bytes() -> None:
 
 def test_a_websocket_message_larger_than_an_upload_part_closes_the_connection() -> None:
     async def body(designer: Any, p: WireParticipant, imported: list[int]) -> None:
-        tid = await _start(p, 4 * MAX_MESSAGE_BYTES, 1)
-        await _part(p, tid, 0, b"x" * (MAX_MESSAGE_BYTES + 1))
+        tid = await p.start_upload(4 * MAX_MESSAGE_BYTES, 1)
+        await p.send_part(tid, 0, b"x" * (MAX_MESSAGE_BYTES + 1))
         with pytest.raises(websockets.ConnectionClosed):
             await asyncio.wait_for(p._ws.wait_closed(), WAIT_CEILING_S)
             await p._ws.send(b"")
@@ -145,7 +114,7 @@ def test_only_a_value_an_enabled_input_could_send_is_applied() -> None:
         ed, lib = cd.editor, cd.library_panel
         uuid_of = {id(h): h._impl.uuid for h in (ed.kind, lib.token, lib.save, lib.cr_upload)}
 
-        async def update(handle: Any, **updates: Any) -> None:
+        async def update(handle: Any, **updates: Any) -> None:  # any property, as a hostile client sends it
             await p.send({"type": "GuiUpdateMessage", "uuid": uuid_of[id(handle)], "updates": updates})
 
         await update(lib.cr_upload, disabled=False)  # unlock the import from the browser

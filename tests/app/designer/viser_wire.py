@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import time
+import uuid
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -172,6 +173,35 @@ class WireParticipant:
             await asyncio.sleep(pause_s)  # the web client sends at most every 50 ms
         await self.send({"type": "TransformControlsDragEndMessage", "name": name, "owner": owner})
 
+    def upload_button(self) -> str:
+        """The uuid of the page's (first) upload button."""
+        return next(u for u, e in self.gui.items() if e.get("type") == "GuiUploadButtonMessage")
+
+    async def start_upload(self, size: int, parts: int, filename: str = "f.xml") -> str:
+        """Announce an upload of ``size`` bytes in ``parts`` parts to the upload button; its transfer id."""
+        tid = str(uuid.uuid4())
+        await self.send({"type": "FileTransferStartUpload", "source_component_uuid": self.upload_button(),
+                         "transfer_uuid": tid, "filename": filename, "mime_type": "text/xml", "part_count": parts,
+                         "size_bytes": size})
+        return tid
+
+    async def send_part(self, tid: str, index: int, content: bytes) -> None:
+        """Part ``index`` of the upload ``tid``."""
+        await self.send({"type": "FileTransferPart", "source_component_uuid": self.upload_button(),
+                         "transfer_uuid": tid, "part_index": index, "content": content})
+
+    async def upload(self, data: bytes, filename: str, chunk: int = 512 * 1024) -> None:
+        """What the web client's upload button sends for a file: the start, then its parts."""
+        parts = [data[i:i + chunk] for i in range(0, len(data), chunk)]
+        tid = await self.start_upload(len(data), len(parts), filename)
+        for i, part in enumerate(parts):
+            await self.send_part(tid, i, part)
+
+    async def set_value(self, uuid_: str, value: Any) -> None:
+        """What a GUI input sends when the participant changes it. viser handles one connection's
+        messages in order, so once the server shows this value, it has handled every earlier message."""
+        await self.send({"type": "GuiUpdateMessage", "uuid": uuid_, "updates": {"value": value}})
+
     async def close(self) -> None:
         if self._ws is not None:
             await self._ws.close()
@@ -181,3 +211,35 @@ class WireParticipant:
                 await self._task
             except (asyncio.CancelledError, websockets.ConnectionClosed):
                 pass
+
+
+def with_one_participant(write_check: Any, body: Any) -> None:
+    """``await body(designer, p, cd)`` with a :class:`app.designer.server.DesignerServer` (fake
+    planner, the test scenarios, ``write_check``), one participant ``p`` whose page has its upload
+    button and, when ``write_check`` locks saving, its token field, and ``cd``, its session."""
+    from app.designer.seams import FileLibrary
+    from app.designer.server import DesignerServer
+
+    from .conftest import SCENARIOS, WAIT_CEILING_S, FakePlanner, wait_for
+
+    designer = DesignerServer(FakePlanner(auto=True), FileLibrary(SCENARIOS), port=0, follow=None,
+                              write_check=write_check)
+    port = designer.start()
+    labels = {"Facilitator token"} if write_check is not None else set()
+
+    def ready(q: WireParticipant) -> bool:
+        shown = {e["props"].get("label") for e in q.gui.values()}
+        return any(e.get("type") == "GuiUploadButtonMessage" for e in q.gui.values()) and labels <= shown
+
+    try:
+        async def run() -> None:
+            p = WireParticipant(f"ws://127.0.0.1:{port}")
+            await p.connect()
+            await p.wait_for(ready, WAIT_CEILING_S)  # the page arrives in parts
+            await asyncio.to_thread(wait_for, lambda: len(designer.clients) == 1)
+            await body(designer, p, next(iter(designer.clients.values())))
+            await p.close()
+
+        asyncio.run(run())
+    finally:
+        designer.stop()
