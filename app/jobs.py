@@ -138,11 +138,16 @@ def _seconds(later: datetime, earlier: datetime) -> float:
     return max(0.0, (later.replace(tzinfo=UTC) - earlier.replace(tzinfo=UTC)).total_seconds())
 
 
+def _last_run_s(r: Any, now: datetime) -> float:
+    """Seconds of the job's last run (to its end, or to ``now`` while it runs); from its creation
+    for a job from before runs were recorded."""
+    return _seconds(r.finished_at or now, r.run_started_at if r.run_started_at is not None else r.created_at)
+
+
 def _progress(r: Any, now: datetime) -> dict[str, Any]:
     """Cells done of total, the time of all runs (``elapsed_s``) and of the last (``run_elapsed_s``),
     and the rate and time left of the last run (a resume plans only the missing cells)."""
-    end = r.finished_at or now
-    run_s = _seconds(end, r.run_started_at if r.run_started_at is not None else r.created_at)
+    run_s = _last_run_s(r, now)
     run = Progress(r.done_cells - r.run_first_cell, r.total_cells - r.run_first_cell, 0, max(run_s, 1e-9),
                    r.retried_blocks)
     return {"done": r.done_cells, "total": r.total_cells, "elapsed_s": r.worked_s + run_s, "run_elapsed_s": run_s,
@@ -259,7 +264,7 @@ class SweepJobs:
             with self.engine.begin() as conn:
                 conn.execute(update(sweeps).where(sweeps.c.id == sweep_id).values(
                     state="queued", updated_at=now, finished_at=None, message="resumed", run_started_at=now,
-                    run_first_cell=len(done), worked_s=float(_progress(row, now)["elapsed_s"])))
+                    run_first_cell=len(done), worked_s=row.worked_s + _last_run_s(row, now)))
                 conn.execute(delete(sweep_files).where(sweep_files.c.sweep_id == sweep_id))
             self._start(sweep_id, scenario, spec, done)
 

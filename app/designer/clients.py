@@ -1,22 +1,30 @@
-"""Who a designer tab is: the network address behind a viser client, for the guess limit."""
+"""A designer tab's websocket connection: who it is (the network address behind a viser client,
+for the guess limit and the tab limits) and how large a message it may send.
+
+viser 1.1 publishes neither: both go through the websocket connection that the viser server keeps
+per client id (:func:`_connection`).
+"""
 
 from __future__ import annotations
 
 from typing import Any
 
 
-def peer_address(client: Any) -> str:
-    """The IP address of ``client``'s websocket peer (a ``viser.ClientHandle``).
-
-    viser 1.1 does not publish it: it is read from the websocket connection that the viser server
-    keeps per client id. A tab whose connection is already gone, or a viser that keeps it elsewhere,
-    is named by its client id instead (that tab's guesses are then counted on their own).
-    """
+def _connection(client: Any) -> Any:
+    """The websockets connection of ``client`` (a ``viser.ClientHandle``), or None when it is
+    gone or viser keeps it elsewhere."""
     try:
-        connections = client._viser_server._websock_server._live_connections
-        remote = connections[client.client_id].remote_address
-        return str(remote[0])
-    except (AttributeError, KeyError, IndexError, TypeError):
+        return client._viser_server._websock_server._live_connections[client.client_id]
+    except (AttributeError, KeyError, TypeError):
+        return None
+
+
+def peer_address(client: Any) -> str:
+    """The IP address of ``client``'s websocket peer. A tab whose connection is already gone, or a
+    viser that keeps it elsewhere, is named by its client id instead (that tab is then counted on its own)."""
+    try:
+        return str(_connection(client).remote_address[0])
+    except (AttributeError, IndexError, TypeError):
         return f"viser-client-{getattr(client, 'client_id', '?')}"
 
 
@@ -29,9 +37,8 @@ def limit_message_size(client: Any, max_bytes: int = MAX_MESSAGE_BYTES) -> bool:
     """Cap the size of one websocket message from ``client``; False when its connection is not found.
 
     A larger message closes the connection (websocket close code 1009, "message too big")."""
-    try:
-        connection = client._viser_server._websock_server._live_connections[client.client_id]
-        connection.protocol.max_message_size = max_bytes
-    except (AttributeError, KeyError, TypeError):
+    connection = _connection(client)
+    if connection is None:
         return False
+    connection.protocol.max_message_size = max_bytes
     return True

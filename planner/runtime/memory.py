@@ -33,13 +33,8 @@ def keep_freed_memory(trim_mb: int = 512, top_pad_mb: int = 64) -> bool:
     up to :data:`MMAP_MB` from the heap, free memory trimmed only beyond ``trim_mb``, the heap grown
     ``top_pad_mb`` at a time.  Returns whether the settings took (False: not glibc).  Once per
     process; later calls return the first call's answer."""
-    name = ctypes.util.find_library("c")
-    if name is None:
-        return False
-    try:
-        libc = ctypes.CDLL(name)
-        mallopt = libc.mallopt
-    except (OSError, AttributeError):
+    mallopt = _libc_function("mallopt")
+    if mallopt is None:
         return False
     mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
     mallopt.restype = ctypes.c_int
@@ -49,23 +44,22 @@ def keep_freed_memory(trim_mb: int = 512, top_pad_mb: int = 64) -> bool:
 
 
 @functools.cache
-def _malloc_trim() -> Any:
-    name = ctypes.util.find_library("c")
+def _libc_function(name: str) -> Any:
+    """The C library's function ``name``, or None when it has none (not glibc)."""
+    library = ctypes.util.find_library("c")
     try:
-        trim = ctypes.CDLL(name).malloc_trim if name is not None else None
+        return getattr(ctypes.CDLL(library), name) if library is not None else None
     except (OSError, AttributeError):
         return None
-    if trim is not None:
-        trim.argtypes, trim.restype = [ctypes.c_size_t], ctypes.c_int
-    return trim
 
 
 def release_freed_memory() -> bool:
     """Give the free pages of every malloc arena back to the system now (glibc's ``malloc_trim``),
     whatever :func:`keep_freed_memory` keeps: for a long-running process after a burst of work
     has ended (the designer, once the sessions of tabs that left are freed). Whether it ran."""
-    trim = _malloc_trim()
+    trim = _libc_function("malloc_trim")
     if trim is None:
         return False
+    trim.argtypes, trim.restype = [ctypes.c_size_t], ctypes.c_int
     trim(0)
     return True

@@ -97,22 +97,22 @@ def require_owner(request: Request, sweep_id: Annotated[str, IdPath], credential
                       "the key that POST /api/sweeps answered for this sweep"))] = None) -> None:
     """Dependency of cancel and resume: the job's key or the server's token. 401 with neither,
     403 with a wrong one, 429 after too many wrong ones from one address; 404 for an unknown job."""
-    jobs = _jobs(request)
-    owned = jobs.owns(sweep_id, key or "")
-    token = bearer_token(credentials)
-    if token is not None and token_required(request.app.state.settings) and token_is_right(request, token):
-        return
-    if token is not None and token_required(request.app.state.settings):
+    owned = _jobs(request).owns(sweep_id, key or "")
+    guarded = token_required(request.app.state.settings)
+    token = bearer_token(credentials) if guarded else None  # a bearer header is no key on an open server
+    if token is not None:
+        if token_is_right(request, token):
+            return
         raise HTTPException(status.HTTP_403_FORBIDDEN, "wrong token")
     if key is not None and owned is not None:
-        if guess_limiter(request).guess(client_address(request), bool(owned)):
+        if guess_limiter(request).guess(client_address(request), owned):
             return
         raise HTTPException(status.HTTP_403_FORBIDDEN, f"wrong {KEY_HEADER} for sweep {sweep_id}")
-    if owned is None and not token_required(request.app.state.settings):
+    if owned is None and not guarded:
         return  # a job from before keys, on an open server
     raise HTTPException(status.HTTP_401_UNAUTHORIZED, (
         f"cancelling or resuming sweep {sweep_id} needs the key its start answered (header {KEY_HEADER})"
-        + (" or the server's token (Authorization: Bearer)" if token_required(request.app.state.settings) else "")),
+        + (" or the server's token (Authorization: Bearer)" if guarded else "")),
         headers={"WWW-Authenticate": 'Bearer realm="csplan sweeps"'})
 
 
