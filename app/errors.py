@@ -19,6 +19,7 @@ from app.imports import ImportsBusy
 from app.jobs import SweepNotFound, SweepsBusy
 from app.plans import UnknownPlan
 from app.pool import NonFiniteResult, PoolClosed, PoolFull
+from app.rooms.store import RoomConflict, RoomNotFound
 from app.schemas import PLAN_TAG, REF_TAG, SCENARIO_TAG, WRAPPED_TAG
 from app.security import TooManyGuesses
 from app.service import LimitExceeded
@@ -146,6 +147,11 @@ async def _not_found(_: Request, exc: Exception) -> JSONResponse:
     return JSONResponse({"detail": str(exc)}, status_code=404)
 
 
+async def _room_conflict(_: Request, exc: RoomConflict) -> JSONResponse:
+    """A room whose phase (or state) does not allow the request, or a name taken in it."""
+    return JSONResponse({"detail": str(exc)}, status_code=409)
+
+
 async def _read_only(_: Request, exc: BuiltinReadOnly) -> JSONResponse:
     """A write to one of the paper's built-in scenarios."""
     return JSONResponse({"detail": str(exc)}, status_code=403)
@@ -243,6 +249,8 @@ HANDLERS: tuple[tuple[type[Exception], Handler], ...] = (
     (SweepNotFound, _not_found),  # 404
     (PoolClosed, _closed),  # 503
     (TooManyGuesses, _too_many_guesses),  # 429
+    (RoomNotFound, _not_found),  # 404
+    (RoomConflict, _room_conflict),  # 409
     (DBAPIError, _db_down),  # 503 or 500
     (PoolTimeout, _db_busy),  # 503
     (StoreCorrupt, _corrupt),  # 500

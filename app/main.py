@@ -25,6 +25,8 @@ from app.jobs import sweeps_lifespan
 from app.middleware import install_middleware
 from app.plans import PlanRegistry
 from app.pool import SolvePool, pool_from_settings
+from app.rooms.service import RoomService
+from app.rooms.store import RoomStore
 from app.security import GuessLimiter
 from app.settings import Settings
 from app.store import ScenarioStore
@@ -80,6 +82,7 @@ def _lifespan(settings: Settings, extra_lifespans: Sequence[Lifespan]) -> Lifesp
                     await stack.enter_async_context(extra(app))
                 yield
         finally:
+            app.state.rooms.close()
             pool.shutdown(wait=True)
             store.close()
 
@@ -92,6 +95,7 @@ def _put_state(app: FastAPI, settings: Settings, store: ScenarioStore, pool: Sol
     app.state.plans = PlanRegistry(settings.plan_ids_size, settings.plan_ids_ttl_s)
     app.state.map_limiter = anyio.CapacityLimiter(settings.workers)  # severity maps, beside the pool
     app.state.maps_admitted = 0  # maps running or waiting for the limiter
+    app.state.rooms = RoomService(RoomStore(store.engine), pool.submit, workers=settings.workers)
 
 
 def _app_version() -> str:

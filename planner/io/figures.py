@@ -73,14 +73,8 @@ def draw_obstacle(ax: Axes, o: Obstacle, scenario: Scenario, t_end: float,
             bbox={"boxstyle": "round,pad=0.15", "facecolor": "white", "alpha": 0.7, "edgecolor": "none"}, **AS_TYPED)
 
 
-def plot_paths(scenario: Scenario, result: PlanResult, path: Path) -> None:
-    """Fig. 6: the scene, the level-2 plan, the level-1 plan and the other local minima found."""
-    ext_x = [o.position[0] for o in scenario.obstacles] + [float(v) for v in result.level2.states[:, 0]]
-    ext_y = [o.position[1] for o in scenario.obstacles] + [float(v) for v in result.level2.states[:, 1]]
-    xlim = (min(ext_x) - 8, max(ext_x) + 8)
-    ylim = (min(ext_y) - 6, max(ext_y) + 6)
-    height = min(max(11.0 * (ylim[1] - ylim[0]) / (xlim[1] - xlim[0]) + 0.8, 4.0), 10.0)
-    fig, ax = plt.subplots(figsize=(11, height))
+def draw_scene(ax: Axes, scenario: Scenario) -> None:
+    """The map (areas, markings, road edges) and every obstacle with its label (:func:`draw_obstacle`)."""
     for area in scenario.map.areas:
         colour = AREA_COLOURS[area.kind]
         ax.add_patch(patches.Polygon(area.polygon, closed=True, facecolor=colour, edgecolor="none", zorder=0))
@@ -94,6 +88,17 @@ def plot_paths(scenario: Scenario, result: PlanResult, path: Path) -> None:
     placed: list[tuple[float, float]] = []
     for o in sorted(scenario.obstacles, key=lambda o: abs(o.position[1] - scenario.ego.position[1])):
         draw_obstacle(ax, o, scenario, t_end, placed)
+
+
+def plot_paths(scenario: Scenario, result: PlanResult, path: Path) -> None:
+    """Fig. 6: the scene, the level-2 plan, the level-1 plan and the other local minima found."""
+    ext_x = [o.position[0] for o in scenario.obstacles] + [float(v) for v in result.level2.states[:, 0]]
+    ext_y = [o.position[1] for o in scenario.obstacles] + [float(v) for v in result.level2.states[:, 1]]
+    xlim = (min(ext_x) - 8, max(ext_x) + 8)
+    ylim = (min(ext_y) - 6, max(ext_y) + 6)
+    height = min(max(11.0 * (ylim[1] - ylim[0]) / (xlim[1] - xlim[0]) + 0.8, 4.0), 10.0)
+    fig, ax = plt.subplots(figsize=(11, height))
+    draw_scene(ax, scenario)
     for i, c in enumerate(result.candidates):
         ax.plot(c.trajectory.states[:, 0], c.trajectory.states[:, 1], color="#444444", lw=0.7, alpha=0.35,
                 label="other local minima found" if i == 0 else None)

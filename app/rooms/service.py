@@ -1,0 +1,300 @@
+"""Workshop rooms as the routes and the designer use them: making rooms, joining, phases, rounds,
+submissions planned on the solve pool, and the room's results.
+
+A submission's plan is the planner's answer for that person's weights on the room's fixed
+scenario. Plans are keyed by each obstacle's C (:func:`weights_hash`), so identical weights,
+in one room, share one solve and one stored plan. Room solves wait their turn in a queue of
+their own (at most ``workers`` of them in the solve pool at once), so a room that submits at once
+is answered in turn instead of filling the pool's queue.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import threading
+from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
+from typing import Any
+
+from app.pool import PoolFull
+from app.rooms import stats
+from app.rooms.store import PHASES, Room, RoomConflict, RoomStore, Submission
+from planner import PlanResult, Scenario, ScenarioError, parse_scenario
+from planner.formulation.manoeuvre import classify
+from planner.model.presets import ObstacleKind
+
+log = logging.getLogger(__name__)
+
+Listener = Callable[[str, str], None]
+"""``listener(code, what)``: something in room ``code`` changed (``what``: phase, round, join, submission)."""
+Submit = Callable[[Scenario], "Future[PlanResult]"]
+PATH_KEYS = ("t", "x", "y", "heading")
+RETRY_AFTER_S = 2
+
+
+def effective_scenario(scenario: Scenario, table: Mapping[str, float], severity: Mapping[str, float]) -> Scenario:
+    """The room's scenario under one person's weights: ``table`` over the room's table, and
+    ``severity`` (obstacle id -> C) as those obstacles' own constants."""
+    data = scenario.to_json_dict()
+    data["severity_table"] = {**data["severity_table"], **{str(k): float(v) for k, v in table.items()}}
+    for o in data["obstacles"]:
+        if o["id"] in severity:
+            o["severity"] = float(severity[o["id"]])
+    return parse_scenario(data)
+
+
+def constants(scenario: Scenario) -> dict[str, float]:
+    """Each obstacle's C in ``scenario`` (its own, else its kind's)."""
+    return {o.id: float(scenario.severity_value(o)) for o in scenario.obstacles}
+
+
+def weights_hash(scenario: Scenario) -> str:
+    """What a plan of the room depends on among the weights: each obstacle's C."""
+    text = json.dumps(sorted(constants(scenario).items()), separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def plan_summary(scenario: Scenario, result: PlanResult) -> dict[str, Any]:
+    """The part of a plan a room keeps: status, J1 of the path (and J1* of level 1), the
+    manoeuvre class, the path, and each obstacle's share of J1."""
+    traj = result.level2
+    shares = result.severity.integral_sq()
+    total = sum(shares.values())
+    return {
+        "status": result.status,
+        "J1": float(result.J1_level2),
+        "J1_star": float(result.J1_level1),
+        "manoeuvre": classify(scenario, traj.t, traj.states, obstacles=scenario.obstacles).label,
+        "trajectory": traj.to_dict(),
+        "shares": {k: (v / total if total > 0 else 0.0) for k, v in shares.items()},
+        "message": result.message,
+    }
+
+
+def room_kinds(scenario: Scenario, given: Sequence[Mapping[str, float]] = ()) -> list[str]:
+    """The kinds a room weighs: those of its obstacles and any a submission named, in table order."""
+    present = {o.kind.value for o in scenario.obstacles} | {str(k) for t in given for k in t}
+    return [k.value for k in ObstacleKind if k.value in present]
+
+
+class RoomService:
+    """Rooms over a :class:`RoomStore`, planning through ``submit`` (the solve pool's)."""
+
+    def __init__(self, store: RoomStore, submit: Submit, workers: int = 2, queue_limit: int = 500) -> None:
+        self.store = store
+        self.submit_plan = submit
+        self.queue_limit = queue_limit
+        self._solver = ThreadPoolExecutor(workers, thread_name_prefix="csplan-room-solve")
+        self._lock = threading.Lock()
+        self._inflight: dict[tuple[str, str], Future[dict[str, Any]]] = {}
+        self._listeners: dict[str, list[Listener]] = {}
+
+    def close(self) -> None:
+        self._solver.shutdown(wait=False, cancel_futures=True)
+
+    # ---------------------------------------------------------------- listeners
+
+    def subscribe(self, code: str, listener: Listener) -> Callable[[], None]:
+        """Call ``listener`` after every change of room ``code``; returns the unsubscribe function."""
+        with self._lock:
+            self._listeners.setdefault(code, []).append(listener)
+
+        def unsubscribe() -> None:
+            with self._lock:
+                items = self._listeners.get(code, [])
+                if listener in items:
+                    items.remove(listener)
+                if not items:
+                    self._listeners.pop(code, None)
+
+        return unsubscribe
+
+    def _changed(self, code: str, what: str) -> None:
+        with self._lock:
+            listeners = list(self._listeners.get(code, ()))
+        for fn in listeners:
+            try:
+                fn(code, what)
+            except Exception:
+                log.exception("room listener failed")
+
+    # ---------------------------------------------------------------- rooms
+
+    def create(self, scenario: Scenario, title: str, source: str) -> tuple[str, str]:
+        return self.store.create(scenario.to_json_dict(), title or scenario.name, source)
+
+    def room(self, code: str) -> Room:
+        return self.store.get(code)
+
+    def scenario(self, room: Room) -> Scenario:
+        return parse_scenario(room.scenario)
+
+    def set_phase(self, code: str, phase: str) -> Room:
+        if phase not in PHASES:
+            raise ValueError(f"phase must be one of {', '.join(PHASES)}")
+        room = self.store.set_phase(code, phase)
+        if phase == "reveal":
+            self._solver.submit(self._warm_group, code, room.round)  # the results are ready when asked for
+        self._changed(code, "phase")
+        return room
+
+    def next_round(self, code: str) -> Room:
+        room = self.store.next_round(code)
+        self._changed(code, "round")
+        return room
+
+    def join(self, code: str, name: str) -> tuple[str, str]:
+        out = self.store.join(code, name)
+        self._changed(code, "join")
+        return out
+
+    # ---------------------------------------------------------------- plans
+
+    def plan_of(self, code: str, scenario: Scenario) -> Future[dict[str, Any]]:
+        """The room's plan of ``scenario`` (the room's scenario under some weights): stored, being
+        solved (shared), or queued now."""
+        key = (code, weights_hash(scenario))
+        with self._lock:
+            running = self._inflight.get(key)
+            if running is not None:
+                return running
+            if len(self._inflight) >= self.queue_limit:
+                raise PoolFull(len(self._inflight), RETRY_AFTER_S)
+            fut: Future[dict[str, Any]] = Future()
+            self._inflight[key] = fut
+        stored = self.store.plan(code, key[1])
+        if stored is not None:
+            self._finish(key, fut, stored, None)
+        else:
+            self._solver.submit(self._solve, key, fut, scenario)
+        return fut
+
+    def _solve(self, key: tuple[str, str], fut: Future[dict[str, Any]], scenario: Scenario) -> None:
+        try:
+            result = self.submit_plan(scenario).result()
+            self._finish(key, fut, plan_summary(scenario, result), None)
+        except BaseException as err:  # the waiting request answers with it
+            self._finish(key, fut, None, err)
+
+    def _finish(self, key: tuple[str, str], fut: Future[dict[str, Any]], plan: dict[str, Any] | None,
+                err: BaseException | None) -> None:
+        with self._lock:
+            self._inflight.pop(key, None)
+        if err is not None:
+            fut.set_exception(err)
+        else:
+            fut.set_result(plan or {})
+
+    # ---------------------------------------------------------------- submissions
+
+    def weigh(self, room: Room, table: Mapping[str, float], severity: Mapping[str, float]) -> Scenario:
+        """The room's scenario under these weights; a :class:`ScenarioError` names an unknown obstacle."""
+        scenario = self.scenario(room)
+        ids = {o.id for o in scenario.obstacles}
+        unknown = [(f"severity.{k}", f"the room's scenario has no obstacle {k!r}") for k in severity if k not in ids]
+        if unknown:
+            raise ScenarioError(unknown)
+        return effective_scenario(scenario, table, severity)
+
+    def check_open(self, room: Room) -> None:
+        if room.phase != "weigh":
+            raise RoomConflict(f"room {room.code} is in phase {room.phase!r}: submissions are taken only while "
+                               "it is in 'weigh'")
+
+    def record(self, code: str, participant_id: str, table: Mapping[str, float], severity: Mapping[str, float],
+               comment: str, scenario: Scenario, plan: dict[str, Any]) -> int:
+        """Store a planned submission (one transaction); its round."""
+        round_ = self.store.submit(code, participant_id, {str(k): float(v) for k, v in table.items()},
+                                   {str(k): float(v) for k, v in severity.items()}, comment,
+                                   weights_hash(scenario), plan)
+        self._changed(code, "submission")
+        return round_
+
+    def submit(self, code: str, participant_id: str, table: Mapping[str, float], severity: Mapping[str, float],
+               comment: str = "") -> tuple[int, dict[str, Any]]:
+        """Plan and store one submission (blocking): its round and plan."""
+        room = self.room(code)
+        self.check_open(room)
+        scenario = self.weigh(room, table, severity)
+        plan = self.plan_of(code, scenario).result()
+        return self.record(code, participant_id, table, severity, comment, scenario, plan), plan
+
+    # ---------------------------------------------------------------- results
+
+    def entries(self, room: Room, scenario: Scenario, subs: Sequence[Submission]) -> list[stats.Entry]:
+        out = []
+        for s in subs:
+            eff = effective_scenario(scenario, s.severity_table, s.severity)
+            out.append(stats.Entry(s.participant_id, s.name, {k.value: float(v) for k, v in
+                                                              eff.severity_table.items()},
+                                   constants(eff), str(s.plan.get("manoeuvre", "")), float(s.plan.get("J1", 0.0)),
+                                   s.comment))
+        return out
+
+    def group_scenario(self, scenario: Scenario, entries: Sequence[stats.Entry],
+                       kinds: Sequence[str]) -> tuple[Scenario, dict[str, float], dict[str, float]]:
+        obstacle_kinds = {o.id: o.kind.value for o in scenario.obstacles}
+        table, overrides = stats.group_weights(entries, kinds, obstacle_kinds)
+        cleared = scenario.model_copy(deep=True)
+        for o in cleared.obstacles:
+            o.severity = None  # the group's constants are its medians, overrides included
+        full = {k.value: float(v) for k, v in scenario.severity_table.items()}
+        return effective_scenario(cleared, {**full, **table}, overrides), table, overrides
+
+    def _warm_group(self, code: str, round_: int) -> None:
+        try:
+            self.results(code, round_)
+        except Exception:
+            log.exception("planning the group's weights of room %s failed", code)
+
+    def results(self, code: str, round_: int | None = None) -> dict[str, Any]:
+        """What the room's weights decide in one round (default: the current one)."""
+        room = self.room(code)
+        r = room.round if round_ is None else round_
+        scenario = self.scenario(room)
+        subs = self.store.submissions(code, r)
+        kinds = room_kinds(scenario, [s.severity_table for s in subs])
+        entries = self.entries(room, scenario, subs)
+        obstacle_kinds = {o.id: o.kind.value for o in scenario.obstacles}
+        ranked = stats.classes(entries)
+        out: dict[str, Any] = {
+            "code": code, "round": r, "phase": room.phase, "n": len(entries), "kinds": kinds,
+            "per_kind": stats.per_kind(entries, kinds), "classes": ranked, "majority": stats.majority(ranked),
+            "group": None, "group_matches_majority": None, "group_chosen_by": 0, "notes": [],
+            "rule_9": stats.rule_9(entries, obstacle_kinds),
+            "submissions": [_public(s, e) for s, e in zip(subs, entries, strict=True)],
+        }
+        if entries:
+            group, table, overrides = self.group_scenario(scenario, entries, kinds)
+            plan = self.plan_of(code, group).result()
+            self.store.put_plan(code, weights_hash(group), plan)
+            chosen_by = sum(1 for e in entries if e.manoeuvre == plan["manoeuvre"])
+            out["group"] = {"severity_table": table, "severity": overrides, "plan": _plan_out(plan)}
+            out["group_matches_majority"] = plan["manoeuvre"] == out["majority"]
+            out["group_chosen_by"] = chosen_by
+            if chosen_by == 0:
+                out["notes"].append(f"The path of the median weights ({plan['manoeuvre']}) is a manoeuvre "
+                                    "nobody's own weights chose.")
+        if out["rule_9"] is not None:
+            out["notes"].append(out["rule_9"]["note"])
+        if r >= 2:
+            previous = self.entries(room, scenario, self.store.submissions(code, r - 1))
+            out["shift"] = stats.shift(entries, previous, kinds)
+        return out
+
+
+def _plan_out(plan: Mapping[str, Any]) -> dict[str, Any]:
+    return {k: plan[k] for k in ("status", "J1", "J1_star", "manoeuvre", "trajectory", "shares") if k in plan}
+
+
+def _public(sub: Submission, entry: stats.Entry) -> dict[str, Any]:
+    """One submission as the results show it: who, their weights, and their plan's class and path."""
+    traj = sub.plan.get("trajectory", {})
+    return {
+        "participant_id": sub.participant_id, "name": sub.name, "severity_table": dict(entry.table),
+        "severity": sub.severity, "comment": sub.comment,
+        "plan": {"status": sub.plan.get("status"), "J1": sub.plan.get("J1"), "manoeuvre": sub.plan.get("manoeuvre"),
+                 "path": {k: traj.get(k, []) for k in PATH_KEYS}},
+    }

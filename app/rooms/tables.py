@@ -1,0 +1,55 @@
+"""The rooms' tables (SQLAlchemy Core); migration ``0004_rooms`` creates them."""
+
+from __future__ import annotations
+
+from sqlalchemy import Column, DateTime, ForeignKey, Integer, MetaData, String, Table, Text, UniqueConstraint
+
+metadata = MetaData()
+
+rooms = Table(
+    "rooms",
+    metadata,
+    Column("code", String(6), primary_key=True, comment="the join code (6 characters of CODE_ALPHABET)"),
+    Column("title", String(200), nullable=False),
+    Column("phase", String(16), nullable=False, comment="lobby, weigh, reveal or closed"),
+    Column("round", Integer, nullable=False, comment="1, 2, ..."),
+    Column("scenario", Text, nullable=False, comment="the room's scenario JSON, fixed when the room is made"),
+    Column("scenario_source", String(200), nullable=False, comment="library id@revision, or 'body'"),
+    Column("facilitator_key_hash", String(64), nullable=False, comment="sha256 of the facilitator's key"),
+    Column("created_at", DateTime(timezone=True), nullable=False),
+    Column("updated_at", DateTime(timezone=True), nullable=False),
+)
+
+participants = Table(
+    "room_participants",
+    metadata,
+    Column("id", String(32), primary_key=True),
+    Column("room_code", String(6), ForeignKey("rooms.code"), nullable=False),
+    Column("name", String(40), nullable=False, comment="as typed (stripped)"),
+    Column("name_key", String(160), nullable=False, comment="casefolded name: unique in the room"),
+    Column("key_hash", String(64), nullable=False, comment="sha256 of the participant's key"),
+    Column("joined_at", DateTime(timezone=True), nullable=False),
+    UniqueConstraint("room_code", "name_key", name="uq_room_participant_name"),
+)
+
+plans = Table(
+    "room_plans",
+    metadata,
+    Column("room_code", String(6), ForeignKey("rooms.code"), primary_key=True),
+    Column("weights_hash", String(64), primary_key=True, comment="sha256 of each obstacle's C in the plan"),
+    Column("plan", Text, nullable=False, comment="status, J1, manoeuvre, trajectory, shares (JSON)"),
+    Column("created_at", DateTime(timezone=True), nullable=False),
+)
+
+submissions = Table(
+    "room_submissions",
+    metadata,
+    Column("participant_id", String(32), ForeignKey("room_participants.id"), primary_key=True),
+    Column("round", Integer, primary_key=True),
+    Column("room_code", String(6), ForeignKey("rooms.code"), nullable=False),
+    Column("severity_table", Text, nullable=False, comment="every kind's C (the room's table where not given)"),
+    Column("severity", Text, nullable=False, comment="obstacle id -> C overrides given"),
+    Column("comment", Text, nullable=False),
+    Column("weights_hash", String(64), nullable=False, comment="the room_plans row of this submission"),
+    Column("submitted_at", DateTime(timezone=True), nullable=False),
+)
