@@ -87,11 +87,14 @@ class RoomService:
         self.submit_plan = submit
         self.queue_limit = queue_limit
         self._solver = ThreadPoolExecutor(workers, thread_name_prefix="csplan-room-solve")
+        # the group's plan after a reveal waits for a room solve, so it must not hold a solver thread
+        self._warmer = ThreadPoolExecutor(1, thread_name_prefix="csplan-room-warm")
         self._lock = threading.Lock()
         self._inflight: dict[tuple[str, str], Future[dict[str, Any]]] = {}
         self._listeners: dict[str, list[Listener]] = {}
 
     def close(self) -> None:
+        self._warmer.shutdown(wait=False, cancel_futures=True)
         self._solver.shutdown(wait=False, cancel_futures=True)
 
     # ---------------------------------------------------------------- listeners
@@ -136,7 +139,7 @@ class RoomService:
             raise ValueError(f"phase must be one of {', '.join(PHASES)}")
         room = self.store.set_phase(code, phase)
         if phase == "reveal":
-            self._solver.submit(self._warm_group, code, room.round)  # the results are ready when asked for
+            self._warmer.submit(self._warm_group, code, room.round)  # the results are ready when asked for
         self._changed(code, "phase")
         return room
 
