@@ -15,6 +15,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
     from app.designer.store_adapter import designer_lifespan
+    from app.logging_filters import uvicorn_log_config
     from app.main import create_app
     from app.settings import Settings, designer_port
 
@@ -26,8 +27,9 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     print(f"csplan: serving on http://{settings.host}:{settings.port} ({designer}; API docs at /docs), "
           f"database {settings.database_url}", file=sys.stderr, flush=True)
     # proxy_headers=False: the service is reached directly, so X-Forwarded-For is a client's claim,
-    # not its address (the guess limit counts by address)
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level=settings.log_level, proxy_headers=False)
+    # not its address (the guess limit counts by address); the log redacts keys in query strings
+    uvicorn.run(app, host=settings.host, port=settings.port, log_level=settings.log_level, proxy_headers=False,
+                log_config=uvicorn_log_config())
     return 0
 
 
