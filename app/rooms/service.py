@@ -175,9 +175,13 @@ class RoomService:
         return fut
 
     def _solve(self, key: tuple[str, str], fut: Future[dict[str, Any]], scenario: Scenario) -> None:
+        """Solve and store the plan before it leaves ``_inflight``, so that an identical table
+        asked for at any moment afterwards finds it stored (not solving, not solved twice)."""
         try:
             result = self.submit_plan(scenario).result()
-            self._finish(key, fut, plan_summary(scenario, result), None)
+            plan = plan_summary(scenario, result)
+            self.store.put_plan(key[0], key[1], plan)
+            self._finish(key, fut, plan, None)
         except BaseException as err:  # the waiting request answers with it
             self._finish(key, fut, None, err)
 
@@ -272,7 +276,6 @@ class RoomService:
         if entries:
             group, table, overrides = self.group_scenario(scenario, entries, kinds)
             plan = self.plan_of(code, group).result()
-            self.store.put_plan(code, weights_hash(group), plan)
             chosen_by = sum(1 for e in entries if e.manoeuvre == plan["manoeuvre"])
             out["group"] = {"severity_table": table, "severity": overrides, "plan": _plan_out(plan)}
             out["group_matches_majority"] = plan["manoeuvre"] == out["majority"]

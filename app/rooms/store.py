@@ -233,7 +233,7 @@ class RoomStore:
             conn.execute(insert(plans).values(**values))
 
     def put_plan(self, code: str, weights_hash: str, plan: dict[str, Any]) -> None:
-        """Keep the plan of a weight table that is no one's submission (the group's)."""
+        """Keep the plan of a weight table as soon as it is solved (a submission's or the group's)."""
         with self._tx() as conn:
             self._put_plan(conn, code, weights_hash, plan)
 
