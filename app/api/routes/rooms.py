@@ -305,7 +305,8 @@ async def _report_room(request: Request, code: str, header: str | None, query: s
     return room
 
 
-@router.get("/{code}/report.csv", summary="The room's report as CSV", responses={
+# response_class=Response: the 200 is documented as the report's own type only, the errors as JSON
+@router.get("/{code}/report.csv", summary="The room's report as CSV", response_class=Response, responses={
     200: {"content": {"text/csv": {}}, "description": "one row per participant and round"}, **_ROOM_ERRORS})
 async def get_report_csv(code: Annotated[str, CodePath], request: Request, key: FacilitatorHeader = None,
                          key_query: KeyQuery = None) -> Response:
@@ -318,7 +319,7 @@ async def get_report_csv(code: Annotated[str, CodePath], request: Request, key: 
         "Content-Disposition": f'attachment; filename="csplan-room-{room.code}.csv"', "Cache-Control": "no-store"})
 
 
-@router.get("/{code}/report.html", summary="The room's report as a web page", response_class=HTMLResponse,
+@router.get("/{code}/report.html", summary="The room's report as a web page", response_class=Response,
             responses={200: {"content": {"text/html": {}}, "description": "self-contained, works offline"},
                        **_ROOM_ERRORS})
 async def get_report_html(code: Annotated[str, CodePath], request: Request, key: FacilitatorHeader = None,

@@ -11,6 +11,7 @@ no C kernel is compiled per generated obstacle layout.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import tempfile
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -23,6 +24,7 @@ from fastapi import FastAPI
 from hypothesis import HealthCheck
 from hypothesis import settings as hyp_settings
 from schemathesis.checks import not_a_server_error
+from schemathesis.core.parameters import ParameterLocation
 from schemathesis.specs.openapi.checks import (
     content_type_conformance,
     ignored_auth,
@@ -32,6 +34,7 @@ from schemathesis.specs.openapi.checks import (
 )
 
 from app.main import create_app
+from app.security import GuessLimiter
 from planner import PlannerOptions, PlanResult, Scenario, parse_scenario, plan
 from planner.runtime.problem_cache import ProblemCache
 from tests.app.api.conftest import make_settings, street
@@ -51,6 +54,9 @@ def schema_violations_rejected(ctx: Any, response: Any, case: Any) -> bool | Non
 CHECKS = [not_a_server_error, status_code_conformance, content_type_conformance, response_schema_conformance,
           schema_violations_rejected, ignored_auth]
 LIBRARY_IDS: list[str] = []  # a saved scenario and a built-in, filled when the app starts
+ROOM: dict[str, str] = {}  # a room in phase weigh with one participant: code, key, participant_id, participant_key
+_CALLS = itertools.count()
+KEYED_ROOM_OPERATIONS = ("/phase", "/rounds", "/results", "/report.csv", "/report.html", "/submission")
 FUZZ_LIMITS = {"max_obstacles": 4, "max_steps": 24, "max_duration_s": 4.0, "max_grid_cells": 4000}
 
 
@@ -65,6 +71,14 @@ async def _cheap_planner(app: FastAPI) -> AsyncIterator[None]:
     app.state.pool.plan_fn = plan_fn
     saved = app.state.store.save(parse_scenario(street(y=1.0, name="fuzz target")))
     LIBRARY_IDS[:] = [saved.id, "builtin-scenario1"]
+    rooms = app.state.rooms
+    code, key = rooms.create(parse_scenario(street(y=1.0, name="fuzz room")), "fuzz room", "body")
+    pid, participant_key = rooms.join(code, "fuzz participant")
+    rooms.set_phase(code, "weigh")
+    ROOM.update(code=code, key=key, participant_id=pid, participant_key=participant_key)
+    # the fuzzer is one client that sends wrong keys all the time: the guess limit (tests/app/api/
+    # test_rooms.py) would answer it nothing but 429 after the first few
+    app.state.guesses = GuessLimiter(free=1_000_000)
     yield
 
 
@@ -81,6 +95,7 @@ schema = schemathesis.openapi.from_asgi("/api/openapi.json", APP)
               suppress_health_check=list(HealthCheck))
 def test_every_operation_answers_as_documented(case: Any) -> None:
     _aim_at_the_library(case)
+    _aim_at_the_room(case)
     case.call_and_validate(checks=CHECKS)
 
 
@@ -90,8 +105,46 @@ def _aim_at_the_library(case: Any) -> None:
     existing scenarios are fuzzed too."""
     if not LIBRARY_IDS:  # the first request starts the app
         case.call()
-    params = case.path_parameters or {}
+    params = case.path_parameters if aimable(case, ParameterLocation.PATH) else {}
     if "scenario_id" in params:
         params["scenario_id"] = LIBRARY_IDS[len(str(params["scenario_id"])) % 2]
-    if isinstance(case.body, dict) and isinstance(case.body.get("scenario_id"), str):
+    if (aimable(case, ParameterLocation.BODY) and isinstance(case.body, dict)
+            and isinstance(case.body.get("scenario_id"), str)):
         case.body["scenario_id"] = LIBRARY_IDS[len(case.body["scenario_id"]) % 2]
+
+
+def aimable(case: Any, where: ParameterLocation) -> bool:
+    """Whether a part of the request was generated valid: only those are aimed at real objects (a
+    part meant to break the schema, such as a too long id, must stay broken)."""
+    return case.meta is None or not case.meta.is_negative_at(where)
+
+
+def _aim_at_the_room(case: Any) -> None:
+    """Random room codes, participant ids and keys only reach 404 and 403: three times in four
+    the generated code, participant id and key (header, or a report's ``?key=``) become the real
+    room's, its participant's and the right key, so that phases, rounds, submissions, results and
+    reports of a real room are fuzzed too. Only parts generated valid are changed (:func:`aimable`)."""
+    if not ROOM:
+        case.call()
+    params = case.path_parameters if aimable(case, ParameterLocation.PATH) else {}
+    if "code" in params and _pick(4):
+        params["code"] = ROOM["code"]
+    if "participant_id" in params and _pick(4):
+        params["participant_id"] = ROOM["participant_id"]
+    path = str(case.operation.path)
+    if path.endswith("/submission"):
+        name, real = "X-Participant-Key", ROOM["participant_key"]
+    else:
+        name, real = "X-Facilitator-Key", ROOM["key"]
+    if path.endswith(KEYED_ROOM_OPERATIONS) and aimable(case, ParameterLocation.HEADER) and case.headers is not None:
+        if _pick(4):
+            case.headers[name] = real
+    query = case.query if aimable(case, ParameterLocation.QUERY) and case.query else {}
+    if "key" in query and _pick(4):
+        query["key"] = ROOM["key"]
+
+
+def _pick(one_in: int) -> bool:
+    """True for all but one in ``one_in`` calls (counted, so that the same generated value is
+    sent to the real room one time and to a random one another; the same every run)."""
+    return next(_CALLS) % one_in != 0

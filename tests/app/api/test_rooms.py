@@ -724,8 +724,10 @@ def test_the_schema_lists_every_room_operation_with_its_responses(c: httpx.Clien
         op = paths[path][method]
         assert codes <= set(op["responses"]), (method, path, sorted(op["responses"]))
         assert op.get("summary") and op.get("operationId"), (method, path)
-    assert "text/csv" in paths["/api/rooms/{code}/report.csv"]["get"]["responses"]["200"]["content"]
-    assert "text/html" in paths["/api/rooms/{code}/report.html"]["get"]["responses"]["200"]["content"]
+    for report, media in (("report.csv", "text/csv"), ("report.html", "text/html")):
+        responses = paths[f"/api/rooms/{{code}}/{report}"]["get"]["responses"]
+        assert list(responses["200"]["content"]) == [media], report
+        assert all(list(responses[code]["content"]) == ["application/json"] for code in ("403", "404", "429")), report
     submission = paths["/api/rooms/{code}/participants/{participant_id}/submission"]["put"]
     headers = {p["name"] for p in submission["parameters"] if p["in"] == "header"}
     assert headers == {"X-Participant-Key"}
