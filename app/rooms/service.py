@@ -87,11 +87,14 @@ class RoomService:
         self.submit_plan = submit
         self.queue_limit = queue_limit
         self._solver = ThreadPoolExecutor(workers, thread_name_prefix="csplan-room-solve")
+        # the group's plan after a reveal waits for a room solve, so it must not hold a solver thread
+        self._warmer = ThreadPoolExecutor(1, thread_name_prefix="csplan-room-warm")
         self._lock = threading.Lock()
         self._inflight: dict[tuple[str, str], Future[dict[str, Any]]] = {}
         self._listeners: dict[str, list[Listener]] = {}
 
     def close(self) -> None:
+        self._warmer.shutdown(wait=False, cancel_futures=True)
         self._solver.shutdown(wait=False, cancel_futures=True)
 
     # ---------------------------------------------------------------- listeners
@@ -136,7 +139,7 @@ class RoomService:
             raise ValueError(f"phase must be one of {', '.join(PHASES)}")
         room = self.store.set_phase(code, phase)
         if phase == "reveal":
-            self._solver.submit(self._warm_group, code, room.round)  # the results are ready when asked for
+            self._warmer.submit(self._warm_group, code, room.round)  # the results are ready when asked for
         self._changed(code, "phase")
         return room
 
@@ -172,9 +175,13 @@ class RoomService:
         return fut
 
     def _solve(self, key: tuple[str, str], fut: Future[dict[str, Any]], scenario: Scenario) -> None:
+        """Solve and store the plan before it leaves ``_inflight``, so that an identical table
+        asked for at any moment afterwards finds it stored (not solving, not solved twice)."""
         try:
             result = self.submit_plan(scenario).result()
-            self._finish(key, fut, plan_summary(scenario, result), None)
+            plan = plan_summary(scenario, result)
+            self.store.put_plan(key[0], key[1], plan)
+            self._finish(key, fut, plan, None)
         except BaseException as err:  # the waiting request answers with it
             self._finish(key, fut, None, err)
 
@@ -269,7 +276,6 @@ class RoomService:
         if entries:
             group, table, overrides = self.group_scenario(scenario, entries, kinds)
             plan = self.plan_of(code, group).result()
-            self.store.put_plan(code, weights_hash(group), plan)
             chosen_by = sum(1 for e in entries if e.manoeuvre == plan["manoeuvre"])
             out["group"] = {"severity_table": table, "severity": overrides, "plan": _plan_out(plan)}
             out["group_matches_majority"] = plan["manoeuvre"] == out["majority"]
