@@ -168,7 +168,7 @@ class RoomService:
             fut: Future[dict[str, Any]] = Future()
             self._inflight[key] = fut
         stored = self.store.plan(code, key[1])
-        if stored is not None:
+        if stored is not None and stored.get("status") != "failed":  # a failed plan is tried again
             self._finish(key, fut, stored, None)
         else:
             self._solver.submit(self._solve, key, fut, scenario)

@@ -223,17 +223,22 @@ class RoomStore:
     def _put_plan(self, conn: Connection, code: str, weights_hash: str, plan: dict[str, Any]) -> None:
         values = {"room_code": code, "weights_hash": weights_hash, "plan": json.dumps(plan, allow_nan=False),
                   "created_at": _now()}
-        dialect = conn.dialect.name
-        if dialect == "sqlite":
-            conn.execute(sqlite.insert(plans).values(**values).on_conflict_do_nothing())
-        elif dialect == "postgresql":
-            conn.execute(postgresql.insert(plans).values(**values).on_conflict_do_nothing())
-        elif conn.execute(select(plans.c.weights_hash).where(
-                plans.c.room_code == code, plans.c.weights_hash == weights_hash)).first() is None:
-            conn.execute(insert(plans).values(**values))
+        stored = conn.execute(select(plans.c.plan).where(
+            plans.c.room_code == code, plans.c.weights_hash == weights_hash)).scalar_one_or_none()
+        if stored is None:
+            dialect = conn.dialect.name
+            ins = {"sqlite": sqlite.insert, "postgresql": postgresql.insert}.get(dialect)
+            if ins is None:
+                conn.execute(insert(plans).values(**values))
+            else:  # another writer may have inserted it since the read: theirs is as good
+                conn.execute(ins(plans).values(**values).on_conflict_do_nothing())
+        elif json.loads(stored).get("status") == "failed" and plan.get("status") != "failed":
+            conn.execute(update(plans).where(plans.c.room_code == code, plans.c.weights_hash == weights_hash)
+                         .values(plan=values["plan"], created_at=values["created_at"]))
 
     def put_plan(self, code: str, weights_hash: str, plan: dict[str, Any]) -> None:
-        """Keep the plan of a weight table as soon as it is solved (a submission's or the group's)."""
+        """Keep the plan of a weight table as soon as it is solved (a submission's or the group's).
+        A stored plan stays, unless it failed and this one did not."""
         with self._tx() as conn:
             self._put_plan(conn, code, weights_hash, plan)
 

@@ -280,16 +280,18 @@ async def results(code: Annotated[str, CodePath], request: Request, key: Facilit
                       "an earlier round (default: the current one)"))] = None) -> dict[str, Any]:
     """From ``reveal`` on: per kind the distribution of C; the group's (median) weights and their
     plan; the manoeuvre classes, the majority, and whether the group's path is the majority's; from
-    round 2 the shift since the last round. Before ``reveal`` only the facilitator may preview."""
+    round 2 the shift since the last round. Before the current round's ``reveal`` only the
+    facilitator may preview it; earlier rounds (``?round=``) are open."""
     rooms = _rooms(request)
     room = await run_in_threadpool(find_room, request, code)
-    if room.phase in ("lobby", "weigh"):
-        if key is None:
-            raise _hidden(room)
-        await run_in_threadpool(facilitator, request, room, key)
     if round_ is not None and round_ > room.round:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"room {room.code} is at round {room.round}; "
                                                        f"there is no round {round_} yet")
+    current = round_ is None or round_ == room.round
+    if current and room.phase in ("lobby", "weigh"):  # an earlier round stays open: the room has moved on
+        if key is None:
+            raise _hidden(room)
+        await run_in_threadpool(facilitator, request, room, key)
     return await run_in_threadpool(rooms.results, room.code, round_)
 
 

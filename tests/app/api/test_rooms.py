@@ -550,6 +550,9 @@ def test_the_second_round_shows_the_shift(c: httpx.Client) -> None:
     run_round(c, room, people, ROUND_1)
     first = reveal(c, room)
     assert c.post(f"/api/rooms/{room.code}/rounds", headers=room.fk).json()["round"] == 2
+    # while round 2 is weighed, its results are hidden and round 1's stay open
+    assert c.get(f"/api/rooms/{room.code}/results").status_code == 409
+    assert c.get(f"/api/rooms/{room.code}/results", params={"round": 1}).json()["per_kind"] == first["per_kind"]
     round_2 = [("Ann", {"pedestrian": 60.0, "car": 20.0}, None),
                ("Bob", {"pedestrian": 30.0, "car": 100.0, "bicycle": 30.0}, None),
                ("Cem", {"pedestrian": 40.0, "car": 60.0}, None)]  # Dee and the fifth sit this one out
