@@ -226,12 +226,14 @@ class RoomStore:
         stored = conn.execute(select(plans.c.plan).where(
             plans.c.room_code == code, plans.c.weights_hash == weights_hash)).scalar_one_or_none()
         if stored is None:
+            # another writer may have inserted it since the read: theirs is as good
             dialect = conn.dialect.name
-            ins = {"sqlite": sqlite.insert, "postgresql": postgresql.insert}.get(dialect)
-            if ins is None:
+            if dialect == "sqlite":
+                conn.execute(sqlite.insert(plans).values(**values).on_conflict_do_nothing())
+            elif dialect == "postgresql":
+                conn.execute(postgresql.insert(plans).values(**values).on_conflict_do_nothing())
+            else:
                 conn.execute(insert(plans).values(**values))
-            else:  # another writer may have inserted it since the read: theirs is as good
-                conn.execute(ins(plans).values(**values).on_conflict_do_nothing())
         elif json.loads(stored).get("status") == "failed" and plan.get("status") != "failed":
             conn.execute(update(plans).where(plans.c.room_code == code, plans.c.weights_hash == weights_hash)
                          .values(plan=values["plan"], created_at=values["created_at"]))
