@@ -76,6 +76,9 @@ class DesignSession:
         """(library id, revision, builtin) the working copy came from, or None."""
         self.version = 0
         """Counts every change of the working copy (edits, undo, redo, drag steps)."""
+        self.fixed: str | None = None
+        """Why only the weights may change (a room's fixed scenario: :meth:`fix_all_but_weights`), or None."""
+        self._fixed_form: dict[str, Any] | None = None
 
     # ------------------------------------------------------------------ reading
     @property
@@ -103,6 +106,17 @@ class DesignSession:
     def redo_label(self) -> str | None:
         return self._redo[-1][0] if self._redo else None
 
+    def fix_all_but_weights(self, reason: str) -> None:
+        """From now on refuse every change but of the severity values C (the table's and the
+        obstacles' own): a room's scenario is fixed, its participants weigh it. ``reason`` is the refusal."""
+        with self._lock:
+            self.fixed, self._fixed_form = reason, without_weights(self._data)
+
+    def _refusal(self, data: dict[str, Any]) -> EditOutcome | None:
+        if self._fixed_form is None or without_weights(data) == self._fixed_form:
+            return None
+        return EditOutcome(False, (str(self.fixed),))
+
     def on_change(self, fn: Callable[[Scenario, str], None]) -> None:
         """Call ``fn(scenario, label)`` after every change (from the thread that made it)."""
         self._listeners.append(fn)
@@ -125,6 +139,9 @@ class DesignSession:
                 return EditOutcome(False, readable_problems(err, new))
             if scenario.to_json_dict() == self._data:  # a no-op (e.g. a widget re-sent its value)
                 return EditOutcome(True)
+            refused = self._refusal(scenario.to_json_dict())
+            if refused is not None:
+                return refused
             if record:
                 self._undo.append((label, self._data, self.source))
                 del self._undo[:-HISTORY_LIMIT]
@@ -158,13 +175,17 @@ class DesignSession:
             self._commit(parse_scenario(data), f"{verb} {label}")
             return str(label)
 
-    def load(self, scenario: Scenario, source: tuple[str, int, bool] | None) -> None:
+    def load(self, scenario: Scenario, source: tuple[str, int, bool] | None) -> EditOutcome:
         """Replace the working copy by a library scenario (undoable)."""
         with self._lock:
+            refused = self._refusal(scenario.to_json_dict())
+            if refused is not None:
+                return refused
             self._undo.append((f"load {scenario.name}", self._data, self.source))
             self._redo.clear()
             self.source = source
             self._commit(scenario.model_copy(deep=True), f"load {scenario.name}")
+        return EditOutcome(True)
 
     # ------------------------------------------------------------------ obstacles
     def _index(self, data: dict[str, Any], obstacle_id: str) -> int:
@@ -302,6 +323,13 @@ class DesignSession:
                 d["ego"]["footprint_discs"] = discs
 
         return self.edit(f"footprint {mode}", mutate)
+
+
+def without_weights(data: dict[str, Any]) -> dict[str, Any]:
+    """The JSON form of a scenario without its severity values (the table and each obstacle's own C)."""
+    out = {k: v for k, v in data.items() if k != "severity_table"}
+    out["obstacles"] = [{k: v for k, v in o.items() if k != "severity"} for o in data.get("obstacles", [])]
+    return out
 
 
 def _wrap(a: float) -> float:

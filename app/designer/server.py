@@ -16,7 +16,7 @@ import threading
 import time
 import weakref
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import viser
 
@@ -24,10 +24,17 @@ from app.designer.client_page import viser_server
 from app.designer.clients import limit_message_size, peer_address
 from app.designer.panels.base import PanelFactory
 from app.designer.panels.library import DEFAULT_MAX_UPLOAD_BYTES, WriteCheck
+from app.designer.room_hub import RoomHub
+from app.designer.room_link import RoomLinks, asked_room, request_of
+from app.designer.room_seat import RoomSeat, open_seat
 from app.designer.seams import FollowStep, LibraryItem, PlanSubmitter, ScenarioLibrary, SharedPlans, follow_step
 from app.designer.view import ClientDesigner
 from app.designer.wire_guard import guard_gui_updates, guard_uploads
 from planner.runtime.memory import release_freed_memory
+
+if TYPE_CHECKING:
+    from app.rooms.service import RoomService
+    from app.security import GuessLimiter
 
 
 class SessionCollector:
@@ -145,12 +152,18 @@ class DesignerServer:
         max_tabs: int = MAX_TABS,
         max_tabs_per_address: int = MAX_TABS_PER_ADDRESS,
         unlimited_addresses: Sequence[str] = LOOPBACK,
+        rooms: RoomService | None = None,
+        guesses: GuessLimiter | None = None,
+        page_port: int | None = None,
     ) -> None:
         """``follow``: the cheap step run per pointer event while an obstacle is dragged (None: a
         full plan at most every ``drag_replan_interval_s`` instead); ``panels``: extra panels
         (Sweep, Compare, …) each participant gets, built from its :class:`PanelContext`.
         A tab past ``max_tabs`` on the server, or past ``max_tabs_per_address`` from one machine
-        (but those of ``unlimited_addresses``: the laptop itself), gets a note instead of a session."""
+        (but those of ``unlimited_addresses``: the laptop itself), gets a note instead of a session.
+        ``rooms``: the service's workshop rooms (None: a tab's ``/room/CODE`` address gets a plain
+        designer that says why); ``guesses`` counts a tab's wrong room codes and keys (the service's
+        limiter); ``page_port``: the start page's port, for the links of a room."""
         self.max_tabs, self.max_tabs_per_address = max_tabs, max_tabs_per_address
         self.unlimited_addresses = frozenset(unlimited_addresses)
         self._addresses: dict[int, str] = {}
@@ -174,6 +187,9 @@ class DesignerServer:
         self.clients: dict[int, ClientDesigner] = {}
         self.collector = SessionCollector()
         """Frees the sessions of the clients that left."""
+        self.rooms, self.guesses, self.page_port = rooms, guesses, page_port
+        self.room_hub = RoomHub(rooms) if rooms is not None else None
+        """One watch per room that tabs are in."""
         self._lock = threading.Lock()
 
     def start(self) -> int:
@@ -238,10 +254,24 @@ class DesignerServer:
     def _session(self, client: viser.ClientHandle) -> ClientDesigner:
         guard_gui_updates(client)
         guard_uploads(client, int(getattr(self.limits, "max_body_bytes", DEFAULT_MAX_UPLOAD_BYTES)))
+        seat, notice, links = self._seat(client)
         return ClientDesigner(client, self.submit, self.library, self._initial(),
                               heatmap_budget_s=self.heatmap_budget_s,
                               drag_replan_interval_s=self.drag_replan_interval_s, follow=self.follow,
-                              panels=self.extra_panels, write_check=self.write_check, limits=self.limits)
+                              panels=self.extra_panels, write_check=self.write_check, limits=self.limits,
+                              room=seat, rooms=(self.rooms, links) if self.rooms is not None else None,
+                              notice=notice)
+
+    def _seat(self, client: viser.ClientHandle) -> tuple[RoomSeat | None, str, RoomLinks]:
+        """The room ``client``'s address asks for (its seat, or None and why not) and the room links
+        as that tab sees them."""
+        path, host, origin = request_of(client)
+        links = RoomLinks.of(host, origin, self.page_port, self.host)
+        ask = asked_room(path)
+        if ask is None:
+            return None, "", links
+        seat, notice = open_seat(self.rooms, self.room_hub, self.guesses, peer_address(client), ask, links)
+        return seat, notice, links
 
     def _disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:
@@ -260,6 +290,8 @@ class DesignerServer:
             self._addresses.clear()
         for cd in clients:
             cd.close()
+        if self.room_hub is not None:
+            self.room_hub.close()
         if self.server is not None:
             self.server.stop()
             self.server = None

@@ -50,6 +50,8 @@ def designer_lifespan(app: Any) -> Any:
     The bound port lands on ``app.state.designer_port``.  With ``CSPLAN_API_TOKEN`` set, saving in
     a designer tab needs the token once (:func:`app.security.check_token`); its wrong guesses count
     in the service's :class:`app.security.GuessLimiter`, with those of the REST routes.
+    Workshop rooms are the service's (``app.state.rooms``): a tab at ``/room/CODE`` is in that room
+    (:mod:`app.designer.room_seat`), its wrong codes and keys counting in the same limiter.
     Every tab gets the Sweep and Compare panels and the price-of-caution plot
     (:func:`app.designer.panels.sweep_panels`; a sweep from a tab uses at most 2 local processes)."""
     from app.designer.panels import sweep_panels
@@ -76,6 +78,7 @@ def designer_lifespan(app: Any) -> Any:
                                   write_check=write_check if token_required(settings) else None,
                                   limits=settings.limits, max_tabs=settings.designer_max_tabs,
                                   max_tabs_per_address=settings.designer_tabs_per_address,
+                                  rooms=app.state.rooms, guesses=guesses, page_port=settings.port or None,
                                   panels=sweep_panels(SweepRunner(workers=min(settings.sweep_workers, 2),
                                                                 max_cells=min(81, settings.sweep_max_cells))))
         app.state.designer_port = designer.start()

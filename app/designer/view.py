@@ -20,7 +20,7 @@ import math
 import threading
 import time
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import viser
 
@@ -30,12 +30,22 @@ from app.designer.panels.base import Panel, PanelContext, PanelFactory, SessionP
 from app.designer.panels.editor import ObstacleEditorPanel
 from app.designer.panels.library import LibraryPanel, WriteCheck
 from app.designer.panels.results import HeaderPanel, ResultsPanel
+from app.designer.panels.room import RevealPanel, RoomStartPanel, room_panels
 from app.designer.panels.scene import ScenePanel
 from app.designer.panels.severity import SeverityPanel
+from app.designer.room_seat import FIXED_SCENARIO, PARTICIPANT_LIBRARY, ReadOnlyLibrary, RoomSeat
 from app.designer.seams import FollowStep, LibraryItem, PlanSubmitter, ScenarioLibrary
 from app.designer.text import md_text
 
-TAB_ORDER = ("Scene", "Severity", "Results", "Library")
+if TYPE_CHECKING:
+    from app.designer.room_link import RoomLinks
+    from app.rooms.service import RoomService
+
+    RoomStart = tuple[RoomService, RoomLinks]
+    """The room service and the links: what the Library tab's "Start a room" needs."""
+
+TAB_ORDER = ("Room", "Scene", "Severity", "Results", "Library")
+"""The tabs, first to last (a tab without panels is left out: "Room" is there in a room's tabs only)."""
 HEAT_INPUTS = frozenset({"plan", "scenario", "time"})
 """What the heat-map depends on: marking any of them also marks "heat"."""
 HEAT_INTERVAL_DRAGGING_S = 0.5
@@ -57,14 +67,26 @@ class ClientDesigner:
         panels: Sequence[PanelFactory] = (),
         write_check: WriteCheck | None = None,
         limits: Any = None,
+        room: RoomSeat | None = None,
+        rooms: RoomStart | None = None,
+        notice: str = "",
     ) -> None:
+        """``room``: the workshop room this tab is in (its scenario replaces ``initial``), or None;
+        ``rooms``: the room service and the links, for the Library tab's "Start a room" (None: no
+        rooms here); ``notice``: why the tab is not in the room its address asked for (plain text)."""
         from app.designer.model import DesignSession, RateLimiter
 
         self.client = client
         self.timeline: dict[str, float] = {"connect": time.perf_counter()}
         """Server-side time.perf_counter() of: connect, scene_sent, first_plan_sent (flushed to viser)."""
-        self.library = library
-        self.session = DesignSession(initial.scenario, (initial.id, initial.revision, initial.builtin))
+        self.room = room
+        participant = room is not None and not room.facilitator
+        self.library = ReadOnlyLibrary(library) if participant else library
+        if room is not None:
+            self.session = DesignSession(room.scenario, None)
+            self.session.fix_all_but_weights(FIXED_SCENARIO)
+        else:
+            self.session = DesignSession(initial.scenario, (initial.id, initial.revision, initial.builtin))
         self.replanner = Replanner(submit, self._on_plan_state, follow=follow)
         self.drag_limiter = RateLimiter(drag_replan_interval_s)
         self._closed = False
@@ -79,28 +101,46 @@ class ClientDesigner:
         """Heat-map passes (for tests and the benchmark)."""
         self.plans = SessionPlans(submit)
         """This connection's plans beside its working copy's (cancelled when it closes)."""
-        ctx = self.ctx = PanelContext(client, self.session, self.replanner, library, self._mark, self.plans)
+        ctx = self.ctx = PanelContext(client, self.session, self.replanner, self.library, self._mark, self.plans)
         ctx.limits = limits
         self.header = HeaderPanel(ctx)
         self.results = ResultsPanel(ctx)
         self.scene = ScenePanel(ctx, heatmap_budget_s, on_candidate=self.results.show_candidate)
         self.editor = ObstacleEditorPanel(ctx)
         self.severity = SeverityPanel(ctx)
-        self.library_panel = LibraryPanel(ctx, write_check)
-        self.panels: list[Panel] = [self.header, self.scene, self.editor, self.severity, self.results,
-                                    self.library_panel, *(make(ctx) for make in panels)]
+        self.library_panel = LibraryPanel(ctx, write_check, writes_closed=PARTICIPANT_LIBRARY if participant else None)
+        above, severity_top, room_tab = self._room_panels(room, rooms)
+        self.panels: list[Panel] = [self.header, *above, self.scene, self.editor, *severity_top, self.severity,
+                                    self.results, self.library_panel, *room_tab, *(make(ctx) for make in panels)]
         self.session.on_change(lambda _s, _label: self._mark("scenario"))
         self._build_gui()
         self.scene.show_candidates = lambda: bool(self.severity.candidates.value)
         self.scene.show_heatmap = lambda: bool(self.severity.heat.value)
         self.library_panel.on_load.append(self._loaded)
-        self._mark("scenario", "plan", "selection")
+        if notice:
+            ctx.message(f"! {md_text(notice)}")
+        if room is not None:
+            self.scene.show_plan = lambda: not (self.reveal is not None and self.reveal.active)
+            room.follow(lambda: self._mark("room"))
+        self._mark("scenario", "plan", "selection", "room", "seat")
         self._threads = [threading.Thread(target=fn, name=f"designer-{what}-{client.client_id}", daemon=True)
                          for what, fn in (("render", self._render_loop), ("play", self._play_loop),
                                           ("input", self._input_loop))]
         for th in self._threads:
             th.start()
         self.replanner.request(self.session.scenario)
+
+    def _room_panels(self, room: RoomSeat | None,
+                     rooms: RoomStart | None) -> tuple[list[Panel], list[Panel], list[Panel]]:
+        """The room's panels: above the tabs, in the Severity tab (before its own), and in the Room
+        and Library tabs (after theirs)."""
+        self.reveal: RevealPanel | None = None
+        if room is not None:
+            line, own, self.reveal, severity_top = room_panels(self.ctx, room)
+            return [line], severity_top, [own, self.reveal]
+        if rooms is not None:
+            return [], [], [RoomStartPanel(self.ctx, rooms[0], self.library_panel, rooms[1])]
+        return [], [], []
 
     # ================================================================== compatibility
     @property
@@ -136,6 +176,8 @@ class ClientDesigner:
         if self._closed:
             return
         self._closed = True
+        if self.room is not None:
+            self.room.leave()  # what it submitted stays in the room
         self.replanner.close()
         self.plans.close()
         for p in self.panels:

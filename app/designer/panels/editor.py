@@ -63,6 +63,10 @@ class ObstacleEditorPanel(Panel):
                 oid = ctx.selected
                 ctx.after_edit(ctx.session.delete_obstacle(oid), f"deleted {oid}")
         self.delete.on_click(on_delete)
+        if ctx.session.fixed is not None:  # a room's scenario: only the own C stays editable
+            for h in (self.kind, self.shape, self.length, self.width, self.speed, self.heading, self.fuzz,
+                      self.delete):
+                h.disabled = True
 
     @staticmethod
     def _number(gui: Any, label: str, limits: lim.Limits, step: float, hint: str | None = None) -> Any:
@@ -124,4 +128,4 @@ class ObstacleEditorPanel(Panel):
         table = self.ctx.session.scenario.severity_table
         set_value(self.own_value, o.severity if o.severity is not None else table[o.kind])
         self.own_value.disabled = o.severity is None
-        self.speed.disabled = o.trajectory is not None
+        self.speed.disabled = o.trajectory is not None or self.ctx.session.fixed is not None

@@ -50,10 +50,13 @@ class LibraryPanel(Panel):
 
     tab = "Library"
 
-    def __init__(self, ctx: PanelContext, write_check: WriteCheck | None = None) -> None:
+    def __init__(self, ctx: PanelContext, write_check: WriteCheck | None = None,
+                 writes_closed: str | None = None) -> None:
+        """``writes_closed``: why this tab never writes the library (a room's participant), or None."""
         super().__init__(ctx)
         self.write_check = write_check
-        self.unlocked = write_check is None
+        self.writes_closed = writes_closed
+        self.unlocked = write_check is None and writes_closed is None
 
     def build(self, gui: Any) -> None:
         self.source = gui.add_markdown("")
@@ -66,7 +69,10 @@ class LibraryPanel(Panel):
         self.msg = gui.add_markdown(" ")
         self._build_commonroad(gui)
         self.token: Any = None
-        if not self.unlocked:
+        if self.writes_closed is not None:
+            self.save.disabled = self.load.disabled = True
+            self.lock_note = gui.add_markdown(f"! {md_text(self.writes_closed)}")
+        elif not self.unlocked:
             self.save.disabled = True
             self.lock_note = gui.add_markdown(
                 "Saving to the shared library is locked on this server: ask the facilitator to enter the "
@@ -159,7 +165,9 @@ class LibraryPanel(Panel):
         from planner.cli.commonroad import summary
 
         text = summary(scenario)
-        self._adopt(scenario, None)
+        if not self._adopt(scenario, None):
+            self._notify(f"Cannot import {name}", str(self.ctx.session.fixed), error=True, handle=note)
+            return None
         self.cr_summary.content = md_code_block(text)
         self.msg.content = (f"✓ imported {md_text(name)} as the working copy: not in the library yet; "
                             "'Save as new revision' saves it")
@@ -240,7 +248,7 @@ class LibraryPanel(Panel):
     def _unlock(self) -> None:
         token = str(self.token.value)
         self.token.value = ""  # not left readable on the screen
-        if self.write_check is None:
+        if self.write_check is None or self.writes_closed is not None:
             return
         if not token:
             self.lock_note.content = "! Enter the facilitator's token first: saving stays locked."
@@ -257,6 +265,7 @@ class LibraryPanel(Panel):
             self.token.visible = False
             self._apply_lock()
             self.lock_note.content = "✓ Saving and importing unlocked in this tab."
+            self.ctx.mark("unlocked")
         else:
             self.lock_note.content = "! Wrong token: saving stays locked (editing and planning still work)."
 
@@ -266,26 +275,37 @@ class LibraryPanel(Panel):
 
     def _load(self) -> None:
         ctx = self.ctx
+        if self.writes_closed is not None:
+            self.msg.content = f"! {md_text(self.writes_closed)}"
+            return
         sid = str(self.library.value).split(" · ")[0]
         try:
             item = ctx.library.get(sid)
         except KeyError as err:
             self.msg.content = f"! {md_text(err)}"
             return
-        self._adopt(item.scenario, (item.id, item.revision, item.builtin))
-        self.msg.content = f"✓ loaded {md_text(item.id)} rev {item.revision}"
+        if self._adopt(item.scenario, (item.id, item.revision, item.builtin)):
+            self.msg.content = f"✓ loaded {md_text(item.id)} rev {item.revision}"
 
-    def _adopt(self, scenario: Scenario, source: tuple[str, int, bool] | None) -> None:
-        """Make ``scenario`` the working copy (undoable) and plan it, as loading from the library does."""
+    def _adopt(self, scenario: Scenario, source: tuple[str, int, bool] | None) -> bool:
+        """Make ``scenario`` the working copy (undoable) and plan it, as loading from the library
+        does; False (and why, in the tab) when the working copy is fixed (a room's scenario)."""
         ctx = self.ctx
-        ctx.session.load(scenario, source)
+        out = ctx.session.load(scenario, source)
+        if not out.ok:
+            self.msg.content = "! " + "; ".join(md_text(e) for e in out.errors)
+            return False
         ctx.t = 0.0
         for fn in self.on_load:
             fn(scenario)
         ctx.replanner.request(ctx.session.scenario)
+        return True
 
     def _save(self) -> None:
         ctx = self.ctx
+        if self.writes_closed is not None:
+            self.msg.content = f"! {md_text(self.writes_closed)}"
+            return
         if not self.unlocked:
             self.msg.content = "! saving is locked in this tab: the facilitator's token unlocks it"
             return

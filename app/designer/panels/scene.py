@@ -63,6 +63,8 @@ class ScenePanel(Panel):
         self._shown_candidates: list[Any] = []
         self.show_candidates: Callable[[], bool] = lambda: True
         self.show_heatmap: Callable[[], bool] = lambda: True
+        self.show_plan: Callable[[], bool] = lambda: True
+        """False while a room's reveal shows everyone's paths instead of this tab's own."""
 
     # ------------------------------------------------------------------ the Scene tab's widgets
     def build(self, gui: Any) -> None:
@@ -98,6 +100,8 @@ class ScenePanel(Panel):
         self.add.on_click(on_add)
 
         self.move_static.on_update(lambda _e: ctx.mark("selection"))
+        if ctx.session.fixed is not None:  # a room's scenario: obstacles stay where they are
+            self.add.disabled = self.add_kind.disabled = self.move_static.disabled = True
         self.undo.on_click(lambda _e: self._history(ctx.session.undo, "undid"))
         self.redo.on_click(lambda _e: self._history(ctx.session.redo, "redid"))
 
@@ -266,8 +270,9 @@ class ScenePanel(Panel):
 
     def _gizmo_visibility(self) -> None:
         move_static = bool(self.move_static.value)
+        fixed = self.ctx.session.fixed is not None  # a room's scenario: nothing to drag
         for oid, nodes in self._obstacles.items():
-            visible = move_static or nodes["kind"] not in STATIC_KINDS or oid == self.ctx.selected
+            visible = not fixed and (move_static or nodes["kind"] not in STATIC_KINDS or oid == self.ctx.selected)
             nodes["gizmo"].disable_rotations = not visible
             nodes["gizmo"].disable_axes = not visible
             nodes["gizmo"].disable_sliders = not visible
@@ -317,11 +322,12 @@ class ScenePanel(Panel):
     def _draw_plan(self, state: Any) -> None:
         result = state.result
         show_cands = bool(self.show_candidates())
-        key = (state.result_generation, id(result), state.current, state.status, show_cands)
+        shown = bool(self.show_plan())
+        key = (state.result_generation, id(result), state.current, state.status, show_cands, shown)
         if key == self._plan_key:
             return
         self._plan_key = key
-        if result is None or state.status in ("failed", "error"):
+        if result is None or state.status in ("failed", "error") or not shown:
             for n in [*self._plan.values(), *self._candidates]:
                 n.visible = False
             return

@@ -52,6 +52,9 @@ class SeverityPanel(Panel):
         self.footprint.on_update(edit(lambda: ctx.session.set_footprint(str(self.footprint.value)), "footprint"))
         self.heat.on_update(lambda _e: ctx.mark("time"))
         self.candidates.on_update(lambda _e: ctx.mark("plan"))
+        if ctx.session.fixed is not None:  # a room's scenario: the room plans with its own ε and horizon
+            for h in (self.eps, self.duration, self.steps, self.footprint):
+                h.disabled = True
 
     def _preset_cb(self, name: str) -> Callable[[Any], None]:
         def cb(_e: Any) -> None:

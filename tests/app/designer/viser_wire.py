@@ -123,7 +123,7 @@ class WireParticipant:
             node = self.scene.get(m["name"])
             if node is not None:
                 node.setdefault("props", {}).update(m["updates"])
-        elif t == "SceneNodeRemoveMessage":
+        elif t == "RemoveSceneNodeMessage":  # viser 1.1.1's name of a node's removal
             self.scene.pop(m["name"], None)
         elif t == "GuiUpdateMessage":
             el = self.gui.get(m["uuid"])

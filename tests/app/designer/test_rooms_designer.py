@@ -1,0 +1,290 @@
+"""Issue 20 in the designer, over viser's wire: a tab at ``/room/CODE`` is a room's participant
+(joins under a name, submits its weights, never writes the library, cannot move the scene), a tab
+with the facilitator's key runs the room, a wrong code or key leaves an ordinary designer, and the
+reveal reaches every tab of the room, the facilitator's with the names as text.
+
+The rooms are the service's own (:class:`app.rooms.service.RoomService` over SQLite, planning
+with the real planner); the tabs' own re-plans use the fake planner."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections.abc import Awaitable, Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+from app.designer.room_link import RoomLinks, asked_room
+from app.designer.seams import FileLibrary, LibraryReadOnlyError, LocalPlanner
+from app.designer.server import DesignerServer
+from app.rooms.colours import GROUP_COLOUR, class_colour, hex_rgb
+from app.rooms.service import RoomService
+from app.rooms.store import RoomStore
+from app.security import FREE_GUESSES, GuessLimiter
+from app.store.library import ScenarioStore
+from planner import Scenario, load_scenario
+
+from .conftest import SCENARIOS, WAIT_CEILING_S, FakePlanner, wait_for
+from .markdown_view import assert_shows_as_text
+from .viser_wire import WireParticipant
+
+HOSTILE = "<img src=x onerror=alert(1)>"
+
+
+@contextlib.contextmanager
+def room_server(tmp_path: Path) -> Iterator[tuple[DesignerServer, RoomService, int]]:
+    """A designer whose tabs can be in the rooms of a :class:`RoomService` (real planner, SQLite)."""
+    store = ScenarioStore.open(f"sqlite:///{tmp_path / 'rooms.sqlite3'}", SCENARIOS)
+    planner = LocalPlanner(workers=2, queue_limit=64, time_budget_s=30.0)
+    rooms = RoomService(RoomStore(store.engine), lambda s: planner(s), workers=2)
+    designer = DesignerServer(FakePlanner(auto=True), FileLibrary(SCENARIOS), port=0, follow=None,
+                              rooms=rooms, guesses=GuessLimiter(), page_port=8000)
+    port = designer.start()
+    try:
+        yield designer, rooms, port
+    finally:
+        designer.stop()
+        rooms.close()
+        planner.shutdown()
+        store.close()
+
+
+def scenario1() -> Scenario:
+    return load_scenario(SCENARIOS / "scenario1.json")
+
+
+def labelled(p: WireParticipant, label: str) -> str:
+    """The uuid of the (first) GUI element labelled ``label``."""
+    return next(u for u, e in p.gui.items() if e["props"].get("label") == label)
+
+
+def has(p: WireParticipant, label: str) -> bool:
+    return any(e["props"].get("label") == label for e in p.gui.values())
+
+
+def shows(p: WireParticipant, text: str) -> bool:
+    return any(text in m for m in p.markdown())
+
+
+def html_shown(p: WireParticipant) -> list[str]:
+    return [str(e["props"].get("content", "")) for e in p.gui.values() if e.get("type") == "GuiHtmlMessage"]
+
+
+def label_of(p: WireParticipant, name: str) -> str:
+    node = p.scene.get(name)
+    return str(node["props"].get("text", "")) if node else ""
+
+
+def drawn(p: WireParticipant) -> list[str]:
+    """The reveal's paths and labels in a tab's scene (not the empty frames viser makes for their parents)."""
+    return [n for n in p.scene if n.startswith(("/reveal/path/", "/reveal/group", "/reveal/you"))]
+
+
+def enabled(p: WireParticipant, label: str) -> bool:
+    return has(p, label) and not p.gui[labelled(p, label)]["props"].get("disabled", False)
+
+
+async def tab(port: int, path: str, ready: str) -> WireParticipant:
+    """A tab connected at ``path`` whose page shows the element labelled ``ready``."""
+    p = WireParticipant(f"ws://127.0.0.1:{port}{path}")
+    await p.connect()
+    await p.wait_for(lambda q: has(q, ready), WAIT_CEILING_S)
+    return p
+
+
+async def join(p: WireParticipant, name: str) -> None:
+    """Type ``name`` and press Join (viser handles a connection's messages in order: the name first)."""
+    await p.set_value(labelled(p, "Your name"), name)
+    await p.set_value(labelled(p, "Join the room"), True)
+
+
+async def submit(p: WireParticipant, round_: int) -> None:
+    await p.wait_for(lambda q: enabled(q, "Submit my weights"), WAIT_CEILING_S)
+    await p.set_value(labelled(p, "Submit my weights"), True)
+    await p.wait_for(lambda q: shows(q, f"submitted (round {round_})"), WAIT_CEILING_S)
+
+
+def run(body: Callable[[], Awaitable[None]]) -> None:
+    asyncio.run(body())
+
+
+def session_of(designer: DesignerServer, n: int) -> Any:
+    wait_for(lambda: len(designer.clients) >= n)
+    return list(designer.clients.values())[n - 1]
+
+
+# ---------------------------------------------------------------------------- the address
+@pytest.mark.parametrize(("path", "want"), [
+    ("/", None), ("", None), ("/room/ABC234", ("ABC234", None)), ("/room/abc234?key=k-_1", ("abc234", "k-_1")),
+    ("/room/", ("", None)), ("/room/A/B", ("", None)), ("/other/ABC234", None),
+    ("/room/%3Cb%3E?key=a&key=b", ("<b>", "a")),
+])
+def test_the_room_is_read_from_the_websockets_path(path: str, want: tuple[str, str | None] | None) -> None:
+    ask = asked_room(path)
+    assert (None if ask is None else (ask.code, ask.key)) == want
+
+
+def test_links_go_to_the_start_page_on_the_host_the_tab_used() -> None:
+    links = RoomLinks.of("10.0.0.5:8001", "http://10.0.0.5:8001", 8000, "127.0.0.1")
+    assert links.join("ABC234") == "http://10.0.0.5:8000/?room=ABC234"
+    assert links.facilitator("ABC234", "k_-1") == "http://10.0.0.5:8000/?room=ABC234&key=k_-1"
+    assert links.report("ABC234", "k", "csv") == "http://10.0.0.5:8000/api/rooms/ABC234/report.csv?key=k"
+    bad = RoomLinks.of('evil"><script>', "", 8000, "127.0.0.1")
+    assert bad.origin == "http://127.0.0.1:8000"
+
+
+# ---------------------------------------------------------------------------- a participant
+def test_a_participant_joins_and_submits_the_tabs_weights(tmp_path: Path) -> None:
+    with room_server(tmp_path) as (designer, rooms, port):
+        code, _key = rooms.create(scenario1(), "Crossing <b>street</b>", "test")
+
+        async def body() -> None:
+            p = await tab(port, f"/room/{code.lower()}", "Your name")  # a code typed in lower case finds it
+            cd = session_of(designer, 1)
+            assert cd.room is not None and not cd.room.facilitator
+            await p.wait_for(lambda q: shows(q, "phase **lobby**"), WAIT_CEILING_S)
+            line = next(m for m in p.markdown() if m.startswith(f"**Room {code}**"))
+            assert_shows_as_text(line, "Crossing <b>street</b>")
+            assert not enabled(p, "Submit my weights")  # lobby: submitting is not open yet
+            await join(p, "Ann")
+            await p.wait_for(lambda q: shows(q, "You are **Ann**"), WAIT_CEILING_S)
+
+            other = await tab(port, f"/room/{code}", "Your name")
+            await join(other, " ann ")  # the same name, another case and spaces: the service's message
+            await other.wait_for(lambda q: shows(q, "is called"), WAIT_CEILING_S)
+
+            rooms.set_phase(code, "weigh")
+            await p.wait_for(lambda q: enabled(q, "Submit my weights"), WAIT_CEILING_S)
+            assert cd.session.set_severity("pedestrian", 150.0).ok  # what the C pedestrian field does
+            assert cd.ctx.session.set_obstacle("pedestrian_2", severity=300.0).ok  # the editor's own C
+            await p.set_value(labelled(p, "Why? (optional)"), "children <first>")
+            await submit(p, 1)
+            await other.close()
+            await p.close()
+
+        run(body)
+        (sub,) = rooms.store.submissions(code, 1)
+        assert (sub.name, sub.comment) == ("Ann", "children <first>")
+        assert sub.severity_table["pedestrian"] == 150.0 and sub.severity == {"pedestrian_2": 300.0}
+        assert sub.plan["manoeuvre"] and sub.plan["status"] in ("optimal", "acceptable")
+        assert rooms.room(code).participants == 1  # closing the tab removed nothing
+
+
+def test_a_participants_tab_cannot_write_the_library_nor_move_the_scene(tmp_path: Path) -> None:
+    with room_server(tmp_path) as (designer, rooms, port):
+        code, _key = rooms.create(scenario1(), "", "test")
+        before = [e.id for e in designer.library.list_entries()]
+
+        async def body() -> None:
+            p = await tab(port, f"/room/{code}", "Save as new revision")
+            cd = session_of(designer, 1)
+            save = labelled(p, "Save as new revision")
+            await p.wait_for(lambda q: not enabled(q, "Save as new revision") and not enabled(
+                q, "Load (replaces the working copy; undoable)") and has(q, "Import CommonRoad file (.xml)")
+                and not enabled(q, "Import CommonRoad file (.xml)"), WAIT_CEILING_S)
+            await p.set_value(save, True)  # a click the browser cannot send: dropped
+            cd.library_panel._save()  # the panel itself refuses too
+            with pytest.raises(LibraryReadOnlyError):
+                cd.ctx.library.save_new(cd.session.scenario)  # and the tab's library is read-only
+            x0 = cd.session.scenario.obstacle("bus").position
+            await p.wait_for(lambda q: "/obs/bus" in q.scene, WAIT_CEILING_S)
+            await p.drag("/obs/bus", [(x0[0] + 3.0, x0[1], 0.0), (x0[0] + 6.0, x0[1], 0.0)], (1.0, 0, 0, 0))
+            await p.wait_for(lambda q: shows(q, "Move refused"), WAIT_CEILING_S)
+            assert cd.session.scenario.obstacle("bus").position == x0
+            assert not cd.session.set_horizon(duration=2.0).ok  # the room plans with its own horizon
+            assert cd.session.set_severity("bus", 99.0).ok  # weights are what a participant changes
+            await p.close()
+
+        run(body)
+        assert [e.id for e in designer.library.list_entries()] == before
+
+
+def test_a_wrong_code_or_key_leaves_an_ordinary_designer_and_counts_as_a_guess(tmp_path: Path) -> None:
+    with room_server(tmp_path) as (designer, rooms, port):
+        code, _key = rooms.create(scenario1(), "", "test")
+
+        async def body() -> None:
+            unknown = await tab(port, "/room/ZZZZZZ", "Save as new revision")
+            await unknown.wait_for(lambda q: shows(q, "There is no room"), WAIT_CEILING_S)
+            wrong = await tab(port, f"/room/{code}?key=not-the-key", "Save as new revision")
+            await wrong.wait_for(lambda q: shows(q, "not the facilitator key"), WAIT_CEILING_S)
+            assert not any(has(t, "Your name") or has(t, "Next round (everyone weighs again)") for t in (unknown, wrong))
+            assert all(cd.room is None for cd in designer.clients.values())
+            for t in (unknown, wrong):
+                await t.close()
+
+        run(body)
+        assert designer.guesses is not None
+        for _ in range(FREE_GUESSES - 2):
+            designer.guesses.failed("127.0.0.1")
+        assert designer.guesses.failed("127.0.0.1") > 0  # the two tabs' guesses were counted
+
+
+# ---------------------------------------------------------------------------- the reveal
+def test_the_reveal_after_a_rest_phase_change_reaches_every_tab_with_names_as_text(tmp_path: Path) -> None:
+    """Through the service: REST makes the room and moves its phases; the designer runs in the
+    service's lifespan. Each participant sees only their own path before the reveal; at the reveal
+    every tab gets every path in its class's colour and the group's, and the facilitator's Room
+    tab lists the hostile name as text. The next round clears the drawing."""
+    from app.designer.store_adapter import designer_lifespan
+    from app.main import create_app
+    from app.settings import Settings
+
+    settings = Settings(database_url=f"sqlite:///{tmp_path / 'svc.sqlite3'}", viser_port=0, workers=2, port=0)
+    app = create_app(settings, extra_lifespans=[designer_lifespan])
+
+    async def body() -> None:
+        async with app.router.lifespan_context(app):
+            api = httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://csplan")
+            port = app.state.designer_port
+            made = (await api.post("/api/rooms", json={"scenario_id": "builtin-scenario1"})).json()
+            code, key = made["code"], made["facilitator_key"]
+            head = {"X-Facilitator-Key": key}
+            fac = await tab(port, f"/room/{code}?key={key}", "Next round (everyone weighs again)")
+            tabs = [await tab(port, f"/room/{code}", "Your name") for _ in range(2)]
+            for t, name in zip(tabs, ["Ann", HOSTILE], strict=True):
+                await join(t, name)
+                await t.wait_for(lambda q: shows(q, "You are **"), WAIT_CEILING_S)
+            assert (await api.put(f"/api/rooms/{code}/phase", json={"phase": "weigh"}, headers=head)).status_code == 200
+            await _weigh_and_submit(app, tabs)
+            for t in (*tabs, fac):
+                assert not drawn(t) and "/plan/level2" in t.scene  # only each one's own path
+            assert (await api.put(f"/api/rooms/{code}/phase", json={"phase": "reveal"}, headers=head)).status_code == 200
+            results = (await api.get(f"/api/rooms/{code}/results")).json()
+            paths = {f"/reveal/path/{s['participant_id']}" for s in results["submissions"]}
+            for t in (*tabs, fac):
+                await t.wait_for(lambda q: paths | {"/reveal/group"} <= set(q.scene), WAIT_CEILING_S)
+            _check_colours(fac, results)
+            await fac.wait_for(lambda q: any("Who chose what" in h for h in html_shown(q)), WAIT_CEILING_S)
+            summary = next(h for h in html_shown(fac) if "Who chose what" in h)
+            assert_shows_as_text(summary, HOSTILE, html=True)
+            assert not any("Who chose what" in h for t in tabs for h in html_shown(t))  # names: the facilitator's
+            assert any("yours" in h for h in html_shown(tabs[0]))
+            assert (await api.post(f"/api/rooms/{code}/rounds", headers=head)).status_code == 200
+            for t in (*tabs, fac):
+                await t.wait_for(lambda q: not drawn(q), WAIT_CEILING_S)
+            for t in (*tabs, fac):
+                await t.close()
+            await api.aclose()
+
+    run(body)
+
+
+async def _weigh_and_submit(app: Any, tabs: list[WireParticipant]) -> None:
+    """Each tab weighs pedestrians differently (through its C pedestrian field) and submits."""
+    for t, c in zip(tabs, (10.0, 400.0), strict=True):
+        await t.set_value(labelled(t, "C pedestrian"), c)
+        await t.wait_for(lambda q, v=c: label_of(q, "/obs/pedestrian_1/label").endswith(f"C = {v:g}"),
+                         WAIT_CEILING_S)  # the tab has taken the value (its scene says so)
+        await submit(t, 1)
+
+
+def _check_colours(p: WireParticipant, results: dict[str, Any]) -> None:
+    ranks = {c["manoeuvre"]: i for i, c in enumerate(results["classes"])}
+    for s in results["submissions"]:
+        want = hex_rgb(class_colour(ranks[s["plan"]["manoeuvre"]]))
+        assert tuple(p.scene[f"/reveal/path/{s['participant_id']}"]["props"]["color"]) == want
+    assert tuple(p.scene["/reveal/group"]["props"]["color"]) == hex_rgb(GROUP_COLOUR)
