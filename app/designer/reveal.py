@@ -19,11 +19,12 @@ from app.designer import geometry as geo
 from app.designer.text import html_text
 from app.rooms.colours import GROUP_COLOUR, class_colour, hex_rgb
 
-PATH_WIDTH = 0.35
-GROUP_WIDTH = 1.0
-PATH_Z = 0.14
-GROUP_Z = 0.3
-"""Heights [m] of the ribbons: above the map and the heat-map, the group's above everyone's."""
+PATH_WIDTH = 0.4
+GROUP_WIDTH = 1.3
+GROUP_Z = 0.14
+PATH_Z = 0.2
+"""Heights [m] of the ribbons, above the map and the heat-map: the group's wide band below
+everyone's narrow ones, so that a path the group shares shows as a coloured line on black."""
 PREFIX = "/reveal"
 
 

@@ -47,8 +47,10 @@ def clean_name(name: str) -> str:
 
 
 def tab_weights(scenario: Scenario) -> tuple[dict[str, float], dict[str, float]]:
-    """What a tab submits: its severity table (kind -> C) and its obstacles' own C (id -> C)."""
-    table = {k.value: float(v) for k, v in scenario.severity_table.items()}
+    """What a tab submits: the C of each kind in its scene (kind -> C; the others decide nothing)
+    and its obstacles' own C (id -> C)."""
+    kinds = {o.kind for o in scenario.obstacles}
+    table = {k.value: float(v) for k, v in scenario.severity_table.items() if k in kinds}
     own = {o.id: float(o.severity) for o in scenario.obstacles if o.severity is not None}
     return table, own
 

@@ -31,7 +31,9 @@ from .conftest import SCENARIOS, WAIT_CEILING_S, FakePlanner, wait_for
 from .markdown_view import assert_shows_as_text
 from .viser_wire import WireParticipant
 
+NEXT_ROUND = "Next round (everyone weighs again)"
 HOSTILE = "<img src=x onerror=alert(1)>"
+HOSTILE_COMMENT = "[x](javascript:alert(1)) <script>alert(2)</script> **loud**"
 
 
 @contextlib.contextmanager
@@ -169,6 +171,7 @@ def test_a_participant_joins_and_submits_the_tabs_weights(tmp_path: Path) -> Non
         (sub,) = rooms.store.submissions(code, 1)
         assert (sub.name, sub.comment) == ("Ann", "children <first>")
         assert sub.severity_table["pedestrian"] == 150.0 and sub.severity == {"pedestrian_2": 300.0}
+        assert set(sub.severity_table) == {o.kind.value for o in scenario1().obstacles}  # the scene's kinds
         assert sub.plan["manoeuvre"] and sub.plan["status"] in ("optimal", "acceptable")
         assert rooms.room(code).participants == 1  # closing the tab removed nothing
 
@@ -211,7 +214,7 @@ def test_a_wrong_code_or_key_leaves_an_ordinary_designer_and_counts_as_a_guess(t
             await unknown.wait_for(lambda q: shows(q, "There is no room"), WAIT_CEILING_S)
             wrong = await tab(port, f"/room/{code}?key=not-the-key", "Save as new revision")
             await wrong.wait_for(lambda q: shows(q, "not the facilitator key"), WAIT_CEILING_S)
-            assert not any(has(t, "Your name") or has(t, "Next round (everyone weighs again)") for t in (unknown, wrong))
+            assert not any(has(t, "Your name") or has(t, NEXT_ROUND) for t in (unknown, wrong))
             assert all(cd.room is None for cd in designer.clients.values())
             for t in (unknown, wrong):
                 await t.close()
@@ -243,16 +246,18 @@ def test_the_reveal_after_a_rest_phase_change_reaches_every_tab_with_names_as_te
             made = (await api.post("/api/rooms", json={"scenario_id": "builtin-scenario1"})).json()
             code, key = made["code"], made["facilitator_key"]
             head = {"X-Facilitator-Key": key}
-            fac = await tab(port, f"/room/{code}?key={key}", "Next round (everyone weighs again)")
+            fac = await tab(port, f"/room/{code}?key={key}", NEXT_ROUND)
             tabs = [await tab(port, f"/room/{code}", "Your name") for _ in range(2)]
             for t, name in zip(tabs, ["Ann", HOSTILE], strict=True):
                 await join(t, name)
                 await t.wait_for(lambda q: shows(q, "You are **"), WAIT_CEILING_S)
-            assert (await api.put(f"/api/rooms/{code}/phase", json={"phase": "weigh"}, headers=head)).status_code == 200
+            assert (await api.put(f"/api/rooms/{code}/phase", json={"phase": "weigh"},
+                                  headers=head)).status_code == 200
             await _weigh_and_submit(app, tabs)
             for t in (*tabs, fac):
                 assert not drawn(t) and "/plan/level2" in t.scene  # only each one's own path
-            assert (await api.put(f"/api/rooms/{code}/phase", json={"phase": "reveal"}, headers=head)).status_code == 200
+            assert (await api.put(f"/api/rooms/{code}/phase", json={"phase": "reveal"},
+                                  headers=head)).status_code == 200
             results = (await api.get(f"/api/rooms/{code}/results")).json()
             paths = {f"/reveal/path/{s['participant_id']}" for s in results["submissions"]}
             for t in (*tabs, fac):
@@ -260,7 +265,7 @@ def test_the_reveal_after_a_rest_phase_change_reaches_every_tab_with_names_as_te
             _check_colours(fac, results)
             await fac.wait_for(lambda q: any("Who chose what" in h for h in html_shown(q)), WAIT_CEILING_S)
             summary = next(h for h in html_shown(fac) if "Who chose what" in h)
-            assert_shows_as_text(summary, HOSTILE, html=True)
+            assert_shows_as_text(summary, HOSTILE, HOSTILE_COMMENT, html=True)
             assert not any("Who chose what" in h for t in tabs for h in html_shown(t))  # names: the facilitator's
             assert any("yours" in h for h in html_shown(tabs[0]))
             assert (await api.post(f"/api/rooms/{code}/rounds", headers=head)).status_code == 200
@@ -274,7 +279,9 @@ def test_the_reveal_after_a_rest_phase_change_reaches_every_tab_with_names_as_te
 
 
 async def _weigh_and_submit(app: Any, tabs: list[WireParticipant]) -> None:
-    """Each tab weighs pedestrians differently (through its C pedestrian field) and submits."""
+    """Each tab weighs pedestrians differently (through its C pedestrian field) and submits; the
+    second one with a hostile comment."""
+    await tabs[1].set_value(labelled(tabs[1], "Why? (optional)"), HOSTILE_COMMENT)
     for t, c in zip(tabs, (10.0, 400.0), strict=True):
         await t.set_value(labelled(t, "C pedestrian"), c)
         await t.wait_for(lambda q, v=c: label_of(q, "/obs/pedestrian_1/label").endswith(f"C = {v:g}"),
@@ -288,3 +295,86 @@ def _check_colours(p: WireParticipant, results: dict[str, Any]) -> None:
         want = hex_rgb(class_colour(ranks[s["plan"]["manoeuvre"]]))
         assert tuple(p.scene[f"/reveal/path/{s['participant_id']}"]["props"]["color"]) == want
     assert tuple(p.scene["/reveal/group"]["props"]["color"]) == hex_rgb(GROUP_COLOUR)
+
+
+# ---------------------------------------------------------------------------- the facilitator
+def test_the_facilitators_tab_runs_the_room_and_follows_it_live(tmp_path: Path) -> None:
+    with room_server(tmp_path) as (designer, rooms, port):
+        code, key = rooms.create(scenario1(), "", "test")
+
+        async def body() -> None:
+            fac = await tab(port, f"/room/{code}?key={key}", NEXT_ROUND)
+            await fac.wait_for(lambda q: shows(q, "**0** joined"), WAIT_CEILING_S)
+            links = next(h for h in html_shown(fac) if "Participants open" in h)
+            assert f"http://127.0.0.1:8000/?room={code}" in links
+            assert f"http://127.0.0.1:8000/api/rooms/{code}/report.csv?key={key}" in links
+            assert f"/report.html?key={key}" in links and f"/?room={code}&amp;key={key}" in links
+            pid, _pkey = rooms.join(code, "Ann")  # someone joins over REST: the count follows
+            await fac.wait_for(lambda q: shows(q, "**1** joined"), WAIT_CEILING_S)
+            await fac.set_value(labelled(fac, "Phase → weigh (people submit)"), True)
+            await asyncio.to_thread(wait_for, lambda: rooms.room(code).phase == "weigh")
+            await asyncio.to_thread(rooms.submit, code, pid, {"pedestrian": 50.0}, {})
+            await fac.wait_for(lambda q: shows(q, "**1** of them submitted in round 1"), WAIT_CEILING_S)
+            close = labelled(fac, "Phase → closed (final)")
+            await fac.set_value(labelled(fac, "Phase → reveal (everyone sees the results)"), True)
+            await fac.wait_for(lambda q: "/reveal/group" in q.scene, WAIT_CEILING_S)
+            await fac.set_value(labelled(fac, NEXT_ROUND), True)
+            await fac.wait_for(lambda q: not drawn(q), WAIT_CEILING_S)
+            assert (rooms.room(code).phase, rooms.room(code).round) == ("weigh", 2)
+            await fac.set_value(close, True)  # the first click only asks again
+            await fac.wait_for(lambda q: q.gui[close]["props"]["label"].startswith("Click again"), WAIT_CEILING_S)
+            assert rooms.room(code).phase == "weigh"
+            await fac.set_value(close, True)
+            await asyncio.to_thread(wait_for, lambda: rooms.room(code).phase == "closed")
+            await fac.wait_for(lambda q: not enabled(q, NEXT_ROUND), WAIT_CEILING_S)
+            await fac.close()
+
+        run(body)
+
+
+def test_the_library_tab_starts_a_room_once_the_token_unlocks_it(tmp_path: Path) -> None:
+    with room_server(tmp_path) as (designer, rooms, port):
+        designer.write_check = lambda token, _client: token == "s3cret"
+        start = "Start a room from this scenario"
+
+        async def body() -> None:
+            p = await tab(port, "/", start)
+            await p.wait_for(lambda q: not enabled(q, start) and has(q, "Facilitator token"), WAIT_CEILING_S)
+            await p.set_value(labelled(p, "Room title"), "Monday <b>group</b>")
+            await p.set_value(labelled(p, start), True)  # locked: the click is dropped
+            await p.set_value(labelled(p, "Facilitator token"), "s3cret")
+            await p.set_value(labelled(p, "Unlock saving in this tab"), True)
+            await p.wait_for(lambda q: enabled(q, start), WAIT_CEILING_S)
+            await p.set_value(labelled(p, start), True)
+            await p.wait_for(lambda q: any("is in the lobby" in h for h in html_shown(q)), WAIT_CEILING_S)
+            made = next(h for h in html_shown(p) if "is in the lobby" in h)
+            code = made.split("Room <b>")[1].split("</b>")[0]
+            room = rooms.room(code)
+            assert (room.title, room.phase) == ("Monday <b>group</b>", "lobby")
+            assert room.scenario == session_of(designer, 1).session.scenario.to_json_dict()
+            assert f"/?room={code}&amp;key=" in made and "holds the room" in made
+            await p.close()
+
+        run(body)
+
+
+def test_a_late_joiner_lands_in_the_current_phase(tmp_path: Path) -> None:
+    """A tab that opens the room at the reveal gets the reveal at once, and cannot submit."""
+    with room_server(tmp_path) as (designer, rooms, port):
+        code, _key = rooms.create(scenario1(), "", "test")
+        rooms.set_phase(code, "weigh")
+        for name, c in (("Ann", 10.0), ("Ben", 400.0)):
+            pid, _pkey = rooms.join(code, name)
+            rooms.submit(code, pid, {"pedestrian": c}, {})
+        rooms.set_phase(code, "reveal")
+
+        async def body() -> None:
+            late = await tab(port, f"/room/{code}", "Your name")
+            await late.wait_for(lambda q: len(drawn(q)) == 4, WAIT_CEILING_S)  # two paths, the group's, its label
+            await join(late, "Cleo")
+            await late.wait_for(lambda q: shows(q, "You are **Cleo**"), WAIT_CEILING_S)
+            await late.wait_for(lambda q: shows(q, "submitting opens again in the next round"), WAIT_CEILING_S)
+            assert not enabled(late, "Submit my weights")
+            await late.close()
+
+        run(body)
