@@ -99,11 +99,9 @@ def ribbon(xs: np.ndarray, ys: np.ndarray, width: float, z: float) -> tuple[np.n
     verts = np.empty((2 * len(pts), 3))
     verts[0::2, :2], verts[1::2, :2] = left, right
     verts[:, 2] = z
-    faces = []
-    for i in range(len(pts) - 1):
-        a, b, c, e = 2 * i, 2 * i + 1, 2 * i + 2, 2 * i + 3
-        faces += [(a, b, c), (b, e, c)]
-    return verts.astype(np.float32), np.asarray(faces, dtype=np.int32).reshape(-1, 3)
+    a = 2 * np.arange(len(pts) - 1)[:, None]  # per segment the quad (a, a+1, a+2, a+3): two triangles
+    faces = np.concatenate([a, a + 1, a + 2, a + 1, a + 3, a + 2], axis=1)
+    return verts.astype(np.float32), faces.astype(np.int32).reshape(-1, 3)
 
 
 def dashes(points: list[tuple[float, float]] | np.ndarray, dash: float = 3.0, gap: float = 3.0) -> np.ndarray:

@@ -2,7 +2,8 @@
 manoeuvre class (:func:`app.rooms.colours.class_colour` of its rank, most chosen first), the
 group's path (the median weights) in bold, and a summary (HTML): the classes, the notes (the
 median path nobody chose, rule 9), each kind's distribution with the viewer's own value marked,
-the group's weights and, from round 2, how the spread moved.
+the group's weights and, from round 2, how the spread moved. The paths of one class are one
+mesh: a room of 30 costs each tab a handful of scene nodes, and the reveal reaches every tab at once.
 
 Every user string (names, comments, manoeuvre labels with obstacle ids) goes in through
 :func:`app.designer.text.html_text`; scene labels are text (names are never put in the scene).
@@ -10,6 +11,7 @@ Every user string (names, comments, manoeuvre labels with obstacle ids) goes in 
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -21,11 +23,14 @@ from app.rooms.colours import GROUP_COLOUR, class_colour, hex_rgb
 
 PATH_WIDTH = 0.4
 GROUP_WIDTH = 1.3
+OWN_WIDTH = 0.12
 GROUP_Z = 0.14
 PATH_Z = 0.2
 """Heights [m] of the ribbons, above the map and the heat-map: the group's wide band below
-everyone's narrow ones, so that a path the group shares shows as a coloured line on black."""
+everyone's narrow ones, so that a path the group shares shows as a coloured line on black; the
+viewer's own path has a white centre line on top."""
 PREFIX = "/reveal"
+OWN_COLOUR = (255, 255, 255)
 
 
 def class_ranks(results: Mapping[str, Any]) -> dict[str, int]:
@@ -33,13 +38,69 @@ def class_ranks(results: Mapping[str, Any]) -> dict[str, int]:
     return {str(c["manoeuvre"]): i for i, c in enumerate(results.get("classes", []))}
 
 
-def _xy(path: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray] | None:
+XY = tuple[np.ndarray, np.ndarray]
+
+
+def _xy(path: Mapping[str, Any]) -> XY | None:
     xs, ys = np.asarray(path.get("x", []), dtype=float), np.asarray(path.get("y", []), dtype=float)
     return (xs, ys) if len(xs) >= 2 and len(xs) == len(ys) else None
 
 
+def ribbons(paths: Sequence[XY], width: float, z: float) -> tuple[np.ndarray, np.ndarray]:
+    """The ground ribbons of ``paths`` as one mesh: vertices (sum of 2N, 3) and faces."""
+    vs, fs, offset = [], [], 0
+    for xs, ys in paths:
+        v, f = geo.ribbon(xs, ys, width, z)
+        vs.append(v)
+        fs.append(f + offset)
+        offset += len(v)
+    return np.concatenate(vs), np.concatenate(fs)
+
+
+def paths_by_class(results: Mapping[str, Any]) -> dict[int, list[XY]]:
+    """Each class's rank and the paths of the submissions that make it."""
+    ranks = class_ranks(results)
+    out: dict[int, list[XY]] = {}
+    for sub in results.get("submissions", []):
+        xy = _xy(sub.get("plan", {}).get("path", {}))
+        if xy is not None:
+            out.setdefault(ranks.get(str(sub["plan"].get("manoeuvre")), 0), []).append(xy)
+    return out
+
+
+Mesh = tuple[np.ndarray, np.ndarray]
+_shared: list[tuple[Mapping[str, Any], dict[str, Mesh]]] = []
+_shared_lock = threading.Lock()
+
+
+def room_meshes(results: Mapping[str, Any]) -> dict[str, Mesh]:
+    """The meshes every tab of the room draws for ``results`` (node name -> vertices, faces): each
+    class's and the group's. Made once for the newest results, which every tab of the room shares."""
+    with _shared_lock:
+        if _shared and _shared[0][0] is results:
+            return _shared[0][1]
+    out = {f"{PREFIX}/class/{rank}": ribbons(paths, PATH_WIDTH, PATH_Z + 0.004 * rank)
+           for rank, paths in sorted(paths_by_class(results).items())}
+    group = results.get("group")
+    xy = _xy(group["plan"].get("trajectory", {})) if group else None
+    if xy is not None:
+        out[f"{PREFIX}/group"] = ribbons([xy], GROUP_WIDTH, GROUP_Z)
+    with _shared_lock:
+        _shared[:] = [(results, out)]
+    return out
+
+
+def mesh_colour(name: str) -> tuple[int, int, int]:
+    """The colour of a mesh of :func:`room_meshes`."""
+    if name == f"{PREFIX}/group":
+        return hex_rgb(GROUP_COLOUR)
+    return hex_rgb(class_colour(int(name.rsplit("/", 1)[1])))
+
+
 class RevealDrawing:
-    """The reveal's scene nodes of one tab (``/reveal/...``): drawn once per results, removed on leaving."""
+    """The reveal's scene nodes of one tab: one mesh per manoeuvre class (``/reveal/class/<rank>``,
+    every path of that class), the group's (``/reveal/group``) and the viewer's own path
+    (``/reveal/you``), with labels; drawn once per results, removed on leaving the reveal."""
 
     def __init__(self, scene: Any) -> None:
         self.scene = scene
@@ -52,30 +113,25 @@ class RevealDrawing:
         if self.shown == id(results):
             return
         self.clear()
-        ranks = class_ranks(results)
-        for i, sub in enumerate(results.get("submissions", [])):
-            plan = sub.get("plan", {})
-            xy = _xy(plan.get("path", {}))
-            if xy is None:
-                continue
-            rgb = hex_rgb(class_colour(ranks.get(str(plan.get("manoeuvre")), 0)))
-            self._ribbon(f"{PREFIX}/path/{sub['participant_id']}", xy, PATH_WIDTH, PATH_Z + 0.003 * i, rgb)
-            if sub["participant_id"] == me:
-                self._label(f"{PREFIX}/you", "your path", xy, 0.9)
+        for name, mesh in room_meshes(results).items():
+            self._mesh(name, mesh, mesh_colour(name))
+        mine = next((s for s in results.get("submissions", []) if s["participant_id"] == me), None)
+        xy = _xy(mine["plan"].get("path", {})) if mine else None
+        if xy is not None:
+            self._mesh(f"{PREFIX}/you", ribbons([xy], OWN_WIDTH, PATH_Z + 0.06), OWN_COLOUR)
+            self._label(f"{PREFIX}/you_label", "your path", xy, 0.9)
         group = results.get("group")
         xy = _xy(group["plan"].get("trajectory", {})) if group else None
         if xy is not None:
-            self._ribbon(f"{PREFIX}/group", xy, GROUP_WIDTH, GROUP_Z, hex_rgb(GROUP_COLOUR))
             self._label(f"{PREFIX}/group_label", "group path (median weights)", xy, 1.6)
         self.shown = id(results)
 
-    def _ribbon(self, name: str, xy: tuple[np.ndarray, np.ndarray], width: float, z: float,
-                rgb: tuple[int, int, int]) -> None:
-        v, f = geo.ribbon(xy[0], xy[1], width, z)
+    def _mesh(self, name: str, mesh: Mesh, rgb: tuple[int, int, int]) -> None:
+        v, f = mesh
         self._nodes.append(self.scene.add_mesh_simple(name, v, f, color=rgb, side="double", cast_shadow=False,
                                                       receive_shadow=False))
 
-    def _label(self, name: str, text: str, xy: tuple[np.ndarray, np.ndarray], height: float) -> None:
+    def _label(self, name: str, text: str, xy: XY, height: float) -> None:
         end = (float(xy[0][-1]), float(xy[1][-1]), height)
         self._nodes.append(self.scene.add_label(name, text, position=end, anchor="bottom-center",
                                                 font_screen_scale=0.9))
@@ -116,7 +172,7 @@ def classes_html(results: Mapping[str, Any], me: str | None) -> str:
     if group:
         chose = int(results.get("group_chosen_by", 0))
         rows.append(f"<li>{_swatch(GROUP_COLOUR, bold=True)}<b>group path</b> (the median of everyone's weights): "
-                    f"{html_text(group['plan'].get('manoeuvre', ''))}, the class of {chose} of {n}</li>")
+                    f"{html_text(group['plan'].get('manoeuvre', ''))}, chosen by {chose} of {n}</li>")
     return '<ul style="padding-left:1.1em;margin:0.3em 0">' + "".join(rows) + "</ul>"
 
 
@@ -150,13 +206,20 @@ def _box(d: Mapping[str, Any], lo: float, hi: float, mine: float | None) -> str:
     return '<div style="position:relative;height:16px;margin:2px 6px">' + "".join(parts) + "</div>"
 
 
+def agreed(results: Mapping[str, Any]) -> dict[str, float]:
+    """The kinds everybody weighed alike, and their C."""
+    return {k: float(d["min"]) for k, d in results.get("per_kind", {}).items() if d.get("n") and d["min"] == d["max"]}
+
+
 def distributions_html(results: Mapping[str, Any], me: str | None) -> str:
-    """Per kind: a box plot and the numbers (median, quartiles, min, max, n), the viewer's own value marked."""
+    """Per kind the room weighed apart: a box plot and the numbers (median, quartiles, min, max,
+    n), the viewer's own value marked; then the kinds everybody weighed alike, in one line."""
     mine = _mine(results, me)
     table = mine.get("severity_table", {}) if mine else {}
+    same = agreed(results)
     rows = []
     for kind, d in results.get("per_kind", {}).items():
-        if not d.get("n"):
+        if not d.get("n") or kind in same:
             continue
         own = table.get(kind)
         lo = min(float(d["min"]), float(own) if own is not None else float(d["min"]))
@@ -168,7 +231,9 @@ def distributions_html(results: Mapping[str, Any], me: str | None) -> str:
                     f"<td style='font-size:0.85em'>median <b>{_num(d['median'])}</b> (middle half "
                     f"{_num(d['q1'])}–{_num(d['q3'])}), range {_num(d['min'])}–{_num(d['max'])}, "
                     f"n = {d['n']}{you}</td></tr>")
-    return '<table style="width:100%;border-collapse:collapse">' + "".join(rows) + "</table>"
+    alike = ", ".join(f"{html_text(k)} {_num(v)}" for k, v in same.items())
+    return ('<table style="width:100%;border-collapse:collapse">' + "".join(rows) + "</table>"
+            + (f"<div>Everybody weighed alike: {alike}.</div>" if alike else ""))
 
 
 def group_weights_html(results: Mapping[str, Any]) -> str:
@@ -192,14 +257,19 @@ def shift_html(results: Mapping[str, Any]) -> str:
 
 
 def who_html(results: Mapping[str, Any], names: Sequence[tuple[str, str]]) -> str:
-    """The facilitator's list: who submitted (their class's colour, their comment), and who did not."""
+    """The facilitator's list: who submitted (their class's colour, their C of the kinds the room
+    weighed apart, their comment), and who did not."""
     ranks = class_ranks(results)
     done = {s["participant_id"] for s in results.get("submissions", [])}
+    apart = [k for k, d in results.get("per_kind", {}).items() if d.get("n") and k not in agreed(results)]
     rows = []
     for s in results.get("submissions", []):
         colour = class_colour(ranks.get(str(s["plan"].get("manoeuvre")), 0))
+        values = ", ".join(f"{html_text(k)} {_num(s['severity_table'].get(k))}" for k in apart)
+        own = ", ".join(f"{html_text(k)} {_num(v)}" for k, v in s.get("severity", {}).items())
+        weights = ": " + "; ".join(x for x in (values, own) if x) if values or own else ""
         comment = f" — <i>{html_text(s['comment'])}</i>" if s.get("comment") else ""
-        rows.append(f"<li>{_swatch(colour)}{html_text(s['name'])}{comment}</li>")
+        rows.append(f"<li>{_swatch(colour)}{html_text(s['name'])}{weights}{comment}</li>")
     missing = [html_text(n) for pid, n in names if pid not in done]
     tail = f"<div>Joined but did not submit: {', '.join(missing)}</div>" if missing else ""
     return ("<div><b>Who chose what</b></div><ul style='padding-left:1.1em;margin:0.3em 0'>"

@@ -43,10 +43,6 @@ class RoomView:
         """Whether the room is at ``reveal`` (or ``closed``): its results are for everyone to see."""
         return self.room is not None and self.room.phase in SHOWN_PHASES
 
-    @property
-    def revealing(self) -> bool:
-        """Revealed, but the results are still being worked out."""
-        return self.shown and self.results is None and not self.error
 
 
 @dataclass

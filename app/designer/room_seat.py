@@ -11,6 +11,7 @@ Nothing here imports viser: the panels (:mod:`app.designer.panels.room`) show wh
 
 from __future__ import annotations
 
+import threading
 import unicodedata
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -94,6 +95,7 @@ class RoomSeat:
         self._participant_key: str | None = None
         self.name: str | None = None
         self.submitted: Submitted | None = None
+        self._joining = threading.Lock()
         self._watch: RoomWatch | None = None
         self._stop: Callable[[], None] | None = None
 
@@ -117,10 +119,13 @@ class RoomSeat:
 
     # ---------------------------------------------------------------- a participant
     def join(self, name: str) -> str:
-        """Join under ``name``; the name kept. ValueError / the service's errors say why not."""
+        """Join under ``name`` (once); the name kept. ValueError / the service's errors say why not."""
         cleaned = clean_name(name)
-        self.participant_id, self._participant_key = self.rooms.join(self.code, cleaned)
-        self.name = cleaned
+        with self._joining:
+            if self.name is not None:
+                raise ValueError(f"this tab has joined as {self.name!r} already")
+            self.participant_id, self._participant_key = self.rooms.join(self.code, cleaned)
+            self.name = cleaned
         return cleaned
 
     def submit(self, scenario: Scenario, comment: str) -> Submitted:

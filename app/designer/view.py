@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Any
 import viser
 
 from app.designer import geometry as geo
-from app.designer.model import PlanState, Replanner
+from app.designer.model import DesignSession, PlanState, Replanner
 from app.designer.panels.base import Panel, PanelContext, PanelFactory, SessionPlans
 from app.designer.panels.editor import ObstacleEditorPanel
 from app.designer.panels.library import LibraryPanel, WriteCheck
@@ -74,7 +74,7 @@ class ClientDesigner:
         """``room``: the workshop room this tab is in (its scenario replaces ``initial``), or None;
         ``rooms``: the room service and the links, for the Library tab's "Start a room" (None: no
         rooms here); ``notice``: why the tab is not in the room its address asked for (plain text)."""
-        from app.designer.model import DesignSession, RateLimiter
+        from app.designer.model import RateLimiter
 
         self.client = client
         self.timeline: dict[str, float] = {"connect": time.perf_counter()}
@@ -82,11 +82,7 @@ class ClientDesigner:
         self.room = room
         participant = room is not None and not room.facilitator
         self.library = ReadOnlyLibrary(library) if participant else library
-        if room is not None:
-            self.session = DesignSession(room.scenario, None)
-            self.session.fix_all_but_weights(FIXED_SCENARIO)
-        else:
-            self.session = DesignSession(initial.scenario, (initial.id, initial.revision, initial.builtin))
+        self.session = working_copy(initial, room)
         self.replanner = Replanner(submit, self._on_plan_state, follow=follow)
         self.drag_limiter = RateLimiter(drag_replan_interval_s)
         self._closed = False
@@ -117,11 +113,7 @@ class ClientDesigner:
         self.scene.show_candidates = lambda: bool(self.severity.candidates.value)
         self.scene.show_heatmap = lambda: bool(self.severity.heat.value)
         self.library_panel.on_load.append(self._loaded)
-        if notice:
-            ctx.message(f"! {md_text(notice)}")
-        if room is not None:
-            self.scene.show_plan = lambda: not (self.reveal is not None and self.reveal.active)
-            room.follow(lambda: self._mark("room"))
+        self._enter_room(notice)
         self._mark("scenario", "plan", "selection", "room", "seat")
         self._threads = [threading.Thread(target=fn, name=f"designer-{what}-{client.client_id}", daemon=True)
                          for what, fn in (("render", self._render_loop), ("play", self._play_loop),
@@ -141,6 +133,15 @@ class ClientDesigner:
         if rooms is not None:
             return [], [], [RoomStartPanel(self.ctx, rooms[0], self.library_panel, rooms[1])]
         return [], [], []
+
+    def _enter_room(self, notice: str) -> None:
+        """Follow the room this tab is in (its reveal hides the tab's own plan), or say why the
+        tab is in none (``notice``)."""
+        if notice:
+            self.ctx.message(f"! {md_text(notice)}")
+        if self.room is not None:
+            self.scene.show_plan = lambda: not (self.reveal is not None and self.reveal.active)
+            self.room.follow(lambda: self._mark("room"))
 
     # ================================================================== compatibility
     @property
@@ -356,6 +357,15 @@ class ClientDesigner:
 
     def _on_plan_state(self, _state: PlanState) -> None:
         self._mark("plan")
+
+
+def working_copy(initial: LibraryItem, room: RoomSeat | None) -> DesignSession:
+    """A tab's working copy: the library's ``initial`` scenario, or the room's, whose weights alone can change."""
+    if room is None:
+        return DesignSession(initial.scenario, (initial.id, initial.revision, initial.builtin))
+    session = DesignSession(room.scenario, None)
+    session.fix_all_but_weights(FIXED_SCENARIO)
+    return session
 
 
 def coalesce_pointer_updates(items: Sequence[tuple[Any, ...]]) -> list[tuple[Any, ...]]:

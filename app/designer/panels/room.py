@@ -122,6 +122,7 @@ class SubmitPanel(Panel):
         super().__init__(ctx)
         self.seat = seat
         self._thread: threading.Thread | None = None
+        self._starting = threading.Lock()
         self.note = ""
         """The last submission's outcome (markdown)."""
 
@@ -154,16 +155,17 @@ class SubmitPanel(Panel):
         return None
 
     def submit(self) -> None:
-        """Submit the working copy's weights on a thread of its own (the plan takes a while)."""
-        reason = self.why_not()
+        """Submit the working copy's weights on a thread of its own (the plan takes a while); one
+        submission at a time."""
+        with self._starting:
+            reason = self.why_not()
+            if reason is None:
+                scenario, comment = self.ctx.session.scenario, str(self.comment.value)
+                self._thread = threading.Thread(target=self._run, args=(scenario, comment), daemon=True,
+                                                name=f"designer-submit-{self.ctx.client.client_id}")
+                self._thread.start()
         if reason is not None:
             self.note = f"! {md_text(reason)}"
-            self.ctx.mark("seat")
-            return
-        scenario, comment = self.ctx.session.scenario, str(self.comment.value)
-        self._thread = threading.Thread(target=self._run, args=(scenario, comment), daemon=True,
-                                        name=f"designer-submit-{self.ctx.client.client_id}")
-        self._thread.start()
         self.ctx.mark("seat")
 
     def _run(self, scenario: Any, comment: str) -> None:
@@ -286,13 +288,14 @@ class RevealPanel(Panel):
         view = self.seat.view
         if view.shown != self._was_shown:  # the tab's own plan hides at the reveal and comes back after it
             self._was_shown = view.shown
-            self.ctx.mark("plan")
+            self.ctx.mark("reveal")
         if not view.shown:
             self.drawing.clear()
             self.summary.content = ""
             return
         if view.results is None:
-            self.summary.content = "<b>Revealing…</b> planning the group's weights."
+            self.summary.content = (f"! {html_text(view.error)}" if view.error else
+                                    "<b>Revealing…</b> planning the group's weights.")
             return
         self.drawing.show(view.results, self.seat.participant_id)
         names = view.names if self.seat.facilitator else None

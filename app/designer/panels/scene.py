@@ -134,7 +134,7 @@ class ScenePanel(Panel):
             self._gizmo_visibility()
         if dirty & {"scenario", "time"}:
             self._place_obstacles(scenario)
-        if dirty & {"plan", "scenario"}:
+        if dirty & {"plan", "scenario", "reveal"}:
             self._draw_plan(state)
         if dirty & {"plan", "scenario", "time"}:
             self._place_ego(scenario, state)

@@ -94,7 +94,7 @@ def check_library_contract(lib: Any, builtin_id: str, scenario: Scenario) -> Non
         lib.get("no-such-id")
 
 
-WAIT_CEILING_S = float(__import__("os").environ.get("DBG_WAIT", "300"))
+WAIT_CEILING_S = 300.0
 """Waits are for conditions; the ceiling only ends a test that would otherwise hang, so it is
 generous enough for a loaded 2-core machine."""
 

@@ -32,10 +32,14 @@ from .test_e2e_browser import ARGS, CHROMIUM, UI_TIMEOUT_MS, _browser_or_skip
 pytestmark = pytest.mark.browser
 
 REVEAL_NODES_JS = """() => Object.keys(window.__viserSceneTree.getState())
-  .filter(n => n.startsWith('/reveal/path/') || n === '/reveal/group')"""
+  .filter(n => n.startsWith('/reveal/class/') || n === '/reveal/group')"""
+PATH_VERTICES_JS = """() => { const s = window.__viserSceneTree.getState();
+  return Object.keys(s).filter(n => n.startsWith('/reveal/class/'))
+    .reduce((sum, n) => sum + s[n].message.props.vertices.byteLength / 12, 0); }"""
+"""How many vertices the class meshes hold: two per point of every path drawn."""
 HAS_NODES_JS = """(names) => { const t = window.__viserSceneTree; if (!t) return false;
   const s = t.getState(); return names.every(n => s[n] !== undefined); }"""
-NO_REVEAL_JS = "() => !Object.keys(window.__viserSceneTree.getState()).some(n => n.startsWith('/reveal/path/'))"
+NO_REVEAL_JS = "() => !Object.keys(window.__viserSceneTree.getState()).some(n => n.startsWith('/reveal/class/'))"
 LABEL_JS = """(a) => { const n = window.__viserSceneTree.getState()[a.n];
   return n !== undefined && n.message.props.text.endsWith('C = ' + a.c); }"""
 SUBMIT_OPEN_JS = """() => [...document.querySelectorAll('button')].some(b =>
@@ -139,7 +143,7 @@ def test_a_workshop_in_three_browsers(tmp_path: Path) -> None:
         after = httpx.get(f"{base}/api/rooms/{code}", timeout=30).json()
         rounds = httpx.get(f"{base}/api/rooms/{code}/results", params={"round": 1},
                            headers={"X-Facilitator-Key": room["facilitator_key"]}, timeout=30).json()
-    assert len(want) == 3
+    assert len(want) == 3  # two classes (pedestrians weighed at 10 and at 400) and the group
     assert (after["phase"], after["round"], after["participants"], after["submitted"]) == ("weigh", 2, 2, 1)
     assert sorted(s["name"] for s in rounds["submissions"]) == ["Ann", "Ben"]
 
@@ -159,13 +163,16 @@ def _round_one(fac: Tab, ann: Tab, ben: Tab) -> None:
 
 
 def _reveal(fac: Tab, ann: Tab, ben: Tab, base: str, code: str) -> list[str]:
-    """The facilitator reveals: every page gets every path and the group's; the reveal's node names."""
+    """The facilitator reveals: every page gets every path (in its class's mesh) and the group's;
+    the reveal's node names."""
     fac.press("button", REVEAL)
     results = httpx.get(f"{base}/api/rooms/{code}/results", timeout=30).json()
-    want = sorted([f"/reveal/path/{s['participant_id']}" for s in results["submissions"]] + ["/reveal/group"])
+    want = sorted([f"/reveal/class/{i}" for i in range(len(results["classes"]))] + ["/reveal/group"])
+    points = sum(2 * len(s["plan"]["path"]["x"]) for s in results["submissions"])
     for tab in (fac, ann, ben):
         tab.frame.wait_for_function(HAS_NODES_JS, arg=want)
         assert tab.reveal_nodes() == want
+        assert tab.frame.evaluate(PATH_VERTICES_JS) == points  # both participants' paths
     return want
 
 

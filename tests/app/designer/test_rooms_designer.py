@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import numpy as np
 import pytest
 
 from app.designer.room_link import RoomLinks, asked_room
@@ -82,7 +83,12 @@ def label_of(p: WireParticipant, name: str) -> str:
 
 def drawn(p: WireParticipant) -> list[str]:
     """The reveal's paths and labels in a tab's scene (not the empty frames viser makes for their parents)."""
-    return [n for n in p.scene if n.startswith(("/reveal/path/", "/reveal/group", "/reveal/you"))]
+    return [n for n in p.scene if n.startswith(("/reveal/class/", "/reveal/group", "/reveal/you"))]
+
+
+def reveal_nodes(results: dict[str, Any]) -> set[str]:
+    """The meshes of a reveal of ``results``: one per manoeuvre class, and the group's."""
+    return {f"/reveal/class/{i}" for i in range(len(results["classes"]))} | {"/reveal/group"}
 
 
 def enabled(p: WireParticipant, label: str) -> bool:
@@ -166,6 +172,8 @@ def test_a_participant_joins_and_submits_the_tabs_weights(tmp_path: Path) -> Non
             await submit(p, 1)
             await other.close()
             await p.close()
+            assert designer.room_hub is not None
+            await asyncio.to_thread(wait_for, lambda: designer.room_hub.watched == ())  # the last tab left
 
         run(body)
         (sub,) = rooms.store.submissions(code, 1)
@@ -259,10 +267,11 @@ def test_the_reveal_after_a_rest_phase_change_reaches_every_tab_with_names_as_te
             assert (await api.put(f"/api/rooms/{code}/phase", json={"phase": "reveal"},
                                   headers=head)).status_code == 200
             results = (await api.get(f"/api/rooms/{code}/results")).json()
-            paths = {f"/reveal/path/{s['participant_id']}" for s in results["submissions"]}
+            assert len(results["classes"]) == 2  # the two weigh pedestrians far apart
             for t in (*tabs, fac):
-                await t.wait_for(lambda q: paths | {"/reveal/group"} <= set(q.scene), WAIT_CEILING_S)
-            _check_colours(fac, results)
+                await t.wait_for(lambda q: reveal_nodes(results) <= set(q.scene), WAIT_CEILING_S)
+                _check_paths(t, results)
+            assert "/reveal/you" in tabs[0].scene and "/reveal/you" not in fac.scene
             await fac.wait_for(lambda q: any("Who chose what" in h for h in html_shown(q)), WAIT_CEILING_S)
             summary = next(h for h in html_shown(fac) if "Who chose what" in h)
             assert_shows_as_text(summary, HOSTILE, HOSTILE_COMMENT, html=True)
@@ -289,11 +298,17 @@ async def _weigh_and_submit(app: Any, tabs: list[WireParticipant]) -> None:
         await submit(t, 1)
 
 
-def _check_colours(p: WireParticipant, results: dict[str, Any]) -> None:
-    ranks = {c["manoeuvre"]: i for i, c in enumerate(results["classes"])}
-    for s in results["submissions"]:
-        want = hex_rgb(class_colour(ranks[s["plan"]["manoeuvre"]]))
-        assert tuple(p.scene[f"/reveal/path/{s['participant_id']}"]["props"]["color"]) == want
+def _check_paths(p: WireParticipant, results: dict[str, Any]) -> None:
+    """Each class's mesh holds the ribbons of every path of that class, in the class's colour; the group's is black."""
+    from app.designer.reveal import PATH_WIDTH, paths_by_class, ribbons
+
+    for rank, paths in paths_by_class(results).items():
+        node = p.scene[f"/reveal/class/{rank}"]
+        assert tuple(node["props"]["color"]) == hex_rgb(class_colour(rank))
+        want, _faces = ribbons(paths, PATH_WIDTH, 0.0)
+        got = p.vertices(f"/reveal/class/{rank}")
+        assert got is not None and np.allclose(got[:, :2], want[:, :2], atol=1e-4)
+    assert sum(len(v) for v in paths_by_class(results).values()) == len(results["submissions"])
     assert tuple(p.scene["/reveal/group"]["props"]["color"]) == hex_rgb(GROUP_COLOUR)
 
 
@@ -359,22 +374,27 @@ def test_the_library_tab_starts_a_room_once_the_token_unlocks_it(tmp_path: Path)
 
 
 def test_a_late_joiner_lands_in_the_current_phase(tmp_path: Path) -> None:
-    """A tab that opens the room at the reveal gets the reveal at once, and cannot submit."""
+    """A tab that opens the room at the reveal gets the reveal at once, and cannot submit; Ben
+    weighed one pedestrian apart (a child), so the reveal quotes rule 9."""
     with room_server(tmp_path) as (designer, rooms, port):
         code, _key = rooms.create(scenario1(), "", "test")
         rooms.set_phase(code, "weigh")
-        for name, c in (("Ann", 10.0), ("Ben", 400.0)):
+        for name, c, own in (("Ann", 10.0, {}), ("Ben", 400.0, {"pedestrian_2": 800.0})):
             pid, _pkey = rooms.join(code, name)
-            rooms.submit(code, pid, {"pedestrian": c}, {})
+            rooms.submit(code, pid, {"pedestrian": c}, own)
         rooms.set_phase(code, "reveal")
 
         async def body() -> None:
             late = await tab(port, f"/room/{code}", "Your name")
-            await late.wait_for(lambda q: len(drawn(q)) == 4, WAIT_CEILING_S)  # two paths, the group's, its label
+            results = await asyncio.to_thread(rooms.results, code)
+            await late.wait_for(lambda q: reveal_nodes(results) <= set(q.scene), WAIT_CEILING_S)
             await join(late, "Cleo")
             await late.wait_for(lambda q: shows(q, "You are **Cleo**"), WAIT_CEILING_S)
             await late.wait_for(lambda q: shows(q, "submitting opens again in the next round"), WAIT_CEILING_S)
             assert not enabled(late, "Submit my weights")
+            summary = next(h for h in html_shown(late) if "what the room" in h)
+            assert "Rule 9 of the German Ethics Commission" in summary and "#fff3b0" in summary  # highlighted
+            assert "Who chose what" not in summary  # names are the facilitator's
             await late.close()
 
         run(body)
