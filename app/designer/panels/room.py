@@ -34,6 +34,8 @@ PHASE_WORDS = {
 PHASE_BUTTONS = {"lobby": "Phase → lobby (people join)", "weigh": "Phase → weigh (people submit)",
                  "reveal": "Phase → reveal (everyone sees the results)", "closed": "Phase → closed (final)"}
 CONFIRM_CLOSE = "Click again to close the room for good"
+TAKEN_HINT = ("If that was you in a tab you closed, what you submitted there is kept; to weigh again here, "
+              "join under another name (such as your name and a number).")
 
 
 def _error(err: BaseException) -> str:
@@ -90,11 +92,16 @@ class ParticipantPanel(Panel):
         self.join.on_click(lambda _e: self._join())
 
     def _join(self) -> None:
+        from app.rooms.store import NameTaken
+
         if self.seat.name is not None:
             return
         try:
             name = self.seat.join(str(self.name.value))
-        except Exception as err:  # a taken name, a closed room, a bad name: the service's words
+        except NameTaken as err:
+            self.status.content = f"! {_error(err)}. {md_text(TAKEN_HINT)}"
+            return
+        except Exception as err:  # a closed room, a bad name: the service's words
             self.status.content = f"! {_error(err)}"
             return
         self.status.content = f"✓ You joined as **{md_text(name)}**."

@@ -162,7 +162,8 @@ def test_a_participant_joins_and_submits_the_tabs_weights(tmp_path: Path) -> Non
 
             other = await tab(port, f"/room/{code}", "Your name")
             await join(other, " ann ")  # the same name, another case and spaces: the service's message
-            await other.wait_for(lambda q: shows(q, "is called"), WAIT_CEILING_S)
+            await other.wait_for(lambda q: shows(q, "is called") and shows(q, "what you submitted there is kept"),
+                                 WAIT_CEILING_S)
 
             rooms.set_phase(code, "weigh")
             await p.wait_for(lambda q: enabled(q, "Submit my weights"), WAIT_CEILING_S)
@@ -398,3 +399,18 @@ def test_a_late_joiner_lands_in_the_current_phase(tmp_path: Path) -> None:
             await late.close()
 
         run(body)
+
+
+def test_without_the_service_a_room_address_gets_a_plain_designer_that_says_why() -> None:
+    designer = DesignerServer(FakePlanner(auto=True), FileLibrary(SCENARIOS), port=0, follow=None)
+    port = designer.start()
+    try:
+        async def body() -> None:
+            p = await tab(port, "/room/ABC234?key=whatever", "Save as new revision")
+            await p.wait_for(lambda q: shows(q, "workshop rooms need"), WAIT_CEILING_S)
+            assert not has(p, "Your name") and not has(p, "Start a room from this scenario")
+            await p.close()
+
+        run(body)
+    finally:
+        designer.stop()
