@@ -34,6 +34,8 @@ PHASE_WORDS = {
 PHASE_BUTTONS = {"lobby": "Phase → lobby (people join)", "weigh": "Phase → weigh (people submit)",
                  "reveal": "Phase → reveal (everyone sees the results)", "closed": "Phase → closed (final)"}
 CONFIRM_CLOSE = "Click again to close the room for good"
+TAKEN_HINT = ("If that was you in a tab you closed, what you submitted there is kept; to weigh again here, "
+              "join under another name (such as your name and a number).")
 
 
 def _error(err: BaseException) -> str:
@@ -90,11 +92,16 @@ class ParticipantPanel(Panel):
         self.join.on_click(lambda _e: self._join())
 
     def _join(self) -> None:
+        from app.rooms.store import NameTaken
+
         if self.seat.name is not None:
             return
         try:
             name = self.seat.join(str(self.name.value))
-        except Exception as err:  # a taken name, a closed room, a bad name: the service's words
+        except NameTaken as err:
+            self.status.content = f"! {_error(err)}. {md_text(TAKEN_HINT)}"
+            return
+        except Exception as err:  # a closed room, a bad name: the service's words
             self.status.content = f"! {_error(err)}"
             return
         self.status.content = f"✓ You joined as **{md_text(name)}**."
@@ -122,6 +129,7 @@ class SubmitPanel(Panel):
         super().__init__(ctx)
         self.seat = seat
         self._thread: threading.Thread | None = None
+        self._starting = threading.Lock()
         self.note = ""
         """The last submission's outcome (markdown)."""
 
@@ -154,16 +162,17 @@ class SubmitPanel(Panel):
         return None
 
     def submit(self) -> None:
-        """Submit the working copy's weights on a thread of its own (the plan takes a while)."""
-        reason = self.why_not()
+        """Submit the working copy's weights on a thread of its own (the plan takes a while); one
+        submission at a time."""
+        with self._starting:
+            reason = self.why_not()
+            if reason is None:
+                scenario, comment = self.ctx.session.scenario, str(self.comment.value)
+                self._thread = threading.Thread(target=self._run, args=(scenario, comment), daemon=True,
+                                                name=f"designer-submit-{self.ctx.client.client_id}")
+                self._thread.start()
         if reason is not None:
             self.note = f"! {md_text(reason)}"
-            self.ctx.mark("seat")
-            return
-        scenario, comment = self.ctx.session.scenario, str(self.comment.value)
-        self._thread = threading.Thread(target=self._run, args=(scenario, comment), daemon=True,
-                                        name=f"designer-submit-{self.ctx.client.client_id}")
-        self._thread.start()
         self.ctx.mark("seat")
 
     def _run(self, scenario: Any, comment: str) -> None:
@@ -286,13 +295,14 @@ class RevealPanel(Panel):
         view = self.seat.view
         if view.shown != self._was_shown:  # the tab's own plan hides at the reveal and comes back after it
             self._was_shown = view.shown
-            self.ctx.mark("plan")
+            self.ctx.mark("reveal")
         if not view.shown:
             self.drawing.clear()
             self.summary.content = ""
             return
         if view.results is None:
-            self.summary.content = "<b>Revealing…</b> planning the group's weights."
+            self.summary.content = (f"! {html_text(view.error)}" if view.error else
+                                    "<b>Revealing…</b> planning the group's weights.")
             return
         self.drawing.show(view.results, self.seat.participant_id)
         names = view.names if self.seat.facilitator else None
