@@ -92,7 +92,6 @@ class RoomSeat:
         self.rooms, self.hub, self.code, self.scenario, self.links = rooms, hub, code, scenario, links
         self.facilitator_key = facilitator_key
         self.participant_id: str | None = None
-        self._participant_key: str | None = None
         self.name: str | None = None
         self.submitted: Submitted | None = None
         self._joining = threading.Lock()
@@ -124,7 +123,7 @@ class RoomSeat:
         with self._joining:
             if self.name is not None:
                 raise ValueError(f"this tab has joined as {self.name!r} already")
-            self.participant_id, self._participant_key = self.rooms.join(self.code, cleaned)
+            self.participant_id, _key = self.rooms.join(self.code, cleaned)  # the tab submits as itself: no key kept
             self.name = cleaned
         return cleaned
 

@@ -27,7 +27,7 @@ import pytest
 from tests.app.api.test_server import serve
 
 from .conftest import ROOT
-from .test_e2e_browser import ARGS, CHROMIUM, UI_TIMEOUT_MS, _browser_or_skip
+from .test_e2e_browser import ARGS, CHROMIUM, JOIN_TIMEOUT, UI_TIMEOUT_MS, _browser_or_skip
 
 pytestmark = pytest.mark.browser
 
@@ -56,7 +56,8 @@ class Tab:
     kept empty), and its "designer alone" link (the frame's address too) is opened with the scene
     drawn at ``dpr`` of the page's pixels."""
 
-    def __init__(self, browser: Any, url: str, vport: int, dpr: float) -> None:
+    def __init__(self, browser: Any, url: str, vport: int, dpr: float, ready: str) -> None:
+        """``ready``: the label of an element whose presence says the page has come up."""
         self.page = browser.new_context(viewport={"width": 1400, "height": 900}).new_page()
         self.page.set_default_timeout(UI_TIMEOUT_MS)
         designer = f"http://127.0.0.1:{vport}/**"
@@ -69,6 +70,8 @@ class Tab:
         self.page.unroute(designer)
         self.page.goto(f"{link}&fixedDpr={dpr}")
         self.frame = self.page.main_frame
+        # coming up takes software WebGL long on a loaded machine: the ceiling of the e2e test's tabs
+        self.frame.get_by_text(ready, exact=True).first.wait_for(timeout=JOIN_TIMEOUT * 1000)
 
     def text_field(self, label: str) -> Any:
         """viser's text input after its label (the label's ``for`` does not name the input)."""
@@ -124,11 +127,10 @@ def test_a_workshop_in_three_browsers(tmp_path: Path) -> None:
         code = room["code"]
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-            fac = Tab(browser, room["facilitator_url"], vport, 0.5)
-            fac.button(WEIGH).wait_for()
-            ann = Tab(browser, room["join_url"], vport, 0.5)
-            ann.text_field("Your name").wait_for()  # one page comes up at a time: each takes the cores
-            ben = Tab(browser, room["join_url"], vport, 0.3)
+            # one page comes up at a time: each takes the cores while it does
+            fac = Tab(browser, room["facilitator_url"], vport, 0.5, WEIGH)
+            ann = Tab(browser, room["join_url"], vport, 0.5, "Join the room")
+            ben = Tab(browser, room["join_url"], vport, 0.3, "Join the room")
             assert fac.websocket == f"ws://127.0.0.1:{vport}/room/{code}?key={room['facilitator_key']}"
             assert ann.websocket == ben.websocket == f"ws://127.0.0.1:{vport}/room/{code}"
             _round_one(fac, ann, ben)
