@@ -15,8 +15,7 @@ import json
 import logging
 import re
 import uuid
-from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -24,7 +23,7 @@ from typing import Any
 
 from sqlalchemy import Connection, Engine, func, insert, select, text, update
 
-from app.store.db import make_engine, migrate
+from app.store.db import make_engine, migrate, write_transaction
 from app.store.tables import revisions, scenarios
 from planner import Scenario, ScenarioError, load_scenario
 
@@ -177,13 +176,9 @@ class ScenarioStore:
 
     # ------------------------------------------------------------------ transactions
 
-    @contextmanager
-    def _tx(self) -> Iterator[Connection]:
-        """One write transaction (on SQLite: BEGIN IMMEDIATE, see :func:`app.store.db.make_engine`)."""
-        with self.engine.connect() as conn:
-            conn = conn.execution_options(sqlite_begin="IMMEDIATE")
-            with conn.begin():
-                yield conn
+    def _tx(self) -> AbstractContextManager[Connection]:
+        """One write transaction (:func:`app.store.db.write_transaction`)."""
+        return write_transaction(self.engine)
 
     def ping(self) -> None:
         """Raise unless the database answers."""
