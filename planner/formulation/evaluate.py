@@ -210,6 +210,22 @@ FINE_BOUND = 100
 points x 100 obstacles, the service's limits, are 8 million values)."""
 
 
+def fine_j1_by_obstacle(scenario: Scenario, controls: np.ndarray, per_interval: int = 10) -> dict[str, float]:
+    """Each obstacle's term of eq. (12), ``J1_i = ∫ cs_i^2 dt``, by the fine quadrature of :func:`fine_j1`.
+
+    Obstacles that cannot reach the ego within the horizon (:func:`relevant_obstacles`) are 0.
+    """
+    opts = PlannerOptions()
+    rel = relevant_obstacles(scenario, footprint_of(scenario.ego))
+    rule = quadrature_substeps(scenario, rel, opts.sample_spacing, opts.samples_per_feature, opts.max_substeps)
+    t, xs = fine_states(scenario, controls, 2 * max(per_interval, min(rule.wanted, FINE_BOUND)))
+    out = dict.fromkeys((o.id for o in scenario.obstacles), 0.0)
+    if rel:
+        for oid, cs in severity_along(scenario, t, xs, rel).items():
+            out[oid] = float(j1_quadrature(cs * cs, t[1] - t[0], rule="simpson"))
+    return out
+
+
 def fine_j1(scenario: Scenario, controls: np.ndarray, per_interval: int = 10) -> float:
     """J1 of eq. (12) by a fine quadrature: composite Simpson on ``2 * per_interval`` sub-points.
 
@@ -221,14 +237,7 @@ def fine_j1(scenario: Scenario, controls: np.ndarray, per_interval: int = 10) ->
     10-sub-step quadrature of the consistency checks.  At most :data:`FINE_BOUND` per interval: a
     tiny speck asks for millions, whose samples would not fit in memory (``tests/data/red_tiny_point.json``).
     """
-    opts = PlannerOptions()
-    rel = relevant_obstacles(scenario, footprint_of(scenario.ego))
-    rule = quadrature_substeps(scenario, rel, opts.sample_spacing, opts.samples_per_feature, opts.max_substeps)
-    t, xs = fine_states(scenario, controls, 2 * max(per_interval, min(rule.wanted, FINE_BOUND)))
-    total = np.zeros_like(t)
-    for cs in severity_along(scenario, t, xs).values():
-        total += cs * cs
-    return float(j1_quadrature(total, t[1] - t[0], rule="simpson"))
+    return float(sum(fine_j1_by_obstacle(scenario, controls, per_interval).values()))
 
 
 def severity_field(

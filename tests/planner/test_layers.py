@@ -22,6 +22,7 @@ RANK = {
     "search": 4, "solvers": 4,
     "runtime": 5,
     "studies": 6,
+    "choices": 7,
     "io": 7,
     "cli": 8,
 }
