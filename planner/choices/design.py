@@ -414,16 +414,16 @@ def refine_pool(q: Questionnaire, theta: np.ndarray, answers: Mapping[str, str],
                    info={**q.info, "pool": len(pool), "candidates": len(cands)})
 
 
-def issue_next(q: Questionnaire, answers: Mapping[str, str],
-               options: PlannerOptions | None = None) -> tuple[Questionnaire, Pair | None]:
+def issue_next(q: Questionnaire, answers: Mapping[str, str], options: PlannerOptions | None = None,
+               limit: int | None = None) -> tuple[Questionnaire, Pair | None]:
     """The next pair to answer: the first issued pair without an answer, else (adaptive, fewer than
-    ``size`` issued) a new pair: the pool is refined about the current estimate
+    ``limit`` issued: ``size`` by default) a new pair: the pool is refined about the current estimate
     (:func:`refine_pool`), and the pending candidate expected to shrink the estimate's uncertainty
     most is issued.  ``None`` when every pair is answered."""
     for p in q.issued:
         if p.pair_id not in answers:
             return q, p
-    if not q.adaptive or len(q.issued) >= q.size:
+    if not q.adaptive or len(q.issued) >= min(MAX_PAIRS, q.size if limit is None else limit):
         return q, None
     theta, _ = posterior_mode(q.data(answers))
     if answers and q.scenario:
