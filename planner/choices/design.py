@@ -58,9 +58,11 @@ BOUNDARY_SHARE = 0.02
 """A pair is kept when at least this share of the prior's draws prefer each of its paths."""
 DESIGN_DRAWS = 2048
 ADAPTIVE_DRAWS = 8192
+MIN_DRAWS = 256
 REFINE_STEP = 1.4
+REFINE_PLANS = 2
 CHECK_EVERY = 4
-"""Every third pair of an adaptive questionnaire checks consistency: its answer is one the earlier
+"""Every fourth pair of an adaptive questionnaire checks consistency: its answer is one the earlier
 answers already predict (at :data:`CHECK_CERTAINTY`).  Without such pairs any run of answers, even
 random ones, fits some constants, since each pair is asked where the estimate is unsure."""
 CHECK_CERTAINTY = 0.97
@@ -338,8 +340,12 @@ def make_questionnaire(scenario: Scenario, pairs: int = 12, groups: Sequence[str
 
 def posterior_draws(q: Questionnaire, theta: np.ndarray, answers: Mapping[str, str]) -> tuple[np.ndarray, np.ndarray]:
     """Posterior draws of ``(ln r_1 .. ln r_d, ln τ)`` given ``answers`` and their weights
-    (:func:`planner.choices.model.posterior_sample` about the mode ``theta``)."""
-    return posterior_sample(q.data(answers), theta, ADAPTIVE_DRAWS, seed=4 + len(answers))
+    (:func:`planner.choices.model.posterior_sample` about the mode ``theta``), without the draws of
+    negligible weight (those outside 99.9 % of the mass)."""
+    draws, w = posterior_sample(q.data(answers), theta, ADAPTIVE_DRAWS, seed=4 + len(answers))
+    order = np.argsort(w)[::-1]
+    keep = order[:max(MIN_DRAWS, int(np.searchsorted(np.cumsum(w[order]), 0.999)) + 1)]
+    return draws[keep], w[keep] / w[keep].sum()
 
 
 def _weighted_variance(draws: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -369,9 +375,10 @@ def _preferences(q: Questionnaire, draws: np.ndarray,
 
 def expected_variance_drop(q: Questionnaire, theta: np.ndarray, answers: Mapping[str, str],
                            pending: Sequence[tuple[int, int]]) -> np.ndarray:
-    """For each pending pair, the share by which its answer is expected to shrink the posterior
-    variance of each ln ratio, summed over the groups: every group's shrinking counts alike, so no
-    ratio is left unpinned while another is pinned ever more finely."""
+    """For each pending pair, how much its answer is expected to shrink the posterior variance of
+    each ln ratio, as the log of the variance before over the expected variance after, summed over
+    the groups (for normal marginals, the information the answer gives on each): every group's
+    shrinking counts alike, so no ratio is left unpinned while another is pinned ever more finely."""
     draws, w = posterior_draws(q, theta, answers)
     p = _preferences(q, draws, pending)
     ratios = draws[:, :-1]
@@ -379,7 +386,7 @@ def expected_variance_drop(q: Questionnaire, theta: np.ndarray, answers: Mapping
     wa, wb = (w[:, None] * p).T, (w[:, None] * (1 - p)).T  # (pending, draws)
     pa = wa.sum(axis=1, keepdims=True)
     after = pa * _weighted_variance(ratios, wa) + (1 - pa) * _weighted_variance(ratios, wb)
-    return np.asarray(np.sum(1.0 - after / now, axis=1))
+    return np.asarray(np.sum(np.log(now / np.maximum(after, 1e-12)), axis=1))
 
 
 def estimate(q: Questionnaire, answers: Mapping[str, str]) -> tuple[Estimate, np.ndarray]:
@@ -389,22 +396,24 @@ def estimate(q: Questionnaire, answers: Mapping[str, str]) -> tuple[Estimate, np
 
 def refine_pool(q: Questionnaire, theta: np.ndarray, answers: Mapping[str, str],
                 options: PlannerOptions | None = None) -> Questionnaire:
-    """``q`` with the paths of two more plans in its pool, about the posterior mean of the ratios:
-    one group's ratio :data:`REFINE_STEP` below and above the mean (the groups take turns, so each is
-    pinned).  The optimal path changes between the two, so their pair asks where the estimate is unsure."""
+    """``q`` with the paths of :data:`REFINE_PLANS` more plans in its pool, about the posterior mean of
+    the ratios: each with one group's ratio :data:`REFINE_STEP` above or below the mean (groups and
+    sides take turns, so each ratio is pinned).  The optimal path changes between such tables and the
+    ones before, so their pairs ask where the estimate is unsure."""
     from planner.model.scenario import parse_scenario
 
     draws, w = posterior_draws(q, theta, answers)
     mean = w @ draws[:, :-1]
     g = q.grouping
-    k = len(q.issued) % len(g.estimated)
     centre = {g.reference: q.c_ref, **{name: q.c_ref * math.exp(float(m)) for name, m in zip(g.estimated, mean,
                                                                                              strict=True)}}
     scenario = parse_scenario(q.scenario)
     found: list[PathOption] = []
-    for step in (1 / REFINE_STEP, REFINE_STEP):
-        table = {**centre, g.estimated[k]: centre[g.estimated[k]] * step}
-        result = plan(table_for(scenario, g, table), options=planner_options(options))
+    n = len(q.issued)
+    for j in range(min(REFINE_PLANS, len(g.estimated))):
+        name = g.estimated[(n + j) % len(g.estimated)]
+        step = REFINE_STEP if (n // len(g.estimated) + j) % 2 == 0 else 1.0 / REFINE_STEP
+        result = plan(table_for(scenario, g, {**centre, name: centre[name] * step}), options=planner_options(options))
         found += [_option(scenario, g, tr) for tr in _paths_of(result)]
     pool = [*q.pool, *_distinct(found, g.groups, q.pool)]
     if len(pool) == len(q.pool):

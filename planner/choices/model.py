@@ -24,7 +24,6 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from scipy.optimize import minimize
 
 Choice = Literal["a", "b", "either"]
 CHOICE_WEIGHT: dict[str, float] = {"a": 1.0, "b": 0.0, "either": 0.5}
@@ -37,6 +36,7 @@ TAU_PRIOR_SD = math.log(100.0)
 TAU_PRIOR_SHARE = 0.1
 """The prior's τ: this share of the median |J1_B - J1_A| of the pairs at equal constants."""
 LOG_RATIO_BOUND = math.log(1e4)
+NEWTON_ITERATIONS = 100
 LEVEL = 0.8
 POSTERIOR_DRAWS = 16384
 LOCAL_SD = 1.0
@@ -98,51 +98,75 @@ def _log_sigmoid(z: np.ndarray) -> np.ndarray:
     return np.asarray(-np.logaddexp(0.0, -z))
 
 
-def neg_log_posterior(theta: np.ndarray, data: ChoiceData) -> tuple[float, np.ndarray]:
-    """The negative log posterior of ``theta = (ln r_1 .. ln r_d, ln τ)`` and its gradient."""
+def neg_log_posterior(theta: np.ndarray, data: ChoiceData) -> tuple[float, np.ndarray, np.ndarray]:
+    """The negative log posterior of ``theta = (ln r_1 .. ln r_d, ln τ)``, its gradient and Hessian."""
     lr, lt = theta[:-1], float(theta[-1])
     tau = math.exp(lt)
-    r2 = np.exp(2.0 * lr)
-    gap = j1_gap(lr, data)
-    z = gap / tau
+    z = j1_gap(lr, data) / tau
     value = -float(np.sum(data.q * _log_sigmoid(z) + (1.0 - data.q) * _log_sigmoid(-z)))
-    dz = -(data.q - 0.5 * (1.0 + np.tanh(0.5 * z)))  # d(-loglik)/dz
-    grad = np.empty_like(theta)
-    grad[:-1] = (dz @ data.diff[:, 1:]) * 2.0 * r2 * data.c_ref ** 2 / tau
-    grad[-1] = -float(dz @ z)
+    p = 0.5 * (1.0 + np.tanh(0.5 * z))
+    dz, ddz = p - data.q, p * (1.0 - p)  # first and second derivative of -loglik by z
+    weights = data.c_ref ** 2 * np.exp(2.0 * lr)
+    jac = np.column_stack([2.0 * data.diff[:, 1:] * weights / tau, -z])  # dz/dtheta, (n, d + 1)
+    grad = jac.T @ dz
+    hess = (jac * ddz[:, None]).T @ jac
+    # second derivatives of z: d2z/dlr_k^2 = 2 dz/dlr_k, d2z/dlr_k dlt = -dz/dlr_k, d2z/dlt^2 = z
+    hess[:-1, :-1] += np.diag(2.0 * (dz @ jac[:, :-1]))
+    cross = -(dz @ jac[:, :-1])
+    hess[:-1, -1] += cross
+    hess[-1, :-1] += cross
+    hess[-1, -1] += float(dz @ z)
     u = lt - math.log(data.tau0)
     value += float(0.5 * np.sum(lr * lr) / PRIOR_SD ** 2 + 0.5 * u * u / TAU_PRIOR_SD ** 2)
     grad[:-1] += lr / PRIOR_SD ** 2
     grad[-1] += u / TAU_PRIOR_SD ** 2
-    return value, grad
+    hess[np.diag_indices_from(hess)] += np.array([1.0 / PRIOR_SD ** 2] * data.dims + [1.0 / TAU_PRIOR_SD ** 2])
+    return value, grad, hess
 
 
-def _bounds(data: ChoiceData) -> list[tuple[float, float]]:
+def _bounds(data: ChoiceData) -> tuple[np.ndarray, np.ndarray]:
     lt = math.log(data.tau0)
-    return [(-LOG_RATIO_BOUND, LOG_RATIO_BOUND)] * data.dims + [(lt - 6 * TAU_PRIOR_SD, lt + 6 * TAU_PRIOR_SD)]
+    return (np.array([-LOG_RATIO_BOUND] * data.dims + [lt - 6 * TAU_PRIOR_SD]),
+            np.array([LOG_RATIO_BOUND] * data.dims + [lt + 6 * TAU_PRIOR_SD]))
 
 
-def _minimise(data: ChoiceData, start: np.ndarray, fixed: tuple[int, float] | None = None) -> tuple[np.ndarray, float]:
-    """The mode from ``start``; with ``fixed = (i, v)``, the mode with parameter i held at v."""
-    bounds = _bounds(data)
-    free = [j for j in range(len(start)) if fixed is None or j != fixed[0]]
+def _minimise(data: ChoiceData, start: np.ndarray) -> tuple[np.ndarray, float]:
+    """A local mode from ``start``: Newton steps, damped (Levenberg) where the Hessian is not
+    positive definite or the step does not descend, within the parameters' bounds."""
+    lo, hi = _bounds(data)
+    x = np.clip(np.asarray(start, dtype=float), lo, hi)
+    value, grad, hess = neg_log_posterior(x, data)
+    damping = 0.0
+    for _ in range(NEWTON_ITERATIONS):
+        if np.max(np.abs(grad)) < 1e-9:
+            break
+        eye = np.eye(x.size)
+        try:
+            step = -np.linalg.solve(hess + damping * eye, grad)
+            if grad @ step >= 0:
+                raise np.linalg.LinAlgError
+        except np.linalg.LinAlgError:
+            damping = max(1e-3, 10.0 * damping)
+            continue
+        trial = np.clip(x + step, lo, hi)
+        t_value, t_grad, t_hess = neg_log_posterior(trial, data)
+        if t_value <= value + 1e-4 * float(grad @ (trial - x)):
+            converged = value - t_value < 1e-12 * (1.0 + abs(value))
+            x, value, grad, hess = trial, t_value, t_grad, t_hess
+            damping *= 0.1
+            if converged:
+                break
+        else:
+            damping = max(1e-3, 10.0 * damping)
+    return x, value
 
-    def f(x: np.ndarray) -> tuple[float, np.ndarray]:
-        theta = np.array(start, dtype=float)
-        theta[free] = x
-        if fixed is not None:
-            theta[fixed[0]] = fixed[1]
-        v, g = neg_log_posterior(theta, data)
-        return v, g[free]
 
-    x0 = np.clip(np.asarray(start, dtype=float)[free], [bounds[j][0] for j in free], [bounds[j][1] for j in free])
-    res = minimize(f, x0, jac=True, method="L-BFGS-B", bounds=[bounds[j] for j in free],
-                   options={"maxiter": 200, "gtol": 1e-8})
-    theta = np.array(start, dtype=float)
-    theta[free] = res.x
-    if fixed is not None:
-        theta[fixed[0]] = fixed[1]
-    return theta, float(res.fun)
+def _values(thetas: np.ndarray, data: ChoiceData) -> np.ndarray:
+    """The negative log posterior of each row of ``thetas`` (no derivatives)."""
+    z = j1_gap(thetas[:, :-1], data) * np.exp(-thetas[:, -1:])
+    out = -np.sum(data.q * _log_sigmoid(z) + (1.0 - data.q) * _log_sigmoid(-z), axis=1)
+    u = thetas[:, -1] - math.log(data.tau0)
+    return np.asarray(out + 0.5 * np.sum(thetas[:, :-1] ** 2, axis=1) / PRIOR_SD ** 2 + 0.5 * u * u / TAU_PRIOR_SD ** 2)
 
 
 def prior_samples(dims: int, count: int, seed: int = 0) -> np.ndarray:
@@ -156,43 +180,53 @@ def prior_samples(dims: int, count: int, seed: int = 0) -> np.ndarray:
 
 
 def posterior_mode(data: ChoiceData, start: np.ndarray | None = None) -> tuple[np.ndarray, float]:
-    """``(theta, value)`` at the posterior's mode, searched from the best of 256 prior draws (and ``start``)."""
+    """``(theta, value)`` at the posterior's mode, searched from the best of 256 prior draws at
+    each of three τ (and from ``start``)."""
     lt0 = math.log(data.tau0)
-    draws = prior_samples(data.dims, 256)
     starts = [np.append(np.zeros(data.dims), lt0)]
     if data.n:
-        for lt in (lt0 - 2 * TAU_PRIOR_SD / 3, lt0):
-            values = [neg_log_posterior(np.append(d, lt), data)[0] for d in draws]
-            starts.append(np.append(draws[int(np.argmin(values))], lt))
+        draws = prior_samples(data.dims, 256)
+        for lt in (lt0 - TAU_PRIOR_SD, lt0 - TAU_PRIOR_SD / 3, lt0):
+            thetas = np.column_stack([draws, np.full(len(draws), lt)])
+            starts.append(thetas[int(np.argmin(_values(thetas, data)))])
     if start is not None:
         starts.append(np.asarray(start, dtype=float))
     return min((_minimise(data, s) for s in starts), key=lambda m: m[1])
+
+
+def _laplace_scale(data: ChoiceData, mode: np.ndarray) -> np.ndarray:
+    """A Cholesky factor of twice the Laplace covariance at ``mode`` (the inverse Hessian of the
+    negative log posterior), or :data:`LOCAL_SD` where that is not positive definite."""
+    hess = neg_log_posterior(mode, data)[2]
+    try:
+        return np.asarray(np.linalg.cholesky(4.0 * np.linalg.inv(0.5 * (hess + hess.T))))
+    except np.linalg.LinAlgError:
+        return np.eye(mode.size) * LOCAL_SD
 
 
 def posterior_sample(data: ChoiceData, mode: np.ndarray, count: int = POSTERIOR_DRAWS,
                      seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Draws of ``theta = (ln r_1 .. ln r_d, ln τ)`` with normalised importance weights: the posterior.
 
-    The proposal is half the prior and half a normal of :data:`LOCAL_SD` about ``mode``, so that a
-    posterior with several modes (a chooser who contradicts himself) is seen whole, and a narrow one
-    (a consistent chooser) still gets many draws.
+    The proposal mixes, in thirds, the prior, a normal of :data:`LOCAL_SD` about ``mode`` and a
+    normal of twice the Laplace covariance about it: a posterior with several modes (a chooser who
+    contradicts himself) is seen whole, and a narrow one (many consistent answers) still gets many draws.
     """
-    from scipy.stats import norm, qmc
+    from scipy.stats import multivariate_normal, norm, qmc
 
     dims = data.dims + 1
     u = qmc.Sobol(dims, scramble=True, seed=seed).random(count)
     z = norm.ppf(np.clip(u, 1e-9, 1 - 1e-9))
-    prior_sd = np.array([PRIOR_SD] * data.dims + [TAU_PRIOR_SD])
     prior_mean = np.array([0.0] * data.dims + [math.log(data.tau0)])
-    half = count // 2
-    draws = np.vstack([prior_mean + z[:half] * prior_sd, np.asarray(mode) + z[half:] * LOCAL_SD])
-
-    def log_normal(x: np.ndarray, mean: np.ndarray, sd: np.ndarray | float) -> np.ndarray:
-        return np.asarray(-0.5 * np.sum(((x - mean) / sd) ** 2, axis=1) - np.sum(np.log(np.broadcast_to(sd, (dims,)))))
-
-    log_prior = log_normal(draws, prior_mean, prior_sd)
-    log_proposal = np.logaddexp(log_prior, log_normal(draws, np.asarray(mode), LOCAL_SD)) - math.log(2.0)
-    log_w = log_prior - log_proposal
+    prior_cov = np.diag([PRIOR_SD ** 2] * data.dims + [TAU_PRIOR_SD ** 2])
+    centre = np.asarray(mode, dtype=float)
+    chol = _laplace_scale(data, centre)
+    parts = [(prior_mean, np.sqrt(prior_cov)), (centre, np.eye(dims) * LOCAL_SD), (centre, chol)]
+    third = np.array_split(np.arange(count), 3)
+    draws = np.vstack([m + z[idx] @ c.T for (m, c), idx in zip(parts, third, strict=True)])
+    log_prior = multivariate_normal(prior_mean, prior_cov).logpdf(draws).reshape(-1)
+    log_parts = [multivariate_normal(m, c @ c.T, allow_singular=True).logpdf(draws).reshape(-1) for m, c in parts]
+    log_w = log_prior - (np.logaddexp.reduce(np.vstack(log_parts), axis=0) - math.log(3.0))
     if data.n:
         zed = j1_gap(draws[:, :-1], data) * np.exp(-draws[:, -1:])
         log_w = log_w + np.sum(data.q * _log_sigmoid(zed) + (1.0 - data.q) * _log_sigmoid(-zed), axis=1)
