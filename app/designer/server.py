@@ -15,14 +15,17 @@ import math
 import threading
 import time
 import weakref
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
 import viser
 
+from app.designer.choose_link import ChooseAsk, asked_choice
+from app.designer.choosing import LocalChoices
 from app.designer.client_page import viser_server
 from app.designer.clients import limit_message_size, peer_address
 from app.designer.panels.base import PanelFactory
+from app.designer.panels.choose import SourceFactory
 from app.designer.panels.library import DEFAULT_MAX_UPLOAD_BYTES, WriteCheck
 from app.designer.room_hub import RoomHub
 from app.designer.room_link import RoomLinks, asked_room, request_of
@@ -254,18 +257,37 @@ class DesignerServer:
     def _session(self, client: viser.ClientHandle) -> ClientDesigner:
         guard_gui_updates(client)
         guard_uploads(client, int(getattr(self.limits, "max_body_bytes", DEFAULT_MAX_UPLOAD_BYTES)))
-        seat, notice, links = self._seat(client)
-        return ClientDesigner(client, self.submit, self.library, self._initial(),
+        path, host, origin = request_of(client)
+        seat, notice, links = self._seat(client, path, host, origin)
+        initial, choose, refusal = self._choice(asked_choice(path))
+        return ClientDesigner(client, self.submit, self.library, initial,
                               heatmap_budget_s=self.heatmap_budget_s,
                               drag_replan_interval_s=self.drag_replan_interval_s, follow=self.follow,
                               panels=self.extra_panels, write_check=self.write_check, limits=self.limits,
                               room=seat, rooms=(self.rooms, links) if self.rooms is not None else None,
-                              notice=notice)
+                              notice=notice or refusal, choose=choose)
 
-    def _seat(self, client: viser.ClientHandle) -> tuple[RoomSeat | None, str, RoomLinks]:
+    def _choice(self, ask: ChooseAsk | None) -> tuple[LibraryItem, SourceFactory | None, str]:
+        """The scenario a tab starts with, the source of its Choose tab's pairs when its address
+        asks for one (``/choose/NAME``), and why its address was not (fully) followed."""
+        if ask is None:
+            return self._initial(), None, ""
+        try:
+            item = self.library.get(ask.scenario)
+        except KeyError:
+            return self._initial(), None, (f"No Choose tab: the library has no scenario {ask.scenario!r} "
+                                           "(choose=… names a built-in such as scenario2, or a saved id)")
+        scenario, pairs, groups = item.scenario, ask.pairs, ask.groups
+
+        def source(closed: Callable[[], bool]) -> LocalChoices:
+            return LocalChoices(scenario, pairs, groups, closed)
+
+        return item, source, ask.problem
+
+    def _seat(self, client: viser.ClientHandle, path: str, host: str,
+              origin: str) -> tuple[RoomSeat | None, str, RoomLinks]:
         """The room ``client``'s address asks for (its seat, or None and why not) and the room links
         as that tab sees them."""
-        path, host, origin = request_of(client)
         links = RoomLinks.of(host, origin, self.page_port, self.host)
         ask = asked_room(path)
         if ask is None:

@@ -27,6 +27,7 @@ import viser
 from app.designer import geometry as geo
 from app.designer.model import DesignSession, PlanState, Replanner
 from app.designer.panels.base import Panel, PanelContext, PanelFactory, SessionPlans
+from app.designer.panels.choose import CHOOSE_FIXED, ChoosePanel, SourceFactory
 from app.designer.panels.editor import ObstacleEditorPanel
 from app.designer.panels.library import LibraryPanel, WriteCheck
 from app.designer.panels.results import HeaderPanel, ResultsPanel
@@ -44,8 +45,9 @@ if TYPE_CHECKING:
     RoomStart = tuple[RoomService, RoomLinks]
     """The room service and the links: what the Library tab's "Start a room" needs."""
 
-TAB_ORDER = ("Room", "Scene", "Severity", "Results", "Library")
-"""The tabs, first to last (a tab without panels is left out: "Room" is there in a room's tabs only)."""
+TAB_ORDER = ("Choose", "Room", "Scene", "Severity", "Results", "Library")
+"""The tabs, first to last (a tab without panels is left out: "Room" is there in a room's tabs only,
+"Choose" in a tab opened with ``?choose=``)."""
 HEAT_INPUTS = frozenset({"plan", "scenario", "time"})
 """What the heat-map depends on: marking any of them also marks "heat"."""
 HEAT_INTERVAL_DRAGGING_S = 0.5
@@ -70,10 +72,13 @@ class ClientDesigner:
         room: RoomSeat | None = None,
         rooms: RoomStart | None = None,
         notice: str = "",
+        choose: SourceFactory | None = None,
     ) -> None:
         """``room``: the workshop room this tab is in (its scenario replaces ``initial``), or None;
         ``rooms``: the room service and the links, for the Library tab's "Start a room" (None: no
-        rooms here); ``notice``: why the tab is not in the room its address asked for (plain text)."""
+        rooms here); ``notice``: why the tab is not in the room its address asked for (plain text);
+        ``choose``: the source of the Choose tab's pairs (None: no Choose tab), whose scene is
+        ``initial``, fixed but for the weights."""
         from app.designer.model import RateLimiter
 
         self.client = client
@@ -83,6 +88,8 @@ class ClientDesigner:
         participant = room is not None and not room.facilitator
         self.library = ReadOnlyLibrary(library) if participant else library
         self.session = working_copy(initial, room)
+        if choose is not None:
+            self.session.fix_all_but_weights(CHOOSE_FIXED)
         self.replanner = Replanner(submit, self._on_plan_state, follow=follow)
         self.drag_limiter = RateLimiter(drag_replan_interval_s)
         self._closed = False
@@ -106,12 +113,16 @@ class ClientDesigner:
         self.severity = SeverityPanel(ctx)
         self.library_panel = LibraryPanel(ctx, write_check, writes_closed=PARTICIPANT_LIBRARY if participant else None)
         above, severity_top, room_tab = self._room_panels(room, rooms)
-        self.panels: list[Panel] = [self.header, *above, self.scene, self.editor, *severity_top, self.severity,
-                                    self.results, self.library_panel, *room_tab, *(make(ctx) for make in panels)]
+        self.choose = ChoosePanel(ctx, choose, self.scene.set_time) if choose is not None else None
+        self.panels: list[Panel] = [self.header, *above, self.scene, *([self.choose] if self.choose else []),
+                                    self.editor, *severity_top, self.severity, self.results, self.library_panel,
+                                    *room_tab, *(make(ctx) for make in panels)]
         self.session.on_change(lambda _s, _label: self._mark("scenario"))
         self._build_gui()
         self.scene.show_candidates = lambda: bool(self.severity.candidates.value)
-        self.scene.show_heatmap = lambda: bool(self.severity.heat.value)
+        self.scene.show_heatmap = lambda: bool(self.severity.heat.value) and not self._choosing()
+        self.scene.show_plan = self._own_plan_shown
+        self.scene.show_ego = lambda: not self._choosing()
         self.library_panel.on_load.append(self._loaded)
         self._enter_room(notice)
         self._mark("scenario", "plan", "selection", "room", "seat")
@@ -140,8 +151,16 @@ class ClientDesigner:
         if notice:
             self.ctx.message(f"! {md_text(notice)}")
         if self.room is not None:
-            self.scene.show_plan = lambda: not (self.reveal is not None and self.reveal.active)
             self.room.follow(lambda: self._mark("room"))
+
+    def _choosing(self) -> bool:
+        """Whether the Choose tab's two paths are in the scene (the designer's own plan steps aside)."""
+        return self.choose is not None and self.choose.active
+
+    def _own_plan_shown(self) -> bool:
+        """The tab's own plan is hidden during a room's reveal (everyone's paths are shown) and
+        while the Choose tab shows its pair."""
+        return not (self.reveal is not None and self.reveal.active) and not self._choosing()
 
     # ================================================================== compatibility
     @property

@@ -65,6 +65,8 @@ class ScenePanel(Panel):
         self.show_heatmap: Callable[[], bool] = lambda: True
         self.show_plan: Callable[[], bool] = lambda: True
         """False while a room's reveal shows everyone's paths instead of this tab's own."""
+        self.show_ego: Callable[[], bool] = lambda: True
+        """False while the Choose tab drives a car of its own along each of its two paths."""
 
     # ------------------------------------------------------------------ the Scene tab's widgets
     def build(self, gui: Any) -> None:
@@ -303,6 +305,7 @@ class ScenePanel(Panel):
             sc.add_label("/ego/label", "ego", position=(0.0, 0.0, 2.0), anchor="bottom-center", font_screen_scale=0.9)
         self._ego.position = (cx, cy, 0.75)
         self._ego.wxyz = geo.yaw_wxyz(h)
+        self._ego.visible = bool(self.show_ego())
 
     def _mesh(self, name: str, v: np.ndarray, f: np.ndarray, **props: Any) -> Any:
         """The ribbon node ``name``: created once, then its vertices, faces and look updated."""
