@@ -113,7 +113,7 @@ class ClientDesigner:
         self.severity = SeverityPanel(ctx)
         self.library_panel = LibraryPanel(ctx, write_check, writes_closed=PARTICIPANT_LIBRARY if participant else None)
         above, severity_top, room_tab = self._room_panels(room, rooms)
-        self.choose = ChoosePanel(ctx, choose, self.scene.set_time) if choose is not None else None
+        self.choose = ChoosePanel(ctx, choose, self.scene.set_time, self._aside) if choose is not None else None
         self.panels: list[Panel] = [self.header, *above, self.scene, *([self.choose] if self.choose else []),
                                     self.editor, *severity_top, self.severity, self.results, self.library_panel,
                                     *room_tab, *(make(ctx) for make in panels)]
@@ -156,6 +156,11 @@ class ClientDesigner:
     def _choosing(self) -> bool:
         """Whether the Choose tab's two paths are in the scene (the designer's own plan steps aside)."""
         return self.choose is not None and self.choose.active
+
+    def _aside(self, choosing: bool) -> None:
+        """The header's colour key and heat-map legend are about the designer's own plan: hidden
+        while the Choose tab's pair is in the scene."""
+        self.header.key.visible = self.header.legend.visible = not choosing
 
     def _own_plan_shown(self) -> bool:
         """The tab's own plan is hidden during a room's reveal (everyone's paths are shown) and

@@ -31,13 +31,12 @@ PATH_COLOURS = {"a": (0, 114, 178), "b": (204, 121, 167)}
 """Okabe and Ito's blue and reddish purple: apart from each other under the common colour
 blindnesses, from the chosen path's sky blue and from every obstacle kind's colour (CIELAB ΔE ≥ 30)."""
 PLANNING = "Planning the paths to choose between…"
-INTRO = ("**Which path is less bad?** The car (green in the Scene tab) cannot avoid every collision. "
-         "Each pair shows two paths it could take: **A** and **B**, both in the scene. Pick the one you "
-         "find less bad, or *Either* if you cannot choose. After the last pair you see the severity "
-         "values your choices imply, beside the ones in the Severity tab.")
+INTRO = ("**Which path is less bad?** The car cannot avoid every collision. Each pair shows two paths "
+         "it could take, **A** and **B**, in the scene. Pick the one you find less bad, or *Either*. "
+         "At the end you see the severity values your choices imply, beside the Severity tab's.")
 CHOOSE_FIXED = ("the scene is fixed while you choose between its paths: only the severity values C can change "
                 "here (open the designer without ?choose= to edit the scene)")
-PLAY_OPTIONS = ("A", "B", "both", "pause")
+PLAY_OPTIONS = ("play A", "play B", "play both", "pause")
 SourceFactory = Callable[[Callable[[], bool]], ChoiceSource]
 """Makes the tab's source; its argument says whether the tab has closed (planning then stops)."""
 
@@ -60,11 +59,14 @@ class PairView:
 class ChoosePanel(Panel):
     tab = CHOOSE_TAB
 
-    def __init__(self, ctx: PanelContext, make_source: SourceFactory,
-                 set_time: Callable[[float], None], intro: str = "") -> None:
+    def __init__(self, ctx: PanelContext, make_source: SourceFactory, set_time: Callable[[float], None],
+                 aside: Callable[[bool], None] = lambda _active: None, intro: str = "") -> None:
+        """``set_time``: move the designer's time (its slider); ``aside(active)``: put the parts of
+        the page that do not belong to choosing aside while :attr:`active` (the header's key)."""
         super().__init__(ctx)
         self.make_source = make_source
         self.set_time = set_time
+        self.aside = aside
         self.intro = intro
         self.source: ChoiceSource | None = None
         self.view: PairView | None = None
@@ -82,8 +84,9 @@ class ChoosePanel(Panel):
 
     @property
     def active(self) -> bool:
-        """Whether the scene shows A and B instead of the designer's own path and heat-map."""
-        return bool(getattr(self, "on", None) is None or self.on.value)
+        """Whether the scene shows A and B instead of the designer's own path and heat-map: until
+        every pair is answered, unless the participant switched it off."""
+        return self.estimate is None and bool(getattr(self, "on", None) is None or self.on.value)
 
     # ------------------------------------------------------------------ widgets
     def build(self, gui: Any) -> None:
@@ -92,13 +95,13 @@ class ChoosePanel(Panel):
         self.bar = gui.add_progress_bar(0.0, animated=True)
         self.line = gui.add_markdown(" ")
         self.paths = gui.add_html(" ")
-        self.numbers = gui.add_checkbox("Show numbers", False, hint="Each group's share of a path's harm, "
-                                                                    "under the scenario's severity values")
         answers: tuple[tuple[Choice, str, str], ...] = (
             ("a", "A", "Path A is less bad"), ("b", "B", "Path B is less bad"),
             ("either", "Either", "I cannot choose between them"))
         self.buttons: dict[Choice, Any] = {c: gui.add_button(label, disabled=True, hint=hint)
                                            for c, label, hint in answers}
+        self.numbers = gui.add_checkbox("Show numbers", False, hint="Each group's share of a path's harm, "
+                                                                    "under the scenario's severity values")
         self.play = gui.add_button_group("Play", PLAY_OPTIONS, hint="Drive the car along path A, B or both")
         self.time = gui.add_slider("Time on both paths [s]", 0.0, self.ctx.session.scenario.horizon.duration,
                                    0.05, 0.0)
@@ -128,7 +131,7 @@ class ChoosePanel(Panel):
         if option == "pause":
             ctx.playing = False
         else:
-            self.focus = option.lower()
+            self.focus = option.removeprefix("play ").lower()
             self.set_time(0.0)
             ctx.playing = True
         ctx.mark("choose", "time")
@@ -191,12 +194,12 @@ class ChoosePanel(Panel):
     def _show(self, pair: ChoicePair | None) -> None:
         self.view = None if pair is None else self._describe(pair)
         if pair is not None:
-            self.status = "Which path is less bad?"
+            self.status = " "
         elif self.estimate is not None:
             self.status = f"✓ All {self.answered} pairs answered."
         self.focus = "both"
         self.set_time(0.0)
-        self.ctx.mark("choose", "time")
+        self.ctx.mark("choose", "time", "plan")
 
     def _describe(self, pair: ChoicePair) -> PairView:
         scenario = self.ctx.session.scenario
@@ -227,7 +230,8 @@ class ChoosePanel(Panel):
         for button in self.buttons.values():
             button.disabled = busy or view is None
             button.visible = self.estimate is None
-        self.play.visible = self.time.visible = view is not None
+        self.play.visible = self.time.visible = self.on.visible = view is not None
+        self.aside(self.active)
         if view is None:
             self.line.content = " "
             self.paths.content = " "

@@ -67,7 +67,7 @@ class HeaderPanel(Panel):
 
     def build(self, gui: Any) -> None:
         gui.add_markdown("### csplan — least-harm paths when a crash may be unavoidable")
-        gui.add_html(KEY_HTML)
+        self.key = gui.add_html(KEY_HTML)
         self.status = gui.add_markdown("waiting")
         self.busy = gui.add_progress_bar(100.0, animated=True, visible=False)
         self.msg = gui.add_markdown(" ")

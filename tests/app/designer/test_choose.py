@@ -130,8 +130,17 @@ def test_a_tab_at_choose_answers_every_pair_and_sees_its_estimate() -> None:
 
         await p.set_value(labelled(p, "Show numbers"), True)
         await p.wait_for(lambda q: "of its harm" in html(q) and "%" in html(q), WAIT_CEILING_S)
-        await p.set_value(labelled(p, "Play"), "B")
+        await p.set_value(labelled(p, "Play"), "play B")
         await p.wait_for(lambda q: not q.shown("/choose/a/ego") and q.shown("/choose/b/ego"), WAIT_CEILING_S)
+        await p.set_value(labelled(p, "Play"), "pause")
+        await asyncio.to_thread(wait_for, lambda: not cd.playing)
+
+        # switched off, the scene shows the designer's own path again; switched on, A and B
+        await p.set_value(labelled(p, "Show A and B in the scene"), False)
+        await p.wait_for(lambda q: q.shown("/plan/level2") and q.shown("/ego") and not q.shown("/choose/a/path"),
+                         WAIT_CEILING_S)
+        await p.set_value(labelled(p, "Show A and B in the scene"), True)
+        await p.wait_for(lambda q: not q.shown("/plan/level2") and q.shown("/choose/a/path"), WAIT_CEILING_S)
 
         await _answer(p, "A", "Pair 2 of 3")
         second = {s: p.vertices(f"/choose/{s}/path") for s in "ab"}
@@ -141,11 +150,9 @@ def test_a_tab_at_choose_answers_every_pair_and_sees_its_estimate() -> None:
         result = next(m for m in p.markdown() if "What your 3 choices say" in m)
         assert "Your choices weigh a car **" in result and "your table says 0.5 ×" in result
         assert "| cars |" in result and "80 % interval" in result and "of your answers are what" in result
-        assert not has(p, "Either") or not enabled(p, "Either")
-
-        # leaving the view brings the designer's own path back
-        await p.set_value(labelled(p, "Show A and B in the scene"), False)
+        # every pair answered: the designer's own path (of the Severity tab's values) is back
         await p.wait_for(lambda q: q.shown("/plan/level2") and not q.shown("/choose/a/path"), WAIT_CEILING_S)
+        assert not p.gui[labelled(p, "Either")]["props"].get("visible", True)
         await p.close()
 
     try:
