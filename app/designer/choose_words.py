@@ -103,13 +103,15 @@ def harm_shares(option: PathOption, grouping: Grouping) -> dict[str, float]:
 
 
 def shares_html(scenario: Scenario, option: PathOption, grouping: Grouping) -> str:
-    """``"pedestrians 3 %, cars 97 %"`` (HTML); groups with less than 0.5 % are left out."""
+    """``"Its harm under the scenario's values: cars 18 %, …"`` (HTML); under 0.5 % is left out."""
     shares = harm_shares(option, grouping)
     if not shares:
-        return "no harm"
-    cells = [f"{html_text(group_title(scenario, g) if g else 'the others')} {100 * s:.0f}&nbsp;%"
-             for g, s in shares.items() if s >= 0.005]
-    return ", ".join(cells) + " of its harm"
+        return "It does no harm."
+    others = sorted({kind_noun(scenario.obstacle(oid).kind.value) for oid in grouping.fixed})
+    rest = f"the others ({', '.join(others)})" if others else "the others"
+    cells = [f"{html_text(group_title(scenario, g) if g else rest)} {100 * s:.0f}&nbsp;%"
+             for g, s in sorted(shares.items(), key=lambda gs: -gs[1]) if s >= 0.005]
+    return "Its harm under the scenario's values: " + ", ".join(cells) + "."
 
 
 def number(x: float) -> str:

@@ -312,7 +312,8 @@ class ChoosePanel(Panel):
         sc = self.ctx.client.scene
         node = sc.add_box(f"/choose/{side}/ego", color=PATH_COLOURS[side], dimensions=(length, width, 1.5),
                           opacity=0.9)
-        sc.add_label(f"/choose/{side}/ego/label", f"car on {side.upper()}", position=(0.0, 0.0, 2.0),
+        height = 2.0 if side == "a" else 3.0  # both cars start in one place: their labels one above the other
+        sc.add_label(f"/choose/{side}/ego/label", f"car on {side.upper()}", position=(0.0, 0.0, height),
                      anchor="bottom-center", font_screen_scale=0.9)
         return node
 

@@ -129,7 +129,7 @@ def test_a_tab_at_choose_answers_every_pair_and_sees_its_estimate() -> None:
         assert not p.shown("/heatmap")
 
         await p.set_value(labelled(p, "Show numbers"), True)
-        await p.wait_for(lambda q: "of its harm" in html(q) and "%" in html(q), WAIT_CEILING_S)
+        await p.wait_for(lambda q: "Its harm under the scenario" in html(q) and "%" in html(q), WAIT_CEILING_S)
         await p.set_value(labelled(p, "Play"), "play B")
         await p.wait_for(lambda q: not q.shown("/choose/a/ego") and q.shown("/choose/b/ego"), WAIT_CEILING_S)
         await p.set_value(labelled(p, "Play"), "pause")

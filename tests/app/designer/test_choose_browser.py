@@ -36,7 +36,13 @@ def _press(frame: Any, label: str) -> None:
     frame.get_by_role("button", name=label, exact=True).click(force=True)
 
 
+SETTLED_JS = """async () => { await document.fonts.ready;
+  for (let i = 0; i < 8; i++) await new Promise(r => requestAnimationFrame(r)); }"""
+"""The scene's labels wait for their font: once it is there, a few frames draw them."""
+
+
 def _shot(page: Any, name: str) -> None:
+    page.main_frame.evaluate(SETTLED_JS)
     for close in page.main_frame.locator(".mantine-Notification-closeButton").all():
         close.click(force=True)
     page.screenshot(path=str(ROOT / "out" / name))
@@ -66,9 +72,12 @@ def test_the_choose_view_in_a_browser() -> None:
             frame = page.main_frame
             frame.get_by_text("Pair 1 of 3").first.wait_for(timeout=JOIN_TIMEOUT * 1000)
             frame.wait_for_function(HAS_NODES_JS, arg=["/choose/a/path", "/choose/b/path", "/choose/a/ego"])
-            frame.get_by_text("car on B").first.wait_for()  # the scene's labels have been drawn
             frame.get_by_text("Show numbers").first.click(force=True)
-            frame.get_by_text("of its harm").first.wait_for()
+            frame.get_by_text("Its harm under the scenario").first.wait_for()
+            slider = frame.locator("label", has_text="Time on both paths").first
+            time_field = slider.locator("xpath=following::input[2]")  # the number beside the slider
+            time_field.fill("2")  # the two cars on their ways
+            time_field.press("Enter")
             _shot(page, "designer_choose_pair.png")
             for label, then in (("A", "Pair 2 of 3"), ("B", "Pair 3 of 3"), ("Either", "What your 3 choices say")):
                 _press(frame, label)
