@@ -25,7 +25,8 @@ Choice = Literal["a", "b", "either"]
 Progress = Callable[[int, int], None]
 """``progress(done, total)``: paths planned so far of those to plan."""
 PLANNING_AT_ONCE = 2
-"""Questionnaires of one server planning their paths at the same time (the others wait their turn)."""
+"""Questionnaires of one server planning paths at the same time, for their pool or their next pair
+(the others wait their turn)."""
 _planning = threading.BoundedSemaphore(PLANNING_AT_ONCE)
 
 
@@ -128,7 +129,8 @@ class LocalChoices:
                 raise RuntimeError("answer: no pair has been issued yet (call first_pair)")
             q.pair(pair_id)  # KeyError for a pair never issued
             self._answers[pair_id] = choice
-            q, nxt = issue_next(q, dict(self._answers))
+            with _planning:  # an adaptive next pair plans two more paths
+                q, nxt = issue_next(q, dict(self._answers))
             self._q = q
             return self._pair(q, nxt)
 

@@ -197,6 +197,8 @@ class ChoosePanel(Panel):
             self.status = " "
         elif self.estimate is not None:
             self.status = f"✓ All {self.answered} pairs answered."
+        else:
+            self.status = "! This scenario offers no pair of paths to choose between."
         self.focus = "both"
         self.set_time(0.0)
         self.ctx.mark("choose", "time", "plan")
@@ -230,7 +232,7 @@ class ChoosePanel(Panel):
         for button in self.buttons.values():
             button.disabled = busy or view is None
             button.visible = self.estimate is None
-        self.play.visible = self.time.visible = self.on.visible = view is not None
+        self.play.visible = self.time.visible = self.on.visible = self.numbers.visible = view is not None
         self.aside(self.active)
         if view is None:
             self.line.content = " "

@@ -13,7 +13,7 @@ import pytest
 
 from app.designer.choose_link import DEFAULT_PAIRS, MAX_ASKED_PAIRS, asked_choice
 from app.designer.choose_words import HURT_SHARE, hurt, hurt_html
-from app.designer.choosing import default_groups
+from app.designer.choosing import ChoicesClosed, LocalChoices, default_groups
 from app.designer.panels.choose import CHOOSE_FIXED, PLANNING
 from app.designer.seams import FileLibrary
 from app.designer.server import DesignerServer
@@ -100,6 +100,15 @@ def test_words_name_whom_a_path_hurts_without_numbers() -> None:
     assert hurt_html(scenario, grouping, []) == "hurts no one: it keeps clear of everybody"
 
 
+def test_planning_stops_once_the_tab_has_closed() -> None:
+    told: list[int] = []
+    source = LocalChoices(load_scenario(SCENARIOS / "scenario2.json"), PAIRS, ["pedestrian", "car"],
+                          closed=lambda: len(told) >= 2)
+    with pytest.raises(ChoicesClosed):
+        source.first_pair(lambda done, _total: told.append(done))
+    assert told == [1, 2]  # planning stops at its first report after the tab closed
+
+
 async def _answer(p: SeeingParticipant, label: str, then: str) -> None:
     await p.wait_for(lambda q: enabled(q, label), WAIT_CEILING_S)
     await p.set_value(labelled(p, label), True)
@@ -175,6 +184,25 @@ def test_no_choose_tab_without_a_scenario_of_that_name(path: str) -> None:
         assert cd.choose is None and cd.session.fixed is None and not has(p, "Either")
         if path != "/":
             await p.wait_for(lambda q: shows(q, "no scenario"), WAIT_CEILING_S)
+        await p.close()
+
+    try:
+        asyncio.run(body())
+    finally:
+        designer.stop()
+
+
+def test_a_group_the_scenario_lacks_is_named_in_the_choose_tab() -> None:
+    designer = DesignerServer(FakePlanner(auto=True), FileLibrary(SCENARIOS), port=0, follow=None)
+    port = designer.start()
+
+    async def body() -> None:
+        p = WireParticipant(f"ws://127.0.0.1:{port}/choose/scenario2/pedestrian,dragon")
+        await p.connect()
+        await p.wait_for(lambda q: shows(q, "cannot be made"), WAIT_CEILING_S)
+        problem = next(m for m in p.markdown() if "cannot be made" in m)
+        assert "groups" in problem and "dragon" in problem
+        assert has(p, "Either") and not enabled(p, "Either")
         await p.close()
 
     try:
