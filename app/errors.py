@@ -19,6 +19,8 @@ from app.imports import ImportsBusy
 from app.jobs import SweepNotFound, SweepsBusy
 from app.plans import UnknownPlan
 from app.pool import NonFiniteResult, PoolClosed, PoolFull
+from app.questionnaires.service import AllAnswered
+from app.questionnaires.store import AnswersRejected, QuestionnaireNotFound
 from app.rooms.store import RoomConflict, RoomNotFound
 from app.schemas import PLAN_TAG, REF_TAG, SCENARIO_TAG, WRAPPED_TAG
 from app.security import TooManyGuesses
@@ -152,6 +154,16 @@ async def _room_conflict(_: Request, exc: RoomConflict) -> JSONResponse:
     return JSONResponse({"detail": str(exc)}, status_code=409)
 
 
+async def _all_answered(_: Request, exc: AllAnswered) -> JSONResponse:
+    """A questionnaire with no pair left to answer."""
+    return JSONResponse({"detail": str(exc)}, status_code=409)
+
+
+async def _answers(_: Request, exc: AnswersRejected) -> JSONResponse:
+    """Answers to pairs a questionnaire never issued, or a scenario whose paths offer no trade between the groups."""
+    return JSONResponse({"detail": _problems(exc.problems, "questionnaire")}, status_code=422)
+
+
 async def _read_only(_: Request, exc: BuiltinReadOnly) -> JSONResponse:
     """A write to one of the paper's built-in scenarios."""
     return JSONResponse({"detail": str(exc)}, status_code=403)
@@ -251,6 +263,9 @@ HANDLERS: tuple[tuple[type[Exception], Handler], ...] = (
     (TooManyGuesses, _too_many_guesses),  # 429
     (RoomNotFound, _not_found),  # 404
     (RoomConflict, _room_conflict),  # 409
+    (QuestionnaireNotFound, _not_found),  # 404
+    (AllAnswered, _all_answered),  # 409
+    (AnswersRejected, _answers),  # 422
     (DBAPIError, _db_down),  # 503 or 500
     (PoolTimeout, _db_busy),  # 503
     (StoreCorrupt, _corrupt),  # 500

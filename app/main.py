@@ -25,6 +25,8 @@ from app.jobs import sweeps_lifespan
 from app.middleware import install_middleware
 from app.plans import PlanRegistry
 from app.pool import SolvePool, pool_from_settings
+from app.questionnaires.service import QuestionnaireService
+from app.questionnaires.store import QuestionnaireStore
 from app.rooms.service import RoomService
 from app.rooms.store import RoomStore
 from app.security import GuessLimiter
@@ -96,6 +98,7 @@ def _put_state(app: FastAPI, settings: Settings, store: ScenarioStore, pool: Sol
     app.state.map_limiter = anyio.CapacityLimiter(settings.workers)  # severity maps, beside the pool
     app.state.maps_admitted = 0  # maps running or waiting for the limiter
     app.state.rooms = RoomService(RoomStore(store.engine), pool.submit, workers=settings.workers)
+    app.state.questionnaires = QuestionnaireService(QuestionnaireStore(store.engine), pool.submit_call)
 
 
 def _app_version() -> str:

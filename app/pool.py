@@ -37,7 +37,7 @@ from collections import OrderedDict
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, replace
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -47,6 +47,7 @@ from planner.formulation.evaluate import fine_j1, fine_states, severity_along
 log = logging.getLogger(__name__)
 
 PlanFn = Callable[[Scenario, PlanResult | None, PlannerOptions], PlanResult]
+T = TypeVar("T")
 
 
 class PoolFull(RuntimeError):
@@ -234,6 +235,23 @@ class SolvePool:
             self._inflight[key] = fut
         return fut, False
 
+    def submit_call(self, fn: Callable[[PlannerOptions], T]) -> Future[T]:
+        """Run ``fn(options)`` on a worker, admitted like a plan (:class:`PoolFull` past
+        ``workers + queue_limit``): work that plans several paths itself, such as a questionnaire's
+        pool of paths. ``options`` are the pool's, with the workers a plan starting now would get;
+        nothing is cached or shared, and what ``fn`` raises reaches the caller."""
+        with self._lock:
+            if self._closed:
+                raise PoolClosed("the solve pool is shut down")
+            if self._admitted >= self.workers + self.queue_limit:
+                raise PoolFull(self._admitted - self._running, self.retry_after_s)
+            self._admitted += 1
+            try:
+                return self._executor.submit(self._run_call, fn)
+            except RuntimeError:  # the executor shut down meanwhile
+                self._admitted -= 1
+                raise PoolClosed("the solve pool is shut down") from None
+
     def was_cached(self, scenario: Scenario, previous: PlanResult | None = None) -> bool:
         """Whether an identical plan is in the cache now."""
         key = request_key(scenario, self.options, previous)
@@ -287,6 +305,17 @@ class SolvePool:
                 self._running -= 1
                 self._admitted -= 1
                 self._inflight.pop(key, None)
+
+    def _run_call(self, fn: Callable[[PlannerOptions], T]) -> T:
+        with self._lock:
+            self._running += 1
+            options = replace(self.options, workers=self.threads_for(self._running))
+        try:
+            return fn(options)
+        finally:
+            with self._lock:
+                self._running -= 1
+                self._admitted -= 1
 
     def _cache_get(self, key: str) -> PlanResult | None:
         item = self._cache.get(key)

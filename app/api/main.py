@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from app.api.routes import commonroad, meta, plan, rooms, scenarios, severity, sweeps
+from app.api.routes import commonroad, meta, plan, questionnaires, rooms, scenarios, severity, sweeps
 
 api_router = APIRouter()
-for _area in (plan, severity, commonroad, scenarios, sweeps, rooms, meta):
+for _area in (plan, severity, commonroad, scenarios, sweeps, rooms, questionnaires, meta):
     api_router.include_router(_area.router)

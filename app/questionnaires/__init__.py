@@ -1,0 +1,1 @@
+"""Questionnaires of choices between two planned paths, kept in the database (issue 21, part 3)."""
