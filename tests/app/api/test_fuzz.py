@@ -10,6 +10,7 @@ no C kernel is compiled per generated obstacle layout.
 
 from __future__ import annotations
 
+import asyncio
 import dataclasses
 import itertools
 import tempfile
@@ -55,9 +56,26 @@ CHECKS = [not_a_server_error, status_code_conformance, content_type_conformance,
           schema_violations_rejected, ignored_auth]
 LIBRARY_IDS: list[str] = []  # a saved scenario and a built-in, filled when the app starts
 ROOM: dict[str, str] = {}  # a room in phase weigh with one participant: code, key, participant_id, participant_key
+QUESTIONNAIRE: dict[str, str] = {}  # an adaptive questionnaire of 2 pairs (id), and a library scene that trades (scene)
 _CALLS = itertools.count()
 KEYED_ROOM_OPERATIONS = ("/phase", "/rounds", "/results", "/report.csv", "/report.html", "/submission")
 FUZZ_LIMITS = {"max_obstacles": 4, "max_steps": 24, "max_duration_s": 4.0, "max_grid_cells": 4000}
+
+
+def choice_scene() -> dict[str, Any]:
+    """1.2 s at 10 m/s towards a parked car flanked by two pedestrians: the paths trade the car
+    against the pedestrians, and a questionnaire plans in a few seconds."""
+    return {
+        "name": "fuzz questionnaire scene",
+        "horizon": {"duration": 1.2, "steps": 8},
+        "ego": {"position": [0.0, 0.0], "heading": 0.0, "speed": 10.0},
+        "severity_table": "setting_1",
+        "obstacles": [
+            {"id": "car", "kind": "car", "shape": "rectangle", "position": [9.0, 0.0], "length": 4.5, "width": 1.8},
+            {"id": "adult", "kind": "pedestrian", "position": [9.0, 2.2]},
+            {"id": "child", "kind": "pedestrian", "position": [9.0, -2.2]},
+        ],
+    }
 
 
 @asynccontextmanager
@@ -69,6 +87,12 @@ async def _cheap_planner(app: FastAPI) -> AsyncIterator[None]:
         return plan(scenario, previous=previous, options=dataclasses.replace(options, kernel="sx"), cache=cache)
 
     app.state.pool.plan_fn = plan_fn
+    pool = app.state.pool
+
+    def quick(fn: Any) -> Any:  # a questionnaire's 12 or more plans: SX and a short budget each
+        return pool.submit_call(lambda options: fn(dataclasses.replace(options, kernel="sx", time_budget_s=0.5)))
+
+    app.state.questionnaires.submit_call = quick
     saved = app.state.store.save(parse_scenario(street(y=1.0, name="fuzz target")))
     LIBRARY_IDS[:] = [saved.id, "builtin-scenario1"]
     rooms = app.state.rooms
@@ -76,6 +100,11 @@ async def _cheap_planner(app: FastAPI) -> AsyncIterator[None]:
     pid, participant_key = rooms.join(code, "fuzz participant")
     rooms.set_phase(code, "weigh")
     ROOM.update(code=code, key=key, participant_id=pid, participant_key=participant_key)
+    # one small questionnaire, made once: the fuzzed creations plan on the same small scene (seconds each)
+    scene = app.state.store.save(parse_scenario(choice_scene()))
+    made = await asyncio.wrap_future(quick(
+        lambda options: app.state.questionnaires.make(scene.scenario, 2, None, True, "body", options)))
+    QUESTIONNAIRE.update(id=made["id"], scene=scene.id)
     # the fuzzer is one client that sends wrong keys all the time: the guess limit (tests/app/api/
     # test_rooms.py) would answer it nothing but 429 after the first few
     app.state.guesses = GuessLimiter(free=1_000_000)
@@ -96,6 +125,7 @@ schema = schemathesis.openapi.from_asgi("/api/openapi.json", APP)
 def test_every_operation_answers_as_documented(case: Any) -> None:
     _aim_at_the_library(case)
     _aim_at_the_room(case)
+    _aim_at_the_questionnaire(case)
     case.call_and_validate(checks=CHECKS)
 
 
@@ -142,6 +172,28 @@ def _aim_at_the_room(case: Any) -> None:
     query = case.query if aimable(case, ParameterLocation.QUERY) and case.query else {}
     if "key" in query and _pick(4):
         query["key"] = ROOM["key"]
+
+
+def _aim_at_the_questionnaire(case: Any) -> None:
+    """Random questionnaire ids only reach 404 and random pair ids 422: three times in four the
+    generated id becomes the real questionnaire's and each answer's pair id its first pair's, so
+    that next (planning new pairs), answers and the estimate are fuzzed too. A creation from the
+    library always plans the small scene that trades (the library's others plan for minutes or
+    offer no trade)."""
+    if not QUESTIONNAIRE:
+        case.call()
+    params = case.path_parameters if aimable(case, ParameterLocation.PATH) else {}
+    if "questionnaire_id" in params and _pick(4):
+        params["questionnaire_id"] = QUESTIONNAIRE["id"]
+    if not (aimable(case, ParameterLocation.BODY) and isinstance(case.body, dict)):
+        return
+    path = str(case.operation.path)
+    if path == "/api/questionnaires" and isinstance(case.body.get("scenario_id"), str):
+        case.body["scenario_id"] = QUESTIONNAIRE["scene"]
+    if path.endswith("/answers") and isinstance(case.body.get("answers"), list):
+        for item in case.body["answers"]:
+            if isinstance(item, dict) and isinstance(item.get("pair_id"), str) and _pick(4):
+                item["pair_id"] = "p1"
 
 
 def _pick(one_in: int) -> bool:
