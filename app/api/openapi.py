@@ -21,10 +21,12 @@ Minimum-collision-severity path planning (Wang & Gerdts) over HTTP.
 * **severity**: the severity map (eq. 6 summed over obstacles) as numbers or PNG; Table 1 presets.
 * **scenarios**: a library with revisions (nothing is overwritten), optimistic locking (409) and
   soft delete with undo; the paper's scenarios are read-only built-ins.
+* **questionnaires**: pairs of planned paths to choose between, and the severity constants the
+  choices imply (each group's ratio to a reference group, with an interval).
 
 Errors: 400 unreadable body, 401/403 library write without the right token (when the server sets
 `CSPLAN_API_TOKEN`), 404 unknown id, revision or plan id, 409 stale revision (or undelete of a live
-scenario), 413 body too large, 415 body not sent as `application/json`, 422 invalid input (each item
+scenario, or `next` of a questionnaire with every pair answered), 413 body too large, 415 body not sent as `application/json`, 422 invalid input (each item
 names the field `path` and the rule `msg`), 503 solve queue full or database down (with `Retry-After`).
 """
 
