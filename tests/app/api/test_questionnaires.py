@@ -26,7 +26,7 @@ from planner import load_scenario
 from planner.choices.design import Questionnaire, estimate
 from planner.choices.groups import fixed_j1, resolve_groups, severity_by_group, unit_severity_integrals
 from planner.result import Trajectory
-from tests.app.api.conftest import SCENARIOS
+from tests.app.api.conftest import SCENARIOS, Client, make_settings
 from tests.app.api.test_server import serve
 
 SCENARIO = SCENARIOS / "scenario2_child.json"
@@ -267,3 +267,27 @@ def test_questionnaires_and_their_answers_survive_a_restart(server: Server, fixe
         state = before[adaptive["id"]]
         waiting = [p["pair_id"] for p in state["pairs"] if p["pair_id"] not in {a["pair_id"] for a in state["answers"]}]
         assert _next(c, adaptive["id"])["pair_id"] == (waiting[0] if waiting else f"p{len(state['pairs']) + 1}")
+
+
+# ------------------------------------------------------------------ the solve pool
+
+
+@pytest.mark.anyio
+async def test_making_a_questionnaire_waits_its_turn_in_the_solve_pool_and_is_a_503_past_its_queue(
+        tmp_path: Path) -> None:
+    """One worker and no queue: while a task holds the worker, a creation (and an adaptive next
+    that must plan) is refused with Retry-After instead of queueing without bound."""
+    service = Client(make_settings(tmp_path, workers=1, queue_limit=0))
+    async with service as client:
+        app = service.app
+        release = threading.Event()
+        held = app.state.pool.submit_call(lambda _options: release.wait(60))
+        try:
+            r = await client.post("/api/questionnaires", json={"scenario_id": "builtin-scenario2_child",
+                                                              "groups": GROUPS, "pairs": 1})
+            assert r.status_code == 503, r.text
+            assert "queue is full" in r.json()["detail"] and int(r.headers["retry-after"]) >= 1
+        finally:
+            release.set()
+            held.result(60)
+        assert app.state.pool.stats().running == 0
