@@ -26,8 +26,9 @@ Minimum-collision-severity path planning (Wang & Gerdts) over HTTP.
 
 Errors: 400 unreadable body, 401/403 library write without the right token (when the server sets
 `CSPLAN_API_TOKEN`), 404 unknown id, revision or plan id, 409 stale revision (or undelete of a live
-scenario, or `next` of a questionnaire with every pair answered), 413 body too large, 415 body not sent as `application/json`, 422 invalid input (each item
-names the field `path` and the rule `msg`), 503 solve queue full or database down (with `Retry-After`).
+scenario, or `next` of a questionnaire with every pair answered), 413 body too large, 415 body not
+sent as `application/json`, 422 invalid input (each item names the field `path` and the rule
+`msg`), 503 solve queue full or database down (with `Retry-After`).
 """
 
 

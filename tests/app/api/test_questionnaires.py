@@ -27,6 +27,7 @@ from planner.choices.design import Questionnaire, estimate
 from planner.choices.groups import fixed_j1, resolve_groups, severity_by_group, unit_severity_integrals
 from planner.result import Trajectory
 from tests.app.api.conftest import SCENARIOS, Client, make_settings
+from tests.app.api.test_questionnaire_store import questionnaire
 from tests.app.api.test_server import serve
 
 SCENARIO = SCENARIOS / "scenario2_child.json"
@@ -291,3 +292,27 @@ async def test_making_a_questionnaire_waits_its_turn_in_the_solve_pool_and_is_a_
             release.set()
             held.result(60)
         assert app.state.pool.stats().running == 0
+
+
+@pytest.mark.anyio
+async def test_making_one_needs_the_token_where_the_server_sets_one_and_answering_needs_only_the_id(
+        tmp_path: Path) -> None:
+    service = Client(make_settings(tmp_path, api_token="workshop-token-7"))
+    async with service as client:
+        body = {"scenario_id": "builtin-scenario2_child", "groups": ["pedestrian", "dragon"]}
+        r = await client.post("/api/questionnaires", json=body)
+        assert r.status_code == 401 and "Bearer" in r.headers["www-authenticate"]
+        wrong = await client.post("/api/questionnaires", json=body, headers={"Authorization": "Bearer guess"})
+        assert wrong.status_code == 403
+        right = await client.post("/api/questionnaires", json=body,
+                                  headers={"Authorization": "Bearer workshop-token-7"})
+        assert right.status_code == 422 and right.json()["detail"][0]["path"] == "groups.1"  # past the guard
+        qid = service.app.state.questionnaires.store.create(questionnaire(), "body")
+        nxt = await client.get(f"/api/questionnaires/{qid}/next")
+        assert nxt.status_code == 200 and nxt.json()["pair_id"] == "p1"
+        answered = await client.post(f"/api/questionnaires/{qid}/answers",
+                                     json={"answers": [{"pair_id": "p1", "choice": "a"}]})
+        assert answered.status_code == 200 and answered.json()["n"] == 1
+        schema = (await client.get("/api/openapi.json")).json()
+        assert "401" in schema["paths"]["/api/questionnaires"]["post"]["responses"]
+        assert "401" not in schema["paths"]["/api/questionnaires/{questionnaire_id}/answers"]["post"]["responses"]
