@@ -1,5 +1,6 @@
 """Workshop rooms as the routes and the designer use them: making rooms, joining, phases, rounds,
-submissions planned on the solve pool, and the room's results.
+submissions planned on the solve pool, the pairs of the ``choose`` phase and each person's
+estimate (:mod:`app.rooms.choose`), and the room's results.
 
 A submission's plan is the planner's answer for that person's weights on the room's fixed
 scenario. Plans are keyed by each obstacle's C (:func:`weights_hash`), so identical weights,
@@ -20,15 +21,27 @@ from typing import Any
 
 from app.pool import PoolFull
 from app.rooms import stats
+from app.rooms.choose import (
+    MakePairs,
+    RoomPairs,
+    check_choosable,
+    check_pair_ids,
+    make_room_questionnaire,
+    revealed_block,
+    stated_of,
+)
 from app.rooms.store import PHASES, Room, RoomConflict, RoomStore, Submission
 from planner import PlanResult, Scenario, ScenarioError, parse_scenario
+from planner.choices.design import Questionnaire
+from planner.choices.model import Estimate
 from planner.formulation.manoeuvre import classify
 from planner.model.presets import ObstacleKind
 
 log = logging.getLogger(__name__)
 
 Listener = Callable[[str, str], None]
-"""``listener(code, what)``: something in room ``code`` changed (``what``: phase, round, join, submission)."""
+"""``listener(code, what)``: something in room ``code`` changed (``what``: phase, round, join,
+submission, pairs (the round's pairs are made, or could not be), answer)."""
 Submit = Callable[[Scenario], "Future[PlanResult]"]
 PATH_KEYS = ("t", "x", "y", "heading")
 RETRY_AFTER_S = 2
@@ -82,7 +95,8 @@ def room_kinds(scenario: Scenario, given: Sequence[Mapping[str, float]] = ()) ->
 class RoomService:
     """Rooms over a :class:`RoomStore`, planning through ``submit`` (the solve pool's)."""
 
-    def __init__(self, store: RoomStore, submit: Submit, workers: int = 2, queue_limit: int = 500) -> None:
+    def __init__(self, store: RoomStore, submit: Submit, workers: int = 2, queue_limit: int = 500,
+                 make_pairs: MakePairs = make_room_questionnaire) -> None:
         self.store = store
         self.submit_plan = submit
         self.queue_limit = queue_limit
@@ -92,8 +106,10 @@ class RoomService:
         self._lock = threading.Lock()
         self._inflight: dict[tuple[str, str], Future[dict[str, Any]]] = {}
         self._listeners: dict[str, list[Listener]] = {}
+        self.pairs = RoomPairs(store, make_pairs, lambda code: self._changed(code, "pairs"))
 
     def close(self) -> None:
+        self.pairs.close()
         self._warmer.shutdown(wait=False, cancel_futures=True)
         self._solver.shutdown(wait=False, cancel_futures=True)
 
@@ -137,7 +153,11 @@ class RoomService:
     def set_phase(self, code: str, phase: str) -> Room:
         if phase not in PHASES:
             raise ValueError(f"phase must be one of {', '.join(PHASES)}")
+        if phase == "choose":
+            check_choosable(code, self.scenario(self.room(code)))
         room = self.store.set_phase(code, phase)
+        if phase == "choose":
+            self.pairs.prepare(code, room.round, self.scenario(room))  # in the background: a few seconds
         if phase == "reveal":
             self._warmer.submit(self._warm_group, code, room.round)  # the results are ready when asked for
         self._changed(code, "phase")
@@ -228,6 +248,52 @@ class RoomService:
         plan = self.plan_of(code, scenario).result()
         return self.record(code, participant_id, table, severity, comment, scenario, plan), plan
 
+    # ---------------------------------------------------------------- pairs and answers
+
+    def questionnaire(self, code: str, round_: int | None = None) -> Questionnaire | None:
+        """The pairs of a round (default: the current one), or None before ``choose`` made them."""
+        return self.pairs.questionnaire(code, self.room(code).round if round_ is None else round_)
+
+    def room_pairs(self, code: str, participant_id: str) -> dict[str, Any]:
+        """The current round's pairs with the participant's answers so far: ``{"round", "pairs",
+        "answers", "reference", "groups"}``. :class:`~app.rooms.choose.PairsPending` while they are
+        made; :class:`RoomConflict` in a round without pairs."""
+        room = self.room(code)
+        q = self.pairs.require(room, self.scenario(room))
+        return {"round": room.round, "pairs": [q.pair_dict(p) for p in q.issued],
+                "answers": self.store.answers(code, room.round).get(participant_id, {}),
+                "reference": q.reference, "groups": list(q.grouping.groups)}
+
+    def answer(self, code: str, participant_id: str, choices: Sequence[tuple[str, str]]) -> Estimate:
+        """Store answers ``(pair_id, choice)`` (choice a, b or either) of the current round, each
+        replacing an earlier one to its pair, and return the participant's estimate from all their
+        answers. :class:`RoomConflict` outside ``choose``, :class:`ScenarioError` naming
+        ``answers.<i>.pair_id`` for a pair the room does not have."""
+        room = self.room(code)
+        if room.phase != "choose":
+            raise RoomConflict(f"room {code} is in phase {room.phase!r}: answers are taken only while it is "
+                               "in 'choose'")
+        q = self.pairs.require(room, self.scenario(room))
+        check_pair_ids(q, choices)
+        round_ = self.store.answer(code, participant_id, choices)
+        self._changed(code, "answer")
+        estimate = self.estimate(code, participant_id, round_)
+        assert estimate is not None  # the round has its pairs
+        return estimate
+
+    def estimate(self, code: str, participant_id: str, round_: int | None = None) -> Estimate | None:
+        """The participant's estimate in a round (default: the current one) from their answers (the
+        prior's with none), or None in a round without pairs. Fitted once per set of answers."""
+        r = self.room(code).round if round_ is None else round_
+        q = self.pairs.questionnaire(code, r)
+        if q is None:
+            return None
+        return self.pairs.estimate(code, r, participant_id, q, self.store.answers(code, r).get(participant_id, {}))
+
+    def estimates(self, code: str, round_: int) -> dict[str, Estimate]:
+        """The estimates of everyone who answered in the round."""
+        return self.pairs.estimates(code, round_)
+
     # ---------------------------------------------------------------- results
 
     def entries(self, room: Room, scenario: Scenario, subs: Sequence[Submission]) -> list[stats.Entry]:
@@ -288,7 +354,23 @@ class RoomService:
         if r >= 2:
             previous = self.entries(room, scenario, self.store.submissions(code, r - 1))
             out["shift"] = stats.shift(entries, previous, kinds)
+        out["revealed"] = self._revealed(code, r, out["submissions"], entries)
         return out
+
+    def _revealed(self, code: str, round_: int, public: Sequence[dict[str, Any]],
+                  entries: Sequence[stats.Entry]) -> dict[str, Any] | None:
+        """The round's stated and revealed constants (None in a round without pairs); each public
+        submission gains its ``stated`` and ``revealed``."""
+        q = self.pairs.questionnaire(code, round_)
+        estimates = self.estimates(code, round_) if q is not None else {}
+        for sub, entry in zip(public, entries, strict=True):
+            sub["stated"] = None if q is None else stated_of(q, entry)
+            found = estimates.get(entry.participant_id)
+            sub["revealed"] = None if found is None else found.to_dict()
+        if q is None:
+            return None
+        by_id = {e.participant_id: e for e in entries}
+        return revealed_block(q, self.store.participant_names(code), by_id, estimates)
 
 
 def _plan_out(plan: Mapping[str, Any]) -> dict[str, Any]:

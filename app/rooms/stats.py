@@ -125,3 +125,32 @@ def rule_9(entries: Sequence[Entry], obstacle_kinds: Mapping[str, str]) -> dict[
                  "(for example a child above an adult pedestrian). " + RULE_9
                  + " Is that what the room wants its car to do?"),
     }
+
+
+def stated_constants(entry: Entry, groups: Sequence[str]) -> dict[str, float]:
+    """The C an entry typed for each group of a questionnaire: a kind's C in its table, or one
+    obstacle's own C (its override, else its kind's) for a group that is an obstacle id."""
+    return {g: float(entry.table[g]) if g in entry.table else float(entry.constants[g]) for g in groups}
+
+
+def ratios_to(constants: Mapping[str, float], reference: str) -> dict[str, float | None]:
+    """Each constant over the reference's (None for every group when the reference's C is 0)."""
+    ref = float(constants[reference])
+    return {g: (float(c) / ref if ref > 0 else None) for g, c in constants.items()}
+
+
+def stated_and_revealed(people: Sequence[Mapping[str, Any]], groups: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """Per group, the distributions (:func:`distribution`) of the people's revealed and stated
+    constants and ratios. A person's ``revealed`` is an estimate (``Estimate.to_dict()``) or None,
+    their ``stated`` ``{"constants", "ratios"}`` or None; a None ratio is left out."""
+    out: dict[str, dict[str, Any]] = {}
+    for g in groups:
+        revealed = [p["revealed"]["estimate"][g] for p in people if p.get("revealed") is not None]
+        stated = [p["stated"] for p in people if p.get("stated") is not None]
+        out[g] = {
+            "revealed": distribution([r["constant"] for r in revealed]),
+            "stated": distribution([s["constants"][g] for s in stated]),
+            "revealed_ratio": distribution([r["ratio"] for r in revealed]),
+            "stated_ratio": distribution([s["ratios"][g] for s in stated if s["ratios"][g] is not None]),
+        }
+    return out

@@ -11,22 +11,27 @@ import hmac
 import json
 import secrets
 import unicodedata
+from collections.abc import Sequence
 from contextlib import AbstractContextManager
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import Any
 
-from sqlalchemy import Connection, Engine, func, insert, select, update
+from sqlalchemy import Connection, Engine, Table, func, insert, select, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.exc import IntegrityError
 
-from app.rooms.tables import participants, plans, rooms, submissions
+from app.rooms.tables import answers as answer_rows
+from app.rooms.tables import participants, plans, questionnaires, rooms, submissions
 from app.store.db import write_transaction
 
 CODE_ALPHABET = "ABCDEFGHJKMNPQRSTUVWXYZ23456789"
 CODE_LENGTH = 6
-PHASES = ("lobby", "weigh", "reveal", "closed")
-"""The phases a room can be in; another issue adds ``choose`` (the column holds any short name)."""
+PHASES = ("lobby", "weigh", "choose", "reveal", "closed")
+"""The phases a room can be in: people join (lobby), submit weights (weigh), answer the room's
+pairs of paths (choose), see the results (reveal), and the room is read only (closed)."""
+RESULTS_HIDDEN = ("lobby", "weigh", "choose")
+"""Phases in which only the facilitator sees the current round's results."""
 NAME_MAX = 40
 
 
@@ -51,6 +56,18 @@ class NameTaken(RoomConflict):
 
 def _now() -> datetime:
     return datetime.now(UTC)
+
+
+def _insert_unless_there(conn: Connection, table: Table, values: dict[str, Any]) -> None:
+    """Insert a row unless one with its key is there: another writer may have inserted it since
+    the caller's read, and theirs is as good."""
+    dialect = conn.dialect.name
+    if dialect == "sqlite":
+        conn.execute(sqlite.insert(table).values(**values).on_conflict_do_nothing())
+    elif dialect == "postgresql":
+        conn.execute(postgresql.insert(table).values(**values).on_conflict_do_nothing())
+    else:
+        conn.execute(insert(table).values(**values))
 
 
 def key_hash(key: str) -> str:
@@ -88,6 +105,10 @@ class Room:
     submitted: int
     created_at: datetime
     updated_at: datetime
+    answered: int = 0
+    """How many participants answered at least one of the current round's pairs."""
+    pairs_ready: bool = False
+    """Whether the current round's pairs are made (the facilitator opened ``choose``)."""
 
 
 @dataclass(frozen=True)
@@ -145,8 +166,12 @@ class RoomStore:
                                   .where(participants.c.room_code == code)).scalar_one()
             done = conn.execute(select(func.count()).select_from(submissions).where(
                 submissions.c.room_code == code, submissions.c.round == r.round)).scalar_one()
+            answered = conn.execute(select(func.count(func.distinct(answer_rows.c.participant_id))).where(
+                answer_rows.c.room_code == code, answer_rows.c.round == r.round)).scalar_one()
+            ready = conn.execute(select(questionnaires.c.round).where(
+                questionnaires.c.room_code == code, questionnaires.c.round == r.round)).first() is not None
         return Room(r.code, r.title, r.phase, r.round, json.loads(r.scenario), r.scenario_source, int(joined),
-                    int(done), r.created_at, r.updated_at)
+                    int(done), r.created_at, r.updated_at, int(answered), ready)
 
     def exists(self, code: str) -> bool:
         with self.engine.connect() as conn:
@@ -222,14 +247,7 @@ class RoomStore:
         stored = conn.execute(select(plans.c.plan).where(
             plans.c.room_code == code, plans.c.weights_hash == weights_hash)).scalar_one_or_none()
         if stored is None:
-            # another writer may have inserted it since the read: theirs is as good
-            dialect = conn.dialect.name
-            if dialect == "sqlite":
-                conn.execute(sqlite.insert(plans).values(**values).on_conflict_do_nothing())
-            elif dialect == "postgresql":
-                conn.execute(postgresql.insert(plans).values(**values).on_conflict_do_nothing())
-            else:
-                conn.execute(insert(plans).values(**values))
+            _insert_unless_there(conn, plans, values)
         elif json.loads(stored).get("status") == "failed" and plan.get("status") != "failed":
             conn.execute(update(plans).where(plans.c.room_code == code, plans.c.weights_hash == weights_hash)
                          .values(plan=values["plan"], created_at=values["created_at"]))
@@ -273,3 +291,57 @@ class RoomStore:
         return [Submission(r.participant_id, r.name, int(r.round), json.loads(r.severity_table),
                            json.loads(r.severity), r.comment, r.weights_hash, json.loads(r.plan), r.submitted_at)
                 for r in rows]
+
+    # ---------------------------------------------------------------- pairs and answers
+
+    def questionnaire(self, code: str, round_: int) -> dict[str, Any] | None:
+        """The round's questionnaire (``Questionnaire.to_dict()``), or None before it is made."""
+        with self.engine.connect() as conn:
+            body = conn.execute(select(questionnaires.c.questionnaire).where(
+                questionnaires.c.room_code == code, questionnaires.c.round == round_)).scalar_one_or_none()
+        return None if body is None else dict(json.loads(body))
+
+    def latest_questionnaire(self, code: str, before: int) -> dict[str, Any] | None:
+        """The questionnaire of the newest round before ``before`` that has one."""
+        with self.engine.connect() as conn:
+            body = conn.execute(select(questionnaires.c.questionnaire).where(
+                questionnaires.c.room_code == code, questionnaires.c.round < before)
+                .order_by(questionnaires.c.round.desc()).limit(1)).scalar_one_or_none()
+        return None if body is None else dict(json.loads(body))
+
+    def put_questionnaire(self, code: str, round_: int, questionnaire: dict[str, Any]) -> None:
+        """Keep the round's questionnaire; one stored already stays (everyone answers the same pairs)."""
+        with self._tx() as conn:
+            _insert_unless_there(conn, questionnaires, {
+                "room_code": code, "round": round_, "questionnaire": json.dumps(questionnaire, allow_nan=False),
+                "created_at": _now()})
+
+    def answer(self, code: str, participant_id: str, choices: Sequence[tuple[str, str]]) -> int:
+        """Store the participant's answers ``(pair_id, choice)`` of the current round in one
+        transaction, each replacing an earlier answer to its pair; the round. :class:`RoomConflict`
+        outside ``choose``."""
+        with self._tx() as conn:
+            r = self._row(conn, code, lock=True)
+            if r.phase != "choose":
+                raise RoomConflict(f"room {code} is in phase {r.phase!r}: answers are taken only while it is "
+                                   "in 'choose'")
+            now = _now()
+            for pair_id, choice in dict(choices).items():  # the same pair twice in one request: the last
+                key = ((answer_rows.c.room_code == code) & (answer_rows.c.round == r.round)
+                       & (answer_rows.c.participant_id == participant_id) & (answer_rows.c.pair_id == pair_id))
+                done = conn.execute(update(answer_rows).where(key).values(choice=choice, answered_at=now))
+                if not done.rowcount:
+                    conn.execute(insert(answer_rows).values(room_code=code, round=r.round,
+                                                            participant_id=participant_id, pair_id=pair_id,
+                                                            choice=choice, answered_at=now))
+            return int(r.round)
+
+    def answers(self, code: str, round_: int) -> dict[str, dict[str, str]]:
+        """Participant id -> {pair_id: choice} of one round."""
+        out: dict[str, dict[str, str]] = {}
+        with self.engine.connect() as conn:
+            rows = conn.execute(select(answer_rows.c.participant_id, answer_rows.c.pair_id, answer_rows.c.choice).where(
+                answer_rows.c.room_code == code, answer_rows.c.round == round_))
+            for pid, pair_id, choice in rows:
+                out.setdefault(str(pid), {})[str(pair_id)] = str(choice)
+        return out

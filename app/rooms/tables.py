@@ -1,4 +1,4 @@
-"""The rooms' tables (SQLAlchemy Core); migration ``0004_rooms`` creates them."""
+"""The rooms' tables (SQLAlchemy Core); migrations ``0004_rooms`` and ``0006_room_choices`` create them."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ rooms = Table(
     metadata,
     Column("code", String(6), primary_key=True, comment="the join code (6 characters of CODE_ALPHABET)"),
     Column("title", String(200), nullable=False),
-    Column("phase", String(16), nullable=False, comment="lobby, weigh, reveal or closed"),
+    Column("phase", String(16), nullable=False, comment="lobby, weigh, choose, reveal or closed"),
     Column("round", Integer, nullable=False, comment="1, 2, ..."),
     Column("scenario", Text, nullable=False, comment="the room's scenario JSON, fixed when the room is made"),
     Column("scenario_source", String(200), nullable=False, comment="library id@revision, or 'body'"),
@@ -52,4 +52,24 @@ submissions = Table(
     Column("comment", Text, nullable=False),
     Column("weights_hash", String(64), nullable=False, comment="the room_plans row of this submission"),
     Column("submitted_at", DateTime(timezone=True), nullable=False),
+)
+
+questionnaires = Table(
+    "room_questionnaires",
+    metadata,
+    Column("room_code", String(6), ForeignKey("rooms.code"), primary_key=True),
+    Column("round", Integer, primary_key=True),
+    Column("questionnaire", Text, nullable=False, comment="the round's pairs: planner.choices Questionnaire.to_dict()"),
+    Column("created_at", DateTime(timezone=True), nullable=False),
+)
+
+answers = Table(
+    "room_answers",
+    metadata,
+    Column("room_code", String(6), ForeignKey("rooms.code"), primary_key=True),
+    Column("round", Integer, primary_key=True),
+    Column("participant_id", String(32), ForeignKey("room_participants.id"), primary_key=True),
+    Column("pair_id", String(16), primary_key=True, comment="a pair of the round's questionnaire"),
+    Column("choice", String(8), nullable=False, comment="a, b or either (the last answer to the pair)"),
+    Column("answered_at", DateTime(timezone=True), nullable=False),
 )
