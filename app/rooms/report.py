@@ -18,9 +18,12 @@ from typing import Any
 
 from matplotlib.figure import Figure
 
+from app.rooms.choose import choice_groups
 from app.rooms.colours import GROUP_COLOUR, class_colour
 from app.rooms.service import RoomService, room_kinds
+from app.rooms.stats import Entry
 from planner import Scenario
+from planner.choices.model import Estimate
 from planner.io.figure_text import AS_TYPED, as_typed
 from planner.io.figures import KIND_COLOURS, draw_scene
 
@@ -37,20 +40,49 @@ def _number(v: Any) -> str:
     return "" if v is None else f"{float(v):.6g}"
 
 
+def _revealed_cells(groups: Sequence[str], estimate: Estimate | None) -> list[str]:
+    """revealed_<group>, _low, _high (constants: the ratios times the reference's C) and explained."""
+    if estimate is None:
+        return [""] * (3 * len(groups) + 1)
+    ref = estimate.ratios[estimate.reference].constant
+    cells = []
+    for g in groups:
+        r = estimate.ratios[g]
+        cells += [_number(r.constant), _number(r.low * ref), _number(r.high * ref)]
+    return [*cells, _number(estimate.explained)]
+
+
 def report_csv(rooms: RoomService, code: str) -> str:
-    """name, round, one column per kind, overrides, manoeuvre, J1, comment; rounds in order."""
+    """name, round, one column per kind, overrides, manoeuvre, J1, comment, then per group of the
+    room's pairs the revealed constant and its 80 % interval, and the share of answers explained;
+    one row per participant who submitted or answered in a round; rounds in order."""
     room = rooms.room(code)
     scenario = rooms.scenario(room)
     subs = rooms.store.submissions(code)
     kinds = room_kinds(scenario, [s.severity_table for s in subs])
     entries = rooms.entries(room, scenario, subs)
+    groups = choice_groups(scenario)
+    names = rooms.store.participant_names(code)
     out = io.StringIO()
     w = csv.writer(out, lineterminator="\n")
-    w.writerow(["name", "round", *kinds, "obstacle_overrides", "manoeuvre", "J1", "comment"])
-    for s, e in zip(subs, entries, strict=True):
-        overrides = "; ".join(f"{k}={v:g}" for k, v in sorted(s.severity.items()))
-        w.writerow([csv_cell(s.name), s.round, *(_number(e.table[k]) for k in kinds), csv_cell(overrides),
-                    csv_cell(e.manoeuvre), _number(e.J1), csv_cell(s.comment)])
+    w.writerow(["name", "round", *kinds, "obstacle_overrides", "manoeuvre", "J1", "comment",
+                *(f"revealed_{g}{end}" for g in groups for end in ("", "_low", "_high")),
+                *(["explained"] if groups else [])])
+    for round_ in range(1, room.round + 1):
+        weighed: dict[str, Entry] = {e.participant_id: e for s, e in zip(subs, entries, strict=True)
+                                     if s.round == round_}
+        given = {s.participant_id: s for s in subs if s.round == round_}
+        estimates = rooms.estimates(code, round_)
+        for pid, name in names:
+            if pid not in weighed and pid not in estimates:
+                continue
+            e, s = weighed.get(pid), given.get(pid)
+            said = ["" for _ in range(len(kinds) + 4)] if e is None or s is None else [
+                *(_number(e.table[k]) for k in kinds),
+                csv_cell("; ".join(f"{k}={v:g}" for k, v in sorted(s.severity.items()))),
+                csv_cell(e.manoeuvre), _number(e.J1), csv_cell(s.comment)]
+            chose = _revealed_cells(groups, estimates.get(pid)) if groups else []
+            w.writerow([csv_cell(name), round_, *said, *chose])
     return out.getvalue()
 
 
@@ -126,12 +158,53 @@ def _table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     return f"<table><thead><tr>{th}</tr></thead><tbody>{body}</tbody></table>"
 
 
+def _interval(r: Mapping[str, Any]) -> str:
+    return f"{_number(r['constant'])} (\u00d7 {_number(r['ratio'])}, {_number(r['low'])}\u2013{_number(r['high'])})"
+
+
+def _quartiles(d: Mapping[str, Any]) -> str:
+    return "" if not d["n"] else f"{_number(d['median'])} ({_number(d['q1'])}\u2013{_number(d['q3'])})"
+
+
+def _revealed_html(revealed: Mapping[str, Any]) -> str:
+    """Stated vs revealed per person, and per group the distributions of both."""
+    groups, ref = list(revealed["groups"]), str(revealed["reference"])
+    head = ["name"] + [f"{g}: {what}" for g in groups if g != ref for what in ("stated", "revealed")] + [
+        "explained", "answers"]
+    rows = []
+    for p in revealed["participants"]:
+        st, rv = p["stated"], p["revealed"]
+        row = [_e(p["name"])]
+        for g in groups:
+            if g == ref:
+                continue
+            row.append("" if st is None else _e(f"{_number(st['constants'][g])} (\u00d7 {_number(st['ratios'][g])})"))
+            row.append("" if rv is None else _e(_interval(rv["estimate"][g])))
+        row += ["" if rv is None else _e(f"{100 * rv['explained']:.0f} %"), "" if rv is None else _e(rv["n"])]
+        rows.append(row)
+    dist = revealed["distribution"]
+    dist_rows = [[_e(g), _e(dist[g]["stated"]["n"]), _e(_quartiles(dist[g]["stated"])),
+                  _e(_quartiles(dist[g]["stated_ratio"])), _e(dist[g]["revealed"]["n"]),
+                  _e(_quartiles(dist[g]["revealed"])), _e(_quartiles(dist[g]["revealed_ratio"]))] for g in groups]
+    c_ref = _number(revealed["reference_constant"])
+    return (f"<h3>Stated vs revealed</h3><p>Each participant answered the room's {int(revealed['pairs'])} pairs "
+            f"of paths. The answers fix only the ratios of the constants to the reference ({_e(ref)}); a "
+            f"revealed C is that ratio times the reference's C in the room's scenario ({_e(c_ref)}), with "
+            "the ratio and its 80 % interval in brackets; the reference is left out (its ratio is 1). Stated: the C typed, with its ratio to the "
+            f"{_e(ref)} C typed. Explained: the share of answers that constants fitted to the other "
+            "answers reproduce.</p>" + _table(head, rows)
+            + "<h3>Stated and revealed in the room</h3><p>Median (quartiles) per group.</p>"
+            + _table(["group", "stated n", "stated C", "stated ratio", "revealed n", "revealed C", "revealed ratio"],
+                     dist_rows))
+
+
 def _round_html(scenario: Scenario, results: Mapping[str, Any]) -> str:
     kinds = list(results["kinds"])
     parts = [f"<h2>Round {int(results['round'])}</h2>",
              f"<p>{int(results['n'])} submissions.</p>"]
+    revealed = results.get("revealed")
     if not results["n"]:
-        return "".join(parts)
+        return "".join(parts) + (_revealed_html(revealed) if revealed and revealed["n"] else "")
     parts.append(f'<img alt="the scene with every path" src="data:image/png;base64,{scene_png(scenario, results)}">')
     parts.append(f'<img alt="distributions per kind" src="data:image/png;base64,{distributions_png(results)}">')
     dist_rows = [[_e(k)] + [_e(_number(results["per_kind"][k][f])) for f in ("n", "min", "q1", "median", "q3",
@@ -164,6 +237,8 @@ def _round_html(scenario: Scenario, results: Mapping[str, Any]) -> str:
                    _e(_number(s["plan"]["J1"])), _e(s["comment"])] for s in results["submissions"]]
     parts.append("<h3>Every submission</h3>" + _table(["name", *kinds, "obstacles", "manoeuvre", "J1", "comment"],
                                                       sub_rows))
+    if revealed is not None:
+        parts.append(_revealed_html(revealed))
     return "".join(parts)
 
 

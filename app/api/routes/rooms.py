@@ -5,7 +5,8 @@ Who may do what:
 - making a room needs the server's token where ``CSPLAN_API_TOKEN`` is set;
 - the facilitator's key (header ``X-Facilitator-Key``, or ``?key=`` on the report links) changes
   the phase and the round, previews the results and downloads the reports;
-- a participant's key (header ``X-Participant-Key``) submits that participant's weights.
+- a participant's key (header ``X-Participant-Key``) submits that participant's weights, reads
+  the room's pairs of paths and answers them (phase ``choose``).
 
 A wrong key is a 403, an unknown code a 404, a request the phase does not allow a 409; repeated
 wrong codes or keys from one address are a 429.
@@ -23,8 +24,9 @@ from fastapi.responses import HTMLResponse, JSONResponse, Response
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from app.api.deps import SettingsDep, StoreDep
+from app.rooms.choose import PairsPending
 from app.rooms.service import RoomService
-from app.rooms.store import NAME_MAX, Room, RoomNotFound, normal_code, valid_code
+from app.rooms.store import NAME_MAX, RESULTS_HIDDEN, Room, RoomNotFound, normal_code, valid_code
 from app.schemas import BODY_ERRORS, MAX_DB_INT, WRITE_ERRORS, ErrorOut, _Body, one_of
 from app.security import WriteGuard, client_address, guess_limiter
 from app.service import check_scenario
@@ -36,6 +38,8 @@ CodePath = Path(description="the room's 6-character code", max_length=12)
 FACILITATOR_HEADER = "X-Facilitator-Key"
 PARTICIPANT_HEADER = "X-Participant-Key"
 C = Annotated[float, Field(ge=0.0, le=10000.0)]
+Phase = Literal["lobby", "weigh", "choose", "reveal", "closed"]
+MAX_ANSWERS = 200
 
 
 class RoomBody(_Body):
@@ -65,11 +69,13 @@ class RoomCreated(BaseModel):
 class RoomOut(BaseModel):
     code: str
     title: str
-    phase: Literal["lobby", "weigh", "reveal", "closed"]
+    phase: Phase
     round: int
     scenario: dict[str, Any] = Field(description="the room's scenario (file format), fixed when the room was made")
     participants: int = Field(description="how many have joined")
     submitted: int = Field(description="how many have submitted in the current round")
+    answered: int = Field(description="how many have answered at least one pair in the current round")
+    pairs_ready: bool = Field(description="whether the current round's pairs are made (phase 'choose')")
 
 
 class JoinBody(_Body):
@@ -92,8 +98,9 @@ class Joined(BaseModel):
 
 
 class PhaseBody(_Body):
-    phase: Literal["lobby", "weigh", "reveal", "closed"] = Field(
-        description="lobby: people join; weigh: they submit; reveal: everyone sees the results; closed: read only")
+    phase: Phase = Field(description=(
+        "lobby: people join; weigh: they submit; choose: they answer the room's pairs of paths; reveal: everyone "
+        "sees the results; closed: read only"))
 
 
 class SubmissionBody(_Body):
@@ -102,6 +109,55 @@ class SubmissionBody(_Body):
     severity: dict[Annotated[str, Field(max_length=64)], C] | None = Field(
         None, max_length=1000, description="C of single obstacles by id, e.g. {\"pedestrian_2\": 200} for a child")
     comment: str | None = Field(None, max_length=2000, description="why, in a sentence (goes into the report)")
+
+
+class AnswerItem(_Body):
+    pair_id: str = Field(min_length=1, max_length=16, description="a pair of GET .../pairs, e.g. 'p3'")
+    choice: Literal["a", "b", "either"] = Field(description="the path you would rather the car took, or either")
+
+
+class AnswersBody(_Body):
+    answers: list[AnswerItem] = Field(max_length=MAX_ANSWERS, description=(
+        "answers to the room's pairs; they add to your earlier ones, and a pair answered again keeps the last"))
+
+
+class PathOut(BaseModel):
+    model_config = ConfigDict(extra="allow")
+
+    trajectory: dict[str, Any]
+    manoeuvre: str
+    severity_by_group: dict[str, float] = Field(description="S_k of each group: its part of J1 per unit of C^2")
+
+
+class PairOut(BaseModel):
+    pair_id: str
+    a: PathOut
+    b: PathOut
+
+
+class PairsOut(BaseModel):
+    round: int
+    pairs: list[PairOut] = Field(description="the round's pairs, the same for everyone in the room")
+    answers: dict[str, Literal["a", "b", "either"]] = Field(description="your answers so far, by pair_id")
+    reference: str = Field(description="the group the ratios are relative to (pedestrian where there is one)")
+    groups: list[str] = Field(description="the groups the pairs weigh against each other, the reference first")
+
+
+class RatioOut(BaseModel):
+    ratio: float = Field(description="C of the group over C of the reference (posterior median)")
+    low: float = Field(description="the ratio's 80 % interval, low end")
+    high: float
+    constant: float = Field(description="the ratio times the reference's C in the room's scenario")
+
+
+class EstimateOut(BaseModel):
+    model_config = ConfigDict(extra="allow")
+
+    estimate: dict[str, RatioOut]
+    reference: str
+    tau: float = Field(description="how far your answers are from deterministic, in units of J1")
+    explained: float = Field(description="share of your answers the constants fitted to the others reproduce")
+    n: int = Field(description="answers")
 
 
 class PlanOut(BaseModel):
@@ -131,6 +187,9 @@ class ResultsOut(BaseModel):
     majority: str | None
     group_matches_majority: bool | None
     shift: dict[str, Any] | None = Field(None, description="from round 2: each person's change and the spread's")
+    revealed: dict[str, Any] | None = Field(None, description=(
+        "in a round with pairs: reference, groups, everyone who submitted or answered with their stated and "
+        "revealed constants (participants), and per group the distributions of both (distribution)"))
 
 
 def _rooms(request: Request) -> RoomService:
@@ -164,8 +223,22 @@ def facilitator(request: Request, room: Room, key: str | None) -> None:
     _key_check(request, right, f"wrong {FACILITATOR_HEADER} for room {room.code}")
 
 
+def participant(request: Request, room: Room, participant_id: str, key: str | None, what: str) -> None:
+    """403 unless ``key`` is the participant's key; 404 when the room has no such participant."""
+    if key is None:
+        raise HTTPException(status.HTTP_403_FORBIDDEN, f"{what} needs your participant key ({PARTICIPANT_HEADER})")
+    right = _rooms(request).store.participant_is(room.code, participant_id, key)
+    if right is None:
+        guess_limiter(request).failed(client_address(request))
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"room {room.code} has no participant {participant_id!r}")
+    _key_check(request, right, f"wrong {PARTICIPANT_HEADER} for participant {participant_id}")
+
+
 FacilitatorHeader = Annotated[str | None, Header(alias=FACILITATOR_HEADER, max_length=200,
                                                  description="the key POST /api/rooms answered")]
+ParticipantHeader = Annotated[str | None, Header(alias=PARTICIPANT_HEADER, max_length=200, description=(
+    "the key the join answered"))]
+ParticipantPath = Annotated[str, Path(max_length=40)]
 KeyQuery = Annotated[str | None, Query(alias="key", max_length=200, description=(
     "the facilitator key, for links (the header is preferred)"))]
 _ROOM_ERRORS: dict[int | str, dict[str, Any]] = {
@@ -178,7 +251,8 @@ _ROOM_ERRORS: dict[int | str, dict[str, Any]] = {
 
 def _view(room: Room) -> dict[str, Any]:
     return {"code": room.code, "title": room.title, "phase": room.phase, "round": room.round,
-            "scenario": room.scenario, "participants": room.participants, "submitted": room.submitted}
+            "scenario": room.scenario, "participants": room.participants, "submitted": room.submitted,
+            "answered": room.answered, "pairs_ready": room.pairs_ready}
 
 
 def _base(request: Request) -> str:
@@ -229,7 +303,9 @@ async def join_room(code: Annotated[str, CodePath], body: Annotated[JoinBody, Bo
             responses={**BODY_ERRORS, **_ROOM_ERRORS})
 async def set_phase(code: Annotated[str, CodePath], body: Annotated[PhaseBody, Body()], request: Request,
                     key: FacilitatorHeader = None) -> dict[str, Any]:
-    """The facilitator moves the room: ``lobby`` → ``weigh`` → ``reveal`` (→ ``closed``, for good)."""
+    """The facilitator moves the room: ``lobby`` → ``weigh`` (→ ``choose``) → ``reveal`` (→ ``closed``,
+    for good). Opening ``choose`` starts making the round's pairs (a few seconds); a scenario with one
+    kind of obstacle has nothing to choose between (409)."""
     room = await run_in_threadpool(find_room, request, code)
     await run_in_threadpool(facilitator, request, room, key)
     return _view(await run_in_threadpool(_rooms(request).set_phase, room.code, body.phase))
@@ -247,21 +323,14 @@ async def next_round(code: Annotated[str, CodePath], request: Request, key: Faci
             response_model=SubmissionOut, responses={
                 **BODY_ERRORS, **_ROOM_ERRORS,
                 503: {"model": ErrorOut, "description": "too many plans are waiting (see Retry-After)"}})
-async def submit(code: Annotated[str, CodePath], participant_id: Annotated[str, Path(max_length=40)],
+async def submit(code: Annotated[str, CodePath], participant_id: ParticipantPath,
                  body: Annotated[SubmissionBody, Body()], request: Request,
-                 key: Annotated[str | None, Header(alias=PARTICIPANT_HEADER, max_length=200, description=(
-                     "the key the join answered"))] = None) -> dict[str, Any]:
+                 key: ParticipantHeader = None) -> dict[str, Any]:
     """Plan the room's scenario under these weights and keep them as this round's submission
     (a second one in the round replaces the first). Only in phase ``weigh``."""
     rooms = _rooms(request)
     room = await run_in_threadpool(find_room, request, code)
-    if key is None:
-        raise HTTPException(status.HTTP_403_FORBIDDEN, f"submitting needs your participant key ({PARTICIPANT_HEADER})")
-    right = await run_in_threadpool(rooms.store.participant_is, room.code, participant_id, key)
-    if right is None:
-        guess_limiter(request).failed(client_address(request))
-        raise HTTPException(status.HTTP_404_NOT_FOUND, f"room {room.code} has no participant {participant_id!r}")
-    _key_check(request, right, f"wrong {PARTICIPANT_HEADER} for participant {participant_id}")
+    await run_in_threadpool(participant, request, room, participant_id, key, "submitting")
     rooms.check_open(room)
     severity = body.severity or {}
     table = {k.value: v for k, v in body.severity_table.items()}
@@ -273,6 +342,49 @@ async def submit(code: Annotated[str, CodePath], participant_id: Annotated[str, 
                                                           "shares") if k in plan}}
 
 
+_PAIR_ERRORS: dict[int | str, dict[str, Any]] = {**_ROOM_ERRORS, 409: {"model": ErrorOut, "description": (
+    "the room's phase does not allow this, or its pairs are being prepared (see Retry-After)")}}
+
+
+def _pending(err: PairsPending) -> HTTPException:
+    return HTTPException(status.HTTP_409_CONFLICT, str(err), headers={"Retry-After": str(err.retry_after_s)})
+
+
+@router.get("/{code}/participants/{participant_id}/pairs", summary="The room's pairs of paths",
+            response_model=PairsOut, responses=_PAIR_ERRORS)
+async def get_pairs(code: Annotated[str, CodePath], participant_id: ParticipantPath, request: Request,
+                    key: ParticipantHeader = None) -> dict[str, Any]:
+    """The current round's pairs (the same for everyone) with your answers so far. They are made
+    when the facilitator opens ``choose``, which takes a few seconds: until then a 409 with
+    ``Retry-After``. A round without ``choose`` has no pairs (409)."""
+    rooms = _rooms(request)
+    room = await run_in_threadpool(find_room, request, code)
+    await run_in_threadpool(participant, request, room, participant_id, key, "reading the pairs")
+    try:
+        return await run_in_threadpool(rooms.room_pairs, room.code, participant_id)
+    except PairsPending as err:
+        raise _pending(err) from None
+
+
+@router.put("/{code}/participants/{participant_id}/answers", summary="Answer the room's pairs",
+            response_model=EstimateOut, responses={**BODY_ERRORS, **_PAIR_ERRORS})
+async def put_answers(code: Annotated[str, CodePath], participant_id: ParticipantPath,
+                      body: Annotated[AnswersBody, Body()], request: Request,
+                      key: ParticipantHeader = None) -> dict[str, Any]:
+    """Keep your answers (they add to the earlier ones; a pair answered again keeps the last) and
+    answer the constants all your answers imply, with 80 % intervals: your own estimate. Only in
+    phase ``choose``; a pair the room does not have is a 422 naming ``answers.<i>.pair_id``."""
+    rooms = _rooms(request)
+    room = await run_in_threadpool(find_room, request, code)
+    await run_in_threadpool(participant, request, room, participant_id, key, "answering")
+    try:
+        estimate = await run_in_threadpool(rooms.answer, room.code, participant_id,
+                                           [(a.pair_id, a.choice) for a in body.answers])
+    except PairsPending as err:
+        raise _pending(err) from None
+    return estimate.to_dict()
+
+
 @router.get("/{code}/results", summary="What the room's weights decide", response_model=ResultsOut,
             responses=_ROOM_ERRORS)
 async def results(code: Annotated[str, CodePath], request: Request, key: FacilitatorHeader = None,
@@ -280,7 +392,8 @@ async def results(code: Annotated[str, CodePath], request: Request, key: Facilit
                       "an earlier round (default: the current one)"))] = None) -> dict[str, Any]:
     """From ``reveal`` on: per kind the distribution of C; the group's (median) weights and their
     plan; the manoeuvre classes, the majority, and whether the group's path is the majority's; from
-    round 2 the shift since the last round. Before the current round's ``reveal`` only the
+    round 2 the shift since the last round; in a round with pairs (``choose``) each person's stated
+    and revealed constants and the distributions of both (``revealed``). Before the current round's ``reveal`` only the
     facilitator may preview it; earlier rounds (``?round=``) are open."""
     rooms = _rooms(request)
     room = await run_in_threadpool(find_room, request, code)
@@ -288,7 +401,7 @@ async def results(code: Annotated[str, CodePath], request: Request, key: Facilit
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"room {room.code} is at round {room.round}; "
                                                        f"there is no round {round_} yet")
     current = round_ is None or round_ == room.round
-    if current and room.phase in ("lobby", "weigh"):  # an earlier round stays open: the room has moved on
+    if current and room.phase in RESULTS_HIDDEN:  # an earlier round stays open: the room has moved on
         if key is None:
             raise _hidden(room)
         await run_in_threadpool(facilitator, request, room, key)

@@ -322,7 +322,7 @@ def test_phase_and_rounds_need_the_facilitator_key(c: httpx.Client) -> None:
     assert c.put(url, json={"phase": "weigh"}, headers={"X-Facilitator-Key": "not-the-key"}).status_code == 403
     p = join(c, room, "Ann")
     assert c.put(url, json={"phase": "weigh"}, headers={"X-Facilitator-Key": p.key}).status_code == 403
-    for bad in ("choose", "WEIGH", "", 3):
+    for bad in ("chose", "WEIGH", "", 3):
         assert detail_paths(c.put(url, json={"phase": bad}, headers=room.fk)) == ["phase"], bad
     assert detail_paths(c.put(url, json={}, headers=room.fk)) == ["phase"]
     assert c.get(f"/api/rooms/{room.code}").json()["phase"] == "lobby"
