@@ -190,9 +190,9 @@ def _revealed_html(revealed: Mapping[str, Any]) -> str:
     return (f"<h3>Stated vs revealed</h3><p>Each participant answered the room's {int(revealed['pairs'])} pairs "
             f"of paths. The answers fix only the ratios of the constants to the reference ({_e(ref)}); a "
             f"revealed C is that ratio times the reference's C in the room's scenario ({_e(c_ref)}), with "
-            "the ratio and its 80 % interval in brackets; the reference is left out (its ratio is 1). Stated: the C typed, with its ratio to the "
-            f"{_e(ref)} C typed. Explained: the share of answers that constants fitted to the other "
-            "answers reproduce.</p>" + _table(head, rows)
+            "the ratio and its 80 % interval in brackets; the reference is left out (its ratio is 1). "
+            f"Stated: the C typed, with its ratio to the {_e(ref)} C typed. Explained: the share of answers "
+            "that constants fitted to the other answers reproduce.</p>" + _table(head, rows)
             + "<h3>Stated and revealed in the room</h3><p>Median (quartiles) per group.</p>"
             + _table(["group", "stated n", "stated C", "stated ratio", "revealed n", "revealed C", "revealed ratio"],
                      dist_rows))

@@ -177,3 +177,38 @@ def test_rule_9_is_about_people_not_objects() -> None:
     two_cyclists = {"cyclist": "bicycle", "cyclist_2": "bicycle"}
     c = Entry("b", "b", table(40), {"cyclist": 40.0, "cyclist_2": 10.0}, "m", 0.0)
     assert stats.personal_distinctions(c, two_cyclists) == {"bicycle": {"cyclist": 40.0, "cyclist_2": 10.0}}
+
+
+# ------------------------------------------------------------------ stated and revealed
+
+
+def test_stated_constants_take_a_kinds_table_value_and_an_obstacles_own() -> None:
+    e = entry("a", table(60.0, car=15.0), {"child": 300.0})
+    assert stats.stated_constants(e, ["pedestrian", "car", "child"]) == {"pedestrian": 60.0, "car": 15.0,
+                                                                        "child": 300.0}
+    assert stats.ratios_to({"pedestrian": 60.0, "car": 15.0}, "pedestrian") == {"pedestrian": 1.0, "car": 0.25}
+    assert stats.ratios_to({"pedestrian": 0.0, "car": 15.0}, "pedestrian") == {"pedestrian": None, "car": None}
+
+
+def revealed_of(car_constant: float, car_ratio: float) -> dict[str, object]:
+    return {"estimate": {"pedestrian": {"ratio": 1.0, "low": 1.0, "high": 1.0, "constant": 40.0},
+                         "car": {"ratio": car_ratio, "low": car_ratio / 2, "high": car_ratio * 2,
+                                 "constant": car_constant}}}
+
+
+def test_stated_and_revealed_distributions_count_each_side_apart() -> None:
+    people = [
+        {"stated": {"constants": {"pedestrian": 40.0, "car": 20.0}, "ratios": {"pedestrian": 1.0, "car": 0.5}},
+         "revealed": revealed_of(4.0, 0.1)},
+        {"stated": {"constants": {"pedestrian": 0.0, "car": 10.0}, "ratios": {"pedestrian": None, "car": None}},
+         "revealed": None},
+        {"stated": None, "revealed": revealed_of(12.0, 0.3)},
+    ]
+    got = stats.stated_and_revealed(people, ["pedestrian", "car"])
+    car = got["car"]
+    assert (car["stated"]["n"], car["stated"]["min"], car["stated"]["max"]) == (2, 10.0, 20.0)
+    assert (car["revealed"]["n"], car["revealed"]["median"]) == (2, 8.0)
+    assert (car["stated_ratio"]["n"], car["stated_ratio"]["median"]) == (1, 0.5)  # a ratio to C = 0 is left out
+    assert car["revealed_ratio"]["median"] == pytest.approx(0.2)
+    assert got["pedestrian"]["revealed"]["median"] == 40.0
+    assert stats.stated_and_revealed([], ["car"])["car"]["revealed"]["n"] == 0
