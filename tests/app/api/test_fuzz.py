@@ -56,7 +56,8 @@ CHECKS = [not_a_server_error, status_code_conformance, content_type_conformance,
 LIBRARY_IDS: list[str] = []  # a saved scenario and a built-in, filled when the app starts
 ROOM: dict[str, str] = {}  # a room in phase weigh with one participant: code, key, participant_id, participant_key
 _CALLS = itertools.count()
-KEYED_ROOM_OPERATIONS = ("/phase", "/rounds", "/results", "/report.csv", "/report.html", "/submission")
+PARTICIPANT_OPERATIONS = ("/submission", "/pairs", "/answers")
+KEYED_ROOM_OPERATIONS = ("/phase", "/rounds", "/results", "/report.csv", "/report.html", *PARTICIPANT_OPERATIONS)
 FUZZ_LIMITS = {"max_obstacles": 4, "max_steps": 24, "max_duration_s": 4.0, "max_grid_cells": 4000}
 
 
@@ -132,7 +133,7 @@ def _aim_at_the_room(case: Any) -> None:
     if "participant_id" in params and _pick(4):
         params["participant_id"] = ROOM["participant_id"]
     path = str(case.operation.path)
-    if path.endswith("/submission"):
+    if path.endswith(PARTICIPANT_OPERATIONS):
         name, real = "X-Participant-Key", ROOM["participant_key"]
     else:
         name, real = "X-Facilitator-Key", ROOM["key"]
