@@ -597,8 +597,11 @@ def test_the_csv_report_has_a_row_per_participant_and_round_and_no_formulas(c: h
     assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv")
     assert "attachment" in r.headers["content-disposition"] and room.code in r.headers["content-disposition"]
     table = list(csv.reader(io.StringIO(r.text)))
-    assert table[0] == ["name", "round", *KINDS, "obstacle_overrides", "manoeuvre", "J1", "comment"]
-    rows = table[1:]
+    revealed = [f"revealed_{k}{end}" for k in KINDS for end in ("", "_low", "_high")]  # empty: no choose phase
+    assert table[0] == ["name", "round", *KINDS, "obstacle_overrides", "manoeuvre", "J1", "comment", *revealed,
+                        "explained"]
+    assert all(cell == "" for row in table[1:] for cell in row[len(table[0]) - len(revealed) - 1:])
+    rows = [row[:len(table[0]) - len(revealed) - 1] for row in table[1:]]
     assert [(row[0], row[1]) for row in rows] == [("'" + names[0], "1"), ("'+Ann", "1"), ("Bob", "1"),
                                                   (XSS_NAME, "1"), ("Bob", "2")]
     assert not any(cell.startswith(("=", "+", "-", "@")) for row in rows for cell in row)
@@ -717,6 +720,8 @@ def test_the_schema_lists_every_room_operation_with_its_responses(c: httpx.Clien
         ("post", "/api/rooms/{code}/rounds"): {"200", "403", "404", "409", "429"},
         ("put", "/api/rooms/{code}/participants/{participant_id}/submission"):
             {"200", "403", "404", "409", "422", "429", "503"},
+        ("get", "/api/rooms/{code}/participants/{participant_id}/pairs"): {"200", "403", "404", "409", "422", "429"},
+        ("put", "/api/rooms/{code}/participants/{participant_id}/answers"): {"200", "403", "404", "409", "422", "429"},
         ("get", "/api/rooms/{code}/results"): {"200", "403", "404", "409", "422", "429"},
         ("get", "/api/rooms/{code}/report.csv"): {"200", "403", "404", "429"},
         ("get", "/api/rooms/{code}/report.html"): {"200", "403", "404", "429"},
