@@ -59,8 +59,9 @@ BOUNDARY_SHARE = 0.02
 DESIGN_DRAWS = 2048
 ADAPTIVE_DRAWS = 8192
 MIN_DRAWS = 256
-REFINE_STEP = 1.4
-REFINE_PLANS = 2
+REFINE_MIN_STEP, REFINE_MAX_STEP = math.log(1.15), math.log(3.0)
+"""Half the distance [ln units] between the two tables of a refinement: half the posterior's
+standard deviation along the axis, within these bounds."""
 CHECK_EVERY = 4
 """Every fourth pair of an adaptive questionnaire checks consistency: its answer is one the earlier
 answers already predict (at :data:`CHECK_CERTAINTY`).  Without such pairs any run of answers, even
@@ -396,24 +397,28 @@ def estimate(q: Questionnaire, answers: Mapping[str, str]) -> tuple[Estimate, np
 
 def refine_pool(q: Questionnaire, theta: np.ndarray, answers: Mapping[str, str],
                 options: PlannerOptions | None = None) -> Questionnaire:
-    """``q`` with the paths of :data:`REFINE_PLANS` more plans in its pool, about the posterior mean of
-    the ratios: each with one group's ratio :data:`REFINE_STEP` above or below the mean (groups and
-    sides take turns, so each ratio is pinned).  The optimal path changes between such tables and the
-    ones before, so their pairs ask where the estimate is unsure."""
+    """``q`` with the paths of two more plans in its pool, either side of the posterior mean of the
+    ln ratios along one principal axis of the posterior (the axes take turns, the widest first):
+    the optimal path changes between the two tables, so their pairs ask where the estimate is
+    least sure, whichever mix of groups that is."""
     from planner.model.scenario import parse_scenario
 
     draws, w = posterior_draws(q, theta, answers)
-    mean = w @ draws[:, :-1]
+    ratios = draws[:, :-1]
+    mean = w @ ratios
+    spread = np.atleast_2d(np.cov(ratios.T, aweights=w)) if len(ratios) > 1 else np.eye(ratios.shape[1])
+    values, vectors = np.linalg.eigh(spread)
+    order = np.argsort(values)[::-1]
+    axis = order[len(q.issued) % len(order)]
+    half = float(np.clip(0.5 * math.sqrt(max(values[axis], 0.0)), REFINE_MIN_STEP, REFINE_MAX_STEP))
     g = q.grouping
-    centre = {g.reference: q.c_ref, **{name: q.c_ref * math.exp(float(m)) for name, m in zip(g.estimated, mean,
-                                                                                             strict=True)}}
     scenario = parse_scenario(q.scenario)
     found: list[PathOption] = []
-    n = len(q.issued)
-    for j in range(min(REFINE_PLANS, len(g.estimated))):
-        name = g.estimated[(n + j) % len(g.estimated)]
-        step = REFINE_STEP if (n // len(g.estimated) + j) % 2 == 0 else 1.0 / REFINE_STEP
-        result = plan(table_for(scenario, g, {**centre, name: centre[name] * step}), options=planner_options(options))
+    for side in (-1.0, 1.0):
+        point = mean + side * half * vectors[:, axis]
+        table = {g.reference: q.c_ref, **{name: q.c_ref * math.exp(float(m)) for name, m in zip(g.estimated, point,
+                                                                                                strict=True)}}
+        result = plan(table_for(scenario, g, table), options=planner_options(options))
         found += [_option(scenario, g, tr) for tr in _paths_of(result)]
     pool = [*q.pool, *_distinct(found, g.groups, q.pool)]
     if len(pool) == len(q.pool):
