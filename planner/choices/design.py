@@ -48,7 +48,7 @@ from planner.studies.sweep_cells import planner_options
 
 SPAN = 12.0
 """The pool's tables put each group's ratio up to this factor either side of the stated one."""
-PLANS_PER_GROUP = 10
+PLANS_PER_GROUP = 15
 MIN_PLANS, MAX_PLANS = 12, 40
 SEPARATION = 0.5
 """Two paths of a pair are at least this far apart [m] at some time (else they look the same)."""
