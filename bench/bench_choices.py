@@ -2,12 +2,13 @@
 12 adaptive answers of a simulated consistent chooser recover known constants, and what a chooser
 answering at random gets.
 
-A consistent chooser answers by the model (``σ(ΔJ1 / τ)``, τ 5 % of the questionnaire's typical J1
-difference) with known constants; targets: each ratio within a factor 1.5 after 12 adaptive pairs
-(scenario 2 with the child, the child 5x the other pedestrians and a car 0.5x); a random chooser
-``explained`` <= 0.7 and intervals covering at least a factor 4; making 12 pairs <= 10 s and each
-adaptive next pair <= 1 s.  Other truths are run beside the issue's so the design is not judged
-on one.  Writes ``bench/results/choices_results.json``::
+A consistent chooser answers by the model (``σ(ΔJ1 / τ)``) with known constants, τ at 1 % and
+at 5 % of the questionnaire's prior τ (itself a tenth of its pairs' typical J1 difference).
+Targets: each ratio within a factor 1.5 after 12 adaptive pairs (scenario 2 with the child, the
+child 5x the other pedestrians and a car 0.5x); a random chooser ``explained`` <= 0.7 and
+intervals covering at least a factor 4; making 12 pairs <= 10 s and each adaptive next pair
+<= 1 s.  Other truths are run beside the issue's so the design is not judged on one.
+Writes ``bench/results/choices_results.json``::
 
     .venv/bin/python bench/bench_choices.py [--seeds 4]
 """
@@ -31,6 +32,7 @@ from planner.choices.groups import grouped_j1  # noqa: E402
 from planner.model.scenario import load_scenario  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
+TAU_SHARES = (0.01, 0.05)
 GROUPS = ["pedestrian", "car", "pedestrian_2"]
 TRUTHS = {  # C per group, the reference (pedestrians) at the scenario's 40
     "issue: child 5x, car 0.5x": {"pedestrian": 40.0, "car": 20.0, "pedestrian_2": 200.0},
@@ -76,10 +78,11 @@ def main() -> None:
                            "make_12_fixed_s": make_fixed, "make_adaptive_s": make_adaptive,
                            "pool": dict(base.info), "fixed_pairs": len(fixed.issued), "recovery": {}, "random": []}
     next_times: list[float] = []
-    for name, truth in TRUTHS.items():
+    for (name, truth), share in ((t, s) for s in TAU_SHARES for t in TRUTHS.items()):
         rows = []
+        name = f"{name}, τ {share:.0%} of τ0"
         for seed in range(args.seeds):
-            q, answers, times = run(base, consistent(truth, 0.05 * base.tau0, random.Random(seed)))
+            q, answers, times = run(base, consistent(truth, share * base.tau0, random.Random(seed)))
             next_times += times
             est, _ = estimate(q, answers)
             factor = max(max(est.ratios[g].ratio / (truth[g] / 40.0), truth[g] / 40.0 / est.ratios[g].ratio)

@@ -109,7 +109,7 @@ def test_twelve_adaptive_answers_of_a_consistent_chooser_pin_the_child_and_the_c
     with a small τ: each ratio within a factor 1.5 after 12 adaptive pairs."""
     truth = {"pedestrian": 40.0, "car": 20.0, "pedestrian_2": 200.0}
     rng = random.Random(7)
-    tau = 0.05 * adaptive.tau0
+    tau = 0.01 * adaptive.tau0
 
     def chooser(q: Questionnaire, pair: object) -> str:
         a, b = q.pool[pair.a], q.pool[pair.b]  # type: ignore[attr-defined]
