@@ -30,6 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from planner.choices.design import Questionnaire, estimate, issue_next, make_questionnaire  # noqa: E402
 from planner.choices.groups import grouped_j1  # noqa: E402
 from planner.model.scenario import load_scenario  # noqa: E402
+from planner.runtime.pipeline import plan  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TAU_SHARES = (0.01, 0.05)
@@ -69,13 +70,16 @@ def main() -> None:
     args = ap.parse_args()
     scenario = load_scenario(ROOT / "scenarios" / "scenario2_child.json")
     t0 = time.perf_counter()
+    plan(scenario)  # the kernels a fresh process loads or compiles first, which a running service has
+    warmup = time.perf_counter() - t0
+    t0 = time.perf_counter()
     fixed = make_questionnaire(scenario, 12, GROUPS)
     make_fixed = time.perf_counter() - t0
     t0 = time.perf_counter()
     base = make_questionnaire(scenario, 12, GROUPS, adaptive=True)
     make_adaptive = time.perf_counter() - t0
     out: dict[str, Any] = {"machine": platform.node(), "python": platform.python_version(),
-                           "make_12_fixed_s": make_fixed, "make_adaptive_s": make_adaptive,
+                           "first_plan_s": warmup, "make_12_fixed_s": make_fixed, "make_adaptive_s": make_adaptive,
                            "pool": dict(base.info), "fixed_pairs": len(fixed.issued), "recovery": {}, "random": []}
     next_times: list[float] = []
     for (name, truth), share in ((t, s) for s in TAU_SHARES for t in TRUTHS.items()):
