@@ -67,6 +67,16 @@ def _default_groups(scenario: Scenario) -> list[str]:
     return kinds
 
 
+def groups_as_typed(scenario: Scenario) -> list[str]:
+    """The groups a person typing the scenario's table weighs: one per kind present (pedestrians
+    first), and one for each obstacle with a severity value of its own (the child of scenario 2 at
+    C = 200).  A kind whose every obstacle has its own value is left out."""
+    own = [o.id for o in scenario.obstacles if o.severity is not None]
+    kinds = [k for k in _default_groups(scenario)
+             if any(o.kind.value == k and o.id not in own for o in scenario.obstacles)]
+    return [*kinds, *own]
+
+
 def resolve_groups(scenario: Scenario, groups: Sequence[str] | None = None) -> Grouping:
     """The grouping ``groups`` asks for on ``scenario`` (default: one group per kind present,
     pedestrians first where there are any).  Raises :class:`ScenarioError` naming the entry

@@ -19,7 +19,13 @@ from planner.choices.design import (
     issue_next,
     make_questionnaire,
 )
-from planner.choices.groups import grouped_j1, resolve_groups, severity_by_group, unit_severity_integrals
+from planner.choices.groups import (
+    grouped_j1,
+    groups_as_typed,
+    resolve_groups,
+    severity_by_group,
+    unit_severity_integrals,
+)
 from planner.errors import ScenarioError
 from planner.formulation.evaluate import fine_j1
 from planner.model.scenario import load_scenario
@@ -38,6 +44,12 @@ def test_default_groups_are_the_kinds_present_with_pedestrians_first() -> None:
     g = resolve_groups(CHILD)
     assert g.reference == "pedestrian" and set(g.groups) == {o.kind.value for o in CHILD.obstacles}
     assert "pedestrian_2" in g.members["pedestrian"] and not g.fixed
+
+
+def test_groups_as_typed_weigh_an_obstacle_with_its_own_value_apart() -> None:
+    assert groups_as_typed(CHILD) == ["pedestrian", "car", "bus", "building", "pedestrian_2"]
+    plain = load_scenario(ROOT / "scenarios" / "scenario2.json")
+    assert groups_as_typed(plain) == ["pedestrian", "car", "bus", "building"]
 
 
 def test_a_named_obstacle_leaves_its_kind_and_unlisted_kinds_keep_their_constants() -> None:
