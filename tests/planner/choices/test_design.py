@@ -137,6 +137,17 @@ def test_twelve_adaptive_answers_of_a_consistent_chooser_pin_the_child_and_the_c
     assert est.explained > 0.7
 
 
+def test_a_chooser_answering_at_random_is_not_explained(adaptive: Questionnaire) -> None:
+    """The issue's target for a random chooser: ``explained`` <= 0.7 and intervals covering at least
+    a factor 4 (the consistency checks among the adaptive pairs catch the contradictions)."""
+    rng = random.Random(11)
+    q, answers = _run(adaptive, lambda q, p: rng.choice("ab"))
+    est, _ = estimate(q, answers)
+    assert est.explained <= 0.7, est.to_dict()
+    for g in ("car", "pedestrian_2"):
+        assert est.ratios[g].high / est.ratios[g].low >= 4.0, est.to_dict()
+
+
 def test_an_adaptive_questionnaire_may_go_on_past_its_size(adaptive: Questionnaire) -> None:
     q, answers = _run(dataclasses.replace(adaptive, size=2), lambda q, p: "a")
     assert len(answers) == 2
