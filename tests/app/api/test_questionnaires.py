@@ -146,8 +146,11 @@ def test_a_fixed_questionnaire_gives_pairs_with_the_severity_integrals_of_their_
             want = severity_by_group(grouping, per_obstacle)
             assert pair[side]["severity_by_group"] == pytest.approx(want, rel=1e-9, abs=1e-12)
             assert pair[side]["fixed_j1"] == pytest.approx(fixed_j1(grouping, per_obstacle), rel=1e-9, abs=1e-12)
-        sa, sb = pair["a"]["severity_by_group"], pair["b"]["severity_by_group"]
-        assert any(sa[g] > sb[g] for g in GROUPS) and any(sa[g] < sb[g] for g in GROUPS)  # a trade, not dominated
+        # a trade, not dominated: each path is worse for some group, or for the obstacles outside the groups
+        # (the bus and buildings here, at their scenario C)
+        sa = [*(pair["a"]["severity_by_group"][g] for g in GROUPS), pair["a"]["fixed_j1"]]
+        sb = [*(pair["b"]["severity_by_group"][g] for g in GROUPS), pair["b"]["fixed_j1"]]
+        assert any(x > y for x, y in zip(sa, sb, strict=True)) and any(x < y for x, y in zip(sa, sb, strict=True))
 
 
 def test_what_making_a_questionnaire_refuses(c: httpx.Client) -> None:
