@@ -276,6 +276,30 @@ def who_html(results: Mapping[str, Any], names: Sequence[tuple[str, str]]) -> st
             + "".join(rows) + "</ul>" + tail)
 
 
+def _ratio(d: Mapping[str, Any]) -> str:
+    """A distribution's median ratio (``"—"`` without any), to two significant digits."""
+    median = d.get("median") if d.get("n") else None
+    return "—" if median is None else (f"{median:.0f}" if abs(median) >= 100 else f"{median:.2g}")
+
+
+def revealed_html(results: Mapping[str, Any]) -> str:
+    """Per group, the room's median stated ratio (the C typed over the reference's) beside the median
+    ratio its choices revealed; "" in a round without pairs."""
+    block = results.get("revealed")
+    if not block:
+        return ""
+    ref = str(block["reference"])
+    dist = block["distribution"]
+    rows = "".join(
+        f"<tr><td>{html_text(g)}</td><td style='text-align:right'>{_ratio(dist[g]['stated_ratio'])} ×</td>"
+        f"<td style='text-align:right'>{_ratio(dist[g]['revealed_ratio'])} ×</td></tr>"
+        for g in block["groups"] if g != ref and g in dist)
+    return (f"<div style='margin-top:0.4em'><b>Stated vs revealed</b> ({int(block['n'])} answered the "
+            f"{int(block['pairs'])} pairs): the room's median C of each group ÷ C of {html_text(ref)}, as typed "
+            "and as the choices reveal it</div><table style='border-collapse:collapse'><tr><th>group</th>"
+            f"<th>stated</th><th>revealed</th></tr>{rows}</table>")
+
+
 def summary_html(results: Mapping[str, Any], me: str | None, names: Sequence[tuple[str, str]] | None = None) -> str:
     """The reveal panel: ``me`` (a participant id) gets their own value marked; ``names`` (the
     facilitator's view) adds who chose what."""
@@ -283,12 +307,13 @@ def summary_html(results: Mapping[str, Any], me: str | None, names: Sequence[tup
     head = (f"<div style='font-size:1.05em'><b>Round {results.get('round')}: what the room's weights decide</b> "
             f"({n} submission{'s' if n != 1 else ''})</div>")
     if n == 0:
-        return head + "<div>Nobody submitted in this round.</div>"
+        return head + "<div>Nobody submitted in this round.</div>" + revealed_html(results)
     body = [head, "<div style='margin-top:0.3em'>Paths in the scene, coloured by the manoeuvre they make:</div>",
             classes_html(results, me), notes_html(results),
             "<div style='margin-top:0.4em'><b>Severity values C per kind</b> (box: the middle half of the "
             "room; black line: the median" + ("; red ▼: yours" if _mine(results, me) else "") + ")</div>",
-            distributions_html(results, me), group_weights_html(results), shift_html(results)]
+            distributions_html(results, me), group_weights_html(results), shift_html(results),
+            revealed_html(results)]
     if names is not None:
         body.append(who_html(results, names))
     return '<div style="font-size:0.9em;line-height:1.45">' + "".join(body) + "</div>"

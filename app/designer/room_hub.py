@@ -9,6 +9,7 @@ at once, then the results (the group's weights may need a plan). The watch ends 
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 from collections.abc import Callable
@@ -37,6 +38,10 @@ class RoomView:
     error: str = ""
     """Why the room could not be read (plain text), or ""."""
     version: int = 0
+    pairs: int | None = None
+    """In ``choose``: the round's pairs (None while they are being made)."""
+    answered: tuple[int, ...] = ()
+    """In ``choose``: how many pairs each participant who answered has answered (no choices, no names)."""
 
     @property
     def shown(self) -> bool:
@@ -92,11 +97,16 @@ class RoomWatch:
                 self._refresh(what)
             except Exception as err:  # the tabs say so; the next change tries again
                 log.exception("reading room %s failed", self.code)
-                self._publish(RoomView(self.view.room, self.view.results, self.view.names,
-                                       f"the room could not be read ({type(err).__name__}: {err})"))
+                self._publish(dataclasses.replace(
+                    self.view, error=f"the room could not be read ({type(err).__name__}: {err})"))
 
     def _refresh(self, what: set[str]) -> None:
         room = self.rooms.room(self.code)
+        if room.phase == "choose":
+            q = self.rooms.questionnaire(self.code, room.round)
+            answered = tuple(len(a) for a in self.rooms.store.answers(self.code, room.round).values() if a)
+            self._publish(RoomView(room, pairs=None if q is None else len(q.issued), answered=answered))
+            return
         if room.phase not in SHOWN_PHASES:
             self._publish(RoomView(room))
             return
@@ -114,7 +124,7 @@ class RoomWatch:
         with self._cv:
             if self._closed:
                 return
-            self.view = RoomView(view.room, view.results, view.names, view.error, self.view.version + 1)
+            self.view = dataclasses.replace(view, version=self.view.version + 1)
             listeners = list(self.listeners)
         for fn in listeners:
             try:

@@ -32,6 +32,7 @@ from app.designer.panels.editor import ObstacleEditorPanel
 from app.designer.panels.library import LibraryPanel, WriteCheck
 from app.designer.panels.results import HeaderPanel, ResultsPanel
 from app.designer.panels.room import RevealPanel, RoomStartPanel, room_panels
+from app.designer.panels.room_choose import RoomChoosePanel
 from app.designer.panels.scene import ScenePanel
 from app.designer.panels.severity import SeverityPanel
 from app.designer.room_seat import FIXED_SCENARIO, PARTICIPANT_LIBRARY, ReadOnlyLibrary, RoomSeat
@@ -47,7 +48,7 @@ if TYPE_CHECKING:
 
 TAB_ORDER = ("Choose", "Room", "Scene", "Severity", "Results", "Library")
 """The tabs, first to last (a tab without panels is left out: "Room" is there in a room's tabs only,
-"Choose" in a tab opened with ``?choose=``)."""
+"Choose" in a tab opened with ``?choose=`` and in a room participant's tab)."""
 HEAT_INPUTS = frozenset({"plan", "scenario", "time"})
 """What the heat-map depends on: marking any of them also marks "heat"."""
 HEAT_INTERVAL_DRAGGING_S = 0.5
@@ -113,7 +114,7 @@ class ClientDesigner:
         self.severity = SeverityPanel(ctx)
         self.library_panel = LibraryPanel(ctx, write_check, writes_closed=PARTICIPANT_LIBRARY if participant else None)
         above, severity_top, room_tab = self._room_panels(room, rooms)
-        self.choose = ChoosePanel(ctx, choose, self.scene.set_time, self._aside) if choose is not None else None
+        self.choose = self._choose_panel(choose, room)
         self.panels: list[Panel] = [self.header, *above, self.scene, *([self.choose] if self.choose else []),
                                     self.editor, *severity_top, self.severity, self.results, self.library_panel,
                                     *room_tab, *(make(ctx) for make in panels)]
@@ -144,6 +145,15 @@ class ClientDesigner:
         if rooms is not None:
             return [], [], [RoomStartPanel(self.ctx, rooms[0], self.library_panel, rooms[1])]
         return [], [], []
+
+    def _choose_panel(self, choose: SourceFactory | None, room: RoomSeat | None) -> ChoosePanel | None:
+        """The Choose tab: of ``choose``'s pairs, or a room participant's (the room's pairs in its
+        phase ``choose``), or none."""
+        if choose is not None:
+            return ChoosePanel(self.ctx, choose, self.scene.set_time, self._aside)
+        if room is not None and not room.facilitator:
+            return RoomChoosePanel(self.ctx, room, self.scene.set_time, self._aside)
+        return None
 
     def _enter_room(self, notice: str) -> None:
         """Follow the room this tab is in (its reveal hides the tab's own plan), or say why the

@@ -58,6 +58,8 @@ class PairView:
 
 class ChoosePanel(Panel):
     tab = CHOOSE_TAB
+    starts_at_once = True
+    """Whether the first pair is asked for as the tab is built (a room's waits for its phase)."""
 
     def __init__(self, ctx: PanelContext, make_source: SourceFactory, set_time: Callable[[float], None],
                  aside: Callable[[bool], None] = lambda _active: None, intro: str = "") -> None:
@@ -114,7 +116,8 @@ class ChoosePanel(Panel):
         self.play.on_click(lambda e: self._play(str(e.target.value)))
         self.time.on_update(self._time_cb)
         self.on.on_update(lambda _e: self.ctx.mark("choose", "plan", "time", "reveal"))
-        self._start(self._first)
+        if self.starts_at_once:
+            self._start(self._first)
 
     def _answer_cb(self, choice: Choice) -> Callable[[Any], None]:
         def cb(_e: Any) -> None:

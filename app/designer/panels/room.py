@@ -28,11 +28,15 @@ ROOM_TAB = "Room"
 PHASE_WORDS = {
     "lobby": "Waiting for the facilitator to open the weighing.",
     "weigh": "Weigh: set the severity values C in the Severity tab, then press Submit there.",
+    "choose": "Choose: in the Choose tab, pick the less bad path of each pair.",
     "reveal": "Revealed: everyone's path is in the scene, coloured by manoeuvre; the Room tab has the numbers.",
     "closed": "The room is closed: its results stay as they are.",
 }
 PHASE_BUTTONS = {"lobby": "Phase → lobby (people join)", "weigh": "Phase → weigh (people submit)",
+                 "choose": "Phase → choose (people choose between paths)",
                  "reveal": "Phase → reveal (everyone sees the results)", "closed": "Phase → closed (final)"}
+CHOOSE_WORDS = ("*choose*: participants choose between pairs of paths; their choices reveal the values they "
+                "act on.")
 CONFIRM_CLOSE = "Click again to close the room for good"
 TAKEN_HINT = ("If that was you in a tab you closed, what you submitted there is kept; to weigh again here, "
               "join under another name (such as your name and a number).")
@@ -158,6 +162,7 @@ class SubmitPanel(Panel):
         if room.phase != "weigh":
             return {"lobby": "Submitting opens when the facilitator starts the weighing.",
                     "reveal": "The results are revealed: submitting opens again in the next round.",
+                    "choose": "The room is choosing between paths (Choose tab): submitting is open in phase weigh.",
                     "closed": "The room is closed."}.get(room.phase, f"The room is in phase {room.phase}.")
         return None
 
@@ -203,6 +208,17 @@ class SubmitPanel(Panel):
         return (self._thread,) if self._thread is not None else ()
 
 
+def answered_line(pairs: int | None, answered: tuple[int, ...]) -> str:
+    """The facilitator's count in ``choose`` (markdown): how many answered how many of the pairs."""
+    if pairs is None:
+        return "The pairs are being prepared (planning the paths takes a few seconds)…"
+    if not answered:
+        return f"Nobody has answered yet ({pairs} pairs each)."
+    counts = sorted(set(answered), reverse=True)
+    parts = [f"**{answered.count(n)}** answered {'all ' if n == pairs else ''}{n} of {pairs} pairs" for n in counts]
+    return "Choices: " + " · ".join(parts) + " (the estimates come at the reveal)."
+
+
 class FacilitatorPanel(Panel):
     """The Room tab of the facilitator: the links, who joined and submitted, phases and rounds."""
 
@@ -216,7 +232,11 @@ class FacilitatorPanel(Panel):
     def build(self, gui: Any) -> None:
         self.links = gui.add_html(self._links_html())
         self.counts = gui.add_markdown("reading the room…")
-        self.phase = {p: gui.add_button(label) for p, label in PHASE_BUTTONS.items()}
+        self.phase: dict[str, Any] = {}
+        for p, label in PHASE_BUTTONS.items():
+            self.phase[p] = gui.add_button(label)
+            if p == "choose":
+                gui.add_markdown(CHOOSE_WORDS)
         self.next = gui.add_button("Next round (everyone weighs again)")
         self.msg = gui.add_markdown(" ")
         for p, b in self.phase.items():
@@ -261,7 +281,8 @@ class FacilitatorPanel(Panel):
             self.counts.content = md_text(view.error or "reading the room…")
             return
         self.counts.content = (f"**{room.participants}** joined · **{room.submitted}** of them submitted in "
-                               f"round {room.round}" + ("" if view.shown else " (names are shown at the reveal)"))
+                               f"round {room.round}" + ("" if view.shown else " (names are shown at the reveal)")
+                               + (f"<br>{answered_line(view.pairs, view.answered)}" if room.phase == "choose" else ""))
         closed = room.phase == "closed"
         for p, b in self.phase.items():
             b.disabled = closed or p == room.phase
