@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import threading
 from collections.abc import Awaitable, Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -21,12 +22,15 @@ import pytest
 from app.designer.room_link import RoomLinks, asked_room
 from app.designer.seams import FileLibrary, LibraryReadOnlyError, LocalPlanner
 from app.designer.server import DesignerServer
+from app.rooms.choose import MakePairs, make_room_questionnaire
 from app.rooms.colours import GROUP_COLOUR, class_colour, hex_rgb
 from app.rooms.service import RoomService
 from app.rooms.store import RoomStore
 from app.security import FREE_GUESSES, GuessLimiter
 from app.store.library import ScenarioStore
-from planner import Scenario, load_scenario
+from planner import Scenario, load_scenario, parse_scenario
+from planner.choices.design import Questionnaire, make_questionnaire
+from tests.app.api.test_rooms import room_scene
 
 from .conftest import SCENARIOS, WAIT_CEILING_S, FakePlanner, wait_for
 from .markdown_view import assert_shows_as_text
@@ -38,11 +42,13 @@ HOSTILE_COMMENT = "[x](javascript:alert(1)) <script>alert(2)</script> **loud**"
 
 
 @contextlib.contextmanager
-def room_server(tmp_path: Path) -> Iterator[tuple[DesignerServer, RoomService, int]]:
-    """A designer whose tabs can be in the rooms of a :class:`RoomService` (real planner, SQLite)."""
+def room_server(tmp_path: Path, make_pairs: MakePairs = make_room_questionnaire,
+                ) -> Iterator[tuple[DesignerServer, RoomService, int]]:
+    """A designer whose tabs can be in the rooms of a :class:`RoomService` (real planner, SQLite;
+    ``make_pairs`` makes the pairs of the rooms' ``choose``)."""
     store = ScenarioStore.open(f"sqlite:///{tmp_path / 'rooms.sqlite3'}", SCENARIOS)
     planner = LocalPlanner(workers=2, queue_limit=64, time_budget_s=30.0)
-    rooms = RoomService(RoomStore(store.engine), lambda s: planner(s), workers=2)
+    rooms = RoomService(RoomStore(store.engine), lambda s: planner(s), workers=2, make_pairs=make_pairs)
     designer = DesignerServer(FakePlanner(auto=True), FileLibrary(SCENARIOS), port=0, follow=None,
                               rooms=rooms, guesses=GuessLimiter(), page_port=8000)
     port = designer.start()
@@ -414,3 +420,152 @@ def test_without_the_service_a_room_address_gets_a_plain_designer_that_says_why(
         run(body)
     finally:
         designer.stop()
+
+
+# ---------------------------------------------------------------------------- the choose phase
+CHOOSE = "Phase → choose (people choose between paths)"
+REVEAL = "Phase → reveal (everyone sees the results)"
+ROOM_PAIRS = 4
+"""Pairs of the choose tests' rooms (a room's own are 12; fewer answers keep the tests short)."""
+TYPED = {"pedestrian": 100.0, "bicycle": 50.0, "car": 20.0}
+
+
+@pytest.fixture(scope="module")
+def street_pairs() -> Questionnaire:
+    """The fixed pairs of the rooms test street, planned once for the module (a few seconds)."""
+    return make_questionnaire(parse_scenario(room_scene()), pairs=ROOM_PAIRS, adaptive=False)
+
+
+class HeldPairs:
+    """A room's pair maker that answers ``pairs`` once let (:attr:`go`), so that a test sees the
+    pairs being prepared first."""
+
+    def __init__(self, pairs: Questionnaire) -> None:
+        self.pairs = pairs
+        self.go = threading.Event()
+
+    def __call__(self, scenario: Scenario) -> Questionnaire:
+        assert self.go.wait(WAIT_CEILING_S)
+        return self.pairs
+
+
+def pair_html(p: WireParticipant) -> str:
+    return " ".join(h for h in html_shown(p) if "Path A</b>" in h)
+
+
+def ribbon_xy(option: Any) -> np.ndarray:
+    from app.designer import geometry as geo
+
+    states = option.trajectory.states
+    v, _f = geo.ribbon(states[:, 0], states[:, 1], 0.6, 0.0)
+    return np.asarray(v)[:, :2]
+
+
+async def answer_pair(p: WireParticipant, label: str, then: str) -> None:
+    await p.wait_for(lambda q: enabled(q, label), WAIT_CEILING_S)
+    await p.set_value(labelled(p, label), True)
+    await p.wait_for(lambda q: shows(q, then), WAIT_CEILING_S)
+
+
+def test_a_participant_chooses_between_the_rooms_pairs_and_the_reveal_sets_stated_beside_revealed(
+        tmp_path: Path, street_pairs: Questionnaire) -> None:
+    """The facilitator opens choose: the participant's Choose tab waits while the pairs are made,
+    then draws pair 1 of 4 as A and B; each answer reaches the room (the facilitator's count
+    follows) and the last one brings the estimate beside the typed table. At the reveal both tabs
+    give each group's median stated and revealed ratio, as the room's results have them."""
+    from .test_choose import SeeingParticipant
+
+    maker = HeldPairs(street_pairs)
+    with room_server(tmp_path, maker) as (designer, rooms, port):
+        code, key = rooms.create(parse_scenario(room_scene()), "", "test")
+
+        async def body() -> None:
+            fac = await tab(port, f"/room/{code}?key={key}", CHOOSE)
+            p = SeeingParticipant(f"ws://127.0.0.1:{port}/room/{code}")
+            await p.connect()
+            await p.wait_for(lambda q: has(q, "Your name") and shows(q, "Choosing opens when the facilitator"),
+                             WAIT_CEILING_S)
+            assert not enabled(p, "A") and not pair_html(p)
+            await join(p, "Ann")
+            await p.wait_for(lambda q: shows(q, "You are **Ann**"), WAIT_CEILING_S)
+            pid = session_of(designer, 2).room.participant_id
+            rooms.set_phase(code, "weigh")
+            await asyncio.to_thread(rooms.submit, code, pid, TYPED, {})  # what Ann typed, for the reveal
+
+            await fac.set_value(labelled(fac, CHOOSE), True)
+            await p.wait_for(lambda q: shows(q, "pairs are being prepared"), WAIT_CEILING_S)
+            await fac.wait_for(lambda q: shows(q, "The pairs are being prepared"), WAIT_CEILING_S)
+            maker.go.set()  # the pairs are made: the "pairs" event reaches both tabs
+            await p.wait_for(lambda q: shows(q, f"Pair 1 of {ROOM_PAIRS}") and q.shown("/choose/b/path"),
+                             WAIT_CEILING_S)
+            await fac.wait_for(lambda q: shows(q, f"Nobody has answered yet ({ROOM_PAIRS} pairs each)"),
+                               WAIT_CEILING_S)
+            first = street_pairs.issued[0]
+            for side, index in (("a", first.a), ("b", first.b)):
+                got = p.vertices(f"/choose/{side}/path")
+                assert got is not None and np.allclose(got[:, :2], ribbon_xy(street_pairs.pool[index]), atol=1e-4)
+            assert "Path A</b> hurts" in pair_html(p) and "Path B</b>" in pair_html(p)
+            await p.wait_for(lambda q: not q.shown("/plan/level2"), WAIT_CEILING_S)  # own path steps aside
+
+            await answer_pair(p, "A", f"Pair 2 of {ROOM_PAIRS}")
+            await fac.wait_for(lambda q: shows(q, f"**1** answered 1 of {ROOM_PAIRS} pairs"), WAIT_CEILING_S)
+            assert rooms.store.answers(code, 1) == {pid: {first.pair_id: "a"}}
+            for label, then in (("B", "Pair 3 of"), ("Either", "Pair 4 of"), ("A", f"What your {ROOM_PAIRS} choices")):
+                await answer_pair(p, label, then)
+            result = next(m for m in p.markdown() if "choices say" in m)
+            assert "your table says 0.5 ×" in result and "| bicycles |" in result  # bicycle ÷ pedestrian typed
+            await fac.wait_for(lambda q: shows(q, f"**1** answered all {ROOM_PAIRS} of {ROOM_PAIRS} pairs"),
+                               WAIT_CEILING_S)
+            est = await asyncio.to_thread(rooms.estimate, code, pid)
+            assert est is not None and est.n == ROOM_PAIRS
+            assert [c for _, c in sorted(rooms.store.answers(code, 1)[pid].items(),
+                                         key=lambda kv: [q.pair_id for q in street_pairs.issued].index(kv[0]))] \
+                == ["a", "b", "either", "a"]
+
+            await fac.set_value(labelled(fac, REVEAL), True)
+            results = await asyncio.to_thread(rooms.results, code)
+            dist = results["revealed"]["distribution"]
+            for t in (fac, p):
+                await t.wait_for(lambda q: any("Stated vs revealed" in h for h in html_shown(q)), WAIT_CEILING_S)
+                summary = next(h for h in html_shown(t) if "Stated vs revealed" in h)
+                for g in ("bicycle", "car"):
+                    stated, revealed = dist[g]["stated_ratio"]["median"], dist[g]["revealed_ratio"]["median"]
+                    assert f"<td>{g}</td><td style='text-align:right'>{stated:.2g} ×</td>" \
+                           f"<td style='text-align:right'>{revealed:.2g} ×</td>" in summary
+            assert dist["bicycle"]["stated_ratio"]["median"] == 0.5
+            await p.wait_for(lambda q: shows(q, "Choosing has ended in this round"), WAIT_CEILING_S)
+            await p.close()
+            await fac.close()
+
+        run(body)
+
+
+def test_a_room_source_skips_the_pairs_answered_already(tmp_path: Path, street_pairs: Questionnaire) -> None:
+    """The room's pairs through :class:`RoomChoices` as a tab sees them: a pair its participant
+    answered already (in a tab they reloaded, or over HTTP) is skipped, the numbers stay the room's."""
+    from app.designer.room_choices import RoomChoices
+    from app.designer.room_hub import RoomHub
+    from app.designer.room_seat import RoomSeat
+
+    maker = HeldPairs(street_pairs)
+    maker.go.set()
+    with room_server(tmp_path, maker) as (_designer, rooms, _port):
+        scenario = parse_scenario(room_scene())
+        code, _key = rooms.create(scenario, "", "test")
+        pid, _pkey = rooms.join(code, "Ann")
+        rooms.set_phase(code, "choose")
+        said: list[str] = []
+        seat = RoomSeat(rooms, RoomHub(rooms), code, scenario, RoomLinks.of("", "", 8000, "127.0.0.1"))
+        seat.participant_id = pid
+        source = RoomChoices(seat, lambda: False, said.append)
+        pair = source.first_pair()  # waits (and says so) until the pairs are made
+        assert pair is not None and (pair.number, pair.total) == (1, ROOM_PAIRS)
+        first, second, third = street_pairs.issued[:3]
+        rooms.answer(code, pid, [(first.pair_id, "b"), (second.pair_id, "a")])
+        again = RoomChoices(seat, lambda: False, said.append)
+        pair = again.first_pair()
+        assert pair is not None and (pair.pair_id, pair.number) == (third.pair_id, 3)
+        assert again.answered_before == 2 and set(said) <= {"The facilitator's pairs are being prepared…"}
+        nxt = again.answer(third.pair_id, "either")
+        assert nxt is not None and nxt.number == 4
+        assert again.estimate().n == 3
