@@ -5,7 +5,7 @@ A source issues pairs of planned paths one at a time, takes each answer and, onc
 answered, gives the estimate of the chooser's constants.  Its methods may take seconds (planning
 the paths), so the Choose panel calls them on a thread of its own, never on viser's callback
 pool.  :class:`LocalChoices` plans an adaptive questionnaire in this process; a workshop room's
-pairs plug in as another source with the same three methods.
+pairs are :class:`app.designer.room_choices.RoomChoices`, with the same three methods.
 """
 
 from __future__ import annotations
