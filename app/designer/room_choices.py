@@ -22,6 +22,7 @@ if TYPE_CHECKING:
     from app.designer.room_seat import RoomSeat
 
 PREPARING = "The facilitator's pairs are being prepared…"
+NOT_CHOOSING = "Choosing opens when the facilitator starts it (phase choose); the pairs then appear here."
 JOIN_FIRST = "Join the room under a name first (Room tab): your choices are kept under it."
 LOOK_AGAIN_S = 2.0
 """How often a waiting source looks for the room's pairs when no event woke it (the pairs' maker
@@ -67,15 +68,19 @@ class RoomChoices:
             raise ChoicesClosed("the tab has closed")
 
     def first_pair(self, progress: Progress | None = None) -> ChoicePair | None:
-        """The first pair this participant has not answered, once they have joined and the room's
-        pairs are made (waiting till then); None when every pair is answered."""
+        """The first pair this participant has not answered, once the room is in ``choose``, they
+        have joined and the room's pairs are made (waiting till then, the tab's view of the room
+        telling); None when every pair is answered."""
         from app.rooms.choose import PairsPending
 
         seat = self.seat
         while True:
             if self._closed():
                 raise ChoicesClosed("the tab has closed")
-            pid = seat.participant_id
+            pid, room = seat.participant_id, seat.view.room
+            if room is None or room.phase != "choose":
+                self._wait(NOT_CHOOSING)
+                continue
             if pid is None:
                 self._wait(JOIN_FIRST)
                 continue

@@ -42,6 +42,8 @@ class RoomView:
     """In ``choose``: the round's pairs (None while they are being made)."""
     answered: tuple[int, ...] = ()
     """In ``choose``: how many pairs each participant who answered has answered (no choices, no names)."""
+    pairs_error: str = ""
+    """In ``choose``: why the round's pairs could not be made (plain text), or ""."""
 
     @property
     def shown(self) -> bool:
@@ -103,9 +105,7 @@ class RoomWatch:
     def _refresh(self, what: set[str]) -> None:
         room = self.rooms.room(self.code)
         if room.phase == "choose":
-            q = self.rooms.questionnaire(self.code, room.round)
-            answered = tuple(len(a) for a in self.rooms.store.answers(self.code, room.round).values() if a)
-            self._publish(RoomView(room, pairs=None if q is None else len(q.issued), answered=answered))
+            self._publish(self._choosing(room))
             return
         if room.phase not in SHOWN_PHASES:
             self._publish(RoomView(room))
@@ -119,6 +119,23 @@ class RoomWatch:
             return
         self._publish(RoomView(room, None, names))  # the phase at once; the results follow
         self._publish(RoomView(room, self.rooms.results(self.code, room.round), names))
+
+    def _choosing(self, room: Room) -> RoomView:
+        """The view in ``choose``: the round's pairs (or why there are none) and the answers' counts."""
+        from app.rooms.choose import PairsPending
+        from app.rooms.store import RoomConflict
+
+        q = self.rooms.questionnaire(self.code, room.round)
+        failed = ""
+        if q is None:
+            try:
+                self.rooms.room_pairs(self.code, "")  # pending, or why they could not be made
+            except PairsPending:
+                pass
+            except RoomConflict as err:
+                failed = str(err)
+        answered = tuple(len(a) for a in self.rooms.store.answers(self.code, room.round).values() if a)
+        return RoomView(room, pairs=None if q is None else len(q.issued), answered=answered, pairs_error=failed)
 
     def _publish(self, view: RoomView) -> None:
         with self._cv:

@@ -282,11 +282,18 @@ class FacilitatorPanel(Panel):
             return
         self.counts.content = (f"**{room.participants}** joined · **{room.submitted}** of them submitted in "
                                f"round {room.round}" + ("" if view.shown else " (names are shown at the reveal)")
-                               + (f"<br>{answered_line(view.pairs, view.answered)}" if room.phase == "choose" else ""))
+                               + (f"<br>{self._choosing_line()}" if room.phase == "choose" else ""))
         closed = room.phase == "closed"
-        for p, b in self.phase.items():
-            b.disabled = closed or p == room.phase
+        for p, b in self.phase.items():  # choose again: its pairs could not be made, try again
+            b.disabled = closed or (p == room.phase and not (p == "choose" and view.pairs_error))
         self.next.disabled = closed
+
+
+    def _choosing_line(self) -> str:
+        view = self.seat.view
+        if view.pairs_error:
+            return f"! {md_text(view.pairs_error)}"
+        return answered_line(view.pairs, view.answered)
 
 
 class RevealPanel(Panel):

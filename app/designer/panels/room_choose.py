@@ -63,17 +63,20 @@ class RoomChoosePanel(ChoosePanel):
 
     def render(self, dirty: set[str]) -> None:
         if dirty & {"room", "seat", "choose"}:
-            self._follow_room()
+            self._follow_room("room" in dirty)
         super().render(dirty)
 
-    def _follow_room(self) -> None:
+    def _follow_room(self, changed: bool) -> None:
+        """``changed``: the room changed (a pair source that stopped on an error, say pairs that
+        could not be made, starts again then: the facilitator may have opened ``choose`` anew)."""
         room = self.seat.view.room
         if room is None:
             return
         if isinstance(self.source, RoomChoices):
             self.source.wake()
         if room.phase == "choose":
-            if self.round != room.round and self._fresh():
+            stopped = changed and not self._busy and self.view is None and self.estimate is None
+            if (self.round != room.round or stopped) and self._fresh():
                 self.round = room.round
         else:
             words = ENDED.format(phase=md_text(room.phase)) if self.estimate is not None else NOT_OPEN

@@ -440,12 +440,17 @@ class HeldPairs:
     """A room's pair maker that answers ``pairs`` once let (:attr:`go`), so that a test sees the
     pairs being prepared first."""
 
-    def __init__(self, pairs: Questionnaire) -> None:
-        self.pairs = pairs
+    def __init__(self, pairs: Questionnaire, fail: str | None = None) -> None:
+        self.pairs, self.fail = pairs, fail
         self.go = threading.Event()
+        self.calls = 0
 
     def __call__(self, scenario: Scenario) -> Questionnaire:
+        """The pairs, once let; the first call raises ``fail`` instead, when one is given."""
+        self.calls += 1
         assert self.go.wait(WAIT_CEILING_S)
+        if self.fail is not None and self.calls == 1:
+            raise ValueError(self.fail)
         return self.pairs
 
 
@@ -555,17 +560,51 @@ def test_a_room_source_skips_the_pairs_answered_already(tmp_path: Path, street_p
         pid, _pkey = rooms.join(code, "Ann")
         rooms.set_phase(code, "choose")
         said: list[str] = []
-        seat = RoomSeat(rooms, RoomHub(rooms), code, scenario, RoomLinks.of("", "", 8000, "127.0.0.1"))
+        hub = RoomHub(rooms)
+        seat = RoomSeat(rooms, hub, code, scenario, RoomLinks.of("", "", 8000, "127.0.0.1"))
         seat.participant_id = pid
-        source = RoomChoices(seat, lambda: False, said.append)
-        pair = source.first_pair()  # waits (and says so) until the pairs are made
+        sources: list[RoomChoices] = []
+        seat.follow(lambda: [s.wake() for s in sources])  # what the Choose tab does on each view of the room
+        sources.append(RoomChoices(seat, lambda: False, said.append))
+        pair = sources[0].first_pair()  # waits (and says so) until the room's view and its pairs are there
         assert pair is not None and (pair.number, pair.total) == (1, ROOM_PAIRS)
         first, second, third = street_pairs.issued[:3]
         rooms.answer(code, pid, [(first.pair_id, "b"), (second.pair_id, "a")])
         again = RoomChoices(seat, lambda: False, said.append)
         pair = again.first_pair()
         assert pair is not None and (pair.pair_id, pair.number) == (third.pair_id, 3)
-        assert again.answered_before == 2 and set(said) <= {"The facilitator's pairs are being prepared…"}
+        assert again.answered_before == 2
         nxt = again.answer(third.pair_id, "either")
         assert nxt is not None and nxt.number == 4
         assert again.estimate().n == 3
+        seat.leave()
+        hub.close()
+
+
+def test_pairs_that_could_not_be_made_are_said_and_choose_pressed_again_makes_them(
+        tmp_path: Path, street_pairs: Questionnaire) -> None:
+    """The maker fails once: the facilitator's tab says why and enables *choose* again, the
+    participant's tab says so too; pressing *choose* again makes the pairs and brings pair 1."""
+    maker = HeldPairs(street_pairs, fail="the planner gave up")
+    maker.go.set()
+    with room_server(tmp_path, maker) as (designer, rooms, port):
+        code, key = rooms.create(parse_scenario(room_scene()), "", "test")
+
+        async def body() -> None:
+            fac = await tab(port, f"/room/{code}?key={key}", CHOOSE)
+            p = await tab(port, f"/room/{code}", "Your name")
+            await join(p, "Ann")
+            await p.wait_for(lambda q: shows(q, "You are **Ann**"), WAIT_CEILING_S)
+            await fac.set_value(labelled(fac, CHOOSE), True)
+            await fac.wait_for(lambda q: shows(q, "could not be made") and shows(q, "the planner gave up")
+                               and enabled(q, CHOOSE), WAIT_CEILING_S)
+            await p.wait_for(lambda q: shows(q, "could not be made"), WAIT_CEILING_S)
+            await fac.set_value(labelled(fac, CHOOSE), True)  # try again
+            await p.wait_for(lambda q: shows(q, f"Pair 1 of {ROOM_PAIRS}"), WAIT_CEILING_S)
+            await fac.wait_for(lambda q: shows(q, "Nobody has answered yet") and not enabled(q, CHOOSE),
+                               WAIT_CEILING_S)
+            assert maker.calls == 2
+            await p.close()
+            await fac.close()
+
+        run(body)
