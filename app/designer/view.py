@@ -49,6 +49,9 @@ if TYPE_CHECKING:
 TAB_ORDER = ("Choose", "Room", "Scene", "Severity", "Results", "Library")
 """The tabs, first to last (a tab without panels is left out: "Room" is there in a room's tabs only,
 "Choose" in a tab opened with ``?choose=`` and in a room participant's tab)."""
+ROOM_TAB_ORDER = ("Room", "Choose", "Scene", "Severity", "Results", "Library")
+"""The tabs of a room's tab: the Room tab first (a participant joins there; the line above the
+tabs names the tab of the room's phase)."""
 HEAT_INPUTS = frozenset({"plan", "scenario", "time"})
 """What the heat-map depends on: marking any of them also marks "heat"."""
 HEAT_INTERVAL_DRAGGING_S = 0.5
@@ -241,7 +244,8 @@ class ClientDesigner:
             if p.tab is None:
                 p.build(gui)
         tabs = gui.add_tab_group()
-        names = [*TAB_ORDER, *dict.fromkeys(p.tab for p in self.panels if p.tab and p.tab not in TAB_ORDER)]
+        order = ROOM_TAB_ORDER if self.room is not None else TAB_ORDER
+        names = [*order, *dict.fromkeys(p.tab for p in self.panels if p.tab and p.tab not in order)]
         for name in names:
             members = [p for p in self.panels if p.tab == name]
             if members:
