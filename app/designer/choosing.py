@@ -16,9 +16,8 @@ from dataclasses import dataclass
 from typing import Literal, Protocol
 
 from planner.choices.design import Pair, PathOption, Questionnaire, estimate, issue_next, make_questionnaire
-from planner.choices.groups import DEFAULT_REFERENCE, Grouping, resolve_groups
+from planner.choices.groups import Grouping, groups_as_typed, resolve_groups
 from planner.choices.model import Estimate
-from planner.model.presets import ObstacleKind
 from planner.model.scenario import Scenario
 
 Choice = Literal["a", "b", "either"]
@@ -70,12 +69,8 @@ class ChoiceSource(Protocol):
 
 
 def default_groups(scenario: Scenario) -> list[str]:
-    """One group per kind present (pedestrians first), and one for each obstacle with a severity
-    value of its own (the child of scenario 2 at C = 200): what the Severity tab lets one type."""
-    own = [o.id for o in scenario.obstacles if o.severity is not None]
-    present = {o.kind.value for o in scenario.obstacles if o.id not in own}
-    kinds = sorted((k.value for k in ObstacleKind if k.value in present), key=lambda k: k != DEFAULT_REFERENCE)
-    return [*kinds, *own]
+    """The groups a tab weighs: what the Severity tab lets one type (:func:`planner.choices.groups.groups_as_typed`)."""
+    return groups_as_typed(scenario)
 
 
 class LocalChoices:

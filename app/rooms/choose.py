@@ -2,10 +2,11 @@
 answers estimate the constants their choices imply (:mod:`planner.choices`).
 
 A round's pairs are one fixed (non-adaptive) questionnaire: :data:`PAIRS` pairs, one group per kind
-present, pedestrians the reference. It is made when the facilitator opens ``choose`` (planning
-the pool takes a few seconds, on a thread of its own) and stored with the round; until it is
-there, asking for the pairs raises :class:`PairsPending`. A later round of the room reuses the
-pairs of the round before (the room's scenario is fixed, so they would be the same).
+present (pedestrians the reference) and one per obstacle the scenario gives its own C (the child).
+It is made when the facilitator opens ``choose`` (planning the pool takes a few seconds, on a
+thread of its own) and stored with the round; until it is there, asking for the pairs raises
+:class:`PairsPending`. A later round of the room reuses the pairs of the round before (the room's
+scenario is fixed, so they would be the same).
 
 Estimates are fitted once per participant and set of answers, and kept (:data:`ESTIMATES_KEPT`).
 The choices fix only the ratios ``C_k / C_ref``; a revealed constant is that ratio times the
@@ -26,7 +27,7 @@ from app.rooms import stats
 from app.rooms.store import Room, RoomConflict, RoomStore
 from planner import Scenario, ScenarioError
 from planner.choices.design import Questionnaire, estimate, make_questionnaire
-from planner.choices.groups import resolve_groups
+from planner.choices.groups import groups_as_typed, resolve_groups
 from planner.choices.model import Estimate
 
 log = logging.getLogger(__name__)
@@ -42,8 +43,9 @@ Ready = Callable[[str], None]
 
 
 def make_room_questionnaire(scenario: Scenario) -> Questionnaire:
-    """The pairs a room answers: :data:`PAIRS` fixed pairs, one group per kind present."""
-    return make_questionnaire(scenario, pairs=PAIRS, groups=None, adaptive=False)
+    """The pairs a room answers: :data:`PAIRS` fixed pairs, one group per kind present and one per
+    obstacle with its own C (:func:`planner.choices.groups.groups_as_typed`)."""
+    return make_questionnaire(scenario, pairs=PAIRS, groups=groups_as_typed(scenario), adaptive=False)
 
 
 class PairsPending(RoomConflict):
@@ -56,7 +58,7 @@ def choice_groups(scenario: Scenario) -> list[str]:
     """The groups a room's pairs weigh against each other (the reference first), or none when the
     scenario has fewer than two kinds of obstacle."""
     try:
-        return list(resolve_groups(scenario).groups)
+        return list(resolve_groups(scenario, groups_as_typed(scenario)).groups)
     except ScenarioError:
         return []
 
@@ -64,7 +66,7 @@ def choice_groups(scenario: Scenario) -> list[str]:
 def check_choosable(code: str, scenario: Scenario) -> None:
     """:class:`RoomConflict` unless the room's scenario has two kinds to choose between."""
     try:
-        resolve_groups(scenario)
+        resolve_groups(scenario, groups_as_typed(scenario))
     except ScenarioError as err:
         said = "; ".join(m for _, m in err.problems)
         raise RoomConflict(f"room {code} cannot open 'choose': {said}") from None

@@ -39,10 +39,10 @@ from tests.app.api.test_rooms import (
 )
 
 SCENARIO2_CHILD = Path(__file__).resolve().parents[3] / "scenarios" / "scenario2_child.json"
-GROUPS = ["pedestrian", "car", "bus", "building"]  # the kinds of scenario 2, pedestrians the reference
+GROUPS = ["pedestrian", "car", "bus", "building", "pedestrian_2"]  # the kinds of scenario 2 and the child
 PAIRS_CEILING_S = 180.0
 """How long a test waits for a room's pairs at most (a ceiling for a loaded machine, not a target)."""
-ANN_CHOOSES_BY = {"pedestrian": 40.0, "car": 4.0, "bus": 30.0, "building": 10.0}
+ANN_CHOOSES_BY = {"pedestrian": 40.0, "car": 4.0, "bus": 30.0, "building": 10.0, "pedestrian_2": 200.0}
 """The constants Ann's answers follow (a car a tenth of a pedestrian), unlike the ones she types."""
 ANN_STATES = {"pedestrian": 40.0, "car": 20.0, "bus": 30.0, "building": 10.0}
 BOB_STATES = {"pedestrian": 50.0, "car": 5.0}
@@ -218,8 +218,9 @@ def test_the_results_put_each_persons_revealed_constants_next_to_the_stated(choo
     subs = {s["name"]: s for s in results["submissions"]}
     assert set(subs) == {"Ann", "Bob"}
     ann = subs["Ann"]
-    assert ann["stated"]["constants"] == ANN_STATES
-    assert ann["stated"]["ratios"] == {g: c / 40.0 for g, c in ANN_STATES.items()}
+    stated = {**ANN_STATES, "pedestrian_2": 200.0}  # the child at the room's own C: Ann gave her none
+    assert ann["stated"]["constants"] == stated
+    assert ann["stated"]["ratios"] == {g: c / 40.0 for g, c in stated.items()}
     assert ann["revealed"]["estimate"] == ann_own["estimate"] and ann["revealed"]["n"] == 12
     car = ann["revealed"]["estimate"]["car"]
     truth = ANN_CHOOSES_BY["car"] / ANN_CHOOSES_BY["pedestrian"]
