@@ -110,6 +110,16 @@ class SubmissionBody(_Body):
         None, max_length=1000, description="C of single obstacles by id, e.g. {\"pedestrian_2\": 200} for a child")
     comment: str | None = Field(None, max_length=2000, description="why, in a sentence (goes into the report)")
 
+    @field_validator("severity_table", "severity", mode="before")
+    @classmethod
+    def _numbers_not_booleans(cls, v: Any) -> Any:
+        """A C is a JSON number: ``false`` is not 0 (the published schema says so)."""
+        if isinstance(v, dict):
+            for k, c in v.items():
+                if isinstance(c, bool):
+                    raise ValueError(f"{k}: must be a number, not a boolean")
+        return v
+
 
 class AnswerItem(_Body):
     pair_id: str = Field(min_length=1, max_length=16, description="a pair of GET .../pairs, e.g. 'p3'")

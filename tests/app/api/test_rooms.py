@@ -438,6 +438,9 @@ def test_a_wrong_submission_is_a_422_naming_the_field(c: httpx.Client) -> None:
     text = put({"severity_table": {"car": "a lot"}})  # strings are not numbers here
     assert detail_paths(text) == ["severity_table"] and "car" in text.json()["detail"][0]["msg"]
     assert detail_paths(put({"severity_table": {"car": None}})) == ["severity_table.car"]
+    flag = put({"severity_table": {"pedestrian": False}})  # false is not the number 0
+    assert detail_paths(flag) == ["severity_table"] and "pedestrian: must be a number, not a boolean" in flag.text
+    assert detail_paths(put({"severity_table": {}, "severity": {"pedestrian_1": True}})) == ["severity"]
     assert detail_paths(put({"severity_table": {}, "severity": {"child": 20000}})) == ["severity.child"]
     assert detail_paths(put({"severity_table": {}, "comment": "c" * 2001})) == ["comment"]
     assert detail_paths(put({})) == ["severity_table"]
