@@ -327,14 +327,3 @@ def answer_weights(choices: Sequence[str]) -> np.ndarray:
             raise ValueError(f"answers.{i}.choice: {c!r} is not one of 'a', 'b', 'either'")
         out.append(CHOICE_WEIGHT[c])
     return np.asarray(out, dtype=float)
-
-
-def choice_data(diff_rows: Sequence[Sequence[float]], fixed_rows: Sequence[float], choices: Sequence[str],
-                c_ref: float, tau0: float) -> ChoiceData:
-    diff = np.asarray(diff_rows, dtype=float).reshape(len(choices), -1) if choices else \
-        np.zeros((0, len(diff_rows[0]) if diff_rows else 1))
-    return ChoiceData(diff, np.asarray(fixed_rows, dtype=float).reshape(-1), answer_weights(choices), c_ref, tau0)
-
-
-def as_mapping(groups: Sequence[str], row: Mapping[str, float]) -> list[float]:
-    return [float(row[g]) for g in groups]
