@@ -13,14 +13,13 @@ from __future__ import annotations
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Literal, Protocol
+from typing import Protocol
 
 from planner.choices.design import Pair, PathOption, Questionnaire, estimate, issue_next, make_questionnaire
 from planner.choices.groups import Grouping, groups_as_typed, resolve_groups
-from planner.choices.model import Estimate
+from planner.choices.model import Choice, Estimate
 from planner.model.scenario import Scenario
 
-Choice = Literal["a", "b", "either"]
 Progress = Callable[[int, int], None]
 """``progress(done, total)``: paths planned so far of those to plan."""
 PLANNING_AT_ONCE = 2

@@ -13,10 +13,10 @@ import threading
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
-from app.designer.choosing import Choice, ChoicePair, ChoicesClosed, Progress
+from app.designer.choosing import ChoicePair, ChoicesClosed, Progress
 from planner.choices.design import Questionnaire
 from planner.choices.groups import Grouping
-from planner.choices.model import Estimate
+from planner.choices.model import Choice, Estimate
 
 if TYPE_CHECKING:
     from app.designer.room_seat import RoomSeat

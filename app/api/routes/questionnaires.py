@@ -13,7 +13,7 @@ from __future__ import annotations
 import asyncio
 from collections.abc import Callable
 from datetime import datetime
-from typing import Annotated, Any, Literal, TypeVar
+from typing import Annotated, Any, TypeVar
 
 from fastapi import APIRouter, Body, Path, Request, status
 from fastapi.concurrency import run_in_threadpool
@@ -28,6 +28,7 @@ from app.security import WriteGuard, client_address, guess_limiter
 from app.service import check_scenario
 from planner import Scenario
 from planner.choices.design import MAX_PAIRS
+from planner.choices.model import Choice
 from planner.model.scenario import json_numbers
 
 router = APIRouter(prefix="/questionnaires", tags=["questionnaires"])
@@ -71,7 +72,7 @@ class QuestionnaireBody(_Body):
 
 class AnswerIn(_Body):
     pair_id: str = Field(min_length=1, max_length=16, description="a pair the questionnaire issued (p1, p2, ...)")
-    choice: Literal["a", "b", "either"] = Field(description="the path chosen, or either: both are equally bad")
+    choice: Choice = Field(description="the path chosen, or either: both are equally bad")
 
 
 class AnswersBody(_Body):
@@ -128,7 +129,7 @@ class QuestionnaireCreated(BaseModel):
 
 class AnswerOut(BaseModel):
     pair_id: str
-    choice: Literal["a", "b", "either"]
+    choice: Choice
     answered_at: datetime
 
 

@@ -31,6 +31,7 @@ from app.schemas import BODY_ERRORS, MAX_DB_INT, WRITE_ERRORS, ErrorOut, _Body, 
 from app.security import WriteGuard, client_address, guess_limiter
 from app.service import check_scenario
 from planner import Scenario
+from planner.choices.model import Choice
 from planner.model.presets import ObstacleKind
 
 router = APIRouter(prefix="/rooms", tags=["rooms"])
@@ -123,7 +124,7 @@ class SubmissionBody(_Body):
 
 class AnswerItem(_Body):
     pair_id: str = Field(min_length=1, max_length=16, description="a pair of GET .../pairs, e.g. 'p3'")
-    choice: Literal["a", "b", "either"] = Field(description="the path you would rather the car took, or either")
+    choice: Choice = Field(description="the path you would rather the car took, or either")
 
 
 class AnswersBody(_Body):
@@ -148,7 +149,7 @@ class PairOut(BaseModel):
 class PairsOut(BaseModel):
     round: int
     pairs: list[PairOut] = Field(description="the round's pairs, the same for everyone in the room")
-    answers: dict[str, Literal["a", "b", "either"]] = Field(description="your answers so far, by pair_id")
+    answers: dict[str, Choice] = Field(description="your answers so far, by pair_id")
     reference: str = Field(description="the group the ratios are relative to (pedestrian where there is one)")
     groups: list[str] = Field(description="the groups the pairs weigh against each other, the reference first")
 

@@ -19,11 +19,11 @@ import numpy as np
 
 from app.designer import geometry as geo
 from app.designer.choose_words import estimate_markdown, hurt, hurt_html, shares_html
-from app.designer.choosing import Choice, ChoicePair, ChoicesClosed, ChoiceSource
+from app.designer.choosing import ChoicePair, ChoicesClosed, ChoiceSource
 from app.designer.panels.base import Panel, PanelContext, set_value
 from app.designer.text import md_problems, md_text
 from planner.choices.groups import resolve_groups, unit_severity_integrals
-from planner.choices.model import Estimate
+from planner.choices.model import Choice, Estimate
 from planner.errors import ScenarioError
 
 CHOOSE_TAB = "Choose"
