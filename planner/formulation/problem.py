@@ -13,6 +13,7 @@ J2 in rad^2 s.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -134,3 +135,60 @@ def severity_bound(j1_star: float, epsilon: float, floor: float) -> tuple[float,
     """
     eps = max(epsilon * j1_star, floor)
     return j1_star + eps, eps
+
+
+# --------------------------------------------------------------------------- whose harm counts
+
+WORST_OFF_TIE = 1e-3
+"""rho of the worst-off objective ``J1_worst^(1 - rho) J1_total^rho``: the total's share, which only
+breaks ties (a path may be 1000x worse in total to be 0.1 % better for the one hurt most)."""
+
+
+def worst_term(terms: Any) -> tuple[Any, Any]:
+    """``J1_worst = max_i J1_i`` over the last axis of ``terms`` (each obstacle's term of eq. (12),
+    ``J1_i = C_i^2 int (V_r f_i)^2 dt``) and the index of that obstacle (0 with no obstacle)."""
+    t = np.asarray(terms, dtype=float)
+    if t.shape[-1] == 0:
+        return np.zeros(t.shape[:-1]), np.zeros(t.shape[:-1], dtype=int)
+    return t.max(axis=-1), t.argmax(axis=-1)
+
+
+def principle_objective(j1_total: Any, j1_worst: Any, principle: str) -> Any:
+    """The level-1 objective of a principle from the total J1 (eq. 12) and the largest term.
+
+    ``"total"`` (the paper's eq. (12)): ``J1_total``.  ``"worst_off"``: the person hurt most is hurt
+    as little as possible, the total breaking ties: ``J1_worst^(1 - rho) J1_total^rho`` with
+    ``rho =`` :data:`WORST_OFF_TIE`, a monotone blend of both in the units of J1 that is 0 exactly where
+    no one is hurt and lies within ``n^rho`` (0.3 % for 20 obstacles) of ``J1_worst``.  numpy arrays
+    broadcast; the stage SQP minimises its logarithm, ``(1 - rho) tau + rho log J1_total`` subject to
+    ``log J1_i <= tau`` (:func:`worst_off_rows`).
+    """
+    if principle == "total":
+        return j1_total
+    if principle != "worst_off":
+        raise ValueError(f"unknown principle {principle!r}")
+    total = np.asarray(j1_total, dtype=float)
+    worst = np.asarray(j1_worst, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = np.where(worst > 0.0, worst ** (1.0 - WORST_OFF_TIE) * np.maximum(total, worst) ** WORST_OFF_TIE, 0.0)
+    return float(out) if out.ndim == 0 else out
+
+
+def worst_off_rows(log_terms: Any, tau: Any) -> Any:
+    """The epigraph rows of the worst-off level 1, ``log J1_i - tau <= 0`` for every obstacle i: with
+    ``tau`` minimised they make ``tau = log J1_worst`` a smooth problem (the log, as for the bound (16),
+    is what a linear model of the exponential bumps of eq. (3) follows)."""
+    return log_terms - tau
+
+
+def principle_bounds(principle: str, j1_total: float, j1_worst: float, epsilon: float, floor: float
+                     ) -> tuple[float, float, float]:
+    """Eq. (16) under a principle: level 2 keeps ``J1_total <= bound_total`` and, under ``worst_off``,
+    every obstacle's ``J1_i <= bound_worst`` (``math.inf`` under ``total``).  Returns
+    ``(bound_total, bound_worst, eps)`` with ``eps`` the slack of the principle's own measure
+    (:func:`severity_bound`)."""
+    bound_total, eps_total = severity_bound(j1_total, epsilon, floor)
+    if principle == "total":
+        return bound_total, math.inf, eps_total
+    bound_worst, eps_worst = severity_bound(j1_worst, epsilon, floor)
+    return bound_total, bound_worst, eps_worst

@@ -9,7 +9,7 @@ the ego and the quadrature's sub-steps.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -102,6 +102,9 @@ class Transcription:
     j1_ref: float  # J1 scale denominator C_ref^2 V_ref^2 dt
     drivable: DrivableArea | None = None  # the road as a limit (None: drivable_area "none")
     quadrature: Substeps | None = None  # M and what the no-tunnelling rule asked for (``quadrature.note``)
+    slot_obstacle: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    """(n_slots,) the index into :attr:`obstacles` of the obstacle each slot belongs to (-1: an empty
+    slot): each obstacle's term of eq. (12) is the sum of its slots' terms."""
 
     @property
     def objective_ref(self) -> float:
@@ -166,6 +169,8 @@ def transcribe(scenario: Scenario, options: PlannerOptions) -> Transcription:
     dynamic[..., 2] = 1.0
     slots = list(range(len(ell))) + list(range(key.n_ellipse, key.n_ellipse + len(rect)))
     ordered = ell + rect
+    slot_obstacle = np.full(key.n_slots, -1, dtype=np.int64)
+    slot_obstacle[slots] = np.arange(len(ordered))
     for slot, o in zip(slots, ordered, strict=True):
         g = obstacle_geometry(o, fp)
         static[slot] = (g.a, g.b, g.d, scenario.severity_value(o))
@@ -202,5 +207,5 @@ def transcribe(scenario: Scenario, options: PlannerOptions) -> Transcription:
     return Transcription(
         key, ordered, params, x0,
         join_decision(lbx, np.tile(lo, (n, 1))), join_decision(ubx, np.tile(hi, (n, 1))),
-        lbg, ubg, j1_ref, area, quad,
+        lbg, ubg, j1_ref, area, quad, slot_obstacle,
     )

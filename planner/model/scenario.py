@@ -224,6 +224,35 @@ KIND_DEFAULTS: dict[ObstacleKind, tuple[str, float, float]] = {
 }
 
 
+MAX_SIGMA = 20.0
+"""Largest standard deviation [m] and growth [m/s] of an obstacle's position error."""
+Sigma = Annotated[float, Field(ge=0.0, le=MAX_SIGMA)]
+
+
+class Uncertainty(_Model):
+    """A Gaussian error of an obstacle's position in its own frame (along, across its heading),
+    growing with time as a prediction does: ``sigma(t) = sigma + growth * t``.
+
+    The planner minimises the expected severity under it (:mod:`planner.formulation.uncertainty`);
+    zero everywhere (the default) is the paper's certain obstacle.
+    """
+
+    sigma: tuple[Sigma, Sigma] = Field(
+        (0.0, 0.0), description="[along, across] standard deviation of the position at t = 0 [m]")
+    growth: tuple[Sigma, Sigma] = Field(
+        (0.0, 0.0), description="[along, across] growth of the standard deviation per second [m/s]")
+
+    @property
+    def certain(self) -> bool:
+        """Whether the error is zero at every time (the obstacle is where its motion says)."""
+        return not any(self.sigma) and not any(self.growth)
+
+    def sigma_at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(along, across) standard deviations [m] at times ``t`` [s] (t < 0 counts as 0)."""
+        t = np.maximum(np.asarray(t, dtype=float), 0.0)
+        return self.sigma[0] + self.growth[0] * t, self.sigma[1] + self.growth[1] * t
+
+
 class Obstacle(_Model):
     """An object the ego may hit, with its shape function (eqs. 1–4) and motion (eq. 5).
 
@@ -258,6 +287,8 @@ class Obstacle(_Model):
     severity: float | None = Field(
         None, ge=0.0, le=10000.0, description="severity constant C overriding the table (e.g. a child at 200)"
     )
+    uncertainty: Uncertainty | None = Field(
+        None, description="a Gaussian error of the position, growing with time; null: the position is certain")
     source_type: str | None = Field(
         None, max_length=64,
         description="the object's type in the file it was imported from (e.g. CommonRoad 'motorcycle'), "
@@ -384,6 +415,10 @@ SEVERITY_TABLE_SCHEMA: dict[str, Any] = {
 SeverityTable = Annotated[dict[ObstacleKind, Annotated[float, Field(ge=0.0, le=10000.0)]],
                           WithJsonSchema(SEVERITY_TABLE_SCHEMA, mode="validation")]
 DrivableMode = Literal["none", "road", "road+sidewalk"]
+Principle = Literal["total", "worst_off"]
+PRINCIPLES: tuple[Principle, ...] = ("total", "worst_off")
+"""Whose harm counts (:mod:`planner.formulation.principle`): the sum of every obstacle's term of eq. (12)
+(the paper), or the largest single term."""
 DRIVABLE_KINDS: dict[str, frozenset[str]] = {
     "road": frozenset({"road", "crosswalk", "parking"}),
     "road+sidewalk": frozenset({"road", "crosswalk", "parking", "sidewalk"}),
@@ -422,6 +457,12 @@ class Scenario(_Model):
     )
     obstacles: list[Obstacle] = Field(default_factory=list, max_length=1000)
     epsilon: float = Field(0.01, ge=0.0, le=10.0, description="epsilon of eq. (16), relative to J1*")
+    principle: Principle = Field(
+        "total",
+        description="whose harm counts: 'total' minimises the sum of every obstacle's severity J1 (eq. 12 of "
+        "the paper); 'worst_off' minimises the largest single obstacle's term J1_i = C_i^2 int (V_r f_i)^2 dt, "
+        "so that the one hurt most is hurt as little as possible (the total breaks ties)",
+    )
     map: RoadMap = Field(default_factory=RoadMap)
     drivable_area: DrivableMode | list[Annotated[list[Point], Field(min_length=3, max_length=1000)]] = Field(
         "none",

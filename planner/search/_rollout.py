@@ -315,6 +315,10 @@ class Roller:
                     store[k] = _obstacle_data(scenario, o, self.t, self.reach_fp)
                 data.append(store[k])
         self.table = _ObstacleTable(data, self.t.size)
+        self.groups = np.arange(len(obstacles), dtype=np.int64)
+        """(O,) the obstacle of ``obstacles`` each row of :attr:`table` belongs to: an obstacle's term of
+        J1 is the sum of its rows' terms (:meth:`by_obstacle`)."""
+        self.n_obstacles = len(obstacles)
         self.par = (float(ego.wheelbase), float(ego.steering_lag))
         self.x0 = initial_state(ego)  # eq. (14)
         # eq. (12) by the trapezoidal rule over all N M + 1 samples (planner.formulation.problem), times the sample step
@@ -326,6 +330,14 @@ class Roller:
         start = prepare_samples(self.x0[None, None, :], self.centre, 1)
         self.start_terms = self.sums(start, np.array([0]), 1)[0]  # (O,)
         self.j1_start = float(self.start_terms.sum())
+
+    def by_obstacle(self, terms: np.ndarray) -> np.ndarray:
+        """(..., O) terms per row of :attr:`table` summed per obstacle: (..., number of obstacles)."""
+        if terms.shape[-1] == self.n_obstacles and np.array_equal(self.groups, np.arange(self.n_obstacles)):
+            return terms
+        out = np.zeros(terms.shape[:-1] + (self.n_obstacles,))
+        np.add.at(out, (..., self.groups), terms)
+        return out
 
     def sums(self, smp: Samples, ti: np.ndarray, chunk: int, table: _ObstacleTable | None = None) -> np.ndarray:
         """(P, O) terms of J1 per path and obstacle of ``table`` (default: all) at samples ``ti``."""
