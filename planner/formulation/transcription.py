@@ -105,6 +105,9 @@ class Transcription:
     slot_obstacle: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     """(n_slots,) the index into :attr:`obstacles` of the obstacle each slot belongs to (-1: an empty
     slot): each obstacle's term of eq. (12) is the sum of its slots' terms."""
+    principle: str = "total"
+    """Whose harm counts (``Scenario.principle``): the level-1 objective and the level-2 bounds of
+    :func:`planner.formulation.problem.principle_objective` and :func:`~planner.formulation.problem.principle_bounds`."""
 
     @property
     def objective_ref(self) -> float:
@@ -207,5 +210,5 @@ def transcribe(scenario: Scenario, options: PlannerOptions) -> Transcription:
     return Transcription(
         key, ordered, params, x0,
         join_decision(lbx, np.tile(lo, (n, 1))), join_decision(ubx, np.tile(hi, (n, 1))),
-        lbg, ubg, j1_ref, area, quad, slot_obstacle,
+        lbg, ubg, j1_ref, area, quad, slot_obstacle, scenario.principle,
     )

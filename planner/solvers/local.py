@@ -45,6 +45,9 @@ class LocalSolution:
     warm: WarmStart | None = None
     feasible: bool = True
     """The path keeps the path constraints (the lateral-acceleration limit, the drivable area)."""
+    terms: np.ndarray | None = None
+    """Each obstacle's term of J1 (eq. 12), ``J1_i``, in the order of the transcription's obstacles
+    (their sum is :attr:`J1`); None where the solver did not give them."""
 
 
 class LocalSolver(Protocol):
@@ -59,6 +62,11 @@ class LocalSolver(Protocol):
         """J1 of eq. (12), on this solver's quadrature, of the path that ``controls`` drive."""
         ...
 
+    def terms(self, controls: np.ndarray) -> np.ndarray:
+        """Each obstacle's term ``J1_i`` of eq. (12) (the transcription's obstacles, in order) on this
+        solver's quadrature; they sum to :meth:`j1`."""
+        ...
+
     def states(self, controls: np.ndarray) -> np.ndarray:
         """The roll-out (N + 1, 5) of ``controls`` at the control nodes."""
         ...
@@ -69,8 +77,13 @@ class LocalSolver(Protocol):
         ...
 
     def solve(self, level: int, controls: np.ndarray, warm: WarmStart | None, deadline: float,
-              max_iter: int | None = None, mode: str = "cold", bound: float = math.inf) -> LocalSolution:
-        """Level 1 or 2 (with ``J1 <= bound``) from ``controls`` (and ``warm``), until ``deadline``
-        (a ``time.perf_counter()`` value) or ``max_iter`` iterations.  ``mode``: "cold", "warm"
-        (from a converged point), "resume" (from a stopped one)."""
+              max_iter: int | None = None, mode: str = "cold", bound: float = math.inf,
+              worst_bound: float = math.inf) -> LocalSolution:
+        """Level 1 or 2 from ``controls`` (and ``warm``), until ``deadline`` (a ``time.perf_counter()``
+        value) or ``max_iter`` iterations.  ``mode``: "cold", "warm" (from a converged point), "resume"
+        (from a stopped one).
+
+        Level 1 minimises the transcription's principle (:func:`planner.formulation.problem.principle_objective`);
+        level 2 the steering (15) subject to ``J1 <= bound`` and, under ``worst_off``, every obstacle's
+        ``J1_i <= worst_bound`` (:func:`planner.formulation.problem.principle_bounds`)."""
         ...
