@@ -94,6 +94,13 @@ class Candidate:
     screened: bool = field(default=False, repr=False, compare=False)
     """Stopped after its screen, not refined (it was not among the best screened starts): a
     re-plan resumes it only where the change brought its J1 below the re-plan's best minimum."""
+    score: float | None = field(default=None, repr=False, compare=False)
+    """The principle's level-1 objective where the principle is not ``total`` (None: it is J1)."""
+
+    @property
+    def objective(self) -> float:
+        """What level 1 minimised: J1 under the total principle, else :attr:`score`."""
+        return self.J1 if self.score is None else self.score
 
     def to_dict(self, with_trajectory: bool = True) -> dict[str, Any]:
         d: dict[str, Any] = {
@@ -140,6 +147,16 @@ class SeverityProfile:
         }
 
 
+def principle_measures(j1_total: float, terms: dict[str, float]) -> dict[str, Any]:
+    """Both principles' measures of a path, whatever the principle planned it: ``J1_total`` (eq. 12),
+    ``J1_worst`` (the largest single obstacle's term) and ``worst_obstacle`` (its id; None when no
+    obstacle is touched), and each obstacle's term ``J1_by_obstacle``."""
+    worst_id = max(terms, key=lambda k: terms[k]) if terms else None
+    worst = float(terms[worst_id]) if worst_id is not None else 0.0
+    return {"J1_total": float(j1_total), "J1_worst": worst, "worst_obstacle": worst_id if worst > 0.0 else None,
+            "J1_by_obstacle": {k: float(v) for k, v in terms.items()}}
+
+
 @dataclass(frozen=True)
 class PlanResult:
     """What :func:`planner.plan` returns."""
@@ -157,6 +174,12 @@ class PlanResult:
     info: dict[str, Any] = field(default_factory=dict)
     warm_level2: WarmStart | None = field(default=None, repr=False, compare=False)
     """Level 2's primal-dual point, to warm-start the level 2 of the next re-plan."""
+    principle: str = "total"
+    """Whose harm counts (``Scenario.principle``): what level 1 minimised."""
+    terms_level1: dict[str, float] = field(default_factory=dict)
+    """Each planned obstacle's term ``J1_i`` of eq. (12) on the planner's quadrature, level-1 path."""
+    terms_level2: dict[str, float] = field(default_factory=dict)
+    """The same for the level-2 path."""
 
     @property
     def trajectory(self) -> Trajectory:
@@ -175,9 +198,12 @@ class PlanResult:
         return {
             "status": self.status,
             "message": self.message,
-            "level1": {"J1": float(self.J1_level1), "trajectory": self.level1.to_dict()},
+            "principle": self.principle,
+            "level1": {"J1": float(self.J1_level1), **principle_measures(self.J1_level1, self.terms_level1),
+                       "trajectory": self.level1.to_dict()},
             "level2": {
                 "J1": float(self.J1_level2),
+                **principle_measures(self.J1_level2, self.terms_level2),
                 "J2": float(self.J2_level2),
                 "trajectory": self.level2.to_dict(),
             },

@@ -74,16 +74,20 @@ class ConstraintLayout:
 @dataclass(frozen=True)
 class StageRows:
     """Where each kind of path row sits in the stage problem's row vector (and in its multipliers,
-    :class:`planner.solvers.stage_sqp.StageWarm`): [lateral NM; speed N; road K NM; J1 1].
+    :class:`planner.solvers.stage_sqp.StageWarm`): [lateral NM; speed N; road K NM; terms S; J1 1].
 
     ``lateral``: the lateral acceleration at the M sub-step ends of every stage; ``speed``:
     ``v_k >= 0`` at the nodes 1..N; ``road``: the drivable area at the samples 1..NM, sample-major,
-    one row per body disc (empty without a drivable area); ``j1``: the bound (16), the last row.
+    one row per body disc (empty without a drivable area); ``terms``: one row per obstacle (at most
+    one per slot) under the worst-off principle, its epigraph row ``log J1_i <= tau`` at level 1 and
+    its bound ``J1_i <= bound_worst`` at level 2 (unused under ``total``); ``j1``: the bound (16),
+    the last row.
     """
 
     lateral: slice
     speed: slice
     road: slice
+    terms: slice
     j1: int
 
     @property
@@ -94,7 +98,9 @@ class StageRows:
     def of(key: ProblemKey) -> StageRows:
         n, nm = key.steps, key.steps * key.substeps
         road_end = nm + n + key.n_drivable * nm
-        return StageRows(slice(0, nm), slice(nm, nm + n), slice(nm + n, road_end), road_end)
+        terms_end = road_end + key.n_slots
+        return StageRows(slice(0, nm), slice(nm, nm + n), slice(nm + n, road_end), slice(road_end, terms_end),
+                         terms_end)
 
 
 def join_decision(states: np.ndarray, controls: np.ndarray) -> np.ndarray:

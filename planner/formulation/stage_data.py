@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from planner.formulation.layout import ConstraintLayout, ProblemKey
-from planner.formulation.problem import objective_weights
+from planner.formulation.problem import WORST_OFF_TIE, objective_weights
 from planner.formulation.transcription import Transcription
 from planner.model.vehicle import NU
 
@@ -46,6 +46,9 @@ class StageData:
     accel_scale: float
     regularisation: float = 1e-4
     drivable: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    principle: str = "total"
+    groups: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    """(S,) the obstacle each slot belongs to (-1: empty); empty: slot i is obstacle i."""
 
     @staticmethod
     def from_transcription(tr: Transcription, regularisation: float = 1e-4) -> StageData:
@@ -72,11 +75,38 @@ class StageData:
             accel_scale=float(p.accel_scale),
             regularisation=regularisation,
             drivable=np.asarray(p.drivable, dtype=float).copy(),
+            principle=tr.principle,
+            groups=np.asarray(tr.slot_obstacle, dtype=np.int64).copy(),
         )
 
     @property
     def dt(self) -> float:
         return float(self.glob[0])
+
+    @property
+    def slot_groups(self) -> np.ndarray:
+        """(S,) the obstacle of each slot (-1: an empty slot)."""
+        if self.groups.size:
+            return self.groups
+        return np.where(self.static[:, 3] != 0.0, np.arange(self.key.n_slots), -1)
+
+    @property
+    def n_groups(self) -> int:
+        """The number of obstacles (at most the slots)."""
+        g = self.slot_groups
+        return int(g.max()) + 1 if g.size and g.max() >= 0 else 0
+
+    @property
+    def worst_off(self) -> bool:
+        """Whether level 1 minimises the worst-off objective
+        (:func:`planner.formulation.problem.principle_objective`)."""
+        return self.principle == "worst_off"
+
+    @property
+    def log_floor(self) -> float:
+        """The J1 [C^2 m^2/s^2 s] added inside the worst-off objective's logarithms, ``log(J1_i + floor)``:
+        :data:`WORST_OFF_FLOOR` of the objective's J1 scale, so an untouched obstacle's row stays finite."""
+        return WORST_OFF_FLOOR / self.j1_scale
 
     def weights(self) -> np.ndarray:
         """Quadrature weights [s] of the NM + 1 samples of eq. (12): ``h/M`` times the trapezoid rule."""
@@ -86,14 +116,37 @@ class StageData:
         return w
 
 
-def stage_objective(data: StageData, level: int, J1: float, U: np.ndarray) -> float:
+WORST_OFF_FLOOR = 1e-6
+"""The floor inside the worst-off level 1's logarithms, as a share of the objective's J1 scale."""
+
+
+def worst_off_log(J1: float, terms: np.ndarray, data: StageData) -> tuple[float, float]:
+    """``(log(J1_worst + fl), log(J1_total + fl))`` with ``fl`` = :attr:`StageData.log_floor`, both
+    shifted by ``log s1`` so they are near 0 at the objective's J1 scale: the two parts of the
+    worst-off objective ``(1 - rho) tau + rho log J1_total``
+    (:func:`planner.formulation.problem.principle_objective`)."""
+    fl, s1 = data.log_floor, data.j1_scale
+    worst = float(np.max(terms, initial=0.0))
+    return math.log(s1 * (worst + fl)), math.log(s1 * (J1 + fl))
+
+
+def stage_objective(data: StageData, level: int, J1: float, U: np.ndarray, terms: np.ndarray | None = None) -> float:
     """The objective of ``level`` at controls ``U`` (N, 2) with J1 of eq. (12): level 1
-    ``s1 J1 + r (s2 J2 + s_a J_a)``, level 2 ``s2 J2 + r s_a J_a`` (J2 of eq. (15), ``J_a = int a^2``)."""
+    ``s1 J1 + r (s2 J2 + s_a J_a)``, level 2 ``s2 J2 + r s_a J_a`` (J2 of eq. (15), ``J_a = int a^2``).
+
+    Under the worst-off principle level 1 is ``(1 - rho) log(s1 (J1_worst + fl)) + rho log(s1 (J1 + fl))
+    + r (s2 J2 + s_a J_a)``, the logarithm of :func:`planner.formulation.problem.principle_objective`
+    (``terms``: each obstacle's J1_i)."""
     h, r = data.dt, data.regularisation
     steer = h * float(np.sum(U[:, 1] ** 2))
     acc = h * float(np.sum(U[:, 0] ** 2))
     if level == 1:
-        return data.j1_scale * J1 + r * (data.j2_scale * steer + data.accel_scale * acc)
+        controls = r * (data.j2_scale * steer + data.accel_scale * acc)
+        if data.worst_off:
+            assert terms is not None
+            tau, log_total = worst_off_log(J1, terms, data)
+            return (1.0 - WORST_OFF_TIE) * tau + WORST_OFF_TIE * log_total + controls
+        return data.j1_scale * J1 + controls
     return data.j2_scale * steer + r * data.accel_scale * acc
 
 

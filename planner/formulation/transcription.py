@@ -107,7 +107,8 @@ class Transcription:
     slot): each obstacle's term of eq. (12) is the sum of its slots' terms."""
     principle: str = "total"
     """Whose harm counts (``Scenario.principle``): the level-1 objective and the level-2 bounds of
-    :func:`planner.formulation.problem.principle_objective` and :func:`~planner.formulation.problem.principle_bounds`."""
+    :func:`planner.formulation.problem.principle_objective` and
+    :func:`~planner.formulation.problem.principle_bounds`."""
 
     @property
     def objective_ref(self) -> float:

@@ -101,7 +101,7 @@ def seed_starts(run: Run, previous: PlanResult | None) -> list[Start]:
 def _rank_distinct(results: list[Solved]) -> list[int]:
     """Indices of the solved results, lowest J1 first, one per path (the best of those within 25 cm)."""
     solved = [(i, sol) for i, (_, sol) in enumerate(results) if sol is not None]
-    solved.sort(key=lambda item: item[1].J1)
+    solved.sort(key=lambda item: item[1].objective)
     kept: list[tuple[int, np.ndarray]] = []
     for i, sol in solved:
         if all(not same_path(sol.states, other) for _, other in kept):
@@ -111,7 +111,7 @@ def _rank_distinct(results: list[Solved]) -> list[int]:
 
 def _best_finished(results: list[Solved]) -> float:
     """The least J1 among the feasible solves that were not stopped by their cap (inf: none)."""
-    return min((sol.J1 for _, sol in results if sol is not None and sol.feasible and not sol.capped),
+    return min((sol.objective for _, sol in results if sol is not None and sol.feasible and not sol.capped),
                default=math.inf)
 
 
@@ -179,7 +179,7 @@ def search_global(run: Run, warm: list[Start], fresh: list[Start], info: dict[st
             lead.start(run, level1_answer(found, run.floor, run.options.regularisation))
     info["refined_starts"] = len(fresh) + len(screens)
     results += zip(fresh, run_tasks(run, "solve", fresh, progress, "level 1: {}/{} starts"), strict=True)
-    bar = min((m.J1 for m in minima(results) if m.feasible), default=math.inf)
+    bar = min((m.objective for m in minima(results) if m.feasible), default=math.inf)
     results += zip(screens, run_tasks(run, "screen", [(s, bar) for s in screens]), strict=True)
     return results
 
@@ -204,7 +204,7 @@ def screen_and_refine(run: Run, starts: list[Start], info: dict[str, Any],
     while True:
         best = _best_finished(results)
         todo = [i for i in _rank_distinct(results) if (sol := results[i][1]) is not None and sol.capped
-                and sol.J1 < best][:REFINE_BATCH]
+                and sol.objective < best][:REFINE_BATCH]
         if not todo:
             break
         for i, sol in zip(todo, run_tasks(run, "finish", [results[i] for i in todo]), strict=True):

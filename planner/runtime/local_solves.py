@@ -23,7 +23,7 @@ def refine(run: Run, start: Start, sol: LocalSolution) -> LocalSolution:
         again = run.solve(start)
         if again is not None:
             spent += again.iterations
-            if again.status in ("optimal", "acceptable") or again.J1 < more.J1:
+            if again.status in ("optimal", "acceptable") or again.objective < more.objective:
                 more = again
     return dataclasses.replace(more, iterations=spent)
 
@@ -43,7 +43,8 @@ def solve_or_keep(run: Run, start: Start, max_iter: int | None = None) -> LocalS
         return run.kept(start, "optimal", "the start has J1 = 0: nothing to improve", j1_start)
     on_road = run.keeps_road(start.controls)  # a start off the drivable area is no answer
     sol = run.solve(start, max_iter)
-    if sol is None or not on_road or sol.J1 <= j1_start + 10.0 * run.options.regularisation * run.tr.objective_ref:
+    slack = 10.0 * run.options.regularisation * run.tr.objective_ref
+    if sol is None or not on_road or sol.objective <= run.score(start.controls) + slack:
         return sol
     return run.kept(start, "best_effort", f"the local solve ended above its start ({sol.message}); the start is kept",
                     j1_start, sol.iterations, sol.seconds)
@@ -68,7 +69,7 @@ def screen(run: Run, start: Start, bar: float) -> LocalSolution | None:
     sol = solve_or_keep(run, start, SCREEN_ITERATIONS)
     if sol is None or not sol.capped:  # (a stopped iterate may still break the lateral limit)
         return sol
-    return refine(run, start, sol) if sol.J1 < bar else sol
+    return refine(run, start, sol) if sol.objective < bar else sol
 
 
 def minima(results: list[Solved]) -> list[LocalSolution]:

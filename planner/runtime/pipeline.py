@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from planner.formulation.evaluate import fine_states, severity_along
-from planner.formulation.problem import j2, severity_bound
+from planner.formulation.problem import j2
 from planner.formulation.transcription import objective_ref, quadrature_message
 from planner.model.scenario import Scenario
 from planner.model.vehicle import lateral_acceleration, lateral_steering_cap
@@ -149,7 +149,7 @@ def _conclude(run: Run, results: list[Solved], previous: PlanResult | None, leve
     candidates, feasible = _candidates(run, results)
     t2 = time.perf_counter()
     if not feasible:
-        best_c = min(candidates, key=lambda c: c.J1)
+        best_c = min(candidates, key=lambda c: c.objective)
         best = run.kept(Start(best_c.seed, best_c.trajectory.controls), "failed", "", best_c.J1)
         if all(sol is None for _, sol in results):
             why = (f"the time budget ({run.options.time_budget_s:g} s) was spent before any start was solved; "
@@ -163,9 +163,9 @@ def _conclude(run: Run, results: list[Solved], previous: PlanResult | None, leve
                        best, Level2(best, "failed", "", None, ""), candidates, level1_s, 0.0, 0.0, phase, search)
     best = level1_answer([sol for _, sol in feasible], run.floor, run.options.regularisation)
     best_c = next(c for c, sol in feasible if sol is best)
-    bound, eps = severity_bound(best.J1, run.scenario.epsilon, run.floor)
+    bounds, eps = run.bounds(best)
     sqp = lead.take(best) if lead is not None else None
-    lvl2 = solve_level2(run, best, bound, Level2Basis.of(previous), level2_iterations, sqp)
+    lvl2 = solve_level2(run, best, bounds, Level2Basis.of(previous), level2_iterations, sqp)
     status = _worse(best.status, lvl2.status)
     notes = [f"level 1 best of {len(candidates)} starts: {best_c.seed}"]
     if best.status == "best_effort":
@@ -187,7 +187,7 @@ def _candidates(run: Run, results: list[Solved]) -> tuple[list[Candidate], list[
             sol = run.kept(start, "best_effort", "not solved: time budget spent")
             sol = dataclasses.replace(sol, feasible=False)  # its limits were never checked
         cand = Candidate(start.name, sol.J1, sol.status, sol.iterations, sol.message,
-                         _trajectory(run, sol), sol.warm, start.classes, sol.capped)
+                         _trajectory(run, sol), sol.warm, start.classes, sol.capped, sol.score)
         candidates.append(cand)
         if sol.feasible:
             feasible.append((cand, sol))
@@ -239,7 +239,16 @@ def _result(run: Run, status: Status, message: str, best: LocalSolution, lvl2: L
                if search else {}),
         },
         warm_level2=lvl2.warm,
+        principle=run.tr.principle,
+        terms_level1=_terms(run, best),
+        terms_level2=_terms(run, lvl2.sol),
     )
+
+
+def _terms(run: Run, sol: LocalSolution) -> dict[str, float]:
+    """Each planned obstacle's term of J1 along ``sol``'s path, by id (the solver's quadrature)."""
+    terms = sol.terms if sol.terms is not None else run.terms(sol.controls)
+    return {o.id: float(v) for o, v in zip(run.tr.obstacles, terms, strict=True)}
 
 
 def _start_beyond_limit(scenario: Scenario) -> str:

@@ -10,11 +10,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.formulation.problem import j2, severity_bound
+from planner.formulation.problem import j2, principle_bounds
 from planner.result import Candidate, PlanResult, Status, WarmStart
 from planner.runtime.local_solves import minima, screen, solve_start, solve_to_minimum
 from planner.runtime.parallel import Ahead
-from planner.runtime.run import Run, Solved, Start, keeps_bound, rescaled, same_path
+from planner.runtime.run import Bounds, Run, Solved, Start, rescaled, same_path
 from planner.search.seeds import Seed
 from planner.solvers.local import LocalSolution
 from planner.solvers.node_solve import NodeSolver, ProgressFn
@@ -49,7 +49,7 @@ def warm_starts(run: Run, previous: PlanResult | None) -> list[Start]:
     if previous is None:
         return []
     usable = sorted((c for c in previous.candidates if c.warm is not None and c.warm.key == run.solver.key),
-                    key=lambda c: c.J1)
+                    key=lambda c: c.objective)
     # the minima the previous search finished; the starts it stopped early were judged unpromising
     finished = [c for c in usable if c.status in ("optimal", "acceptable")]
     usable = finished or usable
@@ -65,7 +65,7 @@ def warm_starts(run: Run, previous: PlanResult | None) -> list[Start]:
         mode = "warm" if c.status in ("optimal", "acceptable") else "resume"  # a stopped start resumes
         has_point = c.warm is not None and c.warm.data is not None  # a start kept unsolved has none
         out.append(Start(_previous_name(c), c.trajectory.controls, c.warm, mode if has_point else "cold",
-                         frozenset(classes), previous_j1=c.J1, previous_status=c.status))
+                         frozenset(classes), previous_j1=c.objective, previous_status=c.status))
     return out
 
 
@@ -81,7 +81,7 @@ def screened_starts(run: Run, previous: PlanResult | None) -> list[Start]:
     if previous is None:
         return []
     return [Start(_previous_name(c), c.trajectory.controls, c.warm, "resume", c.classes,
-                  previous_j1=c.J1, previous_status=c.status)
+                  previous_j1=c.objective, previous_status=c.status)
             for c in previous.candidates
             if c.screened and c.warm is not None and c.warm.key == run.solver.key and c.warm.data is not None]
 
@@ -103,7 +103,7 @@ def beaten_by_far(run: Run, start: Start, bar: float) -> bool:
     was, so refining it would not bring it down to ``bar``); or ``FAR_WORSENED`` times above it
     however the drag changed it (the drag moved an obstacle toward it; a path that slides away
     from there into a gap the obstacle left is the global stage's to find)."""
-    j1 = run.j1(start.controls)
+    j1 = run.score(start.controls)
     if start.previous_j1 is None:
         return False
     return j1 > FAR_WORSENED * bar or (j1 > FAR * bar and j1 <= (1.0 + WORSENED) * start.previous_j1)
@@ -117,7 +117,7 @@ def untouched(run: Run, start: Start) -> bool:
     iterations back to the same point."""
     if start.mode != "warm" or start.previous_j1 is None or start.previous_status not in ("optimal", "acceptable"):
         return False
-    return abs(run.j1(start.controls) - start.previous_j1) <= UNTOUCHED * max(start.previous_j1, run.floor)
+    return abs(run.score(start.controls) - start.previous_j1) <= UNTOUCHED * max(start.previous_j1, run.floor)
 
 
 def follow_previous_minima(run: Run, warm: list[Start], ahead: Ahead | None,
@@ -135,9 +135,9 @@ def follow_previous_minima(run: Run, warm: list[Start], ahead: Ahead | None,
     """
     results: list[Solved] = []
     bar = math.inf
-    for start in sorted(warm, key=lambda s: run.j1(s.controls)):
+    for start in sorted(warm, key=lambda s: run.score(s.controls)):
         if results and beaten_by_far(run, start, bar):
-            why = f"not solved again: its J1 ({run.j1(start.controls):.6g}) is far above the best, and not raised"
+            why = f"not solved again: its J1 ({run.score(start.controls):.6g}) is far above the best, and not raised"
             results.append((start, run.kept(start, "acceptable", why)))
             continue
         if untouched(run, start):
@@ -145,7 +145,7 @@ def follow_previous_minima(run: Run, warm: list[Start], ahead: Ahead | None,
             kept = run.kept(start, start.previous_status, "not solved again: the change left its J1 as it was")
             results.append((start, kept))
             if kept.feasible:
-                bar = min(bar, kept.J1)
+                bar = min(bar, kept.objective)
             continue
         if ahead is not None and start is ahead.item:
             sol = ahead.result()
@@ -155,7 +155,7 @@ def follow_previous_minima(run: Run, warm: list[Start], ahead: Ahead | None,
             sol = screen(run, start, bar)
         results.append((start, sol))
         if sol is not None and sol.feasible:
-            bar = min(bar, sol.J1)
+            bar = min(bar, sol.objective)
         if progress:
             progress(f"level 1: {len(results)} warm starts")
     return results, bar
@@ -170,8 +170,8 @@ def resume_screened(run: Run, starts: list[Start], results: list[Solved], bar: f
     seen = [sol.states for sol in minima(results)]
     out: list[Solved] = []
     resumed = 0
-    for start in sorted(starts, key=lambda s: run.j1(s.controls))[: run.options.screen_classes]:
-        if (resumed < run.options.refine_classes and run.j1(start.controls) < bar
+    for start in sorted(starts, key=lambda s: run.score(s.controls))[: run.options.screen_classes]:
+        if (resumed < run.options.refine_classes and run.score(start.controls) < bar
                 and not any(same_path(run.states(start.controls), o) for o in seen)):
             resumed += 1
             out.append(solve_start(run, start))
@@ -188,8 +188,8 @@ def _worsened(results: list[Solved]) -> bool:
     followed = [(start, sol) for start, sol in results if sol is not None and sol.feasible]
     if not followed:
         return True
-    start, sol = min(followed, key=lambda item: item[1].J1)
-    return start.previous_j1 is None or sol.J1 > (1.0 + WORSENED) * start.previous_j1
+    start, sol = min(followed, key=lambda item: item[1].objective)
+    return start.previous_j1 is None or sol.objective > (1.0 + WORSENED) * start.previous_j1
 
 
 def worth_refining(run: Run, results: list[Solved], fresh: list[Start],
@@ -242,16 +242,21 @@ class Level2Basis:
     status: Status
     J1_level1: float
     J1_level2: float
+    worst_level1: float = 0.0
+    """The largest obstacle's term of J1 of the level-1 path (the worst-off principle's bound)."""
+    worst_level2: float = 0.0
 
     @staticmethod
     def of(previous: PlanResult | None) -> Level2Basis | None:
         if previous is None:
             return None
         return Level2Basis(previous.level2.controls, previous.warm_level2, previous.status,
-                           previous.J1_level1, previous.J1_level2)
+                           previous.J1_level1, previous.J1_level2,
+                           max(previous.terms_level1.values(), default=0.0),
+                           max(previous.terms_level2.values(), default=0.0))
 
 
-def level2_start(run: Run, best: LocalSolution, bound: float, previous: Level2Basis | None) -> Start:
+def level2_start(run: Run, best: LocalSolution, bounds: Bounds, previous: Level2Basis | None) -> Start:
     """Level 2's start: the best level-1 path, or the previous plan's level-2 path where that is the better one.
 
     Both are feasible points of OCP2 when the previous level-2 path keeps the new bound (and the
@@ -273,7 +278,7 @@ def level2_start(run: Run, best: LocalSolution, bound: float, previous: Level2Ba
     usable = prev2 is not None and prev2.key == run.solver.key and prev2.data is not None
     u = previous.controls
     dt = run.tr.params.dt
-    if (not keeps_bound(run.j1(u), bound) or not run.feasible(u)
+    if (not bounds.keeps(run.j1(u), run.terms(u) if run.worst_off else None) or not run.feasible(u)
             or j2(u[:, 1], dt) > j2(best.controls[:, 1], dt) * (1 + 1e-6) + 1e-12):  # a tie: its duals help
         if usable and not isinstance(run.solver, NodeSolver):  # (IPOPT's warm mode also keeps a tiny barrier)
             return Start("level 2", best.controls, prev2, "warm")
@@ -283,7 +288,7 @@ def level2_start(run: Run, best: LocalSolution, bound: float, previous: Level2Ba
     return Start("level 2", u)
 
 
-def level2_untouched(run: Run, start: Start, bound: float, previous: Level2Basis) -> bool:
+def level2_untouched(run: Run, start: Start, bounds: Bounds, previous: Level2Basis) -> bool:
     """Whether level 2's start is the previous plan's converged level-2 point and the change did not
     touch it: the same bound of eq. (16) (J1* as it was) and its J1 as it was (within
     ``UNTOUCHED``); then it is still that minimiser of OCP2 (J2 of eq. 15 does not depend on the
@@ -292,6 +297,15 @@ def level2_untouched(run: Run, start: Start, bound: float, previous: Level2Basis
         return False
     if previous.status not in ("optimal", "acceptable"):
         return False
-    before, _ = severity_bound(previous.J1_level1, run.scenario.epsilon, run.floor)
-    same_j1 = abs(run.j1(start.controls) - previous.J1_level2) <= UNTOUCHED * max(previous.J1_level2, run.floor)
-    return same_j1 and abs(bound - before) <= UNTOUCHED * max(before, run.floor)
+    before, worst_before, _ = principle_bounds(run.tr.principle, previous.J1_level1, previous.worst_level1,
+                                               run.scenario.epsilon, run.floor)
+
+    def same(a: float, b: float) -> bool:
+        return a == b or abs(a - b) <= UNTOUCHED * max(b, run.floor)
+
+    if not same(run.j1(start.controls), previous.J1_level2) or not same(bounds.total, before):
+        return False
+    if not run.worst_off:
+        return True
+    worst = float(np.max(run.terms(start.controls), initial=0.0))
+    return same(worst, previous.worst_level2) and same(bounds.worst, worst_before)

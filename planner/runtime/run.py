@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from planner.formulation.problem import principle_bounds
 from planner.formulation.transcription import DRIVABLE_TOL, Transcription, transcribe
 from planner.model.scenario import Scenario
 from planner.options import PlannerOptions
@@ -17,7 +18,7 @@ from planner.result import Status, WarmStart
 from planner.runtime.parallel import DEFAULT_POOL, new_token
 from planner.runtime.problem_cache import DEFAULT_CACHE, ProblemCache
 from planner.solvers import stage_solver
-from planner.solvers.local import LocalSolution, LocalSolver
+from planner.solvers.local import LocalSolution, LocalSolver, score_of
 from planner.solvers.node_solve import NodeSolver
 
 SAME_PATH_M = 0.25  # [m] two local minima closer than this everywhere are one path
@@ -77,6 +78,8 @@ class Run:
     evaluated: dict[bytes, tuple[np.ndarray, float, bool, bool]] = field(default_factory=dict)
     """The roll-out, J1, lateral check and road check of every control profile evaluated in this
     plan, by its bytes (each once)."""
+    evaluated_terms: dict[bytes, np.ndarray] = field(default_factory=dict)
+    """Each obstacle's term of J1 of the control profiles scored under the worst-off principle."""
     token: int = field(default_factory=new_token, init=False)
     """This problem's name for the helper processes (:mod:`planner.runtime.parallel`); a rescaled run is
     another problem and gets another."""
@@ -100,11 +103,14 @@ class Run:
         return self.options.workers > 1 and DEFAULT_POOL.enabled
 
     def solve(self, start: Start, max_iter: int | None = None, level: int = 1,
-              bound: float = math.inf) -> LocalSolution | None:
-        """A local solve within the remaining budget, or ``None`` when the budget is spent."""
+              bounds: Bounds | None = None) -> LocalSolution | None:
+        """A local solve within the remaining budget, or ``None`` when the budget is spent (level 2
+        needs its ``bounds``)."""
         if self.remaining() <= 0.01:
             return None
-        return self.solver.solve(level, start.controls, start.warm, self.deadline, max_iter, start.mode, bound)
+        b = bounds or Bounds(math.inf)
+        return self.solver.solve(level, start.controls, start.warm, self.deadline, max_iter, start.mode, b.total,
+                                 b.worst)
 
     def _point(self, controls: np.ndarray) -> tuple[np.ndarray, float, bool, bool]:
         key = np.ascontiguousarray(controls, dtype=float).tobytes()
@@ -121,6 +127,38 @@ class Run:
     def j1(self, controls: np.ndarray) -> float:
         """J1 of eq. (12) of ``controls`` on the solver's quadrature."""
         return self._point(controls)[1]
+
+    def terms(self, controls: np.ndarray) -> np.ndarray:
+        """Each obstacle's term of J1 of ``controls`` (the transcription's obstacles, in order)."""
+        key = np.ascontiguousarray(controls, dtype=float).tobytes()
+        got = self.evaluated_terms.get(key)
+        if got is None:
+            got = self.evaluated_terms[key] = self.solver.terms(controls)
+        return got
+
+    @property
+    def worst_off(self) -> bool:
+        return self.tr.principle == "worst_off"
+
+    def score(self, controls: np.ndarray) -> float:
+        """The level-1 objective of ``controls`` under the scenario's principle (J1 under ``total``)."""
+        if not self.worst_off:
+            return self.j1(controls)
+        got = score_of(self.tr.principle, self.j1(controls), self.terms(controls))
+        assert got is not None
+        return got
+
+    def bounds(self, best: LocalSolution) -> tuple[Bounds, float]:
+        """Level 2's bounds of eq. (16) under the principle from the level-1 answer ``best``, and the
+        slack of the principle's own measure (:func:`planner.formulation.problem.principle_bounds`)."""
+        worst = float(np.max(best.terms, initial=0.0)) if best.terms is not None else best.J1
+        total, worst_bound, eps = principle_bounds(self.tr.principle, best.J1, worst, self.scenario.epsilon,
+                                                   self.floor)
+        return Bounds(total, worst_bound), eps
+
+    def keeps_bounds(self, sol: LocalSolution, bounds: Bounds) -> bool:
+        """Whether ``sol`` keeps level 2's bounds (within the SQP's 1e-4)."""
+        return bounds.keeps(sol.J1, sol.terms if sol.terms is not None else self.terms(sol.controls))
 
     def feasible(self, controls: np.ndarray) -> bool:
         """Whether ``controls`` keep the path constraints: the lateral-acceleration limit and the road."""
@@ -145,10 +183,12 @@ class Run:
              iterations: int = 0, seconds: float = 0.0) -> LocalSolution:
         """``start`` itself as a solution (its path; a solver point only if the start had one)."""
         states = self.states(start.controls)
-        return LocalSolution(status, message, start.controls, states,
-                             self.j1(start.controls) if j1 is None else j1, iterations, seconds,
+        j1 = self.j1(start.controls) if j1 is None else j1
+        terms = self.terms(start.controls) if self.worst_off else None
+        return LocalSolution(status, message, start.controls, states, j1, iterations, seconds,
                              warm=start.warm or WarmStart(self.solver.key, None),
-                             feasible=self.feasible(start.controls))
+                             feasible=self.feasible(start.controls), terms=terms,
+                             score=score_of(self.tr.principle, j1, terms))
 
     def on_road(self, states: np.ndarray) -> bool:
         """Whether ``states`` keep the drivable area (always, without one)."""
@@ -164,6 +204,31 @@ def same_path(a: np.ndarray, b: np.ndarray) -> bool:
 def keeps_bound(j1: float, bound: float) -> bool:
     """Whether J1 keeps the level-2 bound of eq. (16), ``J1 <= J1* + eps``, within the SQP's 1e-4."""
     return j1 <= bound * (1 + 1e-4)
+
+
+@dataclass(frozen=True)
+class Bounds:
+    """Level 2's bounds of eq. (16) under the scenario's principle: ``J1 <= total`` and every
+    obstacle's ``J1_i <= worst`` (inf under ``total``)."""
+
+    total: float
+    worst: float = math.inf
+
+    def keeps(self, j1: float, terms: np.ndarray | None = None) -> bool:
+        """Whether a path of J1 ``j1`` and terms ``terms`` keeps both (within the SQP's 1e-4)."""
+        if not keeps_bound(j1, self.total):
+            return False
+        return terms is None or not math.isfinite(self.worst) or keeps_bound(float(np.max(terms, initial=0.0)),
+                                                                            self.worst)
+
+    def describe(self, j1: float, terms: np.ndarray | None) -> str:
+        """The bounds against a path's J1 and terms, in words, for messages (an open parenthesis)."""
+        said = f"J1 <= J1* + eps (J1 = {j1:.6g} > {self.total:.6g}"
+        if math.isfinite(self.worst):
+            worst = float(np.max(terms, initial=0.0)) if terms is not None else math.nan
+            said = (f"J1 <= J1* + eps and every J1_i <= J1_worst* + eps (J1 = {j1:.6g}, bound {self.total:.6g}; "
+                    f"largest J1_i = {worst:.6g}, bound {self.worst:.6g}")
+        return said
 
 
 def make_solver(tr: Transcription, options: PlannerOptions, cache: ProblemCache) -> tuple[LocalSolver, str]:

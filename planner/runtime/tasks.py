@@ -8,7 +8,6 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from planner.formulation.problem import severity_bound
 from planner.runtime.level2 import Level2SQP, level2_sqp
 from planner.runtime.local_solves import refine, screen, solve_or_keep, solve_to_minimum
 from planner.runtime.parallel import DEFAULT_POOL, Ahead, TaskFn
@@ -40,10 +39,9 @@ def _finish(run: Run, item: Solved) -> LocalSolution | None:
 def _level2(run: Run, item: tuple[LocalSolution, Level2Basis | None]) -> Level2SQP:
     """:class:`Level2Ahead`'s job: level 2's solve by the default solver from the level-1 solution
     ``item[0]``.  What IPOPT may have to finish is left to the plan (its node-grid problem is built
-    where the plan runs).  The bound of eq. (16) comes from its J1, as the plan takes it."""
+    where the plan runs).  The bounds of eq. (16) come from it, as the plan takes them."""
     best, previous = item
-    bound, _ = severity_bound(best.J1, run.scenario.epsilon, run.floor)
-    return level2_sqp(run, best, bound, previous)
+    return level2_sqp(run, best, run.bounds(best)[0], previous)
 
 
 TASKS: Mapping[str, TaskFn] = {"solve": solve_to_minimum, "solve_capped": _solve_capped, "screen": _screen,
@@ -68,7 +66,7 @@ def solve_ahead(run: Run, warm: list[Start]) -> Ahead | None:
     while the global stage runs."""
     if not run.helpers or not warm:
         return None
-    first = min(warm, key=lambda s: run.j1(s.controls))
+    first = min(warm, key=lambda s: run.score(s.controls))
     if untouched(run, first):
         return None
     return DEFAULT_POOL.submit(TASKS, "solve", run.spec(), run, first)

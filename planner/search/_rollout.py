@@ -335,9 +335,9 @@ class Roller:
         """(..., O) terms per row of :attr:`table` summed per obstacle: (..., number of obstacles)."""
         if terms.shape[-1] == self.n_obstacles and np.array_equal(self.groups, np.arange(self.n_obstacles)):
             return terms
-        out = np.zeros(terms.shape[:-1] + (self.n_obstacles,))
-        np.add.at(out, (..., self.groups), terms)
-        return out
+        one_hot = np.zeros((self.groups.size, self.n_obstacles))
+        one_hot[np.arange(self.groups.size), self.groups] = 1.0
+        return np.asarray(terms @ one_hot)
 
     def sums(self, smp: Samples, ti: np.ndarray, chunk: int, table: _ObstacleTable | None = None) -> np.ndarray:
         """(P, O) terms of J1 per path and obstacle of ``table`` (default: all) at samples ``ti``."""

@@ -25,6 +25,7 @@ from typing import Protocol
 
 import numpy as np
 
+from planner.formulation.problem import principle_objective
 from planner.result import Status, WarmStart
 
 
@@ -48,6 +49,23 @@ class LocalSolution:
     terms: np.ndarray | None = None
     """Each obstacle's term of J1 (eq. 12), ``J1_i``, in the order of the transcription's obstacles
     (their sum is :attr:`J1`); None where the solver did not give them."""
+    score: float | None = None
+    """The principle's level-1 objective (:func:`planner.formulation.problem.principle_objective`),
+    where the principle is not ``total`` (None: it is J1)."""
+
+    @property
+    def objective(self) -> float:
+        """What level 1 minimises under the transcription's principle: J1 (eq. 12) under ``total``."""
+        return self.J1 if self.score is None else self.score
+
+
+def score_of(principle: str, j1: float, terms: np.ndarray | None) -> float | None:
+    """:attr:`LocalSolution.score` of a path with J1 ``j1`` and the terms ``terms`` per obstacle: the
+    principle's objective, None under ``total``."""
+    if principle == "total":
+        return None
+    worst = float(np.max(terms, initial=0.0)) if terms is not None else j1
+    return float(principle_objective(j1, worst, principle))
 
 
 class LocalSolver(Protocol):

@@ -11,7 +11,7 @@ grows with the obstacles near the path, not with the slots of the problem.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
@@ -48,7 +48,8 @@ class Iterate:
     path rows' violation ``viol`` (l1; at level 2 with the J1 row of eq. (16)); ``poses`` (NM + 1, 4)
     the poses of the samples and ``pairs`` the (sample, slot) pairs of each shape that can contribute
     there (:meth:`StageInputs.pairs`); ``road`` (NM + 1, K) the road rows ``g`` at the samples
-    (``None`` without a drivable area; sample 0 is the fixed start)."""
+    (``None`` without a drivable area; sample 0 is the fixed start); ``terms`` J1 per obstacle.  At
+    level 2 under the worst-off principle the violation has each obstacle's row ``log(J1_i / bound_worst)``."""
 
     U: np.ndarray
     X: np.ndarray
@@ -60,6 +61,8 @@ class Iterate:
     poses: np.ndarray | None = None
     pairs: tuple[PairSet, ...] = ()
     road: np.ndarray | None = None
+    terms: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    """(G,) each obstacle's term J1_i of eq. (12) (they sum to J1)."""
 
     def merit(self, nu: float) -> float:
         """The l1 merit ``f + nu * viol``."""
@@ -72,7 +75,9 @@ class Linearisation:
     ``A`` (N, 5, 7), ``H1`` (N, 7, 7) and ``g1`` (N, 7) the Hessian model and gradient of J1 per
     stage, ``HN`` (4, 4) and ``gN`` (4,) of the terminal sample, ``JL`` (N, M, 7) the lateral rows;
     ``JR`` (N, M K, 7) the road rows at the sub-step starts (sample-major, disc inner) and ``JRN``
-    (K, 4) those at ``x_N`` in its pose (``None`` without a drivable area)."""
+    (K, 4) those at ``x_N`` in its pose (``None`` without a drivable area).  With weights
+    (:meth:`Evaluator.linearise`), ``H1``/``HN`` are the weighted sum of the obstacles' Hessians, and
+    ``gT`` (R, N, 7), ``gTN`` (R, 4) the gradients of the terms J1_i of the obstacles ``row_groups``."""
 
     A: np.ndarray
     H1: np.ndarray
@@ -82,6 +87,10 @@ class Linearisation:
     JL: np.ndarray
     JR: np.ndarray | None = None
     JRN: np.ndarray | None = None
+    row_groups: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    gT: np.ndarray | None = None
+    gTN: np.ndarray | None = None
+    weighted: bool = False
 
 
 @dataclass(frozen=True)
@@ -90,13 +99,14 @@ class StageEvaluation:
     lateral excess [m/s^2]; ``poses`` (NM + 1, 4) the sample poses, ``road_excess`` the largest
     smooth road row ``g`` (:mod:`planner.model.drivable`, > 0 where a body disc leaves the road;
     -inf without a road, :data:`planner.solvers.stage_road.ROAD_FAR` where every row is below
-    ``-ROAD_MARGIN``)."""
+    ``-ROAD_MARGIN``); ``terms`` each obstacle's J1_i."""
 
     states: np.ndarray
     J1: float
     lateral_excess: float
     poses: np.ndarray | None = None
     road_excess: float = -math.inf
+    terms: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 def evaluation_of(pt: Iterate, data: StageData) -> StageEvaluation:
@@ -104,7 +114,7 @@ def evaluation_of(pt: Iterate, data: StageData) -> StageEvaluation:
     level or the J1 bound it was evaluated for)."""
     excess = float(np.max(np.abs(pt.lat) - data.lateral_limit, initial=0.0))
     road = -math.inf if pt.road is None else float(np.max(pt.road[1:], initial=-math.inf))
-    return StageEvaluation(pt.X, pt.J1, max(excess, 0.0), pt.poses, road)
+    return StageEvaluation(pt.X, pt.J1, max(excess, 0.0), pt.poses, road, pt.terms)
 
 
 class StageInputs:
@@ -134,6 +144,8 @@ class StageInputs:
         self.nm1 = dyn.shape[0]
         self.ne = int(np.searchsorted(used, key.n_ellipse))
         self.n_used = int(used.size)
+        self.n_groups = data.n_groups
+        self.used_group = np.asarray(data.slot_groups[used], dtype=np.int64)  # the obstacle of each used slot
         w = data.weights()
         su, du = st[used], dyn[:, used]
         slots = np.empty((self.nm1, used.size, PAIR_IN - NPOSE))
@@ -149,6 +161,10 @@ class StageInputs:
         self.reach_b = su[:, 1] * grow + spread
         self.ox, self.oy = np.ascontiguousarray(du[:, :, 0]), np.ascontiguousarray(du[:, :, 1])
         self.oc, self.os = np.ascontiguousarray(du[:, :, 2]), np.ascontiguousarray(du[:, :, 3])
+
+    def pair_groups(self, pairs: PairSet) -> np.ndarray:
+        """The obstacle of each pair of ``pairs``."""
+        return np.asarray(self.used_group[pairs.row % max(self.n_used, 1)])
 
     def near_road(self, poses: np.ndarray) -> np.ndarray:
         """The samples where a road row may be above ``-ROAD_MARGIN`` (:func:`planner.solvers.stage_road.near_road`)."""
@@ -228,8 +244,10 @@ class Evaluator:
         self.psd.stage[: h.shape[0]] = h
         return self.psd.run(0, h.shape[0])
 
-    def point(self, data: StageData, inputs: StageInputs, U: np.ndarray, level: int, bound: float) -> Iterate:
-        """The roll-out of ``U`` with the sample costs of the pairs that can contribute there."""
+    def point(self, data: StageData, inputs: StageInputs, U: np.ndarray, level: int, bound: float,
+              bound_worst: float = math.inf) -> Iterate:
+        """The roll-out of ``U`` with the sample costs of the pairs that can contribute there, and each
+        obstacle's term of J1 (``bound_worst``: level 2's bound on every term, the worst-off principle)."""
         n, m = self.key.steps, self.key.substeps
         xs, poses, lat = self.roll(data.x0, U, inputs.glob)
         X = xs.reshape(n + 1, NX).copy()
@@ -237,11 +255,14 @@ class Evaluator:
         latm = lat.reshape(n, m).copy()
         pairs = inputs.pairs(P)
         c = np.zeros(inputs.nm1)
+        terms = np.zeros(inputs.n_groups)
         for call, ps in zip(self.pairs, pairs, strict=True):
             if ps.size:
-                c += np.bincount(ps.sample, weights=call(0, inputs, P, ps)[:, 0], minlength=inputs.nm1)
+                cost = call(0, inputs, P, ps)[:, 0]
+                c += np.bincount(ps.sample, weights=cost, minlength=inputs.nm1)
+                terms += np.bincount(inputs.pair_groups(ps), weights=cost, minlength=inputs.n_groups)
         j1 = float(np.sum(c))
-        f = stage_objective(data, level, j1, U)
+        f = stage_objective(data, level, j1, U, terms)
         viol = float(np.sum(np.maximum(np.abs(latm) - data.lateral_limit, 0.0)))
         viol += float(np.sum(np.maximum(-X[1:, 3], 0.0)))
         road = None
@@ -252,16 +273,27 @@ class Evaluator:
             viol += float(np.sum(np.maximum(road[1:], 0.0)))
         if level == 2:
             viol += max(j1_row(j1, bound, data)[0], 0.0)
-        return Iterate(U.copy(), X, c, latm, j1, f, viol, P, pairs, road)
+            if math.isfinite(bound_worst):
+                viol += sum(max(j1_row(float(t), bound_worst, data)[0], 0.0) for t in terms if t > bound_worst)
+        return Iterate(U.copy(), X, c, latm, j1, f, viol, P, pairs, road, terms)
 
-    def linearise(self, inputs: StageInputs, pt: Iterate) -> Linearisation:
-        """The compiled stage Jacobians and the pair derivatives at ``pt``'s pairs, per stage."""
-        n, m = self.key.steps, self.key.substeps
-        nm1 = n * m + 1
+    def linearise(self, inputs: StageInputs, pt: Iterate, weights: np.ndarray | None = None,
+                  row_groups: np.ndarray | None = None) -> Linearisation:
+        """The compiled stage Jacobians and the pair derivatives at ``pt``'s pairs, per stage.
+
+        ``weights`` (G,): the Hessian model is ``sum_i weights_i H_i`` over the obstacles' Hessians of
+        J1_i instead of J1's (a Lagrangian's, under the worst-off principle); ``row_groups``: the
+        obstacles whose gradients of J1_i are wanted apart (their rows)."""
+        n = self.key.steps
+        nm1 = n * self.key.substeps + 1
         assert pt.poses is not None
         which = 2 if self.hessian == "gn" else 1
+        width = 1 + NPOSE + NPOSE * NPOSE
         parts = [(ps, call(which, inputs, pt.poses, ps)) for call, ps in zip(self.pairs, pt.pairs, strict=True)]
-        total = per_sample(nm1, parts, 1 + NPOSE + NPOSE * NPOSE)
+        total = per_sample(nm1, parts, width)
+        if weights is not None:
+            scaled = [(ps, rows * weights[inputs.pair_groups(ps)][:, None]) for ps, rows in parts]
+            total[:, 1 + NPOSE:] = per_sample(nm1, scaled, width)[:, 1 + NPOSE:]
         if which == 1:
             live = np.flatnonzero(np.bincount(np.concatenate([ps.sample for ps in pt.pairs]), minlength=nm1))
             total[live, 1 + NPOSE:] = self.clip(total[live, 1 + NPOSE:])
@@ -270,9 +302,33 @@ class Evaluator:
         A = a_m.reshape(n, NZ, NX).transpose(0, 2, 1).copy()
         H1 = h_m.reshape(n, NZ, NZ).transpose(0, 2, 1).copy()
         g1 = q_m.reshape(n, NZ).copy()
-        JL = jlat.reshape(n, NZ, m).transpose(0, 2, 1).copy()
+        JL = jlat.reshape(n, NZ, self.key.substeps).transpose(0, 2, 1).copy()
         JR = JRN = None
         if self.road is not None and pt.road is not None:
             JR, JRN = self.road.jacobians(inputs.drivable, inputs.glob, pt.X, pt.U, pt.poses, pt.road)
-        return Linearisation(A, H1, g1, total[-1, 1 + NPOSE:].reshape(NPOSE, NPOSE).copy(),
-                             total[-1, 1: 1 + NPOSE].copy(), JL, JR, JRN)
+        lin = Linearisation(A, H1, g1, total[-1, 1 + NPOSE:].reshape(NPOSE, NPOSE).copy(),
+                            total[-1, 1: 1 + NPOSE].copy(), JL, JR, JRN, weighted=weights is not None)
+        if row_groups is not None and row_groups.size:
+            self._term_gradients(inputs, pt, parts, row_groups, lin)
+        return lin
+
+    def _term_gradients(self, inputs: StageInputs, pt: Iterate, parts: list[tuple[PairSet, np.ndarray]],
+                        row_groups: np.ndarray, lin: Linearisation) -> None:
+        """The stage gradients of each obstacle's J1_i of ``row_groups`` into ``lin`` (the stage map
+        is linear in the samples' pose gradients: one compiled call per obstacle)."""
+        n = self.key.steps
+        nm1 = n * self.key.substeps + 1
+        zeros = np.zeros((nm1 - 1, NPOSE * NPOSE))
+        gT = np.zeros((row_groups.size, n, NZ))
+        gTN = np.zeros((row_groups.size, NPOSE))
+        for r, g in enumerate(row_groups):
+            mine = []
+            for ps, rows in parts:
+                keep = inputs.pair_groups(ps) == g
+                if keep.any():
+                    mine.append((PairSet(ps.sample[keep], ps.row[keep]), rows[keep, : 1 + NPOSE]))
+            grad = per_sample(nm1, mine, 1 + NPOSE)[:, 1:]
+            _, _, q_m, _ = self.stage_linearise(pt.X, pt.U, inputs.glob, grad[:-1], zeros)
+            gT[r] = q_m.reshape(n, NZ)
+            gTN[r] = grad[-1]
+        lin.row_groups, lin.gT, lin.gTN = np.asarray(row_groups, dtype=np.int64), gT, gTN

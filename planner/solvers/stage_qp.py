@@ -16,6 +16,7 @@ import daqp  # untyped (no stubs): its results are Any here
 import numpy as np
 
 from planner.formulation.layout import ProblemKey, StageRows
+from planner.formulation.problem import WORST_OFF_TIE
 from planner.formulation.stage_data import StageData, j1_row
 from planner.model.vehicle import NU, NX
 from planner.solvers.stage_eval import Iterate, Linearisation
@@ -72,6 +73,27 @@ class QPDiagnostics:
     cold_solves: int
     screen_rounds: int
     reused: int
+
+
+@dataclass(frozen=True)
+class TermRows:
+    """The obstacles' rows of one QP under the worst-off principle: the obstacles ``groups``, the rows'
+    gradients in the controls ``grads`` (R, 2N), their values at the iterate ``rhs`` (the epigraph's
+    ``log(s1 (J1_i + fl)) - tau``, or ``log(J1_i / bound)``) and ``values`` without ``tau``, whether they
+    are level 1's epigraph (one more QP variable ``tau``) and level 2's ``bound`` on every J1_i."""
+
+    groups: np.ndarray
+    grads: np.ndarray
+    rhs: np.ndarray
+    values: np.ndarray
+    epigraph: bool
+    bound: float = math.inf
+
+
+_NO_TERMS = TermRows(np.zeros(0, dtype=np.int64), np.zeros((0, 0)), np.zeros(0), np.zeros(0), False)
+EPIGRAPH_PROX = 1e-3
+"""The curvature of the QP in ``tau`` (a proximal term; the model is linear in it): it keeps the QP
+strictly convex and changes a step only where the worst term is predicted to fall by a factor e^1000."""
 
 
 class DaqpResult(NamedTuple):
@@ -142,6 +164,7 @@ class CondensedQP:
         self.data: StageData | None = None  # the data of the last setup
         self.cj: np.ndarray | None = None  # the J1 row's gradient at the last setup (level 2; else None)
         self.j1_value = 0.0  # the J1 row's value (:func:`j1_row`) at the last setup's point (level 2)
+        self.terms = _NO_TERMS  # the obstacles' rows of the last setup (worst-off principle)
         self._daqp_iterations = 0  # of the last solve
         self._rows_passed = 0
         self._counts = {"solves": 0, "daqp_calls": 0, "total_daqp_iterations": 0, "cold_solves": 0,
@@ -173,26 +196,59 @@ class CondensedQP:
 
     # ------------------------------------------------------------------ set-up
     def setup(self, lin: Linearisation, pt: Iterate, data: StageData, level: int, bound: float, wu: np.ndarray,
-              lam_j1: float) -> None:
+              lam_j1: float, bound_worst: float = math.inf) -> None:
         """The condensed QP at ``pt``: ``min g^T d + d^T H d / 2`` s.t. ``lo <= C d <= hi`` (the rows
-        that can bind, their indices into the layout [lateral NM; speed N; road; J1] in ``rows``) and
-        ``lbx <= d <= ubx`` (the control bounds (13) shifted by the iterate).  ``wu`` (2,) the control
+        that can bind, their indices into the layout [lateral NM; speed N; road; terms; J1] in ``rows``)
+        and ``lbx <= d <= ubx`` (the control bounds (13) shifted by the iterate).  ``wu`` (2,) the control
         weights of the objective (:func:`planner.formulation.stage_data.control_weights`), ``lam_j1``
-        the J1 row's multiplier (level 2: the curvature of the Lagrangian)."""
+        the J1 row's multiplier (level 2: the curvature of the Lagrangian).
+
+        Under the worst-off principle the obstacles ``lin.row_groups`` have rows (:class:`TermRows`):
+        at level 1 the epigraph ``log(s1 (J1_i + fl)) <= tau`` with ``tau`` one more variable of the QP
+        (objective ``(1 - rho) d_tau``), at level 2 ``log(J1_i / bound_worst) <= 0``; ``lin``'s Hessian
+        is then the Lagrangian's, weighted by the caller (:meth:`planner.solvers.stage_eval.Evaluator.linearise`)."""
         n = self.n
         g1, H1 = self._condense(lin)
         ucol = pt.U.reshape(-1)
-        g, H = self._objective(pt, data, level, bound, wu, lam_j1, g1, H1)
+        self.data = data
+        self.terms = self._term_rows(lin, pt, data, level, bound_worst)
+        g, H = self._objective(pt, data, level, bound, wu, lam_j1, g1, H1, lin.weighted)
         C, lo, hi, rows = self._rows(lin, pt, data, level)
-        rn = np.sqrt(np.einsum("ij,ij->i", C, C))
+        tcol = np.zeros(rows.size)
+        if self.terms.epigraph:
+            tcol[rows >= self.layout.terms.start] = -1.0
+            tcol[rows == self.layout.j1] = 0.0
+        rn = np.sqrt(np.einsum("ij,ij->i", C, C) + tcol * tcol)
         self.rn = np.where(rn > 1e-12, rn, 1.0)  # rows normalised: the QP's tolerances act on distances
         self.Cn = C / self.rn[:, None]
         self.H, self.g, self.C, self.lo, self.hi, self.rows = H, g, C, lo, hi, rows
-        self.data = data
+        # the QP DAQP sees: with the epigraph, tau is one more variable, the last
+        self._g_qp = np.append(g, 1.0 - WORST_OFF_TIE) if self.terms.epigraph else g
+        self._cn_qp = np.hstack([self.Cn, (tcol / self.rn)[:, None]]) if self.terms.epigraph else self.Cn
         self._version += 1
         self.r0 = self._row_values(pt, bound)
         self.lbx = np.tile(data.u_lower, n) - ucol
         self.ubx = np.tile(data.u_upper, n) - ucol
+
+    def _term_rows(self, lin: Linearisation, pt: Iterate, data: StageData, level: int, bound_worst: float
+                   ) -> TermRows:
+        """The obstacles' rows of this setup, condensed (none without ``lin.row_groups``)."""
+        groups = lin.row_groups
+        if lin.gT is None or lin.gTN is None or groups.size == 0 or (level == 2 and not math.isfinite(bound_worst)):
+            return _NO_TERMS
+        n = self.n
+        grads = np.einsum("kin,rki->rn", self._gz, lin.gT) + lin.gTN @ self._gx[n, :NPOSE]
+        j1_i = pt.terms[groups]
+        if level == 1:
+            fl = data.log_floor
+            values = np.log(data.j1_scale * (j1_i + fl))
+            slopes = 1.0 / (j1_i + fl)
+            tau0 = float(np.log(data.j1_scale * (float(np.max(pt.terms, initial=0.0)) + fl)))
+            return TermRows(groups, grads * slopes[:, None], values - tau0, values, True)
+        rowed = [j1_row(float(v), bound_worst, data) for v in j1_i]
+        values = np.array([r[0] for r in rowed])
+        slopes = np.array([r[1] for r in rowed])
+        return TermRows(groups, grads * slopes[:, None], values, values, False, bound_worst)
 
     def _condense(self, lin: Linearisation) -> tuple[np.ndarray, np.ndarray]:
         """The sensitivities along the chain, and J1's gradient (2N,) and Hessian model (2N, 2N) in
@@ -211,22 +267,31 @@ class CondensedQP:
         return g1, H1
 
     def _objective(self, pt: Iterate, data: StageData, level: int, bound: float, wu: np.ndarray, lam_j1: float,
-                   g1: np.ndarray, H1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                   g1: np.ndarray, H1: np.ndarray, weighted: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """The model's gradient and Hessian: level 1 the objective's; level 2 the control terms' with
-        ``lam_j1`` times the J1 row's curvature (and the J1 row's gradient kept in :attr:`cj`)."""
+        ``lam_j1`` times the J1 row's curvature (and the J1 row's gradient kept in :attr:`cj`).
+        ``weighted``: ``H1`` is already the Lagrangian's curvature of the severity (worst-off)."""
         nu_ = self.n_u
         ucol = pt.U.reshape(-1)
         wdiag = np.tile(wu, self.n)
         self.cj = None
         if level == 1:
-            g = data.j1_scale * g1 + 2.0 * wdiag * ucol
-            H = data.j1_scale * H1
+            if data.worst_off:  # the total's share rho of the log objective; the rows carry the worst
+                g = WORST_OFF_TIE * g1 / (pt.J1 + data.log_floor) + 2.0 * wdiag * ucol
+                H = H1.copy()
+            else:
+                g = data.j1_scale * g1 + 2.0 * wdiag * ucol
+                H = data.j1_scale * H1
             H.flat[:: nu_ + 1] += 2.0 * wdiag
             return g, H
         g = 2.0 * wdiag * ucol
         self.j1_value, j1_slope = j1_row(pt.J1, bound, data)
         cj = g1 * j1_slope
         self.cj = cj
+        if weighted:
+            H = H1.copy()
+            H.flat[:: nu_ + 1] += 2.0 * wdiag
+            return g, H
         if not lam_j1 > 0.0 and float(cj @ cj) > 0.0:
             # no multiplier of the J1 row yet (a cold start): the least-squares one of the
             # Lagrangian's stationarity g + lam cj = 0, so that the first model has J1's curvature
@@ -266,6 +331,12 @@ class CondensedQP:
             los.append(np.full(road[0].shape[0], -np.inf))
             his.append(-road[1])
             idx.append(rows.road.start + road[2])
+        terms = self.terms
+        if terms.groups.size:
+            blocks.append(terms.grads)
+            los.append(np.full(terms.groups.size, -np.inf))
+            his.append(-terms.rhs)
+            idx.append(rows.terms.start + terms.groups)
         if level == 2:
             assert self.cj is not None
             blocks.append(self.cj[None, :])
@@ -280,9 +351,18 @@ class CondensedQP:
         """The passed rows' values at ``pt`` (lateral acceleration, speed, drivable area, the J1 row
         of :func:`planner.formulation.stage_data.j1_row`)."""
         road = pt.road[1:].reshape(-1) if pt.road is not None else np.zeros(0)
-        assert self.data is not None
-        j1 = j1_row(pt.J1, bound, self.data)[0] if math.isfinite(bound) else 0.0
-        full = np.concatenate([pt.lat.reshape(-1), pt.X[1:, 3], road, [j1]])
+        data = self.data
+        assert data is not None
+        j1 = j1_row(pt.J1, bound, data)[0] if math.isfinite(bound) else 0.0
+        terms = np.zeros(self.layout.terms.stop - self.layout.terms.start)
+        rows = self.terms
+        if rows.groups.size:
+            j1_i = pt.terms[rows.groups]
+            if rows.epigraph:
+                terms[rows.groups] = np.log(data.j1_scale * (j1_i + data.log_floor))
+            else:
+                terms[rows.groups] = [j1_row(float(v), rows.bound, data)[0] for v in j1_i]
+        full = np.concatenate([pt.lat.reshape(-1), pt.X[1:, 3], road, terms, [j1]])
         return np.asarray(full[self.rows])
 
     # ------------------------------------------------------------------ corrections of the model
@@ -302,12 +382,14 @@ class CondensedQP:
             self.lo, self.hi = lo, hi
         return step.du if step.ok else None
 
-    def lagrangian_gradient(self, lam_j1: float) -> np.ndarray:
+    def lagrangian_gradient(self, lam_j1: float, lam_terms: np.ndarray | None = None) -> np.ndarray:
         """The gradient of the objective, and at level 2 of ``lam_j1`` times the J1 row, at the last
-        setup's point (the curvature corrections compare it across a step with one multiplier)."""
-        if self.cj is None:
-            return np.array(self.g)
-        return np.asarray(self.g + max(lam_j1, 0.0) * self.cj)
+        setup's point (the curvature corrections compare it across a step with one multiplier);
+        ``lam_terms`` (the layout's terms rows) adds the obstacles' rows under the worst-off principle."""
+        g = np.array(self.g) if self.cj is None else np.asarray(self.g + max(lam_j1, 0.0) * self.cj)
+        if lam_terms is not None and self.terms.groups.size:
+            g = g + np.maximum(lam_terms[self.terms.groups], 0.0) @ self.terms.grads
+        return g
 
     def secant(self, s: np.ndarray, y: np.ndarray) -> None:
         """Take out of the model the curvature along the last step ``s`` that the gradients do not
@@ -341,11 +423,15 @@ class CondensedQP:
         lo, hi = (self.lo, self.hi) if not relax else _relaxed(self.lo, self.hi)
         H = self.H.copy()
         H.flat[:: self.n_u + 1] += mu * np.tile(dscale, self.n)
+        extra = 1 if self.terms.epigraph else 0
+        if extra:
+            H = np.block([[H, np.zeros((self.n_u, 1))], [np.zeros((1, self.n_u)), np.full((1, 1), EPIGRAPH_PROX)]])
         rn = self.rn
         ru = np.clip(hi / rn, -_BIG, _BIG)
         rl = np.clip(lo / rn, -_BIG, _BIG)
         warm = lam_u is not None and lam_rows is not None
         lam_b = np.asarray(lam_u, dtype=float) if warm else np.zeros(self.n_u)
+        lam_b = np.append(lam_b, 0.0) if extra else lam_b  # tau is free
         lam_r = np.asarray(lam_rows, dtype=float)[self.rows] if warm else np.zeros(self.rows.size)
         sel = None
         if self.screen and self.settled and self.rows.size and (lam_r.any() or lam_b.any()):
@@ -362,12 +448,13 @@ class CondensedQP:
                 out = self._daqp(H, ru[idx], rl[idx], idx, None, None)
                 iterations += out.iterations
             d, flag, lam = out.x, out.flag, out.lam
-            lam_b = lam[:self.n_u]
+            nb = self.n_u + extra
+            lam_b = lam[:nb]
             lam_r = np.zeros(self.rows.size)
-            lam_r[idx] = lam[self.n_u:]
+            lam_r[idx] = lam[nb:]
             if flag < 1 or sel is None:
                 break
-            rv = self.Cn @ d
+            rv = self._cn_qp @ d
             miss = ~sel & ((rv > ru + DAQP_PRIMAL_TOL) | (rv < rl - DAQP_PRIMAL_TOL))
             if not miss.any():
                 break
@@ -377,15 +464,17 @@ class CondensedQP:
         self._daqp_iterations = iterations
         self._rows_passed = self.rows.size if sel is None else int(sel.sum())
         self.settled = iterations <= SCREEN_SETTLED
-        r = self.C @ d
+        r = self._cn_qp @ d * rn
+        d_tau = float(d[-1]) if extra else 0.0
+        d = d[: self.n_u]
         tol = 1e-6
         ok = flag >= 1 and bool(np.isfinite(d).all()) and bool((r >= lo - tol * rn).all()) and \
             bool((r <= hi + tol * rn).all()) and bool((d >= self._lbx() - tol).all()) and \
             bool((d <= self._ubx() + tol).all())
-        quad = float(self.g @ d + 0.5 * d @ (self.H @ d))
+        quad = float(self.g @ d + 0.5 * d @ (self.H @ d)) + (1.0 - WORST_OFF_TIE) * d_tau
         lam_full = np.zeros(self.n_rows)
         lam_full[self.rows] = lam_r / rn
-        return QPStep(d, lam_full, lam_b.copy(), ok, quad)
+        return QPStep(d, lam_full, lam_b[: self.n_u].copy(), ok, quad)
 
     def _lbx(self) -> np.ndarray:
         """The step's lower bounds: the control bounds (13), within the trust region :attr:`box`."""
@@ -404,8 +493,9 @@ class CondensedQP:
         step it corrects, as a second-order correction or a relaxed retry do), only the bounds are
         updated and DAQP goes on from that working set, its factorisation kept; otherwise the QP is
         set up anew (``h_key`` ``None``: a cold solve, never reused)."""
-        bu = np.concatenate([self._ubx(), ru])
-        bl = np.concatenate([self._lbx(), rl])
+        free = [np.full(1, _BIG)] if self.terms.epigraph else []
+        bu = np.concatenate([self._ubx(), *free, ru])
+        bl = np.concatenate([self._lbx(), *[-f for f in free], rl])
         rows = None if isinstance(idx, slice) else idx.tobytes()
         key = None if h_key is None else (h_key, rows)
         model = self._model
@@ -418,17 +508,18 @@ class CondensedQP:
         else:
             if sense is None:
                 sense = np.zeros(bu.size, dtype=np.int32)
-            A = self.Cn if isinstance(idx, slice) else self.Cn[idx]
-            failed, _ = model.setup(H, self.g, A, bu, bl, sense)
+            A = self._cn_qp if isinstance(idx, slice) else self._cn_qp[idx]
+            failed, _ = model.setup(H, self._g_qp, A, bu, bl, sense)
             if failed < 0:  # (H not positive definite, bounds crossed): no workspace to solve or keep
                 self._model_key = self._model_sense = None
-                return DaqpResult(np.zeros(self.n_u), int(failed), np.zeros(bu.size), 0)
+                return DaqpResult(np.zeros(H.shape[0]), int(failed), np.zeros(bu.size), 0)
         x, _fval, flag, info = model.solve()
         iterations = int(info["iterations"])
         self._counts["total_daqp_iterations"] += iterations
         lam = np.asarray(info["lam"], dtype=float)
         # the working set DAQP ended with (a re-solve that starts from it may reuse the workspace)
         ok = flag >= 1 and key is not None
+        nb = H.shape[0]
         self._model_key = key if ok else None
-        self._model_sense = _sense(lam[:self.n_u], lam[self.n_u:]) if ok else None
+        self._model_sense = _sense(lam[:nb], lam[nb:]) if ok else None
         return DaqpResult(np.asarray(x, dtype=float), int(flag), lam, iterations)

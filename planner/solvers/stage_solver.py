@@ -17,7 +17,7 @@ from planner.formulation.stage_data import StageData
 from planner.formulation.transcription import DRIVABLE_TOL, Transcription
 from planner.options import PlannerOptions
 from planner.result import WarmStart
-from planner.solvers.local import LocalSolution
+from planner.solvers.local import LocalSolution, score_of
 from planner.solvers.stage_eval import StageEvaluation
 from planner.solvers.stage_sqp import StageProblem, StageWarm
 
@@ -52,6 +52,9 @@ class StageSolver:
     def j1(self, controls: np.ndarray) -> float:
         return self.prob.evaluate(self.data, controls).J1
 
+    def terms(self, controls: np.ndarray) -> np.ndarray:
+        return self.prob.evaluate(self.data, controls).terms
+
     def states(self, controls: np.ndarray) -> np.ndarray:
         return self.prob.evaluate(self.data, controls).states
 
@@ -60,7 +63,8 @@ class StageSolver:
         return ev.states, ev.J1, ev.lateral_excess <= LATERAL_TOL
 
     def solve(self, level: int, controls: np.ndarray, warm: WarmStart | None, deadline: float,
-              max_iter: int | None = None, mode: str = "cold", bound: float = math.inf) -> LocalSolution:
+              max_iter: int | None = None, mode: str = "cold", bound: float = math.inf,
+              worst_bound: float = math.inf) -> LocalSolution:
         point = warm.data if warm is not None and warm.key == self.key and mode != "cold" else None
         start = point if isinstance(point, StageWarm) else None
         cap = 100 if max_iter is None else max_iter
@@ -73,7 +77,8 @@ class StageSolver:
             sol = self.prob.level1(self.data, controls, max_iter=cap, deadline=deadline, warm=start,
                                    curvature_correction=start is not None)
         else:
-            sol = self.prob.level2(self.data, controls, bound, max_iter=cap, deadline=deadline, warm=start)
+            sol = self.prob.level2(self.data, controls, bound, max_iter=cap, deadline=deadline, warm=start,
+                                   worst_bound=worst_bound)
         # stopped by the cap: unfinished, whether or not its iterate keeps the path rows yet (a
         # screened start can still break the lateral limit after a few iterations on its way down)
         capped = sol.iterations >= cap and sol.status in ("best_effort", "failed")
@@ -83,4 +88,5 @@ class StageSolver:
         ev = sol.evaluation or self.prob.evaluate(self.data, sol.controls)
         feasible = sol.status != "failed" and self._keeps_limits(ev)
         return LocalSolution(sol.status, message, sol.controls, sol.states, sol.J1, sol.iterations, sol.seconds,
-                             capped, WarmStart(self.key, sol.warm), feasible)
+                             capped, WarmStart(self.key, sol.warm), feasible, sol.terms,
+                             score_of(self.data.principle, sol.J1, sol.terms))

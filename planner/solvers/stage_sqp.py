@@ -62,7 +62,8 @@ from typing import Any, Literal
 import numpy as np
 
 from planner.formulation.layout import ProblemKey, StageRows
-from planner.formulation.stage_data import StageData, control_weights
+from planner.formulation.problem import WORST_OFF_TIE
+from planner.formulation.stage_data import J1_LOG_FLOOR, StageData, control_weights
 from planner.model.vehicle import NU
 from planner.result import STATUS_ORDER
 from planner.solvers.stage_eval import Evaluator, Iterate, Linearisation, StageEvaluation, StageInputs, evaluation_of
@@ -120,6 +121,8 @@ class StageSolution:
     """The final point's :meth:`StageProblem.evaluate` (from the solve's own roll-out)."""
     trust_region: bool = False
     """Whether the box trust region was on (:meth:`StageProblem.level2`)."""
+    terms: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    """Each obstacle's term J1_i of eq. (12) at the final point (they sum to ``J1``)."""
 
 
 @dataclass(frozen=True)
@@ -213,6 +216,11 @@ NU_LEVEL2 = 0.5
 # active set needed at most this many DAQP iterations (the active set has settled)
 TAIL_QP_ITERATIONS = 20
 HESSIAN = "pose"
+# the worst-off principle: obstacles whose term is below this share of the largest (level 1) or of
+# level 2's bound on each have no row in a QP (a step cannot raise one by e^14 unseen: the line search
+# evaluates every term), and at most this many rows
+TERM_ROW_SHARE = 1e-6
+MAX_TERM_ROWS = 8
 
 
 # --------------------------------------------------------------------------- one solve
@@ -228,7 +236,8 @@ class _Workspace:
 
 @dataclass(frozen=True)
 class _Mode:
-    """What one solve is: its level and the J1 bound of level 2, and how it runs.
+    """What one solve is: its level and the J1 bound of level 2 (``bound_worst``: on every obstacle's
+    term, under the worst-off principle), and how it runs.
 
     ``real_time``: one iteration from a warm start, never certified (:meth:`StageProblem.step`);
     ``correct``: the curvature correction along every accepted step (level 1); ``trust``: the box
@@ -236,6 +245,7 @@ class _Mode:
 
     level: int
     bound: float = math.inf
+    bound_worst: float = math.inf
     real_time: bool = False
     correct: bool = False
     trust: bool = False
@@ -372,8 +382,10 @@ class StageProblem:
         return self._solve(data, controls0, mode, max_iter, deadline, warm)
 
     def level2(self, data: StageData, controls0: np.ndarray, j1_bound: float, *, max_iter: int = 100,
-               deadline: float | None = None, warm: StageWarm | None = None) -> StageSolution:
-        """Minimise ``s2 J2 + r s_a J_a`` subject to ``J1 <= j1_bound`` (OCP_2, eqs. (15)–(16)).
+               deadline: float | None = None, warm: StageWarm | None = None,
+               worst_bound: float = math.inf) -> StageSolution:
+        """Minimise ``s2 J2 + r s_a J_a`` subject to ``J1 <= j1_bound`` (OCP_2, eqs. (15)–(16)) and, under
+        the worst-off principle, every obstacle's ``J1_i <= worst_bound``.
 
         Where the solve does not converge (stopped at ``max_iter``, or failed) without the box trust
         region, it is solved again from the same start with it (up to ``max_iter`` more iterations);
@@ -382,12 +394,13 @@ class StageProblem:
         stops, so the box is not switched on by such a test.)"""
         if not (j1_bound > 0 and math.isfinite(j1_bound)):
             raise ValueError(f"j1_bound must be positive and finite, not {j1_bound}")
-        first = self._solve(data, controls0, _Mode(2, j1_bound, trust=2 in self.trust_region), max_iter,
-                            deadline, warm)
+        first = self._solve(data, controls0, _Mode(2, j1_bound, worst_bound, trust=2 in self.trust_region),
+                            max_iter, deadline, warm)
         if first.status in ("optimal", "acceptable") or first.trust_region or max_iter < RETRY_MIN_ITER:
             return first  # a short solve (a follow step's few iterations) is not retried: its cap is the point
-        again = self._solve(data, controls0, _Mode(2, j1_bound, trust=True), max_iter, deadline, warm)
-        keeps = [s.J1 <= j1_bound * (1.0 + 1e-6) for s in (first, again)]
+        again = self._solve(data, controls0, _Mode(2, j1_bound, worst_bound, trust=True), max_iter, deadline, warm)
+        keeps = [s.J1 <= j1_bound * (1.0 + 1e-6) and float(np.max(s.terms, initial=0.0)) <= worst_bound * (1.0 + 1e-6)
+                 for s in (first, again)]
         better = again if (STATUS_ORDER[again.status] < STATUS_ORDER[first.status] or keeps[1] > keeps[0] or (
             again.status == first.status and keeps[1] == keeps[0] and again.J2 <= first.J2)) else first
         if better is again:
@@ -397,7 +410,8 @@ class StageProblem:
         return replace(better, iterations=first.iterations + again.iterations,
                        seconds=first.seconds + again.seconds, message=message)
 
-    def step(self, data: StageData, warm: StageWarm, level: int, j1_bound: float = math.inf) -> StageSolution:
+    def step(self, data: StageData, warm: StageWarm, level: int, j1_bound: float = math.inf,
+             worst_bound: float = math.inf) -> StageSolution:
         """One real-time iteration (one Gauss–Newton QP and its line search) from ``warm``.
 
         ``data`` may differ from the data ``warm`` was computed on (a moved obstacle): the warm
@@ -405,7 +419,8 @@ class StageProblem:
         """
         if level == 2 and not (j1_bound > 0 and math.isfinite(j1_bound)):
             raise ValueError(f"level 2 needs a positive, finite j1_bound, not {j1_bound}")
-        mode = _Mode(level, j1_bound, real_time=True, trust=level in self.trust_region)
+        mode = _Mode(level, j1_bound, worst_bound if level == 2 else math.inf, real_time=True,
+                     trust=level in self.trust_region)
         return self._solve(data, warm.controls, mode, 1, None, warm)
 
     def evaluate(self, data: StageData, controls: np.ndarray) -> StageEvaluation:
@@ -521,6 +536,7 @@ class StageProblem:
             J2=data.dt * float(np.sum(pt.U[:, 1] ** 2)), iterations=state.iterations,
             seconds=time.perf_counter() - t0, warm=warm_out, kkt=state.kkt, merit=pt.merit(state.nu),
             history=state.history, evaluation=evaluation_of(pt, data), trust_region=mode.trust,
+            terms=pt.terms.copy(),
         )
 
     def _run(self, ws: _Workspace, data: StageData, inputs: StageInputs, mode: _Mode, max_iter: int,
@@ -549,7 +565,7 @@ class StageProblem:
         """The iterate at ``U`` (N, 2) clipped to the control bounds (13)."""
         data = run.data
         return run.ws.evaluator.point(data, run.inputs, np.clip(U, data.u_lower, data.u_upper), run.mode.level,
-                                      run.mode.bound)
+                                      run.mode.bound, run.mode.bound_worst)
 
     def _iterate(self, run: _Run, state: _State) -> None:
         """One iteration: the limits, a QP step, the line search, and the acceptance or rejection."""
@@ -579,10 +595,12 @@ class StageProblem:
         """The QP at the iterate (with the curvature correction along the last step, within the trust
         region) solved with LM weights growing until it solves; ``None`` if it never does."""
         qp = run.ws.qp
-        lin = run.ws.evaluator.linearise(run.inputs, state.pt)
-        qp.setup(lin, state.pt, run.data, run.mode.level, run.mode.bound, run.wu, float(state.lam_rows[-1]))
+        weights, groups = self._severity_rows(run, state)
+        lin = run.ws.evaluator.linearise(run.inputs, state.pt, weights, groups)
+        qp.setup(lin, state.pt, run.data, run.mode.level, run.mode.bound, run.wu, float(state.lam_rows[-1]),
+                 run.mode.bound_worst)
         if state.secant is not None:
-            qp.secant(state.secant[0], qp.lagrangian_gradient(float(state.lam_rows[-1])) - state.secant[1])
+            qp.secant(state.secant[0], self._lagrangian_gradient(qp, state) - state.secant[1])
         qp.box = state.radius * run.box_unit if math.isfinite(state.radius) else None
         for _ in range(6):  # LM: grow mu until the QP solves
             step = qp.solve(state.mu, run.dscale, False, state.lam_u, state.lam_rows)
@@ -592,6 +610,38 @@ class StageProblem:
                 return step
             state.mu = min(state.mu * 100.0, MU_MAX)
         return None
+
+    def _severity_rows(self, run: _Run, state: _State) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """Under the worst-off principle, the obstacles with rows in this QP (those within
+        :data:`TERM_ROW_SHARE` of the largest term, or of level 2's bound on each, at most
+        :data:`MAX_TERM_ROWS`) and the weights of the obstacles' Hessians in the Lagrangian's
+        (:meth:`planner.solvers.stage_eval.Evaluator.linearise`): level 1
+        ``rho / (J1 + fl) + lam_i / (J1_i + fl)`` (cold: ``1 - rho`` on the largest term), level 2
+        ``lam_J1 / J1 + lam_i / J1_i`` once the obstacles' rows have multipliers.  ``(None, None)``
+        under the total principle."""
+        data, mode, pt = run.data, run.mode, state.pt
+        level2 = mode.level == 2
+        if not data.worst_off or (level2 and not math.isfinite(mode.bound_worst)) or pt.terms.size == 0:
+            return None, None
+        top = mode.bound_worst if level2 else max(float(np.max(pt.terms)), data.log_floor)
+        order = np.argsort(-pt.terms, kind="stable")[:MAX_TERM_ROWS]
+        groups = np.sort(order[pt.terms[order] >= TERM_ROW_SHARE * top])
+        lam = np.maximum(state.lam_rows[self.rows.terms][: pt.terms.size], 0.0)
+        if level2:
+            if not lam.any():
+                return None, groups
+            floor = J1_LOG_FLOOR / data.j1_scale
+            lam_j1 = max(float(state.lam_rows[self.rows.j1]), 0.0)
+            return lam_j1 / max(pt.J1, floor) + lam / np.maximum(pt.terms, floor), groups
+        if not lam.any():
+            lam = np.zeros(pt.terms.size)
+            lam[int(np.argmax(pt.terms))] = 1.0 - WORST_OFF_TIE
+        fl = data.log_floor
+        return WORST_OFF_TIE / (pt.J1 + fl) + lam / (pt.terms + fl), groups
+
+    def _lagrangian_gradient(self, qp: CondensedQP, state: _State) -> np.ndarray:
+        """The QP's Lagrangian gradient in the controls with the state's multipliers (the secant's)."""
+        return qp.lagrangian_gradient(float(state.lam_rows[-1]), state.lam_rows[self.rows.terms])
 
     def _model(self, run: _Run, state: _State, step: QPStep) -> _Model:
         """Take the QP's multipliers (the merit's penalty follows them) and what its step predicts."""
@@ -672,7 +722,7 @@ class StageProblem:
         if (run.mode.level == 1 and run.mode.correct) or (
                 self.tail_correction and alpha == 1.0 and ratio > 1.0
                 and qp.daqp_iterations <= TAIL_QP_ITERATIONS):
-            state.secant = ((trial.U - pt.U).reshape(-1), qp.lagrangian_gradient(float(state.lam_rows[-1])))
+            state.secant = ((trial.U - pt.U).reshape(-1), self._lagrangian_gradient(qp, state))
         else:
             state.secant = None
         state.pt = trial
@@ -693,7 +743,9 @@ class StageProblem:
             state.kkt = max(-quad / fscale, pt.viol)
             state.stop("optimal", f"converged in {state.iterations} iterations")
             return
-        j1_part = run.data.j1_scale * pt.J1  # (level 1: the objective's J1 term)
+        # (level 1: the objective's J1 term; under the worst-off principle the objective is a logarithm,
+        # whose changes are already relative)
+        j1_part = 1.0 if run.data.worst_off else run.data.j1_scale * pt.J1
         if run.mode.level == 1 and (alpha < 1.0 or ratio < RATIO_LOW) and -quad <= STALL_PRED * j1_part \
                 and pt.viol <= TOL_VIOL and not model.boxed:
             state.kkt = max(-quad / fscale, pt.viol)
