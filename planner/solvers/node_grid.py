@@ -39,7 +39,7 @@ import casadi as ca
 import numpy as np
 
 from planner.formulation.layout import SLOT_DYNAMIC, SLOT_STATIC, ConstraintLayout, ProblemKey, ProblemParams
-from planner.formulation.problem import j1_quadrature, j2, trapezoid_weights
+from planner.formulation.problem import WORST_OFF_TIE, j1_quadrature, j2, trapezoid_weights, worst_off_rows
 from planner.model.drivable import g_of_parameters, parameter_size
 from planner.model.severity import SHAPE_ELLIPSE, SHAPE_RECTANGLE, obstacle_severity
 from planner.model.vehicle import ACCEL, NU, NX, SPEED, STEERING, STEERING_CMD, lateral_acceleration, rk4_function
@@ -82,25 +82,43 @@ class Globals(NamedTuple):
 N_GLOBAL = len(Globals._fields)
 
 
+def _sample_symbols(key: ProblemKey) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
+    """The inputs ``(x[5], offsets, static, dyn)`` of one sample's severity."""
+    return (ca.SX.sym("x", NX), ca.SX.sym("offs", key.n_points), ca.SX.sym("static", SLOT_STATIC * key.n_slots),
+            ca.SX.sym("dyn", SLOT_DYNAMIC * key.n_slots))
+
+
+def _slot_costs(key: ProblemKey, x: ca.SX, offs: ca.SX, static: ca.SX, dyn: ca.SX) -> list[ca.SX]:
+    """``cs_i^2`` (integrand of eq. 12) of every slot at one sample, in slot order."""
+    costs = []
+    for i in range(key.n_slots):
+        shape = SHAPE_ELLIPSE if i < key.n_ellipse else SHAPE_RECTANGLE
+        a, b, d, c_val = (static[SLOT_STATIC * i + j] for j in range(SLOT_STATIC))
+        xc, yc, ch, sh, vx, vy = (dyn[SLOT_DYNAMIC * i + j] for j in range(SLOT_DYNAMIC))
+        costs.append(obstacle_severity(
+            shape, x[0], x[1], x[2], x[3], [offs[k] for k in range(key.n_points)],
+            xc, yc, ch, sh, vx, vy, a, b, d, c_val, squared=True,
+        ))
+    return costs
+
+
 def sample_cost_function(key: ProblemKey) -> ca.Function:
     """``sum_i cs_i^2`` (integrand of eq. 12) at one sample: ``(x[5], offsets, static, dyn) -> c``.
 
     ``dyn`` holds the 6 sampled pose/velocity values of every slot at this sample's time.
     """
-    x = ca.SX.sym("x", NX)
-    offs = ca.SX.sym("offs", key.n_points)
-    static = ca.SX.sym("static", SLOT_STATIC * key.n_slots)
-    dyn = ca.SX.sym("dyn", SLOT_DYNAMIC * key.n_slots)
-    total = 0
-    for i in range(key.n_slots):
-        shape = SHAPE_ELLIPSE if i < key.n_ellipse else SHAPE_RECTANGLE
-        a, b, d, c_val = (static[SLOT_STATIC * i + j] for j in range(SLOT_STATIC))
-        xc, yc, ch, sh, vx, vy = (dyn[SLOT_DYNAMIC * i + j] for j in range(SLOT_DYNAMIC))
-        total = total + obstacle_severity(
-            shape, x[0], x[1], x[2], x[3], [offs[k] for k in range(key.n_points)],
-            xc, yc, ch, sh, vx, vy, a, b, d, c_val, squared=True,
-        )
+    x, offs, static, dyn = _sample_symbols(key)
+    total: Any = 0
+    for cost in _slot_costs(key, x, offs, static, dyn):
+        total = total + cost
     return ca.Function("sample_cost", [x, offs, static, dyn], [total])
+
+
+def slot_cost_function(key: ProblemKey) -> ca.Function:
+    """Every slot's ``cs_i^2`` at one sample: ``(x[5], offsets, static, dyn) -> c (n_slots,)``."""
+    x, offs, static, dyn = _sample_symbols(key)
+    costs = _slot_costs(key, x, offs, static, dyn)
+    return ca.Function("slot_costs", [x, offs, static, dyn], [ca.vertcat(*costs) if costs else ca.SX(0, 1)])
 
 
 START_MODES: dict[str, dict[str, Any]] = {
@@ -145,6 +163,24 @@ class CompiledProblem:
                  kernel_cache: str | None = None) -> None:
         """``kernel``: "auto" evaluates the severity with compiled C kernels when a compiler is
         available (:mod:`planner.native`), "sx" always with CasADi's SX functions."""
+        self._sizes(key)
+        sample_cost = sample_cost_function(key)
+        layout = (key.n_ellipse, key.n_rect, key.n_points)
+        kern = None if kernel == "sx" else compiled_kernels(layout, sample_cost, kernel_cache)
+        self._derivatives: dict[str, ca.Function] = {}
+        if kern is None:
+            self._nlp, self.j1_function = self._assemble_sx(sample_cost)
+        else:
+            self._nlp, self.j1_function, self._derivatives = self._assemble_kernel(kern)
+        self.kernel = "sx" if kern is None else "c"
+        self.terms_function = self._slot_terms_function()
+        self._settings = (ipopt_options, kernel, kernel_cache)
+        self._worst_off: WorstOffProblem | None = None
+        self._worst_off_lock = threading.Lock()
+        self._start(ipopt_options)
+
+    def _sizes(self, key: ProblemKey) -> None:
+        """The sizes of today's NLP of ``key``: decision vector, rows, parameters."""
         self.key = key
         nm = key.steps * key.substeps
         self.n_nodes = nm + 1
@@ -155,19 +191,37 @@ class CompiledProblem:
                     + self.n_drv)
         self.layout = ConstraintLayout.for_key(key)
         self._weights = trapezoid_weights(nm + 1)  # of the J1 quadrature, eq. (12)
-        sample_cost = sample_cost_function(key)
-        layout = (key.n_ellipse, key.n_rect, key.n_points)
-        kern = None if kernel == "sx" else compiled_kernels(layout, sample_cost, kernel_cache)
-        self._derivatives: dict[str, ca.Function] = {}
-        if kern is None:
-            self._nlp, self.j1_function = self._assemble_sx(sample_cost)
-        else:
-            self._nlp, self.j1_function, self._derivatives = self._assemble_kernel(kern)
-        self.kernel = "sx" if kern is None else "c"
+
+    def _start(self, ipopt_options: dict[str, Any] | None) -> None:
+        """IPOPT's options and the pool of instances, with one cold instance built now."""
         self._ipopt = {**IPOPT_DEFAULTS, **(ipopt_options or {})}
         self._idle: dict[str, list[_Instance]] = {mode: [] for mode in START_MODES}
         self._lock = threading.Lock()
         self._idle["cold"].append(self._new_instance("cold"))
+
+    def _slot_terms_function(self) -> ca.Function:
+        """``(w, p) -> (n_slots,)``: every slot's term of J1 (eq. 12) on this grid's quadrature (they sum
+        to :attr:`j1_function`'s J1 up to rounding)."""
+        X = ca.SX.sym("X", NX, self.n_nodes)
+        U = ca.SX.sym("U", NU, self.key.steps)
+        p = ca.SX.sym("p", self.n_p)
+        glob, offs, static, dyn, _ = self._split_p(p)
+        hs = Globals.of(glob).h / self.key.substeps
+        if self.key.n_slots:
+            costs = slot_cost_function(self.key).map(self.n_nodes)(X, offs, static, dyn)  # (n_slots, nn)
+            terms = hs * ca.mtimes(costs, ca.DM(self._weights))
+        else:
+            terms = ca.SX(0, 1)
+        return ca.Function("slot_terms", [ca.vertcat(ca.vec(X), ca.vec(U)), p], [terms])
+
+    def worst_off(self) -> WorstOffProblem:
+        """The worst-off principle's NLP of this key (:class:`WorstOffProblem`), built on first use and
+        kept with this problem, so the compiled problems of the total principle keep their cache key."""
+        with self._worst_off_lock:
+            if self._worst_off is None:
+                ipopt_options, kernel, kernel_cache = self._settings
+                self._worst_off = WorstOffProblem(self, ipopt_options, kernel, kernel_cache)
+            return self._worst_off
 
     def _dynamics(self, X: Any, U: Any, glob: Any, drv: Any = None) -> tuple[Any, Any]:
         """Path rows (continuity residuals, lateral accelerations, drivable area) and the control
@@ -223,20 +277,11 @@ class CompiledProblem:
         nlp = {"x": w, "p": p, "f": w_sev * s1 * j1 + controls, "g": ca.vertcat(rows, g1 * j1)}
         return nlp, ca.Function("j1", [w, p], [j1, cost])
 
-    def _assemble_kernel(self, kern: Kernels) -> tuple[dict[str, Any], ca.Function, dict[str, ca.Function]]:
-        """The NLP over compiled severity kernels, with its derivatives written out.
-
-        The dynamics, the lateral-acceleration rows, the drivable-area rows (when the key has any:
-        they depend on x, y, heading only) and the control terms are small SX graphs differentiated
-        by CasADi.  The severity part is ``J1 = hs * sum_j w_j c(x_j)``: its
-        gradient places ``hs w_j dc/dx_j`` at node j's pose, and its Hessian is block-diagonal,
-        ``kappa hs w_j d2c/dx_j2`` with ``kappa = lam_f w_sev s1 + lam_J1 g1`` (the objective's
-        weight plus the J1 row's multiplier), laid out directly as the nonzeros of a fixed
-        block-diagonal sparsity.  A test compares all of it with the SX assembly.
-        """
-        nn, n_u = self.n_nodes, NU * self.key.steps
-        # -- SX part: dynamics and controls
-        Xs = ca.SX.sym("X", NX, nn)
+    def _dynamics_functions(self) -> tuple[ca.Function, ca.Function, ca.Function, ca.Function]:
+        """The SX part of the kernel assembly, in the base decision vector: ``dyn0`` the path rows,
+        ``dyn1`` the control terms' gradient and the rows' Jacobian, ``dyn2`` their Hessian (upper
+        triangle, weighted by ``lam_f`` and the rows' multipliers), ``ctl0`` the control terms."""
+        Xs = ca.SX.sym("X", NX, self.n_nodes)
         Us = ca.SX.sym("U", NU, self.key.steps)
         gs = ca.SX.sym("glob", N_GLOBAL)
         ds = ca.SX.sym("drivable", self.n_drv)
@@ -250,6 +295,21 @@ class CompiledProblem:
         dyn0 = ca.Function("dyn0", ins, [g_dyn])
         dyn1 = ca.Function("dyn1", ins, [ca.gradient(controls, ws), ca.jacobian(g_dyn, ws)])
         dyn2 = ca.Function("dyn2", [*ins, lam_fs, lam_ds], [hess_dyn])
+        return dyn0, dyn1, dyn2, ctl0
+
+    def _assemble_kernel(self, kern: Kernels) -> tuple[dict[str, Any], ca.Function, dict[str, ca.Function]]:
+        """The NLP over compiled severity kernels, with its derivatives written out.
+
+        The dynamics, the lateral-acceleration rows, the drivable-area rows (when the key has any:
+        they depend on x, y, heading only) and the control terms are small SX graphs differentiated
+        by CasADi.  The severity part is ``J1 = hs * sum_j w_j c(x_j)``: its
+        gradient places ``hs w_j dc/dx_j`` at node j's pose, and its Hessian is block-diagonal,
+        ``kappa hs w_j d2c/dx_j2`` with ``kappa = lam_f w_sev s1 + lam_J1 g1`` (the objective's
+        weight plus the J1 row's multiplier), laid out directly as the nonzeros of a fixed
+        block-diagonal sparsity.  A test compares all of it with the SX assembly.
+        """
+        nn, n_u = self.n_nodes, NU * self.key.steps
+        dyn0, dyn1, dyn2, ctl0 = self._dynamics_functions()
         # -- MX assembly around the mapped kernels
         w = ca.MX.sym("x", self.n_w)
         p = ca.MX.sym("p", self.n_p)
@@ -358,6 +418,230 @@ class CompiledProblem:
         xs = w[: NX * self.n_nodes].reshape(self.n_nodes, NX)
         us = w[NX * self.n_nodes :].reshape(self.key.steps, NU)
         return xs, us
+
+
+WORST_FLOOR = 1e-6
+"""fl of the worst-off rows ``log(J1_i + fl) - tau <= 0``, in units of the objective's J1 scale
+(``1 / params.j1_scale``): the row of an obstacle no path touches stays finite."""
+
+
+class WorstOffProblem(CompiledProblem):
+    """Both levels of the worst-off principle (:func:`planner.formulation.problem.principle_objective`)
+    on the node grid of ``base.key``: ``base``'s NLP with the obstacles' terms of J1 lifted into variables.
+
+    Decision vector ``[w of base; z (G); tau]``; rows ``[base's rows; q J1_(i) - z_i <= 0 (G);
+    log(z_i + fl) - tau <= 0 (G)]`` (:func:`~planner.formulation.problem.worst_off_rows`); parameters
+    ``[base's; q; the membership (G x n_slots, column-major)]``, ``J1_(i) = sum_s m_is J1_s`` the term of
+    group i, whose slots hold one obstacle.  ``G = max(n_slots, 1)``: an obstacle has at least one slot,
+    so the groups of every scene of the key fit (unused groups are empty, their rows inactive) and
+    the key alone fixes the structure.
+
+    * Level 1: ``q = s1``, minimise ``w_sev ((1 - rho) tau + rho log(sum_i z_i + fl))`` plus the control
+      terms of :meth:`_dynamics`: at a solution ``z_i = s1 J1_i`` and ``tau = log(s1 J1_worst + fl)``, so
+      this is the logarithm of the worst-off objective on the objective's scale.  The lifting keeps the
+      Hessian as sparse as ``base``'s (per-node severity blocks and a G x G block), where
+      ``log J1_i`` of the node states would add a dense rank-one term over every node's pose.
+    * Level 2: ``z`` fixed at 1, ``tau`` at 0, the log rows unbounded, ``q = 1 / worst_bound``: the group
+      rows read ``J1_i / worst_bound <= 1`` (a relative tolerance, as base's J1 row).
+    """
+
+    def __init__(self, base: CompiledProblem, ipopt_options: dict[str, Any] | None = None, kernel: str = "auto",
+                 kernel_cache: str | None = None) -> None:
+        key = base.key
+        self._sizes(key)
+        self.base = base
+        self.groups = max(key.n_slots, 1)
+        self.n_base_w, self.n_base_g, self.n_base_p = self.n_w, self.n_g, self.n_p
+        self.n_w += self.groups + 1
+        self.n_g += 2 * self.groups
+        self.n_p += 1 + self.groups * key.n_slots
+        self.z = slice(self.n_base_w, self.n_base_w + self.groups)
+        self.group_rows = slice(self.n_base_g, self.n_base_g + self.groups)
+        self.log_rows = slice(self.n_base_g + self.groups, self.n_g)
+        kerns = None if kernel == "sx" or not key.n_slots else self._slot_kernels(kernel_cache)
+        self._derivatives = {}
+        if kerns is None:
+            self._nlp = self._assemble_worst_sx()
+        else:
+            self._nlp, self._derivatives = self._assemble_worst_kernel(kerns)
+        self.kernel = "sx" if kerns is None else "c"
+        wb, pv = ca.MX.sym("w", self.n_base_w), ca.MX.sym("p", self.n_p)
+        self.j1_function = ca.Function("j1", [wb, pv], base.j1_function.call([wb, pv[: self.n_base_p]]))
+        self.terms_function = ca.Function("slot_terms", [wb, pv],
+                                          base.terms_function.call([wb, pv[: self.n_base_p]]))
+        self._settings = (ipopt_options, kernel, kernel_cache)
+        self._worst_off = self
+        self._worst_off_lock = threading.Lock()
+        self._start(ipopt_options)
+
+    def membership(self, slot_obstacle: np.ndarray) -> np.ndarray:
+        """(G, n_slots): 1 where slot s belongs to obstacle i (``slot_obstacle[s] = i``; -1: an empty slot)."""
+        owner = np.asarray(slot_obstacle, dtype=np.int64)
+        if owner.shape != (self.key.n_slots,) or owner.max(initial=-1) >= self.groups:
+            raise ValueError(f"the slot -> obstacle map has shape {owner.shape} and values up to "
+                             f"{owner.max(initial=-1)}; the problem has {self.key.n_slots} slots, {self.groups} groups")
+        m = np.zeros((self.groups, self.key.n_slots))
+        used = owner >= 0
+        m[owner[used], np.flatnonzero(used)] = 1.0
+        return m
+
+    def pack_groups(self, base_p: np.ndarray, group_row_scale: float, membership: np.ndarray) -> np.ndarray:
+        """The parameter vector: ``base_p`` (:meth:`pack`), ``q`` and the membership (:meth:`membership`)."""
+        return np.concatenate([base_p, [group_row_scale], np.asarray(membership, dtype=float).reshape(-1, order="F")])
+
+    def split(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return super().split(w[: self.n_base_w])
+
+    def _slot_kernels(self, kernel_cache: str | None) -> list[Kernels | None] | None:
+        """The compiled kernels of one ellipse slot and of one rectangle slot (None for a shape
+        without slots), or None where compiling fails (the SX assembly is used)."""
+        out: list[Kernels | None] = []
+        for n_e, n_r, count in ((1, 0, self.key.n_ellipse), (0, 1, self.key.n_rect)):
+            one = ProblemKey(1, 1, n_e, n_r, self.key.n_points)
+            kern = compiled_kernels((n_e, n_r, one.n_points), sample_cost_function(one), kernel_cache) \
+                if count else None
+            if count and kern is None:
+                return None
+            out.append(kern)
+        return out
+
+    def _unpack(self, w: Any, p: Any) -> tuple[Any, Any, Any, Any, Any, Any]:
+        """Base decision vector, z, tau, base parameters, q, membership (G x n_slots)."""
+        nb, g = self.n_base_w, self.groups
+        membership = ca.reshape(p[self.n_base_p + 1:], g, self.key.n_slots)
+        return w[:nb], w[nb:nb + g], w[nb + g], p[: self.n_base_p], p[self.n_base_p], membership
+
+    def _lifted(self) -> tuple[ca.Function, ca.Function, ca.Function]:
+        """The objective and the rows in ``(z, tau)``: ``(zt, w_sev) -> f``, ``(zt, terms, q) -> rows``
+        and ``(zt, w_sev, lam_f, lam_rows) -> triu Hessian``, with their first derivatives."""
+        zt = ca.SX.sym("zt", self.groups + 1)
+        z, tau = zt[: self.groups], zt[self.groups]
+        terms, q, w_sev = ca.SX.sym("terms", self.groups), ca.SX.sym("q"), ca.SX.sym("w_sev")
+        lam_f, lam = ca.SX.sym("lam_f"), ca.SX.sym("lam", 2 * self.groups)
+        f = w_sev * ((1.0 - WORST_OFF_TIE) * tau + WORST_OFF_TIE * ca.log(ca.sum1(z) + WORST_FLOOR))
+        rows = ca.vertcat(q * terms - z, worst_off_rows(ca.log(z + WORST_FLOOR), tau))
+        hess = ca.triu(ca.hessian(lam_f * f + ca.dot(lam, rows), zt)[0])
+        return (ca.Function("lift_f", [zt, w_sev], [f, ca.gradient(f, zt)]),
+                ca.Function("lift_g", [zt, terms, q], [rows, ca.jacobian(rows, zt)]),
+                ca.Function("lift_h", [zt, w_sev, lam_f, lam], [hess]))
+
+    def _assemble_worst_sx(self) -> dict[str, Any]:
+        """The whole NLP as one SX graph; IPOPT's interface derives the rest."""
+        X = ca.SX.sym("X", NX, self.n_nodes)
+        U = ca.SX.sym("U", NU, self.key.steps)
+        zt = ca.SX.sym("zt", self.groups + 1)
+        p = ca.SX.sym("p", self.n_p)
+        w = ca.vertcat(ca.vec(X), ca.vec(U), zt)
+        _, _, _, pb, q, membership = self._unpack(w, p)
+        glob, offs, static, dyn, drv = self._split_p(pb)
+        g = Globals.of(glob)
+        if self.key.n_slots:
+            costs = slot_cost_function(self.key).map(self.n_nodes)(X, offs, static, dyn)
+            j1_slots = g.h / self.key.substeps * ca.mtimes(costs, ca.DM(self._weights))
+        else:
+            j1_slots = ca.SX(0, 1)
+        rows, controls = self._dynamics(X, U, glob, drv)
+        lift_f, lift_g, _ = self._lifted()
+        f = lift_f(zt, g.w_sev)[0] + controls
+        lifted = lift_g(zt, ca.mtimes(membership, j1_slots), q)[0]
+        return {"x": w, "p": p, "f": f, "g": ca.vertcat(rows, g.g1 * ca.sum1(j1_slots), lifted)}
+
+    def _mapped(self, fn: ca.Function, lo: int, hi: int, X: Any, offs: Any, static: Any, dyn: Any) -> list[Any]:
+        """``fn`` (a one-slot kernel) at every node of the slots ``lo..hi-1``, slot-major columns."""
+        nn = self.n_nodes
+        st = ca.horzcat(*[ca.repmat(static[SLOT_STATIC * s:SLOT_STATIC * (s + 1)], 1, nn) for s in range(lo, hi)])
+        dy = ca.horzcat(*[dyn[SLOT_DYNAMIC * s:SLOT_DYNAMIC * (s + 1), :] for s in range(lo, hi)])
+        out: list[Any] = fn.map((hi - lo) * nn)(ca.repmat(X, 1, hi - lo), offs, st, dy)
+        return out if isinstance(out, (list, tuple)) else [out]
+
+    def _shapes(self, kerns: list[Kernels | None]) -> list[tuple[Kernels, int, int]]:
+        """Each present shape's kernel with its slot range."""
+        ranges = ((0, self.key.n_ellipse), (self.key.n_ellipse, self.key.n_slots))
+        return [(k, lo, hi) for k, (lo, hi) in zip(kerns, ranges, strict=True) if k is not None and hi > lo]
+
+    def _slot_parts(self, kerns: list[Kernels | None], order: int, w: Any, p: Any) -> dict[str, Any]:
+        """The slots' J1 terms (1, n_slots) and, for ``order`` >= 1, their gradients (n_base_w, n_slots)
+        and, for ``order`` 2, their per-node pose Hessians: (16 nn, n_slots), column s the (4, 4 nn) blocks
+        of slot s, unscaled by the quadrature weights."""
+        nn, n_u = self.n_nodes, NU * self.key.steps
+        _, _, _, pb, _, _ = self._unpack(w, p)
+        glob, offs, static, dyn, _ = self._split_p(pb)
+        hs = Globals.of(glob).h / self.key.substeps
+        X = ca.reshape(w[: NX * nn], NX, nn)
+        wts = ca.DM(self._weights)
+        terms, grads, hessians = [], [], []
+        for kern, lo, hi in self._shapes(kerns):
+            fn = (kern.value, kern.gradient, kern.hessian)[order]
+            out = self._mapped(fn, lo, hi, X, offs, static, dyn)
+            n = hi - lo
+            terms.append(hs * ca.mtimes(wts.T, ca.reshape(out[0], nn, n)))
+            if order >= 1:
+                scaled = out[1] * ca.repmat(hs * wts.T, N_POSE, n)
+                grads.append(ca.reshape(ca.vertcat(scaled, ca.MX(NX - N_POSE, n * nn)), NX * nn, n))
+            if order == 2:
+                hessians.append(ca.reshape(out[2], N_POSE * N_POSE * nn, n))
+        parts = {"terms": ca.horzcat(*terms)}
+        if order >= 1:
+            parts["grad"] = ca.vertcat(ca.horzcat(*grads), ca.MX(n_u, self.key.n_slots))
+        if order == 2:
+            parts["hess"] = ca.horzcat(*hessians)
+        return parts
+
+    def _assemble_worst_kernel(self, kerns: list[Kernels | None]) -> tuple[dict[str, Any], dict[str, ca.Function]]:
+        """The NLP over the one-slot compiled kernels, with its derivatives written out (as
+        :meth:`_assemble_kernel`; a test compares them with :meth:`_assemble_worst_sx`)."""
+        nb, gl = self.n_base_w, self.groups
+        dyn0, dyn1, dyn2, ctl0 = self._dynamics_functions()
+        lift_f, lift_g, lift_h = self._lifted()
+        w, p = ca.MX.sym("x", self.n_w), ca.MX.sym("p", self.n_p)
+        lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", self.n_g)
+        wb, _, _, pb, q, membership = self._unpack(w, p)
+        zt = w[nb:]
+        glob, _, _, _, drv = self._split_p(pb)
+        dargs = (wb, glob, drv) if self.n_drv else (wb, glob)
+        g = Globals.of(glob)
+
+        def rows(parts: dict[str, Any]) -> tuple[Any, Any]:
+            j1 = ca.sum2(parts["terms"])
+            lifted = lift_g(zt, ca.mtimes(membership, parts["terms"].T), q)
+            return ca.vertcat(dyn0(*dargs), g.g1 * j1, lifted[0]), lifted[1]
+
+        p0 = self._slot_parts(kerns, 0, w, p)
+        nlp = {"x": w, "p": p, "f": lift_f(zt, g.w_sev)[0] + ctl0(wb, glob), "g": rows(p0)[0]}
+        f1, df1 = lift_f(zt, g.w_sev)
+        gc1, jac_dyn1 = dyn1(*dargs)
+        grad_f = ca.Function("nlp_grad_f", [w, p], [f1 + ctl0(wb, glob), ca.vertcat(gc1, df1)],
+                             ["x", "p"], ["f", "grad_f_x"])
+        p1 = self._slot_parts(kerns, 1, w, p)
+        g1_rows, jac_lift = rows(p1)
+        jac_base = ca.vertcat(jac_dyn1, g.g1 * ca.sum2(p1["grad"]).T, q * ca.mtimes(membership, p1["grad"].T))
+        jac = ca.horzcat(jac_base, ca.vertcat(ca.MX(self.n_base_g, gl + 1), jac_lift[:gl, :]))
+        jac = ca.vertcat(jac, ca.horzcat(ca.MX(gl, nb), jac_lift[gl:, :]))
+        jac_g = ca.Function("nlp_jac_g", [w, p], [g1_rows, jac], ["x", "p"], ["g", "jac_g_x"])
+        hess = self._worst_hessian(kerns, w, p, lam_f, lam_g, dargs, dyn2, lift_h)
+        hess_lag = ca.Function("nlp_hess_l", [w, p, lam_f, lam_g], [hess],
+                               ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+        return nlp, {"grad_f": grad_f, "jac_g": jac_g, "hess_lag": hess_lag}
+
+    def _worst_hessian(self, kerns: list[Kernels | None], w: Any, p: Any, lam_f: Any, lam_g: Any,
+                       dargs: tuple[Any, ...], dyn2: ca.Function, lift_h: ca.Function) -> Any:
+        """The Lagrangian's Hessian (upper triangle): the severity blocks of every node, weighted per
+        slot by ``hs (lam_J1 g1 + q (M^T lam_groups)_s)``, base's dynamics and the lifted (z, tau) block."""
+        nn, nb, gl, nbg = self.n_nodes, self.n_base_w, self.groups, self.n_base_g
+        _, _, _, pb, q, membership = self._unpack(w, p)
+        glob = self._split_p(pb)[0]
+        g = Globals.of(glob)
+        hs = g.h / self.key.substeps
+        kappa = hs * (lam_g[nbg - 1] * g.g1 + q * ca.mtimes(membership.T, lam_g[self.group_rows]))
+        parts = self._slot_parts(kerns, 2, w, p)
+        blocks = ca.reshape(ca.mtimes(parts["hess"], kappa), N_POSE, N_POSE * nn)
+        scale = ca.repmat(ca.DM(np.repeat(self._weights, N_POSE)).T, N_POSE, 1)
+        block = ca.diagcat(ca.Sparsity.dense(N_POSE, N_POSE), ca.Sparsity(NX - N_POSE, NX - N_POSE))
+        pattern = ca.diagcat(*([block] * nn), ca.Sparsity(nb - NX * nn, nb - NX * nn))
+        hess_sev = ca.triu(ca.MX(pattern, ca.vec(blocks * scale)))
+        base = hess_sev + dyn2(*dargs, lam_f, lam_g[: nbg - 1])
+        lifted = lift_h(w[nb:], g.w_sev, lam_f, lam_g[nbg:])
+        return ca.diagcat(base, lifted) if gl else base
 
 
 @dataclass

@@ -26,7 +26,7 @@ from planner.model.vehicle import SPEED, STEERING, lateral_acceleration, simulat
 from planner.options import PlannerOptions
 from planner.result import Status, Trajectory, WarmStart
 from planner.solvers.local import LocalSolution
-from planner.solvers.node_grid import CompiledProblem
+from planner.solvers.node_grid import WORST_FLOOR, CompiledProblem, WorstOffProblem
 
 ProgressFn = Callable[[str], None]
 
@@ -74,6 +74,16 @@ class IpoptSolution:
     """Stopped by the iteration cap, not converged: worth continuing if it is promising."""
 
 
+@dataclass(frozen=True)
+class Bounds:
+    """The bounds of a problem's decision vector and rows (``lbx``, ``ubx``, ``lbg``), where they are
+    not the transcription's (the worst-off problem's lifted variables and rows)."""
+
+    lbw: np.ndarray
+    ubw: np.ndarray
+    lbg: np.ndarray
+
+
 def local_solve(
     prob: CompiledProblem,
     tr: Transcription,
@@ -84,15 +94,18 @@ def local_solve(
     lam: tuple[np.ndarray, np.ndarray] | None = None,
     mode: str | None = None,
     max_iter: int | None = None,
+    bounds: Bounds | None = None,
 ) -> IpoptSolution:
-    """One IPOPT run; the result is always re-simulated so that its states follow its controls.
+    """One IPOPT run; the result is always re-simulated so that its states follow its controls
+    (``w`` is the node grid's decision vector without a worst-off problem's lifted variables).
 
     ``lam`` = (lam_g, lam_x) of a nearby point; ``mode`` (see :data:`planner.solvers.node_grid.START_MODES`)
-    defaults to "warm" when ``lam`` is given, else "cold".
+    defaults to "warm" when ``lam`` is given, else "cold"; ``bounds``: the transcription's by default.
     """
     mode = mode or ("warm" if lam is not None else "cold")
     start = time.perf_counter()
-    args: dict[str, Any] = {"x0": w0, "p": p, "lbx": tr.lbw, "ubx": tr.ubw, "lbg": tr.lbg, "ubg": ubg}
+    b = bounds or Bounds(tr.lbw, tr.ubw, tr.lbg)
+    args: dict[str, Any] = {"x0": w0, "p": p, "lbx": b.lbw, "ubx": b.ubw, "lbg": b.lbg, "ubg": ubg}
     if lam is not None:
         args["lam_g0"], args["lam_x0"] = lam
     with prob.checkout(wall, mode, max_iter) as solver:
@@ -161,12 +174,25 @@ class NodePoint:
             object.__setattr__(self, name, a)
 
 
+@dataclass(frozen=True)
+class NlpCall:
+    """What one IPOPT run of :class:`NodeSolver` takes besides the start's multipliers."""
+
+    prob: CompiledProblem
+    p: np.ndarray
+    w0: np.ndarray
+    ubg: np.ndarray
+    bounds: Bounds | None = None
+
+
 class NodeSolver:
     """IPOPT on the node-grid transcription of :mod:`planner.solvers.node_grid` (the first planner's local solver).
 
     It takes the drivable area (``tr.drivable``) as a path constraint (so does the stage solver): a
     solution is feasible when it also keeps that (exact check,
-    :data:`planner.formulation.transcription.DRIVABLE_TOL`)."""
+    :data:`planner.formulation.transcription.DRIVABLE_TOL`).  Under the ``worst_off`` principle both
+    levels run on the problem's :class:`planner.solvers.node_grid.WorstOffProblem` (its warm starts
+    carry another key); under ``total`` on today's NLP."""
 
     def __init__(self, prob: CompiledProblem, tr: Transcription, options: PlannerOptions) -> None:
         self.prob, self.tr, self.options = prob, tr, options
@@ -175,9 +201,24 @@ class NodeSolver:
         self.substeps = prob.key.substeps
         self.slots = {"ellipse": prob.key.n_ellipse, "rectangle": prob.key.n_rect}
         self._p1 = prob.pack(tr.params, objective_weights(1, options.regularisation))
+        self.worst: WorstOffProblem | None = None
+        if tr.principle == "worst_off":
+            self.worst = prob.worst_off()
+            self.key = (tr.key, "worst_off")
+            self._membership = self.worst.membership(tr.slot_obstacle)
 
     def j1(self, controls: np.ndarray) -> float:
         return j1_of(self.prob, self.tr, self._p1, controls)
+
+    def terms(self, controls: np.ndarray) -> np.ndarray:
+        return self._terms_of(resimulate(self.prob, self.tr, controls))
+
+    def _terms_of(self, w: np.ndarray) -> np.ndarray:
+        """Each obstacle's term of J1 (the sum of its slots' terms) of the decision vector ``w``."""
+        slots = np.asarray(self.prob.terms_function(w, self._p1), dtype=float).reshape(-1)
+        owner = self.tr.slot_obstacle
+        used = owner >= 0
+        return np.bincount(owner[used], weights=slots[used], minlength=len(self.tr.obstacles))
 
     def states(self, controls: np.ndarray) -> np.ndarray:
         return np.asarray(self.prob.split(resimulate(self.prob, self.tr, controls))[0][:: self.substeps])
@@ -188,20 +229,46 @@ class NodeSolver:
         return states, float(self.prob.j1_function(w, self._p1)[0]), lateral_ok(self.prob, self.tr, w)
 
     def solve(self, level: int, controls: np.ndarray, warm: WarmStart | None, deadline: float,
-              max_iter: int | None = None, mode: str = "cold", bound: float = math.inf) -> LocalSolution:
+              max_iter: int | None = None, mode: str = "cold", bound: float = math.inf,
+              worst_bound: float = math.inf) -> LocalSolution:
         tr, prob = self.tr, self.prob
-        if level == 1:
-            p, ubg = self._p1, tr.ubg
-        else:
-            # the J1 row is scaled by 1 / bound: the bound reads 1 and IPOPT's tolerance is relative
-            p = prob.pack(tr.params, objective_weights(2, self.options.regularisation), 1.0 / bound)
-            ubg = tr.with_j1_bound(1.0)
+        w0 = resimulate(prob, tr, controls)
+        call = self._total_call(level, w0, bound) if self.worst is None else \
+            self._worst_off_call(self.worst, level, w0, bound, worst_bound)
         point = warm.data if warm is not None and warm.key == self.key else None
         lam = (point.lam_g, point.lam_x) if isinstance(point, NodePoint) and mode != "cold" else None
-        w0 = resimulate(prob, tr, controls)
-        sol = local_solve(prob, tr, p, w0, ubg, max(deadline - time.perf_counter(), 0.0), lam,
-                          mode if lam is not None else "cold", max_iter)
+        sol = local_solve(call.prob, tr, call.p, call.w0, call.ubg, max(deadline - time.perf_counter(), 0.0), lam,
+                          mode if lam is not None else "cold", max_iter, call.bounds)
         traj = trajectory_of(prob, tr, sol.w)
         return LocalSolution(sol.status, sol.message, traj.controls, traj.states, sol.J1, sol.iterations,
                              sol.seconds, sol.capped, WarmStart(self.key, NodePoint(sol.w, sol.lam_g, sol.lam_x)),
-                             lateral_ok(prob, tr, sol.w) and drivable_ok(prob, tr, sol.w))
+                             lateral_ok(prob, tr, sol.w) and drivable_ok(prob, tr, sol.w), self._terms_of(sol.w))
+
+    def _total_call(self, level: int, w0: np.ndarray, bound: float) -> NlpCall:
+        """Today's NLP: level 1 minimises J1 (eq. 12), level 2 the steering subject to ``J1 <= bound``."""
+        if level == 1:
+            return NlpCall(self.prob, self._p1, w0, self.tr.ubg)
+        # the J1 row is scaled by 1 / bound: the bound reads 1 and IPOPT's tolerance is relative
+        p = self.prob.pack(self.tr.params, objective_weights(2, self.options.regularisation), 1.0 / bound)
+        return NlpCall(self.prob, p, w0, self.tr.with_j1_bound(1.0))
+
+    def _worst_off_call(self, worst: WorstOffProblem, level: int, w0: np.ndarray, bound: float,
+                        worst_bound: float) -> NlpCall:
+        """The worst-off NLP (:class:`planner.solvers.node_grid.WorstOffProblem`).  Level 1: ``z`` starts
+        at the obstacles' scaled terms of the start, ``tau`` at the largest of its rows.  Level 2:
+        ``J1 <= bound`` and every ``J1_i <= worst_bound``, both rows scaled so that the bound reads 1."""
+        tr, n_z = self.tr, worst.groups
+        lbg = np.concatenate([tr.lbg, np.full(2 * n_z, -np.inf)])
+        if level == 1:
+            s1 = tr.params.j1_scale
+            z0 = s1 * (self._membership @ np.asarray(self.prob.terms_function(w0, self._p1)).reshape(-1))
+            tau0 = float(np.max(np.log(z0 + WORST_FLOOR)))  # on the largest row: every row holds
+            bounds = Bounds(np.concatenate([tr.lbw, np.zeros(n_z), [-np.inf]]),
+                            np.concatenate([tr.ubw, np.full(n_z + 1, np.inf)]), lbg)
+            return NlpCall(worst, worst.pack_groups(self._p1, s1, self._membership), np.concatenate([w0, z0, [tau0]]),
+                           np.concatenate([tr.ubg, np.zeros(2 * n_z)]), bounds)
+        fixed = np.concatenate([np.ones(n_z), [0.0]])  # z_i = 1, tau = 0: the group rows read J1_i / worst_bound <= 1
+        bounds = Bounds(np.concatenate([tr.lbw, fixed]), np.concatenate([tr.ubw, fixed]), lbg)
+        p = worst.pack(tr.params, objective_weights(2, self.options.regularisation), 1.0 / bound)
+        return NlpCall(worst, worst.pack_groups(p, 1.0 / worst_bound, self._membership), np.concatenate([w0, fixed]),
+                       np.concatenate([tr.with_j1_bound(1.0), np.zeros(n_z), np.full(n_z, np.inf)]), bounds)
