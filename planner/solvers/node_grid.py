@@ -21,6 +21,11 @@ NLP with different weights and bounds:
 with J2 of eq. (15), ``J_a`` the integral of a^2 and a tiny ``r`` that only picks one solution
 where the leading objective is flat (e.g. J1 = 0 on a whole family of paths).
 
+That is the ``total`` principle (eq. 12).  The ``worst_off`` principle's levels run on a second NLP of
+the same key, :class:`WorstOffProblem` (:meth:`CompiledProblem.worst_off`, built on first use): the
+obstacles' terms of J1 lifted into variables, with the epigraph rows of
+:func:`planner.formulation.problem.worst_off_rows` at level 1 and a bound on every term at level 2.
+
 ``s1 = 1 / (C_ref^2 V_ref^2 dt)`` (C_ref the largest severity constant present, V_ref the ego's
 speed, dt one control interval: one interval of full contact is worth 1) makes IPOPT's
 tolerances mean the same whatever the severity constants are, since J1 is proportional to C^2.
@@ -544,7 +549,8 @@ class WorstOffProblem(CompiledProblem):
         lift_f, lift_g, _ = self._lifted()
         f = lift_f(zt, g.w_sev)[0] + controls
         lifted = lift_g(zt, ca.mtimes(membership, j1_slots), q)[0]
-        return {"x": w, "p": p, "f": f, "g": ca.vertcat(rows, g.g1 * ca.sum1(j1_slots), lifted)}
+        # densified: without slots the J1 row is a structural zero, and IPOPT takes only dense rows
+        return {"x": w, "p": p, "f": f, "g": ca.densify(ca.vertcat(rows, g.g1 * ca.sum1(j1_slots), lifted))}
 
     def _mapped(self, fn: ca.Function, lo: int, hi: int, X: Any, offs: Any, static: Any, dyn: Any) -> list[Any]:
         """``fn`` (a one-slot kernel) at every node of the slots ``lo..hi-1``, slot-major columns."""

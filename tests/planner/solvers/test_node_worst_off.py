@@ -24,6 +24,7 @@ from planner.solvers.local import LocalSolution
 from planner.solvers.node_grid import CompiledProblem, WorstOffProblem
 from planner.solvers.node_solve import NodeSolver, local_solve, resimulate
 from tests.conftest import street
+from tests.planner.solvers.test_node_grid_drivable import road
 
 OPTIONS = PlannerOptions(local_solver="ipopt")
 REL = 1e-6  # IPOPT's constraint tolerance on rows scaled to read 1, with room
@@ -160,9 +161,27 @@ def test_worst_off_is_another_problem_of_the_same_cached_key(cache: ProblemCache
     np.testing.assert_array_equal(b.controls, c.controls)
 
 
+def test_worst_off_without_obstacles_drives_on(cache: ProblemCache) -> None:
+    sc = parse_scenario({**street([]).to_json_dict(), "principle": "worst_off"})
+    tr = transcribe(sc, OPTIONS)
+    solver, _ = make_solver(tr, OPTIONS, cache)
+    assert isinstance(solver, NodeSolver) and solver.worst is not None and solver.worst.groups == 1
+    sol = solve(solver, 1, np.zeros((sc.horizon.steps, 2)))
+    assert sol.J1 == 0.0 and sol.terms is not None and sol.terms.shape == (0,)
+    assert solve(solver, 2, sol.controls, bound=1e-3, worst_bound=1e-3).J1 == 0.0
+
+
+def on_a_road() -> Scenario:
+    sc = road(obstacles=[{"id": "car", "kind": "car", "position": [10.0, 0.4], "heading": 0.0},
+                         {"id": "ped", "kind": "pedestrian", "position": [9.0, -1.0], "severity": 100.0}])
+    return parse_scenario({**sc.to_json_dict(), "principle": "worst_off"})
+
+
 @pytest.mark.skipif(not (shutil.which("cc") or shutil.which("gcc")), reason="no C compiler: the SX assembly runs")
-def test_compiled_worst_off_nlp_functions_equal_the_sx_ones(cache: ProblemCache) -> None:
-    _, tr, sc = node_solver("worst_off", cache)
+@pytest.mark.parametrize("scene", ["two pedestrians", "a road"])
+def test_compiled_worst_off_nlp_functions_equal_the_sx_ones(cache: ProblemCache, scene: str) -> None:
+    sc = two_pedestrians("worst_off") if scene == "two pedestrians" else on_a_road()
+    tr = transcribe(sc, OPTIONS)
     compiled = cache.get(tr.key, OPTIONS).worst_off()
     symbolic = WorstOffProblem(CompiledProblem(tr.key, kernel="sx"), kernel="sx")
     assert (compiled.kernel, symbolic.kernel) == ("c", "sx")
