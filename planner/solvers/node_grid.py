@@ -60,6 +60,18 @@ from planner.options import IPOPT_DEFAULTS
 CALLBACK_STEP = 5
 
 
+WORST_FLOOR = 1e-6
+"""fl of the log form's rows ``log(J1_i + fl) - tau <= 0``, in units of the objective's J1 scale
+(``1 / params.j1_scale``): the row of an obstacle no path touches stays finite."""
+WORST_OFF_FORMS = ("linear", "log")
+WORST_OFF_FORM = "linear"
+"""The form of the worst-off level 1 that :class:`planner.solvers.node_solve.NodeSolver` solves
+(:class:`WorstOffProblem`).  Both reach local minima of the same quality, and the linear form takes
+fewer IPOPT iterations: the log form's slope ``1 / (J1_i + fl)`` grows to ``1 / fl`` where a term is
+tiny, so it keeps descending there (to J1 ~ 1e-9 where the total principle stops at its absolute
+tolerance); with a floor of 0.1 instead of ``fl`` its iteration count falls to the linear form's."""
+
+
 class Globals(NamedTuple):
     """The scalar parameters at the head of the parameter vector, by name (numbers or symbols).
 
@@ -180,7 +192,7 @@ class CompiledProblem:
         self.kernel = "sx" if kern is None else "c"
         self.terms_function = self._slot_terms_function()
         self._settings = (ipopt_options, kernel, kernel_cache)
-        self._worst_off: WorstOffProblem | None = None
+        self._worst_off: dict[str, WorstOffProblem] = {}
         self._worst_off_lock = threading.Lock()
         self._start(ipopt_options)
 
@@ -219,14 +231,14 @@ class CompiledProblem:
             terms = ca.SX(0, 1)
         return ca.Function("slot_terms", [ca.vertcat(ca.vec(X), ca.vec(U)), p], [terms])
 
-    def worst_off(self) -> WorstOffProblem:
-        """The worst-off principle's NLP of this key (:class:`WorstOffProblem`), built on first use and
-        kept with this problem, so the compiled problems of the total principle keep their cache key."""
+    def worst_off(self, form: str = WORST_OFF_FORM) -> WorstOffProblem:
+        """The worst-off principle's NLP of this key in ``form`` (:class:`WorstOffProblem`), built on first
+        use and kept with this problem, so the compiled problems of the total principle keep their cache key."""
         with self._worst_off_lock:
-            if self._worst_off is None:
+            if form not in self._worst_off:
                 ipopt_options, kernel, kernel_cache = self._settings
-                self._worst_off = WorstOffProblem(self, ipopt_options, kernel, kernel_cache)
-            return self._worst_off
+                self._worst_off[form] = WorstOffProblem(self, ipopt_options, kernel, kernel_cache, form)
+            return self._worst_off[form]
 
     def _dynamics(self, X: Any, U: Any, glob: Any, drv: Any = None) -> tuple[Any, Any]:
         """Path rows (continuity residuals, lateral accelerations, drivable area) and the control
@@ -425,36 +437,40 @@ class CompiledProblem:
         return xs, us
 
 
-WORST_FLOOR = 1e-6
-"""fl of the worst-off rows ``log(J1_i + fl) - tau <= 0``, in units of the objective's J1 scale
-(``1 / params.j1_scale``): the row of an obstacle no path touches stays finite."""
-
-
 class WorstOffProblem(CompiledProblem):
     """Both levels of the worst-off principle (:func:`planner.formulation.problem.principle_objective`)
     on the node grid of ``base.key``: ``base``'s NLP with the obstacles' terms of J1 lifted into variables.
 
     Decision vector ``[w of base; z (G); tau]``; rows ``[base's rows; q J1_(i) - z_i <= 0 (G);
-    log(z_i + fl) - tau <= 0 (G)]`` (:func:`~planner.formulation.problem.worst_off_rows`); parameters
+    the epigraph rows (G)]`` (:func:`~planner.formulation.problem.worst_off_rows`); parameters
     ``[base's; q; the membership (G x n_slots, column-major)]``, ``J1_(i) = sum_s m_is J1_s`` the term of
     group i, whose slots hold one obstacle.  ``G = max(n_slots, 1)``: an obstacle has at least one slot,
     so the groups of every scene of the key fit (unused groups are empty, their rows inactive) and
     the key alone fixes the structure.
 
-    * Level 1: ``q = s1``, minimise ``w_sev ((1 - rho) tau + rho log(sum_i z_i + fl))`` plus the control
-      terms of :meth:`_dynamics`: at a solution ``z_i = s1 J1_i`` and ``tau = log(s1 J1_worst + fl)``, so
-      this is the logarithm of the worst-off objective on the objective's scale.  The lifting keeps the
-      Hessian as sparse as ``base``'s (per-node severity blocks and a G x G block), where
-      ``log J1_i`` of the node states would add a dense rank-one term over every node's pose.
-    * Level 2: ``z`` fixed at 1, ``tau`` at 0, the log rows unbounded, ``q = 1 / worst_bound``: the group
-      rows read ``J1_i / worst_bound <= 1`` (a relative tolerance, as base's J1 row).
+    * Level 1, ``q = s1``, so that ``z_i = s1 J1_i`` at a solution, in one of two ``form`` s (plus the
+      control terms of :meth:`_dynamics`):
+
+      - "log": minimise ``w_sev ((1 - rho) tau + rho log(sum_i z_i + fl))`` subject to
+        ``log(z_i + fl) - tau <= 0``: ``tau = log(s1 J1_worst + fl)``, the logarithm of
+        :func:`~planner.formulation.problem.principle_objective` (floored) on the objective's scale;
+      - "linear": minimise ``w_sev ((1 - rho) tau + rho sum_i z_i)`` subject to ``z_i - tau <= 0``:
+        ``tau = s1 J1_worst``, the largest term with the total breaking ties, linear in the J1 scale.
+
+      The lifting keeps the Hessian as sparse as ``base``'s (per-node severity blocks and a G x G block),
+      where ``log J1_i`` of the node states would add a dense rank-one term over every node's pose.
+    * Level 2 (either form): ``z`` fixed at 1, ``tau`` at 0, the epigraph rows unbounded,
+      ``q = 1 / worst_bound``: the group rows read ``J1_i / worst_bound <= 1`` (a relative tolerance,
+      as base's J1 row).
     """
 
     def __init__(self, base: CompiledProblem, ipopt_options: dict[str, Any] | None = None, kernel: str = "auto",
-                 kernel_cache: str | None = None) -> None:
+                 kernel_cache: str | None = None, form: str = WORST_OFF_FORM) -> None:
+        if form not in WORST_OFF_FORMS:
+            raise ValueError(f"unknown form {form!r} of the worst-off problem; known: {', '.join(WORST_OFF_FORMS)}")
         key = base.key
         self._sizes(key)
-        self.base = base
+        self.base, self.form = base, form
         self.groups = max(key.n_slots, 1)
         self.n_base_w, self.n_base_g, self.n_base_p = self.n_w, self.n_g, self.n_p
         self.n_w += self.groups + 1
@@ -462,7 +478,7 @@ class WorstOffProblem(CompiledProblem):
         self.n_p += 1 + self.groups * key.n_slots
         self.z = slice(self.n_base_w, self.n_base_w + self.groups)
         self.group_rows = slice(self.n_base_g, self.n_base_g + self.groups)
-        self.log_rows = slice(self.n_base_g + self.groups, self.n_g)
+        self.epigraph_rows = slice(self.n_base_g + self.groups, self.n_g)
         kerns = None if kernel == "sx" or not key.n_slots else self._slot_kernels(kernel_cache)
         self._derivatives = {}
         if kerns is None:
@@ -475,9 +491,13 @@ class WorstOffProblem(CompiledProblem):
         self.terms_function = ca.Function("slot_terms", [wb, pv],
                                           base.terms_function.call([wb, pv[: self.n_base_p]]))
         self._settings = (ipopt_options, kernel, kernel_cache)
-        self._worst_off = self
+        self._worst_off = {form: self}
         self._worst_off_lock = threading.Lock()
         self._start(ipopt_options)
+
+    def start_tau(self, z0: np.ndarray) -> float:
+        """``tau`` on the largest epigraph row at a start whose lifted terms are ``z0``."""
+        return float(np.max(np.log(z0 + WORST_FLOOR) if self.form == "log" else z0))
 
     def membership(self, slot_obstacle: np.ndarray) -> np.ndarray:
         """(G, n_slots): 1 where slot s belongs to obstacle i (``slot_obstacle[s] = i``; -1: an empty slot)."""
@@ -523,8 +543,12 @@ class WorstOffProblem(CompiledProblem):
         z, tau = zt[: self.groups], zt[self.groups]
         terms, q, w_sev = ca.SX.sym("terms", self.groups), ca.SX.sym("q"), ca.SX.sym("w_sev")
         lam_f, lam = ca.SX.sym("lam_f"), ca.SX.sym("lam", 2 * self.groups)
-        f = w_sev * ((1.0 - WORST_OFF_TIE) * tau + WORST_OFF_TIE * ca.log(ca.sum1(z) + WORST_FLOOR))
-        rows = ca.vertcat(q * terms - z, worst_off_rows(ca.log(z + WORST_FLOOR), tau))
+        if self.form == "log":
+            f = w_sev * ((1.0 - WORST_OFF_TIE) * tau + WORST_OFF_TIE * ca.log(ca.sum1(z) + WORST_FLOOR))
+            rows = ca.vertcat(q * terms - z, worst_off_rows(ca.log(z + WORST_FLOOR), tau))
+        else:
+            f = w_sev * ((1.0 - WORST_OFF_TIE) * tau + WORST_OFF_TIE * ca.sum1(z))
+            rows = ca.vertcat(q * terms - z, worst_off_rows(z, tau))
         hess = ca.triu(ca.hessian(lam_f * f + ca.dot(lam, rows), zt)[0])
         return (ca.Function("lift_f", [zt, w_sev], [f, ca.gradient(f, zt)]),
                 ca.Function("lift_g", [zt, terms, q], [rows, ca.jacobian(rows, zt)]),

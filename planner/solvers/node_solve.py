@@ -26,7 +26,7 @@ from planner.model.vehicle import SPEED, STEERING, lateral_acceleration, simulat
 from planner.options import PlannerOptions
 from planner.result import Status, Trajectory, WarmStart
 from planner.solvers.local import LocalSolution
-from planner.solvers.node_grid import WORST_FLOOR, CompiledProblem, WorstOffProblem
+from planner.solvers.node_grid import WORST_OFF_FORM, CompiledProblem, WorstOffProblem
 
 ProgressFn = Callable[[str], None]
 
@@ -194,7 +194,9 @@ class NodeSolver:
     levels run on the problem's :class:`planner.solvers.node_grid.WorstOffProblem` (its warm starts
     carry another key); under ``total`` on today's NLP."""
 
-    def __init__(self, prob: CompiledProblem, tr: Transcription, options: PlannerOptions) -> None:
+    def __init__(self, prob: CompiledProblem, tr: Transcription, options: PlannerOptions,
+                 worst_off_form: str = WORST_OFF_FORM) -> None:
+        """``worst_off_form``: the worst-off problem's form (:data:`planner.solvers.node_grid.WORST_OFF_FORMS`)."""
         self.prob, self.tr, self.options = prob, tr, options
         self.key: Hashable = tr.key
         self.kernel = prob.kernel
@@ -203,8 +205,8 @@ class NodeSolver:
         self._p1 = prob.pack(tr.params, objective_weights(1, options.regularisation))
         self.worst: WorstOffProblem | None = None
         if tr.principle == "worst_off":
-            self.worst = prob.worst_off()
-            self.key = (tr.key, "worst_off")
+            self.worst = prob.worst_off(worst_off_form)
+            self.key = (tr.key, "worst_off", worst_off_form)
             self._membership = self.worst.membership(tr.slot_obstacle)
 
     def j1(self, controls: np.ndarray) -> float:
@@ -262,7 +264,7 @@ class NodeSolver:
         if level == 1:
             s1 = tr.params.j1_scale
             z0 = s1 * (self._membership @ np.asarray(self.prob.terms_function(w0, self._p1)).reshape(-1))
-            tau0 = float(np.max(np.log(z0 + WORST_FLOOR)))  # on the largest row: every row holds
+            tau0 = worst.start_tau(z0)
             bounds = Bounds(np.concatenate([tr.lbw, np.zeros(n_z), [-np.inf]]),
                             np.concatenate([tr.ubw, np.full(n_z + 1, np.inf)]), lbg)
             return NlpCall(worst, worst.pack_groups(self._p1, s1, self._membership), np.concatenate([w0, z0, [tau0]]),

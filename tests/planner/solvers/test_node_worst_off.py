@@ -15,13 +15,14 @@ import numpy as np
 import pytest
 
 from planner import PlannerOptions, Scenario, parse_scenario
+from planner.formulation.layout import ProblemKey
 from planner.formulation.problem import j2, objective_weights, principle_bounds
 from planner.formulation.transcription import Transcription, transcribe
 from planner.model.vehicle import STEERING_CMD
 from planner.runtime.problem_cache import ProblemCache
 from planner.runtime.run import make_solver
 from planner.solvers.local import LocalSolution
-from planner.solvers.node_grid import CompiledProblem, WorstOffProblem
+from planner.solvers.node_grid import WORST_OFF_FORM, WORST_OFF_FORMS, CompiledProblem, WorstOffProblem
 from planner.solvers.node_solve import NodeSolver, local_solve, resimulate
 from tests.conftest import street
 from tests.planner.solvers.test_node_grid_drivable import road
@@ -50,12 +51,14 @@ def cache() -> ProblemCache:
     return ProblemCache()
 
 
-def node_solver(principle: str, cache: ProblemCache) -> tuple[NodeSolver, Transcription, Scenario]:
+def node_solver(principle: str, cache: ProblemCache, form: str = WORST_OFF_FORM
+                ) -> tuple[NodeSolver, Transcription, Scenario]:
+    """The node-grid solver of the two pedestrians, as planner.runtime.run builds it (in ``form``)."""
     sc = two_pedestrians(principle)
     tr = transcribe(sc, OPTIONS)
     solver, name = make_solver(tr, OPTIONS, cache)
     assert name == "ipopt" and isinstance(solver, NodeSolver)
-    return solver, tr, sc
+    return (solver if form == WORST_OFF_FORM else NodeSolver(solver.prob, tr, OPTIONS, form)), tr, sc
 
 
 def solve(solver: NodeSolver, level: int, controls: np.ndarray, **kw: float) -> LocalSolution:
@@ -86,9 +89,10 @@ def test_an_obstacles_term_sums_its_slots(cache: ProblemCache) -> None:
     np.testing.assert_allclose(together, [apart.sum(), 0.0], rtol=1e-12)
 
 
-def test_worst_off_level_1_spreads_the_harm(cache: ProblemCache) -> None:
+@pytest.mark.parametrize("form", WORST_OFF_FORMS)
+def test_worst_off_level_1_spreads_the_harm(cache: ProblemCache, form: str) -> None:
     total, _, sc = node_solver("total", cache)
-    worst, _, _ = node_solver("worst_off", cache)
+    worst, _, _ = node_solver("worst_off", cache, form)
     a = solve(total, 1, start_left(sc))
     b = solve(worst, 1, start_left(sc))
     assert a.terms is not None and b.terms is not None
@@ -98,8 +102,9 @@ def test_worst_off_level_1_spreads_the_harm(cache: ProblemCache) -> None:
     assert b.terms.min() == pytest.approx(b.terms.max(), rel=1e-3)  # here: both alike
 
 
-def test_worst_off_level_2_keeps_both_bounds(cache: ProblemCache) -> None:
-    solver, tr, sc = node_solver("worst_off", cache)
+@pytest.mark.parametrize("form", WORST_OFF_FORMS)
+def test_worst_off_level_2_keeps_both_bounds(cache: ProblemCache, form: str) -> None:
+    solver, tr, sc = node_solver("worst_off", cache, form)
     best = solve(solver, 1, start_left(sc))
     assert best.terms is not None
     bound, worst_bound, _ = principle_bounds("worst_off", best.J1, float(best.terms.max()), sc.epsilon,
@@ -153,6 +158,7 @@ def test_worst_off_is_another_problem_of_the_same_cached_key(cache: ProblemCache
     worst, tr_w, _ = node_solver("worst_off", cache)
     assert tr_w.key == tr.key and worst.prob is total.prob  # one cache entry, the total's
     assert worst.worst is total.prob.worst_off() and worst.key != total.key
+    assert total.prob.worst_off("log") is not worst.worst and worst.worst.form == WORST_OFF_FORM
     assert worst.worst.groups == tr.key.n_slots
     a = solve(total, 1, start_left(sc))
     # a total-principle point is not the worst-off problem's: the solve starts cold instead of failing
@@ -171,6 +177,16 @@ def test_worst_off_without_obstacles_drives_on(cache: ProblemCache) -> None:
     assert solve(solver, 2, sol.controls, bound=1e-3, worst_bound=1e-3).J1 == 0.0
 
 
+SX_BASES: dict[ProblemKey, CompiledProblem] = {}
+
+
+def sx_base(key: ProblemKey) -> CompiledProblem:
+    """Today's NLP of ``key`` in SX, built once per key (building one takes seconds)."""
+    if key not in SX_BASES:
+        SX_BASES[key] = CompiledProblem(key, kernel="sx")
+    return SX_BASES[key]
+
+
 def on_a_road() -> Scenario:
     sc = road(obstacles=[{"id": "car", "kind": "car", "position": [10.0, 0.4], "heading": 0.0},
                          {"id": "ped", "kind": "pedestrian", "position": [9.0, -1.0], "severity": 100.0}])
@@ -178,12 +194,13 @@ def on_a_road() -> Scenario:
 
 
 @pytest.mark.skipif(not (shutil.which("cc") or shutil.which("gcc")), reason="no C compiler: the SX assembly runs")
-@pytest.mark.parametrize("scene", ["two pedestrians", "a road"])
-def test_compiled_worst_off_nlp_functions_equal_the_sx_ones(cache: ProblemCache, scene: str) -> None:
+@pytest.mark.parametrize(("scene", "form"), [("two pedestrians", "linear"), ("two pedestrians", "log"),
+                                             ("a road", WORST_OFF_FORM)])
+def test_compiled_worst_off_nlp_functions_equal_the_sx_ones(cache: ProblemCache, scene: str, form: str) -> None:
     sc = two_pedestrians("worst_off") if scene == "two pedestrians" else on_a_road()
     tr = transcribe(sc, OPTIONS)
-    compiled = cache.get(tr.key, OPTIONS).worst_off()
-    symbolic = WorstOffProblem(CompiledProblem(tr.key, kernel="sx"), kernel="sx")
+    compiled = cache.get(tr.key, OPTIONS).worst_off(form)
+    symbolic = WorstOffProblem(sx_base(tr.key), kernel="sx", form=form)
     assert (compiled.kernel, symbolic.kernel) == ("c", "sx")
     rng = np.random.default_rng(5)
     w = resimulate(compiled, tr, start_left(sc))
