@@ -25,7 +25,7 @@ from planner.formulation.transcription import DRIVABLE_TOL, Transcription
 from planner.model.vehicle import SPEED, STEERING, lateral_acceleration, simulate
 from planner.options import PlannerOptions
 from planner.result import Status, Trajectory, WarmStart
-from planner.solvers.local import LocalSolution
+from planner.solvers.local import LocalSolution, score_of
 from planner.solvers.node_grid import WORST_OFF_FORM, CompiledProblem, WorstOffProblem
 
 ProgressFn = Callable[[str], None]
@@ -242,9 +242,11 @@ class NodeSolver:
         sol = local_solve(call.prob, tr, call.p, call.w0, call.ubg, max(deadline - time.perf_counter(), 0.0), lam,
                           mode if lam is not None else "cold", max_iter, call.bounds)
         traj = trajectory_of(prob, tr, sol.w)
+        terms = self._terms_of(sol.w)
         return LocalSolution(sol.status, sol.message, traj.controls, traj.states, sol.J1, sol.iterations,
                              sol.seconds, sol.capped, WarmStart(self.key, NodePoint(sol.w, sol.lam_g, sol.lam_x)),
-                             lateral_ok(prob, tr, sol.w) and drivable_ok(prob, tr, sol.w), self._terms_of(sol.w))
+                             lateral_ok(prob, tr, sol.w) and drivable_ok(prob, tr, sol.w), terms,
+                             score_of(tr.principle, sol.J1, terms))
 
     def _total_call(self, level: int, w0: np.ndarray, bound: float) -> NlpCall:
         """Today's NLP: level 1 minimises J1 (eq. 12), level 2 the steering subject to ``J1 <= bound``."""

@@ -189,7 +189,9 @@ def test_the_work_follows_the_obstacles_near_the_path_not_the_slots() -> None:
     st = data.static.reshape(key.n_slots, 4)
     static = np.concatenate([st[: key.n_ellipse], np.tile(st[:1], (extra, 1)), st[key.n_ellipse:]])
     dynamic = np.concatenate([data.dynamic[:, : key.n_ellipse], far, data.dynamic[:, key.n_ellipse:]], axis=1)
-    bigger = StageData(**{**data.__dict__, "key": big, "static": static, "dynamic": dynamic})
+    # (no slot -> obstacle map: slot i is obstacle i of the bigger layout)
+    bigger = StageData(**{**data.__dict__, "key": big, "static": static, "dynamic": dynamic,
+                          "groups": np.zeros(0, dtype=np.int64)})
     prob_big = StageProblem(big)
     for u in starts[:2]:
         n_small, j_small = evaluated(prob, data, u)

@@ -128,7 +128,7 @@ def test_without_a_drivable_area_there_are_no_road_rows() -> None:
     tr, data, prob = _case(drivable="none")
     assert prob.functions.road_sample is None and data.drivable.size == 0
     key = tr.key  # type: ignore[attr-defined]
-    assert prob.n_rows == key.steps * key.substeps + key.steps + 1
+    assert prob.n_rows == key.steps * key.substeps + key.steps + key.n_slots + 1  # (the obstacles' rows: worst-off)
 
 
 def test_a_solve_keeps_the_road_where_the_same_solve_without_it_leaves_it() -> None:
@@ -138,7 +138,7 @@ def test_a_solve_keeps_the_road_where_the_same_solve_without_it_leaves_it() -> N
     tr0, data0, prob0 = _case(drivable="none")
     area = tr.drivable  # type: ignore[attr-defined]
     key = tr.key  # type: ignore[attr-defined]
-    assert prob.n_rows == key.steps * key.substeps * (1 + key.n_discs) + key.steps + 1
+    assert prob.n_rows == key.steps * key.substeps * (1 + key.n_discs) + key.steps + key.n_slots + 1
     start = next(s.controls for s in make_seeds(road(3.0, obstacles=CAR), tr.obstacles, 12)  # type: ignore[attr-defined]
                  if s.name == "swerve_left_1.75m")
     assert area.check(prob.evaluate(data, start).poses) <= DRIVABLE_TOL  # the start keeps the road
