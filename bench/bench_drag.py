@@ -42,6 +42,7 @@ import os
 import platform
 import statistics
 import sys
+import tempfile
 import threading
 import time
 from concurrent.futures import Future
@@ -57,7 +58,8 @@ from app.designer import geometry as geo  # noqa: E402
 from app.designer.seams import FileLibrary, follow_step  # noqa: E402
 from app.designer.server import DesignerServer  # noqa: E402
 from app.pool import SolvePool  # noqa: E402
-from planner import PlannerOptions, PlanResult, Scenario  # noqa: E402
+from planner import PlannerOptions, PlanResult, Scenario, load_scenario  # noqa: E402
+from planner.model.scenario import PRINCIPLES, save_scenario  # noqa: E402
 from tests.app.designer.viser_wire import WireParticipant  # noqa: E402
 
 PATH_NODE = "/plan/level2"
@@ -290,10 +292,20 @@ def _render_count(cd: Any) -> int:
     return int(getattr(cd, "render_passes", 0))
 
 
-def measure(scenario: str, rate: float, seconds: float, across: float) -> dict[str, Any]:
+def _library(principle: str, into: Path) -> Path:
+    """The folder of scenarios to serve: ``scenarios/``, or copies of its files planned under ``principle``."""
+    if principle == "total":
+        return ROOT / "scenarios"
+    for path in (ROOT / "scenarios").glob("*.json"):
+        sc = load_scenario(path).model_copy(update={"principle": principle})
+        save_scenario(sc, into / path.name)
+    return into
+
+
+def measure(scenario: str, rate: float, seconds: float, across: float, library: Path) -> dict[str, Any]:
     rec = Recorder()
     pool = SolvePool(workers=2, queue_limit=64, options=PlannerOptions(time_budget_s=10.0), cache_ttl_s=0)
-    server = DesignerServer(rec.wrap_submit(pool.submit), FileLibrary(ROOT / "scenarios"), port=0,
+    server = DesignerServer(rec.wrap_submit(pool.submit), FileLibrary(library), port=0,
                             default_scenario=scenario, follow=rec.follow)
     port = server.start()
     load0 = os.getloadavg()
@@ -315,10 +327,14 @@ def main() -> None:
     ap.add_argument("--across", type=float, default=6.0, help="metres the obstacle moves across the road")
     ap.add_argument("--repeats", type=int, default=3, help="drags per scenario (a fresh server each)")
     ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "drag_results.json"))
+    ap.add_argument("--principle", choices=list(PRINCIPLES), default="total",
+                    help="plan the scenarios under this principle (Scenario.principle)")
     args = ap.parse_args()
     rows: dict[str, Any] = {}
+    tmp = tempfile.TemporaryDirectory()
+    library = _library(args.principle, Path(tmp.name))
     for name in args.scenarios:
-        runs = [measure(name, args.rate, args.seconds, args.across) for _ in range(args.repeats)]
+        runs = [measure(name, args.rate, args.seconds, args.across, library) for _ in range(args.repeats)]
         r = {key: statistics.median(float(x[key]) for x in runs) for key in MEDIANS}
         r["gap_ms"] = {"median": statistics.median(x["gap_ms"]["median"] for x in runs if x["gap_ms"]),
                        "max": statistics.median(x["gap_ms"]["max"] for x in runs if x["gap_ms"])}
@@ -337,6 +353,7 @@ def main() -> None:
     out = {
         "what": "bench/bench_drag.py: a viser wire client drags the top contributor's gizmo at "
                 f"{args.rate:g} pointer events/s for {args.seconds:g} s, {args.across:g} m across the road",
+        "principle": args.principle,
         "repeats": args.repeats,
         "date": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "nice": os.nice(0)},
