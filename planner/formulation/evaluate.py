@@ -1,8 +1,11 @@
 """Numeric evaluation of the severity model on scenarios: obstacle data, profiles, J1, heat-maps.
 
 The OCP (:mod:`planner.solvers.node_grid`) and this module share :func:`obstacle_geometry` and
-:func:`obstacle_samples`, and both evaluate :func:`planner.model.severity.obstacle_severity`, so the
-planner and every report or heat-map see the same numbers.
+:func:`obstacle_samples` (:mod:`planner.formulation.geometry`, re-exported here), and both evaluate
+:func:`planner.model.severity.obstacle_severity`, so the planner and every report or heat-map see
+the same numbers.  An uncertain obstacle is evaluated as its parts
+(:func:`planner.formulation.uncertainty.obstacle_parts`): its severity here is the root of the
+expected ``cs^2``, so J1 is the expected J1.
 """
 
 from __future__ import annotations
@@ -12,57 +15,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.formulation.geometry import NEGLIGIBLE_REACH as NEGLIGIBLE_REACH
+from planner.formulation.geometry import Geometry as Geometry
+from planner.formulation.geometry import footprint_of as footprint_of
+from planner.formulation.geometry import obstacle_geometry as obstacle_geometry
+from planner.formulation.geometry import obstacle_samples as obstacle_samples
+from planner.formulation.geometry import shape_code as shape_code
 from planner.formulation.problem import initial_state, j1_quadrature, reachable_distance, reachable_speed
+from planner.formulation.uncertainty import is_certain, obstacle_parts, part_spread
 from planner.model.scenario import Ego, Obstacle, Scenario
-from planner.model.severity import SHAPE_ELLIPSE, SHAPE_RECTANGLE, Footprint, obstacle_severity
+from planner.model.severity import Footprint, obstacle_severity
 from planner.model.vehicle import simulate
 from planner.options import PlannerOptions
-
-# exp(-(e/d)^4) < 1e-16 once e > d * (ln 1e16)^(1/4): beyond that an obstacle contributes nothing.
-NEGLIGIBLE_REACH = float(np.log(1e16) ** 0.25)
-
-
-def footprint_of(ego: Ego) -> Footprint:
-    """The footprint the ego's settings ask for (see :class:`planner.model.severity.Footprint`)."""
-    if ego.footprint == "point":
-        return Footprint.point()
-    return Footprint.discs(ego.length, ego.width, ego.wheelbase, ego.footprint_discs)
-
-
-def shape_code(obstacle: Obstacle) -> int:
-    return SHAPE_RECTANGLE if obstacle.shape == "rectangle" else SHAPE_ELLIPSE
-
-
-@dataclass(frozen=True)
-class Geometry:
-    """Semi-axes grown by the footprint radius, and the fuzziness that keeps the band's width.
-
-    Growing (a, b) by r would widen the fuzzy band ``d * b`` too, since d is relative; we use
-    ``d_eff = d * min(a, b) / min(a + r, b + r)`` so that the band across the obstacle keeps its
-    width in metres, and the severity of a footprint disc matches the paper's point model.
-    """
-
-    a: float
-    b: float
-    d: float
-
-    @property
-    def reach(self) -> float:
-        """Distance from the centre [m] beyond which the shape value is below 1e-16."""
-        return max(self.a, self.b) * (1.0 + NEGLIGIBLE_REACH * self.d)
-
-
-def obstacle_geometry(obstacle: Obstacle, footprint: Footprint) -> Geometry:
-    a, b = obstacle.semi_axes
-    r = footprint.radius
-    d = obstacle.fuzziness * min(a, b) / min(a + r, b + r)
-    return Geometry(a + r, b + r, d)
-
-
-def obstacle_samples(obstacle: Obstacle, t: np.ndarray) -> np.ndarray:
-    """(..., 6) array of x, y, cos(heading), sin(heading), vx, vy at times ``t``."""
-    x, y, h, vx, vy = obstacle.states(t)
-    return np.stack([x, y, np.cos(h), np.sin(h), vx, vy], axis=-1)
 
 
 def obstacle_max_speed(obstacle: Obstacle) -> float:
@@ -149,6 +113,8 @@ def relevant_obstacles(scenario: Scenario, footprint: Footprint, keep_zero_sever
     An obstacle is dropped when, at every quadrature time, its reach circle cannot meet the disc
     the ego footprint can reach from its start with its largest speed, or when its C is 0 (unless
     ``keep_zero_severity``: a sweep over C keeps such obstacles so the problem keeps its structure).
+    An uncertain obstacle's reach grows by its parts' largest distance from its mean
+    (:func:`planner.formulation.uncertainty.part_spread`).
     """
     ego = scenario.ego
     T = scenario.horizon.duration
@@ -161,7 +127,7 @@ def relevant_obstacles(scenario: Scenario, footprint: Footprint, keep_zero_sever
             continue
         x, y, *_ = o.states(t)
         dist = np.hypot(x - p0[0], y - p0[1])
-        if np.min(dist) <= ego_reach + obstacle_geometry(o, footprint).reach:
+        if np.min(dist) <= ego_reach + obstacle_geometry(o, footprint).reach + part_spread(scenario, o):
             keep.append(o)
     return keep
 
@@ -171,25 +137,33 @@ def severity_along(
 ) -> dict[str, np.ndarray]:
     """cs_i(t) of eq. (6) per obstacle id for ego ``states`` (len(t), >= 4) at times ``t``.
 
-    The obstacles of one shape are evaluated in one call (rows of an (O, T) array; every value is
-    the one a call per obstacle gives: the same elementwise operations)."""
+    An uncertain obstacle's is the root of its expected ``cs^2``, ``sqrt(sum_k cs_k^2)`` over its
+    parts (:func:`planner.formulation.uncertainty.obstacle_parts`, each ``cs_k^2`` already weighted),
+    so ``int cs_i^2 dt`` is its expected term of J1; a certain obstacle's is its ``cs_i`` itself.
+    The parts of one shape are evaluated in one call (rows of an (R, T) array; every value is the
+    one a call per part gives: the same elementwise operations)."""
     fp = footprint_of(scenario.ego)
     obs = list(scenario.obstacles if obstacles is None else obstacles)
-    codes = [shape_code(o) for o in obs]
-    out: dict[str, np.ndarray] = {}
-    for code in sorted(set(codes)):
-        group = [o for o, c in zip(obs, codes, strict=True) if c == code]
-        geo = [obstacle_geometry(o, fp) for o in group]
-        s = np.stack([obstacle_samples(o, t) for o in group])  # (O, T, 6)
+    parts = [(i, c, s) for i, o in enumerate(obs) for c, s in obstacle_parts(scenario, o, t)]
+    owner = np.array([i for i, _, _ in parts], dtype=np.int64)
+    codes = np.array([shape_code(obs[i]) for i in owner], dtype=np.int64)
+    rows = np.empty((len(parts), np.size(t)))
+    for code in np.unique(codes):
+        idx = np.flatnonzero(codes == code)
+        geo = [obstacle_geometry(obs[owner[k]], fp) for k in idx]
+        s = np.stack([parts[k][2] for k in idx])  # (R, T, 6)
         a, b, d, c = (np.array(v, dtype=float)[:, None] for v in ([g.a for g in geo], [g.b for g in geo],
-                                                                 [g.d for g in geo],
-                                                                 [scenario.severity_value(o) for o in group]))
+                                                                 [g.d for g in geo], [parts[k][1] for k in idx]))
         cs = obstacle_severity(
-            code, states[:, 0], states[:, 1], states[:, 2], states[:, 3], fp.offsets,
+            int(code), states[:, 0], states[:, 1], states[:, 2], states[:, 3], fp.offsets,
             s[..., 0], s[..., 1], s[..., 2], s[..., 3], s[..., 4], s[..., 5], a, b, d, c,
         )
-        out.update({o.id: np.array(v) for o, v in zip(group, np.broadcast_to(cs, s.shape[:2]), strict=True)})
-    return {o.id: out[o.id] for o in obs}
+        rows[idx] = np.broadcast_to(cs, s.shape[:2])
+    out: dict[str, np.ndarray] = {}
+    for i, o in enumerate(obs):
+        mine = rows[owner == i]
+        out[o.id] = np.array(mine[0]) if len(mine) == 1 else np.sqrt(np.sum(mine * mine, axis=0))
+    return out
 
 
 def fine_states(
@@ -240,6 +214,11 @@ def fine_j1(scenario: Scenario, controls: np.ndarray, per_interval: int = 10) ->
     return float(sum(fine_j1_by_obstacle(scenario, controls, per_interval).values()))
 
 
+FIELD_SHIFTS = 8
+"""The heat-map evaluates an uncertain obstacle's parts at this many shifts of their strata (the
+shifts successive samples of a path see, :func:`planner.formulation.uncertainty.strata`)."""
+
+
 def severity_field(
     scenario: Scenario,
     t: float,
@@ -249,6 +228,9 @@ def severity_field(
     ego_heading: float | None = None,
 ) -> np.ndarray:
     """Total severity sum_i cs_i (eq. 6) of an ego reference point placed at each (x, y) at time t.
+
+    An uncertain obstacle adds the root of its expected ``cs^2`` (as :func:`severity_along`), its
+    parts taken at :data:`FIELD_SHIFTS` shifts of their strata.
 
     ``xs``, ``ys`` broadcastable arrays [m]; the ego moves with ``ego_speed`` along
     ``ego_heading`` (default: its initial state) and carries its footprint.
@@ -261,11 +243,18 @@ def severity_field(
     total = np.zeros(xs.shape)
     for o in scenario.obstacles:
         g = obstacle_geometry(o, fp)
-        s = obstacle_samples(o, np.asarray(t, dtype=float))
-        total += obstacle_severity(
-            shape_code(o), xs, ys, h, v, fp.offsets, s[0], s[1], s[2], s[3], s[4], s[5],
-            g.a, g.b, g.d, scenario.severity_value(o),
-        )
+        if is_certain(o):
+            s = obstacle_samples(o, np.asarray(t, dtype=float))
+            total += obstacle_severity(shape_code(o), xs, ys, h, v, fp.offsets, *s, g.a, g.b, g.d,
+                                       scenario.severity_value(o))
+            continue
+        # the parts at FIELD_SHIFTS shifts of their strata (as at that many samples), all at time t
+        sq = np.zeros(xs.shape)
+        for c, s in obstacle_parts(scenario, o, np.full(FIELD_SHIFTS, float(t))):
+            for j in range(FIELD_SHIFTS):
+                cs = obstacle_severity(shape_code(o), xs, ys, h, v, fp.offsets, *s[j], g.a, g.b, g.d, c)
+                sq += cs * cs / FIELD_SHIFTS
+        total += np.sqrt(sq)
     return total
 
 

@@ -18,7 +18,6 @@ from planner.formulation.evaluate import (
     Substeps,
     footprint_of,
     obstacle_geometry,
-    obstacle_samples,
     quadrature_substeps,
     relevant_obstacles,
     shape_code,
@@ -33,6 +32,7 @@ from planner.formulation.layout import (
     join_decision,
 )
 from planner.formulation.problem import control_bounds, initial_state
+from planner.formulation.uncertainty import obstacle_parts, part_count
 from planner.model.drivable import DrivableArea, drivable_constraints
 from planner.model.scenario import Obstacle, Scenario
 from planner.model.severity import SHAPE_RECTANGLE
@@ -49,12 +49,14 @@ START_TOL = 1e-6
 
 
 def slot_bucket(n: int) -> int:
-    """The number of slots a compiled problem offers for ``n`` obstacles of one shape."""
+    """The number of slots a compiled problem offers for ``n`` obstacle parts of one shape (a certain
+    obstacle is one part; an uncertain one is its parts, :func:`planner.formulation.uncertainty.part_count`)."""
     for b in SLOT_BUCKETS:
         if n <= b:
             return b
     raise CapacityError(
-        f"{n} obstacles of one shape can reach the ego within the horizon; at most {SLOT_BUCKETS[-1]} are supported"
+        f"{n} obstacle parts of one shape (an uncertain obstacle counts its parts) can reach the ego within the "
+        f"horizon; at most {SLOT_BUCKETS[-1]} are supported"
     )
 
 
@@ -147,6 +149,33 @@ def objective_ref(j1_ref: float, best_j1: float, floor: float) -> float:
     return ref if ref > 0.0 else j1_ref  # an epsilon floor of 0 and a stage at J1 = 0: the C scale
 
 
+def _slots(scenario: Scenario, key: ProblemKey, ordered: list[Obstacle], n_ellipses: int,
+           t: np.ndarray) -> tuple[SlotData, np.ndarray]:
+    """The slots' data of the obstacles ``ordered`` (the first ``n_ellipses`` of elliptic shape) at
+    the node times ``t``, and the index into ``ordered`` of each slot's obstacle (-1: empty).
+
+    Each part of an obstacle (:func:`planner.formulation.uncertainty.obstacle_parts`: the obstacle
+    itself when its position is certain) is a slot with the obstacle's grown shape and its part's C."""
+    fp = footprint_of(scenario.ego)
+    static = np.zeros((key.n_slots, SLOT_STATIC))
+    static[:, :3] = 1.0  # harmless a, b, d for empty slots (C = 0)
+    dynamic = np.zeros((key.n_nodes, key.n_slots, SLOT_DYNAMIC))
+    dynamic[..., 0] = 1e4  # empty slots far away
+    dynamic[..., 2] = 1.0
+    slot_obstacle = np.full(key.n_slots, -1, dtype=np.int64)
+    slot = 0
+    for i, o in enumerate(ordered):
+        if i == n_ellipses:
+            slot = key.n_ellipse
+        g = obstacle_geometry(o, fp)
+        for c_part, samples in obstacle_parts(scenario, o, t):
+            static[slot] = (g.a, g.b, g.d, c_part)
+            dynamic[:, slot, :] = samples
+            slot_obstacle[slot] = i
+            slot += 1
+    return SlotData(static, dynamic), slot_obstacle
+
+
 def transcribe(scenario: Scenario, options: PlannerOptions) -> Transcription:
     """Map ``scenario`` onto the parameters and bounds of its compiled problem."""
     ego, hz = scenario.ego, scenario.horizon
@@ -159,22 +188,13 @@ def transcribe(scenario: Scenario, options: PlannerOptions) -> Transcription:
     area = scenario_drivable_area(scenario)
     n_seg = segment_bucket(len(area.segments)) if area is not None else 0
     n_discs = len(area.offsets) if area is not None and n_seg else 0
-    key = ProblemKey(hz.steps, m, slot_bucket(len(ell)), slot_bucket(len(rect)), len(fp.offsets), n_seg, n_discs)
-    n = hz.steps
-    t = node_times(scenario, m)
-    static = np.zeros((key.n_slots, SLOT_STATIC))
-    static[:, :3] = 1.0  # harmless a, b, d for empty slots (C = 0)
-    dynamic = np.zeros((key.n_nodes, key.n_slots, SLOT_DYNAMIC))
-    dynamic[..., 0] = 1e4  # empty slots far away
-    dynamic[..., 2] = 1.0
-    slots = list(range(len(ell))) + list(range(key.n_ellipse, key.n_ellipse + len(rect)))
     ordered = ell + rect
-    slot_obstacle = np.full(key.n_slots, -1, dtype=np.int64)
-    slot_obstacle[slots] = np.arange(len(ordered))
-    for slot, o in zip(slots, ordered, strict=True):
-        g = obstacle_geometry(o, fp)
-        static[slot] = (g.a, g.b, g.d, scenario.severity_value(o))
-        dynamic[:, slot, :] = obstacle_samples(o, t)
+    n_parts = [part_count(scenario, o) for o in ordered]
+    n_ell = sum(n_parts[: len(ell)])
+    key = ProblemKey(hz.steps, m, slot_bucket(n_ell), slot_bucket(sum(n_parts) - n_ell), len(fp.offsets), n_seg,
+                     n_discs)
+    n = hz.steps
+    slots, slot_obstacle = _slots(scenario, key, ordered, len(ell), node_times(scenario, m))
     c_ref = max([scenario.severity_value(o) for o in ordered] + [1.0])
     v_ref = max(ego.speed, 1.0)
     j1_ref = c_ref**2 * v_ref**2 * hz.dt
@@ -189,7 +209,7 @@ def transcribe(scenario: Scenario, options: PlannerOptions) -> Transcription:
         j2_scale=1.0 / (steer_ref**2 * hz.duration),
         accel_scale=1.0 / (acc_ref**2 * hz.duration),
         offsets=np.asarray(fp.offsets, dtype=float),
-        slots=SlotData(static, dynamic),
+        slots=slots,
         drivable=area.parameters(n_seg) if area is not None and n_seg else np.zeros(0),
     )
     x0 = initial_state(ego)

@@ -35,13 +35,13 @@ import numpy as np
 from planner.formulation.evaluate import (
     footprint_of,
     obstacle_geometry,
-    obstacle_samples,
     shape_code,
 )
 from planner.formulation.evaluate import (
     quadrature_substeps as substeps_rule,
 )
 from planner.formulation.problem import initial_state, trapezoid_weights
+from planner.formulation.uncertainty import obstacle_parts, part_count
 from planner.model.scenario import Obstacle, Scenario
 from planner.model.severity import obstacle_severity
 from planner.model.vehicle import NX, rk4_step, stacked_rhs
@@ -65,17 +65,28 @@ ObstacleKey = tuple[object, ...]
 def obstacle_key(scenario: Scenario, obstacle: Obstacle) -> ObstacleKey:
     """Everything of ``obstacle`` that its term of J1 (eq. 12) and its manoeuvre side depend on.
 
-    Shape, extents, fuzziness, motion and its severity constant C; not its id (two obstacles
-    that differ only in their ids contribute alike).
+    Shape, extents, fuzziness, motion, its severity constant C and its position's uncertainty
+    (None when certain: no uncertainty and zero sigma alike); not its id (two obstacles that differ
+    only in their ids contribute alike).
     """
     traj = None if obstacle.trajectory is None else tuple(tuple(p) for p in obstacle.trajectory)
+    unc = obstacle.uncertainty
+    spread = None if unc is None or unc.certain else (tuple(unc.sigma), tuple(unc.growth))
     return (obstacle.shape, tuple(obstacle.position), obstacle.heading, obstacle.speed, traj, obstacle.length,
-            obstacle.width, obstacle.fuzziness, scenario.severity_value(obstacle))
+            obstacle.width, obstacle.fuzziness, scenario.severity_value(obstacle), spread)
+
+
+def part_keys(key: ObstacleKey, parts: int) -> list[ObstacleKey]:
+    """The keys of the ``parts`` rows of an obstacle of ``key``
+    (:func:`planner.formulation.uncertainty.obstacle_parts`): the obstacle's own key for its one part when certain, ``(key, k)`` for part k otherwise.  The
+    parts follow from the key, the ego and the horizon (which name the stage cache), so a part's
+    term is never taken for another's or another sigma's."""
+    return [key] if parts == 1 else [(key, k) for k in range(parts)]
 
 
 @dataclass(frozen=True)
 class ObstacleData:
-    """One obstacle at the stage's quadrature samples: its poses and its support box (pruning)."""
+    """One obstacle part at the stage's quadrature samples: its poses and its support box (pruning)."""
 
     shape: int
     a: float
@@ -89,15 +100,18 @@ class ObstacleData:
     hy: np.ndarray
 
 
-def _obstacle_data(scenario: Scenario, obstacle: Obstacle, t: np.ndarray, reach_fp: float) -> ObstacleData:
+def _obstacle_data(scenario: Scenario, obstacle: Obstacle, t: np.ndarray, reach_fp: float) -> list[ObstacleData]:
+    """The rows of ``obstacle``: one per part (:func:`planner.formulation.uncertainty.obstacle_parts`)."""
     g = obstacle_geometry(obstacle, footprint_of(scenario.ego))
     ra = g.a * (1.0 + PRUNE_REACH * g.d) + reach_fp
     rb = g.b * (1.0 + PRUNE_REACH * g.d) + reach_fp
-    s = obstacle_samples(obstacle, t)
-    hx = np.abs(s[:, 2]) * ra + np.abs(s[:, 3]) * rb
-    hy = np.abs(s[:, 3]) * ra + np.abs(s[:, 2]) * rb
-    return ObstacleData(shape_code(obstacle), g.a, g.b, g.d, scenario.severity_value(obstacle), ra, rb,
-                        s.astype(np.float32), hx.astype(np.float32), hy.astype(np.float32))
+    rows = []
+    for c, s in obstacle_parts(scenario, obstacle, t):
+        hx = np.abs(s[:, 2]) * ra + np.abs(s[:, 3]) * rb
+        hy = np.abs(s[:, 3]) * ra + np.abs(s[:, 2]) * rb
+        rows.append(ObstacleData(shape_code(obstacle), g.a, g.b, g.d, c, ra, rb,
+                                 s.astype(np.float32), hx.astype(np.float32), hy.astype(np.float32)))
+    return rows
 
 
 class _ObstacleTable:
@@ -305,18 +319,21 @@ class Roller:
         self.centre = 0.5 * (min(self.offsets) + max(self.offsets))
         self.reach_fp = 0.5 * (max(self.offsets) - min(self.offsets))
         self.t = np.linspace(0.0, hz.duration, self.n * substeps + 1)
-        if memo is None:
-            data = [_obstacle_data(scenario, o, self.t, self.reach_fp) for o in obstacles]
-        else:
-            keys, store = memo
-            data = []
-            for o, k in zip(obstacles, keys, strict=True):
-                if k not in store:
-                    store[k] = _obstacle_data(scenario, o, self.t, self.reach_fp)
-                data.append(store[k])
+        data: list[ObstacleData] = []
+        groups: list[int] = []
+        self.keys: list[ObstacleKey] = []
+        """The key of each row of :attr:`table` (:func:`part_keys`; with a memo only)."""
+        for i, o in enumerate(obstacles):
+            if memo is None:
+                rows = _obstacle_data(scenario, o, self.t, self.reach_fp)
+            else:
+                rows = self._memoised(scenario, o, memo[0][i], memo[1])
+            data += rows
+            groups += [i] * len(rows)
         self.table = _ObstacleTable(data, self.t.size)
-        self.groups = np.arange(len(obstacles), dtype=np.int64)
-        """(O,) the obstacle of ``obstacles`` each row of :attr:`table` belongs to: an obstacle's term of
+        self.groups = np.asarray(groups, dtype=np.int64)
+        """(R,) the obstacle of ``obstacles`` each row of :attr:`table` belongs to (one row per part of
+        an obstacle, :func:`planner.formulation.uncertainty.obstacle_parts`): an obstacle's term of
         J1 is the sum of its rows' terms (:meth:`by_obstacle`)."""
         self.n_obstacles = len(obstacles)
         self.par = (float(ego.wheelbase), float(ego.steering_lag))
@@ -330,6 +347,16 @@ class Roller:
         start = prepare_samples(self.x0[None, None, :], self.centre, 1)
         self.start_terms = self.sums(start, np.array([0]), 1)[0]  # (O,)
         self.j1_start = float(self.start_terms.sum())
+
+    def _memoised(self, scenario: Scenario, obstacle: Obstacle, key: ObstacleKey,
+                  store: dict[ObstacleKey, ObstacleData]) -> list[ObstacleData]:
+        """``obstacle``'s rows from ``store`` by their :func:`part_keys`, computed and stored where missing;
+        their keys are appended to :attr:`keys`."""
+        keys = part_keys(key, part_count(scenario, obstacle))
+        if any(k not in store for k in keys):
+            store.update(zip(keys, _obstacle_data(scenario, obstacle, self.t, self.reach_fp), strict=True))
+        self.keys += keys
+        return [store[k] for k in keys]
 
     def by_obstacle(self, terms: np.ndarray) -> np.ndarray:
         """(..., O) terms per row of :attr:`table` summed per obstacle: (..., number of obstacles)."""

@@ -116,7 +116,7 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
         polished, tried = _polished(call, pool)
         pool = pool.joined(polished)
     if cache is not None:
-        cache.end(set(call.keys), call.ctx.used, call.ctx.used_profiles)
+        cache.end(set(call.ctx.keys), call.ctx.used, call.ctx.used_profiles)
     kept, classes = _kept(call, pool)
     if cache is not None:
         cache.classes.keep_used(call.keys)
@@ -134,11 +134,8 @@ class _Call:
     obstacles: list[Obstacle]
     ctx: StageContext
     memo: ClassMemo
-
-    @property
-    def keys(self) -> list[ObstacleKey]:
-        """The keys of :attr:`obstacles`, in their order."""
-        return self.ctx.keys
+    keys: list[ObstacleKey]
+    """The keys of :attr:`obstacles`, in their order (the context's are its roller's rows': one per part)."""
 
     @staticmethod
     def open(scenario: Scenario, options: GlobalStageOptions, cache: StageCache | None) -> _Call:
@@ -154,11 +151,12 @@ class _Call:
             cache.begin(key, segment_bounds(hz.steps, options.beam_segments).size - 1)
         kernels = _gk.global_kernels(len(fp.offsets), options.kernel, options.kernel_cache)
         roller = Roller(scenario, obstacles, m, (keys, cache.obstacles) if cache is not None else None, kernels)
-        ctx = StageContext(roller, keys, cache, road=Road.of(scenario, roller.centre))
+        road = Road.of(scenario, roller.centre)
+        ctx = StageContext(roller, roller.keys if cache is not None else keys, cache, road=road)
         # the memo (the cache's, or one for this call) remembers each path's class, so the final
         # ranking classifies only the polished profiles and those new at the cut
         memo = cache.classes if cache is not None else ClassMemo()
-        return _Call(scenario, options, obstacles, ctx, memo)
+        return _Call(scenario, options, obstacles, ctx, memo, keys)
 
     def classes(self, states: np.ndarray) -> ClassCodes:
         """The manoeuvre classes of the paths ``states`` (P, N + 1, 5) at the horizon's nodes."""

@@ -1,9 +1,11 @@
 """CommonRoad obstacles as scenario obstacles: shapes, trajectory and set-based predictions, the ego's own copy.
 
 Shapes: rectangle -> rectangle, circle -> circle, polygon -> its minimum-area enclosing rectangle.
-A trajectory prediction becomes our timed ``trajectory`` over the horizon; a set-based prediction the
-rectangle (or circle) that covers every time step's occupancy, at the centre of that step's
-enclosing rectangle (conservative).
+A trajectory prediction becomes our timed ``trajectory`` over the horizon.  A dynamic obstacle's
+set-based prediction becomes its own body moving with the centre of each step's occupancy (its
+enclosing rectangle), and the occupancy's growth beyond the body an uncertain position
+(:func:`set_uncertainty`); a phantom's (no body of its own) the rectangle (or circle) that covers
+every step's occupancy, at the centre of that step's enclosing rectangle (conservative).
 """
 
 from __future__ import annotations
@@ -124,26 +126,67 @@ def _trajectory_obstacle(o: Any, body: _Body, t0: int, t_end: int, dt: float) ->
     return out
 
 
-def _set_based(occupancies: dict[Any, Any], t0: int, t_end: int, dt: float
-               ) -> tuple[str, float, float, list[tuple[float, ...]]]:
-    """Shape, length, width and poses covering each step's occupancy (rectangles: the largest sides)."""
+def _occupancy_rows(occupancies: dict[Any, Any], t0: int, t_end: int) -> list[tuple[Any, ...]]:
+    """(step, shape, cx, cy, heading, length, width) of each step's occupancy within the horizon, in
+    step order, the headings unwrapped (an enclosing rectangle's heading is defined modulo pi)."""
     rows = []
+    prev: float | None = None
     for ts, occ in sorted(occupancies.items(), key=lambda kv: _time_step(kv[0])):
         k = _time_step(ts)
         if t0 <= k <= t_end:
-            rows.append((k, *occupancy_rect(occ)))
+            shape, cx, cy, h, length, width = occupancy_rect(occ)
+            h = _unwrap_step(prev, h, math.pi)
+            prev = h
+            rows.append((k, shape, cx, cy, h, length, width))
+    return rows
+
+
+def _set_based(rows: list[tuple[Any, ...]], t0: int, dt: float) -> tuple[str, float, float, list[tuple[float, ...]]]:
+    """Shape, length, width and poses covering each step's occupancy (rectangles: the largest sides)."""
     if not rows:
         return "rectangle", 1.0, 1.0, []
     circles = all(r[1] == "circle" for r in rows)
     length = max(r[5] for r in rows)
     width = max(r[6] for r in rows)
-    poses: list[tuple[float, ...]] = []
-    prev: float | None = None
-    for k, _shape, cx, cy, h, _ln, _wd in rows:
-        h = _unwrap_step(prev, h, math.pi)  # an enclosing rectangle's heading is defined modulo pi
-        prev = h
-        poses.append(((k - t0) * dt, cx, cy, h))
+    poses = [((k - t0) * dt, cx, cy, h) for k, _shape, cx, cy, h, _ln, _wd in rows]
     return ("circle" if circles else "rectangle"), length, (length if circles else width), poses
+
+
+UNIFORM_SIGMA = 1.0 / math.sqrt(3.0)
+"""The standard deviation of a position spread evenly over [-h, h], per metre of h."""
+
+
+def set_uncertainty(body: _Body, rows: list[tuple[Any, ...]], dt: float, t0: int
+                    ) -> tuple[dict[str, list[float]] | None, float]:
+    """The position uncertainty of a set-based prediction of an obstacle of ``body``: per step of
+    ``rows`` (step, shape, cx, cy, heading, length, width; the occupancy's enclosing rectangle), the
+    set's half-growth beyond the body along and across its long side, ``h = (side - body side) / 2``,
+    read as a position spread evenly over ``[-h, h]`` (standard deviation ``h / sqrt(3)``), fitted
+    by ``sigma + growth * t`` (least squares, both >= 0) over the steps' times.  Returns the
+    :class:`planner.model.scenario.Uncertainty` fields (None when the set never outgrows the body)
+    and the fit's largest misfit [m]."""
+    long_body, short_body = max(body.length, body.width), min(body.length, body.width)
+    t = np.array([(r[0] - t0) * dt for r in rows], dtype=float)
+    spread = np.array([[max(r[5] - long_body, 0.0), max(r[6] - short_body, 0.0)] for r in rows]) * 0.5 * UNIFORM_SIGMA
+    if not spread.any():
+        return None, 0.0
+    fit = np.zeros((2, 2))  # (dimension, (sigma, growth))
+    for dim in range(2):
+        fit[dim] = _line_fit(t, spread[:, dim])
+    misfit = float(np.max(np.abs(fit[:, 0][None, :] + t[:, None] * fit[:, 1][None, :] - spread)))
+    return {"sigma": [float(v) for v in fit[:, 0]], "growth": [float(v) for v in fit[:, 1]]}, misfit
+
+
+def _line_fit(t: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """(intercept, slope) >= 0 of the least-squares line through (t, y)."""
+    if t.size < 2 or np.ptp(t) == 0.0:
+        return float(max(y.mean(), 0.0)), 0.0
+    slope, intercept = np.polyfit(t, y, 1)
+    if slope < 0.0:
+        return float(max(y.mean(), 0.0)), 0.0
+    if intercept < 0.0:  # through the origin
+        return 0.0, float(np.dot(t, y) / np.dot(t, t))
+    return float(intercept), float(slope)
 
 
 def ego_copy_reason(o: Any, problem_id: int, init: Any) -> str | None:
@@ -175,8 +218,8 @@ def obstacle_item(role: str, o: Any, t0: int, t_end: int, dt: float, notes: list
     if role == "environment":
         shape, cx, cy, h, length, width = occupancy_rect(o.occupancy)
         item.update(shape=shape, position=[cx, cy], heading=h, length=length, width=width)
-    elif role == "phantom" or type(getattr(o, "prediction", None)).__name__ == "SetBasedPrediction":
-        shape, length, width, poses = _set_based(o.prediction.occupancies, t0, t_end, dt)
+    elif role == "phantom":
+        shape, length, width, poses = _set_based(_occupancy_rows(o.prediction.occupancies, t0, t_end), t0, dt)
         if not poses:
             notes.append(f"skipped {where}: no occupancy within the horizon")
             return None
@@ -184,6 +227,8 @@ def obstacle_item(role: str, o: Any, t0: int, t_end: int, dt: float, notes: list
         if len(poses) > 1:
             item["trajectory"] = [list(p) for p in poses]
         notes.append(f"{where}: set-based prediction as the {shape} covering each step's occupancy")
+    elif type(getattr(o, "prediction", None)).__name__ == "SetBasedPrediction":
+        return _uncertain_item(item, o, t0, t_end, dt, where, notes)
     else:
         body = _body(o.obstacle_shape, where)
         if type(o.obstacle_shape).__name__.startswith("Polygon"):
@@ -201,4 +246,38 @@ def obstacle_item(role: str, o: Any, t0: int, t_end: int, dt: float, notes: list
             item.update(position=list(poses[0][1:3]), heading=poses[0][3])
             if len(poses) > 1:
                 item["trajectory"] = [list(p) for p in poses]
+    return item
+
+
+def _uncertain_item(item: dict[str, Any], o: Any, t0: int, t_end: int, dt: float, where: str,
+                    notes: list[str]) -> dict[str, Any] | None:
+    """``item`` of a dynamic obstacle ``o`` with a set-based prediction: its body, moving with the
+    centre of its initial state and then of each step's occupancy, and the occupancy's growth
+    beyond the body as its position's uncertainty (:func:`set_uncertainty`)."""
+    body = _body(o.obstacle_shape, where)
+    rows = _occupancy_rows(o.prediction.occupancies, t0, t_end)
+    st = o.initial_state
+    if t0 <= int(st.time_step) <= t_end and all(r[0] != int(st.time_step) for r in rows):
+        x, y, h = body.pose(float(st.position[0]), float(st.position[1]), float(getattr(st, "orientation", 0.0)))
+        h0 = _unwrap_step(rows[0][4] if rows else None, h, math.pi)
+        start = (int(st.time_step), body.shape, x, y, h0, max(body.length, body.width), min(body.length, body.width))
+        rows = sorted([start, *rows], key=lambda r: int(r[0]))
+    if not rows:
+        notes.append(f"skipped {where}: no occupancy within the horizon")
+        return None
+    poses = [((k - t0) * dt, cx, cy, h) for k, _shape, cx, cy, h, _ln, _wd in rows]
+    item.update(shape=body.shape, length=body.length, width=body.width, position=list(poses[0][1:3]),
+                heading=poses[0][3])
+    if len(poses) > 1:
+        item["trajectory"] = [list(p) for p in poses]
+    unc, misfit = set_uncertainty(body, rows, dt, t0)
+    if unc is None:
+        notes.append(f"{where}: set-based prediction as its {body.shape} at each step's occupancy (no larger)")
+        return item
+    item["uncertainty"] = unc
+    notes.append(f"{where}: set-based prediction as an uncertain position: its {body.shape} at the centre of each "
+                 f"step's occupancy, the occupancy's growth beyond it a Gaussian error of sigma "
+                 f"[{unc['sigma'][0]:.3g}, {unc['sigma'][1]:.3g}] m + [{unc['growth'][0]:.3g}, "
+                 f"{unc['growth'][1]:.3g}] m/s along and across (a position spread evenly over the set; "
+                 f"the fit is within {misfit:.2g} m)")
     return item

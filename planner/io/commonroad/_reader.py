@@ -11,8 +11,10 @@ core planner runs without it.  Conventions of the mapping:
 * **Obstacles**: dynamic, static and environment obstacles (road boundaries and phantoms only on
   request), kinds from :data:`TYPE_TO_KIND`, shapes: rectangle -> rectangle, circle -> circle,
   polygon -> its minimum-area enclosing rectangle.  Trajectory predictions become our timed
-  ``trajectory`` over the horizon; set-based predictions the rectangle (or circle) that covers
-  every time step's occupancy, at the centre of that step's enclosing rectangle (conservative).
+  ``trajectory`` over the horizon; a dynamic obstacle's set-based prediction its own body at the
+  centre of each step's occupancy, the occupancy's growth beyond the body its position's
+  ``uncertainty`` (a position spread evenly over the set, fitted by sigma + growth * t); a
+  phantom's the rectangle (or circle) that covers every step's occupancy (conservative).
   Outside the times a file gives, an obstacle rests at its first or last pose (CommonRoad: absent).
   The ego's own copy (same id as the planning problem, or at the ego's start at t = 0) is dropped.
 * **Map**: each lanelet -> a map area (road, sidewalk, crosswalk by lanelet type) and a lane;

@@ -125,25 +125,59 @@ def test_moving_obstacle_at_one_second_matches_the_prediction(name: str, oid: st
     assert math.hypot(float(vx[0]), float(vy[0])) == pytest.approx(state.velocity, rel=0.05, abs=0.05)
 
 
-def test_set_based_prediction_is_a_conservative_envelope() -> None:
-    import shapely
-
+def test_set_based_prediction_is_an_uncertain_position() -> None:
+    """The pedestrian of T-26 (a circle of 0.6 m, occupancies growing to 4 m along its walk): its own
+    body moves with each step's occupancy, and the occupancy's growth is its position's uncertainty."""
     path = DATA / "OSC_PedestrianCollision-1_1_T-26.xml"
     sc = import_commonroad(path)
     cr, _, _ = read_commonroad(path)
     ped_cr = next(o for o in cr.dynamic_obstacles if o.obstacle_id == 35)
     ped = sc.obstacle("35")
-    assert ped.trajectory is not None and ped.shape == "rectangle"
+    assert ped.shape == "circle" and ped.length == pytest.approx(2 * ped_cr.obstacle_shape.radius)
+    assert ped.uncertainty is not None and ped.trajectory is not None
+    assert ped.uncertainty.growth[0] > 0.2 > ped.uncertainty.growth[1]  # the set grows along the walk
+    assert any("35: set-based prediction as an uncertain position" in n for n in sc.source.notes)  # type: ignore[union-attr]
     for ts, occ in ped_cr.prediction.occupancies.items():
         k = int(getattr(ts, "start", ts))
         if k > sc.horizon.steps:
             continue
-        x, y, h, _, _ = ped.states(np.array([k * cr.dt]))
-        c, s = math.cos(h[0]), math.sin(h[0])
-        a, b = ped.length / 2 + 1e-6, ped.width / 2 + 1e-6
-        ours = shapely.Polygon([(x[0] + c * u - s * v, y[0] + s * u + c * v)
-                                for u, v in ((a, b), (-a, b), (-a, -b), (a, -b))])
-        assert ours.contains(occ.shapely_object), k
+        x, y, *_ = ped.states(np.array([k * cr.dt]))
+        centre = occ.shapely_object.minimum_rotated_rectangle.centroid
+        assert (float(x[0]), float(y[0])) == pytest.approx((centre.x, centre.y), abs=1e-6), k
+
+
+def test_set_based_growth_is_read_as_sigma_and_growth(tmp_path: Path) -> None:
+    """A file built here: a pedestrian whose occupancy rectangles grow linearly beyond its body, by
+    2 sqrt(3) (sigma + growth t) on each side (the set of a position spread evenly with that standard
+    deviation); the import gives back sigma and growth."""
+    from commonroad.common.file_writer import CommonRoadFileWriter
+    from commonroad.common.util import FileFormat
+    from commonroad.common.writer.file_writer_interface import OverwriteExistingFile
+    from commonroad.geometry.occupancy.rect_occupancy import RectOccupancy
+    from commonroad.prediction.prediction import SetBasedPrediction
+    from shapely import Point
+
+    src = DATA / "OSC_PedestrianCollision-1_1_T-26.xml"
+    cr, problems, _ = read_commonroad(src)
+    ped = next(o for o in cr.dynamic_obstacles if o.obstacle_id == 35)
+    x0, y0 = (float(v) for v in ped.initial_state.position)
+    body = 2 * float(ped.obstacle_shape.radius)
+    sigma, growth, heading, speed = (0.1, 0.05), (0.4, 0.1), 0.3, 1.5
+    occupancies = {}
+    for k in range(1, 31):
+        t = k * cr.dt
+        side = [body + 2 * math.sqrt(3) * (s + g * t) for s, g in zip(sigma, growth, strict=True)]
+        centre = Point(x0 + speed * t * math.cos(heading), y0 + speed * t * math.sin(heading))
+        occupancies[k] = RectOccupancy(rect_center=centre, length=side[0], width=side[1], orientation=heading)
+    ped.prediction = SetBasedPrediction(1, occupancies)
+    path = tmp_path / "growing.xml"
+    CommonRoadFileWriter(cr, problems, author="csplan test", affiliation="", source="built in the test", tags=set(),
+                         file_format=FileFormat.XML).write_to_file(str(path), OverwriteExistingFile.ALWAYS)
+    sc = import_commonroad(path, duration=2.0)
+    unc = sc.obstacle("35").uncertainty
+    assert unc is not None
+    # the initial state (certain, at t = 0) is one of the fitted steps: the fit is close, not exact
+    assert unc.sigma == pytest.approx(sigma, abs=0.02) and unc.growth == pytest.approx(growth, abs=0.02)
 
 
 def test_polygons_become_minimum_area_rectangles() -> None:
