@@ -245,14 +245,16 @@ def severity_field(
         g = obstacle_geometry(o, fp)
         if is_certain(o):
             s = obstacle_samples(o, np.asarray(t, dtype=float))
-            total += obstacle_severity(shape_code(o), xs, ys, h, v, fp.offsets, *s, g.a, g.b, g.d,
-                                       scenario.severity_value(o))
+            total += obstacle_severity(shape_code(o), xs, ys, h, v, fp.offsets, s[0], s[1], s[2], s[3], s[4], s[5],
+                                       g.a, g.b, g.d, scenario.severity_value(o))
             continue
         # the parts at FIELD_SHIFTS shifts of their strata (as at that many samples), all at time t
         sq = np.zeros(xs.shape)
         for c, s in obstacle_parts(scenario, o, np.full(FIELD_SHIFTS, float(t))):
             for j in range(FIELD_SHIFTS):
-                cs = obstacle_severity(shape_code(o), xs, ys, h, v, fp.offsets, *s[j], g.a, g.b, g.d, c)
+                q = s[j]
+                cs = obstacle_severity(shape_code(o), xs, ys, h, v, fp.offsets, q[0], q[1], q[2], q[3], q[4], q[5],
+                                       g.a, g.b, g.d, c)
                 sq += cs * cs / FIELD_SHIFTS
         total += np.sqrt(sq)
     return total

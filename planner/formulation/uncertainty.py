@@ -1,21 +1,27 @@
 """Uncertain obstacle positions: the expected severity of eq. (12) by a deterministic quadrature.
 
 An obstacle's :class:`planner.model.scenario.Uncertainty` is a Gaussian error ``e`` of its position
-in its own frame (along, across its heading at that time), ``e ~ N(0, diag(sigma(t))^2)`` with
-``sigma(t) = sigma + growth * t``; its velocity is the mean motion's.  The planner minimises
+in its own frame (along, across its heading at that time), ``e = diag(sigma(t)) z`` with
+``z ~ N(0, I)`` and ``sigma(t) = sigma + growth * t``; its velocity is the mean motion's.  The
+planner minimises the expected J1,
 
     E[J1] = sum_i C_i^2 int V_r^2 E[f_i(p(t) - m_i(t) - R(h_i(t)) e)^2] dt,
 
-(eq. 12 with each obstacle's shape value in expectation; ``V_r`` is the relative speed to the mean
-motion, which is certain).  The expectation is a tensor Gauss-Hermite quadrature in the obstacle's
-frame: standard normal nodes ``xi_k = (xi_along, xi_across)`` with weights ``w_k`` summing to 1.
-Part k of the obstacle sits at ``m(t) + R(h(t)) diag(sigma(t)) xi_k``, moves with the mean's
+eq. (12) with each obstacle's shape value squared in expectation (``V_r``, the relative speed to the
+mean motion, is certain).  The expectation is a quadrature over ``z``: the obstacle becomes K
+weighted parts; part k sits at ``m(t) + R(h(t)) diag(sigma(t)) z_k(t)``, moves with the mean's
 velocity and carries ``C sqrt(w_k)``, so its ``cs^2`` is ``w_k`` times the obstacle's there and the
-sum of the parts' ``cs^2`` is the quadrature of ``E[cs^2]``.  Every consumer (the transcription's
-slots, the global stage's rows, the reports) sums parts and needs no kernel of its own.
+parts' ``cs^2`` sum to the quadrature of ``E[cs^2]``.  Every consumer (the transcription's slots,
+the global stage's rows, the reports) sums parts and needs no kernel of its own.
 
-The number of nodes per dimension follows the largest sigma over the horizon against the
-obstacle's grown semi-extent in that dimension (:data:`NODE_RULE`, measured in docs/uncertainty.md);
+The nodes are a tensor product of equal-probability strata per dimension (``n`` strata, weights
+``1 / n`` each), each node the normal quantile of a point of its stratum; the point moves through
+its stratum from one sample to the next (:func:`strata`), so the J1 quadrature over a run of
+samples sees many more nodes than K.  A fixed rule (Gauss-Hermite) puts each node's weight at one
+offset, and the shape value's steep edge turns its error into a staircase: measured in
+docs/uncertainty.md, 9 Gauss-Hermite nodes per dimension miss a graze by up to 20 % where 3 strata
+shifted per sample stay within 5 %.  The number of strata per dimension follows the largest sigma
+over the horizon against the obstacle's grown semi-extent in that dimension (:data:`NODE_RULE`);
 a dimension with zero sigma and zero growth has the single node 0, and a certain obstacle is its
 one part: the obstacle itself, bit for bit.
 """
@@ -31,19 +37,24 @@ from planner.formulation.problem import j1_quadrature
 from planner.model.scenario import Obstacle, Scenario, Uncertainty
 from planner.model.severity import obstacle_severity
 
-NODE_RULE: tuple[tuple[float, int], ...] = ((0.0, 1), (0.1, 2), (0.25, 3), (0.5, 4), (1.0, 5), (2.0, 7))
-"""(largest ratio, nodes): a dimension whose largest sigma over the horizon is at most ``ratio``
-times the obstacle's grown semi-extent there gets ``nodes`` strata; above the last ratio,
-:data:`MAX_NODES`.  A dimension with zero sigma and zero growth has the one node 0."""
-MAX_NODES = 9
+NODE_RULE: tuple[tuple[float, int], ...] = ((0.25, 2), (0.6, 3), (1.2, 4), (2.5, 5))
+"""(largest ratio, strata): a dimension whose largest sigma over the horizon is at most ``ratio``
+times the obstacle's grown semi-extent there gets that many strata; above the last ratio,
+:data:`MAX_NODES`.  A dimension with zero sigma and zero growth has the one node 0.  Measured in
+docs/uncertainty.md (``bench/bench_uncertainty.py``)."""
+MAX_NODES = 6
 """Strata of a dimension whose sigma exceeds every ratio of :data:`NODE_RULE`."""
 NODE_BOUND = 4.0
 """Largest standard normal node: the strata's points stay within +-4 sigma of the mean (beyond it
 lies 6e-5 of the probability), so an obstacle's reach grows by at most 4 sigma."""
-DITHER = ((math.sqrt(5.0) - 1.0) / 2.0, math.sqrt(2.0) - 1.0)
+PLASTIC = 1.324717957244746
+"""The plastic number, the real root of x^3 = x + 1."""
+DITHER = (1.0 / PLASTIC, 1.0 / PLASTIC**2)
 """Per dimension (along, across): the step ``g`` of the strata's shift ``u_j = frac(1/2 + j g)`` from
-one sample j to the next (a Kronecker sequence: any run of consecutive samples sees shifts spread
-evenly over [0, 1), in both dimensions together, and every other sample too)."""
+one sample j to the next: the two-dimensional Kronecker sequence of the plastic number (Roberts'
+R2 sequence), whose points spread most evenly over the unit square of any such sequence, so a run
+of consecutive samples sees both dimensions' shifts spread over [0, 1)^2 (and every other sample too).
+Measured against (phi, sqrt 2 - 1): a graze of a pedestrian within 2 % with 3 strata, not 8 %."""
 
 _X = np.linspace(-NODE_BOUND, NODE_BOUND, 8001)
 _P = np.array([0.5 * math.erfc(-x / math.sqrt(2.0)) for x in _X])
@@ -56,7 +67,7 @@ def normal_quantile(p: np.ndarray) -> np.ndarray:
 
 
 def nodes_for(ratio: float) -> int:
-    """Strata of a dimension whose largest sigma is ``ratio`` (> 0) times the grown semi-extent."""
+    """Strata (at least 2) of a dimension whose largest sigma is ``ratio`` (> 0) times the grown semi-extent."""
     for bound, n in NODE_RULE:
         if ratio <= bound:
             return n
@@ -101,10 +112,8 @@ def part_nodes(scenario: Scenario, obstacle: Obstacle, t: np.ndarray) -> tuple[n
     zero), weights ``1 / K``; one part at (0, 0) of weight 1 for a certain obstacle."""
     t = np.asarray(t, dtype=float).reshape(-1)
     na, nc = node_counts(scenario, obstacle)
-    unc = obstacle.uncertainty
-    certain = unc is None or unc.certain
-    xa = np.zeros((1, t.size)) if certain or unc is None or not (unc.sigma[0] or unc.growth[0]) else strata(na, t.size, 0)
-    xc = np.zeros((1, t.size)) if certain or unc is None or not (unc.sigma[1] or unc.growth[1]) else strata(nc, t.size, 1)
+    xa = strata(na, t.size, 0) if na > 1 else np.zeros((1, t.size))
+    xc = strata(nc, t.size, 1) if nc > 1 else np.zeros((1, t.size))
     xi = np.stack(np.broadcast_arrays(xa[:, None, :], xc[None, :, :]), axis=-1).reshape(-1, t.size, 2)
     return xi, np.full(xi.shape[0], 1.0 / xi.shape[0])
 
@@ -172,7 +181,8 @@ def monte_carlo_j1(scenario: Scenario, obstacle: Obstacle, t: np.ndarray, states
         xi = rng.standard_normal((min(batch, samples - lo), 2))
         s = displaced_samples(obstacle, t, xi)  # (B, T, 6)
         cs = obstacle_severity(shape_code(obstacle), states[:, 0], states[:, 1], states[:, 2], states[:, 3],
-                               fp.offsets, *(s[..., i] for i in range(6)), g.a, g.b, g.d, c)
+                               fp.offsets, s[..., 0], s[..., 1], s[..., 2], s[..., 3], s[..., 4], s[..., 5],
+                               g.a, g.b, g.d, c)
         values += [j1_quadrature(row * row, step, rule="simpson") for row in np.asarray(cs)]
     v = np.asarray(values)
     return float(v.mean()), float(v.std(ddof=1) / math.sqrt(v.size))

@@ -78,9 +78,10 @@ def obstacle_key(scenario: Scenario, obstacle: Obstacle) -> ObstacleKey:
 
 def part_keys(key: ObstacleKey, parts: int) -> list[ObstacleKey]:
     """The keys of the ``parts`` rows of an obstacle of ``key``
-    (:func:`planner.formulation.uncertainty.obstacle_parts`): the obstacle's own key for its one part when certain, ``(key, k)`` for part k otherwise.  The
-    parts follow from the key, the ego and the horizon (which name the stage cache), so a part's
-    term is never taken for another's or another sigma's."""
+    (:func:`planner.formulation.uncertainty.obstacle_parts`): the obstacle's own key for its one
+    part when certain, ``(key, k)`` for part k otherwise.  The parts follow from the key, the ego
+    and the horizon (which name the stage cache), so a part's term is never taken for another's
+    or another sigma's."""
     return [key] if parts == 1 else [(key, k) for k in range(parts)]
 
 
@@ -363,7 +364,8 @@ class Roller:
         if terms.shape[-1] == self.n_obstacles and np.array_equal(self.groups, np.arange(self.n_obstacles)):
             return terms
         out = np.zeros(terms.shape[:-1] + (self.n_obstacles,))
-        np.add.at(out, (..., self.groups), terms)
+        for row, i in enumerate(self.groups):
+            out[..., i] += terms[..., row]
         return out
 
     def sums(self, smp: Samples, ti: np.ndarray, chunk: int, table: _ObstacleTable | None = None) -> np.ndarray:

@@ -148,8 +148,13 @@ def _set_based(rows: list[tuple[Any, ...]], t0: int, dt: float) -> tuple[str, fl
     circles = all(r[1] == "circle" for r in rows)
     length = max(r[5] for r in rows)
     width = max(r[6] for r in rows)
-    poses = [((k - t0) * dt, cx, cy, h) for k, _shape, cx, cy, h, _ln, _wd in rows]
-    return ("circle" if circles else "rectangle"), length, (length if circles else width), poses
+    poses = _poses(rows, t0, dt)
+    return ("circle" if circles else "rectangle"), float(length), float(length if circles else width), poses
+
+
+def _poses(rows: list[tuple[Any, ...]], t0: int, dt: float) -> list[tuple[float, ...]]:
+    """(t, x, y, heading) of each row of :func:`_occupancy_rows`."""
+    return [(float((k - t0) * dt), float(cx), float(cy), float(h)) for k, _shape, cx, cy, h, _ln, _wd in rows]
 
 
 UNIFORM_SIGMA = 1.0 / math.sqrt(3.0)
@@ -265,7 +270,7 @@ def _uncertain_item(item: dict[str, Any], o: Any, t0: int, t_end: int, dt: float
     if not rows:
         notes.append(f"skipped {where}: no occupancy within the horizon")
         return None
-    poses = [((k - t0) * dt, cx, cy, h) for k, _shape, cx, cy, h, _ln, _wd in rows]
+    poses = _poses(rows, t0, dt)
     item.update(shape=body.shape, length=body.length, width=body.width, position=list(poses[0][1:3]),
                 heading=poses[0][3])
     if len(poses) > 1:
