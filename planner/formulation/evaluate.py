@@ -184,15 +184,27 @@ FINE_BOUND = 100
 points x 100 obstacles, the service's limits, are 8 million values)."""
 
 
+UNCERTAIN_FINE = 4
+"""A scene with an uncertain obstacle is integrated on this many times the sub-points (at most
+``2 * FINE_BOUND`` per interval): its parts' strata shift from sample to sample, and a near miss
+whose expected J1 comes from the error's tail (a part rarely reaching the path) is averaged over
+4x the shifts (docs/uncertainty.md: a pass one sigma outside a growing rectangle within 3 %, not 18 %)."""
+
+
 def fine_j1_by_obstacle(scenario: Scenario, controls: np.ndarray, per_interval: int = 10) -> dict[str, float]:
     """Each obstacle's term of eq. (12), ``J1_i = ∫ cs_i^2 dt``, by the fine quadrature of :func:`fine_j1`.
 
-    Obstacles that cannot reach the ego within the horizon (:func:`relevant_obstacles`) are 0.
+    Obstacles that cannot reach the ego within the horizon (:func:`relevant_obstacles`) are 0; an
+    uncertain obstacle's is its expected term (:func:`severity_along`), on :data:`UNCERTAIN_FINE`
+    times the sub-points.
     """
     opts = PlannerOptions()
     rel = relevant_obstacles(scenario, footprint_of(scenario.ego))
     rule = quadrature_substeps(scenario, rel, opts.sample_spacing, opts.samples_per_feature, opts.max_substeps)
-    t, xs = fine_states(scenario, controls, 2 * max(per_interval, min(rule.wanted, FINE_BOUND)))
+    points = 2 * max(per_interval, min(rule.wanted, FINE_BOUND))
+    if not all(is_certain(o) for o in rel):
+        points = min(UNCERTAIN_FINE * points, 2 * FINE_BOUND)
+    t, xs = fine_states(scenario, controls, points)
     out = dict.fromkeys((o.id for o in scenario.obstacles), 0.0)
     if rel:
         for oid, cs in severity_along(scenario, t, xs, rel).items():

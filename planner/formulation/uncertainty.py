@@ -37,12 +37,14 @@ from planner.formulation.problem import j1_quadrature
 from planner.model.scenario import Obstacle, Scenario, Uncertainty
 from planner.model.severity import obstacle_severity
 
-NODE_RULE: tuple[tuple[float, int], ...] = ((0.25, 2), (0.6, 3), (1.2, 4), (2.5, 5))
+NODE_RULE: tuple[tuple[float, int], ...] = ((0.25, 2), (1.5, 3), (3.0, 4))
 """(largest ratio, strata): a dimension whose largest sigma over the horizon is at most ``ratio``
 times the obstacle's grown semi-extent there gets that many strata; above the last ratio,
-:data:`MAX_NODES`.  A dimension with zero sigma and zero growth has the one node 0.  Measured in
-docs/uncertainty.md (``bench/bench_uncertainty.py``)."""
-MAX_NODES = 6
+:data:`MAX_NODES`.  A dimension with zero sigma and zero growth has the one node 0.  Measured
+against Monte Carlo (docs/uncertainty.md, ``bench/bench_uncertainty.py``): 2 strata up to a
+quarter of the semi-extent within 1.5 %, 3 strata up to sigma as large as the obstacle (a ratio of
+1.3) within 2.3 %, where 2 strata err by up to 5 %; the ratios above 1.5 are a margin, unmeasured."""
+MAX_NODES = 5
 """Strata of a dimension whose sigma exceeds every ratio of :data:`NODE_RULE`."""
 NODE_BOUND = 4.0
 """Largest standard normal node: the strata's points stay within +-4 sigma of the mean (beyond it

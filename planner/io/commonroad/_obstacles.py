@@ -257,16 +257,10 @@ def obstacle_item(role: str, o: Any, t0: int, t_end: int, dt: float, notes: list
 def _uncertain_item(item: dict[str, Any], o: Any, t0: int, t_end: int, dt: float, where: str,
                     notes: list[str]) -> dict[str, Any] | None:
     """``item`` of a dynamic obstacle ``o`` with a set-based prediction: its body, moving with the
-    centre of its initial state and then of each step's occupancy, and the occupancy's growth
-    beyond the body as its position's uncertainty (:func:`set_uncertainty`)."""
+    centre of each step's occupancy, and the occupancy's growth beyond the body as its position's
+    uncertainty (:func:`set_uncertainty`)."""
     body = _body(o.obstacle_shape, where)
     rows = _occupancy_rows(o.prediction.occupancies, t0, t_end)
-    st = o.initial_state
-    if t0 <= int(st.time_step) <= t_end and all(r[0] != int(st.time_step) for r in rows):
-        x, y, h = body.pose(float(st.position[0]), float(st.position[1]), float(getattr(st, "orientation", 0.0)))
-        h0 = _unwrap_step(rows[0][4] if rows else None, h, math.pi)
-        start = (int(st.time_step), body.shape, x, y, h0, max(body.length, body.width), min(body.length, body.width))
-        rows = sorted([start, *rows], key=lambda r: int(r[0]))
     if not rows:
         notes.append(f"skipped {where}: no occupancy within the horizon")
         return None

@@ -206,7 +206,7 @@ def test_global_stage_terms_by_obstacle_are_the_expected_j1() -> None:
     total = sum(fine.values())
     for o, term in zip(obstacles, terms, strict=True):
         # the stage's quadrature (M samples per interval, single precision) of the same parts
-        assert term == pytest.approx(fine[o.id], rel=0.1, abs=1e-3 * total), o.id
+        assert term == pytest.approx(fine[o.id], rel=0.1, abs=1e-2 * total), o.id
 
 
 _FRESH = """

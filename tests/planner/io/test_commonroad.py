@@ -176,8 +176,7 @@ def test_set_based_growth_is_read_as_sigma_and_growth(tmp_path: Path) -> None:
     sc = import_commonroad(path, duration=2.0)
     unc = sc.obstacle("35").uncertainty
     assert unc is not None
-    # the initial state (certain, at t = 0) is one of the fitted steps: the fit is close, not exact
-    assert unc.sigma == pytest.approx(sigma, abs=0.02) and unc.growth == pytest.approx(growth, abs=0.02)
+    assert unc.sigma == pytest.approx(sigma, abs=1e-3) and unc.growth == pytest.approx(growth, abs=1e-3)
 
 
 def test_polygons_become_minimum_area_rectangles() -> None:
