@@ -22,6 +22,7 @@ from planner.formulation.evaluate import (
     obstacle_geometry,
     relevant_obstacles,
     severity_along,
+    severity_field,
 )
 from planner.formulation.transcription import transcribe
 from planner.formulation.uncertainty import (
@@ -243,3 +244,13 @@ def _env() -> dict[str, Any]:
     import os
 
     return {**os.environ, "PYTHONPATH": str(ROOT)}
+
+
+def test_the_heat_map_spreads_an_uncertain_obstacle() -> None:
+    """The expected severity field is lower at the mean and reaches further than the certain one."""
+    certain = street([{"id": "o", **SHAPES["circle"], "position": [12.0, 0.0]}])
+    unsure = _with_uncertainty(certain, {"o"}, (1.0, 1.0))
+    xs = np.array([12.0, 12.0, 12.0])
+    ys = np.array([0.0, 3.5, 5.0])  # the mean, beyond the certain shape's reach, further out
+    a, b = severity_field(certain, 0.0, xs, ys), severity_field(unsure, 0.0, xs, ys)
+    assert b[0] < a[0] and b[1] > a[1] == 0.0 and b[1] > b[2] >= 0.0
