@@ -21,6 +21,8 @@ import math
 import platform
 import statistics
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -71,32 +73,53 @@ def _timed(fn: Any) -> tuple[float, PlanResult]:
     return time.perf_counter() - t, got
 
 
+@contextmanager
+def strata_rule(n: int | None) -> Iterator[None]:
+    """Within it, every uncertain dimension has ``n`` strata (None: :data:`NODE_RULE`'s)."""
+    saved = unc.NODE_RULE, unc.MAX_NODES
+    if n is not None:
+        unc.NODE_RULE, unc.MAX_NODES = (), n
+    try:
+        yield
+    finally:
+        unc.NODE_RULE, unc.MAX_NODES = saved
+
+
+VARIANTS: dict[str, int | None] = {"certain": None, "uncertain": None, "uncertain_2_strata": 2}
+"""The scenes timed: as it is, sigma on three obstacles with the chosen rule, and with 2 strata."""
+
+
 def bench_time(name: str, repeats: int) -> dict[str, Any]:
     sc = load_scenario(ROOT / "scenarios" / name)
     base = plan(sc)
     top = [oid for oid, _, _ in base.top_contributors(len(sc.obstacles))]
-    scenes = {"certain": sc, "uncertain": with_uncertainty(sc, set(top[:3]))}
+    scenes = {k: sc if k == "certain" else with_uncertainty(sc, set(top[:3])) for k in VARIANTS}
     out: dict[str, Any] = {"scenario": name, "uncertain_obstacles": top[:3],
                            "parts": {o.id: unc.part_count(scenes["uncertain"], o)
                                      for o in scenes["uncertain"].obstacles if o.id in top[:3]}}
     times: dict[str, list[float]] = {f"{k}_{w}": [] for k in scenes for w in ("cold", "warm")}
-    bases = {k: plan(s) for k, s in scenes.items()}  # builds each problem once
+    bases = {}
+    for k, s in scenes.items():
+        with strata_rule(VARIANTS[k]):
+            bases[k] = plan(s)  # builds each problem once
     moved = {k: dragged(s, top) for k, s in scenes.items()}
     for _ in range(repeats):
         for k, s in scenes.items():
-            DEFAULT_CACHE.forget_global_stages()
-            dt, got = _timed(lambda s=s: plan(s))
-            times[f"{k}_cold"].append(dt)
-            out[f"J1_{k}"] = got.J1_level1
-            DEFAULT_CACHE.forget_global_stages()
-            plan(s)  # the stage cache holds the plan before the drag
-            dt, _ = _timed(lambda k=k: plan(moved[k], previous=bases[k]))
-            times[f"{k}_warm"].append(dt)
+            with strata_rule(VARIANTS[k]):
+                DEFAULT_CACHE.forget_global_stages()
+                dt, got = _timed(lambda s=s: plan(s))
+                times[f"{k}_cold"].append(dt)
+                out[f"J1_{k}"] = got.J1_level1
+                DEFAULT_CACHE.forget_global_stages()
+                plan(s)  # the stage cache holds the plan before the drag
+                dt, _ = _timed(lambda k=k: plan(moved[k], previous=bases[k]))
+                times[f"{k}_warm"].append(dt)
     for w in ("cold", "warm"):
-        out[f"{w}_certain_ms"] = 1000 * statistics.median(times[f"certain_{w}"])
-        out[f"{w}_uncertain_ms"] = 1000 * statistics.median(times[f"uncertain_{w}"])
-        out[f"{w}_ratio"] = statistics.median(u / c for u, c in zip(times[f"uncertain_{w}"], times[f"certain_{w}"],
-                                                                   strict=True))
+        for k in scenes:
+            out[f"{w}_{k}_ms"] = 1000 * statistics.median(times[f"{k}_{w}"])
+            out[f"{w}_{k}_ratio"] = statistics.median(
+                u / c for u, c in zip(times[f"{k}_{w}"], times[f"certain_{w}"], strict=True))
+        out[f"{w}_ratio"] = out[f"{w}_uncertain_ratio"]
     return out
 
 
@@ -154,12 +177,8 @@ def gauss_hermite(n: int) -> tuple[np.ndarray, np.ndarray]:
 
 def forced_strata(sc: Scenario, controls: np.ndarray, n: int) -> float:
     """The parts' expected term with ``n`` strata per dimension (instead of :data:`NODE_RULE`'s)."""
-    saved = unc.NODE_RULE, unc.MAX_NODES
-    unc.NODE_RULE, unc.MAX_NODES = (), n
-    try:
+    with strata_rule(n):
         return fine_j1_by_obstacle(sc, controls)["o"]
-    finally:
-        unc.NODE_RULE, unc.MAX_NODES = saved
 
 
 def bench_accuracy() -> list[dict[str, Any]]:
@@ -207,8 +226,10 @@ def main() -> None:
             row = bench_time(name, args.repeats)
             out["time"].append(row)
             print(f"{name:<22} parts {row['parts']}  cold {row['cold_certain_ms']:.0f} -> "
-                  f"{row['cold_uncertain_ms']:.0f} ms (x{row['cold_ratio']:.2f})  warm {row['warm_certain_ms']:.0f} -> "
-                  f"{row['warm_uncertain_ms']:.0f} ms (x{row['warm_ratio']:.2f})", flush=True)
+                  f"{row['cold_uncertain_ms']:.0f} ms (x{row['cold_ratio']:.2f}; 2 strata "
+                  f"x{row['cold_uncertain_2_strata_ratio']:.2f})  warm {row['warm_certain_ms']:.0f} -> "
+                  f"{row['warm_uncertain_ms']:.0f} ms (x{row['warm_ratio']:.2f}; 2 strata "
+                  f"x{row['warm_uncertain_2_strata_ratio']:.2f})", flush=True)
     if not args.skip_accuracy:
         out["accuracy"] = bench_accuracy()
         out["worst_error"] = max(abs(r["error"]) for r in out["accuracy"] if r["path"] != "near_1sigma")

@@ -19,10 +19,10 @@ The nodes are a tensor product of equal-probability strata per dimension (``n`` 
 its stratum from one sample to the next (:func:`strata`), so the J1 quadrature over a run of
 samples sees many more nodes than K.  A fixed rule (Gauss-Hermite) puts each node's weight at one
 offset, and the shape value's steep edge turns its error into a staircase: measured in
-docs/uncertainty.md, 9 Gauss-Hermite nodes per dimension miss a graze by up to 20 % where 3 strata
-shifted per sample stay within 5 %.  The number of strata per dimension follows the largest sigma
-over the horizon against the obstacle's grown semi-extent in that dimension (:data:`NODE_RULE`);
-a dimension with zero sigma and zero growth has the single node 0, and a certain obstacle is its
+docs/uncertainty.md, 9 Gauss-Hermite nodes per dimension miss a near pass by up to 10 % where 2 or
+3 strata shifted per sample stay within 2.5 %.  The number of strata per dimension follows the
+largest sigma over the horizon against the obstacle's grown semi-extent in that dimension
+(:data:`NODE_RULE`); a dimension with zero sigma and zero growth has the single node 0, and a certain obstacle is its
 one part: the obstacle itself, bit for bit.
 """
 
@@ -37,13 +37,14 @@ from planner.formulation.problem import j1_quadrature
 from planner.model.scenario import Obstacle, Scenario, Uncertainty
 from planner.model.severity import obstacle_severity
 
-NODE_RULE: tuple[tuple[float, int], ...] = ((0.25, 2), (1.5, 3), (3.0, 4))
+NODE_RULE: tuple[tuple[float, int], ...] = ((1.0, 2), (2.0, 3), (4.0, 4))
 """(largest ratio, strata): a dimension whose largest sigma over the horizon is at most ``ratio``
 times the obstacle's grown semi-extent there gets that many strata; above the last ratio,
-:data:`MAX_NODES`.  A dimension with zero sigma and zero growth has the one node 0.  Measured
-against Monte Carlo (docs/uncertainty.md, ``bench/bench_uncertainty.py``): 2 strata up to a
-quarter of the semi-extent within 1.5 %, 3 strata up to sigma as large as the obstacle (a ratio of
-1.3) within 2.3 %, where 2 strata err by up to 5 %; the ratios above 1.5 are a margin, unmeasured."""
+:data:`MAX_NODES`.  A dimension with zero sigma and zero growth has the one node 0.  Chosen from
+the measured trade-off (docs/uncertainty.md, ``bench/bench_uncertainty.py``): against Monte Carlo,
+2 strata stay within 1 % up to a ratio of 0.9, 3 strata are needed where sigma grows to 1.3 times
+the semi-extent (2 err by 3.6 % there, 7 % a sigma outside); each part costs the local solves
+about as much as an obstacle.  The ratios above 2 are a margin, unmeasured."""
 MAX_NODES = 5
 """Strata of a dimension whose sigma exceeds every ratio of :data:`NODE_RULE`."""
 NODE_BOUND = 4.0

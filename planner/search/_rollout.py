@@ -79,10 +79,10 @@ def obstacle_key(scenario: Scenario, obstacle: Obstacle) -> ObstacleKey:
 def part_keys(key: ObstacleKey, parts: int) -> list[ObstacleKey]:
     """The keys of the ``parts`` rows of an obstacle of ``key``
     (:func:`planner.formulation.uncertainty.obstacle_parts`): the obstacle's own key for its one
-    part when certain, ``(key, k)`` for part k otherwise.  The parts follow from the key, the ego
-    and the horizon (which name the stage cache), so a part's term is never taken for another's
-    or another sigma's."""
-    return [key] if parts == 1 else [(key, k) for k in range(parts)]
+    part when certain, ``(key, k, parts)`` for part k otherwise.  The parts follow from the key,
+    their number, the ego and the horizon (which name the stage cache), so a part's term is never
+    taken for another's or another sigma's."""
+    return [key] if parts == 1 else [(key, k, parts) for k in range(parts)]
 
 
 @dataclass(frozen=True)
