@@ -85,8 +85,8 @@ def strata_rule(n: int | None) -> Iterator[None]:
         unc.NODE_RULE, unc.MAX_NODES = saved
 
 
-VARIANTS: dict[str, int | None] = {"certain": None, "uncertain": None, "uncertain_2_strata": 2}
-"""The scenes timed: as it is, sigma on three obstacles with the chosen rule, and with 2 strata."""
+VARIANTS: dict[str, int | None] = {"certain": None, "uncertain": None, "uncertain_3_strata": 3}
+"""The scenes timed: as it is, sigma on three obstacles with the chosen rule, and with 3 strata."""
 
 
 def bench_time(name: str, repeats: int) -> dict[str, Any]:
@@ -110,6 +110,7 @@ def bench_time(name: str, repeats: int) -> dict[str, Any]:
                 dt, got = _timed(lambda s=s: plan(s))
                 times[f"{k}_cold"].append(dt)
                 out[f"J1_{k}"] = got.J1_level1
+                out[f"status_{k}"] = f"{got.status} (level 2: {got.info.get('level2_solver', '')})"
                 DEFAULT_CACHE.forget_global_stages()
                 plan(s)  # the stage cache holds the plan before the drag
                 dt, _ = _timed(lambda k=k: plan(moved[k], previous=bases[k]))
@@ -226,10 +227,10 @@ def main() -> None:
             row = bench_time(name, args.repeats)
             out["time"].append(row)
             print(f"{name:<22} parts {row['parts']}  cold {row['cold_certain_ms']:.0f} -> "
-                  f"{row['cold_uncertain_ms']:.0f} ms (x{row['cold_ratio']:.2f}; 2 strata "
-                  f"x{row['cold_uncertain_2_strata_ratio']:.2f})  warm {row['warm_certain_ms']:.0f} -> "
-                  f"{row['warm_uncertain_ms']:.0f} ms (x{row['warm_ratio']:.2f}; 2 strata "
-                  f"x{row['warm_uncertain_2_strata_ratio']:.2f})", flush=True)
+                  f"{row['cold_uncertain_ms']:.0f} ms (x{row['cold_ratio']:.2f}; 3 strata "
+                  f"x{row['cold_uncertain_3_strata_ratio']:.2f})  warm {row['warm_certain_ms']:.0f} -> "
+                  f"{row['warm_uncertain_ms']:.0f} ms (x{row['warm_ratio']:.2f}; 3 strata "
+                  f"x{row['warm_uncertain_3_strata_ratio']:.2f})", flush=True)
     if not args.skip_accuracy:
         out["accuracy"] = bench_accuracy()
         out["worst_error"] = max(abs(r["error"]) for r in out["accuracy"] if r["path"] != "near_1sigma")
