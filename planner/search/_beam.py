@@ -13,6 +13,15 @@ The survivors depend only on the paths and their J1, not on the order they were 
 and the random half are decided by a fixed hash of each path's code), so a re-plan after a small
 change keeps most of the same paths and finds them in the
 :class:`planner.search.stage_cache.StageCache`.
+
+"J1 so far" is the score of the scenario's principle
+(:meth:`planner.search._context.StageContext.score`).  Under ``"total"`` it is the sum of the
+terms so far, additive along a path, so the merge is exact dynamic programming.  Under
+``"worst_off"`` the score (of the largest obstacle's term) is not additive: each partial path
+carries its term per obstacle so far (:attr:`_Paths.terms`), a child adds its stretch's terms
+obstacle by obstacle, and paths are merged and truncated by the score of those partial terms: a
+heuristic (two paths in a cell may each be better for a different future), which the classes'
+best profiles and the pattern search then take further.
 """
 
 from __future__ import annotations
@@ -63,8 +72,9 @@ def _mix(codes: np.ndarray) -> np.ndarray:
     return np.asarray(z ^ (z >> np.uint64(31)))
 
 
-def _truncate(cells: np.ndarray, j1: np.ndarray, codes: np.ndarray, width: int) -> np.ndarray:
-    """At most ``width`` of ``cells``: the better half by J1 so far, the rest drawn evenly from the others.
+def _truncate(cells: np.ndarray, score: np.ndarray, codes: np.ndarray, width: int) -> np.ndarray:
+    """At most ``width`` of ``cells``: the better half by their ``score`` so far (J1 under
+    ``"total"``), the rest drawn evenly from the others.
 
     Many paths have J1 = 0 so far; ranking those by J1 alone would keep an arbitrary subset of them,
     the draw keeps the survivors spread over the reachable states.  Ties of J1 go to the smaller
@@ -75,7 +85,7 @@ def _truncate(cells: np.ndarray, j1: np.ndarray, codes: np.ndarray, width: int) 
     """
     if cells.size <= width:
         return cells
-    order = cells[np.lexsort((codes[cells], j1[cells]))]
+    order = cells[np.lexsort((codes[cells], score[cells]))]
     draw = _mix(codes)
     half = width // 2
     rest = order[half:]
@@ -163,6 +173,10 @@ class Leaves:
     reused: int = 0
     """Of those, the partial paths taken from the cache."""
     road: np.ndarray | None = None  # (B,) the largest road constraint g along each (None: no road)
+    score: np.ndarray | None = None
+    """(B,) the principle's score (:meth:`planner.search._context.StageContext.score`; None: ``j1``)."""
+    terms: np.ndarray | None = None
+    """(B, obstacles) each obstacle's term of J1 (kept under ``worst_off`` only; None: not kept)."""
 
 
 @dataclass(frozen=True)
@@ -173,7 +187,9 @@ class _Paths:
     base-``beam_levels`` digit per stretch); ``end`` (Q, 5): the state there; ``delta``: the
     steering state of eq. (11) solved exactly (the roll-out's one RK4 step per interval is not
     exact, and commands ranged from its state could break the lateral caps); ``j1``: J1 so far;
-    ``road_g``: the largest road constraint ``g`` so far.
+    ``road_g``: the largest road constraint ``g`` so far; ``terms`` (Q, obstacles): each
+    obstacle's term of J1 so far, under a principle that needs them (None under ``"total"``);
+    ``score``: the principle's score of J1 and ``terms`` so far (``j1`` itself under ``"total"``).
     """
 
     fam: np.ndarray
@@ -182,10 +198,12 @@ class _Paths:
     delta: np.ndarray
     j1: np.ndarray
     road_g: np.ndarray
+    terms: np.ndarray | None
+    score: np.ndarray
 
     def take(self, rows: np.ndarray) -> _Paths:
         return _Paths(self.fam[rows], self.code[rows], self.end[rows], self.delta[rows], self.j1[rows],
-                      self.road_g[rows])
+                      self.road_g[rows], None if self.terms is None else self.terms[rows], self.score[rows])
 
 
 @dataclass(frozen=True)
@@ -269,9 +287,13 @@ class _Beam:
     def start(self) -> _Paths:
         """One empty path per family at the initial state (which keeps the road)."""
         n_f = len(self.names)
+        j1 = np.full(n_f, self.roller.j1_start)
+        terms = None
+        if self.ctx is not None and self.ctx.per_obstacle:
+            terms = np.repeat(self.roller.by_obstacle(self.roller.start_terms)[None, :], n_f, axis=0)
         return _Paths(np.arange(n_f), np.arange(n_f, dtype=np.int64), np.repeat(self.roller.x0[None, :], n_f, axis=0),
-                      np.full(n_f, float(self.scenario.ego.steering)), np.full(n_f, self.roller.j1_start),
-                      np.full(n_f, -FLOOR))
+                      np.full(n_f, float(self.scenario.ego.steering)), j1, np.full(n_f, -FLOOR), terms,
+                      j1 if self.ctx is None else self.ctx.score(j1, terms))
 
     def children(self, front: _Paths, s_i: int) -> tuple[_Children, int]:
         """Every path of ``front`` continued over stretch ``s_i`` at each level, rolled out and
@@ -285,26 +307,30 @@ class _Beam:
                        self.acc[fam, k0:k1])
         ti = np.arange(int(k0) * m + 1, int(k1) * m + 1)
         if self.tables is None or self.ctx is None:
-            steer, xs, dj1, dg = self._rolled(br, front.end, ti)
+            steer, xs, dterms, dg = self._rolled(br, front.end, ti)
             taken = 0
         else:
-            steer, xs, dj1, dg, taken = self._cached(self.ctx, self.tables[s_i], br, front.end, ti)
+            steer, xs, dterms, dg, taken = self._cached(self.ctx, self.tables[s_i], br, front.end, ti)
         delta = br.delta
         for j in range(steer.shape[1]):
             delta = lag_step(self.scenario, delta, steer[:, j])
-        paths = _Paths(fam, br.code, xs[:, -1], delta, front.j1[par] + dj1, np.maximum(front.road_g[par], dg))
+        j1 = front.j1[par] + dterms.sum(axis=1)
+        terms = None if front.terms is None else front.terms[par] + self.roller.by_obstacle(dterms)
+        score = j1 if self.ctx is None else self.ctx.score(j1, terms)
+        paths = _Paths(fam, br.code, xs[:, -1], delta, j1, np.maximum(front.road_g[par], dg), terms, score)
         return _Children(par, paths, steer, xs), taken
 
     def _rolled(self, br: _Branches, start: np.ndarray,
                 ti: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Steering commands, node states, J1 over the stretch (samples ``ti``) and the largest
-        road ``g`` of the children ``br`` of the paths ending at ``start``."""
+        """Steering commands, node states, the terms of J1 per row of the roller's table over the
+        stretch (samples ``ti``) and the largest road ``g`` of the children ``br`` of the paths
+        ending at ``start``."""
         roller, m = self.roller, self.roller.m
         steer = _beam_commands(self.scenario, br.delta, br.frac, br.caps)
         xs, smp = roller.prepared(start[br.par], np.stack([br.acc, steer], axis=2))
-        dj1 = roller.sums(smp, ti, m).sum(axis=1)
+        dterms = roller.sums(smp, ti, m)
         dg = self.ctx.road_g(smp, m) if self.ctx is not None else np.full(br.par.size, -FLOOR)
-        return steer, xs, dj1, dg
+        return steer, xs, dterms, dg
 
     def _cached(self, ctx: StageContext, table: PathTable, br: _Branches, start: np.ndarray,
                 ti: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
@@ -319,27 +345,28 @@ class _Beam:
             steer_new = _beam_commands(self.scenario, br.delta[new], br.frac[new], br.caps[new])
             xs_new, smp = self.roller.prepared(start[br.par[new]], np.stack([br.acc[new], steer_new], axis=2))
             rows[new] = table.append(br.code[new], xs_new, smp, steer_new)
-        dj1 = ctx.terms(table, rows, ti, m).sum(axis=1)
+        dterms = ctx.terms(table, rows, ti, m)
         dg = ctx.road_rows(table, rows, m)
         ctx.used.append(rows)
-        return table.steer[rows], table.xs[rows], dj1, dg, taken
+        return table.steer[rows], table.xs[rows], dterms, dg, taken
 
     def merged(self, paths: _Paths, keep: np.ndarray) -> np.ndarray:
-        """Of the paths ``keep``, the one with the least J1 so far (ties: the smallest code) in
-        each cell of (family, lateral offset, heading, steering angle) at their end, and of those
-        at most ``beam_width`` per family (:func:`_truncate`)."""
+        """Of the paths ``keep``, the one with the least score so far (:attr:`_Paths.score`, J1
+        under ``"total"``; ties: the smallest code) in each cell of (family, lateral offset,
+        heading, steering angle) at their end, and of those at most ``beam_width`` per family
+        (:func:`_truncate`)."""
         ego, opts, end = self.scenario.ego, self.options, paths.end
         lat = np.round((end[:, :2] - self.p0) @ self.left / opts.bin_lateral)
         hdg = np.round((end[:, 2] - ego.heading) / opts.bin_heading)
         st = np.round(end[:, 4] / opts.bin_steering)
         cell = cell_keys(paths.fam[keep], lat[keep], hdg[keep], st[keep])
-        order = np.lexsort((paths.code[keep], paths.j1[keep], cell))  # ties of J1: the smallest code
+        order = np.lexsort((paths.code[keep], paths.score[keep], cell))  # ties: the smallest code
         cs = cell[order]
         first = np.ones(order.size, dtype=bool)
         first[1:] = cs[1:] != cs[:-1]
         keep = keep[order[first]]  # the best path of each cell, by family (the key's leading part)
         ends = np.searchsorted(paths.fam[keep], np.arange(len(self.names) + 1))
-        return np.concatenate([_truncate(keep[a:b], paths.j1, paths.code, opts.beam_width)  # at most beam_width
+        return np.concatenate([_truncate(keep[a:b], paths.score, paths.code, opts.beam_width)  # at most beam_width
                                for a, b in zip(ends[:-1], ends[1:], strict=True)])  # cells per family
 
     def leaves(self, front: _Paths, history: list[tuple[np.ndarray, np.ndarray, np.ndarray]], nodes: int,
@@ -358,4 +385,5 @@ class _Beam:
         controls[..., 0] = self.acc[front.fam]
         sources = [self.names[f] for f in front.fam.tolist()]
         has_road = self.ctx is not None and self.ctx.road is not None
-        return Leaves(controls, states, front.j1, sources, nodes, reused, front.road_g if has_road else None)
+        return Leaves(controls, states, front.j1, sources, nodes, reused, front.road_g if has_road else None,
+                      front.score, front.terms)

@@ -3,6 +3,13 @@
 Whole profiles and the beam's partial paths are scored here: J1 from their terms per obstacle and
 their largest road constraint ``g``, taken from the :class:`planner.search.stage_cache.StageCache`
 where it holds them and evaluated (and stored) where it does not.
+
+Every ranking of the stage is by the *score* of the scenario's principle (:func:`score_of`):
+J1 itself under ``"total"`` (eq. 12), and under ``"worst_off"``
+:func:`planner.formulation.problem.principle_objective` of J1 and the largest obstacle's term.
+The terms (per row of the roller's table, per obstacle after
+:meth:`planner.search._rollout.Roller.by_obstacle`) do not depend on the principle, so the cache
+holds them for both.
 """
 
 from __future__ import annotations
@@ -11,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from planner.formulation.problem import principle_objective, worst_term
 from planner.model.drivable import FLOOR
 from planner.search._road import Road
 from planner.search._rollout import ObstacleKey, Roller, Samples
@@ -54,6 +62,24 @@ class StageContext:
     used_profiles: list[np.ndarray] = field(default_factory=list)
     road: Road | None = None
     """The drivable area (None: the scenario has none): profiles that leave it are no answer."""
+    principle: str = "total"
+    """The scenario's principle (:attr:`planner.model.scenario.Scenario.principle`): what
+    :meth:`score` ranks by."""
+
+    @property
+    def per_obstacle(self) -> bool:
+        """Whether the score needs each obstacle's term (``worst_off``), not only their sum."""
+        return self.principle != "total"
+
+    def score(self, j1: np.ndarray, terms: np.ndarray | None) -> np.ndarray:
+        """:func:`score_of` under this call's principle."""
+        return score_of(self.principle, j1, terms)
+
+    def obstacle_terms(self, row_terms: np.ndarray) -> np.ndarray:
+        """(P, number of obstacles) each obstacle's term of J1 of whole profiles from their terms per
+        row of the roller's table over every sample but the first, the initial state's added."""
+        roller = self.roller
+        return roller.by_obstacle(roller.start_terms[None, :] + row_terms)
 
     def road_g(self, smp: Samples, chunk: int) -> np.ndarray:
         """(P,) the largest road constraint ``g`` of the paths of ``smp`` (:meth:`Road.g_max`;
@@ -103,6 +129,33 @@ class StageContext:
         return held
 
 
+def score_of(principle: str, j1: np.ndarray, terms: np.ndarray | None) -> np.ndarray:
+    """(P,) the score the stage ranks profiles (or partial paths) by under ``principle``: ``j1``
+    (P,) itself under ``"total"`` (the same array: no number changes), else
+    :func:`planner.formulation.problem.principle_objective` of ``j1`` and the largest of ``terms``
+    (P, obstacles), each obstacle's term (:func:`planner.formulation.problem.worst_term`).
+    0 exactly where ``j1`` is 0 (the terms are >= 0)."""
+    if principle == "total":
+        return j1
+    if terms is None:
+        raise ValueError(f"the principle {principle!r} needs each obstacle's term of J1")
+    worst, _ = worst_term(terms)
+    return np.asarray(principle_objective(j1, worst, principle), dtype=float).reshape(j1.shape)
+
+
+@dataclass(frozen=True)
+class Scored:
+    """Whole profiles evaluated (:func:`evaluate_scored`): J1 (P,) of eq. (12), the principle's
+    score (P,) (:func:`score_of`), each obstacle's term of J1 (P, obstacles; None under ``"total"``
+    where not asked for), node states (P, N + 1, 5) and the largest road constraint ``g`` (P,)."""
+
+    j1: np.ndarray
+    score: np.ndarray
+    terms: np.ndarray | None
+    xs: np.ndarray
+    road: np.ndarray
+
+
 def evaluate(ctx: StageContext, controls: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """J1 (P,) of eq. (12) and node states (P, N + 1, 5) of whole profiles ``controls`` (P, N, 2)."""
     j1, xs, _ = evaluate_road(ctx, controls)
@@ -117,12 +170,29 @@ def evaluate_road(ctx: StageContext, controls: np.ndarray) -> tuple[np.ndarray, 
     With a cache, profiles evaluated before (equal controls) are not rolled out again, and only
     the terms of obstacles new since then are evaluated.
     """
+    row_terms, xs, road = _evaluate_rows(ctx, controls)
+    return ctx.roller.j1_start + row_terms.sum(axis=1), xs, road
+
+
+def evaluate_scored(ctx: StageContext, controls: np.ndarray, with_terms: bool = False) -> Scored:
+    """:func:`evaluate_road` of whole profiles ``controls`` (P, N, 2) with the score of the call's
+    principle and, under ``worst_off`` or ``with_terms``, each obstacle's term of J1."""
+    row_terms, xs, road = _evaluate_rows(ctx, controls)
+    j1 = ctx.roller.j1_start + row_terms.sum(axis=1)
+    terms = ctx.obstacle_terms(row_terms) if with_terms or ctx.per_obstacle else None
+    return Scored(j1, ctx.score(j1, terms), terms, xs, road)
+
+
+def _evaluate_rows(ctx: StageContext, controls: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(P, O) terms per row of the roller's table over every sample but the first, node states
+    (P, N + 1, 5) and the largest road ``g`` (P,) of whole profiles ``controls`` (P, N, 2)
+    (:func:`evaluate_road`)."""
     roller, cache = ctx.roller, ctx.cache
     n_p, n = controls.shape[:2]
     ti = np.arange(1, n * roller.m + 1)
     if cache is None:
         xs, smp = roller.prepared(np.repeat(roller.x0[None], n_p, axis=0), controls)
-        return roller.j1_start + roller.sums(smp, ti, roller.m).sum(axis=1), xs, ctx.road_g(smp, roller.m)
+        return roller.sums(smp, ti, roller.m), xs, ctx.road_g(smp, roller.m)
     table, codes = cache.profiles, cache.profile_codes
     blobs = [np.ascontiguousarray(c + 0.0).tobytes() for c in controls]  # -0.0 -> 0.0
     first: dict[bytes, int] = {}
@@ -137,4 +207,4 @@ def evaluate_road(ctx: StageContext, controls: np.ndarray) -> tuple[np.ndarray, 
     rows = np.array([codes[b] for b in blobs], dtype=np.int64)
     ctx.used_profiles.append(rows)
     road = ctx.road_rows(table, rows, roller.m)
-    return roller.j1_start + ctx.terms(table, rows, ti, roller.m).sum(axis=1), table.xs[rows], road
+    return ctx.terms(table, rows, ti, roller.m), table.xs[rows], road

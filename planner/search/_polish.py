@@ -1,20 +1,19 @@
 """The pattern search around the best profiles of the global stage (:func:`polish`).
 
-J1 is continuous in the controls, and the beam's discrete levels (a handful of accelerations and
-steering commands) leave a little on the table: a few rounds of pattern search around the best
-profile of each of the best classes take it, so that the classes compete with their best
-profiles rather than with where the grid's levels happen to fall.
+J1 (and the worst-off score) is continuous in the controls, and the beam's discrete levels (a
+handful of accelerations and steering commands) leave a little on the table: a few rounds of
+pattern search around the best profile of each of the best classes take it, so that the classes
+compete with their best profiles rather than with where the grid's levels happen to fall.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from planner.model.drivable import FLOOR
 from planner.model.scenario import Scenario
 from planner.model.vehicle import NU
 from planner.options import GlobalStageOptions
-from planner.search._context import StageContext, evaluate_road
+from planner.search._context import Scored, StageContext, evaluate_scored
 from planner.search._controls import feasible_controls
 
 
@@ -53,33 +52,37 @@ def _variants(scenario: Scenario, u: np.ndarray, rng: np.random.Generator, count
     return out
 
 
-def polish(
-    scenario: Scenario, controls: np.ndarray, j1: np.ndarray, states: np.ndarray, ctx: StageContext,
-    options: GlobalStageOptions, road: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, np.ndarray]:
-    """A few rounds of pattern search around the profiles ``controls`` (K, N, 2) of J1 ``j1`` (K,).
+def polish(scenario: Scenario, controls: np.ndarray, start: Scored, ctx: StageContext, options: GlobalStageOptions
+           ) -> tuple[np.ndarray, Scored, int]:
+    """A few rounds of pattern search around the profiles ``controls`` (K, N, 2), evaluated as ``start``.
 
     Every round evaluates the neighbours of :func:`_variants` of each profile (made feasible) and
-    moves to the best one when it is better.  With a drivable area (``road``: the profiles' largest
-    road constraint g, :class:`planner.search._road.Road`) "better" is lexicographic: keeping the
-    road first, then J1; a neighbour that leaves the road never replaces one that keeps it.
-    Returns the improved controls, their states (K, N + 1, 5), J1, the profiles evaluated and
-    their road constraint (K,).
+    moves to the best one when it is better by the principle's score
+    (:meth:`planner.search._context.StageContext.score`, J1 under ``"total"``).  With a drivable
+    area (``start.road``: the profiles' largest road constraint g,
+    :class:`planner.search._road.Road`) "better" is lexicographic: keeping the road first, then the
+    score; a neighbour that leaves the road never replaces one that keeps it.  Returns the
+    improved controls, their evaluation (states (K, N + 1, 5), J1, score, terms per obstacle where
+    ``start`` has them, road constraint) and the profiles evaluated.
     """
     rng = np.random.default_rng(1)
-    cur, cur_j1, cur_x = controls.copy(), j1.copy(), states.copy()
-    cur_g = np.full(cur.shape[0], -FLOOR) if road is None else road.copy()
+    cur, cur_j1, cur_x, cur_s = controls.copy(), start.j1.copy(), start.xs.copy(), start.score.copy()
+    cur_g = start.road.copy()
+    cur_t = None if start.terms is None else start.terms.copy()
     evaluated = 0
     for _ in range(options.polish_rounds):
         cand = _variants(scenario, cur, rng, options.polish_random)
         per = cand.shape[1]
         cand = feasible_controls(scenario, cand.reshape(-1, *cur.shape[1:]))
-        cj, cx, cg = evaluate_road(ctx, cand)
+        ev = evaluate_scored(ctx, cand, with_terms=cur_t is not None)
+        cs, cg = ev.score, ev.road
         evaluated += cand.shape[0]
-        rank = np.where(cg <= 0.0, cj, np.inf)  # the best road-keeping neighbour
+        rank = np.where(cg <= 0.0, cs, np.inf)  # the best road-keeping neighbour
         best = rank.reshape(cur.shape[0], per).argmin(axis=1)
         for k, b in enumerate(best):
             i = k * per + b
-            if cg[i] <= 0.0 and (cur_g[k] > 0.0 or cj[i] < cur_j1[k]):
-                cur[k], cur_j1[k], cur_x[k], cur_g[k] = cand[i], cj[i], cx[i], cg[i]
-    return cur, cur_x, cur_j1, evaluated, cur_g
+            if cg[i] <= 0.0 and (cur_g[k] > 0.0 or cs[i] < cur_s[k]):
+                cur[k], cur_j1[k], cur_x[k], cur_g[k], cur_s[k] = cand[i], ev.j1[i], ev.xs[i], cg[i], cs[i]
+                if cur_t is not None and ev.terms is not None:
+                    cur_t[k] = ev.terms[i]
+    return cur, Scored(cur_j1, cur_s, cur_t, cur_x, cur_g), evaluated

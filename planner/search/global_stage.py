@@ -12,8 +12,8 @@ distinct manoeuvre class (:mod:`planner.formulation.manoeuvre`) for the local so
    (:mod:`planner.search._controls`);
 3. the pattern search around the best profile of each of the best classes
    (:mod:`planner.search._polish`);
-4. the ranking: J1 among the profiles that keep the drivable area, all of them first
-   (:mod:`planner.search._road`);
+4. the ranking: the principle's score among the profiles that keep the drivable area, all of
+   them first (:mod:`planner.search._road`);
 5. at most ``keep_per_class`` profiles of each of the best ``max_classes`` classes, on distinct paths.
 
 Every profile is rolled out and its J1 integrated by :mod:`planner.search._rollout` (eqs. 7–12;
@@ -21,6 +21,13 @@ compiled kernels of :mod:`planner.search.global_kernel` where a C compiler works
 through :mod:`planner.search._context`, which reads and fills the
 :class:`planner.search.stage_cache.StageCache` when one is passed: a call with the cache returns
 exactly what a call without it returns.
+
+Every ranking and pruning (the beam's merge and truncation, the classes polished, the pattern
+search's moves, the final ranking) is by the score of the scenario's principle
+(:func:`planner.search._context.score_of`): J1 of eq. (12) under ``"total"``, and under
+``"worst_off"`` ``J1_worst^(1 - rho) J1^rho``
+(:func:`planner.formulation.problem.principle_objective`), so the stage's answer is global under
+either; each :class:`Profile` carries both J1 and its score.
 """
 
 from __future__ import annotations
@@ -33,13 +40,14 @@ import numpy as np
 
 from planner.formulation.evaluate import footprint_of, relevant_obstacles
 from planner.formulation.manoeuvre import ClassCodes, Manoeuvre
+from planner.formulation.problem import worst_term
 from planner.model.drivable import FLOOR
 from planner.model.scenario import Obstacle, Scenario
 from planner.model.vehicle import NU
 from planner.options import GlobalStageOptions
 from planner.search import global_kernel as _gk
 from planner.search._beam import Leaves, beam_search, segment_bounds
-from planner.search._context import StageContext, evaluate_road
+from planner.search._context import Scored, StageContext, evaluate_scored
 from planner.search._controls import feasible_controls
 from planner.search._polish import polish
 from planner.search._road import Road, road_rank
@@ -53,8 +61,9 @@ class Profile:
     """One evaluated control profile.
 
     ``controls`` (N, 2): acceleration [m/s^2] and steering command [rad] per control interval;
-    ``states`` (N + 1, 5) at the interval boundaries; ``J1`` of eq. (12) by the stage's quadrature
-    [C^2 m^2/s]; ``manoeuvre`` its class; ``source`` the family it came from.
+    ``states`` (N + 1, 5) at the interval boundaries; ``J1`` of eq. (12) (the total, whatever the
+    principle) by the stage's quadrature [C^2 m^2/s]; ``manoeuvre`` its class; ``source`` the
+    family it came from.
     """
 
     controls: np.ndarray
@@ -65,11 +74,24 @@ class Profile:
     keeps_road: bool = True
     """Whether its roll-out keeps the scenario's drivable area (:class:`planner.search._road.Road`;
     always without one)."""
+    score: float = 0.0
+    """What the stage ranked it by, the scenario's principle's level-1 objective
+    (:func:`planner.formulation.problem.principle_objective` of ``J1`` and the largest of
+    ``terms``) [C^2 m^2/s]: ``J1`` itself under ``"total"``; 0 exactly where ``J1`` is 0."""
+    terms: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    """(obstacles,) each obstacle's term of J1, ``J1_i = C_i^2 int (V_r f_i)^2 dt``, in the order of
+    :attr:`GlobalStageResult.obstacle_ids` (the obstacles that can contribute; under ``"total"``
+    they sum to ``J1`` up to rounding)."""
+
+    @property
+    def worst(self) -> float:
+        """J1_worst, the largest obstacle's term (:func:`planner.formulation.problem.worst_term`)."""
+        return float(worst_term(self.terms)[0])
 
 
 @dataclass(frozen=True)
 class GlobalStageResult:
-    """``best``: at most ``keep_per_class`` profiles per class, lowest J1 first.
+    """``best``: at most ``keep_per_class`` profiles per class, lowest score (J1 under ``"total"``) first.
 
     ``profiles_evaluated``: profiles scored; ``seconds``: wall time of the stage; ``substeps``: M,
     the quadrature samples per control interval; ``classes``: distinct classes among the
@@ -85,6 +107,10 @@ class GlobalStageResult:
     """Partial paths (one stretch each) the dynamic programming rolled out and scored."""
     reused: int = 0
     """Of those, the partial paths taken from the :class:`StageCache` (not rolled out again)."""
+    obstacle_ids: tuple[str, ...] = ()
+    """The obstacles of each :attr:`Profile.terms`, in order: those that can contribute to J1."""
+    principle: str = "total"
+    """The principle whose score ranked :attr:`best` (the scenario's)."""
 
 
 def global_stage(scenario: Scenario, options: GlobalStageOptions | None = None,
@@ -121,7 +147,7 @@ def _global_stage(scenario: Scenario, options: GlobalStageOptions, cache: StageC
     if cache is not None:
         cache.classes.keep_used(call.keys)
     return GlobalStageResult(kept, pool.size + tried, time.perf_counter() - t_start, call.ctx.roller.m, classes,
-                             leaves.nodes, leaves.reused)
+                             leaves.nodes, leaves.reused, tuple(o.id for o in call.obstacles), scenario.principle)
 
 
 @dataclass(frozen=True)
@@ -154,7 +180,7 @@ class _Call:
             cache.begin(key, segment_bounds(hz.steps, options.beam_segments).size - 1)
         kernels = _gk.global_kernels(len(fp.offsets), options.kernel, options.kernel_cache)
         roller = Roller(scenario, obstacles, m, (keys, cache.obstacles) if cache is not None else None, kernels)
-        ctx = StageContext(roller, keys, cache, road=Road.of(scenario, roller.centre))
+        ctx = StageContext(roller, keys, cache, road=Road.of(scenario, roller.centre), principle=scenario.principle)
         # the memo (the cache's, or one for this call) remembers each path's class, so the final
         # ranking classifies only the polished profiles and those new at the cut
         memo = cache.classes if cache is not None else ClassMemo()
@@ -171,18 +197,27 @@ class _Call:
 @dataclass(frozen=True)
 class _Pool:
     """The profiles evaluated so far: controls (P, N, 2), node states (P, N + 1, 5), J1 (P,), the
-    largest road constraint ``g`` (P,; <= 0: keeps the drivable area) and where each came from."""
+    largest road constraint ``g`` (P,; <= 0: keeps the drivable area), where each came from, the
+    principle's score (P,) and each obstacle's term (P, obstacles; None under ``"total"``, where
+    the beam keeps only their sum)."""
 
     controls: np.ndarray
     states: np.ndarray
     j1: np.ndarray
     road_g: np.ndarray
     sources: list[str]
+    score: np.ndarray
+    terms: np.ndarray | None
 
     @staticmethod
     def of_leaves(leaves: Leaves) -> _Pool:
         road_g = leaves.road if leaves.road is not None else np.full(leaves.j1.size, -FLOOR)
-        return _Pool(leaves.controls, leaves.states, leaves.j1, road_g, leaves.sources)
+        score = leaves.j1 if leaves.score is None else leaves.score
+        return _Pool(leaves.controls, leaves.states, leaves.j1, road_g, leaves.sources, score, leaves.terms)
+
+    @staticmethod
+    def of_scored(controls: np.ndarray, ev: Scored, sources: list[str]) -> _Pool:
+        return _Pool(controls, ev.xs, ev.j1, ev.road, sources, ev.score, ev.terms)
 
     @property
     def size(self) -> int:
@@ -192,9 +227,15 @@ class _Pool:
         """This pool and then ``other``'s profiles."""
         if other is None:
             return self
+        terms = None if self.terms is None or other.terms is None else np.concatenate([self.terms, other.terms])
         return _Pool(np.concatenate([self.controls, other.controls]), np.concatenate([self.states, other.states]),
                      np.concatenate([self.j1, other.j1]), np.concatenate([self.road_g, other.road_g]),
-                     self.sources + other.sources)
+                     self.sources + other.sources, np.concatenate([self.score, other.score]), terms)
+
+    def scored(self, rows: list[int]) -> Scored:
+        """The evaluation of the profiles ``rows``."""
+        return Scored(self.j1[rows], self.score[rows], None if self.terms is None else self.terms[rows],
+                      self.states[rows], self.road_g[rows])
 
 
 def _other_profiles(call: _Call) -> _Pool | None:
@@ -214,18 +255,22 @@ def _other_profiles(call: _Call) -> _Pool | None:
     if not extra:
         return None
     controls = feasible_controls(call.scenario, np.stack(extra))
-    j1, states, road_g = evaluate_road(call.ctx, controls)
-    return _Pool(controls, states, j1, road_g, sources)
+    return _Pool.of_scored(controls, evaluate_scored(call.ctx, controls), sources)
 
 
 def _polished(call: _Call, pool: _Pool) -> tuple[_Pool, int]:
     """The best profile of each of the best classes (``polish_profiles`` of them, on distinct
-    paths), polished (:func:`planner.search._polish.polish`), and the neighbours it tried.
+    paths, by the principle's score), polished (:func:`planner.search._polish.polish`), and the
+    neighbours it tried.
 
     The polished profiles join the pool beside their originals, so that the classes compete with
-    their best profiles."""
+    their best profiles.  Under ``worst_off`` the best by J1 follow the best by score
+    (:func:`_then`): the worst-off score is flat across the paths that share their worst term,
+    and those can fill the first ``classify_top`` with a few classes."""
     options = call.options
-    order = np.argsort(road_rank(pool.j1, pool.road_g), kind="stable")[: options.classify_top]
+    order = np.argsort(road_rank(pool.score, pool.road_g), kind="stable")[: options.classify_top]
+    if call.ctx.per_obstacle:
+        order = _then(order, np.argsort(road_rank(pool.j1, pool.road_g), kind="stable")[: options.classify_top])
     class_keys = call.classes(pool.states[order]).keys()
     chosen: list[int] = []
     seen: set[int] = set()
@@ -237,17 +282,21 @@ def _polished(call: _Call, pool: _Pool) -> tuple[_Pool, int]:
             seen.add(int(class_keys[r_i]))
             chosen.append(int(i))
             distinct.add(pool.states[i])
-    controls, states, j1, tried, road_g = polish(call.scenario, pool.controls[chosen], pool.j1[chosen],
-                                                 pool.states[chosen], call.ctx, options, pool.road_g[chosen])
-    return _Pool(controls, states, j1, road_g, [f"polished {pool.sources[c]}" for c in chosen]), tried
+    controls, ev, tried = polish(call.scenario, pool.controls[chosen], pool.scored(chosen), call.ctx, options)
+    return _Pool.of_scored(controls, ev, [f"polished {pool.sources[c]}" for c in chosen]), tried
 
 
-def _ranked(pool: _Pool, top: int) -> np.ndarray:
-    """The ``top`` best profiles of ``pool`` by :func:`planner.search._road.road_rank`, best first;
-    only those that keep the road where the best does."""
+def _then(first: np.ndarray, more: np.ndarray) -> np.ndarray:
+    """The indices ``first``, then those of ``more`` not among them (each in its order)."""
+    return np.concatenate([first, more[~np.isin(more, first)]])
+
+
+def _ranked(pool: _Pool, top: int, by: np.ndarray) -> np.ndarray:
+    """The ``top`` best profiles of ``pool`` by :func:`planner.search._road.road_rank` of ``by``
+    (their score or J1), best first; only those that keep the road where the best does."""
     n_p = pool.size
     top = min(top, n_p)
-    rank = road_rank(pool.j1, pool.road_g)
+    rank = road_rank(by, pool.road_g)
     idx = np.argpartition(rank, top - 1)[:top] if top < n_p else np.arange(n_p)
     idx = idx[np.argsort(rank[idx], kind="stable")]
     if idx.size and pool.road_g[idx[0]] <= 0.0:
@@ -256,18 +305,21 @@ def _ranked(pool: _Pool, top: int) -> np.ndarray:
 
 
 def _kept(call: _Call, pool: _Pool) -> tuple[list[Profile], int]:
-    """The profiles the stage returns: of the best ``classify_top`` (:func:`_ranked`), at most
+    """The profiles the stage returns: of the best ``classify_top`` by score (:func:`_ranked`; under
+    ``worst_off`` the best ``classify_top`` by J1 after them, :func:`_then`), at most
     ``keep_per_class`` of each of the first ``max_classes`` classes, each leaving every profile
     kept before it by more than ``min_separation`` somewhere; and the classes among them."""
     options = call.options
-    idx = _ranked(pool, options.classify_top)
+    idx = _ranked(pool, options.classify_top, pool.score)
+    if call.ctx.per_obstacle:
+        idx = _then(idx, _ranked(pool, options.classify_top, pool.j1))
     states = pool.states[idx]
     codes = call.classes(states)
     class_keys = codes.keys()
-    kept: list[Profile] = []
+    chosen: list[int] = []  # (rows of idx)
     kept_paths = _Distinct(options.min_separation, 16)
     per_class: dict[int, int] = {}
-    for r, p in enumerate(idx):
+    for r in range(idx.size):
         c = int(class_keys[r])
         if c not in per_class and len(per_class) >= options.max_classes:
             continue
@@ -277,9 +329,25 @@ def _kept(call: _Call, pool: _Pool) -> tuple[list[Profile], int]:
             continue  # another profile kept already follows (almost) the same path
         per_class[c] = per_class.get(c, 0) + 1
         kept_paths.add(states[r])
-        kept.append(Profile(pool.controls[p].copy(), states[r].copy(), float(pool.j1[p]), codes.manoeuvre(r),
-                            pool.sources[p], bool(pool.road_g[p] <= 0.0)))
+        chosen.append(r)
+    terms = _terms_of(call, pool, idx[chosen])
+    kept = [Profile(pool.controls[p].copy(), states[r].copy(), float(pool.j1[p]), codes.manoeuvre(r), pool.sources[p],
+                    bool(pool.road_g[p] <= 0.0), float(pool.score[p]), terms[k])
+            for k, (r, p) in enumerate(zip(chosen, idx[chosen].tolist(), strict=True))]
     return kept, int(np.unique(class_keys).size)
+
+
+def _terms_of(call: _Call, pool: _Pool, rows: np.ndarray) -> np.ndarray:
+    """(len(rows), obstacles) each obstacle's term of J1 of the pool's profiles ``rows``: the pool's
+    where it keeps them (``worst_off``), else (``"total"``, whose beam keeps only the sums) from a
+    roll-out of those few profiles without the cache (which they leave as it is)."""
+    if pool.terms is not None:
+        return np.asarray(pool.terms[rows])
+    roller = call.ctx.roller
+    if rows.size == 0 or not call.keys:
+        return np.zeros((rows.size, roller.n_obstacles))
+    xs, smp = roller.prepared(np.repeat(roller.x0[None], rows.size, axis=0), pool.controls[rows])
+    return call.ctx.obstacle_terms(roller.sums(smp, np.arange(1, roller.n * roller.m + 1), roller.m))
 
 
 class _Distinct:
