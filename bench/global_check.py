@@ -37,6 +37,15 @@ with the scenario's most severe obstacle when the reference is about zero).
 nearest the best path moved 1 m, and the same scenario again);
 ``--stored`` compares the plans with the stored references instead of searching again (minutes instead
 of hours), ``--methods global`` plans with the new method only.
+
+``--principle worst_off`` checks the worst-off principle instead (issue 22): the same screened
+profiles scored by each obstacle's term, ranked by the worst-off objective
+``J1_worst^(1 - rho) J1_total^rho`` (``planner.formulation.problem.principle_objective``), the best
+of each of the ``--refine`` best classes refined by IPOPT on the same transcription with an
+epigraph variable (min tau, every J1_i <= tau, the total breaking ties); against it the worst-off
+global stage's best profile and ``planner.plan`` under ``worst_off``, each by the fine J1_worst
+(target: within 2 %). ``--write`` stores them in ``bench/results/global_check_worst_off.json``,
+``--stored`` reuses the dense references stored there.
 """
 
 from __future__ import annotations
@@ -58,6 +67,7 @@ sys.path.insert(0, str(ROOT))
 from planner import Scenario, load_scenario, plan  # noqa: E402
 from planner.formulation.evaluate import (  # noqa: E402
     fine_j1,
+    fine_j1_by_obstacle,
     fine_states,
     footprint_of,
     obstacle_geometry,
@@ -66,6 +76,7 @@ from planner.formulation.evaluate import (  # noqa: E402
     shape_code,
 )
 from planner.formulation.manoeuvre import class_codes  # noqa: E402
+from planner.formulation.problem import WORST_OFF_TIE, principle_objective  # noqa: E402
 from planner.formulation.transcription import DRIVABLE_TOL  # noqa: E402
 from planner.model.drivable import DrivableArea, drivable_constraints  # noqa: E402
 from planner.model.severity import obstacle_severity  # noqa: E402
@@ -104,15 +115,20 @@ class Transcription:
         self.x0 = np.array([*ego.position, ego.heading, ego.speed, ego.steering], dtype=float)
         offsets = list(fp.offsets)
 
+        def term(o: Any, x: Any, j: int) -> Any:
+            g = obstacle_geometry(o, fp)
+            s = obstacle_samples(o, t[j])
+            return obstacle_severity(
+                shape_code(o), x[0], x[1], x[2], x[3], offsets, float(s[0]), float(s[1]), float(s[2]),
+                float(s[3]), float(s[4]), float(s[5]), g.a, g.b, g.d, sc.severity_value(o), squared=True)
+
         def integrand(x: Any, j: int) -> Any:
             total = 0
             for o in obstacles:
-                g = obstacle_geometry(o, fp)
-                s = obstacle_samples(o, t[j])
-                total = total + obstacle_severity(
-                    shape_code(o), x[0], x[1], x[2], x[3], offsets, float(s[0]), float(s[1]), float(s[2]),
-                    float(s[3]), float(s[4]), float(s[5]), g.a, g.b, g.d, sc.severity_value(o), squared=True)
+                total = total + term(o, x, j)
             return total
+
+        self._term, self._rk4, self._obstacles, self._h = term, None, obstacles, h
 
         def rk4(x: Any, u: Any) -> Any:
             def f(z: Any) -> Any:
@@ -122,6 +138,8 @@ class Transcription:
             k3 = f(x + h / 2 * k2)
             k4 = f(x + h * k3)
             return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+        self._rk4 = rk4
 
         # -- single shooting J1 of a control profile (screening)
         U = ca.SX.sym("U", NU, self.n)
@@ -133,6 +151,7 @@ class Transcription:
                 j = k * SUBSTEPS + m + 1
                 j1 = j1 + (0.5 if j == self.n * SUBSTEPS else 1.0) * h * integrand(x, j)
         self.j1_single = ca.Function("j1", [U], [j1]).expand()
+        self._worst_off: tuple[Any, Any] | None = None  # (terms_single, solver): built on first use
 
         # -- multiple shooting NLP (refinement)
         X = ca.SX.sym("X", NX, self.n + 1)
@@ -161,6 +180,7 @@ class Transcription:
         g = ca.vertcat(g, *road)
         self.n_road = len(road)
         reg = 1e-6 * ca.sumsqr(U2)  # a tie-breaker where J1 is flat (e.g. zero)
+        self.nlp_parts = (X, U2, w, g)
         self.solver = ca.nlpsol("check", "ipopt", {"x": w, "f": cost / self.scale + reg, "g": g}, {
             "print_time": False, "ipopt": {"print_level": 0, "sb": "yes", "max_iter": 400, "tol": 1e-8}})
         nx = NX * (self.n + 1)
@@ -176,6 +196,68 @@ class Transcription:
         """J1 of each profile in ``controls`` (P, N, 2), by the single-shooting function on 2 threads."""
         f = self.j1_single.map(controls.shape[0], "thread", 2)
         return np.asarray(f(np.concatenate([u.T for u in controls], axis=1))).reshape(-1)
+
+    def _worst_off_functions(self) -> tuple[Any, Any]:
+        """The single-shooting terms per obstacle (screening) and the epigraph NLP of the worst-off
+        level 1 (refinement), built from the same RK4, severity and sub-steps as the total's."""
+        if self._worst_off is not None:
+            return self._worst_off
+        n, h, obstacles, term, rk4 = self.n, self._h, self._obstacles, self._term, self._rk4
+
+        def terms_at(x: Any, j: int) -> Any:
+            return ca.vertcat(*[term(o, x, j) for o in obstacles]) if obstacles else ca.DM.zeros(1)
+
+        def weight(j: int) -> float:
+            return 0.5 * h if j in (0, n * SUBSTEPS) else h
+
+        U = ca.SX.sym("U", NU, n)
+        x = ca.DM(self.x0)
+        acc = weight(0) * terms_at(x, 0)
+        for k in range(n):
+            for m in range(SUBSTEPS):
+                x = rk4(x, U[:, k])
+                j = k * SUBSTEPS + m + 1
+                acc = acc + weight(j) * terms_at(x, j)
+        terms_single = ca.Function("j1_terms", [U], [acc]).expand()
+        # refinement: min tau + rho J1_total (scaled) s.t. J1_i <= tau, the epigraph of the worst term
+        # (planner.formulation.problem.worst_off_rows without the log), the total's other rows
+        # (on the total's node and control symbols: its gaps, lateral and road rows are kept as they are)
+        X, U2, w, g = self.nlp_parts
+        tau = ca.SX.sym("tau")
+        acc = weight(0) * terms_at(X[:, 0], 0)
+        for k in range(n):
+            z = X[:, k]
+            for m in range(SUBSTEPS):
+                z = rk4(z, U2[:, k])
+                acc = acc + weight(k * SUBSTEPS + m + 1) * terms_at(z, k * SUBSTEPS + m + 1)
+        f = tau + WORST_OFF_TIE * ca.sum1(acc) / self.scale + 1e-6 * ca.sumsqr(U2)
+        nlp = {"x": ca.vertcat(w, tau), "f": f, "g": ca.vertcat(g, acc / self.scale - tau)}
+        solver = ca.nlpsol("check_worst_off", "ipopt", nlp, {
+            "print_time": False, "ipopt": {"print_level": 0, "sb": "yes", "max_iter": 400, "tol": 1e-8}})
+        self._worst_off = (terms_single, solver)
+        return self._worst_off
+
+    def screen_terms(self, controls: np.ndarray) -> np.ndarray:
+        """(P, obstacles) each obstacle's term of J1 of each profile ``controls`` (P, N, 2), by the
+        single-shooting function on 2 threads."""
+        f = self._worst_off_functions()[0].map(controls.shape[0], "thread", 2)
+        out = np.asarray(f(np.concatenate([u.T for u in controls], axis=1)))
+        return out.T.reshape(controls.shape[0], -1)
+
+    def refine_worst_off(self, u0: np.ndarray) -> np.ndarray:
+        """:meth:`refine` for the worst-off level 1 (the epigraph NLP of :meth:`_worst_off_functions`)."""
+        solver = self._worst_off_functions()[1]
+        ego = self.sc.ego
+        xs = simulate(self.x0, u0, self.sc.horizon.dt, ego.wheelbase, ego.steering_lag, SUBSTEPS)
+        t0 = float(np.max(self.screen_terms(u0[None])[0], initial=0.0)) / self.scale
+        w0 = np.concatenate([xs.reshape(-1), u0.reshape(-1), [t0]])
+        lat = math.inf if self.lat_limit is None else self.lat_limit
+        n_o = max(len(self._obstacles), 1)
+        lbg = np.concatenate([np.zeros(self.n_gap), np.full(self.n_lat, -lat), np.full(self.n_road, -np.inf),
+                              np.full(n_o, -np.inf)])
+        ubg = np.concatenate([np.zeros(self.n_gap), np.full(self.n_lat, lat), np.zeros(self.n_road), np.zeros(n_o)])
+        res = solver(x0=w0, lbx=np.append(self.lbw, -np.inf), ubx=np.append(self.ubw, np.inf), lbg=lbg, ubg=ubg)
+        return np.asarray(res["x"]).reshape(-1)[self.nx:-1].reshape(self.n, NU)
 
     def keeps_road(self, controls: np.ndarray) -> np.ndarray:
         """(P,) whether the fine roll-out (:data:`SUBSTEPS` RK4 sub-steps per interval) of each profile
@@ -252,9 +334,9 @@ def _feasible_check(sc: Scenario, u: np.ndarray) -> np.ndarray:
     return u
 
 
-def reference(sc: Scenario, refine: int = 20) -> dict[str, Any]:
-    t0 = time.perf_counter()
-    tr = Transcription(sc)
+def _screened(sc: Scenario, tr: Transcription) -> np.ndarray:
+    """The screened profiles (P, N, 2) of :func:`candidate_profiles`: with a drivable area only
+    those that keep it, topped up with more random ones where the road rejects many."""
     cand = candidate_profiles(sc)
     cand = cand[tr.keeps_road(cand)]  # with a drivable area, only the profiles that keep it
     for extra_seed in range(2025, 2029):  # where the road rejects many, more random ones (as many kept as without)
@@ -264,10 +346,13 @@ def reference(sc: Scenario, refine: int = 20) -> dict[str, Any]:
         cand = np.concatenate([cand, more[tr.keeps_road(more)]])
     if cand.shape[0] == 0:
         raise SystemExit(f"{sc.name}: no screened profile keeps the drivable area")
-    j1 = tr.screen(cand)
+    return cand
+
+
+def _class_starts(sc: Scenario, tr: Transcription, cand: np.ndarray, order: np.ndarray, refine: int) -> list[int]:
+    """The best screened profile (of ``order``, best first) of each of the ``refine`` best manoeuvre
+    classes (planner.formulation.manoeuvre)."""
     ego = sc.ego
-    order = np.argsort(j1)[:600]
-    # starts: the best screened profile of each manoeuvre class (planner.formulation.manoeuvre), best classes first
     paths = np.stack([simulate(tr.x0, cand[i], sc.horizon.dt, ego.wheelbase, ego.steering_lag, 2) for i in order])
     keys = class_codes(sc, np.arange(sc.horizon.steps + 1) * sc.horizon.dt, paths).keys()
     chosen: list[int] = []
@@ -278,17 +363,34 @@ def reference(sc: Scenario, refine: int = 20) -> dict[str, Any]:
             chosen.append(int(i))
         if len(chosen) >= refine:
             break
+    return chosen
+
+
+def _admissible(sc: Scenario, tr: Transcription, u: np.ndarray) -> bool:
+    """Whether a refined profile ``u`` keeps v >= 0, the lateral limit and the drivable area."""
+    ego = sc.ego
+    xs = simulate(tr.x0, u, sc.horizon.dt, ego.wheelbase, ego.steering_lag, 4)
+    if xs[:, 3].min() < -1e-6:
+        return False
+    if ego.lateral_accel_limit is not None:
+        lat = np.abs(lateral_acceleration(xs[:, 3], xs[:, 4], ego.wheelbase))
+        if lat.max() > ego.lateral_accel_limit * (1 + 1e-3):
+            return False
+    return bool(tr.keeps_road(u[None])[0])
+
+
+def reference(sc: Scenario, refine: int = 20) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    tr = Transcription(sc)
+    cand = _screened(sc, tr)
+    j1 = tr.screen(cand)
+    order = np.argsort(j1)[:600]
+    # starts: the best screened profile of each manoeuvre class (planner.formulation.manoeuvre), best classes first
+    chosen = _class_starts(sc, tr, cand, order, refine)
     best_u, best_j, best_from = cand[order[0]], fine_j1(sc, cand[order[0]]), "screened"
     for i in chosen:
         u = _feasible_check(sc, tr.refine(cand[i]))
-        xs = simulate(tr.x0, u, sc.horizon.dt, ego.wheelbase, ego.steering_lag, 4)
-        if xs[:, 3].min() < -1e-6:
-            continue
-        if ego.lateral_accel_limit is not None:
-            lat = np.abs(lateral_acceleration(xs[:, 3], xs[:, 4], ego.wheelbase))
-            if lat.max() > ego.lateral_accel_limit * (1 + 1e-3):
-                continue
-        if not tr.keeps_road(u[None])[0]:
+        if not _admissible(sc, tr, u):
             continue
         jf = fine_j1(sc, u)
         if jf < best_j:
@@ -296,6 +398,43 @@ def reference(sc: Scenario, refine: int = 20) -> dict[str, Any]:
     return {"J1": float(best_j), "controls": best_u.tolist(), "found": best_from,
             "screened": int(cand.shape[0]), "refined": len(chosen), "seconds": time.perf_counter() - t0,
             "scale": tr.scale}
+
+
+def worst_off_measures(sc: Scenario, controls: np.ndarray) -> dict[str, Any]:
+    """J1_total, J1_worst (with its obstacle) and the worst-off objective
+    (planner.formulation.problem.principle_objective) of ``controls`` by the fine quadrature
+    (planner.formulation.evaluate.fine_j1_by_obstacle)."""
+    terms = fine_j1_by_obstacle(sc, controls)
+    total = float(sum(terms.values()))
+    worst_id = max(terms, key=lambda k: terms[k]) if terms else ""
+    worst = terms[worst_id] if terms else 0.0
+    return {"J1_total": total, "J1_worst": float(worst), "worst_obstacle": worst_id,
+            "objective": float(principle_objective(total, worst, "worst_off"))}
+
+
+def reference_worst_off(sc: Scenario, refine: int = 20) -> dict[str, Any]:
+    """The dense search of the worst-off level 1: the same screened profiles as :func:`reference`,
+    ranked by the worst-off objective of their terms per obstacle; the best of each of the
+    ``refine`` best classes refined by IPOPT on the epigraph NLP (min tau, every J1_i <= tau, the
+    total breaking ties); the best by the fine worst-off objective is the reference."""
+    t0 = time.perf_counter()
+    tr = Transcription(sc)
+    cand = _screened(sc, tr)
+    terms = tr.screen_terms(cand)
+    score = principle_objective(terms.sum(axis=1), terms.max(axis=1), "worst_off")
+    order = np.argsort(score, kind="stable")[:600]
+    chosen = _class_starts(sc, tr, cand, order, refine)
+    best_u, best_from = cand[order[0]], "screened"
+    best = worst_off_measures(sc, best_u)
+    for i in chosen:
+        u = _feasible_check(sc, tr.refine_worst_off(cand[i]))
+        if not _admissible(sc, tr, u):
+            continue
+        m = worst_off_measures(sc, u)
+        if m["objective"] < best["objective"]:
+            best_u, best, best_from = u, m, "refined"
+    return {**best, "controls": best_u.tolist(), "found": best_from, "screened": int(cand.shape[0]),
+            "refined": len(chosen), "seconds": time.perf_counter() - t0, "scale": tr.scale}
 
 
 def j1_scale(sc: Scenario, obstacles: list[Any]) -> float:
@@ -353,6 +492,86 @@ def stage_timing(files: list[Path], repeats: int = 7) -> None:
               f"{target}", flush=True)
 
 
+WORST_OFF_RESULTS = ROOT / "bench" / "results" / "global_check_worst_off.json"
+WORST_OFF_METHOD = (
+    "bench/global_check.py --principle worst_off: the screened profiles of the total's check, each obstacle's "
+    "term of J1 by a single-shooting CasADi function (RK4, 8 sub-steps, trapezoid at every sub-step), ranked by "
+    "planner.formulation.problem.principle_objective(J1_total, J1_worst, 'worst_off'); the best of each of the "
+    "best manoeuvre classes refined by IPOPT (exact Hessian) on the total's multiple-shooting transcription with "
+    "an epigraph variable (min tau + rho J1_total, every J1_i <= tau); the reference is the best by the fine "
+    "worst-off objective (planner.formulation.evaluate.fine_j1_by_obstacle). 'stage': the best profile of "
+    "planner.search.global_stage under worst_off; 'plan': planner.plan(worst_off), its level-1 controls; "
+    "'total stage': the total-principle stage's best, measured the same way."
+)
+
+
+def _within(value: float, ref: float, scale: float) -> bool:
+    """Within 2 % of ``ref``, or within 1e-3 of one interval of full contact where ``ref`` is about 0."""
+    return value <= ref + max(0.02 * ref, 1e-3 * scale)
+
+
+def _ratio(value: float, ref: float, scale: float) -> float | None:
+    """``value / ref``, None where ``ref`` is about 0 (below 1e-3 of one interval of full contact)."""
+    return value / ref if ref > 1e-3 * scale else None
+
+
+def _worst_off_row(sc: Scenario, dense: dict[str, Any], no_plan: bool) -> dict[str, Any]:
+    """One scenario's row of :func:`worst_off_check`: the dense reference ``dense``, the worst-off
+    stage's best, the total stage's best and (unless ``no_plan``) the worst-off plan, by the fine
+    quadrature, with their J1_worst ratios to the reference."""
+    from planner.search.global_stage import global_stage
+
+    scale = j1_scale(sc, relevant_obstacles(sc, footprint_of(sc.ego)))
+    ref = dense["J1_worst"]
+    row: dict[str, Any] = {"dense": {k: v for k, v in dense.items() if k != "scale"}, "scale": scale}
+    stage = worst_off_measures(sc, global_stage(sc).best[0].controls)
+    row["stage"] = {**stage, "ratio": _ratio(stage["J1_worst"], ref, scale),
+                    "within_2_percent": _within(stage["J1_worst"], ref, scale)}
+    total_sc = sc.model_copy(update={"principle": "total"})
+    row["total_stage"] = worst_off_measures(sc, global_stage(total_sc).best[0].controls)
+    if not no_plan:
+        res = plan(sc, options=PlannerOptions(method="global", time_budget_s=120.0))
+        pm = worst_off_measures(sc, res.level1.controls)
+        area = drivable_constraints(sc)
+        on_road = area is None or area.check(fine_states(sc, res.level1.controls, SUBSTEPS)[1]) <= DRIVABLE_TOL
+        row["plan"] = {**pm, "ratio": _ratio(pm["J1_worst"], ref, scale),
+                       "within_2_percent": _within(pm["J1_worst"], ref, scale) and on_road, "status": res.status,
+                       "J1_level1": float(res.J1_level1), **({} if area is None else {"keeps_road": bool(on_road)})}
+    return row
+
+
+def worst_off_check(files: list[Path], refine: int, stored_only: bool, write: bool, no_plan: bool) -> None:
+    """The globality check of the worst-off principle: per scenario the dense search of the
+    max-objective (:func:`reference_worst_off`), the worst-off stage's best profile and (unless
+    ``no_plan``) the worst-off plan's level-1 controls, each by the fine J1_worst; the ratios
+    stage/dense and plan/dense of J1_worst (target <= 1.02, or within 1e-3 of one interval of
+    full contact where the reference is about 0).  Results in :data:`WORST_OFF_RESULTS`."""
+    stored: dict[str, Any] = json.loads(WORST_OFF_RESULTS.read_text()) if WORST_OFF_RESULTS.exists() else {}
+    rows = dict(stored.get("scenarios", {}))
+    print(f"{'scenario':24} {'dense worst':>12} {'stage worst':>12} {'ratio':>6} {'plan worst':>12} {'ratio':>6} "
+          f"{'ok':>3} | {'total stage worst':>17}")
+    for f in files:
+        sc = load_scenario(f).model_copy(update={"principle": "worst_off"})
+        key = str(f.resolve().relative_to(ROOT)) if f.resolve().is_relative_to(ROOT) else str(f.resolve())
+        if stored_only and "dense" not in rows.get(key, {}):
+            print(f"{f.stem:24} (no stored worst-off reference)")
+            continue
+        dense = rows[key]["dense"] if stored_only else reference_worst_off(sc, refine)
+        row = rows[key] = _worst_off_row(sc, dense, no_plan)
+        st, pl = row["stage"], row.get("plan")
+        line = f"{f.stem:24} {dense['J1_worst']:12.2f} {st['J1_worst']:12.2f} {_fmt(st['ratio']):>6}"
+        line += (f" {pl['J1_worst']:12.2f} {_fmt(pl['ratio']):>6} {'yes' if pl['within_2_percent'] else 'NO':>3}"
+                 if pl else f" {'':12} {'':6} {'':3}")
+        found = f"({dense['found']}, {dense.get('seconds', 0.0):.0f} s)"
+        print(line + f" | {row['total_stage']['J1_worst']:17.2f}   {found}", flush=True)
+        if write:  # after every scenario: a long run stopped half-way keeps what it found
+            WORST_OFF_RESULTS.write_text(json.dumps({"method": WORST_OFF_METHOD, "scenarios": rows}, indent=1) + "\n")
+
+
+def _fmt(ratio: float | None) -> str:
+    return "-" if ratio is None else f"{ratio:.3f}"
+
+
 def print_table(path: Path) -> None:
     """The comparison table of a stored reference file (``--table``)."""
     data = json.loads(path.read_text(encoding="utf-8"))
@@ -380,6 +599,9 @@ def main() -> None:
     ap.add_argument("--stored", action="store_true",
                     help="compare the plans with the stored references (no new reference search)")
     ap.add_argument("--methods", nargs="+", default=["global", "multistart"], help="planner methods compared")
+    ap.add_argument("--principle", choices=["total", "worst_off"], default="total",
+                    help="worst_off: the dense search of the max-objective against the worst-off stage and plan "
+                         "(results in bench/results/global_check_worst_off.json with --write)")
     args = ap.parse_args()
     if args.table:
         print_table(args.reference)
@@ -390,6 +612,9 @@ def main() -> None:
     ]
     if args.stage:
         stage_timing(files)
+        return
+    if args.principle == "worst_off":
+        worst_off_check(files, args.refine, args.stored, args.write, args.no_plan)
         return
     out: Path = args.reference
     stored: dict[str, Any] = json.loads(out.read_text()) if out.exists() else {}

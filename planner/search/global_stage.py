@@ -266,7 +266,8 @@ def _polished(call: _Call, pool: _Pool) -> tuple[_Pool, int]:
     The polished profiles join the pool beside their originals, so that the classes compete with
     their best profiles.  Under ``worst_off`` the best by J1 follow the best by score
     (:func:`_then`): the worst-off score is flat across the paths that share their worst term,
-    and those can fill the first ``classify_top`` with a few classes."""
+    and those can fill the first ``classify_top`` with a few classes; and each chosen class's
+    best profile by J1 is polished too (:func:`_best_by_j1`), a second start in its basin."""
     options = call.options
     order = np.argsort(road_rank(pool.score, pool.road_g), kind="stable")[: options.classify_top]
     if call.ctx.per_obstacle:
@@ -282,8 +283,26 @@ def _polished(call: _Call, pool: _Pool) -> tuple[_Pool, int]:
             seen.add(int(class_keys[r_i]))
             chosen.append(int(i))
             distinct.add(pool.states[i])
+    if call.ctx.per_obstacle:
+        chosen += _best_by_j1(pool, order, class_keys, seen, distinct)
     controls, ev, tried = polish(call.scenario, pool.controls[chosen], pool.scored(chosen), call.ctx, options)
     return _Pool.of_scored(controls, ev, [f"polished {pool.sources[c]}" for c in chosen]), tried
+
+
+def _best_by_j1(pool: _Pool, order: np.ndarray, class_keys: np.ndarray, classes: set[int],
+                distinct: _Distinct) -> list[int]:
+    """Of the profiles ``order`` (of classes ``class_keys``), the least J1 of each of ``classes``
+    that keeps the road where the class's first does, where it is on a path of its own
+    (``distinct``, which it joins)."""
+    out: list[int] = []
+    for c in sorted(classes):
+        members = order[class_keys == c]
+        members = members[(pool.road_g[members] <= 0.0) == (pool.road_g[members[0]] <= 0.0)]
+        i = int(members[np.argmin(pool.j1[members])])
+        if not distinct.near(pool.states[i]):
+            out.append(i)
+            distinct.add(pool.states[i])
+    return out
 
 
 def _then(first: np.ndarray, more: np.ndarray) -> np.ndarray:
