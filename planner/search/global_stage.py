@@ -33,6 +33,7 @@ either; each :class:`Profile` carries both J1 and its score.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from dataclasses import dataclass
 
@@ -74,14 +75,19 @@ class Profile:
     keeps_road: bool = True
     """Whether its roll-out keeps the scenario's drivable area (:class:`planner.search._road.Road`;
     always without one)."""
-    score: float = 0.0
+    score: float = math.nan
     """What the stage ranked it by, the scenario's principle's level-1 objective
     (:func:`planner.formulation.problem.principle_objective` of ``J1`` and the largest of
-    ``terms``) [C^2 m^2/s]: ``J1`` itself under ``"total"``; 0 exactly where ``J1`` is 0."""
+    ``terms``) [C^2 m^2/s]: ``J1`` itself under ``"total"`` (and where not given); 0 exactly where
+    ``J1`` is 0."""
     terms: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
     """(obstacles,) each obstacle's term of J1, ``J1_i = C_i^2 int (V_r f_i)^2 dt``, in the order of
     :attr:`GlobalStageResult.obstacle_ids` (the obstacles that can contribute; under ``"total"``
     they sum to ``J1`` up to rounding)."""
+
+    def __post_init__(self) -> None:
+        if math.isnan(self.score):
+            object.__setattr__(self, "score", self.J1)
 
     @property
     def worst(self) -> float:

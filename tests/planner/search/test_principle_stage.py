@@ -139,3 +139,9 @@ def test_a_cached_replan_after_switching_principle_gives_the_cold_answer(kernel:
         assert _summary(warm) == _summary(global_stage(step, opts)), f"step {i} ({step.principle})"
         if i == 1:  # the same scene: the paths both principles keep come from the cache with their terms
             assert warm.reused > 0.3 * warm.nodes
+
+
+def test_a_profile_built_without_a_score_is_scored_by_its_j1() -> None:
+    best = global_stage(SCENES["scenario1"]).best[0]
+    bare = Profile(best.controls, best.states, best.J1, best.manoeuvre, best.source)
+    assert bare.score == best.J1
