@@ -51,6 +51,7 @@ global stage's best profile and ``planner.plan`` under ``worst_off``, each by th
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import sys
@@ -122,13 +123,18 @@ class Transcription:
                 shape_code(o), x[0], x[1], x[2], x[3], offsets, float(s[0]), float(s[1]), float(s[2]),
                 float(s[3]), float(s[4]), float(s[5]), g.a, g.b, g.d, sc.severity_value(o), squared=True)
 
-        def integrand(x: Any, j: int) -> Any:
+        def integrand(x: Any, j: int, sink: list[tuple[int, list[Any]]]) -> Any:
+            """The integrand of eq. (12) at sample ``j``; its terms per obstacle go to ``sink``."""
+            terms = [term(o, x, j) for o in obstacles]
+            sink.append((j, terms))
             total = 0
-            for o in obstacles:
-                total = total + term(o, x, j)
+            for tm in terms:
+                total = total + tm
             return total
 
-        self._term, self._rk4, self._obstacles, self._h = term, None, obstacles, h
+        self._obstacles, self._h = obstacles, h
+        self._single_terms: list[tuple[int, list[Any]]] = []  # (sample, terms per obstacle) of each sample
+        self._multi_terms: list[tuple[int, list[Any]]] = []
 
         def rk4(x: Any, u: Any) -> Any:
             def f(z: Any) -> Any:
@@ -139,18 +145,16 @@ class Transcription:
             k4 = f(x + h * k3)
             return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
-        self._rk4 = rk4
-
         # -- single shooting J1 of a control profile (screening)
         U = ca.SX.sym("U", NU, self.n)
         x = ca.DM(self.x0)
-        j1 = 0.5 * h * integrand(x, 0)
+        j1 = 0.5 * h * integrand(x, 0, self._single_terms)
         for k in range(self.n):
             for m in range(SUBSTEPS):
                 x = rk4(x, U[:, k])
                 j = k * SUBSTEPS + m + 1
-                j1 = j1 + (0.5 if j == self.n * SUBSTEPS else 1.0) * h * integrand(x, j)
-        self.j1_single = ca.Function("j1", [U], [j1]).expand()
+                j1 = j1 + (0.5 if j == self.n * SUBSTEPS else 1.0) * h * integrand(x, j, self._single_terms)
+        self._j1_single = (U, j1)  # the screening function, built on first use (the worst-off check needs none)
         self._worst_off: tuple[Any, Any] | None = None  # (terms_single, solver): built on first use
 
         # -- multiple shooting NLP (refinement)
@@ -158,13 +162,13 @@ class Transcription:
         U2 = ca.SX.sym("U", NU, self.n)
         self.area: DrivableArea | None = drivable_constraints(sc)
         gaps, lat, road = [], [], []
-        cost = 0.5 * h * integrand(X[:, 0], 0)
+        cost = 0.5 * h * integrand(X[:, 0], 0, self._multi_terms)
         for k in range(self.n):
             z = X[:, k]
             for m in range(SUBSTEPS):
                 z = rk4(z, U2[:, k])
                 j = k * SUBSTEPS + m + 1
-                cost = cost + (0.5 if j == self.n * SUBSTEPS else 1.0) * h * integrand(z, j)
+                cost = cost + (0.5 if j == self.n * SUBSTEPS else 1.0) * h * integrand(z, j, self._multi_terms)
                 lat.append(lateral_acceleration(z[3], z[4], ego.wheelbase))
                 if self.area is not None:
                     road.extend(self.area.g(z[0], z[1], z[2]))
@@ -181,8 +185,7 @@ class Transcription:
         self.n_road = len(road)
         reg = 1e-6 * ca.sumsqr(U2)  # a tie-breaker where J1 is flat (e.g. zero)
         self.nlp_parts = (X, U2, w, g)
-        self.solver = ca.nlpsol("check", "ipopt", {"x": w, "f": cost / self.scale + reg, "g": g}, {
-            "print_time": False, "ipopt": {"print_level": 0, "sb": "yes", "max_iter": 400, "tol": 1e-8}})
+        self._nlp = {"x": w, "f": cost / self.scale + reg, "g": g}  # the refinement's, built on first use
         nx = NX * (self.n + 1)
         lbw, ubw = np.full(w.numel(), -np.inf), np.full(w.numel(), np.inf)
         lbw[3:nx:NX] = 0.0  # speed >= 0 at the nodes
@@ -197,39 +200,40 @@ class Transcription:
         f = self.j1_single.map(controls.shape[0], "thread", 2)
         return np.asarray(f(np.concatenate([u.T for u in controls], axis=1))).reshape(-1)
 
+    @functools.cached_property
+    def j1_single(self) -> Any:
+        """J1 of a control profile (N, 2) by single shooting (the screening)."""
+        return ca.Function("j1", list(self._j1_single[:1]), list(self._j1_single[1:])).expand()
+
+    @functools.cached_property
+    def solver(self) -> Any:
+        """IPOPT on the multiple-shooting NLP of level 1 (the refinement)."""
+        return ca.nlpsol("check", "ipopt", self._nlp, {
+            "print_time": False, "ipopt": {"print_level": 0, "sb": "yes", "max_iter": 400, "tol": 1e-8}})
+
     def _worst_off_functions(self) -> tuple[Any, Any]:
         """The single-shooting terms per obstacle (screening) and the epigraph NLP of the worst-off
-        level 1 (refinement), built from the same RK4, severity and sub-steps as the total's."""
+        level 1 (refinement), from the terms per obstacle of the same expressions as the total's."""
         if self._worst_off is not None:
             return self._worst_off
-        n, h, obstacles, term, rk4 = self.n, self._h, self._obstacles, self._term, self._rk4
+        n, h = self.n, self._h
 
-        def terms_at(x: Any, j: int) -> Any:
-            return ca.vertcat(*[term(o, x, j) for o in obstacles]) if obstacles else ca.DM.zeros(1)
+        def accumulated(samples: list[tuple[int, list[Any]]]) -> Any:
+            """Each obstacle's J1_i by the trapezoidal rule over the samples' terms."""
+            acc: Any = ca.DM.zeros(max(len(self._obstacles), 1))
+            for j, terms in samples:
+                if terms:
+                    acc = acc + (0.5 * h if j in (0, n * SUBSTEPS) else h) * ca.vertcat(*terms)
+            return acc
 
-        def weight(j: int) -> float:
-            return 0.5 * h if j in (0, n * SUBSTEPS) else h
-
-        U = ca.SX.sym("U", NU, n)
-        x = ca.DM(self.x0)
-        acc = weight(0) * terms_at(x, 0)
-        for k in range(n):
-            for m in range(SUBSTEPS):
-                x = rk4(x, U[:, k])
-                j = k * SUBSTEPS + m + 1
-                acc = acc + weight(j) * terms_at(x, j)
-        terms_single = ca.Function("j1_terms", [U], [acc]).expand()
+        U = self._j1_single[0]
+        terms_single = ca.Function("j1_terms", [U], [accumulated(self._single_terms)]).expand()
         # refinement: min tau + rho J1_total (scaled) s.t. J1_i <= tau, the epigraph of the worst term
-        # (planner.formulation.problem.worst_off_rows without the log), the total's other rows
-        # (on the total's node and control symbols: its gaps, lateral and road rows are kept as they are)
-        X, U2, w, g = self.nlp_parts
+        # (planner.formulation.problem.worst_off_rows without the log), on the total's node and control
+        # symbols: its gaps, lateral and road rows are kept as they are
+        _, U2, w, g = self.nlp_parts
         tau = ca.SX.sym("tau")
-        acc = weight(0) * terms_at(X[:, 0], 0)
-        for k in range(n):
-            z = X[:, k]
-            for m in range(SUBSTEPS):
-                z = rk4(z, U2[:, k])
-                acc = acc + weight(k * SUBSTEPS + m + 1) * terms_at(z, k * SUBSTEPS + m + 1)
+        acc = accumulated(self._multi_terms)
         f = tau + WORST_OFF_TIE * ca.sum1(acc) / self.scale + 1e-6 * ca.sumsqr(U2)
         nlp = {"x": ca.vertcat(w, tau), "f": f, "g": ca.vertcat(g, acc / self.scale - tau)}
         solver = ca.nlpsol("check_worst_off", "ipopt", nlp, {
