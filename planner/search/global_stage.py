@@ -82,8 +82,9 @@ class Profile:
     ``J1`` is 0."""
     terms: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
     """(obstacles,) each obstacle's term of J1, ``J1_i = C_i^2 int (V_r f_i)^2 dt``, in the order of
-    :attr:`GlobalStageResult.obstacle_ids` (the obstacles that can contribute; under ``"total"``
-    they sum to ``J1`` up to rounding)."""
+    :attr:`GlobalStageResult.obstacle_ids` (the obstacles that can contribute; an obstacle of
+    several rows of the roller's table, :meth:`planner.search._rollout.Roller.by_obstacle`, has
+    their sum); they sum to ``J1`` up to rounding."""
 
     def __post_init__(self) -> None:
         if math.isnan(self.score):
