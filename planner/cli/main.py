@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from planner.cli.args import budget, output_folder
+from planner.cli.args import add_principle_option, budget, measures_line, output_folder, with_principle
 from planner.cli.commonroad import add_commonroad_commands
 from planner.cli.sweep import add_sweep_commands
 from planner.errors import PlannerError, ScenarioError
@@ -17,14 +17,21 @@ from planner.result import PlanResult
 from planner.runtime.memory import keep_freed_memory
 from planner.runtime.pipeline import plan
 
+PRINCIPLE_WORDS = {
+    "total": "level 1 minimised the sum of every obstacle's severity J1 (eq. 12)",
+    "worst_off": "level 1 minimised the largest single obstacle's term J1_i (the total breaks ties)",
+}
+
 
 def _summary(scenario: Scenario, result: PlanResult) -> str:
     t = result.timing
     lines = [
         f"scenario  {scenario.name}",
         f"status    {result.status}: {result.message}",
-        f"J1*       {result.J1_level1:.6g}   (level 1: least total squared severity, eq. 12)",
+        f"principle {result.principle}: {PRINCIPLE_WORDS[result.principle]}",
+        f"J1*       {result.J1_level1:.6g}   (level 1's path: its total squared severity, eq. 12)",
         f"J2        {result.J2_level2:.6g} rad²s  (level 2: steering effort, eq. 15; its J1 = {result.J1_level2:.6g})",
+        f"final     {measures_line(result)}",
         "top severity contributors (peak cs = C·V_r·f, share of J1):",
     ]
     top = result.top_contributors(5)
@@ -34,8 +41,9 @@ def _summary(scenario: Scenario, result: PlanResult) -> str:
         o = scenario.obstacle(oid)
         c_val = scenario.severity_value(o)
         lines.append(f"  {oid:<22} {o.kind.value:<12} C={c_val:<6g} peak {peak:9.3f}  {100 * share:5.1f} %")
-    lines.append("local minima found (one per start, least J1 first):")
-    for c in sorted(result.candidates, key=lambda c: c.J1):
+    first = "least J1 first" if result.principle == "total" else "least largest term first"
+    lines.append(f"local minima found (one per start, {first}):")
+    for c in sorted(result.candidates, key=lambda c: c.objective):
         note = f" ({c.message})" if c.status == "best_effort" else ""
         lines.append(f"  {c.seed:<32} J1={c.J1:<12.6g} {c.status}{note}")
     lines.append(
@@ -46,7 +54,7 @@ def _summary(scenario: Scenario, result: PlanResult) -> str:
 
 
 def _cmd_plan(args: argparse.Namespace) -> int:
-    scenario = load_scenario(args.file)
+    scenario = with_principle(load_scenario(args.file), args.principle)
     if args.setting:
         scenario = scenario.model_copy(update={"severity_table": scenario.model_validate(
             {**scenario.to_json_dict(), "severity_table": args.setting}).severity_table})
@@ -78,6 +86,7 @@ def add_plan_command(sub: argparse._SubParsersAction) -> argparse.ArgumentParser
     p.add_argument("--out", metavar="DIR", help="write result.json and PNG figures into DIR")
     p.add_argument("--json", action="store_true", help="print the result JSON on stdout")
     p.add_argument("--setting", choices=sorted(SEVERITY_PRESETS), help="replace the severity table by a Table 1 preset")
+    add_principle_option(p)
     p.add_argument("--budget", type=budget, default=PlannerOptions().time_budget_s, help="wall-time budget [s]")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=_cmd_plan)

@@ -15,10 +15,10 @@ import sys
 import time
 from pathlib import Path
 
-from planner.cli.args import budget, output_folder, workers
+from planner.cli.args import add_principle_option, budget, measures_line, output_folder, with_principle, workers
 from planner.errors import ScenarioError
 from planner.model.presets import SEVERITY_PRESETS
-from planner.model.scenario import load_scenario
+from planner.model.scenario import PRINCIPLES, load_scenario
 from planner.options import PlannerOptions
 from planner.runtime.pipeline import plan
 
@@ -91,17 +91,21 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     from planner.io.sweep_figures import compare_figures
     from planner.studies.compare import comparison_table, format_table, variant
 
-    a = load_scenario(args.a)
+    a = with_principle(load_scenario(args.a), args.principle)
     if args.b in SEVERITY_PRESETS:
         b, name_b = variant(a, severity_table=args.b), f"{Path(args.a).stem} with {args.b}"
+    elif args.b in PRINCIPLES:
+        b, name_b = with_principle(a, args.b), f"{Path(args.a).stem} under {args.b}"
     else:
-        b, name_b = load_scenario(args.b), Path(args.b).stem
+        b, name_b = with_principle(load_scenario(args.b), args.principle), Path(args.b).stem
     name_a = Path(args.a).stem
     out = output_folder(args.out) if args.out else None
     options = PlannerOptions(time_budget_s=args.budget)
     ra, rb = plan(a, options=options), plan(b, options=options)
     rows = comparison_table(a, ra, b, rb)
     print(format_table(rows, name_a, name_b))
+    for name, res in ((name_a, ra), (name_b, rb)):
+        print(f"{name} ({res.principle}): {measures_line(res)}")
     if out is not None:
         files = compare_figures((name_a, a, ra), (name_b, b, rb), out)
         (out / "comparison.json").write_text(json.dumps({"a": name_a, "b": name_b,
@@ -131,7 +135,9 @@ def add_sweep_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore
     p.set_defaults(func=_cmd_sweep)
     c = sub.add_parser("compare", help="plan two scenarios (or one under a preset) and compare them side by side")
     c.add_argument("a", help="scenario JSON file A")
-    c.add_argument("b", help=f"scenario JSON file B, or a preset applied to A ({', '.join(SEVERITY_PRESETS)})")
+    c.add_argument("b", help=f"scenario JSON file B, a preset applied to A ({', '.join(SEVERITY_PRESETS)}), "
+                             f"or A under another principle ({', '.join(PRINCIPLES)})")
     c.add_argument("--out", metavar="DIR", help="write comparison.json and paired figures")
+    add_principle_option(c)
     c.add_argument("--budget", type=budget, default=PlannerOptions().time_budget_s, help="wall-time budget [s]")
     c.set_defaults(func=_cmd_compare)
