@@ -8,7 +8,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, WithJsonSchema, field_validator, model_validator
 
 from planner import Scenario
-from planner.model.scenario import MIN_DURATION, SEVERITY_TABLE_SCHEMA, Horizon, json_numbers
+from planner.model.scenario import MIN_DURATION, SEVERITY_TABLE_SCHEMA, Horizon, Principle, json_numbers
 
 # Tags of the tagged unions; written so that they can never be a field name in an error path.
 SCENARIO_TAG = "<scenario>"
@@ -62,6 +62,7 @@ class ScenarioRef(_Body):
         default=None, description="a preset name ('setting_2'), a full mapping, or {'preset': name, kind: C, ...}")
     epsilon: float | None = Field(default=None, ge=0.0, le=10.0, description="epsilon of eq. (16), relative to J1*")
     horizon: HorizonOverride | None = None
+    principle: Principle | None = Field(default=None, description=Scenario.model_fields["principle"].description)
     previous_plan_id: str | None = PreviousPlanId
 
 
@@ -286,13 +287,22 @@ class TrajectoryOut(BaseModel):
 
 
 class Level1Out(BaseModel):
+    """A level's path and both principles' measures of it, whatever the principle planned it."""
+
     model_config = ConfigDict(extra="allow")
-    J1: float
+    J1: float = Field(description="J1 of eq. (12) on the planner's quadrature: the path's total squared severity")
+    J1_total: float = Field(description="the sum of every obstacle's term J1_i: what the 'total' principle "
+                                        "minimises (equal to J1)")
+    J1_worst: float = Field(description="the largest single obstacle's term J1_i = C_i^2 int (V_r f_i)^2 dt: "
+                                        "what the 'worst_off' principle minimises (0 when no obstacle is touched)")
+    worst_obstacle: str | None = Field(description="id of the obstacle whose term is J1_worst: the one this path "
+                                                   "hurts most; null when it touches none")
+    J1_by_obstacle: dict[str, float] = Field(description="each planned obstacle's term J1_i, by obstacle id")
     trajectory: TrajectoryOut
 
 
 class Level2Out(Level1Out):
-    J2: float
+    J2: float = Field(description="J2 of eq. (15): the steering effort of the final path [rad^2 s]")
 
 
 class PlanResultOut(BaseModel):
@@ -301,6 +311,8 @@ class PlanResultOut(BaseModel):
     model_config = ConfigDict(extra="allow")
     status: Literal["optimal", "acceptable", "best_effort", "failed"]
     message: str
+    principle: Principle = Field(description="whose harm counts: what level 1 minimised (the scenario's "
+                                             "principle: 'total' or 'worst_off')")
     level1: Level1Out
     level2: Level2Out
     severity: dict[str, Any]

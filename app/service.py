@@ -63,7 +63,7 @@ def resolve_ref(ref: ScenarioRef, store: ScenarioStore) -> Scenario:
     """The stored scenario ``ref`` names, with its overrides applied and validated again."""
     stored = store.get(ref.scenario_id, ref.revision)
     assert stored.scenario is not None
-    overrides = ref.model_dump(exclude_none=True, include={"severity_table", "epsilon", "horizon"})
+    overrides = ref.model_dump(exclude_none=True, include={"severity_table", "epsilon", "horizon", "principle"})
     if not overrides:
         return stored.scenario
     data: dict[str, Any] = stored.scenario.to_json_dict()

@@ -51,10 +51,15 @@ async def plan_route(
         "plan_id of an earlier answer: warm-start from it (as the body field of the same name)")),
 ) -> Any:
     """Body: a scenario (the file format); or ``{"scenario": ..., "previous_plan_id"?}``; or
-    ``{"scenario_id", "revision"?}`` with optional overrides of ``severity_table``, ``epsilon``
-    and ``horizon`` and ``previous_plan_id``. The answer is the planner's result JSON unchanged,
-    plus its ``plan_id``; its ``status`` is ``best_effort`` when the wall-time budget
+    ``{"scenario_id", "revision"?}`` with optional overrides of ``severity_table``, ``epsilon``,
+    ``horizon`` and ``principle``, and ``previous_plan_id``. The answer is the planner's result JSON
+    unchanged, plus its ``plan_id``; its ``status`` is ``best_effort`` when the wall-time budget
     (``CSPLAN_PLAN_BUDGET_S``) ran out.
+
+    **Principle**: the scenario's ``principle`` ("total", the paper's eq. 12, or "worst_off")
+    says what level 1 minimises; the answer's ``principle`` repeats it, and ``level1`` and
+    ``level2`` report both measures of their path whatever the principle: ``J1_total``,
+    ``J1_worst`` with its ``worst_obstacle``, and every obstacle's term in ``J1_by_obstacle``.
 
     **Warm re-plans**: pass an earlier answer's ``plan_id`` as ``previous_plan_id`` (body or query)
     and the planner restarts from that plan's local minima (``planner.plan(scenario,
