@@ -120,8 +120,9 @@ def add_sweep_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore
     p = sub.add_parser("sweep", help="plan a grid of severity values / positions / epsilon and map the decisions")
     p.add_argument("file", help="scenario JSON file")
     p.add_argument("--axis", action="append", metavar="PATH=START:STOP:COUNT",
-                   help="severity_table.<kind>, obstacles.<id>.severity, obstacles.<id>.position.x|y, epsilon or "
-                        "ego.speed; START:STOP:COUNT[:log] or v1,v2,...; once or twice")
+                   help="severity_table.<kind>, obstacles.<id>.severity, obstacles.<id>.position.x|y, "
+                        "obstacles.<id>.uncertainty.sigma[.0|.1], epsilon or ego.speed: START:STOP:COUNT[:log] or "
+                        "v1,v2,...; principle=total,worst_off (words); once or twice")
     p.add_argument("--out", metavar="DIR", required=True, help="write cells.parquet, cells.csv, paths.json, PNGs")
     p.add_argument("--scheduler", metavar="tcp://HOST:8786",
                    help="run on a Dask cluster (default: CSPLAN_DASK_SCHEDULER, else a local process pool)")

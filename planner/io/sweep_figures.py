@@ -25,9 +25,11 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
 from planner.io.figure_text import AS_TYPED, as_typed
-from planner.studies.sweep_spec import axis_label, paper_marks, paper_points
+from planner.studies.sweep_spec import Axis, axis_label, paper_marks, paper_points
 
 if TYPE_CHECKING:
+    from matplotlib.axis import Axis as MplAxis
+
     from planner.model.scenario import Scenario
     from planner.result import PlanResult
     from planner.studies.sweep_result import SweepResult
@@ -48,7 +50,14 @@ def _edges(v: np.ndarray, log: bool) -> np.ndarray:
 
 
 def _is_log(result: SweepResult, k: int) -> bool:
-    return result.spec.axes[k].scale == "log"
+    axis = result.spec.axes[k]
+    return axis.scale == "log" and not axis.categorical
+
+
+def _word_ticks(axis: Axis, ticks: MplAxis) -> None:
+    """A categorical axis's words at its cells' positions (the principle's cells named, not numbered)."""
+    if axis.categorical:
+        ticks.set_ticks(axis.grid(), [str(w) for w in axis.settings()], **AS_TYPED)
 
 
 LEGEND_WIDTH = 75
@@ -123,15 +132,17 @@ def decision_map(result: SweepResult, by: str = "dominant", path: Path | None = 
     if log1:
         ax.set_yscale("log")
     j1 = result.grid_of(lambda r: r.J1_star)
-    if np.isfinite(j1).sum() >= 4 and len(v0) > 1 and len(v1) > 1 and np.nanmax(j1) > np.nanmin(j1):
+    numeric = not (ax0.categorical or ax1.categorical)  # no contours across words
+    if numeric and np.isfinite(j1).sum() >= 4 and len(v0) > 1 and len(v1) > 1 and np.nanmax(j1) > np.nanmin(j1):
         lo, hi = np.nanmin(j1), np.nanmax(j1)
         levels = np.geomspace(max(lo, hi * 1e-4), hi, 7) if lo > 0 and hi / max(lo, 1e-300) > 20 else \
             np.linspace(lo, hi, 8)[1:-1]
         cs = ax.contour(v0, v1, np.ma.masked_invalid(j1.T), levels=levels, colors="black", linewidths=0.8,
                         alpha=0.75)
         ax.clabel(cs, fmt=level_format(levels), fontsize=7)
-    bad = [(r.values[0], r.values[1]) for r in result.cells.values() if r.status in ("best_effort", "failed")]
-    broken = [(r.values[0], r.values[1]) for r in result.cells.values() if r.problems]
+    at = [(r, (ax0.coordinate(r.values[0]), ax1.coordinate(r.values[1]))) for r in result.cells.values()]
+    bad = [p for r, p in at if r.status in ("best_effort", "failed")]
+    broken = [p for r, p in at if r.problems]
     if bad:
         ax.scatter([p[0] for p in bad], [p[1] for p in bad], marker="x", s=18, color="black", linewidths=0.8, zorder=4)
     if broken:
@@ -160,13 +171,16 @@ def decision_map(result: SweepResult, by: str = "dominant", path: Path | None = 
                     bbox={"boxstyle": "round,pad=0.2", "fc": "white", "alpha": 0.85, "ec": "none"})
     ax.set_xlabel(axis_label(ax0, result.scenario), **AS_TYPED)
     ax.set_ylabel(axis_label(ax1, result.scenario), **AS_TYPED)
+    _word_ticks(ax0, ax.xaxis)
+    _word_ticks(ax1, ax.yaxis)
     what = "which obstacle takes the largest share of the collision severity J1" if by == "dominant" else \
         "which way the vehicle goes (manoeuvre class of the chosen path)"
-    ax.set_title(f"{result.scenario.name[:70]}\nColour: {what}\n"
-                 f"black lines: J1* (least total squared severity, eq. 12), {len(result.cells)} plans", fontsize=9,
+    lines = "black lines: J1* (least total squared severity, eq. 12), " if numeric else ""
+    ax.set_title(f"{result.scenario.name[:70]}\nColour: {what}\n{lines}{len(result.cells)} plans", fontsize=9,
                  **AS_TYPED)
     handles: list[Any] = [Patch(facecolor=c, label=lab) for c, lab in zip(colours, shown, strict=True)]
-    handles.append(Line2D([], [], color="black", lw=0.8, label="contour of J1* (value written on it)"))
+    if numeric:
+        handles.append(Line2D([], [], color="black", lw=0.8, label="contour of J1* (value written on it)"))
     if points:
         handles.append(Line2D([], [], marker="*", ls="", ms=11, color="yellow", mec="black",
                               label="the paper's cases (Table 1 settings, case study 2 conditions)"))
@@ -188,21 +202,27 @@ def sweep_curve(result: SweepResult, path: Path | None = None) -> bytes:
     """
     axis = result.spec.axes[0]
     recs = result.ordered()
-    x = np.array([r.values[0] for r in recs])
+    x = np.array([axis.coordinate(r.values[0]) for r in recs])
     order = np.argsort(x)
     x = x[order]
     recs = [recs[i] for i in order]
-    log = axis.scale == "log" or (axis.path == "epsilon" and x.min() > 0 and x.max() / x.min() > 50)
+    log = not axis.categorical and (axis.scale == "log" or (axis.path == "epsilon" and x.min() > 0
+                                                             and x.max() / x.min() > 50))
+    line = "" if axis.categorical else "-"  # words: points, no line between them
     fig = Figure(figsize=(9, 6.2), layout="constrained")
     ax, strip = fig.subplots(2, 1, height_ratios=[5, 1], sharex=True)
     j1s = np.array([r.J1_star for r in recs])
     j1 = np.array([r.J1 for r in recs])
     j2 = np.array([r.J2 for r in recs])
-    ax.plot(x, j1s, "-o", ms=3, color="#1f77b4", label="J1* (level 1: least total squared severity)")
-    ax.plot(x, j1, "-s", ms=3, color="#17becf", label="J1 of the chosen path (level 2, ≤ J1* + ε)")
+    worst = np.array([r.J1_worst for r in recs])
+    ms = 6 if axis.categorical else 3
+    ax.plot(x, j1s, line + "o", ms=ms, color="#1f77b4", label="J1* (level 1's path: total squared severity)")
+    ax.plot(x, j1, line + "s", ms=ms, color="#17becf", label="J1 of the chosen path (level 2, ≤ J1* + ε)")
+    ax.plot(x, worst, line + "D", ms=ms, color="#9467bd",
+            label="J1_worst of the chosen path (its largest single obstacle's term)")
     ax.set_ylabel("J1 [C² m²/s²·s]")
     ax2 = ax.twinx()
-    ax2.plot(x, j2, "-^", ms=3, color="#d62728", label="J2 (level 2: steering effort, eq. 15)")
+    ax2.plot(x, j2, line + "^", ms=ms, color="#d62728", label="J2 (level 2: steering effort, eq. 15)")
     ax2.set_ylabel("J2 [rad² s]", color="#d62728")
     if log:
         ax.set_xscale("log")
@@ -228,6 +248,7 @@ def sweep_curve(result: SweepResult, path: Path | None = None) -> bytes:
     strip.set_yticks([])
     strip.set_ylabel("manoeuvre", fontsize=8)
     strip.set_xlabel(axis_label(axis, result.scenario), **AS_TYPED)
+    _word_ticks(axis, strip.xaxis)
     as_typed(strip.legend(handles=[Patch(facecolor=PALETTE[i % len(PALETTE)], label=_wrapped(lab))
                                    for i, lab in enumerate(labels)],
                           fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.9), ncols=1, frameon=False))

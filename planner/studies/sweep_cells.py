@@ -17,13 +17,14 @@ import numpy as np
 
 from planner.formulation.evaluate import clearance, fine_j1, fine_states
 from planner.formulation.manoeuvre import classify
+from planner.formulation.problem import principle_bounds
 from planner.model.scenario import Scenario
 from planner.model.vehicle import simulate
 from planner.options import PlannerOptions
-from planner.result import STATUS_ORDER, PlanResult
+from planner.result import STATUS_ORDER, PlanResult, principle_measures
 from planner.runtime.pipeline import plan
 from planner.studies.sweep_result import CellRecord
-from planner.studies.sweep_spec import Block, SweepSpec, cell_scenario
+from planner.studies.sweep_spec import AxisValue, Block, SweepSpec, cell_scenario
 
 
 def plan_problems(scenario: Scenario, result: PlanResult) -> list[str]:
@@ -31,8 +32,8 @@ def plan_problems(scenario: Scenario, result: PlanResult) -> list[str]:
 
     The properties ``tests/planner/test_planner.py`` proves for the paper scenarios, applied to any plan:
     finite numbers; states the re-integration of the controls (40 RK4 sub-steps, within 1 cm);
-    controls within their bounds; the lateral-acceleration limit kept; level 2 keeps
-    J1 <= J1* + epsilon (eq. 16); J2 is the steering integral of the level-2 controls; and the
+    controls within their bounds; the lateral-acceleration limit kept; level 2 keeps eq. (16) under
+    the plan's principle (:func:`_bound_problems`); J2 is the steering integral of the level-2 controls; and the
     reported J1 agrees with a fine quadrature within 2 %.  A ``failed`` plan is only checked for
     finite numbers and re-integration (it has no J1* to keep).
     """
@@ -61,9 +62,7 @@ def plan_problems(scenario: Scenario, result: PlanResult) -> list[str]:
                 out.append(f"{name}: lateral acceleration {np.max(np.abs(lat)):.3g} > {ego.lateral_accel_limit:g}")
     if result.status == "failed":
         return out
-    eps = float(result.info.get("epsilon_abs", 0.0))
-    if result.J1_level2 > (result.J1_level1 + eps) * (1 + 1e-4) + 1e-12:
-        out.append(f"level 2 breaks eq. (16): J1 = {result.J1_level2:.6g} > J1* + ε = {result.J1_level1 + eps:.6g}")
+    out += _bound_problems(scenario, result)
     j2 = float(hz.dt * np.sum(result.level2.controls[:, 1] ** 2))
     if not math.isclose(j2, result.J2_level2, rel_tol=1e-6, abs_tol=1e-12):
         out.append(f"J2 = {result.J2_level2:.6g} is not the steering integral {j2:.6g}")
@@ -75,6 +74,27 @@ def plan_problems(scenario: Scenario, result: PlanResult) -> list[str]:
             out.append(f"{name} = {j1:.6g} disagrees with the fine quadrature {ref:.6g} by more than 2 %")
     return out
 
+
+
+def _bound_problems(scenario: Scenario, result: PlanResult) -> list[str]:
+    """Eq. (16) under the plan's principle (:func:`planner.formulation.problem.principle_bounds`):
+    level 2 keeps J1 <= J1* + eps, and under ``worst_off`` every obstacle's J1_i <= J1_worst* + eps.
+
+    ``info["epsilon_abs"]`` is the slack of the principle's own measure, at least the absolute floor,
+    so it stands for the floor here: exact under ``total``, and under ``worst_off`` the total's
+    slack ``max(epsilon J1*, floor)`` is within it."""
+    eps = float(result.info.get("epsilon_abs", 0.0))
+    worst_star = max(result.terms_level1.values(), default=0.0)
+    bound_total, bound_worst, _ = principle_bounds(result.principle, result.J1_level1, worst_star,
+                                                   scenario.epsilon, eps)
+    out = []
+    if result.J1_level2 > bound_total * (1 + 1e-4) + 1e-12:
+        out.append(f"level 2 breaks eq. (16): J1 = {result.J1_level2:.6g} > J1* + ε = {bound_total:.6g}")
+    worst = max(result.terms_level2.values(), default=0.0)
+    if worst > bound_worst * (1 + 1e-4) + 1e-12:
+        out.append(f"level 2 breaks eq. (16) of the worst-off: J1_worst = {worst:.6g} > J1_worst* + ε = "
+                   f"{bound_worst:.6g}")
+    return out
 
 
 def planner_options(options: PlannerOptions | None = None) -> PlannerOptions:
@@ -95,7 +115,7 @@ def _same_problem(a: PlanResult, b: PlanResult) -> bool:
     return all(a.info.get(k) == b.info.get(k) for k in keys) and a.level1.controls.shape == b.level1.controls.shape
 
 
-def cell_record(scenario: Scenario, result: PlanResult, index: tuple[int, ...], values: Sequence[float],
+def cell_record(scenario: Scenario, result: PlanResult, index: tuple[int, ...], values: Sequence[AxisValue],
                 warm: bool, attempt: int = 1, worker: str = "") -> CellRecord:
     """The record of one planned cell (see :class:`CellRecord`)."""
     traj = result.level2
@@ -107,8 +127,9 @@ def cell_record(scenario: Scenario, result: PlanResult, index: tuple[int, ...], 
     dominant = max(shares, key=lambda k: shares[k]) if total > 0 and max(peaks.values(), default=0) > 1e-6 else "none"
     t, xs = fine_states(scenario, traj.controls, 4)
     gaps = {o.id: float(np.min(clearance(scenario, t, xs, o))) for o in scenario.obstacles}
+    measures = principle_measures(result.J1_level2, result.terms_level2)
     return CellRecord(
-        index=tuple(int(i) for i in index), values=tuple(float(v) for v in values),
+        index=tuple(int(i) for i in index), values=tuple(v if isinstance(v, str) else float(v) for v in values),
         status=result.status, message=result.message,
         J1_star=float(result.J1_level1), J1=float(result.J1_level2), J2=float(result.J2_level2),
         epsilon_abs=float(result.info.get("epsilon_abs", 0.0)),
@@ -119,6 +140,7 @@ def cell_record(scenario: Scenario, result: PlanResult, index: tuple[int, ...], 
         iterations=sum(c.iterations for c in result.candidates), problems=plan_problems(scenario, result),
         path_t=[float(v) for v in traj.t], path_x=[float(v) for v in traj.states[:, 0]],
         path_y=[float(v) for v in traj.states[:, 1]], attempt=attempt, worker=worker,
+        principle=result.principle, J1_worst=float(measures["J1_worst"]), worst_obstacle=measures["worst_obstacle"],
     )
 
 
@@ -126,11 +148,13 @@ def plan_cell(
     scenario: Scenario, spec: SweepSpec, index: tuple[int, ...], previous: PlanResult | None = None,
     options: PlannerOptions | None = None, attempt: int = 1, worker: str = "",
 ) -> tuple[CellRecord, PlanResult]:
-    """Plan one cell (warm from ``previous`` when given) and build its record."""
-    values = [float(a.grid()[i]) for a, i in zip(spec.axes, index, strict=True)]
+    """Plan one cell (warm from ``previous`` when given and planned under the same principle) and build its record."""
+    values = [a.settings()[i] for a, i in zip(spec.axes, index, strict=True)]
     sc = cell_scenario(scenario, spec, values)
     opts = planner_options(options)
-    mode = spec.warm_start if previous is not None else "none"
+    # another principle is another objective, not a nearby scenario: its cell is planned from scratch
+    nearby = previous is not None and previous.principle == sc.principle
+    mode = spec.warm_start if nearby else "none"
     retried = False
     if mode == "seed":
         assert previous is not None

@@ -26,7 +26,8 @@ class CellRecord:
     """What a sweep keeps of one cell's plan (plain data: picklable and JSON-ready)."""
 
     index: tuple[int, ...]
-    values: tuple[float, ...]
+    values: tuple[float | str, ...]
+    """What each axis set in this cell: a number, or a word on a categorical axis (the principle)."""
     status: str
     message: str
     J1_star: float
@@ -59,6 +60,12 @@ class CellRecord:
     whose cells can warm-start one another."""
     cold_retry: bool = False
     """The warm start did not converge, so the cell was also planned cold (the better plan is kept)."""
+    principle: str = "total"
+    """Whose harm counts in this cell's scenario: what its level 1 minimised."""
+    J1_worst: float = 0.0
+    """The chosen (level-2) path's largest single obstacle's term J1_i, whatever the principle."""
+    worst_obstacle: str | None = None
+    """The obstacle whose term is :attr:`J1_worst` (None when the path touches none)."""
 
     @property
     def ok(self) -> bool:
@@ -148,9 +155,11 @@ class SweepResult:
     # ---------------------------------------------------------------- output
 
     def table_columns(self) -> dict[str, list[Any]]:
-        """The results table: one row per planned cell; columns ``i<k>`` and the axis paths, then the record's
-        fields, and ``share.<id>``, ``peak_cs.<id>``, ``clearance.<id>`` per obstacle."""
+        """The results table: one row per planned cell; columns ``i<k>`` and the axis paths (a categorical
+        axis's column holds its words), then the record's fields, and ``share.<id>``, ``peak_cs.<id>``,
+        ``clearance.<id>`` per obstacle."""
         ids = [o.id for o in self.scenario.obstacles]
+        swept = {a.path for a in self.spec.axes}
         cols: dict[str, list[Any]] = {}
 
         def put(name: str, v: Any) -> None:
@@ -160,8 +169,11 @@ class SweepResult:
             for k, (axis, i, v) in enumerate(zip(self.spec.axes, r.index, r.values, strict=True)):
                 put(f"i{k}", i)
                 put(axis.path, v)
-            for name in ("status", "J1_star", "J1", "J2", "epsilon_abs", "manoeuvre", "braking", "dominant"):
-                put(name, getattr(r, name))
+            for name in ("status", "principle", "J1_star", "J1", "J1_worst", "J2", "epsilon_abs", "manoeuvre",
+                         "braking", "dominant"):
+                if name not in swept:  # a principle axis's column is the cell's principle already
+                    put(name, getattr(r, name))
+            put("worst_obstacle", r.worst_obstacle or "none")
             put("dominant_share", r.shares.get(r.dominant, 0.0))
             put("contact", ",".join(r.contact))
             put("sides", json.dumps(r.sides, sort_keys=True))

@@ -10,7 +10,14 @@ path                               what                                         
 ``obstacles.<id>.position.x|y``    an obstacle's initial position coordinate        m
 ``epsilon``                        epsilon of eq. (16), relative to J1*             --
 ``ego.speed``                      the ego's initial speed                          m/s
+``obstacles.<id>.uncertainty.      an obstacle's position error at t = 0: both      m
+sigma`` (``.0``, ``.1``)           components, or along (0) / across (1) only
+``principle``                      whose harm counts: ``total``, ``worst_off``      words
 =================================  ===============================================  ======
+
+Every axis is numeric but ``principle``, a categorical axis: its ``values`` are words (the
+principles), and its cells lie at the positions 0, 1, ... of its words on the grid and the maps
+(:meth:`Axis.grid`), labelled by the words (:meth:`Axis.settings`, :func:`value_text`).
 
 :func:`validate_sweep` checks a request against its scenario and names each bad field.  Cells are
 planned along a snake through the grid (:func:`snake_order`), cut into blocks of neighbouring cells
@@ -30,29 +37,37 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from planner.errors import ScenarioError
 from planner.model.presets import SEVERITY_PRESETS, ObstacleKind
-from planner.model.scenario import Scenario, parse_scenario, validation_problems
+from planner.model.scenario import PRINCIPLES, Scenario, parse_scenario, validation_problems
 
 MAX_AXIS_VALUES = 200
 """Values of one axis at most (the service limits the cells of a sweep further)."""
 
-AxisKind = Literal["kind_severity", "obstacle_severity", "obstacle_position", "epsilon", "ego_speed"]
+AxisKind = Literal["kind_severity", "obstacle_severity", "obstacle_position", "epsilon", "ego_speed",
+                   "obstacle_sigma", "principle"]
+CATEGORICAL_KINDS: dict[str, tuple[str, ...]] = {"principle": PRINCIPLES}
+"""The axes whose values are words, and the words each takes."""
+AxisValue = float | str
+"""What an axis sets in a cell: a number, or a word on a categorical axis."""
 
 
 class Axis(BaseModel):
     """One axis of a sweep: a scenario value and the values it takes.
 
     Either ``start``, ``stop`` and ``count`` (``count`` values from start to stop inclusive,
-    evenly spaced, or log-spaced with ``scale="log"``), or explicit ``values``.
+    evenly spaced, or log-spaced with ``scale="log"``), or explicit ``values``: numbers, or the
+    words of a categorical axis (``principle``).
     """
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     path: str = Field(description="e.g. severity_table.pedestrian, obstacles.pedestrian_2.severity, "
-                                  "obstacles.bus.position.x, epsilon, ego.speed")
+                                  "obstacles.bus.position.x, obstacles.bus.uncertainty.sigma, epsilon, ego.speed, "
+                                  "principle")
     start: float | None = None
     stop: float | None = None
     count: int | None = Field(None, ge=1, le=MAX_AXIS_VALUES)
-    values: list[float] | None = Field(None, min_length=1, max_length=MAX_AXIS_VALUES)
+    values: list[float | str] | None = Field(None, min_length=1, max_length=MAX_AXIS_VALUES, description=(
+        'numbers, or the words of a categorical axis: principle takes ["total", "worst_off"]'))
     scale: Literal["linear", "log"] = Field("linear", description="spacing of start:stop:count")
 
     @model_validator(mode="after")
@@ -61,6 +76,8 @@ class Axis(BaseModel):
         if self.values is not None:
             if any(ranged):
                 raise ValueError("give either values or start, stop and count, not both")
+            if self.categorical and not all(isinstance(v, str) for v in self.values):
+                raise ValueError("give numbers or words (a categorical axis), not both")
         elif not all(ranged):
             missing = [n for n, r in zip(("start", "stop", "count"), ranged, strict=True) if not r]
             raise ValueError(f"give values, or start, stop and count (missing {', '.join(missing)})")
@@ -69,14 +86,35 @@ class Axis(BaseModel):
             raise ValueError("a log axis needs start > 0 and stop > 0")
         return self
 
+    @property
+    def categorical(self) -> bool:
+        """Whether the values are words (the ``principle`` axis)."""
+        return self.values is not None and any(isinstance(v, str) for v in self.values)
+
     def grid(self) -> np.ndarray:
-        """The axis values, in the given order."""
+        """The axis values, in the given order; a categorical axis's positions 0, 1, ... of its words."""
         if self.values is not None:
+            if self.categorical:
+                return np.arange(len(self.values), dtype=float)
             return np.asarray(self.values, dtype=float)
         assert self.start is not None and self.stop is not None and self.count is not None
         if self.scale == "log":
             return np.geomspace(self.start, self.stop, self.count)
         return np.linspace(self.start, self.stop, self.count)
+
+    def settings(self) -> list[AxisValue]:
+        """What the axis sets in its cells, in order: the numbers of :meth:`grid`, or the words."""
+        if self.categorical:
+            assert self.values is not None
+            return [str(v) for v in self.values]
+        return [float(v) for v in self.grid()]
+
+    def coordinate(self, value: AxisValue) -> float:
+        """Where a cell's ``value`` lies on the axis (a word: its position among the values)."""
+        if isinstance(value, str):
+            assert self.values is not None
+            return float(self.values.index(value))
+        return float(value)
 
     @staticmethod
     def parse(text: str) -> Axis:
@@ -94,14 +132,27 @@ class Axis(BaseModel):
                     raise ValueError
                 return Axis.model_validate({"path": path.strip(), "start": float(parts[0]), "stop": float(parts[1]),
                                             "count": int(parts[2]), "scale": scale})
-            values = [float(v) for v in rhs.split(",") if v.strip()]
+            words = [v.strip() for v in rhs.split(",") if v.strip()]
+            values: list[AxisValue] = list(words) if _categorical_path(path.strip()) else [float(v) for v in words]
             return Axis.model_validate({"path": path.strip(), "values": values})
         except ValidationError as err:
             raise ScenarioError([(f"axis {path.strip()}.{p}".rstrip("."), m)
                                  for p, m in validation_problems(err)]) from None
         except ValueError:
             raise ScenarioError([("axis", f"{text!r}: expected PATH=START:STOP:COUNT[:log] or PATH=v1,v2,... "
-                                          "with numbers")]) from None
+                                          "with numbers (principle=total,worst_off takes words)")]) from None
+
+
+def _categorical_path(path: str) -> bool:
+    try:
+        return parse_axis_path(path).kind in CATEGORICAL_KINDS
+    except ValueError:
+        return False
+
+
+def value_text(value: AxisValue) -> str:
+    """A cell's value on an axis as labels show it: a word as it is, a number to 4 digits."""
+    return value if isinstance(value, str) else f"{value:.4g}"
 
 
 class SweepSpec(BaseModel):
@@ -130,13 +181,13 @@ class AxisTarget:
     """What an axis path refers to."""
 
     kind: AxisKind
-    name: str  # the kind, the obstacle id, or "" for epsilon / ego.speed
-    coord: int = 0  # position.x -> 0, position.y -> 1
+    name: str  # the kind, the obstacle id, or "" for epsilon / ego.speed / principle
+    coord: int = 0  # position.x -> 0, position.y -> 1; sigma: 0 along, 1 across, -1 both
 
     @property
     def unit(self) -> str:
         return {"kind_severity": "C", "obstacle_severity": "C", "obstacle_position": "m", "epsilon": "× J1*",
-                "ego_speed": "m/s"}[self.kind]
+                "ego_speed": "m/s", "obstacle_sigma": "m", "principle": ""}[self.kind]
 
 
 def axis_label(axis: Axis, scenario: Scenario | None = None) -> str:
@@ -148,6 +199,11 @@ def axis_label(axis: Axis, scenario: Scenario | None = None) -> str:
         return f"severity constant C of {t.name}"
     if t.kind == "obstacle_position":
         return f"{t.name} initial {'xy'[t.coord]} [m]"
+    if t.kind == "obstacle_sigma":
+        which = {-1: "along and across", 0: "along", 1: "across"}[t.coord]
+        return f"{t.name} position error σ at t = 0, {which} [m]"
+    if t.kind == "principle":
+        return "whose harm counts (principle)"
     if t.kind == "epsilon":
         return "ε of eq. (16), relative to J1*"
     return "ego initial speed [m/s]"
@@ -171,17 +227,33 @@ def parse_axis_path(path: str, scenario: Scenario | None = None) -> AxisTarget:
             return AxisTarget("obstacle_severity", oid)
         if rest in (["position", "x"], ["position", "y"]):
             return AxisTarget("obstacle_position", oid, 0 if rest[1] == "x" else 1)
-        raise ValueError(f"obstacles.{oid}.{'.'.join(rest)}: only severity, position.x and position.y can be swept")
+        if rest[:2] == ["uncertainty", "sigma"] and rest[2:] in ([], ["0"], ["1"]):
+            return AxisTarget("obstacle_sigma", oid, int(rest[2]) if rest[2:] else -1)
+        raise ValueError(f"obstacles.{oid}.{'.'.join(rest)}: only severity, position.x and position.y, or "
+                         "uncertainty.sigma (both components; .0 along, .1 across) can be swept")
+    if parts == ["principle"]:
+        return AxisTarget("principle", "")
     if parts == ["epsilon"]:
         return AxisTarget("epsilon", "")
     if parts == ["ego", "speed"]:
         return AxisTarget("ego_speed", "")
     raise ValueError(f"cannot sweep {path!r}: use severity_table.<kind>, obstacles.<id>.severity, "
-                     "obstacles.<id>.position.x|y, epsilon or ego.speed")
+                     "obstacles.<id>.position.x|y, obstacles.<id>.uncertainty.sigma, epsilon, ego.speed or principle")
 
 
-def _set(data: dict[str, Any], target: AxisTarget, value: float) -> None:
-    if target.kind == "kind_severity":
+def _set_sigma(obstacle: dict[str, Any], coord: int, value: float) -> None:
+    """An obstacle's position error at t = 0: both components (``coord`` -1) or one; its growth kept."""
+    u = dict(obstacle.get("uncertainty") or {})
+    sigma = list(u.get("sigma") or (0.0, 0.0))
+    for k in ((0, 1) if coord < 0 else (coord,)):
+        sigma[k] = value
+    obstacle["uncertainty"] = {**u, "sigma": sigma}
+
+
+def _set(data: dict[str, Any], target: AxisTarget, value: AxisValue) -> None:
+    if target.kind == "principle":
+        data["principle"] = value
+    elif target.kind == "kind_severity":
         data["severity_table"][target.name] = value
     elif target.kind == "epsilon":
         data["epsilon"] = value
@@ -192,7 +264,10 @@ def _set(data: dict[str, Any], target: AxisTarget, value: float) -> None:
             if o["id"] == target.name:
                 if target.kind == "obstacle_severity":
                     o["severity"] = value
+                elif target.kind == "obstacle_sigma":
+                    _set_sigma(o, target.coord, float(value))
                 else:
+                    assert isinstance(value, float)
                     pos = list(o["position"])
                     pos[target.coord] = value
                     o["position"] = pos
@@ -206,14 +281,21 @@ def axis_paths(scenario: Scenario) -> list[str]:
     """Every path a sweep of ``scenario`` can take (for the designer's lists)."""
     out = [f"severity_table.{k.value}" for k in ObstacleKind]
     for o in scenario.obstacles:
-        out += [f"obstacles.{o.id}.severity", f"obstacles.{o.id}.position.x", f"obstacles.{o.id}.position.y"]
-    return [*out, "epsilon", "ego.speed"]
+        out += [f"obstacles.{o.id}.severity", f"obstacles.{o.id}.position.x", f"obstacles.{o.id}.position.y",
+                f"obstacles.{o.id}.uncertainty.sigma"]
+    return [*out, "epsilon", "ego.speed", "principle"]
 
 
 def default_axis(scenario: Scenario, path: str, count: int = 11) -> Axis:
     """A sensible range for ``path``: C from 10 to 200 (Table 1's span), a position ±3 m around the
-    obstacle's, ε log-spaced from 1e-6 to 10 % (the price of caution), the speed ±30 %."""
+    obstacle's, σ from 0 to 2 m (about a pedestrian's step), ε log-spaced from 1e-6 to 10 % (the
+    price of caution), the speed ±30 %; the principle takes both its words (``count`` aside)."""
     t = parse_axis_path(path, scenario)
+    if t.kind in CATEGORICAL_KINDS:
+        return Axis(path=path, start=None, stop=None, count=None, values=list(CATEGORICAL_KINDS[t.kind]),
+                    scale="linear")
+    if t.kind == "obstacle_sigma":
+        return Axis(path=path, start=0.0, stop=2.0, count=count, values=None, scale="linear")
     if t.kind in ("kind_severity", "obstacle_severity"):
         return Axis(path=path, start=10.0, stop=200.0, count=count, values=None, scale="linear")
     if t.kind == "obstacle_position":
@@ -226,12 +308,26 @@ def default_axis(scenario: Scenario, path: str, count: int = 11) -> Axis:
                 scale="linear")
 
 
-def cell_scenario(scenario: Scenario, spec: SweepSpec, values: Sequence[float]) -> Scenario:
-    """``scenario`` with the axes set to ``values`` (one per axis), validated again."""
+def cell_scenario(scenario: Scenario, spec: SweepSpec, values: Sequence[AxisValue]) -> Scenario:
+    """``scenario`` with the axes set to ``values`` (one per axis: see :meth:`Axis.settings`), validated again."""
     data = scenario.to_json_dict()
     for axis, v in zip(spec.axes, values, strict=True):
-        _set(data, parse_axis_path(axis.path, scenario), float(v))
+        _set(data, parse_axis_path(axis.path, scenario), v if isinstance(v, str) else float(v))
     return parse_scenario(data)
+
+
+def _value_problems(where: str, axis: Axis, target: AxisTarget) -> list[tuple[str, str]]:
+    """What is wrong with the kind of an axis's values: words on a numeric axis, numbers or
+    unknown words on a categorical one (the path of each bad value)."""
+    words = CATEGORICAL_KINDS.get(target.kind)
+    if words is None:
+        return [(f"{where}.values.{k}", f"{axis.path} takes numbers, not the word {v!r}")
+                for k, v in enumerate(axis.values or []) if isinstance(v, str)]
+    known = " or ".join(repr(w) for w in words)
+    if axis.values is None:
+        return [(where, f"{axis.path} takes words, not a range: give values, e.g. {list(words)!r}")]
+    return [(f"{where}.values.{k}", f"{v!r} is not a {axis.path}: give {known}")
+            for k, v in enumerate(axis.values) if not isinstance(v, str) or v not in words]
 
 
 def validate_sweep(scenario: Scenario, spec: SweepSpec | dict[str, Any], prefix: str = "") -> SweepSpec:
@@ -257,18 +353,23 @@ def validate_sweep(scenario: Scenario, spec: SweepSpec | dict[str, Any], prefix:
         if axis.path in seen:
             problems.append((f"{where}.path", f"{axis.path!r} is already axis {seen[axis.path]}"))
         seen[axis.path] = i
-        grid = axis.grid()
+        kinds = _value_problems(where, axis, target)
+        if kinds:
+            problems.extend(kinds)
+            continue
+        settings = axis.settings()
         if axis.values is not None:
-            checks = [(f"{where}.values.{k}", float(v)) for k, v in enumerate(grid)]
+            checks = [(f"{where}.values.{k}", v) for k, v in enumerate(settings)]
         else:
-            checks = [(f"{where}.start", float(grid[0])), (f"{where}.stop", float(grid[-1]))]
+            checks = [(f"{where}.start", settings[0]), (f"{where}.stop", settings[-1])]
         for name, v in checks:
             data = scenario.to_json_dict()
             _set(data, target, v)
             try:
                 parse_scenario(data)
             except ScenarioError as err:
-                problems.extend((name, f"{v:g} gives an invalid scenario: {p}: {m}") for p, m in err.problems)
+                shown = v if isinstance(v, str) else f"{v:g}"
+                problems.extend((name, f"{shown} gives an invalid scenario: {p}: {m}") for p, m in err.problems)
     if problems:
         raise ScenarioError(problems)
     return spec
@@ -335,6 +436,11 @@ def paper_marks(scenario: Scenario, axis: Axis) -> list[tuple[float, str]]:
         marks = [(scenario.ego.speed, "scenario's speed")]
     elif t.kind == "obstacle_position":
         marks = [(scenario.obstacle(t.name).position[t.coord], "scenario's position")]
+    elif t.kind == "obstacle_sigma":
+        u = scenario.obstacle(t.name).uncertainty
+        sigma = u.sigma if u is not None else (0.0, 0.0)
+        if t.coord >= 0 or sigma[0] == sigma[1]:
+            marks = [(sigma[max(t.coord, 0)], "scenario's σ")]
     return marks
 
 

@@ -99,14 +99,15 @@ class CautionPanel(Panel):
         job = self.job
         if job is None or not dirty & {"caution", "scenario"}:
             return
+        axis = job.spec.axes[0]  # epsilon: a number per cell
         with job.lock:
-            cells = sorted(job.cells.values(), key=lambda r: r.values[0])
+            cells = sorted(job.cells.values(), key=lambda r: axis.coordinate(r.values[0]))
         current = self.ctx.session.scenario.epsilon
         planned_at = job.scenario.epsilon
         if cells:
-            x = np.array([r.values[0] for r in cells])
-            mark = np.array([r.J1 if abs(r.values[0] - planned_at) <= 1e-12 * max(1.0, planned_at) else np.nan
-                             for r in cells])
+            x = np.array([axis.coordinate(r.values[0]) for r in cells])
+            mark = np.array([r.J1 if abs(xi - planned_at) <= 1e-12 * max(1.0, planned_at) else np.nan
+                             for r, xi in zip(cells, x, strict=True)])
             self.plot.data = (x, np.array([r.J1 for r in cells]), np.array([r.J1_star for r in cells]),
                               np.array([r.J2 for r in cells]), mark)
             self.plot.visible = True

@@ -30,7 +30,15 @@ from app.designer.sweeping import SweepBusyError, SweepJob, SweepRunner
 from app.designer.text import md_problems, md_text
 from planner import Scenario, ScenarioError
 from planner.studies.sweep_result import CellRecord, SweepResult
-from planner.studies.sweep_spec import SweepSpec, axis_label, axis_paths, cell_scenario, default_axis, validate_sweep
+from planner.studies.sweep_spec import (
+    SweepSpec,
+    axis_label,
+    axis_paths,
+    cell_scenario,
+    default_axis,
+    validate_sweep,
+    value_text,
+)
 
 NONE = "(none: one axis)"
 DEFAULT_COUNT = 5
@@ -195,14 +203,14 @@ class ClickableMap:
         add(self.targets)
         self.targets.on_click(self._clicked)
         ax = spec.axes
-        for i, v in enumerate(ax[0].grid()):
-            add(sc.add_label(f"{root}/x{i}", f"{v:.4g}", position=((i + 0.5) * a, -0.12 * a, 0.05),
+        for i, v in enumerate(ax[0].settings()):
+            add(sc.add_label(f"{root}/x{i}", value_text(v), position=((i + 0.5) * a, -0.12 * a, 0.05),
                              anchor="top-center", font_screen_scale=0.7))
         add(sc.add_label(f"{root}/xtitle", f"{axis_label(ax[0], scenario)} →", position=(width / 2, -0.75 * a, 0.05),
                          anchor="top-center", font_screen_scale=0.8))
         if len(ax) == 2:
-            for j, v in enumerate(ax[1].grid()):
-                add(sc.add_label(f"{root}/y{j}", f"{v:.4g}", position=(-0.12 * a, (j + 0.5) * a, 0.05),
+            for j, v in enumerate(ax[1].settings()):
+                add(sc.add_label(f"{root}/y{j}", value_text(v), position=(-0.12 * a, (j + 0.5) * a, 0.05),
                                  anchor="center-right", font_screen_scale=0.7))
             add(sc.add_label(f"{root}/ytitle", f"↑ {axis_label(ax[1], scenario)}",
                              position=(0.0, height + 0.15 * a, 0.05), anchor="bottom-left", font_screen_scale=0.8))
@@ -328,12 +336,21 @@ def square_colors(result: SweepResult, by: str) -> tuple[np.ndarray, list[tuple[
     return out, list(zip(labels, rgb, strict=True))
 
 
+def _categorical_default(scenario: Scenario, path: str) -> dict[str, Any] | None:
+    """The axis of ``path`` with every word it takes when it is categorical (the principle), else None."""
+    try:
+        axis = default_axis(scenario, path)
+    except ValueError:
+        return None
+    return axis.model_dump(exclude_none=True) if axis.categorical else None
+
+
 def short_path(path: str) -> str:
     return path.replace("severity_table.", "C ").replace("obstacles.", "").replace(".severity", " C")
 
 
 def cell_label(spec_paths: list[str], rec: CellRecord) -> str:
-    where = ", ".join(f"{short_path(p)} = {v:.4g}" for p, v in zip(spec_paths, rec.values, strict=True))
+    where = ", ".join(f"{short_path(p)} = {value_text(v)}" for p, v in zip(spec_paths, rec.values, strict=True))
     hit = "clear" if rec.dominant == "none" else f"hits {rec.dominant}"
     return f"{where} → {hit}, {rec.manoeuvre} (J1* {rec.J1_star:.3g})"
 
@@ -435,6 +452,10 @@ class SweepPanel(Panel):
             path = str(self.axis[i].value)
             if path == NONE:
                 continue
+            words = _categorical_default(self.ctx.session.scenario, path)
+            if words is not None:  # a categorical axis (the principle): all its words, the range fields aside
+                axes.append(words)
+                continue
             axes.append({"path": path, "start": float(self.start[i].value), "stop": float(self.stop[i].value),
                          "count": max(1, min(MAX_COUNT, int(self.count[i].value))), "scale": self._scale[i]})
         return {"axes": axes}
@@ -494,8 +515,9 @@ class SweepPanel(Panel):
         with job.lock:
             rec = job.cells.get(index)
         if rec is None:
-            values = [float(a.grid()[i]) for a, i in zip(job.spec.axes, index, strict=True)]
-            where = ", ".join(f"{short_path(a.path)} = {v:.4g}" for a, v in zip(job.spec.axes, values, strict=True))
+            values = [a.settings()[i] for a, i in zip(job.spec.axes, index, strict=True)]
+            where = ", ".join(f"{short_path(a.path)} = {value_text(v)}"
+                              for a, v in zip(job.spec.axes, values, strict=True))
             state = "is not planned yet: wait until its square has a colour" if job.running else \
                 "was not planned (the sweep ended before it)"
             self._say(f"! The cell {md_text(where)} {state}. Nothing was loaded.")
@@ -526,7 +548,7 @@ class SweepPanel(Panel):
             d.clear()
             d.update(new)
 
-        what = "sweep cell " + ", ".join(f"{short_path(a.path)} = {v:.4g}"
+        what = "sweep cell " + ", ".join(f"{short_path(a.path)} = {value_text(v)}"
                                          for a, v in zip(job.spec.axes, rec.values, strict=True))
         out = self.ctx.session.edit(what, mutate)
         if out.ok:

@@ -77,7 +77,8 @@ async def test_a_principle_sweep_plans_one_cell_per_principle(tmp_path: Any) -> 
         r = await c.post("/api/sweeps", json=bad)
         assert r.status_code == 422
         assert r.json()["detail"][0]["path"] == "axes.0.values.1" and "worst_off" in r.json()["detail"][0]["msg"]
-        ok = {"scenario": body("total"), "axes": [{"path": "principle", "values": ["total", "worst_off"]}]}
+        ok = {"scenario": scene("three_pedestrians").to_json_dict(),
+              "axes": [{"path": "principle", "values": ["total", "worst_off"]}]}
         r = await c.post("/api/sweeps", json=ok)
         assert r.status_code == 202, r.text
         sid = r.json()["id"]

@@ -65,11 +65,11 @@ def test_sweep_workers_must_be_at_least_one(tmp_path: Path, capsys: pytest.Captu
 # ------------------------------------------------------------------ --principle (issue 22)
 
 
-def _scene_file(tmp_path: Path, principle: str = "total") -> str:
+def _scene_file(tmp_path: Path, principle: str = "total", name: str = "one_or_two") -> str:
     from tests.planner.principle_scenes import scene
 
-    path = tmp_path / "one_or_two.json"
-    path.write_text(json.dumps(scene("one_or_two", principle).to_json_dict()), encoding="utf-8")
+    path = tmp_path / f"{name}.json"
+    path.write_text(json.dumps(scene(name, principle).to_json_dict()), encoding="utf-8")
     return str(path)
 
 
@@ -118,3 +118,17 @@ def test_compare_a_scene_with_itself_under_the_worst_off_principle(
     assert _measures(b)[1] < 0.95 * _measures(a)[1]
     saved = json.loads((tmp_path / "cmp" / "comparison.json").read_text(encoding="utf-8"))
     assert saved["b"] == "one_or_two under worst_off"
+
+
+def test_sweep_over_the_principle_on_the_command_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    file = _scene_file(tmp_path, name="three_pedestrians")
+    err = _fails(["sweep", file, "--axis", "principle=total,fairest", "--out", str(tmp_path / "bad")], capsys)
+    assert "axes.0.values.1" in err and "'fairest' is not a principle" in err
+    out = tmp_path / "sweep"
+    code = main(["sweep", file, "--axis", "principle=total,worst_off", "--out", str(out), "--workers", "1", "--quiet"])
+    assert code == 0 and "2/2 planned" in capsys.readouterr().out
+    import pyarrow.csv as pacsv
+
+    rows = pacsv.read_csv(out / "cells.csv").to_pylist()
+    assert [r["principle"] for r in rows] == ["total", "worst_off"]
+    assert rows[1]["J1_worst"] < 0.95 * rows[0]["J1_worst"]
