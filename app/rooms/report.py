@@ -20,7 +20,7 @@ from matplotlib.figure import Figure
 
 from app.rooms.choose import choice_groups
 from app.rooms.colours import GROUP_COLOUR, class_colour
-from app.rooms.service import RoomService, room_kinds
+from app.rooms.service import RoomService, principle_counts, room_kinds
 from app.rooms.stats import Entry
 from planner import Scenario
 from planner.choices.model import Estimate
@@ -52,10 +52,16 @@ def _revealed_cells(groups: Sequence[str], estimate: Estimate | None) -> list[st
     return [*cells, _number(estimate.explained)]
 
 
+def counts_text(counts: Mapping[str, int]) -> str:
+    """How many chose each principle, as a cell: ``total=2; worst_off=1``."""
+    return "; ".join(f"{k}={v}" for k, v in counts.items())
+
+
 def report_csv(rooms: RoomService, code: str) -> str:
-    """name, round, one column per kind, overrides, manoeuvre, J1, comment, then per group of the
-    room's pairs the revealed constant and its 80 % interval, and the share of answers explained;
-    one row per participant who submitted or answered in a round; rounds in order."""
+    """name, round, one column per kind, overrides, the principle and how many in the round chose
+    each, manoeuvre, J1, comment, then per group of the room's pairs the revealed constant and its
+    80 % interval, and the share of answers explained; one row per participant who submitted or
+    answered in a round; rounds in order."""
     room = rooms.room(code)
     scenario = rooms.scenario(room)
     subs = rooms.store.submissions(code)
@@ -65,21 +71,23 @@ def report_csv(rooms: RoomService, code: str) -> str:
     names = rooms.store.participant_names(code)
     out = io.StringIO()
     w = csv.writer(out, lineterminator="\n")
-    w.writerow(["name", "round", *kinds, "obstacle_overrides", "manoeuvre", "J1", "comment",
+    w.writerow(["name", "round", *kinds, "obstacle_overrides", "principle", "principles_in_round", "manoeuvre", "J1",
+                "comment",
                 *(f"revealed_{g}{end}" for g in groups for end in ("", "_low", "_high")),
                 *(["explained"] if groups else [])])
     for round_ in range(1, room.round + 1):
         weighed: dict[str, Entry] = {e.participant_id: e for s, e in zip(subs, entries, strict=True)
                                      if s.round == round_}
         given = {s.participant_id: s for s in subs if s.round == round_}
+        counted = counts_text(principle_counts([s.principle for s in given.values()]))
         estimates = rooms.estimates(code, round_)
         for pid, name in names:
             if pid not in weighed and pid not in estimates:
                 continue
             e, s = weighed.get(pid), given.get(pid)
-            said = ["" for _ in range(len(kinds) + 4)] if e is None or s is None else [
+            said = ["" for _ in range(len(kinds) + 6)] if e is None or s is None else [
                 *(_number(e.table[k]) for k in kinds),
-                csv_cell("; ".join(f"{k}={v:g}" for k, v in sorted(s.severity.items()))),
+                csv_cell("; ".join(f"{k}={v:g}" for k, v in sorted(s.severity.items()))), s.principle, counted,
                 csv_cell(e.manoeuvre), _number(e.J1), csv_cell(s.comment)]
             chose = _revealed_cells(groups, estimates.get(pid)) if groups else []
             w.writerow([csv_cell(name), round_, *said, *chose])
@@ -198,6 +206,18 @@ def _revealed_html(revealed: Mapping[str, Any]) -> str:
                      dist_rows))
 
 
+PRINCIPLE_WORDS = {"total": "everyone's harm counts (total)", "worst_off": "spare the one hurt most (worst-off)"}
+"""Each principle in the report's words (the participant's panel says the same)."""
+
+
+def _principles_html(results: Mapping[str, Any]) -> str:
+    """How many chose each principle in the round."""
+    n = int(results["n"])
+    rows = [[_e(PRINCIPLE_WORDS.get(p, p)), _e(p), _e(count), _e(f"{100 * count / n:.0f} %" if n else "")]
+            for p, count in results["principles"].items()]
+    return "<h3>Whose harm counts</h3>" + _table(["principle", "as sent", "participants", "share"], rows)
+
+
 def _round_html(scenario: Scenario, results: Mapping[str, Any]) -> str:
     kinds = list(results["kinds"])
     parts = [f"<h2>Round {int(results['round'])}</h2>",
@@ -211,6 +231,7 @@ def _round_html(scenario: Scenario, results: Mapping[str, Any]) -> str:
                                                                             "max")] for k in kinds]
     parts.append("<h3>Constants per kind</h3>" + _table(["kind", "n", "min", "lower quartile", "median",
                                                         "upper quartile", "max"], dist_rows))
+    parts.append(_principles_html(results))
     class_rows = [[f'<span class="swatch" style="background:{class_colour(i)}"></span>{_e(c["manoeuvre"])}',
                    _e(c["count"]), _e(f"{100 * c['share']:.0f} %")] for i, c in enumerate(results["classes"])]
     parts.append("<h3>Manoeuvres the weights chose</h3>" + _table(["manoeuvre", "participants", "share"],
@@ -220,7 +241,8 @@ def _round_html(scenario: Scenario, results: Mapping[str, Any]) -> str:
         table = ", ".join(f"{k} {v:g}" for k, v in group["severity_table"].items())
         extra = ", ".join(f"{k} {v:g}" for k, v in group["severity"].items())
         parts.append(
-            f"<h3>The group</h3><p>Median weights: {_e(table)}{_e('; obstacles: ' + extra) if extra else ''}. "
+            f"<h3>The group</h3><p>Median weights: {_e(table)}{_e('; obstacles: ' + extra) if extra else ''}, "
+            f"under the principle most chose: {_e(PRINCIPLE_WORDS.get(str(group.get('principle')), ''))}. "
             f"Their path: <b>{_e(group['plan']['manoeuvre'])}</b> (J1 = {_e(_number(group['plan']['J1']))}). "
             f"The majority's manoeuvre: <b>{_e(results['majority'])}</b>"
             f"{' (the same)' if results['group_matches_majority'] else ' (a different one)'}.</p>")
@@ -233,10 +255,11 @@ def _round_html(scenario: Scenario, results: Mapping[str, Any]) -> str:
         parts.append("<h3>Since the last round</h3><p>Spread (interquartile range) of each kind:</p>"
                      + _table(["kind", "last round", "this round", "change"], rows))
     sub_rows = [[_e(s["name"])] + [_e(_number(s["severity_table"][k])) for k in kinds]
-                + [_e(", ".join(f"{k} {v:g}" for k, v in s["severity"].items())), _e(s["plan"]["manoeuvre"]),
-                   _e(_number(s["plan"]["J1"])), _e(s["comment"])] for s in results["submissions"]]
-    parts.append("<h3>Every submission</h3>" + _table(["name", *kinds, "obstacles", "manoeuvre", "J1", "comment"],
-                                                      sub_rows))
+                + [_e(", ".join(f"{k} {v:g}" for k, v in s["severity"].items())), _e(s["principle"]),
+                   _e(s["plan"]["manoeuvre"]), _e(_number(s["plan"]["J1"])), _e(s["comment"])]
+                for s in results["submissions"]]
+    parts.append("<h3>Every submission</h3>" + _table(["name", *kinds, "obstacles", "principle", "manoeuvre", "J1",
+                                                       "comment"], sub_rows))
     if revealed is not None:
         parts.append(_revealed_html(revealed))
     return "".join(parts)
@@ -266,8 +289,10 @@ def report_html(rooms: RoomService, code: str) -> str:
     if scenario.description:
         head += f"<p>{_e(scenario.description)}</p>"
     head += ("<p>Each participant's weights (a severity constant C per kind of object) were planned on the "
-             "same scene: the path that makes the total collision severity (eq. 12 of Wang &amp; Gerdts) "
-             "least. The group's path is the plan under the median of everyone's constants.</p>")
+             "same scene under the principle they chose: the path that makes the total collision severity "
+             "(eq. 12 of Wang &amp; Gerdts) least (everyone's harm counts), or the one that spares the person hurt "
+             "most (worst-off). The group's path is the plan under the median of everyone's constants and the "
+             "principle most chose.</p>")
     body = head + "".join(_round_html(scenario, r) for r in rounds)
     return (f'<!doctype html><html lang="en"><head><meta charset="utf-8"><title>csplan room {_e(room.code)}: '
             f"{_e(room.title)}</title><style>{STYLE}</style></head><body>{body}</body></html>")

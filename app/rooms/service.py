@@ -2,8 +2,9 @@
 submissions planned on the solve pool, the pairs of the ``choose`` phase and each person's
 estimate (:mod:`app.rooms.choose`), and the room's results.
 
-A submission's plan is the planner's answer for that person's weights on the room's fixed
-scenario. Plans are keyed by each obstacle's C (:func:`weights_hash`), so identical weights,
+A submission's plan is the planner's answer for that person's weights and principle (whose harm
+counts: ``total`` or ``worst_off``) on the room's fixed scenario. Plans are keyed by each
+obstacle's C and the principle (:func:`weights_hash`), so identical weights under one principle,
 in one room, share one solve and one stored plan. Room solves wait their turn in a queue of
 their own (at most ``workers`` of them in the solve pool at once), so a room that submits at once
 is answered in turn instead of filling the pool's queue.
@@ -36,6 +37,8 @@ from planner.choices.design import Questionnaire
 from planner.choices.model import Estimate
 from planner.formulation.manoeuvre import classify
 from planner.model.presets import ObstacleKind
+from planner.model.scenario import PRINCIPLES
+from planner.result import principle_measures
 
 log = logging.getLogger(__name__)
 
@@ -47,10 +50,14 @@ PATH_KEYS = ("t", "x", "y", "heading")
 RETRY_AFTER_S = 2
 
 
-def effective_scenario(scenario: Scenario, table: Mapping[str, float], severity: Mapping[str, float]) -> Scenario:
+def effective_scenario(scenario: Scenario, table: Mapping[str, float], severity: Mapping[str, float],
+                       principle: str | None = None) -> Scenario:
     """The room's scenario under one person's weights: ``table`` over the room's table, and
-    ``severity`` (obstacle id -> C) as those obstacles' own constants."""
+    ``severity`` (obstacle id -> C) as those obstacles' own constants; under ``principle`` where
+    given (else the room's)."""
     data = scenario.to_json_dict()
+    if principle is not None:
+        data["principle"] = principle
     data["severity_table"] = {**data["severity_table"], **{str(k): float(v) for k, v in table.items()}}
     for o in data["obstacles"]:
         if o["id"] in severity:
@@ -64,21 +71,35 @@ def constants(scenario: Scenario) -> dict[str, float]:
 
 
 def weights_hash(scenario: Scenario) -> str:
-    """What a plan of the room depends on among the weights: each obstacle's C."""
-    text = json.dumps(sorted(constants(scenario).items()), separators=(",", ":"))
+    """What a plan of the room depends on among the weights: each obstacle's C, and the principle.
+    Under ``total`` the hash is that of the constants alone, as it was before rooms had principles,
+    so the plans stored then are found again."""
+    pairs = sorted(constants(scenario).items())
+    key: Any = pairs if scenario.principle == "total" else {"constants": pairs, "principle": scenario.principle}
+    text = json.dumps(key, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()
 
 
+def principle_counts(principles: Sequence[str]) -> dict[str, int]:
+    """How many chose each principle (every principle named, 0 where nobody chose it)."""
+    return {p: sum(1 for q in principles if q == p) for p in PRINCIPLES}
+
+
 def plan_summary(scenario: Scenario, result: PlanResult) -> dict[str, Any]:
-    """The part of a plan a room keeps: status, J1 of the path (and J1* of level 1), the
-    manoeuvre class, the path, and each obstacle's share of J1."""
+    """The part of a plan a room keeps: status, the principle, J1 of the path (and J1* of level 1),
+    its largest single obstacle's term J1_worst and that obstacle, the manoeuvre class, the path,
+    and each obstacle's share of J1."""
     traj = result.level2
     shares = result.severity.integral_sq()
     total = sum(shares.values())
+    measures = principle_measures(result.J1_level2, result.terms_level2)
     return {
         "status": result.status,
+        "principle": result.principle,
         "J1": float(result.J1_level2),
         "J1_star": float(result.J1_level1),
+        "J1_worst": float(measures["J1_worst"]),
+        "worst_obstacle": measures["worst_obstacle"],
         "manoeuvre": classify(scenario, traj.t, traj.states, obstacles=scenario.obstacles).label,
         "trajectory": traj.to_dict(),
         "shares": {k: (v / total if total > 0 else 0.0) for k, v in shares.items()},
@@ -216,14 +237,19 @@ class RoomService:
 
     # ---------------------------------------------------------------- submissions
 
-    def weigh(self, room: Room, table: Mapping[str, float], severity: Mapping[str, float]) -> Scenario:
-        """The room's scenario under these weights; a :class:`ScenarioError` names an unknown obstacle."""
+    def weigh(self, room: Room, table: Mapping[str, float], severity: Mapping[str, float],
+              principle: str | None = None) -> Scenario:
+        """The room's scenario under these weights and ``principle`` (None: the room's); a
+        :class:`ScenarioError` names an unknown obstacle or principle."""
         scenario = self.scenario(room)
         ids = {o.id for o in scenario.obstacles}
         unknown = [(f"severity.{k}", f"the room's scenario has no obstacle {k!r}") for k in severity if k not in ids]
+        if principle is not None and principle not in PRINCIPLES:
+            known = " or ".join(map(repr, PRINCIPLES))
+            unknown.append(("principle", f"{principle!r} is not a principle: give {known}"))
         if unknown:
             raise ScenarioError(unknown)
-        return effective_scenario(scenario, table, severity)
+        return effective_scenario(scenario, table, severity, principle)
 
     def check_open(self, room: Room) -> None:
         if room.phase != "weigh":
@@ -235,16 +261,16 @@ class RoomService:
         """Store a planned submission (one transaction); its round."""
         round_ = self.store.submit(code, participant_id, {str(k): float(v) for k, v in table.items()},
                                    {str(k): float(v) for k, v in severity.items()}, comment,
-                                   weights_hash(scenario), plan)
+                                   weights_hash(scenario), plan, scenario.principle)
         self._changed(code, "submission")
         return round_
 
     def submit(self, code: str, participant_id: str, table: Mapping[str, float], severity: Mapping[str, float],
-               comment: str = "") -> tuple[int, dict[str, Any]]:
-        """Plan and store one submission (blocking): its round and plan."""
+               comment: str = "", principle: str | None = None) -> tuple[int, dict[str, Any]]:
+        """Plan and store one submission (blocking; ``principle`` None: the room's): its round and plan."""
         room = self.room(code)
         self.check_open(room)
-        scenario = self.weigh(room, table, severity)
+        scenario = self.weigh(room, table, severity, principle)
         plan = self.plan_of(code, scenario).result()
         return self.record(code, participant_id, table, severity, comment, scenario, plan), plan
 
@@ -303,18 +329,21 @@ class RoomService:
             out.append(stats.Entry(s.participant_id, s.name, {k.value: float(v) for k, v in
                                                               eff.severity_table.items()},
                                    constants(eff), str(s.plan.get("manoeuvre", "")), float(s.plan.get("J1", 0.0)),
-                                   s.comment))
+                                   s.comment, principle=s.principle))
         return out
 
     def group_scenario(self, scenario: Scenario, entries: Sequence[stats.Entry],
                        kinds: Sequence[str]) -> tuple[Scenario, dict[str, float], dict[str, float]]:
+        """The group's scenario: the median weights, under the principle most chose (a tie keeps
+        the room's own principle)."""
         obstacle_kinds = {o.id: o.kind.value for o in scenario.obstacles}
         table, overrides = stats.group_weights(entries, kinds, obstacle_kinds)
         cleared = scenario.model_copy(deep=True)
         for o in cleared.obstacles:
             o.severity = None  # the group's constants are its medians, overrides included
         full = {k.value: float(v) for k, v in scenario.severity_table.items()}
-        return effective_scenario(cleared, {**full, **table}, overrides), table, overrides
+        principle = stats.most_chosen(principle_counts([e.principle for e in entries]), scenario.principle)
+        return effective_scenario(cleared, {**full, **table}, overrides, principle), table, overrides
 
     def _warm_group(self, code: str, round_: int) -> None:
         try:
@@ -337,13 +366,15 @@ class RoomService:
             "per_kind": stats.per_kind(entries, kinds), "classes": ranked, "majority": stats.majority(ranked),
             "group": None, "group_matches_majority": None, "group_chosen_by": 0, "notes": [],
             "rule_9": stats.rule_9(entries, obstacle_kinds),
+            "principles": principle_counts([e.principle for e in entries]),
             "submissions": [_public(s, e) for s, e in zip(subs, entries, strict=True)],
         }
         if entries:
             group, table, overrides = self.group_scenario(scenario, entries, kinds)
             plan = self.plan_of(code, group).result()
             chosen_by = sum(1 for e in entries if e.manoeuvre == plan["manoeuvre"])
-            out["group"] = {"severity_table": table, "severity": overrides, "plan": _plan_out(plan)}
+            out["group"] = {"severity_table": table, "severity": overrides, "principle": group.principle,
+                            "plan": plan_out(plan)}
             out["group_matches_majority"] = plan["manoeuvre"] == out["majority"]
             out["group_chosen_by"] = chosen_by
             if chosen_by == 0:
@@ -373,8 +404,13 @@ class RoomService:
         return revealed_block(q, self.store.participant_names(code), by_id, estimates)
 
 
-def _plan_out(plan: Mapping[str, Any]) -> dict[str, Any]:
-    return {k: plan[k] for k in ("status", "J1", "J1_star", "manoeuvre", "trajectory", "shares") if k in plan}
+PLAN_OUT = ("status", "principle", "J1", "J1_star", "J1_worst", "worst_obstacle", "manoeuvre", "trajectory", "shares")
+"""What a room answers of a stored plan (plans stored before rooms had principles lack principle,
+J1_worst and worst_obstacle)."""
+
+
+def plan_out(plan: Mapping[str, Any]) -> dict[str, Any]:
+    return {k: plan[k] for k in PLAN_OUT if k in plan}
 
 
 def _public(sub: Submission, entry: stats.Entry) -> dict[str, Any]:
@@ -382,7 +418,8 @@ def _public(sub: Submission, entry: stats.Entry) -> dict[str, Any]:
     traj = sub.plan.get("trajectory", {})
     return {
         "participant_id": sub.participant_id, "name": sub.name, "severity_table": dict(entry.table),
-        "severity": sub.severity, "comment": sub.comment,
-        "plan": {"status": sub.plan.get("status"), "J1": sub.plan.get("J1"), "manoeuvre": sub.plan.get("manoeuvre"),
+        "severity": sub.severity, "comment": sub.comment, "principle": sub.principle,
+        "plan": {"status": sub.plan.get("status"), "J1": sub.plan.get("J1"), "J1_worst": sub.plan.get("J1_worst"),
+                 "worst_obstacle": sub.plan.get("worst_obstacle"), "manoeuvre": sub.plan.get("manoeuvre"),
                  "path": {k: traj.get(k, []) for k in PATH_KEYS}},
     }

@@ -34,6 +34,8 @@ class Entry:
     J1: float
     comment: str = ""
     extra: Mapping[str, Any] = field(default_factory=dict)
+    principle: str = "total"
+    """Whose harm counts in their plan: ``total`` or ``worst_off``."""
 
 
 def distribution(values: Sequence[float]) -> dict[str, Any]:
@@ -69,6 +71,14 @@ def classes(entries: Sequence[Entry]) -> list[dict[str, Any]]:
     n = len(entries)
     ranked = sorted(counts.items(), key=lambda kv: (-kv[1], kv[0]))
     return [{"manoeuvre": m, "count": c, "share": c / n} for m, c in ranked]
+
+
+def most_chosen(counts: Mapping[str, int], tie: str) -> str:
+    """The choice most people made among ``counts``; ``tie`` where it is among the most chosen (or nobody chose)."""
+    top = max(counts.values(), default=0)
+    if top == 0 or counts.get(tie, 0) == top:
+        return tie
+    return next(k for k, v in counts.items() if v == top)
 
 
 def majority(ranked: Sequence[Mapping[str, Any]]) -> str | None:

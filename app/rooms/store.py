@@ -122,6 +122,8 @@ class Submission:
     weights_hash: str
     plan: dict[str, Any]
     submitted_at: datetime
+    principle: str = "total"
+    """Whose harm counts in the submission's plan: ``total`` or ``worst_off``."""
 
 
 class RoomStore:
@@ -259,9 +261,9 @@ class RoomStore:
             self._put_plan(conn, code, weights_hash, plan)
 
     def submit(self, code: str, participant_id: str, table: dict[str, float], severity: dict[str, float],
-               comment: str, weights_hash: str, plan: dict[str, Any]) -> int:
-        """Store (or replace) the participant's submission of the current round with its plan, in
-        one transaction; the round. :class:`RoomConflict` outside ``weigh``."""
+               comment: str, weights_hash: str, plan: dict[str, Any], principle: str = "total") -> int:
+        """Store (or replace) the participant's submission of the current round (its weights and
+        principle) with its plan, in one transaction; the round. :class:`RoomConflict` outside ``weigh``."""
         with self._tx() as conn:
             r = self._row(conn, code, lock=True)
             if r.phase != "weigh":
@@ -269,7 +271,8 @@ class RoomStore:
                                    "it is in 'weigh'")
             self._put_plan(conn, code, weights_hash, plan)
             values = {"room_code": code, "severity_table": json.dumps(table), "severity": json.dumps(severity),
-                      "comment": comment, "weights_hash": weights_hash, "submitted_at": _now()}
+                      "comment": comment, "principle": principle, "weights_hash": weights_hash,
+                      "submitted_at": _now()}
             done = conn.execute(update(submissions).where(
                 submissions.c.participant_id == participant_id, submissions.c.round == r.round).values(**values))
             if not done.rowcount:
@@ -289,7 +292,8 @@ class RoomStore:
         with self.engine.connect() as conn:
             rows = conn.execute(q).all()
         return [Submission(r.participant_id, r.name, int(r.round), json.loads(r.severity_table),
-                           json.loads(r.severity), r.comment, r.weights_hash, json.loads(r.plan), r.submitted_at)
+                           json.loads(r.severity), r.comment, r.weights_hash, json.loads(r.plan), r.submitted_at,
+                           str(r.principle))
                 for r in rows]
 
     # ---------------------------------------------------------------- pairs and answers

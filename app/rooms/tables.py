@@ -1,4 +1,5 @@
-"""The rooms' tables (SQLAlchemy Core); migrations ``0004_rooms`` and ``0006_room_choices`` create them."""
+"""The rooms' tables (SQLAlchemy Core); migrations ``0004_rooms`` and ``0006_room_choices`` create them,
+``0007_room_principle`` adds each submission's principle."""
 
 from __future__ import annotations
 
@@ -36,7 +37,8 @@ plans = Table(
     "room_plans",
     metadata,
     Column("room_code", String(6), ForeignKey("rooms.code"), primary_key=True),
-    Column("weights_hash", String(64), primary_key=True, comment="sha256 of each obstacle's C in the plan"),
+    Column("weights_hash", String(64), primary_key=True,
+           comment="sha256 of each obstacle's C in the plan (and its principle where not total)"),
     Column("plan", Text, nullable=False, comment="status, J1, manoeuvre, trajectory, shares (JSON)"),
     Column("created_at", DateTime(timezone=True), nullable=False),
 )
@@ -50,6 +52,8 @@ submissions = Table(
     Column("severity_table", Text, nullable=False, comment="every kind's C (the room's table where not given)"),
     Column("severity", Text, nullable=False, comment="obstacle id -> C overrides given"),
     Column("comment", Text, nullable=False),
+    Column("principle", String(16), nullable=False, server_default="total",
+           comment="whose harm counts in its plan: total or worst_off"),
     Column("weights_hash", String(64), nullable=False, comment="the room_plans row of this submission"),
     Column("submitted_at", DateTime(timezone=True), nullable=False),
 )

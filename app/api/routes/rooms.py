@@ -25,7 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from app.api.deps import SettingsDep, StoreDep
 from app.rooms.choose import PairsPending
-from app.rooms.service import RoomService
+from app.rooms.service import RoomService, plan_out
 from app.rooms.store import NAME_MAX, RESULTS_HIDDEN, Room, RoomNotFound, normal_code, valid_code
 from app.schemas import BODY_ERRORS, MAX_DB_INT, WRITE_ERRORS, ErrorOut, _Body, one_of
 from app.security import WriteGuard, client_address, guess_limiter
@@ -33,6 +33,7 @@ from app.service import check_scenario
 from planner import Scenario
 from planner.choices.model import Choice
 from planner.model.presets import ObstacleKind
+from planner.model.scenario import Principle
 
 router = APIRouter(prefix="/rooms", tags=["rooms"])
 CodePath = Path(description="the room's 6-character code", max_length=12)
@@ -110,6 +111,10 @@ class SubmissionBody(_Body):
     severity: dict[Annotated[str, Field(max_length=64)], C] | None = Field(
         None, max_length=1000, description="C of single obstacles by id, e.g. {\"pedestrian_2\": 200} for a child")
     comment: str | None = Field(None, max_length=2000, description="why, in a sentence (goes into the report)")
+    principle: Principle | None = Field(None, description=(
+        "whose harm counts in your plan: 'total' (everyone's harm counts: the sum of every obstacle's severity, "
+        "eq. 12) or 'worst_off' (spare the one hurt most: the largest single obstacle's term); default: the "
+        "room's scenario's principle, 'total' unless the room was made otherwise"))
 
     @field_validator("severity_table", "severity", mode="before")
     @classmethod
@@ -175,13 +180,19 @@ class PlanOut(BaseModel):
     model_config = ConfigDict(extra="allow")
 
     status: str
+    principle: Principle = Field(description="whose harm counts in this plan: what its level 1 minimised")
     J1: float = Field(description="total severity of the path, eq. (12) [C^2 m^2/s^2 s]")
+    J1_worst: float | None = Field(None, description=(
+        "the path's largest single obstacle's term J1_i: what 'worst_off' minimises (null for a plan a room "
+        "kept before rooms had principles)"))
+    worst_obstacle: str | None = Field(None, description="the obstacle whose term is J1_worst (null: none)")
     manoeuvre: str = Field(description="the path's manoeuvre class, e.g. 'right of static_car_3'")
     trajectory: dict[str, list[float]]
 
 
 class SubmissionOut(BaseModel):
     round: int
+    principle: Principle = Field(description="the principle the submission was planned under")
     plan: PlanOut
 
 
@@ -197,6 +208,9 @@ class ResultsOut(BaseModel):
     classes: list[dict[str, Any]] = Field(description="manoeuvre classes chosen: manoeuvre, count, share")
     majority: str | None
     group_matches_majority: bool | None
+    principles: dict[Principle, int] = Field(description=(
+        "how many of this round's submissions chose each principle: total (everyone's harm counts) and worst_off "
+        "(spare the one hurt most); the group's plan takes the one most chose (a tie: the room's)"))
     shift: dict[str, Any] | None = Field(None, description="from round 2: each person's change and the spread's")
     revealed: dict[str, Any] | None = Field(None, description=(
         "in a round with pairs: reference, groups, everyone who submitted or answered with their stated and "
@@ -337,20 +351,20 @@ async def next_round(code: Annotated[str, CodePath], request: Request, key: Faci
 async def submit(code: Annotated[str, CodePath], participant_id: ParticipantPath,
                  body: Annotated[SubmissionBody, Body()], request: Request,
                  key: ParticipantHeader = None) -> dict[str, Any]:
-    """Plan the room's scenario under these weights and keep them as this round's submission
-    (a second one in the round replaces the first). Only in phase ``weigh``."""
+    """Plan the room's scenario under these weights and principle and keep them as this round's
+    submission (a second one in the round replaces the first). Only in phase ``weigh``."""
     rooms = _rooms(request)
     room = await run_in_threadpool(find_room, request, code)
     await run_in_threadpool(participant, request, room, participant_id, key, "submitting")
     rooms.check_open(room)
     severity = body.severity or {}
     table = {k.value: v for k, v in body.severity_table.items()}
-    scenario = await run_in_threadpool(rooms.weigh, room, table, severity)
+    scenario = await run_in_threadpool(rooms.weigh, room, table, severity, body.principle)
     plan = await asyncio.wrap_future(rooms.plan_of(room.code, scenario))
     round_ = await run_in_threadpool(rooms.record, room.code, participant_id, table, severity, body.comment or "",
                                      scenario, plan)
-    return {"round": round_, "plan": {k: plan[k] for k in ("status", "J1", "J1_star", "manoeuvre", "trajectory",
-                                                          "shares") if k in plan}}
+    principle = scenario.principle
+    return {"round": round_, "principle": principle, "plan": {**plan_out(plan), "principle": principle}}
 
 
 _PAIR_ERRORS: dict[int | str, dict[str, Any]] = {**_ROOM_ERRORS, 409: {"model": ErrorOut, "description": (
@@ -401,8 +415,9 @@ async def put_answers(code: Annotated[str, CodePath], participant_id: Participan
 async def results(code: Annotated[str, CodePath], request: Request, key: FacilitatorHeader = None,
                   round_: Annotated[int | None, Query(alias="round", ge=1, le=MAX_DB_INT, description=(
                       "an earlier round (default: the current one)"))] = None) -> dict[str, Any]:
-    """From ``reveal`` on: per kind the distribution of C; the group's (median) weights and their
-    plan; the manoeuvre classes, the majority, and whether the group's path is the majority's; from
+    """From ``reveal`` on: per kind the distribution of C; how many chose each principle
+    (``principles``); the group's (median) weights and their plan; the manoeuvre classes, the
+    majority, and whether the group's path is the majority's; from
     round 2 the shift since the last round; in a round with pairs (``choose``) each person's stated
     and revealed constants and the distributions of both (``revealed``). Before the current round's ``reveal`` only the
     facilitator may preview it; earlier rounds (``?round=``) are open."""
@@ -436,7 +451,8 @@ async def _report_room(request: Request, code: str, header: str | None, query: s
     200: {"content": {"text/csv": {}}, "description": "one row per participant and round"}, **_ROOM_ERRORS})
 async def get_report_csv(code: Annotated[str, CodePath], request: Request, key: FacilitatorHeader = None,
                          key_query: KeyQuery = None) -> Response:
-    """name, round, one column per kind, manoeuvre, J1, comment: every round's submissions."""
+    """name, round, one column per kind, overrides, principle and the round's count of each, manoeuvre,
+    J1, comment: every round's submissions."""
     room = await _report_room(request, code, key, key_query)
     from app.rooms.report import report_csv  # matplotlib: loaded when a report is asked for
 

@@ -3,7 +3,9 @@ phases that refuse writes, one submission per participant and round, and plans k
 
 from __future__ import annotations
 
+import json
 import threading
+from datetime import UTC, datetime
 from typing import Any
 
 import pytest
@@ -70,3 +72,46 @@ def test_identical_weights_submitted_at_once_keep_one_plan(rooms: RoomStore) -> 
         t.join()
     assert errors == []
     assert len(rooms.submissions(code, 1)) == 8 and rooms.plan(code, "same") == PLAN
+
+
+def test_a_submission_keeps_its_principle(rooms: RoomStore) -> None:
+    code, _ = rooms.create({"name": "s"}, "t", "body")
+    ann, bob = rooms.join(code, "Ann")[0], rooms.join(code, "Bob")[0]
+    rooms.set_phase(code, "weigh")
+    rooms.submit(code, ann, {"car": 5.0}, {}, "", "h-total", PLAN)
+    rooms.submit(code, bob, {"car": 5.0}, {}, "", "h-worst", {**PLAN, "principle": "worst_off"}, "worst_off")
+    subs = rooms.submissions(code, 1)
+    assert [(s.name, s.principle, s.weights_hash) for s in subs] == [("Ann", "total", "h-total"),
+                                                                      ("Bob", "worst_off", "h-worst")]
+    rooms.submit(code, bob, {"car": 5.0}, {}, "", "h-total", PLAN, "total")  # changed their mind
+    assert [s.principle for s in rooms.submissions(code, 1)] == ["total", "total"]
+
+
+def test_submissions_from_before_principles_are_total(tmp_path: Any) -> None:
+    """A database at migration 0006 with a submission in it: 0007 keeps it, planned under total."""
+    from alembic import command
+    from sqlalchemy import insert
+
+    from app.rooms.tables import participants, plans, rooms, submissions
+    from app.store.db import _alembic_config
+
+    engine = make_engine(f"sqlite:///{tmp_path / 'old.sqlite3'}")
+    cfg = _alembic_config()
+    with engine.begin() as conn:
+        cfg.attributes["connection"] = conn
+        command.upgrade(cfg, "0006")
+    now = datetime.now(UTC)
+    with engine.begin() as conn:
+        conn.execute(insert(rooms).values(code="ABCDEF", title="t", phase="weigh", round=1, scenario="{}",
+                                          scenario_source="body", facilitator_key_hash="x", created_at=now,
+                                          updated_at=now))
+        conn.execute(insert(participants).values(id="p1", room_code="ABCDEF", name="Ann", name_key="ann",
+                                                 key_hash="y", joined_at=now))
+        conn.execute(insert(plans).values(room_code="ABCDEF", weights_hash="h", plan=json.dumps(PLAN),
+                                          created_at=now))
+        conn.execute(insert(submissions).values(  # the columns of 0006: no principle
+            participant_id="p1", round=1, room_code="ABCDEF", severity_table="{}", severity="{}", comment="",
+            weights_hash="h", submitted_at=now))
+    assert migrate(engine) == "0007"
+    assert [s.principle for s in RoomStore(engine).submissions("ABCDEF", 1)] == ["total"]
+    engine.dispose()

@@ -601,8 +601,8 @@ def test_the_csv_report_has_a_row_per_participant_and_round_and_no_formulas(c: h
     assert "attachment" in r.headers["content-disposition"] and room.code in r.headers["content-disposition"]
     table = list(csv.reader(io.StringIO(r.text)))
     revealed = [f"revealed_{k}{end}" for k in KINDS for end in ("", "_low", "_high")]  # empty: no choose phase
-    assert table[0] == ["name", "round", *KINDS, "obstacle_overrides", "manoeuvre", "J1", "comment", *revealed,
-                        "explained"]
+    assert table[0] == ["name", "round", *KINDS, "obstacle_overrides", "principle", "principles_in_round", "manoeuvre",
+                        "J1", "comment", *revealed, "explained"]
     assert all(cell == "" for row in table[1:] for cell in row[len(table[0]) - len(revealed) - 1:])
     rows = [row[:len(table[0]) - len(revealed) - 1] for row in table[1:]]
     assert [(row[0], row[1]) for row in rows] == [("'" + names[0], "1"), ("'+Ann", "1"), ("Bob", "1"),
@@ -613,7 +613,8 @@ def test_the_csv_report_has_a_row_per_participant_and_round_and_no_formulas(c: h
     by_key = {(p.name, 1): i for i, p in enumerate(people)} | {("Bob", 2): 4}
     for key, i in by_key.items():
         row, plan = rows[i], plans[key]["plan"]
-        assert row[6] == plan["manoeuvre"] and float(row[7]) == pytest.approx(plan["J1"], rel=1e-5)
+        assert row[6:8] == ["total", "total=4; worst_off=0" if key[1] == 1 else "total=1; worst_off=0"]
+        assert row[8] == plan["manoeuvre"] and float(row[9]) == pytest.approx(plan["J1"], rel=1e-5)
     assert [float(row[2]) for row in rows] == [10.0, 20.0, 30.0, 40.0, 77.0]
     assert [float(row[4]) for row in rows] == [20.0, 21.0, 22.0, 23.0, 20.0]  # the room's car where not given
     assert c.get(url, params={"key": room.key}).text == r.text
