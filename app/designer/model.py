@@ -326,8 +326,9 @@ class DesignSession:
 
 
 def without_weights(data: dict[str, Any]) -> dict[str, Any]:
-    """The JSON form of a scenario without its severity values (the table and each obstacle's own C)."""
-    out = {k: v for k, v in data.items() if k != "severity_table"}
+    """The JSON form of a scenario without what a room's participant weighs: its severity values
+    (the table and each obstacle's own C) and whose harm counts (the principle)."""
+    out = {k: v for k, v in data.items() if k not in ("severity_table", "principle")}
     out["obstacles"] = [{k: v for k, v in o.items() if k != "severity"} for o in data.get("obstacles", [])]
     return out
 

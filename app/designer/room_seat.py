@@ -31,8 +31,8 @@ NAME_MAX = 40
 COMMENT_MAX = 2000
 PARTICIPANT_LIBRARY = ("This tab is in a workshop room: it weighs the room's scenario and never writes to "
                        "the library (Save, Load and Import are off).")
-FIXED_SCENARIO = ("the room's scenario is fixed: only the severity values C can change here (to change the "
-                  "scenario, open the designer without the room link and start a new room)")
+FIXED_SCENARIO = ("the room's scenario is fixed: only the severity values C and whose harm counts can change here "
+                  "(to change the scenario, open the designer without the room link and start a new room)")
 
 
 def clean_name(name: str) -> str:
@@ -77,11 +77,13 @@ class ReadOnlyLibrary:
 
 @dataclass(frozen=True)
 class Submitted:
-    """A participant's last answered submission: its round, the weights sent and its plan's class."""
+    """A participant's last answered submission: its round, the weights sent, its plan's class and
+    the principle it was planned under."""
 
     round: int
     weights: tuple[dict[str, float], dict[str, float]]
     manoeuvre: str
+    principle: str = "total"
 
 
 class RoomSeat:
@@ -128,15 +130,16 @@ class RoomSeat:
         return cleaned
 
     def submit(self, scenario: Scenario, comment: str) -> Submitted:
-        """Plan and keep the weights of ``scenario`` (the tab's working copy) as this round's
-        submission (blocking: the plan is solved). The service's errors say why not."""
+        """Plan and keep the weights and the principle of ``scenario`` (the tab's working copy) as this
+        round's submission (blocking: the plan is solved). The service's errors say why not."""
         if self.participant_id is None:
             raise ValueError("join the room under a name first (Room tab)")
         if len(comment) > COMMENT_MAX:
             raise ValueError(f"a comment is at most {COMMENT_MAX} characters; yours has {len(comment)}")
         weights = tab_weights(scenario)
-        round_, plan = self.rooms.submit(self.code, self.participant_id, weights[0], weights[1], comment.strip())
-        self.submitted = Submitted(round_, weights, str(plan.get("manoeuvre", "")))
+        round_, plan = self.rooms.submit(self.code, self.participant_id, weights[0], weights[1], comment.strip(),
+                                         scenario.principle)
+        self.submitted = Submitted(round_, weights, str(plan.get("manoeuvre", "")), scenario.principle)
         return self.submitted
 
     # ---------------------------------------------------------------- the facilitator

@@ -14,7 +14,7 @@ import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
-from app.designer.panels.base import Panel, PanelContext
+from app.designer.panels.base import Panel, PanelContext, set_value
 from app.designer.reveal import RevealDrawing, summary_html
 from app.designer.room_seat import RoomSeat, tab_weights
 from app.designer.text import html_text, md_text
@@ -38,6 +38,12 @@ PHASE_BUTTONS = {"lobby": "Phase → lobby (people join)", "weigh": "Phase → w
 CHOOSE_WORDS = ("*choose*: participants choose between pairs of paths; their choices reveal the values they "
                 "act on.")
 CONFIRM_CLOSE = "Click again to close the room for good"
+PRINCIPLE_CHOICES = {"Everyone's harm counts (total)": "total",
+                     "Spare the one hurt most (worst-off)": "worst_off"}
+"""The principle selector's words, and the principle each sends."""
+PRINCIPLE_WORDS = {p: words for words, p in PRINCIPLE_CHOICES.items()}
+PRINCIPLE_HINT = ("Everyone's harm counts: the path with the least total severity (the paper's rule). Spare the "
+                  "one hurt most: the path on which the person hurt most is hurt least.")
 TAKEN_HINT = ("If that was you in a tab you closed, what you submitted there is kept; to weigh again here, "
               "join under another name (such as your name and a number).")
 
@@ -120,7 +126,8 @@ class ParticipantPanel(Panel):
         self.join.disabled = room is not None and room.phase == "closed"
         if joined:
             sub = seat.submitted
-            done = f" Your last submission (round {sub.round}): {md_text(sub.manoeuvre)}." if sub else ""
+            done = (f" Your last submission (round {sub.round}): {md_text(sub.manoeuvre)} · "
+                    f"{md_text(PRINCIPLE_WORDS[sub.principle])}." if sub else "")
             self.status.content = f"You are **{md_text(seat.name)}**.{done}"
 
 
@@ -140,11 +147,28 @@ class SubmitPanel(Panel):
     def build(self, gui: Any) -> None:
         with gui.add_folder("Submit to the room"):
             self.state = gui.add_markdown("Join the room under a name first (Room tab).")
+            self.principle = gui.add_dropdown(
+                "Whose harm counts", tuple(PRINCIPLE_CHOICES),
+                initial_value=PRINCIPLE_WORDS[self.ctx.session.scenario.principle], hint=PRINCIPLE_HINT)
             self.comment = gui.add_text("Why? (optional)", "", multiline=True,
                                         hint="A sentence for the discussion; it goes into the facilitator's report")
             self.button = gui.add_button("Submit my weights", disabled=True,
                                          hint="Sends the severity values C of this tab (never the scene)")
         self.button.on_click(lambda _e: self.submit())
+        self.principle.on_update(lambda _e: self._principle_chosen())
+
+    def _principle_chosen(self) -> None:
+        """The selector changed: the working copy takes the principle (its path is re-planned under it)."""
+        if self.ctx.quiet.active:
+            return
+        words = str(self.principle.value)
+        principle = PRINCIPLE_CHOICES.get(words)
+        if principle is None or principle == self.ctx.session.scenario.principle:
+            return
+        out = self.ctx.session.edit(f"principle: {words}", lambda d: d.__setitem__("principle", principle))
+        if not out.ok:
+            self.note = "! " + md_text("; ".join(out.errors))
+            self.ctx.mark("seat", "scenario")
 
     @property
     def busy(self) -> bool:
@@ -183,7 +207,8 @@ class SubmitPanel(Panel):
     def _run(self, scenario: Any, comment: str) -> None:
         try:
             done = self.seat.submit(scenario, comment)
-            self.note = f"✓ submitted (round {done.round}): {md_text(done.manoeuvre)}"
+            self.note = (f"✓ submitted (round {done.round}): {md_text(done.manoeuvre)} · "
+                         f"{md_text(PRINCIPLE_WORDS[done.principle])}")
         except Exception as err:  # the phase moved on, the planner is busy, ...: say so
             self.note = f"! not submitted: {_error(err)}"
         self.ctx.message(self.note)
@@ -193,10 +218,16 @@ class SubmitPanel(Panel):
         if not dirty & {"room", "seat", "scenario"}:
             return
         reason, room, sub = self.why_not(), self.seat.view.room, self.seat.submitted
+        scenario = self.ctx.session.scenario
         self.button.disabled = reason is not None
+        shown = PRINCIPLE_WORDS[scenario.principle]
+        if self.principle.value != shown:  # the working copy's principle, however it changed (undo, ...)
+            with self.ctx.quiet():
+                set_value(self.principle, shown)
         lines = [self.note] if self.note else []
-        if sub is not None and sub.weights != tab_weights(self.ctx.session.scenario):
-            lines.append("Your weights changed since that submission: submit again to replace it.")
+        if sub is not None and (sub.weights, sub.principle) != (tab_weights(scenario), scenario.principle):
+            lines.append("Your weights or whose harm counts changed since that submission: submit again to "
+                         "replace it.")
         if reason is not None:
             lines.append(md_text(reason))
         elif room is not None and (sub is None or sub.round != room.round):

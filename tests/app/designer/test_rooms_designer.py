@@ -608,3 +608,44 @@ def test_pairs_that_could_not_be_made_are_said_and_choose_pressed_again_makes_th
             await fac.close()
 
         run(body)
+
+
+def test_a_participant_chooses_whose_harm_counts_beside_the_weights(tmp_path: Path) -> None:
+    """The Submit folder's selector sets the working copy's principle (re-planned under it, an
+    undoable edit of a fixed scenario); the submission carries it and its plan is planned under it."""
+    from app.designer.panels.room import PRINCIPLE_CHOICES
+    from tests.planner.principle_scenes import scene
+
+    spare, everyone = "Spare the one hurt most (worst-off)", "Everyone's harm counts (total)"
+    assert PRINCIPLE_CHOICES == {everyone: "total", spare: "worst_off"}
+    with room_server(tmp_path) as (designer, rooms, port):
+        code, _key = rooms.create(scene("three_pedestrians"), "Whose harm", "test")
+
+        async def body() -> None:
+            p = await tab(port, f"/room/{code}", "Whose harm counts")
+            await p.wait_for(lambda q: has(q, "Your name"), WAIT_CEILING_S)
+            cd = session_of(designer, 1)
+            selector = labelled(p, "Whose harm counts")
+
+            def shown_value(q: WireParticipant) -> Any:  # sent with the element, then in its updates
+                element = q.gui[selector]
+                return element["props"].get("value", element.get("value"))
+
+            assert shown_value(p) == everyone and p.gui[selector]["props"]["options"] == [everyone, spare]
+            await join(p, "Ann")
+            rooms.set_phase(code, "weigh")
+            await p.set_value(selector, spare)
+            await asyncio.to_thread(wait_for, lambda: cd.session.scenario.principle == "worst_off")
+            assert cd.session.can_undo and cd.session.scenario.obstacles == scene("three_pedestrians").obstacles
+            await submit(p, 1)
+            await p.wait_for(lambda q: shows(q, "· Spare the one hurt most"), WAIT_CEILING_S)  # (escaped markdown)
+            cd.session.undo()  # back to total: the selector follows the working copy
+            await p.wait_for(lambda q: shown_value(q) == everyone, WAIT_CEILING_S)
+            await p.wait_for(lambda q: shows(q, "whose harm counts changed since that submission"), WAIT_CEILING_S)
+            await p.close()
+
+        run(body)
+        (sub,) = rooms.store.submissions(code, 1)
+        assert sub.principle == "worst_off" and sub.plan["principle"] == "worst_off"
+        total = rooms.plan_of(code, rooms.weigh(rooms.room(code), sub.severity_table, {})).result()
+        assert sub.plan["J1_worst"] < 0.95 * total["J1_worst"]
