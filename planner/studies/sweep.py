@@ -8,9 +8,10 @@ collects the cells.  The parts:
 * :mod:`planner.studies.executor`: where blocks run (a local process pool, Dask distributed);
 * :mod:`planner.studies.sweep_result`: the records and the results table.
 
-Per cell: status, J1*, J2, the manoeuvre class (:mod:`planner.formulation.manoeuvre`), the obstacle
-with the largest share of J1, every obstacle's share, peak cs and minimum clearance, and whether the
-plan passes the planner's consistency checks.  No web, viser or database imports here.
+Per cell: status, the principle, J1*, J2, the chosen path's J1_worst and its obstacle, the manoeuvre
+class (:mod:`planner.formulation.manoeuvre`), the obstacle with the largest share of J1, every
+obstacle's share, peak cs and minimum clearance, and whether the plan passes the planner's
+consistency checks.  No web, viser or database imports here.
 """
 
 from __future__ import annotations
