@@ -54,7 +54,8 @@ def global_starts(run: Run, stage: GlobalStageResult, info: dict[str, Any]) -> l
     """The starts of a cold plan: the best profile of each of the ``screen_classes`` most promising
     classes (:func:`screen_and_refine` screens them and refines the best).
 
-    The global stage ranks every profile by J1 on its own no-tunnelling quadrature, among those
+    The global stage ranks every profile by the principle's score (J1 under ``total``) on its own
+    no-tunnelling quadrature, among those
     that keep the drivable area when the scenario has one (the stage knows it: its best profiles
     keep it, so the starts of the best classes do); each start keeps that J1 (``hint``) and its
     class.  Beyond the first ``refine_classes`` only classes within ``SCREEN_HINT_RATIO`` of the
@@ -68,7 +69,7 @@ def global_starts(run: Run, stage: GlobalStageResult, info: dict[str, Any]) -> l
     starts: list[Start] = []
     classes: list[Manoeuvre] = []
     ranked = list(enumerate(stage.best))
-    top = max(stage.best[0].J1, run.floor) if stage.best else math.inf
+    top = max(stage.best[0].score, run.floor) if stage.best else math.inf
     for second_pass in (False, True):
         count = run.options.refine_classes if second_pass else max(run.options.screen_classes,
                                                                     run.options.refine_classes)
@@ -77,12 +78,12 @@ def global_starts(run: Run, stage: GlobalStageResult, info: dict[str, Any]) -> l
                 break
             if (prof.manoeuvre in classes) != second_pass or any(same_path(prof.states, o) for o in seen):
                 continue
-            if len(starts) >= run.options.refine_classes and prof.J1 > SCREEN_HINT_RATIO * top:
+            if len(starts) >= run.options.refine_classes and prof.score > SCREEN_HINT_RATIO * top:
                 continue
             seen.append(prof.states)
             classes.append(prof.manoeuvre)
             starts.append(Start(f"global_{rank + 1}: {prof.manoeuvre.label} ({prof.source})", prof.controls,
-                                classes=frozenset({prof.manoeuvre.label}), hint=prof.J1))
+                                classes=frozenset({prof.manoeuvre.label}), hint=prof.score))
         if not second_pass:
             info["start_classes"] = len(starts)  # starts of distinct classes
     return starts

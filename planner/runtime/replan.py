@@ -44,9 +44,11 @@ def warm_starts(run: Run, previous: PlanResult | None) -> list[Start]:
     slot counts); starts that ended on the same path (within 25 cm) are one manoeuvre class and
     give one start.  The re-plan thus follows every class the previous search found, from where it
     ended; the ego's initial state may have changed, so each start's states are re-simulated.
-    Each start remembers its J1 in the previous scene (``previous_j1``).
+    Each start remembers its J1 in the previous scene (``previous_j1``).  A plan under another
+    principle qualifies neither: its minima are another objective's (a re-plan that followed them
+    would stay in the previous principle's basin).
     """
-    if previous is None:
+    if previous is None or not same_principle(run, previous):
         return []
     usable = sorted((c for c in previous.candidates if c.warm is not None and c.warm.key == run.solver.key),
                     key=lambda c: c.objective)
@@ -69,6 +71,11 @@ def warm_starts(run: Run, previous: PlanResult | None) -> list[Start]:
     return out
 
 
+def same_principle(run: Run, previous: PlanResult) -> bool:
+    """Whether ``previous`` minimised the principle ``run`` minimises."""
+    return previous.principle == run.tr.principle
+
+
 def _previous_name(c: Candidate) -> str:
     """The name of a start that restarts ``c`` of a previous plan (one ``previous_`` prefix)."""
     return c.seed if c.seed.startswith("previous_") else f"previous_{c.seed}"
@@ -77,8 +84,8 @@ def _previous_name(c: Candidate) -> str:
 def screened_starts(run: Run, previous: PlanResult | None) -> list[Start]:
     """The starts ``previous`` screened and did not refine
     (:func:`planner.runtime.level1.screen_and_refine`), to resume from their stopped points (same
-    solver and compiled problem only)."""
-    if previous is None:
+    solver, compiled problem and principle only)."""
+    if previous is None or not same_principle(run, previous):
         return []
     return [Start(_previous_name(c), c.trajectory.controls, c.warm, "resume", c.classes,
                   previous_j1=c.objective, previous_status=c.status)
@@ -87,8 +94,9 @@ def screened_starts(run: Run, previous: PlanResult | None) -> list[Start]:
 
 
 def previous_paths(run: Run, previous: PlanResult | None) -> list[Seed]:
-    """A plan of another structure (e.g. one obstacle more): its two paths are still good guesses."""
-    if previous is None or len(previous.level1.controls) != run.tr.key.steps:
+    """A plan of another structure (e.g. one obstacle more): its two paths are still good guesses.
+    A plan under another principle gives none: switching the principle plans as a new scene does."""
+    if previous is None or len(previous.level1.controls) != run.tr.key.steps or not same_principle(run, previous):
         return []
     return [Seed("previous_level1", previous.level1.controls, previous.level1.states),
             Seed("previous_level2", previous.level2.controls, previous.level2.states)]

@@ -85,3 +85,13 @@ def test_a_worst_off_follow_step_keeps_its_bounds() -> None:
     eps = _slack(step)
     assert m2["J1_worst"] <= (m1["J1_worst"] + eps) * (1 + 1e-4)
     assert np.isfinite(m2["J2"])
+
+
+def test_switching_the_principle_re_plans_from_the_start_not_from_the_other_principles_minima() -> None:
+    # a total minimum is no minimum of the worst-off objective: following it would stay in its basin
+    total = planner.plan(scene("three_pedestrians", "total"))
+    switched = planner.plan(scene("three_pedestrians", "worst_off"), previous=total)
+    cold = planner.plan(scene("three_pedestrians", "worst_off"))
+    assert _measures(switched, "level1")["J1_worst"] == pytest.approx(_measures(cold, "level1")["J1_worst"], rel=1e-3)
+    back = planner.plan(scene("three_pedestrians", "total"), previous=switched)
+    assert back.J1_level1 == pytest.approx(total.J1_level1, rel=1e-3)
