@@ -48,15 +48,17 @@ START_TOL = 1e-6
 """A start whose body leaves the drivable area by more than this [m] is rejected."""
 
 
-def slot_bucket(n: int) -> int:
+def slot_bucket(n: int, obstacles: int | None = None) -> int:
     """The number of slots a compiled problem offers for ``n`` obstacle parts of one shape (a certain
-    obstacle is one part; an uncertain one is its parts, :func:`planner.formulation.uncertainty.part_count`)."""
+    obstacle is one part; an uncertain one is its parts, :func:`planner.formulation.uncertainty.part_count`);
+    ``obstacles``: how many obstacles they are (default: as many as parts), for the message."""
     for b in SLOT_BUCKETS:
         if n <= b:
             return b
+    what = f"{n} obstacles" if obstacles in (None, n) else \
+        f"{obstacles} obstacles ({n} parts: an uncertain obstacle counts its parts)"
     raise CapacityError(
-        f"{n} obstacle parts of one shape (an uncertain obstacle counts its parts) can reach the ego within the "
-        f"horizon; at most {SLOT_BUCKETS[-1]} are supported"
+        f"{what} of one shape can reach the ego within the horizon; at most {SLOT_BUCKETS[-1]} are supported"
     )
 
 
@@ -195,8 +197,8 @@ def transcribe(scenario: Scenario, options: PlannerOptions) -> Transcription:
     ordered = ell + rect
     n_parts = [part_count(scenario, o) for o in ordered]
     n_ell = sum(n_parts[: len(ell)])
-    key = ProblemKey(hz.steps, m, slot_bucket(n_ell), slot_bucket(sum(n_parts) - n_ell), len(fp.offsets), n_seg,
-                     n_discs)
+    key = ProblemKey(hz.steps, m, slot_bucket(n_ell, len(ell)), slot_bucket(sum(n_parts) - n_ell, len(rect)),
+                     len(fp.offsets), n_seg, n_discs)
     n = hz.steps
     slots, slot_obstacle = _slots(scenario, key, ordered, len(ell), node_times(scenario, m))
     c_ref = max([scenario.severity_value(o) for o in ordered] + [1.0])
