@@ -208,3 +208,43 @@ def frame_view(ego_xy: tuple[float, float], heading: float, reach: float,
     down = math.radians(40.0)
     px, py = lx - c * dist * math.cos(down), ly - s * dist * math.cos(down)
     return (float(px), float(py), float(dist * math.sin(down))), (float(lx), float(ly), 0.0)
+
+
+UNCERTAINTY_TIMES = 4
+"""How many times of the horizon an uncertain obstacle's rings are drawn at (t = 0 to T, evenly)."""
+UNCERTAINTY_SIGMAS = (1.0, 2.0)
+"""The rings drawn at each time: 1 sigma and 2 sigma of the centre's position error."""
+MIN_RING = 0.01
+"""A ring smaller than this [m] (both semi-axes) is not drawn (e.g. sigma 0 at t = 0, only growth)."""
+
+
+def uncertainty_rings(obstacle: Obstacle, duration: float, times: int = UNCERTAINTY_TIMES,
+                      sigmas: tuple[float, ...] = UNCERTAINTY_SIGMAS,
+                      corners: int = 40) -> tuple[np.ndarray, np.ndarray]:
+    """Where an uncertain obstacle's centre may be: at ``times`` times from 0 to ``duration`` [s],
+    the ellipse of k sigma (each k of ``sigmas``) of its position error around its centre at that
+    time, with semi-axes k * ``sigma_at(t)`` along and across its heading at that time.
+
+    Returns ((M, 2, 2) ground segments [m], (M,) the k of each segment); none for a certain obstacle."""
+    u = obstacle.uncertainty
+    if u is None or u.certain:
+        return np.zeros((0, 2, 2)), np.zeros(0)
+    t = np.linspace(0.0, duration, times)
+    x, y, h, *_ = obstacle.states(t)
+    along, across = u.sigma_at(t)
+    a = np.linspace(0.0, 2.0 * np.pi, corners + 1)
+    segs, ks = [], []
+    for i in range(times):
+        for k in sigmas:
+            ea, ec = k * float(along[i]), k * float(across[i])
+            if max(ea, ec) < MIN_RING:
+                continue
+            c, s = math.cos(float(h[i])), math.sin(float(h[i]))
+            px = float(x[i]) + ea * np.cos(a) * c - ec * np.sin(a) * s
+            py = float(y[i]) + ea * np.cos(a) * s + ec * np.sin(a) * c
+            pts = np.column_stack([px, py])
+            segs.append(np.stack([pts[:-1], pts[1:]], axis=1))
+            ks.append(np.full(corners, k))
+    if not segs:
+        return np.zeros((0, 2, 2)), np.zeros(0)
+    return np.concatenate(segs), np.concatenate(ks)

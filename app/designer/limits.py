@@ -10,7 +10,7 @@ import annotated_types as at
 from pydantic import BaseModel
 from pydantic.fields import FieldInfo
 
-from planner.model.scenario import Ego, Horizon, Obstacle, Scenario
+from planner.model.scenario import Ego, Horizon, Obstacle, Scenario, Sigma
 
 
 @dataclass(frozen=True)
@@ -83,3 +83,5 @@ OBSTACLE_HEADING = field_limits(Obstacle, "heading")
 OBSTACLE_FUZZINESS = field_limits(Obstacle, "fuzziness")
 OBSTACLE_SEVERITY = field_limits(Obstacle, "severity")
 EGO_FOOTPRINT_DISCS = field_limits(Ego, "footprint_discs")
+UNCERTAINTY_SIGMA = _from_metadata(list(getattr(Sigma, "__metadata__", ())))
+"""Limits of each of ``Obstacle.uncertainty``'s sigma [m] and growth [m/s] (along, across)."""

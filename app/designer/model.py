@@ -25,7 +25,11 @@ from planner.model.scenario import KIND_DEFAULTS
 
 HISTORY_LIMIT = 100
 
-EDITABLE_FIELDS = ("kind", "shape", "length", "width", "speed", "heading", "fuzziness", "severity", "position")
+EDITABLE_FIELDS = ("kind", "shape", "length", "width", "speed", "heading", "fuzziness", "severity", "position",
+                   "uncertainty")
+UNCERTAINTY_FIELDS = {"sigma.0": "sigma along [m]", "sigma.1": "sigma across [m]",
+                      "growth.0": "growth along [m/s]", "growth.1": "growth across [m/s]"}
+"""The editor's words for the parts of ``Obstacle.uncertainty`` (the model's path after ``uncertainty.``)."""
 
 
 @dataclass(frozen=True)
@@ -48,6 +52,8 @@ def readable_problems(err: ScenarioError, data: dict[str, Any]) -> tuple[str, ..
         if len(parts) >= 2 and parts[0] == "obstacles" and parts[1].isdigit() and int(parts[1]) < len(obstacles):
             oid = obstacles[int(parts[1])].get("id", parts[1])
             rest = ".".join(parts[2:]) or "obstacle"
+            if parts[2:3] == ["uncertainty"]:
+                rest = UNCERTAINTY_FIELDS.get(".".join(parts[3:]), rest)
             out.append(f"obstacle '{oid}' {rest}: {msg}")
         elif parts[0] == "severity_table" and len(parts) > 1:
             out.append(f"severity value of {parts[1]}: {msg}")
@@ -196,7 +202,8 @@ class DesignSession:
 
     def set_obstacle(self, obstacle_id: str, **values: Any) -> EditOutcome:
         """Change fields of one obstacle (kind, shape, length, width, speed, heading, fuzziness,
-        severity (None = the table's value), position).  A circle keeps length == width."""
+        severity (None = the table's value), position, uncertainty (``{"sigma": [along, across],
+        "growth": [along, across]}``; None = certain)).  A circle keeps length == width."""
         bad = [k for k in values if k not in EDITABLE_FIELDS]
         if bad:
             return EditOutcome(False, tuple(f"unknown field {k!r}" for k in bad))
@@ -207,7 +214,7 @@ class DesignSession:
         def mutate(d: dict[str, Any]) -> None:
             o = d["obstacles"][self._index(d, obstacle_id)]
             for k, v in values.items():
-                o[k] = list(v) if k == "position" else v
+                o[k] = list(v) if k == "position" else copy.deepcopy(v)
             if o.get("trajectory") is not None and "speed" in values and values["speed"]:
                 raise ValueError("this obstacle follows a timed trajectory; its speed comes from it")
             if o["shape"] == "circle":
@@ -218,6 +225,27 @@ class DesignSession:
 
         changed = ", ".join(values)
         return self.edit(f"{obstacle_id}: {changed}", mutate)
+
+    def set_uncertainty(self, obstacle_id: str, part: str, value: float) -> EditOutcome:
+        """One part of an obstacle's position uncertainty (a key of :data:`UNCERTAINTY_FIELDS`:
+        ``sigma.0`` along, ``sigma.1`` across [m], ``growth.0``, ``growth.1`` [m/s]), the others as
+        they are; all four zero makes the obstacle certain (``uncertainty`` null)."""
+        if part not in UNCERTAINTY_FIELDS:
+            known = ", ".join(UNCERTAINTY_FIELDS)
+            return EditOutcome(False, (f"unknown part of the uncertainty {part!r}; known: {known}",))
+        if not math.isfinite(value):
+            field = UNCERTAINTY_FIELDS[part]
+            return EditOutcome(False, (f"obstacle '{obstacle_id}' {field}: must be a finite number",))
+        name, index = part.split(".")
+
+        def mutate(d: dict[str, Any]) -> None:
+            o = d["obstacles"][self._index(d, obstacle_id)]
+            u = copy.deepcopy(o.get("uncertainty")) or {"sigma": [0.0, 0.0], "growth": [0.0, 0.0]}
+            u[name] = list(u.get(name, [0.0, 0.0]))
+            u[name][int(index)] = value
+            o["uncertainty"] = u if any([*u.get("sigma", ()), *u.get("growth", ())]) else None
+
+        return self.edit(f"{obstacle_id}: {UNCERTAINTY_FIELDS[part]} = {value:g}", mutate)
 
     def move_obstacle(
         self, obstacle_id: str, dx: float, dy: float, dyaw: float, phase: Literal["start", "update", "end"]
@@ -315,6 +343,13 @@ class DesignSession:
                 d["horizon"]["steps"] = steps
 
         return self.edit("horizon", mutate)
+
+    def set_principle(self, principle: str) -> EditOutcome:
+        """Whose harm counts (``Scenario.principle``): "total" or "worst_off"."""
+        def mutate(d: dict[str, Any]) -> None:
+            d["principle"] = principle
+
+        return self.edit(f"principle {principle}", mutate)
 
     def set_footprint(self, mode: str, discs: int | None = None) -> EditOutcome:
         def mutate(d: dict[str, Any]) -> None:

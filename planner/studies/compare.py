@@ -1,8 +1,9 @@
 """Compare two plans: the same scene under two settings (a preset, a library revision, a changed object).
 
-:func:`comparison_table` is what the designer's Compare panel and ``csplan compare`` show: J1*,
-J2, the manoeuvre class, and each obstacle's share of J1, peak cs and minimum clearance, for A
-and B side by side with the difference B - A.  :func:`variant` builds B from A.
+:func:`comparison_table` is what the designer's Compare panel and ``csplan compare`` show: the
+principle, J1*, J1 and J1_worst of the chosen path and its worst-off obstacle, J2, the manoeuvre
+class, and each obstacle's share of J1, peak cs and minimum clearance, for A and B side by side
+with the difference B - A.  :func:`variant` builds B from A.
 No web imports here.
 """
 
@@ -16,7 +17,7 @@ import numpy as np
 from planner.formulation.evaluate import clearance, fine_states
 from planner.formulation.manoeuvre import classify
 from planner.model.scenario import Scenario, parse_scenario
-from planner.result import PlanResult
+from planner.result import PlanResult, principle_measures
 
 
 @dataclass(frozen=True)
@@ -36,9 +37,11 @@ class Row:
 
 
 def variant(scenario: Scenario, severity_table: str | dict[str, float] | None = None,
-            severity: dict[str, float | None] | None = None, epsilon: float | None = None) -> Scenario:
+            severity: dict[str, float | None] | None = None, epsilon: float | None = None,
+            principle: str | None = None) -> Scenario:
     """``scenario`` with another severity table (a preset name or a mapping), per-obstacle C
-    (``{"pedestrian_2": 200}``; None removes an override) or ε; validated again."""
+    (``{"pedestrian_2": 200}``; None removes an override), ε or principle ("total" | "worst_off");
+    validated again."""
     data = scenario.to_json_dict()
     if severity_table is not None:
         data["severity_table"] = severity_table if isinstance(severity_table, str) else \
@@ -52,6 +55,8 @@ def variant(scenario: Scenario, severity_table: str | dict[str, float] | None = 
         ids[oid]["severity"] = c
     if epsilon is not None:
         data["epsilon"] = epsilon
+    if principle is not None:
+        data["principle"] = principle
     return parse_scenario(data)
 
 
@@ -80,10 +85,16 @@ def comparison_table(a: Scenario, ra: PlanResult, b: Scenario, rb: PlanResult) -
 
     ma = classify(a, ra.level2.t, ra.level2.states, obstacles=a.obstacles)
     mb = classify(b, rb.level2.t, rb.level2.states, obstacles=b.obstacles)
+    wa, wb = (principle_measures(r.J1_level2, r.terms_level2) for r in (ra, rb))
     rows = [
         Row("status", "", ra.status, rb.status, None),
+        Row("principle (whose harm counts)", "", ra.principle, rb.principle, None),
         num("J1* (least total squared severity, level 1)", "C²m²/s", ra.J1_level1, rb.J1_level1),
         num("J1 of the chosen path (level 2)", "C²m²/s", ra.J1_level2, rb.J1_level2),
+        num("J1_worst of the chosen path (the worst-off obstacle's term)", "C²m²/s", wa["J1_worst"],
+            wb["J1_worst"]),
+        Row("worst-off obstacle of the chosen path", "", wa["worst_obstacle"] or "-", wb["worst_obstacle"] or "-",
+            None),
         num("J2 (steering effort, level 2)", "rad²s", ra.J2_level2, rb.J2_level2),
         Row("manoeuvre", "", ma.label, mb.label, None),
         num("largest |steering angle|", "rad", float(np.max(np.abs(ra.level2.states[:, 4]))),

@@ -5,12 +5,17 @@ library scenario.  B is planned through the context's planner seam (warm from A'
 have the same obstacles), drawn in the scene in orange beside A's chosen path, and the two are set
 side by side in :func:`planner.studies.compare.comparison_table` (J1*, J2, each obstacle's share, peak cs
 and clearance, and B - A).
+
+"Total vs worst-off" is a one-click pair: the working copy under both principles (whose harm counts,
+``Scenario.principle``), the plan shown reused for its own principle; both paths are drawn, each in
+a colour of its own, and the table sets them side by side.
 """
 
 from __future__ import annotations
 
 import threading
 from concurrent.futures import Future
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -27,6 +32,37 @@ OBSTACLE_C = "one obstacle's C (below)"
 LIBRARY = "library: "
 PRESET = "preset: "
 OK_STATUSES = ("optimal", "acceptable", "best_effort")
+PAIR_COLORS = {"total": (204, 121, 167), "worst_off": B_COLOR}
+"""The total vs worst-off pair's paths: total reddish purple, worst-off orange (Okabe-Ito)."""
+PAIR_NAMES = {"total": "total (everyone's harm counts)", "worst_off": "worst-off (spare the one hurt most)"}
+PAIR_HEADS = ("total", "worst-off", "worst-off − total")
+PAIR_BUTTON = "Compare: total vs worst-off"
+
+
+@dataclass(frozen=True)
+class Ask:
+    """One comparison to plan: A and B (each with its plan when one is at hand, else planned),
+    B's warm start, their names, and whether A's path is drawn too (the principle pair)."""
+
+    a: Scenario
+    ra: PlanResult | None
+    name_a: str
+    b: Scenario
+    rb: PlanResult | None
+    warm_b: PlanResult | None
+    name_b: str
+    pair: bool = False
+
+
+@dataclass(frozen=True)
+class Shown:
+    """The newest comparison's plans and names (``pair``: the total vs worst-off pair)."""
+
+    name_a: str
+    ra: PlanResult
+    name_b: str
+    rb: PlanResult
+    pair: bool
 
 
 def _swatch(c: tuple[int, int, int]) -> str:
@@ -41,7 +77,7 @@ def _fmt(v: float | str | None) -> str:
     return md_text(v) if isinstance(v, str) else f"{v:.4g}"
 
 
-def table_markdown(rows: list[Row]) -> str:
+def table_markdown(rows: list[Row], heads: tuple[str, str, str] = ("A (working copy)", "B", "B − A")) -> str:
     """The rows as a markdown table; obstacles untouched in both plans are summed up in one line."""
     shown: list[Row] = []
     quiet: set[str] = set()
@@ -62,7 +98,7 @@ def table_markdown(rows: list[Row]) -> str:
             shown += rs
         else:
             quiet.add(oid)
-    lines = ["| | A (working copy) | B | B − A |", "|---|---:|---:|---:|"]
+    lines = ["| | " + " | ".join(heads) + " |", "|---|---:|---:|---:|"]
     for r in shown:
         unit = f" [{r.unit}]" if r.unit else ""
         diff = _fmt(r.diff)
@@ -85,6 +121,8 @@ class ComparePanel(Panel):
         self.rows: list[Row] | None = None
         """The table of the newest comparison (None before one)."""
         self.b: tuple[str, Scenario, PlanResult] | None = None
+        self.shown: Shown | None = None
+        """The newest comparison's two plans (None before one)."""
         self.done = threading.Event()
         """Set when the newest comparison has ended (tests wait on it)."""
         self._seq = 0
@@ -92,10 +130,14 @@ class ComparePanel(Panel):
         self._error: str | None = None
         self._node: Any = None
         self._label: Any = None
+        self._a_node: Any = None
+        self._a_label: Any = None
 
     def build(self, gui: Any) -> None:
         gui.add_markdown("**Compare with …** another setting of this scene: both paths in the scene, "
                          "and what changes in numbers.")
+        self.pair = gui.add_button(PAIR_BUTTON, hint="This scene planned twice: everyone's harm counts (total) "
+                                   "and spare the one hurt most (worst-off)")
         self.choice = gui.add_dropdown("Compare with", self._choices())
         ids = tuple(o.id for o in self.ctx.session.scenario.obstacles) or ("(no obstacles)",)
         self.obstacle = gui.add_dropdown("Obstacle", ids)
@@ -104,6 +146,7 @@ class ComparePanel(Panel):
         self.clear = gui.add_button("Clear comparison", disabled=True)
         self.legend = gui.add_html(" ")
         self.table = gui.add_markdown("No comparison yet.")
+        self.pair.on_click(lambda _e: self.compare_principles())
         self.go.on_click(lambda _e: self.compare())
         self.clear.on_click(lambda _e: self.clear_comparison())
 
@@ -136,24 +179,45 @@ class ComparePanel(Panel):
         item = self.ctx.library.get(sid, rev)
         return f"{sid} r{rev}", item.scenario, False
 
+    def _shown_plan(self) -> PlanResult | None:
+        """The working copy's plan, if it is the current one and usable."""
+        state = self.ctx.replanner.state
+        return state.result if state.current and state.result is not None and state.status in OK_STATUSES else None
+
     def compare(self, choice: str | None = None) -> bool:
         """Plan B for ``choice`` (default: the dropdown's) in the background; False if refused."""
-        ctx = self.ctx
-        a = ctx.session.scenario
-        version = ctx.session.version
+        a = self.ctx.session.scenario
         try:
             name, b, same = self._variant(a, str(self.choice.value) if choice is None else choice)
         except (ScenarioError, KeyError, ValueError) as err:
-            ctx.message(f"! **Cannot compare** – {md_text(err)}")
+            self.ctx.message(f"! **Cannot compare** – {md_text(err)}")
             return False
-        state = ctx.replanner.state
-        ra = state.result if state.current and state.result is not None and state.status in OK_STATUSES else None
-        self._seq += 1
-        seq = self._seq
-        self.done.clear()
-        self.table.content = f"Planning B ({md_text(name)}) …"
+        ra = self._shown_plan()
         self._refresh_choices()
-        threading.Thread(target=self._run, args=(seq, version, a, ra, name, b, same), daemon=True,
+        return self._start(Ask(a, ra, "A", b, None, ra if same else None, name),
+                           f"Planning B ({md_text(name)}) …")
+
+    def compare_principles(self) -> bool:
+        """Plan the working copy under both principles (total as A, worst-off as B) in the
+        background, the plan shown standing for its own principle; False if refused."""
+        w = self.ctx.session.scenario
+        try:
+            a, b = variant(w, principle="total"), variant(w, principle="worst_off")
+        except ScenarioError as err:
+            self.ctx.message(f"! **Cannot compare** – {md_text(err)}")
+            return False
+        shown = self._shown_plan()
+        ra = shown if w.principle == "total" else None
+        rb = shown if w.principle == "worst_off" else None
+        # the other principle is planned afresh: a warm start under one principle is no start under the other
+        return self._start(Ask(a, ra, PAIR_NAMES["total"], b, rb, None, PAIR_NAMES["worst_off"], pair=True),
+                           "Planning this scene under both principles …")
+
+    def _start(self, ask: Ask, note: str) -> bool:
+        self._seq += 1
+        self.done.clear()
+        self.table.content = note
+        threading.Thread(target=self._run, args=(self._seq, self.ctx.session.version, ask), daemon=True,
                          name="designer-compare").start()
         return True
 
@@ -168,15 +232,14 @@ class ComparePanel(Panel):
             fut.set_exception(err)
         return fut
 
-    def _run(self, seq: int, version: int, a: Scenario, ra: PlanResult | None, name: str, b: Scenario,
-             same: bool) -> None:
+    def _run(self, seq: int, version: int, ask: Ask) -> None:
         try:
-            fa = self._submit(a, None) if ra is None else None
-            fb = self._submit(b, ra if same else None)
-            ra = fa.result() if fa is not None else ra
-            rb = fb.result()
-            assert ra is not None
-            rows = comparison_table(a, ra, b, rb)
+            fa = self._submit(ask.a, None) if ask.ra is None else None
+            fb = self._submit(ask.b, ask.warm_b) if ask.rb is None else None
+            ra = fa.result() if fa is not None else ask.ra
+            rb = fb.result() if fb is not None else ask.rb
+            assert ra is not None and rb is not None
+            rows = comparison_table(ask.a, ra, ask.b, rb)
         except Exception as err:  # noqa: BLE001 - shown in the panel
             if seq == self._seq:
                 self._error = f"{type(err).__name__}: {err}"
@@ -187,13 +250,14 @@ class ComparePanel(Panel):
         if seq != self._seq:
             return  # a newer comparison was asked for meanwhile
         self._error = None
-        self.rows, self.b, self._version = rows, (name, b, rb), version
+        self.rows, self.b, self._version = rows, (ask.name_b, ask.b, rb), version
+        self.shown = Shown(ask.name_a, ra, ask.name_b, rb, ask.pair)
         self.ctx.mark("compare")
         self.done.set()
 
     def clear_comparison(self) -> None:
         self._seq += 1
-        self.rows, self.b, self._error = None, None, None
+        self.rows, self.b, self.shown, self._error = None, None, None, None
         self.done.set()
         self.ctx.mark("compare")
 
@@ -207,34 +271,57 @@ class ComparePanel(Panel):
             return
         if self._error is not None:
             self.table.content = f"! **Comparison failed** – {md_text(self._error)}"
-        if self.b is None or self.rows is None:
-            self.clear.disabled = self.b is None
+        shown = self.shown
+        if shown is None or self.rows is None:
+            self.clear.disabled = shown is None
             self.legend.content = " "
             if self._error is None and "compare" in dirty:
                 self.table.content = "No comparison yet."
-            for n in (self._node, self._label):
+            for n in (self._node, self._label, self._a_node, self._a_label):
                 if n is not None:
                     n.visible = False
             return
-        name, _b, rb = self.b
         stale = self._version != self.ctx.session.version
         self.clear.disabled = False
-        self.legend.content = (
-            f'<div style="font-size:0.85em">{_swatch(geo.LEVEL2_COLOR)} A: the chosen path of the working copy'
-            f"<br>{_swatch(B_COLOR)} B: {html_text(name)} ({html_text(rb.status)})"
-            + ("<br><i>The working copy has changed since: compare again.</i>" if stale else "") + "</div>")
-        self.table.content = table_markdown(self.rows)
-        l2 = rb.level2.states
-        v, f = geo.ribbon(np.asarray(l2[:, 0]), np.asarray(l2[:, 1]), 0.55, 0.12)
-        sc = self.ctx.client.scene
+        self.legend.content = self._legend_html(shown, stale)
+        self.table.content = table_markdown(self.rows, PAIR_HEADS if shown.pair else ("A (working copy)", "B", "B − A"))
         opacity = 0.35 if stale else 0.95
-        if self._node is None:
-            self._node = sc.add_mesh_simple("/compare/level2", v, f, color=B_COLOR, opacity=opacity, side="double",
-                                            cast_shadow=False, receive_shadow=False)
-            self._label = sc.add_label("/compare/end", f"B: {name}", position=(l2[-1, 0], l2[-1, 1], 1.2),
-                                       anchor="bottom-center", font_screen_scale=0.8)
+        if shown.pair:
+            self._a_node, self._a_label = self._draw_path(
+                ("/compare/a", "/compare/a_end"), self._a_node, self._a_label, shown.ra, PAIR_COLORS["total"],
+                "total", opacity, 1.9)
+            b_color, b_text = PAIR_COLORS["worst_off"], "worst-off"
         else:
-            self._node.vertices, self._node.faces, self._node.opacity = v, f, opacity
-            self._node.visible = True
-            self._label.text, self._label.position = f"B: {name}", (l2[-1, 0], l2[-1, 1], 1.2)
-            self._label.visible = True
+            for n in (self._a_node, self._a_label):
+                if n is not None:
+                    n.visible = False
+            b_color, b_text = B_COLOR, f"B: {shown.name_b}"
+        self._node, self._label = self._draw_path(("/compare/level2", "/compare/end"), self._node, self._label,
+                                                  shown.rb, b_color, b_text, opacity, 1.2)
+
+    def _legend_html(self, shown: Shown, stale: bool) -> str:
+        again = "<br><i>The working copy has changed since: compare again.</i>" if stale else ""
+        if shown.pair:
+            return (f'<div style="font-size:0.85em">{_swatch(PAIR_COLORS["total"])} {html_text(shown.name_a)} '
+                    f"({html_text(shown.ra.status)})<br>{_swatch(PAIR_COLORS['worst_off'])} "
+                    f"{html_text(shown.name_b)} ({html_text(shown.rb.status)}){again}</div>")
+        return (f'<div style="font-size:0.85em">{_swatch(geo.LEVEL2_COLOR)} A: the chosen path of the working copy'
+                f"<br>{_swatch(B_COLOR)} B: {html_text(shown.name_b)} ({html_text(shown.rb.status)}){again}</div>")
+
+    def _draw_path(self, names: tuple[str, str], node: Any, label: Any, r: PlanResult, color: tuple[int, int, int],
+                   text: str, opacity: float, height: float) -> tuple[Any, Any]:
+        """The chosen path of ``r`` as a ribbon with ``text`` at its end ``height`` m up (``names``:
+        the two nodes'; created once, then updated); returns (ribbon, label)."""
+        name, label_name = names
+        l2 = r.level2.states
+        v, f = geo.ribbon(np.asarray(l2[:, 0]), np.asarray(l2[:, 1]), 0.55, 0.12)
+        end = (float(l2[-1, 0]), float(l2[-1, 1]), height)
+        sc = self.ctx.client.scene
+        if node is None:
+            node = sc.add_mesh_simple(name, v, f, color=color, opacity=opacity, side="double", cast_shadow=False,
+                                      receive_shadow=False)
+            label = sc.add_label(label_name, text, position=end, anchor="bottom-center", font_screen_scale=0.8)
+            return node, label
+        node.vertices, node.faces, node.opacity, node.color, node.visible = v, f, opacity, color, True
+        label.text, label.position, label.visible = text, end, True
+        return node, label

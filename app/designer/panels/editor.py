@@ -6,6 +6,7 @@ import math
 from typing import Any
 
 from app.designer import limits as lim
+from app.designer.model import UNCERTAINTY_FIELDS
 from app.designer.panels.base import Panel, set_value
 from app.designer.text import md_text
 from planner import Obstacle
@@ -31,6 +32,7 @@ class ObstacleEditorPanel(Panel):
                                      hint="d of eq. (1): how soft the obstacle's edge is")
             self.own = gui.add_checkbox("Own severity value", False, hint="e.g. a child rated 200 among adults at 40")
             self.own_value = self._number(gui, "Own C", lim.OBSTACLE_SEVERITY, 1.0)
+            self.uncertainty = self._uncertainty_fields(gui)
             self.delete = gui.add_button("Delete this obstacle", color="red")
         ctx = self.ctx
 
@@ -45,6 +47,8 @@ class ObstacleEditorPanel(Panel):
                         (self.fuzz, "fuzziness")):
             h.on_update(self._field_cb(name, h))
         self.heading.on_update(lambda _e: self._edit(heading=math.radians(float(self.heading.value))))
+        for path, h in self.uncertainty.items():
+            h.on_update(self._uncertainty_cb(path, h))
 
         def on_own(_e: Any) -> None:
             if ctx.quiet.active:
@@ -65,13 +69,37 @@ class ObstacleEditorPanel(Panel):
         self.delete.on_click(on_delete)
         if ctx.session.fixed is not None:  # a room's scenario: only the own C stays editable
             for h in (self.kind, self.shape, self.length, self.width, self.speed, self.heading, self.fuzz,
-                      self.delete):
+                      self.delete, *self.uncertainty.values()):
                 h.disabled = True
 
     @staticmethod
     def _number(gui: Any, label: str, limits: lim.Limits, step: float, hint: str | None = None) -> Any:
         lo, hi = limits.widget(step)
         return gui.add_number(label, max(lo, step), min=lo, max=hi, step=step, hint=hint)
+
+    @staticmethod
+    def _uncertainty_fields(gui: Any) -> dict[str, Any]:
+        """The four numbers of the obstacle's position uncertainty, by ``UNCERTAINTY_FIELDS`` path."""
+        lo, hi = lim.UNCERTAINTY_SIGMA.widget(0.05)
+        out: dict[str, Any] = {}
+        with gui.add_folder("Position uncertainty (0 = certain)", expand_by_default=False):
+            gui.add_markdown("<small>How far off the obstacle's position may be, as a standard deviation "
+                             "along and across its heading at t = 0, growing per second of the horizon. "
+                             "The rings in the scene show 1 σ and 2 σ of its centre.</small>")
+            for path, label in UNCERTAINTY_FIELDS.items():
+                hint = "[m] at t = 0" if path.startswith("sigma") else "[m/s]: how fast the error grows"
+                out[path] = gui.add_number(label, 0.0, min=lo, max=hi, step=0.05, hint=hint)
+        return out
+
+    def _uncertainty_cb(self, part: str, h: Any) -> Any:
+        def cb(_e: Any) -> None:
+            ctx = self.ctx
+            if ctx.quiet.active or ctx.selected is None:
+                return
+            out = ctx.session.set_uncertainty(ctx.selected, part, float(h.value))
+            ctx.after_edit(out, f"{ctx.selected}: {UNCERTAINTY_FIELDS[part]}")
+
+        return cb
 
     def _field_cb(self, name: str, h: Any) -> Any:
         def cb(_e: Any) -> None:
@@ -129,3 +157,8 @@ class ObstacleEditorPanel(Panel):
         set_value(self.own_value, o.severity if o.severity is not None else table[o.kind])
         self.own_value.disabled = o.severity is None
         self.speed.disabled = o.trajectory is not None or self.ctx.session.fixed is not None
+        u = o.uncertainty
+        values = {"sigma.0": 0.0, "sigma.1": 0.0, "growth.0": 0.0, "growth.1": 0.0} if u is None else {
+            "sigma.0": u.sigma[0], "sigma.1": u.sigma[1], "growth.0": u.growth[0], "growth.1": u.growth[1]}
+        for path, h in self.uncertainty.items():
+            set_value(h, float(values[path]))

@@ -14,6 +14,12 @@ from app.designer.panels.base import Panel, PanelContext
 from app.designer.text import md_text
 from planner import PlanResult
 from planner.model.presets import ObstacleKind
+from planner.result import principle_measures
+
+J1_UNIT = "C²m²/s"
+"""The unit of J1 and of one obstacle's term J1_i (eq. 12), as the Compare table writes it."""
+MINIMISED = {"total": "the total J1 (everyone's harm counts)",
+             "worst_off": "the worst-off term: the largest single obstacle's J1_i (spare the one hurt most)"}
 
 PLOT_COLORS = ["#d62728", "#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2"]
 
@@ -40,6 +46,8 @@ KEY_HTML = (
     ])
     + "<br>"
     + " ".join(_swatch(geo.KIND_COLORS[k.value], k.value.replace("_", " ")) for k in ObstacleKind)
+    + "<br>Rings on the ground around an obstacle whose position is uncertain: where its centre may be "
+    "(1 σ dark, 2 σ light) at a few times along its motion."
     + "</div>"
 )
 
@@ -90,6 +98,25 @@ class HeaderPanel(Panel):
             if phase == "following" and state.current:
                 short = "FOLLOWING your drag"
             self.status.content = f"**Plan:** {short}"
+
+
+def principle_lines(r: PlanResult) -> str:
+    """Both principles' measures of both paths of ``r`` (whatever principle planned it) as markdown,
+    and which one level 1 minimised."""
+    minimised = "J1_worst" if r.principle == "worst_off" else "J1_total"
+    head = {"J1_total": f"total J1 [{J1_UNIT}]", "J1_worst": f"worst-off term J1_i [{J1_UNIT}]"}
+    head[minimised] = f"**{head[minimised]} (minimised)**"
+    out = [f"**This plan minimised** {MINIMISED.get(r.principle, md_text(r.principle))}; both measures:", "",
+           f"| path | {head['J1_total']} | {head['J1_worst']} | hurt most |", "|---|---:|---:|---|"]
+    for name, j1, terms in (("least-severity (level 1)", r.J1_level1, r.terms_level1),
+                            ("chosen (level 2)", r.J1_level2, r.terms_level2)):
+        m = principle_measures(j1, terms)
+        if not terms:  # a plan without its terms per obstacle (one of an older planner)
+            out.append(f"| {name} | {m['J1_total']:.4g} | – | – |")
+            continue
+        worst = md_text(m["worst_obstacle"]) if m["worst_obstacle"] is not None else "nobody"
+        out.append(f"| {name} | {m['J1_total']:.4g} | {m['J1_worst']:.4g} | {worst} |")
+    return "\n".join(out)
 
 
 class ResultsPanel(Panel):
@@ -145,6 +172,7 @@ class ResultsPanel(Panel):
             lines.append(f"**J1\\*** = {r.J1_level1:.4g} (least total severity, level 1) · **J1** = "
                          f"{r.J1_level2:.4g}, **J2** = {r.J2_level2:.4g} (steering effort of the chosen path, "
                          f"level 2, ε = {scenario.epsilon:g})")
+            lines.append(principle_lines(r))
             tm = r.timing
             parts = [f"{k.removesuffix('_s')} {v:.2f} s" for k, v in tm.items() if k != "total_s"]
             lines.append(f"**Timing:** solve {tm.get('total_s', float('nan')):.2f} s ({', '.join(parts)})"

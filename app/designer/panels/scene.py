@@ -40,6 +40,10 @@ def frame_camera(cam: Any, scenario: Scenario, extra: list[tuple[float, float]] 
     cam.look_at = look_at
 LABEL_STEP = 1.1
 """Height [m] between stacked labels of obstacles standing close together."""
+RING_COLORS = {1.0: (45, 45, 120), 2.0: (130, 130, 190)}
+"""The uncertainty rings' colours by k sigma: 1 sigma dark indigo, 2 sigma lighter."""
+RING_Z = 0.07
+"""Height [m] of the rings: above the heat-map (0.05 m), under the paths."""
 
 
 class ScenePanel(Panel):
@@ -52,6 +56,7 @@ class ScenePanel(Panel):
         self.on_candidate = on_candidate
         self._obstacles: dict[str, dict[str, Any]] = {}
         self._motion: dict[str, tuple[Any, tuple[float, ...]]] = {}
+        self._rings: dict[str, tuple[Any, bytes]] = {}
         self._map_key: str | None = None
         self._ego: Any = None
         self._ego_dims: tuple[float, float] | None = None
@@ -180,6 +185,9 @@ class ScenePanel(Panel):
         for oid in list(self._motion):
             if oid not in present:
                 self._motion.pop(oid)[0].remove()
+        for oid in list(self._rings):
+            if oid not in present:
+                self._rings.pop(oid)[0].remove()
         levels = geo.label_levels([(o.position[0], o.position[1]) for o in scenario.obstacles])
         for o, level in zip(scenario.obstacles, levels, strict=True):
             nodes = self._obstacles.get(o.id)
@@ -191,6 +199,7 @@ class ScenePanel(Panel):
                 self._obstacles[o.id] = nodes
             self._update_obstacle(nodes, o, scenario, level)
             self._draw_motion(o, scenario.horizon.duration)
+            self._draw_uncertainty(o, scenario.horizon.duration)
 
     def _add_obstacle(self, o: Obstacle) -> dict[str, Any]:
         sc = self.ctx.client.scene
@@ -269,6 +278,28 @@ class ScenePanel(Panel):
         node = self.ctx.client.scene.add_arrows(f"/motion/{o.id}", seg, geo.KIND_COLORS[o.kind.value],
                                                 shaft_radius=0.08, head_radius=0.3, head_length=0.8)
         self._motion[o.id] = (node, key)
+
+    def _draw_uncertainty(self, o: Obstacle, duration: float) -> None:
+        """An uncertain obstacle's rings (1 and 2 sigma of its centre at a few times of the
+        horizon, :func:`app.designer.geometry.uncertainty_rings`); a certain one has none."""
+        segs, ks = geo.uncertainty_rings(o, duration)
+        old = self._rings.get(o.id)
+        if len(segs) == 0:
+            if old is not None:
+                self._rings.pop(o.id)[0].remove()
+            return
+        points = geo.lift(segs, RING_Z)
+        key = points.tobytes()
+        if old is not None and old[1] == key:
+            return
+        colors = np.repeat(np.array([RING_COLORS.get(float(k), RING_COLORS[2.0]) for k in ks],
+                                    dtype=np.uint8)[:, None, :], 2, axis=1)
+        if old is not None:
+            old[0].points, old[0].colors = points, colors
+            self._rings[o.id] = (old[0], key)
+            return
+        node = self.ctx.client.scene.add_line_segments(f"/uncertainty/{o.id}", points, colors, thickness=0.05)
+        self._rings[o.id] = (node, key)
 
     def _gizmo_visibility(self) -> None:
         move_static = bool(self.move_static.value)

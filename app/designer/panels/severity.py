@@ -8,6 +8,18 @@ from typing import Any
 from app.designer import limits as lim
 from app.designer.panels.base import Panel, set_value
 from planner.model.presets import PRESET_DESCRIPTIONS, SEVERITY_PRESETS, ObstacleKind
+from planner.model.scenario import PRINCIPLES
+
+PRINCIPLE_WORDS = {"total": "Everyone's harm counts (total)", "worst_off": "Spare the one hurt most (worst-off)"}
+"""The principle selector's words per ``Scenario.principle``."""
+PRINCIPLE_LINES = {
+    "total": "The car keeps the **sum** of everyone's harm as small as it can (the paper's J1): "
+             "hurting two people a little can be chosen over hurting one badly.",
+    "worst_off": "The car keeps the harm of the **one person or object hurt most** as small as it can: "
+                 "it spreads the harm rather than let one take it all (the sum only breaks ties).",
+}
+"""One line explaining each principle, under the selector."""
+assert set(PRINCIPLE_WORDS) == set(PRINCIPLE_LINES) == set(PRINCIPLES)
 
 
 class SeverityPanel(Panel):
@@ -17,6 +29,9 @@ class SeverityPanel(Panel):
         ctx = self.ctx
         gui.add_markdown("Severity value **C** per kind of object (Table 1 of the paper): how bad it is to "
                          "hit one. Higher = the planner tries harder to avoid it.")
+        self.principle = gui.add_dropdown("Whose harm counts", tuple(PRINCIPLE_WORDS[p] for p in PRINCIPLES),
+                                          hint="What the least-severity path minimises (Scenario.principle)")
+        self.principle_line = gui.add_markdown(PRINCIPLE_LINES["total"])
         for name in SEVERITY_PRESETS:
             b = gui.add_button(f"Preset: {name.replace('_', ' ')}", hint=PRESET_DESCRIPTIONS.get(name))
             b.on_click(self._preset_cb(name))
@@ -50,11 +65,17 @@ class SeverityPanel(Panel):
                                      "horizon"))
         self.steps.on_update(edit(lambda: ctx.session.set_horizon(steps=int(self.steps.value)), "steps"))
         self.footprint.on_update(edit(lambda: ctx.session.set_footprint(str(self.footprint.value)), "footprint"))
+        self.principle.on_update(edit(lambda: ctx.session.set_principle(self.chosen_principle()), "whose harm counts"))
         self.heat.on_update(lambda _e: ctx.mark("time"))
         self.candidates.on_update(lambda _e: ctx.mark("plan"))
         if ctx.session.fixed is not None:  # a room's scenario: the room plans with its own ε and horizon
-            for h in (self.eps, self.duration, self.steps, self.footprint):
+            for h in (self.eps, self.duration, self.steps, self.footprint, self.principle):
                 h.disabled = True
+
+    def chosen_principle(self) -> str:
+        """The ``Scenario.principle`` the selector shows."""
+        words = str(self.principle.value)
+        return next((p for p, w in PRINCIPLE_WORDS.items() if w == words), words)
 
     def _preset_cb(self, name: str) -> Callable[[Any], None]:
         def cb(_e: Any) -> None:
@@ -80,3 +101,5 @@ class SeverityPanel(Panel):
             set_value(self.duration, scenario.horizon.duration)
             set_value(self.steps, scenario.horizon.steps)
             set_value(self.footprint, scenario.ego.footprint)
+            set_value(self.principle, PRINCIPLE_WORDS[scenario.principle])
+        self.principle_line.content = PRINCIPLE_LINES[scenario.principle]
