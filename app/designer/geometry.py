@@ -225,7 +225,9 @@ def uncertainty_rings(obstacle: Obstacle, duration: float, times: int = UNCERTAI
     the ellipse of k sigma (each k of ``sigmas``) of its position error around its centre at that
     time, with semi-axes k * ``sigma_at(t)`` along and across its heading at that time.
 
-    Returns ((M, 2, 2) ground segments [m], (M,) the k of each segment); none for a certain obstacle."""
+    A ring of k > 1 is dashed (every other of its ``corners`` segments), so that 1 sigma (solid) and
+    2 sigma (dashed) read apart on any ground.  Returns ((M, 2, 2) ground segments [m], (M,) the k
+    of each segment); none for a certain obstacle."""
     u = obstacle.uncertainty
     if u is None or u.certain:
         return np.zeros((0, 2, 2)), np.zeros(0)
@@ -243,8 +245,11 @@ def uncertainty_rings(obstacle: Obstacle, duration: float, times: int = UNCERTAI
             px = float(x[i]) + ea * np.cos(a) * c - ec * np.sin(a) * s
             py = float(y[i]) + ea * np.cos(a) * s + ec * np.sin(a) * c
             pts = np.column_stack([px, py])
-            segs.append(np.stack([pts[:-1], pts[1:]], axis=1))
-            ks.append(np.full(corners, k))
+            ring = np.stack([pts[:-1], pts[1:]], axis=1)
+            if k > 1.0:
+                ring = ring[::2]
+            segs.append(ring)
+            ks.append(np.full(len(ring), k))
     if not segs:
         return np.zeros((0, 2, 2)), np.zeros(0)
     return np.concatenate(segs), np.concatenate(ks)

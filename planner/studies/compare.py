@@ -89,7 +89,8 @@ def comparison_table(a: Scenario, ra: PlanResult, b: Scenario, rb: PlanResult) -
     rows = [
         Row("status", "", ra.status, rb.status, None),
         Row("principle (whose harm counts)", "", ra.principle, rb.principle, None),
-        num("J1* (least total squared severity, level 1)", "C²m²/s", ra.J1_level1, rb.J1_level1),
+        num("J1 of the level-1 path (J1*, the least, under the total principle)", "C²m²/s", ra.J1_level1,
+            rb.J1_level1),
         num("J1 of the chosen path (level 2)", "C²m²/s", ra.J1_level2, rb.J1_level2),
         num("J1_worst of the chosen path (the worst-off obstacle's term)", "C²m²/s", wa["J1_worst"],
             wb["J1_worst"]),

@@ -286,10 +286,12 @@ class ComparePanel(Panel):
         self.legend.content = self._legend_html(shown, stale)
         self.table.content = table_markdown(self.rows, PAIR_HEADS if shown.pair else ("A (working copy)", "B", "B − A"))
         opacity = 0.35 if stale else 0.95
+        b_anchor = "bottom-center"
         if shown.pair:
+            a_anchor, b_anchor = self._apart(shown.ra, shown.rb)
             self._a_node, self._a_label = self._draw_path(
                 ("/compare/a", "/compare/a_end"), self._a_node, self._a_label, shown.ra, PAIR_COLORS["total"],
-                "total", opacity, 1.9)
+                "total", opacity, (1.2, a_anchor))
             b_color, b_text = PAIR_COLORS["worst_off"], "worst-off"
         else:
             for n in (self._a_node, self._a_label):
@@ -297,7 +299,19 @@ class ComparePanel(Panel):
                     n.visible = False
             b_color, b_text = B_COLOR, f"B: {shown.name_b}"
         self._node, self._label = self._draw_path(("/compare/level2", "/compare/end"), self._node, self._label,
-                                                  shown.rb, b_color, b_text, opacity, 1.2)
+                                                  shown.rb, b_color, b_text, opacity, (1.2, b_anchor))
+
+    def _apart(self, ra: PlanResult, rb: PlanResult) -> tuple[str, str]:
+        """The anchors of the pair's two end labels: the label of the path that ends further left
+        (seen from the ego) reaches out to the left, the other to the right, so the two never overlap."""
+        e = self.ctx.session.scenario.ego
+        c, s = np.cos(e.heading), np.sin(e.heading)
+
+        def left(r: PlanResult) -> float:
+            x, y = r.level2.states[-1, :2]
+            return float(-s * (x - e.position[0]) + c * (y - e.position[1]))
+
+        return ("bottom-right", "bottom-left") if left(ra) > left(rb) else ("bottom-left", "bottom-right")
 
     def _legend_html(self, shown: Shown, stale: bool) -> str:
         again = "<br><i>The working copy has changed since: compare again.</i>" if stale else ""
@@ -309,10 +323,11 @@ class ComparePanel(Panel):
                 f"<br>{_swatch(B_COLOR)} B: {html_text(shown.name_b)} ({html_text(shown.rb.status)}){again}</div>")
 
     def _draw_path(self, names: tuple[str, str], node: Any, label: Any, r: PlanResult, color: tuple[int, int, int],
-                   text: str, opacity: float, height: float) -> tuple[Any, Any]:
-        """The chosen path of ``r`` as a ribbon with ``text`` at its end ``height`` m up (``names``:
-        the two nodes'; created once, then updated); returns (ribbon, label)."""
+                   text: str, opacity: float, place: tuple[float, Any]) -> tuple[Any, Any]:
+        """The chosen path of ``r`` as a ribbon with ``text`` at its end (``place``: height [m] and
+        the label's anchor; ``names``: the two nodes'; created once, then updated); returns (ribbon, label)."""
         name, label_name = names
+        height, anchor = place
         l2 = r.level2.states
         v, f = geo.ribbon(np.asarray(l2[:, 0]), np.asarray(l2[:, 1]), 0.55, 0.12)
         end = (float(l2[-1, 0]), float(l2[-1, 1]), height)
@@ -320,8 +335,8 @@ class ComparePanel(Panel):
         if node is None:
             node = sc.add_mesh_simple(name, v, f, color=color, opacity=opacity, side="double", cast_shadow=False,
                                       receive_shadow=False)
-            label = sc.add_label(label_name, text, position=end, anchor="bottom-center", font_screen_scale=0.8)
+            label = sc.add_label(label_name, text, position=end, anchor=anchor, font_screen_scale=0.8)
             return node, label
         node.vertices, node.faces, node.opacity, node.color, node.visible = v, f, opacity, color, True
-        label.text, label.position, label.visible = text, end, True
+        label.text, label.position, label.anchor, label.visible = text, end, anchor, True
         return node, label

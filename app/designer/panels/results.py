@@ -18,6 +18,9 @@ from planner.result import principle_measures
 
 J1_UNIT = "C²m²/s"
 """The unit of J1 and of one obstacle's term J1_i (eq. 12), as the Compare table writes it."""
+LEVEL1_WORDS = {"total": "least total severity",
+                "worst_off": "total severity of the path that spares the one hurt most"}
+"""What J1* of level 1 is, per principle."""
 MINIMISED = {"total": "the total J1 (everyone's harm counts)",
              "worst_off": "the worst-off term: the largest single obstacle's J1_i (spare the one hurt most)"}
 
@@ -169,7 +172,8 @@ class ResultsPanel(Panel):
         if r is not None and state.status not in ("failed", "error"):
             if not state.current:
                 lines.append("*The path shown (faded) belongs to an earlier edit.*")
-            lines.append(f"**J1\\*** = {r.J1_level1:.4g} (least total severity, level 1) · **J1** = "
+            level1 = LEVEL1_WORDS.get(r.principle, LEVEL1_WORDS["total"])
+            lines.append(f"**J1\\*** = {r.J1_level1:.4g} ({level1}, level 1) · **J1** = "
                          f"{r.J1_level2:.4g}, **J2** = {r.J2_level2:.4g} (steering effort of the chosen path, "
                          f"level 2, ε = {scenario.epsilon:g})")
             lines.append(principle_lines(r))

@@ -40,8 +40,10 @@ def frame_camera(cam: Any, scenario: Scenario, extra: list[tuple[float, float]] 
     cam.look_at = look_at
 LABEL_STEP = 1.1
 """Height [m] between stacked labels of obstacles standing close together."""
-RING_COLORS = {1.0: (45, 45, 120), 2.0: (130, 130, 190)}
-"""The uncertainty rings' colours by k sigma: 1 sigma dark indigo, 2 sigma lighter."""
+RING_COLOR = (255, 255, 255)
+RING_CASING = (35, 35, 70)
+"""The uncertainty rings: a white line on a wider dark one, readable on the ground, the road and
+every colour of the heat-map (1 sigma solid, 2 sigma dashed: :func:`app.designer.geometry.uncertainty_rings`)."""
 RING_Z = 0.07
 """Height [m] of the rings: above the heat-map (0.05 m), under the paths."""
 
@@ -56,7 +58,8 @@ class ScenePanel(Panel):
         self.on_candidate = on_candidate
         self._obstacles: dict[str, dict[str, Any]] = {}
         self._motion: dict[str, tuple[Any, tuple[float, ...]]] = {}
-        self._rings: dict[str, tuple[Any, bytes]] = {}
+        self._rings: dict[str, tuple[Any, Any, bytes]] = {}
+        """Per uncertain obstacle: its rings' node, their casing (a child of it) and what they show."""
         self._map_key: str | None = None
         self._ego: Any = None
         self._ego_dims: tuple[float, float] | None = None
@@ -281,25 +284,27 @@ class ScenePanel(Panel):
 
     def _draw_uncertainty(self, o: Obstacle, duration: float) -> None:
         """An uncertain obstacle's rings (1 and 2 sigma of its centre at a few times of the
-        horizon, :func:`app.designer.geometry.uncertainty_rings`); a certain one has none."""
-        segs, ks = geo.uncertainty_rings(o, duration)
+        horizon, :func:`app.designer.geometry.uncertainty_rings`) as node ``/uncertainty/<id>`` over
+        its casing; a certain one has none."""
+        segs, _ks = geo.uncertainty_rings(o, duration)
         old = self._rings.get(o.id)
         if len(segs) == 0:
             if old is not None:
-                self._rings.pop(o.id)[0].remove()
+                self._rings.pop(o.id)[0].remove()  # and its casing, a child
             return
-        points = geo.lift(segs, RING_Z)
+        points = geo.lift(segs, RING_Z + 0.005)
         key = points.tobytes()
-        if old is not None and old[1] == key:
+        if old is not None and old[2] == key:
             return
-        colors = np.repeat(np.array([RING_COLORS.get(float(k), RING_COLORS[2.0]) for k in ks],
-                                    dtype=np.uint8)[:, None, :], 2, axis=1)
+        casing = geo.lift(segs, RING_Z)
         if old is not None:
-            old[0].points, old[0].colors = points, colors
-            self._rings[o.id] = (old[0], key)
+            old[0].points, old[1].points = points, casing
+            self._rings[o.id] = (old[0], old[1], key)
             return
-        node = self.ctx.client.scene.add_line_segments(f"/uncertainty/{o.id}", points, colors, thickness=0.05)
-        self._rings[o.id] = (node, key)
+        sc = self.ctx.client.scene
+        node = sc.add_line_segments(f"/uncertainty/{o.id}", points, RING_COLOR, thickness=0.045)
+        under = sc.add_line_segments(f"/uncertainty/{o.id}/casing", casing, RING_CASING, thickness=0.09)
+        self._rings[o.id] = (node, under, key)
 
     def _gizmo_visibility(self) -> None:
         move_static = bool(self.move_static.value)

@@ -191,15 +191,17 @@ def test_the_editor_sets_an_uncertainty_drawn_as_rings_and_refuses_a_negative_si
         u = cd.session.scenario.obstacle("p").uncertainty
         assert u is not None and u.sigma == (0.4, 0.2) and u.growth == (0.5, 0.25)
         others = [o.id for o in cd.session.scenario.obstacles if o.id != "p"]
-        assert others and all(f"/uncertainty/{oid}" not in p.scene for oid in others)  # none for a certain one
+        assert others and not [n for n in p.scene if n.startswith("/uncertainty/")
+                               and not n.startswith("/uncertainty/p")]  # none for a certain obstacle
         # 1 and 2 sigma at 4 times; the largest is 2 sigma at the horizon's end, in p's frame (heading 0)
         pts = ring_points(p, "p")
-        assert pts is not None and len(pts) == geo.UNCERTAINTY_TIMES * len(geo.UNCERTAINTY_SIGMAS) * 40
+        assert pts is not None and len(pts) == geo.UNCERTAINTY_TIMES * (40 + 20)  # 1 sigma solid, 2 sigma dashed
+        assert "/uncertainty/p/casing" in p.scene  # under a wider dark line
         x, y = cd.session.scenario.obstacle("p").position
         T = cd.session.scenario.horizon.duration
         assert np.abs(pts[..., 0] - x).max() == pytest.approx(2 * (0.4 + 0.5 * T), abs=1e-4)
         assert np.abs(pts[..., 1] - y).max() == pytest.approx(2 * (0.2 + 0.25 * T), abs=1e-4)
-        assert np.abs(pts[..., 2] - 0.07).max() < 1e-6  # on the ground, above the heat-map
+        assert 0.05 < pts[..., 2].min() <= pts[..., 2].max() < 0.09  # above the heat-map, under the paths
 
         # a negative sigma: refused with the field's name, nothing lost, no re-plan
         await asyncio.to_thread(cd.replanner.wait_current, WAIT_CEILING_S)
@@ -217,7 +219,7 @@ def test_the_editor_sets_an_uncertainty_drawn_as_rings_and_refuses_a_negative_si
         for label in UNCERTAIN:
             await type_into(p, cd, label, 0.0)
         await until(lambda: cd.session.scenario.obstacle("p").uncertainty is None)
-        await p.wait_for(lambda q: "/uncertainty/p" not in q.scene, WAIT_CEILING_S)
+        await p.wait_for(lambda q: not [n for n in q.scene if n.startswith("/uncertainty/")], WAIT_CEILING_S)
 
     with_participant(designer, body)
 
@@ -225,8 +227,9 @@ def test_the_editor_sets_an_uncertainty_drawn_as_rings_and_refuses_a_negative_si
 def test_rings_follow_a_moving_obstacle_in_its_own_frame() -> None:
     o = Obstacle.model_validate({"id": "bike", "kind": "bicycle", "position": [0.0, 0.0], "heading": np.pi / 2,
                                  "speed": 5.0, "uncertainty": {"sigma": [1.0, 0.5], "growth": [0.0, 0.0]}})
-    segs, ks = geo.uncertainty_rings(o, 2.0, times=3, sigmas=(1.0,), corners=8)
-    assert segs.shape == (3 * 8, 2, 2) and set(ks) == {1.0}
+    segs, ks = geo.uncertainty_rings(o, 2.0, times=3, sigmas=(1.0, 2.0), corners=8)
+    assert segs.shape == (3 * (8 + 4), 2, 2) and list(ks) == [*[1.0] * 8, *[2.0] * 4] * 3  # 2 sigma dashed
+    segs = segs[ks == 1.0]
     for i, t in enumerate((0.0, 1.0, 2.0)):  # centred where the bike is at t; along = its heading (+y)
         ring = segs[i * 8:(i + 1) * 8, 0]
         assert ring.mean(axis=0) == pytest.approx((0.0, 5.0 * t), abs=1e-9)
