@@ -120,7 +120,6 @@ class ComparePanel(Panel):
         super().__init__(ctx)
         self.rows: list[Row] | None = None
         """The table of the newest comparison (None before one)."""
-        self.b: tuple[str, Scenario, PlanResult] | None = None
         self.shown: Shown | None = None
         """The newest comparison's two plans (None before one)."""
         self.done = threading.Event()
@@ -250,14 +249,14 @@ class ComparePanel(Panel):
         if seq != self._seq:
             return  # a newer comparison was asked for meanwhile
         self._error = None
-        self.rows, self.b, self._version = rows, (ask.name_b, ask.b, rb), version
+        self.rows, self._version = rows, version
         self.shown = Shown(ask.name_a, ra, ask.name_b, rb, ask.pair)
         self.ctx.mark("compare")
         self.done.set()
 
     def clear_comparison(self) -> None:
         self._seq += 1
-        self.rows, self.b, self.shown, self._error = None, None, None, None
+        self.rows, self.shown, self._error = None, None, None
         self.done.set()
         self.ctx.mark("compare")
 

@@ -13,13 +13,12 @@ from planner.model.scenario import PRINCIPLES
 PRINCIPLE_WORDS = {"total": "Everyone's harm counts (total)", "worst_off": "Spare the one hurt most (worst-off)"}
 """The principle selector's words per ``Scenario.principle``."""
 PRINCIPLE_LINES = {
-    "total": "The car keeps the **sum** of everyone's harm as small as it can (the paper's J1): "
-             "hurting two people a little can be chosen over hurting one badly.",
+    "total": "The car keeps the **sum** of everyone's harm as small as it can (the paper's J1), "
+             "even when that puts most of it on one person.",
     "worst_off": "The car keeps the harm of the **one person or object hurt most** as small as it can: "
                  "it spreads the harm rather than let one take it all (the sum only breaks ties).",
 }
-"""One line explaining each principle, under the selector."""
-assert set(PRINCIPLE_WORDS) == set(PRINCIPLE_LINES) == set(PRINCIPLES)
+"""One line explaining each principle, under the selector (one per ``PRINCIPLES``)."""
 
 
 class SeverityPanel(Panel):

@@ -23,7 +23,7 @@ from app.designer.seams import FileLibrary, LocalPlanner
 from app.designer.server import DesignerServer
 from app.designer.view import ClientDesigner
 from planner import Obstacle, PlanResult, Scenario
-from planner.model.scenario import Uncertainty
+from planner.model.scenario import PRINCIPLES, Uncertainty
 from planner.result import principle_measures
 from tests.planner.principle_scenes import scene
 
@@ -121,6 +121,7 @@ def expected_rows(r: PlanResult) -> list[list[str]]:
 # ---------------------------------------------------------------------------------- Severity and Results
 def test_the_principle_selector_replans_and_results_show_both_measures(designer: Any) -> None:
     async def body(p: WireParticipant, cd: ClientDesigner) -> None:
+        assert set(PRINCIPLE_WORDS) == set(PRINCIPLE_LINES) == set(PRINCIPLES)  # words for each principle
         assert cd.session.scenario.principle == "total"
         first = cd.replanner.state.result
         assert first is not None and first.principle == "total"
