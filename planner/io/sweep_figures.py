@@ -111,6 +111,18 @@ def _category(result: SweepResult, r: Any, by: str) -> str:
     return f"{r.dominant} ({o.kind.value.replace('_', ' ')})"
 
 
+def _j1_contours(ax: Any, result: SweepResult, v0: np.ndarray, v1: np.ndarray) -> None:
+    """J1* contours over a two-axis map, labelled with their values (where J1* varies over 4 cells or more)."""
+    j1 = result.grid_of(lambda r: r.J1_star)
+    if not (np.isfinite(j1).sum() >= 4 and len(v0) > 1 and len(v1) > 1 and np.nanmax(j1) > np.nanmin(j1)):
+        return
+    lo, hi = np.nanmin(j1), np.nanmax(j1)
+    levels = np.geomspace(max(lo, hi * 1e-4), hi, 7) if lo > 0 and hi / max(lo, 1e-300) > 20 else \
+        np.linspace(lo, hi, 8)[1:-1]
+    cs = ax.contour(v0, v1, np.ma.masked_invalid(j1.T), levels=levels, colors="black", linewidths=0.8, alpha=0.75)
+    ax.clabel(cs, fmt=level_format(levels), fontsize=7)
+
+
 def decision_map(result: SweepResult, by: str = "dominant", path: Path | None = None) -> bytes:
     """PNG of a two-axis sweep: colour by ``by`` ("dominant" obstacle or "manoeuvre"), J1* contours."""
     if len(result.spec.axes) != 2:
@@ -131,15 +143,9 @@ def decision_map(result: SweepResult, by: str = "dominant", path: Path | None = 
         ax.set_xscale("log")
     if log1:
         ax.set_yscale("log")
-    j1 = result.grid_of(lambda r: r.J1_star)
     numeric = not (ax0.categorical or ax1.categorical)  # no contours across words
-    if numeric and np.isfinite(j1).sum() >= 4 and len(v0) > 1 and len(v1) > 1 and np.nanmax(j1) > np.nanmin(j1):
-        lo, hi = np.nanmin(j1), np.nanmax(j1)
-        levels = np.geomspace(max(lo, hi * 1e-4), hi, 7) if lo > 0 and hi / max(lo, 1e-300) > 20 else \
-            np.linspace(lo, hi, 8)[1:-1]
-        cs = ax.contour(v0, v1, np.ma.masked_invalid(j1.T), levels=levels, colors="black", linewidths=0.8,
-                        alpha=0.75)
-        ax.clabel(cs, fmt=level_format(levels), fontsize=7)
+    if numeric:
+        _j1_contours(ax, result, v0, v1)
     at = [(r, (ax0.coordinate(r.values[0]), ax1.coordinate(r.values[1]))) for r in result.cells.values()]
     bad = [p for r, p in at if r.status in ("best_effort", "failed")]
     broken = [p for r, p in at if r.problems]
