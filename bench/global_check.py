@@ -236,8 +236,11 @@ class Transcription:
         acc = accumulated(self._multi_terms)
         f = tau + WORST_OFF_TIE * ca.sum1(acc) / self.scale + 1e-6 * ca.sumsqr(U2)
         nlp = {"x": ca.vertcat(w, tau), "f": f, "g": ca.vertcat(g, acc / self.scale - tau)}
+        # a small initial barrier parameter: with IPOPT's default (0.1) the first steps leave the start's
+        # basin (on dense_28 every start ended at J1_worst 79621, against 24588 from the first start)
         solver = ca.nlpsol("check_worst_off", "ipopt", nlp, {
-            "print_time": False, "ipopt": {"print_level": 0, "sb": "yes", "max_iter": 400, "tol": 1e-8}})
+            "print_time": False,
+            "ipopt": {"print_level": 0, "sb": "yes", "max_iter": 400, "tol": 1e-8, "mu_init": 1e-4}})
         self._worst_off = (terms_single, solver)
         return self._worst_off
 
@@ -438,7 +441,7 @@ def reference_worst_off(sc: Scenario, refine: int = 20) -> dict[str, Any]:
         if m["objective"] < best["objective"]:
             best_u, best, best_from = u, m, "refined"
     return {**best, "controls": best_u.tolist(), "found": best_from, "screened": int(cand.shape[0]),
-            "refined": len(chosen), "seconds": time.perf_counter() - t0, "scale": tr.scale}
+            "refined": len(chosen), "seconds": time.perf_counter() - t0, "scale": tr.scale, "ipopt_mu_init": 1e-4}
 
 
 def j1_scale(sc: Scenario, obstacles: list[Any]) -> float:
@@ -502,7 +505,8 @@ WORST_OFF_METHOD = (
     "term of J1 by a single-shooting CasADi function (RK4, 8 sub-steps, trapezoid at every sub-step), ranked by "
     "planner.formulation.problem.principle_objective(J1_total, J1_worst, 'worst_off'); the best of each of the "
     "best manoeuvre classes refined by IPOPT (exact Hessian) on the total's multiple-shooting transcription with "
-    "an epigraph variable (min tau + rho J1_total, every J1_i <= tau); the reference is the best by the fine "
+    "an epigraph variable (min tau + rho J1_total, every J1_i <= tau; IPOPT's mu_init 1e-4, where a row's "
+    "dense.ipopt_mu_init says so); the reference is the best by the fine "
     "worst-off objective (planner.formulation.evaluate.fine_j1_by_obstacle). 'stage': the best profile of "
     "planner.search.global_stage under worst_off; 'plan': planner.plan(worst_off), its level-1 controls; "
     "'total stage': the total-principle stage's best, measured the same way."
@@ -510,8 +514,11 @@ WORST_OFF_METHOD = (
 
 
 def _within(value: float, ref: float, scale: float) -> bool:
-    """Within 2 % of ``ref``, or within 1e-3 of one interval of full contact where ``ref`` is about 0."""
-    return value <= ref + max(0.02 * ref, 1e-3 * scale)
+    """Within 2 % of ``ref`` (ratio <= 1.02), or where ``ref`` is about 0 (below 1e-3 of one interval
+    of full contact) within that of it."""
+    if ref > 1e-3 * scale:
+        return value <= 1.02 * ref
+    return value <= ref + 1e-3 * scale
 
 
 def _ratio(value: float, ref: float, scale: float) -> float | None:
