@@ -58,7 +58,7 @@ def global_starts(run: Run, stage: GlobalStageResult, info: dict[str, Any]) -> l
     no-tunnelling quadrature, among those
     that keep the drivable area when the scenario has one (the stage knows it: its best profiles
     keep it, so the starts of the best classes do); each start keeps that J1 (``hint``) and its
-    class.  Beyond the first ``refine_classes`` only classes within ``SCREEN_HINT_RATIO`` of the
+    class.  Beyond the first ``Run.refined_classes`` only classes within ``SCREEN_HINT_RATIO`` of the
     best profile's J1 are taken: a lower-ranked class that holds the global minimum lies well
     within that ratio (see docs/decisions.md, 'Screened classes').
     Where the stage found fewer classes than there are starts to refine (not screen), further distinct
@@ -71,14 +71,13 @@ def global_starts(run: Run, stage: GlobalStageResult, info: dict[str, Any]) -> l
     ranked = list(enumerate(stage.best))
     top = max(stage.best[0].score, run.floor) if stage.best else math.inf
     for second_pass in (False, True):
-        count = run.options.refine_classes if second_pass else max(run.options.screen_classes,
-                                                                    run.options.refine_classes)
+        count = run.refined_classes if second_pass else max(run.options.screen_classes, run.refined_classes)
         for rank, prof in ranked:
             if len(starts) >= count:
                 break
             if (prof.manoeuvre in classes) != second_pass or any(same_path(prof.states, o) for o in seen):
                 continue
-            if len(starts) >= run.options.refine_classes and prof.score > SCREEN_HINT_RATIO * top:
+            if len(starts) >= run.refined_classes and prof.score > SCREEN_HINT_RATIO * top:
                 continue
             seen.append(prof.states)
             classes.append(prof.manoeuvre)
@@ -168,7 +167,7 @@ def search_global(run: Run, warm: list[Start], fresh: list[Start], info: dict[st
     results, bar = follow_previous_minima(run, warm, ahead, progress)
     results += resume_screened(run, screened_before or [], results, bar)
     bar = min(bar, _best_finished(results))
-    if not results and len(fresh) > run.options.refine_classes:
+    if not results and len(fresh) > run.refined_classes:
         return screen_and_refine(run, fresh, info, progress)
     screens: list[Start] = []
     if results:
@@ -188,7 +187,8 @@ def search_global(run: Run, warm: list[Start], fresh: list[Start], info: dict[st
 def screen_and_refine(run: Run, starts: list[Start], info: dict[str, Any],
                       progress: ProgressFn | None) -> list[Solved]:
     """A cold plan's level-1 search over more classes than it refines: the first
-    ``refine_classes`` starts (the stage's best classes) to their minima, every further start
+    :attr:`Run.refined_classes <planner.runtime.run.Run.refined_classes>` starts (the stage's best
+    classes) to their minima, every further start
     ``SCREEN_ITERATIONS`` iterations, and those of them that then beat the best minimum on to
     theirs, lowest first, until none is left below the best minimum
     (so the answer is always a finished solve, never a stopped one that happened to be lower).
@@ -196,7 +196,7 @@ def screen_and_refine(run: Run, starts: list[Start], info: dict[str, Any],
     The global stage's J1 ranks its coarse profiles only roughly (a profile often refines far below
     its J1, some classes far more than others); a few iterations tell where a start is going at a
     fraction of a full solve (see docs/decisions.md, 'Screened classes')."""
-    head, tail = starts[: run.options.refine_classes], starts[run.options.refine_classes:]
+    head, tail = starts[: run.refined_classes], starts[run.refined_classes:]
     both = [(s, None) for s in head] + [(s, SCREEN_ITERATIONS) for s in tail]
     results: list[Solved] = list(zip(starts, run_tasks(run, "solve_capped", both, progress, "level 1: {}/{} starts"),
                                      strict=True))
