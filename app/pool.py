@@ -42,7 +42,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from planner import PlannerError, PlannerOptions, PlanResult, Scenario, SeverityProfile, Trajectory, plan
-from planner.formulation.evaluate import fine_j1, fine_states, severity_along
+from planner.formulation.evaluate import fine_j1_by_obstacle, fine_states, severity_along
 
 log = logging.getLogger(__name__)
 
@@ -122,12 +122,14 @@ def failed_result(scenario: Scenario, message: str) -> PlanResult:
     controls = np.zeros((n, 2))
     t_fine, x_fine = fine_states(scenario, controls, 1)
     traj = Trajectory(t_fine, x_fine, controls)
-    j1 = fine_j1(scenario, controls)
+    terms = fine_j1_by_obstacle(scenario, controls)
+    j1 = float(sum(terms.values()))
     t_sev, x_sev = fine_states(scenario, controls, 4)
     profile = SeverityProfile(t_sev, severity_along(scenario, t_sev, x_sev))
     return PlanResult(status="failed", message=message, J1_level1=j1, level1=traj, J1_level2=j1, J2_level2=0.0,
                       level2=traj, severity=profile, candidates=[], timing={"total_s": 0.0},
-                      info={"solver_error": message})
+                      info={"solver_error": message}, principle=scenario.principle, terms_level1=terms,
+                      terms_level2=terms)
 
 
 @dataclass(frozen=True)
@@ -150,7 +152,8 @@ def request_key(scenario: Scenario, options: PlannerOptions, previous: PlanResul
     body = {
         "scenario": scenario.to_json_dict(),
         "options": asdict(options),
-        "previous": None if previous is None else previous.to_dict(with_candidate_trajectories=False)["level2"],
+        "previous": None if previous is None else {
+            "level2": previous.to_dict(with_candidate_trajectories=False)["level2"], "principle": previous.principle},
     }
     text = json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False, default=str)
     return hashlib.sha256(text.encode()).hexdigest()

@@ -188,7 +188,7 @@ UNCERTAIN_FINE = 4
 """A scene with an uncertain obstacle is integrated on this many times the sub-points (at most
 ``2 * FINE_BOUND`` per interval): its parts' strata shift from sample to sample, and a near miss
 whose expected J1 comes from the error's tail (a part rarely reaching the path) is averaged over
-4x the shifts (docs/uncertainty.md: a pass one sigma outside a growing rectangle within 5 %, not 19 %)."""
+4x the shifts (docs/uncertainty.md, 'Where it is weaker')."""
 
 
 def fine_j1_by_obstacle(scenario: Scenario, controls: np.ndarray, per_interval: int = 10) -> dict[str, float]:

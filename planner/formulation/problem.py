@@ -141,7 +141,8 @@ def severity_bound(j1_star: float, epsilon: float, floor: float) -> tuple[float,
 
 WORST_OFF_TIE = 1e-3
 """rho of the worst-off objective ``J1_worst^(1 - rho) J1_total^rho``: the total's share, which only
-breaks ties (a path may be 1000x worse in total to be 0.1 % better for the one hurt most)."""
+breaks ties: a path whose worst term is lower by a share d wins unless its total is more than
+about ``exp(d (1 - rho) / rho)`` times larger (2.7x for d = 0.1 %, 22 000x for d = 1 %)."""
 
 
 def worst_term(terms: Any) -> tuple[Any, Any]:

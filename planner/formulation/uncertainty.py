@@ -18,9 +18,8 @@ The nodes are a tensor product of equal-probability strata per dimension (``n`` 
 ``1 / n`` each), each node the normal quantile of a point of its stratum; the point moves through
 its stratum from one sample to the next (:func:`strata`), so the J1 quadrature over a run of
 samples sees many more nodes than K.  A fixed rule (Gauss-Hermite) puts each node's weight at one
-offset, and the shape value's steep edge turns its error into a staircase: measured in
-docs/uncertainty.md, 9 Gauss-Hermite nodes per dimension miss a near pass by up to 10 % where 2 or
-3 strata shifted per sample stay within 2.5 %.  The number of strata per dimension follows the
+offset, and the shape value's steep edge turns its error into a staircase in the path's offset
+(docs/uncertainty.md compares both).  The number of strata per dimension follows the
 largest sigma over the horizon against the obstacle's grown semi-extent in that dimension
 (:data:`NODE_RULE`); a dimension with zero sigma and zero growth has the single node 0, and a certain obstacle is its
 one part: the obstacle itself, bit for bit.
@@ -40,11 +39,9 @@ from planner.model.severity import obstacle_severity
 NODE_RULE: tuple[tuple[float, int], ...] = ((1.0, 2), (2.0, 3), (4.0, 4))
 """(largest ratio, strata): a dimension whose largest sigma over the horizon is at most ``ratio``
 times the obstacle's grown semi-extent there gets that many strata; above the last ratio,
-:data:`MAX_NODES`.  A dimension with zero sigma and zero growth has the one node 0.  Chosen from
-the measured trade-off (docs/uncertainty.md, ``bench/bench_uncertainty.py``): against Monte Carlo,
-2 strata stay within 1 % up to a ratio of 0.9, 3 strata are needed where sigma grows to 1.3 times
-the semi-extent (2 err by 3.6 % there, 7 % a sigma outside); each part costs the local solves
-about as much as an obstacle.  The ratios above 2 are a margin, unmeasured."""
+:data:`MAX_NODES`.  A dimension with zero sigma and zero growth has the one node 0.  Each part costs
+the local solves about as much as an obstacle, so the rule takes the fewest strata that hold the
+expectation to Monte Carlo's (docs/uncertainty.md, 'How many strata'; ``bench/bench_uncertainty.py``)."""
 MAX_NODES = 5
 """Strata of a dimension whose sigma exceeds every ratio of :data:`NODE_RULE`."""
 NODE_BOUND = 4.0
@@ -56,8 +53,7 @@ DITHER = (1.0 / PLASTIC, 1.0 / PLASTIC**2)
 """Per dimension (along, across): the step ``g`` of the strata's shift ``u_j = frac(1/2 + j g)`` from
 one sample j to the next: the two-dimensional Kronecker sequence of the plastic number (Roberts'
 R2 sequence), whose points spread most evenly over the unit square of any such sequence, so a run
-of consecutive samples sees both dimensions' shifts spread over [0, 1)^2 (and every other sample too).
-Measured against (phi, sqrt 2 - 1): a graze of a pedestrian within 2 % with 3 strata, not 8 %."""
+of consecutive samples sees both dimensions' shifts spread over [0, 1)^2 (and every other sample too)."""
 
 _X = np.linspace(-NODE_BOUND, NODE_BOUND, 8001)
 _P = np.array([0.5 * math.erfc(-x / math.sqrt(2.0)) for x in _X])

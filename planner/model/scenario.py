@@ -417,8 +417,8 @@ SeverityTable = Annotated[dict[ObstacleKind, Annotated[float, Field(ge=0.0, le=1
 DrivableMode = Literal["none", "road", "road+sidewalk"]
 Principle = Literal["total", "worst_off"]
 PRINCIPLES: tuple[Principle, ...] = ("total", "worst_off")
-"""Whose harm counts (:mod:`planner.formulation.principle`): the sum of every obstacle's term of eq. (12)
-(the paper), or the largest single term."""
+"""Whose harm counts (:func:`planner.formulation.problem.principle_objective`): the sum of every
+obstacle's term of eq. (12) (the paper), or the largest single term."""
 DRIVABLE_KINDS: dict[str, frozenset[str]] = {
     "road": frozenset({"road", "crosswalk", "parking"}),
     "road+sidewalk": frozenset({"road", "crosswalk", "parking", "sidewalk"}),

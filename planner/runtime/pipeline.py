@@ -233,7 +233,9 @@ def _result(run: Run, status: Status, message: str, best: LocalSolution, lvl2: L
             "kernel": run.solver.kernel,  # "c": compiled C kernels; "sx": CasADi's SX machine
             "slots": dict(run.solver.slots),
             "planned_obstacles": [o.id for o in run.tr.obstacles],
-            "epsilon_abs": epsilon_abs,  # the slack of eq. (16) used: J1 <= J1* + epsilon_abs
+            # the slack of eq. (16) on the principle's measure: J1 <= J1* + epsilon_abs under "total",
+            # every J1_i <= J1_worst* + epsilon_abs under "worst_off"
+            "epsilon_abs": epsilon_abs,
             "objective_ref": run.tr.objective_ref,  # the local solves divide J1 by this (solve.objective_ref)
             **({"global_stage": {k: v for k, v in search.items() if k not in ("seconds", "reused")}}
                if search else {}),

@@ -31,7 +31,8 @@ class Start:
     ``classes``: the global stage's classes (manoeuvre labels, or a seed's name) the start stands
     for: a stage start its own; a warm start those of every start of the previous plans that
     ended on its path.  ``previous_j1``, ``previous_status``: a warm start's J1 and its solve's
-    status in the previous plan's scene; ``hint``: a stage start's J1 on the stage's quadrature.
+    status in the previous plan's scene; ``hint``: a stage start's score under the principle (its
+    J1 under ``total``) on the stage's quadrature.
     """
 
     name: str

@@ -66,10 +66,9 @@ WORST_FLOOR = 1e-6
 WORST_OFF_FORMS = ("linear", "log")
 WORST_OFF_FORM = "linear"
 """The form of the worst-off level 1 that :class:`planner.solvers.node_solve.NodeSolver` solves
-(:class:`WorstOffProblem`).  Both reach local minima of the same quality, and the linear form takes
-fewer IPOPT iterations: the log form's slope ``1 / (J1_i + fl)`` grows to ``1 / fl`` where a term is
-tiny, so it keeps descending there (to J1 ~ 1e-9 where the total principle stops at its absolute
-tolerance); with a floor of 0.1 instead of ``fl`` its iteration count falls to the linear form's."""
+(:class:`WorstOffProblem`): linear in the epigraph variable.  The log form's slope
+``1 / (J1_i + fl)`` grows to ``1 / fl`` where a term is tiny, so IPOPT keeps descending there; it is
+kept for the tests that compare both forms' minima (docs/decisions.md, 'Worst-off on the node grid')."""
 
 
 class Globals(NamedTuple):

@@ -17,7 +17,7 @@ import numpy as np
 
 from planner.formulation.evaluate import clearance, fine_j1, fine_states
 from planner.formulation.manoeuvre import classify
-from planner.formulation.problem import principle_bounds
+from planner.formulation.problem import principle_bounds, principle_objective
 from planner.model.scenario import Scenario
 from planner.model.vehicle import simulate
 from planner.options import PlannerOptions
@@ -166,7 +166,7 @@ def plan_cell(
         if res.status not in ("optimal", "acceptable"):
             # a warm start that did not converge (e.g. the neighbour's minimum vanished): the full global search
             cold = plan(sc, options=opts)
-            if (STATUS_ORDER[cold.status], cold.J1_level1) <= (STATUS_ORDER[res.status], res.J1_level1):
+            if (STATUS_ORDER[cold.status], _level1_score(cold)) <= (STATUS_ORDER[res.status], _level1_score(res)):
                 res, warm = cold, False
             retried = True
     else:
@@ -175,6 +175,12 @@ def plan_cell(
     rec.cold_retry = retried
     rec.problem = json.dumps({k: res.info.get(k) for k in ("substeps", "slots")}, sort_keys=True)
     return rec, res
+
+
+def _level1_score(result: PlanResult) -> float:
+    """What the plan's level 1 minimised, under its principle (J1 under ``total``)."""
+    worst = max(result.terms_level1.values(), default=result.J1_level1)
+    return float(principle_objective(result.J1_level1, worst, result.principle))
 
 
 def plan_block(scenario: Scenario, spec: SweepSpec, block: Block, options: PlannerOptions | None = None,

@@ -50,7 +50,7 @@ KEY_HTML = (
     + "<br>"
     + " ".join(_swatch(geo.KIND_COLORS[k.value], k.value.replace("_", " ")) for k in ObstacleKind)
     + "<br>Rings on the ground around an obstacle whose position is uncertain: where its centre may be "
-    "(1 σ dark, 2 σ light) at a few times along its motion."
+    "(1 σ solid, 2 σ dashed) at a few times along its motion."
     + "</div>"
 )
 

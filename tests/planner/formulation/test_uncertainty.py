@@ -215,7 +215,6 @@ import json, sys
 import numpy as np
 from planner import plan
 from planner.model.scenario import Scenario
-from planner.model.severity import SHAPE_ELLIPSE, obstacle_severity
 sc = Scenario.model_validate_json(sys.stdin.read())
 print(json.dumps(plan(sc).level2.controls.tolist()))
 """
