@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 from collections.abc import Callable
@@ -9,7 +10,7 @@ from concurrent.futures import wait
 
 import pytest
 
-from app.pool import PoolFull, SolvePool, request_key
+from app.pool import PoolFull, SolvePool, failed_result, request_key
 from planner import PlannerOptions, PlanResult, Scenario, parse_scenario, plan
 from tests.app.api.conftest import street, without_timing
 
@@ -159,3 +160,21 @@ def test_shutdown_refuses_new_work() -> None:
     pool.shutdown()
     with pytest.raises(PoolClosed):
         pool.submit(sc())
+
+
+def test_a_failed_plan_keeps_the_scenarios_principle_and_both_measures() -> None:
+    sc = parse_scenario(street()).model_copy(update={"principle": "worst_off"})
+    d = failed_result(sc, "the solver raised").to_dict(False)
+    assert d["status"] == "failed" and d["principle"] == "worst_off"
+    m = d["level2"]
+    assert set(m["J1_by_obstacle"]) == {o.id for o in sc.obstacles}
+    assert m["J1_total"] == pytest.approx(sum(m["J1_by_obstacle"].values()))
+    assert m["J1_worst"] == max(m["J1_by_obstacle"].values())
+
+
+def test_the_cache_tells_previous_plans_of_two_principles_apart() -> None:
+    sc = parse_scenario(street())
+    previous = plan(sc)
+    other = dataclasses.replace(previous, principle="worst_off")
+    opts = PlannerOptions()
+    assert request_key(sc, opts, previous) != request_key(sc, opts, other)
