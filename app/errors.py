@@ -26,7 +26,7 @@ from app.schemas import PLAN_TAG, REF_TAG, SCENARIO_TAG, WRAPPED_TAG
 from app.security import TooManyGuesses
 from app.service import LimitExceeded
 from app.store import BuiltinReadOnly, NotDeleted, NotFound, RevisionConflict, StoreCorrupt
-from planner import CapacityError, ScenarioError
+from planner import CapacityError, MissingExtra, ScenarioError
 
 log = logging.getLogger(__name__)
 _TAGS = {SCENARIO_TAG, REF_TAG, WRAPPED_TAG, PLAN_TAG}
@@ -241,6 +241,10 @@ async def _corrupt(_: Request, exc: StoreCorrupt) -> JSONResponse:
     return JSONResponse({"detail": str(exc)}, status_code=500)
 
 
+async def _missing_extra(_: Request, exc: MissingExtra) -> JSONResponse:
+    return JSONResponse({"detail": str(exc), "extra": exc.extra}, status_code=501)
+
+
 Handler = Callable[[Request, Any], Awaitable[Response]]
 
 HANDLERS: tuple[tuple[type[Exception], Handler], ...] = (
@@ -251,6 +255,7 @@ HANDLERS: tuple[tuple[type[Exception], Handler], ...] = (
     (ScenarioError, _scenario),  # 422
     (LimitExceeded, _limit),  # 422
     (CapacityError, _capacity),  # 422
+    (MissingExtra, _missing_extra),  # 501
     (NotFound, _not_found),  # 404
     (RevisionConflict, _conflict),  # 409
     (NotDeleted, _not_deleted),  # 409

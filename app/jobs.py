@@ -49,6 +49,7 @@ from sqlalchemy import (
 from app.service import LimitExceeded
 from app.store.tables import metadata
 from planner import PlannerOptions, Scenario, parse_scenario
+from planner.errors import require_extra
 from planner.studies.executor import CancelToken, DaskExecutor, LocalExecutor
 from planner.studies.sweep import Progress, run_sweep
 from planner.studies.sweep_result import CellRecord, SweepResult
@@ -183,6 +184,11 @@ class SweepJobs:
         self._running: dict[str, tuple[threading.Thread, CancelToken]] = {}
         self._closed = False
 
+    def _check_engine(self) -> None:
+        """A job that would go to a Dask cluster needs the ``dask`` extra: refused before it starts."""
+        if self.dask_scheduler and self.executor_factory == self._default_executor:
+            require_extra("dask", "Sweeps on a Dask cluster (CSPLAN_DASK_SCHEDULER)")
+
     def _default_executor(self) -> Any:
         if self.dask_scheduler:
             return DaskExecutor(self.dask_scheduler)
@@ -223,7 +229,9 @@ class SweepJobs:
 
     def submit(self, scenario: Scenario, spec: SweepSpec | dict[str, Any]) -> tuple[str, str]:
         """Start a job; its id and its key (the key is not kept: only its hash is).
-        Raises :class:`SweepsBusy` when ``max_jobs`` are running."""
+        Raises :class:`SweepsBusy` when ``max_jobs`` are running, and
+        :class:`planner.errors.MissingExtra` when the sweeps go to Dask and it is not installed."""
+        self._check_engine()
         spec = self.check(scenario, spec)
         sweep_id, key = uuid.uuid4().hex, secrets.token_urlsafe(24)
         request = {"scenario": scenario.to_json_dict(), "spec": spec.model_dump(mode="json")}
@@ -254,6 +262,7 @@ class SweepJobs:
         row = self._row(sweep_id)
         if row.state in ACTIVE or row.state == "done":
             return
+        self._check_engine()
         req = json.loads(row.request)
         scenario, spec = parse_scenario(req["scenario"]), SweepSpec.model_validate(req["spec"])
         done = {c.index: c for c in self.cells(sweep_id)}

@@ -243,6 +243,11 @@ class ErrorOut(BaseModel):
     detail: str
 
 
+class MissingExtraOut(BaseModel):
+    detail: str = Field(description="what needs the extra, and the pip command that installs it")
+    extra: str = Field(description="the optional extra of csplan to install, e.g. commonroad or dask")
+
+
 Responses = dict[int | str, dict[str, Any]]
 
 BODY_ERRORS: Responses = {
@@ -261,6 +266,12 @@ WRITE_ERRORS: Responses = {
     429: {"model": ErrorOut, "description": "too many wrong tokens or keys from this address: wait Retry-After s"},
 }
 """Every library write can answer these."""
+
+
+def extra_errors(extra: str) -> Responses:
+    """The answer of an operation that needs the optional extra ``extra`` where it is not installed."""
+    return {501: {"model": MissingExtraOut,
+                  "description": f"the service lacks the optional extra: pip install 'csplan[{extra}]'"}}
 
 
 class ConflictOut(BaseModel):

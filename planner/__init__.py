@@ -16,7 +16,7 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from planner.errors import CapacityError, PlannerError, ScenarioError
+    from planner.errors import CapacityError, MissingExtra, PlannerError, ScenarioError
     from planner.model.scenario import Obstacle, Scenario, load_scenario, parse_scenario, save_scenario
     from planner.options import PlannerOptions
     from planner.result import Candidate, PlanResult, SeverityProfile, Trajectory
@@ -24,6 +24,7 @@ if TYPE_CHECKING:
 
 _WHERE = {
     "CapacityError": "planner.errors",
+    "MissingExtra": "planner.errors",
     "PlannerError": "planner.errors",
     "ScenarioError": "planner.errors",
     "PlannerOptions": "planner.options",
@@ -43,6 +44,7 @@ _WHERE = {
 __all__ = [
     "Candidate",
     "CapacityError",
+    "MissingExtra",
     "Obstacle",
     "PlanResult",
     "PlannerError",

@@ -25,9 +25,11 @@ from app.schemas import (
     ScenarioRef,
     ValidationErrorOut,
     _Body,
+    extra_errors,
 )
 from app.service import check_scenario, import_file, resolve_ref
 from planner import Scenario, ScenarioError
+from planner.errors import require_extra
 from planner.model.scenario import MIN_DURATION
 from planner.result import Trajectory
 
@@ -122,7 +124,7 @@ async def _upload(request: Request) -> tuple[bytes, str]:
     response_model=ScenarioRecord,
     openapi_extra={"requestBody": _XML_BODY},
     dependencies=_WRITE_DEPS,
-    responses={**_WRITE_RESPONSES, 413: {"model": ErrorOut},
+    responses={**_WRITE_RESPONSES, **extra_errors("commonroad"), 413: {"model": ErrorOut},
                400: {"model": ErrorOut, "description": "the body cannot be read (broken multipart, compressed)"},
                415: {"model": ErrorOut, "description": "not XML or multipart"},
                422: {"model": ValidationErrorOut, "description": "not CommonRoad XML (a DTD or entity declaration "
@@ -146,6 +148,7 @@ async def import_commonroad_route(
     approximated. The horizon is capped by the service limits. The file is read in an import worker
     process, with the memory and time one import may take (``CSPLAN_IMPORT_MEMORY_MB``,
     ``CSPLAN_IMPORT_TIME_S``), at most ``CSPLAN_IMPORT_WORKERS`` at once."""
+    require_extra("commonroad", "CommonRoad import")
     data, name = await _upload(request)
 
     def work() -> Any:
@@ -183,7 +186,8 @@ class ExportBody(_Body):
     operation_id="export_commonroad",
     summary="A plan as a CommonRoad solution file (or the scenario XML with the planned ego)",
     response_class=Response,
-    responses={**BODY_ERRORS, 200: {"content": {"application/xml": {}}, "description": "the XML file"},
+    responses={**BODY_ERRORS, **extra_errors("commonroad"),
+               200: {"content": {"application/xml": {}}, "description": "the XML file"},
                404: {"model": ErrorOut, "description": "unknown scenario_id or revision"},
                503: {"model": ErrorOut, "description": "the solve queue is full (see Retry-After)"}},
 )
@@ -195,6 +199,7 @@ async def export_commonroad_route(
 ) -> Response:
     """Without ``result`` the scenario is planned first (as ``POST /api/plan`` would). The
     benchmark and planning problem ids are those of the imported file (``scenario.source``)."""
+    require_extra("commonroad", "CommonRoad export")
     if body.scenario is not None:
         scenario = body.scenario
     else:

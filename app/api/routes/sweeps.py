@@ -16,7 +16,16 @@ from pydantic import ConfigDict, Field, field_validator, model_validator
 
 from app.api.deps import SettingsDep, StoreDep
 from app.jobs import FILES, SweepJobs
-from app.schemas import BODY_ERRORS, MAX_DB_INT, SCENARIO_OR_ID, WRITE_ERRORS, ErrorOut, ValidationErrorOut, _Body
+from app.schemas import (
+    BODY_ERRORS,
+    MAX_DB_INT,
+    SCENARIO_OR_ID,
+    WRITE_ERRORS,
+    ErrorOut,
+    ValidationErrorOut,
+    _Body,
+    extra_errors,
+)
 from app.security import (
     BearerDep,
     WriteGuard,
@@ -129,6 +138,7 @@ _OWNER_RESPONSES: dict[int | str, dict[str, Any]] = {
              responses={
     **BODY_ERRORS,
     **WRITE_ERRORS,
+    **extra_errors("dask"),
     404: {"model": ErrorOut, "description": "unknown scenario_id or revision"},
     422: {"model": ValidationErrorOut, "description": "invalid axes (the field is named) or too many cells"},
     503: {"model": ErrorOut, "description": "as many sweeps as allowed are running (see Retry-After)"},
@@ -198,7 +208,7 @@ async def cancel_sweep(request: Request, sweep_id: Annotated[str, IdPath]) -> di
 
 
 @router.post("/{sweep_id}/resume", status_code=status.HTTP_202_ACCEPTED, summary="Continue an interrupted sweep",
-             dependencies=_OWNER_DEPS, responses={**_OWNER_RESPONSES, 503: {"model": ErrorOut}})
+             dependencies=_OWNER_DEPS, responses={**_OWNER_RESPONSES, **extra_errors("dask"), 503: {"model": ErrorOut}})
 async def resume_sweep(request: Request, sweep_id: Annotated[str, IdPath]) -> JSONResponse:
     """Plans only the cells not finished yet (an interrupted, cancelled or failed sweep)."""
     jobs = _jobs(request)

@@ -42,7 +42,7 @@ from xml.parsers import expat
 import numpy as np
 from pydantic import ValidationError
 
-from planner.errors import ScenarioError
+from planner.errors import ScenarioError, require_extra
 from planner.io.commonroad._obstacles import ego_copy_reason, obstacle_item, obstacle_type
 from planner.io.commonroad._vocabulary import COMMONROAD_IO_VERSION, DEFAULT_VEHICLE, MAX_ORIENTATION, Vehicle, quiet
 from planner.io.commonroad._xml import refuse_declarations
@@ -107,12 +107,10 @@ def read_commonroad(source: str | Path | bytes, name: str | None = None) -> tupl
         except OSError as err:
             raise ScenarioError([("", f"cannot read file: {err.strerror or err}")], label) from None
     header = _header(data, label)
-    try:
-        import commonroad
-        from commonroad.common.file_reader import CommonRoadFileReader
-    except ImportError:
-        raise ScenarioError([("", "CommonRoad import needs the extra: pip install 'csplan[commonroad]'")],
-                            label) from None
+    require_extra("commonroad", "CommonRoad import")
+    import commonroad
+    from commonroad.common.file_reader import CommonRoadFileReader
+
     version = header.get("commonRoadVersion", "")
     supported = sorted(commonroad.SUPPORTED_COMMONROAD_VERSIONS)
     if version not in supported:

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from planner.errors import ScenarioError
+from planner.errors import ScenarioError, require_extra
 from planner.io.commonroad._vocabulary import COMMONROAD_IO_VERSION, KIND_TO_TYPE, SOLUTION_VEHICLE_TYPE, quiet
 from planner.model.scenario import Scenario
 from planner.result import Trajectory
@@ -93,6 +93,7 @@ def _resample(traj: Trajectory, dt: float) -> tuple[np.ndarray, np.ndarray]:
 
 def _writing(what: str, fn: Any, *args: Any) -> str:
     """Run a commonroad-io writer; its asserts and value errors become a ScenarioError naming ``what``."""
+    require_extra("commonroad", f"CommonRoad export ({what})")
     try:
         return str(fn(*args))
     except ScenarioError:
