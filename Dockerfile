@@ -32,10 +32,14 @@ COPY scenarios ./scenarios
 COPY static ./static
 RUN pip install --no-deps . && rm -rf build *.egg-info
 
-# 3. Run as an unprivileged user; the database lives on a volume.
+# 3. Run as an unprivileged user; the database lives on a volume.  The built-in scenarios' kernels
+#    are compiled into the image (csplan warmup), so the first plan of a fresh container finds them;
+#    kernels of other layouts are added to the same folder at run time.
 RUN useradd --system --uid 10001 --home-dir /app --shell /usr/sbin/nologin csplan \
- && mkdir -p /data/kernels && chown -R csplan /data
+ && mkdir -p /data /opt/csplan/kernels && chown -R csplan /data /opt/csplan
 USER csplan
+ENV CSPLAN_CACHE_DIR=/opt/csplan
+RUN CSPLAN_SCENARIOS_DIR=/app/scenarios csplan warmup
 VOLUME ["/data"]
 
 ENV CSPLAN_HOST=0.0.0.0 \
@@ -43,8 +47,7 @@ ENV CSPLAN_HOST=0.0.0.0 \
     CSPLAN_DATABASE_URL=sqlite:////data/csplan.sqlite3 \
     CSPLAN_SCENARIOS_DIR=/app/scenarios \
     CSPLAN_STATIC_DIR=/app/static \
-    CSPLAN_VISER_PORT=8001 \
-    CSPLAN_CACHE_DIR=/data
+    CSPLAN_VISER_PORT=8001
 # 8000: the API and the designer's page; 8001: the designer's websocket (viser)
 EXPOSE 8000 8001
 

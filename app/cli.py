@@ -18,10 +18,11 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     from app.logging_filters import uvicorn_log_config
     from app.main import create_app
     from app.settings import Settings, designer_port
+    from app.warmup import warmup_lifespan
 
     overrides = {k: v for k, v in (("host", args.host), ("port", args.port)) if v is not None}
     settings = Settings(**overrides)
-    app = create_app(settings, extra_lifespans=[designer_lifespan])
+    app = create_app(settings, extra_lifespans=[designer_lifespan, warmup_lifespan])
     port = designer_port(settings)
     designer = "designer off" if port is None else f"3D designer at http://{settings.host}:{settings.port}/"
     print(f"csplan: serving on http://{settings.host}:{settings.port} ({designer}; API docs at /docs), "
@@ -30,6 +31,23 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     # not its address (the guess limit counts by address); the log redacts keys in query strings
     uvicorn.run(app, host=settings.host, port=settings.port, log_level=settings.log_level, proxy_headers=False,
                 log_config=uvicorn_log_config())
+    return 0
+
+
+def _cmd_warmup(args: argparse.Namespace) -> int:
+    from app.pool import options_from_settings
+    from app.settings import Settings
+    from planner import load_scenario
+    from planner.runtime.warmup import default_scenarios, warm_up
+
+    settings = Settings()
+    scenarios = ([(path, load_scenario(path)) for path in args.scenarios] if args.scenarios
+                 else default_scenarios(settings.scenarios_dir))
+    options = options_from_settings(settings)
+    for done in warm_up(scenarios, options, on_done=lambda d: print(f"{d.name}: {d.status} in {d.seconds:.1f} s",
+                                                                      flush=True)):
+        if done.status == "failed":
+            return 1
     return 0
 
 
@@ -43,6 +61,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--host", help="address to bind (default CSPLAN_HOST or 127.0.0.1)")
     s.add_argument("--port", type=int, help="port (default CSPLAN_PORT or 8000)")
     s.set_defaults(func=_cmd_serve)
+    w = sub.add_parser("warmup", help="compile the kernels of the built-in scenarios (or of the given files) ahead "
+                                      "of the first plan: for a Docker build step or a workshop laptop")
+    w.add_argument("scenarios", nargs="*",
+                   help="scenario files (default: the built-in scenarios, CSPLAN_SCENARIOS_DIR)")
+    w.set_defaults(func=_cmd_warmup)
     return parser
 
 

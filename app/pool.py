@@ -335,13 +335,18 @@ class SolvePool:
         return f"SolvePool(workers={s.workers}, queue_limit={s.queue_limit}, running={s.running}, queued={s.queued})"
 
 
+def options_from_settings(settings: Any) -> PlannerOptions:
+    """The planner options of the service's plans, from :class:`app.settings.Settings`."""
+    return PlannerOptions(time_budget_s=settings.plan_budget_s, kernel=settings.kernel,
+                          kernel_cache=None if settings.cache_dir is None else str(settings.cache_dir))
+
+
 def pool_from_settings(settings: Any) -> SolvePool:
     """The pool configured by :class:`app.settings.Settings`."""
     return SolvePool(
         workers=settings.workers,
         queue_limit=settings.queue_limit,
-        options=PlannerOptions(time_budget_s=settings.plan_budget_s, kernel=settings.kernel,
-                               kernel_cache=None if settings.cache_dir is None else str(settings.cache_dir)),
+        options=options_from_settings(settings),
         cache_ttl_s=settings.plan_cache_ttl_s,
         cache_size=settings.plan_cache_size,
         retry_after_s=settings.retry_after_s,

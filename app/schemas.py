@@ -210,11 +210,15 @@ class PresetOut(BaseModel):
 
 
 class HealthOut(BaseModel):
-    status: Literal["ok", "degraded"]
+    status: Literal["ok", "warming", "degraded"] = Field(
+        description="'degraded' (503) when the database or the solver is down; else 'warming' while the "
+                    "built-in scenarios' kernels compile in the background at start, then 'ok'")
     database: str = Field(description="'ok', or 'unreachable: ...' saying why")
     solver: str = Field(description="'ok' when CasADi and its IPOPT plugin load")
     kernel: str = Field(description="'c (...)': compiled severity kernels; 'sx (reason)': CasADi's SX fallback")
     pool: dict[str, int]
+    warmup: str = Field("off", description="the start's warm-up: 'warming (k of n scenarios ready)', 'ready', 'off' "
+                                           "(none ran: CSPLAN_WARMUP=false, or not csplan serve) or why it failed")
 
 
 class VersionOut(BaseModel):

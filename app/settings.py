@@ -40,6 +40,8 @@ class Settings(BaseSettings):
         description="SQLAlchemy URL: sqlite:///PATH (embedded, WAL) or postgresql+psycopg://user@host/db",
     )
     scenarios_dir: Path = Field(default=REPO_ROOT / "scenarios", description="built-in, read-only scenario files")
+    warmup: bool = Field(default=True, description="csplan serve plans the built-in scenarios in the background at "
+                                                   "start, so that the first plan finds its kernels compiled")
     workers: int = Field(default=2, ge=1, le=64, description="plans solved at the same time (solve pool threads)")
     queue_limit: int = Field(default=16, ge=0, le=10_000, description="plans waiting for a worker; past it: 503")
     planner_workers: int = Field(

@@ -6,7 +6,7 @@ import platform
 from dataclasses import asdict
 from importlib.metadata import PackageNotFoundError, version
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
 
@@ -41,10 +41,11 @@ def solver_status() -> str:
 @router.get("/health", operation_id="health", summary="Liveness: which part is up and which is down",
             response_model=HealthOut,
             responses={503: {"model": HealthOut, "description": "the database or the solver is unavailable"}})
-async def health(store: StoreDep, pool: PoolDep) -> JSONResponse:
+async def health(request: Request, store: StoreDep, pool: PoolDep) -> JSONResponse:
     """``database``, ``solver``: ``ok`` or what is wrong (503 then); ``kernel``: how the severity is
     evaluated (``c ...`` compiled kernels, or ``sx (reason)``: CasADi's SX fallback, slower but equal);
-    ``pool``: plans running, queued and cached."""
+    ``pool``: plans running, queued and cached; ``warmup``: the start's background compile of the
+    built-in scenarios (:mod:`app.warmup`), ``status`` ``warming`` until it is ready."""
     try:
         await run_in_threadpool(store.ping)
         db = "ok"
@@ -54,8 +55,10 @@ async def health(store: StoreDep, pool: PoolDep) -> JSONResponse:
     ok = db == "ok" and solver == "ok"
     stats = asdict(pool.stats())
     kernel = kernel_status(pool.options.kernel, pool.options.kernel_cache)
-    body = HealthOut(status="ok" if ok else "degraded", database=db, solver=solver, kernel=kernel,
-                     pool=stats)
+    warmup = getattr(request.app.state, "warmup", None)
+    warming = warmup is not None and warmup.state == "warming"
+    body = HealthOut(status=("warming" if warming else "ok") if ok else "degraded", database=db, solver=solver,
+                     kernel=kernel, pool=stats, warmup="off" if warmup is None else warmup.describe())
     return JSONResponse(body.model_dump(), status_code=200 if ok else 503)
 
 
