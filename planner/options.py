@@ -79,6 +79,10 @@ class GlobalStageOptions:
     """Cache root of the compiled kernels (:func:`planner.native.cache_dir`; None: ``~/.cache/csplan``)."""
     extra_profiles: np.ndarray | None = field(default=None, compare=False)
     """Optional (P, N, 2) controls evaluated as well (e.g. the previous plan's)."""
+    cache_wait_s: float = field(default=5.0, compare=False)
+    """How long a call waits for the ego's stage cache while another plan's call holds it [s]; past
+    it the call runs without the cache.  Concurrent plans of one ego (a room, a sweep) then share it
+    instead of each running cold; the answer is the same either way."""
 
 
 @dataclass(frozen=True)

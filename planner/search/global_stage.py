@@ -128,13 +128,14 @@ def global_stage(scenario: Scenario, options: GlobalStageOptions | None = None,
     See the module docstring for the steps.  ``cache``: a :class:`StageCache` shared by
     successive calls (e.g. the re-plans of a drag); the result is the one a call without it
     gives, only faster when the ego, the horizon and the options are those of the previous call.
-    A cache in use by another call is not waited for: this call then runs without it.
+    A cache in use by another call is waited for up to ``options.cache_wait_s``; past it this call
+    runs without it.
     """
     options = options or GlobalStageOptions()
     t_start = time.perf_counter()
     if cache is None:
         return _global_stage(scenario, options, None, t_start)
-    with cache.held() as mine:
+    with cache.held(options.cache_wait_s) as mine:
         return _global_stage(scenario, options, cache if mine else None, t_start)
 
 

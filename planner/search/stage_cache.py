@@ -241,7 +241,8 @@ class StageCache:
     Bounded: terms are kept only for the obstacles of the latest call; when the partial paths have
     grown past ``max_rows`` (about 1 kB each), or the whole profiles past ``max_rows / 20`` (about
     10 kB each), only the rows the latest call used are kept.  A new ego, horizon, option set or M
-    clears it.  Thread-safe: a call that finds the cache in use by another runs without it.
+    clears it.  Thread-safe: a call that finds the cache in use by another waits for it a while
+    (:attr:`planner.options.GlobalStageOptions.cache_wait_s`), then runs without it.
     """
 
     def __init__(self, max_rows: int = 40000) -> None:
@@ -260,10 +261,10 @@ class StageCache:
         self.classes = ClassMemo()
 
     @contextmanager
-    def held(self) -> Iterator[bool]:
+    def held(self, wait_s: float = 0.0) -> Iterator[bool]:
         """Hold the cache for one call: yields True, or False (holding nothing) when another call
-        holds it (that call is not waited for: the caller runs without the cache)."""
-        mine = self._lock.acquire(blocking=False)
+        still holds it after ``wait_s`` seconds (the caller then runs without the cache)."""
+        mine = self._lock.acquire(timeout=wait_s) if wait_s > 0.0 else self._lock.acquire(blocking=False)
         try:
             yield mine
         finally:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -317,16 +318,54 @@ def test_the_cached_seeds_are_the_manoeuvre_seeds() -> None:
             np.testing.assert_array_equal(a.states, b.states)
 
 
-def test_a_cache_in_use_elsewhere_is_not_waited_for() -> None:
-    """A call that finds the cache held by another call runs without it (same result, nothing reused)."""
+def test_a_cache_in_use_elsewhere_past_the_wait_is_not_used() -> None:
+    """A call that finds the cache still held by another call after its wait runs without it (same
+    result, nothing reused)."""
     sc = load_scenario(SCENARIOS / "scenario2.json")
     cache = StageCache()
     global_stage(sc, cache=cache)
     with cache.held():  # another thread's call in progress
-        res = global_stage(sc, cache=cache)
+        res = global_stage(sc, GlobalStageOptions(cache_wait_s=0.0), cache=cache)
     assert res.reused == 0
     assert _summary(res) == _summary(global_stage(sc))
     assert global_stage(sc, cache=cache).reused > 0  # released: used again
+
+
+class _SignallingLock:
+    """A lock that says when a second caller has come to acquire it."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.callers = 0
+        self.second_caller = threading.Event()
+
+    def acquire(self, blocking: bool = True, timeout: float = -1) -> bool:
+        self.callers += 1
+        if self.callers == 2:
+            self.second_caller.set()
+        return self._lock.acquire(blocking, timeout)
+
+    def release(self) -> None:
+        self._lock.release()
+
+
+def test_a_call_waits_for_a_cache_in_use_and_then_reuses_it() -> None:
+    """Concurrent plans of one ego share the stage cache: a call that finds it held waits for the
+    holder (released by the test once the call has come to the lock) instead of running cold."""
+    sc = load_scenario(SCENARIOS / "scenario2.json")
+    cache = StageCache()
+    global_stage(sc, cache=cache)
+    lock = cache._lock = _SignallingLock()  # type: ignore[assignment]
+    got: list[GlobalStageResult] = []
+    with cache.held() as mine:  # another plan's call in progress
+        assert mine
+        waiting = threading.Thread(target=lambda: got.append(
+            global_stage(sc, GlobalStageOptions(cache_wait_s=600.0), cache=cache)))
+        waiting.start()
+        assert lock.second_caller.wait(600)
+    waiting.join()
+    assert got[0].reused > 0
+    assert _summary(got[0]) == _summary(global_stage(sc))
 
 
 # --------------------------------------------------------------------------- compiled kernels
