@@ -116,23 +116,36 @@ def follow(
 ) -> PlanResult:
     """One cheap step for a live drag: ``previous``'s path, moved a few iterations toward the new optimum.
 
-    Level 1 restarts from the best minimum of ``previous`` (primal-dual warm start, at most
-    ``options.follow_iterations`` iterations), level 2 likewise from ``previous``'s level 2; there
-    is no global search, so the path follows the pointer within its manoeuvre class.  The result
-    says ``info["phase"] == "following"``; when the pointer is released, :func:`plan` gives the
+    Level 1 restarts from the one of ``previous``'s minima that is best in the new scene (primal-dual
+    warm start, at most ``options.follow_iterations`` iterations), level 2 likewise from
+    ``previous``'s level 2; the other minima are carried along unsolved, so a drag that pushes an
+    obstacle into the path shown switches to another class the plan had found.  There is no global
+    search: the result says ``info["phase"] == "following"``, and on release :func:`plan` gives the
     converged, global answer.  A ``previous`` of another structure (an obstacle added or removed)
     has nothing to follow: the full :func:`plan` runs.
     """
     options = options or PlannerOptions()
     run = previous_scale(begin(scenario, options, DEFAULT_CACHE if cache is None else cache), previous)
-    warm = warm_starts(run, previous)[:1]
+    warm = warm_starts(run, previous)
     if not warm:
         return plan(scenario, previous, options, cache=cache)
     t1 = time.perf_counter()
-    start = warm[0]
-    results: list[Solved] = [(start, solve_or_keep(run, start, options.follow_iterations))]
+    start = min(warm, key=lambda s: run.score(s.controls))
+    followed = solve_or_keep(run, start, options.follow_iterations)
+    status: Status = followed.status if followed is not None else "best_effort"
+    results: list[Solved] = [(start, followed)] + [(s, _carried(run, s, status)) for s in warm if s is not start]
     return _conclude(run, results, previous, time.perf_counter() - t1, {}, PHASE_FOLLOWING,
                      level2_iterations=options.follow_iterations)
+
+
+def _carried(run: Run, start: Start, status: Status) -> LocalSolution:
+    """A previous minimum that a follow step does not solve: kept as it is, with its solver point,
+    for the next step or the release's plan to take up where the drag makes it the best; never
+    this step's answer (unsolved in the new scene).  It takes the ``status`` of the step's solve, so
+    that the next step weighs every start alike (:func:`planner.runtime.replan.warm_starts` keeps
+    the finished ones where there are any)."""
+    kept = run.kept(start, status, "carried through the drag, not solved again")
+    return dataclasses.replace(kept, feasible=False)
 
 
 # --------------------------------------------------------------------------- 4. level 2 and 5. the result

@@ -32,12 +32,30 @@ def test_follow_moves_the_previous_path_with_few_iterations() -> None:
     moved.obstacles[0].position = (15.0, 0.6)  # the car, dragged 60 cm
     step = follow(moved, first, options=GENEROUS)
     assert step.info["phase"] == "following" and first.info["phase"] == "converged"
-    assert len(step.candidates) == 1 and step.candidates[0].seed.startswith("previous_")
+    assert all(c.seed.startswith("previous_") for c in step.candidates)
     assert step.candidates[0].iterations <= GENEROUS.follow_iterations
+    assert all(c.iterations == 0 and "carried" in c.message for c in step.candidates[1:])  # one solve
     assert step.status != "failed"
     # never worse than simply keeping the previous controls in the moved scene
     assert fine_j1(moved, step.level1.controls) <= fine_j1(moved, first.level1.controls) * 1.02 + 1e-6
     assert step.J1_level2 <= (step.J1_level1 + step.info["epsilon_abs"]) * (1 + 1e-4)
+
+
+@pytest.mark.parametrize("dy", [-0.6, 0.6])
+def test_a_follow_step_starts_from_the_previous_minimum_best_in_the_new_scene(dy: float) -> None:
+    """A drag that pushes the collision partner into the path shown switches to another minimum the
+    plan had found, where that one is now better; the others are carried to the next step."""
+    sc = load_scenario(SCENARIOS / "scenario1.json")
+    first = plan(sc)
+    minima = [c for c in first.candidates if c.status in ("optimal", "acceptable")]
+    moved = sc.model_copy(deep=True)
+    car = moved.obstacle("static_car_3")
+    car.position = (car.position[0], car.position[1] + dy)
+    step = follow(moved, first)
+    best = min(fine_j1(moved, c.trajectory.controls) for c in minima)
+    assert fine_j1(moved, step.level1.controls) <= best * 1.02
+    again = follow(moved, step)
+    assert len(again.candidates) == len(step.candidates) > 1  # carried through
 
 
 def test_follow_of_another_structure_is_a_full_plan() -> None:
