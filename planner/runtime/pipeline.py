@@ -120,7 +120,8 @@ def follow(
     warm start, at most ``options.follow_iterations`` iterations), level 2 likewise from
     ``previous``'s level 2; the other minima are carried along unsolved, so a drag that pushes an
     obstacle into the path shown switches to another class the plan had found.  There is no global
-    search: the result says ``info["phase"] == "following"``, and on release :func:`plan` gives the
+    search: the result says ``info["phase"] == "following"`` and ``info["path_moved"]`` (False: the
+    step's optimum is the path already shown), and on release :func:`plan` gives the
     converged, global answer.  A ``previous`` of another structure (an obstacle added or removed)
     has nothing to follow: the full :func:`plan` runs.
     """
@@ -134,8 +135,11 @@ def follow(
     followed = solve_or_keep(run, start, options.follow_iterations)
     status: Status = followed.status if followed is not None else "best_effort"
     results: list[Solved] = [(start, followed)] + [(s, _carried(run, s, status)) for s in warm if s is not start]
-    return _conclude(run, results, previous, time.perf_counter() - t1, {}, PHASE_FOLLOWING,
+    step = _conclude(run, results, previous, time.perf_counter() - t1, {}, PHASE_FOLLOWING,
                      level2_iterations=options.follow_iterations)
+    # whether the step answers with a new path, or with the one shown because its optimum did not move
+    moved = not np.array_equal(step.level2.states, previous.level2.states)
+    return dataclasses.replace(step, info={**step.info, "path_moved": moved})
 
 
 def _carried(run: Run, start: Start, status: Status) -> LocalSolution:

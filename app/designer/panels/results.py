@@ -100,6 +100,8 @@ class HeaderPanel(Panel):
             short = BADGES[state.status].split(" – ")[0]
             if phase == "following" and state.current:
                 short = "FOLLOWING your drag"
+                if state.result is not None and state.result.info.get("path_moved") is False:
+                    short += " – the path stays: the best path near it did not move"
             self.status.content = f"**Plan:** {short}"
 
 

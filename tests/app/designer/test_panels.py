@@ -188,3 +188,23 @@ def test_saving_is_locked_per_tab_until_the_token_is_given(scn1: Scenario) -> No
         assert isinstance(viser.__version__, str) and p.windows > 0
     finally:
         server.stop()
+
+
+@pytest.mark.parametrize(("moved", "says_stays"), [(True, False), (False, True), (None, False)])
+def test_the_header_says_when_a_follow_step_keeps_the_path(scn1: Scenario, moved: bool | None,
+                                                           says_stays: bool) -> None:
+    from types import SimpleNamespace
+
+    from app.designer.model import PlanState
+    from app.designer.panels.results import HeaderPanel
+
+    res = straight_result(scn1)
+    res.info["phase"] = "following"
+    if moved is not None:
+        res.info["path_moved"] = moved
+    state = PlanState("optimal", 3, 3, res)
+    header = HeaderPanel(SimpleNamespace(replanner=SimpleNamespace(state=state)))  # type: ignore[arg-type]
+    header.busy, header.status = SimpleNamespace(visible=False), SimpleNamespace(content="")
+    header.render({"plan"})
+    assert "FOLLOWING your drag" in header.status.content
+    assert ("the path stays" in header.status.content) == says_stays

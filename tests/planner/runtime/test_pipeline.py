@@ -39,6 +39,15 @@ def test_follow_moves_the_previous_path_with_few_iterations() -> None:
     # never worse than simply keeping the previous controls in the moved scene
     assert fine_j1(moved, step.level1.controls) <= fine_j1(moved, first.level1.controls) * 1.02 + 1e-6
     assert step.J1_level2 <= (step.J1_level1 + step.info["epsilon_abs"]) * (1 + 1e-4)
+    assert step.info["path_moved"] is True
+
+
+def test_a_follow_step_says_when_the_path_shown_is_still_the_optimum() -> None:
+    sc = street(CAR_AND_PEDESTRIAN)
+    first = plan(sc, options=GENEROUS)
+    again = follow(sc, first, options=GENEROUS)  # a pointer event that moved nothing
+    assert again.info["path_moved"] is False
+    np.testing.assert_array_equal(again.level2.states, first.level2.states)
 
 
 @pytest.mark.parametrize("dy", [-0.6, 0.6])
