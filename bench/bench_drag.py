@@ -22,7 +22,15 @@ the vertices it receives.  Reported per scenario:
   or any follow path received after the converged one; and whether the last path shown is the
   full plan of the final position;
 * the server's follow-step time (median) and render time per path update (median);
+* the follow steps that moved the path (``info["path_moved"]``; the others answered with the path
+  shown, whose optimum did not move), the share of their paths the client received, and new paths
+  a second over the stretch of the drag in which the path moves;
 * the machine's load (``os.getloadavg``) before and after: the machine is shared.
+
+``--client browser``: the client is headless Chromium with the designer's real page (viser's web
+client, rendering with SwiftShader): the pointer events go out on the page's own websocket and the
+path updates are counted as that websocket receives them (playwright's frame events, decoded as
+the wire client decodes them).
 
 Writes ``bench/results/drag_results.json``.
 
@@ -63,7 +71,8 @@ from planner.model.scenario import PRINCIPLES, save_scenario  # noqa: E402
 from tests.app.designer.viser_wire import WireParticipant  # noqa: E402
 
 PATH_NODE = "/plan/level2"
-MEDIANS = ("path_updates_per_s", "follow_steps_per_s", "follow_step_ms_median", "drag_end_to_converged_ms",
+MEDIANS = ("path_updates_per_s", "new_paths_per_s_while_the_path_moves", "moved_paths_received_share",
+           "follow_steps_per_s", "follow_step_ms_median", "drag_end_to_converged_ms",
            "of_which_full_plan_ms", "of_which_designer_ms", "first_update_after_start_ms",
            "follow_done_to_received_ms_median")
 """Reported per scenario as the median over the repeated drags (each drag is in ``runs``)."""
@@ -90,6 +99,8 @@ class Recorder:
         self.plans: list[dict[str, Any]] = []
         """Each full plan: submitted and finished (perf_counter), status, the planner's timing."""
         self.follows: list[tuple[float, str]] = []
+        self.moved: list[bool] = []
+        """Per follow step: whether it moved the path (``info["path_moved"]``; False: its optimum is the path shown)."""
         """Each follow step: finished (perf_counter) and its path's key."""
         self.lock = threading.Lock()
 
@@ -110,6 +121,7 @@ class Recorder:
         self.follow_s.append(time.perf_counter() - t)
         self.note("follow", scenario, res)
         self.follows.append((time.perf_counter(), result_key(res)))
+        self.moved.append(bool(res.info.get("path_moved", True)))
         return res
 
     def wrap_submit(self, submit: Any) -> Any:
@@ -149,13 +161,79 @@ class PathWatcher(WireParticipant):
             self.path_log.append((now, path_key(m["props"]["vertices"])))
 
 
+CLIENT_WORDS = {"wire": "a viser wire client", "browser": "the designer's page in headless Chromium"}
+BROWSER_ARGS = ["--no-sandbox", "--headless=new", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+                "--ignore-gpu-blocklist", "--no-first-run"]
+CAPTURE_SOCKET_JS = r"""(() => {
+  // viser's web client opens its websocket in a Web Worker made from a Blob of its source: prepend
+  // to that source a WebSocket that keeps its instances, so the bench can send on the page's socket
+  const keep = "if (!self.__csplanSockets) { const N = self.WebSocket; self.__csplanSockets = [];"
+    + " self.WebSocket = class extends N { constructor(...a) { super(...a); self.__csplanSockets.push(this); } }; }\n";
+  const NativeBlob = window.Blob;
+  window.Blob = class extends NativeBlob {
+    constructor(parts, opts) {
+      if (parts && parts.some(p => typeof p === "string" && p.includes("WebSocket"))) parts = [keep, ...parts];
+      super(parts, opts);
+    }
+  };
+})();"""
+SEND_JS = "(b) => self.__csplanSockets.at(-1).send(new Uint8Array(b))"
+
+
+class BrowserWatcher(PathWatcher):
+    """:class:`PathWatcher` in a real browser: the designer's page in headless Chromium; what its
+    websocket receives is decoded into the same scene view, and :meth:`send` sends on it."""
+
+    def __init__(self, url: str, page_url: str) -> None:
+        super().__init__(url)
+        self.page_url = page_url
+        self._pw: Any = None
+        self._browser: Any = None
+        self.page: Any = None
+        self._worker: Any = None
+
+    async def connect(self) -> None:
+        from playwright.async_api import async_playwright
+
+        from tests.app.designer.viser_wire import decode_window
+
+        def frame(payload: Any) -> None:
+            if isinstance(payload, bytes | bytearray):
+                now = time.perf_counter()
+                for m in decode_window(bytes(payload)):
+                    self._apply(m, now)
+                self._changed.set()
+
+        self._pw = await async_playwright().start()
+        self._browser = await self._pw.chromium.launch(executable_path="/usr/bin/chromium", args=BROWSER_ARGS)
+        self.page = await (await self._browser.new_context(viewport={"width": 1280, "height": 800})).new_page()
+        await self.page.add_init_script(CAPTURE_SOCKET_JS)
+        self.page.on("websocket", lambda ws: ws.on("framereceived", frame))
+        self.connected_at = time.perf_counter()
+        await self.page.goto(self.page_url)
+
+    async def send(self, message: dict[str, Any]) -> None:
+        import msgspec.msgpack
+
+        if self._worker is None:
+            for w in self.page.workers:
+                if await w.evaluate("() => !!self.__csplanSockets"):
+                    self._worker = w
+        assert self._worker is not None, "the page's websocket worker was not found"
+        await self._worker.evaluate(SEND_JS, list(msgspec.msgpack.encode(message)))
+
+    async def close(self) -> None:
+        await self._browser.close()
+        await self._pw.stop()
+
+
 def _has_plan(p: WireParticipant) -> bool:
     return PATH_NODE in p.scene
 
 
 async def _drag(server: DesignerServer, rec: Recorder, url: str, rate: float, seconds: float,
-                across: float) -> dict[str, Any]:
-    p = PathWatcher(url)
+                across: float, page_url: str | None = None) -> dict[str, Any]:
+    p = PathWatcher(url) if page_url is None else BrowserWatcher(url, page_url)
     await p.connect()
     await p.wait_for(_has_plan, 300.0)
     while not server.clients:
@@ -248,6 +326,11 @@ async def _drag(server: DesignerServer, rec: Recorder, url: str, rate: float, se
     ft = [t for t, _key in in_drag]
     fgaps = [b - a for a, b in zip([t_start, *ft], [*ft, t_end], strict=True)]
     same = sum(1 for (_a, k0), (_b, k1) in zip(in_drag, in_drag[1:], strict=False) if k0 == k1)
+    # the steps that answered the pointer with a new path, and how many of those paths reached the client
+    moving = [(t, key) for (t, key), moved in zip(rec.follows, rec.moved, strict=True)
+              if moved and t_start <= t <= t_end]
+    moved_received = sum(1 for _t, key in moving if key in received)
+    moving_s = (moving[-1][0] - moving[0][0]) if len(moving) > 1 else math.nan
     release = [pl for pl in rec.plans if pl["submitted"] >= t_start]
     conv_ms = 1000 * (t_conv - t_end)
     release_wall = 1000 * (release[-1]["done"] - release[-1]["submitted"]) if release else math.nan
@@ -280,6 +363,10 @@ async def _drag(server: DesignerServer, rec: Recorder, url: str, rate: float, se
         "follow_steps_during_drag": len(in_drag),
         "follow_steps_per_s": len(in_drag) / (t_end - t_start),
         "follow_steps_same_path_as_the_step_before": same,
+        "follow_steps_that_moved_the_path": len(moving),
+        "moved_paths_received": moved_received,
+        "moved_paths_received_share": moved_received / len(moving) if moving else math.nan,
+        "new_paths_per_s_while_the_path_moves": moved_received / moving_s if moving_s > 0 else math.nan,
         "follow_gap_ms": {"median": 1000 * statistics.median(fgaps), "max": 1000 * max(fgaps)},
         "follow_done_to_received_ms_median": 1000 * statistics.median(drawn) if drawn else None,
         "release_plans": [{"wall_ms": 1000 * (pl["done"] - pl["submitted"]), "status": pl["status"],
@@ -302,15 +389,17 @@ def _library(principle: str, into: Path) -> Path:
     return into
 
 
-def measure(scenario: str, rate: float, seconds: float, across: float, library: Path) -> dict[str, Any]:
+def measure(scenario: str, rate: float, seconds: float, across: float, library: Path,
+            client: str = "wire") -> dict[str, Any]:
     rec = Recorder()
     pool = SolvePool(workers=2, queue_limit=64, options=PlannerOptions(time_budget_s=10.0), cache_ttl_s=0)
     server = DesignerServer(rec.wrap_submit(pool.submit), FileLibrary(library), port=0,
                             default_scenario=scenario, follow=rec.follow)
     port = server.start()
+    page_url = f"http://127.0.0.1:{port}/" if client == "browser" else None  # viser serves its page too
     load0 = os.getloadavg()
     try:
-        out = asyncio.run(_drag(server, rec, f"ws://127.0.0.1:{port}", rate, seconds, across))
+        out = asyncio.run(_drag(server, rec, f"ws://127.0.0.1:{port}", rate, seconds, across, page_url))
     finally:
         server.stop()
         pool.shutdown(wait=False)
@@ -329,12 +418,15 @@ def main() -> None:
     ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "drag_results.json"))
     ap.add_argument("--principle", choices=list(PRINCIPLES), default="total",
                     help="plan the scenarios under this principle (Scenario.principle)")
+    ap.add_argument("--client", choices=["wire", "browser"], default="wire",
+                    help="wire: a viser wire client; browser: the designer's page in headless Chromium")
     args = ap.parse_args()
     rows: dict[str, Any] = {}
     tmp = tempfile.TemporaryDirectory()
     library = _library(args.principle, Path(tmp.name))
     for name in args.scenarios:
-        runs = [measure(name, args.rate, args.seconds, args.across, library) for _ in range(args.repeats)]
+        runs = [measure(name, args.rate, args.seconds, args.across, library, args.client)
+                for _ in range(args.repeats)]
         r = {key: statistics.median(float(x[key]) for x in runs) for key in MEDIANS}
         r["gap_ms"] = {"median": statistics.median(x["gap_ms"]["median"] for x in runs if x["gap_ms"]),
                        "max": statistics.median(x["gap_ms"]["max"] for x in runs if x["gap_ms"])}
@@ -345,15 +437,18 @@ def main() -> None:
         r["runs"] = runs
         r["loadavg_before"] = runs[0]["loadavg_before"]
         rows[name] = r
-        print(f"{name}: {r['path_updates_per_s']:.1f} path updates/s, {r['follow_steps_per_s']:.1f} follow steps/s "
+        moving = r["new_paths_per_s_while_the_path_moves"]
+        print(f"{name}: {r['path_updates_per_s']:.1f} path updates/s ({moving:.1f}/s while the path moves, {100 * r['moved_paths_received_share']:.0f} % of the moved paths received), "
+              f"{r['follow_steps_per_s']:.1f} follow steps/s "
               f"during the drag (gap median {r['gap_ms']['median']:.0f} ms, max {r['gap_ms']['max']:.0f} ms), "
               f"drag end -> converged {r['drag_end_to_converged_ms']:.0f} ms (full plan "
               f"{r['of_which_full_plan_ms']:.0f} ms), stale {r['stale_overwrites']}, follow step "
               f"{r['follow_step_ms_median']:.0f} ms, load {r['loadavg_before'][0]:.2f}", flush=True)
     out = {
-        "what": "bench/bench_drag.py: a viser wire client drags the top contributor's gizmo at "
+        "what": f"bench/bench_drag.py: {CLIENT_WORDS[args.client]} drags the top contributor's gizmo at "
                 f"{args.rate:g} pointer events/s for {args.seconds:g} s, {args.across:g} m across the road",
         "principle": args.principle,
+        "client": args.client,
         "repeats": args.repeats,
         "date": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "nice": os.nice(0)},
