@@ -438,7 +438,9 @@ def main() -> None:
         r["loadavg_before"] = runs[0]["loadavg_before"]
         rows[name] = r
         moving = r["new_paths_per_s_while_the_path_moves"]
-        print(f"{name}: {r['path_updates_per_s']:.1f} path updates/s ({moving:.1f}/s while the path moves, {100 * r['moved_paths_received_share']:.0f} % of the moved paths received), "
+        share = 100 * r["moved_paths_received_share"]
+        print(f"{name}: {r['path_updates_per_s']:.1f} path updates/s ({moving:.1f}/s while the path moves, "
+              f"{share:.0f} % of the moved paths received), "
               f"{r['follow_steps_per_s']:.1f} follow steps/s "
               f"during the drag (gap median {r['gap_ms']['median']:.0f} ms, max {r['gap_ms']['max']:.0f} ms), "
               f"drag end -> converged {r['drag_end_to_converged_ms']:.0f} ms (full plan "
