@@ -271,6 +271,14 @@ class SolvePool:
         with self._lock:
             self._closed = True
         self._executor.shutdown(wait=wait, cancel_futures=True)
+        close = getattr(self.plan_fn, "close", None)  # a plan_fn with a connection of its own (Dask)
+        if close is not None:
+            close()
+
+    def plans_where(self) -> str:
+        """Where the plans run, for ``/api/health``: ``local``, or what the ``plan_fn`` says."""
+        describe = getattr(self.plan_fn, "describe", None)
+        return "local" if describe is None else str(describe())
 
     # ------------------------------------------------------------------ internals
 
@@ -342,9 +350,19 @@ def options_from_settings(settings: Any) -> PlannerOptions:
 
 
 def pool_from_settings(settings: Any) -> SolvePool:
-    """The pool configured by :class:`app.settings.Settings`."""
+    """The pool configured by :class:`app.settings.Settings`; with ``dask_scheduler`` set its plans
+    run on that Dask cluster (:class:`app.dask_plans.DaskPlans`), as many at once as the cluster
+    has worker threads (at least ``workers``)."""
+    plan_fn: PlanFn = _default_plan
+    workers = settings.workers
+    if settings.dask_scheduler:
+        from app.dask_plans import DaskPlans
+
+        plans = DaskPlans(settings.dask_scheduler)
+        plan_fn, workers = plans, max(workers, plans.threads())
     return SolvePool(
-        workers=settings.workers,
+        plan_fn=plan_fn,
+        workers=workers,
         queue_limit=settings.queue_limit,
         options=options_from_settings(settings),
         cache_ttl_s=settings.plan_cache_ttl_s,

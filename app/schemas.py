@@ -217,6 +217,8 @@ class HealthOut(BaseModel):
     solver: str = Field(description="'ok' when CasADi and its IPOPT plugin load")
     kernel: str = Field(description="'c (...)': compiled severity kernels; 'sx (reason)': CasADi's SX fallback")
     pool: dict[str, int]
+    plans: str = Field("local", description="where plans run: 'local', 'dask tcp://... (n worker threads)', or "
+                                            "'local: the Dask cluster ... is unreachable (...)'")
     warmup: str = Field("off", description="the start's warm-up: 'warming (k of n scenarios ready)', 'ready', 'off' "
                                            "(none ran: CSPLAN_WARMUP=false, or not csplan serve) or why it failed")
 

@@ -78,7 +78,9 @@ class Settings(BaseSettings):
     sweep_max_jobs: int = Field(default=1, ge=1, le=64, description="sweeps running at once; past it: 503")
     sweep_max_cells: int = Field(default=625, ge=1, le=40_000, description="cells of one sweep (e.g. 25 x 25)")
     sweep_workers: int = Field(default=2, ge=1, le=256, description="local worker processes of one sweep")
-    dask_scheduler: str | None = Field(default=None, description="tcp://host:8786: run sweeps on a Dask cluster")
+    dask_scheduler: str | None = Field(
+        default=None, description="tcp://host:8786: run plans, room submissions and sweeps on a Dask cluster "
+                                  "(plans fall back to this process while it cannot be reached)")
     import_workers: int = Field(default=1, ge=1, le=16,
                                 description="CommonRoad files read at once, each in its own worker process")
     import_queue_limit: int = Field(default=4, ge=0, le=256,

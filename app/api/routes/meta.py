@@ -58,7 +58,8 @@ async def health(request: Request, store: StoreDep, pool: PoolDep) -> JSONRespon
     warmup = getattr(request.app.state, "warmup", None)
     warming = warmup is not None and warmup.state == "warming"
     body = HealthOut(status=("warming" if warming else "ok") if ok else "degraded", database=db, solver=solver,
-                     kernel=kernel, pool=stats, warmup="off" if warmup is None else warmup.describe())
+                     kernel=kernel, pool=stats, plans=await run_in_threadpool(pool.plans_where),
+                     warmup="off" if warmup is None else warmup.describe())
     return JSONResponse(body.model_dump(), status_code=200 if ok else 503)
 
 

@@ -50,6 +50,7 @@ except ImportError:
     out["commonroad_importable"] = False
 with TestClient(create_app(make_settings(tmp, dask_scheduler="tcp://127.0.0.1:9"))) as c:
     out["health"] = c.get("/api/health").status_code
+    out["plans"] = c.get("/api/health").json()["plans"]
     before = c.get("/api/scenarios").json()["total"]
     r = c.post("/api/commonroad/export", json={"scenario": street()})
     out["export"] = [r.status_code, r.json()]
@@ -82,6 +83,7 @@ def test_a_missing_extra_answers_501_naming_it(tmp_path: Path) -> None:
     got = _without_extras(tmp_path)
     assert got["commonroad_importable"] is False
     assert got["health"] == 200 and got["plan"] == 200  # the rest of the service works
+    assert got["plans"].startswith("local: the Dask cluster tcp://127.0.0.1:9 is unreachable (MissingExtra")
     for route in ("export", "import"):
         status, body = got[route]
         assert status == 501, (route, body)
