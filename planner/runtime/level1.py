@@ -58,7 +58,7 @@ def global_starts(run: Run, stage: GlobalStageResult, info: dict[str, Any]) -> l
     no-tunnelling quadrature, among those
     that keep the drivable area when the scenario has one (the stage knows it: its best profiles
     keep it, so the starts of the best classes do); each start keeps that J1 (``hint``) and its
-    class.  Beyond the first ``Run.refined_classes`` only classes within ``SCREEN_HINT_RATIO`` of the
+    class.  Beyond the first ``refine_classes`` only classes within ``SCREEN_HINT_RATIO`` of the
     best profile's J1 are taken: a lower-ranked class that holds the global minimum lies well
     within that ratio (see docs/decisions.md, 'Screened classes').
     Where the stage found fewer classes than there are starts to refine (not screen), further distinct
@@ -71,13 +71,14 @@ def global_starts(run: Run, stage: GlobalStageResult, info: dict[str, Any]) -> l
     ranked = list(enumerate(stage.best))
     top = max(stage.best[0].score, run.floor) if stage.best else math.inf
     for second_pass in (False, True):
-        count = run.refined_classes if second_pass else max(run.options.screen_classes, run.refined_classes)
+        count = run.options.refine_classes if second_pass else max(run.options.screen_classes,
+                                                                    run.options.refine_classes)
         for rank, prof in ranked:
             if len(starts) >= count:
                 break
             if (prof.manoeuvre in classes) != second_pass or any(same_path(prof.states, o) for o in seen):
                 continue
-            if len(starts) >= run.refined_classes and prof.score > SCREEN_HINT_RATIO * top:
+            if len(starts) >= run.options.refine_classes and prof.score > SCREEN_HINT_RATIO * top:
                 continue
             seen.append(prof.states)
             classes.append(prof.manoeuvre)
@@ -111,8 +112,26 @@ def _rank_distinct(results: list[Solved]) -> list[int]:
 
 def _best_finished(results: list[Solved]) -> float:
     """The least J1 among the feasible solves that were not stopped by their cap (inf: none)."""
-    return min((sol.objective for _, sol in results if sol is not None and sol.feasible and not sol.capped),
-               default=math.inf)
+    best = _best_finished_solution(results)
+    return math.inf if best is None else best.objective
+
+
+def _best_finished_solution(results: list[Solved]) -> LocalSolution | None:
+    """The feasible solve of least J1 (the principle's objective) that was not stopped by its cap."""
+    finished = [sol for _, sol in results if sol is not None and sol.feasible and not sol.capped]
+    return min(finished, key=lambda sol: sol.objective, default=None)
+
+
+def worth_finishing(run: Run, sol: LocalSolution, best: LocalSolution | None) -> bool:
+    """Whether a screened start goes on to its minimum: where it is already below the best minimum,
+    or, under ``worst_off``, where another obstacle than the best minimum's bears its largest term.
+    Such a start is on another face of the maximum, and its screen says nothing of where it ends
+    (docs/decisions.md, 'Worst-off screens by the worst obstacle')."""
+    if best is None or sol.objective < best.objective:
+        return True
+    if not run.worst_off or sol.terms is None or best.terms is None or sol.terms.size == 0:
+        return False
+    return int(np.argmax(sol.terms)) != int(np.argmax(best.terms))
 
 
 def search_multistart(run: Run, starts: list[Start], progress: ProgressFn | None) -> list[Solved]:
@@ -167,7 +186,7 @@ def search_global(run: Run, warm: list[Start], fresh: list[Start], info: dict[st
     results, bar = follow_previous_minima(run, warm, ahead, progress)
     results += resume_screened(run, screened_before or [], results, bar)
     bar = min(bar, _best_finished(results))
-    if not results and len(fresh) > run.refined_classes:
+    if not results and len(fresh) > run.options.refine_classes:
         return screen_and_refine(run, fresh, info, progress)
     screens: list[Start] = []
     if results:
@@ -187,25 +206,25 @@ def search_global(run: Run, warm: list[Start], fresh: list[Start], info: dict[st
 def screen_and_refine(run: Run, starts: list[Start], info: dict[str, Any],
                       progress: ProgressFn | None) -> list[Solved]:
     """A cold plan's level-1 search over more classes than it refines: the first
-    :attr:`Run.refined_classes <planner.runtime.run.Run.refined_classes>` starts (the stage's best
-    classes) to their minima, every further start
-    ``SCREEN_ITERATIONS`` iterations, and those of them that then beat the best minimum on to
-    theirs, lowest first, until none is left below the best minimum
+    ``refine_classes`` starts (the stage's best classes) to their minima, every further start
+    ``SCREEN_ITERATIONS`` iterations, and those of them that then beat the best minimum (or, under
+    ``worst_off``, hurt another obstacle most: :func:`worth_finishing`) on to theirs, lowest first,
+    until none is left below the best minimum
     (so the answer is always a finished solve, never a stopped one that happened to be lower).
 
     The global stage's J1 ranks its coarse profiles only roughly (a profile often refines far below
     its J1, some classes far more than others); a few iterations tell where a start is going at a
     fraction of a full solve (see docs/decisions.md, 'Screened classes')."""
-    head, tail = starts[: run.refined_classes], starts[run.refined_classes:]
+    head, tail = starts[: run.options.refine_classes], starts[run.options.refine_classes:]
     both = [(s, None) for s in head] + [(s, SCREEN_ITERATIONS) for s in tail]
     results: list[Solved] = list(zip(starts, run_tasks(run, "solve_capped", both, progress, "level 1: {}/{} starts"),
                                      strict=True))
     info["screened_starts"] = len(tail)
     refined = len(head)
     while True:
-        best = _best_finished(results)
+        best = _best_finished_solution(results)
         todo = [i for i in _rank_distinct(results) if (sol := results[i][1]) is not None and sol.capped
-                and sol.objective < best][:REFINE_BATCH]
+                and worth_finishing(run, sol, best)][:REFINE_BATCH]
         if not todo:
             break
         for i, sol in zip(todo, run_tasks(run, "finish", [results[i] for i in todo]), strict=True):

@@ -141,19 +141,6 @@ class Run:
     def worst_off(self) -> bool:
         return self.tr.principle == "worst_off"
 
-    @property
-    def refined_classes(self) -> int:
-        """How many of the global stage's best classes a cold plan refines to their minima.
-
-        Under ``total`` ``refine_classes``, and the further ones are screened.  Under ``worst_off``
-        every class up to ``screen_classes``: a few iterations do not tell where a start of the
-        max-objective is going (the largest term changes hands as the path moves), so a screened
-        class would be dropped that holds the minimum (docs/decisions.md, 'Worst-off refines
-        every class')."""
-        if self.worst_off:
-            return max(self.options.refine_classes, self.options.screen_classes)
-        return self.options.refine_classes
-
     def score(self, controls: np.ndarray) -> float:
         """The level-1 objective of ``controls`` under the scenario's principle (J1 under ``total``)."""
         if not self.worst_off:
