@@ -1,4 +1,5 @@
-"""The ``csplan`` command: ``csplan plan ...`` (from :mod:`planner.cli.main`) and ``csplan serve``."""
+"""The ``csplan`` command: ``csplan plan ...`` (from :mod:`planner.cli.main`), ``csplan serve`` and
+``csplan warmup``."""
 
 from __future__ import annotations
 

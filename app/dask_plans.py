@@ -7,12 +7,14 @@ compiled problems, kernels and stage caches from plan to plan (the planner's mod
 and plans with one process (``workers=1``: a Dask worker does not start the planner's helper
 processes), which gives the same answer bit for bit (``PlannerOptions.workers``).  A worker that
 dies mid-plan has its task rescheduled on another by the scheduler.  A cluster that cannot be
-reached at start, or that is lost later, leaves the plans to this process, and ``/api/health``
-says so (:meth:`DaskPlans.describe`).
+reached at start, or that is lost later, leaves the plans to this process for good (no
+reconnect: restart the service), and ``/api/health`` says so (:meth:`DaskPlans.describe`).
 """
 
 from __future__ import annotations
 
+import asyncio
+import concurrent.futures
 import dataclasses
 import logging
 import threading
@@ -25,6 +27,9 @@ log = logging.getLogger(__name__)
 
 CONNECT_TIMEOUT_S = 5.0
 """How long the service waits for the scheduler at start before it plans locally."""
+RESULT_TIMEOUT_FACTOR, RESULT_TIMEOUT_MARGIN_S = 3.0, 60.0
+"""A plan on the cluster not back within this many times its budget plus this margin [s] means
+the cluster is gone (e.g. no worker left): it is planned here, and so are the later ones."""
 
 
 def plan_on_worker(scenario: dict[str, Any], previous: PlanResult | None, options: PlannerOptions,
@@ -40,7 +45,8 @@ def plan_on_worker(scenario: dict[str, Any], previous: PlanResult | None, option
 
 class DaskPlans:
     """A :class:`app.pool.SolvePool` ``plan_fn`` that plans on the Dask cluster at ``address``
-    (or on ``client``), and locally while the cluster cannot be reached."""
+    (or on ``client``), and locally once the cluster cannot be reached (it does not reconnect:
+    restart the service)."""
 
     def __init__(self, address: str, client: Any | None = None, connect_timeout_s: float = CONNECT_TIMEOUT_S,
                  hold: str | None = None) -> None:
@@ -48,6 +54,7 @@ class DaskPlans:
         self.hold = hold
         """:func:`plan_on_worker`'s ``hold`` (tests)."""
         self.client: Any | None = client
+        self._own = client is None  # a client made here is closed here
         self.error: str | None = None
         self._lock = threading.Lock()
         if client is None:
@@ -55,30 +62,33 @@ class DaskPlans:
                 require_extra("dask", "Plans on a Dask cluster (CSPLAN_DASK_SCHEDULER)")
                 from distributed import Client
 
-                self.client = Client(address, timeout=connect_timeout_s)
+                self.client = Client(address, timeout=connect_timeout_s, set_as_default=False)
             except Exception as err:  # noqa: BLE001 - an unreachable cluster leaves the plans local
-                self._lost(err)
+                self._lost(None, err)
 
     @property
     def connected(self) -> bool:
         return self.client is not None
 
     def threads(self) -> int:
-        """The cluster's worker threads (0 without a cluster): plans it can run at once."""
-        if self.client is None:
+        """The cluster's worker threads (0 without a cluster, or when it does not answer now)."""
+        client = self.client
+        if client is None:
             return 0
         try:
-            return int(sum(self.client.nthreads().values()))
-        except Exception as err:  # noqa: BLE001
-            self._lost(err)
+            return int(sum(client.nthreads().values()))
+        except Exception:  # noqa: BLE001 - a health probe must not decide that the cluster is gone
             return 0
 
-    def _lost(self, err: BaseException) -> None:
+    def _lost(self, client: Any | None, err: BaseException) -> None:
+        """The cluster behind ``client`` is gone (``None``: it was never reached): plan locally."""
         with self._lock:
+            if client is not self.client:
+                return  # another thread has noted it already
             self.error = f"{type(err).__name__}: {err}"[:300]
-            client, self.client = self.client, None
+            self.client = None
         log.warning("Dask cluster %s unreachable (%s): plans run in this process", self.address, self.error)
-        if client is not None:
+        if client is not None and self._own:
             try:
                 client.close(timeout=2)
             except Exception:  # noqa: BLE001, S110 - closing a lost client may fail too
@@ -89,17 +99,13 @@ class DaskPlans:
         if client is not None:
             try:
                 fut = client.submit(plan_on_worker, scenario.to_json_dict(), previous, options, self.hold, pure=False)
-                return fut.result()  # type: ignore[no-any-return]
+                # a plan's budget bounds it on a worker: past a margin on it the cluster is taken as gone
+                return fut.result(timeout=RESULT_TIMEOUT_FACTOR * options.time_budget_s + RESULT_TIMEOUT_MARGIN_S)  # type: ignore[no-any-return]
             except PlannerError:
                 raise  # the input's fault, raised on the worker
-            except (OSError, TimeoutError) as err:  # the cluster is gone: this plan and the next run here
-                self._lost(err)
-            except Exception as err:
-                from distributed.comm.core import CommClosedError
-
-                if not isinstance(err, CommClosedError):
-                    raise
-                self._lost(err)
+            except (OSError, TimeoutError, asyncio.CancelledError, concurrent.futures.CancelledError) as err:
+                # the connection is gone (a closed comm is an OSError), or another thread closed it
+                self._lost(client, err)
         return plan(scenario, previous=previous, options=options)
 
     def describe(self) -> str:
@@ -109,5 +115,6 @@ class DaskPlans:
         return f"local: the Dask cluster {self.address} is unreachable ({self.error})"
 
     def close(self) -> None:
-        if self.client is not None:
-            self.client.close()
+        client, self.client = self.client, None
+        if client is not None and self._own:
+            client.close()

@@ -80,7 +80,7 @@ class Settings(BaseSettings):
     sweep_workers: int = Field(default=2, ge=1, le=256, description="local worker processes of one sweep")
     dask_scheduler: str | None = Field(
         default=None, description="tcp://host:8786: run plans, room submissions and sweeps on a Dask cluster "
-                                  "(plans fall back to this process while it cannot be reached)")
+                                  "(plans run in this process once it cannot be reached, until a restart)")
     import_workers: int = Field(default=1, ge=1, le=16,
                                 description="CommonRoad files read at once, each in its own worker process")
     import_queue_limit: int = Field(default=4, ge=0, le=256,

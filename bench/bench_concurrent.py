@@ -6,7 +6,7 @@ stage's cache of the ego warm from a plan before (as on a server where participa
 street). Each plan runs on its own thread only (``workers=1``), so the process's CPU time is every
 plan's. Compared: a stage that waits for the ego's cache held by another plan
 (``GlobalStageOptions.cache_wait_s``, the default) against one that runs without it
-(``cache_wait_s=0``, as before), in turn, ``--repeats`` times. Target: at once <= 1.2x the CPU
+(``cache_wait_s=0``), in turn, ``--repeats`` times. Target: at once <= 1.2x the CPU
 of in sequence. Writes ``bench/results/concurrent_results.json``.
 
     .venv/bin/python bench/bench_concurrent.py [--repeats 3]
@@ -70,7 +70,7 @@ def main() -> None:
     ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "concurrent_results.json"))
     args = ap.parse_args()
     scenarios = variants(args.n)
-    modes = {"wait (new)": 5.0, "no wait (old)": 0.0}
+    modes = {"wait": 5.0, "no wait": 0.0}
     options = {k: PlannerOptions(workers=1, global_stage=GlobalStageOptions(cache_wait_s=w)) for k, w in modes.items()}
     for opts in options.values():
         for sc in scenarios:

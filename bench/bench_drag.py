@@ -99,9 +99,9 @@ class Recorder:
         self.plans: list[dict[str, Any]] = []
         """Each full plan: submitted and finished (perf_counter), status, the planner's timing."""
         self.follows: list[tuple[float, str]] = []
+        """Each follow step: finished (perf_counter) and its path's key."""
         self.moved: list[bool] = []
         """Per follow step: whether it moved the path (``info["path_moved"]``; False: its optimum is the path shown)."""
-        """Each follow step: finished (perf_counter) and its path's key."""
         self.lock = threading.Lock()
 
     def note(self, kind: str, scenario: Scenario, result: PlanResult) -> None:
@@ -120,8 +120,9 @@ class Recorder:
         res = follow_step(scenario, previous)
         self.follow_s.append(time.perf_counter() - t)
         self.note("follow", scenario, res)
-        self.follows.append((time.perf_counter(), result_key(res)))
-        self.moved.append(bool(res.info.get("path_moved", True)))
+        with self.lock:
+            self.follows.append((time.perf_counter(), result_key(res)))
+            self.moved.append(bool(res.info.get("path_moved", True)))
         return res
 
     def wrap_submit(self, submit: Any) -> Any:
@@ -327,8 +328,9 @@ async def _drag(server: DesignerServer, rec: Recorder, url: str, rate: float, se
     fgaps = [b - a for a, b in zip([t_start, *ft], [*ft, t_end], strict=True)]
     same = sum(1 for (_a, k0), (_b, k1) in zip(in_drag, in_drag[1:], strict=False) if k0 == k1)
     # the steps that answered the pointer with a new path, and how many of those paths reached the client
-    moving = [(t, key) for (t, key), moved in zip(rec.follows, rec.moved, strict=True)
-              if moved and t_start <= t <= t_end]
+    with rec.lock:
+        steps = list(zip(rec.follows, rec.moved, strict=True))
+    moving = [(t, key) for (t, key), moved in steps if moved and t_start <= t <= t_end]
     moved_received = sum(1 for _t, key in moving if key in received)
     moving_s = (moving[-1][0] - moving[0][0]) if len(moving) > 1 else math.nan
     release = [pl for pl in rec.plans if pl["submitted"] >= t_start]

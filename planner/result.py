@@ -96,6 +96,9 @@ class Candidate:
     re-plan resumes it only where the change brought its J1 below the re-plan's best minimum."""
     score: float | None = field(default=None, repr=False, compare=False)
     """The principle's level-1 objective where the principle is not ``total`` (None: it is J1)."""
+    carried: bool = field(default=False, repr=False, compare=False)
+    """A follow step's previous minimum, carried along and not solved in this scene: a re-plan
+    solves it again before it counts as a minimum (:func:`planner.runtime.replan.warm_starts`)."""
 
     @property
     def objective(self) -> float:

@@ -23,7 +23,10 @@ from planner.search.seeds import Seed, make_seeds
 from planner.solvers.local import LocalSolution
 from planner.solvers.node_solve import ProgressFn, map_threads
 
-REFINE_BATCH = 2  # screened starts below the best minimum are refined this many at a time (lowest first),
+CACHE_WAIT_SHARE = 0.25
+"""A plan's global stage waits for its ego's stage cache (held by another plan) at most this share of
+the plan's remaining budget (and ``GlobalStageOptions.cache_wait_s``)."""
+REFINE_BATCH = 2  # screened starts worth finishing are refined this many at a time (lowest first),
 # whatever ``options.workers`` is: the plan must not depend on the cores it ran on
 SCREEN_HINT_RATIO = 3.0  # a cold plan screens the classes whose best profile is within this of the best one
 
@@ -39,9 +42,11 @@ def run_global_stage(run: Run, extra: list[Seed]) -> tuple[GlobalStageResult, di
     warm starts anyway, and the stage is then exactly a cold plan's (its cached roll-outs reused).
     """
     # the planner's kernel setting and cache folder hold for the stage's compiled kernels too
-    stage_opts = dataclasses.replace(run.options.global_stage or GlobalStageOptions(),
-                                     kernel=run.options.kernel, kernel_cache=run.options.kernel_cache,
-                                     extra_profiles=np.asarray([sd.controls for sd in extra]) if extra else None)
+    # a stage cache in use by another plan is waited for at most a quarter of the plan's budget left
+    base = run.options.global_stage or GlobalStageOptions()
+    stage_opts = dataclasses.replace(base, kernel=run.options.kernel, kernel_cache=run.options.kernel_cache,
+                                     extra_profiles=np.asarray([sd.controls for sd in extra]) if extra else None,
+                                     cache_wait_s=min(base.cache_wait_s, max(0.0, CACHE_WAIT_SHARE * run.remaining())))
     stage = global_stage(run.scenario, stage_opts, cache=run.cache.global_stage_cache(run.scenario))
     # "seconds" and "reused" go to the result's timing: how the answer was computed, not what it is
     # (a plan of the same scene gives the same answer with or without the stage cache)
@@ -209,7 +214,7 @@ def screen_and_refine(run: Run, starts: list[Start], info: dict[str, Any],
     ``refine_classes`` starts (the stage's best classes) to their minima, every further start
     ``SCREEN_ITERATIONS`` iterations, and those of them that then beat the best minimum (or, under
     ``worst_off``, hurt another obstacle most: :func:`worth_finishing`) on to theirs, lowest first,
-    until none is left below the best minimum
+    until none is left worth finishing
     (so the answer is always a finished solve, never a stopped one that happened to be lower).
 
     The global stage's J1 ranks its coarse profiles only roughly (a profile often refines far below

@@ -149,7 +149,7 @@ def _carried(run: Run, start: Start, status: Status) -> LocalSolution:
     that the next step weighs every start alike (:func:`planner.runtime.replan.warm_starts` keeps
     the finished ones where there are any)."""
     kept = run.kept(start, status, "carried through the drag, not solved again")
-    return dataclasses.replace(kept, feasible=False)
+    return dataclasses.replace(kept, feasible=False, carried=True)
 
 
 # --------------------------------------------------------------------------- 4. level 2 and 5. the result
@@ -204,7 +204,7 @@ def _candidates(run: Run, results: list[Solved]) -> tuple[list[Candidate], list[
             sol = run.kept(start, "best_effort", "not solved: time budget spent")
             sol = dataclasses.replace(sol, feasible=False)  # its limits were never checked
         cand = Candidate(start.name, sol.J1, sol.status, sol.iterations, sol.message,
-                         _trajectory(run, sol), sol.warm, start.classes, sol.capped, sol.score)
+                         _trajectory(run, sol), sol.warm, start.classes, sol.capped, sol.score, sol.carried)
         candidates.append(cand)
         if sol.feasible:
             feasible.append((cand, sol))

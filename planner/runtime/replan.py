@@ -57,17 +57,23 @@ def warm_starts(run: Run, previous: PlanResult | None) -> list[Start]:
     usable = finished or usable
     kept: list[tuple[Candidate, set[str]]] = []
     for c in usable:
+        # a start carried through a drag unsolved vouches for no class: the stage's starts of its
+        # classes count as new for the re-plan (worth_refining)
+        classes = set() if c.carried else set(c.classes)
         same = next((k for k in kept if same_path(c.trajectory.states, k[0].trajectory.states)), None)
         if same is None:
-            kept.append((c, set(c.classes)))
+            kept.append((c, classes))
         else:
-            same[1].update(c.classes)  # one path: the classes of every start that ended there
+            same[1].update(classes)  # one path: the classes of every start that ended there
     out = []
     for c, classes in kept[: run.options.warm_starts]:
-        mode = "warm" if c.status in ("optimal", "acceptable") else "resume"  # a stopped start resumes
+        # a stopped start resumes, and so does one a follow step carried without solving it there
+        converged = c.status in ("optimal", "acceptable") and not c.carried
+        mode = "warm" if converged else "resume"
         has_point = c.warm is not None and c.warm.data is not None  # a start kept unsolved has none
         out.append(Start(_previous_name(c), c.trajectory.controls, c.warm, mode if has_point else "cold",
-                         frozenset(classes), previous_j1=c.objective, previous_status=c.status))
+                         frozenset(classes), previous_j1=c.objective,
+                         previous_status=c.status if converged else "best_effort"))
     return out
 
 
@@ -207,9 +213,11 @@ def worth_refining(run: Run, results: list[Solved], fresh: list[Start],
 
     ``results``: the previous minima, followed or left; ``bar``: the best feasible J1 among them.
     Only starts on another path than every previous minimum count.  Refined: those whose profile
-    beats ``bar``.  Screened (:func:`planner.runtime.local_solves.screen`): those of a new class (no
-    start of the previous plans had it: the change reordered the classes the stage ranks first, as
-    a new gap does; a cold plan would screen them too), and the stage's best profile where the
+    beats ``bar``, and those of a new class among the stage's first ``refine_classes`` (a cold plan
+    refines them whatever their J1: no previous minimum stands for their class).  Screened
+    (:func:`planner.runtime.local_solves.screen`): the further ones of a new class (no start of the
+    previous plans had it: the change reordered the classes the stage ranks first, as a new gap
+    does; a cold plan would screen them too), and the stage's best profile where the
     change raised the best previous minimum (:func:`_worsened`), since a coarse profile often
     refines far below its J1.  An off-road start has no J1 to compare: it is refined only where no
     previous minimum is feasible.
@@ -222,16 +230,18 @@ def worth_refining(run: Run, results: list[Solved], fresh: list[Start],
     best = min(on_road, key=lambda s: s.hint) if on_road and _worsened(results) else None
     refine: list[Start] = []
     screens: list[Start] = []
+    top = fresh[: run.options.refine_classes]  # the starts a cold plan refines whatever their J1
     for s in fresh:
         states = run.states(s.controls)
         if any(same_path(states, o) for o in seen):
             continue
+        new_class = not s.classes <= known
         if s not in on_road:
             if not feasible:
                 refine.append(s)
-        elif s.hint < bar:
+        elif s.hint < bar or (new_class and s in top):
             refine.append(s)
-        elif s is best or not s.classes <= known:
+        elif s is best or new_class:
             screens.append(s)
     return refine, screens
 

@@ -52,6 +52,9 @@ class LocalSolution:
     score: float | None = None
     """The principle's level-1 objective (:func:`planner.formulation.problem.principle_objective`),
     where the principle is not ``total`` (None: it is J1)."""
+    carried: bool = False
+    """A previous minimum a follow step carried along without solving it in this scene
+    (:func:`planner.runtime.pipeline.follow`): a later plan solves it again before trusting it."""
 
     @property
     def objective(self) -> float:

@@ -1,4 +1,4 @@
-"""No cold start for the first participant (issue 23): ``csplan serve`` warms the built-in scenarios in
+"""No cold start for the first participant: ``csplan serve`` warms the built-in scenarios in
 the background and ``/api/health`` says ``warming`` until they are ready; ``csplan warmup`` compiles
 the kernels ahead of time into the kernel cache."""
 
@@ -50,7 +50,7 @@ def test_health_says_warming_until_every_built_in_scenario_is_planned(tmp_path: 
         assert body["status"] == "warming" and body["warmup"] == "warming (0 of 2 scenarios ready)"
         assert c.post("/api/plan", json={"scenario": street()}).status_code == 200  # it serves meanwhile
         gate.set()
-        app.state.warmup.join(120)
+        assert app.state.warmup.join(600), "the warm-up did not end"
         body = c.get("/api/health").json()
         assert body["status"] == "ok" and body["warmup"] == "ready"
     assert sorted(planned) == ["street 0", "street 1"]
@@ -65,10 +65,21 @@ def test_a_failed_warm_up_is_reported_and_the_service_still_plans(tmp_path: Path
     settings = make_settings(tmp_path, scenarios_dir=_scenarios(tmp_path / "builtin", 1))
     app = create_app(settings, extra_lifespans=[functools.partial(warmup_lifespan, plan_fn=broken)])
     with TestClient(app) as c:
-        app.state.warmup.join(60)
+        assert app.state.warmup.join(600), "the warm-up did not end"
         body = c.get("/api/health").json()
         assert body["status"] == "ok"
         assert body["warmup"].startswith("failed after 0 of 1 scenarios (RuntimeError: no compiler today)")
+        assert c.post("/api/plan", json={"scenario": street()}).status_code == 200
+
+
+def test_a_built_in_file_that_does_not_load_fails_the_warm_up_not_the_service(tmp_path: Path) -> None:
+    folder = _scenarios(tmp_path / "builtin", 1)
+    (folder / "broken.json").write_text("{ not json")
+    settings = make_settings(tmp_path, scenarios_dir=folder)
+    app = create_app(settings, extra_lifespans=[warmup_lifespan])
+    with TestClient(app) as c:
+        assert app.state.warmup.join(600), "the warm-up did not end"
+        assert c.get("/api/health").json()["warmup"].startswith("failed after 0 of 2 scenarios")
         assert c.post("/api/plan", json={"scenario": street()}).status_code == 200
 
 

@@ -85,6 +85,7 @@ def test_a_worker_killed_mid_plan_has_its_plan_planned_elsewhere(cluster: Any) -
         os.kill(pids[victim], signal.SIGKILL)
         hold.set()
         t.join(600)
+        assert not t.is_alive() and "r" in out, "the plan did not come back"
         assert _same(out["r"], plan(sc, options=OPTIONS))
         c.wait_for_workers(2, timeout=300)  # the nanny has restarted the killed one
     finally:

@@ -1,4 +1,4 @@
-"""A service without an optional extra answers 501 naming the extra to install (issue 23).
+"""A service without an optional extra answers 501 naming the extra to install.
 
 The service runs in a fresh interpreter whose import system refuses ``commonroad`` and ``distributed``
 (a ``sitecustomize`` on its path, so every process it starts lacks them too): an environment without

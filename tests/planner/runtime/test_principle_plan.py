@@ -98,9 +98,9 @@ def test_switching_the_principle_re_plans_from_the_start_not_from_the_other_prin
 
 
 def test_a_class_the_screen_ranks_low_is_refined_under_worst_off() -> None:
-    # road_oncoming_narrow: the worst-off minimum lies in the stage's 9th-ranked class, which stood
-    # at 1.5x the best refined minimum after a screen of five iterations; the dense search of the
-    # max-objective (bench/results/global_check_worst_off.json) finds J1_worst 3323.67
+    # road_oncoming_narrow: the worst-off minimum lies in a class the stage ranks low, whose screened
+    # start stands above the best refined minimum with another obstacle hurt most; the dense search
+    # of the max-objective (bench/results/global_check_worst_off.json) finds J1_worst 3323.67
     sc = load_scenario(SCENARIOS / "stress" / "road_oncoming_narrow.json")
     r = planner.plan(sc.model_copy(update={"principle": "worst_off"}))
     assert _measures(r, "level1")["J1_worst"] <= 1.02 * 3323.67

@@ -342,7 +342,9 @@ class _SignallingLock:
     def acquire(self, blocking: bool = True, timeout: float = -1) -> bool:
         self.callers += 1
         if self.callers == 2:
-            self.second_caller.set()
+            if self._lock.acquire(False):
+                return True
+            self.second_caller.set()  # it is held: this caller waits (or, without a wait, gives up)
         return self._lock.acquire(blocking, timeout)
 
     def release(self) -> None:
