@@ -332,3 +332,19 @@ def test_a_stopped_solve_a_hair_below_a_converged_one_does_not_make_the_answer()
     assert level1_answer([stopped, converged], floor, regularisation) is converged
     lower = sol(8061.749 * (1 - 2 * TIE_J1), "best_effort")
     assert level1_answer([lower, converged], floor, regularisation) is lower
+
+
+def test_the_plan_on_release_after_a_long_drag_is_as_good_as_a_cold_plan() -> None:
+    """A drag of follow steps carries minima unsolved; the release's plan must not trust them, and must
+    refine what a cold plan refines (scenario 1's parked car dragged 5 m across the road)."""
+    sc = load_scenario(SCENARIOS / "scenario1.json")
+    step = plan(sc)
+    cur = sc
+    for _ in range(50):
+        cur = cur.model_copy(deep=True)
+        car = cur.obstacle("static_car_3")
+        car.position = (car.position[0], car.position[1] - 0.1)
+        step = follow(cur, step)
+    release = plan(cur, previous=step)
+    cold = plan(cur)
+    assert release.J1_level1 <= cold.J1_level1 * 1.02 + release.info["epsilon_abs"]
