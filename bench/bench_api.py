@@ -31,14 +31,14 @@ from planner import PlannerOptions, Scenario, load_scenario, plan
 SCENARIO = ROOT / "scenarios" / "scenario2.json"
 
 
-def variants(n: int) -> list[Scenario]:
-    """``n`` different scenarios: scenario 2 with its first moving obstacle shifted 0.2 m at a time."""
+def variants(n: int, step_m: float = 0.2) -> list[Scenario]:
+    """``n`` different scenarios: scenario 2 with its last obstacle shifted ``step_m`` at a time."""
     base = load_scenario(SCENARIO)
     out = []
     for i in range(n):
         d = base.to_json_dict()
         o = d["obstacles"][-1]
-        o["position"] = [o["position"][0], o["position"][1] + 0.2 * i]
+        o["position"] = [o["position"][0], o["position"][1] + step_m * i]
         out.append(Scenario.model_validate(d))
     return out
 

@@ -28,19 +28,9 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from planner import PlannerOptions, Scenario, load_scenario, plan  # noqa: E402
+from bench.bench_api import variants  # noqa: E402
+from planner import PlannerOptions, Scenario, plan  # noqa: E402
 from planner.options import GlobalStageOptions  # noqa: E402
-
-
-def variants(n: int) -> list[Scenario]:
-    base = load_scenario(ROOT / "scenarios" / "scenario2.json")
-    out = []
-    for i in range(n):
-        d = base.to_json_dict()
-        o = d["obstacles"][-1]
-        o["position"] = [o["position"][0], o["position"][1] + 0.2 * i]
-        out.append(Scenario.model_validate(d))
-    return out
 
 
 def _cpu(fn: Any) -> float:

@@ -30,18 +30,8 @@ import distributed  # noqa: E402
 
 from app.dask_plans import DaskPlans  # noqa: E402
 from app.pool import SolvePool  # noqa: E402
-from planner import PlannerOptions, Scenario, load_scenario  # noqa: E402
-
-
-def variants(n: int) -> list[Scenario]:
-    base = load_scenario(ROOT / "scenarios" / "scenario2.json")
-    out = []
-    for i in range(n):
-        d = base.to_json_dict()
-        o = d["obstacles"][-1]
-        o["position"] = [o["position"][0], o["position"][1] + 0.02 * i]
-        out.append(Scenario.model_validate(d))
-    return out
+from bench.bench_api import variants  # noqa: E402
+from planner import PlannerOptions, Scenario  # noqa: E402
 
 
 class Cluster:
@@ -71,7 +61,7 @@ def main() -> None:
     ap.add_argument("--plans", type=int, default=30)
     ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "dask_plans_results.json"))
     args = ap.parse_args()
-    scenarios = variants(args.plans)
+    scenarios = variants(args.plans, step_m=0.02)
     clusters = {n: Cluster(n) for n in (1, 2)}
     times: dict[int, list[float]] = {1: [], 2: []}
     try:

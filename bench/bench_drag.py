@@ -163,8 +163,6 @@ class PathWatcher(WireParticipant):
 
 
 CLIENT_WORDS = {"wire": "a viser wire client", "browser": "the designer's page in headless Chromium"}
-BROWSER_ARGS = ["--no-sandbox", "--headless=new", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-                "--ignore-gpu-blocklist", "--no-first-run"]
 CAPTURE_SOCKET_JS = r"""(() => {
   // viser's web client opens its websocket in a Web Worker made from a Blob of its source: prepend
   // to that source a WebSocket that keeps its instances, so the bench can send on the page's socket
@@ -206,7 +204,9 @@ class BrowserWatcher(PathWatcher):
                 self._changed.set()
 
         self._pw = await async_playwright().start()
-        self._browser = await self._pw.chromium.launch(executable_path="/usr/bin/chromium", args=BROWSER_ARGS)
+        from bench.bench_designer import ARGS, CHROMIUM
+
+        self._browser = await self._pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
         self.page = await (await self._browser.new_context(viewport={"width": 1280, "height": 800})).new_page()
         await self.page.add_init_script(CAPTURE_SOCKET_JS)
         self.page.on("websocket", lambda ws: ws.on("framereceived", frame))

@@ -38,7 +38,7 @@ def test_health_says_warming_until_every_built_in_scenario_is_planned(tmp_path: 
 
     def gated(_app: Any) -> Any:
         def run(sc: Scenario) -> Any:
-            gate.wait(60)  # the test, not a timer, says when the first plan may end
+            gate.wait()  # the test, not a timer, says when the first plan may end
             planned.append(sc.name)
             return plan(sc)
         return run
@@ -46,10 +46,12 @@ def test_health_says_warming_until_every_built_in_scenario_is_planned(tmp_path: 
     settings = make_settings(tmp_path, scenarios_dir=_scenarios(tmp_path / "builtin", 2))
     app = create_app(settings, extra_lifespans=[functools.partial(warmup_lifespan, plan_fn=gated)])
     with TestClient(app) as c:
-        body = c.get("/api/health").json()
-        assert body["status"] == "warming" and body["warmup"] == "warming (0 of 2 scenarios ready)"
-        assert c.post("/api/plan", json={"scenario": street()}).status_code == 200  # it serves meanwhile
-        gate.set()
+        try:
+            body = c.get("/api/health").json()
+            assert body["status"] == "warming" and body["warmup"] == "warming (0 of 2 scenarios ready)"
+            assert c.post("/api/plan", json={"scenario": street()}).status_code == 200  # it serves meanwhile
+        finally:
+            gate.set()  # a failed assertion above must not leave the warm-up waiting
         assert app.state.warmup.join(600), "the warm-up did not end"
         body = c.get("/api/health").json()
         assert body["status"] == "ok" and body["warmup"] == "ready"

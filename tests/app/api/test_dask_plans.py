@@ -7,7 +7,6 @@ from __future__ import annotations
 import os
 import signal
 import threading
-import time
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +21,7 @@ from app.main import create_app  # noqa: E402
 from app.pool import SolvePool  # noqa: E402
 from planner import PlannerOptions, Scenario, load_scenario, parse_scenario, plan  # noqa: E402
 from tests.app.api.conftest import SCENARIOS, make_settings, street, without_timing  # noqa: E402
+from tests.dask_workers import worker_running  # noqa: E402
 
 OPTIONS = PlannerOptions(time_budget_s=120.0, workers=1)
 
@@ -74,13 +74,7 @@ def test_a_worker_killed_mid_plan_has_its_plan_planned_elsewhere(cluster: Any) -
         t = threading.Thread(target=lambda: out.setdefault("r", plans(sc, None, OPTIONS)))
         t.start()
         pids = c.run(os.getpid)
-        victim = None
-        deadline = time.monotonic() + 300
-        while victim is None and time.monotonic() < deadline:  # the condition: the plan is on a worker
-            busy = {w: ks for w, ks in c.processing().items() if any("plan_on_worker" in str(k) for k in ks)}
-            victim = next(iter(busy), None)
-            if victim is None:
-                threading.Event().wait(0.02)
+        victim = worker_running(c, "plan_on_worker")  # the condition: the plan is on a worker
         assert victim is not None, "the plan never reached a worker"
         os.kill(pids[victim], signal.SIGKILL)
         hold.set()

@@ -6,7 +6,6 @@ from __future__ import annotations
 import os
 import signal
 import threading
-import time
 from typing import Any
 
 import pytest
@@ -18,6 +17,7 @@ from planner.studies.executor import DaskExecutor  # noqa: E402
 from planner.studies.sweep import run_sweep  # noqa: E402
 from planner.studies.sweep_result import SweepResult  # noqa: E402
 from planner.studies.sweep_spec import cell_scenario  # noqa: E402
+from tests.dask_workers import worker_running  # noqa: E402
 from tests.planner.studies.test_sweep import OPTIONS, tiny  # noqa: E402
 
 
@@ -41,13 +41,7 @@ def test_dask_sweep_equals_plan_and_survives_a_killed_worker(client: Any) -> Non
     out: dict[str, SweepResult] = {}
     t = threading.Thread(target=lambda: out.setdefault("r", run_sweep(tiny(), spec, ex, OPTIONS, block_size=2)))
     t.start()
-    victim = None
-    deadline = time.monotonic() + 300
-    while victim is None and time.monotonic() < deadline:  # the condition: a block is on a worker
-        busy = {w: ks for w, ks in client.processing().items() if any("csplan-sweep" in str(k) for k in ks)}
-        victim = next(iter(busy), None)
-        if victim is None:
-            threading.Event().wait(0.05)
+    victim = worker_running(client, "csplan-sweep")  # the condition: a block is on a worker
     assert victim is not None, "no block reached a worker"
     os.kill(pids[victim], signal.SIGKILL)
     t.join(600)
