@@ -437,10 +437,29 @@ class DrivableArea:
             out = np.maximum(out, self.radius - self.signed_distance(cx, cy))
         return out
 
+    def signed_distance_along(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
+        """:meth:`signed_distance` of a sequence of points (1-D, in order along a path), with the
+        inside test only where it can change: two consecutive points whose distances to the
+        boundary add up to more than the chord between them lie on one side of it (a boundary
+        point on the chord would be nearer to one of them), so one test per such run suffices."""
+        px, py = np.asarray(px, dtype=float).reshape(-1), np.asarray(py, dtype=float).reshape(-1)
+        dist = _distance_to_segments(px, py, self.boundary)
+        if px.size == 0:
+            return dist
+        chord = np.hypot(np.diff(px), np.diff(py))
+        run = np.concatenate([[0], np.cumsum(dist[:-1] + dist[1:] <= chord)])  # a new run where a side may change
+        first = np.flatnonzero(np.concatenate([[True], run[1:] != run[:-1]]))
+        inside = self._union.contains(px[first], py[first])[run]
+        return np.where(inside, dist, -dist)
+
     def check(self, states: np.ndarray) -> float:
-        """Largest violation [m] along ``states`` (rows ``[x, y, heading, ...]``, e.g. ``Trajectory.states``)."""
+        """Largest violation [m] along ``states`` (rows ``[x, y, heading, ...]`` in path order, e.g.
+        ``Trajectory.states``): max over poses and discs of ``r - signed distance`` (0 inside)."""
         s = np.atleast_2d(np.asarray(states, dtype=float))
-        return float(np.max(self.violation(s[:, 0], s[:, 1], s[:, 2]), initial=0.0))
+        worst = 0.0
+        for cx, cy in self.disc_centres(s[:, 0], s[:, 1], s[:, 2]):
+            worst = max(worst, float(np.max(self.radius - self.signed_distance_along(cx, cy), initial=0.0)))
+        return worst
 
 
 def drivable_polygons(scenario: Scenario) -> list[np.ndarray]:

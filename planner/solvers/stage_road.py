@@ -167,6 +167,25 @@ class RoadCall:
         jr[stages] = out[:, mk:].reshape(stages.size, NZ, mk).transpose(0, 2, 1)
 
 
+def _worst_samples(road: np.ndarray, n: int, m: int) -> np.ndarray:
+    """The rows the QP takes of ``road`` (NM + 1, K): per stage and disc the sample of the largest
+    ``g`` (of samples 1..NM, as indices into ``road[1:]``, sample-major), and the end pose's rows.
+
+    A stage's sub-step samples lie centimetres apart, so their rows for one disc are nearly
+    parallel: passing them all makes the QP degenerate (DAQP cycles through rows that swap in and
+    out of its working set).  The others still count in the merit's violation, and they are at most
+    the passed row, so a step that keeps the passed rows keeps them to first order; a trial point
+    that breaks one is backtracked like any violation."""
+    k = road.shape[1]
+    body = road[: n * m].reshape(n, m, k).copy()
+    body[0, 0] = -np.inf  # sample 0 is the fixed start
+    sub = np.argmax(body, axis=1)  # (N, K)
+    samples = np.arange(n)[:, None] * m + sub  # sample index, 0..NM - 1
+    inner = ((samples - 1) * k + np.arange(k))[samples > 0]
+    end = (n * m - 1) * k + np.arange(k)
+    return np.concatenate([np.sort(inner), end])
+
+
 def road_rows(JR: np.ndarray, JRN: np.ndarray, road: np.ndarray, Gz: np.ndarray, GxN: np.ndarray
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """The road rows ``g <= 0`` of samples 1..NM that can bind (``g > -ROAD_MARGIN``), condensed: their
@@ -174,10 +193,11 @@ def road_rows(JR: np.ndarray, JRN: np.ndarray, road: np.ndarray, Gz: np.ndarray,
     variables and ``GxN`` (5, 2N) of ``x_N``, their values (R,) and indices into the road block
     (sample-major); ``None`` where none can bind."""
     vals = road[1:].reshape(-1)
-    sel = np.flatnonzero(vals > -ROAD_MARGIN)
+    k = JRN.shape[0]
+    sel = _worst_samples(road, JR.shape[0], JR.shape[1] // k)
+    sel = sel[vals[sel] > -ROAD_MARGIN]
     if sel.size == 0:
         return None
-    k = JRN.shape[0]
     n_stage = vals.size - k  # rows at the sub-step starts of the stages (sample 0's left out)
     J = np.empty((sel.size, Gz.shape[2]))
     inner = sel < n_stage

@@ -10,7 +10,7 @@
 commonroad-io itself is imported only when one of the functions runs.
 """
 
-from planner.io.commonroad._reader import import_commonroad, read_commonroad
+from planner.io.commonroad._reader import ROAD_BEHIND, import_commonroad, read_commonroad
 from planner.io.commonroad._vocabulary import COMMONROAD_IO_VERSION, DEFAULT_VEHICLE, KIND_TO_TYPE, TYPE_TO_KIND
 from planner.io.commonroad._writer import check_trajectory, export_commonroad, scenario_xml, solution_xml
 
@@ -18,6 +18,7 @@ __all__ = [
     "COMMONROAD_IO_VERSION",
     "DEFAULT_VEHICLE",
     "KIND_TO_TYPE",
+    "ROAD_BEHIND",
     "TYPE_TO_KIND",
     "check_trajectory",
     "export_commonroad",

@@ -17,7 +17,9 @@ core planner runs without it.  Conventions of the mapping:
   phantom's the rectangle (or circle) that covers every step's occupancy (conservative).
   Outside the times a file gives, an obstacle rests at its first or last pose (CommonRoad: absent).
   The ego's own copy (same id as the planning problem, or at the ego's start at t = 0) is dropped.
-* **Map**: each lanelet -> a map area (road, sidewalk, crosswalk by lanelet type) and a lane;
+* **Map**: each lanelet -> a map area (road, sidewalk, crosswalk by lanelet type) and a lane; a
+  carriageway whose lanelets start without predecessors is continued straight back by
+  :data:`ROAD_BEHIND` (the map is a cut-out; the ego may start with its rear beyond it), said in the notes;
   lanelet borders -> markings (dashed or solid as the file says; "unknown" between two lanelets:
   dashed beside one of the same direction, solid beside the opposite direction) or road edges
   (borders without a neighbour).
@@ -153,6 +155,37 @@ def _decimate(points: np.ndarray, limit: int) -> np.ndarray:
     return np.asarray(points[idx], dtype=float)
 
 
+ROAD_BEHIND = 10.0
+"""How far a carriageway that starts without a predecessor is continued straight back [m] (the road
+behind a scene's first lanelets): a CommonRoad map is a cut-out, and its planning problems may put
+the ego's centre at the very start of a lanelet, with the rear of its body beyond the mapped road."""
+
+
+def _starts_at_map_edge(ll: Any, by_id: dict[int, Any]) -> bool:
+    """Whether ``ll`` is a road lanelet whose carriageway starts with it: no predecessor, nor one for
+    its neighbours in the same direction (a lane that opens beside another is not cut by the map)."""
+    if ll.predecessor:
+        return False
+    for adj, same in ((ll.adj_left, ll.adj_left_same_direction), (ll.adj_right, ll.adj_right_same_direction)):
+        other = by_id.get(adj) if adj is not None and same else None
+        if other is not None and other.predecessor:
+            return False
+    return True
+
+
+def _road_behind(left: np.ndarray, right: np.ndarray) -> np.ndarray | None:
+    """The quadrilateral that continues a lanelet straight back :data:`ROAD_BEHIND` from its start
+    edge (``left[0]``, ``right[0]``), along its first piece's direction; ``None`` if it has none."""
+    if len(left) < 2 or len(right) < 2:
+        return None
+    heading = (left[1] - left[0]) + (right[1] - right[0])
+    norm = float(np.hypot(*heading))
+    if not norm > 1e-9:
+        return None
+    back = heading / norm * ROAD_BEHIND
+    return np.array([left[0] - back, left[0], right[0], right[0] - back])
+
+
 def _road_map(network: Any, notes: list[str]) -> dict[str, Any]:
     areas: list[dict[str, Any]] = []
     lanes: list[dict[str, Any]] = []
@@ -164,6 +197,9 @@ def _road_map(network: Any, notes: list[str]) -> dict[str, Any]:
         a, b = tuple(np.round(pts[0], 2)), tuple(np.round(pts[-1], 2))
         return (*min(a, b), *max(a, b), float(len(pts)))
 
+    by_id = {ll.lanelet_id: ll for ll in network.lanelets}
+    continued: list[str] = []
+    extensions: list[dict[str, Any]] = []  # after the lanelets' own areas, which keep their order
     for ll in network.lanelets:
         left = np.asarray(ll.left_vertices, dtype=float)
         right = np.asarray(ll.right_vertices, dtype=float)
@@ -172,6 +208,10 @@ def _road_map(network: Any, notes: list[str]) -> dict[str, Any]:
         half = 500
         poly = np.vstack([_decimate(left, half), _decimate(right, half)[::-1]])
         areas.append({"kind": kind, "polygon": poly.tolist()})
+        behind = _road_behind(left, right) if kind == "road" and _starts_at_map_edge(ll, by_id) else None
+        if behind is not None:
+            extensions.append({"kind": "road", "polygon": behind.tolist()})
+            continued.append(str(ll.lanelet_id))
         centre = np.asarray(ll.center_vertices, dtype=float)
         width = float(np.mean(np.hypot(*(left - right).T))) if len(left) == len(right) else 3.5
         lanes.append({"id": f"lanelet{ll.lanelet_id}", "centerline": _decimate(centre, 1000).tolist(),
@@ -190,6 +230,10 @@ def _road_map(network: Any, notes: list[str]) -> dict[str, Any]:
                 markings.append({"points": line, "style": style})
             if adj is None:
                 edges.append(line)
+    areas += extensions
+    if continued:
+        notes.append(f"map: the road behind the scene's first lanelets ({', '.join(continued[:20])}"
+                     f"{', ...' if len(continued) > 20 else ''}) is continued straight back by {ROAD_BEHIND:g} m")
     limits: list[tuple[str, list[Any], int]] = [("areas", areas, 500), ("lanes", lanes, 200),
                                                 ("markings", markings, 500), ("road_edges", edges, 200)]
     for what, items, cap in limits:

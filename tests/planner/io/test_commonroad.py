@@ -21,6 +21,7 @@ from planner import ScenarioError, plan  # noqa: E402
 from planner.cli.main import main as cli_main  # noqa: E402
 from planner.io.commonroad import (  # noqa: E402
     DEFAULT_VEHICLE,
+    ROAD_BEHIND,
     TYPE_TO_KIND,
     import_commonroad,
     read_commonroad,
@@ -206,7 +207,14 @@ def test_map_lanelets_markings_and_edges() -> None:
     path = DATA / "BEL_Putte-8_2_T-1.xml"
     sc = import_commonroad(path)
     cr, _, _ = read_commonroad(path)
-    assert len(sc.map.areas) == len(cr.lanelet_network.lanelets)
+    lanelets = cr.lanelet_network.lanelets
+    first = [ll for ll in lanelets if not ll.predecessor]  # this map's carriageways all start at its edge
+    assert len(sc.map.areas) == len(lanelets) + len(first)
+    for ll, behind in zip(first, sc.map.areas[len(lanelets):], strict=True):  # each continued straight back
+        quad = np.asarray(behind.polygon)
+        assert quad[1] == pytest.approx(ll.left_vertices[0]) and quad[2] == pytest.approx(ll.right_vertices[0])
+        assert np.hypot(*(quad[0] - quad[1])) == pytest.approx(ROAD_BEHIND)
+    assert any(f"continued straight back by {ROAD_BEHIND:g} m" in n for n in sc.source.notes)  # type: ignore[union-attr]
     ll = cr.lanelet_network.lanelets[0]
     assert np.asarray(sc.map.areas[0].polygon)[: len(ll.left_vertices)] == pytest.approx(ll.left_vertices)
     no_left = sum(1 for ll in cr.lanelet_network.lanelets if ll.adj_left is None)

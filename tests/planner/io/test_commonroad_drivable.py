@@ -227,6 +227,28 @@ def test_a_lanelet_network_planned_by_the_stage_solver_keeps_the_road_at_ipopts_
     assert res.J1_level1 <= 1.02 * node.J1_level1
 
 
+def test_an_ego_at_the_very_start_of_its_lanelet_imports_with_the_road_as_a_limit() -> None:
+    """CommonRoad may put the ego's centre where its lanelets begin (ZAM_Ramp-1_1_T-1 does), so its rear
+    overhangs the mapped road: the road behind the scene's first lanelets is continued, and said."""
+    pytest.importorskip("commonroad", reason="needs the extra csplan[commonroad]")
+    from planner.io.commonroad import ROAD_BEHIND, import_commonroad
+
+    text = (DATA / "ZAM_Tutorial-1_2_T-1.xml").read_text()
+    start = "<x>15.0</x>\n          <y>0.0</y>"
+    assert text.count(start) == 1  # the planning problem's initial position
+    at_start = text.replace(start, "<x>0.0</x>\n          <y>0.0</y>").encode()  # where lanelets 1-3 begin
+    sc = import_commonroad(at_start, drivable_area="road", name="at_start.xml")
+    assert any(f"continued straight back by {ROAD_BEHIND:g} m" in n for n in sc.source.notes)  # type: ignore[union-attr]
+    area = drivable_constraints(sc)
+    assert area is not None and area.start_violation <= 0.0
+    res = planner.plan(sc, options=GENEROUS)
+    assert res.status != "failed", res.message
+    assert res.info["local_solver"] == "stages"
+    assert area.check(res.trajectory.states) <= 0.01
+    behind = area.check(np.array([[-ROAD_BEHIND - 3.0, 0.0, 0.0, 0.0, 0.0]]))
+    assert behind > 0.0  # the continuation ends: the road is not endless
+
+
 def test_ipopt_pushed_off_the_road_stops_at_the_edge_within_a_centimetre() -> None:
     """The constraint as an NLP would use it: maximise y over a pose sequence pulled towards the grass."""
     area = drivable_constraints(two_lane_road())
