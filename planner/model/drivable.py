@@ -162,7 +162,7 @@ class _Union:
         a = np.vstack(polys) if polys else np.zeros((0, 2))
         b = np.vstack([np.roll(p, -1, axis=0) for p in polys]) if polys else np.zeros((0, 2))
         self.x0, self.y0, self.x1, self.y1 = a[:, 0], a[:, 1], b[:, 0], b[:, 1]
-        self.starts = np.cumsum([0] + [len(p) for p in polys[:-1]])
+        self.polygon_of = np.repeat(np.arange(len(polys)), [len(p) for p in polys])
         self.lo = a.min(axis=0) if polys else np.zeros(2)
         self.hi = a.max(axis=0) if polys else np.zeros(2)
 
@@ -174,15 +174,27 @@ class _Union:
         fx, fy = px.reshape(-1), py.reshape(-1)
         flat = inside.reshape(-1)
         box = np.flatnonzero((fx >= self.lo[0]) & (fx <= self.hi[0]) & (fy >= self.lo[1]) & (fy <= self.hi[1]))
-        step = max(1, _CHUNK // self.n_edges)
+        if not box.size:
+            return inside
+        # only edges that straddle a point's height to its right can be crossed by its ray
+        x0, y0, x1, y1 = self.x0, self.y0, self.x1, self.y1
+        ys = fy[box]
+        edges = np.flatnonzero((np.maximum(y0, y1) >= ys.min()) & (np.minimum(y0, y1) <= ys.max())
+                               & (np.maximum(x0, x1) >= fx[box].min()))
+        if not edges.size:
+            return inside
+        x0, y0, x1, y1 = x0[edges], y0[edges], x1[edges], y1[edges]
+        owner = self.polygon_of[edges]
+        starts = np.flatnonzero(np.concatenate([[True], owner[1:] != owner[:-1]]))
+        step = max(1, _CHUNK // edges.size)
         for i in range(0, box.size, step):
             idx = box[i: i + step]
             qx, qy = fx[idx, None], fy[idx, None]
-            crosses = (self.y0 > qy) != (self.y1 > qy)
+            crosses = (y0 > qy) != (y1 > qy)
             with np.errstate(divide="ignore", invalid="ignore"):
-                xint = self.x0 + (qy - self.y0) * (self.x1 - self.x0) / (self.y1 - self.y0)
+                xint = x0 + (qy - y0) * (x1 - x0) / (y1 - y0)
             hits = (crosses & (qx < xint)).astype(np.int32)
-            flat[idx] = np.any(np.add.reduceat(hits, self.starts, axis=1) % 2 == 1, axis=1)
+            flat[idx] = np.any(np.add.reduceat(hits, starts, axis=1) % 2 == 1, axis=1)
         return inside
 
 
@@ -199,6 +211,11 @@ def _distance_to_segments(px: np.ndarray, py: np.ndarray, segs: np.ndarray) -> n
             d = segment_distance_sq(fx[i: i + step, None], fy[i: i + step, None], cols)
             best[i: i + step] = np.min(d, axis=1)
     return np.asarray(np.sqrt(best)).reshape(shape)
+
+
+def _distance_to_each(x: float, y: float, segs: np.ndarray) -> np.ndarray:
+    """Distance [m] of the point ``(x, y)`` to each of ``segs`` (S, 4)."""
+    return np.asarray(np.sqrt(segment_distance_sq(x, y, [segs[:, j] for j in range(4)])))
 
 
 def _simplify(segs: list[np.ndarray], tol: float) -> list[np.ndarray]:
@@ -383,6 +400,30 @@ class DrivableArea:
     radius: float
     start_violation: float
     smoothing: float = SMOOTHING
+    near: tuple[float, float, float] = (0.0, 0.0, math.inf)
+    """``(x, y, reach)``: :attr:`near_boundary` holds the boundary segments within ``reach`` [m] of the
+    point ``(x, y)`` (the start; all segments by default)."""
+
+    @cached_property
+    def near_boundary(self) -> np.ndarray:
+        """The segments of :attr:`boundary` within :attr:`near`'s reach of its point."""
+        x, y, reach = self.near
+        if not math.isfinite(reach) or not len(self.boundary):
+            return self.boundary
+        return self.boundary[_distance_to_each(x, y, self.boundary) <= reach]
+
+    def distance(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
+        """Distance [m] of points (1-D) to the boundary: from the segments near the start where that is
+        exact (a segment beyond the reach is at least ``reach - |p - start|`` away), else from all."""
+        x, y, reach = self.near
+        segs = self.near_boundary
+        dist = _distance_to_segments(px, py, segs)
+        if segs is self.boundary:
+            return dist
+        unsure = np.flatnonzero(dist > reach - np.hypot(px - x, py - y))
+        if unsure.size:
+            dist[unsure] = _distance_to_segments(px[unsure], py[unsure], self.boundary)
+        return dist
 
     def disc_centres(self, x: Any, y: Any, heading: Any) -> list[tuple[Any, Any]]:
         """Centres ``(cx, cy)`` [m] of the body discs for rear-axle pose ``(x, y, heading)``."""
@@ -423,7 +464,7 @@ class DrivableArea:
         """Exact signed distance [m] of points to the union's boundary: positive inside, negative outside."""
         px, py = np.asarray(px, dtype=float), np.asarray(py, dtype=float)
         inside = self._union.contains(px, py)
-        dist = _distance_to_segments(px, py, self.boundary)
+        dist = self.distance(px.reshape(-1), py.reshape(-1)).reshape(px.shape)
         return np.where(inside, dist, -dist)
 
     @cached_property
@@ -437,29 +478,13 @@ class DrivableArea:
             out = np.maximum(out, self.radius - self.signed_distance(cx, cy))
         return out
 
-    def signed_distance_along(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
-        """:meth:`signed_distance` of a sequence of points (1-D, in order along a path), with the
-        inside test only where it can change: two consecutive points whose distances to the
-        boundary add up to more than the chord between them lie on one side of it (a boundary
-        point on the chord would be nearer to one of them), so one test per such run suffices."""
-        px, py = np.asarray(px, dtype=float).reshape(-1), np.asarray(py, dtype=float).reshape(-1)
-        dist = _distance_to_segments(px, py, self.boundary)
-        if px.size == 0:
-            return dist
-        chord = np.hypot(np.diff(px), np.diff(py))
-        run = np.concatenate([[0], np.cumsum(dist[:-1] + dist[1:] <= chord)])  # a new run where a side may change
-        first = np.flatnonzero(np.concatenate([[True], run[1:] != run[:-1]]))
-        inside = self._union.contains(px[first], py[first])[run]
-        return np.where(inside, dist, -dist)
-
     def check(self, states: np.ndarray) -> float:
-        """Largest violation [m] along ``states`` (rows ``[x, y, heading, ...]`` in path order, e.g.
-        ``Trajectory.states``): max over poses and discs of ``r - signed distance`` (0 inside)."""
+        """Largest violation [m] along ``states`` (rows ``[x, y, heading, ...]``, e.g. ``Trajectory.states``):
+        max over poses and discs of ``r - signed distance`` (0 inside)."""
         s = np.atleast_2d(np.asarray(states, dtype=float))
-        worst = 0.0
-        for cx, cy in self.disc_centres(s[:, 0], s[:, 1], s[:, 2]):
-            worst = max(worst, float(np.max(self.radius - self.signed_distance_along(cx, cy), initial=0.0)))
-        return worst
+        centres = self.disc_centres(s[:, 0], s[:, 1], s[:, 2])  # every disc in one call: its cost is per call
+        sd = self.signed_distance(np.stack([c[0] for c in centres]), np.stack([c[1] for c in centres]))
+        return float(np.max(self.radius - sd, initial=0.0))
 
 
 def drivable_polygons(scenario: Scenario) -> list[np.ndarray]:
@@ -525,8 +550,9 @@ def drivable_constraints(scenario: Scenario, smoothing: float = SMOOTHING) -> Dr
     if not len(boundary):
         raise ScenarioError([("drivable_area", "the polygons have no boundary (degenerate)")])
     x0, y0 = ego.position
-    d0 = np.sqrt(np.array([segment_distance_sq(x0, y0, s) for s in simplified]))
-    segments = simplified[d0 <= reach_radius(scenario)]
-    area = DrivableArea(tuple(polygons), boundary, segments, fp.offsets, fp.radius, 0.0, smoothing)
+    reach = reach_radius(scenario)
+    segments = simplified[_distance_to_each(x0, y0, simplified) <= reach]
+    near = (float(x0), float(y0), reach)
+    area = DrivableArea(tuple(polygons), boundary, segments, fp.offsets, fp.radius, 0.0, smoothing, near)
     start = area.check(np.array([[x0, y0, ego.heading]]))
-    return DrivableArea(tuple(polygons), boundary, segments, fp.offsets, fp.radius, start, smoothing)
+    return DrivableArea(tuple(polygons), boundary, segments, fp.offsets, fp.radius, start, smoothing, near)

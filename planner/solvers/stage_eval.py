@@ -98,8 +98,9 @@ class StageEvaluation:
     """:meth:`planner.solvers.stage_sqp.StageProblem.evaluate`: states (N + 1, 5), J1 [C^2 m^2/s^2 s],
     lateral excess [m/s^2]; ``poses`` (NM + 1, 4) the sample poses, ``road_excess`` the largest
     smooth road row ``g`` (:mod:`planner.model.drivable`, > 0 where a body disc leaves the road;
-    -inf without a road, :data:`planner.solvers.stage_road.ROAD_FAR` where every row is below
-    ``-ROAD_MARGIN``); ``terms`` each obstacle's J1_i."""
+    -inf without a road or where the evaluation left the rows out,
+    :data:`planner.solvers.stage_road.ROAD_FAR` where every row is below ``-ROAD_MARGIN``);
+    ``terms`` each obstacle's J1_i."""
 
     states: np.ndarray
     J1: float
@@ -245,9 +246,10 @@ class Evaluator:
         return self.psd.run(0, h.shape[0])
 
     def point(self, data: StageData, inputs: StageInputs, U: np.ndarray, level: int, bound: float,
-              bound_worst: float = math.inf) -> Iterate:
+              bound_worst: float = math.inf, with_road: bool = True) -> Iterate:
         """The roll-out of ``U`` with the sample costs of the pairs that can contribute there, and each
-        obstacle's term of J1 (``bound_worst``: level 2's bound on every term, the worst-off principle)."""
+        obstacle's term of J1 (``bound_worst``: level 2's bound on every term, the worst-off principle);
+        ``with_road=False`` leaves the road rows out (an evaluation checks the road exactly instead)."""
         n, m = self.key.steps, self.key.substeps
         xs, poses, lat = self.roll(data.x0, U, inputs.glob)
         X = xs.reshape(n + 1, NX).copy()
@@ -266,7 +268,7 @@ class Evaluator:
         viol = float(np.sum(np.maximum(np.abs(latm) - data.lateral_limit, 0.0)))
         viol += float(np.sum(np.maximum(-X[1:, 3], 0.0)))
         road = None
-        if self.road is not None:
+        if self.road is not None and with_road:
             # the road rows at the samples near the road's edge (the others are below -ROAD_MARGIN:
             # they bind nowhere and are kept as ROAD_FAR); sample 0 is the fixed start
             road = self.road.samples(inputs.drivable, P, inputs.near_road(P))

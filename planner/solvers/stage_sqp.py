@@ -423,17 +423,20 @@ class StageProblem:
                      trust=level in self.trust_region)
         return self._solve(data, warm.controls, mode, 1, None, warm)
 
-    def evaluate(self, data: StageData, controls: np.ndarray) -> StageEvaluation:
+    def evaluate(self, data: StageData, controls: np.ndarray, with_road: bool = False) -> StageEvaluation:
         """The roll-out of ``controls`` (N, 2) with J1 of eq. (12) on this problem's quadrature and
-        the largest violation of the lateral limit [m/s^2] at the sub-step ends."""
-        return evaluation_of(self.iterate(data, controls), data)
+        the largest violation of the lateral limit [m/s^2] at the sub-step ends; the smooth road rows
+        only ``with_road`` (the callers check the road exactly, on the poses)."""
+        return evaluation_of(self.iterate(data, controls, with_road=with_road), data)
 
-    def iterate(self, data: StageData, controls: np.ndarray, level: int = 1, bound: float = math.inf) -> Iterate:
+    def iterate(self, data: StageData, controls: np.ndarray, level: int = 1, bound: float = math.inf,
+                with_road: bool = True) -> Iterate:
         """The iterate at ``controls`` (N, 2): its roll-out, J1, the objective of ``level`` and the
-        path rows' violation (at level 2 with the J1 row of ``bound``)."""
+        path rows' violation (at level 2 with the J1 row of ``bound``; the road's only ``with_road``)."""
         inputs = self._inputs(data)
         with self._checkout() as ws:
-            return ws.evaluator.point(data, inputs, np.asarray(controls, dtype=float), level, bound)
+            return ws.evaluator.point(data, inputs, np.asarray(controls, dtype=float), level, bound,
+                                      with_road=with_road)
 
     def linearisation(self, data: StageData, controls: np.ndarray) -> tuple[Iterate, Linearisation]:
         """The level-1 iterate at ``controls`` (N, 2) and the stage derivatives one iteration condenses there."""

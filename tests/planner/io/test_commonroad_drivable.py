@@ -18,6 +18,7 @@ from planner.model.drivable import (
     boundary_segments,
     drivable_constraints,
     point_in_polygon,
+    segment_distance_sq,
 )
 from planner.model.severity import Footprint
 from tests.conftest import GENEROUS, street
@@ -78,6 +79,46 @@ def test_inside_and_outside_poses() -> None:
     turned = area.violation(np.array([10.0]), np.array([0.0]), np.array([math.pi / 2]))
     front = max(area.offsets)
     assert turned[0] == pytest.approx(max(0.0, front + r - 3.5), abs=1e-9)
+
+
+def _signed_distance(area: Any, px: np.ndarray, py: np.ndarray) -> np.ndarray:
+    """The signed distance by brute force: inside any polygon (even-odd), distance to every boundary segment."""
+    inside = np.any([point_in_polygon(px, py, poly) for poly in area.polygons], axis=0)
+    dist = np.sqrt(np.min([segment_distance_sq(px, py, seg) for seg in area.boundary], axis=0))
+    return np.asarray(np.where(inside, dist, -dist))
+
+
+@pytest.mark.parametrize("where", ["two lanes", "lanelet network"])
+def test_the_check_along_a_path_is_the_largest_exact_violation(where: str) -> None:
+    """check() takes every disc at once, with the boundary near the start: on paths that weave on and
+    off the road, at every speed, it equals the largest pointwise violation against the whole boundary."""
+    if where == "two lanes":
+        sc = two_lane_road()
+    else:
+        pytest.importorskip("commonroad", reason="needs the extra csplan[commonroad]")
+        from planner.io.commonroad import import_commonroad
+
+        sc = import_commonroad(DATA / "BEL_Putte-8_2_T-1.xml", drivable_area="road")
+    area = drivable_constraints(sc)
+    assert area is not None
+    path = planner.plan(sc).trajectory.states  # the road's course; random paths weave about it
+    normal = np.column_stack([-np.sin(path[:, 2]), np.cos(path[:, 2])])
+    rng = np.random.default_rng(7)
+    left = 0
+    for _ in range(150):
+        lateral = np.cumsum(rng.normal(0.0, rng.uniform(0.05, 0.5), len(path)))
+        xs, ys = path[:, 0] + lateral * normal[:, 0], path[:, 1] + lateral * normal[:, 1]
+        heading = path[:, 2] + rng.normal(0.0, 0.2, len(path))
+        states = np.column_stack([xs, ys, heading])
+        exact = max(0.0, max(float(np.max(area.radius - _signed_distance(area, cx, cy)))
+                             for cx, cy in area.disc_centres(xs, ys, heading)))
+        assert area.check(states) == pytest.approx(exact, abs=1e-12)
+        left += exact > 0.0
+    assert 10 <= left <= 140, left  # paths both on and off the road were checked
+    x0, y0, reach = area.near
+    far = np.array([[x0 + 2.0 * reach, y0 - 0.5 * reach, 0.3]])  # beyond the start's reach: the whole boundary
+    exact = max(float(np.max(area.radius - _signed_distance(area, cx, cy))) for cx, cy in area.disc_centres(*far.T))
+    assert area.check(far) == pytest.approx(max(exact, 0.0), abs=1e-12)
 
 
 def test_numpy_and_casadi_agree_and_the_gradient_is_finite() -> None:

@@ -146,7 +146,7 @@ def test_a_solve_keeps_the_road_where_the_same_solve_without_it_leaves_it() -> N
     held = prob.level1(data, start)
     assert free.status in ("optimal", "acceptable") and held.status in ("optimal", "acceptable"), held.message
     assert area.check(prob0.evaluate(data0, free.controls).poses) > 0.1
-    ev = prob.evaluate(data, held.controls)
+    ev = prob.evaluate(data, held.controls, with_road=True)
     assert ev.poses is not None and area.check(ev.poses) <= DRIVABLE_TOL
     _, fine = fine_states(road(3.0, obstacles=CAR), held.controls, 4 * key.substeps)
     assert area.check(fine) <= DRIVABLE_TOL
