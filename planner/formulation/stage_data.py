@@ -15,6 +15,7 @@ import numpy as np
 from planner.formulation.layout import ConstraintLayout, ProblemKey
 from planner.formulation.problem import WORST_OFF_TIE, objective_weights
 from planner.formulation.transcription import Transcription
+from planner.model.drivable import DrivableArea
 from planner.model.vehicle import NU
 
 
@@ -49,6 +50,8 @@ class StageData:
     principle: str = "total"
     groups: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     """(S,) the obstacle each slot belongs to (-1: empty); empty: slot i is obstacle i."""
+    area: DrivableArea | None = field(default=None, compare=False, repr=False)
+    """The drivable area itself (its polygons tell a road row's side: :mod:`planner.solvers.stage_road`)."""
 
     @staticmethod
     def from_transcription(tr: Transcription, regularisation: float = 1e-4) -> StageData:
@@ -77,6 +80,7 @@ class StageData:
             drivable=np.asarray(p.drivable, dtype=float).copy(),
             principle=tr.principle,
             groups=np.asarray(tr.slot_obstacle, dtype=np.int64).copy(),
+            area=tr.drivable,
         )
 
     @property

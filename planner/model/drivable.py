@@ -467,6 +467,10 @@ class DrivableArea:
         dist = self.distance(px.reshape(-1), py.reshape(-1)).reshape(px.shape)
         return np.where(inside, dist, -dist)
 
+    def contains(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
+        """Whether each point (any equal shapes) lies in the drivable area (the exact polygons)."""
+        return self._union.contains(np.asarray(px, dtype=float), np.asarray(py, dtype=float))
+
     @cached_property
     def _union(self) -> _Union:
         return _Union(self.polygons)

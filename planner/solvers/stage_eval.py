@@ -22,7 +22,7 @@ from planner.model.drivable import block_geometry
 from planner.model.vehicle import NX
 from planner.solvers._buffers import BlockCall, FunctionCall
 from planner.solvers.stage_kernel import NPOSE, NZ, PAIR_IN, StageFunctions
-from planner.solvers.stage_road import RoadCall, RoadGeometry, near_road
+from planner.solvers.stage_road import RoadCall, RoadGeometry, near_road, signed_rows
 
 PRUNE_REACH = 36.0 ** 0.25
 """exp(-(e/d)^4) < 2.4e-16 once e > d * 36^(1/4): beyond that reach a slot adds cs^2 < 6e-32 C^2 V_r^2
@@ -47,8 +47,8 @@ class Iterate:
     lateral accelerations ``lat`` (N, M), J1 of eq. (12), the objective ``f`` of its level and the
     path rows' violation ``viol`` (l1; at level 2 with the J1 row of eq. (16)); ``poses`` (NM + 1, 4)
     the poses of the samples and ``pairs`` the (sample, slot) pairs of each shape that can contribute
-    there (:meth:`StageInputs.pairs`); ``road`` (NM + 1, K) the road rows ``g`` at the samples
-    (``None`` without a drivable area; sample 0 is the fixed start); ``terms`` J1 per obstacle.  At
+    there (:meth:`StageInputs.pairs`); ``road`` (NM + 1, K) the road rows at the samples, signed by
+    the discs' sides (``None`` without a drivable area; sample 0 is the fixed start); ``terms`` J1 per obstacle.  At
     level 2 under the worst-off principle the violation has each obstacle's row ``log(J1_i / bound_worst)``."""
 
     U: np.ndarray
@@ -63,6 +63,9 @@ class Iterate:
     road: np.ndarray | None = None
     terms: np.ndarray = field(default_factory=lambda: np.zeros(0))
     """(G,) each obstacle's term J1_i of eq. (12) (they sum to J1)."""
+    road_scale: np.ndarray | None = None
+    """(NM + 1, K) the factors from the Jacobians of the road formula to those of the signed rows
+    ``road`` (:func:`planner.solvers.stage_road.signed_rows`)."""
 
     def merit(self, nu: float) -> float:
         """The l1 merit ``f + nu * viol``."""
@@ -138,6 +141,7 @@ class StageInputs:
         self.key = key
         self.glob = np.asarray(data.glob, dtype=float)
         self.drivable = np.asarray(data.drivable, dtype=float)
+        self.area = data.area
         self.road_geometry: RoadGeometry | None = None
         if key.n_segments > 0:
             self.road_geometry = block_geometry(self.drivable, key.n_discs, key.n_segments)
@@ -166,6 +170,17 @@ class StageInputs:
     def pair_groups(self, pairs: PairSet) -> np.ndarray:
         """The obstacle of each pair of ``pairs``."""
         return np.asarray(self.used_group[pairs.row % max(self.n_used, 1)])
+
+    def outside(self, poses: np.ndarray) -> np.ndarray:
+        """(NM + 1, K) which body discs at the sample ``poses`` lie off the road (the exact polygons;
+        none without them, and none at the fixed start)."""
+        out = np.zeros((poses.shape[0], self.key.n_discs), dtype=bool)
+        if self.area is None:
+            return out
+        centres = self.area.disc_centres(poses[1:, 0], poses[1:, 1], poses[1:, 2])
+        inside = self.area.contains(np.stack([c[0] for c in centres]), np.stack([c[1] for c in centres]))
+        out[1:] = ~inside.T
+        return out
 
     def near_road(self, poses: np.ndarray) -> np.ndarray:
         """The samples where a road row may be above ``-ROAD_MARGIN`` (:func:`planner.solvers.stage_road.near_road`)."""
@@ -267,17 +282,20 @@ class Evaluator:
         f = stage_objective(data, level, j1, U, terms)
         viol = float(np.sum(np.maximum(np.abs(latm) - data.lateral_limit, 0.0)))
         viol += float(np.sum(np.maximum(-X[1:, 3], 0.0)))
-        road = None
+        road = scale = None
         if self.road is not None and with_road:
-            # the road rows at the samples near the road's edge (the others are below -ROAD_MARGIN:
-            # they bind nowhere and are kept as ROAD_FAR); sample 0 is the fixed start
-            road = self.road.samples(inputs.drivable, P, inputs.near_road(P))
+            # the road rows at the samples near the road's edge or off it (the others are below
+            # -ROAD_MARGIN: they bind nowhere and are kept as ROAD_FAR); sample 0 is the fixed start
+            off = inputs.outside(P)
+            whole = off.any(axis=1)
+            g = self.road.samples(inputs.drivable, P, inputs.near_road(P) | whole, whole)
+            road, scale = signed_rows(g, off, float(inputs.drivable[0]))
             viol += float(np.sum(np.maximum(road[1:], 0.0)))
         if level == 2:
             viol += max(j1_row(j1, bound, data)[0], 0.0)
             if math.isfinite(bound_worst):
                 viol += sum(max(j1_row(float(t), bound_worst, data)[0], 0.0) for t in terms if t > bound_worst)
-        return Iterate(U.copy(), X, c, latm, j1, f, viol, P, pairs, road, terms)
+        return Iterate(U.copy(), X, c, latm, j1, f, viol, P, pairs, road, terms, scale)
 
     def linearise(self, inputs: StageInputs, pt: Iterate, weights: np.ndarray | None = None,
                   row_groups: np.ndarray | None = None) -> Linearisation:
@@ -307,7 +325,11 @@ class Evaluator:
         JL = jlat.reshape(n, NZ, self.key.substeps).transpose(0, 2, 1).copy()
         JR = JRN = None
         if self.road is not None and pt.road is not None:
-            JR, JRN = self.road.jacobians(inputs.drivable, inputs.glob, pt.X, pt.U, pt.poses, pt.road)
+            whole = None if pt.road_scale is None else (pt.road_scale != 1.0).any(axis=1)
+            JR, JRN = self.road.jacobians(inputs.drivable, inputs.glob, pt.X, pt.U, pt.poses, pt.road, whole)
+            if pt.road_scale is not None:  # the signed rows' Jacobians (a row off the road pulls back)
+                JR *= pt.road_scale[:-1].reshape(n, -1)[:, :, None]
+                JRN *= pt.road_scale[-1][:, None]
         lin = Linearisation(A, H1, g1, total[-1, 1 + NPOSE:].reshape(NPOSE, NPOSE).copy(),
                             total[-1, 1: 1 + NPOSE].copy(), JL, JR, JRN, weighted=weights is not None)
         if row_groups is not None and row_groups.size:

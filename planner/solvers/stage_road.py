@@ -24,6 +24,25 @@ violation grow, so the line search backtracks and the next QP has the row."""
 ROAD_FAR = -1e3
 """The value a road row is given where it is certainly below ``-ROAD_MARGIN`` (not evaluated)."""
 
+OUTSIDE_FLOOR = 1e-3
+"""The least distance [m] a row outside the road is taken to be from the edge (its slope's scale)."""
+
+
+def signed_rows(g: np.ndarray, outside: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """The road rows signed by their disc's side, and the factors that turn the Jacobians of ``g``
+    into theirs: inside the road a row is ``g`` (factor 1); outside it is ``r + d``, ``d`` the
+    distance to the edge recovered from ``g = (r^2 - d^2) / (2 r)`` (the formula's nearest-segment
+    term), with the factor ``dd/dg = -r / d``.
+
+    ``g`` alone peaks at the edge and falls beyond it (a disc wholly off the road looks as good as
+    one on it, and the step that reduces ``g`` outside moves the disc further out).  Signed, a row
+    outside grows with the distance, so a start or a trial point off the road is pulled back.  It
+    jumps from ``r / 2`` to ``r`` across the edge (the merit only ever penalises leaving).  Beyond a
+    few metres ``g`` reaches its floor ``-F`` and the recovered distance stops growing."""
+    d = np.sqrt(np.maximum(radius * radius - 2.0 * radius * g, OUTSIDE_FLOOR ** 2))
+    return np.where(outside, radius + d, g), np.where(outside, -radius / d, 1.0)
+
+
 RoadGeometry = tuple[float, float, np.ndarray, np.ndarray]
 """:func:`planner.model.drivable.block_geometry` of a drivable-area block: disc radius, smoothing,
 disc offsets (K,), the switched-on segments (S', 4)."""
@@ -106,18 +125,25 @@ class RoadCall:
         g = -(-idx.size // width)
         return np.concatenate([idx, np.full(g * width - idx.size, idx[-1])]).reshape(g, width)
 
-    def samples(self, drivable: np.ndarray, poses: np.ndarray, near: np.ndarray) -> np.ndarray:
+    def samples(self, drivable: np.ndarray, poses: np.ndarray, near: np.ndarray,
+                whole: np.ndarray | None = None) -> np.ndarray:
         """(NM + 1, K) rows at ``poses`` of the block ``drivable``: evaluated where ``near``,
-        :data:`ROAD_FAR` elsewhere."""
+        :data:`ROAD_FAR` elsewhere; with all segments where ``whole`` (a disc off the road may be
+        beyond the reach of the segments the near functions take)."""
         out = np.full((poses.shape[0], self.k), ROAD_FAR)
         idx = np.flatnonzero(near)
         if not idx.size:
             return out
         self.block[:] = drivable
-        if self.near is None:
+        if self.near is None or (whole is not None and whole[idx].all()):
             self.sample.stage[: idx.size] = poses[idx]
             out[idx] = self.sample.run(0, idx.size)
             return out
+        if whole is not None and whole[idx].any():
+            every = idx[whole[idx]]
+            self.sample.stage[: every.size] = poses[every]
+            out[every] = self.sample.run(0, every.size)
+            idx = idx[~whole[idx]]
         geo = self._geometry(drivable)
         call = self.near[0]
         groups = self._groups(idx, call.width)
@@ -129,11 +155,13 @@ class RoadCall:
         return out
 
     def jacobians(self, drivable: np.ndarray, glob: np.ndarray, X: np.ndarray, U: np.ndarray,
-                  poses: np.ndarray | None, road: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The Jacobians of the rows ``road`` (NM + 1, K) of the roll-out ``X`` (N + 1, 5), ``U`` (N, 2)
-        with sample poses ``poses``: ``JR`` (N, M K, 7) and ``JRN`` (K, 4) of
-        :class:`planner.solvers.stage_eval.Linearisation`, zero at stages with no row above
-        ``-ROAD_MARGIN`` (their rows are not passed to the QP)."""
+                  poses: np.ndarray | None, road: np.ndarray, whole: np.ndarray | None = None
+                  ) -> tuple[np.ndarray, np.ndarray]:
+        """The Jacobians of the formula's rows where ``road`` (NM + 1, K) is above ``-ROAD_MARGIN``,
+        of the roll-out ``X`` (N + 1, 5), ``U`` (N, 2) with sample poses ``poses``: ``JR`` (N, M K, 7)
+        and ``JRN`` (K, 4) of :class:`planner.solvers.stage_eval.Linearisation`, zero at stages with
+        no such row (their rows are not passed to the QP); with all segments at the stages with a
+        sample where ``whole`` (NM + 1,)."""
         n, m, k = self.n, self.m, self.k
         live = road > -ROAD_MARGIN
         live[0] = False  # the fixed start
@@ -143,9 +171,14 @@ class RoadCall:
         stages = np.flatnonzero(live[:-1].reshape(n, m * k).any(axis=1))
         if stages.size:
             self.glob[:] = glob
-            if self.near is None or poses is None:
+            every = np.zeros(stages.size, dtype=bool) if whole is None else \
+                whole[:-1].reshape(n, m).any(axis=1)[stages]
+            if self.near is None or poses is None or every.all():
                 self._stages(self.stage, X, U, stages, jr)
             else:
+                if every.any():
+                    self._stages(self.stage, X, U, stages[every], jr)
+                    stages = stages[~every]
                 geo = self._geometry(drivable)
                 call = self.near[1]
                 groups = self._groups(stages, call.width)

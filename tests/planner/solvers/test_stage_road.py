@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import shutil
 from pathlib import Path
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -23,7 +24,7 @@ from planner.formulation.transcription import DRIVABLE_TOL, transcribe
 from planner.model.drivable import NEAR_FAR, SMOOTHING
 from planner.search.seeds import make_seeds
 from planner.solvers.stage_kernel import ROAD_NEAR_SLOTS, road_block_functions, road_functions, stage_functions
-from planner.solvers.stage_road import ROAD_FAR, ROAD_MARGIN
+from planner.solvers.stage_road import ROAD_FAR, ROAD_MARGIN, signed_rows
 from planner.solvers.stage_sqp import StageProblem
 from tests.planner.solvers.test_node_grid_drivable import road
 
@@ -35,6 +36,17 @@ def _case(half_width: float = 3.0, drivable: str = "road") -> tuple[object, Stag
     sc = sc.model_copy(update={"drivable_area": drivable})
     tr = transcribe(sc, PlannerOptions())
     return tr, StageData.from_transcription(tr), StageProblem(tr.key, kernel="sx")
+
+
+def _signed(area: Any, poses: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The rows the solver should have from the formula's ``g`` at ``poses`` (NM + 1, 4): signed by
+    each disc's side by the exact polygons (not at the fixed start), their Jacobian factors, and
+    which discs are off the road."""
+    off = np.zeros_like(g, dtype=bool)
+    for j, (cx, cy) in enumerate(area.disc_centres(*poses[1:, :3].T)):
+        off[1:, j] = ~area.contains(cx, cy)
+    want, scale = signed_rows(g, off, area.radius)
+    return want, scale, off
 
 
 def _left(n: int, steer: float) -> np.ndarray:
@@ -109,19 +121,36 @@ def test_the_rows_near_the_edge_are_the_full_rows_and_the_others_below_the_margi
     pt, lin = prob.linearisation(data, u)
     assert pt.road is not None and lin.JR is not None and lin.JRN is not None
     g = np.asarray(value(pt.poses.T, data.drivable)).T  # type: ignore[union-attr]
+    want, scale, off = _signed(tr.drivable, pt.poses, g)  # type: ignore[attr-defined, arg-type]
     near = pt.road != ROAD_FAR
-    np.testing.assert_allclose(pt.road[near], g[near], atol=1e-12)
-    assert np.all(g[~near] < -ROAD_MARGIN)
+    np.testing.assert_allclose(pt.road[near], want[near], atol=1e-12)
+    assert np.all(g[~near] < -ROAD_MARGIN) and not off[~near].any()
     _, jac, jn = (np.asarray(a) for a in deriv(pt.X.T, u.T, data.glob, data.drivable))
-    jr = jac.reshape(k * m, n, 7).transpose(1, 0, 2)  # (stage, row, z)
+    jr = jac.reshape(k * m, n, 7).transpose(1, 0, 2) * scale[:-1].reshape(n, m * k)[:, :, None]  # (stage, row, z)
     live = (pt.road > -ROAD_MARGIN)
     live[0] = False
     stage_live = live[:-1].reshape(n, m * k).any(axis=1)
     np.testing.assert_allclose(lin.JR[stage_live], jr[stage_live], atol=1e-12)
     if live[-1].any():
-        np.testing.assert_allclose(lin.JRN[:, :3], jn[:, :3], atol=1e-12)
+        np.testing.assert_allclose(lin.JRN[:, :3], jn[:, :3] * scale[-1][:, None], atol=1e-12)
     if steer == 0.1:
         assert near.any() and (~near).any()  # both kinds of samples occur
+        assert off.any()  # and this path leaves the road
+
+
+def test_a_road_row_off_the_road_grows_with_the_distance_to_its_edge() -> None:
+    """Signed by its side, a disc's row is r + d off the road (d its distance to the edge): it keeps
+    growing where the formula alone falls again, and its slope points back onto the road."""
+    r = 0.9
+    d = np.array([0.0, 0.3, 0.9, 2.0])
+    g = (r * r - d * d) / (2.0 * r)  # the formula's nearest-segment term
+    inside, _ = signed_rows(g, np.zeros(4, dtype=bool), r)
+    outside, scale = signed_rows(g, np.ones(4, dtype=bool), r)
+    np.testing.assert_allclose(inside, g)  # on the road nothing changes
+    np.testing.assert_allclose(outside[1:], r + d[1:])
+    assert np.all(np.diff(outside) > 0.0) and np.all(np.diff(g) < 0.0)
+    dg_dd = -d[1:] / r
+    np.testing.assert_allclose(scale[1:] * dg_dd, 1.0)  # d(row)/d(distance) = 1 off the road
 
 
 def test_without_a_drivable_area_there_are_no_road_rows() -> None:
@@ -233,14 +262,15 @@ def test_with_many_segments_the_rows_use_the_near_ones_and_equal_the_full_rows(s
     pt, lin = prob.linearisation(data, u)
     assert pt.road is not None and lin.JR is not None
     g = np.asarray(value(pt.poses.T, data.drivable)).T  # type: ignore[union-attr]
+    want, scale, _ = _signed(tr.drivable, pt.poses, g)  # type: ignore[arg-type]
     near = pt.road != ROAD_FAR
     tol = SMOOTHING * math.exp(-NEAR_FAR)
-    live = g > -ROAD_MARGIN
+    live = want > -ROAD_MARGIN
     assert (near & live).sum() > 10
-    np.testing.assert_allclose(pt.road[near & live], g[near & live], atol=tol)
+    np.testing.assert_allclose(pt.road[near & live], want[near & live], atol=tol)
     assert np.all(pt.road[near & ~live] < -ROAD_MARGIN)
     _, jac, _ = (np.asarray(a) for a in deriv(pt.X.T, u.T, data.glob, data.drivable))
-    jr = jac.reshape(k * m, n, 7).transpose(1, 0, 2)
+    jr = jac.reshape(k * m, n, 7).transpose(1, 0, 2) * scale[:-1].reshape(n, m * k)[:, :, None]
     rows = live.copy()
     rows[0] = False
     rows = rows[:-1].reshape(n, m * k)  # the rows above -ROAD_MARGIN (the others bind nowhere)
