@@ -287,7 +287,7 @@ class Evaluator:
             # the road rows at the samples near the road's edge or off it (the others are below
             # -ROAD_MARGIN: they bind nowhere and are kept as ROAD_FAR); sample 0 is the fixed start
             off = inputs.outside(P)
-            whole = off.any(axis=1)
+            whole = np.asarray(off.any(axis=1))
             g = self.road.samples(inputs.drivable, P, inputs.near_road(P) | whole, whole)
             road, scale = signed_rows(g, off, float(inputs.drivable[0]))
             viol += float(np.sum(np.maximum(road[1:], 0.0)))
@@ -325,7 +325,7 @@ class Evaluator:
         JL = jlat.reshape(n, NZ, self.key.substeps).transpose(0, 2, 1).copy()
         JR = JRN = None
         if self.road is not None and pt.road is not None:
-            whole = None if pt.road_scale is None else (pt.road_scale != 1.0).any(axis=1)
+            whole = None if pt.road_scale is None else np.asarray((pt.road_scale != 1.0).any(axis=1))
             JR, JRN = self.road.jacobians(inputs.drivable, inputs.glob, pt.X, pt.U, pt.poses, pt.road, whole)
             if pt.road_scale is not None:  # the signed rows' Jacobians (a row off the road pulls back)
                 JR *= pt.road_scale[:-1].reshape(n, -1)[:, :, None]

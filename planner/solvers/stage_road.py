@@ -172,7 +172,7 @@ class RoadCall:
         if stages.size:
             self.glob[:] = glob
             every = np.zeros(stages.size, dtype=bool) if whole is None else \
-                whole[:-1].reshape(n, m).any(axis=1)[stages]
+                np.asarray(whole[:-1].reshape(n, m).any(axis=1))[stages]
             if self.near is None or poses is None or every.all():
                 self._stages(self.stage, X, U, stages, jr)
             else:
