@@ -16,11 +16,13 @@ with ``tau`` (5 cm) is a smooth maximum that over-estimates the true maximum by 
 by about 3.5 cm in a lane exactly as wide as the disc.  The constant ``-F`` (F = 10 m) keeps the
 log finite where no segment is near.
 
-"Inside" itself is not a constraint: the start is inside (:attr:`DrivableArea.start_violation`
+"Inside" itself is not part of ``g``: the start is inside (:attr:`DrivableArea.start_violation`
 says by how much it is not), and a converged path moves its disc centres continuously (shooting
 nodes a few decimetres apart, discs over a metre wide), so it cannot cross the boundary without
-passing within ``r`` of it.  :meth:`DrivableArea.check` tests the exact condition (point in
-polygon and true distances) for the acceptance check "the path keeps it within 1 cm".
+passing within ``r`` of it.  The stage SQP signs its rows by the exact side of each disc
+(:func:`planner.solvers.stage_road.signed_rows`), so that an iterate off the road is pulled back.
+:meth:`DrivableArea.check` tests the exact condition (point in polygon and true distances) for
+the acceptance check "the path keeps it within 1 cm".
 
 Cost: one term per boundary segment and disc at every sample.  Segments that the ego cannot reach
 within the horizon (start distance beyond the largest travel plus the body) are pruned, so a

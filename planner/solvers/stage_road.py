@@ -1,9 +1,12 @@
 """The road rows of the stage problem: every body disc keeps ``g <= 0`` (:mod:`planner.model.drivable`)
-at the samples 1..NM, evaluated only near the road's edge, and their condensed rows in the QP.
+at the samples 1..NM, evaluated only near the road's edge or off the road, and their condensed rows
+in the QP.
 
-The rows are compiled with the stage functions (:func:`planner.solvers.stage_kernel.road_block_functions`).
-They count in the merit's violation (a trial step that leaves the road is backtracked) and, where a
-step can make them bind (``g > -ROAD_MARGIN``), in the QP (:mod:`planner.solvers.stage_qp`).
+The rows are compiled with the stage functions (:func:`planner.solvers.stage_kernel.road_block_functions`)
+and signed by each disc's side (:func:`signed_rows`).  They count in the merit's violation (a trial
+step that leaves the road is backtracked) and, where a step can make them bind (above
+``-ROAD_MARGIN``), in the QP (:mod:`planner.solvers.stage_qp`): per stage and disc the sample with
+the largest row (:func:`road_rows`).
 """
 
 from __future__ import annotations
@@ -21,6 +24,9 @@ ROAD_MARGIN = 1.5
 """A road row whose g (about the disc's clearance to the road's edge, negated [m]) is above this can
 bind after one step and is passed to the QP; one that a step moves further makes the trial point's
 violation grow, so the line search backtracks and the next QP has the row."""
+ROAD_ACTIVE = 0.1
+"""A road row above ``-ROAD_ACTIVE`` [m] goes to the QP whether or not it is its stage's largest: where
+the path runs along the edge, several samples of a stage bind at once."""
 ROAD_FAR = -1e3
 """The value a road row is given where it is certainly below ``-ROAD_MARGIN`` (not evaluated)."""
 
@@ -201,8 +207,9 @@ class RoadCall:
 
 
 def _worst_samples(road: np.ndarray, n: int, m: int) -> np.ndarray:
-    """The rows the QP takes of ``road`` (NM + 1, K): per stage and disc the sample of the largest
-    ``g`` (of samples 1..NM, as indices into ``road[1:]``, sample-major), and the end pose's rows.
+    """The rows the QP takes of ``road`` (NM + 1, K) besides those about to bind (:data:`ROAD_ACTIVE`):
+    per stage and disc the sample of the largest ``g`` (of samples 1..NM, as indices into
+    ``road[1:]``, sample-major), and the end pose's rows.
 
     A stage's sub-step samples lie centimetres apart, so their rows for one disc are nearly
     parallel: passing them all makes the QP degenerate (DAQP cycles through rows that swap in and
@@ -228,7 +235,7 @@ def road_rows(JR: np.ndarray, JRN: np.ndarray, road: np.ndarray, Gz: np.ndarray,
     vals = road[1:].reshape(-1)
     k = JRN.shape[0]
     sel = _worst_samples(road, JR.shape[0], JR.shape[1] // k)
-    sel = sel[vals[sel] > -ROAD_MARGIN]
+    sel = np.union1d(sel[vals[sel] > -ROAD_MARGIN], np.flatnonzero(vals > -ROAD_ACTIVE))
     if sel.size == 0:
         return None
     n_stage = vals.size - k  # rows at the sub-step starts of the stages (sample 0's left out)
