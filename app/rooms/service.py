@@ -175,10 +175,14 @@ class RoomService:
         if phase not in PHASES:
             raise ValueError(f"phase must be one of {', '.join(PHASES)}")
         if phase == "choose":
-            check_choosable(code, self.scenario(self.room(code)))
+            current = self.room(code)
+            scenario = self.scenario(current)
+            check_choosable(code, scenario)
+            # the pairs are started (in the background: a few seconds) before the phase is stored: a
+            # tab that then sees 'choose' finds them being made, or why they could not be, and does
+            # not start them again (which would hide that failure behind a second attempt)
+            self.pairs.prepare(code, current.round, scenario)
         room = self.store.set_phase(code, phase)
-        if phase == "choose":
-            self.pairs.prepare(code, room.round, self.scenario(room))  # in the background: a few seconds
         if phase == "reveal":
             self._warmer.submit(self._warm_group, code, room.round)  # the results are ready when asked for
         self._changed(code, "phase")

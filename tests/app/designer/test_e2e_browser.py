@@ -216,7 +216,7 @@ def test_designer_in_browser(designer: Any, tmp_path: Path) -> None:
     out_dir.mkdir(exist_ok=True)
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        page_a, frame_a, client_a = _open_designer(browser, url, vport, (1500, 950), server)
+        page_a, frame_a, client_a = _open_designer(browser, url, vport, (1200, 760), server)
         assert len(server.clients) == 1
         client_a.replanner.wait_current(PLAN_TIMEOUT)
         frame_a.wait_for_function(
@@ -319,16 +319,16 @@ def test_designer_in_browser(designer: Any, tmp_path: Path) -> None:
         shutil.copy(shot, out_dir / "designer_e2e.png")
         assert shot.stat().st_size > 50_000  # a rendered scene, not a blank page
 
-        # ------------------------------------------------------------ two more browsers join, each its own copy
+        # ------------------------------------------------------------ another browser joins, with its own copy
         # Tab A is frozen meanwhile (as a backgrounded tab is): its idle software-WebGL GPU process
-        # would otherwise take a core from the two tabs starting up beside the rest of the suite.
+        # would otherwise take a core from the tab starting up beside the rest of the suite.  (That
+        # the first plans of tabs that join with one scenario are one solve is tested without a
+        # browser: tests/app/designer/test_many_participants.py.)
         cdp_a = page_a.context.new_cdp_session(page_a)
         cdp_a.send("Page.setWebLifecycleState", {"state": "frozen"})
         known = set(server.clients)
         joined: list[Any] = []
-        # one after the other, each closed once checked: on a loaded 2-core machine two software-
-        # WebGL tabs starting at once can take minutes (the server's share is well under a second)
-        for size in ((960, 600), (800, 520)):
+        for size in ((960, 600),):
             ctx = browser.new_context(viewport={"width": size[0], "height": size[1]})
             page = ctx.new_page()
             page.goto(url)
@@ -345,9 +345,7 @@ def test_designer_in_browser(designer: Any, tmp_path: Path) -> None:
             pos_b = frame_b.evaluate("() => window.__viserMutable.nodePoseData['/obs/static_car_3'].position")
             assert pos_b[:2] == pytest.approx([x0, y0], abs=1e-6)
             ctx.close()
-        # the joiners' first plans were one solve (the same scenario), sent after their scenes
-        assert joined[0].replanner.state.result is joined[1].replanner.state.result
-        for c in joined:
+        for c in joined:  # the scene was sent before the first plan
             assert c.timeline["scene_sent"] <= c.timeline["first_plan_sent"]
         cdp_a.send("Page.setWebLifecycleState", {"state": "active"})
         pos_a = frame_a.evaluate("() => window.__viserMutable.nodePoseData['/obs/static_car_3'].position")
@@ -366,7 +364,7 @@ def test_designer_in_browser(designer: Any, tmp_path: Path) -> None:
         "latencies_ms": [round(x, 1) for x in measured],
         "median_ms": round(statistics.median(measured), 1),
         "server_side_s": [round(x, 3) for x in client_a.latencies],
-        "join_s": {"what": "two more tabs joining (one after the other) while the first is connected: "
+        "join_s": {"what": "another tab joining while the first is connected: "
                            "seconds from connect (server side) to scene and first "
                            "plan handed to viser, and to the plan drawn in the browser", "tabs": join_figures},
     }

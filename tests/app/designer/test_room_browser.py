@@ -58,7 +58,7 @@ class Tab:
 
     def __init__(self, browser: Any, url: str, vport: int, dpr: float, ready: str) -> None:
         """``ready``: the label of an element whose presence says the page has come up."""
-        self.page = browser.new_context(viewport={"width": 1400, "height": 900}).new_page()
+        self.page = browser.new_context(viewport={"width": 1100, "height": 720}).new_page()
         self.page.set_default_timeout(UI_TIMEOUT_MS)
         designer = f"http://127.0.0.1:{vport}/**"
         self.page.route(designer, lambda route: route.abort())

@@ -72,14 +72,20 @@ def no_automatic_gc() -> Iterator[None]:
             gc.enable()
 
 
-def _alive() -> dict[str, int]:
-    """How many objects of each session type exist (listing them collects nothing)."""
+def _alive(besides: set[int] | None = None) -> dict[str, int]:
+    """How many objects of each session type exist (listing them collects nothing), leaving out
+    those whose ids are in ``besides`` (what earlier tests in this process still hold)."""
     counts = dict.fromkeys((t.__name__ for t in SESSION_TYPES), 0)
     for o in gc.get_objects():
         for t in SESSION_TYPES:
-            if isinstance(o, t):
+            if isinstance(o, t) and (besides is None or id(o) not in besides):
                 counts[t.__name__] += 1
     return counts
+
+
+def _alive_ids() -> set[int]:
+    """The ids of the session objects alive now."""
+    return {id(o) for o in gc.get_objects() if isinstance(o, SESSION_TYPES)}
 
 
 def _designer_threads() -> set[threading.Thread]:
@@ -111,13 +117,15 @@ def test_clients_that_left_leave_nothing_behind(no_automatic_gc: None) -> None:
     sweeps = GatedExecutor()  # plans nothing until cancelled
     runner = SweepRunner(lambda: sweeps, max_running=1)
     ds = DesignerServer(planner, library, port=0, panels=sweep_panels(runner))
-    before, threads_before = _alive(), _designer_threads()
+    # what earlier tests in this process still hold (another test's designer may be shutting down)
+    earlier, threads_before = _alive_ids(), _designer_threads()
     url = f"ws://127.0.0.1:{ds.start()}"
     try:
         asyncio.run(_come_and_go(ds, url, planner, library))
         assert ds.collector.wait_idle(WAIT_CEILING_S)
         assert not ds.clients and ds.server is not None and not ds.server.get_clients()
-        assert _alive() == before, "sessions of clients that left are still alive"
+        assert not any(_alive(earlier).values()), ("sessions of clients that left are still alive",
+                                                   _alive(earlier))
         assert ds.collector.given_up == 0
         asyncio.run(_until(lambda: _designer_threads() <= threads_before))
         assert all(f.cancelled() or f.done() for _s, f in planner.submitted), "a solve of a tab that left is queued"
