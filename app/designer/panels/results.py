@@ -175,14 +175,11 @@ class ResultsPanel(Panel):
             if not state.current:
                 lines.append("*The path shown (faded) belongs to an earlier edit.*")
             level1 = LEVEL1_WORDS.get(r.principle, LEVEL1_WORDS["total"])
-            lines.append(f"**J1\\*** = {r.J1_level1:.4g} ({level1}, level 1) · **J1** = "
-                         f"{r.J1_level2:.4g}, **J2** = {r.J2_level2:.4g} (steering effort of the chosen path, "
-                         f"level 2, ε = {scenario.epsilon:g})")
+            lines.append(f"**J1\\*** = {r.J1_level1:.4g} {J1_UNIT} ({level1}, level 1) · **J1** = "
+                         f"{r.J1_level2:.4g} {J1_UNIT}, **J2** = {r.J2_level2:.4g} (steering effort of the chosen "
+                         f"path, level 2, ε = {scenario.epsilon:g})")
             lines.append(principle_lines(r))
-            tm = r.timing
-            parts = [f"{k.removesuffix('_s')} {v:.2f} s" for k, v in tm.items() if k != "total_s"]
-            lines.append(f"**Timing:** solve {tm.get('total_s', float('nan')):.2f} s ({', '.join(parts)})"
-                         + (f"; edit → result {state.solve_wall_s:.2f} s" if state.solve_wall_s else ""))
+            lines.append(timing_line(r.timing, state.solve_wall_s))
             top = [c for c in r.top_contributors(5) if c[2] >= 0.005]
             if top:
                 lines.append("**Top severity contributors** (share of J1, peak cs):")
@@ -215,6 +212,15 @@ class ResultsPanel(Panel):
                                 np.degrees(np.r_[l2.controls[:, 1], l2.controls[-1, 1]]))
         self.plot_speed.data = (l2.t, l2.states[:, 3], l1.states[:, 3])
         self.plot_accel.data = (l2.t[:-1], l2.controls[:, 0], l1.controls[:, 0])
+
+
+def timing_line(timing: dict[str, float], wall_s: float | None) -> str:
+    """The plan's timing in words: its ``..._s`` entries in seconds, the others (counts, such as the
+    global stage's reused paths) as counts, and the edit-to-result time of this tab."""
+    parts = [f"{k.removesuffix('_s').replace('_', ' ')} {v:.2f} s" if k.endswith("_s") else
+             f"{k.replace('_', ' ')} {v:.0f}" for k, v in timing.items() if k != "total_s"]
+    return (f"**Timing:** solve {timing.get('total_s', float('nan')):.2f} s ({', '.join(parts)})"
+            + (f"; edit → result {wall_s:.2f} s" if wall_s else ""))
 
 
 def make_results(ctx: PanelContext) -> ResultsPanel:

@@ -1,0 +1,33 @@
+"""The Results tab's numbers in words: durations in seconds, counts as counts, J1 with its unit."""
+
+from __future__ import annotations
+
+import viser
+
+from app.designer.panels.results import J1_UNIT, ResultsPanel, timing_line
+
+from .test_user_text import harness, hostile_scenario
+
+
+def test_the_timing_line_gives_seconds_for_durations_and_counts_for_counts() -> None:
+    line = timing_line({"total_s": 0.123, "level1_s": 0.1, "global_stage_reused_paths": 3145.0}, 0.25)
+    assert "solve 0.12 s" in line and "level1 0.10 s" in line
+    assert "global stage reused paths 3145" in line and "3145.00 s" not in line
+    assert line.endswith("edit → result 0.25 s")
+    assert "edit" not in timing_line({"total_s": 0.1}, None)
+
+
+def test_the_results_tab_gives_j1_its_unit() -> None:
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    sc = hostile_scenario()
+    h, _client = harness(server, sc)
+    results: ResultsPanel = h.add(ResultsPanel(h.ctx))
+    try:
+        h.replanner.request(sc)
+        h.until(lambda: h.replanner.state.result is not None)
+        h.mark("plan")
+        h.render()
+        assert f"= 1 {J1_UNIT} (" in results.status.content  # J1* of the fake plan, with its unit
+    finally:
+        h.close()
+        server.stop()
