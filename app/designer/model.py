@@ -25,8 +25,8 @@ from planner.model.scenario import KIND_DEFAULTS
 
 HISTORY_LIMIT = 100
 
-EDITABLE_FIELDS = ("kind", "shape", "length", "width", "speed", "heading", "fuzziness", "severity", "position",
-                   "uncertainty")
+EDITABLE_FIELDS = ("label", "kind", "shape", "length", "width", "speed", "heading", "fuzziness", "severity",
+                   "position", "uncertainty")
 UNCERTAINTY_FIELDS = {"sigma.0": "sigma along [m]", "sigma.1": "sigma across [m]",
                       "growth.0": "growth along [m/s]", "growth.1": "growth across [m/s]"}
 """The editor's words for the parts of ``Obstacle.uncertainty`` (the model's path after ``uncertainty.``)."""
@@ -201,7 +201,7 @@ class DesignSession:
         raise KeyError(f"no obstacle {obstacle_id!r}")
 
     def set_obstacle(self, obstacle_id: str, **values: Any) -> EditOutcome:
-        """Change fields of one obstacle (kind, shape, length, width, speed, heading, fuzziness,
+        """Change fields of one obstacle (label, kind, shape, length, width, speed, heading, fuzziness,
         severity (None = the table's value), position, uncertainty (``{"sigma": [along, across],
         "growth": [along, across]}``; None = certain)).  A circle keeps length == width."""
         bad = [k for k in values if k not in EDITABLE_FIELDS]

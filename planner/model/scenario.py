@@ -57,6 +57,13 @@ MIN_TRAJECTORY_DT = 1e-3
 """Shortest time between two poses of an obstacle trajectory [s]."""
 MAX_TRAJECTORY_SPEED = 70.0
 """Fastest motion a trajectory may imply between two poses [m/s] (the obstacle speed bound)."""
+LABEL_PATTERN = r"^[\w][\w .,'()+/#:-]{0,59}$"
+"""An obstacle's name for people ("child", "father with pram", "car 35"): letters in any script,
+digits, spaces and plain punctuation, 1 to 60 characters, starting with a letter or digit; no
+markup characters (``< > & [ ] *``, backquotes, ``$``), so a label reads the same everywhere."""
+LABEL_RULE = ("a label is 1 to 60 letters, digits, spaces and the marks . , ' ( ) + / # : - _, "
+              "starting with a letter or digit")
+"""What :data:`LABEL_PATTERN` allows, in words (the message for a label that breaks it)."""
 
 
 def _bool_in(v: Any, path: str = "") -> str | None:
@@ -271,6 +278,10 @@ class Obstacle(_Model):
     })
 
     id: str = Field(pattern=r"^[A-Za-z0-9_.\-]{1,64}$")
+    label: str | None = Field(
+        None, pattern=LABEL_PATTERN,
+        description="a name for people (\"child\", \"father with pram\"), shown in the designer and its "
+        "tables instead of the id; null: the id")
     kind: ObstacleKind
     shape: Literal["circle", "ellipse", "rectangle"]
     position: Point
@@ -294,6 +305,11 @@ class Obstacle(_Model):
         description="the object's type in the file it was imported from (e.g. CommonRoad 'motorcycle'), "
         "kept for the export",
     )
+
+    @property
+    def display_name(self) -> str:
+        """The obstacle's name for people: its ``label``, or its id."""
+        return self.label or self.id
 
     @model_validator(mode="before")
     @classmethod
@@ -562,6 +578,8 @@ def validation_problems(err: ValidationError) -> list[tuple[str, str]]:
         if ":" in msg and " " not in head and "." in head:  # a path raised from a model validator
             sub, msg = msg.split(":", 1)
             path, msg = ".".join(p for p in (path, sub) if p), msg.strip()
+        if e["type"] == "string_pattern_mismatch" and path.endswith(".label"):
+            msg = LABEL_RULE
         out.append((path, msg))
     return out
 

@@ -21,6 +21,8 @@ class ObstacleEditorPanel(Panel):
         self.hint = gui.add_markdown("Click an obstacle (or pick it below) to edit it.")
         with gui.add_folder("Obstacle editor"):
             self.select = gui.add_dropdown("Obstacle", ("(none)",))
+            self.label = gui.add_text("Label", "", hint="a name for people, shown in the scene and the tables "
+                                      "(child, father with pram); empty: the id")
             self.kind = gui.add_dropdown("Kind", tuple(k.value for k in ObstacleKind))
             self.shape = gui.add_dropdown("Shape", ("circle", "ellipse", "rectangle"))
             self.length = self._number(gui, "Length [m]", lim.OBSTACLE_LENGTH, 0.05)
@@ -41,6 +43,7 @@ class ObstacleEditorPanel(Panel):
                 ctx.select(str(self.select.value))
         self.select.on_update(on_select)
 
+        self.label.on_update(lambda _e: self._edit(label=str(self.label.value).strip() or None))
         self.kind.on_update(lambda _e: self._edit_kind())
         self.shape.on_update(lambda _e: self._edit_shape())
         for h, name in ((self.length, "length"), (self.width, "width"), (self.speed, "speed"),
@@ -68,8 +71,8 @@ class ObstacleEditorPanel(Panel):
                 ctx.after_edit(ctx.session.delete_obstacle(oid), f"deleted {oid}")
         self.delete.on_click(on_delete)
         if ctx.session.fixed is not None:  # a room's scenario: only the own C stays editable
-            for h in (self.kind, self.shape, self.length, self.width, self.speed, self.heading, self.fuzz,
-                      self.delete, *self.uncertainty.values()):
+            for h in (self.label, self.kind, self.shape, self.length, self.width, self.speed, self.heading,
+                      self.fuzz, self.delete, *self.uncertainty.values()):
                 h.disabled = True
 
     @staticmethod
@@ -142,9 +145,12 @@ class ObstacleEditorPanel(Panel):
                 set_value(self.select, ctx.selected)
                 self._fill(scenario.obstacle(ctx.selected))
         if "selection" in dirty and ctx.selected is not None:
-            self.hint.content = f"Selected **{md_text(ctx.selected)}**"
+            o = scenario.obstacle(ctx.selected)
+            named = f" ({md_text(o.id)})" if o.label else ""
+            self.hint.content = f"Selected **{md_text(o.display_name)}**{named}"
 
     def _fill(self, o: Obstacle) -> None:
+        set_value(self.label, o.label or "")
         set_value(self.kind, o.kind.value)
         set_value(self.shape, o.shape)
         set_value(self.length, o.length)

@@ -183,7 +183,9 @@ class ResultsPanel(Panel):
             top = [c for c in r.top_contributors(5) if c[2] >= 0.005]
             if top:
                 lines.append("**Top severity contributors** (share of J1, peak cs):")
-                lines += [f"- {md_text(oid)}: {share * 100:.0f} %, peak {peak:.3g}" for oid, peak, share in top]
+                names = {o.id: o.display_name for o in scenario.obstacles}
+                lines += [f"- {md_text(names.get(oid, oid))}: {share * 100:.0f} %, peak {peak:.3g}"
+                          for oid, peak, share in top]
             else:
                 lines.append("No obstacle is hit: J1 = 0.")
         lat = sorted(self.ctx.latencies)

@@ -226,7 +226,7 @@ class ScenePanel(Panel):
                                    wxyz=(math.sqrt(0.5), math.sqrt(0.5), 0.0, 0.0))
             nose = sc.add_box(f"/obs/{o.id}/nose", color=(255, 255, 255), dimensions=(0.35, 0.12, 0.12),
                               position=(0.0, 0.0, h * 0.8))
-        label = sc.add_label(f"/obs/{o.id}/label", o.id, position=(0.0, 0.0, h + 0.4), anchor="bottom-center",
+        label = sc.add_label(f"/obs/{o.id}/label", o.display_name, position=(0.0, 0.0, h + 0.4), anchor="bottom-center",
                              font_screen_scale=0.8)
         ctx = self.ctx
 
@@ -247,7 +247,7 @@ class ScenePanel(Panel):
     def _update_obstacle(self, nodes: dict[str, Any], o: Obstacle, scenario: Scenario, level: int) -> None:
         c = scenario.severity_value(o)
         h = geo.KIND_HEIGHTS[o.kind.value]
-        look = (o.length, o.width, c, o.severity is not None, level)
+        look = (o.length, o.width, c, o.severity is not None, level, o.display_name)
         if nodes["look"] == look:
             return
         nodes["look"] = look
@@ -259,7 +259,7 @@ class ScenePanel(Panel):
         else:
             nodes["body"].scale = (o.length, o.width, 1.0)
             nodes["nose"].position = (o.length / 2 + 0.1, 0.0, h * 0.8)
-        nodes["label"].text = f"{o.id}\nC = {c:g}" + (" (own)" if o.severity is not None else "")
+        nodes["label"].text = f"{o.display_name}\nC = {c:g}" + (" (own)" if o.severity is not None else "")
         nodes["label"].position = (0.0, 0.0, h + 0.4 + LABEL_STEP * level)
 
     def _draw_motion(self, o: Obstacle, duration: float) -> None:

@@ -219,7 +219,7 @@ def obstacle_item(role: str, o: Any, t0: int, t_end: int, dt: float, notes: list
     ctype = "phantom" if role == "phantom" else obstacle_type(o)
     kind = TYPE_TO_KIND.get(ctype, ObstacleKind.UNKNOWN)
     where = f"{role}Obstacle {oid}"
-    item: dict[str, Any] = {"id": oid, "kind": kind.value, "source_type": ctype}
+    item: dict[str, Any] = {"id": oid, "label": f"{ctype} {oid}"[:60], "kind": kind.value, "source_type": ctype}
     if role == "environment":
         shape, cx, cy, h, length, width = occupancy_rect(o.occupancy)
         item.update(shape=shape, position=[cx, cy], heading=h, length=length, width=width)

@@ -222,6 +222,13 @@ def test_map_lanelets_markings_and_edges() -> None:
     assert {m.style for m in sc.map.markings} <= {"dashed", "solid"} and sc.map.markings
 
 
+def test_imported_obstacles_are_labelled_with_their_type_and_the_files_id() -> None:
+    sc = import_commonroad(DATA / "OSC_PedestrianCollision-1_1_T-1.xml")
+    assert sc.obstacles
+    for o in sc.obstacles:
+        assert o.label == f"{o.source_type} {o.id}" and o.display_name == o.label
+
+
 def test_horizon_window_parameter() -> None:
     sc = import_commonroad(DATA / "ZAM_Tutorial-1_2_T-1.xml", duration=1.5)
     assert (sc.horizon.duration, sc.horizon.steps) == (pytest.approx(1.5), 15)

@@ -1,0 +1,102 @@
+"""An obstacle's label (issue 25, names): in the model, the editor, the scene and the Results tab,
+with the id where there is none; a label that could carry markup is refused, saying what a label is."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import pytest
+import viser
+
+from app.designer.model import DesignSession
+from app.designer.panels.editor import ObstacleEditorPanel
+from app.designer.panels.results import ResultsPanel
+from app.designer.panels.scene import ScenePanel
+from planner import Scenario, ScenarioError, parse_scenario
+from planner.model.scenario import LABEL_RULE
+from tests.conftest import street
+
+from .markdown_view import assert_shows_as_text
+from .test_user_text import harness, hostile_result
+
+
+def family() -> Scenario:
+    return parse_scenario(street([
+        {"id": "pedestrian_2", "kind": "pedestrian", "position": [12.0, 0.0], "label": "child"},
+        {"id": "pedestrian_3", "kind": "pedestrian", "position": [12.0, 1.0]},
+    ]).to_json_dict())
+
+
+@pytest.fixture
+def server() -> Iterator[viser.ViserServer]:
+    s = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    yield s
+    s.stop()
+
+
+@pytest.mark.parametrize("label", ["child", "father with pram", "Kind (5 J.)", "Ребёнок", "car 35", "bus #2: stop"])
+def test_a_label_of_words_is_kept_and_named_before_the_id(label: str) -> None:
+    d = family().to_json_dict()
+    d["obstacles"][1]["label"] = label
+    sc = parse_scenario(d)
+    assert sc.obstacle("pedestrian_3").display_name == label
+    assert parse_scenario(sc.to_json_dict()) == sc  # saved and loaded as it is
+
+
+@pytest.mark.parametrize("label", ["", " child", "<b>x</b>", "[x](javascript:alert(1))", "a*b*", "`x`", "$x$",
+                                   "x" * 61, "a\nb"])
+def test_a_label_that_could_carry_markup_is_refused_saying_what_a_label_is(label: str) -> None:
+    d = family().to_json_dict()
+    d["obstacles"][1]["label"] = label
+    with pytest.raises(ScenarioError) as err:
+        parse_scenario(d)
+    assert err.value.problems == [("obstacles.1.label", LABEL_RULE)]
+
+
+def test_without_a_label_the_id_is_the_name() -> None:
+    sc = family()
+    assert sc.obstacle("pedestrian_2").display_name == "child"
+    assert sc.obstacle("pedestrian_3").label is None and sc.obstacle("pedestrian_3").display_name == "pedestrian_3"
+
+
+def test_the_editor_sets_a_label_the_scene_and_results_show_and_clearing_it_brings_the_id_back(
+        server: viser.ViserServer) -> None:
+    h, _client = harness(server, family(), hostile_result)
+    editor: ObstacleEditorPanel = h.add(ObstacleEditorPanel(h.ctx))
+    scene: ScenePanel = h.add(ScenePanel(h.ctx))
+    results: ResultsPanel = h.add(ResultsPanel(h.ctx))
+    try:
+        h.ctx.select("pedestrian_3")
+        h.mark("scenario")
+        h.render()
+        assert editor.label.value == ""
+        editor.label.value = "father with pram"  # what the participant types (viser calls on_update)
+        h.until(lambda: h.session.scenario.obstacle("pedestrian_3").label == "father with pram")
+        h.mark("selection")
+        h.render()
+        assert_shows_as_text(editor.hint.content, "Selected father with pram (pedestrian_3)")
+        h.replanner.request(h.session.scenario)
+        h.until(lambda: h.replanner.state.result is not None and h.replanner.state.current)
+        h.mark("plan")
+        h.render()
+        assert scene._obstacles["pedestrian_3"]["label"].text.startswith("father with pram\nC = ")
+        assert scene._obstacles["pedestrian_2"]["label"].text.startswith("child\nC = ")
+        assert_shows_as_text(results.status.content, "father with pram: 80 %", "child: 20 %")
+        editor.label.value = "<b>x</b>"  # refused, with the rule, and the field shows the label again
+        h.until(lambda: any("Not applied" in m for m in h.messages))
+        assert "a label is 1 to 60 letters" in h.messages[-1]
+        assert h.session.scenario.obstacle("pedestrian_3").label == "father with pram"
+        h.until(lambda: editor.label.value == "father with pram")
+        editor.label.value = "  "  # empty: the id again
+        h.until(lambda: h.session.scenario.obstacle("pedestrian_3").label is None)
+        h.render()
+        assert scene._obstacles["pedestrian_3"]["label"].text.startswith("pedestrian_3\nC = ")
+    finally:
+        h.close()
+
+
+def test_a_label_is_one_undoable_edit() -> None:
+    s = DesignSession(family())
+    assert s.set_obstacle("pedestrian_3", label="grandmother")
+    assert s.scenario.obstacle("pedestrian_3").label == "grandmother"
+    assert s.undo() is not None and s.scenario.obstacle("pedestrian_3").label is None
