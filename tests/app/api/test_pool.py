@@ -21,28 +21,29 @@ def sc(y: float = 0.0) -> Scenario:
     return parse_scenario(street(y=y))
 
 
-def _max_gap_while(work: Callable[[], object]) -> tuple[float, float, int]:
-    """Run ``work`` in a thread while this thread spins; (work's seconds, longest spin gap, spins).
+def _cpu_while(work: Callable[[], object]) -> tuple[float, float, int]:
+    """Run ``work`` in a thread while this thread spins: (work's CPU seconds, the spinner's CPU
+    seconds meanwhile, spins).
 
-    A thread that holds the GIL inside a C call stops every other Python thread for the whole
-    call, so the spinner would see one gap as long as the call; one that releases it does not.
-    """
-    span: list[float] = []
+    A thread that holds the GIL inside a C call stops every other Python thread for the whole call,
+    so the spinner gets next to no CPU; one that releases it leaves both threads runnable, and the
+    scheduler shares the cores between them alike however loaded the machine is (CPU time, unlike
+    wall-clock gaps, does not count the time another process had the core)."""
+    work_cpu: list[float] = []
 
     def run() -> None:
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         work()
-        span.extend((t0, time.perf_counter()))
+        work_cpu.append(time.thread_time() - t0)
 
     th = threading.Thread(target=run)
-    last = time.perf_counter()
-    gap, spins = 0.0, 0
+    spins = 0
+    c0 = time.thread_time()
     th.start()
     while th.is_alive():
-        now = time.perf_counter()
-        gap, last, spins = max(gap, now - last), now, spins + 1
+        spins += 1
     th.join()
-    return span[1] - span[0], gap, spins
+    return work_cpu[0], time.thread_time() - c0, spins
 
 
 def test_casadi_releases_the_gil_during_an_ipopt_solve() -> None:
@@ -54,16 +55,16 @@ def test_casadi_releases_the_gil_during_an_ipopt_solve() -> None:
     f = ca.sum1(100 * (x[1:] - x[:-1] ** 2) ** 2 + (1 - x[:-1]) ** 2)  # Rosenbrock chain: ~0.5 s in IPOPT
     solver = ca.nlpsol("gil", "ipopt", {"x": x, "f": f},
                        {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False})
-    seconds, gap, spins = _max_gap_while(lambda: solver(x0=[-1.2] * n))
-    assert seconds > 0.1, "the test solve is too short to tell"
-    assert gap < 0.5 * seconds, f"another thread stalled {gap:.3f} s of a {seconds:.3f} s solve: GIL held"
+    work, spinner, spins = _cpu_while(lambda: solver(x0=[-1.2] * n))
+    assert work > 0.1, "the test solve is too short to tell"
+    assert spinner > 0.25 * work, f"another thread ran {spinner:.3f} CPU s beside a {work:.3f} s solve: GIL held"
     assert spins > 1000
 
 
 def test_a_plan_does_not_stall_other_threads() -> None:
     plan(sc(), options=OPTIONS)  # compile outside the measurement
-    seconds, gap, _ = _max_gap_while(lambda: plan(sc(0.05), options=OPTIONS))
-    assert gap < 0.25, f"a plan stalled the other thread for {gap:.3f} s (of {seconds:.3f} s)"
+    work, spinner, _ = _cpu_while(lambda: plan(sc(0.05), options=OPTIONS))
+    assert spinner > 0.25 * work, f"another thread ran {spinner:.3f} CPU s beside a plan's {work:.3f} s"
 
 
 class SlowPlan:
