@@ -23,6 +23,7 @@ class ObstacleEditorPanel(Panel):
             self.select = gui.add_dropdown("Obstacle", ("(none)",))
             self.label = gui.add_text("Label", "", hint="a name for people, shown in the scene and the tables "
                                       "(child, father with pram); empty: the id")
+            self.set_label = gui.add_button("Set label")  # (the field sends every keystroke)
             self.kind = gui.add_dropdown("Kind", tuple(k.value for k in ObstacleKind))
             self.shape = gui.add_dropdown("Shape", ("circle", "ellipse", "rectangle"))
             self.length = self._number(gui, "Length [m]", lim.OBSTACLE_LENGTH, 0.05)
@@ -43,7 +44,7 @@ class ObstacleEditorPanel(Panel):
                 ctx.select(str(self.select.value))
         self.select.on_update(on_select)
 
-        self.label.on_update(lambda _e: self._edit(label=str(self.label.value).strip() or None))
+        self.set_label.on_click(lambda _e: self.apply_label())
         self.kind.on_update(lambda _e: self._edit_kind())
         self.shape.on_update(lambda _e: self._edit_shape())
         for h, name in ((self.length, "length"), (self.width, "width"), (self.speed, "speed"),
@@ -71,8 +72,8 @@ class ObstacleEditorPanel(Panel):
                 ctx.after_edit(ctx.session.delete_obstacle(oid), f"deleted {oid}")
         self.delete.on_click(on_delete)
         if ctx.session.fixed is not None:  # a room's scenario: only the own C stays editable
-            for h in (self.label, self.kind, self.shape, self.length, self.width, self.speed, self.heading,
-                      self.fuzz, self.delete, *self.uncertainty.values()):
+            for h in (self.label, self.set_label, self.kind, self.shape, self.length, self.width, self.speed,
+                      self.heading, self.fuzz, self.delete, *self.uncertainty.values()):
                 h.disabled = True
 
     @staticmethod
@@ -103,6 +104,10 @@ class ObstacleEditorPanel(Panel):
             ctx.after_edit(out, f"{ctx.selected}: {UNCERTAINTY_FIELDS[part]}")
 
         return cb
+
+    def apply_label(self) -> None:
+        """The label typed into the field, as one edit (empty: none, the id again)."""
+        self._edit(label=str(self.label.value).strip() or None)
 
     def _field_cb(self, name: str, h: Any) -> Any:
         def cb(_e: Any) -> None:

@@ -70,7 +70,8 @@ def test_the_editor_sets_a_label_the_scene_and_results_show_and_clearing_it_brin
         h.mark("scenario")
         h.render()
         assert editor.label.value == ""
-        editor.label.value = "father with pram"  # what the participant types (viser calls on_update)
+        editor.label.value = "father with pram"  # typed, then "Set label"
+        editor.apply_label()
         h.until(lambda: h.session.scenario.obstacle("pedestrian_3").label == "father with pram")
         h.mark("selection")
         h.render()
@@ -83,11 +84,13 @@ def test_the_editor_sets_a_label_the_scene_and_results_show_and_clearing_it_brin
         assert scene._obstacles["pedestrian_2"]["label"].text.startswith("child\nC = ")
         assert_shows_as_text(results.status.content, "father with pram: 80 %", "child: 20 %")
         editor.label.value = "<b>x</b>"  # refused, with the rule, and the field shows the label again
+        editor.apply_label()
         h.until(lambda: any("Not applied" in m for m in h.messages))
         assert "a label is 1 to 60 letters" in h.messages[-1]
         assert h.session.scenario.obstacle("pedestrian_3").label == "father with pram"
         h.until(lambda: editor.label.value == "father with pram")
         editor.label.value = "  "  # empty: the id again
+        editor.apply_label()
         h.until(lambda: h.session.scenario.obstacle("pedestrian_3").label is None)
         h.render()
         assert scene._obstacles["pedestrian_3"]["label"].text.startswith("pedestrian_3\nC = ")
