@@ -105,9 +105,10 @@ class HeaderPanel(Panel):
             self.status.content = f"**Plan:** {short}"
 
 
-def principle_lines(r: PlanResult) -> str:
+def principle_lines(r: PlanResult, names: dict[str, str] | None = None) -> str:
     """Both principles' measures of both paths of ``r`` (whatever principle planned it) as markdown,
-    and which one level 1 minimised."""
+    and which one level 1 minimised; ``names`` the obstacles' names by id (:attr:`Obstacle.display_name`)."""
+    names = names or {}
     minimised = "J1_worst" if r.principle == "worst_off" else "J1_total"
     head = {"J1_total": f"total J1 [{J1_UNIT}]", "J1_worst": f"worst-off term J1_i [{J1_UNIT}]"}
     head[minimised] = f"**{head[minimised]} (minimised)**"
@@ -119,7 +120,8 @@ def principle_lines(r: PlanResult) -> str:
         if not terms:  # a plan without its terms per obstacle (one of an older planner)
             out.append(f"| {name} | {m['J1_total']:.4g} | – | – |")
             continue
-        worst = md_text(m["worst_obstacle"]) if m["worst_obstacle"] is not None else "nobody"
+        who = m["worst_obstacle"]
+        worst = md_text(names.get(who, who)) if who is not None else "nobody"
         out.append(f"| {name} | {m['J1_total']:.4g} | {m['J1_worst']:.4g} | {worst} |")
     return "\n".join(out)
 
@@ -178,12 +180,12 @@ class ResultsPanel(Panel):
             lines.append(f"**J1\\*** = {r.J1_level1:.4g} {J1_UNIT} ({level1}, level 1) · **J1** = "
                          f"{r.J1_level2:.4g} {J1_UNIT}, **J2** = {r.J2_level2:.4g} (steering effort of the chosen "
                          f"path, level 2, ε = {scenario.epsilon:g})")
-            lines.append(principle_lines(r))
+            names = {o.id: o.display_name for o in scenario.obstacles}
+            lines.append(principle_lines(r, names))
             lines.append(timing_line(r.timing, state.solve_wall_s))
             top = [c for c in r.top_contributors(5) if c[2] >= 0.005]
             if top:
                 lines.append("**Top severity contributors** (share of J1, peak cs):")
-                names = {o.id: o.display_name for o in scenario.obstacles}
                 lines += [f"- {md_text(names.get(oid, oid))}: {share * 100:.0f} %, peak {peak:.3g}"
                           for oid, peak, share in top]
             else:

@@ -103,3 +103,17 @@ def test_a_label_is_one_undoable_edit() -> None:
     assert s.set_obstacle("pedestrian_3", label="grandmother")
     assert s.scenario.obstacle("pedestrian_3").label == "grandmother"
     assert s.undo() is not None and s.scenario.obstacle("pedestrian_3").label is None
+
+
+def test_the_principles_table_names_the_obstacle_hurt_most() -> None:
+    from types import SimpleNamespace
+
+    from app.designer.panels.results import principle_lines
+
+    r = SimpleNamespace(principle="total", J1_level1=3.0, J1_level2=3.0,
+                        terms_level1={"pedestrian_2": 2.0, "pedestrian_3": 1.0},
+                        terms_level2={"pedestrian_2": 1.0, "pedestrian_3": 2.0})
+    table = principle_lines(r, {"pedestrian_2": "child"})  # type: ignore[arg-type]
+    rows = table.splitlines()[-2:]
+    assert rows[0].endswith("| child |")
+    assert_shows_as_text(rows[1], "pedestrian_3")  # the id where there is no label (escaped, shown as typed)
