@@ -77,8 +77,15 @@ def _fmt(v: float | str | None) -> str:
     return md_text(v) if isinstance(v, str) else f"{v:.4g}"
 
 
-def table_markdown(rows: list[Row], heads: tuple[str, str, str] = ("A (working copy)", "B", "B − A")) -> str:
-    """The rows as a markdown table; obstacles untouched in both plans are summed up in one line."""
+def table_markdown(rows: list[Row], heads: tuple[str, str, str] = ("A (working copy)", "B", "B − A"),
+                   names: dict[str, str] | None = None) -> str:
+    """The rows as a markdown table; obstacles untouched in both plans are summed up in one line.
+    ``names``: the obstacles' names by id (:attr:`planner.Obstacle.display_name`); ids where missing."""
+    named = names or {}
+
+    def name(oid: str) -> str:
+        return named.get(oid, oid)
+
     shown: list[Row] = []
     quiet: set[str] = set()
     by_obstacle: dict[str, list[Row]] = {}
@@ -104,12 +111,15 @@ def table_markdown(rows: list[Row], heads: tuple[str, str, str] = ("A (working c
         diff = _fmt(r.diff)
         if r.diff not in (None, 0.0):
             diff = f"**{diff}**"
-        cells = [md_text(f"{r.metric}{unit}"), _fmt(r.a), _fmt(r.b), diff]  # md_text escapes | (e.g. |steering angle|)
+        metric = r.metric if r.obstacle is None else f"{name(r.obstacle)}: {r.metric.split(': ', 1)[1]}"
+        a, b = (name(v) if r.metric.startswith("worst-off obstacle") and isinstance(v, str) else v
+                for v in (r.a, r.b))
+        cells = [md_text(f"{metric}{unit}"), _fmt(a), _fmt(b), diff]  # md_text escapes | (e.g. |steering angle|)
         lines.append("| " + " | ".join(cells) + " |")
     out = "\n".join(lines)
     if quiet:
-        names = ", ".join(md_text(q) for q in sorted(quiet))
-        out += f"\n\n<small>Not touched and more than 2 m away in both plans: {names}.</small>"
+        listed = ", ".join(md_text(name(q)) for q in sorted(quiet))
+        out += f"\n\n<small>Not touched and more than 2 m away in both plans: {listed}.</small>"
     return out
 
 
@@ -283,7 +293,9 @@ class ComparePanel(Panel):
         stale = self._version != self.ctx.session.version
         self.clear.disabled = False
         self.legend.content = self._legend_html(shown, stale)
-        self.table.content = table_markdown(self.rows, PAIR_HEADS if shown.pair else ("A (working copy)", "B", "B − A"))
+        names = {o.id: o.display_name for o in self.ctx.session.scenario.obstacles}
+        self.table.content = table_markdown(self.rows, PAIR_HEADS if shown.pair else ("A (working copy)", "B", "B − A"),
+                                            names)
         opacity = 0.35 if stale else 0.95
         b_anchor = "bottom-center"
         if shown.pair:

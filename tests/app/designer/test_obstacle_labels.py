@@ -117,3 +117,20 @@ def test_the_principles_table_names_the_obstacle_hurt_most() -> None:
     rows = table.splitlines()[-2:]
     assert rows[0].endswith("| child |")
     assert_shows_as_text(rows[1], "pedestrian_3")  # the id where there is no label (escaped, shown as typed)
+
+
+def test_the_compare_table_names_obstacles_by_their_labels() -> None:
+    from app.designer.panels.compare import table_markdown
+    from planner.studies.compare import Row
+
+    from .markdown_view import view
+
+    rows = [Row("worst-off obstacle of the chosen path", "", "pedestrian_2", "pedestrian_3", None)]
+    for oid, gap in (("pedestrian_2", 0.5), ("far_car", 30.0)):
+        rows += [Row(f"{oid}: C", "", 10.0, 200.0 if oid == "pedestrian_2" else 10.0,
+                     190.0 if oid == "pedestrian_2" else 0.0, oid),
+                 Row(f"{oid}: minimum clearance", "m", gap, gap, 0.0, oid)]
+    md = view(table_markdown(rows, names={"pedestrian_2": "child", "far_car": "parked car"}))
+    assert ["child: C", "10", "200", "190"] in md.rows
+    assert ["worst-off obstacle of the chosen path", "child", "pedestrian_3", ""] in md.rows
+    assert "more than 2 m away in both plans: parked car" in md.text and "far_car" not in md.text
