@@ -153,6 +153,19 @@ def test_a_road_row_off_the_road_grows_with_the_distance_to_its_edge() -> None:
     np.testing.assert_allclose(scale[1:] * dg_dd, 1.0)  # d(row)/d(distance) = 1 off the road
 
 
+@pytest.mark.parametrize("steer", [0.1, 0.15])
+def test_a_start_off_the_road_is_pulled_back_onto_it(steer: float) -> None:
+    """A start that turns off the road (2.6 and 4.7 m off by its end) ends on it: the signed rows
+    point back. (Unsigned, both failed at once: ``g`` falls again beyond the edge.)"""
+    tr, data, prob = _case()
+    area = tr.drivable  # type: ignore[attr-defined]
+    start = _left(tr.key.steps, steer)  # type: ignore[attr-defined]
+    assert area.check(prob.evaluate(data, start).poses) > 2.0
+    sol = prob.level1(data, start)
+    assert sol.status in ("optimal", "acceptable"), sol.message
+    assert area.check(prob.evaluate(data, sol.controls).poses) <= DRIVABLE_TOL
+
+
 def test_without_a_drivable_area_there_are_no_road_rows() -> None:
     tr, data, prob = _case(drivable="none")
     assert prob.functions.road_sample is None and data.drivable.size == 0
