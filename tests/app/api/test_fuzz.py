@@ -40,7 +40,7 @@ from planner import PlannerOptions, PlanResult, Scenario, parse_scenario, plan
 from planner.runtime.problem_cache import ProblemCache
 from tests.app.api.conftest import make_settings, street
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.alone]
 
 
 def schema_violations_rejected(ctx: Any, response: Any, case: Any) -> bool | None:

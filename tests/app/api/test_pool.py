@@ -46,6 +46,7 @@ def _cpu_while(work: Callable[[], object]) -> tuple[float, float, int]:
     return work_cpu[0], time.thread_time() - c0, spins
 
 
+@pytest.mark.alone
 def test_casadi_releases_the_gil_during_an_ipopt_solve() -> None:
     """The finding the pool rests on: threads are enough because IPOPT runs without the GIL."""
     import casadi as ca
@@ -61,6 +62,7 @@ def test_casadi_releases_the_gil_during_an_ipopt_solve() -> None:
     assert spins > 1000
 
 
+@pytest.mark.alone
 def test_a_plan_does_not_stall_other_threads() -> None:
     plan(sc(), options=OPTIONS)  # compile outside the measurement
     work, spinner, _ = _cpu_while(lambda: plan(sc(0.05), options=OPTIONS))
