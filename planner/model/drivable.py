@@ -479,18 +479,15 @@ class DrivableArea:
 
     def violation(self, x: np.ndarray, y: np.ndarray, heading: np.ndarray) -> np.ndarray:
         """How far [m] the body leaves the area at each pose (0 inside): max over discs of ``r - signed distance``."""
-        out = np.zeros(np.shape(x))
-        for cx, cy in self.disc_centres(np.asarray(x, float), np.asarray(y, float), np.asarray(heading, float)):
-            out = np.maximum(out, self.radius - self.signed_distance(cx, cy))
-        return out
+        x, y, heading = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (x, y, heading)))
+        centres = self.disc_centres(x, y, heading)  # every disc in one call: its cost is per call
+        sd = self.signed_distance(np.stack([c[0] for c in centres]), np.stack([c[1] for c in centres]))
+        return np.asarray(np.maximum(np.max(self.radius - sd, axis=0), 0.0))
 
     def check(self, states: np.ndarray) -> float:
-        """Largest violation [m] along ``states`` (rows ``[x, y, heading, ...]``, e.g. ``Trajectory.states``):
-        max over poses and discs of ``r - signed distance`` (0 inside)."""
+        """Largest violation [m] along ``states`` (rows ``[x, y, heading, ...]``, e.g. ``Trajectory.states``)."""
         s = np.atleast_2d(np.asarray(states, dtype=float))
-        centres = self.disc_centres(s[:, 0], s[:, 1], s[:, 2])  # every disc in one call: its cost is per call
-        sd = self.signed_distance(np.stack([c[0] for c in centres]), np.stack([c[1] for c in centres]))
-        return float(np.max(self.radius - sd, initial=0.0))
+        return float(np.max(self.violation(s[:, 0], s[:, 1], s[:, 2]), initial=0.0))
 
 
 def drivable_polygons(scenario: Scenario) -> list[np.ndarray]:

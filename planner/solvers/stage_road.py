@@ -62,6 +62,14 @@ def near_road(geometry: RoadGeometry, poses: np.ndarray) -> np.ndarray:
     return np.asarray(bound > -ROAD_MARGIN)
 
 
+def _with_all_slots(size: int, no_near: bool, whole: np.ndarray | None) -> np.ndarray:
+    """Which of ``size`` samples (or stages) are evaluated with all segment slots: every one without
+    near functions (``no_near``), else those ``whole`` marks (none without it)."""
+    if no_near:
+        return np.ones(size, dtype=bool)
+    return np.zeros(size, dtype=bool) if whole is None else np.asarray(whole, dtype=bool)
+
+
 class RoadCall:
     """The road rows at the samples and stages near the road's edge only: far from every boundary
     segment a row is certainly below ``-ROAD_MARGIN`` (it never enters the QP, and adds nothing to
@@ -138,18 +146,15 @@ class RoadCall:
         beyond the reach of the segments the near functions take)."""
         out = np.full((poses.shape[0], self.k), ROAD_FAR)
         idx = np.flatnonzero(near)
-        if not idx.size:
-            return out
         self.block[:] = drivable
-        if self.near is None or (whole is not None and whole[idx].all()):
-            self.sample.stage[: idx.size] = poses[idx]
-            out[idx] = self.sample.run(0, idx.size)
+        every = _with_all_slots(idx.size, self.near is None, None if whole is None else whole[idx])
+        if every.any():
+            full = idx[every]
+            self.sample.stage[: full.size] = poses[full]
+            out[full] = self.sample.run(0, full.size)
+        idx = idx[~every]
+        if not idx.size or self.near is None:
             return out
-        if whole is not None and whole[idx].any():
-            every = idx[whole[idx]]
-            self.sample.stage[: every.size] = poses[every]
-            out[every] = self.sample.run(0, every.size)
-            idx = idx[~whole[idx]]
         geo = self._geometry(drivable)
         call = self.near[0]
         groups = self._groups(idx, call.width)
@@ -177,14 +182,12 @@ class RoadCall:
         stages = np.flatnonzero(live[:-1].reshape(n, m * k).any(axis=1))
         if stages.size:
             self.glob[:] = glob
-            every = np.zeros(stages.size, dtype=bool) if whole is None else \
-                np.asarray(whole[:-1].reshape(n, m).any(axis=1))[stages]
-            if self.near is None or poses is None or every.all():
-                self._stages(self.stage, X, U, stages, jr)
-            else:
-                if every.any():
-                    self._stages(self.stage, X, U, stages[every], jr)
-                    stages = stages[~every]
+            every = _with_all_slots(stages.size, self.near is None or poses is None,
+                                    None if whole is None else np.asarray(whole[:-1].reshape(n, m).any(axis=1))[stages])
+            if every.any():
+                self._stages(self.stage, X, U, stages[every], jr)
+            stages = stages[~every]
+            if stages.size and self.near is not None and poses is not None:
                 geo = self._geometry(drivable)
                 call = self.near[1]
                 groups = self._groups(stages, call.width)
