@@ -1,16 +1,18 @@
-"""Fixtures of the designer tests: scenarios from the library and a controllable fake planner."""
+"""Fixtures of the designer tests: scenarios from the library, a viser server for panels without a
+browser, and a controllable fake planner."""
 
 from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+import viser
 
 from planner import PlanResult, Scenario, load_scenario
 from planner.result import SeverityProfile, Trajectory
@@ -22,6 +24,16 @@ SCENARIOS = ROOT / "scenarios"
 @pytest.fixture
 def scn1() -> Scenario:
     return load_scenario(SCENARIOS / "scenario1.json")
+
+
+@pytest.fixture
+def server() -> Iterator[viser.ViserServer]:
+    """A viser server whose own gui and scene the panel tests build on (no browser)."""
+    s = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        yield s
+    finally:
+        s.stop()
 
 
 def straight_result(scenario: Scenario, status: str = "optimal", lateral: float = 0.0) -> PlanResult:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import asyncio
 import uuid
-from collections.abc import Iterator
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -51,14 +50,6 @@ class FakeClient:
         self.notes.append(note)
         return note
 
-
-@pytest.fixture
-def server() -> Iterator[viser.ViserServer]:
-    s = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    try:
-        yield s
-    finally:
-        s.stop()
 
 
 def make_panel(server: viser.ViserServer, scn: Scenario, planner: FakePlanner,

@@ -3,8 +3,6 @@ with the id where there is none; a label that could carry markup is refused, say
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-
 import pytest
 import viser
 
@@ -26,12 +24,6 @@ def family() -> Scenario:
         {"id": "pedestrian_3", "kind": "pedestrian", "position": [12.0, 1.0]},
     ]).to_json_dict())
 
-
-@pytest.fixture
-def server() -> Iterator[viser.ViserServer]:
-    s = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    yield s
-    s.stop()
 
 
 @pytest.mark.parametrize("label", ["child", "father with pram", "Kind (5 J.)", "Ребёнок", "car 35", "bus #2: stop"])
@@ -76,10 +68,7 @@ def test_the_editor_sets_a_label_the_scene_and_results_show_and_clearing_it_brin
         h.mark("selection")
         h.render()
         assert_shows_as_text(editor.hint.content, "Selected father with pram (pedestrian_3)")
-        h.replanner.request(h.session.scenario)
-        h.until(lambda: h.replanner.state.result is not None and h.replanner.state.current)
-        h.mark("plan")
-        h.render()
+        h.show_plan()
         assert scene._obstacles["pedestrian_3"]["label"].text.startswith("father with pram\nC = ")
         assert scene._obstacles["pedestrian_2"]["label"].text.startswith("child\nC = ")
         assert_shows_as_text(results.status.content, "father with pram: 80 %", "child: 20 %")

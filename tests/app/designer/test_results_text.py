@@ -17,17 +17,11 @@ def test_the_timing_line_gives_seconds_for_durations_and_counts_for_counts() -> 
     assert "edit" not in timing_line({"total_s": 0.1}, None)
 
 
-def test_the_results_tab_gives_j1_its_unit() -> None:
-    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    sc = hostile_scenario()
-    h, _client = harness(server, sc)
+def test_the_results_tab_gives_j1_its_unit(server: viser.ViserServer) -> None:
+    h, _client = harness(server, hostile_scenario())
     results: ResultsPanel = h.add(ResultsPanel(h.ctx))
     try:
-        h.replanner.request(sc)
-        h.until(lambda: h.replanner.state.result is not None)
-        h.mark("plan")
-        h.render()
+        h.show_plan()
         assert f"= 1 {J1_UNIT} (" in results.status.content  # J1* of the fake plan, with its unit
     finally:
         h.close()
-        server.stop()

@@ -30,13 +30,6 @@ from .test_sweep_compare import CEILING_S, OPTIONS, GatedExecutor, Harness, inli
 from .viser_wire import WireParticipant
 
 
-@pytest.fixture
-def server() -> Iterator[viser.ViserServer]:
-    s = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    yield s
-    s.stop()
-
-
 class FirstCellThenWait(GatedExecutor):
     """Plans the sweep's first cell, then nothing until released (a sweep caught half-way)."""
 

@@ -67,6 +67,13 @@ class Harness:
             for p in self.panels:
                 p.render(dirty)
 
+    def show_plan(self) -> None:
+        """Plan the session's scenario and render once that plan is the current one."""
+        self.replanner.request(self.session.scenario)
+        self.until(lambda: self.replanner.state.result is not None and self.replanner.state.current)
+        self.mark("plan")
+        self.render()
+
     def until(self, cond: Callable[[], object]) -> None:
         """Render until ``cond()`` holds."""
         deadline = time.monotonic() + CEILING_S
@@ -82,12 +89,6 @@ class Harness:
             p.close()
         self.replanner.close()
 
-
-@pytest.fixture
-def server() -> Iterator[viser.ViserServer]:
-    s = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    yield s
-    s.stop()
 
 
 @pytest.fixture

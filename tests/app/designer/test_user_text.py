@@ -10,7 +10,6 @@ from __future__ import annotations
 import dataclasses
 import random
 import re
-from collections.abc import Iterator
 from types import SimpleNamespace
 from typing import Any
 
@@ -68,12 +67,6 @@ def hostile_scenario() -> Scenario:
     d["obstacles"][0]["id"], d["obstacles"][1]["id"] = ID_EMPHASIS, ID_LINK
     return parse_scenario(d)
 
-
-@pytest.fixture
-def server() -> Iterator[viser.ViserServer]:
-    s = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    yield s
-    s.stop()
 
 
 class TabClient:
@@ -247,10 +240,7 @@ def test_results_tab_shows_ids_and_the_plan_message_as_text(server: viser.ViserS
     h, _client = harness(server, sc, hostile_result)
     results: ResultsPanel = h.add(ResultsPanel(h.ctx))
     try:
-        h.replanner.request(sc)
-        h.until(lambda: h.replanner.state.result is not None)
-        h.mark("plan")
-        h.render()
+        h.show_plan()
         assert_shows_as_text(results.status.content, f"stopped near {ISSUE_NAME}", f"{ID_EMPHASIS}:", f"{ID_LINK}:")
         results.show_candidate(0, SimpleNamespace(seed=ID_EMPHASIS, J1=1.0, status="ok", iterations=3,
                                                   message=ISSUE_NAME))
