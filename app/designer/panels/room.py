@@ -156,6 +156,8 @@ class SubmitPanel(Panel):
                                          hint="Sends the severity values C of this tab (never the scene)")
         self.button.on_click(lambda _e: self.submit())
         self.principle.on_update(lambda _e: self._principle_chosen())
+        self._followed = self.ctx.session.scenario.principle
+        """The working copy's principle the selector was last set to follow."""
 
     def _principle_chosen(self) -> None:
         """The selector changed: the working copy takes the principle (its path is re-planned under it)."""
@@ -168,6 +170,8 @@ class SubmitPanel(Panel):
         out = self.ctx.session.edit(f"principle: {words}", lambda d: d.__setitem__("principle", principle))
         if not out.ok:
             self.note = "! " + md_text("; ".join(out.errors))
+            with self.ctx.quiet():  # the selector shows the working copy's principle again
+                set_value(self.principle, PRINCIPLE_WORDS[self.ctx.session.scenario.principle])
             self.ctx.mark("seat", "scenario")
 
     @property
@@ -220,10 +224,11 @@ class SubmitPanel(Panel):
         reason, room, sub = self.why_not(), self.seat.view.room, self.seat.submitted
         scenario = self.ctx.session.scenario
         self.button.disabled = reason is not None
-        shown = PRINCIPLE_WORDS[scenario.principle]
-        if self.principle.value != shown:  # the working copy's principle, however it changed (undo, ...)
+        if scenario.principle != self._followed:  # the working copy's principle changed (an undo, ...)
+            # (only then: a choice the participant just made, not yet applied, is left as it is)
+            self._followed = scenario.principle
             with self.ctx.quiet():
-                set_value(self.principle, shown)
+                set_value(self.principle, PRINCIPLE_WORDS[scenario.principle])
         lines = [self.note] if self.note else []
         if sub is not None and (sub.weights, sub.principle) != (tab_weights(scenario), scenario.principle):
             lines.append("Your weights or whose harm counts changed since that submission: submit again to "

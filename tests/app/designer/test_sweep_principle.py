@@ -11,7 +11,7 @@ from app.designer.panels.sweep import NONE, SweepPanel
 from tests.planner.principle_scenes import scene
 
 from .conftest import FakePlanner
-from .test_sweep_compare import Harness, inline_runner, server  # noqa: F401  (the server fixture)
+from .test_sweep_compare import Harness, inline_runner
 
 
 def test_a_principle_sweep_labels_its_cells_by_the_words_and_loads_one(server: Any) -> None:  # noqa: F811
