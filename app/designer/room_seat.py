@@ -68,11 +68,14 @@ class ReadOnlyLibrary:
     def get(self, scenario_id: str, revision: int | None = None) -> LibraryItem:
         return self._library.get(scenario_id, revision)
 
-    def save_new(self, scenario: Scenario) -> LibraryItem:
+    def save_new(self, scenario: Scenario, owner_key: str | None = None) -> LibraryItem:
         raise LibraryReadOnlyError(PARTICIPANT_LIBRARY)
 
     def put(self, scenario_id: str, scenario: Scenario, base_revision: int) -> LibraryItem:
         raise LibraryReadOnlyError(PARTICIPANT_LIBRARY)
+
+    def owns(self, scenario_id: str, owner_key: str) -> bool:
+        return False
 
 
 @dataclass(frozen=True)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import hmac
 import itertools
 import json
 import threading
@@ -97,12 +98,17 @@ class ScenarioLibrary(Protocol):
         """The given revision (newest when ``None``); ``KeyError`` for an unknown id or revision."""
         ...
 
-    def save_new(self, scenario: Scenario) -> LibraryItem:
-        """Store ``scenario`` under a new generated id, revision 1."""
+    def save_new(self, scenario: Scenario, owner_key: str | None = None) -> LibraryItem:
+        """Store ``scenario`` under a new generated id, revision 1, owned by ``owner_key`` (a tab's key) if given."""
         ...
 
     def put(self, scenario_id: str, scenario: Scenario, base_revision: int) -> LibraryItem:
-        """A new revision of ``scenario_id``; :class:`LibraryConflictError` if ``base_revision`` is stale."""
+        """A new revision of ``scenario_id``; :class:`LibraryConflictError` if ``base_revision`` is stale.
+        Whether the caller may (owner or token) is the caller's check."""
+        ...
+
+    def owns(self, scenario_id: str, owner_key: str) -> bool:
+        """Whether ``scenario_id`` was saved with ``owner_key`` (never a built-in, nor one saved without a key)."""
         ...
 
 
@@ -256,6 +262,7 @@ class FileLibrary:
         for p in sorted(Path(folder).glob("*.json")):
             self._builtin[p.stem] = load_scenario(p)
         self._saved: dict[str, list[Scenario]] = {}
+        self._owners: dict[str, str] = {}
         self._ids = itertools.count(1)
 
     def list_entries(self) -> list[LibraryEntry]:
@@ -278,11 +285,18 @@ class FileLibrary:
                 raise KeyError(f"{scenario_id} has no revision {revision}")
             return LibraryItem(scenario_id, r, _copy(revs[r - 1]), False)
 
-    def save_new(self, scenario: Scenario) -> LibraryItem:
+    def save_new(self, scenario: Scenario, owner_key: str | None = None) -> LibraryItem:
         with self._lock:
             sid = f"user-{next(self._ids)}"
             self._saved[sid] = [_copy(scenario)]
+            if owner_key:
+                self._owners[sid] = owner_key
         return LibraryItem(sid, 1, _copy(scenario), False)
+
+    def owns(self, scenario_id: str, owner_key: str) -> bool:
+        with self._lock:
+            owner = self._owners.get(scenario_id)
+        return owner is not None and bool(owner_key) and hmac.compare_digest(owner, owner_key)
 
     def put(self, scenario_id: str, scenario: Scenario, base_revision: int) -> LibraryItem:
         with self._lock:

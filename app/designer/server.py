@@ -24,6 +24,7 @@ from app.designer.choose_link import ChooseAsk, asked_choice
 from app.designer.choosing import LocalChoices
 from app.designer.client_page import viser_server
 from app.designer.clients import limit_message_size, peer_address
+from app.designer.library_news import WatchedLibrary
 from app.designer.panels.base import PanelFactory
 from app.designer.panels.choose import SourceFactory
 from app.designer.panels.library import DEFAULT_MAX_UPLOAD_BYTES, WriteCheck
@@ -180,7 +181,8 @@ class DesignerServer:
         self.plans = SharedPlans(submit)
         """Every participant plans through this: first plans of one scenario are one solve."""
         self.submit: PlanSubmitter = self.plans
-        self.library = library
+        self.library = WatchedLibrary(library)
+        """Every tab reads and saves through this: a save refreshes every tab's list."""
         self.host = host
         self.port = port
         self.default_scenario = default_scenario

@@ -26,8 +26,11 @@ class StoreLibrary:
     def get(self, scenario_id: str, revision: int | None = None) -> LibraryItem:
         return _item(self.store.get(scenario_id, revision))  # NotFound is a KeyError
 
-    def save_new(self, scenario: Scenario) -> LibraryItem:
-        return _item(self.store.save(scenario))
+    def save_new(self, scenario: Scenario, owner_key: str | None = None) -> LibraryItem:
+        return _item(self.store.save(scenario, owner_key))
+
+    def owns(self, scenario_id: str, owner_key: str) -> bool:
+        return self.store.owns(scenario_id, owner_key)
 
     def put(self, scenario_id: str, scenario: Scenario, base_revision: int) -> LibraryItem:
         try:

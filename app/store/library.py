@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import builtins
 import hashlib
+import hmac
 import json
 import logging
 import re
@@ -126,6 +127,11 @@ def _decode(body: str, sha: str, where: str) -> Scenario:
         return Scenario.model_validate_json(body)
     except ValueError as err:
         raise StoreCorrupt(f"{where}: stored body no longer validates: {err}") from None
+
+
+def owner_hash(owner_key: str) -> str:
+    """What the store keeps of an owner's key: its SHA-256 (the key itself is never stored)."""
+    return hashlib.sha256(owner_key.encode()).hexdigest()
 
 
 def new_id() -> str:
@@ -252,16 +258,27 @@ class ScenarioStore:
             ).all()
         return [RevisionInfo(r.revision, _utc(r.created_at), r.name, r.sha256) for r in rows]  # type: ignore[arg-type]
 
+    def owns(self, scenario_id: str, owner_key: str) -> bool:
+        """Whether ``owner_key`` is the key the scenario was saved with (never for built-ins, nor for
+        a scenario saved without one)."""
+        if scenario_id in self._builtins or not _ID_RE.match(scenario_id) or not owner_key:
+            return False
+        with self.engine.connect() as conn:
+            stored = conn.execute(select(scenarios.c.owner_hash).where(scenarios.c.id == scenario_id)).scalar()
+        return stored is not None and hmac.compare_digest(str(stored), owner_hash(owner_key))
+
     # ------------------------------------------------------------------ writes
 
-    def save(self, scenario: Scenario) -> StoredScenario:
-        """Store ``scenario`` under a new generated id as revision 1 (one transaction)."""
+    def save(self, scenario: Scenario, owner_key: str | None = None) -> StoredScenario:
+        """Store ``scenario`` under a new generated id as revision 1 (one transaction); ``owner_key``:
+        the key of the designer tab that saves it, which may later save over it (:meth:`owns`)."""
         sid = new_id()
         body, sha = _encode(scenario)
         now = _now()
         with self._tx() as conn:
             conn.execute(insert(scenarios).values(
-                id=sid, name=scenario.name, head_revision=1, created_at=now, updated_at=now, deleted_at=None))
+                id=sid, name=scenario.name, head_revision=1, created_at=now, updated_at=now, deleted_at=None,
+                owner_hash=None if owner_key is None else owner_hash(owner_key)))
             conn.execute(insert(revisions).values(
                 scenario_id=sid, revision=1, created_at=now, name=scenario.name, body=body, sha256=sha))
         return StoredScenario(sid, 1, 1, scenario.name, False, now, now, None, scenario)

@@ -24,6 +24,8 @@ scenarios = _Table(
     Column("created_at", DateTime(timezone=True), nullable=False),
     Column("updated_at", DateTime(timezone=True), nullable=False),
     Column("deleted_at", DateTime(timezone=True), nullable=True, comment="soft delete; NULL = live"),
+    Column("owner_hash", String(64), nullable=True,
+           comment="SHA-256 of the key of the designer tab that saved it (NULL: none; the token saves over it)"),
 )
 
 revisions = _Table(

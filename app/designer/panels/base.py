@@ -11,6 +11,7 @@ changed.  New panels (Sweep, Compare, CommonRoad import) subclass :class:`Panel`
 from __future__ import annotations
 
 import queue
+import secrets
 import threading
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future
@@ -106,6 +107,9 @@ class PanelContext:
         self.submit = submit
         """The planner seam for plans other than the working copy's (the Compare panel's B); None: none."""
         self.library = library
+        self.owner_key = secrets.token_hex(16)
+        """This tab's key: the scenarios it saves are its own, and it may save over them (nobody else,
+        but with the facilitator's token). Never shown; gone with the tab."""
         self.mark = mark
         """``mark("scenario", "plan", ...)``: ask the render thread to redraw those things."""
         self.quiet = Quiet()

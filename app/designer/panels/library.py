@@ -1,5 +1,6 @@
-"""The Library tab: load a scenario, save the working copy as a new revision, export JSON;
-import a CommonRoad file from the participant's machine and export the plan as CommonRoad XML.
+"""The Library tab: load a scenario; save the working copy under a name, as a new scenario of this
+tab's own or over one it owns (or, with the facilitator's token, over any); export JSON; import a
+CommonRoad file from the participant's machine and export the plan as CommonRoad XML.
 
 The CommonRoad parts need the optional extra ``csplan[commonroad]`` (commonroad-io); without it
 the tab says so and the rest works as before.
@@ -14,7 +15,7 @@ from typing import Any
 
 from app.designer.clients import peer_address
 from app.designer.panels.base import Panel, PanelContext
-from app.designer.seams import LibraryConflictError, LibraryReadOnlyError
+from app.designer.seams import LibraryConflictError, LibraryItem, LibraryReadOnlyError
 from app.designer.text import md_code_block, md_text
 from app.imports import ImportsBusy
 from app.security import TooManyGuesses
@@ -27,6 +28,9 @@ No check at all (None): the library is open."""
 
 NO_EXTRA = "CommonRoad import and export need the extra: pip install 'csplan[commonroad]'"
 IMPORT_LOCKED = "importing is locked in this tab: the facilitator's token unlocks it"
+SCENARIO_NAME_MAX: int = next(m.max_length for m in Scenario.model_fields["name"].metadata
+                             if getattr(m, "max_length", None) is not None)
+"""The longest name a scenario takes (:attr:`planner.Scenario.name`)."""
 DEFAULT_MAX_DURATION_S = 15.0
 DEFAULT_MAX_STEPS = 400
 DEFAULT_MAX_UPLOAD_BYTES = 1_000_000
@@ -44,9 +48,9 @@ def _safe_name(name: str) -> str:
 
 
 class LibraryPanel(Panel):
-    """With a ``write_check`` that refuses ``None`` (the server sets ``CSPLAN_API_TOKEN``), saving
-    is locked in each tab until the facilitator's token is entered once; everybody can still
-    load, edit, plan and export their own copy."""
+    """Every tab saves new scenarios of its own (its :attr:`PanelContext.owner_key`), and saves over
+    those alone. With a ``write_check`` (the server sets ``CSPLAN_API_TOKEN``) the facilitator's
+    token, entered once in a tab, lets it save over any scenario and import CommonRoad files."""
 
     tab = "Library"
 
@@ -60,33 +64,48 @@ class LibraryPanel(Panel):
 
     def build(self, gui: Any) -> None:
         self.source = gui.add_markdown("")
+        self._entries: dict[str, str] = {}
+        """The dropdown's labels, to the library ids they name."""
         self.library = gui.add_dropdown("Scenario", self._options())
         self.load = gui.add_button("Load (replaces the working copy; undoable)")
         self.refresh = gui.add_button("Refresh list")
-        self.save = gui.add_button("Save as new revision")
+        self.name = gui.add_text("Name", self.ctx.session.scenario.name,
+                                 hint="Required: a name that says what is special about your version, "
+                                      "e.g. 'child at C = 80, Ann'")
+        self.save = gui.add_button("Save as a new scenario",
+                                   hint="A scenario of your own in the library: only this tab (or the facilitator's "
+                                        "token) can save over it")
+        self.save_over = gui.add_button("Save over it (a new revision)", disabled=True,
+                                        hint="The next revision of the scenario you loaded; the older ones stay")
+        self.save_note = gui.add_markdown(" ")
         self.export_scn = gui.add_button("Export scenario JSON")
         self.export_res = gui.add_button("Export result JSON")
         self.msg = gui.add_markdown(" ")
         self._build_commonroad(gui)
         self.token: Any = None
+        self._named: tuple[Any, ...] | None = None
+        """The source and name the Name field was last filled from."""
         if self.writes_closed is not None:
-            self.save.disabled = self.load.disabled = True
+            self.save.disabled = self.save_over.disabled = self.load.disabled = True
             self.lock_note = gui.add_markdown(f"! {md_text(self.writes_closed)}")
         elif not self.unlocked:
-            self.save.disabled = True
             self.lock_note = gui.add_markdown(
-                "Saving to the shared library is locked on this server: ask the facilitator to enter the "
-                "token once in this tab. You can still edit, plan and export your own copy.")
+                "You can save versions of your own; saving over somebody else's scenario and importing "
+                "need the facilitator's token, entered once in this tab.")
             self.token = gui.add_text("Facilitator token", "")
             self.unlock = gui.add_button("Unlock saving in this tab")
             self.unlock.on_click(lambda _e: self._unlock())
         self.load.on_click(lambda _e: self._load())
-        self.refresh.on_click(lambda _e: setattr(self.library, "options", self._options()))
+        self.refresh.on_click(lambda _e: self._refresh())
         self.save.on_click(lambda _e: self._save())
+        self.save_over.on_click(lambda _e: self._save_over())
         self.export_scn.on_click(lambda _e: self._export_scenario())
         self.export_res.on_click(lambda _e: self._export_result())
         self.on_load: list[Any] = []
         """Called with the loaded scenario (the scene re-frames its camera)."""
+        subscribe = getattr(self.ctx.library, "subscribe", None)
+        if subscribe is not None:  # a save in another tab refreshes this tab's list
+            subscribe(self._saved_elsewhere)
 
     def _build_commonroad(self, gui: Any) -> None:
         self.cr_available = commonroad_available()
@@ -94,7 +113,7 @@ class LibraryPanel(Panel):
             self.cr_upload = gui.add_upload_button("Import CommonRoad file (.xml)",
                                                    mime_type=".xml,application/xml,text/xml",
                                                    hint="Replaces the working copy (undoable); "
-                                                        "'Save as new revision' puts it in the library")
+                                                        "'Save as a new scenario' puts it in the library")
             self.cr_solution = gui.add_button("Export plan as CommonRoad solution",
                                               hint="CommonRoadSolution XML: KS model, the file's benchmark id")
             self.cr_scenario = gui.add_button("Export scenario + plan as CommonRoad XML",
@@ -170,7 +189,7 @@ class LibraryPanel(Panel):
             return None
         self.cr_summary.content = md_code_block(text)
         self.msg.content = (f"✓ imported {md_text(name)} as the working copy: not in the library yet; "
-                            "'Save as new revision' saves it")
+                            "'Save as a new scenario' keeps it")
         self._notify(f"Imported {name}", text.splitlines()[0], handle=note)
         return scenario
 
@@ -260,32 +279,55 @@ class LibraryPanel(Panel):
             return
         if right:
             self.unlocked = True
-            self.save.disabled = False
             self.unlock.visible = False
             self.token.visible = False
             self._apply_lock()
-            self.lock_note.content = "✓ Saving and importing unlocked in this tab."
-            self.ctx.mark("unlocked")
+            self.lock_note.content = "✓ Saving over any scenario and importing unlocked in this tab."
+            self.ctx.mark("unlocked", "scenario")
         else:
             self.lock_note.content = "! Wrong token: saving stays locked (editing and planning still work)."
 
     def _options(self) -> tuple[str, ...]:
+        """The library's entries as the dropdown lists them, by name first (the id only where two
+        names are alike); remembers which id each label names."""
         entries = self.ctx.library.list_entries()
-        return tuple(f"{e.id} · rev {e.revision} · {e.name}"[:80] for e in entries) or ("(empty)",)
+        counts: dict[str, int] = {}
+        for e in entries:
+            counts[e.name] = counts.get(e.name, 0) + 1
+        self._entries = {}
+        for e in entries:
+            label = f"{e.name[:60]} · " + ("built-in" if e.builtin else f"rev {e.revision}")
+            if counts[e.name] > 1 or label in self._entries:
+                label += f" · {e.id[:12]}"
+            self._entries[label] = e.id
+        return tuple(self._entries) or ("(empty)",)
+
+    def _refresh(self) -> None:
+        options = self._options()
+        if tuple(self.library.options) != options:
+            kept = self.library.value
+            self.library.options = options
+            if kept in options:
+                self.library.value = kept
+
+    def _saved_elsewhere(self) -> None:
+        self.ctx.mark("library")
 
     def _load(self) -> None:
         ctx = self.ctx
         if self.writes_closed is not None:
             self.msg.content = f"! {md_text(self.writes_closed)}"
             return
-        sid = str(self.library.value).split(" · ")[0]
+        label = str(self.library.value)
+        sid = self._entries.get(label, label.split(" · ")[0])
         try:
             item = ctx.library.get(sid)
         except KeyError as err:
             self.msg.content = f"! {md_text(err)}"
             return
         if self._adopt(item.scenario, (item.id, item.revision, item.builtin)):
-            self.msg.content = f"✓ loaded {md_text(item.id)} rev {item.revision}"
+            where = "built-in" if item.builtin else f"revision {item.revision}"
+            self.msg.content = f"✓ loaded {md_text(item.scenario.name)} ({where})"
 
     def _adopt(self, scenario: Scenario, source: tuple[str, int, bool] | None) -> bool:
         """Make ``scenario`` the working copy (undoable) and plan it, as loading from the library
@@ -301,32 +343,85 @@ class LibraryPanel(Panel):
         ctx.replanner.request(ctx.session.scenario)
         return True
 
+    # ------------------------------------------------------------------ saving
+    def may_save_over(self) -> tuple[bool, str]:
+        """Whether this tab may save the working copy as the next revision of the scenario it came
+        from, and if not, why: that needs the scenario to be this tab's own, or the facilitator's token."""
+        src = self.ctx.session.source
+        if self.writes_closed is not None:
+            return False, self.writes_closed
+        if src is None:
+            return False, "the working copy is not from the library yet: save it as a new scenario"
+        if src[2]:
+            return False, "built-in scenarios are read-only: save your version as a new scenario"
+        if (self.write_check is not None and self.unlocked) or self.ctx.library.owns(src[0], self.ctx.owner_key):
+            return True, ""
+        token = " (the facilitator's token, entered below, saves over it)" if self.write_check is not None else ""
+        return False, f"this scenario was saved by another tab: save your version as a new scenario{token}"
+
+    def _chosen_name(self) -> str | None:
+        """The Name field, checked (and the working copy renamed to it); None and why in the tab when it is unfit."""
+        name = " ".join(str(self.name.value).split())
+        if not name:
+            self.msg.content = "! Not saved: give it a name first (the Name field above)"
+            return None
+        if len(name) > SCENARIO_NAME_MAX:
+            self.msg.content = (f"! Not saved: a name has at most {SCENARIO_NAME_MAX} characters; "
+                                f"this one has {len(name)}")
+            return None
+        ctx = self.ctx
+        if name != ctx.session.scenario.name:
+            out = ctx.session.edit(f"name it {name}", lambda d: d.__setitem__("name", name))
+            if not out.ok:
+                self.msg.content = "! Not saved: " + "; ".join(md_text(e) for e in out.errors)
+                return None
+            ctx.replanner.request(ctx.session.scenario)
+        return name
+
     def _save(self) -> None:
+        """Save the working copy as a new scenario of this tab's own, under the Name field's name."""
         ctx = self.ctx
         if self.writes_closed is not None:
             self.msg.content = f"! {md_text(self.writes_closed)}"
             return
-        if not self.unlocked:
-            self.msg.content = "! saving is locked in this tab: the facilitator's token unlocks it"
+        name = self._chosen_name()
+        if name is None:
             return
+        if any(e.name == name for e in ctx.library.list_entries()):
+            self.msg.content = (f"! Not saved: the library has a scenario named {md_text(name)} already. "
+                                "Give yours a name of its own (what you changed, your name), "
+                                "so that both can be told apart")
+            return
+        self._saved(ctx.library.save_new(ctx.session.scenario, owner_key=ctx.owner_key),
+                    f"✓ saved {md_text(name)} as a new scenario of your own")
+
+    def _save_over(self) -> None:
+        """Save the working copy as the next revision of the scenario it came from (its owner, or the token)."""
+        ctx = self.ctx
+        may, why = self.may_save_over()
+        if not may:
+            self.msg.content = f"! Not saved: {md_text(why)}"
+            return
+        name = self._chosen_name()
         src = ctx.session.source
-        scenario = ctx.session.scenario
+        if name is None or src is None:
+            return
         try:
-            if src is not None and not src[2]:
-                item = ctx.library.put(src[0], scenario, base_revision=src[1])
-            else:
-                item = ctx.library.save_new(scenario)
+            item = ctx.library.put(src[0], ctx.session.scenario, base_revision=src[1])
         except LibraryConflictError as err:
-            item = ctx.library.save_new(scenario)
-            self.msg.content = f"! {md_text(err)}. Saved as a new scenario {md_text(item.id)} instead."
-        except LibraryReadOnlyError:
-            item = ctx.library.save_new(scenario)
-            self.msg.content = f"✓ saved as {md_text(item.id)} revision {item.revision}"
-        else:
-            self.msg.content = f"✓ saved as {md_text(item.id)} revision {item.revision}"
-        ctx.session.source = (item.id, item.revision, item.builtin)
-        self.library.options = self._options()
-        ctx.mark("scenario")
+            self.msg.content = (f"! Not saved over it: {md_text(err)}. Load the newest revision and make your "
+                                "change again, or save yours as a new scenario")
+            return
+        except LibraryReadOnlyError as err:
+            self.msg.content = f"! Not saved: {md_text(err)}"
+            return
+        self._saved(item, f"✓ saved {md_text(name)} as revision {item.revision}")
+
+    def _saved(self, item: LibraryItem, said: str) -> None:
+        self.ctx.session.source = (item.id, item.revision, item.builtin)
+        self.msg.content = said
+        self._refresh()
+        self.ctx.mark("scenario")
 
     def _export_scenario(self) -> None:
         data = json.dumps(self.ctx.session.scenario.to_json_dict(), indent=2).encode()
@@ -343,10 +438,25 @@ class LibraryPanel(Panel):
     def render(self, dirty: set[str]) -> None:
         if dirty & {"plan", "scenario"}:
             self._update_cr_buttons()
+        if "library" in dirty:
+            self._refresh()
         if "scenario" not in dirty:
             return
         scenario = self.ctx.session.scenario
         src = self.ctx.session.source
+        if self._named != (src, scenario.name) and (self._named is None or self._named[0] != src):
+            self.name.value = scenario.name  # a new source (load, save, import, undo): its name to start from
+        self._named = (src, scenario.name)
         name = f"**{md_text(scenario.name)}**"
-        self.source.content = (f"{name} — from library {md_text(src[0])} rev {src[1]}"
-                               + (" (built-in)" if src[2] else "") if src else name)
+        if src is None:
+            where = "not in the library yet"
+        elif src[2]:
+            where = "a built-in scenario (read-only)"
+        else:
+            where = f"revision {src[1]} in the library"
+        self.source.content = f"{name} — {where}"
+        may, why = self.may_save_over()
+        self.save_over.disabled = not may
+        note = " " if may or src is None or self.writes_closed is not None else f"Saving over it: {md_text(why)}."
+        if self.save_note.content != note:
+            self.save_note.content = note

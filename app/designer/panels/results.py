@@ -66,6 +66,18 @@ PHASES = {
 }
 
 
+DESCRIPTION_SHOWN = 400
+"""Characters of a scenario's description shown under its name (the rest behind "…")."""
+
+
+def scenario_title(name: str, description: str) -> str:
+    """The scene's name in bold and its description under it (markdown; user text escaped)."""
+    text = " ".join(description.split())
+    if len(text) > DESCRIPTION_SHOWN:
+        text = text[:DESCRIPTION_SHOWN].rsplit(" ", 1)[0] + " …"
+    return f"**Scene: {md_text(name)}**" + (f"  \n{md_text(text)}" if text else "")
+
+
 def phase_of(state: PlanState) -> str | None:
     """"following" or "converged" for the result shown, None without one."""
     if state.result is None:
@@ -78,6 +90,8 @@ class HeaderPanel(Panel):
 
     def build(self, gui: Any) -> None:
         gui.add_markdown("### csplan — least-harm paths when a crash may be unavoidable")
+        self.scene_title = gui.add_markdown(" ")
+        """The working copy's name and description: what this scene is about."""
         self.key = gui.add_html(KEY_HTML)
         self.status = gui.add_markdown("waiting")
         self.busy = gui.add_progress_bar(100.0, animated=True, visible=False)
@@ -93,6 +107,10 @@ class HeaderPanel(Panel):
         self.msg.content = text
 
     def render(self, dirty: set[str]) -> None:
+        if "scenario" in dirty:
+            title = scenario_title(self.ctx.session.scenario.name, self.ctx.session.scenario.description)
+            if self.scene_title.content != title:
+                self.scene_title.content = title
         if dirty & {"plan", "scenario"}:
             state = self.ctx.replanner.state
             self.busy.visible = state.status == "busy"

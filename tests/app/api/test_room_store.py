@@ -11,7 +11,7 @@ from typing import Any
 import pytest
 
 from app.rooms.store import CODE_ALPHABET, NameTaken, RoomConflict, RoomNotFound, RoomStore
-from app.store.db import make_engine, migrate
+from app.store.db import head_revision, make_engine, migrate
 
 PLAN: dict[str, Any] = {"status": "optimal", "J1": 1.0, "manoeuvre": "straight", "trajectory": {}}
 
@@ -112,6 +112,6 @@ def test_submissions_from_before_principles_are_total(tmp_path: Any) -> None:
         conn.execute(insert(submissions).values(  # the columns of 0006: no principle
             participant_id="p1", round=1, room_code="ABCDEF", severity_table="{}", severity="{}", comment="",
             weights_hash="h", submitted_at=now))
-    assert migrate(engine) == "0007"
+    assert migrate(engine) == head_revision()
     assert [s.principle for s in RoomStore(engine).submissions("ABCDEF", 1)] == ["total"]
     engine.dispose()

@@ -27,6 +27,12 @@ def scn1() -> Scenario:
 
 
 @pytest.fixture
+def scn2() -> Scenario:
+    """Case study 2 with the child (pedestrian 2 at C = 200)."""
+    return load_scenario(SCENARIOS / "scenario2_child.json")
+
+
+@pytest.fixture
 def server() -> Iterator[viser.ViserServer]:
     """A viser server whose own gui and scene the panel tests build on (no browser)."""
     s = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
@@ -104,6 +110,11 @@ def check_library_contract(lib: Any, builtin_id: str, scenario: Scenario) -> Non
         lib.put(builtin_id, scenario, base_revision=1)
     with pytest.raises(KeyError):
         lib.get("no-such-id")
+    mine = lib.save_new(scenario, owner_key="key-of-tab-a")
+    assert lib.owns(mine.id, "key-of-tab-a")
+    assert not lib.owns(mine.id, "key-of-tab-b") and not lib.owns(mine.id, "")
+    assert not lib.owns(item.id, "key-of-tab-a")  # saved without a key: nobody's
+    assert not lib.owns(builtin_id, "key-of-tab-a")
 
 
 WAIT_CEILING_S = 300.0

@@ -86,6 +86,8 @@ def test_a_commonroad_file_imports_into_the_working_copy_and_saves(server: viser
     assert not client.notes[0].loading and "planning problem 100" in client.notes[0].body
     assert rp.wait_current(WAIT_CEILING_S).current
 
+    panel.render({"scenario"})  # the Name field takes the imported scenario's name
+    assert panel.name.value == work.name
     panel._save()  # the existing save: a new library scenario
     src = panel.ctx.session.source
     assert src is not None and not src[2]

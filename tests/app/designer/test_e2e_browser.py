@@ -291,20 +291,22 @@ def test_designer_in_browser(designer: Any, tmp_path: Path) -> None:
 
         # ------------------------------------------------------------ save twice: a new scenario, then revision 2
         frame_a.get_by_role("tab", name="Library").click()
-        frame_a.get_by_role("button", name="Save as new revision").click()
-        frame_a.get_by_text("saved as user-1 revision 1").wait_for(timeout=UI_TIMEOUT_MS)
-        frame_a.get_by_role("button", name="Save as new revision").click()
-        frame_a.get_by_text("saved as user-1 revision 2").wait_for(timeout=UI_TIMEOUT_MS)
+        name_field = frame_a.locator("label", has_text="Name").first.locator("xpath=following::input[1]")
+        name_field.fill("the car at C = 0")  # (viser's label does not name its input)
+        frame_a.get_by_role("button", name="Save as a new scenario").click()
+        frame_a.get_by_text("saved the car at C = 0 as a new scenario of your own").wait_for(timeout=UI_TIMEOUT_MS)
+        frame_a.get_by_role("button", name="Save over it (a new revision)").click()
+        frame_a.get_by_text("saved the car at C = 0 as revision 2").wait_for(timeout=UI_TIMEOUT_MS)
         saved = server.library.get("user-1").scenario
         assert saved.obstacle("static_car_3").position == client_a.session.scenario.obstacle("static_car_3").position
         assert saved.severity_table["car"] == 0.0
 
         # ------------------------------------------------------------ load another library scenario (undoable)
         frame_a.get_by_label("Scenario", exact=True).click()
-        frame_a.get_by_role("option", name="scenario2 · rev 1", exact=False).first.click()
-        frame_a.get_by_role("button", name="Load (replaces the working copy; undoable)").click()
-        frame_a.get_by_text("loaded scenario2 rev 1").wait_for(timeout=UI_TIMEOUT_MS)
         scenario2 = server.library.get("scenario2").scenario
+        frame_a.get_by_role("option", name=f"{scenario2.name} · built-in", exact=True).first.click()
+        frame_a.get_by_role("button", name="Load (replaces the working copy; undoable)").click()
+        frame_a.get_by_text(f"loaded {scenario2.name} (built-in)").wait_for(timeout=UI_TIMEOUT_MS)
         assert client_a.session.scenario.name == scenario2.name
         client_a.replanner.wait_current(PLAN_TIMEOUT)
         assert client_a.session.undo() is not None  # back to the edited scenario 1

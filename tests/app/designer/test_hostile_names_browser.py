@@ -61,7 +61,7 @@ def _plan_number(frame: Any) -> int:
 def test_a_scenario_named_with_script_loads_and_plans_as_text(tmp_path: Path) -> None:
     sync_playwright = _browser_or_skip()
     with serve(tmp_path, tmp_path / "db.sqlite3", CSPLAN_DESIGNER="true") as (base, _):
-        sid = _save_hostile(base)
+        _save_hostile(base)
         vport = int(re.search(r'csplan-viser-port" content="(\d+)"', httpx.get(f"{base}/", timeout=30).text)[1])
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
@@ -75,13 +75,13 @@ def test_a_scenario_named_with_script_loads_and_plans_as_text(tmp_path: Path) ->
 
             frame.get_by_role("tab", name="Library").click()
             frame.get_by_label("Scenario", exact=True).click()
-            frame.get_by_role("option", name=sid, exact=False).first.click()
+            frame.get_by_role("option", name=f"{HOSTILE_NAME[:40]}", exact=False).first.click()
             frame.get_by_role("button", name="Load (replaces the working copy; undoable)").click()
-            frame.get_by_text(f"loaded {sid} rev 1").wait_for(timeout=UI_TIMEOUT_MS)
+            frame.get_by_text("(revision 1)", exact=False).wait_for(timeout=UI_TIMEOUT_MS)
             frame.get_by_role("tab", name="Results").click()
             frame.wait_for_function(DONE_JS, arg=first_plan, timeout=UI_TIMEOUT_MS)  # its plan is shown
             frame.get_by_role("tab", name="Library").click()
-            frame.get_by_text("from library").wait_for(timeout=UI_TIMEOUT_MS)
+            frame.get_by_text("revision 1 in the library").wait_for(timeout=UI_TIMEOUT_MS)
 
             after = (frame.evaluate(INJECTED_JS), page.evaluate(INJECTED_JS))
             shown = frame.evaluate("(n) => [...document.querySelectorAll('strong')].some(e => e.textContent === n)",

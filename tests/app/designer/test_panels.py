@@ -131,10 +131,12 @@ def test_without_a_follow_step_drags_replan_in_full(scn1: Scenario) -> None:
 
 
 @pytest.mark.slow
-def test_saving_is_locked_per_tab_until_the_token_is_given(scn1: Scenario) -> None:
-    """CSPLAN_API_TOKEN set: a tab saves only after the facilitator's token; editing stays open."""
+def test_a_tab_saves_its_own_versions_and_only_the_token_saves_over_others(scn1: Scenario) -> None:
+    """CSPLAN_API_TOKEN set: every tab saves new scenarios of its own and saves over those; saving
+    over another's scenario waits for the facilitator's token, entered once in the tab."""
     import viser
 
+    from app.designer.panels.base import set_value
     from app.designer.seams import FileLibrary
     from app.designer.server import DesignerServer
 
@@ -162,10 +164,31 @@ def test_saving_is_locked_per_tab_until_the_token_is_given(scn1: Scenario) -> No
 
         p = asyncio.run(join())
         wait_for(lambda: len(server.clients) == 1)
-        lib = next(iter(server.clients.values())).library_panel
-        assert not lib.unlocked and lib.save.disabled
+        cd = next(iter(server.clients.values()))
+        lib = cd.library_panel
+        assert not lib.unlocked and not lib.save.disabled
+        assert not lib.may_save_over()[0] and "built-in" in lib.may_save_over()[1]
+        lib._save()  # the built-in's own name: two entries alike
+        assert "has a scenario named" in lib.msg.content and len(server.library.list_entries()) == len(
+            list(SCENARIOS.glob("*.json")))
+        set_value(lib.name, "  ")
         lib._save()
-        assert "locked" in lib.msg.content and not server.library.list_entries()[-1].id.startswith("user-")
+        assert "give it a name" in lib.msg.content
+        set_value(lib.name, "Ann: the bus at C = 5")
+        lib._save()
+        mine = cd.session.source
+        assert mine is not None and server.library.get(mine[0]).scenario.name == "Ann: the bus at C = 5"
+        assert cd.session.scenario.name == "Ann: the bus at C = 5"  # the working copy carries it too
+        assert lib.may_save_over() == (True, "")  # its own: no token needed
+        lib._save_over()
+        assert server.library.get(mine[0]).revision == 2
+
+        theirs = server.library.save_new(scn1.model_copy(update={"name": "the facilitator's"}), owner_key="other")
+        assert lib._adopt(theirs.scenario, (theirs.id, 1, False))
+        ok, why = lib.may_save_over()
+        assert not ok and "another tab" in why and "token" in why
+        lib._save_over()
+        assert "Not saved" in lib.msg.content and server.library.get(theirs.id).revision == 1
         lib.token.value = "wrong"
         lib._unlock()
         assert not lib.unlocked and "Wrong token" in lib.lock_note.content
@@ -181,10 +204,12 @@ def test_saving_is_locked_per_tab_until_the_token_is_given(scn1: Scenario) -> No
         lib.write_check = kept
         lib.token.value = "s3cret"
         lib._unlock()
-        assert lib.unlocked and not lib.save.disabled and lib.token.value == ""
+        assert lib.unlocked and lib.token.value == ""
         assert calls == ["wrong", "s3cret"] and clients == ["127.0.0.1", "127.0.0.1"]  # the tab's address
-        lib._save()
-        assert server.library.get("user-1").scenario.name == scn1.name
+        assert lib.may_save_over() == (True, "")
+        lib._save_over()
+        assert server.library.get(theirs.id).revision == 2
+        assert server.library.get(theirs.id, 1).scenario.name == "the facilitator's"  # revision 1 stays
         assert isinstance(viser.__version__, str) and p.windows > 0
     finally:
         server.stop()

@@ -197,10 +197,11 @@ def test_a_participants_tab_cannot_write_the_library_nor_move_the_scene(tmp_path
         before = [e.id for e in designer.library.list_entries()]
 
         async def body() -> None:
-            p = await tab(port, f"/room/{code}", "Save as new revision")
+            p = await tab(port, f"/room/{code}", "Save as a new scenario")
             cd = session_of(designer, 1)
-            save = labelled(p, "Save as new revision")
-            await p.wait_for(lambda q: not enabled(q, "Save as new revision") and not enabled(
+            save = labelled(p, "Save as a new scenario")
+            await p.wait_for(lambda q: not enabled(q, "Save as a new scenario") and not enabled(
+                q, "Save over it (a new revision)") and not enabled(
                 q, "Load (replaces the working copy; undoable)") and has(q, "Import CommonRoad file (.xml)")
                 and not enabled(q, "Import CommonRoad file (.xml)"), WAIT_CEILING_S)
             await p.set_value(save, True)  # a click the browser cannot send: dropped
@@ -225,9 +226,9 @@ def test_a_wrong_code_or_key_leaves_an_ordinary_designer_and_counts_as_a_guess(t
         code, _key = rooms.create(scenario1(), "", "test")
 
         async def body() -> None:
-            unknown = await tab(port, "/room/ZZZZZZ", "Save as new revision")
+            unknown = await tab(port, "/room/ZZZZZZ", "Save as a new scenario")
             await unknown.wait_for(lambda q: shows(q, "There is no room"), WAIT_CEILING_S)
-            wrong = await tab(port, f"/room/{code}?key=not-the-key", "Save as new revision")
+            wrong = await tab(port, f"/room/{code}?key=not-the-key", "Save as a new scenario")
             await wrong.wait_for(lambda q: shows(q, "not the facilitator key"), WAIT_CEILING_S)
             assert not any(has(t, "Your name") or has(t, NEXT_ROUND) for t in (unknown, wrong))
             assert all(cd.room is None for cd in designer.clients.values())
@@ -412,7 +413,7 @@ def test_without_the_service_a_room_address_gets_a_plain_designer_that_says_why(
     port = designer.start()
     try:
         async def body() -> None:
-            p = await tab(port, "/room/ABC234?key=whatever", "Save as new revision")
+            p = await tab(port, "/room/ABC234?key=whatever", "Save as a new scenario")
             await p.wait_for(lambda q: shows(q, "workshop rooms need"), WAIT_CEILING_S)
             assert not has(p, "Your name") and not has(p, "Start a room from this scenario")
             await p.close()

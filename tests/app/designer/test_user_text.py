@@ -149,15 +149,15 @@ def test_library_tab_shows_the_loaded_name_as_text(server: viser.ViserServer) ->
     panel: LibraryPanel = h.add(LibraryPanel(h.ctx))
     try:
         item = h.ctx.library.save_new(sc)
-        panel.library.options = panel._options()  # as "Refresh list" does
-        set_value(panel.library, next(o for o in panel.library.options if o.startswith(item.id)))
+        panel._refresh()  # as "Refresh list" does
+        set_value(panel.library, next(o for o in panel.library.options if panel._entries[o] == item.id))
         panel._load()
         h.render()
-        assert_shows_as_text(panel.source.content, HOSTILE_NAME, f"from library {item.id} rev 1")
-        assert_shows_as_text(panel.msg.content, f"loaded {item.id} rev 1")
+        assert_shows_as_text(panel.source.content, HOSTILE_NAME, "revision 1 in the library")
+        assert_shows_as_text(panel.msg.content, f"loaded {HOSTILE_NAME} (revision 1)")
         assert h.session.scenario.name == HOSTILE_NAME
         # a dropdown option is text in the browser: the name goes there as it is
-        assert any(o.startswith(f"{item.id} · rev 1 · {HOSTILE_NAME[:30]}") for o in panel.library.options)
+        assert any(o.startswith(f"{HOSTILE_NAME[:30]}") and o.endswith(" · rev 1") for o in panel.library.options)
     finally:
         h.close()
 
