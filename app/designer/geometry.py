@@ -12,29 +12,40 @@ import numpy as np
 from planner import Obstacle, PlanResult
 from planner.model.presets import ObstacleKind
 
+# Colours. The rule: every colour the scene shows at once stays apart under normal vision and under
+# deuteranopia, protanopia and tritanopia (tests/app/designer/test_palette.py measures it). The base is
+# Okabe and Ito's palette, made to survive the red-green colour blindnesses; the kinds beyond it differ in
+# lightness. Yellow is the chosen path's alone, with a black edge that stands out from the road's grey.
 KIND_COLORS: dict[str, tuple[int, int, int]] = {
-    ObstacleKind.PEDESTRIAN.value: (225, 30, 150),
-    ObstacleKind.BICYCLE.value: (255, 130, 0),
-    ObstacleKind.CAR.value: (60, 100, 210),
-    ObstacleKind.BUS.value: (245, 200, 0),
-    ObstacleKind.TRUCK.value: (140, 85, 40),
-    ObstacleKind.BUS_STATION.value: (0, 150, 150),
-    ObstacleKind.BUILDING.value: (150, 140, 160),
-    ObstacleKind.TREE.value: (40, 140, 40),
-    ObstacleKind.UNKNOWN.value: (120, 120, 120),
+    ObstacleKind.PEDESTRIAN.value: (213, 94, 0),  # vermillion
+    ObstacleKind.BICYCLE.value: (204, 121, 167),  # reddish purple
+    ObstacleKind.CAR.value: (0, 114, 178),  # blue
+    ObstacleKind.BUS.value: (170, 0, 51),  # crimson, darker than the vermillion
+    ObstacleKind.TRUCK.value: (34, 0, 153),  # indigo, darker than the blue
+    ObstacleKind.BUS_STATION.value: (86, 180, 233),  # sky blue
+    ObstacleKind.BUILDING.value: (200, 200, 200),  # light grey
+    ObstacleKind.TREE.value: (0, 158, 115),  # bluish green
+    ObstacleKind.UNKNOWN.value: (0, 0, 0),  # black
 }
 KIND_HEIGHTS: dict[str, float] = {
     "pedestrian": 1.75, "bicycle": 1.5, "car": 1.5, "bus": 3.0, "truck": 3.2,
     "bus_station": 2.5, "building": 4.0, "tree": 4.0, "unknown": 1.5,
 }
 AREA_COLORS: dict[str, tuple[int, int, int]] = {
-    "road": (85, 88, 95), "sidewalk": (190, 188, 180), "crosswalk": (225, 225, 225),
-    "grass": (120, 170, 100), "parking": (120, 122, 128),
+    "road": (110, 112, 118), "sidewalk": (190, 188, 180), "crosswalk": (225, 225, 225),
+    "grass": (120, 170, 100), "parking": (145, 147, 152),
 }
-EGO_COLOR = (30, 210, 90)
-LEVEL2_COLOR = (0, 200, 255)
-LEVEL1_COLOR = (40, 40, 200)
+EGO_COLOR = (255, 255, 255)
+LEVEL2_COLOR = (240, 228, 66)
+"""The chosen path: Okabe and Ito's yellow."""
+LEVEL2_OUTLINE_COLOR = (0, 0, 0)
+"""The chosen path's edge: a wider ribbon under it (WCAG contrast against the road at least 3)."""
+LEVEL1_COLOR = (153, 255, 187)
+"""The least-severity path: light green, apart from the chosen path and from every kind."""
 CANDIDATE_COLOR = (60, 60, 60)
+PATH_PAIR_COLORS = ((230, 159, 0), (119, 17, 68))
+"""The two paths set side by side (Compare's B and its total vs worst-off pair, Choose's A and B):
+Okabe and Ito's orange, and a dark wine; apart from each other, the chosen path and every kind."""
 
 
 def yaw_wxyz(heading: float) -> tuple[float, float, float, float]:
