@@ -43,7 +43,7 @@ LEVEL2_OUTLINE_COLOR = (0, 0, 0)
 LEVEL1_COLOR = (153, 255, 187)
 """The least-severity path: light green, apart from the chosen path and from every kind."""
 CANDIDATE_COLOR = (60, 60, 60)
-PATH_PAIR_COLORS = ((230, 159, 0), (119, 17, 68))
+PATH_PAIR_COLORS = ((230, 159, 0), (102, 34, 68))
 """The two paths set side by side (Compare's B and its total vs worst-off pair, Choose's A and B):
 Okabe and Ito's orange, and a dark wine; apart from each other, the chosen path and every kind."""
 

@@ -40,6 +40,10 @@ def frame_camera(cam: Any, scenario: Scenario, extra: list[tuple[float, float]] 
     cam.look_at = look_at
 LABEL_STEP = 1.1
 """Height [m] between stacked labels of obstacles standing close together."""
+LEVEL2_WIDTH = 0.7
+"""The chosen path's ribbon [m]."""
+LEVEL2_EDGE = 0.15
+"""The width [m] of its edge on each side: a wider ribbon under it, in ``geo.LEVEL2_OUTLINE_COLOR``."""
 RING_COLOR = (255, 255, 255)
 RING_CASING = (35, 35, 70)
 """The uncertainty rings: a white line on a wider dark one, readable on the ground, the road and
@@ -391,8 +395,11 @@ class ScenePanel(Panel):
         v, f = geo.ribbon(l1[:, 0], l1[:, 1], 0.3, 0.09)
         self._mesh("/plan/level1", v, f, color=geo.LEVEL1_COLOR, opacity=0.4 if stale else 0.9)
         l2 = result.level2.states
-        v, f = geo.ribbon(l2[:, 0], l2[:, 1], 0.7, 0.11)
-        self._mesh("/plan/level2", v, f, color=geo.LEVEL2_COLOR, opacity=0.35 if stale else 1.0)
+        opacity = 0.35 if stale else 1.0
+        v, f = geo.ribbon(l2[:, 0], l2[:, 1], LEVEL2_WIDTH + 2 * LEVEL2_EDGE, 0.10)
+        self._mesh("/plan/level2_outline", v, f, color=geo.LEVEL2_OUTLINE_COLOR, opacity=opacity)
+        v, f = geo.ribbon(l2[:, 0], l2[:, 1], LEVEL2_WIDTH, 0.11)
+        self._mesh("/plan/level2", v, f, color=geo.LEVEL2_COLOR, opacity=opacity)
         end = l2[-1]
         following = result.info.get("phase") == "following"
         text = "re-planning…" if stale else ("following your drag" if following else "chosen path")
