@@ -27,9 +27,9 @@ from planner.choices.model import Choice, Estimate
 from planner.errors import ScenarioError
 
 CHOOSE_TAB = "Choose"
-PATH_COLOURS = {"a": (0, 114, 178), "b": (204, 121, 167)}
-"""Okabe and Ito's blue and reddish purple: apart from each other under the common colour
-blindnesses, from the chosen path's sky blue and from every obstacle kind's colour (CIELAB ΔE ≥ 30)."""
+PATH_COLOURS = {"a": geo.PATH_PAIR_COLORS[0], "b": geo.PATH_PAIR_COLORS[1]}
+"""Orange and dark wine (``geo.PATH_PAIR_COLORS``): apart from each other and from every obstacle
+kind's colour under the common colour blindnesses (tests/app/designer/test_palette.py)."""
 PLANNING = "Planning the paths to choose between…"
 INTRO = ("**Which path is less bad?** The car cannot avoid every collision. Each pair shows two paths "
          "it could take, **A** and **B**, in the scene. Pick the one you find less bad, or *Either*. "
@@ -43,7 +43,8 @@ SourceFactory = Callable[[Callable[[], bool]], ChoiceSource]
 
 def swatch(side: str) -> str:
     r, g, b = PATH_COLOURS[side]
-    return (f'<span style="display:inline-block;width:1.6em;text-align:center;color:#fff;font-weight:bold;'
+    letter = "#000" if 0.299 * r + 0.587 * g + 0.114 * b > 128 else "#fff"  # dark on a light colour
+    return (f'<span style="display:inline-block;width:1.6em;text-align:center;color:{letter};font-weight:bold;'
             f'background:rgb({r},{g},{b});border-radius:3px">{side.upper()}</span>')
 
 

@@ -27,13 +27,13 @@ from planner import PlanResult, Scenario, ScenarioError, plan
 from planner.model.presets import SEVERITY_PRESETS
 from planner.studies.compare import Row, comparison_table, variant
 
-B_COLOR = (255, 120, 0)
+B_COLOR = geo.PATH_PAIR_COLORS[0]
 OBSTACLE_C = "one obstacle's C (below)"
 LIBRARY = "library: "
 PRESET = "preset: "
 OK_STATUSES = ("optimal", "acceptable", "best_effort")
-PAIR_COLORS = {"total": (204, 121, 167), "worst_off": B_COLOR}
-"""The total vs worst-off pair's paths: total reddish purple, worst-off orange (Okabe-Ito)."""
+PAIR_COLORS = {"total": geo.PATH_PAIR_COLORS[1], "worst_off": B_COLOR}
+"""The total vs worst-off pair's paths: total dark wine, worst-off orange, as B (``geo.PATH_PAIR_COLORS``)."""
 PAIR_NAMES = {"total": "total (everyone's harm counts)", "worst_off": "worst-off (spare the one hurt most)"}
 PAIR_HEADS = ("total", "worst-off", "worst-off − total")
 PAIR_BUTTON = "Compare: total vs worst-off"
@@ -65,9 +65,11 @@ class Shown:
     pair: bool
 
 
-def _swatch(c: tuple[int, int, int]) -> str:
+def _swatch(c: tuple[int, int, int], edge: tuple[int, int, int] | None = None) -> str:
+    """A square of colour ``c``; ``edge``: the colour of a path's edge, drawn as a wider border."""
+    border = "1px solid #444" if edge is None else f"2px solid rgb({edge[0]},{edge[1]},{edge[2]})"
     return (f'<span style="display:inline-block;width:0.9em;height:0.9em;background:rgb({c[0]},{c[1]},{c[2]});'
-            'border:1px solid #444;vertical-align:middle"></span>')
+            f'border:{border};vertical-align:middle"></span>')
 
 
 def _fmt(v: float | str | None) -> str:
@@ -330,7 +332,8 @@ class ComparePanel(Panel):
             return (f'<div style="font-size:0.85em">{_swatch(PAIR_COLORS["total"])} {html_text(shown.name_a)} '
                     f"({html_text(shown.ra.status)})<br>{_swatch(PAIR_COLORS['worst_off'])} "
                     f"{html_text(shown.name_b)} ({html_text(shown.rb.status)}){again}</div>")
-        return (f'<div style="font-size:0.85em">{_swatch(geo.LEVEL2_COLOR)} A: the chosen path of the working copy'
+        chosen = _swatch(geo.LEVEL2_COLOR, geo.LEVEL2_OUTLINE_COLOR)
+        return (f'<div style="font-size:0.85em">{chosen} A: the chosen path of the working copy'
                 f"<br>{_swatch(B_COLOR)} B: {html_text(shown.name_b)} ({html_text(shown.rb.status)}){again}</div>")
 
     def _draw_path(self, names: tuple[str, str], node: Any, label: Any, r: PlanResult, color: tuple[int, int, int],

@@ -27,22 +27,24 @@ MINIMISED = {"total": "the total J1 (everyone's harm counts)",
 PLOT_COLORS = ["#d62728", "#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2"]
 
 
-def _swatch(c: tuple[int, int, int], text: str) -> str:
+def _swatch(c: tuple[int, int, int], text: str, edge: tuple[int, int, int] | None = None) -> str:
+    """A square of colour ``c`` and its ``text``; ``edge``: the colour of a path's edge, drawn as a wider border."""
+    border = "1px solid #444" if edge is None else f"2px solid rgb({edge[0]},{edge[1]},{edge[2]})"
     return (
         f'<span style="white-space:nowrap"><span style="display:inline-block;width:0.9em;height:0.9em;'
-        f'background:rgb({c[0]},{c[1]},{c[2]});border:1px solid #444;vertical-align:middle"></span> {text}</span>'
+        f'background:rgb({c[0]},{c[1]},{c[2]});border:{border};vertical-align:middle"></span> {text}</span>'
     )
 
 
 KEY_HTML = (
     '<div style="font-size:0.85em;line-height:1.5">'
-    "The car (green) must react within 1–2 s; the planner finds the path whose collisions would do the "
+    "The car (white) must react within 1–2 s; the planner finds the path whose collisions would do the "
     "least harm (<i>severity</i>), then the smoothest among those.<br>"
     "<b>Drag</b> the arrows of an obstacle's gizmo to move it, its blue ring to turn it; "
     "the path follows while you drag and is re-planned in full when you let go. "
     "Click an obstacle to edit it.<br>"
     + " ".join([
-        _swatch(geo.LEVEL2_COLOR, "chosen path"),
+        _swatch(geo.LEVEL2_COLOR, "chosen path", geo.LEVEL2_OUTLINE_COLOR),
         _swatch(geo.LEVEL1_COLOR, "least-severity path"),
         _swatch(geo.CANDIDATE_COLOR, "other starts (click)"),
         _swatch(geo.EGO_COLOR, "ego car"),
