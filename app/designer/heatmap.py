@@ -10,19 +10,26 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from matplotlib import colormaps
 
+from app.designer.text import html_text
+from app.heatmap_scale import SCALE_UNITS, check_scale_top
 from planner import Scenario
 from planner.formulation.evaluate import severity_field
+from planner.formulation.geometry import footprint_of
+from planner.model.presets import SEVERITY_PRESETS
 
 CELL_LEVELS = (0.2, 0.25, 0.35, 0.5, 0.7, 1.0, 1.4, 2.0, 2.8, 4.0, 5.6, 8.0)
 """Cell sizes [m] the adaptation moves between (a few fixed levels, so it does not jitter)."""
 
 COLORMAP = "YlOrRd"
-UNITS = "C·m/s"
+UNITS = SCALE_UNITS
 """cs_i = C_i · |v_rel| · f_i (eq. 6): a severity constant times a speed."""
+MIN_TOP = 1e-6
+"""The smallest top [C·m/s]: a view without any severity still divides by something."""
 
 FieldFn = Callable[..., np.ndarray]
 
@@ -61,13 +68,91 @@ def scene_bounds(scenario: Scenario, margin: float = 15.0) -> Bounds:
     return b
 
 
-def color_scale_max(scenario: Scenario) -> float:
-    """Top of the colour scale [C·m/s]: the largest C present times the largest closing speed."""
-    cs = [scenario.severity_value(o) for o in scenario.obstacles] or [1.0]
+ScaleMode = Literal["preset", "automatic", "custom"]
+
+
+@dataclass(frozen=True)
+class ScaleChoice:
+    """Which top the colour scale has (:func:`colour_scale` computes it).
+
+    * ``preset`` (the default: two views, or two people, compare): fixed by the severity preset;
+    * ``automatic``: this view's maximum, so it changes with every edit and time step;
+    * ``custom``: ``top`` [C·m/s], checked by :func:`app.heatmap_scale.check_scale_top`.
+
+    ``by_room``: a workshop room's facilitator chose it, for every tab of the room.
+    """
+
+    mode: ScaleMode = "preset"
+    top: float | None = None
+    by_room: bool = False
+
+    def __post_init__(self) -> None:
+        if self.mode == "custom":
+            object.__setattr__(self, "top", check_scale_top(self.top))
+        elif self.top is not None:
+            raise ValueError(f"a {self.mode} scale takes no top of its own")
+
+
+def room_scale(heatmap_scale: float | None) -> ScaleChoice:
+    """A room's shared scale: its facilitator's top, or (None) the severity preset's."""
+    if heatmap_scale is None:
+        return ScaleChoice("preset", by_room=True)
+    return ScaleChoice("custom", heatmap_scale, by_room=True)
+
+
+@dataclass(frozen=True)
+class ColourScale:
+    """The colour scale in force: ``top`` [C·m/s] has the top colour; ``words`` say which scale
+    it is and why (plain text); ``clips``: values above ``top`` are drawn at the top colour."""
+
+    top: float
+    words: str
+    clips: bool
+
+
+def scenario_preset(scenario: Scenario) -> str:
+    """The severity preset the scenario's table is: the one it differs from in the fewest kinds
+    (a table edited kind by kind keeps its preset; ties go to the first preset)."""
+    table = {k.value: c for k, c in scenario.severity_table.items()}
+
+    def changed(name: str) -> int:
+        return sum(1 for k, c in SEVERITY_PRESETS[name].items() if table.get(k) != c)
+
+    return min(SEVERITY_PRESETS, key=changed)
+
+
+def ego_top_speed(scenario: Scenario) -> float:
+    """The fastest the ego can go within the horizon [m/s]: its speed plus its largest
+    acceleration over the whole horizon (the speed its reach, :func:`scene_bounds`, assumes)."""
     ego = scenario.ego
-    v_ego = ego.speed + max(ego.accel_limits[1], 0.0) * scenario.horizon.duration
-    v_obs = max([o.speed for o in scenario.obstacles] or [0.0])
-    return max(max(cs) * max(v_ego + v_obs, 1.0), 1e-6)
+    return ego.speed + max(ego.accel_limits[1], 0.0) * scenario.horizon.duration
+
+
+def colour_scale(choice: ScaleChoice, scenario: Scenario, values: np.ndarray) -> ColourScale:
+    """The colour scale ``choice`` gives for ``values`` [C·m/s] of ``scenario``: the one rule.
+
+    The preset's top is the ego at its top speed (:func:`ego_top_speed`) running into a standing
+    obstacle of the preset's most severe kind (its largest C of any kind, not only of the kinds in
+    the scene) with every disc of its footprint (each adds its term, as in the planner). It depends
+    on the preset and the ego alone, never on the obstacles' C or where they are, so the colours of
+    two edits stay comparable. Faster closings (oncoming traffic), obstacles standing together and
+    a C above the preset's reach above it: they show the top colour.
+    """
+    room = "the room (facilitator)"
+    if choice.mode == "automatic":
+        top = float(np.max(values)) if np.size(values) else 0.0
+        return ColourScale(max(top, MIN_TOP), f"colour scale: automatic: this view's maximum {top:.0f} {UNITS}; "
+                           "it changes with every edit and time step, so two views cannot be compared", False)
+    if choice.mode == "custom":
+        assert choice.top is not None
+        who = room if choice.by_room else "you (Scene tab)"
+        return ColourScale(choice.top, f"colour scale: fixed by {who} at {choice.top:g} {UNITS}", True)
+    name = scenario_preset(scenario)
+    c_max, speed = max(SEVERITY_PRESETS[name].values()), ego_top_speed(scenario)
+    top = max(c_max * speed * len(footprint_of(scenario.ego).offsets), MIN_TOP)
+    how = f"fixed by {room} to the severity preset" if choice.by_room else "fixed by the severity preset"
+    return ColourScale(top, f"colour scale: {how} '{name}': 0–{top:.0f} {UNITS} (the ego at its top speed, "
+                       f"{speed:.1f} m/s, into the preset's most severe kind, C = {c_max:g})", True)
 
 
 @dataclass
@@ -77,8 +162,13 @@ class HeatmapFrame:
     bounds: Bounds
     cell: float
     values: np.ndarray
-    vmax: float
+    scale: ColourScale
     elapsed_s: float
+
+    @property
+    def vmax(self) -> float:
+        """The value with the top colour [C·m/s]."""
+        return self.scale.top
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -129,8 +219,10 @@ class AdaptiveHeatmap:
         ego_speed: float | None = None,
         ego_heading: float | None = None,
         bounds: Bounds | None = None,
+        scale: ScaleChoice = ScaleChoice(),
     ) -> HeatmapFrame:
-        """Total severity at time ``t`` [s] for an ego at each cell centre moving with the given velocity."""
+        """Total severity at time ``t`` [s] for an ego at each cell centre moving with the given
+        velocity, on the colour scale ``scale`` picks."""
         b = bounds or scene_bounds(scenario)
         while self._level < len(self.levels) - 1 and b.area / self.cell**2 > self.max_cells:
             self._level += 1
@@ -144,7 +236,7 @@ class AdaptiveHeatmap:
         elapsed = self._clock() - start
         self._adapt(elapsed, values.size)
         bx = Bounds(b.x0, b.x0 + len(xs) * cell, b.y0, b.y0 + len(ys) * cell)
-        return HeatmapFrame(bx, cell, values, color_scale_max(scenario), elapsed)
+        return HeatmapFrame(bx, cell, values, colour_scale(scale, scenario, values), elapsed)
 
     def _adapt(self, elapsed: float, cells: int) -> None:
         if elapsed > self.budget_s and self._level < len(self.levels) - 1:
@@ -188,8 +280,9 @@ def sharp_texture(rgba: np.ndarray, max_pixels: int = TEXTURE_MAX_PIXELS) -> np.
     return np.repeat(np.repeat(rgba, k, axis=0), k, axis=1)
 
 
-def legend_html(vmax: float, cell: float, t: float) -> str:
-    """A colour bar with tick values and units, for the panel (plain HTML, no external resources)."""
+def legend_html(scale: ColourScale, cell: float, t: float) -> str:
+    """A colour bar with tick values and units, and which colour scale is in force (plain HTML, no
+    external resources); a scale that clips marks its top "≥"."""
     cmap = colormaps[COLORMAP]
     stops = ", ".join(
         f"rgba({int(r * 255)},{int(g * 255)},{int(b * 255)},{0.25 + 0.6 * math.sqrt(s):.2f}) {s * 100:.0f}%"
@@ -198,7 +291,7 @@ def legend_html(vmax: float, cell: float, t: float) -> str:
     )
     ticks = "".join(
         f'<span style="position:absolute;left:{p * 100:.0f}%;transform:translateX(-{p * 100:.0f}%)">'
-        f"{vmax * p:.0f}</span>"
+        f"{'≥' if p == 1.0 and scale.clips else ''}{scale.top * p:.0f}</span>"
         for p in (0.0, 0.25, 0.5, 0.75, 1.0)
     )
     return (
@@ -208,5 +301,6 @@ def legend_html(vmax: float, cell: float, t: float) -> str:
         '<div style="height:12px;margin-top:4px;border:1px solid #888;'
         f'background:linear-gradient(to right, {stops})"></div>'
         f'<div style="position:relative;height:1.2em">{ticks}</div>'
-        f"<span style='color:#666'>cells {cell:g} m × {cell:g} m</span></div>"
+        + (f"<div><b>{html_text(scale.words)}</b></div>" if scale.words else "")
+        + f"<span style='color:#666'>cells {cell:g} m × {cell:g} m</span></div>"
     )

@@ -8,7 +8,7 @@ import numpy as np
 import viser.uplot
 
 from app.designer import geometry as geo
-from app.designer.heatmap import legend_html
+from app.designer.heatmap import ColourScale, legend_html
 from app.designer.model import PlanState
 from app.designer.panels.base import Panel, PanelContext
 from app.designer.text import md_text
@@ -82,7 +82,7 @@ class HeaderPanel(Panel):
         self.status = gui.add_markdown("waiting")
         self.busy = gui.add_progress_bar(100.0, animated=True, visible=False)
         self.msg = gui.add_markdown(" ")
-        self.legend = gui.add_html(legend_html(1.0, 0.5, 0.0))
+        self.legend = gui.add_html(legend_html(ColourScale(1.0, "", clips=False), 0.5, 0.0))
         self.ctx.message_fn = self._message
         self.ctx.legend_fn = self._legend
 

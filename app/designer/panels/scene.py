@@ -442,7 +442,7 @@ class ScenePanel(Panel):
         else:
             self._heat.image = img
             self._heat.visible = True
-        self.ctx.legend_fn(legend_html(frame.vmax, frame.cell, self.ctx.t) + (
+        self.ctx.legend_fn(legend_html(frame.scale, frame.cell, self.ctx.t) + (
             f"<div style='font-size:0.75em;color:#666'>update {frame.elapsed_s * 1000:.0f} ms "
             f"({frame.values.size} cells)</div>"))
 

@@ -5,9 +5,22 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from app.designer.heatmap import AdaptiveHeatmap, Bounds, colorize, legend_html, scene_bounds, sharp_texture
+from app.designer.heatmap import (
+    AdaptiveHeatmap,
+    Bounds,
+    ColourScale,
+    ScaleChoice,
+    colorize,
+    colour_scale,
+    legend_html,
+    room_scale,
+    scene_bounds,
+    sharp_texture,
+)
+from app.heatmap_scale import check_scale_top
 from planner import Scenario
 from planner.formulation.evaluate import severity_field
+from planner.formulation.geometry import footprint_of
 
 
 class FakeClock:
@@ -79,6 +92,89 @@ def test_colours_are_sharp_transparent_at_zero_and_rows_keep_grid_order() -> Non
 
 
 def test_legend_states_scale_and_units() -> None:
-    html = legend_html(400.0, 0.5, 1.5)
+    html = legend_html(ColourScale(400.0, "colour scale: automatic", clips=False), 0.5, 1.5)
     assert "C·m/s" in html and ">400<" in html and ">0<" in html and "t = 1.5 s" in html and "0.5 m" in html
+    assert "colour scale: automatic" in html and "≥" not in html
     assert "http" not in html
+
+
+def test_a_clipping_scale_says_at_or_above_at_its_top_and_draws_above_it_at_the_top_colour() -> None:
+    html = legend_html(ColourScale(2000.0, "colour scale: fixed by you", clips=True), 0.5, 0.0)
+    assert ">≥2000<" in html and ">1000<" in html
+    rgba = colorize(np.array([[2000.0, 9000.0]]), vmax=2000.0)
+    assert (rgba[0, 0] == rgba[0, 1]).all()
+
+
+# ---------------------------------------------------------------------------- the colour scale
+def field_of(scenario: Scenario) -> np.ndarray:
+    return AdaptiveHeatmap(budget_s=10.0, min_cell=1.0, max_cell=1.0).compute(scenario, 0.0, ego_speed=8.0).values
+
+
+def with_pedestrians_c(scenario: Scenario, c: float) -> Scenario:
+    """The scenario with the C of its pedestrians' kind set to ``c`` (the Severity tab's "C pedestrian")."""
+    table = {**scenario.severity_table, "pedestrian": c}
+    return scenario.model_copy(update={"severity_table": table})
+
+
+def scales(choice: ScaleChoice, *scenarios: Scenario) -> list[float]:
+    return [colour_scale(choice, s, field_of(s)).top for s in scenarios]
+
+
+def two_pedestrians(scenario: Scenario, apart: bool) -> Scenario:
+    """Scenario 1's standing pedestrian and a copy of it, 30 m away or moved onto it."""
+    first = scenario.obstacle("pedestrian_1")
+    other = first.model_copy(update={"id": "other", "position": (first.position[0] + 20, first.position[1] - 23)})
+    two = scenario.model_copy(update={"obstacles": [first, other]})
+    return two if apart else two.with_obstacle_moved("other", -20.0, 23.0)
+
+
+def test_the_presets_scale_stays_when_a_c_changes_or_an_obstacle_moves(scn1: Scenario) -> None:
+    child = scn1.model_copy(deep=True)
+    child.obstacles[4].severity = 5.0  # an obstacle's own C
+    low = with_pedestrians_c(scn1, 5.0)  # the pedestrians' C from 40 to 5
+    top, *others = scales(ScaleChoice(), scn1, child, low, two_pedestrians(scn1, True), two_pedestrians(scn1, False))
+    assert others == [top, top, top, top]
+    ego = scn1.ego
+    discs = len(footprint_of(ego).offsets)
+    assert top == pytest.approx(40.0 * (ego.speed + ego.accel_limits[1] * scn1.horizon.duration) * discs)
+    setting_2 = scn1.model_copy(update={"severity_table": {**scn1.severity_table, "pedestrian": 200.0,
+                                                           "bicycle": 200.0}})
+    assert scales(ScaleChoice(), setting_2) == [pytest.approx(5 * top)]  # another preset, another scale
+
+
+def test_the_automatic_scale_follows_every_edit(scn1: Scenario) -> None:
+    apart = two_pedestrians(scn1, True)
+    top, low, together = scales(ScaleChoice("automatic"), apart, with_pedestrians_c(apart, 5.0),
+                                two_pedestrians(scn1, False))
+    assert top == pytest.approx(float(field_of(apart).max()))
+    assert low == pytest.approx(top / 8) and together == pytest.approx(2 * top)  # the C from 40 to 5; a move
+
+
+def test_a_custom_top_is_the_scale(scn1: Scenario) -> None:
+    scale = colour_scale(ScaleChoice("custom", 2000.0), scn1, field_of(scn1))
+    assert (scale.top, scale.clips) == (2000.0, True)
+    assert scale.words == "colour scale: fixed by you (Scene tab) at 2000 C·m/s"
+    assert check_scale_top(" 1e3 ") == 1000.0
+
+
+@pytest.mark.parametrize(("bad", "says"), [
+    (0.0, "above 0"), (-5, "above 0"), (float("nan"), "finite"), (float("inf"), "finite"),
+    ("lots", "'lots' is not a number"), ("", "'' is not a number"), (True, "not a boolean"), (None, "not NoneType"),
+])
+def test_a_bad_custom_top_is_refused_naming_what_is_wrong(bad: object, says: str) -> None:
+    with pytest.raises(ValueError, match="heat-map scale top") as err:
+        ScaleChoice("custom", bad)  # type: ignore[arg-type]
+    assert says in str(err.value)
+
+
+def test_the_legend_says_which_scale_is_in_force(scn1: Scenario) -> None:
+    v = field_of(scn1)
+    words = {name: colour_scale(choice, scn1, v).words for name, choice in {
+        "preset": ScaleChoice(), "automatic": ScaleChoice("automatic"),
+        "room": room_scale(2000.0), "room preset": room_scale(None)}.items()}
+    assert words["preset"].startswith("colour scale: fixed by the severity preset 'setting_1': 0–")
+    assert words["automatic"].startswith(f"colour scale: automatic: this view's maximum {v.max():.0f} C·m/s")
+    assert "changes with every edit" in words["automatic"]
+    assert words["room"] == "colour scale: fixed by the room (facilitator) at 2000 C·m/s"
+    assert words["room preset"].startswith(
+        "colour scale: fixed by the room (facilitator) to the severity preset 'setting_1'")
