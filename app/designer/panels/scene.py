@@ -15,7 +15,15 @@ import numpy as np
 import viser
 
 from app.designer import geometry as geo
-from app.designer.heatmap import AdaptiveHeatmap, colorize, legend_html, scene_bounds, sharp_texture
+from app.designer.heatmap import (
+    AdaptiveHeatmap,
+    ScaleChoice,
+    ScaleMode,
+    colorize,
+    legend_html,
+    scene_bounds,
+    sharp_texture,
+)
 from app.designer.panels.base import Panel, PanelContext, set_value
 from app.designer.text import md_text
 from planner import Obstacle, Scenario
@@ -48,6 +56,14 @@ RING_Z = 0.07
 """Height [m] of the rings: above the heat-map (0.05 m), under the paths."""
 
 
+SCALE_CHOICES: dict[str, ScaleMode] = {"fixed: the preset's": "preset", "automatic (this view's maximum)": "automatic",
+                                       "fixed: my own top": "custom"}
+"""The Scene tab's heat-map scale selector: its words, and the scale each picks (the first: the default)."""
+ROOM_SCALE_WORDS = "fixed by the room (facilitator)"
+ROOM_SCALE_NOTE = ("In a workshop room the facilitator sets the heat-map scale for every tab of the room, so "
+                   "everyone's colours mean the same: it cannot be changed here.")
+
+
 class ScenePanel(Panel):
     tab = "Scene"
 
@@ -75,6 +91,10 @@ class ScenePanel(Panel):
         """False while a room's reveal shows everyone's paths instead of this tab's own."""
         self.show_ego: Callable[[], bool] = lambda: True
         """False while the Choose tab drives a car of its own along each of its two paths."""
+        self.room_scale: Callable[[], ScaleChoice | None] = lambda: None
+        """The heat-map scale of the room this tab is in (it overrides the tab's own), None: in no room."""
+        self._own_scale = ScaleChoice()
+        self._scale_drawn: ScaleChoice | None = None
 
     # ------------------------------------------------------------------ the Scene tab's widgets
     def build(self, gui: Any) -> None:
@@ -87,6 +107,7 @@ class ScenePanel(Panel):
             self.add_kind = gui.add_dropdown("Kind ", tuple(k.value for k in ObstacleKind), initial_value="pedestrian")
             self.add = gui.add_button("Add ahead of the ego")
         self.move_static = gui.add_checkbox("Gizmos on buildings / bus stations", False)
+        self._build_scale(gui)
         self.undo = gui.add_button("Undo", disabled=True)
         self.redo = gui.add_button("Redo", disabled=True)
 
@@ -148,6 +169,8 @@ class ScenePanel(Panel):
             self._draw_plan(state)
         if dirty & {"plan", "scenario", "time"}:
             self._place_ego(scenario, state)
+        if "room" in dirty:
+            self._show_scale_source()
         if "heat" in dirty:  # a pass of its own (ClientDesigner): it never holds up the path
             self._draw_heatmap(scenario, state)
 
@@ -420,6 +443,44 @@ class ScenePanel(Panel):
             self.on_candidate(index, cand)
 
     # ------------------------------------------------------------------ heat-map
+    def _build_scale(self, gui: Any) -> None:
+        """The heat-map's colour scale: the preset's (comparable across edits), automatic, or a top of
+        one's own (:class:`app.designer.heatmap.ScaleChoice`)."""
+        self.scale = gui.add_dropdown("Heat-map scale", tuple(SCALE_CHOICES), hint=(
+            "Which value gets the top colour. Fixed: the same colour means the same severity after every edit"))
+        self.scale_top = gui.add_number("Heat-map top [C·m/s]", 1000.0, min=1.0, step=10.0, visible=False,
+                                        hint="The severity that gets the top colour; above it, the top colour")
+        self.scale_note = gui.add_markdown(" ")
+        self.scale.on_update(lambda _e: self._scale_chosen())
+        self.scale_top.on_update(lambda _e: self._scale_chosen())
+
+    def _scale_chosen(self) -> None:
+        """The selector or the top changed: the tab's own scale takes them (a bad top is refused)."""
+        mode = SCALE_CHOICES.get(str(self.scale.value))
+        if mode is None or self.room_scale() is not None:
+            return
+        self.scale_top.visible = mode == "custom"
+        try:
+            self._own_scale = ScaleChoice(mode, self.scale_top.value if mode == "custom" else None)
+        except ValueError as err:
+            self.scale_note.content = f"! {md_text(err)}"
+            return
+        self.scale_note.content = " "
+        self.ctx.mark("heat")
+
+    def scale_choice(self) -> ScaleChoice:
+        """The scale the heat-map is drawn on: the room's, else the tab's own."""
+        return self.room_scale() or self._own_scale
+
+    def _show_scale_source(self) -> None:
+        """In a room the selector says the room's scale is in force (and the heat-map follows a change of it)."""
+        if self.room_scale() is not None:
+            self.scale.options = (ROOM_SCALE_WORDS,)
+            self.scale.disabled, self.scale_top.visible = True, False
+            self.scale_note.content = ROOM_SCALE_NOTE
+        if self.scale_choice() != self._scale_drawn:
+            self.ctx.mark("heat")
+
     def _draw_heatmap(self, scenario: Scenario, state: Any) -> None:
         if not self.show_heatmap():
             if self._heat is not None:
@@ -429,7 +490,8 @@ class ScenePanel(Panel):
             _x, _y, h, v = geo.plan_pose(state.result, self.ctx.t)
         else:
             h, v = scenario.ego.heading, scenario.ego.speed
-        frame = self.heatmap.compute(scenario, self.ctx.t, ego_speed=v, ego_heading=h)
+        self._scale_drawn = scale = self.scale_choice()
+        frame = self.heatmap.compute(scenario, self.ctx.t, ego_speed=v, ego_heading=h, scale=scale)
         img = sharp_texture(colorize(frame.values, frame.vmax))
         b = frame.bounds
         key = (b.x0, b.x1, b.y0, b.y1)

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
+import viser
 
 from app.designer.heatmap import (
     AdaptiveHeatmap,
@@ -17,10 +20,15 @@ from app.designer.heatmap import (
     scene_bounds,
     sharp_texture,
 )
+from app.designer.panels.base import set_value
+from app.designer.panels.scene import ScenePanel
 from app.heatmap_scale import check_scale_top
 from planner import Scenario
 from planner.formulation.evaluate import severity_field
 from planner.formulation.geometry import footprint_of
+
+from .conftest import FakePlanner
+from .test_sweep_compare import Harness
 
 
 class FakeClock:
@@ -178,3 +186,45 @@ def test_the_legend_says_which_scale_is_in_force(scn1: Scenario) -> None:
     assert words["room"] == "colour scale: fixed by the room (facilitator) at 2000 C·m/s"
     assert words["room preset"].startswith(
         "colour scale: fixed by the room (facilitator) to the severity preset 'setting_1'")
+
+
+# ---------------------------------------------------------------------------- the Scene tab's selector
+def top_tick(legend: str) -> str:
+    return re.findall(r">(≥?\d+)</span>", legend)[-1]
+
+
+def test_the_scene_tabs_selector_picks_the_scale_and_a_room_overrides_it(server: viser.ViserServer,
+                                                                          scn1: Scenario) -> None:
+    h = Harness(server, FakePlanner(auto=True), scn1)
+    legends: list[str] = []
+    h.ctx.legend_fn = legends.append
+    scene: ScenePanel = h.add(ScenePanel(h.ctx, heatmap_budget_s=10.0))
+
+    def legend() -> str:
+        h.mark("heat")
+        h.render()
+        return legends[-1]
+
+    try:
+        first = legend()
+        assert "fixed by the severity preset &#x27;setting_1&#x27;" in first and top_tick(first).startswith("≥")
+        assert h.session.set_severity("pedestrian", 5.0).ok  # the default, fixed: an edit keeps the colours
+        assert top_tick(legend()) == top_tick(first)
+        set_value(scene.scale, "automatic (this view's maximum)")
+        auto = legend()
+        assert "automatic: this view&#x27;s maximum" in auto and top_tick(auto) != top_tick(first)
+        set_value(scene.scale, "fixed: my own top")
+        assert scene.scale_top.visible
+        set_value(scene.scale_top, 2000.0)
+        assert "fixed by you (Scene tab) at 2000 C·m/s" in legend() and top_tick(legends[-1]) == "≥2000"
+        set_value(scene.scale_top, -3.0)  # refused, said, and the last good top stays
+        assert "must be above 0" in scene.scale_note.content and top_tick(legend()) == "≥2000"
+
+        scene.room_scale = lambda: room_scale(1500.0)  # the tab is in a room: the room's scale wins
+        h.mark("room")
+        h.render()
+        assert scene.scale.disabled and scene.scale.value == "fixed by the room (facilitator)"
+        assert "facilitator sets the heat-map scale" in scene.scale_note.content
+        assert "fixed by the room (facilitator) at 1500 C·m/s" in legend()
+    finally:
+        h.close()
