@@ -162,8 +162,9 @@ class RoomService:
 
     # ---------------------------------------------------------------- rooms
 
-    def create(self, scenario: Scenario, title: str, source: str) -> tuple[str, str]:
-        return self.store.create(scenario.to_json_dict(), title or scenario.name, source)
+    def create(self, scenario: Scenario, title: str, source: str,
+               heatmap_scale: float | None = None) -> tuple[str, str]:
+        return self.store.create(scenario.to_json_dict(), title or scenario.name, source, heatmap_scale)
 
     def room(self, code: str) -> Room:
         return self.store.get(code)
@@ -186,6 +187,12 @@ class RoomService:
         if phase == "reveal":
             self._warmer.submit(self._warm_group, code, room.round)  # the results are ready when asked for
         self._changed(code, "phase")
+        return room
+
+    def set_heatmap_scale(self, code: str, top: float | None) -> Room:
+        """The top of every tab's heat-map colour scale [C·m/s], None: the severity preset's."""
+        room = self.store.set_heatmap_scale(code, top)
+        self._changed(code, "heatmap_scale")
         return room
 
     def next_round(self, code: str) -> Room:

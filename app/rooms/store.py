@@ -21,6 +21,7 @@ from sqlalchemy import Connection, Engine, Table, func, insert, select, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.exc import IntegrityError
 
+from app.heatmap_scale import check_scale_top
 from app.rooms.tables import answers as answer_rows
 from app.rooms.tables import participants, plans, questionnaires, rooms, submissions
 from app.store.db import write_transaction
@@ -70,6 +71,10 @@ def _insert_unless_there(conn: Connection, table: Table, values: dict[str, Any])
         conn.execute(insert(table).values(**values))
 
 
+def _scale_top(top: float | None) -> float | None:
+    return None if top is None else check_scale_top(top, "heatmap_scale")
+
+
 def key_hash(key: str) -> str:
     return hashlib.sha256(key.encode("utf-8")).hexdigest()
 
@@ -109,6 +114,8 @@ class Room:
     """How many participants answered at least one of the current round's pairs."""
     pairs_ready: bool = False
     """Whether the current round's pairs are made (the facilitator opened ``choose``)."""
+    heatmap_scale: float | None = None
+    """The top of every tab's heat-map colour scale [C·m/s] the facilitator set; None: the severity preset's."""
 
 
 @dataclass(frozen=True)
@@ -137,8 +144,11 @@ class RoomStore:
 
     # ---------------------------------------------------------------- rooms
 
-    def create(self, scenario: dict[str, Any], title: str, source: str) -> tuple[str, str]:
-        """A new room in the lobby at round 1; its code and the facilitator's key."""
+    def create(self, scenario: dict[str, Any], title: str, source: str,
+               heatmap_scale: float | None = None) -> tuple[str, str]:
+        """A new room in the lobby at round 1 (``heatmap_scale``: as :meth:`set_heatmap_scale`); its
+        code and the facilitator's key."""
+        heatmap_scale = _scale_top(heatmap_scale)
         key = new_key()
         for _ in range(20):
             code = "".join(secrets.choice(CODE_ALPHABET) for _ in range(CODE_LENGTH))
@@ -147,8 +157,8 @@ class RoomStore:
                 with self._tx() as conn:
                     conn.execute(insert(rooms).values(
                         code=code, title=title, phase="lobby", round=1, scenario=json.dumps(scenario),
-                        scenario_source=source[:200], facilitator_key_hash=key_hash(key), created_at=now,
-                        updated_at=now))
+                        scenario_source=source[:200], facilitator_key_hash=key_hash(key),
+                        heatmap_scale=heatmap_scale, created_at=now, updated_at=now))
                 return code, key
             except IntegrityError:
                 continue  # that code is taken: draw again
@@ -173,7 +183,7 @@ class RoomStore:
             ready = conn.execute(select(questionnaires.c.round).where(
                 questionnaires.c.room_code == code, questionnaires.c.round == r.round)).first() is not None
         return Room(r.code, r.title, r.phase, r.round, json.loads(r.scenario), r.scenario_source, int(joined),
-                    int(done), r.created_at, r.updated_at, int(answered), ready)
+                    int(done), r.created_at, r.updated_at, int(answered), ready, r.heatmap_scale)
 
     def exists(self, code: str) -> bool:
         with self.engine.connect() as conn:
@@ -191,6 +201,17 @@ class RoomStore:
             if r.phase == "closed" and phase != "closed":
                 raise RoomConflict(f"room {code} is closed: it takes no more changes")
             conn.execute(update(rooms).where(rooms.c.code == code).values(phase=phase, updated_at=_now()))
+        return self.get(code)
+
+    def set_heatmap_scale(self, code: str, top: float | None) -> Room:
+        """Set the top of every tab's heat-map colour scale [C·m/s] (None: the severity preset's), in
+        any phase but ``closed``: it changes how the room's scene looks, never what was weighed.
+        ValueError names a top that is not a positive, finite number."""
+        top = _scale_top(top)
+        with self._tx() as conn:
+            if self._row(conn, code, lock=True).phase == "closed":
+                raise RoomConflict(f"room {code} is closed: it takes no more changes")
+            conn.execute(update(rooms).where(rooms.c.code == code).values(heatmap_scale=top, updated_at=_now()))
         return self.get(code)
 
     def next_round(self, code: str) -> Room:

@@ -1,9 +1,9 @@
 """The rooms' tables (SQLAlchemy Core); migrations ``0004_rooms`` and ``0006_room_choices`` create them,
-``0007_room_principle`` adds each submission's principle."""
+``0007_room_principle`` adds each submission's principle, ``0008_room_heatmap_scale`` the room's heat-map scale."""
 
 from __future__ import annotations
 
-from sqlalchemy import Column, DateTime, ForeignKey, Integer, MetaData, String, Table, Text, UniqueConstraint
+from sqlalchemy import Column, DateTime, Float, ForeignKey, Integer, MetaData, String, Table, Text, UniqueConstraint
 
 metadata = MetaData()
 
@@ -17,6 +17,8 @@ rooms = Table(
     Column("scenario", Text, nullable=False, comment="the room's scenario JSON, fixed when the room is made"),
     Column("scenario_source", String(200), nullable=False, comment="library id@revision, or 'body'"),
     Column("facilitator_key_hash", String(64), nullable=False, comment="sha256 of the facilitator's key"),
+    Column("heatmap_scale", Float, nullable=True,
+           comment="top of every tab's heat-map colour scale [C·m/s]; NULL: the severity preset's"),
     Column("created_at", DateTime(timezone=True), nullable=False),
     Column("updated_at", DateTime(timezone=True), nullable=False),
 )

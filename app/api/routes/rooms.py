@@ -21,9 +21,10 @@ from typing import Annotated, Any, Literal
 from fastapi import APIRouter, Body, Header, HTTPException, Path, Query, Request, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, JSONResponse, Response
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, field_validator, model_validator
 
 from app.api.deps import SettingsDep, StoreDep
+from app.heatmap_scale import SCALE_UNITS, check_scale_top
 from app.rooms.choose import PairsPending
 from app.rooms.service import RoomService, plan_out
 from app.rooms.store import NAME_MAX, RESULTS_HIDDEN, Room, RoomNotFound, normal_code, valid_code
@@ -44,6 +45,20 @@ Phase = Literal["lobby", "weigh", "choose", "reveal", "closed"]
 MAX_ANSWERS = 200
 
 
+def _scale_top(value: Any) -> Any:
+    """A top is a JSON number (not a string: :func:`check_scale_top` says what else it is not); null: the preset's."""
+    if value is None:
+        return None
+    if isinstance(value, str):
+        raise ValueError(f"heatmap_scale: must be a JSON number of {SCALE_UNITS} or null, not a string")
+    return check_scale_top(value, "heatmap_scale")
+
+
+HeatmapScale = Annotated[float | None, BeforeValidator(_scale_top), Field(description=(
+    f"the top of every tab's heat-map colour scale [{SCALE_UNITS}], the same for everyone in the room; null: the "
+    "severity preset's (its largest C at the ego's top speed)"))]
+
+
 class RoomBody(_Body):
     """A library scenario (``scenario_id`` and ``revision``?) or a scenario, and a title."""
 
@@ -53,6 +68,7 @@ class RoomBody(_Body):
     scenario_id: str | None = Field(None, max_length=80, description="or a library scenario (builtin-scenario2 ...)")
     revision: int | None = Field(None, ge=1, le=MAX_DB_INT, description="default: the head revision")
     title: str | None = Field(None, max_length=200, description="default: the scenario's name")
+    heatmap_scale: HeatmapScale = None
 
     @model_validator(mode="after")
     def _one_scenario(self) -> RoomBody:
@@ -78,6 +94,11 @@ class RoomOut(BaseModel):
     submitted: int = Field(description="how many have submitted in the current round")
     answered: int = Field(description="how many have answered at least one pair in the current round")
     pairs_ready: bool = Field(description="whether the current round's pairs are made (phase 'choose')")
+    heatmap_scale: HeatmapScale
+
+
+class HeatmapScaleBody(_Body):
+    heatmap_scale: HeatmapScale
 
 
 class JoinBody(_Body):
@@ -277,7 +298,7 @@ _ROOM_ERRORS: dict[int | str, dict[str, Any]] = {
 def _view(room: Room) -> dict[str, Any]:
     return {"code": room.code, "title": room.title, "phase": room.phase, "round": room.round,
             "scenario": room.scenario, "participants": room.participants, "submitted": room.submitted,
-            "answered": room.answered, "pairs_ready": room.pairs_ready}
+            "answered": room.answered, "pairs_ready": room.pairs_ready, "heatmap_scale": room.heatmap_scale}
 
 
 def _base(request: Request) -> str:
@@ -299,7 +320,8 @@ async def create_room(body: Annotated[RoomBody, Body()], request: Request, setti
         stored = await run_in_threadpool(store.get, body.scenario_id, body.revision)
         assert stored.scenario is not None
         scenario, source = stored.scenario, f"{stored.id}@{stored.revision}"
-    code, key = await run_in_threadpool(_rooms(request).create, scenario, body.title or "", source)
+    code, key = await run_in_threadpool(_rooms(request).create, scenario, body.title or "", source,
+                                        body.heatmap_scale)
     base = _base(request)
     return JSONResponse({"code": code, "facilitator_key": key, "join_url": f"{base}?room={code}",
                          "facilitator_url": f"{base}?room={code}&key={key}"},
@@ -334,6 +356,18 @@ async def set_phase(code: Annotated[str, CodePath], body: Annotated[PhaseBody, B
     room = await run_in_threadpool(find_room, request, code)
     await run_in_threadpool(facilitator, request, room, key)
     return _view(await run_in_threadpool(_rooms(request).set_phase, room.code, body.phase))
+
+
+@router.put("/{code}/heatmap-scale", summary="Set the room's heat-map scale", response_model=RoomOut,
+            responses={**BODY_ERRORS, **_ROOM_ERRORS})
+async def set_heatmap_scale(code: Annotated[str, CodePath], body: Annotated[HeatmapScaleBody, Body()],
+                            request: Request, key: FacilitatorHeader = None) -> dict[str, Any]:
+    """The facilitator sets the top of the heat-map colour scale every tab of the room shows
+    (``null``: the severity preset's), so that everyone's colours mean the same. In any phase
+    but ``closed``."""
+    room = await run_in_threadpool(find_room, request, code)
+    await run_in_threadpool(facilitator, request, room, key)
+    return _view(await run_in_threadpool(_rooms(request).set_heatmap_scale, room.code, body.heatmap_scale))
 
 
 @router.post("/{code}/rounds", summary="Start the next round", response_model=RoomOut, responses=_ROOM_ERRORS)

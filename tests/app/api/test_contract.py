@@ -44,7 +44,7 @@ async def test_health_and_version(client: httpx.AsyncClient) -> None:
     assert body["pool"]["workers"] == 2 and body["pool"]["queue_limit"] == 18
     v = (await client.get("/api/version")).json()
     assert v["name"] == "csplan" and v["api_version"] == "1" and v["scenario_schema_version"] == 1
-    assert v["database_schema"] == "0007" and re.match(r"\d+\.\d+", v["casadi"])
+    assert v["database_schema"] == "0008" and re.match(r"\d+\.\d+", v["casadi"])
 
 
 async def test_health_reports_an_unreachable_database(client: httpx.AsyncClient) -> None:

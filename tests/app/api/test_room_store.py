@@ -112,6 +112,43 @@ def test_submissions_from_before_principles_are_total(tmp_path: Any) -> None:
         conn.execute(insert(submissions).values(  # the columns of 0006: no principle
             participant_id="p1", round=1, room_code="ABCDEF", severity_table="{}", severity="{}", comment="",
             weights_hash="h", submitted_at=now))
-    assert migrate(engine) == "0007"
+    assert migrate(engine) == "0008"
     assert [s.principle for s in RoomStore(engine).submissions("ABCDEF", 1)] == ["total"]
+    engine.dispose()
+
+
+def test_a_rooms_heatmap_scale_is_kept_refused_when_bad_and_frozen_when_closed(rooms: RoomStore) -> None:
+    code, _ = rooms.create({"name": "s"}, "t", "body", heatmap_scale=2000.0)
+    assert rooms.get(code).heatmap_scale == 2000.0
+    assert rooms.set_heatmap_scale(code, None).heatmap_scale is None  # the severity preset's
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="heatmap_scale"):
+            rooms.set_heatmap_scale(code, bad)
+    assert rooms.set_heatmap_scale(code, 750.0).heatmap_scale == 750.0
+    rooms.set_phase(code, "closed")
+    with pytest.raises(RoomConflict, match="closed"):
+        rooms.set_heatmap_scale(code, 10.0)
+    assert rooms.get(code).heatmap_scale == 750.0
+
+
+def test_rooms_from_before_0008_show_the_presets_scale(tmp_path: Any) -> None:
+    """A database at migration 0007 with a room in it: 0008 keeps it, on the severity preset's scale."""
+    from alembic import command
+    from sqlalchemy import insert
+
+    from app.rooms.tables import rooms
+    from app.store.db import _alembic_config
+
+    engine = make_engine(f"sqlite:///{tmp_path / 'old.sqlite3'}")
+    cfg = _alembic_config()
+    with engine.begin() as conn:
+        cfg.attributes["connection"] = conn
+        command.upgrade(cfg, "0007")
+    now = datetime.now(UTC)
+    with engine.begin() as conn:  # the columns of 0007: no heatmap_scale
+        conn.execute(insert(rooms).values(code="ABCDEF", title="t", phase="weigh", round=1, scenario="{}",
+                                          scenario_source="body", facilitator_key_hash="x", created_at=now,
+                                          updated_at=now))
+    assert migrate(engine) == "0008"
+    assert RoomStore(engine).get("ABCDEF").heatmap_scale is None
     engine.dispose()

@@ -711,6 +711,29 @@ def test_repeated_wrong_keys_from_one_client_get_429(c: httpx.Client, server: Se
     assert c.get(f"/api/rooms/{room.code}").json()["phase"] == "weigh"  # no guess changed the room
 
 
+def test_the_heatmap_scale_is_kept_shown_back_and_checked(c: httpx.Client) -> None:
+    room = make_room(c, scenario=room_scene(), heatmap_scale=2000)
+    assert c.get(f"/api/rooms/{room.code}").json()["heatmap_scale"] == 2000.0
+    url = f"/api/rooms/{room.code}/heatmap-scale"
+    r = c.put(url, json={"heatmap_scale": 1500.5}, headers=room.fk)
+    assert r.status_code == 200 and r.json()["heatmap_scale"] == 1500.5
+    assert c.put(url, json={"heatmap_scale": 9}, headers={"X-Facilitator-Key": "wrong"}).status_code == 403
+    for bad, says in ((0, "must be above 0"), (-3, "must be above 0"), ("lots", "not a string"),
+                      (True, "not a boolean"), ("NaN", "finite"), ("Infinity", "finite")):
+        raw = bad if bad in ("NaN", "Infinity") else None  # the literals Python's json reads as NaN and inf
+        r = (c.put(url, content=f'{{"heatmap_scale": {raw}}}', headers={**room.fk, "Content-Type": "application/json"})
+             if raw else c.put(url, json={"heatmap_scale": bad}, headers=room.fk))
+        assert detail_paths(r) == ["heatmap_scale"], (bad, r.text)
+        assert says in r.json()["detail"][0]["msg"], (bad, r.text)
+    assert detail_paths(c.post("/api/rooms", json={"scenario": room_scene(), "heatmap_scale": -1})) == ["heatmap_scale"]
+    assert c.get(f"/api/rooms/{room.code}").json()["heatmap_scale"] == 1500.5  # nothing bad was kept
+    r = c.put(url, json={"heatmap_scale": None}, headers=room.fk)  # back to the severity preset's
+    assert r.status_code == 200 and r.json()["heatmap_scale"] is None
+    assert c.get(f"/api/rooms/{make_room(c).code}").json()["heatmap_scale"] is None  # made without: the preset's
+    set_phase(c, room, "closed")
+    assert c.put(url, json={"heatmap_scale": 10}, headers=room.fk).status_code == 409
+
+
 # ------------------------------------------------------------------ the schema
 
 
@@ -721,6 +744,7 @@ def test_the_schema_lists_every_room_operation_with_its_responses(c: httpx.Clien
         ("get", "/api/rooms/{code}"): {"200", "404", "429"},
         ("post", "/api/rooms/{code}/participants"): {"201", "404", "409", "422", "429"},
         ("put", "/api/rooms/{code}/phase"): {"200", "403", "404", "409", "422", "429"},
+        ("put", "/api/rooms/{code}/heatmap-scale"): {"200", "403", "404", "409", "422", "429"},
         ("post", "/api/rooms/{code}/rounds"): {"200", "403", "404", "409", "429"},
         ("put", "/api/rooms/{code}/participants/{participant_id}/submission"):
             {"200", "403", "404", "409", "422", "429", "503"},

@@ -152,9 +152,9 @@ def test_database_refuses_to_overwrite_a_revision(store: ScenarioStore) -> None:
 def test_migrations_are_idempotent(db_url: str) -> None:
     s = ScenarioStore.open(db_url)
     try:
-        assert current_revision(s.engine) == head_revision() == "0007"
+        assert current_revision(s.engine) == head_revision() == "0008"
         saved = s.save(sc(name="kept"))
-        assert migrate(s.engine) == "0007"  # a second start-up changes nothing
+        assert migrate(s.engine) == "0008"  # a second start-up changes nothing
         assert s.get(saved.id).name == "kept"
     finally:
         s.close()
