@@ -151,6 +151,17 @@ class RoomSeat:
         self._need_key()
         self.rooms.next_round(self.code)
 
+    def set_heatmap_scale(self, top: float | None) -> None:
+        """Set the top of every tab's heat-map colour scale [C·m/s] (None: the severity preset's)."""
+        self._need_key()
+        self.rooms.set_heatmap_scale(self.code, top)
+
+    @property
+    def heatmap_scale(self) -> float | None:
+        """The room's heat-map top [C·m/s]; None: the severity preset's (also while the room is being read)."""
+        room = self.view.room
+        return None if room is None else room.heatmap_scale
+
     def _need_key(self) -> None:
         if self.facilitator_key is None or not self.rooms.store.facilitator_is(self.code, self.facilitator_key):
             raise PermissionError(f"only the facilitator of room {self.code} can do this")

@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any
 import viser
 
 from app.designer import geometry as geo
+from app.designer.heatmap import room_scale
 from app.designer.model import DesignSession, PlanState, Replanner
 from app.designer.panels.base import Panel, PanelContext, PanelFactory, SessionPlans
 from app.designer.panels.choose import CHOOSE_FIXED, ChoosePanel, SourceFactory
@@ -127,6 +128,8 @@ class ClientDesigner:
         self.scene.show_heatmap = lambda: bool(self.severity.heat.value) and not self._choosing()
         self.scene.show_plan = self._own_plan_shown
         self.scene.show_ego = lambda: not self._choosing()
+        if room is not None:  # every tab of a room draws the heat-map on the room's scale
+            self.scene.room_scale = lambda: room_scale(room.heatmap_scale)
         self.library_panel.on_load.append(self._loaded)
         self._enter_room(notice)
         self._mark("scenario", "plan", "selection", "room", "seat")

@@ -18,6 +18,7 @@ from app.designer.panels.base import Panel, PanelContext, set_value
 from app.designer.reveal import RevealDrawing, summary_html
 from app.designer.room_seat import RoomSeat, tab_weights
 from app.designer.text import html_text, md_text
+from app.heatmap_scale import check_scale_top
 
 if TYPE_CHECKING:
     from app.designer.panels.library import LibraryPanel
@@ -44,6 +45,8 @@ PRINCIPLE_CHOICES = {"Everyone's harm counts (total)": "total",
 PRINCIPLE_WORDS = {p: words for words, p in PRINCIPLE_CHOICES.items()}
 PRINCIPLE_HINT = ("Everyone's harm counts: the path with the least total severity (the paper's rule). Spare the "
                   "one hurt most: the path on which the person hurt most is hurt least.")
+SCALE_PRESET_WORDS = ("", "preset")
+"""What the facilitator types for the severity preset's heat-map scale (any case)."""
 TAKEN_HINT = ("If that was you in a tab you closed, what you submitted there is kept; to weigh again here, "
               "join under another name (such as your name and a number).")
 
@@ -274,10 +277,23 @@ class FacilitatorPanel(Panel):
             if p == "choose":
                 gui.add_markdown(CHOOSE_WORDS)
         self.next = gui.add_button("Next round (everyone weighs again)")
+        with gui.add_folder("Heat-map colour scale"):
+            self.scale_line = gui.add_markdown(" ")
+            self.scale_top = gui.add_text("Room's heat-map top [C·m/s]", "", hint=(
+                "A number: every tab's heat-map has this top colour, so everyone's colours mean the same. "
+                "Empty or 'preset': the severity preset's top"))
+            self.scale_set = gui.add_button("Set the room's heat-map scale")
         self.msg = gui.add_markdown(" ")
         for p, b in self.phase.items():
             b.on_click(self._phase_cb(p))
         self.next.on_click(lambda _e: self._act(self.seat.next_round, "next round started"))
+        self.scale_set.on_click(lambda _e: self._act(self._set_scale, "heat-map scale set for the room"))
+
+    def _set_scale(self) -> None:
+        """The room takes the typed top (ValueError names a bad one)."""
+        typed = str(self.scale_top.value).strip()
+        top = None if typed.lower() in SCALE_PRESET_WORDS else check_scale_top(typed)
+        self.seat.set_heatmap_scale(top)
 
     def _links_html(self) -> str:
         links = self.seat.report_links()
@@ -322,7 +338,10 @@ class FacilitatorPanel(Panel):
         closed = room.phase == "closed"
         for p, b in self.phase.items():  # choose again: its pairs could not be made, try again
             b.disabled = closed or (p == room.phase and not (p == "choose" and view.pairs_error))
-        self.next.disabled = closed
+        self.next.disabled = self.scale_set.disabled = closed
+        top = room.heatmap_scale
+        self.scale_line.content = ("Every tab's heat-map: " + (f"top **{top:g} C·m/s**, set by you" if top is not None
+                                                               else "the severity preset's scale"))
 
 
     def _choosing_line(self) -> str:

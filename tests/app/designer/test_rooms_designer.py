@@ -649,3 +649,40 @@ def test_a_participant_chooses_whose_harm_counts_beside_the_weights(tmp_path: Pa
         assert sub.principle == "worst_off" and sub.plan["principle"] == "worst_off"
         total = rooms.plan_of(code, rooms.weigh(rooms.room(code), sub.severity_table, {})).result()
         assert sub.plan["J1_worst"] < 0.95 * total["J1_worst"]
+
+
+def legend(p: WireParticipant) -> str:
+    """The heat-map's legend in a tab ("" before the first heat-map)."""
+    return next((h for h in html_shown(p) if "<b>Heat-map:</b>" in h), "")
+
+
+def test_the_facilitators_heatmap_scale_reaches_every_tab_of_the_room(tmp_path: Path) -> None:
+    with room_server(tmp_path) as (designer, rooms, port):
+        code, key = rooms.create(scenario1(), "", "test")
+        top = "Room's heat-map top [C·m/s]"
+
+        async def body() -> None:
+            fac = await tab(port, f"/room/{code}?key={key}", NEXT_ROUND)
+            p = await tab(port, f"/room/{code}", "Your name")
+            await p.wait_for(lambda q: "fixed by the room (facilitator) to the severity preset" in legend(q),
+                             WAIT_CEILING_S)
+            selector = p.gui[labelled(p, "Heat-map scale")]["props"]
+            assert selector["disabled"] and selector["value"] == "fixed by the room (facilitator)"
+            await fac.set_value(labelled(fac, top), "0")
+            await fac.set_value(labelled(fac, "Set the room's heat-map scale"), True)
+            await fac.wait_for(lambda q: shows(q, "must be above 0"), WAIT_CEILING_S)
+            assert rooms.room(code).heatmap_scale is None  # refused: nothing changed
+            await fac.set_value(labelled(fac, top), "2000")
+            await fac.set_value(labelled(fac, "Set the room's heat-map scale"), True)
+            for q in (p, fac):  # every tab of the room, the facilitator's too
+                await q.wait_for(lambda q: "fixed by the room (facilitator) at 2000 C·m/s" in legend(q)
+                                 and ">≥2000<" in legend(q), WAIT_CEILING_S)
+            await fac.wait_for(lambda q: shows(q, "top **2000 C·m/s**, set by you"), WAIT_CEILING_S)
+            assert rooms.room(code).heatmap_scale == 2000.0
+            await asyncio.to_thread(rooms.set_heatmap_scale, code, None)  # over REST: back to the preset's
+            await p.wait_for(lambda q: "fixed by the room (facilitator) to the severity preset" in legend(q),
+                             WAIT_CEILING_S)
+            await p.close()
+            await fac.close()
+
+        run(body)
