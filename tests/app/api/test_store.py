@@ -152,12 +152,45 @@ def test_database_refuses_to_overwrite_a_revision(store: ScenarioStore) -> None:
 def test_migrations_are_idempotent(db_url: str) -> None:
     s = ScenarioStore.open(db_url)
     try:
-        assert current_revision(s.engine) == head_revision() == "0008"
+        assert current_revision(s.engine) == head_revision() == "0009"
         saved = s.save(sc(name="kept"))
-        assert migrate(s.engine) == "0008"  # a second start-up changes nothing
+        assert migrate(s.engine) == "0009"  # a second start-up changes nothing
         assert s.get(saved.id).name == "kept"
     finally:
         s.close()
+
+
+def test_a_scenario_is_owned_by_the_key_it_was_saved_with_and_the_key_is_not_stored(store: ScenarioStore) -> None:
+    mine = store.save(sc(name="mine"), owner_key="tab-key-1")
+    api = store.save(sc(name="through the API"))
+    assert store.owns(mine.id, "tab-key-1")
+    assert not store.owns(mine.id, "tab-key-2") and not store.owns(mine.id, "")
+    assert not store.owns(api.id, "tab-key-1") and not store.owns("no-such-id", "tab-key-1")
+    assert not store.owns("builtin-scenario1", "tab-key-1") and not store.owns("../x", "tab-key-1")
+    store.put(mine.id, sc(name="mine 2"), base_revision=1)
+    assert store.owns(mine.id, "tab-key-1")  # a revision keeps the owner
+    with store.engine.connect() as conn:
+        kept = conn.execute(text("SELECT owner_hash FROM scenarios WHERE id = :i"), {"i": mine.id}).scalar()
+    assert kept is not None and "tab-key-1" not in kept and len(kept) == 64
+
+
+def test_scenarios_from_before_owners_belong_to_nobody(tmp_path: Path) -> None:
+    from alembic import command
+
+    from app.store.db import _alembic_config, make_engine
+
+    engine = make_engine(f"sqlite:///{tmp_path / 'old.sqlite3'}")
+    cfg = _alembic_config()
+    with engine.begin() as conn:
+        cfg.attributes["connection"] = conn
+        command.upgrade(cfg, "0008")
+    old = ScenarioStore(engine)
+    with engine.begin() as conn:  # the columns of 0008: no owner_hash
+        conn.execute(text("INSERT INTO scenarios (id, name, head_revision, created_at, updated_at) "
+                          "VALUES ('abc', 'old', 1, '2026-12-01 00:00:00', '2026-12-01 00:00:00')"))
+    assert migrate(engine) == head_revision()
+    assert not old.owns("abc", "") and not old.owns("abc", "any key")
+    engine.dispose()
 
 
 def test_sqlite_runs_in_wal_mode(tmp_path: Path) -> None:

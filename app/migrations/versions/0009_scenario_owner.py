@@ -1,8 +1,8 @@
 """Who may save over a scenario from the designer: the SHA-256 of the key of the tab that saved it
 first (NULL: saved through the REST API, or before owners; only the facilitator's token saves over it).
 
-Revision ID: 0008
-Revises: 0007
+Revision ID: 0009
+Revises: 0008
 Create Date: 2026-12-25
 """
 
@@ -11,8 +11,8 @@ from __future__ import annotations
 import sqlalchemy as sa
 from alembic import op
 
-revision = "0008"
-down_revision = "0007"
+revision = "0009"
+down_revision = "0008"
 branch_labels = None
 depends_on = None
 
