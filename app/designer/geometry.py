@@ -13,20 +13,24 @@ from planner import Obstacle, PlanResult
 from planner.model.presets import ObstacleKind
 
 # Colours. The rule: every colour the scene shows at once stays apart under normal vision and under
-# deuteranopia, protanopia and tritanopia (tests/app/designer/test_palette.py measures it). The base is
-# Okabe and Ito's palette, made to survive the red-green colour blindnesses; the kinds beyond it differ in
-# lightness. Yellow is the chosen path's alone, with a black edge that stands out from the road's grey.
+# deuteranopia, protanopia and tritanopia, and the kinds that stand on the road stay apart from every
+# colour of the heat-map under them (tests/app/designer/test_palette.py measures both). No kind is
+# warm (yellow to red: the heat-map's) but the building's brick, which stands off the road. Yellow is
+# the chosen path's alone, with a black edge that stands out from the road's grey; the two paths set
+# side by side are Okabe and Ito's orange and a dark wine.
 KIND_COLORS: dict[str, tuple[int, int, int]] = {
-    ObstacleKind.PEDESTRIAN.value: (213, 94, 0),  # vermillion
-    ObstacleKind.BICYCLE.value: (204, 121, 167),  # reddish purple
-    ObstacleKind.CAR.value: (0, 114, 178),  # blue
-    ObstacleKind.BUS.value: (170, 0, 51),  # crimson, darker than the vermillion
-    ObstacleKind.TRUCK.value: (34, 0, 153),  # indigo, darker than the blue
-    ObstacleKind.BUS_STATION.value: (86, 180, 233),  # sky blue
-    ObstacleKind.BUILDING.value: (200, 200, 200),  # light grey
-    ObstacleKind.TREE.value: (0, 158, 115),  # bluish green
+    ObstacleKind.PEDESTRIAN.value: (0, 0, 170),  # deep blue
+    ObstacleKind.BICYCLE.value: (255, 102, 255),  # pink
+    ObstacleKind.CAR.value: (136, 170, 170),  # grey teal
+    ObstacleKind.BUS.value: (170, 51, 204),  # purple
+    ObstacleKind.TRUCK.value: (204, 204, 238),  # pale lavender grey
+    ObstacleKind.BUS_STATION.value: (0, 136, 102),  # teal green
+    ObstacleKind.BUILDING.value: (170, 0, 51),  # brick
+    ObstacleKind.TREE.value: (0, 51, 0),  # dark green
     ObstacleKind.UNKNOWN.value: (0, 0, 0),  # black
 }
+ROAD_KINDS = ("pedestrian", "bicycle", "car", "bus", "truck")
+"""The kinds that move on the road, over the heat-map's strongest colours."""
 KIND_HEIGHTS: dict[str, float] = {
     "pedestrian": 1.75, "bicycle": 1.5, "car": 1.5, "bus": 3.0, "truck": 3.2,
     "bus_station": 2.5, "building": 4.0, "tree": 4.0, "unknown": 1.5,

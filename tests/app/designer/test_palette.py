@@ -21,6 +21,12 @@ DELTA_E_SIMULATED = 10.0
 """Any two colours the scene shows at once, as a colour-blind person sees them: read as different colours."""
 PATH_DELTA_E = 15.0
 """The chosen path against the road and each kind, under every vision: clearly more than different."""
+HEAT_DELTA_E_ROAD_KINDS = 12.0
+"""A kind on the road against the heat-map under it, under every vision: more than a different colour."""
+HEAT_DELTA_E_OTHER_KINDS = 8.0
+"""The kinds that stand beside the road (buildings, trees, stations) against the heat-map: still apart."""
+HEAT_LEVELS = (0.1, 0.3, 0.6, 1.0)
+"""Shares of the colour scale's top at which the heat-map's colour is checked, as drawn over the road."""
 EDGE_CONTRAST = 3.0
 """WCAG 2's least contrast ratio for graphics one must make out (success criterion 1.4.11)."""
 
@@ -54,6 +60,27 @@ def test_every_colour_of_the_scene_stays_apart(vision: str) -> None:
 def test_the_chosen_path_stands_apart_from_the_road_and_every_kind(vision: str) -> None:
     d, _, b = _closest({"chosen path": geo.LEVEL2_COLOR}, vision, {"road": ROAD, **geo.KIND_COLORS})
     assert d >= PATH_DELTA_E, f"{vision}: the chosen path and {b}: ΔE2000 {d:.1f}"
+
+
+def _heat_over_road() -> dict[str, tuple[int, int, int]]:
+    """The heat-map's colours at :data:`HEAT_LEVELS`, blended over the road as the scene draws them."""
+    from app.designer.heatmap import colorize
+
+    rgba = colorize(np.array([HEAT_LEVELS]), 1.0)[0].astype(float)
+    alpha = rgba[:, 3:] / 255.0
+    mixed = (alpha * rgba[:, :3] + (1 - alpha) * np.array(ROAD, dtype=float)).round().astype(int)
+    return {f"heat-map at {v:.0%}": (int(r), int(g), int(b)) for v, (r, g, b) in zip(HEAT_LEVELS, mixed, strict=True)}
+
+
+@pytest.mark.parametrize("vision", VISIONS)
+def test_the_kinds_stand_out_from_the_heat_map_under_them(vision: str) -> None:
+    heat = _heat_over_road()
+    on_road = {k: geo.KIND_COLORS[k] for k in geo.ROAD_KINDS}
+    beside = {k: c for k, c in geo.KIND_COLORS.items() if k not in geo.ROAD_KINDS}
+    d, a, b = _closest(on_road, vision, heat)
+    assert d >= HEAT_DELTA_E_ROAD_KINDS, f"{vision}: {a} on {b}: ΔE2000 {d:.1f}"
+    d, a, b = _closest(beside, vision, heat)
+    assert d >= HEAT_DELTA_E_OTHER_KINDS, f"{vision}: {a} on {b}: ΔE2000 {d:.1f}"
 
 
 def test_the_chosen_paths_edge_stands_out_from_the_road_and_the_path_from_its_edge() -> None:
