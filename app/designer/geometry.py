@@ -183,17 +183,49 @@ def body_center(x: float, y: float, heading: float, wheelbase: float) -> tuple[f
     return x + wheelbase / 2 * math.cos(heading), y + wheelbase / 2 * math.sin(heading)
 
 
-def label_levels(points: list[tuple[float, float]] | np.ndarray, radius: float = 4.0, max_level: int = 3) -> list[int]:
-    """A height level per label at ``points`` [m] so that labels closer than ``radius`` on the ground
-    stand at different heights (level k is drawn k label-heights higher); greedy in x order."""
+LABEL_GROUP_RADIUS = 4.0
+"""Obstacles closer than this [m] on the ground (through one another) share one label: at the
+designer's first view two labels of obstacles this close would overlap."""
+
+
+def label_groups(points: list[tuple[float, float]] | np.ndarray, radius: float = LABEL_GROUP_RADIUS) -> list[list[int]]:
+    """Indices of ``points`` [m] grouped so that points closer than ``radius`` (directly or through
+    others of the group) are in one group; each group in index order, the groups by their first index."""
     p = np.asarray(points, dtype=float).reshape(-1, 2)
-    levels = [0] * len(p)
-    placed: list[int] = []
-    for i in np.lexsort((p[:, 1], p[:, 0])):
-        taken = {levels[j] for j in placed if math.hypot(*(p[i] - p[j])) < radius}
-        levels[i] = next((k for k in range(max_level + 1) if k not in taken), max_level)
-        placed.append(int(i))
-    return levels
+    parent = list(range(len(p)))
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for i in range(len(p)):
+        near = np.nonzero(np.hypot(*(p[i + 1:] - p[i]).T) < radius)[0] + i + 1
+        for j in near:
+            parent[root(int(j))] = root(i)
+    groups: dict[int, list[int]] = {}
+    for i in range(len(p)):
+        groups.setdefault(root(i), []).append(i)
+    return sorted(groups.values(), key=lambda g: g[0])
+
+
+def group_anchor(points: list[tuple[float, float]] | np.ndarray, group: list[int]) -> int:
+    """The member of ``group`` nearest its centre: where the group's one label stands."""
+    p = np.asarray(points, dtype=float).reshape(-1, 2)[group]
+    return group[int(np.argmin(np.hypot(*(p - p.mean(axis=0)).T)))]
+
+
+def clear_spot(path_xy: np.ndarray, obstacles_xy: list[tuple[float, float]]) -> tuple[float, float]:
+    """The point of ``path_xy`` (n, 2) [m] farthest from every obstacle: where a label of the path
+    covers no obstacle's."""
+    p = np.asarray(path_xy, dtype=float).reshape(-1, 2)
+    if not obstacles_xy:
+        return float(p[-1, 0]), float(p[-1, 1])
+    o = np.asarray(obstacles_xy, dtype=float).reshape(-1, 2)
+    nearest = np.min(np.hypot(p[:, None, 0] - o[None, :, 0], p[:, None, 1] - o[None, :, 1]), axis=1)
+    k = int(np.argmax(nearest))
+    return float(p[k, 0]), float(p[k, 1])
 
 
 def reach_radius(speed: float, accel_max: float, duration: float, length: float) -> float:

@@ -340,6 +340,7 @@ class ClientDesigner:
                 time.sleep(0.1)
 
     def _loaded(self, scenario: Any) -> None:
+        self.ctx.focus("street")
         with self.ctx.quiet():
             self.scene.set_time(0.0)
         self._frame_camera(scenario)
@@ -372,6 +373,7 @@ class ClientDesigner:
             self.drag_limiter.reset()
             self.drag_limiter.ready()
             if phase == "start":
+                ctx.focus("street")
                 self.session.move_obstacle(oid, 0.0, 0.0, 0.0, "start")
                 return
         x0, y0, yaw0 = self._drag_start[oid]

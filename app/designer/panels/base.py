@@ -123,11 +123,19 @@ class PanelContext:
         self.latencies: list[float] = []
         """Seconds from a drag's end to its new path drawn (sent to the browser)."""
         self.message_fn: Callable[[str], None] = lambda _text: None
+        self.focus_listeners: list[Callable[[str], None]] = []
+        """Called with the part that takes the scene (:meth:`focus`)."""
         self.legend_fn: Callable[[str], None] = lambda _html: None
         """Show the heat-map's colour legend (HTML) in the header."""
         self.limits: Any = None
         """The service's input limits (``app.settings.Limits``: ``max_steps``, ``max_duration_s``,
         ``max_obstacles``, ``max_body_bytes``), or None outside the service (the planner's defaults)."""
+
+    def focus(self, part: str) -> None:
+        """Say which part now uses the scene ("street": a drag or a load; "sweep", "compare"): the
+        others put away what they drew beside the street (:attr:`focus_listeners`)."""
+        for fn in list(self.focus_listeners):
+            fn(part)
 
     def message(self, text: str) -> None:
         """One line under the title: what the last action did (markdown: user strings in it go

@@ -225,6 +225,7 @@ class ComparePanel(Panel):
                            "Planning this scene under both principles …")
 
     def _start(self, ask: Ask, note: str) -> bool:
+        self.ctx.focus("compare")  # its two paths are the scene's now: a sweep's board goes away
         self._seq += 1
         self.done.clear()
         self.table.content = note

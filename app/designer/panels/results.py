@@ -40,9 +40,8 @@ KEY_HTML = (
     '<div style="font-size:0.85em;line-height:1.5">'
     "The car (white) must react within 1–2 s; the planner finds the path whose collisions would do the "
     "least harm (<i>severity</i>), then the smoothest among those.<br>"
-    "<b>Drag</b> the arrows of an obstacle's gizmo to move it, its blue ring to turn it; "
-    "the path follows while you drag and is re-planned in full when you let go. "
-    "Click an obstacle to edit it.<br>"
+    "<b>Click</b> an obstacle to select and edit it; then <b>drag</b> its arrows to move it, its blue "
+    "ring to turn it: the path follows while you drag and is re-planned in full when you let go.<br>"
     + " ".join([
         _swatch(geo.LEVEL2_COLOR, "chosen path", geo.LEVEL2_OUTLINE_COLOR),
         _swatch(geo.LEVEL1_COLOR, "least-severity path"),

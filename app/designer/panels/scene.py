@@ -46,8 +46,36 @@ def frame_camera(cam: Any, scenario: Scenario, extra: list[tuple[float, float]] 
     cam.up_direction = (0.0, 0.0, 1.0)
     cam.position = position  # moves look_at along; set look_at after it
     cam.look_at = look_at
-LABEL_STEP = 1.1
-"""Height [m] between stacked labels of obstacles standing close together."""
+GROUP_LINES = 5
+"""Members a shared label lists by name; the rest are counted."""
+
+
+def obstacle_labels(scenario: Scenario) -> dict[str, str]:
+    """The label text above each obstacle that carries one: obstacles standing close together
+    (:func:`app.designer.geometry.label_groups`) share one label, over the one nearest their centre,
+    so that no two labels pile up; each line a name and its severity value C ("(own)": the
+    obstacle's own C, not its kind's)."""
+    obs = scenario.obstacles
+    points = [(o.position[0], o.position[1]) for o in obs]
+
+    def line(o: Obstacle) -> str:
+        return f"{o.display_name} · C = {scenario.severity_value(o):g}" + (" (own)" if o.severity is not None else "")
+
+    out: dict[str, str] = {}
+    for group in geo.label_groups(points):
+        members = [obs[i] for i in group]
+        if len(members) == 1:
+            o = members[0]
+            out[o.id] = f"{o.display_name}\nC = {scenario.severity_value(o):g}" + (
+                " (own)" if o.severity is not None else "")
+            continue
+        lines = [line(o) for o in members[:GROUP_LINES]]
+        if len(members) > GROUP_LINES:
+            lines.append(f"and {len(members) - GROUP_LINES} more")
+        out[obs[geo.group_anchor(points, group)].id] = "\n".join(lines)
+    return out
+
+
 LEVEL2_WIDTH = 0.7
 """The chosen path's ribbon [m]."""
 LEVEL2_EDGE = 0.15
@@ -89,6 +117,7 @@ class ScenePanel(Panel):
         self._heat: Any = None
         self._heat_key: tuple[float, ...] | None = None
         self._shown_candidates: list[Any] = []
+        self._candidate_label: Any = None
         self.show_candidates: Callable[[], bool] = lambda: True
         self.show_heatmap: Callable[[], bool] = lambda: True
         self.show_plan: Callable[[], bool] = lambda: True
@@ -110,7 +139,6 @@ class ScenePanel(Panel):
         with gui.add_folder("Add obstacle"):
             self.add_kind = gui.add_dropdown("Kind ", tuple(k.value for k in ObstacleKind), initial_value="pedestrian")
             self.add = gui.add_button("Add ahead of the ego")
-        self.move_static = gui.add_checkbox("Gizmos on buildings / bus stations", False)
         self._build_scale(gui)
         self.undo = gui.add_button("Undo", disabled=True)
         self.redo = gui.add_button("Redo", disabled=True)
@@ -134,9 +162,8 @@ class ScenePanel(Panel):
                 ctx.select(oid)
         self.add.on_click(on_add)
 
-        self.move_static.on_update(lambda _e: ctx.mark("selection"))
         if ctx.session.fixed is not None:  # a room's scenario: obstacles stay where they are
-            self.add.disabled = self.add_kind.disabled = self.move_static.disabled = True
+            self.add.disabled = self.add_kind.disabled = True
         self.undo.on_click(lambda _e: self._history(ctx.session.undo, "undid"))
         self.redo.on_click(lambda _e: self._history(ctx.session.redo, "redid"))
 
@@ -171,6 +198,9 @@ class ScenePanel(Panel):
             self._place_obstacles(scenario)
         if dirty & {"plan", "scenario", "reveal"}:
             self._draw_plan(state)
+            if self._candidate_label is not None and "scenario" in dirty:  # it was about the old scene
+                self._candidate_label.remove()
+                self._candidate_label = None
         if dirty & {"plan", "scenario", "time"}:
             self._place_ego(scenario, state)
         if "room" in dirty:
@@ -218,8 +248,8 @@ class ScenePanel(Panel):
         for oid in list(self._rings):
             if oid not in present:
                 self._rings.pop(oid)[0].remove()
-        levels = geo.label_levels([(o.position[0], o.position[1]) for o in scenario.obstacles])
-        for o, level in zip(scenario.obstacles, levels, strict=True):
+        labels = obstacle_labels(scenario)
+        for o in scenario.obstacles:
             nodes = self._obstacles.get(o.id)
             solid = "box" if o.shape == "rectangle" else "cylinder"
             if nodes is None or nodes["solid"] != solid or nodes["kind"] != o.kind.value:
@@ -227,7 +257,7 @@ class ScenePanel(Panel):
                     nodes["gizmo"].remove()
                 nodes = self._add_obstacle(o)
                 self._obstacles[o.id] = nodes
-            self._update_obstacle(nodes, o, scenario, level)
+            self._update_obstacle(nodes, o, labels.get(o.id))
             self._draw_motion(o, scenario.horizon.duration)
             self._draw_uncertainty(o, scenario.horizon.duration)
 
@@ -271,10 +301,10 @@ class ScenePanel(Panel):
         return {"gizmo": gizmo, "body": body, "nose": nose, "label": label, "solid": "box" if o.shape == "rectangle"
                 else "cylinder", "kind": kind, "look": None}
 
-    def _update_obstacle(self, nodes: dict[str, Any], o: Obstacle, scenario: Scenario, level: int) -> None:
-        c = scenario.severity_value(o)
+    def _update_obstacle(self, nodes: dict[str, Any], o: Obstacle, label: str | None) -> None:
+        """Size the obstacle's body and show ``label`` above it (None: its group's label stands on another)."""
         h = geo.KIND_HEIGHTS[o.kind.value]
-        look = (o.length, o.width, c, o.severity is not None, level, o.display_name)
+        look = (o.length, o.width, label)
         if nodes["look"] == look:
             return
         nodes["look"] = look
@@ -286,8 +316,10 @@ class ScenePanel(Panel):
         else:
             nodes["body"].scale = (o.length, o.width, 1.0)
             nodes["nose"].position = (o.length / 2 + 0.1, 0.0, h * 0.8)
-        nodes["label"].text = f"{o.display_name}\nC = {c:g}" + (" (own)" if o.severity is not None else "")
-        nodes["label"].position = (0.0, 0.0, h + 0.4 + LABEL_STEP * level)
+        nodes["label"].visible = label is not None
+        if label is not None:
+            nodes["label"].text = label
+            nodes["label"].position = (0.0, 0.0, h + 0.4)
 
     def _draw_motion(self, o: Obstacle, duration: float) -> None:
         pts = geo.motion_points(o, duration)
@@ -334,10 +366,11 @@ class ScenePanel(Panel):
         self._rings[o.id] = (node, under, key)
 
     def _gizmo_visibility(self) -> None:
-        move_static = bool(self.move_static.value)
-        fixed = self.ctx.session.fixed is not None  # a room's scenario: nothing to drag
+        """Drag handles on the selected obstacle only (a click on an obstacle selects it); none in a
+        room's scenario, where nothing moves."""
+        fixed = self.ctx.session.fixed is not None
         for oid, nodes in self._obstacles.items():
-            visible = not fixed and (move_static or nodes["kind"] not in STATIC_KINDS or oid == self.ctx.selected)
+            visible = not fixed and oid == self.ctx.selected
             nodes["gizmo"].disable_rotations = not visible
             nodes["gizmo"].disable_axes = not visible
             nodes["gizmo"].disable_sliders = not visible
@@ -423,15 +456,15 @@ class ScenePanel(Panel):
         self._mesh("/plan/level2_outline", v, f, color=geo.LEVEL2_OUTLINE_COLOR, opacity=opacity)
         v, f = geo.ribbon(l2[:, 0], l2[:, 1], LEVEL2_WIDTH, 0.11)
         self._mesh("/plan/level2", v, f, color=geo.LEVEL2_COLOR, opacity=opacity)
-        end = l2[-1]
+        x, y = geo.clear_spot(l2[len(l2) // 2:, :2], [o.position for o in self.ctx.session.scenario.obstacles])
         following = result.info.get("phase") == "following"
         text = "re-planning…" if stale else ("following your drag" if following else "chosen path")
         label = self._plan.get("/plan/end")
         if label is None:
             self._plan["/plan/end"] = self.ctx.client.scene.add_label(
-                "/plan/end", text, position=(end[0], end[1], 0.6), anchor="bottom-center", font_screen_scale=0.8)
+                "/plan/end", text, position=(x, y, 0.6), anchor="bottom-center", font_screen_scale=0.8)
         else:
-            label.text, label.position, label.visible = text, (end[0], end[1], 0.6), True
+            label.text, label.position, label.visible = text, (x, y, 0.6), True
 
     def _candidate_cb(self, i: int) -> Callable[[Any], None]:
         def cb(_e: Any) -> None:
@@ -442,8 +475,9 @@ class ScenePanel(Panel):
         return cb
 
     def show_candidate(self, index: int, cand: Any) -> None:
+        """Say a clicked start's J1 at its end, until the next edit or plan."""
         tr = cand.trajectory
-        self.ctx.client.scene.add_label(
+        self._candidate_label = self.ctx.client.scene.add_label(
             "/plan/candidate_label", f"start '{cand.seed}': J1 = {cand.J1:.4g} ({cand.status})",
             position=(tr.states[-1, 0], tr.states[-1, 1], 0.8), anchor="bottom-center")
         if self.on_candidate is not None:

@@ -296,6 +296,11 @@ class ClickableMap:
             self._ring.position = ((i + 0.5) * a, (j + 0.5) * a, 0.0)
             self._ring.visible = True
 
+    def set_visible(self, visible: bool) -> None:
+        """Show or hide the whole board (its frame carries every square, label and target)."""
+        if self._nodes and self._nodes[0].visible != visible:
+            self._nodes[0].visible = visible
+
     def clear(self) -> None:
         if self._nodes:  # the board's frame: viser removes its descendants with it
             try:
@@ -376,6 +381,11 @@ class SweepPanel(Panel):
         self._picked: tuple[SweepJob, int] | None = None
         """The square of the cell loaded last (framed on the board)."""
         self._frame_pending = False
+        self._board_away = False
+        """Another part took the scene (Compare, a drag, a load): the board is hidden until asked for."""
+        self._camera_on_board = False
+        """The camera was moved to show the board: it goes back to the street with the board."""
+        ctx.focus_listeners.append(self._on_focus)
         self._fig_wake = threading.Event()
         self._closed = False
         self._fig_thread = threading.Thread(target=self._figure_loop, name="designer-sweep-figure", daemon=True)
@@ -478,6 +488,7 @@ class SweepPanel(Panel):
         self._cells = {}
         self.map_cells = 0
         self._loaded = None
+        ctx.focus("sweep")
         self._frame_pending = True  # the squares fill in beside the street: show them
         self.status.content = f"Sweep started: {spec.n_cells} cells of *{md_text(scenario.name)}* …"
         self.cancel.disabled = False
@@ -501,8 +512,13 @@ class SweepPanel(Panel):
         self._on_cell(job)
 
     def look_at_map(self) -> None:
-        """Point this participant's camera at the clickable map and the street (at the next render)."""
+        """Show the clickable map and point this participant's camera at it and the street (at the next render)."""
+        self.ctx.focus("sweep")
         self._frame_pending = True
+        self.ctx.mark("sweep")
+
+    def _on_focus(self, part: str) -> None:
+        self._board_away = part != "sweep"
         self.ctx.mark("sweep")
 
     def click_cell(self, k: int | None) -> bool:
@@ -658,7 +674,13 @@ class SweepPanel(Panel):
                   + ("\ncolour: the obstacle with the largest share of the collision severity J1" if by == "dominant"
                      else "\ncolour: which way the car goes (manoeuvre of the chosen path)"))
         self.board.update(tiles[1] if tiles else None, tiles[2] if tiles else [], picked, header)
-        if self._frame_pending:
+        self.board.set_visible(not self._board_away)
+        if self._board_away and self._camera_on_board:
+            self._camera_on_board = False
+            cam = getattr(self.ctx.client, "camera", None)
+            if cam is not None:
+                frame_camera(cam, self.ctx.session.scenario)  # back to the street
+        if self._frame_pending and not self._board_away:
             self._frame_pending = False
             self._frame_camera(job)
 
@@ -667,6 +689,7 @@ class SweepPanel(Panel):
         if cam is None or self.board.pose is None:
             return
         frame_camera(cam, job.scenario, [(float(p[0]), float(p[1])) for p in self.board.corners()])
+        self._camera_on_board = True
 
     def _refresh_axes(self) -> None:
         paths = tuple(axis_paths(self.ctx.session.scenario))

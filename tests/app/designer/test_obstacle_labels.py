@@ -18,6 +18,11 @@ from .markdown_view import assert_shows_as_text
 from .test_user_text import harness, hostile_result
 
 
+def shown_labels(scene: ScenePanel) -> list[str]:
+    """The texts of the obstacles' labels the scene shows."""
+    return [n["label"].text for n in scene._obstacles.values() if n["label"].visible]
+
+
 def family() -> Scenario:
     return parse_scenario(street([
         {"id": "pedestrian_2", "kind": "pedestrian", "position": [12.0, 0.0], "label": "child"},
@@ -69,8 +74,8 @@ def test_the_editor_sets_a_label_the_scene_and_results_show_and_clearing_it_brin
         h.render()
         assert_shows_as_text(editor.hint.content, "Selected father with pram (pedestrian_3)")
         h.show_plan()
-        assert scene._obstacles["pedestrian_3"]["label"].text.startswith("father with pram\nC = ")
-        assert scene._obstacles["pedestrian_2"]["label"].text.startswith("child\nC = ")
+        # 1 m apart: one label names both (it stands on one of them)
+        assert shown_labels(scene) == ["child · C = 40\nfather with pram · C = 40"]
         assert_shows_as_text(results.status.content, "father with pram: 80 %", "child: 20 %")
         editor.label.value = "<b>x</b>"  # refused, with the rule, and the field shows the label again
         editor.apply_label()
@@ -82,7 +87,7 @@ def test_the_editor_sets_a_label_the_scene_and_results_show_and_clearing_it_brin
         editor.apply_label()
         h.until(lambda: h.session.scenario.obstacle("pedestrian_3").label is None)
         h.render()
-        assert scene._obstacles["pedestrian_3"]["label"].text.startswith("pedestrian_3\nC = ")
+        assert shown_labels(scene) == ["child · C = 40\npedestrian_3 · C = 40"]
     finally:
         h.close()
 

@@ -47,10 +47,11 @@ def test_quiet_is_per_thread() -> None:
     assert seen == [False] and not q.active
 
 
-def test_labels_of_close_obstacles_stand_at_different_heights() -> None:
-    pts = [(0.0, 0.0), (1.0, 0.5), (1.5, -0.5), (30.0, 0.0)]
-    levels = geo.label_levels(pts, radius=4.0)
-    assert len(set(levels[:3])) == 3 and levels[3] == 0
+def test_close_obstacles_share_one_label_placed_at_their_centre() -> None:
+    pts = [(0.0, 0.0), (30.0, 0.0), (3.0, 0.0), (6.0, 0.0), (40.0, 0.0), (33.9, 0.0)]
+    groups = geo.label_groups(pts, radius=4.0)
+    assert groups == [[0, 2, 3], [1, 5], [4]]  # 0 and 3 are 6 m apart, joined through 2
+    assert geo.group_anchor(pts, groups[0]) == 2 and geo.group_anchor(pts, [4]) == 4
 
 
 def test_first_view_frames_the_ego_and_what_it_can_reach() -> None:
