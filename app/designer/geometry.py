@@ -14,20 +14,20 @@ from planner.model.presets import ObstacleKind
 
 # Colours. The rule: every colour the scene shows at once stays apart under normal vision and under
 # deuteranopia, protanopia and tritanopia, and the kinds that stand on the road stay apart from every
-# colour of the heat-map under them (tests/app/designer/test_palette.py measures both). No kind is
-# warm (yellow to red: the heat-map's) but the building's brick, which stands off the road. Yellow is
+# colour of the heat-map under them (tests/app/designer/test_palette.py measures both). No kind on
+# the road is warm (yellow to red: the heat-map's); they differ in hue and lightness among blues. Yellow is
 # the chosen path's alone, with a black edge that stands out from the road's grey; the two paths set
 # side by side are Okabe and Ito's orange and a dark wine.
 KIND_COLORS: dict[str, tuple[int, int, int]] = {
-    ObstacleKind.PEDESTRIAN.value: (0, 0, 170),  # deep blue
-    ObstacleKind.BICYCLE.value: (255, 102, 255),  # pink
-    ObstacleKind.CAR.value: (136, 170, 170),  # grey teal
-    ObstacleKind.BUS.value: (170, 51, 204),  # purple
-    ObstacleKind.TRUCK.value: (204, 204, 238),  # pale lavender grey
-    ObstacleKind.BUS_STATION.value: (0, 136, 102),  # teal green
-    ObstacleKind.BUILDING.value: (170, 0, 51),  # brick
-    ObstacleKind.TREE.value: (0, 51, 0),  # dark green
-    ObstacleKind.UNKNOWN.value: (0, 0, 0),  # black
+    ObstacleKind.PEDESTRIAN.value: (51, 170, 204),  # cyan
+    ObstacleKind.BICYCLE.value: (204, 204, 255),  # pale lavender
+    ObstacleKind.CAR.value: (51, 102, 238),  # blue
+    ObstacleKind.BUS.value: (51, 0, 170),  # indigo
+    ObstacleKind.TRUCK.value: (0, 0, 51),  # night blue
+    ObstacleKind.BUS_STATION.value: (204, 0, 51),  # crimson
+    ObstacleKind.BUILDING.value: (150, 150, 150),  # grey
+    ObstacleKind.TREE.value: (51, 136, 102),  # green
+    ObstacleKind.UNKNOWN.value: (0, 51, 0),  # dark green
 }
 ROAD_KINDS = ("pedestrian", "bicycle", "car", "bus", "truck")
 """The kinds that move on the road, over the heat-map's strongest colours."""

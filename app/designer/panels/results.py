@@ -67,7 +67,7 @@ PHASES = {
 }
 
 
-DESCRIPTION_SHOWN = 400
+DESCRIPTION_SHOWN = 200
 """Characters of a scenario's description shown under its name (the rest behind "…")."""
 
 

@@ -458,13 +458,13 @@ class ScenePanel(Panel):
         self._mesh("/plan/level2", v, f, color=geo.LEVEL2_COLOR, opacity=opacity)
         x, y = geo.clear_spot(l2[len(l2) // 2:, :2], [o.position for o in self.ctx.session.scenario.obstacles])
         following = result.info.get("phase") == "following"
-        text = "re-planning…" if stale else ("following your drag" if following else "chosen path")
+        text = "re-planning…" if stale else ("following your drag" if following else "")
         label = self._plan.get("/plan/end")
         if label is None:
             self._plan["/plan/end"] = self.ctx.client.scene.add_label(
                 "/plan/end", text, position=(x, y, 0.6), anchor="bottom-center", font_screen_scale=0.8)
         else:
-            label.text, label.position, label.visible = text, (x, y, 0.6), True
+            label.text, label.position, label.visible = text, (x, y, 0.6), bool(text)
 
     def _candidate_cb(self, i: int) -> Callable[[Any], None]:
         def cb(_e: Any) -> None:
