@@ -26,6 +26,7 @@ import viser
 
 from app.designer import geometry as geo
 from app.designer.heatmap import room_scale
+from app.designer.layout import PanelPlacement
 from app.designer.model import DesignSession, PlanState, Replanner
 from app.designer.panels.base import Panel, PanelContext, PanelFactory, SessionPlans
 from app.designer.panels.choose import CHOOSE_FIXED, ChoosePanel, SourceFactory
@@ -101,6 +102,9 @@ class ClientDesigner:
         self._dirty: set[str] = set()
         self._cv = threading.Condition()
         self._drag_start: dict[str, tuple[float, float, float]] = {}
+        self.placement = PanelPlacement(client.gui)
+        """Floats the control panel on a wide window, docks it beside the scene on a narrow one."""
+        self._window_followed = False
         self._drag_end_at: dict[int, float] = {}
         self._heat_at = -math.inf  # time.monotonic() of the last heat-map pass
         self.render_passes = 0
@@ -335,9 +339,18 @@ class ClientDesigner:
                 return
             try:
                 self.scene.frame_camera(scenario)
+                self._follow_window()
                 return
             except AssertionError:
                 time.sleep(0.1)
+
+    def _follow_window(self) -> None:
+        """Dock the panel beside the scene in a narrow window, now and whenever the window changes."""
+        camera = self.client.camera
+        self.placement.follow(int(camera.image_width))
+        if not self._window_followed:
+            self._window_followed = True
+            camera.on_update(lambda cam: self.placement.follow(int(cam.image_width)))
 
     def _loaded(self, scenario: Any) -> None:
         self.ctx.focus("street")
