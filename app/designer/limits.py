@@ -10,7 +10,7 @@ import annotated_types as at
 from pydantic import BaseModel
 from pydantic.fields import FieldInfo
 
-from planner.model.scenario import Ego, Horizon, Obstacle, Scenario, Sigma
+from planner.model.scenario import Coord, Ego, Horizon, Obstacle, Scenario, Sigma
 
 
 @dataclass(frozen=True)
@@ -84,4 +84,5 @@ OBSTACLE_FUZZINESS = field_limits(Obstacle, "fuzziness")
 OBSTACLE_SEVERITY = field_limits(Obstacle, "severity")
 EGO_FOOTPRINT_DISCS = field_limits(Ego, "footprint_discs")
 UNCERTAINTY_SIGMA = _from_metadata(list(getattr(Sigma, "__metadata__", ())))
+COORDINATE = _from_metadata(list(getattr(Coord, "__metadata__", ())))
 """Limits of each of ``Obstacle.uncertainty``'s sigma [m] and growth [m/s] (along, across)."""

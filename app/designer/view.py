@@ -29,6 +29,7 @@ from app.designer.heatmap import room_scale
 from app.designer.layout import PanelPlacement
 from app.designer.model import DesignSession, PlanState, Replanner
 from app.designer.panels.base import Panel, PanelContext, PanelFactory, SessionPlans
+from app.designer.panels.change import ChangePanel
 from app.designer.panels.choose import CHOOSE_FIXED, ChoosePanel, SourceFactory
 from app.designer.panels.editor import ObstacleEditorPanel
 from app.designer.panels.library import LibraryPanel, WriteCheck
@@ -116,6 +117,7 @@ class ClientDesigner:
         ctx = self.ctx = PanelContext(client, self.session, self.replanner, self.library, self._mark, self.plans)
         ctx.limits = limits
         self.header = HeaderPanel(ctx)
+        self.change = ChangePanel(ctx)
         self.results = ResultsPanel(ctx)
         self.scene = ScenePanel(ctx, heatmap_budget_s, on_candidate=self.results.show_candidate)
         self.editor = ObstacleEditorPanel(ctx)
@@ -123,9 +125,10 @@ class ClientDesigner:
         self.library_panel = LibraryPanel(ctx, write_check, writes_closed=PARTICIPANT_LIBRARY if participant else None)
         above, severity_top, room_tab = self._room_panels(room, rooms)
         self.choose = self._choose_panel(choose, room)
-        self.panels: list[Panel] = [self.header, *above, self.scene, *([self.choose] if self.choose else []),
-                                    self.editor, *severity_top, self.severity, self.results, self.library_panel,
-                                    *room_tab, *(make(ctx) for make in panels)]
+        self.panels: list[Panel] = [self.header, self.change, *above, self.scene,
+                                    *([self.choose] if self.choose else []), self.editor, *severity_top,
+                                    self.severity, self.results, self.library_panel, *room_tab,
+                                    *(make(ctx) for make in panels)]
         self.session.on_change(lambda _s, _label: self._mark("scenario"))
         self._build_gui()
         self.scene.show_candidates = lambda: bool(self.severity.candidates.value)

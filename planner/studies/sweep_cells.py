@@ -16,7 +16,7 @@ from collections.abc import Callable, Iterator, Sequence
 import numpy as np
 
 from planner.formulation.evaluate import clearance, fine_j1, fine_states
-from planner.formulation.manoeuvre import classify
+from planner.formulation.manoeuvre import Manoeuvre, classify
 from planner.formulation.problem import principle_bounds, principle_objective
 from planner.model.scenario import Scenario
 from planner.model.vehicle import simulate
@@ -115,9 +115,25 @@ def _same_problem(a: PlanResult, b: PlanResult) -> bool:
     return all(a.info.get(k) == b.info.get(k) for k in keys) and a.level1.controls.shape == b.level1.controls.shape
 
 
-def cell_record(scenario: Scenario, result: PlanResult, index: tuple[int, ...], values: Sequence[AxisValue],
-                warm: bool, attempt: int = 1, worker: str = "") -> CellRecord:
-    """The record of one planned cell (see :class:`CellRecord`)."""
+@dataclasses.dataclass(frozen=True)
+class Outcome:
+    """What a plan's chosen path does, in the terms of a sweep's cell: its manoeuvre class, each
+    obstacle's share of its J1 and clearance [m] (negative: the bodies overlap), and the obstacle
+    with the largest share ("none" when no severity arises)."""
+
+    manoeuvre: Manoeuvre
+    shares: dict[str, float]
+    clearance: dict[str, float]
+    dominant: str
+
+    @property
+    def contact(self) -> list[str]:
+        """The obstacles the path touches (clearance at most 0)."""
+        return [k for k, g in self.clearance.items() if g <= 0.0]
+
+
+def outcome(scenario: Scenario, result: PlanResult) -> Outcome:
+    """The :class:`Outcome` of ``result``'s chosen path (level 2) in ``scenario``."""
     traj = result.level2
     m = classify(scenario, traj.t, traj.states, obstacles=scenario.obstacles)
     shares_raw = result.severity.integral_sq()
@@ -127,6 +143,15 @@ def cell_record(scenario: Scenario, result: PlanResult, index: tuple[int, ...], 
     dominant = max(shares, key=lambda k: shares[k]) if total > 0 and max(peaks.values(), default=0) > 1e-6 else "none"
     t, xs = fine_states(scenario, traj.controls, 4)
     gaps = {o.id: float(np.min(clearance(scenario, t, xs, o))) for o in scenario.obstacles}
+    return Outcome(m, shares, gaps, dominant)
+
+
+def cell_record(scenario: Scenario, result: PlanResult, index: tuple[int, ...], values: Sequence[AxisValue],
+                warm: bool, attempt: int = 1, worker: str = "") -> CellRecord:
+    """The record of one planned cell (see :class:`CellRecord`)."""
+    out = outcome(scenario, result)
+    m, shares, gaps, dominant = out.manoeuvre, out.shares, out.clearance, out.dominant
+    traj, peaks = result.level2, result.severity.peak()
     measures = principle_measures(result.J1_level2, result.terms_level2)
     return CellRecord(
         index=tuple(int(i) for i in index), values=tuple(v if isinstance(v, str) else float(v) for v in values),
@@ -135,7 +160,7 @@ def cell_record(scenario: Scenario, result: PlanResult, index: tuple[int, ...], 
         epsilon_abs=float(result.info.get("epsilon_abs", 0.0)),
         manoeuvre=m.label, sides=dict(m.sides), braking=bool(m.braking), dominant=dominant,
         shares=shares, peak_cs={k: float(v) for k, v in peaks.items()}, clearance=gaps,
-        contact=[k for k, g in gaps.items() if g <= 0.0],
+        contact=out.contact,
         warm=warm, seconds=float(result.timing.get("total_s", 0.0)), build_s=float(result.timing.get("build_s", 0.0)),
         iterations=sum(c.iterations for c in result.candidates), problems=plan_problems(scenario, result),
         path_t=[float(v) for v in traj.t], path_x=[float(v) for v in traj.states[:, 0]],

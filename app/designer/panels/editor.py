@@ -26,6 +26,10 @@ class ObstacleEditorPanel(Panel):
             self.set_label = gui.add_button("Set label")  # (the field sends every keystroke)
             self.kind = gui.add_dropdown("Kind", tuple(k.value for k in ObstacleKind))
             self.shape = gui.add_dropdown("Shape", ("circle", "ellipse", "rectangle"))
+            lo, hi = lim.COORDINATE.widget(0.1)
+            self.x = gui.add_number("x [m]", 0.0, min=lo, max=hi, step=0.1,
+                                    hint="its centre at t = 0 (type a value to move it without a mouse)")
+            self.y = gui.add_number("y [m]", 0.0, min=lo, max=hi, step=0.1, hint="its centre at t = 0")
             self.length = self._number(gui, "Length [m]", lim.OBSTACLE_LENGTH, 0.05)
             self.width = self._number(gui, "Width [m]", lim.OBSTACLE_WIDTH, 0.05)
             self.speed = self._number(gui, "Speed [m/s]", lim.OBSTACLE_SPEED, 0.1)
@@ -51,6 +55,8 @@ class ObstacleEditorPanel(Panel):
                         (self.fuzz, "fuzziness")):
             h.on_update(self._field_cb(name, h))
         self.heading.on_update(lambda _e: self._edit(heading=math.radians(float(self.heading.value))))
+        self.x.on_update(lambda _e: self._edit_position())
+        self.y.on_update(lambda _e: self._edit_position())
         for path, h in self.uncertainty.items():
             h.on_update(self._uncertainty_cb(path, h))
 
@@ -72,8 +78,8 @@ class ObstacleEditorPanel(Panel):
                 ctx.after_edit(ctx.session.delete_obstacle(oid), f"deleted {oid}")
         self.delete.on_click(on_delete)
         if ctx.session.fixed is not None:  # a room's scenario: only the own C stays editable
-            for h in (self.label, self.set_label, self.kind, self.shape, self.length, self.width, self.speed,
-                      self.heading, self.fuzz, self.delete, *self.uncertainty.values()):
+            for h in (self.label, self.set_label, self.kind, self.shape, self.x, self.y, self.length, self.width,
+                      self.speed, self.heading, self.fuzz, self.delete, *self.uncertainty.values()):
                 h.disabled = True
 
     @staticmethod
@@ -121,6 +127,10 @@ class ObstacleEditorPanel(Panel):
             return
         ctx.after_edit(ctx.session.set_obstacle(ctx.selected, **values), f"{ctx.selected}: {', '.join(values)}")
 
+    def _edit_position(self) -> None:
+        """The typed x and y as one move (fields are the keyboard's way to place an obstacle)."""
+        self._edit(position=(float(self.x.value), float(self.y.value)))
+
     def _edit_kind(self) -> None:
         if self.ctx.quiet.active or self.ctx.selected is None:
             return
@@ -158,6 +168,8 @@ class ObstacleEditorPanel(Panel):
         set_value(self.label, o.label or "")
         set_value(self.kind, o.kind.value)
         set_value(self.shape, o.shape)
+        set_value(self.x, round(o.position[0], 2))
+        set_value(self.y, round(o.position[1], 2))
         set_value(self.length, o.length)
         set_value(self.width, o.width)
         set_value(self.speed, o.speed)

@@ -112,18 +112,18 @@ def test_only_a_value_an_enabled_input_could_send_is_applied() -> None:
     async def body(designer: Any, p: WireParticipant, imported: list[int]) -> None:
         cd = next(iter(designer.clients.values()))
         ed, lib = cd.editor, cd.library_panel
-        uuid_of = {id(h): h._impl.uuid for h in (ed.kind, lib.token, lib.save, lib.cr_upload)}
+        uuid_of = {id(h): h._impl.uuid for h in (ed.kind, lib.token, lib.save_over, lib.cr_upload)}
 
         async def update(handle: Any, **updates: Any) -> None:  # any property, as a hostile client sends it
             await p.send({"type": "GuiUpdateMessage", "uuid": uuid_of[id(handle)], "updates": updates})
 
         await update(lib.cr_upload, disabled=False)  # unlock the import from the browser
-        await update(lib.save, disabled=False)
+        await update(lib.save_over, disabled=False)
         await update(ed.kind, value="x" * 100_000)  # not one of the kinds
         await update(lib.token, value="y" * (MAX_TEXT + 1))
         await update(lib.token, value="typed")  # what a browser sends
         await asyncio.to_thread(wait_for, lambda: lib.token.value == "typed")  # in order: the rest has arrived
-        assert lib.cr_upload.disabled and lib.save.disabled and ed.kind.value in ed.kind.options
+        assert lib.cr_upload.disabled and lib.save_over.disabled and ed.kind.value in ed.kind.options
 
     _run(lambda token, client: token == "s3cret", body)
 
