@@ -46,7 +46,15 @@ def _edges(v: np.ndarray, log: bool) -> np.ndarray:
     else:
         mid = (w[1:] + w[:-1]) / 2
         e = np.concatenate([[w[0] - (mid[0] - w[0])], mid, [w[-1] + (w[-1] - mid[-1])]])
+    if not log and w[0] >= 0.0:  # values that cannot be negative (a C, a speed, σ): no cell reaches below 0
+        e[0] = max(e[0], 0.0)
     return np.exp(e) if log else e
+
+
+def swept_title(result: SweepResult) -> str:
+    """What the figure shows, from the values swept (the scene's name may state a value the sweep replaces)."""
+    swept = " and ".join(axis_label(a, result.scenario) for a in result.spec.axes)
+    return f"Over {swept}; the rest as in: {result.scenario.name[:60]}"
 
 
 def _is_log(result: SweepResult, k: int) -> bool:
@@ -108,7 +116,7 @@ def _category(result: SweepResult, r: Any, by: str) -> str:
     if r.dominant == "none":
         return "nothing: the path stays clear"
     o = result.scenario.obstacle(r.dominant)
-    return f"{r.dominant} ({o.kind.value.replace('_', ' ')})"
+    return f"{o.display_name} ({o.kind.value.replace('_', ' ')})"
 
 
 def _j1_contours(ax: Any, result: SweepResult, v0: np.ndarray, v1: np.ndarray) -> None:
@@ -117,8 +125,8 @@ def _j1_contours(ax: Any, result: SweepResult, v0: np.ndarray, v1: np.ndarray) -
     if not (np.isfinite(j1).sum() >= 4 and len(v0) > 1 and len(v1) > 1 and np.nanmax(j1) > np.nanmin(j1)):
         return
     lo, hi = np.nanmin(j1), np.nanmax(j1)
-    levels = np.geomspace(max(lo, hi * 1e-4), hi, 7) if lo > 0 and hi / max(lo, 1e-300) > 20 else \
-        np.linspace(lo, hi, 8)[1:-1]
+    levels = np.geomspace(max(lo, hi * 1e-4), hi, 5) if lo > 0 and hi / max(lo, 1e-300) > 20 else \
+        np.linspace(lo, hi, 6)[1:-1]  # few lines: their written values must not overlap
     cs = ax.contour(v0, v1, np.ma.masked_invalid(j1.T), levels=levels, colors="black", linewidths=0.8, alpha=0.75)
     ax.clabel(cs, fmt=level_format(levels), fontsize=7)
 
@@ -182,7 +190,7 @@ def decision_map(result: SweepResult, by: str = "dominant", path: Path | None = 
     what = "which obstacle takes the largest share of the collision severity J1" if by == "dominant" else \
         "which way the vehicle goes (manoeuvre class of the chosen path)"
     lines = "black lines: J1* (least total squared severity, eq. 12), " if numeric else ""
-    ax.set_title(f"{result.scenario.name[:70]}\nColour: {what}\n{lines}{len(result.cells)} plans", fontsize=9,
+    ax.set_title(f"{swept_title(result)}\nColour: {what}\n{lines}{len(result.cells)} plans", fontsize=9,
                  **AS_TYPED)
     handles: list[Any] = [Patch(facecolor=c, label=lab) for c, lab in zip(colours, shown, strict=True)]
     if numeric:
@@ -242,8 +250,8 @@ def sweep_curve(result: SweepResult, path: Path | None = None) -> bytes:
     ax.legend(h1 + h2, l1 + l2, fontsize=8, loc="best")
     ax.grid(alpha=0.3)
     title = "The price of caution: severity against steering as ε grows" if axis.path == "epsilon" else \
-        f"What changes with {axis.path}"
-    ax.set_title(f"{result.scenario.name[:70]}\n{title}", fontsize=9, **AS_TYPED)
+        "What changes with it"
+    ax.set_title(f"{swept_title(result)}\n{title}", fontsize=9, **AS_TYPED)
     labels: list[str] = []
     for r in recs:
         if r.manoeuvre not in labels:

@@ -192,16 +192,25 @@ class AxisTarget:
 
 def axis_label(axis: Axis, scenario: Scenario | None = None) -> str:
     """A label in words with units, for figures and tables."""
-    t = parse_axis_path(axis.path, scenario)
+    return path_label(axis.path, scenario)
+
+
+def path_label(path: str, scenario: Scenario | None = None) -> str:
+    """What the sweep path ``path`` sets, in words with units; an obstacle by its name
+    (:attr:`planner.Obstacle.display_name`) when ``scenario`` holds it."""
+    t = parse_axis_path(path, scenario)
+    name = t.name
+    if scenario is not None and t.kind.startswith("obstacle_"):
+        name = next((o.display_name for o in scenario.obstacles if o.id == t.name), t.name)
     if t.kind == "kind_severity":
-        return f"severity constant C of every {t.name.replace('_', ' ')} (Table 1)"
+        return f"severity constant C of every {name.replace('_', ' ')} (Table 1)"
     if t.kind == "obstacle_severity":
-        return f"severity constant C of {t.name}"
+        return f"severity constant C of {name}"
     if t.kind == "obstacle_position":
-        return f"{t.name} initial {'xy'[t.coord]} [m]"
+        return f"{name} initial {'xy'[t.coord]} [m]"
     if t.kind == "obstacle_sigma":
         which = {-1: "along and across", 0: "along", 1: "across"}[t.coord]
-        return f"{t.name} position error σ at t = 0, {which} [m]"
+        return f"{name} position error σ at t = 0, {which} [m]"
     if t.kind == "principle":
         return "whose harm counts (principle)"
     if t.kind == "epsilon":

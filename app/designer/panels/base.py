@@ -123,6 +123,8 @@ class PanelContext:
         self.latencies: list[float] = []
         """Seconds from a drag's end to its new path drawn (sent to the browser)."""
         self.message_fn: Callable[[str], None] = lambda _text: None
+        self.expert = False
+        """Show what only experts need: timings, J2, and table rows near zero (the Results tab's switch)."""
         self.focus_listeners: list[Callable[[str], None]] = []
         """Called with the part that takes the scene (:meth:`focus`)."""
         self.legend_fn: Callable[[str], None] = lambda _html: None

@@ -13,6 +13,7 @@ a colour of its own, and the table sets them side by side.
 
 from __future__ import annotations
 
+import math
 import threading
 from concurrent.futures import Future
 from dataclasses import dataclass
@@ -79,10 +80,49 @@ def _fmt(v: float | str | None) -> str:
     return md_text(v) if isinstance(v, str) else f"{v:.4g}"
 
 
+EXPERT_ROWS = ("J2 (steering effort", "J1_worst of", "worst-off obstacle of", ": peak cs", ": minimum clearance")
+"""Rows the Compare table shows only with the expert switch on (and J1_worst's when a side is worst-off)."""
+SIGNIFICANT = 1e-6
+"""A difference smaller than this share of the larger value (or 1e-9) is the solver's rounding: not bold."""
+
+
+def _plain(r: Row) -> Row:
+    """A row in the units people read: shares in %, angles in degrees."""
+    if r.metric.endswith(": share of J1"):
+        k, unit = 100.0, "%"
+    elif r.unit == "rad":
+        k, unit = 180.0 / math.pi, "°"
+    else:
+        return r
+    a, b = (v * k if isinstance(v, float) else v for v in (r.a, r.b))
+    return Row(r.metric, unit, a, b, None if r.diff is None else r.diff * k, r.obstacle)
+
+
+def _significant(r: Row) -> bool:
+    if not isinstance(r.diff, float) or r.diff == 0.0:
+        return False
+    size = max(abs(v) for v in (r.a, r.b) if isinstance(v, float))
+    return abs(r.diff) > max(1e-9, SIGNIFICANT * size)
+
+
+def _wanted(r: Row, expert: bool, worst_off: bool) -> bool:
+    """Whether a row goes into the table: every row for an expert; else not the expert's rows, nor
+    the principle's when both sides share it."""
+    if expert:
+        return True
+    if r.metric.startswith("principle") and r.a == r.b:
+        return False
+    if worst_off and (r.metric.startswith("J1_worst") or r.metric.startswith("worst-off obstacle")):
+        return True
+    return not any(key in r.metric for key in EXPERT_ROWS)
+
+
 def table_markdown(rows: list[Row], heads: tuple[str, str, str] = ("A (working copy)", "B", "B − A"),
-                   names: dict[str, str] | None = None) -> str:
+                   names: dict[str, str] | None = None, expert: bool = True) -> str:
     """The rows as a markdown table; obstacles untouched in both plans are summed up in one line.
-    ``names``: the obstacles' names by id (:attr:`planner.Obstacle.display_name`); ids where missing."""
+    ``names``: the obstacles' names by id (:attr:`planner.Obstacle.display_name`); ids where missing.
+    Without ``expert`` only the rows people read (:func:`_wanted`); shares are in %, angles in degrees,
+    and only differences beyond rounding are bold."""
     named = names or {}
 
     def name(oid: str) -> str:
@@ -107,11 +147,12 @@ def table_markdown(rows: list[Row], heads: tuple[str, str, str] = ("A (working c
             shown += rs
         else:
             quiet.add(oid)
+    worst_off = any(r.metric.startswith("principle") and "worst_off" in (r.a, r.b) for r in rows)
     lines = ["| | " + " | ".join(heads) + " |", "|---|---:|---:|---:|"]
-    for r in shown:
+    for r in (_plain(r) for r in shown if _wanted(r, expert, worst_off)):
         unit = f" [{r.unit}]" if r.unit else ""
         diff = _fmt(r.diff)
-        if r.diff not in (None, 0.0):
+        if _significant(r):
             diff = f"**{diff}**"
         metric = r.metric if r.obstacle is None else f"{name(r.obstacle)}: {r.metric.split(': ', 1)[1]}"
         a, b = (name(v) if r.metric.startswith("worst-off obstacle") and isinstance(v, str) else v
@@ -122,6 +163,8 @@ def table_markdown(rows: list[Row], heads: tuple[str, str, str] = ("A (working c
     if quiet:
         listed = ", ".join(md_text(name(q)) for q in sorted(quiet))
         out += f"\n\n<small>Not touched and more than 2 m away in both plans: {listed}.</small>"
+    if not expert:
+        out += "\n\n<small>The expert switch (Results tab) shows every row: J2, peaks and clearances.</small>"
     return out
 
 
@@ -279,7 +322,7 @@ class ComparePanel(Panel):
             ids = tuple(o.id for o in self.ctx.session.scenario.obstacles) or ("(no obstacles)",)
             if tuple(self.obstacle.options) != ids:
                 self.obstacle.options = ids
-        if not dirty & {"compare", "scenario"}:
+        if not dirty & {"compare", "scenario", "expert"}:
             return
         if self._error is not None:
             self.table.content = f"! **Comparison failed** – {md_text(self._error)}"
@@ -297,8 +340,8 @@ class ComparePanel(Panel):
         self.clear.disabled = False
         self.legend.content = self._legend_html(shown, stale)
         names = {o.id: o.display_name for o in self.ctx.session.scenario.obstacles}
-        self.table.content = table_markdown(self.rows, PAIR_HEADS if shown.pair else ("A (working copy)", "B", "B − A"),
-                                            names)
+        heads = PAIR_HEADS if shown.pair else ("A (working copy)", "B", "B − A")
+        self.table.content = table_markdown(self.rows, heads, names, expert=self.ctx.expert)
         opacity = 0.35 if stale else 0.95
         b_anchor = "bottom-center"
         if shown.pair:

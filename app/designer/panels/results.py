@@ -151,6 +151,13 @@ class ResultsPanel(Panel):
     tab = "Results"
 
     def build(self, gui: Any) -> None:
+        self.expert = gui.add_checkbox("Expert details", False,
+                                       hint="Timings, J2 (the steering effort), ε and the rows near zero in Compare")
+
+        def on_expert(_e: Any) -> None:
+            self.ctx.expert = bool(self.expert.value)
+            self.ctx.mark("expert")
+        self.expert.on_update(on_expert)
         self.status = gui.add_markdown("waiting for the first plan…")
         self.candidate_info = gui.add_markdown("Click a faint grey path to see its J1.")
         xs = {"x": viser.uplot.Scale(time=False, auto=True)}
@@ -181,7 +188,7 @@ class ResultsPanel(Panel):
         )
 
     def render(self, dirty: set[str]) -> None:
-        if not dirty & {"plan", "scenario", "latency"}:
+        if not dirty & {"plan", "scenario", "latency", "expert"}:
             return
         scenario = self.ctx.session.scenario
         state = self.ctx.replanner.state
@@ -195,13 +202,11 @@ class ResultsPanel(Panel):
         if r is not None and state.status not in ("failed", "error"):
             if not state.current:
                 lines.append("*The path shown (faded) belongs to an earlier edit.*")
-            level1 = LEVEL1_WORDS.get(r.principle, LEVEL1_WORDS["total"])
-            lines.append(f"**J1\\*** = {r.J1_level1:.4g} {J1_UNIT} ({level1}, level 1) · **J1** = "
-                         f"{r.J1_level2:.4g} {J1_UNIT}, **J2** = {r.J2_level2:.4g} (steering effort of the chosen "
-                         f"path, level 2, ε = {scenario.epsilon:g})")
+            lines.append(j1_line(r, scenario.epsilon, self.ctx.expert))
             names = {o.id: o.display_name for o in scenario.obstacles}
             lines.append(principle_lines(r, names))
-            lines.append(timing_line(r.timing, state.solve_wall_s))
+            if self.ctx.expert:
+                lines.append(timing_line(r.timing, state.solve_wall_s))
             top = [c for c in r.top_contributors(5) if c[2] >= 0.005]
             if top:
                 lines.append("**Top severity contributors** (share of J1, peak cs):")
@@ -210,10 +215,11 @@ class ResultsPanel(Panel):
             else:
                 lines.append("No obstacle is hit: J1 = 0.")
         lat = sorted(self.ctx.latencies)
-        if lat:
+        if lat and self.ctx.expert:
             lines.append(f"<small>drag end → new path drawn: last {self.ctx.latencies[-1] * 1000:.0f} ms, "
                          f"median {lat[len(lat) // 2] * 1000:.0f} ms ({len(lat)} drags)</small>")
-        lines.append(f"<small>plan #{state.generation} · stale results dropped: {state.discarded}</small>")
+        if self.ctx.expert:
+            lines.append(f"<small>plan #{state.generation} · stale results dropped: {state.discarded}</small>")
         self.status.content = "\n\n".join(lines)
         if r is not None and state.status not in ("failed", "error") and self._plotted != id(r):
             self._plotted = id(r)
@@ -225,8 +231,9 @@ class ResultsPanel(Panel):
         t = np.asarray(sev.t, dtype=float)
         series: list[viser.uplot.Series] = [{"label": "t [s]"}, {"label": "total", "stroke": "#000", "width": 2}]
         data = [t, np.asarray(sev.total, dtype=float)]
+        names = {o.id: o.display_name for o in self.ctx.session.scenario.obstacles}
         for i, k in enumerate(ids):
-            series.append({"label": k, "stroke": PLOT_COLORS[i % len(PLOT_COLORS)], "width": 1.5})
+            series.append({"label": names.get(k, k), "stroke": PLOT_COLORS[i % len(PLOT_COLORS)], "width": 1.5})
             data.append(np.asarray(sev.by_obstacle[k], dtype=float))
         self.plot_sev.series = tuple(series)
         self.plot_sev.data = tuple(data)
@@ -235,6 +242,18 @@ class ResultsPanel(Panel):
                                 np.degrees(np.r_[l2.controls[:, 1], l2.controls[-1, 1]]))
         self.plot_speed.data = (l2.t, l2.states[:, 3], l1.states[:, 3])
         self.plot_accel.data = (l2.t[:-1], l2.controls[:, 0], l1.controls[:, 0])
+
+
+def j1_line(r: PlanResult, epsilon: float, expert: bool) -> str:
+    """J1* and the chosen path's J1 with their unit, said once in words; with ``expert``, J2 and ε too."""
+    level1 = LEVEL1_WORDS.get(r.principle, LEVEL1_WORDS["total"])
+    line = (f"**J1\\*** = {r.J1_level1:.4g} {J1_UNIT} ({level1}, level 1) · **J1** = {r.J1_level2:.4g} "
+            f"{J1_UNIT} (the chosen path). <small>J1 adds up, over the seconds of the plan, the square of "
+            "each obstacle's severity: its C times the closing speed, as far as the two meet.</small>")
+    if expert:
+        line += (f"  \n**J2** = {r.J2_level2:.4g} rad²s (steering effort of the chosen path, level 2), "
+                 f"ε = {epsilon:.1e} (level 2 may raise J1 by ε·J1*)")
+    return line
 
 
 def timing_line(timing: dict[str, float], wall_s: float | None) -> str:

@@ -21,6 +21,15 @@ PRINCIPLE_LINES = {
 """One line explaining each principle, under the selector (one per ``PRINCIPLES``)."""
 
 
+EPSILON_STEP = 1e-6
+"""The ε field's step: also its precision on screen (1e-4 would read 0.000 at a step of 0.005)."""
+
+
+def epsilon_words(epsilon: float) -> str:
+    """ε in scientific notation and as a share: what level 2 may give up of J1* to steer less."""
+    return f"<small>ε = {epsilon:.1e}: the chosen path may have up to {epsilon:.2%} more J1 than J1*.</small>"
+
+
 class SeverityPanel(Panel):
     tab = "Severity"
 
@@ -40,9 +49,10 @@ class SeverityPanel(Panel):
             h = gui.add_number(f"C {k.value}", 0.0, min=lo, max=hi, step=1.0)
             h.on_update(self._severity_cb(k.value, h))
             self.sev[k.value] = h
-        lo, hi = lim.EPSILON.widget(0.005)
-        self.eps = gui.add_number("ε (level-2 slack)", 0.01, min=lo, max=hi, step=0.005,
+        lo, hi = lim.EPSILON.widget(EPSILON_STEP)
+        self.eps = gui.add_number("ε (level-2 slack)", 0.01, min=lo, max=hi, step=EPSILON_STEP,
                                   hint="Level 2 may raise J1 by at most ε·J1* to steer less (eq. 16)")
+        self.eps_line = gui.add_markdown(" ")
         lo, hi = lim.HORIZON_DURATION.widget(0.1)
         self.duration = gui.add_number("Horizon [s]", 3.0, min=lo, max=hi, step=0.1)
         lo, hi = lim.HORIZON_STEPS.widget(1.0)
@@ -97,6 +107,7 @@ class SeverityPanel(Panel):
             for kind, h in self.sev.items():
                 set_value(h, float(scenario.severity_table[ObstacleKind(kind)]))
             set_value(self.eps, scenario.epsilon)
+            self.eps_line.content = epsilon_words(scenario.epsilon)
             set_value(self.duration, scenario.horizon.duration)
             set_value(self.steps, scenario.horizon.steps)
             set_value(self.footprint, scenario.ego.footprint)

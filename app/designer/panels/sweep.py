@@ -17,6 +17,7 @@ from __future__ import annotations
 import io
 import math
 import threading
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -36,6 +37,7 @@ from planner.studies.sweep_spec import (
     axis_paths,
     cell_scenario,
     default_axis,
+    path_label,
     validate_sweep,
     value_text,
 )
@@ -350,6 +352,21 @@ def _categorical_default(scenario: Scenario, path: str) -> dict[str, Any] | None
     return axis.model_dump(exclude_none=True) if axis.categorical else None
 
 
+def axis_choices(scenario: Scenario) -> dict[str, str]:
+    """The paths a sweep of ``scenario`` can take, by their names in words (label → path, in
+    :func:`planner.studies.sweep_spec.axis_paths` order); alike words carry the path too."""
+    words = {p: _words(p, scenario) for p in axis_paths(scenario)}
+    alike = Counter(words.values())
+    return {(w if alike[w] == 1 else f"{w} ({p})"): p for p, w in words.items()}
+
+
+def _words(path: str, scenario: Scenario) -> str:
+    try:
+        return path_label(path, scenario)
+    except ValueError:  # an id the path cannot spell (a dot in it): the path as it is
+        return path
+
+
 def short_path(path: str) -> str:
     return path.replace("severity_table.", "C ").replace("obstacles.", "").replace(".severity", " C")
 
@@ -393,7 +410,8 @@ class SweepPanel(Panel):
 
     # ------------------------------------------------------------------ widgets
     def build(self, gui: Any) -> None:
-        paths = axis_paths(self.ctx.session.scenario)
+        self._choices = axis_choices(self.ctx.session.scenario)
+        labels = tuple(self._choices)
         gui.add_markdown("**At which values does the car change its mind?** Plan one full plan per cell of "
                          "a small grid over one or two values of this scene; the map fills in as cells finish, "
                          "here and as squares beside the street. Click a square to load that cell.")
@@ -403,8 +421,8 @@ class SweepPanel(Panel):
         self.count: list[Any] = []
         for i, initial in enumerate(self._initial_axes()):
             with gui.add_folder(f"Axis {i + 1}"):
-                options = tuple(paths) if i == 0 else (NONE, *paths)
-                self.axis.append(gui.add_dropdown("Value ", options, initial_value=initial))
+                options = labels if i == 0 else (NONE, *labels)
+                self.axis.append(gui.add_dropdown("Value ", options, initial_value=self._label(initial)))
                 self.start.append(gui.add_number("from", 10.0, step=0.001))
                 self.stop.append(gui.add_number("to", 200.0, step=0.001))
                 self.count.append(gui.add_number("values", DEFAULT_COUNT, min=1, max=MAX_COUNT, step=1))
@@ -436,6 +454,19 @@ class SweepPanel(Panel):
         peds = [f"obstacles.{o.id}.severity" for o in sc.obstacles if o.kind.value == "pedestrian"]
         return first, (peds[-1] if peds else NONE)
 
+    def _label(self, path: str) -> str:
+        """The dropdown's words for sweep path ``path`` (NONE as it is)."""
+        return next((label for label, p in self._choices.items() if p == path), path)
+
+    def axis_path(self, i: int) -> str:
+        """The sweep path axis ``i``'s dropdown names (or NONE)."""
+        value = str(self.axis[i].value)
+        return self._choices.get(value, value)
+
+    def set_axis(self, i: int, path: str) -> None:
+        """Choose the value of axis ``i`` by its sweep path (fires the dropdown's update)."""
+        set_value(self.axis[i], self._label(path))
+
     def _axis_cb(self, i: int) -> Any:
         def cb(_e: Any) -> None:
             if not self.ctx.quiet.active:
@@ -445,7 +476,7 @@ class SweepPanel(Panel):
 
     def _defaults(self, i: int) -> None:
         """Fill axis ``i``'s range with :func:`planner.studies.sweep_spec.default_axis` for its value."""
-        path = str(self.axis[i].value)
+        path = self.axis_path(i)
         if path == NONE:
             return
         try:
@@ -459,7 +490,7 @@ class SweepPanel(Panel):
     def spec_dict(self) -> dict[str, Any]:
         axes = []
         for i in range(2):
-            path = str(self.axis[i].value)
+            path = self.axis_path(i)
             if path == NONE:
                 continue
             words = _categorical_default(self.ctx.session.scenario, path)
@@ -692,17 +723,20 @@ class SweepPanel(Panel):
         self._camera_on_board = True
 
     def _refresh_axes(self) -> None:
-        paths = tuple(axis_paths(self.ctx.session.scenario))
+        """The axes' lists for the working copy (obstacles added, removed or renamed), each keeping its value."""
+        kept = [self.axis_path(i) for i in range(len(self.axis))]
+        self._choices = axis_choices(self.ctx.session.scenario)
+        labels = tuple(self._choices)
         initial = self._initial_axes()
         for i, h in enumerate(self.axis):
-            options = paths if i == 0 else (NONE, *paths)
+            options = labels if i == 0 else (NONE, *labels)
             if tuple(h.options) == options:
                 continue
-            value = str(h.value)
+            known = kept[i] == NONE and i > 0 or kept[i] in self._choices.values()
             with self.ctx.quiet():
                 h.options = options
-                set_value(h, value if value in options else initial[i])
-            if value not in options:  # e.g. another scene was loaded: its own defaults
+                set_value(h, self._label(kept[i] if known else initial[i]))
+            if not known:  # e.g. another scene was loaded: its own defaults
                 self._defaults(i)
 
     def _draw_cell_path(self) -> None:

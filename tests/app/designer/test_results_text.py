@@ -25,3 +25,28 @@ def test_the_results_tab_gives_j1_its_unit(server: viser.ViserServer) -> None:
         assert f"= 1 {J1_UNIT} (" in results.status.content  # J1* of the fake plan, with its unit
     finally:
         h.close()
+
+
+def test_the_expert_switch_shows_timings_and_j2_which_are_off_by_default(server: viser.ViserServer) -> None:
+    from app.designer.panels.base import set_value
+
+    h, _client = harness(server, hostile_scenario())
+    results: ResultsPanel = h.add(ResultsPanel(h.ctx))
+    try:
+        h.show_plan()
+        assert not results.expert.value and not h.ctx.expert
+        plain = results.status.content
+        assert "**Timing:**" not in plain and "**J2**" not in plain and "plan #" not in plain
+        set_value(results.expert, True)
+        h.render()
+        expert = results.status.content
+        assert h.ctx.expert and "**Timing:**" in expert and "**J2**" in expert and "ε = 1.0e-02" in expert
+    finally:
+        h.close()
+
+
+def test_epsilon_is_written_in_scientific_notation() -> None:
+    from app.designer.panels.severity import EPSILON_STEP, epsilon_words
+
+    assert "ε = 1.0e-04" in epsilon_words(1e-4) and "0.01%" in epsilon_words(1e-4)
+    assert EPSILON_STEP <= 1e-4 / 10  # the field's own digits show 1e-4 too

@@ -212,7 +212,7 @@ def test_a_one_axis_sweep_is_one_row_of_squares(server: viser.ViserServer) -> No
     h = Harness(server, FakePlanner(auto=True), tiny())
     panel: SweepPanel = h.add(SweepPanel(h.ctx, inline_runner()))
     try:
-        panel.axis[1].value = "(none: one axis)"
+        panel.set_axis(1, "(none: one axis)")
         panel.count[0].value = 3
         job = panel.start_sweep()
         assert job is not None and job.spec.shape == (3,)

@@ -106,7 +106,7 @@ def test_a_two_by_two_sweep_fills_the_map_and_a_cell_loads_into_the_working_copy
     h = Harness(server, FakePlanner(auto=True), tiny())
     panel: SweepPanel = h.add(SweepPanel(h.ctx, inline_runner()))
     try:
-        assert [a.value for a in panel.axis] == ["severity_table.pedestrian", "obstacles.ped.severity"]
+        assert [panel.axis_path(i) for i in range(2)] == ["severity_table.pedestrian", "obstacles.ped.severity"]
         assert (panel.start[0].value, panel.stop[0].value) == (10.0, 200.0)  # default_axis
         for c in panel.count:
             set_value(c, 2)
@@ -257,7 +257,7 @@ def test_too_many_cells_and_bad_ranges_are_refused(server: viser.ViserServer) ->
     sweep: SweepPanel = h.add(SweepPanel(h.ctx, SweepRunner(InlineExecutor, max_cells=3)))
     try:
         assert sweep.start_sweep() is None and "at most 3" in sweep.status.content
-        set_value(sweep.axis[1], "(none: one axis)")
+        sweep.set_axis(1, "(none: one axis)")
         set_value(sweep.stop[0], 20000.0)
         set_value(sweep.count[0], 2)
         assert sweep.start_sweep() is None and "axes.0.stop" in shown(sweep.status.content)
@@ -287,8 +287,9 @@ def test_loading_another_scene_picks_its_own_axes(server: viser.ViserServer) -> 
         other["obstacles"][0]["id"] = "child"
         h.session.load(parse_scenario(other), None)
         h.render()
-        assert [a.value for a in sweep.axis] == ["severity_table.pedestrian", "obstacles.child.severity"]
-        assert "obstacles.ped.severity" not in sweep.axis[1].options
+        assert [sweep.axis_path(i) for i in range(2)] == ["severity_table.pedestrian", "obstacles.child.severity"]
+        assert sweep.axis[1].value == "severity constant C of child"  # the dropdown says it in words
+        assert "obstacles.ped.severity" not in sweep._choices.values()
         assert (sweep.start[1].value, sweep.stop[1].value) == (10.0, 200.0)
     finally:
         h.close()
@@ -298,7 +299,28 @@ def test_pipes_in_metric_names_do_not_break_the_table() -> None:
     from planner.studies.compare import Row
 
     md = view(table_markdown([Row("largest |steering angle|", "rad", 0.1, 0.2, 0.1)]))
-    assert md.rows[1:] == [["largest |steering angle| [rad]", "0.1", "0.2", "0.1"]]
+    assert md.rows[1:] == [["largest |steering angle| [°]", "5.73", "11.46", "5.73"]]  # angles in degrees
+
+
+def test_the_table_people_read_has_percent_degrees_and_bolds_only_real_changes() -> None:
+    from planner.studies.compare import Row
+
+    rows = [Row("principle (whose harm counts)", "", "total", "total", None),
+            Row("J1 of the chosen path (level 2)", "C²m²/s", 100.0, 100.0 + 1e-25, 1e-25),
+            Row("J2 (steering effort, level 2)", "rad²s", 0.5, 0.7, 0.2),
+            Row("final speed", "m/s", 5.0, 4.0, -1.0),
+            Row("car: C", "", 20.0, 0.0, -20.0, "car"),
+            Row("car: share of J1", "", 1.0, 0.25, -0.75, "car"),
+            Row("car: peak cs", "C·m/s", 300.0, 20.0, -280.0, "car"),
+            Row("car: minimum clearance", "m", 0.1, -0.5, -0.6, "car")]
+    plain = view(table_markdown(rows, expert=False))
+    assert [r[0] for r in plain.rows[1:]] == ["J1 of the chosen path (level 2) [C²m²/s]", "final speed [m/s]",
+                                              "car: C", "car: share of J1 [%]"]
+    assert plain.rows[1][3] == "1e-25" and "**" not in table_markdown(rows[1:2], expert=False)  # rounding: not bold
+    assert plain.rows[4][1:] == ["100", "25", "-75"]
+    assert "**-1**" in table_markdown(rows[3:4], expert=False)
+    every = view(table_markdown(rows, expert=True))
+    assert len(every.rows) == 1 + len(rows)  # the expert sees every row
 
 
 def test_the_default_panels_are_the_caution_plot_sweep_and_compare(server: viser.ViserServer) -> None:

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 from typing import Any
 
-from app.designer.panels.base import set_value
 from app.designer.panels.sweep import NONE, SweepPanel
 from tests.planner.principle_scenes import scene
 
@@ -18,9 +17,9 @@ def test_a_principle_sweep_labels_its_cells_by_the_words_and_loads_one(server: A
     h = Harness(server, FakePlanner(auto=True), scene("three_pedestrians"))
     panel: SweepPanel = h.add(SweepPanel(h.ctx, inline_runner()))
     try:
-        assert {"principle", "obstacles.b.uncertainty.sigma"} <= set(panel.axis[0].options)
-        set_value(panel.axis[0], "principle")
-        set_value(panel.axis[1], NONE)
+        assert {"principle", "obstacles.b.uncertainty.sigma"} <= set(panel._choices.values())
+        panel.set_axis(0, "principle")
+        panel.set_axis(1, NONE)
         axes = panel.spec_dict()["axes"]
         assert [(a["path"], a["values"]) for a in axes] == [("principle", ["total", "worst_off"])]
         job = panel.start_sweep()

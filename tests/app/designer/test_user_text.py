@@ -277,7 +277,8 @@ def test_sweep_tab_shows_the_name_and_cells_as_text_and_draws_its_map(server: vi
     h, _client = harness(server, sc)
     panel: SweepPanel = h.add(SweepPanel(h.ctx, inline_runner()))
     try:
-        assert [a.value for a in panel.axis] == ["severity_table.pedestrian", f"obstacles.{ID_EMPHASIS}.severity"]
+        assert [panel.axis_path(i) for i in range(2)] == ["severity_table.pedestrian",
+                                                         f"obstacles.{ID_EMPHASIS}.severity"]
         for c in panel.count:
             set_value(c, 1)
         job = panel.start_sweep()

@@ -100,13 +100,16 @@ def test_sweep_maps_draw_the_name_ids_and_classes_as_typed(saved: list[Figure]) 
     for by in ("dominant", "manoeuvre"):
         assert decision_map(two, by)[:4] == b"\x89PNG"
         fig = saved[-1]
-        assert fig.axes[0].get_title().splitlines()[0] == NAME[:70]
+        title = fig.axes[0].get_title().splitlines()[0]
+        assert title.startswith("Over severity constant C of every pedestrian (Table 1) and severity constant C of")
+        assert title.endswith(f"the rest as in: {NAME[:60]}")  # what the sweep sets first: the name may say another
         assert as_typed(fig.axes[0].title)
         assert_drawn_as_typed(fig, ID if by == "dominant" else f"swerve past {NAME}")
     one = sweep_of(sc, [{"path": f"obstacles.{ID}.severity", "values": [10.0, 200.0]}])
     assert sweep_curve(one)[:4] == b"\x89PNG"
     fig = saved[-1]
-    assert fig.axes[0].get_title().splitlines() == [NAME[:70], f"What changes with obstacles.{ID}.severity"]
+    assert fig.axes[0].get_title().splitlines() == [f"Over severity constant C of {ID}; the rest as in: {NAME[:60]}",
+                                                    "What changes with it"]
     assert as_typed(fig.axes[0].title)
     assert_drawn_as_typed(fig, f"swerve past {NAME}", ID)
 
@@ -119,3 +122,13 @@ def test_comparison_figures_draw_the_names_as_typed(saved: list[Figure], tmp_pat
     assert len(files) == 4 and len(saved) == 4
     for fig in saved:
         assert_drawn_as_typed(fig, NAME, name_b)
+
+
+def test_a_map_of_values_that_cannot_be_negative_does_not_reach_below_zero() -> None:
+    import numpy as np
+
+    from planner.io.sweep_figures import _edges
+
+    edges = _edges(np.array([10.0, 105.0, 200.0]), log=False)
+    assert edges[0] == 0.0 and edges[-1] == 247.5  # C from 10: the first cell stops at 0, not at -37.5
+    assert _edges(np.array([-3.0, 3.0]), log=False)[0] == -6.0  # a position may be negative
