@@ -76,7 +76,7 @@ def hurt_html(scenario: Scenario, grouping: Grouping, ids: Sequence[str]) -> str
         members = [oid for oid in grouping.members[g] if oid in chosen]
         if not members:
             continue
-        names = _join([f"<b>{html_text(oid)}</b>" for oid in members])
+        names = _join([f"<b>{html_text(scenario.obstacle(oid).display_name)}</b>" for oid in members])
         if is_kind(g):
             parts.append(f"{names} ({html_text(article(kind_noun(g)) if len(members) == 1 else kind_noun(g, 2))})")
         else:
@@ -85,7 +85,7 @@ def hurt_html(scenario: Scenario, grouping: Grouping, ids: Sequence[str]) -> str
     for oid in grouping.fixed:
         if oid in chosen:
             noun = article(kind_noun(scenario.obstacle(oid).kind.value))
-            parts.append(f"<b>{html_text(oid)}</b> ({html_text(noun)})")
+            parts.append(f"<b>{html_text(scenario.obstacle(oid).display_name)}</b> ({html_text(noun)})")
     if not parts:
         return "hurts no one: it keeps clear of everybody"
     return "hurts " + _join(parts)

@@ -168,6 +168,16 @@ def table_markdown(rows: list[Row], heads: tuple[str, str, str] = ("A (working c
     return out
 
 
+def obstacle_choices(scenario: Scenario) -> tuple[str, ...]:
+    """The obstacles as a dropdown lists them: "label (id)", or the id alone without a label."""
+    return tuple(f"{o.label} ({o.id})" if o.label else o.id for o in scenario.obstacles) or ("(no obstacles)",)
+
+
+def chosen_obstacle(option: str) -> str:
+    """The id of the obstacle :func:`obstacle_choices` listed as ``option``."""
+    return option.rsplit(" (", 1)[1][:-1] if option.endswith(")") and " (" in option else option
+
+
 class ComparePanel(Panel):
     tab = "Compare"
 
@@ -193,8 +203,7 @@ class ComparePanel(Panel):
         self.pair = gui.add_button(PAIR_BUTTON, hint="This scene planned twice: everyone's harm counts (total) "
                                    "and spare the one hurt most (worst-off)")
         self.choice = gui.add_dropdown("Compare with", self._choices())
-        ids = tuple(o.id for o in self.ctx.session.scenario.obstacles) or ("(no obstacles)",)
-        self.obstacle = gui.add_dropdown("Obstacle", ids)
+        self.obstacle = gui.add_dropdown("Obstacle", obstacle_choices(self.ctx.session.scenario))
         self.c = gui.add_number("its C in B", 200.0, min=0.0, max=10000.0, step=1.0)
         self.go = gui.add_button("Compare")
         self.clear = gui.add_button("Clear comparison", disabled=True)
@@ -226,8 +235,8 @@ class ComparePanel(Panel):
             name = choice.removeprefix(PRESET)
             return name.replace("_", " "), variant(a, severity_table=name), True
         if choice == OBSTACLE_C:
-            oid, c = str(self.obstacle.value), float(self.c.value)
-            return f"{oid} C = {c:g}", variant(a, severity={oid: c}), True
+            oid, c = chosen_obstacle(str(self.obstacle.value)), float(self.c.value)
+            return f"{a.obstacle(oid).display_name} C = {c:g}", variant(a, severity={oid: c}), True
         sid = choice.removeprefix(LIBRARY).split(" (r", 1)[0]
         rev = int(choice.split(" (r", 1)[1].split(")", 1)[0])
         item = self.ctx.library.get(sid, rev)
@@ -319,9 +328,9 @@ class ComparePanel(Panel):
     # ------------------------------------------------------------------ drawing
     def render(self, dirty: set[str]) -> None:
         if "scenario" in dirty:
-            ids = tuple(o.id for o in self.ctx.session.scenario.obstacles) or ("(no obstacles)",)
-            if tuple(self.obstacle.options) != ids:
-                self.obstacle.options = ids
+            options = obstacle_choices(self.ctx.session.scenario)
+            if tuple(self.obstacle.options) != options:
+                self.obstacle.options = options
         if not dirty & {"compare", "scenario", "expert"}:
             return
         if self._error is not None:

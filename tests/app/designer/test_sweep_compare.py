@@ -336,3 +336,13 @@ def test_the_default_panels_are_the_caution_plot_sweep_and_compare(server: viser
         assert any(c.startswith("library: scenario1 (r1)") for c in compare.choice.options)
     finally:
         h.close()
+
+
+def test_the_obstacle_list_names_each_by_its_label_and_finds_its_id() -> None:
+    from app.designer.panels.compare import chosen_obstacle, obstacle_choices
+
+    d = tiny().to_json_dict()
+    d["obstacles"][0]["label"] = "Kind (5 J.)"
+    options = obstacle_choices(parse_scenario(d))
+    assert options[0] == "Kind (5 J.) (ped)" and chosen_obstacle(options[0]) == "ped"
+    assert [chosen_obstacle(o) for o in obstacle_choices(tiny())] == [o.id for o in tiny().obstacles]
