@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -63,6 +64,19 @@ def path_shift(before: PlanResult, after: PlanResult) -> float:
 def same_scene(before: Scenario, after: Scenario) -> bool:
     """Whether ``after`` is an edit of ``before`` (the same obstacles on the same map), not another scene."""
     return before.map == after.map and [o.id for o in before.obstacles] == [o.id for o in after.obstacles]
+
+
+def same_problem(before: Scenario, after: Scenario) -> bool:
+    """Whether the two plan the same problem: they differ at most in names, description and labels."""
+    def problem(s: Scenario) -> dict[str, Any]:
+        d = s.to_json_dict()
+        d.pop("name", None)
+        d.pop("description", None)
+        for o in d["obstacles"]:
+            o.pop("label", None)
+        return d
+
+    return problem(before) == problem(after)
 
 
 def edited_constant(before: Scenario, after: Scenario) -> str | None:

@@ -51,10 +51,16 @@ def _edges(v: np.ndarray, log: bool) -> np.ndarray:
     return np.exp(e) if log else e
 
 
-def swept_title(result: SweepResult) -> str:
-    """What the figure shows, from the values swept (the scene's name may state a value the sweep replaces)."""
+TITLE_CHARS = 95
+"""Characters of a title line on a full-size figure (fewer on a smaller one)."""
+
+
+def swept_title(result: SweepResult, scale: float = 1.0) -> str:
+    """What the figure shows, from the values swept (the scene's name may state a value the sweep
+    replaces), in lines that fit a figure ``scale`` times the full size."""
     swept = " and ".join(axis_label(a, result.scenario) for a in result.spec.axes)
-    return f"Over {swept}; the rest as in: {result.scenario.name[:60]}"
+    return textwrap.fill(f"Over {swept}; the rest as in: {result.scenario.name[:60]}",
+                         width=max(30, int(TITLE_CHARS * scale)))
 
 
 def _is_log(result: SweepResult, k: int) -> bool:
@@ -131,8 +137,9 @@ def _j1_contours(ax: Any, result: SweepResult, v0: np.ndarray, v1: np.ndarray) -
     ax.clabel(cs, fmt=level_format(levels), fontsize=7)
 
 
-def decision_map(result: SweepResult, by: str = "dominant", path: Path | None = None) -> bytes:
-    """PNG of a two-axis sweep: colour by ``by`` ("dominant" obstacle or "manoeuvre"), J1* contours."""
+def decision_map(result: SweepResult, by: str = "dominant", path: Path | None = None, scale: float = 1.0) -> bytes:
+    """PNG of a two-axis sweep: colour by ``by`` ("dominant" obstacle or "manoeuvre"), J1* contours;
+    ``scale`` < 1 a smaller figure with text of the same size (one shown in a narrow panel)."""
     if len(result.spec.axes) != 2:
         raise ValueError("a decision map needs two axes; use sweep_curve for one")
     ax0, ax1 = result.spec.axes
@@ -141,7 +148,8 @@ def decision_map(result: SweepResult, by: str = "dominant", path: Path | None = 
     grid, labels = category_grid(result, by)
     colours = [PALETTE[i % len(PALETTE)] for i in range(len(labels))]
     shown = [_wrapped(lab) for lab in labels]
-    fig = Figure(figsize=(9.5, 7.2 + 0.22 * sum(lab.count("\n") + 1 for lab in shown)), layout="constrained")
+    fig = Figure(figsize=(9.5 * scale, (7.2 + 0.22 * sum(lab.count("\n") + 1 for lab in shown)) * scale),
+                 layout="constrained")
     ax = fig.add_subplot()
     cmap = ListedColormap(colours)
     norm = BoundaryNorm(np.arange(len(labels) + 1) - 0.5, len(labels))
@@ -190,7 +198,7 @@ def decision_map(result: SweepResult, by: str = "dominant", path: Path | None = 
     what = "which obstacle takes the largest share of the collision severity J1" if by == "dominant" else \
         "which way the vehicle goes (manoeuvre class of the chosen path)"
     lines = "black lines: J1* (least total squared severity, eq. 12), " if numeric else ""
-    ax.set_title(f"{swept_title(result)}\nColour: {what}\n{lines}{len(result.cells)} plans", fontsize=9,
+    ax.set_title(f"{swept_title(result, scale)}\nColour: {what}\n{lines}{len(result.cells)} plans", fontsize=9,
                  **AS_TYPED)
     handles: list[Any] = [Patch(facecolor=c, label=lab) for c, lab in zip(colours, shown, strict=True)]
     if numeric:
@@ -208,7 +216,7 @@ def decision_map(result: SweepResult, by: str = "dominant", path: Path | None = 
     return _png(fig, path)
 
 
-def sweep_curve(result: SweepResult, path: Path | None = None) -> bytes:
+def sweep_curve(result: SweepResult, path: Path | None = None, scale: float = 1.0) -> bytes:
     """PNG of a one-axis sweep: J1*, J1 of the chosen path and J2 against the axis, with class bands.
 
     For ``epsilon`` this is the price of caution: how much severity (J1 - J1*) level 2 may spend
@@ -223,7 +231,7 @@ def sweep_curve(result: SweepResult, path: Path | None = None) -> bytes:
     log = not axis.categorical and (axis.scale == "log" or (axis.path == "epsilon" and x.min() > 0
                                                              and x.max() / x.min() > 50))
     line = "" if axis.categorical else "-"  # words: points, no line between them
-    fig = Figure(figsize=(9, 6.2), layout="constrained")
+    fig = Figure(figsize=(9 * scale, 6.2 * scale), layout="constrained")
     ax, strip = fig.subplots(2, 1, height_ratios=[5, 1], sharex=True)
     j1s = np.array([r.J1_star for r in recs])
     j1 = np.array([r.J1 for r in recs])
@@ -251,7 +259,7 @@ def sweep_curve(result: SweepResult, path: Path | None = None) -> bytes:
     ax.grid(alpha=0.3)
     title = "The price of caution: severity against steering as ε grows" if axis.path == "epsilon" else \
         "What changes with it"
-    ax.set_title(f"{swept_title(result)}\n{title}", fontsize=9, **AS_TYPED)
+    ax.set_title(f"{swept_title(result, scale)}\n{title}", fontsize=9, **AS_TYPED)
     labels: list[str] = []
     for r in recs:
         if r.manoeuvre not in labels:

@@ -118,9 +118,8 @@ class ChangePanel(Panel):
         if before is None or not explain.same_scene(before.scenario, scenario):
             self._say(" ", None)  # a first plan, or another scene: nothing to set it beside
             return
-        if before.scenario.model_copy(update={"name": "", "description": ""}) == scenario.model_copy(
-                update={"name": "", "description": ""}):
-            return  # renamed only: the same answer
+        if explain.same_problem(before.scenario, scenario):
+            return  # renamed or relabelled only: the same problem, the same answer
         sentence = "**What changed:** " + md_text(explain.change_sentence(before, now))
         moved = explain.path_shift(before.result, result) >= explain.MOVED_M
         self._say(sentence, before.result if moved else None)

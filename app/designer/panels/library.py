@@ -310,6 +310,13 @@ class LibraryPanel(Panel):
             if kept in options:
                 self.library.value = kept
 
+    def _show_source_in_list(self, src: tuple[str, int, bool] | None) -> None:
+        """The dropdown names the scenario the working copy came from (if it is listed)."""
+        label = next((k for k, v in self._entries.items() if src is not None and v == src[0]), None)
+        if label is not None and self.library.value != label:
+            with self.ctx.quiet():
+                self.library.value = label
+
     def _saved_elsewhere(self) -> None:
         self.ctx.mark("library")
 
@@ -447,6 +454,7 @@ class LibraryPanel(Panel):
         if self._named != (src, scenario.name) and (self._named is None or self._named[0] != src):
             self.name.value = scenario.name  # a new source (load, save, import, undo): its name to start from
         self._named = (src, scenario.name)
+        self._show_source_in_list(src)
         name = f"**{md_text(scenario.name)}**"
         if src is None:
             where = "not in the library yet"

@@ -321,11 +321,18 @@ def png_to_array(png: bytes) -> np.ndarray:
         return np.asarray(im.convert("RGB"))
 
 
+PANEL_FIGURE_SCALE = 0.62
+"""The panel's figure is this much smaller than a saved one, its text as large: the panel shows
+it about 370 px wide, where a full-size figure's text would be 3 px high."""
+
+
 def sweep_figure(result: SweepResult, by: str) -> bytes:
     """The decision map of a two-axis sweep (colour by ``by``), the curve of a one-axis sweep."""
     from planner.io.sweep_figures import decision_map, sweep_curve
 
-    return decision_map(result, by) if len(result.spec.axes) == 2 else sweep_curve(result)
+    if len(result.spec.axes) == 2:
+        return decision_map(result, by, scale=PANEL_FIGURE_SCALE)
+    return sweep_curve(result, scale=PANEL_FIGURE_SCALE)
 
 
 def square_colors(result: SweepResult, by: str) -> tuple[np.ndarray, list[tuple[str, tuple[int, int, int]]]]:

@@ -133,3 +133,14 @@ def test_the_header_names_the_scene_and_shows_its_description(server: viser.Vise
         assert view(header.scene_title.content).text == "Scene: Workshop <b>1</b>"
     finally:
         h.close()
+
+
+def test_the_list_names_the_scenario_the_working_copy_came_from(server: viser.ViserServer, scn1: Scenario) -> None:
+    library = WatchedLibrary(FileLibrary(SCENARIOS))
+    h, panel = _tab(server, library, scn1, ("scenario1", 1, True))
+    try:
+        assert panel._entries[str(panel.library.value)] == "scenario1"
+        sid = _named_save(h, panel, "mine")
+        assert panel._entries[str(panel.library.value)] == sid  # the new entry, not the first of the list
+    finally:
+        h.close()

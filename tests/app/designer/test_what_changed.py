@@ -120,3 +120,11 @@ def test_the_range_sentence_names_where_the_answer_changes(scn1: Scenario) -> No
     assert said.startswith("In this scene the car hurts static_car_3 most for any value of the C of every "
                            "pedestrian from 10 to 100")
     assert "at 5 it hurts pedestrian_2 most" in said and "at 200 nobody is hurt" in said
+
+
+def test_a_new_name_or_label_plans_the_same_problem(scn1: Scenario) -> None:
+    d = scn1.to_json_dict()
+    d["name"], d["description"] = "renamed", "another description"
+    d["obstacles"][0]["label"] = "child"
+    assert explain.same_problem(scn1, parse_scenario(d))
+    assert not explain.same_problem(scn1, _edited(scn1, pedestrian=5.0))

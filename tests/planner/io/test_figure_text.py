@@ -100,7 +100,7 @@ def test_sweep_maps_draw_the_name_ids_and_classes_as_typed(saved: list[Figure]) 
     for by in ("dominant", "manoeuvre"):
         assert decision_map(two, by)[:4] == b"\x89PNG"
         fig = saved[-1]
-        title = fig.axes[0].get_title().splitlines()[0]
+        title = " ".join(fig.axes[0].get_title().split("\nColour:")[0].split("\n"))
         assert title.startswith("Over severity constant C of every pedestrian (Table 1) and severity constant C of")
         assert title.endswith(f"the rest as in: {NAME[:60]}")  # what the sweep sets first: the name may say another
         assert as_typed(fig.axes[0].title)
@@ -108,8 +108,9 @@ def test_sweep_maps_draw_the_name_ids_and_classes_as_typed(saved: list[Figure]) 
     one = sweep_of(sc, [{"path": f"obstacles.{ID}.severity", "values": [10.0, 200.0]}])
     assert sweep_curve(one)[:4] == b"\x89PNG"
     fig = saved[-1]
-    assert fig.axes[0].get_title().splitlines() == [f"Over severity constant C of {ID}; the rest as in: {NAME[:60]}",
-                                                    "What changes with it"]
+    *head, last = fig.axes[0].get_title().splitlines()
+    assert " ".join(head) == f"Over severity constant C of {ID}; the rest as in: {NAME[:60]}"
+    assert last == "What changes with it"
     assert as_typed(fig.axes[0].title)
     assert_drawn_as_typed(fig, f"swerve past {NAME}", ID)
 
