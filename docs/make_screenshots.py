@@ -92,7 +92,7 @@ def prepare(fac: Tab) -> str:
     return cd.session.source[0]
 
 
-def participant_edits(p: Tab, sid: str, kind: str, value: str, name: str, shot: str) -> None:
+def participant_edits(p: Tab, sid: str, kind: str, value: str, name: str, shot: str | None) -> None:
     cd = p.cd
     lib = cd.library_panel
     until(lambda: sid in lib._entries.values(), "the saved scenario in the list")
@@ -107,7 +107,8 @@ def participant_edits(p: Tab, sid: str, kind: str, value: str, name: str, shot: 
     until(lambda: "Checking" not in cd.change.line.content, "the walk along the constant")
     p.settle()
     p.tab("Scene")
-    p.shot(shot)
+    if shot is not None:
+        p.shot(shot)
     p.tab("Library")
     p.field("Name").fill(name)
     time.sleep(0.5)
@@ -156,7 +157,7 @@ def main() -> None:
             for who, size, kind, value, name, shot in (
                     ("ann", (1400, 900), "pedestrian", "5", "Ann: pedestrians at C = 5", "what_changed_stays"),
                     ("bob", (900, 700), "car", "0", "Bob: cars cost nothing", "what_changed_moves_900"),
-                    ("eve", (1400, 900), "bus", "200", "Eve: the bus at C = 200", "what_changed_eve")):
+                    ("eve", (1400, 900), "bus", "200", "Eve: the bus at C = 200", None)):
                 tab = Tab(browser, server, url, size)
                 participant_edits(tab, sid, kind, value, name, shot)
                 if who == "eve":
