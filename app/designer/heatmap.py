@@ -16,7 +16,7 @@ import numpy as np
 from matplotlib import colormaps
 
 from app.designer.text import html_text
-from app.heatmap_scale import SCALE_UNITS, check_scale_top
+from app.rooms.heatmap_scale import SCALE_UNITS, check_scale_top
 from planner import Scenario
 from planner.formulation.evaluate import severity_field
 from planner.formulation.geometry import footprint_of
@@ -77,7 +77,7 @@ class ScaleChoice:
 
     * ``preset`` (the default: two views, or two people, compare): fixed by the severity preset;
     * ``automatic``: this view's maximum, so it changes with every edit and time step;
-    * ``custom``: ``top`` [C·m/s], checked by :func:`app.heatmap_scale.check_scale_top`.
+    * ``custom``: ``top`` [C·m/s], checked by :func:`app.rooms.heatmap_scale.check_scale_top`.
 
     ``by_room``: a workshop room's facilitator chose it, for every tab of the room.
     """

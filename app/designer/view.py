@@ -131,12 +131,7 @@ class ClientDesigner:
                                     *(make(ctx) for make in panels)]
         self.session.on_change(lambda _s, _label: self._mark("scenario"))
         self._build_gui()
-        self.scene.show_candidates = lambda: bool(self.severity.candidates.value)
-        self.scene.show_heatmap = lambda: bool(self.severity.heat.value) and not self._choosing()
-        self.scene.show_plan = self._own_plan_shown
-        self.scene.show_ego = lambda: not self._choosing()
-        if room is not None:  # every tab of a room draws the heat-map on the room's scale
-            self.scene.room_scale = lambda: room_scale(room.heatmap_scale)
+        self._wire_scene(room)
         self.library_panel.on_load.append(self._loaded)
         self._enter_room(notice)
         self._mark("scenario", "plan", "selection", "room", "seat")
@@ -146,6 +141,15 @@ class ClientDesigner:
         for th in self._threads:
             th.start()
         self.replanner.request(self.session.scenario)
+
+    def _wire_scene(self, room: RoomSeat | None) -> None:
+        """What the scene shows follows the Severity tab's switches, the Choose tab and the room."""
+        self.scene.show_candidates = lambda: bool(self.severity.candidates.value)
+        self.scene.show_heatmap = lambda: bool(self.severity.heat.value) and not self._choosing()
+        self.scene.show_plan = self._own_plan_shown
+        self.scene.show_ego = lambda: not self._choosing()
+        if room is not None:  # every tab of a room draws the heat-map on the room's scale
+            self.scene.room_scale = lambda: room_scale(room.heatmap_scale)
 
     def _room_panels(self, room: RoomSeat | None,
                      rooms: RoomStart | None) -> tuple[list[Panel], list[Panel], list[Panel]]:

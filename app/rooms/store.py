@@ -21,7 +21,7 @@ from sqlalchemy import Connection, Engine, Table, func, insert, select, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.exc import IntegrityError
 
-from app.heatmap_scale import check_scale_top
+from app.rooms.heatmap_scale import check_scale_top
 from app.rooms.tables import answers as answer_rows
 from app.rooms.tables import participants, plans, questionnaires, rooms, submissions
 from app.store.db import write_transaction

@@ -24,8 +24,8 @@ from fastapi.responses import HTMLResponse, JSONResponse, Response
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, field_validator, model_validator
 
 from app.api.deps import SettingsDep, StoreDep
-from app.heatmap_scale import SCALE_UNITS, check_scale_top
 from app.rooms.choose import PairsPending
+from app.rooms.heatmap_scale import SCALE_UNITS, check_scale_top
 from app.rooms.service import RoomService, plan_out
 from app.rooms.store import NAME_MAX, RESULTS_HIDDEN, Room, RoomNotFound, normal_code, valid_code
 from app.schemas import BODY_ERRORS, MAX_DB_INT, WRITE_ERRORS, ErrorOut, _Body, one_of

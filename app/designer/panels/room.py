@@ -18,7 +18,7 @@ from app.designer.panels.base import Panel, PanelContext, set_value
 from app.designer.reveal import RevealDrawing, summary_html
 from app.designer.room_seat import RoomSeat, tab_weights
 from app.designer.text import html_text, md_text
-from app.heatmap_scale import check_scale_top
+from app.rooms.heatmap_scale import check_scale_top
 
 if TYPE_CHECKING:
     from app.designer.panels.library import LibraryPanel

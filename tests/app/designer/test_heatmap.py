@@ -22,7 +22,7 @@ from app.designer.heatmap import (
 )
 from app.designer.panels.base import set_value
 from app.designer.panels.scene import ScenePanel
-from app.heatmap_scale import check_scale_top
+from app.rooms.heatmap_scale import check_scale_top
 from planner import Scenario
 from planner.formulation.evaluate import severity_field
 from planner.formulation.geometry import footprint_of
