@@ -23,6 +23,7 @@ sys.path.insert(0, str(ROOT))
 from app.designer.__main__ import serve_static  # noqa: E402
 from app.designer.panels import sweep_panels  # noqa: E402
 from app.designer.panels.base import set_value  # noqa: E402
+from app.designer.panels.sweep import NONE  # noqa: E402
 from app.designer.seams import FileLibrary, LocalPlanner  # noqa: E402
 from app.designer.server import DesignerServer  # noqa: E402
 from app.designer.sweeping import SweepRunner  # noqa: E402
@@ -124,7 +125,7 @@ def compare_then_sweep(p: Tab) -> None:
     time.sleep(3.0)
     p.shot("compare")
     sweep = next(x for x in p.cd.panels if type(x).__name__ == "SweepPanel")
-    sweep.set_axis(1, "(none: one axis)")
+    sweep.set_axis(1, NONE)
     set_value(sweep.count[0], 4)
     p.tab("Sweep")
     p.frame.get_by_role("button", name="Start sweep").click()

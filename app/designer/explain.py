@@ -189,7 +189,7 @@ def range_sentence(after: Shown, path: str, tried: list[tuple[float, str]]) -> s
     kept = [v for v, answer in tried if answer == after.answer] + [here]
     words = constant_words(after.scenario, path)
     what = "nobody is hurt" if after.answer == "none" else f"the car hurts {names[after.answer]} most"
-    out = f"In this scene {what} for any value of {words} from {min(kept):g} to {max(kept):g}"
+    out = f"In this scene {what} at every value of {words} tried from {min(kept):g} to {max(kept):g}"
     flips = sorted((v, answer) for v, answer in tried if answer != after.answer)
     if flips:
         out += "; " + " and ".join(f"at {v:g} it hurts {names[answer]} most" if answer != "none"

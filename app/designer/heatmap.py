@@ -128,8 +128,12 @@ def ego_top_speed(scenario: Scenario) -> float:
     return ego.speed + max(ego.accel_limits[1], 0.0) * scenario.horizon.duration
 
 
-def colour_scale(choice: ScaleChoice, scenario: Scenario, values: np.ndarray) -> ColourScale:
+def colour_scale(choice: ScaleChoice, scenario: Scenario, values: np.ndarray,
+                 preset_from: Scenario | None = None) -> ColourScale:
     """The colour scale ``choice`` gives for ``values`` [C·m/s] of ``scenario``: the one rule.
+
+    The preset is that of ``preset_from`` (default ``scenario``): the scene as loaded, so that
+    weights edited since, a room's participants' above all, never move another tab's scale away.
 
     The preset's top is the ego at its top speed (:func:`ego_top_speed`) running into a standing
     obstacle of the preset's most severe kind (its largest C of any kind, not only of the kinds in
@@ -147,8 +151,8 @@ def colour_scale(choice: ScaleChoice, scenario: Scenario, values: np.ndarray) ->
         assert choice.top is not None
         who = room if choice.by_room else "you (Scene tab)"
         return ColourScale(choice.top, f"colour scale: fixed by {who} at {choice.top:g} {UNITS}", True)
-    name = scenario_preset(scenario)
-    c_max, speed = max(SEVERITY_PRESETS[name].values()), ego_top_speed(scenario)
+    name = scenario_preset(preset_from or scenario)
+    c_max, speed = max(SEVERITY_PRESETS[name].values()), max(ego_top_speed(scenario), 1.0)
     top = max(c_max * speed * len(footprint_of(scenario.ego).offsets), MIN_TOP)
     how = f"fixed by {room} to the severity preset" if choice.by_room else "fixed by the severity preset"
     return ColourScale(top, f"colour scale: {how} '{name}': 0–{top:.0f} {UNITS} (the ego at its top speed, "
@@ -220,9 +224,10 @@ class AdaptiveHeatmap:
         ego_heading: float | None = None,
         bounds: Bounds | None = None,
         scale: ScaleChoice = ScaleChoice(),
+        preset_from: Scenario | None = None,
     ) -> HeatmapFrame:
         """Total severity at time ``t`` [s] for an ego at each cell centre moving with the given
-        velocity, on the colour scale ``scale`` picks."""
+        velocity, on the colour scale ``scale`` picks (a preset's: that of ``preset_from``)."""
         b = bounds or scene_bounds(scenario)
         while self._level < len(self.levels) - 1 and b.area / self.cell**2 > self.max_cells:
             self._level += 1
@@ -236,7 +241,7 @@ class AdaptiveHeatmap:
         elapsed = self._clock() - start
         self._adapt(elapsed, values.size)
         bx = Bounds(b.x0, b.x0 + len(xs) * cell, b.y0, b.y0 + len(ys) * cell)
-        return HeatmapFrame(bx, cell, values, colour_scale(scale, scenario, values), elapsed)
+        return HeatmapFrame(bx, cell, values, colour_scale(scale, scenario, values, preset_from), elapsed)
 
     def _adapt(self, elapsed: float, cells: int) -> None:
         if elapsed > self.budget_s and self._level < len(self.levels) - 1:

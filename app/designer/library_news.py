@@ -3,12 +3,15 @@ of all the others (their dropdowns would otherwise name revisions that are no lo
 
 from __future__ import annotations
 
+import logging
 import threading
 import weakref
 from collections.abc import Callable, Sequence
 
 from app.designer.seams import LibraryEntry, LibraryItem, ScenarioLibrary
 from planner import Scenario
+
+log = logging.getLogger(__name__)
 
 
 class WatchedLibrary:
@@ -32,8 +35,12 @@ class WatchedLibrary:
             self._subscribers = [ref for ref in self._subscribers if ref() is not None]
             alive = [ref() for ref in self._subscribers]
         for fn in alive:
-            if fn is not None:
+            if fn is None:
+                continue
+            try:
                 fn()
+            except Exception:  # one tab that cannot hear of it must not fail the save itself
+                log.exception("a designer tab's library refresh failed")
 
     def list_entries(self) -> Sequence[LibraryEntry]:
         return self._library.list_entries()
@@ -41,7 +48,7 @@ class WatchedLibrary:
     def get(self, scenario_id: str, revision: int | None = None) -> LibraryItem:
         return self._library.get(scenario_id, revision)
 
-    def owns(self, scenario_id: str, owner_key: str) -> bool:
+    def owns(self, scenario_id: str, owner_key: str) -> bool | None:
         return self._library.owns(scenario_id, owner_key)
 
     def save_new(self, scenario: Scenario, owner_key: str | None = None) -> LibraryItem:

@@ -84,5 +84,6 @@ OBSTACLE_FUZZINESS = field_limits(Obstacle, "fuzziness")
 OBSTACLE_SEVERITY = field_limits(Obstacle, "severity")
 EGO_FOOTPRINT_DISCS = field_limits(Ego, "footprint_discs")
 UNCERTAINTY_SIGMA = _from_metadata(list(getattr(Sigma, "__metadata__", ())))
-COORDINATE = _from_metadata(list(getattr(Coord, "__metadata__", ())))
 """Limits of each of ``Obstacle.uncertainty``'s sigma [m] and growth [m/s] (along, across)."""
+COORDINATE = _from_metadata(list(getattr(Coord, "__metadata__", ())))
+"""Limits of a position's x or y [m] (an obstacle's, typed into the editor)."""

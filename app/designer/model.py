@@ -80,6 +80,8 @@ class DesignSession:
         self._listeners: list[Callable[[Scenario, str], None]] = []
         self.source = source
         """(library id, revision, builtin) the working copy came from, or None."""
+        self.origin = scenario
+        """The scenario as it was loaded (or the session began with), before any edit."""
         self.version = 0
         """Counts every change of the working copy (edits, undo, redo, drag steps)."""
         self.fixed: str | None = None
@@ -189,7 +191,7 @@ class DesignSession:
                 return refused
             self._undo.append((f"load {scenario.name}", self._data, self.source))
             self._redo.clear()
-            self.source = source
+            self.source, self.origin = source, scenario
             self._commit(scenario.model_copy(deep=True), f"load {scenario.name}")
         return EditOutcome(True)
 
@@ -394,6 +396,8 @@ class PlanState:
     discarded: int = 0
     edit_time: float | None = None
     """time.perf_counter() of the edit whose result this is (for latency figures)."""
+    scenario: Scenario | None = None
+    """The scenario ``result`` is the plan of (the working copy may have moved on since)."""
 
     @property
     def current(self) -> bool:
@@ -488,7 +492,7 @@ class Replanner:
                 with self._lock:
                     self._set(PlanState(self.state.status, self._generation, self.state.result_generation,
                                         self.state.result, f"follow step failed: {type(err).__name__}: {err}",
-                                        discarded=self.state.discarded))
+                                        discarded=self.state.discarded, scenario=self.state.scenario))
                 continue
             with self._lock:
                 if req.generation <= self.state.result_generation:  # something newer is shown already
@@ -496,7 +500,7 @@ class Replanner:
                     continue
                 self._follow_base = result
                 self._set(PlanState(result.status, self._generation, req.generation, result, "following the drag",
-                                    time.perf_counter() - req.at, self.state.discarded, req.at))
+                                    time.perf_counter() - req.at, self.state.discarded, req.at, req.scenario))
 
     def request(self, scenario: Scenario) -> int:
         """Ask for a plan of ``scenario``; returns its generation."""
@@ -508,7 +512,7 @@ class Replanner:
             if self._inflight is not None and self._inflight[1].cancel():
                 self._inflight = None
             self._set(PlanState("busy", req.generation, self.state.result_generation, self.state.result,
-                                "re-planning…", discarded=self.state.discarded))
+                                "re-planning…", discarded=self.state.discarded, scenario=self.state.scenario))
             if self._inflight is None:
                 self._launch_locked()
             return req.generation
@@ -526,7 +530,7 @@ class Replanner:
             self._latest = req
             self._set(PlanState("busy", self._generation, self.state.result_generation, self.state.result,
                                 f"planner busy ({err}); retrying in {self._retry_delay:g} s",
-                                discarded=self.state.discarded))
+                                discarded=self.state.discarded, scenario=self.state.scenario))
             self._timer = threading.Timer(self._retry_delay, self._retry)
             self._timer.daemon = True
             self._timer.start()
@@ -552,7 +556,7 @@ class Replanner:
             if req.generation != self._generation:
                 self._set(PlanState(self.state.status, self.state.generation, self.state.result_generation,
                                     self.state.result, self.state.message, self.state.solve_wall_s,
-                                    self.state.discarded + 1, self.state.edit_time))
+                                    self.state.discarded + 1, self.state.edit_time, self.state.scenario))
             else:
                 wall = time.perf_counter() - req.at
                 try:
@@ -565,7 +569,7 @@ class Replanner:
                     self._last_result = result
                     self._follow_base = None
                     self._set(PlanState(result.status, req.generation, req.generation, result, result.message,
-                                        wall, self.state.discarded, req.at))
+                                        wall, self.state.discarded, req.at, req.scenario))
             if self._inflight is None and self._latest is not None:
                 self._launch_locked()
             self._done_event.notify_all()

@@ -74,8 +74,8 @@ class ReadOnlyLibrary:
     def put(self, scenario_id: str, scenario: Scenario, base_revision: int) -> LibraryItem:
         raise LibraryReadOnlyError(PARTICIPANT_LIBRARY)
 
-    def owns(self, scenario_id: str, owner_key: str) -> bool:
-        return False
+    def owns(self, scenario_id: str, owner_key: str) -> bool | None:
+        return self._library.owns(scenario_id, owner_key)
 
 
 @dataclass(frozen=True)

@@ -107,8 +107,9 @@ class ScenarioLibrary(Protocol):
         Whether the caller may (owner or token) is the caller's check."""
         ...
 
-    def owns(self, scenario_id: str, owner_key: str) -> bool:
-        """Whether ``scenario_id`` was saved with ``owner_key`` (never a built-in, nor one saved without a key)."""
+    def owns(self, scenario_id: str, owner_key: str) -> bool | None:
+        """Whether ``scenario_id`` was saved with ``owner_key``: None when it has no owner (a
+        built-in, one saved without a key, an unknown id)."""
         ...
 
 
@@ -293,10 +294,10 @@ class FileLibrary:
                 self._owners[sid] = owner_key
         return LibraryItem(sid, 1, _copy(scenario), False)
 
-    def owns(self, scenario_id: str, owner_key: str) -> bool:
+    def owns(self, scenario_id: str, owner_key: str) -> bool | None:
         with self._lock:
             owner = self._owners.get(scenario_id)
-        return owner is not None and bool(owner_key) and hmac.compare_digest(owner, owner_key)
+        return None if owner is None else hmac.compare_digest(owner, owner_key)
 
     def put(self, scenario_id: str, scenario: Scenario, base_revision: int) -> LibraryItem:
         with self._lock:

@@ -29,7 +29,7 @@ class StoreLibrary:
     def save_new(self, scenario: Scenario, owner_key: str | None = None) -> LibraryItem:
         return _item(self.store.save(scenario, owner_key))
 
-    def owns(self, scenario_id: str, owner_key: str) -> bool:
+    def owns(self, scenario_id: str, owner_key: str) -> bool | None:
         return self.store.owns(scenario_id, owner_key)
 
     def put(self, scenario_id: str, scenario: Scenario, base_revision: int) -> LibraryItem:

@@ -393,7 +393,7 @@ class ClientDesigner:
             self.drag_limiter.reset()
             self.drag_limiter.ready()
             if phase == "start":
-                ctx.focus("street")
+                ctx.focus("drag")
                 self.session.move_obstacle(oid, 0.0, 0.0, 0.0, "start")
                 return
         x0, y0, yaw0 = self._drag_start[oid]

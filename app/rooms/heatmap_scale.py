@@ -24,7 +24,10 @@ def check_scale_top(value: object, what: str = "heat-map scale top") -> float:
             raise ValueError(f"{what}: {text[:40]!r} is not a number; give a positive number of {SCALE_UNITS}"
                              ) from None
     elif isinstance(value, (int, float)):
-        number = float(value)
+        try:
+            number = float(value)
+        except OverflowError:  # an integer of hundreds of digits
+            raise ValueError(f"{what}: must be a finite number of {SCALE_UNITS}, not {str(value)[:20]}…") from None
     else:
         raise ValueError(f"{what}: must be a number of {SCALE_UNITS}, not {type(value).__name__}")
     if not math.isfinite(number):

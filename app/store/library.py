@@ -258,14 +258,14 @@ class ScenarioStore:
             ).all()
         return [RevisionInfo(r.revision, _utc(r.created_at), r.name, r.sha256) for r in rows]  # type: ignore[arg-type]
 
-    def owns(self, scenario_id: str, owner_key: str) -> bool:
-        """Whether ``owner_key`` is the key the scenario was saved with (never for built-ins, nor for
-        a scenario saved without one)."""
-        if scenario_id in self._builtins or not _ID_RE.match(scenario_id) or not owner_key:
-            return False
+    def owns(self, scenario_id: str, owner_key: str) -> bool | None:
+        """Whether ``owner_key`` is the key the scenario was saved with; None when it has no owner
+        (a built-in, a scenario saved without a key, an unknown id)."""
+        if scenario_id in self._builtins or not _ID_RE.match(scenario_id):
+            return None
         with self.engine.connect() as conn:
             stored = conn.execute(select(scenarios.c.owner_hash).where(scenarios.c.id == scenario_id)).scalar()
-        return stored is not None and hmac.compare_digest(str(stored), owner_hash(owner_key))
+        return None if stored is None else hmac.compare_digest(str(stored), owner_hash(owner_key))
 
     # ------------------------------------------------------------------ writes
 

@@ -134,8 +134,9 @@ class PanelContext:
         ``max_obstacles``, ``max_body_bytes``), or None outside the service (the planner's defaults)."""
 
     def focus(self, part: str) -> None:
-        """Say which part now uses the scene ("street": a drag or a load; "sweep", "compare"): the
-        others put away what they drew beside the street (:attr:`focus_listeners`)."""
+        """Say which part now uses the scene ("street": a load; "drag": a drag, which keeps the
+        camera where it is; "sweep", "compare"): the others put away what they drew beside the
+        street (:attr:`focus_listeners`)."""
         for fn in list(self.focus_listeners):
             fn(part)
 

@@ -7,7 +7,8 @@ Every converged plan of an edit of the same scene is set beside the one shown be
 from __future__ import annotations
 
 import threading
-from concurrent.futures import CancelledError
+import time
+from concurrent.futures import TimeoutError as FutureTimeout
 from typing import Any
 
 import numpy as np
@@ -25,6 +26,17 @@ GHOST_Z = 0.13
 """Height [m] of the dashed line: over the paths, so it shows where the new path runs over the old."""
 RANGE_TIMEOUT_S = 120.0
 """The longest wait for one plan of the walk along an edited constant (the pool may be busy)."""
+WALKS = threading.BoundedSemaphore(2)
+"""Walks along an edited constant under way at once, over every tab of this process: a room's
+edits come in bursts, and the walks' plans must leave the solve pool to everyone's own re-plans.
+A tab that finds none free says what changed without the range."""
+POLL_S = 0.1
+"""How often a walk's wait for its plan looks whether a newer edit has made it useless."""
+CHECKING = " *Checking how far that value may go …*"
+
+
+class Superseded(Exception):
+    """A newer edit came (or the tab closed) while a walk waited for its plan."""
 
 
 class ChangePanel(Panel):
@@ -36,6 +48,10 @@ class ChangePanel(Panel):
         self._shown: explain.Shown | None = None
         """The plan the next one is set beside (the worker thread's)."""
         self._todo: tuple[Scenario, PlanResult] | None = None
+        self._walking: Scenario | None = None
+        """The scenario whose constant is being walked (a job that only renames it does not stop the walk)."""
+        self.explained = 0
+        """Plans the worker has set beside the one before, or found nothing to say about (for tests)."""
         self._text = " "
         self._ghost: PlanResult | None = None
         self._ghost_node: Any = None
@@ -62,11 +78,11 @@ class ChangePanel(Panel):
         if "plan" in dirty:
             state = self.ctx.replanner.state
             r = state.result
-            if r is not None and state.current and r is not self._seen and phase_of(state) == "converged" \
-                    and state.status not in ("failed", "error"):
+            if r is not None and state.scenario is not None and state.current and r is not self._seen \
+                    and phase_of(state) == "converged" and state.status not in ("failed", "error"):
                 self._seen = r
                 with self._wake:
-                    self._todo = (self.ctx.session.scenario, r)
+                    self._todo = (state.scenario, r)
                     self._wake.notify_all()
         if dirty & {"change", "scenario"}:
             self._draw()
@@ -107,10 +123,9 @@ class ChangePanel(Panel):
         while (job := self._next()) is not None:
             try:
                 self._explain(*job)
-            except CancelledError:  # the tab closed under the walk: its plans were cancelled
-                continue
             except Exception as err:  # an explanation that fails must not end the panel
                 self._say(f"! could not say what changed ({md_text(f'{type(err).__name__}: {err}')})", None)
+            self.explained += 1
 
     def _explain(self, scenario: Scenario, result: PlanResult) -> None:
         now = explain.shown(scenario, result)
@@ -124,20 +139,52 @@ class ChangePanel(Panel):
         moved = explain.path_shift(before.result, result) >= explain.MOVED_M
         self._say(sentence, before.result if moved else None)
         path = explain.edited_constant(before.scenario, scenario)
-        if moved or path is None or self.ctx.submit is None:
+        if not moved and path is not None and self.ctx.submit is not None:
+            self._say_range(sentence, now, path)
+
+    def _say_range(self, sentence: str, now: explain.Shown, path: str) -> None:
+        """Add over which values of the edited constant the answer stays, if a walk is free (:data:`WALKS`)."""
+        if not WALKS.acquire(blocking=False):
             return
-        self._say(sentence + " *Checking how far that value may go …*", None)
-        tried = explain.walk(now, path, self._plan_near, stopped=self._superseded)
-        if not self._superseded():
-            self._say(sentence + " " + md_text(explain.range_sentence(now, path, tried)), None)
+        tried: list[tuple[float, str]] = []
+        try:
+            self._say(sentence + CHECKING, None)
+            self._walking = now.scenario
+            tried = explain.walk(now, path, self._plan_near, self._superseded)
+        except Superseded:
+            pass
+        except Exception:  # the pool is full, or a plan failed: what changed stands without the range
+            tried = []
+        finally:
+            stale = self._superseded()  # (asked while the walked scenario is still known)
+            self._walking = None
+            WALKS.release()
+        if not stale:  # else the next edit's line replaces this one
+            self._say(sentence + (" " + md_text(explain.range_sentence(now, path, tried)) if tried else ""), None)
 
     def _superseded(self) -> bool:
+        """The tab closed, or an edit of the problem came after the one being walked."""
         with self._wake:
-            return self._closed or self._todo is not None
+            todo, walking, closed = self._todo, self._walking, self._closed
+        if closed:
+            return True
+        return todo is not None and (walking is None or not explain.same_problem(walking, todo[0]))
 
     def _plan_near(self, scenario: Scenario, previous: PlanResult) -> PlanResult:
+        """One plan of the walk; :class:`Superseded` (its solve cancelled) once a newer edit makes it useless."""
         assert self.ctx.submit is not None
-        return self.ctx.submit(scenario, previous).result(timeout=RANGE_TIMEOUT_S)
+        fut = self.ctx.submit(scenario, previous)
+        deadline = time.monotonic() + RANGE_TIMEOUT_S
+        while True:
+            try:
+                return fut.result(timeout=POLL_S)
+            except FutureTimeout:
+                if self._superseded():
+                    fut.cancel()
+                    raise Superseded from None
+                if time.monotonic() > deadline:
+                    fut.cancel()
+                    raise
 
 
 def ghost_points(result: PlanResult) -> np.ndarray:

@@ -55,8 +55,8 @@ class ObstacleEditorPanel(Panel):
                         (self.fuzz, "fuzziness")):
             h.on_update(self._field_cb(name, h))
         self.heading.on_update(lambda _e: self._edit(heading=math.radians(float(self.heading.value))))
-        self.x.on_update(lambda _e: self._edit_position())
-        self.y.on_update(lambda _e: self._edit_position())
+        self.x.on_update(lambda _e: self._edit_position(0, float(self.x.value)))
+        self.y.on_update(lambda _e: self._edit_position(1, float(self.y.value)))
         for path, h in self.uncertainty.items():
             h.on_update(self._uncertainty_cb(path, h))
 
@@ -127,9 +127,13 @@ class ObstacleEditorPanel(Panel):
             return
         ctx.after_edit(ctx.session.set_obstacle(ctx.selected, **values), f"{ctx.selected}: {', '.join(values)}")
 
-    def _edit_position(self) -> None:
-        """The typed x and y as one move (fields are the keyboard's way to place an obstacle)."""
-        self._edit(position=(float(self.x.value), float(self.y.value)))
+    def _edit_position(self, axis: int, value: float) -> None:
+        """The typed coordinate as a move; the other stays as it is (the fields round it)."""
+        if self.ctx.quiet.active or self.ctx.selected is None:
+            return
+        position = list(self.ctx.session.scenario.obstacle(self.ctx.selected).position)
+        position[axis] = value
+        self._edit(position=tuple(position))
 
     def _edit_kind(self) -> None:
         if self.ctx.quiet.active or self.ctx.selected is None:

@@ -22,9 +22,10 @@ from app.security import TooManyGuesses
 from planner import Scenario, ScenarioError
 
 WriteCheck = Callable[[str, str], bool]
-"""``check(token, client)``: whether ``token``, entered in the tab of ``client`` (its address), may
-write to the library; raises :class:`app.security.TooManyGuesses` while that client must wait.
-No check at all (None): the library is open."""
+"""``check(token, client)``: whether ``token``, entered in the tab of ``client`` (its address), lets
+that tab save over any scenario and import CommonRoad files; raises
+:class:`app.security.TooManyGuesses` while that client must wait. No check at all (None): the
+library is open."""
 
 NO_EXTRA = "CommonRoad import and export need the extra: pip install 'csplan[commonroad]'"
 IMPORT_LOCKED = "importing is locked in this tab: the facilitator's token unlocks it"
@@ -84,6 +85,8 @@ class LibraryPanel(Panel):
         self._build_commonroad(gui)
         self.token: Any = None
         self._named: tuple[Any, ...] | None = None
+        self._owners: dict[str, str] = {}
+        """Whose each library id is, as :meth:`_owner` found it."""
         """The source and name the Name field was last filled from."""
         if self.writes_closed is not None:
             self.save.disabled = self.save_over.disabled = self.load.disabled = True
@@ -289,30 +292,38 @@ class LibraryPanel(Panel):
 
     def _options(self) -> tuple[str, ...]:
         """The library's entries as the dropdown lists them, by name first (the id only where two
-        names are alike); remembers which id each label names."""
+        names are alike); remembers which id each label names (one assignment: readers on other
+        threads see the old list or the new one, never half of one)."""
         entries = self.ctx.library.list_entries()
         counts: dict[str, int] = {}
         for e in entries:
             counts[e.name] = counts.get(e.name, 0) + 1
-        self._entries = {}
+        labels: dict[str, str] = {}
         for e in entries:
             label = f"{e.name[:60]} · " + ("built-in" if e.builtin else f"rev {e.revision}")
-            if counts[e.name] > 1 or label in self._entries:
+            if counts[e.name] > 1 or label in labels:
                 label += f" · {e.id[:12]}"
-            self._entries[label] = e.id
-        return tuple(self._entries) or ("(empty)",)
+            labels[label] = e.id
+        self._entries = labels
+        return tuple(labels) or ("(empty)",)
 
     def _refresh(self) -> None:
+        """The list anew, the same scenario still selected (its label may name a newer revision)."""
+        kept = self._entries.get(str(self.library.value))
         options = self._options()
         if tuple(self.library.options) != options:
-            kept = self.library.value
-            self.library.options = options
-            if kept in options:
-                self.library.value = kept
+            with self.ctx.quiet():
+                self.library.options = options
+                label = self._label_of(kept)
+                if label is not None:
+                    self.library.value = label
+
+    def _label_of(self, sid: str | None) -> str | None:
+        return next((k for k, v in self._entries.items() if v == sid), None) if sid is not None else None
 
     def _show_source_in_list(self, src: tuple[str, int, bool] | None) -> None:
         """The dropdown names the scenario the working copy came from (if it is listed)."""
-        label = next((k for k, v in self._entries.items() if src is not None and v == src[0]), None)
+        label = self._label_of(src[0] if src is not None else None)
         if label is not None and self.library.value != label:
             with self.ctx.quiet():
                 self.library.value = label
@@ -325,8 +336,10 @@ class LibraryPanel(Panel):
         if self.writes_closed is not None:
             self.msg.content = f"! {md_text(self.writes_closed)}"
             return
-        label = str(self.library.value)
-        sid = self._entries.get(label, label.split(" · ")[0])
+        sid = self._entries.get(str(self.library.value))
+        if sid is None:
+            self.msg.content = "! pick a scenario from the list first (Refresh list brings the newest)"
+            return
         try:
             item = ctx.library.get(sid)
         except KeyError as err:
@@ -351,23 +364,38 @@ class LibraryPanel(Panel):
         return True
 
     # ------------------------------------------------------------------ saving
-    def may_save_over(self) -> tuple[bool, str]:
-        """Whether this tab may save the working copy as the next revision of the scenario it came
-        from, and if not, why: that needs the scenario to be this tab's own, or the facilitator's token."""
-        src = self.ctx.session.source
+    def may_save_over(self, src: tuple[str, int, bool] | None = None) -> tuple[bool, str]:
+        """Whether this tab may save the working copy as the next revision of ``src`` (default: the
+        scenario it came from), and if not, why. A scenario a tab saved is that tab's: only it, or
+        the facilitator's token, saves over it. One saved without an owner (through the REST API)
+        needs the token where there is one; on an open server anybody saves over it."""
+        src = self.ctx.session.source if src is None else src
         if self.writes_closed is not None:
             return False, self.writes_closed
         if src is None:
             return False, "the working copy is not from the library yet: save it as a new scenario"
         if src[2]:
             return False, "built-in scenarios are read-only: save your version as a new scenario"
-        if (self.write_check is not None and self.unlocked) or self.ctx.library.owns(src[0], self.ctx.owner_key):
+        owner = self._owner(src[0])
+        if (self.write_check is not None and self.unlocked) or owner == "this tab" or (
+                owner == "nobody" and self.write_check is None):
             return True, ""
         token = " (the facilitator's token, entered below, saves over it)" if self.write_check is not None else ""
-        return False, f"this scenario was saved by another tab: save your version as a new scenario{token}"
+        whose = "was saved by another tab" if owner == "another tab" else "has no owner"
+        return False, f"this scenario {whose}: save your version as a new scenario{token}"
 
-    def _chosen_name(self) -> str | None:
-        """The Name field, checked (and the working copy renamed to it); None and why in the tab when it is unfit."""
+    def _owner(self, sid: str) -> str:
+        """Whose scenario ``sid`` is: "this tab", "another tab" or "nobody" (asked of the library
+        once per id: an owner never changes)."""
+        known = self._owners.get(sid)
+        if known is None:
+            owns = self.ctx.library.owns(sid, self.ctx.owner_key)
+            known = "nobody" if owns is None else ("this tab" if owns else "another tab")
+            self._owners[sid] = known
+        return known
+
+    def _checked_name(self) -> str | None:
+        """The Name field's name, or None and why in the tab when it is unfit."""
         name = " ".join(str(self.name.value).split())
         if not name:
             self.msg.content = "! Not saved: give it a name first (the Name field above)"
@@ -376,14 +404,19 @@ class LibraryPanel(Panel):
             self.msg.content = (f"! Not saved: a name has at most {SCENARIO_NAME_MAX} characters; "
                                 f"this one has {len(name)}")
             return None
-        ctx = self.ctx
-        if name != ctx.session.scenario.name:
-            out = ctx.session.edit(f"name it {name}", lambda d: d.__setitem__("name", name))
-            if not out.ok:
-                self.msg.content = "! Not saved: " + "; ".join(md_text(e) for e in out.errors)
-                return None
-            ctx.replanner.request(ctx.session.scenario)
         return name
+
+    def _renamed(self, name: str) -> bool:
+        """The working copy renamed to ``name`` (one undoable edit; the same plan); False and why if refused."""
+        ctx = self.ctx
+        if name == ctx.session.scenario.name:
+            return True
+        out = ctx.session.edit(f"name it {name}", lambda d: d.__setitem__("name", name))
+        if not out.ok:
+            self.msg.content = "! Not saved: " + "; ".join(md_text(e) for e in out.errors)
+            return False
+        ctx.replanner.request(ctx.session.scenario)
+        return True
 
     def _save(self) -> None:
         """Save the working copy as a new scenario of this tab's own, under the Name field's name."""
@@ -391,7 +424,7 @@ class LibraryPanel(Panel):
         if self.writes_closed is not None:
             self.msg.content = f"! {md_text(self.writes_closed)}"
             return
-        name = self._chosen_name()
+        name = self._checked_name()
         if name is None:
             return
         if any(e.name == name for e in ctx.library.list_entries()):
@@ -399,19 +432,20 @@ class LibraryPanel(Panel):
                                 "Give yours a name of its own (what you changed, your name), "
                                 "so that both can be told apart")
             return
-        self._saved(ctx.library.save_new(ctx.session.scenario, owner_key=ctx.owner_key),
-                    f"✓ saved {md_text(name)} as a new scenario of your own")
+        if self._renamed(name):
+            self._saved(ctx.library.save_new(ctx.session.scenario, owner_key=ctx.owner_key),
+                        f"✓ saved {md_text(name)} as a new scenario of your own")
 
     def _save_over(self) -> None:
         """Save the working copy as the next revision of the scenario it came from (its owner, or the token)."""
         ctx = self.ctx
-        may, why = self.may_save_over()
-        if not may:
+        src = ctx.session.source  # read once: a load meanwhile must not redirect the save
+        may, why = self.may_save_over(src)
+        if not may or src is None:
             self.msg.content = f"! Not saved: {md_text(why)}"
             return
-        name = self._chosen_name()
-        src = ctx.session.source
-        if name is None or src is None:
+        name = self._checked_name()
+        if name is None or not self._renamed(name):
             return
         try:
             item = ctx.library.put(src[0], ctx.session.scenario, base_revision=src[1])
@@ -451,10 +485,10 @@ class LibraryPanel(Panel):
             return
         scenario = self.ctx.session.scenario
         src = self.ctx.session.source
-        if self._named != (src, scenario.name) and (self._named is None or self._named[0] != src):
-            self.name.value = scenario.name  # a new source (load, save, import, undo): its name to start from
+        if self._named is None or self._named[0] != src:  # a new source (load, save, import, undo)
+            self.name.value = scenario.name  # its name to start from
+            self._show_source_in_list(src)
         self._named = (src, scenario.name)
-        self._show_source_in_list(src)
         name = f"**{md_text(scenario.name)}**"
         if src is None:
             where = "not in the library yet"

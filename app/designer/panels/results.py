@@ -218,8 +218,8 @@ class ResultsPanel(Panel):
         if lat and self.ctx.expert:
             lines.append(f"<small>drag end → new path drawn: last {self.ctx.latencies[-1] * 1000:.0f} ms, "
                          f"median {lat[len(lat) // 2] * 1000:.0f} ms ({len(lat)} drags)</small>")
-        if self.ctx.expert:
-            lines.append(f"<small>plan #{state.generation} · stale results dropped: {state.discarded}</small>")
+        dropped = f" · stale results dropped: {state.discarded}" if self.ctx.expert else ""
+        lines.append(f"<small>plan #{state.generation}{dropped}</small>")  # which plan this is, for every eye
         self.status.content = "\n\n".join(lines)
         if r is not None and state.status not in ("failed", "error") and self._plotted != id(r):
             self._plotted = id(r)

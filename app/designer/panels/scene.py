@@ -532,7 +532,8 @@ class ScenePanel(Panel):
         else:
             h, v = scenario.ego.heading, scenario.ego.speed
         self._scale_drawn = scale = self.scale_choice()
-        frame = self.heatmap.compute(scenario, self.ctx.t, ego_speed=v, ego_heading=h, scale=scale)
+        frame = self.heatmap.compute(scenario, self.ctx.t, ego_speed=v, ego_heading=h, scale=scale,
+                                     preset_from=self.ctx.session.origin)
         img = sharp_texture(colorize(frame.values, frame.vmax))
         b = frame.bounds
         key = (b.x0, b.x1, b.y0, b.y1)

@@ -409,6 +409,8 @@ class SweepPanel(Panel):
         """Another part took the scene (Compare, a drag, a load): the board is hidden until asked for."""
         self._camera_on_board = False
         """The camera was moved to show the board: it goes back to the street with the board."""
+        self._keep_camera = False
+        """A drag hid the board: the camera stays (it is under the pointer)."""
         ctx.focus_listeners.append(self._on_focus)
         self._fig_wake = threading.Event()
         self._closed = False
@@ -557,6 +559,10 @@ class SweepPanel(Panel):
 
     def _on_focus(self, part: str) -> None:
         self._board_away = part != "sweep"
+        if part == "drag":  # the camera stays under the pointer; it goes back with the next Compare or load
+            self._keep_camera = True
+        elif part != "sweep":
+            self._keep_camera = False
         self.ctx.mark("sweep")
 
     def click_cell(self, k: int | None) -> bool:
@@ -713,7 +719,7 @@ class SweepPanel(Panel):
                      else "\ncolour: which way the car goes (manoeuvre of the chosen path)"))
         self.board.update(tiles[1] if tiles else None, tiles[2] if tiles else [], picked, header)
         self.board.set_visible(not self._board_away)
-        if self._board_away and self._camera_on_board:
+        if self._board_away and self._camera_on_board and not self._keep_camera:
             self._camera_on_board = False
             cam = getattr(self.ctx.client, "camera", None)
             if cam is not None:

@@ -719,8 +719,8 @@ def test_the_heatmap_scale_is_kept_shown_back_and_checked(c: httpx.Client) -> No
     assert r.status_code == 200 and r.json()["heatmap_scale"] == 1500.5
     assert c.put(url, json={"heatmap_scale": 9}, headers={"X-Facilitator-Key": "wrong"}).status_code == 403
     for bad, says in ((0, "must be above 0"), (-3, "must be above 0"), ("lots", "not a string"),
-                      (True, "not a boolean"), ("NaN", "finite"), ("Infinity", "finite")):
-        raw = bad if bad in ("NaN", "Infinity") else None  # the literals Python's json reads as NaN and inf
+                      (True, "not a boolean"), ("NaN", "finite"), ("Infinity", "finite"), ("1" + "0" * 400, "finite")):
+        raw = bad if bad in ("NaN", "Infinity") or str(bad).startswith("1000") else None  # literals as sent
         r = (c.put(url, content=f'{{"heatmap_scale": {raw}}}', headers={**room.fk, "Content-Type": "application/json"})
              if raw else c.put(url, json={"heatmap_scale": bad}, headers=room.fk))
         assert detail_paths(r) == ["heatmap_scale"], (bad, r.text)

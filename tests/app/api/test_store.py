@@ -163,12 +163,12 @@ def test_migrations_are_idempotent(db_url: str) -> None:
 def test_a_scenario_is_owned_by_the_key_it_was_saved_with_and_the_key_is_not_stored(store: ScenarioStore) -> None:
     mine = store.save(sc(name="mine"), owner_key="tab-key-1")
     api = store.save(sc(name="through the API"))
-    assert store.owns(mine.id, "tab-key-1")
-    assert not store.owns(mine.id, "tab-key-2") and not store.owns(mine.id, "")
-    assert not store.owns(api.id, "tab-key-1") and not store.owns("no-such-id", "tab-key-1")
-    assert not store.owns("builtin-scenario1", "tab-key-1") and not store.owns("../x", "tab-key-1")
+    assert store.owns(mine.id, "tab-key-1") is True
+    assert store.owns(mine.id, "tab-key-2") is False and store.owns(mine.id, "") is False
+    assert store.owns(api.id, "tab-key-1") is None and store.owns("no-such-id", "tab-key-1") is None
+    assert store.owns("builtin-scenario1", "tab-key-1") is None and store.owns("../x", "tab-key-1") is None
     store.put(mine.id, sc(name="mine 2"), base_revision=1)
-    assert store.owns(mine.id, "tab-key-1")  # a revision keeps the owner
+    assert store.owns(mine.id, "tab-key-1") is True  # a revision keeps the owner
     with store.engine.connect() as conn:
         kept = conn.execute(text("SELECT owner_hash FROM scenarios WHERE id = :i"), {"i": mine.id}).scalar()
     assert kept is not None and "tab-key-1" not in kept and len(kept) == 64
@@ -189,7 +189,7 @@ def test_scenarios_from_before_owners_belong_to_nobody(tmp_path: Path) -> None:
         conn.execute(text("INSERT INTO scenarios (id, name, head_revision, created_at, updated_at) "
                           "VALUES ('abc', 'old', 1, '2026-12-01 00:00:00', '2026-12-01 00:00:00')"))
     assert migrate(engine) == head_revision()
-    assert not old.owns("abc", "") and not old.owns("abc", "any key")
+    assert old.owns("abc", "") is None and old.owns("abc", "any key") is None
     engine.dispose()
 
 

@@ -111,10 +111,10 @@ def check_library_contract(lib: Any, builtin_id: str, scenario: Scenario) -> Non
     with pytest.raises(KeyError):
         lib.get("no-such-id")
     mine = lib.save_new(scenario, owner_key="key-of-tab-a")
-    assert lib.owns(mine.id, "key-of-tab-a")
-    assert not lib.owns(mine.id, "key-of-tab-b") and not lib.owns(mine.id, "")
-    assert not lib.owns(item.id, "key-of-tab-a")  # saved without a key: nobody's
-    assert not lib.owns(builtin_id, "key-of-tab-a")
+    assert lib.owns(mine.id, "key-of-tab-a") is True
+    assert lib.owns(mine.id, "key-of-tab-b") is False and lib.owns(mine.id, "") is False
+    assert lib.owns(item.id, "key-of-tab-a") is None  # saved without a key: nobody's
+    assert lib.owns(builtin_id, "key-of-tab-a") is None
 
 
 WAIT_CEILING_S = 300.0

@@ -23,9 +23,10 @@ from app.designer.heatmap import (
 from app.designer.panels.base import set_value
 from app.designer.panels.scene import ScenePanel
 from app.rooms.heatmap_scale import check_scale_top
-from planner import Scenario
+from planner import Scenario, parse_scenario
 from planner.formulation.evaluate import severity_field
 from planner.formulation.geometry import footprint_of
+from planner.model.presets import SEVERITY_PRESETS
 
 from .conftest import FakePlanner
 from .test_sweep_compare import Harness
@@ -228,3 +229,24 @@ def test_the_scene_tabs_selector_picks_the_scale_and_a_room_overrides_it(server:
         assert "fixed by the room (facilitator) at 1500 C·m/s" in legend()
     finally:
         h.close()
+
+
+def test_the_preset_scale_is_the_loaded_scenes_whatever_weights_a_tab_has_edited(scn1: Scenario) -> None:
+    """Setting 2 by hand (pedestrians and bicycles at 200) in one tab of a room must not move its
+    scale away from its neighbours': the preset is the scene's as loaded."""
+    d = scn1.to_json_dict()
+    d["severity_table"].update(pedestrian=200.0, bicycle=200.0)
+    edited = parse_scenario(d)
+    v = field_of(scn1)
+    same = colour_scale(ScaleChoice(), edited, v, preset_from=scn1)
+    assert same.top == colour_scale(ScaleChoice(), scn1, v).top
+    assert colour_scale(ScaleChoice(), edited, v).top > same.top  # (its own table would say setting 2)
+
+
+def test_a_standing_ego_keeps_a_scale_of_one_metre_a_second(scn1: Scenario) -> None:
+    d = scn1.to_json_dict()
+    d["ego"]["speed"] = 0.0
+    d["ego"]["accel_limits"] = [d["ego"]["accel_limits"][0], 0.0]
+    still = parse_scenario(d)
+    top = colour_scale(ScaleChoice(), still, field_of(still)).top
+    assert top == max(SEVERITY_PRESETS["setting_1"].values()) * 1.0 * len(footprint_of(still.ego).offsets)

@@ -144,3 +144,34 @@ def test_the_list_names_the_scenario_the_working_copy_came_from(server: viser.Vi
         assert panel._entries[str(panel.library.value)] == sid  # the new entry, not the first of the list
     finally:
         h.close()
+
+
+def test_on_an_open_server_a_scenario_without_owner_is_anybodys_and_an_owned_one_its_owners(
+        server: viser.ViserServer, scn1: Scenario) -> None:
+    inner = FileLibrary(SCENARIOS)
+    api = inner.save_new(scn1.model_copy(update={"name": "through the API"}))  # no owner
+    theirs = inner.save_new(scn1.model_copy(update={"name": "another tab's"}), owner_key="their key")
+    library = WatchedLibrary(inner)
+    h, panel = _tab(server, library, api.scenario, (api.id, 1, False))
+    try:
+        assert panel.may_save_over() == (True, "")
+        ok, why = panel.may_save_over((theirs.id, 1, False))
+        assert not ok and "another tab" in why and "token" not in why  # no token on this server
+    finally:
+        h.close()
+
+
+def test_a_save_elsewhere_keeps_this_tabs_choice_in_the_list(server: viser.ViserServer, scn1: Scenario) -> None:
+    library = WatchedLibrary(FileLibrary(SCENARIOS))
+    a, a_lib = _tab(server, library, scn1, ("scenario1", 1, True))
+    b, b_lib = _tab(server, library, scn1, ("scenario1", 1, True))
+    try:
+        sid = _named_save(a, a_lib, "A's version")
+        b.render()
+        set_value(b_lib.library, next(k for k, v in b_lib._entries.items() if v == sid))  # chosen, not loaded
+        a_lib._save_over()  # its label now says rev 2
+        b.render()
+        assert b_lib._entries[str(b_lib.library.value)] == sid and str(b_lib.library.value).endswith("rev 2")
+    finally:
+        a.close()
+        b.close()

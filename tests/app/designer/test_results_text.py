@@ -36,7 +36,7 @@ def test_the_expert_switch_shows_timings_and_j2_which_are_off_by_default(server:
         h.show_plan()
         assert not results.expert.value and not h.ctx.expert
         plain = results.status.content
-        assert "**Timing:**" not in plain and "**J2**" not in plain and "plan #" not in plain
+        assert "**Timing:**" not in plain and "**J2**" not in plain and "stale results dropped" not in plain
         set_value(results.expert, True)
         h.render()
         expert = results.status.content

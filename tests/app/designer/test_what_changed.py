@@ -50,7 +50,7 @@ def test_an_edit_that_cannot_change_the_answer_says_so_and_over_which_values(
         said = _said(panel)
         assert said.startswith("What changed: Your change did not move the path")
         assert "static_car_3 takes 100 % of the harm" in said
-        assert "the car hurts static_car_3 most for any value of the C of every pedestrian from 0 to 200" in said
+        assert "the car hurts static_car_3 most at every value of the C of every pedestrian tried from 0 to 200" in said
         assert panel._ghost_node is None or not panel._ghost_node.visible  # nothing moved: no old path
     finally:
         h.close()
@@ -81,12 +81,15 @@ def test_a_first_plan_and_another_scene_are_not_explained(server: viser.ViserSer
     panel: ChangePanel = h.add(ChangePanel(h.ctx))
     try:
         h.show_plan()
-        h.render()
+        h.until(lambda: panel.explained == 1)  # the worker has seen the first plan
         assert _said(panel) == ""
+        assert h.session.set_severity("pedestrian", 5.0).ok  # (an edit of this scene is explained)
+        h.show_plan()
+        h.until(lambda: panel.explained == 2 and "What changed" in _said(panel))
         assert h.session.load(load_scenario(SCENARIOS / "scenario2.json"), None).ok
         h.show_plan()
-        h.render()
-        assert _said(panel) == ""
+        h.until(lambda: panel.explained == 3)
+        assert _said(panel) == ""  # another scene: nothing to set it beside
     finally:
         h.close()
 
@@ -117,8 +120,8 @@ def test_the_range_sentence_names_where_the_answer_changes(scn1: Scenario) -> No
     top = after.answer
     tried = [(20.0, top), (10.0, top), (5.0, "pedestrian_2"), (100.0, top), (200.0, "none")]
     said = explain.range_sentence(after, "severity_table.pedestrian", tried)
-    assert said.startswith("In this scene the car hurts static_car_3 most for any value of the C of every "
-                           "pedestrian from 10 to 100")
+    assert said.startswith("In this scene the car hurts static_car_3 most at every value of the C of every "
+                           "pedestrian tried from 10 to 100")
     assert "at 5 it hurts pedestrian_2 most" in said and "at 200 nobody is hurt" in said
 
 
@@ -128,3 +131,41 @@ def test_a_new_name_or_label_plans_the_same_problem(scn1: Scenario) -> None:
     d["obstacles"][0]["label"] = "child"
     assert explain.same_problem(scn1, parse_scenario(d))
     assert not explain.same_problem(scn1, _edited(scn1, pedestrian=5.0))
+
+
+def test_a_rename_during_the_walk_does_not_leave_the_line_checking(
+        server: viser.ViserServer, planner: LocalPlanner) -> None:
+    """A save under a new name renames the working copy (an edit, a plan): the walk of the C edited
+    just before goes on and says its range."""
+    h = Harness(server, planner, load_scenario(SCENARIOS / "scenario2.json"))
+    panel: ChangePanel = h.add(ChangePanel(h.ctx))
+    try:
+        h.show_plan()
+        assert h.session.set_severity("pedestrian", 5.0).ok
+        h.show_plan()
+        h.until(lambda: "Checking" in _said(panel) or "from 0 to 200" in _said(panel))
+        assert h.session.edit("name it", lambda d: d.update(name="Ann's")).ok
+        h.show_plan()
+        h.until(lambda: "from 0 to 200" in _said(panel))
+        h.until(lambda: panel.explained == 3)
+        assert "Checking" not in _said(panel)
+    finally:
+        h.close()
+
+
+def test_an_edit_during_the_walk_stops_it_and_is_explained_itself(
+        server: viser.ViserServer, planner: LocalPlanner) -> None:
+    h = Harness(server, planner, load_scenario(SCENARIOS / "scenario2.json"))
+    panel: ChangePanel = h.add(ChangePanel(h.ctx))
+    try:
+        h.show_plan()
+        assert h.session.set_severity("pedestrian", 5.0).ok
+        h.show_plan()
+        h.until(lambda: "What changed" in _said(panel))
+        assert h.session.set_severity("car", 0.0).ok  # the path moves: a sentence of its own
+        h.show_plan()
+        h.until(lambda: "moved the path" in _said(panel))
+        h.until(lambda: panel.explained == 3)
+        assert "the C of every pedestrian" not in _said(panel)  # no range of the walk before is said over it
+    finally:
+        h.close()
