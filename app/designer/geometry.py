@@ -36,8 +36,8 @@ KIND_HEIGHTS: dict[str, float] = {
     "bus_station": 2.5, "building": 4.0, "tree": 4.0, "unknown": 1.5,
 }
 AREA_COLORS: dict[str, tuple[int, int, int]] = {
-    "road": (110, 112, 118), "sidewalk": (190, 188, 180), "crosswalk": (225, 225, 225),
-    "grass": (120, 170, 100), "parking": (145, 147, 152),
+    "road": (110, 112, 118), "sidewalk": (190, 188, 180), "crosswalk": (200, 200, 195),
+    "grass": (120, 170, 100), "parking": (120, 128, 150),
 }
 EGO_COLOR = (255, 255, 255)
 LEVEL2_COLOR = (240, 228, 66)

@@ -25,7 +25,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
 from planner.io.figure_text import AS_TYPED, as_typed
-from planner.studies.sweep_spec import Axis, axis_label, paper_marks, paper_points
+from planner.studies.sweep_spec import Axis, axis_label, paper_marks, paper_points, parse_axis_path
 
 if TYPE_CHECKING:
     from matplotlib.axis import Axis as MplAxis
@@ -38,17 +38,26 @@ PALETTE = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e
            "#17becf", "#aec7e8", "#ffbb78", "#98df8a", "#ff9896", "#c5b0d5", "#c49c94"]
 
 
-def _edges(v: np.ndarray, log: bool) -> np.ndarray:
-    """Cell edges around the values ``v`` (midpoints; the ends mirrored)."""
+def _edges(v: np.ndarray, log: bool, floor: float | None = None) -> np.ndarray:
+    """Cell edges around the values ``v`` (midpoints; the ends mirrored), none below ``floor``."""
     w = np.log(v) if log else np.asarray(v, dtype=float)
     if w.size == 1:
         e = np.array([w[0] - 0.5, w[0] + 0.5]) if not log else np.array([w[0] - 0.1, w[0] + 0.1])
     else:
         mid = (w[1:] + w[:-1]) / 2
         e = np.concatenate([[w[0] - (mid[0] - w[0])], mid, [w[-1] + (w[-1] - mid[-1])]])
-    if not log and w[0] >= 0.0:  # values that cannot be negative (a C, a speed, σ): no cell reaches below 0
-        e[0] = max(e[0], 0.0)
+    if not log and floor is not None:
+        e[0] = max(e[0], floor)
     return np.exp(e) if log else e
+
+
+NON_NEGATIVE = {"kind_severity", "obstacle_severity", "obstacle_sigma", "epsilon", "ego_speed"}
+"""What a sweep's axis may set that cannot be negative: its map's cells stop at 0."""
+
+
+def _floor(result: SweepResult, k: int) -> float | None:
+    axis = result.spec.axes[k]
+    return 0.0 if parse_axis_path(axis.path, result.scenario).kind in NON_NEGATIVE else None
 
 
 TITLE_CHARS = 95
@@ -153,7 +162,8 @@ def decision_map(result: SweepResult, by: str = "dominant", path: Path | None = 
     ax = fig.add_subplot()
     cmap = ListedColormap(colours)
     norm = BoundaryNorm(np.arange(len(labels) + 1) - 0.5, len(labels))
-    ax.pcolormesh(_edges(v0, log0), _edges(v1, log1), np.ma.masked_invalid(grid.T), cmap=cmap, norm=norm,
+    ax.pcolormesh(_edges(v0, log0, _floor(result, 0)), _edges(v1, log1, _floor(result, 1)),
+                  np.ma.masked_invalid(grid.T), cmap=cmap, norm=norm,
                   edgecolors="white", linewidth=0.3)
     if log0:
         ax.set_xscale("log")
@@ -264,7 +274,7 @@ def sweep_curve(result: SweepResult, path: Path | None = None, scale: float = 1.
     for r in recs:
         if r.manoeuvre not in labels:
             labels.append(r.manoeuvre)
-    edges = _edges(x, log)
+    edges = _edges(x, log, _floor(result, 0))
     for k, r in enumerate(recs):
         strip.axvspan(edges[k], edges[k + 1], color=PALETTE[labels.index(r.manoeuvre) % len(PALETTE)])
     strip.set_yticks([])

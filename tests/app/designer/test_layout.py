@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from app.designer.layout import DOCKED_PANEL_PX, PanelPlacement
+from app.designer.layout import DOCKED_PANEL_PX, FLOATING_PANEL_PX, PanelPlacement
 
 
 class Panel:
@@ -17,8 +17,8 @@ class Panel:
     def set_width(self, px: float) -> None:
         self.calls.append(("set_width", px))
 
-    def float(self) -> None:
-        self.calls.append(("float", None))
+    def float(self, width: float | None = None) -> None:
+        self.calls.append(("float", width))
 
 
 class Gui:
@@ -39,7 +39,7 @@ def test_a_narrow_window_docks_the_panel_once_and_a_wide_one_floats_it_again() -
     p.follow(1000 - DOCKED_PANEL_PX)  # the window widened a little: still narrow
     assert len(gui.main_panel.calls) == 2 and p.docked
     p.follow(1200 - DOCKED_PANEL_PX)  # a wide window again
-    assert gui.main_panel.calls[-1] == ("float", None) and not p.docked
+    assert gui.main_panel.calls[-1] == ("float", FLOATING_PANEL_PX) and not p.docked  # its own width again
     p.follow(1200)
     assert len(gui.main_panel.calls) == 3
 

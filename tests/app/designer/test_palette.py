@@ -27,6 +27,9 @@ HEAT_DELTA_E_OTHER_KINDS = 8.0
 """The kinds that stand beside the road (buildings, trees, stations) against the heat-map: still apart."""
 HEAT_LEVELS = (0.1, 0.3, 0.6, 1.0)
 """Shares of the colour scale's top at which the heat-map's colour is checked, as drawn over the road."""
+GROUND_DELTA_E = 8.0
+"""Every kind and the ego against every kind of ground they stand on (road, sidewalk, crossing,
+grass, parking), under every vision: apart, though the 3D light sets them off more."""
 EDGE_CONTRAST = 3.0
 """WCAG 2's least contrast ratio for graphics one must make out (success criterion 1.4.11)."""
 
@@ -81,6 +84,12 @@ def test_the_kinds_stand_out_from_the_heat_map_under_them(vision: str) -> None:
     assert d >= HEAT_DELTA_E_ROAD_KINDS, f"{vision}: {a} on {b}: ΔE2000 {d:.1f}"
     d, a, b = _closest(beside, vision, heat)
     assert d >= HEAT_DELTA_E_OTHER_KINDS, f"{vision}: {a} on {b}: ΔE2000 {d:.1f}"
+
+
+@pytest.mark.parametrize("vision", VISIONS)
+def test_the_kinds_and_the_ego_stand_out_from_the_ground(vision: str) -> None:
+    d, a, b = _closest({**geo.KIND_COLORS, "ego": geo.EGO_COLOR}, vision, geo.AREA_COLORS)
+    assert d >= GROUND_DELTA_E, f"{vision}: {a} on {b}: ΔE2000 {d:.1f}"
 
 
 def test_the_chosen_paths_edge_stands_out_from_the_road_and_the_path_from_its_edge() -> None:

@@ -130,6 +130,6 @@ def test_a_map_of_values_that_cannot_be_negative_does_not_reach_below_zero() -> 
 
     from planner.io.sweep_figures import _edges
 
-    edges = _edges(np.array([10.0, 105.0, 200.0]), log=False)
+    edges = _edges(np.array([10.0, 105.0, 200.0]), log=False, floor=0.0)
     assert edges[0] == 0.0 and edges[-1] == 247.5  # C from 10: the first cell stops at 0, not at -37.5
-    assert _edges(np.array([-3.0, 3.0]), log=False)[0] == -6.0  # a position may be negative
+    assert _edges(np.array([0.0, 3.0]), log=False)[0] == -1.5  # a position may be negative: a whole cell
