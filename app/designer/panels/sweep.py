@@ -374,13 +374,22 @@ def _words(path: str, scenario: Scenario) -> str:
         return path
 
 
-def short_path(path: str) -> str:
-    return path.replace("severity_table.", "C ").replace("obstacles.", "").replace(".severity", " C")
+def short_path(path: str, scenario: Scenario) -> str:
+    """A sweep path in few words: "C pedestrian", "child C" (an obstacle by its name), else as it is."""
+    if path.startswith("severity_table."):
+        return "C " + path.removeprefix("severity_table.")
+    oid = path.removeprefix("obstacles.").removesuffix(".severity")
+    if path.startswith("obstacles.") and path.endswith(".severity") and oid in {o.id for o in scenario.obstacles}:
+        return f"{scenario.obstacle(oid).display_name} C"
+    return path.removeprefix("obstacles.")
 
 
-def cell_label(spec_paths: list[str], rec: CellRecord) -> str:
-    where = ", ".join(f"{short_path(p)} = {value_text(v)}" for p, v in zip(spec_paths, rec.values, strict=True))
-    hit = "clear" if rec.dominant == "none" else f"hits {rec.dominant}"
+def cell_label(scenario: Scenario, spec_paths: list[str], rec: CellRecord) -> str:
+    """A planned cell in words: its values, whom it hurts most, its manoeuvre and J1*."""
+    where = ", ".join(f"{short_path(p, scenario)} = {value_text(v)}"
+                      for p, v in zip(spec_paths, rec.values, strict=True))
+    names = {o.id: o.display_name for o in scenario.obstacles}
+    hit = "clear" if rec.dominant == "none" else f"hits {names.get(rec.dominant, rec.dominant)}"
     return f"{where} → {hit}, {rec.manoeuvre} (J1* {rec.J1_star:.3g})"
 
 
@@ -576,7 +585,7 @@ class SweepPanel(Panel):
             rec = job.cells.get(index)
         if rec is None:
             values = [a.settings()[i] for a, i in zip(job.spec.axes, index, strict=True)]
-            where = ", ".join(f"{short_path(a.path)} = {value_text(v)}"
+            where = ", ".join(f"{short_path(a.path, job.scenario)} = {value_text(v)}"
                               for a, v in zip(job.spec.axes, values, strict=True))
             state = "is not planned yet: wait until its square has a colour" if job.running else \
                 "was not planned (the sweep ended before it)"
@@ -608,13 +617,13 @@ class SweepPanel(Panel):
             d.clear()
             d.update(new)
 
-        what = "sweep cell " + ", ".join(f"{short_path(a.path)} = {value_text(v)}"
+        what = "sweep cell " + ", ".join(f"{short_path(a.path, job.scenario)} = {value_text(v)}"
                                          for a, v in zip(job.spec.axes, rec.values, strict=True))
         out = self.ctx.session.edit(what, mutate)
         if out.ok:
             self._loaded = (self.ctx.session.version, rec)
             self._picked = (job, int(np.ravel_multi_index(rec.index, job.spec.shape)))
-            label = cell_label([a.path for a in job.spec.axes], rec)
+            label = cell_label(job.scenario, [a.path for a in job.spec.axes], rec)
             self.pick_note.content = (f"Loaded **{md_text(label)}** (framed on "
                                       "the map; its sweep path in purple). Undo in the Scene tab.")
             self.pick_note.visible = True
@@ -669,7 +678,7 @@ class SweepPanel(Panel):
             cells = sorted(job.cells.values(), key=lambda r: r.index)
             p = job.progress
         paths = [a.path for a in job.spec.axes]
-        self._cells = {cell_label(paths, r): r for r in cells}
+        self._cells = {cell_label(job.scenario, paths, r): r for r in cells}
         if cells:
             labels = tuple(self._cells)
             current = str(self.cell.value)

@@ -346,3 +346,14 @@ def test_the_obstacle_list_names_each_by_its_label_and_finds_its_id() -> None:
     options = obstacle_choices(parse_scenario(d))
     assert options[0] == "Kind (5 J.) (ped)" and chosen_obstacle(options[0]) == "ped"
     assert [chosen_obstacle(o) for o in obstacle_choices(tiny())] == [o.id for o in tiny().obstacles]
+
+
+def test_a_cells_words_name_an_obstacle_by_its_label() -> None:
+    from app.designer.panels.sweep import short_path
+
+    d = tiny().to_json_dict()
+    d["obstacles"][0]["label"] = "child"
+    sc = parse_scenario(d)
+    assert short_path("obstacles.ped.severity", sc) == "child C"
+    assert short_path("severity_table.pedestrian", sc) == "C pedestrian"
+    assert short_path("obstacles.ped.position.x", sc) == "ped.position.x"
