@@ -30,6 +30,9 @@ WALKS = threading.BoundedSemaphore(2)
 """Walks along an edited constant under way at once, over every tab of this process: a room's
 edits come in bursts, and the walks' plans must leave the solve pool to everyone's own re-plans.
 A tab that finds none free says what changed without the range."""
+WALK_AFTER_S = 2.0
+"""A walk starts only once the edit has stood this long (read, not followed at once by another):
+an edit that is one of a quick run costs no plans."""
 POLL_S = 0.1
 """How often a walk's wait for its plan looks whether a newer edit has made it useless."""
 CHECKING = " *Checking how far that value may go …*"
@@ -144,12 +147,15 @@ class ChangePanel(Panel):
 
     def _say_range(self, sentence: str, now: explain.Shown, path: str) -> None:
         """Add over which values of the edited constant the answer stays, if a walk is free (:data:`WALKS`)."""
-        if not WALKS.acquire(blocking=False):
+        self._walking = now.scenario
+        with self._wake:
+            self._wake.wait_for(lambda: self._todo is not None or self._closed, timeout=WALK_AFTER_S)
+        if self._superseded() or not WALKS.acquire(blocking=False):
+            self._walking = None
             return
         tried: list[tuple[float, str]] = []
         try:
             self._say(sentence + CHECKING, None)
-            self._walking = now.scenario
             tried = explain.walk(now, path, self._plan_near, self._superseded)
         except Superseded:
             pass
