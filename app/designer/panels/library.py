@@ -85,9 +85,9 @@ class LibraryPanel(Panel):
         self._build_commonroad(gui)
         self.token: Any = None
         self._named: tuple[Any, ...] | None = None
+        """The source and name the Name field was last filled from."""
         self._owners: dict[str, str] = {}
         """Whose each library id is, as :meth:`_owner` found it."""
-        """The source and name the Name field was last filled from."""
         if self.writes_closed is not None:
             self.save.disabled = self.save_over.disabled = self.load.disabled = True
             self.lock_note = gui.add_markdown(f"! {md_text(self.writes_closed)}")
@@ -288,7 +288,8 @@ class LibraryPanel(Panel):
             self.lock_note.content = "✓ Saving over any scenario and importing unlocked in this tab."
             self.ctx.mark("unlocked", "scenario")
         else:
-            self.lock_note.content = "! Wrong token: saving stays locked (editing and planning still work)."
+            self.lock_note.content = ("! Wrong token: saving over others' scenarios stays locked (your own "
+                                      "saves, editing and planning still work).")
 
     def _options(self) -> tuple[str, ...]:
         """The library's entries as the dropdown lists them, by name first (the id only where two
