@@ -23,6 +23,7 @@ import numpy as np
 
 from app.designer import geometry as geo
 from app.designer.panels.base import Panel, PanelContext, set_value
+from app.designer.panels.results import swatch
 from app.designer.text import html_text, md_text
 from planner import PlanResult, Scenario, ScenarioError, plan
 from planner.model.presets import SEVERITY_PRESETS
@@ -64,13 +65,6 @@ class Shown:
     name_b: str
     rb: PlanResult
     pair: bool
-
-
-def _swatch(c: tuple[int, int, int], edge: tuple[int, int, int] | None = None) -> str:
-    """A square of colour ``c``; ``edge``: the colour of a path's edge, drawn as a wider border."""
-    border = "1px solid #444" if edge is None else f"2px solid rgb({edge[0]},{edge[1]},{edge[2]})"
-    return (f'<span style="display:inline-block;width:0.9em;height:0.9em;background:rgb({c[0]},{c[1]},{c[2]});'
-            f'border:{border};vertical-align:middle"></span>')
 
 
 def _fmt(v: float | str | None) -> str:
@@ -382,12 +376,12 @@ class ComparePanel(Panel):
     def _legend_html(self, shown: Shown, stale: bool) -> str:
         again = "<br><i>The working copy has changed since: compare again.</i>" if stale else ""
         if shown.pair:
-            return (f'<div style="font-size:0.85em">{_swatch(PAIR_COLORS["total"])} {html_text(shown.name_a)} '
-                    f"({html_text(shown.ra.status)})<br>{_swatch(PAIR_COLORS['worst_off'])} "
+            return (f'<div style="font-size:0.85em">{swatch(PAIR_COLORS["total"])} {html_text(shown.name_a)} '
+                    f"({html_text(shown.ra.status)})<br>{swatch(PAIR_COLORS['worst_off'])} "
                     f"{html_text(shown.name_b)} ({html_text(shown.rb.status)}){again}</div>")
-        chosen = _swatch(geo.LEVEL2_COLOR, geo.LEVEL2_OUTLINE_COLOR)
+        chosen = swatch(geo.LEVEL2_COLOR, geo.LEVEL2_OUTLINE_COLOR)
         return (f'<div style="font-size:0.85em">{chosen} A: the chosen path of the working copy'
-                f"<br>{_swatch(B_COLOR)} B: {html_text(shown.name_b)} ({html_text(shown.rb.status)}){again}</div>")
+                f"<br>{swatch(B_COLOR)} B: {html_text(shown.name_b)} ({html_text(shown.rb.status)}){again}</div>")
 
     def _draw_path(self, names: tuple[str, str], node: Any, label: Any, r: PlanResult, color: tuple[int, int, int],
                    text: str, opacity: float, place: tuple[float, Any]) -> tuple[Any, Any]:

@@ -27,13 +27,16 @@ MINIMISED = {"total": "the total J1 (everyone's harm counts)",
 PLOT_COLORS = ["#d62728", "#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2"]
 
 
-def _swatch(c: tuple[int, int, int], text: str, edge: tuple[int, int, int] | None = None) -> str:
-    """A square of colour ``c`` and its ``text``; ``edge``: the colour of a path's edge, drawn as a wider border."""
+def swatch(c: tuple[int, int, int], edge: tuple[int, int, int] | None = None) -> str:
+    """A square of colour ``c`` (HTML); ``edge``: the colour of a path's edge, drawn as a wider border."""
     border = "1px solid #444" if edge is None else f"2px solid rgb({edge[0]},{edge[1]},{edge[2]})"
-    return (
-        f'<span style="white-space:nowrap"><span style="display:inline-block;width:0.9em;height:0.9em;'
-        f'background:rgb({c[0]},{c[1]},{c[2]});border:{border};vertical-align:middle"></span> {text}</span>'
-    )
+    return (f'<span style="display:inline-block;width:0.9em;height:0.9em;background:rgb({c[0]},{c[1]},{c[2]});'
+            f'border:{border};vertical-align:middle"></span>')
+
+
+def _swatch(c: tuple[int, int, int], text: str, edge: tuple[int, int, int] | None = None) -> str:
+    """A :func:`swatch` and its ``text``, kept on one line."""
+    return f'<span style="white-space:nowrap">{swatch(c, edge)} {text}</span>'
 
 
 KEY_HTML = (

@@ -58,18 +58,16 @@ def obstacle_labels(scenario: Scenario) -> dict[str, str]:
     obs = scenario.obstacles
     points = [(o.position[0], o.position[1]) for o in obs]
 
-    def line(o: Obstacle) -> str:
-        return f"{o.display_name} · C = {scenario.severity_value(o):g}" + (" (own)" if o.severity is not None else "")
+    def c_text(o: Obstacle) -> str:
+        return f"C = {scenario.severity_value(o):g}" + (" (own)" if o.severity is not None else "")
 
     out: dict[str, str] = {}
     for group in geo.label_groups(points):
         members = [obs[i] for i in group]
         if len(members) == 1:
-            o = members[0]
-            out[o.id] = f"{o.display_name}\nC = {scenario.severity_value(o):g}" + (
-                " (own)" if o.severity is not None else "")
+            out[members[0].id] = f"{members[0].display_name}\n{c_text(members[0])}"
             continue
-        lines = [line(o) for o in members[:GROUP_LINES]]
+        lines = [f"{o.display_name} · {c_text(o)}" for o in members[:GROUP_LINES]]
         if len(members) > GROUP_LINES:
             lines.append(f"and {len(members) - GROUP_LINES} more")
         out[obs[geo.group_anchor(points, group)].id] = "\n".join(lines)
