@@ -233,23 +233,23 @@ def _rebuild(sym: Kernels, broken: Path) -> Kernels | None:
     return None
 
 
-_c_loaded: dict[tuple[str, str, str], Any] = {}
+_c_loaded: dict[tuple[str, str, str, tuple[str, ...]], Any] = {}
 
 
 def c_function(source: str, name: str, argtypes: Sequence[Any], what: str,
-               root: str | Path | None = None) -> Any:
+               root: str | Path | None = None, flags: tuple[str, ...] = ("-O2", "-ffp-contract=off")) -> Any:
     """The C function ``name`` of ``source`` (plain C, no CasADi) as a ctypes function returning
     nothing, or ``None`` where no C compiler works (the caller uses its numpy code).
 
-    Compiled once per process, source and cache root by :func:`_build` (``-O2``, no fused
-    multiply-adds: the operations in the order the source writes them), cached on disk.
+    Compiled once per process, source, flags and cache root by :func:`_build` (by default ``-O2``
+    and no fused multiply-adds: the operations in the order the source writes them), cached on disk.
     """
-    key = (source, name, str(cache_dir(root)))
+    key = (source, name, str(cache_dir(root)), flags)
     with _lock:
         if key not in _c_loaded:
             fn = None
             try:
-                path = _build([], cache_dir(root), extra=source, flags=("-O2", "-ffp-contract=off"),
+                path = _build([], cache_dir(root), extra=source, flags=flags,
                               prefix="csplan_ckernel", what=what, fallback="numpy")
                 if path is not None:
                     fn = getattr(ctypes.CDLL(str(path)), name)

@@ -1,9 +1,10 @@
 """The QP of one stage-SQP iteration: the stage derivatives condensed onto the 2N controls and
 solved by DAQP, a dense dual active-set method, called directly (the ``daqp`` package).
 
-Condensing along the chain, ``G_{k+1} = A^x_k G_k + A^u_k E_k`` (the forward recursion: N small
-products), gives the dense Gauss–Newton QP in the 2N controls; with nx = 5, nu = 2 it costs
-O(N^2 nx^2 nu), and the QP is small enough for a dense solver (see docs/decisions.md, 'Stage QP').
+Condensing along the chain (:mod:`planner.solvers.condensing`: the forward recursion
+``G_{k+1} = A^x_k G_k + A^u_k E_k`` and a backward one for the Hessian, compiled) gives the dense
+Gauss–Newton QP in the 2N controls, small enough for a dense solver (see docs/decisions.md,
+'Stage QP').
 """
 
 from __future__ import annotations
@@ -18,9 +19,10 @@ import numpy as np
 from planner.formulation.layout import ProblemKey, StageRows
 from planner.formulation.problem import WORST_OFF_TIE
 from planner.formulation.stage_data import StageData, j1_row
-from planner.model.vehicle import NU, NX
+from planner.model.vehicle import NU
+from planner.solvers.condensing import Condenser
 from planner.solvers.stage_eval import Iterate, Linearisation
-from planner.solvers.stage_kernel import NPOSE, NZ
+from planner.solvers.stage_kernel import NPOSE
 from planner.solvers.stage_road import road_rows
 
 _BIG = 1e30  # DAQP's infinity
@@ -138,26 +140,18 @@ class CondensedQP:
     a previous solve): near convergence the active set no longer changes and DAQP needs one or two
     iterations; a warm start that DAQP rejects is retried cold.  DAQP's workspace is kept between
     calls (:meth:`_daqp`).  ``screen`` switches row screening in the tail of a solve (:meth:`solve`);
-    ``box`` is a trust region ``|d_i| <= box_i`` on the step (``None``: none).
+    ``box`` is a trust region ``|d_i| <= box_i`` on the step (``None``: none).  ``condense``: the
+    compiled condensing (:func:`planner.solvers.condensing.condense_kernel`; ``None``: numpy).
     """
 
-    def __init__(self, key: ProblemKey) -> None:
+    def __init__(self, key: ProblemKey, condense: Any = None) -> None:
         n, m = key.steps, key.substeps
         self.n, self.m = n, m
         self.n_u = NU * n
         self.layout = StageRows.of(key)
         self.n_rows = self.layout.size
-        # the sensitivities dx_k/du (n + 1, 5, 2N) and dz_k/du of z_k = (x_k, u_k), reused by every setup
-        self._gx = np.zeros((n + 1, NX, self.n_u))
-        self._gz = np.zeros((n, NZ, self.n_u))
-        self._gz[np.arange(n), NX, NU * np.arange(n)] = 1.0
-        self._gz[np.arange(n), NX + 1, NU * np.arange(n) + 1] = 1.0
-        # views of the recursion G_{k+1} = A^x_k G_k + A^u_k E_k: the columns of u_0..u_{k-1} at k and
-        # k + 1, and G_{1..n} by stage and control block (its [k, :, k] are the blocks dx_{k+1}/du_k)
-        self._gx_src = [self._gx[k, :, :NU * k] for k in range(n)]
-        self._gx_dst = [self._gx[k + 1, :, :NU * k] for k in range(n)]
-        self._gx_blocks = self._gx[1:].reshape(n, NX, n, NU)
-        self._ar = np.arange(n)
+        # the sensitivities dx_k/du, dz_k/du and the condensed model, rewritten by every setup
+        self._condenser = Condenser(n, m, condense)
         self.screen = True
         self.settled = False  # the last solve took at most SCREEN_SETTLED DAQP iterations (reset a solve)
         self.box: np.ndarray | None = None
@@ -188,7 +182,7 @@ class CondensedQP:
     @property
     def state_sensitivities(self) -> np.ndarray:
         """``dx_k/du`` (N + 1, 5, 2N) at the last setup's point (the condensing's ``G_k``)."""
-        return self._gx
+        return self._condenser.gx
 
     def forget_workspace(self) -> None:
         """Drop DAQP's kept workspace: the next solve sets its QP up anew."""
@@ -237,7 +231,8 @@ class CondensedQP:
         if lin.gT is None or lin.gTN is None or groups.size == 0 or (level == 2 and not math.isfinite(bound_worst)):
             return _NO_TERMS
         n = self.n
-        grads = np.einsum("kin,rki->rn", self._gz, lin.gT) + lin.gTN @ self._gx[n, :NPOSE]
+        cd = self._condenser
+        grads = np.einsum("kin,rki->rn", cd.gz, lin.gT) + lin.gTN @ cd.gx[n, :NPOSE]
         j1_i = pt.terms[groups]
         if level == 1:
             fl = data.log_floor
@@ -252,19 +247,10 @@ class CondensedQP:
 
     def _condense(self, lin: Linearisation) -> tuple[np.ndarray, np.ndarray]:
         """The sensitivities along the chain, and J1's gradient (2N,) and Hessian model (2N, 2N) in
-        the controls."""
-        n, nu_ = self.n, self.n_u
-        Gx, Gz = self._gx, self._gz
-        ax = lin.A[:, :, :NX]
-        self._gx_blocks[self._ar, :, self._ar, :] = lin.A[:, :, NX:]  # dx_{k+1}/du_k, all k at once
-        for a, src, dst in zip(ax, self._gx_src, self._gx_dst, strict=True):
-            # causal: x_{k+1} depends on u_0..u_k only, the other columns stay 0
-            np.matmul(a, src, out=dst)
-        Gz[:, :NX] = Gx[:n]
-        g1 = np.einsum("kin,ki->n", Gz, lin.g1) + Gx[n, :NPOSE].T @ lin.gN
-        W = np.matmul(lin.H1, Gz)
-        H1 = Gz.reshape(n * NZ, nu_).T @ W.reshape(n * NZ, nu_) + Gx[n, :NPOSE].T @ lin.HN @ Gx[n, :NPOSE]
-        return g1, H1
+        the controls (:class:`planner.solvers.condensing.Condenser`; it keeps the lateral rows too)."""
+        cd = self._condenser
+        cd(lin.A, lin.H1, lin.g1, lin.gN, lin.HN, lin.JL)
+        return cd.g, cd.h
 
     def _objective(self, pt: Iterate, data: StageData, level: int, bound: float, wu: np.ndarray, lam_j1: float,
                    g1: np.ndarray, H1: np.ndarray, weighted: bool = False) -> tuple[np.ndarray, np.ndarray]:
@@ -304,15 +290,14 @@ class CondensedQP:
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The rows that can bind, condensed: ``C`` (R, 2N), ``lo``, ``hi`` (R,) and their indices."""
         n, nu_ = self.n, self.n_u
-        Gx, Gz = self._gx, self._gz
+        Gx, Gz = self._condenser.gx, self._condenser.gz
         blocks: list[np.ndarray] = []
         los: list[np.ndarray] = []
         his: list[np.ndarray] = []
         idx: list[np.ndarray] = []
         rows = self.layout
-        nlat = rows.lateral.stop
         if math.isfinite(data.lateral_limit):
-            blocks.append(np.matmul(lin.JL, Gz).reshape(nlat, nu_))
+            blocks.append(self._condenser.lateral)
             lat_v = pt.lat.reshape(-1)
             los.append(-data.lateral_limit - lat_v)
             his.append(data.lateral_limit - lat_v)

@@ -66,6 +66,7 @@ from planner.formulation.problem import WORST_OFF_TIE
 from planner.formulation.stage_data import J1_LOG_FLOOR, StageData, control_weights
 from planner.model.vehicle import NU
 from planner.result import STATUS_ORDER
+from planner.solvers.condensing import condense_kernel
 from planner.solvers.stage_eval import Evaluator, Iterate, Linearisation, StageEvaluation, StageInputs, evaluation_of
 from planner.solvers.stage_kernel import StageFunctions, stage_functions
 from planner.solvers.stage_qp import CondensedQP, QPStep
@@ -231,7 +232,7 @@ class _Workspace:
 
     def __init__(self, prob: StageProblem) -> None:
         self.evaluator = Evaluator(prob.functions, prob.key, prob.hessian)
-        self.qp = CondensedQP(prob.key)
+        self.qp = CondensedQP(prob.key, prob.condense)
 
 
 @dataclass(frozen=True)
@@ -310,8 +311,8 @@ class _Model:
 class StageProblem:
     """The stage-structured local solver for one structure ``key`` (build once, reuse).
 
-    ``kernel``: "auto" evaluates the stage functions as compiled C when a compiler is available,
-    "sx" with CasADi's SX machine (same numbers); ``kernel_cache`` the cache root
+    ``kernel``: "auto" evaluates the stage functions and condenses the QP as compiled C when a
+    compiler is available, "sx" with CasADi's SX machine and numpy (same numbers); ``kernel_cache`` the cache root
     (``PlannerOptions.kernel_cache``).  ``hessian``: "pose" (default) or "gn", see the module
     docstring.  ``curvature_correction`` (off by default): at level 1, scale the model's curvature
     along every accepted step down to what the change of the exact gradient shows
@@ -349,6 +350,8 @@ class StageProblem:
         self.hessian = hessian
         self.functions: StageFunctions = stage_functions(key, kernel, kernel_cache)
         self.kernel = "c" if self.functions.compiled else "sx"
+        self.condense = condense_kernel(kernel, kernel_cache)
+        """The compiled condensing of the QP (``None``: numpy; :mod:`planner.solvers.condensing`)."""
         self.rows = StageRows.of(key)
         self.n_rows = self.rows.size
         self._lock = threading.Lock()
@@ -453,7 +456,7 @@ class StageProblem:
         with self._checkout() as ws:
             pt = ws.evaluator.point(data, inputs, np.asarray(controls, dtype=float), level, bound)
             lin = ws.evaluator.linearise(inputs, pt)
-        qp = CondensedQP(self.key)
+        qp = CondensedQP(self.key, self.condense)
         qp.setup(lin, pt, data, level, bound, control_weights(data, level), lam_j1)
         return qp, pt
 
