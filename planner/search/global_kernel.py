@@ -95,12 +95,26 @@ def severity_function(shape: int, n_points: int) -> ca.Function:
 
 _VEC = 256  # triples per block of the vectorised severity (its work arrays stay in the L1 cache)
 NPOSE = 6  # a sample's ego pose as stored for the kernels: x, y, heading, speed, cos and sin of the heading
-_UNARY = {ca.OP_NEG: "-{0}", ca.OP_SQ: "{0} * {0}", ca.OP_TWICE: "{0} + {0}", ca.OP_EXP: "expf({0})",
-          ca.OP_SQRT: "sqrtf({0})", ca.OP_SIN: "sinf({0})", ca.OP_COS: "cosf({0})", ca.OP_TAN: "tanf({0})",
-          ca.OP_FABS: "fabsf({0})", ca.OP_INV: "1.0f / {0}", ca.OP_ASSIGN: "{0}"}
-_BINARY = {ca.OP_ADD: "{0} + {1}", ca.OP_SUB: "{0} - {1}", ca.OP_MUL: "{0} * {1}", ca.OP_DIV: "{0} / {1}",
-           # numpy's maximum and minimum (NaN first), as selections the compiler vectorises (fmaxf is a call)
-           ca.OP_FMAX: "({0} >= {1} || {0} != {0}) ? {0} : {1}", ca.OP_FMIN: "({0} <= {1} || {0} != {0}) ? {0} : {1}"}
+
+
+def c_operations(suffix: str) -> tuple[dict[int, str], dict[int, str]]:
+    """The C of CasADi's SX operations (unary, binary; ``{0}``, ``{1}`` their operands) in one
+    precision: ``suffix`` "f" single (``expf``, ``1.0f``), "" double (``exp``, ``1.0``)."""
+    one = f"1.0{suffix}"
+    unary = {ca.OP_NEG: "-{0}", ca.OP_SQ: "{0} * {0}", ca.OP_TWICE: "{0} + {0}", ca.OP_ASSIGN: "{0}",
+             ca.OP_INV: one + " / {0}",
+             **{op: f"{fn}{suffix}({{0}})" for op, fn in ((ca.OP_EXP, "exp"), (ca.OP_LOG, "log"),
+                                                           (ca.OP_SQRT, "sqrt"), (ca.OP_SIN, "sin"),
+                                                           (ca.OP_COS, "cos"), (ca.OP_TAN, "tan"),
+                                                           (ca.OP_FABS, "fabs"))}}
+    binary = {ca.OP_ADD: "{0} + {1}", ca.OP_SUB: "{0} - {1}", ca.OP_MUL: "{0} * {1}", ca.OP_DIV: "{0} / {1}",
+              # numpy's maximum and minimum (NaN first), as selections the compiler vectorises (fmax is a call)
+              ca.OP_FMAX: "({0} >= {1} || {0} != {0}) ? {0} : {1}",
+              ca.OP_FMIN: "({0} <= {1} || {0} != {0}) ? {0} : {1}"}
+    return unary, binary
+
+
+_UNARY, _BINARY = c_operations("f")
 
 
 def _vector_source(f: ca.Function, name: str) -> str:
