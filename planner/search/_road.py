@@ -14,6 +14,8 @@ answer however low its J1, and a local solve started off the road seldom finds i
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from planner.model.drivable import (
@@ -26,6 +28,7 @@ from planner.model.drivable import (
     smooth_max_of,
 )
 from planner.model.scenario import Scenario
+from planner.search import road_kernel
 from planner.search._rollout import Samples
 
 
@@ -47,10 +50,15 @@ class Road:
     path (an interval) is tested against each segment's box grown by
     :func:`planner.model.drivable.segment_reach`; only the pairs that meet are evaluated (the others change
     ``g`` by under 0.3 mm, far inside the planner's 1 cm acceptance).
+
+    ``kernel``, ``root``: the compiled test of :mod:`planner.search.road_kernel` ("auto", where a C
+    compiler works) or this numpy code (:meth:`g_max_numpy`, "numpy" or "sx"), the same numbers.
     """
 
-    def __init__(self, area: DrivableArea, centre: float) -> None:
+    def __init__(self, area: DrivableArea, centre: float, kernel: str = "auto", root: str | Path | None = None) -> None:
         self.area = area
+        self.compiled = road_kernel.road_function(kernel, root)
+        """The compiled :meth:`g_max` (:func:`planner.search.road_kernel.road_function`), None: numpy."""
         segs = np.asarray(area.segments, dtype=float).reshape(-1, 4)
         self.segments = segs
         self.offsets = np.asarray(area.offsets, dtype=float)
@@ -64,14 +72,23 @@ class Road:
         self.hi_y = np.maximum(segs[:, 1], segs[:, 3]) + self.grow
 
     @staticmethod
-    def of(scenario: Scenario, centre: float) -> Road | None:
+    def of(scenario: Scenario, centre: float, kernel: str = "auto", root: str | Path | None = None) -> Road | None:
         """The road of ``scenario`` (None without a drivable area or without a boundary in reach)."""
         area = drivable_constraints(scenario)
-        return None if area is None or not len(area.segments) else Road(area, centre)
+        return None if area is None or not len(area.segments) else Road(area, centre, kernel, root)
 
     def g_max(self, smp: Samples, chunk: int) -> np.ndarray:
         """(P,) the largest ``g`` [m] over the body discs at every sample of ``smp`` (-FLOOR where
-        no segment is near): <= 0 keeps the road.
+        no segment is near): <= 0 keeps the road.  Compiled where :attr:`compiled` is, else
+        :meth:`g_max_numpy`; the rule is the latter's."""
+        if self.compiled is None or smp.box.shape[0] == 0:
+            return self.g_max_numpy(smp, chunk)
+        return road_kernel.g_max(self.compiled, smp.box, smp.rows, smp.p, chunk, self.offsets, self.spread,
+                                 self.segments, (self.lo_x, self.hi_x, self.lo_y, self.hi_y),
+                                 self.area.radius, self.area.smoothing, FLOOR)
+
+    def g_max_numpy(self, smp: Samples, chunk: int) -> np.ndarray:
+        """:meth:`g_max` in numpy (the fallback without a C compiler, and the reference).
 
         Disc by disc, vectorised over the (run, segment) pairs whose boxes meet (the run's box of
         that disc's centres, the segment's grown by ``radius`` and the margin): each pair's terms

@@ -185,7 +185,7 @@ class _Call:
             cache.begin(key, segment_bounds(hz.steps, options.beam_segments).size - 1)
         kernels = _gk.global_kernels(len(fp.offsets), options.kernel, options.kernel_cache)
         roller = Roller(scenario, obstacles, m, (keys, cache.obstacles) if cache is not None else None, kernels)
-        road = Road.of(scenario, roller.centre)
+        road = Road.of(scenario, roller.centre, options.kernel, options.kernel_cache)
         ctx = StageContext(roller, roller.keys if cache is not None else keys, cache, road=road,
                            principle=scenario.principle)
         # the memo (the cache's, or one for this call) remembers each path's class, so the final
