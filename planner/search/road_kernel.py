@@ -62,8 +62,9 @@ def smooth_function() -> ca.Function:
 
 def _block_source(f: ca.Function, name: str, params: str, inputs: Callable[[int, int], str]) -> str:
     """C of the SX function ``f`` on a block of ``m`` items in double precision: each instruction a
-    loop over the block; ``inputs(i, nz)`` the C expression of item ``i``'s input ``i`` entry ``nz``,
-    ``params`` the C parameters those expressions read (after ``int64_t m``; the result is ``out``)."""
+    loop over the block; ``inputs(j, nz)`` the C expression of entry ``nz`` of input ``j`` for item
+    ``i``, ``params`` the C parameters those expressions read (after ``int64_t m``; the result is
+    ``out``)."""
     lines = []
     for k in range(f.n_instructions()):
         op, out, arg = f.instruction_id(k), f.instruction_output(k), f.instruction_input(k)
@@ -96,9 +97,10 @@ def _term_input(i: int, nz: int) -> str:
     return ("cx[i]", "cy[i]")[nz] if i == 0 else f"seg[4 * gi[i] + {nz}]" if i == 1 else ("radius", "tau")[nz]
 
 
-# The road test (see :func:`g_max`): paths, then body discs, then runs, then the segments that
-# meet the run's box, then the run's samples; the items (segment, sample) are evaluated a block at
-# a time and added to the run's per-sample sums in that order.
+# The road test (see :func:`g_max`): paths, then their runs that can meet a segment, then body
+# discs, then the segments that meet the disc's run box, then the run's samples; the items
+# (segment, sample) are evaluated a block at a time and added to the run's per-sample sums in that
+# order.
 _GMAX_C = """
 static void rk_flush(int64_t nb, const double* cx, const double* cy, const int64_t* gi, const int64_t* bj,
     const double* seg, double radius, double tau, double* acc) {{
