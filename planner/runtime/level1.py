@@ -219,13 +219,15 @@ def screen_and_refine(run: Run, starts: list[Start], info: dict[str, Any],
 
     The global stage's J1 ranks its coarse profiles only roughly (a profile often refines far below
     its J1, some classes far more than others); a few iterations tell where a start is going at a
-    fraction of a full solve (see docs/decisions.md, 'Screened classes')."""
+    fraction of a full solve (see docs/decisions.md, 'Screened classes').  A solve that converges at
+    J1 = 0 (below the floor of eq. (16)'s epsilon) is a global minimiser and ends the search: the
+    starts after it are not solved (:meth:`planner.runtime.run.Run.ends_search`)."""
     head, tail = starts[: run.options.refine_classes], starts[run.options.refine_classes:]
     both = [(s, None) for s in head] + [(s, SCREEN_ITERATIONS) for s in tail]
-    results: list[Solved] = list(zip(starts, run_tasks(run, "solve_capped", both, progress, "level 1: {}/{} starts"),
-                                     strict=True))
-    info["screened_starts"] = len(tail)
-    refined = len(head)
+    solved = run_tasks(run, "solve_capped", both, progress, "level 1: {}/{} starts", stop=run.ends_search)
+    results: list[Solved] = list(zip(starts[: len(solved)], solved, strict=True))  # the rest: unsolved
+    info["screened_starts"] = max(len(results) - len(head), 0)
+    refined = min(len(results), len(head))
     while True:
         best = _best_finished_solution(results)
         todo = [i for i in _rank_distinct(results) if (sol := results[i][1]) is not None and sol.capped

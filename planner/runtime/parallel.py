@@ -274,13 +274,19 @@ class HelperPool:
 
     # ------------------------------------------------------------------ work
     def map(self, tasks: Mapping[str, TaskFn], task: str, spec: Problem, run: Any, items: Sequence[Any],
-            workers: int, progress: ProgressFn | None = None, label: str = "") -> list[Any]:
+            workers: int, progress: ProgressFn | None = None, label: str = "",
+            stop: Callable[[Any], bool] | None = None) -> list[Any]:
         """``[tasks[task](run, x) for x in items]``, with up to ``workers - 1`` helpers beside the
         calling thread; ``tasks`` is the table the helpers serve, ``spec`` what they rebuild ``run`` from.
 
         The calling thread runs items from the front of the list; a feeder thread per helper
         (waiting, it does not hold the GIL) sends it the next item from the back as soon as it has
-        answered, so a helper never waits for the calling thread to finish its own item."""
+        answered, so a helper never waits for the calling thread to finish its own item.
+
+        ``stop``: a test of a result after which later items are not needed.  The answer is then the
+        results up to and including the first item (in item order) whose result passes it, as in
+        order on one thread: items after the first passing one found so far are not started, and
+        results after the first passing item are dropped (:class:`_Prefix`)."""
         fn = tasks[task]
         out: list[Any] = [None] * len(items)
         helpers = self.lend(min(workers - 1, len(items) - 1))
@@ -288,6 +294,7 @@ class HelperPool:
         lock = threading.Lock()
         redo: list[int] = []
         done = [0]
+        prefix = _Prefix(len(items), stop)
 
         def feed(h: _Helper) -> None:
             while h.alive():
@@ -305,6 +312,7 @@ class HelperPool:
                     if kind == "ok":
                         out[i] = body
                         done[0] += 1
+                        prefix.record(i, body, pending)
                     else:
                         h.run_token = None  # (it may have failed to build the problem: send it again)
                         redo.append(i)
@@ -325,20 +333,23 @@ class HelperPool:
                 out[i] = fn(run, items[i])
                 with lock:
                     done[0] += 1
+                    prefix.record(i, out[i], pending)
                 report()
             for t in feeders:
                 t.join()
-            for i in redo:  # a helper's error: solved again here, where it surfaces if it is one
-                out[i] = fn(run, items[i])
-                done[0] += 1
-                report()
+            for i in sorted(redo):  # a helper's error: solved again here, where it surfaces if it is one
+                if i < prefix.end:
+                    out[i] = fn(run, items[i])
+                    prefix.record(i, out[i], pending)
+                    done[0] += 1
+                    report()
         finally:
             with lock:
                 pending.clear()  # (an exception here: the feeders stop after their current item)
             for t in feeders:
                 t.join()
             self.give_back(helpers)
-        return out
+        return out[: prefix.end]
 
     def submit(self, tasks: Mapping[str, TaskFn], task: str, spec: Problem, run: Any, item: Any) -> Ahead | None:
         """``tasks[task](run, item)`` started on an idle helper now, to be taken later
@@ -354,6 +365,25 @@ class HelperPool:
         if self.on_job is not None:
             self.on_job(h.pid, task)
         return Ahead(self, h, tasks[task], run, item)
+
+
+class _Prefix:
+    """The items a :meth:`HelperPool.map` with a ``stop`` test still needs: ``end`` is one past the
+    first item (in item order) found so far whose result passes ``stop``, or all of them."""
+
+    def __init__(self, n: int, stop: Callable[[Any], bool] | None) -> None:
+        self.end = n
+        self.stop = stop
+
+    def record(self, i: int, result: Any, pending: deque[int]) -> None:
+        """Item ``i``'s ``result``: where it passes ``stop``, the pending items after it are dropped
+        (the caller holds the map's lock)."""
+        if self.stop is None or i >= self.end or not self.stop(result):
+            return
+        self.end = i + 1
+        kept = [j for j in pending if j < self.end]
+        pending.clear()
+        pending.extend(kept)
 
 
 @dataclass(eq=False)

@@ -175,6 +175,12 @@ class Run:
         epsilon (J1 >= 0 everywhere), and feasible."""
         return self.j1(start.controls) <= self.floor and self.feasible(start.controls)
 
+    def ends_search(self, sol: LocalSolution | None) -> bool:
+        """Whether the level-1 solve ``sol`` is a global minimiser that no other start can beat: it
+        converged, feasible, at J1 below the floor of eq. (16)'s epsilon (J1 >= 0 everywhere)."""
+        return (sol is not None and sol.feasible and not sol.capped and sol.status in ("optimal", "acceptable")
+                and sol.J1 <= self.floor)
+
     @property
     def floor(self) -> float:
         """The absolute floor of eq. (16)'s epsilon [J1]: J1 below it is no contact (a tie with 0)."""

@@ -4,7 +4,7 @@ solve, :func:`solve_ahead`; level 2 from the best minimum so far, :class:`Level2
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -51,13 +51,25 @@ TASKS: Mapping[str, TaskFn] = {"solve": solve_to_minimum, "solve_capped": _solve
 
 
 def run_tasks(run: Run, task: str, items: list[Any], progress: ProgressFn | None = None,
-              label: str = "") -> list[Any]:
+              label: str = "", stop: Callable[[Any], bool] | None = None) -> list[Any]:
     """``[TASKS[task](run, x) for x in items]``, on the calling thread and up to
-    ``options.workers - 1`` helper processes (:mod:`planner.runtime.parallel`), in item order."""
+    ``options.workers - 1`` helper processes (:mod:`planner.runtime.parallel`), in item order.
+
+    ``stop``: the results end with the first that passes this test (the later items are not
+    needed), on any number of processes alike (:meth:`planner.runtime.parallel.HelperPool.map`)."""
     if run.helpers and len(items) > 1:
-        return DEFAULT_POOL.map(TASKS, task, run.spec(), run, items, run.options.workers, progress, label)
+        return DEFAULT_POOL.map(TASKS, task, run.spec(), run, items, run.options.workers, progress, label, stop)
     fn = TASKS[task]
-    return map_threads(lambda x: fn(run, x), items, 1, progress, label)
+    if stop is None:
+        return map_threads(lambda x: fn(run, x), items, 1, progress, label)
+    out: list[Any] = []
+    for x in items:
+        out.append(fn(run, x))
+        if progress:
+            progress(label.format(len(out), len(items)))
+        if stop(out[-1]):
+            break
+    return out
 
 
 def solve_ahead(run: Run, warm: list[Start]) -> Ahead | None:

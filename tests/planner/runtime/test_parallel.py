@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from planner import PlannerOptions, load_scenario, plan
+from planner.io.commonroad import import_commonroad
 from planner.result import PlanResult
 from planner.runtime.parallel import DEFAULT_POOL
 
@@ -124,3 +125,19 @@ def test_a_plan_that_raises_gives_its_helper_back(helpers, monkeypatch) -> None:
     lent = DEFAULT_POOL.lend(1)  # ... and it is lent again
     DEFAULT_POOL.give_back(lent)
     assert lent, "the helper of the raising plan was never given back"
+
+
+def test_a_solve_at_j1_zero_ends_the_search_alike_on_one_and_two_processes(helpers) -> None:
+    """OSC_PedestrianCollision-1_1_T-1 with the road as a limit: the first of its four starts converges
+    at J1 = 0, a global minimiser; the others (one runs along the road's edge for seconds) are not
+    solved, and a helper's answers for starts after it are dropped, so both plans are the same."""
+    data = (ROOT / "tests" / "data" / "commonroad" / "OSC_PedestrianCollision-1_1_T-1.xml").read_bytes()
+    sc = import_commonroad(data, name="osc_1", drivable_area="road")
+    alone = plan(sc, options=OPTS[1])
+    both = plan(sc, options=OPTS[2])
+    assert helpers, "the cold plan's starts went to no helper"
+    _same(alone, both)
+    assert alone.status == "optimal"
+    assert alone.J1_level1 <= OPTS[1].epsilon_floor * alone.info["objective_ref"]
+    assert alone.info["global_stage"]["start_classes"] == 4
+    assert [c.status for c in alone.candidates] == ["optimal"]
