@@ -72,9 +72,10 @@ class GlobalStageOptions:
     max_substeps: int = 12
     """M up to which the no-tunnelling rule's M is used as is (as :attr:`PlannerOptions.max_substeps`)."""
     kernel: str = "auto"
-    """Roll-outs and severity sums as compiled C (:mod:`planner.search.global_kernel`, "auto": when a C
-    compiler works) or in numpy ("numpy", or "sx" as :attr:`planner.PlannerOptions.kernel` says for
-    no compiled code); the same numbers up to rounding, the same best profile."""
+    """Roll-outs, severity sums and the road test as compiled C (:mod:`planner.search.global_kernel`,
+    :mod:`planner.search.road_kernel`; "auto": when a C compiler works) or in numpy ("numpy", or
+    "sx" as :attr:`planner.PlannerOptions.kernel` says for no compiled code); the same numbers up to
+    rounding, the same best profile."""
     kernel_cache: str | None = None
     """Cache root of the compiled kernels (:func:`planner.native.cache_dir`; None: ``~/.cache/csplan``)."""
     extra_profiles: np.ndarray | None = field(default=None, compare=False)
@@ -148,8 +149,10 @@ class PlannerOptions:
     """Keep obstacles whose C is 0 in the problem (their slots stay; sweeps over C need that so the
     compiled problem stays the same across the grid); by default they are pruned."""
     kernel: Literal["auto", "sx"] = "auto"
-    """How the severity integrand and its derivatives are evaluated: "auto" compiles C kernels when a
-    C compiler works (faster), "sx" always uses CasADi's SX machine (the same numbers)."""
+    """Compiled code or none: "auto" compiles the severity integrand with its derivatives, the stage
+    QP's condensing and the global stage's kernels (road test included) as C when a C compiler works
+    (faster); "sx" evaluates the integrand on CasADi's SX machine and the rest in numpy (the same
+    numbers up to rounding)."""
     kernel_cache: str | None = None
     """Folder of the compiled kernels (None: ``~/.cache/csplan``); the service sets it from
     ``CSPLAN_CACHE_DIR``."""

@@ -201,8 +201,11 @@ def search_global(run: Run, warm: list[Start], fresh: list[Start], info: dict[st
         found = [sol for _, sol in results if sol is not None and sol.feasible]
         if found:
             lead.start(run, level1_answer(found, run.floor, run.options.regularisation))
-    info["refined_starts"] = len(fresh) + len(screens)
-    results += zip(fresh, run_tasks(run, "solve", fresh, progress, "level 1: {}/{} starts"), strict=True)
+    # a cold plan's start that converges at J1 = 0 ends the search, as in screen_and_refine
+    stop = None if results else run.ends_search
+    solved = run_tasks(run, "solve", fresh, progress, "level 1: {}/{} starts", stop=stop)
+    info["refined_starts"] = len(solved) + len(screens)
+    results += zip(fresh[: len(solved)], solved, strict=True)
     bar = min((m.objective for m in minima(results) if m.feasible), default=math.inf)
     results += zip(screens, run_tasks(run, "screen", [(s, bar) for s in screens]), strict=True)
     return results
@@ -230,6 +233,8 @@ def screen_and_refine(run: Run, starts: list[Start], info: dict[str, Any],
     refined = min(len(results), len(head))
     while True:
         best = _best_finished_solution(results)
+        if best is not None and run.ends_search(best):
+            break
         todo = [i for i in _rank_distinct(results) if (sol := results[i][1]) is not None and sol.capped
                 and worth_finishing(run, sol, best)][:REFINE_BATCH]
         if not todo:

@@ -305,7 +305,8 @@ class HelperPool:
                 if h.send(next(self._jobs), spec, task, items[i]):
                     if self.on_job is not None:
                         self.on_job(h.pid, task)
-                    h.collect(None)
+                    if not prefix.wait(h, i, lock):
+                        return  # not needed after all: the helper is busy until its answer is in (lend)
                 kind, body = h.answer if h.answer is not None else ("error", "no answer")
                 h.job, h.answer = None, None
                 with lock:
@@ -367,6 +368,11 @@ class HelperPool:
         return Ahead(self, h, tasks[task], run, item)
 
 
+STOP_POLL_S = 0.05
+"""How often a helper's feeder, waiting for an answer of a map with a ``stop`` test, looks whether
+the item is still needed [s]."""
+
+
 class _Prefix:
     """The items a :meth:`HelperPool.map` with a ``stop`` test still needs: ``end`` is one past the
     first item (in item order) found so far whose result passes ``stop``, or all of them."""
@@ -374,6 +380,17 @@ class _Prefix:
     def __init__(self, n: int, stop: Callable[[Any], bool] | None) -> None:
         self.end = n
         self.stop = stop
+
+    def wait(self, h: _Helper, i: int, lock: threading.Lock) -> bool:
+        """Wait for helper ``h``'s answer on item ``i``; False, without it, once the item is no longer
+        needed (past :attr:`end`)."""
+        if self.stop is None:
+            return h.collect(None)
+        while not h.collect(STOP_POLL_S):
+            with lock:
+                if i >= self.end:
+                    return False
+        return True
 
     def record(self, i: int, result: Any, pending: deque[int]) -> None:
         """Item ``i``'s ``result``: where it passes ``stop``, the pending items after it are dropped

@@ -176,8 +176,10 @@ class Run:
         return self.j1(start.controls) <= self.floor and self.feasible(start.controls)
 
     def ends_search(self, sol: LocalSolution | None) -> bool:
-        """Whether the level-1 solve ``sol`` is a global minimiser that no other start can beat: it
-        converged, feasible, at J1 below the floor of eq. (16)'s epsilon (J1 >= 0 everywhere)."""
+        """Whether the level-1 solve ``sol`` ends the search: it converged, feasible, at J1 below the
+        floor of eq. (16)'s epsilon, a global minimiser of J1 >= 0 (under either principle: every
+        term is then below the floor).  Another start could only tie with it (by J1 and by the
+        principle's objective), so ties at J1 = 0 go to the start the stage ranks first."""
         return (sol is not None and sol.feasible and not sol.capped and sol.status in ("optimal", "acceptable")
                 and sol.J1 <= self.floor)
 

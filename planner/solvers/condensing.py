@@ -10,10 +10,12 @@ last state), and the lateral rows are ``JL_k Gz_k``.
 
 :class:`Condenser` computes all of it in one call.  The C loop (:data:`_SOURCE`, built by
 :func:`planner.native.c_function`) takes the Hessian and the gradient by the backward recursion of
-the cost-to-go curvature ``P_k`` and gradient ``lam_k`` (N small products instead of N^2: the
-blocks above the diagonal are ``G_k^T S_k`` with a 5 x 2 ``S_k``).  Without a compiler, or with
-``kernel="sx"``, numpy forms the direct products above (:meth:`Condenser._numpy`, the reference
-the tests hold the C to).  Both write the same arrays in place.
+the cost-to-go curvature ``P_k`` and gradient ``lam_k``: O(N^2) work against the direct products'
+O(N^3), since the blocks above the diagonal are ``G_k^T S_k`` with a 5 x 2 ``S_k``.  It reads the
+upper triangle of each stage's Hessian block (the blocks are symmetric, as every Hessian model of
+the stage SQP is).  Without a compiler, or with ``kernel="sx"``, numpy forms the direct products
+above (:meth:`Condenser._numpy`, the reference the tests hold the C to, 1e-12 relative).  Both
+write the same arrays in place.
 """
 
 from __future__ import annotations
@@ -178,12 +180,19 @@ class Condenser:
 
     @property
     def compiled(self) -> bool:
+        """Whether the C loop condenses (else numpy)."""
         return self.fn is not None
 
     def __call__(self, A: np.ndarray, H1: np.ndarray, g1: np.ndarray, gN: np.ndarray, HN: np.ndarray,
                  JL: np.ndarray) -> None:
         """Condense the stage Jacobians ``A`` (n, 5, 7), Hessian blocks ``H1`` (n, 7, 7), gradients ``g1``
         (n, 7), the terminal pose's ``gN`` (4,) and ``HN`` (4, 4), and the lateral rows ``JL`` (n, m, 7)."""
+        n, m = self.n, self.m
+        shapes = {"A": (A.shape, (n, NX, NZ)), "H1": (H1.shape, (n, NZ, NZ)), "g1": (g1.shape, (n, NZ)),
+                  "gN": (gN.shape, (NPOSE,)), "HN": (HN.shape, (NPOSE, NPOSE)), "JL": (JL.shape, (n, m, NZ))}
+        wrong = [f"{name} {got} (want {want})" for name, (got, want) in shapes.items() if got != want]
+        if wrong:
+            raise ValueError("condensing a chain of other sizes: " + ", ".join(wrong))
         if self.fn is None:
             self._numpy(A, H1, g1, gN, HN, JL)
             return

@@ -312,10 +312,11 @@ class StageProblem:
     """The stage-structured local solver for one structure ``key`` (build once, reuse).
 
     ``kernel``: "auto" evaluates the stage functions and condenses the QP as compiled C when a
-    compiler is available, "sx" with CasADi's SX machine and numpy (same numbers); ``kernel_cache`` the cache root
-    (``PlannerOptions.kernel_cache``).  ``hessian``: "pose" (default) or "gn", see the module
-    docstring.  ``curvature_correction`` (off by default): at level 1, scale the model's curvature
-    along every accepted step down to what the change of the exact gradient shows
+    compiler is available, "sx" with CasADi's SX machine and numpy (the same numbers up to
+    rounding); ``kernel_cache`` the cache root (``PlannerOptions.kernel_cache``). ``hessian``:
+    "pose" (default) or "gn", see the module docstring. ``curvature_correction`` (off by default):
+    at level 1, scale the model's curvature along every accepted step down to what the change of the
+    exact gradient shows
     (:meth:`planner.solvers.stage_qp.CondensedQP.secant`); it cuts the iterations where the convexified
     model crawls (a warm re-solve after a small move), but from cold starts it also changes which
     local minimum some seeds reach, so it is not the default (the planner takes it for warm restarts:

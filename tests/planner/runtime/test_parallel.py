@@ -129,8 +129,9 @@ def test_a_plan_that_raises_gives_its_helper_back(helpers, monkeypatch) -> None:
 
 def test_a_solve_at_j1_zero_ends_the_search_alike_on_one_and_two_processes(helpers) -> None:
     """OSC_PedestrianCollision-1_1_T-1 with the road as a limit: the first of its four starts converges
-    at J1 = 0, a global minimiser; the others (one runs along the road's edge for seconds) are not
+    at J1 = 0, a global minimiser; the others (one of them runs along the road's edge) are not
     solved, and a helper's answers for starts after it are dropped, so both plans are the same."""
+    pytest.importorskip("commonroad")
     data = (ROOT / "tests" / "data" / "commonroad" / "OSC_PedestrianCollision-1_1_T-1.xml").read_bytes()
     sc = import_commonroad(data, name="osc_1", drivable_area="road")
     alone = plan(sc, options=OPTS[1])

@@ -18,7 +18,7 @@ from tests.conftest import ROOT, SCENARIOS
 
 DATA = ROOT / "tests" / "data" / "commonroad"
 TOL = 1e-14
-"""[m] absolute: the two agree to the last bit or so (1.1e-16 seen); g is at most FLOOR in size."""
+"""[m] absolute: the two agree to the last bit or so; g is at most FLOOR in size."""
 
 
 def _compiled_road(sc: Scenario, centre: float) -> Road:

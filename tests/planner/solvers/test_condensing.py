@@ -15,6 +15,7 @@ from planner.formulation.transcription import transcribe
 from planner.model.vehicle import NU, NX
 from planner.options import PlannerOptions
 from planner.search.seeds import make_seeds
+from planner.solvers import stage_sqp
 from planner.solvers.condensing import Condenser, condense_kernel
 from planner.solvers.stage_kernel import NPOSE, NZ
 from planner.solvers.stage_sqp import StageProblem
@@ -67,15 +68,17 @@ def test_a_second_call_rewrites_every_output() -> None:
     _assert_same(reused, _condensed(None, 12, 4, second))
 
 
-def test_the_plans_qps_condense_alike_and_the_sqp_reaches_the_same_minimum() -> None:
+def test_the_plans_qps_condense_alike_and_the_sqp_reaches_the_same_minimum(monkeypatch: pytest.MonkeyPatch) -> None:
     sc = load_scenario(SCENARIOS / "scenario2_child.json")
     tr = transcribe(sc, PlannerOptions())
     data = StageData.from_transcription(tr)
     seeds = [s.controls for s in make_seeds(sc, tr.obstacles, 4)]
     compiled = StageProblem(tr.key)
     assert compiled.condense is not None
+    # the same compiled stage functions, the QP condensed in numpy (as without a C compiler)
+    monkeypatch.setattr(stage_sqp, "condense_kernel", lambda *args, **kwargs: None)
     numpy = StageProblem(tr.key)
-    numpy.condense = None  # the same compiled stage functions, the QP condensed in numpy
+    assert numpy.condense is None and all(not ws.qp._condenser.compiled for ws in numpy._workspaces)
     for controls in seeds:
         for level in (1, 2):
             c, _ = compiled.qp_at(data, controls, level, bound=1e3)
@@ -89,3 +92,11 @@ def test_the_plans_qps_condense_alike_and_the_sqp_reaches_the_same_minimum() -> 
     assert sol_c.status == sol_n.status
     assert sol_c.J1 == pytest.approx(sol_n.J1, rel=1e-8, abs=1e-9)
     assert np.abs(sol_c.controls - sol_n.controls).max() < 1e-6
+
+
+def test_a_chain_of_other_sizes_is_refused_before_the_c_reads_it() -> None:
+    A, H1, g1, gN, HN, JL = _random_chain(np.random.default_rng(6), 8, 4)
+    with pytest.raises(ValueError, match=r"JL \(8, 3, 7\) \(want \(8, 4, 7\)\)"):
+        Condenser(8, 4, condense_kernel())(A, H1, g1, gN, HN, JL[:, :3])
+    with pytest.raises(ValueError, match="A"):
+        Condenser(9, 4, condense_kernel())(A, H1, g1, gN, HN, JL)
