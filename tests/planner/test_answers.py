@@ -4,9 +4,12 @@ recorded (``tests/data/answers/record.py``).
 On the machine the answers were recorded on (``record.machine()``: the CPU, the BLAS and its kernels,
 numpy's SIMD code), J1*, J2 and both levels' paths agree to 1e-9.  Another CPU or BLAS rounds
 differently, and a local solver's iterates then part by more than rounding: there the status must be
-the same and J1* the same minimum (to 1e-4 relative, or both below eq. (16)'s floor: no contact, a tie
-with 0).  J2 and the paths are not compared there: level 2 is a local solve of eq. (15) within the
-bound of eq. (16), and other rounding can end it in another local minimum of J2.
+the same and J1* the same minimum (to 1e-3 relative, or both below eq. (16)'s floor: no contact, a tie
+with 0).  Within a class a flat valley can hold KKT points a little apart, and rounding picks one:
+``road_oncoming_narrow``'s long level-1 crawl ends 1.3e-4 apart with the QP condensed in numpy and in
+C; another class is 1e-2 or more away.  J2 and the paths are not compared there: level 2 is a local
+solve of eq. (15) within the bound of eq. (16), and other rounding can end it in another local minimum
+of J2.
 """
 
 from __future__ import annotations
@@ -44,7 +47,7 @@ def test_the_answer_is_the_recorded_one(rel: str) -> None:
             assert np.allclose(got[key], want[key], rtol=1e-9, atol=1e-9), key
     else:
         no_contact = max(got["J1"], want["J1"]) <= got["epsilon_abs"]
-        assert no_contact or got["J1"] == pytest.approx(want["J1"], rel=1e-4, abs=1e-9), "J1"
+        assert no_contact or got["J1"] == pytest.approx(want["J1"], rel=1e-3, abs=1e-9), "J1"
 
 
 def test_every_kept_scenario_file_has_a_recorded_answer() -> None:

@@ -39,15 +39,19 @@ def _is_scenario(path: Path) -> bool:
 def machine() -> str:
     """The floating point the answers were recorded on: the CPU, numpy's BLAS and the kernels it runs
     (``OPENBLAS_CORETYPE`` chooses them where it is set, for numpy's and CasADi's OpenBLAS alike; unset,
-    OpenBLAS picks them for the CPU) and the SIMD code numpy dispatches to on this CPU."""
+    OpenBLAS picks them for the CPU), the SIMD code numpy dispatches to on this CPU, and whether the
+    stage QP is condensed by compiled C or by numpy (no C compiler: other rounding)."""
     import os
 
     import numpy as np
 
+    from planner.solvers.condensing import condense_kernel
+
     blas = np.show_config(mode="dicts").get("Build Dependencies", {}).get("blas", {})  # type: ignore[union-attr]
     cpu = platform.processor() or _cpu_model()
     core = os.environ.get("OPENBLAS_CORETYPE") or "auto"
-    return f"{platform.machine()} {cpu} {blas.get('name', '?')} {blas.get('version', '?')} {core} {_simd()}"
+    qp = "condensing-c" if condense_kernel() is not None else "condensing-numpy"
+    return f"{platform.machine()} {cpu} {blas.get('name', '?')} {blas.get('version', '?')} {core} {_simd()} {qp}"
 
 
 def _simd() -> str:
