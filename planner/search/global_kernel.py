@@ -42,6 +42,7 @@ from __future__ import annotations
 import ctypes
 import functools
 import threading
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -117,6 +118,17 @@ def c_operations(suffix: str) -> tuple[dict[int, str], dict[int, str]]:
 _UNARY, _BINARY = c_operations("f")
 
 
+def vector_operation(f: ca.Function, op: int, arg: Sequence[int], unary: dict[int, str],
+                     binary: dict[int, str]) -> str:
+    """The C of ``f``'s unary or binary SX operation ``op`` (the tables of :func:`c_operations`) on
+    the work slots ``arg`` of a block's item ``i``; an operation neither table has is refused."""
+    if op in unary:
+        return unary[op].format(f"w{arg[0]}[i]")
+    if op in binary:
+        return binary[op].format(f"w{arg[0]}[i]", f"w{arg[1]}[i]")
+    raise ValueError(f"operation {op} of {f.name()} has no vector form")
+
+
 def _vector_source(f: ca.Function, name: str) -> str:
     """C of the severity function ``f`` (:func:`severity_function`) on a block of triples, in single
     precision: each of its SX instructions becomes a loop over the block (the compiler vectorises
@@ -146,12 +158,8 @@ def _vector_source(f: ca.Function, name: str) -> str:
             expr = f"pose[{NPOSE} * fi[i] + {4 if op == ca.OP_COS else 5}]"
         elif op == ca.OP_CONST:
             expr = f"(float){f.instruction_constant(k)!r}"
-        elif op in _UNARY:
-            expr = _UNARY[op].format(f"w{arg[0]}[i]")
-        elif op in _BINARY:
-            expr = _BINARY[op].format(f"w{arg[0]}[i]", f"w{arg[1]}[i]")
         else:
-            raise ValueError(f"operation {op} of {f.name()} has no vector form")
+            expr = vector_operation(f, op, arg, _UNARY, _BINARY)
         heading.discard(out[0])
         if op == ca.OP_INPUT and arg == [0, 2]:
             heading.add(out[0])

@@ -39,7 +39,7 @@ import numpy as np
 
 from planner import native as _kernel
 from planner.model.drivable import segment_term_of, smooth_max_of
-from planner.search.global_kernel import NPOSE, c_operations
+from planner.search.global_kernel import NPOSE, c_operations, vector_operation
 
 _VEC = 256
 """(sample, segment) items per block of the vectorised term (its work arrays stay in the L1 cache)."""
@@ -75,12 +75,8 @@ def _block_source(f: ca.Function, name: str, params: str, inputs: Callable[[int,
             expr = inputs(arg[0], arg[1])
         elif op == ca.OP_CONST:
             expr = repr(float(f.instruction_constant(k)))
-        elif op in _UNARY:
-            expr = _UNARY[op].format(f"w{arg[0]}[i]")
-        elif op in _BINARY:
-            expr = _BINARY[op].format(f"w{arg[0]}[i]", f"w{arg[1]}[i]")
         else:
-            raise ValueError(f"operation {op} of {f.name()} has no vector form")
+            expr = vector_operation(f, op, arg, _UNARY, _BINARY)
         lines.append(f"for (i = 0; i < m; ++i) w{out[0]}[i] = {expr};")
     work = ", ".join(f"w{j}[{_VEC}]" for j in range(f.sz_w()))
     body = "\n  ".join(lines)
