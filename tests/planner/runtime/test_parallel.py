@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import os
 import signal
-import time
 from pathlib import Path
 
 import numpy as np
@@ -144,16 +143,8 @@ def test_a_solve_at_j1_zero_ends_the_search_alike_on_one_and_two_processes(helpe
     assert alone.info["global_stage"]["start_classes"] == 4
     assert [c.status for c in alone.candidates] == ["optimal"]
     # the helper left to finish a start no longer needed is lent again once its answer is in
-    assert _lent_again(timeout_s=120.0), "the helper stayed busy after its abandoned start"
-
-
-def _lent_again(timeout_s: float) -> bool:
-    """Whether a helper of the default pool can be lent (all its jobs answered) within ``timeout_s``."""
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        got = DEFAULT_POOL.lend(1)
-        if got:
-            DEFAULT_POOL.give_back(got)
-            return True
-        time.sleep(0.05)
-    return False
+    for h in DEFAULT_POOL.helpers:
+        assert h.collect(None)  # waits for the abandoned start's answer
+    lent = DEFAULT_POOL.lend(1)
+    assert lent, "the helper stayed busy after its abandoned start was answered"
+    DEFAULT_POOL.give_back(lent)
