@@ -156,6 +156,10 @@ def condense_kernel(kernel: str = "auto", root: str | None = None) -> Any:
                               root, flags=("-O3", "-ffp-contract=off"))
 
 
+_INPUTS = ("A", "H1", "g1", "gN", "HN", "JL")
+"""The names of :meth:`Condenser.__call__`'s inputs, in order."""
+
+
 class Condenser:
     """The condensing of an ``n``-stage, ``m``-substep chain into arrays it owns and rewrites per call:
     ``gx`` dx_k/du (n + 1, 5, 2N), ``gz`` dz_k/du (n, 7, 2N), ``g`` (2N,), ``h`` (2N, 2N) and the lateral
@@ -171,6 +175,7 @@ class Condenser:
         self.g = np.zeros(nu)
         self.h = np.zeros((nu, nu))
         self.lateral = np.zeros((n * m, nu))
+        self._shapes = ((n, NX, NZ), (n, NZ, NZ), (n, NZ), (NPOSE,), (NPOSE, NPOSE), (n, m, NZ))  # as _INPUTS
         # numpy's views of the recursion: the columns of u_0..u_{k-1} at k and k + 1, and G_{1..n} by
         # stage and control block (its [k, :, k] are the blocks dx_{k+1}/du_k)
         self._src = [self.gx[k, :, :NU * k] for k in range(n)]
@@ -187,11 +192,9 @@ class Condenser:
                  JL: np.ndarray) -> None:
         """Condense the stage Jacobians ``A`` (n, 5, 7), Hessian blocks ``H1`` (n, 7, 7), gradients ``g1``
         (n, 7), the terminal pose's ``gN`` (4,) and ``HN`` (4, 4), and the lateral rows ``JL`` (n, m, 7)."""
-        n, m = self.n, self.m
-        shapes = {"A": (A.shape, (n, NX, NZ)), "H1": (H1.shape, (n, NZ, NZ)), "g1": (g1.shape, (n, NZ)),
-                  "gN": (gN.shape, (NPOSE,)), "HN": (HN.shape, (NPOSE, NPOSE)), "JL": (JL.shape, (n, m, NZ))}
-        wrong = [f"{name} {got} (want {want})" for name, (got, want) in shapes.items() if got != want]
-        if wrong:
+        got = (A.shape, H1.shape, g1.shape, gN.shape, HN.shape, JL.shape)
+        if got != self._shapes:
+            wrong = [f"{name} {g} (want {w})" for name, g, w in zip(_INPUTS, got, self._shapes, strict=True) if g != w]
             raise ValueError("condensing a chain of other sizes: " + ", ".join(wrong))
         if self.fn is None:
             self._numpy(A, H1, g1, gN, HN, JL)
