@@ -4,6 +4,9 @@ which scene is loaded, with its description."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+
 import viser
 
 from app.designer.library_news import WatchedLibrary
@@ -89,21 +92,29 @@ def test_a_name_is_required_and_must_tell_new_scenarios_apart(server: viser.Vise
         h.close()
 
 
-def test_a_save_in_one_tab_refreshes_the_list_of_every_other(server: viser.ViserServer, scn1: Scenario) -> None:
+@contextmanager
+def _two_tabs_after_a_save(server: viser.ViserServer, scn1: Scenario
+                           ) -> Iterator[tuple[LibraryPanel, Harness, LibraryPanel, str]]:
+    """Two tabs of one library on scenario 1, the first having saved "A's version" as a new scenario:
+    the first's Library panel, the second tab and its panel, the new id; both closed after."""
     library = WatchedLibrary(FileLibrary(SCENARIOS))
     a, a_lib = _tab(server, library, scn1, ("scenario1", 1, True))
     b, b_lib = _tab(server, library, scn1, ("scenario1", 1, True))
     try:
-        sid = _named_save(a, a_lib, "A's version")
+        yield a_lib, b, b_lib, _named_save(a, a_lib, "A's version")
+    finally:
+        a.close()
+        b.close()
+
+
+def test_a_save_in_one_tab_refreshes_the_list_of_every_other(server: viser.ViserServer, scn1: Scenario) -> None:
+    with _two_tabs_after_a_save(server, scn1) as (a_lib, b, b_lib, sid):
         assert "library" in b.dirty  # marked by the save, drawn by b's own render thread
         b.render()
         assert b_lib._entries.get("A's version · rev 1") == sid
         a_lib._save_over()
         b.render()
         assert b_lib._entries.get("A's version · rev 2") == sid and "A's version · rev 1" not in b_lib._entries
-    finally:
-        a.close()
-        b.close()
 
 
 def test_alike_names_are_told_apart_by_id(server: viser.ViserServer, scn1: Scenario) -> None:
@@ -162,16 +173,9 @@ def test_on_an_open_server_a_scenario_without_owner_is_anybodys_and_an_owned_one
 
 
 def test_a_save_elsewhere_keeps_this_tabs_choice_in_the_list(server: viser.ViserServer, scn1: Scenario) -> None:
-    library = WatchedLibrary(FileLibrary(SCENARIOS))
-    a, a_lib = _tab(server, library, scn1, ("scenario1", 1, True))
-    b, b_lib = _tab(server, library, scn1, ("scenario1", 1, True))
-    try:
-        sid = _named_save(a, a_lib, "A's version")
+    with _two_tabs_after_a_save(server, scn1) as (a_lib, b, b_lib, sid):
         b.render()
         set_value(b_lib.library, next(k for k, v in b_lib._entries.items() if v == sid))  # chosen, not loaded
         a_lib._save_over()  # its label now says rev 2
         b.render()
         assert b_lib._entries[str(b_lib.library.value)] == sid and str(b_lib.library.value).endswith("rev 2")
-    finally:
-        a.close()
-        b.close()

@@ -5,6 +5,7 @@ the path stayed, over which values of the edited constant it stays."""
 from __future__ import annotations
 
 from collections.abc import Iterator
+from contextlib import contextmanager
 
 import numpy as np
 import pytest
@@ -37,13 +38,22 @@ def _said(panel: ChangePanel) -> str:
     return view(panel.line.content).text
 
 
-def test_an_edit_that_cannot_change_the_answer_says_so_and_over_which_values(
-        server: viser.ViserServer, planner: LocalPlanner) -> None:
-    """The workshop's finding: the pedestrians' C from 40 to 5 in scenario 2; the car hits static_car_3 anyway."""
-    h = Harness(server, planner, load_scenario(SCENARIOS / "scenario2.json"))
+@contextmanager
+def _change_tab(server: viser.ViserServer, planner: LocalPlanner, name: str) -> Iterator[tuple[Harness, ChangePanel]]:
+    """A tab on ``scenarios/<name>.json`` with its What-changed panel, its first plan shown; closed after."""
+    h = Harness(server, planner, load_scenario(SCENARIOS / f"{name}.json"))
     panel: ChangePanel = h.add(ChangePanel(h.ctx))
     try:
         h.show_plan()
+        yield h, panel
+    finally:
+        h.close()
+
+
+def test_an_edit_that_cannot_change_the_answer_says_so_and_over_which_values(
+        server: viser.ViserServer, planner: LocalPlanner) -> None:
+    """The workshop's finding: the pedestrians' C from 40 to 5 in scenario 2; the car hits static_car_3 anyway."""
+    with _change_tab(server, planner, "scenario2") as (h, panel):
         assert h.session.set_severity("pedestrian", 5.0).ok
         h.show_plan()
         h.until(lambda: "from 0 to 200" in _said(panel))
@@ -52,16 +62,11 @@ def test_an_edit_that_cannot_change_the_answer_says_so_and_over_which_values(
         assert "static_car_3 takes 100 % of the harm" in said
         assert "the car hurts static_car_3 most at every value of the C of every pedestrian tried from 0 to 200" in said
         assert panel._ghost_node is None or not panel._ghost_node.visible  # nothing moved: no old path
-    finally:
-        h.close()
 
 
 def test_an_edit_that_moves_the_path_shows_the_old_one_and_the_new_shares(
         server: viser.ViserServer, planner: LocalPlanner) -> None:
-    h = Harness(server, planner, load_scenario(SCENARIOS / "scenario2.json"))
-    panel: ChangePanel = h.add(ChangePanel(h.ctx))
-    try:
-        h.show_plan()
+    with _change_tab(server, planner, "scenario2") as (h, panel):
         before = h.replanner.state.result
         assert h.session.set_severity("car", 0.0).ok  # a car costs nothing now: the path takes it
         h.show_plan()
@@ -72,15 +77,10 @@ def test_an_edit_that_moves_the_path_shows_the_old_one_and_the_new_shares(
         node = panel._ghost_node
         assert node is not None and node.visible
         assert before is not None and np.allclose(node.points, ghost_points(before))  # the path before the edit
-    finally:
-        h.close()
 
 
 def test_a_first_plan_and_another_scene_are_not_explained(server: viser.ViserServer, planner: LocalPlanner) -> None:
-    h = Harness(server, planner, load_scenario(SCENARIOS / "scenario1.json"))
-    panel: ChangePanel = h.add(ChangePanel(h.ctx))
-    try:
-        h.show_plan()
+    with _change_tab(server, planner, "scenario1") as (h, panel):
         h.until(lambda: panel.explained == 1)  # the worker has seen the first plan
         assert _said(panel) == ""
         assert h.session.set_severity("pedestrian", 5.0).ok  # (an edit of this scene is explained)
@@ -90,8 +90,6 @@ def test_a_first_plan_and_another_scene_are_not_explained(server: viser.ViserSer
         h.show_plan()
         h.until(lambda: panel.explained == 3)
         assert _said(panel) == ""  # another scene: nothing to set it beside
-    finally:
-        h.close()
 
 
 def test_the_edited_constant_is_found_only_when_one_constant_changed(scn1: Scenario) -> None:
@@ -137,10 +135,7 @@ def test_a_rename_during_the_walk_does_not_leave_the_line_checking(
         server: viser.ViserServer, planner: LocalPlanner) -> None:
     """A save under a new name renames the working copy (an edit, a plan): the walk of the C edited
     just before goes on and says its range."""
-    h = Harness(server, planner, load_scenario(SCENARIOS / "scenario2.json"))
-    panel: ChangePanel = h.add(ChangePanel(h.ctx))
-    try:
-        h.show_plan()
+    with _change_tab(server, planner, "scenario2") as (h, panel):
         assert h.session.set_severity("pedestrian", 5.0).ok
         h.show_plan()
         h.until(lambda: "Checking" in _said(panel) or "from 0 to 200" in _said(panel))
@@ -149,16 +144,11 @@ def test_a_rename_during_the_walk_does_not_leave_the_line_checking(
         h.until(lambda: "from 0 to 200" in _said(panel))
         h.until(lambda: panel.explained == 3)
         assert "Checking" not in _said(panel)
-    finally:
-        h.close()
 
 
 def test_an_edit_during_the_walk_stops_it_and_is_explained_itself(
         server: viser.ViserServer, planner: LocalPlanner) -> None:
-    h = Harness(server, planner, load_scenario(SCENARIOS / "scenario2.json"))
-    panel: ChangePanel = h.add(ChangePanel(h.ctx))
-    try:
-        h.show_plan()
+    with _change_tab(server, planner, "scenario2") as (h, panel):
         assert h.session.set_severity("pedestrian", 5.0).ok
         h.show_plan()
         h.until(lambda: "What changed" in _said(panel))
@@ -167,5 +157,3 @@ def test_an_edit_during_the_walk_stops_it_and_is_explained_itself(
         h.until(lambda: "moved the path" in _said(panel))
         h.until(lambda: panel.explained == 3)
         assert "the C of every pedestrian" not in _said(panel)  # no range of the walk before is said over it
-    finally:
-        h.close()
