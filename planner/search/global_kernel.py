@@ -42,7 +42,6 @@ from __future__ import annotations
 import ctypes
 import functools
 import threading
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -51,6 +50,7 @@ import casadi as ca
 import numpy as np
 
 from planner import native as _kernel
+from planner.codegen import c_operations, vector_operation
 from planner.model.severity import SHAPE_ELLIPSE, SHAPE_RECTANGLE, obstacle_severity
 from planner.model.vehicle import NU, NX, dynamics, rk4_step
 
@@ -98,35 +98,7 @@ _VEC = 256  # triples per block of the vectorised severity (its work arrays stay
 NPOSE = 6  # a sample's ego pose as stored for the kernels: x, y, heading, speed, cos and sin of the heading
 
 
-def c_operations(suffix: str) -> tuple[dict[int, str], dict[int, str]]:
-    """The C of CasADi's SX operations (unary, binary; ``{0}``, ``{1}`` their operands) in one
-    precision: ``suffix`` "f" single (``expf``, ``1.0f``), "" double (``exp``, ``1.0``)."""
-    one = f"1.0{suffix}"
-    unary = {ca.OP_NEG: "-{0}", ca.OP_SQ: "{0} * {0}", ca.OP_TWICE: "{0} + {0}", ca.OP_ASSIGN: "{0}",
-             ca.OP_INV: one + " / {0}",
-             **{op: f"{fn}{suffix}({{0}})" for op, fn in ((ca.OP_EXP, "exp"), (ca.OP_LOG, "log"),
-                                                           (ca.OP_SQRT, "sqrt"), (ca.OP_SIN, "sin"),
-                                                           (ca.OP_COS, "cos"), (ca.OP_TAN, "tan"),
-                                                           (ca.OP_FABS, "fabs"))}}
-    binary = {ca.OP_ADD: "{0} + {1}", ca.OP_SUB: "{0} - {1}", ca.OP_MUL: "{0} * {1}", ca.OP_DIV: "{0} / {1}",
-              # numpy's maximum and minimum (NaN first), as selections the compiler vectorises (fmax is a call)
-              ca.OP_FMAX: "({0} >= {1} || {0} != {0}) ? {0} : {1}",
-              ca.OP_FMIN: "({0} <= {1} || {0} != {0}) ? {0} : {1}"}
-    return unary, binary
-
-
 _UNARY, _BINARY = c_operations("f")
-
-
-def vector_operation(f: ca.Function, op: int, arg: Sequence[int], unary: dict[int, str],
-                     binary: dict[int, str]) -> str:
-    """The C of ``f``'s unary or binary SX operation ``op`` (the tables of :func:`c_operations`) on
-    the work slots ``arg`` of a block's item ``i``; an operation neither table has is refused."""
-    if op in unary:
-        return unary[op].format(f"w{arg[0]}[i]")
-    if op in binary:
-        return binary[op].format(f"w{arg[0]}[i]", f"w{arg[1]}[i]")
-    raise ValueError(f"operation {op} of {f.name()} has no vector form")
 
 
 def _vector_source(f: ca.Function, name: str) -> str:

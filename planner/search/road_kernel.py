@@ -9,7 +9,7 @@ formulas written once in :mod:`planner.model.drivable`, the route of the severit
 * the per-(sample, segment) term :func:`planner.model.drivable.segment_term_of` and the smooth
   maximum :func:`planner.model.drivable.smooth_max_of` are SX graphs (:func:`term_function`,
   :func:`smooth_function`), each turned into one loop per instruction over a block of items
-  (:func:`_block_source`, the operations of :func:`planner.search.global_kernel.c_operations`), in
+  (:func:`planner.codegen.block_source`), in
   double precision like the numpy code;
 * the pruning is one C loop over the numpy code's tests: each run of ``chunk`` samples of a path
   whose box of the pruning point (single precision, grown by the discs' spread, the numpy code's
@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import ctypes
 import functools
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -38,12 +37,12 @@ import casadi as ca
 import numpy as np
 
 from planner import native as _kernel
+from planner.codegen import block_source
 from planner.model.drivable import segment_term_of, smooth_max_of
-from planner.search.global_kernel import NPOSE, c_operations, vector_operation
+from planner.search.global_kernel import NPOSE
 
 _VEC = 256
 """(sample, segment) items per block of the vectorised term (its work arrays stay in the L1 cache)."""
-_UNARY, _BINARY = c_operations("")
 
 
 def term_function() -> ca.Function:
@@ -58,35 +57,6 @@ def smooth_function() -> ca.Function:
     """:func:`planner.model.drivable.smooth_max_of` of one sum of terms: inputs the sum, the smoothing."""
     t, tau = ca.SX.sym("t"), ca.SX.sym("tau")
     return ca.Function("rk_smooth", [t, tau], [ca.cse(smooth_max_of(t, tau))])
-
-
-def _block_source(f: ca.Function, name: str, params: str, inputs: Callable[[int, int], str]) -> str:
-    """C of the SX function ``f`` on a block of ``m`` items in double precision: each instruction a
-    loop over the block; ``inputs(j, nz)`` the C expression of entry ``nz`` of input ``j`` for item
-    ``i``, ``params`` the C parameters those expressions read (after ``int64_t m``; the result is
-    ``out``)."""
-    lines = []
-    for k in range(f.n_instructions()):
-        op, out, arg = f.instruction_id(k), f.instruction_output(k), f.instruction_input(k)
-        if op == ca.OP_OUTPUT:
-            lines.append(f"for (i = 0; i < m; ++i) out[i] = w{arg[0]}[i];")
-            continue
-        if op == ca.OP_INPUT:
-            expr = inputs(arg[0], arg[1])
-        elif op == ca.OP_CONST:
-            expr = repr(float(f.instruction_constant(k)))
-        else:
-            expr = vector_operation(f, op, arg, _UNARY, _BINARY)
-        lines.append(f"for (i = 0; i < m; ++i) w{out[0]}[i] = {expr};")
-    work = ", ".join(f"w{j}[{_VEC}]" for j in range(f.sz_w()))
-    body = "\n  ".join(lines)
-    return f"""
-static void {name}(int64_t m, {params}, double* out) {{
-  double {work};
-  int64_t i;
-  {body}
-}}
-"""
 
 
 def _term_input(i: int, nz: int) -> str:
@@ -168,10 +138,10 @@ void rk_gmax(int64_t n_p, int64_t n_c, int64_t chunk, const float* box, const in
 
 def _source() -> str:
     head = "#include <stdint.h>\n#include <math.h>\n"
-    term = _block_source(term_function(), "rk_vterm", "const double* cx, const double* cy, const int64_t* gi, "
-                         "const double* seg, double radius, double tau", _term_input)
-    smooth = _block_source(smooth_function(), "rk_vsmooth", "const double* t, double tau",
-                           lambda i, nz: "t[i]" if i == 0 else "tau")
+    term = block_source(term_function(), "rk_vterm", "const double* cx, const double* cy, const int64_t* gi, "
+                        "const double* seg, double radius, double tau", _term_input, _VEC)
+    smooth = block_source(smooth_function(), "rk_vsmooth", "const double* t, double tau",
+                          lambda i, nz: "t[i]" if i == 0 else "tau", _VEC)
     return head + term + smooth + _GMAX_C.format(vec=_VEC, npose=NPOSE)
 
 

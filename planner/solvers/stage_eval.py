@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -23,6 +24,7 @@ from planner.model.vehicle import NX
 from planner.solvers._buffers import BlockCall, FunctionCall
 from planner.solvers.stage_kernel import NPOSE, NZ, PAIR_IN, StageFunctions
 from planner.solvers.stage_road import RoadCall, RoadGeometry, near_road, signed_rows
+from planner.solvers.stage_road_kernel import RoadKernel
 
 PRUNE_REACH = 36.0 ** 0.25
 """exp(-(e/d)^4) < 2.4e-16 once e > d * 36^(1/4): beyond that reach a slot adds cs^2 < 6e-32 C^2 V_r^2
@@ -101,8 +103,8 @@ class StageEvaluation:
     """:meth:`planner.solvers.stage_sqp.StageProblem.evaluate`: states (N + 1, 5), J1 [C^2 m^2/s^2 s],
     lateral excess [m/s^2]; ``poses`` (NM + 1, 4) the sample poses, ``road_excess`` the largest
     smooth road row ``g`` (:mod:`planner.model.drivable`, > 0 where a body disc leaves the road;
-    -inf without a road or where the evaluation left the rows out,
-    :data:`planner.solvers.stage_road.ROAD_FAR` where every row is below ``-ROAD_MARGIN``);
+    -inf without a road or where the evaluation left the rows out; where every row is below
+    ``-ROAD_MARGIN`` some value below it, :data:`planner.solvers.stage_road.ROAD_FAR` with the SX rows);
     ``terms`` each obstacle's J1_i."""
 
     states: np.ndarray
@@ -237,9 +239,12 @@ class Evaluator:
 
     ``hessian``: "pose" takes the exact 4 x 4 pose Hessian of each sample's cost with its negative
     eigenvalues clipped, "gn" the Gauss–Newton ``2 w R^T R`` (see :mod:`planner.solvers.stage_sqp`).
+    ``road_kernel``: the compiled road rows (:func:`planner.solvers.stage_road_kernel.road_rows_kernel`);
+    without it, or with the SX stage functions, the road rows are the stage functions'
+    (:class:`planner.solvers.stage_road.RoadCall`).
     """
 
-    def __init__(self, functions: StageFunctions, key: ProblemKey, hessian: str) -> None:
+    def __init__(self, functions: StageFunctions, key: ProblemKey, hessian: str, road_kernel: Any = None) -> None:
         fs = functions
         self.key = key
         self.hessian = hessian
@@ -251,8 +256,10 @@ class Evaluator:
             for i, count in enumerate((key.n_ellipse, key.n_rect))
         )
         self.psd = BlockCall((fs.psd,), nm1)
-        self.road: RoadCall | None = None
-        if fs.road_sample is not None and fs.road_stage is not None and fs.road_pose is not None:
+        self.road: RoadCall | RoadKernel | None = None
+        if road_kernel is not None and fs.compiled and fs.road_sensitivity is not None:
+            self.road = RoadKernel(road_kernel, fs.road_sensitivity, key.steps, key.substeps, key.n_discs)
+        elif fs.road_sample is not None and fs.road_stage is not None and fs.road_pose is not None:
             self.road = RoadCall(fs.road_sample, fs.road_stage, fs.road_pose, key, fs.road_near)
 
     def clip(self, h: np.ndarray) -> np.ndarray:
@@ -288,7 +295,8 @@ class Evaluator:
             # -ROAD_MARGIN: they bind nowhere and are kept as ROAD_FAR); sample 0 is the fixed start
             off = inputs.outside(P)
             whole = np.asarray(off.any(axis=1))
-            g = self.road.samples(inputs.drivable, P, inputs.near_road(P) | whole, whole)
+            assert inputs.road_geometry is not None
+            g = self.road.values(inputs.drivable, inputs.road_geometry, P, whole)
             road, scale = signed_rows(g, off, float(inputs.drivable[0]))
             viol += float(np.sum(np.maximum(road[1:], 0.0)))
         if level == 2:
@@ -326,7 +334,9 @@ class Evaluator:
         JR = JRN = None
         if self.road is not None and pt.road is not None:
             whole = None if pt.road_scale is None else np.asarray((pt.road_scale != 1.0).any(axis=1))
-            JR, JRN = self.road.jacobians(inputs.drivable, inputs.glob, pt.X, pt.U, pt.poses, pt.road, whole)
+            assert inputs.road_geometry is not None
+            JR, JRN = self.road.jacobians(inputs.drivable, inputs.road_geometry, inputs.glob, pt.X, pt.U,
+                                          pt.poses, pt.road, whole)
             if pt.road_scale is not None:  # the signed rows' Jacobians (a row off the road pulls back)
                 JR *= pt.road_scale[:-1].reshape(n, -1)[:, :, None]
                 JRN *= pt.road_scale[-1][:, None]

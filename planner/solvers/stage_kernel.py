@@ -28,7 +28,9 @@ near the path, not with the slots of the problem.  The functions:
   evaluates them only at the samples and stages near the road's edge): the road rows ``g <= 0`` of
   :func:`planner.model.drivable.g_of_parameters` (one per body disc) at sample poses, and their
   Jacobians in ``(x_k, u_k)`` through the pose sensitivities (:func:`road_functions` are the same
-  rows for a whole roll-out at once, the reference of the tests).
+  rows for a whole roll-out at once, the reference of the tests); and ``road_sensitivity``, the
+  samples' pose sensitivities of a stage, with which the compiled road rows of
+  :mod:`planner.solvers.stage_road_kernel` get their Jacobians.
 
 None depends on the obstacles' count: one library per (N, M, footprint points).
 :func:`stage_functions` compiles them with :func:`planner.native._build` (cached on disk by source
@@ -328,6 +330,19 @@ def _road_rows_mapped(pose: Any, block: Any, n_discs: int, n_segments: int) -> A
     return ca.vertcat(*rows)
 
 
+def pose_sensitivity_function(substeps: int, block: int = BLOCK) -> ca.Function:
+    """``(z[7 x B], glob[3]) -> P[28 M x B]``: the pose sensitivities ``d pose_i / d z`` of a stage's M
+    sub-step starts (:func:`dynamics_functions`, a (4 M) x 7 matrix, column-major), mapped over
+    ``block`` stages; the compiled road rows' Jacobians (:mod:`planner.solvers.stage_road_kernel`)
+    are the rows' pose gradients times them."""
+    _, d1 = dynamics_functions(substeps)
+    z = ca.SX.sym("z", NZ)
+    glob = ca.SX.sym("glob", NGLOB)
+    _, _, _, p, _, _ = d1(z[:NX], z[NX:], glob)
+    one = ca.Function("stg_psens", [z, glob], [ca.densify(ca.vec(p))])
+    return one.map("stg_psens_map", "serial", block, [1], [])
+
+
 ROAD_NEAR_SLOTS = 24
 """Segment slots of the near-road functions (:attr:`StageFunctions.road_near`): the rows of a few
 samples or stages are evaluated with only the boundary segments within reach of them."""
@@ -398,9 +413,12 @@ class StageFunctions:
     road_near: tuple[ca.Function, ...] = ()
     """``(sample, stage)`` of :func:`road_block_functions` with :data:`ROAD_NEAR_SLOTS` slots over
     :data:`ROAD_BLOCK` columns, when the key has more slots than that (else empty)."""
+    road_sensitivity: ca.Function | None = None
+    """:func:`pose_sensitivity_function` when the key has drivable-area segment slots."""
 
     def all(self) -> list[ca.Function]:
-        road = [f for f in (self.road_sample, self.road_stage, self.road_pose, *self.road_near) if f is not None]
+        road = [f for f in (self.road_sample, self.road_stage, self.road_pose, *self.road_near,
+                            self.road_sensitivity) if f is not None]
         return [self.roll, self.linearise, *self.pair_value, *self.pair_exact, *self.pair_gn, self.psd, *road]
 
 
@@ -435,8 +453,9 @@ def _assemble(key: ProblemKey) -> StageFunctions:
     near: tuple[ca.Function, ...] = ()
     if key.n_segments > ROAD_NEAR_SLOTS:
         near = road_block_functions(key, ROAD_NEAR_SLOTS, ROAD_BLOCK, "_near")[:2]
+    sens = pose_sensitivity_function(m) if key.n_segments > 0 else None
     return StageFunctions(roll, lin, mapped(0), mapped(1), mapped(2), psd, compiled=False, road_sample=road[0],
-                          road_stage=road[1], road_pose=road[2], road_near=near)
+                          road_stage=road[1], road_pose=road[2], road_near=near, road_sensitivity=sens)
 
 
 def full_functions(key: ProblemKey) -> tuple[ca.Function, ca.Function]:
@@ -511,6 +530,7 @@ def stage_functions(key: ProblemKey, kernel: str = "auto", root: str | Path | No
                         road_stage=None if sym.road_stage is None else ext(sym.road_stage),
                         road_pose=None if sym.road_pose is None else ext(sym.road_pose),
                         road_near=tuple(ext(f) for f in sym.road_near),
+                        road_sensitivity=None if sym.road_sensitivity is None else ext(sym.road_sensitivity),
                     )
             except Exception as err:  # noqa: BLE001 - a broken library or cache must not stop a solve
                 _kernel.log.warning("stage kernel not compiled (%s): using CasADi's SX machine", str(err)[:200])

@@ -2,11 +2,12 @@
 at the samples 1..NM, evaluated only near the road's edge or off the road, and their condensed rows
 in the QP.
 
-The rows are compiled with the stage functions (:func:`planner.solvers.stage_kernel.road_block_functions`)
-and signed by each disc's side (:func:`signed_rows`).  They count in the merit's violation (a trial
-step that leaves the road is backtracked) and, where a step can make them bind (above
-``-ROAD_MARGIN``), in the QP (:mod:`planner.solvers.stage_qp`): per stage and disc the sample with
-the largest row (:func:`road_rows`).
+The rows are compiled with the stage functions (:func:`planner.solvers.stage_kernel.road_block_functions`,
+evaluated by :class:`RoadCall`) or, where a C compiler works, by the C loop of
+:mod:`planner.solvers.stage_road_kernel`, and signed by each disc's side (:func:`signed_rows`).
+They count in the merit's violation (a trial step that leaves the road is backtracked) and, where
+a step can make them bind (above ``-ROAD_MARGIN``), in the QP (:mod:`planner.solvers.stage_qp`):
+per stage and disc the sample with the largest row (:func:`qp_road_selection`, :func:`road_rows`).
 """
 
 from __future__ import annotations
@@ -139,6 +140,13 @@ class RoadCall:
         g = -(-idx.size // width)
         return np.concatenate([idx, np.full(g * width - idx.size, idx[-1])]).reshape(g, width)
 
+    def values(self, drivable: np.ndarray, geometry: RoadGeometry, poses: np.ndarray,
+               whole: np.ndarray | None = None) -> np.ndarray:
+        """(NM + 1, K) rows at ``poses``: evaluated where :func:`near_road` or ``whole`` (a sample with a
+        disc off the road, with all segments), :data:`ROAD_FAR` elsewhere."""
+        near = near_road(geometry, poses)
+        return self.samples(drivable, poses, near if whole is None else near | whole, whole)
+
     def samples(self, drivable: np.ndarray, poses: np.ndarray, near: np.ndarray,
                 whole: np.ndarray | None = None) -> np.ndarray:
         """(NM + 1, K) rows at ``poses`` of the block ``drivable``: evaluated where ``near``,
@@ -165,8 +173,8 @@ class RoadCall:
             out[part] = use.run(0, part.size)
         return out
 
-    def jacobians(self, drivable: np.ndarray, glob: np.ndarray, X: np.ndarray, U: np.ndarray,
-                  poses: np.ndarray | None, road: np.ndarray, whole: np.ndarray | None = None
+    def jacobians(self, drivable: np.ndarray, geometry: RoadGeometry, glob: np.ndarray, X: np.ndarray,
+                  U: np.ndarray, poses: np.ndarray | None, road: np.ndarray, whole: np.ndarray | None = None
                   ) -> tuple[np.ndarray, np.ndarray]:
         """The Jacobians of the formula's rows where ``road`` (NM + 1, K) is above ``-ROAD_MARGIN``,
         of the roll-out ``X`` (N + 1, 5), ``U`` (N, 2) with sample poses ``poses``: ``JR`` (N, M K, 7)
@@ -229,16 +237,24 @@ def _worst_samples(road: np.ndarray, n: int, m: int) -> np.ndarray:
     return np.concatenate([np.sort(inner), end])
 
 
+def qp_road_selection(road: np.ndarray, n: int, m: int, k: int) -> np.ndarray:
+    """The road rows the QP takes of ``road`` (NM + 1, K), as sorted indices into ``road[1:]``
+    (sample-major): the rows above ``-ROAD_ACTIVE``, and per stage and disc its largest row and the
+    end pose's rows where they are above ``-ROAD_MARGIN`` (:func:`_worst_samples`)."""
+    vals = road[1:].reshape(-1)
+    sel = _worst_samples(road, n, m)
+    return np.union1d(sel[vals[sel] > -ROAD_MARGIN], np.flatnonzero(vals > -ROAD_ACTIVE))
+
+
 def road_rows(JR: np.ndarray, JRN: np.ndarray, road: np.ndarray, Gz: np.ndarray, GxN: np.ndarray
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """The road rows ``g <= 0`` of samples 1..NM that can bind (``g > -ROAD_MARGIN``), condensed: their
-    Jacobians in the 2N controls (R, 2N) through the sensitivities ``Gz`` (N, 7, 2N) of the stage
-    variables and ``GxN`` (5, 2N) of ``x_N``, their values (R,) and indices into the road block
-    (sample-major); ``None`` where none can bind."""
+    """The road rows ``g <= 0`` of samples 1..NM that the QP takes (:func:`qp_road_selection`),
+    condensed: their Jacobians in the 2N controls (R, 2N) through the sensitivities ``Gz`` (N, 7, 2N)
+    of the stage variables and ``GxN`` (5, 2N) of ``x_N``, their values (R,) and indices into the road
+    block (sample-major); ``None`` where none can bind."""
     vals = road[1:].reshape(-1)
     k = JRN.shape[0]
-    sel = _worst_samples(road, JR.shape[0], JR.shape[1] // k)
-    sel = np.union1d(sel[vals[sel] > -ROAD_MARGIN], np.flatnonzero(vals > -ROAD_ACTIVE))
+    sel = qp_road_selection(road, JR.shape[0], JR.shape[1] // k, k)
     if sel.size == 0:
         return None
     n_stage = vals.size - k  # rows at the sub-step starts of the stages (sample 0's left out)

@@ -70,6 +70,7 @@ from planner.solvers.condensing import condense_kernel
 from planner.solvers.stage_eval import Evaluator, Iterate, Linearisation, StageEvaluation, StageInputs, evaluation_of
 from planner.solvers.stage_kernel import StageFunctions, stage_functions
 from planner.solvers.stage_qp import CondensedQP, QPStep
+from planner.solvers.stage_road_kernel import road_rows_kernel
 
 Status = Literal["optimal", "acceptable", "best_effort", "failed"]
 
@@ -231,7 +232,7 @@ class _Workspace:
     """One thread's memory: buffers of the compiled functions and a QP solver instance."""
 
     def __init__(self, prob: StageProblem) -> None:
-        self.evaluator = Evaluator(prob.functions, prob.key, prob.hessian)
+        self.evaluator = Evaluator(prob.functions, prob.key, prob.hessian, prob.road_kernel)
         self.qp = CondensedQP(prob.key, prob.condense)
 
 
@@ -353,6 +354,8 @@ class StageProblem:
         self.kernel = "c" if self.functions.compiled else "sx"
         self.condense = condense_kernel(kernel, kernel_cache)
         """The compiled condensing of the QP (``None``: numpy; :mod:`planner.solvers.condensing`)."""
+        self.road_kernel = road_rows_kernel(kernel, kernel_cache) if key.n_segments > 0 else None
+        """The compiled road rows (``None``: the stage functions'; :mod:`planner.solvers.stage_road_kernel`)."""
         self.rows = StageRows.of(key)
         self.n_rows = self.rows.size
         self._lock = threading.Lock()
