@@ -17,7 +17,7 @@ PLANNER = Path(__file__).resolve().parents[2] / "planner"
 RANK = {
     "errors": 0, "options": 0, "result": 0,
     "model": 1,
-    "native": 2,
+    "native": 2, "codegen": 2,
     "formulation": 3,
     "search": 4, "solvers": 4,
     "runtime": 5,
