@@ -3,7 +3,8 @@
 A formula is written once (in :mod:`planner.model`) and built as an SX graph; its instructions
 become C here, one loop per instruction over a block of items, so the compiler vectorises the
 arithmetic and the kernel's own loops (pruning, sums) stay plain C around it.  The kernels are
-compiled by :func:`planner.native.c_function`.
+compiled by :func:`planner.native.c_function`.  The road's term and smooth maximum
+(:func:`road_block_sources`) serve both road kernels, the global stage's and the stage SQP's.
 """
 
 from __future__ import annotations
@@ -11,6 +12,8 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 
 import casadi as ca
+
+from planner.model.drivable import segment_term_of, smooth_max_of
 
 
 def c_operations(suffix: str) -> tuple[dict[int, str], dict[int, str]]:
@@ -81,3 +84,46 @@ static void {name}(int64_t m, {params}, double* out) {{
   {body}
 }}
 """
+
+
+ROAD_TERM_PARAMS = "const double* cx, const double* cy, const int64_t* gi, const double* seg, double radius, double tau"
+"""The C parameters of the road's term blocks: item ``i`` is the disc centre ``(cx[i], cy[i])`` and the
+segment ``gi[i]`` of ``seg`` (rows ``ax, ay, bx, by``)."""
+
+
+def road_term_function(gradient: bool = False) -> ca.Function:
+    """:func:`planner.model.drivable.segment_term_of` of one (disc centre, segment) pair: inputs the
+    centre (cx, cy), the segment (ax, ay, bx, by) and (radius, smoothing); with ``gradient`` the
+    output is ``[term, d term / d cx, d term / d cy]``."""
+    c, s, q = ca.SX.sym("c", 2), ca.SX.sym("s", 4), ca.SX.sym("q", 2)
+    term = segment_term_of(c[0], c[1], [s[k] for k in range(4)], q[0], q[1])
+    if gradient:
+        return ca.Function("road_term_gradient", [c, s, q], [ca.cse(ca.vertcat(term, ca.jacobian(term, c).T))])
+    return ca.Function("road_term", [c, s, q], [ca.cse(term)])
+
+
+def road_smooth_function(slope: bool = False) -> ca.Function:
+    """:func:`planner.model.drivable.smooth_max_of` of one sum of terms: inputs the sum and the
+    smoothing; with ``slope`` the output is ``[g, dg / d sum]``."""
+    t, tau = ca.SX.sym("t"), ca.SX.sym("tau")
+    g = smooth_max_of(t, tau)
+    if slope:
+        return ca.Function("road_smooth_slope", [t, tau], [ca.cse(ca.vertcat(g, ca.jacobian(g, t)))])
+    return ca.Function("road_smooth", [t, tau], [ca.cse(g)])
+
+
+def _road_term_input(i: int, nz: int) -> str:
+    return ("cx[i]", "cy[i]")[nz] if i == 0 else f"seg[4 * gi[i] + {nz}]" if i == 1 else ("radius", "tau")[nz]
+
+
+def road_block_sources(prefix: str, vec: int, gradient: bool = False) -> str:
+    """C of the road's blocks (:func:`block_source`, ``vec`` items): ``{prefix}_vterm`` the terms
+    (:data:`ROAD_TERM_PARAMS`), with ``gradient`` also ``{prefix}_vtermg`` the terms and their
+    gradients, and ``{prefix}_vsmooth`` (``const double* t, double tau``) the smooth maximum of sums
+    ``t[i]``, with ``gradient`` also its slope."""
+    term = block_source(road_term_function(), f"{prefix}_vterm", ROAD_TERM_PARAMS, _road_term_input, vec)
+    if gradient:
+        term += block_source(road_term_function(True), f"{prefix}_vtermg", ROAD_TERM_PARAMS, _road_term_input, vec)
+    smooth = block_source(road_smooth_function(gradient), f"{prefix}_vsmooth", "const double* t, double tau",
+                          lambda i, nz: "t[i]" if i == 0 else "tau", vec)
+    return term + smooth

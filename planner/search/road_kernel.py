@@ -7,10 +7,9 @@ formulas written once in :mod:`planner.model.drivable`, the route of the severit
 :mod:`planner.search.global_kernel`:
 
 * the per-(sample, segment) term :func:`planner.model.drivable.segment_term_of` and the smooth
-  maximum :func:`planner.model.drivable.smooth_max_of` are SX graphs (:func:`term_function`,
-  :func:`smooth_function`), each turned into one loop per instruction over a block of items
-  (:func:`planner.codegen.block_source`), in
-  double precision like the numpy code;
+  maximum :func:`planner.model.drivable.smooth_max_of` are SX graphs, each turned into one loop per
+  instruction over a block of items (:func:`planner.codegen.road_block_sources`), in double
+  precision like the numpy code;
 * the pruning is one C loop over the numpy code's tests: each run of ``chunk`` samples of a path
   whose box of the pruning point (single precision, grown by the discs' spread, the numpy code's
   test of the path's box run by run: it passes wherever a disc's run can meet a segment) meets a
@@ -33,34 +32,14 @@ import functools
 from pathlib import Path
 from typing import Any
 
-import casadi as ca
 import numpy as np
 
 from planner import native as _kernel
-from planner.codegen import block_source
-from planner.model.drivable import segment_term_of, smooth_max_of
+from planner.codegen import road_block_sources
 from planner.search.global_kernel import NPOSE
 
 _VEC = 256
 """(sample, segment) items per block of the vectorised term (its work arrays stay in the L1 cache)."""
-
-
-def term_function() -> ca.Function:
-    """:func:`planner.model.drivable.segment_term_of` of one (disc centre, segment) pair: inputs the centre
-    (cx, cy), the segment (ax, ay, bx, by), and (radius, smoothing)."""
-    c, s, q = ca.SX.sym("c", 2), ca.SX.sym("s", 4), ca.SX.sym("q", 2)
-    term = segment_term_of(c[0], c[1], [s[k] for k in range(4)], q[0], q[1])
-    return ca.Function("rk_term", [c, s, q], [ca.cse(term)])
-
-
-def smooth_function() -> ca.Function:
-    """:func:`planner.model.drivable.smooth_max_of` of one sum of terms: inputs the sum, the smoothing."""
-    t, tau = ca.SX.sym("t"), ca.SX.sym("tau")
-    return ca.Function("rk_smooth", [t, tau], [ca.cse(smooth_max_of(t, tau))])
-
-
-def _term_input(i: int, nz: int) -> str:
-    return ("cx[i]", "cy[i]")[nz] if i == 0 else f"seg[4 * gi[i] + {nz}]" if i == 1 else ("radius", "tau")[nz]
 
 
 # The road test (see :func:`g_max`): paths, then their runs that can meet a segment, then body
@@ -138,11 +117,7 @@ void rk_gmax(int64_t n_p, int64_t n_c, int64_t chunk, const float* box, const in
 
 def _source() -> str:
     head = "#include <stdint.h>\n#include <math.h>\n"
-    term = block_source(term_function(), "rk_vterm", "const double* cx, const double* cy, const int64_t* gi, "
-                        "const double* seg, double radius, double tau", _term_input, _VEC)
-    smooth = block_source(smooth_function(), "rk_vsmooth", "const double* t, double tau",
-                          lambda i, nz: "t[i]" if i == 0 else "tau", _VEC)
-    return head + term + smooth + _GMAX_C.format(vec=_VEC, npose=NPOSE)
+    return head + road_block_sources("rk", _VEC) + _GMAX_C.format(vec=_VEC, npose=NPOSE)
 
 
 @functools.cache

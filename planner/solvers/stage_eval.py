@@ -23,7 +23,7 @@ from planner.model.drivable import block_geometry
 from planner.model.vehicle import NX
 from planner.solvers._buffers import BlockCall, FunctionCall
 from planner.solvers.stage_kernel import NPOSE, NZ, PAIR_IN, StageFunctions
-from planner.solvers.stage_road import RoadCall, RoadGeometry, near_road, signed_rows
+from planner.solvers.stage_road import RoadCall, RoadGeometry, RoadRows, signed_rows
 from planner.solvers.stage_road_kernel import RoadKernel
 
 PRUNE_REACH = 36.0 ** 0.25
@@ -184,11 +184,6 @@ class StageInputs:
         out[1:] = ~inside.T
         return out
 
-    def near_road(self, poses: np.ndarray) -> np.ndarray:
-        """The samples where a road row may be above ``-ROAD_MARGIN`` (:func:`planner.solvers.stage_road.near_road`)."""
-        assert self.road_geometry is not None
-        return near_road(self.road_geometry, poses)
-
     def pairs(self, poses: np.ndarray) -> tuple[PairSet, PairSet]:
         """The (sample, slot) pairs of each shape (ellipses, rectangles) that can contribute at the
         samples ``poses`` (NM + 1, 4): every other pair adds less than 1e-30 C^2 V_r^2 w."""
@@ -256,9 +251,9 @@ class Evaluator:
             for i, count in enumerate((key.n_ellipse, key.n_rect))
         )
         self.psd = BlockCall((fs.psd,), nm1)
-        self.road: RoadCall | RoadKernel | None = None
+        self.road: RoadRows | None = None
         if road_kernel is not None and fs.compiled and fs.road_sensitivity is not None:
-            self.road = RoadKernel(road_kernel, fs.road_sensitivity, key.steps, key.substeps, key.n_discs)
+            self.road = RoadKernel(road_kernel, fs.road_sensitivity, key)
         elif fs.road_sample is not None and fs.road_stage is not None and fs.road_pose is not None:
             self.road = RoadCall(fs.road_sample, fs.road_stage, fs.road_pose, key, fs.road_near)
 
@@ -291,8 +286,9 @@ class Evaluator:
         viol += float(np.sum(np.maximum(-X[1:, 3], 0.0)))
         road = scale = None
         if self.road is not None and with_road:
-            # the road rows at the samples near the road's edge or off it (the others are below
-            # -ROAD_MARGIN: they bind nowhere and are kept as ROAD_FAR); sample 0 is the fixed start
+            # the road rows (where every row of a sample is below -ROAD_MARGIN it binds nowhere, and
+            # its value may be any below it); a sample with a disc off the road sums every segment;
+            # sample 0 is the fixed start
             off = inputs.outside(P)
             whole = np.asarray(off.any(axis=1))
             assert inputs.road_geometry is not None

@@ -1,6 +1,5 @@
 """The road rows of the stage problem: every body disc keeps ``g <= 0`` (:mod:`planner.model.drivable`)
-at the samples 1..NM, evaluated only near the road's edge or off the road, and their condensed rows
-in the QP.
+at the samples 1..NM, and their condensed rows in the QP.
 
 The rows are compiled with the stage functions (:func:`planner.solvers.stage_kernel.road_block_functions`,
 evaluated by :class:`RoadCall`) or, where a C compiler works, by the C loop of
@@ -11,6 +10,8 @@ per stage and disc the sample with the largest row (:func:`qp_road_selection`, :
 """
 
 from __future__ import annotations
+
+from typing import Protocol
 
 import casadi as ca
 import numpy as np
@@ -55,6 +56,26 @@ RoadGeometry = tuple[float, float, np.ndarray, np.ndarray]
 disc offsets (K,), the switched-on segments (S', 4)."""
 
 
+class RoadRows(Protocol):
+    """What the stage SQP's evaluation (:class:`planner.solvers.stage_eval.Evaluator`) asks of its road
+    rows: :class:`RoadCall` (the stage functions) or :class:`planner.solvers.stage_road_kernel.RoadKernel`
+    (compiled C), of one drivable-area block given as ``drivable`` and as its ``geometry``."""
+
+    def values(self, drivable: np.ndarray, geometry: RoadGeometry, poses: np.ndarray,
+               whole: np.ndarray | None = None) -> np.ndarray:
+        """(NM + 1, K) the rows at the sample ``poses``; where every row of a sample is below
+        ``-ROAD_MARGIN`` any value below it; ``whole`` (NM + 1,): the samples with a disc off the
+        road, whose rows take every segment."""
+        ...
+
+    def jacobians(self, drivable: np.ndarray, geometry: RoadGeometry, glob: np.ndarray, X: np.ndarray,
+                  U: np.ndarray, poses: np.ndarray | None, road: np.ndarray, whole: np.ndarray | None = None
+                  ) -> tuple[np.ndarray, np.ndarray]:
+        """``JR`` (N, M K, 7) and ``JRN`` (K, 4): the Jacobians of the rows ``road`` (NM + 1, K) in the
+        stage variables and the end pose, at least at the rows the QP takes (:func:`qp_road_selection`)."""
+        ...
+
+
 def near_road(geometry: RoadGeometry, poses: np.ndarray) -> np.ndarray:
     """The samples (of ``poses`` (NM + 1, 4)) where a disc's road row may be above ``-ROAD_MARGIN``
     (:func:`planner.model.drivable.g_upper_bound`); elsewhere every row is below it."""
@@ -72,9 +93,9 @@ def _with_all_slots(size: int, no_near: bool, whole: np.ndarray | None) -> np.nd
 
 
 class RoadCall:
-    """The road rows at the samples and stages near the road's edge only: far from every boundary
-    segment a row is certainly below ``-ROAD_MARGIN`` (it never enters the QP, and adds nothing to
-    the violation).
+    """The road rows by the stage functions (:class:`RoadRows`), at the samples and stages near the
+    road's edge only: far from every boundary segment a row is certainly below ``-ROAD_MARGIN`` (it
+    never enters the QP, and adds nothing to the violation), and reads :data:`ROAD_FAR`.
 
     With ``near`` functions (fewer segment slots, :data:`planner.solvers.stage_kernel.ROAD_NEAR_SLOTS`), a
     few samples (or stages) at a time are evaluated with only the segments within

@@ -35,8 +35,9 @@ import casadi as ca
 import numpy as np
 
 from planner import native as _kernel
-from planner.codegen import block_source
-from planner.model.drivable import segment_reach, segment_term_of, smooth_max_of
+from planner.codegen import road_block_sources
+from planner.formulation.layout import ProblemKey
+from planner.model.drivable import segment_reach
 from planner.model.vehicle import NX
 from planner.solvers._buffers import BlockCall
 from planner.solvers.stage_kernel import NPOSE, NZ, ROAD_NEAR_SLOTS
@@ -46,23 +47,6 @@ _VEC = 256
 """(disc centre, segment) items per block of the vectorised term (its work arrays stay in the L1 cache)."""
 NGRAD = 3
 """The pose gradient's entries the rows depend on: x, y and the heading (not the speed)."""
-
-
-def _term(with_gradient: bool) -> ca.Function:
-    c, s, q = ca.SX.sym("c", 2), ca.SX.sym("s", 4), ca.SX.sym("q", 2)
-    term = segment_term_of(c[0], c[1], [s[k] for k in range(4)], q[0], q[1])
-    out = ca.vertcat(term, ca.jacobian(term, c).T) if with_gradient else term
-    return ca.Function("rr_term", [c, s, q], [ca.cse(ca.densify(out))])
-
-
-def _smooth() -> ca.Function:
-    t, tau = ca.SX.sym("t"), ca.SX.sym("tau")
-    g = smooth_max_of(t, tau)
-    return ca.Function("rr_smooth", [t, tau], [ca.cse(ca.vertcat(g, ca.jacobian(g, t)))])
-
-
-def _term_input(i: int, nz: int) -> str:
-    return ("cx[i]", "cy[i]")[nz] if i == 0 else f"seg[4 * gi[i] + {nz}]" if i == 1 else ("radius", "tau")[nz]
 
 
 # For each listed sample and body disc: the disc centre, the segments that take part (all, or those
@@ -96,10 +80,12 @@ void rr_rows(int64_t n, const int64_t* idx, const double* pose, const uint8_t* w
     const int every = !prune || (whole && whole[p]);
     for (d = 0; d < n_d; ++d) {{
       const double x = q[0] + offs[d] * c, y = q[1] + offs[d] * sn;
+      /* a centre that is not finite sums every segment, so that its row is not finite either */
+      const int all = every || !(x - x == 0.0 && y - y == 0.0);
       j = p * n_d + d;
       acc[j] = 0.0; ax[j] = 0.0; ay[j] = 0.0;
       for (s = 0; s < n_g; ++s) {{
-        if (!every && !(x >= lo_x[s] && x <= hi_x[s] && y >= lo_y[s] && y <= hi_y[s])) continue;
+        if (!all && !(x >= lo_x[s] && x <= hi_x[s] && y >= lo_y[s] && y <= hi_y[s])) continue;
         cx[nb] = x; cy[nb] = y; gi[nb] = s; bj[nb] = j;
         if (++nb == {vec}) {{ rr_flush(nb, cx, cy, gi, bj, seg, radius, tau, grad, acc, ax, ay); nb = 0; }}
       }}
@@ -126,12 +112,7 @@ void rr_rows(int64_t n, const int64_t* idx, const double* pose, const uint8_t* w
 
 def _source() -> str:
     head = "#include <stdint.h>\n#include <math.h>\n"
-    params = "const double* cx, const double* cy, const int64_t* gi, const double* seg, double radius, double tau"
-    term = block_source(_term(False), "rr_vterm", params, _term_input, _VEC)
-    term_g = block_source(_term(True), "rr_vtermg", params, _term_input, _VEC)
-    smooth = block_source(_smooth(), "rr_vsmooth", "const double* t, double tau",
-                          lambda i, nz: "t[i]" if i == 0 else "tau", _VEC)
-    return head + term + term_g + smooth + _ROWS_C.format(vec=_VEC, npose=NPOSE, ngrad=NGRAD)
+    return head + road_block_sources("rr", _VEC, gradient=True) + _ROWS_C.format(vec=_VEC, npose=NPOSE, ngrad=NGRAD)
 
 
 @functools.cache
@@ -155,13 +136,14 @@ def road_rows_kernel(kernel: str = "auto", root: str | Path | None = None) -> An
 
 
 class RoadKernel:
-    """The road rows of the stage SQP by the compiled C (:func:`road_rows_kernel`): the same methods
-    as :class:`planner.solvers.stage_road.RoadCall` for :class:`planner.solvers.stage_eval.Evaluator`.
+    """The road rows of the stage SQP by the compiled C (:func:`road_rows_kernel`), as
+    :class:`planner.solvers.stage_road.RoadRows` (``drivable`` is not read: ``geometry`` is its form).
 
     ``sensitivity``: the samples' pose sensitivities of a stage (``road_sensitivity`` of the stage
     functions), mapped over a block of stages."""
 
-    def __init__(self, fn: Any, sensitivity: ca.Function, n: int, m: int, k: int) -> None:
+    def __init__(self, fn: Any, sensitivity: ca.Function, key: ProblemKey) -> None:
+        n, m, k = key.steps, key.substeps, key.n_discs
         self.fn, self.n, self.m, self.k = fn, n, m, k
         self.glob = np.zeros(sensitivity.size1_in(1))
         self.sens = BlockCall((sensitivity,), n, (self.glob,))
@@ -189,6 +171,10 @@ class RoadKernel:
              gradient: bool) -> tuple[np.ndarray, np.ndarray | None]:
         """``g`` (P, K) at the samples ``idx`` (P,) of ``poses`` (NM + 1, 4) and, with ``gradient``, its
         gradient in (x, y, heading) (P, K, 3); ``whole`` (NM + 1,): the samples that sum every segment."""
+        inside = not idx.size or 0 <= int(idx.min()) <= int(idx.max()) < poses.shape[0]
+        if poses.ndim != 2 or poses.shape[1] != NPOSE or not inside:
+            raise ValueError(f"road rows at {idx.size} samples of poses {poses.shape}: want poses (S, {NPOSE}) "
+                             f"and samples in 0..S-1")
         offsets, seg, box, prune = self._prepared(geometry)
         radius, smoothing = geometry[0], geometry[1]
         nk = idx.size * self.k

@@ -475,9 +475,11 @@ class StageProblem:
 
     @property
     def near_road_rows(self) -> bool:
-        """Whether the road rows are evaluated, a few samples or stages at a time, with only the
-        segments in reach (the key has more segment slots than
-        :data:`planner.solvers.stage_kernel.ROAD_NEAR_SLOTS`)."""
+        """Whether the stage functions' road rows (:class:`planner.solvers.stage_road.RoadCall`: with
+        ``kernel="sx"``, or where the compiled road rows are not built) are evaluated, a few samples
+        or stages at a time, with only the segments in reach (the key has more segment slots than
+        :data:`planner.solvers.stage_kernel.ROAD_NEAR_SLOTS`; the compiled rows then prune per disc
+        centre)."""
         fs = self.functions
         has_road = fs.road_sample is not None and fs.road_stage is not None and fs.road_pose is not None
         return has_road and bool(fs.road_near)
