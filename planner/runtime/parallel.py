@@ -44,7 +44,7 @@ import threading
 import time
 import traceback
 from collections import deque
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Hashable, Mapping, Sequence
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection, wait
 from typing import Any, Protocol
@@ -81,6 +81,7 @@ class _Helper:
     answer: tuple[str, Any] | None = None
     run_token: int | None = None  # the last problem sent to it
     broken: bool = False
+    kinds: set[Hashable] = field(default_factory=set)  # the kinds of problem it has built (prepare)
 
     @property
     def pid(self) -> int:
@@ -273,6 +274,25 @@ class HelperPool:
             return [h.pid for h in self.helpers if h.alive()]
 
     # ------------------------------------------------------------------ work
+    def prepare(self, spec: Problem, task: str, kind: Hashable, wanted: int) -> int:
+        """Have up to ``wanted`` idle helpers that have built no problem of ``kind`` yet build ``spec``
+        now, with the task ``task`` (which should do nothing), and return how many were sent it.
+
+        A helper's first problem of a kind loads what that kind needs (for the planner: the
+        problem's compiled functions, 0.1–0.2 s); sent with a plan's first task, it would hold up
+        that plan.  Nothing waits for it here: the helper is busy until its answer is in, as with
+        an abandoned job (:meth:`lend`), and its later problems of the kind build in milliseconds."""
+        helpers = self.lend(wanted)
+        sent = 0
+        for h in helpers:
+            if kind not in h.kinds and h.send(next(self._jobs), spec, task, None):
+                h.kinds.add(kind)
+                sent += 1
+                if self.on_job is not None:
+                    self.on_job(h.pid, task)
+        self.give_back(helpers)
+        return sent
+
     def map(self, tasks: Mapping[str, TaskFn], task: str, spec: Problem, run: Any, items: Sequence[Any],
             workers: int, progress: ProgressFn | None = None, label: str = "",
             stop: Callable[[Any], bool] | None = None) -> list[Any]:

@@ -45,7 +45,7 @@ from planner.runtime.local_solves import solve_or_keep
 from planner.runtime.problem_cache import DEFAULT_CACHE, ProblemCache
 from planner.runtime.replan import Level2Basis, previous_paths, previous_scale, screened_starts, warm_starts
 from planner.runtime.run import Run, Solved, Start, begin, rescaled
-from planner.runtime.tasks import Level2Ahead, solve_ahead
+from planner.runtime.tasks import Level2Ahead, prepare_helpers, solve_ahead
 from planner.solvers.local import LocalSolution
 from planner.solvers.node_solve import ProgressFn
 
@@ -71,6 +71,7 @@ def plan(
     """
     options = options or PlannerOptions()
     run = previous_scale(begin(scenario, options, DEFAULT_CACHE if cache is None else cache), previous)
+    prepare_helpers(run)
     t1 = time.perf_counter()
     warm = warm_starts(run, previous)
     search: dict[str, Any] = {}

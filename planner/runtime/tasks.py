@@ -44,10 +44,25 @@ def _level2(run: Run, item: tuple[LocalSolution, Level2Basis | None]) -> Level2S
     return level2_sqp(run, best, run.bounds(best)[0], previous)
 
 
+def _prepare(run: Run, item: None) -> None:
+    """Nothing: sent with a plan's problem, it has a helper build that problem ahead of the plan's
+    tasks (:func:`prepare_helpers`)."""
+
+
 TASKS: Mapping[str, TaskFn] = {"solve": solve_to_minimum, "solve_capped": _solve_capped, "screen": _screen,
-                               "finish": _finish, "level2": _level2}
+                               "finish": _finish, "level2": _level2, "prepare": _prepare}
 """The tasks a plan may give a helper process, by name (the helper's entry point,
 :mod:`planner.runtime._helper`, serves this table)."""
+
+
+def prepare_helpers(run: Run) -> int:
+    """At a plan's start: the idle helper processes that have not built a problem of this plan's
+    structure yet build it now, beside the plan (:meth:`planner.runtime.parallel.HelperPool.prepare`),
+    so that no plan waits on a helper loading its compiled functions; the number sent it."""
+    if not run.helpers:
+        return 0
+    kind = (run.tr.key, run.options.kernel, run.options.kernel_cache)
+    return DEFAULT_POOL.prepare(run.spec(), "prepare", kind, run.options.workers - 1)
 
 
 def run_tasks(run: Run, task: str, items: list[Any], progress: ProgressFn | None = None,

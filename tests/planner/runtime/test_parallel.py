@@ -10,10 +10,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner import PlannerOptions, load_scenario, plan
+from planner import PlannerOptions, Scenario, load_scenario, plan
 from planner.io.commonroad import import_commonroad
+from planner.model.scenario import parse_scenario
 from planner.result import PlanResult
 from planner.runtime.parallel import DEFAULT_POOL
+from planner.runtime.problem_cache import DEFAULT_CACHE
+from planner.runtime.run import begin
+from planner.runtime.tasks import prepare_helpers
 
 ROOT = Path(__file__).resolve().parents[3]
 OPTS = {w: PlannerOptions(time_budget_s=120.0, workers=w) for w in (1, 2)}
@@ -29,6 +33,19 @@ def helpers():
     DEFAULT_POOL.on_job = lambda pid, task: jobs.append((pid, task))
     yield jobs
     DEFAULT_POOL.on_job = None
+
+
+def _settled() -> None:
+    """Every helper's outstanding answer in (a plan may leave one building its problem, or finishing
+    an abandoned solve), so that the next plan may lend them."""
+    for h in DEFAULT_POOL.helpers:
+        h.collect(None)
+
+
+def _ready_for(sc: Scenario) -> None:
+    """The helpers have built ``sc``'s structure (:func:`prepare_helpers`, as a plan of it does first)."""
+    prepare_helpers(begin(sc, OPTS[2], DEFAULT_CACHE))
+    _settled()
 
 
 def _same(a: PlanResult, b: PlanResult) -> None:
@@ -48,7 +65,10 @@ def test_helpers_give_the_plan_of_one_process(helpers, name: str) -> None:
     sc = load_scenario(ROOT / name)
     alone = plan(sc, options=OPTS[1])
     assert not helpers
+    _ready_for(sc)
+    helpers.clear()
     both = plan(sc, options=OPTS[2])
+    assert "prepare" not in {task for _, task in helpers}  # built once, before
     assert helpers, "the cold plan's starts went to no helper"
     _same(alone, both)
     # a re-plan after a drag: its first warm solve runs on a helper during the global stage
@@ -69,6 +89,7 @@ def test_a_re_plan_takes_level_2_from_the_helper_while_it_screens(helpers) -> No
     sc = load_scenario(ROOT / "scenarios" / "scenario2.json")
     base = plan(sc, options=OPTS[2])
     moved = sc.with_obstacle_moved(base.top_contributors(1)[0][0], 0.0, 1.0)
+    _settled()
     helpers.clear()
     warm = plan(moved, previous=base, options=OPTS[2])
     assert [task for _, task in helpers] == ["solve", "level2"]
@@ -110,6 +131,7 @@ def test_a_plan_that_raises_gives_its_helper_back(helpers, monkeypatch) -> None:
     sc = load_scenario(ROOT / "scenarios" / "scenario1.json")
     base = plan(sc, options=OPTS[2])
     moved = sc.with_obstacle_moved(base.top_contributors(1)[0][0], 0.0, 1.0)
+    _settled()
     helpers.clear()
 
     def broken(*args, **kwargs):
@@ -135,6 +157,8 @@ def test_a_solve_at_j1_zero_ends_the_search_alike_on_one_and_two_processes(helpe
     data = (ROOT / "tests" / "data" / "commonroad" / "OSC_PedestrianCollision-1_1_T-1.xml").read_bytes()
     sc = import_commonroad(data, name="osc_1", drivable_area="road")
     alone = plan(sc, options=OPTS[1])
+    _ready_for(sc)
+    helpers.clear()
     both = plan(sc, options=OPTS[2])
     assert helpers, "the cold plan's starts went to no helper"
     _same(alone, both)
@@ -148,3 +172,24 @@ def test_a_solve_at_j1_zero_ends_the_search_alike_on_one_and_two_processes(helpe
     lent = DEFAULT_POOL.lend(1)
     assert lent, "the helper stayed busy after its abandoned start was answered"
     DEFAULT_POOL.give_back(lent)
+
+
+def test_a_helper_builds_a_new_structure_beside_the_plan_and_once(helpers) -> None:
+    """A helper's first problem of a structure loads its compiled functions (0.1-0.2 s): the plan
+    sends it that problem first, to build beside the plan, and waits for no helper's build; the
+    next plan of that structure sends nothing of the kind, and both plans are the one process's."""
+    d = load_scenario(ROOT / "scenarios" / "scenario1.json").to_json_dict()
+    d["horizon"] = {**d["horizon"], "steps": 29}  # a structure no other test plans
+    sc = parse_scenario(d)
+    alone = plan(sc, options=OPTS[1])
+    _settled()
+    helpers.clear()
+    first = plan(sc, options=OPTS[2])
+    assert [task for _, task in helpers][:1] == ["prepare"]
+    assert [task for _, task in helpers].count("prepare") == 1
+    _settled()
+    helpers.clear()
+    second = plan(sc, options=OPTS[2])
+    assert helpers and "prepare" not in {task for _, task in helpers}
+    _same(alone, first)
+    _same(alone, second)
