@@ -220,6 +220,9 @@ class HelperPool:
                     h.collect(0.0)  # a job abandoned by an earlier plan: busy until its answer is in
                     if h.answer is None:
                         continue
+                    if h.answer[0] != "ok":  # (it may have failed to build the problem: send it again)
+                        h.run_token = None
+                        h.kinds.clear()
                     h.job, h.answer = None, None
                 if h.ready:
                     h.busy = True

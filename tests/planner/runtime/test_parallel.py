@@ -14,10 +14,11 @@ from planner import PlannerOptions, Scenario, load_scenario, plan
 from planner.io.commonroad import import_commonroad
 from planner.model.scenario import parse_scenario
 from planner.result import PlanResult
-from planner.runtime.parallel import DEFAULT_POOL
+from planner.runtime.parallel import DEFAULT_POOL, HelperPool
 from planner.runtime.problem_cache import DEFAULT_CACHE
 from planner.runtime.run import begin
 from planner.runtime.tasks import prepare_helpers
+from tests.planner.runtime._toy_helper import TASKS, Toy
 
 ROOT = Path(__file__).resolve().parents[3]
 OPTS = {w: PlannerOptions(time_budget_s=120.0, workers=w) for w in (1, 2)}
@@ -193,3 +194,30 @@ def test_a_helper_builds_a_new_structure_beside_the_plan_and_once(helpers) -> No
     assert helpers and "prepare" not in {task for _, task in helpers}
     _same(alone, first)
     _same(alone, second)
+
+
+def test_prepare_builds_each_kind_once_and_a_failed_build_is_sent_again() -> None:
+    """The pool's rule, on a toy problem: a helper is sent a kind's problem once, and its later tasks
+    of that problem use what it built; a build that failed leaves the helper without the problem
+    and the kind, so they are sent again."""
+    pool = HelperPool(size=1, entry="tests.planner.runtime._toy_helper")
+    try:
+        assert pool.start(wait_s=120.0)
+        helper = pool.helpers[0]
+        assert pool.prepare(Toy(1, 7), "nothing", "seven", 1) == 1
+        helper.collect(None)
+        assert pool.prepare(Toy(2, 7), "nothing", "seven", 1) == 0  # idle, and has the kind
+        ahead = pool.submit(TASKS, "value", Toy(1, 7), "the caller's", "a")
+        assert ahead is not None and ahead.result() == (7, "a")  # the helper's problem, built once
+        # a problem that cannot be built: the helper answers with an error, which clears what it has
+        assert pool.prepare(Toy(4, -1), "nothing", "broken", 1) == 1
+        helper.collect(None)
+        lent = pool.lend(1)
+        assert lent == [helper] and helper.run_token is None and not helper.kinds
+        pool.give_back(lent)
+        assert pool.prepare(Toy(5, 3), "nothing", "seven", 1) == 1  # the kind is sent again
+        helper.collect(None)
+        ahead = pool.submit(TASKS, "value", Toy(5, 3), "the caller's", "c")
+        assert ahead is not None and ahead.result() == (3, "c")
+    finally:
+        pool.close()
