@@ -312,6 +312,15 @@ def segment_reach(radius: float, smoothing: float, n_segments: int, margin: floa
     return radius + margin + smoothing * (math.log(n_segments + 1.0) + NEAR_FAR)
 
 
+def grown_boxes(segments: np.ndarray, grow: float) -> np.ndarray:
+    """(4, S) the bounding boxes of ``segments`` (S, >= 4: ``ax, ay, bx, by`` first) grown by ``grow``
+    [m] on every side, as rows x lo, x hi, y lo, y hi: a point outside a segment's box grown by
+    :func:`segment_reach` is beyond that reach of the segment."""
+    ax, ay, bx, by = segments[:, 0], segments[:, 1], segments[:, 2], segments[:, 3]
+    return np.stack([np.minimum(ax, bx) - grow, np.maximum(ax, bx) + grow,
+                     np.minimum(ay, by) - grow, np.maximum(ay, by) + grow])
+
+
 def smooth_max_of(terms: Any, smoothing: Any) -> Any:
     """``tau log(exp(-F / tau) + terms)``: g of a disc from the sum of its segment terms."""
     ops = ops_for(terms, smoothing)

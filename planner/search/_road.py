@@ -23,6 +23,7 @@ from planner.model.drivable import (
     DrivableArea,
     disc_centres_of,
     drivable_constraints,
+    grown_boxes,
     segment_reach,
     segment_term_of,
     smooth_max_of,
@@ -66,10 +67,7 @@ class Road:
         self.spread = float(np.max(np.abs(self.offsets - centre), initial=0.0)) + 1e-3  # (+ float32 rounding)
         self.key = (segs.tobytes(), self.offsets.tobytes(), float(area.radius), float(area.smoothing), centre)
         """What :meth:`g_max` depends on besides the paths (the cache keeps its results by it)."""
-        self.lo_x = np.minimum(segs[:, 0], segs[:, 2]) - self.grow
-        self.hi_x = np.maximum(segs[:, 0], segs[:, 2]) + self.grow
-        self.lo_y = np.minimum(segs[:, 1], segs[:, 3]) - self.grow
-        self.hi_y = np.maximum(segs[:, 1], segs[:, 3]) + self.grow
+        self.lo_x, self.hi_x, self.lo_y, self.hi_y = grown_boxes(segs, self.grow)
 
     @staticmethod
     def of(scenario: Scenario, centre: float, kernel: str = "auto", root: str | Path | None = None) -> Road | None:

@@ -17,7 +17,7 @@ import casadi as ca
 import numpy as np
 
 from planner.formulation.layout import ProblemKey
-from planner.model.drivable import SEGMENT_FIELDS, g_upper_bound, segment_reach
+from planner.model.drivable import SEGMENT_FIELDS, g_upper_bound, grown_boxes, segment_reach
 from planner.model.vehicle import NX
 from planner.solvers._buffers import BlockCall
 from planner.solvers.stage_kernel import NGLOB, NPOSE, NZ
@@ -127,9 +127,7 @@ class RoadCall:
         k = self.k
         slots = drivable[2 + k:].reshape(self.ns, SEGMENT_FIELDS)
         slots = slots[slots[:, 4] > 0.0]
-        reach = segment_reach(float(drivable[0]), float(drivable[1]), slots.shape[0], ROAD_MARGIN)
-        boxes = np.stack([np.minimum(slots[:, 0], slots[:, 2]) - reach, np.maximum(slots[:, 0], slots[:, 2]) + reach,
-                          np.minimum(slots[:, 1], slots[:, 3]) - reach, np.maximum(slots[:, 1], slots[:, 3]) + reach])
+        boxes = grown_boxes(slots, segment_reach(float(drivable[0]), float(drivable[1]), slots.shape[0], ROAD_MARGIN))
         return slots, boxes, drivable[2: 2 + k]
 
     def _near(self, geo: tuple[np.ndarray, np.ndarray, np.ndarray], poses: np.ndarray) -> np.ndarray:

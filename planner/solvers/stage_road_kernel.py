@@ -37,7 +37,7 @@ import numpy as np
 from planner import native as _kernel
 from planner.codegen import road_block_sources
 from planner.formulation.layout import ProblemKey
-from planner.model.drivable import segment_reach
+from planner.model.drivable import grown_boxes, segment_reach
 from planner.model.vehicle import NX
 from planner.solvers._buffers import BlockCall
 from planner.solvers.stage_kernel import NPOSE, NZ, ROAD_NEAR_SLOTS
@@ -157,11 +157,7 @@ class RoadKernel:
             return last[1]
         radius, smoothing, offsets, segments = geometry
         seg = np.ascontiguousarray(segments, dtype=np.float64).reshape(-1, 4)
-        reach = segment_reach(radius, smoothing, seg.shape[0], ROAD_MARGIN)
-        box = np.ascontiguousarray(np.stack([np.minimum(seg[:, 0], seg[:, 2]) - reach,
-                                             np.maximum(seg[:, 0], seg[:, 2]) + reach,
-                                             np.minimum(seg[:, 1], seg[:, 3]) - reach,
-                                             np.maximum(seg[:, 1], seg[:, 3]) + reach]))
+        box = np.ascontiguousarray(grown_boxes(seg, segment_reach(radius, smoothing, seg.shape[0], ROAD_MARGIN)))
         prune = int(seg.shape[0] > ROAD_NEAR_SLOTS)
         prepared = (np.ascontiguousarray(offsets, dtype=np.float64), seg, box, prune)
         self._geometry = (geometry, prepared)
