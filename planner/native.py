@@ -76,6 +76,15 @@ def symbolic_kernels(sample_cost: ca.Function) -> Kernels:
 DEFAULT_CACHE_ROOT = Path.home() / ".cache" / "csplan"
 
 
+def wants_compiled(kernel: str, choices: Sequence[str] = ("auto", "sx")) -> bool:
+    """Whether a ``kernel`` option asks for compiled code ("auto": where a C compiler works; the
+    others are the planner's uncompiled routes); a value not among ``choices`` is refused."""
+    if kernel not in choices:
+        names = [repr(c) for c in choices]
+        raise ValueError(f"kernel must be {', '.join(names[:-1])} or {names[-1]}, not {kernel!r}")
+    return kernel == "auto"
+
+
 def cache_dir(root: str | Path | None = None) -> Path:
     """Where compiled kernels are kept: ``root/kernels`` (default root ``~/.cache/csplan``).
 

@@ -314,9 +314,7 @@ def global_kernels(n_points: int, kernel: str = "auto", root: str | Path | None 
     ``root``: the cache root of :func:`planner.native.cache_dir`.  Built once per process and size
     (a second or two of gcc the first time, then loaded from the disk cache in milliseconds).
     """
-    if kernel not in ("auto", "numpy", "sx"):
-        raise ValueError(f"kernel must be 'auto', 'numpy' or 'sx', not {kernel!r}")
-    if kernel != "auto":
+    if not _kernel.wants_compiled(kernel, ("auto", "numpy", "sx")):
         return None
     with _lock:
         key = (n_points, str(_kernel.cache_dir(root)))

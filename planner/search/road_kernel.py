@@ -131,9 +131,7 @@ def road_function(kernel: str = "auto", root: str | Path | None = None) -> Any:
     ``kernel`` as :func:`planner.search.global_kernel.global_kernels`: "auto" compiles when a C
     compiler works, "numpy" or "sx" never; ``root``: the cache root of :func:`planner.native.cache_dir`.
     """
-    if kernel not in ("auto", "numpy", "sx"):
-        raise ValueError(f"kernel must be 'auto', 'numpy' or 'sx', not {kernel!r}")
-    if kernel != "auto":
+    if not _kernel.wants_compiled(kernel, ("auto", "numpy", "sx")):
         return None
     i64, ptr, f32, f64 = ctypes.c_int64, ctypes.c_void_p, ctypes.c_float, ctypes.c_double
     return _kernel.c_function(_cached_source(), "rk_gmax", [i64, i64, i64, ptr, ptr, i64, ptr, i64, ptr, f32, i64,

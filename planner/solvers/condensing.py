@@ -147,9 +147,7 @@ void sq_condense(int64_t n, int64_t m, const double *A, const double *H1, const 
 def condense_kernel(kernel: str = "auto", root: str | None = None) -> Any:
     """The compiled condensing (a ctypes function), or ``None`` (numpy): ``kernel="sx"`` (the
     planner's setting for no compiled code) or no working C compiler."""
-    if kernel not in ("auto", "sx"):
-        raise ValueError(f"kernel must be 'auto' or 'sx', not {kernel!r}")
-    if kernel == "sx":
+    if not _kernel.wants_compiled(kernel):
         return None
     i64, ptr = ctypes.c_int64, ctypes.c_void_p
     return _kernel.c_function(_SOURCE, "sq_condense", [i64, i64, *([ptr] * 11)], "the stage QP's condensing",

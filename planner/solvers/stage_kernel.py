@@ -502,15 +502,14 @@ def stage_functions(key: ProblemKey, kernel: str = "auto", root: str | Path | No
     compiling takes a few seconds once per structure, loading a cached one milliseconds.  Any
     failure (no compiler, a library that does not load) gives the SX functions, same numbers.
     """
-    if kernel not in ("auto", "sx"):
-        raise ValueError(f"kernel must be 'auto' or 'sx', not {kernel!r}")
+    compiled = _kernel.wants_compiled(kernel)
     with _lock:
         ck = (key, kernel, str(_kernel.cache_dir(root)))
         if ck in _loaded:
             return _loaded[ck]
         sym = _assemble(key)
         out = sym
-        if kernel == "auto":
+        if compiled:
             try:
                 path = _kernel._build(sym.all(), _kernel.cache_dir(root))
                 if path is not None:

@@ -125,9 +125,7 @@ def road_rows_kernel(kernel: str = "auto", root: str | Path | None = None) -> An
 
     ``kernel`` as :class:`planner.solvers.stage_sqp.StageProblem`'s: "auto" compiles when a C
     compiler works, "sx" never; ``root``: the cache root of :func:`planner.native.cache_dir`."""
-    if kernel not in ("auto", "sx"):
-        raise ValueError(f"kernel must be 'auto' or 'sx', not {kernel!r}")
-    if kernel == "sx":
+    if not _kernel.wants_compiled(kernel):
         return None
     i64, ptr, f64 = ctypes.c_int64, ctypes.c_void_p, ctypes.c_double
     return _kernel.c_function(_cached_source(), "rr_rows",
