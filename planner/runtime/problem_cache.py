@@ -17,6 +17,12 @@ from planner.solvers.node_grid import CompiledProblem
 from planner.solvers.stage_sqp import StageProblem
 
 
+def stage_problem_key(key: ProblemKey, options: PlannerOptions) -> tuple[Any, ...]:
+    """What a stage problem (:class:`planner.solvers.stage_sqp.StageProblem`) is built once for: the
+    structure and the options its compiled functions depend on."""
+    return ("stages", key, options.kernel, options.kernel_cache)
+
+
 class ProblemCache:
     """Compiled problems by structure; building one takes seconds, so build each once per process."""
 
@@ -38,7 +44,7 @@ class ProblemCache:
 
     def stage(self, key: ProblemKey, options: PlannerOptions) -> StageProblem:
         """The stage-structured problem (:class:`planner.solvers.stage_sqp.StageProblem`) of ``key``."""
-        ck = ("stages", key, options.kernel, options.kernel_cache)
+        ck = stage_problem_key(key, options)
         with self._lock:
             prob = self._problems.get(ck)
             if prob is None:

@@ -11,6 +11,7 @@ from typing import Any
 from planner.runtime.level2 import Level2SQP, level2_sqp
 from planner.runtime.local_solves import refine, screen, solve_or_keep, solve_to_minimum
 from planner.runtime.parallel import DEFAULT_POOL, Ahead, TaskFn
+from planner.runtime.problem_cache import stage_problem_key
 from planner.runtime.replan import Level2Basis, untouched
 from planner.runtime.run import Run, Solved, Start
 from planner.solvers.local import LocalSolution
@@ -61,7 +62,7 @@ def prepare_helpers(run: Run) -> int:
     so that no plan waits on a helper loading its compiled functions; the number sent it."""
     if not run.helpers:
         return 0
-    kind = (run.tr.key, run.options.kernel, run.options.kernel_cache)
+    kind = stage_problem_key(run.tr.key, run.options)
     return DEFAULT_POOL.prepare(run.spec(), "prepare", kind, run.options.workers - 1)
 
 
